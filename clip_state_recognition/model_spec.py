@@ -1,0 +1,113 @@
+"""Which CLIP model to load, and how a recognizer file names the model it was made for.
+
+No torch here: recognizer files and the CLI can name and compare models without loading one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+DEFAULT_MODEL_NAME = "ViT-B-32"
+DEFAULT_PRETRAINED = "openai"
+FIXTURE_DIR = Path(__file__).resolve().parent / "models" / "fixture_clip"
+"""The shipped fixture model (an open_clip ``local-dir`` folder); not a real CLIP."""
+LOCAL_DIR_WEIGHT_NAMES = ("open_clip_model.safetensors", "open_clip_pytorch_model.bin")
+
+
+@dataclass(frozen=True)
+class ModelRef:
+    """The model a recognizer's weights and threshold are valid for.
+
+    Attributes:
+        name: open_clip model name (``ViT-B-32``) or the name of a local model config.
+        pretrained: open_clip pretrained tag (``openai``), or ``None`` for local weights.
+        checkpoint_sha256: SHA-256 of the local weights file, or ``None`` for a named tag.
+    """
+
+    name: str
+    pretrained: str | None = None
+    checkpoint_sha256: str | None = None
+
+    def matches(self, other: ModelRef) -> bool:
+        """Whether recognizers made for ``self`` are valid on ``other``."""
+        if self.name != other.name or self.pretrained != other.pretrained:
+            return False
+        if self.checkpoint_sha256 and other.checkpoint_sha256:
+            return self.checkpoint_sha256 == other.checkpoint_sha256
+        return True
+
+    def describe(self) -> str:
+        """A short human-readable form, e.g. ``ViT-B-32/openai``."""
+        if self.pretrained:
+            return f"{self.name}/{self.pretrained}"
+        if self.checkpoint_sha256:
+            return f"{self.name}@sha256:{self.checkpoint_sha256[:12]}"
+        return f"{self.name} (random init)"
+
+
+@lru_cache(maxsize=16)
+def file_sha256(path: Path) -> str:
+    """SHA-256 hex digest of a file (cached per path)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        for block in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """How to obtain a CLIP model.
+
+    One of three forms:
+      * an open_clip name and pretrained tag (the default, ``ViT-B-32`` / ``openai``; the
+        weights come from open_clip's cache or a download);
+      * ``checkpoint``: a local weights file for the named architecture;
+      * ``config``: a local model-config JSON (tiny and self-trained models), or an
+        open_clip ``local-dir`` folder holding ``open_clip_config.json`` and the weights.
+        With a JSON config and no checkpoint the model is randomly initialised.
+
+    Attributes:
+        name: open_clip model name; ignored when ``config`` is given.
+        pretrained: open_clip pretrained tag, or ``None`` for no download.
+        checkpoint: Path of a local weights file, or ``None``.
+        config: Path of a model-config JSON or a ``local-dir`` folder, or ``None``.
+    """
+
+    name: str = DEFAULT_MODEL_NAME
+    pretrained: str | None = DEFAULT_PRETRAINED
+    checkpoint: Path | None = None
+    config: Path | None = None
+
+    @classmethod
+    def fixture(cls) -> ModelSpec:
+        """The fixture model shipped with the package (trained on rendered scenes)."""
+        return cls(name="fixture-clip", pretrained=None, config=FIXTURE_DIR)
+
+    def weights_path(self) -> Path | None:
+        """The local weights file this spec loads, if any."""
+        if self.checkpoint is not None:
+            return Path(self.checkpoint)
+        if self.config is not None and Path(self.config).is_dir():
+            for candidate in LOCAL_DIR_WEIGHT_NAMES:
+                if (Path(self.config) / candidate).is_file():
+                    return Path(self.config) / candidate
+        return None
+
+    def display_name(self) -> str:
+        """The model's name as recognizer files record it."""
+        if self.config is not None:
+            return self.name if self.name != DEFAULT_MODEL_NAME else Path(self.config).stem
+        return self.name
+
+    def model_ref(self) -> ModelRef:
+        """The :class:`ModelRef` recognizers made with this model record."""
+        weights = self.weights_path()
+        if weights is not None and weights.is_file():
+            return ModelRef(self.display_name(), None, file_sha256(weights.resolve()))
+        if self.config is not None or self.checkpoint is not None:
+            return ModelRef(self.display_name(), None, None)
+        return ModelRef(self.name, self.pretrained, None)
