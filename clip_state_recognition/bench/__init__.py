@@ -1,0 +1,7 @@
+"""Benchmarks (``make bench``): they measure and write ``doc/PERFORMANCE.md``; not tests.
+
+Each module listed in :data:`SECTIONS` provides ``run(*, quick: bool) -> str``, returning a
+Markdown section with the figures it measured in this run.
+"""
+
+SECTIONS: tuple[str, ...] = ()

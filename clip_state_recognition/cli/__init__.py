@@ -1,0 +1,1 @@
+"""The offline command-line tool ``clip-state``: one module per subcommand."""

@@ -1,0 +1,52 @@
+"""``clip-state``: the offline tool (embed, optimize, evaluate, prompts, render, replay).
+
+Each subcommand lives in its own module of this package and provides
+``register(subparsers) -> argparse.ArgumentParser`` and ``run(args) -> int``. Errors of
+the package (:class:`~clip_state_recognition.errors.ClipStateError`) become one line on
+standard error and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from clip_state_recognition.errors import ClipStateError
+
+SUBCOMMANDS: tuple[str, ...] = ("embed", "optimize", "evaluate", "prompts", "render", "replay")
+EXIT_USAGE = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``clip-state`` argument parser with every subcommand registered."""
+    parser = argparse.ArgumentParser(
+        prog="clip-state",
+        description="CLIP-based robot state recognition: embed, optimise and evaluate "
+        "recognizers offline.")
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in SUBCOMMANDS:
+        module = importlib.import_module(f"clip_state_recognition.cli.{name}")
+        sub = module.register(subparsers)
+        sub.set_defaults(handler=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``clip-state``; returns the process exit code."""
+    arguments = list(sys.argv[1:] if argv is None else argv)
+    if "--ros-args" in arguments:
+        arguments = arguments[:arguments.index("--ros-args")]
+    args = build_parser().parse_args(arguments)
+    try:
+        return int(args.handler(args))
+    except ClipStateError as error:
+        print(f"clip-state {args.command}: error: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
