@@ -19,10 +19,10 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-pytorch-pip</exec_depend>
-  <exec_depend>python3-open-clip-torch-pip</exec_depend>
   <exec_depend>python3-deap</exec_depend>
-  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- torch, open_clip_torch and rosbags have no rosdep keys: requirements-robot.txt. -->
 
   <test_depend>python3-pytest</test_depend>
 
