@@ -1,0 +1,271 @@
+"""The paper's optimiser ("paper mode"): the DEAP genetic algorithm of METHOD.md section 6.
+
+Individuals are ``N`` floats drawn uniformly from ``[-1, 1]``; ``cxBlend`` (alpha 0.5) with
+probability 0.5, ``mutGaussian`` (mu 0, sigma 0.5, indpb 0.2) with probability 0.2,
+``selTournament`` of size 3, 300 individuals for 300 generations of ``eaSimple``. Weights are
+clipped to ``[-1, 1]`` after every crossover and mutation. The fitness (E1, E2 or E3) is
+computed by :func:`clip_state_recognition.method.fitness` on cached similarities, never on a
+live model. The best individual ever seen (hall of fame) gives the weights; the threshold is
+recomputed on the optimisation set by Algorithm 1.
+
+Reproducibility: DEAP's operators draw from Python's global :mod:`random` module (not from
+NumPy). :func:`optimize_paper` seeds that generator with ``seed`` for the run and restores
+its previous state afterwards, so a run with a given seed always gives the same weights and
+leaves the caller's random stream untouched. Runs are not thread-safe for that reason.
+"""
+
+from __future__ import annotations
+
+import functools
+import random
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from deap import algorithms, base, creator, tools
+from numpy.typing import ArrayLike, NDArray
+
+from clip_state_recognition import method
+from clip_state_recognition.errors import OptimizationError
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
+
+FITNESS_CLASS = "ClipStateFitnessMax"
+INDIVIDUAL_CLASS = "ClipStateIndividual"
+WEIGHT_LOW = -1.0
+WEIGHT_HIGH = 1.0
+
+
+@dataclass(frozen=True)
+class GAConfig:
+    """Settings of the genetic algorithm; the defaults are the paper's.
+
+    Attributes:
+        population: Individuals per generation.
+        generations: Generations of ``eaSimple``.
+        cxpb: Probability of mating a pair (``cxBlend``).
+        blend_alpha: ``alpha`` of ``cxBlend``.
+        mutpb: Probability of mutating an individual (``mutGaussian``).
+        mutation_mu: Mean of the Gaussian mutation.
+        mutation_sigma: Standard deviation of the Gaussian mutation.
+        mutation_indpb: Probability of mutating each weight of a mutated individual.
+        tournament_size: Size of the selection tournament.
+        fitness: ``"E1"``, ``"E2"`` or ``"E3"`` (METHOD.md section 5).
+        alpha2: Weight of the margin sum in E2.
+        alpha3: Weight of margin sum over class spread in E3.
+    """
+
+    population: int = 300
+    generations: int = 300
+    cxpb: float = 0.5
+    blend_alpha: float = 0.5
+    mutpb: float = 0.2
+    mutation_mu: float = 0.0
+    mutation_sigma: float = 0.5
+    mutation_indpb: float = 0.2
+    tournament_size: int = 3
+    fitness: method.FitnessKind = "E2"
+    alpha2: float = 1.0
+    alpha3: float = 1e-5
+
+    def __post_init__(self) -> None:
+        for name in ("population", "generations", "tournament_size"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise OptimizationError(f"GA setting '{name}' must be an integer >= 1, "
+                                        f"got {value!r}")
+        if self.population < 2:
+            raise OptimizationError(
+                f"GA setting 'population' must be at least 2 to mate, got {self.population}")
+        for name in ("cxpb", "mutpb", "mutation_indpb"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise OptimizationError(f"GA setting '{name}' is a probability in [0, 1], "
+                                        f"got {value!r}")
+        if self.mutation_sigma < 0.0 or self.blend_alpha < 0.0:
+            raise OptimizationError("GA settings 'mutation_sigma' and 'blend_alpha' must be "
+                                    ">= 0")
+        if self.fitness not in method.FITNESS_KINDS:
+            raise OptimizationError(f"GA setting 'fitness' must be one of "
+                                    f"{method.FITNESS_KINDS}, got {self.fitness!r}")
+
+
+@dataclass(frozen=True)
+class GAResult:
+    """Outcome of one GA run.
+
+    Attributes:
+        weights: Best weights found, length N, within ``[-1, 1]``.
+        threshold: ``C_thre`` recomputed on the optimisation set for ``weights``.
+        fitness: Fitness of ``weights`` (of the configured kind).
+        seconds: Wall time of the run.
+        generations: Generations run.
+        evaluations: Fitness evaluations made (initial population included).
+    """
+
+    weights: NDArray[np.float64]
+    threshold: float
+    fitness: float
+    seconds: float
+    generations: int
+    evaluations: int
+
+
+def ensure_creator_classes() -> None:
+    """Create the DEAP ``creator`` classes once per process (DEAP warns on re-creation)."""
+    if not hasattr(creator, FITNESS_CLASS):
+        creator.create(FITNESS_CLASS, base.Fitness, weights=(1.0,))
+    if not hasattr(creator, INDIVIDUAL_CLASS):
+        creator.create(INDIVIDUAL_CLASS, list, fitness=getattr(creator, FITNESS_CLASS))
+
+
+def _clipped(operator: Callable[..., tuple[list[float], ...]]
+             ) -> Callable[..., tuple[list[float], ...]]:
+    """Decorator for a variation operator: clip every returned individual to ``[-1, 1]``."""
+
+    @functools.wraps(operator)
+    def wrapper(*args: object, **kwargs: object) -> tuple[list[float], ...]:
+        children = operator(*args, **kwargs)
+        for child in children:
+            for index, value in enumerate(child):
+                child[index] = min(WEIGHT_HIGH, max(WEIGHT_LOW, value))
+        return children
+
+    return wrapper
+
+
+def build_toolbox(
+    config: GAConfig,
+    *,
+    n_prompts: int,
+    evaluate: Callable[[list[float]], tuple[float]],
+) -> base.Toolbox:
+    """The DEAP toolbox of METHOD.md section 6 for ``n_prompts`` weights.
+
+    Args:
+        config: GA settings.
+        n_prompts: Length of an individual.
+        evaluate: Fitness function of an individual, returning a one-element tuple.
+
+    Returns:
+        A toolbox with ``individual``, ``population``, ``evaluate``, ``mate``, ``mutate`` and
+        ``select`` registered; ``mate`` and ``mutate`` clip weights to ``[-1, 1]``.
+    """
+    ensure_creator_classes()
+    toolbox = base.Toolbox()
+    toolbox.register("weight", random.uniform, WEIGHT_LOW, WEIGHT_HIGH)
+    toolbox.register("individual", tools.initRepeat, getattr(creator, INDIVIDUAL_CLASS),
+                     toolbox.weight, n_prompts)
+    toolbox.register("population", tools.initRepeat, list, toolbox.individual)
+    toolbox.register("evaluate", evaluate)
+    toolbox.register("mate", tools.cxBlend, alpha=config.blend_alpha)
+    toolbox.register("mutate", tools.mutGaussian, mu=config.mutation_mu,
+                     sigma=config.mutation_sigma, indpb=config.mutation_indpb)
+    toolbox.register("select", tools.selTournament, tournsize=config.tournament_size)
+    toolbox.decorate("mate", _clipped)
+    toolbox.decorate("mutate", _clipped)
+    return toolbox
+
+
+def check_problem(a: ArrayLike, labels: ArrayLike) -> tuple[NDArray[np.float64],
+                                                             NDArray[np.int64]]:
+    """Validate an optimisation problem: ``T x N`` finite similarities, +1/-1 labels of both
+    classes, one per row.
+
+    Raises:
+        OptimizationError: naming what is wrong.
+    """
+    sims = np.asarray(a, dtype=np.float64)
+    if sims.ndim != 2 or sims.shape[0] == 0 or sims.shape[1] == 0:
+        raise OptimizationError(
+            f"similarities must be a non-empty T x N matrix, got shape {sims.shape}")
+    if not np.all(np.isfinite(sims)):
+        raise OptimizationError("similarities contain NaN or infinity")
+    label_vector = method.as_labels(labels)
+    if label_vector.shape[0] != sims.shape[0]:
+        raise OptimizationError(f"{sims.shape[0]} rows of similarities but "
+                                f"{label_vector.shape[0]} labels")
+    if np.all(label_vector == 1) or np.all(label_vector == -1):
+        raise OptimizationError("the optimisation set needs images of both states "
+                                "(labels +1 and -1)")
+    return sims, label_vector
+
+
+def optimize_paper(
+    a: ArrayLike,
+    labels: ArrayLike,
+    *,
+    config: GAConfig | None = None,
+    seed: int = 0,
+    progress: bool = False,
+) -> GAResult:
+    """Optimise prompt weights with the paper's genetic algorithm.
+
+    Args:
+        a: ``T x N`` cosine similarities of the optimisation set.
+        labels: Length-T labels, +1 or -1 (both present).
+        config: GA settings; the paper's (fitness E2) when ``None``.
+        seed: Seed of the run; the same seed gives the same weights.
+        progress: Show a progress bar over generations on standard error.
+
+    Returns:
+        The best weights, their threshold on the optimisation set and their fitness.
+
+    Raises:
+        OptimizationError: if the problem is malformed (see :func:`check_problem`).
+    """
+    settings = config if config is not None else GAConfig()
+    sims, label_vector = check_problem(a, labels)
+    counter = [0]
+
+    def evaluate(individual: list[float]) -> tuple[float]:
+        counter[0] += 1
+        return (method.fitness(sims, label_vector, individual, settings.fitness,
+                               alpha2=settings.alpha2, alpha3=settings.alpha3),)
+
+    toolbox = build_toolbox(settings, n_prompts=sims.shape[1], evaluate=evaluate)
+    saved_state = random.getstate()
+    started = time.perf_counter()
+    try:
+        random.seed(seed)
+        population = toolbox.population(n=settings.population)
+        hall_of_fame = tools.HallOfFame(1)
+        bar = _progress_bar(settings.generations) if progress else None
+        try:
+            # eaSimple one generation at a time: identical to one call with ngen=G (every
+            # individual is evaluated after each call), and lets a progress bar advance.
+            population, _ = algorithms.eaSimple(population, toolbox, cxpb=settings.cxpb,
+                                                mutpb=settings.mutpb, ngen=0,
+                                                halloffame=hall_of_fame, verbose=False)
+            for _ in range(settings.generations):
+                population, _ = algorithms.eaSimple(population, toolbox, cxpb=settings.cxpb,
+                                                    mutpb=settings.mutpb, ngen=1,
+                                                    halloffame=hall_of_fame, verbose=False)
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(best=f"{hall_of_fame[0].fitness.values[0]:.4g}")
+        finally:
+            if bar is not None:
+                bar.close()
+    finally:
+        random.setstate(saved_state)
+    best = hall_of_fame[0]
+    weights = np.clip(np.asarray(best, dtype=np.float64), WEIGHT_LOW, WEIGHT_HIGH)
+    if not np.any(weights):
+        raise OptimizationError("the GA found no usable weights (all zero)")
+    threshold = method.calc_threshold(method.scores(sims, weights), label_vector)
+    return GAResult(weights=weights, threshold=threshold, fitness=float(best.fitness.values[0]),
+                    seconds=time.perf_counter() - started, generations=settings.generations,
+                    evaluations=counter[0])
+
+
+def _progress_bar(total: int) -> tqdm:
+    """A tqdm bar over generations on standard error (tqdm imported only when asked)."""
+    from tqdm import tqdm as progress_bar
+
+    return progress_bar(total=total, desc="GA generations", unit="gen", file=sys.stderr,
+                leave=False, dynamic_ncols=True)
