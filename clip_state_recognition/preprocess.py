@@ -1,0 +1,192 @@
+"""CLIP image preprocessing straight from HxWx3 ``uint8`` RGB arrays, with OpenCV.
+
+This reproduces open_clip's evaluation transform (``image_transform_v2(cfg, is_train=False)``:
+resize, centre crop or pad, scale to [0, 1], normalise with the model's mean and std) without
+the round trip through PIL, so a camera frame goes from the decoder to the model in one
+resize and one fused multiply-add.
+
+Differences from PIL that remain, and why they are small: PIL's bicubic filter widens with
+the scale factor when it shrinks an image (antialiasing); here a shrink uses OpenCV's
+``INTER_AREA`` (pixel-area averaging, also antialiased) and an enlargement ``INTER_CUBIC``.
+``test/core/test_preprocess.py`` checks that the embeddings of both pipelines agree
+(cosine >= 0.995) on photo-like images of several sizes.
+
+No torch here: the result is a NumPy ``float32`` batch that ``torch.from_numpy`` wraps
+without a copy.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from clip_state_recognition.errors import ImageDecodeError
+
+OPENAI_MEAN = (0.48145466, 0.4578275, 0.40821073)
+OPENAI_STD = (0.26862954, 0.26130258, 0.27577711)
+RESIZE_MODES = ("shortest", "longest", "squash")
+INTERPOLATIONS = ("bicubic", "bilinear", "random")
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """How a model wants its input images prepared (open_clip's ``PreprocessCfg``).
+
+    Attributes:
+        size: Output ``(height, width)`` in pixels.
+        mean: Per-channel RGB mean subtracted after scaling to [0, 1].
+        std: Per-channel RGB standard deviation divided by after the mean.
+        interpolation: ``bicubic`` or ``bilinear`` (open_clip's ``random`` means bicubic at
+            inference).
+        resize_mode: ``shortest`` (shortest side to size, centre crop), ``longest``
+            (longest side to size, centre pad with ``fill_color``) or ``squash`` (resize to
+            size, aspect ratio not kept).
+        fill_color: Grey level of the padding in ``longest`` mode.
+    """
+
+    size: tuple[int, int] = (224, 224)
+    mean: tuple[float, float, float] = OPENAI_MEAN
+    std: tuple[float, float, float] = OPENAI_STD
+    interpolation: str = "bicubic"
+    resize_mode: str = "shortest"
+    fill_color: int = 0
+
+    def __post_init__(self) -> None:
+        if self.resize_mode not in RESIZE_MODES:
+            raise ValueError(f"preprocess resize_mode '{self.resize_mode}' is not one of "
+                             f"{RESIZE_MODES}")
+        if self.interpolation not in INTERPOLATIONS:
+            raise ValueError(f"preprocess interpolation '{self.interpolation}' is not one of "
+                             f"{INTERPOLATIONS}")
+        if len(self.size) != 2 or min(self.size) < 1:
+            raise ValueError(f"preprocess size {self.size} must be (height, width) >= 1")
+        if len(self.mean) != 3 or len(self.std) != 3 or min(self.std) <= 0:
+            raise ValueError("preprocess mean and std need 3 values each, std > 0")
+
+    @classmethod
+    def from_open_clip(cls, cfg: Mapping[str, object]) -> PreprocessConfig:
+        """Build from open_clip's preprocess dict (``model.visual.preprocess_cfg``).
+
+        Args:
+            cfg: Mapping with open_clip's keys ``size`` (int or ``(h, w)``), ``mean``,
+                ``std``, ``interpolation``, ``resize_mode``, ``fill_color``; missing keys
+                take open_clip's defaults.
+
+        Returns:
+            The equivalent :class:`PreprocessConfig`.
+        """
+        size = cfg.get("size", 224)
+        if isinstance(size, int):
+            size = (size, size)
+        mean = cfg.get("mean", OPENAI_MEAN)
+        std = cfg.get("std", OPENAI_STD)
+        if isinstance(mean, (int, float)):
+            mean = (float(mean),) * 3
+        if isinstance(std, (int, float)):
+            std = (float(std),) * 3
+        return cls(
+            size=(int(size[0]), int(size[1])),
+            mean=tuple(float(value) for value in mean),
+            std=tuple(float(value) for value in std),
+            interpolation=str(cfg.get("interpolation", "bicubic")),
+            resize_mode=str(cfg.get("resize_mode", "shortest")),
+            fill_color=int(cfg.get("fill_color", 0)),
+        )
+
+
+def resized_size(height: int, width: int, config: PreprocessConfig) -> tuple[int, int]:
+    """The ``(height, width)`` an image is resized to before cropping or padding.
+
+    Follows torchvision's ``Resize(int)`` for a square target in ``shortest`` mode (the long
+    side is truncated, not rounded) and open_clip's ``ResizeKeepRatio`` otherwise.
+    """
+    target_h, target_w = config.size
+    if config.resize_mode == "squash":
+        return target_h, target_w
+    if config.resize_mode == "shortest" and target_h == target_w:
+        if width <= height:
+            return int(target_w * height / width), target_w
+        return target_h, int(target_h * width / height)
+    ratio_h, ratio_w = height / target_h, width / target_w
+    ratio = max(ratio_h, ratio_w) if config.resize_mode == "longest" else min(ratio_h, ratio_w)
+    return max(1, round(height / ratio)), max(1, round(width / ratio))
+
+
+def _resize(image: np.ndarray, size: tuple[int, int], interpolation: str) -> np.ndarray:
+    """Resize with area averaging when shrinking, cubic (or linear) when enlarging."""
+    height, width = image.shape[:2]
+    if (height, width) == size:
+        return image
+    if size[0] < height and size[1] < width:
+        flag = cv2.INTER_AREA
+    else:
+        flag = cv2.INTER_LINEAR if interpolation == "bilinear" else cv2.INTER_CUBIC
+    return cv2.resize(image, (size[1], size[0]), interpolation=flag)
+
+
+def _centre_crop_or_pad(image: np.ndarray, size: tuple[int, int], fill: int) -> np.ndarray:
+    """Centre crop to ``size``, padding with ``fill`` where the image is smaller (torchvision)."""
+    target_h, target_w = size
+    height, width = image.shape[:2]
+    if height < target_h or width < target_w:
+        pad_h, pad_w = max(target_h - height, 0), max(target_w - width, 0)
+        top, left = pad_h // 2, pad_w // 2
+        image = cv2.copyMakeBorder(image, top, pad_h - top, left, pad_w - left,
+                                   cv2.BORDER_CONSTANT, value=(fill, fill, fill))
+        height, width = image.shape[:2]
+    top = int(round((height - target_h) / 2.0))
+    left = int(round((width - target_w) / 2.0))
+    return image[top:top + target_h, left:left + target_w]
+
+
+def check_image(image: object, *, index: int = 0) -> np.ndarray:
+    """Check that ``image`` is an HxWx3 ``uint8`` RGB array and return it.
+
+    Raises:
+        ImageDecodeError: The array has another shape or dtype.
+    """
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 \
+            or image.shape[2] != 3 or image.shape[0] < 1 or image.shape[1] < 1:
+        shape = getattr(image, "shape", None)
+        dtype = getattr(image, "dtype", type(image).__name__)
+        raise ImageDecodeError(f"image {index}: expected an HxWx3 uint8 RGB array, got "
+                               f"shape {shape} dtype {dtype}; decode it with image_decode first")
+    return image
+
+
+def crop_resized(image: np.ndarray, config: PreprocessConfig) -> np.ndarray:
+    """Resize and centre-crop (or pad) one image to ``config.size``, still ``uint8`` RGB."""
+    image = check_image(image)
+    size = resized_size(image.shape[0], image.shape[1], config)
+    resized = _resize(image, size, config.interpolation)
+    return _centre_crop_or_pad(resized, config.size, config.fill_color)
+
+
+def preprocess_batch(images: Sequence[np.ndarray], config: PreprocessConfig) -> np.ndarray:
+    """Turn RGB frames into the model's input batch.
+
+    Args:
+        images: HxWx3 ``uint8`` RGB arrays, any sizes.
+        config: The model's :class:`PreprocessConfig`.
+
+    Returns:
+        ``(B, 3, height, width)`` ``float32`` array, C-contiguous, normalised with the
+        model's mean and std.
+
+    Raises:
+        ImageDecodeError: An image is not an HxWx3 ``uint8`` array.
+    """
+    height, width = config.size
+    batch = np.empty((len(images), height, width, 3), dtype=np.float32)
+    for index, image in enumerate(images):
+        check_image(image, index=index)
+        batch[index] = crop_resized(image, config)
+    scale = (1.0 / (255.0 * np.asarray(config.std, dtype=np.float32))).astype(np.float32)
+    offset = (np.asarray(config.mean, dtype=np.float32)
+              / np.asarray(config.std, dtype=np.float32)).astype(np.float32)
+    batch *= scale
+    batch -= offset
+    return np.ascontiguousarray(batch.transpose(0, 3, 1, 2))
