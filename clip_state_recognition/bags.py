@@ -1,0 +1,369 @@
+"""Reading and writing image rosbag2 files with ``rosbags`` (no ROS graph, no rclpy).
+
+Bags hold ``sensor_msgs/msg/Image`` or ``sensor_msgs/msg/CompressedImage`` messages in
+either rosbag2 storage (``mcap`` or ``sqlite3``). Messages are (de)serialised with the
+rosbags type store of ROS 2 Jazzy, so the bags open in ``ros2 bag`` as well. Errors are
+:class:`~clip_state_recognition.errors.BagError` naming the bag and topic.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer, WriterError
+from rosbags.typesys import Stores, get_typestore
+
+from clip_state_recognition.errors import BagError
+
+IMAGE_MSGTYPE = "sensor_msgs/msg/Image"
+COMPRESSED_MSGTYPE = "sensor_msgs/msg/CompressedImage"
+IMAGE_MSGTYPES = (IMAGE_MSGTYPE, COMPRESSED_MSGTYPE)
+STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+RAW_ENCODINGS = ("rgb8", "bgr8", "mono8")
+COMPRESSED_FORMATS = ("jpeg", "png")
+DEFAULT_TOPIC = "/camera/image_raw"
+JPEG_QUALITY = 90
+
+
+@dataclass(frozen=True)
+class ImageTopic:
+    """An image topic of a bag.
+
+    Attributes:
+        name: Topic name, e.g. ``/camera/image_raw/compressed``.
+        msgtype: ``sensor_msgs/msg/Image`` or ``sensor_msgs/msg/CompressedImage``.
+        count: Number of messages on the topic.
+    """
+
+    name: str
+    msgtype: str
+    count: int
+
+
+@dataclass(frozen=True)
+class BagInfo:
+    """What a bag holds.
+
+    Attributes:
+        path: The bag folder (or storage file).
+        start_ns: Receive time of the first message (ns).
+        end_ns: Receive time of the last message (ns).
+        message_count: Number of messages on all topics.
+        image_topics: The image topics, sorted by name.
+    """
+
+    path: Path
+    start_ns: int
+    end_ns: int
+    message_count: int
+    image_topics: tuple[ImageTopic, ...]
+
+    @property
+    def duration_s(self) -> float:
+        """Time from the first to the last message, in seconds."""
+        return (self.end_ns - self.start_ns) / 1e9
+
+
+@dataclass(frozen=True)
+class RawImageMessage:
+    """One serialised image message as stored in a bag.
+
+    Attributes:
+        timestamp_ns: Receive time recorded in the bag (ns).
+        topic: Topic name.
+        msgtype: ROS message type name.
+        data: CDR bytes, ready to publish as a serialised message.
+    """
+
+    timestamp_ns: int
+    topic: str
+    msgtype: str
+    data: bytes
+
+
+@lru_cache(maxsize=1)
+def typestore() -> Any:
+    """The rosbags type store of ROS 2 Jazzy (created once)."""
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def _open_reader(path: Path) -> Reader:
+    if not path.exists():
+        raise BagError(f"bag '{path}' does not exist; give the folder that holds "
+                       "metadata.yaml (or an .mcap / .db3 file)")
+    try:
+        reader = Reader(path)
+        reader.open()
+    except (ReaderError, FileNotFoundError, OSError) as err:
+        raise BagError(f"bag '{path}' cannot be opened as a rosbag2: {err}") from err
+    return reader
+
+
+def _image_topics(reader: Reader) -> tuple[ImageTopic, ...]:
+    topics = [
+        ImageTopic(name, info.msgtype, info.msgcount)
+        for name, info in reader.topics.items() if info.msgtype in IMAGE_MSGTYPES
+    ]
+    return tuple(sorted(topics, key=lambda topic: topic.name))
+
+
+def read_bag_info(path: str | Path) -> BagInfo:
+    """Read a bag's time span and image topics.
+
+    Args:
+        path: The bag folder, or its ``.mcap`` / ``.db3`` file.
+
+    Returns:
+        The bag's :class:`BagInfo`.
+
+    Raises:
+        BagError: The bag is missing or unreadable.
+    """
+    bag = Path(path)
+    reader = _open_reader(bag)
+    try:
+        return BagInfo(bag, reader.start_time if reader.message_count else 0,
+                       reader.end_time if reader.message_count else 0,
+                       reader.message_count, _image_topics(reader))
+    finally:
+        reader.close()
+
+
+def list_image_topics(path: str | Path) -> list[ImageTopic]:
+    """The image topics (``Image`` or ``CompressedImage``) of a bag, sorted by name.
+
+    Raises:
+        BagError: The bag is missing or unreadable.
+    """
+    return list(read_bag_info(path).image_topics)
+
+
+def _select_connections(reader: Reader, bag: Path, topic: str | None) -> list[Any]:
+    available = _image_topics(reader)
+    if topic is None:
+        if not available:
+            raise BagError(f"bag '{bag}' has no sensor_msgs/Image or CompressedImage topic "
+                           f"(topics: {', '.join(sorted(reader.topics)) or 'none'})")
+        names = {item.name for item in available}
+    else:
+        names = {topic}
+        if topic not in {item.name for item in available}:
+            if topic in reader.topics:
+                raise BagError(f"bag '{bag}': topic '{topic}' holds "
+                               f"{reader.topics[topic].msgtype}, not an image type")
+            listing = ", ".join(item.name for item in available) or "none"
+            raise BagError(f"bag '{bag}' has no topic '{topic}'; image topics: {listing}")
+    return [connection for connection in reader.connections if connection.topic in names]
+
+
+def iter_raw_image_messages(path: str | Path, *,
+                            topic: str | None = None) -> Iterator[RawImageMessage]:
+    """Yield the serialised image messages of a bag in receive-time order.
+
+    Args:
+        path: The bag folder, or its ``.mcap`` / ``.db3`` file.
+        topic: Only this topic; ``None`` for every image topic.
+
+    Yields:
+        :class:`RawImageMessage` items (no deserialisation).
+
+    Raises:
+        BagError: The bag is missing or unreadable, or lacks ``topic``.
+    """
+    bag = Path(path)
+    reader = _open_reader(bag)
+    try:
+        connections = _select_connections(reader, bag, topic)
+        for connection, timestamp, data in reader.messages(connections=connections):
+            yield RawImageMessage(timestamp, connection.topic, connection.msgtype, bytes(data))
+    except ReaderError as err:
+        raise BagError(f"bag '{bag}' is corrupt or truncated: {err}") from err
+    finally:
+        reader.close()
+
+
+def iter_image_messages(path: str | Path, *,
+                        topic: str | None = None) -> Iterator[tuple[int, str, Any]]:
+    """Yield the image messages of a bag, deserialised, in receive-time order.
+
+    The messages are rosbags dataclasses with the fields of ``sensor_msgs/Image``
+    (``header, height, width, encoding, is_bigendian, step, data``) or
+    ``sensor_msgs/CompressedImage`` (``header, format, data``), which
+    :mod:`clip_state_recognition.image_decode` decodes.
+
+    Args:
+        path: The bag folder, or its ``.mcap`` / ``.db3`` file.
+        topic: Only this topic; ``None`` for every image topic.
+
+    Yields:
+        ``(timestamp_ns, topic, message)``, the timestamp being the bag's receive time.
+
+    Raises:
+        BagError: The bag is missing or unreadable, lacks ``topic``, or a message does
+            not deserialise.
+    """
+    store = typestore()
+    for raw in iter_raw_image_messages(path, topic=topic):
+        try:
+            message = store.deserialize_cdr(raw.data, raw.msgtype)
+        except Exception as err:  # rosbags raises plain errors on corrupt CDR
+            raise BagError(f"bag '{path}': a {raw.msgtype} message on '{raw.topic}' at "
+                           f"{raw.timestamp_ns} ns does not deserialise: {err}") from err
+        yield raw.timestamp_ns, raw.topic, message
+
+
+def header_stamp_ns(message: Any) -> int:
+    """A message header's stamp in nanoseconds."""
+    return int(message.header.stamp.sec) * 1_000_000_000 + int(message.header.stamp.nanosec)
+
+
+def _header(timestamp_ns: int, frame_id: str) -> Any:
+    types = typestore().types
+    stamp = types["builtin_interfaces/msg/Time"](sec=timestamp_ns // 1_000_000_000,
+                                                 nanosec=timestamp_ns % 1_000_000_000)
+    return types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
+
+
+def _check_rgb(rgb: np.ndarray, index: int) -> np.ndarray:
+    array = np.asarray(rgb)
+    if array.dtype != np.uint8 or array.ndim != 3 or array.shape[2] != 3:
+        raise BagError(f"frame {index}: expected an HxWx3 uint8 RGB array, got "
+                       f"{array.dtype} {array.shape}")
+    return np.ascontiguousarray(array)
+
+
+def encode_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str,
+                 encoding: str = "rgb8") -> Any:
+    """Build a rosbags ``sensor_msgs/msg/Image`` from an RGB array.
+
+    Args:
+        rgb: HxWx3 uint8 RGB image.
+        timestamp_ns: Header stamp (ns).
+        frame_id: Header frame id.
+        encoding: ``rgb8``, ``bgr8`` or ``mono8``.
+    """
+    if encoding not in RAW_ENCODINGS:
+        raise BagError(f"encoding '{encoding}' is not supported for sensor_msgs/Image; "
+                       f"use one of {', '.join(RAW_ENCODINGS)}")
+    array = _check_rgb(rgb, 0)
+    if encoding == "bgr8":
+        array = np.ascontiguousarray(array[:, :, ::-1])
+    elif encoding == "mono8":
+        array = cv2.cvtColor(array, cv2.COLOR_RGB2GRAY)
+    height, width = array.shape[:2]
+    channels = 1 if array.ndim == 2 else 3
+    return typestore().types[IMAGE_MSGTYPE](
+        header=_header(timestamp_ns, frame_id), height=height, width=width, encoding=encoding,
+        is_bigendian=0, step=width * channels, data=array.reshape(-1).copy())
+
+
+def encode_compressed_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str,
+                            image_format: str = "jpeg", quality: int = JPEG_QUALITY) -> Any:
+    """Build a rosbags ``sensor_msgs/msg/CompressedImage`` from an RGB array.
+
+    The ``format`` field follows image_transport's convention,
+    ``"rgb8; jpeg compressed bgr8"`` (or ``png``).
+
+    Args:
+        rgb: HxWx3 uint8 RGB image.
+        timestamp_ns: Header stamp (ns).
+        frame_id: Header frame id.
+        image_format: ``jpeg`` or ``png``.
+        quality: JPEG quality (0-100).
+    """
+    if image_format not in COMPRESSED_FORMATS:
+        raise BagError(f"compressed format '{image_format}' is not supported; use one of "
+                       f"{', '.join(COMPRESSED_FORMATS)}")
+    bgr = np.ascontiguousarray(_check_rgb(rgb, 0)[:, :, ::-1])
+    params = [cv2.IMWRITE_JPEG_QUALITY, int(quality)] if image_format == "jpeg" else []
+    ok, buffer = cv2.imencode(f".{'jpg' if image_format == 'jpeg' else 'png'}", bgr, params)
+    if not ok:
+        raise BagError(f"OpenCV could not encode a {bgr.shape} image as {image_format}")
+    return typestore().types[COMPRESSED_MSGTYPE](
+        header=_header(timestamp_ns, frame_id), format=f"rgb8; {image_format} compressed bgr8",
+        data=np.frombuffer(buffer.tobytes(), dtype=np.uint8))
+
+
+def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, str]], *,
+                    topic: str = DEFAULT_TOPIC, encoding: str = "rgb8",
+                    storage: str = "mcap", compressed: bool = False,
+                    quality: int = JPEG_QUALITY) -> int:
+    """Write RGB frames to a new rosbag2 as one image topic.
+
+    Each frame's timestamp is both the bag's receive time and the header stamp.
+
+    Args:
+        path: The bag folder to create (must not exist).
+        frames: ``(timestamp_ns, rgb, frame_id)`` items in time order; ``rgb`` is HxWx3
+            uint8.
+        topic: Topic name.
+        encoding: ``rgb8``/``bgr8``/``mono8`` for ``sensor_msgs/Image``, or
+            ``jpeg``/``png`` with ``compressed=True``.
+        storage: ``mcap`` or ``sqlite3``.
+        compressed: Write ``sensor_msgs/CompressedImage`` instead of ``Image``.
+        quality: JPEG quality when ``encoding="jpeg"``.
+
+    Returns:
+        The number of messages written.
+
+    Raises:
+        BagError: The folder exists, an option is unknown, or a frame is not an RGB image
+            (a partly written bag is removed).
+    """
+    bag = Path(path)
+    if storage not in STORAGES:
+        raise BagError(f"storage '{storage}' is unknown; use one of {', '.join(STORAGES)}")
+    if compressed and encoding not in COMPRESSED_FORMATS:
+        raise BagError(f"encoding '{encoding}' with compressed=True: use one of "
+                       f"{', '.join(COMPRESSED_FORMATS)}")
+    if not compressed and encoding not in RAW_ENCODINGS:
+        raise BagError(f"encoding '{encoding}' for sensor_msgs/Image: use one of "
+                       f"{', '.join(RAW_ENCODINGS)} (or compressed=True for jpeg/png)")
+    if bag.exists():
+        raise BagError(f"bag '{bag}' exists already; remove it or choose another path")
+    bag.parent.mkdir(parents=True, exist_ok=True)
+    msgtype = COMPRESSED_MSGTYPE if compressed else IMAGE_MSGTYPE
+    store = typestore()
+    count = 0
+    previous = -1
+    try:
+        writer = Writer(bag, version=Writer.VERSION_LATEST, storage_plugin=STORAGES[storage])
+        writer.open()
+    except WriterError as err:
+        raise BagError(f"bag '{bag}' cannot be created: {err}") from err
+    try:
+        connection = writer.add_connection(topic, msgtype, typestore=store)
+        for index, (timestamp_ns, rgb, frame_id) in enumerate(frames):
+            timestamp_ns = int(timestamp_ns)
+            if timestamp_ns < previous:
+                raise BagError(f"frame {index}: timestamp {timestamp_ns} ns is earlier than "
+                               f"the previous frame's {previous} ns")
+            previous = timestamp_ns
+            _check_rgb(rgb, index)
+            if compressed:
+                message = encode_compressed_image(rgb, timestamp_ns=timestamp_ns,
+                                                  frame_id=frame_id, image_format=encoding,
+                                                  quality=quality)
+            else:
+                message = encode_image(rgb, timestamp_ns=timestamp_ns, frame_id=frame_id,
+                                       encoding=encoding)
+            writer.write(connection, timestamp_ns, store.serialize_cdr(message, msgtype))
+            count += 1
+        writer.close()
+    except WriterError as err:
+        writer.abort()
+        shutil.rmtree(bag, ignore_errors=True)
+        raise BagError(f"bag '{bag}' could not be written: {err}") from err
+    except BaseException:
+        writer.abort()
+        shutil.rmtree(bag, ignore_errors=True)
+        raise
+    return count
+

@@ -1,0 +1,258 @@
+"""Ground-truth state intervals of a bag (the sidecar ``labels.yaml`` / ``labels.json``).
+
+Schema, version 1 (YAML or JSON; times in seconds after ``origin_ns``, the bag time of
+second zero, so that a file stays readable and exact)::
+
+    version: 1
+    origin_ns: 1700000000000000000   # bag time (ns) of t = 0; default 0
+    bag: demo_patrol                  # optional, informational
+    states:
+      room_door_open:                 # a recognizer name
+        description: the room door is open   # optional
+        in_view: [[0.0, 20.0], [60.0, 75.0]] # where the state can be judged; default: always
+        holds: [[8.5, 20.0], [60.0, 75.0]]   # where the state holds; each inside in_view
+
+(The key is ``holds``, not ``true``: YAML 1.1 reads a bare ``true`` key as a boolean.)
+Every interval is ``[start, end)`` with ``start < end``; intervals of one list may not
+overlap. At a time ``t`` a state's label is ``+1`` inside ``holds``, ``-1`` inside
+``in_view`` but outside ``holds``, and ``None`` (not scored) outside ``in_view``: a door
+recognizer says nothing useful while the camera looks at the kitchen.
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from clip_state_recognition.errors import DatasetError
+
+LABELS_VERSION = 1
+TOP_LEVEL_KEYS = frozenset({"version", "origin_ns", "bag", "states"})
+STATE_KEYS = frozenset({"description", "in_view", "holds"})
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A half-open time interval ``[start, end)`` in seconds after the origin."""
+
+    start: float
+    end: float
+
+    def contains(self, t: float) -> bool:
+        """Whether ``start <= t < end``."""
+        return self.start <= t < self.end
+
+
+def _in_any(intervals: Sequence[Interval], starts: Sequence[float], t: float) -> bool:
+    index = bisect.bisect_right(starts, t) - 1
+    return index >= 0 and intervals[index].contains(t)
+
+
+@dataclass(frozen=True)
+class StateTruth:
+    """The ground truth of one state.
+
+    Attributes:
+        name: The state's (recognizer's) name.
+        holds: Sorted, disjoint intervals where the state holds.
+        in_view: Sorted, disjoint intervals where it can be judged; ``None`` for always.
+        description: Free text.
+    """
+
+    name: str
+    holds: tuple[Interval, ...]
+    in_view: tuple[Interval, ...] | None = None
+    description: str = ""
+
+    def label_at(self, t: float) -> int | None:
+        """The label at ``t`` seconds after the origin: ``+1``, ``-1``, or ``None``."""
+        if self.in_view is not None and not _in_any(
+                self.in_view, [item.start for item in self.in_view], t):
+            return None
+        return 1 if _in_any(self.holds, [item.start for item in self.holds], t) else -1
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Ground-truth intervals of every labelled state of a bag.
+
+    Attributes:
+        states: The states by name, in file order.
+        origin_ns: Bag time (ns) of ``t = 0``.
+        bag: The bag the labels describe (informational).
+        source: The file they were read from, if any.
+    """
+
+    states: Mapping[str, StateTruth]
+    origin_ns: int = 0
+    bag: str = ""
+    source: str | None = None
+
+    @property
+    def names(self) -> list[str]:
+        """The labelled state names, in file order."""
+        return list(self.states)
+
+    def seconds(self, timestamp_ns: int) -> float:
+        """Seconds after the origin of a bag time in nanoseconds."""
+        return (int(timestamp_ns) - self.origin_ns) / 1e9
+
+    def label(self, name: str, timestamp_ns: int) -> int | None:
+        """The label of state ``name`` at bag time ``timestamp_ns``.
+
+        Raises:
+            KeyError: ``name`` is not labelled.
+        """
+        return self.states[name].label_at(self.seconds(timestamp_ns))
+
+    def labels_at(self, timestamp_ns: int) -> dict[str, int | None]:
+        """Every state's label at bag time ``timestamp_ns``."""
+        t = self.seconds(timestamp_ns)
+        return {name: truth.label_at(t) for name, truth in self.states.items()}
+
+    def to_document(self) -> dict[str, Any]:
+        """The schema-v1 document (plain dicts and lists) of these labels."""
+        states: dict[str, Any] = {}
+        for name, truth in self.states.items():
+            entry: dict[str, Any] = {}
+            if truth.description:
+                entry["description"] = truth.description
+            if truth.in_view is not None:
+                entry["in_view"] = [[item.start, item.end] for item in truth.in_view]
+            entry["holds"] = [[item.start, item.end] for item in truth.holds]
+            states[name] = entry
+        document: dict[str, Any] = {"version": LABELS_VERSION, "origin_ns": self.origin_ns}
+        if self.bag:
+            document["bag"] = self.bag
+        document["states"] = states
+        return document
+
+
+def _fail(source: str, field: str, message: str) -> DatasetError:
+    return DatasetError(f"{source}: field '{field}': {message}")
+
+
+def _parse_intervals(value: Any, *, source: str, field: str) -> tuple[Interval, ...]:
+    if not isinstance(value, list):
+        raise _fail(source, field, "expected a list of [start, end] pairs (seconds)")
+    intervals = []
+    for index, pair in enumerate(value):
+        where = f"{field}[{index}]"
+        if (not isinstance(pair, list) or len(pair) != 2
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                           for x in pair)):
+            raise _fail(source, where, f"expected [start, end] in seconds, got {pair!r}")
+        start, end = float(pair[0]), float(pair[1])
+        if not (math.isfinite(start) and math.isfinite(end)) or start >= end:
+            raise _fail(source, where, f"needs finite start < end, got [{start}, {end}]")
+        intervals.append(Interval(start, end))
+    intervals.sort(key=lambda item: item.start)
+    for before, after in zip(intervals, intervals[1:]):
+        if after.start < before.end:
+            raise _fail(source, field, f"intervals [{before.start}, {before.end}) and "
+                        f"[{after.start}, {after.end}) overlap; merge them")
+    return tuple(intervals)
+
+
+def _inside(interval: Interval, within: Sequence[Interval]) -> bool:
+    return any(outer.start <= interval.start and interval.end <= outer.end for outer in within)
+
+
+def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
+    """Validate a schema-v1 labels document (already parsed from YAML or JSON).
+
+    Args:
+        document: The parsed document.
+        source: Where it came from, for error messages.
+
+    Returns:
+        The :class:`GroundTruth`.
+
+    Raises:
+        DatasetError: The document does not follow the schema (the message names the
+            field).
+    """
+    if not isinstance(document, dict):
+        raise DatasetError(f"{source}: expected a mapping with 'version' and 'states'")
+    unknown = sorted(str(key) for key in set(document) - TOP_LEVEL_KEYS)
+    if unknown:
+        raise _fail(source, unknown[0],
+                    f"unknown key; allowed: {', '.join(sorted(TOP_LEVEL_KEYS))}")
+    if document.get("version") != LABELS_VERSION:
+        raise _fail(source, "version", f"expected {LABELS_VERSION}, got "
+                    f"{document.get('version')!r}")
+    origin = document.get("origin_ns", 0)
+    if not isinstance(origin, int) or isinstance(origin, bool) or origin < 0:
+        raise _fail(source, "origin_ns", f"expected a non-negative integer (ns), got {origin!r}")
+    bag = document.get("bag", "")
+    if not isinstance(bag, str):
+        raise _fail(source, "bag", f"expected a string, got {bag!r}")
+    raw_states = document.get("states")
+    if not isinstance(raw_states, dict) or not raw_states:
+        raise _fail(source, "states", "expected a non-empty mapping of state name to intervals")
+    states: dict[str, StateTruth] = {}
+    for name, entry in raw_states.items():
+        field = f"states.{name}"
+        if not isinstance(name, str) or not name:
+            raise _fail(source, field, "state names must be non-empty strings")
+        if not isinstance(entry, dict):
+            raise _fail(source, field, "expected a mapping with 'holds' (and 'in_view')")
+        unknown = sorted(str(key) for key in set(entry) - STATE_KEYS)
+        if unknown:
+            hint = " (YAML reads a bare 'true' key as a boolean)" if True in entry else ""
+            raise _fail(source, f"{field}.{unknown[0]}",
+                        f"unknown key; allowed: {', '.join(sorted(STATE_KEYS))}{hint}")
+        if "holds" not in entry:
+            raise _fail(source, f"{field}.holds", "missing (use [] if the state never holds)")
+        holds = _parse_intervals(entry["holds"], source=source, field=f"{field}.holds")
+        in_view = None
+        if "in_view" in entry:
+            in_view = _parse_intervals(entry["in_view"], source=source,
+                                       field=f"{field}.in_view")
+            for index, interval in enumerate(holds):
+                if not _inside(interval, in_view):
+                    raise _fail(source, f"{field}.holds[{index}]",
+                                f"[{interval.start}, {interval.end}) is not inside one "
+                                "in_view interval")
+        description = entry.get("description", "")
+        if not isinstance(description, str):
+            raise _fail(source, f"{field}.description", "expected a string")
+        states[name] = StateTruth(name, holds, in_view, description)
+    return GroundTruth(states, origin, bag, source)
+
+
+def load_labels(path: str | Path) -> GroundTruth:
+    """Read and validate a labels file (``.json``, otherwise YAML with the safe loader).
+
+    Raises:
+        DatasetError: The file is missing, unparsable or does not follow the schema.
+    """
+    file = Path(path)
+    try:
+        text = file.read_text(encoding="utf-8")
+    except OSError as err:
+        raise DatasetError(f"labels file '{file}' cannot be read: {err.strerror}") from err
+    try:
+        document = json.loads(text) if file.suffix == ".json" else yaml.safe_load(text)
+    except (json.JSONDecodeError, yaml.YAMLError) as err:
+        raise DatasetError(f"labels file '{file}' is not valid "
+                           f"{'JSON' if file.suffix == '.json' else 'YAML'}: {err}") from err
+    return parse_labels(document, source=str(file))
+
+
+def save_labels(truth: GroundTruth, path: str | Path) -> None:
+    """Write labels as schema-v1 YAML (or JSON when ``path`` ends in ``.json``)."""
+    file = Path(path)
+    document = truth.to_document()
+    if file.suffix == ".json":
+        text = json.dumps(document, indent=2) + "\n"
+    else:
+        text = yaml.safe_dump(document, sort_keys=False, default_flow_style=None)
+    file.write_text(text, encoding="utf-8")
