@@ -1,0 +1,480 @@
+"""One decoder for ``sensor_msgs/Image`` and ``sensor_msgs/CompressedImage``-shaped messages.
+
+Duck-typed: any object with the message's fields works, an ``rclpy`` message, a ``rosbags``
+message or a ``types.SimpleNamespace``:
+
+* raw images: ``encoding``, ``height``, ``width``, ``step``, ``data`` (and optionally
+  ``is_bigendian``);
+* compressed images: ``format``, ``data`` (JPEG or PNG; the format is taken from the data).
+
+Every decoder returns an ``HxWx3`` ``uint8`` RGB array (possibly a read-only view of the
+message data) and raises :class:`ImageFieldError` (an
+:class:`~clip_state_recognition.errors.ImageDecodeError`) naming the field at fault and what
+is wrong. Nothing here imports ROS.
+
+Encodings follow ``sensor_msgs/image_encodings.hpp``: ``yuv422`` is UYVY and
+``yuv422_yuy2`` (alias ``yuyv``) is YUYV; 16-bit images are scaled to 8 bits by dropping the
+low byte, as ``cv_bridge`` does.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from clip_state_recognition.errors import ImageDecodeError
+
+MAX_SIDE = 16384
+"""Largest accepted width or height, in pixels."""
+MAX_PIXELS = 50_000_000
+"""Largest accepted ``width * height``: anything bigger is a corrupt header, not a camera."""
+MAX_COMPRESSED_BYTES = 64 * 1024 * 1024
+"""Largest accepted compressed payload."""
+
+
+class ImageFieldError(ImageDecodeError):
+    """An image message cannot be decoded because of one field.
+
+    Attributes:
+        field: The message field at fault: ``encoding``, ``format``, ``height``, ``width``,
+            ``step``, ``is_bigendian`` or ``data``. Callers group (and throttle) reports by it.
+    """
+
+    def __init__(self, message: str, *, field: str, source: str | None = None):
+        where = f"{source}: " if source else ""
+        super().__init__(f"{where}{field}: {message}")
+        self.field = field
+        self.source = source
+
+
+@dataclass(frozen=True)
+class _RawLayout:
+    """How one raw encoding is laid out and turned into RGB."""
+
+    channels: int
+    dtype: str
+    to_rgb: Callable[[np.ndarray], np.ndarray]
+    even_width: bool = False
+
+
+def _identity(pixels: np.ndarray) -> np.ndarray:
+    return pixels
+
+
+def _drop_last_channel(pixels: np.ndarray) -> np.ndarray:
+    return pixels[:, :, :3]
+
+
+def _reverse_channels(pixels: np.ndarray) -> np.ndarray:
+    return pixels[:, :, 2::-1]
+
+
+def _gray_to_rgb(pixels: np.ndarray) -> np.ndarray:
+    return np.repeat(pixels[:, :, None], 3, axis=2)
+
+
+def _cv_convert(code: int) -> Callable[[np.ndarray], np.ndarray]:
+    def convert(pixels: np.ndarray) -> np.ndarray:
+        return cv2.cvtColor(np.ascontiguousarray(pixels), code)
+    return convert
+
+
+def _sixteen_to_eight(inner: Callable[[np.ndarray], np.ndarray]
+                      ) -> Callable[[np.ndarray], np.ndarray]:
+    def convert(pixels: np.ndarray) -> np.ndarray:
+        return inner((pixels >> 8).astype(np.uint8))
+    return convert
+
+
+_RAW_LAYOUTS: dict[str, _RawLayout] = {
+    "rgb8": _RawLayout(3, "u1", _identity),
+    "bgr8": _RawLayout(3, "u1", _reverse_channels),
+    "rgba8": _RawLayout(4, "u1", _drop_last_channel),
+    "bgra8": _RawLayout(4, "u1", _reverse_channels),
+    "mono8": _RawLayout(1, "u1", _gray_to_rgb),
+    "rgb16": _RawLayout(3, "u2", _sixteen_to_eight(_identity)),
+    "bgr16": _RawLayout(3, "u2", _sixteen_to_eight(_reverse_channels)),
+    "rgba16": _RawLayout(4, "u2", _sixteen_to_eight(_drop_last_channel)),
+    "bgra16": _RawLayout(4, "u2", _sixteen_to_eight(_reverse_channels)),
+    "mono16": _RawLayout(1, "u2", _sixteen_to_eight(_gray_to_rgb)),
+    "yuv422": _RawLayout(2, "u1", _cv_convert(cv2.COLOR_YUV2RGB_UYVY), even_width=True),
+    "uyvy": _RawLayout(2, "u1", _cv_convert(cv2.COLOR_YUV2RGB_UYVY), even_width=True),
+    "yuv422_yuy2": _RawLayout(2, "u1", _cv_convert(cv2.COLOR_YUV2RGB_YUY2), even_width=True),
+    "yuyv": _RawLayout(2, "u1", _cv_convert(cv2.COLOR_YUV2RGB_YUY2), even_width=True),
+    # OpenCV names a Bayer pattern by the second row's first two pixels.
+    "bayer_rggb8": _RawLayout(1, "u1", _cv_convert(cv2.COLOR_BayerBG2RGB)),
+    "bayer_bggr8": _RawLayout(1, "u1", _cv_convert(cv2.COLOR_BayerRG2RGB)),
+    "bayer_gbrg8": _RawLayout(1, "u1", _cv_convert(cv2.COLOR_BayerGR2RGB)),
+    "bayer_grbg8": _RawLayout(1, "u1", _cv_convert(cv2.COLOR_BayerGB2RGB)),
+}
+
+SUPPORTED_ENCODINGS: tuple[str, ...] = tuple(_RAW_LAYOUTS)
+"""Raw ``sensor_msgs/Image`` encodings :func:`decode_raw_image` accepts."""
+SUPPORTED_FORMATS: tuple[str, ...] = ("jpeg", "png")
+"""Compressed payloads :func:`decode_compressed_image` accepts."""
+
+_JPEG_MAGIC = b"\xff\xd8\xff"
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _byte_view(data: Any, *, source: str | None) -> np.ndarray:
+    """The message's ``data`` as a flat ``uint8`` array, without copying where possible."""
+    if isinstance(data, np.ndarray):
+        if data.dtype != np.uint8:
+            raise ImageFieldError(f"expected uint8 bytes, got an array of {data.dtype}",
+                                  field="data", source=source)
+        return data.reshape(-1)
+    try:
+        return np.frombuffer(data, dtype=np.uint8)
+    except (TypeError, ValueError, BufferError):
+        try:
+            return np.asarray(data, dtype=np.uint8).reshape(-1)
+        except (TypeError, ValueError, OverflowError) as error:
+            raise ImageFieldError(f"is not a byte sequence ({type(data).__name__})",
+                                  field="data", source=source) from error
+
+
+def _field(message: Any, name: str, *, source: str | None) -> Any:
+    try:
+        return getattr(message, name)
+    except AttributeError as error:
+        raise ImageFieldError("is missing from the message", field=name,
+                              source=source) from error
+
+
+def _dimension(message: Any, name: str, *, source: str | None) -> int:
+    value = _field(message, name, source=source)
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ImageFieldError(f"must be an integer, got {value!r}", field=name, source=source)
+    return int(value)
+
+
+def _check_size(height: int, width: int, *, source: str | None, what: str = "") -> None:
+    for name, value in (("height", height), ("width", width)):
+        if value <= 0:
+            raise ImageFieldError(f"{what}is {value}: the image is empty", field=name,
+                                  source=source)
+        if value > MAX_SIDE:
+            raise ImageFieldError(f"{what}is {value}, more than {MAX_SIDE} pixels",
+                                  field=name, source=source)
+    if height * width > MAX_PIXELS:
+        raise ImageFieldError(f"{what}{width}x{height} is more than {MAX_PIXELS} pixels",
+                              field="height", source=source)
+
+
+def decode_raw_image(message: Any, *, source: str | None = None) -> np.ndarray:
+    """Decode a ``sensor_msgs/Image``-shaped message to RGB.
+
+    Args:
+        message: Any object with ``encoding``, ``height``, ``width``, ``step`` and ``data``
+            (``is_bigendian`` is read when present).
+        source: The topic or file the message came from, named in errors.
+
+    Returns:
+        An ``(height, width, 3)`` ``uint8`` RGB array; it may be a read-only view of
+        ``message.data``.
+
+    Raises:
+        ImageFieldError: The encoding is unknown, a size is zero or absurd, ``step`` is
+            shorter than a row, or ``step * height`` differs from the data length.
+    """
+    encoding = _field(message, "encoding", source=source)
+    if not isinstance(encoding, str):
+        raise ImageFieldError(f"must be a string, got {encoding!r}", field="encoding",
+                              source=source)
+    layout = _RAW_LAYOUTS.get(encoding.strip().lower())
+    if layout is None:
+        raise ImageFieldError(f"'{encoding}' is not supported; use one of "
+                              f"{', '.join(SUPPORTED_ENCODINGS)}", field="encoding",
+                              source=source)
+    height = _dimension(message, "height", source=source)
+    width = _dimension(message, "width", source=source)
+    step = _dimension(message, "step", source=source)
+    _check_size(height, width, source=source)
+    if layout.even_width and width % 2:
+        raise ImageFieldError(f"is {width}; {encoding} packs two pixels together, so it "
+                              "must be even", field="width", source=source)
+    item_size = np.dtype(layout.dtype).itemsize
+    row_bytes = width * layout.channels * item_size
+    if step < row_bytes:
+        raise ImageFieldError(f"is {step}, shorter than one row of {width} {encoding} pixels "
+                              f"({row_bytes} bytes)", field="step", source=source)
+    if step % item_size:
+        raise ImageFieldError(f"is {step}, not a multiple of the {item_size}-byte sample",
+                              field="step", source=source)
+    data = _byte_view(_field(message, "data", source=source), source=source)
+    if data.size != step * height:
+        raise ImageFieldError(f"holds {data.size} bytes but step * height = {step} * "
+                              f"{height} = {step * height}", field="data", source=source)
+    byte_order = ">" if item_size > 1 and bool(getattr(message, "is_bigendian", 0)) else "<"
+    samples = data.view(np.dtype(layout.dtype).newbyteorder(byte_order) if item_size > 1
+                        else np.uint8)
+    rows = samples.reshape(height, step // item_size)[:, :width * layout.channels]
+    if layout.channels == 1:
+        pixels = rows
+    else:
+        pixels = rows.reshape(height, width, layout.channels)
+    return np.ascontiguousarray(layout.to_rgb(pixels))
+
+
+def _png_size(data: bytes) -> tuple[int, int] | None:
+    if len(data) < 24 or data[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(data[20:24], "big"), int.from_bytes(data[16:20], "big")
+
+
+def _jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """(height, width) from the first start-of-frame marker, or ``None`` if there is none."""
+    position = 2
+    while position + 4 <= len(data):
+        if data[position] != 0xFF:
+            return None
+        marker = data[position + 1]
+        if marker == 0xFF:
+            position += 1
+            continue
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            position += 2
+            continue
+        length = int.from_bytes(data[position + 2:position + 4], "big")
+        if length < 2:
+            return None
+        if marker in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD,
+                      0xCE, 0xCF):
+            if position + 9 > len(data):
+                return None
+            return (int.from_bytes(data[position + 5:position + 7], "big"),
+                    int.from_bytes(data[position + 7:position + 9], "big"))
+        if marker == 0xDA:
+            return None
+        position += 2 + length
+    return None
+
+
+def decode_compressed_image(message: Any, *, source: str | None = None) -> np.ndarray:
+    """Decode a ``sensor_msgs/CompressedImage``-shaped message (JPEG or PNG) to RGB.
+
+    The payload's own signature decides JPEG or PNG; ``format`` is read only for the colour
+    order (``"... compressed rgb8"`` means the publisher stored RGB where BGR is usual) and
+    to reject depth images (``compressedDepth``).
+
+    Args:
+        message: Any object with ``format`` and ``data``.
+        source: The topic or file the message came from, named in errors.
+
+    Returns:
+        An ``(height, width, 3)`` ``uint8`` RGB array.
+
+    Raises:
+        ImageFieldError: The payload is empty, neither JPEG nor PNG, truncated, corrupt, or
+            declares an absurd size.
+    """
+    image_format = _field(message, "format", source=source)
+    if not isinstance(image_format, str):
+        raise ImageFieldError(f"must be a string, got {image_format!r}", field="format",
+                              source=source)
+    lowered = image_format.lower()
+    if "compresseddepth" in lowered:
+        raise ImageFieldError(f"'{image_format}' is a depth image; state recognition needs "
+                              "a colour camera", field="format", source=source)
+    data = _byte_view(_field(message, "data", source=source), source=source)
+    if data.size == 0:
+        raise ImageFieldError("is empty", field="data", source=source)
+    if data.size > MAX_COMPRESSED_BYTES:
+        raise ImageFieldError(f"holds {data.size} bytes, more than {MAX_COMPRESSED_BYTES}",
+                              field="data", source=source)
+    head = data[:64].tobytes()
+    if head.startswith(_JPEG_MAGIC):
+        kind = "jpeg"
+        size = _jpeg_size(data[:65536].tobytes())
+        tail = data[-16:].tobytes().rstrip(b"\x00")
+        if not tail.endswith(b"\xff\xd9"):
+            raise ImageFieldError("JPEG is truncated (no end-of-image marker)", field="data",
+                                  source=source)
+    elif head.startswith(_PNG_MAGIC):
+        kind = "png"
+        size = _png_size(head)
+        if not data[-12:].tobytes().startswith(b"\x00\x00\x00\x00IEND"):
+            raise ImageFieldError("PNG is truncated (no IEND chunk)", field="data",
+                                  source=source)
+    else:
+        raise ImageFieldError(f"is neither JPEG nor PNG (format '{image_format}'; starts "
+                              f"with {head[:4].hex()})", field="data", source=source)
+    if size is None:
+        raise ImageFieldError(f"{kind.upper()} header is corrupt (no image size)",
+                              field="data", source=source)
+    _check_size(*size, source=source, what=f"{kind.upper()} header says ")
+    decoded = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB | cv2.IMREAD_IGNORE_ORIENTATION)
+    if decoded is None or decoded.ndim != 3 or decoded.shape[2] != 3:
+        raise ImageFieldError(f"{kind.upper()} data is corrupt (OpenCV cannot decode it)",
+                              field="data", source=source)
+    if decoded.shape[:2] != tuple(size):
+        raise ImageFieldError(f"{kind.upper()} decoded to {decoded.shape[1]}x"
+                              f"{decoded.shape[0]} but its header says {size[1]}x{size[0]}",
+                              field="data", source=source)
+    if "compressed rgb8" in lowered:
+        decoded = np.ascontiguousarray(decoded[:, :, ::-1])
+    return decoded
+
+
+def is_compressed_message(message: Any) -> bool:
+    """Whether ``message`` looks like a ``CompressedImage`` (has ``format``, no ``encoding``)."""
+    return hasattr(message, "format") and not hasattr(message, "encoding")
+
+
+def decode_image_message(message: Any, *, source: str | None = None) -> np.ndarray:
+    """Decode either kind of image message to RGB (see the module docstring).
+
+    Args:
+        message: An ``Image``- or ``CompressedImage``-shaped object.
+        source: The topic or file the message came from, named in errors.
+
+    Returns:
+        An ``(height, width, 3)`` ``uint8`` RGB array.
+
+    Raises:
+        ImageFieldError: The message cannot be decoded; the error names the field.
+    """
+    if is_compressed_message(message):
+        return decode_compressed_image(message, source=source)
+    return decode_raw_image(message, source=source)
+
+
+def _rgb_to_yuv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """BT.601 limited-range Y, U, V planes (the inverse of OpenCV's YUV2RGB conversions)."""
+    red, green, blue = (rgb[:, :, index].astype(np.float32) for index in range(3))
+    luma = 16 + 0.257 * red + 0.504 * green + 0.098 * blue
+    blue_difference = 128 - 0.148 * red - 0.291 * green + 0.439 * blue
+    red_difference = 128 + 0.439 * red - 0.368 * green - 0.071 * blue
+    return luma, blue_difference, red_difference
+
+
+def _pack_yuv422(rgb: np.ndarray, *, luma_first: bool) -> np.ndarray:
+    if rgb.shape[1] % 2:
+        raise ImageDecodeError("YUV 4:2:2 needs an even width")
+    luma, blue_difference, red_difference = _rgb_to_yuv(rgb)
+    height, width = luma.shape
+    packed = np.empty((height, width, 2), np.float32)
+    chroma = np.empty((height, width), np.float32)
+    chroma[:, 0::2] = (blue_difference[:, 0::2] + blue_difference[:, 1::2]) / 2
+    chroma[:, 1::2] = (red_difference[:, 0::2] + red_difference[:, 1::2]) / 2
+    luma_index, chroma_index = (0, 1) if luma_first else (1, 0)
+    packed[:, :, luma_index] = luma
+    packed[:, :, chroma_index] = chroma
+    return np.clip(np.rint(packed), 0, 255).astype(np.uint8)
+
+
+def _bayer_mosaic(rgb: np.ndarray, pattern: str) -> np.ndarray:
+    channel_of = {"r": 0, "g": 1, "b": 2}
+    mosaic = np.empty(rgb.shape[:2], np.uint8)
+    for index, letter in enumerate(pattern):
+        row, column = divmod(index, 2)
+        mosaic[row::2, column::2] = rgb[row::2, column::2, channel_of[letter]]
+    return mosaic
+
+
+def _encode_pixels(rgb: np.ndarray, encoding: str) -> np.ndarray:
+    """The pixel array (rows of samples) of ``rgb`` in ``encoding``."""
+    wide = rgb.astype(np.uint16) * 257
+    gray = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
+    alpha = np.full(rgb.shape[:2] + (1,), 255, np.uint8)
+    builders: dict[str, Callable[[], np.ndarray]] = {
+        "rgb8": lambda: rgb,
+        "bgr8": lambda: rgb[:, :, ::-1],
+        "rgba8": lambda: np.concatenate([rgb, alpha], axis=2),
+        "bgra8": lambda: np.concatenate([rgb[:, :, ::-1], alpha], axis=2),
+        "mono8": lambda: gray,
+        "rgb16": lambda: wide,
+        "bgr16": lambda: wide[:, :, ::-1],
+        "rgba16": lambda: np.concatenate([wide, alpha.astype(np.uint16) * 257], axis=2),
+        "bgra16": lambda: np.concatenate([wide[:, :, ::-1], alpha.astype(np.uint16) * 257],
+                                         axis=2),
+        "mono16": lambda: gray.astype(np.uint16) * 257,
+        "yuv422": lambda: _pack_yuv422(rgb, luma_first=False),
+        "uyvy": lambda: _pack_yuv422(rgb, luma_first=False),
+        "yuv422_yuy2": lambda: _pack_yuv422(rgb, luma_first=True),
+        "yuyv": lambda: _pack_yuv422(rgb, luma_first=True),
+    }
+    if encoding.startswith("bayer_") and encoding in _RAW_LAYOUTS:
+        return _bayer_mosaic(rgb, encoding[len("bayer_"):-1])
+    if encoding not in builders:
+        raise ImageDecodeError(f"cannot encode to '{encoding}'; use one of "
+                               f"{', '.join(SUPPORTED_ENCODINGS)}")
+    return builders[encoding]()
+
+
+def encode_image_fields(rgb: np.ndarray, encoding: str = "rgb8", *, row_padding: int = 0,
+                        big_endian: bool = False) -> dict[str, Any]:
+    """The fields of a ``sensor_msgs/Image`` holding ``rgb`` in ``encoding``.
+
+    For test publishers and bag writers: ``sensor_msgs.msg.Image(**fields)`` (after setting
+    a header) is a valid message that :func:`decode_raw_image` turns back into ``rgb``
+    (exactly for the 8- and 16-bit RGB encodings; up to colour conversion otherwise).
+
+    Args:
+        rgb: ``HxWx3`` ``uint8`` RGB image.
+        encoding: One of :data:`SUPPORTED_ENCODINGS`.
+        row_padding: Extra bytes at the end of every row (``step`` grows by this much).
+        big_endian: Store 16-bit samples big-endian.
+
+    Returns:
+        ``height``, ``width``, ``encoding``, ``is_bigendian``, ``step`` and ``data`` (bytes).
+
+    Raises:
+        ImageDecodeError: ``rgb`` is not ``HxWx3`` ``uint8`` or the encoding is unknown.
+    """
+    image = np.asarray(rgb)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ImageDecodeError(f"expected an HxWx3 uint8 RGB array, got {image.shape} "
+                               f"{image.dtype}")
+    if row_padding < 0:
+        raise ImageDecodeError(f"row_padding must be >= 0, got {row_padding}")
+    pixels = _encode_pixels(image, encoding)
+    if pixels.dtype == np.uint16:
+        pixels = pixels.astype(">u2" if big_endian else "<u2")
+    height, width = image.shape[:2]
+    rows = np.ascontiguousarray(pixels).reshape(height, -1).view(np.uint8)
+    if row_padding:
+        rows = np.concatenate([rows, np.zeros((height, row_padding), np.uint8)], axis=1)
+    return {"height": height, "width": width, "encoding": encoding,
+            "is_bigendian": int(big_endian and pixels.dtype.itemsize > 1),
+            "step": rows.shape[1], "data": rows.tobytes()}
+
+
+def encode_compressed_fields(rgb: np.ndarray, image_format: str = "jpeg", *,
+                             quality: int = 90) -> dict[str, Any]:
+    """The fields of a ``sensor_msgs/CompressedImage`` holding ``rgb`` as JPEG or PNG.
+
+    The ``format`` string follows ``compressed_image_transport``
+    (``"rgb8; jpeg compressed bgr8"``).
+
+    Args:
+        rgb: ``HxWx3`` ``uint8`` RGB image.
+        image_format: ``"jpeg"`` or ``"png"``.
+        quality: JPEG quality, 1 to 100.
+
+    Returns:
+        ``format`` and ``data`` (bytes).
+
+    Raises:
+        ImageDecodeError: ``rgb`` is not ``HxWx3`` ``uint8`` or the format is unknown.
+    """
+    image = np.asarray(rgb)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ImageDecodeError(f"expected an HxWx3 uint8 RGB array, got {image.shape} "
+                               f"{image.dtype}")
+    if image_format not in SUPPORTED_FORMATS:
+        raise ImageDecodeError(f"cannot compress to '{image_format}'; use jpeg or png")
+    bgr = np.ascontiguousarray(image[:, :, ::-1])
+    if image_format == "jpeg":
+        ok, buffer = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    else:
+        ok, buffer = cv2.imencode(".png", bgr)
+    if not ok:
+        raise ImageDecodeError(f"OpenCV could not encode a {image.shape} image as "
+                               f"{image_format}")
+    return {"format": f"rgb8; {image_format} compressed bgr8", "data": buffer.tobytes()}
