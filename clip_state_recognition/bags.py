@@ -15,19 +15,24 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer, WriterError
 from rosbags.typesys import Stores, get_typestore
 
-from clip_state_recognition.errors import BagError
+from clip_state_recognition.errors import BagError, ImageDecodeError
+from clip_state_recognition.image_decode import (
+    SUPPORTED_ENCODINGS,
+    SUPPORTED_FORMATS,
+    encode_compressed_fields,
+    encode_image_fields,
+)
 
 IMAGE_MSGTYPE = "sensor_msgs/msg/Image"
 COMPRESSED_MSGTYPE = "sensor_msgs/msg/CompressedImage"
 IMAGE_MSGTYPES = (IMAGE_MSGTYPE, COMPRESSED_MSGTYPE)
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
-RAW_ENCODINGS = ("rgb8", "bgr8", "mono8")
-COMPRESSED_FORMATS = ("jpeg", "png")
+RAW_ENCODINGS = SUPPORTED_ENCODINGS
+COMPRESSED_FORMATS = SUPPORTED_FORMATS
 DEFAULT_TOPIC = "/camera/image_raw"
 JPEG_QUALITY = 90
 
@@ -236,7 +241,7 @@ def _check_rgb(rgb: np.ndarray, index: int) -> np.ndarray:
     if array.dtype != np.uint8 or array.ndim != 3 or array.shape[2] != 3:
         raise BagError(f"frame {index}: expected an HxWx3 uint8 RGB array, got "
                        f"{array.dtype} {array.shape}")
-    return np.ascontiguousarray(array)
+    return array
 
 
 def encode_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str,
@@ -247,21 +252,18 @@ def encode_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str,
         rgb: HxWx3 uint8 RGB image.
         timestamp_ns: Header stamp (ns).
         frame_id: Header frame id.
-        encoding: ``rgb8``, ``bgr8`` or ``mono8``.
+        encoding: Any encoding :func:`~clip_state_recognition.image_decode.encode_image_fields`
+            writes (``rgb8``, ``bgr8``, ``mono8``, ...).
+
+    Raises:
+        BagError: The image or the encoding is not supported.
     """
-    if encoding not in RAW_ENCODINGS:
-        raise BagError(f"encoding '{encoding}' is not supported for sensor_msgs/Image; "
-                       f"use one of {', '.join(RAW_ENCODINGS)}")
-    array = _check_rgb(rgb, 0)
-    if encoding == "bgr8":
-        array = np.ascontiguousarray(array[:, :, ::-1])
-    elif encoding == "mono8":
-        array = cv2.cvtColor(array, cv2.COLOR_RGB2GRAY)
-    height, width = array.shape[:2]
-    channels = 1 if array.ndim == 2 else 3
-    return typestore().types[IMAGE_MSGTYPE](
-        header=_header(timestamp_ns, frame_id), height=height, width=width, encoding=encoding,
-        is_bigendian=0, step=width * channels, data=array.reshape(-1).copy())
+    try:
+        fields = encode_image_fields(_check_rgb(rgb, 0), encoding)
+    except ImageDecodeError as err:
+        raise BagError(f"cannot write a sensor_msgs/Image: {err}") from err
+    fields["data"] = np.frombuffer(fields["data"], dtype=np.uint8)
+    return typestore().types[IMAGE_MSGTYPE](header=_header(timestamp_ns, frame_id), **fields)
 
 
 def encode_compressed_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str,
@@ -276,19 +278,18 @@ def encode_compressed_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str
         timestamp_ns: Header stamp (ns).
         frame_id: Header frame id.
         image_format: ``jpeg`` or ``png``.
-        quality: JPEG quality (0-100).
+        quality: JPEG quality (1-100).
+
+    Raises:
+        BagError: The image or the format is not supported.
     """
-    if image_format not in COMPRESSED_FORMATS:
-        raise BagError(f"compressed format '{image_format}' is not supported; use one of "
-                       f"{', '.join(COMPRESSED_FORMATS)}")
-    bgr = np.ascontiguousarray(_check_rgb(rgb, 0)[:, :, ::-1])
-    params = [cv2.IMWRITE_JPEG_QUALITY, int(quality)] if image_format == "jpeg" else []
-    ok, buffer = cv2.imencode(f".{'jpg' if image_format == 'jpeg' else 'png'}", bgr, params)
-    if not ok:
-        raise BagError(f"OpenCV could not encode a {bgr.shape} image as {image_format}")
-    return typestore().types[COMPRESSED_MSGTYPE](
-        header=_header(timestamp_ns, frame_id), format=f"rgb8; {image_format} compressed bgr8",
-        data=np.frombuffer(buffer.tobytes(), dtype=np.uint8))
+    try:
+        fields = encode_compressed_fields(_check_rgb(rgb, 0), image_format, quality=quality)
+    except ImageDecodeError as err:
+        raise BagError(f"cannot write a sensor_msgs/CompressedImage: {err}") from err
+    fields["data"] = np.frombuffer(fields["data"], dtype=np.uint8)
+    return typestore().types[COMPRESSED_MSGTYPE](header=_header(timestamp_ns, frame_id),
+                                                 **fields)
 
 
 def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, str]], *,
@@ -304,8 +305,8 @@ def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, st
         frames: ``(timestamp_ns, rgb, frame_id)`` items in time order; ``rgb`` is HxWx3
             uint8.
         topic: Topic name.
-        encoding: ``rgb8``/``bgr8``/``mono8`` for ``sensor_msgs/Image``, or
-            ``jpeg``/``png`` with ``compressed=True``.
+        encoding: ``rgb8``, ``bgr8``, ``mono8``, ... (:data:`RAW_ENCODINGS`) for
+            ``sensor_msgs/Image``, or ``jpeg``/``png`` with ``compressed=True``.
         storage: ``mcap`` or ``sqlite3``.
         compressed: Write ``sensor_msgs/CompressedImage`` instead of ``Image``.
         quality: JPEG quality when ``encoding="jpeg"``.
@@ -346,7 +347,7 @@ def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, st
                 raise BagError(f"frame {index}: timestamp {timestamp_ns} ns is earlier than "
                                f"the previous frame's {previous} ns")
             previous = timestamp_ns
-            _check_rgb(rgb, index)
+            rgb = _check_rgb(rgb, index)
             if compressed:
                 message = encode_compressed_image(rgb, timestamp_ns=timestamp_ns,
                                                   frame_id=frame_id, image_format=encoding,

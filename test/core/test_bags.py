@@ -7,6 +7,7 @@ import pytest
 
 from clip_state_recognition import bags
 from clip_state_recognition.errors import BagError
+from clip_state_recognition.image_decode import decode_image_message
 
 START_NS = 1_700_000_000_000_000_000
 PERIOD_NS = 250_000_000
@@ -42,12 +43,11 @@ def test_raw_images_round_trip_exactly(tmp_path, storage, encoding):
         pixels = np.asarray(message.data).reshape(48, 64, 3)
         expected = rgb if encoding == "rgb8" else rgb[:, :, ::-1]
         np.testing.assert_array_equal(pixels, expected)
+        np.testing.assert_array_equal(decode_image_message(message), rgb)
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_compressed_images_decode_close_to_the_original(tmp_path, storage):
-    import cv2
-
     frames = _frames()
     bag = tmp_path / "bag"
     bags.write_image_bag(bag, frames, topic="/camera/image_raw/compressed", encoding="jpeg",
@@ -56,21 +56,17 @@ def test_compressed_images_decode_close_to_the_original(tmp_path, storage):
     assert [(t.name, t.msgtype, t.count) for t in topics] == [
         ("/camera/image_raw/compressed", bags.COMPRESSED_MSGTYPE, len(frames))]
     for (_, _, message), (_, rgb, _) in zip(bags.iter_image_messages(bag), frames):
-        assert "jpeg" in message.format
-        bgr = cv2.imdecode(np.asarray(message.data, dtype=np.uint8), cv2.IMREAD_COLOR)
-        decoded = bgr[:, :, ::-1].astype(int)
+        assert message.format == "rgb8; jpeg compressed bgr8"
+        decoded = decode_image_message(message).astype(int)
         assert np.abs(decoded - rgb.astype(int)).mean() < 4.0
 
 
 def test_png_compressed_images_are_lossless(tmp_path):
-    import cv2
-
     frames = _frames(2)
     bag = tmp_path / "bag"
     bags.write_image_bag(bag, frames, encoding="png", compressed=True)
     for (_, _, message), (_, rgb, _) in zip(bags.iter_image_messages(bag), frames):
-        bgr = cv2.imdecode(np.asarray(message.data, dtype=np.uint8), cv2.IMREAD_COLOR)
-        np.testing.assert_array_equal(bgr[:, :, ::-1], rgb)
+        np.testing.assert_array_equal(decode_image_message(message), rgb)
 
 
 def test_bag_info_reports_time_span_and_topics(tmp_path):

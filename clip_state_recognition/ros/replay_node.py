@@ -1,0 +1,312 @@
+"""Publish a bag's image topics over rclpy with the recorded timing (``ros2 bag play`` stand-in).
+
+The bag is read with :mod:`clip_state_recognition.bags` (rosbags, no ROS 2 install) and each
+message is published as the serialised CDR bytes stored in the bag, so nothing is converted.
+Timing follows the bag's receive times divided by ``rate``; ``/clock`` (rosgraph_msgs/Clock)
+can be published alongside so nodes with ``use_sim_time`` follow bag time.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.utilities import remove_ros_args
+from rosgraph_msgs.msg import Clock
+
+from clip_state_recognition.bags import RawImageMessage, iter_raw_image_messages, read_bag_info
+from clip_state_recognition.errors import BagError, ClipStateError
+
+NODE_NAME = "bag_replayer"
+RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE,
+               "best_effort": ReliabilityPolicy.BEST_EFFORT}
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    """How to replay a bag.
+
+    Attributes:
+        topics: Only these bag topics; empty for every image topic.
+        rate: Playback speed factor (2.0 plays twice as fast).
+        loop: Start again at the end, until interrupted.
+        clock_hz: Publish ``/clock`` with bag time at this frequency; 0 for none.
+        reliability: ``reliable`` or ``best_effort`` for the image publishers.
+        depth: History depth of the image publishers.
+        wait_for_subscribers: Before playing, wait until every image publisher has at
+            least this many subscribers.
+        wait_timeout_s: How long to wait for them.
+        start_delay_s: Extra pause before the first message (after the wait).
+    """
+
+    topics: tuple[str, ...] = ()
+    rate: float = 1.0
+    loop: bool = False
+    clock_hz: float = 0.0
+    reliability: str = "reliable"
+    depth: int = 10
+    wait_for_subscribers: int = 0
+    wait_timeout_s: float = 30.0
+    start_delay_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class ReplayStats:
+    """What a replay did.
+
+    Attributes:
+        published: Messages published on the image topics.
+        loops: Complete passes through the bag.
+        wall_s: Wall-clock time of the playback.
+        interrupted: Whether it stopped on Ctrl-C or shutdown.
+    """
+
+    published: int
+    loops: int
+    wall_s: float
+    interrupted: bool
+
+
+def message_class(msgtype: str) -> Any:
+    """The rclpy message class of a type name such as ``sensor_msgs/msg/Image``."""
+    package, _, name = msgtype.partition("/msg/")
+    try:
+        return getattr(importlib.import_module(f"{package}.msg"), name)
+    except (ImportError, AttributeError) as err:
+        raise BagError(f"message type '{msgtype}' is not available in this ROS 2 "
+                       "installation") from err
+
+
+def check_options(options: ReplayOptions) -> None:
+    """Reject options that cannot play.
+
+    Raises:
+        ClipStateError: naming the option.
+    """
+    if not options.rate > 0:
+        raise ClipStateError(f"--rate must be positive, got {options.rate}")
+    if options.clock_hz < 0:
+        raise ClipStateError(f"--clock must be a frequency >= 0, got {options.clock_hz}")
+    if options.reliability not in RELIABILITY:
+        raise ClipStateError(f"--qos-reliability '{options.reliability}' is unknown; use "
+                             f"{' or '.join(RELIABILITY)}")
+    if options.depth < 1:
+        raise ClipStateError(f"--qos-depth must be at least 1, got {options.depth}")
+
+
+class BagReplayer(Node):
+    """A node with one publisher per replayed image topic, and ``/clock`` if asked."""
+
+    def __init__(self, topics: dict[str, str], options: ReplayOptions):
+        """Create the publishers.
+
+        Args:
+            topics: Bag topic name to message type name.
+            options: The replay options.
+        """
+        super().__init__(NODE_NAME)
+        self._replay_options = options
+        qos = QoSProfile(depth=options.depth, reliability=RELIABILITY[options.reliability])
+        self._image_publishers = {
+            topic: self.create_publisher(message_class(msgtype), topic, qos)
+            for topic, msgtype in topics.items()
+        }
+        self.published_topics = {topic: publisher.topic_name
+                                 for topic, publisher in self._image_publishers.items()}
+        """Bag topic to the published (resolved, possibly remapped) topic name."""
+        self._clock_publisher = (self.create_publisher(Clock, "/clock", 10)
+                                 if options.clock_hz else None)
+
+    def wait_for_subscribers(self) -> None:
+        """Block until every image publisher has enough subscribers.
+
+        Raises:
+            ClipStateError: if they do not appear within the timeout.
+        """
+        wanted = self._replay_options.wait_for_subscribers
+        deadline = time.monotonic() + self._replay_options.wait_timeout_s
+        while wanted > 0:
+            missing = [self.published_topics[topic]
+                       for topic, publisher in self._image_publishers.items()
+                       if publisher.get_subscription_count() < wanted]
+            if not missing:
+                return
+            if time.monotonic() > deadline:
+                raise ClipStateError(
+                    f"no {wanted} subscriber(s) on {', '.join(missing)} after "
+                    f"{self._replay_options.wait_timeout_s:.0f} s; is the node running and "
+                    "subscribed to that topic?")
+            time.sleep(0.05)
+
+    def publish_clock(self, bag_time_ns: int) -> None:
+        """Publish ``/clock`` at a bag time (when enabled)."""
+        if self._clock_publisher is None:
+            return
+        message = Clock()
+        message.clock.sec = bag_time_ns // 1_000_000_000
+        message.clock.nanosec = bag_time_ns % 1_000_000_000
+        self._clock_publisher.publish(message)
+
+    def publish(self, message: RawImageMessage) -> None:
+        """Publish one serialised message on its (remapped) topic."""
+        self._image_publishers[message.topic].publish(message.data)
+
+    def flush(self, timeout_s: float = 2.0) -> None:
+        """Wait (bounded) until reliable subscribers acknowledged what was published."""
+        for publisher in self._image_publishers.values():
+            publisher.wait_for_all_acked(Duration(seconds=timeout_s))
+
+
+def _sleep_until(target: float, replayer: BagReplayer, *, bag_time: Callable[[float], int],
+                 clock_period: float) -> None:
+    while True:
+        now = time.monotonic()
+        if clock_period:
+            replayer.publish_clock(bag_time(now))
+        if now >= target:
+            return
+        time.sleep(min(target - now, clock_period) if clock_period else target - now)
+        if not rclpy.ok():
+            raise ExternalShutdownException()
+
+
+def play(replayer: BagReplayer, bag: Path, options: ReplayOptions, *,
+         on_message: Callable[[RawImageMessage], None] | None = None) -> ReplayStats:
+    """Play a bag through ``replayer`` with the recorded timing.
+
+    Args:
+        replayer: The node holding the publishers.
+        bag: The bag.
+        options: The replay options.
+        on_message: Called after each message is published (progress output).
+
+    Returns:
+        The :class:`ReplayStats`; Ctrl-C ends a replay early with ``interrupted=True``.
+    """
+    info = read_bag_info(bag)
+    period_ns = 0
+    total = sum(topic.count for topic in info.image_topics
+                if not options.topics or topic.name in options.topics)
+    if total > 1:
+        period_ns = int((info.end_ns - 1 - info.start_ns) / (total - 1))
+    clock_period = 1.0 / options.clock_hz if options.clock_hz else 0.0
+    published = loops = 0
+    started = time.monotonic()
+    interrupted = False
+    try:
+        while True:
+            loop_start = time.monotonic()
+
+            def bag_time(now: float, origin: float = loop_start) -> int:
+                return info.start_ns + int((now - origin) * options.rate * 1e9)
+
+            for message in _iter_messages(bag, options.topics):
+                target = loop_start + (message.timestamp_ns - info.start_ns) / 1e9 / options.rate
+                _sleep_until(target, replayer, bag_time=bag_time, clock_period=clock_period)
+                replayer.publish(message)
+                published += 1
+                if on_message is not None:
+                    on_message(message)
+            loops += 1
+            if not options.loop:
+                break
+            _sleep_until(time.monotonic() + period_ns / 1e9 / options.rate, replayer,
+                         bag_time=bag_time, clock_period=clock_period)
+        replayer.flush()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        interrupted = True
+    return ReplayStats(published, loops, time.monotonic() - started, interrupted)
+
+
+def _iter_messages(bag: Path, topics: Sequence[str]) -> Iterator[RawImageMessage]:
+    if not topics:
+        yield from iter_raw_image_messages(bag)
+        return
+    wanted = set(topics)
+    if len(wanted) == 1:
+        yield from iter_raw_image_messages(bag, topic=next(iter(wanted)))
+        return
+    for message in iter_raw_image_messages(bag):
+        if message.topic in wanted:
+            yield message
+
+
+def replay_bag(bag: str | Path, options: ReplayOptions, *,
+               ros_args: Sequence[str] | None = None,
+               on_start: Callable[[BagReplayer], None] | None = None,
+               on_message: Callable[[RawImageMessage], None] | None = None) -> ReplayStats:
+    """Initialise rclpy, replay a bag, shut down.
+
+    Args:
+        bag: The bag folder (or storage file).
+        options: The replay options.
+        ros_args: Arguments for ``rclpy.init``; ``--ros-args -r /camera:=/other`` remaps a
+            topic.
+        on_start: Called once the publishers exist and subscribers are matched.
+        on_message: Called after each published message.
+
+    Returns:
+        The :class:`ReplayStats`.
+
+    Raises:
+        BagError: The bag is missing, unreadable or lacks a requested topic.
+        ClipStateError: Bad options, or subscribers did not appear.
+    """
+    check_options(options)
+    path = Path(bag)
+    info = read_bag_info(path)
+    topics = {topic.name: topic.msgtype for topic in info.image_topics
+              if not options.topics or topic.name in options.topics}
+    missing = [name for name in options.topics if name not in topics]
+    if missing or not topics:
+        listing = ", ".join(topic.name for topic in info.image_topics) or "none"
+        wanted = ", ".join(missing) if missing else "any image topic"
+        raise BagError(f"bag '{path}' has no {wanted}; image topics: {listing}")
+    rclpy.init(args=list(ros_args) if ros_args else None)
+    replayer = None
+    try:
+        replayer = BagReplayer(topics, options)
+        try:
+            replayer.wait_for_subscribers()
+            if options.start_delay_s:
+                time.sleep(options.start_delay_s)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            return ReplayStats(0, 0, 0.0, True)
+        if on_start is not None:
+            on_start(replayer)
+        return play(replayer, path, options, on_message=on_message)
+    finally:
+        if replayer is not None:
+            replayer.destroy_node()
+        rclpy.try_shutdown()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m clip_state_recognition.ros.replay_node BAG [options]``."""
+    import argparse
+
+    from clip_state_recognition.cli import replay as replay_cli
+
+    arguments = list(sys.argv if argv is None else argv)
+    parser = argparse.ArgumentParser(prog="replay_node", description=replay_cli.DESCRIPTION)
+    replay_cli.add_arguments(parser)
+    args = parser.parse_args(remove_ros_args(arguments)[1:])
+    try:
+        return replay_cli.run(args, ros_args=arguments)
+    except ClipStateError as error:
+        print(f"replay_node: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
