@@ -119,6 +119,10 @@ class SimilaritySet:
         prompts = tuple(self.prompts)
         if not prompts or not all(isinstance(text, str) and text.strip() for text in prompts):
             raise _field_error("prompts", "must be one or more non-empty strings")
+        repeated = sorted({text for text in prompts if prompts.count(text) > 1})
+        if repeated:
+            raise _field_error("prompts", f"'{repeated[0]}' appears more than once; each "
+                               "prompt text may appear once")
         n_prompts = len(prompts)
         set_field = object.__setattr__
         set_field(self, "prompts", prompts)

@@ -1,0 +1,96 @@
+"""``clip-state embed``: cosine similarities of a labelled image dataset to a prompt set.
+
+::
+
+    clip-state embed DATASET --prompts PROMPTS.yaml [model options] --out SIMS.npz
+
+``DATASET`` is a labelled folder (``opt/true``, ``opt/false``, optionally ``eval/true``,
+``eval/false``; see :mod:`clip_state_recognition.dataset`). The prompts come from a prompt
+file (:func:`clip_state_recognition.prompts.prompts_from_file`). The result is a similarity
+file (METHOD.md section 9) for ``clip-state optimize``, written only once every image has
+been embedded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from clip_state_recognition.cli.model_options import (add_batch_size_argument,
+                                                      add_model_arguments, embedder_from_args)
+from clip_state_recognition.dataset import (LabelledFile, iter_image_batches, labels_of,
+                                            scan_image_folder_dataset)
+from clip_state_recognition.errors import DatasetError, SimilarityFileError
+from clip_state_recognition.similarity_file import SimilaritySet, save_similarities
+
+
+def register(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``embed`` subcommand."""
+    parser = subparsers.add_parser(
+        "embed", help="compute image-prompt similarities of a labelled dataset",
+        description="Embed the images of DATASET (opt/true, opt/false, optional eval/true, "
+        "eval/false) and the prompts of PROMPTS.yaml with CLIP and save their cosine "
+        "similarities to SIMS.npz for 'clip-state optimize'.")
+    parser.add_argument("dataset", type=Path, metavar="DATASET", help="labelled image folder")
+    parser.add_argument("--prompts", type=Path, required=True, metavar="PROMPTS.yaml",
+                        help="prompt file (see 'clip-state prompts')")
+    parser.add_argument("--out", type=Path, required=True, metavar="SIMS.npz",
+                        help="similarity file to write")
+    parser.add_argument("--task", default=None,
+                        help="task name stored in the file (default: the prompt file's name)")
+    add_model_arguments(parser)
+    add_batch_size_argument(parser)
+    return parser
+
+
+def split_similarities(embedder: Any, files: tuple[LabelledFile, ...],
+                       text_embeddings: NDArray[np.float32], *,
+                       batch_size: int) -> NDArray[np.float64]:
+    """``T x N`` cosine similarities of ``files`` (decoded and embedded in batches)."""
+    rows = []
+    for _, images in iter_image_batches(files, batch_size=batch_size):
+        image_embeddings = embedder.embed_images(images)
+        rows.append(np.asarray(image_embeddings, dtype=np.float64)
+                    @ np.asarray(text_embeddings, dtype=np.float64).T)
+    return np.concatenate(rows, axis=0)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Embed the dataset and write the similarity file."""
+    from clip_state_recognition.prompts import prompts_from_file
+
+    if args.batch_size < 1:
+        raise DatasetError(f"--batch-size must be at least 1, got {args.batch_size}")
+    dataset = scan_image_folder_dataset(args.dataset)
+    name, texts, polarity = prompts_from_file(args.prompts)
+    out = Path(args.out)
+    if out.is_dir():
+        raise SimilarityFileError(f"{out}: is a folder; --out names the .npz file to write")
+    if not out.parent.is_dir():
+        raise SimilarityFileError(f"{out}: folder {out.parent} does not exist; create it first")
+    embedder = embedder_from_args(args)
+    text_embeddings = embedder.embed_texts(list(texts))
+    a_opt = split_similarities(embedder, dataset.opt, text_embeddings,
+                               batch_size=args.batch_size)
+    a_eval = y_eval = ids_eval = None
+    if dataset.eval is not None:
+        a_eval = split_similarities(embedder, dataset.eval, text_embeddings,
+                                    batch_size=args.batch_size)
+        y_eval = labels_of(dataset.eval)
+        ids_eval = tuple(entry.id for entry in dataset.eval)
+    sims = SimilaritySet(
+        task=args.task or name, prompts=tuple(texts), polarity=np.asarray(polarity),
+        a_opt=a_opt, y_opt=labels_of(dataset.opt), a_eval=a_eval, y_eval=y_eval,
+        model=embedder.model_ref.describe(), ids_opt=tuple(entry.id for entry in dataset.opt),
+        ids_eval=ids_eval, model_ref=embedder.model_ref)
+    save_similarities(sims, out)
+    n_eval = 0 if dataset.eval is None else len(dataset.eval)
+    print(f"{out}: task '{sims.task}', {sims.n_prompts} prompts, {len(dataset.opt)} "
+          f"optimisation and {n_eval} evaluation images, model {sims.model}",
+          file=sys.stdout)
+    return 0

@@ -1,0 +1,252 @@
+"""``clip-state evaluate``: accuracy of recognizer files on labelled data.
+
+::
+
+    clip-state evaluate DATASET --recognizers FILE_OR_DIR... [model options] [--json OUT]
+    clip-state evaluate --sims SIMS.npz --recognizers FILE_OR_DIR... [--json OUT]
+
+With ``DATASET`` (a labelled folder, see :mod:`clip_state_recognition.dataset`) the images
+are embedded with the model the options name and scored by a
+:class:`~clip_state_recognition.bank.RecognizerBank`, exactly as the node scores frames.
+With ``--sims`` the cached similarities are used (no CLIP); every prompt of a recognizer
+must be among the file's prompts. Give ``DATASET`` before ``--recognizers`` (which takes
+several paths). Recognizers made for another model than the data are rejected.
+
+Each source of labelled data is a function returning the loaded recognizers, the load
+errors and one :class:`ScoredSplit` per split; adding a source (e.g. a bag with a labels
+file) means adding one such function and its arguments, nothing else.
+
+Exit status: 0 when every recognizer file was evaluated, 2 when any was rejected (the
+others are still evaluated and printed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from clip_state_recognition.cli.model_options import (add_batch_size_argument,
+                                                      add_model_arguments, embedder_from_args,
+                                                      model_spec_from_args)
+from clip_state_recognition.dataset import iter_image_batches, labels_of, scan_image_folder_dataset
+from clip_state_recognition.errors import (ClipStateError, DatasetError, RecognizerFileError,
+                                           SimilarityFileError)
+from clip_state_recognition.recognizer_file import Recognizer, load_recognizers
+from clip_state_recognition.report import format_percent
+from clip_state_recognition.similarity_file import load_similarities
+
+EXIT_REJECTED = 2
+
+
+@dataclass(frozen=True)
+class ScoredSplit:
+    """One labelled split scored by every recognizer.
+
+    Attributes:
+        name: ``opt``, ``eval`` (or another source's split name).
+        labels: T labels, +1/-1.
+        scores: ``T x R`` scores, column r for recognizer r.
+    """
+
+    name: str
+    labels: NDArray[np.int64]
+    scores: NDArray[np.float64]
+
+
+@dataclass
+class Evaluation:
+    """What a data source hands back: recognizers, rejections and scored splits."""
+
+    source: str
+    model: str | None
+    recognizers: list[Recognizer]
+    errors: list[ClipStateError]
+    splits: list[ScoredSplit] = field(default_factory=list)
+
+
+def register(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``evaluate`` subcommand."""
+    parser = subparsers.add_parser(
+        "evaluate", help="accuracy of recognizer files on a dataset or similarity file",
+        description="Score recognizer files on the opt/eval splits of a labelled image "
+        "folder (embedding it with CLIP) or of a similarity file, and print their accuracy.")
+    parser.add_argument("dataset", type=Path, nargs="?", default=None, metavar="DATASET",
+                        help="labelled image folder (give it before --recognizers)")
+    parser.add_argument("--sims", type=Path, default=None, metavar="SIMS.npz",
+                        help="similarity file to use instead of a dataset (no CLIP needed)")
+    parser.add_argument("--recognizers", type=Path, nargs="+", required=True,
+                        metavar="FILE_OR_DIR", help="recognizer files and/or folders of them")
+    parser.add_argument("--json", type=Path, default=None, metavar="OUT",
+                        help="also write the results as JSON (accuracies in percent)")
+    add_model_arguments(parser)
+    add_batch_size_argument(parser)
+    return parser
+
+
+def from_similarities(args: argparse.Namespace) -> Evaluation:
+    """Score the recognizers on the splits of a similarity file."""
+    sims = load_similarities(args.sims)
+    recognizers, errors = load_recognizers(args.recognizers, expected_model=sims.model_ref)
+    errors = list(errors)
+    columns = {text: index for index, text in enumerate(sims.prompts)}
+    usable = []
+    for recognizer in recognizers:
+        missing = [text for text in recognizer.texts if text not in columns]
+        if missing:
+            errors.append(SimilarityFileError(
+                f"{recognizer.source}: prompt '{missing[0]}' of recognizer '{recognizer.name}' "
+                f"is not in {args.sims} ({len(missing)} missing); re-run 'clip-state embed' "
+                "with a prompt file that holds it, or evaluate on the images"))
+            continue
+        usable.append(recognizer)
+    evaluation = Evaluation(source=str(args.sims), model=sims.model, recognizers=usable,
+                            errors=errors)
+    splits = [("opt", sims.a_opt, sims.y_opt)]
+    if sims.has_eval:
+        splits.append(("eval", sims.a_eval, sims.y_eval))
+    for name, similarities, labels in splits:
+        scores = np.zeros((labels.size, len(usable)), dtype=np.float64)
+        for index, recognizer in enumerate(usable):
+            cols = [columns[text] for text in recognizer.texts]
+            scores[:, index] = recognizer.score(similarities[:, cols])
+        evaluation.splits.append(ScoredSplit(name, labels, scores))
+    return evaluation
+
+
+def from_dataset(args: argparse.Namespace) -> Evaluation:
+    """Embed a labelled image folder and score it with a recognizer bank."""
+    from clip_state_recognition.bank import RecognizerBank
+
+    dataset = scan_image_folder_dataset(args.dataset)
+    expected = model_spec_from_args(args).model_ref()
+    recognizers, errors = load_recognizers(args.recognizers, expected_model=expected)
+    evaluation = Evaluation(source=str(args.dataset), model=expected.describe(),
+                            recognizers=list(recognizers), errors=list(errors))
+    if not recognizers:
+        return evaluation
+    embedder = embedder_from_args(args)
+    bank = RecognizerBank.build(recognizers, embedder)
+    for name in ("opt", "eval"):
+        files = dataset.split(name)
+        if files is None:
+            continue
+        rows = [bank.evaluate_batch(embedder.embed_images(images))
+                for _, images in iter_image_batches(files, batch_size=args.batch_size)]
+        evaluation.splits.append(ScoredSplit(name, labels_of(files), np.concatenate(rows)))
+    return evaluation
+
+
+def split_metrics(labels: NDArray[np.int64], scores: NDArray[np.float64],
+                  threshold: float) -> dict[str, Any]:
+    """Counts and accuracy (percent) of one recognizer on one split."""
+    predicted = scores > threshold
+    actual = labels == 1
+    counts = {
+        "n": int(labels.size),
+        "true_positive": int(np.count_nonzero(predicted & actual)),
+        "false_positive": int(np.count_nonzero(predicted & ~actual)),
+        "true_negative": int(np.count_nonzero(~predicted & ~actual)),
+        "false_negative": int(np.count_nonzero(~predicted & actual)),
+    }
+    accuracy = (counts["true_positive"] + counts["true_negative"]) / max(counts["n"], 1)
+    return {"accuracy": 100.0 * accuracy, **counts}
+
+
+def results_document(evaluation: Evaluation) -> dict[str, Any]:
+    """The JSON document of ``--json``."""
+    entries = []
+    for index, recognizer in enumerate(evaluation.recognizers):
+        entries.append({
+            "name": recognizer.name,
+            "file": recognizer.source,
+            "fitted": recognizer.fitted,
+            "method": recognizer.provenance.method,
+            "threshold": recognizer.threshold,
+            "splits": {split.name: split_metrics(split.labels, split.scores[:, index],
+                                                 recognizer.threshold)
+                       for split in evaluation.splits},
+        })
+    return {"source": evaluation.source, "model": evaluation.model, "recognizers": entries,
+            "errors": [str(error) for error in evaluation.errors]}
+
+
+def results_table(document: dict[str, Any]) -> str:
+    """The printed table: one line per recognizer and split."""
+    width = max([len("recognizer")] + [len(entry["name"]) for entry in document["recognizers"]])
+    header = (f"{'recognizer':<{width}} {'split':<5} {'n':>5} {'acc%':>6} {'TP':>4} "
+              f"{'FP':>4} {'TN':>4} {'FN':>4}  file")
+    lines = [header, "-" * len(header)]
+    for entry in document["recognizers"]:
+        note = "" if entry["fitted"] else "  (not fitted: placeholder threshold)"
+        for split_name, metrics in entry["splits"].items():
+            lines.append(f"{entry['name']:<{width}} {split_name:<5} {metrics['n']:>5} "
+                         f"{format_percent(metrics['accuracy']):>6} "
+                         f"{metrics['true_positive']:>4} {metrics['false_positive']:>4} "
+                         f"{metrics['true_negative']:>4} {metrics['false_negative']:>4}  "
+                         f"{entry['file']}{note}")
+    return "\n".join(lines)
+
+
+def write_json(document: dict[str, Any], path: Path) -> None:
+    """Write ``document`` to ``path`` atomically (temporary file, then rename)."""
+    temporary = None
+    try:
+        with tempfile.NamedTemporaryFile("w", encoding="utf-8", dir=path.parent,
+                                         prefix=f".{path.name}.", suffix=".tmp",
+                                         delete=False) as stream:
+            temporary = stream.name
+            json.dump(document, stream, indent=2)
+            stream.write("\n")
+        os.replace(temporary, path)
+        temporary = None
+    except OSError as error:
+        raise ClipStateError(f"{path}: cannot write the results: {error.strerror or error}") \
+            from error
+    finally:
+        if temporary is not None and os.path.exists(temporary):
+            os.unlink(temporary)
+
+
+def _check_sources(args: argparse.Namespace) -> None:
+    given = [name for name, value in (("DATASET", args.dataset), ("--sims", args.sims))
+             if value is not None]
+    if len(given) != 1:
+        what = "both" if given else "neither"
+        raise DatasetError(f"give exactly one of DATASET or --sims SIMS.npz ({what} given); "
+                           "put DATASET before --recognizers, which takes several paths")
+    if args.batch_size < 1:
+        raise DatasetError(f"--batch-size must be at least 1, got {args.batch_size}")
+    if args.json is not None and (args.json.is_dir() or not args.json.parent.is_dir()):
+        raise ClipStateError(f"{args.json}: --json needs a file path in an existing folder")
+
+
+def _print_errors(errors: Sequence[ClipStateError]) -> None:
+    for error in errors:
+        print(f"clip-state evaluate: error: {error}", file=sys.stderr)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Evaluate the recognizers and print (and optionally save) the results."""
+    _check_sources(args)
+    evaluation = from_similarities(args) if args.sims is not None else from_dataset(args)
+    if not evaluation.recognizers:
+        _print_errors(evaluation.errors)
+        if not evaluation.errors:
+            raise RecognizerFileError("no recognizer to evaluate", path=None)
+        return EXIT_REJECTED
+    document = results_document(evaluation)
+    if args.json is not None:
+        write_json(document, args.json)
+    print(results_table(document))
+    _print_errors(evaluation.errors)
+    return EXIT_REJECTED if evaluation.errors else 0

@@ -1,0 +1,92 @@
+"""The CLIP model options shared by every command that loads a model.
+
+``--model NAME --pretrained TAG`` (default ``ViT-B-32`` / ``openai``), ``--checkpoint PATH``
+(local weights for the named architecture), ``--model-config PATH`` (a model-config JSON, or
+an open_clip ``local-dir`` folder with its weights), ``--device`` and ``--precision``. They
+map one to one onto :class:`~clip_state_recognition.model_spec.ModelSpec` and the node's
+``model_*`` parameters. torch is imported only when :func:`embedder_from_args` is called.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from clip_state_recognition.model_spec import DEFAULT_MODEL_NAME, DEFAULT_PRETRAINED, ModelSpec
+
+if TYPE_CHECKING:
+    from clip_state_recognition.embedding import ClipEmbedder
+
+DEVICE_CHOICES = ("auto", "cpu", "cuda")
+PRECISION_CHOICES = ("fp32", "fp16", "bf16")
+NO_PRETRAINED = ("none", "")
+DEFAULT_BATCH_SIZE = 32
+
+
+def add_model_arguments(parser: argparse.ArgumentParser, *, devices: bool = True) -> None:
+    """Add the model options (and, with ``devices``, ``--device``/``--precision``).
+
+    Args:
+        parser: The subcommand's parser.
+        devices: Also add ``--device`` and ``--precision`` (leave out for commands that only
+            name a model without loading it).
+    """
+    group = parser.add_argument_group("CLIP model")
+    group.add_argument("--model", metavar="NAME", default=None,
+                       help=f"open_clip model name (default {DEFAULT_MODEL_NAME}; with "
+                       "--model-config: the name recorded in recognizer files)")
+    group.add_argument("--pretrained", metavar="TAG", default=None,
+                       help=f"open_clip pretrained tag (default {DEFAULT_PRETRAINED}; 'none' "
+                       "for random init; ignored with --checkpoint/--model-config)")
+    group.add_argument("--checkpoint", metavar="PATH", type=Path, default=None,
+                       help="local weights file for the model")
+    group.add_argument("--model-config", metavar="PATH", type=Path, default=None,
+                       help="local open_clip model-config JSON, or a local-dir folder with "
+                       "open_clip_config.json and weights")
+    if devices:
+        group.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
+                           help="where the model runs (default auto: CUDA when available)")
+        group.add_argument("--precision", choices=PRECISION_CHOICES, default="fp32",
+                           help="model precision (fp16 needs CUDA; default fp32)")
+
+
+def add_batch_size_argument(parser: argparse.ArgumentParser) -> None:
+    """Add ``--batch-size`` (images decoded and embedded per forward pass)."""
+    parser.add_argument("--batch-size", type=int, default=DEFAULT_BATCH_SIZE, metavar="B",
+                        help=f"images per forward pass (default {DEFAULT_BATCH_SIZE})")
+
+
+def model_spec_from_args(args: argparse.Namespace) -> ModelSpec:
+    """The :class:`ModelSpec` the model options name.
+
+    With ``--checkpoint`` or ``--model-config`` and no ``--pretrained``, no pretrained tag is
+    used (the weights are local). ``--pretrained none`` asks for random init.
+    """
+    local = args.checkpoint is not None or args.model_config is not None
+    if args.pretrained is None:
+        pretrained = None if local else DEFAULT_PRETRAINED
+    elif args.pretrained.lower() in NO_PRETRAINED:
+        pretrained = None
+    else:
+        pretrained = args.pretrained
+    return ModelSpec(name=args.model or DEFAULT_MODEL_NAME, pretrained=pretrained,
+                     checkpoint=args.checkpoint, config=args.model_config)
+
+
+def model_given(args: argparse.Namespace) -> bool:
+    """Whether any model option was given on the command line."""
+    return any(getattr(args, name, None) is not None
+               for name in ("model", "pretrained", "checkpoint", "model_config"))
+
+
+def embedder_from_args(args: argparse.Namespace) -> ClipEmbedder:
+    """Load the :class:`~clip_state_recognition.embedding.ClipEmbedder` the options name.
+
+    Raises:
+        ModelLoadError: one line naming the model and what to do.
+    """
+    from clip_state_recognition.embedding import ClipEmbedder
+
+    return ClipEmbedder(model_spec_from_args(args), device=getattr(args, "device", "auto"),
+                        precision=getattr(args, "precision", "fp32"))

@@ -1,0 +1,171 @@
+"""``clip-state optimize``: fit recognizers on a similarity file with one or more methods.
+
+::
+
+    clip-state optimize SIMS.npz [--methods OPT-1,OPT-2,OPT-3,ALL,ONE] [--seed 0] --out DIR
+
+For every method it writes ``DIR/<task>_<METHOD>.yaml`` (a fitted recognizer named
+``<task>_<method>``, e.g. ``room_door_opt_2``, so the files of one run can be loaded
+together), plus ``report.json``, ``report.md`` and one margin figure per method
+(:mod:`clip_state_recognition.report`). Everything is written at once after every method
+has finished, so a failed run leaves ``DIR`` as it was. ``--generations`` and
+``--population`` shrink the paper's 300 x 300 GA for quick runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import re
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clip_state_recognition.cli.model_options import (add_model_arguments, model_given,
+                                                      model_spec_from_args)
+from clip_state_recognition.errors import OptimizationError, SimilarityFileError
+from clip_state_recognition.model_spec import ModelRef
+from clip_state_recognition.optimizer.methods import (DEFAULT_METHOD, METHODS, fit_method,
+                                                      parse_method_list)
+from clip_state_recognition.optimizer.paper import GAConfig
+from clip_state_recognition.recognizer_file import Provenance, Recognizer, save_recognizer
+from clip_state_recognition.report import MethodResult, format_percent, write_report_files
+from clip_state_recognition.similarity_file import SimilaritySet, load_similarities
+from clip_state_recognition.staged_output import staged_directory
+
+DEFAULT_METHODS = "OPT-1,OPT-2,OPT-3,ALL,ONE"
+
+
+def register(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``optimize`` subcommand."""
+    methods_help = "; ".join(f"{entry.name}: {entry.description}"
+                             for entry in METHODS.values())
+    parser = subparsers.add_parser(
+        "optimize", help="fit recognizer weights and thresholds on a similarity file",
+        description="Fit one recognizer per method on the optimisation set of SIMS.npz "
+        "(from 'clip-state embed'), score the evaluation set, and write recognizer files "
+        "and a report to DIR.")
+    parser.add_argument("sims", type=Path, metavar="SIMS.npz", help="similarity file")
+    parser.add_argument("--methods", default=DEFAULT_METHODS, metavar="LIST",
+                        help=f"comma-separated methods (default {DEFAULT_METHODS}). "
+                        f"{methods_help}")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the optimisers "
+                        "(default 0; the same seed gives the same weights)")
+    parser.add_argument("--generations", type=int, default=None, metavar="G",
+                        help="GA generations (default: the paper's 300)")
+    parser.add_argument("--population", type=int, default=None, metavar="P",
+                        help="GA population (default: the paper's 300)")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR",
+                        help="folder for the recognizer files and the report")
+    parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                        help="progress bar on stderr (default: when stderr is a terminal)")
+    add_model_arguments(parser, devices=False)
+    parser.epilog = ("The model options are needed only when SIMS.npz does not record the "
+                     "model it was made with; they name the model in the recognizer files.")
+    return parser
+
+
+def slug(text: str) -> str:
+    """``text`` as a recognizer-name token: lower case, runs of other characters -> ``_``."""
+    cleaned = re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_")
+    if not cleaned or not cleaned[0].isalpha():
+        cleaned = f"state_{cleaned}".rstrip("_")
+    return cleaned
+
+
+def recognizer_file_name(task: str, method_name: str) -> str:
+    """``<task>_<METHOD>.yaml`` (the task as a slug, the method as registered)."""
+    return f"{slug(task)}_{re.sub(r'[^A-Za-z0-9._-]+', '_', method_name)}.yaml"
+
+
+def model_ref_for(sims: SimilaritySet, args: argparse.Namespace) -> ModelRef:
+    """The model the recognizers record: the one in the file, else the model options.
+
+    Raises:
+        SimilarityFileError: if neither names a model, or they disagree.
+    """
+    given = model_spec_from_args(args).model_ref() if model_given(args) else None
+    if sims.model_ref is None:
+        if given is None:
+            raise SimilarityFileError(
+                f"{args.sims}: records no model; name the model the similarities were "
+                "computed with (--model/--pretrained, --checkpoint or --model-config)")
+        return given
+    if given is not None and not sims.model_ref.matches(given):
+        raise SimilarityFileError(
+            f"{args.sims}: was computed with {sims.model_ref.describe()}, not "
+            f"{given.describe()}; drop the model options or re-run 'clip-state embed'")
+    return sims.model_ref
+
+
+def ga_config_from_args(args: argparse.Namespace) -> GAConfig:
+    """The paper's GA settings with ``--generations``/``--population`` applied."""
+    overrides = {name: value for name, value in (("generations", args.generations),
+                                                  ("population", args.population))
+                 if value is not None}
+    return GAConfig(**overrides)
+
+
+def make_recognizer(result: MethodResult, sims: SimilaritySet, model: ModelRef, *,
+                    date: str, source: str) -> Recognizer:
+    """The fitted recognizer of one method, with its provenance."""
+    fit = result.fit
+    signed_margin = float(np.mean(result.opt.labels * result.opt.margins))
+    fitness_value = fit.details.get("fitness")
+    provenance = Provenance(
+        method=fit.method, fitness=fit.fitness_kind, seed=fit.seed,
+        r_opt=result.opt.accuracy,
+        r_eval=None if result.eval is None else result.eval.accuracy,
+        n_opt=int(sims.y_opt.size),
+        n_eval=None if sims.y_eval is None else int(sims.y_eval.size),
+        date=date, fitted=True,
+        fitness_value=None if fitness_value is None else float(fitness_value),
+        margin=signed_margin,
+        notes=f"clip-state optimize {source}: {METHODS[fit.method].description}")
+    return Recognizer.from_arrays(
+        name=slug(f"{sims.task}_{fit.method}"), texts=sims.prompts, polarity=sims.polarity,
+        weights=fit.weights, threshold=fit.threshold, model=model, provenance=provenance,
+        description=f"{sims.task}, fitted with {fit.method}")
+
+
+def summary_table(results: Sequence[MethodResult], files: Sequence[str]) -> str:
+    """The printed summary: one line per method."""
+    header = f"{'method':<10} {'R_opt%':>7} {'R_eval%':>8} {'threshold':>11} {'seconds':>8}  file"
+    lines = [header, "-" * len(header)]
+    for result, name in zip(results, files):
+        lines.append(f"{result.fit.method:<10} {format_percent(result.r_opt_percent):>7} "
+                     f"{format_percent(result.r_eval_percent):>8} "
+                     f"{result.fit.threshold:>11.5g} {result.fit.seconds:>8.2f}  {name}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Fit every method, then write the recognizers and the report."""
+    methods = parse_method_list(args.methods)
+    config = ga_config_from_args(args)
+    sims = load_similarities(args.sims)
+    model = model_ref_for(sims, args)
+    progress = sys.stderr.isatty() if args.progress is None else args.progress
+    results = []
+    for name in methods:
+        fit = fit_method(name, sims.a_opt, sims.y_opt, sims.polarity, seed=args.seed,
+                         progress=progress, ga_config=config)
+        results.append(MethodResult.from_fit(fit, sims))
+    default = DEFAULT_METHOD if DEFAULT_METHOD in methods else methods[0]
+    date = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    recognizers = [make_recognizer(result, sims, model, date=date, source=Path(args.sims).name)
+                   for result in results]
+    files = [recognizer_file_name(sims.task, result.fit.method) for result in results]
+    if len(set(files)) != len(files):
+        raise OptimizationError(f"methods {', '.join(methods)} give clashing file names")
+    with staged_directory(args.out) as staging:
+        for recognizer, file_name in zip(recognizers, files):
+            save_recognizer(recognizer, staging / file_name)
+        write_report_files(staging, task=sims.task, default=default, results=results,
+                           prompts=sims.prompts, model=model.describe())
+    print(summary_table(results, [str(Path(args.out) / name) for name in files]))
+    print(f"report: {Path(args.out) / 'report.md'} (default method {default})")
+    return 0

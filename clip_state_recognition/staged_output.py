@@ -1,0 +1,60 @@
+"""Write a command's output files all at once: staged in a hidden folder, then moved.
+
+A command that writes several files (recognizers, reports, figures) writes them into
+:func:`staged_directory`'s folder; only when the block finishes without an error are they
+moved into the output folder. On an error the staging folder is removed and the output
+folder is left as it was, so nothing is half-written.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from clip_state_recognition.errors import ClipStateError
+
+
+def _existing_ancestor(path: Path) -> Path:
+    for candidate in (path, *path.parents):
+        if candidate.is_dir():
+            return candidate
+    return Path(".")
+
+
+@contextmanager
+def staged_directory(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a staging folder whose files are moved into ``out_dir`` on success.
+
+    The staging folder lies on the same file system as ``out_dir`` (in its nearest existing
+    ancestor), so each file arrives with an atomic rename. ``out_dir`` and missing parents
+    are created only when the block succeeds; files already in ``out_dir`` with other names
+    are kept, files with the same names are replaced. Only plain files at the top of the
+    staging folder are moved.
+
+    Raises:
+        ClipStateError: if ``out_dir`` exists and is not a folder, or cannot be written.
+    """
+    target = Path(out_dir)
+    if target.exists() and not target.is_dir():
+        raise ClipStateError(f"{target}: exists and is not a folder; choose another --out")
+    base = _existing_ancestor(target.parent if not target.exists() else target)
+    try:
+        staging = Path(tempfile.mkdtemp(prefix=f".{target.name or 'out'}.staging-", dir=base))
+    except OSError as error:
+        raise ClipStateError(f"{target}: cannot write here: {error.strerror or error}") \
+            from error
+    try:
+        yield staging
+        target.mkdir(parents=True, exist_ok=True)
+        for path in sorted(staging.iterdir()):
+            if path.is_file():
+                os.replace(path, target / path.name)
+    except OSError as error:
+        raise ClipStateError(f"{target}: cannot write the output: {error.strerror or error}") \
+            from error
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
