@@ -40,6 +40,7 @@ __all__ = [
     "Provenance",
     "Recognizer",
     "dump_recognizer",
+    "name_problem",
     "load_recognizer",
     "load_recognizers",
     "loads_recognizer",
@@ -55,6 +56,7 @@ NAME_PATTERN = re.compile(r"[a-z][a-z0-9_]*")
 RECOGNIZER_SUFFIXES: tuple[str, ...] = (".yaml", ".yml")
 """File suffixes :func:`load_recognizers` picks up in a directory."""
 HEADER = "# clip_state_recognition recognizer (schema: doc/RECOGNIZER_FORMAT.md)\n"
+BOOLEAN_HINT = " (YAML reads unquoted yes/no/on/off/true/false as booleans: quote the text)"
 
 
 class _Invalid(Exception):
@@ -78,7 +80,8 @@ def _raise_file_error(error: _Invalid, path: str | None, prefix: str = "") -> Re
 
 def _check_str(value: Any, name: str, *, allow_empty: bool = False) -> str:
     if not isinstance(value, str):
-        raise _Invalid(name, f"must be a string, got {_type_name(value)}")
+        hint = BOOLEAN_HINT if isinstance(value, bool) else ""
+        raise _Invalid(name, f"must be a string, got {_type_name(value)}{hint}")
     if not allow_empty and not value.strip():
         raise _Invalid(name, "must not be empty")
     return value
@@ -141,17 +144,17 @@ def _type_name(value: Any) -> str:
     return f"{type(value).__name__} {value!r}"
 
 
-def check_name(value: Any, name: str = "name") -> str:
-    """Validate a recognizer name (one ROS topic token) and return it.
+def name_problem(value: Any) -> str | None:
+    """Why ``value`` is not a valid recognizer name (one ROS topic token), or ``None``.
 
-    Raises:
-        RecognizerFileError: if ``value`` is not of the form ``[a-z][a-z0-9_]*`` without
-            repeated underscores.
+    A name has the form ``[a-z][a-z0-9_]*`` without repeated underscores; the node
+    publishes on ``/state/<name>``.
     """
     try:
-        return _check_name(value, name)
+        _check_name(value, "name")
     except _Invalid as error:
-        raise _raise_file_error(error, None) from None
+        return error.message
+    return None
 
 
 def _check_name(value: Any, name: str) -> str:

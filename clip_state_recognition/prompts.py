@@ -1,0 +1,443 @@
+"""The prompt-set generator of METHOD.md section 3, and prompt-spec files.
+
+A :class:`PromptSpec` names a subject ("door"), its two states ("open" / "closed") and a
+phrase template (``"{state} {subject}"`` gives "open door"; ``"{subject} that is {state}"``
+gives "light that is on"). :func:`generate` writes, for each polarity, the base phrase with
+the right indefinite article ("an open door") and then one variation along each of the four
+axes, each from the base (not the cross product):
+
+(i) articles: "the open door", "this open door";
+(ii) state expressions: "an opening door" / "a closing door";
+(iii) wordings: "an open entrance";
+(iv) modifiers: "an open door of the room".
+
+Prompt-spec files (YAML, schema version 1, ``doc/RECOGNIZER_FORMAT.md``) hold either such a
+spec or an explicit ``prompts: [{text, polarity}]`` list. :func:`prompts_from_file` reads a
+prompt-spec file or a recognizer file alike.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from clip_state_recognition.errors import RecognizerFileError
+from clip_state_recognition.recognizer_file import loads_recognizer, name_problem
+
+SPEC_VERSION = 1
+"""The prompt-spec schema version this release reads and writes."""
+STATE_SLOT = "{state}"
+SUBJECT_SLOT = "{subject}"
+DEFAULT_TEMPLATE = f"{STATE_SLOT} {SUBJECT_SLOT}"
+INDEFINITE_ARTICLES = ("a", "an")
+RECOGNIZER_ONLY_KEYS = ("model", "threshold", "provenance")
+"""Top-level keys that mark a YAML document as a recognizer file, not a prompt spec."""
+
+# Words whose first letter misleads the a/an choice (sound, not spelling, decides).
+_AN_DESPITE_CONSONANT = ("hour", "honest", "honor", "honour", "heir")
+_A_DESPITE_VOWEL = ("uni", "use", "usu", "uti", "eu", "ewe", "one", "once", "ouija")
+
+
+def indefinite_article(phrase: str) -> str:
+    """``"a"`` or ``"an"`` for ``phrase``, judged by the sound of its first word.
+
+    Letters a, e, i, o, u take "an", except words that start with a consonant sound
+    ("a unit", "a used", "a one-way", "a European"); "an hour", "an honest" take "an".
+    """
+    word = phrase.strip().lower()
+    if word.startswith(_AN_DESPITE_CONSONANT):
+        return "an"
+    if word.startswith(_A_DESPITE_VOWEL):
+        return "a"
+    return "an" if word[:1] in "aeiou" and word[:1] else "a"
+BOOLEAN_HINT = " (YAML reads unquoted yes/no/on/off/true/false as booleans: quote the text)"
+
+
+def _clean(text: str) -> str:
+    return " ".join(text.split())
+
+
+class _Invalid(Exception):
+    def __init__(self, field_name: str | None, message: str):
+        super().__init__(message)
+        self.field_name = field_name
+        self.message = message
+
+
+@dataclass(frozen=True)
+class PromptSpec:
+    """The phrases a prompt set is generated from (METHOD.md section 3).
+
+    Attributes:
+        subject: The object, e.g. ``"door"``, ``"light"``, ``"kitchen"``.
+        true_state: State word of the true state, e.g. ``"open"``, ``"on"``, ``"clean"``.
+        false_state: State word of the false state, e.g. ``"closed"``, ``"off"``.
+        articles: Article variations (i), e.g. ``("the", "this", "that")``; ``"a"`` or
+            ``"an"`` mean the correct indefinite article, ``""`` the bare phrase.
+        state_expressions: State-expression variations (ii): ``(true, false)`` pairs, e.g.
+            ``(("opening", "closing"),)``.
+        wordings: Subject wordings (iii), e.g. ``("entrance", "gate")``.
+        modifiers: Phrases appended to the base (iv), e.g. ``("of the room",)``.
+        template: Where state and subject go: ``"{state} {subject}"`` ("open door"),
+            ``"{subject} that is {state}"`` ("light that is on"),
+            ``"{subject} with {state} water"``, ...; each slot exactly once.
+        indefinite: Whether the base phrase starts with "a"/"an" (false for mass nouns
+            and plurals: "running water").
+    """
+
+    subject: str
+    true_state: str
+    false_state: str
+    articles: tuple[str, ...] = ()
+    state_expressions: tuple[tuple[str, str], ...] = ()
+    wordings: tuple[str, ...] = ()
+    modifiers: tuple[str, ...] = ()
+    template: str = DEFAULT_TEMPLATE
+    indefinite: bool = True
+
+    def __post_init__(self) -> None:
+        try:
+            values = _spec_values(self.__dict__)
+        except _Invalid as error:
+            raise RecognizerFileError(error.message, field=error.field_name) from None
+        for key, value in values.items():
+            object.__setattr__(self, key, value)
+
+    def phrase(self, state: str, subject: str) -> str:
+        """The template filled with ``state`` and ``subject`` (no article, no modifier)."""
+        return _clean(self.template.replace(STATE_SLOT, state).replace(SUBJECT_SLOT, subject))
+
+
+def _words(value: Any, name: str, *, allow_empty: bool = False) -> str:
+    if not isinstance(value, str):
+        hint = BOOLEAN_HINT if isinstance(value, bool) else ""
+        raise _Invalid(name, f"must be a string, got {_describe(value)}{hint}")
+    text = _clean(value)
+    if not text and not allow_empty:
+        raise _Invalid(name, "must not be empty")
+    return text
+
+
+def _word_list(value: Any, name: str, *, allow_empty: bool = False) -> tuple[str, ...]:
+    if isinstance(value, str) or not isinstance(value, Sequence):
+        raise _Invalid(name, f"must be a list of strings, got {_describe(value)}")
+    return tuple(_words(item, f"{name}[{index}]", allow_empty=allow_empty)
+                 for index, item in enumerate(value))
+
+
+def _describe(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, Mapping):
+        return "a mapping"
+    return f"{type(value).__name__} {value!r}"
+
+
+def _spec_values(raw: Mapping[str, Any]) -> dict[str, Any]:
+    template = _words(raw.get("template", DEFAULT_TEMPLATE), "template")
+    for slot in (STATE_SLOT, SUBJECT_SLOT):
+        if template.count(slot) != 1:
+            raise _Invalid("template", f"must contain {slot} exactly once, got '{template}'")
+    rest = template.replace(STATE_SLOT, "").replace(SUBJECT_SLOT, "")
+    if "{" in rest or "}" in rest:
+        raise _Invalid("template", f"only {STATE_SLOT} and {SUBJECT_SLOT} may appear in "
+                       f"braces, got '{template}'")
+    expressions = raw.get("state_expressions", ())
+    if isinstance(expressions, str) or not isinstance(expressions, Sequence):
+        raise _Invalid("state_expressions", "must be a list of [true, false] pairs, got "
+                       f"{_describe(expressions)}")
+    pairs = []
+    for index, pair in enumerate(expressions):
+        where = f"state_expressions[{index}]"
+        if isinstance(pair, str) or not isinstance(pair, Sequence) or len(pair) != 2:
+            raise _Invalid(where, "must be a [true-state, false-state] pair, e.g. "
+                           f"[opening, closing], got {_describe(pair)}")
+        pairs.append((_words(pair[0], f"{where}[0]"), _words(pair[1], f"{where}[1]")))
+    indefinite = raw.get("indefinite", True)
+    if not isinstance(indefinite, bool):
+        raise _Invalid("indefinite", f"must be true or false, got {_describe(indefinite)}")
+    true_state = _words(raw.get("true_state"), "true_state")
+    false_state = _words(raw.get("false_state"), "false_state")
+    if true_state == false_state:
+        raise _Invalid("false_state", f"equals true_state '{true_state}'")
+    return {
+        "subject": _words(raw.get("subject"), "subject"),
+        "true_state": true_state,
+        "false_state": false_state,
+        "articles": _word_list(raw.get("articles", ()), "articles", allow_empty=True),
+        "state_expressions": tuple(pairs),
+        "wordings": _word_list(raw.get("wordings", ()), "wordings"),
+        "modifiers": _word_list(raw.get("modifiers", ()), "modifiers"),
+        "template": template,
+        "indefinite": indefinite,
+    }
+
+
+def _with_article(article: str, phrase: str) -> str:
+    if article.lower() in INDEFINITE_ARTICLES:
+        return f"{indefinite_article(phrase)} {phrase}"
+    return f"{article} {phrase}" if article else phrase
+
+
+def _variations(spec: PromptSpec, polarity: int) -> list[str]:
+    state = spec.true_state if polarity == 1 else spec.false_state
+    base_article = "a" if spec.indefinite else ""
+    base = spec.phrase(state, spec.subject)
+    texts = [_with_article(base_article, base)]
+    texts += [_with_article(article, base) for article in spec.articles]
+    texts += [_with_article(base_article, spec.phrase(pair[0] if polarity == 1 else pair[1],
+                                                      spec.subject))
+              for pair in spec.state_expressions]
+    texts += [_with_article(base_article, spec.phrase(state, wording))
+              for wording in spec.wordings]
+    texts += [_with_article(base_article, f"{base} {modifier}") for modifier in spec.modifiers]
+    return texts
+
+
+def generate(spec: PromptSpec) -> list[tuple[str, int]]:
+    """The prompts of ``spec``: true-state prompts first, then false-state prompts.
+
+    For each polarity: the base phrase with its indefinite article (or bare, if
+    ``spec.indefinite`` is false), then one prompt per article, per state expression, per
+    wording and per modifier, each varying the base along one axis. Repeats are dropped
+    (first kept); the order is deterministic.
+
+    Returns:
+        ``(text, polarity)`` pairs, polarity +1 (true state) or -1 (false state).
+
+    Raises:
+        RecognizerFileError: if one text would describe both states.
+    """
+    try:
+        return _generate(spec)
+    except _Invalid as error:
+        raise RecognizerFileError(error.message, field=error.field_name) from None
+
+
+def _generate(spec: PromptSpec) -> list[tuple[str, int]]:
+    prompts: dict[str, int] = {}
+    for polarity in (1, -1):
+        for text in _variations(spec, polarity):
+            if prompts.get(text, polarity) != polarity:
+                raise _Invalid("state_expressions", f"the prompt '{text}' is generated for "
+                               "both states; make the state words and expressions differ")
+            prompts.setdefault(text, polarity)
+    return list(prompts.items())
+
+
+@dataclass(frozen=True)
+class PromptFile:
+    """A prompt-spec file: a name, a description and its prompts.
+
+    Attributes:
+        name: The recognizer name (one ROS topic token).
+        description: What the state means.
+        prompts: ``(text, polarity)`` pairs (generated from ``spec``, or listed).
+        spec: The spec the prompts were generated from, or ``None`` for a listed set.
+        source: The file it was read from, or ``None``; not compared.
+    """
+
+    name: str
+    description: str
+    prompts: tuple[tuple[str, int], ...]
+    spec: PromptSpec | None = None
+    source: str | None = field(default=None, compare=False)
+
+    @property
+    def texts(self) -> list[str]:
+        """The prompt texts, in order."""
+        return [text for text, _ in self.prompts]
+
+    @property
+    def polarity(self) -> NDArray[np.int64]:
+        """The polarities (+1/-1) as an int vector."""
+        return np.array([sign for _, sign in self.prompts], dtype=np.int64)
+
+
+SPEC_KEYS = ("version", "name", "description", "subject", "true_state", "false_state",
+             "articles", "state_expressions", "wordings", "modifiers", "template",
+             "indefinite")
+SPEC_REQUIRED = ("version", "subject", "true_state", "false_state")
+LIST_KEYS = ("version", "name", "description", "prompts")
+LIST_PROMPT_KEYS = ("text", "polarity")
+
+
+def _check_keys(raw: Mapping[str, Any], where: str | None, allowed: Sequence[str],
+                required: Sequence[str], hint: str = "") -> None:
+    for key in raw:
+        if key not in allowed:
+            dotted = f"{where}.{key}" if where else str(key)
+            raise _Invalid(dotted, f"unknown key '{key}'; allowed keys here: "
+                           f"{', '.join(allowed)}{hint}")
+    for key in required:
+        if key not in raw:
+            raise _Invalid(f"{where}.{key}" if where else key, "missing required field")
+
+
+def _listed_prompts(raw: Any) -> tuple[tuple[str, int], ...]:
+    if not isinstance(raw, list) or not raw:
+        raise _Invalid("prompts", "must be a non-empty list of {text, polarity}")
+    prompts: dict[str, int] = {}
+    for index, item in enumerate(raw):
+        where = f"prompts[{index}]"
+        if not isinstance(item, Mapping):
+            raise _Invalid(where, f"must be a mapping {{text, polarity}}, got {_describe(item)}")
+        _check_keys(item, where, LIST_PROMPT_KEYS, LIST_PROMPT_KEYS)
+        text = _words(item["text"], f"{where}.text")
+        polarity = item["polarity"]
+        if isinstance(polarity, bool) or polarity not in (1, -1):
+            raise _Invalid(f"{where}.polarity", "must be 1 (true state) or -1 (false state), "
+                           f"got {_describe(polarity)}")
+        if text in prompts:
+            raise _Invalid(f"{where}.text", f"'{text}' is listed twice")
+        prompts[text] = int(polarity)
+    if set(prompts.values()) != {1, -1}:
+        raise _Invalid("prompts", "needs prompts of both polarities (1 and -1)")
+    return tuple(prompts.items())
+
+
+def _parse_spec_document(raw: Any, default_name: str | None) -> PromptFile:
+    if not isinstance(raw, Mapping):
+        raise _Invalid(None, f"a prompt spec must be a mapping, got {_describe(raw)}")
+    version = raw.get("version")
+    if "version" not in raw:
+        raise _Invalid("version", f"missing schema version; this release reads version "
+                       f"{SPEC_VERSION}")
+    if isinstance(version, bool) or version != SPEC_VERSION:
+        raise _Invalid("version", f"unsupported schema version {version!r}; this release "
+                       f"reads version {SPEC_VERSION}")
+    if "prompts" in raw:
+        _check_keys(raw, None, LIST_KEYS, ("version", "prompts"),
+                    " (a file lists prompts or gives a spec, not both)")
+        spec = None
+        prompts = _listed_prompts(raw["prompts"])
+    else:
+        _check_keys(raw, None, SPEC_KEYS, SPEC_REQUIRED)
+        spec_raw = {key: value for key, value in raw.items() if key in PromptSpec.__annotations__}
+        spec = PromptSpec(**_spec_values(spec_raw))
+        prompts = tuple(_generate(spec))
+    name = raw.get("name", default_name)
+    if name is None:
+        raise _Invalid("name", "missing required field (no file name to default to)")
+    problem = name_problem(name)
+    if problem is not None:
+        raise _Invalid("name", problem)
+    description = raw.get("description", "")
+    description = "" if description is None else _words(description, "description",
+                                                         allow_empty=True)
+    return PromptFile(name=name, description=description, prompts=prompts, spec=spec)
+
+
+def loads_prompt_spec(text: str, *, source: str | None = None,
+                      default_name: str | None = None) -> PromptFile:
+    """Parse a prompt-spec document (a spec, or an explicit ``prompts`` list).
+
+    Args:
+        text: The YAML document.
+        source: The file name to report in errors.
+        default_name: The name to use when the document has no ``name``.
+
+    Raises:
+        RecognizerFileError: naming the file and field, if the YAML does not parse, a key is
+            unknown or missing, or a value is invalid.
+    """
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise RecognizerFileError(_yaml_problem(error), path=source) from error
+    try:
+        parsed = _parse_spec_document(raw, default_name)
+    except _Invalid as error:
+        raise RecognizerFileError(error.message, path=source, field=error.field_name) from None
+    return PromptFile(parsed.name, parsed.description, parsed.prompts, parsed.spec, source)
+
+
+def _yaml_problem(error: yaml.YAMLError) -> str:
+    mark = getattr(error, "problem_mark", None) or getattr(error, "context_mark", None)
+    line = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+    problem = getattr(error, "problem", None) or str(error).splitlines()[0]
+    return f"not valid YAML{line}: {problem}"
+
+
+def _read(path: str | Path) -> str:
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError as error:
+        raise RecognizerFileError("file not found; check the path", path=str(path)) from error
+    except (OSError, UnicodeDecodeError) as error:
+        raise RecognizerFileError(f"cannot read the file: {error}", path=str(path)) from error
+
+
+def _default_name(path: str | Path) -> str | None:
+    stem = Path(path).stem
+    return stem if name_problem(stem) is None else None
+
+
+def load_prompt_spec(path: str | Path) -> PromptFile:
+    """Read a prompt-spec file; its ``name`` defaults to the file name without suffix.
+
+    Raises:
+        RecognizerFileError: if the file is missing or unreadable, or as
+            :func:`loads_prompt_spec`.
+    """
+    return loads_prompt_spec(_read(path), source=str(path), default_name=_default_name(path))
+
+
+def prompts_from_file(path: str | Path) -> tuple[str, list[str], NDArray[np.int64]]:
+    """Prompts of a prompt-spec file or of a recognizer file (``clip-state embed --prompts``).
+
+    A document with a ``model``, ``threshold`` or ``provenance`` key is read as a recognizer
+    file (its prompts and polarities are used, the weights ignored); anything else as a
+    prompt spec.
+
+    Returns:
+        ``(name, texts, polarity)``.
+
+    Raises:
+        RecognizerFileError: naming the file and field.
+    """
+    text = _read(path)
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise RecognizerFileError(_yaml_problem(error), path=str(path)) from error
+    if isinstance(raw, Mapping) and any(key in raw for key in RECOGNIZER_ONLY_KEYS):
+        recognizer = loads_recognizer(text, source=str(path))
+        return recognizer.name, list(recognizer.texts), recognizer.polarity
+    prompt_file = loads_prompt_spec(text, source=str(path), default_name=_default_name(path))
+    return prompt_file.name, prompt_file.texts, prompt_file.polarity
+
+
+def dump_prompt_spec(prompt_file: PromptFile) -> str:
+    """A prompt-spec document for ``prompt_file`` (its spec, or its listed prompts)."""
+    document: dict[str, Any] = {"version": SPEC_VERSION, "name": prompt_file.name,
+                                "description": prompt_file.description}
+    if prompt_file.spec is None:
+        document["prompts"] = [{"text": text, "polarity": sign}
+                               for text, sign in prompt_file.prompts]
+    else:
+        spec = prompt_file.spec
+        document.update(
+            subject=spec.subject, true_state=spec.true_state, false_state=spec.false_state,
+            template=spec.template, indefinite=spec.indefinite, articles=list(spec.articles),
+            state_expressions=[list(pair) for pair in spec.state_expressions],
+            wordings=list(spec.wordings), modifiers=list(spec.modifiers))
+    return yaml.safe_dump(document, sort_keys=False, allow_unicode=True, width=99)
+
+
+__all__ = [
+    "PromptFile",
+    "PromptSpec",
+    "dump_prompt_spec",
+    "generate",
+    "indefinite_article",
+    "load_prompt_spec",
+    "loads_prompt_spec",
+    "prompts_from_file",
+]
