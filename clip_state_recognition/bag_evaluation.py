@@ -1,0 +1,299 @@
+"""Score recognizers on an image bag offline, per state, against ground-truth intervals.
+
+No ROS graph: the bag is read with :mod:`~clip_state_recognition.bags`, every frame is
+decoded with the node's decoder (:mod:`~clip_state_recognition.image_decode`), embedded in
+batches, and scored by a :class:`~clip_state_recognition.bank.RecognizerBank`: the same
+steps the node takes, so the per-frame decisions can be compared with what it published
+(matched by header stamp).
+
+Labels (:mod:`~clip_state_recognition.labels`) are looked up at each frame's bag
+(receive) time; frames where a state is out of view are not scored for that state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from clip_state_recognition.bags import header_stamp_ns, iter_image_messages
+from clip_state_recognition.errors import ImageDecodeError
+from clip_state_recognition.image_decode import decode_image_message
+from clip_state_recognition.labels import GroundTruth
+
+DEFAULT_BATCH_SIZE = 16
+
+
+class ImageEmbedder(Protocol):
+    """Anything that embeds RGB frames (e.g. ``ClipEmbedder``)."""
+
+    def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        """Embed frames into a ``(B, D)`` array of L2-normalised rows."""
+
+
+class ScoringBank(Protocol):
+    """The parts of ``RecognizerBank`` the evaluation uses."""
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Recognizer names in score order."""
+
+    @property
+    def thresholds(self) -> np.ndarray:
+        """The ``(R,)`` thresholds."""
+
+    def evaluate_batch(self, embeddings: np.ndarray) -> np.ndarray:
+        """``(B, R)`` scores of ``(B, D)`` embeddings."""
+
+
+@dataclass(frozen=True)
+class FrameDecision:
+    """Every recognizer's decision on one frame of a bag.
+
+    Attributes:
+        stamp_ns: The image header's stamp (what the node's outputs carry).
+        bag_time_ns: The bag's receive time of the message (what labels refer to).
+        topic: The image topic.
+        scores: ``e`` per recognizer, in the bank's name order.
+        states: ``e > C_thre`` per recognizer, in the same order.
+    """
+
+    stamp_ns: int
+    bag_time_ns: int
+    topic: str
+    scores: tuple[float, ...]
+    states: tuple[bool, ...]
+
+
+@dataclass(frozen=True)
+class SkippedFrame:
+    """A frame that could not be decoded (the node would skip it too)."""
+
+    bag_time_ns: int
+    topic: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class StateAccuracy:
+    """How one recognizer did against the ground truth.
+
+    Attributes:
+        name: The state (recognizer) name.
+        true_positives: Frames labelled true and decided true.
+        true_negatives: Frames labelled false and decided false.
+        false_positives: Frames labelled false but decided true.
+        false_negatives: Frames labelled true but decided false.
+        out_of_view: Decided frames where the state is not labelled (not scored).
+    """
+
+    name: str
+    true_positives: int = 0
+    true_negatives: int = 0
+    false_positives: int = 0
+    false_negatives: int = 0
+    out_of_view: int = 0
+
+    @property
+    def frames(self) -> int:
+        """Scored frames."""
+        return (self.true_positives + self.true_negatives + self.false_positives
+                + self.false_negatives)
+
+    @property
+    def correct(self) -> int:
+        """Correctly decided frames."""
+        return self.true_positives + self.true_negatives
+
+    @property
+    def accuracy(self) -> float | None:
+        """``correct / frames``, or ``None`` when no frame was scored."""
+        return self.correct / self.frames if self.frames else None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Counts and accuracy as plain values (for JSON)."""
+        return {"name": self.name, "frames": self.frames, "correct": self.correct,
+                "accuracy": self.accuracy, "true_positives": self.true_positives,
+                "true_negatives": self.true_negatives, "false_positives": self.false_positives,
+                "false_negatives": self.false_negatives, "out_of_view": self.out_of_view}
+
+
+@dataclass(frozen=True)
+class BagEvaluation:
+    """The result of :func:`evaluate_bag`.
+
+    Attributes:
+        bag: The bag evaluated.
+        names: Recognizer names, in the order of each frame's ``scores``.
+        frames: One decision per decoded frame, in bag order.
+        per_state: Accuracy per state labelled in the ground truth and recognized.
+        unrecognized: Labelled states no recognizer has.
+        unlabelled: Recognizers with no ground truth (decided, not scored).
+        skipped: Frames that did not decode.
+    """
+
+    bag: str
+    names: tuple[str, ...]
+    frames: tuple[FrameDecision, ...]
+    per_state: Mapping[str, StateAccuracy]
+    unrecognized: tuple[str, ...] = ()
+    unlabelled: tuple[str, ...] = ()
+    skipped: tuple[SkippedFrame, ...] = field(default=())
+
+    @property
+    def mean_accuracy(self) -> float | None:
+        """The mean of the per-state accuracies (states with scored frames)."""
+        values = [item.accuracy for item in self.per_state.values() if item.accuracy is not None]
+        return float(np.mean(values)) if values else None
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready summary with the per-frame decisions."""
+        return {
+            "bag": self.bag, "names": list(self.names), "mean_accuracy": self.mean_accuracy,
+            "per_state": {name: item.to_dict() for name, item in self.per_state.items()},
+            "unrecognized": list(self.unrecognized), "unlabelled": list(self.unlabelled),
+            "skipped": [{"bag_time_ns": item.bag_time_ns, "topic": item.topic,
+                         "reason": item.reason} for item in self.skipped],
+            "frames": [{"stamp_ns": item.stamp_ns, "bag_time_ns": item.bag_time_ns,
+                        "topic": item.topic, "scores": list(item.scores),
+                        "states": list(item.states)} for item in self.frames],
+        }
+
+
+def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *,
+                  topic: str | None = None, batch_size: int = DEFAULT_BATCH_SIZE,
+                  progress: Callable[[int], None] | None = None,
+                  ) -> tuple[list[FrameDecision], list[SkippedFrame]]:
+    """Decide every recognizer's state on every image frame of a bag.
+
+    Args:
+        bag: The bag folder (or storage file).
+        bank: The recognizers, stacked.
+        embedder: The CLIP model the recognizers were made for.
+        topic: The image topic; ``None`` for every image topic.
+        batch_size: Frames per forward pass.
+        progress: Called with the number of frames decided so far, after each batch.
+
+    Returns:
+        ``(decisions, skipped)`` in bag order.
+
+    Raises:
+        BagError: The bag is missing or unreadable, or lacks ``topic``.
+    """
+    thresholds = np.asarray(bank.thresholds, dtype=np.float64)
+    decisions: list[FrameDecision] = []
+    skipped: list[SkippedFrame] = []
+    pending: list[tuple[int, int, str, np.ndarray]] = []
+
+    def flush() -> None:
+        if not pending:
+            return
+        embeddings = embedder.embed_images([image for *_, image in pending])
+        scores = np.asarray(bank.evaluate_batch(embeddings), dtype=np.float64)
+        for (stamp, bag_time, name, _), row in zip(pending, scores):
+            decisions.append(FrameDecision(stamp, bag_time, name,
+                                           tuple(float(value) for value in row),
+                                           tuple(bool(value) for value in row > thresholds)))
+        pending.clear()
+        if progress is not None:
+            progress(len(decisions))
+
+    for bag_time, name, message in iter_image_messages(bag, topic=topic):
+        try:
+            image = decode_image_message(message, source=name)
+        except ImageDecodeError as err:
+            skipped.append(SkippedFrame(bag_time, name, str(err)))
+            continue
+        pending.append((header_stamp_ns(message), bag_time, name, image))
+        if len(pending) >= max(1, batch_size):
+            flush()
+    flush()
+    return decisions, skipped
+
+
+def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool]]], truth: GroundTruth,
+                    *, names: Sequence[str] | None = None) -> dict[str, StateAccuracy]:
+    """Per-state accuracy of decisions against ground truth.
+
+    Used for the offline evaluation and for what the node published alike.
+
+    Args:
+        decisions: ``(bag_time_ns, {state name: decided state})`` per frame.
+        truth: The ground truth.
+        names: The states to score (default: every labelled state); states that no
+            decision mentions get zero frames.
+
+    Returns:
+        A :class:`StateAccuracy` per state, in ``names`` order.
+    """
+    wanted = list(truth.names if names is None else names)
+    counts = {name: dict.fromkeys(("tp", "tn", "fp", "fn", "out"), 0) for name in wanted}
+    for bag_time, states in decisions:
+        for name in wanted:
+            if name not in states:
+                continue
+            label = truth.label(name, bag_time) if name in truth.states else None
+            decided = bool(states[name])
+            if label is None:
+                key = "out"
+            elif label > 0:
+                key = "tp" if decided else "fn"
+            else:
+                key = "fp" if decided else "tn"
+            counts[name][key] += 1
+    return {name: StateAccuracy(name, value["tp"], value["tn"], value["fp"], value["fn"],
+                                value["out"]) for name, value in counts.items()}
+
+
+def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank,
+                 embedder: ImageEmbedder, *, topic: str | None = None,
+                 batch_size: int = DEFAULT_BATCH_SIZE,
+                 progress: Callable[[int], None] | None = None) -> BagEvaluation:
+    """Decide every frame of a bag and score each state against its ground truth.
+
+    Args:
+        bag: The bag folder (or storage file).
+        truth: Ground-truth intervals (:func:`~clip_state_recognition.labels.load_labels`).
+        bank: The recognizers, stacked (``RecognizerBank.build(recognizers, embedder)``).
+        embedder: The CLIP model the recognizers were made for.
+        topic: The image topic; ``None`` for every image topic.
+        batch_size: Frames per forward pass.
+        progress: Called with the number of frames decided so far.
+
+    Returns:
+        The :class:`BagEvaluation`.
+
+    Raises:
+        BagError: The bag is missing or unreadable, or lacks ``topic``.
+    """
+    names = tuple(bank.names)
+    decisions, skipped = decide_frames(bag, bank, embedder, topic=topic,
+                                       batch_size=batch_size, progress=progress)
+    scored = [name for name in names if name in truth.states]
+    per_state = score_decisions(
+        ((item.bag_time_ns, dict(zip(names, item.states))) for item in decisions), truth,
+        names=scored)
+    return BagEvaluation(
+        bag=str(bag), names=names, frames=tuple(decisions), per_state=per_state,
+        unrecognized=tuple(name for name in truth.names if name not in names),
+        unlabelled=tuple(name for name in names if name not in truth.states),
+        skipped=tuple(skipped))
+
+
+def format_accuracy_table(per_state: Mapping[str, StateAccuracy]) -> str:
+    """A plain-text table: state, frames, correct, accuracy, FP, FN, mean at the bottom."""
+    width = max([len("state"), *(len(name) for name in per_state)])
+    lines = [f"{'state':<{width}}  frames  correct  accuracy   FP   FN"]
+    values = []
+    for name, item in per_state.items():
+        accuracy = "    -" if item.accuracy is None else f"{100 * item.accuracy:5.1f}%"
+        if item.accuracy is not None:
+            values.append(item.accuracy)
+        lines.append(f"{name:<{width}}  {item.frames:6d}  {item.correct:7d}  {accuracy:>8}"
+                     f"  {item.false_positives:3d}  {item.false_negatives:3d}")
+    if values:
+        lines.append(f"{'mean':<{width}}  {'':6}  {'':7}  {100 * float(np.mean(values)):7.1f}%")
+    return "\n".join(lines)

@@ -1,0 +1,120 @@
+"""Offline bag evaluation: per-frame decisions and per-state accuracy against labels."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clip_state_recognition import bags
+from clip_state_recognition.bag_evaluation import (
+    evaluate_bag,
+    format_accuracy_table,
+    score_decisions,
+)
+from clip_state_recognition.bank import RecognizerBank
+from clip_state_recognition.labels import parse_labels
+from clip_state_recognition.model_spec import ModelRef
+from clip_state_recognition.recognizer_file import Prompt, Provenance, Recognizer
+
+ORIGIN = 1_700_000_000_000_000_000
+SECOND = 1_000_000_000
+COLOURS = {"red": (1.0, 0.0, 0.0), "blue": (0.0, 0.0, 1.0), "green": (0.0, 1.0, 0.0)}
+
+
+class MeanColourEmbedder:
+    """Embeds a frame as its normalised mean colour, a text as its colour's axis."""
+
+    def embed_images(self, images):
+        rows = np.array([image.reshape(-1, 3).mean(axis=0) for image in images]) + 1e-6
+        return (rows / np.linalg.norm(rows, axis=1, keepdims=True)).astype(np.float32)
+
+    def embed_texts(self, prompts):
+        return np.array([COLOURS[text] for text in prompts], dtype=np.float32)
+
+
+def _recognizer(name: str, true_text: str, false_text: str) -> Recognizer:
+    return Recognizer(
+        name=name, description="", threshold=0.0, model=ModelRef("mean-colour"),
+        prompts=(Prompt(true_text, 1, 1.0), Prompt(false_text, -1, -1.0)),
+        provenance=Provenance(method="ALL", fitted=True))
+
+
+def _colour_frames(sequence):
+    for index, colour in enumerate(sequence):
+        image = np.zeros((24, 32, 3), np.uint8)
+        image[..., "rgb".index(colour[0])] = 200
+        yield ORIGIN + index * SECOND, image, "cam"
+
+
+@pytest.fixture()
+def colour_bag(tmp_path):
+    bag = tmp_path / "bag"
+    # Frames 0-5: red, red, blue, blue, red, green.
+    bags.write_image_bag(bag, _colour_frames(["r", "r", "b", "b", "r", "g"]), topic="/cam",
+                         encoding="jpeg", compressed=True)
+    return bag
+
+
+def test_evaluation_counts_right_and_wrong_frames_per_state(colour_bag):
+    truth = parse_labels({
+        "version": 1, "origin_ns": ORIGIN,
+        "states": {
+            # Truly red at 0-2 s and 4-5 s; the green frame at 5 s is out of view.
+            "is_red": {"in_view": [[0, 5]], "holds": [[0, 2], [4, 5]]},
+            # Deliberately wrong truth at 3 s: blue is labelled false there.
+            "is_blue": {"holds": [[2, 3]]},
+            "is_round": {"holds": []},
+        }})
+    embedder = MeanColourEmbedder()
+    bank = RecognizerBank.build([_recognizer("is_red", "red", "blue"),
+                                 _recognizer("is_blue", "blue", "red"),
+                                 _recognizer("is_green", "green", "red")], embedder)
+    result = evaluate_bag(colour_bag, truth, bank, embedder, batch_size=4)
+    assert result.names == ("is_red", "is_blue", "is_green")
+    assert [frame.states[0] for frame in result.frames] == [True, True, False, False, True,
+                                                            False]
+    assert [frame.stamp_ns for frame in result.frames] == [ORIGIN + i * SECOND
+                                                           for i in range(6)]
+    red = result.per_state["is_red"]
+    assert (red.frames, red.correct, red.out_of_view, red.accuracy) == (5, 5, 1, 1.0)
+    blue = result.per_state["is_blue"]
+    assert (blue.frames, blue.correct, blue.false_positives) == (6, 5, 1)
+    assert blue.accuracy == pytest.approx(5 / 6)
+    assert result.unrecognized == ("is_round",)
+    assert result.unlabelled == ("is_green",)
+    table = format_accuracy_table(result.per_state)
+    assert "is_blue" in table and "83.3%" in table and "100.0%" in table
+
+
+def test_score_decisions_scores_published_states_the_same_way():
+    truth = parse_labels({"version": 1, "origin_ns": ORIGIN,
+                          "states": {"door_open": {"in_view": [[0, 10]], "holds": [[5, 10]]}}})
+    decisions = [(ORIGIN + 1 * SECOND, {"door_open": False}),
+                 (ORIGIN + 6 * SECOND, {"door_open": False}),
+                 (ORIGIN + 7 * SECOND, {"door_open": True}),
+                 (ORIGIN + 12 * SECOND, {"door_open": True})]
+    accuracy = score_decisions(decisions, truth)["door_open"]
+    assert (accuracy.true_negatives, accuracy.false_negatives, accuracy.true_positives,
+            accuracy.out_of_view) == (1, 1, 1, 1)
+    assert accuracy.accuracy == pytest.approx(2 / 3)
+
+
+def test_undecodable_frames_are_skipped_and_reported(tmp_path):
+    bag = tmp_path / "bag"
+    bags.write_image_bag(bag, _colour_frames(["r", "b"]), topic="/cam", encoding="png",
+                         compressed=True)
+    store = bags.typestore()
+    broken = tmp_path / "broken"
+    message = next(bags.iter_image_messages(bag))[2]
+    message.data = message.data[: len(message.data) // 2]
+    from rosbags.rosbag2 import Writer
+
+    with Writer(broken, version=9) as writer:
+        connection = writer.add_connection("/cam", bags.COMPRESSED_MSGTYPE, typestore=store)
+        writer.write(connection, ORIGIN, store.serialize_cdr(message, bags.COMPRESSED_MSGTYPE))
+    embedder = MeanColourEmbedder()
+    bank = RecognizerBank.build([_recognizer("is_red", "red", "blue")], embedder)
+    truth = parse_labels({"version": 1, "states": {"is_red": {"holds": []}}})
+    result = evaluate_bag(broken, truth, bank, embedder)
+    assert result.frames == ()
+    assert len(result.skipped) == 1 and "truncated" in result.skipped[0].reason
