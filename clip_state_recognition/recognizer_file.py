@@ -632,7 +632,7 @@ def load_recognizers(
     later file reusing a name is rejected with an error naming both files.
 
     Args:
-        paths: Files and/or directories.
+        paths: Files and/or directories (a single path is accepted too).
         expected_model: If given, the loaded model; recognizers made for another model
             become errors.
 
@@ -640,6 +640,8 @@ def load_recognizers(
         ``(recognizers, errors)``: the valid recognizers in load order and one
         :class:`RecognizerFileError` per rejected file or path.
     """
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
     files, errors = _expand(paths)
     recognizers: list[Recognizer] = []
     by_name: dict[str, str] = {}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ from clip_state_recognition.recognizer_file import (
     dump_recognizer,
     load_recognizer,
     load_recognizers,
+    loads_recognizer,
 )
 
 REPO = Path(__file__).resolve().parents[2]
@@ -202,3 +204,17 @@ def test_prompts_command_prints_and_writes_an_unfitted_recognizer(
     assert load_recognizer(out).model == ModelRef("ViT-B-32", "openai")
     with pytest.raises(RecognizerFileError, match="'--name'"):
         run_command(str(SPECS / "room_door_open.yaml"), "--name", "Front Door")
+
+
+def test_the_format_documentation_examples_are_valid() -> None:
+    doc = (REPO / "doc" / "RECOGNIZER_FORMAT.md").read_text(encoding="utf-8")
+    blocks = re.findall(r"```yaml\n(.*?)```", doc, re.S)
+    recognizer = loads_recognizer(blocks[0], source="RECOGNIZER_FORMAT.md")
+    assert recognizer.name == "room_door_open" and recognizer.fitted
+    spec_file = loads_prompt_spec(blocks[1], source="RECOGNIZER_FORMAT.md")
+    assert spec_file == load_prompt_spec(SPECS / "room_door_open.yaml")
+    listing = re.search(r"10 prompts per state:\n\n```\n(.*?)```", doc, re.S).group(1)
+    shown = [(text.strip(), int(sign)) for line in listing.splitlines()
+             for sign, text in re.findall(r"([+-]1)  (.+?)(?=\s{2,}[+-]1|$)", line)]
+    assert sorted(shown) == sorted(spec_file.prompts)
+    assert loads_prompt_spec(blocks[2], source="RECOGNIZER_FORMAT.md").name == "door_open"
