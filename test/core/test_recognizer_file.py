@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import re
 from pathlib import Path
 
@@ -204,15 +203,16 @@ def test_missing_directory_and_undecodable_files(tmp_path: Path) -> None:
         load_recognizer(binary)
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root reads any file")
-def test_unreadable_file(tmp_path: Path) -> None:
+def test_unreadable_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     path = write(tmp_path, "secret.yaml", GOOD)
-    path.chmod(0)
-    try:
-        with pytest.raises(RecognizerFileError, match="secret.yaml: cannot read the file"):
-            load_recognizer(path)
-    finally:
-        path.chmod(0o644)
+
+    def refuse(self: Path, *args: object, **kwargs: object) -> str:
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "read_text", refuse)
+    with pytest.raises(RecognizerFileError,
+                       match="secret.yaml: cannot read the file: Permission denied"):
+        load_recognizer(path)
 
 
 def test_unfitted_recognizers_load_and_say_so(tmp_path: Path) -> None:
