@@ -162,13 +162,22 @@ def _url_cached_file(url: str) -> str | None:
     return str(target) if target.is_file() else None
 
 
+def _hub_endpoint() -> str:
+    try:
+        from huggingface_hub import constants
+    except ImportError:
+        return "https://huggingface.co"
+    return str(constants.ENDPOINT)
+
+
 def _network_reachable(url: str) -> bool:
     """Whether the download host answers within a few seconds (no retries)."""
     if os.environ.get("HF_HUB_OFFLINE", "").lower() in ("1", "true", "yes", "on"):
         return False
     host = urllib.parse.urlparse(url).hostname or "huggingface.co"
+    port = urllib.parse.urlparse(url).port or 443
     try:
-        with socket.create_connection((host, 443), timeout=NETWORK_PROBE_TIMEOUT_S):
+        with socket.create_connection((host, port), timeout=NETWORK_PROBE_TIMEOUT_S):
             return True
     except OSError:
         return False
@@ -191,7 +200,7 @@ def _pretrained_weights(name: str, tag: str) -> tuple[str, dict[str, Any]]:
     cached = (_hub_cached_file(hub) if hub else None) or (_url_cached_file(url) if url else None)
     if cached:
         return cached, tag_cfg
-    probe_url = url if url and not hub else "https://huggingface.co"
+    probe_url = url if url and not hub else _hub_endpoint()
     if not _network_reachable(probe_url):
         raise ModelLoadError(f"model {name}/{tag}: weights are not in the local cache and "
                              f"the network is unreachable; {HOW_TO_PASS_WEIGHTS}")
@@ -360,6 +369,11 @@ class ClipEmbedder:
         self._logit_scale = float(self._model.logit_scale.detach().exp().float().cpu().item())
         self._text_cache: dict[str, np.ndarray] = {}
         self._prompts_encoded = 0
+
+    @property
+    def model(self) -> torch.nn.Module:
+        """The underlying open_clip model (in eval mode), for tools that need torch."""
+        return self._model
 
     @property
     def spec(self) -> ModelSpec:

@@ -14,6 +14,8 @@ DEFAULT_MODEL_NAME = "ViT-B-32"
 DEFAULT_PRETRAINED = "openai"
 FIXTURE_DIR = Path(__file__).resolve().parent / "models" / "fixture_clip"
 """The shipped fixture model (an open_clip ``local-dir`` folder); not a real CLIP."""
+TINY_RANDOM_CONFIG = Path(__file__).resolve().parent / "model_configs" / "tiny-random.json"
+"""A tiny open_clip config (embed_dim 32, 32 px input) for plumbing tests; random init."""
 LOCAL_DIR_WEIGHT_NAMES = ("open_clip_model.safetensors", "open_clip_pytorch_model.bin")
 
 
@@ -86,6 +88,11 @@ class ModelSpec:
     def fixture(cls) -> ModelSpec:
         """The fixture model shipped with the package (trained on rendered scenes)."""
         return cls(name="fixture-clip", pretrained=None, config=FIXTURE_DIR)
+
+    @classmethod
+    def tiny_random(cls) -> ModelSpec:
+        """The tiny randomly initialised test model (same weights in every process)."""
+        return cls(pretrained=None, config=TINY_RANDOM_CONFIG)
 
     def weights_path(self) -> Path | None:
         """The local weights file this spec loads, if any."""

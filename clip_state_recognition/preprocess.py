@@ -158,11 +158,28 @@ def check_image(image: object, *, index: int = 0) -> np.ndarray:
 
 
 def crop_resized(image: np.ndarray, config: PreprocessConfig) -> np.ndarray:
-    """Resize and centre-crop (or pad) one image to ``config.size``, still ``uint8`` RGB."""
+    """Resize and centre-crop (or pad) one image to ``config.size``, still ``uint8`` RGB.
+
+    When the image shrinks and would then be cropped, the crop is cut in source pixels first
+    and only that region is resized (a 16:9 frame then resizes 56 % of its pixels, about
+    half the time); the region's bounds are rounded to whole source pixels, a shift of less
+    than one output pixel's fraction ``1 / scale``.
+    """
     image = check_image(image)
-    size = resized_size(image.shape[0], image.shape[1], config)
-    resized = _resize(image, size, config.interpolation)
-    return _centre_crop_or_pad(resized, config.size, config.fill_color)
+    height, width = image.shape[:2]
+    resized_h, resized_w = resized_size(height, width, config)
+    target_h, target_w = config.size
+    shrinks = resized_h < height and resized_w < width
+    if not shrinks or resized_h < target_h or resized_w < target_w:
+        resized = _resize(image, (resized_h, resized_w), config.interpolation)
+        return _centre_crop_or_pad(resized, config.size, config.fill_color)
+    scale_y, scale_x = height / resized_h, width / resized_w
+    top = int(round((resized_h - target_h) / 2.0)) * scale_y
+    left = int(round((resized_w - target_w) / 2.0)) * scale_x
+    row_start, row_stop = round(top), max(round(top) + 1, round(top + target_h * scale_y))
+    col_start, col_stop = round(left), max(round(left) + 1, round(left + target_w * scale_x))
+    region = image[row_start:min(row_stop, height), col_start:min(col_stop, width)]
+    return _resize(region, config.size, config.interpolation)
 
 
 def preprocess_batch(images: Sequence[np.ndarray], config: PreprocessConfig) -> np.ndarray:
