@@ -4,6 +4,7 @@
 
     clip-state evaluate DATASET --recognizers FILE_OR_DIR... [model options] [--json OUT]
     clip-state evaluate --sims SIMS.npz --recognizers FILE_OR_DIR... [--json OUT]
+    clip-state evaluate --bag BAG --labels LABELS --recognizers FILE_OR_DIR... [model options]
 
 With ``DATASET`` (a labelled folder, see :mod:`clip_state_recognition.dataset`) the images
 are embedded with the model the options name and scored by a
@@ -35,6 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from clip_state_recognition.cli.evaluate_bag import add_bag_arguments, run_bag
 from clip_state_recognition.cli.model_options import (add_batch_size_argument,
                                                       add_model_arguments, embedder_from_args,
                                                       model_spec_from_args)
@@ -90,6 +92,7 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
                         help="also write the results as JSON (accuracies in percent)")
     add_model_arguments(parser)
     add_batch_size_argument(parser)
+    add_bag_arguments(parser)
     return parser
 
 
@@ -218,12 +221,13 @@ def write_json(document: dict[str, Any], path: Path) -> None:
 
 
 def _check_sources(args: argparse.Namespace) -> None:
-    given = [name for name, value in (("DATASET", args.dataset), ("--sims", args.sims))
+    given = [name for name, value in (("DATASET", args.dataset), ("--sims", args.sims),
+                                      ("--bag", args.bag))
              if value is not None]
     if len(given) != 1:
-        what = "both" if given else "neither"
-        raise DatasetError(f"give exactly one of DATASET or --sims SIMS.npz ({what} given); "
-                           "put DATASET before --recognizers, which takes several paths")
+        what = " and ".join(given) if given else "none"
+        raise DatasetError(f"give exactly one of DATASET, --sims SIMS.npz or --bag BAG ({what} "
+                           "given); put DATASET before --recognizers, which takes several paths")
     if args.batch_size < 1:
         raise DatasetError(f"--batch-size must be at least 1, got {args.batch_size}")
     if args.json is not None and (args.json.is_dir() or not args.json.parent.is_dir()):
@@ -238,6 +242,8 @@ def _print_errors(errors: Sequence[ClipStateError]) -> None:
 def run(args: argparse.Namespace) -> int:
     """Evaluate the recognizers and print (and optionally save) the results."""
     _check_sources(args)
+    if args.bag is not None:
+        return run_bag(args)
     evaluation = from_similarities(args) if args.sims is not None else from_dataset(args)
     if not evaluation.recognizers:
         _print_errors(evaluation.errors)

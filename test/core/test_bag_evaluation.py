@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+import argparse
+import json
+from dataclasses import replace
+from pathlib import Path
+
 import numpy as np
 import pytest
+from rosbags.rosbag2 import Writer
 
+import clip_state_recognition
 from clip_state_recognition import bags
 from clip_state_recognition.bag_evaluation import (
     evaluate_bag,
@@ -12,12 +19,19 @@ from clip_state_recognition.bag_evaluation import (
     score_decisions,
 )
 from clip_state_recognition.bank import RecognizerBank
+from clip_state_recognition.cli import evaluate
 from clip_state_recognition.labels import parse_labels
-from clip_state_recognition.model_spec import ModelRef
-from clip_state_recognition.recognizer_file import Prompt, Provenance, Recognizer
+from clip_state_recognition.model_spec import ModelRef, ModelSpec
+from clip_state_recognition.recognizer_file import (
+    Prompt,
+    Provenance,
+    Recognizer,
+    save_recognizer,
+)
 
 ORIGIN = 1_700_000_000_000_000_000
 SECOND = 1_000_000_000
+TINY_CONFIG = Path(clip_state_recognition.__file__).parent / "model_configs" / "tiny-random.json"
 COLOURS = {"red": (1.0, 0.0, 0.0), "blue": (0.0, 0.0, 1.0), "green": (0.0, 1.0, 0.0)}
 
 
@@ -107,8 +121,6 @@ def test_undecodable_frames_are_skipped_and_reported(tmp_path):
     broken = tmp_path / "broken"
     message = next(bags.iter_image_messages(bag))[2]
     message.data = message.data[: len(message.data) // 2]
-    from rosbags.rosbag2 import Writer
-
     with Writer(broken, version=9) as writer:
         connection = writer.add_connection("/cam", bags.COMPRESSED_MSGTYPE, typestore=store)
         writer.write(connection, ORIGIN, store.serialize_cdr(message, bags.COMPRESSED_MSGTYPE))
@@ -118,3 +130,30 @@ def test_undecodable_frames_are_skipped_and_reported(tmp_path):
     result = evaluate_bag(broken, truth, bank, embedder)
     assert result.frames == ()
     assert len(result.skipped) == 1 and "truncated" in result.skipped[0].reason
+
+
+def test_cli_bag_mode_prints_per_state_accuracy_and_writes_json(colour_bag, tmp_path, capsys):
+    spec = ModelSpec(config=TINY_CONFIG)
+    recognizer = replace(_recognizer("is_red", "a red room", "a blue room"),
+                         model=spec.model_ref())
+    folder = tmp_path / "recognizers"
+    folder.mkdir()
+    save_recognizer(recognizer, folder / "is_red.yaml")
+    labels = tmp_path / "labels.json"
+    labels.write_text(json.dumps({"version": 1, "origin_ns": ORIGIN,
+                                  "states": {"is_red": {"holds": [[0, 2], [4, 5]]}}}))
+    parser = argparse.ArgumentParser()
+    evaluate.register(parser.add_subparsers())
+    out = tmp_path / "result.json"
+    args = parser.parse_args(["evaluate", "--bag", str(colour_bag), "--labels", str(labels),
+                              "--recognizers", str(folder), "--model-config",
+                              str(TINY_CONFIG), "--device", "cpu",
+                              "--json", str(out)])
+    assert evaluate.run(args) == 0
+    printed = capsys.readouterr().out
+    assert "6 frames, 1 recognizers" in printed and "is_red" in printed
+    document = json.loads(out.read_text())
+    assert document["per_state"]["is_red"]["frames"] == 6
+    assert len(document["frames"]) == 6
+    assert 0.0 <= document["per_state"]["is_red"]["accuracy"] <= 100.0
+

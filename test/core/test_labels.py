@@ -80,7 +80,7 @@ def test_invalid_documents_name_the_field(document, message):
 def test_bare_true_key_is_rejected_with_a_hint(tmp_path):
     path = tmp_path / "labels.yaml"
     path.write_text("version: 1\nstates:\n  door_open:\n    true: [[0, 1]]\n")
-    with pytest.raises(DatasetError, match="unknown key; allowed: description, holds, in_view .YAML reads a bare .true."):
+    with pytest.raises(DatasetError, match="YAML reads a bare 'true' key as a boolean"):
         load_labels(path)
 
 

@@ -1,0 +1,84 @@
+"""``clip-state evaluate --bag BAG --labels LABELS --recognizers ...``: accuracy on a bag.
+
+The bag mode of :mod:`clip_state_recognition.cli.evaluate`: no ROS graph; every image frame
+is decoded, embedded and scored as the node would, and each state is scored against the
+ground-truth intervals of the labels file on the frames where it is in view (see
+:mod:`clip_state_recognition.labels`). ``--json`` writes the per-state counts (accuracy in
+percent) and the per-frame decisions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from clip_state_recognition.bag_evaluation import (
+    BagEvaluation,
+    evaluate_bag,
+    format_accuracy_table,
+)
+from clip_state_recognition.cli.model_options import embedder_from_args, model_spec_from_args
+from clip_state_recognition.errors import ClipStateError, RecognizerFileError
+from clip_state_recognition.labels import load_labels
+from clip_state_recognition.recognizer_file import load_recognizers
+
+EXIT_REJECTED = 2
+
+
+def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--bag``, ``--labels`` and ``--topic`` to the evaluate parser."""
+    group = parser.add_argument_group("bag mode")
+    group.add_argument("--bag", type=Path, default=None,
+                       metavar="BAG", help="rosbag2 folder to evaluate on (needs --labels)")
+    group.add_argument("--labels", type=Path, default=None, metavar="LABELS",
+                       help="ground-truth state intervals of the bag (YAML or JSON)")
+    group.add_argument("--topic", default=None, metavar="TOPIC",
+                       help="image topic of the bag (default: every image topic)")
+
+
+def results_document(evaluation: BagEvaluation, *, model: str) -> dict[str, Any]:
+    """The JSON document of ``--json`` in bag mode (accuracies in percent)."""
+    document = evaluation.to_dict()
+    document["model"] = model
+    for entry in document["per_state"].values():
+        if entry["accuracy"] is not None:
+            entry["accuracy"] = 100.0 * entry["accuracy"]
+    if document["mean_accuracy"] is not None:
+        document["mean_accuracy"] = 100.0 * document["mean_accuracy"]
+    return document
+
+
+def run_bag(args: argparse.Namespace) -> int:
+    """Evaluate recognizers on a bag against its labels; print the per-state table."""
+    from clip_state_recognition.bank import RecognizerBank
+    from clip_state_recognition.cli.evaluate import write_json
+
+    if args.labels is None:
+        raise ClipStateError("--bag needs --labels LABELS (the ground-truth intervals)")
+    truth = load_labels(args.labels)
+    expected = model_spec_from_args(args).model_ref()
+    recognizers, errors = load_recognizers(args.recognizers, expected_model=expected)
+    for error in errors:
+        print(f"clip-state evaluate: error: {error}", file=sys.stderr)
+    if not recognizers:
+        if not errors:
+            raise RecognizerFileError("no recognizer to evaluate", path=None)
+        return EXIT_REJECTED
+    embedder = embedder_from_args(args)
+    bank = RecognizerBank.build(recognizers, embedder)
+    evaluation = evaluate_bag(args.bag, truth, bank, embedder, topic=args.topic,
+                              batch_size=args.batch_size)
+    if args.json is not None:
+        write_json(results_document(evaluation, model=expected.describe()), args.json)
+    print(f"{args.bag}: {len(evaluation.frames)} frames, {len(evaluation.names)} recognizers")
+    print(format_accuracy_table(evaluation.per_state))
+    for name in evaluation.unrecognized:
+        print(f"note: state '{name}' is labelled but no recognizer has that name")
+    for name in evaluation.unlabelled:
+        print(f"note: recognizer '{name}' has no ground truth in {args.labels}")
+    if evaluation.skipped:
+        print(f"note: {len(evaluation.skipped)} frame(s) did not decode, first: "
+              f"{evaluation.skipped[0].reason}")
+    return EXIT_REJECTED if errors else 0
