@@ -3,7 +3,7 @@
 This reproduces open_clip's evaluation transform (``image_transform_v2(cfg, is_train=False)``:
 resize, centre crop or pad, scale to [0, 1], normalise with the model's mean and std) without
 the round trip through PIL, so a camera frame goes from the decoder to the model in one
-resize and one fused multiply-add.
+resize and one table look-up per channel.
 
 Differences from PIL that remain, and why they are small: PIL's bicubic filter widens with
 the scale factor when it shrinks an image (antialiasing); here a shrink uses OpenCV's
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -182,8 +183,18 @@ def crop_resized(image: np.ndarray, config: PreprocessConfig) -> np.ndarray:
     return _resize(region, config.size, config.interpolation)
 
 
+@lru_cache(maxsize=8)
+def _normalisation_table(mean: tuple[float, ...], std: tuple[float, ...]) -> np.ndarray:
+    """``(3, 256)`` ``float32``: the normalised value of every grey level, per channel."""
+    levels = np.arange(256, dtype=np.float64) / 255.0
+    return np.stack([(levels - m) / s for m, s in zip(mean, std)]).astype(np.float32)
+
+
 def preprocess_batch(images: Sequence[np.ndarray], config: PreprocessConfig) -> np.ndarray:
     """Turn RGB frames into the model's input batch.
+
+    Normalisation is a per-channel look-up of the 256 grey levels, written straight into
+    the channel-first output (no float copy of the HWC image, no transpose).
 
     Args:
         images: HxWx3 ``uint8`` RGB arrays, any sizes.
@@ -197,13 +208,11 @@ def preprocess_batch(images: Sequence[np.ndarray], config: PreprocessConfig) -> 
         ImageDecodeError: An image is not an HxWx3 ``uint8`` array.
     """
     height, width = config.size
-    batch = np.empty((len(images), height, width, 3), dtype=np.float32)
+    table = _normalisation_table(config.mean, config.std)
+    batch = np.empty((len(images), 3, height, width), dtype=np.float32)
     for index, image in enumerate(images):
         check_image(image, index=index)
-        batch[index] = crop_resized(image, config)
-    scale = (1.0 / (255.0 * np.asarray(config.std, dtype=np.float32))).astype(np.float32)
-    offset = (np.asarray(config.mean, dtype=np.float32)
-              / np.asarray(config.std, dtype=np.float32)).astype(np.float32)
-    batch *= scale
-    batch -= offset
-    return np.ascontiguousarray(batch.transpose(0, 3, 1, 2))
+        resized = crop_resized(image, config)
+        for channel in range(3):
+            np.take(table[channel], resized[..., channel], out=batch[index, channel])
+    return batch

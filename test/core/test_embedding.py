@@ -268,3 +268,14 @@ def test_auto_device_picks_what_is_available():
 def test_non_rgb_frames_are_refused(tiny: ClipEmbedder):
     with pytest.raises(ImageDecodeError, match="image 1"):
         tiny.embed_images([frames(1)[0], np.zeros((10, 10), np.uint8)])
+
+
+def test_quickgelu_tags_get_the_activation_they_were_trained_with(
+        monkeypatch: pytest.MonkeyPatch):
+    monkeypatch.setattr(embedding, "_pretrained_weights",
+                        lambda name, tag: ("cached-weights", {"quick_gelu": True}))
+    monkeypatch.setattr(embedding, "_load_checkpoint", lambda model, path, label: None)
+    embedder = ClipEmbedder(ModelSpec(name="ViT-B-32", pretrained="openai"), device="cpu")
+    activations = {type(module).__name__ for module in embedder.model.modules()}
+    assert "QuickGELU" in activations and "GELU" not in activations
+    assert embedder.model_ref.describe() == "ViT-B-32/openai"
