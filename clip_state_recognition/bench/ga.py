@@ -38,7 +38,7 @@ def run(*, quick: bool) -> str:
              + (f"; quick mode: {QUICK_GENERATIONS} instead of the paper's 300 generations, "
                 "so full runs take about 10x longer" if quick else ", the paper's settings")
              + ") on synthetic similarities, one thread.", "",
-             "| T images | N prompts | seconds | evaluations | microseconds / evaluation |",
+             "| T images | N prompts | seconds | evaluations | wall microseconds / evaluation |",
              "|---|---|---|---|---|"]
     for n_images in IMAGE_COUNTS:
         for n_prompts in PROMPT_COUNTS:

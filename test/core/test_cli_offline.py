@@ -262,6 +262,9 @@ def test_optimize_needs_a_model_when_the_file_records_none(
                  "--out", str(tmp_path / "out")]) == 0
     recognizers, _ = load_recognizers([tmp_path / "out"])
     assert recognizers[0].model == ModelRef("ViT-B-32", "openai", None)
+    assert recognizers[0].provenance.r_eval is None  # the file has no evaluation set
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["default"] == "ALL" and report["results"]["ALL"]["R_eval"] is None
 
 
 def test_evaluate_needs_exactly_one_source(optimized: Path,
