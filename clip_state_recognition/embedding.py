@@ -171,9 +171,16 @@ def _hub_endpoint() -> str:
 
 
 def _network_reachable(url: str) -> bool:
-    """Whether the download host answers within a few seconds (no retries)."""
+    """Whether the download host answers within a few seconds (no retries).
+
+    ``HF_HUB_OFFLINE=1`` means no; behind a proxy (``HTTPS_PROXY``/``ALL_PROXY`` set) the
+    probe is skipped and the download itself is tried.
+    """
     if os.environ.get("HF_HUB_OFFLINE", "").lower() in ("1", "true", "yes", "on"):
         return False
+    if any(os.environ.get(name) for name in ("HTTPS_PROXY", "https_proxy", "ALL_PROXY",
+                                              "all_proxy")):
+        return True
     host = urllib.parse.urlparse(url).hostname or "huggingface.co"
     port = urllib.parse.urlparse(url).port or 443
     try:

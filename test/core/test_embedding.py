@@ -221,7 +221,8 @@ def test_pretrained_weights_without_network_fail_at_once(monkeypatch: pytest.Mon
     def unreachable(*args, **kwargs):
         raise OSError("Name or service not known")
 
-    monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
+    for name in ("HF_HUB_OFFLINE", "HTTPS_PROXY", "https_proxy", "ALL_PROXY", "all_proxy"):
+        monkeypatch.delenv(name, raising=False)
     monkeypatch.setattr(socket, "create_connection", unreachable)
     with pytest.raises(ModelLoadError) as caught:
         ClipEmbedder(ModelSpec(), device="cpu")
