@@ -133,6 +133,7 @@ class BagEvaluation:
         unrecognized: Labelled states no recognizer has.
         unlabelled: Recognizers with no ground truth (decided, not scored).
         skipped: Frames that did not decode.
+        thresholds: ``C_thre`` per recognizer, in ``names`` order.
     """
 
     bag: str
@@ -142,6 +143,7 @@ class BagEvaluation:
     unrecognized: tuple[str, ...] = ()
     unlabelled: tuple[str, ...] = ()
     skipped: tuple[SkippedFrame, ...] = field(default=())
+    thresholds: tuple[float, ...] = ()
 
     @property
     def mean_accuracy(self) -> float | None:
@@ -152,7 +154,8 @@ class BagEvaluation:
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready summary with the per-frame decisions."""
         return {
-            "bag": self.bag, "names": list(self.names), "mean_accuracy": self.mean_accuracy,
+            "bag": self.bag, "names": list(self.names), "thresholds": list(self.thresholds),
+            "mean_accuracy": self.mean_accuracy,
             "per_state": {name: item.to_dict() for name, item in self.per_state.items()},
             "unrecognized": list(self.unrecognized), "unlabelled": list(self.unlabelled),
             "skipped": [{"bag_time_ns": item.bag_time_ns, "topic": item.topic,
@@ -280,7 +283,8 @@ def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank,
         bag=str(bag), names=names, frames=tuple(decisions), per_state=per_state,
         unrecognized=tuple(name for name in truth.names if name not in names),
         unlabelled=tuple(name for name in names if name not in truth.states),
-        skipped=tuple(skipped))
+        skipped=tuple(skipped),
+        thresholds=tuple(float(value) for value in np.asarray(bank.thresholds)))
 
 
 def format_accuracy_table(per_state: Mapping[str, StateAccuracy]) -> str:

@@ -85,6 +85,7 @@ def test_evaluation_counts_right_and_wrong_frames_per_state(colour_bag):
                                  _recognizer("is_green", "green", "red")], embedder)
     result = evaluate_bag(colour_bag, truth, bank, embedder, batch_size=4)
     assert result.names == ("is_red", "is_blue", "is_green")
+    assert result.thresholds == (0.0, 0.0, 0.0)
     assert [frame.states[0] for frame in result.frames] == [True, True, False, False, True,
                                                             False]
     assert [frame.stamp_ns for frame in result.frames] == [ORIGIN + i * SECOND

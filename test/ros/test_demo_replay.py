@@ -1,0 +1,90 @@
+"""The demo loop: the patrol bag replayed through the installed node over real DDS.
+
+Asserts what ``make demo`` shows a user: every state the node publishes is right on most
+frames where the state is in view, and the node publishes what the offline bag evaluation
+(``clip-state evaluate --bag``) computes for the same frames, matched by header stamp.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+from clip_state_recognition import demo  # noqa: E402
+from clip_state_recognition.model_spec import ModelSpec  # noqa: E402
+
+ACCURACY_BOUND = 0.85
+"""Lowest per-state accuracy of the published states accepted on the demo bag."""
+MIN_SCORED_FRAMES = 10
+SCORE_TOLERANCE = 1e-4
+"""Batch and single-frame embeddings differ by float rounding only."""
+WORKSPACE = demo.REPO_ROOT / "build" / "test_demo_ws"
+
+FIXTURE = ModelSpec.fixture()
+pytestmark = pytest.mark.skipif(
+    FIXTURE.weights_path() is None or not any(demo.DEFAULT_RECOGNIZERS.glob("*.yaml")),
+    reason="the fixture model or recognizers/fixture/ is missing (make fixture-model)")
+
+
+@pytest.fixture(scope="module")
+def demo_run():
+    config = demo.DemoConfig(rate=2.0, domain_id=random.randint(150, 229), live=False,
+                             workspace=WORKSPACE)
+    return demo.run_demo(config, printer=lambda line: None)
+
+
+@pytest.fixture(scope="module")
+def offline():
+    import torch
+
+    from clip_state_recognition.bag_evaluation import evaluate_bag
+    from clip_state_recognition.bank import RecognizerBank
+    from clip_state_recognition.embedding import ClipEmbedder
+    from clip_state_recognition.labels import load_labels
+    from clip_state_recognition.recognizer_file import load_recognizers
+
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
+    embedder = ClipEmbedder(FIXTURE, device="cpu")
+    recognizers, errors = load_recognizers([demo.DEFAULT_RECOGNIZERS],
+                                           expected_model=embedder.model_ref)
+    assert not errors, errors
+    bank = RecognizerBank.build(recognizers, embedder)
+    return evaluate_bag(demo.DEFAULT_BAG, load_labels(demo.DEFAULT_LABELS), bank, embedder,
+                        topic=demo.IMAGE_TOPIC)
+
+
+def test_published_states_are_accurate_on_every_state(demo_run):
+    assert set(demo_run.per_state) == {"room_door_open", "light_on", "water_running",
+                                       "display_on", "kitchen_clean"}
+    for name, accuracy in demo_run.per_state.items():
+        assert accuracy.frames >= MIN_SCORED_FRAMES, f"{name}: only {accuracy.frames} frames"
+        assert accuracy.accuracy >= ACCURACY_BOUND, (
+            f"{name}: {accuracy.correct}/{accuracy.frames} correct "
+            f"(FP {accuracy.false_positives}, FN {accuracy.false_negatives})")
+
+
+def test_node_publishes_what_the_offline_evaluation_computes(demo_run, offline):
+    by_stamp = {frame.stamp_ns: frame for frame in offline.frames}
+    assert len(by_stamp) == demo_run.bag_frames
+    compared = 0
+    for published in demo_run.frames:
+        assert published.stamp_ns in by_stamp, "the node published a stamp not in the bag"
+        expected = by_stamp[published.stamp_ns]
+        for index, name in enumerate(offline.names):
+            score, threshold = expected.scores[index], offline.thresholds[index]
+            assert published.scores[name] == pytest.approx(score, abs=SCORE_TOLERANCE)
+            if abs(score - threshold) > SCORE_TOLERANCE:
+                assert published.raw_states[name] == expected.states[index], (
+                    f"{name} at stamp {published.stamp_ns}")
+            compared += 1
+    assert compared >= len(offline.names) * MIN_SCORED_FRAMES
+
+
+def test_offline_accuracy_on_the_whole_bag_meets_the_same_bound(offline):
+    for name, accuracy in offline.per_state.items():
+        assert accuracy.accuracy >= ACCURACY_BOUND, f"{name}: {accuracy.to_dict()}"
+
