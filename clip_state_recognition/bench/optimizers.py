@@ -1,0 +1,101 @@
+"""Benchmark: fast mode against paper mode, side by side, on the same data and fitness.
+
+For T = 20 and 80 optimisation images and N = 8, 16, 32, 64 prompts (a synthetic ``mixed``
+task, :mod:`clip_state_recognition.synthetic`) and each fitness E1/E2/E3, it runs the paper's
+DEAP GA (300 x 300, :func:`~clip_state_recognition.optimizer.paper.optimize_paper`) and fast
+mode (:func:`~clip_state_recognition.optimizer.fast.optimize_fast`) one after the other in this
+process, with the same seed, and reports both fitness values (recomputed by
+:func:`clip_state_recognition.method.fitness`) and wall times. Run it as
+``python -m clip_state_recognition.bench optimizers`` (``--quick``: T = 20, N = 8 and 64, E2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from clip_state_recognition import method, synthetic
+from clip_state_recognition.optimizer.fast import FastConfig, auto_islands, optimize_fast
+from clip_state_recognition.optimizer.paper import GAConfig, optimize_paper
+
+IMAGE_COUNTS = (20, 80)
+PROMPT_COUNTS = (8, 16, 32, 64)
+KINDS = ("E1", "E2", "E3")
+TASK_FAMILY = "mixed"
+TASK_SEED = 1
+RUN_SEED = 0
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Paper mode and fast mode on one problem."""
+
+    images: int
+    prompts: int
+    kind: str
+    paper_fitness: float
+    paper_seconds: float
+    fast_fitness: float
+    fast_seconds: float
+    fast_evaluations: int
+
+    @property
+    def speed_ratio(self) -> float:
+        """Paper wall time over fast wall time."""
+        return self.paper_seconds / self.fast_seconds
+
+    @property
+    def at_least_as_fit(self) -> bool:
+        """Whether fast mode's fitness is >= paper mode's (to 1e-9, float rounding)."""
+        return self.fast_fitness >= self.paper_fitness - 1e-9
+
+
+def compare(images: int, prompts: int, kind: str) -> Comparison:
+    """Run both optimisers on one synthetic problem and return the figures."""
+    task = synthetic.make_task(TASK_FAMILY, TASK_SEED, n_prompts=prompts, n_opt=images)
+    paper = optimize_paper(task.a_opt, task.y_opt, config=GAConfig(fitness=kind),
+                           seed=RUN_SEED)
+    fast = optimize_fast(task.a_opt, task.y_opt, kind=kind, config=FastConfig(),
+                         seed=RUN_SEED)
+    return Comparison(
+        images=images, prompts=prompts, kind=kind,
+        paper_fitness=method.fitness(task.a_opt, task.y_opt, paper.weights, kind),
+        paper_seconds=paper.seconds, fast_fitness=fast.fitness, fast_seconds=fast.seconds,
+        fast_evaluations=fast.evaluations)
+
+
+def run(*, quick: bool) -> str:
+    """Measure every case and return the Markdown section."""
+    cases = ([(20, 8, "E2"), (20, 64, "E2")] if quick else
+             [(t, n, k) for t in IMAGE_COUNTS for n in PROMPT_COUNTS for k in KINDS])
+    rows = [compare(*case) for case in cases]
+    ratios = np.array([row.speed_ratio for row in rows])
+    fitter = sum(row.at_least_as_fit for row in rows)
+    lines = [
+        "## Optimisers: fast mode vs paper mode",
+        "",
+        f"Same data (synthetic `{TASK_FAMILY}` task, seed {TASK_SEED}), same fitness "
+        "(`method.fitness`), same seed "
+        f"({RUN_SEED}), one after the other in one process. Paper mode: DEAP GA, 300 x 300 "
+        "(90,300 evaluations, one Python call each). Fast mode: `optimizer/fast.py` defaults "
+        "-- the same operators on NumPy arrays, the whole population's fitness per generation "
+        "in one batch, elitism, 100 generations on "
+        f"`auto_islands` populations (up to 4 for small problems), then a batched local search.",
+        "",
+        "| T | N | fitness | paper fitness | fast fitness | fast - paper | paper s | fast s "
+        "| speed-up | fast evaluations |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row.images} | {row.prompts} | {row.kind} | {row.paper_fitness:.4f} | "
+            f"{row.fast_fitness:.4f} | {row.fast_fitness - row.paper_fitness:+.4f} | "
+            f"{row.paper_seconds:.2f} | {row.fast_seconds:.3f} | {row.speed_ratio:.0f}x | "
+            f"{row.fast_evaluations:,} ({auto_islands(row.images, row.prompts)} island(s)) |")
+    lines += [
+        "",
+        f"Fast mode at least as fit as paper mode in {fitter} of {len(rows)} cases; speed-up "
+        f"min {ratios.min():.0f}x, median {np.median(ratios):.0f}x, max {ratios.max():.0f}x.",
+    ]
+    return "\n".join(lines)
