@@ -8,7 +8,6 @@ frames where the state is in view, and the node publishes what the offline bag e
 from __future__ import annotations
 
 import os
-import random
 
 import pytest
 
@@ -22,7 +21,6 @@ ACCURACY_BOUND = 0.85
 MIN_SCORED_FRAMES = 10
 SCORE_TOLERANCE = 1e-4
 """Batch and single-frame embeddings differ by float rounding only."""
-WORKSPACE = demo.REPO_ROOT / "build" / "test_demo_ws"
 
 FIXTURE = ModelSpec.fixture()
 pytestmark = pytest.mark.skipif(
@@ -31,9 +29,10 @@ pytestmark = pytest.mark.skipif(
 
 
 @pytest.fixture(scope="module")
-def demo_run():
-    config = demo.DemoConfig(rate=2.0, domain_id=random.randint(150, 229), live=False,
-                             workspace=WORKSPACE)
+def demo_run(ros_install):
+    """``make demo`` at twice the speed, on the session's colcon install and DDS domain."""
+    config = demo.DemoConfig(rate=2.0, live=False, build=False,
+                             workspace=ros_install.prefix.parents[1])
     return demo.run_demo(config, printer=lambda line: None)
 
 
