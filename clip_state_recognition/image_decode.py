@@ -41,13 +41,19 @@ class ImageFieldError(ImageDecodeError):
 
     Attributes:
         field: The message field at fault: ``encoding``, ``format``, ``height``, ``width``,
-            ``step``, ``is_bigendian`` or ``data``. Callers group (and throttle) reports by it.
+            ``step`` or ``data``.
+        fault: A short stable name of what is wrong (``unsupported``, ``empty``, ``too-large``,
+            ``size-mismatch``, ``truncated``, ``corrupt``, ...); callers group (and throttle)
+            reports by ``field`` and ``fault``.
+        source: The topic or file named in the message, if any.
     """
 
-    def __init__(self, message: str, *, field: str, source: str | None = None):
+    def __init__(self, message: str, *, field: str, fault: str = "invalid",
+                 source: str | None = None):
         where = f"{source}: " if source else ""
         super().__init__(f"{where}{field}: {message}")
         self.field = field
+        self.fault = fault
         self.source = source
 
 
@@ -142,7 +148,7 @@ def _field(message: Any, name: str, *, source: str | None) -> Any:
     try:
         return getattr(message, name)
     except AttributeError as error:
-        raise ImageFieldError("is missing from the message", field=name,
+        raise ImageFieldError("is missing from the message", field=name, fault="missing",
                               source=source) from error
 
 
@@ -157,13 +163,13 @@ def _check_size(height: int, width: int, *, source: str | None, what: str = "") 
     for name, value in (("height", height), ("width", width)):
         if value <= 0:
             raise ImageFieldError(f"{what}is {value}: the image is empty", field=name,
-                                  source=source)
+                                  fault="empty", source=source)
         if value > MAX_SIDE:
             raise ImageFieldError(f"{what}is {value}, more than {MAX_SIDE} pixels",
-                                  field=name, source=source)
+                                  field=name, fault="too-large", source=source)
     if height * width > MAX_PIXELS:
         raise ImageFieldError(f"{what}{width}x{height} is more than {MAX_PIXELS} pixels",
-                              field="height", source=source)
+                              field="height", fault="too-large", source=source)
 
 
 def decode_raw_image(message: Any, *, source: str | None = None) -> np.ndarray:
@@ -190,26 +196,28 @@ def decode_raw_image(message: Any, *, source: str | None = None) -> np.ndarray:
     if layout is None:
         raise ImageFieldError(f"'{encoding}' is not supported; use one of "
                               f"{', '.join(SUPPORTED_ENCODINGS)}", field="encoding",
-                              source=source)
+                              fault="unsupported", source=source)
     height = _dimension(message, "height", source=source)
     width = _dimension(message, "width", source=source)
     step = _dimension(message, "step", source=source)
     _check_size(height, width, source=source)
     if layout.even_width and width % 2:
         raise ImageFieldError(f"is {width}; {encoding} packs two pixels together, so it "
-                              "must be even", field="width", source=source)
+                              "must be even", field="width", fault="odd", source=source)
     item_size = np.dtype(layout.dtype).itemsize
     row_bytes = width * layout.channels * item_size
     if step < row_bytes:
         raise ImageFieldError(f"is {step}, shorter than one row of {width} {encoding} pixels "
-                              f"({row_bytes} bytes)", field="step", source=source)
+                              f"({row_bytes} bytes)", field="step", fault="too-short",
+                              source=source)
     if step % item_size:
         raise ImageFieldError(f"is {step}, not a multiple of the {item_size}-byte sample",
                               field="step", source=source)
     data = _byte_view(_field(message, "data", source=source), source=source)
     if data.size != step * height:
         raise ImageFieldError(f"holds {data.size} bytes but step * height = {step} * "
-                              f"{height} = {step * height}", field="data", source=source)
+                              f"{height} = {step * height}", field="data",
+                              fault="size-mismatch", source=source)
     byte_order = ">" if item_size > 1 and bool(getattr(message, "is_bigendian", 0)) else "<"
     samples = data.view(np.dtype(layout.dtype).newbyteorder(byte_order) if item_size > 1
                         else np.uint8)
@@ -280,13 +288,13 @@ def decode_compressed_image(message: Any, *, source: str | None = None) -> np.nd
     lowered = image_format.lower()
     if "compresseddepth" in lowered:
         raise ImageFieldError(f"'{image_format}' is a depth image; state recognition needs "
-                              "a colour camera", field="format", source=source)
+                              "a colour camera", field="format", fault="depth", source=source)
     data = _byte_view(_field(message, "data", source=source), source=source)
     if data.size == 0:
-        raise ImageFieldError("is empty", field="data", source=source)
+        raise ImageFieldError("is empty", field="data", fault="empty", source=source)
     if data.size > MAX_COMPRESSED_BYTES:
         raise ImageFieldError(f"holds {data.size} bytes, more than {MAX_COMPRESSED_BYTES}",
-                              field="data", source=source)
+                              field="data", fault="too-large", source=source)
     head = data[:64].tobytes()
     if head.startswith(_JPEG_MAGIC):
         kind = "jpeg"
@@ -294,24 +302,26 @@ def decode_compressed_image(message: Any, *, source: str | None = None) -> np.nd
         tail = data[-16:].tobytes().rstrip(b"\x00")
         if not tail.endswith(b"\xff\xd9"):
             raise ImageFieldError("JPEG is truncated (no end-of-image marker)", field="data",
+                                  fault="truncated",
                                   source=source)
     elif head.startswith(_PNG_MAGIC):
         kind = "png"
         size = _png_size(head)
         if not data[-12:].tobytes().startswith(b"\x00\x00\x00\x00IEND"):
             raise ImageFieldError("PNG is truncated (no IEND chunk)", field="data",
-                                  source=source)
+                                  fault="truncated", source=source)
     else:
         raise ImageFieldError(f"is neither JPEG nor PNG (format '{image_format}'; starts "
-                              f"with {head[:4].hex()})", field="data", source=source)
+                              f"with {head[:4].hex()})", field="data", fault="unsupported",
+                              source=source)
     if size is None:
         raise ImageFieldError(f"{kind.upper()} header is corrupt (no image size)",
-                              field="data", source=source)
+                              field="data", fault="corrupt", source=source)
     _check_size(*size, source=source, what=f"{kind.upper()} header says ")
     decoded = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB | cv2.IMREAD_IGNORE_ORIENTATION)
     if decoded is None or decoded.ndim != 3 or decoded.shape[2] != 3:
         raise ImageFieldError(f"{kind.upper()} data is corrupt (OpenCV cannot decode it)",
-                              field="data", source=source)
+                              field="data", fault="corrupt", source=source)
     if decoded.shape[:2] != tuple(size):
         raise ImageFieldError(f"{kind.upper()} decoded to {decoded.shape[1]}x"
                               f"{decoded.shape[0]} but its header says {size[1]}x{size[0]}",

@@ -1,0 +1,210 @@
+"""From an image message to every recognizer's state: decode, embed once, score, stabilise.
+
+The ROS-free middle of the live node (``ros/state_recognizer_node.py``):
+
+* :class:`LatestFrameSlot` holds only the newest frame, so a slow model never builds a
+  backlog; a frame replaced before it was taken counts as dropped.
+* :class:`FramePipeline` decodes a message with the shared decoder, embeds it once, scores
+  every recognizer of the current :class:`~clip_state_recognition.bank.RecognizerBank` with
+  one matrix product and passes each margin through its stability filter.
+* :class:`RateLimiter` spaces processed frames to at most ``max_rate_hz``.
+
+Nothing here imports ROS; the node only subscribes, publishes and reports.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Generic, Protocol, TypeVar
+
+import numpy as np
+
+from clip_state_recognition.bank import RecognizerBank, StateResult
+from clip_state_recognition.image_decode import decode_image_message
+from clip_state_recognition.stability import StateFilterBank
+
+Item = TypeVar("Item")
+
+
+class ImageEmbedder(Protocol):
+    """What the pipeline needs of ``ClipEmbedder``."""
+
+    def embed_image(self, image: np.ndarray) -> np.ndarray:
+        """Embed one HxWx3 uint8 RGB frame into a ``(D,)`` L2-normalised vector."""
+
+
+class LatestFrameSlot(Generic[Item]):
+    """A one-place mailbox between a producer (the subscription) and the inference thread.
+
+    :meth:`put` never blocks and replaces whatever was waiting; :meth:`take` waits for an
+    item. After :meth:`close`, :meth:`take` returns ``None`` at once.
+    """
+
+    def __init__(self) -> None:
+        self._condition = threading.Condition()
+        self._item: Item | None = None
+        self._closed = False
+
+    def put(self, item: Item) -> bool:
+        """Offer the newest item; returns whether an unprocessed item was replaced (dropped)."""
+        with self._condition:
+            replaced = self._item is not None
+            self._item = item
+            self._condition.notify()
+            return replaced
+
+    def take(self, timeout: float | None = None) -> Item | None:
+        """The waiting item (removing it), or ``None`` after ``timeout`` s or once closed."""
+        with self._condition:
+            if self._item is None and not self._closed:
+                self._condition.wait(timeout)
+            if self._closed:
+                return None
+            item, self._item = self._item, None
+            return item
+
+    def close(self) -> None:
+        """Wake and release every waiting :meth:`take`; later puts are kept but never taken."""
+        with self._condition:
+            self._closed = True
+            self._condition.notify_all()
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` was called."""
+        return self._closed
+
+
+class RateLimiter:
+    """At most ``max_rate_hz`` processed frames per second (``0``: no limit)."""
+
+    def __init__(self, max_rate_hz: float = 0.0):
+        self.max_rate_hz = max_rate_hz
+        self._last_start: float | None = None
+
+    def delay(self, now: float) -> float:
+        """Seconds to wait before the next frame may start processing."""
+        if self.max_rate_hz <= 0 or self._last_start is None:
+            return 0.0
+        return max(0.0, self._last_start + 1.0 / self.max_rate_hz - now)
+
+    def started(self, now: float) -> None:
+        """Record that a frame starts processing at ``now``."""
+        self._last_start = now
+
+
+@dataclass(frozen=True)
+class ProcessedFrame:
+    """The outcome of one frame.
+
+    Attributes:
+        results: Every recognizer's per-frame decision, in bank order.
+        states: The published states after stability filtering, in the same order.
+        decode_s: Time spent decoding the message.
+        embed_s: Time spent in the image encoder.
+        score_s: Time spent scoring every recognizer and filtering.
+        shape: ``(height, width)`` of the decoded frame.
+    """
+
+    results: tuple[StateResult, ...]
+    states: tuple[bool, ...]
+    decode_s: float
+    embed_s: float
+    score_s: float
+    shape: tuple[int, int]
+
+    @property
+    def compute_s(self) -> float:
+        """Decode + embed + score time."""
+        return self.decode_s + self.embed_s + self.score_s
+
+
+class FramePipeline:
+    """Decode, embed once, score every recognizer, stabilise (thread-safe bank swaps).
+
+    Args:
+        embedder: The image embedder (``ClipEmbedder``).
+        bank: The recognizers to score.
+        filters: One stability filter per recognizer name.
+    """
+
+    def __init__(self, embedder: ImageEmbedder, bank: RecognizerBank, *,
+                 filters: StateFilterBank | None = None):
+        self._embedder = embedder
+        self._bank = bank
+        self._filters = filters or StateFilterBank()
+        self._lock = threading.Lock()
+
+    @property
+    def bank(self) -> RecognizerBank:
+        """The bank the next frame is scored with."""
+        return self._bank
+
+    @property
+    def filters(self) -> StateFilterBank:
+        """The stability filters (configure them to change hysteresis or frame counts)."""
+        return self._filters
+
+    def swap_bank(self, bank: RecognizerBank) -> None:
+        """Score later frames with ``bank``; filters of recognizers no longer there go."""
+        with self._lock:
+            self._bank = bank
+            self._filters.keep_only(bank.names)
+
+    def decode(self, message: Any, *, source: str | None = None) -> np.ndarray:
+        """Decode an Image or CompressedImage to HxWx3 RGB (``ImageFieldError`` if bad)."""
+        return decode_image_message(message, source=source)
+
+    def process_image(self, image: np.ndarray, *, decode_s: float = 0.0) -> ProcessedFrame:
+        """Embed one decoded frame and decide every recognizer's state."""
+        started = time.perf_counter()
+        embedding = self._embedder.embed_image(image)
+        embedded = time.perf_counter()
+        with self._lock:
+            results = tuple(self._bank.evaluate(embedding))
+            states = tuple(self._filters.update(result.name, result.margin)
+                           for result in results)
+        scored = time.perf_counter()
+        return ProcessedFrame(results=results, states=states, decode_s=decode_s,
+                              embed_s=embedded - started, score_s=scored - embedded,
+                              shape=(int(image.shape[0]), int(image.shape[1])))
+
+    def process(self, message: Any, *, source: str | None = None) -> ProcessedFrame:
+        """Decode, embed and score one message.
+
+        Raises:
+            ImageFieldError: The message cannot be decoded (nothing else has changed).
+        """
+        started = time.perf_counter()
+        image = self.decode(message, source=source)
+        return self.process_image(image, decode_s=time.perf_counter() - started)
+
+
+def results_table(results: Sequence[StateResult], states: Sequence[bool]) -> dict[str, Any]:
+    """Every recognizer's decision as plain data (for the ``~/recognize`` answer)."""
+    return {result.name: {"state": bool(state), "raw_state": result.state,
+                          "score": result.score, "threshold": result.threshold,
+                          "margin": result.margin}
+            for result, state in zip(results, states)}
+
+
+def resolve_recognizer_paths(values: Sequence[str], *, share_dir: Path | None = None
+                             ) -> list[Path]:
+    """Turn the ``recognizers`` parameter's entries into paths.
+
+    ``~`` is expanded; a relative path is taken from the working directory when it exists
+    there, else from ``share_dir`` (the package's installed share folder) when it exists
+    there; otherwise it is kept as given, for the loader to report as missing.
+    """
+    paths: list[Path] = []
+    for value in values:
+        path = Path(str(value)).expanduser()
+        if not path.is_absolute() and not path.exists() and share_dir is not None \
+                and (share_dir / path).exists():
+            path = share_dir / path
+        paths.append(path)
+    return paths

@@ -1,0 +1,193 @@
+"""What a running recognizer reports about itself: rates, drops, faults, latency, last states.
+
+ROS-free and thread-safe: the node's subscription callback, its inference thread and its
+diagnostics timer all write or read one :class:`RuntimeStats`. Times are
+``time.monotonic()`` seconds unless said otherwise. The node turns :meth:`RuntimeStats.snapshot`
+into ``diagnostic_msgs``; nothing here imports ROS.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import Counter, deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from clip_state_recognition.bank import StateResult
+
+RATE_WINDOW_S = 5.0
+"""Rates are averaged over this many seconds."""
+LATENCY_WINDOW = 200
+"""Latency percentiles are taken over this many most recent frames."""
+
+
+class RateMeter:
+    """Events per second over a sliding window."""
+
+    def __init__(self, window_s: float = RATE_WINDOW_S):
+        self.window_s = window_s
+        self._times: deque[float] = deque()
+
+    def record(self, now: float) -> None:
+        """Count one event at ``now``."""
+        self._times.append(now)
+        self._trim(now)
+
+    def rate(self, now: float) -> float:
+        """Events per second in the window ending at ``now``."""
+        self._trim(now)
+        if len(self._times) < 2:
+            return 0.0
+        span = max(now - self._times[0], self._times[-1] - self._times[0])
+        return (len(self._times) - 1) / span if span > 0 else 0.0
+
+    def _trim(self, now: float) -> None:
+        while self._times and self._times[0] < now - self.window_s:
+            self._times.popleft()
+
+
+class FaultThrottle:
+    """Report each kind of fault at most once per period, counting the ones held back."""
+
+    def __init__(self, period_s: float = 5.0):
+        self.period_s = period_s
+        self._last: dict[str, float] = {}
+        self._held: Counter[str] = Counter()
+
+    def should_report(self, kind: str, now: float) -> tuple[bool, int]:
+        """Whether to report a fault of ``kind`` now, and how many were held back before it."""
+        last = self._last.get(kind)
+        if last is not None and now - last < self.period_s:
+            self._held[kind] += 1
+            return False, 0
+        self._last[kind] = now
+        held = self._held.pop(kind, 0)
+        return True, held
+
+
+@dataclass(frozen=True)
+class RecognizerSnapshot:
+    """The last published decision of one recognizer."""
+
+    name: str
+    state: bool
+    raw_state: bool
+    score: float
+    threshold: float
+    margin: float
+    age_s: float
+
+
+@dataclass(frozen=True)
+class StatsSnapshot:
+    """A consistent copy of every counter, for diagnostics and tests.
+
+    Attributes:
+        received: Image messages received.
+        processed: Frames decoded, embedded and published.
+        dropped: Frames replaced by a newer one before they were processed.
+        bad: Messages that could not be decoded.
+        bad_by_field: ``bad`` split by the message field at fault.
+        failed: Frames that decoded but failed in the model (counted, not published).
+        input_rate_hz: Received messages per second (recent window).
+        processed_rate_hz: Processed frames per second (recent window).
+        latency_median_ms: Median time from receipt to publication (recent frames).
+        latency_p95_ms: 95th percentile of the same.
+        compute_median_ms: Median decode + embed + score time (recent frames).
+        last_input_age_s: Seconds since the last message arrived, ``None`` before the first.
+        recognizers: The last decision of every recognizer that has published one.
+    """
+
+    received: int
+    processed: int
+    dropped: int
+    bad: int
+    bad_by_field: dict[str, int]
+    failed: int
+    input_rate_hz: float
+    processed_rate_hz: float
+    latency_median_ms: float | None
+    latency_p95_ms: float | None
+    compute_median_ms: float | None
+    last_input_age_s: float | None
+    recognizers: tuple[RecognizerSnapshot, ...] = field(default=())
+
+
+class RuntimeStats:
+    """Counters and recent history of one running recognizer (thread-safe)."""
+
+    def __init__(self, *, rate_window_s: float = RATE_WINDOW_S,
+                 latency_window: int = LATENCY_WINDOW):
+        self._lock = threading.Lock()
+        self._input = RateMeter(rate_window_s)
+        self._output = RateMeter(rate_window_s)
+        self._latencies: deque[float] = deque(maxlen=latency_window)
+        self._compute: deque[float] = deque(maxlen=latency_window)
+        self._received = 0
+        self._processed = 0
+        self._dropped = 0
+        self._failed = 0
+        self._bad: Counter[str] = Counter()
+        self._last_input: float | None = None
+        self._last: dict[str, tuple[StateResult, bool, float]] = {}
+
+    def record_received(self, now: float, *, replaced_unprocessed: bool) -> None:
+        """One message arrived; ``replaced_unprocessed``: it pushed out an unprocessed one."""
+        with self._lock:
+            self._received += 1
+            self._last_input = now
+            self._input.record(now)
+            if replaced_unprocessed:
+                self._dropped += 1
+
+    def record_bad(self, fault_field: str) -> None:
+        """One message could not be decoded because of ``fault_field``."""
+        with self._lock:
+            self._bad[fault_field] += 1
+
+    def record_failed(self) -> None:
+        """One frame decoded but the model or the bank failed on it."""
+        with self._lock:
+            self._failed += 1
+
+    def record_processed(self, now: float, *, received_at: float, compute_s: float,
+                         results: Sequence[StateResult], states: Sequence[bool]) -> None:
+        """One frame was published: its results, the published (stabilised) states, timings."""
+        with self._lock:
+            self._processed += 1
+            self._output.record(now)
+            self._latencies.append(now - received_at)
+            self._compute.append(compute_s)
+            for result, state in zip(results, states):
+                self._last[result.name] = (result, bool(state), now)
+
+    def forget_recognizers_except(self, names: Sequence[str]) -> None:
+        """Drop the last decisions of recognizers no longer loaded."""
+        with self._lock:
+            for name in list(self._last):
+                if name not in names:
+                    del self._last[name]
+
+    def snapshot(self, now: float) -> StatsSnapshot:
+        """Every counter at ``now``."""
+        with self._lock:
+            latencies = np.array(self._latencies) * 1e3 if self._latencies else None
+            compute = np.array(self._compute) * 1e3 if self._compute else None
+            recognizers = tuple(
+                RecognizerSnapshot(name=name, state=state, raw_state=result.state,
+                                   score=result.score, threshold=result.threshold,
+                                   margin=result.margin, age_s=now - when)
+                for name, (result, state, when) in self._last.items())
+            return StatsSnapshot(
+                received=self._received, processed=self._processed, dropped=self._dropped,
+                bad=sum(self._bad.values()), bad_by_field=dict(self._bad),
+                failed=self._failed,
+                input_rate_hz=self._input.rate(now), processed_rate_hz=self._output.rate(now),
+                latency_median_ms=None if latencies is None else float(np.median(latencies)),
+                latency_p95_ms=None if latencies is None else float(
+                    np.percentile(latencies, 95)),
+                compute_median_ms=None if compute is None else float(np.median(compute)),
+                last_input_age_s=None if self._last_input is None else now - self._last_input,
+                recognizers=recognizers)

@@ -1,0 +1,26 @@
+# Parameters of the state_recognizer node; `ros2 param describe /state_recognizer NAME`
+# explains each. Read-only ones (model, device, topics, QoS) need a restart to change.
+state_recognizer:
+  ros__parameters:
+    image_topic: /head_camera/rgb/image_raw
+    compressed: false
+    image_reliability: best_effort
+    # Files and/or folders; relative paths are looked up in the working directory, then in
+    # this package's share folder. The shipped vit_b32 files are unfitted placeholders: fit
+    # them on your own labelled images (clip-state optimize) and list the results here.
+    recognizers: [recognizers/vit_b32]
+    model_name: ViT-B-32
+    model_pretrained: openai
+    model_checkpoint: ""
+    model_config: ""
+    device: auto
+    precision: fp32
+    max_rate_hz: 0.0
+    state_prefix: /state
+    publish_scores: true
+    # Temporal stability (0 and 1: off, the paper's per-frame rule). Per recognizer, set
+    # stability.<name>.hysteresis and stability.<name>.consecutive_frames.
+    hysteresis: 0.0
+    consecutive_frames: 1
+    recognize_timeout_s: 5.0
+    stale_input_s: 2.0
