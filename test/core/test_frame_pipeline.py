@@ -1,0 +1,192 @@
+"""The node's ROS-free middle: newest-frame slot, rate limit, pipeline, statistics."""
+
+from __future__ import annotations
+
+import threading
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from clip_state_recognition.bank import RecognizerBank
+from clip_state_recognition.frame_pipeline import (
+    FramePipeline,
+    LatestFrameSlot,
+    RateLimiter,
+    resolve_recognizer_paths,
+    results_table,
+)
+from clip_state_recognition.image_decode import (
+    ImageFieldError,
+    encode_compressed_fields,
+    encode_image_fields,
+)
+from clip_state_recognition.model_spec import ModelRef
+from clip_state_recognition.recognizer_file import Provenance, Recognizer
+from clip_state_recognition.runtime_stats import FaultThrottle, RateMeter, RuntimeStats
+from clip_state_recognition.stability import StabilityConfig, StateFilterBank
+
+REF = ModelRef("fake", None, None)
+
+
+class MeanColourEmbedder:
+    """Embeds a frame as its normalised mean colour; counts calls."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def embed_image(self, image: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        vector = image.reshape(-1, 3).mean(axis=0) + 1.0
+        return vector / np.linalg.norm(vector)
+
+
+def recognizer(name: str, texts: list[str], weights: list[float], threshold: float):
+    return Recognizer.from_arrays(name=name, texts=texts, weights=weights,
+                                  polarity=[1 if w >= 0 else -1 for w in weights],
+                                  threshold=threshold, model=REF,
+                                  provenance=Provenance(method="ALL", fitted=True))
+
+
+PROMPTS = {"red": np.array([1.0, 0.0, 0.0]), "green": np.array([0.0, 1.0, 0.0]),
+           "blue": np.array([0.0, 0.0, 1.0])}
+
+
+def bank(*recognizers: Recognizer) -> RecognizerBank:
+    return RecognizerBank(list(recognizers), PROMPTS)
+
+
+def solid(colour: tuple[int, int, int]) -> SimpleNamespace:
+    image = np.zeros((4, 6, 3), np.uint8)
+    image[:] = colour
+    return SimpleNamespace(**encode_image_fields(image, "bgr8", row_padding=2))
+
+
+def test_slot_keeps_only_the_newest_item_and_reports_replacements():
+    slot: LatestFrameSlot[int] = LatestFrameSlot()
+    assert slot.put(1) is False
+    assert slot.put(2) is True
+    assert slot.put(3) is True
+    assert slot.take(timeout=0) == 3
+    assert slot.take(timeout=0) is None
+
+
+def test_closing_the_slot_releases_a_waiting_taker():
+    slot: LatestFrameSlot[int] = LatestFrameSlot()
+    taken = []
+    taker = threading.Thread(target=lambda: taken.append(slot.take(timeout=30)))
+    taker.start()
+    slot.close()
+    taker.join(timeout=5)
+    assert not taker.is_alive() and taken == [None]
+
+
+def test_rate_limiter_spaces_frames():
+    limiter = RateLimiter(4.0)
+    assert limiter.delay(10.0) == 0.0
+    limiter.started(10.0)
+    assert limiter.delay(10.1) == pytest.approx(0.15)
+    assert limiter.delay(10.3) == 0.0
+    limiter.max_rate_hz = 0.0
+    assert limiter.delay(10.01) == 0.0
+
+
+def test_pipeline_embeds_once_and_scores_every_recognizer():
+    embedder = MeanColourEmbedder()
+    red_minus_blue = recognizer("reddish", ["red", "blue"], [1.0, -1.0], 0.0)
+    green = recognizer("greenish", ["green"], [1.0], 0.5)
+    pipeline = FramePipeline(embedder, bank(red_minus_blue, green))
+    frame = pipeline.process(solid((200, 10, 10)), source="/camera")
+    assert embedder.calls == 1
+    assert [result.name for result in frame.results] == ["reddish", "greenish"]
+    assert frame.states == (True, False)
+    expected = bank(red_minus_blue, green).evaluate(embedder.embed_image(
+        np.full((4, 6, 3), (200, 10, 10), np.uint8)))
+    assert [r.margin for r in frame.results] == pytest.approx([r.margin for r in expected])
+    assert frame.shape == (4, 6)
+    table = results_table(frame.results, frame.states)
+    assert table["reddish"]["state"] is True and "threshold" in table["greenish"]
+
+
+def test_pipeline_decodes_compressed_messages_too():
+    image = np.full((8, 8, 3), (10, 10, 220), np.uint8)
+    message = SimpleNamespace(**encode_compressed_fields(image, "png"))
+    pipeline = FramePipeline(MeanColourEmbedder(),
+                             bank(recognizer("bluish", ["blue", "red"], [1.0, -1.0], 0.0)))
+    assert pipeline.process(message).states == (True,)
+
+
+def test_bad_message_raises_and_leaves_the_states_alone():
+    filters = StateFilterBank(StabilityConfig(consecutive_frames=2))
+    pipeline = FramePipeline(MeanColourEmbedder(),
+                             bank(recognizer("reddish", ["red", "blue"], [1.0, -1.0], 0.0)),
+                             filters=filters)
+    assert pipeline.process(solid((200, 0, 0))).states == (True,)
+    broken = solid((0, 0, 200))
+    broken.step += 1
+    with pytest.raises(ImageFieldError) as caught:
+        pipeline.process(broken, source="/camera")
+    assert caught.value.field == "data" and "/camera" in str(caught.value)
+    assert pipeline.process(solid((0, 0, 200))).states == (True,)
+    assert pipeline.process(solid((0, 0, 200))).states == (False,)
+
+
+def test_swapping_the_bank_changes_the_recognizers_of_the_next_frame():
+    pipeline = FramePipeline(MeanColourEmbedder(),
+                             bank(recognizer("reddish", ["red"], [1.0], 0.0)))
+    pipeline.swap_bank(bank(recognizer("greenish", ["green"], [1.0], 0.0),
+                            recognizer("bluish", ["blue"], [1.0], 0.0)))
+    assert [r.name for r in pipeline.process(solid((1, 2, 3))).results] == ["greenish",
+                                                                            "bluish"]
+
+
+def test_stats_account_for_every_message():
+    stats = RuntimeStats()
+    result = bank(recognizer("reddish", ["red"], [1.0], 0.0)).evaluate(
+        np.array([1.0, 0.0, 0.0]))
+    for index in range(10):
+        stats.record_received(float(index), replaced_unprocessed=index in (3, 4))
+    for _ in range(3):
+        stats.record_bad("encoding")
+    stats.record_bad("data")
+    stats.record_failed()
+    for index in range(3):
+        stats.record_processed(9.0 + index, received_at=8.9 + index, compute_s=0.05,
+                               results=result, states=[True])
+    snapshot = stats.snapshot(12.0)
+    assert snapshot.received == 10
+    assert snapshot.processed + snapshot.bad + snapshot.failed + snapshot.dropped == 10
+    assert snapshot.bad_by_field == {"encoding": 3, "data": 1}
+    assert snapshot.latency_median_ms == pytest.approx(100.0)
+    assert snapshot.last_input_age_s == pytest.approx(3.0)
+    assert snapshot.recognizers[0].name == "reddish" and snapshot.recognizers[0].state
+    assert snapshot.recognizers[0].age_s == pytest.approx(1.0)
+    stats.forget_recognizers_except([])
+    assert stats.snapshot(12.0).recognizers == ()
+
+
+def test_rate_meter_and_fault_throttle():
+    meter = RateMeter(window_s=5.0)
+    for index in range(11):
+        meter.record(index * 0.1)
+    assert meter.rate(1.0) == pytest.approx(10.0)
+    assert meter.rate(100.0) == 0.0
+    throttle = FaultThrottle(period_s=5.0)
+    assert throttle.should_report("bad:encoding", 0.0) == (True, 0)
+    assert throttle.should_report("bad:encoding", 1.0) == (False, 0)
+    assert throttle.should_report("bad:data", 1.0) == (True, 0)
+    assert throttle.should_report("bad:encoding", 2.0) == (False, 0)
+    assert throttle.should_report("bad:encoding", 6.0) == (True, 2)
+
+
+def test_relative_recognizer_paths_fall_back_to_the_share_folder(tmp_path, monkeypatch):
+    share = tmp_path / "share"
+    (share / "recognizers" / "vit_b32").mkdir(parents=True)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "local.yaml").write_text("")
+    paths = resolve_recognizer_paths(["recognizers/vit_b32", "local.yaml", "missing.yaml",
+                                      "/abs/file.yaml"], share_dir=share)
+    assert paths[0] == share / "recognizers" / "vit_b32"
+    assert paths[1].name == "local.yaml" and not paths[1].is_absolute()
+    assert str(paths[2]) == "missing.yaml"
+    assert str(paths[3]) == "/abs/file.yaml"
