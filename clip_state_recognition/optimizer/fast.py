@@ -46,7 +46,12 @@ EDGE_STEP_FALLBACK = 1e-6
 """Edge step of :func:`method.calc_threshold` when the scores have no spread."""
 
 POLISH_MIN_STEP = 1e-4
-"""The local search after the GA stops when its step falls below this."""
+"""A start of the local search after the GA stops when its step falls below this."""
+
+POLISH_PATIENCE = 10
+POLISH_TOLERANCE = 1e-6
+"""The local search stops when :data:`POLISH_PATIENCE` rounds gained less than this
+(relative to the fitness, or absolute below 1)."""
 
 
 def population_scores(a: ArrayLike, population: ArrayLike) -> NDArray[np.float64]:
@@ -101,6 +106,13 @@ def population_thresholds(e: ArrayLike, labels: ArrayLike) -> NDArray[np.float64
 def _thresholds(score_matrix: NDArray[np.float64],
                 label_vector: NDArray[np.int64]) -> NDArray[np.float64]:
     """:func:`population_thresholds` on already checked arrays."""
+    return _split(score_matrix, label_vector)[0]
+
+
+def _split(
+    score_matrix: NDArray[np.float64], label_vector: NDArray[np.int64],
+) -> tuple[NDArray[np.float64], NDArray[np.intp], NDArray[np.intp]]:
+    """Algorithm 1 per row: thresholds, the chosen prefix end (-1: none) and the sort order."""
     count = label_vector.size
     order, sorted_scores = _stable_descending_order(score_matrix)
     running = np.cumsum(label_vector[order], axis=1)
@@ -117,8 +129,9 @@ def _thresholds(score_matrix: NDArray[np.float64],
     inner = np.clip(best_index, 0, count - 2) if count > 1 else np.zeros_like(best_index)
     following = np.minimum(inner + 1, count - 1)
     midpoint = 0.5 * (sorted_scores[rows, inner] + sorted_scores[rows, following])
-    return np.where(best_index < 0, top + step,
-                    np.where(best_index == count - 1, bottom - step, midpoint))
+    thresholds = np.where(best_index < 0, top + step,
+                          np.where(best_index == count - 1, bottom - step, midpoint))
+    return thresholds, best_index, order
 
 
 def _stable_descending_order(
@@ -265,11 +278,15 @@ class FastConfig:
         elitism: Carry the best individual so far into each new generation.
         polish_iterations: Rounds of the local search on the best individual after the GA
             (0: none).
-        polish_candidates: Gaussian candidates per start and local-search round.
+        polish_candidates: Gaussian (and as many two-weight) moves per start and round of
+            the local search.
         polish_starts: Starting points of the local search: the best individual ever seen
             and the fittest distinct ones of the last generation (at least one per island).
         islands: Independent populations evolved side by side in the same arrays (no
             migration); 0 chooses by problem size (:func:`auto_islands`).
+        stall_generations: Stop the GA after this many generations without improvement
+            (0: never). With E1 the GA also stops once every image is correct (E1 = T, the
+            maximum).
         alpha2: Weight of ``mu`` in E2.
         alpha3: Weight of ``mu / sigma`` in E3.
     """
@@ -283,10 +300,11 @@ class FastConfig:
     mutation_gene_probability: float = 0.2
     tournament_size: int = 3
     elitism: bool = True
-    polish_iterations: int = 200
-    polish_candidates: int = 32
-    polish_starts: int = 4
+    polish_iterations: int = 100
+    polish_candidates: int = 16
+    polish_starts: int = 1
     islands: int = 0
+    stall_generations: int = 30
     alpha2: float = 1.0
     alpha3: float = 1e-5
 
@@ -296,10 +314,11 @@ class FastConfig:
         with a hall of fame, in NumPy (a stand-in for paper mode with another random
         stream)."""
         return dataclasses.replace(
-            cls(generations=300, elitism=False, polish_iterations=0, islands=1), **changes)
+            cls(generations=300, elitism=False, polish_iterations=0, islands=1,
+                stall_generations=0), **changes)
 
 
-ISLAND_CELLS = 2048
+ISLAND_CELLS = 1024
 """Problems with fewer ``T x N`` cells than this get more islands (they are cheap)."""
 
 MAX_ISLANDS = 4
@@ -381,6 +400,7 @@ def optimize_fast(
     leaders = np.argmax(values, axis=1)
     best, best_value = population[rows, leaders].copy(), values[rows, leaders].copy()
     history: list[float] = []
+    stalled = 0
     generations = range(settings.generations)
     if progress:
         from tqdm import tqdm
@@ -398,13 +418,39 @@ def optimize_fast(
         best[improved] = population[rows, leaders][improved]
         best_value[improved] = values[rows, leaders][improved]
         history.append(float(best_value.max()))
+        stalled = stalled + 1 if len(history) > 1 and history[-1] <= history[-2] else 0
+        if kind == "E1" and history[-1] >= label_vector.size:
+            break
+        if settings.stall_generations and stalled >= settings.stall_generations:
+            break
     if settings.polish_iterations > 0:
         starts, start_values = _distinct_best(population.reshape(-1, prompt_count),
                                               values.reshape(-1), best, best_value,
                                               max(settings.polish_starts, islands))
+        walk = (None if kind == "E1" else _edge_walk_factory(
+            sims, label_vector, kind, settings.alpha2, settings.alpha3))
+        exact = kind == "E2" and settings.alpha2 > 0.0
+        if kind == "E3":
+            fisher = _fisher_start(sims, label_vector)
+            starts = np.vstack([starts, fisher[None, :]])
+            start_values = np.append(start_values, evaluate(fisher[None, :]))
+            evaluations += 1
+        if exact:
+            for index, start in enumerate(starts):
+                starts[index], start_values[index], used = _lp_step(
+                    start, float(start_values[index]), sims, label_vector, evaluate)
+                evaluations += used
         best_point, best_fitness, polish_evaluations = _polish(
-            starts, start_values, evaluate, settings, rng, history)
+            starts, start_values, evaluate, settings, rng, history, walk)
         evaluations += polish_evaluations
+        if exact:
+            polished = best_point
+            best_point, best_fitness, used = _lp_step(best_point, best_fitness, sims,
+                                                      label_vector, evaluate)
+            evaluations += used
+            history.append(best_fitness)
+            best_point = _robust_choice((best_point, polished), sims, label_vector, kind,
+                                        settings)
     else:
         leader = int(np.argmax(best_value))
         best_point, best_fitness = best[leader], float(best_value[leader])
@@ -502,79 +548,367 @@ def _polish(
     settings: FastConfig,
     rng: np.random.Generator,
     history: list[float],
+    walk: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
 ) -> tuple[NDArray[np.float64], float, int]:
     """Batched local search from several starts at once; returns the best point reached.
 
     Each round evaluates one batch holding, for every start still searching: each weight
-    moved up and down by the start's step ``h``; each weight set to -1, 0 or +1 (sparse and
-    extreme weights, which E2's margin term -- linear in the L1-normalised direction --
-    favours and a GA rarely hits); a line search along the finite-difference gradient of the
-    previous round's moves (the smooth part of E2/E3); and gaussian moves of scale ``h``. A
-    start moves to its best candidate if that improves it (rescaled to ``max |w| = 1``; the
-    fitness does not change with the scale), else its ``h`` halves; it stops when ``h`` falls
-    below :data:`POLISH_MIN_STEP`.
+    moved up and down by the start's step ``h`` (with a ``walk``, only every
+    :data:`CORNER_EVERY` rounds); every :data:`CORNER_EVERY` rounds, each weight set to -1, 0
+    or +1 (sparse and extreme weights, which E2's margin term -- linear
+    in the L1-normalised direction -- favours and a GA rarely hits); gaussian moves of scale
+    ``h`` and moves of two weights at once; and ``walk(point)``'s candidates when given (for
+    E2/E3, steps along the edge of the region where E1 holds). A start moves to its best
+    candidate if that improves it (scaled to ``max |w| = 1``: the fitness does not change
+    with the scale), else its ``h`` halves; it stops when ``h`` falls below
+    :data:`POLISH_MIN_STEP`.
     """
     points = starts / np.abs(starts).max(axis=1, keepdims=True)
     values = start_values.astype(np.float64).copy()
-    count, genes = points.shape
-    steps = np.full(count, settings.mutation_sigma)
-    gradients = np.zeros((count, genes))
-    corners = np.array([-1.0, 0.0, 1.0])
-    etas = np.geomspace(1e-3, 1.0, 12)
-    gene_index = np.arange(genes)
-    per_start = 5 * genes + etas.size + 2 * settings.polish_candidates
+    steps = np.full(points.shape[0], settings.mutation_sigma)
     evaluations = 0
-    for _ in range(settings.polish_iterations):
+    for round_index in range(settings.polish_iterations):
         active = np.flatnonzero(steps >= POLISH_MIN_STEP)
         if active.size == 0:
             break
-        batches = [_polish_candidates(points[s], steps[s], gradients[s], corners, etas,
-                                      gene_index, settings.polish_candidates, rng)
-                   for s in active]
-        candidates = np.clip(np.vstack(batches), -1.0, 1.0)
-        candidate_values = evaluate(candidates).reshape(active.size, per_start)
+        batches = []
+        for start in active:
+            full_round = walk is None or round_index % CORNER_EVERY == 0
+            parts = _polish_moves(points[start], steps[start], settings.polish_candidates,
+                                  rng, coordinates=full_round,
+                                  corners=round_index % CORNER_EVERY == 0)
+            if walk is not None:
+                parts.append(walk(points[start]))
+            batches.append(np.vstack(parts))
+        ends = np.cumsum([batch.shape[0] for batch in batches])
+        candidates = np.vstack(batches)
+        candidates /= np.maximum(np.abs(candidates).max(axis=1, keepdims=True), 1.0)
+        candidate_values = evaluate(candidates)
         evaluations += candidates.shape[0]
-        candidates = candidates.reshape(active.size, per_start, genes)
-        for row, s in enumerate(active):
-            row_values = candidate_values[row]
-            finite = np.where(np.isfinite(row_values), row_values, values[s])
-            gradients[s] = (finite[0:2 * genes:2] - finite[1:2 * genes:2]) / (2.0 * steps[s])
-            index = int(np.argmax(row_values))
-            if row_values[index] > values[s]:
-                chosen = candidates[row, index]
-                points[s], values[s] = chosen / np.abs(chosen).max(), row_values[index]
+        for start, end, size in zip(active, ends, (batch.shape[0] for batch in batches)):
+            block = candidate_values[end - size:end]
+            index = int(np.argmax(block))
+            if block[index] > values[start]:
+                chosen = candidates[end - size + index]
+                points[start], values[start] = chosen / np.abs(chosen).max(), block[index]
             else:
-                steps[s] *= 0.5
+                steps[start] *= 0.5
+        if walk is not None:
+            evaluations += _walk_on(points, values, active, walk, evaluate)
         history.append(float(values.max()))
+        if len(history) > POLISH_PATIENCE and history[-1] - history[-1 - POLISH_PATIENCE] <= (
+                POLISH_TOLERANCE * max(1.0, abs(history[-1]))):
+            break
     best = int(np.argmax(values))
     return points[best], float(values[best]), evaluations
 
 
-def _polish_candidates(
+CORNER_EVERY = 4
+"""The local search tries every weight at -1, 0 and +1 once in this many rounds."""
+
+WALK_SUBSTEPS = 2
+"""Extra edge-walk steps after each round of the local search (cheap: few candidates)."""
+
+
+def _walk_on(
+    points: NDArray[np.float64],
+    values: NDArray[np.float64],
+    active: NDArray[np.intp],
+    walk: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    evaluate: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+) -> int:
+    """Up to :data:`WALK_SUBSTEPS` edge-walk steps for the ``active`` starts, in place;
+    returns the evaluations made."""
+    evaluations = 0
+    for _ in range(WALK_SUBSTEPS):
+        batches = [walk(points[start]) for start in active]
+        size = batches[0].shape[0]
+        candidates = np.vstack(batches)
+        candidates /= np.maximum(np.abs(candidates).max(axis=1, keepdims=True), 1.0)
+        candidate_values = evaluate(candidates).reshape(active.size, size)
+        evaluations += candidates.shape[0]
+        moved = False
+        for row, start in enumerate(active):
+            index = int(np.argmax(candidate_values[row]))
+            if candidate_values[row, index] > values[start]:
+                chosen = candidates[row * size + index]
+                points[start] = chosen / np.abs(chosen).max()
+                values[start] = candidate_values[row, index]
+                moved = True
+        if not moved:
+            break
+    return evaluations
+
+
+def _polish_moves(
     point: NDArray[np.float64],
     step: float,
-    gradient: NDArray[np.float64],
-    corners: NDArray[np.float64],
-    etas: NDArray[np.float64],
-    gene_index: NDArray[np.intp],
-    gaussian_count: int,
+    random_count: int,
     rng: np.random.Generator,
-) -> NDArray[np.float64]:
-    """One start's batch of :func:`_polish`: +-h moves (pairs first), corners, line, gaussian."""
+    *,
+    coordinates: bool,
+    corners: bool,
+) -> list[NDArray[np.float64]]:
+    """One start's moves for :func:`_polish`: +-h per weight, corners, gaussian, pairs."""
     genes = point.size
-    moves = np.repeat(point[None, :], 2 * genes, axis=0)
-    moves[2 * gene_index, gene_index] += step
-    moves[2 * gene_index + 1, gene_index] -= step
-    extremes = np.repeat(point[None, :], 3 * genes, axis=0)
-    extremes[np.arange(3 * genes), np.repeat(gene_index, 3)] = np.tile(corners, genes)
-    norm = np.linalg.norm(gradient)
-    direction = gradient / norm if norm > 0.0 else rng.normal(size=genes) / np.sqrt(genes)
-    along = point[None, :] + etas[:, None] * direction[None, :]
-    gaussian = point + rng.normal(0.0, step, size=(gaussian_count, genes))
-    pairs = np.repeat(point[None, :], gaussian_count, axis=0)
-    rows = np.arange(gaussian_count)
-    first = rng.integers(0, genes, size=gaussian_count)
-    second = (first + rng.integers(1, max(genes, 2), size=gaussian_count)) % genes
-    pairs[rows, first] += step * rng.choice((-1.0, 1.0), size=gaussian_count)
-    pairs[rows, second] += step * rng.uniform(-1.0, 1.0, size=gaussian_count)
-    return np.vstack([moves, extremes, along, gaussian, pairs])
+    gene_index = np.arange(genes)
+    parts = []
+    if coordinates:
+        moves = np.repeat(point[None, :], 2 * genes, axis=0)
+        moves[2 * gene_index, gene_index] += step
+        moves[2 * gene_index + 1, gene_index] -= step
+        parts.append(moves)
+    if corners:
+        extremes = np.repeat(point[None, :], 3 * genes, axis=0)
+        extremes[np.arange(3 * genes), np.repeat(gene_index, 3)] = np.tile(
+            np.array([-1.0, 0.0, 1.0]), genes)
+        parts.append(extremes)
+    parts.append(point + rng.normal(0.0, step, size=(random_count, genes)))
+    pairs = np.repeat(point[None, :], random_count, axis=0)
+    rows = np.arange(random_count)
+    first = rng.integers(0, genes, size=random_count)
+    second = (first + rng.integers(1, max(genes, 2), size=random_count)) % genes
+    pairs[rows, first] += step * rng.choice((-1.0, 1.0), size=random_count)
+    pairs[rows, second] += step * rng.uniform(-1.0, 1.0, size=random_count)
+    parts.append(pairs)
+    return parts
+
+
+WALK_TOLERANCES = (1e-7, 1e-5, 1e-3, 1e-1)
+"""Margins (relative to the score spread) under which an image counts as on the edge."""
+
+WALK_STEPS = np.geomspace(1e-5, 0.3, 10)
+"""Step sizes of the edge walk (weights are scaled to ``max |w| = 1``)."""
+
+
+def _edge_walk_factory(
+    sims: NDArray[np.float64],
+    label_vector: NDArray[np.int64],
+    kind: str,
+    alpha2: float,
+    alpha3: float,
+) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
+    """Candidates that climb the smooth term of E2/E3 along the edge of the current E1 region.
+
+    The optimum of E2 (E1 + alpha2 mu) or E3 (E1 + alpha3 mu / sigma) lies where some
+    image's margin ``y_t (e_t - C)`` is about to turn negative: moving a weight or two there
+    loses an image (E1 drops by one), so a coordinate search stalls on that edge. With the
+    Algorithm 1 split held fixed, ``mu``, ``sigma`` and the margins are smooth in the weights
+    (on the current support: the L1 norm has a kink where a weight is zero, so zero weights
+    stay zero here; the coordinate moves add weights). This walks along the gradient of the
+    smooth term projected onto the null space of the gradients of the margins that are
+    nearly zero (gradient projection), for several tolerances of "nearly" and step sizes.
+    """
+    labels = label_vector.astype(np.float64)
+    label_sum = float(labels.sum())
+    count = labels.size
+    positive = label_vector == 1
+
+    def walk(point: NDArray[np.float64]) -> NDArray[np.float64]:
+        norm = np.abs(point).sum()
+        candidates = np.repeat(point[None, :], len(WALK_TOLERANCES) * WALK_STEPS.size, axis=0)
+        if norm == 0.0 or count < 2:
+            return candidates
+        signs = np.sign(point)
+        e = sims @ point / norm
+        threshold, best_index, order = (part[0] for part in _split(e[None, :], label_vector))
+        score_gradients = (sims - e[:, None] * signs[None, :]) / norm
+        top, bottom = order[0], order[-1]
+        edge = (score_gradients[top] - score_gradients[bottom]) / (2.0 * (count - 1))
+        if best_index < 0:
+            threshold_gradient = score_gradients[top] + edge
+        elif best_index == count - 1:
+            threshold_gradient = score_gradients[bottom] - edge
+        else:
+            threshold_gradient = 0.5 * (score_gradients[order[best_index]]
+                                        + score_gradients[order[best_index + 1]])
+        margins = labels * (e - threshold)
+        mu_gradient = labels @ score_gradients - label_sum * threshold_gradient
+        if kind == "E2":
+            ascent = alpha2 * mu_gradient
+        else:
+            ascent = _ratio_gradient(e, score_gradients, positive, float(margins.sum()),
+                                     mu_gradient) * alpha3
+        support = signs != 0.0
+        ascent = ascent * support
+        margin_gradients = (labels[:, None] * (score_gradients - threshold_gradient[None, :])
+                            * support[None, :])
+        spread = max(float(e.max() - e.min()), 1e-12)
+        for row, tolerance in enumerate(WALK_TOLERANCES):
+            tight = (margins > 0.0) & (margins < tolerance * spread)
+            direction = ascent
+            if tight.any():
+                constraints = margin_gradients[tight]
+                coefficients = np.linalg.lstsq(constraints @ constraints.T,
+                                               constraints @ ascent, rcond=None)[0]
+                direction = ascent - constraints.T @ coefficients
+            length = np.linalg.norm(direction)
+            if length > 0.0:
+                block = slice(row * WALK_STEPS.size, (row + 1) * WALK_STEPS.size)
+                candidates[block] += WALK_STEPS[:, None] * (direction / length)[None, :]
+        return candidates
+
+    return walk
+
+
+def _ratio_gradient(
+    e: NDArray[np.float64],
+    score_gradients: NDArray[np.float64],
+    positive: NDArray[np.bool_],
+    mu: float,
+    mu_gradient: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Gradient of ``mu / sigma`` (``sigma`` = product of the within-class standard
+    deviations, as in E3); zero where ``sigma`` is 0 or a class is empty."""
+    if not positive.any() or positive.all():
+        return np.zeros_like(mu_gradient)
+    spreads, spread_gradients = [], []
+    for members in (positive, ~positive):
+        deviation = e[members] - e[members].mean()
+        spread = float(np.sqrt(np.mean(deviation ** 2)))
+        spreads.append(spread)
+        spread_gradients.append(deviation @ score_gradients[members] / (members.sum() * spread)
+                                if spread > 0.0 else np.zeros_like(mu_gradient))
+    sigma = spreads[0] * spreads[1]
+    if sigma == 0.0:
+        return np.zeros_like(mu_gradient)
+    sigma_gradient = spreads[1] * spread_gradients[0] + spreads[0] * spread_gradients[1]
+    return mu_gradient / sigma - mu * sigma_gradient / sigma ** 2
+
+
+LP_BLENDS = np.geomspace(1e-6, 0.5, 20)
+"""Fractions of the current point mixed into the LP optimum to step off its knife edge."""
+
+SIMPLEX_MAX_PIVOTS = 5000
+"""Pivot limit of :func:`_simplex_max` (it returns the basic solution reached)."""
+
+
+FISHER_RIDGE = 1e-3
+"""Ridge (relative to the mean within-class variance) of :func:`_fisher_start`."""
+
+
+def _fisher_start(sims: NDArray[np.float64], label_vector: NDArray[np.int64]
+                  ) -> NDArray[np.float64]:
+    """A start for E3's local search: the (ridge-regularised) Fisher discriminant direction,
+    which maximises the between-class distance over the within-class spread, as E3's
+    ``mu / sigma`` term does; scaled to ``max |w| = 1``."""
+    positive = label_vector == 1
+    deviations = np.vstack([sims[positive] - sims[positive].mean(axis=0),
+                            sims[~positive] - sims[~positive].mean(axis=0)])
+    scatter = deviations.T @ deviations / deviations.shape[0]
+    ridge = FISHER_RIDGE * max(float(np.trace(scatter)) / scatter.shape[0], 1e-12)
+    direction = np.linalg.solve(scatter + ridge * np.eye(scatter.shape[0]),
+                                sims[positive].mean(axis=0) - sims[~positive].mean(axis=0))
+    largest = np.abs(direction).max()
+    return direction / largest if largest > 0.0 else np.ones(sims.shape[1])
+
+
+def _robust_choice(
+    points: tuple[NDArray[np.float64], ...],
+    sims: NDArray[np.float64],
+    label_vector: NDArray[np.int64],
+    kind: str,
+    settings: FastConfig,
+) -> NDArray[np.float64]:
+    """The first of ``points`` that is fittest by :func:`method.fitness` itself.
+
+    Points next to an edge can lose an image to rounding (a matrix product and a
+    matrix-vector product round differently); the reference decides.
+    """
+    values = [fitness(sims, label_vector, point, kind, settings.alpha2, settings.alpha3)
+              for point in points]
+    return points[int(np.argmax(values))]
+
+
+def _lp_step(
+    point: NDArray[np.float64],
+    value: float,
+    sims: NDArray[np.float64],
+    label_vector: NDArray[np.int64],
+    evaluate: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+) -> tuple[NDArray[np.float64], float, int]:
+    """Move ``point`` to the fittest of :func:`_lp_candidates` if that improves it."""
+    candidates = _lp_candidates(point, sims, label_vector)
+    values = evaluate(candidates)
+    index = int(np.argmax(values))
+    if values[index] > value:
+        return candidates[index] / np.abs(candidates[index]).max(), float(values[index]), len(
+            values)
+    return point, value, len(values)
+
+
+def _lp_candidates(
+    point: NDArray[np.float64], sims: NDArray[np.float64], label_vector: NDArray[np.int64],
+) -> NDArray[np.float64]:
+    """E2's exact optimum among weights that keep ``point``'s correct images correct.
+
+    With ``u = w / |w|_1`` and a free threshold ``C``, E2's margin sum ``mu`` is linear and
+    "image t stays correct" is ``y_t (a_t . u - C) >= 0``: a linear programme in
+    ``u = u+ - u-`` (``sum(u+ + u-) <= 1``) and ``C = C+ - C-``, solved by
+    :func:`_simplex_max` (similarities centred per prompt, an equivalent and better
+    conditioned form). Its optimum sits on the edge (some margin exactly 0, which E1 does not
+    count), so the candidates are blends ``(1 - eps) u* + eps u`` with the current point for
+    :data:`LP_BLENDS`; the caller keeps the fittest. E2 itself uses Algorithm 1's threshold,
+    equal to the free one's effect when the classes are balanced (``sum(y) = 0``) and close
+    to it otherwise.
+    """
+    count, genes = sims.shape
+    current = point / np.abs(point).sum()
+    e = sims @ current
+    threshold = _thresholds(e[None, :], label_vector)[0]
+    labels = label_vector.astype(np.float64)
+    kept = labels * (e - threshold) > 0.0
+    centred = sims - sims.mean(axis=0)
+    kept_rows = -labels[kept, None] * np.hstack(
+        [centred[kept], -centred[kept], -np.ones((kept.sum(), 1)), np.ones((kept.sum(), 1))])
+    norm_row = np.concatenate([np.ones(2 * genes), [0.0, 0.0]])[None, :]
+    gain = labels @ centred
+    objective = np.concatenate([gain, -gain, [-labels.sum(), labels.sum()]])
+    solution = _simplex_max(objective, np.vstack([kept_rows, norm_row]),
+                            np.concatenate([np.zeros(kept.sum()), [1.0]]))
+    if solution is None:
+        return current[None, :]
+    optimum = solution[:genes] - solution[genes:2 * genes]
+    return (1.0 - LP_BLENDS)[:, None] * optimum[None, :] + LP_BLENDS[:, None] * current[None, :]
+
+
+def _simplex_max(
+    objective: NDArray[np.float64],
+    constraints: NDArray[np.float64],
+    bounds: NDArray[np.float64],
+) -> NDArray[np.float64] | None:
+    """Maximise ``objective . x`` subject to ``constraints @ x <= bounds``, ``x >= 0``.
+
+    A dense tableau simplex with Bland's rule (no cycling), for ``bounds >= 0`` so that
+    ``x = 0`` is a feasible start. Returns ``x`` (the basic solution reached after at most
+    :data:`SIMPLEX_MAX_PIVOTS` pivots), or ``None`` if the programme is unbounded.
+    """
+    rows, columns = constraints.shape
+    tableau = np.zeros((rows + 1, columns + rows + 1))
+    tableau[:rows, :columns] = constraints
+    tableau[:rows, columns:columns + rows] = np.eye(rows)
+    tableau[:rows, -1] = bounds
+    tableau[rows, :columns] = -objective
+    basis = np.arange(columns, columns + rows)
+    tolerance = 1e-12
+    for _ in range(SIMPLEX_MAX_PIVOTS):
+        entering = np.flatnonzero(tableau[rows, :-1] < -tolerance)
+        if entering.size == 0:
+            break
+        column = entering[0]
+        pivot_column = tableau[:rows, column]
+        usable = pivot_column > tolerance
+        if not usable.any():
+            return None
+        ratios = np.full(rows, np.inf)
+        ratios[usable] = tableau[:rows, -1][usable] / pivot_column[usable]
+        tied = np.flatnonzero(ratios <= ratios.min() + 1e-15)
+        row = tied[np.argmin(basis[tied])]
+        tableau[row] /= tableau[row, column]
+        factors = tableau[:, column].copy()
+        factors[row] = 0.0
+        tableau -= np.outer(factors, tableau[row])
+        basis[row] = column
+    solution = np.zeros(columns + rows)
+    solution[basis] = tableau[:rows, -1]
+    return solution[:columns]
