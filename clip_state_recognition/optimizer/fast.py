@@ -280,8 +280,9 @@ class FastConfig:
             (0: none).
         polish_candidates: Gaussian (and as many two-weight) moves per start and round of
             the local search.
-        polish_starts: Starting points of the local search: the best individual ever seen
-            and the fittest distinct ones of the last generation (at least one per island).
+        polish_starts: Starting points of the local search: the best individuals ever seen
+            (one per island) and the fittest distinct ones of the last generation; with E3
+            the Fisher discriminant direction is one more.
         islands: Independent populations evolved side by side in the same arrays (no
             migration); 0 chooses by problem size (:func:`auto_islands`).
         stall_generations: Stop the GA after this many generations without improvement
@@ -300,7 +301,7 @@ class FastConfig:
     mutation_gene_probability: float = 0.2
     tournament_size: int = 3
     elitism: bool = True
-    polish_iterations: int = 100
+    polish_iterations: int = 60
     polish_candidates: int = 16
     polish_starts: int = 1
     islands: int = 0
@@ -426,7 +427,7 @@ def optimize_fast(
     if settings.polish_iterations > 0:
         starts, start_values = _distinct_best(population.reshape(-1, prompt_count),
                                               values.reshape(-1), best, best_value,
-                                              max(settings.polish_starts, islands))
+                                              settings.polish_starts)
         walk = (None if kind == "E1" else _edge_walk_factory(
             sims, label_vector, kind, settings.alpha2, settings.alpha3))
         exact = kind == "E2" and settings.alpha2 > 0.0
@@ -469,9 +470,10 @@ def _distinct_best(
     leader_values: NDArray[np.float64],
     count: int,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Each island's best individual ever seen, then the fittest distinct ones of the last
-    generation, ``count`` in all (fewer if the population has fewer distinct ones)."""
-    chosen, chosen_values = list(leaders), list(leader_values)
+    """``count`` starts: the islands' best individuals ever seen, fittest first, then the
+    fittest distinct ones of the last generation (fewer if there are fewer distinct ones)."""
+    ranked = np.argsort(-leader_values, kind="stable")[:count]
+    chosen, chosen_values = list(leaders[ranked]), list(leader_values[ranked])
     for index in np.argsort(-values, kind="stable"):
         if len(chosen) >= count:
             break
