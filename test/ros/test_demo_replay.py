@@ -23,15 +23,16 @@ SCORE_TOLERANCE = 1e-4
 """Batch and single-frame embeddings differ by float rounding only."""
 
 FIXTURE = ModelSpec.fixture()
+RECOGNIZERS = demo.DEFAULT_RECOGNIZERS
 pytestmark = pytest.mark.skipif(
-    FIXTURE.weights_path() is None or not any(demo.DEFAULT_RECOGNIZERS.glob("*.yaml")),
+    FIXTURE.weights_path() is None or not any(RECOGNIZERS.glob("*.yaml")),
     reason="the fixture model or recognizers/fixture/ is missing (make fixture-model)")
 
 
 @pytest.fixture(scope="module")
 def demo_run(ros_install):
     """``make demo`` at twice the speed, on the session's colcon install and DDS domain."""
-    config = demo.DemoConfig(rate=2.0, live=False, build=False,
+    config = demo.DemoConfig(recognizers=RECOGNIZERS, rate=2.0, live=False, build=False,
                              workspace=ros_install.prefix.parents[1])
     return demo.run_demo(config, printer=lambda line: None)
 
@@ -48,7 +49,7 @@ def offline():
 
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     embedder = ClipEmbedder(FIXTURE, device="cpu")
-    recognizers, errors = load_recognizers([demo.DEFAULT_RECOGNIZERS],
+    recognizers, errors = load_recognizers([RECOGNIZERS],
                                            expected_model=embedder.model_ref)
     assert not errors, errors
     bank = RecognizerBank.build(recognizers, embedder)
