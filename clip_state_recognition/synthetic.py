@@ -13,7 +13,10 @@ white noise". It carries, in this generator's terms:
   what their wording says (CLIP reads "closed door" as closer to open doors);
 - ``nuisance``: a few latent image factors (light, background, clutter) with per-prompt
   loadings, correlating prompts with each other;
-- ``noise``: independent per image and prompt.
+- ``noise``: independent per image and prompt, and for a few images (outliers) strong
+  heavy-tailed noise of their own.
+
+The user's labels of the optimisation set may contain mistakes.
 
 The evaluation set may come from a shifted *domain* (another day, camera or room): a
 different mean offset, other nuisance conditions, another visibility range and a weaker
@@ -55,6 +58,10 @@ class FamilySpec:
         noise: Standard deviation of the independent noise.
         contradicting: Fraction of prompts whose sensitivity contradicts their wording.
         shift: Strength of the domain shift of the evaluation set (0: same domain).
+        outliers: Fraction of images (in both sets) hit by strong noise of their own
+            (blur, occlusion, glare): heavy-tailed rather than gaussian data.
+        mislabelled: Images of the optimisation set whose label is wrong (a user's
+            mistakes; evaluation labels are always right).
         n_opt: Images in the optimisation set (half of each state).
         n_eval: Images in the evaluation set (half of each state).
     """
@@ -69,6 +76,8 @@ class FamilySpec:
     noise: float = 0.003
     contradicting: float = 0.15
     shift: float = 0.0
+    outliers: float = 0.0
+    mislabelled: int = 0
     n_opt: int = 20
     n_eval: int = 200
 
@@ -86,6 +95,9 @@ FAMILIES: dict[str, FamilySpec] = {spec.name: spec for spec in (
     FamilySpec("noisy", "weak cue in strong independent noise", noise=0.009),
     FamilySpec("shift", "D_eval from a shifted domain (offset, nuisance, visibility, cue)",
                shift=1.0),
+    FamilySpec("outliers", "15% of images hit by strong noise of their own (heavy tails)",
+               outliers=0.15),
+    FamilySpec("mislabelled", "2 of the 20 optimisation labels are wrong", mislabelled=2),
     FamilySpec("mixed", "all of the above, moderately", offset=0.02, visibility=0.02,
                visibility_state_correlation=0.3, contradicting=0.25, noise=0.005, shift=0.6),
     FamilySpec("mixed-80", "'mixed' with 80 optimisation images (like 'various doors')",
@@ -154,12 +166,15 @@ def _draw_images(
     offset = spec.offset * rng.normal(size=count) + 0.02 * shift * domain[1]
     factors = rng.normal(size=(count, NUISANCE_FACTORS)) + shift * domain[2:]
     cue = (1.0 - 0.35 * shift) * (0.4 + 0.6 * visibility) * labels
+    hit = rng.random(count) < spec.outliers
+    outlier_noise = 0.03 * rng.standard_t(2.5, size=(count, prompts.base.size)) * hit[:, None]
     return (prompts.base[None, :]
             + offset[:, None]
             + np.outer(visibility - 0.5, prompts.visibility)
             + np.outer(cue, prompts.state)
             + factors @ prompts.loadings.T
-            + spec.noise * rng.normal(size=(count, prompts.base.size)))
+            + spec.noise * rng.normal(size=(count, prompts.base.size))
+            + outlier_noise)
 
 
 def _balanced_labels(count: int, rng: np.random.Generator) -> NDArray[np.int64]:
@@ -209,10 +224,15 @@ def make_task(
     y_eval = _balanced_labels(eval_count, rng)
     a_opt = _draw_images(spec, prompts, y_opt, rng, evaluation=False, domain=domain)
     a_eval = _draw_images(spec, prompts, y_eval, rng, evaluation=True, domain=domain)
+    y_given = y_opt.copy()
+    for state in (1, -1):
+        wrong = rng.permutation(np.flatnonzero(y_opt == state))[:(spec.mislabelled + (
+            state == 1)) // 2]
+        y_given[wrong] = -state
     texts = tuple(f"p{index:02d} {'true' if sign > 0 else 'false'}-state wording"
                   for index, sign in enumerate(prompts.polarity))
     return SimilaritySet(task=f"synthetic/{spec.name}/{seed}", prompts=texts,
-                         polarity=prompts.polarity, a_opt=a_opt, y_opt=y_opt, a_eval=a_eval,
+                         polarity=prompts.polarity, a_opt=a_opt, y_opt=y_given, a_eval=a_eval,
                          y_eval=y_eval, model="synthetic")
 
 

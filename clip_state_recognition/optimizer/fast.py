@@ -45,6 +45,9 @@ from clip_state_recognition.method import (
 EDGE_STEP_FALLBACK = 1e-6
 """Edge step of :func:`method.calc_threshold` when the scores have no spread."""
 
+NEGLIGIBLE_WEIGHT = 1e-12
+"""Weights smaller than this (rounding residue of the LP step) are set to zero."""
+
 POLISH_MIN_STEP = 1e-4
 """A start of the local search after the GA stops when its step falls below this."""
 
@@ -456,6 +459,9 @@ def optimize_fast(
         leader = int(np.argmax(best_value))
         best_point, best_fitness = best[leader], float(best_value[leader])
     weights = np.clip(best_point, -1.0, 1.0)
+    weights[np.abs(weights) < NEGLIGIBLE_WEIGHT] = 0.0
+    if not np.any(weights):
+        weights = np.clip(best_point, -1.0, 1.0)
     threshold = calc_threshold(scores(sims, weights), label_vector)
     final = fitness(sims, label_vector, weights, kind, settings.alpha2, settings.alpha3)
     return FastResult(weights=weights, threshold=threshold, fitness=final, kind=kind,

@@ -23,6 +23,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition import method
 from clip_state_recognition.errors import OptimizationError
+from clip_state_recognition.optimizer import generalize
+from clip_state_recognition.optimizer.fast import FastConfig
 from clip_state_recognition.optimizer.paper import GAConfig, check_problem, optimize_paper
 
 
@@ -219,6 +221,27 @@ def _baseline(function: Callable[[ArrayLike, ArrayLike, ArrayLike],
     return fit_baseline
 
 
+def _generalizing(name: str, kind: method.FitnessKind | None = None) -> MethodFunction:
+    """A method of :mod:`clip_state_recognition.optimizer.generalize` (fast mode, FISHER,
+    ...) as a registry function; for fast mode, ``ga_config`` sets population and
+    generations."""
+
+    def fit_generalizing(request: FitRequest) -> Fit:
+        if kind is not None and request.ga_config is not None:
+            config = FastConfig(population=request.ga_config.population,
+                                generations=request.ga_config.generations)
+            fitted = generalize.fit_fast(request.a_opt, request.y_opt, request.polarity,
+                                         seed=request.seed, kind=kind, config=config)
+        else:
+            fitted = generalize.candidate_fit(name)(request.a_opt, request.y_opt,
+                                                    request.polarity, seed=request.seed)
+        return Fit(method=name, weights=fitted.weights, threshold=fitted.threshold,
+                   fitness_kind=kind, seed=request.seed, seconds=0.0,
+                   details=dict(fitted.details))
+
+    return fit_generalizing
+
+
 # Built-in methods. Add new ones here, one register_method line each.
 register_method("OPT-1", _paper_ga("E1"), "paper GA (DEAP, 300x300), fitness E1 (correct count)")
 register_method("OPT-2", _paper_ga("E2"), "paper GA (DEAP, 300x300), fitness E2 (+ margin sum)")
@@ -226,3 +249,19 @@ register_method("OPT-3", _paper_ga("E3"), "paper GA (DEAP, 300x300), fitness E3 
                 "spread)")
 register_method("ALL", _baseline(method.fit_all), "every prompt, weight = its polarity")
 register_method("ONE", _baseline(method.fit_one), "the single prompt with the best E2")
+register_method("FAST-1", _generalizing("FAST-1", "E1"), "fast mode (vectorised GA + local "
+                "search), fitness E1; as fit as OPT-1 in a fraction of the time")
+register_method("FAST-2", _generalizing("FAST-2", "E2"), "fast mode, fitness E2 (exact LP step); "
+                "as fit as OPT-2 in a fraction of the time")
+register_method("FAST-3", _generalizing("FAST-3", "E3"), "fast mode, fitness E3")
+register_method("FISHER", _generalizing("FISHER"), "shrinkage Fisher discriminant on "
+                "per-image-centred similarities (better on unseen images)")
+register_method("FISHER-P", _generalizing("FISHER-P"), "FISHER with the class difference "
+                "shrunk towards the prompts' wording (best on unseen images, "
+                "doc/RESULTS_GENERALIZATION.md)")
+register_method("LINEAR", _generalizing("LINEAR"), "linear probe: L2 logistic regression on "
+                "standardised similarities")
+register_method("BAG-2", _generalizing("BAG-2"), "FAST-2 on 15 bootstrap resamples, weights "
+                "averaged")
+register_method("CV", _generalizing("CV"), "picks FISHER-P, FISHER, ALL or LINEAR by 5-fold "
+                "cross-validation on the optimisation set")

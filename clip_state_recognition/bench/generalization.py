@@ -1,0 +1,385 @@
+"""Generalisation benchmark: R_eval of every method over many tasks and seeds.
+
+Run as ``python -m clip_state_recognition.bench.generalization`` (about five minutes on
+one core); it writes ``doc/RESULTS_GENERALIZATION.md`` and
+``doc/results/generalization.json``.
+
+Task families:
+
+- the synthetic families of :mod:`clip_state_recognition.synthetic` (per-image offset,
+  visibility nuisance, contradicting prompts, noise, domain shift, outliers, wrong labels,
+  all mixed, all mixed with 80 images), ``--seeds`` tasks each;
+- the fixture families: the paper's twelve tasks rendered by
+  :mod:`clip_state_recognition.fixture` and embedded by the shipped fixture CLIP, with the
+  task's own prompt spec; D_opt from the training domain (10 images per state and scene
+  family), D_eval from the shifted domain (30 per state and family), fresh scene seeds per
+  benchmark seed (``--fixture-seeds``). Skipped, and said so, if the fixture model or
+  renderer cannot be loaded.
+
+Every method is fitted on D_opt only; R_eval is measured on D_eval with the D_opt threshold.
+OPT-1/2/3 are the paper's GA run by :meth:`FastConfig.replica` (the same algorithm as paper
+mode on NumPy arrays, with another random stream); ``--paper-check K`` also runs real paper
+mode (DEAP) on K seeds per synthetic family and reports both, to show that the stand-in is
+fair.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from clip_state_recognition import method, synthetic
+from clip_state_recognition.optimizer import generalize
+from clip_state_recognition.optimizer.fast import FastConfig
+from clip_state_recognition.similarity_file import SimilaritySet
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_OUT = REPO_ROOT / "doc" / "RESULTS_GENERALIZATION.md"
+DEFAULT_JSON = REPO_ROOT / "doc" / "results" / "generalization.json"
+REFERENCE = "OPT-2"
+"""The paper's method every other one is compared with."""
+BASELINES = ("ALL", "ONE", "OPT-1", "OPT-2", "OPT-3", "LINEAR")
+CANDIDATES = ("FAST-2", "FISHER", "FISHER-P", "BAG-2", "CV")
+REQUIRED_GAIN = 3.0
+"""Points of mean R_eval over all families a method must gain on OPT-2 ..."""
+ALLOWED_DROP = 5.0
+"""... while losing at most this many points on any family."""
+FIXTURE_SEED_BASE = 20_000_000
+"""Scene seeds of the fixture families (training, datasets and tests use lower ranges)."""
+FIXTURE_EVAL_PER_STATE = 30
+
+
+def _replica(kind: method.FitnessKind) -> generalize.FitFunction:
+    def fit(a, labels, polarity, *, seed=0):  # noqa: ANN001, ANN202
+        return generalize.fit_fast(a, labels, polarity, seed=seed, kind=kind,
+                                   config=FastConfig.replica())
+
+    return fit
+
+
+METHOD_FITS: dict[str, generalize.FitFunction] = {
+    "ALL": generalize.CANDIDATE_FITS["ALL"],
+    "ONE": generalize.CANDIDATE_FITS["ONE"],
+    "OPT-1": _replica("E1"),
+    "OPT-2": _replica("E2"),
+    "OPT-3": _replica("E3"),
+    "LINEAR": generalize.fit_linear_probe,
+    "FAST-2": generalize.CANDIDATE_FITS["FAST-2"],
+    "FISHER": generalize.fit_fisher,
+    "FISHER-P": generalize.fit_fisher_prior,
+    "BAG-2": generalize.fit_bagged,
+    "CV": generalize.fit_cv_select,
+}
+"""How the benchmark fits each method (OPT-k: the paper's GA, NumPy replica)."""
+
+
+@dataclass(frozen=True)
+class Record:
+    """One method on one task."""
+
+    family: str
+    seed: int
+    method: str
+    r_opt: float
+    r_eval: float
+    seconds: float
+
+
+def synthetic_tasks(seeds: int) -> Iterator[tuple[str, int, SimilaritySet]]:
+    """Every synthetic family, seeds ``0 .. seeds - 1``."""
+    for name in synthetic.FAMILIES:
+        for seed in range(seeds):
+            yield name, seed, synthetic.make_task(name, seed)
+
+
+def fixture_tasks(seeds: int) -> tuple[Iterator[tuple[str, int, SimilaritySet]], str]:
+    """The fixture families, or no tasks and the reason they are missing.
+
+    Returns:
+        An iterator of ``(family, seed, task)`` (family ``fixture/<task>``) and a note for
+        the report.
+    """
+    if seeds <= 0:
+        return iter(()), "fixture families not run (--fixture-seeds 0)"
+    try:
+        import torch
+
+        from clip_state_recognition.embedding import ClipEmbedder
+        from clip_state_recognition.fixture.datasets import EVAL_SPLIT, OPT_SPLIT, TASKS
+        from clip_state_recognition.fixture.families import render_scene
+        from clip_state_recognition.model_spec import ModelSpec
+        from clip_state_recognition.prompts import prompts_from_file
+
+        torch.set_num_threads(1)
+        embedder = ClipEmbedder(ModelSpec.fixture(), device="cpu")
+    except Exception as error:  # noqa: BLE001 - any failure means "not available", reported
+        return iter(()), f"fixture families skipped: {type(error).__name__}: {error}"
+    specs = REPO_ROOT / "recognizers" / "prompt_specs"
+
+    def split(task, seed: int, *, evaluation: bool):  # noqa: ANN001, ANN202
+        config = EVAL_SPLIT if evaluation else OPT_SPLIT
+        per_state = FIXTURE_EVAL_PER_STATE if evaluation else task.per_state
+        task_index = [t.name for t in TASKS].index(task.name)
+        base = (FIXTURE_SEED_BASE + 1_000_000 * int(evaluation) + 20_000 * task_index
+                + 500 * seed)
+        rng = np.random.default_rng([base, 11])
+        images, labels = [], []
+        for state in (True, False):
+            for family_index, family in enumerate(task.families):
+                for index in range(per_state):
+                    scene_seed = base + 100 * family_index + 2 * index + int(state)
+                    images.append(render_scene(family, state, seed=scene_seed,
+                                               shift=config.shift, size=64,
+                                               difficulty=float(rng.uniform(
+                                                   *config.difficulty))))
+                    labels.append(1 if state else -1)
+        return np.asarray(embedder.embed_images(images), np.float64), np.asarray(labels)
+
+    def generate() -> Iterator[tuple[str, int, SimilaritySet]]:
+        for task in TASKS:
+            _, texts, polarity = prompts_from_file(specs / f"{task.prompt_spec}.yaml")
+            text = np.asarray(embedder.embed_texts(list(texts)), np.float64)
+            for seed in range(seeds):
+                image_opt, y_opt = split(task, seed, evaluation=False)
+                image_eval, y_eval = split(task, seed, evaluation=True)
+                yield f"fixture/{task.name}", seed, SimilaritySet(
+                    task=f"fixture/{task.name}/{seed}", prompts=tuple(texts),
+                    polarity=polarity, a_opt=image_opt @ text.T, y_opt=y_opt,
+                    a_eval=image_eval @ text.T, y_eval=y_eval, model="fixture-clip")
+
+    return generate(), (f"fixture families: the fixture CLIP on rendered scenes, {seeds} "
+                        "seeds per task")
+
+
+def run_methods(tasks: Iterator[tuple[str, int, SimilaritySet]], methods: Sequence[str],
+                *, progress: Callable[[str], None] | None = None) -> list[Record]:
+    """Fit every method on every task; R_opt on D_opt, R_eval on D_eval."""
+    records = []
+    for family, seed, task in tasks:
+        for name in methods:
+            started = time.perf_counter()
+            fitted = METHOD_FITS[name](task.a_opt, task.y_opt, task.polarity, seed=seed)
+            seconds = time.perf_counter() - started
+            records.append(Record(
+                family=family, seed=seed, method=name,
+                r_opt=method.accuracy(method.scores(task.a_opt, fitted.weights), task.y_opt,
+                                      fitted.threshold),
+                r_eval=method.accuracy(method.scores(task.a_eval, fitted.weights),
+                                       task.y_eval, fitted.threshold),
+                seconds=seconds))
+        if progress is not None and seed == 0:
+            progress(family)
+    return records
+
+
+def bootstrap_interval(values: np.ndarray, *, resamples: int = 10_000, seed: int = 0
+                       ) -> tuple[float, float]:
+    """95 % percentile bootstrap interval of the mean of ``values``."""
+    rng = np.random.default_rng(seed)
+    means = rng.choice(values, size=(resamples, values.size)).mean(axis=1)
+    return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+@dataclass(frozen=True)
+class Cell:
+    """Mean and spread across seeds of one method on one family (percent)."""
+
+    r_opt: float
+    r_eval: float
+    r_eval_std: float
+    gain: float
+    gain_low: float
+    gain_high: float
+    seeds: int
+
+
+def summarise(records: Sequence[Record], methods: Sequence[str]
+              ) -> tuple[list[str], dict[tuple[str, str], Cell]]:
+    """Per family and method: means, seed spread, paired gain on OPT-2 with its interval."""
+    families = list(dict.fromkeys(record.family for record in records))
+    table: dict[tuple[str, str], Cell] = {}
+    for family in families:
+        by_method = {name: sorted((r for r in records if r.family == family
+                                   and r.method == name), key=lambda r: r.seed)
+                     for name in methods}
+        reference = np.array([100 * r.r_eval for r in by_method[REFERENCE]])
+        for name in methods:
+            rows = by_method[name]
+            r_eval = np.array([100 * r.r_eval for r in rows])
+            gain = r_eval - reference
+            low, high = bootstrap_interval(gain)
+            table[family, name] = Cell(
+                r_opt=float(np.mean([100 * r.r_opt for r in rows])),
+                r_eval=float(r_eval.mean()), r_eval_std=float(r_eval.std(ddof=1))
+                if r_eval.size > 1 else 0.0, gain=float(gain.mean()), gain_low=low,
+                gain_high=high, seeds=len(rows))
+    return families, table
+
+
+def verdict(families: Sequence[str], table: dict[tuple[str, str], Cell], name: str
+            ) -> tuple[float, float, str, bool]:
+    """Mean gain over families, the worst family gain, that family, and the criterion."""
+    gains = np.array([table[family, name].gain for family in families])
+    worst = int(np.argmin(gains))
+    passed = bool(gains.mean() >= REQUIRED_GAIN and gains.min() >= -ALLOWED_DROP)
+    return float(gains.mean()), float(gains[worst]), families[worst], passed
+
+
+def paper_check(families: Sequence[str], seeds: int) -> list[dict]:
+    """Real paper mode (DEAP) against its NumPy replica for OPT-2 on a few seeds."""
+    from clip_state_recognition.optimizer.paper import GAConfig, optimize_paper
+
+    rows = []
+    for family in families:
+        for seed in range(seeds):
+            task = synthetic.make_task(family, seed)
+            paper = optimize_paper(task.a_opt, task.y_opt, config=GAConfig(fitness="E2"),
+                                   seed=seed)
+            replica = METHOD_FITS["OPT-2"](task.a_opt, task.y_opt, task.polarity, seed=seed)
+            rows.append({
+                "family": family, "seed": seed,
+                "paper_fitness": method.fitness(task.a_opt, task.y_opt, paper.weights, "E2"),
+                "replica_fitness": method.fitness(task.a_opt, task.y_opt, replica.weights,
+                                                  "E2"),
+                "paper_r_eval": method.accuracy(method.scores(task.a_eval, paper.weights),
+                                                task.y_eval, paper.threshold),
+                "replica_r_eval": method.accuracy(method.scores(task.a_eval,
+                                                                replica.weights),
+                                                  task.y_eval, replica.threshold),
+                "paper_seconds": paper.seconds})
+    return rows
+
+
+def markdown(families: Sequence[str], table: dict[tuple[str, str], Cell],
+             methods: Sequence[str], *, notes: Sequence[str], checks: Sequence[dict],
+             seconds: float, default: str | None) -> str:
+    """The report (``doc/RESULTS_GENERALIZATION.md``)."""
+    lines = [
+        "# Generalisation: R_eval beyond the paper's optimiser",
+        "",
+        f"Generated {datetime.date.today().isoformat()} by "
+        "`python -m clip_state_recognition.bench.generalization` "
+        f"({seconds / 60:.1f} min). Every method is fitted on D_opt only; R_eval is the "
+        "accuracy on D_eval with the D_opt threshold. Families and methods: see the module "
+        "docstring of `bench/generalization.py`, `synthetic.py` and `optimizer/generalize.py`.",
+        "",
+        *[f"- {note}" for note in notes],
+        "",
+        "## Mean R_eval (%) per family, ± standard deviation across seeds",
+        "",
+        "| family | seeds | " + " | ".join(methods) + " |",
+        "|---|---|" + "---|" * len(methods),
+    ]
+    for family in families:
+        cells = [f"{table[family, name].r_eval:.1f} ± {table[family, name].r_eval_std:.1f}"
+                 for name in methods]
+        lines.append(f"| {family} | {table[family, methods[0]].seeds} | "
+                     + " | ".join(cells) + " |")
+    means = [np.mean([table[family, name].r_eval for family in families]) for name in methods]
+    r_opts = [np.mean([table[family, name].r_opt for family in families]) for name in methods]
+    lines += ["| **mean over families** | | " + " | ".join(f"**{m:.1f}**" for m in means)
+              + " |",
+              "| mean R_opt | | " + " | ".join(f"{m:.1f}" for m in r_opts) + " |",
+              "",
+              "## Gain on paper OPT-2 (R_eval points), paired by seed, 95 % bootstrap interval",
+              "",
+              "| family | " + " | ".join(name for name in methods if name != REFERENCE) + " |",
+              "|---|" + "---|" * (len(methods) - 1)]
+    for family in families:
+        cells = [f"{table[family, name].gain:+.1f} [{table[family, name].gain_low:+.1f}, "
+                 f"{table[family, name].gain_high:+.1f}]"
+                 for name in methods if name != REFERENCE]
+        lines.append(f"| {family} | " + " | ".join(cells) + " |")
+    lines += ["", f"## Criterion: mean gain >= {REQUIRED_GAIN:g} points, no family below "
+              f"-{ALLOWED_DROP:g}", "", "| method | mean gain | worst family | passes |",
+              "|---|---|---|---|"]
+    for name in methods:
+        if name == REFERENCE:
+            continue
+        gain, worst, where, passed = verdict(families, table, name)
+        lines.append(f"| {name} | {gain:+.1f} | {worst:+.1f} ({where}) | "
+                     f"{'yes' if passed else 'no'} |")
+    if default:
+        lines += ["", f"Default method of `clip-state optimize`: **{default}** (the method "
+                  "with the largest mean gain among those that pass)."]
+    if checks:
+        paper = np.array([row["paper_r_eval"] for row in checks]) * 100
+        replica = np.array([row["replica_r_eval"] for row in checks]) * 100
+        fitter = sum(row["replica_fitness"] >= row["paper_fitness"] - 1e-9 for row in checks)
+        lines += ["", "## Stand-in check: paper mode (DEAP) vs its NumPy replica, OPT-2", "",
+                  f"{len(checks)} tasks (synthetic families, first seeds): mean R_eval paper "
+                  f"{paper.mean():.1f} %, replica {replica.mean():.1f} % (mean difference "
+                  f"{(replica - paper).mean():+.1f}, standard deviation "
+                  f"{(replica - paper).std():.1f}); replica fitness >= paper fitness in "
+                  f"{fitter} of {len(checks)}. Paper mode took "
+                  f"{np.mean([row['paper_seconds'] for row in checks]):.1f} s per fit."]
+    return "\n".join(lines) + "\n"
+
+
+def choose_default(families: Sequence[str], table: dict[tuple[str, str], Cell],
+                   candidates: Sequence[str]) -> str | None:
+    """The passing candidate with the largest mean gain, or ``None``."""
+    passing = [(verdict(families, table, name)[0], name) for name in candidates
+               if verdict(families, table, name)[3]]
+    return max(passing)[1] if passing else None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the benchmark and write the report."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=16, help="seeds per synthetic family")
+    parser.add_argument("--fixture-seeds", type=int, default=5,
+                        help="seeds per fixture task (0: skip)")
+    parser.add_argument("--methods", default=",".join(BASELINES + CANDIDATES))
+    parser.add_argument("--paper-check", type=int, default=0, metavar="K",
+                        help="also run DEAP paper mode on K seeds per synthetic family")
+    parser.add_argument("--quick", action="store_true", help="3 seeds, 1 fixture seed")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument("--json", type=Path, default=DEFAULT_JSON)
+    args = parser.parse_args(argv)
+    seeds, fixture_seeds = (3, 1) if args.quick else (args.seeds, args.fixture_seeds)
+    methods = [name.strip() for name in args.methods.split(",") if name.strip()]
+    unknown = [name for name in methods if name not in METHOD_FITS]
+    if unknown or REFERENCE not in methods:
+        parser.error(f"methods must include {REFERENCE} and come from {', '.join(METHOD_FITS)}")
+    started = time.perf_counter()
+
+    def say(family: str) -> None:
+        print(f"generalization: {family} ({time.perf_counter() - started:.0f} s)",
+              file=sys.stderr, flush=True)
+
+    records = run_methods(synthetic_tasks(seeds), methods, progress=say)
+    fixture, note = fixture_tasks(fixture_seeds)
+    records += run_methods(fixture, methods, progress=say)
+    checks = paper_check(list(synthetic.FAMILIES), args.paper_check) if args.paper_check else []
+    families, table = summarise(records, methods)
+    default = choose_default(families, table, [name for name in CANDIDATES if name in methods])
+    notes = [f"synthetic families: {seeds} seeds each, 20 D_opt images (80 for mixed-80), "
+             "200 D_eval images", note,
+             "OPT-1/2/3: the paper's GA (300 x 300, same operators) as its NumPy replica "
+             "`FastConfig.replica()`; FAST-2: fast mode (fitter on D_opt than paper mode, "
+             "doc/PERFORMANCE.md)"]
+    seconds = time.perf_counter() - started
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(markdown(families, table, methods, notes=notes, checks=checks,
+                                 seconds=seconds, default=default))
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps({
+        "methods": methods, "reference": REFERENCE, "default": default, "notes": notes,
+        "records": [record.__dict__ for record in records], "paper_check": checks},
+        indent=1) + "\n")
+    print(f"generalization: wrote {args.out} and {args.json} ({seconds:.0f} s); default "
+          f"{default}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,435 @@
+"""Ways to fit a recognizer that aim at unseen images, not at the 20 optimisation images.
+
+The paper's GA maximises E1/E2/E3 on ``D_opt``; with 20 images and tens of prompts it finds
+weights that separate those images perfectly through noise (METHOD.md section 8: R_opt ~100 %,
+R_eval 10-30 points lower). The methods here trade fitness on ``D_opt`` for structure that
+carries over (``doc/RESULTS_GENERALIZATION.md`` measures them):
+
+- :func:`fit_fisher` (``FISHER``): a shrinkage Fisher discriminant on per-image-centred
+  similarities. Centring removes the offset every prompt shares on an image (and makes the
+  weights sum to zero, so a shift of all similarities moves no score); the inverse
+  within-class covariance turns weights away from directions that vary within a state
+  (visibility, light, background); Ledoit-Wolf shrinkage keeps it stable with T < N.
+- :func:`fit_fisher_prior` (``FISHER-P``): the same, with the class-mean difference shrunk
+  (empirical Bayes) towards the prompts' wording: where 20 images cannot tell prompts apart
+  it trusts the polarities, where the data clearly contradict them it trusts the data.
+- :func:`fit_linear_probe` (``LINEAR``): L2-regularised logistic regression on standardised
+  similarities, the usual linear probe; a baseline.
+- :func:`fit_bagged` (``BAG-2``): fast-mode OPT-2 on bootstrap resamples, weights averaged.
+- :func:`fit_cv_select` (``CV``): k-fold cross-validation on ``D_opt`` picks one of several
+  methods, which is then refitted on all of ``D_opt``.
+
+Every method returns a :class:`Fitted`: weights in [-1, 1] (scaled so that ``max |w| = 1``;
+scores do not change with the scale) and the threshold of Algorithm 1 on ``D_opt``, so any
+of them is an ordinary recognizer.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from clip_state_recognition import method
+from clip_state_recognition.errors import OptimizationError
+from clip_state_recognition.optimizer.fast import FastConfig, optimize_fast
+
+
+@dataclass(frozen=True)
+class Fitted:
+    """Weights and threshold of one fit.
+
+    Attributes:
+        weights: Length-N weights in [-1, 1].
+        threshold: ``C_thre`` by Algorithm 1 on the optimisation set.
+        details: Method-specific facts (shrinkage used, chosen method, ...).
+    """
+
+    weights: NDArray[np.float64]
+    threshold: float
+    details: Mapping[str, Any] = field(default_factory=dict)
+
+
+FitFunction = Callable[..., Fitted]
+"""``function(a, labels, polarity, *, seed) -> Fitted``."""
+
+
+def _problem(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike
+             ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
+    """Validate ``T x N`` similarities, labels of both classes and N polarities."""
+    sims = np.asarray(a, dtype=np.float64)
+    label_vector = method.as_labels(labels)
+    signs = np.asarray(polarity, dtype=np.float64)
+    if sims.ndim != 2 or sims.shape[0] != label_vector.size or sims.shape[1] == 0:
+        raise OptimizationError(f"similarities {sims.shape} do not match {label_vector.size} "
+                                "labels (T x N, N > 0)")
+    if signs.shape != (sims.shape[1],):
+        raise OptimizationError(f"polarity must have one value per prompt ({sims.shape[1]}), "
+                                f"got shape {signs.shape}")
+    if np.all(label_vector == label_vector[0]):
+        raise OptimizationError("the optimisation set needs images of both states "
+                                "(labels +1 and -1)")
+    return sims, label_vector, signs
+
+
+def finish(a: ArrayLike, labels: ArrayLike, weights: ArrayLike, *,
+           fallback: ArrayLike, details: Mapping[str, Any] | None = None) -> Fitted:
+    """Scale ``weights`` to ``max |w| = 1`` and fit the threshold by Algorithm 1.
+
+    Args:
+        a: ``T x N`` similarities of the optimisation set.
+        labels: Length-T labels.
+        weights: Raw weights of any scale.
+        fallback: Weights used if ``weights`` are all zero or not finite (e.g. the
+            polarities).
+        details: Facts to record.
+    """
+    raw = np.asarray(weights, dtype=np.float64)
+    if raw.size == 0 or not np.all(np.isfinite(raw)) or not np.any(raw):
+        raw = np.asarray(fallback, dtype=np.float64)
+    scaled = raw / np.abs(raw).max()
+    threshold = method.calc_threshold(method.scores(a, scaled), labels)
+    return Fitted(weights=scaled, threshold=threshold, details=dict(details or {}))
+
+
+def ledoit_wolf_shrinkage(deviations: NDArray[np.float64]) -> float:
+    """Ledoit-Wolf shrinkage intensity towards a scaled identity for rows of deviations.
+
+    With ``S = D^T D / T`` and target ``nu I`` (``nu`` = mean variance), the intensity is
+    ``min(1, sum_t ||d_t d_t^T - S||^2 / T^2 / ||S - nu I||^2)``.
+    """
+    count, size = deviations.shape
+    scatter = deviations.T @ deviations / count
+    target = np.trace(scatter) / size
+    distance = float(np.sum((scatter - target * np.eye(size)) ** 2))
+    if distance <= 0.0:
+        return 1.0
+    spread = float(np.sum(np.sum(deviations ** 2, axis=1) ** 2) - count * np.sum(scatter ** 2))
+    return float(np.clip(spread / count ** 2 / distance, 0.0, 1.0))
+
+
+def fisher_direction(
+    a: ArrayLike, labels: ArrayLike, *, center: bool = True, shrinkage: float | None = None,
+) -> tuple[NDArray[np.float64], float]:
+    """Shrinkage Fisher discriminant ``w = ((1 - g) S_w + g nu I)^-1 (m_true - m_false)``.
+
+    Args:
+        a: ``T x N`` similarities.
+        labels: Length-T labels, both classes present.
+        center: Subtract each image's mean similarity first (removes the per-image offset);
+            the returned weights then sum to zero.
+        shrinkage: ``g`` in [0, 1]; ``None`` chooses it by :func:`ledoit_wolf_shrinkage`.
+
+    Returns:
+        The raw direction (any scale) and the shrinkage used.
+    """
+    sims = np.asarray(a, dtype=np.float64)
+    label_vector = method.as_labels(labels)
+    features = sims - sims.mean(axis=1, keepdims=True) if center else sims
+    positive = label_vector == 1
+    mean_true, mean_false = features[positive].mean(axis=0), features[~positive].mean(axis=0)
+    deviations = np.vstack([features[positive] - mean_true, features[~positive] - mean_false])
+    used = ledoit_wolf_shrinkage(deviations) if shrinkage is None else float(shrinkage)
+    if not 0.0 <= used <= 1.0:
+        raise OptimizationError(f"shrinkage must be in [0, 1], got {shrinkage}")
+    scatter = deviations.T @ deviations / deviations.shape[0]
+    size = scatter.shape[0]
+    target = max(float(np.trace(scatter)) / size, 1e-18)
+    covariance = (1.0 - used) * scatter + used * target * np.eye(size)
+    direction = np.linalg.lstsq(covariance, mean_true - mean_false, rcond=None)[0]
+    if center:
+        direction = direction - direction.mean()
+    return direction, used
+
+
+def fit_fisher(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, seed: int = 0,
+               center: bool = True, shrinkage: float | None = None) -> Fitted:
+    """``FISHER``: shrinkage Fisher discriminant on per-image-centred similarities.
+
+    Deterministic (``seed`` is accepted for a uniform signature and ignored).
+    """
+    sims, label_vector, signs = _problem(a, labels, polarity)
+    direction, used = fisher_direction(sims, label_vector, center=center, shrinkage=shrinkage)
+    return finish(sims, label_vector, direction, fallback=signs,
+                  details={"shrinkage": used, "centered": center})
+
+
+def polarity_prior_difference(
+    difference: NDArray[np.float64],
+    noise_covariance: NDArray[np.float64],
+    pattern: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], float, float]:
+    """Empirical-Bayes estimate of the true class-mean difference under a wording prior.
+
+    The observed difference ``d`` of the class means is the true one ``delta`` plus noise of
+    covariance ``C``; the prior says ``delta ~ N(k q, tau^2 I)`` -- the prompts respond as
+    their wording (polarity pattern ``q``) says, up to prompt-specific deviations of size
+    ``tau``. ``k`` is fitted by projection, ``tau^2`` from the residual's excess over the
+    noise (``E|d - k q|^2 ~ (N - 1) tau^2 + tr C``), and the posterior mean is
+    ``k q + tau^2 (tau^2 I + C)^-1 (d - k q)``: where the data cannot tell the prompts apart
+    it falls back to the wording, where they clearly contradict it the data win.
+
+    Returns:
+        The posterior mean, ``k`` and ``tau^2``.
+    """
+    size = difference.size
+    if not np.any(pattern):
+        return difference, 0.0, float("inf")
+    scale = float(pattern @ difference / (pattern @ pattern))
+    residual = difference - scale * pattern
+    spread = max(0.0, float(residual @ residual - np.trace(noise_covariance))
+                 / max(size - 1, 1))
+    if spread == 0.0:
+        return scale * pattern, scale, 0.0
+    posterior = scale * pattern + spread * np.linalg.solve(
+        spread * np.eye(size) + noise_covariance, residual)
+    return posterior, scale, spread
+
+
+def fit_fisher_prior(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *,
+                     seed: int = 0) -> Fitted:
+    """``FISHER-P``: :func:`fit_fisher` whose class-mean difference is first shrunk towards
+    the prompts' wording (:func:`polarity_prior_difference`).
+
+    On per-image-centred similarities: Ledoit-Wolf within-class covariance ``S``; the
+    difference of the class means, with noise covariance ``S (1/n_true + 1/n_false)``,
+    replaced by its posterior mean under the prior that it follows the (centred) polarity
+    pattern; weights ``S^-1`` times that, centred to sum to zero. Deterministic (``seed``
+    ignored).
+    """
+    sims, label_vector, signs = _problem(a, labels, polarity)
+    features = sims - sims.mean(axis=1, keepdims=True)
+    positive = label_vector == 1
+    mean_true, mean_false = features[positive].mean(axis=0), features[~positive].mean(axis=0)
+    deviations = np.vstack([features[positive] - mean_true, features[~positive] - mean_false])
+    shrinkage = ledoit_wolf_shrinkage(deviations)
+    scatter = deviations.T @ deviations / deviations.shape[0]
+    size = scatter.shape[0]
+    target = max(float(np.trace(scatter)) / size, 1e-18)
+    covariance = (1.0 - shrinkage) * scatter + shrinkage * target * np.eye(size)
+    noise = covariance * (1.0 / positive.sum() + 1.0 / (~positive).sum())
+    difference, scale, spread = polarity_prior_difference(
+        mean_true - mean_false, noise, signs - signs.mean())
+    direction = np.linalg.lstsq(covariance, difference, rcond=None)[0]
+    return finish(sims, label_vector, direction - direction.mean(), fallback=signs,
+                  details={"shrinkage": shrinkage, "prior_scale": scale,
+                           "prior_spread": spread})
+
+
+def fit_linear_probe(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, seed: int = 0,
+                     inverse_regularisation: float = 1.0, iterations: int = 100) -> Fitted:
+    """``LINEAR``: L2 logistic regression on standardised similarities (the linear probe).
+
+    Newton's method on ``sum log(1 + exp(-y (z . b + c))) + |b|^2 / (2 C)`` with ``z`` the
+    per-prompt z-scored similarities, ``C = inverse_regularisation`` (1, the usual default)
+    and an unpenalised intercept; the weights are ``b / std``. The threshold is Algorithm 1's
+    on ``D_opt`` like every method here. Deterministic (``seed`` ignored).
+    """
+    sims, label_vector, signs = _problem(a, labels, polarity)
+    if inverse_regularisation <= 0.0:
+        raise OptimizationError("inverse_regularisation must be > 0")
+    spread = sims.std(axis=0)
+    spread = np.where(spread > 0.0, spread, 1.0)
+    design = np.hstack([(sims - sims.mean(axis=0)) / spread, np.ones((sims.shape[0], 1))])
+    target = (label_vector == 1).astype(np.float64)
+    penalty = np.eye(design.shape[1]) / inverse_regularisation
+    penalty[-1, -1] = 0.0
+    coefficients = np.zeros(design.shape[1])
+    for _ in range(iterations):
+        probability = 1.0 / (1.0 + np.exp(-design @ coefficients))
+        gradient = design.T @ (probability - target) + penalty @ coefficients
+        hessian = (design.T * (probability * (1.0 - probability))) @ design + penalty
+        step = np.linalg.lstsq(hessian, gradient, rcond=None)[0]
+        coefficients -= step
+        if np.max(np.abs(step)) < 1e-10:
+            break
+    return finish(sims, label_vector, coefficients[:-1] / spread, fallback=signs,
+                  details={"inverse_regularisation": inverse_regularisation})
+
+
+BAG_CONFIG = FastConfig(population=100, generations=60, polish_iterations=20, islands=1)
+"""Fast-mode settings of each bootstrap fit of :func:`fit_bagged` (smaller than one full
+fit: the average, not each member, has to be good)."""
+
+
+def stratified_resample(labels: NDArray[np.int64], rng: np.random.Generator
+                        ) -> NDArray[np.intp]:
+    """Indices of a bootstrap resample that keeps the number of images of each state."""
+    chosen = [rng.choice(np.flatnonzero(labels == state), size=int(np.sum(labels == state)))
+              for state in (1, -1)]
+    return np.concatenate(chosen)
+
+
+def fit_bagged(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, seed: int = 0,
+               kind: method.FitnessKind = "E2", resamples: int = 15,
+               config: FastConfig = BAG_CONFIG) -> Fitted:
+    """``BAG-2``: fast-mode OPT-k on stratified bootstrap resamples, L1-normalised weights
+    averaged, threshold by Algorithm 1 on all of ``D_opt``.
+
+    A resample with only one distinct image of a state is still fitted (its duplicates
+    count); the seed of resample ``r`` is ``seed * 1000 + r``.
+    """
+    sims, label_vector, signs = _problem(a, labels, polarity)
+    if resamples < 1:
+        raise OptimizationError("resamples must be >= 1")
+    rng = np.random.default_rng(seed)
+    total = np.zeros(sims.shape[1])
+    for index in range(resamples):
+        rows = stratified_resample(label_vector, rng)
+        result = optimize_fast(sims[rows], label_vector[rows], kind=kind, config=config,
+                               seed=seed * 1000 + index)
+        total += result.weights / np.abs(result.weights).sum()
+    return finish(sims, label_vector, total / resamples, fallback=signs,
+                  details={"resamples": resamples, "fitness": kind})
+
+
+def fold_assignment(labels: NDArray[np.int64], folds: int, rng: np.random.Generator
+                    ) -> NDArray[np.intp]:
+    """Stratified fold of each image: each state's images shuffled and dealt round-robin."""
+    assignment = np.empty(labels.size, dtype=np.intp)
+    for state in (1, -1):
+        members = rng.permutation(np.flatnonzero(labels == state))
+        assignment[members] = np.arange(members.size) % folds
+    return assignment
+
+
+def usable_folds(labels: NDArray[np.int64], requested: int) -> int:
+    """Folds for stratified CV: ``requested``, at most the smaller class's size, at least 2.
+
+    Raises:
+        OptimizationError: if a state has a single image (no fold could hold one out).
+    """
+    smaller = int(min(np.sum(labels == 1), np.sum(labels == -1)))
+    if smaller < 2:
+        raise OptimizationError("cross-validation needs at least 2 images of each state")
+    return int(max(2, min(requested, smaller)))
+
+
+def cross_validated_accuracy(
+    fit: Callable[[NDArray[np.float64], NDArray[np.int64], int], tuple[ArrayLike, float]],
+    a: ArrayLike,
+    labels: ArrayLike,
+    *,
+    folds: int = 5,
+    repeats: int = 1,
+    seed: int = 0,
+) -> tuple[float, NDArray[np.bool_]]:
+    """Accuracy on held-out images of stratified k-fold cross-validation.
+
+    Args:
+        fit: ``fit(a_train, y_train, seed) -> (weights, threshold)``.
+        a: ``T x N`` similarities.
+        labels: Length-T labels.
+        folds: Requested folds (reduced to the smaller class's size, see
+            :func:`usable_folds`).
+        repeats: Repetitions with other fold assignments.
+        seed: Seed of the fold assignments (and of ``fit``, offset per fold).
+
+    Returns:
+        The mean accuracy and a ``repeats x T`` array: whether each image was predicted
+        correctly when held out.
+    """
+    sims = np.asarray(a, dtype=np.float64)
+    label_vector = method.as_labels(labels)
+    count = usable_folds(label_vector, folds)
+    rng = np.random.default_rng(seed)
+    correct = np.zeros((repeats, label_vector.size), dtype=bool)
+    for repeat in range(repeats):
+        assignment = fold_assignment(label_vector, count, rng)
+        for fold in range(count):
+            held = assignment == fold
+            weights, threshold = fit(sims[~held], label_vector[~held],
+                                     seed + 7919 * repeat + fold)
+            predicted = method.scores(sims[held], weights) > threshold
+            correct[repeat, held] = predicted == (label_vector[held] == 1)
+    return float(correct.mean()), correct
+
+
+CV_CANDIDATES: tuple[str, ...] = ("FISHER-P", "FISHER", "ALL", "LINEAR")
+"""Methods :func:`fit_cv_select` chooses among by default, in order of preference on ties."""
+
+
+def fit_cv_select(
+    a: ArrayLike,
+    labels: ArrayLike,
+    polarity: ArrayLike,
+    *,
+    seed: int = 0,
+    candidates: Sequence[str] = CV_CANDIDATES,
+    folds: int = 5,
+    repeats: int = 2,
+) -> Fitted:
+    """``CV``: pick the candidate with the best cross-validated accuracy, refit it on all.
+
+    Ties go to the earlier candidate. Candidates are names from :data:`CANDIDATE_FITS`.
+    """
+    sims, label_vector, signs = _problem(a, labels, polarity)
+    if "CV" in candidates:
+        raise OptimizationError("CV cannot choose among candidates that include CV itself")
+    scores_by_name: dict[str, float] = {}
+    for name in candidates:
+        function = candidate_fit(name)
+
+        def fit(train_a: NDArray[np.float64], train_y: NDArray[np.int64], fit_seed: int,
+                function: FitFunction = function) -> tuple[NDArray[np.float64], float]:
+            fitted = function(train_a, train_y, signs, seed=fit_seed)
+            return fitted.weights, fitted.threshold
+
+        scores_by_name[name] = cross_validated_accuracy(fit, sims, label_vector, folds=folds,
+                                                        repeats=repeats, seed=seed)[0]
+    best = max(candidates, key=lambda name: (scores_by_name[name], -candidates.index(name)))
+    chosen = candidate_fit(best)(sims, label_vector, signs, seed=seed)
+    return Fitted(weights=chosen.weights, threshold=chosen.threshold,
+                  details={"chosen": best, "cv_accuracy": dict(scores_by_name),
+                           **{f"chosen_{key}": value for key, value in chosen.details.items()}})
+
+
+def fit_fast(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, seed: int = 0,
+             kind: method.FitnessKind = "E2", config: FastConfig | None = None) -> Fitted:
+    """``FAST-k``: fast mode (:func:`optimize_fast`) with fitness ``kind``."""
+    sims, label_vector, signs = _problem(a, labels, polarity)
+    result = optimize_fast(sims, label_vector, kind=kind, config=config, seed=seed)
+    return finish(sims, label_vector, result.weights, fallback=signs,
+                  details={"fitness": result.fitness, "evaluations": result.evaluations})
+
+
+def _baseline(function: Callable[[ArrayLike, ArrayLike, ArrayLike], tuple[NDArray, float]]
+              ) -> FitFunction:
+    def fit(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, seed: int = 0) -> Fitted:
+        weights, threshold = function(a, labels, polarity)
+        return Fitted(weights=np.asarray(weights, dtype=np.float64), threshold=float(threshold))
+
+    return fit
+
+
+CANDIDATE_FITS: dict[str, FitFunction] = {
+    "FISHER": fit_fisher,
+    "FISHER-P": fit_fisher_prior,
+    "LINEAR": fit_linear_probe,
+    "BAG-2": fit_bagged,
+    "FAST-1": functools.partial(fit_fast, kind="E1"),
+    "FAST-2": functools.partial(fit_fast, kind="E2"),
+    "FAST-3": functools.partial(fit_fast, kind="E3"),
+    "ALL": _baseline(method.fit_all),
+    "ONE": _baseline(method.fit_one),
+}
+"""Fit functions :func:`fit_cv_select` can choose among, by name."""
+
+
+def candidate_fit(name: str) -> FitFunction:
+    """The fit function of candidate ``name`` (a key of :data:`CANDIDATE_FITS`, or ``CV``).
+
+    Raises:
+        OptimizationError: listing the candidates, if ``name`` is unknown.
+    """
+    if name == "CV":
+        return fit_cv_select
+    try:
+        return CANDIDATE_FITS[name]
+    except KeyError:
+        raise OptimizationError(f"unknown candidate '{name}': use one of "
+                                f"{', '.join(CANDIDATE_FITS)} or CV") from None

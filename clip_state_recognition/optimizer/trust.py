@@ -1,0 +1,211 @@
+"""How far to trust a fitted recognizer: cross-validated accuracy, class margin, warnings.
+
+R_opt (accuracy on the optimisation images) says little about new images: with 20 images
+and tens of prompts nearly any method reaches 100 %. :func:`assess` adds what a user needs:
+
+- a stratified k-fold cross-validated estimate of the accuracy on unseen images, refitting
+  the same method on each training fold (with a 95 % Wilson interval);
+- the margin between the classes in score units (how far the closest image lies from the
+  threshold, and the gap between the lowest "true" and the highest "false" score), and
+  that gap relative to the within-class spread of the scores;
+- warnings when the data are too few, unbalanced, separable only by a hair, or when the
+  cross-validated estimate falls far below R_opt.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from clip_state_recognition import method
+from clip_state_recognition.optimizer.generalize import cross_validated_accuracy
+
+MIN_PER_STATE = 8
+"""Fewer images of a state than this trigger the "too few" warning (the paper uses 10)."""
+MIN_MINORITY_SHARE = 0.3
+"""A state with a smaller share of the images than this triggers the "unbalanced" warning."""
+HAIR_RELATIVE_GAP = 0.25
+"""A class gap below this many within-class standard deviations is "by a hair"."""
+OVERFIT_POINTS = 0.15
+"""Cross-validated accuracy this far below R_opt triggers the over-fitting warning."""
+LOW_ACCURACY = 0.75
+"""Cross-validated accuracy below this triggers the "unreliable" warning."""
+
+FitCallable = Callable[[NDArray[np.float64], NDArray[np.int64], int],
+                       tuple[ArrayLike, float]]
+"""``fit(a_train, y_train, seed) -> (weights, threshold)``: the method being assessed."""
+
+
+@dataclass(frozen=True)
+class TrustReport:
+    """What the optimisation data say about a recognizer.
+
+    Attributes:
+        method: Method that made the recognizer.
+        n_true: Optimisation images of state true.
+        n_false: Optimisation images of state false.
+        r_opt: Accuracy on the optimisation images.
+        cv_accuracy: Cross-validated accuracy on held-out images (``None``: not computed or
+            a state has fewer than 2 images).
+        cv_low: Lower end of the 95 % Wilson interval of ``cv_accuracy``.
+        cv_high: Upper end of that interval.
+        cv_folds: Folds used (0 if not computed).
+        cv_repeats: Repetitions with other fold assignments.
+        margin: Signed distance, in score units, of the image closest to the threshold
+            (negative when some image is on the wrong side).
+        gap: Lowest "true" score minus highest "false" score (negative: the classes
+            overlap).
+        relative_gap: ``gap`` over the pooled within-class standard deviation of the scores.
+        warnings: Plain-language warnings, empty when none applies.
+    """
+
+    method: str
+    n_true: int
+    n_false: int
+    r_opt: float
+    cv_accuracy: float | None
+    cv_low: float | None
+    cv_high: float | None
+    cv_folds: int
+    cv_repeats: int
+    margin: float
+    gap: float
+    relative_gap: float
+    warnings: tuple[str, ...]
+
+    def as_dict(self) -> dict:
+        """The report as JSON-ready values (``report.json``)."""
+        values = asdict(self)
+        values["warnings"] = list(self.warnings)
+        return values
+
+
+def wilson_interval(successes: float, trials: int, *, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a proportion (``successes`` may be a mean over repeats)."""
+    if trials <= 0:
+        return 0.0, 1.0
+    share = successes / trials
+    denominator = 1.0 + z * z / trials
+    centre = (share + z * z / (2 * trials)) / denominator
+    half = z * math.sqrt(share * (1 - share) / trials + z * z / (4 * trials * trials)) \
+        / denominator
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def class_margin(e: ArrayLike, labels: ArrayLike, threshold: float
+                 ) -> tuple[float, float, float]:
+    """``(margin, gap, relative_gap)`` of scores ``e`` (see :class:`TrustReport`)."""
+    scores = np.asarray(e, dtype=np.float64)
+    label_vector = method.as_labels(labels)
+    positive = label_vector == 1
+    margin = float(np.min(label_vector * (scores - threshold)))
+    if not positive.any() or positive.all():
+        return margin, float("nan"), float("nan")
+    gap = float(scores[positive].min() - scores[~positive].max())
+    pooled = math.sqrt((np.var(scores[positive]) * positive.sum()
+                        + np.var(scores[~positive]) * (~positive).sum()) / scores.size)
+    relative = gap / pooled if pooled > 0.0 else (math.inf if gap > 0 else -math.inf)
+    return margin, gap, float(relative)
+
+
+def assess(
+    a: ArrayLike,
+    labels: ArrayLike,
+    weights: ArrayLike,
+    threshold: float,
+    *,
+    method_name: str,
+    fit: FitCallable | None,
+    folds: int = 5,
+    repeats: int = 3,
+    seed: int = 0,
+) -> TrustReport:
+    """Assess a recognizer fitted on ``a``/``labels`` (the optimisation set).
+
+    Args:
+        a: ``T x N`` similarities of the optimisation set.
+        labels: Length-T labels.
+        weights: The recognizer's weights.
+        threshold: Its threshold.
+        method_name: Name of the method, for the report.
+        fit: The method, to refit on each training fold; ``None`` skips cross-validation.
+        folds: Requested folds (at most the smaller state's count).
+        repeats: Repetitions of the cross-validation with other fold assignments.
+        seed: Seed of the fold assignments and of the refits.
+
+    Returns:
+        The :class:`TrustReport`.
+    """
+    sims = np.asarray(a, dtype=np.float64)
+    label_vector = method.as_labels(labels)
+    e = method.scores(sims, weights)
+    r_opt = method.accuracy(e, label_vector, threshold)
+    margin, gap, relative_gap = class_margin(e, label_vector, threshold)
+    n_true, n_false = int(np.sum(label_vector == 1)), int(np.sum(label_vector == -1))
+    cv_accuracy = cv_low = cv_high = None
+    used_folds = 0
+    if fit is not None and min(n_true, n_false) >= 2:
+        used_folds = int(max(2, min(folds, n_true, n_false)))
+        cv_accuracy, _ = cross_validated_accuracy(fit, sims, label_vector, folds=folds,
+                                                  repeats=repeats, seed=seed)
+        cv_low, cv_high = wilson_interval(cv_accuracy * label_vector.size, label_vector.size)
+    report = TrustReport(method=method_name, n_true=n_true, n_false=n_false, r_opt=r_opt,
+                         cv_accuracy=cv_accuracy, cv_low=cv_low, cv_high=cv_high,
+                         cv_folds=used_folds, cv_repeats=repeats if used_folds else 0,
+                         margin=margin, gap=gap, relative_gap=relative_gap, warnings=())
+    return TrustReport(**{**asdict(report), "warnings": tuple(trust_warnings(report))})
+
+
+def trust_warnings(report: TrustReport) -> list[str]:
+    """The warnings that apply to ``report`` (plain language, one line each)."""
+    warnings = []
+    fewest = min(report.n_true, report.n_false)
+    if fewest < MIN_PER_STATE:
+        state = "true" if report.n_true < report.n_false else "false"
+        warnings.append(f"too few images: only {fewest} of state {state}; label at least 10 "
+                        "per state before trusting this recognizer or its estimate")
+    total = report.n_true + report.n_false
+    if fewest / total < MIN_MINORITY_SHARE:
+        warnings.append(f"unbalanced: {report.n_true} true vs {report.n_false} false images; "
+                        "the threshold leans towards the larger state, add images of the "
+                        "smaller one")
+    if report.margin <= 0.0 or not report.gap > 0.0:
+        wrong = round((1.0 - report.r_opt) * total)
+        warnings.append(f"not separable: the classes overlap on the optimisation images "
+                        f"({wrong} of {total} on the wrong side of the threshold)")
+    elif report.relative_gap < HAIR_RELATIVE_GAP:
+        warnings.append(f"separable only by a hair: the gap between the classes is "
+                        f"{report.relative_gap:.2f} within-class standard deviations "
+                        f"({report.gap:.2g} in score units); small changes in lighting or "
+                        "viewpoint will flip decisions")
+    if report.cv_accuracy is not None:
+        if report.cv_accuracy < report.r_opt - OVERFIT_POINTS:
+            warnings.append(f"over-fitted: {100 * report.r_opt:.0f} % on the optimisation "
+                            f"images but about {100 * report.cv_accuracy:.0f} % on held-out "
+                            "ones; expect the lower figure on new images")
+        if report.cv_accuracy < LOW_ACCURACY:
+            warnings.append(f"unreliable: cross-validated accuracy "
+                            f"{100 * report.cv_accuracy:.0f} % (95 % interval "
+                            f"{100 * report.cv_low:.0f}-{100 * report.cv_high:.0f} %); try "
+                            "other prompts or more images")
+    elif fewest < 2:
+        warnings.append("no cross-validated estimate: a state has fewer than 2 images")
+    return warnings
+
+
+def summary_lines(report: TrustReport) -> list[str]:
+    """A few lines for the terminal and ``report.md``."""
+    lines = [f"{report.method}: R_opt {100 * report.r_opt:.0f} % on {report.n_true} true + "
+             f"{report.n_false} false images"]
+    if report.cv_accuracy is not None:
+        lines.append(f"  unseen-image accuracy (cross-validated, {report.cv_folds}-fold x "
+                     f"{report.cv_repeats}): {100 * report.cv_accuracy:.0f} % (95 % interval "
+                     f"{100 * report.cv_low:.0f}-{100 * report.cv_high:.0f} %)")
+    lines.append(f"  class margin: closest image {report.margin:+.3g} from the threshold; gap "
+                 f"{report.gap:+.3g} = {report.relative_gap:+.2f} within-class std")
+    lines += [f"  warning: {warning}" for warning in report.warnings]
+    return lines
