@@ -96,6 +96,7 @@ class StatsSnapshot:
         latency_median_ms: Median time from receipt to publication (recent frames).
         latency_p95_ms: 95th percentile of the same.
         compute_median_ms: Median decode + embed + score time (recent frames).
+        score_median_ms: Median time to score every recognizer and filter (recent frames).
         last_input_age_s: Seconds since the last message arrived, ``None`` before the first.
         recognizers: The last decision of every recognizer that has published one.
     """
@@ -111,6 +112,7 @@ class StatsSnapshot:
     latency_median_ms: float | None
     latency_p95_ms: float | None
     compute_median_ms: float | None
+    score_median_ms: float | None
     last_input_age_s: float | None
     recognizers: tuple[RecognizerSnapshot, ...] = field(default=())
 
@@ -125,6 +127,7 @@ class RuntimeStats:
         self._output = RateMeter(rate_window_s)
         self._latencies: deque[float] = deque(maxlen=latency_window)
         self._compute: deque[float] = deque(maxlen=latency_window)
+        self._score: deque[float] = deque(maxlen=latency_window)
         self._received = 0
         self._processed = 0
         self._dropped = 0
@@ -153,13 +156,15 @@ class RuntimeStats:
             self._failed += 1
 
     def record_processed(self, now: float, *, received_at: float, compute_s: float,
-                         results: Sequence[StateResult], states: Sequence[bool]) -> None:
+                         results: Sequence[StateResult], states: Sequence[bool],
+                         score_s: float = 0.0) -> None:
         """One frame was published: its results, the published (stabilised) states, timings."""
         with self._lock:
             self._processed += 1
             self._output.record(now)
             self._latencies.append(now - received_at)
             self._compute.append(compute_s)
+            self._score.append(score_s)
             for result, state in zip(results, states):
                 self._last[result.name] = (result, bool(state), now)
 
@@ -175,6 +180,7 @@ class RuntimeStats:
         with self._lock:
             latencies = np.array(self._latencies) * 1e3 if self._latencies else None
             compute = np.array(self._compute) * 1e3 if self._compute else None
+            score = np.array(self._score) * 1e3 if self._score else None
             recognizers = tuple(
                 RecognizerSnapshot(name=name, state=state, raw_state=result.state,
                                    score=result.score, threshold=result.threshold,
@@ -189,5 +195,6 @@ class RuntimeStats:
                 latency_p95_ms=None if latencies is None else float(
                     np.percentile(latencies, 95)),
                 compute_median_ms=None if compute is None else float(np.median(compute)),
+                score_median_ms=None if score is None else float(np.median(score)),
                 last_input_age_s=None if self._last_input is None else now - self._last_input,
                 recognizers=recognizers)

@@ -67,7 +67,7 @@ from std_msgs.msg import Bool, Float32
 from std_srvs.srv import Trigger
 
 from clip_state_recognition.bank import RecognizerBank
-from clip_state_recognition.errors import ClipStateError, ImageDecodeError, RecognizerFileError
+from clip_state_recognition.errors import ClipStateError, ImageDecodeError
 from clip_state_recognition.frame_pipeline import (
     FramePipeline,
     LatestFrameSlot,
@@ -511,6 +511,7 @@ class StateRecognizerNode(Node):
         now = time.monotonic()
         self._stats.record_processed(now, received_at=frame.received_at,
                                      compute_s=processed.compute_s,
+                                     score_s=processed.score_s,
                                      results=processed.results, states=processed.states)
         self._answer_waiters(frame, processed)
 
@@ -617,6 +618,7 @@ class StateRecognizerNode(Node):
                   _kv("latency_median_ms", snapshot.latency_median_ms),
                   _kv("latency_p95_ms", snapshot.latency_p95_ms),
                   _kv("compute_median_ms", snapshot.compute_median_ms),
+                  _kv("score_median_ms", snapshot.score_median_ms),
                   _kv("last_input_age_s", age)]
         values += [_kv(f"bad_{fault}", count) for fault, count in
                    sorted(snapshot.bad_by_field.items())]
