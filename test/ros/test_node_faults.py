@@ -46,8 +46,9 @@ def write_recognizer_folder(folder, *, with_valid: bool):
 
 def test_broken_files_are_named_and_the_valid_one_runs_on_compressed_input(
         start_node, ros_install, ros_helper, tmp_path):
+    """Also: a topic that carries CompressedImage is followed without being told."""
     folder = write_recognizer_folder(tmp_path / "recognizers", with_valid=True)
-    topic = "/camera/image_raw/compressed"
+    topic = "/camera/jpeg_stream"
     params_file = ros_install.share / "config" / "state_recognition.yaml"
     node = start_node(["--params-file", str(params_file),
                        "-p", f"image_topic:={topic}", "-p", f"recognizers:=['{folder}']",
@@ -63,6 +64,8 @@ def test_broken_files_are_named_and_the_valid_one_runs_on_compressed_input(
     assert "bad_weight.yaml: field 'prompts[0].weight'" in output
     assert "other_model.yaml" in output and "ViT-B-32/openai" in output
     assert "1 recognizer(s)" in output and "door_open" in output
+    ros_helper.wait_for(lambda: f"{topic} carries sensor_msgs/msg/CompressedImage"
+                        in node.output(), 10, what="the node to log the type it follows")
 
     rng = np.random.default_rng(5)
     good_png = encode_compressed_fields(frame(3), "png")["data"]
@@ -91,7 +94,7 @@ def test_broken_files_are_named_and_the_valid_one_runs_on_compressed_input(
                                         for array in list(aggregates)), 20,
                             what=f"the aggregate of compressed frame {seconds}")
     assert bad_sent >= 500 and node.alive()
-    assert "bad image skipped: /camera/image_raw/compressed: data:" in node.output()
+    assert f"bad image skipped: {topic}: data:" in node.output()
     status = node.stop(signal.SIGINT)
     assert status == 0, node.output()[-2000:]
     assert "Traceback" not in node.output()
