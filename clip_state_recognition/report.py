@@ -6,7 +6,14 @@ method.
     {"task": "room_door",
      "default": "OPT-2",
      "results": {"OPT-2": {"R_opt": 100.0, "R_eval": 90.0, "threshold": 0.01,
-                           "weights": [0.3, -0.8, ...], "seconds": 4.2}, ...}}
+                           "weights": [0.3, -0.8, ...], "seconds": 4.2}, ...},
+     "trust": {"method": "OPT-2", "R_opt": 100.0, "R_cv": 85.0, "R_cv_low": 64.0,
+               "R_cv_high": 95.0, "margin": 0.002, "gap": 0.004, "relative_gap": 0.3,
+               "warnings": [...], ...}}
+
+``trust`` (present when the optimiser assessed the default method,
+:mod:`clip_state_recognition.optimizer.trust`): ``R_cv`` is the cross-validated estimate of
+the accuracy on unseen images, with its 95 % interval.
 
 ``R_opt`` and ``R_eval`` are accuracies in **percent** (0-100) on the optimisation and the
 evaluation set (``R_eval`` is ``null`` without an evaluation set); thresholds are fitted on
@@ -95,9 +102,12 @@ def format_percent(value: float | None) -> str:
     return f"{rounded:.0f}" if rounded == int(rounded) else f"{rounded:.1f}"
 
 
-def report_document(task: str, default: str, results: Sequence[MethodResult]) -> dict:
-    """The content of ``report.json`` (see the module docstring)."""
-    return {
+def report_document(task: str, default: str, results: Sequence[MethodResult], *,
+                    trust: Mapping | None = None) -> dict:
+    """The content of ``report.json`` (see the module docstring); ``trust`` (the default
+    method's :meth:`~clip_state_recognition.optimizer.trust.TrustReport.as_dict`) is added
+    as ``"trust"`` when given."""
+    document = {
         "task": task,
         "default": default,
         "results": {
@@ -111,6 +121,9 @@ def report_document(task: str, default: str, results: Sequence[MethodResult]) ->
             for result in results
         },
     }
+    if trust is not None:
+        document["trust"] = dict(trust)
+    return document
 
 
 def paper_table(rows: Mapping[str, Mapping[str, tuple[float | None, float | None]]],
@@ -141,7 +154,8 @@ def figure_name(task: str, method_name: str) -> str:
 
 
 def report_markdown(task: str, default: str, results: Sequence[MethodResult], *,
-                    prompts: Sequence[str] = (), model: str | None = None) -> str:
+                    prompts: Sequence[str] = (), model: str | None = None,
+                    trust_lines: Sequence[str] = ()) -> str:
     """The content of ``report.md``: the paper's table, per-method details and figures."""
     methods = [result.fit.method for result in results]
     table = paper_table({task: {result.fit.method: (result.r_opt_percent,
@@ -155,10 +169,12 @@ def report_markdown(task: str, default: str, results: Sequence[MethodResult], *,
              f"evaluation set: {n_eval or 'none'}. Default method: {default}.", "",
              "R_opt/R_eval: accuracy in % on the optimisation and evaluation sets "
              "(thresholds fitted on the optimisation set only).", "",
-             table, "",
-             "| method | R_opt % | R_eval % | threshold | non-zero weights | fitness | seed | "
-             "seconds |",
-             "|---|---|---|---|---|---|---|---|"]
+             table, ""]
+    if trust_lines:
+        lines += [f"## How far to trust {default}", "", "```", *trust_lines, "```", ""]
+    lines += ["| method | R_opt % | R_eval % | threshold | non-zero weights | fitness | seed | "
+              "seconds |",
+              "|---|---|---|---|---|---|---|---|"]
     for result in results:
         fit = result.fit
         nonzero = int(np.count_nonzero(fit.weights))
@@ -211,17 +227,23 @@ def plot_margins(result: MethodResult, path: Path, *, task: str) -> None:
 
 def write_report_files(folder: Path, *, task: str, default: str,
                        results: Sequence[MethodResult], prompts: Sequence[str] = (),
-                       model: str | None = None) -> list[Path]:
+                       model: str | None = None, trust: Mapping | None = None,
+                       trust_lines: Sequence[str] = ()) -> list[Path]:
     """Write ``report.json``, ``report.md`` and the figures into an existing ``folder``.
+
+    Args:
+        trust: The default method's trust report as a mapping (``report.json``).
+        trust_lines: Its summary lines (``report.md``).
 
     Returns:
         The paths written.
     """
     written = [folder / REPORT_JSON, folder / REPORT_MD]
-    written[0].write_text(json.dumps(report_document(task, default, results), indent=2) + "\n",
-                          encoding="utf-8")
+    written[0].write_text(json.dumps(report_document(task, default, results, trust=trust),
+                                     indent=2) + "\n", encoding="utf-8")
     written[1].write_text(report_markdown(task, default, results, prompts=prompts,
-                                          model=model) + "\n", encoding="utf-8")
+                                          model=model, trust_lines=trust_lines) + "\n",
+                          encoding="utf-8")
     for result in results:
         path = folder / figure_name(task, result.fit.method)
         plot_margins(result, path, task=task)
@@ -231,7 +253,8 @@ def write_report_files(folder: Path, *, task: str, default: str,
 
 def write_report(out_dir: str | os.PathLike[str], *, task: str, default: str,
                  results: Sequence[MethodResult], prompts: Sequence[str] = (),
-                 model: str | None = None) -> list[Path]:
+                 model: str | None = None, trust: Mapping | None = None,
+                 trust_lines: Sequence[str] = ()) -> list[Path]:
     """Write the report into ``out_dir`` all at once (staged, then moved; see
     :mod:`clip_state_recognition.staged_output`).
 
@@ -241,5 +264,5 @@ def write_report(out_dir: str | os.PathLike[str], *, task: str, default: str,
     with staged_directory(out_dir) as staging:
         names = [path.name for path in write_report_files(
             staging, task=task, default=default, results=results, prompts=prompts,
-            model=model)]
+            model=model, trust=trust, trust_lines=trust_lines)]
     return [Path(out_dir) / name for name in names]

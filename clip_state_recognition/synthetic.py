@@ -203,7 +203,7 @@ def make_task(
 
     Returns:
         A :class:`SimilaritySet` with ``a_opt``/``y_opt`` and ``a_eval``/``y_eval``, task
-        ``synthetic/<family>/<seed>`` and model ``synthetic``.
+        ``synthetic_<family>_<seed>`` and model ``synthetic``.
 
     Raises:
         OptimizationError: for an unknown family or fewer than 2 images or 1 prompt.
@@ -231,7 +231,7 @@ def make_task(
         y_given[wrong] = -state
     texts = tuple(f"p{index:02d} {'true' if sign > 0 else 'false'}-state wording"
                   for index, sign in enumerate(prompts.polarity))
-    return SimilaritySet(task=f"synthetic/{spec.name}/{seed}", prompts=texts,
+    return SimilaritySet(task=f"synthetic_{spec.name}_{seed}", prompts=texts,
                          polarity=prompts.polarity, a_opt=a_opt, y_opt=y_given, a_eval=a_eval,
                          y_eval=y_eval, model="synthetic")
 

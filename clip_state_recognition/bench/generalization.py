@@ -151,7 +151,7 @@ def fixture_tasks(seeds: int) -> tuple[Iterator[tuple[str, int, SimilaritySet]],
                 image_opt, y_opt = split(task, seed, evaluation=False)
                 image_eval, y_eval = split(task, seed, evaluation=True)
                 yield f"fixture/{task.name}", seed, SimilaritySet(
-                    task=f"fixture/{task.name}/{seed}", prompts=tuple(texts),
+                    task=f"fixture_{task.name}_{seed}", prompts=tuple(texts),
                     polarity=polarity, a_opt=image_opt @ text.T, y_opt=y_opt,
                     a_eval=image_eval @ text.T, y_eval=y_eval, model="fixture-clip")
 

@@ -4,6 +4,12 @@
 
     clip-state optimize SIMS.npz [--methods OPT-1,OPT-2,OPT-3,ALL,ONE] [--seed 0] --out DIR
 
+Without ``--methods`` it runs the default method (``DEFAULT_METHOD`` of the registry) and
+the paper's five. For the default method it also prints how far to trust it: a
+cross-validated estimate of its accuracy on unseen images, the margin between the classes
+and warnings (too few images, unbalanced, separable only by a hair, over-fitted); they go
+into ``report.json`` (``"trust"``), ``report.md`` and the recognizer's provenance notes.
+
 For every method it writes ``DIR/<task>_<METHOD>.yaml`` (a fitted recognizer named
 ``<task>_<method>``, e.g. ``room_door_opt_2``, so the files of one run can be loaded
 together), plus ``report.json``, ``report.md`` and one margin figure per method
@@ -31,12 +37,16 @@ from clip_state_recognition.model_spec import ModelRef
 from clip_state_recognition.optimizer.methods import (DEFAULT_METHOD, METHODS, fit_method,
                                                       parse_method_list)
 from clip_state_recognition.optimizer.paper import GAConfig
+from clip_state_recognition.optimizer.trust import TrustReport, assess, summary_lines
 from clip_state_recognition.recognizer_file import Provenance, Recognizer, save_recognizer
 from clip_state_recognition.report import MethodResult, format_percent, write_report_files
 from clip_state_recognition.similarity_file import SimilaritySet, load_similarities
 from clip_state_recognition.staged_output import staged_directory
 
-DEFAULT_METHODS = "OPT-1,OPT-2,OPT-3,ALL,ONE"
+PAPER_METHODS = ("OPT-1", "OPT-2", "OPT-3", "ALL", "ONE")
+DEFAULT_METHODS = ",".join(PAPER_METHODS if DEFAULT_METHOD in PAPER_METHODS
+                           else (DEFAULT_METHOD, *PAPER_METHODS))
+"""Methods run without ``--methods``: the default method, then the paper's for comparison."""
 
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
@@ -60,6 +70,9 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
                         help="GA population (default: the paper's 300)")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR",
                         help="folder for the recognizer files and the report")
+    parser.add_argument("--cv-repeats", type=int, default=3, metavar="R",
+                        help="repetitions of the 5-fold cross-validation that estimates the "
+                        "default method's accuracy on unseen images (default 3; 0: skip)")
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                         help="progress bar on stderr (default: when stderr is a terminal)")
     add_model_arguments(parser, devices=False)
@@ -109,9 +122,27 @@ def ga_config_from_args(args: argparse.Namespace) -> GAConfig:
     return GAConfig(**overrides)
 
 
+def assess_default(result: MethodResult, sims: SimilaritySet, args: argparse.Namespace,
+                   config: GAConfig) -> TrustReport:
+    """How far to trust the default method's recognizer: its cross-validated accuracy on
+    held-out optimisation images (the method refitted on each training fold), the class
+    margin and warnings (:mod:`clip_state_recognition.optimizer.trust`)."""
+    name = result.fit.method
+
+    def refit(a: np.ndarray, labels: np.ndarray, seed: int) -> tuple[np.ndarray, float]:
+        fit = fit_method(name, a, labels, sims.polarity, seed=seed, ga_config=config)
+        return fit.weights, fit.threshold
+
+    return assess(sims.a_opt, sims.y_opt, result.fit.weights, result.fit.threshold,
+                  method_name=name, fit=refit if args.cv_repeats > 0 else None,
+                  repeats=max(args.cv_repeats, 1), seed=args.seed)
+
+
 def make_recognizer(result: MethodResult, sims: SimilaritySet, model: ModelRef, *,
-                    date: str, source: str) -> Recognizer:
-    """The fitted recognizer of one method, with its provenance."""
+                    date: str, source: str, trust: TrustReport | None = None
+                    ) -> Recognizer:
+    """The fitted recognizer of one method, with its provenance (and, for the default
+    method, its cross-validated accuracy in the notes)."""
     fit = result.fit
     signed_margin = float(np.mean(result.opt.labels * result.opt.margins))
     fitness_value = fit.details.get("fitness")
@@ -124,11 +155,22 @@ def make_recognizer(result: MethodResult, sims: SimilaritySet, model: ModelRef, 
         date=date, fitted=True,
         fitness_value=None if fitness_value is None else float(fitness_value),
         margin=signed_margin,
-        notes=f"clip-state optimize {source}: {METHODS[fit.method].description}")
+        cv_accuracy=None if trust is None else trust.cv_accuracy,
+        notes=f"clip-state optimize {source}: {METHODS[fit.method].description}"
+              + trust_note(trust))
     return Recognizer.from_arrays(
         name=slug(f"{sims.task}_{fit.method}"), texts=sims.prompts, polarity=sims.polarity,
         weights=fit.weights, threshold=fit.threshold, model=model, provenance=provenance,
         description=f"{sims.task}, fitted with {fit.method}")
+
+
+def trust_note(trust: TrustReport | None) -> str:
+    """``"; cross-validated accuracy 90 % (95 % 70-97 %)"`` for the recognizer's notes."""
+    if trust is None or trust.cv_accuracy is None:
+        return ""
+    return (f"; cross-validated accuracy {100 * trust.cv_accuracy:.0f} % (95 % "
+            f"{100 * trust.cv_low:.0f}-{100 * trust.cv_high:.0f} %) on held-out optimisation "
+            "images")
 
 
 def summary_table(results: Sequence[MethodResult], files: Sequence[str]) -> str:
@@ -155,8 +197,11 @@ def run(args: argparse.Namespace) -> int:
                          progress=progress, ga_config=config)
         results.append(MethodResult.from_fit(fit, sims))
     default = DEFAULT_METHOD if DEFAULT_METHOD in methods else methods[0]
+    default_result = results[methods.index(default)]
+    trust = assess_default(default_result, sims, args, config)
     date = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-    recognizers = [make_recognizer(result, sims, model, date=date, source=Path(args.sims).name)
+    recognizers = [make_recognizer(result, sims, model, date=date, source=Path(args.sims).name,
+                                   trust=trust if result is default_result else None)
                    for result in results]
     files = [recognizer_file_name(sims.task, result.fit.method) for result in results]
     if len(set(files)) != len(files):
@@ -165,7 +210,9 @@ def run(args: argparse.Namespace) -> int:
         for recognizer, file_name in zip(recognizers, files):
             save_recognizer(recognizer, staging / file_name)
         write_report_files(staging, task=sims.task, default=default, results=results,
-                           prompts=sims.prompts, model=model.describe())
+                           prompts=sims.prompts, model=model.describe(),
+                           trust=trust.as_dict(), trust_lines=summary_lines(trust))
     print(summary_table(results, [str(Path(args.out) / name) for name in files]))
+    print("\n".join(summary_lines(trust)))
     print(f"report: {Path(args.out) / 'report.md'} (default method {default})")
     return 0

@@ -78,10 +78,22 @@ class TrustReport:
     warnings: tuple[str, ...]
 
     def as_dict(self) -> dict:
-        """The report as JSON-ready values (``report.json``)."""
-        values = asdict(self)
-        values["warnings"] = list(self.warnings)
-        return values
+        """The report as strict-JSON values for ``report.json``: accuracies in percent
+        (``R_opt``, ``R_cv`` and its interval ``R_cv_low``/``R_cv_high``, like the report's
+        ``R_opt``/``R_eval``), scores in score units, ``null`` for what is undefined."""
+
+        def percent(value: float | None) -> float | None:
+            return None if value is None else 100.0 * value
+
+        def finite(value: float) -> float | None:
+            return value if math.isfinite(value) else None
+
+        return {"method": self.method, "n_true": self.n_true, "n_false": self.n_false,
+                "R_opt": percent(self.r_opt), "R_cv": percent(self.cv_accuracy),
+                "R_cv_low": percent(self.cv_low), "R_cv_high": percent(self.cv_high),
+                "cv_folds": self.cv_folds, "cv_repeats": self.cv_repeats,
+                "margin": finite(self.margin), "gap": finite(self.gap),
+                "relative_gap": finite(self.relative_gap), "warnings": list(self.warnings)}
 
 
 def wilson_interval(successes: float, trials: int, *, z: float = 1.96) -> tuple[float, float]:

@@ -110,7 +110,8 @@ def test_without_a_fit_only_margins_are_reported_and_the_report_is_json_ready():
     weights, threshold = fisher_prior(a, labels, 0)
     report = trust.assess(a, labels, weights, threshold, method_name="ALL", fit=None)
     assert report.cv_accuracy is None and report.cv_folds == 0
-    assert json.loads(json.dumps(report.as_dict()))["method"] == "ALL"
+    document = json.loads(json.dumps(report.as_dict(), allow_nan=False))
+    assert document["method"] == "ALL" and document["R_opt"] == 100.0
     assert any("R_opt 100 %" in line for line in trust.summary_lines(report))
 
 
@@ -119,3 +120,32 @@ def test_wilson_interval_brackets_the_share():
     assert low < 0.9 < high and 0.6 < low and high < 1.0
     assert trust.wilson_interval(0, 0) == (0.0, 1.0)
     assert math.isclose(trust.wilson_interval(20, 20)[1], 1.0)
+
+
+def test_optimize_tells_the_user_how_far_to_trust_the_default_recognizer(tmp_path, capsys):
+    import dataclasses
+    import json
+
+    from clip_state_recognition.cli.main import main
+    from clip_state_recognition.recognizer_file import load_recognizer
+    from clip_state_recognition.similarity_file import save_similarities
+
+    task = synthetic.make_task("mixed", 3)
+    keep = np.r_[np.flatnonzero(task.y_opt == 1)[:9], np.flatnonzero(task.y_opt == -1)[:5]]
+    few = dataclasses.replace(task, a_opt=task.a_opt[keep], y_opt=task.y_opt[keep],
+                              ids_opt=None)
+    sims = save_similarities(few, tmp_path / "few.npz")
+    out = tmp_path / "fitted"
+    assert main(["optimize", str(sims), "--methods", "FISHER-P,ALL", "--model", "ViT-B-32",
+                 "--out", str(out), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "unseen-image accuracy (cross-validated, 5-fold x 3)" in printed
+    assert "warning: too few images: only 5 of state false" in printed
+    document = json.loads((out / "report.json").read_text())
+    assert document["default"] == "FISHER-P" and document["trust"]["method"] == "FISHER-P"
+    assert 0.0 <= document["trust"]["R_cv_low"] <= document["trust"]["R_cv"] <= 100.0
+    assert any("too few images" in warning for warning in document["trust"]["warnings"])
+    recognizer = load_recognizer(out / f"{task.task}_FISHER-P.yaml")
+    assert recognizer.provenance.method == "FISHER-P"
+    assert recognizer.provenance.cv_accuracy == pytest.approx(document["trust"]["R_cv"] / 100)
+    assert "How far to trust FISHER-P" in (out / "report.md").read_text()
