@@ -132,6 +132,9 @@ def _descriptor(description: str, *, read_only: bool = False,
     if float_range is not None:
         descriptor.floating_point_range = [FloatingPointRange(
             from_value=float(float_range[0]), to_value=float(float_range[1]), step=0.0)]
+        descriptor.dynamic_typing = True
+        descriptor.additional_constraints = ("a number (integer or floating point) in "
+                                             f"[{float_range[0]:g}, {float_range[1]:g}]")
     if int_range is not None:
         descriptor.integer_range = [IntegerRange(from_value=int_range[0],
                                                  to_value=int_range[1], step=1)]
@@ -211,6 +214,24 @@ class _Outputs:
     score: Any | None
 
 
+def check_number(parameter: Parameter, descriptor: ParameterDescriptor) -> str | None:
+    """Why ``parameter`` is not a number in its descriptor's range, or ``None`` if it is.
+
+    Floating-point parameters accept integers too (``-p max_rate_hz:=5``), so they are
+    declared with dynamic typing and checked here instead of by rclpy.
+    """
+    if not descriptor.floating_point_range:
+        return None
+    bounds = descriptor.floating_point_range[0]
+    if parameter.type_ not in (Parameter.Type.DOUBLE, Parameter.Type.INTEGER):
+        return (f"parameter {parameter.name} must be a number in [{bounds.from_value:g}, "
+                f"{bounds.to_value:g}], got {parameter.value!r}")
+    if not bounds.from_value <= float(parameter.value) <= bounds.to_value:
+        return (f"parameter {parameter.name} must lie in [{bounds.from_value:g}, "
+                f"{bounds.to_value:g}], got {parameter.value}")
+    return None
+
+
 def _kv(key: str, value: Any) -> KeyValue:
     if value is None:
         text = "n/a"
@@ -236,6 +257,9 @@ class StateRecognizerNode(Node):
         for name, default, descriptor in PARAMETERS:
             self.declare_parameter(name, default_recognizers() if default is None else default,
                                    descriptor)
+            problem = check_number(self.get_parameter(name), descriptor)
+            if problem:
+                raise ClipStateError(problem)
         self._topic = self._string("image_topic")
         self._prefix = self._string("state_prefix").rstrip("/") or "/state"
         self._publish_scores = bool(self.get_parameter("publish_scores").value)
@@ -360,10 +384,15 @@ class StateRecognizerNode(Node):
                 parameter = f"stability.{name}.{key}"
                 if not self.has_parameter(parameter):
                     is_float = isinstance(default, float)
-                    self.declare_parameter(parameter, default, _descriptor(
+                    descriptor = _descriptor(
                         f"{key} of recognizer '{name}' ({default}: use the node default).",
                         float_range=constraints if is_float else None,
-                        int_range=None if is_float else constraints))
+                        int_range=None if is_float else constraints)
+                    self.declare_parameter(parameter, default, descriptor)
+                    problem = check_number(self.get_parameter(parameter), descriptor)
+                    if problem:
+                        self.get_logger().error(f"{problem}; using the node default")
+                        self.set_parameters([Parameter(parameter, value=default)])
         with self._outputs_lock:
             for name in list(self._outputs):
                 if name not in bank.names:
@@ -382,28 +411,22 @@ class StateRecognizerNode(Node):
         self._configure_stability()
         self._stats.forget_recognizers_except(bank.names)
 
-    def _stability_config(self, overrides: dict[str, Any] | None = None, *,
-                          name: str | None = None) -> StabilityConfig:
-        values = overrides or {}
-
-        def value(key: str) -> Any:
-            return values[key] if key in values else self.get_parameter(key).value
-
-        hysteresis = float(value("hysteresis"))
-        frames = int(value("consecutive_frames"))
+    def _stability_config(self, name: str | None = None) -> StabilityConfig:
+        """The node default, or recognizer ``name``'s own settings where it has them."""
+        hysteresis = float(self.get_parameter("hysteresis").value)
+        frames = int(self.get_parameter("consecutive_frames").value)
         if name is not None:
-            own_hysteresis = float(value(f"stability.{name}.hysteresis"))
-            own_frames = int(value(f"stability.{name}.consecutive_frames"))
+            own_hysteresis = float(self.get_parameter(f"stability.{name}.hysteresis").value)
+            own_frames = int(self.get_parameter(f"stability.{name}.consecutive_frames").value)
             hysteresis = hysteresis if own_hysteresis < 0 else own_hysteresis
             frames = frames if own_frames < 1 else own_frames
         return StabilityConfig(hysteresis=hysteresis, consecutive_frames=frames)
 
-    def _configure_stability(self, overrides: dict[str, Any] | None = None) -> None:
+    def _configure_stability(self) -> None:
         names = self._pipeline.bank.names
-        default = self._stability_config(overrides)
-        self._pipeline.filters.configure(default, {
-            name: self._stability_config(overrides, name=name) for name in names
-            if self.has_parameter(f"stability.{name}.hysteresis")})
+        self._pipeline.filters.configure(self._stability_config(), {
+            name: self._stability_config(name) for name in names
+            if self.has_parameter(f"stability.{name}.consecutive_frames")})
 
     def reload(self, value: Any = None) -> tuple[bool, str]:
         """Re-read the recognizer files; returns ``(success, message)`` for a service answer."""
@@ -428,6 +451,10 @@ class StateRecognizerNode(Node):
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         for parameter in parameters:
+            if self.has_parameter(parameter.name):
+                problem = check_number(parameter, self.describe_parameter(parameter.name))
+                if problem:
+                    return SetParametersResult(successful=False, reason=problem)
             if parameter.name == "recognizers":
                 values = parameter.value
                 if parameter.type_ != Parameter.Type.STRING_ARRAY or not values:

@@ -82,7 +82,8 @@ def harness(ros_install, ros_env, ros_helper, tmp_path_factory):
         "-p", "model_config:=" + str(ros_install.site_packages / "clip_state_recognition"
                                      / "model_configs" / "tiny-random.json"),
         "-p", "device:=cpu", "-p", "image_reliability:=reliable",
-        "-p", "recognize_timeout_s:=2.0", "-p", "stale_input_s:=1.0"], label="main")
+        "-p", "recognize_timeout_s:=2", "-p", "stale_input_s:=1.0", "-p", "max_rate_hz:=0"],
+        label="main")
     harness = Harness(ros_helper, node, scene, folder)
     ros_helper.wait_for(lambda: "/state_recognizer/recognize" in dict(
         ros_helper.node.get_service_names_and_types()) or not node.alive(), 90,
@@ -267,7 +268,16 @@ def test_parameters_have_descriptors_and_read_only_ones_refuse_changes(harness):
     assert not refused.successful
     out_of_range = set_parameter(harness, "hysteresis", ParameterValue(
         type=ParameterType.PARAMETER_DOUBLE, double_value=-1.0))
-    assert not out_of_range.successful
+    assert not out_of_range.successful and "out of range" in out_of_range.reason
+    integer_out_of_range = set_parameter(harness, "hysteresis", ParameterValue(
+        type=ParameterType.PARAMETER_INTEGER, integer_value=5))
+    assert not integer_out_of_range.successful and "[0, 1]" in integer_out_of_range.reason
+    not_a_number = set_parameter(harness, "max_rate_hz", ParameterValue(
+        type=ParameterType.PARAMETER_STRING, string_value="fast"))
+    assert not not_a_number.successful and "must be a number" in not_a_number.reason
+    integer = set_parameter(harness, "max_rate_hz", ParameterValue(
+        type=ParameterType.PARAMETER_INTEGER, integer_value=0))
+    assert integer.successful, integer.reason
 
 
 def diagnostics_status(harness, suffix: str, predicate=lambda status: True,
