@@ -49,7 +49,7 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import NameValidationException, ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
@@ -254,20 +254,15 @@ class StateRecognizerNode(Node):
 
     def __init__(self, **node_options: Any):
         super().__init__(NODE_NAME, **node_options)
-        for name, default, descriptor in PARAMETERS:
-            self.declare_parameter(name, default_recognizers() if default is None else default,
-                                   descriptor)
-            problem = check_number(self.get_parameter(name), descriptor)
-            if problem:
-                raise ClipStateError(problem)
+        self._declare_parameters()
         self._topic = self._string("image_topic")
         self._prefix = self._string("state_prefix").rstrip("/") or "/state"
         self._publish_scores = bool(self.get_parameter("publish_scores").value)
         self._spec = self._model_spec()
         self._device = self._choice("device", ("auto", "cpu", "cuda"))
         self._precision = self._choice("precision", ("fp32", "fp16", "bf16"))
-        reliability = RELIABILITIES[self._choice("image_reliability", tuple(RELIABILITIES))]
-
+        self._reliability = RELIABILITIES[self._choice("image_reliability",
+                                                       tuple(RELIABILITIES))]
         self._reload_lock = threading.RLock()
         self._outputs_lock = threading.Lock()
         self._waiters_lock = threading.Lock()
@@ -292,29 +287,42 @@ class StateRecognizerNode(Node):
             f"({self._precision}); {len(bank)} recognizer(s), "
             f"{self._embedder.prompts_encoded - before} prompt(s) encoded: "
             f"{', '.join(bank.names)}")
-
-        self._aggregate = self.create_publisher(DiagnosticArray, "~/states", AGGREGATE_QOS)
-        self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._image_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                                     reliability=reliability,
-                                     durability=qos_profile_sensor_data.durability)
-        self._image_group = MutuallyExclusiveCallbackGroup()
-        self._compressed = bool(self.get_parameter("compressed").value) \
-            or self._topic.rstrip("/").endswith("/compressed")
-        self._subscription = self._subscribe(self._compressed)
-        services = ReentrantCallbackGroup()
-        self.create_service(Trigger, "~/recognize", self._on_recognize, callback_group=services)
-        self.create_service(Trigger, "~/reload", self._on_reload, callback_group=services)
-        self.create_timer(1.0, self._publish_diagnostics)
-        if not self.get_parameter("compressed").value:
-            self.create_timer(2.0, self._follow_topic_type)
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        self.add_post_set_parameters_callback(self._parameters_changed)
+        self._connect()
         self._worker = threading.Thread(target=self._run_inference, name="inference",
                                         daemon=True)
         self._worker.start()
 
     # --- start-up -------------------------------------------------------------------------
+
+    def _declare_parameters(self) -> None:
+        for name, default, descriptor in PARAMETERS:
+            self.declare_parameter(name, default_recognizers() if default is None else default,
+                                   descriptor)
+            problem = check_number(self.get_parameter(name), descriptor)
+            if problem:
+                raise ClipStateError(problem)
+
+    def _connect(self) -> None:
+        """Create the aggregate, diagnostics, subscription, services and timers."""
+        self._aggregate = self.create_publisher(DiagnosticArray, "~/states", AGGREGATE_QOS)
+        self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._image_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                                     reliability=self._reliability,
+                                     durability=qos_profile_sensor_data.durability)
+        self._image_group = MutuallyExclusiveCallbackGroup()
+        self._compressed = bool(self.get_parameter("compressed").value) \
+            or self._topic.rstrip("/").endswith("/compressed")
+        self._subscription = self._subscribe(self._compressed)
+        # One group per service: a pending ~/recognize never blocks frames or ~/reload.
+        self.create_service(Trigger, "~/recognize", self._on_recognize,
+                            callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_service(Trigger, "~/reload", self._on_reload,
+                            callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_timer(1.0, self._publish_diagnostics)
+        if not self.get_parameter("compressed").value:
+            self.create_timer(2.0, self._follow_topic_type)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._parameters_changed)
 
     def _string(self, name: str) -> str:
         return str(self.get_parameter(name).value)

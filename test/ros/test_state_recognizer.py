@@ -294,10 +294,16 @@ def diagnostics_status(harness, suffix: str, predicate=lambda status: True,
 
 
 def test_diagnostics_report_counts_model_states_and_stale_input(harness):
-    for _ in range(3):
+    count = len(harness.diagnostics)
+    live = None
+    deadline = time.monotonic() + 20
+    while live is None and time.monotonic() < deadline:
         harness.send_rgb("a")
-    live = diagnostics_status(harness, "input",
-                              lambda status: status.level == DiagnosticStatus.OK)
+        time.sleep(0.2)
+        live = next((status for array in list(harness.diagnostics)[count:]
+                     for status in array.status if status.name == "state_recognizer: input"
+                     and status.level == DiagnosticStatus.OK), None)
+    assert live is not None, "no OK input status while frames were flowing"
     values = values_of(live)
     assert int(values["frames_processed"]) >= 3
     assert float(values["processed_rate_hz"]) > 0
