@@ -1,7 +1,7 @@
 """Generalisation benchmark: R_eval of every method over many tasks and seeds.
 
 Run as ``python -m clip_state_recognition.bench.generalization`` (about five minutes on
-one core); it writes ``doc/RESULTS_GENERALIZATION.md`` and
+one core; ``--paper-check 2`` adds about two); it writes ``doc/RESULTS_GENERALIZATION.md`` and
 ``doc/results/generalization.json``.
 
 Task families:
@@ -308,8 +308,10 @@ def markdown(families: Sequence[str], table: dict[tuple[str, str], Cell],
         lines.append(f"| {name} | {gain:+.1f} | {worst:+.1f} ({where}) | "
                      f"{'yes' if passed else 'no'} |")
     if default:
-        lines += ["", f"Default method of `clip-state optimize`: **{default}** (the method "
-                  "with the largest mean gain among those that pass)."]
+        lines += ["", f"Default method of `clip-state optimize`: **{default}**. Rule "
+                  "(`choose_default`): among the methods that pass, the largest mean gain; "
+                  "methods statistically tied with it (95 % bootstrap interval over families "
+                  "of the difference contains 0) are broken by the best worst-family gain."]
     if checks:
         paper = np.array([row["paper_r_eval"] for row in checks]) * 100
         replica = np.array([row["replica_r_eval"] for row in checks]) * 100
@@ -326,16 +328,32 @@ def markdown(families: Sequence[str], table: dict[tuple[str, str], Cell],
 
 def choose_default(families: Sequence[str], table: dict[tuple[str, str], Cell],
                    candidates: Sequence[str]) -> str | None:
-    """The passing candidate with the largest mean gain, or ``None``."""
-    passing = [(verdict(families, table, name)[0], name) for name in candidates
-               if verdict(families, table, name)[3]]
-    return max(passing)[1] if passing else None
+    """The method ``clip-state optimize`` should use by default, or ``None``.
+
+    Among the candidates that pass the criterion, the one with the largest mean gain wins,
+    unless others are statistically tied with it (the 95 % bootstrap interval, over
+    families, of their per-family difference to it contains 0): then the tied method with
+    the best worst-family gain (the most robust) wins.
+    """
+    passing = [name for name in candidates if verdict(families, table, name)[3]]
+    if not passing:
+        return None
+    best = max(passing, key=lambda name: verdict(families, table, name)[0])
+    leader = np.array([table[family, best].gain for family in families])
+    tied = [best]
+    for name in passing:
+        if name != best:
+            difference = np.array([table[family, name].gain for family in families]) - leader
+            low, high = bootstrap_interval(difference)
+            if low <= 0.0 <= high:
+                tied.append(name)
+    return max(tied, key=lambda name: (verdict(families, table, name)[1], name == best))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the benchmark and write the report."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=16, help="seeds per synthetic family")
+    parser.add_argument("--seeds", type=int, default=14, help="seeds per synthetic family")
     parser.add_argument("--fixture-seeds", type=int, default=5,
                         help="seeds per fixture task (0: skip)")
     parser.add_argument("--methods", default=",".join(BASELINES + CANDIDATES))

@@ -251,7 +251,7 @@ def fit_linear_probe(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, se
                   details={"inverse_regularisation": inverse_regularisation})
 
 
-BAG_CONFIG = FastConfig(population=100, generations=60, polish_iterations=20, islands=1)
+BAG_CONFIG = FastConfig(population=60, generations=40, polish_iterations=10, islands=1)
 """Fast-mode settings of each bootstrap fit of :func:`fit_bagged` (smaller than one full
 fit: the average, not each member, has to be good)."""
 
@@ -265,7 +265,7 @@ def stratified_resample(labels: NDArray[np.int64], rng: np.random.Generator
 
 
 def fit_bagged(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, seed: int = 0,
-               kind: method.FitnessKind = "E2", resamples: int = 15,
+               kind: method.FitnessKind = "E2", resamples: int = 10,
                config: FastConfig = BAG_CONFIG) -> Fitted:
     """``BAG-2``: fast-mode OPT-k on stratified bootstrap resamples, L1-normalised weights
     averaged, threshold by Algorithm 1 on all of ``D_opt``.
