@@ -81,6 +81,24 @@ METHOD_FITS: dict[str, generalize.FitFunction] = {
 """How the benchmark fits each method (OPT-k: the paper's GA, NumPy replica)."""
 
 
+METHOD_NOTES: dict[str, str] = {
+    "ALL": "every prompt weighted by its polarity (paper baseline)",
+    "ONE": "the single prompt with the best E2 (paper baseline)",
+    "OPT-1": "paper GA, fitness E1",
+    "OPT-2": "paper GA, fitness E2 (the reference)",
+    "OPT-3": "paper GA, fitness E3",
+    "LINEAR": "linear probe: L2 logistic regression (C = 1) on standardised similarities",
+    "FAST-2": "fast mode, E2 (fitter than OPT-2 on D_opt: does a better optimum of the "
+              "paper's fitness generalise better?)",
+    "FISHER": "Ledoit-Wolf shrinkage Fisher discriminant on per-image-centred similarities",
+    "FISHER-P": "FISHER with the class-mean difference shrunk (empirical Bayes) towards the "
+                "prompts' wording",
+    "BAG-2": "fast-mode OPT-2 on 10 stratified bootstrap resamples, weights averaged",
+    "CV": "5-fold x 2 cross-validation on D_opt picks FISHER-P, FISHER, ALL or LINEAR",
+}
+"""One line per method for the report."""
+
+
 @dataclass(frozen=True)
 class Record:
     """One method on one task."""
@@ -199,6 +217,7 @@ class Cell:
     gain_low: float
     gain_high: float
     seeds: int
+    seconds: float
 
 
 def summarise(records: Sequence[Record], methods: Sequence[str]
@@ -220,7 +239,8 @@ def summarise(records: Sequence[Record], methods: Sequence[str]
                 r_opt=float(np.mean([100 * r.r_opt for r in rows])),
                 r_eval=float(r_eval.mean()), r_eval_std=float(r_eval.std(ddof=1))
                 if r_eval.size > 1 else 0.0, gain=float(gain.mean()), gain_low=low,
-                gain_high=high, seeds=len(rows))
+                gain_high=high, seeds=len(rows),
+                seconds=float(np.mean([r.seconds for r in rows])))
     return families, table
 
 
@@ -267,11 +287,22 @@ def markdown(families: Sequence[str], table: dict[tuple[str, str], Cell],
         "",
         f"Generated {datetime.date.today().isoformat()} by "
         "`python -m clip_state_recognition.bench.generalization` "
-        f"({seconds / 60:.1f} min). Every method is fitted on D_opt only; R_eval is the "
+        f"({seconds / 60:.1f} min on one core). Every method is fitted on D_opt only; R_eval is the "
         "accuracy on D_eval with the D_opt threshold. Families and methods: see the module "
         "docstring of `bench/generalization.py`, `synthetic.py` and `optimizer/generalize.py`.",
         "",
         *[f"- {note}" for note in notes],
+        "",
+        *summary(families, table, default),
+        "Synthetic families (`clip_state_recognition/synthetic.py`; magnitudes in cosine "
+        "units, every family also has a per-prompt constant, 15 % contradicting prompts, "
+        "four latent nuisance factors and heavy-tailed prompt strengths):",
+        "",
+        *[f"- `{spec.name}`: {spec.description}" for spec in synthetic.FAMILIES.values()],
+        "",
+        "Methods (`optimizer/generalize.py`, registered in `optimizer/methods.py`):",
+        "",
+        *[f"- `{name}`: {METHOD_NOTES[name]}" for name in methods if name in METHOD_NOTES],
         "",
         "## Mean R_eval (%) per family, ± standard deviation across seeds",
         "",
@@ -326,6 +357,36 @@ def markdown(families: Sequence[str], table: dict[tuple[str, str], Cell],
     return "\n".join(lines) + "\n"
 
 
+def summary(families: Sequence[str], table: dict[tuple[str, str], Cell], default: str | None
+            ) -> list[str]:
+    """The headline paragraph: the default method against OPT-2, overall and per group."""
+    if default is None:
+        return ["No candidate passes the criterion; the default stays the paper's OPT-2.", ""]
+    gains = np.array([table[family, default].gain for family in families])
+    low, high = bootstrap_interval(gains)
+    _, worst, where, _ = verdict(families, table, default)
+    groups = []
+    for label, members in (("synthetic", [f for f in families if "/" not in f]),
+                           ("fixture", [f for f in families if f.startswith("fixture/")])):
+        if members:
+            reference = np.mean([table[f, REFERENCE].r_eval for f in members])
+            chosen = np.mean([table[f, default].r_eval for f in members])
+            groups.append(f"{label} families {reference:.1f} -> {chosen:.1f} %")
+    overall_reference = np.mean([table[f, REFERENCE].r_eval for f in families])
+    overall = np.mean([table[f, default].r_eval for f in families])
+    return ["## Summary", "",
+            f"**{default}** raises mean R_eval over the {len(families)} families from "
+            f"{overall_reference:.1f} % (paper OPT-2) to {overall:.1f} % "
+            f"({gains.mean():+.1f} points, 95 % bootstrap interval over families "
+            f"[{low:+.1f}, {high:+.1f}]; {'; '.join(groups)}). Its worst family is "
+            f"{where} ({worst:+.1f} points, 95 % interval over seeds "
+            f"[{table[where, default].gain_low:+.1f}, {table[where, default].gain_high:+.1f}]);"
+            f" it gains on {int(np.sum(gains > 0))} of {len(families)} families. Mean fit time "
+            f"{1000 * np.mean([table[f, default].seconds for f in families]):.2f} ms "
+            f"(OPT-2 replica {np.mean([table[f, REFERENCE].seconds for f in families]):.2f} s, "
+            "paper mode several seconds).", ""]
+
+
 def choose_default(families: Sequence[str], table: dict[tuple[str, str], Cell],
                    candidates: Sequence[str]) -> str | None:
     """The method ``clip-state optimize`` should use by default, or ``None``.
@@ -362,7 +423,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="3 seeds, 1 fixture seed")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     parser.add_argument("--json", type=Path, default=DEFAULT_JSON)
+    parser.add_argument("--from-json", type=Path, default=None, metavar="JSON",
+                        help="re-write the report from a saved JSON file without re-running")
     args = parser.parse_args(argv)
+    if args.from_json is not None:
+        return rewrite_report(args.from_json, args.out)
     seeds, fixture_seeds = (3, 1) if args.quick else (args.seeds, args.fixture_seeds)
     methods = [name.strip() for name in args.methods.split(",") if name.strip()]
     unknown = [name for name in methods if name not in METHOD_FITS]
@@ -386,16 +451,31 @@ def main(argv: Sequence[str] | None = None) -> int:
              "`FastConfig.replica()`; FAST-2: fast mode (fitter on D_opt than paper mode, "
              "doc/PERFORMANCE.md)"]
     seconds = time.perf_counter() - started
+    notes.append(f"run time {seconds / 60:.1f} min")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(markdown(families, table, methods, notes=notes, checks=checks,
                                  seconds=seconds, default=default))
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({
         "methods": methods, "reference": REFERENCE, "default": default, "notes": notes,
-        "records": [record.__dict__ for record in records], "paper_check": checks},
-        indent=1) + "\n")
+        "seconds": seconds, "records": [record.__dict__ for record in records],
+        "paper_check": checks}, indent=1) + "\n")
     print(f"generalization: wrote {args.out} and {args.json} ({seconds:.0f} s); default "
           f"{default}", file=sys.stderr)
+    return 0
+
+
+def rewrite_report(source: Path, out: Path) -> int:
+    """Write the Markdown report again from a JSON file of an earlier run."""
+    saved = json.loads(source.read_text())
+    records = [Record(**record) for record in saved["records"]]
+    methods = saved["methods"]
+    families, table = summarise(records, methods)
+    default = choose_default(families, table, [name for name in CANDIDATES if name in methods])
+    out.write_text(markdown(families, table, methods, notes=saved["notes"],
+                            checks=saved["paper_check"], seconds=saved.get("seconds", 0.0),
+                            default=default))
+    print(f"generalization: wrote {out} from {source}; default {default}", file=sys.stderr)
     return 0
 
 

@@ -88,8 +88,11 @@ class MethodEntry:
 METHODS: dict[str, MethodEntry] = {}
 """Registered methods by name, in registration order."""
 
-DEFAULT_METHOD = "OPT-2"
-"""Method used when none is named (the paper's most stable one)."""
+DEFAULT_METHOD = "FISHER-P"
+"""Method used when none is named. FISHER-P since the generalisation benchmark
+(``python -m clip_state_recognition.bench.generalization``, ``doc/RESULTS_GENERALIZATION.md``)
+showed it raises mean R_eval over OPT-2 (the paper's most stable method, the default
+before) by 7 points without lowering any task family by more than 1."""
 
 
 def register_method(name: str, function: MethodFunction, description: str) -> MethodEntry:

@@ -13,6 +13,7 @@ import torch
 
 from clip_state_recognition.cli.main import main
 from clip_state_recognition.model_spec import TINY_RANDOM_CONFIG, ModelRef
+from clip_state_recognition.optimizer.methods import DEFAULT_METHOD
 from clip_state_recognition.recognizer_file import load_recognizers
 from clip_state_recognition.similarity_file import (SimilaritySet, load_similarities,
                                                     save_similarities)
@@ -102,8 +103,8 @@ def test_optimize_writes_a_recognizer_per_method_and_the_report(optimized: Path,
                                                                 embedded: Path) -> None:
     sims = load_similarities(embedded)
     report = json.loads((optimized / "report.json").read_text())
-    assert report["task"] == "room_door" and report["default"] == "OPT-2"
-    assert list(report["results"]) == list(METHODS)
+    assert report["task"] == "room_door" and report["default"] == DEFAULT_METHOD
+    assert list(report["results"]) == [DEFAULT_METHOD, *METHODS]
     recognizers, errors = load_recognizers([optimized],
                                            expected_model=ModelRef("tiny-random", None, None))
     assert errors == []
@@ -122,7 +123,8 @@ def test_optimize_writes_a_recognizer_per_method_and_the_report(optimized: Path,
         assert list(recognizer.weights) == result["weights"]
     assert by_method["OPT-2"].provenance.seed == 3
     assert by_method["OPT-1"].provenance.fitness == "E1"
-    assert "| task | OPT-1 | OPT-2 | OPT-3 | ALL | ONE |" in (optimized / "report.md").read_text()
+    assert (f"| task | {DEFAULT_METHOD} | OPT-1 | OPT-2 | OPT-3 | ALL | ONE |"
+            in (optimized / "report.md").read_text())
 
 
 def test_evaluate_on_images_agrees_with_the_report(workspace: Path, optimized: Path,
@@ -278,5 +280,5 @@ def test_evaluate_rejects_recognizers_made_for_another_model(
     assert main(["evaluate", str(workspace / "dataset"), "--recognizers", str(optimized),
                  "--model", "ViT-B-32"]) == 2
     errors = capsys.readouterr().err.strip().splitlines()
-    assert len(errors) == len(METHODS)
+    assert len(errors) == len(METHODS) + 1  # the paper's five and the default method
     assert all("made for model tiny-random" in line for line in errors)

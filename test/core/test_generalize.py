@@ -139,3 +139,23 @@ def test_bad_problems_are_refused_with_optimization_errors():
         generalize.fit_fisher_prior(np.zeros((4, 3)), [1, -1, 1, -1], [1, -1])
     with pytest.raises(OptimizationError, match="unknown candidate"):
         generalize.candidate_fit("SVM")
+
+
+def test_benchmark_criterion_and_default_rule_follow_the_measured_gains():
+    from clip_state_recognition.bench import generalization as bench
+
+    records = []
+    gains = {"A": (6.0, 5.0, 4.0), "B": (9.0, 9.0, -8.0), "C": (6.5, 4.5, 3.5)}
+    for family_index, family in enumerate(("f1", "f2", "f3")):
+        for seed in range(4):
+            base = 0.70 + 0.01 * seed
+            records.append(bench.Record(family, seed, "OPT-2", 1.0, base, 0.0))
+            for name, by_family in gains.items():
+                records.append(bench.Record(family, seed, name, 1.0,
+                                            base + by_family[family_index] / 100, 0.0))
+    families, table = bench.summarise(records, ["OPT-2", *gains])
+    assert table["f1", "A"].gain == pytest.approx(6.0)
+    assert bench.verdict(families, table, "A")[3] is True
+    assert bench.verdict(families, table, "B")[1:3] == (pytest.approx(-8.0), "f3")
+    assert bench.verdict(families, table, "B")[3] is False
+    assert bench.choose_default(families, table, ["A", "B", "C"]) == "A"
