@@ -78,10 +78,14 @@ def run(*, quick: bool) -> str:
         f"Same data (synthetic `{TASK_FAMILY}` task, seed {TASK_SEED}), same fitness "
         "(`method.fitness`), same seed "
         f"({RUN_SEED}), one after the other in one process. Paper mode: DEAP GA, 300 x 300 "
-        "(90,300 evaluations, one Python call each). Fast mode: `optimizer/fast.py` defaults "
-        "-- the same operators on NumPy arrays, the whole population's fitness per generation "
-        "in one batch, elitism, 100 generations on "
-        f"`auto_islands` populations (up to 4 for small problems), then a batched local search.",
+        "(90,300 evaluations, one Python call each). Fast mode: `optimize_fast` defaults "
+        "-- the same operators on NumPy arrays (the whole population's fitness per generation "
+        "in one batch: one matrix product, one sort, one cumulative sum), elitism, up to 100 "
+        "generations on `auto_islands` populations (up to 4 for small problems), then a "
+        "batched local search (coordinate, corner, pair and gaussian moves, and a "
+        "projected-gradient walk along the edge of the E1 region), an exact linear-programme "
+        "step for E2 and a Fisher-direction start for E3. Fast mode's fitness is "
+        "recomputed by `method.fitness` (the reference), not by the vectorised code.",
         "",
         "| T | N | fitness | paper fitness | fast fitness | fast - paper | paper s | fast s "
         "| speed-up | fast evaluations |",
