@@ -25,6 +25,15 @@ state for the next decodable frame received after the request; ``~/reload`` re-r
 recognizer files. Setting ``recognizers`` at run time reloads too; only new prompts are
 encoded.
 
+Parameters (every one described by ``ros2 param describe``; ``config/state_recognition.yaml``
+lists them with their defaults): the image topic, ``compressed``, ``image_reliability``
+(``best_effort`` default, history depth 1), ``recognizers``, ``model_name`` /
+``model_pretrained`` / ``model_checkpoint`` / ``model_config``, ``device``, ``precision``,
+``max_rate_hz``, ``state_prefix``, ``publish_scores``, ``hysteresis`` and
+``consecutive_frames`` (node defaults; per recognizer ``stability.<name>.hysteresis`` and
+``stability.<name>.consecutive_frames``), ``recognize_timeout_s``, ``stale_input_s``. Large raw
+frames on one host travel best through shared memory: ``config/fastdds_large_shm.xml``.
+
 Exit status: 0 after Ctrl-C or SIGTERM; 2 when the node cannot start (no valid recognizer,
 model not loadable, bad parameter value), with one fatal line naming the cause.
 """
