@@ -45,6 +45,11 @@ from clip_state_recognition.method import (
 EDGE_STEP_FALLBACK = 1e-6
 """Edge step of :func:`method.calc_threshold` when the scores have no spread."""
 
+SAFE_MARGIN = 1e-9
+"""Inside the optimiser an image counts as correct only if its margin exceeds this fraction
+of the score range, so that E2's knife-edge optima (an image about to cross the threshold)
+keep their E1 when the reference recomputes the fitness with other rounding."""
+
 NEGLIGIBLE_WEIGHT = 1e-12
 """Weights smaller than this (rounding residue of the LP step) are set to zero."""
 
@@ -192,11 +197,19 @@ def _fitness(
     kind: str,
     alpha2: float,
     alpha3: float,
+    safety: float = 0.0,
 ) -> NDArray[np.float64]:
-    """:func:`population_fitness_from_scores` on already checked arrays."""
+    """:func:`population_fitness_from_scores` on already checked arrays.
+
+    With ``safety > 0`` an image counts as correct (E1) only if its margin exceeds
+    ``safety`` times the row's score range: the optimiser's view, robust to rounding.
+    """
     margin = score_matrix - _thresholds(score_matrix, label_vector)[:, None]
     positive = label_vector == 1
-    e1 = np.count_nonzero(label_vector * margin > 0, axis=1).astype(np.float64)
+    floor = 0.0
+    if safety > 0.0:
+        floor = safety * (score_matrix.max(axis=1) - score_matrix.min(axis=1))[:, None]
+    e1 = np.count_nonzero(label_vector * margin > floor, axis=1).astype(np.float64)
     if kind == "E1":
         return e1
     mu = margin @ label_vector.astype(np.float64)
@@ -252,12 +265,14 @@ def _population_fitness(
     kind: str,
     alpha2: float,
     alpha3: float,
+    safety: float = 0.0,
 ) -> NDArray[np.float64]:
-    """:func:`population_fitness` on already checked arrays."""
+    """:func:`population_fitness` on already checked arrays (``safety``: see
+    :func:`_fitness`)."""
     norms = np.abs(weights).sum(axis=1)
     defined = norms > 0.0
     score_matrix = (weights @ sims.T) / np.where(defined, norms, 1.0)[:, None]
-    values = _fitness(score_matrix, label_vector, kind, alpha2, alpha3)
+    values = _fitness(score_matrix, label_vector, kind, alpha2, alpha3, safety)
     return np.where(defined, values, WORST_FITNESS)
 
 
@@ -393,7 +408,7 @@ def optimize_fast(
 
     def evaluate(candidates: NDArray[np.float64]) -> NDArray[np.float64]:
         return _population_fitness(sims, label_vector, candidates, kind, settings.alpha2,
-                                   settings.alpha3)
+                                   settings.alpha3, SAFE_MARGIN)
 
     islands = settings.islands or auto_islands(*sims.shape)
     size = settings.population

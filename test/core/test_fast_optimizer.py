@@ -125,3 +125,12 @@ def test_replica_runs_the_plain_ga_with_a_hall_of_fame():
 def test_one_class_data_is_refused_with_a_clear_error():
     with pytest.raises(OptimizationError, match="one state only"):
         fast.optimize_fast(np.zeros((4, 3)), [1, 1, 1, 1])
+
+
+@pytest.mark.parametrize("images, prompts", [(20, 16), (80, 8), (80, 16)])
+def test_knife_edge_optima_keep_their_fitness_under_the_reference(images, prompts):
+    task = synthetic.make_task("mixed", 1, n_prompts=prompts, n_opt=images)
+    result = fast.optimize_fast(task.a_opt, task.y_opt, kind="E2", seed=0)
+    assert method.fitness(task.a_opt, task.y_opt, result.weights, "E2") == result.fitness
+    assert result.fitness >= max(result.best_per_generation) - 1e-6
+    assert method.fitness(task.a_opt, task.y_opt, result.weights, "E1") == images
