@@ -331,7 +331,9 @@ class FastConfig:
     def replica(cls, **changes: object) -> FastConfig:
         """The paper's GA alone, 300 x 300, no elitism, islands or local search: ``eaSimple``
         with a hall of fame, in NumPy (a stand-in for paper mode with another random
-        stream)."""
+        stream; like all of :func:`optimize_fast` it counts an image correct only above a
+        margin of :data:`SAFE_MARGIN` of the score range, which random GA weights
+        practically never come near)."""
         return dataclasses.replace(
             cls(generations=300, elitism=False, polish_iterations=0, islands=1,
                 stall_generations=0), **changes)
