@@ -15,10 +15,12 @@ METHOD.md sections 4 and 5 vectorised over a population ``P x N`` of weight vect
 0.2 with probability 0.2, tournament of 3, clip to [-1, 1], 300 individuals) on that
 vectorised fitness. :meth:`FastConfig.replica` is that GA and nothing else, 300 generations of
 ``eaSimple`` with a hall of fame, as paper mode. The default :class:`FastConfig` ("fast
-mode") adds elitism, several independent populations (islands) for small problems, 100
-generations, and a batched local search from the best individuals (coordinate, corner,
-gradient-line, pair and gaussian moves); ``doc/PERFORMANCE.md`` compares it with paper mode
-on the same data.
+mode") adds elitism, several independent populations (islands) for small problems, up to 100
+generations, and then a batched local search from the best individuals (coordinate, corner,
+pair and gaussian moves, and a projected-gradient walk along the edge of the region where E1
+holds), an exact linear-programme step for E2 (:func:`_lp_candidates`) and a Fisher-direction
+start for E3. ``doc/PERFORMANCE.md`` compares it with paper mode on the same data: at least
+as fit in every measured case, 27x to 1000x faster.
 """
 
 from __future__ import annotations
