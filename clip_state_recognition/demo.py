@@ -238,7 +238,7 @@ def bag_stamps(bag: Path) -> dict[int, int]:
 
 
 class LiveTable:
-    """Prints one row whenever a published state changes, with the state in view."""
+    """Prints one row whenever one of its published states changes, with the state in view."""
 
     def __init__(self, names: Sequence[str], truth: GroundTruth, stamps: dict[int, int],
                  printer: Callable[[str], None]):
@@ -246,7 +246,7 @@ class LiveTable:
         self._truth = truth
         self._stamps = stamps
         self._printer = printer
-        self._last: dict[str, bool] | None = None
+        self._last: dict[str, bool | None] | None = None
         self._widths = [max(len(name), 5) for name in self._names]
 
     def header(self) -> None:
@@ -255,8 +255,9 @@ class LiveTable:
         self._printer(f"{'bag t':>7}  {cells}  in view (truth)")
 
     def update(self, frame: NodeFrame) -> None:
-        """Print a row if any state differs from the last row."""
-        if self._last == frame.states:
+        """Print a row if any of the table's states differs from the last row."""
+        shown = {name: frame.states.get(name) for name in self._names}
+        if self._last == shown:
             return
         bag_time = self._stamps.get(frame.stamp_ns, frame.stamp_ns)
         cells = []
@@ -274,7 +275,7 @@ class LiveTable:
                 in_view.append(f"{name} ({'ON' if label > 0 else 'off'}, {verdict})")
         seconds = self._truth.seconds(bag_time)
         self._printer(f"{seconds:6.2f}s  {'  '.join(cells)}  {', '.join(in_view) or '-'}")
-        self._last = dict(frame.states)
+        self._last = shown
 
 
 def _stop(process: subprocess.Popen[Any] | None, *, timeout_s: float = 15.0) -> None:
@@ -339,8 +340,11 @@ def run_demo(config: DemoConfig, *, printer: Callable[[str], None] = print) -> D
         if config.live:
             if table is None:
                 names = [name for name in truth.names if name in frame.states]
-                names += [name for name in frame.states if name not in truth.states]
-                table = LiveTable(names, truth, stamps, printer)
+                others = [name for name in frame.states if name not in truth.states]
+                if others:
+                    printer(f"(the node also runs {', '.join(others)}: not labelled in "
+                            f"{config.labels}, not shown)")
+                table = LiveTable(names or list(frame.states), truth, stamps, printer)
                 table.header()
             table.update(frame)
 
