@@ -112,3 +112,13 @@ def test_render_command_rejects_a_bad_count(tmp_path, capsys) -> None:
                      str(tmp_path)])
     assert code == 2
     assert "--n must be at least 1" in capsys.readouterr().err
+
+
+def test_written_datasets_are_labelled_folders_for_clip_state_embed(tmp_path) -> None:
+    from clip_state_recognition.dataset import scan_image_folder_dataset
+    from clip_state_recognition.fixture.datasets import write_task_dataset
+
+    folder = write_task_dataset(task_by_name("light"), tmp_path, size=32)
+    dataset = scan_image_folder_dataset(folder)
+    assert len(dataset.opt) == len(dataset.eval) == 20
+    assert sorted({item.label for item in dataset.opt}) == [-1, 1]
