@@ -34,12 +34,16 @@ class ModelRef:
     checkpoint_sha256: str | None = None
 
     def matches(self, other: ModelRef) -> bool:
-        """Whether recognizers made for ``self`` are valid on ``other``."""
-        if self.name != other.name or self.pretrained != other.pretrained:
-            return False
+        """Whether recognizers made for ``self`` are valid on ``other``.
+
+        Two local checkpoints match when their weights are byte-identical (the SHA-256 is the
+        model's identity; the name is only a label, which differs e.g. between
+        ``--model-config models/fixture_clip`` and ``ModelSpec.fixture()``). Otherwise the
+        name and the pretrained tag must agree.
+        """
         if self.checkpoint_sha256 and other.checkpoint_sha256:
             return self.checkpoint_sha256 == other.checkpoint_sha256
-        return True
+        return self.name == other.name and self.pretrained == other.pretrained
 
     def describe(self) -> str:
         """A short human-readable form, e.g. ``ViT-B-32/openai``."""
