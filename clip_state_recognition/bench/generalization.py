@@ -173,8 +173,9 @@ def fixture_tasks(seeds: int) -> tuple[Iterator[tuple[str, int, SimilaritySet]],
                     polarity=polarity, a_opt=image_opt @ text.T, y_opt=y_opt,
                     a_eval=image_eval @ text.T, y_eval=y_eval, model="fixture-clip")
 
-    return generate(), (f"fixture families: the fixture CLIP on rendered scenes, {seeds} "
-                        "seeds per task")
+    checkpoint = embedder.model_ref.checkpoint_sha256 or "unknown"
+    return generate(), (f"fixture families: the fixture CLIP (checkpoint sha256 "
+                        f"{checkpoint[:12]}...) on rendered scenes, {seeds} seeds per task")
 
 
 def run_methods(tasks: Iterator[tuple[str, int, SimilaritySet]], methods: Sequence[str],
@@ -344,6 +345,14 @@ def markdown(families: Sequence[str], table: dict[tuple[str, str], Cell],
                   "(`choose_default`): among the methods that pass, the largest mean gain; "
                   "methods statistically tied with it (95 % bootstrap interval over families "
                   "of the difference contains 0) are broken by the best worst-family gain."]
+        for name in methods:
+            if name != default and name in CANDIDATES and verdict(families, table, name)[3]:
+                difference = np.array([table[f, name].gain - table[f, default].gain
+                                       for f in families])
+                low, high = bootstrap_interval(difference)
+                lines.append(f"- {name} - {default}: {difference.mean():+.1f} points "
+                             f"[{low:+.1f}, {high:+.1f}] "
+                             f"({'tied' if low <= 0.0 <= high else 'different'})")
     if checks:
         paper = np.array([row["paper_r_eval"] for row in checks]) * 100
         replica = np.array([row["replica_r_eval"] for row in checks]) * 100

@@ -88,11 +88,12 @@ class MethodEntry:
 METHODS: dict[str, MethodEntry] = {}
 """Registered methods by name, in registration order."""
 
-DEFAULT_METHOD = "FISHER-P"
-"""Method used when none is named. FISHER-P since the generalisation benchmark
+DEFAULT_METHOD = "FISHER"
+"""Method used when none is named. FISHER since the generalisation benchmark
 (``python -m clip_state_recognition.bench.generalization``, ``doc/RESULTS_GENERALIZATION.md``)
-showed it raises mean R_eval over OPT-2 (the paper's most stable method, the default
-before) by 7 points without lowering any task family by more than 1."""
+showed it raises mean R_eval over OPT-2 (the paper's most stable method, the default before)
+by about 8 points without lowering any task family by more than about 1; FISHER-P and CV are
+statistically tied with it, and the benchmark's rule breaks the tie by the worst family."""
 
 
 def register_method(name: str, function: MethodFunction, description: str) -> MethodEntry:
@@ -258,10 +259,10 @@ register_method("FAST-2", _generalizing("FAST-2", "E2"), "fast mode, fitness E2 
                 "as fit as OPT-2 in a fraction of the time")
 register_method("FAST-3", _generalizing("FAST-3", "E3"), "fast mode, fitness E3")
 register_method("FISHER", _generalizing("FISHER"), "shrinkage Fisher discriminant on "
-                "per-image-centred similarities (better on unseen images)")
-register_method("FISHER-P", _generalizing("FISHER-P"), "FISHER with the class difference "
-                "shrunk towards the prompts' wording (best on unseen images, "
+                "per-image-centred similarities (best on unseen images, "
                 "doc/RESULTS_GENERALIZATION.md)")
+register_method("FISHER-P", _generalizing("FISHER-P"), "FISHER with the class difference "
+                "shrunk towards the prompts' wording (as good on unseen images)")
 register_method("LINEAR", _generalizing("LINEAR"), "linear probe: L2 logistic regression on "
                 "standardised similarities")
 register_method("BAG-2", _generalizing("BAG-2"), "FAST-2 on 10 bootstrap resamples, weights "
