@@ -32,8 +32,8 @@ def staged_directory(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
     The staging folder lies on the same file system as ``out_dir`` (in its nearest existing
     ancestor), so each file arrives with an atomic rename. ``out_dir`` and missing parents
     are created only when the block succeeds; files already in ``out_dir`` with other names
-    are kept, files with the same names are replaced. Only plain files at the top of the
-    staging folder are moved.
+    are kept, files with the same names are replaced. Plain files are moved, those in
+    sub-folders too (into the same sub-folders of ``out_dir``).
 
     Raises:
         ClipStateError: if ``out_dir`` exists and is not a folder, or cannot be written.
@@ -50,9 +50,11 @@ def staged_directory(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
     try:
         yield staging
         target.mkdir(parents=True, exist_ok=True)
-        for path in sorted(staging.iterdir()):
+        for path in sorted(staging.rglob("*")):
             if path.is_file():
-                os.replace(path, target / path.name)
+                destination = target / path.relative_to(staging)
+                destination.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(path, destination)
     except OSError as error:
         raise ClipStateError(f"{target}: cannot write the output: {error.strerror or error}") \
             from error

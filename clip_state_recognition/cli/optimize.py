@@ -10,9 +10,11 @@ cross-validated estimate of its accuracy on unseen images, the margin between th
 and warnings (too few images, unbalanced, separable only by a hair, over-fitted); they go
 into ``report.json`` (``"trust"``), ``report.md`` and the recognizer's provenance notes.
 
-For every method it writes ``DIR/<task>_<METHOD>.yaml`` (a fitted recognizer named
-``<task>_<method>``, e.g. ``room_door_opt_2``, so the files of one run can be loaded
-together), plus ``report.json``, ``report.md`` and one margin figure per method
+The default method's recognizer is ``DIR/<task>.yaml``, named ``<task>`` (so the node, given
+``DIR``, publishes ``/state/<task>``); every other method's is
+``DIR/methods/<task>_<METHOD>.yaml``, named ``<task>_<method>`` (e.g. ``room_door_opt_2``;
+loading ``DIR/methods`` compares them side by side). Beside them: ``report.json``,
+``report.md`` and one margin figure per method
 (:mod:`clip_state_recognition.report`). Everything is written at once after every method
 has finished, so a failed run leaves ``DIR`` as it was. ``--generations`` and
 ``--population`` shrink the paper's 300 x 300 GA for quick runs.
@@ -89,9 +91,20 @@ def slug(text: str) -> str:
     return cleaned
 
 
-def recognizer_file_name(task: str, method_name: str) -> str:
-    """``<task>_<METHOD>.yaml`` (the task as a slug, the method as registered)."""
-    return f"{slug(task)}_{re.sub(r'[^A-Za-z0-9._-]+', '_', method_name)}.yaml"
+ALTERNATIVES_DIR = "methods"
+"""Sub-folder of ``DIR`` for the recognizers of the non-default methods."""
+
+
+def recognizer_name(task: str, method_name: str, *, default: bool) -> str:
+    """``<task>`` for the default method's recognizer, else ``<task>_<method>``."""
+    return slug(task) if default else slug(f"{task}_{method_name}")
+
+
+def recognizer_file_name(task: str, method_name: str, *, default: bool) -> str:
+    """``<task>.yaml`` for the default method, else ``methods/<task>_<METHOD>.yaml``."""
+    if default:
+        return f"{slug(task)}.yaml"
+    return f"{ALTERNATIVES_DIR}/{slug(task)}_{re.sub(r'[^A-Za-z0-9._-]+', '_', method_name)}.yaml"
 
 
 def model_ref_for(sims: SimilaritySet, args: argparse.Namespace) -> ModelRef:
@@ -141,9 +154,10 @@ def assess_default(result: MethodResult, sims: SimilaritySet, args: argparse.Nam
 def make_recognizer(result: MethodResult, sims: SimilaritySet, model: ModelRef, *,
                     date: str, source: str, trust: TrustReport | None = None
                     ) -> Recognizer:
-    """The fitted recognizer of one method, with its provenance (and, for the default
-    method, its cross-validated accuracy in the notes)."""
+    """The fitted recognizer of one method, with its provenance; ``trust`` is given for the
+    default method only (its cross-validated accuracy goes into the notes)."""
     fit = result.fit
+    is_default = trust is not None
     signed_margin = float(np.mean(result.opt.labels * result.opt.margins))
     fitness_value = fit.details.get("fitness")
     provenance = Provenance(
@@ -159,7 +173,7 @@ def make_recognizer(result: MethodResult, sims: SimilaritySet, model: ModelRef, 
         notes=f"clip-state optimize {source}: {METHODS[fit.method].description}"
               + trust_note(trust))
     return Recognizer.from_arrays(
-        name=slug(f"{sims.task}_{fit.method}"), texts=sims.prompts, polarity=sims.polarity,
+        name=recognizer_name(sims.task, fit.method, default=is_default), texts=sims.prompts, polarity=sims.polarity,
         weights=fit.weights, threshold=fit.threshold, model=model, provenance=provenance,
         description=f"{sims.task}, fitted with {fit.method}")
 
@@ -203,11 +217,13 @@ def run(args: argparse.Namespace) -> int:
     recognizers = [make_recognizer(result, sims, model, date=date, source=Path(args.sims).name,
                                    trust=trust if result is default_result else None)
                    for result in results]
-    files = [recognizer_file_name(sims.task, result.fit.method) for result in results]
+    files = [recognizer_file_name(sims.task, result.fit.method,
+                                  default=result is default_result) for result in results]
     if len(set(files)) != len(files):
         raise OptimizationError(f"methods {', '.join(methods)} give clashing file names")
     with staged_directory(args.out) as staging:
         for recognizer, file_name in zip(recognizers, files):
+            (staging / file_name).parent.mkdir(parents=True, exist_ok=True)
             save_recognizer(recognizer, staging / file_name)
         write_report_files(staging, task=sims.task, default=default, results=results,
                            prompts=sims.prompts, model=model.describe(),

@@ -105,7 +105,10 @@ def test_optimize_writes_a_recognizer_per_method_and_the_report(optimized: Path,
     report = json.loads((optimized / "report.json").read_text())
     assert report["task"] == "room_door" and report["default"] == DEFAULT_METHOD
     assert list(report["results"]) == [DEFAULT_METHOD, *METHODS]
-    recognizers, errors = load_recognizers([optimized],
+    default_only, errors = load_recognizers([optimized])
+    assert errors == [] and [r.name for r in default_only] == ["room_door"]
+    assert default_only[0].provenance.method == DEFAULT_METHOD
+    recognizers, errors = load_recognizers([optimized, optimized / "methods"],
                                            expected_model=ModelRef("tiny-random", None, None))
     assert errors == []
     by_method = {recognizer.provenance.method: recognizer for recognizer in recognizers}
@@ -114,7 +117,7 @@ def test_optimize_writes_a_recognizer_per_method_and_the_report(optimized: Path,
         assert set(result) == {"R_opt", "R_eval", "threshold", "weights", "seconds"}
         assert 0.0 <= result["R_opt"] <= 100.0 and 0.0 <= result["R_eval"] <= 100.0
         assert len(result["weights"]) == sims.n_prompts
-        assert (optimized / f"room_door_{name}.yaml").is_file()
+        assert (optimized / "methods" / f"room_door_{name}.yaml").is_file()
         assert (optimized / f"room_door_{name}_margins.png").read_bytes()[:4] == b"\x89PNG"
         recognizer = by_method[name]
         assert recognizer.fitted and recognizer.provenance.n_opt == 8
@@ -132,11 +135,11 @@ def test_evaluate_on_images_agrees_with_the_report(workspace: Path, optimized: P
     results = workspace / "evaluation.json"
     capsys.readouterr()
     assert main(["evaluate", str(workspace / "dataset"), "--recognizers", str(optimized),
-                 *MODEL, "--json", str(results)]) == 0
+                 str(optimized / "methods"), *MODEL, "--json", str(results)]) == 0
     printed = capsys.readouterr().out
     report = json.loads((optimized / "report.json").read_text())
     document = json.loads(results.read_text())
-    assert document["errors"] == []
+    assert document["errors"] == [] and len(document["recognizers"]) == len(report["results"])
     for entry in document["recognizers"]:
         expected = report["results"][entry["method"]]
         assert entry["name"] in printed
@@ -149,7 +152,7 @@ def test_evaluate_on_similarities_agrees_with_the_report(embedded: Path, optimiz
                                                          tmp_path: Path) -> None:
     results = tmp_path / "evaluation.json"
     assert main(["evaluate", "--sims", str(embedded), "--recognizers",
-                 str(optimized / "room_door_OPT-2.yaml"), "--json", str(results)]) == 0
+                 str(optimized / "methods" / "room_door_OPT-2.yaml"), "--json", str(results)]) == 0
     entry = json.loads(results.read_text())["recognizers"][0]
     expected = json.loads((optimized / "report.json").read_text())["results"]["OPT-2"]
     assert entry["splits"]["eval"]["accuracy"] == pytest.approx(expected["R_eval"])
@@ -163,7 +166,7 @@ def test_optimize_with_the_same_seed_writes_the_same_weights(embedded: Path, opt
     first = json.loads((optimized / "report.json").read_text())["results"]["OPT-2"]
     assert again["weights"] == first["weights"]
     assert sorted(p.name for p in tmp_path.iterdir()) == [
-        "report.json", "report.md", "room_door_OPT-2.yaml", "room_door_OPT-2_margins.png"]
+        "report.json", "report.md", "room_door.yaml", "room_door_OPT-2_margins.png"]
 
 
 def test_evaluate_reports_a_broken_file_but_scores_the_others(
@@ -173,7 +176,7 @@ def test_evaluate_reports_a_broken_file_but_scores_the_others(
     broken.write_text("version: 1\nname: [unclosed\n")
     capsys.readouterr()
     assert main(["evaluate", "--sims", str(embedded), "--recognizers",
-                 str(optimized / "room_door_ALL.yaml"), str(broken)]) == 2
+                 str(optimized / "methods" / "room_door_ALL.yaml"), str(broken)]) == 2
     captured = capsys.readouterr()
     assert "room_door_all" in captured.out
     assert str(broken) in captured.err
@@ -278,7 +281,7 @@ def test_evaluate_needs_exactly_one_source(optimized: Path,
 def test_evaluate_rejects_recognizers_made_for_another_model(
         workspace: Path, optimized: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["evaluate", str(workspace / "dataset"), "--recognizers", str(optimized),
-                 "--model", "ViT-B-32"]) == 2
+                 str(optimized / "methods"), "--model", "ViT-B-32"]) == 2
     errors = capsys.readouterr().err.strip().splitlines()
     assert len(errors) == len(METHODS) + 1  # the paper's five and the default method
     assert all("made for model tiny-random" in line for line in errors)

@@ -145,7 +145,7 @@ def test_optimize_tells_the_user_how_far_to_trust_the_default_recognizer(tmp_pat
     assert document["default"] == "FISHER-P" and document["trust"]["method"] == "FISHER-P"
     assert 0.0 <= document["trust"]["R_cv_low"] <= document["trust"]["R_cv"] <= 100.0
     assert any("too few images" in warning for warning in document["trust"]["warnings"])
-    recognizer = load_recognizer(out / f"{task.task}_FISHER-P.yaml")
+    recognizer = load_recognizer(out / f"{task.task}.yaml")
     assert recognizer.provenance.method == "FISHER-P"
     assert recognizer.provenance.cv_accuracy == pytest.approx(document["trust"]["R_cv"] / 100)
     assert "How far to trust FISHER-P" in (out / "report.md").read_text()
