@@ -343,8 +343,11 @@ def markdown(families: Sequence[str], table: dict[tuple[str, str], Cell],
     if default:
         lines += ["", f"Default method of `clip-state optimize`: **{default}**. Rule "
                   "(`choose_default`): among the methods that pass, the largest mean gain; "
-                  "methods statistically tied with it (95 % bootstrap interval over families "
-                  "of the difference contains 0) are broken by the best worst-family gain."]
+                  "among the methods statistically tied with it (95 % bootstrap interval "
+                  "over families of the difference contains 0), CV if it is one of them (it "
+                  "picks per task by cross-validation, which guards against one candidate's "
+                  "failure on a task outside this benchmark, as FISHER's on the demo patrol's "
+                  "light in doc/RESULTS.md), else the best worst-family gain."]
         for name in methods:
             if name != default and name in CANDIDATES and verdict(families, table, name)[3]:
                 difference = np.array([table[f, name].gain - table[f, default].gain
@@ -397,14 +400,21 @@ def summary(families: Sequence[str], table: dict[tuple[str, str], Cell], default
             "paper mode several seconds).", ""]
 
 
+PREFERRED_ON_TIE: tuple[str, ...] = ("CV",)
+"""Methods preferred among statistically tied ones: CV picks, per task, the candidate with
+the best cross-validated accuracy, which guards against one candidate's failure on a task
+outside the benchmark (seen on the demo patrol, doc/RESULTS.md: FISHER alone fails the
+light there, CV does not)."""
+
+
 def choose_default(families: Sequence[str], table: dict[tuple[str, str], Cell],
                    candidates: Sequence[str]) -> str | None:
     """The method ``clip-state optimize`` should use by default, or ``None``.
 
     Among the candidates that pass the criterion, the one with the largest mean gain wins,
     unless others are statistically tied with it (the 95 % bootstrap interval, over
-    families, of their per-family difference to it contains 0): then the tied method with
-    the best worst-family gain (the most robust) wins.
+    families, of their per-family difference to it contains 0): then a tied method of
+    :data:`PREFERRED_ON_TIE` wins, else the tied method with the best worst-family gain.
     """
     passing = [name for name in candidates if verdict(families, table, name)[3]]
     if not passing:
@@ -418,6 +428,9 @@ def choose_default(families: Sequence[str], table: dict[tuple[str, str], Cell],
             low, high = bootstrap_interval(difference)
             if low <= 0.0 <= high:
                 tied.append(name)
+    for name in PREFERRED_ON_TIE:
+        if name in tied:
+            return name
     return max(tied, key=lambda name: (verdict(families, table, name)[1], name == best))
 
 

@@ -88,12 +88,14 @@ class MethodEntry:
 METHODS: dict[str, MethodEntry] = {}
 """Registered methods by name, in registration order."""
 
-DEFAULT_METHOD = "FISHER"
-"""Method used when none is named. FISHER since the generalisation benchmark
-(``python -m clip_state_recognition.bench.generalization``, ``doc/RESULTS_GENERALIZATION.md``)
-showed it raises mean R_eval over OPT-2 (the paper's most stable method, the default before)
-by about 8 points without lowering any task family by more than about 1; FISHER-P and CV are
-statistically tied with it, and the benchmark's rule breaks the tie by the worst family."""
+DEFAULT_METHOD = "CV"
+"""Method used when none is named. Chosen by the generalisation benchmark
+(``python -m clip_state_recognition.bench.generalization``, ``doc/RESULTS_GENERALIZATION.md``):
+CV, FISHER and FISHER-P raise mean R_eval over OPT-2 (the paper's most stable method, the
+default before) by 7-8 points, statistically tied, without lowering any task family by more
+than about 2; CV is preferred among them because it picks per task by cross-validation,
+which guards against one candidate's failure on a new task (FISHER alone fails the demo
+patrol's light, ``doc/RESULTS.md``)."""
 
 
 def register_method(name: str, function: MethodFunction, description: str) -> MethodEntry:

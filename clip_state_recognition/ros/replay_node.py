@@ -172,7 +172,7 @@ def _sleep_until(target: float, replayer: BagReplayer, *, bag_time: Callable[[fl
     while True:
         now = time.monotonic()
         if clock_period:
-            replayer.publish_clock(bag_time(now))
+            replayer.publish_clock(bag_time(min(now, target)))
         if now >= target:
             return
         time.sleep(min(target - now, clock_period) if clock_period else target - now)

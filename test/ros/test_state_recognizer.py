@@ -7,6 +7,7 @@ must exit 0 without a traceback.
 
 from __future__ import annotations
 
+import re
 import signal
 import time
 from pathlib import Path
@@ -361,6 +362,9 @@ def test_fuzzed_images_never_stop_the_node(harness):
     assert values["frames_received"] - accounted in (0, 1), values
     assert values["failed_frames"] == 0
     output = harness.node.output()
-    assert f"bad image skipped: {TOPIC}: encoding: '32FC1' is not supported" in output
+    # Which malformed message is decoded first depends on which ones the newest-frame slot
+    # dropped, so any of the unsupported encodings may be the one named.
+    assert re.search(rf"bad image skipped: {re.escape(TOPIC)}: encoding: '[^']+' is not "
+                     "supported", output), output
     warnings = output.count("bad image skipped")
     assert 0 < warnings < bad_sent / 10, "bad-image warnings are not throttled"
