@@ -11,7 +11,7 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
-from rclpy.qos import qos_profile_sensor_data  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import CompressedImage  # noqa: E402
 
@@ -41,7 +41,9 @@ def test_replay_publishes_every_frame_in_order_with_clock(tmp_path):
             CompressedImage, "/test/image",
             lambda message: received.append((bags.header_stamp_ns(message),
                                              int(decode_image_message(message)[0, 0, 0]))),
-            qos_profile_sensor_data)
+            # Reliable, like the replayer's publishers: it waits for the acknowledgement of
+            # every frame before it exits, so the last one is not lost with the process.
+            QoSProfile(depth=COUNT, reliability=ReliabilityPolicy.RELIABLE))
         node.create_subscription(
             Clock, "/clock",
             lambda message: clocks.append(message.clock.sec * 1_000_000_000
