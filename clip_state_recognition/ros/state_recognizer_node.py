@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import queue
 import sys
 import threading
 import time
@@ -100,8 +99,6 @@ RELIABILITIES = {"best_effort": ReliabilityPolicy.BEST_EFFORT,
 COMPRESSED_TYPE = "sensor_msgs/msg/CompressedImage"
 RAW_TYPE = "sensor_msgs/msg/Image"
 FAULT_REPORT_PERIOD_S = 5.0
-PUBLISH_BACKLOG = 2
-"""Processed frames that may wait for publication before inference waits in turn."""
 INHERIT_HYSTERESIS = -1.0
 INHERIT_FRAMES = 0
 
@@ -300,13 +297,6 @@ class StateRecognizerNode(Node):
             f"{self._embedder.prompts_encoded - before} prompt(s) encoded: "
             f"{', '.join(bank.names)}")
         self._connect()
-        # Publishing every state of a frame runs beside the next frame's inference, so the
-        # number of recognizers does not hold the encoder up (torch releases the GIL).
-        self._to_publish: queue.Queue[tuple[_Frame, ProcessedFrame] | None] = queue.Queue(
-            maxsize=PUBLISH_BACKLOG)
-        self._publisher = threading.Thread(target=self._run_publication, name="publication",
-                                           daemon=True)
-        self._publisher.start()
         self._worker = threading.Thread(target=self._run_inference, name="inference",
                                         daemon=True)
         self._worker.start()
@@ -561,33 +551,13 @@ class StateRecognizerNode(Node):
             self._stats.record_bad(field_name)
             self._report_fault(f"bad:{field_name}/{fault}", f"bad image skipped: {error}")
             return
-        while not self._stopping.is_set():
-            try:
-                self._to_publish.put((frame, processed), timeout=0.5)
-                return
-            except queue.Full:
-                continue
-
-    def _run_publication(self) -> None:
-        while True:
-            item = self._to_publish.get()
-            if item is None or self._stopping.is_set():
-                return
-            frame, processed = item
-            try:
-                self._publish(frame, processed)
-            except Exception as error:  # noqa: BLE001 - a failed publication never stops it
-                if self._stopping.is_set() or not self.context.ok():
-                    return
-                self._report_fault("publication", f"states of a frame from {self._topic} "
-                                   f"were not published: {type(error).__name__}: {error}",
-                                   error=True)
-                continue
-            self._stats.record_processed(time.monotonic(), received_at=frame.received_at,
-                                         compute_s=processed.compute_s,
-                                         score_s=processed.score_s,
-                                         results=processed.results, states=processed.states)
-            self._answer_waiters(frame, processed)
+        self._publish(frame, processed)
+        now = time.monotonic()
+        self._stats.record_processed(now, received_at=frame.received_at,
+                                     compute_s=processed.compute_s,
+                                     score_s=processed.score_s,
+                                     results=processed.results, states=processed.states)
+        self._answer_waiters(frame, processed)
 
     def _report_fault(self, kind: str, text: str, *, error: bool = False) -> None:
         report, held = self._faults.should_report(kind, time.monotonic())
@@ -733,12 +703,6 @@ class StateRecognizerNode(Node):
         self._slot.close()
         if self._worker.is_alive() and threading.current_thread() is not self._worker:
             self._worker.join(timeout=5.0)
-        try:
-            self._to_publish.put_nowait(None)
-        except queue.Full:
-            pass  # the publication thread sees _stopping at its next item
-        if self._publisher.is_alive() and threading.current_thread() is not self._publisher:
-            self._publisher.join(timeout=5.0)
         with self._waiters_lock:
             for waiter in self._waiters:
                 waiter.event.set()
