@@ -364,7 +364,7 @@ def test_fuzzed_images_never_stop_the_node(harness):
     output = harness.node.output()
     # Which malformed message is decoded first depends on which ones the newest-frame slot
     # dropped, so any of the unsupported encodings may be the one named.
-    assert re.search(rf"bad image skipped: {re.escape(TOPIC)}: encoding: '[^']+' is not "
+    assert re.search(rf"bad image skipped: {re.escape(TOPIC)}: encoding: '[^']*' is not "
                      "supported", output), output
     warnings = output.count("bad image skipped")
     assert 0 < warnings < bad_sent / 10, "bad-image warnings are not throttled"
