@@ -28,7 +28,8 @@ import yaml
 from numpy.typing import NDArray
 
 from clip_state_recognition.errors import RecognizerFileError
-from clip_state_recognition.recognizer_file import loads_recognizer, name_problem
+from clip_state_recognition.recognizer_file import (FieldInvalid, check_keys, loads_recognizer,
+                                                     name_problem)
 
 SPEC_VERSION = 1
 """The prompt-spec schema version this release reads and writes."""
@@ -61,13 +62,6 @@ BOOLEAN_HINT = " (YAML reads unquoted yes/no/on/off/true/false as booleans: quot
 
 def _clean(text: str) -> str:
     return " ".join(text.split())
-
-
-class _Invalid(Exception):
-    def __init__(self, field_name: str | None, message: str):
-        super().__init__(message)
-        self.field_name = field_name
-        self.message = message
 
 
 @dataclass(frozen=True)
@@ -104,7 +98,7 @@ class PromptSpec:
     def __post_init__(self) -> None:
         try:
             values = _spec_values(self.__dict__)
-        except _Invalid as error:
+        except FieldInvalid as error:
             raise RecognizerFileError(error.message, field=error.field_name) from None
         for key, value in values.items():
             object.__setattr__(self, key, value)
@@ -117,16 +111,16 @@ class PromptSpec:
 def _words(value: Any, name: str, *, allow_empty: bool = False) -> str:
     if not isinstance(value, str):
         hint = BOOLEAN_HINT if isinstance(value, bool) else ""
-        raise _Invalid(name, f"must be a string, got {_describe(value)}{hint}")
+        raise FieldInvalid(name, f"must be a string, got {_describe(value)}{hint}")
     text = _clean(value)
     if not text and not allow_empty:
-        raise _Invalid(name, "must not be empty")
+        raise FieldInvalid(name, "must not be empty")
     return text
 
 
 def _word_list(value: Any, name: str, *, allow_empty: bool = False) -> tuple[str, ...]:
     if isinstance(value, str) or not isinstance(value, Sequence):
-        raise _Invalid(name, f"must be a list of strings, got {_describe(value)}")
+        raise FieldInvalid(name, f"must be a list of strings, got {_describe(value)}")
     return tuple(_words(item, f"{name}[{index}]", allow_empty=allow_empty)
                  for index, item in enumerate(value))
 
@@ -143,29 +137,29 @@ def _spec_values(raw: Mapping[str, Any]) -> dict[str, Any]:
     template = _words(raw.get("template", DEFAULT_TEMPLATE), "template")
     for slot in (STATE_SLOT, SUBJECT_SLOT):
         if template.count(slot) != 1:
-            raise _Invalid("template", f"must contain {slot} exactly once, got '{template}'")
+            raise FieldInvalid("template", f"must contain {slot} exactly once, got '{template}'")
     rest = template.replace(STATE_SLOT, "").replace(SUBJECT_SLOT, "")
     if "{" in rest or "}" in rest:
-        raise _Invalid("template", f"only {STATE_SLOT} and {SUBJECT_SLOT} may appear in "
-                       f"braces, got '{template}'")
+        raise FieldInvalid("template", f"only {STATE_SLOT} and {SUBJECT_SLOT} may appear in "
+                           f"braces, got '{template}'")
     expressions = raw.get("state_expressions", ())
     if isinstance(expressions, str) or not isinstance(expressions, Sequence):
-        raise _Invalid("state_expressions", "must be a list of [true, false] pairs, got "
-                       f"{_describe(expressions)}")
+        raise FieldInvalid("state_expressions", "must be a list of [true, false] pairs, got "
+                           f"{_describe(expressions)}")
     pairs = []
     for index, pair in enumerate(expressions):
         where = f"state_expressions[{index}]"
         if isinstance(pair, str) or not isinstance(pair, Sequence) or len(pair) != 2:
-            raise _Invalid(where, "must be a [true-state, false-state] pair, e.g. "
-                           f"[opening, closing], got {_describe(pair)}")
+            raise FieldInvalid(where, "must be a [true-state, false-state] pair, e.g. "
+                               f"[opening, closing], got {_describe(pair)}")
         pairs.append((_words(pair[0], f"{where}[0]"), _words(pair[1], f"{where}[1]")))
     indefinite = raw.get("indefinite", True)
     if not isinstance(indefinite, bool):
-        raise _Invalid("indefinite", f"must be true or false, got {_describe(indefinite)}")
+        raise FieldInvalid("indefinite", f"must be true or false, got {_describe(indefinite)}")
     true_state = _words(raw.get("true_state"), "true_state")
     false_state = _words(raw.get("false_state"), "false_state")
     if true_state == false_state:
-        raise _Invalid("false_state", f"equals true_state '{true_state}'")
+        raise FieldInvalid("false_state", f"equals true_state '{true_state}'")
     return {
         "subject": _words(raw.get("subject"), "subject"),
         "true_state": true_state,
@@ -216,7 +210,7 @@ def generate(spec: PromptSpec) -> list[tuple[str, int]]:
     """
     try:
         return _generate(spec)
-    except _Invalid as error:
+    except FieldInvalid as error:
         raise RecognizerFileError(error.message, field=error.field_name) from None
 
 
@@ -225,8 +219,8 @@ def _generate(spec: PromptSpec) -> list[tuple[str, int]]:
     for polarity in (1, -1):
         for text in _variations(spec, polarity):
             if prompts.get(text, polarity) != polarity:
-                raise _Invalid("state_expressions", f"the prompt '{text}' is generated for "
-                               "both states; make the state words and expressions differ")
+                raise FieldInvalid("state_expressions", f"the prompt '{text}' is generated for "
+                                   "both states; make the state words and expressions differ")
             prompts.setdefault(text, polarity)
     return list(prompts.items())
 
@@ -268,66 +262,55 @@ LIST_KEYS = ("version", "name", "description", "prompts")
 LIST_PROMPT_KEYS = ("text", "polarity")
 
 
-def _check_keys(raw: Mapping[str, Any], where: str | None, allowed: Sequence[str],
-                required: Sequence[str], hint: str = "") -> None:
-    for key in raw:
-        if key not in allowed:
-            dotted = f"{where}.{key}" if where else str(key)
-            raise _Invalid(dotted, f"unknown key '{key}'; allowed keys here: "
-                           f"{', '.join(allowed)}{hint}")
-    for key in required:
-        if key not in raw:
-            raise _Invalid(f"{where}.{key}" if where else key, "missing required field")
-
-
 def _listed_prompts(raw: Any) -> tuple[tuple[str, int], ...]:
     if not isinstance(raw, list) or not raw:
-        raise _Invalid("prompts", "must be a non-empty list of {text, polarity}")
+        raise FieldInvalid("prompts", "must be a non-empty list of {text, polarity}")
     prompts: dict[str, int] = {}
     for index, item in enumerate(raw):
         where = f"prompts[{index}]"
         if not isinstance(item, Mapping):
-            raise _Invalid(where, f"must be a mapping {{text, polarity}}, got {_describe(item)}")
-        _check_keys(item, where, LIST_PROMPT_KEYS, LIST_PROMPT_KEYS)
+            raise FieldInvalid(where, "must be a mapping {text, polarity}, got "
+                               f"{_describe(item)}")
+        check_keys(item, where, LIST_PROMPT_KEYS, LIST_PROMPT_KEYS)
         text = _words(item["text"], f"{where}.text")
         polarity = item["polarity"]
         if isinstance(polarity, bool) or polarity not in (1, -1):
-            raise _Invalid(f"{where}.polarity", "must be 1 (true state) or -1 (false state), "
-                           f"got {_describe(polarity)}")
+            raise FieldInvalid(f"{where}.polarity", "must be 1 (true state) or -1 (false state), "
+                               f"got {_describe(polarity)}")
         if text in prompts:
-            raise _Invalid(f"{where}.text", f"'{text}' is listed twice")
+            raise FieldInvalid(f"{where}.text", f"'{text}' is listed twice")
         prompts[text] = int(polarity)
     if set(prompts.values()) != {1, -1}:
-        raise _Invalid("prompts", "needs prompts of both polarities (1 and -1)")
+        raise FieldInvalid("prompts", "needs prompts of both polarities (1 and -1)")
     return tuple(prompts.items())
 
 
 def _parse_spec_document(raw: Any, default_name: str | None) -> PromptFile:
     if not isinstance(raw, Mapping):
-        raise _Invalid(None, f"a prompt spec must be a mapping, got {_describe(raw)}")
+        raise FieldInvalid(None, f"a prompt spec must be a mapping, got {_describe(raw)}")
     version = raw.get("version")
     if "version" not in raw:
-        raise _Invalid("version", f"missing schema version; this release reads version "
-                       f"{SPEC_VERSION}")
+        raise FieldInvalid("version", f"missing schema version; this release reads version "
+                           f"{SPEC_VERSION}")
     if isinstance(version, bool) or version != SPEC_VERSION:
-        raise _Invalid("version", f"unsupported schema version {version!r}; this release "
-                       f"reads version {SPEC_VERSION}")
+        raise FieldInvalid("version", f"unsupported schema version {version!r}; this release "
+                           f"reads version {SPEC_VERSION}")
     if "prompts" in raw:
-        _check_keys(raw, None, LIST_KEYS, ("version", "prompts"),
-                    " (a file lists prompts or gives a spec, not both)")
+        check_keys(raw, None, LIST_KEYS, ("version", "prompts"),
+                   " (a file lists prompts or gives a spec, not both)")
         spec = None
         prompts = _listed_prompts(raw["prompts"])
     else:
-        _check_keys(raw, None, SPEC_KEYS, SPEC_REQUIRED)
+        check_keys(raw, None, SPEC_KEYS, SPEC_REQUIRED)
         spec_raw = {key: value for key, value in raw.items() if key in PromptSpec.__annotations__}
         spec = PromptSpec(**_spec_values(spec_raw))
         prompts = tuple(_generate(spec))
     name = raw.get("name", default_name)
     if name is None:
-        raise _Invalid("name", "missing required field (no file name to default to)")
+        raise FieldInvalid("name", "missing required field (no file name to default to)")
     problem = name_problem(name)
     if problem is not None:
-        raise _Invalid("name", problem)
+        raise FieldInvalid("name", problem)
     description = raw.get("description", "")
     description = "" if description is None else _words(description, "description",
                                                          allow_empty=True)
@@ -353,7 +336,7 @@ def loads_prompt_spec(text: str, *, source: str | None = None,
         raise RecognizerFileError(_yaml_problem(error), path=source) from error
     try:
         parsed = _parse_spec_document(raw, default_name)
-    except _Invalid as error:
+    except FieldInvalid as error:
         raise RecognizerFileError(error.message, path=source, field=error.field_name) from None
     return PromptFile(parsed.name, parsed.description, parsed.prompts, parsed.spec, source)
 

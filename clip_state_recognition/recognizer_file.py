@@ -59,8 +59,12 @@ HEADER = "# clip_state_recognition recognizer (schema: doc/RECOGNIZER_FORMAT.md)
 BOOLEAN_HINT = " (YAML reads unquoted yes/no/on/off/true/false as booleans: quote the text)"
 
 
-class _Invalid(Exception):
-    """A value failed validation; carries the dotted field (no file known yet)."""
+class FieldInvalid(Exception):
+    """A value failed validation; carries the dotted field (no file known yet).
+
+    Shared with :mod:`clip_state_recognition.prompts`, whose loaders turn it into a
+    :class:`RecognizerFileError` naming the file, as this module's do.
+    """
 
     def __init__(self, field_name: str | None, message: str):
         super().__init__(message)
@@ -68,8 +72,9 @@ class _Invalid(Exception):
         self.message = message
 
 
-def _raise_file_error(error: _Invalid, path: str | None, prefix: str = "") -> RecognizerFileError:
-    """Turn an :class:`_Invalid` into the public error, naming the file and field."""
+def _raise_file_error(error: FieldInvalid, path: str | None,
+                      prefix: str = "") -> RecognizerFileError:
+    """Turn a :class:`FieldInvalid` into the public error, naming the file and field."""
     field_name = error.field_name
     if prefix:
         field_name = f"{prefix}.{field_name}" if field_name else prefix
@@ -81,9 +86,9 @@ def _raise_file_error(error: _Invalid, path: str | None, prefix: str = "") -> Re
 def _check_str(value: Any, name: str, *, allow_empty: bool = False) -> str:
     if not isinstance(value, str):
         hint = BOOLEAN_HINT if isinstance(value, bool) else ""
-        raise _Invalid(name, f"must be a string, got {_type_name(value)}{hint}")
+        raise FieldInvalid(name, f"must be a string, got {_type_name(value)}{hint}")
     if not allow_empty and not value.strip():
-        raise _Invalid(name, "must not be empty")
+        raise FieldInvalid(name, "must not be empty")
     return value
 
 
@@ -93,7 +98,7 @@ def _check_optional_str(value: Any, name: str) -> str | None:
 
 def _check_int(value: Any, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise _Invalid(name, f"must be an integer, got {_type_name(value)}")
+        raise FieldInvalid(name, f"must be an integer, got {_type_name(value)}")
     return int(value)
 
 
@@ -102,16 +107,16 @@ def _check_optional_count(value: Any, name: str) -> int | None:
         return None
     count = _check_int(value, name)
     if count < 0:
-        raise _Invalid(name, f"must be >= 0, got {count}")
+        raise FieldInvalid(name, f"must be >= 0, got {count}")
     return count
 
 
 def _check_float(value: Any, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise _Invalid(name, f"must be a number, got {_type_name(value)}")
+        raise FieldInvalid(name, f"must be a number, got {_type_name(value)}")
     number = float(value)
     if not math.isfinite(number):
-        raise _Invalid(name, f"must be a finite number, got {number}")
+        raise FieldInvalid(name, f"must be a finite number, got {number}")
     return number
 
 
@@ -122,13 +127,13 @@ def _check_optional_float(value: Any, name: str) -> float | None:
 def _check_optional_fraction(value: Any, name: str) -> float | None:
     number = _check_optional_float(value, name)
     if number is not None and not 0.0 <= number <= 1.0:
-        raise _Invalid(name, f"must be a fraction in [0, 1], got {number}")
+        raise FieldInvalid(name, f"must be a fraction in [0, 1], got {number}")
     return number
 
 
 def _check_bool(value: Any, name: str) -> bool:
     if not isinstance(value, (bool, np.bool_)):
-        raise _Invalid(name, f"must be true or false, got {_type_name(value)}")
+        raise FieldInvalid(name, f"must be true or false, got {_type_name(value)}")
     return bool(value)
 
 
@@ -152,7 +157,7 @@ def name_problem(value: Any) -> str | None:
     """
     try:
         _check_name(value, "name")
-    except _Invalid as error:
+    except FieldInvalid as error:
         return error.message
     return None
 
@@ -160,7 +165,7 @@ def name_problem(value: Any) -> str | None:
 def _check_name(value: Any, name: str) -> str:
     text = _check_str(value, name)
     if not NAME_PATTERN.fullmatch(text) or "__" in text:
-        raise _Invalid(
+        raise FieldInvalid(
             name, f"'{text}' is not a valid recognizer name: use lower-case letters, digits "
             "and single underscores, starting with a letter (it becomes the topic "
             f"/state/<name>), e.g. '{_suggest_name(text)}'")
@@ -193,7 +198,7 @@ class Prompt:
     def __post_init__(self) -> None:
         try:
             values = _prompt_values(self.text, self.polarity, self.weight)
-        except _Invalid as error:
+        except FieldInvalid as error:
             raise _raise_file_error(error, None) from None
         for key, value in zip(("text", "polarity", "weight"), values):
             object.__setattr__(self, key, value)
@@ -203,11 +208,11 @@ def _prompt_values(text: Any, polarity: Any, weight: Any) -> tuple[str, int, flo
     text = _check_str(text, "text")
     polarity_value = _check_int(polarity, "polarity")
     if polarity_value not in (1, -1):
-        raise _Invalid("polarity", f"must be 1 (true state) or -1 (false state), "
-                       f"got {polarity_value}")
+        raise FieldInvalid("polarity", f"must be 1 (true state) or -1 (false state), "
+                           f"got {polarity_value}")
     weight_value = _check_float(weight, "weight")
     if not -1.0 <= weight_value <= 1.0:
-        raise _Invalid("weight", f"must lie in [-1, 1], got {weight_value}")
+        raise FieldInvalid("weight", f"must lie in [-1, 1], got {weight_value}")
     return text, polarity_value, weight_value
 
 
@@ -250,7 +255,7 @@ class Provenance:
     def __post_init__(self) -> None:
         try:
             values = _provenance_values(self.__dict__)
-        except _Invalid as error:
+        except FieldInvalid as error:
             raise _raise_file_error(error, None, "provenance") from None
         for key, value in values.items():
             object.__setattr__(self, key, value)
@@ -318,19 +323,19 @@ class Recognizer:
             _check_str(self.description, "description", allow_empty=True)
             object.__setattr__(self, "threshold", _check_float(self.threshold, "threshold"))
             if _check_int(self.version, "version") not in SUPPORTED_VERSIONS:
-                raise _Invalid("version", _version_message(self.version))
+                raise FieldInvalid("version", _version_message(self.version))
             if not isinstance(self.model, ModelRef):
-                raise _Invalid("model", f"must be a ModelRef, got {_type_name(self.model)}")
+                raise FieldInvalid("model", f"must be a ModelRef, got {_type_name(self.model)}")
             if not isinstance(self.provenance, Provenance):
-                raise _Invalid("provenance",
-                               f"must be a Provenance, got {_type_name(self.provenance)}")
+                raise FieldInvalid("provenance",
+                                   f"must be a Provenance, got {_type_name(self.provenance)}")
             prompts = tuple(self.prompts)
             for index, prompt in enumerate(prompts):
                 if not isinstance(prompt, Prompt):
-                    raise _Invalid(f"prompts[{index}]",
-                                   f"must be a Prompt, got {_type_name(prompt)}")
+                    raise FieldInvalid(f"prompts[{index}]",
+                                       f"must be a Prompt, got {_type_name(prompt)}")
             _check_prompt_list(prompts)
-        except _Invalid as error:
+        except FieldInvalid as error:
             raise _raise_file_error(error, self.source) from None
         object.__setattr__(self, "prompts", prompts)
 
@@ -409,17 +414,17 @@ class Recognizer:
 
 def _check_prompt_list(prompts: Sequence[Prompt]) -> None:
     if not prompts:
-        raise _Invalid("prompts", "must hold at least one prompt")
+        raise FieldInvalid("prompts", "must hold at least one prompt")
     if not any(prompt.weight != 0.0 for prompt in prompts):
-        raise _Invalid("prompts", "all weights are zero: the recognizer is undefined; give at "
-                       "least one prompt a non-zero weight (or re-fit with `clip-state "
-                       "optimize`)")
+        raise FieldInvalid("prompts", "all weights are zero: the recognizer is undefined; give at "
+                           "least one prompt a non-zero weight (or re-fit with `clip-state "
+                           "optimize`)")
     seen: dict[str, int] = {}
     for index, prompt in enumerate(prompts):
         if prompt.text in seen:
-            raise _Invalid(f"prompts[{index}].text",
-                           f"'{prompt.text}' repeats prompts[{seen[prompt.text]}]; "
-                           "each prompt text may appear once")
+            raise FieldInvalid(f"prompts[{index}].text",
+                               f"'{prompt.text}' repeats prompts[{seen[prompt.text]}]; "
+                               "each prompt text may appear once")
         seen[prompt.text] = index
 
 
@@ -443,53 +448,58 @@ MODEL_REQUIRED: tuple[str, ...] = ("name", "pretrained")
 PROMPT_KEYS: tuple[str, ...] = ("text", "polarity", "weight")
 
 
-def _check_keys(raw: Any, where: str | None, allowed: Iterable[str],
-                required: Iterable[str]) -> Mapping[str, Any]:
+def check_keys(raw: Any, where: str | None, allowed: Iterable[str],
+               required: Iterable[str], hint: str = "") -> Mapping[str, Any]:
+    """``raw`` as a mapping with only ``allowed`` keys and every ``required`` one.
+
+    Raises:
+        FieldInvalid: naming the dotted field (``hint`` is appended to an unknown-key error).
+    """
     label = where or "document"
     if not isinstance(raw, Mapping):
-        raise _Invalid(where, f"{label} must be a mapping, got {_type_name(raw)}")
+        raise FieldInvalid(where, f"{label} must be a mapping, got {_type_name(raw)}")
     allowed = tuple(allowed)
     for key in raw:
         if key not in allowed:
             dotted = f"{where}.{key}" if where else str(key)
-            raise _Invalid(dotted, f"unknown key '{key}'; allowed keys here: "
-                           f"{', '.join(allowed)}")
+            raise FieldInvalid(dotted, f"unknown key '{key}'; allowed keys here: "
+                               f"{', '.join(allowed)}{hint}")
     for key in required:
         if key not in raw:
             dotted = f"{where}.{key}" if where else key
-            raise _Invalid(dotted, "missing required field")
+            raise FieldInvalid(dotted, "missing required field")
     return raw
 
 
 def _parse_document(raw: Any, source: str | None) -> Recognizer:
     if not isinstance(raw, Mapping):
-        raise _Invalid(None, f"the document must be a mapping of schema version "
-                       f"{SCHEMA_VERSION}, got {_type_name(raw)}")
+        raise FieldInvalid(None, f"the document must be a mapping of schema version "
+                           f"{SCHEMA_VERSION}, got {_type_name(raw)}")
     if "version" not in raw:
-        raise _Invalid("version", "missing schema version; this release reads version(s) "
-                       + _supported_versions())
+        raise FieldInvalid("version", "missing schema version; this release reads version(s) "
+                           + _supported_versions())
     version = raw["version"]
     if isinstance(version, bool) or not isinstance(version, int) \
             or version not in SUPPORTED_VERSIONS:
-        raise _Invalid("version", _version_message(version))
-    _check_keys(raw, None, TOP_KEYS, TOP_REQUIRED)
+        raise FieldInvalid("version", _version_message(version))
+    check_keys(raw, None, TOP_KEYS, TOP_REQUIRED)
     name = _check_name(raw["name"], "name")
     description = raw.get("description", "")
     description = "" if description is None else _check_str(description, "description",
                                                              allow_empty=True)
-    model_raw = _check_keys(raw["model"], "model", MODEL_KEYS, MODEL_REQUIRED)
+    model_raw = check_keys(raw["model"], "model", MODEL_KEYS, MODEL_REQUIRED)
     model = ModelRef(
         _check_str(model_raw["name"], "model.name"),
         _check_optional_str(model_raw["pretrained"], "model.pretrained"),
         _check_sha256(model_raw.get("checkpoint_sha256"), "model.checkpoint_sha256"))
     threshold = _check_float(raw["threshold"], "threshold")
     prompts = _parse_prompts(raw["prompts"])
-    provenance_raw = _check_keys(raw["provenance"], "provenance", PROVENANCE_KEYS,
-                                 PROVENANCE_REQUIRED)
+    provenance_raw = check_keys(raw["provenance"], "provenance", PROVENANCE_KEYS,
+                                PROVENANCE_REQUIRED)
     try:
         provenance_values = _provenance_values(provenance_raw)
-    except _Invalid as error:
-        raise _Invalid(f"provenance.{error.field_name}", error.message) from None
+    except FieldInvalid as error:
+        raise FieldInvalid(f"provenance.{error.field_name}", error.message) from None
     return Recognizer(name=name, description=description, prompts=prompts,
                       threshold=threshold, model=model,
                       provenance=Provenance(**provenance_values), version=version,
@@ -501,23 +511,23 @@ def _check_sha256(value: Any, name: str) -> str | None:
         return None
     text = _check_str(value, name)
     if not re.fullmatch(r"[0-9a-f]{64}", text):
-        raise _Invalid(name, "must be 64 lower-case hex digits (a SHA-256 digest)")
+        raise FieldInvalid(name, "must be 64 lower-case hex digits (a SHA-256 digest)")
     return text
 
 
 def _parse_prompts(raw: Any) -> tuple[Prompt, ...]:
     if not isinstance(raw, list):
-        raise _Invalid("prompts", f"must be a list of {{text, polarity, weight}}, got "
-                       f"{_type_name(raw)}")
+        raise FieldInvalid("prompts", f"must be a list of {{text, polarity, weight}}, got "
+                           f"{_type_name(raw)}")
     prompts = []
     for index, item in enumerate(raw):
         where = f"prompts[{index}]"
-        entry = _check_keys(item, where, PROMPT_KEYS, PROMPT_KEYS)
+        entry = check_keys(item, where, PROMPT_KEYS, PROMPT_KEYS)
         try:
             text, polarity, weight = _prompt_values(
                 entry["text"], entry["polarity"], entry["weight"])
-        except _Invalid as error:
-            raise _Invalid(f"{where}.{error.field_name}", error.message) from None
+        except FieldInvalid as error:
+            raise FieldInvalid(f"{where}.{error.field_name}", error.message) from None
         prompts.append(Prompt(text, polarity, weight))
     _check_prompt_list(prompts)
     return tuple(prompts)
@@ -565,7 +575,7 @@ def loads_recognizer(
         raise RecognizerFileError(f"not valid YAML{line}: {problem}", path=source) from error
     try:
         recognizer = _parse_document(raw, source)
-    except _Invalid as error:
+    except FieldInvalid as error:
         raise _raise_file_error(error, source) from None
     _check_model(recognizer, expected_model, source)
     return recognizer
