@@ -2,8 +2,6 @@
 
 The ROS-free middle of the live node (``ros/state_recognizer_node.py``):
 
-* :class:`LatestFrameSlot` holds only the newest frame, so a slow model never builds a
-  backlog; a frame replaced before it was taken counts as dropped.
 * :class:`FramePipeline` decodes a message with the shared decoder, embeds it once, scores
   every recognizer of the current :class:`~clip_state_recognition.bank.RecognizerBank` with
   one matrix product and passes each margin through its stability filter.
@@ -19,7 +17,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Generic, Protocol, TypeVar
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -27,56 +25,11 @@ from clip_state_recognition.bank import RecognizerBank, StateResult
 from clip_state_recognition.image_decode import decode_image_message
 from clip_state_recognition.stability import StateFilterBank
 
-Item = TypeVar("Item")
-
-
 class ImageEmbedder(Protocol):
     """What the pipeline needs of ``ClipEmbedder``."""
 
     def embed_image(self, image: np.ndarray) -> np.ndarray:
         """Embed one HxWx3 uint8 RGB frame into a ``(D,)`` L2-normalised vector."""
-
-
-class LatestFrameSlot(Generic[Item]):
-    """A one-place mailbox between a producer (the subscription) and the inference thread.
-
-    :meth:`put` never blocks and replaces whatever was waiting; :meth:`take` waits for an
-    item. After :meth:`close`, :meth:`take` returns ``None`` at once.
-    """
-
-    def __init__(self) -> None:
-        self._condition = threading.Condition()
-        self._item: Item | None = None
-        self._closed = False
-
-    def put(self, item: Item) -> bool:
-        """Offer the newest item; returns whether an unprocessed item was replaced (dropped)."""
-        with self._condition:
-            replaced = self._item is not None
-            self._item = item
-            self._condition.notify()
-            return replaced
-
-    def take(self, timeout: float | None = None) -> Item | None:
-        """The waiting item (removing it), or ``None`` after ``timeout`` s or once closed."""
-        with self._condition:
-            if self._item is None and not self._closed:
-                self._condition.wait(timeout)
-            if self._closed:
-                return None
-            item, self._item = self._item, None
-            return item
-
-    def close(self) -> None:
-        """Wake and release every waiting :meth:`take`; later puts are kept but never taken."""
-        with self._condition:
-            self._closed = True
-            self._condition.notify_all()
-
-    @property
-    def closed(self) -> bool:
-        """Whether :meth:`close` was called."""
-        return self._closed
 
 
 class RateLimiter:

@@ -1,7 +1,7 @@
 """What a running recognizer reports about itself: rates, drops, faults, latency, last states.
 
-ROS-free and thread-safe: the node's subscription callback, its inference thread and its
-diagnostics timer all write or read one :class:`RuntimeStats`. Times are
+ROS-free and thread-safe: the node's inference thread and its diagnostics timer write and
+read one :class:`RuntimeStats`. Times are
 ``time.monotonic()`` seconds unless said otherwise. The node turns :meth:`RuntimeStats.snapshot`
 into ``diagnostic_msgs``; nothing here imports ROS.
 """
@@ -28,24 +28,59 @@ class RateMeter:
 
     def __init__(self, window_s: float = RATE_WINDOW_S):
         self.window_s = window_s
-        self._times: deque[float] = deque()
+        self._events: deque[tuple[float, int]] = deque()
+        self._count = 0
 
-    def record(self, now: float) -> None:
-        """Count one event at ``now``."""
-        self._times.append(now)
+    def record(self, now: float, count: int = 1) -> None:
+        """Count ``count`` events at ``now``."""
+        self._events.append((now, count))
+        self._count += count
         self._trim(now)
 
     def rate(self, now: float) -> float:
-        """Events per second in the window ending at ``now``."""
+        """Events per second in the window ending at ``now`` (those after the first one)."""
         self._trim(now)
-        if len(self._times) < 2:
+        if not self._events:
             return 0.0
-        span = max(now - self._times[0], self._times[-1] - self._times[0])
-        return (len(self._times) - 1) / span if span > 0 else 0.0
+        (first, first_count), (last, _) = self._events[0], self._events[-1]
+        span = max(now - first, last - first)
+        return (self._count - first_count) / span if span > 0 else 0.0
 
     def _trim(self, now: float) -> None:
-        while self._times and self._times[0] < now - self.window_s:
-            self._times.popleft()
+        while self._events and self._events[0][0] < now - self.window_s:
+            self._count -= self._events.popleft()[1]
+
+
+class SequenceGaps:
+    """How many messages a publisher sent between two that were taken.
+
+    Fed the publication sequence numbers that the middleware reports with each taken message
+    (``publication_sequence_number`` in rclpy's message info; Fast DDS and Cyclone DDS report
+    them). The numbers count one publisher's messages, so the gaps mean something only while
+    the topic has one publisher; call :meth:`reset` otherwise.
+    """
+
+    UNSUPPORTED = 2**64 - 1
+    """``RMW_MESSAGE_INFO_SEQUENCE_NUMBER_UNSUPPORTED``."""
+
+    def __init__(self) -> None:
+        self._last: int | None = None
+
+    def skipped(self, sequence: int | None) -> int:
+        """Messages published since the previous ``sequence`` and never taken.
+
+        0 when that cannot be known: no previous number, no number (``None`` or
+        unsupported), or a number not above the last one (the publisher restarted).
+        """
+        if sequence is None or not 0 < sequence < self.UNSUPPORTED:
+            self._last = None
+            return 0
+        previous, self._last = self._last, sequence
+        return sequence - previous - 1 if previous is not None and sequence > previous else 0
+
+    def reset(self) -> None:
+        """Forget the last number (the publishers on the topic changed)."""
+        self._last = None
 
 
 class FaultThrottle:
@@ -85,13 +120,14 @@ class StatsSnapshot:
     """A consistent copy of every counter, for diagnostics and tests.
 
     Attributes:
-        received: Image messages received.
+        received: Image messages published to the node: taken, plus those it skipped.
         processed: Frames decoded, embedded and published.
-        dropped: Frames replaced by a newer one before they were processed.
+        dropped: Frames published but never taken: replaced by a newer one while the model
+            was busy, or lost on the way (best-effort QoS); see :class:`SequenceGaps`.
         bad: Messages that could not be decoded.
         bad_by_field: ``bad`` split by the message field at fault.
         failed: Frames that decoded but failed in the model (counted, not published).
-        input_rate_hz: Received messages per second (recent window).
+        input_rate_hz: Published (received) messages per second (recent window).
         processed_rate_hz: Processed frames per second (recent window).
         latency_median_ms: Median time from receipt to publication (recent frames).
         latency_p95_ms: 95th percentile of the same.
@@ -136,14 +172,13 @@ class RuntimeStats:
         self._last_input: float | None = None
         self._last: dict[str, tuple[StateResult, bool, float]] = {}
 
-    def record_received(self, now: float, *, replaced_unprocessed: bool) -> None:
-        """One message arrived; ``replaced_unprocessed``: it pushed out an unprocessed one."""
+    def record_received(self, now: float, *, skipped: int = 0) -> None:
+        """One message was taken; ``skipped``: messages published before it never taken."""
         with self._lock:
-            self._received += 1
+            self._received += 1 + skipped
+            self._dropped += skipped
             self._last_input = now
-            self._input.record(now)
-            if replaced_unprocessed:
-                self._dropped += 1
+            self._input.record(now, 1 + skipped)
 
     def record_bad(self, fault_field: str) -> None:
         """One message could not be decoded because of ``fault_field``."""

@@ -5,10 +5,12 @@
     ros2 run clip_state_recognition state_recognizer --ros-args \\
         -p image_topic:=/head_camera/rgb/image_raw -p recognizers:="['/path/to/dir']"
 
-Thin glue over the core (:mod:`clip_state_recognition.frame_pipeline`): the subscription puts
-the newest message into a one-frame slot; an inference thread decodes it with the shared
-decoder, embeds it once, scores every recognizer with one matrix product, applies the
-optional stability filters and publishes.
+Thin glue over the core (:mod:`clip_state_recognition.frame_pipeline`): an inference thread
+takes the newest image from the subscription whenever it is free
+(:mod:`~clip_state_recognition.ros.pulled_subscription`: history depth 1, frames it has no
+time for are never converted to Python), decodes it with the shared decoder, embeds it once,
+scores every recognizer with one matrix product, applies the optional stability filters and
+publishes. The executor only serves services, parameters and timers.
 
 Topics (``P`` is ``state_prefix``, default ``/state``):
   * ``P/<name>`` ``std_msgs/Bool``, reliable + transient local: late subscribers get the
@@ -19,6 +21,8 @@ Topics (``P`` is ``state_prefix``, default ``/state``):
     values ``state``, ``raw_state``, ``score``, ``threshold``, ``margin``).
   * ``/diagnostics``: input and processed rates, dropped and bad frames, latency, model,
     device and every recognizer's last state, score and age; stale input is a warning.
+    Frames the publisher sent while the model was busy count as dropped (from the
+    publication sequence numbers, while the topic has one publisher).
 
 Services (``std_srvs/Trigger``): ``~/recognize`` answers (JSON in ``message``) with every
 state for the next decodable frame received after the request; ``~/reload`` re-reads the
@@ -79,7 +83,6 @@ from clip_state_recognition.bank import RecognizerBank
 from clip_state_recognition.errors import ClipStateError, ImageDecodeError
 from clip_state_recognition.frame_pipeline import (
     FramePipeline,
-    LatestFrameSlot,
     ProcessedFrame,
     RateLimiter,
     resolve_recognizer_paths,
@@ -88,7 +91,13 @@ from clip_state_recognition.frame_pipeline import (
 from clip_state_recognition.image_decode import ImageFieldError
 from clip_state_recognition.model_spec import DEFAULT_MODEL_NAME, DEFAULT_PRETRAINED, ModelSpec
 from clip_state_recognition.recognizer_file import Recognizer, load_recognizers
-from clip_state_recognition.runtime_stats import FaultThrottle, RuntimeStats, StatsSnapshot
+from clip_state_recognition.ros.pulled_subscription import PulledSubscription
+from clip_state_recognition.runtime_stats import (
+    FaultThrottle,
+    RuntimeStats,
+    SequenceGaps,
+    StatsSnapshot,
+)
 from clip_state_recognition.stability import StabilityConfig, StateFilterBank
 
 PACKAGE = "clip_state_recognition"
@@ -99,6 +108,10 @@ RELIABILITIES = {"best_effort": ReliabilityPolicy.BEST_EFFORT,
 COMPRESSED_TYPE = "sensor_msgs/msg/CompressedImage"
 RAW_TYPE = "sensor_msgs/msg/Image"
 FAULT_REPORT_PERIOD_S = 5.0
+TAKE_TIMEOUT_S = 0.2
+"""How long the inference thread waits for a frame before it checks for shutdown."""
+TOPIC_TYPE_CHECK_S = 2.0
+"""How often an idle node checks which message type its image topic carries."""
 INHERIT_HYSTERESIS = -1.0
 INHERIT_FRAMES = 0
 
@@ -241,6 +254,13 @@ def check_number(parameter: Parameter, descriptor: ParameterDescriptor) -> str |
     return None
 
 
+def _age_s(received_ns: int | None) -> float:
+    """Seconds since the middleware received a message (0 when it gave no time)."""
+    if not received_ns:
+        return 0.0
+    return max(0.0, (time.time_ns() - received_ns) / 1e9)
+
+
 def _kv(key: str, value: Any) -> KeyValue:
     if value is None:
         text = "n/a"
@@ -282,7 +302,7 @@ class StateRecognizerNode(Node):
         self._stats = RuntimeStats()
         self._faults = FaultThrottle(FAULT_REPORT_PERIOD_S)
         self._limiter = RateLimiter(float(self.get_parameter("max_rate_hz").value))
-        self._slot: LatestFrameSlot[_Frame] = LatestFrameSlot()
+        self._gaps = SequenceGaps()
         self._stopping = threading.Event()
 
         self._embedder = self._load_model()
@@ -318,18 +338,17 @@ class StateRecognizerNode(Node):
         self._image_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                                      reliability=self._reliability,
                                      durability=qos_profile_sensor_data.durability)
-        self._image_group = MutuallyExclusiveCallbackGroup()
         self._compressed = bool(self.get_parameter("compressed").value) \
             or self._topic.rstrip("/").endswith("/compressed")
-        self._subscription = self._subscribe(self._compressed)
+        self._follow_type = not self.get_parameter("compressed").value
+        self._type_checked_at = time.monotonic()
+        self._images = self._subscribe(self._compressed)
         # One group per service: a pending ~/recognize never blocks frames or ~/reload.
         self.create_service(Trigger, "~/recognize", self._on_recognize,
                             callback_group=MutuallyExclusiveCallbackGroup())
         self.create_service(Trigger, "~/reload", self._on_reload,
                             callback_group=MutuallyExclusiveCallbackGroup())
         self.create_timer(1.0, self._publish_diagnostics)
-        if not self.get_parameter("compressed").value:
-            self.create_timer(2.0, self._follow_topic_type)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._parameters_changed)
 
@@ -385,10 +404,9 @@ class StateRecognizerNode(Node):
 
         return ClipEmbedder(self._spec, device=self._device, precision=self._precision)
 
-    def _subscribe(self, compressed: bool) -> Any:
+    def _subscribe(self, compressed: bool) -> PulledSubscription:
         message_type = CompressedImage if compressed else Image
-        return self.create_subscription(message_type, self._topic, self._on_image,
-                                        self._image_qos, callback_group=self._image_group)
+        return PulledSubscription(self, message_type, self._topic, self._image_qos)
 
     # --- recognizers, publishers and stability ----------------------------------------------
 
@@ -505,31 +523,52 @@ class StateRecognizerNode(Node):
 
     # --- frames ---------------------------------------------------------------------------
 
-    def _on_image(self, message: Any) -> None:
-        now = time.monotonic()
-        self._sequence += 1
-        replaced = self._slot.put(_Frame(self._sequence, message, now))
-        self._stats.record_received(now, replaced_unprocessed=replaced)
-
     def _follow_topic_type(self) -> None:
         """Switch between Image and CompressedImage to match what the topic carries."""
-        if self._subscription.get_publisher_count() > 0:
+        if self._images.publisher_count() > 0:
             return
         types = {info.topic_type for info in self.get_publishers_info_by_topic(self._topic)}
         wanted = {COMPRESSED_TYPE: True, RAW_TYPE: False}
         if len(types) == 1 and (kind := next(iter(types))) in wanted \
                 and wanted[kind] != self._compressed:
-            self.destroy_subscription(self._subscription)
+            self._images.destroy()
             self._compressed = wanted[kind]
-            self._subscription = self._subscribe(self._compressed)
+            self._images = self._subscribe(self._compressed)
             self.get_logger().info(f"{self._topic} carries {kind}: subscribed to that type")
+
+    def _next_frame(self) -> _Frame | None:
+        """Take the newest image (waiting briefly), count what its publisher sent meanwhile."""
+        taken = self._images.take(TAKE_TIMEOUT_S)
+        now = time.monotonic()
+        if taken is None:
+            if self._follow_type and now - self._type_checked_at >= TOPIC_TYPE_CHECK_S:
+                self._type_checked_at = now
+                self._follow_topic_type()
+            return None
+        message, info = taken
+        if self._images.publisher_count() == 1:
+            skipped = self._gaps.skipped(info.get("publication_sequence_number"))
+        else:
+            self._gaps.reset()
+            skipped = 0
+        self._sequence += 1
+        self._stats.record_received(now, skipped=skipped)
+        return _Frame(self._sequence, message, now - _age_s(info.get("received_timestamp")))
 
     def _run_inference(self) -> None:
         while not self._stopping.is_set():
             delay = self._limiter.delay(time.monotonic())
             if delay > 0 and self._stopping.wait(delay):
                 break
-            frame = self._slot.take(timeout=0.5)
+            try:
+                frame = self._next_frame()
+            except Exception as error:  # noqa: BLE001 - reported; shutdown ends the loop
+                if self._stopping.is_set() or not self.context.ok():
+                    break
+                self._report_fault("take", f"taking a frame from {self._topic} failed: "
+                                   f"{type(error).__name__}: {error}", error=True)
+                self._stopping.wait(TAKE_TIMEOUT_S)
+                continue
             if frame is None:
                 continue
             self._limiter.started(time.monotonic())
@@ -700,7 +739,6 @@ class StateRecognizerNode(Node):
     def stop(self) -> None:
         """Stop the inference thread and release any waiting service call."""
         self._stopping.set()
-        self._slot.close()
         if self._worker.is_alive() and threading.current_thread() is not self._worker:
             self._worker.join(timeout=5.0)
         with self._waiters_lock:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 from types import SimpleNamespace
 
 import numpy as np
@@ -11,7 +10,6 @@ import pytest
 from clip_state_recognition.bank import RecognizerBank
 from clip_state_recognition.frame_pipeline import (
     FramePipeline,
-    LatestFrameSlot,
     RateLimiter,
     resolve_recognizer_paths,
     results_table,
@@ -23,7 +21,12 @@ from clip_state_recognition.image_decode import (
 )
 from clip_state_recognition.model_spec import ModelRef
 from clip_state_recognition.recognizer_file import Provenance, Recognizer
-from clip_state_recognition.runtime_stats import FaultThrottle, RateMeter, RuntimeStats
+from clip_state_recognition.runtime_stats import (
+    FaultThrottle,
+    RateMeter,
+    RuntimeStats,
+    SequenceGaps,
+)
 from clip_state_recognition.stability import StabilityConfig, StateFilterBank
 
 REF = ModelRef("fake", None, None)
@@ -60,25 +63,6 @@ def solid(colour: tuple[int, int, int]) -> SimpleNamespace:
     image = np.zeros((4, 6, 3), np.uint8)
     image[:] = colour
     return SimpleNamespace(**encode_image_fields(image, "bgr8", row_padding=2))
-
-
-def test_slot_keeps_only_the_newest_item_and_reports_replacements():
-    slot: LatestFrameSlot[int] = LatestFrameSlot()
-    assert slot.put(1) is False
-    assert slot.put(2) is True
-    assert slot.put(3) is True
-    assert slot.take(timeout=0) == 3
-    assert slot.take(timeout=0) is None
-
-
-def test_closing_the_slot_releases_a_waiting_taker():
-    slot: LatestFrameSlot[int] = LatestFrameSlot()
-    taken = []
-    taker = threading.Thread(target=lambda: taken.append(slot.take(timeout=30)))
-    taker.start()
-    slot.close()
-    taker.join(timeout=5)
-    assert not taker.is_alive() and taken == [None]
 
 
 def test_rate_limiter_spaces_frames():
@@ -144,8 +128,8 @@ def test_stats_account_for_every_message():
     stats = RuntimeStats()
     result = bank(recognizer("reddish", ["red"], [1.0], 0.0)).evaluate(
         np.array([1.0, 0.0, 0.0]))
-    for index in range(10):
-        stats.record_received(float(index), replaced_unprocessed=index in (3, 4))
+    for index in range(2, 10):  # 8 taken, 2 skipped before the one at 4.0
+        stats.record_received(float(index), skipped=2 if index == 4 else 0)
     for _ in range(3):
         stats.record_bad("encoding")
     stats.record_bad("data")
@@ -170,7 +154,22 @@ def test_rate_meter_and_fault_throttle():
     for index in range(11):
         meter.record(index * 0.1)
     assert meter.rate(1.0) == pytest.approx(10.0)
+    meter.record(1.5, count=5)
+    assert meter.rate(1.5) == pytest.approx(15 / 1.5)
     assert meter.rate(100.0) == 0.0
+
+
+def test_sequence_gaps_count_messages_never_taken():
+    gaps = SequenceGaps()
+    assert gaps.skipped(7) == 0  # nothing to compare with yet
+    assert gaps.skipped(8) == 0
+    assert gaps.skipped(12) == 3
+    assert gaps.skipped(2) == 0  # the publisher restarted
+    assert gaps.skipped(4) == 1
+    assert gaps.skipped(None) == 0 and gaps.skipped(6) == 0  # unknown, then a fresh start
+    assert gaps.skipped(SequenceGaps.UNSUPPORTED) == 0 and gaps.skipped(9) == 0
+    gaps.reset()
+    assert gaps.skipped(20) == 0 and gaps.skipped(21) == 0
     throttle = FaultThrottle(period_s=5.0)
     assert throttle.should_report("bad:encoding", 0.0) == (True, 0)
     assert throttle.should_report("bad:encoding", 1.0) == (False, 0)
