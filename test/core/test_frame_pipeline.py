@@ -1,4 +1,4 @@
-"""The node's ROS-free middle: newest-frame slot, rate limit, pipeline, statistics."""
+"""The node's ROS-free middle: rate limit, pipeline, statistics."""
 
 from __future__ import annotations
 

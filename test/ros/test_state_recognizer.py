@@ -362,7 +362,7 @@ def test_fuzzed_images_never_stop_the_node(harness):
     assert values["frames_received"] - accounted in (0, 1), values
     assert values["failed_frames"] == 0
     output = harness.node.output()
-    # Which malformed message is decoded first depends on which ones the newest-frame slot
+    # Which malformed message is decoded first depends on which ones the depth-1 image history
     # dropped, so any of the unsupported encodings may be the one named.
     assert re.search(rf"bad image skipped: {re.escape(TOPIC)}: encoding: '[^']*' is not "
                      "supported", output), output
