@@ -320,6 +320,39 @@ def test_diagnostics_report_counts_model_states_and_stale_input(harness):
     assert stale.level == DiagnosticStatus.WARN
 
 
+def counters(harness) -> dict[str, int]:
+    status = diagnostics_status(harness, "input")
+    return {key: int(value) for key, value in values_of(status).items()
+            if key.startswith("frames_")}
+
+
+def test_frames_published_faster_than_processed_are_skipped_counted_and_newest_kept(harness):
+    number = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=2.0)
+    assert set_parameter(harness, "max_rate_hz", number).successful
+    try:
+        before = counters(harness)
+        harness.send_rgb("a")  # starts a 0.5 s gap before the node takes the next frame
+        message = image_message(harness.scene.frames["b"], seconds=0)
+        for _ in range(40):  # 40 frames in about 0.2 s
+            harness.next_second += 1
+            message.header.stamp.sec = harness.next_second
+            harness.publisher.publish(message)
+            time.sleep(0.005)
+        newest = harness.next_second
+        harness.helper.wait_for(lambda: any(array.header.stamp.sec == newest
+                                            for array in list(harness.aggregates)), 10,
+                                what="the aggregate of the newest frame")
+        time.sleep(1.2)
+        after = counters(harness)
+    finally:
+        zero = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.0)
+        assert set_parameter(harness, "max_rate_hz", zero).successful
+    processed = after["frames_processed"] - before["frames_processed"]
+    assert after["frames_received"] - before["frames_received"] == 41, (before, after)
+    assert 2 <= processed <= 4, (before, after)  # "a", the newest, maybe one in between
+    assert after["frames_dropped"] - before["frames_dropped"] == 41 - processed
+
+
 def bad_image(kind: int, rng: np.random.Generator) -> Image:
     """One malformed Image of a dozen kinds."""
     good = image_message(np.zeros((6, 8, 3), np.uint8), seconds=1)
@@ -361,6 +394,9 @@ def test_fuzzed_images_never_stop_the_node(harness):
                  + values["frames_dropped"] + values["failed_frames"])
     assert values["frames_received"] - accounted in (0, 1), values
     assert values["failed_frames"] == 0
+    # The node takes the newest message when it is free, so some bad ones are skipped
+    # (counted as dropped); most must still have gone through the decoder.
+    assert values["bad_messages"] >= bad_sent // 3, values
     output = harness.node.output()
     # Which malformed message is decoded first depends on which ones the depth-1 image history
     # dropped, so any of the unsupported encodings may be the one named.
