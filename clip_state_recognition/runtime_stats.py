@@ -122,8 +122,9 @@ class StatsSnapshot:
     Attributes:
         received: Image messages published to the node: taken, plus those it skipped.
         processed: Frames decoded, embedded and published.
-        dropped: Frames published but never taken: replaced by a newer one while the model
-            was busy, or lost on the way (best-effort QoS); see :class:`SequenceGaps`.
+        dropped: Frames published but never processed: replaced by a newer one while the
+            model was busy or held back by the rate limit, or lost on the way (best-effort
+            QoS); see :class:`SequenceGaps`.
         bad: Messages that could not be decoded.
         bad_by_field: ``bad`` split by the message field at fault.
         failed: Frames that decoded but failed in the model (counted, not published).
@@ -179,6 +180,11 @@ class RuntimeStats:
             self._dropped += skipped
             self._last_input = now
             self._input.record(now, 1 + skipped)
+
+    def record_dropped(self) -> None:
+        """One taken message was replaced by a newer one before it was processed."""
+        with self._lock:
+            self._dropped += 1
 
     def record_bad(self, fault_field: str) -> None:
         """One message could not be decoded because of ``fault_field``."""

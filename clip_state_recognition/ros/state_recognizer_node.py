@@ -110,6 +110,8 @@ RAW_TYPE = "sensor_msgs/msg/Image"
 FAULT_REPORT_PERIOD_S = 5.0
 TAKE_TIMEOUT_S = 0.2
 """How long the inference thread waits for a frame before it checks for shutdown."""
+RATE_PROBE_S = 0.5
+"""While max_rate_hz holds frames back longer than this, the topic is looked at this often."""
 TOPIC_TYPE_CHECK_S = 2.0
 """How often an idle node checks which message type its image topic carries."""
 INHERIT_HYSTERESIS = -1.0
@@ -536,9 +538,9 @@ class StateRecognizerNode(Node):
             self._images = self._subscribe(self._compressed)
             self.get_logger().info(f"{self._topic} carries {kind}: subscribed to that type")
 
-    def _next_frame(self) -> _Frame | None:
-        """Take the newest image (waiting briefly), count what its publisher sent meanwhile."""
-        taken = self._images.take(TAKE_TIMEOUT_S)
+    def _next_frame(self, timeout_s: float) -> _Frame | None:
+        """Take the newest image (waiting up to ``timeout_s``), count what was skipped."""
+        taken = self._images.take(timeout_s)
         now = time.monotonic()
         if taken is None:
             if self._follow_type and now - self._type_checked_at >= TOPIC_TYPE_CHECK_S:
@@ -556,12 +558,22 @@ class StateRecognizerNode(Node):
         return _Frame(self._sequence, message, now - _age_s(info.get("received_timestamp")))
 
     def _run_inference(self) -> None:
+        held: _Frame | None = None
         while not self._stopping.is_set():
             delay = self._limiter.delay(time.monotonic())
-            if delay > 0 and self._stopping.wait(delay):
-                break
             try:
-                frame = self._next_frame()
+                if delay > RATE_PROBE_S:
+                    # Held back by max_rate_hz for a while: look at the topic meanwhile, so
+                    # that the input is seen alive (stale-input diagnostics), keep the newest.
+                    if self._stopping.wait(RATE_PROBE_S):
+                        break
+                    held = self._newer(held, self._next_frame(0.0))
+                    continue
+                if delay > 0 and self._stopping.wait(delay):
+                    break
+                frame = self._newer(held, self._next_frame(
+                    0.0 if held is not None else TAKE_TIMEOUT_S))
+                held = None
             except Exception as error:  # noqa: BLE001 - reported; shutdown ends the loop
                 if self._stopping.is_set() or not self.context.ok():
                     break
@@ -580,6 +592,14 @@ class StateRecognizerNode(Node):
                 self._stats.record_failed()
                 self._report_fault("processing", f"frame from {self._topic} failed in the "
                                    f"model: {type(error).__name__}: {error}", error=True)
+
+    def _newer(self, held: _Frame | None, taken: _Frame | None) -> _Frame | None:
+        """``taken`` if there is one (``held`` is then dropped), else ``held``."""
+        if taken is None:
+            return held
+        if held is not None:
+            self._stats.record_dropped()
+        return taken
 
     def _handle(self, frame: _Frame) -> None:
         try:

@@ -130,12 +130,13 @@ def test_stats_account_for_every_message():
         np.array([1.0, 0.0, 0.0]))
     for index in range(2, 10):  # 8 taken, 2 skipped before the one at 4.0
         stats.record_received(float(index), skipped=2 if index == 4 else 0)
+    stats.record_dropped()  # one of the taken ones was replaced before processing
     for _ in range(3):
         stats.record_bad("encoding")
     stats.record_bad("data")
     stats.record_failed()
-    for index in range(3):
-        stats.record_processed(9.0 + index, received_at=8.9 + index, compute_s=0.05,
+    for index in range(2):
+        stats.record_processed(10.0 + index, received_at=9.9 + index, compute_s=0.05,
                                results=result, states=[True])
     snapshot = stats.snapshot(12.0)
     assert snapshot.received == 10

@@ -353,6 +353,30 @@ def test_frames_published_faster_than_processed_are_skipped_counted_and_newest_k
     assert after["frames_dropped"] - before["frames_dropped"] == 41 - processed
 
 
+def test_a_slow_max_rate_still_sees_the_input_alive(harness):
+    rate = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.25)
+    assert set_parameter(harness, "max_rate_hz", rate).successful
+    try:
+        before = counters(harness)
+        message = image_message(harness.scene.frames["a"], seconds=0)
+        count = len(harness.diagnostics)
+        for _ in range(35):  # 10 Hz for 3.5 s: more than the 1 s stale_input_s of this node
+            harness.next_second += 1
+            message.header.stamp.sec = harness.next_second
+            harness.publisher.publish(message)
+            time.sleep(0.1)
+        inputs = [status for array in list(harness.diagnostics)[count:]
+                  for status in array.status if status.name == "state_recognizer: input"]
+        after = counters(harness)
+    finally:
+        zero = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.0)
+        assert set_parameter(harness, "max_rate_hz", zero).successful
+    assert len(inputs) >= 2
+    assert all(status.level == DiagnosticStatus.OK for status in inputs[1:]), \
+        [status.message for status in inputs]
+    assert after["frames_processed"] - before["frames_processed"] <= 2, (before, after)
+
+
 def bad_image(kind: int, rng: np.random.Generator) -> Image:
     """One malformed Image of a dozen kinds."""
     good = image_message(np.zeros((6, 8, 3), np.uint8), seconds=1)
