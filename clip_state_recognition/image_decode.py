@@ -417,6 +417,15 @@ def _encode_pixels(rgb: np.ndarray, encoding: str) -> np.ndarray:
     return builders[encoding]()
 
 
+def _rgb_array(rgb: np.ndarray) -> np.ndarray:
+    """``rgb`` as an array, checked to be ``HxWx3`` ``uint8`` (``ImageDecodeError`` if not)."""
+    image = np.asarray(rgb)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ImageDecodeError(f"expected an HxWx3 uint8 RGB array, got {image.shape} "
+                               f"{image.dtype}")
+    return image
+
+
 def encode_image_fields(rgb: np.ndarray, encoding: str = "rgb8", *, row_padding: int = 0,
                         big_endian: bool = False) -> dict[str, Any]:
     """The fields of a ``sensor_msgs/Image`` holding ``rgb`` in ``encoding``.
@@ -437,10 +446,7 @@ def encode_image_fields(rgb: np.ndarray, encoding: str = "rgb8", *, row_padding:
     Raises:
         ImageDecodeError: ``rgb`` is not ``HxWx3`` ``uint8`` or the encoding is unknown.
     """
-    image = np.asarray(rgb)
-    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-        raise ImageDecodeError(f"expected an HxWx3 uint8 RGB array, got {image.shape} "
-                               f"{image.dtype}")
+    image = _rgb_array(rgb)
     if row_padding < 0:
         raise ImageDecodeError(f"row_padding must be >= 0, got {row_padding}")
     pixels = _encode_pixels(image, encoding)
@@ -473,10 +479,7 @@ def encode_compressed_fields(rgb: np.ndarray, image_format: str = "jpeg", *,
     Raises:
         ImageDecodeError: ``rgb`` is not ``HxWx3`` ``uint8`` or the format is unknown.
     """
-    image = np.asarray(rgb)
-    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-        raise ImageDecodeError(f"expected an HxWx3 uint8 RGB array, got {image.shape} "
-                               f"{image.dtype}")
+    image = _rgb_array(rgb)
     if image_format not in SUPPORTED_FORMATS:
         raise ImageDecodeError(f"cannot compress to '{image_format}'; use jpeg or png")
     bgr = np.ascontiguousarray(image[:, :, ::-1])

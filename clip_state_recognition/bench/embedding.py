@@ -39,7 +39,7 @@ def _median_seconds(action: Callable[[], object], *, repeats: int, warmup: int =
     return statistics.median(durations)
 
 
-def _frame(height: int, width: int, seed: int = 0) -> np.ndarray:
+def photo_like_frame(height: int, width: int, seed: int = 0) -> np.ndarray:
     """A photo-like frame: smooth gradients plus noise (content does not change the cost)."""
     rng = np.random.default_rng(seed)
     rows, cols = np.mgrid[0:height, 0:width].astype(np.float32)
@@ -50,7 +50,7 @@ def _frame(height: int, width: int, seed: int = 0) -> np.ndarray:
 
 def _throughput_rows(label: str, embedder: ClipEmbedder, *, quick: bool) -> list[str]:
     rows = []
-    frame = _frame(480, 640)
+    frame = photo_like_frame(480, 640)
     for batch_size in (1, 8):
         batch = [frame] * batch_size
         repeats = (3 if quick else 15) if batch_size == 8 else (5 if quick else 30)
@@ -65,7 +65,7 @@ def _preprocess_rows(embedder: ClipEmbedder, *, quick: bool) -> list[str]:
         PreprocessCfg(**open_clip.get_model_preprocess_cfg(embedder.model)), is_train=False)
     rows = []
     for height, width in FRAME_SIZES:
-        frame = _frame(height, width)
+        frame = photo_like_frame(height, width)
         repeats = 10 if quick else 60
         ours = _median_seconds(lambda: preprocess_batch([frame], embedder.preprocess_config),
                                repeats=repeats)

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from clip_state_recognition.bench.embedding import photo_like_frame
 from clip_state_recognition.image_decode import encode_image_fields
 from clip_state_recognition.model_spec import ModelSpec
 from clip_state_recognition.recognizer_file import load_recognizers, save_recognizer
@@ -43,14 +44,6 @@ DDS_PROFILE = REPO / "config" / "fastdds_large_shm.xml"
 INPUT_RATE_HZ = 30.0
 SIZES = ((480, 640), (1080, 1920))
 NODE = "/state_recognizer"
-
-
-def _frame(height: int, width: int, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    rows, cols = np.mgrid[0:height, 0:width].astype(np.float32)
-    base = 128 + 90 * np.sin(cols[..., None] / width * np.array([3.0, 5.0, 7.0])
-                             + rows[..., None] / height * np.array([4.0, 2.0, 6.0]))
-    return np.clip(base + rng.normal(0, 8, base.shape), 0, 255).astype(np.uint8)
 
 
 def _write_recognizers(folder: Path, spec: ModelSpec, count: int) -> list[Path]:
@@ -308,7 +301,7 @@ def _throughput(bench: _Bench, process: subprocess.Popen, embedder: Any, *, seco
     rows = []
     vga_encoder = float("nan")
     for height, width in SIZES:
-        rgb = _frame(height, width)
+        rgb = photo_like_frame(height, width)
         message = bench.image(rgb)
         _stream(bench, process, message, rate_hz=INPUT_RATE_HZ, seconds=2.0)
         encoder_rates, encoder_cpu, node_rates, node_cpu, ratios = [], [], [], [], []
@@ -382,14 +375,15 @@ def run(*, quick: bool) -> str:
             _wait_ready(bench, process, log, 300)
             rows, vga_encoder = _throughput(bench, process, embedder, seconds=seconds,
                                             rounds=rounds)
-            vga = bench.image(_frame(480, 640))
+            vga_rgb = photo_like_frame(480, 640)
+            vga = bench.image(vga_rgb)
             flood_hz = min(200.0, max(INPUT_RATE_HZ, 2 * vga_encoder))
             marginal = _marginal(bench, process, vga, sets, rate_hz=flood_hz,
                                  seconds=seconds, rounds=rounds)
             bench.set_recognizers(sets["1"])
             bench.watch_bool(f"/state/{sets['1'][0].stem}")
             bench.wait(lambda: len(bench.bools) > 0, 10)
-            _, encoder_seconds, _ = _encoder_fps(embedder, _frame(480, 640), repeats=10)
+            _, encoder_seconds, _ = _encoder_fps(embedder, vga_rgb, repeats=10)
             latencies = _latency(bench, vga, frames=10 if quick else 40)
         finally:
             vit_status = _stop(process)
