@@ -10,6 +10,8 @@ from __future__ import annotations
 import re
 import signal
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -57,12 +59,16 @@ class Harness:
         self.diagnostics = helper.collect(DiagnosticArray, "/diagnostics", RELIABLE)
         self.next_second = 1000
 
-    def send(self, message: Image, *, timeout: float = 20.0) -> DiagnosticArray:
-        """Publish a frame with a fresh stamp; returns the node's aggregate for it."""
+    def publish(self, message: Image) -> int:
+        """Publish a frame with a fresh stamp; returns the stamp's seconds."""
         self.next_second += 1
         message.header.stamp.sec = self.next_second
         self.publisher.publish(message)
-        second = self.next_second
+        return self.next_second
+
+    def send(self, message: Image, *, timeout: float = 20.0) -> DiagnosticArray:
+        """Publish a frame with a fresh stamp; returns the node's aggregate for it."""
+        second = self.publish(message)
         return self.helper.wait_for(
             lambda: next((array for array in list(self.aggregates)
                           if array.header.stamp.sec == second), None),
@@ -326,27 +332,32 @@ def counters(harness) -> dict[str, int]:
             if key.startswith("frames_")}
 
 
-def test_frames_published_faster_than_processed_are_skipped_counted_and_newest_kept(harness):
-    number = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=2.0)
-    assert set_parameter(harness, "max_rate_hz", number).successful
+@contextmanager
+def max_rate(harness, rate_hz: float) -> Iterator[None]:
+    """Run the body with the node's max_rate_hz set to ``rate_hz``, then unlimited again."""
+    def set_rate(value: float) -> None:
+        number = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+        assert set_parameter(harness, "max_rate_hz", number).successful
+    set_rate(rate_hz)
     try:
+        yield
+    finally:
+        set_rate(0.0)
+
+
+def test_frames_published_faster_than_processed_are_skipped_counted_and_newest_kept(harness):
+    with max_rate(harness, 2.0):
         before = counters(harness)
         harness.send_rgb("a")  # starts a 0.5 s gap before the node takes the next frame
         message = image_message(harness.scene.frames["b"], seconds=0)
         for _ in range(40):  # 40 frames in about 0.2 s
-            harness.next_second += 1
-            message.header.stamp.sec = harness.next_second
-            harness.publisher.publish(message)
+            newest = harness.publish(message)
             time.sleep(0.005)
-        newest = harness.next_second
         harness.helper.wait_for(lambda: any(array.header.stamp.sec == newest
                                             for array in list(harness.aggregates)), 10,
                                 what="the aggregate of the newest frame")
         time.sleep(1.2)
         after = counters(harness)
-    finally:
-        zero = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.0)
-        assert set_parameter(harness, "max_rate_hz", zero).successful
     processed = after["frames_processed"] - before["frames_processed"]
     assert after["frames_received"] - before["frames_received"] == 41, (before, after)
     assert 2 <= processed <= 4, (before, after)  # "a", the newest, maybe one in between
@@ -354,23 +365,16 @@ def test_frames_published_faster_than_processed_are_skipped_counted_and_newest_k
 
 
 def test_a_slow_max_rate_still_sees_the_input_alive(harness):
-    rate = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.25)
-    assert set_parameter(harness, "max_rate_hz", rate).successful
-    try:
+    with max_rate(harness, 0.25):
         before = counters(harness)
         message = image_message(harness.scene.frames["a"], seconds=0)
         count = len(harness.diagnostics)
         for _ in range(35):  # 10 Hz for 3.5 s: more than the 1 s stale_input_s of this node
-            harness.next_second += 1
-            message.header.stamp.sec = harness.next_second
-            harness.publisher.publish(message)
+            harness.publish(message)
             time.sleep(0.1)
         inputs = [status for array in list(harness.diagnostics)[count:]
                   for status in array.status if status.name == "state_recognizer: input"]
         after = counters(harness)
-    finally:
-        zero = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.0)
-        assert set_parameter(harness, "max_rate_hz", zero).successful
     assert len(inputs) >= 2
     assert all(status.level == DiagnosticStatus.OK for status in inputs[1:]), \
         [status.message for status in inputs]
