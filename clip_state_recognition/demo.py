@@ -30,15 +30,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from clip_state_recognition.bag_evaluation import (
+from clip_state_recognition.usecases.bag_evaluation import (
     StateAccuracy,
     format_accuracy_table,
     score_decisions,
 )
-from clip_state_recognition.bags import header_stamp_ns, iter_image_messages
+from clip_state_recognition.bags.bag_files import header_stamp_ns, iter_image_messages
 from clip_state_recognition.errors import ClipStateError
-from clip_state_recognition.labels import GroundTruth, load_labels
-from clip_state_recognition.model_spec import ModelSpec
+from clip_state_recognition.bags.labels import GroundTruth, load_labels
+from clip_state_recognition.core.model_spec import ModelSpec
 
 PACKAGE = "clip_state_recognition"
 REPO_ROOT = Path(__file__).resolve().parents[1]

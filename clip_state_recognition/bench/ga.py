@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from clip_state_recognition.optimizer.paper import GAConfig, optimize_paper
+from clip_state_recognition.offline.optimizer.paper import GAConfig, optimize_paper
 
 IMAGE_COUNTS = (20, 80)
 PROMPT_COUNTS = (8, 16, 32)

@@ -6,7 +6,7 @@ one core; ``--paper-check 2`` adds about two); it writes ``doc/RESULTS_GENERALIZ
 
 Task families:
 
-- the synthetic families of :mod:`clip_state_recognition.synthetic` (per-image offset,
+- the synthetic families of :mod:`clip_state_recognition.bench.synthetic` (per-image offset,
   visibility nuisance, contradicting prompts, noise, domain shift, outliers, wrong labels,
   all mixed, all mixed with 80 images), ``--seeds`` tasks each;
 - the fixture families: the paper's twelve tasks rendered by
@@ -36,10 +36,11 @@ from pathlib import Path
 
 import numpy as np
 
-from clip_state_recognition import method, synthetic
-from clip_state_recognition.optimizer import generalize
-from clip_state_recognition.optimizer.fast import FastConfig
-from clip_state_recognition.similarity_file import SimilaritySet
+from clip_state_recognition.core import method
+from clip_state_recognition.bench import synthetic
+from clip_state_recognition.offline.optimizer import generalize
+from clip_state_recognition.offline.optimizer.fast import FastConfig
+from clip_state_recognition.offline.similarity_file import SimilaritySet
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_OUT = REPO_ROOT / "doc" / "RESULTS_GENERALIZATION.md"
@@ -130,11 +131,11 @@ def fixture_tasks(seeds: int) -> tuple[Iterator[tuple[str, int, SimilaritySet]],
     try:
         import torch
 
-        from clip_state_recognition.embedding import ClipEmbedder
+        from clip_state_recognition.core.embedding import ClipEmbedder
         from clip_state_recognition.fixture.datasets import EVAL_SPLIT, OPT_SPLIT, TASKS
         from clip_state_recognition.fixture.families import render_scene
-        from clip_state_recognition.model_spec import ModelSpec
-        from clip_state_recognition.prompts import prompts_from_file
+        from clip_state_recognition.core.model_spec import ModelSpec
+        from clip_state_recognition.offline.prompts import prompts_from_file
 
         torch.set_num_threads(1)
         embedder = ClipEmbedder(ModelSpec.fixture(), device="cpu")
@@ -256,7 +257,7 @@ def verdict(families: Sequence[str], table: dict[tuple[str, str], Cell], name: s
 
 def paper_check(families: Sequence[str], seeds: int) -> list[dict]:
     """Real paper mode (DEAP) against its NumPy replica for OPT-2 on a few seeds."""
-    from clip_state_recognition.optimizer.paper import GAConfig, optimize_paper
+    from clip_state_recognition.offline.optimizer.paper import GAConfig, optimize_paper
 
     rows = []
     for family in families:

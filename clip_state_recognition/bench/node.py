@@ -34,9 +34,9 @@ from typing import Any
 import numpy as np
 
 from clip_state_recognition.bench.embedding import photo_like_frame
-from clip_state_recognition.image_decode import encode_image_fields
-from clip_state_recognition.model_spec import ModelSpec
-from clip_state_recognition.recognizer_file import load_recognizers, save_recognizer
+from clip_state_recognition.core.image_decode import encode_image_fields
+from clip_state_recognition.core.model_spec import ModelSpec
+from clip_state_recognition.core.recognizer_file import load_recognizers, save_recognizer
 
 REPO = Path(__file__).resolve().parents[2]
 SHIPPED = REPO / "recognizers" / "vit_b32"
@@ -354,7 +354,7 @@ def run(*, quick: bool) -> str:
         os.environ.setdefault(variable, str(DDS_PROFILE))
     import torch
 
-    from clip_state_recognition.embedding import ClipEmbedder
+    from clip_state_recognition.core.embedding import ClipEmbedder
 
     threads = int(os.environ.get("OMP_NUM_THREADS", "0") or 0)
     if threads:

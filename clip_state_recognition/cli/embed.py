@@ -5,8 +5,8 @@
     clip-state embed DATASET --prompts PROMPTS.yaml [model options] --out SIMS.npz
 
 ``DATASET`` is a labelled folder (``opt/true``, ``opt/false``, optionally ``eval/true``,
-``eval/false``; see :mod:`clip_state_recognition.dataset`). The prompts come from a prompt
-file (:func:`clip_state_recognition.prompts.prompts_from_file`). The result is a similarity
+``eval/false``; see :mod:`clip_state_recognition.offline.dataset`). The prompts come from a prompt
+file (:func:`clip_state_recognition.offline.prompts.prompts_from_file`). The result is a similarity
 file (METHOD.md section 9) for ``clip-state optimize``, written only once every image has
 been embedded.
 """
@@ -23,10 +23,10 @@ from numpy.typing import NDArray
 
 from clip_state_recognition.cli.model_options import (add_batch_size_argument,
                                                       add_model_arguments, embedder_from_args)
-from clip_state_recognition.dataset import (LabelledFile, iter_image_batches, labels_of,
+from clip_state_recognition.offline.dataset import (LabelledFile, iter_image_batches, labels_of,
                                             scan_image_folder_dataset)
 from clip_state_recognition.errors import DatasetError, SimilarityFileError
-from clip_state_recognition.similarity_file import SimilaritySet, save_similarities
+from clip_state_recognition.offline.similarity_file import SimilaritySet, save_similarities
 
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
@@ -62,7 +62,7 @@ def split_similarities(embedder: Any, files: tuple[LabelledFile, ...],
 
 def run(args: argparse.Namespace) -> int:
     """Embed the dataset and write the similarity file."""
-    from clip_state_recognition.prompts import prompts_from_file
+    from clip_state_recognition.offline.prompts import prompts_from_file
 
     if args.batch_size < 1:
         raise DatasetError(f"--batch-size must be at least 1, got {args.batch_size}")

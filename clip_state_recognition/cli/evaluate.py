@@ -6,9 +6,9 @@
     clip-state evaluate --sims SIMS.npz --recognizers FILE_OR_DIR... [--json OUT]
     clip-state evaluate --bag BAG --labels LABELS --recognizers FILE_OR_DIR... [model options]
 
-With ``DATASET`` (a labelled folder, see :mod:`clip_state_recognition.dataset`) the images
+With ``DATASET`` (a labelled folder, see :mod:`clip_state_recognition.offline.dataset`) the images
 are embedded with the model the options name and scored by a
-:class:`~clip_state_recognition.bank.RecognizerBank`, exactly as the node scores frames.
+:class:`~clip_state_recognition.core.bank.RecognizerBank`, exactly as the node scores frames.
 With ``--sims`` the cached similarities are used (no CLIP); every prompt of a recognizer
 must be among the file's prompts. Give ``DATASET`` before ``--recognizers`` (which takes
 several paths). Recognizers made for another model than the data are rejected.
@@ -40,12 +40,12 @@ from clip_state_recognition.cli.evaluate_bag import add_bag_arguments, run_bag
 from clip_state_recognition.cli.model_options import (add_batch_size_argument,
                                                       add_model_arguments, embedder_from_args,
                                                       model_spec_from_args)
-from clip_state_recognition.dataset import iter_image_batches, labels_of, scan_image_folder_dataset
+from clip_state_recognition.offline.dataset import iter_image_batches, labels_of, scan_image_folder_dataset
 from clip_state_recognition.errors import (ClipStateError, DatasetError, RecognizerFileError,
                                            SimilarityFileError)
-from clip_state_recognition.recognizer_file import Recognizer, load_recognizers
-from clip_state_recognition.report import format_percent
-from clip_state_recognition.similarity_file import load_similarities
+from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
+from clip_state_recognition.offline.report import format_percent
+from clip_state_recognition.offline.similarity_file import load_similarities
 
 EXIT_REJECTED = 2
 
@@ -128,7 +128,7 @@ def from_similarities(args: argparse.Namespace) -> Evaluation:
 
 def from_dataset(args: argparse.Namespace) -> Evaluation:
     """Embed a labelled image folder and score it with a recognizer bank."""
-    from clip_state_recognition.bank import RecognizerBank
+    from clip_state_recognition.core.bank import RecognizerBank
 
     dataset = scan_image_folder_dataset(args.dataset)
     expected = model_spec_from_args(args).model_ref()

@@ -3,7 +3,7 @@
 The bag mode of :mod:`clip_state_recognition.cli.evaluate`: no ROS graph; every image frame
 is decoded, embedded and scored as the node would, and each state is scored against the
 ground-truth intervals of the labels file on the frames where it is in view (see
-:mod:`clip_state_recognition.labels`). ``--json`` writes the per-state counts (accuracy in
+:mod:`clip_state_recognition.bags.labels`). ``--json`` writes the per-state counts (accuracy in
 percent) and the per-frame decisions.
 """
 
@@ -14,15 +14,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from clip_state_recognition.bag_evaluation import (
+from clip_state_recognition.usecases.bag_evaluation import (
     BagEvaluation,
     evaluate_bag,
     format_accuracy_table,
 )
 from clip_state_recognition.cli.model_options import embedder_from_args, model_spec_from_args
 from clip_state_recognition.errors import ClipStateError, RecognizerFileError
-from clip_state_recognition.labels import load_labels
-from clip_state_recognition.recognizer_file import load_recognizers
+from clip_state_recognition.bags.labels import load_labels
+from clip_state_recognition.core.recognizer_file import load_recognizers
 
 EXIT_REJECTED = 2
 
@@ -52,7 +52,7 @@ def results_document(evaluation: BagEvaluation, *, model: str) -> dict[str, Any]
 
 def run_bag(args: argparse.Namespace) -> int:
     """Evaluate recognizers on a bag against its labels; print the per-state table."""
-    from clip_state_recognition.bank import RecognizerBank
+    from clip_state_recognition.core.bank import RecognizerBank
     from clip_state_recognition.cli.evaluate import write_json
 
     if args.labels is None:

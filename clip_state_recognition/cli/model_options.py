@@ -3,7 +3,7 @@
 ``--model NAME --pretrained TAG`` (default ``ViT-B-32`` / ``openai``), ``--checkpoint PATH``
 (local weights for the named architecture), ``--model-config PATH`` (a model-config JSON, or
 an open_clip ``local-dir`` folder with its weights), ``--device`` and ``--precision``. They
-map one to one onto :class:`~clip_state_recognition.model_spec.ModelSpec` and the node's
+map one to one onto :class:`~clip_state_recognition.core.model_spec.ModelSpec` and the node's
 ``model_*`` parameters. torch is imported only when :func:`embedder_from_args` is called.
 """
 
@@ -13,10 +13,10 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from clip_state_recognition.model_spec import DEFAULT_MODEL_NAME, DEFAULT_PRETRAINED, ModelSpec
+from clip_state_recognition.core.model_spec import DEFAULT_MODEL_NAME, DEFAULT_PRETRAINED, ModelSpec
 
 if TYPE_CHECKING:
-    from clip_state_recognition.embedding import ClipEmbedder
+    from clip_state_recognition.core.embedding import ClipEmbedder
 
 DEVICE_CHOICES = ("auto", "cpu", "cuda")
 PRECISION_CHOICES = ("fp32", "fp16", "bf16")
@@ -81,12 +81,12 @@ def model_given(args: argparse.Namespace) -> bool:
 
 
 def embedder_from_args(args: argparse.Namespace) -> ClipEmbedder:
-    """Load the :class:`~clip_state_recognition.embedding.ClipEmbedder` the options name.
+    """Load the :class:`~clip_state_recognition.core.embedding.ClipEmbedder` the options name.
 
     Raises:
         ModelLoadError: one line naming the model and what to do.
     """
-    from clip_state_recognition.embedding import ClipEmbedder
+    from clip_state_recognition.core.embedding import ClipEmbedder
 
     return ClipEmbedder(model_spec_from_args(args), device=getattr(args, "device", "auto"),
                         precision=getattr(args, "precision", "fp32"))

@@ -15,7 +15,7 @@ The default method's recognizer is ``DIR/<task>.yaml``, named ``<task>`` (so the
 ``DIR/methods/<task>_<METHOD>.yaml``, named ``<task>_<method>`` (e.g. ``room_door_opt_2``;
 loading ``DIR/methods`` compares them side by side). Beside them: ``report.json``,
 ``report.md`` and one margin figure per method
-(:mod:`clip_state_recognition.report`). Everything is written at once after every method
+(:mod:`clip_state_recognition.offline.report`). Everything is written at once after every method
 has finished, so a failed run leaves ``DIR`` as it was. ``--generations`` and
 ``--population`` shrink the paper's 300 x 300 GA for quick runs.
 """
@@ -35,15 +35,15 @@ import numpy as np
 from clip_state_recognition.cli.model_options import (add_model_arguments, model_given,
                                                       model_spec_from_args)
 from clip_state_recognition.errors import OptimizationError, SimilarityFileError
-from clip_state_recognition.model_spec import ModelRef
-from clip_state_recognition.optimizer.methods import (DEFAULT_METHOD, METHODS, fit_method,
+from clip_state_recognition.core.model_spec import ModelRef
+from clip_state_recognition.offline.optimizer.methods import (DEFAULT_METHOD, METHODS, fit_method,
                                                       parse_method_list)
-from clip_state_recognition.optimizer.paper import GAConfig
-from clip_state_recognition.optimizer.trust import TrustReport, assess, summary_lines
-from clip_state_recognition.recognizer_file import Provenance, Recognizer, save_recognizer
-from clip_state_recognition.report import MethodResult, format_percent, write_report_files
-from clip_state_recognition.similarity_file import SimilaritySet, load_similarities
-from clip_state_recognition.staged_output import staged_directory
+from clip_state_recognition.offline.optimizer.paper import GAConfig
+from clip_state_recognition.offline.optimizer.trust import TrustReport, assess, summary_lines
+from clip_state_recognition.core.recognizer_file import Provenance, Recognizer, save_recognizer
+from clip_state_recognition.offline.report import MethodResult, format_percent, write_report_files
+from clip_state_recognition.offline.similarity_file import SimilaritySet, load_similarities
+from clip_state_recognition.offline.staged_output import staged_directory
 
 PAPER_METHODS = ("OPT-1", "OPT-2", "OPT-3", "ALL", "ONE")
 DEFAULT_METHODS = ",".join(PAPER_METHODS if DEFAULT_METHOD in PAPER_METHODS
@@ -139,7 +139,7 @@ def assess_default(result: MethodResult, sims: SimilaritySet, args: argparse.Nam
                    config: GAConfig) -> TrustReport:
     """How far to trust the default method's recognizer: its cross-validated accuracy on
     held-out optimisation images (the method refitted on each training fold), the class
-    margin and warnings (:mod:`clip_state_recognition.optimizer.trust`)."""
+    margin and warnings (:mod:`clip_state_recognition.offline.optimizer.trust`)."""
     name = result.fit.method
 
     def refit(a: np.ndarray, labels: np.ndarray, seed: int) -> tuple[np.ndarray, float]:

@@ -18,8 +18,8 @@ from pathlib import Path
 
 from clip_state_recognition.cli.model_options import add_model_arguments, model_spec_from_args
 from clip_state_recognition.errors import RecognizerFileError
-from clip_state_recognition.prompts import PromptFile, load_prompt_spec
-from clip_state_recognition.recognizer_file import (
+from clip_state_recognition.offline.prompts import PromptFile, load_prompt_spec
+from clip_state_recognition.core.recognizer_file import (
     Provenance,
     Recognizer,
     load_recognizer,

@@ -1,6 +1,6 @@
 """Publish a bag's image topics over rclpy with the recorded timing (``ros2 bag play`` stand-in).
 
-The bag is read with :mod:`clip_state_recognition.bags` (rosbags, no ROS 2 install) and each
+The bag is read with :mod:`clip_state_recognition.bags.bag_files` (rosbags, no ROS 2 install) and each
 message is published as the serialised CDR bytes stored in the bag, so nothing is converted.
 Timing follows the bag's receive times divided by ``rate``; ``/clock`` (rosgraph_msgs/Clock)
 can be published alongside so nodes with ``use_sim_time`` follow bag time.
@@ -24,7 +24,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
-from clip_state_recognition.bags import RawImageMessage, iter_raw_image_messages, read_bag_info
+from clip_state_recognition.bags.bag_files import RawImageMessage, iter_raw_image_messages, read_bag_info
 from clip_state_recognition.errors import BagError, ClipStateError
 
 NODE_NAME = "bag_replayer"

@@ -5,7 +5,7 @@
     ros2 run clip_state_recognition state_recognizer --ros-args \\
         -p image_topic:=/head_camera/rgb/image_raw -p recognizers:="['/path/to/dir']"
 
-Thin glue over the core (:mod:`clip_state_recognition.frame_pipeline`): an inference thread
+Thin glue over the core (:mod:`clip_state_recognition.usecases.scoring`): an inference thread
 takes the newest image from the subscription whenever it is free
 (:mod:`~clip_state_recognition.ros.pulled_subscription`: history depth 1, frames it has no
 time for are never converted to Python), decodes it with the shared decoder, embeds it once,
@@ -79,26 +79,26 @@ from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Bool, Float32
 from std_srvs.srv import Trigger
 
-from clip_state_recognition.bank import RecognizerBank
+from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.errors import ClipStateError, ImageDecodeError
-from clip_state_recognition.frame_pipeline import (
+from clip_state_recognition.usecases.scoring import (
     FramePipeline,
     ProcessedFrame,
     RateLimiter,
     resolve_recognizer_paths,
     results_table,
 )
-from clip_state_recognition.image_decode import ImageFieldError
-from clip_state_recognition.model_spec import DEFAULT_MODEL_NAME, DEFAULT_PRETRAINED, ModelSpec
-from clip_state_recognition.recognizer_file import Recognizer, load_recognizers
+from clip_state_recognition.core.image_decode import ImageFieldError
+from clip_state_recognition.core.model_spec import DEFAULT_MODEL_NAME, DEFAULT_PRETRAINED, ModelSpec
+from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
 from clip_state_recognition.ros.pulled_subscription import PulledSubscription
-from clip_state_recognition.runtime_stats import (
+from clip_state_recognition.core.runtime_stats import (
     FaultThrottle,
     RuntimeStats,
     SequenceGaps,
     StatsSnapshot,
 )
-from clip_state_recognition.stability import StabilityConfig, StateFilterBank
+from clip_state_recognition.core.stability import StabilityConfig, StateFilterBank
 
 PACKAGE = "clip_state_recognition"
 NODE_NAME = "state_recognizer"
@@ -402,7 +402,7 @@ class StateRecognizerNode(Node):
 
     def _load_model(self) -> Any:
         self.get_logger().info(f"loading model {self._spec.model_ref().describe()} ...")
-        from clip_state_recognition.embedding import ClipEmbedder
+        from clip_state_recognition.core.embedding import ClipEmbedder
 
         return ClipEmbedder(self._spec, device=self._device, precision=self._precision)
 

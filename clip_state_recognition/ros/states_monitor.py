@@ -15,7 +15,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from clip_state_recognition.bags import header_stamp_ns
+from clip_state_recognition.bags.bag_files import header_stamp_ns
 from clip_state_recognition.demo import NodeFrame
 
 

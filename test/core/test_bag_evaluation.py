@@ -12,17 +12,17 @@ import pytest
 from rosbags.rosbag2 import Writer
 
 import clip_state_recognition
-from clip_state_recognition import bags
-from clip_state_recognition.bag_evaluation import (
+from clip_state_recognition.bags import bag_files as bags
+from clip_state_recognition.usecases.bag_evaluation import (
     evaluate_bag,
     format_accuracy_table,
     score_decisions,
 )
-from clip_state_recognition.bank import RecognizerBank
+from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.cli import evaluate
-from clip_state_recognition.labels import parse_labels
-from clip_state_recognition.model_spec import ModelRef, ModelSpec
-from clip_state_recognition.recognizer_file import (
+from clip_state_recognition.bags.labels import parse_labels
+from clip_state_recognition.core.model_spec import ModelRef, ModelSpec
+from clip_state_recognition.core.recognizer_file import (
     Prompt,
     Provenance,
     Recognizer,

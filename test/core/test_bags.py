@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clip_state_recognition import bags
+from clip_state_recognition.bags import bag_files as bags
 from clip_state_recognition.errors import BagError
-from clip_state_recognition.image_decode import decode_image_message
+from clip_state_recognition.core.image_decode import decode_image_message
 
 START_NS = 1_700_000_000_000_000_000
 PERIOD_NS = 250_000_000

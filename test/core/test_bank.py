@@ -7,10 +7,10 @@ import zlib
 import numpy as np
 import pytest
 
-from clip_state_recognition import method
-from clip_state_recognition.bank import RecognizerBank, StateResult, TextEmbedder
+from clip_state_recognition.core import method
+from clip_state_recognition.core.bank import RecognizerBank, StateResult, TextEmbedder
 from clip_state_recognition.errors import ClipStateError, RecognizerFileError
-from clip_state_recognition.recognizer_file import ModelRef, Prompt, Provenance, Recognizer
+from clip_state_recognition.core.recognizer_file import ModelRef, Prompt, Provenance, Recognizer
 
 MODEL = ModelRef("ViT-B-32", "openai")
 DIM = 16

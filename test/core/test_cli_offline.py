@@ -12,10 +12,10 @@ import pytest
 import torch
 
 from clip_state_recognition.cli.main import main
-from clip_state_recognition.model_spec import TINY_RANDOM_CONFIG, ModelRef
-from clip_state_recognition.optimizer.methods import DEFAULT_METHOD
-from clip_state_recognition.recognizer_file import load_recognizers
-from clip_state_recognition.similarity_file import (SimilaritySet, load_similarities,
+from clip_state_recognition.core.model_spec import TINY_RANDOM_CONFIG, ModelRef
+from clip_state_recognition.offline.optimizer.methods import DEFAULT_METHOD
+from clip_state_recognition.core.recognizer_file import load_recognizers
+from clip_state_recognition.offline.similarity_file import (SimilaritySet, load_similarities,
                                                     save_similarities)
 
 torch.set_num_threads(1)

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from clip_state_recognition.dataset import (iter_image_batches, labels_of,
+from clip_state_recognition.offline.dataset import (iter_image_batches, labels_of,
                                             load_image_folder_dataset, read_image,
                                             scan_image_folder_dataset)
 from clip_state_recognition.errors import DatasetError

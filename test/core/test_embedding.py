@@ -14,10 +14,10 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
-from clip_state_recognition import embedding
-from clip_state_recognition.embedding import ClipEmbedder
+from clip_state_recognition.core import embedding
+from clip_state_recognition.core.embedding import ClipEmbedder
 from clip_state_recognition.errors import ImageDecodeError, ModelLoadError
-from clip_state_recognition.model_spec import TINY_RANDOM_CONFIG, ModelSpec, file_sha256
+from clip_state_recognition.core.model_spec import TINY_RANDOM_CONFIG, ModelSpec, file_sha256
 
 torch.set_num_threads(1)
 
@@ -114,8 +114,8 @@ def test_random_init_is_identical_across_instances_and_processes(tiny: ClipEmbed
     assert np.array_equal(tiny.embed_texts(PROMPTS), other.embed_texts(PROMPTS))
     out = tmp_path / "texts.npy"
     script = ("import sys, numpy, torch; torch.set_num_threads(1); "
-              "from clip_state_recognition.embedding import ClipEmbedder; "
-              "from clip_state_recognition.model_spec import ModelSpec; "
+              "from clip_state_recognition.core.embedding import ClipEmbedder; "
+              "from clip_state_recognition.core.model_spec import ModelSpec; "
               "numpy.save(sys.argv[1], ClipEmbedder(ModelSpec.tiny_random(), device='cpu')"
               f".embed_texts({PROMPTS!r}))")
     subprocess.run([sys.executable, "-c", script, str(out)], check=True,

@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clip_state_recognition import method, synthetic
+from clip_state_recognition.core import method
+from clip_state_recognition.bench import synthetic
 from clip_state_recognition.errors import OptimizationError
-from clip_state_recognition.optimizer import fast
-from clip_state_recognition.optimizer.paper import GAConfig, optimize_paper
+from clip_state_recognition.offline.optimizer import fast
+from clip_state_recognition.offline.optimizer.paper import GAConfig, optimize_paper
 
 
 def random_scores(rng: np.random.Generator, rows: int, count: int, *, ties: bool) -> np.ndarray:

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from clip_state_recognition.embedding import ClipEmbedder
+from clip_state_recognition.core.embedding import ClipEmbedder
 from clip_state_recognition.fixture import FAMILIES, render_frame, render_scene
 from clip_state_recognition.fixture.captions import zero_shot_prompts
-from clip_state_recognition.model_spec import FIXTURE_DIR, ModelSpec, file_sha256
+from clip_state_recognition.core.model_spec import FIXTURE_DIR, ModelSpec, file_sha256
 
 PER_STATE = 8
 TEST_SEED_BASE = 7_000_000
@@ -82,8 +82,8 @@ def test_a_fitted_recognizer_round_trips_and_decides_its_own_set(embedder: ClipE
     from clip_state_recognition.fixture.captions import training_words
     from clip_state_recognition.fixture.datasets import render_split, task_by_name
     from clip_state_recognition.fixture.results import measure_task
-    from clip_state_recognition.optimizer.paper import GAConfig
-    from clip_state_recognition.recognizer_file import load_recognizer, save_recognizer
+    from clip_state_recognition.offline.optimizer.paper import GAConfig
+    from clip_state_recognition.core.recognizer_file import load_recognizer, save_recognizer
 
     task = task_by_name("display")
     row, recognizer = measure_task(task, embedder, seed=0, methods=("OPT-2", "ALL"),
@@ -107,7 +107,7 @@ def test_shipped_fixture_recognizers_are_valid_for_this_checkpoint(
         embedder: ClipEmbedder) -> None:
     from clip_state_recognition.fixture.datasets import TASKS
     from clip_state_recognition.fixture.results import RECOGNIZERS
-    from clip_state_recognition.recognizer_file import load_recognizers
+    from clip_state_recognition.core.recognizer_file import load_recognizers
 
     recognizers, errors = load_recognizers([RECOGNIZERS], expected_model=embedder.model_ref)
     assert not errors, [str(error) for error in errors]

@@ -7,27 +7,27 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from clip_state_recognition.bank import RecognizerBank
-from clip_state_recognition.frame_pipeline import (
+from clip_state_recognition.core.bank import RecognizerBank
+from clip_state_recognition.usecases.scoring import (
     FramePipeline,
     RateLimiter,
     resolve_recognizer_paths,
     results_table,
 )
-from clip_state_recognition.image_decode import (
+from clip_state_recognition.core.image_decode import (
     ImageFieldError,
     encode_compressed_fields,
     encode_image_fields,
 )
-from clip_state_recognition.model_spec import ModelRef
-from clip_state_recognition.recognizer_file import Provenance, Recognizer
-from clip_state_recognition.runtime_stats import (
+from clip_state_recognition.core.model_spec import ModelRef
+from clip_state_recognition.core.recognizer_file import Provenance, Recognizer
+from clip_state_recognition.core.runtime_stats import (
     FaultThrottle,
     RateMeter,
     RuntimeStats,
     SequenceGaps,
 )
-from clip_state_recognition.stability import StabilityConfig, StateFilterBank
+from clip_state_recognition.core.stability import StabilityConfig, StateFilterBank
 
 REF = ModelRef("fake", None, None)
 

@@ -6,11 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clip_state_recognition import method, synthetic
+from clip_state_recognition.core import method
+from clip_state_recognition.bench import synthetic
 from clip_state_recognition.errors import OptimizationError
-from clip_state_recognition.optimizer import generalize
-from clip_state_recognition.optimizer.fast import FastConfig
-from clip_state_recognition.optimizer.methods import METHODS, fit_method
+from clip_state_recognition.offline.optimizer import generalize
+from clip_state_recognition.offline.optimizer.fast import FastConfig
+from clip_state_recognition.offline.optimizer.methods import METHODS, fit_method
 
 QUICK_BAG = FastConfig(population=30, generations=10, polish_iterations=3, islands=1)
 
@@ -123,7 +124,7 @@ def test_new_methods_are_registered_and_record_their_name():
 
 
 def test_fast_methods_honour_the_ga_size_options():
-    from clip_state_recognition.optimizer.paper import GAConfig
+    from clip_state_recognition.offline.optimizer.paper import GAConfig
 
     task = synthetic.make_task("mixed", 0, n_prompts=8)
     fit = fit_method("FAST-2", task.a_opt, task.y_opt, task.polarity, seed=0,

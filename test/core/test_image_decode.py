@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from clip_state_recognition.errors import ImageDecodeError
-from clip_state_recognition.image_decode import (
+from clip_state_recognition.core.image_decode import (
     MAX_SIDE,
     SUPPORTED_ENCODINGS,
     ImageFieldError,

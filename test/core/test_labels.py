@@ -7,7 +7,7 @@ import json
 import pytest
 
 from clip_state_recognition.errors import DatasetError
-from clip_state_recognition.labels import load_labels, parse_labels, save_labels
+from clip_state_recognition.bags.labels import load_labels, parse_labels, save_labels
 
 ORIGIN = 1_700_000_000_000_000_000
 YAML_TEXT = f"""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clip_state_recognition import method
+from clip_state_recognition.core import method
 from clip_state_recognition.errors import OptimizationError
 
 # One prompt column is enough to fix the scores: with w = [1, 0], e = a[:, 0].

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from clip_state_recognition.model_spec import FIXTURE_DIR, ModelRef, ModelSpec
+from clip_state_recognition.core.model_spec import FIXTURE_DIR, ModelRef, ModelSpec
 
 
 def test_fixture_folder_matches_however_it_is_named() -> None:

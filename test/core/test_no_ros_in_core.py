@@ -41,8 +41,8 @@ def test_no_core_module_imports_ros():
                           env=env, cwd=REPO, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     report = json.loads(done.stdout.strip().splitlines()[-1])
-    assert "clip_state_recognition.image_decode" in report["modules"]
-    assert "clip_state_recognition.frame_pipeline" in report["modules"]
+    assert "clip_state_recognition.core.image_decode" in report["modules"]
+    assert "clip_state_recognition.usecases.scoring" in report["modules"]
     assert len(report["modules"]) >= 10
     assert report["culprits"] == {}, f"core modules that import ROS: {report['culprits']}"
     assert report["failed"] == {}, f"core modules that fail to import: {report['failed']}"

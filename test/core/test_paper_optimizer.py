@@ -7,11 +7,11 @@ import random
 import numpy as np
 import pytest
 
-from clip_state_recognition import method
+from clip_state_recognition.core import method
 from clip_state_recognition.errors import OptimizationError
-from clip_state_recognition.optimizer import methods
-from clip_state_recognition.optimizer.methods import Fit, fit_method, register_method
-from clip_state_recognition.optimizer.paper import GAConfig, build_toolbox, optimize_paper
+from clip_state_recognition.offline.optimizer import methods
+from clip_state_recognition.offline.optimizer.methods import Fit, fit_method, register_method
+from clip_state_recognition.offline.optimizer.paper import GAConfig, build_toolbox, optimize_paper
 
 SMALL = GAConfig(population=40, generations=15)
 POLARITY = np.array([1, 1, 1, -1, 1, 1])

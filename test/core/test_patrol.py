@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from clip_state_recognition.fixture import patrol
-from clip_state_recognition.labels import load_labels
+from clip_state_recognition.bags.labels import load_labels
 
 
 def test_ground_truth_matches_every_frame_and_each_state_changes():

@@ -10,10 +10,10 @@ import torch
 from open_clip.transform import PreprocessCfg, image_transform_v2
 from PIL import Image
 
-from clip_state_recognition.embedding import ClipEmbedder
+from clip_state_recognition.core.embedding import ClipEmbedder
 from clip_state_recognition.errors import ImageDecodeError
-from clip_state_recognition.model_spec import ModelSpec
-from clip_state_recognition.preprocess import PreprocessConfig, preprocess_batch
+from clip_state_recognition.core.model_spec import ModelSpec
+from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
 
 torch.set_num_threads(1)
 

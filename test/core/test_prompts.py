@@ -11,7 +11,7 @@ import pytest
 
 from clip_state_recognition.cli import prompts as prompts_command
 from clip_state_recognition.errors import RecognizerFileError
-from clip_state_recognition.prompts import (
+from clip_state_recognition.offline.prompts import (
     PromptSpec,
     dump_prompt_spec,
     generate,
@@ -20,7 +20,7 @@ from clip_state_recognition.prompts import (
     loads_prompt_spec,
     prompts_from_file,
 )
-from clip_state_recognition.recognizer_file import (
+from clip_state_recognition.core.recognizer_file import (
     ModelRef,
     dump_recognizer,
     load_recognizer,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from clip_state_recognition.errors import RecognizerFileError
-from clip_state_recognition.recognizer_file import (
+from clip_state_recognition.core.recognizer_file import (
     ModelRef,
     Prompt,
     Provenance,

@@ -115,7 +115,7 @@ def test_render_command_rejects_a_bad_count(tmp_path, capsys) -> None:
 
 
 def test_written_datasets_are_labelled_folders_for_clip_state_embed(tmp_path) -> None:
-    from clip_state_recognition.dataset import scan_image_folder_dataset
+    from clip_state_recognition.offline.dataset import scan_image_folder_dataset
     from clip_state_recognition.fixture.datasets import write_task_dataset
 
     folder = write_task_dataset(task_by_name("light"), tmp_path, size=32)

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from clip_state_recognition import similarity_file
+from clip_state_recognition.offline import similarity_file
 from clip_state_recognition.errors import SimilarityFileError
-from clip_state_recognition.model_spec import ModelRef
-from clip_state_recognition.similarity_file import (SimilaritySet, load_similarities,
+from clip_state_recognition.core.model_spec import ModelRef
+from clip_state_recognition.offline.similarity_file import (SimilaritySet, load_similarities,
                                                     save_similarities)
 
 PROMPTS = ("an open door", "a closed door", "the open gate")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from clip_state_recognition.stability import StabilityConfig, StateFilter, StateFilterBank
+from clip_state_recognition.core.stability import StabilityConfig, StateFilter, StateFilterBank
 
 
 def run(state_filter: StateFilter, margins: list[float]) -> list[bool]:

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clip_state_recognition import method, synthetic
+from clip_state_recognition.core import method
+from clip_state_recognition.bench import synthetic
 from clip_state_recognition.errors import OptimizationError
-from clip_state_recognition.similarity_file import load_similarities, save_similarities
+from clip_state_recognition.offline.similarity_file import load_similarities, save_similarities
 
 
 def test_same_family_and_seed_give_the_same_task_and_other_seeds_differ():

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from clip_state_recognition import method, synthetic
-from clip_state_recognition.optimizer import generalize, trust
+from clip_state_recognition.core import method
+from clip_state_recognition.bench import synthetic
+from clip_state_recognition.offline.optimizer import generalize, trust
 
 
 def fisher_prior(a, y, seed):  # noqa: ANN001, ANN201
@@ -127,8 +128,8 @@ def test_optimize_tells_the_user_how_far_to_trust_the_default_recognizer(tmp_pat
     import json
 
     from clip_state_recognition.cli.main import main
-    from clip_state_recognition.recognizer_file import load_recognizer
-    from clip_state_recognition.similarity_file import save_similarities
+    from clip_state_recognition.core.recognizer_file import load_recognizer
+    from clip_state_recognition.offline.similarity_file import save_similarities
 
     task = synthetic.make_task("mixed", 3)
     keep = np.r_[np.flatnonzero(task.y_opt == 1)[:9], np.flatnonzero(task.y_opt == -1)[:5]]

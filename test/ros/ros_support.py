@@ -17,9 +17,9 @@ from builtin_interfaces.msg import Time
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image
 
-from clip_state_recognition.image_decode import encode_compressed_fields, encode_image_fields
-from clip_state_recognition.model_spec import ModelSpec
-from clip_state_recognition.recognizer_file import (
+from clip_state_recognition.core.image_decode import encode_compressed_fields, encode_image_fields
+from clip_state_recognition.core.model_spec import ModelSpec
+from clip_state_recognition.core.recognizer_file import (
     ModelRef,
     Provenance,
     Recognizer,
@@ -102,8 +102,8 @@ def build_scene() -> Scene:
     """Embed two frames with the tiny model (as the node will) and place the thresholds."""
     import torch
 
-    from clip_state_recognition.bank import RecognizerBank
-    from clip_state_recognition.embedding import ClipEmbedder
+    from clip_state_recognition.core.bank import RecognizerBank
+    from clip_state_recognition.core.embedding import ClipEmbedder
 
     torch.set_num_threads(1)
     embedder = ClipEmbedder(ModelSpec.tiny_random(), device="cpu")

@@ -14,7 +14,7 @@ import pytest
 pytest.importorskip("rclpy")
 
 from clip_state_recognition import demo  # noqa: E402
-from clip_state_recognition.model_spec import ModelSpec  # noqa: E402
+from clip_state_recognition.core.model_spec import ModelSpec  # noqa: E402
 
 ACCURACY_BOUND = 0.6
 """Lowest accuracy accepted for any one state on the demo bag (the fixture model is weak on
@@ -44,11 +44,11 @@ def demo_run(ros_install):
 def offline():
     import torch
 
-    from clip_state_recognition.bag_evaluation import evaluate_bag
-    from clip_state_recognition.bank import RecognizerBank
-    from clip_state_recognition.embedding import ClipEmbedder
-    from clip_state_recognition.labels import load_labels
-    from clip_state_recognition.recognizer_file import load_recognizers
+    from clip_state_recognition.usecases.bag_evaluation import evaluate_bag
+    from clip_state_recognition.core.bank import RecognizerBank
+    from clip_state_recognition.core.embedding import ClipEmbedder
+    from clip_state_recognition.bags.labels import load_labels
+    from clip_state_recognition.core.recognizer_file import load_recognizers
 
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     embedder = ClipEmbedder(FIXTURE, device="cpu")

@@ -18,8 +18,8 @@ from ros_support import (
     frame,
     tiny_recognizer,
 )
-from clip_state_recognition.image_decode import encode_compressed_fields
-from clip_state_recognition.recognizer_file import ModelRef, dump_recognizer
+from clip_state_recognition.core.image_decode import encode_compressed_fields
+from clip_state_recognition.core.recognizer_file import ModelRef, dump_recognizer
 
 NODE = "/state_recognizer"
 

@@ -15,8 +15,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import CompressedImage  # noqa: E402
 
-from clip_state_recognition import bags  # noqa: E402
-from clip_state_recognition.image_decode import decode_image_message  # noqa: E402
+from clip_state_recognition.bags import bag_files as bags  # noqa: E402
+from clip_state_recognition.core.image_decode import decode_image_message  # noqa: E402
 
 START_NS = 1_700_000_000_000_000_000
 PERIOD_NS = 100_000_000

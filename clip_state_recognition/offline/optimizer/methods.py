@@ -21,11 +21,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clip_state_recognition import method
+from clip_state_recognition.core import method
 from clip_state_recognition.errors import OptimizationError
-from clip_state_recognition.optimizer import generalize
-from clip_state_recognition.optimizer.fast import FastConfig
-from clip_state_recognition.optimizer.paper import GAConfig, check_problem, optimize_paper
+from clip_state_recognition.offline.optimizer import generalize
+from clip_state_recognition.offline.optimizer.fast import FastConfig
+from clip_state_recognition.offline.optimizer.paper import GAConfig, check_problem, optimize_paper
 
 
 @dataclass(frozen=True)
@@ -214,7 +214,7 @@ def _paper_ga(kind: method.FitnessKind) -> MethodFunction:
 
 def _baseline(function: Callable[[ArrayLike, ArrayLike, ArrayLike],
                                  tuple[NDArray, float]]) -> MethodFunction:
-    """A deterministic baseline of :mod:`clip_state_recognition.method` as a registry
+    """A deterministic baseline of :mod:`clip_state_recognition.core.method` as a registry
     function."""
 
     def fit_baseline(request: FitRequest) -> Fit:
@@ -228,7 +228,7 @@ def _baseline(function: Callable[[ArrayLike, ArrayLike, ArrayLike],
 
 
 def _generalizing(name: str, kind: method.FitnessKind | None = None) -> MethodFunction:
-    """A method of :mod:`clip_state_recognition.optimizer.generalize` (fast mode, FISHER,
+    """A method of :mod:`clip_state_recognition.offline.optimizer.generalize` (fast mode, FISHER,
     ...) as a registry function; for fast mode, ``ga_config`` sets population and
     generations."""
 

@@ -3,7 +3,7 @@
 The unique prompts of every recognizer are stacked into a ``U x D`` matrix ``P`` of text
 embeddings, and the weights into an ``R x U`` matrix ``W`` whose rows are divided by
 ``sum |w|``. For a frame embedding ``v`` the scores of all R recognizers are
-``W @ (P @ v)``, equal to :func:`clip_state_recognition.method.scores` of each recognizer
+``W @ (P @ v)``, equal to :func:`clip_state_recognition.core.method.scores` of each recognizer
 on its own similarities.
 """
 
@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.errors import ClipStateError, RecognizerFileError
-from clip_state_recognition.recognizer_file import Recognizer
+from clip_state_recognition.core.recognizer_file import Recognizer
 
 
 @runtime_checkable

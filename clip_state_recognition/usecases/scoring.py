@@ -3,7 +3,7 @@
 The ROS-free middle of the live node (``ros/state_recognizer_node.py``):
 
 * :class:`FramePipeline` decodes a message with the shared decoder, embeds it once, scores
-  every recognizer of the current :class:`~clip_state_recognition.bank.RecognizerBank` with
+  every recognizer of the current :class:`~clip_state_recognition.core.bank.RecognizerBank` with
   one matrix product and passes each margin through its stability filter.
 * :class:`RateLimiter` spaces processed frames to at most ``max_rate_hz``.
 
@@ -21,9 +21,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from clip_state_recognition.bank import RecognizerBank, StateResult
-from clip_state_recognition.image_decode import decode_image_message
-from clip_state_recognition.stability import StateFilterBank
+from clip_state_recognition.core.bank import RecognizerBank, StateResult
+from clip_state_recognition.core.image_decode import decode_image_message
+from clip_state_recognition.core.stability import StateFilterBank
 
 class ImageEmbedder(Protocol):
     """What the pipeline needs of ``ClipEmbedder``."""

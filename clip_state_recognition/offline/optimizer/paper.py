@@ -4,7 +4,7 @@ Individuals are ``N`` floats drawn uniformly from ``[-1, 1]``; ``cxBlend`` (alph
 probability 0.5, ``mutGaussian`` (mu 0, sigma 0.5, indpb 0.2) with probability 0.2,
 ``selTournament`` of size 3, 300 individuals for 300 generations of ``eaSimple``. Weights are
 clipped to ``[-1, 1]`` after every crossover and mutation. The fitness (E1, E2 or E3) is
-computed by :func:`clip_state_recognition.method.fitness` on cached similarities, never on a
+computed by :func:`clip_state_recognition.core.method.fitness` on cached similarities, never on a
 live model. The best individual ever seen (hall of fame) gives the weights; the threshold is
 recomputed on the optimisation set by Algorithm 1.
 
@@ -28,7 +28,7 @@ import numpy as np
 from deap import algorithms, base, creator, tools
 from numpy.typing import ArrayLike, NDArray
 
-from clip_state_recognition import method
+from clip_state_recognition.core import method
 from clip_state_recognition.errors import OptimizationError
 
 if TYPE_CHECKING:

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from clip_state_recognition.bank import StateResult
+from clip_state_recognition.core.bank import StateResult
 
 RATE_WINDOW_S = 5.0
 """Rates are averaged over this many seconds."""

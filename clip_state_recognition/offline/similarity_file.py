@@ -11,7 +11,7 @@ Fields of the file (NumPy arrays; strings as unicode arrays, nothing pickled):
 | ``a_eval``, ``y_eval`` | (T', N), (T',) | optional: the evaluation set |
 | ``model`` | () str | optional: the model, e.g. ``ViT-B-32/openai`` |
 | ``model_name``, ``model_pretrained``, ``model_checkpoint_sha256`` | () str | optional: the
-  model's :class:`~clip_state_recognition.model_spec.ModelRef` (empty string = none) |
+  model's :class:`~clip_state_recognition.core.model_spec.ModelRef` (empty string = none) |
 | ``ids_opt``, ``ids_eval`` | (T,), (T',) str | optional: image ids (file names) |
 | ``task`` | () str | optional: the task name (default: the file's stem) |
 """
@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.errors import SimilarityFileError
-from clip_state_recognition.model_spec import ModelRef
+from clip_state_recognition.core.model_spec import ModelRef
 
 REQUIRED_FIELDS = ("prompts", "polarity", "a_opt", "y_opt")
 

@@ -28,7 +28,7 @@ import yaml
 from numpy.typing import NDArray
 
 from clip_state_recognition.errors import RecognizerFileError
-from clip_state_recognition.recognizer_file import (FieldInvalid, check_keys, loads_recognizer,
+from clip_state_recognition.core.recognizer_file import (FieldInvalid, check_keys, loads_recognizer,
                                                      name_problem)
 
 SPEC_VERSION = 1

@@ -22,7 +22,7 @@ The evaluation set may come from a shifted *domain* (another day, camera or room
 different mean offset, other nuisance conditions, another visibility range and a weaker
 cue. Each :data:`FAMILIES` entry stresses one of these, ``mixed`` all of them; a task is
 drawn from a family and a seed, so a benchmark can average over many seeds. Tasks are
-:class:`~clip_state_recognition.similarity_file.SimilaritySet` objects (METHOD.md section 9)
+:class:`~clip_state_recognition.offline.similarity_file.SimilaritySet` objects (METHOD.md section 9)
 and can be saved as ``.npz`` files.
 """
 
@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from clip_state_recognition.errors import OptimizationError
-from clip_state_recognition.similarity_file import SimilaritySet
+from clip_state_recognition.offline.similarity_file import SimilaritySet
 
 PROMPT_COUNTS: tuple[int, ...] = (8, 16, 32, 64)
 """Prompt counts a family's tasks cycle through, by seed."""

@@ -12,9 +12,9 @@ from pathlib import Path
 
 DEFAULT_MODEL_NAME = "ViT-B-32"
 DEFAULT_PRETRAINED = "openai"
-FIXTURE_DIR = Path(__file__).resolve().parent / "models" / "fixture_clip"
+FIXTURE_DIR = Path(__file__).resolve().parents[1] / "models" / "fixture_clip"
 """The shipped fixture model (an open_clip ``local-dir`` folder); not a real CLIP."""
-TINY_RANDOM_CONFIG = Path(__file__).resolve().parent / "model_configs" / "tiny-random.json"
+TINY_RANDOM_CONFIG = Path(__file__).resolve().parents[1] / "model_configs" / "tiny-random.json"
 """A tiny open_clip config (embed_dim 32, 32 px input) for plumbing tests; random init."""
 LOCAL_DIR_WEIGHT_NAMES = ("open_clip_model.safetensors", "open_clip_pytorch_model.bin")
 

@@ -27,9 +27,9 @@ import numpy as np
 import yaml
 from numpy.typing import ArrayLike, NDArray
 
-from clip_state_recognition import method
+from clip_state_recognition.core import method
 from clip_state_recognition.errors import RecognizerFileError
-from clip_state_recognition.model_spec import ModelRef
+from clip_state_recognition.core.model_spec import ModelRef
 
 __all__ = [
     "NAME_PATTERN",
@@ -62,7 +62,7 @@ BOOLEAN_HINT = " (YAML reads unquoted yes/no/on/off/true/false as booleans: quot
 class FieldInvalid(Exception):
     """A value failed validation; carries the dotted field (no file known yet).
 
-    Shared with :mod:`clip_state_recognition.prompts`, whose loaders turn it into a
+    Shared with :mod:`clip_state_recognition.offline.prompts`, whose loaders turn it into a
     :class:`RecognizerFileError` naming the file, as this module's do.
     """
 

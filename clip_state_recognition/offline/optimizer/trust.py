@@ -21,8 +21,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clip_state_recognition import method
-from clip_state_recognition.optimizer.generalize import cross_validated_accuracy
+from clip_state_recognition.core import method
+from clip_state_recognition.offline.optimizer.generalize import cross_validated_accuracy
 
 MIN_PER_STATE = 8
 """Fewer images of a state than this trigger the "too few" warning (the paper uses 10)."""

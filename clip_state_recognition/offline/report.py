@@ -12,7 +12,7 @@ method.
                "warnings": [...], ...}}
 
 ``trust`` (present when the optimiser assessed the default method,
-:mod:`clip_state_recognition.optimizer.trust`): ``R_cv`` is the cross-validated estimate of
+:mod:`clip_state_recognition.offline.optimizer.trust`): ``R_cv`` is the cross-validated estimate of
 the accuracy on unseen images, with its 95 % interval.
 
 ``R_opt`` and ``R_eval`` are accuracies in **percent** (0-100) on the optimisation and the
@@ -35,10 +35,10 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from clip_state_recognition import method
-from clip_state_recognition.optimizer.methods import Fit
-from clip_state_recognition.similarity_file import SimilaritySet
-from clip_state_recognition.staged_output import staged_directory
+from clip_state_recognition.core import method
+from clip_state_recognition.offline.optimizer.methods import Fit
+from clip_state_recognition.offline.similarity_file import SimilaritySet
+from clip_state_recognition.offline.staged_output import staged_directory
 
 REPORT_JSON = "report.json"
 REPORT_MD = "report.md"
@@ -105,7 +105,7 @@ def format_percent(value: float | None) -> str:
 def report_document(task: str, default: str, results: Sequence[MethodResult], *,
                     trust: Mapping | None = None) -> dict:
     """The content of ``report.json`` (see the module docstring); ``trust`` (the default
-    method's :meth:`~clip_state_recognition.optimizer.trust.TrustReport.as_dict`) is added
+    method's :meth:`~clip_state_recognition.offline.optimizer.trust.TrustReport.as_dict`) is added
     as ``"trust"`` when given."""
     document = {
         "task": task,
@@ -256,7 +256,7 @@ def write_report(out_dir: str | os.PathLike[str], *, task: str, default: str,
                  model: str | None = None, trust: Mapping | None = None,
                  trust_lines: Sequence[str] = ()) -> list[Path]:
     """Write the report into ``out_dir`` all at once (staged, then moved; see
-    :mod:`clip_state_recognition.staged_output`).
+    :mod:`clip_state_recognition.offline.staged_output`).
 
     Returns:
         The final paths.

@@ -1,12 +1,12 @@
 """Score recognizers on an image bag offline, per state, against ground-truth intervals.
 
-No ROS graph: the bag is read with :mod:`~clip_state_recognition.bags`, every frame is
-decoded with the node's decoder (:mod:`~clip_state_recognition.image_decode`), embedded in
-batches, and scored by a :class:`~clip_state_recognition.bank.RecognizerBank`: the same
+No ROS graph: the bag is read with :mod:`~clip_state_recognition.bags.bag_files`, every frame is
+decoded with the node's decoder (:mod:`~clip_state_recognition.core.image_decode`), embedded in
+batches, and scored by a :class:`~clip_state_recognition.core.bank.RecognizerBank`: the same
 steps the node takes, so the per-frame decisions can be compared with what it published
 (matched by header stamp).
 
-Labels (:mod:`~clip_state_recognition.labels`) are looked up at each frame's bag
+Labels (:mod:`~clip_state_recognition.bags.labels`) are looked up at each frame's bag
 (receive) time; frames where a state is out of view are not scored for that state.
 """
 
@@ -19,10 +19,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from clip_state_recognition.bags import header_stamp_ns, iter_image_messages
+from clip_state_recognition.bags.bag_files import header_stamp_ns, iter_image_messages
 from clip_state_recognition.errors import ImageDecodeError
-from clip_state_recognition.image_decode import decode_image_message
-from clip_state_recognition.labels import GroundTruth
+from clip_state_recognition.core.image_decode import decode_image_message
+from clip_state_recognition.bags.labels import GroundTruth
 
 DEFAULT_BATCH_SIZE = 16
 
@@ -259,7 +259,7 @@ def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank,
 
     Args:
         bag: The bag folder (or storage file).
-        truth: Ground-truth intervals (:func:`~clip_state_recognition.labels.load_labels`).
+        truth: Ground-truth intervals (:func:`~clip_state_recognition.bags.labels.load_labels`).
         bank: The recognizers, stacked (``RecognizerBank.build(recognizers, embedder)``).
         embedder: The CLIP model the recognizers were made for.
         topic: The image topic; ``None`` for every image topic.

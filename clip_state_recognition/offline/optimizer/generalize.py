@@ -34,9 +34,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clip_state_recognition import method
+from clip_state_recognition.core import method
 from clip_state_recognition.errors import OptimizationError
-from clip_state_recognition.optimizer.fast import FastConfig, optimize_fast
+from clip_state_recognition.offline.optimizer.fast import FastConfig, optimize_fast
 
 
 @dataclass(frozen=True)

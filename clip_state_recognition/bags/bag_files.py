@@ -20,7 +20,7 @@ from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer, WriterEr
 from rosbags.typesys import Stores, get_typestore
 
 from clip_state_recognition.errors import BagError, ImageDecodeError
-from clip_state_recognition.image_decode import (
+from clip_state_recognition.core.image_decode import (
     SUPPORTED_ENCODINGS,
     SUPPORTED_FORMATS,
     encode_compressed_fields,
@@ -201,7 +201,7 @@ def iter_image_messages(path: str | Path, *,
     The messages are rosbags dataclasses with the fields of ``sensor_msgs/Image``
     (``header, height, width, encoding, is_bigendian, step, data``) or
     ``sensor_msgs/CompressedImage`` (``header, format, data``), which
-    :mod:`clip_state_recognition.image_decode` decodes.
+    :mod:`clip_state_recognition.core.image_decode` decodes.
 
     Args:
         path: The bag folder, or its ``.mcap`` / ``.db3`` file.
@@ -252,7 +252,7 @@ def encode_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str,
         rgb: HxWx3 uint8 RGB image.
         timestamp_ns: Header stamp (ns).
         frame_id: Header frame id.
-        encoding: Any encoding :func:`~clip_state_recognition.image_decode.encode_image_fields`
+        encoding: Any encoding :func:`~clip_state_recognition.core.image_decode.encode_image_fields`
             writes (``rgb8``, ``bgr8``, ``mono8``, ...).
 
     Raises:

@@ -1,6 +1,6 @@
 """CLIP image and text embeddings from any open_clip model (the only torch user besides tests).
 
-:class:`ClipEmbedder` loads the model a :class:`~clip_state_recognition.model_spec.ModelSpec`
+:class:`ClipEmbedder` loads the model a :class:`~clip_state_recognition.core.model_spec.ModelSpec`
 names and turns RGB frames and prompts into L2-normalised ``float32`` NumPy embeddings.
 
 Where the weights come from (``ModelSpec`` forms):
@@ -43,8 +43,8 @@ import torch
 from open_clip import pretrained as open_clip_pretrained
 
 from clip_state_recognition.errors import ModelLoadError
-from clip_state_recognition.model_spec import ModelRef, ModelSpec
-from clip_state_recognition.preprocess import PreprocessConfig, preprocess_batch
+from clip_state_recognition.core.model_spec import ModelRef, ModelSpec
+from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
 
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "fp16", "bf16")

@@ -4,10 +4,10 @@ METHOD.md sections 4 and 5 vectorised over a population ``P x N`` of weight vect
 
 - :func:`population_scores` -- every individual's scores with one matrix product;
 - :func:`population_thresholds` -- Algorithm 1 for every individual at once (sort and
-  cumulative sum along an axis), equal to :func:`clip_state_recognition.method.calc_threshold`
+  cumulative sum along an axis), equal to :func:`clip_state_recognition.core.method.calc_threshold`
   bit for bit on the same scores, tie rules and the edge fixes included;
 - :func:`population_fitness` -- E1/E2/E3 for every individual; E1 equals
-  :func:`clip_state_recognition.method.fitness` exactly, E2/E3 to within the rounding of a
+  :func:`clip_state_recognition.core.method.fitness` exactly, E2/E3 to within the rounding of a
   different summation order (a few units in the last place).
 
 :func:`optimize_fast` runs a genetic algorithm with the paper's operators (uniform init in
@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.errors import OptimizationError
-from clip_state_recognition.method import (
+from clip_state_recognition.core.method import (
     FITNESS_KINDS,
     WORST_FITNESS,
     FitnessKind,
