@@ -48,7 +48,7 @@ DEFAULT_JSON = REPO_ROOT / "doc" / "results" / "generalization.json"
 REFERENCE = "OPT-2"
 """The paper's method every other one is compared with."""
 BASELINES = ("ALL", "ONE", "OPT-1", "OPT-2", "OPT-3", "LINEAR")
-CANDIDATES = ("FAST-2", "FISHER", "FISHER-P", "BAG-2", "CV")
+CANDIDATES = ("FAST-2", "FISHER", "FISHER-P", "CV")
 REQUIRED_GAIN = 3.0
 """Points of mean R_eval over all families a method must gain on OPT-2 ..."""
 ALLOWED_DROP = 5.0
@@ -76,7 +76,6 @@ METHOD_FITS: dict[str, generalize.FitFunction] = {
     "FAST-2": generalize.CANDIDATE_FITS["FAST-2"],
     "FISHER": generalize.fit_fisher,
     "FISHER-P": generalize.fit_fisher_prior,
-    "BAG-2": generalize.fit_bagged,
     "CV": generalize.fit_cv_select,
 }
 """How the benchmark fits each method (OPT-k: the paper's GA, NumPy replica)."""
@@ -94,7 +93,6 @@ METHOD_NOTES: dict[str, str] = {
     "FISHER": "Ledoit-Wolf shrinkage Fisher discriminant on per-image-centred similarities",
     "FISHER-P": "FISHER with the class-mean difference shrunk (empirical Bayes) towards the "
                 "prompts' wording",
-    "BAG-2": "fast-mode OPT-2 on 10 stratified bootstrap resamples, weights averaged",
     "CV": "5-fold x 2 cross-validation on D_opt picks FISHER-P, FISHER, ALL or LINEAR",
 }
 """One line per method for the report."""

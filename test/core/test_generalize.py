@@ -13,7 +13,6 @@ from clip_state_recognition.offline.optimizer import generalize
 from clip_state_recognition.offline.optimizer.fast import FastConfig
 from clip_state_recognition.offline.optimizer.methods import METHODS, fit_method
 
-QUICK_BAG = FastConfig(population=30, generations=10, polish_iterations=3, islands=1)
 
 
 def r_eval(task, fitted) -> float:  # noqa: ANN001
@@ -29,16 +28,6 @@ def test_every_method_gives_weights_in_range_and_the_algorithm_1_threshold(name)
     assert np.all(np.abs(fitted.weights) <= 1.0) and np.any(fitted.weights)
     assert fitted.threshold == method.calc_threshold(
         method.scores(task.a_opt, fitted.weights), task.y_opt)
-
-
-def test_bagged_fit_is_reproducible_and_valid():
-    task = synthetic.make_task("noisy", 0)
-    first = generalize.fit_bagged(task.a_opt, task.y_opt, task.polarity, seed=3, resamples=3,
-                                  config=QUICK_BAG)
-    again = generalize.fit_bagged(task.a_opt, task.y_opt, task.polarity, seed=3, resamples=3,
-                                  config=QUICK_BAG)
-    np.testing.assert_array_equal(first.weights, again.weights)
-    assert np.max(np.abs(first.weights)) == 1.0
 
 
 def test_centred_fisher_weights_sum_to_zero_so_a_common_offset_moves_no_decision():
@@ -117,10 +106,17 @@ def test_cv_select_records_its_choice_and_refuses_itself_as_a_candidate():
 
 def test_new_methods_are_registered_and_record_their_name():
     task = synthetic.make_task("visibility", 0)
-    for name in ("FISHER", "FISHER-P", "LINEAR", "CV"):
+    for name in ("FISHER", "FISHER-P", "CV"):
         assert name in METHODS
         fit = fit_method(name, task.a_opt, task.y_opt, task.polarity, seed=0)
         assert fit.method == name
+
+
+@pytest.mark.parametrize("name", ["LINEAR", "BAG-2"])
+def test_dropped_methods_are_refused_with_the_valid_names(name):
+    task = synthetic.make_task("visibility", 0)
+    with pytest.raises(OptimizationError, match="unknown method .*CV"):
+        fit_method(name, task.a_opt, task.y_opt, task.polarity, seed=0)
 
 
 def test_fast_methods_honour_the_ga_size_options():

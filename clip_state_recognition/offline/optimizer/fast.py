@@ -18,7 +18,8 @@ vectorised fitness. :meth:`FastConfig.replica` is that GA and nothing else, 300 
 mode") adds elitism, several independent populations (islands) for small problems, up to 100
 generations, and then a batched local search from the best individuals (coordinate, corner,
 pair and gaussian moves, and a projected-gradient walk along the edge of the region where E1
-holds), an exact linear-programme step for E2 (:func:`_lp_candidates`) and a Fisher-direction
+holds), an exact linear-programme step for E2 (:func:`_lp_candidates`, solved by SciPy's HiGHS)
+and a Fisher-direction
 start for E3. ``doc/PERFORMANCE.md`` compares it with paper mode on the same data: at least
 as fit in every measured case, 27x to 1000x faster.
 """
@@ -32,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import linprog
 
 from clip_state_recognition.errors import OptimizationError
 from clip_state_recognition.core.method import (
@@ -806,8 +808,10 @@ def _ratio_gradient(
 LP_BLENDS = np.geomspace(1e-6, 0.5, 20)
 """Fractions of the current point mixed into the LP optimum to step off its knife edge."""
 
-SIMPLEX_MAX_PIVOTS = 5000
-"""Pivot limit of :func:`_simplex_max` (it returns the basic solution reached)."""
+LinearProgramSolver = Callable[
+    [NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]], "NDArray[np.float64] | None"]
+"""``solve(objective, constraints, bounds)``: maximise ``objective . x`` subject to
+``constraints @ x <= bounds`` and ``x >= 0`` (:func:`linprog_max`)."""
 
 
 FISHER_RIDGE = 1e-3
@@ -865,15 +869,19 @@ def _lp_step(
 
 
 def _lp_candidates(
-    point: NDArray[np.float64], sims: NDArray[np.float64], label_vector: NDArray[np.int64],
+    point: NDArray[np.float64],
+    sims: NDArray[np.float64],
+    label_vector: NDArray[np.int64],
+    *,
+    solve: LinearProgramSolver | None = None,
 ) -> NDArray[np.float64]:
     """E2's exact optimum among weights that keep ``point``'s correct images correct.
 
     With ``u = w / |w|_1`` and a free threshold ``C``, E2's margin sum ``mu`` is linear and
     "image t stays correct" is ``y_t (a_t . u - C) >= 0``: a linear programme in
     ``u = u+ - u-`` (``sum(u+ + u-) <= 1``) and ``C = C+ - C-``, solved by
-    :func:`_simplex_max` (similarities centred per prompt, an equivalent and better
-    conditioned form). Its optimum sits on the edge (some margin exactly 0, which E1 does not
+    ``solve`` (default :func:`linprog_max`; similarities centred per prompt, an equivalent
+    and better conditioned form). Its optimum sits on the edge (some margin exactly 0, which E1 does not
     count), so the candidates are blends ``(1 - eps) u* + eps u`` with the current point for
     :data:`LP_BLENDS`; the caller keeps the fittest. E2 itself uses Algorithm 1's threshold,
     equal to the free one's effect when the classes are balanced (``sum(y) = 0``) and close
@@ -891,51 +899,26 @@ def _lp_candidates(
     norm_row = np.concatenate([np.ones(2 * genes), [0.0, 0.0]])[None, :]
     gain = labels @ centred
     objective = np.concatenate([gain, -gain, [-labels.sum(), labels.sum()]])
-    solution = _simplex_max(objective, np.vstack([kept_rows, norm_row]),
-                            np.concatenate([np.zeros(kept.sum()), [1.0]]))
+    solution = (solve or linprog_max)(objective, np.vstack([kept_rows, norm_row]),
+                                      np.concatenate([np.zeros(kept.sum()), [1.0]]))
     if solution is None:
         return current[None, :]
     optimum = solution[:genes] - solution[genes:2 * genes]
     return (1.0 - LP_BLENDS)[:, None] * optimum[None, :] + LP_BLENDS[:, None] * current[None, :]
 
 
-def _simplex_max(
+def linprog_max(
     objective: NDArray[np.float64],
     constraints: NDArray[np.float64],
     bounds: NDArray[np.float64],
 ) -> NDArray[np.float64] | None:
     """Maximise ``objective . x`` subject to ``constraints @ x <= bounds``, ``x >= 0``.
 
-    A dense tableau simplex with Bland's rule (no cycling), for ``bounds >= 0`` so that
-    ``x = 0`` is a feasible start. Returns ``x`` (the basic solution reached after at most
-    :data:`SIMPLEX_MAX_PIVOTS` pivots), or ``None`` if the programme is unbounded.
+    Solved by :func:`scipy.optimize.linprog` (HiGHS). Returns ``x``, or ``None`` if HiGHS
+    finds no optimum (unbounded, or stopped at its iteration limit).
     """
-    rows, columns = constraints.shape
-    tableau = np.zeros((rows + 1, columns + rows + 1))
-    tableau[:rows, :columns] = constraints
-    tableau[:rows, columns:columns + rows] = np.eye(rows)
-    tableau[:rows, -1] = bounds
-    tableau[rows, :columns] = -objective
-    basis = np.arange(columns, columns + rows)
-    tolerance = 1e-12
-    for _ in range(SIMPLEX_MAX_PIVOTS):
-        entering = np.flatnonzero(tableau[rows, :-1] < -tolerance)
-        if entering.size == 0:
-            break
-        column = entering[0]
-        pivot_column = tableau[:rows, column]
-        usable = pivot_column > tolerance
-        if not usable.any():
-            return None
-        ratios = np.full(rows, np.inf)
-        ratios[usable] = tableau[:rows, -1][usable] / pivot_column[usable]
-        tied = np.flatnonzero(ratios <= ratios.min() + 1e-15)
-        row = tied[np.argmin(basis[tied])]
-        tableau[row] /= tableau[row, column]
-        factors = tableau[:, column].copy()
-        factors[row] = 0.0
-        tableau -= np.outer(factors, tableau[row])
-        basis[row] = column
-    solution = np.zeros(columns + rows)
-    solution[basis] = tableau[:rows, -1]
-    return solution[:columns]
+    result = linprog(-objective, A_ub=constraints, b_ub=bounds, bounds=(0.0, None),
+                     method="highs")
+    if result.status != 0 or result.x is None:
+        return None
+    return np.asarray(result.x, dtype=np.float64)

@@ -14,8 +14,8 @@ carries over (``doc/RESULTS_GENERALIZATION.md`` measures them):
   (empirical Bayes) towards the prompts' wording: where 20 images cannot tell prompts apart
   it trusts the polarities, where the data clearly contradict them it trusts the data.
 - :func:`fit_linear_probe` (``LINEAR``): L2-regularised logistic regression on standardised
-  similarities, the usual linear probe; a baseline.
-- :func:`fit_bagged` (``BAG-2``): fast-mode OPT-2 on bootstrap resamples, weights averaged.
+  similarities, the usual linear probe; one of CV's candidates and a baseline of the
+  generalisation benchmark (not a registered method of its own).
 - :func:`fit_cv_select` (``CV``): k-fold cross-validation on ``D_opt`` picks one of several
   methods, which is then refitted on all of ``D_opt``.
 
@@ -251,42 +251,6 @@ def fit_linear_probe(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, se
                   details={"inverse_regularisation": inverse_regularisation})
 
 
-BAG_CONFIG = FastConfig(population=60, generations=40, polish_iterations=10, islands=1)
-"""Fast-mode settings of each bootstrap fit of :func:`fit_bagged` (smaller than one full
-fit: the average, not each member, has to be good)."""
-
-
-def stratified_resample(labels: NDArray[np.int64], rng: np.random.Generator
-                        ) -> NDArray[np.intp]:
-    """Indices of a bootstrap resample that keeps the number of images of each state."""
-    chosen = [rng.choice(np.flatnonzero(labels == state), size=int(np.sum(labels == state)))
-              for state in (1, -1)]
-    return np.concatenate(chosen)
-
-
-def fit_bagged(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, seed: int = 0,
-               kind: method.FitnessKind = "E2", resamples: int = 10,
-               config: FastConfig = BAG_CONFIG) -> Fitted:
-    """``BAG-2``: fast-mode OPT-k on stratified bootstrap resamples, L1-normalised weights
-    averaged, threshold by Algorithm 1 on all of ``D_opt``.
-
-    A resample with only one distinct image of a state is still fitted (its duplicates
-    count); the seed of resample ``r`` is ``seed * 1000 + r``.
-    """
-    sims, label_vector, signs = _problem(a, labels, polarity)
-    if resamples < 1:
-        raise OptimizationError("resamples must be >= 1")
-    rng = np.random.default_rng(seed)
-    total = np.zeros(sims.shape[1])
-    for index in range(resamples):
-        rows = stratified_resample(label_vector, rng)
-        result = optimize_fast(sims[rows], label_vector[rows], kind=kind, config=config,
-                               seed=seed * 1000 + index)
-        total += result.weights / np.abs(result.weights).sum()
-    return finish(sims, label_vector, total / resamples, fallback=signs,
-                  details={"resamples": resamples, "fitness": kind})
-
-
 def fold_assignment(labels: NDArray[np.int64], folds: int, rng: np.random.Generator
                     ) -> NDArray[np.intp]:
     """Stratified fold of each image: each state's images shuffled and dealt round-robin."""
@@ -410,7 +374,6 @@ CANDIDATE_FITS: dict[str, FitFunction] = {
     "FISHER": fit_fisher,
     "FISHER-P": fit_fisher_prior,
     "LINEAR": fit_linear_probe,
-    "BAG-2": fit_bagged,
     "FAST-1": functools.partial(fit_fast, kind="E1"),
     "FAST-2": functools.partial(fit_fast, kind="E2"),
     "FAST-3": functools.partial(fit_fast, kind="E3"),

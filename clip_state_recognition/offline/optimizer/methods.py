@@ -265,9 +265,5 @@ register_method("FISHER", _generalizing("FISHER"), "shrinkage Fisher discriminan
                 "doc/RESULTS_GENERALIZATION.md)")
 register_method("FISHER-P", _generalizing("FISHER-P"), "FISHER with the class difference "
                 "shrunk towards the prompts' wording (as good on unseen images)")
-register_method("LINEAR", _generalizing("LINEAR"), "linear probe: L2 logistic regression on "
-                "standardised similarities")
-register_method("BAG-2", _generalizing("BAG-2"), "FAST-2 on 10 bootstrap resamples, weights "
-                "averaged")
 register_method("CV", _generalizing("CV"), "picks FISHER-P, FISHER, ALL or LINEAR by 5-fold "
                 "cross-validation on the optimisation set")

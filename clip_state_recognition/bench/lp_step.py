@@ -1,0 +1,168 @@
+"""Benchmark: fast mode's E2 linear-programme step, HiGHS against the hand-written simplex.
+
+Fast mode's LP step (:func:`~clip_state_recognition.offline.optimizer.fast._lp_candidates`)
+solves E2's linear programme with :func:`scipy.optimize.linprog` (HiGHS). Until issue 9 it
+ran a dense tableau simplex written in this project; :func:`tableau_simplex_max` keeps that
+solver here only as this benchmark's baseline. For the same synthetic tasks as
+:mod:`clip_state_recognition.bench.optimizers` (T = 20 and 80, N = 8 to 64, E2) it reports:
+
+- the LP step alone, from the same start points (the GA's best after a short run): the best
+  E2 fitness after the step (:func:`clip_state_recognition.core.method.fitness`) and the
+  time of both solvers;
+- the whole :func:`~clip_state_recognition.offline.optimizer.fast.optimize_fast` run for E2
+  with each solver, same seed.
+
+Run it as ``python -m clip_state_recognition.bench lp_step`` (``--quick``: T = 20, N = 8, 64).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from unittest import mock
+
+import numpy as np
+from numpy.typing import NDArray
+
+from clip_state_recognition.bench import synthetic
+from clip_state_recognition.core import method
+from clip_state_recognition.offline.optimizer import fast
+
+IMAGE_COUNTS = (20, 80)
+PROMPT_COUNTS = (8, 16, 32, 64)
+TASK_FAMILY = "mixed"
+TASK_SEED = 1
+RUN_SEED = 0
+START_COUNT = 8
+BASELINE_MAX_PIVOTS = 5000
+
+
+def tableau_simplex_max(
+    objective: NDArray[np.float64],
+    constraints: NDArray[np.float64],
+    bounds: NDArray[np.float64],
+) -> NDArray[np.float64] | None:
+    """The replaced solver: maximise ``objective . x``, ``constraints @ x <= bounds``, ``x >= 0``.
+
+    A dense tableau simplex with Bland's rule, for ``bounds >= 0`` (``x = 0`` feasible);
+    returns the basic solution after at most :data:`BASELINE_MAX_PIVOTS` pivots, or ``None``
+    if the programme is unbounded.
+    """
+    rows, columns = constraints.shape
+    tableau = np.zeros((rows + 1, columns + rows + 1))
+    tableau[:rows, :columns] = constraints
+    tableau[:rows, columns:columns + rows] = np.eye(rows)
+    tableau[:rows, -1] = bounds
+    tableau[rows, :columns] = -objective
+    basis = np.arange(columns, columns + rows)
+    for _ in range(BASELINE_MAX_PIVOTS):
+        entering = np.flatnonzero(tableau[rows, :-1] < -1e-12)
+        if entering.size == 0:
+            break
+        column = entering[0]
+        pivot_column = tableau[:rows, column]
+        usable = pivot_column > 1e-12
+        if not usable.any():
+            return None
+        ratios = np.full(rows, np.inf)
+        ratios[usable] = tableau[:rows, -1][usable] / pivot_column[usable]
+        tied = np.flatnonzero(ratios <= ratios.min() + 1e-15)
+        row = tied[np.argmin(basis[tied])]
+        tableau[row] /= tableau[row, column]
+        factors = tableau[:, column].copy()
+        factors[row] = 0.0
+        tableau -= np.outer(factors, tableau[row])
+        basis[row] = column
+    solution = np.zeros(columns + rows)
+    solution[basis] = tableau[:rows, -1]
+    return solution[:columns]
+
+
+@dataclass(frozen=True)
+class StepComparison:
+    """Both solvers on one problem: the LP step alone and the whole E2 run."""
+
+    images: int
+    prompts: int
+    start_fitness: float
+    simplex_step_fitness: float
+    highs_step_fitness: float
+    simplex_step_seconds: float
+    highs_step_seconds: float
+    simplex_run_fitness: float
+    highs_run_fitness: float
+    simplex_run_seconds: float
+    highs_run_seconds: float
+
+
+def _best_after_step(
+    starts: NDArray[np.float64], sims: NDArray[np.float64], labels: NDArray[np.int64],
+    solve: fast.LinearProgramSolver,
+) -> tuple[float, float]:
+    """Best reference E2 fitness over the LP candidates of every start, and the seconds."""
+    started = time.perf_counter()
+    candidate_sets = [fast._lp_candidates(start, sims, labels, solve=solve) for start in starts]
+    seconds = time.perf_counter() - started
+    best = max(method.fitness(sims, labels, candidate, "E2")
+               for candidates in candidate_sets for candidate in candidates)
+    return float(best), seconds
+
+
+def compare(images: int, prompts: int) -> StepComparison:
+    """Run the LP step and the E2 fast-mode run with both solvers on one problem."""
+    task = synthetic.make_task(TASK_FAMILY, TASK_SEED, n_prompts=prompts, n_opt=images)
+    sims = np.asarray(task.a_opt, dtype=np.float64)
+    labels = method.as_labels(task.y_opt)
+    short = fast.FastConfig(generations=10, polish_iterations=0)
+    starts = np.vstack([fast.optimize_fast(sims, labels, kind="E2", config=short,
+                                           seed=seed).weights
+                        for seed in range(START_COUNT)])
+    start_fitness = max(method.fitness(sims, labels, start, "E2") for start in starts)
+    simplex_step, simplex_step_s = _best_after_step(starts, sims, labels, tableau_simplex_max)
+    highs_step, highs_step_s = _best_after_step(starts, sims, labels, fast.linprog_max)
+    with mock.patch.object(fast, "linprog_max", tableau_simplex_max):
+        simplex_run = fast.optimize_fast(sims, labels, kind="E2", seed=RUN_SEED)
+    highs_run = fast.optimize_fast(sims, labels, kind="E2", seed=RUN_SEED)
+    return StepComparison(
+        images=images, prompts=prompts, start_fitness=float(start_fitness),
+        simplex_step_fitness=simplex_step, highs_step_fitness=highs_step,
+        simplex_step_seconds=simplex_step_s, highs_step_seconds=highs_step_s,
+        simplex_run_fitness=simplex_run.fitness, highs_run_fitness=highs_run.fitness,
+        simplex_run_seconds=simplex_run.seconds, highs_run_seconds=highs_run.seconds)
+
+
+def run(*, quick: bool) -> str:
+    """Measure every case and return the Markdown section."""
+    cases = ([(20, 8), (20, 64)] if quick else
+             [(t, n) for t in IMAGE_COUNTS for n in PROMPT_COUNTS])
+    rows = [compare(*case) for case in cases]
+    step_ok = sum(row.highs_step_fitness >= row.simplex_step_fitness - 1e-9 for row in rows)
+    run_ok = sum(row.highs_run_fitness >= row.simplex_run_fitness - 1e-9 for row in rows)
+    lines = [
+        "## E2 linear-programme step: HiGHS vs the hand-written simplex",
+        "",
+        f"Synthetic `{TASK_FAMILY}` task, seed {TASK_SEED}. *Step*: from the best points of "
+        f"{START_COUNT} short GA runs (10 generations, no local search), fast mode's LP step "
+        "(`fast._lp_candidates`) with the old dense tableau simplex (Bland's rule, kept in "
+        "`bench/lp_step.py` as the baseline) and with `scipy.optimize.linprog` "
+        "(`method=\"highs\"`); the best E2 fitness (`method.fitness`) over its candidates and "
+        "the solver time for all starts. *Run*: the whole `optimize_fast` E2 run with each "
+        f"solver, seed {RUN_SEED}.",
+        "",
+        "| T | N | start E2 | step E2 simplex | step E2 HiGHS | step s simplex | "
+        "step s HiGHS | run E2 simplex | run E2 HiGHS | run s simplex | run s HiGHS |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row.images} | {row.prompts} | {row.start_fitness:.4f} | "
+            f"{row.simplex_step_fitness:.4f} | {row.highs_step_fitness:.4f} | "
+            f"{row.simplex_step_seconds:.4f} | {row.highs_step_seconds:.4f} | "
+            f"{row.simplex_run_fitness:.4f} | {row.highs_run_fitness:.4f} | "
+            f"{row.simplex_run_seconds:.3f} | {row.highs_run_seconds:.3f} |")
+    lines += [
+        "",
+        f"HiGHS at least as fit as the simplex: LP step in {step_ok} of {len(rows)} cases, "
+        f"whole run in {run_ok} of {len(rows)}.",
+    ]
+    return "\n".join(lines)
