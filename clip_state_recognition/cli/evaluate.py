@@ -130,7 +130,7 @@ def from_dataset(args: argparse.Namespace) -> Evaluation:
     """Embed a labelled image folder and score it with a recognizer bank."""
     from clip_state_recognition.core.bank import RecognizerBank
 
-    dataset = scan_image_folder_dataset(args.dataset)
+    dataset = scan_image_folder_dataset(args.dataset, require_opt=False)
     expected = model_spec_from_args(args).model_ref()
     recognizers, errors = load_recognizers(args.recognizers, expected_model=expected)
     evaluation = Evaluation(source=str(args.dataset), model=expected.describe(),
@@ -141,7 +141,7 @@ def from_dataset(args: argparse.Namespace) -> Evaluation:
     bank = RecognizerBank.build(recognizers, embedder)
     for name in ("opt", "eval"):
         files = dataset.split(name)
-        if files is None:
+        if not files:
             continue
         rows = [bank.evaluate_batch(embedder.embed_images(images))
                 for _, images in iter_image_batches(files, batch_size=args.batch_size)]

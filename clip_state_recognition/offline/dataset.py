@@ -127,22 +127,30 @@ def _split_files(root: Path, split: str) -> tuple[LabelledFile, ...]:
     return tuple(files)
 
 
-def scan_image_folder_dataset(root: str | os.PathLike[str]) -> ImageFolderDataset:
+def scan_image_folder_dataset(root: str | os.PathLike[str], *,
+                              require_opt: bool = True) -> ImageFolderDataset:
     """Check a dataset's layout and list its files, without decoding them.
 
     Args:
         root: The dataset folder.
+        require_opt: Whether ``opt/`` must exist (optimising needs it). Without it (for
+            evaluating) either split will do, and a missing ``opt/`` lists no files.
 
     Raises:
-        DatasetError: naming the folder or file, for a missing root, a missing or empty
-            class folder (one class only), or a file that is not an image.
+        DatasetError: naming the folder or file, for a missing root, a missing ``opt/``
+            (or, with ``require_opt=False``, neither ``opt/`` nor ``eval/``), a missing or
+            empty class folder (one class only), or a file that is not an image.
     """
     folder = Path(root)
     if not folder.is_dir():
         raise DatasetError(f"{folder}: no such dataset folder; {LAYOUT_HINT}")
-    if not (folder / "opt").is_dir():
+    has_opt = (folder / "opt").is_dir()
+    if require_opt and not has_opt:
         raise DatasetError(f"{folder}: has no 'opt' folder; {LAYOUT_HINT}")
-    opt = _split_files(folder, "opt")
+    if not has_opt and not (folder / "eval").is_dir():
+        raise DatasetError(f"{folder}: has neither an 'opt' nor an 'eval' folder; "
+                           f"{LAYOUT_HINT}")
+    opt = _split_files(folder, "opt") if has_opt else ()
     evaluation = _split_files(folder, "eval") if (folder / "eval").is_dir() else None
     return ImageFolderDataset(root=folder, opt=opt, eval=evaluation)
 

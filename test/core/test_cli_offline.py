@@ -130,6 +130,23 @@ def test_optimize_writes_a_recognizer_per_method_and_the_report(optimized: Path,
             in (optimized / "report.md").read_text())
 
 
+def test_evaluate_accepts_a_folder_with_only_eval(workspace: Path, optimized: Path,
+                                                  tmp_path: Path) -> None:
+    evaluation_only = tmp_path / "eval_only"
+    for image in (workspace / "dataset" / "eval").rglob("*.png"):
+        target = evaluation_only / image.relative_to(workspace / "dataset")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(image.read_bytes())
+    results = tmp_path / "evaluation.json"
+    assert main(["evaluate", str(evaluation_only), "--recognizers", str(optimized), *MODEL,
+                 "--json", str(results)]) == 0
+    report = json.loads((optimized / "report.json").read_text())
+    (entry,) = json.loads(results.read_text())["recognizers"]
+    assert set(entry["splits"]) == {"eval"} and entry["splits"]["eval"]["n"] == 4
+    assert entry["splits"]["eval"]["accuracy"] == pytest.approx(
+        report["results"][entry["method"]]["R_eval"])
+
+
 def test_evaluate_on_images_agrees_with_the_report(workspace: Path, optimized: Path,
                                                    capsys: pytest.CaptureFixture[str]) -> None:
     results = workspace / "evaluation.json"

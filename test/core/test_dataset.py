@@ -105,6 +105,20 @@ def test_missing_dataset_and_opt_folder(tmp_path: Path) -> None:
         scan_image_folder_dataset(tmp_path)
 
 
+def test_evaluating_needs_only_an_eval_folder(tmp_path: Path) -> None:
+    root = make(tmp_path)
+    for path in sorted((root / "opt").rglob("*"), reverse=True):
+        path.unlink() if path.is_file() else path.rmdir()
+    (root / "opt").rmdir()
+    dataset = scan_image_folder_dataset(root, require_opt=False)
+    assert dataset.opt == () and dataset.eval
+    assert {entry.label for entry in dataset.eval} == {1, -1}
+    with pytest.raises(DatasetError, match="has no 'opt' folder"):
+        scan_image_folder_dataset(root)
+    with pytest.raises(DatasetError, match="neither an 'opt' nor an 'eval' folder"):
+        scan_image_folder_dataset(root / "eval" / "true", require_opt=False)
+
+
 def test_an_undecodable_image_is_named(tmp_path: Path) -> None:
     broken = tmp_path / "broken.jpg"
     broken.write_bytes(b"\xff\xd8 truncated")

@@ -18,9 +18,8 @@ vectorised fitness. :meth:`FastConfig.replica` is that GA and nothing else, 300 
 mode") adds elitism, several independent populations (islands) for small problems, up to 100
 generations, and then a batched local search from the best individuals (coordinate, corner,
 pair and gaussian moves, and a projected-gradient walk along the edge of the region where E1
-holds), an exact linear-programme step for E2 (:func:`_lp_candidates`, solved by SciPy's HiGHS)
-and a Fisher-direction
-start for E3. ``doc/PERFORMANCE.md`` compares it with paper mode on the same data: at least
+holds), an exact linear-programme step for E2 (:func:`_lp_candidates`, solved by SciPy's
+HiGHS) and a Fisher-direction start for E3. ``doc/PERFORMANCE.md`` compares it with paper mode on the same data: at least
 as fit in every measured case, 27x to 1000x faster.
 """
 
