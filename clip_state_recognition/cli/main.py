@@ -3,13 +3,15 @@
 Each subcommand lives in its own module of this package and provides
 ``register(subparsers) -> argparse.ArgumentParser`` and ``run(args) -> int``. Errors of
 the package (:class:`~clip_state_recognition.errors.ClipStateError`) become one line on
-standard error and exit code 2.
+standard error and exit code 2. A reader that stops early (``clip-state prompts FILE | head``)
+ends the command quietly with exit code 141, as a Unix tool killed by SIGPIPE.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -17,6 +19,8 @@ from clip_state_recognition.errors import ClipStateError
 
 SUBCOMMANDS: tuple[str, ...] = ("embed", "optimize", "evaluate", "prompts", "render", "replay")
 EXIT_USAGE = 2
+EXIT_BROKEN_PIPE = 128 + 13
+"""Exit code of a command whose standard output was closed by its reader (128 + SIGPIPE)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -46,6 +50,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        _silence_stdout()
+        return EXIT_BROKEN_PIPE
+
+
+def _silence_stdout() -> None:
+    """Point standard output at /dev/null, so that the interpreter's final flush of the
+    closed pipe raises nothing."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    finally:
+        os.close(devnull)
 
 
 if __name__ == "__main__":
