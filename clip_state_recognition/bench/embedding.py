@@ -54,7 +54,7 @@ def _throughput_rows(label: str, embedder: ClipEmbedder, *, quick: bool) -> list
     for batch_size in (1, 8):
         batch = [frame] * batch_size
         repeats = (3 if quick else 15) if batch_size == 8 else (5 if quick else 30)
-        seconds = _median_seconds(lambda: embedder.embed_images(batch), repeats=repeats)
+        seconds = _median_seconds(lambda batch=batch: embedder.embed_images(batch), repeats=repeats)
         rows.append(f"| {label} | {batch_size} | {seconds * 1e3:.1f} | "
                     f"{batch_size / seconds:.1f} |")
     return rows
@@ -67,9 +67,10 @@ def _preprocess_rows(embedder: ClipEmbedder, *, quick: bool) -> list[str]:
     for height, width in FRAME_SIZES:
         frame = photo_like_frame(height, width)
         repeats = 10 if quick else 60
-        ours = _median_seconds(lambda: preprocess_batch([frame], embedder.preprocess_config),
+        ours = _median_seconds(lambda frame=frame: preprocess_batch([frame],
+                                                                  embedder.preprocess_config),
                                repeats=repeats)
-        theirs = _median_seconds(lambda: reference(Image.fromarray(frame)), repeats=repeats)
+        theirs = _median_seconds(lambda frame=frame: reference(Image.fromarray(frame)), repeats=repeats)
         with torch.inference_mode():
             cosine = torch.nn.functional.cosine_similarity(
                 embedder.model.encode_image(

@@ -266,7 +266,7 @@ def _latency(bench: _Bench, message: Any, *, frames: int) -> list[float]:
     for _ in range(frames):
         before = len(bench.bools)
         sent = bench.publish(message, time.time_ns())
-        if bench.wait(lambda: len(bench.bools) > before, 30):
+        if bench.wait(lambda before=before: len(bench.bools) > before, 30):
             latencies.append(bench.bools[before] - sent)
         bench.wait(lambda: False, 0.05)
     return latencies

@@ -22,8 +22,8 @@ The evaluation set may come from a shifted *domain* (another day, camera or room
 different mean offset, other nuisance conditions, another visibility range and a weaker
 cue. Each :data:`FAMILIES` entry stresses one of these, ``mixed`` all of them; a task is
 drawn from a family and a seed, so a benchmark can average over many seeds. Tasks are
-:class:`~clip_state_recognition.offline.similarity_file.SimilaritySet` objects (METHOD.md section 9)
-and can be saved as ``.npz`` files.
+:class:`~clip_state_recognition.offline.similarity_file.SimilaritySet` objects (METHOD.md
+section 9) and can be saved as ``.npz`` files.
 """
 
 from __future__ import annotations

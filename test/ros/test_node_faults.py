@@ -90,8 +90,8 @@ def test_broken_files_are_named_and_the_valid_one_runs_on_compressed_input(
         publisher.publish(compressed_message(frame(round_index),
                                              seconds=seconds,
                                              image_format="jpeg" if round_index % 2 else "png"))
-        ros_helper.wait_for(lambda: any(array.header.stamp.sec == seconds
-                                        for array in list(aggregates)), 20,
+        ros_helper.wait_for(lambda seconds=seconds: any(array.header.stamp.sec == seconds
+                                                        for array in list(aggregates)), 20,
                             what=f"the aggregate of compressed frame {seconds}")
     assert bad_sent >= 500 and node.alive()
     assert f"bad image skipped: {topic}: data:" in node.output()

@@ -19,8 +19,8 @@ mode") adds elitism, several independent populations (islands) for small problem
 generations, and then a batched local search from the best individuals (coordinate, corner,
 pair and gaussian moves, and a projected-gradient walk along the edge of the region where E1
 holds), an exact linear-programme step for E2 (:func:`_lp_candidates`, solved by SciPy's
-HiGHS) and a Fisher-direction start for E3. ``doc/PERFORMANCE.md`` compares it with paper mode on the same data: at least
-as fit in every measured case, 27x to 1000x faster.
+HiGHS) and a Fisher-direction start for E3. ``doc/PERFORMANCE.md`` compares it with paper
+mode on the same data: at least as fit in every measured case, 27x to 1000x faster.
 """
 
 from __future__ import annotations
@@ -880,11 +880,11 @@ def _lp_candidates(
     "image t stays correct" is ``y_t (a_t . u - C) >= 0``: a linear programme in
     ``u = u+ - u-`` (``sum(u+ + u-) <= 1``) and ``C = C+ - C-``, solved by
     ``solve`` (default :func:`linprog_max`; similarities centred per prompt, an equivalent
-    and better conditioned form). Its optimum sits on the edge (some margin exactly 0, which E1 does not
-    count), so the candidates are blends ``(1 - eps) u* + eps u`` with the current point for
-    :data:`LP_BLENDS`; the caller keeps the fittest. E2 itself uses Algorithm 1's threshold,
-    equal to the free one's effect when the classes are balanced (``sum(y) = 0``) and close
-    to it otherwise.
+    and better conditioned form). Its optimum sits on the edge (some margin exactly 0, which
+    E1 does not count), so the candidates are blends ``(1 - eps) u* + eps u`` with the current
+    point for :data:`LP_BLENDS`; the caller keeps the fittest. E2 itself uses Algorithm 1's
+    threshold, equal to the free one's effect when the classes are balanced (``sum(y) = 0``)
+    and close to it otherwise.
     """
     count, genes = sims.shape
     current = point / np.abs(point).sum()
