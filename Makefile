@@ -10,7 +10,7 @@ PYTHON312 ?= $(shell for p in python3.12 $$HOME/.pyenv/versions/3.12*/bin/python
 # Two cores: keep each process's torch to one thread unless told otherwise.
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: venv demo test bench results fixture-model clean
+.PHONY: venv demo test lint bench results fixture-model clean
 
 venv: $(STAMP)
 
@@ -27,6 +27,13 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q test
+
+# ruff (ruff.toml), mypy and the import-linter layer contracts (setup.cfg); test/test_lint.py
+# runs the same three under `make test`.
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(PY) -m mypy
+	$(VENV)/bin/lint-imports
 
 bench: $(STAMP)
 	$(PY) -m clip_state_recognition.bench
