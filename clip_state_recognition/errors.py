@@ -34,6 +34,33 @@ class RecognizerFileError(ClipStateError):
         self.field = field
 
 
+class FieldInvalid(RecognizerFileError):
+    """One value of a recognizer file or prompt spec broke one rule.
+
+    Each rule lives in one place: the checks of the dataclass that holds the value
+    (``Prompt``, ``Provenance``, ``Recognizer``, ``PromptSpec``) raise this with the field
+    relative to that dataclass; a loader re-raises it with :meth:`within`, naming the
+    enclosing field and the file. It is a :class:`RecognizerFileError`, so a dataclass built
+    in code fails with the same message.
+
+    Attributes:
+        field_name: The dotted field (``None`` if the whole document failed).
+        message: What is wrong and what to do, without the file and field.
+    """
+
+    def __init__(self, field_name: str | None, message: str, *, path: str | None = None):
+        super().__init__(message, path=path, field=field_name)
+        self.field_name = field_name
+        self.message = message
+
+    def within(self, prefix: str | None = None, *, path: str | None = None) -> FieldInvalid:
+        """The same error under the enclosing field ``prefix`` and/or in the file ``path``."""
+        field_name = self.field_name
+        if prefix:
+            field_name = f"{prefix}.{field_name}" if field_name else prefix
+        return FieldInvalid(field_name, self.message, path=path or self.path)
+
+
 class DatasetError(ClipStateError):
     """A labelled image dataset (folder or bag) is missing, empty or unreadable."""
 
@@ -44,6 +71,27 @@ class SimilarityFileError(ClipStateError):
 
 class ImageDecodeError(ClipStateError):
     """An image message cannot be decoded (unknown encoding, wrong size, corrupt data)."""
+
+
+class ImageFieldError(ImageDecodeError):
+    """An image message cannot be decoded because of one field.
+
+    Attributes:
+        field: The message field at fault: ``encoding``, ``format``, ``height``, ``width``,
+            ``step`` or ``data``.
+        fault: A short stable name of what is wrong (``unsupported``, ``empty``, ``too-large``,
+            ``size-mismatch``, ``truncated``, ``corrupt``, ...); callers group (and throttle)
+            reports by ``field`` and ``fault``.
+        source: The topic or file named in the message, if any.
+    """
+
+    def __init__(self, message: str, *, field: str, fault: str = "invalid",
+                 source: str | None = None):
+        where = f"{source}: " if source else ""
+        super().__init__(f"{where}{field}: {message}")
+        self.field = field
+        self.fault = fault
+        self.source = source
 
 
 class BagError(ClipStateError):

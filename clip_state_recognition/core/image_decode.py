@@ -8,7 +8,7 @@ message or a ``types.SimpleNamespace``:
 * compressed images: ``format``, ``data`` (JPEG or PNG; the format is taken from the data).
 
 Every decoder returns an ``HxWx3`` ``uint8`` RGB array (possibly a read-only view of the
-message data) and raises :class:`ImageFieldError` (an
+message data) and raises :class:`~clip_state_recognition.errors.ImageFieldError` (an
 :class:`~clip_state_recognition.errors.ImageDecodeError`) naming the field at fault and what
 is wrong. Nothing here imports ROS.
 
@@ -26,7 +26,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from clip_state_recognition.errors import ImageDecodeError
+from clip_state_recognition.errors import ImageDecodeError, ImageFieldError
 
 MAX_SIDE = 16384
 """Largest accepted width or height, in pixels."""
@@ -34,27 +34,6 @@ MAX_PIXELS = 50_000_000
 """Largest accepted ``width * height``: anything bigger is a corrupt header, not a camera."""
 MAX_COMPRESSED_BYTES = 64 * 1024 * 1024
 """Largest accepted compressed payload."""
-
-
-class ImageFieldError(ImageDecodeError):
-    """An image message cannot be decoded because of one field.
-
-    Attributes:
-        field: The message field at fault: ``encoding``, ``format``, ``height``, ``width``,
-            ``step`` or ``data``.
-        fault: A short stable name of what is wrong (``unsupported``, ``empty``, ``too-large``,
-            ``size-mismatch``, ``truncated``, ``corrupt``, ...); callers group (and throttle)
-            reports by ``field`` and ``fault``.
-        source: The topic or file named in the message, if any.
-    """
-
-    def __init__(self, message: str, *, field: str, fault: str = "invalid",
-                 source: str | None = None):
-        where = f"{source}: " if source else ""
-        super().__init__(f"{where}{field}: {message}")
-        self.field = field
-        self.fault = fault
-        self.source = source
 
 
 @dataclass(frozen=True)

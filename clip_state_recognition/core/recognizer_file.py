@@ -28,7 +28,7 @@ import yaml
 from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.core import method
-from clip_state_recognition.errors import RecognizerFileError
+from clip_state_recognition.errors import FieldInvalid, RecognizerFileError
 from clip_state_recognition.core.model_spec import ModelRef
 
 __all__ = [
@@ -59,29 +59,7 @@ HEADER = "# clip_state_recognition recognizer (schema: doc/RECOGNIZER_FORMAT.md)
 BOOLEAN_HINT = " (YAML reads unquoted yes/no/on/off/true/false as booleans: quote the text)"
 
 
-class FieldInvalid(Exception):
-    """A value failed validation; carries the dotted field (no file known yet).
-
-    Shared with :mod:`clip_state_recognition.offline.prompts`, whose loaders turn it into a
-    :class:`RecognizerFileError` naming the file, as this module's do.
-    """
-
-    def __init__(self, field_name: str | None, message: str):
-        super().__init__(message)
-        self.field_name = field_name
-        self.message = message
-
-
-def _raise_file_error(error: FieldInvalid, path: str | None,
-                      prefix: str = "") -> RecognizerFileError:
-    """Turn a :class:`FieldInvalid` into the public error, naming the file and field."""
-    field_name = error.field_name
-    if prefix:
-        field_name = f"{prefix}.{field_name}" if field_name else prefix
-    return RecognizerFileError(error.message, path=path, field=field_name)
-
-
-# --- value checks shared by the dataclasses and the loader -------------------------------
+# --- value checks, used by the dataclasses (each rule is checked there, once) ---------------
 
 def _check_str(value: Any, name: str, *, allow_empty: bool = False) -> str:
     if not isinstance(value, str):
@@ -196,10 +174,7 @@ class Prompt:
     weight: float
 
     def __post_init__(self) -> None:
-        try:
-            values = _prompt_values(self.text, self.polarity, self.weight)
-        except FieldInvalid as error:
-            raise _raise_file_error(error, None) from None
+        values = _prompt_values(self.text, self.polarity, self.weight)
         for key, value in zip(("text", "polarity", "weight"), values):
             object.__setattr__(self, key, value)
 
@@ -256,7 +231,7 @@ class Provenance:
         try:
             values = _provenance_values(self.__dict__)
         except FieldInvalid as error:
-            raise _raise_file_error(error, None, "provenance") from None
+            raise error.within("provenance") from None
         for key, value in values.items():
             object.__setattr__(self, key, value)
 
@@ -319,11 +294,10 @@ class Recognizer:
 
     def __post_init__(self) -> None:
         try:
+            _check_version(self.version)
             _check_name(self.name, "name")
             _check_str(self.description, "description", allow_empty=True)
             object.__setattr__(self, "threshold", _check_float(self.threshold, "threshold"))
-            if _check_int(self.version, "version") not in SUPPORTED_VERSIONS:
-                raise FieldInvalid("version", _version_message(self.version))
             if not isinstance(self.model, ModelRef):
                 raise FieldInvalid("model", f"must be a ModelRef, got {_type_name(self.model)}")
             if not isinstance(self.provenance, Provenance):
@@ -336,7 +310,7 @@ class Recognizer:
                                        f"must be a Prompt, got {_type_name(prompt)}")
             _check_prompt_list(prompts)
         except FieldInvalid as error:
-            raise _raise_file_error(error, self.source) from None
+            raise error.within(path=self.source) from None
         object.__setattr__(self, "prompts", prompts)
 
     @classmethod
@@ -432,9 +406,15 @@ def _supported_versions() -> str:
     return ", ".join(str(version) for version in SUPPORTED_VERSIONS)
 
 
-def _version_message(version: Any) -> str:
-    return (f"unsupported schema version {version!r}; this release reads version(s) "
-            f"{_supported_versions()}")
+def _check_version(version: Any) -> int:
+    if version is None:
+        raise FieldInvalid("version", "missing schema version; this release reads version(s) "
+                           + _supported_versions())
+    if isinstance(version, bool) or not isinstance(version, (int, np.integer)) \
+            or version not in SUPPORTED_VERSIONS:
+        raise FieldInvalid("version", f"unsupported schema version {version!r}; this release "
+                           f"reads version(s) {_supported_versions()}")
+    return int(version)
 
 
 # --- reading -----------------------------------------------------------------------------
@@ -472,37 +452,33 @@ def check_keys(raw: Any, where: str | None, allowed: Iterable[str],
 
 
 def _parse_document(raw: Any, source: str | None) -> Recognizer:
+    """The recognizer of a YAML document: the structure (mappings, keys) is checked here,
+    every value by the dataclasses it is handed to."""
     if not isinstance(raw, Mapping):
         raise FieldInvalid(None, f"the document must be a mapping of schema version "
                            f"{SCHEMA_VERSION}, got {_type_name(raw)}")
-    if "version" not in raw:
-        raise FieldInvalid("version", "missing schema version; this release reads version(s) "
-                           + _supported_versions())
-    version = raw["version"]
-    if isinstance(version, bool) or not isinstance(version, int) \
-            or version not in SUPPORTED_VERSIONS:
-        raise FieldInvalid("version", _version_message(version))
+    try:
+        return _build_recognizer(raw, source)
+    except FieldInvalid:
+        # A missing or newer schema version explains any other failure: report it instead.
+        _check_version(raw.get("version"))
+        raise
+
+
+def _build_recognizer(raw: Mapping[str, Any], source: str | None) -> Recognizer:
     check_keys(raw, None, TOP_KEYS, TOP_REQUIRED)
-    name = _check_name(raw["name"], "name")
-    description = raw.get("description", "")
-    description = "" if description is None else _check_str(description, "description",
-                                                             allow_empty=True)
     model_raw = check_keys(raw["model"], "model", MODEL_KEYS, MODEL_REQUIRED)
     model = ModelRef(
         _check_str(model_raw["name"], "model.name"),
         _check_optional_str(model_raw["pretrained"], "model.pretrained"),
         _check_sha256(model_raw.get("checkpoint_sha256"), "model.checkpoint_sha256"))
-    threshold = _check_float(raw["threshold"], "threshold")
     prompts = _parse_prompts(raw["prompts"])
     provenance_raw = check_keys(raw["provenance"], "provenance", PROVENANCE_KEYS,
                                 PROVENANCE_REQUIRED)
-    try:
-        provenance_values = _provenance_values(provenance_raw)
-    except FieldInvalid as error:
-        raise FieldInvalid(f"provenance.{error.field_name}", error.message) from None
-    return Recognizer(name=name, description=description, prompts=prompts,
-                      threshold=threshold, model=model,
-                      provenance=Provenance(**provenance_values), version=version,
+    description = raw.get("description", "")
+    return Recognizer(name=raw["name"], description="" if description is None else description,
+                      prompts=prompts, threshold=raw["threshold"], model=model,
+                      provenance=Provenance(**provenance_raw), version=raw["version"],
                       source=source)
 
 
@@ -524,12 +500,9 @@ def _parse_prompts(raw: Any) -> tuple[Prompt, ...]:
         where = f"prompts[{index}]"
         entry = check_keys(item, where, PROMPT_KEYS, PROMPT_KEYS)
         try:
-            text, polarity, weight = _prompt_values(
-                entry["text"], entry["polarity"], entry["weight"])
+            prompts.append(Prompt(entry["text"], entry["polarity"], entry["weight"]))
         except FieldInvalid as error:
-            raise FieldInvalid(f"{where}.{error.field_name}", error.message) from None
-        prompts.append(Prompt(text, polarity, weight))
-    _check_prompt_list(prompts)
+            raise error.within(where) from None
     return tuple(prompts)
 
 
@@ -576,7 +549,7 @@ def loads_recognizer(
     try:
         recognizer = _parse_document(raw, source)
     except FieldInvalid as error:
-        raise _raise_file_error(error, source) from None
+        raise error.within(path=source) from None
     _check_model(recognizer, expected_model, source)
     return recognizer
 

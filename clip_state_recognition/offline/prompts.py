@@ -27,9 +27,12 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from clip_state_recognition.errors import RecognizerFileError
-from clip_state_recognition.core.recognizer_file import (FieldInvalid, check_keys, loads_recognizer,
-                                                     name_problem)
+from clip_state_recognition.core.recognizer_file import (
+    check_keys,
+    loads_recognizer,
+    name_problem,
+)
+from clip_state_recognition.errors import FieldInvalid, RecognizerFileError
 
 SPEC_VERSION = 1
 """The prompt-spec schema version this release reads and writes."""
@@ -96,11 +99,7 @@ class PromptSpec:
     indefinite: bool = True
 
     def __post_init__(self) -> None:
-        try:
-            values = _spec_values(self.__dict__)
-        except FieldInvalid as error:
-            raise RecognizerFileError(error.message, field=error.field_name) from None
-        for key, value in values.items():
+        for key, value in _spec_values(self.__dict__).items():
             object.__setattr__(self, key, value)
 
     def phrase(self, state: str, subject: str) -> str:
@@ -206,15 +205,9 @@ def generate(spec: PromptSpec) -> list[tuple[str, int]]:
         ``(text, polarity)`` pairs, polarity +1 (true state) or -1 (false state).
 
     Raises:
-        RecognizerFileError: if one text would describe both states.
+        FieldInvalid: (a :class:`RecognizerFileError`) if one text would describe both
+            states.
     """
-    try:
-        return _generate(spec)
-    except FieldInvalid as error:
-        raise RecognizerFileError(error.message, field=error.field_name) from None
-
-
-def _generate(spec: PromptSpec) -> list[tuple[str, int]]:
     prompts: dict[str, int] = {}
     for polarity in (1, -1):
         for text in _variations(spec, polarity):
@@ -303,8 +296,8 @@ def _parse_spec_document(raw: Any, default_name: str | None) -> PromptFile:
     else:
         check_keys(raw, None, SPEC_KEYS, SPEC_REQUIRED)
         spec_raw = {key: value for key, value in raw.items() if key in PromptSpec.__annotations__}
-        spec = PromptSpec(**_spec_values(spec_raw))
-        prompts = tuple(_generate(spec))
+        spec = PromptSpec(**spec_raw)
+        prompts = tuple(generate(spec))
     name = raw.get("name", default_name)
     if name is None:
         raise FieldInvalid("name", "missing required field (no file name to default to)")
@@ -337,7 +330,7 @@ def loads_prompt_spec(text: str, *, source: str | None = None,
     try:
         parsed = _parse_spec_document(raw, default_name)
     except FieldInvalid as error:
-        raise RecognizerFileError(error.message, path=source, field=error.field_name) from None
+        raise error.within(path=source) from None
     return PromptFile(parsed.name, parsed.description, parsed.prompts, parsed.spec, source)
 
 

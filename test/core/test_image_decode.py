@@ -8,17 +8,16 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from clip_state_recognition.errors import ImageDecodeError
 from clip_state_recognition.core.image_decode import (
     MAX_SIDE,
     SUPPORTED_ENCODINGS,
-    ImageFieldError,
     decode_compressed_image,
     decode_image_message,
     decode_raw_image,
     encode_compressed_fields,
     encode_image_fields,
 )
+from clip_state_recognition.errors import ImageDecodeError, ImageFieldError
 
 EXACT_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "rgb16", "bgr16", "rgba16", "bgra16")
 

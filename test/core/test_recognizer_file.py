@@ -173,6 +173,13 @@ def test_schema_version_gate_says_which_versions_are_supported(tmp_path: Path, o
     assert message in str(error) and str(error).endswith("(s) 1")
 
 
+def test_a_newer_schema_version_explains_unknown_keys_and_bad_values(tmp_path: Path) -> None:
+    newer = (GOOD.replace("version: 1", "version: 2").replace("weight: 0.75}", "weight: 5}")
+             + "calibration: {kind: platt}\n")
+    error = rejection(tmp_path, newer)
+    assert error.field == "version" and "this release reads version(s) 1" in str(error)
+
+
 def test_model_mismatch_names_both_models_and_the_fix(tmp_path: Path) -> None:
     error = rejection(tmp_path, GOOD, expected_model=FIXTURE)
     assert error.field == "model"
