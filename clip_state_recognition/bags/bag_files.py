@@ -253,7 +253,8 @@ def encode_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str,
         timestamp_ns: Header stamp (ns).
         frame_id: Header frame id.
         encoding: Any encoding
-            :func:`~clip_state_recognition.core.image_decode.encode_image_fields` writes (``rgb8``, ``bgr8``, ``mono8``, ...).
+            :func:`~clip_state_recognition.core.image_decode.encode_image_fields` writes
+            (``rgb8``, ``bgr8``, ``mono8``, ...).
 
     Raises:
         BagError: The image or the encoding is not supported.

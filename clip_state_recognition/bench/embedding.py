@@ -11,6 +11,7 @@ Measures, in this process:
 
 from __future__ import annotations
 
+import functools
 import statistics
 import time
 from collections.abc import Callable
@@ -48,13 +49,20 @@ def photo_like_frame(height: int, width: int, seed: int = 0) -> np.ndarray:
     return np.clip(base + rng.normal(0, 8, base.shape), 0, 255).astype(np.uint8)
 
 
+def _open_clip_preprocess(transform: Callable[[Image.Image], object],
+                          frame: np.ndarray) -> object:
+    """open_clip's own preprocessing of one RGB frame (PIL conversion included)."""
+    return transform(Image.fromarray(frame))
+
+
 def _throughput_rows(label: str, embedder: ClipEmbedder, *, quick: bool) -> list[str]:
     rows = []
     frame = photo_like_frame(480, 640)
     for batch_size in (1, 8):
         batch = [frame] * batch_size
         repeats = (3 if quick else 15) if batch_size == 8 else (5 if quick else 30)
-        seconds = _median_seconds(lambda batch=batch: embedder.embed_images(batch), repeats=repeats)
+        seconds = _median_seconds(functools.partial(embedder.embed_images, batch),
+                                  repeats=repeats)
         rows.append(f"| {label} | {batch_size} | {seconds * 1e3:.1f} | "
                     f"{batch_size / seconds:.1f} |")
     return rows
@@ -67,10 +75,11 @@ def _preprocess_rows(embedder: ClipEmbedder, *, quick: bool) -> list[str]:
     for height, width in FRAME_SIZES:
         frame = photo_like_frame(height, width)
         repeats = 10 if quick else 60
-        ours = _median_seconds(lambda frame=frame: preprocess_batch([frame],
-                                                                  embedder.preprocess_config),
-                               repeats=repeats)
-        theirs = _median_seconds(lambda frame=frame: reference(Image.fromarray(frame)), repeats=repeats)
+        ours = _median_seconds(
+            functools.partial(preprocess_batch, [frame], embedder.preprocess_config),
+            repeats=repeats)
+        theirs = _median_seconds(functools.partial(_open_clip_preprocess, reference, frame),
+                                 repeats=repeats)
         with torch.inference_mode():
             cosine = torch.nn.functional.cosine_similarity(
                 embedder.model.encode_image(

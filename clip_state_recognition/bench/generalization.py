@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from clip_state_recognition.core import method
 from clip_state_recognition.bench import synthetic
@@ -177,11 +178,19 @@ def fixture_tasks(seeds: int) -> tuple[Iterator[tuple[str, int, SimilaritySet]],
                         f"{checkpoint[:12]}...) on rendered scenes, {seeds} seeds per task")
 
 
+def _evaluation_set(task: SimilaritySet) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """``(a_eval, y_eval)`` of a benchmark task (every benchmark task has one)."""
+    if task.a_eval is None or task.y_eval is None:
+        raise ValueError("a benchmark task needs an evaluation set")
+    return task.a_eval, task.y_eval
+
+
 def run_methods(tasks: Iterator[tuple[str, int, SimilaritySet]], methods: Sequence[str],
                 *, progress: Callable[[str], None] | None = None) -> list[Record]:
     """Fit every method on every task; R_opt on D_opt, R_eval on D_eval."""
     records = []
     for family, seed, task in tasks:
+        a_eval, y_eval = _evaluation_set(task)
         for name in methods:
             started = time.perf_counter()
             fitted = METHOD_FITS[name](task.a_opt, task.y_opt, task.polarity, seed=seed)
@@ -190,8 +199,8 @@ def run_methods(tasks: Iterator[tuple[str, int, SimilaritySet]], methods: Sequen
                 family=family, seed=seed, method=name,
                 r_opt=method.accuracy(method.scores(task.a_opt, fitted.weights), task.y_opt,
                                       fitted.threshold),
-                r_eval=method.accuracy(method.scores(task.a_eval, fitted.weights),
-                                       task.y_eval, fitted.threshold),
+                r_eval=method.accuracy(method.scores(a_eval, fitted.weights), y_eval,
+                                       fitted.threshold),
                 seconds=seconds))
         if progress is not None and seed == 0:
             progress(family)
@@ -261,6 +270,7 @@ def paper_check(families: Sequence[str], seeds: int) -> list[dict]:
     for family in families:
         for seed in range(seeds):
             task = synthetic.make_task(family, seed)
+            a_eval, y_eval = _evaluation_set(task)
             paper = optimize_paper(task.a_opt, task.y_opt, config=GAConfig(fitness="E2"),
                                    seed=seed)
             replica = METHOD_FITS["OPT-2"](task.a_opt, task.y_opt, task.polarity, seed=seed)
@@ -269,11 +279,10 @@ def paper_check(families: Sequence[str], seeds: int) -> list[dict]:
                 "paper_fitness": method.fitness(task.a_opt, task.y_opt, paper.weights, "E2"),
                 "replica_fitness": method.fitness(task.a_opt, task.y_opt, replica.weights,
                                                   "E2"),
-                "paper_r_eval": method.accuracy(method.scores(task.a_eval, paper.weights),
-                                                task.y_eval, paper.threshold),
-                "replica_r_eval": method.accuracy(method.scores(task.a_eval,
-                                                                replica.weights),
-                                                  task.y_eval, replica.threshold),
+                "paper_r_eval": method.accuracy(method.scores(a_eval, paper.weights),
+                                                y_eval, paper.threshold),
+                "replica_r_eval": method.accuracy(method.scores(a_eval, replica.weights),
+                                                  y_eval, replica.threshold),
                 "paper_seconds": paper.seconds})
     return rows
 

@@ -97,7 +97,7 @@ class _Bench:
                                       reliable)
         self.node.create_subscription(DiagnosticArray, "/diagnostics",
                                       self.diagnostics.append, reliable)
-        self._bool_subscription = None
+        self._bool_subscription: Any = None
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True)

@@ -23,7 +23,7 @@ from clip_state_recognition.offline.optimizer.paper import GAConfig, optimize_pa
 
 IMAGE_COUNTS = (20, 80)
 PROMPT_COUNTS = (8, 16, 32, 64)
-KINDS = ("E1", "E2", "E3")
+KINDS: tuple[method.FitnessKind, ...] = ("E1", "E2", "E3")
 TASK_FAMILY = "mixed"
 TASK_SEED = 1
 RUN_SEED = 0
@@ -53,7 +53,7 @@ class Comparison:
         return self.fast_fitness >= self.paper_fitness - 1e-9
 
 
-def compare(images: int, prompts: int, kind: str) -> Comparison:
+def compare(images: int, prompts: int, kind: method.FitnessKind) -> Comparison:
     """Run both optimisers on one synthetic problem and return the figures."""
     task = synthetic.make_task(TASK_FAMILY, TASK_SEED, n_prompts=prompts, n_opt=images)
     paper = optimize_paper(task.a_opt, task.y_opt, config=GAConfig(fitness=kind),
@@ -69,8 +69,9 @@ def compare(images: int, prompts: int, kind: str) -> Comparison:
 
 def run(*, quick: bool) -> str:
     """Measure every case and return the Markdown section."""
-    cases = ([(20, 8, "E2"), (20, 64, "E2")] if quick else
-             [(t, n, k) for t in IMAGE_COUNTS for n in PROMPT_COUNTS for k in KINDS])
+    cases: list[tuple[int, int, method.FitnessKind]] = (
+        [(20, 8, "E2"), (20, 64, "E2")] if quick else
+        [(t, n, k) for t in IMAGE_COUNTS for n in PROMPT_COUNTS for k in KINDS])
     rows = [compare(*case) for case in cases]
     ratios = np.array([row.speed_ratio for row in rows])
     fitter = sum(row.at_least_as_fit for row in rows)

@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import zlib
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -236,6 +237,6 @@ def make_task(
                          y_eval=y_eval, model="synthetic")
 
 
-def with_changes(name: str, **changes: object) -> FamilySpec:
+def with_changes(name: str, **changes: Any) -> FamilySpec:
     """A copy of family ``name`` with some fields changed (for experiments and tests)."""
     return dataclasses.replace(family(name), **changes)

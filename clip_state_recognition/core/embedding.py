@@ -35,7 +35,7 @@ import tempfile
 import urllib.parse
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import open_clip
@@ -251,6 +251,7 @@ def _load_local_dir(spec: ModelSpec, folder: Path, device: torch.device,
     if not config_path.is_file():
         raise ModelLoadError(f"model folder {folder}: no open_clip_config.json in it")
     model_cfg, _ = _split_config(_read_json(config_path), config_path)
+    checkpoint: Path | None
     if spec.checkpoint is not None:
         checkpoint = _check_weights_file(Path(spec.checkpoint))
     else:
@@ -365,7 +366,9 @@ class ClipEmbedder:
         self._spec = spec
         self._precision = precision
         loaded = load_model(spec, device=self._device, precision=precision)
-        self._model = loaded.model.eval()
+        # An open_clip CLIP (an untyped library): torch.nn.Module's type does not know its
+        # encode_image, encode_text or logit_scale.
+        self._model: Any = cast(Any, loaded.model.eval())
         self._tokenizer = loaded.tokenizer
         self._embedding_dim = loaded.embed_dim
         self._model_ref = spec.model_ref()
@@ -378,8 +381,9 @@ class ClipEmbedder:
         self._prompts_encoded = 0
 
     @property
-    def model(self) -> torch.nn.Module:
-        """The underlying open_clip model (in eval mode), for tools that need torch."""
+    def model(self) -> Any:
+        """The underlying open_clip model (a ``torch.nn.Module`` in eval mode), for tools that
+        need torch."""
         return self._model
 
     @property

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -197,7 +197,8 @@ def decode_raw_image(message: Any, *, source: str | None = None) -> np.ndarray:
         raise ImageFieldError(f"holds {data.size} bytes but step * height = {step} * "
                               f"{height} = {step * height}", field="data",
                               fault="size-mismatch", source=source)
-    byte_order = ">" if item_size > 1 and bool(getattr(message, "is_bigendian", 0)) else "<"
+    big_endian = item_size > 1 and bool(getattr(message, "is_bigendian", 0))
+    byte_order: Literal[">", "<"] = ">" if big_endian else "<"
     samples = data.view(np.dtype(layout.dtype).newbyteorder(byte_order) if item_size > 1
                         else np.uint8)
     rows = samples.reshape(height, step // item_size)[:, :width * layout.channels]

@@ -20,6 +20,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -79,22 +80,24 @@ class PreprocessConfig:
         Returns:
             The equivalent :class:`PreprocessConfig`.
         """
-        size = cfg.get("size", 224)
+        size: Any = cfg.get("size", 224)
         if isinstance(size, int):
             size = (size, size)
-        mean = cfg.get("mean", OPENAI_MEAN)
-        std = cfg.get("std", OPENAI_STD)
+        mean: Any = cfg.get("mean", OPENAI_MEAN)
+        std: Any = cfg.get("std", OPENAI_STD)
         if isinstance(mean, (int, float)):
             mean = (float(mean),) * 3
         if isinstance(std, (int, float)):
             std = (float(std),) * 3
+        fill_color: Any = cfg.get("fill_color", 0)
         return cls(
             size=(int(size[0]), int(size[1])),
-            mean=tuple(float(value) for value in mean),
-            std=tuple(float(value) for value in std),
+            # Checked to be 3 values by __post_init__.
+            mean=cast(tuple[float, float, float], tuple(float(value) for value in mean)),
+            std=cast(tuple[float, float, float], tuple(float(value) for value in std)),
             interpolation=str(cfg.get("interpolation", "bicubic")),
             resize_mode=str(cfg.get("resize_mode", "shortest")),
-            fill_color=int(cfg.get("fill_color", 0)),
+            fill_color=int(fill_color),
         )
 
 

@@ -78,7 +78,7 @@ class MethodResult:
         """Score ``sims`` with the weights and threshold of ``fit``."""
         opt = SplitScores(method.scores(sims.a_opt, fit.weights), sims.y_opt, fit.threshold)
         evaluation = None
-        if sims.has_eval:
+        if sims.a_eval is not None and sims.y_eval is not None:
             evaluation = SplitScores(method.scores(sims.a_eval, fit.weights), sims.y_eval,
                                      fit.threshold)
         return cls(fit=fit, opt=opt, eval=evaluation)
@@ -204,7 +204,8 @@ def plot_margins(result: MethodResult, path: Path, *, task: str) -> None:
     from matplotlib.figure import Figure
     from matplotlib.patches import Patch
 
-    splits = [("optimisation set", result.opt, result.r_opt_percent)]
+    splits: list[tuple[str, SplitScores, float | None]] = [
+        ("optimisation set", result.opt, result.r_opt_percent)]
     if result.eval is not None:
         splits.append(("evaluation set", result.eval, result.r_eval_percent))
     figure = Figure(figsize=(4.0 * len(splits) + 1.0, 3.2), layout="constrained")

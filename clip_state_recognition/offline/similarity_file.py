@@ -24,6 +24,7 @@ import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -54,7 +55,7 @@ def _labels(name: str, values: ArrayLike) -> NDArray[np.int64]:
     return _frozen(array.astype(np.int64))
 
 
-def _similarities(name: str, values: ArrayLike, n_prompts: int, n_rows: int,
+def _similarities(name: str, values: ArrayLike | None, n_prompts: int, n_rows: int,
                   rows_field: str) -> NDArray[np.float64]:
     array = np.asarray(values)
     if not np.issubdtype(array.dtype, np.number):
@@ -179,7 +180,7 @@ def save_similarities(sims: SimilaritySet, path: str | os.PathLike[str]) -> Path
         SimilarityFileError: if the folder does not exist or cannot be written.
     """
     target = Path(path)
-    fields: dict[str, NDArray] = {
+    fields: dict[str, Any] = {  # Any: numpy.savez types its keywords as allow_pickle: bool
         "task": np.array(sims.task),
         "prompts": np.array(sims.prompts, dtype=np.str_),
         "polarity": np.asarray(sims.polarity, dtype=np.int64),

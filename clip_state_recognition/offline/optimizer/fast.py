@@ -27,8 +27,9 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -209,7 +210,7 @@ def _fitness(
     """
     margin = score_matrix - _thresholds(score_matrix, label_vector)[:, None]
     positive = label_vector == 1
-    floor = 0.0
+    floor: float | NDArray[np.float64] = 0.0
     if safety > 0.0:
         floor = safety * (score_matrix.max(axis=1) - score_matrix.min(axis=1))[:, None]
     e1 = np.count_nonzero(label_vector * margin > floor, axis=1).astype(np.float64)
@@ -331,7 +332,7 @@ class FastConfig:
     alpha3: float = 1e-5
 
     @classmethod
-    def replica(cls, **changes: object) -> FastConfig:
+    def replica(cls, **changes: Any) -> FastConfig:
         """The paper's GA alone, 300 x 300, no elitism, islands or local search: ``eaSimple``
         with a hall of fame, in NumPy (a stand-in for paper mode with another random
         stream; like all of :func:`optimize_fast` it counts an image correct only above a
@@ -425,7 +426,7 @@ def optimize_fast(
     best, best_value = population[rows, leaders].copy(), values[rows, leaders].copy()
     history: list[float] = []
     stalled = 0
-    generations = range(settings.generations)
+    generations: Iterable[int] = range(settings.generations)
     if progress:
         from tqdm import tqdm
 
@@ -837,7 +838,7 @@ def _robust_choice(
     points: tuple[NDArray[np.float64], ...],
     sims: NDArray[np.float64],
     label_vector: NDArray[np.int64],
-    kind: str,
+    kind: FitnessKind,
     settings: FastConfig,
 ) -> NDArray[np.float64]:
     """The first of ``points`` that is fittest by :func:`method.fitness` itself.

@@ -194,7 +194,8 @@ def trust_warnings(report: TrustReport) -> list[str]:
                         f"{report.relative_gap:.2f} within-class standard deviations "
                         f"({report.gap:.2g} in score units); small changes in lighting or "
                         "viewpoint will flip decisions")
-    if report.cv_accuracy is not None:
+    if (report.cv_accuracy is not None and report.cv_low is not None
+            and report.cv_high is not None):
         if report.cv_accuracy < report.r_opt - OVERFIT_POINTS:
             warnings.append(f"over-fitted: {100 * report.r_opt:.0f} % on the optimisation "
                             f"images but about {100 * report.cv_accuracy:.0f} % on held-out "
@@ -213,7 +214,8 @@ def summary_lines(report: TrustReport) -> list[str]:
     """A few lines for the terminal and ``report.md``."""
     lines = [f"{report.method}: R_opt {100 * report.r_opt:.0f} % on {report.n_true} true + "
              f"{report.n_false} false images"]
-    if report.cv_accuracy is not None:
+    if (report.cv_accuracy is not None and report.cv_low is not None
+            and report.cv_high is not None):
         lines.append(f"  unseen-image accuracy (cross-validated, {report.cv_folds}-fold x "
                      f"{report.cv_repeats}): {100 * report.cv_accuracy:.0f} % (95 % interval "
                      f"{100 * report.cv_low:.0f}-{100 * report.cv_high:.0f} %)")
