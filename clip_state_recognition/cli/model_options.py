@@ -13,14 +13,17 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from clip_state_recognition.core.model_spec import DEFAULT_MODEL_NAME, DEFAULT_PRETRAINED, ModelSpec
+from clip_state_recognition.core.model_spec import (
+    DEFAULT_MODEL_NAME,
+    DEFAULT_PRETRAINED,
+    ModelSpec,
+)
 
 if TYPE_CHECKING:
     from clip_state_recognition.core.embedding import ClipEmbedder
 
 DEVICE_CHOICES = ("auto", "cpu", "cuda")
 PRECISION_CHOICES = ("fp32", "fp16", "bf16")
-NO_PRETRAINED = ("none", "")
 DEFAULT_BATCH_SIZE = 32
 
 
@@ -58,20 +61,13 @@ def add_batch_size_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def model_spec_from_args(args: argparse.Namespace) -> ModelSpec:
-    """The :class:`ModelSpec` the model options name.
+    """The :class:`ModelSpec` the model options name (see :meth:`ModelSpec.from_options`).
 
-    With ``--checkpoint`` or ``--model-config`` and no ``--pretrained``, no pretrained tag is
-    used (the weights are local). ``--pretrained none`` asks for random init.
+    With ``--checkpoint`` or ``--model-config``, no pretrained tag is used (the weights are
+    local). ``--pretrained none`` asks for random init.
     """
-    local = args.checkpoint is not None or args.model_config is not None
-    if args.pretrained is None:
-        pretrained = None if local else DEFAULT_PRETRAINED
-    elif args.pretrained.lower() in NO_PRETRAINED:
-        pretrained = None
-    else:
-        pretrained = args.pretrained
-    return ModelSpec(name=args.model or DEFAULT_MODEL_NAME, pretrained=pretrained,
-                     checkpoint=args.checkpoint, config=args.model_config)
+    return ModelSpec.from_options(name=args.model, pretrained=args.pretrained,
+                                  checkpoint=args.checkpoint, config=args.model_config)
 
 
 def model_given(args: argparse.Namespace) -> bool:

@@ -17,6 +17,8 @@ FIXTURE_DIR = Path(__file__).resolve().parents[1] / "models" / "fixture_clip"
 TINY_RANDOM_CONFIG = Path(__file__).resolve().parents[1] / "model_configs" / "tiny-random.json"
 """A tiny open_clip config (embed_dim 32, 32 px input) for plumbing tests; random init."""
 LOCAL_DIR_WEIGHT_NAMES = ("open_clip_model.safetensors", "open_clip_pytorch_model.bin")
+NO_PRETRAINED = ("none", "")
+"""Pretrained tags that ask for random init."""
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,31 @@ class ModelSpec:
     config: Path | None = None
 
     @classmethod
+    def from_options(cls, *, name: str | None = None, pretrained: str | None = None,
+                     checkpoint: str | Path | None = None,
+                     config: str | Path | None = None) -> ModelSpec:
+        """The spec that the model options name (``clip-state --model ...``, node ``model_*``).
+
+        Args:
+            name: open_clip model name; ``None`` or ``""`` for ``ViT-B-32``.
+            pretrained: open_clip pretrained tag; ``None`` for ``openai``, ``"none"`` or
+                ``""`` for random init. Ignored with a local checkpoint or model config (the
+                weights are local).
+            checkpoint: Local weights file; ``None`` or ``""`` for none; ``~`` is expanded.
+            config: Local model-config JSON or ``local-dir`` folder; ``None`` or ``""`` for
+                none; ``~`` is expanded.
+        """
+        checkpoint_path = _optional_path(checkpoint)
+        config_path = _optional_path(config)
+        if checkpoint_path is not None or config_path is not None or (
+                pretrained is not None and pretrained.strip().lower() in NO_PRETRAINED):
+            tag = None
+        else:
+            tag = DEFAULT_PRETRAINED if pretrained is None else pretrained.strip()
+        return cls(name=(name or "").strip() or DEFAULT_MODEL_NAME, pretrained=tag,
+                   checkpoint=checkpoint_path, config=config_path)
+
+    @classmethod
     def fixture(cls) -> ModelSpec:
         """The fixture model shipped with the package (trained on rendered scenes)."""
         return cls(name="fixture-clip", pretrained=None, config=FIXTURE_DIR)
@@ -122,3 +149,10 @@ class ModelSpec:
         if self.config is not None or self.checkpoint is not None:
             return ModelRef(self.display_name(), None, None)
         return ModelRef(self.name, self.pretrained, None)
+
+
+def _optional_path(value: str | Path | None) -> Path | None:
+    """``value`` as an expanded path, or ``None`` for ``None`` and blank strings."""
+    if value is None or not str(value).strip():
+        return None
+    return Path(str(value).strip()).expanduser()

@@ -461,7 +461,7 @@ class StateRecognizerNode(Node):
 
     def _configure_stability(self) -> None:
         names = self._pipeline.bank.names
-        self._pipeline.filters.configure(self._stability_config(), {
+        self._pipeline.configure_stability(self._stability_config(), {
             name: self._stability_config(name) for name in names
             if self.has_parameter(f"stability.{name}.consecutive_frames")})
 

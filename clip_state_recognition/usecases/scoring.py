@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -23,7 +23,7 @@ import numpy as np
 
 from clip_state_recognition.core.bank import RecognizerBank, StateResult
 from clip_state_recognition.core.image_decode import decode_image_message
-from clip_state_recognition.core.stability import StateFilterBank
+from clip_state_recognition.core.stability import StabilityConfig, StateFilterBank
 
 class ImageEmbedder(Protocol):
     """What the pipeline needs of ``ClipEmbedder``."""
@@ -99,8 +99,18 @@ class FramePipeline:
 
     @property
     def filters(self) -> StateFilterBank:
-        """The stability filters (configure them to change hysteresis or frame counts)."""
+        """The stability filters; read them only: change them with :meth:`configure_stability`."""
         return self._filters
+
+    def configure_stability(self, default: StabilityConfig,
+                            overrides: Mapping[str, StabilityConfig] | None = None) -> None:
+        """Set the filters' default and per-recognizer settings, between two frames.
+
+        Takes the pipeline's lock, so a frame being scored (which may add the filter of a
+        newly loaded recognizer) never sees the filters half reconfigured.
+        """
+        with self._lock:
+            self._filters.configure(default, overrides)
 
     def swap_bank(self, bank: RecognizerBank) -> None:
         """Score later frames with ``bank``; filters of recognizers no longer there go."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from clip_state_recognition.core.model_spec import FIXTURE_DIR, ModelRef, ModelSpec
 
 
@@ -21,3 +23,17 @@ def test_named_models_compare_name_and_tag() -> None:
     assert vit.matches(ModelRef("ViT-B-32", "openai"))
     assert not vit.matches(ModelRef("ViT-B-32", "laion2b_s34b_b79k"))
     assert not vit.matches(ModelRef("ViT-B-16", "openai"))
+
+
+def test_model_options_name_the_same_spec_for_the_cli_and_the_node(tmp_path):
+    weights = tmp_path / "weights.bin"
+    assert ModelSpec.from_options() == ModelSpec()
+    assert ModelSpec.from_options(name="", pretrained="openai") == ModelSpec()
+    assert ModelSpec.from_options(name="RN50", pretrained="yfcc15m") == ModelSpec(
+        name="RN50", pretrained="yfcc15m")
+    for random_init in ("none", "None", "", " "):
+        assert ModelSpec.from_options(pretrained=random_init).pretrained is None
+    local = ModelSpec.from_options(pretrained="openai", checkpoint=str(weights), config="")
+    assert local == ModelSpec(pretrained=None, checkpoint=weights)
+    home = ModelSpec.from_options(config="~/models/mine.json")
+    assert home.config == Path("~/models/mine.json").expanduser() and home.pretrained is None
