@@ -30,15 +30,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from clip_state_recognition.bags.bag_files import header_stamp_ns, iter_image_messages
+from clip_state_recognition.bags.labels import GroundTruth, load_labels
+from clip_state_recognition.core.model_spec import ModelSpec
+from clip_state_recognition.errors import ClipStateError
+from clip_state_recognition.ros.node_frame import NodeFrame
 from clip_state_recognition.usecases.bag_evaluation import (
     StateAccuracy,
     format_accuracy_table,
     score_decisions,
 )
-from clip_state_recognition.bags.bag_files import header_stamp_ns, iter_image_messages
-from clip_state_recognition.errors import ClipStateError
-from clip_state_recognition.bags.labels import GroundTruth, load_labels
-from clip_state_recognition.core.model_spec import ModelSpec
 
 PACKAGE = "clip_state_recognition"
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -83,23 +84,6 @@ class DemoConfig:
     build: bool = True
     live: bool = True
     node_parameters: tuple[str, ...] = ()
-
-
-@dataclass(frozen=True)
-class NodeFrame:
-    """What the node published for one frame on ``~/states``.
-
-    Attributes:
-        stamp_ns: The image header stamp the node copied.
-        states: Published state per recognizer (after its stability filter).
-        raw_states: ``score > threshold`` per recognizer.
-        scores: ``e`` per recognizer.
-    """
-
-    stamp_ns: int
-    states: dict[str, bool]
-    raw_states: dict[str, bool]
-    scores: dict[str, float]
 
 
 @dataclass(frozen=True)

@@ -4,10 +4,11 @@ An executor takes every message as it arrives. For a camera publishing faster th
 runs, that converts frames into Python objects only to throw them away, and rclpy's
 multi-threaded executor then competes with the model for the interpreter and the cores: with
 1080p frames at 30 Hz the node ran at 0.82 of the bare encoder's rate that way, and at 0.96
-with this (``doc/PERFORMANCE.md`` has the current measurement). A :class:`PulledSubscription` is never run by an executor: its entity sits in a
-callback group that executors skip, and :meth:`PulledSubscription.take` waits for and takes
-the newest message on the calling thread. With history depth 1 the middleware keeps only the
-newest sample, so a busy consumer never builds a backlog and never pays for frames it skips.
+with this (``doc/PERFORMANCE.md`` has the current measurement). A :class:`PulledSubscription`
+is never run by an executor: its entity sits in a callback group that executors skip, and
+:meth:`PulledSubscription.take` waits for and takes the newest message on the calling thread.
+With history depth 1 the middleware keeps only the newest sample, so a busy consumer never
+builds a backlog and never pays for frames it skips.
 
 Waiting and taking use the same rclpy calls as ``rclpy.wait_for_message`` (a wait set on the
 subscription's handle, then ``take_message``), which rclpy exposes through its

@@ -1,13 +1,15 @@
 """Publish a bag's image topics over rclpy with the recorded timing (``ros2 bag play`` stand-in).
 
-The bag is read with :mod:`clip_state_recognition.bags.bag_files` (rosbags, no ROS 2 install) and each
-message is published as the serialised CDR bytes stored in the bag, so nothing is converted.
-Timing follows the bag's receive times divided by ``rate``; ``/clock`` (rosgraph_msgs/Clock)
-can be published alongside so nodes with ``use_sim_time`` follow bag time.
+The bag is read with :mod:`clip_state_recognition.bags.bag_files` (rosbags, no ROS 2 install)
+and each message is published as the serialised CDR bytes stored in the bag, so nothing is
+converted. Timing follows the bag's receive times divided by ``rate``; ``/clock``
+(rosgraph_msgs/Clock) can be published alongside so nodes with ``use_sim_time`` follow bag
+time.
 """
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import sys
 import time
@@ -24,40 +26,26 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
-from clip_state_recognition.bags.bag_files import RawImageMessage, iter_raw_image_messages, read_bag_info
+from clip_state_recognition.bags.bag_files import (
+    RawImageMessage,
+    iter_raw_image_messages,
+    read_bag_info,
+)
 from clip_state_recognition.errors import BagError, ClipStateError
+from clip_state_recognition.ros.replay_options import (
+    DESCRIPTION,
+    ReplayOptions,
+    ReplayProgress,
+    add_arguments,
+    check_options,
+    options_from_args,
+)
 
 NODE_NAME = "bag_replayer"
 RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE,
                "best_effort": ReliabilityPolicy.BEST_EFFORT}
-
-
-@dataclass(frozen=True)
-class ReplayOptions:
-    """How to replay a bag.
-
-    Attributes:
-        topics: Only these bag topics; empty for every image topic.
-        rate: Playback speed factor (2.0 plays twice as fast).
-        loop: Start again at the end, until interrupted.
-        clock_hz: Publish ``/clock`` with bag time at this frequency; 0 for none.
-        reliability: ``reliable`` or ``best_effort`` for the image publishers.
-        depth: History depth of the image publishers.
-        wait_for_subscribers: Before playing, wait until every image publisher has at
-            least this many subscribers.
-        wait_timeout_s: How long to wait for them.
-        start_delay_s: Extra pause before the first message (after the wait).
-    """
-
-    topics: tuple[str, ...] = ()
-    rate: float = 1.0
-    loop: bool = False
-    clock_hz: float = 0.0
-    reliability: str = "reliable"
-    depth: int = 10
-    wait_for_subscribers: int = 0
-    wait_timeout_s: float = 30.0
-    start_delay_s: float = 0.0
+__all__ = ["BagReplayer", "RawImageMessage", "ReplayOptions", "ReplayStats", "main", "play",
+           "replay_bag", "run"]
 
 
 @dataclass(frozen=True)
@@ -85,23 +73,6 @@ def message_class(msgtype: str) -> Any:
     except (ImportError, AttributeError) as err:
         raise BagError(f"message type '{msgtype}' is not available in this ROS 2 "
                        "installation") from err
-
-
-def check_options(options: ReplayOptions) -> None:
-    """Reject options that cannot play.
-
-    Raises:
-        ClipStateError: naming the option.
-    """
-    if not options.rate > 0:
-        raise ClipStateError(f"--rate must be positive, got {options.rate}")
-    if options.clock_hz < 0:
-        raise ClipStateError(f"--clock must be a frequency >= 0, got {options.clock_hz}")
-    if options.reliability not in RELIABILITY:
-        raise ClipStateError(f"--qos-reliability '{options.reliability}' is unknown; use "
-                             f"{' or '.join(RELIABILITY)}")
-    if options.depth < 1:
-        raise ClipStateError(f"--qos-depth must be at least 1, got {options.depth}")
 
 
 class BagReplayer(Node):
@@ -291,18 +262,35 @@ def replay_bag(bag: str | Path, options: ReplayOptions, *,
         rclpy.try_shutdown()
 
 
+def run(args: argparse.Namespace, *, ros_args: Sequence[str] | None = None) -> int:
+    """Replay the bag the parsed options name, printing progress; returns 0 (also on Ctrl-C).
+
+    Args:
+        args: Options parsed with
+            :func:`~clip_state_recognition.ros.replay_options.add_arguments`.
+        ros_args: Arguments for ``rclpy.init`` (``--ros-args -r ...`` remaps a topic).
+
+    Raises:
+        BagError: The bag is missing, unreadable or lacks a requested topic.
+        ClipStateError: Bad options, or subscribers did not appear.
+    """
+    options = options_from_args(args)
+    progress = ReplayProgress(args.bag, options, quiet=args.quiet)
+    stats = replay_bag(args.bag, options, ros_args=ros_args or sys.argv,
+                       on_start=progress.on_start, on_message=progress.on_message)
+    progress.summary(published=stats.published, loops=stats.loops, wall_s=stats.wall_s,
+                     interrupted=stats.interrupted)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m clip_state_recognition.ros.replay_node BAG [options]``."""
-    import argparse
-
-    from clip_state_recognition.cli import replay as replay_cli
-
     arguments = list(sys.argv if argv is None else argv)
-    parser = argparse.ArgumentParser(prog="replay_node", description=replay_cli.DESCRIPTION)
-    replay_cli.add_arguments(parser)
+    parser = argparse.ArgumentParser(prog="replay_node", description=DESCRIPTION)
+    add_arguments(parser)
     args = parser.parse_args(remove_ros_args(arguments)[1:])
     try:
-        return replay_cli.run(args, ros_args=arguments)
+        return run(args, ros_args=arguments)
     except ClipStateError as error:
         print(f"replay_node: error: {error}", file=sys.stderr)
         return 2

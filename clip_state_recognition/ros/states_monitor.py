@@ -2,7 +2,7 @@
 
 One rclpy node in its own context, spun by the caller, that turns every
 ``diagnostic_msgs/DiagnosticArray`` on ``~/states`` into a
-:class:`~clip_state_recognition.demo.NodeFrame`.
+:class:`~clip_state_recognition.ros.node_frame.NodeFrame`.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from clip_state_recognition.bags.bag_files import header_stamp_ns
-from clip_state_recognition.demo import NodeFrame
+from clip_state_recognition.ros.node_frame import NodeFrame
 
 
 def parse_states_message(message: Any) -> NodeFrame:

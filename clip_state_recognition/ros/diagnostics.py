@@ -1,0 +1,180 @@
+"""What the ``state_recognizer`` node reports, as ``diagnostic_msgs`` messages.
+
+Pure functions from the node's state (a
+:class:`~clip_state_recognition.core.runtime_stats.StatsSnapshot`, the loaded bank, a
+processed frame) to ``DiagnosticStatus`` and ``DiagnosticArray`` messages; nothing here
+publishes, so every status is tested without a running node.
+
+* :func:`frame_states` is the ``~/states`` message of one processed frame: one status per
+  recognizer (``name``; ``message`` ``true``/``false``; values ``state``, ``raw_state``,
+  ``score``, ``threshold``, ``margin``).
+* :func:`input_status`, :func:`model_status` and :func:`recognizer_status` make up the
+  ``/diagnostics`` array of :func:`node_diagnostics`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+from clip_state_recognition.core.bank import StateResult
+from clip_state_recognition.core.runtime_stats import RecognizerSnapshot, StatsSnapshot
+
+
+@dataclass(frozen=True)
+class ModelReport:
+    """What the node runs, for the model status.
+
+    Attributes:
+        model: The model's short name (``ModelRef.describe()``).
+        device: Where it runs (``cpu``, ``cuda:0``).
+        precision: ``fp32``, ``fp16`` or ``bf16``.
+        recognizers: The loaded recognizers' names, in bank order.
+        prompts: How many unique prompts the bank scores.
+        rejected: One line per recognizer file the last load rejected.
+    """
+
+    model: str
+    device: str
+    precision: str
+    recognizers: tuple[str, ...]
+    prompts: int
+    rejected: tuple[str, ...] = ()
+
+
+def key_value(key: str, value: Any) -> KeyValue:
+    """A diagnostic value as text: ``n/a`` for ``None``, ``true``/``false``, full floats."""
+    if value is None:
+        text = "n/a"
+    elif isinstance(value, float):
+        text = repr(value)
+    elif isinstance(value, bool):
+        text = "true" if value else "false"
+    else:
+        text = str(value)
+    return KeyValue(key=key, value=text)
+
+
+def _decision_values(*, state: bool, raw_state: bool, score: float, threshold: float,
+                     margin: float) -> list[KeyValue]:
+    return [key_value("state", bool(state)), key_value("raw_state", raw_state),
+            key_value("score", score), key_value("threshold", threshold),
+            key_value("margin", margin)]
+
+
+def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[bool], *,
+                 names: Sequence[str] | None = None) -> DiagnosticArray:
+    """The ``~/states`` message of one frame: the image's header, one status per recognizer.
+
+    Args:
+        header: The image's ``std_msgs/Header`` (copied: stamp and ``frame_id``).
+        results: Every recognizer's per-frame decision.
+        states: The published states after stability filtering, in the same order.
+        names: Only these recognizers (those with publishers); ``None`` for all.
+    """
+    array = DiagnosticArray()
+    array.header = header
+    for result, state in zip(results, states):
+        if names is not None and result.name not in names:
+            continue
+        array.status.append(DiagnosticStatus(
+            level=DiagnosticStatus.OK, name=result.name, message="true" if state else "false",
+            hardware_id=header.frame_id,
+            values=_decision_values(state=state, raw_state=result.state, score=result.score,
+                                    threshold=result.threshold, margin=result.margin)))
+    return array
+
+
+def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message_type: str,
+                 stale_after_s: float) -> DiagnosticStatus:
+    """The image input: rates, counters, latency; a warning before the first or a stale image.
+
+    Args:
+        snapshot: The node's counters now.
+        node_name: The node's name (statuses are named ``<node>: input``).
+        topic: The image topic.
+        message_type: The message type subscribed (``sensor_msgs/msg/Image``, ...).
+        stale_after_s: Warn when the last image is older than this.
+    """
+    age = snapshot.last_input_age_s
+    if age is None:
+        level, message = DiagnosticStatus.WARN, f"no image received on {topic} yet"
+    elif age > stale_after_s:
+        level, message = DiagnosticStatus.WARN, (f"input stale: last image on {topic} "
+                                                 f"{age:.1f} s ago")
+    else:
+        level, message = DiagnosticStatus.OK, (
+            f"{snapshot.processed_rate_hz:.1f} of {snapshot.input_rate_hz:.1f} frames/s "
+            "processed")
+    values = [key_value("topic", topic),
+              key_value("message_type", message_type),
+              key_value("input_rate_hz", round(snapshot.input_rate_hz, 3)),
+              key_value("processed_rate_hz", round(snapshot.processed_rate_hz, 3)),
+              key_value("frames_received", snapshot.received),
+              key_value("frames_processed", snapshot.processed),
+              key_value("frames_dropped", snapshot.dropped),
+              key_value("bad_messages", snapshot.bad),
+              key_value("failed_frames", snapshot.failed),
+              key_value("latency_median_ms", snapshot.latency_median_ms),
+              key_value("latency_p95_ms", snapshot.latency_p95_ms),
+              key_value("compute_median_ms", snapshot.compute_median_ms),
+              key_value("score_median_ms", snapshot.score_median_ms),
+              key_value("last_input_age_s", age)]
+    values += [key_value(f"bad_{fault}", count)
+               for fault, count in sorted(snapshot.bad_by_field.items())]
+    return DiagnosticStatus(level=level, name=f"{node_name}: input", message=message,
+                            hardware_id=topic, values=values)
+
+
+def model_status(report: ModelReport, *, node_name: str) -> DiagnosticStatus:
+    """The model and the loaded recognizers; a warning while a recognizer file is rejected."""
+    level = DiagnosticStatus.WARN if report.rejected else DiagnosticStatus.OK
+    message = (f"{len(report.recognizers)} recognizer(s) on {report.model}"
+               + (f", {len(report.rejected)} file(s) rejected" if report.rejected else ""))
+    values = [key_value("model", report.model), key_value("device", report.device),
+              key_value("precision", report.precision),
+              key_value("recognizers", ", ".join(report.recognizers)),
+              key_value("prompts", report.prompts)]
+    values += [key_value(f"rejected_{index}", text)
+               for index, text in enumerate(report.rejected)]
+    return DiagnosticStatus(level=level, name=f"{node_name}: model", message=message,
+                            hardware_id=report.device, values=values)
+
+
+def recognizer_status(recognizer: RecognizerSnapshot, *, node_name: str, topic: str
+                      ) -> DiagnosticStatus:
+    """One recognizer's last published decision and how old it is."""
+    values = _decision_values(state=recognizer.state, raw_state=recognizer.raw_state,
+                              score=recognizer.score, threshold=recognizer.threshold,
+                              margin=recognizer.margin)
+    values.append(key_value("age_s", round(recognizer.age_s, 3)))
+    return DiagnosticStatus(level=DiagnosticStatus.OK, name=f"{node_name}: {recognizer.name}",
+                            message="true" if recognizer.state else "false",
+                            hardware_id=topic, values=values)
+
+
+def node_diagnostics(snapshot: StatsSnapshot, report: ModelReport, *, stamp: Any,
+                     node_name: str, topic: str, message_type: str, stale_after_s: float
+                     ) -> DiagnosticArray:
+    """The node's ``/diagnostics`` message: input, model, then every recognizer.
+
+    Args:
+        snapshot: The node's counters now.
+        report: The model and recognizers it runs.
+        stamp: The message's ``builtin_interfaces/Time``.
+        node_name: The node's name.
+        topic: The image topic.
+        message_type: The message type subscribed.
+        stale_after_s: The ``stale_input_s`` parameter.
+    """
+    array = DiagnosticArray()
+    array.header.stamp = stamp
+    array.status = [input_status(snapshot, node_name=node_name, topic=topic,
+                                 message_type=message_type, stale_after_s=stale_after_s),
+                    model_status(report, node_name=node_name)]
+    array.status += [recognizer_status(recognizer, node_name=node_name, topic=topic)
+                     for recognizer in snapshot.recognizers]
+    return array

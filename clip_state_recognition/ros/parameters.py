@@ -1,0 +1,286 @@
+"""The ``state_recognizer`` node's parameters: the table, their descriptors and their checks.
+
+Every parameter the node declares is in :data:`PARAMETERS` with its default and the
+descriptor ``ros2 param describe`` shows; ``config/state_recognition.yaml`` lists the same
+names and defaults, and the README's node table is their contract. Per recognizer the node
+also declares ``stability.<name>.hysteresis`` and ``stability.<name>.consecutive_frames``
+(:func:`declare_stability_parameters`), whose "inherit" values (``-1`` and ``0``) mean the
+node defaults ``hysteresis`` and ``consecutive_frames``.
+
+The checks are pure functions of a :class:`rclpy.parameter.Parameter` and its descriptor, so
+they are tested without a running node.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import ReliabilityPolicy
+
+from clip_state_recognition.core.model_spec import (
+    DEFAULT_MODEL_NAME,
+    DEFAULT_PRETRAINED,
+    ModelSpec,
+)
+from clip_state_recognition.core.stability import StabilityConfig
+from clip_state_recognition.errors import ClipStateError
+
+PACKAGE = "clip_state_recognition"
+RELIABILITIES = {"best_effort": ReliabilityPolicy.BEST_EFFORT,
+                 "reliable": ReliabilityPolicy.RELIABLE}
+DEVICES = ("auto", "cpu", "cuda")
+PRECISIONS = ("fp32", "fp16", "bf16")
+INHERIT_HYSTERESIS = -1.0
+"""``stability.<name>.hysteresis`` value meaning "use the node's ``hysteresis``"."""
+INHERIT_FRAMES = 0
+"""``stability.<name>.consecutive_frames`` value meaning "use ``consecutive_frames``"."""
+STABILITY_KEYS: tuple[tuple[str, float | int, tuple[float, float] | tuple[int, int]], ...] = (
+    ("hysteresis", INHERIT_HYSTERESIS, (-1.0, 1.0)),
+    ("consecutive_frames", INHERIT_FRAMES, (0, 1000)),
+)
+"""Per-recognizer stability parameters: key, "inherit" default, allowed range."""
+RESTART = " Read-only: needs a restart."
+
+
+def share_directory() -> Path | None:
+    """The package's installed share folder, or the source tree when running from it."""
+    try:
+        return Path(get_package_share_directory(PACKAGE))
+    except (PackageNotFoundError, OSError, ValueError):
+        pass
+    source_tree = Path(__file__).resolve().parents[2]
+    return source_tree if (source_tree / "package.xml").is_file() else None
+
+
+def default_recognizers() -> list[str]:
+    """The shipped recognizers for the default model (``recognizers/vit_b32``)."""
+    share = share_directory()
+    folder = share / "recognizers" / "vit_b32" if share is not None else None
+    return [str(folder)] if folder is not None and folder.is_dir() else ["recognizers/vit_b32"]
+
+
+def descriptor(description: str, *, read_only: bool = False,
+               float_range: tuple[float, float] | None = None,
+               int_range: tuple[int, int] | None = None,
+               constraints: str = "") -> ParameterDescriptor:
+    """A parameter descriptor; a ``float_range`` parameter also accepts integers.
+
+    Args:
+        description: What ``ros2 param describe`` shows.
+        read_only: The value is fixed at start-up.
+        float_range: Inclusive bounds of a number parameter (checked by :func:`check_number`,
+            since such parameters are dynamically typed).
+        int_range: Inclusive bounds of an integer parameter (checked by rclpy).
+        constraints: The ``additional_constraints`` text.
+    """
+    result = ParameterDescriptor(description=description, read_only=read_only,
+                                 additional_constraints=constraints)
+    if float_range is not None:
+        result.floating_point_range = [FloatingPointRange(
+            from_value=float(float_range[0]), to_value=float(float_range[1]), step=0.0)]
+        result.dynamic_typing = True
+        result.additional_constraints = ("a number (integer or floating point) in "
+                                         f"[{float_range[0]:g}, {float_range[1]:g}]")
+    if int_range is not None:
+        result.integer_range = [IntegerRange(from_value=int_range[0], to_value=int_range[1],
+                                             step=1)]
+    return result
+
+
+PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
+    ("image_topic", "/camera/image_raw", descriptor(
+        "Camera topic (sensor_msgs/Image, or CompressedImage, see 'compressed')." + RESTART,
+        read_only=True)),
+    ("compressed", False, descriptor(
+        "Subscribe sensor_msgs/CompressedImage (JPEG/PNG). When false, a topic named "
+        "'.../compressed' or advertised only as CompressedImage is also taken as compressed."
+        + RESTART, read_only=True)),
+    ("image_reliability", "best_effort", descriptor(
+        "Image QoS reliability (history keep-last 1, volatile)." + RESTART,
+        read_only=True, constraints="best_effort or reliable")),
+    ("recognizers", None, descriptor(
+        "Recognizer files and/or directories of *.yaml files; relative paths are looked up "
+        "in the working directory, then in the package's share folder. Setting it reloads.")),
+    ("model_name", DEFAULT_MODEL_NAME, descriptor(
+        "open_clip model name (with model_config: the name recorded in recognizer files)."
+        + RESTART, read_only=True)),
+    ("model_pretrained", DEFAULT_PRETRAINED, descriptor(
+        "open_clip pretrained tag; '' or 'none' for random init; ignored with a local "
+        "checkpoint or model config." + RESTART, read_only=True)),
+    ("model_checkpoint", "", descriptor(
+        "Local weights file for the model ('' for none)." + RESTART, read_only=True)),
+    ("model_config", "", descriptor(
+        "Local open_clip model-config JSON or local-dir folder ('' for none)." + RESTART,
+        read_only=True)),
+    ("device", "auto", descriptor(
+        "Where the model runs: auto (CUDA when available), cpu or cuda." + RESTART,
+        read_only=True, constraints="auto, cpu or cuda")),
+    ("precision", "fp32", descriptor(
+        "Model precision: fp32, fp16 (CUDA only) or bf16." + RESTART, read_only=True,
+        constraints="fp32, fp16 or bf16")),
+    ("max_rate_hz", 0.0, descriptor(
+        "Process at most this many frames per second (0: as fast as the model goes).",
+        float_range=(0.0, 1000.0))),
+    ("state_prefix", "/state", descriptor(
+        "States are published on <state_prefix>/<name>." + RESTART, read_only=True)),
+    ("publish_scores", True, descriptor(
+        "Also publish the margin e - C_thre on <state_prefix>/<name>/score (Float32)."
+        + RESTART, read_only=True)),
+    ("hysteresis", 0.0, descriptor(
+        "Default hysteresis band on the margin (0: off, the paper's rule). Per recognizer: "
+        "stability.<name>.hysteresis.", float_range=(0.0, 1.0))),
+    ("consecutive_frames", 1, descriptor(
+        "Default number of agreeing frames before a change is published (1: off). Per "
+        "recognizer: stability.<name>.consecutive_frames.", int_range=(1, 1000))),
+    ("recognize_timeout_s", 5.0, descriptor(
+        "How long ~/recognize waits for a fresh decodable frame.", float_range=(0.1, 600.0))),
+    ("stale_input_s", 2.0, descriptor(
+        "Diagnostics warn when no image arrived for this long.", float_range=(0.1, 3600.0))),
+)
+
+
+def check_number(parameter: Parameter, parameter_descriptor: ParameterDescriptor
+                 ) -> str | None:
+    """Why ``parameter`` is not a number in its descriptor's range, or ``None`` if it is.
+
+    Floating-point parameters accept integers too (``-p max_rate_hz:=5``), so they are
+    declared with dynamic typing and checked here instead of by rclpy.
+    """
+    if not parameter_descriptor.floating_point_range:
+        return None
+    bounds = parameter_descriptor.floating_point_range[0]
+    if parameter.type_ not in (Parameter.Type.DOUBLE, Parameter.Type.INTEGER):
+        return (f"parameter {parameter.name} must be a number in [{bounds.from_value:g}, "
+                f"{bounds.to_value:g}], got {parameter.value!r}")
+    if not bounds.from_value <= float(parameter.value) <= bounds.to_value:
+        return (f"parameter {parameter.name} must lie in [{bounds.from_value:g}, "
+                f"{bounds.to_value:g}], got {parameter.value}")
+    return None
+
+
+def check_recognizers_value(parameter: Parameter) -> str | None:
+    """Why a new ``recognizers`` value cannot be used, or ``None`` if its form is right."""
+    if parameter.type_ != Parameter.Type.STRING_ARRAY or not parameter.value:
+        return "recognizers must be a non-empty list of files or folders"
+    return None
+
+
+def check_change(parameter: Parameter, parameter_descriptor: ParameterDescriptor | None, *,
+                 recognizers_problem: Callable[[list[str]], str | None]) -> str | None:
+    """Why a parameter may not be set to a new value at run time, or ``None`` if it may.
+
+    Args:
+        parameter: The new value.
+        parameter_descriptor: Its descriptor, ``None`` for a parameter not declared yet.
+        recognizers_problem: For a new ``recognizers`` list of the right form: why its files
+            would give no valid recognizer (``None`` when they give one).
+    """
+    if parameter_descriptor is not None:
+        problem = check_number(parameter, parameter_descriptor)
+        if problem:
+            return problem
+    if parameter.name == "recognizers":
+        return check_recognizers_value(parameter) or recognizers_problem(
+            list(parameter.value))
+    return None
+
+
+def choice(name: str, value: Any, choices: Sequence[str]) -> str:
+    """``value`` as text when it is one of ``choices``.
+
+    Raises:
+        ClipStateError: naming the parameter and the allowed values.
+    """
+    text = str(value)
+    if text not in choices:
+        raise ClipStateError(f"parameter {name}: '{text}' is not one of {', '.join(choices)}")
+    return text
+
+
+def declare_node_parameters(node: Node) -> None:
+    """Declare every parameter of :data:`PARAMETERS` on ``node``.
+
+    Raises:
+        ClipStateError: a number parameter was given out of its range.
+    """
+    for name, default, parameter_descriptor in PARAMETERS:
+        node.declare_parameter(name, default_recognizers() if default is None else default,
+                               parameter_descriptor)
+        problem = check_number(node.get_parameter(name), parameter_descriptor)
+        if problem:
+            raise ClipStateError(problem)
+
+
+def stability_parameter(name: str, key: str) -> str:
+    """The name of recognizer ``name``'s own stability parameter ``key``."""
+    return f"stability.{name}.{key}"
+
+
+def declare_stability_parameters(node: Node, names: Sequence[str], *,
+                                 report: Callable[[str], None]) -> None:
+    """Declare ``stability.<name>.*`` for every recognizer that has none yet.
+
+    A value given out of range at start-up (``-p stability.x.hysteresis:=5``) is reported
+    through ``report`` and replaced by the "inherit" default.
+    """
+    for name in names:
+        for key, default, bounds in STABILITY_KEYS:
+            parameter = stability_parameter(name, key)
+            if node.has_parameter(parameter):
+                continue
+            is_float = isinstance(default, float)
+            parameter_descriptor = descriptor(
+                f"{key} of recognizer '{name}' ({default}: use the node default).",
+                float_range=bounds if is_float else None,  # type: ignore[arg-type]
+                int_range=None if is_float else bounds)  # type: ignore[arg-type]
+            node.declare_parameter(parameter, default, parameter_descriptor)
+            problem = check_number(node.get_parameter(parameter), parameter_descriptor)
+            if problem:
+                report(f"{problem}; using the node default")
+                node.set_parameters([Parameter(parameter, value=default)])
+
+
+def stability_config(*, hysteresis: float, consecutive_frames: int,
+                     own_hysteresis: float = INHERIT_HYSTERESIS,
+                     own_frames: int = INHERIT_FRAMES) -> StabilityConfig:
+    """A recognizer's stability: its own values where set, else the node defaults."""
+    return StabilityConfig(
+        hysteresis=float(hysteresis if own_hysteresis < 0 else own_hysteresis),
+        consecutive_frames=int(consecutive_frames if own_frames < 1 else own_frames))
+
+
+def stability_settings(node: Node, names: Sequence[str]
+                       ) -> tuple[StabilityConfig, dict[str, StabilityConfig]]:
+    """The node default and each declared recognizer's own setting, from the parameters."""
+    hysteresis = float(node.get_parameter("hysteresis").value)
+    frames = int(node.get_parameter("consecutive_frames").value)
+    default = stability_config(hysteresis=hysteresis, consecutive_frames=frames)
+    overrides = {
+        name: stability_config(
+            hysteresis=hysteresis, consecutive_frames=frames,
+            own_hysteresis=float(node.get_parameter(
+                stability_parameter(name, "hysteresis")).value),
+            own_frames=int(node.get_parameter(
+                stability_parameter(name, "consecutive_frames")).value))
+        for name in names if node.has_parameter(stability_parameter(name, "consecutive_frames"))}
+    return default, overrides
+
+
+def is_stability_parameter(name: str) -> bool:
+    """Whether setting parameter ``name`` changes a stability filter."""
+    return name in ("hysteresis", "consecutive_frames") or name.startswith("stability.")
+
+
+def model_spec(node: Node) -> ModelSpec:
+    """The :class:`ModelSpec` the ``model_*`` parameters name."""
+    return ModelSpec.from_options(
+        name=str(node.get_parameter("model_name").value),
+        pretrained=str(node.get_parameter("model_pretrained").value),
+        checkpoint=str(node.get_parameter("model_checkpoint").value),
+        config=str(node.get_parameter("model_config").value))

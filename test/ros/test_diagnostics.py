@@ -1,0 +1,100 @@
+"""The node's diagnostic messages, built from a stats snapshot without running a node."""
+
+from __future__ import annotations
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus
+from std_msgs.msg import Header
+
+from clip_state_recognition.core.bank import StateResult
+from clip_state_recognition.core.runtime_stats import RecognizerSnapshot, StatsSnapshot
+from clip_state_recognition.ros import diagnostics
+
+TOPIC = "/head_camera/image_raw"
+NODE = "state_recognizer"
+
+
+def snapshot(*, age_s: float | None, recognizers: tuple[RecognizerSnapshot, ...] = ()
+             ) -> StatsSnapshot:
+    return StatsSnapshot(received=12, processed=9, dropped=3, bad=2,
+                         bad_by_field={"encoding": 2}, failed=1, input_rate_hz=10.04,
+                         processed_rate_hz=7.5, latency_median_ms=41.0, latency_p95_ms=None,
+                         compute_median_ms=30.25, score_median_ms=0.5, last_input_age_s=age_s,
+                         recognizers=recognizers)
+
+
+def values(status: DiagnosticStatus) -> dict[str, str]:
+    return {pair.key: pair.value for pair in status.values}
+
+
+def input_status(age_s: float | None) -> DiagnosticStatus:
+    return diagnostics.input_status(snapshot(age_s=age_s), node_name=NODE, topic=TOPIC,
+                                    message_type="sensor_msgs/msg/Image", stale_after_s=2.0)
+
+
+def test_input_status_reports_rates_and_counters_of_a_live_camera():
+    status = input_status(0.1)
+    assert status.level == DiagnosticStatus.OK
+    assert status.name == f"{NODE}: input" and status.hardware_id == TOPIC
+    assert status.message == "7.5 of 10.0 frames/s processed"
+    shown = values(status)
+    assert shown["frames_received"] == "12" and shown["frames_processed"] == "9"
+    assert shown["frames_dropped"] == "3" and shown["bad_messages"] == "2"
+    assert shown["failed_frames"] == "1" and shown["bad_encoding"] == "2"
+    assert shown["latency_p95_ms"] == "n/a" and shown["compute_median_ms"] == "30.25"
+    assert shown["message_type"] == "sensor_msgs/msg/Image"
+
+
+def test_input_status_warns_before_the_first_image_and_when_the_camera_goes_quiet():
+    silent = input_status(None)
+    assert silent.level == DiagnosticStatus.WARN
+    assert silent.message == f"no image received on {TOPIC} yet"
+    stale = input_status(3.5)
+    assert stale.level == DiagnosticStatus.WARN
+    assert stale.message == f"input stale: last image on {TOPIC} 3.5 s ago"
+
+
+def test_model_status_warns_while_a_recognizer_file_is_rejected():
+    report = diagnostics.ModelReport(model="ViT-B-32/openai", device="cpu", precision="fp32",
+                                     recognizers=("door_open", "light_on"), prompts=7)
+    fine = diagnostics.model_status(report, node_name=NODE)
+    assert fine.level == DiagnosticStatus.OK
+    assert fine.message == "2 recognizer(s) on ViT-B-32/openai"
+    assert values(fine)["recognizers"] == "door_open, light_on"
+    assert values(fine)["prompts"] == "7"
+    rejected = diagnostics.ModelReport(**{**report.__dict__, "rejected": ("bad.yaml: no name",)})
+    warned = diagnostics.model_status(rejected, node_name=NODE)
+    assert warned.level == DiagnosticStatus.WARN
+    assert warned.message.endswith(", 1 file(s) rejected")
+    assert values(warned)["rejected_0"] == "bad.yaml: no name"
+
+
+def test_node_diagnostics_list_input_model_then_every_recognizer():
+    door = RecognizerSnapshot(name="door_open", state=True, raw_state=False, score=0.31,
+                              threshold=0.3, margin=0.01, age_s=0.12345)
+    report = diagnostics.ModelReport(model="m", device="cpu", precision="fp32",
+                                     recognizers=("door_open",), prompts=2)
+    array = diagnostics.node_diagnostics(
+        snapshot(age_s=0.1, recognizers=(door,)), report, stamp=Time(sec=5), node_name=NODE,
+        topic=TOPIC, message_type="sensor_msgs/msg/Image", stale_after_s=2.0)
+    assert array.header.stamp.sec == 5
+    assert [status.name for status in array.status] == [
+        f"{NODE}: input", f"{NODE}: model", f"{NODE}: door_open"]
+    recognizer = array.status[2]
+    assert recognizer.message == "true"
+    assert values(recognizer) == {"state": "true", "raw_state": "false", "score": "0.31",
+                                  "threshold": "0.3", "margin": "0.01", "age_s": "0.123"}
+
+
+def test_frame_states_copy_the_header_and_skip_recognizers_without_publishers():
+    header = Header(stamp=Time(sec=7, nanosec=11), frame_id="head_camera")
+    results = [StateResult("door_open", True, 0.4, 0.3, 0.1),
+               StateResult("light_on", False, 0.1, 0.2, -0.1)]
+    array = diagnostics.frame_states(header, results, [False, False], names={"door_open"})
+    assert (array.header.stamp.sec, array.header.stamp.nanosec) == (7, 11)
+    assert [status.name for status in array.status] == ["door_open"]
+    door = array.status[0]
+    assert door.message == "false" and door.hardware_id == "head_camera"
+    assert values(door) == {"state": "false", "raw_state": "true", "score": "0.4",
+                            "threshold": "0.3", "margin": "0.1"}
+    assert len(diagnostics.frame_states(header, results, [True, True]).status) == 2
