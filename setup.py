@@ -32,6 +32,7 @@ setup(
         *tree_data_files("recognizers"),
         *tree_data_files("launch"),
         *tree_data_files("config"),
+        *tree_data_files("data"),
     ],
     install_requires=["setuptools"],
     zip_safe=False,

@@ -15,6 +15,11 @@
 
 Ctrl-C stops the node and the replay and exits 130. Missing pieces (model, recognizers,
 bag, colcon) are reported in one line with the command that makes them.
+
+From a source checkout the demo builds the package first. Installed (``colcon build``
+installs the bag and the recognizers into ``share/clip_state_recognition/``), it finds its
+data in the package's share folder and runs the installed node instead of building; with
+neither a checkout nor an installed node it says so in one line.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -43,13 +49,75 @@ from clip_state_recognition.usecases.bag_evaluation import (
 
 PACKAGE = "clip_state_recognition"
 REPO_ROOT = Path(__file__).resolve().parents[1]
-DEMO_DATA = REPO_ROOT / "data" / "demo_patrol"
+"""The source checkout this module sits in, when it does (see :func:`source_checkout`)."""
+NODE_NAME = "state_recognizer"
+
+
+def source_checkout(root: Path = REPO_ROOT) -> Path | None:
+    """``root`` when it is this package's source tree (``package.xml`` and ``setup.py``)."""
+    return root if (root / "package.xml").is_file() and (root / "setup.py").is_file() else None
+
+
+def installed_share() -> Path | None:
+    """The installed ``share/clip_state_recognition`` folder, if the package is installed."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+    except ImportError:
+        get_package_share_directory = None
+    if get_package_share_directory is not None:
+        try:
+            return Path(get_package_share_directory(PACKAGE))
+        except (LookupError, OSError, ValueError):
+            pass
+    share = Path(sys.prefix) / "share" / PACKAGE
+    return share if share.is_dir() else None
+
+
+def demo_file(relative: str, *, source: Path | None, share: Path | None) -> Path:
+    """Where the demo finds ``relative``: the source tree, else the installed share folder.
+
+    When neither holds it, the path it would have in the source tree (or the share folder
+    without a checkout), so that :func:`check_inputs` names it.
+    """
+    for root in (source, share):
+        if root is not None and (root / relative).exists():
+            return root / relative
+    return (source or share or REPO_ROOT) / relative
+
+
+def installed_node_prefix() -> Path:
+    """The install prefix holding the ``state_recognizer`` executable (no source checkout).
+
+    Raises:
+        ClipStateError: the package is neither a source checkout nor installed with its node.
+    """
+    candidates: list[Path] = []
+    try:
+        from ament_index_python.packages import get_package_prefix
+
+        candidates.append(Path(get_package_prefix(PACKAGE)))
+    except (ImportError, LookupError, OSError, ValueError):
+        pass
+    candidates.append(Path(sys.prefix))
+    for prefix in candidates:
+        if (prefix / "lib" / PACKAGE / NODE_NAME).is_file():
+            return prefix
+    raise ClipStateError(
+        f"the demo needs the state_recognizer node: {REPO_ROOT} is no source checkout to "
+        f"build it from, and no installed {PACKAGE} has lib/{PACKAGE}/{NODE_NAME}; run "
+        "'make demo' in a checkout, or source a colcon install (install/setup.bash)")
+
+
+SOURCE = source_checkout()
+SHARE = None if SOURCE is not None else installed_share()
+DEMO_DATA = demo_file("data/demo_patrol", source=SOURCE, share=SHARE)
 DEFAULT_BAG = DEMO_DATA / "patrol_bag"
 DEFAULT_LABELS = DEMO_DATA / "labels.yaml"
-DEFAULT_RECOGNIZERS = REPO_ROOT / "recognizers" / "fixture"
-DEFAULT_WORKSPACE = REPO_ROOT / "build" / "demo_ws"
+DEFAULT_RECOGNIZERS = demo_file("recognizers/fixture", source=SOURCE, share=SHARE)
+DEFAULT_WORKSPACE = (SOURCE / "build" / "demo_ws" if SOURCE is not None
+                     else Path(tempfile.gettempdir()) / f"{PACKAGE}_demo")
+"""colcon's build, install and log folders from a checkout; installed, only the logs."""
 IMAGE_TOPIC = "/camera/image_raw/compressed"
-NODE_NAME = "state_recognizer"
 STATES_TOPIC = f"/{NODE_NAME}/states"
 NODE_START_TIMEOUT_S = 180.0
 SETTLE_S = 3.0
@@ -65,11 +133,13 @@ class DemoConfig:
         labels: Its ground-truth intervals.
         recognizers: Recognizer folder (or file) for the node.
         model: The CLIP model the recognizers were made for.
-        workspace: Where colcon builds and installs (``build``, ``install``, ``log``).
+        workspace: Where colcon builds and installs (``build``, ``install``, ``log``); the
+            node's log goes to its ``log`` folder.
         rate: Replay speed factor.
         domain_id: ``ROS_DOMAIN_ID`` for the node, the replay and the monitor (``None``:
             the environment's).
-        build: Run colcon first (otherwise use the existing install).
+        build: Run colcon first from the source checkout (otherwise use the install in
+            ``workspace``); without a checkout, the installed package is used.
         live: Print the live table of state changes.
         node_parameters: Extra ``name:=value`` node parameters.
     """
@@ -121,6 +191,12 @@ def check_inputs(config: DemoConfig) -> None:
         raise ClipStateError(f"no recognizer files in {recognizers}; fit them with "
                              "'make fixture-model' (it writes recognizers/fixture/)")
     if not (Path(config.bag) / "metadata.yaml").is_file():
+        if SOURCE is None:
+            raise ClipStateError(
+                f"the demo bag {config.bag} is missing: installed, the demo reads "
+                f"share/{PACKAGE}/data/demo_patrol (colcon build installs it); reinstall the "
+                "package, or write a bag with 'python -m clip_state_recognition.fixture."
+                "patrol --out DIR' and pass --bag DIR/patrol_bag --labels DIR/labels.yaml")
         raise ClipStateError(f"the demo bag {config.bag} is missing; write it with "
                              "'python -m clip_state_recognition.fixture.patrol --out "
                              f"{Path(config.bag).parent}'")
@@ -304,9 +380,12 @@ def run_demo(config: DemoConfig, *, printer: Callable[[str], None] = print) -> D
     check_inputs(config)
     truth = load_labels(config.labels)
     stamps = bag_stamps(Path(config.bag))
-    if config.build:
+    if SOURCE is None and not (Path(config.workspace) / "install" / PACKAGE).is_dir():
+        prefix = installed_node_prefix()
+        printer(f"no source checkout: using the installed {PACKAGE} in {prefix}")
+    elif config.build and SOURCE is not None:
         printer(f"building {PACKAGE} into {config.workspace} ...")
-        prefix = build_workspace(Path(config.workspace))
+        prefix = build_workspace(Path(config.workspace), source=SOURCE)
     else:
         prefix = installed_prefix(Path(config.workspace))
     environment = node_environment(prefix, domain_id=config.domain_id)

@@ -1,0 +1,56 @@
+"""Where ``make demo`` finds its bag, labels and recognizers: checkout first, then installed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from clip_state_recognition import demo
+from clip_state_recognition.errors import ClipStateError
+
+
+def make_tree(root: Path, *relative: str) -> Path:
+    for name in relative:
+        (root / name).mkdir(parents=True, exist_ok=True)
+    return root
+
+
+def test_the_source_checkout_wins_and_the_share_folder_is_the_fallback(tmp_path):
+    source = make_tree(tmp_path / "src", "data/demo_patrol")
+    share = make_tree(tmp_path / "share", "data/demo_patrol", "recognizers/fixture")
+    assert demo.demo_file("data/demo_patrol", source=source, share=share) == \
+        source / "data" / "demo_patrol"
+    assert demo.demo_file("recognizers/fixture", source=source, share=share) == \
+        share / "recognizers" / "fixture"
+    assert demo.demo_file("data/demo_patrol", source=None, share=share) == \
+        share / "data" / "demo_patrol"
+    assert demo.demo_file("data/other", source=None, share=share) == share / "data" / "other"
+
+
+def test_a_source_checkout_is_recognised_by_its_package_files(tmp_path):
+    assert demo.source_checkout(tmp_path) is None
+    (tmp_path / "package.xml").write_text("<package/>")
+    (tmp_path / "setup.py").write_text("")
+    assert demo.source_checkout(tmp_path) == tmp_path
+    assert demo.SOURCE == Path(demo.__file__).resolve().parents[1], "tests run from a checkout"
+
+
+def test_installed_without_its_bag_the_demo_says_where_it_looks(tmp_path, monkeypatch):
+    monkeypatch.setattr(demo, "SOURCE", None)
+    config = demo.DemoConfig(bag=tmp_path / "data" / "demo_patrol" / "patrol_bag")
+    with pytest.raises(ClipStateError) as caught:
+        demo.check_inputs(config)
+    message = str(caught.value)
+    assert "\n" not in message
+    assert "share/clip_state_recognition/data/demo_patrol" in message
+    assert "--bag DIR/patrol_bag --labels DIR/labels.yaml" in message
+
+
+def test_installed_without_a_node_the_demo_fails_in_one_line(tmp_path, monkeypatch):
+    monkeypatch.setattr(demo.sys, "prefix", str(tmp_path))
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(tmp_path / "nothing_installed"))
+    with pytest.raises(ClipStateError) as caught:
+        demo.installed_node_prefix()
+    message = str(caught.value)
+    assert "\n" not in message and "make demo" in message and "install/setup.bash" in message

@@ -1,0 +1,49 @@
+"""The demo as installed by colcon: no source checkout, data from the share folder."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from clip_state_recognition.core.model_spec import ModelSpec
+
+STATES = ("room_door_open", "light_on", "water_running", "display_on", "kitchen_clean")
+pytestmark = pytest.mark.skipif(ModelSpec.fixture().weights_path() is None,
+                                reason="the fixture model is missing (make fixture-model)")
+
+
+def installed_env(ros_install, ros_env) -> dict[str, str]:
+    """The colcon install's environment with only the installed package on the path."""
+    return {**ros_env, "PYTHONPATH": str(ros_install.site_packages)}
+
+
+def test_the_installed_demo_finds_its_data_in_the_share_folder(ros_install, ros_env, tmp_path):
+    probe = ("from clip_state_recognition import demo\n"
+             "print(demo.SOURCE)\nprint(demo.DEFAULT_BAG)\nprint(demo.DEFAULT_LABELS)\n"
+             "print(demo.DEFAULT_RECOGNIZERS)\nprint(demo.installed_node_prefix())")
+    done = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, capture_output=True,
+                          text=True, env=installed_env(ros_install, ros_env), timeout=60)
+    assert done.returncode == 0, done.stderr
+    source, bag, labels, recognizers, prefix = done.stdout.split()
+    assert source == "None", "the installed module must not take site-packages for a checkout"
+    share = ros_install.share.resolve()
+    assert bag == str(share / "data" / "demo_patrol" / "patrol_bag")
+    assert (share / "data" / "demo_patrol" / "patrol_bag" / "metadata.yaml").is_file()
+    assert labels == str(share / "data" / "demo_patrol" / "labels.yaml")
+    assert recognizers == str(share / "recognizers" / "fixture")
+    assert any((share / "recognizers" / "fixture").glob("*.yaml"))
+    assert prefix == str(ros_install.prefix.resolve())
+
+
+def test_the_installed_demo_runs_the_installed_node_and_prints_every_state(
+        ros_install, ros_env, tmp_path):
+    done = subprocess.run([sys.executable, "-m", "clip_state_recognition.demo", "--rate", "8"],
+                          cwd=tmp_path, capture_output=True, text=True,
+                          env=installed_env(ros_install, ros_env), timeout=240)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "no source checkout: using the installed clip_state_recognition" in done.stdout
+    table = done.stdout.split("accuracy of its published states", 1)[1]
+    for name in STATES:
+        assert name in table, f"{name} missing from the accuracy table:\n{table}"
