@@ -62,13 +62,10 @@ def installed_share() -> Path | None:
     """The installed ``share/clip_state_recognition`` folder, if the package is installed."""
     try:
         from ament_index_python.packages import get_package_share_directory
-    except ImportError:
-        get_package_share_directory = None
-    if get_package_share_directory is not None:
-        try:
-            return Path(get_package_share_directory(PACKAGE))
-        except (LookupError, OSError, ValueError):
-            pass
+
+        return Path(get_package_share_directory(PACKAGE))
+    except (ImportError, LookupError, OSError, ValueError):
+        pass
     share = Path(sys.prefix) / "share" / PACKAGE
     return share if share.is_dir() else None
 

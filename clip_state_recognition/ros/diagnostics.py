@@ -14,7 +14,7 @@ publishes, so every status is tested without a running node.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -66,7 +66,7 @@ def _decision_values(*, state: bool, raw_state: bool, score: float, threshold: f
 
 
 def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[bool], *,
-                 names: Sequence[str] | None = None) -> DiagnosticArray:
+                 names: Collection[str] | None = None) -> DiagnosticArray:
     """The ``~/states`` message of one frame: the image's header, one status per recognizer.
 
     Args:

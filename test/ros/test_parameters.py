@@ -120,7 +120,8 @@ def test_an_integer_out_of_range_at_start_up_is_refused_with_its_name():
     bare = Node("out_of_range", context=context,
                 parameter_overrides=[Parameter("stale_input_s", value=0)])
     try:
-        with pytest.raises(ClipStateError, match=r"stale_input_s must lie in \[0.1, 3600\], got 0$"):
+        with pytest.raises(ClipStateError,
+                           match=r"stale_input_s must lie in \[0.1, 3600\], got 0$"):
             parameters.declare_node_parameters(bare)
     finally:
         bare.destroy_node()
