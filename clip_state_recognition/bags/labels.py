@@ -31,6 +31,7 @@ from typing import Any
 
 import yaml
 
+from clip_state_recognition.core.atomic_write import write_text_atomically
 from clip_state_recognition.errors import DatasetError
 
 LABELS_VERSION = 1
@@ -255,4 +256,8 @@ def save_labels(truth: GroundTruth, path: str | Path) -> None:
         text = json.dumps(document, indent=2) + "\n"
     else:
         text = yaml.safe_dump(document, sort_keys=False, default_flow_style=None)
-    file.write_text(text, encoding="utf-8")
+    try:
+        write_text_atomically(file, text)
+    except OSError as err:
+        raise DatasetError(f"labels file '{file}' cannot be written: "
+                           f"{err.strerror or err}") from err

@@ -24,10 +24,7 @@ others are still evaluated and printed).
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,7 +41,7 @@ from clip_state_recognition.offline.dataset import iter_image_batches, labels_of
 from clip_state_recognition.errors import (ClipStateError, DatasetError, RecognizerFileError,
                                            SimilarityFileError)
 from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
-from clip_state_recognition.offline.report import format_percent
+from clip_state_recognition.offline.report import format_percent, write_json_document
 from clip_state_recognition.offline.similarity_file import load_similarities
 
 EXIT_REJECTED = 2
@@ -200,26 +197,6 @@ def results_table(document: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def write_json(document: dict[str, Any], path: Path) -> None:
-    """Write ``document`` to ``path`` atomically (temporary file, then rename)."""
-    temporary = None
-    try:
-        with tempfile.NamedTemporaryFile("w", encoding="utf-8", dir=path.parent,
-                                         prefix=f".{path.name}.", suffix=".tmp",
-                                         delete=False) as stream:
-            temporary = stream.name
-            json.dump(document, stream, indent=2)
-            stream.write("\n")
-        os.replace(temporary, path)
-        temporary = None
-    except OSError as error:
-        raise ClipStateError(f"{path}: cannot write the results: {error.strerror or error}") \
-            from error
-    finally:
-        if temporary is not None and os.path.exists(temporary):
-            os.unlink(temporary)
-
-
 def _check_sources(args: argparse.Namespace) -> None:
     given = [name for name, value in (("DATASET", args.dataset), ("--sims", args.sims),
                                       ("--bag", args.bag))
@@ -252,7 +229,7 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_REJECTED
     document = results_document(evaluation)
     if args.json is not None:
-        write_json(document, args.json)
+        write_json_document(document, args.json)
     print(results_table(document))
     _print_errors(evaluation.errors)
     return EXIT_REJECTED if evaluation.errors else 0

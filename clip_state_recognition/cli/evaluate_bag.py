@@ -23,6 +23,7 @@ from clip_state_recognition.cli.model_options import embedder_from_args, model_s
 from clip_state_recognition.errors import ClipStateError, RecognizerFileError
 from clip_state_recognition.bags.labels import load_labels
 from clip_state_recognition.core.recognizer_file import load_recognizers
+from clip_state_recognition.offline.report import write_json_document
 
 EXIT_REJECTED = 2
 
@@ -53,7 +54,6 @@ def results_document(evaluation: BagEvaluation, *, model: str) -> dict[str, Any]
 def run_bag(args: argparse.Namespace) -> int:
     """Evaluate recognizers on a bag against its labels; print the per-state table."""
     from clip_state_recognition.core.bank import RecognizerBank
-    from clip_state_recognition.cli.evaluate import write_json
 
     if args.labels is None:
         raise ClipStateError("--bag needs --labels LABELS (the ground-truth intervals)")
@@ -71,7 +71,7 @@ def run_bag(args: argparse.Namespace) -> int:
     evaluation = evaluate_bag(args.bag, truth, bank, embedder, topic=args.topic,
                               batch_size=args.batch_size)
     if args.json is not None:
-        write_json(results_document(evaluation, model=expected.describe()), args.json)
+        write_json_document(results_document(evaluation, model=expected.describe()), args.json)
     print(f"{args.bag}: {len(evaluation.frames)} frames, {len(evaluation.names)} recognizers")
     print(format_accuracy_table(evaluation.per_state))
     for name in evaluation.unrecognized:

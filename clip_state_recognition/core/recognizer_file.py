@@ -15,9 +15,7 @@ from __future__ import annotations
 
 import datetime
 import math
-import os
 import re
-import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +26,7 @@ import yaml
 from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.core import method
+from clip_state_recognition.core.atomic_write import write_text_atomically
 from clip_state_recognition.errors import RecognizerFileError
 from clip_state_recognition.core.model_spec import ModelRef
 
@@ -734,20 +733,8 @@ def save_recognizer(recognizer: Recognizer, path: str | Path) -> None:
     """
     target = Path(path)
     text = dump_recognizer(recognizer)
-    temporary: str | None = None
     try:
-        with tempfile.NamedTemporaryFile(
-                "w", encoding="utf-8", dir=target.parent, prefix=f".{target.name}.",
-                suffix=".tmp", delete=False) as stream:
-            temporary = stream.name
-            stream.write(text)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, target)
-        temporary = None
+        write_text_atomically(target, text)
     except OSError as error:
         raise RecognizerFileError(f"cannot write the file: {error.strerror or error}",
                                   path=str(target)) from error
-    finally:
-        if temporary is not None and os.path.exists(temporary):
-            os.unlink(temporary)

@@ -31,11 +31,14 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from clip_state_recognition.core import method
+from clip_state_recognition.core.atomic_write import write_json_atomically
+from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.offline.optimizer.methods import Fit
 from clip_state_recognition.offline.similarity_file import SimilaritySet
 from clip_state_recognition.offline.staged_output import staged_directory
@@ -266,3 +269,16 @@ def write_report(out_dir: str | os.PathLike[str], *, task: str, default: str,
             staging, task=task, default=default, results=results, prompts=prompts,
             model=model, trust=trust, trust_lines=trust_lines)]
     return [Path(out_dir) / name for name in names]
+
+
+def write_json_document(document: Mapping[str, Any], path: str | os.PathLike[str]) -> Path:
+    """Write a results document (``--json`` of ``clip-state evaluate``) to ``path`` atomically.
+
+    Raises:
+        ClipStateError: The file cannot be written (naming it).
+    """
+    try:
+        return write_json_atomically(path, dict(document))
+    except OSError as error:
+        raise ClipStateError(f"{path}: cannot write the results: {error.strerror or error}") \
+            from error

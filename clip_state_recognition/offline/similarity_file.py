@@ -19,7 +19,6 @@ Fields of the file (NumPy arrays; strings as unicode arrays, nothing pickled):
 from __future__ import annotations
 
 import os
-import tempfile
 import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -28,6 +27,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from clip_state_recognition.core.atomic_write import write_atomically
 from clip_state_recognition.errors import SimilarityFileError
 from clip_state_recognition.core.model_spec import ModelRef
 
@@ -200,16 +200,9 @@ def save_similarities(sims: SimilaritySet, path: str | os.PathLike[str]) -> Path
     folder = target.parent if str(target.parent) else Path(".")
     if not folder.is_dir():
         raise SimilarityFileError(f"{target}: folder {folder} does not exist; create it first")
-    temporary = None
     try:
-        with tempfile.NamedTemporaryFile(dir=folder, prefix=f".{target.name}.",
-                                         suffix=".tmp", delete=False) as stream:
-            temporary = Path(stream.name)
-            np.savez(stream, **fields)
-        os.replace(temporary, target)
+        write_atomically(target, lambda stream: np.savez(stream, **fields), binary=True)
     except OSError as error:
-        if temporary is not None:
-            temporary.unlink(missing_ok=True)
         raise SimilarityFileError(f"{target}: cannot write the similarity file: "
                                   f"{error.strerror or error}") from error
     return target

@@ -1,0 +1,63 @@
+"""Write a file all at once: a hidden temporary file in the same folder, flushed, then renamed.
+
+A reader (or the node reloading its recognizers) sees either the old file or the new one,
+never half of it; on an error the temporary file is removed and the target is untouched.
+Recognizer files, similarity files, JSON reports and label files are all written this way.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+
+def write_atomically(path: str | os.PathLike[str], write: Callable[[IO[Any]], None], *,
+                     binary: bool = False) -> Path:
+    """Call ``write(stream)`` on a temporary file beside ``path``, then rename it onto ``path``.
+
+    Args:
+        path: The file to (re)place.
+        write: Writes the whole content to the open stream.
+        binary: Open the stream in binary mode (default text, UTF-8).
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+
+    Raises:
+        OSError: The folder is missing or not writable, or the rename fails (callers turn
+            this into their own :class:`~clip_state_recognition.errors.ClipStateError`
+            naming the file).
+    """
+    target = Path(path)
+    folder = target.parent if str(target.parent) else Path(".")
+    mode = "wb" if binary else "w"
+    encoding = None if binary else "utf-8"
+    temporary: str | None = None
+    try:
+        with tempfile.NamedTemporaryFile(mode, encoding=encoding, dir=folder,
+                                         prefix=f".{target.name}.", suffix=".tmp",
+                                         delete=False) as stream:
+            temporary = stream.name
+            write(stream)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, target)
+        temporary = None
+    finally:
+        if temporary is not None and os.path.exists(temporary):
+            os.unlink(temporary)
+    return target
+
+
+def write_text_atomically(path: str | os.PathLike[str], text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically; see :func:`write_atomically`."""
+    return write_atomically(path, lambda stream: stream.write(text))
+
+
+def write_json_atomically(path: str | os.PathLike[str], document: Any) -> Path:
+    """Write ``document`` as indented JSON (ending in a newline) to ``path`` atomically."""
+    return write_text_atomically(path, json.dumps(document, indent=2) + "\n")
