@@ -5,6 +5,10 @@ is decoded, embedded and scored as the node would, and each state is scored agai
 ground-truth intervals of the labels file on the frames where it is in view (see
 :mod:`clip_state_recognition.bags.labels`). ``--json`` writes the per-state counts (accuracy in
 percent) and the per-frame decisions.
+
+``--hysteresis H`` and ``--consecutive-frames N`` pass every state through the node's
+stability filter (the node's ``hysteresis`` and ``consecutive_frames`` parameters, same
+meaning and range), so the states scored are the ones the node would publish.
 """
 
 from __future__ import annotations
@@ -23,9 +27,14 @@ from clip_state_recognition.cli.model_options import embedder_from_args, model_s
 from clip_state_recognition.errors import ClipStateError, RecognizerFileError
 from clip_state_recognition.bags.labels import load_labels
 from clip_state_recognition.core.recognizer_file import load_recognizers
+from clip_state_recognition.core.stability import StabilityConfig
 from clip_state_recognition.offline.report import write_json_document
 
 EXIT_REJECTED = 2
+HYSTERESIS_MAX = 1.0
+"""Upper end of the node's ``hysteresis`` parameter range."""
+CONSECUTIVE_FRAMES_MAX = 1000
+"""Upper end of the node's ``consecutive_frames`` parameter range."""
 
 
 def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,6 +46,29 @@ def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
                        help="ground-truth state intervals of the bag (YAML or JSON)")
     group.add_argument("--topic", default=None, metavar="TOPIC",
                        help="image topic of the bag (default: every image topic)")
+    group.add_argument("--hysteresis", type=float, default=0.0, metavar="H",
+                       help="hysteresis band on the margin, as the node's 'hysteresis' "
+                       "parameter (0 to 1; default 0: off, the paper's rule)")
+    group.add_argument("--consecutive-frames", type=int, default=1, metavar="N",
+                       help="frames in a row that must agree before a state changes, as the "
+                       "node's 'consecutive_frames' parameter (1 to 1000; default 1: off)")
+
+
+def stability_from_args(args: argparse.Namespace) -> StabilityConfig:
+    """The stability filter of ``--hysteresis`` and ``--consecutive-frames``.
+
+    Raises:
+        ClipStateError: A value is outside the node parameter's range.
+    """
+    hysteresis = float(args.hysteresis)
+    frames = int(args.consecutive_frames)
+    if not 0.0 <= hysteresis <= HYSTERESIS_MAX:
+        raise ClipStateError(f"--hysteresis must be between 0 and {HYSTERESIS_MAX:g} (the "
+                             f"node's range), got {args.hysteresis}")
+    if not 1 <= frames <= CONSECUTIVE_FRAMES_MAX:
+        raise ClipStateError("--consecutive-frames must be between 1 and "
+                             f"{CONSECUTIVE_FRAMES_MAX} (the node's range), got {frames}")
+    return StabilityConfig(hysteresis=hysteresis, consecutive_frames=frames)
 
 
 def results_document(evaluation: BagEvaluation, *, model: str) -> dict[str, Any]:
@@ -57,6 +89,7 @@ def run_bag(args: argparse.Namespace) -> int:
 
     if args.labels is None:
         raise ClipStateError("--bag needs --labels LABELS (the ground-truth intervals)")
+    stability = stability_from_args(args)
     truth = load_labels(args.labels)
     expected = model_spec_from_args(args).model_ref()
     recognizers, errors = load_recognizers(args.recognizers, expected_model=expected)
@@ -69,10 +102,14 @@ def run_bag(args: argparse.Namespace) -> int:
     embedder = embedder_from_args(args)
     bank = RecognizerBank.build(recognizers, embedder)
     evaluation = evaluate_bag(args.bag, truth, bank, embedder, topic=args.topic,
-                              batch_size=args.batch_size)
+                              batch_size=args.batch_size, stability=stability)
     if args.json is not None:
         write_json_document(results_document(evaluation, model=expected.describe()), args.json)
-    print(f"{args.bag}: {len(evaluation.frames)} frames, {len(evaluation.names)} recognizers")
+    filtered = ("" if stability.is_paper_behaviour else
+                f", stability: hysteresis {stability.hysteresis:g}, "
+                f"{stability.consecutive_frames} consecutive frames")
+    print(f"{args.bag}: {len(evaluation.frames)} frames, {len(evaluation.names)} recognizers"
+          f"{filtered}")
     print(format_accuracy_table(evaluation.per_state))
     for name in evaluation.unrecognized:
         print(f"note: state '{name}' is labelled but no recognizer has that name")

@@ -11,26 +11,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from clip_state_recognition.core.embedders import TextEmbedder, image_text_similarities
 from clip_state_recognition.errors import ClipStateError, RecognizerFileError
 from clip_state_recognition.core.recognizer_file import Recognizer
-
-
-@runtime_checkable
-class TextEmbedder(Protocol):
-    """Anything that embeds prompt texts (e.g. ``ClipEmbedder``).
-
-    ``embed_texts`` returns an ``(N, D)`` array of L2-normalised text embeddings, one row per
-    prompt, in order. Implementations are expected to cache, so rebuilding a bank after a
-    reload only encodes the new prompts.
-    """
-
-    def embed_texts(self, prompts: list[str]) -> np.ndarray:
-        """Embed ``prompts`` into an ``(N, D)`` array."""
 
 
 @dataclass(frozen=True)
@@ -180,7 +167,7 @@ class RecognizerBank:
     def similarities(self, embeddings: ArrayLike) -> NDArray[np.float64]:
         """Cosine similarities ``(B, U)`` of image embeddings ``(B, D)`` to the prompts."""
         batch = self._check_batch(embeddings)
-        return batch @ self._prompt_matrix.T
+        return image_text_similarities(batch, self._prompt_matrix)
 
     def scores(self, frame_embedding: ArrayLike) -> NDArray[np.float64]:
         """The ``(R,)`` scores ``W @ (P @ v)`` of one frame embedding ``v`` of shape ``(D,)``."""

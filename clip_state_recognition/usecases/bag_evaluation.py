@@ -2,9 +2,11 @@
 
 No ROS graph: the bag is read with :mod:`~clip_state_recognition.bags.bag_files`, every frame is
 decoded with the node's decoder (:mod:`~clip_state_recognition.core.image_decode`), embedded in
-batches, and scored by a :class:`~clip_state_recognition.core.bank.RecognizerBank`: the same
-steps the node takes, so the per-frame decisions can be compared with what it published
-(matched by header stamp).
+batches, and scored and stabilised by
+:func:`~clip_state_recognition.usecases.scoring.score_embeddings`, the function the node's
+pipeline calls per frame, with the same stability settings (``hysteresis``,
+``consecutive_frames``, per-recognizer overrides). So the per-frame states equal what the node
+publishes for the same frames (matched by header stamp).
 
 Labels (:mod:`~clip_state_recognition.bags.labels`) are looked up at each frame's bag
 (receive) time; frames where a state is out of view are not scored for that state.
@@ -15,38 +17,19 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
 from clip_state_recognition.bags.bag_files import header_stamp_ns, iter_image_messages
-from clip_state_recognition.errors import ImageDecodeError
-from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.bags.labels import GroundTruth
+from clip_state_recognition.core.embedders import ImageEmbedder
+from clip_state_recognition.core.image_decode import decode_image_message
+from clip_state_recognition.core.stability import StabilityConfig, StateFilterBank
+from clip_state_recognition.errors import ImageDecodeError
+from clip_state_recognition.usecases.scoring import ScoringBank, score_embeddings
 
 DEFAULT_BATCH_SIZE = 16
-
-
-class ImageEmbedder(Protocol):
-    """Anything that embeds RGB frames (e.g. ``ClipEmbedder``)."""
-
-    def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
-        """Embed frames into a ``(B, D)`` array of L2-normalised rows."""
-
-
-class ScoringBank(Protocol):
-    """The parts of ``RecognizerBank`` the evaluation uses."""
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        """Recognizer names in score order."""
-
-    @property
-    def thresholds(self) -> np.ndarray:
-        """The ``(R,)`` thresholds."""
-
-    def evaluate_batch(self, embeddings: np.ndarray) -> np.ndarray:
-        """``(B, R)`` scores of ``(B, D)`` embeddings."""
 
 
 @dataclass(frozen=True)
@@ -58,7 +41,9 @@ class FrameDecision:
         bag_time_ns: The bag's receive time of the message (what labels refer to).
         topic: The image topic.
         scores: ``e`` per recognizer, in the bank's name order.
-        states: ``e > C_thre`` per recognizer, in the same order.
+        states: The state the node publishes per recognizer (after its stability filter;
+            ``e > C_thre`` when no filter is set), in the same order.
+        raw_states: ``e > C_thre`` per recognizer, in the same order.
     """
 
     stamp_ns: int
@@ -66,6 +51,7 @@ class FrameDecision:
     topic: str
     scores: tuple[float, ...]
     states: tuple[bool, ...]
+    raw_states: tuple[bool, ...]
 
 
 @dataclass(frozen=True)
@@ -134,6 +120,7 @@ class BagEvaluation:
         unlabelled: Recognizers with no ground truth (decided, not scored).
         skipped: Frames that did not decode.
         thresholds: ``C_thre`` per recognizer, in ``names`` order.
+        stability: The default stability filter the states went through.
     """
 
     bag: str
@@ -144,6 +131,7 @@ class BagEvaluation:
     unlabelled: tuple[str, ...] = ()
     skipped: tuple[SkippedFrame, ...] = field(default=())
     thresholds: tuple[float, ...] = ()
+    stability: StabilityConfig = field(default_factory=StabilityConfig)
 
     @property
     def mean_accuracy(self) -> float | None:
@@ -155,6 +143,8 @@ class BagEvaluation:
         """A JSON-ready summary with the per-frame decisions."""
         return {
             "bag": self.bag, "names": list(self.names), "thresholds": list(self.thresholds),
+            "hysteresis": self.stability.hysteresis,
+            "consecutive_frames": self.stability.consecutive_frames,
             "mean_accuracy": self.mean_accuracy,
             "per_state": {name: item.to_dict() for name, item in self.per_state.items()},
             "unrecognized": list(self.unrecognized), "unlabelled": list(self.unlabelled),
@@ -162,22 +152,29 @@ class BagEvaluation:
                          "reason": item.reason} for item in self.skipped],
             "frames": [{"stamp_ns": item.stamp_ns, "bag_time_ns": item.bag_time_ns,
                         "topic": item.topic, "scores": list(item.scores),
-                        "states": list(item.states)} for item in self.frames],
+                        "states": list(item.states), "raw_states": list(item.raw_states)}
+                       for item in self.frames],
         }
 
 
 def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *,
                   topic: str | None = None, batch_size: int = DEFAULT_BATCH_SIZE,
+                  stability: StabilityConfig | None = None,
+                  stability_overrides: Mapping[str, StabilityConfig] | None = None,
                   progress: Callable[[int], None] | None = None,
                   ) -> tuple[list[FrameDecision], list[SkippedFrame]]:
-    """Decide every recognizer's state on every image frame of a bag.
+    """Decide every recognizer's state on every image frame of a bag, as the node would.
 
     Args:
         bag: The bag folder (or storage file).
         bank: The recognizers, stacked.
         embedder: The CLIP model the recognizers were made for.
         topic: The image topic; ``None`` for every image topic.
-        batch_size: Frames per forward pass.
+        batch_size: Frames per forward pass (the states do not depend on it).
+        stability: The default stability filter (the node's ``hysteresis`` and
+            ``consecutive_frames``); ``None``: none, the paper's per-frame rule.
+        stability_overrides: Per recognizer name, its own filter (the node's
+            ``stability.<name>.*`` parameters).
         progress: Called with the number of frames decided so far, after each batch.
 
     Returns:
@@ -186,7 +183,8 @@ def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *
     Raises:
         BagError: The bag is missing or unreadable, or lacks ``topic``.
     """
-    thresholds = np.asarray(bank.thresholds, dtype=np.float64)
+    filters = StateFilterBank()
+    filters.configure(stability or StabilityConfig(), stability_overrides)
     decisions: list[FrameDecision] = []
     skipped: list[SkippedFrame] = []
     pending: list[tuple[int, int, str, np.ndarray]] = []
@@ -195,11 +193,11 @@ def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *
         if not pending:
             return
         embeddings = embedder.embed_images([image for *_, image in pending])
-        scores = np.asarray(bank.evaluate_batch(embeddings), dtype=np.float64)
-        for (stamp, bag_time, name, _), row in zip(pending, scores):
-            decisions.append(FrameDecision(stamp, bag_time, name,
-                                           tuple(float(value) for value in row),
-                                           tuple(bool(value) for value in row > thresholds)))
+        scored = score_embeddings(np.asarray(embeddings), bank=bank, filters=filters)
+        for (stamp, bag_time, name, _), frame in zip(pending, scored):
+            decisions.append(FrameDecision(
+                stamp, bag_time, name, tuple(result.score for result in frame.results),
+                frame.states, tuple(result.state for result in frame.results)))
         pending.clear()
         if progress is not None:
             progress(len(decisions))
@@ -254,6 +252,8 @@ def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool]]], truth: 
 def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank,
                  embedder: ImageEmbedder, *, topic: str | None = None,
                  batch_size: int = DEFAULT_BATCH_SIZE,
+                 stability: StabilityConfig | None = None,
+                 stability_overrides: Mapping[str, StabilityConfig] | None = None,
                  progress: Callable[[int], None] | None = None) -> BagEvaluation:
     """Decide every frame of a bag and score each state against its ground truth.
 
@@ -264,17 +264,21 @@ def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank,
         embedder: The CLIP model the recognizers were made for.
         topic: The image topic; ``None`` for every image topic.
         batch_size: Frames per forward pass.
+        stability: The default stability filter (see :func:`decide_frames`).
+        stability_overrides: Per recognizer name, its own filter.
         progress: Called with the number of frames decided so far.
 
     Returns:
-        The :class:`BagEvaluation`.
+        The :class:`BagEvaluation`; each state is scored after its stability filter.
 
     Raises:
         BagError: The bag is missing or unreadable, or lacks ``topic``.
     """
     names = tuple(bank.names)
     decisions, skipped = decide_frames(bag, bank, embedder, topic=topic,
-                                       batch_size=batch_size, progress=progress)
+                                       batch_size=batch_size, stability=stability,
+                                       stability_overrides=stability_overrides,
+                                       progress=progress)
     scored = [name for name in names if name in truth.states]
     per_state = score_decisions(
         ((item.bag_time_ns, dict(zip(names, item.states))) for item in decisions), truth,
@@ -284,7 +288,8 @@ def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank,
         unrecognized=tuple(name for name in truth.names if name not in names),
         unlabelled=tuple(name for name in names if name not in truth.states),
         skipped=tuple(skipped),
-        thresholds=tuple(float(value) for value in np.asarray(bank.thresholds)))
+        thresholds=tuple(float(value) for value in np.asarray(bank.thresholds)),
+        stability=stability or StabilityConfig())
 
 
 def format_accuracy_table(per_state: Mapping[str, StateAccuracy]) -> str:

@@ -2,9 +2,14 @@
 
 The ROS-free middle of the live node (``ros/state_recognizer_node.py``):
 
-* :class:`FramePipeline` decodes a message with the shared decoder, embeds it once, scores
-  every recognizer of the current :class:`~clip_state_recognition.core.bank.RecognizerBank` with
-  one matrix product and passes each margin through its stability filter.
+* :func:`score_embeddings` is the one scoring step, live and offline: every recognizer of a
+  :class:`~clip_state_recognition.core.bank.RecognizerBank` scored on a batch of frame
+  embeddings with one matrix product, then each frame's margins passed, in order, through
+  the recognizers' stability filters (:mod:`~clip_state_recognition.core.stability`). Fed one
+  frame at a time or in batches, it publishes the same states.
+* :class:`FramePipeline` decodes a message with the shared decoder, embeds it once and calls
+  :func:`score_embeddings` (the node's path); ``clip-state evaluate --bag``
+  (:mod:`~clip_state_recognition.usecases.bag_evaluation`) calls it on batches.
 * :class:`RateLimiter` spaces processed frames to at most ``max_rate_hz``.
 
 Nothing here imports ROS; the node only subscribes, publishes and reports.
@@ -22,14 +27,65 @@ from typing import Any, Protocol
 import numpy as np
 
 from clip_state_recognition.core.bank import RecognizerBank, StateResult
+from clip_state_recognition.core.embedders import ImageEmbedder
 from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.core.stability import StateFilterBank
 
-class ImageEmbedder(Protocol):
-    """What the pipeline needs of ``ClipEmbedder``."""
+class ScoringBank(Protocol):
+    """The parts of ``RecognizerBank`` scoring uses."""
 
-    def embed_image(self, image: np.ndarray) -> np.ndarray:
-        """Embed one HxWx3 uint8 RGB frame into a ``(D,)`` L2-normalised vector."""
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Recognizer names in score order."""
+
+    @property
+    def thresholds(self) -> np.ndarray:
+        """The ``(R,)`` thresholds."""
+
+    def evaluate_batch(self, embeddings: np.ndarray) -> np.ndarray:
+        """``(B, R)`` scores of ``(B, D)`` embeddings."""
+
+
+@dataclass(frozen=True)
+class ScoredFrame:
+    """Every recognizer's decision on one frame, before and after stability filtering.
+
+    Attributes:
+        results: Per recognizer, the per-frame decision (``score > threshold``), in bank
+            order.
+        states: Per recognizer, the state to publish after its stability filter.
+    """
+
+    results: tuple[StateResult, ...]
+    states: tuple[bool, ...]
+
+
+def score_embeddings(embeddings: np.ndarray, *, bank: ScoringBank,
+                     filters: StateFilterBank) -> list[ScoredFrame]:
+    """Score frames and stabilise their states, in frame order: the live and offline step.
+
+    Args:
+        embeddings: ``(B, D)`` L2-normalised frame embeddings, oldest first (a single frame
+            is a ``(1, D)`` batch).
+        bank: The recognizers, stacked.
+        filters: The stability filters; updated frame by frame, so calling this once with
+            ``B`` frames or ``B`` times with one frame each gives the same states.
+
+    Returns:
+        One :class:`ScoredFrame` per row of ``embeddings``.
+    """
+    names = tuple(bank.names)
+    thresholds = np.asarray(bank.thresholds, dtype=np.float64)
+    scores = np.asarray(bank.evaluate_batch(embeddings), dtype=np.float64)
+    frames: list[ScoredFrame] = []
+    for row in scores:
+        results = tuple(
+            StateResult(name=name, state=bool(score > threshold), score=float(score),
+                        threshold=float(threshold), margin=float(score - threshold))
+            for name, score, threshold in zip(names, row, thresholds))
+        states = tuple(filters.update(result.name, result.margin) for result in results)
+        frames.append(ScoredFrame(results=results, states=states))
+    return frames
 
 
 class RateLimiter:
@@ -118,11 +174,11 @@ class FramePipeline:
         embedding = self._embedder.embed_image(image)
         embedded = time.perf_counter()
         with self._lock:
-            results = tuple(self._bank.evaluate(embedding))
-            states = tuple(self._filters.update(result.name, result.margin)
-                           for result in results)
+            scored_frame, = score_embeddings(np.asarray(embedding)[np.newaxis, :],
+                                             bank=self._bank, filters=self._filters)
         scored = time.perf_counter()
-        return ProcessedFrame(results=results, states=states, decode_s=decode_s,
+        return ProcessedFrame(results=scored_frame.results, states=scored_frame.states,
+                              decode_s=decode_s,
                               embed_s=embedded - started, score_s=scored - embedded,
                               shape=(int(image.shape[0]), int(image.shape[1])))
 

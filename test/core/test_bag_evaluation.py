@@ -22,6 +22,8 @@ from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.cli import evaluate
 from clip_state_recognition.bags.labels import parse_labels
 from clip_state_recognition.core.model_spec import ModelRef, ModelSpec
+from clip_state_recognition.core.stability import StabilityConfig
+from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.core.recognizer_file import (
     Prompt,
     Provenance,
@@ -158,3 +160,39 @@ def test_cli_bag_mode_prints_per_state_accuracy_and_writes_json(colour_bag, tmp_
     assert len(document["frames"]) == 6
     assert 0.0 <= document["per_state"]["is_red"]["accuracy"] <= 100.0
 
+
+def test_stability_options_hold_states_as_the_node_would(colour_bag, tmp_path, capsys):
+    truth = parse_labels({"version": 1, "origin_ns": ORIGIN,
+                          "states": {"is_red": {"holds": [[0, 2], [4, 5]]}}})
+    embedder = MeanColourEmbedder()
+    bank = RecognizerBank.build([_recognizer("is_red", "red", "blue")], embedder)
+    held = evaluate_bag(colour_bag, truth, bank, embedder, batch_size=4,
+                        stability=StabilityConfig(consecutive_frames=2))
+    # Raw red, red, blue, blue, red, green: the first blue frame and the lone red frame
+    # are one vote short of a change.
+    assert [frame.raw_states[0] for frame in held.frames] == [True, True, False, False,
+                                                              True, False]
+    assert [frame.states[0] for frame in held.frames] == [True, True, True, False, False,
+                                                          False]
+    assert held.per_state["is_red"].correct == 4
+
+    spec = ModelSpec(config=TINY_CONFIG)
+    folder = tmp_path / "recognizers"
+    folder.mkdir()
+    save_recognizer(replace(_recognizer("is_red", "a red room", "a blue room"),
+                            model=spec.model_ref()), folder / "is_red.yaml")
+    labels = tmp_path / "labels.json"
+    labels.write_text(json.dumps(truth.to_document()))
+    parser = argparse.ArgumentParser()
+    evaluate.register(parser.add_subparsers())
+    out = tmp_path / "result.json"
+    common = ["evaluate", "--bag", str(colour_bag), "--labels", str(labels), "--recognizers",
+              str(folder), "--model-config", str(TINY_CONFIG), "--device", "cpu"]
+    args = parser.parse_args([*common, "--hysteresis", "0.02", "--consecutive-frames", "3",
+                              "--json", str(out)])
+    assert evaluate.run(args) == 0
+    assert "hysteresis 0.02, 3 consecutive frames" in capsys.readouterr().out
+    document = json.loads(out.read_text())
+    assert (document["hysteresis"], document["consecutive_frames"]) == (0.02, 3)
+    with pytest.raises(ClipStateError, match="--consecutive-frames must be between 1"):
+        evaluate.run(parser.parse_args([*common, "--consecutive-frames", "0"]))

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from clip_state_recognition.core import method
-from clip_state_recognition.core.bank import RecognizerBank, StateResult, TextEmbedder
+from clip_state_recognition.core.bank import RecognizerBank, StateResult
+from clip_state_recognition.core.embedders import TextEmbedder
 from clip_state_recognition.errors import ClipStateError, RecognizerFileError
 from clip_state_recognition.core.recognizer_file import ModelRef, Prompt, Provenance, Recognizer
 

@@ -13,6 +13,7 @@ from clip_state_recognition.usecases.scoring import (
     RateLimiter,
     resolve_recognizer_paths,
     results_table,
+    score_embeddings,
 )
 from clip_state_recognition.core.image_decode import (
     ImageFieldError,
@@ -190,3 +191,37 @@ def test_relative_recognizer_paths_fall_back_to_the_share_folder(tmp_path, monke
     assert paths[1].name == "local.yaml" and not paths[1].is_absolute()
     assert str(paths[2]) == "missing.yaml"
     assert str(paths[3]) == "/abs/file.yaml"
+
+
+def _stabilised_filters() -> StateFilterBank:
+    filters = StateFilterBank()
+    filters.configure(StabilityConfig(hysteresis=0.05, consecutive_frames=3),
+                      {"greenish": StabilityConfig(consecutive_frames=2)})
+    return filters
+
+
+def test_scoring_with_stability_gives_the_same_states_one_by_one_and_in_batches():
+    rng = np.random.default_rng(7)
+    colours = rng.uniform(0, 255, size=(60, 3))
+    images = [np.full((4, 6, 3), colour, np.uint8) for colour in colours]
+    embedder = MeanColourEmbedder()
+    embeddings = np.stack([embedder.embed_image(image) for image in images])
+    recognizers = bank(recognizer("reddish", ["red", "blue"], [1.0, -1.0], 0.0),
+                       recognizer("greenish", ["green"], [1.0], 0.55))
+
+    whole = score_embeddings(embeddings, bank=recognizers, filters=_stabilised_filters())
+    filters = _stabilised_filters()
+    in_batches = [frame for start in range(0, len(embeddings), 7)
+                  for frame in score_embeddings(embeddings[start:start + 7], bank=recognizers,
+                                                filters=filters)]
+    pipeline = FramePipeline(embedder, recognizers, filters=_stabilised_filters())
+    live = [pipeline.process_image(image) for image in images]
+
+    states = [frame.states for frame in whole]
+    assert [frame.states for frame in in_batches] == states
+    assert [frame.states for frame in live] == states
+    raw = [tuple(result.state for result in frame.results) for frame in whole]
+    assert [tuple(result.state for result in frame.results) for frame in live] == raw
+    held = sum(a != b for frame_states, frame_raw in zip(states, raw)
+               for a, b in zip(frame_states, frame_raw))
+    assert held > 0, "the stability filters held no state: the comparison would be vacuous"

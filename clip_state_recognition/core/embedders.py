@@ -1,0 +1,47 @@
+"""What the recognition path needs of a CLIP model: protocols for text and image embedders.
+
+``ClipEmbedder`` (:mod:`clip_state_recognition.core.embedding`) implements both; tests and
+benchmarks pass small stand-ins. Every embedding is L2-normalised, so products of image and
+text embeddings are cosine similarities.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+@runtime_checkable
+class TextEmbedder(Protocol):
+    """Anything that embeds prompt texts (e.g. ``ClipEmbedder``).
+
+    ``embed_texts`` returns an ``(N, D)`` array of L2-normalised text embeddings, one row per
+    prompt, in order. Implementations are expected to cache, so rebuilding a bank after a
+    reload only encodes the new prompts.
+    """
+
+    def embed_texts(self, prompts: list[str]) -> np.ndarray:
+        """Embed ``prompts`` into an ``(N, D)`` array."""
+
+
+class ImageEmbedder(Protocol):
+    """Anything that embeds RGB frames (e.g. ``ClipEmbedder``): one at a time or in batches."""
+
+    def embed_image(self, image: np.ndarray) -> np.ndarray:
+        """Embed one HxWx3 uint8 RGB frame into a ``(D,)`` L2-normalised vector."""
+
+    def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        """Embed frames into a ``(B, D)`` array of L2-normalised rows."""
+
+
+def image_text_similarities(image_embeddings: np.ndarray,
+                            text_embeddings: np.ndarray) -> np.ndarray:
+    """The ``(N, T)`` cosine similarities of ``(N, D)`` image and ``(T, D)`` text embeddings.
+
+    The one place the image-text product is computed (in float64), for the live bank,
+    ``clip-state embed``, the fixture's measurements and the benchmarks alike.
+    """
+    return (np.asarray(image_embeddings, dtype=np.float64)
+            @ np.asarray(text_embeddings, dtype=np.float64).T)
