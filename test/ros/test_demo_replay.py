@@ -2,7 +2,9 @@
 
 Asserts what ``make demo`` shows a user: every state the node publishes is right on most
 frames where the state is in view, and the node publishes what the offline bag evaluation
-(``clip-state evaluate --bag``) computes for the same frames, matched by header stamp.
+(``clip-state evaluate --bag``) computes for the same frames, matched by header stamp: without
+stability filters, and with ``hysteresis`` and ``consecutive_frames: 3`` set on both sides,
+where every published state must equal the offline one frame by frame.
 """
 
 from __future__ import annotations
@@ -24,6 +26,12 @@ MEAN_ACCURACY_BOUND = 0.8
 MIN_SCORED_FRAMES = 10
 SCORE_TOLERANCE = 1e-4
 """Batch and single-frame embeddings differ by float rounding only."""
+HYSTERESIS = 0.02
+CONSECUTIVE_FRAMES = 3
+"""The stability filter set on the node and on the offline evaluation alike."""
+STABLE_RATE = 1.0
+"""Replay speed of the stabilised run: every frame must reach the node, since a dropped frame
+changes the vote counts."""
 
 FIXTURE = ModelSpec.fixture()
 RECOGNIZERS = demo.DEFAULT_RECOGNIZERS
@@ -41,7 +49,16 @@ def demo_run(ros_install):
 
 
 @pytest.fixture(scope="module")
-def offline():
+def stable_demo_run(ros_install):
+    """The demo with the node's stability filters on."""
+    config = demo.DemoConfig(recognizers=RECOGNIZERS, rate=STABLE_RATE, live=False,
+                             build=False, workspace=ros_install.prefix.parents[1],
+                             node_parameters=(f"hysteresis:={HYSTERESIS}",
+                                              f"consecutive_frames:={CONSECUTIVE_FRAMES}"))
+    return demo.run_demo(config, printer=lambda line: None)
+
+
+def _offline_evaluation(**options):
     import torch
 
     from clip_state_recognition.usecases.bag_evaluation import evaluate_bag
@@ -57,7 +74,20 @@ def offline():
     assert not errors, errors
     bank = RecognizerBank.build(recognizers, embedder)
     return evaluate_bag(demo.DEFAULT_BAG, load_labels(demo.DEFAULT_LABELS), bank, embedder,
-                        topic=demo.IMAGE_TOPIC)
+                        topic=demo.IMAGE_TOPIC, **options)
+
+
+@pytest.fixture(scope="module")
+def offline():
+    return _offline_evaluation()
+
+
+@pytest.fixture(scope="module")
+def stable_offline():
+    from clip_state_recognition.core.stability import StabilityConfig
+
+    return _offline_evaluation(stability=StabilityConfig(
+        hysteresis=HYSTERESIS, consecutive_frames=CONSECUTIVE_FRAMES))
 
 
 def _check_accuracy(per_state):
@@ -87,7 +117,7 @@ def test_node_publishes_what_the_offline_evaluation_computes(demo_run, offline):
             score, threshold = expected.scores[index], offline.thresholds[index]
             assert published.scores[name] == pytest.approx(score, abs=SCORE_TOLERANCE)
             if abs(score - threshold) > SCORE_TOLERANCE:
-                assert published.raw_states[name] == expected.states[index], (
+                assert published.raw_states[name] == expected.raw_states[index], (
                     f"{name} at stamp {published.stamp_ns}")
             compared += 1
     assert compared >= len(offline.names) * MIN_SCORED_FRAMES
@@ -96,3 +126,21 @@ def test_node_publishes_what_the_offline_evaluation_computes(demo_run, offline):
 def test_offline_accuracy_on_the_whole_bag_meets_the_same_bounds(offline):
     _check_accuracy(offline.per_state)
 
+
+def test_node_and_offline_evaluation_stabilise_every_frame_alike(stable_demo_run,
+                                                                 stable_offline):
+    """``consecutive_frames: 3`` and ``hysteresis`` on both sides: identical per-frame states."""
+    offline_frames = stable_offline.frames
+    held = sum(state != raw for frame in offline_frames
+               for state, raw in zip(frame.states, frame.raw_states))
+    assert held > 0, "the filters held no state on the demo bag: the comparison is vacuous"
+    published_stamps = [frame.stamp_ns for frame in stable_demo_run.frames]
+    assert published_stamps == [frame.stamp_ns for frame in offline_frames], (
+        f"the node processed {len(published_stamps)} of {len(offline_frames)} frames, or out "
+        "of order; every frame must reach it for the vote counts to match")
+    for published, expected in zip(stable_demo_run.frames, offline_frames):
+        offline_states = dict(zip(stable_offline.names, expected.states))
+        assert published.states == offline_states, f"stamp {published.stamp_ns}"
+    assert {name: item.correct for name, item in stable_demo_run.per_state.items()} == {
+        name: item.correct for name, item in stable_offline.per_state.items()
+        if name in stable_demo_run.per_state}
