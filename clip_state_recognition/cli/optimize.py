@@ -23,25 +23,23 @@ has finished, so a failed run leaves ``DIR`` as it was. ``--generations`` and
 from __future__ import annotations
 
 import argparse
-import datetime
 import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from clip_state_recognition.cli.model_options import (add_model_arguments, model_given,
                                                       model_spec_from_args)
 from clip_state_recognition.errors import OptimizationError, SimilarityFileError
 from clip_state_recognition.core.model_spec import ModelRef
-from clip_state_recognition.offline.optimizer.methods import (DEFAULT_METHOD, METHODS, fit_method,
-                                                      parse_method_list)
+from clip_state_recognition.offline.optimizer.methods import (DEFAULT_METHOD, METHODS,
+                                                              parse_method_list)
 from clip_state_recognition.offline.optimizer.paper import GAConfig
-from clip_state_recognition.offline.optimizer.trust import TrustReport, assess, summary_lines
-from clip_state_recognition.core.recognizer_file import Provenance, Recognizer, save_recognizer
+from clip_state_recognition.offline.optimizer.trust import summary_lines
+from clip_state_recognition.core.recognizer_file import save_recognizer
 from clip_state_recognition.offline.report import MethodResult, format_percent, write_report_files
+from clip_state_recognition.usecases.fitting import fit_recognizers, slug
 from clip_state_recognition.offline.similarity_file import SimilaritySet, load_similarities
 from clip_state_recognition.offline.staged_output import staged_directory
 
@@ -83,21 +81,8 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     return parser
 
 
-def slug(text: str) -> str:
-    """``text`` as a recognizer-name token: lower case, runs of other characters -> ``_``."""
-    cleaned = re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_")
-    if not cleaned or not cleaned[0].isalpha():
-        cleaned = f"state_{cleaned}".rstrip("_")
-    return cleaned
-
-
 ALTERNATIVES_DIR = "methods"
 """Sub-folder of ``DIR`` for the recognizers of the non-default methods."""
-
-
-def recognizer_name(task: str, method_name: str, *, default: bool) -> str:
-    """``<task>`` for the default method's recognizer, else ``<task>_<method>``."""
-    return slug(task) if default else slug(f"{task}_{method_name}")
 
 
 def recognizer_file_name(task: str, method_name: str, *, default: bool) -> str:
@@ -135,58 +120,6 @@ def ga_config_from_args(args: argparse.Namespace) -> GAConfig:
     return GAConfig(**overrides)
 
 
-def assess_default(result: MethodResult, sims: SimilaritySet, args: argparse.Namespace,
-                   config: GAConfig) -> TrustReport:
-    """How far to trust the default method's recognizer: its cross-validated accuracy on
-    held-out optimisation images (the method refitted on each training fold), the class
-    margin and warnings (:mod:`clip_state_recognition.offline.optimizer.trust`)."""
-    name = result.fit.method
-
-    def refit(a: np.ndarray, labels: np.ndarray, seed: int) -> tuple[np.ndarray, float]:
-        fit = fit_method(name, a, labels, sims.polarity, seed=seed, ga_config=config)
-        return fit.weights, fit.threshold
-
-    return assess(sims.a_opt, sims.y_opt, result.fit.weights, result.fit.threshold,
-                  method_name=name, fit=refit if args.cv_repeats > 0 else None,
-                  repeats=max(args.cv_repeats, 1), seed=args.seed)
-
-
-def make_recognizer(result: MethodResult, sims: SimilaritySet, model: ModelRef, *,
-                    date: str, source: str, trust: TrustReport | None = None
-                    ) -> Recognizer:
-    """The fitted recognizer of one method, with its provenance; ``trust`` is given for the
-    default method only (its cross-validated accuracy goes into the notes)."""
-    fit = result.fit
-    is_default = trust is not None
-    signed_margin = float(np.mean(result.opt.labels * result.opt.margins))
-    fitness_value = fit.details.get("fitness")
-    provenance = Provenance(
-        method=fit.method, fitness=fit.fitness_kind, seed=fit.seed,
-        r_opt=result.opt.accuracy,
-        r_eval=None if result.eval is None else result.eval.accuracy,
-        n_opt=int(sims.y_opt.size),
-        n_eval=None if sims.y_eval is None else int(sims.y_eval.size),
-        date=date, fitted=True,
-        fitness_value=None if fitness_value is None else float(fitness_value),
-        margin=signed_margin,
-        cv_accuracy=None if trust is None else trust.cv_accuracy,
-        notes=f"clip-state optimize {source}: {METHODS[fit.method].description}"
-              + trust_note(trust))
-    return Recognizer.from_arrays(
-        name=recognizer_name(sims.task, fit.method, default=is_default), texts=sims.prompts, polarity=sims.polarity,
-        weights=fit.weights, threshold=fit.threshold, model=model, provenance=provenance,
-        description=f"{sims.task}, fitted with {fit.method}")
-
-
-def trust_note(trust: TrustReport | None) -> str:
-    """``"; cross-validated accuracy 90 % (95 % 70-97 %)"`` for the recognizer's notes."""
-    if trust is None or trust.cv_accuracy is None:
-        return ""
-    return (f"; cross-validated accuracy {100 * trust.cv_accuracy:.0f} % (95 % "
-            f"{100 * trust.cv_low:.0f}-{100 * trust.cv_high:.0f} %) on held-out optimisation "
-            "images")
-
-
 def summary_table(results: Sequence[MethodResult], files: Sequence[str]) -> str:
     """The printed summary: one line per method."""
     header = f"{'method':<10} {'R_opt%':>7} {'R_eval%':>8} {'threshold':>11} {'seconds':>8}  file"
@@ -201,34 +134,27 @@ def summary_table(results: Sequence[MethodResult], files: Sequence[str]) -> str:
 def run(args: argparse.Namespace) -> int:
     """Fit every method, then write the recognizers and the report."""
     methods = parse_method_list(args.methods)
-    config = ga_config_from_args(args)
     sims = load_similarities(args.sims)
     model = model_ref_for(sims, args)
     progress = sys.stderr.isatty() if args.progress is None else args.progress
-    results = []
-    for name in methods:
-        fit = fit_method(name, sims.a_opt, sims.y_opt, sims.polarity, seed=args.seed,
-                         progress=progress, ga_config=config)
-        results.append(MethodResult.from_fit(fit, sims))
-    default = DEFAULT_METHOD if DEFAULT_METHOD in methods else methods[0]
-    default_result = results[methods.index(default)]
-    trust = assess_default(default_result, sims, args, config)
-    date = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-    recognizers = [make_recognizer(result, sims, model, date=date, source=Path(args.sims).name,
-                                   trust=trust if result is default_result else None)
-                   for result in results]
-    files = [recognizer_file_name(sims.task, result.fit.method,
-                                  default=result is default_result) for result in results]
+    outcome = fit_recognizers(sims, methods=methods, model=model, seed=args.seed,
+                              ga_config=ga_config_from_args(args), cv_repeats=args.cv_repeats,
+                              source=f"clip-state optimize {Path(args.sims).name}",
+                              progress=progress)
+    files = [recognizer_file_name(sims.task, item.result.fit.method, default=item.is_default)
+             for item in outcome.fitted]
     if len(set(files)) != len(files):
         raise OptimizationError(f"methods {', '.join(methods)} give clashing file names")
+    trust = outcome.trust
     with staged_directory(args.out) as staging:
-        for recognizer, file_name in zip(recognizers, files):
+        for item, file_name in zip(outcome.fitted, files):
             (staging / file_name).parent.mkdir(parents=True, exist_ok=True)
-            save_recognizer(recognizer, staging / file_name)
-        write_report_files(staging, task=sims.task, default=default, results=results,
-                           prompts=sims.prompts, model=model.describe(),
-                           trust=trust.as_dict(), trust_lines=summary_lines(trust))
-    print(summary_table(results, [str(Path(args.out) / name) for name in files]))
+            save_recognizer(item.recognizer, staging / file_name)
+        write_report_files(staging, task=sims.task, default=outcome.default_method,
+                           results=outcome.results, prompts=sims.prompts,
+                           model=model.describe(), trust=trust.as_dict(),
+                           trust_lines=summary_lines(trust))
+    print(summary_table(outcome.results, [str(Path(args.out) / name) for name in files]))
     print("\n".join(summary_lines(trust)))
-    print(f"report: {Path(args.out) / 'report.md'} (default method {default})")
+    print(f"report: {Path(args.out) / 'report.md'} (default method {outcome.default_method})")
     return 0

@@ -95,6 +95,9 @@ def test_a_fitted_recognizer_round_trips_and_decides_its_own_set(embedder: ClipE
     save_recognizer(recognizer, path)
     loaded = load_recognizer(path, expected_model=embedder.model_ref)
     assert loaded.provenance.method == "OPT-2" and loaded.provenance.fitted
+    # The same provenance as 'clip-state optimize' writes (one builder for both).
+    assert loaded.provenance.n_eval == row["n_eval"] and loaded.provenance.margin is not None
+    assert loaded.provenance.r_eval == pytest.approx(row["methods"]["OPT-2"]["r_eval"])
     d_opt = render_split(task, "opt")
     similarities = embedder.embed_images(d_opt.images) @ embedder.embed_texts(
         list(loaded.texts)).T

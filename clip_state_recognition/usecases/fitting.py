@@ -1,0 +1,230 @@
+"""Fit recognizers on a similarity set: every method, the trust report, full provenance.
+
+The one path from a :class:`~clip_state_recognition.offline.similarity_file.SimilaritySet` to
+recognizers: ``clip-state optimize`` and the fixture's ``make results`` both call
+:func:`fit_recognizers`, and every recognizer with provenance (fitted here, or the unfitted
+placeholder of ``clip-state prompts``, :func:`unfitted_recognizer`) is built in this module.
+"""
+
+from __future__ import annotations
+
+import datetime
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from clip_state_recognition.core.model_spec import ModelRef
+from clip_state_recognition.core.recognizer_file import Provenance, Recognizer
+from clip_state_recognition.errors import OptimizationError
+from clip_state_recognition.offline.optimizer.methods import DEFAULT_METHOD, METHODS, fit_method
+from clip_state_recognition.offline.optimizer.paper import GAConfig
+from clip_state_recognition.offline.optimizer.trust import TrustReport, assess
+from clip_state_recognition.offline.report import MethodResult
+from clip_state_recognition.offline.similarity_file import SimilaritySet
+
+DEFAULT_CV_REPEATS = 3
+"""Repetitions of the 5-fold cross-validation of the default method."""
+
+
+@dataclass(frozen=True)
+class FittedRecognizer:
+    """One method's outcome.
+
+    Attributes:
+        result: The fit and how it scores the optimisation and evaluation sets.
+        recognizer: The recognizer, with its provenance.
+        is_default: Whether this is the default method's recognizer.
+    """
+
+    result: MethodResult
+    recognizer: Recognizer
+    is_default: bool
+
+
+@dataclass(frozen=True)
+class FittingOutcome:
+    """What :func:`fit_recognizers` returns.
+
+    Attributes:
+        fitted: One entry per method, in the order asked for.
+        default_method: The method whose recognizer is the default.
+        trust: How far to trust the default method's recognizer.
+    """
+
+    fitted: tuple[FittedRecognizer, ...]
+    default_method: str
+    trust: TrustReport
+
+    @property
+    def default(self) -> FittedRecognizer:
+        """The default method's entry."""
+        return next(item for item in self.fitted if item.is_default)
+
+    @property
+    def results(self) -> tuple[MethodResult, ...]:
+        """Every method's result, in order (for the report)."""
+        return tuple(item.result for item in self.fitted)
+
+
+def slug(text: str) -> str:
+    """``text`` as a recognizer-name token: lower case, runs of other characters -> ``_``."""
+    cleaned = re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_")
+    if not cleaned or not cleaned[0].isalpha():
+        cleaned = f"state_{cleaned}".rstrip("_")
+    return cleaned
+
+
+def recognizer_name(task: str, method_name: str, *, default: bool) -> str:
+    """``<task>`` for the default method's recognizer, else ``<task>_<method>``."""
+    return slug(task) if default else slug(f"{task}_{method_name}")
+
+
+def trust_note(trust: TrustReport | None) -> str:
+    """``"; cross-validated accuracy 90 % (95 % 70-97 %)"`` for the recognizer's notes."""
+    if trust is None or trust.cv_accuracy is None:
+        return ""
+    return (f"; cross-validated accuracy {100 * trust.cv_accuracy:.0f} % (95 % "
+            f"{100 * trust.cv_low:.0f}-{100 * trust.cv_high:.0f} %) on held-out optimisation "
+            "images")
+
+
+def assess_fit(result: MethodResult, sims: SimilaritySet, *, ga_config: GAConfig | None,
+               cv_repeats: int, seed: int) -> TrustReport:
+    """How far to trust one method's recognizer: its cross-validated accuracy on held-out
+    optimisation images (the method refitted on each training fold; none when
+    ``cv_repeats`` is 0), the class margin and warnings
+    (:mod:`clip_state_recognition.offline.optimizer.trust`)."""
+    name = result.fit.method
+
+    def refit(a: np.ndarray, labels: np.ndarray, fold_seed: int) -> tuple[np.ndarray, float]:
+        fit = fit_method(name, a, labels, sims.polarity, seed=fold_seed, ga_config=ga_config)
+        return fit.weights, fit.threshold
+
+    return assess(sims.a_opt, sims.y_opt, result.fit.weights, result.fit.threshold,
+                  method_name=name, fit=refit if cv_repeats > 0 else None,
+                  repeats=max(cv_repeats, 1), seed=seed)
+
+
+def fitted_recognizer(result: MethodResult, sims: SimilaritySet, *, model: ModelRef,
+                      name: str, description: str, date: str, notes: str,
+                      trust: TrustReport | None = None) -> Recognizer:
+    """The recognizer of one fit, with every provenance field the fit gives.
+
+    Args:
+        result: The fit and its scores on ``sims``.
+        sims: The similarity set it was fitted on.
+        model: The model the similarities were computed with.
+        name: The recognizer name.
+        description: Its description.
+        date: ISO date (or date-time) of the fit.
+        notes: The provenance notes (the trust note is appended when ``trust`` is given).
+        trust: The trust report (its cross-validated accuracy is recorded).
+    """
+    fit = result.fit
+    fitness_value = fit.details.get("fitness")
+    provenance = Provenance(
+        method=fit.method, fitness=fit.fitness_kind, seed=fit.seed,
+        r_opt=result.opt.accuracy,
+        r_eval=None if result.eval is None else result.eval.accuracy,
+        n_opt=int(sims.y_opt.size),
+        n_eval=None if sims.y_eval is None else int(sims.y_eval.size),
+        date=date, fitted=True,
+        fitness_value=float(fitness_value) if isinstance(fitness_value, (int, float))
+        else None,
+        margin=float(np.mean(result.opt.labels * result.opt.margins)),
+        cv_accuracy=None if trust is None else trust.cv_accuracy,
+        notes=notes + trust_note(trust))
+    return Recognizer.from_arrays(
+        name=name, texts=sims.prompts, polarity=sims.polarity, weights=fit.weights,
+        threshold=fit.threshold, model=model, provenance=provenance, description=description)
+
+
+def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: ModelRef,
+                    seed: int = 0, ga_config: GAConfig | None = None,
+                    cv_repeats: int = DEFAULT_CV_REPEATS, default_method: str | None = None,
+                    date: str | None = None, source: str = "a similarity set",
+                    default_name: str | None = None, default_description: str | None = None,
+                    default_notes: str | None = None, progress: bool = False
+                    ) -> FittingOutcome:
+    """Fit one recognizer per method on ``sims``'s optimisation set and assess the default.
+
+    Args:
+        sims: The similarities (optimisation set; the evaluation set, when present, is only
+            scored).
+        methods: Method names (``clip-state optimize --methods``), in order.
+        model: The model the recognizers record.
+        seed: Seed of the optimisers and the cross-validation.
+        ga_config: GA settings (default: the paper's).
+        cv_repeats: Cross-validation repetitions for the default method's trust report
+            (``0``: no cross-validation, the margin and warnings only).
+        default_method: The default method (default: the registry's default when asked
+            for, else the first method).
+        date: ISO date-time recorded in the provenance (default: now, UTC).
+        source: What the similarities came from, for the notes (e.g. the file name).
+        default_name: Name of the default recognizer (default: ``<task>``; the others are
+            always ``<task>_<method>``).
+        default_description: Description of the default recognizer.
+        default_notes: Notes of the default recognizer (default: the method and source).
+        progress: Show the optimisers' progress bars on stderr.
+
+    Returns:
+        The :class:`FittingOutcome`.
+
+    Raises:
+        OptimizationError: No method, an unknown method, or the default not among them.
+    """
+    methods = list(methods)
+    if not methods:
+        raise OptimizationError("no method to fit; name at least one (e.g. --methods OPT-2)")
+    chosen = default_method or (DEFAULT_METHOD if DEFAULT_METHOD in methods else methods[0])
+    if chosen not in methods:
+        raise OptimizationError(f"the default method {chosen} is not among {', '.join(methods)}")
+    results = [MethodResult.from_fit(fit_method(name, sims.a_opt, sims.y_opt, sims.polarity,
+                                                seed=seed, progress=progress,
+                                                ga_config=ga_config), sims)
+               for name in methods]
+    default_result = results[methods.index(chosen)]
+    trust = assess_fit(default_result, sims, ga_config=ga_config, cv_repeats=cv_repeats,
+                       seed=seed)
+    stamp = date or datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    fitted = []
+    for result in results:
+        is_default = result is default_result
+        method_name = result.fit.method
+        notes = f"{source}: {METHODS[method_name].description}"
+        name = recognizer_name(sims.task, method_name, default=is_default)
+        description = f"{sims.task}, fitted with {method_name}"
+        if is_default:
+            name = default_name or name
+            description = default_description or description
+            notes = default_notes or notes
+        recognizer = fitted_recognizer(result, sims, model=model, name=name,
+                                       description=description, date=stamp, notes=notes,
+                                       trust=trust if is_default else None)
+        fitted.append(FittedRecognizer(result, recognizer, is_default))
+    return FittingOutcome(tuple(fitted), chosen, trust)
+
+
+def unfitted_recognizer(*, name: str, description: str, texts: Sequence[str],
+                        polarity: np.ndarray, threshold: float, model: ModelRef, notes: str,
+                        date: str | None = None) -> Recognizer:
+    """The ALL-weights placeholder of a prompt set (``clip-state prompts --out``).
+
+    Args:
+        name: Recognizer name.
+        description: Its description.
+        texts: The prompts.
+        polarity: ``+1``/``-1`` per prompt (also the weights).
+        threshold: The placeholder threshold.
+        model: The model it is meant for.
+        notes: Provenance notes (say that it is not fitted and how to fit it).
+        date: ISO date to record (default today).
+    """
+    provenance = Provenance(method="ALL", date=date or datetime.date.today().isoformat(),
+                            fitted=False, notes=notes)
+    return Recognizer.from_arrays(
+        name=name, description=description, texts=list(texts), polarity=polarity,
+        weights=np.asarray(polarity).astype(float), threshold=threshold, model=model,
+        provenance=provenance)
