@@ -18,15 +18,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from numpy.typing import NDArray
-
 from clip_state_recognition.cli.model_options import (add_batch_size_argument,
                                                       add_model_arguments, embedder_from_args)
-from clip_state_recognition.offline.dataset import (LabelledFile, iter_image_batches, labels_of,
-                                            scan_image_folder_dataset)
 from clip_state_recognition.errors import DatasetError, SimilarityFileError
-from clip_state_recognition.offline.similarity_file import SimilaritySet, save_similarities
+from clip_state_recognition.offline.dataset import scan_image_folder_dataset
+from clip_state_recognition.offline.similarity_file import save_similarities
+from clip_state_recognition.usecases.similarities import compute_similarities
 
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
@@ -48,18 +45,6 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     return parser
 
 
-def split_similarities(embedder: Any, files: tuple[LabelledFile, ...],
-                       text_embeddings: NDArray[np.float32], *,
-                       batch_size: int) -> NDArray[np.float64]:
-    """``T x N`` cosine similarities of ``files`` (decoded and embedded in batches)."""
-    rows = []
-    for _, images in iter_image_batches(files, batch_size=batch_size):
-        image_embeddings = embedder.embed_images(images)
-        rows.append(np.asarray(image_embeddings, dtype=np.float64)
-                    @ np.asarray(text_embeddings, dtype=np.float64).T)
-    return np.concatenate(rows, axis=0)
-
-
 def run(args: argparse.Namespace) -> int:
     """Embed the dataset and write the similarity file."""
     from clip_state_recognition.offline.prompts import prompts_from_file
@@ -74,20 +59,9 @@ def run(args: argparse.Namespace) -> int:
     if not out.parent.is_dir():
         raise SimilarityFileError(f"{out}: folder {out.parent} does not exist; create it first")
     embedder = embedder_from_args(args)
-    text_embeddings = embedder.embed_texts(list(texts))
-    a_opt = split_similarities(embedder, dataset.opt, text_embeddings,
-                               batch_size=args.batch_size)
-    a_eval = y_eval = ids_eval = None
-    if dataset.eval is not None:
-        a_eval = split_similarities(embedder, dataset.eval, text_embeddings,
-                                    batch_size=args.batch_size)
-        y_eval = labels_of(dataset.eval)
-        ids_eval = tuple(entry.id for entry in dataset.eval)
-    sims = SimilaritySet(
-        task=args.task or name, prompts=tuple(texts), polarity=np.asarray(polarity),
-        a_opt=a_opt, y_opt=labels_of(dataset.opt), a_eval=a_eval, y_eval=y_eval,
-        model=embedder.model_ref.describe(), ids_opt=tuple(entry.id for entry in dataset.opt),
-        ids_eval=ids_eval, model_ref=embedder.model_ref)
+    sims = compute_similarities(dataset, task=args.task or name, prompts=texts,
+                                polarity=polarity, embedder=embedder,
+                                batch_size=args.batch_size)
     save_similarities(sims, out)
     n_eval = 0 if dataset.eval is None else len(dataset.eval)
     print(f"{out}: task '{sims.task}', {sims.n_prompts} prompts, {len(dataset.opt)} "

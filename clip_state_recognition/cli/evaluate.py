@@ -41,6 +41,7 @@ from clip_state_recognition.offline.dataset import iter_image_batches, labels_of
 from clip_state_recognition.errors import (ClipStateError, DatasetError, RecognizerFileError,
                                            SimilarityFileError)
 from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
+from clip_state_recognition.offline.confusion import count_confusion
 from clip_state_recognition.offline.report import format_percent, write_json_document
 from clip_state_recognition.offline.similarity_file import load_similarities
 
@@ -149,16 +150,12 @@ def from_dataset(args: argparse.Namespace) -> Evaluation:
 def split_metrics(labels: NDArray[np.int64], scores: NDArray[np.float64],
                   threshold: float) -> dict[str, Any]:
     """Counts and accuracy (percent) of one recognizer on one split."""
-    predicted = scores > threshold
-    actual = labels == 1
-    counts = {
-        "n": int(labels.size),
-        "true_positive": int(np.count_nonzero(predicted & actual)),
-        "false_positive": int(np.count_nonzero(predicted & ~actual)),
-        "true_negative": int(np.count_nonzero(~predicted & ~actual)),
-        "false_negative": int(np.count_nonzero(~predicted & actual)),
-    }
-    accuracy = (counts["true_positive"] + counts["true_negative"]) / max(counts["n"], 1)
+    confusion = count_confusion(labels == 1, scores > threshold)
+    counts = {"n": int(labels.size), "true_positive": confusion.true_positives,
+              "false_positive": confusion.false_positives,
+              "true_negative": confusion.true_negatives,
+              "false_negative": confusion.false_negatives}
+    accuracy = confusion.correct / max(counts["n"], 1)
     return {"accuracy": 100.0 * accuracy, **counts}
 
 

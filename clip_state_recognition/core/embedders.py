@@ -12,6 +12,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from clip_state_recognition.core.model_spec import ModelRef
+
 
 @runtime_checkable
 class TextEmbedder(Protocol):
@@ -34,6 +36,14 @@ class ImageEmbedder(Protocol):
 
     def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
         """Embed frames into a ``(B, D)`` array of L2-normalised rows."""
+
+
+class ClipLikeEmbedder(TextEmbedder, ImageEmbedder, Protocol):
+    """A model that embeds both texts and frames and names itself (``ClipEmbedder``)."""
+
+    @property
+    def model_ref(self) -> ModelRef:
+        """The model as recognizer and similarity files record it."""
 
 
 def image_text_similarities(image_embeddings: np.ndarray,

@@ -27,6 +27,7 @@ from clip_state_recognition.core.embedders import ImageEmbedder
 from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.core.stability import StabilityConfig, StateFilterBank
 from clip_state_recognition.errors import ImageDecodeError
+from clip_state_recognition.offline.confusion import count_confusion
 from clip_state_recognition.usecases.scoring import ScoringBank, score_embeddings
 
 DEFAULT_BATCH_SIZE = 16
@@ -231,22 +232,25 @@ def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool]]], truth: 
         A :class:`StateAccuracy` per state, in ``names`` order.
     """
     wanted = list(truth.names if names is None else names)
-    counts = {name: dict.fromkeys(("tp", "tn", "fp", "fn", "out"), 0) for name in wanted}
+    labelled: dict[str, list[tuple[int, bool]]] = {name: [] for name in wanted}
+    out_of_view = dict.fromkeys(wanted, 0)
     for bag_time, states in decisions:
         for name in wanted:
             if name not in states:
                 continue
             label = truth.label(name, bag_time) if name in truth.states else None
-            decided = bool(states[name])
             if label is None:
-                key = "out"
-            elif label > 0:
-                key = "tp" if decided else "fn"
+                out_of_view[name] += 1
             else:
-                key = "fp" if decided else "tn"
-            counts[name][key] += 1
-    return {name: StateAccuracy(name, value["tp"], value["tn"], value["fp"], value["fn"],
-                                value["out"]) for name, value in counts.items()}
+                labelled[name].append((label, bool(states[name])))
+    per_state = {}
+    for name, pairs in labelled.items():
+        confusion = count_confusion([label for label, _ in pairs],
+                                    [decided for _, decided in pairs])
+        per_state[name] = StateAccuracy(name, confusion.true_positives,
+                                        confusion.true_negatives, confusion.false_positives,
+                                        confusion.false_negatives, out_of_view[name])
+    return per_state
 
 
 def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank,
