@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from clip_state_recognition.core import method
+from clip_state_recognition.core.embedders import image_text_similarities
 from clip_state_recognition.bench import synthetic
 from clip_state_recognition.offline.optimizer import generalize
 from clip_state_recognition.offline.optimizer.fast import FastConfig
@@ -171,8 +172,9 @@ def fixture_tasks(seeds: int) -> tuple[Iterator[tuple[str, int, SimilaritySet]],
                 image_eval, y_eval = split(task, seed, evaluation=True)
                 yield f"fixture/{task.name}", seed, SimilaritySet(
                     task=f"fixture_{task.name}_{seed}", prompts=tuple(texts),
-                    polarity=polarity, a_opt=image_opt @ text.T, y_opt=y_opt,
-                    a_eval=image_eval @ text.T, y_eval=y_eval, model="fixture-clip")
+                    polarity=polarity, a_opt=image_text_similarities(image_opt, text),
+                    y_opt=y_opt, a_eval=image_text_similarities(image_eval, text),
+                    y_eval=y_eval, model="fixture-clip")
 
     checkpoint = embedder.model_ref.checkpoint_sha256 or "unknown"
     return generate(), (f"fixture families: the fixture CLIP (checkpoint sha256 "
