@@ -83,7 +83,8 @@ def recognizer_name(task: str, method_name: str, *, default: bool) -> str:
 
 def trust_note(trust: TrustReport | None) -> str:
     """``"; cross-validated accuracy 90 % (95 % 70-97 %)"`` for the recognizer's notes."""
-    if trust is None or trust.cv_accuracy is None:
+    if trust is None or trust.cv_accuracy is None or trust.cv_low is None \
+            or trust.cv_high is None:
         return ""
     return (f"; cross-validated accuracy {100 * trust.cv_accuracy:.0f} % (95 % "
             f"{100 * trust.cv_low:.0f}-{100 * trust.cv_high:.0f} %) on held-out optimisation "
