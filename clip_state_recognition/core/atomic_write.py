@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import IO, Any
 
 
-def write_atomically(path: str | os.PathLike[str], write: Callable[[IO[Any]], None], *,
+def write_atomically(path: str | os.PathLike[str], write: Callable[[IO[Any]], object], *,
                      binary: bool = False) -> Path:
     """Call ``write(stream)`` on a temporary file beside ``path``, then rename it onto ``path``.
 
