@@ -27,7 +27,7 @@ from clip_state_recognition.cli.model_options import embedder_from_args, model_s
 from clip_state_recognition.errors import ClipStateError, RecognizerFileError
 from clip_state_recognition.bags.labels import load_labels
 from clip_state_recognition.core.recognizer_file import load_recognizers
-from clip_state_recognition.core.stability import StabilityConfig
+from clip_state_recognition.core.stability import StabilityConfig, own_config
 from clip_state_recognition.offline.report import write_json_document
 
 EXIT_REJECTED = 2
@@ -52,6 +52,10 @@ def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--consecutive-frames", type=int, default=1, metavar="N",
                        help="frames in a row that must agree before a state changes, as the "
                        "node's 'consecutive_frames' parameter (1 to 1000; default 1: off)")
+    group.add_argument("--stability", action="append", default=[], metavar="NAME:H:N",
+                       help="recognizer NAME's own hysteresis H and frame count N, as the "
+                       "node's stability.NAME.hysteresis and stability.NAME.consecutive_frames "
+                       "(H < 0 or N < 1: use --hysteresis / --consecutive-frames); repeatable")
 
 
 def stability_from_args(args: argparse.Namespace) -> StabilityConfig:
@@ -69,6 +73,29 @@ def stability_from_args(args: argparse.Namespace) -> StabilityConfig:
         raise ClipStateError("--consecutive-frames must be between 1 and "
                              f"{CONSECUTIVE_FRAMES_MAX} (the node's range), got {frames}")
     return StabilityConfig(hysteresis=hysteresis, consecutive_frames=frames)
+
+
+def stability_overrides_from_args(args: argparse.Namespace, default: StabilityConfig
+                                  ) -> dict[str, StabilityConfig]:
+    """Per recognizer name, its filter from the ``--stability NAME:H:N`` options.
+
+    Raises:
+        ClipStateError: An option is not ``NAME:H:N`` or a value is out of range.
+    """
+    overrides: dict[str, StabilityConfig] = {}
+    for text in args.stability:
+        parts = str(text).rsplit(":", 2)
+        try:
+            name, hysteresis, frames = parts[0], float(parts[1]), int(parts[2])
+        except (IndexError, ValueError) as err:
+            raise ClipStateError(f"--stability {text}: expected NAME:HYSTERESIS:FRAMES, e.g. "
+                                 "door_open:0.02:3 (-1 or 0 keeps the default)") from err
+        if not name or hysteresis > HYSTERESIS_MAX or frames > CONSECUTIVE_FRAMES_MAX:
+            raise ClipStateError(f"--stability {text}: needs a name, a hysteresis up to "
+                                 f"{HYSTERESIS_MAX:g} and at most {CONSECUTIVE_FRAMES_MAX} "
+                                 "frames")
+        overrides[name] = own_config(default, hysteresis=hysteresis, consecutive_frames=frames)
+    return overrides
 
 
 def results_document(evaluation: BagEvaluation, *, model: str) -> dict[str, Any]:
@@ -90,6 +117,7 @@ def run_bag(args: argparse.Namespace) -> int:
     if args.labels is None:
         raise ClipStateError("--bag needs --labels LABELS (the ground-truth intervals)")
     stability = stability_from_args(args)
+    overrides = stability_overrides_from_args(args, stability)
     truth = load_labels(args.labels)
     expected = model_spec_from_args(args).model_ref()
     recognizers, errors = load_recognizers(args.recognizers, expected_model=expected)
@@ -102,7 +130,8 @@ def run_bag(args: argparse.Namespace) -> int:
     embedder = embedder_from_args(args)
     bank = RecognizerBank.build(recognizers, embedder)
     evaluation = evaluate_bag(args.bag, truth, bank, embedder, topic=args.topic,
-                              batch_size=args.batch_size, stability=stability)
+                              batch_size=args.batch_size, stability=stability,
+                              stability_overrides=overrides)
     if args.json is not None:
         write_json_document(results_document(evaluation, model=expected.describe()), args.json)
     filtered = ("" if stability.is_paper_behaviour else
@@ -113,6 +142,8 @@ def run_bag(args: argparse.Namespace) -> int:
     print(format_accuracy_table(evaluation.per_state))
     for name in evaluation.unrecognized:
         print(f"note: state '{name}' is labelled but no recognizer has that name")
+    for name in sorted(set(overrides) - set(evaluation.names)):
+        print(f"note: --stability names '{name}', which no recognizer has")
     for name in evaluation.unlabelled:
         print(f"note: recognizer '{name}' has no ground truth in {args.labels}")
     if evaluation.skipped:

@@ -123,3 +123,23 @@ class StateFilterBank:
         if state_filter is None:
             state_filter = self._filters[name] = StateFilter(self.config_for(name))
         return state_filter.update(margin)
+
+
+INHERIT_HYSTERESIS = -1.0
+"""A recognizer's own ``hysteresis`` below 0: use the default (the node's parameter value)."""
+INHERIT_FRAMES = 0
+"""A recognizer's own ``consecutive_frames`` below 1: use the default."""
+
+
+def own_config(default: StabilityConfig, *, hysteresis: float = INHERIT_HYSTERESIS,
+               consecutive_frames: int = INHERIT_FRAMES) -> StabilityConfig:
+    """One recognizer's filter: its own values where given, else ``default``'s.
+
+    The rule of the node's ``stability.<name>.hysteresis`` and
+    ``stability.<name>.consecutive_frames`` parameters (and of ``clip-state evaluate --bag
+    --stability``): a hysteresis below 0 or a frame count below 1 inherits the default.
+    """
+    return StabilityConfig(
+        hysteresis=default.hysteresis if hysteresis < 0 else hysteresis,
+        consecutive_frames=default.consecutive_frames if consecutive_frames < 1
+        else consecutive_frames)

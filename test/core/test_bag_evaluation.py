@@ -194,5 +194,13 @@ def test_stability_options_hold_states_as_the_node_would(colour_bag, tmp_path, c
     assert "hysteresis 0.02, 3 consecutive frames" in capsys.readouterr().out
     document = json.loads(out.read_text())
     assert (document["hysteresis"], document["consecutive_frames"]) == (0.02, 3)
+    # A recognizer's own setting wins, as stability.<name>.* does on the node.
+    args = parser.parse_args([*common, "--consecutive-frames", "3", "--stability",
+                              "is_red:-1:1", "--json", str(out)])
+    assert evaluate.run(args) == 0
+    frames = json.loads(out.read_text())["frames"]
+    assert [frame["states"] for frame in frames] == [frame["raw_states"] for frame in frames]
+    with pytest.raises(ClipStateError, match="expected NAME:HYSTERESIS:FRAMES"):
+        evaluate.run(parser.parse_args([*common, "--stability", "is_red:3"]))
     with pytest.raises(ClipStateError, match="--consecutive-frames must be between 1"):
         evaluate.run(parser.parse_args([*common, "--consecutive-frames", "0"]))

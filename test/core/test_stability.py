@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from clip_state_recognition.core.stability import StabilityConfig, StateFilter, StateFilterBank
+from clip_state_recognition.core.stability import (StabilityConfig, StateFilter, StateFilterBank,
+                                                  own_config)
 
 
 def run(state_filter: StateFilter, margins: list[float]) -> list[bool]:
@@ -59,3 +60,10 @@ def test_bank_keeps_states_across_reconfiguration_and_forgets_unloaded_names():
 def test_invalid_configurations_are_refused(kwargs):
     with pytest.raises(ValueError):
         StabilityConfig(**kwargs)
+
+
+def test_a_recognizers_own_settings_inherit_the_default_below_range():
+    default = StabilityConfig(hysteresis=0.05, consecutive_frames=3)
+    assert own_config(default) == default
+    assert own_config(default, hysteresis=0.0) == StabilityConfig(0.0, 3)
+    assert own_config(default, consecutive_frames=1) == StabilityConfig(0.05, 1)
