@@ -37,7 +37,8 @@ from clip_state_recognition.cli.evaluate_bag import add_bag_arguments, run_bag
 from clip_state_recognition.cli.model_options import (add_batch_size_argument,
                                                       add_model_arguments, embedder_from_args,
                                                       model_spec_from_args)
-from clip_state_recognition.offline.dataset import iter_image_batches, labels_of, scan_image_folder_dataset
+from clip_state_recognition.offline.dataset import (iter_image_batches, labels_of,
+                                                    scan_image_folder_dataset)
 from clip_state_recognition.errors import (ClipStateError, DatasetError, RecognizerFileError,
                                            SimilarityFileError)
 from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
@@ -97,8 +98,8 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
 def from_similarities(args: argparse.Namespace) -> Evaluation:
     """Score the recognizers on the splits of a similarity file."""
     sims = load_similarities(args.sims)
-    recognizers, errors = load_recognizers(args.recognizers, expected_model=sims.model_ref)
-    errors = list(errors)
+    recognizers, file_errors = load_recognizers(args.recognizers, expected_model=sims.model_ref)
+    errors: list[ClipStateError] = list(file_errors)
     columns = {text: index for index, text in enumerate(sims.prompts)}
     usable = []
     for recognizer in recognizers:
@@ -113,7 +114,7 @@ def from_similarities(args: argparse.Namespace) -> Evaluation:
     evaluation = Evaluation(source=str(args.sims), model=sims.model, recognizers=usable,
                             errors=errors)
     splits = [("opt", sims.a_opt, sims.y_opt)]
-    if sims.has_eval:
+    if sims.a_eval is not None and sims.y_eval is not None:
         splits.append(("eval", sims.a_eval, sims.y_eval))
     for name, similarities, labels in splits:
         scores = np.zeros((labels.size, len(usable)), dtype=np.float64)

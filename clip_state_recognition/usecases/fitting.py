@@ -189,7 +189,7 @@ def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: Model
     default_result = results[methods.index(chosen)]
     trust = assess_fit(default_result, sims, ga_config=ga_config, cv_repeats=cv_repeats,
                        seed=seed)
-    stamp = date or datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    stamp = date or datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     fitted = []
     for result in results:
         is_default = result is default_result
