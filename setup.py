@@ -25,7 +25,8 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*"]),
-    package_data={PACKAGE: ["py.typed", "models/*/*", "model_configs/*.json"]},
+    package_data={PACKAGE: ["py.typed", "models/*/*", "model_configs/*.json",
+                           "labeler/static/*"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

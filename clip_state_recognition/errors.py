@@ -52,3 +52,15 @@ class BagError(ClipStateError):
 
 class OptimizationError(ClipStateError, ValueError):
     """The optimiser was given data it cannot fit (one class, no prompts, bad shapes)."""
+
+
+class LabelRequestError(ClipStateError):
+    """A request to the labelling page's server is invalid; it is answered with ``status``.
+
+    Attributes:
+        status: The HTTP status code of the answer (4xx).
+    """
+
+    def __init__(self, message: str, *, status: int = 400):
+        super().__init__(message)
+        self.status = status

@@ -168,13 +168,16 @@ def _select_connections(reader: Reader, bag: Path, topic: str | None) -> list[An
     return [connection for connection in reader.connections if connection.topic in names]
 
 
-def iter_raw_image_messages(path: str | Path, *,
-                            topic: str | None = None) -> Iterator[RawImageMessage]:
+def iter_raw_image_messages(path: str | Path, *, topic: str | None = None,
+                            start_ns: int | None = None,
+                            stop_ns: int | None = None) -> Iterator[RawImageMessage]:
     """Yield the serialised image messages of a bag in receive-time order.
 
     Args:
         path: The bag folder, or its ``.mcap`` / ``.db3`` file.
         topic: Only this topic; ``None`` for every image topic.
+        start_ns: Only messages received at or after this bag time (ns).
+        stop_ns: Only messages received before this bag time (ns).
 
     Yields:
         :class:`RawImageMessage` items (no deserialisation).
@@ -186,7 +189,8 @@ def iter_raw_image_messages(path: str | Path, *,
     reader = _open_reader(bag)
     try:
         connections = _select_connections(reader, bag, topic)
-        for connection, timestamp, data in reader.messages(connections=connections):
+        for connection, timestamp, data in reader.messages(connections=connections,
+                                                           start=start_ns, stop=stop_ns):
             yield RawImageMessage(timestamp, connection.topic, connection.msgtype, bytes(data))
     except ReaderError as err:
         raise BagError(f"bag '{bag}' is corrupt or truncated: {err}") from err
@@ -194,8 +198,9 @@ def iter_raw_image_messages(path: str | Path, *,
         reader.close()
 
 
-def iter_image_messages(path: str | Path, *,
-                        topic: str | None = None) -> Iterator[tuple[int, str, Any]]:
+def iter_image_messages(path: str | Path, *, topic: str | None = None,
+                        start_ns: int | None = None,
+                        stop_ns: int | None = None) -> Iterator[tuple[int, str, Any]]:
     """Yield the image messages of a bag, deserialised, in receive-time order.
 
     The messages are rosbags dataclasses with the fields of ``sensor_msgs/Image``
@@ -206,6 +211,8 @@ def iter_image_messages(path: str | Path, *,
     Args:
         path: The bag folder, or its ``.mcap`` / ``.db3`` file.
         topic: Only this topic; ``None`` for every image topic.
+        start_ns: Only messages received at or after this bag time (ns).
+        stop_ns: Only messages received before this bag time (ns).
 
     Yields:
         ``(timestamp_ns, topic, message)``, the timestamp being the bag's receive time.
@@ -215,7 +222,7 @@ def iter_image_messages(path: str | Path, *,
             not deserialise.
     """
     store = typestore()
-    for raw in iter_raw_image_messages(path, topic=topic):
+    for raw in iter_raw_image_messages(path, topic=topic, start_ns=start_ns, stop_ns=stop_ns):
         try:
             message = store.deserialize_cdr(raw.data, raw.msgtype)
         except Exception as err:  # rosbags raises plain errors on corrupt CDR

@@ -24,6 +24,7 @@ from __future__ import annotations
 import bisect
 import json
 import math
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -247,12 +248,32 @@ def load_labels(path: str | Path) -> GroundTruth:
     return parse_labels(document, source=str(file))
 
 
-def save_labels(truth: GroundTruth, path: str | Path) -> None:
-    """Write labels as schema-v1 YAML (or JSON when ``path`` ends in ``.json``)."""
-    file = Path(path)
+def format_labels(truth: GroundTruth, *, as_json: bool = False) -> str:
+    """The text of a schema-v1 labels file: YAML (intervals as ``[start, end]`` rows) or JSON."""
     document = truth.to_document()
-    if file.suffix == ".json":
-        text = json.dumps(document, indent=2) + "\n"
-    else:
-        text = yaml.safe_dump(document, sort_keys=False, default_flow_style=None)
-    file.write_text(text, encoding="utf-8")
+    if as_json:
+        return json.dumps(document, indent=2) + "\n"
+    return yaml.safe_dump(document, sort_keys=False, default_flow_style=None)
+
+
+def save_labels(truth: GroundTruth, path: str | Path) -> None:
+    """Write labels as schema-v1 YAML (or JSON when ``path`` ends in ``.json``), atomically.
+
+    The text goes to a temporary file beside ``path`` that then replaces it, so a reader
+    (or a crash) never sees half a file.
+
+    Raises:
+        DatasetError: The file cannot be written.
+    """
+    file = Path(path)
+    text = format_labels(truth, as_json=file.suffix == ".json")
+    temporary = file.with_name(f".{file.name}.{os.getpid()}.tmp")
+    try:
+        with temporary.open("w", encoding="utf-8") as stream:
+            stream.write(text)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, file)
+    except OSError as err:
+        temporary.unlink(missing_ok=True)
+        raise DatasetError(f"labels file '{file}' cannot be written: {err.strerror}") from err

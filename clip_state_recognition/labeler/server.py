@@ -1,0 +1,281 @@
+"""The labelling page's HTTP server (standard library ``http.server``, no framework).
+
+Routes (everything else is a 404 with a message; a bad request never writes anything):
+
+- ``GET /`` the page; ``GET /static/<file>`` its CSS and JavaScript (package data);
+- ``GET /api/session`` the bag's frame times, the labels read from the file now (so a
+  reload of the page restores it from the file) and each recognizer's margins;
+- ``GET /api/frame/<i>``, ``GET /api/thumb/<i>`` frame ``i`` as JPEG, full size or small;
+- ``POST /api/labels`` the page's label JSON (:mod:`.label_json`), validated against the
+  labels schema and saved atomically (the earlier file kept as ``.bak``).
+
+Errors are answered as ``{"error": message}`` with a 4xx status. Requests whose ``Host`` is
+not a loopback name are refused while the server listens on loopback, so a web page in
+another tab cannot reach it through a DNS name that points at 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import json
+import socket
+import sys
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from http import HTTPStatus
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from importlib import resources
+from typing import Any
+from urllib.parse import unquote, urlsplit
+
+from clip_state_recognition.errors import ClipStateError, DatasetError, LabelRequestError
+from clip_state_recognition.labeler.frame_images import FrameImages
+from clip_state_recognition.labeler.label_json import LabelsFile, page_labels, truth_from_page
+from clip_state_recognition.labeler.sources import BagFrames, RecognizerTrack
+
+STATIC_TYPES = {".html": "text/html; charset=utf-8", ".css": "text/css; charset=utf-8",
+                ".js": "text/javascript; charset=utf-8", ".png": "image/png"}
+MAX_BODY_BYTES = 8 * 1024 * 1024
+LOOPBACK_NAMES = frozenset({"localhost", "127.0.0.1", "::1"})
+
+
+def _static_files() -> dict[str, bytes]:
+    folder = resources.files("clip_state_recognition.labeler") / "static"
+    files = {}
+    for entry in folder.iterdir():
+        suffix = "." + entry.name.rsplit(".", 1)[-1]
+        if entry.is_file() and suffix in STATIC_TYPES:
+            files[entry.name] = entry.read_bytes()
+    return files
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an address or ``localhost``) is this machine only."""
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
+@dataclass
+class LabelerApp:
+    """What the server serves: one bag, its labels file and optional recognizer tracks.
+
+    Attributes:
+        frames: The bag's frames (one image topic).
+        labels: The labels file read at every session request and written on save.
+        tracks: Each recognizer's decisions on the frames.
+        model: The CLIP model the recognizers ran on (shown on the page).
+    """
+
+    frames: BagFrames
+    labels: LabelsFile
+    tracks: Sequence[RecognizerTrack] = ()
+    model: str = ""
+    images: FrameImages = field(init=False)
+    save_lock: threading.Lock = field(init=False, default_factory=threading.Lock)
+
+    def __post_init__(self) -> None:
+        self.images = FrameImages(self.frames)
+        self.static = _static_files()
+
+    @property
+    def bag_name(self) -> str:
+        """The bag folder's name (written as ``bag`` in the labels)."""
+        return self.frames.bag.name
+
+    def session(self) -> dict[str, Any]:
+        """The ``/api/session`` document."""
+        start = self.frames.start_ns
+        try:
+            truth = self.labels.read()
+            labels_error = ""
+        except DatasetError as err:
+            truth, labels_error = None, str(err)
+        return {
+            "bag": self.bag_name, "bag_path": str(self.frames.bag), "topic": self.frames.topic,
+            "start_ns": str(start),
+            "offsets_ns": [stamp - start for stamp in self.frames.bag_times_ns],
+            "times": [(stamp - start) / 1e9 for stamp in self.frames.bag_times_ns],
+            "labels_path": str(self.labels.path), "labels_exists": self.labels.path.exists(),
+            "labels_error": labels_error, "labels": page_labels(truth, start_ns=start),
+            "model": self.model,
+            "recognizers": [{"name": track.name, "threshold": track.threshold,
+                             "margins": list(track.margins), "decided": list(track.decided)}
+                            for track in self.tracks],
+        }
+
+    def save(self, body: Any) -> dict[str, Any]:
+        """Validate the page's labels and write them; the ``POST /api/labels`` answer."""
+        truth = truth_from_page(body, start_ns=self.frames.start_ns, bag_name=self.bag_name)
+        with self.save_lock:
+            try:
+                backup = self.labels.save(truth)
+            except DatasetError as err:
+                raise LabelRequestError(str(err), status=409) from err
+        return {"path": str(self.labels.path), "backup": None if backup is None else str(backup),
+                "states": list(truth.states)}
+
+
+def _frame_index(text: str) -> int:
+    if not text.isdecimal() or len(text) > 12:
+        raise LabelRequestError(f"frame index '{text}' is not a non-negative integer")
+    return int(text)
+
+
+class LabelerHandler(BaseHTTPRequestHandler):
+    """Answers the page's requests from the server's :class:`LabelerApp`."""
+
+    server: LabelerServer
+    protocol_version = "HTTP/1.1"
+
+    def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 (base signature)
+        """Quiet: the page polls nothing, and errors are answered, not logged."""
+
+    def _send(self, status: int, body: bytes, content_type: str) -> None:
+        self.send_response(status)
+        self.send_header("Content-Type", content_type)
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Cache-Control", "no-store" if "json" in content_type
+                         else "max-age=3600")
+        self.send_header("X-Content-Type-Options", "nosniff")
+        self.end_headers()
+        if self.command != "HEAD":
+            self.wfile.write(body)
+
+    def _route(self) -> tuple[int, bytes, str]:
+        app = self.server.app
+        raw_path = urlsplit(self.path).path
+        path = unquote(raw_path)
+        if ".." in path.split("/") or "\\" in path or "\x00" in path:
+            raise LabelRequestError(f"path '{raw_path}' leaves the page; only /, /static/... "
+                                    "and /api/... are served", status=404)
+        if self.command == "POST":
+            if path != "/api/labels":
+                raise LabelRequestError(f"POST {path}: only /api/labels takes a POST",
+                                        status=405)
+            return HTTPStatus.OK, self._json_bytes(app.save(self._read_json())), "application/json"
+        if path in ("/", "/index.html"):
+            return HTTPStatus.OK, app.static["index.html"], STATIC_TYPES[".html"]
+        if path.startswith("/static/"):
+            name = path[len("/static/"):]
+            if name not in app.static:
+                raise LabelRequestError(f"no static file '{name}'; the page has "
+                                        f"{', '.join(sorted(app.static))}", status=404)
+            return (HTTPStatus.OK, app.static[name],
+                    STATIC_TYPES["." + name.rsplit(".", 1)[-1]])
+        if path == "/api/session":
+            return HTTPStatus.OK, self._json_bytes(app.session()), "application/json"
+        for prefix, reader in (("/api/frame/", app.images.full),
+                               ("/api/thumb/", app.images.thumbnail)):
+            if path.startswith(prefix):
+                return HTTPStatus.OK, reader(_frame_index(path[len(prefix):])), "image/jpeg"
+        raise LabelRequestError(f"nothing at '{path}'; the page is at /", status=404)
+
+    @staticmethod
+    def _json_bytes(document: Any) -> bytes:
+        return json.dumps(document).encode("utf-8")
+
+    def _read_json(self) -> Any:
+        if "application/json" not in self.headers.get("Content-Type", ""):
+            raise LabelRequestError("POST /api/labels needs Content-Type: application/json",
+                                    status=415)
+        length_text = self.headers.get("Content-Length")
+        if length_text is None or not length_text.isdecimal():
+            raise LabelRequestError("POST /api/labels needs a Content-Length", status=411)
+        length = int(length_text)
+        if length > MAX_BODY_BYTES:
+            raise LabelRequestError(f"label JSON of {length} bytes is larger than "
+                                    f"{MAX_BODY_BYTES}", status=413)
+        body = self.rfile.read(length)
+        try:
+            return json.loads(body.decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise LabelRequestError(f"label JSON does not parse: {err}") from err
+
+    def _host_allowed(self) -> bool:
+        if not self.server.loopback_only:
+            return True
+        host = self.headers.get("Host", "")
+        name = host.rsplit(":", 1)[0] if not host.startswith("[") else host[1:host.find("]")]
+        return name in LOOPBACK_NAMES
+
+    def _answer(self) -> tuple[int, bytes, str]:
+        try:
+            if not self._host_allowed():
+                raise LabelRequestError(f"Host '{self.headers.get('Host')}' is not this "
+                                        "machine; open the page at the printed URL",
+                                        status=403)
+            return self._route()
+        except LabelRequestError as err:
+            status, message = err.status, str(err)
+        except ClipStateError as err:
+            status, message = HTTPStatus.UNPROCESSABLE_ENTITY, str(err)
+        except Exception as err:  # the server answers; it never hands a traceback out
+            print(f"clip-state label: {self.command} {self.path}: {type(err).__name__}: {err}",
+                  file=sys.stderr)
+            status = HTTPStatus.INTERNAL_SERVER_ERROR
+            message = (f"internal error ({type(err).__name__}); see the terminal running "
+                       "clip-state label")
+        return status, self._json_bytes({"error": message}), "application/json"
+
+    def _handle(self) -> None:
+        status, body, content_type = self._answer()
+        try:
+            self._send(status, body, content_type)
+        except ConnectionError:
+            self.close_connection = True  # the page moved on (a newer frame was asked for)
+
+    def do_GET(self) -> None:  # noqa: N802 (http.server's naming)
+        """Answer a GET."""
+        self._handle()
+
+    def do_HEAD(self) -> None:  # noqa: N802
+        """Answer a HEAD like a GET, without the body."""
+        self._handle()
+
+    def do_POST(self) -> None:  # noqa: N802
+        """Answer a POST (only ``/api/labels``)."""
+        self._handle()
+
+    def _refuse(self) -> None:
+        self._send(HTTPStatus.METHOD_NOT_ALLOWED, self._json_bytes(
+            {"error": f"{self.command} is not served; use GET, or POST /api/labels"}),
+            "application/json")
+
+    do_PUT = do_DELETE = do_PATCH = _refuse
+
+
+class LabelerServer(ThreadingHTTPServer):
+    """A threading HTTP server holding the :class:`LabelerApp` its handlers answer from."""
+
+    daemon_threads = True
+
+    def __init__(self, app: LabelerApp, *, host: str, port: int):
+        self.app = app
+        self.loopback_only = is_loopback(host)
+        if ":" in host:
+            self.address_family = socket.AF_INET6
+        super().__init__((host, port), LabelerHandler)
+
+    @property
+    def url(self) -> str:
+        """The page's address."""
+        host, port = self.server_address[:2]
+        shown = f"[{host}]" if ":" in str(host) else str(host)
+        return f"http://{shown}:{port}/"
+
+
+def serve_in_background(app: LabelerApp, *, host: str = "127.0.0.1",
+                        port: int = 0) -> tuple[LabelerServer, threading.Thread]:
+    """Start a server for ``app`` on a daemon thread (port 0: a free one).
+
+    Returns:
+        The server (``server.url``; stop it with ``shutdown()`` then ``server_close()``) and
+        its thread.
+    """
+    server = LabelerServer(app, host=host, port=port)
+    thread = threading.Thread(target=server.serve_forever, name="labeler", daemon=True)
+    thread.start()
+    return server, thread
