@@ -11,7 +11,7 @@
   const app = {
     session: null, times: [], n: 0, period: 1, t0: 0, t1: 1, tracks: new Map(),
     lanes: [], cur: 0, lane: 0, mark: null, sel: null, undo: [], redo: [], dirty: false,
-    pointer: null,
+    pointer: null, showAll: false, shown: new Set(),
   };
 
   // ---------------------------------------------------------------- intervals
@@ -59,6 +59,25 @@
   function labelAt(lane, t) {
     if (lane.in_view !== null && !contains(lane.in_view, t)) return null;
     return contains(lane.holds, t) ? 1 : -1;
+  }
+
+  // A recognizer's lane with nothing labelled is folded away when the file labels others.
+  const isEmpty = (lane) => lane.in_view !== null && !lane.in_view.length && !lane.holds.length;
+  function isVisible(lane) {
+    return app.showAll || app.shown.has(lane.name) || !isEmpty(lane) || !app.tracks.has(lane.name);
+  }
+  const visibleIndices = () => app.lanes.map((lane, i) => (isVisible(lane) ? i : -1))
+    .filter((i) => i >= 0);
+  function selectLane(index) {
+    app.lane = index;
+    app.shown.add(app.lanes[index].name);
+    renderLanes();
+  }
+  function stepLane(step) {
+    const visible = visibleIndices();
+    if (!visible.length) return;
+    const here = Math.max(visible.indexOf(app.lane), 0);
+    selectLane(visible[(here + step + visible.length) % visible.length]);
   }
 
   // ---------------------------------------------------------------- frames and geometry
@@ -171,10 +190,8 @@
   function addLane(name) {
     const clean = name.trim();
     if (!clean) return;
-    if (app.lanes.some((lane) => lane.name === clean)) {
-      setStatus(`state '${clean}' has a lane already`, "warn");
-      return;
-    }
+    const existing = app.lanes.findIndex((lane) => lane.name === clean);
+    if (existing >= 0) { selectLane(existing); return; }
     edit(() => app.lanes.push({ name: clean, description: "", in_view: [], holds: [] }));
     app.lane = app.lanes.length - 1;
     renderLanes();
@@ -261,8 +278,8 @@
     if (track) {
       root.appendChild(marginLines(track));
       for (const [a, b] of runs(laneStats(lane).wrong)) {
-        root.appendChild(svg("rect", { x: app.times[a], y: 82, width: frameEnd(b) - app.times[a],
-          height: 18, class: "disagree", "data-first": a, "data-last": b }));
+        root.appendChild(svg("rect", { x: app.times[a], y: 78, width: frameEnd(b) - app.times[a],
+          height: 22, class: "disagree", "data-first": a, "data-last": b }));
       }
     }
     if (index === app.lane && (app.sel || app.mark !== null)) {
@@ -274,16 +291,20 @@
   function renderLanes() {
     const holder = $("#lanes");
     holder.replaceChildren();
-    app.lanes.forEach((lane, index) => {
+    const visible = visibleIndices();
+    if (visible.length && !visible.includes(app.lane)) app.lane = visible[0];
+    visible.forEach((index, position) => {
+      const lane = app.lanes[index];
       const row = document.createElement("div");
       row.className = `row lane${index === app.lane ? " selected" : ""}`;
       row.dataset.state = lane.name;
+      row.dataset.index = String(index);
       const name = document.createElement("div");
       name.className = "lane-name";
       name.title = lane.description || lane.name;
-      name.innerHTML = `<span class="key">${index < 9 ? index + 1 : ""}</span>`;
+      name.innerHTML = `<span class="key">${position < 9 ? position + 1 : ""}</span>`;
       name.append(lane.name);
-      name.addEventListener("mousedown", () => { app.lane = index; renderLanes(); });
+      name.addEventListener("mousedown", () => selectLane(index));
       const track = document.createElement("div");
       track.className = "track";
       track.appendChild(laneSvg(lane, index));
@@ -292,12 +313,18 @@
       row.append(name, track);
       holder.appendChild(row);
     });
+    const folded = app.lanes.length - visible.length;
+    const toggle = $("#fold");
+    toggle.hidden = folded === 0 && !app.showAll;
+    toggle.textContent = app.showAll ? "fold recognizers without labels"
+      : `show ${folded} recognizer${folded === 1 ? "" : "s"} without labels`;
     renderAccuracy();
     renderNow();
     placeCursor();
   }
   function renderAccuracy() {
-    const rows = app.lanes.map((lane) => [lane, laneStats(lane)]).filter(([, s]) => s);
+    const rows = app.lanes.map((lane) => [lane, laneStats(lane)])
+      .filter(([lane, s]) => s && !isEmpty(lane));
     $("#accuracy-box").hidden = app.tracks.size === 0;
     const table = $("#accuracy");
     const head = "<tr><th>state</th><th>frames</th><th>correct</th><th>accuracy</th>" +
@@ -325,7 +352,7 @@
   }
   function renderNow() {
     const t = app.times[app.cur];
-    const rows = app.lanes.map((lane) => {
+    const rows = app.lanes.filter(isVisible).map((lane) => {
       const label = labelAt(lane, t);
       const text = label === null ? "out of view" : label > 0 ? "true" : "false";
       const klass = label === null ? "out" : label > 0 ? "holds" : "inview";
@@ -347,7 +374,11 @@
     const strip = $("#strip");
     const box = strip.getBoundingClientRect(), outer = $("#timeline").getBoundingClientRect();
     const f = (fraction(app.times[app.cur]) + fraction(frameEnd(app.cur))) / 2;
-    $("#cursor").style.left = `${box.left - outer.left + f * box.width}px`;
+    const lanes = $("#lanes").getBoundingClientRect();
+    const cursor = $("#cursor");
+    cursor.style.left = `${box.left - outer.left + f * box.width}px`;
+    cursor.style.top = `${box.top - outer.top}px`;
+    cursor.style.height = `${Math.max(lanes.bottom, box.bottom) - box.top}px`;
   }
   function renderRuler() {
     const ruler = $("#ruler");
@@ -397,6 +428,10 @@
   }
 
   // ---------------------------------------------------------------- pointer
+  function laneTrack(index) {
+    const row = [...$("#lanes").children].find((item) => Number(item.dataset.index) === index);
+    return row.querySelector(".track");
+  }
   function edgeAt(event, index, track) {
     const lane = app.lanes[index];
     const f = trackFraction(event, track);
@@ -443,8 +478,7 @@
   function pointerMove(event) {
     const p = app.pointer;
     if (!p) return;
-    const track = p.mode === "scrub" ? p.track
-      : $("#lanes").children[p.index].querySelector(".track");
+    const track = p.mode === "scrub" ? p.track : laneTrack(p.index);
     const f = trackFraction(event, track);
     if (p.mode === "scrub") { goTo(frameAtFraction(f)); return; }
     if (p.mode === "select") {
@@ -515,15 +549,10 @@
     else if (key === "End") goTo(app.n - 1);
     else if (key === "PageDown") jumpChange(1);
     else if (key === "PageUp") jumpChange(-1);
-    else if (key === "ArrowDown" || key === "ArrowUp") {
-      if (app.lanes.length) {
-        const step = key === "ArrowDown" ? 1 : -1;
-        app.lane = (app.lane + step + app.lanes.length) % app.lanes.length;
-        renderLanes();
-      }
-    } else if (/^[1-9]$/.test(key) && Number(key) <= app.lanes.length) {
-      app.lane = Number(key) - 1;
-      renderLanes();
+    else if (key === "ArrowDown") stepLane(1);
+    else if (key === "ArrowUp") stepLane(-1);
+    else if (/^[1-9]$/.test(key) && Number(key) <= visibleIndices().length) {
+      selectLane(visibleIndices()[Number(key) - 1]);
     } else if (key === "[") openMark();
     else if (key === "]") closeMark();
     else if (key === "t" || key === "f" || key === "o") applyLabel(key);
@@ -569,6 +598,8 @@
       }
     }
     app.lanes = lanes;
+    const labelled = lanes.some((lane) => app.tracks.has(lane.name) && !isEmpty(lane));
+    app.shown = new Set(labelled ? [] : lanes.map((lane) => lane.name));
     app.undo = [];
     app.redo = [];
     app.mark = null;
@@ -596,6 +627,7 @@
     $("#strip").addEventListener("mousemove", preview);
     $("#strip").addEventListener("mouseleave", () => { $("#preview").hidden = true; });
     $("#save").addEventListener("click", save);
+    $("#fold").addEventListener("click", () => { app.showAll = !app.showAll; renderLanes(); });
     $("#undo").addEventListener("click", undo);
     $("#redo").addEventListener("click", redo);
     $("#reload").addEventListener("click", () => {

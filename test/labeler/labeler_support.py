@@ -1,0 +1,49 @@
+"""Helpers of the labeler tests: the demo bag's paths, a server on it, the system Chromium."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+from clip_state_recognition.labeler.label_json import LabelsFile
+from clip_state_recognition.labeler.server import LabelerApp, LabelerServer, serve_in_background
+from clip_state_recognition.labeler.sources import RecognizerTrack, index_bag_frames
+
+REPO = Path(__file__).resolve().parents[2]
+DEMO_BAG = REPO / "data" / "demo_patrol" / "patrol_bag"
+DEMO_LABELS = REPO / "data" / "demo_patrol" / "labels.yaml"
+FIXTURE_RECOGNIZERS = REPO / "recognizers" / "fixture"
+CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
+INSTALL_HINT = ("no Chromium for the browser tests: install it with 'apt-get install chromium' "
+                "(or set CHROMIUM=/path/to/chromium)")
+
+
+def find_chromium() -> str | None:
+    """The system Chromium: ``$CHROMIUM`` if set, else the first of the usual names on PATH."""
+    given = os.environ.get("CHROMIUM")
+    if given:
+        return given if Path(given).is_file() else None
+    for name in CHROMIUM_NAMES:
+        found = shutil.which(name)
+        if found:
+            return found
+    return None
+
+
+class RunningLabeler:
+    """A labeler server on an ephemeral loopback port, with its app and labels path."""
+
+    def __init__(self, labels: Path, tracks: list[RecognizerTrack] | None = None):
+        self.labels = labels
+        self.app = LabelerApp(index_bag_frames(DEMO_BAG), LabelsFile(labels), tracks or [],
+                              model="fixture-clip" if tracks else "")
+        self.server: LabelerServer
+        self.server, self._thread = serve_in_background(self.app)
+        self.url = self.server.url
+
+    def close(self) -> None:
+        """Stop serving and free the port."""
+        self.server.shutdown()
+        self.server.server_close()
+        self._thread.join(timeout=5)
