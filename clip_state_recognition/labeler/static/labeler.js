@@ -278,6 +278,8 @@
     if (track) {
       root.appendChild(marginLines(track));
       for (const [a, b] of runs(laneStats(lane).wrong)) {
+        root.appendChild(svg("rect", { x: app.times[a], y: 0, width: frameEnd(b) - app.times[a],
+          height: 100, class: "disagree-band" }));
         root.appendChild(svg("rect", { x: app.times[a], y: 78, width: frameEnd(b) - app.times[a],
           height: 22, class: "disagree", "data-first": a, "data-last": b }));
       }
@@ -574,7 +576,8 @@
       if (!answer.ok) { setStatus(`not saved: ${result.error}`, "error"); return; }
       app.dirty = false;
       const backup = result.backup ? ` (earlier file kept as ${result.backup})` : "";
-      setStatus(`saved ${result.states.length} states to ${result.path}${backup}`, "ok");
+      const count = result.states.length;
+      setStatus(`saved ${count} state${count === 1 ? "" : "s"} to ${result.path}${backup}`, "ok");
     } catch (error) {
       setStatus(`not saved: the server cannot be reached (${error.message})`, "error");
     }
@@ -610,8 +613,11 @@
     $("#bag-name").textContent = `${session.bag} · ${session.topic} · ${app.n} frames${model}`;
     document.title = `${session.bag} · clip-state label`;
     if (session.labels_error) setStatus(`${session.labels_error}; saving replaces it (a backup is kept)`, "error");
-    else setStatus(session.labels_exists ? `labels from ${session.labels_path}` :
-      `new labels: Save writes ${session.labels_path}`);
+    else {
+      const file = session.labels_path.split("/").pop();
+      setStatus(session.labels_exists ? `labels from ${file}` : `new labels: Save writes ${file}`);
+    }
+    $("#status").title = session.labels_path;
     renderRuler();
     renderStrip();
     renderLanes();

@@ -1,0 +1,276 @@
+"""The labelling page in a real browser (system Chromium through Playwright), on the demo bag.
+
+A user labels with the keyboard and the mouse and saves; the file written is what
+``clip-state evaluate --bag`` reads. With the fixture recognizers the page marks exactly the
+frames where ``evaluate --bag`` disagrees with the labels, and its accuracy box follows
+label edits. Set ``CLIP_STATE_LABELER_SCREENSHOT=doc/labeler.png`` to also write the README's
+screenshot.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import struct
+from pathlib import Path
+
+import pytest
+from labeler_support import DEMO_BAG, DEMO_LABELS, FIXTURE_RECOGNIZERS
+
+from clip_state_recognition.bags.labels import Interval, load_labels
+from clip_state_recognition.core.model_spec import ModelSpec
+from clip_state_recognition.usecases.bag_evaluation import score_decisions
+
+FIXTURE = ModelSpec.fixture()
+FRAMES = 276
+PERIOD_S = 0.25
+SCREENSHOT_ENV = "CLIP_STATE_LABELER_SCREENSHOT"
+
+EXPECTED_TWO_INTERVALS = """\
+version: 1
+origin_ns: 1700000000000000000
+bag: patrol_bag
+states:
+  room_door_open:
+    in_view:
+    - [0.0, 6.0]
+    holds:
+    - [3.0, 6.0]
+"""
+
+
+def press(page, key: str, times: int = 1) -> None:
+    for _ in range(times):
+        page.keyboard.press(key)
+
+
+def go_to_frame(page, index: int) -> None:
+    press(page, "Home")
+    press(page, "Shift+ArrowRight", index // 10)
+    press(page, "ArrowRight", index % 10)
+    assert page.inner_text("#frame-index") == f"frame {index + 1} / {FRAMES}"
+
+
+def lane_rects(page, state: str, kind: str) -> list[tuple[float, float]]:
+    selector = f'.lane[data-state="{state}"] rect.{kind}'
+    return [(float(rect.get_attribute("x")),
+             float(rect.get_attribute("x")) + float(rect.get_attribute("width")))
+            for rect in page.query_selector_all(selector)]
+
+
+def save(page) -> str:
+    page.click("#save")
+    page.wait_for_function("document.querySelector('#status').className !== ''"
+                           " && !document.querySelector('#status').textContent"
+                           ".startsWith('saving')")
+    return page.inner_text("#status")
+
+
+def add_state(page, name: str) -> None:
+    page.fill("#new-state", name)
+    page.press("#new-state", "Enter")
+    page.wait_for_selector(f'.lane[data-state="{name}"]')
+
+
+def test_two_intervals_labelled_with_the_keyboard_save_the_expected_yaml(
+        start_labeler, tmp_path, browser_page):
+    page, log = browser_page
+    labels = tmp_path / "labels.yaml"
+    labeler = start_labeler(labels)
+    page.goto(labeler.url)
+    page.wait_for_selector("#strip img")
+    assert "new labels" in page.inner_text("#status")
+    add_state(page, "room_door_open")
+
+    go_to_frame(page, 0)
+    press(page, "[")
+    go_to_frame(page, 23)
+    assert page.inner_text("#bag-time") == "bag time 1700000005.750000000 s"
+    press(page, "]")
+    press(page, "f")
+    go_to_frame(page, 12)
+    press(page, "[")
+    press(page, "ArrowRight", 11)
+    press(page, "]")
+    press(page, "t")
+    assert lane_rects(page, "room_door_open", "holds") == [(3.0, 6.0)]
+    press(page, "o")
+    assert lane_rects(page, "room_door_open", "holds") == [(3.0, 5.75)], "o marks one frame"
+    press(page, "u")
+    assert lane_rects(page, "room_door_open", "inview") == [(0.0, 6.0)]
+    assert lane_rects(page, "room_door_open", "holds") == [(3.0, 6.0)]
+
+    status = save(page)
+    assert f"saved 1 state to {labels}" in status
+    assert labels.read_text() == EXPECTED_TWO_INTERVALS
+    truth = load_labels(labels)
+    assert truth.label("room_door_open", 1_700_000_002_750_000_000) == -1
+    assert truth.label("room_door_open", 1_700_000_005_750_000_000) == 1
+
+    page.reload()
+    page.wait_for_selector('.lane[data-state="room_door_open"]')
+    assert lane_rects(page, "room_door_open", "holds") == [(3.0, 6.0)]
+    assert "labels from" in page.inner_text("#status")
+    assert log.errors == []
+
+
+def test_edges_drag_with_the_mouse_and_the_strip_scrubs(start_labeler, demo_labels_copy,
+                                                        browser_page):
+    page, log = browser_page
+    labeler = start_labeler(demo_labels_copy)
+    page.goto(labeler.url)
+    page.wait_for_selector('.lane[data-state="room_door_open"]')
+    box = page.query_selector('.lane[data-state="room_door_open"] .track').bounding_box()
+    span = FRAMES * PERIOD_S
+
+    def x_of(seconds: float) -> float:
+        return box["x"] + box["width"] * seconds / span
+
+    middle = box["y"] + box["height"] / 2
+    page.mouse.move(x_of(3.0), middle)
+    page.mouse.down()
+    page.mouse.move(x_of(1.5), middle, steps=4)
+    page.mouse.move(x_of(2.0) + 0.5, middle, steps=2)
+    page.mouse.up()
+    assert lane_rects(page, "room_door_open", "holds")[0] == (2.0, 6.0)
+    press(page, "Control+z")
+    assert lane_rects(page, "room_door_open", "holds")[0] == (3.0, 6.0)
+    press(page, "Control+y")
+    assert "unsaved" in page.inner_text("#status")
+    assert "saved 5 states" in save(page)
+    assert load_labels(demo_labels_copy).states["room_door_open"].holds[0] == Interval(2.0, 6.0)
+    assert demo_labels_copy.with_name("labels.yaml.bak").read_text() == DEMO_LABELS.read_text()
+
+    strip = page.query_selector("#strip").bounding_box()
+    page.mouse.click(strip["x"] + strip["width"] * 10.1 / span, strip["y"] + 10)
+    assert page.inner_text("#frame-index") == f"frame 41 / {FRAMES}"
+    press(page, "PageDown")
+    assert page.inner_text("#frame-index") != f"frame 41 / {FRAMES}"
+    assert log.errors == []
+
+
+@pytest.fixture(scope="module")
+def fixture_runs():
+    """The fixture recognizers decided by the labeler, and ``evaluate --bag`` on the same bag."""
+    if FIXTURE.weights_path() is None or not any(FIXTURE_RECOGNIZERS.glob("*.yaml")):
+        pytest.skip("the fixture model or recognizers/fixture/ is missing (make fixture-model)")
+    import torch
+
+    from clip_state_recognition.core.bank import RecognizerBank
+    from clip_state_recognition.core.embedding import ClipEmbedder
+    from clip_state_recognition.core.recognizer_file import load_recognizers
+    from clip_state_recognition.labeler.sources import index_bag_frames, recognizer_tracks
+    from clip_state_recognition.usecases.bag_evaluation import evaluate_bag
+
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
+    embedder = ClipEmbedder(FIXTURE, device="cpu")
+    recognizers, errors = load_recognizers([FIXTURE_RECOGNIZERS],
+                                           expected_model=embedder.model_ref)
+    assert not errors, errors
+    tracks = recognizer_tracks(index_bag_frames(DEMO_BAG), recognizers, embedder)
+    bank = RecognizerBank.build(recognizers, embedder)
+    evaluation = evaluate_bag(DEMO_BAG, load_labels(DEMO_LABELS), bank, embedder)
+    return tracks, evaluation
+
+
+def wrong_frames(evaluation, truth, name: str) -> set[int]:
+    column = evaluation.names.index(name)
+    wrong = set()
+    for index, frame in enumerate(evaluation.frames):
+        label = truth.label(name, frame.bag_time_ns)
+        if label is not None and frame.states[column] != (label > 0):
+            wrong.add(index)
+    return wrong
+
+
+def marked_frames(page, name: str) -> set[int]:
+    marked = set()
+    for rect in page.query_selector_all(f'.lane[data-state="{name}"] rect.disagree'):
+        marked.update(range(int(rect.get_attribute("data-first")),
+                            int(rect.get_attribute("data-last")) + 1))
+    return marked
+
+
+def accuracy_cell(page, name: str) -> str:
+    return page.inner_text(f'#accuracy tr[data-state="{name}"] td.acc')
+
+
+def test_disagreement_marks_and_accuracy_match_evaluate_bag(start_labeler, demo_labels_copy,
+                                                            browser_page, fixture_runs):
+    page, log = browser_page
+    tracks, evaluation = fixture_runs
+    assert len(evaluation.frames) == FRAMES
+    labeler = start_labeler(demo_labels_copy, tracks)
+    page.goto(labeler.url)
+    page.wait_for_selector("#accuracy tr[data-state]")
+    truth = load_labels(DEMO_LABELS)
+    total_marked = 0
+    for name, accuracy in evaluation.per_state.items():
+        expected = wrong_frames(evaluation, truth, name)
+        assert marked_frames(page, name) == expected, name
+        assert len(expected) == accuracy.false_positives + accuracy.false_negatives
+        assert accuracy_cell(page, name) == f"{100 * accuracy.accuracy:.1f}%"
+        total_marked += len(expected)
+    assert total_marked > 0, "the fixture recognizers get some demo frames wrong"
+    assert page.query_selector_all('.lane[data-state="cabinet_door_open"]') == [], "folded"
+
+    press(page, "5")
+    assert page.get_attribute(".lane.selected", "data-state") == "kitchen_clean"
+    go_to_frame(page, 112)
+    press(page, "[")
+    go_to_frame(page, 135)
+    press(page, "]")
+    press(page, "t")
+    states = dict(truth.states)
+    states["kitchen_clean"] = dataclasses.replace(
+        states["kitchen_clean"], holds=(Interval(28.0, 34.0), Interval(63.0, 69.0)))
+    edited = dataclasses.replace(truth, states=states)
+    names = evaluation.names
+    rescored = score_decisions(((frame.bag_time_ns, dict(zip(names, frame.states)))
+                                for frame in evaluation.frames), edited,
+                               names=["kitchen_clean"])["kitchen_clean"]
+    assert accuracy_cell(page, "kitchen_clean") == f"{100 * rescored.accuracy:.1f}%"
+    assert marked_frames(page, "kitchen_clean") == wrong_frames(evaluation, edited,
+                                                                "kitchen_clean")
+    assert log.errors == []
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    header = path.read_bytes()[:24]
+    assert header[:8] == b"\x89PNG\r\n\x1a\n"
+    return struct.unpack(">II", header[16:24])
+
+
+def test_page_at_1280x800_with_recognizers_has_no_console_errors(start_labeler, tmp_path,
+                                                                 browser_page, fixture_runs):
+    page, log = browser_page
+    tracks, _ = fixture_runs
+    labels = tmp_path / "labels.yaml"
+    shutil.copyfile(DEMO_LABELS, labels)
+    labeler = start_labeler(labels, tracks)
+    page.goto(labeler.url)
+    page.wait_for_selector("#accuracy tr[data-state]")
+    press(page, "2")
+    go_to_frame(page, 182)
+    page.wait_for_load_state("networkidle")
+    page.wait_for_function("document.querySelector('#frame').complete"
+                           " && document.querySelector('#frame').naturalWidth === 640")
+    overflow = page.evaluate("[document.documentElement.scrollWidth,"
+                             " document.documentElement.scrollHeight]")
+    assert overflow[0] <= 1280 and overflow[1] <= 800, f"page is {overflow}, not 1280x800"
+    for selector in ("#save", "#frame", '.lane[data-state="kitchen_clean"]', "#accuracy"):
+        box = page.query_selector(selector).bounding_box()
+        assert box and box["y"] + box["height"] <= 800, f"{selector} is below the fold"
+    thumbnails = page.evaluate("[...document.querySelectorAll('#strip img')]"
+                               ".map((image) => image.naturalWidth)")
+    assert len(thumbnails) >= 12 and set(thumbnails) == {160}, thumbnails
+
+    shot = tmp_path / "labeler.png"
+    page.screenshot(path=str(shot))
+    assert png_size(shot) == (1280, 800)
+    assert shot.stat().st_size > 60_000, "a screenshot of frames and lanes, not a blank page"
+    target = os.environ.get(SCREENSHOT_ENV)
+    if target:
+        shutil.copyfile(shot, target)
+    assert log.errors == []
