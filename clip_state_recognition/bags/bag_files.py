@@ -222,7 +222,8 @@ def iter_image_messages(path: str | Path, *, topic: str | None = None,
             not deserialise.
     """
     store = typestore()
-    for raw in iter_raw_image_messages(path, topic=topic, start_ns=start_ns, stop_ns=stop_ns):
+    for raw in iter_raw_image_messages(path, topic=topic, start_ns=start_ns,
+                                       stop_ns=stop_ns):
         try:
             message = store.deserialize_cdr(raw.data, raw.msgtype)
         except Exception as err:  # rosbags raises plain errors on corrupt CDR

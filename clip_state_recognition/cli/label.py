@@ -40,8 +40,8 @@ DESCRIPTION = ("Serve a local web page to label when each state holds in a bag (
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``label`` subcommand."""
-    parser = subparsers.add_parser("label", help="label a bag's states in a local web page",
-                                   description=DESCRIPTION)
+    parser: argparse.ArgumentParser = subparsers.add_parser(
+        "label", help="label a bag's states in a local web page", description=DESCRIPTION)
     parser.add_argument("bag", type=Path, help="rosbag2 folder (or .mcap / .db3 file)")
     parser.add_argument("--labels", type=Path, default=None, metavar="LABELS.yaml",
                         help="labels file to load and save (default: labels.yaml beside the "

@@ -244,7 +244,7 @@ class LabelerHandler(BaseHTTPRequestHandler):
             {"error": f"{self.command} is not served; use GET, or POST /api/labels"}),
             "application/json")
 
-    do_PUT = do_DELETE = do_PATCH = _refuse
+    do_PUT = do_DELETE = do_PATCH = _refuse  # noqa: N815 (http.server's naming)
 
 
 class LabelerServer(ThreadingHTTPServer):
@@ -262,8 +262,9 @@ class LabelerServer(ThreadingHTTPServer):
     @property
     def url(self) -> str:
         """The page's address."""
-        host, port = self.server_address[:2]
-        shown = f"[{host}]" if ":" in str(host) else str(host)
+        address, port = self.server_address[:2]
+        host = address.decode() if isinstance(address, bytes) else str(address)
+        shown = f"[{host}]" if ":" in host else host
         return f"http://{shown}:{port}/"
 
 

@@ -48,9 +48,9 @@ class Embedder(ImageEmbedder, TextEmbedder, Protocol):
     """A CLIP model that embeds frames and prompts (e.g. ``ClipEmbedder``)."""
 
 __all__ = [
-    "BagFrames", "Embedder", "GroundTruth", "Interval", "RecognizerTrack", "StateTruth", "format_labels",
-    "index_bag_frames", "jpeg_bytes", "load_labels", "parse_labels", "read_frame_rgb",
-    "recognizer_tracks", "save_labels",
+    "BagFrames", "Embedder", "GroundTruth", "Interval", "RecognizerTrack", "StateTruth",
+    "format_labels", "index_bag_frames", "jpeg_bytes", "load_labels", "parse_labels",
+    "read_frame_rgb", "recognizer_tracks", "save_labels",
 ]
 
 
@@ -184,13 +184,13 @@ def recognizer_tracks(frames: BagFrames, recognizers: Sequence[Recognizer],
     for decision in decisions:
         occurrence = seen.get(decision.bag_time_ns, 0)
         seen[decision.bag_time_ns] = occurrence + 1
-        index = positions.get((decision.bag_time_ns, occurrence))
-        if index is not None:
-            rows[index] = decision.scores
-            states[index] = decision.states
+        position = positions.get((decision.bag_time_ns, occurrence))
+        if position is not None:
+            rows[position] = decision.scores
+            states[position] = decision.states
     thresholds = [float(value) for value in np.asarray(bank.thresholds)]
     tracks = []
-    for column, (name, threshold) in enumerate(zip(bank.names, thresholds)):
+    for column, (name, threshold) in enumerate(zip(bank.names, thresholds, strict=True)):
         margins = tuple(None if row is None else row[column] - threshold for row in rows)
         decided = tuple(None if row is None else row[column] for row in states)
         tracks.append(RecognizerTrack(name, threshold, margins, decided))

@@ -120,3 +120,16 @@ def test_unknown_storage_and_encoding_are_rejected(tmp_path):
         bags.write_image_bag(tmp_path / "a", _frames(1), storage="rosbag1")
     with pytest.raises(BagError, match="encoding 'jpeg' for sensor_msgs/Image"):
         bags.write_image_bag(tmp_path / "b", _frames(1), encoding="jpeg")
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_a_time_range_reads_only_the_frames_received_in_it(tmp_path, storage):
+    frames = _frames(6)
+    bag = tmp_path / "bag"
+    bags.write_image_bag(bag, frames, storage=storage)
+    start, stop = START_NS + 2 * PERIOD_NS, START_NS + 4 * PERIOD_NS
+    inside = list(bags.iter_image_messages(bag, start_ns=start, stop_ns=stop))
+    assert [stamp for stamp, _, _ in inside] == [start, start + PERIOD_NS]
+    np.testing.assert_array_equal(decode_image_message(inside[1][2]), frames[3][1])
+    one = list(bags.iter_raw_image_messages(bag, start_ns=stop, stop_ns=stop + 1))
+    assert [item.timestamp_ns for item in one] == [stop]

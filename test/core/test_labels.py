@@ -91,3 +91,16 @@ def test_missing_and_unparsable_files_are_clear(tmp_path):
     broken.write_text("{not json")
     with pytest.raises(DatasetError, match="is not valid JSON"):
         load_labels(broken)
+
+
+def test_saving_replaces_the_file_whole_and_leaves_no_temporary(tmp_path):
+    source = tmp_path / "labels.yaml"
+    source.write_text(YAML_TEXT)
+    truth = load_labels(source)
+    target = tmp_path / "saved.yaml"
+    target.write_text("an earlier, longer file " * 100)
+    save_labels(truth, target)
+    assert load_labels(target).states == truth.states
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["labels.yaml", "saved.yaml"]
+    with pytest.raises(DatasetError, match="cannot be written"):
+        save_labels(truth, tmp_path / "missing" / "labels.yaml")

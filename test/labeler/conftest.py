@@ -22,6 +22,7 @@ from labeler_support import (  # noqa: E402
     RunningLabeler,
     find_chromium,
 )
+
 from clip_state_recognition.labeler.sources import RecognizerTrack  # noqa: E402
 
 

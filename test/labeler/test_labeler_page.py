@@ -10,6 +10,7 @@ screenshot.
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import shutil
 import struct
@@ -19,6 +20,7 @@ import pytest
 from labeler_support import DEMO_BAG, DEMO_LABELS, FIXTURE_RECOGNIZERS
 
 from clip_state_recognition.bags.labels import Interval, load_labels
+from clip_state_recognition.cli.main import main as clip_state
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.usecases.bag_evaluation import score_decisions
 
@@ -197,7 +199,8 @@ def accuracy_cell(page, name: str) -> str:
 
 
 def test_disagreement_marks_and_accuracy_match_evaluate_bag(start_labeler, demo_labels_copy,
-                                                            browser_page, fixture_runs):
+                                                            tmp_path, browser_page,
+                                                            fixture_runs):
     page, log = browser_page
     tracks, evaluation = fixture_runs
     assert len(evaluation.frames) == FRAMES
@@ -227,12 +230,22 @@ def test_disagreement_marks_and_accuracy_match_evaluate_bag(start_labeler, demo_
         states["kitchen_clean"], holds=(Interval(28.0, 34.0), Interval(63.0, 69.0)))
     edited = dataclasses.replace(truth, states=states)
     names = evaluation.names
-    rescored = score_decisions(((frame.bag_time_ns, dict(zip(names, frame.states)))
+    rescored = score_decisions(((frame.bag_time_ns, dict(zip(names, frame.states, strict=True)))
                                 for frame in evaluation.frames), edited,
                                names=["kitchen_clean"])["kitchen_clean"]
     assert accuracy_cell(page, "kitchen_clean") == f"{100 * rescored.accuracy:.1f}%"
     assert marked_frames(page, "kitchen_clean") == wrong_frames(evaluation, edited,
                                                                 "kitchen_clean")
+
+    assert "saved 5 states" in save(page)
+    results = tmp_path / "evaluate.json"
+    assert clip_state(["evaluate", "--bag", str(DEMO_BAG), "--labels", str(demo_labels_copy),
+                       "--recognizers", str(FIXTURE_RECOGNIZERS), "--model", "fixture-clip",
+                       "--model-config", str(FIXTURE.config), "--device", "cpu",
+                       "--json", str(results)]) == 0
+    per_state = json.loads(results.read_text())["per_state"]
+    for name in evaluation.per_state:
+        assert accuracy_cell(page, name) == f"{per_state[name]['accuracy']:.1f}%", name
     assert log.errors == []
 
 
