@@ -148,7 +148,29 @@ def test_edges_drag_with_the_mouse_and_the_strip_scrubs(start_labeler, demo_labe
     page.mouse.click(strip["x"] + strip["width"] * 10.1 / span, strip["y"] + 10)
     assert page.inner_text("#frame-index") == f"frame 41 / {FRAMES}"
     press(page, "PageDown")
-    assert page.inner_text("#frame-index") != f"frame 41 / {FRAMES}"
+    assert page.inner_text("#frame-index") == f"frame 141 / {FRAMES}", "door in view at 35 s"
+
+    def view() -> tuple[float, float]:
+        box = page.get_attribute('.lane[data-state="room_door_open"] svg', "viewBox").split()
+        return float(box[0]), float(box[0]) + float(box[2])
+
+    assert view() == (0.0, span)
+    press(page, "+", 2)
+    start, end = view()
+    assert end - start == pytest.approx(span / 4) and start <= 35.0 < end
+    press(page, "End")
+    assert view()[1] == pytest.approx(span), "the view follows the cursor"
+    strip_frames = [int(image.get_attribute("src").rsplit("/", 1)[1])
+                    for image in page.query_selector_all("#strip img")]
+    assert min(strip_frames) >= (span - span / 4) / PERIOD_S - 1
+    press(page, "0")
+    assert view() == (0.0, span)
+    page.mouse.move(strip["x"] + strip["width"] / 2, strip["y"] + 10)
+    page.mouse.wheel(0, -100)
+    page.wait_for_function("document.querySelector('.lane svg').getAttribute('viewBox')"
+                           f" !== '0 0 {span:g} 100'")
+    start, end = view()
+    assert end - start == pytest.approx(0.8 * span) and start > 0 and end < span
     assert log.errors == []
 
 

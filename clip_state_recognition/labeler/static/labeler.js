@@ -11,7 +11,7 @@
   const app = {
     session: null, times: [], n: 0, period: 1, t0: 0, t1: 1, tracks: new Map(),
     lanes: [], cur: 0, lane: 0, mark: null, sel: null, undo: [], redo: [], dirty: false,
-    pointer: null, showAll: false, shown: new Set(),
+    pointer: null, showAll: false, shown: new Set(), v0: 0, v1: 1,
   };
 
   // ---------------------------------------------------------------- intervals
@@ -82,7 +82,9 @@
 
   // ---------------------------------------------------------------- frames and geometry
   const frameEnd = (i) => (i + 1 < app.n ? app.times[i + 1] : app.times[app.n - 1] + app.period);
-  const fraction = (t) => (t - app.t0) / (app.t1 - app.t0);
+  // The timeline shows the view [v0, v1] of the bag's span [t0, t1] (zoomed with the wheel).
+  const fraction = (t) => (t - app.v0) / (app.v1 - app.v0);
+  const timeAt = (f) => app.v0 + Math.min(Math.max(f, 0), 1) * (app.v1 - app.v0);
   function frameAtTime(t) {
     let lo = 0, hi = app.n - 1;
     while (lo < hi) {
@@ -91,7 +93,7 @@
     }
     return lo;
   }
-  const frameAtFraction = (f) => frameAtTime(app.t0 + Math.min(Math.max(f, 0), 1) * (app.t1 - app.t0));
+  const frameAtFraction = (f) => frameAtTime(timeAt(f));
   function snapTime(t) {
     const i = frameAtTime(t);
     const before = app.times[i], after = frameEnd(i);
@@ -269,7 +271,7 @@
     return group;
   }
   function laneSvg(lane, index) {
-    const root = svg("svg", { viewBox: `${app.t0} 0 ${app.t1 - app.t0} 100`,
+    const root = svg("svg", { viewBox: `${app.v0} 0 ${app.v1 - app.v0} 100`,
       preserveAspectRatio: "none", class: "lane-svg" });
     const views = lane.in_view === null ? [[app.t0, app.t1]] : lane.in_view;
     for (const [s, e] of views) root.appendChild(rect(s, e, "inview"));
@@ -378,6 +380,7 @@
     const f = (fraction(app.times[app.cur]) + fraction(frameEnd(app.cur))) / 2;
     const lanes = $("#lanes").getBoundingClientRect();
     const cursor = $("#cursor");
+    cursor.hidden = f < 0 || f > 1;
     cursor.style.left = `${box.left - outer.left + f * box.width}px`;
     cursor.style.top = `${box.top - outer.top}px`;
     cursor.style.height = `${Math.max(lanes.bottom, box.bottom) - box.top}px`;
@@ -385,10 +388,10 @@
   function renderRuler() {
     const ruler = $("#ruler");
     ruler.replaceChildren();
-    const span = app.t1 - app.t0, width = ruler.getBoundingClientRect().width || 1;
+    const span = app.v1 - app.v0, width = ruler.getBoundingClientRect().width || 1;
     const steps = [0.5, 1, 2, 5, 10, 15, 30, 60, 120, 300, 600, 1800, 3600];
     const step = steps.find((s) => (s / span) * width >= 56) || 3600;
-    for (let t = Math.ceil(app.t0 / step) * step; t < app.t1; t += step) {
+    for (let t = Math.ceil(app.v0 / step) * step; t < app.v1; t += step) {
       const tick = document.createElement("span");
       tick.className = "tick";
       tick.style.left = `${fraction(t) * 100}%`;
@@ -423,10 +426,45 @@
   }
   function goTo(i) {
     app.cur = Math.min(Math.max(i, 0), app.n - 1);
+    if (!app.pointer) follow(app.cur);
     showFrame();
     renderNow();
     placeCursor();
     if (app.mark !== null) renderLanes();
+  }
+
+  // ---------------------------------------------------------------- zoom
+  function setView(v0, span) {
+    const full = app.t1 - app.t0;
+    const width = Math.min(Math.max(span, Math.min(20 * app.period, full)), full);
+    const start = Math.min(Math.max(v0, app.t0), app.t1 - width);
+    if (start === app.v0 && start + width === app.v1) return;
+    app.v0 = start;
+    app.v1 = start + width;
+    renderRuler();
+    renderStrip();
+    renderLanes();
+  }
+  function zoom(factor, anchor) {
+    const f = (anchor - app.v0) / (app.v1 - app.v0);
+    const span = (app.v1 - app.v0) * factor;
+    setView(anchor - f * span, span);
+  }
+  function follow(i) {
+    const t = app.times[i], span = app.v1 - app.v0;
+    if (t < app.v0) setView(t - span * 0.1, span);
+    else if (frameEnd(i) > app.v1) setView(frameEnd(i) - span * 0.9, span);
+  }
+  function onWheel(event) {
+    event.preventDefault();
+    const strip = $("#strip");
+    if (event.shiftKey || Math.abs(event.deltaX) > Math.abs(event.deltaY)) {
+      const delta = event.shiftKey ? event.deltaY : event.deltaX;
+      const span = app.v1 - app.v0;
+      setView(app.v0 + (delta / strip.getBoundingClientRect().width) * span, span);
+      return;
+    }
+    zoom(event.deltaY > 0 ? 1.25 : 0.8, timeAt(trackFraction(event, strip)));
   }
 
   // ---------------------------------------------------------------- pointer
@@ -491,7 +529,7 @@
       return;
     }
     const lane = app.lanes[p.index];
-    const to = snapTime(app.t0 + Math.min(Math.max(f, 0), 1) * (app.t1 - app.t0));
+    const to = snapTime(timeAt(f));
     let inView = p.original.in_view, holds = p.original.holds;
     if (p.edge.kinds.includes("in_view")) inView = moveBoundary(inView, p.edge.value, to);
     if (p.edge.kinds.includes("holds")) holds = moveBoundary(holds, p.edge.value, to);
@@ -560,6 +598,9 @@
     else if (key === "t" || key === "f" || key === "o") applyLabel(key);
     else if (key === "u") undo();
     else if (key === "Escape") { app.mark = null; app.sel = null; renderLanes(); }
+    else if (key === "+" || key === "=") zoom(0.5, app.times[app.cur]);
+    else if (key === "-") zoom(2, app.times[app.cur]);
+    else if (key === "0") setView(app.t0, app.t1 - app.t0);
     else handled = false;
     if (handled) event.preventDefault();
   }
@@ -593,6 +634,8 @@
     app.period = gaps.length ? gaps[gaps.length >> 1] || 0.1 : 0.1;
     app.t0 = app.times[0];
     app.t1 = app.times[app.n - 1] + app.period;
+    app.v0 = app.t0;
+    app.v1 = app.t1;
     app.tracks = new Map(session.recognizers.map((track) => [track.name, track]));
     const lanes = session.labels.states.map((state) => ({ ...state }));
     for (const track of session.recognizers) {
@@ -631,6 +674,7 @@
     $("#strip").addEventListener("mousedown", (event) => startScrub(event, $("#strip")));
     $("#ruler").addEventListener("mousedown", (event) => startScrub(event, $("#ruler")));
     $("#strip").addEventListener("mousemove", preview);
+    $("#timeline").addEventListener("wheel", onWheel, { passive: false });
     $("#strip").addEventListener("mouseleave", () => { $("#preview").hidden = true; });
     $("#save").addEventListener("click", save);
     $("#fold").addEventListener("click", () => { app.showAll = !app.showAll; renderLanes(); });
