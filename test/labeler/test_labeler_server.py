@@ -90,7 +90,8 @@ def test_page_and_its_files_are_served_from_the_package(start_labeler, tmp_path)
     status, page, content_type = get(labeler.url)
     assert status == 200 and content_type.startswith("text/html")
     assert b'src="/static/labeler.js"' in page and b"http" not in page.replace(b"http-equiv", b"")
-    for name, kind in (("labeler.js", "text/javascript"), ("labeler.css", "text/css")):
+    for name, kind in (("labeler.js", "text/javascript"), ("intervals.js", "text/javascript"),
+                       ("labeler.css", "text/css")):
         status, text, content_type = get(labeler.url + "static/" + name)
         assert status == 200 and content_type.startswith(kind) and len(text) > 1000
         assert b"//cdn" not in text and b"https://" not in text
