@@ -74,6 +74,7 @@ class LabelerApp:
     tracks: Sequence[RecognizerTrack] = ()
     model: str = ""
     images: FrameImages = field(init=False)
+    static: dict[str, bytes] = field(init=False)
     save_lock: threading.Lock = field(init=False, default_factory=threading.Lock)
 
     def __post_init__(self) -> None:

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 from labeler_support import DEMO_BAG, DEMO_LABELS, FIXTURE_RECOGNIZERS
 
-from clip_state_recognition.bags.labels import Interval, load_labels
+from clip_state_recognition.bags.labels import Interval, StateTruth, load_labels
 from clip_state_recognition.cli.main import main as clip_state
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.usecases.bag_evaluation import score_decisions
@@ -171,6 +171,36 @@ def test_edges_drag_with_the_mouse_and_the_strip_scrubs(start_labeler, demo_labe
                            f" !== '0 0 {span:g} 100'")
     start, end = view()
     assert end - start == pytest.approx(0.8 * span) and start > 0 and end < span
+    assert log.errors == []
+
+
+def test_the_page_reads_labels_as_the_labels_module_does(start_labeler, demo_labels_copy,
+                                                        browser_page):
+    page, log = browser_page
+    labeler = start_labeler(demo_labels_copy)
+    page.goto(labeler.url)
+    page.wait_for_selector(".lane")
+    truth = load_labels(DEMO_LABELS)
+    times = [index * PERIOD_S for index in range(FRAMES)] + [3.0 - 1e-9, 6.0 + 1e-9, 70.0]
+    lanes = [{"in_view": [[item.start, item.end] for item in state.in_view]
+              if state.in_view is not None else None,
+              "holds": [[item.start, item.end] for item in state.holds]}
+             for state in truth.states.values()]
+    lanes.append({"in_view": None, "holds": [[10.0, 20.0]]})
+    labels = page.evaluate("([lanes, times]) => lanes.map((lane) => times.map("
+                           "(t) => window.LabelIntervals.labelAt(lane, t)))", [lanes, times])
+    expected = [[state.label_at(t) for t in times] for state in truth.states.values()]
+    always = StateTruth("always", (Interval(10.0, 20.0),), None)
+    expected.append([always.label_at(t) for t in times])
+    assert labels == expected
+    arithmetic = page.evaluate("""() => {
+        const I = window.LabelIntervals;
+        return [I.union([[0, 2], [5, 6]], [[2, 3], [5.5, 8]]),
+                I.subtract([[0, 10]], [3, 4]), I.subtract([[0, 2], [3, 5]], [1, 4]),
+                I.intersect([[0, 4], [6, 9]], [[3, 7]]), I.normalize([[4, 4], [2, 1]])];
+    }""")
+    assert arithmetic == [[[0, 3], [5, 8]], [[0, 3], [4, 10]], [[0, 1], [4, 5]],
+                          [[3, 4], [6, 7]], []]
     assert log.errors == []
 
 
