@@ -49,9 +49,9 @@ def demo_labels_copy(tmp_path: Path) -> Path:
     return target
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def chromium():
-    """A headless system Chromium driven by Playwright (skips without one)."""
+    """A headless system Chromium driven by Playwright (skips without one), per test module."""
     sync_api = pytest.importorskip(
         "playwright.sync_api", reason="playwright is not installed: pip install -r "
         "requirements.txt")
