@@ -136,12 +136,14 @@
   function openMark() {
     app.mark = app.cur;
     app.sel = null;
+    setStatus(`interval open at frame ${app.cur + 1}: move, then ] (or t, f, o)`);
     renderLanes();
   }
   function closeMark() {
     const start = app.mark === null ? app.cur : app.mark;
     app.sel = { a: Math.min(start, app.cur), b: Math.max(start, app.cur) };
     app.mark = null;
+    setStatus(`frames ${app.sel.a + 1} to ${app.sel.b + 1}: t true, f false, o out of view`);
     renderLanes();
   }
   function addLane(name) {
