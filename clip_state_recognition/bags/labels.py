@@ -248,14 +248,22 @@ def load_labels(path: str | Path) -> GroundTruth:
     return parse_labels(document, source=str(file))
 
 
-def save_labels(truth: GroundTruth, path: str | Path) -> None:
-    """Write labels as schema-v1 YAML (or JSON when ``path`` ends in ``.json``)."""
-    file = Path(path)
+def format_labels(truth: GroundTruth, *, as_json: bool = False) -> str:
+    """The text of a schema-v1 labels file: YAML (intervals as ``[start, end]`` rows) or JSON."""
     document = truth.to_document()
-    if file.suffix == ".json":
-        text = json.dumps(document, indent=2) + "\n"
-    else:
-        text = yaml.safe_dump(document, sort_keys=False, default_flow_style=None)
+    if as_json:
+        return json.dumps(document, indent=2) + "\n"
+    return yaml.safe_dump(document, sort_keys=False, default_flow_style=None)
+
+
+def save_labels(truth: GroundTruth, path: str | Path) -> None:
+    """Write labels as schema-v1 YAML (or JSON when ``path`` ends in ``.json``), atomically.
+
+    Raises:
+        DatasetError: The file cannot be written.
+    """
+    file = Path(path)
+    text = format_labels(truth, as_json=file.suffix == ".json")
     try:
         write_text_atomically(file, text)
     except OSError as err:
