@@ -6,6 +6,7 @@ second zero, so that a file stays readable and exact)::
     version: 1
     origin_ns: 1700000000000000000   # bag time (ns) of t = 0; default 0
     bag: demo_patrol                  # optional, informational
+    laps: [[0.0, 35.0], [35.0, 70.0]] # optional: the laps of a patrol, in time order
     states:
       room_door_open:                 # a recognizer name
         description: the room door is open   # optional
@@ -17,6 +18,10 @@ Every interval is ``[start, end)`` with ``start < end``; intervals of one list m
 overlap. At a time ``t`` a state's label is ``+1`` inside ``holds``, ``-1`` inside
 ``in_view`` but outside ``holds``, and ``None`` (not scored) outside ``in_view``: a door
 recognizer says nothing useful while the camera looks at the kitchen.
+
+``laps`` (optional) splits a recording of a repeated patrol into its rounds: ``[start, end)``
+intervals, sorted and disjoint, one per lap. Neighbouring frames are near-duplicates, so a
+recognizer fitted on one lap and checked on another is checked on frames it has not seen.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ import yaml
 from clip_state_recognition.errors import DatasetError
 
 LABELS_VERSION = 1
-TOP_LEVEL_KEYS = frozenset({"version", "origin_ns", "bag", "states"})
+TOP_LEVEL_KEYS = frozenset({"version", "origin_ns", "bag", "laps", "states"})
 STATE_KEYS = frozenset({"description", "in_view", "holds"})
 
 
@@ -88,12 +93,15 @@ class GroundTruth:
         origin_ns: Bag time (ns) of ``t = 0``.
         bag: The bag the labels describe (informational).
         source: The file they were read from, if any.
+        laps: Sorted, disjoint ``[start, end)`` intervals of the patrol's laps, in time
+            order; empty when the labels name no laps.
     """
 
     states: Mapping[str, StateTruth]
     origin_ns: int = 0
     bag: str = ""
     source: str | None = None
+    laps: tuple[Interval, ...] = ()
 
     @property
     def names(self) -> list[str]:
@@ -117,6 +125,12 @@ class GroundTruth:
         t = self.seconds(timestamp_ns)
         return {name: truth.label_at(t) for name, truth in self.states.items()}
 
+    def lap_at(self, timestamp_ns: int) -> int | None:
+        """The index (0 for the first) of the lap holding bag time ``timestamp_ns``, or
+        ``None`` outside every lap (or when the labels name no laps)."""
+        t = self.seconds(timestamp_ns)
+        return next((index for index, lap in enumerate(self.laps) if lap.contains(t)), None)
+
     def to_document(self) -> dict[str, Any]:
         """The schema-v1 document (plain dicts and lists) of these labels."""
         states: dict[str, Any] = {}
@@ -131,6 +145,8 @@ class GroundTruth:
         document: dict[str, Any] = {"version": LABELS_VERSION, "origin_ns": self.origin_ns}
         if self.bag:
             document["bag"] = self.bag
+        if self.laps:
+            document["laps"] = [[item.start, item.end] for item in self.laps]
         document["states"] = states
         return document
 
@@ -194,6 +210,7 @@ def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
     bag = document.get("bag", "")
     if not isinstance(bag, str):
         raise _fail(source, "bag", f"expected a string, got {bag!r}")
+    laps = _parse_intervals(document.get("laps", []), source=source, field="laps")
     raw_states = document.get("states")
     if not isinstance(raw_states, dict) or not raw_states:
         raise _fail(source, "states", "expected a non-empty mapping of state name to intervals")
@@ -225,7 +242,7 @@ def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
         if not isinstance(description, str):
             raise _fail(source, f"{field}.description", "expected a string")
         states[name] = StateTruth(name, holds, in_view, description)
-    return GroundTruth(states, origin, bag, source)
+    return GroundTruth(states, origin, bag, source, laps)
 
 
 def load_labels(path: str | Path) -> GroundTruth:

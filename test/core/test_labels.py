@@ -56,6 +56,25 @@ def test_yaml_and_json_round_trip(tmp_path):
         "holds": [[12.0, 20.0]]}
 
 
+def test_laps_round_trip_and_tell_which_lap_a_frame_is_in(tmp_path):
+    source = tmp_path / "labels.yaml"
+    laps_line = "laps: [[0.0, 25.0], [25.0, 50.0]]\n"
+    source.write_text(YAML_TEXT.replace("bag: demo\n", "bag: demo\n" + laps_line))
+    truth = load_labels(source)
+    assert [(lap.start, lap.end) for lap in truth.laps] == [(0.0, 25.0), (25.0, 50.0)]
+    assert truth.lap_at(_ns(24.9)) == 0
+    assert truth.lap_at(_ns(25.0)) == 1
+    assert truth.lap_at(_ns(50.0)) is None  # after the last lap
+    save_labels(truth, tmp_path / "copy.json")
+    assert load_labels(tmp_path / "copy.json").laps == truth.laps
+    assert load_labels(tmp_path / "copy.json").states == truth.states
+    no_laps = tmp_path / "plain.yaml"
+    no_laps.write_text(YAML_TEXT)
+    assert load_labels(no_laps).laps == () and load_labels(no_laps).lap_at(_ns(1.0)) is None
+    save_labels(load_labels(no_laps), tmp_path / "plain_copy.yaml")
+    assert "laps" not in (tmp_path / "plain_copy.yaml").read_text()
+
+
 def _document(**state):
     return {"version": 1, "states": {"door_open": {"holds": [[1.0, 2.0]], **state}}}
 
@@ -71,6 +90,10 @@ def _document(**state):
     (_document(in_view=[[0.0, 1.5]]), r"holds\[0\]': \[1.0, 2.0\) is not inside"),
     (_document(colour="red"), "states.door_open.colour': unknown key"),
     ({"version": 1, "origin_ns": -5, "states": {"a": {"holds": []}}}, "origin_ns"),
+    ({"version": 1, "laps": [[0.0, 10.0], [5.0, 20.0]], "states": {"a": {"holds": []}}},
+     "field 'laps': intervals .* overlap"),
+    ({"version": 1, "laps": [[3.0]], "states": {"a": {"holds": []}}},
+     r"field 'laps\[0\]': expected \[start, end\]"),
 ])
 def test_invalid_documents_name_the_field(document, message):
     with pytest.raises(DatasetError, match=message):

@@ -22,6 +22,27 @@ def test_ground_truth_matches_every_frame_and_each_state_changes():
     assert all(values == {True, False} for values in seen.values()), seen
 
 
+def test_every_lap_shows_every_state_both_ways_and_the_laps_cover_the_bag():
+    truth = patrol.patrol_ground_truth()
+    frames = list(patrol.patrol_frames(width=64, height=48))
+    assert len(truth.laps) == len(patrol.LAPS) == 3
+    assert truth.laps[0].start == 0.0
+    assert all(before.end == after.start for before, after in zip(truth.laps, truth.laps[1:]))
+    shown: dict[tuple[int, str], set[int]] = {}
+    for frame in frames:
+        lap = truth.lap_at(frame.timestamp_ns)
+        assert lap is not None, f"frame at {truth.seconds(frame.timestamp_ns)} s is in no lap"
+        for name, label in truth.labels_at(frame.timestamp_ns).items():
+            if label is not None:
+                shown.setdefault((lap, name), set()).add(label)
+    for lap in range(len(truth.laps)):
+        for scene in patrol.SCENES:
+            assert shown.get((lap, scene.state)) == {1, -1}, (lap, scene.state)
+    last = frames[-1].timestamp_ns
+    assert truth.lap_at(last) == len(truth.laps) - 1
+    assert truth.lap_at(last + 10**9 // int(patrol.RATE_HZ)) is None
+
+
 def test_patrol_is_deterministic_and_the_camera_sways():
     first = [frame.image for frame in patrol.patrol_frames(width=64, height=48)][:30]
     again = [frame.image for frame in patrol.patrol_frames(width=64, height=48)][:30]
@@ -34,4 +55,6 @@ def test_committed_labels_are_the_generators():
 
     committed = load_labels(DEFAULT_LABELS)
     assert committed.states == patrol.patrol_ground_truth().states
+    assert committed.laps == patrol.patrol_ground_truth().laps
     assert committed.origin_ns == patrol.ORIGIN_NS
+    assert f"origin_ns: {patrol.ORIGIN_NS}" in DEFAULT_LABELS.read_text()

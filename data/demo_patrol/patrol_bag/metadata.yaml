@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 68750000000
+    nanoseconds: 103750000000
   files:
   - duration:
-      nanoseconds: 68750000000
-    message_count: 276
+      nanoseconds: 103750000000
+    message_count: 416
     path: patrol_bag.mcap
     starting_time:
       nanoseconds_since_epoch: 1700000000000000000
-  message_count: 276
+  message_count: 416
   relative_file_paths:
   - patrol_bag.mcap
   ros_distro: rosbags
@@ -19,7 +19,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1700000000000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 276
+  - message_count: 416
     topic_metadata:
       name: /camera/image_raw/compressed
       offered_qos_profiles: []
