@@ -280,9 +280,57 @@ def paper_check(families: Sequence[str], seeds: int) -> list[dict]:
     return rows
 
 
+def worst_case_lines(spread: dict[str, Spread], methods: Sequence[str], default: str | None,
+                     patrol: dict[str, dict[str, dict]] | None) -> list[str]:
+    """The section on the worst case and the rule that picks the default."""
+    best_worst = max(spread[name].worst for name in methods)
+    states = list(next(iter(patrol.values()))) if patrol else []
+    lines = ["## Worst case: mean, worst family and 10th percentile of R_eval (%)", "",
+             "Mean: over families (each the mean over its seeds); worst family: the lowest of "
+             "those family means; p10 and lowest: over every task and seed. Patrol: fitted "
+             "on lap 1 of the demo patrol, the lowest per-state accuracy on lap 2 per frame "
+             "(and with the node's stability filter, consecutive_frames 3).", "",
+             "| method | mean | worst family | p10 | lowest | patrol lap 2, worst state | "
+             "eligible |", "|---|---|---|---|---|---|---|"]
+    for name in sorted(methods, key=lambda m: -spread[m].mean):
+        item = spread[name]
+        eligible = item.worst >= best_worst - WORST_CASE_MARGIN
+        patrol_cell = "-"
+        if patrol and name in patrol:
+            weakest = min(states, key=lambda state: patrol[name][state]["accuracy"])
+            patrol_cell = (f"{100 * patrol[name][weakest]['accuracy']:.0f} ({weakest}) / "
+                           f"{100 * min(v['filtered_accuracy'] for v in patrol[name].values()):.0f}")
+        marker = f"**{name}** (default)" if name == default else name
+        lines.append(f"| {marker} | {item.mean:.1f} | {item.worst:.1f} ({item.worst_family}) | "
+                     f"{item.p10:.1f} | {item.lowest:.1f} | {patrol_cell} | "
+                     f"{'yes' if eligible else 'no'} |")
+    lines += ["", f"Rule (`choose_default`): eligible are the methods whose worst family is "
+              f"within {WORST_CASE_MARGIN:g} points of the best worst family "
+              f"({best_worst:.1f} %); of those, the best mean wins unless, fitted on lap 1 of "
+              "the demo patrol, it misses 90 % on a state of lap 2 per frame (then the next "
+              f"best mean). The rule picks **{default or 'none'}**."]
+    if default and "FISHER" in spread:
+        chosen, fisher = spread[default], spread["FISHER"]
+        met = chosen.mean >= fisher.mean - 1e-9 and chosen.worst >= fisher.worst - 1e-9
+        lines.append(f"Goal (issue 12: mean and worst family at least FISHER's): {default} "
+                     f"{chosen.mean:.1f} / {chosen.worst:.1f} vs FISHER {fisher.mean:.1f} / "
+                     f"{fisher.worst:.1f}: {'met' if met else 'not met'}.")
+    if patrol:
+        lines += ["", "Patrol, per state (lap 2 per frame / with consecutive_frames 3, %):", "",
+                  "| method | " + " | ".join(states) + " |", "|---|" + "---|" * len(states)]
+        for name in methods:
+            if name in patrol:
+                lines.append(f"| {name} | " + " | ".join(
+                    f"{100 * patrol[name][state]['accuracy']:.0f} / "
+                    f"{100 * patrol[name][state]['filtered_accuracy']:.0f}"
+                    for state in states) + " |")
+    return lines + [""]
+
+
 def markdown(families: Sequence[str], table: dict[tuple[str, str], Cell],
              methods: Sequence[str], *, notes: Sequence[str], checks: Sequence[dict],
-             seconds: float, default: str | None) -> str:
+             seconds: float, default: str | None, spread: dict[str, Spread] | None = None,
+             patrol: dict[str, dict[str, dict]] | None = None) -> str:
     """The report (``doc/RESULTS_GENERALIZATION.md``)."""
     lines = [
         "# Generalisation: R_eval beyond the paper's optimiser",
@@ -297,6 +345,7 @@ def markdown(families: Sequence[str], table: dict[tuple[str, str], Cell],
         *[f"- {note}" for note in notes],
         "",
         *summary(families, table, default),
+        *(worst_case_lines(spread, methods, default, patrol) if spread else []),
         "Synthetic families (`clip_state_recognition/synthetic.py`; magnitudes in cosine "
         "units, every family also has a per-prompt constant, 15 % contradicting prompts, "
         "four latent nuisance factors and heavy-tailed prompt strengths):",
@@ -341,22 +390,6 @@ def markdown(families: Sequence[str], table: dict[tuple[str, str], Cell],
         gain, worst, where, passed = verdict(families, table, name)
         lines.append(f"| {name} | {gain:+.1f} | {worst:+.1f} ({where}) | "
                      f"{'yes' if passed else 'no'} |")
-    if default:
-        lines += ["", f"Default method of `clip-state optimize`: **{default}**. Rule "
-                  "(`choose_default`): among the methods that pass, the largest mean gain; "
-                  "among the methods statistically tied with it (95 % bootstrap interval "
-                  "over families of the difference contains 0), CV if it is one of them (it "
-                  "picks per task by cross-validation, which guards against one candidate's "
-                  "failure on a task outside this benchmark, as FISHER's on the demo patrol's "
-                  "light in doc/RESULTS.md), else the best worst-family gain."]
-        for name in methods:
-            if name != default and name in CANDIDATES and verdict(families, table, name)[3]:
-                difference = np.array([table[f, name].gain - table[f, default].gain
-                                       for f in families])
-                low, high = bootstrap_interval(difference)
-                lines.append(f"- {name} - {default}: {difference.mean():+.1f} points "
-                             f"[{low:+.1f}, {high:+.1f}] "
-                             f"({'tied' if low <= 0.0 <= high else 'different'})")
     if checks:
         paper = np.array([row["paper_r_eval"] for row in checks]) * 100
         replica = np.array([row["replica_r_eval"] for row in checks]) * 100
@@ -375,7 +408,7 @@ def summary(families: Sequence[str], table: dict[tuple[str, str], Cell], default
             ) -> list[str]:
     """The headline paragraph: the default method against OPT-2, overall and per group."""
     if default is None:
-        return ["No candidate passes the criterion; the default stays the paper's OPT-2.", ""]
+        return ["No method is eligible; the default stays the paper's OPT-2.", ""]
     gains = np.array([table[family, default].gain for family in families])
     low, high = bootstrap_interval(gains)
     _, worst, where, _ = verdict(families, table, default)
@@ -401,38 +434,112 @@ def summary(families: Sequence[str], table: dict[tuple[str, str], Cell], default
             "paper mode several seconds).", ""]
 
 
-PREFERRED_ON_TIE: tuple[str, ...] = ("CV",)
-"""Methods preferred among statistically tied ones: CV picks, per task, the candidate with
-the best cross-validated accuracy, which guards against one candidate's failure on a task
-outside the benchmark (seen on the demo patrol, doc/RESULTS.md: FISHER alone fails the
-light there, CV does not)."""
+WORST_CASE_MARGIN = 5.0
+"""Points of R_eval a method's worst family may lie below the best worst family of all
+methods and the method still be the default."""
 
 
-def choose_default(families: Sequence[str], table: dict[tuple[str, str], Cell],
-                   candidates: Sequence[str]) -> str | None:
+@dataclass(frozen=True)
+class Spread:
+    """How one method's R_eval (percent) spreads over the benchmark.
+
+    Attributes:
+        mean: Mean over families of the family's mean over seeds.
+        worst: The lowest family mean (the worst task).
+        worst_family: That family.
+        p10: 10th percentile of R_eval over every task and seed.
+        lowest: The lowest R_eval of a single task and seed.
+    """
+
+    mean: float
+    worst: float
+    worst_family: str
+    p10: float
+    lowest: float
+
+
+def spreads(records: Sequence[Record], methods: Sequence[str]) -> dict[str, Spread]:
+    """The :class:`Spread` of every method over the families and seeds of ``records``."""
+    families = list(dict.fromkeys(record.family for record in records))
+    result = {}
+    for name in methods:
+        mine = [record for record in records if record.method == name]
+        by_family = {family: float(np.mean([100 * r.r_eval for r in mine
+                                            if r.family == family])) for family in families}
+        worst_family = min(by_family, key=by_family.__getitem__)
+        every = np.array([100 * record.r_eval for record in mine])
+        result[name] = Spread(mean=float(np.mean(list(by_family.values()))),
+                              worst=by_family[worst_family], worst_family=worst_family,
+                              p10=float(np.percentile(every, 10)), lowest=float(every.min()))
+    return result
+
+
+def patrol_passes(patrol: dict[str, dict[str, dict]] | None, name: str) -> bool | None:
+    """Whether ``name`` fitted on lap 1 of the demo patrol reaches
+    :data:`~clip_state_recognition.fixture.patrol_fit.GOAL` on every state of lap 2 (per
+    frame); ``None`` when the patrol check did not run for it."""
+    if not patrol or name not in patrol:
+        return None
+    from clip_state_recognition.fixture.patrol_fit import GOAL
+
+    return all(score["accuracy"] >= GOAL for score in patrol[name].values())
+
+
+def choose_default(spread: dict[str, Spread], candidates: Sequence[str], *,
+                   patrol: dict[str, dict[str, dict]] | None = None) -> str | None:
     """The method ``clip-state optimize`` should use by default, or ``None``.
 
-    Among the candidates that pass the criterion, the one with the largest mean gain wins,
-    unless others are statistically tied with it (the 95 % bootstrap interval, over
-    families, of their per-family difference to it contains 0): then a tied method of
-    :data:`PREFERRED_ON_TIE` wins, else the tied method with the best worst-family gain.
+    The rule: a method is eligible when its worst family is within
+    :data:`WORST_CASE_MARGIN` points of the best worst family among ``candidates``; of the
+    eligible ones, the best mean over families wins, unless it fails the patrol check
+    (:func:`patrol_passes` is false), in which case the next best mean is tried.
     """
-    passing = [name for name in candidates if verdict(families, table, name)[3]]
-    if not passing:
+    if not candidates:
         return None
-    best = max(passing, key=lambda name: verdict(families, table, name)[0])
-    leader = np.array([table[family, best].gain for family in families])
-    tied = [best]
-    for name in passing:
-        if name != best:
-            difference = np.array([table[family, name].gain for family in families]) - leader
-            low, high = bootstrap_interval(difference)
-            if low <= 0.0 <= high:
-                tied.append(name)
-    for name in PREFERRED_ON_TIE:
-        if name in tied:
+    best_worst = max(spread[name].worst for name in candidates)
+    eligible = sorted((name for name in candidates
+                       if spread[name].worst >= best_worst - WORST_CASE_MARGIN),
+                      key=lambda name: -spread[name].mean)
+    for name in eligible:
+        if patrol_passes(patrol, name) is not False:
             return name
-    return max(tied, key=lambda name: (verdict(families, table, name)[1], name == best))
+    return None
+
+
+def patrol_check(methods: Sequence[str]) -> tuple[dict[str, dict[str, dict]], str]:
+    """Every method fitted on lap 1 of the demo patrol, scored on lap 2 (per state).
+
+    Returns:
+        Method -> state -> ``{"frames", "accuracy", "filtered_accuracy"}`` (empty when
+        the fixture model or the bag cannot be loaded) and a note for the report.
+    """
+    try:
+        import torch
+
+        from clip_state_recognition.core.embedding import ClipEmbedder
+        from clip_state_recognition.core.model_spec import ModelSpec
+        from clip_state_recognition.fixture import patrol_fit
+
+        torch.set_num_threads(1)
+        tasks = patrol_fit.load_lap_tasks(ClipEmbedder(ModelSpec.fixture(), device="cpu"))
+    except Exception as error:  # noqa: BLE001 - any failure means "not available", reported
+        return {}, f"patrol check skipped: {type(error).__name__}: {error}"
+
+    def adapt(fit: generalize.FitFunction) -> patrol_fit.FitFunction:
+        def fit_lap(a, labels, polarity):  # noqa: ANN001, ANN202
+            fitted = fit(a, labels, polarity, seed=0)
+            return fitted.weights, fitted.threshold
+
+        return fit_lap
+
+    scores = patrol_fit.lap_scores(tasks, {name: adapt(METHOD_FITS[name]) for name in methods},
+                                   consecutive_frames=patrol_fit.CONSECUTIVE_FRAMES)
+    fit_frames = sum(task.y_fit.size for task in tasks)
+    return ({name: {state: dict(score.__dict__) for state, score in by_state.items()}
+             for name, by_state in scores.items()},
+            f"patrol check: the demo patrol (data/demo_patrol/), each state fitted on "
+            f"{fit_frames // len(tasks)} lap-1 frames (at most {patrol_fit.MAX_PER_CLASS} per "
+            f"class), scored on its lap-2 in-view frames, seed 0")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -445,6 +552,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--paper-check", type=int, default=0, metavar="K",
                         help="also run DEAP paper mode on K seeds per synthetic family")
     parser.add_argument("--quick", action="store_true", help="3 seeds, 1 fixture seed")
+    parser.add_argument("--no-patrol", dest="patrol", action="store_false",
+                        help="skip the demo patrol check (lap-1 fit, lap-2 score)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     parser.add_argument("--json", type=Path, default=DEFAULT_JSON)
     parser.add_argument("--from-json", type=Path, default=None, metavar="JSON",
@@ -468,22 +577,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     records += run_methods(fixture, methods, progress=say)
     checks = paper_check(list(synthetic.FAMILIES), args.paper_check) if args.paper_check else []
     families, table = summarise(records, methods)
-    default = choose_default(families, table, [name for name in CANDIDATES if name in methods])
+    spread = spreads(records, methods)
+    patrol, patrol_note = patrol_check(methods) if args.patrol else ({}, "patrol check not run")
+    default = choose_default(spread, methods, patrol=patrol)
     notes = [f"synthetic families: {seeds} seeds each, 20 D_opt images (80 for mixed-80), "
              "200 D_eval images", note,
              "OPT-1/2/3: the paper's GA (300 x 300, same operators) as its NumPy replica "
              "`FastConfig.replica()`; FAST-2: fast mode (fitter on D_opt than paper mode, "
-             "doc/PERFORMANCE.md)"]
+             "doc/PERFORMANCE.md)", patrol_note]
     seconds = time.perf_counter() - started
     notes.append(f"run time {seconds / 60:.1f} min")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(markdown(families, table, methods, notes=notes, checks=checks,
-                                 seconds=seconds, default=default))
+                                 seconds=seconds, default=default, spread=spread,
+                                 patrol=patrol))
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({
         "methods": methods, "reference": REFERENCE, "default": default, "notes": notes,
         "seconds": seconds, "records": [record.__dict__ for record in records],
-        "paper_check": checks}, indent=1) + "\n")
+        "paper_check": checks, "patrol": patrol}, indent=1) + "\n")
     print(f"generalization: wrote {args.out} and {args.json} ({seconds:.0f} s); default "
           f"{default}", file=sys.stderr)
     return 0
@@ -495,10 +607,12 @@ def rewrite_report(source: Path, out: Path) -> int:
     records = [Record(**record) for record in saved["records"]]
     methods = saved["methods"]
     families, table = summarise(records, methods)
-    default = choose_default(families, table, [name for name in CANDIDATES if name in methods])
+    spread = spreads(records, methods)
+    patrol = saved.get("patrol") or {}
+    default = choose_default(spread, methods, patrol=patrol)
     out.write_text(markdown(families, table, methods, notes=saved["notes"],
                             checks=saved["paper_check"], seconds=saved.get("seconds", 0.0),
-                            default=default))
+                            default=default, spread=spread, patrol=patrol))
     print(f"generalization: wrote {out} from {source}; default {default}", file=sys.stderr)
     return 0
 

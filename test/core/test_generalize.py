@@ -159,4 +159,17 @@ def test_benchmark_criterion_and_default_rule_follow_the_measured_gains():
     assert bench.verdict(families, table, "A")[3] is True
     assert bench.verdict(families, table, "B")[1:3] == (pytest.approx(-8.0), "f3")
     assert bench.verdict(families, table, "B")[3] is False
-    assert bench.choose_default(families, table, ["A", "B", "C"]) == "A"
+    spread = bench.spreads(records, ["OPT-2", *gains])
+    assert spread["B"].worst == pytest.approx(71.5 - 8.0) and spread["B"].worst_family == "f3"
+    assert spread["B"].mean == pytest.approx(71.5 + 10.0 / 3)
+    assert spread["A"].p10 == pytest.approx(np.percentile(
+        [70 + seed + gain for gain in gains["A"] for seed in range(4)], 10))
+    # B has the best mean but its worst family is 12 points below A's: not eligible.
+    assert bench.choose_default(spread, ["A", "B", "C"]) == "A"
+    # A misses the goal on a patrol state: the next best eligible mean (C) is the default.
+    patrol = {"A": {"light_on": {"accuracy": 0.85, "filtered_accuracy": 0.8}},
+              "C": {"light_on": {"accuracy": 0.95, "filtered_accuracy": 0.9}}}
+    assert bench.choose_default(spread, ["A", "B", "C"], patrol=patrol) == "C"
+    lines = bench.worst_case_lines(spread, ["OPT-2", *gains], "C", patrol)
+    assert any(line.startswith("| **C** (default) |") for line in lines)
+    assert any("The rule picks **C**" in line for line in lines)
