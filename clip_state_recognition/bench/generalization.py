@@ -289,7 +289,9 @@ def worst_case_lines(spread: dict[str, Spread], methods: Sequence[str], default:
              "Mean: over families (each the mean over its seeds); worst family: the lowest of "
              "those family means; p10 and lowest: over every task and seed. Patrol: fitted "
              "on lap 1 of the demo patrol, the lowest per-state accuracy on lap 2 per frame "
-             "(and with the node's stability filter, consecutive_frames 3).", "",
+             "(and with the node's stability filter, consecutive_frames 3; it delays every "
+             "change, and every arrival at a scene whose state differs from the verdict "
+             "while the camera looked elsewhere, by 2 frames of 24).", "",
              "| method | mean | worst family | p10 | lowest | patrol lap 2, worst state | "
              "eligible |", "|---|---|---|---|---|---|---|"]
     for name in sorted(methods, key=lambda m: -spread[m].mean):
@@ -298,8 +300,10 @@ def worst_case_lines(spread: dict[str, Spread], methods: Sequence[str], default:
         patrol_cell = "-"
         if patrol and name in patrol:
             weakest = min(states, key=lambda state: patrol[name][state]["accuracy"])
-            patrol_cell = (f"{100 * patrol[name][weakest]['accuracy']:.0f} ({weakest}) / "
-                           f"{100 * min(v['filtered_accuracy'] for v in patrol[name].values()):.0f}")
+            lowest = patrol[name][weakest]["accuracy"]
+            filtered = min(score["filtered_accuracy"] for score in patrol[name].values())
+            patrol_cell = (f"{100 * lowest:.0f}" + (f" ({weakest})" if lowest < 1.0 else "")
+                           + f" / {100 * filtered:.0f}")
         marker = f"**{name}** (default)" if name == default else name
         lines.append(f"| {marker} | {item.mean:.1f} | {item.worst:.1f} ({item.worst_family}) | "
                      f"{item.p10:.1f} | {item.lowest:.1f} | {patrol_cell} | "
@@ -534,12 +538,12 @@ def patrol_check(methods: Sequence[str]) -> tuple[dict[str, dict[str, dict]], st
 
     scores = patrol_fit.lap_scores(tasks, {name: adapt(METHOD_FITS[name]) for name in methods},
                                    consecutive_frames=patrol_fit.CONSECUTIVE_FRAMES)
-    fit_frames = sum(task.y_fit.size for task in tasks)
+    sizes = [task.y_fit.size for task in tasks]
     return ({name: {state: dict(score.__dict__) for state, score in by_state.items()}
              for name, by_state in scores.items()},
             f"patrol check: the demo patrol (data/demo_patrol/), each state fitted on "
-            f"{fit_frames // len(tasks)} lap-1 frames (at most {patrol_fit.MAX_PER_CLASS} per "
-            f"class), scored on its lap-2 in-view frames, seed 0")
+            f"{min(sizes)}-{max(sizes)} lap-1 frames (at most {patrol_fit.MAX_PER_CLASS} per "
+            f"class, spread over the lap), scored on its lap-2 in-view frames, seed 0")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

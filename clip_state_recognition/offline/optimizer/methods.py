@@ -88,14 +88,14 @@ class MethodEntry:
 METHODS: dict[str, MethodEntry] = {}
 """Registered methods by name, in registration order."""
 
-DEFAULT_METHOD = "CV"
-"""Method used when none is named. Chosen by the generalisation benchmark
-(``python -m clip_state_recognition.bench.generalization``, ``doc/RESULTS_GENERALIZATION.md``):
-CV, FISHER and FISHER-P raise mean R_eval over OPT-2 (the paper's most stable method, the
-default before) by 7-8 points, statistically tied, without lowering any task family by more
-than about 2; CV is preferred among them because it picks per task by cross-validation,
-which guards against one candidate's failure on a new task (FISHER alone fails the demo
-patrol's light, ``doc/RESULTS.md``)."""
+DEFAULT_METHOD = "FISHER"
+"""Method used when none is named. Chosen by the worst-case rule of the generalisation
+benchmark (``python -m clip_state_recognition.bench.generalization``,
+``doc/RESULTS_GENERALIZATION.md``): the best mean R_eval among the methods whose worst task
+family is within 5 points of the best worst family, fitted on lap 1 of the demo patrol
+and right on at least 90 % of every state's lap-2 frames. FISHER has the best mean (81.7 %
+over 21 families, OPT-2 73.9 %) and a worst family (56.7 %) above CV's (56.0 %), the default
+before."""
 
 
 def register_method(name: str, function: MethodFunction, description: str) -> MethodEntry:
