@@ -13,8 +13,16 @@ message data) and raises :class:`ImageFieldError` (an
 is wrong. Nothing here imports ROS.
 
 Encodings follow ``sensor_msgs/image_encodings.hpp``: ``yuv422`` is UYVY and
-``yuv422_yuy2`` (alias ``yuyv``) is YUYV; 16-bit images are scaled to 8 bits by dropping the
-low byte, as ``cv_bridge`` does.
+``yuv422_yuy2`` (alias ``yuyv``) is YUYV. 16-bit samples (``rgb16``, ``mono16``,
+``bayer_*16``, 16-bit PNG) are scaled to 8 bits as ``cv_bridge`` does
+(``convertTo(CV_8U, 255.0 / 65535.0)``): ``round(v * 255 / 65535)``, so 65535 stays 255 and
+1000 becomes 4; Bayer mosaics are demosaiced at 16 bits first.
+
+Compressed payloads are decoded by OpenCV with ``IMREAD_COLOR`` (JPEG) or
+``IMREAD_UNCHANGED`` (PNG, to see 16-bit and alpha) and converted here, so the same code runs
+on OpenCV 4.6 (Ubuntu 24.04's ``python3-opencv``, no ``IMREAD_COLOR_RGB``) and on 5.x.
+Bytes after the end-of-image marker (zero-padded V4L2/UVC MJPEG buffers, anything after a
+PNG's ``IEND``) and APP segments of any size before the frame header are accepted.
 """
 
 from __future__ import annotations
@@ -89,10 +97,28 @@ def _cv_convert(code: int) -> Callable[[np.ndarray], np.ndarray]:
     return convert
 
 
+def scale_16_to_8(samples: np.ndarray) -> np.ndarray:
+    """16-bit samples as 8-bit ones, rounded as ``cv_bridge`` (``round(v * 255 / 65535)``).
+
+    Exact integer arithmetic: ``v * 255 / 65535`` never lies half-way between two integers,
+    so this equals OpenCV's ``convertTo(CV_8U, 255.0 / 65535.0)`` for every value.
+    """
+    wide = samples.astype(np.uint32)
+    return ((wide * 255 + 32767) // 65535).astype(np.uint8)
+
+
 def _sixteen_to_eight(inner: Callable[[np.ndarray], np.ndarray]
                       ) -> Callable[[np.ndarray], np.ndarray]:
     def convert(pixels: np.ndarray) -> np.ndarray:
-        return inner((pixels >> 8).astype(np.uint8))
+        return inner(scale_16_to_8(pixels))
+    return convert
+
+
+def _demosaic_16(code: int) -> Callable[[np.ndarray], np.ndarray]:
+    """Demosaic a 16-bit Bayer mosaic at full depth, then scale to 8 bits."""
+    def convert(pixels: np.ndarray) -> np.ndarray:
+        native = np.ascontiguousarray(pixels, dtype=np.uint16)
+        return scale_16_to_8(cv2.cvtColor(native, code))
     return convert
 
 
@@ -116,6 +142,10 @@ _RAW_LAYOUTS: dict[str, _RawLayout] = {
     "bayer_bggr8": _RawLayout(1, "u1", _cv_convert(cv2.COLOR_BayerRG2RGB)),
     "bayer_gbrg8": _RawLayout(1, "u1", _cv_convert(cv2.COLOR_BayerGR2RGB)),
     "bayer_grbg8": _RawLayout(1, "u1", _cv_convert(cv2.COLOR_BayerGB2RGB)),
+    "bayer_rggb16": _RawLayout(1, "u2", _demosaic_16(cv2.COLOR_BayerBG2RGB)),
+    "bayer_bggr16": _RawLayout(1, "u2", _demosaic_16(cv2.COLOR_BayerRG2RGB)),
+    "bayer_gbrg16": _RawLayout(1, "u2", _demosaic_16(cv2.COLOR_BayerGR2RGB)),
+    "bayer_grbg16": _RawLayout(1, "u2", _demosaic_16(cv2.COLOR_BayerGB2RGB)),
 }
 
 SUPPORTED_ENCODINGS: tuple[str, ...] = tuple(_RAW_LAYOUTS)
@@ -229,18 +259,38 @@ def decode_raw_image(message: Any, *, source: str | None = None) -> np.ndarray:
     return np.ascontiguousarray(layout.to_rgb(pixels))
 
 
+_PNG_IEND = b"\x00\x00\x00\x00IEND"
+_JPEG_EOI = b"\xff\xd9"
+_JPEG_FRAME_MARKERS = frozenset((0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB,
+                                 0xCD, 0xCE, 0xCF))
+_JPEG_START_OF_SCAN = 0xDA
+
+
 def _png_size(data: bytes) -> tuple[int, int] | None:
     if len(data) < 24 or data[12:16] != b"IHDR":
         return None
     return int.from_bytes(data[20:24], "big"), int.from_bytes(data[16:20], "big")
 
 
-def _jpeg_size(data: bytes) -> tuple[int, int] | None:
-    """(height, width) from the first start-of-frame marker, or ``None`` if there is none."""
+@dataclass(frozen=True)
+class _JpegHeader:
+    """What the marker walk found: the frame size and where the entropy-coded scan starts."""
+
+    size: tuple[int, int] | None
+    scan_offset: int | None
+
+
+def _jpeg_header(data: bytes) -> _JpegHeader:
+    """Walk the JPEG marker segments (of any size) up to the first start-of-scan.
+
+    Returns the ``(height, width)`` of the first start-of-frame marker and the offset of the
+    first start-of-scan marker, each ``None`` when the walk does not reach it.
+    """
+    size: tuple[int, int] | None = None
     position = 2
     while position + 4 <= len(data):
         if data[position] != 0xFF:
-            return None
+            return _JpegHeader(size, None)
         marker = data[position + 1]
         if marker == 0xFF:
             position += 1
@@ -248,19 +298,65 @@ def _jpeg_size(data: bytes) -> tuple[int, int] | None:
         if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
             position += 2
             continue
+        if marker == _JPEG_START_OF_SCAN:
+            return _JpegHeader(size, position)
         length = int.from_bytes(data[position + 2:position + 4], "big")
         if length < 2:
-            return None
-        if marker in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD,
-                      0xCE, 0xCF):
-            if position + 9 > len(data):
-                return None
-            return (int.from_bytes(data[position + 5:position + 7], "big"),
+            return _JpegHeader(size, None)
+        if marker in _JPEG_FRAME_MARKERS and size is None and position + 9 <= len(data):
+            size = (int.from_bytes(data[position + 5:position + 7], "big"),
                     int.from_bytes(data[position + 7:position + 9], "big"))
-        if marker == 0xDA:
-            return None
         position += 2 + length
-    return None
+    return _JpegHeader(size, None)
+
+
+def _check_jpeg(data: bytes, *, source: str | None) -> tuple[int, int]:
+    """The JPEG's ``(height, width)``; raises if the header or the end marker is missing.
+
+    The end-of-image marker is looked for anywhere after the start of the scan (entropy-coded
+    data cannot contain it), so padding or other bytes after it do not matter.
+    """
+    header = _jpeg_header(data)
+    if header.size is None:
+        raise ImageFieldError("JPEG header is corrupt (no start-of-frame marker with the "
+                              "image size)", field="data", fault="corrupt", source=source)
+    if header.scan_offset is None:
+        raise ImageFieldError("JPEG is truncated (no start-of-scan marker after the headers)",
+                              field="data", fault="truncated", source=source)
+    if data.rfind(_JPEG_EOI, header.scan_offset) < 0:
+        raise ImageFieldError("JPEG is truncated (no end-of-image marker)", field="data",
+                              fault="truncated", source=source)
+    return header.size
+
+
+def _check_png(data: bytes, *, source: str | None) -> tuple[int, int]:
+    """The PNG's ``(height, width)``; raises if the header or the ``IEND`` chunk is missing."""
+    size = _png_size(data[:64])
+    if size is None:
+        raise ImageFieldError("PNG header is corrupt (no IHDR chunk with the image size)",
+                              field="data", fault="corrupt", source=source)
+    if data.rfind(_PNG_IEND, 33) < 0:
+        raise ImageFieldError("PNG is truncated (no IEND chunk)", field="data",
+                              fault="truncated", source=source)
+    return size
+
+
+def _decoded_to_rgb(decoded: np.ndarray, *, stored_rgb: bool, kind: str,
+                    source: str | None) -> np.ndarray:
+    """OpenCV's decoded array (grey, BGR or BGRA; 8 or 16 bits) as ``uint8`` RGB."""
+    if decoded.dtype == np.uint16:
+        decoded = scale_16_to_8(decoded)
+    elif decoded.dtype != np.uint8:
+        raise ImageFieldError(f"{kind} decoded to {decoded.dtype} samples; expected 8 or 16 "
+                              "bits", field="data", fault="unsupported", source=source)
+    channels = 1 if decoded.ndim == 2 else decoded.shape[2]
+    if channels == 1:
+        return _gray_to_rgb(decoded.reshape(decoded.shape[:2]))
+    if channels not in (3, 4):
+        raise ImageFieldError(f"{kind} decoded to {channels} channels; expected 1, 3 or 4",
+                              field="data", fault="unsupported", source=source)
+    colour = decoded[:, :, :3]
+    return np.ascontiguousarray(colour if stored_rgb else colour[:, :, ::-1])
 
 
 def decode_compressed_image(message: Any, *, source: str | None = None) -> np.ndarray:
@@ -268,7 +364,8 @@ def decode_compressed_image(message: Any, *, source: str | None = None) -> np.nd
 
     The payload's own signature decides JPEG or PNG; ``format`` is read only for the colour
     order (``"... compressed rgb8"`` means the publisher stored RGB where BGR is usual) and
-    to reject depth images (``compressedDepth``).
+    to reject depth images (``compressedDepth``). Grey, 16-bit and alpha PNGs become 8-bit
+    RGB (16-bit scaled as ``cv_bridge`` does, alpha dropped).
 
     Args:
         message: Any object with ``format`` and ``data``.
@@ -297,38 +394,26 @@ def decode_compressed_image(message: Any, *, source: str | None = None) -> np.nd
                               field="data", fault="too-large", source=source)
     head = data[:64].tobytes()
     if head.startswith(_JPEG_MAGIC):
-        kind = "jpeg"
-        size = _jpeg_size(data[:65536].tobytes())
-        tail = data[-16:].tobytes().rstrip(b"\x00")
-        if not tail.endswith(b"\xff\xd9"):
-            raise ImageFieldError("JPEG is truncated (no end-of-image marker)", field="data",
-                                  fault="truncated",
-                                  source=source)
+        kind, flags = "JPEG", cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION
+        size = _check_jpeg(data.tobytes(), source=source)
     elif head.startswith(_PNG_MAGIC):
-        kind = "png"
-        size = _png_size(head)
-        if not data[-12:].tobytes().startswith(b"\x00\x00\x00\x00IEND"):
-            raise ImageFieldError("PNG is truncated (no IEND chunk)", field="data",
-                                  fault="truncated", source=source)
+        kind, flags = "PNG", cv2.IMREAD_UNCHANGED
+        size = _check_png(data.tobytes(), source=source)
     else:
         raise ImageFieldError(f"is neither JPEG nor PNG (format '{image_format}'; starts "
                               f"with {head[:4].hex()})", field="data", fault="unsupported",
                               source=source)
-    if size is None:
-        raise ImageFieldError(f"{kind.upper()} header is corrupt (no image size)",
-                              field="data", fault="corrupt", source=source)
-    _check_size(*size, source=source, what=f"{kind.upper()} header says ")
-    decoded = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB | cv2.IMREAD_IGNORE_ORIENTATION)
-    if decoded is None or decoded.ndim != 3 or decoded.shape[2] != 3:
-        raise ImageFieldError(f"{kind.upper()} data is corrupt (OpenCV cannot decode it)",
+    _check_size(*size, source=source, what=f"{kind} header says ")
+    decoded = cv2.imdecode(data, flags)
+    if decoded is None or decoded.size == 0:
+        raise ImageFieldError(f"{kind} data is corrupt (OpenCV cannot decode it)",
                               field="data", fault="corrupt", source=source)
     if decoded.shape[:2] != tuple(size):
-        raise ImageFieldError(f"{kind.upper()} decoded to {decoded.shape[1]}x"
+        raise ImageFieldError(f"{kind} decoded to {decoded.shape[1]}x"
                               f"{decoded.shape[0]} but its header says {size[1]}x{size[0]}",
                               field="data", source=source)
-    if "compressed rgb8" in lowered:
-        decoded = np.ascontiguousarray(decoded[:, :, ::-1])
-    return decoded
+    return _decoded_to_rgb(decoded, stored_rgb="compressed rgb" in lowered, kind=kind,
+                           source=source)
 
 
 def is_compressed_message(message: Any) -> bool:
@@ -380,7 +465,7 @@ def _pack_yuv422(rgb: np.ndarray, *, luma_first: bool) -> np.ndarray:
 
 def _bayer_mosaic(rgb: np.ndarray, pattern: str) -> np.ndarray:
     channel_of = {"r": 0, "g": 1, "b": 2}
-    mosaic = np.empty(rgb.shape[:2], np.uint8)
+    mosaic = np.empty(rgb.shape[:2], rgb.dtype)
     for index, letter in enumerate(pattern):
         row, column = divmod(index, 2)
         mosaic[row::2, column::2] = rgb[row::2, column::2, channel_of[letter]]
@@ -410,7 +495,8 @@ def _encode_pixels(rgb: np.ndarray, encoding: str) -> np.ndarray:
         "yuyv": lambda: _pack_yuv422(rgb, luma_first=True),
     }
     if encoding.startswith("bayer_") and encoding in _RAW_LAYOUTS:
-        return _bayer_mosaic(rgb, encoding[len("bayer_"):-1])
+        pattern = encoding[len("bayer_"):len("bayer_") + 4]
+        return _bayer_mosaic(wide if encoding.endswith("16") else rgb, pattern)
     if encoding not in builders:
         raise ImageDecodeError(f"cannot encode to '{encoding}'; use one of "
                                f"{', '.join(SUPPORTED_ENCODINGS)}")

@@ -64,13 +64,14 @@ def test_mono_images_become_grey_rgb(encoding):
     assert np.abs(decoded[..., 0] - expected_grey).max() <= 1.0
 
 
-def test_mono16_keeps_the_high_byte_and_honours_big_endian():
+def test_mono16_rounds_to_eight_bits_as_cv_bridge_and_honours_big_endian():
+    # round(v * 255 / 65535): 0x01FF -> 1.99 -> 2 (dropping the low byte would give 1).
     values = np.array([[0x0000, 0x01FF, 0x8000, 0xFFFF]], dtype=np.uint16)
     for big_endian in (False, True):
         data = values.astype(">u2" if big_endian else "<u2").tobytes()
         message = SimpleNamespace(encoding="mono16", height=1, width=4, step=8,
                                   is_bigendian=int(big_endian), data=data)
-        np.testing.assert_array_equal(decode_raw_image(message)[0, :, 0], [0, 1, 0x80, 0xFF])
+        np.testing.assert_array_equal(decode_raw_image(message)[0, :, 0], [0, 2, 0x80, 0xFF])
 
 
 @pytest.mark.parametrize("encoding", ["yuv422", "uyvy", "yuv422_yuy2", "yuyv"])
@@ -93,7 +94,8 @@ def test_yuv422_is_uyvy_and_yuv422_yuy2_is_yuyv_as_in_sensor_msgs():
 
 
 @pytest.mark.parametrize("encoding", ["bayer_rggb8", "bayer_bggr8", "bayer_gbrg8",
-                                      "bayer_grbg8"])
+                                      "bayer_grbg8", "bayer_rggb16", "bayer_bggr16",
+                                      "bayer_gbrg16", "bayer_grbg16"])
 def test_bayer_patterns_demosaic_to_the_right_colours(encoding):
     image = smooth_image()
     decoded = decode_raw_image(as_message(encode_image_fields(image, encoding)))
