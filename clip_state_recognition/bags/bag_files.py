@@ -359,12 +359,27 @@ def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, st
             count += 1
         writer.close()
     except WriterError as err:
-        writer.abort()
-        shutil.rmtree(bag, ignore_errors=True)
+        _discard(writer, bag)
         raise BagError(f"bag '{bag}' could not be written: {err}") from err
     except BaseException:
-        writer.abort()
-        shutil.rmtree(bag, ignore_errors=True)
+        _discard(writer, bag)
         raise
     return count
+
+
+def _discard(writer: Writer, bag: Path) -> None:
+    """Stop a half-written bag and remove its folder.
+
+    ``Writer.abort`` exists from rosbags 0.11.x; older releases (down to the 0.10.9 floor)
+    only have ``close``, which may fail on a bag cut short: the folder is removed anyway.
+    """
+    abort = getattr(writer, "abort", None)
+    try:
+        if abort is not None:
+            abort()
+        else:
+            writer.close()
+    except Exception:  # noqa: BLE001 - the bag is being thrown away
+        pass
+    shutil.rmtree(bag, ignore_errors=True)
 

@@ -38,7 +38,8 @@ def add_model_arguments(parser: argparse.ArgumentParser, *, devices: bool = True
                        "--model-config: the name recorded in recognizer files)")
     group.add_argument("--pretrained", metavar="TAG", default=None,
                        help=f"open_clip pretrained tag (default {DEFAULT_PRETRAINED}; 'none' "
-                       "for random init; ignored with --checkpoint/--model-config)")
+                       "for random init; with --checkpoint: the file is a local copy of this "
+                       "tag's weights; ignored with --model-config)")
     group.add_argument("--checkpoint", metavar="PATH", type=Path, default=None,
                        help="local weights file for the model")
     group.add_argument("--model-config", metavar="PATH", type=Path, default=None,
@@ -61,7 +62,8 @@ def model_spec_from_args(args: argparse.Namespace) -> ModelSpec:
     """The :class:`ModelSpec` the model options name.
 
     With ``--checkpoint`` or ``--model-config`` and no ``--pretrained``, no pretrained tag is
-    used (the weights are local). ``--pretrained none`` asks for random init.
+    used (the weights are local); ``--checkpoint`` with ``--pretrained TAG`` names a local
+    copy of the tag's weights. ``--pretrained none`` asks for random init.
     """
     local = args.checkpoint is not None or args.model_config is not None
     if args.pretrained is None:

@@ -10,6 +10,9 @@ Where the weights come from (``ModelSpec`` forms):
     ``open_clip_config.json`` (``model_cfg`` + ``preprocess_cfg``); weights from
     ``checkpoint``, or random init when there is none;
   * ``checkpoint`` alone: a local weights file for the built-in architecture ``name``;
+  * ``checkpoint`` with ``name`` + ``pretrained`` tag: a local copy of that tag's weights
+    (an offline robot), built as the tag needs (QuickGELU, preprocessing) and identified by
+    its weights' fingerprint, so recognizers made with the downloaded tag load on it;
   * ``name`` + ``pretrained`` tag: the weights are looked up in the local Hugging Face /
     open_clip cache first; only when they are missing and the network answers are they
     downloaded, so an offline machine fails at once instead of retrying for a minute.
@@ -43,6 +46,7 @@ import torch
 from open_clip import pretrained as open_clip_pretrained
 
 from clip_state_recognition.errors import ModelLoadError
+from clip_state_recognition.core.model_identity import weights_fingerprint
 from clip_state_recognition.core.model_spec import ModelRef, ModelSpec
 from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
 
@@ -219,12 +223,14 @@ def _pretrained_weights(name: str, tag: str) -> tuple[str, dict[str, Any]]:
 
 
 class _LoadedModel:
-    """What the loader hands the embedder."""
+    """What the loader hands the embedder (``weights``: the file the weights came from)."""
 
-    def __init__(self, model: torch.nn.Module, tokenizer: Any, embed_dim: int):
+    def __init__(self, model: torch.nn.Module, tokenizer: Any, embed_dim: int,
+                 weights: Path | None = None):
         self.model = model
         self.tokenizer = tokenizer
         self.embed_dim = embed_dim
+        self.weights = weights
 
 
 def _create(model_name: str, *, device: torch.device, precision: str, random_init: bool,
@@ -305,18 +311,20 @@ def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> _Loade
     tag_cfg: dict[str, Any] = {}
     if spec.checkpoint is not None:
         checkpoint: Path | None = _check_weights_file(Path(spec.checkpoint))
+        if spec.local_copy_of_tag():
+            tag_cfg = _local_copy_tag_cfg(name, str(spec.pretrained), checkpoint)
     elif spec.pretrained:
         weights, tag_cfg = _pretrained_weights(name, spec.pretrained)
         checkpoint = Path(weights)
-        if tag_cfg.get("quick_gelu") and not model_cfg.get("quick_gelu"):
-            options["force_quick_gelu"] = True
-        preprocess = {key: tag_cfg[key] for key in ("mean", "std", "interpolation",
-                                                    "resize_mode", "fill_color")
-                      if key in tag_cfg}
-        if preprocess:
-            options["force_preprocess_cfg"] = preprocess
     else:
         checkpoint = None
+    if tag_cfg.get("quick_gelu") and not model_cfg.get("quick_gelu"):
+        options["force_quick_gelu"] = True
+    preprocess = {key: tag_cfg[key] for key in ("mean", "std", "interpolation",
+                                                "resize_mode", "fill_color")
+                  if key in tag_cfg}
+    if preprocess:
+        options["force_preprocess_cfg"] = preprocess
     try:
         model = _create(name, device=device, precision=precision,
                         random_init=checkpoint is None, pretrained=None, **options)
@@ -325,7 +333,34 @@ def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> _Loade
         raise ModelLoadError(f"model '{name}': {_first_line(err)}") from err
     if checkpoint is not None:
         _load_checkpoint(model, checkpoint, f"architecture {name}")
-    return _LoadedModel(model, tokenizer, int(model_cfg["embed_dim"]))
+    return _LoadedModel(model, tokenizer, int(model_cfg["embed_dim"]), checkpoint)
+
+
+def _local_copy_tag_cfg(name: str, tag: str, checkpoint: Path) -> dict[str, Any]:
+    """The open_clip settings of ``name``/``tag`` for a local copy of its weights.
+
+    Raises:
+        ModelLoadError: open_clip knows no such tag for ``name``.
+    """
+    tag_cfg = open_clip_pretrained.get_pretrained_cfg(name, tag)
+    if not tag_cfg:
+        known = ", ".join(open_clip.list_pretrained_tags_by_model(name)) or "none"
+        raise ModelLoadError(
+            f"model checkpoint {checkpoint}: given as a copy of {name}/{tag}, but open_clip "
+            f"knows no tag '{tag}' for {name} (it knows: {known}); set the pretrained tag to "
+            "none (--pretrained none, node parameter model_pretrained:=none) for weights that "
+            "are not a pretrained tag's")
+    return dict(tag_cfg)
+
+
+def _model_ref(spec: ModelSpec, loaded: _LoadedModel) -> ModelRef:
+    """``spec.model_ref()``, plus the fingerprint of the file a named tag resolved to."""
+    reference = spec.model_ref()
+    named_tag = spec.pretrained and spec.checkpoint is None and spec.config is None
+    if named_tag and loaded.weights is not None and loaded.weights.is_file():
+        return ModelRef(reference.name, reference.pretrained, None,
+                        weights_fingerprint(loaded.weights))
+    return reference
 
 
 def load_model(spec: ModelSpec, *, device: torch.device, precision: str) -> _LoadedModel:
@@ -368,7 +403,7 @@ class ClipEmbedder:
         self._model = loaded.model.eval()
         self._tokenizer = loaded.tokenizer
         self._embedding_dim = loaded.embed_dim
-        self._model_ref = spec.model_ref()
+        self._model_ref = _model_ref(spec, loaded)
         self._preprocess = PreprocessConfig.from_open_clip(
             open_clip.get_model_preprocess_cfg(self._model))
         self._input_dtype = {"fp16": torch.float16, "bf16": torch.bfloat16}.get(

@@ -25,22 +25,35 @@ class ModelRef:
 
     Attributes:
         name: open_clip model name (``ViT-B-32``) or the name of a local model config.
-        pretrained: open_clip pretrained tag (``openai``), or ``None`` for local weights.
-        checkpoint_sha256: SHA-256 of the local weights file, or ``None`` for a named tag.
+        pretrained: open_clip pretrained tag (``openai``): the weights are that tag's, whether
+            open_clip fetched them or they were given as a local copy; ``None`` for other
+            local weights.
+        checkpoint_sha256: SHA-256 of the local weights file's bytes, or ``None``. Kept for
+            files written before ``weights_sha256`` existed.
+        weights_sha256: Fingerprint of the weights themselves (the state dict's tensors,
+            whatever file format held them; :mod:`~clip_state_recognition.core.model_identity`),
+            or ``None`` when unknown (random init, files written before it existed).
     """
 
     name: str
     pretrained: str | None = None
     checkpoint_sha256: str | None = None
+    weights_sha256: str | None = None
 
     def matches(self, other: ModelRef) -> bool:
         """Whether recognizers made for ``self`` are valid on ``other``.
 
-        Two local checkpoints match when their weights are byte-identical (the SHA-256 is the
-        model's identity; the name is only a label, which differs e.g. between
-        ``--model-config models/fixture_clip`` and ``ModelSpec.fixture()``). Otherwise the
-        name and the pretrained tag must agree.
+        The first rule both sides can answer decides:
+
+        1. both carry ``weights_sha256``: the weights are the model's identity, so a named tag
+           and a local copy of its weights (``.pt`` or ``.safetensors``) match, and the name
+           is only a label;
+        2. both carry ``checkpoint_sha256`` (older files): the weights files are
+           byte-identical;
+        3. otherwise the name and the pretrained tag must agree.
         """
+        if self.weights_sha256 and other.weights_sha256:
+            return self.weights_sha256 == other.weights_sha256
         if self.checkpoint_sha256 and other.checkpoint_sha256:
             return self.checkpoint_sha256 == other.checkpoint_sha256
         return self.name == other.name and self.pretrained == other.pretrained
@@ -49,9 +62,17 @@ class ModelRef:
         """A short human-readable form, e.g. ``ViT-B-32/openai``."""
         if self.pretrained:
             return f"{self.name}/{self.pretrained}"
+        if self.weights_sha256:
+            return f"{self.name}@weights:{self.weights_sha256[:12]}"
         if self.checkpoint_sha256:
             return f"{self.name}@sha256:{self.checkpoint_sha256[:12]}"
         return f"{self.name} (random init)"
+
+    def identity(self) -> str:
+        """:meth:`describe` plus the weights fingerprint, when known (for mismatch messages)."""
+        if self.weights_sha256 and "@weights:" not in self.describe():
+            return f"{self.describe()} (weights {self.weights_sha256[:12]})"
+        return self.describe()
 
 
 @lru_cache(maxsize=16)
@@ -114,11 +135,30 @@ class ModelSpec:
             return self.name if self.name != DEFAULT_MODEL_NAME else Path(self.config).stem
         return self.name
 
+    def local_copy_of_tag(self) -> bool:
+        """Whether ``checkpoint`` is a local copy of the named ``pretrained`` tag's weights.
+
+        A checkpoint given together with an open_clip name and tag (and no ``config``) holds
+        that tag's weights: it is built as the tag needs (e.g. QuickGELU for ``openai``) and
+        recorded under the tag's name.
+        """
+        return self.checkpoint is not None and self.config is None and bool(self.pretrained)
+
     def model_ref(self) -> ModelRef:
-        """The :class:`ModelRef` recognizers made with this model record."""
+        """The :class:`ModelRef` recognizers made with this model record.
+
+        Local weights are fingerprinted (:func:`~clip_state_recognition.core.model_identity.
+        weights_fingerprint`, cached); for a named tag the embedder adds the fingerprint of
+        the file open_clip resolved (:attr:`ClipEmbedder.model_ref`).
+        """
         weights = self.weights_path()
         if weights is not None and weights.is_file():
-            return ModelRef(self.display_name(), None, file_sha256(weights.resolve()))
+            from clip_state_recognition.core.model_identity import weights_fingerprint
+
+            tag = self.pretrained if self.local_copy_of_tag() else None
+            name = self.name if tag else self.display_name()
+            return ModelRef(name, tag, file_sha256(weights.resolve()),
+                            weights_fingerprint(weights))
         if self.config is not None or self.checkpoint is not None:
             return ModelRef(self.display_name(), None, None)
         return ModelRef(self.name, self.pretrained, None)

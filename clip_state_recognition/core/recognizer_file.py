@@ -443,7 +443,7 @@ TOP_KEYS: tuple[str, ...] = (
     "version", "name", "description", "model", "threshold", "prompts", "provenance")
 TOP_REQUIRED: tuple[str, ...] = ("version", "name", "model", "threshold", "prompts",
                                  "provenance")
-MODEL_KEYS: tuple[str, ...] = ("name", "pretrained", "checkpoint_sha256")
+MODEL_KEYS: tuple[str, ...] = ("name", "pretrained", "checkpoint_sha256", "weights_sha256")
 MODEL_REQUIRED: tuple[str, ...] = ("name", "pretrained")
 PROMPT_KEYS: tuple[str, ...] = ("text", "polarity", "weight")
 
@@ -491,7 +491,8 @@ def _parse_document(raw: Any, source: str | None) -> Recognizer:
     model = ModelRef(
         _check_str(model_raw["name"], "model.name"),
         _check_optional_str(model_raw["pretrained"], "model.pretrained"),
-        _check_sha256(model_raw.get("checkpoint_sha256"), "model.checkpoint_sha256"))
+        _check_sha256(model_raw.get("checkpoint_sha256"), "model.checkpoint_sha256"),
+        _check_sha256(model_raw.get("weights_sha256"), "model.weights_sha256"))
     threshold = _check_float(raw["threshold"], "threshold")
     prompts = _parse_prompts(raw["prompts"])
     provenance_raw = check_keys(raw["provenance"], "provenance", PROVENANCE_KEYS,
@@ -538,8 +539,8 @@ def _check_model(recognizer: Recognizer, expected_model: ModelRef | None,
     if expected_model is None or recognizer.model.matches(expected_model):
         return
     raise RecognizerFileError(
-        f"recognizer '{recognizer.name}' was made for model {recognizer.model.describe()} "
-        f"but the loaded model is {expected_model.describe()}; its weights and threshold "
+        f"recognizer '{recognizer.name}' was made for model {recognizer.model.identity()} "
+        f"but the loaded model is {expected_model.identity()}; its weights and threshold "
         "are only valid for the model they were fitted on: re-fit it for this model with "
         "`clip-state optimize`", path=path, field="model")
 
@@ -705,6 +706,7 @@ def _as_document(recognizer: Recognizer) -> dict[str, Any]:
             "name": recognizer.model.name,
             "pretrained": recognizer.model.pretrained,
             "checkpoint_sha256": recognizer.model.checkpoint_sha256,
+            "weights_sha256": recognizer.model.weights_sha256,
         },
         "threshold": recognizer.threshold,
         "prompts": [

@@ -12,6 +12,7 @@ Fields of the file (NumPy arrays; strings as unicode arrays, nothing pickled):
 | ``model`` | () str | optional: the model, e.g. ``ViT-B-32/openai`` |
 | ``model_name``, ``model_pretrained``, ``model_checkpoint_sha256`` | () str | optional: the
   model's :class:`~clip_state_recognition.core.model_spec.ModelRef` (empty string = none) |
+| ``model_weights_sha256`` | () str | optional: the ``ModelRef``'s weights fingerprint |
 | ``ids_opt``, ``ids_eval`` | (T,), (T',) str | optional: image ids (file names) |
 | ``task`` | () str | optional: the task name (default: the file's stem) |
 """
@@ -197,6 +198,7 @@ def save_similarities(sims: SimilaritySet, path: str | os.PathLike[str]) -> Path
         fields["model_name"] = np.array(sims.model_ref.name)
         fields["model_pretrained"] = np.array(sims.model_ref.pretrained or "")
         fields["model_checkpoint_sha256"] = np.array(sims.model_ref.checkpoint_sha256 or "")
+        fields["model_weights_sha256"] = np.array(sims.model_ref.weights_sha256 or "")
     folder = target.parent if str(target.parent) else Path(".")
     if not folder.is_dir():
         raise SimilarityFileError(f"{target}: folder {folder} does not exist; create it first")
@@ -262,7 +264,8 @@ def load_similarities(path: str | os.PathLike[str]) -> SimilaritySet:
             model_ref = ModelRef(name=model_name,
                                  pretrained=_string(data, "model_pretrained") or None,
                                  checkpoint_sha256=(_string(data, "model_checkpoint_sha256")
-                                                    or None))
+                                                    or None),
+                                 weights_sha256=_string(data, "model_weights_sha256") or None)
         prompts = _strings(data, "prompts")
         return SimilaritySet(
             task=_string(data, "task") or source.stem,

@@ -184,8 +184,9 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
         "open_clip model name (with model_config: the name recorded in recognizer files)."
         + RESTART, read_only=True)),
     ("model_pretrained", DEFAULT_PRETRAINED, _descriptor(
-        "open_clip pretrained tag; '' or 'none' for random init; ignored with a local "
-        "checkpoint or model config." + RESTART, read_only=True)),
+        "open_clip pretrained tag; '' or 'none' for random init; with model_checkpoint the "
+        "file is a local copy of this tag's weights ('none' for other weights); ignored "
+        "with a model config." + RESTART, read_only=True)),
     ("model_checkpoint", "", _descriptor(
         "Local weights file for the model ('' for none)." + RESTART, read_only=True)),
     ("model_config", "", _descriptor(
@@ -368,9 +369,9 @@ class StateRecognizerNode(Node):
         checkpoint = self._string("model_checkpoint").strip()
         config = self._string("model_config").strip()
         pretrained = self._string("model_pretrained").strip()
-        local = bool(checkpoint or config)
+        # A checkpoint with a pretrained tag is a local copy of the tag's weights.
         return ModelSpec(name=self._string("model_name") or DEFAULT_MODEL_NAME,
-                         pretrained=None if local or pretrained.lower() in ("", "none")
+                         pretrained=None if config or pretrained.lower() in ("", "none")
                          else pretrained,
                          checkpoint=Path(checkpoint).expanduser() if checkpoint else None,
                          config=Path(config).expanduser() if config else None)

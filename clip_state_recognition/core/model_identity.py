@@ -1,0 +1,226 @@
+"""A CLIP model's identity by its weights: one fingerprint whatever file format holds them.
+
+The same weights are the same model whether open_clip fetched them for a pretrained tag
+(``ViT-B-32`` / ``openai`` from the Hugging Face cache) or the robot was given a local copy
+(``.pt``, ``.bin`` or ``.safetensors``). :func:`weights_fingerprint` reads a weights file's
+state dict and hashes its tensors:
+
+* keys in sorted order (a ``.safetensors`` file stores them sorted, ``torch.save`` keeps
+  insertion order; a ``state_dict`` wrapper and a ``module.`` prefix are unwrapped), each
+  key's name, dtype kind and shape, then its values;
+* floating-point tensors as little-endian ``float32`` (so fp16 weights and an fp32 copy
+  made from them agree), other tensors as little-endian values of their own dtype;
+* prefixed by :data:`FINGERPRINT_SCHEME`, so a later change of the rule cannot collide.
+
+Reading and hashing a ViT-B-32 checkpoint takes a second or two, so fingerprints are
+cached: in memory and in a small JSON file (``$XDG_CACHE_HOME/clip_state_recognition/
+weights_fingerprints.json``; ``CLIP_STATE_FINGERPRINT_CACHE`` overrides the path, an empty
+value turns the file off), keyed by the resolved path, size and modification time.
+
+``.safetensors`` files are read with NumPy alone (a memory map, one tensor at a time); torch
+is imported only for other formats.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import threading
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clip_state_recognition.errors import ModelLoadError
+
+FINGERPRINT_SCHEME = b"clip_state_recognition weights fingerprint v1\n"
+"""Prefix of every hashed stream; bump it when the rule changes."""
+CACHE_ENV = "CLIP_STATE_FINGERPRINT_CACHE"
+"""Environment variable naming the cache file (empty: no cache file)."""
+
+_memory: dict[tuple[str, int, int], str] = {}
+_lock = threading.Lock()
+
+
+def cache_path() -> Path | None:
+    """The JSON file fingerprints are cached in, or ``None`` when caching to disk is off."""
+    override = os.environ.get(CACHE_ENV)
+    if override is not None:
+        return Path(override).expanduser() if override.strip() else None
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "clip_state_recognition" / "weights_fingerprints.json"
+
+
+def _file_key(path: Path) -> tuple[str, int, int]:
+    status = path.stat()
+    return str(path.resolve()), status.st_size, status.st_mtime_ns
+
+
+def _disk_key(key: tuple[str, int, int]) -> str:
+    return f"{key[0]}|{key[1]}|{key[2]}"
+
+
+def _read_cache(file: Path) -> dict[str, str]:
+    try:
+        document = json.loads(file.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return {str(k): str(v) for k, v in document.items()} if isinstance(document, dict) else {}
+
+
+def _write_cache(file: Path, entries: dict[str, str]) -> None:
+    """Write the cache atomically; a cache that cannot be written is only a lost speed-up."""
+    try:
+        file.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile("w", encoding="utf-8", dir=file.parent,
+                                         prefix=f".{file.name}.", delete=False) as stream:
+            json.dump(entries, stream, indent=0, sort_keys=True)
+        os.replace(stream.name, file)
+    except OSError:
+        return
+
+
+_SAFETENSORS_DTYPES: dict[str, tuple[str, str]] = {
+    "F64": ("<f8", "float"), "F32": ("<f4", "float"), "F16": ("<f2", "float"),
+    "BF16": ("<u2", "float"), "I64": ("<i8", "int64"), "I32": ("<i4", "int32"),
+    "I16": ("<i2", "int16"), "I8": ("i1", "int8"), "U8": ("u1", "uint8"),
+    "BOOL": ("?", "bool"),
+}
+"""safetensors dtype -> (NumPy dtype of the stored bytes, kind hashed)."""
+
+
+def _hash_tensors(tensors: Iterator[tuple[str, str, np.ndarray]]) -> str:
+    """SHA-256 over ``(key, kind, values)`` triples, given in sorted key order."""
+    digest = hashlib.sha256(FINGERPRINT_SCHEME)
+    for key, kind, values in tensors:
+        canonical = values.astype(np.float32) if kind == "float" else values
+        canonical = np.ascontiguousarray(
+            canonical.astype(canonical.dtype.newbyteorder("<"), copy=False))
+        digest.update(f"{key}\0{kind}\0{tuple(canonical.shape)}\n".encode())
+        digest.update(canonical.tobytes())
+    return digest.hexdigest()
+
+
+def _torch_tensors(state_dict: Mapping[str, Any]) -> Iterator[tuple[str, str, np.ndarray]]:
+    import torch
+
+    for key in sorted(state_dict):
+        tensor = state_dict[key]
+        if not isinstance(tensor, torch.Tensor):
+            continue
+        values = tensor.detach().to("cpu")
+        if values.is_floating_point():
+            yield key, "float", values.to(torch.float32).contiguous().numpy()
+        else:
+            yield key, str(values.dtype).removeprefix("torch."), values.contiguous().numpy()
+
+
+def state_dict_fingerprint(state_dict: Mapping[str, Any]) -> str:
+    """SHA-256 (hex) of a state dict's tensors, by the rule of the module docstring.
+
+    Args:
+        state_dict: Parameter and buffer names mapped to torch tensors; other values are
+            ignored.
+
+    Returns:
+        64 lower-case hex digits.
+    """
+    return _hash_tensors(_torch_tensors(state_dict))
+
+
+def _safetensors_tensors(path: Path) -> Iterator[tuple[str, str, np.ndarray]]:
+    """The tensors of a ``.safetensors`` file, in sorted key order, read without torch."""
+    with open(path, "rb") as stream:
+        header_size = int.from_bytes(stream.read(8), "little")
+        header = json.loads(stream.read(header_size))
+    body = np.memmap(path, dtype=np.uint8, mode="r", offset=8 + header_size)
+    names = [name for name in header if name != "__metadata__"]
+    prefix = "module." if names and all(name.startswith("module.") for name in names) else ""
+    for key in sorted(name[len(prefix):] for name in names):
+        entry = header[prefix + key]
+        stored, kind = _SAFETENSORS_DTYPES[entry["dtype"]]
+        begin, end = entry["data_offsets"]
+        values = body[begin:end].view(np.dtype(stored)).reshape(entry["shape"])
+        if entry["dtype"] == "BF16":
+            values = (values.astype(np.uint32) << 16).view(np.float32)
+        yield key, kind, values
+
+
+def _safetensors_fingerprint(path: Path) -> str:
+    try:
+        return _hash_tensors(_safetensors_tensors(path))
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ModelLoadError(f"model weights {path}: not a readable .safetensors file "
+                             f"({err})") from err
+
+
+def read_state_dict(path: Path) -> Mapping[str, Any]:
+    """The state dict in a weights file ``torch.load`` reads (or a TorchScript archive).
+
+    Raises:
+        ModelLoadError: The file cannot be read as weights.
+    """
+    import torch
+
+    try:
+        checkpoint: Any = torch.load(str(path), map_location="cpu", weights_only=True)
+    except Exception as err:  # noqa: BLE001 - torch raises many kinds
+        try:
+            checkpoint = dict(torch.jit.load(str(path), map_location="cpu").state_dict())
+        except Exception:  # noqa: BLE001 - not TorchScript either: report the first error
+            first = (str(err).strip().splitlines() or [type(err).__name__])[0][:300]
+            raise ModelLoadError(f"model weights {path}: cannot read them ({first})") from err
+        for key in ("input_resolution", "context_length", "vocab_size"):
+            checkpoint.pop(key, None)
+    if isinstance(checkpoint, Mapping) and isinstance(checkpoint.get("state_dict"), Mapping):
+        checkpoint = checkpoint["state_dict"]
+    if not isinstance(checkpoint, Mapping):
+        raise ModelLoadError(f"model weights {path}: holds a {type(checkpoint).__name__}, "
+                             "not a state dict")
+    if checkpoint and all(str(key).startswith("module.") for key in checkpoint):
+        checkpoint = {str(key)[len("module."):]: value for key, value in checkpoint.items()}
+    return checkpoint
+
+
+def _compute(path: Path) -> str:
+    if path.suffix == ".safetensors":
+        return _safetensors_fingerprint(path)
+    return state_dict_fingerprint(read_state_dict(path))
+
+
+def weights_fingerprint(path: str | Path) -> str:
+    """The fingerprint of the weights in ``path``, computed once per file version.
+
+    Args:
+        path: A weights file (``.safetensors``, ``.pt``, ``.bin``, ...).
+
+    Returns:
+        64 lower-case hex digits, equal for the same tensors in any file format.
+
+    Raises:
+        ModelLoadError: The file does not exist or cannot be read as weights.
+    """
+    file = Path(path)
+    try:
+        key = _file_key(file)
+    except OSError as err:
+        raise ModelLoadError(f"model weights {file}: cannot read it "
+                             f"({err.strerror or err})") from err
+    with _lock:
+        if key in _memory:
+            return _memory[key]
+    cache_file = cache_path()
+    entries = _read_cache(cache_file) if cache_file is not None else {}
+    fingerprint = entries.get(_disk_key(key))
+    if fingerprint is None:
+        fingerprint = _compute(file)
+        if cache_file is not None:
+            entries = _read_cache(cache_file)
+            entries[_disk_key(key)] = fingerprint
+            _write_cache(cache_file, entries)
+    with _lock:
+        _memory[key] = fingerprint
+    return fingerprint
