@@ -10,7 +10,16 @@ PYTHON312 ?= $(shell for p in python3.12 $$HOME/.pyenv/versions/3.12*/bin/python
 # Two cores: keep each process's torch to one thread unless told otherwise.
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: venv demo test bench results fixture-model clean
+# The robot's stack (requirements-robot-stack.txt): Ubuntu 24.04 apt versions and the floors
+# of requirements-robot.txt, in its own venv. matplotlib 3.6.3 (apt's) has no Python 3.12
+# wheel: pip builds it against the system's freetype and qhull (libfreetype-dev,
+# libqhull-dev), as Ubuntu's python3-matplotlib is built.
+ROBOT_VENV  := .venv-robot
+ROBOT_PY    := $(ROBOT_VENV)/bin/python
+ROBOT_STAMP := $(ROBOT_VENV)/.installed
+MPLSETUP    := $(ROBOT_VENV)/mplsetup.cfg
+
+.PHONY: venv robot-venv demo test test-robot-stack bench results fixture-model clean
 
 venv: $(STAMP)
 
@@ -21,6 +30,23 @@ $(STAMP): requirements.txt
 	$(PY) -m pip install --quiet -r requirements.txt
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
+
+robot-venv: $(ROBOT_STAMP)
+
+$(ROBOT_STAMP): requirements-robot-stack.txt
+	@test -n "$(PYTHON312)" || { echo "error: Python 3.12 not found (ROS 2 Jazzy needs it); set PYTHON312=/path/to/python3.12" >&2; exit 2; }
+	@pkg-config --exists freetype2 qhull_r || { echo "error: building matplotlib 3.6.3 needs the system's freetype and qhull: apt-get install libfreetype-dev libqhull-dev pkg-config" >&2; exit 2; }
+	test -x $(ROBOT_PY) || $(PYTHON312) -m venv $(ROBOT_VENV)
+	printf '[libs]\nsystem_freetype = true\nsystem_qhull = true\n' > $(MPLSETUP)
+	$(ROBOT_PY) -m pip install --quiet --upgrade pip
+	MPLSETUPCFG=$(abspath $(MPLSETUP)) $(ROBOT_PY) -m pip install --quiet -r requirements-robot-stack.txt
+	$(ROBOT_PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	touch $(ROBOT_STAMP)
+
+# The whole suite on the robot's stack; CLIP_STATE_ROBOT_STACK=1 lets a test that cannot run
+# there (and says why) skip itself.
+test-robot-stack: $(ROBOT_STAMP)
+	CLIP_STATE_ROBOT_STACK=1 $(ROBOT_PY) -m pytest -q test
 
 demo: $(STAMP)
 	$(PY) -m clip_state_recognition.demo

@@ -20,13 +20,17 @@
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
-  <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-opencv</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-deap</exec_depend>
-  <exec_depend>python3-tqdm</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
-  <!-- torch, open_clip_torch and rosbags have no rosdep keys: requirements-robot.txt. -->
+  <!-- Floors: the versions Ubuntu 24.04 (Jazzy's platform) ships, which the test suite
+       passes with (make test-robot-stack). OpenCV 4.6 has no IMREAD_COLOR_RGB: the decoder
+       does not need it. -->
+  <exec_depend version_gte="1.26">python3-numpy</exec_depend>
+  <exec_depend version_gte="4.6">python3-opencv</exec_depend>
+  <exec_depend version_gte="6.0">python3-yaml</exec_depend>
+  <exec_depend version_gte="1.4">python3-deap</exec_depend>
+  <exec_depend version_gte="4.66">python3-tqdm</exec_depend>
+  <exec_depend version_gte="3.6">python3-matplotlib</exec_depend>
+  <!-- torch, open_clip_torch, safetensors and rosbags have no rosdep keys:
+       requirements-robot.txt (with their floors). -->
 
   <test_depend>python3-pytest</test_depend>
 
