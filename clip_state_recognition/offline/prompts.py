@@ -38,6 +38,17 @@ SUBJECT_SLOT = "{subject}"
 DEFAULT_TEMPLATE = f"{STATE_SLOT} {SUBJECT_SLOT}"
 INDEFINITE_ARTICLES = ("a", "an")
 RECOGNIZER_ONLY_KEYS = ("model", "threshold", "provenance")
+SHIPPED_RECOGNIZER_NAMES: dict[str, str] = {"room_door_open": "door_open"}
+"""Prompt spec -> name of the shipped recognizer made from it, where the two differ.
+
+The shipped room-door recognizers publish ``/state/door_open``, the topic the design card's
+patrol subscribes to; the prompt specs keep the paper's task names.
+"""
+
+
+def shipped_recognizer_name(spec_name: str) -> str:
+    """The name (hence ``/state/<name>`` topic) of the shipped recognizer made from a spec."""
+    return SHIPPED_RECOGNIZER_NAMES.get(spec_name, spec_name)
 """Top-level keys that mark a YAML document as a recognizer file, not a prompt spec."""
 
 # Words whose first letter misleads the a/an choice (sound, not spelling, decides).

@@ -2,7 +2,7 @@ version: 1
 origin_ns: 1700000000000000000
 bag: patrol_bag
 states:
-  room_door_open:
+  door_open:
     description: 'room door: open (false: closed)'
     in_view:
     - [0.0, 6.0]

@@ -6,6 +6,7 @@ model:
   name: ViT-B-32
   pretrained: openai
   checkpoint_sha256: null
+  weights_sha256: null
 threshold: 0.0
 prompts:
 - {text: an open elevator door, polarity: 1, weight: 1.0}

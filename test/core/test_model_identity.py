@@ -196,12 +196,18 @@ def test_files_without_a_fingerprint_keep_matching_by_name_and_tag(tmp_path: Pat
     assert errors and all("made for model ViT-B-32/openai" in str(error) for error in errors)
 
 
-def test_fixture_recognizers_from_before_the_fingerprint_still_load():
+def test_fixture_recognizers_from_before_the_fingerprint_still_load(tmp_path: Path):
     reference = ModelSpec.fixture().model_ref()
     assert reference.weights_sha256 and reference.checkpoint_sha256
-    recognizers, errors = load_recognizers([REPO / "recognizers" / "fixture"],
-                                           expected_model=reference)
-    assert errors == [] and recognizers
+    for path in sorted((REPO / "recognizers" / "fixture").glob("*.yaml")):
+        text = path.read_text()
+        assert f"weights_sha256: {reference.weights_sha256}" in text, path.name
+        older = "".join(line for line in text.splitlines(keepends=True)
+                        if "weights_sha256" not in line)
+        (tmp_path / path.name).write_text(older)
+    recognizers, errors = load_recognizers([tmp_path], expected_model=reference)
+    assert errors == [] and len(recognizers) == 12
+    assert all(recognizer.model.weights_sha256 is None for recognizer in recognizers)
 
 
 def test_matching_rules_in_order():

@@ -19,6 +19,7 @@ from clip_state_recognition.offline.prompts import (
     load_prompt_spec,
     loads_prompt_spec,
     prompts_from_file,
+    shipped_recognizer_name,
 )
 from clip_state_recognition.core.recognizer_file import (
     ModelRef,
@@ -113,9 +114,13 @@ def test_shipped_vit_b32_recognizers_load_unfitted_and_match_their_specs() -> No
     recognizers, errors = load_recognizers([VIT_B32],
                                            expected_model=ModelRef("ViT-B-32", "openai"))
     assert errors == []
-    assert sorted(r.name for r in recognizers) == sorted(PAPER_TASKS)
+    # The room door publishes /state/door_open (the design card's topic); the specs keep
+    # the paper's task names.
+    assert sorted(r.name for r in recognizers) == sorted(
+        "door_open" if task == "room_door_open" else task for task in PAPER_TASKS)
+    spec_of = {shipped_recognizer_name(task): task for task in PAPER_TASKS}
     for recognizer in recognizers:
-        prompt_file = load_prompt_spec(SPECS / f"{recognizer.name}.yaml")
+        prompt_file = load_prompt_spec(SPECS / f"{spec_of[recognizer.name]}.yaml")
         assert list(recognizer.texts) == prompt_file.texts
         np.testing.assert_array_equal(recognizer.polarity, prompt_file.polarity)
         np.testing.assert_array_equal(recognizer.weights, prompt_file.polarity)
@@ -210,7 +215,8 @@ def test_the_format_documentation_examples_are_valid() -> None:
     doc = (REPO / "doc" / "RECOGNIZER_FORMAT.md").read_text(encoding="utf-8")
     blocks = re.findall(r"```yaml\n(.*?)```", doc, re.S)
     recognizer = loads_recognizer(blocks[0], source="RECOGNIZER_FORMAT.md")
-    assert recognizer.name == "room_door_open" and recognizer.fitted
+    assert recognizer.name == "door_open" and recognizer.fitted
+    assert recognizer.model.weights_sha256 is not None
     spec_file = loads_prompt_spec(blocks[1], source="RECOGNIZER_FORMAT.md")
     assert spec_file == load_prompt_spec(SPECS / "room_door_open.yaml")
     listing = re.search(r"10 prompts per state:\n\n```\n(.*?)```", doc, re.S).group(1)

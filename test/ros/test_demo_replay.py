@@ -61,7 +61,7 @@ def offline():
 
 
 def _check_accuracy(per_state):
-    assert set(per_state) == {"room_door_open", "light_on", "water_running", "display_on",
+    assert set(per_state) == {"door_open", "light_on", "water_running", "display_on",
                               "kitchen_clean"}
     for name, accuracy in per_state.items():
         assert accuracy.frames >= MIN_SCORED_FRAMES, f"{name}: only {accuracy.frames} frames"

@@ -1,11 +1,12 @@
 # clip_state_recognition recognizer (schema: doc/RECOGNIZER_FORMAT.md)
 version: 1
-name: room_door_open
+name: door_open
 description: The door of the room is open (true) or closed (false).
 model:
   name: ViT-B-32
   pretrained: openai
   checkpoint_sha256: null
+  weights_sha256: null
 threshold: 0.0
 prompts:
 - {text: an open door, polarity: 1, weight: 1.0}
