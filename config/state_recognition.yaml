@@ -1,8 +1,11 @@
 # Parameters of the state_recognizer node; `ros2 param describe /state_recognizer NAME`
 # explains each. Read-only ones (model, device, topics, QoS) need a restart to change.
-state_recognizer:
+# Keyed /** so that it matches the node under any namespace or name.
+/**:
   ros__parameters:
-    image_topic: /head_camera/rgb/image_raw
+    # Relative input topic: the launch file's `image` argument remaps it onto the camera
+    # (default /head_camera/rgb/image_raw); with ros2 run: --ros-args -r image:=/your/camera.
+    image_topic: image
     compressed: false
     image_reliability: best_effort
     # Files and/or folders; relative paths are looked up in the working directory, then in

@@ -140,5 +140,5 @@ def test_install_ships_launch_config_and_recognizers(ros_install):
     compile(launch_file.read_text(), str(launch_file), "exec")
     assert "generate_launch_description" in launch_file.read_text()
     config = (ros_install.share / "config" / "state_recognition.yaml").read_text()
-    assert "state_recognizer:" in config and "ros__parameters:" in config
+    assert "/**:" in config and "ros__parameters:" in config
     assert list((ros_install.share / "recognizers" / "vit_b32").glob("*.yaml"))
