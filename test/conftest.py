@@ -1,15 +1,38 @@
 """Shared test set-up.
 
-Keep torch to one thread (two cores, node and publisher at once), and keep the weights
-fingerprint cache (``core.model_identity``) out of the user's home: one throw-away file per
-test session, inherited by the CLI and node processes the tests start.
+* Keep torch to one thread (two cores, node and publisher at once).
+* Keep the weights fingerprint cache (``core.model_identity``) out of the user's home: one
+  throw-away file per test session, inherited by the CLI and node processes the tests start.
+* ``@pytest.mark.not_on_robot_stack("why")``: a test that cannot run on the robot's stack
+  (``make test-robot-stack`` sets ``CLIP_STATE_ROBOT_STACK=1``; e.g. a lint tool that is only
+  in requirements.txt) is skipped there, with its reason in the report.
 """
 
 import os
 import tempfile
 from pathlib import Path
 
+import pytest
+
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault(
     "CLIP_STATE_FINGERPRINT_CACHE",
     str(Path(tempfile.mkdtemp(prefix="clip_state_fingerprints_")) / "fingerprints.json"))
+
+ROBOT_STACK = os.environ.get("CLIP_STATE_ROBOT_STACK", "") == "1"
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers", "not_on_robot_stack(reason): skip under make test-robot-stack, saying why")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if not ROBOT_STACK:
+        return
+    for item in items:
+        marker = item.get_closest_marker("not_on_robot_stack")
+        if marker is not None:
+            reason = marker.args[0] if marker.args else marker.kwargs.get("reason", "")
+            item.add_marker(pytest.mark.skip(
+                reason=f"not on the robot's stack: {reason or 'no reason given'}"))
