@@ -22,6 +22,8 @@ COMMANDS = {
 }
 
 
+@pytest.mark.not_on_robot_stack("ruff, mypy and import-linter are development tools, "
+                                "pinned in requirements.txt only")
 @pytest.mark.parametrize("tool", list(COMMANDS))
 def test_tool_reports_nothing(tool: str) -> None:
     # PYTHONPATH: analyse this checkout's package, not an installed copy.

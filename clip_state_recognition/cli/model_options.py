@@ -41,7 +41,8 @@ def add_model_arguments(parser: argparse.ArgumentParser, *, devices: bool = True
                        "--model-config: the name recorded in recognizer files)")
     group.add_argument("--pretrained", metavar="TAG", default=None,
                        help=f"open_clip pretrained tag (default {DEFAULT_PRETRAINED}; 'none' "
-                       "for random init; ignored with --checkpoint/--model-config)")
+                       "for random init; with --checkpoint: the file is a local copy of this "
+                       "tag's weights; ignored with --model-config)")
     group.add_argument("--checkpoint", metavar="PATH", type=Path, default=None,
                        help="local weights file for the model")
     group.add_argument("--model-config", metavar="PATH", type=Path, default=None,
@@ -63,8 +64,9 @@ def add_batch_size_argument(parser: argparse.ArgumentParser) -> None:
 def model_spec_from_args(args: argparse.Namespace) -> ModelSpec:
     """The :class:`ModelSpec` the model options name (see :meth:`ModelSpec.from_options`).
 
-    With ``--checkpoint`` or ``--model-config``, no pretrained tag is used (the weights are
-    local). ``--pretrained none`` asks for random init.
+    With ``--checkpoint`` or ``--model-config`` and no ``--pretrained``, no pretrained tag is
+    used (the weights are local); ``--checkpoint`` with ``--pretrained TAG`` names a local
+    copy of the tag's weights. ``--pretrained none`` asks for random init.
     """
     return ModelSpec.from_options(name=args.model, pretrained=args.pretrained,
                                   checkpoint=args.checkpoint, config=args.model_config)

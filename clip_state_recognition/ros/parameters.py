@@ -111,8 +111,9 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
         "open_clip model name (with model_config: the name recorded in recognizer files)."
         + RESTART, read_only=True)),
     ("model_pretrained", DEFAULT_PRETRAINED, descriptor(
-        "open_clip pretrained tag; '' or 'none' for random init; ignored with a local "
-        "checkpoint or model config." + RESTART, read_only=True)),
+        "open_clip pretrained tag; '' or 'none' for random init; with model_checkpoint the "
+        "file is a local copy of this tag's weights ('none' for other weights); ignored "
+        "with a model config." + RESTART, read_only=True)),
     ("model_checkpoint", "", descriptor(
         "Local weights file for the model ('' for none)." + RESTART, read_only=True)),
     ("model_config", "", descriptor(

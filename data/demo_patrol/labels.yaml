@@ -6,7 +6,7 @@ laps:
 - [35.0, 70.0]
 - [70.0, 104.0]
 states:
-  room_door_open:
+  door_open:
     description: 'room door: open (false: closed)'
     in_view:
     - [0.0, 6.0]

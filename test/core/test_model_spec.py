@@ -33,7 +33,10 @@ def test_model_options_name_the_same_spec_for_the_cli_and_the_node(tmp_path):
         name="RN50", pretrained="yfcc15m")
     for random_init in ("none", "None", "", " "):
         assert ModelSpec.from_options(pretrained=random_init).pretrained is None
-    local = ModelSpec.from_options(pretrained="openai", checkpoint=str(weights), config="")
-    assert local == ModelSpec(pretrained=None, checkpoint=weights)
+    local_copy = ModelSpec.from_options(pretrained="openai", checkpoint=str(weights), config="")
+    assert local_copy == ModelSpec(pretrained="openai", checkpoint=weights)
+    other_weights = ModelSpec.from_options(checkpoint=str(weights))
+    assert other_weights == ModelSpec(pretrained=None, checkpoint=weights)
+    assert ModelSpec.from_options(pretrained="none", checkpoint=str(weights)).pretrained is None
     home = ModelSpec.from_options(config="~/models/mine.json")
     assert home.config == Path("~/models/mine.json").expanduser() and home.pretrained is None
