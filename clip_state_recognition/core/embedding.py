@@ -310,10 +310,12 @@ def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> _Loade
                              f"model config JSON or folder for a custom model")
     options: dict[str, Any] = {}
     tag_cfg: dict[str, Any] = {}
+    checkpoint: Path | None
     if spec.checkpoint is not None:
-        checkpoint: Path | None = _check_weights_file(Path(spec.checkpoint))
+        local_weights = _check_weights_file(Path(spec.checkpoint))
+        checkpoint = local_weights
         if spec.local_copy_of_tag():
-            tag_cfg = _local_copy_tag_cfg(name, str(spec.pretrained), checkpoint)
+            tag_cfg = _local_copy_tag_cfg(name, str(spec.pretrained), local_weights)
     elif spec.pretrained:
         weights, tag_cfg = _pretrained_weights(name, spec.pretrained)
         checkpoint = Path(weights)
