@@ -9,7 +9,8 @@ The page works in seconds after the bag's start. It sends and receives::
 A list keeps the lane order (JavaScript reorders object keys that look like integers).
 Saving turns that into a schema-v1 :class:`GroundTruth` with ``origin_ns`` = the bag's
 start, validated by :func:`~clip_state_recognition.bags.labels.parse_labels`, so the page
-can never write a file that ``clip-state evaluate --bag`` rejects.
+can never write a file that ``clip-state evaluate --bag`` rejects. The page does not edit
+``laps``: a save keeps the laps of the file it replaces (re-based to the bag's start).
 """
 
 from __future__ import annotations
@@ -55,6 +56,18 @@ def page_labels(truth: GroundTruth | None, *, start_ns: int) -> dict[str, Any]:
         for name, state in truth.states.items()]}
 
 
+def laps_from_bag_start(truth: GroundTruth | None, *, start_ns: int) -> list[list[float]]:
+    """The laps of ``truth`` as ``[start, end]`` seconds after ``start_ns`` (none: ``[]``).
+
+    Args:
+        truth: Labels read from a file, or ``None`` for none yet.
+        start_ns: The bag's start (ns).
+    """
+    if truth is None:
+        return []
+    return _shifted(truth.laps, (truth.origin_ns - start_ns) / 1e9) or []
+
+
 def _rounded(value: Any) -> Any:
     if isinstance(value, list):
         return [_rounded(item) for item in value]
@@ -68,10 +81,18 @@ def _is_empty(entry: dict[str, Any]) -> bool:
         "description")
 
 
-def truth_from_page(body: Any, *, start_ns: int, bag_name: str) -> GroundTruth:
+def truth_from_page(body: Any, *, start_ns: int, bag_name: str,
+                    laps: list[list[float]] | None = None) -> GroundTruth:
     """Validate the page's label JSON and turn it into ground truth with origin ``start_ns``.
 
     Lanes with nothing marked (``in_view`` and ``holds`` empty) are left out.
+
+    Args:
+        body: The page's label JSON.
+        start_ns: The bag's start (ns), the origin of the page's times.
+        bag_name: Written as ``bag``.
+        laps: The patrol's laps in seconds after ``start_ns`` (see
+            :func:`laps_from_bag_start`), kept as they are; ``None`` or empty: no laps.
 
     Raises:
         LabelRequestError: The JSON does not have the page's shape, or the labels break the
@@ -107,8 +128,10 @@ def truth_from_page(body: Any, *, start_ns: int, bag_name: str) -> GroundTruth:
     if not document_states:
         raise LabelRequestError("label JSON: no state has an interval; mark at least one "
                                 "before saving")
-    document = {"version": 1, "origin_ns": int(start_ns), "bag": bag_name,
-                "states": document_states}
+    document: dict[str, Any] = {"version": 1, "origin_ns": int(start_ns), "bag": bag_name}
+    if laps:
+        document["laps"] = laps
+    document["states"] = document_states
     try:
         return parse_labels(document, source="labels sent by the page")
     except DatasetError as err:

@@ -31,7 +31,12 @@ from urllib.parse import unquote, urlsplit
 
 from clip_state_recognition.errors import ClipStateError, DatasetError, LabelRequestError
 from clip_state_recognition.labeler.frame_images import FrameImages
-from clip_state_recognition.labeler.label_json import LabelsFile, page_labels, truth_from_page
+from clip_state_recognition.labeler.label_json import (
+    LabelsFile,
+    laps_from_bag_start,
+    page_labels,
+    truth_from_page,
+)
 from clip_state_recognition.labeler.sources import BagFrames, RecognizerTrack
 
 STATIC_TYPES = {".html": "text/html; charset=utf-8", ".css": "text/css; charset=utf-8",
@@ -108,9 +113,19 @@ class LabelerApp:
         }
 
     def save(self, body: Any) -> dict[str, Any]:
-        """Validate the page's labels and write them; the ``POST /api/labels`` answer."""
-        truth = truth_from_page(body, start_ns=self.frames.start_ns, bag_name=self.bag_name)
+        """Validate the page's labels and write them; the ``POST /api/labels`` answer.
+
+        The page does not edit laps: the save keeps the laps of the file it replaces (none
+        when that file is missing or does not follow the schema).
+        """
+        start = self.frames.start_ns
         with self.save_lock:
+            try:
+                earlier = self.labels.read()
+            except DatasetError:
+                earlier = None
+            truth = truth_from_page(body, start_ns=start, bag_name=self.bag_name,
+                                    laps=laps_from_bag_start(earlier, start_ns=start))
             try:
                 backup = self.labels.save(truth)
             except DatasetError as err:

@@ -6,6 +6,8 @@ import os
 import shutil
 from pathlib import Path
 
+from clip_state_recognition.bags.bag_files import read_bag_info
+from clip_state_recognition.bags.labels import load_labels
 from clip_state_recognition.labeler.label_json import LabelsFile
 from clip_state_recognition.labeler.server import LabelerApp, LabelerServer, serve_in_background
 from clip_state_recognition.labeler.sources import RecognizerTrack, index_bag_frames
@@ -14,6 +16,12 @@ REPO = Path(__file__).resolve().parents[2]
 DEMO_BAG = REPO / "data" / "demo_patrol" / "patrol_bag"
 DEMO_LABELS = REPO / "data" / "demo_patrol" / "labels.yaml"
 FIXTURE_RECOGNIZERS = REPO / "recognizers" / "fixture"
+DEMO_TRUTH = load_labels(DEMO_LABELS)
+DOOR = DEMO_TRUTH.names[0]
+"""The room door's state, the first stop of every lap and the first lane of the page."""
+(DEMO_TOPIC,) = read_bag_info(DEMO_BAG).image_topics
+FRAMES = DEMO_TOPIC.count
+"""The demo bag's frames, as the bag's metadata counts them."""
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 INSTALL_HINT = ("no Chromium for the browser tests: install it with 'apt-get install chromium' "
                 "(or set CHROMIUM=/path/to/chromium)")

@@ -17,7 +17,14 @@ import struct
 from pathlib import Path
 
 import pytest
-from labeler_support import DEMO_BAG, DEMO_LABELS, FIXTURE_RECOGNIZERS
+from labeler_support import (
+    DEMO_BAG,
+    DEMO_LABELS,
+    DEMO_TRUTH,
+    DOOR,
+    FIXTURE_RECOGNIZERS,
+    FRAMES,
+)
 
 from clip_state_recognition.bags.labels import Interval, StateTruth, load_labels
 from clip_state_recognition.cli.main import main as clip_state
@@ -25,16 +32,16 @@ from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.usecases.bag_evaluation import score_decisions
 
 FIXTURE = ModelSpec.fixture()
-FRAMES = 276
 PERIOD_S = 0.25
 SCREENSHOT_ENV = "CLIP_STATE_LABELER_SCREENSHOT"
 
-EXPECTED_TWO_INTERVALS = """\
+SAVED_ALL = f"saved {len(DEMO_TRUTH.states)} states"
+EXPECTED_TWO_INTERVALS = f"""\
 version: 1
 origin_ns: 1700000000000000000
 bag: patrol_bag
 states:
-  room_door_open:
+  {DOOR}:
     in_view:
     - [0.0, 6.0]
     holds:
@@ -83,7 +90,7 @@ def test_two_intervals_labelled_with_the_keyboard_save_the_expected_yaml(
     page.goto(labeler.url)
     page.wait_for_selector("#strip img")
     assert "new labels" in page.inner_text("#status")
-    add_state(page, "room_door_open")
+    add_state(page, DOOR)
 
     go_to_frame(page, 0)
     press(page, "[")
@@ -96,23 +103,23 @@ def test_two_intervals_labelled_with_the_keyboard_save_the_expected_yaml(
     press(page, "ArrowRight", 11)
     press(page, "]")
     press(page, "t")
-    assert lane_rects(page, "room_door_open", "holds") == [(3.0, 6.0)]
+    assert lane_rects(page, DOOR, "holds") == [(3.0, 6.0)]
     press(page, "o")
-    assert lane_rects(page, "room_door_open", "holds") == [(3.0, 5.75)], "o marks one frame"
+    assert lane_rects(page, DOOR, "holds") == [(3.0, 5.75)], "o marks one frame"
     press(page, "u")
-    assert lane_rects(page, "room_door_open", "inview") == [(0.0, 6.0)]
-    assert lane_rects(page, "room_door_open", "holds") == [(3.0, 6.0)]
+    assert lane_rects(page, DOOR, "inview") == [(0.0, 6.0)]
+    assert lane_rects(page, DOOR, "holds") == [(3.0, 6.0)]
 
     status = save(page)
     assert f"saved 1 state to {labels}" in status
     assert labels.read_text() == EXPECTED_TWO_INTERVALS
     truth = load_labels(labels)
-    assert truth.label("room_door_open", 1_700_000_002_750_000_000) == -1
-    assert truth.label("room_door_open", 1_700_000_005_750_000_000) == 1
+    assert truth.label(DOOR, 1_700_000_002_750_000_000) == -1
+    assert truth.label(DOOR, 1_700_000_005_750_000_000) == 1
 
     page.reload()
-    page.wait_for_selector('.lane[data-state="room_door_open"]')
-    assert lane_rects(page, "room_door_open", "holds") == [(3.0, 6.0)]
+    page.wait_for_selector(f'.lane[data-state="{DOOR}"]')
+    assert lane_rects(page, DOOR, "holds") == [(3.0, 6.0)]
     assert "labels from" in page.inner_text("#status")
     assert log.errors == []
 
@@ -122,8 +129,8 @@ def test_edges_drag_with_the_mouse_and_the_strip_scrubs(start_labeler, demo_labe
     page, log = browser_page
     labeler = start_labeler(demo_labels_copy)
     page.goto(labeler.url)
-    page.wait_for_selector('.lane[data-state="room_door_open"]')
-    box = page.query_selector('.lane[data-state="room_door_open"] .track').bounding_box()
+    page.wait_for_selector(f'.lane[data-state="{DOOR}"]')
+    box = page.query_selector(f'.lane[data-state="{DOOR}"] .track').bounding_box()
     span = FRAMES * PERIOD_S
 
     def x_of(seconds: float) -> float:
@@ -135,13 +142,14 @@ def test_edges_drag_with_the_mouse_and_the_strip_scrubs(start_labeler, demo_labe
     page.mouse.move(x_of(1.5), middle, steps=4)
     page.mouse.move(x_of(2.0) + 0.5, middle, steps=2)
     page.mouse.up()
-    assert lane_rects(page, "room_door_open", "holds")[0] == (2.0, 6.0)
+    assert lane_rects(page, DOOR, "holds")[0] == (2.0, 6.0)
     press(page, "Control+z")
-    assert lane_rects(page, "room_door_open", "holds")[0] == (3.0, 6.0)
+    assert lane_rects(page, DOOR, "holds")[0] == (3.0, 6.0)
     press(page, "Control+y")
     assert "unsaved" in page.inner_text("#status")
-    assert "saved 5 states" in save(page)
-    assert load_labels(demo_labels_copy).states["room_door_open"].holds[0] == Interval(2.0, 6.0)
+    assert SAVED_ALL in save(page)
+    assert load_labels(demo_labels_copy).states[DOOR].holds[0] == Interval(2.0, 6.0)
+    assert load_labels(demo_labels_copy).laps == DEMO_TRUTH.laps, "Save keeps the laps"
     assert demo_labels_copy.with_name("labels.yaml.bak").read_text() == DEMO_LABELS.read_text()
 
     strip = page.query_selector("#strip").bounding_box()
@@ -151,7 +159,7 @@ def test_edges_drag_with_the_mouse_and_the_strip_scrubs(start_labeler, demo_labe
     assert page.inner_text("#frame-index") == f"frame 141 / {FRAMES}", "door in view at 35 s"
 
     def view() -> tuple[float, float]:
-        box = page.get_attribute('.lane[data-state="room_door_open"] svg', "viewBox").split()
+        box = page.get_attribute(f'.lane[data-state="{DOOR}"] svg', "viewBox").split()
         return float(box[0]), float(box[0]) + float(box[2])
 
     assert view() == (0.0, span)
@@ -278,8 +286,10 @@ def test_disagreement_marks_and_accuracy_match_evaluate_bag(start_labeler, demo_
     press(page, "]")
     press(page, "t")
     states = dict(truth.states)
+    first_lap, *later_laps = states["kitchen_clean"].holds
+    assert first_lap.start > 28.0 and first_lap.end == 34.0
     states["kitchen_clean"] = dataclasses.replace(
-        states["kitchen_clean"], holds=(Interval(28.0, 34.0), Interval(63.0, 69.0)))
+        states["kitchen_clean"], holds=(Interval(28.0, 34.0), *later_laps))
     edited = dataclasses.replace(truth, states=states)
     names = evaluation.names
     rescored = score_decisions(((frame.bag_time_ns, dict(zip(names, frame.states, strict=True)))
@@ -289,7 +299,7 @@ def test_disagreement_marks_and_accuracy_match_evaluate_bag(start_labeler, demo_
     assert marked_frames(page, "kitchen_clean") == wrong_frames(evaluation, edited,
                                                                 "kitchen_clean")
 
-    assert "saved 5 states" in save(page)
+    assert SAVED_ALL in save(page)
     results = tmp_path / "evaluate.json"
     assert clip_state(["evaluate", "--bag", str(DEMO_BAG), "--labels", str(demo_labels_copy),
                        "--recognizers", str(FIXTURE_RECOGNIZERS), "--model", "fixture-clip",

@@ -20,14 +20,18 @@ import cv2
 import numpy as np
 import pytest
 import yaml
-from labeler_support import DEMO_BAG, DEMO_LABELS, REPO
+from labeler_support import DEMO_BAG, DEMO_LABELS, DEMO_TRUTH, DOOR, FRAMES, REPO
 
 from clip_state_recognition.bags.labels import load_labels, parse_labels
 from clip_state_recognition.cli.main import main as clip_state
-from clip_state_recognition.labeler.label_json import page_labels, truth_from_page
+from clip_state_recognition.labeler.label_json import (
+    laps_from_bag_start,
+    page_labels,
+    truth_from_page,
+)
 
 START_NS = 1_700_000_000_000_000_000
-FRAMES = 276
+PERIOD_S = 0.25
 
 
 def get(url: str) -> tuple[int, bytes, str]:
@@ -65,6 +69,10 @@ def page_body(states: list[dict]) -> bytes:
     return json.dumps({"states": states}).encode()
 
 
+def pairs(intervals) -> list[list[float]]:
+    return [[item.start, item.end] for item in intervals]
+
+
 def test_session_lists_every_frame_with_its_time_and_the_labels_of_the_file(
         start_labeler, demo_labels_copy):
     labeler = start_labeler(demo_labels_copy)
@@ -75,13 +83,16 @@ def test_session_lists_every_frame_with_its_time_and_the_labels_of_the_file(
     assert session["topic"] == "/camera/image_raw/compressed"
     assert session["start_ns"] == str(START_NS)
     assert len(session["times"]) == FRAMES
-    assert session["times"][:3] == [0.0, 0.25, 0.5] and session["times"][-1] == 68.75
-    assert session["offsets_ns"][-1] == 68_750_000_000
+    last_s = (FRAMES - 1) * PERIOD_S
+    assert session["times"][:3] == [0.0, 0.25, 0.5] and session["times"][-1] == last_s
+    assert session["offsets_ns"][-1] == round(last_s * 1e9)
     names = [state["name"] for state in session["labels"]["states"]]
     assert names == list(load_labels(DEMO_LABELS).states)
     door = session["labels"]["states"][0]
-    assert door["in_view"] == [[0.0, 6.0], [35.0, 41.0]]
-    assert door["holds"] == [[3.0, 6.0], [35.0, 37.0]]
+    assert door["name"] == DOOR
+    assert len(door["in_view"]) == len(DEMO_TRUTH.laps), "the door is in view once a lap"
+    assert door["in_view"] == pairs(DEMO_TRUTH.states[DOOR].in_view)
+    assert door["holds"] == pairs(DEMO_TRUTH.states[DOOR].holds)
     assert session["recognizers"] == []
 
 
@@ -113,8 +124,8 @@ def test_frames_and_thumbnails_are_jpeg_decoded_by_the_shared_decoder(start_labe
 
 
 @pytest.mark.parametrize(("path", "status", "words"), [
-    ("/api/frame/276", 404, "276 frames"),
-    ("/api/thumb/99999", 404, "0 to 275"),
+    (f"/api/frame/{FRAMES}", 404, f"{FRAMES} frames"),
+    ("/api/thumb/99999", 404, f"0 to {FRAMES - 1}"),
     ("/api/frame/-1", 400, "not a non-negative integer"),
     ("/api/frame/1.5", 400, "not a non-negative integer"),
     ("/api/thumb/abc", 400, "not a non-negative integer"),
@@ -185,12 +196,16 @@ def test_a_post_that_is_not_json_or_too_large_is_refused(start_labeler, demo_lab
     assert demo_labels_copy.read_bytes() == before
 
 
-EXPECTED_SAVED = """\
+EXPECTED_SAVED = f"""\
 version: 1
 origin_ns: 1700000000000000000
 bag: patrol_bag
+laps:
+- [0.0, 35.0]
+- [35.0, 70.0]
+- [70.0, 104.0]
 states:
-  room_door_open:
+  {DOOR}:
     in_view:
     - [0.0, 6.0]
     holds:
@@ -205,27 +220,29 @@ def test_save_writes_the_schema_keeps_a_backup_and_reload_reads_it(start_labeler
                                                                    demo_labels_copy):
     original = demo_labels_copy.read_text()
     labeler = start_labeler(demo_labels_copy)
-    states = [{"name": "room_door_open", "description": "", "in_view": [[0.0, 6.0]],
+    states = [{"name": DOOR, "description": "", "in_view": [[0.0, 6.0]],
                "holds": [[3.0, 6.0]]},
               {"name": "light_on", "description": "", "in_view": None, "holds": [[44.5, 48.0]]},
               {"name": "display_on", "description": "", "in_view": [], "holds": []}]
     status, answer = post(labeler.url, page_body(states))
     assert status == 200, answer
-    assert answer["states"] == ["room_door_open", "light_on"]
+    assert answer["states"] == [DOOR, "light_on"]
     backup = demo_labels_copy.with_name("labels.yaml.bak")
     assert answer["backup"] == str(backup)
     assert demo_labels_copy.read_text() == EXPECTED_SAVED
     assert backup.read_text() == original
     truth = load_labels(demo_labels_copy)
     assert truth.origin_ns == START_NS
-    assert truth.label("room_door_open", START_NS + 3_000_000_000) == 1
-    assert truth.label("room_door_open", START_NS + 2_750_000_000) == -1
-    assert truth.label("room_door_open", START_NS + 6_000_000_000) is None
+    assert truth.laps == DEMO_TRUTH.laps, "Save keeps the laps, which the page does not edit"
+    assert truth.label(DOOR, START_NS + 3_000_000_000) == 1
+    assert truth.label(DOOR, START_NS + 2_750_000_000) == -1
+    assert truth.label(DOOR, START_NS + 6_000_000_000) is None
 
     states[0]["holds"] = [[2.0, 6.0]]
     status, answer = post(labeler.url, page_body(states))
     assert status == 200 and answer["backup"] is None
     assert backup.read_text() == original, "a later save of the session keeps the first backup"
+    assert load_labels(demo_labels_copy).laps == DEMO_TRUTH.laps, "and the laps"
     session = json.loads(get(labeler.url + "api/session")[1])
     assert session["labels"]["states"][0]["holds"] == [[2.0, 6.0]]
     leftovers = sorted(path.name for path in demo_labels_copy.parent.iterdir())
@@ -235,12 +252,17 @@ def test_save_writes_the_schema_keeps_a_backup_and_reload_reads_it(start_labeler
 def test_labels_with_another_origin_are_shown_and_saved_from_the_bag_start():
     document = yaml.safe_load(DEMO_LABELS.read_text())
     document["origin_ns"] = START_NS + 1_500_000_000
-    shifted = page_labels(parse_labels(document), start_ns=START_NS)
-    assert shifted["states"][0]["in_view"] == [[1.5, 7.5], [36.5, 42.5]]
-    truth = truth_from_page(shifted, start_ns=START_NS, bag_name="patrol_bag")
     original = parse_labels(document)
-    for stamp in range(START_NS, START_NS + 69_000_000_000, 250_000_000):
+    shifted = page_labels(original, start_ns=START_NS)
+    assert shifted["states"][0]["in_view"] == [[item.start + 1.5, item.end + 1.5] for item
+                                               in DEMO_TRUTH.states[DOOR].in_view]
+    laps = laps_from_bag_start(original, start_ns=START_NS)
+    assert laps == [[item.start + 1.5, item.end + 1.5] for item in DEMO_TRUTH.laps]
+    truth = truth_from_page(shifted, start_ns=START_NS, bag_name="patrol_bag", laps=laps)
+    assert truth.origin_ns == START_NS
+    for stamp in range(START_NS, START_NS + round(FRAMES * PERIOD_S * 1e9), 250_000_000):
         assert truth.labels_at(stamp) == original.labels_at(stamp)
+        assert truth.lap_at(stamp) == original.lap_at(stamp)
 
 
 def test_cli_serves_on_loopback_prints_the_url_and_stops_on_ctrl_c(tmp_path):
@@ -252,7 +274,7 @@ def test_cli_serves_on_loopback_prints_the_url_and_stops_on_ctrl_c(tmp_path):
         stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
     try:
         lines = [process.stdout.readline(), process.stdout.readline()]
-        assert "276 frames" in lines[0] and "(new file)" in lines[0], lines
+        assert f"{FRAMES} frames" in lines[0] and "(new file)" in lines[0], lines
         url = lines[1].split()[1]
         assert url.startswith("http://127.0.0.1:"), lines
         session = json.loads(get(url + "api/session")[1])
