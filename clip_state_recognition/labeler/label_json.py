@@ -2,7 +2,7 @@
 
 The page works in seconds after the bag's start. It sends and receives::
 
-    {"states": [{"name": "room_door_open", "description": "",
+    {"states": [{"name": "door_open", "description": "",
                  "in_view": [[0.0, 6.0]],        # null: always in view
                  "holds": [[3.0, 6.0]]}]}
 
