@@ -2,9 +2,9 @@
 # explains each. Read-only ones (model, device, topics, QoS) need a restart to change.
 state_recognizer:
   ros__parameters:
-    image_topic: /head_camera/rgb/image_raw
+    image_topic: image
     compressed: false
-    image_reliability: best_effort
+    image_reliability: best_available
     # Files and/or folders; relative paths are looked up in the working directory, then in
     # this package's share folder. The shipped vit_b32 files are unfitted placeholders: fit
     # them on your own labelled images (clip-state optimize) and list the results here.
@@ -24,3 +24,5 @@ state_recognizer:
     consecutive_frames: 1
     recognize_timeout_s: 5.0
     stale_input_s: 2.0
+    # false: stay unconfigured until a lifecycle manager configures and activates the node.
+    autostart: true

@@ -37,6 +37,11 @@ class RateMeter:
         self._count += count
         self._trim(now)
 
+    def total(self, now: float) -> int:
+        """Events counted in the window ending at ``now``."""
+        self._trim(now)
+        return self._count
+
     def rate(self, now: float) -> float:
         """Events per second in the window ending at ``now`` (those after the first one)."""
         self._trim(now)
@@ -58,6 +63,11 @@ class SequenceGaps:
     (``publication_sequence_number`` in rclpy's message info; Fast DDS and Cyclone DDS report
     them). The numbers count one publisher's messages, so the gaps mean something only while
     the topic has one publisher; call :meth:`reset` otherwise.
+
+    Where the missing messages went is for :meth:`RuntimeStats.record_received` to say: a
+    consumer that found a message waiting missed the others because it was busy (history
+    depth 1 keeps only the newest); one that had to wait for the message missed the others
+    in transport, since whichever of them had arrived would have been waiting for it.
     """
 
     UNSUPPORTED = 2**64 - 1
@@ -122,9 +132,8 @@ class StatsSnapshot:
     Attributes:
         received: Image messages published to the node: taken, plus those it skipped.
         processed: Frames decoded, embedded and published.
-        dropped: Frames published but never processed: replaced by a newer one while the
-            model was busy or held back by the rate limit, or lost on the way (best-effort
-            QoS); see :class:`SequenceGaps`.
+        dropped: Frames published but never processed: ``skipped_busy`` plus
+            ``lost_in_transport``.
         bad: Messages that could not be decoded.
         bad_by_field: ``bad`` split by the message field at fault.
         failed: Frames that decoded but failed in the model (counted, not published).
@@ -136,6 +145,14 @@ class StatsSnapshot:
         score_median_ms: Median time to score every recognizer and filter (recent frames).
         last_input_age_s: Seconds since the last message arrived, ``None`` before the first.
         recognizers: The last decision of every recognizer that has published one.
+        skipped_busy: Frames that reached the node but were replaced by a newer one while
+            the model was busy or the rate limit held it back.
+        lost_in_transport: Frames the publisher sent that never reached the node (sequence
+            gaps that opened while it was idle, waiting for a frame; see
+            :class:`SequenceGaps`): best-effort QoS losing fragments of large frames, or
+            full socket buffers.
+        recent_received: Messages published to the node in the recent window.
+        recent_lost_in_transport: Of those, lost in transport.
     """
 
     received: int
@@ -152,6 +169,16 @@ class StatsSnapshot:
     score_median_ms: float | None
     last_input_age_s: float | None
     recognizers: tuple[RecognizerSnapshot, ...] = field(default=())
+    skipped_busy: int = 0
+    lost_in_transport: int = 0
+    recent_received: int = 0
+    recent_lost_in_transport: int = 0
+
+    @property
+    def recent_transport_loss(self) -> float:
+        """The fraction of the recent window's frames lost in transport (0 without frames)."""
+        return (self.recent_lost_in_transport / self.recent_received
+                if self.recent_received else 0.0)
 
 
 class RuntimeStats:
@@ -161,30 +188,45 @@ class RuntimeStats:
                  latency_window: int = LATENCY_WINDOW):
         self._lock = threading.Lock()
         self._input = RateMeter(rate_window_s)
+        self._lost = RateMeter(rate_window_s)
         self._output = RateMeter(rate_window_s)
         self._latencies: deque[float] = deque(maxlen=latency_window)
         self._compute: deque[float] = deque(maxlen=latency_window)
         self._score: deque[float] = deque(maxlen=latency_window)
         self._received = 0
         self._processed = 0
-        self._dropped = 0
+        self._skipped_busy = 0
+        self._lost_in_transport = 0
         self._failed = 0
         self._bad: Counter[str] = Counter()
         self._last_input: float | None = None
         self._last: dict[str, tuple[StateResult, bool, float]] = {}
 
-    def record_received(self, now: float, *, skipped: int = 0) -> None:
-        """One message was taken; ``skipped``: messages published before it never taken."""
+    def record_received(self, now: float, *, skipped: int = 0, waited: bool = False) -> None:
+        """One message was taken; ``skipped`` messages published before it were never taken.
+
+        Args:
+            now: When it was taken.
+            skipped: Messages the publisher sent since the previous one taken (its sequence
+                gap, :meth:`SequenceGaps.skipped`).
+            waited: The consumer found nothing waiting and waited for this message: it was
+                idle, so the skipped ones were lost in transport. Otherwise (a message was
+                waiting for it) they were replaced while it was busy.
+        """
         with self._lock:
             self._received += 1 + skipped
-            self._dropped += skipped
+            if waited:
+                self._lost_in_transport += skipped
+                self._lost.record(now, skipped)
+            else:
+                self._skipped_busy += skipped
             self._last_input = now
             self._input.record(now, 1 + skipped)
 
     def record_dropped(self) -> None:
         """One taken message was replaced by a newer one before it was processed."""
         with self._lock:
-            self._dropped += 1
+            self._skipped_busy += 1
 
     def record_bad(self, fault_field: str) -> None:
         """One message could not be decoded because of ``fault_field``."""
@@ -228,7 +270,8 @@ class RuntimeStats:
                                    margin=result.margin, age_s=now - when)
                 for name, (result, state, when) in self._last.items())
             return StatsSnapshot(
-                received=self._received, processed=self._processed, dropped=self._dropped,
+                received=self._received, processed=self._processed,
+                dropped=self._skipped_busy + self._lost_in_transport,
                 bad=sum(self._bad.values()), bad_by_field=dict(self._bad),
                 failed=self._failed,
                 input_rate_hz=self._input.rate(now), processed_rate_hz=self._output.rate(now),
@@ -238,4 +281,7 @@ class RuntimeStats:
                 compute_median_ms=None if compute is None else float(np.median(compute)),
                 score_median_ms=None if score is None else float(np.median(score)),
                 last_input_age_s=None if self._last_input is None else now - self._last_input,
-                recognizers=recognizers)
+                recognizers=recognizers, skipped_busy=self._skipped_busy,
+                lost_in_transport=self._lost_in_transport,
+                recent_received=self._input.total(now),
+                recent_lost_in_transport=self._lost.total(now))

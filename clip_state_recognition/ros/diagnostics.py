@@ -9,7 +9,11 @@ publishes, so every status is tested without a running node.
   recognizer (``name``; ``message`` ``true``/``false``; values ``state``, ``raw_state``,
   ``score``, ``threshold``, ``margin``).
 * :func:`input_status`, :func:`model_status` and :func:`recognizer_status` make up the
-  ``/diagnostics`` array of :func:`node_diagnostics`.
+  ``/diagnostics`` array of :func:`node_diagnostics`. The input status tells frames lost in
+  transport (sequence gaps while the node was idle) from frames skipped while it was busy,
+  and warns with the cure when more than :data:`TRANSPORT_LOSS_WARN` of the recent frames
+  were lost in transport. A node that is not active says so instead, at level OK: it was
+  deactivated on purpose.
 """
 
 from __future__ import annotations
@@ -21,7 +25,23 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 from clip_state_recognition.core.bank import StateResult
-from clip_state_recognition.core.runtime_stats import RecognizerSnapshot, StatsSnapshot
+from clip_state_recognition.core.runtime_stats import (
+    RATE_WINDOW_S,
+    RecognizerSnapshot,
+    StatsSnapshot,
+)
+
+TRANSPORT_LOSS_WARN = 0.1
+"""Warn when more than this fraction of the recent window's frames was lost in transport."""
+TRANSPORT_LOSS_MIN_FRAMES = 3
+"""... and at least this many (one lost frame of a slow camera is no pattern)."""
+TRANSPORT_CURE = (
+    "large frames sent best effort lose UDP fragments: let publisher and node both be "
+    "reliable (image_reliability best_available or reliable, and a reliable camera driver); "
+    "on one host send frames through shared memory (FASTRTPS_DEFAULT_PROFILES_FILE="
+    "share/clip_state_recognition/config/fastdds_large_shm.xml); across hosts raise the "
+    "kernel's socket receive buffers (sysctl net.core.rmem_max)")
+"""What the transport-loss warning tells the user to do."""
 
 
 @dataclass(frozen=True)
@@ -89,8 +109,9 @@ def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[b
 
 
 def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message_type: str,
-                 stale_after_s: float) -> DiagnosticStatus:
-    """The image input: rates, counters, latency; a warning before the first or a stale image.
+                 stale_after_s: float, lifecycle_state: str = "active",
+                 reliability: str = "") -> DiagnosticStatus:
+    """The image input: rates, counters, latency; warnings for no, stale or lost frames.
 
     Args:
         snapshot: The node's counters now.
@@ -98,24 +119,41 @@ def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message
         topic: The image topic.
         message_type: The message type subscribed (``sensor_msgs/msg/Image``, ...).
         stale_after_s: Warn when the last image is older than this.
+        lifecycle_state: The node's lifecycle state; anything but ``active`` is reported as
+            not taking frames, without warnings.
+        reliability: The subscription's QoS reliability as the middleware resolved it.
     """
     age = snapshot.last_input_age_s
-    if age is None:
+    loss = snapshot.recent_transport_loss
+    if lifecycle_state != "active":
+        level, message = DiagnosticStatus.OK, (f"{lifecycle_state}: not taking frames from "
+                                               f"{topic} (activate the node to recognise)")
+    elif age is None:
         level, message = DiagnosticStatus.WARN, f"no image received on {topic} yet"
     elif age > stale_after_s:
         level, message = DiagnosticStatus.WARN, (f"input stale: last image on {topic} "
                                                  f"{age:.1f} s ago")
+    elif loss > TRANSPORT_LOSS_WARN \
+            and snapshot.recent_lost_in_transport >= TRANSPORT_LOSS_MIN_FRAMES:
+        level, message = DiagnosticStatus.WARN, (
+            f"{loss:.0%} of the frames on {topic} lost in transport in the last "
+            f"{RATE_WINDOW_S:g} s: {TRANSPORT_CURE}")
     else:
         level, message = DiagnosticStatus.OK, (
             f"{snapshot.processed_rate_hz:.1f} of {snapshot.input_rate_hz:.1f} frames/s "
             "processed")
     values = [key_value("topic", topic),
+              key_value("lifecycle_state", lifecycle_state),
               key_value("message_type", message_type),
+              key_value("reliability", reliability or None),
               key_value("input_rate_hz", round(snapshot.input_rate_hz, 3)),
               key_value("processed_rate_hz", round(snapshot.processed_rate_hz, 3)),
               key_value("frames_received", snapshot.received),
               key_value("frames_processed", snapshot.processed),
               key_value("frames_dropped", snapshot.dropped),
+              key_value("frames_skipped_busy", snapshot.skipped_busy),
+              key_value("frames_lost_in_transport", snapshot.lost_in_transport),
+              key_value("transport_loss_recent", round(loss, 3)),
               key_value("bad_messages", snapshot.bad),
               key_value("failed_frames", snapshot.failed),
               key_value("latency_median_ms", snapshot.latency_median_ms),
@@ -129,8 +167,15 @@ def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message
                             hardware_id=topic, values=values)
 
 
-def model_status(report: ModelReport, *, node_name: str) -> DiagnosticStatus:
-    """The model and the loaded recognizers; a warning while a recognizer file is rejected."""
+def model_status(report: ModelReport | None, *, node_name: str) -> DiagnosticStatus:
+    """The model and the loaded recognizers; a warning while a recognizer file is rejected.
+
+    ``report`` is ``None`` while the node is unconfigured (no model loaded).
+    """
+    if report is None:
+        return DiagnosticStatus(level=DiagnosticStatus.OK, name=f"{node_name}: model",
+                                message="unconfigured: no model loaded",
+                                values=[key_value("model", None)])
     level = DiagnosticStatus.WARN if report.rejected else DiagnosticStatus.OK
     message = (f"{len(report.recognizers)} recognizer(s) on {report.model}"
                + (f", {len(report.rejected)} file(s) rejected" if report.rejected else ""))
@@ -156,24 +201,28 @@ def recognizer_status(recognizer: RecognizerSnapshot, *, node_name: str, topic: 
                             hardware_id=topic, values=values)
 
 
-def node_diagnostics(snapshot: StatsSnapshot, report: ModelReport, *, stamp: Any,
-                     node_name: str, topic: str, message_type: str, stale_after_s: float
+def node_diagnostics(snapshot: StatsSnapshot, report: ModelReport | None, *, stamp: Any,
+                     node_name: str, topic: str, message_type: str, stale_after_s: float,
+                     lifecycle_state: str = "active", reliability: str = ""
                      ) -> DiagnosticArray:
     """The node's ``/diagnostics`` message: input, model, then every recognizer.
 
     Args:
         snapshot: The node's counters now.
-        report: The model and recognizers it runs.
+        report: The model and recognizers it runs (``None`` while unconfigured).
         stamp: The message's ``builtin_interfaces/Time``.
         node_name: The node's name.
         topic: The image topic.
         message_type: The message type subscribed.
         stale_after_s: The ``stale_input_s`` parameter.
+        lifecycle_state: The node's lifecycle state (``active``, ``inactive``, ...).
+        reliability: The image subscription's resolved QoS reliability.
     """
     array = DiagnosticArray()
     array.header.stamp = stamp
     array.status = [input_status(snapshot, node_name=node_name, topic=topic,
-                                 message_type=message_type, stale_after_s=stale_after_s),
+                                 message_type=message_type, stale_after_s=stale_after_s,
+                                 lifecycle_state=lifecycle_state, reliability=reliability),
                     model_status(report, node_name=node_name)]
     array.status += [recognizer_status(recognizer, node_name=node_name, topic=topic)
                      for recognizer in snapshot.recognizers]

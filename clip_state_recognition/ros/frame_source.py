@@ -2,15 +2,23 @@
 
 :class:`FrameSource` owns the image subscription, a
 :class:`~clip_state_recognition.ros.pulled_subscription.PulledSubscription` (history depth 1:
-frames the model has no time for are never converted to Python), and hands out one
-:class:`Frame` at a time:
+frames the model has no time for are never converted to Python), from :meth:`FrameSource.open`
+to :meth:`FrameSource.close` (the node's activation), and hands out one :class:`Frame` at a
+time:
 
 * **following the topic's type**: unless ``compressed`` was set, an idle source looks every
   :data:`TOPIC_TYPE_CHECK_S` at what the topic's publishers advertise and re-subscribes as
   ``sensor_msgs/Image`` or ``CompressedImage`` to match;
+* **following the publishers' reliability**: with ``best_available`` the middleware fixes the
+  subscription's reliability when it is made (reliable when every publisher then known is
+  reliable, also when there is none yet, and a reliable subscription never matches a
+  best-effort publisher); every :data:`TOPIC_TYPE_CHECK_S` the source compares it with the
+  publishers on the topic and re-subscribes when they call for the other one;
 * **counting**: every taken message and every one the publisher sent but the source never
   took (publication sequence gaps, while the topic has one publisher) go into the node's
-  :class:`~clip_state_recognition.core.runtime_stats.RuntimeStats`;
+  :class:`~clip_state_recognition.core.runtime_stats.RuntimeStats`: a gap before a message
+  that was already waiting is frames skipped while busy, one before a message the source
+  had to wait for is frames lost in transport;
 * **the rate limit**: with ``max_rate_hz`` set, :meth:`FrameSource.next_frame` waits until
   the next frame may start; while it is held back for longer than :data:`RATE_PROBE_S`, it
   keeps looking at the topic (so stale-input diagnostics see the camera alive) and holds only
@@ -39,7 +47,9 @@ TAKE_TIMEOUT_S = 0.2
 RATE_PROBE_S = 0.5
 """While max_rate_hz holds frames back longer than this, the topic is looked at this often."""
 TOPIC_TYPE_CHECK_S = 2.0
-"""How often an idle source checks which message type its image topic carries."""
+"""How often a source checks its topic's message type (when idle) and reliability."""
+RELIABILITY_NAMES = {ReliabilityPolicy.RELIABLE: "reliable",
+                     ReliabilityPolicy.BEST_EFFORT: "best_effort"}
 
 
 @dataclass
@@ -68,6 +78,15 @@ def takes_compressed(topic: str, *, compressed: bool) -> bool:
     return compressed or topic.rstrip("/").endswith("/compressed")
 
 
+def wanted_reliability(publishers: list[ReliabilityPolicy]) -> ReliabilityPolicy | None:
+    """What ``best_available`` resolves to for these publishers (``None``: no publisher)."""
+    if not publishers:
+        return None
+    return (ReliabilityPolicy.RELIABLE if all(
+        policy == ReliabilityPolicy.RELIABLE for policy in publishers)
+        else ReliabilityPolicy.BEST_EFFORT)
+
+
 def _age_s(received_ns: int | None) -> float:
     """Seconds since the middleware received a message (0 when it gave no time)."""
     if not received_ns:
@@ -81,7 +100,8 @@ class FrameSource:
     Args:
         node: The node owning the subscription.
         topic: The image topic.
-        reliability: The subscription's QoS reliability.
+        reliability: The subscription's QoS reliability (``BEST_AVAILABLE`` followed, see the
+            module docstring).
         compressed: The ``compressed`` parameter: take CompressedImage and never switch.
         stats: Where received and dropped frames are counted.
         limiter: The ``max_rate_hz`` limit (its rate may change at run time).
@@ -91,17 +111,45 @@ class FrameSource:
                  compressed: bool, stats: RuntimeStats, limiter: RateLimiter):
         self._node = node
         self.topic = topic
+        self._follow_reliability = reliability == ReliabilityPolicy.BEST_AVAILABLE
         self._qos = image_qos(reliability)
+        self.reliability = "" if self._follow_reliability else RELIABILITY_NAMES.get(
+            reliability, str(reliability))
+        """The subscription's reliability (resolved; ``""`` until known)."""
         self._stats = stats
         self._limiter = limiter
         self._gaps = SequenceGaps()
         self.compressed = takes_compressed(topic, compressed=compressed)
         self._follow_type = not compressed
-        self._type_checked_at = time.monotonic()
+        self._checked_at = time.monotonic()
         self._held: Frame | None = None
         self.sequence = 0
         """The sequence number of the last frame taken (0 before the first)."""
-        self._images = self._subscribe(self.compressed)
+        self._images: PulledSubscription | None = None
+
+    @property
+    def is_open(self) -> bool:
+        """Whether the source is subscribed (between :meth:`open` and :meth:`close`)."""
+        return self._images is not None
+
+    def open(self) -> None:
+        """Subscribe the topic; sequence numbers go on from the last frame taken."""
+        if self._images is None:
+            self._gaps.reset()
+            self._held = None
+            self._images = self._subscribe(self.compressed)
+
+    def close(self) -> None:
+        """Destroy the subscription: no frame reaches the node until :meth:`open`.
+
+        The caller must not be inside :meth:`next_frame` (stop the consumer first).
+        """
+        images, self._images = self._images, None
+        self._held = None
+        if self._follow_reliability:
+            self.reliability = ""
+        if images is not None:
+            images.destroy()
 
     @property
     def message_type(self) -> str:
@@ -110,6 +158,7 @@ class FrameSource:
 
     def _subscribe(self, compressed: bool) -> PulledSubscription:
         message_type = CompressedImage if compressed else Image
+        self._checked_at = time.monotonic()
         return PulledSubscription(self._node, message_type, self.topic, self._qos)
 
     def next_frame(self, stopping: threading.Event) -> Frame | None:
@@ -117,8 +166,11 @@ class FrameSource:
 
         Waits at most about :data:`TAKE_TIMEOUT_S` (or :data:`RATE_PROBE_S` while held back),
         so the caller can check for shutdown; returns ``None`` at once once ``stopping`` is
-        set. The caller processes the frame it gets before asking again.
+        set or the source is closed. The caller processes the frame it gets before asking
+        again.
         """
+        if self._images is None or stopping.is_set():
+            return None
         delay = self._limiter.delay(time.monotonic())
         if delay > RATE_PROBE_S:
             if not stopping.wait(RATE_PROBE_S):
@@ -143,32 +195,71 @@ class FrameSource:
 
     def _take(self, timeout_s: float) -> Frame | None:
         """Take the newest image (waiting up to ``timeout_s``), count what was skipped."""
-        taken = self._images.take(timeout_s)
+        images = self._images
+        if images is None:
+            return None
+        taken = images.take(0.0)
+        waited = taken is None and timeout_s > 0
+        if waited:
+            taken = images.take(timeout_s)
         now = time.monotonic()
-        if taken is None:
-            if self._follow_type and now - self._type_checked_at >= TOPIC_TYPE_CHECK_S:
-                self._type_checked_at = now
+        if now - self._checked_at >= TOPIC_TYPE_CHECK_S:
+            self._checked_at = now
+            if taken is None and self._follow_type:
                 self._follow_topic_type()
+            if self._follow_reliability:
+                self._follow_publishers_reliability()
+        if taken is None:
             return None
         message, info = taken
-        if self._images.publisher_count() == 1:
+        if images.publisher_count() == 1:
             skipped = self._gaps.skipped(info.get("publication_sequence_number"))
         else:
             self._gaps.reset()
             skipped = 0
         self.sequence += 1
-        self._stats.record_received(now, skipped=skipped)
+        self._stats.record_received(now, skipped=skipped, waited=waited)
         return Frame(self.sequence, message, now - _age_s(info.get("received_timestamp")))
+
+    def _resubscribe(self, *, compressed: bool, why: str) -> None:
+        if self._images is not None:
+            self._images.destroy()
+        self.compressed = compressed
+        self._gaps.reset()
+        self._images = self._subscribe(compressed)
+        self._node.get_logger().info(f"{self.topic} {why}")
 
     def _follow_topic_type(self) -> None:
         """Switch between Image and CompressedImage to match what the topic carries."""
-        if self._images.publisher_count() > 0:
+        if self._images is None or self._images.publisher_count() > 0:
             return
         types = {info.topic_type for info in self._node.get_publishers_info_by_topic(self.topic)}
         wanted = {COMPRESSED_TYPE: True, RAW_TYPE: False}
         if len(types) == 1 and (kind := next(iter(types))) in wanted \
                 and wanted[kind] != self.compressed:
-            self._images.destroy()
-            self.compressed = wanted[kind]
-            self._images = self._subscribe(self.compressed)
-            self._node.get_logger().info(f"{self.topic} carries {kind}: subscribed to that type")
+            self._resubscribe(compressed=wanted[kind],
+                              why=f"carries {kind}: subscribed to that type")
+
+    def _follow_publishers_reliability(self) -> None:
+        """Re-subscribe when ``best_available`` resolved otherwise than the publishers want."""
+        node = self._node
+        own = [info.qos_profile.reliability
+               for info in node.get_subscriptions_info_by_topic(self.topic)
+               if info.node_name == node.get_name()
+               and info.node_namespace == node.get_namespace()
+               and info.topic_type == self.message_type]
+        if len(own) != 1:
+            return
+        self.reliability = RELIABILITY_NAMES.get(own[0], str(own[0]))
+        wanted = wanted_reliability([
+            info.qos_profile.reliability
+            for info in node.get_publishers_info_by_topic(self.topic)
+            if info.topic_type == self.message_type])
+        if wanted is None or wanted == own[0]:
+            return
+        self.reliability = RELIABILITY_NAMES[wanted]
+        publishers = ("only reliable" if wanted == ReliabilityPolicy.RELIABLE
+                      else "a best-effort")
+        self._resubscribe(compressed=self.compressed,
+                          why=f"has {publishers} publisher(s): subscribed {self.reliability} "
+                          "(image_reliability best_available)")

@@ -32,8 +32,12 @@ from clip_state_recognition.core.stability import StabilityConfig
 from clip_state_recognition.errors import ClipStateError
 
 PACKAGE = "clip_state_recognition"
-RELIABILITIES = {"best_effort": ReliabilityPolicy.BEST_EFFORT,
+RELIABILITIES = {"best_available": ReliabilityPolicy.BEST_AVAILABLE,
+                 "best_effort": ReliabilityPolicy.BEST_EFFORT,
                  "reliable": ReliabilityPolicy.RELIABLE}
+"""``image_reliability`` values; ``best_available`` takes the publishers' reliability."""
+DEFAULT_IMAGE_TOPIC = "image"
+"""The node's relative input topic; remap it (``-r image:=/head_camera/rgb/image_raw``)."""
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "fp16", "bf16")
 INHERIT_HYSTERESIS = -1.0
@@ -94,16 +98,19 @@ def descriptor(description: str, *, read_only: bool = False,
 
 
 PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
-    ("image_topic", "/camera/image_raw", descriptor(
-        "Camera topic (sensor_msgs/Image, or CompressedImage, see 'compressed')." + RESTART,
+    ("image_topic", DEFAULT_IMAGE_TOPIC, descriptor(
+        "Camera topic (sensor_msgs/Image, or CompressedImage, see 'compressed'); relative "
+        "names resolve in the node's namespace, remap 'image' to your camera." + RESTART,
         read_only=True)),
     ("compressed", False, descriptor(
         "Subscribe sensor_msgs/CompressedImage (JPEG/PNG). When false, a topic named "
         "'.../compressed' or advertised only as CompressedImage is also taken as compressed."
         + RESTART, read_only=True)),
-    ("image_reliability", "best_effort", descriptor(
-        "Image QoS reliability (history keep-last 1, volatile)." + RESTART,
-        read_only=True, constraints="best_effort or reliable")),
+    ("image_reliability", "best_available", descriptor(
+        "Image QoS reliability (history keep-last 1, volatile): best_available takes the "
+        "publishers' (reliable when all are reliable, re-subscribing when they change), "
+        "best_effort never asks for resends, reliable matches reliable publishers only."
+        + RESTART, read_only=True, constraints="best_available, best_effort or reliable")),
     ("recognizers", None, descriptor(
         "Recognizer files and/or directories of *.yaml files; relative paths are looked up "
         "in the working directory, then in the package's share folder. Setting it reloads.")),
@@ -142,6 +149,10 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
         "How long ~/recognize waits for a fresh decodable frame.", float_range=(0.1, 600.0))),
     ("stale_input_s", 2.0, descriptor(
         "Diagnostics warn when no image arrived for this long.", float_range=(0.1, 3600.0))),
+    ("autostart", True, descriptor(
+        "Configure and activate at start-up, as a plain node. false: stay unconfigured until "
+        "a lifecycle manager (ros2 lifecycle set) configures and activates it." + RESTART,
+        read_only=True)),
 )
 
 

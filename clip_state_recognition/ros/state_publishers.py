@@ -56,20 +56,29 @@ class StatePublishers:
     def keep(self, names: Sequence[str]) -> None:
         """Publishers for exactly ``names``: new ones made, dropped ones destroyed."""
         with self._lock:
-            for name in list(self._outputs):
-                if name not in names:
-                    outputs = self._outputs.pop(name)
-                    self._node.destroy_publisher(outputs.state)
-                    if outputs.score is not None:
-                        self._node.destroy_publisher(outputs.score)
-            for name in names:
-                if name not in self._outputs:
-                    topic = f"{self._prefix}/{name}"
-                    self._outputs[name] = _Outputs(
-                        state=self._node.create_publisher(Bool, topic, STATE_QOS),
-                        score=self._node.create_publisher(Float32, f"{topic}/score",
-                                                          STATE_QOS)
-                        if self._publish_scores else None)
+            self._keep(names)
+
+    def destroy(self) -> None:
+        """Destroy every publisher, ``~/states`` too (the node's cleanup)."""
+        with self._lock:
+            self._keep(())
+            self._node.destroy_publisher(self._aggregate)
+
+    def _keep(self, names: Sequence[str]) -> None:
+        for name in list(self._outputs):
+            if name not in names:
+                outputs = self._outputs.pop(name)
+                self._node.destroy_publisher(outputs.state)
+                if outputs.score is not None:
+                    self._node.destroy_publisher(outputs.score)
+        for name in names:
+            if name not in self._outputs:
+                topic = f"{self._prefix}/{name}"
+                self._outputs[name] = _Outputs(
+                    state=self._node.create_publisher(Bool, topic, STATE_QOS),
+                    score=self._node.create_publisher(Float32, f"{topic}/score",
+                                                      STATE_QOS)
+                    if self._publish_scores else None)
 
     def publish(self, header: Any, processed: ProcessedFrame) -> None:
         """Publish one frame's states and margins, then its ``~/states`` message."""

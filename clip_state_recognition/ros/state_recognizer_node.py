@@ -44,6 +44,7 @@ model not loadable, bad parameter value), with one fatal line naming the cause.
 from __future__ import annotations
 
 import argparse
+import gc
 import sys
 import threading
 import time
@@ -57,7 +58,8 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import NameValidationException, ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.task import Future
 from rclpy.parameter import Parameter
 from rclpy.utilities import remove_ros_args
 from std_srvs.srv import Trigger
@@ -81,20 +83,30 @@ from clip_state_recognition.usecases.scoring import (
 NODE_NAME = "state_recognizer"
 EXIT_STARTUP_FAILED = 2
 FAULT_REPORT_PERIOD_S = 5.0
+WORKER_JOIN_S = 10.0
+"""How long deactivation waits for the inference thread to finish its frame."""
+SHUTDOWN_GRACE_S = 0.3
+"""How long the executor keeps serving after the shutdown transition (its answer goes out)."""
+SUCCESS = TransitionCallbackReturn.SUCCESS
+FAILURE = TransitionCallbackReturn.FAILURE
+ERROR = TransitionCallbackReturn.ERROR
 
 
-class StateRecognizerNode(Node):
+class StateRecognizerNode(LifecycleNode):
     """Subscribes a camera, publishes every recognizer's state (see the module docstring).
 
+    A managed node: constructed unconfigured (parameters, services and diagnostics only);
+    :meth:`start` (``autostart``) or the lifecycle services configure and activate it.
+
     Raises:
-        ClipStateError: at construction, when no recognizer is valid, the model cannot be
-            loaded or a parameter value is not allowed.
+        ClipStateError: at construction, when a parameter value is not allowed.
     """
 
     def __init__(self, **node_options: Any):
         super().__init__(NODE_NAME, **node_options)
         parameters.declare_node_parameters(self)
-        self._topic = self._string("image_topic")
+        self.autostart = bool(self.get_parameter("autostart").value)
+        self._topic = self.resolve_topic_name(self._string("image_topic"))
         self._spec = parameters.model_spec(self)
         self._device = parameters.choice("device", self._string("device"), parameters.DEVICES)
         self._precision = parameters.choice("precision", self._string("precision"),
@@ -102,41 +114,34 @@ class StateRecognizerNode(Node):
         self._reliability = parameters.RELIABILITIES[parameters.choice(
             "image_reliability", self._string("image_reliability"),
             tuple(parameters.RELIABILITIES))]
-        self._reload_lock = threading.RLock()
+        self._lock = threading.RLock()
+        """Held while the model, the bank or the publishers are made, swapped or freed."""
         self._waiters = FrameWaiters()
-        self._state_outputs = StatePublishers(
-            self, prefix=self._string("state_prefix").rstrip("/") or "/state",
-            publish_scores=bool(self.get_parameter("publish_scores").value))
         self._load_errors: list[str] = []
         self._stats = RuntimeStats()
         self._faults = FaultThrottle(FAULT_REPORT_PERIOD_S)
         self._limiter = RateLimiter(float(self.get_parameter("max_rate_hz").value))
+        self._lifecycle_state = "unconfigured"
+        self._embedder: Any | None = None
+        self._pipeline: FramePipeline | None = None
+        self._state_outputs: StatePublishers | None = None
+        self._worker: threading.Thread | None = None
         self._stopping = threading.Event()
-
-        self._embedder = self._load_model()
-        recognizers = self._read_recognizers(self._recognizer_paths())
-        before = self._embedder.prompts_encoded
-        bank = RecognizerBank.build(recognizers, self._embedder)
-        self._pipeline = FramePipeline(self._embedder, bank, filters=StateFilterBank())
-        self._apply_recognizers(bank)
-        self.get_logger().info(
-            f"model {self._embedder.model_ref.describe()} on {self._embedder.device} "
-            f"({self._precision}); {len(bank)} recognizer(s), "
-            f"{self._embedder.prompts_encoded - before} prompt(s) encoded: "
-            f"{', '.join(bank.names)}")
+        self._reporting_failures = True
+        self.configure_error = ""
+        """Why the last configuration failed (``""`` when it did not)."""
+        self.finished = Future()
+        """Done once the shutdown transition has run: the process may exit."""
+        self._frames = FrameSource(self, self._topic, reliability=self._reliability,
+                                   compressed=bool(self.get_parameter("compressed").value),
+                                   stats=self._stats, limiter=self._limiter)
         self._connect()
-        self._worker = threading.Thread(target=self._run_inference, name="inference",
-                                        daemon=True)
-        self._worker.start()
 
     # --- start-up -------------------------------------------------------------------------
 
     def _connect(self) -> None:
-        """Create the diagnostics, subscription, services and timers."""
+        """Create the diagnostics, services and timers (they serve in every state)."""
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._frames = FrameSource(self, self._topic, reliability=self._reliability,
-                                   compressed=bool(self.get_parameter("compressed").value),
-                                   stats=self._stats, limiter=self._limiter)
         # One group per service: a pending ~/recognize never blocks frames or ~/reload.
         self.create_service(Trigger, "~/recognize", self._on_recognize,
                             callback_group=MutuallyExclusiveCallbackGroup())
@@ -146,6 +151,22 @@ class StateRecognizerNode(Node):
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._parameters_changed)
 
+    def start(self) -> None:
+        """Configure and activate now (``autostart``), as a plain node starts.
+
+        Raises:
+            ClipStateError: configuration failed (no valid recognizer, model not loadable),
+                with the cause; nothing was logged for it.
+        """
+        self._reporting_failures = False
+        try:
+            if self.trigger_configure() != SUCCESS:
+                raise ClipStateError(self.configure_error or "configuration failed")
+            if self.trigger_activate() != SUCCESS:
+                raise ClipStateError(f"activation failed: {self.configure_error}")
+        finally:
+            self._reporting_failures = True
+
     def _string(self, name: str) -> str:
         return str(self.get_parameter(name).value)
 
@@ -154,9 +175,9 @@ class StateRecognizerNode(Node):
         return resolve_recognizer_paths(list(values or []),
                                         share_dir=parameters.share_directory())
 
-    def _read_recognizers(self, paths: Sequence[Path]) -> list[Recognizer]:
+    def _read_recognizers(self, paths: Sequence[Path], embedder: Any) -> list[Recognizer]:
         """Load the files, log one error per broken file; raise if none is valid."""
-        model = self._embedder.model_ref
+        model = embedder.model_ref
         recognizers, errors = load_recognizers(paths, expected_model=model)
         self._load_errors = [str(error) for error in errors]
         for error in errors:
@@ -182,34 +203,153 @@ class StateRecognizerNode(Node):
 
         return ClipEmbedder(self._spec, device=self._device, precision=self._precision)
 
+    # --- lifecycle transitions -----------------------------------------------------------
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Load the model and the recognizers, create the state publishers."""
+        self.configure_error = ""
+        try:
+            with self._lock:
+                self._configure()
+        except ClipStateError as error:
+            self._release_model()
+            self.configure_error = str(error)
+            if self._reporting_failures:
+                self.get_logger().error(f"configure failed: {error}; fix it and configure "
+                                        "again")
+            return FAILURE
+        except Exception as error:  # noqa: BLE001 - rclpy would swallow it unreported
+            self._release_model()
+            self.configure_error = f"{type(error).__name__}: {error}"
+            self.get_logger().error(f"configure failed: {self.configure_error}")
+            return FAILURE
+        self._lifecycle_state = "inactive"
+        return SUCCESS
+
+    def _configure(self) -> None:
+        embedder = self._load_model()
+        recognizers = self._read_recognizers(self._recognizer_paths(), embedder)
+        bank = RecognizerBank.build(recognizers, embedder)
+        self._embedder = embedder
+        self._pipeline = FramePipeline(embedder, bank, filters=StateFilterBank())
+        self._state_outputs = StatePublishers(
+            self, prefix=self._string("state_prefix").rstrip("/") or "/state",
+            publish_scores=bool(self.get_parameter("publish_scores").value))
+        self._apply_recognizers(bank)
+        self.get_logger().info(
+            f"model {embedder.model_ref.describe()} on {embedder.device} "
+            f"({self._precision}); {len(bank)} recognizer(s), "
+            f"{embedder.prompts_encoded} prompt(s) encoded: {', '.join(bank.names)}")
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Subscribe the camera and start the inference thread."""
+        try:
+            self._frames.open()
+        except Exception as error:  # noqa: BLE001 - reported, the node stays inactive
+            self.configure_error = f"subscribing {self._topic}: {error}"
+            self.get_logger().error(f"activate failed: {self.configure_error}")
+            return FAILURE
+        self._stopping = threading.Event()
+        self._worker = threading.Thread(target=self._run_inference, args=(self._stopping,),
+                                        name="inference", daemon=True)
+        self._lifecycle_state = "active"
+        self._worker.start()
+        self.get_logger().info(f"active: recognising frames from {self._topic}")
+        return SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop the inference thread and unsubscribe; the latched states stay."""
+        self._deactivate()
+        self.get_logger().info(f"inactive: not taking frames from {self._topic}")
+        return SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Free the model (and its CUDA memory) and destroy the state publishers."""
+        self._release_model()
+        self.get_logger().info("unconfigured: model freed")
+        return SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop and free everything; the process then exits 0."""
+        self._deactivate()
+        self._release_model()
+        self._lifecycle_state = "finalized"
+        if not self.finished.done():
+            self.finished.set_result(True)
+        return SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """After a failed transition: stop and free everything, back to unconfigured."""
+        self._deactivate()
+        self._release_model()
+        return SUCCESS
+
+    def _deactivate(self) -> None:
+        self._lifecycle_state = "inactive" if self._pipeline is not None else "unconfigured"
+        self._stop_worker()
+        self._frames.close()
+        self._waiters.release_all()
+
+    def _stop_worker(self) -> None:
+        self._stopping.set()
+        worker, self._worker = self._worker, None
+        if worker is not None and worker.is_alive() and threading.current_thread() is not worker:
+            worker.join(timeout=WORKER_JOIN_S)
+
+    def _release_model(self) -> None:
+        """Drop the pipeline, the model and the publishers; empty the CUDA cache if used."""
+        with self._lock:
+            on_cuda = self._embedder is not None and str(self._embedder.device).startswith(
+                "cuda")
+            if self._state_outputs is not None:
+                self._state_outputs.destroy()
+            self._state_outputs = None
+            self._pipeline = None
+            self._embedder = None
+            self._stats.forget_recognizers_except(())
+            self._lifecycle_state = "unconfigured"
+        gc.collect()
+        if on_cuda:
+            import torch
+
+            torch.cuda.empty_cache()
+
     # --- recognizers, publishers and stability ----------------------------------------------
 
     def _apply_recognizers(self, bank: RecognizerBank) -> None:
         """Make the outputs and stability parameters of ``bank`` and start scoring with it."""
+        pipeline, outputs = self._pipeline, self._state_outputs
+        if pipeline is None or outputs is None:
+            return
         parameters.declare_stability_parameters(self, bank.names,
                                                 report=self.get_logger().error)
-        self._state_outputs.keep(bank.names)
-        self._pipeline.swap_bank(bank)
-        self._configure_stability()
+        outputs.keep(bank.names)
+        pipeline.swap_bank(bank)
+        self._configure_stability(pipeline)
         self._stats.forget_recognizers_except(bank.names)
 
-    def _configure_stability(self) -> None:
+    def _configure_stability(self, pipeline: FramePipeline) -> None:
         """Apply the stability parameters (under the pipeline's lock, between two frames)."""
-        default, overrides = parameters.stability_settings(self, self._pipeline.bank.names)
-        self._pipeline.configure_stability(default, overrides)
+        default, overrides = parameters.stability_settings(self, pipeline.bank.names)
+        pipeline.configure_stability(default, overrides)
 
     def reload(self, value: Any = None) -> tuple[bool, str]:
         """Re-read the recognizer files; returns ``(success, message)`` for a service answer."""
-        with self._reload_lock:
+        with self._lock:
+            pipeline, embedder = self._pipeline, self._embedder
+            if pipeline is None or embedder is None:
+                return False, (f"{self.get_fully_qualified_name()} is unconfigured: no model "
+                               "to load recognizers for; configure it first (ros2 lifecycle "
+                               f"set {self.get_fully_qualified_name()} configure)")
             paths = self._recognizer_paths(value)
             try:
-                recognizers = self._read_recognizers(paths)
-                before = self._embedder.prompts_encoded
-                bank = RecognizerBank.build(recognizers, self._embedder)
+                recognizers = self._read_recognizers(paths, embedder)
+                before = embedder.prompts_encoded
+                bank = RecognizerBank.build(recognizers, embedder)
             except ClipStateError as error:
-                kept = ", ".join(self._pipeline.bank.names)
+                kept = ", ".join(pipeline.bank.names)
                 return False, f"reload failed, still running {kept}: {error}"
-            encoded = self._embedder.prompts_encoded - before
+            encoded = embedder.prompts_encoded - before
             self._apply_recognizers(bank)
         message = (f"loaded {len(bank)} recognizer(s): {', '.join(bank.names)}; "
                    f"{len(bank.prompt_texts)} prompt(s), {encoded} newly encoded, "
@@ -230,22 +370,29 @@ class StateRecognizerNode(Node):
         return SetParametersResult(successful=True)
 
     def _recognizers_problem(self, values: list[str]) -> str | None:
-        """Why a new ``recognizers`` value would load nothing (``None``: it loads)."""
-        if not hasattr(self, "_embedder"):
+        """Why a new ``recognizers`` value would load nothing (``None``: it loads).
+
+        Unconfigured, there is no model to check against: configuration checks the files.
+        """
+        embedder = getattr(self, "_embedder", None)
+        if embedder is None:
             return None
         recognizers, errors = load_recognizers(self._recognizer_paths(values),
-                                               expected_model=self._embedder.model_ref)
+                                               expected_model=embedder.model_ref)
         return None if recognizers else "no valid recognizer: " + " | ".join(
             str(error) for error in errors)
 
     def _parameters_changed(self, changed: list[Parameter]) -> None:
-        if not hasattr(self, "_pipeline"):
+        if not hasattr(self, "_frames"):
             return
         names = {parameter.name for parameter in changed}
         if "max_rate_hz" in names:
             self._limiter.max_rate_hz = float(self.get_parameter("max_rate_hz").value)
+        pipeline = self._pipeline
+        if pipeline is None:
+            return
         if any(parameters.is_stability_parameter(name) for name in names):
-            self._configure_stability()
+            self._configure_stability(pipeline)
         if "recognizers" in names:
             success, message = self.reload()
             if not success:
@@ -253,38 +400,41 @@ class StateRecognizerNode(Node):
 
     # --- frames ---------------------------------------------------------------------------
 
-    def _run_inference(self) -> None:
-        while not self._stopping.is_set():
+    def _run_inference(self, stopping: threading.Event) -> None:
+        while not stopping.is_set():
             try:
-                frame = self._frames.next_frame(self._stopping)
+                frame = self._frames.next_frame(stopping)
             except Exception as error:  # noqa: BLE001 - reported; shutdown ends the loop
-                if self._stopping.is_set() or not self.context.ok():
+                if stopping.is_set() or not self.context.ok():
                     break
                 self._report_fault("take", f"taking a frame from {self._topic} failed: "
                                    f"{type(error).__name__}: {error}", error=True)
-                self._stopping.wait(TAKE_TIMEOUT_S)
+                stopping.wait(TAKE_TIMEOUT_S)
                 continue
             if frame is None:
                 continue
             try:
                 self._handle(frame)
             except Exception as error:  # noqa: BLE001 - one bad frame never stops the node
-                if self._stopping.is_set() or not self.context.ok():
+                if stopping.is_set() or not self.context.ok():
                     break
                 self._stats.record_failed()
                 self._report_fault("processing", f"frame from {self._topic} failed in the "
                                    f"model: {type(error).__name__}: {error}", error=True)
 
     def _handle(self, frame: Frame) -> None:
+        pipeline, outputs = self._pipeline, self._state_outputs
+        if pipeline is None or outputs is None:
+            return
         try:
-            processed = self._pipeline.process(frame.message, source=self._topic)
+            processed = pipeline.process(frame.message, source=self._topic)
         except ImageDecodeError as error:
             field_name, fault = ((error.field, error.fault) if isinstance(error, ImageFieldError)
                                  else ("data", "invalid"))
             self._stats.record_bad(field_name)
             self._report_fault(f"bad:{field_name}/{fault}", f"bad image skipped: {error}")
             return
-        self._state_outputs.publish(frame.message.header, processed)
+        outputs.publish(frame.message.header, processed)
         self._stats.record_processed(time.monotonic(), received_at=frame.received_at,
                                      compute_s=processed.compute_s,
                                      score_s=processed.score_s,
@@ -302,14 +452,28 @@ class StateRecognizerNode(Node):
 
     # --- services ---------------------------------------------------------------------------
 
+    def _not_active(self) -> str | None:
+        """Why ``~/recognize`` cannot answer now (``None`` while active)."""
+        state = self._lifecycle_state
+        if state == "active":
+            return None
+        name = self.get_fully_qualified_name()
+        steps = "activate" if state == "inactive" else "configure, then activate"
+        return (f"{name} is {state}: it takes no frames; {steps} it first "
+                f"(ros2 lifecycle set {name} {steps.split(',')[0]})")
+
     def _on_recognize(self, request: Trigger.Request, response: Trigger.Response
                       ) -> Trigger.Response:
+        refusal = self._not_active()
+        if refusal is not None:
+            response.success, response.message = False, refusal
+            return response
         timeout = float(self.get_parameter("recognize_timeout_s").value)
         answer = self._waiters.wait(after_sequence=self._frames.sequence, timeout_s=timeout)
         response.success = answer is not None
-        response.message = answer if answer is not None else (
+        response.message = answer if answer is not None else (self._not_active() or (
             f"no decodable frame on {self._topic} within {timeout:g} s; is the camera "
-            "publishing?")
+            "publishing?"))
         return response
 
     def _on_reload(self, request: Trigger.Request, response: Trigger.Response
@@ -318,48 +482,64 @@ class StateRecognizerNode(Node):
         return response
 
     def _publish_diagnostics(self) -> None:
-        bank = self._pipeline.bank
-        report = diagnostics.ModelReport(
-            model=self._embedder.model_ref.describe(), device=str(self._embedder.device),
-            precision=self._precision, recognizers=tuple(bank.names),
-            prompts=len(bank.prompt_texts), rejected=tuple(self._load_errors))
+        pipeline, embedder = self._pipeline, self._embedder
+        report = None
+        if pipeline is not None and embedder is not None:
+            bank = pipeline.bank
+            report = diagnostics.ModelReport(
+                model=embedder.model_ref.describe(), device=str(embedder.device),
+                precision=self._precision, recognizers=tuple(bank.names),
+                prompts=len(bank.prompt_texts), rejected=tuple(self._load_errors))
         self._diagnostics.publish(diagnostics.node_diagnostics(
             self._stats.snapshot(time.monotonic()), report,
             stamp=self.get_clock().now().to_msg(), node_name=self.get_name(),
             topic=self._topic, message_type=self._frames.message_type,
-            stale_after_s=float(self.get_parameter("stale_input_s").value)))
+            stale_after_s=float(self.get_parameter("stale_input_s").value),
+            lifecycle_state=self._lifecycle_state, reliability=self._frames.reliability))
 
     # --- shutdown ---------------------------------------------------------------------------
 
     def stop(self) -> None:
         """Stop the inference thread and release any waiting service call."""
-        self._stopping.set()
-        if self._worker.is_alive() and threading.current_thread() is not self._worker:
-            self._worker.join(timeout=5.0)
+        self._stop_worker()
         self._waiters.release_all()
 
     def destroy_node(self) -> None:
         """Stop inference, then destroy the node's entities."""
-        if hasattr(self, "_worker"):
+        if hasattr(self, "_frames"):
             self.stop()
         super().destroy_node()
 
 
+def spin_until_finished(node: StateRecognizerNode, executor: MultiThreadedExecutor) -> None:
+    """Serve until the shutdown transition (then a moment more, so its answer goes out)."""
+    executor.spin_until_future_complete(node.finished)
+    if not node.finished.done():
+        return
+    deadline = time.monotonic() + SHUTDOWN_GRACE_S
+    while rclpy.ok(context=node.context) and (left := deadline - time.monotonic()) > 0:
+        executor.spin_once(timeout_sec=left)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the node until Ctrl-C or SIGTERM; returns the process exit status."""
+    """Run the node until Ctrl-C, SIGTERM or its shutdown transition; the exit status."""
     arguments = list(sys.argv if argv is None else argv)
     parser = argparse.ArgumentParser(
         prog=NODE_NAME, description="Publish robot states recognised by CLIP from a camera. "
-        "Configure with ROS parameters: --ros-args -p image_topic:=... -p recognizers:=[...]")
+        "A managed (lifecycle) node; with autostart (the default) it configures and "
+        "activates itself. Configure with ROS parameters: --ros-args -r image:=/camera/topic "
+        "-p recognizers:=[...]")
     parser.parse_args(remove_ros_args(args=arguments)[1:])
     rclpy.init(args=arguments)
     node: StateRecognizerNode | None = None
     status = 0
     try:
         node = StateRecognizerNode()
+        if node.autostart:
+            node.start()
         executor = MultiThreadedExecutor(num_threads=4)
         executor.add_node(node)
-        executor.spin()
+        spin_until_finished(node, executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         status = 0
     except (ClipStateError, NameValidationException, ParameterException) as error:

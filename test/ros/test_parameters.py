@@ -37,8 +37,9 @@ def test_every_parameter_of_the_shipped_config_is_in_the_table_with_its_default(
     shipped = next(iter(config.values()))["ros__parameters"]
     defaults = {name: default for name, default, _ in parameters.PARAMETERS}
     assert set(shipped) == set(defaults)
-    # The shipped file names a robot's camera and the shipped recognizers as examples.
-    examples = {"image_topic", "recognizers"}
+    # The shipped file names the shipped recognizers as an example; the topic is the node's
+    # own relative default (remapped in launch), the same in code, config and README.
+    examples = {"recognizers"}
     for name, value in shipped.items():
         if name not in examples:
             assert value == defaults[name], name
