@@ -3,7 +3,16 @@
 ::
 
     ros2 run clip_state_recognition state_recognizer --ros-args \\
-        -p image_topic:=/head_camera/rgb/image_raw -p recognizers:="['/path/to/dir']"
+        -r image:=/head_camera/rgb/image_raw -p recognizers:="['/path/to/dir']"
+
+A managed (``rclpy.lifecycle``) node. Unconfigured it serves its parameters, ``~/reload``
+and ``~/recognize`` (both refusing with what to do) and ``/diagnostics``; ``configure`` loads
+the model and the recognizers and creates the state publishers; ``activate`` subscribes the
+camera and starts the inference thread; ``deactivate`` stops both (no frame reaches the
+node, the state topics keep their latched values); ``cleanup`` frees the model (and empties
+the CUDA cache) and destroys the state publishers; ``shutdown`` ends the process with status
+0. With ``autostart`` (the default) it configures and activates itself at start-up, as a
+plain node would.
 
 Thin glue over the core (:mod:`clip_state_recognition.usecases.scoring`): an inference thread
 takes the newest image from :mod:`~clip_state_recognition.ros.frame_source` whenever it is
@@ -21,10 +30,12 @@ Topics (``P`` is ``state_prefix``, default ``/state``):
   * ``~/states`` ``diagnostic_msgs/DiagnosticArray``: one per processed frame, with the
     image's header; one status per recognizer (``name``; ``message`` ``true``/``false``;
     values ``state``, ``raw_state``, ``score``, ``threshold``, ``margin``).
-  * ``/diagnostics``: input and processed rates, dropped and bad frames, latency, model,
-    device and every recognizer's last state, score and age; stale input is a warning.
-    Frames the publisher sent while the model was busy count as dropped (from the
-    publication sequence numbers, while the topic has one publisher).
+  * ``/diagnostics``: lifecycle state, input and processed rates, dropped and bad frames,
+    latency, model, device and every recognizer's last state, score and age; stale input is
+    a warning. Frames the publisher sent but the node never processed count as dropped
+    (from the publication sequence numbers, while the topic has one publisher), split into
+    skipped while busy and lost in transport; high transport loss is a warning naming the
+    cure.
 
 Services (``std_srvs/Trigger``): ``~/recognize`` answers (JSON in ``message``) with every
 state for the next decodable frame received after the request; ``~/reload`` re-reads the
@@ -37,8 +48,10 @@ plus ``stability.<name>.hysteresis`` and ``stability.<name>.consecutive_frames``
 recognizer. Large raw frames on one host travel best through shared memory:
 ``config/fastdds_large_shm.xml``.
 
-Exit status: 0 after Ctrl-C or SIGTERM; 2 when the node cannot start (no valid recognizer,
-model not loadable, bad parameter value), with one fatal line naming the cause.
+Exit status: 0 after Ctrl-C, SIGTERM or the shutdown transition; 2 when the node cannot
+start (a bad parameter value; with ``autostart``, also no valid recognizer or a model that
+cannot be loaded), with one fatal line naming the cause. Without ``autostart`` a failed
+``configure`` is one error line and the node stays unconfigured.
 """
 
 from __future__ import annotations
