@@ -98,3 +98,36 @@ def test_frame_states_copy_the_header_and_skip_recognizers_without_publishers():
     assert values(door) == {"state": "false", "raw_state": "true", "score": "0.4",
                             "threshold": "0.3", "margin": "0.1"}
     assert len(diagnostics.frame_states(header, results, [True, True]).status) == 2
+
+
+def test_high_transport_loss_warns_with_the_cure_and_busy_skips_do_not():
+    def status(**counts) -> DiagnosticStatus:
+        lossy = StatsSnapshot(**{**snapshot(age_s=0.1).__dict__, **counts})
+        return diagnostics.input_status(lossy, node_name=NODE, topic=TOPIC,
+                                        message_type="sensor_msgs/msg/Image",
+                                        stale_after_s=2.0, reliability="best_effort")
+
+    lossy = status(lost_in_transport=30, skipped_busy=2, recent_received=50,
+                   recent_lost_in_transport=30)
+    assert lossy.level == DiagnosticStatus.WARN
+    assert lossy.message.startswith(f"60% of the frames on {TOPIC} lost in transport")
+    for cure in ("reliable", "fastdds_large_shm.xml", "net.core.rmem_max"):
+        assert cure in lossy.message
+    shown = values(lossy)
+    assert shown["frames_lost_in_transport"] == "30" and shown["frames_skipped_busy"] == "2"
+    assert shown["transport_loss_recent"] == "0.6" and shown["reliability"] == "best_effort"
+    busy = status(skipped_busy=40, recent_received=50, recent_lost_in_transport=2)
+    assert busy.level == DiagnosticStatus.OK, "skips while busy are the design, not a fault"
+
+
+def test_an_inactive_or_unconfigured_node_says_so_without_warning():
+    inactive = diagnostics.input_status(snapshot(age_s=None), node_name=NODE, topic=TOPIC,
+                                        message_type="sensor_msgs/msg/Image",
+                                        stale_after_s=2.0, lifecycle_state="inactive")
+    assert inactive.level == DiagnosticStatus.OK
+    assert inactive.message == (f"inactive: not taking frames from {TOPIC} (activate the "
+                                "node to recognise)")
+    assert values(inactive)["lifecycle_state"] == "inactive"
+    unconfigured = diagnostics.model_status(None, node_name=NODE)
+    assert unconfigured.level == DiagnosticStatus.OK
+    assert unconfigured.message == "unconfigured: no model loaded"

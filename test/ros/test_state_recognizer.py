@@ -259,13 +259,14 @@ def test_parameters_have_descriptors_and_read_only_ones_refuse_changes(harness):
     names = ["model_name", "device", "image_topic", "max_rate_hz", "hysteresis",
              "consecutive_frames", "recognizers", "image_reliability", "publish_scores",
              "state_prefix", "model_pretrained", "model_checkpoint", "model_config",
-             "precision", "compressed"]
+             "precision", "compressed", "autostart"]
     response = harness.helper.call(DescribeParameters, f"{NODE}/describe_parameters",
                                    DescribeParameters.Request(names=names))
     by_name = {descriptor.name: descriptor for descriptor in response.descriptors}
     assert set(by_name) == set(names)
     assert all(descriptor.description for descriptor in by_name.values())
-    for name in ("model_name", "device", "image_topic", "precision", "state_prefix"):
+    for name in ("model_name", "device", "image_topic", "precision", "state_prefix",
+                 "autostart", "image_reliability"):
         assert by_name[name].read_only, name
     assert not by_name["recognizers"].read_only
     assert by_name["max_rate_hz"].floating_point_range[0].to_value > 0
