@@ -248,7 +248,7 @@ def declare_stability_parameters(node: Node, names: Sequence[str], *,
             is_float = isinstance(default, float)
             parameter_descriptor = descriptor(
                 f"{key} of recognizer '{name}' ({default}: use the node default).",
-                float_range=bounds if is_float else None,  # type: ignore[arg-type]
+                float_range=bounds if is_float else None,
                 int_range=None if is_float else bounds)  # type: ignore[arg-type]
             node.declare_parameter(parameter, default, parameter_descriptor)
             problem = check_number(node.get_parameter(parameter), parameter_descriptor)
