@@ -65,8 +65,8 @@ class SequenceGaps:
     the topic has one publisher; call :meth:`reset` otherwise.
 
     Where the missing messages went is for :meth:`RuntimeStats.record_received` to say: a
-    consumer that found a message waiting missed the others because it was busy (history
-    depth 1 keeps only the newest); one that had to wait for the message missed the others
+    consumer that found a message waiting missed the others because it was busy (a short
+    history keeps only the newest); one that had to wait for the message missed the others
     in transport, since whichever of them had arrived would have been waiting for it.
     """
 
@@ -285,3 +285,41 @@ class RuntimeStats:
                 lost_in_transport=self._lost_in_transport,
                 recent_received=self._input.total(now),
                 recent_lost_in_transport=self._lost.total(now))
+
+
+class ConsumerPace:
+    """Whether a consumer has time to process every frame, from how fast frames come and go.
+
+    Fed when a frame arrives (:meth:`arrived`, with its sequence gap) and when the consumer
+    comes back for the next one (:meth:`finished`, with how long it was busy); both are
+    averaged exponentially. The consumer "keeps up" while it is busy for less than
+    ``fraction`` of the input's frame interval: then a frame queued behind the one it takes
+    after a short stall (the scheduler, a slow callback) is worth processing too, and the
+    backlog is gone in a frame or two. Otherwise only the newest frame is worth its time.
+    """
+
+    def __init__(self, *, fraction: float = 0.5, smoothing: float = 0.2):
+        self.fraction = fraction
+        self.smoothing = smoothing
+        self.busy_s: float | None = None
+        self.interval_s: float | None = None
+        self._last_arrival: float | None = None
+
+    def _average(self, old: float | None, new: float) -> float:
+        return new if old is None else old + self.smoothing * (new - old)
+
+    def arrived(self, received_at: float, *, skipped: int = 0) -> None:
+        """A frame received at ``received_at``, ``skipped`` published since the previous."""
+        if self._last_arrival is not None and received_at > self._last_arrival:
+            self.interval_s = self._average(
+                self.interval_s, (received_at - self._last_arrival) / (1 + skipped))
+        self._last_arrival = received_at
+
+    def finished(self, busy_s: float) -> None:
+        """The consumer was busy ``busy_s`` with its last frame."""
+        self.busy_s = self._average(self.busy_s, max(0.0, busy_s))
+
+    def keeps_up(self) -> bool:
+        """Whether the consumer is busy for less than ``fraction`` of a frame interval."""
+        return (self.busy_s is not None and self.interval_s is not None
+                and self.busy_s < self.fraction * self.interval_s)

@@ -1,10 +1,16 @@
 """Where the node's inference thread gets its frames: newest image, right type, rate-limited.
 
 :class:`FrameSource` owns the image subscription, a
-:class:`~clip_state_recognition.ros.pulled_subscription.PulledSubscription` (history depth 1:
-frames the model has no time for are never converted to Python), from :meth:`FrameSource.open`
-to :meth:`FrameSource.close` (the node's activation), and hands out one :class:`Frame` at a
-time:
+:class:`~clip_state_recognition.ros.pulled_subscription.PulledSubscription` (history depth
+:data:`IMAGE_QUEUE_DEPTH`: frames the model has no time for are never converted to Python),
+from :meth:`FrameSource.open` to :meth:`FrameSource.close` (the node's activation), and hands
+out one :class:`Frame` at a time:
+
+* **newest, or every frame when there is time**: a consumer that keeps up easily
+  (:class:`~clip_state_recognition.core.runtime_stats.ConsumerPace`: busy less than half a
+  frame interval, no ``max_rate_hz``) gets the queued frames in order, so a stall of the
+  scheduler costs no frame; otherwise it gets only the newest, the older one counted as
+  skipped while busy;
 
 * **following the topic's type**: unless ``compressed`` was set, an idle source looks every
   :data:`TOPIC_TYPE_CHECK_S` at what the topic's publishers advertise and re-subscribes as
@@ -36,12 +42,14 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 
-from clip_state_recognition.core.runtime_stats import RuntimeStats, SequenceGaps
+from clip_state_recognition.core.runtime_stats import ConsumerPace, RuntimeStats, SequenceGaps
 from clip_state_recognition.ros.pulled_subscription import PulledSubscription
 from clip_state_recognition.usecases.scoring import RateLimiter
 
 COMPRESSED_TYPE = "sensor_msgs/msg/CompressedImage"
 RAW_TYPE = "sensor_msgs/msg/Image"
+IMAGE_QUEUE_DEPTH = 2
+"""Image history depth: the newest frame and one behind it, for a consumer that catches up."""
 TAKE_TIMEOUT_S = 0.2
 """How long the inference thread waits for a frame before it checks for shutdown."""
 RATE_PROBE_S = 0.5
@@ -68,8 +76,9 @@ class Frame:
 
 
 def image_qos(reliability: ReliabilityPolicy) -> QoSProfile:
-    """The image subscription's QoS: keep-last 1, the sensor-data durability."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=reliability,
+    """The image subscription's QoS: keep-last :data:`IMAGE_QUEUE_DEPTH`, volatile."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=IMAGE_QUEUE_DEPTH,
+                      reliability=reliability,
                       durability=qos_profile_sensor_data.durability)
 
 
@@ -123,6 +132,8 @@ class FrameSource:
         self._follow_type = not compressed
         self._checked_at = time.monotonic()
         self._held: Frame | None = None
+        self._pace = ConsumerPace()
+        self._handed_at: float | None = None
         self.sequence = 0
         """The sequence number of the last frame taken (0 before the first)."""
         self._images: PulledSubscription | None = None
@@ -169,6 +180,9 @@ class FrameSource:
         set or the source is closed. The caller processes the frame it gets before asking
         again.
         """
+        if self._handed_at is not None:
+            self._pace.finished(time.monotonic() - self._handed_at)
+            self._handed_at = None
         if self._images is None or stopping.is_set():
             return None
         delay = self._limiter.delay(time.monotonic())
@@ -182,7 +196,8 @@ class FrameSource:
             0.0 if self._held is not None else TAKE_TIMEOUT_S))
         self._held = None
         if frame is not None:
-            self._limiter.started(time.monotonic())
+            self._handed_at = time.monotonic()
+            self._limiter.started(self._handed_at)
         return frame
 
     def _newer(self, held: Frame | None, taken: Frame | None) -> Frame | None:
@@ -211,6 +226,16 @@ class FrameSource:
                 self._follow_publishers_reliability()
         if taken is None:
             return None
+        frame = self._frame(images, taken, now, waited=waited)
+        catch_up = self._limiter.max_rate_hz <= 0 and self._pace.keeps_up()
+        while not catch_up and (newer := images.take(0.0)) is not None:
+            self._stats.record_dropped()
+            frame = self._frame(images, newer, time.monotonic(), waited=False)
+        return frame
+
+    def _frame(self, images: PulledSubscription, taken: tuple[Any, dict[str, Any]],
+               now: float, *, waited: bool) -> Frame:
+        """A taken message as a :class:`Frame`, counted with its sequence gap."""
         message, info = taken
         if images.publisher_count() == 1:
             skipped = self._gaps.skipped(info.get("publication_sequence_number"))
@@ -219,7 +244,9 @@ class FrameSource:
             skipped = 0
         self.sequence += 1
         self._stats.record_received(now, skipped=skipped, waited=waited)
-        return Frame(self.sequence, message, now - _age_s(info.get("received_timestamp")))
+        received_at = now - _age_s(info.get("received_timestamp"))
+        self._pace.arrived(received_at, skipped=skipped)
+        return Frame(self.sequence, message, received_at)
 
     def _resubscribe(self, *, compressed: bool, why: str) -> None:
         if self._images is not None:

@@ -15,9 +15,10 @@ the CUDA cache) and destroys the state publishers; ``shutdown`` ends the process
 plain node would.
 
 Thin glue over the core (:mod:`clip_state_recognition.usecases.scoring`): an inference thread
-takes the newest image from :mod:`~clip_state_recognition.ros.frame_source` whenever it is
-free (history depth 1, frames it has no time for are never converted to Python; the topic's
-message type followed; ``max_rate_hz`` applied), decodes it with the shared decoder, embeds it
+takes an image from :mod:`~clip_state_recognition.ros.frame_source` whenever it is free
+(every frame while it keeps up easily, else the newest; frames it has no time for are never
+converted to Python; the topic's message type and publishers' reliability followed;
+``max_rate_hz`` applied), decodes it with the shared decoder, embeds it
 once, scores every recognizer with one matrix product, applies the optional stability filters
 and publishes. The executor only serves services, parameters and timers. The parameter table
 and its checks are in :mod:`~clip_state_recognition.ros.parameters`, every diagnostic message

@@ -45,3 +45,19 @@ def test_no_frames_means_no_loss():
     snapshot = RuntimeStats().snapshot(3.0)
     assert snapshot.recent_transport_loss == 0.0
     assert snapshot.dropped == snapshot.skipped_busy == snapshot.lost_in_transport == 0
+
+
+def test_a_fast_consumer_keeps_up_and_a_slow_one_does_not():
+    from clip_state_recognition.core.runtime_stats import ConsumerPace
+
+    pace = ConsumerPace(fraction=0.5)
+    assert not pace.keeps_up(), "nothing measured yet"
+    for index in range(10):  # 10 Hz camera, 5 ms per frame
+        pace.arrived(index * 0.1)
+        pace.finished(0.005)
+    assert pace.interval_s == pytest.approx(0.1) and pace.keeps_up()
+    pace.arrived(1.2, skipped=2)  # two frames missed since 0.9: still a 0.1 s interval
+    assert pace.interval_s == pytest.approx(0.1)
+    for _ in range(30):  # the model slows to 80 ms per frame
+        pace.finished(0.08)
+    assert not pace.keeps_up()
