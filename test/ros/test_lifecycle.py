@@ -62,7 +62,8 @@ class Camera:
         self._thread.join()
 
 
-def test_the_node_walks_through_its_lifecycle(start_node, ros_install, ros_helper, tmp_path):
+def test_the_node_walks_through_its_lifecycle(start_node, ros_install, ros_helper, tmp_path,
+                                              record_property):
     scene = build_scene()
     recognizers = scene.write(tmp_path / "recognizers")
     node = start_node([
@@ -139,6 +140,8 @@ def test_the_node_walks_through_its_lifecycle(start_node, ros_install, ros_helpe
         inactive_cpu = (process_cpu_seconds(node.process.pid) - idle_before) / (
             time.monotonic() - started)
         assert len(aggregates) == count, "states published while inactive"
+    record_property("cpu_share_active", round(active_cpu, 4))
+    record_property("cpu_share_inactive", round(inactive_cpu, 4))
     assert inactive_cpu < INACTIVE_CPU_LIMIT, (
         f"inactive node used {inactive_cpu:.1%} of a core (active: {active_cpu:.1%})")
     late = helper.collect(Bool, "/state/door_open", LATCHED)
