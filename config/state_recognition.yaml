@@ -7,7 +7,7 @@
     # (default /head_camera/rgb/image_raw); with ros2 run: --ros-args -r image:=/your/camera.
     image_topic: image
     compressed: false
-    image_reliability: best_effort
+    image_reliability: best_available
     # Files and/or folders; relative paths are looked up in the working directory, then in
     # this package's share folder. The shipped vit_b32 files are unfitted placeholders: fit
     # them on your own labelled images (clip-state optimize) and list the results here.
@@ -27,3 +27,5 @@
     consecutive_frames: 1
     recognize_timeout_s: 5.0
     stale_input_s: 2.0
+    # false: stay unconfigured until a lifecycle manager configures and activates the node.
+    autostart: true
