@@ -52,3 +52,35 @@ class BagError(ClipStateError):
 
 class OptimizationError(ClipStateError, ValueError):
     """The optimiser was given data it cannot fit (one class, no prompts, bad shapes)."""
+
+
+class EncoderServerError(ClipStateError):
+    """A remote encoder (a Triton server) refused a request or answered something unusable.
+
+    Not worth retrying as it is: the server serves another model, lacks the encoder models,
+    or rejected the input. :class:`EncoderUnavailableError` is the retryable kind.
+
+    Attributes:
+        url: The server's address, as the client was given it.
+        retryable: Whether the same request may succeed later without any change.
+    """
+
+    retryable = False
+
+    def __init__(self, message: str, *, url: str):
+        super().__init__(message)
+        self.url = url
+
+
+class EncoderUnavailableError(EncoderServerError):
+    """The encoder server cannot be reached now (down, restarting, overloaded): retry later."""
+
+    retryable = True
+
+
+class EncoderTimeoutError(EncoderUnavailableError):
+    """The encoder server did not answer within the request timeout (slow or overloaded)."""
+
+
+class ServeError(ClipStateError):
+    """The encoder server (``clip-state serve``) cannot start in this environment."""

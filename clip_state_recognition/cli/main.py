@@ -15,7 +15,8 @@ from collections.abc import Sequence
 
 from clip_state_recognition.errors import ClipStateError
 
-SUBCOMMANDS: tuple[str, ...] = ("embed", "optimize", "evaluate", "prompts", "render", "replay")
+SUBCOMMANDS: tuple[str, ...] = ("embed", "optimize", "evaluate", "prompts", "render", "replay",
+                               "serve", "triton-repo")
 EXIT_USAGE = 2
 
 
@@ -27,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
         "recognizers offline.")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in SUBCOMMANDS:
-        module = importlib.import_module(f"clip_state_recognition.cli.{name}")
+        module = importlib.import_module(f"clip_state_recognition.cli.{name.replace('-', '_')}")
         sub = module.register(subparsers)
         sub.set_defaults(handler=module.run)
     return parser

@@ -1,0 +1,476 @@
+"""A CLIP encoder that runs on a Triton Inference Server: the robot sends crops, gets embeddings.
+
+:class:`TritonEncoder` has the methods of
+:class:`~clip_state_recognition.core.embedding.ClipEmbedder` that the node, the scoring use
+case and the CLI call (``embed_images``, ``embed_image``, ``embed_texts``, ``model_ref``,
+``logit_scale``, ``device``, ``prompts_encoded``, ``embedding_dim``, ``image_size``,
+``preprocess_config``), so a recognizer bank scores its embeddings as it scores local ones.
+
+On the wire (Triton's HTTP/REST protocol with its binary tensor extension, stdlib only: no
+``tritonclient``, no torch, no gevent on the robot): each frame is resized and centre-cropped
+here (:func:`~clip_state_recognition.core.preprocess.crop_resized`) and sent as the model's
+``uint8`` RGB crop, ``H*W*3`` bytes (150 kB at 224 px); the server normalises it and answers
+``D`` ``float32`` values. Prompts go as UTF-8 strings to the text model, or to a local text
+embedder when the server has none; either way each prompt is encoded once (cached here).
+
+Faults (see :mod:`~clip_state_recognition.core.encoder_retry` for what a caller does):
+
+* server down, restarting, or its model still loading: :class:`EncoderUnavailableError`
+  (``retryable``); the next call reconnects by itself, no new client needed;
+* no answer within ``timeout_s`` (each connect, send and receive is bounded):
+  :class:`EncoderTimeoutError`, a retryable subclass; the request is abandoned, nothing
+  queues up on this side (one request at a time per calling thread);
+* a server that answers but is not a usable clip-state encoder (other protocol, rejected
+  input): :class:`EncoderServerError`, not retryable.
+
+``https://`` URLs use TLS (e.g. through a TLS-terminating proxy in front of Triton, whose HTTP
+endpoint has no TLS of its own), verified against ``ca_file`` or the system's CA store.
+"""
+
+from __future__ import annotations
+
+import http.client
+import json
+import socket
+import ssl
+import threading
+import urllib.parse
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from clip_state_recognition.core.model_spec import ModelRef
+from clip_state_recognition.core.preprocess import PreprocessConfig, check_image, crop_resized
+from clip_state_recognition.core.triton_protocol import (DEFAULT_TRITON_MODEL, EMBEDDING_OUTPUT,
+                                                          IMAGE_INPUT, TEXT_INPUT,
+                                                          EncoderIdentity, image_model_name,
+                                                          parse_identity_parameters,
+                                                          text_model_name)
+from clip_state_recognition.errors import (EncoderServerError, EncoderTimeoutError,
+                                           EncoderUnavailableError, ModelLoadError)
+
+DEFAULT_TIMEOUT_S = 2.0
+"""Default bound on each connect, send and receive of one request."""
+HEADER_LENGTH = "Inference-Header-Content-Length"
+DEFAULT_PORTS = {"http": 8000, "https": 443}
+
+
+class TextEmbedder(Protocol):
+    """A local text encoder (``ClipEmbedder``) used when the server has no text model."""
+
+    @property
+    def model_ref(self) -> ModelRef:
+        """The weights the embedder runs."""
+
+    def embed_texts(self, prompts: Sequence[str]) -> np.ndarray:
+        """``(N, D)`` L2-normalised ``float32`` embeddings of ``prompts``."""
+
+
+def _normalised(rows: np.ndarray) -> np.ndarray:
+    rows = np.asarray(rows, dtype=np.float32)
+    norms = np.linalg.norm(rows, axis=1, keepdims=True)
+    return (rows / np.maximum(norms, 1e-12)).astype(np.float32, copy=False)
+
+
+class _Answer:
+    """One HTTP answer: status, JSON header and the binary tail."""
+
+    def __init__(self, status: int, document: dict[str, Any], binary: bytes):
+        self.status = status
+        self.document = document
+        self.binary = binary
+
+    @property
+    def error(self) -> str:
+        return str(self.document.get("error", f"HTTP status {self.status}"))
+
+
+class _HttpTransport:
+    """Keep-alive HTTP(S) connections to one server, one per calling thread."""
+
+    def __init__(self, url: str, *, timeout_s: float, ca_file: Path | None):
+        parsed = urllib.parse.urlparse(url if "://" in url else f"http://{url}")
+        if parsed.scheme not in DEFAULT_PORTS or not parsed.hostname:
+            raise EncoderServerError(
+                f"triton_url '{url}': expected http://HOST:PORT or https://HOST:PORT (Triton's "
+                f"HTTP endpoint, 8000 by default)", url=url)
+        self.url = url
+        self._scheme = parsed.scheme
+        self._host = parsed.hostname
+        self._port = parsed.port or DEFAULT_PORTS[parsed.scheme]
+        self._prefix = parsed.path.rstrip("/")
+        self._timeout_s = timeout_s
+        self._ssl_context: ssl.SSLContext | None = None
+        if self._scheme == "https":
+            self._ssl_context = ssl.create_default_context(
+                cafile=str(ca_file) if ca_file is not None else None)
+        self._local = threading.local()
+
+    def _connection(self) -> tuple[http.client.HTTPConnection, bool]:
+        connection = getattr(self._local, "connection", None)
+        if connection is not None:
+            return connection, True
+        if self._ssl_context is not None:
+            connection = http.client.HTTPSConnection(self._host, self._port,
+                                                     timeout=self._timeout_s,
+                                                     context=self._ssl_context)
+        else:
+            connection = http.client.HTTPConnection(self._host, self._port,
+                                                    timeout=self._timeout_s)
+        self._local.connection = connection
+        return connection, False
+
+    def close(self) -> None:
+        """Close this thread's connection (the next request opens a new one)."""
+        connection = getattr(self._local, "connection", None)
+        self._local.connection = None
+        if connection is not None:
+            connection.close()
+
+    def request(self, method: str, path: str, *, document: dict[str, Any] | None = None,
+                binary: bytes = b"") -> _Answer:
+        """Send one request and read its answer (one retry if a kept-alive socket is stale).
+
+        Raises:
+            EncoderTimeoutError: No answer within the timeout.
+            EncoderUnavailableError: The server cannot be reached or hung up.
+        """
+        for attempt in range(2):
+            connection, reused = self._connection()
+            try:
+                return self._exchange(connection, method, path, document, binary)
+            except (TimeoutError, socket.timeout) as err:
+                self.close()
+                raise EncoderTimeoutError(
+                    f"Triton server {self.url}: no answer to {method} {path} within "
+                    f"{self._timeout_s:g} s (server slow or overloaded); the request was "
+                    f"dropped, later ones retry", url=self.url) from err
+            except (ConnectionError, http.client.HTTPException, OSError) as err:
+                self.close()
+                stale_socket = reused and isinstance(err, (ConnectionResetError,
+                                                           BrokenPipeError,
+                                                           http.client.RemoteDisconnected))
+                if attempt == 0 and stale_socket:
+                    continue
+                raise EncoderUnavailableError(
+                    f"Triton server {self.url}: cannot reach it ({type(err).__name__}: {err}); "
+                    f"start it with 'clip-state serve' or check triton_url; later calls "
+                    f"reconnect by themselves", url=self.url) from err
+        raise AssertionError("unreachable")
+
+    def _exchange(self, connection: http.client.HTTPConnection, method: str, path: str,
+                  document: dict[str, Any] | None, binary: bytes) -> _Answer:
+        headers: dict[str, str] = {}
+        body: bytes | None = None
+        if document is not None:
+            header = json.dumps(document).encode("utf-8")
+            body = header + binary
+            headers["Content-Type"] = "application/octet-stream"
+            headers[HEADER_LENGTH] = str(len(header))
+        connection.request(method, self._prefix + path, body=body, headers=headers)
+        response = connection.getresponse()
+        payload = response.read()
+        json_length = response.getheader(HEADER_LENGTH)
+        split = int(json_length) if json_length is not None else len(payload)
+        try:
+            parsed = json.loads(payload[:split] or b"{}")
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            text = payload[:200].decode("utf-8", "replace")
+            return _Answer(response.status, {"error": text}, payload)
+        if not isinstance(parsed, dict):
+            parsed = {"value": parsed}
+        return _Answer(response.status, parsed, payload[split:])
+
+
+def _bytes_tensor(texts: Sequence[str]) -> bytes:
+    """Triton's BYTES serialisation: each element as a 4-byte little-endian length + data."""
+    chunks = []
+    for text in texts:
+        data = text.encode("utf-8")
+        chunks.append(len(data).to_bytes(4, "little") + data)
+    return b"".join(chunks)
+
+
+class TritonEncoder:
+    """L2-normalised CLIP embeddings from a Triton server, as ``float32`` NumPy arrays.
+
+    Args:
+        url: The server's HTTP endpoint, ``http://HOST:PORT`` (Triton's default port 8000)
+            or ``https://HOST:PORT`` behind a TLS proxy.
+        model: Base name of the served models (``<model>_image``, ``<model>_text``).
+        version: Model version to use; ``""`` for the server's newest.
+        timeout_s: Bound on each connect, send and receive of one request.
+        ca_file: CA certificate(s) that sign an ``https`` server's certificate.
+        text_embedder: A local text encoder, used when the server has no text model (a
+            stock model repository); it must run the weights the server serves.
+
+    Raises:
+        EncoderUnavailableError: The server is down or its model not loaded yet (retry).
+        EncoderServerError: The server answers but serves no usable clip-state encoder.
+    """
+
+    def __init__(self, url: str, *, model: str = DEFAULT_TRITON_MODEL, version: str = "",
+                 timeout_s: float = DEFAULT_TIMEOUT_S, ca_file: Path | None = None,
+                 text_embedder: TextEmbedder | None = None):
+        if timeout_s <= 0:
+            raise EncoderServerError(f"triton timeout {timeout_s} s: must be positive",
+                                     url=url)
+        self._transport = _HttpTransport(url, timeout_s=timeout_s, ca_file=ca_file)
+        self._url = url
+        self._model = model
+        self._version = str(version)
+        self._timeout_s = timeout_s
+        self._text_embedder = text_embedder
+        self._text_on_server: bool | None = None
+        self._text_cache: dict[str, np.ndarray] = {}
+        self._text_lock = threading.Lock()
+        self._prompts_encoded = 0
+        config = self._model_config(image_model_name(model))
+        where = f"Triton server {url}, model '{image_model_name(model)}'"
+        try:
+            self._identity: EncoderIdentity = parse_identity_parameters(
+                config.get("parameters", {}), where=where)
+        except ValueError as err:
+            raise EncoderServerError(str(err), url=url) from err
+        self._max_batch = max(1, int(config.get("max_batch_size", 1) or 1))
+
+    def _path(self, model: str, suffix: str) -> str:
+        version = f"/versions/{self._version}" if self._version else ""
+        return f"/v2/models/{urllib.parse.quote(model)}{version}{suffix}"
+
+    def _model_config(self, model: str) -> dict[str, Any]:
+        answer = self._transport.request("GET", self._path(model, "/config"))
+        if answer.status != 200:
+            raise EncoderUnavailableError(
+                f"Triton server {self._url}: no model '{model}' ready ({answer.error}); if the "
+                f"server is starting this clears by itself, otherwise check triton_model "
+                f"(served: 'clip-state serve --triton-model NAME')", url=self._url)
+        return answer.document
+
+    @property
+    def url(self) -> str:
+        """The server's address as given."""
+        return self._url
+
+    @property
+    def identity(self) -> EncoderIdentity:
+        """What the server said it serves."""
+        return self._identity
+
+    @property
+    def model_ref(self) -> ModelRef:
+        """The weights the server serves (recognizers made for others are refused)."""
+        return self._identity.model_ref
+
+    @property
+    def logit_scale(self) -> float:
+        """CLIP's softmax temperature of the served model."""
+        return self._identity.logit_scale
+
+    @property
+    def device(self) -> str:
+        """Where the embeddings are computed, e.g. ``triton:cuda``."""
+        return f"triton:{self._identity.device}"
+
+    @property
+    def embedding_dim(self) -> int:
+        """Length ``D`` of every embedding."""
+        return self._identity.embedding_dim
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """The served model's input ``(height, width)``."""
+        return self._identity.preprocess.size
+
+    @property
+    def preprocess_config(self) -> PreprocessConfig:
+        """How frames are resized and cropped here before they are sent."""
+        return self._identity.preprocess
+
+    @property
+    def prompts_encoded(self) -> int:
+        """How many prompts were sent to an encoder (cache hits not counted)."""
+        return self._prompts_encoded
+
+    @property
+    def timeout_s(self) -> float:
+        """The request timeout."""
+        return self._timeout_s
+
+    def crops(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        """``(B, H, W, 3)`` ``uint8``: what is sent for ``images`` (resized, centre-cropped).
+
+        Raises:
+            ImageDecodeError: An image is not an HxWx3 ``uint8`` array.
+        """
+        size = self._identity.preprocess.size
+        batch = np.empty((len(images), size[0], size[1], 3), dtype=np.uint8)
+        for index, image in enumerate(images):
+            batch[index] = crop_resized(check_image(image, index=index),
+                                        self._identity.preprocess)
+        return batch
+
+    def _infer(self, model: str, input_name: str, shape: list[int], datatype: str,
+               binary: bytes) -> np.ndarray:
+        document = {
+            "inputs": [{"name": input_name, "shape": shape, "datatype": datatype,
+                        "parameters": {"binary_data_size": len(binary)}}],
+            "outputs": [{"name": EMBEDDING_OUTPUT, "parameters": {"binary_data": True}}],
+        }
+        answer = self._transport.request("POST", self._path(model, "/infer"),
+                                         document=document, binary=binary)
+        if answer.status != 200:
+            message = (f"Triton server {self._url}: model '{model}' refused the request "
+                       f"({answer.error})")
+            if answer.status in (429, 503) or "unavailable" in answer.error.lower() \
+                    or "not found" in answer.error.lower() or "queue" in answer.error.lower():
+                raise EncoderUnavailableError(message + "; retrying later is safe", url=self._url)
+            raise EncoderServerError(message, url=self._url)
+        return self._embedding_output(answer, model, shape[0])
+
+    def _embedding_output(self, answer: _Answer, model: str, rows: int) -> np.ndarray:
+        outputs = {entry.get("name"): entry for entry in answer.document.get("outputs", [])}
+        entry = outputs.get(EMBEDDING_OUTPUT)
+        expected = (rows, self._identity.embedding_dim)
+        if entry is None or entry.get("datatype") != "FP32" \
+                or tuple(entry.get("shape", ())) != expected:
+            raise EncoderServerError(
+                f"Triton server {self._url}: model '{model}' answered "
+                f"{entry and (entry.get('datatype'), entry.get('shape'))} for output "
+                f"'{EMBEDDING_OUTPUT}', expected FP32 {list(expected)}", url=self._url)
+        size = int(entry.get("parameters", {}).get("binary_data_size", -1))
+        if size != rows * self._identity.embedding_dim * 4 or size > len(answer.binary):
+            raise EncoderServerError(f"Triton server {self._url}: model '{model}' sent "
+                                     f"{size} bytes of embeddings, expected "
+                                     f"{rows * self._identity.embedding_dim * 4}", url=self._url)
+        values = np.frombuffer(answer.binary[:size], dtype="<f4").reshape(expected)
+        return _normalised(values)
+
+    def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        """Embed frames on the server (at most its ``max_batch_size`` per request).
+
+        Args:
+            images: HxWx3 ``uint8`` RGB arrays, any sizes.
+
+        Returns:
+            ``(B, D)`` ``float32``, each row L2-normalised.
+
+        Raises:
+            ImageDecodeError: An image is not an HxWx3 ``uint8`` array.
+            EncoderUnavailableError: Server down or too slow (retryable).
+            EncoderServerError: The server rejected the request.
+        """
+        if len(images) == 0:
+            return np.zeros((0, self._identity.embedding_dim), dtype=np.float32)
+        crops = self.crops(images)
+        rows = []
+        model = image_model_name(self._model)
+        for start in range(0, len(crops), self._max_batch):
+            chunk = np.ascontiguousarray(crops[start:start + self._max_batch])
+            rows.append(self._infer(model, IMAGE_INPUT, list(chunk.shape), "UINT8",
+                                    chunk.tobytes()))
+        return np.concatenate(rows, axis=0)
+
+    def embed_image(self, image: np.ndarray) -> np.ndarray:
+        """Embed one frame: ``(D,)`` ``float32``, L2-normalised."""
+        return self.embed_images([image])[0]
+
+    def _server_has_text_model(self) -> bool:
+        if self._text_on_server is None:
+            try:
+                self._model_config(text_model_name(self._model))
+                self._text_on_server = True
+            except EncoderUnavailableError:
+                if self._text_embedder is None:
+                    raise
+                self._text_on_server = False
+        return self._text_on_server
+
+    def _encode_texts(self, prompts: list[str]) -> np.ndarray:
+        if self._server_has_text_model():
+            rows = []
+            for start in range(0, len(prompts), self._max_batch):
+                chunk = prompts[start:start + self._max_batch]
+                rows.append(self._infer(text_model_name(self._model), TEXT_INPUT,
+                                        [len(chunk), 1], "BYTES", _bytes_tensor(chunk)))
+            return np.concatenate(rows, axis=0)
+        embedder = self._text_embedder
+        assert embedder is not None
+        if not embedder.model_ref.matches(self.model_ref):
+            raise ModelLoadError(f"local text encoder runs {embedder.model_ref.describe()} but "
+                                 f"Triton server {self._url} serves {self.model_ref.describe()}; "
+                                 f"load the same weights locally")
+        return _normalised(embedder.embed_texts(prompts))
+
+    def embed_texts(self, prompts: Sequence[str]) -> np.ndarray:
+        """Embed prompts, encoding only those not seen before by this client.
+
+        Returns:
+            ``(N, D)`` ``float32``, each row L2-normalised, in the order given.
+
+        Raises:
+            EncoderUnavailableError: Server down or too slow (retryable).
+            EncoderServerError: The server rejected the request.
+        """
+        with self._text_lock:
+            missing = list(dict.fromkeys(prompt for prompt in prompts
+                                         if prompt not in self._text_cache))
+            if missing:
+                for prompt, row in zip(missing, self._encode_texts(missing)):
+                    self._text_cache[prompt] = row
+                self._prompts_encoded += len(missing)
+            if len(prompts) == 0:
+                return np.zeros((0, self._identity.embedding_dim), dtype=np.float32)
+            return np.stack([self._text_cache[prompt] for prompt in prompts])
+
+    def close(self) -> None:
+        """Close the calling thread's connection (a later call reconnects)."""
+        self._transport.close()
+
+    def __repr__(self) -> str:
+        return f"TritonEncoder({self._identity.model_ref.describe()} at {self._url})"
+
+
+def server_batch_metrics(metrics_url: str, model: str, *, timeout_s: float = DEFAULT_TIMEOUT_S
+                         ) -> dict[str, float]:
+    """One model's counters from Triton's Prometheus endpoint (``http://HOST:8002/metrics``).
+
+    Args:
+        metrics_url: The metrics endpoint, e.g. ``http://127.0.0.1:8002``.
+        model: The Triton model name, e.g. ``clip_state_image``.
+        timeout_s: Bound on the connect and the read.
+
+    Returns:
+        ``{"requests", "inferences", "executions", "mean_batch", "queue_ms", "compute_ms"}``
+        summed over versions since the server started: ``mean_batch`` is inferences (frames)
+        per model execution, how many frames dynamic batching joined on average; the times
+        are means per request.
+
+    Raises:
+        EncoderUnavailableError: The endpoint cannot be reached.
+    """
+    transport = _HttpTransport(metrics_url, timeout_s=timeout_s, ca_file=None)
+    try:
+        answer = transport.request("GET", "/metrics")
+    finally:
+        transport.close()
+    text = answer.binary.decode("utf-8", "replace") if answer.binary else ""
+    if not text:
+        text = str(answer.document.get("error", ""))
+    totals: dict[str, float] = {}
+    label = f'model="{model}"'
+    for line in text.splitlines():
+        if line.startswith("nv_inference_") and label in line:
+            name = line.split("{", 1)[0]
+            totals[name] = totals.get(name, 0.0) + float(line.rsplit(" ", 1)[1])
+    requests = totals.get("nv_inference_request_success", 0.0)
+    inferences = totals.get("nv_inference_count", 0.0)
+    executions = totals.get("nv_inference_exec_count", 0.0)
+    per_request = 1e3 * requests if requests else float("inf")
+    return {"requests": requests, "inferences": inferences, "executions": executions,
+            "mean_batch": inferences / executions if executions else 0.0,
+            "queue_ms": totals.get("nv_inference_queue_duration_us", 0.0) / per_request,
+            "compute_ms": totals.get("nv_inference_compute_infer_duration_us", 0.0)
+            / per_request}

@@ -1,0 +1,129 @@
+"""What a Triton encoder server and its clients agree on: model names, tensors, identity.
+
+No torch, no Triton here: the server (:mod:`~clip_state_recognition.core.triton_serving`),
+the model repository writer (:mod:`~clip_state_recognition.core.triton_repository`) and the
+client (:mod:`~clip_state_recognition.core.triton_client`) all read these names.
+
+A server hosts two models under one base name (default ``clip_state``):
+
+* ``<base>_image``: input ``IMAGE`` ``UINT8`` ``[H, W, 3]`` per item (the model's centre
+  crop, resized on the client, still 8-bit RGB: 150 kB for 224 px, a quarter of the
+  ``float32`` tensor), output ``EMBEDDING`` ``FP32`` ``[D]``, L2-normalised. Normalisation
+  with the model's mean and std happens on the server.
+* ``<base>_text``: input ``TEXT`` ``BYTES`` ``[1]`` (one UTF-8 prompt), output ``EMBEDDING``
+  ``FP32`` ``[D]``, L2-normalised. Optional: a stock Triton repository may serve images only.
+
+The image model's configuration ``parameters`` say which weights it serves and how to crop
+for it (:func:`identity_parameters`); the client reads them once at connection and exposes
+the :class:`~clip_state_recognition.core.model_spec.ModelRef` they name, so recognizers made
+for another model are refused.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+
+from clip_state_recognition.core.model_spec import ModelRef
+from clip_state_recognition.core.preprocess import PreprocessConfig
+
+DEFAULT_TRITON_MODEL = "clip_state"
+IMAGE_SUFFIX = "_image"
+TEXT_SUFFIX = "_text"
+IMAGE_INPUT = "IMAGE"
+TEXT_INPUT = "TEXT"
+EMBEDDING_OUTPUT = "EMBEDDING"
+PARAMETER_PREFIX = "clip_state_"
+PROTOCOL_VERSION = "1"
+
+
+def image_model_name(base: str) -> str:
+    """The Triton model name of the image encoder for base name ``base``."""
+    return base + IMAGE_SUFFIX
+
+
+def text_model_name(base: str) -> str:
+    """The Triton model name of the text encoder for base name ``base``."""
+    return base + TEXT_SUFFIX
+
+
+@dataclass(frozen=True)
+class EncoderIdentity:
+    """What a client must know about the served model before it sends a frame.
+
+    Attributes:
+        model_ref: The weights served (name, pretrained tag, checkpoint SHA-256).
+        embedding_dim: Length ``D`` of every embedding.
+        logit_scale: CLIP's temperature ``exp(logit_scale)``.
+        preprocess: How to resize and crop frames for the model (the client does it).
+        device: Where the server runs the encoder (``cpu``, ``cuda``, ``onnx``...).
+    """
+
+    model_ref: ModelRef
+    embedding_dim: int
+    logit_scale: float
+    preprocess: PreprocessConfig
+    device: str = "unknown"
+
+
+def identity_parameters(identity: EncoderIdentity) -> dict[str, str]:
+    """The model-configuration ``parameters`` (all strings) that carry ``identity``."""
+    ref = identity.model_ref
+    values = {
+        "protocol": PROTOCOL_VERSION,
+        "model_name": ref.name,
+        "model_pretrained": ref.pretrained or "",
+        "model_sha256": ref.checkpoint_sha256 or "",
+        "embedding_dim": str(identity.embedding_dim),
+        "logit_scale": repr(float(identity.logit_scale)),
+        "preprocess": json.dumps(asdict(identity.preprocess)),
+        "device": identity.device,
+    }
+    return {PARAMETER_PREFIX + key: value for key, value in values.items()}
+
+
+def parse_identity_parameters(parameters: Mapping[str, object], *, where: str
+                              ) -> EncoderIdentity:
+    """Read :class:`EncoderIdentity` back from a model configuration's ``parameters``.
+
+    Args:
+        parameters: The ``parameters`` mapping of a Triton model configuration, each value
+            either a string or Triton's ``{"string_value": ...}`` form.
+        where: The model and server named in error messages.
+
+    Raises:
+        ValueError: A parameter is missing or malformed (the message names it).
+    """
+    def value(key: str) -> str:
+        entry = parameters.get(PARAMETER_PREFIX + key)
+        if isinstance(entry, Mapping):
+            entry = entry.get("string_value")
+        if entry is None:
+            raise ValueError(f"{where}: model configuration has no parameter "
+                             f"'{PARAMETER_PREFIX}{key}' (not a clip-state encoder; serve it "
+                             f"with 'clip-state serve' or 'clip-state triton-repo')")
+        return str(entry)
+
+    protocol = value("protocol")
+    if protocol != PROTOCOL_VERSION:
+        raise ValueError(f"{where}: encoder protocol {protocol}, this client speaks "
+                         f"{PROTOCOL_VERSION}; update the server or the client")
+    try:
+        preprocess_fields = json.loads(value("preprocess"))
+        preprocess = PreprocessConfig(
+            size=tuple(preprocess_fields["size"]), mean=tuple(preprocess_fields["mean"]),
+            std=tuple(preprocess_fields["std"]),
+            interpolation=str(preprocess_fields["interpolation"]),
+            resize_mode=str(preprocess_fields["resize_mode"]),
+            fill_color=int(preprocess_fields["fill_color"]))
+        embedding_dim = int(value("embedding_dim"))
+        logit_scale = float(value("logit_scale"))
+    except (KeyError, TypeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{where}: parameter '{PARAMETER_PREFIX}preprocess', "
+                         f"'embedding_dim' or 'logit_scale' is malformed ({err})") from err
+    ref = ModelRef(name=value("model_name"), pretrained=value("model_pretrained") or None,
+                   checkpoint_sha256=value("model_sha256") or None)
+    return EncoderIdentity(model_ref=ref, embedding_dim=embedding_dim,
+                           logit_scale=logit_scale, preprocess=preprocess,
+                           device=value("device"))

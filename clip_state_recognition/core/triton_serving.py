@@ -1,0 +1,247 @@
+"""Host any image/text encoder on a Triton Inference Server (PyTriton) with dynamic batching.
+
+:func:`serve_encoder` binds two models (names in
+:mod:`~clip_state_recognition.core.triton_protocol`) to an encoder object with
+``embed_images`` and ``embed_texts`` (today's torch
+:class:`~clip_state_recognition.core.embedding.ClipEmbedder` on CPU or CUDA; any other backend
+with those two methods plugs in the same way) and runs PyTriton's bundled ``tritonserver``.
+Triton's dynamic batcher joins the requests of many clients into one forward pass; its queue is
+bounded (``max_queue_size``, later requests rejected at once, clients see a retryable error)
+and a request waits at most ``queue_timeout_s`` in it.
+
+Environment: PyTriton 0.7.0 runs the models through Triton's Python backend, whose stub
+process embeds ``libpython3.12.so`` (found through ``LD_LIBRARY_PATH``, set here for the
+server process from the interpreter's own ``LIBDIR``) and reads arrays with numpy 1's memory
+layout: under numpy 2 every answer comes back empty. So the server runs in its own
+environment with ``numpy<2`` (``make triton-venv``, ``requirements-triton.txt``); the robots'
+clients need neither PyTriton nor numpy 1.
+"""
+
+from __future__ import annotations
+
+import os
+import sysconfig
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from clip_state_recognition.core.model_spec import ModelRef
+from clip_state_recognition.core.preprocess import PreprocessConfig
+from clip_state_recognition.core.triton_protocol import (DEFAULT_TRITON_MODEL, EMBEDDING_OUTPUT,
+                                                          IMAGE_INPUT, TEXT_INPUT,
+                                                          EncoderIdentity, identity_parameters,
+                                                          image_model_name, text_model_name)
+from clip_state_recognition.errors import ServeError
+
+LOCALHOST = "127.0.0.1"
+
+
+class ServableEncoder(Protocol):
+    """What the server needs of an encoder backend."""
+
+    @property
+    def model_ref(self) -> ModelRef:
+        """The weights it runs."""
+
+    @property
+    def logit_scale(self) -> float:
+        """CLIP's temperature."""
+
+    @property
+    def embedding_dim(self) -> int:
+        """Length of every embedding."""
+
+    @property
+    def preprocess_config(self) -> PreprocessConfig:
+        """How frames are cropped for it."""
+
+    @property
+    def device(self) -> str:
+        """Where it runs."""
+
+    def embed_images(self, images: Any) -> np.ndarray:
+        """``(B, D)`` embeddings of HxWx3 ``uint8`` frames."""
+
+    def embed_texts(self, prompts: Any) -> np.ndarray:
+        """``(N, D)`` embeddings of prompts."""
+
+
+@dataclass(frozen=True)
+class ServeOptions:
+    """Where and how the server listens and batches.
+
+    Attributes:
+        host: Address every endpoint binds to (``127.0.0.1``: this machine only).
+        http_port: Triton's HTTP/REST port (the clip-state client's).
+        grpc_port: Triton's gRPC port.
+        metrics_port: Triton's Prometheus metrics port.
+        model: Base name of the two models.
+        max_batch_size: Most frames in one forward pass.
+        max_queue_delay_ms: How long the batcher may hold a request to fill a batch.
+        max_queue_size: Requests waiting beyond this are rejected at once (no backlog).
+        queue_timeout_s: A request still queued after this is rejected.
+        grpc_tls_cert: PEM server certificate: serve gRPC over TLS (with ``grpc_tls_key``).
+        grpc_tls_key: PEM private key of ``grpc_tls_cert``.
+        grpc_tls_root: PEM CA of the client certificates: require mutual TLS.
+        log_verbose: Triton's log verbosity (0: quiet).
+    """
+
+    host: str = LOCALHOST
+    http_port: int = 8000
+    grpc_port: int = 8001
+    metrics_port: int = 8002
+    model: str = DEFAULT_TRITON_MODEL
+    max_batch_size: int = 16
+    max_queue_delay_ms: float = 2.0
+    max_queue_size: int = 64
+    queue_timeout_s: float = 5.0
+    grpc_tls_cert: Path | None = None
+    grpc_tls_key: Path | None = None
+    grpc_tls_root: Path | None = None
+    log_verbose: int = 0
+
+
+def python_library_dir() -> str:
+    """The folder holding this interpreter's ``libpython3.X.so`` (its ``LIBDIR``)."""
+    return str(sysconfig.get_config_var("LIBDIR") or Path(os.__file__).parents[1])
+
+
+def _prepare_environment() -> None:
+    """Check numpy and put libpython on ``LD_LIBRARY_PATH`` for the Triton child process.
+
+    Raises:
+        ServeError: numpy 2 (Triton's Python backend would answer empty tensors) or no
+            PyTriton installed.
+    """
+    if int(np.__version__.split(".")[0]) >= 2:
+        raise ServeError(
+            f"numpy {np.__version__}: PyTriton 0.7.0's Triton Python backend needs numpy<2 "
+            f"(under numpy 2 it answers empty tensors); run 'make triton-venv' and start the "
+            f"server with '.venv-triton/bin/clip-state serve'")
+    try:
+        import pytriton  # noqa: F401
+    except ImportError as err:
+        raise ServeError("PyTriton is not installed here; run 'make triton-venv' and start "
+                         "the server with '.venv-triton/bin/clip-state serve'") from err
+    library_dir = python_library_dir()
+    current = os.environ.get("LD_LIBRARY_PATH", "")
+    if library_dir not in current.split(":"):
+        os.environ["LD_LIBRARY_PATH"] = ":".join(part for part in (library_dir, current) if part)
+
+
+def encoder_identity(encoder: ServableEncoder) -> EncoderIdentity:
+    """The identity the server announces for ``encoder``."""
+    return EncoderIdentity(model_ref=encoder.model_ref, embedding_dim=int(encoder.embedding_dim),
+                           logit_scale=float(encoder.logit_scale),
+                           preprocess=encoder.preprocess_config, device=str(encoder.device))
+
+
+def _image_function(encoder: ServableEncoder) -> Callable[..., dict[str, np.ndarray]]:
+    from pytriton.decorators import batch
+
+    @batch
+    def infer(**inputs: np.ndarray) -> dict[str, np.ndarray]:
+        crops = inputs[IMAGE_INPUT]
+        embeddings = encoder.embed_images([np.ascontiguousarray(crop) for crop in crops])
+        return {EMBEDDING_OUTPUT: np.asarray(embeddings, dtype=np.float32)}
+
+    return infer
+
+
+def _text_function(encoder: ServableEncoder) -> Callable[..., dict[str, np.ndarray]]:
+    from pytriton.decorators import batch
+
+    @batch
+    def infer(**inputs: np.ndarray) -> dict[str, np.ndarray]:
+        prompts = [item.decode("utf-8") if isinstance(item, bytes) else str(item)
+                   for item in inputs[TEXT_INPUT].reshape(-1)]
+        return {EMBEDDING_OUTPUT: np.asarray(encoder.embed_texts(prompts), dtype=np.float32)}
+
+    return infer
+
+
+def _triton_config(options: ServeOptions) -> Any:
+    from pytriton.triton import TritonConfig
+
+    tls: dict[str, Any] = {}
+    if options.grpc_tls_cert is not None or options.grpc_tls_key is not None:
+        if options.grpc_tls_cert is None or options.grpc_tls_key is None:
+            raise ServeError("gRPC TLS needs both --grpc-tls-cert and --grpc-tls-key")
+        for path in (options.grpc_tls_cert, options.grpc_tls_key, options.grpc_tls_root):
+            if path is not None and not Path(path).is_file():
+                raise ServeError(f"TLS file {path} does not exist")
+        tls = {"grpc_use_ssl": True, "grpc_server_cert": Path(options.grpc_tls_cert),
+               "grpc_server_key": Path(options.grpc_tls_key)}
+        if options.grpc_tls_root is not None:
+            tls.update(grpc_use_ssl_mutual=True, grpc_root_cert=Path(options.grpc_tls_root))
+    return TritonConfig(http_address=options.host, http_port=options.http_port,
+                        grpc_address=options.host, grpc_port=options.grpc_port,
+                        metrics_address=options.host, metrics_port=options.metrics_port,
+                        allow_gpu_metrics=False, log_verbose=options.log_verbose,
+                        exit_timeout_secs=2, **tls)
+
+
+def _model_config(options: ServeOptions) -> Any:
+    from pytriton.model_config import DynamicBatcher, ModelConfig, QueuePolicy, TimeoutAction
+
+    policy = QueuePolicy(timeout_action=TimeoutAction.REJECT,
+                         default_timeout_microseconds=int(options.queue_timeout_s * 1e6),
+                         allow_timeout_override=True, max_queue_size=options.max_queue_size)
+    batcher = DynamicBatcher(max_queue_delay_microseconds=int(options.max_queue_delay_ms * 1e3),
+                             default_queue_policy=policy)
+    return ModelConfig(max_batch_size=options.max_batch_size, batcher=batcher)
+
+
+def _announce_identity(triton: Any, parameters: dict[str, str]) -> None:
+    """Put the identity into every bound model's configuration ``parameters``.
+
+    PyTriton 0.7.0 has no public way to add configuration parameters; its model objects keep
+    the configuration they generate, whose ``backend_parameters`` become ``parameters``.
+    """
+    models = list(getattr(getattr(triton, "_model_manager", None), "models", []))
+    if not models or not all(hasattr(model, "_get_triton_model_config") for model in models):
+        raise ServeError("this PyTriton version cannot announce the model identity; install "
+                         "the version pinned in requirements-triton.txt")
+    for model in models:
+        model._get_triton_model_config().backend_parameters.update(parameters)
+
+
+def start_server(encoder: ServableEncoder, options: ServeOptions) -> Any:
+    """Start Triton with the image and text models of ``encoder`` bound; return it running.
+
+    The caller stops it with ``.stop()`` (or waits on ``.serve()``).
+
+    Raises:
+        ServeError: Wrong environment, bad options, or Triton failed to start.
+    """
+    _prepare_environment()
+    if options.max_batch_size < 1 or options.max_queue_size < 1:
+        raise ServeError("--max-batch-size and --max-queue-size must be at least 1")
+    from pytriton.model_config import Tensor
+    from pytriton.triton import Triton
+
+    identity = encoder_identity(encoder)
+    height, width = identity.preprocess.size
+    triton = Triton(config=_triton_config(options))
+    triton.bind(model_name=image_model_name(options.model), infer_func=_image_function(encoder),
+                inputs=[Tensor(name=IMAGE_INPUT, dtype=np.uint8, shape=(height, width, 3))],
+                outputs=[Tensor(name=EMBEDDING_OUTPUT, dtype=np.float32,
+                                shape=(identity.embedding_dim,))],
+                config=_model_config(options))
+    triton.bind(model_name=text_model_name(options.model), infer_func=_text_function(encoder),
+                inputs=[Tensor(name=TEXT_INPUT, dtype=np.bytes_, shape=(1,))],
+                outputs=[Tensor(name=EMBEDDING_OUTPUT, dtype=np.float32,
+                                shape=(identity.embedding_dim,))],
+                config=_model_config(options))
+    _announce_identity(triton, identity_parameters(identity))
+    try:
+        triton.run()
+    except Exception as err:  # noqa: BLE001 - PyTriton raises many kinds
+        triton.stop()
+        raise ServeError(f"Triton failed to start on {options.host} (ports {options.http_port}, "
+                         f"{options.grpc_port}, {options.metrics_port}): {err}; are the ports "
+                         f"free?") from err
+    return triton
