@@ -10,7 +10,7 @@ PYTHON312 ?= $(shell for p in python3.12 $$HOME/.pyenv/versions/3.12*/bin/python
 # Two cores: keep each process's torch to one thread unless told otherwise.
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: venv demo test bench results fixture-model clean
+.PHONY: venv triton-venv demo test test-triton bench results fixture-model clean
 
 venv: $(STAMP)
 
@@ -22,11 +22,30 @@ $(STAMP): requirements.txt
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
+# The Triton encoder server's environment: .venv plus PyTriton on numpy 1.26 (see
+# requirements-triton.txt for why it is separate). .venv's packages are seen through a .pth.
+TRITON_VENV  := .venv-triton
+TRITON_PY    := $(TRITON_VENV)/bin/python
+TRITON_STAMP := $(TRITON_VENV)/.installed
+
+triton-venv: $(TRITON_STAMP)
+
+$(TRITON_STAMP): requirements-triton.txt $(STAMP)
+	test -x $(TRITON_PY) || $(PYTHON312) -m venv $(TRITON_VENV)
+	echo "import site; site.addsitedir('$(abspath $(VENV))/lib/python3.12/site-packages')" \
+	  > $(TRITON_VENV)/lib/python3.12/site-packages/zz_project_venv.pth
+	$(TRITON_PY) -m pip install --quiet --no-deps -r requirements-triton.txt
+	touch $(TRITON_STAMP)
+
 demo: $(STAMP)
 	$(PY) -m clip_state_recognition.demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q test
+	$(PY) -m pytest -q -m "not triton" test
+
+# Tests over a real Triton server (started from .venv-triton, about 10 s per start).
+test-triton: $(STAMP) $(TRITON_STAMP)
+	CLIP_STATE_TRITON_PYTHON=$(abspath $(TRITON_PY)) $(PY) -m pytest -q -m triton test/core
 
 bench: $(STAMP)
 	$(PY) -m clip_state_recognition.bench

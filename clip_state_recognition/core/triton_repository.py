@@ -17,6 +17,7 @@ The repository has no text model: the client then encodes prompts with a local t
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -93,6 +94,9 @@ instance_group [ {{ count: 1 kind: {options.instance_kind} }} ]
 def export_image_tower(embedder: ClipEmbedder, path: Path) -> None:
     """Export ``embedder``'s image tower, with normalisation, to ONNX at ``path``.
 
+    Uses the TorchScript exporter (``dynamo=False``; torch warns it is legacy): the
+    ``torch.export`` one needs ``onnxscript``, which this project does not install.
+
     Raises:
         ModelLoadError: torch could not export the model.
     """
@@ -120,7 +124,8 @@ def export_image_tower(embedder: ClipEmbedder, path: Path) -> None:
     tower = ImageTower().eval().to(torch.device("cpu"))
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        with torch.inference_mode(False), torch.no_grad():
+        with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
             torch.onnx.export(tower, (example,), str(path), dynamo=False,
                               input_names=[IMAGE_INPUT], output_names=[EMBEDDING_OUTPUT],
                               dynamic_axes={IMAGE_INPUT: {0: "batch"},

@@ -1,0 +1,103 @@
+"""Retrying a remote encoder without blocking or queueing: exponential backoff, ROS-free.
+
+The contract a caller (the node's inference thread) follows with a
+:class:`~clip_state_recognition.core.triton_client.TritonEncoder`:
+
+1. **Connecting.** Build the client with :meth:`RetryGate.attempt`: on
+   :class:`~clip_state_recognition.errors.EncoderUnavailableError` (server down or its model
+   still loading) report a warning (``/diagnostics`` WARN, ``gate.describe()``) and try again
+   when :meth:`RetryGate.ready` says so; never crash, never block the executor (the attempt
+   runs on the inference thread, bounded by the client's timeout). An
+   :class:`~clip_state_recognition.errors.EncoderServerError` that is not retryable (another
+   protocol, a malformed identity) is a configuration error: report it as ERROR and stop
+   retrying until the parameters change.
+2. **Per frame.** Embed only the newest frame. On ``EncoderUnavailableError`` (including
+   :class:`~clip_state_recognition.errors.EncoderTimeoutError`) drop that frame (count it as
+   dropped), publish nothing new, and do not send frames again until :meth:`RetryGate.ready`;
+   frames arriving meanwhile replace each other in the newest-frame buffer, so nothing queues.
+   Diagnostics go to ERROR once no frame was processed for ``stale_input_s``.
+3. **Recovery.** The first success resets the backoff; the same client object reconnects by
+   itself (no new client, no restart of the node).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TypeVar
+
+from clip_state_recognition.errors import EncoderServerError
+
+Result = TypeVar("Result")
+
+
+@dataclass
+class RetryGate:
+    """When the next attempt at a remote encoder may start, after failures.
+
+    Delays grow ``initial_s``, ``initial_s * factor``, ... up to ``max_s``; a success resets
+    them. Time comes from ``clock`` (``time.monotonic``), so tests can drive it.
+
+    Attributes:
+        initial_s: Delay after the first failure.
+        max_s: Longest delay.
+        factor: Growth of the delay per consecutive failure.
+        clock: Monotonic time source in seconds.
+    """
+
+    initial_s: float = 0.5
+    max_s: float = 10.0
+    factor: float = 2.0
+    clock: Callable[[], float] = time.monotonic
+    failures: int = field(default=0, init=False)
+    last_error: EncoderServerError | None = field(default=None, init=False)
+    _next_try: float = field(default=0.0, init=False)
+
+    def ready(self) -> bool:
+        """Whether an attempt may start now."""
+        return self.clock() >= self._next_try
+
+    def delay_s(self) -> float:
+        """Seconds until the next attempt may start (0 when it may start now)."""
+        return max(0.0, self._next_try - self.clock())
+
+    def failed(self, error: EncoderServerError) -> float:
+        """Record a failed attempt; returns the delay before the next one."""
+        self.failures += 1
+        self.last_error = error
+        delay = min(self.max_s, self.initial_s * self.factor ** (self.failures - 1))
+        self._next_try = self.clock() + delay
+        return delay
+
+    def succeeded(self) -> None:
+        """Record a success: the next failure starts the backoff again."""
+        self.failures = 0
+        self.last_error = None
+        self._next_try = 0.0
+
+    def describe(self) -> str:
+        """One line for diagnostics, e.g. the last error and when the next try is."""
+        if self.last_error is None:
+            return "encoder server reachable"
+        return (f"{self.last_error} (failure {self.failures}, next try in "
+                f"{self.delay_s():.1f} s)")
+
+    def attempt(self, action: Callable[[], Result]) -> Result | None:
+        """Run ``action`` if the gate is open; ``None`` if closed or it failed retryably.
+
+        Raises:
+            EncoderServerError: A failure that retrying cannot fix (``retryable`` false);
+                other exceptions pass through untouched.
+        """
+        if not self.ready():
+            return None
+        try:
+            result = action()
+        except EncoderServerError as error:
+            if not error.retryable:
+                raise
+            self.failed(error)
+            return None
+        self.succeeded()
+        return result
