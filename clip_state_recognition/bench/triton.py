@@ -135,9 +135,10 @@ def _model_table(key: str, python: Path, *, seconds: float, server_threads: int
             try:
                 TritonEncoder(url).close()
                 break
-            except EncoderUnavailableError:
+            except EncoderUnavailableError as err:
                 if time.monotonic() > deadline or server.poll() is not None:
-                    raise RuntimeError("clip-state serve did not come up for the benchmark")
+                    raise RuntimeError("clip-state serve did not come up for the "
+                                       "benchmark") from err
                 time.sleep(0.5)
         for count in CLIENT_COUNTS:
             time.sleep(2.5)

@@ -34,7 +34,8 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     add_model_arguments(parser)
     defaults = RepositoryOptions()
     parser.add_argument("--triton-model", default=DEFAULT_TRITON_MODEL, metavar="NAME",
-                        help=f"base name; the model is NAME_image (default {DEFAULT_TRITON_MODEL})")
+                        help=f"base name; the model is NAME_image (default "
+                        f"{DEFAULT_TRITON_MODEL})")
     parser.add_argument("--max-batch-size", type=int, default=defaults.max_batch_size)
     parser.add_argument("--max-queue-delay-ms", type=float,
                         default=defaults.max_queue_delay_ms)

@@ -418,7 +418,7 @@ class TritonEncoder:
             missing = list(dict.fromkeys(prompt for prompt in prompts
                                          if prompt not in self._text_cache))
             if missing:
-                for prompt, row in zip(missing, self._encode_texts(missing)):
+                for prompt, row in zip(missing, self._encode_texts(missing), strict=True):
                     self._text_cache[prompt] = row
                 self._prompts_encoded += len(missing)
             if len(prompts) == 0:
