@@ -7,8 +7,10 @@
 Robots then embed through it with the ``triton`` encoder backend (``triton_url``). The server
 binds to 127.0.0.1 unless ``--host`` says otherwise; see the README for exposing it on a robot
 network (gRPC with TLS, or only inside the lab's network). It needs the environment made by
-``make triton-venv`` (PyTriton, numpy<2); its first line on standard output is
-``serving MODEL as NAME_image/NAME_text on http://HOST:PORT (grpc PORT, metrics PORT)``.
+``make triton-venv`` (PyTriton, numpy<2): ``.venv-triton/bin/python -m
+clip_state_recognition.cli.main serve``. Once both models are loaded it prints
+``serving MODEL on DEVICE as NAME_image/NAME_text on http://HOST:PORT (grpc PORT, metrics
+PORT)`` on standard output (Triton's own log lines go there too).
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ from typing import Any
 
 from clip_state_recognition.cli.model_options import add_model_arguments, embedder_from_args
 from clip_state_recognition.core.triton_protocol import DEFAULT_TRITON_MODEL
-from clip_state_recognition.core.triton_serving import LOCALHOST, ServeOptions, start_server
+from clip_state_recognition.core.triton_serving import (LOCALHOST, ServeOptions,
+                                                         prepare_environment, start_server)
 
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
@@ -79,6 +82,7 @@ def _interrupt(signum: int, frame: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     """Load the model, start Triton, serve until SIGINT/SIGTERM."""
     options = options_from_args(args)
+    prepare_environment()
     if args.threads is not None:
         import torch
 

@@ -37,6 +37,7 @@ from clip_state_recognition.core.triton_protocol import (DEFAULT_TRITON_MODEL, E
 from clip_state_recognition.errors import ServeError
 
 LOCALHOST = "127.0.0.1"
+SERVE_COMMAND = "'.venv-triton/bin/python -m clip_state_recognition.cli.main serve'"
 
 
 class ServableEncoder(Protocol):
@@ -109,7 +110,7 @@ def python_library_dir() -> str:
     return str(sysconfig.get_config_var("LIBDIR") or Path(os.__file__).parents[1])
 
 
-def _prepare_environment() -> None:
+def prepare_environment() -> None:
     """Check numpy and put libpython on ``LD_LIBRARY_PATH`` for the Triton child process.
 
     Raises:
@@ -120,12 +121,12 @@ def _prepare_environment() -> None:
         raise ServeError(
             f"numpy {np.__version__}: PyTriton 0.7.0's Triton Python backend needs numpy<2 "
             f"(under numpy 2 it answers empty tensors); run 'make triton-venv' and start the "
-            f"server with '.venv-triton/bin/clip-state serve'")
+            f"server with {SERVE_COMMAND}")
     try:
         import pytriton  # noqa: F401
     except ImportError as err:
-        raise ServeError("PyTriton is not installed here; run 'make triton-venv' and start "
-                         "the server with '.venv-triton/bin/clip-state serve'") from err
+        raise ServeError(f"PyTriton is not installed here; run 'make triton-venv' and start "
+                         f"the server with {SERVE_COMMAND}") from err
     library_dir = python_library_dir()
     current = os.environ.get("LD_LIBRARY_PATH", "")
     if library_dir not in current.split(":"):
@@ -217,7 +218,7 @@ def start_server(encoder: ServableEncoder, options: ServeOptions) -> Any:
     Raises:
         ServeError: Wrong environment, bad options, or Triton failed to start.
     """
-    _prepare_environment()
+    prepare_environment()
     if options.max_batch_size < 1 or options.max_queue_size < 1:
         raise ServeError("--max-batch-size and --max-queue-size must be at least 1")
     from pytriton.model_config import Tensor
