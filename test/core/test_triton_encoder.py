@@ -18,11 +18,12 @@ import numpy as np
 import pytest
 
 from clip_state_recognition.bags.bag_files import iter_image_messages
+from clip_state_recognition.cli.main import main
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedding import ClipEmbedder
 from clip_state_recognition.core.encoder_retry import RetryGate
 from clip_state_recognition.core.image_decode import decode_image_message
-from clip_state_recognition.core.model_spec import ModelRef, ModelSpec
+from clip_state_recognition.core.model_spec import FIXTURE_DIR, ModelRef, ModelSpec
 from clip_state_recognition.core.recognizer_file import load_recognizers
 from clip_state_recognition.core.triton_client import TritonEncoder, server_batch_metrics
 from clip_state_recognition.core.triton_repository import write_triton_repository
@@ -193,7 +194,10 @@ def test_exported_repository_config_is_a_valid_triton_model_config(
 def test_exported_onnx_image_tower_matches_torch(tmp_path: Path, local: ClipEmbedder,
                                                  demo_frames: list[np.ndarray]) -> None:
     onnxruntime = pytest.importorskip("onnxruntime")
-    folder = write_triton_repository(local, tmp_path / "repo")
+    assert main(["triton-repo", str(tmp_path / "repo"), "--model", "fixture-clip",
+                 "--model-config", str(FIXTURE_DIR), "--max-batch-size", "8"]) == 0
+    folder = tmp_path / "repo" / "clip_state_image"
+    assert "max_batch_size: 8" in (folder / "config.pbtxt").read_text()
     session = onnxruntime.InferenceSession(str(folder / "1" / "model.onnx"))
     frames = demo_frames[::23]
     size = local.preprocess_config.size
