@@ -58,6 +58,9 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     group.add_argument("--grpc-tls-key", type=Path, default=None, metavar="PEM")
     group.add_argument("--grpc-tls-root", type=Path, default=None, metavar="PEM",
                        help="CA of client certificates: require mutual TLS")
+    group.add_argument("--no-text-model", action="store_true",
+                       help="serve the image model only (as a stock repository does); "
+                       "clients then encode prompts locally")
     group.add_argument("--threads", type=int, default=None,
                        help="torch threads of the encoder (default: torch's)")
     return parser
@@ -71,7 +74,8 @@ def options_from_args(args: argparse.Namespace) -> ServeOptions:
                         max_queue_delay_ms=args.max_queue_delay_ms,
                         max_queue_size=args.max_queue_size,
                         queue_timeout_s=args.queue_timeout_s, grpc_tls_cert=args.grpc_tls_cert,
-                        grpc_tls_key=args.grpc_tls_key, grpc_tls_root=args.grpc_tls_root)
+                        grpc_tls_key=args.grpc_tls_key, grpc_tls_root=args.grpc_tls_root,
+                        text_model=not args.no_text_model)
 
 
 def _interrupt(signum: int, frame: Any) -> None:
@@ -90,8 +94,9 @@ def run(args: argparse.Namespace) -> int:
     embedder = embedder_from_args(args)
     triton = start_server(embedder, options)
     signal.signal(signal.SIGTERM, _interrupt)
-    print(f"serving {embedder.model_ref.describe()} on {embedder.device} as "
-          f"{options.model}_image/{options.model}_text on http://{options.host}:"
+    served = f"{options.model}_image" + (f"/{options.model}_text" if options.text_model else "")
+    print(f"serving {embedder.model_ref.describe()} on {embedder.device} as {served} on "
+          f"http://{options.host}:"
           f"{options.http_port} (grpc {options.grpc_port}, metrics {options.metrics_port})",
           file=sys.stdout, flush=True)
     try:

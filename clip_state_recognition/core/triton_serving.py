@@ -88,6 +88,8 @@ class ServeOptions:
         grpc_tls_key: PEM private key of ``grpc_tls_cert``.
         grpc_tls_root: PEM CA of the client certificates: require mutual TLS.
         log_verbose: Triton's log verbosity (0: quiet).
+        text_model: Also serve ``<model>_text`` (without it the server is like a stock
+            repository from ``clip-state triton-repo``: clients encode prompts locally).
     """
 
     host: str = LOCALHOST
@@ -103,6 +105,7 @@ class ServeOptions:
     grpc_tls_key: Path | None = None
     grpc_tls_root: Path | None = None
     log_verbose: int = 0
+    text_model: bool = True
 
 
 def python_library_dir() -> str:
@@ -232,11 +235,13 @@ def start_server(encoder: ServableEncoder, options: ServeOptions) -> Any:
                 outputs=[Tensor(name=EMBEDDING_OUTPUT, dtype=np.float32,
                                 shape=(identity.embedding_dim,))],
                 config=_model_config(options))
-    triton.bind(model_name=text_model_name(options.model), infer_func=_text_function(encoder),
-                inputs=[Tensor(name=TEXT_INPUT, dtype=np.bytes_, shape=(1,))],
-                outputs=[Tensor(name=EMBEDDING_OUTPUT, dtype=np.float32,
-                                shape=(identity.embedding_dim,))],
-                config=_model_config(options))
+    if options.text_model:
+        triton.bind(model_name=text_model_name(options.model),
+                    infer_func=_text_function(encoder),
+                    inputs=[Tensor(name=TEXT_INPUT, dtype=np.bytes_, shape=(1,))],
+                    outputs=[Tensor(name=EMBEDDING_OUTPUT, dtype=np.float32,
+                                    shape=(identity.embedding_dim,))],
+                    config=_model_config(options))
     _announce_identity(triton, identity_parameters(identity))
     try:
         triton.run()

@@ -28,7 +28,7 @@ from clip_state_recognition.core.recognizer_file import load_recognizers
 from clip_state_recognition.core.triton_client import TritonEncoder, server_batch_metrics
 from clip_state_recognition.core.triton_repository import write_triton_repository
 from clip_state_recognition.errors import (EncoderServerError, EncoderTimeoutError,
-                                           EncoderUnavailableError)
+                                           EncoderUnavailableError, ModelLoadError)
 from triton_support import REPO_ROOT, ServerProcess, free_ports, triton_python
 
 DEMO_BAG = REPO_ROOT / "data" / "demo_patrol" / "patrol_bag"
@@ -168,6 +168,28 @@ def test_killed_server_gives_retryable_error_then_same_client_recovers(
         assert after is not None
         assert float(np.dot(after, before)) >= 0.9999
         assert float(np.dot(after, local.embed_image(frame))) >= 0.9999
+    finally:
+        process.stop()
+
+
+@pytest.mark.triton
+def test_image_only_server_uses_the_local_text_encoder_of_the_same_weights(
+        tmp_path: Path, local: ClipEmbedder) -> None:
+    process = ServerProcess(tmp_path / "serve.log", extra=("--no-text-model",)).start()
+    try:
+        without = TritonEncoder(process.url, timeout_s=5.0)
+        with pytest.raises(EncoderUnavailableError, match="clip_state_text"):
+            without.embed_texts(PROMPTS)
+        client = TritonEncoder(process.url, timeout_s=5.0, text_embedder=local)
+        np.testing.assert_allclose(client.embed_texts(PROMPTS), local.embed_texts(PROMPTS),
+                                   atol=1e-6)
+        other = ClipEmbedder(ModelSpec.tiny_random(), device="cpu")
+        mismatched = TritonEncoder(process.url, timeout_s=5.0, text_embedder=other)
+        with pytest.raises(ModelLoadError) as caught:
+            mismatched.embed_texts(PROMPTS)
+        message = str(caught.value)
+        assert other.model_ref.describe() in message
+        assert client.model_ref.describe() in message and "\n" not in message
     finally:
         process.stop()
 
