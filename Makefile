@@ -47,7 +47,7 @@ test: $(STAMP)
 test-triton: $(STAMP) $(TRITON_STAMP)
 	CLIP_STATE_TRITON_PYTHON=$(abspath $(TRITON_PY)) $(PY) -m pytest -q -m triton test/core
 
-bench: $(STAMP)
+bench: $(STAMP) $(TRITON_STAMP)
 	$(PY) -m clip_state_recognition.bench
 
 results: $(STAMP)
