@@ -19,7 +19,7 @@ ROBOT_PY    := $(ROBOT_VENV)/bin/python
 ROBOT_STAMP := $(ROBOT_VENV)/.installed
 MPLSETUP    := $(ROBOT_VENV)/mplsetup.cfg
 
-.PHONY: venv robot-venv demo test lint test-robot-stack bench results fixture-model clean
+.PHONY: venv robot-venv triton-venv demo test lint test-robot-stack test-triton bench results fixture-model clean
 
 venv: $(STAMP)
 
@@ -46,13 +46,28 @@ $(ROBOT_STAMP): requirements-robot-stack.txt
 # The whole suite on the robot's stack; CLIP_STATE_ROBOT_STACK=1 lets a test that cannot run
 # there (and says why) skip itself.
 test-robot-stack: $(ROBOT_STAMP)
-	CLIP_STATE_ROBOT_STACK=1 $(ROBOT_PY) -m pytest -q test
+	CLIP_STATE_ROBOT_STACK=1 $(ROBOT_PY) -m pytest -q -m "not triton" test
+
+# The Triton encoder server's environment: .venv plus PyTriton on numpy 1.26 (see
+# requirements-triton.txt for why it is separate). .venv's packages are seen through a .pth.
+TRITON_VENV  := .venv-triton
+TRITON_PY    := $(TRITON_VENV)/bin/python
+TRITON_STAMP := $(TRITON_VENV)/.installed
+
+triton-venv: $(TRITON_STAMP)
+
+$(TRITON_STAMP): requirements-triton.txt $(STAMP)
+	test -x $(TRITON_PY) || $(PYTHON312) -m venv $(TRITON_VENV)
+	echo "import site; site.addsitedir('$(abspath $(VENV))/lib/python3.12/site-packages')" \
+	  > $(TRITON_VENV)/lib/python3.12/site-packages/zz_project_venv.pth
+	$(TRITON_PY) -m pip install --quiet --no-deps -r requirements-triton.txt
+	touch $(TRITON_STAMP)
 
 demo: $(STAMP)
 	$(PY) -m clip_state_recognition.demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q test
+	$(PY) -m pytest -q -m "not triton" test
 
 # ruff (ruff.toml), mypy and the import-linter layer contracts (setup.cfg); test/test_lint.py
 # runs the same three under `make test`.
@@ -61,7 +76,11 @@ lint: $(STAMP)
 	$(PY) -m mypy
 	$(VENV)/bin/lint-imports
 
-bench: $(STAMP)
+# Tests over a real Triton server (started from .venv-triton, about 10 s per start).
+test-triton: $(STAMP) $(TRITON_STAMP)
+	CLIP_STATE_TRITON_PYTHON=$(abspath $(TRITON_PY)) $(PY) -m pytest -q -m triton test/core
+
+bench: $(STAMP) $(TRITON_STAMP)
 	$(PY) -m clip_state_recognition.bench
 
 results: $(STAMP)

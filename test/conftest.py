@@ -6,6 +6,8 @@
 * ``@pytest.mark.not_on_robot_stack("why")``: a test that cannot run on the robot's stack
   (``make test-robot-stack`` sets ``CLIP_STATE_ROBOT_STACK=1``; e.g. a lint tool that is only
   in requirements.txt) is skipped there, with its reason in the report.
+* ``@pytest.mark.triton``: starts a real Triton server (``make test-triton``; ``make test``
+  leaves these out).
 """
 
 import os
@@ -25,6 +27,7 @@ ROBOT_STACK = os.environ.get("CLIP_STATE_ROBOT_STACK", "") == "1"
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers", "not_on_robot_stack(reason): skip under make test-robot-stack, saying why")
+    config.addinivalue_line("markers", "triton: starts a real Triton server (make test-triton)")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
