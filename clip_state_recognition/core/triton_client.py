@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import http.client
 import json
-import socket
 import ssl
 import threading
 import urllib.parse
@@ -141,7 +140,7 @@ class _HttpTransport:
             connection, reused = self._connection()
             try:
                 return self._exchange(connection, method, path, document, binary)
-            except (TimeoutError, socket.timeout) as err:
+            except TimeoutError as err:
                 self.close()
                 raise EncoderTimeoutError(
                     f"Triton server {self.url}: no answer to {method} {path} within "

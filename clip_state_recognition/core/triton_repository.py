@@ -108,6 +108,9 @@ def export_image_tower(embedder: ClipEmbedder, path: Path) -> None:
     class ImageTower(torch.nn.Module):
         """uint8 ``(B, H, W, 3)`` crops to L2-normalised ``(B, D)`` embeddings."""
 
+        mean: torch.Tensor
+        std: torch.Tensor
+
         def __init__(self) -> None:
             super().__init__()
             self.clip = visual
