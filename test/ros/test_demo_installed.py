@@ -9,7 +9,7 @@ import pytest
 
 from clip_state_recognition.core.model_spec import ModelSpec
 
-STATES = ("room_door_open", "light_on", "water_running", "display_on", "kitchen_clean")
+STATES = ("door_open", "light_on", "water_running", "display_on", "kitchen_clean")
 pytestmark = pytest.mark.skipif(ModelSpec.fixture().weights_path() is None,
                                 reason="the fixture model is missing (make fixture-model)")
 
