@@ -52,3 +52,7 @@ class BagError(ClipStateError):
 
 class OptimizationError(ClipStateError, ValueError):
     """The optimiser was given data it cannot fit (one class, no prompts, bad shapes)."""
+
+
+class EncoderFallbackWarning(RuntimeWarning):
+    """The requested image-encoder backend could not be used; torch fp32 runs instead."""

@@ -42,12 +42,17 @@ import open_clip
 import torch
 from open_clip import pretrained as open_clip_pretrained
 
+from clip_state_recognition.core.encoders import ImageEncoder, default_threads
+from clip_state_recognition.core.encoders.selection import (EncoderChoice,
+                                                            check_backend_precision,
+                                                            select_image_encoder)
+from clip_state_recognition.core.encoders.torch_encoder import TorchImageEncoder
 from clip_state_recognition.errors import ModelLoadError
 from clip_state_recognition.core.model_spec import ModelRef, ModelSpec
 from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
 
 DEVICES = ("auto", "cpu", "cuda")
-PRECISIONS = ("fp32", "fp16", "bf16")
+PRECISIONS = ("fp32", "fp16", "bf16", "int8")
 RANDOM_INIT_SEED = 0
 """Seed set right before a randomly initialised model is created."""
 TEXT_BATCH = 256
@@ -101,6 +106,9 @@ def check_precision(precision: str, device: torch.device) -> None:
     """
     if precision not in PRECISIONS:
         raise ModelLoadError(f"precision '{precision}' is not one of {PRECISIONS}")
+    if precision == "int8":
+        raise ModelLoadError("precision 'int8' is not available on backend 'torch'; use "
+                             "--backend onnxruntime or openvino")
     if precision == "fp16" and device.type != "cuda":
         raise ModelLoadError("precision 'fp16' needs a CUDA device; use 'fp32' or 'bf16' on CPU")
     if precision == "bf16" and device.type == "cuda" and not torch.cuda.is_bf16_supported():
@@ -342,14 +350,37 @@ def load_model(spec: ModelSpec, *, device: torch.device, precision: str) -> _Loa
     return _load_named(spec, device, precision)
 
 
+def _device_for_backend(device: str, backend: str) -> torch.device:
+    """The torch device; exported backends run on the CPU (``auto`` resolves to it).
+
+    Raises:
+        ModelLoadError: ``cuda`` asked for with an exported backend.
+    """
+    if backend in ("onnxruntime", "openvino"):
+        if device == "cuda":
+            raise ModelLoadError(f"backend '{backend}' runs on the CPU; use --device cpu (or "
+                                 f"auto), or --backend torch for CUDA")
+        return resolve_device("cpu")
+    return resolve_device(device)
+
+
 class ClipEmbedder:
     """L2-normalised CLIP embeddings of RGB frames and prompts, as ``float32`` NumPy arrays.
 
     Args:
         spec: Which model to load (see the module docstring for the forms).
         device: ``auto`` (CUDA when available, else CPU), ``cpu`` or ``cuda``.
-        precision: ``fp32``, ``fp16`` (CUDA only) or ``bf16``. Outputs are ``float32``
-            whatever the precision.
+        precision: ``fp32``, ``fp16`` (CUDA only), ``bf16`` or ``int8`` (exported backends).
+            Outputs are ``float32`` whatever the precision.
+        backend: ``torch`` (default), ``onnxruntime``, ``openvino`` or ``auto`` (the fastest
+            installed one that passes the parity check, see ``core/encoders/``). Only the image
+            tower changes backend; text embeddings stay on torch fp32. An exported backend
+            runs on the CPU and falls back to torch fp32 (one ``EncoderFallbackWarning``)
+            when it cannot load or fails parity.
+        threads: Encoder threads (torch ``set_num_threads``, ONNX Runtime intra-op threads,
+            OpenVINO ``INFERENCE_NUM_THREADS``); ``None``: half the cores, at least one.
+        cache_dir: Root of the export cache (``None``: ``CLIP_STATE_CACHE_DIR`` or
+            ``$XDG_CACHE_HOME/clip_state_recognition/encoders``).
 
     Raises:
         ModelLoadError: The model or its weights cannot be had, or device/precision are not
@@ -359,20 +390,41 @@ class ClipEmbedder:
     building many recognizers that share prompts encodes each prompt once.
     """
 
-    def __init__(self, spec: ModelSpec, *, device: str = "auto", precision: str = "fp32"):
-        self._device = resolve_device(device)
-        check_precision(precision, self._device)
+    def __init__(self, spec: ModelSpec, *, device: str = "auto", precision: str = "fp32",
+                 backend: str = "torch", threads: int | None = None,
+                 cache_dir: str | Path | None = None):
+        check_backend_precision(backend, precision)
+        self._device = _device_for_backend(device, backend)
+        if backend == "auto" and self._device.type == "cuda":
+            backend = "torch"
+        torch_precision = precision if backend == "torch" else "fp32"
+        check_precision(torch_precision, self._device)
+        if threads is not None and threads < 1:
+            raise ModelLoadError(f"threads {threads}: give at least 1 (or leave it out for "
+                                 f"half the cores)")
+        self._threads = threads if threads is not None else default_threads()
+        if self._device.type == "cpu":
+            torch.set_num_threads(self._threads)
         self._spec = spec
-        self._precision = precision
-        loaded = load_model(spec, device=self._device, precision=precision)
+        loaded = load_model(spec, device=self._device, precision=torch_precision)
         self._model = loaded.model.eval()
         self._tokenizer = loaded.tokenizer
         self._embedding_dim = loaded.embed_dim
         self._model_ref = spec.model_ref()
         self._preprocess = PreprocessConfig.from_open_clip(
             open_clip.get_model_preprocess_cfg(self._model))
-        self._input_dtype = {"fp16": torch.float16, "bf16": torch.bfloat16}.get(
-            precision, torch.float32)
+        if backend == "torch":
+            dtype = {"fp16": torch.float16, "bf16": torch.bfloat16}.get(precision,
+                                                                        torch.float32)
+            self._choice = EncoderChoice(
+                TorchImageEncoder(self._model, device=self._device, dtype=dtype), "torch",
+                precision, self._threads)
+        else:
+            self._choice = select_image_encoder(
+                model=self._model, spec=spec, preprocess=self._preprocess, backend=backend,
+                precision=precision, threads=self._threads, cache_dir=cache_dir)
+        self._encoder: ImageEncoder = self._choice.encoder
+        self._precision = self._choice.precision
         self._logit_scale = float(self._model.logit_scale.detach().exp().float().cpu().item())
         self._text_cache: dict[str, np.ndarray] = {}
         self._prompts_encoded = 0
@@ -394,8 +446,23 @@ class ClipEmbedder:
 
     @property
     def precision(self) -> str:
-        """The precision the model runs at."""
+        """The precision the image encoder runs at (``fp32`` after a fallback)."""
         return self._precision
+
+    @property
+    def backend(self) -> str:
+        """The image encoder's backend (``torch`` after a fallback; ``auto`` resolved)."""
+        return self._choice.backend
+
+    @property
+    def threads(self) -> int:
+        """The threads the encoder runs with."""
+        return self._threads
+
+    @property
+    def encoder_choice(self) -> EncoderChoice:
+        """How the image encoder was chosen: parity, fallback reason, ``auto``'s timings."""
+        return self._choice
 
     @property
     def model_ref(self) -> ModelRef:
@@ -446,11 +513,8 @@ class ClipEmbedder:
         """
         if len(images) == 0:
             return np.zeros((0, self._embedding_dim), dtype=np.float32)
-        batch = torch.from_numpy(preprocess_batch(images, self._preprocess))
-        batch = batch.to(self._device, dtype=self._input_dtype, non_blocking=True)
-        with torch.inference_mode():
-            features = self._model.encode_image(batch)
-        return self._normalised(features)
+        features = self._encoder.encode(preprocess_batch(images, self._preprocess))
+        return self._normalised(torch.from_numpy(features))
 
     def embed_image(self, image: np.ndarray) -> np.ndarray:
         """Embed one frame: ``(D,)`` ``float32``, L2-normalised."""
@@ -481,4 +545,5 @@ class ClipEmbedder:
 
     def __repr__(self) -> str:
         return (f"ClipEmbedder({self._model_ref.describe()}, device={self.device}, "
-                f"precision={self._precision})")
+                f"backend={self.backend}, precision={self._precision}, "
+                f"threads={self._threads})")

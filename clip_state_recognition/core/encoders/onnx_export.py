@@ -1,0 +1,99 @@
+"""Export the CLIP image tower to ONNX once, and quantise it to int8 weights.
+
+The tower (``model.visual``, fp32, CPU) is traced with the TorchScript-based
+``torch.onnx.export`` (opset 17, a dynamic batch axis): it needs no extra package, and the
+exported graph matches torch fp32 to a cosine of 1.000000 (``doc/PERFORMANCE.md``). int8 is
+``onnxruntime.quantization.quantize_dynamic`` (int8 weights of the matrix products, activations
+quantised per call), which needs no calibration set.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import warnings
+from pathlib import Path
+
+import torch
+
+from clip_state_recognition.core.encoders.encoder_cache import EncoderCache
+from clip_state_recognition.errors import ModelLoadError
+
+ONNX_OPSET = 17
+INPUT_NAME = "pixels"
+OUTPUT_NAME = "features"
+
+
+def _first_line(error: BaseException) -> str:
+    text = str(error).strip() or type(error).__name__
+    return text.splitlines()[0][:300]
+
+
+def export_image_tower(visual: torch.nn.Module, image_size: tuple[int, int],
+                       target: Path) -> None:
+    """Write ``visual`` (fp32) as an ONNX graph ``pixels (B,3,H,W) -> features (B,D)``.
+
+    Raises:
+        ModelLoadError: The export failed (the message names the target file).
+    """
+    example = torch.zeros(1, 3, *image_size, dtype=torch.float32)
+    try:
+        with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(visual.eval(), (example,), str(target), dynamo=False,
+                              opset_version=ONNX_OPSET, input_names=[INPUT_NAME],
+                              output_names=[OUTPUT_NAME],
+                              dynamic_axes={INPUT_NAME: {0: "batch"},
+                                            OUTPUT_NAME: {0: "batch"}})
+    except Exception as err:  # noqa: BLE001 - the exporter raises many kinds
+        raise ModelLoadError(f"ONNX export of the image tower to {target} failed "
+                             f"({_first_line(err)}); use --backend torch") from err
+
+
+def quantize_int8(source: Path, target: Path) -> None:
+    """Dynamic int8 quantisation of ``source`` (int8 weights, per-call activation scales).
+
+    Raises:
+        ModelLoadError: onnxruntime is missing or the quantiser failed.
+    """
+    try:
+        from onnxruntime.quantization import QuantType, quantize_dynamic
+    except ImportError as err:
+        raise ModelLoadError("int8 export needs onnxruntime (pip install -r "
+                             "requirements.txt); or use --precision fp32") from err
+    root_logger = logging.getLogger()
+    previous = root_logger.level
+    root_logger.setLevel(logging.ERROR)  # the quantiser logs a pre-processing hint per call
+    try:
+        quantize_dynamic(str(source), str(target), weight_type=QuantType.QInt8)
+    except Exception as err:  # noqa: BLE001 - the quantiser raises many kinds
+        raise ModelLoadError(f"int8 quantisation of {source} failed ({_first_line(err)}); "
+                             f"use --precision fp32") from err
+    finally:
+        root_logger.setLevel(previous)
+
+
+def ensure_onnx(cache: EncoderCache, visual: torch.nn.Module, image_size: tuple[int, int],
+                precision: str) -> Path:
+    """The cached ONNX tower at ``fp32`` or ``int8``, exported now if missing.
+
+    Export times are recorded in the cache's ``identity.json`` (``export_s``).
+    """
+    if precision not in ("fp32", "int8"):
+        raise ModelLoadError(f"no ONNX export at precision '{precision}' (fp32 or int8)")
+    fp32 = cache.onnx_path("fp32")
+    if not fp32.is_file():
+        start = time.perf_counter()
+        with cache.writing(fp32) as staged:
+            export_image_tower(visual, image_size, staged)
+        cache.record(**{"export_s.onnx_fp32": round(time.perf_counter() - start, 3),
+                        "torch": torch.__version__})
+    if precision == "fp32":
+        return fp32
+    int8 = cache.onnx_path("int8")
+    if not int8.is_file():
+        start = time.perf_counter()
+        with cache.writing(int8) as staged:
+            quantize_int8(fp32, staged)
+        cache.record(**{"export_s.onnx_int8": round(time.perf_counter() - start, 3)})
+    return int8
