@@ -1,4 +1,4 @@
-"""``clip-state``: the offline tool (embed, optimize, evaluate, prompts, render, replay).
+"""``clip-state``: the offline tool (embed, optimize, evaluate, prompts, render, replay, export).
 
 Each subcommand lives in its own module of this package and provides
 ``register(subparsers) -> argparse.ArgumentParser`` and ``run(args) -> int``. Errors of
@@ -15,7 +15,8 @@ from collections.abc import Sequence
 
 from clip_state_recognition.errors import ClipStateError
 
-SUBCOMMANDS: tuple[str, ...] = ("embed", "optimize", "evaluate", "prompts", "render", "replay")
+SUBCOMMANDS: tuple[str, ...] = ("embed", "optimize", "evaluate", "prompts", "render", "replay",
+                               "export")
 EXIT_USAGE = 2
 
 

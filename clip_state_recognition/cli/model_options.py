@@ -2,9 +2,11 @@
 
 ``--model NAME --pretrained TAG`` (default ``ViT-B-32`` / ``openai``), ``--checkpoint PATH``
 (local weights for the named architecture), ``--model-config PATH`` (a model-config JSON, or
-an open_clip ``local-dir`` folder with its weights), ``--device`` and ``--precision``. They
-map one to one onto :class:`~clip_state_recognition.core.model_spec.ModelSpec` and the node's
-``model_*`` parameters. torch is imported only when :func:`embedder_from_args` is called.
+an open_clip ``local-dir`` folder with its weights), ``--device``, ``--precision``, and the
+image-encoder options ``--backend``, ``--threads`` and ``--cache-dir`` (see
+``core/encoders/``). They map one to one onto
+:class:`~clip_state_recognition.core.model_spec.ModelSpec` and the node's ``model_*``
+parameters. torch is imported only when :func:`embedder_from_args` is called.
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ if TYPE_CHECKING:
     from clip_state_recognition.core.embedding import ClipEmbedder
 
 DEVICE_CHOICES = ("auto", "cpu", "cuda")
-PRECISION_CHOICES = ("fp32", "fp16", "bf16")
+PRECISION_CHOICES = ("fp32", "fp16", "bf16", "int8")
+BACKEND_CHOICES = ("torch", "onnxruntime", "openvino", "auto")
 NO_PRETRAINED = ("none", "")
 DEFAULT_BATCH_SIZE = 32
 
@@ -48,7 +51,23 @@ def add_model_arguments(parser: argparse.ArgumentParser, *, devices: bool = True
         group.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                            help="where the model runs (default auto: CUDA when available)")
         group.add_argument("--precision", choices=PRECISION_CHOICES, default="fp32",
-                           help="model precision (fp16 needs CUDA; default fp32)")
+                           help="image-encoder precision (fp16: torch on CUDA; bf16: torch or "
+                           "openvino; int8: onnxruntime or openvino; default fp32)")
+        add_encoder_arguments(parser)
+
+
+def add_encoder_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--backend``, ``--threads`` and ``--cache-dir`` (the image encoder's options)."""
+    group = parser.add_argument_group("image encoder")
+    group.add_argument("--backend", choices=BACKEND_CHOICES, default="torch",
+                       help="image-encoder backend (default torch; auto: the fastest installed "
+                       "one that matches torch fp32 at start-up; text stays on torch)")
+    group.add_argument("--threads", type=int, default=None, metavar="N",
+                       help="encoder threads (torch set_num_threads, ONNX Runtime intra-op, "
+                       "OpenVINO INFERENCE_NUM_THREADS; default half the cores, at least 1)")
+    group.add_argument("--cache-dir", type=Path, default=None, metavar="DIR",
+                       help="where exported encoders are cached (default $CLIP_STATE_CACHE_DIR "
+                       "or $XDG_CACHE_HOME/clip_state_recognition/encoders)")
 
 
 def add_batch_size_argument(parser: argparse.ArgumentParser) -> None:
@@ -89,4 +108,7 @@ def embedder_from_args(args: argparse.Namespace) -> ClipEmbedder:
     from clip_state_recognition.core.embedding import ClipEmbedder
 
     return ClipEmbedder(model_spec_from_args(args), device=getattr(args, "device", "auto"),
-                        precision=getattr(args, "precision", "fp32"))
+                        precision=getattr(args, "precision", "fp32"),
+                        backend=getattr(args, "backend", "torch"),
+                        threads=getattr(args, "threads", None),
+                        cache_dir=getattr(args, "cache_dir", None))

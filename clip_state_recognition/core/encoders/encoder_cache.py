@@ -9,7 +9,7 @@ The root is, in order: the ``cache_dir`` option (``--cache-dir``), the environme
   ``openvino_compiled_<precision>/`` (OpenVINO's compiled-model cache, one folder per
   precision: OpenVINO 2026.4 reused a blob compiled at another precision hint from a shared
   folder, and its outputs were NaN),
-* ``identity.json`` (what the folder was exported from, and how long each export took).
+* ``identity.json`` (the model identity it was exported from, and each export's seconds).
 
 Files are written under a temporary name and renamed, so a crash mid-export never leaves a
 half-written file that a later start would load.
@@ -49,10 +49,12 @@ class EncoderCache:
     Args:
         root: The cache root (:func:`cache_root`).
         key: The model's folder name (:func:`~.identity.cache_key`).
+        identity: The model identity, written to ``identity.json`` with the first export.
     """
 
-    def __init__(self, root: Path, key: str):
+    def __init__(self, root: Path, key: str, *, identity: str = ""):
         self.folder = Path(root) / key
+        self.identity = identity
 
     def onnx_path(self, precision: str) -> Path:
         """The ONNX file of the tower at ``fp32`` or ``int8``."""
@@ -105,6 +107,7 @@ class EncoderCache:
     def record(self, **fields: Any) -> None:
         """Merge ``fields`` into ``identity.json``."""
         document = self.read_identity()
+        document.setdefault("identity", self.identity)
         document.update(fields)
         target = self.folder / "identity.json"
         with self.writing(target) as staged:

@@ -29,11 +29,12 @@ def model_identity(spec: ModelSpec) -> str:
 
 
 def cache_key(spec: ModelSpec, image_size: tuple[int, int]) -> str:
-    """A folder name for the spec's exports: readable prefix plus a 16-digit digest."""
+    """The folder name of the spec's exports: 16 hex digits of the identity's digest.
+
+    Only the identity counts, not the name a recognizer file records, so
+    ``--model-config models/fixture_clip`` and ``ModelSpec.fixture()`` share one folder.
+    """
     identity = model_identity(spec)
-    digest = hashlib.sha256(
+    return hashlib.sha256(
         f"{identity}|{image_size[0]}x{image_size[1]}|v{EXPORT_FORMAT_VERSION}".encode()
     ).hexdigest()[:16]
-    label = "".join(char if char.isalnum() or char in "-_." else "_"
-                    for char in spec.model_ref().name)[:40]
-    return f"{label}-{digest}"

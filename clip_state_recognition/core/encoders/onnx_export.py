@@ -65,7 +65,7 @@ def quantize_int8(source: Path, target: Path) -> None:
     previous = root_logger.level
     root_logger.setLevel(logging.ERROR)  # the quantiser logs a pre-processing hint per call
     try:
-        quantize_dynamic(str(source), str(target), weight_type=QuantType.QInt8)
+        quantize_dynamic(str(source), str(target), weight_type=QuantType.QInt8, per_channel=True)
     except Exception as err:  # noqa: BLE001 - the quantiser raises many kinds
         raise ModelLoadError(f"int8 quantisation of {source} failed ({_first_line(err)}); "
                              f"use --precision fp32") from err

@@ -23,7 +23,7 @@ from clip_state_recognition.core.encoders import (BACKEND_PRECISIONS, BACKENDS,
                                                   EXPORTED_BACKENDS, ImageEncoder,
                                                   backend_installed)
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache, cache_root
-from clip_state_recognition.core.encoders.identity import cache_key
+from clip_state_recognition.core.encoders.identity import cache_key, model_identity
 from clip_state_recognition.core.encoders.onnx_export import ensure_onnx
 from clip_state_recognition.core.encoders.parity import ParityResult, check_parity, probe_pixels
 from clip_state_recognition.core.encoders.torch_encoder import TorchImageEncoder
@@ -99,7 +99,8 @@ def check_backend_precision(backend: str, precision: str) -> None:
 def encoder_cache_for(spec: ModelSpec, image_size: tuple[int, int],
                       cache_dir: str | Path | None) -> EncoderCache:
     """The export folder of ``spec`` under the cache root the option/environment names."""
-    return EncoderCache(cache_root(cache_dir), cache_key(spec, image_size))
+    return EncoderCache(cache_root(cache_dir), cache_key(spec, image_size),
+                        identity=model_identity(spec))
 
 
 def build_exported_encoder(backend: str, precision: str, *, visual: torch.nn.Module,

@@ -1,0 +1,116 @@
+"""``clip-state export``: export and check the image encoders ahead of time, for a robot.
+
+::
+
+    clip-state export [model options] [--backends onnxruntime openvino]
+                      [--precisions fp32 bf16 int8] [--threads N] [--cache-dir DIR]
+
+Exports the model's image tower to ONNX (fp32 and int8), converts it to OpenVINO's IR,
+compiles it (OpenVINO keeps the compiled form), and checks every backend x precision
+against torch fp32 on the probe frames, into the encoder cache the node and the other
+commands read (``--cache-dir``, ``CLIP_STATE_CACHE_DIR`` or
+``$XDG_CACHE_HOME/clip_state_recognition/encoders``). Run it on the robot, or on a machine of
+the same CPU kind with the same ``--cache-dir`` copied over, so the first start of the node
+exports nothing. Exit code 1 when a backend fails its parity check (it would fall back).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+from clip_state_recognition.cli.model_options import add_model_arguments, model_spec_from_args
+from clip_state_recognition.core.encoders import (BACKEND_PRECISIONS, EXPORTED_BACKENDS,
+                                                  backend_installed)
+
+EXIT_PARITY_FAILED = 1
+
+
+def register(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``export`` subcommand."""
+    parser = subparsers.add_parser(
+        "export", help="export and check the fast image encoders ahead of time",
+        description="Export the CLIP image tower to ONNX / OpenVINO for every backend and "
+        "precision asked for, check each against torch fp32, and keep them in the encoder "
+        "cache so that the node's first start on a robot exports nothing.")
+    add_model_arguments(parser, devices=False)
+    parser.add_argument("--backends", nargs="+", choices=EXPORTED_BACKENDS, default=None,
+                        metavar="BACKEND",
+                        help=f"backends to export for (default: every installed one of "
+                        f"{', '.join(EXPORTED_BACKENDS)})")
+    parser.add_argument("--precisions", nargs="+", choices=("fp32", "bf16", "int8"),
+                        default=None, metavar="PRECISION",
+                        help="precisions (default: every one the backend has; bf16 only "
+                        "where the CPU has it)")
+    parser.add_argument("--threads", type=int, default=None, metavar="N",
+                        help="threads for the parity runs (default half the cores)")
+    parser.add_argument("--cache-dir", type=Path, default=None, metavar="DIR",
+                        help="encoder cache root (default $CLIP_STATE_CACHE_DIR or "
+                        "$XDG_CACHE_HOME/clip_state_recognition/encoders)")
+    return parser
+
+
+def _pairs(args: argparse.Namespace) -> list[tuple[str, str, str | None]]:
+    """``(backend, precision, reason to skip or None)`` for every combination asked for."""
+    from clip_state_recognition.core.encoders.openvino_encoder import cpu_supports_bf16
+
+    backends = args.backends or [name for name in EXPORTED_BACKENDS if backend_installed(name)]
+    pairs = []
+    for backend in backends:
+        if not backend_installed(backend):
+            pairs.append((backend, "-", f"{backend} is not installed (pip install -r "
+                          "requirements.txt)"))
+            continue
+        for precision in args.precisions or BACKEND_PRECISIONS[backend]:
+            if precision not in BACKEND_PRECISIONS[backend]:
+                if args.precisions and len(backends) == 1:
+                    pairs.append((backend, precision, f"{backend} has no {precision}"))
+                continue
+            if backend == "openvino" and precision == "bf16" and not cpu_supports_bf16():
+                pairs.append((backend, precision, "this CPU has no bf16 (AVX-512 BF16/AMX)"))
+                continue
+            pairs.append((backend, precision, None))
+    return pairs
+
+
+def run(args: argparse.Namespace) -> int:
+    """Export, check and report every backend x precision."""
+    from clip_state_recognition.core.embedding import ClipEmbedder
+    from clip_state_recognition.core.encoders.selection import (encoder_cache_for,
+                                                                select_image_encoder)
+    from clip_state_recognition.errors import EncoderFallbackWarning
+
+    embedder = ClipEmbedder(model_spec_from_args(args), device="cpu", threads=args.threads)
+    cache = encoder_cache_for(embedder.spec, embedder.image_size, args.cache_dir)
+    print(f"model {embedder.model_ref.describe()}: encoder cache {cache.folder}")
+    failed = 0
+    for backend, precision, skip in _pairs(args):
+        if skip is not None:
+            print(f"  {backend} {precision}: skipped ({skip})")
+            continue
+        start = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", EncoderFallbackWarning)
+            choice = select_image_encoder(model=embedder.model, spec=embedder.spec,
+                                          preprocess=embedder.preprocess_config,
+                                          backend=backend, precision=precision,
+                                          threads=embedder.threads, cache_dir=args.cache_dir)
+        seconds = time.perf_counter() - start
+        if choice.fallback_reason is not None:
+            failed += 1
+            print(f"  {backend} {precision}: FAILED, would fall back to torch fp32 "
+                  f"({choice.fallback_reason})")
+            continue
+        parity = choice.parity
+        assert parity is not None
+        print(f"  {backend} {precision}: ready in {seconds:.1f} s, embedding cosine vs "
+              f"torch fp32 {parity.min_cosine:.6f} (needs >= {parity.required})")
+    if failed:
+        print(f"clip-state export: {failed} backend(s) failed the parity check; the node "
+              f"would run torch fp32 for them", file=sys.stderr)
+        return EXIT_PARITY_FAILED
+    return 0

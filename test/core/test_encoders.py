@@ -1,0 +1,243 @@
+"""Image-encoder backends on the fixture model: parity with torch fp32, the export cache,
+the fallback warning, ``auto``, threads, and identical decisions on the demo bag and D_eval."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from clip_state_recognition.bench.encoder_frames import (demo_bag_frames, eval_frames,
+                                                         fixture_recognizers)
+from clip_state_recognition.cli.main import main
+from clip_state_recognition.core.bank import RecognizerBank
+from clip_state_recognition.core.embedding import ClipEmbedder
+from clip_state_recognition.core.encoders import available_cores, default_threads
+from clip_state_recognition.core.encoders.encoder_cache import CACHE_ENV, cache_root
+from clip_state_recognition.core.encoders.identity import cache_key, model_identity
+from clip_state_recognition.core.encoders.openvino_encoder import cpu_supports_bf16
+from clip_state_recognition.core.encoders.parity import probe_frames
+from clip_state_recognition.core.encoders.selection import encoder_cache_for
+from clip_state_recognition.core.model_spec import FIXTURE_DIR, ModelSpec
+from clip_state_recognition.errors import EncoderFallbackWarning, ModelLoadError
+from clip_state_recognition.usecases.decision_agreement import compare_decisions
+
+torch.set_num_threads(1)
+
+BF16 = pytest.mark.skipif(not cpu_supports_bf16(), reason="this CPU has no bf16")
+PAIRS = [("onnxruntime", "fp32"), ("onnxruntime", "int8"), ("openvino", "fp32"),
+         ("openvino", "int8"), pytest.param("openvino", "bf16", marks=BF16)]
+FP32_PAIRS = [("onnxruntime", "fp32"), ("openvino", "fp32")]
+REDUCED_MISS = ("measured: bf16/int8 embeddings pass parity (cosine >= 0.995) but flip 1-3 % of "
+                "the fixture recognizers' decisions, whose margins lie within 1e-3 of the "
+                "threshold (doc/PERFORMANCE.md, encoder parity table)")
+REDUCED_PAIRS = [pytest.param("onnxruntime", "int8", marks=pytest.mark.xfail(reason=REDUCED_MISS)),
+                 pytest.param("openvino", "int8", marks=pytest.mark.xfail(reason=REDUCED_MISS)),
+                 pytest.param("openvino", "bf16",
+                              marks=[BF16, pytest.mark.xfail(reason=REDUCED_MISS)])]
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("encoder_cache")
+
+
+@pytest.fixture(scope="module")
+def reference() -> ClipEmbedder:
+    return ClipEmbedder(ModelSpec.fixture(), device="cpu", threads=1)
+
+
+@pytest.fixture(scope="module")
+def reference_embeddings(reference: ClipEmbedder) -> dict[str, np.ndarray]:
+    return {"demo bag": reference.embed_images(demo_bag_frames().images),
+            "D_eval": reference.embed_images(eval_frames().images)}
+
+
+def make(backend: str, precision: str, cache_dir: Path, **options: object) -> ClipEmbedder:
+    return ClipEmbedder(ModelSpec.fixture(), device="cpu", backend=backend,
+                        precision=precision, threads=1, cache_dir=cache_dir, **options)
+
+
+@pytest.mark.parametrize(("backend", "precision"), PAIRS)
+def test_backend_embeddings_match_torch_fp32(backend: str, precision: str, cache_dir: Path,
+                                             reference: ClipEmbedder,
+                                             reference_embeddings: dict[str, np.ndarray]):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", EncoderFallbackWarning)
+        embedder = make(backend, precision, cache_dir)
+    assert (embedder.backend, embedder.precision) == (backend, precision)
+    required = 0.9999 if precision == "fp32" else 0.995
+    frames = probe_frames(3, height=480, width=640)
+    cosines = np.sum(embedder.embed_images(frames) * reference.embed_images(frames), axis=1)
+    assert cosines.min() >= required
+    for frame_set in (demo_bag_frames(), eval_frames()):
+        candidate = embedder.embed_images(frame_set.images)
+        row_cosines = np.sum(candidate * reference_embeddings[frame_set.name], axis=1)
+        assert row_cosines.min() >= required, frame_set.name
+
+
+def assert_same_decisions(backend: str, precision: str, cache_dir: Path,
+                          reference: ClipEmbedder,
+                          reference_embeddings: dict[str, np.ndarray]) -> None:
+    embedder = make(backend, precision, cache_dir)
+    bank = RecognizerBank.build(fixture_recognizers(), reference)
+    assert len(bank) == 12
+    for frame_set in (demo_bag_frames(), eval_frames()):
+        agreement = compare_decisions(bank, reference_embeddings[frame_set.name],
+                                      embedder.embed_images(frame_set.images),
+                                      frame_set.labels)
+        assert agreement.frames == len(frame_set.images)
+        assert agreement.worst_recognizer_fraction >= 0.99, (
+            frame_set.name, agreement.per_recognizer(), agreement.differences[:5])
+
+
+@pytest.mark.parametrize(("backend", "precision"), FP32_PAIRS)
+def test_fp32_backends_decide_like_torch_on_demo_bag_and_d_eval(
+        backend: str, precision: str, cache_dir: Path, reference: ClipEmbedder,
+        reference_embeddings: dict[str, np.ndarray]):
+    assert_same_decisions(backend, precision, cache_dir, reference, reference_embeddings)
+
+
+@pytest.mark.parametrize(("backend", "precision"), REDUCED_PAIRS)
+def test_reduced_precision_decisions_on_demo_bag_and_d_eval(
+        backend: str, precision: str, cache_dir: Path, reference: ClipEmbedder,
+        reference_embeddings: dict[str, np.ndarray]):
+    assert_same_decisions(backend, precision, cache_dir, reference, reference_embeddings)
+
+
+def test_embeddings_keep_the_public_shape_and_norm(cache_dir: Path):
+    embedder = make("onnxruntime", "int8", cache_dir)
+    images = embedder.embed_images(probe_frames(5))
+    assert images.shape == (5, embedder.embedding_dim) and images.dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(images, axis=1), 1.0, atol=1e-5)
+    assert embedder.embed_images([]).shape == (0, embedder.embedding_dim)
+    assert embedder.embed_texts(["an open door"]).shape == (1, embedder.embedding_dim)
+    assert "backend=onnxruntime, precision=int8, threads=1" in repr(embedder)
+
+
+def test_second_start_reuses_the_cached_export(cache_dir: Path):
+    make("openvino", "fp32", cache_dir)
+    cache = encoder_cache_for(ModelSpec.fixture(), (64, 64), cache_dir)
+    files = [cache.onnx_path("fp32"), cache.openvino_ir("fp32")]
+    before = [path.stat().st_mtime_ns for path in files]
+    recorded = cache.read_identity()
+    make("openvino", "fp32", cache_dir)
+    assert [path.stat().st_mtime_ns for path in files] == before
+    assert cache.read_identity() == recorded
+    assert recorded["identity"] == model_identity(ModelSpec.fixture())
+    assert any(cache.openvino_blobs("fp32").iterdir()), "compiled form not cached"
+
+
+def test_cache_folder_follows_the_weights_not_the_name():
+    by_folder = ModelSpec(name="other-label", pretrained=None, config=FIXTURE_DIR)
+    assert cache_key(by_folder, (64, 64)) == cache_key(ModelSpec.fixture(), (64, 64))
+    assert cache_key(ModelSpec.tiny_random(), (32, 32)) != cache_key(ModelSpec.fixture(),
+                                                                      (64, 64))
+    random_b32 = ModelSpec(name="ViT-B-32", pretrained=None)
+    assert model_identity(random_b32) != model_identity(ModelSpec(name="ViT-B-32"))
+
+
+def test_cache_root_option_then_environment_then_xdg(monkeypatch: pytest.MonkeyPatch,
+                                                     tmp_path: Path):
+    monkeypatch.delenv(CACHE_ENV, raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_root() == tmp_path / "xdg" / "clip_state_recognition" / "encoders"
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "env"))
+    assert cache_root() == tmp_path / "env"
+    assert cache_root(tmp_path / "option") == tmp_path / "option"
+
+
+def test_a_broken_cached_export_falls_back_to_torch_with_one_warning(tmp_path: Path):
+    cache = encoder_cache_for(ModelSpec.fixture(), (64, 64), tmp_path)
+    cache.ensure_folder()
+    cache.onnx_path("fp32").write_bytes(b"not an onnx graph")
+    with pytest.warns(EncoderFallbackWarning) as caught:
+        embedder = make("onnxruntime", "fp32", tmp_path)
+    assert len(caught) == 1
+    message = str(caught[0].message)
+    assert "onnxruntime fp32" in message and str(cache.onnx_path("fp32")) in message
+    assert (embedder.backend, embedder.precision) == ("torch", "fp32")
+    assert embedder.encoder_choice.fallback_reason is not None
+    assert embedder.embed_images(probe_frames(2)).shape == (2, embedder.embedding_dim)
+
+
+def test_an_export_of_other_weights_fails_parity_and_falls_back(tmp_path: Path):
+    other = ClipEmbedder(ModelSpec.fixture(), device="cpu", threads=1)
+    torch.manual_seed(3)
+    with torch.no_grad():
+        for parameter in other.model.visual.parameters():
+            parameter.add_(0.05 * torch.randn_like(parameter))
+    cache = encoder_cache_for(ModelSpec.fixture(), (64, 64), tmp_path)
+    cache.ensure_folder()
+    from clip_state_recognition.core.encoders.onnx_export import export_image_tower
+
+    export_image_tower(other.model.visual, (64, 64), cache.onnx_path("fp32"))
+    with pytest.warns(EncoderFallbackWarning, match=r"embedding cosine 0\.\d+ vs torch fp32 "
+                      r"is below 0\.9999"):
+        embedder = make("onnxruntime", "fp32", tmp_path)
+    assert embedder.backend == "torch"
+
+
+def test_auto_picks_a_backend_that_passed_parity(cache_dir: Path):
+    embedder = make("auto", "fp32", cache_dir)
+    choice = embedder.encoder_choice
+    tried = {item.backend for item in choice.candidates}
+    assert tried == {"torch", "onnxruntime", "openvino"}
+    best = min((item for item in choice.candidates if item.problem is None),
+               key=lambda item: item.ms_per_frame or 0.0)
+    assert embedder.backend == best.backend
+    assert choice.fallback_reason is None
+
+
+def test_precisions_a_backend_lacks_are_refused_with_the_ones_that_have_them():
+    with pytest.raises(ModelLoadError, match="backend 'onnxruntime' has no precision 'bf16'.*"
+                       "openvino"):
+        ClipEmbedder(ModelSpec.fixture(), device="cpu", backend="onnxruntime",
+                     precision="bf16")
+    with pytest.raises(ModelLoadError, match="backend 'torch' has no precision 'int8'"):
+        ClipEmbedder(ModelSpec.fixture(), device="cpu", precision="int8")
+    with pytest.raises(ModelLoadError, match="runs on the CPU"):
+        ClipEmbedder(ModelSpec.fixture(), device="cuda", backend="openvino")
+    with pytest.raises(ModelLoadError, match="threads 0"):
+        ClipEmbedder(ModelSpec.fixture(), device="cpu", threads=0)
+
+
+def test_threads_default_to_half_the_cores_and_reach_the_runtime(cache_dir: Path):
+    assert default_threads() == max(1, available_cores() // 2)
+    embedder = ClipEmbedder(ModelSpec.fixture(), device="cpu", backend="onnxruntime",
+                            threads=2, cache_dir=cache_dir)
+    assert embedder.threads == 2 == torch.get_num_threads()
+    assert getattr(embedder.encoder_choice.encoder, "threads") == 2
+    torch.set_num_threads(1)
+
+
+def test_export_command_prepares_every_backend_for_the_next_start(tmp_path: Path,
+                                                                  capsys: pytest.CaptureFixture):
+    code = main(["export", "--model-config", str(FIXTURE_DIR), "--cache-dir", str(tmp_path),
+                 "--threads", "1"])
+    output = capsys.readouterr().out
+    assert code == 0, output
+    for line in ("onnxruntime fp32: ready", "onnxruntime int8: ready", "openvino fp32: ready",
+                 "openvino int8: ready"):
+        assert line in output
+    cache = encoder_cache_for(ModelSpec.fixture(), (64, 64), tmp_path)
+    assert cache.onnx_path("int8").is_file() and cache.openvino_ir("int8").is_file()
+    before = cache.onnx_path("fp32").stat().st_mtime_ns
+    make("onnxruntime", "fp32", tmp_path)
+    assert cache.onnx_path("fp32").stat().st_mtime_ns == before
+
+
+def test_embed_command_takes_the_encoder_options(tmp_path: Path):
+    from clip_state_recognition.cli.main import build_parser
+
+    args = build_parser().parse_args(["embed", "data", "--prompts", "p.yaml", "--out", "o.npz",
+                                      "--backend", "openvino", "--precision", "int8",
+                                      "--threads", "2", "--cache-dir", str(tmp_path)])
+    assert (args.backend, args.precision, args.threads, args.cache_dir) == (
+        "openvino", "int8", 2, tmp_path)
+    evaluate = build_parser().parse_args(["evaluate", "--recognizers", "r.yaml", "--backend",
+                                          "auto"])
+    assert (evaluate.backend, evaluate.threads) == ("auto", None)
