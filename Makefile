@@ -10,7 +10,7 @@ PYTHON312 ?= $(shell for p in python3.12 $$HOME/.pyenv/versions/3.12*/bin/python
 # Two cores: keep each process's torch to one thread unless told otherwise.
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: venv demo test bench results fixture-model clean
+.PHONY: venv demo test test-slow bench results fixture-model clean
 
 venv: $(STAMP)
 
@@ -26,7 +26,11 @@ demo: $(STAMP)
 	$(PY) -m clip_state_recognition.demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q test
+	$(PY) -m pytest -q -m "not slow" test
+
+# Slow tests (ViT-B-32 encoder backends: export and quantisation take about a minute).
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -m slow test
 
 bench: $(STAMP)
 	$(PY) -m clip_state_recognition.bench
