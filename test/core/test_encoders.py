@@ -29,13 +29,12 @@ torch.set_num_threads(1)
 
 BF16 = pytest.mark.skipif(not cpu_supports_bf16(), reason="this CPU has no bf16")
 PAIRS = [("onnxruntime", "fp32"), ("onnxruntime", "int8"), ("openvino", "fp32"),
-         ("openvino", "int8"), pytest.param("openvino", "bf16", marks=BF16)]
+         pytest.param("openvino", "bf16", marks=BF16)]
 FP32_PAIRS = [("onnxruntime", "fp32"), ("openvino", "fp32")]
 REDUCED_MISS = ("measured: bf16/int8 embeddings pass parity (cosine >= 0.995) but flip 1-3 % of "
                 "the fixture recognizers' decisions, whose margins lie within 1e-3 of the "
                 "threshold (doc/PERFORMANCE.md, encoder parity table)")
 REDUCED_PAIRS = [pytest.param("onnxruntime", "int8", marks=pytest.mark.xfail(reason=REDUCED_MISS)),
-                 pytest.param("openvino", "int8", marks=pytest.mark.xfail(reason=REDUCED_MISS)),
                  pytest.param("openvino", "bf16",
                               marks=[BF16, pytest.mark.xfail(reason=REDUCED_MISS)])]
 
@@ -220,11 +219,10 @@ def test_export_command_prepares_every_backend_for_the_next_start(tmp_path: Path
                  "--threads", "1"])
     output = capsys.readouterr().out
     assert code == 0, output
-    for line in ("onnxruntime fp32: ready", "onnxruntime int8: ready", "openvino fp32: ready",
-                 "openvino int8: ready"):
+    for line in ("onnxruntime fp32: ready", "onnxruntime int8: ready", "openvino fp32: ready"):
         assert line in output
     cache = encoder_cache_for(ModelSpec.fixture(), (64, 64), tmp_path)
-    assert cache.onnx_path("int8").is_file() and cache.openvino_ir("int8").is_file()
+    assert cache.onnx_path("int8").is_file() and cache.openvino_ir().is_file()
     before = cache.onnx_path("fp32").stat().st_mtime_ns
     make("onnxruntime", "fp32", tmp_path)
     assert cache.onnx_path("fp32").stat().st_mtime_ns == before
@@ -234,10 +232,10 @@ def test_embed_command_takes_the_encoder_options(tmp_path: Path):
     from clip_state_recognition.cli.main import build_parser
 
     args = build_parser().parse_args(["embed", "data", "--prompts", "p.yaml", "--out", "o.npz",
-                                      "--backend", "openvino", "--precision", "int8",
+                                      "--backend", "onnxruntime", "--precision", "int8",
                                       "--threads", "2", "--cache-dir", str(tmp_path)])
     assert (args.backend, args.precision, args.threads, args.cache_dir) == (
-        "openvino", "int8", 2, tmp_path)
+        "onnxruntime", "int8", 2, tmp_path)
     evaluate = build_parser().parse_args(["evaluate", "--recognizers", "r.yaml", "--backend",
                                           "auto"])
     assert (evaluate.backend, evaluate.threads) == ("auto", None)

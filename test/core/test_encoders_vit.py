@@ -24,7 +24,6 @@ pytestmark = pytest.mark.slow
 torch.set_num_threads(1)
 VIT = ModelSpec(name="ViT-B-32", pretrained=None)
 PAIRS = [("onnxruntime", "fp32"), ("onnxruntime", "int8"), ("openvino", "fp32"),
-         ("openvino", "int8"),
          pytest.param("openvino", "bf16", marks=pytest.mark.skipif(
              not cpu_supports_bf16(), reason="this CPU has no bf16"))]
 

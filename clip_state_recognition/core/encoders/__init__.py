@@ -26,9 +26,12 @@ EXPORTED_BACKENDS = ("onnxruntime", "openvino")
 BACKEND_PRECISIONS: dict[str, tuple[str, ...]] = {
     "torch": ("fp32", "fp16", "bf16"),
     "onnxruntime": ("fp32", "int8"),
-    "openvino": ("fp32", "bf16", "int8"),
+    "openvino": ("fp32", "bf16"),
 }
-"""Precisions each backend runs (torch fp16 needs CUDA; OpenVINO bf16 needs a bf16 CPU)."""
+"""Precisions each backend runs (torch fp16 needs CUDA; OpenVINO bf16 needs a bf16 CPU).
+
+OpenVINO has no int8 here: it ran the dynamically quantised ONNX graph at 0.6-0.7x torch fp32
+(``make bench``, quick run); a real OpenVINO int8 path needs NNCF weight compression."""
 
 
 class ImageEncoder(Protocol):

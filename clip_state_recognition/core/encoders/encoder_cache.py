@@ -5,7 +5,7 @@ The root is, in order: the ``cache_dir`` option (``--cache-dir``), the environme
 ``~/.cache/clip_state_recognition/encoders``. A model's folder holds
 
 * ``image_fp32.onnx`` (the exported tower) and ``image_int8.onnx`` (dynamic int8 weights),
-* ``openvino_<precision>/image.xml`` + ``image.bin`` (the OpenVINO IR) and
+* ``openvino_fp32/image.xml`` + ``image.bin`` (the OpenVINO IR) and
   ``openvino_compiled_<precision>/`` (OpenVINO's compiled-model cache, one folder per
   precision: OpenVINO 2026.4 reused a blob compiled at another precision hint from a shared
   folder, and its outputs were NaN),
@@ -60,7 +60,7 @@ class EncoderCache:
         """The ONNX file of the tower at ``fp32`` or ``int8``."""
         return self.folder / f"image_{precision}.onnx"
 
-    def openvino_ir(self, precision: str) -> Path:
+    def openvino_ir(self, precision: str = "fp32") -> Path:
         """The OpenVINO IR (``.xml``; the ``.bin`` lies beside it) converted from ONNX."""
         return self.folder / f"openvino_{precision}" / "image.xml"
 

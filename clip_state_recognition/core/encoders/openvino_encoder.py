@@ -4,8 +4,8 @@ The ONNX tower is converted once to OpenVINO's IR (``.xml`` + ``.bin``, kept in 
 cache) and compiled with ``CACHE_DIR`` pointing into the cache, so the next start loads the
 compiled blob instead of compiling again. Precision is OpenVINO's
 ``INFERENCE_PRECISION_HINT``: ``fp32`` is ``f32`` (strict, what a CPU without AMX runs at the
-same cost), ``bf16`` needs a CPU that OpenVINO reports bf16 support for (AVX-512 BF16 or AMX);
-``int8`` compiles the dynamically quantised ONNX tower, the rest of the graph at ``f32``.
+same cost), ``bf16`` needs a CPU that OpenVINO reports bf16 support for (AVX-512 BF16 or
+AMX).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache
 from clip_state_recognition.errors import ModelLoadError
 
-PRECISION_HINTS = {"fp32": "f32", "bf16": "bf16", "int8": "f32"}
+PRECISION_HINTS = {"fp32": "f32", "bf16": "bf16"}
 
 
 def _openvino() -> Any:
@@ -39,7 +39,7 @@ def cpu_supports_bf16() -> bool:
 
 def ensure_ir(cache: EncoderCache, onnx_path: Path, precision: str) -> Path:
     """The cached OpenVINO IR converted from ``onnx_path``, converted now if missing."""
-    target = cache.openvino_ir("int8" if precision == "int8" else "fp32")
+    target = cache.openvino_ir("fp32")
     if target.is_file() and target.with_suffix(".bin").is_file():
         return target
     openvino = _openvino()
@@ -52,7 +52,7 @@ def ensure_ir(cache: EncoderCache, onnx_path: Path, precision: str) -> Path:
         except Exception as err:  # noqa: BLE001 - OpenVINO raises its own kinds
             raise ModelLoadError(f"OpenVINO cannot convert {onnx_path} ({err}); delete it to "
                                  f"re-export, or use --backend onnxruntime") from err
-    cache.record(**{f"export_s.openvino_{target.parent.name}":
+    cache.record(**{f"export_s.{target.parent.name}":
                     round(time.perf_counter() - start, 3)})
     return target
 
@@ -62,7 +62,7 @@ class OpenVinoImageEncoder:
 
     Args:
         ir_path: The ``.xml`` file.
-        precision: ``fp32``, ``bf16`` or ``int8`` (see the module docstring).
+        precision: ``fp32`` or ``bf16`` (see the module docstring).
         threads: ``INFERENCE_NUM_THREADS`` (one stream, latency hint).
         blob_cache: OpenVINO's ``CACHE_DIR`` for the compiled form, or ``None``.
 
@@ -81,7 +81,8 @@ class OpenVinoImageEncoder:
                                  f"(one of {tuple(PRECISION_HINTS)})")
         if precision == "bf16" and not cpu_supports_bf16():
             raise ModelLoadError("precision 'bf16' on backend 'openvino' needs a CPU with bf16 "
-                                 "(AVX-512 BF16 or AMX); use --precision fp32 or int8")
+                                 "(AVX-512 BF16 or AMX); use --precision fp32, or --backend "
+                                 "onnxruntime --precision int8")
         config: dict[str, Any] = {"INFERENCE_PRECISION_HINT": PRECISION_HINTS[precision],
                                   "INFERENCE_NUM_THREADS": threads,
                                   "PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": 1}

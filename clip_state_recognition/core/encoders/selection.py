@@ -84,10 +84,10 @@ def check_backend_precision(backend: str, precision: str) -> None:
     """
     if backend not in BACKENDS:
         raise ModelLoadError(f"backend '{backend}' is not one of {BACKENDS}")
+    known = ("fp32", "fp16", "bf16", "int8")
+    if precision not in known:
+        raise ModelLoadError(f"precision '{precision}' is not one of {known}")
     if backend == "auto":
-        known = sorted({item for values in BACKEND_PRECISIONS.values() for item in values})
-        if precision not in known:
-            raise ModelLoadError(f"precision '{precision}' is not one of {tuple(known)}")
         return
     if precision not in BACKEND_PRECISIONS[backend]:
         others = [name for name, values in BACKEND_PRECISIONS.items() if precision in values]
@@ -127,8 +127,9 @@ def build_exported_encoder(backend: str, precision: str, *, visual: torch.nn.Mod
         if not backend_installed("openvino"):
             raise ModelLoadError("backend 'openvino' is not installed (pip install -r "
                                  "requirements.txt)")
-        onnx_path = ensure_onnx(cache, visual, image_size,
-                                "int8" if precision == "int8" else "fp32")
+        if precision not in BACKEND_PRECISIONS["openvino"]:
+            raise ModelLoadError(f"backend 'openvino' has no precision '{precision}'")
+        onnx_path = ensure_onnx(cache, visual, image_size, "fp32")
         return OpenVinoImageEncoder(ensure_ir(cache, onnx_path, precision),
                                     precision=precision, threads=threads,
                                     blob_cache=cache.openvino_blobs(precision))

@@ -1,0 +1,234 @@
+"""Benchmark section ``encoders``: image-encoder backends, export, start-up and parity.
+
+Measures, in this process:
+  * encoder milliseconds per call (preprocessed pixels in, features out) for every backend x
+    precision installed, at 1 and 2 threads and batch 1 and 4, on ViT-B-32 with random
+    weights (the real CLIP's cost) and on the fixture model, as ratios to torch fp32 at the
+    same threads and batch measured in the same run;
+  * export time (ONNX fp32, int8, OpenVINO IR) into an empty cache, and the start-up time of
+    ``ClipEmbedder`` with a warm cache (model load + cache hit + parity check) against torch;
+  * parity: embedding cosine vs torch fp32 (probe frames, demo bag, D_eval) and the per-frame
+    decisions of every fixture recognizer on the demo bag and D_eval, with the frames that
+    differ and their margins.
+"""
+
+from __future__ import annotations
+
+import copy
+import statistics
+import tempfile
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from clip_state_recognition.bench.encoder_frames import (FrameSet, demo_bag_frames,
+                                                         eval_frames, fixture_recognizers)
+from clip_state_recognition.core.bank import RecognizerBank
+from clip_state_recognition.core.embedding import ClipEmbedder
+from clip_state_recognition.core.encoders import ImageEncoder, backend_installed
+from clip_state_recognition.core.encoders.openvino_encoder import cpu_supports_bf16
+from clip_state_recognition.core.encoders.parity import probe_frames, row_cosines
+from clip_state_recognition.core.encoders.selection import (build_exported_encoder,
+                                                            encoder_cache_for)
+from clip_state_recognition.core.encoders.torch_encoder import TorchImageEncoder
+from clip_state_recognition.core.model_spec import ModelSpec
+from clip_state_recognition.core.preprocess import preprocess_batch
+from clip_state_recognition.usecases.decision_agreement import (DecisionAgreement,
+                                                                compare_decisions)
+
+VIT = ModelSpec(name="ViT-B-32", pretrained=None)
+THREADS = (1, 2)
+BATCHES = (1, 4)
+MAX_LISTED_DIFFERENCES = 8
+
+
+def _median_ms(action: Callable[[], object], *, repeats: int) -> float:
+    action()
+    durations = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        action()
+        durations.append(time.perf_counter() - start)
+    return statistics.median(durations) * 1e3
+
+
+def _pairs() -> list[tuple[str, str]]:
+    pairs = [("torch", "fp32"), ("torch", "bf16")]
+    if backend_installed("onnxruntime"):
+        pairs += [("onnxruntime", "fp32"), ("onnxruntime", "int8")]
+    if backend_installed("openvino"):
+        pairs += [("openvino", "fp32")]
+        pairs += [("openvino", "bf16")] if cpu_supports_bf16() else []
+    return pairs
+
+
+def _encoder(embedder: ClipEmbedder, bf16_model: torch.nn.Module, backend: str,
+             precision: str, threads: int, cache_dir: Path) -> ImageEncoder:
+    torch.set_num_threads(threads)
+    if backend == "torch":
+        model = embedder.model if precision == "fp32" else bf16_model
+        dtype = torch.float32 if precision == "fp32" else torch.bfloat16
+        return TorchImageEncoder(model, device=torch.device("cpu"), dtype=dtype)
+    return build_exported_encoder(
+        backend, precision, visual=embedder.model.visual, image_size=embedder.image_size,
+        cache=encoder_cache_for(embedder.spec, embedder.image_size, cache_dir),
+        threads=threads)
+
+
+def _timing_rows(label: str, spec: ModelSpec, cache_dir: Path, *, quick: bool) -> list[str]:
+    embedder = ClipEmbedder(spec, device="cpu", threads=1)
+    bf16_model = copy.deepcopy(embedder.model).to(torch.bfloat16)
+    pixels = preprocess_batch(probe_frames(4, height=480, width=640), embedder.preprocess_config)
+    repeats = 5 if quick else 20
+    measured: dict[tuple[str, str, int, int], float] = {}
+    for backend, precision in _pairs():
+        for threads in THREADS:
+            encoder = _encoder(embedder, bf16_model, backend, precision, threads, cache_dir)
+            torch.set_num_threads(threads)
+            for batch in BATCHES:
+                measured[backend, precision, threads, batch] = _median_ms(
+                    lambda: encoder.encode(pixels[:batch]), repeats=repeats)
+    torch.set_num_threads(1)
+    rows = []
+    for backend, precision in _pairs():
+        cells = []
+        for threads in THREADS:
+            for batch in BATCHES:
+                value = measured[backend, precision, threads, batch]
+                base = measured["torch", "fp32", threads, batch]
+                cells.append(f"{value:.1f} ({base / value:.2f}x)")
+        rows.append(f"| {label} | {backend} | {precision} | " + " | ".join(cells) + " |")
+    return rows
+
+
+def _export_rows(spec: ModelSpec, label: str) -> list[str]:
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench_encoder_cache_") as folder:
+        start = time.perf_counter()
+        torch_embedder = ClipEmbedder(spec, device="cpu", threads=1)
+        torch_start = time.perf_counter() - start
+        for backend, precision in [pair for pair in _pairs() if pair[0] != "torch"]:
+            start = time.perf_counter()
+            cold = ClipEmbedder(spec, device="cpu", backend=backend, precision=precision,
+                                threads=1, cache_dir=folder)
+            cold_s = time.perf_counter() - start
+            start = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")
+                warm = ClipEmbedder(spec, device="cpu", backend=backend, precision=precision,
+                                    threads=1, cache_dir=folder)
+            warm_s = time.perf_counter() - start
+            assert (cold.backend, warm.backend) == (backend, backend)
+            rows.append(f"| {label} | {backend} {precision} | {cold_s:.1f} | {warm_s:.2f} | "
+                        f"{torch_start:.2f} |")
+        cache = encoder_cache_for(torch_embedder.spec, torch_embedder.image_size, folder)
+        exports = {key.split(".", 1)[1]: value for key, value in cache.read_identity().items()
+                   if key.startswith("export_s.")}
+    listed = ", ".join(f"{name} {seconds:.1f} s" for name, seconds in sorted(exports.items()))
+    return rows + [f"| {label} | export steps: {listed} | | | |"]
+
+
+def _margins(agreement: DecisionAgreement) -> str:
+    shown = [f"{item.frame} {item.recognizer} {item.reference_margin:+.5f} -> "
+             f"{item.candidate_margin:+.5f}"
+             for item in agreement.differences[:MAX_LISTED_DIFFERENCES]]
+    more = len(agreement.differences) - len(shown)
+    return "; ".join(shown) + (f"; and {more} more" if more > 0 else "") if shown else "none"
+
+
+def _parity_rows(cache_dir: Path) -> tuple[list[str], list[str]]:
+    reference = ClipEmbedder(ModelSpec.fixture(), device="cpu", threads=1)
+    bank = RecognizerBank.build(fixture_recognizers(), reference)
+    sets: tuple[FrameSet, ...] = (demo_bag_frames(), eval_frames())
+    expected = {frame_set.name: reference.embed_images(frame_set.images) for frame_set in sets}
+    vit_reference = ClipEmbedder(VIT, device="cpu", threads=1)
+    probes = probe_frames(4, height=480, width=640)
+    vit_expected = vit_reference.embed_images(probes)
+    rows, differences = [], []
+    for backend, precision in [pair for pair in _pairs() if pair[0] != "torch"]:
+        candidate = ClipEmbedder(ModelSpec.fixture(), device="cpu", backend=backend,
+                                 precision=precision, threads=1, cache_dir=cache_dir)
+        vit = ClipEmbedder(VIT, device="cpu", backend=backend, precision=precision,
+                           threads=1, cache_dir=cache_dir)
+        vit_cosine = float(np.min(row_cosines(vit_expected, vit.embed_images(probes))))
+        cells = [f"{vit_cosine:.6f}"]
+        agreements = []
+        for frame_set in sets:
+            embeddings = candidate.embed_images(frame_set.images)
+            cells.append(f"{float(np.min(row_cosines(expected[frame_set.name], embeddings))):.6f}")
+            agreements.append((frame_set.name, compare_decisions(
+                bank, expected[frame_set.name], embeddings, frame_set.labels)))
+        for name, agreement in agreements:
+            cells.append(f"{100 * agreement.fraction:.1f} % / "
+                         f"{100 * agreement.worst_recognizer_fraction:.1f} %")
+            differences.append(f"- {backend} {precision}, {name} "
+                               f"({len(agreement.differences)} decisions differ): "
+                               f"{_margins(agreement)}")
+        rows.append(f"| {backend} | {precision} | " + " | ".join(cells) + " |")
+    return rows, differences
+
+
+def _cpu_flags() -> str:
+    try:
+        flags = Path("/proc/cpuinfo").read_text().split("flags", 1)[1].split("\n", 1)[0]
+    except (OSError, IndexError):
+        return "CPU flags unknown"
+    wanted = ("avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16", "amx_int8")
+    return "CPU flags: " + ", ".join(name for name in wanted if name in flags.split())
+
+
+def run(*, quick: bool) -> str:
+    """Measure and return the Markdown section."""
+    with tempfile.TemporaryDirectory(prefix="bench_encoders_") as folder:
+        cache_dir = Path(folder)
+        timing = (_timing_rows("ViT-B-32", VIT, cache_dir, quick=quick)
+                  + _timing_rows("fixture (64 px)", ModelSpec.fixture(), cache_dir,
+                                 quick=quick))
+        parity, differences = _parity_rows(cache_dir)
+    exports = _export_rows(VIT, "ViT-B-32") + _export_rows(ModelSpec.fixture(), "fixture")
+    header = " | ".join(f"{threads} thr, batch {batch}" for threads in THREADS
+                        for batch in BATCHES)
+    lines = [
+        "## Image-encoder backends",
+        "",
+        f"{_cpu_flags()}. Encoder only (preprocessed 640x480 frames in, features out), median "
+        "ms per call; in brackets the speed-up over torch fp32 at the same threads and batch, "
+        "measured in this run. ViT-B-32 has random weights (same cost as pretrained). torch "
+        "bf16 is the whole model in bfloat16; OpenVINO fp32 is `INFERENCE_PRECISION_HINT: "
+        "f32` (what a CPU without AMX/VNNI gets at strict fp32), bf16 its bf16 hint (AMX "
+        "here); int8 is dynamic per-channel int8 weights (onnxruntime.quantization), the "
+        "rest at f32. Two threads on this shared 2-core machine are often slower than one "
+        "(other processes compete for the second core): read the 1-thread columns first.",
+        "",
+        f"| model | backend | precision | {header} |",
+        "|---|---|---|" + "---|" * (len(THREADS) * len(BATCHES)),
+        *timing,
+        "",
+        "Start-up: `ClipEmbedder(...)` with an empty cache (export + load + parity check) and "
+        "with the cache filled by that first start (load + cache hit + parity check), against "
+        "the torch backend's start; then the seconds of each export step.",
+        "",
+        "| model | backend | cold start s | cache-hit start s | torch start s |",
+        "|---|---|---|---|---|",
+        *exports,
+        "",
+        "Parity against torch fp32: the lowest embedding cosine on ViT-B-32 (4 probe frames), "
+        "on the fixture model over the demo bag's 276 frames and the 300 D_eval images of all "
+        "fixture tasks; and the per-frame decisions of all 12 fixture recognizers: frames where "
+        "every recognizer decides as torch fp32 does / the lowest per-recognizer agreement.",
+        "",
+        "| backend | precision | ViT-B-32 cosine | demo bag cosine | D_eval cosine | "
+        "demo bag decisions | D_eval decisions |",
+        "|---|---|---|---|---|---|---|",
+        *parity,
+        "",
+        "Decisions that differ (frame, recognizer, margin `score - threshold` with torch fp32 "
+        "-> with the backend):",
+        "",
+        *differences,
+    ]
+    return "\n".join(lines) + "\n"
