@@ -12,6 +12,10 @@ commands read (``--cache-dir``, ``CLIP_STATE_CACHE_DIR`` or
 ``$XDG_CACHE_HOME/clip_state_recognition/encoders``). Run it on the robot, or on a machine of
 the same CPU kind with the same ``--cache-dir`` copied over, so the first start of the node
 exports nothing. Exit code 1 when a backend fails its parity check (it would fall back).
+
+With ``--bundle DIR --recognizers FILE_OR_DIR ...`` it writes a torch-free bundle instead
+(:mod:`clip_state_recognition.core.encoders.bundle`): the ONNX image tower (``--precisions``
+among fp32 and int8, default both) and the text embeddings of those recognizers' prompts.
 """
 
 from __future__ import annotations
@@ -51,7 +55,38 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--cache-dir", type=Path, default=None, metavar="DIR",
                         help="encoder cache root (default $CLIP_STATE_CACHE_DIR or "
                         "$XDG_CACHE_HOME/clip_state_recognition/encoders)")
+    parser.add_argument("--bundle", type=Path, default=None, metavar="DIR",
+                        help="write a torch-free bundle (image tower + the recognizers' text "
+                        "embeddings) into DIR")
+    parser.add_argument("--recognizers", nargs="+", type=Path, default=None,
+                        metavar="FILE_OR_DIR", help="recognizers whose prompts the bundle "
+                        "holds (with --bundle)")
     return parser
+
+
+def _run_bundle(args: argparse.Namespace, embedder: Any) -> int:
+    from clip_state_recognition.core.encoders.bundle_export import export_bundle
+    from clip_state_recognition.core.recognizer_file import load_recognizers
+    from clip_state_recognition.errors import ClipStateError
+
+    if not args.recognizers:
+        raise ClipStateError("--bundle needs --recognizers FILE_OR_DIR ... (the recognizers "
+                             "whose prompt embeddings the bundle holds)")
+    recognizers, errors = load_recognizers(args.recognizers, expected_model=embedder.model_ref)
+    if errors:
+        raise errors[0]
+    if not recognizers:
+        raise ClipStateError(f"no recognizer files in {', '.join(map(str, args.recognizers))}")
+    precisions = [item for item in (args.precisions or ("fp32", "int8")) if item != "bf16"]
+    manifest = export_bundle(embedder, recognizers, args.bundle, precisions=precisions,
+                             cache_dir=args.cache_dir)
+    size = sum(path.stat().st_size for path in args.bundle.iterdir() if path.is_file())
+    print(f"bundle {args.bundle}: {len(recognizers)} recognizers, {manifest['prompts']} "
+          f"prompts, image encoders " + ", ".join(
+              f"{name} (cosine {value:.6f})"
+              for name, value in manifest["parity_min_cosine"].items())
+          + f", {size / 1e6:.1f} MB")
+    return 0
 
 
 def _pairs(args: argparse.Namespace) -> list[tuple[str, str, str | None]]:
@@ -85,6 +120,8 @@ def run(args: argparse.Namespace) -> int:
     from clip_state_recognition.errors import EncoderFallbackWarning
 
     embedder = ClipEmbedder(model_spec_from_args(args), device="cpu", threads=args.threads)
+    if args.bundle is not None:
+        return _run_bundle(args, embedder)
     cache = encoder_cache_for(embedder.spec, embedder.image_size, args.cache_dir)
     print(f"model {embedder.model_ref.describe()}: encoder cache {cache.folder}")
     failed = 0

@@ -19,6 +19,10 @@ from typing import Protocol
 
 import numpy as np
 
+INPUT_NAME = "pixels"
+"""The exported tower's input: ``(B, 3, H, W)`` ``float32`` preprocessed pixels."""
+OUTPUT_NAME = "features"
+"""The exported tower's output: ``(B, D)`` ``float32`` unnormalised image features."""
 BACKENDS = ("auto", "torch", "onnxruntime", "openvino")
 """Backend names accepted by ``--backend`` (``auto``: the fastest one that passes parity)."""
 EXPORTED_BACKENDS = ("onnxruntime", "openvino")

@@ -16,12 +16,11 @@ from pathlib import Path
 
 import torch
 
+from clip_state_recognition.core.encoders import INPUT_NAME, OUTPUT_NAME
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache
 from clip_state_recognition.errors import ModelLoadError
 
 ONNX_OPSET = 17
-INPUT_NAME = "pixels"
-OUTPUT_NAME = "features"
 
 
 def _first_line(error: BaseException) -> str:

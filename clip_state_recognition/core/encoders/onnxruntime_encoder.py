@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from clip_state_recognition.core.encoders.onnx_export import INPUT_NAME
+from clip_state_recognition.core.encoders import INPUT_NAME
 from clip_state_recognition.errors import ModelLoadError
 
 

@@ -1,0 +1,210 @@
+"""A torch-free encoder bundle: the exported image tower plus the recognizers' text embeddings.
+
+A robot that only recognises the states of a fixed set of recognizers needs no text tower:
+``clip-state export --bundle DIR --recognizers ...`` (on a machine with torch) writes
+
+* ``bundle.json``: format, the model's identity and :class:`ModelRef`, the embedding size,
+  the preprocessing, and the parity each image encoder reached at export;
+* ``image_fp32.onnx`` / ``image_int8.onnx``: the image tower;
+* ``text_embeddings.npz``: ``prompts`` and their L2-normalised ``embeddings``.
+
+:class:`BundleEmbedder` runs it with only ONNX Runtime or OpenVINO, NumPy and OpenCV; this
+module imports neither torch nor open_clip. A recognizer whose prompts are not in the bundle
+cannot be built from it: re-export the bundle where torch is installed.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clip_state_recognition.core.encoders import ImageEncoder, default_threads
+from clip_state_recognition.core.model_spec import ModelRef
+from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
+from clip_state_recognition.errors import ModelLoadError
+
+BUNDLE_FORMAT = 1
+MANIFEST = "bundle.json"
+TEXT_EMBEDDINGS = "text_embeddings.npz"
+BUNDLE_BACKENDS = ("onnxruntime", "openvino")
+BUNDLE_PRECISIONS = {"onnxruntime": ("fp32", "int8"), "openvino": ("fp32", "bf16")}
+
+
+def image_file_for(precision: str) -> str:
+    """The bundle's image-tower file for a precision (bf16 runs the fp32 graph)."""
+    return "image_int8.onnx" if precision == "int8" else "image_fp32.onnx"
+
+
+def read_manifest(folder: Path) -> dict[str, Any]:
+    """``bundle.json`` of ``folder``.
+
+    Raises:
+        ModelLoadError: Missing, unreadable or of another format.
+    """
+    path = Path(folder) / MANIFEST
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise ModelLoadError(f"encoder bundle {folder}: no readable {MANIFEST} ({err}); make "
+                             f"it with 'clip-state export --bundle {folder} --recognizers "
+                             f"...'") from err
+    except json.JSONDecodeError as err:
+        raise ModelLoadError(f"encoder bundle {path}: not valid JSON ({err})") from err
+    if not isinstance(manifest, dict) or manifest.get("format") != BUNDLE_FORMAT:
+        raise ModelLoadError(f"encoder bundle {path}: format {manifest.get('format')!r} is "
+                             f"not {BUNDLE_FORMAT}; re-export it with this version")
+    return manifest
+
+
+class BundleEmbedder:
+    """Image and (pre-computed) text embeddings from an encoder bundle, without torch.
+
+    Args:
+        folder: The bundle folder.
+        backend: ``onnxruntime`` or ``openvino``.
+        precision: ``fp32``, ``int8`` (onnxruntime) or ``bf16`` (openvino).
+        threads: Encoder threads (``None``: half the cores, at least one).
+
+    Raises:
+        ModelLoadError: The bundle is missing or broken, lacks the precision, or the runtime
+            is not installed.
+    """
+
+    def __init__(self, folder: str | Path, *, backend: str = "onnxruntime",
+                 precision: str = "fp32", threads: int | None = None):
+        self._folder = Path(folder)
+        manifest = read_manifest(self._folder)
+        if backend not in BUNDLE_BACKENDS or precision not in BUNDLE_PRECISIONS[backend]:
+            raise ModelLoadError(f"encoder bundle {folder}: backend {backend} precision "
+                                 f"{precision} is not one of {BUNDLE_PRECISIONS}")
+        image_file = self._folder / image_file_for(precision)
+        if not image_file.is_file():
+            raise ModelLoadError(f"encoder bundle {folder}: no {image_file.name}; re-export "
+                                 f"with --precisions {precision}")
+        self._threads = threads if threads is not None else default_threads()
+        self._encoder = self._load_encoder(backend, precision, image_file)
+        self._backend, self._precision = backend, precision
+        ref = manifest["model_ref"]
+        self._model_ref = ModelRef(ref["name"], ref.get("pretrained"),
+                                   ref.get("checkpoint_sha256"))
+        self._identity = str(manifest["identity"])
+        self._embedding_dim = int(manifest["embedding_dim"])
+        self._logit_scale = float(manifest["logit_scale"])
+        pre = manifest["preprocess"]
+        self._preprocess = PreprocessConfig(
+            size=(int(pre["size"][0]), int(pre["size"][1])), mean=tuple(pre["mean"]),
+            std=tuple(pre["std"]), interpolation=pre["interpolation"],
+            resize_mode=pre["resize_mode"], fill_color=int(pre["fill_color"]))
+        self._texts = self._load_texts()
+
+    def _load_encoder(self, backend: str, precision: str, image_file: Path) -> ImageEncoder:
+        if backend == "onnxruntime":
+            from clip_state_recognition.core.encoders.onnxruntime_encoder import (
+                OnnxRuntimeImageEncoder)
+
+            return OnnxRuntimeImageEncoder(image_file, threads=self._threads)
+        from clip_state_recognition.core.encoders.openvino_encoder import OpenVinoImageEncoder
+
+        return OpenVinoImageEncoder(image_file, precision=precision, threads=self._threads,
+                                    blob_cache=None)
+
+    def _load_texts(self) -> dict[str, np.ndarray]:
+        path = self._folder / TEXT_EMBEDDINGS
+        try:
+            with np.load(path, allow_pickle=False) as stored:
+                prompts = [str(item) for item in stored["prompts"]]
+                embeddings = np.asarray(stored["embeddings"], dtype=np.float32)
+        except (OSError, KeyError, ValueError) as err:
+            raise ModelLoadError(f"encoder bundle {path}: cannot read the text embeddings "
+                                 f"({err}); re-export the bundle") from err
+        if embeddings.shape != (len(prompts), self._embedding_dim):
+            raise ModelLoadError(f"encoder bundle {path}: {embeddings.shape} embeddings for "
+                                 f"{len(prompts)} prompts of size {self._embedding_dim}")
+        return dict(zip(prompts, embeddings))
+
+    @property
+    def model_ref(self) -> ModelRef:
+        """The model the bundle was exported from (what recognizer files must name)."""
+        return self._model_ref
+
+    @property
+    def identity(self) -> str:
+        """The model identity the bundle was exported from."""
+        return self._identity
+
+    @property
+    def backend(self) -> str:
+        """The image encoder's backend."""
+        return self._backend
+
+    @property
+    def precision(self) -> str:
+        """The image encoder's precision."""
+        return self._precision
+
+    @property
+    def threads(self) -> int:
+        """The encoder threads."""
+        return self._threads
+
+    @property
+    def embedding_dim(self) -> int:
+        """Length ``D`` of every embedding."""
+        return self._embedding_dim
+
+    @property
+    def logit_scale(self) -> float:
+        """CLIP's softmax temperature of the exported model."""
+        return self._logit_scale
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """The model's input ``(height, width)``."""
+        return self._preprocess.size
+
+    @property
+    def preprocess_config(self) -> PreprocessConfig:
+        """How frames are prepared for the model."""
+        return self._preprocess
+
+    @property
+    def prompts(self) -> tuple[str, ...]:
+        """The prompts whose embeddings the bundle holds."""
+        return tuple(self._texts)
+
+    def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        """Embed frames in one forward pass: ``(B, D)`` ``float32``, rows L2-normalised."""
+        if len(images) == 0:
+            return np.zeros((0, self._embedding_dim), dtype=np.float32)
+        features = self._encoder.encode(preprocess_batch(images, self._preprocess))
+        norms = np.maximum(np.linalg.norm(features, axis=-1, keepdims=True), 1e-12)
+        return (features / norms).astype(np.float32, copy=False)
+
+    def embed_image(self, image: np.ndarray) -> np.ndarray:
+        """Embed one frame: ``(D,)`` ``float32``, L2-normalised."""
+        return self.embed_images([image])[0]
+
+    def embed_texts(self, prompts: Sequence[str]) -> np.ndarray:
+        """The stored embeddings of ``prompts``, in order.
+
+        Raises:
+            ModelLoadError: A prompt is not in the bundle (names it and what to do).
+        """
+        missing = [prompt for prompt in prompts if prompt not in self._texts]
+        if missing:
+            raise ModelLoadError(
+                f"encoder bundle {self._folder}: {len(missing)} prompt(s) not in it, e.g. "
+                f"'{missing[0]}'; re-export the bundle with these recognizers on a machine "
+                f"with torch ('clip-state export --bundle {self._folder} --recognizers ...')")
+        if len(prompts) == 0:
+            return np.zeros((0, self._embedding_dim), dtype=np.float32)
+        return np.stack([self._texts[prompt] for prompt in prompts])
+
+    def __repr__(self) -> str:
+        return (f"BundleEmbedder({self._folder}, {self._model_ref.describe()}, "
+                f"backend={self._backend}, precision={self._precision}, "
+                f"threads={self._threads})")
