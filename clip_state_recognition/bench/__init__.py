@@ -4,4 +4,4 @@ Each module listed in :data:`SECTIONS` provides ``run(*, quick: bool) -> str``, 
 Markdown section with the figures it measured in this run.
 """
 
-SECTIONS: tuple[str, ...] = ("ga", "embedding", "encoders", "optimizers", "node")
+SECTIONS: tuple[str, ...] = ("ga", "embedding", "encoders", "bundle", "optimizers", "node")

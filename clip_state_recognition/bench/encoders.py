@@ -19,7 +19,6 @@ import statistics
 import tempfile
 import time
 import warnings
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -44,16 +43,6 @@ VIT = ModelSpec(name="ViT-B-32", pretrained=None)
 THREADS = (1, 2)
 BATCHES = (1, 4)
 MAX_LISTED_DIFFERENCES = 8
-
-
-def _median_ms(action: Callable[[], object], *, repeats: int) -> float:
-    action()
-    durations = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        action()
-        durations.append(time.perf_counter() - start)
-    return statistics.median(durations) * 1e3
 
 
 def _pairs() -> list[tuple[str, str]]:
@@ -84,15 +73,22 @@ def _timing_rows(label: str, spec: ModelSpec, cache_dir: Path, *, quick: bool) -
     bf16_model = copy.deepcopy(embedder.model).to(torch.bfloat16)
     pixels = preprocess_batch(probe_frames(4, height=480, width=640), embedder.preprocess_config)
     repeats = 5 if quick else 20
-    measured: dict[tuple[str, str, int, int], float] = {}
-    for backend, precision in _pairs():
-        for threads in THREADS:
-            encoder = _encoder(embedder, bf16_model, backend, precision, threads, cache_dir)
-            torch.set_num_threads(threads)
-            for batch in BATCHES:
-                measured[backend, precision, threads, batch] = _median_ms(
-                    lambda: encoder.encode(pixels[:batch]), repeats=repeats)
+    durations: dict[tuple[str, str, int, int], list[float]] = {}
+    for threads in THREADS:
+        encoders = {pair: _encoder(embedder, bf16_model, *pair, threads, cache_dir)
+                    for pair in _pairs()}
+        torch.set_num_threads(threads)
+        for encoder in encoders.values():
+            encoder.encode(pixels)
+        for _ in range(repeats):  # round-robin: load from other processes hits all alike
+            for (backend, precision), encoder in encoders.items():
+                for batch in BATCHES:
+                    start = time.perf_counter()
+                    encoder.encode(pixels[:batch])
+                    durations.setdefault((backend, precision, threads, batch), []).append(
+                        time.perf_counter() - start)
     torch.set_num_threads(1)
+    measured = {key: statistics.median(values) * 1e3 for key, values in durations.items()}
     rows = []
     for backend, precision in _pairs():
         cells = []
@@ -201,8 +197,10 @@ def run(*, quick: bool) -> str:
         "bf16 is the whole model in bfloat16; OpenVINO fp32 is `INFERENCE_PRECISION_HINT: "
         "f32` (what a CPU without AMX/VNNI gets at strict fp32), bf16 its bf16 hint (AMX "
         "here); int8 is dynamic per-channel int8 weights (onnxruntime.quantization), the "
-        "rest at f32. Two threads on this shared 2-core machine are often slower than one "
-        "(other processes compete for the second core): read the 1-thread columns first.",
+        "rest at f32. The backends are timed round-robin (one call each in turn, 20 rounds) so "
+        "that load from other processes hits them alike; two threads on this shared 2-core "
+        "machine are often slower than one (other processes compete for the second core): "
+        "read the 1-thread columns first.",
         "",
         f"| model | backend | precision | {header} |",
         "|---|---|---|" + "---|" * (len(THREADS) * len(BATCHES)),
