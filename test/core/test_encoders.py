@@ -3,6 +3,7 @@ the fallback warning, ``auto``, threads, and identical decisions on the demo bag
 
 from __future__ import annotations
 
+import json
 import warnings
 from pathlib import Path
 
@@ -10,7 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from clip_state_recognition.bench.encoder_frames import (demo_bag_frames, eval_frames,
+from clip_state_recognition.bench.encoder_frames import (DEMO_BAG, FIXTURE_RECOGNIZERS,
+                                                         demo_bag_frames, eval_frames,
                                                          fixture_recognizers)
 from clip_state_recognition.cli.main import main
 from clip_state_recognition.core.bank import RecognizerBank
@@ -239,3 +241,20 @@ def test_embed_command_takes_the_encoder_options(tmp_path: Path):
     evaluate = build_parser().parse_args(["evaluate", "--recognizers", "r.yaml", "--backend",
                                           "auto"])
     assert (evaluate.backend, evaluate.threads) == ("auto", None)
+
+
+def test_evaluate_on_the_demo_bag_with_onnxruntime_publishes_torchs_decisions(
+        cache_dir: Path, tmp_path: Path):
+    labels = DEMO_BAG.parent / "labels.yaml"
+    results = {}
+    for backend in ("torch", "onnxruntime"):
+        out = tmp_path / f"{backend}.json"
+        code = main(["evaluate", "--bag", str(DEMO_BAG), "--labels", str(labels),
+                     "--recognizers", str(FIXTURE_RECOGNIZERS), "--model-config",
+                     str(FIXTURE_DIR), "--device", "cpu", "--backend", backend, "--threads",
+                     "1", "--cache-dir", str(cache_dir), "--json", str(out)])
+        assert code == 0
+        results[backend] = json.loads(out.read_text())
+    torch_frames, ort_frames = results["torch"]["frames"], results["onnxruntime"]["frames"]
+    assert len(torch_frames) == len(ort_frames) == 276
+    assert [frame["states"] for frame in ort_frames] == [frame["states"] for frame in torch_frames]

@@ -84,15 +84,21 @@ class EncoderCache:
 
     @contextlib.contextmanager
     def writing(self, target: Path) -> Iterator[Path]:
-        """A temporary path to write ``target`` (file or folder) to; renamed on success."""
+        """A temporary path to write ``target`` (file or folder) to; renamed on success.
+
+        A file replaces the old one atomically; a folder that another process finished first
+        is kept (both were exported from the same model).
+        """
         self.ensure_folder()
         target.parent.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
         try:
             yield staging / target.name
-            if target.exists() and target.is_dir():
-                shutil.rmtree(target)
-            os.replace(staging / target.name, target)
+            try:
+                os.replace(staging / target.name, target)
+            except OSError:
+                if not target.is_dir():  # a folder already there: another process won
+                    raise
         finally:
             shutil.rmtree(staging, ignore_errors=True)
 
