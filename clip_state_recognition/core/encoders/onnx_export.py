@@ -3,8 +3,12 @@
 The tower (``model.visual``, fp32, CPU) is traced with the TorchScript-based
 ``torch.onnx.export`` (opset 17, a dynamic batch axis): it needs no extra package, and the
 exported graph matches torch fp32 to a cosine of 1.000000 (``doc/PERFORMANCE.md``). int8 is
-``onnxruntime.quantization.quantize_dynamic`` (int8 weights of the matrix products, activations
-quantised per call), which needs no calibration set.
+``onnxruntime.quantization.quantize_dynamic`` with per-channel int8 weights (activations
+quantised per call), which needs no calibration set. Measured on the fixture model against
+the alternatives: per-tensor weights flipped more decisions (demo bag: 95.3 % of frames fully
+agreeing vs 97.5 % per-channel), and static QDQ quantisation calibrated on the 300 fixture
+D_opt renders was much worse (embedding cosine 0.978, 65.9 % of frames agreeing), so static
+calibration is not offered.
 """
 
 from __future__ import annotations
