@@ -19,7 +19,7 @@ ROBOT_PY    := $(ROBOT_VENV)/bin/python
 ROBOT_STAMP := $(ROBOT_VENV)/.installed
 MPLSETUP    := $(ROBOT_VENV)/mplsetup.cfg
 
-.PHONY: venv robot-venv triton-venv demo test lint test-robot-stack test-triton bench results fixture-model clean
+.PHONY: venv robot-venv triton-venv demo test test-slow lint test-robot-stack test-triton bench results fixture-model clean
 
 venv: $(STAMP)
 
@@ -67,7 +67,11 @@ demo: $(STAMP)
 	$(PY) -m clip_state_recognition.demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q -m "not triton" test
+	$(PY) -m pytest -q -m "not triton and not slow" test
+
+# Slow tests (ViT-B-32 encoder backends: export and quantisation take about a minute).
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -m "slow and not triton" test
 
 # ruff (ruff.toml), mypy and the import-linter layer contracts (setup.cfg); test/test_lint.py
 # runs the same three under `make test`.

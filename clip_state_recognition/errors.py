@@ -144,3 +144,7 @@ class EncoderTimeoutError(EncoderUnavailableError):
 
 class ServeError(ClipStateError):
     """The encoder server (``clip-state serve``) cannot start in this environment."""
+
+
+class EncoderFallbackWarning(RuntimeWarning):
+    """The requested image-encoder backend could not be used; torch fp32 runs instead."""

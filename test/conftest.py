@@ -8,6 +8,7 @@
   in requirements.txt) is skipped there, with its reason in the report.
 * ``@pytest.mark.triton``: starts a real Triton server (``make test-triton``; ``make test``
   leaves these out).
+* ``@pytest.mark.slow``: long-running (ViT-B-32 encoder export; ``make test-slow``).
 """
 
 import os
@@ -28,6 +29,7 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers", "not_on_robot_stack(reason): skip under make test-robot-stack, saying why")
     config.addinivalue_line("markers", "triton: starts a real Triton server (make test-triton)")
+    config.addinivalue_line("markers", "slow: long-running test (make test-slow)")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

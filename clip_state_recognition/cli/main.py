@@ -1,4 +1,5 @@
-"""``clip-state``: the offline tool (embed, optimize, evaluate, prompts, render, replay, label).
+"""``clip-state``: the offline tool (embed, optimize, evaluate, prompts, render, replay, label,
+export, serve, triton-repo).
 
 Each subcommand lives in its own module of this package and provides
 ``register(subparsers) -> argparse.ArgumentParser`` and ``run(args) -> int``. Errors of
@@ -18,7 +19,7 @@ from collections.abc import Sequence
 from clip_state_recognition.errors import ClipStateError
 
 SUBCOMMANDS: tuple[str, ...] = ("embed", "optimize", "evaluate", "prompts", "render", "replay",
-                                "label", "serve", "triton-repo")
+                                "label", "export", "serve", "triton-repo")
 EXIT_USAGE = 2
 EXIT_BROKEN_PIPE = 128 + 13
 """Exit code of a command whose standard output was closed by its reader (128 + SIGPIPE)."""
