@@ -36,11 +36,13 @@ MODELS = {
 
 
 def _spec_from_args(model_args: list[str]) -> Any:
-    from clip_state_recognition.cli.main import build_parser
-    from clip_state_recognition.cli.model_options import model_spec_from_args
+    """The :class:`ModelSpec` that one of :data:`MODELS`' option lists names."""
+    from clip_state_recognition.core.model_spec import ModelSpec
 
-    args = build_parser().parse_args(["triton-repo", "/unused", *model_args])
-    return model_spec_from_args(args)
+    options = dict(zip(model_args[::2], model_args[1::2]))
+    return ModelSpec.from_options(name=options.get("--model"),
+                                  pretrained=options.get("--pretrained"),
+                                  config=options.get("--model-config"))
 
 
 def worker(mode: str, *, model_args: list[str], url: str, seconds: float,

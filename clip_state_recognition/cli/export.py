@@ -65,7 +65,7 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _run_bundle(args: argparse.Namespace, embedder: Any) -> int:
-    from clip_state_recognition.core.encoders.bundle_export import export_bundle
+    from clip_state_recognition.core.bundle_export import export_bundle
     from clip_state_recognition.core.recognizer_file import load_recognizers
     from clip_state_recognition.errors import ClipStateError
 
@@ -94,7 +94,7 @@ def _pairs(args: argparse.Namespace) -> list[tuple[str, str, str | None]]:
     from clip_state_recognition.core.encoders.openvino_encoder import cpu_supports_bf16
 
     backends = args.backends or [name for name in EXPORTED_BACKENDS if backend_installed(name)]
-    pairs = []
+    pairs: list[tuple[str, str, str | None]] = []
     for backend in backends:
         if not backend_installed(backend):
             pairs.append((backend, "-", f"{backend} is not installed (pip install -r "

@@ -211,7 +211,7 @@ def test_threads_default_to_half_the_cores_and_reach_the_runtime(cache_dir: Path
     embedder = ClipEmbedder(ModelSpec.fixture(), device="cpu", backend="onnxruntime",
                             threads=2, cache_dir=cache_dir)
     assert embedder.threads == 2 == torch.get_num_threads()
-    assert getattr(embedder.encoder_choice.encoder, "threads") == 2
+    assert embedder.encoder_choice.encoder.threads == 2
     torch.set_num_threads(1)
 
 

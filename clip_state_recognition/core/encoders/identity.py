@@ -19,6 +19,8 @@ EXPORT_FORMAT_VERSION = 1
 def model_identity(spec: ModelSpec) -> str:
     """A string that differs whenever the image tower's weights or architecture differ."""
     ref = spec.model_ref()
+    if ref.weights_sha256:
+        return f"weights:{ref.weights_sha256}"
     if ref.checkpoint_sha256:
         return f"sha256:{ref.checkpoint_sha256}"
     if ref.pretrained:

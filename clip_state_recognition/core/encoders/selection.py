@@ -16,6 +16,8 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from typing import Any
+
 import numpy as np
 import torch
 
@@ -195,8 +197,9 @@ def select_image_encoder(*, model: torch.nn.Module, spec: ModelSpec,
     pixels = probe_pixels(preprocess)
     reference_features = reference.encode(pixels)
     cache = encoder_cache_for(spec, preprocess.size, cache_dir)
-    options = {"visual": model.visual, "image_size": preprocess.size, "cache": cache,
-               "threads": threads, "reference": reference_features, "pixels": pixels}
+    options: dict[str, Any] = {
+        "visual": model.visual, "image_size": preprocess.size, "cache": cache,
+        "threads": threads, "reference": reference_features, "pixels": pixels}
     if backend != "auto":
         encoder, report = _try_candidate(backend, precision, **options)
         if encoder is None:

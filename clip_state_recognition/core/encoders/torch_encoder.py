@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 
@@ -17,7 +19,7 @@ class TorchImageEncoder:
 
     backend = "torch"
 
-    def __init__(self, model: torch.nn.Module, *, device: torch.device, dtype: torch.dtype):
+    def __init__(self, model: Any, *, device: torch.device, dtype: torch.dtype):
         self._model = model
         self._device = device
         self._dtype = dtype
