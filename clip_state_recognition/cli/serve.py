@@ -61,8 +61,6 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     group.add_argument("--no-text-model", action="store_true",
                        help="serve the image model only (as a stock repository does); "
                        "clients then encode prompts locally")
-    group.add_argument("--threads", type=int, default=None,
-                       help="torch threads of the encoder (default: torch's)")
     return parser
 
 
@@ -87,10 +85,6 @@ def run(args: argparse.Namespace) -> int:
     """Load the model, start Triton, serve until SIGINT/SIGTERM."""
     options = options_from_args(args)
     prepare_environment()
-    if args.threads is not None:
-        import torch
-
-        torch.set_num_threads(max(1, args.threads))
     embedder = embedder_from_args(args)
     triton = start_server(embedder, options)
     signal.signal(signal.SIGTERM, _interrupt)

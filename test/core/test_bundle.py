@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 
+from clip_state_recognition.bags.bag_files import list_image_topics
 from clip_state_recognition.bench.encoder_frames import (DEMO_BAG, FIXTURE_RECOGNIZERS,
                                                          demo_bag_frames, fixture_recognizers)
 from clip_state_recognition.cli.main import main
@@ -68,7 +69,7 @@ def bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_bundle_holds_the_tower_the_prompts_and_the_identity(bundle: Path):
     manifest = json.loads((bundle / "bundle.json").read_text())
-    assert manifest["identity"].startswith("sha256:")
+    assert manifest["identity"].startswith("weights:")
     assert manifest["model_ref"]["checkpoint_sha256"] == \
         ModelSpec.fixture().model_ref().checkpoint_sha256
     assert sorted(manifest["recognizers"]) == sorted(r.name for r in fixture_recognizers())
@@ -94,7 +95,7 @@ def test_bundle_without_torch_decides_the_demo_bag_like_torch(bundle: Path, tmp_
     frames = demo_bag_frames()
     agreement = compare_decisions(bank, reference.embed_images(frames.images),
                                   stored["embeddings"], frames.labels)
-    assert agreement.frames == 276
+    assert agreement.frames == len(frames.images) == bag_image_count(DEMO_BAG)
     assert agreement.fraction >= 0.99, agreement.differences[:5]
 
 
@@ -105,3 +106,9 @@ def test_a_prompt_missing_from_the_bundle_says_to_re_export(bundle: Path):
         embedder.embed_texts(["a prompt no recognizer has"])
     with pytest.raises(ModelLoadError, match="no readable bundle.json"):
         BundleEmbedder(bundle.parent / "missing")
+
+
+def bag_image_count(bag: Path) -> int:
+    """How many image messages the bag's (single) image topic holds."""
+    (topic,) = list_image_topics(bag)
+    return topic.count
