@@ -9,8 +9,8 @@ rosbags type store of ROS 2 Jazzy, so the bags open in ``ros2 bag`` as well. Err
 from __future__ import annotations
 
 import shutil
-from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -62,6 +62,7 @@ class BagInfo:
         end_ns: Receive time of the last message (ns).
         message_count: Number of messages on all topics.
         image_topics: The image topics, sorted by name.
+        topics: Every topic of the bag, name to message type.
     """
 
     path: Path
@@ -69,6 +70,7 @@ class BagInfo:
     end_ns: int
     message_count: int
     image_topics: tuple[ImageTopic, ...]
+    topics: Mapping[str, str] = field(default_factory=dict)
 
     @property
     def duration_s(self) -> float:
@@ -136,7 +138,8 @@ def read_bag_info(path: str | Path) -> BagInfo:
     try:
         return BagInfo(bag, reader.start_time if reader.message_count else 0,
                        reader.end_time if reader.message_count else 0,
-                       reader.message_count, _image_topics(reader))
+                       reader.message_count, _image_topics(reader),
+                       {name: str(info.msgtype) for name, info in sorted(reader.topics.items())})
     finally:
         reader.close()
 
@@ -150,22 +153,65 @@ def list_image_topics(path: str | Path) -> list[ImageTopic]:
     return list(read_bag_info(path).image_topics)
 
 
+def missing_image_topic_error(bag: str | Path, topics: Mapping[str, str], *,
+                              wanted: Sequence[str] = ()) -> BagError:
+    """The one error for a bag without the image topic asked for (or without any).
+
+    Used by ``clip-state replay``, ``evaluate --bag``, ``embed --bag`` and the labeler alike:
+    it lists the topics the bag does hold, with their types, and says what to do.
+
+    Args:
+        bag: The bag.
+        topics: Every topic of the bag, name to message type (:attr:`BagInfo.topics`).
+        wanted: The topics asked for; empty when any image topic would do.
+    """
+    listing = ", ".join(f"{name} ({msgtype})" for name, msgtype in sorted(topics.items()))
+    there = f"its topics: {listing or 'none'}"
+    images = [name for name, msgtype in sorted(topics.items()) if msgtype in IMAGE_MSGTYPES]
+    if not wanted:
+        return BagError(f"bag '{bag}' has no image topic (sensor_msgs/msg/Image or "
+                        f"CompressedImage); {there}; record the camera's image topic")
+    missing = [name for name in wanted if name not in images]
+    not_images = [name for name in missing if name in topics]
+    what = (f"topic '{not_images[0]}' holds {topics[not_images[0]]}, not an image type"
+            if not_images else f"no topic {', '.join(repr(name) for name in missing)}")
+    hint = (f"pass one of its image topics ({', '.join(images)}) with --topic" if images
+            else "record the camera's image topic")
+    return BagError(f"bag '{bag}': {what}; {there}; {hint}")
+
+
 def _select_connections(reader: Reader, bag: Path, topic: str | None) -> list[Any]:
-    available = _image_topics(reader)
+    available = {item.name for item in _image_topics(reader)}
+    topics = {name: str(info.msgtype) for name, info in reader.topics.items()}
     if topic is None:
         if not available:
-            raise BagError(f"bag '{bag}' has no sensor_msgs/Image or CompressedImage topic "
-                           f"(topics: {', '.join(sorted(reader.topics)) or 'none'})")
-        names = {item.name for item in available}
+            raise missing_image_topic_error(bag, topics)
+        names = available
     else:
         names = {topic}
-        if topic not in {item.name for item in available}:
-            if topic in reader.topics:
-                raise BagError(f"bag '{bag}': topic '{topic}' holds "
-                               f"{reader.topics[topic].msgtype}, not an image type")
-            listing = ", ".join(item.name for item in available) or "none"
-            raise BagError(f"bag '{bag}' has no topic '{topic}'; image topics: {listing}")
+        if topic not in available:
+            raise missing_image_topic_error(bag, topics, wanted=[topic])
     return [connection for connection in reader.connections if connection.topic in names]
+
+
+def choose_image_topic(info: BagInfo, topic: str | None) -> str:
+    """The one image topic to read: ``topic``, or the bag's only image topic.
+
+    Raises:
+        BagError: The bag lacks ``topic`` (or any image topic), or has several image topics
+            and ``topic`` is ``None``.
+    """
+    names = [item.name for item in info.image_topics]
+    if topic is not None:
+        if topic not in names:
+            raise missing_image_topic_error(info.path, info.topics, wanted=[topic])
+        return topic
+    if not names:
+        raise missing_image_topic_error(info.path, info.topics)
+    if len(names) > 1:
+        raise BagError(f"bag '{info.path}' has several image topics ({', '.join(names)}); "
+                       "choose one with --topic")
+    return names[0]
 
 
 def iter_raw_image_messages(path: str | Path, *, topic: str | None = None,

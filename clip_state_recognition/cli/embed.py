@@ -3,6 +3,11 @@
 ::
 
     clip-state embed DATASET --prompts PROMPTS.yaml [model options] --out SIMS.npz
+    clip-state embed --bag BAG --labels LABELS.yaml --prompts P.yaml --out SIMS.npz
+    clip-state embed --bag BAG --labels LABELS.yaml --prompts SPECS_DIR/ --out SIMS_DIR/
+
+With ``--bag`` the frames come from a labelled bag (``--split``, ``--max-per-class``,
+``--state``; :mod:`clip_state_recognition.cli.embed_bag`).
 
 ``DATASET`` is a labelled folder (``opt/true``, ``opt/false``, optionally ``eval/true``,
 ``eval/false``; see :mod:`clip_state_recognition.offline.dataset`). The prompts come from a prompt
@@ -18,6 +23,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from clip_state_recognition.cli.bag_selection import add_selection_arguments
 from clip_state_recognition.cli.model_options import (add_batch_size_argument,
                                                       add_model_arguments, embedder_from_args)
 from clip_state_recognition.errors import DatasetError, SimilarityFileError
@@ -31,17 +37,23 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "embed", help="compute image-prompt similarities of a labelled dataset",
         description="Embed the images of DATASET (opt/true, opt/false, optional eval/true, "
-        "eval/false) and the prompts of PROMPTS.yaml with CLIP and save their cosine "
-        "similarities to SIMS.npz for 'clip-state optimize'.")
-    parser.add_argument("dataset", type=Path, metavar="DATASET", help="labelled image folder")
-    parser.add_argument("--prompts", type=Path, required=True, metavar="PROMPTS.yaml",
-                        help="prompt file (see 'clip-state prompts')")
+        "eval/false), or the labelled frames of a bag (--bag, --labels), and the prompts of "
+        "PROMPTS.yaml with CLIP and save their cosine similarities to SIMS.npz for "
+        "'clip-state optimize'.")
+    parser.add_argument("dataset", type=Path, nargs="?", default=None, metavar="DATASET",
+                        help="labelled image folder (or --bag)")
+    parser.add_argument("--prompts", type=Path, required=True, action="append",
+                        metavar="PROMPTS.yaml", help="prompt file (see 'clip-state prompts'); "
+                        "with --bag repeatable, or a folder of prompt specs named after the "
+                        "labelled states")
     parser.add_argument("--out", type=Path, required=True, metavar="SIMS.npz",
-                        help="similarity file to write")
+                        help="similarity file to write (with --bag and several states: a "
+                        "folder, one STATE.npz each)")
     parser.add_argument("--task", default=None,
                         help="task name stored in the file (default: the prompt file's name)")
     add_model_arguments(parser)
     add_batch_size_argument(parser)
+    add_selection_arguments(parser, bag_required=False)
     return parser
 
 
@@ -51,8 +63,16 @@ def run(args: argparse.Namespace) -> int:
 
     if args.batch_size < 1:
         raise DatasetError(f"--batch-size must be at least 1, got {args.batch_size}")
+    if (args.dataset is None) == (args.bag is None):
+        raise DatasetError("give exactly one of DATASET (a labelled folder) or --bag BAG")
+    if args.bag is not None:
+        from clip_state_recognition.cli.embed_bag import run_bag
+
+        return run_bag(args)
+    if len(args.prompts) != 1:
+        raise DatasetError("DATASET takes one --prompts file (several only with --bag)")
     dataset = scan_image_folder_dataset(args.dataset)
-    name, texts, polarity = prompts_from_file(args.prompts)
+    name, texts, polarity = prompts_from_file(args.prompts[0])
     out = Path(args.out)
     if out.is_dir():
         raise SimilarityFileError(f"{out}: is a folder; --out names the .npz file to write")

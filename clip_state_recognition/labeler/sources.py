@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from clip_state_recognition.bags.bag_files import (
+    choose_image_topic,
     iter_image_messages,
     iter_raw_image_messages,
     read_bag_info,
@@ -101,14 +102,7 @@ def index_bag_frames(bag: str | Path, *, topic: str | None = None) -> BagFrames:
     """
     path = Path(bag)
     info = read_bag_info(path)
-    if topic is None:
-        names = [item.name for item in info.image_topics]
-        if not names:
-            raise BagError(f"bag '{path}' has no sensor_msgs/Image or CompressedImage topic")
-        if len(names) > 1:
-            raise BagError(f"bag '{path}' has several image topics ({', '.join(names)}); "
-                           "choose one with --topic")
-        topic = names[0]
+    topic = choose_image_topic(info, topic)
     times = tuple(raw.timestamp_ns for raw in iter_raw_image_messages(path, topic=topic))
     if not times:
         raise BagError(f"bag '{path}': topic '{topic}' holds no message")

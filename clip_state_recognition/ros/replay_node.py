@@ -29,6 +29,7 @@ from rosgraph_msgs.msg import Clock
 from clip_state_recognition.bags.bag_files import (
     RawImageMessage,
     iter_raw_image_messages,
+    missing_image_topic_error,
     read_bag_info,
 )
 from clip_state_recognition.errors import BagError, ClipStateError
@@ -238,11 +239,8 @@ def replay_bag(bag: str | Path, options: ReplayOptions, *,
     info = read_bag_info(path)
     topics = {topic.name: topic.msgtype for topic in info.image_topics
               if not options.topics or topic.name in options.topics}
-    missing = [name for name in options.topics if name not in topics]
-    if missing or not topics:
-        listing = ", ".join(topic.name for topic in info.image_topics) or "none"
-        wanted = ", ".join(missing) if missing else "any image topic"
-        raise BagError(f"bag '{path}' has no {wanted}; image topics: {listing}")
+    if not topics or len(topics) < len(set(options.topics)):
+        raise missing_image_topic_error(path, info.topics, wanted=options.topics)
     rclpy.init(args=list(ros_args) if ros_args else None)
     replayer = None
     try:

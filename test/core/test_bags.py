@@ -91,7 +91,8 @@ def test_raw_messages_are_cdr_bytes_that_deserialise(tmp_path):
 def test_missing_topic_names_the_topics_there_are(tmp_path):
     bag = tmp_path / "bag"
     bags.write_image_bag(bag, _frames(1), topic="/cam")
-    with pytest.raises(BagError, match=r"no topic '/other'.*image topics: /cam"):
+    with pytest.raises(BagError, match=r"no topic '/other'; its topics: /cam "
+                       r"\(sensor_msgs/msg/Image\); pass one of its image topics \(/cam\)"):
         list(bags.iter_image_messages(bag, topic="/other"))
 
 

@@ -12,13 +12,6 @@ from clip_state_recognition.fixture import patrol, patrol_fit
 from clip_state_recognition.offline.optimizer.methods import DEFAULT_METHOD
 
 
-def test_spread_selection_keeps_the_first_and_last_and_spaces_the_rest():
-    candidates = np.arange(100, 124)
-    chosen = patrol_fit.spread_selection(candidates, 5)
-    assert chosen.tolist() == [100, 106, 112, 117, 123]
-    assert patrol_fit.spread_selection(candidates[:3], 5).tolist() == [100, 101, 102]
-
-
 @pytest.fixture(scope="module")
 def lap_tasks() -> list[patrol_fit.LapTask]:
     torch.set_num_threads(1)

@@ -77,4 +77,6 @@ def test_replay_of_a_missing_topic_fails_with_one_line(tmp_path):
         [sys.executable, "-m", "clip_state_recognition.ros.replay_node", str(bag),
          "--topic", "/nope"], capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
-    assert "has no /nope; image topics: /cam" in result.stderr
+    assert ("no topic '/nope'; its topics: /cam (sensor_msgs/msg/Image); pass one of its "
+            "image topics (/cam) with --topic") in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1

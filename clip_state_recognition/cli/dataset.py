@@ -1,0 +1,54 @@
+"""``clip-state dataset --bag BAG --labels LABELS.yaml --out DIR``: a bag's labelled frames as
+image folders.
+
+The frames ``clip-state embed --bag`` would take (same ``--split``, ``--max-per-class``,
+``--state``; :mod:`clip_state_recognition.usecases.bag_selection`), written as the labelled
+folders the rest of the CLI reads: ``opt/true``, ``opt/false``, ``eval/true``, ``eval/false``
+PNGs named by their bag time (``t0012.250s_1700000012250000000.png``: seconds after the
+labels' ``origin_ns``, then the bag time in ns). With one ``--state`` (or labels of one
+state) ``DIR`` is that state's dataset; otherwise ``DIR/<state>/`` for every labelled state.
+The ``eval`` folders are left out when the check frames hold one class only.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from clip_state_recognition.cli.bag_selection import (
+    add_selection_arguments,
+    check_state_names,
+    describe_selection,
+    load_bag_inputs,
+    select,
+)
+from clip_state_recognition.usecases.bag_selection import write_selection_dataset
+
+
+def register(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``dataset`` subcommand."""
+    parser = subparsers.add_parser(
+        "dataset", help="write a labelled bag's frames as opt/eval image folders",
+        description="Write the labelled in-view frames of BAG, split into fit (opt) and "
+        "check (eval) sets by laps, time blocks or a time, as opt/true, opt/false, eval/true, "
+        "eval/false PNG folders for 'clip-state embed DATASET' and 'clip-state evaluate'.")
+    add_selection_arguments(parser, bag_required=True)
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR",
+                        help="dataset folder (several states: one sub-folder per state)")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    """Select the frames and write the folders."""
+    truth, frames, rule = load_bag_inputs(args)
+    check_state_names(truth, args.state)
+    names = list(args.state or truth.names)
+    selection = select(truth, frames, rule, names, max_per_class=args.max_per_class)
+    out = Path(args.out)
+    for item in selection.selections:
+        target = out if len(names) == 1 else out / item.name
+        counts = write_selection_dataset(frames, truth, item, target)
+        eval_note = "" if "eval/true" in counts else " (no eval folders: one class only)"
+        print(f"{target}: state '{item.name}', {describe_selection(item, rule)}{eval_note}")
+    return 0

@@ -1,0 +1,122 @@
+"""``clip-state embed --bag BAG --labels LABELS.yaml --prompts P.yaml --out SIMS.npz``.
+
+The bag mode of :mod:`clip_state_recognition.cli.embed`: the frames come from the labelled
+in-view intervals of a bag (:mod:`clip_state_recognition.usecases.bag_selection`), split
+into fit and check sets by laps, time blocks or a time, never by random frames.
+
+One prompt file and an ``--out`` ending in ``.npz``: one similarity file, for the state the
+prompt file names (or ``--state``, or the labels' only state). Several ``--prompts`` or a
+folder of prompt specs: ``--out`` is a folder, and every labelled state with a prompt spec of
+its name gets ``DIR/<state>.npz``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from clip_state_recognition.cli.bag_selection import (
+    check_state_names,
+    describe_selection,
+    load_bag_inputs,
+    select,
+)
+from clip_state_recognition.cli.model_options import embedder_from_args
+from clip_state_recognition.errors import DatasetError, SimilarityFileError
+from clip_state_recognition.offline.similarity_file import save_similarities
+from clip_state_recognition.usecases.bag_selection import bag_similarities
+
+
+def prompt_files(paths: list[Path]) -> list[Path]:
+    """The prompt files of ``--prompts``: files as given, folders' ``*.yaml`` sorted.
+
+    Raises:
+        DatasetError: A path is missing, or a folder holds no ``.yaml`` file.
+    """
+    files: list[Path] = []
+    for path in paths:
+        if path.is_dir():
+            found = sorted(path.glob("*.yaml"))
+            if not found:
+                raise DatasetError(f"{path}: no .yaml prompt spec in this folder")
+            files.extend(found)
+        elif path.is_file():
+            files.append(path)
+        else:
+            raise DatasetError(f"{path}: no such prompt file or folder")
+    return files
+
+
+def state_prompts(args: argparse.Namespace, labelled: list[str]
+                  ) -> tuple[dict[str, tuple[list[str], list[int]]], bool, list[str]]:
+    """Per chosen state, its prompts; whether one file is asked for; unmatched specs.
+
+    Raises:
+        DatasetError: No prompt file matches a labelled state (or ``--state``).
+    """
+    from clip_state_recognition.offline.prompts import prompts_from_file
+
+    files = prompt_files(list(args.prompts))
+    single = len(files) == 1 and not Path(args.prompts[0]).is_dir() \
+        and Path(args.out).suffix == ".npz"
+    specs = {}
+    for file in files:
+        name, texts, polarity = prompts_from_file(file)
+        specs[name if name in labelled else file.stem] = (list(texts), [int(v) for v in polarity])
+    if single:
+        (name, prompts), = specs.items()
+        if args.state:
+            if len(args.state) > 1:
+                raise DatasetError("--out SIMS.npz takes one --state; give --out a folder for "
+                                   "several")
+            name = args.state[0]
+        elif name not in labelled:
+            if len(labelled) != 1:
+                raise DatasetError(f"{files[0]}: names state '{name}', which the labels do "
+                                   f"not have; choose one with --state ({', '.join(labelled)})")
+            name = labelled[0]
+        return {name: prompts}, True, []
+    wanted = args.state or labelled
+    chosen = {name: specs[name] for name in wanted if name in specs}
+    if not chosen:
+        raise DatasetError(f"no prompt spec names a labelled state: the labels have "
+                           f"{', '.join(wanted)}, the prompt files {', '.join(specs)}; name "
+                           "each prompt file (or its 'name') after its state")
+    if args.state and len(chosen) < len(args.state):
+        missing = [name for name in args.state if name not in chosen]
+        raise DatasetError(f"--state {missing[0]}: no prompt file of that name in --prompts")
+    return chosen, False, [name for name in wanted if name not in specs]
+
+
+def run_bag(args: argparse.Namespace) -> int:
+    """Select, embed and write the similarity files of a labelled bag."""
+    truth, frames, rule = load_bag_inputs(args)
+    check_state_names(truth, args.state)
+    prompts, single, unprompted = state_prompts(args, truth.names)
+    out = Path(args.out)
+    if single and out.is_dir():
+        raise SimilarityFileError(f"{out}: is a folder; --out names the .npz file to write")
+    if single and not out.parent.is_dir():
+        raise SimilarityFileError(f"{out}: folder {out.parent} does not exist; create it first")
+    if not single and out.suffix == ".npz":
+        raise SimilarityFileError(f"{out}: several states give one file each; --out names a "
+                                  "folder")
+    selection = select(truth, frames, rule, list(prompts), max_per_class=args.max_per_class)
+    embedder = embedder_from_args(args)
+    result = bag_similarities(frames, truth, selection.selections, prompts,
+                              embedder=embedder, batch_size=args.batch_size)
+    if not single:
+        out.mkdir(parents=True, exist_ok=True)
+    for item in selection.selections:
+        target = out if single else out / f"{item.name}.npz"
+        save_similarities(result.sets[item.name], target)
+        print(f"{target}: state '{item.name}', {describe_selection(item, rule)}, "
+              f"{len(prompts[item.name][0])} prompts, model {embedder.model_ref.describe()}")
+    for name in unprompted:
+        print(f"note: state '{name}' is labelled but no prompt file is named after it; "
+              "skipped", file=sys.stderr)
+    if result.skipped:
+        print(f"note: {len(result.skipped)} chosen frame(s) did not decode and were left out, "
+              f"first at {result.skipped[0][0]} ns: {result.skipped[0][1]}", file=sys.stderr)
+    return 0
