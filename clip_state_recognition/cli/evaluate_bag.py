@@ -9,6 +9,17 @@ percent) and the per-frame decisions.
 ``--hysteresis H`` and ``--consecutive-frames N`` pass every state through the node's
 stability filter (the node's ``hysteresis`` and ``consecutive_frames`` parameters, same
 meaning and range), so the states scored are the ones the node would publish.
+
+The table is followed by every state's wrong intervals (runs of wrongly decided in-view
+frames: start, end, frames), which ``--json`` also holds (``per_state.<name>.
+wrong_intervals``). ``--plots DIR`` writes ``DIR/<state>.png`` per scored state: its margin
+``e - C_thre`` over bag time with the truth shaded and the in-view intervals marked
+(:mod:`clip_state_recognition.usecases.bag_plots`).
+
+Labels that match nothing are an error (exit 2, one line): no recognizer named after a
+labelled state, or no labelled state in view on any frame of the bag (e.g. a labels file
+without ``origin_ns``, whose times then count from the Unix epoch). A state in view on no
+frame while others are scored is reported after the table, and the exit status is 2.
 """
 
 from __future__ import annotations
@@ -22,9 +33,11 @@ from clip_state_recognition.usecases.bag_evaluation import (
     BagEvaluation,
     evaluate_bag,
     format_accuracy_table,
+    format_wrong_intervals,
 )
+from clip_state_recognition.usecases.bag_selection import labels_miss_error
 from clip_state_recognition.cli.model_options import embedder_from_args, model_spec_from_args
-from clip_state_recognition.errors import ClipStateError, RecognizerFileError
+from clip_state_recognition.errors import ClipStateError, DatasetError, RecognizerFileError
 from clip_state_recognition.bags.labels import load_labels
 from clip_state_recognition.core.recognizer_file import load_recognizers
 from clip_state_recognition.core.stability import StabilityConfig, own_config
@@ -56,6 +69,9 @@ def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
                        help="recognizer NAME's own hysteresis H and frame count N, as the "
                        "node's stability.NAME.hysteresis and stability.NAME.consecutive_frames "
                        "(H < 0 or N < 1: use --hysteresis / --consecutive-frames); repeatable")
+    group.add_argument("--plots", type=Path, default=None, metavar="DIR",
+                       help="write DIR/<state>.png per state: its margin e - C_thre over bag "
+                       "time, the truth shaded, the in-view intervals marked")
 
 
 def stability_from_args(args: argparse.Namespace) -> StabilityConfig:
@@ -129,9 +145,20 @@ def run_bag(args: argparse.Namespace) -> int:
         return EXIT_REJECTED
     embedder = embedder_from_args(args)
     bank = RecognizerBank.build(recognizers, embedder)
+    if not any(recognizer.name in truth.states for recognizer in recognizers):
+        raise DatasetError(
+            f"{args.labels}: no recognizer is named after a labelled state (labelled: "
+            f"{', '.join(truth.names)}; recognizers: "
+            f"{', '.join(recognizer.name for recognizer in recognizers)}); name the "
+            "recognizers after the states (optimize names them after the similarity file's "
+            "task) or rename the states in the labels")
     evaluation = evaluate_bag(args.bag, truth, bank, embedder, topic=args.topic,
                               batch_size=args.batch_size, stability=stability,
                               stability_overrides=overrides)
+    unseen = [name for name, item in evaluation.per_state.items() if item.frames == 0]
+    if len(unseen) == len(evaluation.per_state):
+        raise labels_miss_error(truth, [item.bag_time_ns for item in evaluation.frames],
+                                bag=args.bag, what="no labelled state is in view on any frame")
     if args.json is not None:
         write_json_document(results_document(evaluation, model=expected.describe()), args.json)
     filtered = ("" if stability.is_paper_behaviour else
@@ -140,6 +167,13 @@ def run_bag(args: argparse.Namespace) -> int:
     print(f"{args.bag}: {len(evaluation.frames)} frames, {len(evaluation.names)} recognizers"
           f"{filtered}")
     print(format_accuracy_table(evaluation.per_state))
+    print(format_wrong_intervals({name: runs for name, runs in evaluation.wrong.items()
+                                  if name not in unseen}))
+    if args.plots is not None:
+        from clip_state_recognition.usecases.bag_plots import write_margin_plots
+
+        written = write_margin_plots(evaluation, truth, args.plots)
+        print(f"plots: {len(written)} margin figure(s) in {args.plots}")
     for name in evaluation.unrecognized:
         print(f"note: state '{name}' is labelled but no recognizer has that name")
     for name in sorted(set(overrides) - set(evaluation.names)):
@@ -149,4 +183,8 @@ def run_bag(args: argparse.Namespace) -> int:
     if evaluation.skipped:
         print(f"note: {len(evaluation.skipped)} frame(s) did not decode, first: "
               f"{evaluation.skipped[0].reason}")
-    return EXIT_REJECTED if errors else 0
+    for name in unseen:
+        print(f"clip-state evaluate: error: {args.labels}: state '{name}' is in view on no "
+              f"frame of {args.bag}; check its in_view intervals (or the --topic)",
+              file=sys.stderr)
+    return EXIT_REJECTED if errors or unseen else 0

@@ -109,6 +109,77 @@ class StateAccuracy:
 
 
 @dataclass(frozen=True)
+class WrongInterval:
+    """A run of consecutive in-view frames where a state was decided wrong.
+
+    Attributes:
+        start_ns: Bag time of the run's first frame.
+        end_ns: Bag time of its last frame.
+        start_s: The same, in seconds after the labels' ``origin_ns``.
+        end_s: The same, in seconds after the labels' ``origin_ns``.
+        frames: Frames in the run.
+        truth: The label the frames have (``True``: the state holds).
+    """
+
+    start_ns: int
+    end_ns: int
+    start_s: float
+    end_s: float
+    frames: int
+    truth: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values (for JSON)."""
+        return {"start_s": self.start_s, "end_s": self.end_s, "start_ns": self.start_ns,
+                "end_ns": self.end_ns, "frames": self.frames, "truth": self.truth}
+
+
+def wrong_intervals(decisions: Iterable[tuple[int, bool]], truth: GroundTruth, name: str
+                    ) -> tuple[WrongInterval, ...]:
+    """The runs of wrongly decided frames of state ``name``.
+
+    A run ends at a correctly decided frame, a frame out of view or a change of the label.
+
+    Args:
+        decisions: ``(bag_time_ns, decided state)`` per frame, in time order.
+        truth: The ground truth.
+        name: A labelled state.
+    """
+    runs: list[WrongInterval] = []
+    current: list[int] = []
+    current_label: bool | None = None
+
+    def close() -> None:
+        if current:
+            runs.append(WrongInterval(current[0], current[-1], truth.seconds(current[0]),
+                                      truth.seconds(current[-1]), len(current),
+                                      bool(current_label)))
+            current.clear()
+
+    for bag_time, decided in decisions:
+        label = truth.label(name, bag_time)
+        wrong = label is not None and (label > 0) != bool(decided)
+        if not wrong or (label is not None and (label > 0) != current_label):
+            close()
+        if wrong and label is not None:
+            current_label = label > 0
+            current.append(int(bag_time))
+    close()
+    return tuple(runs)
+
+
+def format_wrong_intervals(wrong: Mapping[str, Sequence[WrongInterval]]) -> str:
+    """One line per state with its wrong runs: ``start-end s (frames, truth)``."""
+    width = max([len("state"), *(len(name) for name in wrong)])
+    lines = ["wrong intervals (seconds after the labels' origin_ns; frames; the truth there):"]
+    for name, runs in wrong.items():
+        text = ", ".join(f"{run.start_s:.2f}-{run.end_s:.2f} s ({run.frames}, "
+                         f"{'holds' if run.truth else 'not'})" for run in runs)
+        lines.append(f"  {name:<{width}}  {text or 'none'}")
+    return "\n".join(lines)
+
+
+@dataclass(frozen=True)
 class BagEvaluation:
     """The result of :func:`evaluate_bag`.
 
@@ -122,6 +193,7 @@ class BagEvaluation:
         skipped: Frames that did not decode.
         thresholds: ``C_thre`` per recognizer, in ``names`` order.
         stability: The default stability filter the states went through.
+        wrong: Per scored state, its runs of wrongly decided frames.
     """
 
     bag: str
@@ -133,6 +205,7 @@ class BagEvaluation:
     skipped: tuple[SkippedFrame, ...] = field(default=())
     thresholds: tuple[float, ...] = ()
     stability: StabilityConfig = field(default_factory=StabilityConfig)
+    wrong: Mapping[str, tuple[WrongInterval, ...]] = field(default_factory=dict)
 
     @property
     def mean_accuracy(self) -> float | None:
@@ -147,7 +220,9 @@ class BagEvaluation:
             "hysteresis": self.stability.hysteresis,
             "consecutive_frames": self.stability.consecutive_frames,
             "mean_accuracy": self.mean_accuracy,
-            "per_state": {name: item.to_dict() for name, item in self.per_state.items()},
+            "per_state": {name: {**item.to_dict(), "wrong_intervals": [
+                run.to_dict() for run in self.wrong.get(name, ())]}
+                for name, item in self.per_state.items()},
             "unrecognized": list(self.unrecognized), "unlabelled": list(self.unlabelled),
             "skipped": [{"bag_time_ns": item.bag_time_ns, "topic": item.topic,
                          "reason": item.reason} for item in self.skipped],
@@ -287,13 +362,16 @@ def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank,
     per_state = score_decisions(
         ((item.bag_time_ns, dict(zip(names, item.states))) for item in decisions), truth,
         names=scored)
+    ordered = sorted(decisions, key=lambda item: item.bag_time_ns)
+    wrong = {name: wrong_intervals(((item.bag_time_ns, item.states[names.index(name)])
+                                    for item in ordered), truth, name) for name in scored}
     return BagEvaluation(
         bag=str(bag), names=names, frames=tuple(decisions), per_state=per_state,
         unrecognized=tuple(name for name in truth.names if name not in names),
         unlabelled=tuple(name for name in names if name not in truth.states),
         skipped=tuple(skipped),
         thresholds=tuple(float(value) for value in np.asarray(bank.thresholds)),
-        stability=stability or StabilityConfig())
+        stability=stability or StabilityConfig(), wrong=wrong)
 
 
 def format_accuracy_table(per_state: Mapping[str, StateAccuracy]) -> str:

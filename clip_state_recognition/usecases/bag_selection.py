@@ -170,17 +170,17 @@ def labels_miss_error(truth: GroundTruth, bag_times_ns: Sequence[int], *, bag: s
         truth: The labels.
         bag_times_ns: Every frame's bag time.
         bag: The bag (named).
-        what: What matched nothing, e.g. ``"state 'light_on' is in view on"``.
+        what: What matched nothing, e.g. ``"state 'light_on' is in view on no frame"``.
     """
     source = truth.source or "the labels"
     if not bag_times_ns:
-        return DatasetError(f"{source}: {what} no frame: bag '{bag}' holds no image frame")
+        return DatasetError(f"{source}: {what}: bag '{bag}' holds no image frame")
     first, last = truth.seconds(min(bag_times_ns)), truth.seconds(max(bag_times_ns))
-    origin = ("no origin_ns (so t = 0 is the Unix epoch)" if truth.origin_ns == 0
-              else f"origin_ns {truth.origin_ns}")
+    origin = ("origin_ns 0: the labels give none, so t = 0 is the Unix epoch"
+              if truth.origin_ns == 0 else f"origin_ns {truth.origin_ns}")
     return DatasetError(
-        f"{source}: {what} none of the {len(bag_times_ns)} frames of bag '{bag}', which run "
-        f"from {first:.3f} to {last:.3f} s after the labels' {origin}; set origin_ns to the "
+        f"{source}: {what}: the {len(bag_times_ns)} frames of bag '{bag}' run from "
+        f"{first:.3f} to {last:.3f} s after the labels' t = 0 ({origin}); set origin_ns to the "
         f"bag's start ({min(bag_times_ns)}) or relabel with 'clip-state label'")
 
 
@@ -221,7 +221,7 @@ def select_state_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: s
     labels = np.array([truth.label(name, int(t)) or 0 for t in times], dtype=np.int64)
     if not np.any(labels):
         raise labels_miss_error(truth, list(times), bag=bag,
-                                what=f"state '{name}' is in view on")
+                                what=f"state '{name}' is in view on no frame")
     sides = np.array([split_of(int(t), rule=rule, truth=truth, name=name) or "" for t in times])
     chosen: dict[str, NDArray[np.int64]] = {}
     for side in ("opt", "eval"):
