@@ -2,7 +2,8 @@
 
 The bag is read with :mod:`clip_state_recognition.bags.bag_files` (rosbags, no ROS 2 install)
 and each message is published as the serialised CDR bytes stored in the bag, so nothing is
-converted. Timing follows the bag's receive times divided by ``rate``; ``/clock``
+converted. Timing follows the bag's receive times divided by ``rate`` (``--start`` and
+``--stop`` replay a time window, in seconds after the bag's first message); ``/clock``
 (rosgraph_msgs/Clock) can be published alongside so nodes with ``use_sim_time`` follow bag
 time.
 """
@@ -172,6 +173,8 @@ def play(replayer: BagReplayer, bag: Path, options: ReplayOptions, *,
     if total > 1:
         period_ns = int((info.end_ns - 1 - info.start_ns) / (total - 1))
     clock_period = 1.0 / options.clock_hz if options.clock_hz else 0.0
+    origin_ns = info.start_ns + int(options.start_s * 1e9)
+    stop_ns = None if options.stop_s is None else info.start_ns + int(options.stop_s * 1e9)
     published = loops = 0
     started = time.monotonic()
     interrupted = False
@@ -180,10 +183,10 @@ def play(replayer: BagReplayer, bag: Path, options: ReplayOptions, *,
             loop_start = time.monotonic()
 
             def bag_time(now: float, origin: float = loop_start) -> int:
-                return info.start_ns + int((now - origin) * options.rate * 1e9)
+                return origin_ns + int((now - origin) * options.rate * 1e9)
 
-            for message in _iter_messages(bag, options.topics):
-                target = loop_start + (message.timestamp_ns - info.start_ns) / 1e9 / options.rate
+            for message in _iter_messages(bag, options.topics, origin_ns, stop_ns):
+                target = loop_start + (message.timestamp_ns - origin_ns) / 1e9 / options.rate
                 _sleep_until(target, replayer, bag_time=bag_time, clock_period=clock_period)
                 replayer.publish(message)
                 published += 1
@@ -200,15 +203,17 @@ def play(replayer: BagReplayer, bag: Path, options: ReplayOptions, *,
     return ReplayStats(published, loops, time.monotonic() - started, interrupted)
 
 
-def _iter_messages(bag: Path, topics: Sequence[str]) -> Iterator[RawImageMessage]:
+def _iter_messages(bag: Path, topics: Sequence[str], start_ns: int, stop_ns: int | None
+                   ) -> Iterator[RawImageMessage]:
     if not topics:
-        yield from iter_raw_image_messages(bag)
+        yield from iter_raw_image_messages(bag, start_ns=start_ns, stop_ns=stop_ns)
         return
     wanted = set(topics)
     if len(wanted) == 1:
-        yield from iter_raw_image_messages(bag, topic=next(iter(wanted)))
+        yield from iter_raw_image_messages(bag, topic=next(iter(wanted)), start_ns=start_ns,
+                                           stop_ns=stop_ns)
         return
-    for message in iter_raw_image_messages(bag):
+    for message in iter_raw_image_messages(bag, start_ns=start_ns, stop_ns=stop_ns):
         if message.topic in wanted:
             yield message
 

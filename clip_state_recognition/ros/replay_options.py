@@ -39,6 +39,8 @@ class ReplayOptions:
             least this many subscribers.
         wait_timeout_s: How long to wait for them.
         start_delay_s: Extra pause before the first message (after the wait).
+        start_s: Replay from this many seconds after the bag's first message.
+        stop_s: Replay only messages before this many seconds after it; ``None``: to the end.
     """
 
     topics: tuple[str, ...] = ()
@@ -50,6 +52,8 @@ class ReplayOptions:
     wait_for_subscribers: int = 0
     wait_timeout_s: float = 30.0
     start_delay_s: float = 0.0
+    start_s: float = 0.0
+    stop_s: float | None = None
 
 
 def check_options(options: ReplayOptions) -> None:
@@ -67,6 +71,11 @@ def check_options(options: ReplayOptions) -> None:
                              f"{' or '.join(RELIABILITY_NAMES)}")
     if options.depth < 1:
         raise ClipStateError(f"--qos-depth must be at least 1, got {options.depth}")
+    if options.start_s < 0:
+        raise ClipStateError(f"--start must be >= 0 seconds, got {options.start_s}")
+    if options.stop_s is not None and not options.stop_s > options.start_s:
+        raise ClipStateError(f"--stop {options.stop_s:g} must be after --start "
+                             f"{options.start_s:g} (seconds after the bag's first message)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -91,6 +100,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="how long --wait-for-subscribers waits (default 30)")
     parser.add_argument("--start-delay", type=float, default=0.0, metavar="SECONDS",
                         help="pause before the first message")
+    parser.add_argument("--start", type=float, default=0.0, metavar="SECONDS",
+                        help="replay from this many seconds after the bag's first message")
+    parser.add_argument("--stop", type=float, default=None, metavar="SECONDS",
+                        help="replay up to this many seconds after the bag's first message")
     parser.add_argument("--quiet", action="store_true", help="print only the summary")
 
 
@@ -100,7 +113,7 @@ def options_from_args(args: argparse.Namespace) -> ReplayOptions:
         topics=tuple(args.topic), rate=args.rate, loop=args.loop, clock_hz=args.clock,
         reliability=args.qos_reliability, depth=args.qos_depth,
         wait_for_subscribers=args.wait_for_subscribers, wait_timeout_s=args.wait_timeout,
-        start_delay_s=args.start_delay)
+        start_delay_s=args.start_delay, start_s=args.start, stop_s=args.stop)
 
 
 class ReplayProgress:

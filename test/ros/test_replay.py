@@ -13,7 +13,7 @@ rclpy = pytest.importorskip("rclpy")
 
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
-from sensor_msgs.msg import CompressedImage  # noqa: E402
+from sensor_msgs.msg import CompressedImage, Image  # noqa: E402
 
 from clip_state_recognition.bags import bag_files as bags  # noqa: E402
 from clip_state_recognition.core.image_decode import decode_image_message  # noqa: E402
@@ -68,6 +68,35 @@ def test_replay_publishes_every_frame_in_order_with_clock(tmp_path):
     assert clocks, "no /clock message arrived"
     assert clocks == sorted(clocks)
     assert START_NS <= clocks[0] and clocks[-1] <= START_NS + (COUNT + 2) * PERIOD_NS
+
+
+def test_replay_start_and_stop_play_only_that_window_of_the_bag(tmp_path):
+    bag = tmp_path / "bag"
+    bags.write_image_bag(bag, _frames(), topic="/window/image")
+    rclpy.init()
+    node = rclpy.create_node("replay_window_listener")
+    received: list[int] = []
+    try:
+        node.create_subscription(
+            Image, "/window/image", lambda message: received.append(
+                bags.header_stamp_ns(message)),
+            QoSProfile(depth=COUNT, reliability=ReliabilityPolicy.RELIABLE))
+        process = subprocess.Popen(
+            [sys.executable, "-m", "clip_state_recognition.ros.replay_node", str(bag),
+             "--rate", "4", "--wait-for-subscribers", "1", "--start", "0.2", "--stop", "0.6"],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        deadline = time.monotonic() + 60
+        while process.poll() is None and time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        for _ in range(20):
+            rclpy.spin_once(node, timeout_sec=0.05)
+        output = process.communicate(timeout=10)[0]
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    assert process.returncode == 0, output
+    assert "done: 4 messages" in output
+    assert received == [START_NS + index * PERIOD_NS for index in (2, 3, 4, 5)]
 
 
 def test_replay_of_a_missing_topic_fails_with_one_line(tmp_path):
