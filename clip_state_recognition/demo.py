@@ -1,17 +1,25 @@
-"""``make demo``: the whole loop over real DDS, with the fixture model and the demo patrol bag.
+"""``make demo``: the loop a robot user lives in, over real DDS, with the fixture model and
+the demo patrol bag (three laps, ``data/demo_patrol/``).
 
 ::
 
-    python -m clip_state_recognition.demo [--rate 2] [--no-build] [--domain-id N]
+    python -m clip_state_recognition.demo [--rate 4] [--fitted DIR] [--no-build] [--domain-id N]
 
 1. builds the package with colcon into ``build/demo_ws`` (the repository stays clean);
-2. starts the installed ``state_recognizer`` node with the fixture CLIP model
-   (``clip_state_recognition/models/fixture_clip``) and ``recognizers/fixture/``;
-3. replays ``data/demo_patrol/patrol_bag`` into it with ``clip-state replay`` (a separate
-   process, so every frame crosses DDS);
-4. prints a live table of states as they change (from the node's ``~/states``), then each
-   state's accuracy against ``data/demo_patrol/labels.yaml`` on the frames the node
-   processed, and exits 0.
+2. fits one recognizer per labelled state on **lap 1** of the bag, as ``clip-state embed
+   --bag ... --split lap:1`` and ``clip-state optimize`` would (the labels as given, at most
+   10 frames per class spread over the lap's in-view intervals, the default method), and
+   writes them with their reports to a temporary folder (kept; ``--fitted DIR`` to choose);
+3. starts the installed ``state_recognizer`` node with them and replays only **lap 2** into
+   it with ``clip-state replay --start --stop`` (a separate process, so every frame crosses
+   DDS), printing a live table of states as they change (from the node's ``~/states``) and
+   then each state's accuracy against ``labels.yaml`` on the frames the node processed;
+4. does it again with the node's stability filter on (``consecutive_frames`` 3);
+5. and both again with the recognizers shipped in ``recognizers/fixture/`` (fitted on
+   renders, not on the patrol), for comparison; then prints the four side by side and
+   whether every state reached 90 % with the lap-1 recognizers, filter off.
+
+:func:`run_demo` is one such replay (the whole bag by default); :func:`run_loop` the loop.
 
 Ctrl-C stops the node and the replay and exits 130. Missing pieces (model, recognizers,
 bag, colcon) are reported in one line with the command that makes them.
@@ -32,7 +40,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -116,6 +124,17 @@ DEFAULT_WORKSPACE = (SOURCE / "build" / "demo_ws" if SOURCE is not None
 """colcon's build, install and log folders from a checkout; installed, only the logs."""
 IMAGE_TOPIC = "/camera/image_raw/compressed"
 STATES_TOPIC = f"/{NODE_NAME}/states"
+PROMPT_SPECS = demo_file("recognizers/prompt_specs", source=SOURCE, share=SHARE)
+FIT_LAP = 0
+"""Lap the demo fits on (from 0: lap 1)."""
+CHECK_LAP = 1
+"""Lap it replays through the node (lap 2)."""
+CONSECUTIVE_FRAMES = 3
+"""The stability filter of the filtered runs."""
+GOAL = 0.9
+"""Every state's accuracy on the check lap with the fitted recognizers, filter off."""
+DEMO_RATE = 4.0
+"""Replay speed of ``make demo`` (the fixture model takes a few ms per frame)."""
 NODE_START_TIMEOUT_S = 180.0
 SETTLE_S = 3.0
 EXIT_INTERRUPTED = 130
@@ -128,7 +147,7 @@ class DemoConfig:
     Attributes:
         bag: The bag to replay.
         labels: Its ground-truth intervals.
-        recognizers: Recognizer folder (or file) for the node.
+        recognizers: Recognizer folder or file for the node, or several.
         model: The CLIP model the recognizers were made for.
         workspace: Where colcon builds and installs (``build``, ``install``, ``log``); the
             node's log goes to its ``log`` folder.
@@ -139,11 +158,13 @@ class DemoConfig:
             ``workspace``); without a checkout, the installed package is used.
         live: Print the live table of state changes.
         node_parameters: Extra ``name:=value`` node parameters.
+        start_s: Replay from this many seconds after the bag's first message.
+        stop_s: Replay up to this many seconds after it (``None``: to the end).
     """
 
     bag: Path = DEFAULT_BAG
     labels: Path = DEFAULT_LABELS
-    recognizers: Path = DEFAULT_RECOGNIZERS
+    recognizers: Path | tuple[Path, ...] = DEFAULT_RECOGNIZERS
     model: ModelSpec = field(default_factory=ModelSpec.fixture)
     workspace: Path = DEFAULT_WORKSPACE
     rate: float = 1.0
@@ -151,6 +172,15 @@ class DemoConfig:
     build: bool = True
     live: bool = True
     node_parameters: tuple[str, ...] = ()
+    start_s: float = 0.0
+    stop_s: float | None = None
+
+    @property
+    def recognizer_paths(self) -> tuple[Path, ...]:
+        """The recognizer files and folders, as a tuple."""
+        paths = self.recognizers
+        return tuple(Path(path) for path in paths) if isinstance(paths, tuple) \
+            else (Path(paths),)
 
 
 @dataclass(frozen=True)
@@ -159,7 +189,7 @@ class DemoResult:
 
     Attributes:
         frames: What the node published, per processed frame, in arrival order.
-        bag_frames: Frames in the bag.
+        bag_frames: Frames in the bag (in the replayed window).
         per_state: Accuracy of the published states against the ground truth.
         bag_time_of_stamp: Header stamp to bag time, for every bag frame.
     """
@@ -183,10 +213,11 @@ def check_inputs(config: DemoConfig) -> None:
     if model.config is not None and Path(model.config).is_dir() and model.weights_path() is None:
         raise ClipStateError(f"the fixture model folder {model.config} has no weights file; "
                              "train it with 'make fixture-model'")
-    recognizers = Path(config.recognizers)
-    if not recognizers.exists() or (recognizers.is_dir() and not any(recognizers.glob("*.yaml"))):
-        raise ClipStateError(f"no recognizer files in {recognizers}; fit them with "
-                             "'make fixture-model' (it writes recognizers/fixture/)")
+    for recognizers in config.recognizer_paths:
+        if not recognizers.exists() or (recognizers.is_dir()
+                                        and not any(recognizers.glob("*.yaml"))):
+            raise ClipStateError(f"no recognizer files in {recognizers}; fit them with "
+                                 "'make fixture-model' (it writes recognizers/fixture/)")
     if not (Path(config.bag) / "metadata.yaml").is_file():
         if SOURCE is None:
             raise ClipStateError(
@@ -267,7 +298,8 @@ def node_command(prefix: Path, config: DemoConfig) -> list[str]:
     model = config.model
     parameters = [
         f"image_topic:={IMAGE_TOPIC}", "compressed:=true", "image_reliability:=reliable",
-        f"recognizers:=['{Path(config.recognizers).resolve()}']",
+        "recognizers:=[{}]".format(", ".join(f"'{path.resolve()}'"
+                                              for path in config.recognizer_paths)),
         f"model_name:={model.name}", f"model_pretrained:={model.pretrained or 'none'}",
         "device:=cpu"]
     if model.config is not None:
@@ -283,9 +315,32 @@ def node_command(prefix: Path, config: DemoConfig) -> list[str]:
 
 def replay_command(config: DemoConfig) -> list[str]:
     """The command line of the replay (``clip-state replay`` as a module)."""
+    window = ["--start", f"{config.start_s:g}"]
+    if config.stop_s is not None:
+        window += ["--stop", f"{config.stop_s:g}"]
     return [sys.executable, "-m", "clip_state_recognition.ros.replay_node", str(config.bag),
             "--topic", IMAGE_TOPIC, "--rate", f"{config.rate:g}", "--wait-for-subscribers",
-            "1", "--wait-timeout", "60", "--start-delay", "1.0", "--quiet"]
+            "1", "--wait-timeout", "60", "--start-delay", "1.0", "--quiet", *window]
+
+
+def describe_paths(paths: Sequence[Path]) -> str:
+    """``recognizers/fixture``, or ``5 files in /tmp/x`` for files sharing a grandparent."""
+    if len(paths) == 1:
+        return str(paths[0])
+    parents = {path.parent.parent for path in paths}
+    if len(parents) == 1:
+        return f"{len(paths)} files in {parents.pop()}"
+    return ", ".join(str(path) for path in paths)
+
+
+def published_changes(result: DemoResult, names: Sequence[str]) -> int:
+    """How often a published state of ``names`` changed from one processed frame to the
+    next (in view or not)."""
+    changes = 0
+    for before, after in zip(result.frames, result.frames[1:]):
+        changes += sum(1 for name in names if name in before.states and name in after.states
+                       and before.states[name] != after.states[name])
+    return changes
 
 
 def bag_stamps(bag: Path) -> dict[int, int]:
@@ -377,6 +432,11 @@ def run_demo(config: DemoConfig, *, printer: Callable[[str], None] = print) -> D
     check_inputs(config)
     truth = load_labels(config.labels)
     stamps = bag_stamps(Path(config.bag))
+    first = min(stamps.values(), default=0)
+    stop_ns = None if config.stop_s is None else first + int(config.stop_s * 1e9)
+    window = {stamp: bag_time for stamp, bag_time in stamps.items()
+              if bag_time >= first + int(config.start_s * 1e9)
+              and (stop_ns is None or bag_time < stop_ns)}
     if SOURCE is None and not (Path(config.workspace) / "install" / PACKAGE).is_dir():
         prefix = installed_node_prefix()
         printer(f"no source checkout: using the installed {PACKAGE} in {prefix}")
@@ -411,7 +471,7 @@ def run_demo(config: DemoConfig, *, printer: Callable[[str], None] = print) -> D
     monitor = StatesMonitor(STATES_TOPIC, on_frame, domain_id=config.domain_id)
     try:
         printer(f"starting {NODE_NAME} (model {config.model.model_ref().describe()}, "
-                f"recognizers {config.recognizers}) ...")
+                f"recognizers {describe_paths(config.recognizer_paths)}) ...")
         with open(node_log, "w", encoding="utf-8") as log:
             node_process = subprocess.Popen(node_command(prefix, config), env=environment,
                                             stdout=log, stderr=subprocess.STDOUT)
@@ -424,7 +484,11 @@ def run_demo(config: DemoConfig, *, printer: Callable[[str], None] = print) -> D
                 raise ClipStateError(f"{NODE_NAME} did not come up within "
                                      f"{NODE_START_TIMEOUT_S:.0f} s:\n{_log_tail(node_log)}")
             monitor.spin_once(0.1)
-        printer(f"replaying {config.bag} ({len(stamps)} frames) at {config.rate:g}x over DDS")
+        span = ("" if len(window) == len(stamps) else
+                f" from {truth.seconds(min(window.values())):.2f} to "
+                f"{truth.seconds(max(window.values())):.2f} s")
+        printer(f"replaying {config.bag}{span} ({len(window)} frames) at {config.rate:g}x "
+                "over DDS")
         replay_process = subprocess.Popen(replay_command(config), env=environment,
                                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                           text=True)
@@ -437,7 +501,7 @@ def run_demo(config: DemoConfig, *, printer: Callable[[str], None] = print) -> D
         if replay_process.returncode != 0:
             raise ClipStateError(f"the replay failed (exit {replay_process.returncode}):\n"
                                  f"{replay_output.strip()}")
-        last_stamp = max(stamps) if stamps else None
+        last_stamp = max(window, key=window.__getitem__) if window else None
         settle = time.monotonic() + SETTLE_S
         while time.monotonic() < settle:
             monitor.spin_once(0.05)
@@ -454,19 +518,194 @@ def run_demo(config: DemoConfig, *, printer: Callable[[str], None] = print) -> D
     per_state = score_decisions(
         ((stamps.get(frame.stamp_ns, frame.stamp_ns), frame.states) for frame in frames),
         truth, names=names)
-    return DemoResult(tuple(frames), len(stamps), per_state, stamps)
+    return DemoResult(tuple(frames), len(window), per_state, stamps)
+
+
+@dataclass(frozen=True)
+class LoopRun:
+    """One replay of the check lap in the demo loop.
+
+    Attributes:
+        title: What ran (``fitted on lap 1, filter off``).
+        key: Column name in the summary.
+        result: What the node published and its accuracy.
+    """
+
+    title: str
+    key: str
+    result: DemoResult
+
+
+def lap_window(truth: GroundTruth, bag: Path, lap: int) -> tuple[float, float]:
+    """``(start_s, stop_s)`` of lap ``lap`` (from 0) in seconds after the bag's first frame.
+
+    Raises:
+        ClipStateError: The labels have no such lap.
+    """
+    if lap >= len(truth.laps):
+        raise ClipStateError(f"{truth.source}: the demo replays lap {lap + 1}, the labels give "
+                             f"{len(truth.laps)} laps; add them ('laps', data/demo_patrol/"
+                             "README.md)")
+    first = min(bag_stamps(bag).values())
+    offset = (truth.origin_ns - first) / 1e9
+    interval = truth.laps[lap]
+    return max(0.0, interval.start + offset), interval.end + offset
+
+
+def fit_demo_recognizers(config: DemoConfig, out: Path, *, printer: Callable[[str], None],
+                         fit_lap: int = FIT_LAP, max_per_class: int | None = None
+                         ) -> tuple[Path, ...]:
+    """Fit one recognizer per labelled state on lap ``fit_lap`` (from 0) of the demo bag.
+
+    The frames and the fit are those of ``clip-state embed --bag BAG --labels LABELS
+    --prompts recognizers/prompt_specs --split lap:1 --out SIMS/`` and ``clip-state optimize
+    SIMS/<state>.npz --out OUT/<state>`` (:func:`~clip_state_recognition.usecases.
+    bag_fitting.fit_bag_recognizers`).
+
+    Returns:
+        The recognizer files written (``out/<state>/<state>.yaml``, beside each its report).
+    """
+    from clip_state_recognition.core.embedding import ClipEmbedder
+    from clip_state_recognition.usecases.bag_fitting import fit_bag_recognizers
+    from clip_state_recognition.usecases.bag_selection import (DEFAULT_MAX_PER_CLASS,
+                                                               parse_split)
+
+    truth = load_labels(config.labels)
+    rule = parse_split(f"lap:{fit_lap + 1}")
+    limit = DEFAULT_MAX_PER_CLASS if max_per_class is None else max_per_class
+    printer(f"fitting a recognizer per labelled state on lap {fit_lap + 1} of {config.bag} "
+            f"(--split {rule.text}, at most {limit} frames per class; prompt specs in "
+            f"{PROMPT_SPECS}) ...")
+    embedder = ClipEmbedder(config.model, device="cpu")
+    fitted = fit_bag_recognizers(config.bag, truth, prompt_specs=PROMPT_SPECS, out=out,
+                                 embedder=embedder, rule=rule, topic=IMAGE_TOPIC,
+                                 max_per_class=limit)
+    for item in fitted:
+        check = item.result.eval
+        checked = ("" if check is None else f", {100 * check.accuracy:.0f} % of "
+                   f"{len(item.selection.eval)} frames of the other laps")
+        printer(f"  {item.name}: {item.selection.y_opt.count(1)} true + "
+                f"{item.selection.y_opt.count(-1)} false lap-{fit_lap + 1} frames, "
+                f"{item.result.fit.method}, right on {100 * item.result.opt.accuracy:.0f} % of "
+                f"them{checked} -> {item.recognizer_file}")
+    printer(f"recognizers and their reports (report.md) in {out}")
+    return tuple(item.recognizer_file for item in fitted)
+
+
+def format_comparison(runs: Sequence[LoopRun], names: Sequence[str]) -> str:
+    """Per state, the accuracy (%) of every run, one column each, the mean at the bottom."""
+    width = max([len("state"), *(len(name) for name in names)])
+    widths = [max(len(run.key), 7) for run in runs]
+    lines = [f"{'state':<{width}}  " + "  ".join(f"{run.key:>{w}}"
+                                                 for run, w in zip(runs, widths))]
+    means: list[list[float]] = [[] for _ in runs]
+    for name in names:
+        cells = []
+        for index, (run, w) in enumerate(zip(runs, widths)):
+            item = run.result.per_state.get(name)
+            if item is None or item.accuracy is None:
+                cells.append(f"{'-':>{w}}")
+                continue
+            means[index].append(item.accuracy)
+            cells.append(f"{100 * item.accuracy:>{w - 1}.1f}%")
+        lines.append(f"{name:<{width}}  " + "  ".join(cells))
+    lines.append(f"{'mean':<{width}}  " + "  ".join(
+        f"{100 * sum(values) / len(values):>{w - 1}.1f}%" if values else f"{'-':>{w}}"
+        for values, w in zip(means, widths)))
+    lines.append(f"{'changes':<{width}}  " + "  ".join(
+        f"{published_changes(run.result, names):>{w}d}" for run, w in zip(runs, widths)))
+    return "\n".join(lines)
+
+
+def run_loop(config: DemoConfig, *, printer: Callable[[str], None] = print,
+             fitted_dir: Path | None = None, fit_lap: int = FIT_LAP,
+             check_lap: int = CHECK_LAP, compare_shipped: bool = True) -> list[LoopRun]:
+    """The demo loop: fit on one lap, replay the next through the node, compare.
+
+    Fits the recognizers on lap ``fit_lap`` (:func:`fit_demo_recognizers`), then replays
+    lap ``check_lap`` through the node with them, with the stability filter off and with
+    ``consecutive_frames`` :data:`CONSECUTIVE_FRAMES`; then the same with
+    ``config.recognizers`` (the shipped ones) when ``compare_shipped``.
+
+    Returns:
+        One :class:`LoopRun` per replay, in that order.
+    """
+    check_inputs(config)
+    truth = load_labels(config.labels)
+    start_s, stop_s = lap_window(truth, Path(config.bag), check_lap)
+    out = fitted_dir or Path(tempfile.mkdtemp(prefix=f"{PACKAGE}_demo_fitted_"))
+    fitted = fit_demo_recognizers(config, out, printer=printer, fit_lap=fit_lap)
+    sets = [("fitted", f"fitted on lap {fit_lap + 1}", fitted)]
+    if compare_shipped:
+        sets.append(("shipped", f"shipped in {config.recognizer_paths[0]}",
+                     config.recognizer_paths))
+    runs: list[LoopRun] = []
+    build = config.build
+    if build and SOURCE is not None:
+        printer(f"building {PACKAGE} into {config.workspace} ...")
+        build_workspace(Path(config.workspace), source=SOURCE)
+        build = False
+    for key, what, recognizers in sets:
+        for filtered in (False, True):
+            parameters = ((f"consecutive_frames:={CONSECUTIVE_FRAMES}",) if filtered else ())
+            title = (f"recognizers {what}, stability filter "
+                     f"{f'on (consecutive_frames {CONSECUTIVE_FRAMES})' if filtered else 'off'}")
+            printer("")
+            printer(f"== {len(runs) + 1}/{2 * len(sets)}: lap {check_lap + 1} through the node, "
+                    f"{title} ==")
+            run_config = replace(config, recognizers=tuple(recognizers), build=build,
+                                 node_parameters=(*config.node_parameters, *parameters),
+                                 start_s=start_s, stop_s=stop_s)
+            result = run_demo(run_config, printer=printer)
+            build = False
+            printer(f"the node processed {len(result.frames)} of {result.bag_frames} lap-"
+                    f"{check_lap + 1} frames; accuracy of its published states against the "
+                    "ground truth (frames where the state is in view):")
+            printer(format_accuracy_table(result.per_state))
+            runs.append(LoopRun(title, f"{key}{'+filter' if filtered else ''}", result))
+    return runs
+
+
+def summary_lines(runs: Sequence[LoopRun], names: Sequence[str], *, check_lap: int = CHECK_LAP
+                  ) -> list[str]:
+    """The closing summary: the comparison table, the goal, what the filter did."""
+    lines = ["", f"lap {check_lap + 1}, through the live node: % of in-view frames right per "
+             f"state (+filter: consecutive_frames {CONSECUTIVE_FRAMES})",
+             format_comparison(runs, names)]
+    fitted = runs[0].result.per_state
+    missed = [name for name in names if name in fitted
+              and (fitted[name].accuracy or 0.0) < GOAL]
+    lines.append(f"goal (every state >= {100 * GOAL:.0f} % with the recognizers fitted on lap "
+                 f"1, filter off): {'missed for ' + ', '.join(missed) if missed else 'met'}")
+    lines.append(
+        f"the stability filter: a published state changes only after {CONSECUTIVE_FRAMES} "
+        "frames in a row agree. On this patrol the in-view frames are clean, so in view it "
+        f"buys nothing and costs up to {CONSECUTIVE_FRAMES - 1} frames at each change, also "
+        "when a state comes into view still holding what it showed while the camera looked "
+        "elsewhere. What it buys is fewer flips where the recognizers guess (out of view, "
+        "between scenes): 'changes' counts every change of the labelled states the node "
+        "published, in view or not.")
+    return lines
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m clip_state_recognition.demo``; returns the exit code."""
     parser = argparse.ArgumentParser(
         prog="python -m clip_state_recognition.demo",
-        description="Replay the demo patrol bag through the state_recognizer node over DDS "
-        "and score the published states against the ground truth.")
-    parser.add_argument("--rate", type=float, default=1.0, help="replay speed (default 1)")
+        description="Fit recognizers on lap 1 of the demo patrol bag, replay lap 2 through the "
+        "state_recognizer node over DDS with them and with the shipped ones, with the "
+        "stability filter off and on, and score the published states against the ground "
+        "truth.")
+    parser.add_argument("--rate", type=float, default=DEMO_RATE,
+                        help=f"replay speed (default {DEMO_RATE:g})")
     parser.add_argument("--bag", type=Path, default=DEFAULT_BAG)
     parser.add_argument("--labels", type=Path, default=DEFAULT_LABELS)
-    parser.add_argument("--recognizers", type=Path, default=DEFAULT_RECOGNIZERS)
+    parser.add_argument("--recognizers", type=Path, default=DEFAULT_RECOGNIZERS,
+                        help="the shipped recognizers to compare with (default "
+                        "recognizers/fixture)")
+    parser.add_argument("--fitted", type=Path, default=None, metavar="DIR",
+                        help="where the fitted recognizers go (default: a new temporary "
+                        "folder, kept)")
     parser.add_argument("--domain-id", type=int, default=None,
                         help="ROS_DOMAIN_ID for the demo's processes (default: environment)")
     parser.add_argument("--no-build", action="store_true",
@@ -474,19 +713,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     config = DemoConfig(bag=args.bag, labels=args.labels, recognizers=args.recognizers,
                         rate=args.rate, domain_id=args.domain_id, build=not args.no_build)
+    started = time.monotonic()
     try:
-        result = run_demo(config)
+        runs = run_loop(config, fitted_dir=args.fitted)
+        names = load_labels(config.labels).names
     except ClipStateError as error:
         print(f"demo: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("demo: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    print()
-    print(f"the node processed {len(result.frames)} of {result.bag_frames} frames; accuracy "
-          "of its published states against the ground truth (frames where the state is in "
-          "view):")
-    print(format_accuracy_table(result.per_state))
+    print("\n".join(summary_lines(runs, names)))
+    print(f"demo: {time.monotonic() - started:.0f} s")
     return 0
 
 

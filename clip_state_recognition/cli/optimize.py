@@ -23,7 +23,6 @@ has finished, so a failed run leaves ``DIR`` as it was. ``--generations`` and
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -31,17 +30,15 @@ from typing import Any
 
 from clip_state_recognition.cli.model_options import (add_model_arguments, model_given,
                                                       model_spec_from_args)
-from clip_state_recognition.errors import OptimizationError, SimilarityFileError
+from clip_state_recognition.errors import SimilarityFileError
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.offline.optimizer.methods import (DEFAULT_METHOD, METHODS,
                                                               parse_method_list)
 from clip_state_recognition.offline.optimizer.paper import GAConfig
 from clip_state_recognition.offline.optimizer.trust import summary_lines
-from clip_state_recognition.core.recognizer_file import save_recognizer
-from clip_state_recognition.offline.report import MethodResult, format_percent, write_report_files
-from clip_state_recognition.usecases.fitting import fit_recognizers, slug
+from clip_state_recognition.offline.report import MethodResult, format_percent
+from clip_state_recognition.usecases.fitting import fit_recognizers, save_fitting
 from clip_state_recognition.offline.similarity_file import SimilaritySet, load_similarities
-from clip_state_recognition.offline.staged_output import staged_directory
 
 PAPER_METHODS = ("OPT-1", "OPT-2", "OPT-3", "ALL", "ONE")
 DEFAULT_METHODS = ",".join(PAPER_METHODS if DEFAULT_METHOD in PAPER_METHODS
@@ -79,17 +76,6 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     parser.epilog = ("The model options are needed only when SIMS.npz does not record the "
                      "model it was made with; they name the model in the recognizer files.")
     return parser
-
-
-ALTERNATIVES_DIR = "methods"
-"""Sub-folder of ``DIR`` for the recognizers of the non-default methods."""
-
-
-def recognizer_file_name(task: str, method_name: str, *, default: bool) -> str:
-    """``<task>.yaml`` for the default method, else ``methods/<task>_<METHOD>.yaml``."""
-    if default:
-        return f"{slug(task)}.yaml"
-    return f"{ALTERNATIVES_DIR}/{slug(task)}_{re.sub(r'[^A-Za-z0-9._-]+', '_', method_name)}.yaml"
 
 
 def model_ref_for(sims: SimilaritySet, args: argparse.Namespace) -> ModelRef:
@@ -141,19 +127,8 @@ def run(args: argparse.Namespace) -> int:
                               ga_config=ga_config_from_args(args), cv_repeats=args.cv_repeats,
                               source=f"clip-state optimize {Path(args.sims).name}",
                               progress=progress)
-    files = [recognizer_file_name(sims.task, item.result.fit.method, default=item.is_default)
-             for item in outcome.fitted]
-    if len(set(files)) != len(files):
-        raise OptimizationError(f"methods {', '.join(methods)} give clashing file names")
+    files = save_fitting(outcome, sims, model=model, out_dir=args.out)
     trust = outcome.trust
-    with staged_directory(args.out) as staging:
-        for item, file_name in zip(outcome.fitted, files):
-            (staging / file_name).parent.mkdir(parents=True, exist_ok=True)
-            save_recognizer(item.recognizer, staging / file_name)
-        write_report_files(staging, task=sims.task, default=outcome.default_method,
-                           results=outcome.results, prompts=sims.prompts,
-                           model=model.describe(), trust=trust.as_dict(),
-                           trust_lines=summary_lines(trust))
     print(summary_table(outcome.results, [str(Path(args.out) / name) for name in files]))
     print("\n".join(summary_lines(trust)))
     print(f"report: {Path(args.out) / 'report.md'} (default method {outcome.default_method})")

@@ -9,6 +9,7 @@ placeholder of ``clip-state prompts``, :func:`unfitted_recognizer`) is built in 
 from __future__ import annotations
 
 import datetime
+import os
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -16,13 +17,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from clip_state_recognition.core.model_spec import ModelRef
-from clip_state_recognition.core.recognizer_file import Provenance, Recognizer
+from clip_state_recognition.core.recognizer_file import Provenance, Recognizer, save_recognizer
 from clip_state_recognition.errors import OptimizationError
 from clip_state_recognition.offline.optimizer.methods import DEFAULT_METHOD, METHODS, fit_method
 from clip_state_recognition.offline.optimizer.paper import GAConfig
-from clip_state_recognition.offline.optimizer.trust import TrustReport, assess
-from clip_state_recognition.offline.report import MethodResult
+from clip_state_recognition.offline.optimizer.trust import TrustReport, assess, summary_lines
+from clip_state_recognition.offline.report import MethodResult, write_report_files
 from clip_state_recognition.offline.similarity_file import SimilaritySet
+from clip_state_recognition.offline.staged_output import staged_directory
 
 DEFAULT_CV_REPEATS = 3
 """Repetitions of the 5-fold cross-validation of the default method."""
@@ -229,3 +231,45 @@ def unfitted_recognizer(*, name: str, description: str, texts: Sequence[str],
         name=name, description=description, texts=list(texts), polarity=polarity,
         weights=np.asarray(polarity).astype(float), threshold=threshold, model=model,
         provenance=provenance)
+
+
+ALTERNATIVES_DIR = "methods"
+"""Sub-folder of the output folder for the recognizers of the non-default methods."""
+
+
+def recognizer_file_name(task: str, method_name: str, *, default: bool) -> str:
+    """``<task>.yaml`` for the default method, else ``methods/<task>_<METHOD>.yaml``."""
+    if default:
+        return f"{slug(task)}.yaml"
+    return f"{ALTERNATIVES_DIR}/{slug(task)}_{re.sub(r'[^A-Za-z0-9._-]+', '_', method_name)}.yaml"
+
+
+def save_fitting(outcome: FittingOutcome, sims: SimilaritySet, *, model: ModelRef,
+                 out_dir: str | os.PathLike[str]) -> list[str]:
+    """Write ``clip-state optimize``'s output: the recognizers and the report, all at once.
+
+    The default method's recognizer is ``<task>.yaml``, the others' ``methods/<task>_<METHOD>.
+    yaml``; beside them ``report.json``, ``report.md`` and a margin figure per method. A
+    failed write leaves ``out_dir`` as it was.
+
+    Returns:
+        The recognizer files written, relative to ``out_dir``, in method order.
+
+    Raises:
+        OptimizationError: The methods give clashing file names.
+        ClipStateError: ``out_dir`` cannot be written.
+    """
+    files = [recognizer_file_name(sims.task, item.result.fit.method, default=item.is_default)
+             for item in outcome.fitted]
+    if len(set(files)) != len(files):
+        names = ", ".join(item.result.fit.method for item in outcome.fitted)
+        raise OptimizationError(f"methods {names} give clashing file names")
+    with staged_directory(out_dir) as staging:
+        for item, file_name in zip(outcome.fitted, files):
+            (staging / file_name).parent.mkdir(parents=True, exist_ok=True)
+            save_recognizer(item.recognizer, staging / file_name)
+        write_report_files(staging, task=sims.task, default=outcome.default_method,
+                           results=outcome.results, prompts=sims.prompts,
+                           model=model.describe(), trust=outcome.trust.as_dict(),
+                           trust_lines=summary_lines(outcome.trust))
+    return files

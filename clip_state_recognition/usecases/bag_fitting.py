@@ -1,0 +1,104 @@
+"""From a labelled bag straight to recognizer folders: ``embed --bag`` then ``optimize``.
+
+:func:`fit_bag_recognizers` is what a user runs as two commands, ``clip-state embed --bag
+BAG --labels L --prompts SPECS/ --out SIMS/`` and ``clip-state optimize SIMS/<state>.npz
+--out FITTED/<state>`` per state, through the same use cases
+(:func:`~clip_state_recognition.usecases.bag_selection.select_state_frames`,
+:func:`~clip_state_recognition.usecases.bag_selection.bag_similarities`,
+:func:`~clip_state_recognition.usecases.fitting.fit_recognizers`,
+:func:`~clip_state_recognition.usecases.fitting.save_fitting`). ``make demo`` fits the demo's
+recognizers with it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from clip_state_recognition.bags.labels import GroundTruth
+from clip_state_recognition.core.embedders import ClipLikeEmbedder
+from clip_state_recognition.errors import DatasetError
+from clip_state_recognition.offline.optimizer.methods import DEFAULT_METHOD
+from clip_state_recognition.offline.prompts import prompts_from_file
+from clip_state_recognition.offline.report import MethodResult
+from clip_state_recognition.usecases.bag_selection import (
+    DEFAULT_MAX_PER_CLASS,
+    SplitRule,
+    StateSelection,
+    bag_similarities,
+    list_bag_frames,
+    select_state_frames,
+)
+from clip_state_recognition.usecases.fitting import fit_recognizers, save_fitting
+
+
+@dataclass(frozen=True)
+class FittedState:
+    """One state fitted from a bag.
+
+    Attributes:
+        name: The state (and recognizer) name.
+        selection: Its fit and check frames.
+        result: The default method's fit and its scores.
+        recognizer_file: The recognizer written.
+        folder: Its folder (with ``report.json``, ``report.md`` and the margin figure).
+    """
+
+    name: str
+    selection: StateSelection
+    result: MethodResult
+    recognizer_file: Path
+    folder: Path
+
+
+def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Path,
+                        out: Path, embedder: ClipLikeEmbedder, rule: SplitRule,
+                        topic: str | None = None,
+                        max_per_class: int = DEFAULT_MAX_PER_CLASS,
+                        names: Sequence[str] | None = None, cv_repeats: int = 3,
+                        methods: Sequence[str] = (DEFAULT_METHOD,)) -> list[FittedState]:
+    """Fit one recognizer per labelled state and write ``out/<state>/<state>.yaml``.
+
+    Args:
+        bag: The bag.
+        truth: Its labels.
+        prompt_specs: Folder with ``<state>.yaml`` prompt specs.
+        out: Output folder (one sub-folder per state, as ``optimize --out``).
+        embedder: The CLIP model.
+        rule: The fit / check split.
+        topic: The image topic (default: the bag's only one).
+        max_per_class: At most this many frames per class and side.
+        names: The states (default: every labelled state).
+        cv_repeats: Cross-validation repeats of the trust report.
+        methods: Methods fitted (the first the default when the registry's default is not
+            among them).
+
+    Raises:
+        DatasetError: A state without a prompt spec, or labels that match no frame.
+    """
+    frames = list_bag_frames(bag, topic=topic)
+    wanted = list(truth.names if names is None else names)
+    prompts = {}
+    for name in wanted:
+        spec = Path(prompt_specs) / f"{name}.yaml"
+        if not spec.is_file():
+            raise DatasetError(f"{spec}: no prompt spec for the labelled state '{name}'; write "
+                               "one ('clip-state prompts' shows what it generates)")
+        _, texts, polarity = prompts_from_file(spec)
+        prompts[name] = (list(texts), [int(value) for value in polarity])
+    selections = [select_state_frames(frames.bag_times_ns, truth, name, rule=rule,
+                                      max_per_class=max_per_class, bag=bag) for name in wanted]
+    sets = bag_similarities(frames, truth, selections, prompts, embedder=embedder).sets
+    fitted = []
+    for selection in selections:
+        sims = sets[selection.name]
+        outcome = fit_recognizers(sims, methods=list(methods), model=embedder.model_ref,
+                                  cv_repeats=cv_repeats,
+                                  source=f"{Path(bag).name}, --split {rule.text}")
+        folder = Path(out) / selection.name
+        files = save_fitting(outcome, sims, model=embedder.model_ref, out_dir=folder)
+        default = next(index for index, item in enumerate(outcome.fitted) if item.is_default)
+        fitted.append(FittedState(selection.name, selection, outcome.default.result,
+                                  folder / files[default], folder))
+    return fitted
