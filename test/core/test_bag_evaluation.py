@@ -204,3 +204,24 @@ def test_stability_options_hold_states_as_the_node_would(colour_bag, tmp_path, c
         evaluate.run(parser.parse_args([*common, "--stability", "is_red:3"]))
     with pytest.raises(ClipStateError, match="--consecutive-frames must be between 1"):
         evaluate.run(parser.parse_args([*common, "--consecutive-frames", "0"]))
+
+
+def test_wrong_intervals_are_runs_of_wrong_in_view_frames_broken_by_view_and_truth():
+    from clip_state_recognition.bags.labels import parse_labels
+    from clip_state_recognition.usecases.bag_evaluation import (format_wrong_intervals,
+                                                                wrong_intervals)
+
+    truth = parse_labels({"version": 1, "origin_ns": 0, "states": {"door": {
+        "in_view": [[0.0, 3.0], [4.0, 6.0]], "holds": [[1.0, 3.0]]}}})
+    second = 1_000_000_000
+    decided = {0.0: True, 0.5: True,    # wrong (false there)
+               1.0: True, 1.5: False,   # right, then wrong (holds)
+               2.0: False, 2.5: True,   # wrong, right
+               3.5: False,              # out of view: never wrong
+               4.0: True, 4.5: True, 5.5: False}  # wrong, wrong, right
+    runs = wrong_intervals(((int(t * second), state) for t, state in decided.items()), truth,
+                           "door")
+    assert [(run.start_s, run.end_s, run.frames, run.truth) for run in runs] == [
+        (0.0, 0.5, 2, False), (1.5, 2.0, 2, True), (4.0, 4.5, 2, False)]
+    text = format_wrong_intervals({"door": runs})
+    assert "0.00-0.50 s (2, not), 1.50-2.00 s (2, holds), 4.00-4.50 s (2, not)" in text
