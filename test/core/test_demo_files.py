@@ -54,3 +54,35 @@ def test_installed_without_a_node_the_demo_fails_in_one_line(tmp_path, monkeypat
         demo.installed_node_prefix()
     message = str(caught.value)
     assert "\n" not in message and "make demo" in message and "install/setup.bash" in message
+
+
+def test_the_loop_replays_lap_2_of_the_demo_bag_and_fits_from_its_prompt_specs():
+    from clip_state_recognition.bags.labels import load_labels
+
+    truth = load_labels(demo.DEFAULT_LABELS)
+    assert demo.lap_window(truth, demo.DEFAULT_BAG, demo.CHECK_LAP) == (35.0, 70.0)
+    with pytest.raises(ClipStateError, match="the labels give 3 laps"):
+        demo.lap_window(truth, demo.DEFAULT_BAG, 3)
+    for name in truth.names:
+        assert (demo.PROMPT_SPECS / f"{name}.yaml").is_file(), name
+
+
+def test_the_summary_compares_the_runs_and_says_whether_the_goal_is_met():
+    from clip_state_recognition.ros.node_frame import NodeFrame
+    from clip_state_recognition.usecases.bag_evaluation import StateAccuracy
+
+    def run(key: str, correct: int, flips: int) -> demo.LoopRun:
+        frames = tuple(NodeFrame(stamp_ns=index, states={"door": index % 2 == 0},
+                                 scores={}, raw_states={}) for index in range(flips + 1))
+        per_state = {"door": StateAccuracy("door", true_positives=correct,
+                                           false_negatives=24 - correct)}
+        return demo.LoopRun(key, key, demo.DemoResult(frames, 24, per_state, {}))
+
+    lines = demo.summary_lines([run("fitted", 24, 5), run("fitted+filter", 22, 1)], ["door"])
+    text = "\n".join(lines)
+    assert "door    100.0%          91.7%" in text
+    assert "changes        5              1" in text
+    assert "filter off): met" in text
+    missed = demo.summary_lines([run("fitted", 20, 1)], ["door"])
+    assert any(line.endswith("missed for door") for line in missed)
+    assert "costs up to 2 frames at each change" in text

@@ -37,13 +37,18 @@ def test_the_installed_demo_finds_its_data_in_the_share_folder(ros_install, ros_
     assert prefix == str(ros_install.prefix.resolve())
 
 
-def test_the_installed_demo_runs_the_installed_node_and_prints_every_state(
+def test_the_installed_demo_fits_on_lap_1_and_replays_lap_2_through_the_installed_node(
         ros_install, ros_env, tmp_path):
     done = subprocess.run([sys.executable, "-m", "clip_state_recognition.demo", "--rate", "8"],
                           cwd=tmp_path, capture_output=True, text=True,
-                          env=installed_env(ros_install, ros_env), timeout=240)
+                          env=installed_env(ros_install, ros_env), timeout=300)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert "no source checkout: using the installed clip_state_recognition" in done.stdout
-    table = done.stdout.split("accuracy of its published states", 1)[1]
+    assert "fitting a recognizer per labelled state on lap 1" in done.stdout
+    assert done.stdout.count("accuracy of its published states") == 4, "four replays of lap 2"
+    table = done.stdout.split("lap 2, through the live node", 1)[1]
+    header = table.splitlines()[1].split()
+    assert header == ["state", "fitted", "fitted+filter", "shipped", "shipped+filter"]
     for name in STATES:
         assert name in table, f"{name} missing from the accuracy table:\n{table}"
+    assert "with the recognizers fitted on lap 1, filter off): met" in table, table

@@ -1,7 +1,10 @@
 """The demo loop: the patrol bag replayed through the installed node over real DDS.
 
-Asserts what ``make demo`` shows a user: every state the node publishes is right on most
-frames where the state is in view, and the node publishes what the offline bag evaluation
+Asserts what ``make demo`` shows a user: recognizers fitted on lap 1 of the bag are right on
+at least 90 % of every state's in-view frames of lap 2 replayed through the live node (and the
+stability filter costs at most two changes' worth there while publishing fewer changes);
+with the shipped recognizers on the whole bag, every state the node publishes is right on
+most frames where the state is in view, and the node publishes what the offline bag evaluation
 (``clip-state evaluate --bag``) computes for the same frames, matched by header stamp: without
 stability filters, and with ``hysteresis`` and ``consecutive_frames: 3`` set on both sides,
 where every published state must equal the offline one frame by frame.
@@ -33,6 +36,9 @@ STABLE_RATE = 1.0
 """Replay speed of the stabilised run: every frame must reach the node, since a dropped frame
 changes the vote counts."""
 
+LOOP_RATE = 2.0
+"""Replay speed of the fit-on-lap-1, replay-lap-2 loop."""
+
 FIXTURE = ModelSpec.fixture()
 RECOGNIZERS = demo.DEFAULT_RECOGNIZERS
 pytestmark = pytest.mark.skipif(
@@ -56,6 +62,17 @@ def stable_demo_run(ros_install):
                              node_parameters=(f"hysteresis:={HYSTERESIS}",
                                               f"consecutive_frames:={CONSECUTIVE_FRAMES}"))
     return demo.run_demo(config, printer=lambda line: None)
+
+
+@pytest.fixture(scope="module")
+def loop_runs(ros_install, tmp_path_factory):
+    """``make demo``'s loop without the shipped comparison: fit on lap 1, replay lap 2 with
+    the filter off, then on."""
+    config = demo.DemoConfig(recognizers=RECOGNIZERS, rate=LOOP_RATE, live=False, build=False,
+                             workspace=ros_install.prefix.parents[1])
+    fitted = tmp_path_factory.mktemp("fitted")
+    return fitted, demo.run_loop(config, printer=lambda line: None, fitted_dir=fitted,
+                                 compare_shipped=False)
 
 
 def _offline_evaluation(**options):
@@ -100,6 +117,39 @@ def _check_accuracy(per_state):
             f"(FP {accuracy.false_positives}, FN {accuracy.false_negatives})")
     mean = sum(item.accuracy for item in per_state.values()) / len(per_state)
     assert mean >= MEAN_ACCURACY_BOUND, f"mean accuracy {mean:.3f}"
+
+
+def test_recognizers_fitted_on_lap_1_are_right_on_every_state_of_lap_2_through_the_node(
+        loop_runs):
+    from clip_state_recognition.bags.labels import load_labels
+
+    fitted, runs = loop_runs
+    truth = load_labels(demo.DEFAULT_LABELS)
+    assert [run.key for run in runs] == ["fitted", "fitted+filter"]
+    for name in truth.names:
+        assert (fitted / name / f"{name}.yaml").is_file()
+        assert (fitted / name / "report.md").is_file()
+    unfiltered = runs[0].result
+    assert {truth.lap_at(unfiltered.bag_time_of_stamp[frame.stamp_ns])
+            for frame in unfiltered.frames} == {demo.CHECK_LAP}, "only lap 2 was replayed"
+    assert set(unfiltered.per_state) == set(truth.names)
+    for name, accuracy in unfiltered.per_state.items():
+        assert accuracy.frames >= MIN_SCORED_FRAMES, f"{name}: only {accuracy.frames} frames"
+        assert accuracy.accuracy >= demo.GOAL, (
+            f"{name}: {accuracy.correct}/{accuracy.frames} correct on lap 2 "
+            f"(FP {accuracy.false_positives}, FN {accuracy.false_negatives})")
+
+
+def test_the_filter_costs_at_most_two_changes_on_lap_2_and_publishes_fewer_changes(
+        loop_runs):
+    _, (unfiltered, filtered) = loop_runs
+    names = list(unfiltered.result.per_state)
+    for name in names:
+        before, after = unfiltered.result.per_state[name], filtered.result.per_state[name]
+        cost = 2 * (demo.CONSECUTIVE_FRAMES - 1) / after.frames
+        assert after.accuracy >= before.accuracy - cost - 1e-9, name
+    assert demo.published_changes(filtered.result, names) < \
+        demo.published_changes(unfiltered.result, names)
 
 
 def test_published_states_are_accurate_on_every_state(demo_run):
