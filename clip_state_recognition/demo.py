@@ -633,6 +633,11 @@ def run_loop(config: DemoConfig, *, printer: Callable[[str], None] = print,
     check_inputs(config)
     truth = load_labels(config.labels)
     start_s, stop_s = lap_window(truth, Path(config.bag), check_lap)
+    build = config.build
+    if build and SOURCE is not None:
+        printer(f"building {PACKAGE} into {config.workspace} ...")
+        build_workspace(Path(config.workspace), source=SOURCE)
+        build = False
     out = fitted_dir or Path(tempfile.mkdtemp(prefix=f"{PACKAGE}_demo_fitted_"))
     fitted = fit_demo_recognizers(config, out, printer=printer, fit_lap=fit_lap)
     sets = [("fitted", f"fitted on lap {fit_lap + 1}", fitted)]
@@ -640,11 +645,6 @@ def run_loop(config: DemoConfig, *, printer: Callable[[str], None] = print,
         sets.append(("shipped", f"shipped in {config.recognizer_paths[0]}",
                      config.recognizer_paths))
     runs: list[LoopRun] = []
-    build = config.build
-    if build and SOURCE is not None:
-        printer(f"building {PACKAGE} into {config.workspace} ...")
-        build_workspace(Path(config.workspace), source=SOURCE)
-        build = False
     for key, what, recognizers in sets:
         for filtered in (False, True):
             parameters = ((f"consecutive_frames:={CONSECUTIVE_FRAMES}",) if filtered else ())
