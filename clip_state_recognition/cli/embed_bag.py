@@ -55,15 +55,12 @@ def state_prompts(args: argparse.Namespace, labelled: list[str]
     Raises:
         DatasetError: No prompt file matches a labelled state (or ``--state``).
     """
-    from clip_state_recognition.offline.prompts import prompts_from_file
+    from clip_state_recognition.offline.prompts import prompts_by_state
 
     files = prompt_files(list(args.prompts))
     single = len(files) == 1 and not Path(args.prompts[0]).is_dir() \
         and Path(args.out).suffix == ".npz"
-    specs = {}
-    for file in files:
-        name, texts, polarity = prompts_from_file(file)
-        specs[name if name in labelled else file.stem] = (list(texts), [int(v) for v in polarity])
+    specs = prompts_by_state(files, labelled)
     if single:
         (name, prompts), = specs.items()
         if args.state:

@@ -401,6 +401,26 @@ def prompts_from_file(path: str | Path) -> tuple[str, list[str], NDArray[np.int6
     return prompt_file.name, prompt_file.texts, prompt_file.polarity
 
 
+def prompts_by_state(files: Sequence[Path], states: Sequence[str]
+                     ) -> dict[str, tuple[list[str], list[int]]]:
+    """The prompts of each prompt file, keyed by the labelled state it serves.
+
+    A file serves the state its ``name`` names, or the state of the recognizer shipped from
+    it (``room_door_open`` -> ``door_open``, :func:`shipped_recognizer_name`); a file that
+    names no labelled state is keyed by its file name's stem.
+
+    Raises:
+        RecognizerFileError: A file is not a valid prompt spec or recognizer file.
+    """
+    found: dict[str, tuple[list[str], list[int]]] = {}
+    for file in files:
+        name, texts, polarity = prompts_from_file(file)
+        state = next((candidate for candidate in (name, shipped_recognizer_name(name))
+                      if candidate in states), file.stem)
+        found[state] = (list(texts), [int(value) for value in polarity])
+    return found
+
+
 def dump_prompt_spec(prompt_file: PromptFile) -> str:
     """A prompt-spec document for ``prompt_file`` (its spec, or its listed prompts)."""
     document: dict[str, Any] = {"version": SPEC_VERSION, "name": prompt_file.name,

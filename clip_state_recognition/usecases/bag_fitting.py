@@ -20,7 +20,7 @@ from clip_state_recognition.bags.labels import GroundTruth
 from clip_state_recognition.core.embedders import ClipLikeEmbedder
 from clip_state_recognition.errors import DatasetError
 from clip_state_recognition.offline.optimizer.methods import DEFAULT_METHOD
-from clip_state_recognition.offline.prompts import prompts_from_file
+from clip_state_recognition.offline.prompts import prompts_by_state
 from clip_state_recognition.offline.report import MethodResult
 from clip_state_recognition.usecases.bag_selection import (
     DEFAULT_MAX_PER_CLASS,
@@ -63,7 +63,8 @@ def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Pa
     Args:
         bag: The bag.
         truth: Its labels.
-        prompt_specs: Folder with ``<state>.yaml`` prompt specs.
+        prompt_specs: Folder of prompt specs, one per state (named after it, or the spec of
+            its shipped recognizer: ``room_door_open`` serves ``door_open``).
         out: Output folder (one sub-folder per state, as ``optimize --out``).
         embedder: The CLIP model.
         rule: The fit / check split.
@@ -79,14 +80,13 @@ def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Pa
     """
     frames = list_bag_frames(bag, topic=topic)
     wanted = list(truth.names if names is None else names)
-    prompts = {}
-    for name in wanted:
-        spec = Path(prompt_specs) / f"{name}.yaml"
-        if not spec.is_file():
-            raise DatasetError(f"{spec}: no prompt spec for the labelled state '{name}'; write "
-                               "one ('clip-state prompts' shows what it generates)")
-        _, texts, polarity = prompts_from_file(spec)
-        prompts[name] = (list(texts), [int(value) for value in polarity])
+    specs = prompts_by_state(sorted(Path(prompt_specs).glob("*.yaml")), wanted)
+    missing = [name for name in wanted if name not in specs]
+    if missing:
+        raise DatasetError(f"{prompt_specs}: no prompt spec for the labelled state "
+                           f"'{missing[0]}'; write one named after it ('clip-state prompts' "
+                           "shows what it generates)")
+    prompts = {name: specs[name] for name in wanted}
     selections = [select_state_frames(frames.bag_times_ns, truth, name, rule=rule,
                                       max_per_class=max_per_class, bag=bag) for name in wanted]
     sets = bag_similarities(frames, truth, selections, prompts, embedder=embedder).sets

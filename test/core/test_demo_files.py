@@ -58,13 +58,15 @@ def test_installed_without_a_node_the_demo_fails_in_one_line(tmp_path, monkeypat
 
 def test_the_loop_replays_lap_2_of_the_demo_bag_and_fits_from_its_prompt_specs():
     from clip_state_recognition.bags.labels import load_labels
+    from clip_state_recognition.offline.prompts import prompts_by_state
 
     truth = load_labels(demo.DEFAULT_LABELS)
     assert demo.lap_window(truth, demo.DEFAULT_BAG, demo.CHECK_LAP) == (35.0, 70.0)
     with pytest.raises(ClipStateError, match="the labels give 3 laps"):
         demo.lap_window(truth, demo.DEFAULT_BAG, 3)
+    specs = prompts_by_state(sorted(demo.PROMPT_SPECS.glob("*.yaml")), truth.names)
     for name in truth.names:
-        assert (demo.PROMPT_SPECS / f"{name}.yaml").is_file(), name
+        assert name in specs and specs[name][0], name
 
 
 def test_the_summary_compares_the_runs_and_says_whether_the_goal_is_met():
