@@ -1,7 +1,7 @@
 """What a Triton encoder server and its clients agree on: model names, tensors, identity.
 
-No torch, no Triton here: the server (:mod:`~clip_state_recognition.core.triton_serving`),
-the model repository writer (:mod:`~clip_state_recognition.core.triton_repository`) and the
+No torch, no Triton here: the server (:mod:`~clip_state_recognition.usecases.triton_serving`),
+the model repository writer (:mod:`~clip_state_recognition.usecases.triton_repository`) and the
 client (:mod:`~clip_state_recognition.core.triton_client`) all read these names.
 
 A server hosts two models under one base name (default ``clip_state``):
@@ -75,6 +75,7 @@ def identity_parameters(identity: EncoderIdentity) -> dict[str, str]:
         "model_name": ref.name,
         "model_pretrained": ref.pretrained or "",
         "model_sha256": ref.checkpoint_sha256 or "",
+        "model_weights_sha256": ref.weights_sha256 or "",
         "embedding_dim": str(identity.embedding_dim),
         "logit_scale": repr(float(identity.logit_scale)),
         "preprocess": json.dumps(asdict(identity.preprocess)),
@@ -95,8 +96,8 @@ def parse_identity_parameters(parameters: Mapping[str, object], *, where: str
     Raises:
         ValueError: A parameter is missing or malformed (the message names it).
     """
-    def value(key: str) -> str:
-        entry = parameters.get(PARAMETER_PREFIX + key)
+    def value(key: str, default: str | None = None) -> str:
+        entry = parameters.get(PARAMETER_PREFIX + key, default)
         if isinstance(entry, Mapping):
             entry = entry.get("string_value")
         if entry is None:
@@ -123,7 +124,8 @@ def parse_identity_parameters(parameters: Mapping[str, object], *, where: str
         raise ValueError(f"{where}: parameter '{PARAMETER_PREFIX}preprocess', "
                          f"'embedding_dim' or 'logit_scale' is malformed ({err})") from err
     ref = ModelRef(name=value("model_name"), pretrained=value("model_pretrained") or None,
-                   checkpoint_sha256=value("model_sha256") or None)
+                   checkpoint_sha256=value("model_sha256") or None,
+                   weights_sha256=value("model_weights_sha256", "") or None)
     return EncoderIdentity(model_ref=ref, embedding_dim=embedding_dim,
                            logit_scale=logit_scale, preprocess=preprocess,
                            device=value("device"))

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from clip_state_recognition.bags.bag_files import iter_image_messages
 from clip_state_recognition.cli.main import main
@@ -26,7 +27,7 @@ from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.core.model_spec import FIXTURE_DIR, ModelRef, ModelSpec
 from clip_state_recognition.core.recognizer_file import load_recognizers
 from clip_state_recognition.core.triton_client import TritonEncoder, server_batch_metrics
-from clip_state_recognition.core.triton_repository import write_triton_repository
+from clip_state_recognition.usecases.triton_repository import write_triton_repository
 from clip_state_recognition.errors import (EncoderServerError, EncoderTimeoutError,
                                            EncoderUnavailableError, ModelLoadError)
 from triton_support import REPO_ROOT, ServerProcess, free_ports, triton_python
@@ -43,7 +44,7 @@ def local() -> ClipEmbedder:
 
 @pytest.fixture(scope="module")
 def demo_frames() -> list[np.ndarray]:
-    """Every frame of the demo patrol bag, decoded (276 frames, 640x480)."""
+    """Every frame of the demo patrol bag, decoded (640x480)."""
     return [decode_image_message(message) for _, _, message in iter_image_messages(DEMO_BAG)]
 
 
@@ -72,7 +73,7 @@ def test_server_embeddings_and_decisions_equal_local_torch(server: ServerProcess
                              for start in range(0, len(demo_frames), 32)])
     here = np.concatenate([local.embed_images(demo_frames[start:start + 32])
                            for start in range(0, len(demo_frames), 32)])
-    assert remote.shape == here.shape == (276, local.embedding_dim)
+    assert remote.shape == here.shape == (len(demo_frames), local.embedding_dim)
     assert remote.dtype == np.float32
     np.testing.assert_allclose(np.linalg.norm(remote, axis=1), 1.0, atol=1e-5)
     assert _cosines(remote, here).min() >= 0.9999
@@ -83,7 +84,7 @@ def test_server_embeddings_and_decisions_equal_local_torch(server: ServerProcess
     local_bank = RecognizerBank.build(recognizers, local)
     remote_states = remote_bank.evaluate_batch(remote) > remote_bank.thresholds
     local_states = local_bank.evaluate_batch(here) > local_bank.thresholds
-    assert remote_states.shape == (276, 12)
+    assert remote_states.shape == (len(demo_frames), 12)
     assert np.array_equal(remote_states, local_states)
 
 
@@ -104,13 +105,15 @@ def test_recognizer_for_another_model_is_refused_naming_both(server: ServerProce
                                                              tmp_path: Path) -> None:
     client = TritonEncoder(server.url, timeout_s=10.0)
     other = (FIXTURE_RECOGNIZERS / "light_on.yaml").read_text().replace(
-        client.model_ref.checkpoint_sha256 or "", "ab" * 32)
+        client.model_ref.checkpoint_sha256 or "", "ab" * 32).replace(
+        client.model_ref.weights_sha256 or "", "cd" * 32)
     (tmp_path / "light_on.yaml").write_text(other)
+    other_model = ModelRef(**yaml.safe_load(other)["model"])
     recognizers, errors = load_recognizers([tmp_path], expected_model=client.model_ref)
     assert recognizers == [] and len(errors) == 1
     message = str(errors[0])
     assert "\n" not in message
-    assert "fixture-clip@sha256:abababababab" in message
+    assert other_model.describe() in message and "cdcdcdcd" in message
     assert client.model_ref.describe() in message
 
 

@@ -33,7 +33,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import linprog
 
 from clip_state_recognition.errors import OptimizationError
 from clip_state_recognition.core.method import (
@@ -917,6 +916,10 @@ def linprog_max(
     Solved by :func:`scipy.optimize.linprog` (HiGHS). Returns ``x``, or ``None`` if HiGHS
     finds no optimum (unbounded, or stopped at its iteration limit).
     """
+    # Imported here: the encoder server's environment (numpy 1.26) loads this package's
+    # CLI but cannot import scipy 1.18.
+    from scipy.optimize import linprog
+
     result = linprog(-objective, A_ub=constraints, b_ub=bounds, bounds=(0.0, None),
                      method="highs")
     if result.status != 0 or result.x is None:
