@@ -1,4 +1,5 @@
-"""Write a torch-free encoder bundle (:mod:`clip_state_recognition.core.encoders.bundle`) from a loaded model and recognizers."""
+"""Write a torch-free encoder bundle (:mod:`~clip_state_recognition.core.encoders.bundle`)
+from a loaded model and recognizers."""
 
 from __future__ import annotations
 
