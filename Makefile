@@ -19,7 +19,7 @@ ROBOT_PY    := $(ROBOT_VENV)/bin/python
 ROBOT_STAMP := $(ROBOT_VENV)/.installed
 MPLSETUP    := $(ROBOT_VENV)/mplsetup.cfg
 
-.PHONY: venv robot-venv triton-venv demo test test-slow lint test-robot-stack test-triton bench results fixture-model clean
+.PHONY: venv robot-venv triton-venv demo test test-slow lint test-robot-stack test-triton bench results fixture-model figures clean
 
 venv: $(STAMP)
 
@@ -92,6 +92,10 @@ results: $(STAMP)
 
 fixture-model: $(STAMP)
 	OMP_NUM_THREADS=2 $(PY) -m clip_state_recognition.fixture.train
+
+# The architecture figures (doc/figures/*.svg) from their Graphviz sources (apt-get install graphviz).
+figures:
+	for f in doc/figures/*.dot; do dot -Tsvg "$$f" -o "$${f%.dot}.svg"; done
 
 clean:
 	rm -rf build install log .pytest_cache
