@@ -6,6 +6,9 @@
     # Relative input topic: the launch file's `image` argument remaps it onto the camera
     # (default /head_camera/rgb/image_raw); with ros2 run: --ros-args -r image:=/your/camera.
     image_topic: image
+    # Several cameras in one node (batched): e.g. ["front:/front/image_raw", "/rear/image_raw"];
+    # states then go to /state/<camera>/<name>. Empty: the one image_topic above.
+    image_topics: []
     compressed: false
     image_reliability: best_available
     # Files and/or folders; relative paths are looked up in the working directory, then in

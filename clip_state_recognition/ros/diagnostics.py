@@ -86,7 +86,8 @@ def _decision_values(*, state: bool, raw_state: bool, score: float, threshold: f
 
 
 def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[bool], *,
-                 names: Collection[str] | None = None) -> DiagnosticArray:
+                 names: Collection[str] | None = None, camera: str | None = None
+                 ) -> DiagnosticArray:
     """The ``~/states`` message of one frame: the image's header, one status per recognizer.
 
     Args:
@@ -94,6 +95,8 @@ def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[b
         results: Every recognizer's per-frame decision.
         states: The published states after stability filtering, in the same order.
         names: Only these recognizers (those with publishers); ``None`` for all.
+        camera: The camera of a multi-camera node: every status then ends with a ``camera``
+            value naming it.
     """
     array = DiagnosticArray()
     array.header = header
@@ -104,7 +107,8 @@ def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[b
             level=DiagnosticStatus.OK, name=result.name, message="true" if state else "false",
             hardware_id=header.frame_id,
             values=_decision_values(state=state, raw_state=result.state, score=result.score,
-                                    threshold=result.threshold, margin=result.margin)))
+                                    threshold=result.threshold, margin=result.margin)
+            + ([key_value("camera", camera)] if camera is not None else [])))
     return array
 
 
@@ -226,4 +230,54 @@ def node_diagnostics(snapshot: StatsSnapshot, report: ModelReport | None, *, sta
                     model_status(report, node_name=node_name)]
     array.status += [recognizer_status(recognizer, node_name=node_name, topic=topic)
                      for recognizer in snapshot.recognizers]
+    return array
+
+
+@dataclass(frozen=True)
+class CameraReport:
+    """One camera of a multi-camera node, for ``/diagnostics``.
+
+    Attributes:
+        camera: Its name.
+        topic: Its image topic.
+        snapshot: Its counters now.
+        message_type: The message type subscribed.
+        reliability: Its subscription's resolved QoS reliability.
+    """
+
+    camera: str
+    topic: str
+    snapshot: StatsSnapshot
+    message_type: str
+    reliability: str = ""
+
+
+def cameras_diagnostics(cameras: Sequence[CameraReport], report: ModelReport | None, *,
+                        stamp: Any, node_name: str, stale_after_s: float,
+                        lifecycle_state: str = "active") -> DiagnosticArray:
+    """``/diagnostics`` of a multi-camera node: the model, then each camera's input and states.
+
+    Each camera's statuses are those of a single-camera node named ``<node>: <camera>``
+    (``<node>: <camera> input`` with its rates, dropped and bad frames and stale warning,
+    ``<node>: <camera> <recognizer>`` for its last decisions), each with a ``camera``
+    value; the model status is the node's, once.
+    """
+    array = DiagnosticArray()
+    array.header.stamp = stamp
+    statuses = []
+    for camera in cameras:
+        label = f"{node_name}: {camera.camera}"
+        camera_value = key_value("camera", camera.camera)
+        status = input_status(camera.snapshot, node_name=label, topic=camera.topic,
+                              message_type=camera.message_type, stale_after_s=stale_after_s,
+                              lifecycle_state=lifecycle_state, reliability=camera.reliability)
+        status.name = f"{label} input"
+        status.values.append(camera_value)
+        statuses.append(status)
+        for recognizer in camera.snapshot.recognizers:
+            decision = recognizer_status(recognizer, node_name=label, topic=camera.topic)
+            decision.name = f"{label} {recognizer.name}"
+            decision.values.append(camera_value)
+            statuses.append(decision)
+    array.status = [model_status(report, node_name=node_name), *statuses]
     return array

@@ -172,13 +172,17 @@ class FrameSource:
         self._checked_at = time.monotonic()
         return PulledSubscription(self._node, message_type, self.topic, self._qos)
 
-    def next_frame(self, stopping: threading.Event) -> Frame | None:
+    def next_frame(self, stopping: threading.Event, *, wait: bool = True) -> Frame | None:
         """The next frame to process, as soon as the rate limit allows; ``None`` when none.
 
         Waits at most about :data:`TAKE_TIMEOUT_S` (or :data:`RATE_PROBE_S` while held back),
         so the caller can check for shutdown; returns ``None`` at once once ``stopping`` is
         set or the source is closed. The caller processes the frame it gets before asking
         again.
+
+        With ``wait=False`` (a consumer polling several sources) it never waits: it returns
+        the newest frame already there, or ``None`` while none is or the rate limit holds it
+        back (the newest one is then held, the one it replaces counted as dropped).
         """
         if self._handed_at is not None:
             self._pace.finished(time.monotonic() - self._handed_at)
@@ -186,19 +190,37 @@ class FrameSource:
         if self._images is None or stopping.is_set():
             return None
         delay = self._limiter.delay(time.monotonic())
+        if not wait:
+            if delay > 0:
+                self._held = self._newer(self._held, self._take(0.0))
+                return None
+            return self._hand_out(self._newer(self._held, self._take(0.0)))
         if delay > RATE_PROBE_S:
             if not stopping.wait(RATE_PROBE_S):
                 self._held = self._newer(self._held, self._take(0.0))
             return None
         if delay > 0 and stopping.wait(delay):
             return None
-        frame = self._newer(self._held, self._take(
-            0.0 if self._held is not None else TAKE_TIMEOUT_S))
+        return self._hand_out(self._newer(self._held, self._take(
+            0.0 if self._held is not None else TAKE_TIMEOUT_S)))
+
+    def _hand_out(self, frame: Frame | None) -> Frame | None:
+        """Give ``frame`` to the consumer (the held one is gone), starting its rate slot."""
         self._held = None
         if frame is not None:
             self._handed_at = time.monotonic()
             self._limiter.started(self._handed_at)
         return frame
+
+    @property
+    def waiting(self) -> bool:
+        """Whether a frame is held back for the consumer already (by the rate limit)."""
+        return self._held is not None
+
+    @property
+    def subscription(self) -> PulledSubscription | None:
+        """The image subscription while open (to wait on several sources at once)."""
+        return self._images
 
     def _newer(self, held: Frame | None, taken: Frame | None) -> Frame | None:
         """``taken`` if there is one (``held`` is then dropped), else ``held``."""

@@ -25,12 +25,19 @@ class _Waiter:
     answer: str | None = None
 
 
-def states_answer(header: Any, results: Sequence[StateResult], states: Sequence[bool]) -> str:
-    """The ``~/recognize`` answer: the image's stamp and ``frame_id``, every state."""
-    return json.dumps({
+def states_answer(header: Any, results: Sequence[StateResult], states: Sequence[bool], *,
+                  camera: str | None = None) -> str:
+    """The ``~/recognize`` answer: the image's stamp and ``frame_id``, every state.
+
+    A multi-camera node's answer also names the ``camera`` the frame came from.
+    """
+    answer: dict[str, Any] = {
         "stamp": {"sec": header.stamp.sec, "nanosec": header.stamp.nanosec},
-        "frame_id": header.frame_id,
-        "states": results_table(results, states)})
+        "frame_id": header.frame_id}
+    if camera is not None:
+        answer["camera"] = camera
+    answer["states"] = results_table(results, states)
+    return json.dumps(answer)
 
 
 class FrameWaiters:
@@ -58,14 +65,17 @@ class FrameWaiters:
         return waiter.answer
 
     def answer(self, sequence: int, header: Any, results: Sequence[StateResult],
-               states: Sequence[bool]) -> None:
-        """Answer every call waiting for a frame up to ``sequence`` with this frame's states."""
+               states: Sequence[bool], *, camera: str | None = None) -> None:
+        """Answer every call waiting for a frame up to ``sequence`` with this frame's states.
+
+        ``camera`` (a multi-camera node) is named in the answer.
+        """
         with self._lock:
             ready = [waiter for waiter in self._waiters if waiter.after_sequence < sequence]
             self._waiters = [waiter for waiter in self._waiters if waiter not in ready]
         if not ready:
             return
-        answer = states_answer(header, results, states)
+        answer = states_answer(header, results, states, camera=camera)
         for waiter in ready:
             waiter.answer = answer
             waiter.event.set()

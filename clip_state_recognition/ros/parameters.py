@@ -30,6 +30,7 @@ from clip_state_recognition.core.model_spec import (
 )
 from clip_state_recognition.core.stability import StabilityConfig
 from clip_state_recognition.errors import ClipStateError
+from clip_state_recognition.usecases.cameras import CameraTopic, parse_camera_topics
 
 PACKAGE = "clip_state_recognition"
 RELIABILITIES = {"best_available": ReliabilityPolicy.BEST_AVAILABLE,
@@ -72,7 +73,7 @@ def default_recognizers() -> list[str]:
 def descriptor(description: str, *, read_only: bool = False,
                float_range: tuple[float, float] | None = None,
                int_range: tuple[int, int] | None = None,
-               constraints: str = "") -> ParameterDescriptor:
+               constraints: str = "", dynamic_typing: bool = False) -> ParameterDescriptor:
     """A parameter descriptor; a ``float_range`` parameter also accepts integers.
 
     Args:
@@ -82,9 +83,12 @@ def descriptor(description: str, *, read_only: bool = False,
             since such parameters are dynamically typed).
         int_range: Inclusive bounds of an integer parameter (checked by rclpy).
         constraints: The ``additional_constraints`` text.
+        dynamic_typing: Any type is accepted (a list parameter whose default is empty, which
+            rclpy would otherwise type as a byte array).
     """
     result = ParameterDescriptor(description=description, read_only=read_only,
-                                 additional_constraints=constraints)
+                                 additional_constraints=constraints,
+                                 dynamic_typing=dynamic_typing)
     if float_range is not None:
         result.floating_point_range = [FloatingPointRange(
             from_value=float(float_range[0]), to_value=float(float_range[1]), step=0.0)]
@@ -102,6 +106,15 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
         "Camera topic (sensor_msgs/Image, or CompressedImage, see 'compressed'); relative "
         "names resolve in the node's namespace, remap 'image' to your camera." + RESTART,
         read_only=True)),
+    ("image_topics", [], descriptor(
+        "Several cameras in one node, their newest frames embedded in one forward pass: a "
+        "list of 'camera:topic' or 'topic' entries (camera: the topic's first segment, "
+        "'/front/image_raw' is front). States then go to <state_prefix>/<camera>/<name>, "
+        "each camera with its own stability filters and /diagnostics input status; "
+        "image_topic is ignored. Empty (the default): the one camera of image_topic."
+        + RESTART, read_only=True, dynamic_typing=True,
+        constraints="a list of strings, 'camera:topic' or 'topic'; camera names distinct "
+        "(letters, digits, _)")),
     ("compressed", False, descriptor(
         "Subscribe sensor_msgs/CompressedImage (JPEG/PNG). When false, a topic named "
         "'.../compressed' or advertised only as CompressedImage is also taken as compressed."
@@ -201,6 +214,25 @@ def check_change(parameter: Parameter, parameter_descriptor: ParameterDescriptor
         return check_recognizers_value(parameter) or recognizers_problem(
             list(parameter.value))
     return None
+
+
+def camera_topics(node: Node) -> tuple[CameraTopic, ...]:
+    """The cameras of ``image_topics`` (empty: the node takes ``image_topic`` alone).
+
+    Raises:
+        ClipStateError: The value is not a list of strings, or its entries are ambiguous
+            (:func:`~clip_state_recognition.usecases.cameras.parse_camera_topics`).
+    """
+    parameter = node.get_parameter("image_topics")
+    value = parameter.value
+    if parameter.type_ == Parameter.Type.NOT_SET or value is None or (
+            not isinstance(value, str) and hasattr(value, "__len__") and len(value) == 0):
+        return ()
+    if parameter.type_ != Parameter.Type.STRING_ARRAY:
+        raise ClipStateError(f"parameter image_topics must be a list of topics, got {value!r}; "
+                             "write image_topics:=\"['front:/front/image_raw', "
+                             "'/rear/image_raw']\"")
+    return parse_camera_topics(list(value))
 
 
 def choice(name: str, value: Any, choices: Sequence[str]) -> str:

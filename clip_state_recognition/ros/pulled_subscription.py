@@ -17,6 +17,8 @@ implementation module rather than a public class.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from contextlib import ExitStack
 from typing import Any
 
 from rclpy.callback_groups import CallbackGroup
@@ -86,3 +88,21 @@ class PulledSubscription:
     def destroy(self) -> None:
         """Destroy the subscription (the caller must not be inside :meth:`take`)."""
         self._node.destroy_subscription(self.subscription)
+
+
+def wait_for_any(subscriptions: Sequence[PulledSubscription], timeout_s: float) -> bool:
+    """Wait up to ``timeout_s`` until one of ``subscriptions`` has a message; whether one has.
+
+    One wait set over all of them (the interpreter lock is released meanwhile), so a consumer
+    of several cameras sleeps until any frame comes instead of polling. Takes nothing.
+    """
+    if not subscriptions:
+        return False
+    context = subscriptions[0]._node.context  # noqa: SLF001 - same node for every camera
+    wait_set = _rclpy.WaitSet(len(subscriptions), 0, 0, 0, 0, 0, context.handle)
+    with ExitStack() as handles:
+        for subscription in subscriptions:
+            handles.enter_context(subscription.subscription.handle)
+            wait_set.add_subscription(subscription.subscription.handle)
+        wait_set.wait(int(timeout_s * 1e9))
+        return bool(wait_set.get_ready_entities("subscription"))

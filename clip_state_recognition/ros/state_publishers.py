@@ -41,17 +41,31 @@ class StatePublishers:
 
     Args:
         node: The owning node.
-        prefix: ``state_prefix`` without a trailing slash.
+        prefix: ``state_prefix`` without a trailing slash (with several cameras,
+            ``<state_prefix>/<camera>``).
         publish_scores: Also publish each margin on ``<prefix>/<name>/score``.
+        camera: The camera these states are of (several cameras): every ``~/states`` status
+            then carries it as its ``camera`` value.
+        aggregate: A ``~/states`` publisher to share (several cameras); ``None`` makes one,
+            destroyed with the others.
     """
 
-    def __init__(self, node: Node, *, prefix: str, publish_scores: bool):
+    def __init__(self, node: Node, *, prefix: str, publish_scores: bool,
+                 camera: str | None = None, aggregate: Any | None = None):
         self._node = node
         self._prefix = prefix
         self._publish_scores = publish_scores
+        self._camera = camera
         self._lock = threading.Lock()
         self._outputs: dict[str, _Outputs] = {}
-        self._aggregate = node.create_publisher(DiagnosticArray, "~/states", AGGREGATE_QOS)
+        self._owns_aggregate = aggregate is None
+        self._aggregate = aggregate if aggregate is not None else node.create_publisher(
+            DiagnosticArray, "~/states", AGGREGATE_QOS)
+
+    @property
+    def aggregate(self) -> Any:
+        """The ``~/states`` publisher (to share with the other cameras' publishers)."""
+        return self._aggregate
 
     def keep(self, names: Sequence[str]) -> None:
         """Publishers for exactly ``names``: new ones made, dropped ones destroyed."""
@@ -62,7 +76,8 @@ class StatePublishers:
         """Destroy every publisher, ``~/states`` too (the node's cleanup)."""
         with self._lock:
             self._keep(())
-            self._node.destroy_publisher(self._aggregate)
+            if self._owns_aggregate:
+                self._node.destroy_publisher(self._aggregate)
 
     def _keep(self, names: Sequence[str]) -> None:
         for name in list(self._outputs):
@@ -91,5 +106,5 @@ class StatePublishers:
                 if outputs.score is not None:
                     outputs.score.publish(Float32(data=float(result.margin)))
             aggregate = frame_states(header, processed.results, processed.states,
-                                     names=set(self._outputs))
+                                     names=set(self._outputs), camera=self._camera)
         self._aggregate.publish(aggregate)

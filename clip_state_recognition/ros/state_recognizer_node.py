@@ -85,9 +85,11 @@ from clip_state_recognition.core.runtime_stats import FaultThrottle, RuntimeStat
 from clip_state_recognition.core.stability import StateFilterBank
 from clip_state_recognition.errors import ClipStateError, ImageDecodeError
 from clip_state_recognition.ros import diagnostics, parameters
+from clip_state_recognition.ros.camera_inputs import CameraInput, camera_inputs, take_batch
 from clip_state_recognition.ros.frame_source import TAKE_TIMEOUT_S, Frame, FrameSource
 from clip_state_recognition.ros.frame_waiters import FrameWaiters
 from clip_state_recognition.ros.state_publishers import StatePublishers
+from clip_state_recognition.usecases.cameras import CameraBatchPipeline
 from clip_state_recognition.usecases.scoring import (
     FramePipeline,
     RateLimiter,
@@ -137,7 +139,7 @@ class StateRecognizerNode(LifecycleNode):
         self._limiter = RateLimiter(float(self.get_parameter("max_rate_hz").value))
         self._lifecycle_state = "unconfigured"
         self._embedder: Any | None = None
-        self._pipeline: FramePipeline | None = None
+        self._pipeline: FramePipeline | CameraBatchPipeline | None = None
         self._state_outputs: StatePublishers | None = None
         self._worker: threading.Thread | None = None
         self._stopping = threading.Event()
@@ -149,6 +151,15 @@ class StateRecognizerNode(LifecycleNode):
         self._frames = FrameSource(self, self._topic, reliability=self._reliability,
                                    compressed=bool(self.get_parameter("compressed").value),
                                    stats=self._stats, limiter=self._limiter)
+        self._cameras: tuple[CameraInput, ...] = camera_inputs(
+            self, parameters.camera_topics(self), reliability=self._reliability,
+            compressed=bool(self.get_parameter("compressed").value),
+            max_rate_hz=self._limiter.max_rate_hz)
+        """The cameras of ``image_topics`` (empty: the one camera of ``image_topic``)."""
+        self._batches = 0
+        """Batches processed from several cameras (``~/recognize`` waits for the next)."""
+        if self._cameras:
+            self._topic = ", ".join(camera.topic for camera in self._cameras)
         self._connect()
 
     # --- start-up -------------------------------------------------------------------------
@@ -245,10 +256,20 @@ class StateRecognizerNode(LifecycleNode):
         recognizers = self._read_recognizers(self._recognizer_paths(), embedder)
         bank = RecognizerBank.build(recognizers, embedder)
         self._embedder = embedder
-        self._pipeline = FramePipeline(embedder, bank, filters=StateFilterBank())
-        self._state_outputs = StatePublishers(
-            self, prefix=self._string("state_prefix").rstrip("/") or "/state",
-            publish_scores=bool(self.get_parameter("publish_scores").value))
+        prefix = self._string("state_prefix").rstrip("/") or "/state"
+        publish_scores = bool(self.get_parameter("publish_scores").value)
+        if self._cameras:
+            self._pipeline = CameraBatchPipeline(
+                embedder, bank, cameras=[camera.camera for camera in self._cameras])
+            self._state_outputs = StatePublishers(self, prefix=prefix, publish_scores=False)
+            for camera in self._cameras:
+                camera.outputs = StatePublishers(
+                    self, prefix=f"{prefix}/{camera.camera}", publish_scores=publish_scores,
+                    camera=camera.camera, aggregate=self._state_outputs.aggregate)
+        else:
+            self._pipeline = FramePipeline(embedder, bank, filters=StateFilterBank())
+            self._state_outputs = StatePublishers(self, prefix=prefix,
+                                                  publish_scores=publish_scores)
         self._apply_recognizers(bank)
         self.get_logger().info(
             f"model {embedder.model_ref.describe()} on {embedder.device} "
@@ -258,14 +279,16 @@ class StateRecognizerNode(LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Subscribe the camera and start the inference thread."""
         try:
-            self._frames.open()
+            for source in self._sources():
+                source.open()
         except Exception as error:  # noqa: BLE001 - reported, the node stays inactive
             self.configure_error = f"subscribing {self._topic}: {error}"
             self.get_logger().error(f"activate failed: {self.configure_error}")
             return FAILURE
         self._stopping = threading.Event()
-        self._worker = threading.Thread(target=self._run_inference, args=(self._stopping,),
-                                        name="inference", daemon=True)
+        self._worker = threading.Thread(
+            target=self._run_cameras if self._cameras else self._run_inference,
+            args=(self._stopping,), name="inference", daemon=True)
         self._lifecycle_state = "active"
         self._worker.start()
         self.get_logger().info(f"active: recognising frames from {self._topic}")
@@ -301,8 +324,13 @@ class StateRecognizerNode(LifecycleNode):
     def _deactivate(self) -> None:
         self._lifecycle_state = "inactive" if self._pipeline is not None else "unconfigured"
         self._stop_worker()
-        self._frames.close()
+        for source in self._sources():
+            source.close()
         self._waiters.release_all()
+
+    def _sources(self) -> list[FrameSource]:
+        """The frame sources this node subscribes when active (one per camera)."""
+        return [camera.frames for camera in self._cameras] if self._cameras else [self._frames]
 
     def _stop_worker(self) -> None:
         self._stopping.set()
@@ -315,6 +343,11 @@ class StateRecognizerNode(LifecycleNode):
         with self._lock:
             on_cuda = self._embedder is not None and str(self._embedder.device).startswith(
                 "cuda")
+            for camera in self._cameras:
+                if camera.outputs is not None:
+                    camera.outputs.destroy()
+                camera.outputs = None
+                camera.stats.forget_recognizers_except(())
             if self._state_outputs is not None:
                 self._state_outputs.destroy()
             self._state_outputs = None
@@ -337,12 +370,18 @@ class StateRecognizerNode(LifecycleNode):
             return
         parameters.declare_stability_parameters(self, bank.names,
                                                 report=self.get_logger().error)
-        outputs.keep(bank.names)
+        if self._cameras:
+            for camera in self._cameras:
+                if camera.outputs is not None:
+                    camera.outputs.keep(bank.names)
+                camera.stats.forget_recognizers_except(bank.names)
+        else:
+            outputs.keep(bank.names)
         pipeline.swap_bank(bank)
         self._configure_stability(pipeline)
         self._stats.forget_recognizers_except(bank.names)
 
-    def _configure_stability(self, pipeline: FramePipeline) -> None:
+    def _configure_stability(self, pipeline: FramePipeline | CameraBatchPipeline) -> None:
         """Apply the stability parameters (under the pipeline's lock, between two frames)."""
         default, overrides = parameters.stability_settings(self, pipeline.bank.names)
         pipeline.configure_stability(default, overrides)
@@ -401,7 +440,9 @@ class StateRecognizerNode(LifecycleNode):
             return
         names = {parameter.name for parameter in changed}
         if "max_rate_hz" in names:
-            self._limiter.max_rate_hz = float(self.get_parameter("max_rate_hz").value)
+            rate = float(self.get_parameter("max_rate_hz").value)
+            for limiter in [self._limiter, *(camera.limiter for camera in self._cameras)]:
+                limiter.max_rate_hz = rate
         pipeline = self._pipeline
         if pipeline is None:
             return
@@ -438,7 +479,7 @@ class StateRecognizerNode(LifecycleNode):
 
     def _handle(self, frame: Frame) -> None:
         pipeline, outputs = self._pipeline, self._state_outputs
-        if pipeline is None or outputs is None:
+        if not isinstance(pipeline, FramePipeline) or outputs is None:
             return
         try:
             processed = pipeline.process(frame.message, source=self._topic)
@@ -455,6 +496,59 @@ class StateRecognizerNode(LifecycleNode):
                                      results=processed.results, states=processed.states)
         self._waiters.answer(frame.sequence, frame.message.header, processed.results,
                              processed.states)
+
+    def _run_cameras(self, stopping: threading.Event) -> None:
+        """The inference loop of several cameras: their waiting frames in one forward pass."""
+        while not stopping.is_set():
+            try:
+                frames = take_batch(self._cameras, stopping)
+            except Exception as error:  # noqa: BLE001 - reported; shutdown ends the loop
+                if stopping.is_set() or not self.context.ok():
+                    break
+                self._report_fault("take", f"taking frames from {self._topic} failed: "
+                                   f"{type(error).__name__}: {error}", error=True)
+                stopping.wait(TAKE_TIMEOUT_S)
+                continue
+            if not frames:
+                continue
+            try:
+                self._handle_batch(frames)
+            except Exception as error:  # noqa: BLE001 - one bad batch never stops the node
+                if stopping.is_set() or not self.context.ok():
+                    break
+                for camera in self._cameras:
+                    if camera.camera in frames:
+                        camera.stats.record_failed()
+                self._report_fault("processing", f"frames from {self._topic} failed in the "
+                                   f"model: {type(error).__name__}: {error}", error=True)
+
+    def _handle_batch(self, frames: dict[str, Frame]) -> None:
+        """Decode, embed together, score per camera and publish each camera's states."""
+        pipeline = self._pipeline
+        if not isinstance(pipeline, CameraBatchPipeline):
+            return
+        cameras = {camera.camera: camera for camera in self._cameras}
+        batch = pipeline.process({name: frame.message for name, frame in frames.items()},
+                                 sources={name: cameras[name].topic for name in frames})
+        for name, error in batch.bad.items():
+            field_name, fault = ((error.field, error.fault) if isinstance(error, ImageFieldError)
+                                 else ("data", "invalid"))
+            cameras[name].stats.record_bad(field_name)
+            self._report_fault(f"bad:{name}:{field_name}/{fault}", f"bad image skipped: {error}")
+        if not batch.processed:
+            return
+        self._batches += 1
+        for name, processed in batch.processed.items():
+            camera, frame = cameras[name], frames[name]
+            if camera.outputs is not None:
+                camera.outputs.publish(frame.message.header, processed)
+            camera.stats.record_processed(time.monotonic(), received_at=frame.received_at,
+                                          compute_s=processed.compute_s,
+                                          score_s=processed.score_s,
+                                          results=processed.results, states=processed.states)
+        name, processed = next(iter(batch.processed.items()))
+        self._waiters.answer(self._batches, frames[name].message.header, processed.results,
+                             processed.states, camera=name)
 
     def _report_fault(self, kind: str, text: str, *, error: bool = False) -> None:
         report, held = self._faults.should_report(kind, time.monotonic())
@@ -483,7 +577,9 @@ class StateRecognizerNode(LifecycleNode):
             response.success, response.message = False, refusal
             return response
         timeout = float(self.get_parameter("recognize_timeout_s").value)
-        answer = self._waiters.wait(after_sequence=self._frames.sequence, timeout_s=timeout)
+        answer = self._waiters.wait(
+            after_sequence=self._batches if self._cameras else self._frames.sequence,
+            timeout_s=timeout)
         response.success = answer is not None
         response.message = answer if answer is not None else (self._not_active() or (
             f"no decodable frame on {self._topic} within {timeout:g} s; is the camera "
@@ -504,6 +600,18 @@ class StateRecognizerNode(LifecycleNode):
                 model=embedder.model_ref.describe(), device=str(embedder.device),
                 precision=self._precision, recognizers=tuple(bank.names),
                 prompts=len(bank.prompt_texts), rejected=tuple(self._load_errors))
+        if self._cameras:
+            now = time.monotonic()
+            self._diagnostics.publish(diagnostics.cameras_diagnostics(
+                [diagnostics.CameraReport(
+                    camera=camera.camera, topic=camera.topic,
+                    snapshot=camera.stats.snapshot(now),
+                    message_type=camera.frames.message_type,
+                    reliability=camera.frames.reliability) for camera in self._cameras],
+                report, stamp=self.get_clock().now().to_msg(), node_name=self.get_name(),
+                stale_after_s=float(self.get_parameter("stale_input_s").value),
+                lifecycle_state=self._lifecycle_state))
+            return
         self._diagnostics.publish(diagnostics.node_diagnostics(
             self._stats.snapshot(time.monotonic()), report,
             stamp=self.get_clock().now().to_msg(), node_name=self.get_name(),
