@@ -1,0 +1,261 @@
+"""Benchmark section ``cameras``: N cameras in one node (``image_topics``) vs N nodes.
+
+For N = 1, 2 and 4 cameras, each publishing 640x480 ``rgb8`` frames at
+:data:`CAMERA_RATE_HZ` from this process over Fast DDS (``config/fastdds_large_shm.xml``),
+two set-ups are started from this source tree and measured one after the other:
+
+  * **one node** with ``image_topics`` listing the N topics (the newest frame of every
+    camera waiting is embedded in one forward pass);
+  * **N nodes**, one ``state_recognizer`` per camera (``image_topic``), each with the model
+    loaded.
+
+For each: processed frames per second per camera (from the ``~/states`` messages, per
+camera) and in total, the CPU time of every node process per processed frame, and the
+resident memory of all node processes together after the run. Both set-ups use the same
+torch thread count per process (``OMP_NUM_THREADS``, default 1 here), so N nodes may use
+N cores where one node uses its own threads; CPU per frame is the figure that compares
+what each frame costs. ViT-B-32 with random weights (the same cost as pretrained).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from clip_state_recognition.bench.embedding import photo_like_frame
+from clip_state_recognition.bench.node import (
+    DDS_PROFILE,
+    REPO,
+    _cpu_seconds,
+    _resident_mb,
+    _stop,
+    _write_recognizers,
+)
+from clip_state_recognition.core.image_decode import encode_image_fields
+from clip_state_recognition.core.model_spec import ModelSpec
+
+CAMERA_RATE_HZ = 10.0
+CAMERA_COUNTS = (1, 2, 4)
+SIZE = (480, 640)
+
+
+@dataclass(frozen=True)
+class SetupResult:
+    """What one set-up did while every camera streamed."""
+
+    label: str
+    cameras: int
+    per_camera_fps: tuple[float, ...]
+    cpu_ms_per_frame: float
+    resident_mb: float
+
+    @property
+    def total_fps(self) -> float:
+        return sum(self.per_camera_fps)
+
+
+class _Publishers:
+    """This process's rclpy side: one image publisher per camera, every node's ``~/states``."""
+
+    def __init__(self, cameras: int) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import Image
+
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = Node("bench_cameras", context=self.context)
+        self.reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.topics = [f"/bench/cam{index}/image_raw" for index in range(cameras)]
+        self.publishers = [self.node.create_publisher(Image, topic, self.reliable)
+                           for topic in self.topics]
+        self.lock = threading.Lock()
+        self.counts: dict[str, int] = {}
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - shutting down
+                return
+
+    def watch_states(self, node_name: str, *, camera: str | None) -> None:
+        """Count ``/<node_name>/states`` messages per camera (``camera``: a one-camera node)."""
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        def count(message: Any) -> None:
+            values = message.status[0].values if message.status else []
+            name = camera or next((pair.value for pair in values if pair.key == "camera"), "?")
+            with self.lock:
+                self.counts[name] = self.counts.get(name, 0) + 1
+
+        self.node.create_subscription(DiagnosticArray, f"/{node_name}/states", count,
+                                      self.reliable)
+
+    def snapshot(self) -> dict[str, int]:
+        with self.lock:
+            return dict(self.counts)
+
+    def subscribed(self) -> bool:
+        return all(publisher.get_subscription_count() > 0 for publisher in self.publishers)
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=5)
+
+
+def _start(arguments: list[str], log: Path) -> subprocess.Popen:
+    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1"),
+           "PYTHONPATH": os.pathsep.join(
+               [str(REPO)] + [p for p in [os.environ.get("PYTHONPATH")] if p])}
+    with open(log, "wb") as output:
+        return subprocess.Popen(
+            [sys.executable, "-m", "clip_state_recognition.ros.state_recognizer_node",
+             "--ros-args", *arguments], env=env, stdout=output, stderr=subprocess.STDOUT)
+
+
+def _model_arguments(spec: ModelSpec, recognizers: list[Path]) -> list[str]:
+    arguments = ["-p", "image_reliability:=reliable",
+                 "-p", "recognizers:=[" + ",".join(f"'{p}'" for p in recognizers) + "]",
+                 "-p", f"model_name:={spec.name}",
+                 "-p", f"model_pretrained:={spec.pretrained or 'none'}"]
+    if spec.config is not None:
+        arguments += ["-p", f"model_config:={spec.config}"]
+    return arguments
+
+
+def _stream(side: _Publishers, message: Any, seconds: float) -> None:
+    period = 1.0 / CAMERA_RATE_HZ
+    begin = time.perf_counter()
+    ticks = 0
+    while time.perf_counter() - begin < seconds:
+        message.header.stamp.sec, message.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
+        for publisher in side.publishers:
+            publisher.publish(message)
+        ticks += 1
+        time.sleep(max(0.0, begin + ticks * period - time.perf_counter()))
+
+
+def _measure(*, cameras: int, one_node: bool, spec: ModelSpec, recognizers: list[Path],
+             work: Path, seconds: float) -> SetupResult:
+    from sensor_msgs.msg import Image
+
+    side = _Publishers(cameras)
+    processes: list[subprocess.Popen] = []
+    names = [f"cam{index}" for index in range(cameras)]
+    try:
+        common = _model_arguments(spec, recognizers)
+        if one_node:
+            entries = ",".join(f"'{name}:{topic}'" for name, topic in zip(names, side.topics))
+            processes.append(_start([*common, "-r", "__node:=bench_multi",
+                                     "-p", f"image_topics:=[{entries}]"],
+                                    work / f"multi_{cameras}.log"))
+            side.watch_states("bench_multi", camera=None)
+        else:
+            for name, topic in zip(names, side.topics):
+                processes.append(_start([*common, "-r", f"__node:=bench_{name}",
+                                         "-p", f"image_topic:={topic}",
+                                         "-p", f"state_prefix:=/bench_state/{name}"],
+                                        work / f"single_{cameras}_{name}.log"))
+                side.watch_states(f"bench_{name}", camera=name)
+        deadline = time.monotonic() + 600
+        while not side.subscribed():
+            if time.monotonic() > deadline or any(p.poll() is not None for p in processes):
+                raise RuntimeError(f"the nodes did not subscribe; see the logs in {work}")
+            time.sleep(0.1)
+        message = Image(**encode_image_fields(photo_like_frame(*SIZE), "rgb8"))
+        message.header.frame_id = "bench_camera"
+        _stream(side, message, 4.0)
+        time.sleep(1.0)
+        before, cpu_before = side.snapshot(), sum(_cpu_seconds(p.pid) for p in processes)
+        _stream(side, message, seconds)
+        time.sleep(1.0)
+        after, cpu_after = side.snapshot(), sum(_cpu_seconds(p.pid) for p in processes)
+        resident = sum(_resident_mb(p.pid) for p in processes)
+    finally:
+        for process in processes:
+            _stop(process)
+        side.close()
+    processed = [after.get(name, 0) - before.get(name, 0) for name in names]
+    total = sum(processed)
+    return SetupResult(
+        label="1 node" if one_node else f"{cameras} node(s)", cameras=cameras,
+        per_camera_fps=tuple(count / seconds for count in processed),
+        cpu_ms_per_frame=1e3 * (cpu_after - cpu_before) / total if total else float("nan"),
+        resident_mb=resident)
+
+
+def run(*, quick: bool) -> str:
+    """Measure and return the Markdown section."""
+    os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 101))
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    for variable in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
+        os.environ.setdefault(variable, str(DDS_PROFILE))
+    seconds = 8.0 if quick else 20.0
+    work = Path(tempfile.mkdtemp(prefix="bench_cameras_"))
+    models = [("ViT-B-32 (random weights)", ModelSpec(name="ViT-B-32", pretrained=None))]
+    if not quick:
+        models.append(("fixture-sized tiny model", ModelSpec.tiny_random()))
+    threads = os.environ.get("OMP_NUM_THREADS", "1")
+    lines = [
+        "## Cameras",
+        "",
+        f"N cameras at {SIZE[1]}x{SIZE[0]} rgb8, {CAMERA_RATE_HZ:.0f} Hz each, published by "
+        "this process over Fast DDS (shared memory): one node with `image_topics` (the "
+        "newest frame of each waiting camera embedded in one forward pass) against N "
+        f"single-camera nodes; {threads} torch thread(s) per node process, {seconds:.0f} s "
+        "per set-up after a 4 s warm-up, the set-ups one after the other. CPU ms/frame: "
+        "CPU time of all node processes (every thread) per processed frame; RSS: all node "
+        f"processes together. The machine's {os.cpu_count()} cores are shared with other "
+        "work (1-minute load average at the start: "
+        f"{os.getloadavg()[0]:.1f}), so frames/s move with that load, CPU per frame much "
+        "less.",
+        "",
+    ]
+    for model_label, spec in models:
+        recognizers = _write_recognizers(work / spec.name.replace("/", "_"), spec, 3)
+        results: list[SetupResult] = []
+        for cameras in CAMERA_COUNTS:
+            for one_node in (True, False):
+                if cameras == 1 and not one_node:
+                    continue
+                print(f"bench cameras: {model_label}, {cameras} camera(s), "
+                      f"{'one node' if one_node else 'one node each'}", file=sys.stderr,
+                      flush=True)
+                results.append(_measure(cameras=cameras, one_node=one_node, spec=spec,
+                                        recognizers=recognizers, work=work, seconds=seconds))
+        lines += [f"{model_label}, 3 recognizers:", "",
+                  "| cameras | set-up | frames/s per camera | total frames/s | "
+                  "CPU ms/frame | RSS MB |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {result.cameras} | {result.label} | "
+                  + " / ".join(f"{fps:.2f}" for fps in result.per_camera_fps)
+                  + f" | {result.total_fps:.2f} | {result.cpu_ms_per_frame:.1f} | "
+                  f"{result.resident_mb:.0f} |" for result in results]
+        lines.append("")
+        for cameras in CAMERA_COUNTS[1:]:
+            pair = [result for result in results if result.cameras == cameras]
+            if len(pair) == 2:
+                one, many = pair
+                lines.append(
+                    f"- {cameras} cameras: one node costs {one.cpu_ms_per_frame:.1f} CPU "
+                    f"ms/frame against {many.cpu_ms_per_frame:.1f} for {cameras} nodes "
+                    f"({100 * (one.cpu_ms_per_frame / many.cpu_ms_per_frame - 1):+.0f} %), "
+                    f"{one.resident_mb:.0f} MB against {many.resident_mb:.0f} MB.")
+        lines.append("")
+    return "\n".join(lines) + "\n"
