@@ -38,6 +38,14 @@ Topics (``P`` is ``state_prefix``, default ``/state``):
     skipped while busy and lost in transport; high transport loss is a warning naming the
     cure.
 
+Several cameras (``image_topics``, :mod:`~clip_state_recognition.usecases.cameras`): one
+:mod:`~clip_state_recognition.ros.camera_inputs` source per camera; the inference thread
+takes the newest frame of every camera that has one and embeds them in one forward pass,
+each camera scored through its own stability filters. States go to ``P/<camera>/<name>``
+(and ``.../score``); ``~/states`` statuses carry a ``camera`` value; ``/diagnostics`` has an
+input status and the last decisions per camera; ``~/recognize`` answers with the next frame
+of any camera, naming it; ``max_rate_hz`` is per camera.
+
 Services (``std_srvs/Trigger``): ``~/recognize`` answers (JSON in ``message``) with every
 state for the next decodable frame received after the request; ``~/reload`` re-reads the
 recognizer files. Setting ``recognizers`` at run time reloads too; only new prompts are

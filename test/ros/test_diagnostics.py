@@ -131,3 +131,34 @@ def test_an_inactive_or_unconfigured_node_says_so_without_warning():
     unconfigured = diagnostics.model_status(None, node_name=NODE)
     assert unconfigured.level == DiagnosticStatus.OK
     assert unconfigured.message == "unconfigured: no model loaded"
+
+
+def test_several_cameras_get_an_input_status_and_decisions_each_one_going_stale_alone():
+    door = RecognizerSnapshot(name="door_open", state=True, raw_state=True, score=0.4,
+                              threshold=0.3, margin=0.1, age_s=0.2)
+    report = diagnostics.ModelReport(model="m", device="cpu", precision="fp32",
+                                     recognizers=("door_open",), prompts=2)
+    cameras = [diagnostics.CameraReport(camera="front", topic="/front/image",
+                                        snapshot=snapshot(age_s=0.1, recognizers=(door,)),
+                                        message_type="sensor_msgs/msg/Image"),
+               diagnostics.CameraReport(camera="rear", topic="/rear/image",
+                                        snapshot=snapshot(age_s=3.0),
+                                        message_type="sensor_msgs/msg/Image")]
+    array = diagnostics.cameras_diagnostics(cameras, report, stamp=Time(sec=5), node_name=NODE,
+                                            stale_after_s=2.0)
+    by_name = {status.name: status for status in array.status}
+    assert list(by_name) == [f"{NODE}: model", f"{NODE}: front input",
+                             f"{NODE}: front door_open", f"{NODE}: rear input"]
+    front, rear = by_name[f"{NODE}: front input"], by_name[f"{NODE}: rear input"]
+    assert front.level == DiagnosticStatus.OK and values(front)["camera"] == "front"
+    assert rear.level == DiagnosticStatus.WARN
+    assert rear.message == "input stale: last image on /rear/image 3.0 s ago"
+    assert values(by_name[f"{NODE}: front door_open"])["camera"] == "front"
+
+
+def test_frame_states_of_a_camera_name_it_in_every_status():
+    header = Header(stamp=Time(sec=7), frame_id="rear_optical")
+    array = diagnostics.frame_states(header, [StateResult("door_open", True, 0.4, 0.3, 0.1)],
+                                     [True], camera="rear")
+    assert array.header.frame_id == "rear_optical"
+    assert values(array.status[0])["camera"] == "rear"
