@@ -85,13 +85,15 @@ def take_batch(inputs: Sequence[CameraInput], stopping: threading.Event
         stopping.wait(timeout)
         return {}
     wait_for_any(open_ones, max(timeout, 0.001))
-    return _poll(inputs, stopping)
+    return _poll(inputs, stopping, idle=True)
 
 
-def _poll(inputs: Sequence[CameraInput], stopping: threading.Event) -> dict[str, Frame]:
+def _poll(inputs: Sequence[CameraInput], stopping: threading.Event, *, idle: bool = False
+          ) -> dict[str, Frame]:
+    """Each camera's frame, if one is there; ``idle``: every camera was found empty before."""
     frames: dict[str, Frame] = {}
     for item in inputs:
-        frame = item.frames.next_frame(stopping, wait=False)
+        frame = item.frames.next_frame(stopping, wait=False, idle=idle)
         if frame is not None:
             frames[item.camera] = frame
     return frames

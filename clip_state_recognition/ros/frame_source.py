@@ -172,7 +172,8 @@ class FrameSource:
         self._checked_at = time.monotonic()
         return PulledSubscription(self._node, message_type, self.topic, self._qos)
 
-    def next_frame(self, stopping: threading.Event, *, wait: bool = True) -> Frame | None:
+    def next_frame(self, stopping: threading.Event, *, wait: bool = True,
+                   idle: bool = False) -> Frame | None:
         """The next frame to process, as soon as the rate limit allows; ``None`` when none.
 
         Waits at most about :data:`TAKE_TIMEOUT_S` (or :data:`RATE_PROBE_S` while held back),
@@ -182,7 +183,9 @@ class FrameSource:
 
         With ``wait=False`` (a consumer polling several sources) it never waits: it returns
         the newest frame already there, or ``None`` while none is or the rate limit holds it
-        back (the newest one is then held, the one it replaces counted as dropped).
+        back (the newest one is then held, the one it replaces counted as dropped). ``idle``:
+        the consumer found nothing on any source and waited for this frame, so the frames
+        missing before it were lost in transport, not skipped while busy.
         """
         if self._handed_at is not None:
             self._pace.finished(time.monotonic() - self._handed_at)
@@ -192,9 +195,9 @@ class FrameSource:
         delay = self._limiter.delay(time.monotonic())
         if not wait:
             if delay > 0:
-                self._held = self._newer(self._held, self._take(0.0))
+                self._held = self._newer(self._held, self._take(0.0, idle=idle))
                 return None
-            return self._hand_out(self._newer(self._held, self._take(0.0)))
+            return self._hand_out(self._newer(self._held, self._take(0.0, idle=idle)))
         if delay > RATE_PROBE_S:
             if not stopping.wait(RATE_PROBE_S):
                 self._held = self._newer(self._held, self._take(0.0))
@@ -230,7 +233,7 @@ class FrameSource:
             self._stats.record_dropped()
         return taken
 
-    def _take(self, timeout_s: float) -> Frame | None:
+    def _take(self, timeout_s: float, *, idle: bool = False) -> Frame | None:
         """Take the newest image (waiting up to ``timeout_s``), count what was skipped."""
         images = self._images
         if images is None:
@@ -239,6 +242,7 @@ class FrameSource:
         waited = taken is None and timeout_s > 0
         if waited:
             taken = images.take(timeout_s)
+        waited = waited or idle
         now = time.monotonic()
         if now - self._checked_at >= TOPIC_TYPE_CHECK_S:
             self._checked_at = now
