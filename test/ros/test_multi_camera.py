@@ -6,7 +6,7 @@ the tiny model, the same recognizers and ``consecutive_frames`` 2 (so each camer
 stability filter shows). Each camera must publish on its own ``/state/<camera>/<name>``
 topics what the single-camera node decides on the same frames; a camera that stops goes
 stale in ``/diagnostics`` while the other keeps going; a malformed frame on one camera never
-touches the other.
+touches the other; ``~/recognize`` names the camera of the frame it answers with.
 """
 
 from __future__ import annotations
@@ -18,8 +18,17 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import Image
 from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
 
-from ros_support import LATCHED, RELIABLE, build_scene, image_message, launch_node, values_of
+from ros_support import (
+    LATCHED,
+    RELIABLE,
+    answer_states,
+    build_scene,
+    image_message,
+    launch_node,
+    values_of,
+)
 
 FRONT_TOPIC = "/cam_front/image_raw"
 REAR_TOPIC = "/rear/image_raw"
@@ -170,3 +179,33 @@ def test_a_malformed_frame_on_one_camera_never_affects_the_other(harness):
     harness.aggregate(harness.aggregates, recovered, camera="rear")
     assert harness.multi.alive()
     assert "bad image skipped" in harness.multi.output()
+
+
+def test_recognize_answers_with_the_next_frame_of_any_camera_and_names_it(harness):
+    client = harness.helper.node.create_client(Trigger, f"/{NODE}/recognize")
+    assert client.wait_for_service(timeout_sec=10)
+    future = client.call_async(Trigger.Request())
+    time.sleep(0.3)
+    assert not future.done(), "answered before a fresh frame arrived"
+    second = harness.publish("rear", image_message(harness.scene.frames["b"], seconds=0))
+    harness.helper.wait_for(future.done, 10, what="the ~/recognize answer")
+    response = future.result()
+    harness.helper.node.destroy_client(client)
+    assert response.success, response.message
+    answer = answer_states(response.message)
+    assert answer["camera"] == "rear" and answer["stamp"]["sec"] == second
+    assert set(answer["states"]) == set(NAMES)
+    assert answer["states"]["door_open"]["raw_state"] is harness.scene.expected("b")[
+        "door_open"][0]
+
+
+def test_two_topics_that_would_share_a_camera_name_exit_2_saying_how_to_name_them(
+        start_node, ros_install):
+    node = start_node(["-p", "image_topics:=['/head/left', '/head/right']",
+                       "-p", "model_config:=" + str(
+                           ros_install.site_packages / "clip_state_recognition"
+                           / "model_configs" / "tiny-random.json"), "-p", "device:=cpu"])
+    assert node.wait_exit(90) == 2
+    output = node.output()
+    assert "image_topics" in output and "'left:/head/left'" in output
+    assert "Traceback" not in output
