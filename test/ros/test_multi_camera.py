@@ -16,6 +16,8 @@ import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState
 from sensor_msgs.msg import Image
 from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
@@ -209,3 +211,25 @@ def test_two_topics_that_would_share_a_camera_name_exit_2_saying_how_to_name_the
     output = node.output()
     assert "image_topics" in output and "'left:/head/left'" in output
     assert "Traceback" not in output
+
+
+def test_deactivated_the_node_unsubscribes_every_camera_and_activated_takes_them_again(
+        harness):
+    def change(transition: int) -> bool:
+        request = ChangeState.Request(transition=Transition(id=transition))
+        return harness.helper.call(ChangeState, f"/{NODE}/change_state", request,
+                                   timeout=30).success
+
+    assert change(Transition.TRANSITION_DEACTIVATE)
+    harness.helper.wait_for(
+        lambda: harness.publishers["rear"].get_subscription_count() == 0
+        and harness.publishers["front"].get_subscription_count() == 1, 10,
+        what="the multi-camera node to unsubscribe both cameras")
+    assert change(Transition.TRANSITION_ACTIVATE)
+    harness.helper.wait_for(
+        lambda: harness.publishers["rear"].get_subscription_count() == 1
+        and harness.publishers["front"].get_subscription_count() == 2, 10,
+        what="the multi-camera node to subscribe both cameras again")
+    for camera in ("front", "rear"):
+        second = harness.publish(camera, image_message(harness.scene.frames["a"], seconds=0))
+        harness.aggregate(harness.aggregates, second, camera=camera)
