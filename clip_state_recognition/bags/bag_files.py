@@ -235,8 +235,13 @@ def iter_raw_image_messages(path: str | Path, *, topic: str | None = None,
     reader = _open_reader(bag)
     try:
         connections = _select_connections(reader, bag, topic)
+        # rosbags before 0.11 skips the mcap chunk that ends exactly at ``start``: ask from
+        # one nanosecond earlier and keep only what the window holds.
+        reader_start = None if start_ns is None else start_ns - 1
         for connection, timestamp, data in reader.messages(connections=connections,
-                                                           start=start_ns, stop=stop_ns):
+                                                           start=reader_start, stop=stop_ns):
+            if start_ns is not None and timestamp < start_ns:
+                continue
             yield RawImageMessage(timestamp, connection.topic, connection.msgtype, bytes(data))
     except ReaderError as err:
         raise BagError(f"bag '{bag}' is corrupt or truncated: {err}") from err

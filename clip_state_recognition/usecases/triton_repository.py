@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from clip_state_recognition.core.encoders.onnx_export import torchscript_onnx_export
 from clip_state_recognition.core.triton_protocol import (DEFAULT_TRITON_MODEL, EMBEDDING_OUTPUT,
                                                           IMAGE_INPUT, EncoderIdentity,
                                                           identity_parameters, image_model_name)
@@ -129,11 +130,11 @@ def export_image_tower(embedder: ClipEmbedder, path: Path) -> None:
     try:
         with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)
-            torch.onnx.export(tower, (example,), str(path), dynamo=False,
-                              input_names=[IMAGE_INPUT], output_names=[EMBEDDING_OUTPUT],
-                              dynamic_axes={IMAGE_INPUT: {0: "batch"},
-                                            EMBEDDING_OUTPUT: {0: "batch"}},
-                              opset_version=ONNX_OPSET)
+            torchscript_onnx_export(tower, example, path,
+                                    input_names=[IMAGE_INPUT], output_names=[EMBEDDING_OUTPUT],
+                                    dynamic_axes={IMAGE_INPUT: {0: "batch"},
+                                                  EMBEDDING_OUTPUT: {0: "batch"}},
+                                    opset_version=ONNX_OPSET)
     except Exception as err:  # noqa: BLE001 - the exporter raises many kinds
         raise ModelLoadError(f"ONNX export of {embedder.model_ref.describe()} to {path} "
                              f"failed: {err}") from err

@@ -13,10 +13,12 @@ calibration is not offered.
 
 from __future__ import annotations
 
+import inspect
 import logging
 import time
 import warnings
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -32,6 +34,26 @@ def _first_line(error: BaseException) -> str:
     return text.splitlines()[0][:300]
 
 
+def torchscript_onnx_export(module: torch.nn.Module, example: torch.Tensor, target: Path,
+                            **options: Any) -> None:
+    """``torch.onnx.export`` with the TorchScript exporter on every torch this package runs on.
+
+    torch 2.5 and later take ``dynamo=False`` to keep the TorchScript exporter (newer ones
+    default to the dynamo exporter, which needs onnxscript); torch 2.3 (the robot stack's
+    floor) has only that exporter and no ``dynamo`` argument.
+    Attention's fused inference kernel (``aten::_native_multi_head_attention``, which torch
+    2.3's exporter cannot write) is switched off while exporting.
+    """
+    if "dynamo" in inspect.signature(torch.onnx.export).parameters:
+        options["dynamo"] = False
+    fastpath = torch.backends.mha.get_fastpath_enabled()
+    torch.backends.mha.set_fastpath_enabled(False)
+    try:
+        torch.onnx.export(module, (example,), str(target), **options)
+    finally:
+        torch.backends.mha.set_fastpath_enabled(fastpath)
+
+
 def export_image_tower(visual: torch.nn.Module, image_size: tuple[int, int],
                        target: Path) -> None:
     """Write ``visual`` (fp32) as an ONNX graph ``pixels (B,3,H,W) -> features (B,D)``.
@@ -43,11 +65,11 @@ def export_image_tower(visual: torch.nn.Module, image_size: tuple[int, int],
     try:
         with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
             warnings.simplefilter("ignore")
-            torch.onnx.export(visual.eval(), (example,), str(target), dynamo=False,
-                              opset_version=ONNX_OPSET, input_names=[INPUT_NAME],
-                              output_names=[OUTPUT_NAME],
-                              dynamic_axes={INPUT_NAME: {0: "batch"},
-                                            OUTPUT_NAME: {0: "batch"}})
+            torchscript_onnx_export(visual.eval(), example, target,
+                                    opset_version=ONNX_OPSET, input_names=[INPUT_NAME],
+                                    output_names=[OUTPUT_NAME],
+                                    dynamic_axes={INPUT_NAME: {0: "batch"},
+                                                  OUTPUT_NAME: {0: "batch"}})
     except Exception as err:  # noqa: BLE001 - the exporter raises many kinds
         raise ModelLoadError(f"ONNX export of the image tower to {target} failed "
                              f"({_first_line(err)}); use --backend torch") from err
