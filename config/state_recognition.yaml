@@ -17,7 +17,21 @@
     model_checkpoint: ""
     model_config: ""
     device: auto
+    # Image encoder: torch, onnxruntime, openvino, auto (the fastest installed one that
+    # matches torch fp32 at start-up) or triton (a Triton server encodes: triton_*).
+    backend: torch
+    # fp32, fp16 (torch on CUDA), bf16 (torch, openvino) or int8 (onnxruntime).
     precision: fp32
+    # 0: half the cores, at least 1 (the rest stay free for navigation).
+    threads: 0
+    encoder_cache_dir: ""
+    # A torch-free bundle from `clip-state export --bundle DIR --recognizers ...` ("": none).
+    encoder_bundle: ""
+    triton_url: http://127.0.0.1:8000
+    triton_model: clip_state
+    triton_model_version: ""
+    triton_timeout_s: 2.0
+    triton_ca_file: ""
     max_rate_hz: 0.0
     state_prefix: /state
     publish_scores: true

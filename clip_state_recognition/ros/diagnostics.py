@@ -63,6 +63,32 @@ class ModelReport:
     recognizers: tuple[str, ...]
     prompts: int
     rejected: tuple[str, ...] = ()
+    backend: str = "torch"
+    threads: int | None = None
+    url: str = ""
+    fallback: str = ""
+
+
+@dataclass(frozen=True)
+class EncoderHealth:
+    """Whether a remote encoder (``backend`` ``triton``) answers; local ones always do.
+
+    Attributes:
+        backend: The requested backend.
+        url: The server's address.
+        problem: Why it does not answer now (``RetryGate.describe()``), ``""`` when it does.
+        fatal: The problem is a configuration error: the node stopped retrying.
+        was_connected: The node has had answers from it (a lost server, not a late one).
+        unprocessed_s: Seconds since the last frame was processed (or since the connection
+            was made, before the first), ``None`` when unknown.
+    """
+
+    backend: str
+    url: str = ""
+    problem: str = ""
+    fatal: bool = False
+    was_connected: bool = False
+    unprocessed_s: float | None = None
 
 
 def key_value(key: str, value: Any) -> KeyValue:
@@ -167,20 +193,55 @@ def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message
                             hardware_id=topic, values=values)
 
 
-def model_status(report: ModelReport | None, *, node_name: str) -> DiagnosticStatus:
-    """The model and the loaded recognizers; a warning while a recognizer file is rejected.
+def _encoder_level(encoder: EncoderHealth | None, stale_after_s: float
+                   ) -> tuple[bytes, str] | None:
+    """The level and message of a remote encoder's problem, ``None`` when it answers."""
+    if encoder is None or not encoder.problem:
+        return None
+    where = f"encoder server {encoder.url}" if encoder.url else "encoder"
+    if encoder.fatal:
+        return DiagnosticStatus.ERROR, (f"{where} cannot be used (not retrying; fix the "
+                                        f"parameters and reconfigure): {encoder.problem}")
+    unprocessed = encoder.unprocessed_s
+    if encoder.was_connected and unprocessed is not None and unprocessed >= stale_after_s:
+        return DiagnosticStatus.ERROR, (f"{where} lost: no frame recognised for "
+                                        f"{unprocessed:.1f} s, retrying: {encoder.problem}")
+    state = "unreachable, retrying" if encoder.was_connected else "not connected yet, retrying"
+    return DiagnosticStatus.WARN, f"{where} {state}: {encoder.problem}"
 
-    ``report`` is ``None`` while the node is unconfigured (no model loaded).
+
+def model_status(report: ModelReport | None, *, node_name: str,
+                 encoder: EncoderHealth | None = None,
+                 stale_after_s: float = float("inf")) -> DiagnosticStatus:
+    """The model, its encoder and the loaded recognizers.
+
+    A warning while a recognizer file is rejected or a remote encoder does not answer; an
+    error once it has not answered for ``stale_after_s`` after it had, or when it cannot be
+    used at all. ``report`` is ``None`` while no model is loaded (unconfigured, or waiting for
+    the encoder server).
     """
+    encoder_problem = _encoder_level(encoder, stale_after_s)
+    server = [key_value("backend", encoder.backend), key_value("url", encoder.url or None),
+              key_value("encoder_problem", encoder.problem or None)] if encoder else []
     if report is None:
-        return DiagnosticStatus(level=DiagnosticStatus.OK, name=f"{node_name}: model",
-                                message="unconfigured: no model loaded",
-                                values=[key_value("model", None)])
+        level, message = encoder_problem or (DiagnosticStatus.OK,
+                                             "unconfigured: no model loaded")
+        return DiagnosticStatus(level=level, name=f"{node_name}: model", message=message,
+                                values=[key_value("model", None), *server])
     level = DiagnosticStatus.WARN if report.rejected else DiagnosticStatus.OK
-    message = (f"{len(report.recognizers)} recognizer(s) on {report.model}"
+    message = (f"{len(report.recognizers)} recognizer(s) on {report.model} "
+               f"({report.backend} {report.precision} on {report.device})"
                + (f", {len(report.rejected)} file(s) rejected" if report.rejected else ""))
+    if report.fallback:
+        level = max(level, DiagnosticStatus.WARN)
+        message += f"; requested backend not used: {report.fallback}"
+    if encoder_problem is not None:
+        level, message = max(level, encoder_problem[0]), encoder_problem[1]
     values = [key_value("model", report.model), key_value("device", report.device),
-              key_value("precision", report.precision),
+              key_value("backend", report.backend), key_value("precision", report.precision),
+              key_value("threads", report.threads), key_value("url", report.url or None),
+              key_value("fallback", report.fallback or None),
+              key_value("encoder_problem", encoder.problem or None if encoder else None),
               key_value("recognizers", ", ".join(report.recognizers)),
               key_value("prompts", report.prompts)]
     values += [key_value(f"rejected_{index}", text)
@@ -203,8 +264,8 @@ def recognizer_status(recognizer: RecognizerSnapshot, *, node_name: str, topic: 
 
 def node_diagnostics(snapshot: StatsSnapshot, report: ModelReport | None, *, stamp: Any,
                      node_name: str, topic: str, message_type: str, stale_after_s: float,
-                     lifecycle_state: str = "active", reliability: str = ""
-                     ) -> DiagnosticArray:
+                     lifecycle_state: str = "active", reliability: str = "",
+                     encoder: EncoderHealth | None = None) -> DiagnosticArray:
     """The node's ``/diagnostics`` message: input, model, then every recognizer.
 
     Args:
@@ -217,13 +278,15 @@ def node_diagnostics(snapshot: StatsSnapshot, report: ModelReport | None, *, sta
         stale_after_s: The ``stale_input_s`` parameter.
         lifecycle_state: The node's lifecycle state (``active``, ``inactive``, ...).
         reliability: The image subscription's resolved QoS reliability.
+        encoder: A remote encoder's health (``None`` for a local one).
     """
     array = DiagnosticArray()
     array.header.stamp = stamp
     array.status = [input_status(snapshot, node_name=node_name, topic=topic,
                                  message_type=message_type, stale_after_s=stale_after_s,
                                  lifecycle_state=lifecycle_state, reliability=reliability),
-                    model_status(report, node_name=node_name)]
+                    model_status(report, node_name=node_name, encoder=encoder,
+                                 stale_after_s=stale_after_s)]
     array.status += [recognizer_status(recognizer, node_name=node_name, topic=topic)
                      for recognizer in snapshot.recognizers]
     return array

@@ -29,7 +29,14 @@ from clip_state_recognition.core.model_spec import (
     ModelSpec,
 )
 from clip_state_recognition.core.stability import StabilityConfig
+from clip_state_recognition.core.triton_protocol import DEFAULT_TRITON_MODEL
 from clip_state_recognition.errors import ClipStateError
+from clip_state_recognition.usecases.encoder_setup import (
+    DEFAULT_TRITON_TIMEOUT_S,
+    DEFAULT_TRITON_URL,
+    NODE_BACKENDS,
+    EncoderOptions,
+)
 
 PACKAGE = "clip_state_recognition"
 RELIABILITIES = {"best_available": ReliabilityPolicy.BEST_AVAILABLE,
@@ -39,7 +46,10 @@ RELIABILITIES = {"best_available": ReliabilityPolicy.BEST_AVAILABLE,
 DEFAULT_IMAGE_TOPIC = "image"
 """The node's relative input topic; remap it (``-r image:=/head_camera/rgb/image_raw``)."""
 DEVICES = ("auto", "cpu", "cuda")
-PRECISIONS = ("fp32", "fp16", "bf16")
+PRECISIONS = ("fp32", "fp16", "bf16", "int8")
+BACKENDS = NODE_BACKENDS
+DEFAULT_BACKEND = "torch"
+"""The node's (and the CLI's) default image-encoder backend."""
 INHERIT_HYSTERESIS = -1.0
 """``stability.<name>.hysteresis`` value meaning "use the node's ``hysteresis``"."""
 INHERIT_FRAMES = 0
@@ -129,9 +139,43 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
     ("device", "auto", descriptor(
         "Where the model runs: auto (CUDA when available), cpu or cuda." + RESTART,
         read_only=True, constraints="auto, cpu or cuda")),
+    ("backend", DEFAULT_BACKEND, descriptor(
+        "Image-encoder backend: torch, onnxruntime, openvino (exported image tower, CPU; "
+        "checked against torch fp32 at start-up, falling back to it with a warning), auto "
+        "(the fastest installed one that passes that check) or triton (a Triton server "
+        "encodes, see triton_*; no local model)." + RESTART, read_only=True,
+        constraints="torch, onnxruntime, openvino, auto or triton")),
     ("precision", "fp32", descriptor(
-        "Model precision: fp32, fp16 (CUDA only) or bf16." + RESTART, read_only=True,
-        constraints="fp32, fp16 or bf16")),
+        "Image-encoder precision: fp32, fp16 (torch on CUDA), bf16 (torch, openvino) or "
+        "int8 (onnxruntime)." + RESTART, read_only=True,
+        constraints="fp32, fp16, bf16 or int8, as the backend has it")),
+    ("threads", 0, descriptor(
+        "Encoder threads (torch set_num_threads, ONNX Runtime intra-op, OpenVINO "
+        "INFERENCE_NUM_THREADS); 0: half the cores, at least 1, leaving the rest to the "
+        "navigation stack." + RESTART, read_only=True, int_range=(0, 1024))),
+    ("encoder_cache_dir", "", descriptor(
+        "Where exported encoders are cached ('': $CLIP_STATE_CACHE_DIR or "
+        "$XDG_CACHE_HOME/clip_state_recognition/encoders)." + RESTART, read_only=True)),
+    ("encoder_bundle", "", descriptor(
+        "A bundle folder from 'clip-state export --bundle' ('': none): the node then runs "
+        "torch-free on onnxruntime (or openvino), ignoring the model_* parameters, and "
+        "refuses recognizers whose prompts the bundle lacks (re-export it on a machine with "
+        "torch)." + RESTART, read_only=True)),
+    ("triton_url", DEFAULT_TRITON_URL, descriptor(
+        "backend triton: the server's HTTP endpoint (http://HOST:PORT, or https:// behind a "
+        "TLS proxy)." + RESTART, read_only=True)),
+    ("triton_model", DEFAULT_TRITON_MODEL, descriptor(
+        "backend triton: base name of the served models (<name>_image, <name>_text)."
+        + RESTART, read_only=True)),
+    ("triton_model_version", "", descriptor(
+        "backend triton: model version ('': the server's newest)." + RESTART,
+        read_only=True)),
+    ("triton_timeout_s", DEFAULT_TRITON_TIMEOUT_S, descriptor(
+        "backend triton: bound on each request; a frame not answered in time is dropped."
+        + RESTART, read_only=True, float_range=(0.01, 600.0))),
+    ("triton_ca_file", "", descriptor(
+        "backend triton: CA certificate(s) of an https server ('': the system's)." + RESTART,
+        read_only=True)),
     ("max_rate_hz", 0.0, descriptor(
         "Process at most this many frames per second (0: as fast as the model goes).",
         float_range=(0.0, 1000.0))),
@@ -296,3 +340,28 @@ def model_spec(node: Node) -> ModelSpec:
         pretrained=str(node.get_parameter("model_pretrained").value),
         checkpoint=str(node.get_parameter("model_checkpoint").value),
         config=str(node.get_parameter("model_config").value))
+
+
+def encoder_options(node: Node) -> EncoderOptions:
+    """The :class:`EncoderOptions` the ``backend``, ``precision``, ``threads``,
+    ``encoder_*`` and ``triton_*`` parameters name.
+
+    Raises:
+        ClipStateError: A backend or precision value that is not allowed.
+    """
+    def text(name: str) -> str:
+        return str(node.get_parameter(name).value)
+
+    def path(name: str) -> Path | None:
+        return Path(text(name)).expanduser() if text(name) else None
+
+    return EncoderOptions(
+        backend=choice("backend", text("backend"), BACKENDS),
+        precision=choice("precision", text("precision"), PRECISIONS),
+        device=choice("device", text("device"), DEVICES),
+        threads=int(node.get_parameter("threads").value),
+        cache_dir=path("encoder_cache_dir"), bundle=path("encoder_bundle"),
+        triton_url=text("triton_url"), triton_model=text("triton_model"),
+        triton_model_version=text("triton_model_version"),
+        triton_timeout_s=float(node.get_parameter("triton_timeout_s").value),
+        triton_ca_file=path("triton_ca_file"))

@@ -79,15 +79,29 @@ from rclpy.utilities import remove_ros_args
 from std_srvs.srv import Trigger
 
 from clip_state_recognition.core.bank import RecognizerBank
+from clip_state_recognition.core.encoder_retry import RetryGate
 from clip_state_recognition.core.image_decode import ImageFieldError
 from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
 from clip_state_recognition.core.runtime_stats import FaultThrottle, RuntimeStats
 from clip_state_recognition.core.stability import StateFilterBank
-from clip_state_recognition.errors import ClipStateError, ImageDecodeError
+from clip_state_recognition.errors import (
+    ClipStateError,
+    EncoderServerError,
+    EncoderUnavailableError,
+    ImageDecodeError,
+)
 from clip_state_recognition.ros import diagnostics, parameters
 from clip_state_recognition.ros.frame_source import TAKE_TIMEOUT_S, Frame, FrameSource
 from clip_state_recognition.ros.frame_waiters import FrameWaiters
 from clip_state_recognition.ros.state_publishers import StatePublishers
+from clip_state_recognition.usecases.encoder_setup import (
+    EncoderSummary,
+    build_local_embedder,
+    check_options,
+    connect_remote,
+    encoder_summary,
+    split_by_bundle,
+)
 from clip_state_recognition.usecases.scoring import (
     FramePipeline,
     RateLimiter,
@@ -122,9 +136,8 @@ class StateRecognizerNode(LifecycleNode):
         self.autostart = bool(self.get_parameter("autostart").value)
         self._topic = self.resolve_topic_name(self._string("image_topic"))
         self._spec = parameters.model_spec(self)
-        self._device = parameters.choice("device", self._string("device"), parameters.DEVICES)
-        self._precision = parameters.choice("precision", self._string("precision"),
-                                            parameters.PRECISIONS)
+        self._encoder_options = parameters.encoder_options(self)
+        check_options(self._encoder_options)
         self._reliability = parameters.RELIABILITIES[parameters.choice(
             "image_reliability", self._string("image_reliability"),
             tuple(parameters.RELIABILITIES))]
@@ -137,6 +150,14 @@ class StateRecognizerNode(LifecycleNode):
         self._limiter = RateLimiter(float(self.get_parameter("max_rate_hz").value))
         self._lifecycle_state = "unconfigured"
         self._embedder: Any | None = None
+        self._summary: EncoderSummary | None = None
+        self._gate = RetryGate()
+        """When the next attempt at the encoder server may start (``backend`` triton)."""
+        self._encoder_fatal = ""
+        """Why the encoder server cannot be used at all (``""``: it can, or is local)."""
+        self._was_connected = False
+        self._last_progress = time.monotonic()
+        """When a frame was last recognised (or the server connected), for staleness."""
         self._pipeline: FramePipeline | None = None
         self._state_outputs: StatePublishers | None = None
         self._worker: threading.Thread | None = None
@@ -190,11 +211,15 @@ class StateRecognizerNode(LifecycleNode):
                                         share_dir=parameters.share_directory())
 
     def _read_recognizers(self, paths: Sequence[Path], embedder: Any) -> list[Recognizer]:
-        """Load the files, log one error per broken file; raise if none is valid."""
+        """Load the files, log one error per broken file; raise if none is valid.
+
+        A bundle embedder also refuses the recognizers whose prompts it lacks.
+        """
         model = embedder.model_ref
         recognizers, errors = load_recognizers(paths, expected_model=model)
-        self._load_errors = [str(error) for error in errors]
-        for error in errors:
+        recognizers, refused = split_by_bundle(recognizers, embedder)
+        self._load_errors = [str(error) for error in errors] + refused
+        for error in self._load_errors:
             self.get_logger().error(f"recognizer skipped: {error}")
         for recognizer in recognizers:
             if not recognizer.fitted:
@@ -211,11 +236,13 @@ class StateRecognizerNode(LifecycleNode):
         return recognizers
 
     def _load_model(self) -> Any:
-        """The embedder (torch is imported here, so that ``--help`` answers at once)."""
-        self.get_logger().info(f"loading model {self._spec.model_ref().describe()} ...")
-        from clip_state_recognition.core.embedding import ClipEmbedder
-
-        return ClipEmbedder(self._spec, device=self._device, precision=self._precision)
+        """The local embedder (torch is imported here, so that ``--help`` answers at once)."""
+        options = self._encoder_options
+        what = (f"encoder bundle {options.bundle}" if options.bundle is not None
+                else f"model {self._spec.model_ref().describe()}")
+        self.get_logger().info(f"loading {what} (backend {options.backend}, precision "
+                               f"{options.precision}) ...")
+        return build_local_embedder(self._spec, options, warn=self.get_logger().warning)
 
     # --- lifecycle transitions -----------------------------------------------------------
 
@@ -241,19 +268,78 @@ class StateRecognizerNode(LifecycleNode):
         return SUCCESS
 
     def _configure(self) -> None:
+        self._gate = RetryGate()
+        self._encoder_fatal = ""
+        self._was_connected = False
+        if self._encoder_options.remote:
+            self._state_outputs = self._make_state_outputs()
+            self.get_logger().info(
+                f"backend triton: no local model; connecting to "
+                f"{self._encoder_options.triton_url} (model "
+                f"'{self._encoder_options.triton_model}') once active")
+            return
         embedder = self._load_model()
         recognizers = self._read_recognizers(self._recognizer_paths(), embedder)
         bank = RecognizerBank.build(recognizers, embedder)
-        self._embedder = embedder
-        self._pipeline = FramePipeline(embedder, bank, filters=StateFilterBank())
-        self._state_outputs = StatePublishers(
+        self._state_outputs = self._make_state_outputs()
+        self._install(embedder, bank)
+
+    def _make_state_outputs(self) -> StatePublishers:
+        return StatePublishers(
             self, prefix=self._string("state_prefix").rstrip("/") or "/state",
             publish_scores=bool(self.get_parameter("publish_scores").value))
+
+    def _install(self, embedder: Any, bank: RecognizerBank) -> None:
+        """Start scoring with ``embedder`` and ``bank`` (under the lock)."""
+        self._embedder = embedder
+        self._summary = encoder_summary(embedder, self._encoder_options)
+        self._pipeline = FramePipeline(embedder, bank, filters=StateFilterBank())
         self._apply_recognizers(bank)
+        summary = self._summary
+        threads = f", {summary.threads} thread(s)" if summary.threads else ""
+        where = f" at {summary.url}" if summary.url else ""
         self.get_logger().info(
-            f"model {embedder.model_ref.describe()} on {embedder.device} "
-            f"({self._precision}); {len(bank)} recognizer(s), "
+            f"model {embedder.model_ref.describe()} on {summary.device}{where} (backend "
+            f"{summary.backend} {summary.precision}{threads}); {len(bank)} recognizer(s), "
             f"{embedder.prompts_encoded} prompt(s) encoded: {', '.join(bank.names)}")
+
+    def _connect_remote(self) -> None:
+        """One attempt at the encoder server, when the retry gate allows (inference thread).
+
+        On success the recognizers are loaded for the model the server serves; a server down
+        or still loading is retried with backoff (a warning in ``/diagnostics``); a server
+        that is no usable encoder, or serves a model no recognizer was made for, is a
+        configuration error: reported once, not retried.
+        """
+        if self._encoder_fatal or not self._gate.ready():
+            return
+        options = self._encoder_options
+        try:
+            client = self._gate.attempt(lambda: connect_remote(options))
+        except EncoderServerError as error:
+            self._encoder_fatal = str(error)
+            self.get_logger().error(f"encoder server unusable, not retrying: {error}")
+            return
+        if client is None:
+            self._report_fault("encoder", f"encoder server not reachable, retrying: "
+                               f"{self._gate.describe()}")
+            return
+        try:
+            with self._lock:
+                if self._state_outputs is None:
+                    return
+                recognizers = self._read_recognizers(self._recognizer_paths(), client)
+                bank = RecognizerBank.build(recognizers, client)
+                self._was_connected = True
+                self._last_progress = time.monotonic()
+                self._install(client, bank)
+        except EncoderUnavailableError as error:
+            self._gate.failed(error)
+            self._report_fault("encoder", f"encoder server lost while encoding the prompts, "
+                               f"retrying: {self._gate.describe()}")
+        except ClipStateError as error:
+            self._encoder_fatal = str(error)
+            self.get_logger().error(f"cannot recognise with the encoder server: {error}")
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Subscribe the camera and start the inference thread."""
@@ -299,7 +385,8 @@ class StateRecognizerNode(LifecycleNode):
         return SUCCESS
 
     def _deactivate(self) -> None:
-        self._lifecycle_state = "inactive" if self._pipeline is not None else "unconfigured"
+        self._lifecycle_state = ("inactive" if self._state_outputs is not None
+                                 else "unconfigured")
         self._stop_worker()
         self._frames.close()
         self._waiters.release_all()
@@ -320,6 +407,7 @@ class StateRecognizerNode(LifecycleNode):
             self._state_outputs = None
             self._pipeline = None
             self._embedder = None
+            self._summary = None
             self._stats.forget_recognizers_except(())
             self._lifecycle_state = "unconfigured"
         gc.collect()
@@ -351,6 +439,10 @@ class StateRecognizerNode(LifecycleNode):
         """Re-read the recognizer files; returns ``(success, message)`` for a service answer."""
         with self._lock:
             pipeline, embedder = self._pipeline, self._embedder
+            if pipeline is None and self._state_outputs is not None:
+                return False, (f"{self.get_fully_qualified_name()} is waiting for the encoder "
+                               f"server {self._encoder_options.triton_url}: recognizers load "
+                               "once it answers")
             if pipeline is None or embedder is None:
                 return False, (f"{self.get_fully_qualified_name()} is unconfigured: no model "
                                "to load recognizers for; configure it first (ros2 lifecycle "
@@ -416,6 +508,8 @@ class StateRecognizerNode(LifecycleNode):
 
     def _run_inference(self, stopping: threading.Event) -> None:
         while not stopping.is_set():
+            if self._encoder_options.remote and self._pipeline is None:
+                self._connect_remote()
             try:
                 frame = self._frames.next_frame(stopping)
             except Exception as error:  # noqa: BLE001 - reported; shutdown ends the loop
@@ -439,15 +533,29 @@ class StateRecognizerNode(LifecycleNode):
     def _handle(self, frame: Frame) -> None:
         pipeline, outputs = self._pipeline, self._state_outputs
         if pipeline is None or outputs is None:
+            self._stats.record_dropped()
+            return
+        remote = self._encoder_options.remote
+        if remote and not self._gate.ready():
+            self._stats.record_dropped()
             return
         try:
             processed = pipeline.process(frame.message, source=self._topic)
+        except EncoderUnavailableError as error:
+            self._gate.failed(error)
+            self._stats.record_dropped()
+            self._report_fault("encoder", f"frame dropped, encoder server unreachable: "
+                               f"{self._gate.describe()}")
+            return
         except ImageDecodeError as error:
             field_name, fault = ((error.field, error.fault) if isinstance(error, ImageFieldError)
                                  else ("data", "invalid"))
             self._stats.record_bad(field_name)
             self._report_fault(f"bad:{field_name}/{fault}", f"bad image skipped: {error}")
             return
+        if remote:
+            self._gate.succeeded()
+        self._last_progress = time.monotonic()
         outputs.publish(frame.message.header, processed)
         self._stats.record_processed(time.monotonic(), received_at=frame.received_at,
                                      compute_s=processed.compute_s,
@@ -495,21 +603,35 @@ class StateRecognizerNode(LifecycleNode):
         response.success, response.message = self.reload()
         return response
 
+    def _encoder_health(self) -> diagnostics.EncoderHealth | None:
+        options = self._encoder_options
+        if not options.remote or self._state_outputs is None:
+            return None
+        gate = self._gate
+        return diagnostics.EncoderHealth(
+            backend=options.backend, url=options.triton_url,
+            problem=self._encoder_fatal or (gate.describe() if gate.last_error else ""),
+            fatal=bool(self._encoder_fatal), was_connected=self._was_connected,
+            unprocessed_s=time.monotonic() - self._last_progress)
+
     def _publish_diagnostics(self) -> None:
-        pipeline, embedder = self._pipeline, self._embedder
+        pipeline, embedder, summary = self._pipeline, self._embedder, self._summary
         report = None
-        if pipeline is not None and embedder is not None:
+        if pipeline is not None and embedder is not None and summary is not None:
             bank = pipeline.bank
             report = diagnostics.ModelReport(
-                model=embedder.model_ref.describe(), device=str(embedder.device),
-                precision=self._precision, recognizers=tuple(bank.names),
-                prompts=len(bank.prompt_texts), rejected=tuple(self._load_errors))
+                model=embedder.model_ref.describe(), device=summary.device,
+                precision=summary.precision, recognizers=tuple(bank.names),
+                prompts=len(bank.prompt_texts), rejected=tuple(self._load_errors),
+                backend=summary.backend, threads=summary.threads, url=summary.url,
+                fallback=summary.fallback)
         self._diagnostics.publish(diagnostics.node_diagnostics(
             self._stats.snapshot(time.monotonic()), report,
             stamp=self.get_clock().now().to_msg(), node_name=self.get_name(),
             topic=self._topic, message_type=self._frames.message_type,
             stale_after_s=float(self.get_parameter("stale_input_s").value),
-            lifecycle_state=self._lifecycle_state, reliability=self._frames.reliability))
+            lifecycle_state=self._lifecycle_state, reliability=self._frames.reliability,
+            encoder=self._encoder_health()))
 
     # --- shutdown ---------------------------------------------------------------------------
 

@@ -59,7 +59,7 @@ def test_model_status_warns_while_a_recognizer_file_is_rejected():
                                      recognizers=("door_open", "light_on"), prompts=7)
     fine = diagnostics.model_status(report, node_name=NODE)
     assert fine.level == DiagnosticStatus.OK
-    assert fine.message == "2 recognizer(s) on ViT-B-32/openai"
+    assert fine.message == "2 recognizer(s) on ViT-B-32/openai (torch fp32 on cpu)"
     assert values(fine)["recognizers"] == "door_open, light_on"
     assert values(fine)["prompts"] == "7"
     rejected = diagnostics.ModelReport(**{**report.__dict__, "rejected": ("bad.yaml: no name",)})
@@ -67,6 +67,48 @@ def test_model_status_warns_while_a_recognizer_file_is_rejected():
     assert warned.level == DiagnosticStatus.WARN
     assert warned.message.endswith(", 1 file(s) rejected")
     assert values(warned)["rejected_0"] == "bad.yaml: no name"
+
+
+def test_model_status_names_the_backend_running_and_warns_after_a_fallback():
+    report = diagnostics.ModelReport(model="m", device="cpu", precision="fp32",
+                                     recognizers=("door_open",), prompts=2, backend="torch",
+                                     threads=1, fallback="embedding cosine 0.9 below 0.9999")
+    status = diagnostics.model_status(report, node_name=NODE)
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message == ("1 recognizer(s) on m (torch fp32 on cpu); requested backend "
+                              "not used: embedding cosine 0.9 below 0.9999")
+    assert values(status)["backend"] == "torch"
+    assert values(status)["threads"] == "1"
+
+
+def test_a_remote_encoder_warns_while_connecting_and_errs_once_lost_for_stale_input_s():
+    waiting = diagnostics.EncoderHealth(backend="triton", url="http://h:8000",
+                                        problem="cannot reach it", unprocessed_s=30.0)
+    status = diagnostics.model_status(None, node_name=NODE, encoder=waiting,
+                                      stale_after_s=2.0)
+    assert status.level == DiagnosticStatus.WARN
+    assert status.message == ("encoder server http://h:8000 not connected yet, retrying: "
+                              "cannot reach it")
+    report = diagnostics.ModelReport(model="m", device="triton:cpu", precision="server",
+                                     recognizers=("door_open",), prompts=2, backend="triton",
+                                     url="http://h:8000")
+    fine = diagnostics.EncoderHealth(backend="triton", url="http://h:8000",
+                                     was_connected=True, unprocessed_s=0.1)
+    assert diagnostics.model_status(report, node_name=NODE, encoder=fine,
+                                    stale_after_s=2.0).level == DiagnosticStatus.OK
+    lost = diagnostics.EncoderHealth(backend="triton", url="http://h:8000", problem="down",
+                                     was_connected=True, unprocessed_s=1.0)
+    assert diagnostics.model_status(report, node_name=NODE, encoder=lost,
+                                    stale_after_s=2.0).level == DiagnosticStatus.WARN
+    stale = diagnostics.EncoderHealth(**{**lost.__dict__, "unprocessed_s": 2.5})
+    status = diagnostics.model_status(report, node_name=NODE, encoder=stale, stale_after_s=2.0)
+    assert status.level == DiagnosticStatus.ERROR
+    assert status.message == ("encoder server http://h:8000 lost: no frame recognised for "
+                              "2.5 s, retrying: down")
+    unusable = diagnostics.EncoderHealth(backend="triton", url="http://h:8000",
+                                         problem="not a clip-state encoder", fatal=True)
+    assert diagnostics.model_status(None, node_name=NODE, encoder=unusable
+                                    ).level == DiagnosticStatus.ERROR
 
 
 def test_node_diagnostics_list_input_model_then_every_recognizer():

@@ -127,3 +127,30 @@ def test_an_integer_out_of_range_at_start_up_is_refused_with_its_name():
     finally:
         bare.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_encoder_parameters_give_the_encoder_options(node):
+    from clip_state_recognition.usecases.encoder_setup import EncoderOptions
+
+    parameters.declare_node_parameters(node)
+    options = parameters.encoder_options(node)
+    assert options == EncoderOptions(backend=parameters.DEFAULT_BACKEND, threads=0)
+    assert options.encoder_threads is None, "0 threads means the default: half the cores"
+    assert not options.remote
+    node.set_parameters([Parameter("triton_url", value="http://gpu-box:8000")])
+    assert parameters.encoder_options(node).triton_url == "http://gpu-box:8000"
+    assert DESCRIPTORS["backend"].read_only and DESCRIPTORS["threads"].read_only
+
+
+def test_encoder_options_that_cannot_run_are_refused_naming_the_parameter():
+    from clip_state_recognition.usecases.encoder_setup import EncoderOptions, check_options
+
+    with pytest.raises(ClipStateError, match="parameter backend: 'tensorrt' is not one of "
+                                             "torch, onnxruntime, openvino, auto, triton"):
+        check_options(EncoderOptions(backend="tensorrt"))
+    with pytest.raises(ClipStateError, match="backend 'torch' has no 'int8'.*onnxruntime"):
+        check_options(EncoderOptions(backend="torch", precision="int8"))
+    with pytest.raises(ClipStateError, match="triton' and encoder_bundle exclude each other"):
+        check_options(EncoderOptions(backend="triton", bundle=Path("b")))
+    check_options(EncoderOptions(backend="onnxruntime", precision="int8"))
+    check_options(EncoderOptions(backend="auto", precision="int8"))

@@ -1,0 +1,239 @@
+"""Which encoder a recognizer runs on, from its options: local, exported bundle or Triton.
+
+ROS-free, so the node (:mod:`clip_state_recognition.ros.state_recognizer_node`) and the CLI
+share it. :class:`EncoderOptions` holds what the node's parameters (or the command line)
+say; :func:`build_local_embedder` loads a local embedder:
+
+* ``encoder_bundle`` set: a torch-free
+  :class:`~clip_state_recognition.core.encoders.bundle.BundleEmbedder` (``backend`` ``auto``
+  or ``torch`` run it on ONNX Runtime, else on OpenVINO; recognizers whose prompts it lacks
+  are refused by :func:`split_by_bundle`);
+* else ``torch``, ``onnxruntime``, ``openvino`` or ``auto``: a
+  :class:`~clip_state_recognition.core.embedding.ClipEmbedder`; an exported backend that
+  fails its start-up parity check falls back to torch fp32 and its
+  :class:`~clip_state_recognition.errors.EncoderFallbackWarning` is handed to ``warn``.
+
+``backend`` ``triton`` loads no model: :func:`connect_remote` builds the
+:class:`~clip_state_recognition.core.triton_client.TritonEncoder` (a caller retries it through
+a :class:`~clip_state_recognition.core.encoder_retry.RetryGate`). :func:`encoder_summary`
+names what actually runs (backend after any fallback, device, server URL).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from clip_state_recognition.core.encoders import BACKEND_PRECISIONS, backend_installed
+from clip_state_recognition.core.model_spec import ModelSpec
+from clip_state_recognition.core.recognizer_file import Recognizer
+from clip_state_recognition.core.triton_protocol import DEFAULT_TRITON_MODEL
+from clip_state_recognition.errors import ClipStateError, EncoderFallbackWarning
+
+LOCAL_BACKENDS = ("torch", "onnxruntime", "openvino", "auto")
+NODE_BACKENDS = (*LOCAL_BACKENDS, "triton")
+"""Every ``backend`` value; ``triton`` runs the image (and text) encoder on a server."""
+DEFAULT_TRITON_URL = "http://127.0.0.1:8000"
+DEFAULT_TRITON_TIMEOUT_S = 2.0
+
+
+@dataclass(frozen=True)
+class EncoderOptions:
+    """How the encoder is chosen (the node's parameters of the same names).
+
+    Attributes:
+        backend: ``torch``, ``onnxruntime``, ``openvino``, ``auto`` or ``triton``.
+        precision: ``fp32``, ``fp16`` (torch on CUDA), ``bf16`` or ``int8``.
+        device: ``auto``, ``cpu`` or ``cuda`` (torch only).
+        threads: Encoder threads; ``None`` or ``0``: half the cores, at least one.
+        cache_dir: Export cache root (``None``: the environment/XDG default).
+        bundle: A folder written by ``clip-state export --bundle`` (``None``: none).
+        triton_url: The Triton server's HTTP endpoint.
+        triton_model: Base name of the served models.
+        triton_model_version: Model version (``""``: the server's newest).
+        triton_timeout_s: Bound on each request to the server.
+        triton_ca_file: CA file of an ``https`` server (``None``: the system's).
+    """
+
+    backend: str = "torch"
+    precision: str = "fp32"
+    device: str = "auto"
+    threads: int | None = None
+    cache_dir: Path | None = None
+    bundle: Path | None = None
+    triton_url: str = DEFAULT_TRITON_URL
+    triton_model: str = DEFAULT_TRITON_MODEL
+    triton_model_version: str = ""
+    triton_timeout_s: float = DEFAULT_TRITON_TIMEOUT_S
+    triton_ca_file: Path | None = None
+
+    @property
+    def remote(self) -> bool:
+        """Whether the encoder runs on a Triton server (no local model)."""
+        return self.backend == "triton"
+
+    @property
+    def encoder_threads(self) -> int | None:
+        """``threads`` for the embedders (``None`` for the default)."""
+        return self.threads if self.threads else None
+
+
+def check_options(options: EncoderOptions) -> None:
+    """Refuse option combinations that cannot run, before anything is loaded.
+
+    Raises:
+        ClipStateError: Naming the parameter and what to set instead.
+    """
+    if options.backend not in NODE_BACKENDS:
+        raise ClipStateError(f"parameter backend: '{options.backend}' is not one of "
+                             f"{', '.join(NODE_BACKENDS)}")
+    if options.threads is not None and options.threads < 0:
+        raise ClipStateError(f"parameter threads: {options.threads} is negative; give 0 for "
+                             "half the cores or a positive count")
+    if options.remote:
+        if options.bundle is not None:
+            raise ClipStateError("parameters backend 'triton' and encoder_bundle exclude each "
+                                 "other: the server encodes; clear encoder_bundle")
+        if options.triton_timeout_s <= 0:
+            raise ClipStateError(f"parameter triton_timeout_s: {options.triton_timeout_s} "
+                                 "must be positive")
+        return
+    if options.bundle is not None:
+        backend = bundle_backend(options)
+        if options.precision not in BACKEND_PRECISIONS[backend]:
+            raise ClipStateError(
+                f"parameter precision: '{options.precision}' is not available for the "
+                f"bundle on {backend} (it has {', '.join(BACKEND_PRECISIONS[backend])})")
+        return
+    if options.backend != "auto" and options.precision not in BACKEND_PRECISIONS[
+            options.backend]:
+        others = [name for name, values in BACKEND_PRECISIONS.items()
+                  if options.precision in values]
+        raise ClipStateError(
+            f"parameter precision: backend '{options.backend}' has no '{options.precision}' "
+            f"(it has {', '.join(BACKEND_PRECISIONS[options.backend])}; backends with it: "
+            f"{', '.join(others) or 'none'})")
+
+
+def bundle_backend(options: EncoderOptions) -> str:
+    """The runtime a bundle runs on: ``auto``/``torch`` take ONNX Runtime when installed."""
+    if options.backend in ("onnxruntime", "openvino"):
+        return options.backend
+    if backend_installed("onnxruntime") or not backend_installed("openvino"):
+        return "onnxruntime"
+    return "openvino"
+
+
+def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
+                         warn: Callable[[str], None]) -> Any:
+    """The local embedder the options name (torch is imported only when needed).
+
+    Args:
+        spec: The model (ignored with a bundle: the bundle names its own).
+        options: The encoder options (not ``triton``).
+        warn: Receives each start-up warning, e.g. a backend that fell back to torch fp32.
+
+    Raises:
+        ClipStateError: The options do not fit, or the model or bundle cannot be loaded.
+    """
+    check_options(options)
+    if options.remote:
+        raise ClipStateError("backend 'triton' loads no local model; connect to the server")
+    if options.bundle is not None:
+        from clip_state_recognition.core.encoders.bundle import BundleEmbedder
+
+        return BundleEmbedder(options.bundle, backend=bundle_backend(options),
+                              precision=options.precision, threads=options.encoder_threads)
+    from clip_state_recognition.core.embedding import ClipEmbedder
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", EncoderFallbackWarning)
+        embedder = ClipEmbedder(spec, device=options.device, precision=options.precision,
+                                backend=options.backend, threads=options.encoder_threads,
+                                cache_dir=options.cache_dir)
+    for warning in caught:
+        if issubclass(warning.category, EncoderFallbackWarning):
+            warn(str(warning.message))
+        else:
+            warnings.warn_explicit(warning.message, warning.category, warning.filename,
+                                   warning.lineno)
+    return embedder
+
+
+def connect_remote(options: EncoderOptions) -> Any:
+    """A client of the Triton server the options name (one connection attempt).
+
+    Raises:
+        EncoderUnavailableError: The server is down or still loading (retry later).
+        EncoderServerError: The server answers but is no usable clip-state encoder.
+    """
+    from clip_state_recognition.core.triton_client import TritonEncoder
+
+    return TritonEncoder(options.triton_url, model=options.triton_model,
+                         version=options.triton_model_version,
+                         timeout_s=options.triton_timeout_s, ca_file=options.triton_ca_file)
+
+
+def split_by_bundle(recognizers: Sequence[Recognizer], embedder: Any
+                    ) -> tuple[list[Recognizer], list[str]]:
+    """The recognizers a bundle embedder can score, and one refusal line per other one.
+
+    An embedder without stored prompts (anything but a bundle) keeps every recognizer.
+    """
+    stored = getattr(embedder, "prompts", None)
+    if stored is None:
+        return list(recognizers), []
+    known = set(stored)
+    kept, refused = [], []
+    for recognizer in recognizers:
+        missing = [text for text in recognizer.texts if text not in known]
+        if not missing:
+            kept.append(recognizer)
+            continue
+        refused.append(
+            f"recognizer '{recognizer.name}' ({recognizer.source}): {len(missing)} of its "
+            f"prompts are not in the encoder bundle (e.g. '{missing[0]}'); re-export the "
+            "bundle with it on a machine with torch (clip-state export --bundle DIR "
+            "--recognizers ...)")
+    return kept, refused
+
+
+@dataclass(frozen=True)
+class EncoderSummary:
+    """What encodes, for logs and diagnostics.
+
+    Attributes:
+        backend: The backend actually running (``torch`` after a fallback, ``auto``
+            resolved, ``bundle:<runtime>``, ``triton``).
+        precision: Its precision.
+        device: Where it computes (``cpu``, ``cuda``, ``triton:cpu``).
+        threads: Encoder threads (``None`` for a server).
+        url: The server (``""`` when local).
+        fallback: Why the requested backend is not the one running (``""``: it is).
+    """
+
+    backend: str
+    precision: str
+    device: str
+    threads: int | None = None
+    url: str = ""
+    fallback: str = ""
+
+
+def encoder_summary(embedder: Any, options: EncoderOptions) -> EncoderSummary:
+    """Describe a built embedder or connected client."""
+    if options.remote:
+        return EncoderSummary("triton", "server", str(embedder.device), None,
+                              url=str(getattr(embedder, "url", options.triton_url)))
+    backend = str(getattr(embedder, "backend", options.backend))
+    if options.bundle is not None:
+        backend = f"bundle:{backend}"
+    choice = getattr(embedder, "encoder_choice", None)
+    fallback = str(choice.fallback_reason) if choice is not None and \
+        choice.fallback_reason else ""
+    return EncoderSummary(backend, str(getattr(embedder, "precision", options.precision)),
+                          str(getattr(embedder, "device", "cpu")),
+                          getattr(embedder, "threads", None), fallback=fallback)
