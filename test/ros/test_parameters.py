@@ -137,9 +137,20 @@ def test_encoder_parameters_give_the_encoder_options(node):
     assert options == EncoderOptions(backend=parameters.DEFAULT_BACKEND, threads=0)
     assert options.encoder_threads is None, "0 threads means the default: half the cores"
     assert not options.remote
-    node.set_parameters([Parameter("triton_url", value="http://gpu-box:8000")])
-    assert parameters.encoder_options(node).triton_url == "http://gpu-box:8000"
     assert DESCRIPTORS["backend"].read_only and DESCRIPTORS["threads"].read_only
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    robot = Node("triton_robot", context=context, parameter_overrides=[
+        Parameter("backend", value="triton"), Parameter("triton_url", value="http://gpu:8000"),
+        Parameter("triton_timeout_s", value=1), Parameter("threads", value=2)])
+    try:
+        parameters.declare_node_parameters(robot)
+        remote = parameters.encoder_options(robot)
+    finally:
+        robot.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert remote.remote and remote.triton_url == "http://gpu:8000"
+    assert remote.triton_timeout_s == 1.0 and remote.encoder_threads == 2
 
 
 def test_encoder_options_that_cannot_run_are_refused_naming_the_parameter():
