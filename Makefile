@@ -80,9 +80,10 @@ lint: $(STAMP)
 	$(PY) -m mypy
 	$(VENV)/bin/lint-imports
 
-# Tests over a real Triton server (started from .venv-triton, about 10 s per start).
+# Tests over a real Triton server (started from .venv-triton, about 10 s per start), the
+# client alone (test/core) and installed nodes as its clients (test/ros).
 test-triton: $(STAMP) $(TRITON_STAMP)
-	CLIP_STATE_TRITON_PYTHON=$(abspath $(TRITON_PY)) $(PY) -m pytest -q -m triton test/core
+	CLIP_STATE_TRITON_PYTHON=$(abspath $(TRITON_PY)) $(PY) -m pytest -q -m triton test/core test/ros
 
 bench: $(STAMP) $(TRITON_STAMP)
 	$(PY) -m clip_state_recognition.bench

@@ -5,4 +5,4 @@ Markdown section with the figures it measured in this run.
 """
 
 SECTIONS: tuple[str, ...] = ("ga", "embedding", "encoders", "bundle", "optimizers", "lp_step",
-                            "node", "triton")
+                            "node", "node_backends", "triton")

@@ -298,10 +298,13 @@ class StateRecognizerNode(LifecycleNode):
         summary = self._summary
         threads = f", {summary.threads} thread(s)" if summary.threads else ""
         where = f" at {summary.url}" if summary.url else ""
+        encoded = getattr(embedder, "prompts_encoded", None)
+        prompts = (f"{encoded} prompt(s) encoded" if encoded is not None
+                   else f"{len(bank.prompt_texts)} prompt(s) from the bundle")
         self.get_logger().info(
             f"model {embedder.model_ref.describe()} on {summary.device}{where} (backend "
             f"{summary.backend} {summary.precision}{threads}); {len(bank)} recognizer(s), "
-            f"{embedder.prompts_encoded} prompt(s) encoded: {', '.join(bank.names)}")
+            f"{prompts}: {', '.join(bank.names)}")
 
     def _connect_remote(self) -> None:
         """One attempt at the encoder server, when the retry gate allows (inference thread).
@@ -400,8 +403,7 @@ class StateRecognizerNode(LifecycleNode):
     def _release_model(self) -> None:
         """Drop the pipeline, the model and the publishers; empty the CUDA cache if used."""
         with self._lock:
-            on_cuda = self._embedder is not None and str(self._embedder.device).startswith(
-                "cuda")
+            on_cuda = str(getattr(self._embedder, "device", "cpu")).startswith("cuda")
             if self._state_outputs is not None:
                 self._state_outputs.destroy()
             self._state_outputs = None
@@ -450,12 +452,12 @@ class StateRecognizerNode(LifecycleNode):
             paths = self._recognizer_paths(value)
             try:
                 recognizers = self._read_recognizers(paths, embedder)
-                before = embedder.prompts_encoded
+                before = getattr(embedder, "prompts_encoded", 0)
                 bank = RecognizerBank.build(recognizers, embedder)
             except ClipStateError as error:
                 kept = ", ".join(pipeline.bank.names)
                 return False, f"reload failed, still running {kept}: {error}"
-            encoded = embedder.prompts_encoded - before
+            encoded = getattr(embedder, "prompts_encoded", 0) - before
             self._apply_recognizers(bank)
         message = (f"loaded {len(bank)} recognizer(s): {', '.join(bank.names)}; "
                    f"{len(bank.prompt_texts)} prompt(s), {encoded} newly encoded, "
