@@ -92,9 +92,8 @@ class _Bench:
         self.processed: list[list[float]] = [[] for _ in range(count)]
         self.diagnostics: list[Any] = []
         for index in range(count):
-            self.node.create_subscription(
-                DiagnosticArray, f"/bench_node_{index}/states",
-                lambda message, index=index: self._on_states(index), reliable)
+            self.node.create_subscription(DiagnosticArray, f"/bench_node_{index}/states",
+                                          self._states_callback(index), reliable)
         self.node.create_subscription(DiagnosticArray, "/diagnostics",
                                       self.diagnostics.append, reliable)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -109,9 +108,12 @@ class _Bench:
             except Exception:  # noqa: BLE001 - shutting down
                 return
 
-    def _on_states(self, index: int) -> None:
-        with self.lock:
-            self.processed[index].append(time.perf_counter())
+    def _states_callback(self, index: int) -> Any:
+        def on_states(message: Any) -> None:  # noqa: ARG001 - counted, not read
+            with self.lock:
+                self.processed[index].append(time.perf_counter())
+
+        return on_states
 
     def model_values(self, index: int) -> dict[str, str]:
         for array in reversed(list(self.diagnostics)):
