@@ -9,7 +9,8 @@ the rounds, so that every node sees the same machine load. Measures each node's 
 frames per second and CPU time per processed frame (every thread of its process), as ratios
 to the torch fp32 node of the same run, its resident memory after the stream, and which
 backend it reports running in ``/diagnostics`` (a node whose backend failed parity runs
-torch fp32 and says so).
+torch fp32 and says so). Exports go to a fresh cache unless ``CLIP_STATE_CACHE_DIR`` names
+one (start-up is not measured here).
 """
 
 from __future__ import annotations
@@ -190,7 +191,7 @@ def run(*, quick: bool) -> str:
     threads = int(os.environ.get("CLIP_STATE_BENCH_THREADS", "0") or 0) or default_threads()
     spec = ModelSpec(name="ViT-B-32", pretrained=None)
     work = Path(tempfile.mkdtemp(prefix="bench_node_backends_"))
-    cache = work / "cache"
+    cache = Path(os.environ.get("CLIP_STATE_CACHE_DIR") or work / "cache")
     recognizer = _write_recognizers(work / "one", spec, 1)[0]
     bundle = _export_bundle(spec, recognizer, work / "bundle", cache) if backend_installed(
         "onnxruntime") else None

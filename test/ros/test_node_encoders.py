@@ -112,7 +112,8 @@ def test_bundle_node_decides_the_demo_bag_like_torch(ros_install, torch_offline,
 def test_bundle_node_runs_without_torch_and_refuses_prompts_it_lacks(start_node, bundle,
                                                                      tmp_path: Path):
     extra = tmp_path / "fridge_open.yaml"
-    save_recognizer(tiny_recognizer("fridge_open", ["an open fridge", "a closed fridge"],
+    save_recognizer(tiny_recognizer("fridge_open", ["a zebra-striped fridge door ajar",
+                                                    "a zebra-striped fridge door shut"],
                                     [1.0, -1.0], 0.0,
                                     model=demo.DemoConfig().model.model_ref()), extra)
     node = start_node(["-p", f"encoder_bundle:={bundle}", "-p", "threads:=1",
@@ -125,7 +126,9 @@ def test_bundle_node_runs_without_torch_and_refuses_prompts_it_lacks(start_node,
         time.sleep(0.2)
     maps = Path(f"/proc/{node.process.pid}/maps").read_text()
     assert "libtorch" not in maps, "the bundle node loaded torch"
-    refusals = [line for line in node.output().splitlines() if "fridge_open" in line]
+    refusals = [line for line in node.output().splitlines()
+                if "recognizer skipped" in line and "fridge_open" in line]
     assert len(refusals) == 1, refusals
     assert "not in the encoder bundle" in refusals[0] and "re-export" in refusals[0]
     assert "on a machine with torch" in refusals[0]
+    assert "door_open" in node.output(), "the bundle's own recognizers still run"
