@@ -43,6 +43,17 @@ state for the next decodable frame received after the request; ``~/reload`` re-r
 recognizer files. Setting ``recognizers`` at run time reloads too; only new prompts are
 encoded.
 
+Encoders: which one the node builds from ``backend``, ``precision``, ``threads``,
+``encoder_cache_dir`` and ``encoder_bundle`` is decided by
+:mod:`~clip_state_recognition.usecases.encoder_setup` (a parity fallback is logged as a
+warning and ``/diagnostics`` names the backend running). With ``backend`` ``triton`` no local
+model is loaded: the inference thread connects through a
+:class:`~clip_state_recognition.core.encoder_retry.RetryGate` (server down: a warning, retried
+with backoff; unusable server: an error, not retried), then loads the recognizers for the
+model the server serves; per frame, while the gate is closed or the server does not answer,
+the frame is dropped (nothing queues) and ``/diagnostics`` turns to ERROR once no frame was
+recognised for ``stale_input_s``; the same client recovers by itself.
+
 Parameters: :data:`~clip_state_recognition.ros.parameters.PARAMETERS` (every one described
 by ``ros2 param describe``; ``config/state_recognition.yaml`` lists them with their defaults),
 plus ``stability.<name>.hysteresis`` and ``stability.<name>.consecutive_frames`` per
