@@ -17,9 +17,9 @@
     model_checkpoint: ""
     model_config: ""
     device: auto
-    # Image encoder: torch, onnxruntime, openvino, auto (the fastest installed one that
-    # matches torch fp32 at start-up) or triton (a Triton server encodes: triton_*).
-    backend: torch
+    # Image encoder: auto (the fastest installed one that matches torch fp32 at start-up;
+    # torch on CUDA), torch, onnxruntime, openvino or triton (a server encodes: triton_*).
+    backend: auto
     # fp32, fp16 (torch on CUDA), bf16 (torch, openvino) or int8 (onnxruntime).
     precision: fp32
     # 0: half the cores, at least 1 (the rest stay free for navigation).

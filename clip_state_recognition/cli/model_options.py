@@ -15,6 +15,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from clip_state_recognition.core.encoders import DEFAULT_BACKEND
 from clip_state_recognition.core.model_spec import (
     DEFAULT_MODEL_NAME,
     DEFAULT_PRETRAINED,
@@ -63,9 +64,10 @@ def add_model_arguments(parser: argparse.ArgumentParser, *, devices: bool = True
 def add_encoder_arguments(parser: argparse.ArgumentParser) -> None:
     """Add ``--backend``, ``--threads`` and ``--cache-dir`` (the image encoder's options)."""
     group = parser.add_argument_group("image encoder")
-    group.add_argument("--backend", choices=BACKEND_CHOICES, default="torch",
-                       help="image-encoder backend (default torch; auto: the fastest installed "
-                       "one that matches torch fp32 at start-up; text stays on torch)")
+    group.add_argument("--backend", choices=BACKEND_CHOICES, default=DEFAULT_BACKEND,
+                       help=f"image-encoder backend (default {DEFAULT_BACKEND}: the fastest "
+                       "installed one that matches torch fp32 at start-up, torch on CUDA; text "
+                       "stays on torch)")
     group.add_argument("--threads", type=int, default=None, metavar="N",
                        help="encoder threads (torch set_num_threads, ONNX Runtime intra-op, "
                        "OpenVINO INFERENCE_NUM_THREADS; default half the cores, at least 1)")
@@ -107,6 +109,6 @@ def embedder_from_args(args: argparse.Namespace) -> ClipEmbedder:
 
     return ClipEmbedder(model_spec_from_args(args), device=getattr(args, "device", "auto"),
                         precision=getattr(args, "precision", "fp32"),
-                        backend=getattr(args, "backend", "torch"),
+                        backend=getattr(args, "backend", DEFAULT_BACKEND),
                         threads=getattr(args, "threads", None),
                         cache_dir=getattr(args, "cache_dir", None))

@@ -23,6 +23,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
 
+from clip_state_recognition.core.encoders import DEFAULT_BACKEND
 from clip_state_recognition.core.model_spec import (
     DEFAULT_MODEL_NAME,
     DEFAULT_PRETRAINED,
@@ -48,8 +49,7 @@ DEFAULT_IMAGE_TOPIC = "image"
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "fp16", "bf16", "int8")
 BACKENDS = NODE_BACKENDS
-DEFAULT_BACKEND = "torch"
-"""The node's (and the CLI's) default image-encoder backend."""
+"""The node's (and the CLI's) default image-encoder backend: ``auto``."""
 INHERIT_HYSTERESIS = -1.0
 """``stability.<name>.hysteresis`` value meaning "use the node's ``hysteresis``"."""
 INHERIT_FRAMES = 0

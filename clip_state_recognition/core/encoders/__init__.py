@@ -25,6 +25,10 @@ OUTPUT_NAME = "features"
 """The exported tower's output: ``(B, D)`` ``float32`` unnormalised image features."""
 BACKENDS = ("auto", "torch", "onnxruntime", "openvino")
 """Backend names accepted by ``--backend`` (``auto``: the fastest one that passes parity)."""
+DEFAULT_BACKEND = "auto"
+"""The node's and the CLI's default: the node benchmark (``doc/PERFORMANCE.md``, "Node per
+encoder backend") measured ONNX Runtime and OpenVINO fp32 at exact parity with torch fp32 and
+1.2-1.4x its frames per second, so the fastest one that passes parity is taken."""
 EXPORTED_BACKENDS = ("onnxruntime", "openvino")
 """The backends that run the exported ONNX image tower."""
 BACKEND_PRECISIONS: dict[str, tuple[str, ...]] = {
