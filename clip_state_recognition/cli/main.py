@@ -25,14 +25,20 @@ EXIT_BROKEN_PIPE = 128 + 13
 """Exit code of a command whose standard output was closed by its reader (128 + SIGPIPE)."""
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``clip-state`` argument parser with every subcommand registered."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``clip-state`` argument parser with every subcommand registered.
+
+    Args:
+        only: Register just this subcommand (its module alone is imported: ``serve`` runs in
+            ``.venv-triton``, whose numpy 1.26 cannot import the scipy that ``optimize``
+            needs).
+    """
     parser = argparse.ArgumentParser(
         prog="clip-state",
         description="CLIP-based robot state recognition: embed, optimise and evaluate "
         "recognizers offline.")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in SUBCOMMANDS:
+    for name in (only,) if only in SUBCOMMANDS else SUBCOMMANDS:
         module = importlib.import_module(f"clip_state_recognition.cli.{name.replace('-', '_')}")
         sub = module.register(subparsers)
         sub.set_defaults(handler=module.run)
@@ -44,7 +50,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     arguments = list(sys.argv[1:] if argv is None else argv)
     if "--ros-args" in arguments:
         arguments = arguments[:arguments.index("--ros-args")]
-    args = build_parser().parse_args(arguments)
+    args = build_parser(arguments[0] if arguments else None).parse_args(arguments)
     try:
         return int(args.handler(args))
     except ClipStateError as error:
