@@ -24,8 +24,9 @@ def test_vit_b32_openai_recognizers_load_on_a_local_copy_of_the_weights(
     del model
     shipped = ros_install.share / "recognizers" / "vit_b32"
     node = start_node(["-p", f"model_checkpoint:={weights}", "-p", f"recognizers:=['{shipped}']",
-                       "-p", "device:=cpu"])
-    started = re.compile(r"model ViT-B-32/openai on cpu \(fp32\); 11 recognizer\(s\)")
+                       "-p", "device:=cpu", "-p", "backend:=torch"])
+    started = re.compile(r"model ViT-B-32/openai on cpu \(backend torch fp32, \d+ thread\(s\)\); "
+                         r"11 recognizer\(s\)")
     ros_helper.wait_for(lambda: started.search(node.output()) or not node.alive(), 180,
                         what="the node to load ViT-B-32 from the file and the 11 recognizers")
     output = node.output()
