@@ -127,3 +127,41 @@ def test_an_integer_out_of_range_at_start_up_is_refused_with_its_name():
     finally:
         bare.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_encoder_parameters_give_the_encoder_options(node):
+    from clip_state_recognition.usecases.encoder_setup import EncoderOptions
+
+    parameters.declare_node_parameters(node)
+    options = parameters.encoder_options(node)
+    assert options == EncoderOptions(backend=parameters.DEFAULT_BACKEND, threads=0)
+    assert options.encoder_threads is None, "0 threads means the default: half the cores"
+    assert not options.remote
+    assert DESCRIPTORS["backend"].read_only and DESCRIPTORS["threads"].read_only
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    robot = Node("triton_robot", context=context, parameter_overrides=[
+        Parameter("backend", value="triton"), Parameter("triton_url", value="http://gpu:8000"),
+        Parameter("triton_timeout_s", value=1), Parameter("threads", value=2)])
+    try:
+        parameters.declare_node_parameters(robot)
+        remote = parameters.encoder_options(robot)
+    finally:
+        robot.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert remote.remote and remote.triton_url == "http://gpu:8000"
+    assert remote.triton_timeout_s == 1.0 and remote.encoder_threads == 2
+
+
+def test_encoder_options_that_cannot_run_are_refused_naming_the_parameter():
+    from clip_state_recognition.usecases.encoder_setup import EncoderOptions, check_options
+
+    with pytest.raises(ClipStateError, match="parameter backend: 'tensorrt' is not one of "
+                                             "torch, onnxruntime, openvino, auto, triton"):
+        check_options(EncoderOptions(backend="tensorrt"))
+    with pytest.raises(ClipStateError, match="backend 'torch' has no 'int8'.*onnxruntime"):
+        check_options(EncoderOptions(backend="torch", precision="int8"))
+    with pytest.raises(ClipStateError, match="triton' and encoder_bundle exclude each other"):
+        check_options(EncoderOptions(backend="triton", bundle=Path("b")))
+    check_options(EncoderOptions(backend="onnxruntime", precision="int8"))
+    check_options(EncoderOptions(backend="auto", precision="int8"))
