@@ -69,7 +69,8 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q -m "not triton and not slow" test
 
-# Slow tests (ViT-B-32 encoder backends: export and quantisation take about a minute).
+# Slow tests: ViT-B-32 encoder backends (export and quantisation), the installed demo end to
+# end, the demo bag through onnxruntime and bundle nodes.
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m "slow and not triton" test
 

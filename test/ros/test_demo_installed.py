@@ -10,8 +10,10 @@ import pytest
 from clip_state_recognition.core.model_spec import ModelSpec
 
 STATES = ("door_open", "light_on", "water_running", "display_on", "kitchen_clean")
-pytestmark = pytest.mark.skipif(ModelSpec.fixture().weights_path() is None,
-                                reason="the fixture model is missing (make fixture-model)")
+# slow: it runs the whole demo (five replays of lap 2): make test-slow, which CI runs.
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(ModelSpec.fixture().weights_path() is None,
+                                 reason="the fixture model is missing (make fixture-model)")]
 
 
 def installed_env(ros_install, ros_env) -> dict[str, str]:

@@ -30,9 +30,10 @@ MARGIN_TOLERANCE = 1e-4
 MIN_AGREEMENT = 0.99
 """The issue's bar: identical decisions on at least 99 % of the frames compared."""
 MIN_FRAMES = 50
-pytestmark = pytest.mark.skipif(
+# slow: three nodes replay the demo bag (torch, onnxruntime, bundle): make test-slow (CI).
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(
     FIXTURE.weights_path() is None or not any(RECOGNIZERS.glob("*.yaml")),
-    reason="the fixture model or recognizers/fixture/ is missing (make fixture-model)")
+    reason="the fixture model or recognizers/fixture/ is missing (make fixture-model)")]
 
 
 @pytest.fixture(scope="module")
