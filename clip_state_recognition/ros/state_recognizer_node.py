@@ -98,28 +98,24 @@ from rclpy.utilities import remove_ros_args
 from std_srvs.srv import Trigger
 
 from clip_state_recognition.core.bank import RecognizerBank
-from clip_state_recognition.core.encoder_retry import RetryGate
-from clip_state_recognition.core.image_decode import ImageFieldError
 from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
-from clip_state_recognition.core.runtime_stats import FaultThrottle, RuntimeStats
+from clip_state_recognition.core.runtime_stats import RuntimeStats
 from clip_state_recognition.core.stability import StateFilterBank
-from clip_state_recognition.errors import (
-    ClipStateError,
-    EncoderServerError,
-    EncoderUnavailableError,
-    ImageDecodeError,
-)
+from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.ros import diagnostics, parameters
-from clip_state_recognition.ros.camera_inputs import CameraInput, camera_inputs, take_batch
-from clip_state_recognition.ros.frame_source import TAKE_TIMEOUT_S, Frame, FrameSource
+from clip_state_recognition.ros.camera_inputs import CameraInput, camera_inputs
+from clip_state_recognition.ros.camera_loop import CameraLoop
+from clip_state_recognition.ros.fault_reports import FaultReporter
+from clip_state_recognition.ros.frame_source import FrameSource
 from clip_state_recognition.ros.frame_waiters import FrameWaiters
+from clip_state_recognition.ros.inference_loop import InferenceLoop
+from clip_state_recognition.ros.remote_encoder import RemoteEncoder
 from clip_state_recognition.ros.state_publishers import StatePublishers
 from clip_state_recognition.usecases.cameras import CameraBatchPipeline
 from clip_state_recognition.usecases.encoder_setup import (
     EncoderSummary,
     build_local_embedder,
     check_options,
-    connect_remote,
     encoder_summary,
     split_by_bundle,
 )
@@ -131,7 +127,6 @@ from clip_state_recognition.usecases.scoring import (
 
 NODE_NAME = "state_recognizer"
 EXIT_STARTUP_FAILED = 2
-FAULT_REPORT_PERIOD_S = 5.0
 WORKER_JOIN_S = 10.0
 """How long deactivation waits for the inference thread to finish its frame."""
 SHUTDOWN_GRACE_S = 0.3
@@ -167,18 +162,13 @@ class StateRecognizerNode(LifecycleNode):
         self._waiters = FrameWaiters()
         self._load_errors: list[str] = []
         self._stats = RuntimeStats()
-        self._faults = FaultThrottle(FAULT_REPORT_PERIOD_S)
+        self._faults = FaultReporter(self.get_logger())
         self._limiter = RateLimiter(float(self.get_parameter("max_rate_hz").value))
         self._lifecycle_state = "unconfigured"
         self._embedder: Any | None = None
         self._summary: EncoderSummary | None = None
-        self._gate = RetryGate()
-        """When the next attempt at the encoder server may start (``backend`` triton)."""
-        self._encoder_fatal = ""
-        """Why the encoder server cannot be used at all (``""``: it can, or is local)."""
-        self._was_connected = False
-        self._last_progress = time.monotonic()
-        """When a frame was last recognised (or the server connected), for staleness."""
+        self._remote = RemoteEncoder(self._encoder_options, install=self._install_remote,
+                                     logger=self.get_logger(), faults=self._faults)
         self._pipeline: FramePipeline | CameraBatchPipeline | None = None
         self._state_outputs: StatePublishers | None = None
         self._worker: threading.Thread | None = None
@@ -196,10 +186,17 @@ class StateRecognizerNode(LifecycleNode):
             compressed=bool(self.get_parameter("compressed").value),
             max_rate_hz=self._limiter.max_rate_hz)
         """The cameras of ``image_topics`` (empty: the one camera of ``image_topic``)."""
-        self._batches = 0
-        """Batches processed from several cameras (``~/recognize`` waits for the next)."""
         if self._cameras:
             self._topic = ", ".join(camera.topic for camera in self._cameras)
+        self._camera_loop = CameraLoop(
+            self._cameras, topic=self._topic, current=lambda: self._pipeline,
+            waiters=self._waiters, remote=self._remote, faults=self._faults,
+            context_ok=self.context.ok)
+        self._frame_loop = InferenceLoop(
+            self._frames, topic=self._topic,
+            current=lambda: (self._pipeline, self._state_outputs), stats=self._stats,
+            waiters=self._waiters, remote=self._remote, faults=self._faults,
+            context_ok=self.context.ok)
         self._connect()
 
     # --- start-up -------------------------------------------------------------------------
@@ -298,9 +295,7 @@ class StateRecognizerNode(LifecycleNode):
         return SUCCESS
 
     def _configure(self) -> None:
-        self._gate = RetryGate()
-        self._encoder_fatal = ""
-        self._was_connected = False
+        self._remote.reset()
         if self._encoder_options.remote:
             self._state_outputs = self._make_state_outputs()
             self.get_logger().info(
@@ -348,43 +343,15 @@ class StateRecognizerNode(LifecycleNode):
             f"{summary.backend} {summary.precision}{threads}); {len(bank)} recognizer(s), "
             f"{prompts}: {', '.join(bank.names)}")
 
-    def _connect_remote(self) -> None:
-        """One attempt at the encoder server, when the retry gate allows (inference thread).
-
-        On success the recognizers are loaded for the model the server serves; a server down
-        or still loading is retried with backoff (a warning in ``/diagnostics``); a server
-        that is no usable encoder, or serves a model no recognizer was made for, is a
-        configuration error: reported once, not retried.
-        """
-        if self._encoder_fatal or not self._gate.ready():
-            return
-        options = self._encoder_options
-        try:
-            client = self._gate.attempt(lambda: connect_remote(options))
-        except EncoderServerError as error:
-            self._encoder_fatal = str(error)
-            self.get_logger().error(f"encoder server unusable, not retrying: {error}")
-            return
-        if client is None:
-            self._report_fault("encoder", f"encoder server not reachable, retrying: "
-                               f"{self._gate.describe()}")
-            return
-        try:
-            with self._lock:
-                if self._state_outputs is None:
-                    return
-                recognizers = self._read_recognizers(self._recognizer_paths(), client)
-                bank = RecognizerBank.build(recognizers, client)
-                self._was_connected = True
-                self._last_progress = time.monotonic()
-                self._install(client, bank)
-        except EncoderUnavailableError as error:
-            self._gate.failed(error)
-            self._report_fault("encoder", f"encoder server lost while encoding the prompts, "
-                               f"retrying: {self._gate.describe()}")
-        except ClipStateError as error:
-            self._encoder_fatal = str(error)
-            self.get_logger().error(f"cannot recognise with the encoder server: {error}")
+    def _install_remote(self, client: Any) -> None:
+        """Load the recognizers for the server's model and start scoring (inference thread)."""
+        with self._lock:
+            if self._state_outputs is None:
+                return
+            recognizers = self._read_recognizers(self._recognizer_paths(), client)
+            bank = RecognizerBank.build(recognizers, client)
+            self._remote.connected()
+            self._install(client, bank)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Subscribe the camera and start the inference thread."""
@@ -397,7 +364,7 @@ class StateRecognizerNode(LifecycleNode):
             return FAILURE
         self._stopping = threading.Event()
         self._worker = threading.Thread(
-            target=self._run_cameras if self._cameras else self._run_inference,
+            target=self._camera_loop.run if self._cameras else self._frame_loop.run,
             args=(self._stopping,), name="inference", daemon=True)
         self._lifecycle_state = "active"
         self._worker.start()
@@ -568,145 +535,6 @@ class StateRecognizerNode(LifecycleNode):
             if not success:
                 self.get_logger().error(message)
 
-    # --- frames ---------------------------------------------------------------------------
-
-    def _run_inference(self, stopping: threading.Event) -> None:
-        while not stopping.is_set():
-            if self._encoder_options.remote and self._pipeline is None:
-                self._connect_remote()
-            try:
-                frame = self._frames.next_frame(stopping)
-            except Exception as error:  # noqa: BLE001 - reported; shutdown ends the loop
-                if stopping.is_set() or not self.context.ok():
-                    break
-                self._report_fault("take", f"taking a frame from {self._topic} failed: "
-                                   f"{type(error).__name__}: {error}", error=True)
-                stopping.wait(TAKE_TIMEOUT_S)
-                continue
-            if frame is None:
-                continue
-            try:
-                self._handle(frame)
-            except Exception as error:  # noqa: BLE001 - one bad frame never stops the node
-                if stopping.is_set() or not self.context.ok():
-                    break
-                self._stats.record_failed()
-                self._report_fault("processing", f"frame from {self._topic} failed in the "
-                                   f"model: {type(error).__name__}: {error}", error=True)
-
-    def _handle(self, frame: Frame) -> None:
-        pipeline, outputs = self._pipeline, self._state_outputs
-        if not isinstance(pipeline, FramePipeline) or outputs is None:
-            self._stats.record_dropped()
-            return
-        remote = self._encoder_options.remote
-        if remote and not self._gate.ready():
-            self._stats.record_dropped()
-            return
-        try:
-            processed = pipeline.process(frame.message, source=self._topic)
-        except EncoderUnavailableError as error:
-            self._gate.failed(error)
-            self._stats.record_dropped()
-            self._report_fault("encoder", f"frame dropped, encoder server unreachable: "
-                               f"{self._gate.describe()}")
-            return
-        except ImageDecodeError as error:
-            field_name, fault = ((error.field, error.fault) if isinstance(error, ImageFieldError)
-                                 else ("data", "invalid"))
-            self._stats.record_bad(field_name)
-            self._report_fault(f"bad:{field_name}/{fault}", f"bad image skipped: {error}")
-            return
-        if remote:
-            self._gate.succeeded()
-        self._last_progress = time.monotonic()
-        outputs.publish(frame.message.header, processed)
-        self._stats.record_processed(time.monotonic(), received_at=frame.received_at,
-                                     compute_s=processed.compute_s,
-                                     score_s=processed.score_s,
-                                     results=processed.results, states=processed.states)
-        self._waiters.answer(frame.sequence, frame.message.header, processed.results,
-                             processed.states)
-
-    def _run_cameras(self, stopping: threading.Event) -> None:
-        """The inference loop of several cameras: their waiting frames in one forward pass."""
-        while not stopping.is_set():
-            if self._encoder_options.remote and self._pipeline is None:
-                self._connect_remote()
-            try:
-                frames = take_batch(self._cameras, stopping)
-            except Exception as error:  # noqa: BLE001 - reported; shutdown ends the loop
-                if stopping.is_set() or not self.context.ok():
-                    break
-                self._report_fault("take", f"taking frames from {self._topic} failed: "
-                                   f"{type(error).__name__}: {error}", error=True)
-                stopping.wait(TAKE_TIMEOUT_S)
-                continue
-            if not frames:
-                continue
-            try:
-                self._handle_batch(frames)
-            except Exception as error:  # noqa: BLE001 - one bad batch never stops the node
-                if stopping.is_set() or not self.context.ok():
-                    break
-                for camera in self._cameras:
-                    if camera.camera in frames:
-                        camera.stats.record_failed()
-                self._report_fault("processing", f"frames from {self._topic} failed in the "
-                                   f"model: {type(error).__name__}: {error}", error=True)
-
-    def _handle_batch(self, frames: dict[str, Frame]) -> None:
-        """Decode, embed together, score per camera and publish each camera's states."""
-        pipeline = self._pipeline
-        if not isinstance(pipeline, CameraBatchPipeline):
-            return
-        cameras = {camera.camera: camera for camera in self._cameras}
-        remote = self._encoder_options.remote
-        if remote and not self._gate.ready():
-            for name in frames:
-                cameras[name].stats.record_dropped()
-            return
-        try:
-            batch = pipeline.process({name: frame.message for name, frame in frames.items()},
-                                     sources={name: cameras[name].topic for name in frames})
-        except EncoderUnavailableError as unavailable:
-            self._gate.failed(unavailable)
-            for name in frames:
-                cameras[name].stats.record_dropped()
-            self._report_fault("encoder", f"frames dropped, encoder server unreachable: "
-                               f"{self._gate.describe()}")
-            return
-        if remote:
-            self._gate.succeeded()
-        self._last_progress = time.monotonic()
-        for name, error in batch.bad.items():
-            field_name, fault = ((error.field, error.fault) if isinstance(error, ImageFieldError)
-                                 else ("data", "invalid"))
-            cameras[name].stats.record_bad(field_name)
-            self._report_fault(f"bad:{name}:{field_name}/{fault}", f"bad image skipped: {error}")
-        if not batch.processed:
-            return
-        self._batches += 1
-        for name, processed in batch.processed.items():
-            camera, frame = cameras[name], frames[name]
-            if camera.outputs is not None:
-                camera.outputs.publish(frame.message.header, processed)
-            camera.stats.record_processed(time.monotonic(), received_at=frame.received_at,
-                                          compute_s=processed.compute_s,
-                                          score_s=processed.score_s,
-                                          results=processed.results, states=processed.states)
-        name, processed = next(iter(batch.processed.items()))
-        self._waiters.answer(self._batches, frames[name].message.header, processed.results,
-                             processed.states, camera=name)
-
-    def _report_fault(self, kind: str, text: str, *, error: bool = False) -> None:
-        report, held = self._faults.should_report(kind, time.monotonic())
-        if not report:
-            return
-        if held:
-            text += f" ({held} more like it in the last {FAULT_REPORT_PERIOD_S:g} s)"
-        (self.get_logger().error if error else self.get_logger().warning)(text)
-
     # --- services ---------------------------------------------------------------------------
 
     def _not_active(self) -> str | None:
@@ -727,7 +555,8 @@ class StateRecognizerNode(LifecycleNode):
             return response
         timeout = float(self.get_parameter("recognize_timeout_s").value)
         answer = self._waiters.wait(
-            after_sequence=self._batches if self._cameras else self._frames.sequence,
+            after_sequence=(self._camera_loop.batches if self._cameras
+                            else self._frames.sequence),
             timeout_s=timeout)
         response.success = answer is not None
         response.message = answer if answer is not None else (self._not_active() or (
@@ -739,17 +568,6 @@ class StateRecognizerNode(LifecycleNode):
                    ) -> Trigger.Response:
         response.success, response.message = self.reload()
         return response
-
-    def _encoder_health(self) -> diagnostics.EncoderHealth | None:
-        options = self._encoder_options
-        if not options.remote or self._state_outputs is None:
-            return None
-        gate = self._gate
-        return diagnostics.EncoderHealth(
-            backend=options.backend, url=options.triton_url,
-            problem=self._encoder_fatal or (gate.describe() if gate.last_error else ""),
-            fatal=bool(self._encoder_fatal), was_connected=self._was_connected,
-            unprocessed_s=time.monotonic() - self._last_progress)
 
     def _publish_diagnostics(self) -> None:
         pipeline, embedder, summary = self._pipeline, self._embedder, self._summary
@@ -780,7 +598,7 @@ class StateRecognizerNode(LifecycleNode):
             topic=self._topic, message_type=self._frames.message_type,
             stale_after_s=float(self.get_parameter("stale_input_s").value),
             lifecycle_state=self._lifecycle_state, reliability=self._frames.reliability,
-            encoder=self._encoder_health()))
+            encoder=self._remote.health(configured=self._state_outputs is not None)))
 
     # --- shutdown ---------------------------------------------------------------------------
 

@@ -1,0 +1,119 @@
+"""The inference thread of several cameras: every waiting frame in one forward pass.
+
+Each camera is scored through its own stability filters and publishes to its own topics; a
+bad frame is its camera's fault only; a batch the encoder server cannot take is dropped.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from clip_state_recognition.errors import EncoderUnavailableError
+from clip_state_recognition.ros.camera_inputs import CameraInput, take_batch
+from clip_state_recognition.ros.fault_reports import FaultReporter
+from clip_state_recognition.ros.frame_source import TAKE_TIMEOUT_S, Frame
+from clip_state_recognition.ros.frame_waiters import FrameWaiters
+from clip_state_recognition.ros.inference_loop import decode_fault
+from clip_state_recognition.ros.remote_encoder import RemoteEncoder
+from clip_state_recognition.usecases.cameras import CameraBatchPipeline
+
+
+class CameraLoop:
+    """Scores the newest frames of several cameras together on the inference thread.
+
+    Args:
+        cameras: the cameras of ``image_topics``.
+        topic: every camera topic, for log lines.
+        current: returns the pipeline now in use (``None`` while unconfigured or waiting for
+            the encoder server).
+        waiters: the pending ``~/recognize`` calls (answered with the batch's first camera).
+        remote: the encoder server's state (connects while no pipeline runs).
+        faults: the throttled fault log.
+        context_ok: whether the ROS context still runs (a failure after shutdown ends the loop).
+    """
+
+    def __init__(self, cameras: Sequence[CameraInput], *, topic: str,
+                 current: Callable[[], Any], waiters: FrameWaiters, remote: RemoteEncoder,
+                 faults: FaultReporter, context_ok: Callable[[], bool]):
+        self._cameras = tuple(cameras)
+        self._topic = topic
+        self._current = current
+        self._waiters = waiters
+        self._remote = remote
+        self._faults = faults
+        self._context_ok = context_ok
+        self.batches = 0
+        """Batches processed (``~/recognize`` waits for the next)."""
+
+    def run(self, stopping: threading.Event) -> None:
+        """Take and handle batches until ``stopping`` is set (the thread's target)."""
+        report = self._faults.report
+        while not stopping.is_set():
+            if self._remote.enabled and self._current() is None:
+                self._remote.connect()
+            try:
+                frames = take_batch(self._cameras, stopping)
+            except Exception as error:  # noqa: BLE001 - reported; shutdown ends the loop
+                if stopping.is_set() or not self._context_ok():
+                    break
+                report("take", f"taking frames from {self._topic} failed: "
+                       f"{type(error).__name__}: {error}", error=True)
+                stopping.wait(TAKE_TIMEOUT_S)
+                continue
+            if not frames:
+                continue
+            try:
+                self.handle(frames)
+            except Exception as error:  # noqa: BLE001 - one bad batch never stops the node
+                if stopping.is_set() or not self._context_ok():
+                    break
+                for camera in self._cameras:
+                    if camera.camera in frames:
+                        camera.stats.record_failed()
+                report("processing", f"frames from {self._topic} failed in the "
+                       f"model: {type(error).__name__}: {error}", error=True)
+
+    def handle(self, frames: dict[str, Frame]) -> None:
+        """Decode, embed together, score per camera and publish each camera's states."""
+        pipeline = self._current()
+        if not isinstance(pipeline, CameraBatchPipeline):
+            return
+        cameras = {camera.camera: camera for camera in self._cameras}
+        remote = self._remote
+        if not remote.ready():
+            for name in frames:
+                cameras[name].stats.record_dropped()
+            return
+        try:
+            batch = pipeline.process({name: frame.message for name, frame in frames.items()},
+                                     sources={name: cameras[name].topic for name in frames})
+        except EncoderUnavailableError as unavailable:
+            remote.failed(unavailable)
+            for name in frames:
+                cameras[name].stats.record_dropped()
+            self._faults.report("encoder", f"frames dropped, encoder server unreachable: "
+                                f"{remote.gate.describe()}")
+            return
+        remote.succeeded()
+        for name, error in batch.bad.items():
+            field_name, fault = decode_fault(error)
+            cameras[name].stats.record_bad(field_name)
+            self._faults.report(f"bad:{name}:{field_name}/{fault}",
+                                f"bad image skipped: {error}")
+        if not batch.processed:
+            return
+        self.batches += 1
+        for name, processed in batch.processed.items():
+            camera, frame = cameras[name], frames[name]
+            if camera.outputs is not None:
+                camera.outputs.publish(frame.message.header, processed)
+            camera.stats.record_processed(time.monotonic(), received_at=frame.received_at,
+                                          compute_s=processed.compute_s,
+                                          score_s=processed.score_s,
+                                          results=processed.results, states=processed.states)
+        name, processed = next(iter(batch.processed.items()))
+        self._waiters.answer(self.batches, frames[name].message.header, processed.results,
+                             processed.states, camera=name)
