@@ -21,6 +21,7 @@ from rclpy.node import Node
 from rclpy.qos import ReliabilityPolicy
 
 from clip_state_recognition.core.runtime_stats import RuntimeStats
+from clip_state_recognition.ros.diagnostics import CameraReport
 from clip_state_recognition.ros.frame_source import TAKE_TIMEOUT_S, Frame, FrameSource
 from clip_state_recognition.ros.pulled_subscription import wait_for_any
 from clip_state_recognition.ros.state_publishers import StatePublishers
@@ -97,3 +98,44 @@ def _poll(inputs: Sequence[CameraInput], stopping: threading.Event, *, idle: boo
         if frame is not None:
             frames[item.camera] = frame
     return frames
+
+
+def open_outputs(node: Node, inputs: Sequence[CameraInput], *, prefix: str,
+                 publish_scores: bool) -> StatePublishers:
+    """Give every camera its ``<prefix>/<camera>/<name>`` publishers; the shared ``~/states``.
+
+    Returns:
+        The node's publishers: no state topics of their own, only the ``~/states`` every
+        camera publishes to.
+    """
+    shared = StatePublishers(node, prefix=prefix, publish_scores=False)
+    for camera in inputs:
+        camera.outputs = StatePublishers(
+            node, prefix=f"{prefix}/{camera.camera}", publish_scores=publish_scores,
+            camera=camera.camera, aggregate=shared.aggregate)
+    return shared
+
+
+def keep_recognizers(inputs: Sequence[CameraInput], names: Sequence[str]) -> None:
+    """After a (re)load: every camera publishes and counts exactly the recognizers ``names``."""
+    for camera in inputs:
+        if camera.outputs is not None:
+            camera.outputs.keep(names)
+        camera.stats.forget_recognizers_except(names)
+
+
+def close_outputs(inputs: Sequence[CameraInput]) -> None:
+    """Destroy every camera's state publishers and forget its recognizers (cleanup)."""
+    for camera in inputs:
+        if camera.outputs is not None:
+            camera.outputs.destroy()
+        camera.outputs = None
+        camera.stats.forget_recognizers_except(())
+
+
+def camera_reports(inputs: Sequence[CameraInput], now: float) -> list[CameraReport]:
+    """Every camera's input, counters and subscription now, for ``/diagnostics``."""
+    return [CameraReport(camera=camera.camera, topic=camera.topic,
+                         snapshot=camera.stats.snapshot(now),
+                         message_type=camera.frames.message_type,
+                         reliability=camera.frames.reliability) for camera in inputs]

@@ -24,12 +24,13 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-from clip_state_recognition.core.bank import StateResult
+from clip_state_recognition.core.bank import RecognizerBank, StateResult
 from clip_state_recognition.core.runtime_stats import (
     RATE_WINDOW_S,
     RecognizerSnapshot,
     StatsSnapshot,
 )
+from clip_state_recognition.usecases.encoder_setup import EncoderSummary
 
 TRANSPORT_LOSS_WARN = 0.1
 """Warn when more than this fraction of the recent window's frames was lost in transport."""
@@ -89,6 +90,17 @@ class EncoderHealth:
     fatal: bool = False
     was_connected: bool = False
     unprocessed_s: float | None = None
+
+
+def model_report(embedder: Any, bank: RecognizerBank, summary: EncoderSummary, *,
+                 rejected: Sequence[str]) -> ModelReport:
+    """What the node runs now: ``embedder`` scoring ``bank``, the last load's rejections."""
+    return ModelReport(
+        model=embedder.model_ref.describe(), device=summary.device,
+        precision=summary.precision, recognizers=tuple(bank.names),
+        prompts=len(bank.prompt_texts), rejected=tuple(rejected),
+        backend=summary.backend, threads=summary.threads, url=summary.url,
+        fallback=summary.fallback)
 
 
 def key_value(key: str, value: Any) -> KeyValue:

@@ -98,12 +98,19 @@ from rclpy.utilities import remove_ros_args
 from std_srvs.srv import Trigger
 
 from clip_state_recognition.core.bank import RecognizerBank
-from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
+from clip_state_recognition.core.recognizer_file import Recognizer
 from clip_state_recognition.core.runtime_stats import RuntimeStats
 from clip_state_recognition.core.stability import StateFilterBank
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.ros import diagnostics, parameters
-from clip_state_recognition.ros.camera_inputs import CameraInput, camera_inputs
+from clip_state_recognition.ros.camera_inputs import (
+    CameraInput,
+    camera_inputs,
+    camera_reports,
+    close_outputs,
+    keep_recognizers,
+    open_outputs,
+)
 from clip_state_recognition.ros.camera_loop import CameraLoop
 from clip_state_recognition.ros.fault_reports import FaultReporter
 from clip_state_recognition.ros.frame_source import FrameSource
@@ -117,7 +124,12 @@ from clip_state_recognition.usecases.encoder_setup import (
     build_local_embedder,
     check_options,
     encoder_summary,
-    split_by_bundle,
+)
+from clip_state_recognition.usecases.recognizer_loading import (
+    read_recognizers,
+    recognizers_problem,
+    reload_line,
+    running_line,
 )
 from clip_state_recognition.usecases.scoring import (
     FramePipeline,
@@ -238,29 +250,11 @@ class StateRecognizerNode(LifecycleNode):
                                         share_dir=parameters.share_directory())
 
     def _read_recognizers(self, paths: Sequence[Path], embedder: Any) -> list[Recognizer]:
-        """Load the files, log one error per broken file; raise if none is valid.
-
-        A bundle embedder also refuses the recognizers whose prompts it lacks.
-        """
-        model = embedder.model_ref
-        recognizers, errors = load_recognizers(paths, expected_model=model)
-        recognizers, refused = split_by_bundle(recognizers, embedder)
-        self._load_errors = [str(error) for error in errors] + refused
-        for error in self._load_errors:
-            self.get_logger().error(f"recognizer skipped: {error}")
-        for recognizer in recognizers:
-            if not recognizer.fitted:
-                self.get_logger().warning(
-                    f"recognizer '{recognizer.name}' ({recognizer.source}) is not fitted: its "
-                    "threshold is a placeholder; fit it on labelled images (clip-state "
-                    "optimize) before trusting it")
-        if not recognizers:
-            listed = ", ".join(str(path) for path in paths) or "(none given)"
-            raise ClipStateError(
-                f"no valid recognizer in {listed} for model {model.describe()}"
-                + (f" ({len(errors)} rejected, see above)" if errors else "")
-                + "; set the recognizers parameter to recognizer files or folders")
-        return recognizers
+        """Load the files, log one error per broken file; raise if none is valid."""
+        load = read_recognizers(paths, embedder, error=self.get_logger().error,
+                                warning=self.get_logger().warning)
+        self._load_errors = load.rejected
+        return load.require()
 
     def _load_model(self) -> Any:
         """The local embedder (torch is imported here, so that ``--help`` answers at once)."""
@@ -315,33 +309,19 @@ class StateRecognizerNode(LifecycleNode):
         publish_scores = bool(self.get_parameter("publish_scores").value)
         if not self._cameras:
             return StatePublishers(self, prefix=prefix, publish_scores=publish_scores)
-        shared = StatePublishers(self, prefix=prefix, publish_scores=False)
-        for camera in self._cameras:
-            camera.outputs = StatePublishers(
-                self, prefix=f"{prefix}/{camera.camera}", publish_scores=publish_scores,
-                camera=camera.camera, aggregate=shared.aggregate)
-        return shared
+        return open_outputs(self, self._cameras, prefix=prefix, publish_scores=publish_scores)
 
     def _install(self, embedder: Any, bank: RecognizerBank) -> None:
         """Start scoring with ``embedder`` and ``bank`` (under the lock)."""
         self._embedder = embedder
-        self._summary = encoder_summary(embedder, self._encoder_options)
+        self._summary = summary = encoder_summary(embedder, self._encoder_options)
         if self._cameras:
             self._pipeline = CameraBatchPipeline(
                 embedder, bank, cameras=[camera.camera for camera in self._cameras])
         else:
             self._pipeline = FramePipeline(embedder, bank, filters=StateFilterBank())
         self._apply_recognizers(bank)
-        summary = self._summary
-        threads = f", {summary.threads} thread(s)" if summary.threads else ""
-        where = f" at {summary.url}" if summary.url else ""
-        encoded = getattr(embedder, "prompts_encoded", None)
-        prompts = (f"{encoded} prompt(s) encoded" if encoded is not None
-                   else f"{len(bank.prompt_texts)} prompt(s) from the bundle")
-        self.get_logger().info(
-            f"model {embedder.model_ref.describe()} on {summary.device}{where} (backend "
-            f"{summary.backend} {summary.precision}{threads}); {len(bank)} recognizer(s), "
-            f"{prompts}: {', '.join(bank.names)}")
+        self.get_logger().info(running_line(embedder, bank, summary))
 
     def _install_remote(self, client: Any) -> None:
         """Load the recognizers for the server's model and start scoring (inference thread)."""
@@ -420,11 +400,7 @@ class StateRecognizerNode(LifecycleNode):
         """Drop the pipeline, the model and the publishers; empty the CUDA cache if used."""
         with self._lock:
             on_cuda = str(getattr(self._embedder, "device", "cpu")).startswith("cuda")
-            for camera in self._cameras:
-                if camera.outputs is not None:
-                    camera.outputs.destroy()
-                camera.outputs = None
-                camera.stats.forget_recognizers_except(())
+            close_outputs(self._cameras)
             if self._state_outputs is not None:
                 self._state_outputs.destroy()
             self._state_outputs = None
@@ -449,10 +425,7 @@ class StateRecognizerNode(LifecycleNode):
         parameters.declare_stability_parameters(self, bank.names,
                                                 report=self.get_logger().error)
         if self._cameras:
-            for camera in self._cameras:
-                if camera.outputs is not None:
-                    camera.outputs.keep(bank.names)
-                camera.stats.forget_recognizers_except(bank.names)
+            keep_recognizers(self._cameras, bank.names)
         else:
             outputs.keep(bank.names)
         pipeline.swap_bank(bank)
@@ -486,11 +459,7 @@ class StateRecognizerNode(LifecycleNode):
                 return False, f"reload failed, still running {kept}: {error}"
             encoded = getattr(embedder, "prompts_encoded", 0) - before
             self._apply_recognizers(bank)
-        message = (f"loaded {len(bank)} recognizer(s): {', '.join(bank.names)}; "
-                   f"{len(bank.prompt_texts)} prompt(s), {encoded} newly encoded, "
-                   f"{len(bank.prompt_texts) - encoded} cached")
-        if self._load_errors:
-            message += f"; {len(self._load_errors)} rejected: " + " | ".join(self._load_errors)
+        message = reload_line(bank, encoded=encoded, rejected=self._load_errors)
         self.get_logger().info(message)
         return True, message
 
@@ -512,10 +481,7 @@ class StateRecognizerNode(LifecycleNode):
         embedder = getattr(self, "_embedder", None)
         if embedder is None:
             return None
-        recognizers, errors = load_recognizers(self._recognizer_paths(values),
-                                               expected_model=embedder.model_ref)
-        return None if recognizers else "no valid recognizer: " + " | ".join(
-            str(error) for error in errors)
+        return recognizers_problem(self._recognizer_paths(values), embedder)
 
     def _parameters_changed(self, changed: list[Parameter]) -> None:
         if not hasattr(self, "_frames"):
@@ -573,30 +539,20 @@ class StateRecognizerNode(LifecycleNode):
         pipeline, embedder, summary = self._pipeline, self._embedder, self._summary
         report = None
         if pipeline is not None and embedder is not None and summary is not None:
-            bank = pipeline.bank
-            report = diagnostics.ModelReport(
-                model=embedder.model_ref.describe(), device=summary.device,
-                precision=summary.precision, recognizers=tuple(bank.names),
-                prompts=len(bank.prompt_texts), rejected=tuple(self._load_errors),
-                backend=summary.backend, threads=summary.threads, url=summary.url,
-                fallback=summary.fallback)
+            report = diagnostics.model_report(embedder, pipeline.bank, summary,
+                                              rejected=self._load_errors)
+        stamp, stale_after_s = self.get_clock().now().to_msg(), float(
+            self.get_parameter("stale_input_s").value)
         if self._cameras:
-            now = time.monotonic()
             self._diagnostics.publish(diagnostics.cameras_diagnostics(
-                [diagnostics.CameraReport(
-                    camera=camera.camera, topic=camera.topic,
-                    snapshot=camera.stats.snapshot(now),
-                    message_type=camera.frames.message_type,
-                    reliability=camera.frames.reliability) for camera in self._cameras],
-                report, stamp=self.get_clock().now().to_msg(), node_name=self.get_name(),
-                stale_after_s=float(self.get_parameter("stale_input_s").value),
+                camera_reports(self._cameras, time.monotonic()), report, stamp=stamp,
+                node_name=self.get_name(), stale_after_s=stale_after_s,
                 lifecycle_state=self._lifecycle_state))
             return
         self._diagnostics.publish(diagnostics.node_diagnostics(
-            self._stats.snapshot(time.monotonic()), report,
-            stamp=self.get_clock().now().to_msg(), node_name=self.get_name(),
-            topic=self._topic, message_type=self._frames.message_type,
-            stale_after_s=float(self.get_parameter("stale_input_s").value),
+            self._stats.snapshot(time.monotonic()), report, stamp=stamp,
+            node_name=self.get_name(), topic=self._topic,
+            message_type=self._frames.message_type, stale_after_s=stale_after_s,
             lifecycle_state=self._lifecycle_state, reliability=self._frames.reliability,
             encoder=self._remote.health(configured=self._state_outputs is not None)))
 

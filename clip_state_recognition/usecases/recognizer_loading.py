@@ -1,0 +1,108 @@
+"""Loading the node's recognizers for an encoder, and the lines that report it (ROS-free).
+
+The node calls :func:`read_recognizers` at configuration, at ``~/reload`` and once the
+encoder server answers; :func:`running_line` and :func:`reload_line` are the info lines it
+logs (the second is also the ``~/reload`` answer).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from clip_state_recognition.core.bank import RecognizerBank
+from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
+from clip_state_recognition.errors import ClipStateError
+from clip_state_recognition.usecases.encoder_setup import EncoderSummary, split_by_bundle
+
+
+@dataclass(frozen=True)
+class RecognizerLoad:
+    """What :func:`read_recognizers` found.
+
+    Attributes:
+        recognizers: the valid recognizers.
+        rejected: one line per rejected file or recognizer (``/diagnostics`` lists them).
+        problem: why nothing can run (``""`` when some recognizer is valid).
+    """
+
+    recognizers: list[Recognizer]
+    rejected: list[str]
+    problem: str = ""
+
+    def require(self) -> list[Recognizer]:
+        """The valid recognizers.
+
+        Raises:
+            ClipStateError: none is valid, naming the paths and the model.
+        """
+        if self.problem:
+            raise ClipStateError(self.problem)
+        return self.recognizers
+
+
+def read_recognizers(paths: Sequence[Path], embedder: Any, *, error: Callable[[str], Any],
+                     warning: Callable[[str], Any]) -> RecognizerLoad:
+    """Load the files for ``embedder``'s model; log one error per broken file.
+
+    A bundle embedder also refuses the recognizers whose prompts it lacks; an unfitted
+    recognizer is a warning.
+
+    Args:
+        paths: recognizer files or folders.
+        embedder: the encoder (its ``model_ref`` is the model the files must be made for).
+        error: logs one error line.
+        warning: logs one warning line.
+
+    Returns:
+        The valid recognizers, the rejected ones and, when none is valid, why.
+    """
+    model = embedder.model_ref
+    recognizers, errors = load_recognizers(paths, expected_model=model)
+    recognizers, refused = split_by_bundle(recognizers, embedder)
+    rejected = [str(problem) for problem in errors] + refused
+    for problem in rejected:
+        error(f"recognizer skipped: {problem}")
+    for recognizer in recognizers:
+        if not recognizer.fitted:
+            warning(f"recognizer '{recognizer.name}' ({recognizer.source}) is not fitted: its "
+                    "threshold is a placeholder; fit it on labelled images (clip-state "
+                    "optimize) before trusting it")
+    if recognizers:
+        return RecognizerLoad(recognizers, rejected)
+    listed = ", ".join(str(path) for path in paths) or "(none given)"
+    return RecognizerLoad(recognizers, rejected, problem=(
+        f"no valid recognizer in {listed} for model {model.describe()}"
+        + (f" ({len(errors)} rejected, see above)" if errors else "")
+        + "; set the recognizers parameter to recognizer files or folders"))
+
+
+def recognizers_problem(paths: Sequence[Path], embedder: Any) -> str | None:
+    """Why ``paths`` would load no recognizer for ``embedder``'s model (``None``: they load)."""
+    recognizers, errors = load_recognizers(paths, expected_model=embedder.model_ref)
+    return None if recognizers else "no valid recognizer: " + " | ".join(
+        str(error) for error in errors)
+
+
+def running_line(embedder: Any, bank: RecognizerBank, summary: EncoderSummary) -> str:
+    """What the node logs when it starts scoring with ``embedder`` and ``bank``."""
+    threads = f", {summary.threads} thread(s)" if summary.threads else ""
+    where = f" at {summary.url}" if summary.url else ""
+    encoded = getattr(embedder, "prompts_encoded", None)
+    prompts = (f"{encoded} prompt(s) encoded" if encoded is not None
+               else f"{len(bank.prompt_texts)} prompt(s) from the bundle")
+    return (f"model {embedder.model_ref.describe()} on {summary.device}{where} (backend "
+            f"{summary.backend} {summary.precision}{threads}); {len(bank)} recognizer(s), "
+            f"{prompts}: {', '.join(bank.names)}")
+
+
+def reload_line(bank: RecognizerBank, *, encoded: int, rejected: Sequence[str]) -> str:
+    """The answer of a successful reload: what runs, how many prompts were newly encoded."""
+    message = (f"loaded {len(bank)} recognizer(s): {', '.join(bank.names)}; "
+               f"{len(bank.prompt_texts)} prompt(s), {encoded} newly encoded, "
+               f"{len(bank.prompt_texts) - encoded} cached")
+    if rejected:
+        message += f"; {len(rejected)} rejected: " + " | ".join(rejected)
+    return message
