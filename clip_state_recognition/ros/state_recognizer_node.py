@@ -22,7 +22,10 @@ converted to Python; the topic's message type and publishers' reliability follow
 once, scores every recognizer with one matrix product, applies the optional stability filters
 and publishes. The executor only serves services, parameters and timers. The parameter table
 and its checks are in :mod:`~clip_state_recognition.ros.parameters`, every diagnostic message
-is built by :mod:`~clip_state_recognition.ros.diagnostics`.
+is built by :mod:`~clip_state_recognition.ros.diagnostics`; the inference thread's loop is
+:mod:`~clip_state_recognition.ros.inference_loop` (several cameras:
+:mod:`~clip_state_recognition.ros.camera_loop`), recognizer loading
+:mod:`~clip_state_recognition.usecases.recognizer_loading`.
 
 Topics (``P`` is ``state_prefix``, default ``/state``):
   * ``P/<name>`` ``std_msgs/Bool``, reliable + transient local: late subscribers get the
