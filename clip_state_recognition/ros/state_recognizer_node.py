@@ -22,7 +22,10 @@ converted to Python; the topic's message type and publishers' reliability follow
 once, scores every recognizer with one matrix product, applies the optional stability filters
 and publishes. The executor only serves services, parameters and timers. The parameter table
 and its checks are in :mod:`~clip_state_recognition.ros.parameters`, every diagnostic message
-is built by :mod:`~clip_state_recognition.ros.diagnostics`.
+is built by :mod:`~clip_state_recognition.ros.diagnostics`; the inference thread's loop is
+:mod:`~clip_state_recognition.ros.inference_loop` (several cameras:
+:mod:`~clip_state_recognition.ros.camera_loop`), recognizer loading
+:mod:`~clip_state_recognition.usecases.recognizer_loading`.
 
 Topics (``P`` is ``state_prefix``, default ``/state``):
   * ``P/<name>`` ``std_msgs/Bool``, reliable + transient local: late subscribers get the
@@ -98,30 +101,38 @@ from rclpy.utilities import remove_ros_args
 from std_srvs.srv import Trigger
 
 from clip_state_recognition.core.bank import RecognizerBank
-from clip_state_recognition.core.encoder_retry import RetryGate
-from clip_state_recognition.core.image_decode import ImageFieldError
-from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
-from clip_state_recognition.core.runtime_stats import FaultThrottle, RuntimeStats
+from clip_state_recognition.core.recognizer_file import Recognizer
+from clip_state_recognition.core.runtime_stats import RuntimeStats
 from clip_state_recognition.core.stability import StateFilterBank
-from clip_state_recognition.errors import (
-    ClipStateError,
-    EncoderServerError,
-    EncoderUnavailableError,
-    ImageDecodeError,
-)
+from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.ros import diagnostics, parameters
-from clip_state_recognition.ros.camera_inputs import CameraInput, camera_inputs, take_batch
-from clip_state_recognition.ros.frame_source import TAKE_TIMEOUT_S, Frame, FrameSource
+from clip_state_recognition.ros.camera_inputs import (
+    CameraInput,
+    camera_inputs,
+    camera_reports,
+    close_outputs,
+    keep_recognizers,
+    open_outputs,
+)
+from clip_state_recognition.ros.camera_loop import CameraLoop
+from clip_state_recognition.ros.fault_reports import FaultReporter
+from clip_state_recognition.ros.frame_source import FrameSource
 from clip_state_recognition.ros.frame_waiters import FrameWaiters
+from clip_state_recognition.ros.inference_loop import InferenceLoop
+from clip_state_recognition.ros.remote_encoder import RemoteEncoder
 from clip_state_recognition.ros.state_publishers import StatePublishers
 from clip_state_recognition.usecases.cameras import CameraBatchPipeline
 from clip_state_recognition.usecases.encoder_setup import (
     EncoderSummary,
     build_local_embedder,
     check_options,
-    connect_remote,
     encoder_summary,
-    split_by_bundle,
+)
+from clip_state_recognition.usecases.recognizer_loading import (
+    read_recognizers,
+    recognizers_problem,
+    reload_line,
+    running_line,
 )
 from clip_state_recognition.usecases.scoring import (
     FramePipeline,
@@ -131,7 +142,6 @@ from clip_state_recognition.usecases.scoring import (
 
 NODE_NAME = "state_recognizer"
 EXIT_STARTUP_FAILED = 2
-FAULT_REPORT_PERIOD_S = 5.0
 WORKER_JOIN_S = 10.0
 """How long deactivation waits for the inference thread to finish its frame."""
 SHUTDOWN_GRACE_S = 0.3
@@ -167,18 +177,13 @@ class StateRecognizerNode(LifecycleNode):
         self._waiters = FrameWaiters()
         self._load_errors: list[str] = []
         self._stats = RuntimeStats()
-        self._faults = FaultThrottle(FAULT_REPORT_PERIOD_S)
+        self._faults = FaultReporter(self.get_logger())
         self._limiter = RateLimiter(float(self.get_parameter("max_rate_hz").value))
         self._lifecycle_state = "unconfigured"
         self._embedder: Any | None = None
         self._summary: EncoderSummary | None = None
-        self._gate = RetryGate()
-        """When the next attempt at the encoder server may start (``backend`` triton)."""
-        self._encoder_fatal = ""
-        """Why the encoder server cannot be used at all (``""``: it can, or is local)."""
-        self._was_connected = False
-        self._last_progress = time.monotonic()
-        """When a frame was last recognised (or the server connected), for staleness."""
+        self._remote = RemoteEncoder(self._encoder_options, install=self._install_remote,
+                                     logger=self.get_logger(), faults=self._faults)
         self._pipeline: FramePipeline | CameraBatchPipeline | None = None
         self._state_outputs: StatePublishers | None = None
         self._worker: threading.Thread | None = None
@@ -196,10 +201,17 @@ class StateRecognizerNode(LifecycleNode):
             compressed=bool(self.get_parameter("compressed").value),
             max_rate_hz=self._limiter.max_rate_hz)
         """The cameras of ``image_topics`` (empty: the one camera of ``image_topic``)."""
-        self._batches = 0
-        """Batches processed from several cameras (``~/recognize`` waits for the next)."""
         if self._cameras:
             self._topic = ", ".join(camera.topic for camera in self._cameras)
+        self._camera_loop = CameraLoop(
+            self._cameras, topic=self._topic, current=lambda: self._pipeline,
+            waiters=self._waiters, remote=self._remote, faults=self._faults,
+            context_ok=self.context.ok)
+        self._frame_loop = InferenceLoop(
+            self._frames, topic=self._topic,
+            current=lambda: (self._pipeline, self._state_outputs), stats=self._stats,
+            waiters=self._waiters, remote=self._remote, faults=self._faults,
+            context_ok=self.context.ok)
         self._connect()
 
     # --- start-up -------------------------------------------------------------------------
@@ -241,29 +253,11 @@ class StateRecognizerNode(LifecycleNode):
                                         share_dir=parameters.share_directory())
 
     def _read_recognizers(self, paths: Sequence[Path], embedder: Any) -> list[Recognizer]:
-        """Load the files, log one error per broken file; raise if none is valid.
-
-        A bundle embedder also refuses the recognizers whose prompts it lacks.
-        """
-        model = embedder.model_ref
-        recognizers, errors = load_recognizers(paths, expected_model=model)
-        recognizers, refused = split_by_bundle(recognizers, embedder)
-        self._load_errors = [str(error) for error in errors] + refused
-        for error in self._load_errors:
-            self.get_logger().error(f"recognizer skipped: {error}")
-        for recognizer in recognizers:
-            if not recognizer.fitted:
-                self.get_logger().warning(
-                    f"recognizer '{recognizer.name}' ({recognizer.source}) is not fitted: its "
-                    "threshold is a placeholder; fit it on labelled images (clip-state "
-                    "optimize) before trusting it")
-        if not recognizers:
-            listed = ", ".join(str(path) for path in paths) or "(none given)"
-            raise ClipStateError(
-                f"no valid recognizer in {listed} for model {model.describe()}"
-                + (f" ({len(errors)} rejected, see above)" if errors else "")
-                + "; set the recognizers parameter to recognizer files or folders")
-        return recognizers
+        """Load the files, log one error per broken file; raise if none is valid."""
+        load = read_recognizers(paths, embedder, error=self.get_logger().error,
+                                warning=self.get_logger().warning)
+        self._load_errors = load.rejected
+        return load.require()
 
     def _load_model(self) -> Any:
         """The local embedder (torch is imported here, so that ``--help`` answers at once)."""
@@ -298,9 +292,7 @@ class StateRecognizerNode(LifecycleNode):
         return SUCCESS
 
     def _configure(self) -> None:
-        self._gate = RetryGate()
-        self._encoder_fatal = ""
-        self._was_connected = False
+        self._remote.reset()
         if self._encoder_options.remote:
             self._state_outputs = self._make_state_outputs()
             self.get_logger().info(
@@ -320,71 +312,29 @@ class StateRecognizerNode(LifecycleNode):
         publish_scores = bool(self.get_parameter("publish_scores").value)
         if not self._cameras:
             return StatePublishers(self, prefix=prefix, publish_scores=publish_scores)
-        shared = StatePublishers(self, prefix=prefix, publish_scores=False)
-        for camera in self._cameras:
-            camera.outputs = StatePublishers(
-                self, prefix=f"{prefix}/{camera.camera}", publish_scores=publish_scores,
-                camera=camera.camera, aggregate=shared.aggregate)
-        return shared
+        return open_outputs(self, self._cameras, prefix=prefix, publish_scores=publish_scores)
 
     def _install(self, embedder: Any, bank: RecognizerBank) -> None:
         """Start scoring with ``embedder`` and ``bank`` (under the lock)."""
         self._embedder = embedder
-        self._summary = encoder_summary(embedder, self._encoder_options)
+        self._summary = summary = encoder_summary(embedder, self._encoder_options)
         if self._cameras:
             self._pipeline = CameraBatchPipeline(
                 embedder, bank, cameras=[camera.camera for camera in self._cameras])
         else:
             self._pipeline = FramePipeline(embedder, bank, filters=StateFilterBank())
         self._apply_recognizers(bank)
-        summary = self._summary
-        threads = f", {summary.threads} thread(s)" if summary.threads else ""
-        where = f" at {summary.url}" if summary.url else ""
-        encoded = getattr(embedder, "prompts_encoded", None)
-        prompts = (f"{encoded} prompt(s) encoded" if encoded is not None
-                   else f"{len(bank.prompt_texts)} prompt(s) from the bundle")
-        self.get_logger().info(
-            f"model {embedder.model_ref.describe()} on {summary.device}{where} (backend "
-            f"{summary.backend} {summary.precision}{threads}); {len(bank)} recognizer(s), "
-            f"{prompts}: {', '.join(bank.names)}")
+        self.get_logger().info(running_line(embedder, bank, summary))
 
-    def _connect_remote(self) -> None:
-        """One attempt at the encoder server, when the retry gate allows (inference thread).
-
-        On success the recognizers are loaded for the model the server serves; a server down
-        or still loading is retried with backoff (a warning in ``/diagnostics``); a server
-        that is no usable encoder, or serves a model no recognizer was made for, is a
-        configuration error: reported once, not retried.
-        """
-        if self._encoder_fatal or not self._gate.ready():
-            return
-        options = self._encoder_options
-        try:
-            client = self._gate.attempt(lambda: connect_remote(options))
-        except EncoderServerError as error:
-            self._encoder_fatal = str(error)
-            self.get_logger().error(f"encoder server unusable, not retrying: {error}")
-            return
-        if client is None:
-            self._report_fault("encoder", f"encoder server not reachable, retrying: "
-                               f"{self._gate.describe()}")
-            return
-        try:
-            with self._lock:
-                if self._state_outputs is None:
-                    return
-                recognizers = self._read_recognizers(self._recognizer_paths(), client)
-                bank = RecognizerBank.build(recognizers, client)
-                self._was_connected = True
-                self._last_progress = time.monotonic()
-                self._install(client, bank)
-        except EncoderUnavailableError as error:
-            self._gate.failed(error)
-            self._report_fault("encoder", f"encoder server lost while encoding the prompts, "
-                               f"retrying: {self._gate.describe()}")
-        except ClipStateError as error:
-            self._encoder_fatal = str(error)
-            self.get_logger().error(f"cannot recognise with the encoder server: {error}")
+    def _install_remote(self, client: Any) -> None:
+        """Load the recognizers for the server's model and start scoring (inference thread)."""
+        with self._lock:
+            if self._state_outputs is None:
+                return
+            recognizers = self._read_recognizers(self._recognizer_paths(), client)
+            bank = RecognizerBank.build(recognizers, client)
+            self._remote.connected()
+            self._install(client, bank)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Subscribe the camera and start the inference thread."""
@@ -397,7 +347,7 @@ class StateRecognizerNode(LifecycleNode):
             return FAILURE
         self._stopping = threading.Event()
         self._worker = threading.Thread(
-            target=self._run_cameras if self._cameras else self._run_inference,
+            target=self._camera_loop.run if self._cameras else self._frame_loop.run,
             args=(self._stopping,), name="inference", daemon=True)
         self._lifecycle_state = "active"
         self._worker.start()
@@ -453,11 +403,7 @@ class StateRecognizerNode(LifecycleNode):
         """Drop the pipeline, the model and the publishers; empty the CUDA cache if used."""
         with self._lock:
             on_cuda = str(getattr(self._embedder, "device", "cpu")).startswith("cuda")
-            for camera in self._cameras:
-                if camera.outputs is not None:
-                    camera.outputs.destroy()
-                camera.outputs = None
-                camera.stats.forget_recognizers_except(())
+            close_outputs(self._cameras)
             if self._state_outputs is not None:
                 self._state_outputs.destroy()
             self._state_outputs = None
@@ -482,10 +428,7 @@ class StateRecognizerNode(LifecycleNode):
         parameters.declare_stability_parameters(self, bank.names,
                                                 report=self.get_logger().error)
         if self._cameras:
-            for camera in self._cameras:
-                if camera.outputs is not None:
-                    camera.outputs.keep(bank.names)
-                camera.stats.forget_recognizers_except(bank.names)
+            keep_recognizers(self._cameras, bank.names)
         else:
             outputs.keep(bank.names)
         pipeline.swap_bank(bank)
@@ -519,11 +462,7 @@ class StateRecognizerNode(LifecycleNode):
                 return False, f"reload failed, still running {kept}: {error}"
             encoded = getattr(embedder, "prompts_encoded", 0) - before
             self._apply_recognizers(bank)
-        message = (f"loaded {len(bank)} recognizer(s): {', '.join(bank.names)}; "
-                   f"{len(bank.prompt_texts)} prompt(s), {encoded} newly encoded, "
-                   f"{len(bank.prompt_texts) - encoded} cached")
-        if self._load_errors:
-            message += f"; {len(self._load_errors)} rejected: " + " | ".join(self._load_errors)
+        message = reload_line(bank, encoded=encoded, rejected=self._load_errors)
         self.get_logger().info(message)
         return True, message
 
@@ -545,10 +484,7 @@ class StateRecognizerNode(LifecycleNode):
         embedder = getattr(self, "_embedder", None)
         if embedder is None:
             return None
-        recognizers, errors = load_recognizers(self._recognizer_paths(values),
-                                               expected_model=embedder.model_ref)
-        return None if recognizers else "no valid recognizer: " + " | ".join(
-            str(error) for error in errors)
+        return recognizers_problem(self._recognizer_paths(values), embedder)
 
     def _parameters_changed(self, changed: list[Parameter]) -> None:
         if not hasattr(self, "_frames"):
@@ -567,145 +503,6 @@ class StateRecognizerNode(LifecycleNode):
             success, message = self.reload()
             if not success:
                 self.get_logger().error(message)
-
-    # --- frames ---------------------------------------------------------------------------
-
-    def _run_inference(self, stopping: threading.Event) -> None:
-        while not stopping.is_set():
-            if self._encoder_options.remote and self._pipeline is None:
-                self._connect_remote()
-            try:
-                frame = self._frames.next_frame(stopping)
-            except Exception as error:  # noqa: BLE001 - reported; shutdown ends the loop
-                if stopping.is_set() or not self.context.ok():
-                    break
-                self._report_fault("take", f"taking a frame from {self._topic} failed: "
-                                   f"{type(error).__name__}: {error}", error=True)
-                stopping.wait(TAKE_TIMEOUT_S)
-                continue
-            if frame is None:
-                continue
-            try:
-                self._handle(frame)
-            except Exception as error:  # noqa: BLE001 - one bad frame never stops the node
-                if stopping.is_set() or not self.context.ok():
-                    break
-                self._stats.record_failed()
-                self._report_fault("processing", f"frame from {self._topic} failed in the "
-                                   f"model: {type(error).__name__}: {error}", error=True)
-
-    def _handle(self, frame: Frame) -> None:
-        pipeline, outputs = self._pipeline, self._state_outputs
-        if not isinstance(pipeline, FramePipeline) or outputs is None:
-            self._stats.record_dropped()
-            return
-        remote = self._encoder_options.remote
-        if remote and not self._gate.ready():
-            self._stats.record_dropped()
-            return
-        try:
-            processed = pipeline.process(frame.message, source=self._topic)
-        except EncoderUnavailableError as error:
-            self._gate.failed(error)
-            self._stats.record_dropped()
-            self._report_fault("encoder", f"frame dropped, encoder server unreachable: "
-                               f"{self._gate.describe()}")
-            return
-        except ImageDecodeError as error:
-            field_name, fault = ((error.field, error.fault) if isinstance(error, ImageFieldError)
-                                 else ("data", "invalid"))
-            self._stats.record_bad(field_name)
-            self._report_fault(f"bad:{field_name}/{fault}", f"bad image skipped: {error}")
-            return
-        if remote:
-            self._gate.succeeded()
-        self._last_progress = time.monotonic()
-        outputs.publish(frame.message.header, processed)
-        self._stats.record_processed(time.monotonic(), received_at=frame.received_at,
-                                     compute_s=processed.compute_s,
-                                     score_s=processed.score_s,
-                                     results=processed.results, states=processed.states)
-        self._waiters.answer(frame.sequence, frame.message.header, processed.results,
-                             processed.states)
-
-    def _run_cameras(self, stopping: threading.Event) -> None:
-        """The inference loop of several cameras: their waiting frames in one forward pass."""
-        while not stopping.is_set():
-            if self._encoder_options.remote and self._pipeline is None:
-                self._connect_remote()
-            try:
-                frames = take_batch(self._cameras, stopping)
-            except Exception as error:  # noqa: BLE001 - reported; shutdown ends the loop
-                if stopping.is_set() or not self.context.ok():
-                    break
-                self._report_fault("take", f"taking frames from {self._topic} failed: "
-                                   f"{type(error).__name__}: {error}", error=True)
-                stopping.wait(TAKE_TIMEOUT_S)
-                continue
-            if not frames:
-                continue
-            try:
-                self._handle_batch(frames)
-            except Exception as error:  # noqa: BLE001 - one bad batch never stops the node
-                if stopping.is_set() or not self.context.ok():
-                    break
-                for camera in self._cameras:
-                    if camera.camera in frames:
-                        camera.stats.record_failed()
-                self._report_fault("processing", f"frames from {self._topic} failed in the "
-                                   f"model: {type(error).__name__}: {error}", error=True)
-
-    def _handle_batch(self, frames: dict[str, Frame]) -> None:
-        """Decode, embed together, score per camera and publish each camera's states."""
-        pipeline = self._pipeline
-        if not isinstance(pipeline, CameraBatchPipeline):
-            return
-        cameras = {camera.camera: camera for camera in self._cameras}
-        remote = self._encoder_options.remote
-        if remote and not self._gate.ready():
-            for name in frames:
-                cameras[name].stats.record_dropped()
-            return
-        try:
-            batch = pipeline.process({name: frame.message for name, frame in frames.items()},
-                                     sources={name: cameras[name].topic for name in frames})
-        except EncoderUnavailableError as unavailable:
-            self._gate.failed(unavailable)
-            for name in frames:
-                cameras[name].stats.record_dropped()
-            self._report_fault("encoder", f"frames dropped, encoder server unreachable: "
-                               f"{self._gate.describe()}")
-            return
-        if remote:
-            self._gate.succeeded()
-        self._last_progress = time.monotonic()
-        for name, error in batch.bad.items():
-            field_name, fault = ((error.field, error.fault) if isinstance(error, ImageFieldError)
-                                 else ("data", "invalid"))
-            cameras[name].stats.record_bad(field_name)
-            self._report_fault(f"bad:{name}:{field_name}/{fault}", f"bad image skipped: {error}")
-        if not batch.processed:
-            return
-        self._batches += 1
-        for name, processed in batch.processed.items():
-            camera, frame = cameras[name], frames[name]
-            if camera.outputs is not None:
-                camera.outputs.publish(frame.message.header, processed)
-            camera.stats.record_processed(time.monotonic(), received_at=frame.received_at,
-                                          compute_s=processed.compute_s,
-                                          score_s=processed.score_s,
-                                          results=processed.results, states=processed.states)
-        name, processed = next(iter(batch.processed.items()))
-        self._waiters.answer(self._batches, frames[name].message.header, processed.results,
-                             processed.states, camera=name)
-
-    def _report_fault(self, kind: str, text: str, *, error: bool = False) -> None:
-        report, held = self._faults.should_report(kind, time.monotonic())
-        if not report:
-            return
-        if held:
-            text += f" ({held} more like it in the last {FAULT_REPORT_PERIOD_S:g} s)"
-        (self.get_logger().error if error else self.get_logger().warning)(text)
 
     # --- services ---------------------------------------------------------------------------
 
@@ -727,7 +524,8 @@ class StateRecognizerNode(LifecycleNode):
             return response
         timeout = float(self.get_parameter("recognize_timeout_s").value)
         answer = self._waiters.wait(
-            after_sequence=self._batches if self._cameras else self._frames.sequence,
+            after_sequence=(self._camera_loop.batches if self._cameras
+                            else self._frames.sequence),
             timeout_s=timeout)
         response.success = answer is not None
         response.message = answer if answer is not None else (self._not_active() or (
@@ -740,47 +538,26 @@ class StateRecognizerNode(LifecycleNode):
         response.success, response.message = self.reload()
         return response
 
-    def _encoder_health(self) -> diagnostics.EncoderHealth | None:
-        options = self._encoder_options
-        if not options.remote or self._state_outputs is None:
-            return None
-        gate = self._gate
-        return diagnostics.EncoderHealth(
-            backend=options.backend, url=options.triton_url,
-            problem=self._encoder_fatal or (gate.describe() if gate.last_error else ""),
-            fatal=bool(self._encoder_fatal), was_connected=self._was_connected,
-            unprocessed_s=time.monotonic() - self._last_progress)
-
     def _publish_diagnostics(self) -> None:
         pipeline, embedder, summary = self._pipeline, self._embedder, self._summary
         report = None
         if pipeline is not None and embedder is not None and summary is not None:
-            bank = pipeline.bank
-            report = diagnostics.ModelReport(
-                model=embedder.model_ref.describe(), device=summary.device,
-                precision=summary.precision, recognizers=tuple(bank.names),
-                prompts=len(bank.prompt_texts), rejected=tuple(self._load_errors),
-                backend=summary.backend, threads=summary.threads, url=summary.url,
-                fallback=summary.fallback)
+            report = diagnostics.model_report(embedder, pipeline.bank, summary,
+                                              rejected=self._load_errors)
+        stamp, stale_after_s = self.get_clock().now().to_msg(), float(
+            self.get_parameter("stale_input_s").value)
         if self._cameras:
-            now = time.monotonic()
             self._diagnostics.publish(diagnostics.cameras_diagnostics(
-                [diagnostics.CameraReport(
-                    camera=camera.camera, topic=camera.topic,
-                    snapshot=camera.stats.snapshot(now),
-                    message_type=camera.frames.message_type,
-                    reliability=camera.frames.reliability) for camera in self._cameras],
-                report, stamp=self.get_clock().now().to_msg(), node_name=self.get_name(),
-                stale_after_s=float(self.get_parameter("stale_input_s").value),
+                camera_reports(self._cameras, time.monotonic()), report, stamp=stamp,
+                node_name=self.get_name(), stale_after_s=stale_after_s,
                 lifecycle_state=self._lifecycle_state))
             return
         self._diagnostics.publish(diagnostics.node_diagnostics(
-            self._stats.snapshot(time.monotonic()), report,
-            stamp=self.get_clock().now().to_msg(), node_name=self.get_name(),
-            topic=self._topic, message_type=self._frames.message_type,
-            stale_after_s=float(self.get_parameter("stale_input_s").value),
+            self._stats.snapshot(time.monotonic()), report, stamp=stamp,
+            node_name=self.get_name(), topic=self._topic,
+            message_type=self._frames.message_type, stale_after_s=stale_after_s,
             lifecycle_state=self._lifecycle_state, reliability=self._frames.reliability,
-            encoder=self._encoder_health()))
+            encoder=self._remote.health(configured=self._state_outputs is not None)))
 
     # --- shutdown ---------------------------------------------------------------------------
 
