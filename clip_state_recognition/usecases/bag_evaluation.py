@@ -15,7 +15,7 @@ Labels (:mod:`~clip_state_recognition.bags.labels`) are looked up at each frame'
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +27,7 @@ from clip_state_recognition.core.embedders import ImageEmbedder
 from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.core.stability import StabilityConfig, StateFilterBank
 from clip_state_recognition.errors import ImageDecodeError
-from clip_state_recognition.offline.confusion import count_confusion
+from clip_state_recognition.offline.confusion import Confusion, count_confusion
 from clip_state_recognition.usecases.scoring import ScoringBank, score_embeddings
 
 DEFAULT_BATCH_SIZE = 16
@@ -65,40 +65,22 @@ class SkippedFrame:
 
 
 @dataclass(frozen=True)
-class StateAccuracy:
-    """How one recognizer did against the ground truth.
+class StateAccuracy(Confusion):
+    """How one recognizer did against the ground truth: a :class:`Confusion` of the frames
+    where its state is in view, with the state's name and the frames not scored.
 
     Attributes:
         name: The state (recognizer) name.
-        true_positives: Frames labelled true and decided true.
-        true_negatives: Frames labelled false and decided false.
-        false_positives: Frames labelled false but decided true.
-        false_negatives: Frames labelled true but decided false.
         out_of_view: Decided frames where the state is not labelled (not scored).
     """
 
-    name: str
-    true_positives: int = 0
-    true_negatives: int = 0
-    false_positives: int = 0
-    false_negatives: int = 0
+    name: str = ""
     out_of_view: int = 0
 
     @property
     def frames(self) -> int:
         """Scored frames."""
-        return (self.true_positives + self.true_negatives + self.false_positives
-                + self.false_negatives)
-
-    @property
-    def correct(self) -> int:
-        """Correctly decided frames."""
-        return self.true_positives + self.true_negatives
-
-    @property
-    def accuracy(self) -> float | None:
-        """``correct / frames``, or ``None`` when no frame was scored."""
-        return self.correct / self.frames if self.frames else None
+        return self.total
 
     def to_dict(self) -> dict[str, Any]:
         """Counts and accuracy as plain values (for JSON)."""
@@ -322,9 +304,8 @@ def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool]]], truth: 
     for name, pairs in labelled.items():
         confusion = count_confusion([label for label, _ in pairs],
                                     [decided for _, decided in pairs])
-        per_state[name] = StateAccuracy(name, confusion.true_positives,
-                                        confusion.true_negatives, confusion.false_positives,
-                                        confusion.false_negatives, out_of_view[name])
+        per_state[name] = StateAccuracy(**asdict(confusion), name=name,
+                                        out_of_view=out_of_view[name])
     return per_state
 
 

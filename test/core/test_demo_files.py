@@ -76,7 +76,7 @@ def test_the_summary_compares_the_runs_and_says_whether_the_goal_is_met():
     def run(key: str, correct: int, flips: int) -> demo.LoopRun:
         frames = tuple(NodeFrame(stamp_ns=index, states={"door": index % 2 == 0},
                                  scores={}, raw_states={}) for index in range(flips + 1))
-        per_state = {"door": StateAccuracy("door", true_positives=correct,
+        per_state = {"door": StateAccuracy(name="door", true_positives=correct,
                                            false_negatives=24 - correct)}
         return demo.LoopRun(key, key, demo.DemoResult(frames, 24, per_state, {}))
 
