@@ -45,7 +45,7 @@ setup(
     entry_points={
         "console_scripts": [
             f"clip-state = {PACKAGE}.cli.main:main",
-            f"state_recognizer = {PACKAGE}.ros.state_recognizer_node:main",
+            f"state_recognizer = {PACKAGE}.ros.node_main:main",
         ],
     },
 )

@@ -22,24 +22,20 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 from clip_state_recognition.bench.embedding import photo_like_frame
-from clip_state_recognition.bench.node import (
-    DDS_PROFILE,
-    REPO,
-    _cpu_seconds,
-    _resident_mb,
-    _stop,
-    _write_recognizers,
-)
-from clip_state_recognition.core.image_decode import encode_image_fields
+from clip_state_recognition.bench.node_runs import (cpu_seconds, image_message,
+                                                    measure_in_work_folder, model_arguments,
+                                                    resident_mb, start_recognizer_node, stop_nodes,
+                                                    write_recognizers)
 from clip_state_recognition.core.model_spec import ModelSpec
+from clip_state_recognition.ros.spinning_node import SpinningNode
 
 CAMERA_RATE_HZ = 10.0
 CAMERA_COUNTS = (1, 2, 4)
@@ -61,37 +57,20 @@ class SetupResult:
         return sum(self.per_camera_fps)
 
 
-class _Publishers:
+class _Publishers(SpinningNode):
     """This process's rclpy side: one image publisher per camera, every node's ``~/states``."""
 
     def __init__(self, cameras: int) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import Image
 
-        self.rclpy = rclpy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = Node("bench_cameras", context=self.context)
+        super().__init__("bench_cameras")
         self.reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.topics = [f"/bench/cam{index}/image_raw" for index in range(cameras)]
         self.publishers = [self.node.create_publisher(Image, topic, self.reliable)
                            for topic in self.topics]
         self.lock = threading.Lock()
         self.counts: dict[str, int] = {}
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - shutting down
-                return
 
     def watch_states(self, node_name: str, *, camera: str | None) -> None:
         """Count ``/<node_name>/states`` messages per camera (``camera``: a one-camera node)."""
@@ -113,30 +92,10 @@ class _Publishers:
     def subscribed(self) -> bool:
         return all(publisher.get_subscription_count() > 0 for publisher in self.publishers)
 
-    def close(self) -> None:
-        self.node.destroy_node()
-        self.rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5)
 
-
-def _start(arguments: list[str], log: Path) -> subprocess.Popen:
-    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1"),
-           "PYTHONPATH": os.pathsep.join(
-               [str(REPO)] + [p for p in [os.environ.get("PYTHONPATH")] if p])}
-    with open(log, "wb") as output:
-        return subprocess.Popen(
-            [sys.executable, "-m", "clip_state_recognition.ros.state_recognizer_node",
-             "--ros-args", *arguments], env=env, stdout=output, stderr=subprocess.STDOUT)
-
-
-def _model_arguments(spec: ModelSpec, recognizers: list[Path]) -> list[str]:
-    arguments = ["-p", "image_reliability:=reliable",
-                 "-p", "recognizers:=[" + ",".join(f"'{p}'" for p in recognizers) + "]",
-                 "-p", f"model_name:={spec.name}",
-                 "-p", f"model_pretrained:={spec.pretrained or 'none'}"]
-    if spec.config is not None:
-        arguments += ["-p", f"model_config:={spec.config}"]
-    return arguments
+def _start(arguments: list[str], log: Path) -> subprocess.Popen[bytes]:
+    return start_recognizer_node(
+        arguments, log, environment={"OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")})
 
 
 def _stream(side: _Publishers, message: Any, seconds: float) -> None:
@@ -153,13 +112,11 @@ def _stream(side: _Publishers, message: Any, seconds: float) -> None:
 
 def _measure(*, cameras: int, one_node: bool, spec: ModelSpec, recognizers: list[Path],
              work: Path, seconds: float) -> SetupResult:
-    from sensor_msgs.msg import Image
-
     side = _Publishers(cameras)
-    processes: list[subprocess.Popen] = []
+    processes: list[subprocess.Popen[bytes]] = []
     names = [f"cam{index}" for index in range(cameras)]
     try:
-        common = _model_arguments(spec, recognizers)
+        common = model_arguments(spec, recognizers)
         if one_node:
             entries = ",".join(f"'{name}:{topic}'" for name, topic in zip(names, side.topics))
             processes.append(_start([*common, "-r", "__node:=bench_multi",
@@ -178,18 +135,16 @@ def _measure(*, cameras: int, one_node: bool, spec: ModelSpec, recognizers: list
             if time.monotonic() > deadline or any(p.poll() is not None for p in processes):
                 raise RuntimeError(f"the nodes did not subscribe; see the logs in {work}")
             time.sleep(0.1)
-        message = Image(**encode_image_fields(photo_like_frame(*SIZE), "rgb8"))
-        message.header.frame_id = "bench_camera"
+        message = image_message(photo_like_frame(*SIZE))
         _stream(side, message, 4.0)
         time.sleep(1.0)
-        before, cpu_before = side.snapshot(), sum(_cpu_seconds(p.pid) for p in processes)
+        before, cpu_before = side.snapshot(), sum(cpu_seconds(p.pid) for p in processes)
         _stream(side, message, seconds)
         time.sleep(1.0)
-        after, cpu_after = side.snapshot(), sum(_cpu_seconds(p.pid) for p in processes)
-        resident = sum(_resident_mb(p.pid) for p in processes)
+        after, cpu_after = side.snapshot(), sum(cpu_seconds(p.pid) for p in processes)
+        resident = sum(resident_mb(p.pid) for p in processes)
     finally:
-        for process in processes:
-            _stop(process)
+        stop_nodes(processes)
         side.close()
     processed = [after.get(name, 0) - before.get(name, 0) for name in names]
     total = sum(processed)
@@ -202,12 +157,11 @@ def _measure(*, cameras: int, one_node: bool, spec: ModelSpec, recognizers: list
 
 def run(*, quick: bool) -> str:
     """Measure and return the Markdown section."""
-    os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 101))
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    for variable in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
-        os.environ.setdefault(variable, str(DDS_PROFILE))
+    return measure_in_work_folder(partial(_run, quick=quick), prefix="bench_cameras_")
+
+
+def _run(work: Path, *, quick: bool) -> str:
     seconds = 8.0 if quick else 20.0
-    work = Path(tempfile.mkdtemp(prefix="bench_cameras_"))
     models = [("ViT-B-32 (random weights)", ModelSpec(name="ViT-B-32", pretrained=None))]
     if not quick:
         models.append(("fixture-sized tiny model", ModelSpec.tiny_random()))
@@ -221,14 +175,13 @@ def run(*, quick: bool) -> str:
         f"single-camera nodes; {threads} torch thread(s) per node process, {seconds:.0f} s "
         "per set-up after a 4 s warm-up, the set-ups one after the other. CPU ms/frame: "
         "CPU time of all node processes (every thread) per processed frame; RSS: all node "
-        f"processes together. The machine's {os.cpu_count()} cores are shared with other "
-        "work (1-minute load average at the start: "
-        f"{os.getloadavg()[0]:.1f}), so frames/s move with that load, CPU per frame much "
-        "less.",
+        f"processes together. The machine has {os.cpu_count()} cores (1-minute load average "
+        f"at the start: {os.getloadavg()[0]:.1f}); frames/s move with other load on it, CPU "
+        "per frame much less.",
         "",
     ]
     for model_label, spec in models:
-        recognizers = _write_recognizers(work / spec.name.replace("/", "_"), spec, 3)
+        recognizers = write_recognizers(work / spec.name.replace("/", "_"), spec, 3)
         results: list[SetupResult] = []
         for cameras in CAMERA_COUNTS:
             for one_node in (True, False):

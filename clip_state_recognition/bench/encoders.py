@@ -43,6 +43,20 @@ VIT = ModelSpec(name="ViT-B-32", pretrained=None)
 THREADS = (1, 2)
 BATCHES = (1, 4)
 MAX_LISTED_DIFFERENCES = 8
+ROUNDS = 20
+QUICK_ROUNDS = 5
+NOT_OFFERED = (
+    "Variants tried and not offered (measured on 2026-12-15 on a 2-core Xeon VM with AVX-512 "
+    "VNNI, AVX-512 BF16 and AMX, while other work loaded it; not re-measured by this "
+    "section): OpenVINO running the dynamically quantised ONNX graph ran at 0.62x the speed "
+    "of torch fp32 (ViT-B-32, 1 thread, batch 1), so OpenVINO has no int8 precision. The "
+    "int8 variants, compared on the fixture model by the demo-bag frames on which all 12 "
+    "recognizers decide as torch fp32 does: per-tensor dynamic weights 95.3 %, per-channel "
+    "dynamic weights 97.5 % (the one shipped), per-channel weights on the MLP matrices only "
+    "98.6 % (speed not measured; not shipped), static QDQ quantisation calibrated on the "
+    "fixture D_opt renders 65.9 % (embedding cosine 0.978): static calibration is much "
+    "worse, so it is not offered.")
+"""What was tried and rejected: facts of a dated experiment, not figures of this run."""
 
 
 def _pairs() -> list[tuple[str, str]]:
@@ -72,7 +86,7 @@ def _timing_rows(label: str, spec: ModelSpec, cache_dir: Path, *, quick: bool) -
     embedder = ClipEmbedder(spec, device="cpu", threads=1)
     bf16_model = copy.deepcopy(embedder.model).to(torch.bfloat16)
     pixels = preprocess_batch(probe_frames(4, height=480, width=640), embedder.preprocess_config)
-    repeats = 5 if quick else 20
+    repeats = QUICK_ROUNDS if quick else ROUNDS
     durations: dict[tuple[str, str, int, int], list[float]] = {}
     for threads in THREADS:
         encoders = {pair: _encoder(embedder, bf16_model, *pair, threads, cache_dir)
@@ -197,10 +211,10 @@ def run(*, quick: bool) -> str:
         "bf16 is the whole model in bfloat16; OpenVINO fp32 is `INFERENCE_PRECISION_HINT: "
         "f32` (what a CPU without AMX/VNNI gets at strict fp32), bf16 its bf16 hint (AMX "
         "here); int8 is dynamic per-channel int8 weights (onnxruntime.quantization), the "
-        "rest at f32. The backends are timed round-robin (one call each in turn, 20 rounds) so "
-        "that load from other processes hits them alike; two threads on this shared 2-core "
-        "machine are often slower than one (other processes compete for the second core): "
-        "read the 1-thread columns first.",
+        "rest at f32. The backends are timed round-robin (one call each in turn, "
+        f"{QUICK_ROUNDS if quick else ROUNDS} rounds) so that load from other processes hits "
+        "them alike; where other processes compete for the cores, two threads can be slower "
+        "than one: the 1-thread columns are the steadier comparison.",
         "",
         f"| model | backend | precision | {header} |",
         "|---|---|---|" + "---|" * (len(THREADS) * len(BATCHES)),
@@ -228,5 +242,7 @@ def run(*, quick: bool) -> str:
         "-> with the backend):",
         "",
         *differences,
+        "",
+        NOT_OFFERED,
     ]
     return "\n".join(lines) + "\n"

@@ -24,67 +24,36 @@ import dataclasses
 import os
 import statistics
 import subprocess
-import sys
-import tempfile
 import threading
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from clip_state_recognition.bench.embedding import photo_like_frame
-from clip_state_recognition.core.image_decode import encode_image_fields
+from clip_state_recognition.bench.node_runs import (cpu_seconds, image_message,
+                                                    measure_in_work_folder, model_arguments,
+                                                    resident_mb, start_recognizer_node, stop_nodes,
+                                                    write_recognizers)
 from clip_state_recognition.core.model_spec import ModelSpec
-from clip_state_recognition.core.recognizer_file import load_recognizers, save_recognizer
+from clip_state_recognition.ros.spinning_node import SpinningNode
 
-REPO = Path(__file__).resolve().parents[2]
-SHIPPED = REPO / "recognizers" / "vit_b32"
-DDS_PROFILE = REPO / "config" / "fastdds_large_shm.xml"
 INPUT_RATE_HZ = 30.0
 SIZES = ((480, 640), (1080, 1920))
 NODE = "/state_recognizer"
 
 
-def _write_recognizers(folder: Path, spec: ModelSpec, count: int) -> list[Path]:
-    """``count`` recognizers for ``spec`` made from the shipped prompt sets (renamed)."""
-    shipped, errors = load_recognizers([SHIPPED])
-    if errors or not shipped:
-        raise RuntimeError(f"cannot read the shipped recognizers in {SHIPPED}: {errors}")
-    folder.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for index in range(count):
-        base = shipped[index % len(shipped)]
-        recognizer = dataclasses.replace(base, name=f"{base.name}_{index}",
-                                         model=spec.model_ref())
-        path = folder / f"{recognizer.name}.yaml"
-        save_recognizer(recognizer, path)
-        paths.append(path)
-    return paths
-
-
-def _resident_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
-
-
-class _Bench:
+class _Bench(SpinningNode):
     """This process's rclpy side: a publisher, the node's outputs, a background executor."""
 
     def __init__(self) -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import Image
 
-        self.rclpy = rclpy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = Node("bench_node_publisher", context=self.context)
+        super().__init__("bench_node_publisher")
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                                   durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -98,17 +67,6 @@ class _Bench:
         self.node.create_subscription(DiagnosticArray, "/diagnostics",
                                       self.diagnostics.append, reliable)
         self._bool_subscription: Any = None
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - shutting down
-                return
 
     def _on_aggregate(self, message: Any) -> None:
         with self.lock:
@@ -123,13 +81,6 @@ class _Bench:
         self.bools = []
         self._bool_subscription = self.node.create_subscription(
             Bool, topic, lambda message: self.bools.append(time.perf_counter()), self.latched)
-
-    def image(self, rgb: np.ndarray) -> Any:
-        from sensor_msgs.msg import Image
-
-        message = Image(**encode_image_fields(rgb, "rgb8"))
-        message.header.frame_id = "bench_camera"
-        return message
 
     def publish(self, message: Any, stamp_ns: int) -> float:
         message.header.stamp.sec, message.header.stamp.nanosec = divmod(stamp_ns, 10**9)
@@ -166,40 +117,19 @@ class _Bench:
                     return {pair.key: pair.value for pair in status.values}
         return {}
 
-    def close(self) -> None:
-        self.node.destroy_node()
-        self.rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5)
 
-
-def _start_node(spec: ModelSpec, recognizers: list[Path], log: Path) -> subprocess.Popen:
-    arguments = ["-p", "image_topic:=/bench/image_raw", "-p", "image_reliability:=reliable",
-                 "-p", "recognizers:=[" + ",".join(f"'{p}'" for p in recognizers) + "]",
-                 "-p", f"model_name:={spec.name}",
-                 "-p", f"model_pretrained:={spec.pretrained or 'none'}"]
-    if spec.config is not None:
-        arguments += ["-p", f"model_config:={spec.config}"]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-        [str(REPO)] + [p for p in [os.environ.get("PYTHONPATH")] if p])}
-    with open(log, "wb") as output:
-        return subprocess.Popen(
-            [sys.executable, "-m", "clip_state_recognition.ros.state_recognizer_node",
-             "--ros-args", *arguments], env=env, stdout=output, stderr=subprocess.STDOUT)
-
-
-def _stop(process: subprocess.Popen) -> int:
-    process.terminate()
-    try:
-        return process.wait(timeout=30)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        return process.wait()
+def _start_node(spec: ModelSpec, recognizers: list[Path], log: Path
+                ) -> subprocess.Popen[bytes]:
+    return start_recognizer_node(
+        [*model_arguments(spec, recognizers), "-p", "image_topic:=/bench/image_raw",
+         "-p", "backend:=torch"], log)
 
 
 def _wait_ready(bench: _Bench, process: subprocess.Popen, log: Path, timeout: float) -> None:
     if not bench.wait(lambda: bench.publisher.get_subscription_count() > 0
                       or process.poll() is not None, timeout):
-        raise RuntimeError(f"the node did not subscribe within {timeout} s; see {log}")
+        raise RuntimeError(f"the node did not subscribe within {timeout} s:\n"
+                           f"{log.read_text(errors='replace')[-2000:]}")
     if process.poll() is not None:
         raise RuntimeError(f"the node exited ({process.returncode}):\n"
                            f"{log.read_text()[-2000:]}")
@@ -218,18 +148,12 @@ class _Stream:
         return 1e3 * self.node_cpu_s / self.processed if self.processed else float("nan")
 
 
-def _cpu_seconds(pid: int) -> float:
-    """User + system CPU time of every thread of process ``pid``."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def _stream(bench: _Bench, process: subprocess.Popen, message: Any, *, rate_hz: float,
             seconds: float) -> _Stream:
     """Publish at ``rate_hz`` for ``seconds``; what the node processed meanwhile."""
     with bench.lock:
         start_index = len(bench.aggregates)
-    cpu_before = _cpu_seconds(process.pid)
+    cpu_before = cpu_seconds(process.pid)
     period = 1.0 / rate_hz
     begin = time.perf_counter()
     count = 0
@@ -238,7 +162,7 @@ def _stream(bench: _Bench, process: subprocess.Popen, message: Any, *, rate_hz: 
         count += 1
         time.sleep(max(0.0, begin + count * period - time.perf_counter()))
     bench.wait(lambda: False, 1.0)
-    cpu = _cpu_seconds(process.pid) - cpu_before
+    cpu = cpu_seconds(process.pid) - cpu_before
     with bench.lock:
         window = bench.aggregates[start_index:]
     fps = (len(window) - 1) / (window[-1][0] - window[0][0]) if len(window) >= 2 else 0.0
@@ -286,7 +210,7 @@ def _memory(bench: _Bench, process: subprocess.Popen, message: Any, *, frames: i
         with bench.lock:
             processed = len(bench.aggregates) - start_index
         if processed >= marks[0]:
-            samples.append((processed, _resident_mb(process.pid)))
+            samples.append((processed, resident_mb(process.pid)))
             marks.pop(0)
     return samples
 
@@ -302,7 +226,7 @@ def _throughput(bench: _Bench, process: subprocess.Popen, embedder: Any, *, seco
     vga_encoder = float("nan")
     for height, width in SIZES:
         rgb = photo_like_frame(height, width)
-        message = bench.image(rgb)
+        message = image_message(rgb)
         _stream(bench, process, message, rate_hz=INPUT_RATE_HZ, seconds=2.0)
         encoder_rates, encoder_cpu, node_rates, node_cpu, ratios = [], [], [], [], []
         for _ in range(rounds):
@@ -348,10 +272,10 @@ def _marginal(bench: _Bench, process: subprocess.Popen, message: Any,
 
 def run(*, quick: bool) -> str:
     """Measure and return the Markdown section."""
-    os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 101))
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    for variable in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
-        os.environ.setdefault(variable, str(DDS_PROFILE))
+    return measure_in_work_folder(partial(_run, quick=quick), prefix="bench_node_")
+
+
+def _run(work: Path, *, quick: bool) -> str:
     import torch
 
     from clip_state_recognition.core.embedding import ClipEmbedder
@@ -363,9 +287,8 @@ def run(*, quick: bool) -> str:
     rounds = 2 if quick else 4
     spec = ModelSpec(name="ViT-B-32", pretrained=None)
     tiny = ModelSpec.tiny_random()
-    work = Path(tempfile.mkdtemp(prefix="bench_node_"))
-    sets = {"1": _write_recognizers(work / "one", spec, 1),
-            "50": _write_recognizers(work / "fifty", spec, 50)}
+    sets = {"1": write_recognizers(work / "one", spec, 1),
+            "50": write_recognizers(work / "fifty", spec, 50)}
     embedder = ClipEmbedder(spec, device="auto")
     bench = _Bench()
     try:
@@ -376,7 +299,7 @@ def run(*, quick: bool) -> str:
             rows, vga_encoder = _throughput(bench, process, embedder, seconds=seconds,
                                             rounds=rounds)
             vga_rgb = photo_like_frame(480, 640)
-            vga = bench.image(vga_rgb)
+            vga = image_message(vga_rgb)
             flood_hz = min(200.0, max(INPUT_RATE_HZ, 2 * vga_encoder))
             marginal = _marginal(bench, process, vga, sets, rate_hz=flood_hz,
                                  seconds=seconds, rounds=rounds)
@@ -386,14 +309,14 @@ def run(*, quick: bool) -> str:
             _, encoder_seconds, _ = _encoder_fps(embedder, vga_rgb, repeats=10)
             latencies = _latency(bench, vga, frames=10 if quick else 40)
         finally:
-            vit_status = _stop(process)
+            vit_status = stop_nodes([process])[0]
         log = work / "node_tiny.log"
-        process = _start_node(tiny, _write_recognizers(work / "tiny", tiny, 10), log)
+        process = _start_node(tiny, write_recognizers(work / "tiny", tiny, 10), log)
         try:
             _wait_ready(bench, process, log, 300)
             memory = _memory(bench, process, vga, frames=1000 if quick else 5000)
         finally:
-            tiny_status = _stop(process)
+            tiny_status = stop_nodes([process])[0]
     finally:
         bench.close()
     one, fifty = marginal["1"], marginal["50"]
@@ -402,9 +325,10 @@ def run(*, quick: bool) -> str:
     lines = [
         "## Node",
         "",
-        f"`state_recognizer` as a subprocess on {embedder.device}, fp32, "
-        f"{torch.get_num_threads()} torch thread(s), ViT-B-32 with random weights, reliable "
-        "image QoS, frames published by this process over Fast DDS with "
+        f"`state_recognizer` as a subprocess on {embedder.device}, torch fp32 "
+        "(`backend:=torch`, the bare encoder's backend; the others: \"Node per encoder "
+        f"backend\"), {torch.get_num_threads()} torch thread(s), ViT-B-32 with random weights, "
+        "reliable image QoS, frames published by this process over Fast DDS with "
         "`config/fastdds_large_shm.xml` (whole frames through shared memory). Both "
         f"processes share the machine's {os.cpu_count()} cores (1-minute load average at "
         f"the end: {load:.1f}); wall-clock rates depend on what else runs, CPU time per "

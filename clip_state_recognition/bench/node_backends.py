@@ -18,23 +18,26 @@ from __future__ import annotations
 import os
 import statistics
 import subprocess
-import sys
-import tempfile
 import threading
 import time
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from clip_state_recognition.bench.embedding import photo_like_frame
-from clip_state_recognition.bench.node import (DDS_PROFILE, INPUT_RATE_HZ, REPO, SIZES,
-                                               _cpu_seconds, _resident_mb, _write_recognizers)
+from clip_state_recognition.bench.node import INPUT_RATE_HZ, SIZES
+from clip_state_recognition.bench.node_runs import (cpu_seconds, image_message,
+                                                    measure_in_work_folder, model_arguments,
+                                                    resident_mb, start_recognizer_node, stop_nodes,
+                                                    write_recognizers)
 from clip_state_recognition.core.encoders import backend_installed, default_threads
-from clip_state_recognition.core.image_decode import encode_image_fields
+from clip_state_recognition.core.encoders.parity import REDUCED_MIN_COSINE
 from clip_state_recognition.core.model_spec import ModelSpec
+from clip_state_recognition.ros.spinning_node import SpinningNode
 
+CAPPED_SHARE = 0.95
+"""A node processing this share of the input rate is limited by its input, not its encoder."""
 START_TIMEOUT_S = 900.0
 """First start exports and checks the tower (a minute or two per backend here)."""
 
@@ -45,6 +48,11 @@ class Variant:
 
     label: str
     parameters: tuple[str, ...]
+
+    @property
+    def reported(self) -> str:
+        """What the node says it runs in ``/diagnostics`` when it did not fall back."""
+        return self.label.replace("bundle ", "bundle:", 1)
 
 
 @dataclass
@@ -71,21 +79,15 @@ def variants(bundle: Path | None) -> list[Variant]:
     return found
 
 
-class _Bench:
+class _Bench(SpinningNode):
     """A publisher per node topic and a subscriber to each node's ``~/states``."""
 
     def __init__(self, count: int) -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.node import Node
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import Image
 
-        self.rclpy = rclpy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = Node("bench_backends_publisher", context=self.context)
+        super().__init__("bench_backends_publisher")
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.lock = threading.Lock()
         self.publishers = [self.node.create_publisher(Image, f"/bench_{index}/image_raw",
@@ -97,17 +99,6 @@ class _Bench:
                                           self._states_callback(index), reliable)
         self.node.create_subscription(DiagnosticArray, "/diagnostics",
                                       self.diagnostics.append, reliable)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - shutting down
-                return
 
     def _states_callback(self, index: int) -> Any:
         def on_states(message: Any) -> None:  # noqa: ARG001 - counted, not read
@@ -123,28 +114,16 @@ class _Bench:
                     return {pair.key: pair.value for pair in status.values}
         return {}
 
-    def close(self) -> None:
-        self.node.destroy_node()
-        self.rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5)
-
 
 def _start(index: int, variant: Variant, spec: ModelSpec, recognizer: Path, *, threads: int,
            cache: Path, log: Path) -> subprocess.Popen[bytes]:
-    arguments = ["-r", f"__node:=bench_node_{index}",
+    arguments = [*model_arguments(spec, [recognizer]), "-r", f"__node:=bench_node_{index}",
                  "-p", f"image_topic:=/bench_{index}/image_raw",
-                 "-p", "image_reliability:=reliable", "-p", f"recognizers:=['{recognizer}']",
-                 "-p", f"model_name:={spec.name}", "-p", "model_pretrained:=none",
                  "-p", f"threads:={threads}", "-p", f"encoder_cache_dir:={cache}",
                  "-p", "device:=cpu"]
     for parameter in variant.parameters:
         arguments += ["-p", parameter]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-        [str(REPO)] + [p for p in [os.environ.get("PYTHONPATH")] if p])}
-    with open(log, "wb") as output:
-        return subprocess.Popen(
-            [sys.executable, "-m", "clip_state_recognition.ros.state_recognizer_node",
-             "--ros-args", *arguments], env=env, stdout=output, stderr=subprocess.STDOUT)
+    return start_recognizer_node(arguments, log)
 
 
 def _stream(bench: _Bench, index: int, pid: int, message: Any, *, seconds: float
@@ -152,7 +131,7 @@ def _stream(bench: _Bench, index: int, pid: int, message: Any, *, seconds: float
     """Publish to node ``index`` at the input rate; (processed fps, CPU ms per frame)."""
     with bench.lock:
         first = len(bench.processed[index])
-    cpu_before = _cpu_seconds(pid)
+    cpu_before = cpu_seconds(pid)
     period = 1.0 / INPUT_RATE_HZ
     begin = time.perf_counter()
     count = 0
@@ -162,7 +141,7 @@ def _stream(bench: _Bench, index: int, pid: int, message: Any, *, seconds: float
         count += 1
         time.sleep(max(0.0, begin + count * period - time.perf_counter()))
     time.sleep(1.0)
-    cpu = _cpu_seconds(pid) - cpu_before
+    cpu = cpu_seconds(pid) - cpu_before
     with bench.lock:
         window = bench.processed[index][first:]
     fps = (len(window) - 1) / (window[-1] - window[0]) if len(window) >= 2 else 0.0
@@ -182,17 +161,16 @@ def _export_bundle(spec: ModelSpec, recognizer: Path, folder: Path, cache: Path)
 
 def run(*, quick: bool) -> str:
     """Measure and return the Markdown section."""
-    os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 101))
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    for variable in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
-        os.environ.setdefault(variable, str(DDS_PROFILE))
+    return measure_in_work_folder(partial(_run, quick=quick), prefix="bench_node_backends_")
+
+
+def _run(work: Path, *, quick: bool) -> str:
     seconds = 6.0 if quick else 16.0
     rounds = 2 if quick else 3
     threads = int(os.environ.get("CLIP_STATE_BENCH_THREADS", "0") or 0) or default_threads()
     spec = ModelSpec(name="ViT-B-32", pretrained=None)
-    work = Path(tempfile.mkdtemp(prefix="bench_node_backends_"))
     cache = Path(os.environ.get("CLIP_STATE_CACHE_DIR") or work / "cache")
-    recognizer = _write_recognizers(work / "one", spec, 1)[0]
+    recognizer = write_recognizers(work / "one", spec, 1)[0]
     bundle = _export_bundle(spec, recognizer, work / "bundle", cache) if backend_installed(
         "onnxruntime") else None
     configurations = variants(bundle)
@@ -214,7 +192,7 @@ def run(*, quick: bool) -> str:
                                        f"\n{log[-2000:]}")
                 time.sleep(0.2)
         for height, width in SIZES:
-            message = _image(photo_like_frame(height, width))
+            message = image_message(photo_like_frame(height, width))
             for index, process in enumerate(processes):
                 _stream(bench, index, process.pid, message, seconds=1.5)
             for _ in range(rounds):
@@ -226,28 +204,112 @@ def run(*, quick: bool) -> str:
                     entry.cpu_ms.append(cpu_ms)
         time.sleep(1.5)
         for index, process in enumerate(processes):
-            resident.append(_resident_mb(process.pid))
+            resident.append(resident_mb(process.pid))
             values = bench.model_values(index)
             running.append(f"{values.get('backend', '?')} {values.get('precision', '?')}")
     finally:
-        for process in processes:
-            process.terminate()
-        for process in processes:
-            try:
-                process.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                process.kill()
+        stop_nodes(processes)
         bench.close()
     return _report(configurations, measured, resident, running, threads=threads,
                    seconds=seconds, rounds=rounds)
 
 
-def _image(rgb: np.ndarray) -> Any:
-    from sensor_msgs.msg import Image
+@dataclass(frozen=True)
+class _Row:
+    """One node at one frame size: medians and ratios to the torch fp32 node."""
 
-    message = Image(**encode_image_fields(rgb, "rgb8"))
-    message.header.frame_id = "bench_camera"
-    return message
+    fps: float
+    fps_ratio: float
+    cpu_ms: float
+    cpu_ratio: float
+
+
+def _row(measured: dict[tuple[str, Any], _Measured], label: str, reference: str,
+         size: tuple[int, int]) -> _Row:
+    entry, base = measured[(label, size)], measured[(reference, size)]
+    fps, cpu = statistics.median(entry.fps), statistics.median(entry.cpu_ms)
+    base_fps, base_cpu = statistics.median(base.fps), statistics.median(base.cpu_ms)
+    return _Row(fps=fps, fps_ratio=fps / base_fps if base_fps else float("nan"), cpu_ms=cpu,
+                cpu_ratio=cpu / base_cpu if base_cpu else float("nan"))
+
+
+def _span(values: list[float], digits: int = 2) -> str:
+    low, high = min(values), max(values)
+    return f"{low:.{digits}f}" if f"{low:.{digits}f}" == f"{high:.{digits}f}" \
+        else f"{low:.{digits}f}-{high:.{digits}f}"
+
+
+def _size_label(size: tuple[int, int]) -> str:
+    return f"{size[1]}x{size[0]}"
+
+
+def _reading(configurations: list[Variant], measured: dict[tuple[str, Any], _Measured],
+             resident: list[float], running: list[str]) -> list[str]:
+    """How to read the table, with this run's figures."""
+    reference = configurations[0].label
+    index_of = {variant.label: index for index, variant in enumerate(configurations)}
+    kept = [variant.label for index, variant in enumerate(configurations)
+            if running[index] == variant.reported]
+    rows = {(label, size): _row(measured, label, reference, size) for label in index_of
+            for size in SIZES}
+    lines = []
+    fallbacks = [f"{variant.label} (running {running[index]})"
+                 for index, variant in enumerate(configurations)
+                 if running[index] != variant.reported]
+    if fallbacks:
+        lines.append(f"Not running what was asked (left out of what follows): "
+                     f"{', '.join(fallbacks)}; the node's log says why.")
+    strict = [label for label in ("onnxruntime fp32", "openvino fp32") if label in kept]
+    if strict:
+        picked = [rows[(label, size)] for label in strict for size in SIZES]
+        lines.append(
+            f"Reading it: at strict fp32 parity (identical decisions on the demo bag: see "
+            f"\"Image-encoder backends\", and `test/ros/test_node_encoders.py` for onnxruntime "
+            f"and the bundle) the {' and '.join(strict)} "
+            f"{'nodes' if len(strict) > 1 else 'node'} processed "
+            f"{_span([row.fps_ratio for row in picked])}x the frames of the torch fp32 node at "
+            f"{_span([row.cpu_ratio for row in picked])}x its CPU per frame. `auto`, the "
+            "default backend, starts the fastest installed backend that passes the parity "
+            "check at the requested precision (fp32 unless set).")
+    reduced = [label for label in ("openvino bf16", "onnxruntime int8") if label in kept]
+    if reduced:
+        per_variant = ", ".join(
+            f"{label} " + " and ".join(f"{rows[(label, size)].fps_ratio:.2f}x at "
+                                       f"{_size_label(size)}" for size in SIZES)
+            for label in reduced)
+        cpu = _span([rows[(label, size)].cpu_ratio for label in reduced for size in SIZES])
+        lines.append(
+            "Against the target of >= 3x the torch fp32 node's frames per second, the reduced "
+            f"precisions (they start only if they pass the parity check, cosine >= "
+            f"{REDUCED_MIN_COSINE} against torch fp32; a fallback shows as torch under "
+            f"running): {per_variant}, at {cpu}x the CPU per frame. Their decisions differ "
+            "from torch fp32 on a few frames near the threshold (see \"Image-encoder "
+            "backends\").")
+        for size in SIZES:
+            capped = [label for label in reduced
+                      if rows[(label, size)].fps >= CAPPED_SHARE * INPUT_RATE_HZ]
+            if capped:
+                picked = [rows[(label, size)] for label in capped]
+                lines.append(
+                    f"At {_size_label(size)} {' and '.join(capped)} "
+                    f"{'reach' if len(capped) > 1 else 'reaches'} the "
+                    f"{INPUT_RATE_HZ:.0f} Hz input ({_span([row.fps for row in picked], 1)} "
+                    "frames/s), so the frame rate understates the headroom: the CPU per frame "
+                    f"is {_span([1 / row.cpu_ratio for row in picked], 1)}x less than torch's.")
+    torch_mb = resident[index_of[reference]]
+    exported = [resident[index] for label, index in index_of.items()
+                if label != reference and not label.startswith("bundle ")]
+    memory = [f"Memory: the torch fp32 node {torch_mb:.0f} MB"]
+    if exported:
+        memory.append(f"the exported backends' nodes {min(exported) - torch_mb:+.0f} to "
+                      f"{max(exported) - torch_mb:+.0f} MB against it (they keep the torch "
+                      "model for the text tower)")
+    bundles = [index for label, index in index_of.items() if label.startswith("bundle ")]
+    if bundles:
+        memory.append(f"the torch-free bundle node {resident[bundles[0]]:.0f} MB "
+                      f"({resident[bundles[0]] / torch_mb:.2f}x)")
+    lines.append(", ".join(memory) + ".")
+    return lines
 
 
 def _report(configurations: list[Variant], measured: dict[tuple[str, Any], _Measured],
@@ -264,8 +326,8 @@ def _report(configurations: list[Variant], measured: dict[tuple[str, Any], _Meas
         f"the same run. CPU ms/frame: every thread of the node process per processed frame. "
         f"Running: the backend the node reports in /diagnostics (a fallback shows as torch). "
         f"This machine: {os.cpu_count()} cores, {len(os.sched_getaffinity(0))} usable by "
-        f"this process, shared with other work (1-minute load average at the end: "
-        f"{os.getloadavg()[0]:.1f}): rates are noisy, CPU per frame much less.",
+        f"this process (1-minute load average at the end: {os.getloadavg()[0]:.1f}): frame "
+        "rates move with other load on the machine, CPU per frame much less.",
         "",
         "| node | running | input | frames/s | x torch fp32 | CPU ms/frame | CPU x torch fp32 "
         "| RSS MB |",
@@ -273,13 +335,10 @@ def _report(configurations: list[Variant], measured: dict[tuple[str, Any], _Meas
     ]
     for index, variant in enumerate(configurations):
         for size in SIZES:
-            entry = measured[(variant.label, size)]
-            base = measured[(reference, size)]
-            fps, cpu = statistics.median(entry.fps), statistics.median(entry.cpu_ms)
-            base_fps, base_cpu = statistics.median(base.fps), statistics.median(base.cpu_ms)
+            row = _row(measured, variant.label, reference, size)
             lines.append(
-                f"| {variant.label} | {running[index]} | {size[1]}x{size[0]} | {fps:.2f} | "
-                f"{fps / base_fps if base_fps else float('nan'):.2f} | {cpu:.1f} | "
-                f"{cpu / base_cpu if base_cpu else float('nan'):.2f} | "
+                f"| {variant.label} | {running[index]} | {_size_label(size)} | {row.fps:.2f} | "
+                f"{row.fps_ratio:.2f} | {row.cpu_ms:.1f} | {row.cpu_ratio:.2f} | "
                 f"{resident[index]:.0f} |")
-    return "\n".join(lines) + "\n"
+    reading = _reading(configurations, measured, resident, running)
+    return "\n".join([*lines, "", "\n\n".join(reading)]) + "\n"

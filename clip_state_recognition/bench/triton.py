@@ -16,16 +16,23 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from clip_state_recognition.usecases.triton_serving import ServeOptions
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 CLIENT_COUNTS = (1, 2, 4)
+CROP_REPEATS = 20
+MAX_QUEUE_DELAY_MS = ServeOptions().max_queue_delay_ms
+"""``clip-state serve``'s default ``--max-queue-delay-ms`` (the server here runs with it)."""
 MODELS = {
     "fixture": ("fixture model (64 px, 64-d)",
                 ["--model", "fixture-clip", "--model-config",
@@ -60,6 +67,15 @@ def worker(mode: str, *, model_args: list[str], url: str, seconds: float,
         encoder = ClipEmbedder(_spec_from_args(model_args), device="cpu")
     frame = photo_like_frame(480, 640)
     encoder.embed_image(frame)
+    crop: dict[str, Any] = {}
+    if mode == "triton":
+        durations = []
+        for _ in range(CROP_REPEATS):
+            started = time.perf_counter()
+            encoder.crops([frame])
+            durations.append(time.perf_counter() - started)
+        crop = {"crop_ms": statistics.median(durations) * 1e3,
+                "crop_size": list(encoder.image_size)}
     time.sleep(max(0.0, start_at - time.time()))
     latencies = []
     stop = time.monotonic() + seconds
@@ -67,7 +83,7 @@ def worker(mode: str, *, model_args: list[str], url: str, seconds: float,
         started = time.perf_counter()
         encoder.embed_image(frame)
         latencies.append(time.perf_counter() - started)
-    return {"frames": len(latencies), "seconds": seconds, "latencies": latencies}
+    return {"frames": len(latencies), "seconds": seconds, "latencies": latencies, **crop}
 
 
 def _triton_python() -> Path | None:
@@ -106,15 +122,52 @@ def _run_clients(mode: str, count: int, *, model_args: list[str], url: str,
     return results
 
 
-def _row(label: str, count: int, results: list[dict[str, Any]], mean_batch: str) -> str:
-    rates = [result["frames"] / result["seconds"] for result in results]
-    latencies = np.concatenate([result["latencies"] for result in results]) * 1e3
-    return (f"| {label} | {count} | {np.mean(rates):.1f} | {np.sum(rates):.1f} | "
-            f"{np.median(latencies):.1f} | {np.percentile(latencies, 95):.1f} | {mean_batch} |")
+@dataclass(frozen=True)
+class _Result:
+    """One encoder set-up with ``clients`` clients at once."""
+
+    encoder: str
+    clients: int
+    fps_per_client: float
+    fps_total: float
+    latency_median_ms: float
+    latency_p95_ms: float
+    mean_batch: float | None
+    """The server's frames per forward pass; ``None`` for local encoders."""
+
+    @classmethod
+    def of(cls, encoder: str, results: list[dict[str, Any]], mean_batch: float | None
+           ) -> _Result:
+        rates = [result["frames"] / result["seconds"] for result in results]
+        latencies = np.concatenate([result["latencies"] for result in results]) * 1e3
+        return cls(encoder=encoder, clients=len(results), fps_per_client=float(np.mean(rates)),
+                   fps_total=float(np.sum(rates)),
+                   latency_median_ms=float(np.median(latencies)),
+                   latency_p95_ms=float(np.percentile(latencies, 95)), mean_batch=mean_batch)
+
+    def row(self) -> str:
+        batch = "–" if self.mean_batch is None else f"{self.mean_batch:.2f}"
+        return (f"| {self.encoder} | {self.clients} | {self.fps_per_client:.1f} | "
+                f"{self.fps_total:.1f} | {self.latency_median_ms:.1f} | "
+                f"{self.latency_p95_ms:.1f} | {batch} |")
 
 
-def _model_table(key: str, python: Path, *, seconds: float, server_threads: int
-                 ) -> list[str]:
+@dataclass(frozen=True)
+class _ModelRun:
+    """Every set-up of one model, and the client's crop time (ms, to ``crop_size``)."""
+
+    title: str
+    results: list[_Result]
+    crop_ms: float
+    crop_size: tuple[int, int]
+
+    def find(self, encoder: str, clients: int) -> _Result:
+        return next(result for result in self.results
+                    if (result.encoder, result.clients) == (encoder, clients))
+
+
+def _model_run(key: str, python: Path, *, seconds: float, server_threads: int
+               ) -> _ModelRun:
     from clip_state_recognition.core.triton_client import TritonEncoder, server_batch_metrics
     from clip_state_recognition.errors import EncoderUnavailableError
 
@@ -128,9 +181,8 @@ def _model_table(key: str, python: Path, *, seconds: float, server_threads: int
     server = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                               env=dict(os.environ, PYTHONPATH=str(REPO_ROOT)), cwd=REPO_ROOT,
                               start_new_session=True)
-    rows = [f"### {title}", "",
-            "| encoder | clients | fps per client | fps total | latency median ms | "
-            "latency p95 ms | server mean batch |", "|---|---|---|---|---|---|---|"]
+    results: list[_Result] = []
+    crops: list[dict[str, Any]] = []
     try:
         deadline = time.monotonic() + 180
         while True:
@@ -152,17 +204,75 @@ def _model_table(key: str, python: Path, *, seconds: float, server_threads: int
             executions = after["executions"] - before["executions"]
             mean_batch = (after["inferences"] - before["inferences"]) / executions \
                 if executions else 0.0
-            rows.append(_row("Triton server", count, remote, f"{mean_batch:.2f}"))
+            results.append(_Result.of("Triton server", remote, mean_batch))
+            crops += remote
         server.terminate()
         server.wait(timeout=30)
         for count in CLIENT_COUNTS:
             local = _run_clients("local", count, model_args=model_args, url="",
                                  seconds=seconds)
-            rows.append(_row("local torch", count, local, "–"))
+            results.append(_Result.of("local torch", local, None))
     finally:
         if server.poll() is None:
             server.kill()
-    return rows + [""]
+    size = crops[0]["crop_size"]
+    return _ModelRun(title=title, results=results,
+                     crop_ms=statistics.median(result["crop_ms"] for result in crops),
+                     crop_size=(int(size[0]), int(size[1])))
+
+
+def _table(run: _ModelRun) -> list[str]:
+    return [f"### {run.title}", "",
+            "| encoder | clients | fps per client | fps total | latency median ms | "
+            "latency p95 ms | server mean batch |", "|---|---|---|---|---|---|---|",
+            *[result.row() for result in run.results], ""]
+
+
+def _reading(run: _ModelRun) -> str:
+    """What one model's table says, in this run's figures."""
+    most = max(CLIENT_COUNTS)
+    server_one, local_one = run.find("Triton server", 1), run.find("local torch", 1)
+    server_most, local_most = run.find("Triton server", most), run.find("local torch", most)
+    ratio = server_most.fps_total / local_most.fps_total if local_most.fps_total else \
+        float("nan")
+    return (f"- {run.title}: one client gets {server_one.fps_per_client:.1f} fps through the "
+            f"server against {local_one.fps_per_client:.1f} fps from a local encoder "
+            f"(median latency {server_one.latency_median_ms:.1f} against "
+            f"{local_one.latency_median_ms:.1f} ms: the crop, the HTTP round trip and the "
+            "server's queue); with "
+            f"{most} clients the server ran {server_most.mean_batch or 0.0:.2f} frames per "
+            f"forward pass and delivered {server_most.fps_total:.1f} fps in total against "
+            f"{local_most.fps_total:.1f} fps from {most} local encoders ({ratio:.2f}x).")
+
+
+def _gpu_formula(run: _ModelRun) -> list[str]:
+    """Static guidance for a GPU server, with the client's crop time of this run."""
+    height, width = run.crop_size
+    return [
+        "**What to expect with a GPU server** (a formula, not a measurement: the server here "
+        "runs on the CPU). Per client, with the server not saturated:",
+        "",
+        "    latency ≈ t_crop + RTT + S / BW + q + t_gpu(b)          fps per client ≈ 1 / "
+        "latency",
+        "",
+        f"where `t_crop` is the client's resize and centre crop ({run.crop_ms:.1f} ms median "
+        f"for a 640x480 frame to {width}x{height} px in this run), `RTT` the "
+        "network round trip, `S` the bytes of one frame (`H*W*3`, 150 528 at 224 px) plus the "
+        "answer (`4*D`, 2 kB for ViT-B-32), `BW` the link's bandwidth, `q` the batcher's wait "
+        f"(at most `--max-queue-delay-ms`, {MAX_QUEUE_DELAY_MS:g} ms) and `t_gpu(b)` the forward "
+        "pass of a batch of `b` frames. The server's total is capped by the GPU and by the "
+        "shared link:",
+        "",
+        "    fps total ≲ min( b / t_gpu(b) ,  BW / S )           b ≈ min(N clients, "
+        "--max-batch-size)",
+        "",
+        "`t_gpu(b)` grows far slower than `b` on a GPU until the batch fills it, so "
+        "`b / t_gpu(b)` rises with the number of robots; measure `t_gpu` on the actual card "
+        "(Triton's `nv_inference_compute_infer_duration_us / nv_inference_exec_count` on the "
+        "metrics port) and the link (`BW / S` is about 82 frames/s for 100 Mbit/s at 224 px, "
+        "whatever the GPU). Robots behind one access point share `BW`: cap each with "
+        "`max_rate_hz`.",
+    ]
 
 
 def run(*, quick: bool) -> str:
@@ -177,11 +287,19 @@ def run(*, quick: bool) -> str:
         f"Each client is a process embedding a 640x480 frame after the other for {seconds:g} "
         f"s (centre crop and HTTP round trip included), all clients at once. The server is one "
         f"`clip-state serve` on this machine (torch, CPU, {cores} thread(s), dynamic batching, "
-        f"max queue delay 2 ms); each local encoder is a process with torch on 1 thread, as "
-        f"the node runs it. Server and clients share this machine's {cores} cores.", ""]
-    for key in (("fixture",) if quick else ("fixture", "vit-b-32")):
-        lines += _model_table(key, python, seconds=seconds, server_threads=cores)
-    return "\n".join(lines)
+        f"max queue delay {MAX_QUEUE_DELAY_MS:g} ms); each local encoder is a process with torch "
+        f"on 1 thread, as the node runs it. Server and clients share this machine's {cores} "
+        "cores.", ""]
+    runs = [_model_run(key, python, seconds=seconds, server_threads=cores)
+            for key in (("fixture",) if quick else ("fixture", "vit-b-32"))]
+    for model_run in runs:
+        lines += _table(model_run)
+    lines += ["Reading it: the server and its clients compete for the same CPU cores here, so "
+              "what the comparison shows is dynamic batching (several clients' frames in one "
+              "forward pass), not a faster device.", "",
+              *[_reading(model_run) for model_run in runs], "",
+              *_gpu_formula(runs[-1])]
+    return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -45,6 +45,7 @@ import open_clip
 import torch
 from open_clip import pretrained as open_clip_pretrained
 
+from clip_state_recognition.core.encoder_identity import EncoderIdentity, IdentifiedEncoder
 from clip_state_recognition.core.encoders import ImageEncoder, default_threads
 from clip_state_recognition.core.encoders.selection import (EncoderChoice,
                                                             check_backend_precision,
@@ -54,6 +55,7 @@ from clip_state_recognition.errors import ModelLoadError
 from clip_state_recognition.core.model_identity import weights_fingerprint
 from clip_state_recognition.core.model_spec import ModelRef, ModelSpec
 from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
+from clip_state_recognition.core.text_cache import TextEmbeddingCache
 
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "fp16", "bf16", "int8")
@@ -402,7 +404,7 @@ def _device_for_backend(device: str, backend: str) -> torch.device:
     return resolve_device(device)
 
 
-class ClipEmbedder:
+class ClipEmbedder(IdentifiedEncoder):
     """L2-normalised CLIP embeddings of RGB frames and prompts, as ``float32`` NumPy arrays.
 
     Args:
@@ -449,10 +451,12 @@ class ClipEmbedder:
         # encode_image, encode_text or logit_scale.
         self._model: Any = cast(Any, loaded.model.eval())
         self._tokenizer = loaded.tokenizer
-        self._embedding_dim = loaded.embed_dim
-        self._model_ref = _model_ref(spec, loaded)
-        self._preprocess = PreprocessConfig.from_open_clip(
-            open_clip.get_model_preprocess_cfg(self._model))
+        self._identity = EncoderIdentity(
+            model_ref=_model_ref(spec, loaded), embedding_dim=loaded.embed_dim,
+            logit_scale=float(self._model.logit_scale.detach().exp().float().cpu().item()),
+            preprocess=PreprocessConfig.from_open_clip(
+                open_clip.get_model_preprocess_cfg(self._model)),
+            device=self._device.type)
         if backend == "torch":
             dtype = {"fp16": torch.float16, "bf16": torch.bfloat16}.get(precision,
                                                                         torch.float32)
@@ -461,13 +465,14 @@ class ClipEmbedder:
                 precision, self._threads)
         else:
             self._choice = select_image_encoder(
-                model=self._model, spec=spec, preprocess=self._preprocess, backend=backend,
-                precision=precision, threads=self._threads, cache_dir=cache_dir)
+                model=self._model, spec=spec, preprocess=self._identity.preprocess,
+                backend=backend, precision=precision, threads=self._threads,
+                cache_dir=cache_dir)
         self._encoder: ImageEncoder = self._choice.encoder
         self._precision = self._choice.precision
-        self._logit_scale = float(self._model.logit_scale.detach().exp().float().cpu().item())
-        self._text_cache: dict[str, np.ndarray] = {}
-        self._prompts_encoded = 0
+        self._texts = TextEmbeddingCache(self._encode_texts,
+                                         embedding_dim=self._identity.embedding_dim,
+                                         batch_size=TEXT_BATCH)
 
     @property
     def model(self) -> Any:
@@ -506,34 +511,9 @@ class ClipEmbedder:
         return self._choice
 
     @property
-    def model_ref(self) -> ModelRef:
-        """The :class:`ModelRef` recognizers made with this model record."""
-        return self._model_ref
-
-    @property
-    def logit_scale(self) -> float:
-        """CLIP's softmax temperature, ``exp(logit_scale)`` (100 for OpenAI's models)."""
-        return self._logit_scale
-
-    @property
-    def embedding_dim(self) -> int:
-        """Length ``D`` of every embedding."""
-        return self._embedding_dim
-
-    @property
-    def image_size(self) -> tuple[int, int]:
-        """The model's input ``(height, width)``."""
-        return self._preprocess.size
-
-    @property
-    def preprocess_config(self) -> PreprocessConfig:
-        """How frames are resized, cropped and normalised for this model."""
-        return self._preprocess
-
-    @property
     def prompts_encoded(self) -> int:
         """How many prompts the text encoder has run on (cache hits not counted)."""
-        return self._prompts_encoded
+        return self._texts.prompts_encoded
 
     def _normalised(self, features: torch.Tensor) -> np.ndarray:
         values = features.float()
@@ -553,8 +533,8 @@ class ClipEmbedder:
             ImageDecodeError: An image is not an HxWx3 ``uint8`` array.
         """
         if len(images) == 0:
-            return np.zeros((0, self._embedding_dim), dtype=np.float32)
-        features = self._encoder.encode(preprocess_batch(images, self._preprocess))
+            return np.zeros((0, self._identity.embedding_dim), dtype=np.float32)
+        features = self._encoder.encode(preprocess_batch(images, self._identity.preprocess))
         return self._normalised(torch.from_numpy(features))
 
     def embed_image(self, image: np.ndarray) -> np.ndarray:
@@ -570,21 +550,15 @@ class ClipEmbedder:
         Returns:
             ``(N, D)`` ``float32``, each row L2-normalised, in the order given.
         """
-        missing = list(dict.fromkeys(prompt for prompt in prompts
-                                     if prompt not in self._text_cache))
-        for start in range(0, len(missing), TEXT_BATCH):
-            chunk = missing[start:start + TEXT_BATCH]
-            tokens = self._tokenizer(chunk).to(self._device)
-            with torch.inference_mode():
-                features = self._model.encode_text(tokens)
-            for prompt, row in zip(chunk, self._normalised(features)):
-                self._text_cache[prompt] = row
-            self._prompts_encoded += len(chunk)
-        if len(prompts) == 0:
-            return np.zeros((0, self._embedding_dim), dtype=np.float32)
-        return np.stack([self._text_cache[prompt] for prompt in prompts])
+        return self._texts.embed(prompts)
+
+    def _encode_texts(self, prompts: list[str]) -> np.ndarray:
+        tokens = self._tokenizer(prompts).to(self._device)
+        with torch.inference_mode():
+            features = self._model.encode_text(tokens)
+        return self._normalised(features)
 
     def __repr__(self) -> str:
-        return (f"ClipEmbedder({self._model_ref.describe()}, device={self.device}, "
+        return (f"ClipEmbedder({self._identity.model_ref.describe()}, device={self.device}, "
                 f"backend={self.backend}, precision={self._precision}, "
                 f"threads={self._threads})")

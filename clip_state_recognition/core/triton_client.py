@@ -40,11 +40,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from clip_state_recognition.core.encoder_identity import EncoderIdentity, IdentifiedEncoder
 from clip_state_recognition.core.model_spec import ModelRef
-from clip_state_recognition.core.preprocess import PreprocessConfig, check_image, crop_resized
+from clip_state_recognition.core.preprocess import check_image, crop_resized
+from clip_state_recognition.core.text_cache import TextEmbeddingCache
 from clip_state_recognition.core.triton_protocol import (DEFAULT_TRITON_MODEL, EMBEDDING_OUTPUT,
                                                           IMAGE_INPUT, TEXT_INPUT,
-                                                          EncoderIdentity, image_model_name,
+                                                          image_model_name,
                                                           parse_identity_parameters,
                                                           text_model_name)
 from clip_state_recognition.errors import (EncoderServerError, EncoderTimeoutError,
@@ -192,7 +194,7 @@ def _bytes_tensor(texts: Sequence[str]) -> bytes:
     return b"".join(chunks)
 
 
-class TritonEncoder:
+class TritonEncoder(IdentifiedEncoder):
     """L2-normalised CLIP embeddings from a Triton server, as ``float32`` NumPy arrays.
 
     Args:
@@ -223,17 +225,16 @@ class TritonEncoder:
         self._timeout_s = timeout_s
         self._text_embedder = text_embedder
         self._text_on_server: bool | None = None
-        self._text_cache: dict[str, np.ndarray] = {}
-        self._text_lock = threading.Lock()
-        self._prompts_encoded = 0
         config = self._model_config(image_model_name(model))
         where = f"Triton server {url}, model '{image_model_name(model)}'"
         try:
-            self._identity: EncoderIdentity = parse_identity_parameters(
+            self._identity = parse_identity_parameters(
                 config.get("parameters", {}), where=where)
         except ValueError as err:
             raise EncoderServerError(str(err), url=url) from err
         self._max_batch = max(1, int(config.get("max_batch_size", 1) or 1))
+        self._texts = TextEmbeddingCache(self._encode_texts,
+                                         embedding_dim=self._identity.embedding_dim)
 
     def _path(self, model: str, suffix: str) -> str:
         version = f"/versions/{self._version}" if self._version else ""
@@ -259,39 +260,14 @@ class TritonEncoder:
         return self._identity
 
     @property
-    def model_ref(self) -> ModelRef:
-        """The weights the server serves (recognizers made for others are refused)."""
-        return self._identity.model_ref
-
-    @property
-    def logit_scale(self) -> float:
-        """CLIP's softmax temperature of the served model."""
-        return self._identity.logit_scale
-
-    @property
     def device(self) -> str:
         """Where the embeddings are computed, e.g. ``triton:cuda``."""
         return f"triton:{self._identity.device}"
 
     @property
-    def embedding_dim(self) -> int:
-        """Length ``D`` of every embedding."""
-        return self._identity.embedding_dim
-
-    @property
-    def image_size(self) -> tuple[int, int]:
-        """The served model's input ``(height, width)``."""
-        return self._identity.preprocess.size
-
-    @property
-    def preprocess_config(self) -> PreprocessConfig:
-        """How frames are resized and cropped here before they are sent."""
-        return self._identity.preprocess
-
-    @property
     def prompts_encoded(self) -> int:
         """How many prompts were sent to an encoder (cache hits not counted)."""
-        return self._prompts_encoded
+        return self._texts.prompts_encoded
 
     @property
     def timeout_s(self) -> float:
@@ -413,16 +389,7 @@ class TritonEncoder:
             EncoderUnavailableError: Server down or too slow (retryable).
             EncoderServerError: The server rejected the request.
         """
-        with self._text_lock:
-            missing = list(dict.fromkeys(prompt for prompt in prompts
-                                         if prompt not in self._text_cache))
-            if missing:
-                for prompt, row in zip(missing, self._encode_texts(missing), strict=True):
-                    self._text_cache[prompt] = row
-                self._prompts_encoded += len(missing)
-            if len(prompts) == 0:
-                return np.zeros((0, self._identity.embedding_dim), dtype=np.float32)
-            return np.stack([self._text_cache[prompt] for prompt in prompts])
+        return self._texts.embed(prompts)
 
     def close(self) -> None:
         """Close the calling thread's connection (a later call reconnects)."""

@@ -16,15 +16,17 @@ A server hosts two models under one base name (default ``clip_state``):
 The image model's configuration ``parameters`` say which weights it serves and how to crop
 for it (:func:`identity_parameters`); the client reads them once at connection and exposes
 the :class:`~clip_state_recognition.core.model_spec.ModelRef` they name, so recognizers made
-for another model are refused.
+for another model are refused (the identity is
+:class:`~clip_state_recognition.core.encoder_identity.EncoderIdentity`).
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 
+from clip_state_recognition.core.encoder_identity import EncoderIdentity
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import PreprocessConfig
 
@@ -46,25 +48,6 @@ def image_model_name(base: str) -> str:
 def text_model_name(base: str) -> str:
     """The Triton model name of the text encoder for base name ``base``."""
     return base + TEXT_SUFFIX
-
-
-@dataclass(frozen=True)
-class EncoderIdentity:
-    """What a client must know about the served model before it sends a frame.
-
-    Attributes:
-        model_ref: The weights served (name, pretrained tag, checkpoint SHA-256).
-        embedding_dim: Length ``D`` of every embedding.
-        logit_scale: CLIP's temperature ``exp(logit_scale)``.
-        preprocess: How to resize and crop frames for the model (the client does it).
-        device: Where the server runs the encoder (``cpu``, ``cuda``, ``onnx``...).
-    """
-
-    model_ref: ModelRef
-    embedding_dim: int
-    logit_scale: float
-    preprocess: PreprocessConfig
-    device: str = "unknown"
 
 
 def identity_parameters(identity: EncoderIdentity) -> dict[str, str]:

@@ -14,14 +14,14 @@ from typing import Any
 from clip_state_recognition.errors import EncoderUnavailableError
 from clip_state_recognition.ros.camera_inputs import CameraInput, take_batch
 from clip_state_recognition.ros.fault_reports import FaultReporter
-from clip_state_recognition.ros.frame_source import TAKE_TIMEOUT_S, Frame
+from clip_state_recognition.ros.frame_source import Frame
 from clip_state_recognition.ros.frame_waiters import FrameWaiters
-from clip_state_recognition.ros.inference_loop import decode_fault
+from clip_state_recognition.ros.inference_loop import FrameLoop, decode_fault
 from clip_state_recognition.ros.remote_encoder import RemoteEncoder
 from clip_state_recognition.usecases.cameras import CameraBatchPipeline
 
 
-class CameraLoop:
+class CameraLoop(FrameLoop):
     """Scores the newest frames of several cameras together on the inference thread.
 
     Args:
@@ -30,51 +30,34 @@ class CameraLoop:
         current: returns the pipeline now in use (``None`` while unconfigured or waiting for
             the encoder server).
         waiters: the pending ``~/recognize`` calls (answered with the batch's first camera).
-        remote: the encoder server's state (connects while no pipeline runs).
-        faults: the throttled fault log.
-        context_ok: whether the ROS context still runs (a failure after shutdown ends the loop).
+        remote, faults, context_ok: as for
+            :class:`~clip_state_recognition.ros.inference_loop.FrameLoop`.
     """
 
     def __init__(self, cameras: Sequence[CameraInput], *, topic: str,
                  current: Callable[[], Any], waiters: FrameWaiters, remote: RemoteEncoder,
                  faults: FaultReporter, context_ok: Callable[[], bool]):
+        super().__init__(topic=topic, remote=remote, faults=faults, context_ok=context_ok)
         self._cameras = tuple(cameras)
-        self._topic = topic
         self._current = current
         self._waiters = waiters
-        self._remote = remote
-        self._faults = faults
-        self._context_ok = context_ok
         self.batches = 0
         """Batches processed (``~/recognize`` waits for the next)."""
 
-    def run(self, stopping: threading.Event) -> None:
-        """Take and handle batches until ``stopping`` is set (the thread's target)."""
-        report = self._faults.report
-        while not stopping.is_set():
-            if self._remote.enabled and self._current() is None:
-                self._remote.connect()
-            try:
-                frames = take_batch(self._cameras, stopping)
-            except Exception as error:  # noqa: BLE001 - reported; shutdown ends the loop
-                if stopping.is_set() or not self._context_ok():
-                    break
-                report("take", f"taking frames from {self._topic} failed: "
-                       f"{type(error).__name__}: {error}", error=True)
-                stopping.wait(TAKE_TIMEOUT_S)
-                continue
-            if not frames:
-                continue
-            try:
-                self.handle(frames)
-            except Exception as error:  # noqa: BLE001 - one bad batch never stops the node
-                if stopping.is_set() or not self._context_ok():
-                    break
-                for camera in self._cameras:
-                    if camera.camera in frames:
-                        camera.stats.record_failed()
-                report("processing", f"frames from {self._topic} failed in the "
-                       f"model: {type(error).__name__}: {error}", error=True)
+    @property
+    def sequence(self) -> int:
+        return self.batches
+
+    def running(self) -> bool:
+        return self._current() is not None
+
+    def take(self, stopping: threading.Event) -> dict[str, Frame]:
+        return take_batch(self._cameras, stopping)
+
+    def record_failed(self, taken: dict[str, Frame]) -> None:
+        for camera in self._cameras:
+            if camera.camera in taken:
+                camera.stats.record_failed()
 
     def handle(self, frames: dict[str, Frame]) -> None:
         """Decode, embed together, score per camera and publish each camera's states."""

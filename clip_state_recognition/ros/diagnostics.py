@@ -329,13 +329,15 @@ class CameraReport:
 
 def cameras_diagnostics(cameras: Sequence[CameraReport], report: ModelReport | None, *,
                         stamp: Any, node_name: str, stale_after_s: float,
-                        lifecycle_state: str = "active") -> DiagnosticArray:
+                        lifecycle_state: str = "active", encoder: EncoderHealth | None = None
+                        ) -> DiagnosticArray:
     """``/diagnostics`` of a multi-camera node: the model, then each camera's input and states.
 
     Each camera's statuses are those of a single-camera node named ``<node>: <camera>``
     (``<node>: <camera> input`` with its rates, dropped and bad frames and stale warning,
     ``<node>: <camera> <recognizer>`` for its last decisions), each with a ``camera``
-    value; the model status is the node's, once.
+    value; the model status is the node's, once (with the remote ``encoder``'s health, as
+    :func:`node_diagnostics` gives it).
     """
     array = DiagnosticArray()
     array.header.stamp = stamp
@@ -354,5 +356,6 @@ def cameras_diagnostics(cameras: Sequence[CameraReport], report: ModelReport | N
             decision.name = f"{label} {recognizer.name}"
             decision.values.append(camera_value)
             statuses.append(decision)
-    array.status = [model_status(report, node_name=node_name), *statuses]
+    array.status = [model_status(report, node_name=node_name, encoder=encoder,
+                                 stale_after_s=stale_after_s), *statuses]
     return array

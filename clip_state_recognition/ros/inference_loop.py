@@ -1,13 +1,16 @@
-"""The inference thread of one camera: take a frame, score it, publish, answer ``~/recognize``.
+"""The inference thread: take a frame, score it, publish, answer ``~/recognize``.
 
-A malformed frame is counted and logged (throttled), never fatal; a frame the encoder server
-cannot take is dropped (nothing queues). Shutdown ends the loop.
+:class:`FrameLoop` is the thread and its loop, shared with the several-camera
+:class:`~clip_state_recognition.ros.camera_loop.CameraLoop`; :class:`InferenceLoop` scores the
+frames of one camera. A malformed frame is counted and logged (throttled), never fatal; a
+frame the encoder server cannot take is dropped (nothing queues). Shutdown ends the loop.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import Any
 
@@ -29,7 +32,92 @@ def decode_fault(error: ImageDecodeError) -> tuple[str, str]:
     return "data", "invalid"
 
 
-class InferenceLoop:
+WORKER_JOIN_S = 10.0
+"""How long :meth:`FrameLoop.stop` waits for the inference thread to finish its frame."""
+
+
+class FrameLoop(ABC):
+    """The inference thread: take, handle, count and report failures, until stopped.
+
+    Args:
+        topic: the camera topic(s), for log lines.
+        remote: the encoder server's state (connects while no pipeline runs).
+        faults: the throttled fault log.
+        context_ok: whether the ROS context still runs (a failure after shutdown ends the loop).
+    """
+
+    def __init__(self, *, topic: str, remote: RemoteEncoder, faults: FaultReporter,
+                 context_ok: Callable[[], bool]):
+        self._topic = topic
+        self._remote = remote
+        self._faults = faults
+        self._context_ok = context_ok
+        self._stopping = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        """Start the inference thread (at activation)."""
+        self._stopping = threading.Event()
+        self._thread = threading.Thread(target=self.run, args=(self._stopping,),
+                                        name="inference", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the inference thread; waits for its frame, up to :data:`WORKER_JOIN_S`."""
+        self._stopping.set()
+        thread, self._thread = self._thread, None
+        if thread is not None and thread.is_alive() and threading.current_thread() is not thread:
+            thread.join(timeout=WORKER_JOIN_S)
+
+    @property
+    @abstractmethod
+    def sequence(self) -> int:
+        """The last frame (or batch) taken: ``~/recognize`` answers with a later one."""
+
+    @abstractmethod
+    def running(self) -> bool:
+        """Whether a pipeline is installed (else a remote encoder is connected first)."""
+
+    @abstractmethod
+    def take(self, stopping: threading.Event) -> Any:
+        """The next frame or frames (empty or ``None``: nothing came within a moment)."""
+
+    @abstractmethod
+    def handle(self, taken: Any) -> None:
+        """Score what :meth:`take` returned and publish it."""
+
+    @abstractmethod
+    def record_failed(self, taken: Any) -> None:
+        """Count a failure of :meth:`handle` against the cameras concerned."""
+
+    def run(self, stopping: threading.Event) -> None:
+        """Take and handle frames until ``stopping`` is set (the thread's target)."""
+        report = self._faults.report
+        while not stopping.is_set():
+            if self._remote.enabled and not self.running():
+                self._remote.connect()
+            try:
+                taken = self.take(stopping)
+            except Exception as error:  # noqa: BLE001 - reported; shutdown ends the loop
+                if stopping.is_set() or not self._context_ok():
+                    break
+                report("take", f"taking frames from {self._topic} failed: "
+                       f"{type(error).__name__}: {error}", error=True)
+                stopping.wait(TAKE_TIMEOUT_S)
+                continue
+            if not taken:
+                continue
+            try:
+                self.handle(taken)
+            except Exception as error:  # noqa: BLE001 - one bad frame never stops the node
+                if stopping.is_set() or not self._context_ok():
+                    break
+                self.record_failed(taken)
+                report("processing", f"frames from {self._topic} failed in the model: "
+                       f"{type(error).__name__}: {error}", error=True)
+
+
+class InferenceLoop(FrameLoop):
     """Scores the frames of one :class:`FrameSource` on the inference thread.
 
     Args:
@@ -39,49 +127,31 @@ class InferenceLoop:
             while unconfigured or waiting for the encoder server).
         stats: the node's counters.
         waiters: the pending ``~/recognize`` calls.
-        remote: the encoder server's state (connects while no pipeline runs).
-        faults: the throttled fault log.
-        context_ok: whether the ROS context still runs (a failure after shutdown ends the loop).
+        remote, faults, context_ok: as for :class:`FrameLoop`.
     """
 
     def __init__(self, frames: FrameSource, *, topic: str,
                  current: Callable[[], tuple[Any, StatePublishers | None]],
                  stats: RuntimeStats, waiters: FrameWaiters, remote: RemoteEncoder,
                  faults: FaultReporter, context_ok: Callable[[], bool]):
+        super().__init__(topic=topic, remote=remote, faults=faults, context_ok=context_ok)
         self._frames = frames
-        self._topic = topic
         self._current = current
         self._stats = stats
         self._waiters = waiters
-        self._remote = remote
-        self._faults = faults
-        self._context_ok = context_ok
 
-    def run(self, stopping: threading.Event) -> None:
-        """Take and handle frames until ``stopping`` is set (the thread's target)."""
-        report = self._faults.report
-        while not stopping.is_set():
-            if self._remote.enabled and self._current()[0] is None:
-                self._remote.connect()
-            try:
-                frame = self._frames.next_frame(stopping)
-            except Exception as error:  # noqa: BLE001 - reported; shutdown ends the loop
-                if stopping.is_set() or not self._context_ok():
-                    break
-                report("take", f"taking a frame from {self._topic} failed: "
-                       f"{type(error).__name__}: {error}", error=True)
-                stopping.wait(TAKE_TIMEOUT_S)
-                continue
-            if frame is None:
-                continue
-            try:
-                self.handle(frame)
-            except Exception as error:  # noqa: BLE001 - one bad frame never stops the node
-                if stopping.is_set() or not self._context_ok():
-                    break
-                self._stats.record_failed()
-                report("processing", f"frame from {self._topic} failed in the "
-                       f"model: {type(error).__name__}: {error}", error=True)
+    @property
+    def sequence(self) -> int:
+        return self._frames.sequence
+
+    def running(self) -> bool:
+        return self._current()[0] is not None
+
+    def take(self, stopping: threading.Event) -> Frame | None:
+        return self._frames.next_frame(stopping)
+
+    def record_failed(self, taken: Frame) -> None:
+        self._stats.record_failed()
 
     def handle(self, frame: Frame) -> None:
         """Score one frame, publish its states and answer the waiting ``~/recognize`` calls."""

@@ -49,8 +49,6 @@ DEFAULT_IMAGE_TOPIC = "image"
 """The node's relative input topic; remap it (``-r image:=/head_camera/rgb/image_raw``)."""
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "fp16", "bf16", "int8")
-BACKENDS = NODE_BACKENDS
-"""The node's (and the CLI's) default image-encoder backend: ``auto``."""
 INHERIT_HYSTERESIS = -1.0
 """``stability.<name>.hysteresis`` value meaning "use the node's ``hysteresis``"."""
 INHERIT_FRAMES = 0
@@ -388,7 +386,7 @@ def encoder_options(node: Node) -> EncoderOptions:
         return Path(text(name)).expanduser() if text(name) else None
 
     return EncoderOptions(
-        backend=choice("backend", text("backend"), BACKENDS),
+        backend=choice("backend", text("backend"), NODE_BACKENDS),
         precision=choice("precision", text("precision"), PRECISIONS),
         device=choice("device", text("device"), DEVICES),
         threads=int(node.get_parameter("threads").value),

@@ -4,6 +4,11 @@ The inference thread calls :meth:`RemoteEncoder.connect` while no pipeline runs;
 asks :meth:`RemoteEncoder.ready` first and tells the outcome with :meth:`RemoteEncoder.failed`
 or :meth:`RemoteEncoder.succeeded`. With a local encoder (``enabled`` false) the gate stays
 open and no connection is made.
+
+A server down is a warning, retried with backoff; an unusable server (no encoder, or a model no
+recognizer was made for) is an error, not retried. While the gate is closed or the server
+does not answer, frames are dropped (nothing queues) and ``/diagnostics`` turns to ERROR once
+no frame was recognised for ``stale_input_s``; the same client recovers by itself.
 """
 
 from __future__ import annotations

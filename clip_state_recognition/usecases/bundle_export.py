@@ -66,7 +66,8 @@ def export_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], fol
     manifest = {
         "format": BUNDLE_FORMAT, "identity": model_identity(embedder.spec),
         "model_ref": {"name": ref.name, "pretrained": ref.pretrained,
-                      "checkpoint_sha256": ref.checkpoint_sha256},
+                      "checkpoint_sha256": ref.checkpoint_sha256,
+                      "weights_sha256": ref.weights_sha256},
         "embedding_dim": embedder.embedding_dim, "logit_scale": embedder.logit_scale,
         "preprocess": {"size": list(preprocess.size), "mean": list(preprocess.mean),
                        "std": list(preprocess.std), "interpolation": preprocess.interpolation,

@@ -8,16 +8,14 @@ The ROS-free part of the node's ``image_topics`` parameter
   is the topic's first segment (``/front/image_raw`` is ``front``, ``image`` is ``image``).
   Camera names become topic tokens (``<state_prefix>/<camera>/<name>``), so they must be
   letters, digits and ``_``, starting with a letter, and distinct.
-* :func:`score_camera_batch` embeds the frames waiting on several cameras in one forward
-  pass (``embed_images``) and scores each camera's row with
-  :func:`~clip_state_recognition.usecases.scoring.score_embeddings` through that camera's own
-  stability filters, so a camera's states are those a single-camera node would publish on
-  the same frames.
 * :class:`CameraBatchPipeline` decodes the newest message of each camera, sets aside the
   ones that do not decode (per camera: one camera's malformed frame never touches another's
-  frame or filters), and calls :func:`score_camera_batch` on the rest, with bank swaps and
-  stability reconfiguration between two batches, as :class:`~clip_state_recognition.usecases.
-  scoring.FramePipeline` does for one camera.
+  frame or filters), embeds the rest in one forward pass (``embed_images``) and scores each
+  camera's row with :func:`score_camera_embeddings` (that is
+  :func:`~clip_state_recognition.usecases.scoring.score_embeddings` through the camera's own
+  stability filters, so a camera's states are those a single-camera node would publish on
+  the same frames), with bank swaps and stability reconfiguration between two batches, as
+  :class:`~clip_state_recognition.usecases.scoring.FramePipeline` does for one camera.
 """
 
 from __future__ import annotations
@@ -25,7 +23,7 @@ from __future__ import annotations
 import re
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -108,33 +106,6 @@ def parse_camera_topics(entries: Sequence[str], *, parameter: str = "image_topic
     return tuple(cameras)
 
 
-def score_camera_batch(images: Mapping[str, np.ndarray], *,
-                       embed: Callable[[Sequence[np.ndarray]], np.ndarray],
-                       bank: ScoringBank, filters: Mapping[str, StateFilterBank]
-                       ) -> dict[str, ScoredFrame]:
-    """Embed one frame per camera in one forward pass and score each through its filters.
-
-    Args:
-        images: Camera name to its decoded HxWx3 RGB frame (at most one frame per camera).
-        embed: Embeds a list of frames into ``(B, D)`` L2-normalised rows in one pass (an
-            embedder's ``embed_images``).
-        bank: The recognizers, stacked (one matrix product per camera row).
-        filters: Camera name to that camera's stability filters (updated here).
-
-    Returns:
-        Camera name to its :class:`~clip_state_recognition.usecases.scoring.ScoredFrame`,
-        for every camera of ``images``.
-
-    Raises:
-        KeyError: A camera of ``images`` has no filters.
-    """
-    cameras = list(images)
-    if not cameras:
-        return {}
-    return score_camera_embeddings(cameras, embed([images[camera] for camera in cameras]),
-                                   bank=bank, filters=filters)
-
-
 def score_camera_embeddings(cameras: Sequence[str], embeddings: np.ndarray, *,
                             bank: ScoringBank, filters: Mapping[str, StateFilterBank]
                             ) -> dict[str, ScoredFrame]:
@@ -188,15 +159,6 @@ class CameraBatchPipeline:
         """The bank the next batch is scored with."""
         return self._bank
 
-    @property
-    def cameras(self) -> tuple[str, ...]:
-        """The camera names, in the order given."""
-        return tuple(self._filters)
-
-    def filters(self, camera: str) -> StateFilterBank:
-        """One camera's filters; read them only (see :meth:`configure_stability`)."""
-        return self._filters[camera]
-
     def configure_stability(self, default: StabilityConfig,
                             overrides: Mapping[str, StabilityConfig] | None = None) -> None:
         """Set every camera's filter settings, between two batches (under the lock)."""
@@ -210,10 +172,6 @@ class CameraBatchPipeline:
             self._bank = bank
             for filters in self._filters.values():
                 filters.keep_only(bank.names)
-
-    def embed_frames(self, images: Sequence[np.ndarray]) -> np.ndarray:
-        """The one forward pass of a batch: ``(B, D)`` rows for ``B`` decoded frames."""
-        return self._embedder.embed_images(images)
 
     def process(self, messages: Mapping[str, Any], *,
                 sources: Mapping[str, str] | None = None) -> CameraBatch:
@@ -242,7 +200,7 @@ class CameraBatchPipeline:
             return batch
         cameras = list(images)
         started = time.perf_counter()
-        embeddings = self.embed_frames([images[camera] for camera in cameras])
+        embeddings = self._embedder.embed_images([images[camera] for camera in cameras])
         embedded = time.perf_counter()
         with self._lock:
             scored = score_camera_embeddings(cameras, embeddings, bank=self._bank,

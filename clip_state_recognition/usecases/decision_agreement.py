@@ -10,24 +10,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 
-
-class ScoringBank(Protocol):
-    """The parts of ``RecognizerBank`` the comparison uses."""
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        """Recognizer names in score order."""
-
-    @property
-    def thresholds(self) -> np.ndarray:
-        """The ``(R,)`` thresholds."""
-
-    def evaluate_batch(self, embeddings: np.ndarray) -> np.ndarray:
-        """``(B, R)`` scores of ``(B, D)`` embeddings."""
+from clip_state_recognition.usecases.scoring import ScoringBank
 
 
 @dataclass(frozen=True)

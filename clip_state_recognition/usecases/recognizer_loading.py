@@ -80,10 +80,15 @@ def read_recognizers(paths: Sequence[Path], embedder: Any, *, error: Callable[[s
 
 
 def recognizers_problem(paths: Sequence[Path], embedder: Any) -> str | None:
-    """Why ``paths`` would load no recognizer for ``embedder``'s model (``None``: they load)."""
+    """Why ``paths`` would load no recognizer for ``embedder`` (``None``: they load).
+
+    The same rules as :func:`read_recognizers` (a bundle also refuses recognizers whose
+    prompts it lacks), nothing logged.
+    """
     recognizers, errors = load_recognizers(paths, expected_model=embedder.model_ref)
+    recognizers, refused = split_by_bundle(recognizers, embedder)
     return None if recognizers else "no valid recognizer: " + " | ".join(
-        str(error) for error in errors)
+        [str(error) for error in errors] + refused)
 
 
 def running_line(embedder: Any, bank: RecognizerBank, summary: EncoderSummary) -> str:

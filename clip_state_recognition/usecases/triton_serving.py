@@ -28,12 +28,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from clip_state_recognition.core.encoder_identity import EncoderIdentity
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import PreprocessConfig
 from clip_state_recognition.core.triton_protocol import (DEFAULT_TRITON_MODEL, EMBEDDING_OUTPUT,
                                                           IMAGE_INPUT, TEXT_INPUT,
-                                                          EncoderIdentity, identity_parameters,
-                                                          image_model_name, text_model_name)
+                                                          identity_parameters, image_model_name,
+                                                          text_model_name)
 from clip_state_recognition.errors import ServeError
 
 LOCALHOST = "127.0.0.1"

@@ -20,7 +20,7 @@ from clip_state_recognition.cli.main import main
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedding import ClipEmbedder
 from clip_state_recognition.core.encoders.bundle import BundleEmbedder
-from clip_state_recognition.core.model_spec import FIXTURE_DIR, ModelSpec
+from clip_state_recognition.core.model_spec import FIXTURE_DIR, ModelRef, ModelSpec
 from clip_state_recognition.errors import ModelLoadError
 from clip_state_recognition.usecases.decision_agreement import compare_decisions
 
@@ -72,10 +72,22 @@ def test_bundle_holds_the_tower_the_prompts_and_the_identity(bundle: Path):
     assert manifest["identity"].startswith("weights:")
     assert manifest["model_ref"]["checkpoint_sha256"] == \
         ModelSpec.fixture().model_ref().checkpoint_sha256
+    assert manifest["model_ref"]["weights_sha256"] == \
+        ModelSpec.fixture().model_ref().weights_sha256
     assert sorted(manifest["recognizers"]) == sorted(r.name for r in fixture_recognizers())
     assert manifest["parity_min_cosine"]["onnxruntime fp32"] >= 0.9999
     assert manifest["parity_min_cosine"]["onnxruntime int8"] >= 0.995
     assert (bundle / "image_fp32.onnx").is_file() and (bundle / "image_int8.onnx").is_file()
+
+
+def test_bundle_accepts_recognizers_made_for_the_same_weights_under_another_name(bundle: Path):
+    embedder = BundleEmbedder(bundle, backend="onnxruntime", precision="fp32", threads=1)
+    weights = ModelSpec.fixture().model_ref().weights_sha256
+    assert weights is not None and embedder.model_ref.weights_sha256 == weights
+    named_tag = ModelRef("ViT-B-32", "openai", weights_sha256=weights)
+    assert named_tag.matches(embedder.model_ref)
+    assert not ModelRef("ViT-B-32", "openai", weights_sha256="ab" * 32).matches(
+        embedder.model_ref)
 
 
 @pytest.mark.parametrize("backend", ["onnxruntime", "openvino"])

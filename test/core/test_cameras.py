@@ -12,13 +12,12 @@ from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.image_decode import encode_image_fields
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.recognizer_file import Provenance, Recognizer
-from clip_state_recognition.core.stability import StabilityConfig, StateFilterBank
+from clip_state_recognition.core.stability import StabilityConfig
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.usecases.cameras import (
     CameraBatchPipeline,
     CameraTopic,
     parse_camera_topics,
-    score_camera_batch,
 )
 from clip_state_recognition.usecases.scoring import FramePipeline
 
@@ -82,9 +81,8 @@ def test_ambiguous_or_invalid_cameras_are_refused_with_the_fix(entries, says):
 
 def test_waiting_frames_of_all_cameras_go_through_one_forward_pass():
     embedder = BatchCountingEmbedder()
-    filters = {"front": StateFilterBank(), "rear": StateFilterBank()}
-    scored = score_camera_batch({"front": image(RED), "rear": image(GREEN)},
-                                embed=embedder.embed_images, bank=red_bank(), filters=filters)
+    pipeline = CameraBatchPipeline(embedder, red_bank(), cameras=["front", "rear"])
+    scored = pipeline.process({"front": message(RED), "rear": message(GREEN)}).processed
     assert embedder.passes == [2]
     assert scored["front"].states == (True,) and scored["rear"].states == (False,)
 

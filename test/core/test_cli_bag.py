@@ -17,25 +17,15 @@ from clip_state_recognition import demo
 from clip_state_recognition.bags.bag_files import typestore, write_image_bag
 from clip_state_recognition.bags.labels import load_labels
 from clip_state_recognition.cli.main import main
-from clip_state_recognition.core.model_spec import TINY_RANDOM_CONFIG
 from clip_state_recognition.offline.similarity_file import load_similarities
 from clip_state_recognition.usecases.bag_selection import bag_time_of_id
+from cli_support import ROOM_DOOR_PROMPT_SPEC, TINY_MODEL_OPTIONS
 
 torch.set_num_threads(1)
 
-MODEL = ["--model-config", str(TINY_RANDOM_CONFIG), "--device", "cpu"]
 START_NS = 1_700_000_000_000_000_000
 PERIOD_NS = 500_000_000
 LAP_FRAMES = 8
-PROMPT_SPEC = """\
-version: 1
-name: room_door
-subject: door
-true_state: open
-false_state: closed
-articles: [the]
-wordings: [gate]
-"""
 
 
 def frame(state: bool, index: int) -> np.ndarray:
@@ -71,7 +61,7 @@ def write_labels(path: Path, document: dict) -> Path:
 def small(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest) -> dict:
     root = tmp_path_factory.mktemp(f"bag_{request.param}")
     spec = root / "room_door.yaml"
-    spec.write_text(PROMPT_SPEC)
+    spec.write_text(ROOM_DOOR_PROMPT_SPEC)
     return {"root": root, "bag": write_two_lap_bag(root / "bag", storage=request.param),
             "labels": write_labels(root / "labels.yaml", labels_document()), "spec": spec}
 
@@ -81,7 +71,7 @@ def fitted(small: dict) -> Path:
     """``room_door.yaml`` fitted on the small bag's lap 1 (embed --bag, then optimize)."""
     sims = small["root"] / "fit_door.npz"
     assert main(["embed", "--bag", str(small["bag"]), "--labels", str(small["labels"]),
-                 "--prompts", str(small["spec"]), "--out", str(sims), *MODEL]) == 0
+                 "--prompts", str(small["spec"]), "--out", str(sims), *TINY_MODEL_OPTIONS]) == 0
     folder = small["root"] / "fitted"
     assert main(["optimize", str(sims), "--methods", "FISHER", "--cv-repeats", "0", "--out",
                  str(folder)]) == 0
@@ -97,7 +87,7 @@ def run(capsys, *argv: str) -> tuple[int, str, str]:
 def test_embed_bag_fits_on_lap_1_checks_on_lap_2_and_records_the_bag_times(small, capsys):
     out = small["root"] / "door.npz"
     code, stdout, err = run(capsys, "embed", "--bag", small["bag"], "--labels", small["labels"],
-                            "--prompts", small["spec"], "--out", out, *MODEL)
+                            "--prompts", small["spec"], "--out", out, *TINY_MODEL_OPTIONS)
     assert code == 0, err
     assert "4 true + 4 false fit frames (lap 1)" in stdout
     sims = load_similarities(out)
@@ -124,7 +114,7 @@ def test_dataset_bag_writes_the_same_frames_that_embed_reads_back_alike(small, c
     for source, target in ((["embed", folder], from_folder), (["embed", "--bag", small["bag"],
                            "--labels", small["labels"], "--max-per-class", "3"], from_bag)):
         code, _, err = run(capsys, *source, "--prompts", small["spec"], "--out", target,
-                           *MODEL)
+                           *TINY_MODEL_OPTIONS)
         assert code == 0, err
     a, b = load_similarities(from_folder), load_similarities(from_bag)
 
@@ -145,7 +135,7 @@ def test_evaluate_bag_lists_wrong_intervals_and_draws_a_margin_plot_per_state(sm
     plots, report = small["root"] / "plots", small["root"] / "evaluation.json"
     code, stdout, err = run(capsys, "evaluate", "--bag", small["bag"], "--labels",
                             small["labels"], "--recognizers", fitted,
-                            "--plots", plots, "--json", report, *MODEL)
+                            "--plots", plots, "--json", report, *TINY_MODEL_OPTIONS)
     assert code == 0, err
     png = plots / "room_door.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
@@ -163,12 +153,13 @@ def test_labels_without_origin_ns_exit_2_in_one_line_for_embed_and_evaluate(smal
     capsys.readouterr()
     labels = write_labels(small["root"] / "no_origin.yaml", labels_document(origin=False))
     code, _, err = run(capsys, "embed", "--bag", small["bag"], "--labels", labels,
-                       "--prompts", small["spec"], "--out", small["root"] / "x.npz", *MODEL)
+                       "--prompts", small["spec"], "--out", small["root"] / "x.npz",
+                       *TINY_MODEL_OPTIONS)
     assert code == 2 and len(err.strip().splitlines()) == 1
     assert "state 'room_door' is in view on no frame" in err and "Unix epoch" in err
     assert f"set origin_ns to the bag's start ({START_NS})" in err
     code, stdout, err = run(capsys, "evaluate", "--bag", small["bag"], "--labels", labels,
-                            "--recognizers", fitted, *MODEL)
+                            "--recognizers", fitted, *TINY_MODEL_OPTIONS)
     assert code == 2 and len(err.strip().splitlines()) == 1 and not stdout
     assert "no labelled state is in view on any frame" in err and "Unix epoch" in err
 
@@ -179,19 +170,20 @@ def test_a_state_out_of_view_on_every_frame_and_unmatched_names_exit_2(small, fi
     document["states"]["room_door"] = {"in_view": [[100.0, 110.0]], "holds": [[100.0, 105.0]]}
     labels = write_labels(small["root"] / "elsewhere.yaml", document)
     code, _, err = run(capsys, "embed", "--bag", small["bag"], "--labels", labels,
-                       "--prompts", small["spec"], "--out", small["root"] / "y.npz", *MODEL)
+                       "--prompts", small["spec"], "--out", small["root"] / "y.npz",
+                       *TINY_MODEL_OPTIONS)
     assert code == 2 and "state 'room_door' is in view on no frame" in err
     renamed = labels_document()
     renamed["states"] = {"front_door": renamed["states"]["room_door"]}
     labels = write_labels(small["root"] / "renamed.yaml", renamed)
     code, _, err = run(capsys, "evaluate", "--bag", small["bag"], "--labels", labels,
-                       "--recognizers", fitted, *MODEL)
+                       "--recognizers", fitted, *TINY_MODEL_OPTIONS)
     assert code == 2 and len(err.strip().splitlines()) == 1
     assert "no recognizer is named after a labelled state (labelled: front_door; " \
         "recognizers: room_door)" in err
     code, _, err = run(capsys, "embed", "--bag", small["bag"], "--labels", small["labels"],
                        "--prompts", small["spec"], "--out", small["root"] / "z.npz",
-                       "--split", "time:1", *MODEL)
+                       "--split", "time:1", *TINY_MODEL_OPTIONS)
     assert code == 2 and "does not hold on no frame of before 1 s" in err
 
 
@@ -207,13 +199,13 @@ def test_a_bag_without_an_image_topic_names_its_topics_the_same_way_everywhere(t
     writer.close()
     labels = write_labels(tmp_path / "labels.yaml", labels_document())
     spec = tmp_path / "room_door.yaml"
-    spec.write_text(PROMPT_SPEC)
+    spec.write_text(ROOM_DOOR_PROMPT_SPEC)
     wording = ("has no image topic (sensor_msgs/msg/Image or CompressedImage); its topics: "
                "/chatter (std_msgs/msg/String)")
     for argv in (["embed", "--bag", bag, "--labels", labels, "--prompts", spec, "--out",
                   tmp_path / "x.npz"],
                  ["dataset", "--bag", bag, "--labels", labels, "--out", tmp_path / "ds"]):
-        code, _, err = run(capsys, *argv, *(MODEL if argv[0] == "embed" else []))
+        code, _, err = run(capsys, *argv, *(TINY_MODEL_OPTIONS if argv[0] == "embed" else []))
         assert code == 2 and wording in err and len(err.strip().splitlines()) == 1, err
     from clip_state_recognition.bags.bag_files import iter_image_messages
     from clip_state_recognition.errors import BagError
@@ -227,7 +219,7 @@ def test_embed_bag_on_the_demo_bag_writes_one_file_per_labelled_state(tmp_path, 
     out = tmp_path / "sims"
     code, stdout, err = run(capsys, "embed", "--bag", demo.DEFAULT_BAG, "--labels",
                             demo.DEFAULT_LABELS, "--prompts", demo.PROMPT_SPECS, "--out", out,
-                            *MODEL)
+                            *TINY_MODEL_OPTIONS)
     assert code == 0, err
     truth = load_labels(demo.DEFAULT_LABELS)
     assert sorted(path.stem for path in out.glob("*.npz")) == sorted(truth.names)

@@ -12,26 +12,17 @@ import pytest
 import torch
 
 from clip_state_recognition.cli.main import main
-from clip_state_recognition.core.model_spec import TINY_RANDOM_CONFIG, ModelRef
+from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.offline.optimizer.methods import DEFAULT_METHOD
 from clip_state_recognition.core.recognizer_file import load_recognizers
 from clip_state_recognition.offline.similarity_file import (SimilaritySet, load_similarities,
                                                     save_similarities)
+from cli_support import ROOM_DOOR_PROMPT_SPEC, TINY_MODEL_OPTIONS
 
 torch.set_num_threads(1)
 
-MODEL = ["--model-config", str(TINY_RANDOM_CONFIG), "--device", "cpu"]
 QUICK_GA = ["--generations", "5", "--population", "20"]
 METHODS = ("OPT-1", "OPT-2", "OPT-3", "ALL", "ONE")
-PROMPT_SPEC = """\
-version: 1
-name: room_door
-subject: door
-true_state: open
-false_state: closed
-articles: [the]
-wordings: [gate]
-"""
 
 
 def write_image(path: Path, *, state: bool, index: int) -> None:
@@ -59,7 +50,7 @@ def write_dataset(root: Path, *, opt: int = 4, evaluation: int = 2) -> Path:
 def workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("offline")
     write_dataset(root / "dataset")
-    (root / "prompts.yaml").write_text(PROMPT_SPEC)
+    (root / "prompts.yaml").write_text(ROOM_DOOR_PROMPT_SPEC)
     return root
 
 
@@ -67,7 +58,7 @@ def workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def embedded(workspace: Path) -> Path:
     sims = workspace / "sims.npz"
     assert main(["embed", str(workspace / "dataset"), "--prompts",
-                 str(workspace / "prompts.yaml"), *MODEL, "--batch-size", "3",
+                 str(workspace / "prompts.yaml"), *TINY_MODEL_OPTIONS, "--batch-size", "3",
                  "--out", str(sims)]) == 0
     return sims
 
@@ -138,8 +129,8 @@ def test_evaluate_accepts_a_folder_with_only_eval(workspace: Path, optimized: Pa
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_bytes(image.read_bytes())
     results = tmp_path / "evaluation.json"
-    assert main(["evaluate", str(evaluation_only), "--recognizers", str(optimized), *MODEL,
-                 "--json", str(results)]) == 0
+    assert main(["evaluate", str(evaluation_only), "--recognizers", str(optimized),
+                 *TINY_MODEL_OPTIONS, "--json", str(results)]) == 0
     report = json.loads((optimized / "report.json").read_text())
     (entry,) = json.loads(results.read_text())["recognizers"]
     assert set(entry["splits"]) == {"eval"} and entry["splits"]["eval"]["n"] == 4
@@ -152,7 +143,7 @@ def test_evaluate_on_images_agrees_with_the_report(workspace: Path, optimized: P
     results = workspace / "evaluation.json"
     capsys.readouterr()
     assert main(["evaluate", str(workspace / "dataset"), "--recognizers", str(optimized),
-                 str(optimized / "methods"), *MODEL, "--json", str(results)]) == 0
+                 str(optimized / "methods"), *TINY_MODEL_OPTIONS, "--json", str(results)]) == 0
     printed = capsys.readouterr().out
     report = json.loads((optimized / "report.json").read_text())
     document = json.loads(results.read_text())
@@ -222,8 +213,8 @@ def test_embed_rejects_bad_datasets(workspace: Path, tmp_path: Path, layout: str
     if layout == "text_file":
         (dataset / "opt" / "true" / "notes.txt").write_text("labels")
     out = tmp_path / "sims.npz"
-    assert main(["embed", str(dataset), "--prompts", str(workspace / "prompts.yaml"), *MODEL,
-                 "--out", str(out)]) == 2
+    assert main(["embed", str(dataset), "--prompts", str(workspace / "prompts.yaml"),
+                 *TINY_MODEL_OPTIONS, "--out", str(out)]) == 2
     assert message in error_line(capsys, "embed")
     assert not out.exists()
 
@@ -233,8 +224,8 @@ def test_embed_names_an_undecodable_image_and_writes_nothing(
     dataset = write_dataset(tmp_path / "dataset", evaluation=0)
     corrupt = dataset / "opt" / "false" / "img9.png"
     corrupt.write_bytes(b"\x89PNG\r\n\x1a\n not really a png")
-    assert main(["embed", str(dataset), "--prompts", str(workspace / "prompts.yaml"), *MODEL,
-                 "--out", str(tmp_path / "sims.npz")]) == 2
+    assert main(["embed", str(dataset), "--prompts", str(workspace / "prompts.yaml"),
+                 *TINY_MODEL_OPTIONS, "--out", str(tmp_path / "sims.npz")]) == 2
     assert f"{corrupt}: not a decodable image" in error_line(capsys, "embed")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dataset"]
 

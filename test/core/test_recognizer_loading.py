@@ -76,3 +76,17 @@ def test_no_valid_recognizer_names_the_paths_and_model_and_what_to_set(tmp_path:
     assert recognizers_problem([tmp_path], other) == (
         "no valid recognizer: " + load.rejected[0])
     assert recognizers_problem([tmp_path], ModelEmbedder()) is None
+
+
+def test_a_new_recognizers_value_a_bundle_cannot_score_is_refused_before_it_is_set(
+        tmp_path: Path) -> None:
+    class BundleLike(ModelEmbedder):
+        prompts = ("a door", "a wall")
+
+    save_recognizer(make_recognizer("light_on", ["a lamp"], [1.0]), tmp_path / "light.yaml")
+    problem = recognizers_problem([tmp_path], BundleLike())
+    assert problem is not None and problem.startswith("no valid recognizer: ")
+    assert "'light_on'" in problem and "not in the encoder bundle" in problem
+    save_recognizer(make_recognizer("door_open", ["a door", "a wall"], [1.0, -1.0]),
+                    tmp_path / "door.yaml")
+    assert recognizers_problem([tmp_path], BundleLike()) is None

@@ -314,9 +314,9 @@ def test_retry_gate_passes_configuration_errors_through() -> None:
 
 
 def test_model_ref_of_client_is_what_the_parameters_say() -> None:
+    from clip_state_recognition.core.encoder_identity import EncoderIdentity
     from clip_state_recognition.core.preprocess import PreprocessConfig
-    from clip_state_recognition.core.triton_protocol import (EncoderIdentity,
-                                                              identity_parameters,
+    from clip_state_recognition.core.triton_protocol import (identity_parameters,
                                                               parse_identity_parameters)
 
     identity = EncoderIdentity(model_ref=ModelRef("ViT-B-32", "openai", None), embedding_dim=512,

@@ -12,12 +12,14 @@ import signal
 import socket
 import subprocess
 import time
+import urllib.request
 from pathlib import Path
 
 import pytest
 
 from clip_state_recognition.core.model_spec import FIXTURE_DIR
 from clip_state_recognition.core.triton_client import TritonEncoder
+from clip_state_recognition.core.triton_protocol import DEFAULT_TRITON_MODEL, text_model_name
 from clip_state_recognition.errors import EncoderUnavailableError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -68,7 +70,7 @@ class ServerProcess:
         return f"http://127.0.0.1:{self.metrics_port}"
 
     def start(self) -> ServerProcess:
-        """Start the server and wait until its image model answers."""
+        """Start the server and wait until its image model (and text model, if served) answer."""
         command = [triton_python(), "-m", "clip_state_recognition.cli.main", "serve",
                    "--model", "fixture-clip", "--model-config", str(FIXTURE_DIR),
                    "--device", "cpu", "--http-port", str(self.http_port),
@@ -85,12 +87,23 @@ class ServerProcess:
                                      f"\n{self.log_path.read_text(errors='replace')[-3000:]}")
             try:
                 TritonEncoder(self.url, timeout_s=2.0).close()
-                return self
+                if "--no-text-model" in self.extra or self._text_model_ready():
+                    return self
             except EncoderUnavailableError:
-                time.sleep(0.5)
+                pass
+            time.sleep(0.5)
         self.kill()
         raise AssertionError(f"clip-state serve not ready after {START_TIMEOUT_S} s:\n"
                              f"{self.log_path.read_text(errors='replace')[-3000:]}")
+
+    def _text_model_ready(self) -> bool:
+        """Whether the text model is loaded (it may come up after the image model)."""
+        ready = f"{self.url}/v2/models/{text_model_name(DEFAULT_TRITON_MODEL)}/ready"
+        try:
+            with urllib.request.urlopen(ready, timeout=2.0) as answer:
+                return bool(answer.status == 200)
+        except OSError:
+            return False
 
     def kill(self) -> None:
         """SIGKILL the server and its tritonserver child (a crash, not a clean stop)."""

@@ -9,6 +9,8 @@ Fixtures:
   * ``ros_helper``: an rclpy node of the test process, spun in a background thread, with
     helpers to wait for messages and call services.
   * ``start_node``: starts an installed executable and stops it at the end of the test.
+  * ``torch_offline``: the demo bag decided offline by torch fp32 on the fixture model with
+    ``recognizers/fixture/`` (the reference the other encoders' nodes are compared with).
 
 Each session uses its own DDS domain, limited to this host, so concurrent test runs do not
 see each other's topics.
@@ -20,7 +22,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -36,10 +37,9 @@ if "ROS_DOMAIN_ID" not in os.environ:
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
 
-import rclpy  # noqa: E402 - the domain must be set before rclpy is initialised
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from ros_support import NodeProcess, RosInstall, launch_node  # noqa: E402
+from ros_support import NodeProcess, RosInstall, launch_node  # noqa: E402 - rclpy after the domain is set
+
+from clip_state_recognition.ros.spinning_node import SpinningNode  # noqa: E402
 
 
 @pytest.fixture(scope="session")
@@ -71,24 +71,11 @@ def ros_env(ros_install: RosInstall) -> dict[str, str]:
     return env
 
 
-class RosHelper:
-    """A node of the test process, spun in a background thread."""
+class RosHelper(SpinningNode):
+    """A node of the test process (own context), spun in a background thread."""
 
-    def __init__(self, context: Any):
-        self.context = context
-        self.node = Node("test_harness", context=context)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        while self.context.ok():
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - shutting down
-                if self.context.ok():
-                    raise
+    def __init__(self) -> None:
+        super().__init__("test_harness")
 
     @staticmethod
     def wait_for(predicate: Callable[[], Any], timeout: float, *, what: str) -> Any:
@@ -120,19 +107,14 @@ class RosHelper:
         finally:
             self.node.destroy_client(client)
 
-    def close(self) -> None:
-        self.node.destroy_node()
 
 
 @pytest.fixture(scope="session")
 def ros_helper() -> Iterator[RosHelper]:
     """An rclpy node in the test process (own context, background executor)."""
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    helper = RosHelper(context)
+    helper = RosHelper()
     yield helper
     helper.close()
-    rclpy.try_shutdown(context=context)
 
 
 @pytest.fixture
@@ -151,3 +133,29 @@ def start_node(ros_install: RosInstall, ros_env: dict[str, str], tmp_path: Path
     for node in started:
         if node.alive():
             node.stop(signal.SIGTERM)
+
+
+@pytest.fixture(scope="session")
+def torch_offline() -> Any:
+    """The demo bag decided offline by torch fp32 (the reference), per header stamp.
+
+    Fixture model, ``demo.DEFAULT_RECOGNIZERS``, frames and labels of ``demo.DEFAULT_BAG``.
+    """
+    import torch
+
+    from clip_state_recognition import demo
+    from clip_state_recognition.bags.labels import load_labels
+    from clip_state_recognition.core.bank import RecognizerBank
+    from clip_state_recognition.core.embedding import ClipEmbedder
+    from clip_state_recognition.core.model_spec import ModelSpec
+    from clip_state_recognition.core.recognizer_file import load_recognizers
+    from clip_state_recognition.usecases.bag_evaluation import evaluate_bag
+
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
+    embedder = ClipEmbedder(ModelSpec.fixture(), device="cpu")
+    recognizers, errors = load_recognizers([demo.DEFAULT_RECOGNIZERS],
+                                           expected_model=embedder.model_ref)
+    assert not errors, errors
+    bank = RecognizerBank.build(recognizers, embedder)
+    return evaluate_bag(demo.DEFAULT_BAG, load_labels(demo.DEFAULT_LABELS), bank, embedder,
+                        topic=demo.IMAGE_TOPIC)

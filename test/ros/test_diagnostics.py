@@ -198,6 +198,21 @@ def test_several_cameras_get_an_input_status_and_decisions_each_one_going_stale_
     assert values(by_name[f"{NODE}: front door_open"])["camera"] == "front"
 
 
+def test_several_cameras_report_the_encoder_servers_health_in_the_model_status():
+    cameras = [diagnostics.CameraReport(camera="front", topic="/front/image",
+                                        snapshot=snapshot(age_s=0.1),
+                                        message_type="sensor_msgs/msg/Image")]
+    waiting = diagnostics.EncoderHealth(backend="triton", url="http://h:8000",
+                                        problem="cannot reach it", unprocessed_s=30.0)
+    array = diagnostics.cameras_diagnostics(cameras, None, stamp=Time(sec=5), node_name=NODE,
+                                            stale_after_s=2.0, encoder=waiting)
+    model = array.status[0]
+    assert model.name == f"{NODE}: model" and model.level == DiagnosticStatus.WARN
+    assert model.message == ("encoder server http://h:8000 not connected yet, retrying: "
+                             "cannot reach it")
+    assert values(model)["url"] == "http://h:8000"
+
+
 def test_frame_states_of_a_camera_name_it_in_every_status():
     header = Header(stamp=Time(sec=7), frame_id="rear_optical")
     array = diagnostics.frame_states(header, [StateResult("door_open", True, 0.4, 0.3, 0.1)],

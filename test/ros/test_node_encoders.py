@@ -9,7 +9,6 @@ line saying to re-export, a recognizer whose prompts the bundle lacks.
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
@@ -34,26 +33,6 @@ MIN_FRAMES = 50
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(
     FIXTURE.weights_path() is None or not any(RECOGNIZERS.glob("*.yaml")),
     reason="the fixture model or recognizers/fixture/ is missing (make fixture-model)")]
-
-
-@pytest.fixture(scope="module")
-def torch_offline():
-    """The demo bag decided by torch fp32 (the reference), per header stamp."""
-    import torch
-
-    from clip_state_recognition.bags.labels import load_labels
-    from clip_state_recognition.core.bank import RecognizerBank
-    from clip_state_recognition.core.embedding import ClipEmbedder
-    from clip_state_recognition.core.recognizer_file import load_recognizers
-    from clip_state_recognition.usecases.bag_evaluation import evaluate_bag
-
-    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
-    embedder = ClipEmbedder(FIXTURE, device="cpu")
-    recognizers, errors = load_recognizers([RECOGNIZERS], expected_model=embedder.model_ref)
-    assert not errors, errors
-    bank = RecognizerBank.build(recognizers, embedder)
-    return evaluate_bag(demo.DEFAULT_BAG, load_labels(demo.DEFAULT_LABELS), bank, embedder,
-                        topic=demo.IMAGE_TOPIC)
 
 
 def _run_demo(ros_install, *node_parameters: str):

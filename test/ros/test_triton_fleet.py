@@ -11,7 +11,6 @@ resumes by itself when the server is back, with the same node processes.
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import time
@@ -26,13 +25,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 
 from clip_state_recognition import demo  # noqa: E402
-from clip_state_recognition.core.model_spec import ModelSpec  # noqa: E402
 from clip_state_recognition.ros.states_monitor import parse_states_message  # noqa: E402
 from ros_support import RELIABLE  # noqa: E402
 from triton_support import ServerProcess, free_ports, triton_python  # noqa: E402
 
 pytestmark = pytest.mark.triton
-FIXTURE = ModelSpec.fixture()
 RECOGNIZERS = demo.DEFAULT_RECOGNIZERS
 MARGIN_TOLERANCE = 1e-4
 """Server and local fp32 embeddings differ by float rounding only."""
@@ -42,26 +39,6 @@ ERROR_SLACK_S = 3.0
 """Beyond ``stale_input_s``: the 1 s diagnostics period and the request timeout."""
 RESUME_TIMEOUT_S = 90.0
 """Server start (about 10 s alone, more on a busy machine) plus the longest retry backoff."""
-
-
-@pytest.fixture(scope="module")
-def torch_offline():
-    """The demo bag decided by a local torch fp32 encoder, per header stamp."""
-    import torch
-
-    from clip_state_recognition.bags.labels import load_labels
-    from clip_state_recognition.core.bank import RecognizerBank
-    from clip_state_recognition.core.embedding import ClipEmbedder
-    from clip_state_recognition.core.recognizer_file import load_recognizers
-    from clip_state_recognition.usecases.bag_evaluation import evaluate_bag
-
-    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
-    embedder = ClipEmbedder(FIXTURE, device="cpu")
-    recognizers, errors = load_recognizers([RECOGNIZERS], expected_model=embedder.model_ref)
-    assert not errors, errors
-    bank = RecognizerBank.build(recognizers, embedder)
-    return evaluate_bag(demo.DEFAULT_BAG, load_labels(demo.DEFAULT_LABELS), bank, embedder,
-                        topic=demo.IMAGE_TOPIC)
 
 
 def _robot(start_node, name: str, url: str, **extra: str):

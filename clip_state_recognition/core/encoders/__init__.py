@@ -28,7 +28,7 @@ BACKENDS = ("auto", "torch", "onnxruntime", "openvino")
 DEFAULT_BACKEND = "auto"
 """The node's and the CLI's default: the node benchmark (``doc/PERFORMANCE.md``, "Node per
 encoder backend") measured ONNX Runtime and OpenVINO fp32 at exact parity with torch fp32 and
-1.2-1.3x its frames per second, so the fastest one that passes parity is taken."""
+1.3-1.4x its frames per second, so the fastest one that passes parity is taken."""
 EXPORTED_BACKENDS = ("onnxruntime", "openvino")
 """The backends that run the exported ONNX image tower."""
 BACKEND_PRECISIONS: dict[str, tuple[str, ...]] = {

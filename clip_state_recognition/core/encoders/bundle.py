@@ -22,9 +22,11 @@ from typing import Any
 
 import numpy as np
 
+from clip_state_recognition.core.encoder_identity import EncoderIdentity, IdentifiedEncoder
 from clip_state_recognition.core.encoders import ImageEncoder, default_threads
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
+from clip_state_recognition.core.text_cache import TextEmbeddingCache
 from clip_state_recognition.errors import ModelLoadError
 
 BUNDLE_FORMAT = 1
@@ -60,7 +62,7 @@ def read_manifest(folder: Path) -> dict[str, Any]:
     return manifest
 
 
-class BundleEmbedder:
+class BundleEmbedder(IdentifiedEncoder):
     """Image and (pre-computed) text embeddings from an encoder bundle, without torch.
 
     Args:
@@ -89,17 +91,21 @@ class BundleEmbedder:
         self._encoder = self._load_encoder(backend, precision, image_file)
         self._backend, self._precision = backend, precision
         ref = manifest["model_ref"]
-        self._model_ref = ModelRef(ref["name"], ref.get("pretrained"),
-                                   ref.get("checkpoint_sha256"))
-        self._identity = str(manifest["identity"])
-        self._embedding_dim = int(manifest["embedding_dim"])
-        self._logit_scale = float(manifest["logit_scale"])
         pre = manifest["preprocess"]
-        self._preprocess = PreprocessConfig(
-            size=(int(pre["size"][0]), int(pre["size"][1])), mean=tuple(pre["mean"]),
-            std=tuple(pre["std"]), interpolation=pre["interpolation"],
-            resize_mode=pre["resize_mode"], fill_color=int(pre["fill_color"]))
-        self._texts = self._load_texts()
+        self._identity = EncoderIdentity(
+            model_ref=ModelRef(ref["name"], ref.get("pretrained"), ref.get("checkpoint_sha256"),
+                               ref.get("weights_sha256")),
+            embedding_dim=int(manifest["embedding_dim"]),
+            logit_scale=float(manifest["logit_scale"]),
+            preprocess=PreprocessConfig(
+                size=(int(pre["size"][0]), int(pre["size"][1])), mean=tuple(pre["mean"]),
+                std=tuple(pre["std"]), interpolation=pre["interpolation"],
+                resize_mode=pre["resize_mode"], fill_color=int(pre["fill_color"])),
+            device="cpu")
+        self._model_identity = str(manifest["identity"])
+        self._texts = TextEmbeddingCache(self._refuse_new_prompts,
+                                         embedding_dim=self._identity.embedding_dim,
+                                         rows=self._load_texts())
 
     def _load_encoder(self, backend: str, precision: str, image_file: Path) -> ImageEncoder:
         if backend == "onnxruntime":
@@ -121,20 +127,16 @@ class BundleEmbedder:
         except (OSError, KeyError, ValueError) as err:
             raise ModelLoadError(f"encoder bundle {path}: cannot read the text embeddings "
                                  f"({err}); re-export the bundle") from err
-        if embeddings.shape != (len(prompts), self._embedding_dim):
+        if embeddings.shape != (len(prompts), self.embedding_dim):
             raise ModelLoadError(f"encoder bundle {path}: {embeddings.shape} embeddings for "
-                                 f"{len(prompts)} prompts of size {self._embedding_dim}")
+                                 f"{len(prompts)} prompts of size {self.embedding_dim}")
         return dict(zip(prompts, embeddings))
 
     @property
-    def model_ref(self) -> ModelRef:
-        """The model the bundle was exported from (what recognizer files must name)."""
-        return self._model_ref
-
-    @property
     def identity(self) -> str:
-        """The model identity the bundle was exported from."""
-        return self._identity
+        """The model identity the bundle was exported from (what its exports are cached
+        under, :func:`~clip_state_recognition.core.encoders.identity.model_identity`)."""
+        return self._model_identity
 
     @property
     def backend(self) -> str:
@@ -152,35 +154,15 @@ class BundleEmbedder:
         return self._threads
 
     @property
-    def embedding_dim(self) -> int:
-        """Length ``D`` of every embedding."""
-        return self._embedding_dim
-
-    @property
-    def logit_scale(self) -> float:
-        """CLIP's softmax temperature of the exported model."""
-        return self._logit_scale
-
-    @property
-    def image_size(self) -> tuple[int, int]:
-        """The model's input ``(height, width)``."""
-        return self._preprocess.size
-
-    @property
-    def preprocess_config(self) -> PreprocessConfig:
-        """How frames are prepared for the model."""
-        return self._preprocess
-
-    @property
     def prompts(self) -> tuple[str, ...]:
         """The prompts whose embeddings the bundle holds."""
-        return tuple(self._texts)
+        return self._texts.prompts
 
     def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
         """Embed frames in one forward pass: ``(B, D)`` ``float32``, rows L2-normalised."""
         if len(images) == 0:
-            return np.zeros((0, self._embedding_dim), dtype=np.float32)
-        features = self._encoder.encode(preprocess_batch(images, self._preprocess))
+            return np.zeros((0, self._identity.embedding_dim), dtype=np.float32)
+        features = self._encoder.encode(preprocess_batch(images, self._identity.preprocess))
         norms = np.maximum(np.linalg.norm(features, axis=-1, keepdims=True), 1e-12)
         return (features / norms).astype(np.float32, copy=False)
 
@@ -194,17 +176,15 @@ class BundleEmbedder:
         Raises:
             ModelLoadError: A prompt is not in the bundle (names it and what to do).
         """
-        missing = [prompt for prompt in prompts if prompt not in self._texts]
-        if missing:
-            raise ModelLoadError(
-                f"encoder bundle {self._folder}: {len(missing)} prompt(s) not in it, e.g. "
-                f"'{missing[0]}'; re-export the bundle with these recognizers on a machine "
-                f"with torch ('clip-state export --bundle {self._folder} --recognizers ...')")
-        if len(prompts) == 0:
-            return np.zeros((0, self._embedding_dim), dtype=np.float32)
-        return np.stack([self._texts[prompt] for prompt in prompts])
+        return self._texts.embed(prompts)
+
+    def _refuse_new_prompts(self, missing: list[str]) -> np.ndarray:
+        raise ModelLoadError(
+            f"encoder bundle {self._folder}: {len(missing)} prompt(s) not in it, e.g. "
+            f"'{missing[0]}'; re-export the bundle with these recognizers on a machine "
+            f"with torch ('clip-state export --bundle {self._folder} --recognizers ...')")
 
     def __repr__(self) -> str:
-        return (f"BundleEmbedder({self._folder}, {self._model_ref.describe()}, "
+        return (f"BundleEmbedder({self._folder}, {self._identity.model_ref.describe()}, "
                 f"backend={self._backend}, precision={self._precision}, "
                 f"threads={self._threads})")

@@ -1,0 +1,146 @@
+"""What the node benchmarks share: the nodes they start and this process's rclpy side.
+
+The ``node``, ``node_backends`` and ``cameras`` sections start ``state_recognizer`` processes
+from this source tree (``python -m``, this checkout first on ``PYTHONPATH``) on a DDS domain
+of their own, limited to this host, with the package's ``config/fastdds_large_shm.xml``
+profile (whole frames through shared memory), and publish frames to them from a
+:class:`~clip_state_recognition.ros.spinning_node.SpinningNode`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clip_state_recognition.core.image_decode import encode_image_fields
+from clip_state_recognition.core.model_spec import ModelSpec
+from clip_state_recognition.core.recognizer_file import load_recognizers, save_recognizer
+
+REPO = Path(__file__).resolve().parents[2]
+SHIPPED = REPO / "recognizers" / "vit_b32"
+DDS_PROFILE = REPO / "config" / "fastdds_large_shm.xml"
+STOP_TIMEOUT_S = 30.0
+"""How long a node may take to exit after SIGTERM before it is killed."""
+
+
+def measure_in_work_folder(measure: Callable[[Path], str], *, prefix: str) -> str:
+    """Run ``measure`` on this host's own DDS domain in a temporary folder, removed after.
+
+    Args:
+        measure: Given the folder (recognizers, logs, exports go there), returns the section.
+        prefix: The folder name's prefix.
+    """
+    use_local_dds()
+    with tempfile.TemporaryDirectory(prefix=prefix) as folder:
+        return measure(Path(folder))
+
+
+def use_local_dds() -> None:
+    """Set this process's DDS environment (inherited by the nodes it starts), unless set.
+
+    A domain id of its own (from the process id), discovery on this host only, and the large
+    shared-memory Fast DDS profile.
+    """
+    os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 101))
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    for variable in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
+        os.environ.setdefault(variable, str(DDS_PROFILE))
+
+
+def write_recognizers(folder: Path, spec: ModelSpec, count: int) -> list[Path]:
+    """``count`` recognizers for ``spec`` made from the shipped prompt sets (renamed).
+
+    Raises:
+        RuntimeError: The shipped recognizers in ``recognizers/vit_b32`` do not load.
+    """
+    shipped, errors = load_recognizers([SHIPPED])
+    if errors or not shipped:
+        raise RuntimeError(f"cannot read the shipped recognizers in {SHIPPED}: {errors}; "
+                           "restore that folder from the repository")
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for index in range(count):
+        base = shipped[index % len(shipped)]
+        recognizer = dataclasses.replace(base, name=f"{base.name}_{index}",
+                                         model=spec.model_ref())
+        path = folder / f"{recognizer.name}.yaml"
+        save_recognizer(recognizer, path)
+        paths.append(path)
+    return paths
+
+
+def model_arguments(spec: ModelSpec, recognizers: Sequence[Path]) -> list[str]:
+    """ROS arguments for a node on ``spec`` with ``recognizers`` and reliable image QoS."""
+    arguments = ["-p", "image_reliability:=reliable",
+                 "-p", "recognizers:=[" + ",".join(f"'{p}'" for p in recognizers) + "]",
+                 "-p", f"model_name:={spec.name}",
+                 "-p", f"model_pretrained:={spec.pretrained or 'none'}"]
+    if spec.config is not None:
+        arguments += ["-p", f"model_config:={spec.config}"]
+    return arguments
+
+
+def start_recognizer_node(arguments: Sequence[str], log: Path, *,
+                          environment: Mapping[str, str] | None = None
+                          ) -> subprocess.Popen[bytes]:
+    """Start ``state_recognizer`` from this source tree with ROS ``arguments``.
+
+    Args:
+        arguments: What follows ``--ros-args`` (``-p name:=value``, ``-r ...``).
+        log: File that receives the node's stdout and stderr.
+        environment: Variables set for the node on top of this process's environment.
+
+    Returns:
+        The running process.
+    """
+    env = {**os.environ, **(environment or {})}
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + [p for p in [env.get("PYTHONPATH")] if p])
+    with open(log, "wb") as output:
+        return subprocess.Popen(
+            [sys.executable, "-m", "clip_state_recognition.ros.node_main",
+             "--ros-args", *arguments], env=env, stdout=output, stderr=subprocess.STDOUT)
+
+
+def stop_nodes(processes: Sequence[subprocess.Popen[bytes]]) -> list[int]:
+    """SIGTERM every process at once, then wait for each (killed after 30 s); exit codes."""
+    for process in processes:
+        process.terminate()
+    codes = []
+    for process in processes:
+        try:
+            codes.append(process.wait(timeout=STOP_TIMEOUT_S))
+        except subprocess.TimeoutExpired:
+            process.kill()
+            codes.append(process.wait())
+    return codes
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of every thread of process ``pid``."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def resident_mb(pid: int) -> float:
+    """Resident memory of process ``pid`` in MB (NaN when ``/proc`` does not say)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def image_message(rgb: np.ndarray) -> Any:
+    """A ``sensor_msgs/Image`` (rgb8, frame ``bench_camera``) holding ``rgb``."""
+    from sensor_msgs.msg import Image
+
+    message = Image(**encode_image_fields(rgb, "rgb8"))
+    message.header.frame_id = "bench_camera"
+    return message

@@ -1,0 +1,72 @@
+"""The prompt -> text-embedding cache behind every embedder's ``embed_texts``.
+
+:class:`TextEmbeddingCache` keeps one L2-normalised ``float32`` row per prompt and hands only
+the prompts it has not seen (each once, in first-seen order) to its ``encode`` function, so
+building many recognizers that share prompts encodes each prompt once. ``ClipEmbedder``
+(torch), ``TritonEncoder`` (a server or a local text embedder) and ``BundleEmbedder`` (rows
+stored at export; new prompts refused) each hold one.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+
+EncodeTexts = Callable[[list[str]], np.ndarray]
+"""Embeds new prompts into ``(N, D)`` L2-normalised ``float32`` rows, one per prompt."""
+
+
+class TextEmbeddingCache:
+    """L2-normalised text embeddings by prompt; only prompts not cached yet are encoded.
+
+    Args:
+        encode: Embeds a list of new prompts (see :data:`EncodeTexts`); what it raises
+            reaches the caller, and the prompts of that call stay uncached.
+        embedding_dim: Length ``D`` of every row (the shape of the answer for no prompts).
+        batch_size: At most this many prompts per ``encode`` call; ``None``: all new prompts
+            of one request in one call.
+        rows: Embeddings known from the start, by prompt (they are not counted as encoded).
+
+    One lock covers lookup and encoding, so threads asking for the same new prompt at once
+    encode it once.
+    """
+
+    def __init__(self, encode: EncodeTexts, *, embedding_dim: int,
+                 batch_size: int | None = None, rows: Mapping[str, np.ndarray] | None = None):
+        self._encode = encode
+        self._embedding_dim = embedding_dim
+        self._batch_size = batch_size
+        self._rows: dict[str, np.ndarray] = dict(rows or {})
+        self._lock = threading.Lock()
+        self._prompts_encoded = 0
+
+    @property
+    def prompts(self) -> tuple[str, ...]:
+        """Every cached prompt, in the order it was first cached."""
+        with self._lock:
+            return tuple(self._rows)
+
+    @property
+    def prompts_encoded(self) -> int:
+        """How many prompts ``encode`` has embedded (cache hits and given rows not counted)."""
+        return self._prompts_encoded
+
+    def embed(self, prompts: Sequence[str]) -> np.ndarray:
+        """The embeddings of ``prompts``, encoding those not cached yet.
+
+        Returns:
+            ``(N, D)`` ``float32``, one row per prompt, in the order given.
+        """
+        with self._lock:
+            new = list(dict.fromkeys(prompt for prompt in prompts if prompt not in self._rows))
+            step = self._batch_size or max(len(new), 1)
+            for start in range(0, len(new), step):
+                chunk = new[start:start + step]
+                for prompt, row in zip(chunk, self._encode(chunk), strict=True):
+                    self._rows[prompt] = row
+                self._prompts_encoded += len(chunk)
+            if len(prompts) == 0:
+                return np.zeros((0, self._embedding_dim), dtype=np.float32)
+            return np.stack([self._rows[prompt] for prompt in prompts])

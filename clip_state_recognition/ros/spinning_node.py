@@ -1,0 +1,46 @@
+"""An rclpy node of this process, spun in the background: for benchmarks, tests and tools.
+
+The benchmarks publish frames to the nodes they start from one; ``test/ros/conftest.py``
+builds its test-process helper on it.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+
+class SpinningNode:
+    """An rclpy node in a context of its own, spun by a background thread until :meth:`close`.
+
+    Attributes:
+        context: The node's rclpy context (initialised here).
+        node: The node; create publishers and subscriptions on it.
+    """
+
+    def __init__(self, name: str) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = Node(name, context=self.context)
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, name=f"{name}_spin", daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while self.context.ok():
+            try:
+                self._executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - raised by the shutdown unless still running
+                if self.context.ok():
+                    raise
+                return
+
+    def close(self) -> None:
+        """Destroy the node, shut its context down and let the spinning thread end."""
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=5)
