@@ -1,13 +1,14 @@
 """The demo loop: the patrol bag replayed through the installed node over real DDS.
 
-Asserts what ``make demo`` shows a user: recognizers fitted on lap 1 of the bag are right on
-at least 90 % of every state's in-view frames of lap 2 replayed through the live node (and the
-stability filter costs at most two changes' worth there while publishing fewer changes);
-with the shipped recognizers on the whole bag, every state the node publishes is right on
-most frames where the state is in view, and the node publishes what the offline bag evaluation
-(``clip-state evaluate --bag``) computes for the same frames, matched by header stamp: without
-stability filters, and with ``hysteresis`` and ``consecutive_frames: 3`` set on both sides,
-where every published state must equal the offline one frame by frame.
+Asserts what ``make demo`` shows a user: recognizers fitted on lap 1 of the bag are right on at
+least 90 % of every state's in-view frames of lap 2 replayed through the live node (and the
+stability filter costs at most two changes' worth there while publishing fewer changes); with
+the shipped recognizers on the whole bag, replayed once with ``hysteresis`` and
+``consecutive_frames: 3`` set, the node's unfiltered decisions (published beside the filtered
+states) are right on most frames where the state is in view, and the node publishes what the
+offline bag evaluation (``clip-state evaluate --bag``) computes for the same frames, matched by
+header stamp: its scores and raw states equal the offline ones without filters, and its
+published states equal the offline ones with the same filters, frame by frame.
 """
 
 from __future__ import annotations
@@ -47,16 +48,10 @@ pytestmark = pytest.mark.skipif(
 
 
 @pytest.fixture(scope="module")
-def demo_run(ros_install):
-    """``make demo`` at twice the speed, on the session's colcon install and DDS domain."""
-    config = demo.DemoConfig(recognizers=RECOGNIZERS, rate=2.0, live=False, build=False,
-                             workspace=ros_install.prefix.parents[1])
-    return demo.run_demo(config, printer=lambda line: None)
-
-
-@pytest.fixture(scope="module")
 def stable_demo_run(ros_install):
-    """The demo with the node's stability filters on."""
+    """``make demo`` on the whole bag with the node's stability filters on. Its raw (unfiltered)
+    states and scores are what a node without filters publishes, so one run serves both
+    comparisons with the offline evaluation."""
     config = demo.DemoConfig(recognizers=RECOGNIZERS, rate=STABLE_RATE, live=False,
                              build=False, workspace=ros_install.prefix.parents[1],
                              node_parameters=(f"hysteresis:={HYSTERESIS}",
@@ -152,15 +147,22 @@ def test_the_filter_costs_at_most_two_changes_on_lap_2_and_publishes_fewer_chang
         demo.published_changes(unfiltered.result, names)
 
 
-def test_published_states_are_accurate_on_every_state(demo_run):
-    _check_accuracy(demo_run.per_state)
+def test_the_node_s_unfiltered_decisions_are_accurate_on_every_state(stable_demo_run):
+    from clip_state_recognition.bags.labels import load_labels
+    from clip_state_recognition.usecases.bag_evaluation import score_decisions
+
+    run = stable_demo_run
+    _check_accuracy(score_decisions(
+        ((run.bag_time_of_stamp.get(frame.stamp_ns, frame.stamp_ns), frame.raw_states)
+         for frame in run.frames), load_labels(demo.DEFAULT_LABELS), names=list(run.per_state)))
 
 
-def test_node_publishes_what_the_offline_evaluation_computes(demo_run, offline):
+def test_node_publishes_the_scores_and_raw_states_the_offline_evaluation_computes(
+        stable_demo_run, offline):
     by_stamp = {frame.stamp_ns: frame for frame in offline.frames}
-    assert len(by_stamp) == demo_run.bag_frames
+    assert len(by_stamp) == stable_demo_run.bag_frames
     compared = 0
-    for published in demo_run.frames:
+    for published in stable_demo_run.frames:
         assert published.stamp_ns in by_stamp, "the node published a stamp not in the bag"
         expected = by_stamp[published.stamp_ns]
         for index, name in enumerate(offline.names):
