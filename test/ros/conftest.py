@@ -37,7 +37,7 @@ if "ROS_DOMAIN_ID" not in os.environ:
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
 
-from ros_support import NodeProcess, RosInstall, launch_node  # noqa: E402 - rclpy after the domain is set
+from ros_support import NodeProcess, RosInstall, evaluate_demo_bag, launch_node  # noqa: E402 - rclpy after the domain is set
 
 from clip_state_recognition.ros.spinning_node import SpinningNode  # noqa: E402
 
@@ -137,25 +137,6 @@ def start_node(ros_install: RosInstall, ros_env: dict[str, str], tmp_path: Path
 
 @pytest.fixture(scope="session")
 def torch_offline() -> Any:
-    """The demo bag decided offline by torch fp32 (the reference), per header stamp.
-
-    Fixture model, ``demo.DEFAULT_RECOGNIZERS``, frames and labels of ``demo.DEFAULT_BAG``.
-    """
-    import torch
-
-    from clip_state_recognition import demo
-    from clip_state_recognition.bags.labels import load_labels
-    from clip_state_recognition.core.bank import RecognizerBank
-    from clip_state_recognition.core.embedding import ClipEmbedder
-    from clip_state_recognition.core.model_spec import ModelSpec
-    from clip_state_recognition.core.recognizer_file import load_recognizers
-    from clip_state_recognition.usecases.bag_evaluation import evaluate_bag
-
-    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
-    embedder = ClipEmbedder(ModelSpec.fixture(), device="cpu")
-    recognizers, errors = load_recognizers([demo.DEFAULT_RECOGNIZERS],
-                                           expected_model=embedder.model_ref)
-    assert not errors, errors
-    bank = RecognizerBank.build(recognizers, embedder)
-    return evaluate_bag(demo.DEFAULT_BAG, load_labels(demo.DEFAULT_LABELS), bank, embedder,
-                        topic=demo.IMAGE_TOPIC)
+    """The demo bag decided offline by torch fp32 (the reference), per header stamp
+    (:func:`ros_support.evaluate_demo_bag`)."""
+    return evaluate_demo_bag()

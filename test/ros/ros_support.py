@@ -24,6 +24,7 @@ from clip_state_recognition.core.recognizer_file import (
     Provenance,
     Recognizer,
     dump_recognizer,
+    load_recognizers,
     save_recognizer,
 )
 
@@ -210,3 +211,27 @@ def launch_node(install: RosInstall, env: dict[str, str], folder: Path,
             [str(install.executable(executable)), "--ros-args", *ros_arguments],
             env=env, cwd=folder, stdout=stdout, stderr=stderr)
     return NodeProcess(process, stdout_path, stderr_path)
+
+
+def evaluate_demo_bag(**options: Any) -> Any:
+    """The demo bag decided offline by torch fp32 on the fixture model with
+    ``demo.DEFAULT_RECOGNIZERS``, per header stamp (``evaluate_bag``; ``options``: e.g.
+    ``stability``). The reference the nodes' published decisions are compared with."""
+    import os
+
+    import torch
+
+    from clip_state_recognition import demo
+    from clip_state_recognition.bags.labels import load_labels
+    from clip_state_recognition.core.bank import RecognizerBank
+    from clip_state_recognition.core.embedding import ClipEmbedder
+    from clip_state_recognition.usecases.bag_evaluation import evaluate_bag
+
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
+    embedder = ClipEmbedder(ModelSpec.fixture(), device="cpu")
+    recognizers, errors = load_recognizers([demo.DEFAULT_RECOGNIZERS],
+                                           expected_model=embedder.model_ref)
+    assert not errors, errors
+    bank = RecognizerBank.build(recognizers, embedder)
+    return evaluate_bag(demo.DEFAULT_BAG, load_labels(demo.DEFAULT_LABELS), bank, embedder,
+                        topic=demo.IMAGE_TOPIC, **options)

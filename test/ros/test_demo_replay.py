@@ -13,8 +13,6 @@ published states equal the offline ones with the same filters, frame by frame.
 
 from __future__ import annotations
 
-import os
-
 import pytest
 
 pytest.importorskip("rclpy")
@@ -70,35 +68,13 @@ def loop_runs(ros_install, tmp_path_factory):
                                  compare_shipped=False)
 
 
-def _offline_evaluation(**options):
-    import torch
-
-    from clip_state_recognition.usecases.bag_evaluation import evaluate_bag
-    from clip_state_recognition.core.bank import RecognizerBank
-    from clip_state_recognition.core.embedding import ClipEmbedder
-    from clip_state_recognition.bags.labels import load_labels
-    from clip_state_recognition.core.recognizer_file import load_recognizers
-
-    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
-    embedder = ClipEmbedder(FIXTURE, device="cpu")
-    recognizers, errors = load_recognizers([RECOGNIZERS],
-                                           expected_model=embedder.model_ref)
-    assert not errors, errors
-    bank = RecognizerBank.build(recognizers, embedder)
-    return evaluate_bag(demo.DEFAULT_BAG, load_labels(demo.DEFAULT_LABELS), bank, embedder,
-                        topic=demo.IMAGE_TOPIC, **options)
-
-
-@pytest.fixture(scope="module")
-def offline():
-    return _offline_evaluation()
-
-
 @pytest.fixture(scope="module")
 def stable_offline():
     from clip_state_recognition.core.stability import StabilityConfig
 
-    return _offline_evaluation(stability=StabilityConfig(
+    from ros_support import evaluate_demo_bag
+
+    return evaluate_demo_bag(stability=StabilityConfig(
         hysteresis=HYSTERESIS, consecutive_frames=CONSECUTIVE_FRAMES))
 
 
@@ -158,25 +134,25 @@ def test_the_node_s_unfiltered_decisions_are_accurate_on_every_state(stable_demo
 
 
 def test_node_publishes_the_scores_and_raw_states_the_offline_evaluation_computes(
-        stable_demo_run, offline):
-    by_stamp = {frame.stamp_ns: frame for frame in offline.frames}
+        stable_demo_run, torch_offline):
+    by_stamp = {frame.stamp_ns: frame for frame in torch_offline.frames}
     assert len(by_stamp) == stable_demo_run.bag_frames
     compared = 0
     for published in stable_demo_run.frames:
         assert published.stamp_ns in by_stamp, "the node published a stamp not in the bag"
         expected = by_stamp[published.stamp_ns]
-        for index, name in enumerate(offline.names):
-            score, threshold = expected.scores[index], offline.thresholds[index]
+        for index, name in enumerate(torch_offline.names):
+            score, threshold = expected.scores[index], torch_offline.thresholds[index]
             assert published.scores[name] == pytest.approx(score, abs=SCORE_TOLERANCE)
             if abs(score - threshold) > SCORE_TOLERANCE:
                 assert published.raw_states[name] == expected.raw_states[index], (
                     f"{name} at stamp {published.stamp_ns}")
             compared += 1
-    assert compared >= len(offline.names) * MIN_SCORED_FRAMES
+    assert compared >= len(torch_offline.names) * MIN_SCORED_FRAMES
 
 
-def test_offline_accuracy_on_the_whole_bag_meets_the_same_bounds(offline):
-    _check_accuracy(offline.per_state)
+def test_offline_accuracy_on_the_whole_bag_meets_the_same_bounds(torch_offline):
+    _check_accuracy(torch_offline.per_state)
 
 
 def test_node_and_offline_evaluation_stabilise_every_frame_alike(stable_demo_run,
