@@ -136,7 +136,8 @@ def from_dataset(args: argparse.Namespace) -> Evaluation:
                             recognizers=list(recognizers), errors=list(errors))
     if not recognizers:
         return evaluation
-    embedder = embedder_from_args(args)
+    embedder = embedder_from_args(args, parity_recognizers=recognizers,
+                                  check_source=args.dataset)
     bank = RecognizerBank.build(recognizers, embedder)
     for name in ("opt", "eval"):
         files = dataset.split(name)

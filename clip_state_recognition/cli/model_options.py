@@ -12,10 +12,12 @@ parameters. torch is imported only when :func:`embedder_from_args` is called.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from clip_state_recognition.core.encoders import DEFAULT_BACKEND
+from clip_state_recognition.core.encoders.selection import DEFAULT_PRECISION, PRECISIONS
 from clip_state_recognition.core.model_spec import (
     DEFAULT_MODEL_NAME,
     DEFAULT_PRETRAINED,
@@ -24,9 +26,10 @@ from clip_state_recognition.core.model_spec import (
 
 if TYPE_CHECKING:
     from clip_state_recognition.core.embedding import ClipEmbedder
+    from clip_state_recognition.core.recognizer_file import Recognizer
 
 DEVICE_CHOICES = ("auto", "cpu", "cuda")
-PRECISION_CHOICES = ("fp32", "fp16", "bf16", "int8")
+PRECISION_CHOICES = PRECISIONS
 BACKEND_CHOICES = ("torch", "onnxruntime", "openvino", "auto")
 DEFAULT_BATCH_SIZE = 32
 
@@ -55,9 +58,12 @@ def add_model_arguments(parser: argparse.ArgumentParser, *, devices: bool = True
     if devices:
         group.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                            help="where the model runs (default auto: CUDA when available)")
-        group.add_argument("--precision", choices=PRECISION_CHOICES, default="fp32",
+        group.add_argument("--precision", choices=PRECISION_CHOICES,
+                           default=DEFAULT_PRECISION,
                            help="image-encoder precision (fp16: torch on CUDA; bf16: torch or "
-                           "openvino; int8: onnxruntime or openvino; default fp32)")
+                           "openvino; int8: onnxruntime; default auto: the fastest this CPU "
+                           "runs natively whose decisions match torch fp32 on the "
+                           "recognizers, fp32 where no recognizer judges)")
         add_encoder_arguments(parser)
 
 
@@ -99,16 +105,29 @@ def model_given(args: argparse.Namespace) -> bool:
                for name in ("model", "pretrained", "checkpoint", "model_config"))
 
 
-def embedder_from_args(args: argparse.Namespace) -> ClipEmbedder:
+def embedder_from_args(args: argparse.Namespace, *,
+                       parity_recognizers: Sequence[Recognizer] = (),
+                       check_source: Path | None = None) -> ClipEmbedder:
     """Load the :class:`~clip_state_recognition.core.embedding.ClipEmbedder` the options name.
+
+    Args:
+        args: The parsed options.
+        parity_recognizers: Recognizers whose decisions judge a faster backend's parity.
+        check_source: A bag or image folder like the ones to be embedded, sampled for that
+            check (read only for an exported backend with recognizers).
 
     Raises:
         ModelLoadError: one line naming the model and what to do.
     """
     from clip_state_recognition.core.embedding import ClipEmbedder
+    from clip_state_recognition.fixture.check_frames import check_frames_from
 
+    backend = getattr(args, "backend", DEFAULT_BACKEND)
+    check_frames = check_frames_from(check_source) if parity_recognizers and \
+        backend != "torch" else []
     return ClipEmbedder(model_spec_from_args(args), device=getattr(args, "device", "auto"),
-                        precision=getattr(args, "precision", "fp32"),
-                        backend=getattr(args, "backend", DEFAULT_BACKEND),
+                        precision=getattr(args, "precision", DEFAULT_PRECISION),
+                        backend=backend,
                         threads=getattr(args, "threads", None),
-                        cache_dir=getattr(args, "cache_dir", None))
+                        cache_dir=getattr(args, "cache_dir", None),
+                        parity_recognizers=parity_recognizers, check_frames=check_frames)

@@ -45,6 +45,7 @@ import open_clip
 import torch
 from open_clip import pretrained as open_clip_pretrained
 
+from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.encoder_identity import EncoderIdentity, IdentifiedEncoder
 from clip_state_recognition.core.encoders import ImageEncoder, default_threads
 from clip_state_recognition.core.encoders.selection import (EncoderChoice,
@@ -55,6 +56,7 @@ from clip_state_recognition.errors import ModelLoadError
 from clip_state_recognition.core.model_identity import weights_fingerprint
 from clip_state_recognition.core.model_spec import ModelRef, ModelSpec
 from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
+from clip_state_recognition.core.recognizer_file import Recognizer
 from clip_state_recognition.core.text_cache import TextEmbeddingCache
 
 DEVICES = ("auto", "cpu", "cuda")
@@ -410,8 +412,9 @@ class ClipEmbedder(IdentifiedEncoder):
     Args:
         spec: Which model to load (see the module docstring for the forms).
         device: ``auto`` (CUDA when available, else CPU), ``cpu`` or ``cuda``.
-        precision: ``fp32``, ``fp16`` (CUDA only), ``bf16`` or ``int8`` (exported backends).
-            Outputs are ``float32`` whatever the precision.
+        precision: ``fp32``, ``fp16`` (CUDA only), ``bf16`` or ``int8`` (exported backends),
+            or ``auto`` (the fastest this CPU runs natively that passes the parity check;
+            torch: fp32). Outputs are ``float32`` whatever the precision.
         backend: ``torch`` (default), ``onnxruntime``, ``openvino`` or ``auto`` (the fastest
             installed one that passes the parity check, see ``core/encoders/``). Only the image
             tower changes backend; text embeddings stay on torch fp32. An exported backend
@@ -421,6 +424,10 @@ class ClipEmbedder(IdentifiedEncoder):
             OpenVINO ``INFERENCE_NUM_THREADS``); ``None``: half the cores, at least one.
         cache_dir: Root of the export cache (``None``: ``CLIP_STATE_CACHE_DIR`` or
             ``$XDG_CACHE_HOME/clip_state_recognition/encoders``).
+        parity_recognizers: Recognizers whose decisions judge an exported backend's parity
+            check (empty: the embedding cosine judges it).
+        check_frames: RGB frames like the ones the embedder will see, for the parity check
+            (beside its synthetic probe frames).
 
     Raises:
         ModelLoadError: The model or its weights cannot be had, or device/precision are not
@@ -432,11 +439,15 @@ class ClipEmbedder(IdentifiedEncoder):
 
     def __init__(self, spec: ModelSpec, *, device: str = "auto", precision: str = "fp32",
                  backend: str = "torch", threads: int | None = None,
-                 cache_dir: str | Path | None = None):
+                 cache_dir: str | Path | None = None,
+                 parity_recognizers: Sequence[Recognizer] = (),
+                 check_frames: Sequence[np.ndarray] = ()):
         check_backend_precision(backend, precision)
         self._device = _device_for_backend(device, backend)
         if backend == "auto" and self._device.type == "cuda":
             backend = "torch"
+        if backend == "torch" and precision == "auto":
+            precision = "fp32"
         torch_precision = precision if backend == "torch" else "fp32"
         check_precision(torch_precision, self._device)
         if threads is not None and threads < 1:
@@ -457,6 +468,9 @@ class ClipEmbedder(IdentifiedEncoder):
             preprocess=PreprocessConfig.from_open_clip(
                 open_clip.get_model_preprocess_cfg(self._model)),
             device=self._device.type)
+        self._texts = TextEmbeddingCache(self._encode_texts,
+                                         embedding_dim=self._identity.embedding_dim,
+                                         batch_size=TEXT_BATCH)
         if backend == "torch":
             dtype = {"fp16": torch.float16, "bf16": torch.bfloat16}.get(precision,
                                                                         torch.float32)
@@ -467,12 +481,11 @@ class ClipEmbedder(IdentifiedEncoder):
             self._choice = select_image_encoder(
                 model=self._model, spec=spec, preprocess=self._identity.preprocess,
                 backend=backend, precision=precision, threads=self._threads,
-                cache_dir=cache_dir)
+                cache_dir=cache_dir, check_frames=check_frames,
+                scorer=RecognizerBank.build(parity_recognizers, self) if parity_recognizers
+                else None)
         self._encoder: ImageEncoder = self._choice.encoder
         self._precision = self._choice.precision
-        self._texts = TextEmbeddingCache(self._encode_texts,
-                                         embedding_dim=self._identity.embedding_dim,
-                                         batch_size=TEXT_BATCH)
 
     @property
     def model(self) -> Any:

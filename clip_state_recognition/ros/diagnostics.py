@@ -68,6 +68,8 @@ class ModelReport:
     threads: int | None = None
     url: str = ""
     fallback: str = ""
+    cpu: str = ""
+    rejected_encoders: str = ""
 
 
 @dataclass(frozen=True)
@@ -100,7 +102,7 @@ def model_report(embedder: Any, bank: RecognizerBank, summary: EncoderSummary, *
         precision=summary.precision, recognizers=tuple(bank.names),
         prompts=len(bank.prompt_texts), rejected=tuple(rejected),
         backend=summary.backend, threads=summary.threads, url=summary.url,
-        fallback=summary.fallback)
+        fallback=summary.fallback, cpu=summary.cpu, rejected_encoders=summary.rejected)
 
 
 def key_value(key: str, value: Any) -> KeyValue:
@@ -257,6 +259,8 @@ def model_status(report: ModelReport | None, *, node_name: str,
               key_value("backend", report.backend), key_value("precision", report.precision),
               key_value("threads", report.threads), key_value("url", report.url or None),
               key_value("fallback", report.fallback or None),
+              key_value("cpu", report.cpu or None),
+              key_value("encoders_not_chosen", report.rejected_encoders or None),
               key_value("encoder_problem", encoder.problem or None if encoder else None),
               key_value("recognizers", ", ".join(report.recognizers)),
               key_value("prompts", report.prompts)]

@@ -24,6 +24,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
 
 from clip_state_recognition.core.encoders import DEFAULT_BACKEND
+from clip_state_recognition.core.encoders.selection import DEFAULT_PRECISION
+from clip_state_recognition.core.encoders.selection import PRECISIONS as SELECTABLE_PRECISIONS
 from clip_state_recognition.core.model_spec import (
     DEFAULT_MODEL_NAME,
     DEFAULT_PRETRAINED,
@@ -48,7 +50,7 @@ RELIABILITIES = {"best_available": ReliabilityPolicy.BEST_AVAILABLE,
 DEFAULT_IMAGE_TOPIC = "image"
 """The node's relative input topic; remap it (``-r image:=/head_camera/rgb/image_raw``)."""
 DEVICES = ("auto", "cpu", "cuda")
-PRECISIONS = ("fp32", "fp16", "bf16", "int8")
+PRECISIONS = SELECTABLE_PRECISIONS
 INHERIT_HYSTERESIS = -1.0
 """``stability.<name>.hysteresis`` value meaning "use the node's ``hysteresis``"."""
 INHERIT_FRAMES = 0
@@ -156,10 +158,16 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
         "(the fastest installed one that passes that check) or triton (a Triton server "
         "encodes, see triton_*; no local model)." + RESTART, read_only=True,
         constraints="torch, onnxruntime, openvino, auto or triton")),
-    ("precision", "fp32", descriptor(
-        "Image-encoder precision: fp32, fp16 (torch on CUDA), bf16 (torch, openvino) or "
-        "int8 (onnxruntime)." + RESTART, read_only=True,
-        constraints="fp32, fp16, bf16 or int8, as the backend has it")),
+    ("precision", DEFAULT_PRECISION, descriptor(
+        "Image-encoder precision: auto (the fastest this CPU runs natively whose decisions "
+        "match torch fp32 on the loaded recognizers: bf16 with AMX or AVX-512 BF16, int8, "
+        "else fp32), fp32, fp16 (torch on CUDA), bf16 (torch, openvino) or int8 "
+        "(onnxruntime)." + RESTART, read_only=True,
+        constraints="auto, fp32, fp16, bf16 or int8, as the backend has it")),
+    ("parity_frames", "", descriptor(
+        "A bag or image folder from this robot's camera that the start-up parity check of a "
+        "reduced precision runs on ('': rendered indoor scenes)." + RESTART,
+        read_only=True)),
     ("threads", 0, descriptor(
         "Encoder threads (torch set_num_threads, ONNX Runtime intra-op, OpenVINO "
         "INFERENCE_NUM_THREADS); 0: half the cores, at least 1, leaving the rest to the "
@@ -394,4 +402,4 @@ def encoder_options(node: Node) -> EncoderOptions:
         triton_url=text("triton_url"), triton_model=text("triton_model"),
         triton_model_version=text("triton_model_version"),
         triton_timeout_s=float(node.get_parameter("triton_timeout_s").value),
-        triton_ca_file=path("triton_ca_file"))
+        triton_ca_file=path("triton_ca_file"), parity_frames=path("parity_frames"))

@@ -16,14 +16,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from rclpy.node import Node
 
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.model_spec import ModelSpec
-from clip_state_recognition.core.recognizer_file import Recognizer
+from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
 from clip_state_recognition.core.runtime_stats import RuntimeStats
 from clip_state_recognition.core.stability import StateFilterBank
 from clip_state_recognition.errors import ClipStateError
+from clip_state_recognition.fixture.check_frames import check_frames_from
 from clip_state_recognition.ros import diagnostics, parameters
 from clip_state_recognition.ros.camera_inputs import (
     CameraInput,
@@ -115,7 +117,10 @@ class RecognitionSlot:
                 else f"model {self._spec.model_ref().describe()}")
         self._log.info(f"loading {what} (backend {options.backend}, precision "
                        f"{options.precision}) ...")
-        embedder = build_local_embedder(self._spec, options, warn=self._log.warning)
+        parity_recognizers, check_frames = self._parity_inputs()
+        embedder = build_local_embedder(self._spec, options, warn=self._log.warning,
+                                        parity_recognizers=parity_recognizers,
+                                        check_frames=check_frames)
         bank = RecognizerBank.build(self._read(self._paths(), embedder), embedder)
         self.outputs = self._make_outputs()
         self._install(embedder, bank)
@@ -193,6 +198,18 @@ class RecognitionSlot:
             values = self._node.get_parameter("recognizers").value
         return resolve_recognizer_paths(list(values or []),
                                         share_dir=parameters.share_directory())
+
+    def _parity_inputs(self) -> tuple[list[Recognizer], list[np.ndarray]]:
+        """The recognizers and frames an exported backend's parity check is judged on.
+
+        The files are parsed without the model check here (their errors are logged by the
+        load that follows); the frames are read only when a backend will be checked.
+        """
+        options = self._options
+        if options.backend == "torch" or options.bundle is not None:
+            return [], []
+        recognizers, _ = load_recognizers(self._paths())
+        return recognizers, check_frames_from(options.parity_frames) if recognizers else []
 
     def _read(self, paths: Sequence[Path], embedder: Any) -> list[Recognizer]:
         """Load the files, log one error per broken file; raise if none is valid."""

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from clip_state_recognition.core.encoders import BACKEND_PRECISIONS, backend_installed
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import Recognizer
@@ -56,6 +58,8 @@ class EncoderOptions:
         triton_model_version: Model version (``""``: the server's newest).
         triton_timeout_s: Bound on each request to the server.
         triton_ca_file: CA file of an ``https`` server (``None``: the system's).
+        parity_frames: A bag or image folder from the robot's camera for the parity check of
+            a reduced precision (``None``: rendered indoor scenes).
     """
 
     backend: str = "torch"
@@ -69,6 +73,7 @@ class EncoderOptions:
     triton_model_version: str = ""
     triton_timeout_s: float = DEFAULT_TRITON_TIMEOUT_S
     triton_ca_file: Path | None = None
+    parity_frames: Path | None = None
 
     @property
     def remote(self) -> bool:
@@ -128,13 +133,18 @@ def bundle_backend(options: EncoderOptions) -> str:
 
 
 def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
-                         warn: Callable[[str], None]) -> Any:
+                         warn: Callable[[str], None],
+                         parity_recognizers: Sequence[Recognizer] = (),
+                         check_frames: Sequence[np.ndarray] = ()) -> Any:
     """The local embedder the options name (torch is imported only when needed).
 
     Args:
         spec: The model (ignored with a bundle: the bundle names its own).
         options: The encoder options (not ``triton``).
         warn: Receives each start-up warning, e.g. a backend that fell back to torch fp32.
+        parity_recognizers: The recognizers whose decisions judge the parity check of an
+            exported backend (see ``core/encoders/parity.py``).
+        check_frames: Frames like the camera's for that check.
 
     Raises:
         ClipStateError: The options do not fit, or the model or bundle cannot be loaded.
@@ -153,7 +163,9 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
         warnings.simplefilter("always", EncoderFallbackWarning)
         embedder = ClipEmbedder(spec, device=options.device, precision=options.precision,
                                 backend=options.backend, threads=options.encoder_threads,
-                                cache_dir=options.cache_dir)
+                                cache_dir=options.cache_dir,
+                                parity_recognizers=parity_recognizers,
+                                check_frames=check_frames)
     for warning in caught:
         if issubclass(warning.category, EncoderFallbackWarning):
             warn(str(warning.message))
@@ -213,6 +225,9 @@ class EncoderSummary:
         threads: Encoder threads (``None`` for a server).
         url: The server (``""`` when local).
         fallback: Why the requested backend is not the one running (``""``: it is).
+        cpu: The CPU the encoder was chosen on (``""`` for a server).
+        rejected: The candidates ``auto`` tried and did not take, each with why
+            (``""``: none).
     """
 
     backend: str
@@ -221,6 +236,8 @@ class EncoderSummary:
     threads: int | None = None
     url: str = ""
     fallback: str = ""
+    cpu: str = ""
+    rejected: str = ""
 
 
 def encoder_summary(embedder: Any, options: EncoderOptions) -> EncoderSummary:
@@ -234,6 +251,9 @@ def encoder_summary(embedder: Any, options: EncoderOptions) -> EncoderSummary:
     choice = getattr(embedder, "encoder_choice", None)
     fallback = str(choice.fallback_reason) if choice is not None and \
         choice.fallback_reason else ""
+    rejected = "" if choice is None or fallback else "; ".join(
+        f"{item.label}: {item.problem}" for item in choice.candidates if item.problem)
     return EncoderSummary(backend, str(getattr(embedder, "precision", options.precision)),
                           str(getattr(embedder, "device", "cpu")),
-                          getattr(embedder, "threads", None), fallback=fallback)
+                          getattr(embedder, "threads", None), fallback=fallback,
+                          cpu=str(getattr(choice, "cpu", "")), rejected=rejected)

@@ -98,9 +98,11 @@ def running_line(embedder: Any, bank: RecognizerBank, summary: EncoderSummary) -
     encoded = getattr(embedder, "prompts_encoded", None)
     prompts = (f"{encoded} prompt(s) encoded" if encoded is not None
                else f"{len(bank.prompt_texts)} prompt(s) from the bundle")
+    cpu = f" on {summary.cpu}" if summary.cpu else ""
+    rejected = f"; encoders not chosen: {summary.rejected}" if summary.rejected else ""
     return (f"model {embedder.model_ref.describe()} on {summary.device}{where} (backend "
-            f"{summary.backend} {summary.precision}{threads}); {len(bank)} recognizer(s), "
-            f"{prompts}: {', '.join(bank.names)}")
+            f"{summary.backend} {summary.precision}{threads}{cpu}); {len(bank)} "
+            f"recognizer(s), {prompts}: {', '.join(bank.names)}{rejected}")
 
 
 def reload_line(bank: RecognizerBank, *, encoded: int, rejected: Sequence[str]) -> str:

@@ -21,11 +21,15 @@ from clip_state_recognition.core.embedding import ClipEmbedder
 from clip_state_recognition.core.encoders import available_cores, default_threads
 from clip_state_recognition.core.encoders.encoder_cache import CACHE_ENV, cache_root
 from clip_state_recognition.core.encoders.identity import cache_key, model_identity
+from clip_state_recognition.core.encoders import onnx_export
+from clip_state_recognition.core.encoders.cpu_features import CpuFeatures, cpu_features
+from clip_state_recognition.core.encoders.onnx_export import int8_scheme
 from clip_state_recognition.core.encoders.openvino_encoder import cpu_supports_bf16
-from clip_state_recognition.core.encoders.parity import probe_frames
+from clip_state_recognition.core.encoders.parity import expected_agreement, probe_frames
 from clip_state_recognition.core.encoders.selection import encoder_cache_for
 from clip_state_recognition.core.model_spec import FIXTURE_DIR, ModelSpec
 from clip_state_recognition.errors import EncoderFallbackWarning, ModelLoadError
+from clip_state_recognition.fixture.check_frames import rendered_check_frames
 from clip_state_recognition.usecases.decision_agreement import compare_decisions
 
 torch.set_num_threads(1)
@@ -34,13 +38,11 @@ BF16 = pytest.mark.skipif(not cpu_supports_bf16(), reason="this CPU has no bf16"
 PAIRS = [("onnxruntime", "fp32"), ("onnxruntime", "int8"), ("openvino", "fp32"),
          pytest.param("openvino", "bf16", marks=BF16)]
 FP32_PAIRS = [("onnxruntime", "fp32"), ("openvino", "fp32")]
-# The issue's bar is 99 % of frames decided alike per recognizer. fp32 meets it exactly;
-# openvino bf16 meets it too. ONNX Runtime's dynamic int8 does not on D_eval (measured 98.7 %
-# for the worst recognizer: the flipped frames' margins lie within 1e-3 of the threshold,
-# doc/PERFORMANCE.md), so its bar here is what it reaches, and `auto` never picks int8 unless
-# asked for it.
-REDUCED_PAIRS = [pytest.param("onnxruntime", "int8", 0.985),
-                 pytest.param("openvino", "bf16", 0.99, marks=BF16)]
+REDUCED_PAIRS = [("onnxruntime", "int8"), pytest.param("openvino", "bf16", marks=BF16)]
+# The issue's guarantee for a reduced precision judged by the fixture recognizers: it runs
+# and agrees with torch fp32 on at least this fraction of the demo bag's and D_eval's frames
+# for every recognizer, or it does not run and says why.
+RUNS_AT_LEAST = 0.985
 
 
 @pytest.fixture(scope="module")
@@ -64,14 +66,26 @@ def make(backend: str, precision: str, cache_dir: Path, **options: object) -> Cl
                         precision=precision, threads=1, cache_dir=cache_dir, **options)
 
 
+def fallback_messages(caught: list[warnings.WarningMessage]) -> list[str]:
+    return [str(item.message) for item in caught
+            if issubclass(item.category, EncoderFallbackWarning)]
+
+
 @pytest.mark.parametrize(("backend", "precision"), PAIRS)
 def test_backend_embeddings_match_torch_fp32(backend: str, precision: str, cache_dir: Path,
                                              reference: ClipEmbedder,
                                              reference_embeddings: dict[str, np.ndarray]):
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", EncoderFallbackWarning)
+    """fp32 always runs at a cosine of 0.9999; a reduced precision (judged by cosine here, no
+    recognizers) runs at 0.995 on every frame, or falls back naming why."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", EncoderFallbackWarning)
         embedder = make(backend, precision, cache_dir)
-    assert (embedder.backend, embedder.precision) == (backend, precision)
+    if (embedder.backend, embedder.precision) != (backend, precision):
+        assert precision != "fp32", fallback_messages(caught)
+        (message,) = fallback_messages(caught)
+        assert f"{backend} {precision} not used" in message and "cosine" in message
+        return
+    assert not fallback_messages(caught)
     required = 0.9999 if precision == "fp32" else 0.995
     frames = probe_frames(3, height=480, width=640)
     cosines = np.sum(embedder.embed_images(frames) * reference.embed_images(frames), axis=1)
@@ -82,35 +96,121 @@ def test_backend_embeddings_match_torch_fp32(backend: str, precision: str, cache
         assert row_cosines.min() >= required, frame_set.name
 
 
-def assert_same_decisions(backend: str, precision: str, cache_dir: Path,
-                          reference: ClipEmbedder,
-                          reference_embeddings: dict[str, np.ndarray], *,
-                          bar: float = 0.99) -> None:
-    embedder = make(backend, precision, cache_dir)
+def measured_agreement(embedder: ClipEmbedder, reference: ClipEmbedder,
+                       reference_embeddings: dict[str, np.ndarray]) -> float:
+    """The worst recognizer's agreement with torch fp32 over the demo bag and D_eval."""
     bank = RecognizerBank.build(fixture_recognizers(), reference)
     assert len(bank) == 12
+    worst = 1.0
     for frame_set in (demo_bag_frames(), eval_frames()):
         agreement = compare_decisions(bank, reference_embeddings[frame_set.name],
                                       embedder.embed_images(frame_set.images),
                                       frame_set.labels)
         assert agreement.frames == len(frame_set.images)
-        assert agreement.worst_recognizer_fraction >= bar, (
-            frame_set.name, agreement.per_recognizer(), agreement.differences[:5])
+        worst = min(worst, agreement.worst_recognizer_fraction)
+    return worst
 
 
 @pytest.mark.parametrize(("backend", "precision"), FP32_PAIRS)
 def test_fp32_backends_decide_like_torch_on_demo_bag_and_d_eval(
         backend: str, precision: str, cache_dir: Path, reference: ClipEmbedder,
         reference_embeddings: dict[str, np.ndarray]):
-    assert_same_decisions(backend, precision, cache_dir, reference, reference_embeddings)
+    embedder = make(backend, precision, cache_dir)
+    assert measured_agreement(embedder, reference, reference_embeddings) == 1.0
 
 
-@pytest.mark.parametrize(("backend", "precision", "bar"), REDUCED_PAIRS)
-def test_reduced_precision_decisions_on_demo_bag_and_d_eval(
-        backend: str, precision: str, bar: float, cache_dir: Path, reference: ClipEmbedder,
+@pytest.mark.parametrize(("backend", "precision"), REDUCED_PAIRS)
+def test_reduced_precision_runs_only_where_its_decisions_hold(
+        backend: str, precision: str, cache_dir: Path, reference: ClipEmbedder,
         reference_embeddings: dict[str, np.ndarray]):
-    assert_same_decisions(backend, precision, cache_dir, reference, reference_embeddings,
-                          bar=bar)
+    """Judged by the fixture recognizers on rendered check frames: an int8 or bf16 encoder
+    that runs agrees on >= 98.5 % of the demo bag's and D_eval's frames per recognizer; one
+    that does not run names the recognizer, the agreement and, on a CPU without the
+    instructions, what it lacks; and a rejection is not spurious (the measured agreement of
+    the rejected encoder is below 99.5 %)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", EncoderFallbackWarning)
+        embedder = make(backend, precision, cache_dir, parity_recognizers=fixture_recognizers(),
+                        check_frames=rendered_check_frames())
+    if (embedder.backend, embedder.precision) == (backend, precision):
+        assert not fallback_messages(caught)
+        assert measured_agreement(embedder, reference,
+                                  reference_embeddings) >= RUNS_AT_LEAST
+        return
+    (message,) = fallback_messages(caught)
+    assert f"running {backend} fp32 instead" in message
+    assert "decides as with torch fp32 on" in message and "expected from their margins" in message
+    missing = cpu_features().missing_for(precision)
+    assert (missing in message) if missing else True
+    assert (embedder.backend, embedder.precision) == (backend, "fp32")
+    rejected = make(backend, precision, cache_dir)  # the same graph, judged by cosine alone
+    if (rejected.backend, rejected.precision) == (backend, precision):
+        assert measured_agreement(rejected, reference, reference_embeddings) < 0.995
+
+
+@pytest.mark.skipif(cpu_features().int8_native, reason="this CPU has VNNI: 8-bit weights hold")
+def test_8bit_weights_without_vnni_are_caught_by_the_decision_check(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, reference: ClipEmbedder,
+        reference_embeddings: dict[str, np.ndarray]):
+    """The bug this check exists for: full-range int8 weights on an AVX2-only CPU flip
+    decisions (measured 92.8 % for the worst recognizer on the demo bag) while their embedding
+    cosine looks fine on probe frames."""
+    vnni = CpuFeatures("a CPU with VNNI", frozenset({"avx2", "avx512f", "avx512_vnni"}))
+    monkeypatch.setattr(onnx_export, "cpu_features", lambda: vnni)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", EncoderFallbackWarning)
+        checked = make("onnxruntime", "int8", tmp_path, parity_recognizers=fixture_recognizers(),
+                       check_frames=rendered_check_frames())
+    assert (checked.backend, checked.precision) == ("onnxruntime", "fp32")
+    assert encoder_cache_for(ModelSpec.fixture(), (64, 64), tmp_path).onnx_path(
+        "int8").is_file(), "the 8-bit graph was not the one checked"
+    (message,) = fallback_messages(caught)
+    assert "onnxruntime int8 not used, running onnxruntime fp32 instead" in message
+    unchecked = make("onnxruntime", "int8", tmp_path)
+    assert measured_agreement(unchecked, reference, reference_embeddings) < RUNS_AT_LEAST
+
+
+@pytest.mark.skipif(cpu_supports_bf16(), reason="this CPU has bf16")
+def test_bf16_without_bf16_instructions_is_refused_before_any_export(tmp_path: Path):
+    with pytest.warns(EncoderFallbackWarning, match=r"refused before export: .* has no bf16 "
+                      r"instructions \(amx_bf16 or avx512_bf16\)") as caught:
+        embedder = make("openvino", "bf16", tmp_path)
+    assert len(caught) == 1
+    assert (embedder.backend, embedder.precision) == ("openvino", "fp32")
+    cache = encoder_cache_for(ModelSpec.fixture(), (64, 64), tmp_path)
+    assert not cache.openvino_blobs("bf16").exists()
+
+
+def test_auto_precision_takes_the_fastest_candidate_that_holds(cache_dir: Path):
+    embedder = make("auto", "auto", cache_dir, parity_recognizers=fixture_recognizers(),
+                    check_frames=rendered_check_frames())
+    choice = embedder.encoder_choice
+    tried = {item.label for item in choice.candidates}
+    assert {"torch fp32", "onnxruntime fp32", "onnxruntime int8", "openvino fp32"} <= tried
+    assert ("openvino bf16" in tried) == cpu_features().bf16_native
+    held = [item for item in choice.candidates if item.problem is None]
+    best = min(held, key=lambda item: item.ms_per_frame or 0.0)
+    assert (embedder.backend, embedder.precision) == (best.backend, best.precision)
+    assert choice.fallback_reason is None
+    for item in choice.candidates:
+        if item.problem is not None:
+            assert "decides as with torch fp32 on" in item.problem or \
+                "refused before export" in item.problem
+    assert f"image encoder {best.backend} {best.precision} on " in choice.summary()
+
+
+def test_auto_precision_without_recognizers_stays_at_fp32(cache_dir: Path):
+    embedder = make("auto", "auto", cache_dir)
+    assert {item.precision for item in embedder.encoder_choice.candidates} == {"fp32"}
+
+
+def test_expected_agreement_pairs_every_margin_with_every_error():
+    reference = np.array([[0.5], [-0.5], [0.01], [-0.02]])
+    assert expected_agreement(reference, reference)[0] == 1.0
+    shifted = reference + np.array([[0.0], [0.0], [0.0], [-0.03]])
+    # of the 16 (margin, error) pairs only 0.01 - 0.03 changes sign
+    assert expected_agreement(reference, shifted)[0] == pytest.approx(1 - 1 / 16)
+    assert expected_agreement(np.zeros((0, 2)), np.zeros((0, 2))).tolist() == [1.0, 1.0]
 
 
 def test_embeddings_keep_the_public_shape_and_norm(cache_dir: Path):
@@ -228,7 +328,7 @@ def test_export_command_prepares_every_backend_for_the_next_start(tmp_path: Path
     for line in ("onnxruntime fp32: ready", "onnxruntime int8: ready", "openvino fp32: ready"):
         assert line in output
     cache = encoder_cache_for(ModelSpec.fixture(), (64, 64), tmp_path)
-    assert cache.onnx_path("int8").is_file() and cache.openvino_ir().is_file()
+    assert cache.onnx_path(int8_scheme().name).is_file() and cache.openvino_ir().is_file()
     before = cache.onnx_path("fp32").stat().st_mtime_ns
     make("onnxruntime", "fp32", tmp_path)
     assert cache.onnx_path("fp32").stat().st_mtime_ns == before

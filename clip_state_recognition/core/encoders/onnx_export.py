@@ -9,6 +9,13 @@ the alternatives: per-tensor weights flipped more decisions (demo bag: 95.3 % of
 agreeing vs 97.5 % per-channel), and static QDQ quantisation calibrated on the 300 fixture
 D_opt renders was much worse (embedding cosine 0.978, 65.9 % of frames agreeing), so static
 calibration is not offered.
+
+The int8 weights depend on the CPU (:func:`int8_scheme`): 8-bit on a CPU with VNNI, 7-bit
+(``reduce_range``) without it, where ONNX Runtime's AVX2 kernel saturates on full-range
+weights. Measured on an AMD EPYC (AVX2 only), fixture model, decisions agreeing with torch
+fp32 for the worst recognizer on the demo bag: 8-bit 92.8 %, 7-bit 98.8 %; ViT-B-32 (random
+weights) embedding cosine 0.9816 and 0.9997, both at 0.55x the fp32 tower's time. Each scheme
+has its own file in the cache, so one cache folder serves both kinds of CPU.
 """
 
 from __future__ import annotations
@@ -17,12 +24,14 @@ import inspect
 import logging
 import time
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from clip_state_recognition.core.encoders import INPUT_NAME, OUTPUT_NAME
+from clip_state_recognition.core.encoders.cpu_features import CpuFeatures, cpu_features
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache
 from clip_state_recognition.errors import ModelLoadError
 
@@ -75,8 +84,37 @@ def export_image_tower(visual: torch.nn.Module, image_size: tuple[int, int],
                              f"({_first_line(err)}); use --backend torch") from err
 
 
-def quantize_int8(source: Path, target: Path) -> None:
+@dataclass(frozen=True)
+class Int8Scheme:
+    """How the tower's weights are quantised to int8.
+
+    Attributes:
+        name: The cache file's variant (``int8``: 8-bit weights, ``int8_7bit``: 7-bit).
+        reduce_range: Whether weights use 7 bits (``quantize_dynamic(reduce_range=True)``).
+    """
+
+    name: str
+    reduce_range: bool
+
+    def describe(self) -> str:
+        """``8-bit`` or ``7-bit`` weights, for logs."""
+        return "7-bit weights" if self.reduce_range else "8-bit weights"
+
+
+def int8_scheme(cpu: CpuFeatures | None = None) -> Int8Scheme:
+    """The int8 scheme that holds on ``cpu`` (default: this machine's)."""
+    if (cpu or cpu_features()).int8_native:
+        return Int8Scheme("int8", reduce_range=False)
+    return Int8Scheme("int8_7bit", reduce_range=True)
+
+
+def quantize_int8(source: Path, target: Path, scheme: Int8Scheme | None = None) -> None:
     """Dynamic int8 quantisation of ``source`` (int8 weights, per-call activation scales).
+
+    Args:
+        source: The fp32 ONNX tower.
+        target: Where the quantised graph is written.
+        scheme: The weight scheme (default: :func:`int8_scheme` for this CPU).
 
     Raises:
         ModelLoadError: onnxruntime is missing or the quantiser failed.
@@ -90,7 +128,8 @@ def quantize_int8(source: Path, target: Path) -> None:
     previous = root_logger.level
     root_logger.setLevel(logging.ERROR)  # the quantiser logs a pre-processing hint per call
     try:
-        quantize_dynamic(str(source), str(target), weight_type=QuantType.QInt8, per_channel=True)
+        quantize_dynamic(str(source), str(target), weight_type=QuantType.QInt8, per_channel=True,
+                         reduce_range=(scheme or int8_scheme()).reduce_range)
     except Exception as err:  # noqa: BLE001 - the quantiser raises many kinds
         raise ModelLoadError(f"int8 quantisation of {source} failed ({_first_line(err)}); "
                              f"use --precision fp32") from err
@@ -102,7 +141,8 @@ def ensure_onnx(cache: EncoderCache, visual: torch.nn.Module, image_size: tuple[
                 precision: str) -> Path:
     """The cached ONNX tower at ``fp32`` or ``int8``, exported now if missing.
 
-    Export times are recorded in the cache's ``identity.json`` (``export_s``).
+    int8 is quantised with this CPU's :func:`int8_scheme`. Export times are recorded in the
+    cache's ``identity.json`` (``export_s``).
     """
     if precision not in ("fp32", "int8"):
         raise ModelLoadError(f"no ONNX export at precision '{precision}' (fp32 or int8)")
@@ -115,10 +155,11 @@ def ensure_onnx(cache: EncoderCache, visual: torch.nn.Module, image_size: tuple[
                         "torch": torch.__version__})
     if precision == "fp32":
         return fp32
-    int8 = cache.onnx_path("int8")
+    scheme = int8_scheme()
+    int8 = cache.onnx_path(scheme.name)
     if not int8.is_file():
         start = time.perf_counter()
         with cache.writing(int8) as staged:
-            quantize_int8(fp32, staged)
-        cache.record(**{"export_s.onnx_int8": round(time.perf_counter() - start, 3)})
+            quantize_int8(fp32, staged, scheme)
+        cache.record(**{f"export_s.onnx_{scheme.name}": round(time.perf_counter() - start, 3)})
     return int8

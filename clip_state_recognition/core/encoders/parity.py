@@ -1,14 +1,30 @@
-"""The start-up parity check: a backend's embeddings against torch fp32's.
+"""The start-up parity check: a backend against torch fp32, judged by what a user sees.
 
-A few deterministic probe frames (smooth colour gradients, edges and noise, like a camera's)
-are preprocessed once; the candidate encoder's L2-normalised embeddings must reach a cosine
-of at least :data:`FP32_MIN_COSINE` (fp32 backends) or :data:`REDUCED_MIN_COSINE` (bf16,
-int8) with torch fp32's on every probe frame.
+Check frames are preprocessed once: a few deterministic probe frames (gradients, edges,
+noise) plus, where the caller has them, frames like the ones the encoder will see (a sample
+of the bag being evaluated, the node's ``parity_frames``, rendered scenes). Both encoders
+embed them and the verdict is
+
+* **with recognizers** (a :class:`DecisionScorer`, e.g. the loaded bank): decisions. Per
+  recognizer, the observed agreement of ``score > threshold`` on the check frames and an
+  *expected* agreement: each reference margin ``m_i`` is combined with every observed score
+  error ``e_j`` (candidate minus reference), and the fraction of pairs whose sign flips is
+  the flip rate to expect on frames with those margins (it resolves flip rates far below
+  the 2 % one observed flip in 50 frames means). The recognizer that agrees least, on either
+  count, must reach :data:`DECISION_BAR`: with 50 check frames no observed flip is allowed,
+  and near-threshold margins must not be in reach of the errors either. Measured on an AMD
+  EPYC (AVX2), fixture model, 48 rendered check frames: 8-bit int8 weights expected 96.2 %
+  (on the demo bag's 416 frames the worst recognizer then agreed on 92.8 %), 7-bit weights
+  98.8 % expected, 97.9 % observed (demo bag 98.8 %), so both are refused at 99 %; 48 frames
+  sampled from the demo bag itself: 7-bit expected 99.5 %, observed 98.1 %, refused;
+* **without recognizers**: the embedding cosine, at least :data:`FP32_MIN_COSINE` (fp32) or
+  :data:`REDUCED_MIN_COSINE` (bf16, int8) on every check frame.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -17,11 +33,28 @@ from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_
 
 FP32_MIN_COSINE = 0.9999
 REDUCED_MIN_COSINE = 0.995
+DECISION_BAR = 0.99
+"""Least fraction of frames on which every recognizer must decide as with torch fp32."""
 PROBE_FRAMES = 4
 
 
+class DecisionScorer(Protocol):
+    """What the decision check needs of a recognizer bank."""
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Recognizer names in score order."""
+
+    @property
+    def thresholds(self) -> np.ndarray:
+        """The ``(R,)`` thresholds."""
+
+    def evaluate_batch(self, embeddings: np.ndarray) -> np.ndarray:
+        """``(B, R)`` scores of ``(B, D)`` L2-normalised embeddings."""
+
+
 def min_cosine_for(precision: str) -> float:
-    """The parity bar of a precision (fp32: 0.9999; bf16, fp16, int8: 0.995)."""
+    """The cosine bar of a precision (fp32: 0.9999; bf16, fp16, int8: 0.995)."""
     return FP32_MIN_COSINE if precision == "fp32" else REDUCED_MIN_COSINE
 
 
@@ -52,34 +85,140 @@ def row_cosines(reference: np.ndarray, candidate: np.ndarray) -> np.ndarray:
     return np.sum(normalised(reference) * normalised(candidate), axis=-1)
 
 
+def expected_agreement(reference_margins: np.ndarray, candidate_margins: np.ndarray
+                       ) -> np.ndarray:
+    """Per column, the agreement to expect from these margins and their errors.
+
+    Every reference margin is paired with every observed error (``candidate - reference``)
+    of the same recognizer; the fraction of pairs whose sign stays is the agreement.
+
+    Args:
+        reference_margins: ``(N, R)`` ``score - threshold`` from torch fp32.
+        candidate_margins: ``(N, R)`` the same from the candidate.
+
+    Returns:
+        ``(R,)`` fractions in [0, 1] (1 for no frames).
+    """
+    reference = np.asarray(reference_margins, dtype=np.float64)
+    if reference.shape[0] == 0:
+        return np.ones(reference.shape[1], dtype=np.float64)
+    errors = np.asarray(candidate_margins, dtype=np.float64) - reference
+    moved = reference[:, None, :] + errors[None, :, :]
+    flipped = (moved > 0) != (reference[:, None, :] > 0)
+    return 1.0 - flipped.mean(axis=(0, 1))
+
+
+@dataclass(frozen=True)
+class DecisionParity:
+    """How the recognizers decided on the check frames with the candidate encoder.
+
+    Attributes:
+        names: The recognizers, in score order.
+        observed: Per recognizer, the fraction of check frames decided alike.
+        expected: Per recognizer, the agreement :func:`expected_agreement` gives.
+    """
+
+    names: tuple[str, ...]
+    observed: tuple[float, ...]
+    expected: tuple[float, ...]
+
+    @property
+    def worst(self) -> tuple[str, float]:
+        """The recognizer that agrees least (the lower of observed and expected) and that
+        agreement."""
+        values = [min(pair) for pair in zip(self.observed, self.expected)]
+        if not values:
+            return "", 1.0
+        index = int(np.argmin(values))
+        return self.names[index], values[index]
+
+
 @dataclass(frozen=True)
 class ParityResult:
-    """How one encoder compared with torch fp32 on the probe frames.
+    """How one encoder compared with torch fp32 on the check frames.
 
     Attributes:
         min_cosine: The lowest per-frame embedding cosine.
-        required: The bar for the encoder's precision.
+        required: The cosine bar for the encoder's precision.
+        frames: How many check frames were compared.
+        decisions: The decision check, or ``None`` without recognizers (cosine decides).
     """
 
     min_cosine: float
     required: float
+    frames: int = 0
+    decisions: DecisionParity | None = None
 
     @property
     def passed(self) -> bool:
-        """Whether every probe frame reached the bar."""
+        """Whether the encoder may run: decisions reach the bar, or (without recognizers)
+        every frame's cosine does."""
+        if not np.isfinite(self.min_cosine):
+            return False
+        if self.decisions is not None:
+            return self.decisions.worst[1] >= DECISION_BAR
         return self.min_cosine >= self.required
 
+    def describe(self) -> str:
+        """One clause for logs: the measured agreement (or cosine) against its bar."""
+        if not np.isfinite(self.min_cosine):
+            return "its embeddings are not finite or have the wrong shape"
+        if self.decisions is not None:
+            name, value = self.decisions.worst
+            index = self.decisions.names.index(name)
+            observed, expected = (100 * self.decisions.observed[index],
+                                  100 * self.decisions.expected[index])
+            return (f"'{name}' decides as with torch fp32 on {100 * value:.1f} % of frames "
+                    f"(needs {100 * DECISION_BAR:.0f} %: {observed:.1f} % of {self.frames} "
+                    f"check frames agreed, {expected:.1f} % expected from their margins; "
+                    f"embedding cosine {self.min_cosine:.4f})")
+        return (f"embedding cosine {self.min_cosine:.6f} vs torch fp32 is below "
+                f"{self.required}" if not self.passed else
+                f"embedding cosine {self.min_cosine:.6f} vs torch fp32")
 
-def probe_pixels(config: PreprocessConfig) -> np.ndarray:
-    """The probe frames preprocessed for a model (``(PROBE_FRAMES, 3, H, W)`` float32)."""
-    return preprocess_batch(probe_frames(), config)
+
+@dataclass(frozen=True)
+class ParityProbe:
+    """The check frames preprocessed, with torch fp32's answers on them.
+
+    Attributes:
+        pixels: ``(N, 3, H, W)`` ``float32`` preprocessed check frames.
+        reference: ``(N, D)`` torch fp32 features of them.
+        scorer: The recognizers to judge decisions by, or ``None`` (cosine only).
+    """
+
+    pixels: np.ndarray
+    reference: np.ndarray
+    scorer: DecisionScorer | None = None
+
+    def check(self, candidate: ImageEncoder, *, precision: str) -> ParityResult:
+        """Run ``candidate`` on the check frames and judge it (see the module docstring)."""
+        features = candidate.encode(self.pixels)
+        frames = int(self.pixels.shape[0])
+        required = min_cosine_for(precision)
+        if features.shape != self.reference.shape or not np.all(np.isfinite(features)):
+            return ParityResult(float("nan"), required, frames)
+        cosine = float(np.min(row_cosines(self.reference, features)))
+        if self.scorer is None or not self.scorer.names:
+            return ParityResult(cosine, required, frames)
+        thresholds = np.asarray(self.scorer.thresholds, dtype=np.float64)
+        reference_margins = _margins(self.scorer, self.reference, thresholds)
+        candidate_margins = _margins(self.scorer, features, thresholds)
+        observed = np.mean((reference_margins > 0) == (candidate_margins > 0), axis=0)
+        expected = expected_agreement(reference_margins, candidate_margins)
+        decisions = DecisionParity(tuple(self.scorer.names),
+                                   tuple(float(value) for value in observed),
+                                   tuple(float(value) for value in expected))
+        return ParityResult(cosine, required, frames, decisions)
 
 
-def check_parity(candidate: ImageEncoder, reference_features: np.ndarray, pixels: np.ndarray,
-                 *, precision: str) -> ParityResult:
-    """Run ``candidate`` on ``pixels`` and compare with torch fp32's ``reference_features``."""
-    features = candidate.encode(pixels)
-    if features.shape != reference_features.shape or not np.all(np.isfinite(features)):
-        return ParityResult(float("nan"), min_cosine_for(precision))
-    return ParityResult(float(np.min(row_cosines(reference_features, features))),
-                        min_cosine_for(precision))
+def _margins(scorer: DecisionScorer, features: np.ndarray, thresholds: np.ndarray
+             ) -> np.ndarray:
+    scores = scorer.evaluate_batch(normalised(features).astype(np.float32))
+    return np.asarray(scores, dtype=np.float64) - thresholds
+
+
+def check_pixels(config: PreprocessConfig, frames: list[np.ndarray] | None = None
+                 ) -> np.ndarray:
+    """The probe frames and ``frames`` preprocessed for a model (``(N, 3, H, W)``)."""
+    return preprocess_batch(probe_frames() + list(frames or []), config)

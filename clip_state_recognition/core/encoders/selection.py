@@ -1,11 +1,19 @@
 """Backend, precision and threads to a checked image encoder (``auto``, fallback).
 
-For an exported backend the tower is exported (or taken from the cache), loaded, and checked
-against torch fp32 on the probe frames (:mod:`.parity`). If loading or the check fails, the
-encoder falls back to torch fp32 with one :class:`~clip_state_recognition.errors.
-EncoderFallbackWarning` naming why. ``auto`` builds every installed backend at the requested
-precision (torch fp32 too, at fp32), times the ones that pass parity on one frame and keeps
-the fastest.
+Every request becomes a list of candidates (backend, precision): one for an explicit pair;
+for ``backend`` ``auto`` every installed backend at the precision; for ``precision`` ``auto``
+every precision the backend runs *natively on this CPU* (bf16 with AMX or AVX-512 BF16, int8
+everywhere with the CPU's :func:`~.onnx_export.int8_scheme`); for both, all of them. A
+reduced precision this CPU has no instructions for is refused before anything is exported
+(:mod:`.cpu_features`), naming what the CPU lacks.
+
+Each candidate is exported (or taken from the cache), loaded and checked against torch fp32
+(:mod:`.parity`: by the loaded recognizers' decisions where the caller gives them, by
+embedding cosine otherwise). With one candidate, that one runs if it passes; with several,
+the fastest that passes (median of one-frame calls). When nothing asked for passes, the
+encoder falls back with one :class:`~clip_state_recognition.errors.EncoderFallbackWarning`
+naming why: a reduced precision to the same backend at fp32 when that passes, else to torch
+fp32.
 """
 
 from __future__ import annotations
@@ -13,10 +21,10 @@ from __future__ import annotations
 import statistics
 import time
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-
-from typing import Any
+from typing import cast
 
 import numpy as np
 import torch
@@ -24,28 +32,36 @@ import torch
 from clip_state_recognition.core.encoders import (BACKEND_PRECISIONS, BACKENDS,
                                                   EXPORTED_BACKENDS, ImageEncoder,
                                                   backend_installed)
+from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache, cache_root
 from clip_state_recognition.core.encoders.identity import cache_key, model_identity
-from clip_state_recognition.core.encoders.onnx_export import ensure_onnx
-from clip_state_recognition.core.encoders.parity import ParityResult, check_parity, probe_pixels
+from clip_state_recognition.core.encoders.onnx_export import ensure_onnx, int8_scheme
+from clip_state_recognition.core.encoders.parity import (DecisionScorer, ParityProbe,
+                                                         ParityResult, check_pixels)
 from clip_state_recognition.core.encoders.torch_encoder import TorchImageEncoder
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.preprocess import PreprocessConfig
 from clip_state_recognition.errors import EncoderFallbackWarning, ModelLoadError
 
 AUTO_TIMING_CALLS = 5
+PRECISIONS = ("auto", "fp32", "fp16", "bf16", "int8")
+"""Accepted ``precision`` values (``auto``: the fastest this CPU runs natively at parity)."""
+DEFAULT_PRECISION = "auto"
+"""The node's and the CLI's default precision."""
+MAX_CHECK_FRAMES = 48
+"""Frames given for the parity check beyond the probe frames are cut to this many."""
 
 
 @dataclass(frozen=True)
 class CandidateReport:
-    """One backend tried at start-up.
+    """One backend and precision tried at start-up.
 
     Attributes:
         backend: The backend name.
         precision: Its precision.
-        parity: Its parity result, or ``None`` when it did not load.
-        ms_per_frame: Median encoder time on one frame (``auto`` only), else ``None``.
-        problem: Why it was not used (load error or parity), or ``None``.
+        parity: Its parity result, or ``None`` when it did not load (or is torch fp32).
+        ms_per_frame: Median encoder time on one frame (several candidates only).
+        problem: Why it was not used (refused, load error or parity), or ``None``.
     """
 
     backend: str
@@ -54,6 +70,11 @@ class CandidateReport:
     ms_per_frame: float | None = None
     problem: str | None = None
 
+    @property
+    def label(self) -> str:
+        """``backend precision``."""
+        return f"{self.backend} {self.precision}"
+
 
 @dataclass(frozen=True)
 class EncoderChoice:
@@ -61,12 +82,13 @@ class EncoderChoice:
 
     Attributes:
         encoder: The image encoder.
-        backend: Its backend (``torch`` after a fallback).
+        backend: Its backend (``torch`` after a fallback to torch).
         precision: Its precision (``fp32`` after a fallback).
         threads: The threads it runs with.
-        parity: Its parity result (``None`` for torch, the reference).
-        fallback_reason: Why the requested backend was not used, or ``None``.
-        candidates: Every backend tried.
+        parity: Its parity result (``None`` for torch fp32, the reference).
+        fallback_reason: Why what was asked for is not what runs, or ``None``.
+        candidates: Every candidate tried, in the order tried.
+        cpu: The CPU it was chosen on (model and vector class).
     """
 
     encoder: ImageEncoder
@@ -76,6 +98,14 @@ class EncoderChoice:
     parity: ParityResult | None = None
     fallback_reason: str | None = None
     candidates: tuple[CandidateReport, ...] = field(default=())
+    cpu: str = ""
+
+    def summary(self) -> str:
+        """One line: what runs, and each rejected candidate with why."""
+        rejected = [f"{item.label}: {item.problem}" for item in self.candidates
+                    if item.problem is not None]
+        line = f"image encoder {self.backend} {self.precision} on {self.cpu}"
+        return line + (f"; not used: {'; '.join(rejected)}" if rejected else "")
 
 
 def check_backend_precision(backend: str, precision: str) -> None:
@@ -86,10 +116,9 @@ def check_backend_precision(backend: str, precision: str) -> None:
     """
     if backend not in BACKENDS:
         raise ModelLoadError(f"backend '{backend}' is not one of {BACKENDS}")
-    known = ("fp32", "fp16", "bf16", "int8")
-    if precision not in known:
-        raise ModelLoadError(f"precision '{precision}' is not one of {known}")
-    if backend == "auto":
+    if precision not in PRECISIONS:
+        raise ModelLoadError(f"precision '{precision}' is not one of {PRECISIONS}")
+    if backend == "auto" or precision == "auto":
         return
     if precision not in BACKEND_PRECISIONS[backend]:
         others = [name for name, values in BACKEND_PRECISIONS.items() if precision in values]
@@ -139,6 +168,33 @@ def build_exported_encoder(backend: str, precision: str, *, visual: torch.nn.Mod
                          f"({', '.join(EXPORTED_BACKENDS)})")
 
 
+def candidates_for(backend: str, precision: str, *, judged: bool = True
+                   ) -> list[tuple[str, str]]:
+    """The (backend, precision) pairs a request names, in the order they are tried.
+
+    ``auto`` precision keeps only what this CPU runs natively (bf16 needs AMX or AVX-512
+    BF16; int8 runs everywhere with the CPU's scheme), and reduced precisions only when
+    recognizers judge the parity check (``judged``): an embedding cosine alone does not
+    tell whether decisions flip. torch is listed at fp32 only.
+    """
+    backends = [backend] if backend != "auto" else ["torch", *EXPORTED_BACKENDS]
+    pairs = []
+    for name in backends:
+        if name != "torch" and not backend_installed(name) and backend == "auto":
+            continue
+        if precision != "auto":
+            if precision in BACKEND_PRECISIONS[name] and (name != "torch" or
+                                                          precision == "fp32"):
+                pairs.append((name, precision))
+            continue
+        for option in BACKEND_PRECISIONS[name]:
+            reduced = judged and name != "torch"
+            if option == "fp32" or (reduced and option == "int8") or (
+                    reduced and option == "bf16" and cpu_features().bf16_native):
+                pairs.append((name, option))
+    return pairs
+
+
 def _median_ms(encoder: ImageEncoder, pixels: np.ndarray) -> float:
     encoder.encode(pixels)
     durations = []
@@ -149,86 +205,102 @@ def _median_ms(encoder: ImageEncoder, pixels: np.ndarray) -> float:
     return statistics.median(durations) * 1e3
 
 
-def _try_candidate(backend: str, precision: str, *, visual: torch.nn.Module,
-                   image_size: tuple[int, int], cache: EncoderCache, threads: int,
-                   reference: np.ndarray, pixels: np.ndarray,
-                   ) -> tuple[ImageEncoder | None, CandidateReport]:
-    try:
-        encoder = build_exported_encoder(backend, precision, visual=visual,
-                                         image_size=image_size, cache=cache, threads=threads)
-    except ModelLoadError as err:
-        return None, CandidateReport(backend, precision, problem=str(err))
-    parity = check_parity(encoder, reference, pixels, precision=precision)
-    if not parity.passed:
-        return None, CandidateReport(
-            backend, precision, parity,
-            problem=f"embedding cosine {parity.min_cosine:.6f} vs torch fp32 is below "
-                    f"{parity.required}")
-    return encoder, CandidateReport(backend, precision, parity)
+@dataclass
+class _Trial:
+    """What the candidates share: the reference, the check frames, the export cache."""
 
+    visual: torch.nn.Module
+    image_size: tuple[int, int]
+    cache: EncoderCache
+    threads: int
+    probe: ParityProbe
 
-def _fallback(reference: ImageEncoder, *, requested: str, reason: str, threads: int,
-              candidates: tuple[CandidateReport, ...]) -> EncoderChoice:
-    warnings.warn(f"image encoder {requested} not used, running torch fp32 instead: {reason}",
-                  EncoderFallbackWarning, stacklevel=4)
-    return EncoderChoice(reference, "torch", "fp32", threads, fallback_reason=reason,
-                         candidates=candidates)
+    def run(self, backend: str, precision: str) -> tuple[ImageEncoder | None, CandidateReport]:
+        missing = cpu_features().missing_for(precision)
+        if precision == "bf16" and missing:
+            return None, CandidateReport(backend, precision,
+                                         problem=f"refused before export: {missing}")
+        try:
+            encoder = build_exported_encoder(backend, precision, visual=self.visual,
+                                             image_size=self.image_size, cache=self.cache,
+                                             threads=self.threads)
+        except ModelLoadError as err:
+            return None, CandidateReport(backend, precision, problem=str(err))
+        parity = self.probe.check(encoder, precision=precision)
+        if parity.passed:
+            return encoder, CandidateReport(backend, precision, parity)
+        problem = parity.describe()
+        if precision == "int8":
+            scheme = int8_scheme()
+            problem += f" with {scheme.describe()}"
+            problem += f"; {missing}" if missing else ""
+        return None, CandidateReport(backend, precision, parity, problem=problem)
 
 
 def select_image_encoder(*, model: torch.nn.Module, spec: ModelSpec,
                          preprocess: PreprocessConfig, backend: str, precision: str,
-                         threads: int, cache_dir: str | Path | None = None) -> EncoderChoice:
+                         threads: int, cache_dir: str | Path | None = None,
+                         scorer: DecisionScorer | None = None,
+                         check_frames: Sequence[np.ndarray] = ()) -> EncoderChoice:
     """The image encoder for ``backend``/``precision``, checked against torch fp32.
 
     Args:
         model: The open_clip model at fp32 on the CPU (the reference and the export source).
         spec: What the model was loaded from (its identity names the cache folder).
-        preprocess: The model's preprocessing (for the probe frames).
-        backend: ``onnxruntime``, ``openvino`` or ``auto`` (``torch`` is not chosen here).
-        precision: The requested precision.
+        preprocess: The model's preprocessing (for the check frames).
+        backend: ``onnxruntime``, ``openvino`` or ``auto`` (an explicit ``torch`` at fp32 is
+            not chosen here).
+        precision: The requested precision, or ``auto``.
         threads: Encoder threads.
         cache_dir: The cache root option, or ``None`` for the environment/XDG default.
+        scorer: The recognizers to judge decisions by (``None``: embedding cosine).
+        check_frames: RGB frames like the ones the encoder will see, checked beside the probe
+            frames (at most :data:`MAX_CHECK_FRAMES`, evenly spaced).
 
     Raises:
         ModelLoadError: Unknown backend, or a precision the backend does not have.
     """
     check_backend_precision(backend, precision)
     reference = TorchImageEncoder(model, device=torch.device("cpu"), dtype=torch.float32)
-    pixels = probe_pixels(preprocess)
-    reference_features = reference.encode(pixels)
-    cache = encoder_cache_for(spec, preprocess.size, cache_dir)
-    options: dict[str, Any] = {
-        "visual": model.visual, "image_size": preprocess.size, "cache": cache,
-        "threads": threads, "reference": reference_features, "pixels": pixels}
-    if backend != "auto":
-        encoder, report = _try_candidate(backend, precision, **options)
-        if encoder is None:
-            return _fallback(reference, requested=f"{backend} {precision}",
-                             reason=str(report.problem), threads=threads,
-                             candidates=(report,))
-        return EncoderChoice(encoder, backend, precision, threads, report.parity,
-                             candidates=(report,))
-    single = pixels[:1]
-    timed: list[tuple[float, ImageEncoder, CandidateReport]] = []
+    pairs = candidates_for(backend, precision, judged=scorer is not None)
+    # fp32 exports match torch to a cosine of 1.000000: the probe frames are enough for them.
+    frames = list(check_frames) if any(option != "fp32" for _, option in pairs) else []
+    if len(frames) > MAX_CHECK_FRAMES:
+        frames = [frames[int(index)] for index in
+                  np.linspace(0, len(frames) - 1, MAX_CHECK_FRAMES).round()]
+    pixels = check_pixels(preprocess, frames)
+    trial = _Trial(cast(torch.nn.Module, model.visual), preprocess.size,
+                   encoder_cache_for(spec, preprocess.size, cache_dir), threads,
+                   ParityProbe(pixels, reference.encode(pixels), scorer))
+    cpu = cpu_features().describe()
+    timed = len(pairs) > 1
+    passed: list[tuple[float, ImageEncoder, CandidateReport]] = []
     reports: list[CandidateReport] = []
-    if precision == "fp32":
-        torch_ms = _median_ms(reference, single)
-        reports.append(CandidateReport("torch", "fp32", ms_per_frame=torch_ms))
-        timed.append((torch_ms, reference, reports[-1]))
-    for name in EXPORTED_BACKENDS:
-        if precision not in BACKEND_PRECISIONS[name] or not backend_installed(name):
-            continue
-        encoder, report = _try_candidate(name, precision, **options)
-        if encoder is not None:
-            report = CandidateReport(name, precision, report.parity,
-                                     ms_per_frame=_median_ms(encoder, single))
-            timed.append((report.ms_per_frame or 0.0, encoder, report))
+    for name, option in pairs:
+        if name == "torch":
+            ms = _median_ms(reference, pixels[:1]) if timed else None
+            report = CandidateReport("torch", "fp32", ms_per_frame=ms)
+            passed.append((ms or 0.0, reference, report))
+        else:
+            encoder, report = trial.run(name, option)
+            if encoder is not None:
+                ms = _median_ms(encoder, pixels[:1]) if timed else None
+                report = CandidateReport(name, option, report.parity, ms_per_frame=ms)
+                passed.append((ms or 0.0, encoder, report))
         reports.append(report)
-    if not timed:
-        reasons = "; ".join(f"{item.backend}: {item.problem}" for item in reports) or \
-            f"no installed backend has precision {precision}"
-        return _fallback(reference, requested=f"auto {precision}", reason=reasons,
-                         threads=threads, candidates=tuple(reports))
-    _, encoder, best = min(timed, key=lambda item: item[0])
-    return EncoderChoice(encoder, best.backend, best.precision, threads, best.parity,
-                         candidates=tuple(reports))
+    if passed:
+        _, encoder, best = min(passed, key=lambda item: item[0])
+        return EncoderChoice(encoder, best.backend, best.precision, threads, best.parity,
+                             candidates=tuple(reports), cpu=cpu)
+    reason = "; ".join(f"{item.label}: {item.problem}" for item in reports) or \
+        f"no installed backend has precision {precision}"
+    encoder, report = reference, CandidateReport("torch", "fp32")
+    if precision in ("bf16", "int8") and backend in EXPORTED_BACKENDS:
+        fp32_encoder, fp32_report = trial.run(backend, "fp32")
+        reports.append(fp32_report)
+        if fp32_encoder is not None:
+            encoder, report = fp32_encoder, fp32_report
+    warnings.warn(f"image encoder {backend} {precision} not used, running {report.label} "
+                  f"instead: {reason}", EncoderFallbackWarning, stacklevel=3)
+    return EncoderChoice(encoder, report.backend, report.precision, threads, report.parity,
+                         fallback_reason=reason, candidates=tuple(reports), cpu=cpu)
