@@ -139,8 +139,8 @@ def run(args: argparse.Namespace) -> int:
         seconds = time.perf_counter() - start
         if choice.fallback_reason is not None:
             failed += 1
-            print(f"  {backend} {precision}: FAILED, would fall back to torch fp32 "
-                  f"({choice.fallback_reason})")
+            print(f"  {backend} {precision}: FAILED, would fall back to {choice.backend} "
+                  f"{choice.precision} ({choice.fallback_reason})")
             continue
         parity = choice.parity
         assert parity is not None
@@ -148,6 +148,6 @@ def run(args: argparse.Namespace) -> int:
               f"torch fp32 {parity.min_cosine:.6f} (needs >= {parity.required})")
     if failed:
         print(f"clip-state export: {failed} backend(s) failed the parity check; the node "
-              f"would run torch fp32 for them", file=sys.stderr)
+              f"would run fp32 for them", file=sys.stderr)
         return EXIT_PARITY_FAILED
     return 0

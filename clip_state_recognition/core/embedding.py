@@ -418,7 +418,7 @@ class ClipEmbedder(IdentifiedEncoder):
         backend: ``torch`` (default), ``onnxruntime``, ``openvino`` or ``auto`` (the fastest
             installed one that passes the parity check, see ``core/encoders/``). Only the image
             tower changes backend; text embeddings stay on torch fp32. An exported backend
-            runs on the CPU and falls back to torch fp32 (one ``EncoderFallbackWarning``)
+            runs on the CPU and falls back to fp32 (one ``EncoderFallbackWarning``)
             when it cannot load or fails parity.
         threads: Encoder threads (torch ``set_num_threads``, ONNX Runtime intra-op threads,
             OpenVINO ``INFERENCE_NUM_THREADS``); ``None``: half the cores, at least one.

@@ -10,7 +10,7 @@ say; :func:`build_local_embedder` loads a local embedder:
   are refused by :func:`split_by_bundle`);
 * else ``torch``, ``onnxruntime``, ``openvino`` or ``auto``: a
   :class:`~clip_state_recognition.core.embedding.ClipEmbedder`; an exported backend that
-  fails its start-up parity check falls back to torch fp32 and its
+  fails its start-up parity check falls back (to its fp32, else torch fp32) and its
   :class:`~clip_state_recognition.errors.EncoderFallbackWarning` is handed to ``warn``.
 
 ``backend`` ``triton`` loads no model: :func:`connect_remote` builds the
@@ -106,6 +106,8 @@ def check_options(options: EncoderOptions) -> None:
             raise ClipStateError(f"parameter triton_timeout_s: {options.triton_timeout_s} "
                                  "must be positive")
         return
+    if options.precision == "auto":
+        return
     if options.bundle is not None:
         backend = bundle_backend(options)
         if options.precision not in BACKEND_PRECISIONS[backend]:
@@ -155,8 +157,10 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
     if options.bundle is not None:
         from clip_state_recognition.core.encoders.bundle import BundleEmbedder
 
+        # A bundle has no torch to check a reduced precision against: auto runs its fp32 tower.
+        precision = "fp32" if options.precision == "auto" else options.precision
         return BundleEmbedder(options.bundle, backend=bundle_backend(options),
-                              precision=options.precision, threads=options.encoder_threads)
+                              precision=precision, threads=options.encoder_threads)
     from clip_state_recognition.core.embedding import ClipEmbedder
 
     with warnings.catch_warnings(record=True) as caught:

@@ -45,12 +45,23 @@ def test_vit_b32_backend_matches_torch_fp32(backend: str, precision: str, vit_ca
                                             vit_reference: tuple[ClipEmbedder,
                                                                  list[np.ndarray],
                                                                  np.ndarray]):
+    """fp32 always runs; int8 (this CPU's weight scheme) and bf16 run at a cosine of 0.995, or
+    fall back to the backend's fp32 with one warning that says why."""
     _, frames, expected = vit_reference
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", EncoderFallbackWarning)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", EncoderFallbackWarning)
         embedder = ClipEmbedder(VIT, device="cpu", backend=backend, precision=precision,
                                 threads=1, cache_dir=vit_cache)
-    assert (embedder.backend, embedder.precision) == (backend, precision)
+    messages = [str(item.message) for item in caught
+                if issubclass(item.category, EncoderFallbackWarning)]
+    if (embedder.backend, embedder.precision) != (backend, precision):
+        assert precision != "fp32", messages
+        (message,) = messages
+        assert f"running {backend} fp32 instead" in message and "cosine" in message
+        assert (embedder.backend, embedder.precision) == (backend, "fp32")
+        precision = "fp32"
+    else:
+        assert not messages
     cosines = np.sum(embedder.embed_images(frames) * expected, axis=1)
     assert cosines.min() >= (0.9999 if precision == "fp32" else 0.995)
     batch = embedder.embed_images(frames[:1] * 4)

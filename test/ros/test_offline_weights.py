@@ -3,12 +3,17 @@
 No real CLIP weights can be downloaded here, so random ViT-B-32 weights stand in for
 openai's: what is checked is that a recognizer made for ``ViT-B-32``/``openai`` is accepted
 by a node given ``model_checkpoint`` (with ``model_pretrained`` at its default, ``openai``),
-which before the weights fingerprint it was not.
+which before the weights fingerprint it was not. Slow (ViT-B-32 built twice, about 80 s on
+an AVX2-only CPU): ``make test-slow``.
 """
 
 from __future__ import annotations
 
 import re
+
+import pytest
+
+pytestmark = pytest.mark.slow
 
 
 def test_vit_b32_openai_recognizers_load_on_a_local_copy_of_the_weights(
