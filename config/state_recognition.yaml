@@ -23,8 +23,12 @@
     # Image encoder: auto (the fastest installed one that matches torch fp32 at start-up;
     # torch on CUDA), torch, onnxruntime, openvino or triton (a server encodes: triton_*).
     backend: auto
-    # fp32, fp16 (torch on CUDA), bf16 (torch, openvino) or int8 (onnxruntime).
-    precision: fp32
+    # auto (the fastest this CPU runs natively whose decisions on the recognizers match
+    # torch fp32 at start-up), fp32, fp16 (torch on CUDA), bf16 (torch, openvino) or int8
+    # (onnxruntime).
+    precision: auto
+    # A bag or image folder from this camera for that start-up check ("": rendered scenes).
+    parity_frames: ""
     # 0: half the cores, at least 1 (the rest stay free for navigation).
     threads: 0
     encoder_cache_dir: ""

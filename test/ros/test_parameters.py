@@ -134,7 +134,8 @@ def test_encoder_parameters_give_the_encoder_options(node):
 
     parameters.declare_node_parameters(node)
     options = parameters.encoder_options(node)
-    assert options == EncoderOptions(backend=parameters.DEFAULT_BACKEND, threads=0)
+    assert options == EncoderOptions(backend=parameters.DEFAULT_BACKEND, precision="auto",
+                                     threads=0)
     assert options.encoder_threads is None, "0 threads means the default: half the cores"
     assert not options.remote
     assert DESCRIPTORS["backend"].read_only and DESCRIPTORS["threads"].read_only
