@@ -19,7 +19,9 @@ def machine_line() -> str:
     """One line describing the machine the figures were measured on."""
     import torch
 
-    cpu = platform.processor() or platform.machine()
+    from clip_state_recognition.core.encoders.cpu_features import cpu_features
+
+    cpu = cpu_features().describe()
     return (f"{platform.node()}: {os.cpu_count()} cores ({cpu}), Python "
             f"{platform.python_version()}, torch {torch.__version__} with "
             f"{torch.get_num_threads()} thread(s), "

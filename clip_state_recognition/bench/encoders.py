@@ -29,6 +29,8 @@ from clip_state_recognition.bench.encoder_frames import (FrameSet, demo_bag_fram
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedding import ClipEmbedder
 from clip_state_recognition.core.encoders import ImageEncoder, backend_installed
+from clip_state_recognition.core.encoders.cpu_features import cpu_features
+from clip_state_recognition.core.encoders.onnx_export import int8_scheme
 from clip_state_recognition.core.encoders.openvino_encoder import cpu_supports_bf16
 from clip_state_recognition.core.encoders.parity import probe_frames, row_cosines
 from clip_state_recognition.core.encoders.selection import (build_exported_encoder,
@@ -183,12 +185,12 @@ def _parity_rows(cache_dir: Path) -> tuple[list[str], list[str]]:
 
 
 def _cpu_flags() -> str:
-    try:
-        flags = Path("/proc/cpuinfo").read_text().split("flags", 1)[1].split("\n", 1)[0]
-    except (OSError, IndexError):
-        return "CPU flags unknown"
-    wanted = ("avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16", "amx_int8")
-    return "CPU flags: " + ", ".join(name for name in wanted if name in flags.split())
+    cpu = cpu_features()
+    wanted = ("avx2", "avx512f", "avx512_vnni", "avx_vnni", "avx512_bf16", "amx_bf16",
+              "amx_int8")
+    present = [name for name in wanted if name in cpu.flags]
+    return (f"CPU {cpu.describe()}, flags: {', '.join(present) or 'none of ' + str(wanted)}; "
+            f"int8 weights here: {int8_scheme().describe()}")
 
 
 def run(*, quick: bool) -> str:
