@@ -27,14 +27,23 @@
   <exec_depend version_gte="1.26">python3-numpy</exec_depend>
   <exec_depend version_gte="4.6">python3-opencv</exec_depend>
   <exec_depend version_gte="6.0">python3-yaml</exec_depend>
-  <exec_depend version_gte="1.4">python3-deap</exec_depend>
   <exec_depend version_gte="1.11">python3-scipy</exec_depend>
   <exec_depend version_gte="4.66">python3-tqdm</exec_depend>
   <exec_depend version_gte="3.6">python3-matplotlib</exec_depend>
-  <!-- torch, open_clip_torch, safetensors and rosbags have no rosdep keys:
-       requirements-robot.txt (with their floors). -->
+  <!-- Not in Ubuntu 24.04's apt: rosdep's pip keys (rosdep runs `pip install -U` for them;
+       on Ubuntu 24.04 only with PIP_BREAK_SYSTEM_PACKAGES=1, README "On a real robot").
+       python3-pytorch-pip installs torch and torchvision. The floors are checked by the
+       pip step (requirements-robot.txt), not by rosdep. -->
+  <exec_depend version_gte="1.4">python-deap-pip</exec_depend>
+  <exec_depend version_gte="2.3">python3-pytorch-pip</exec_depend>
+  <exec_depend version_gte="0.10.9">python3-rosbags-pip</exec_depend>
+  <exec_depend version_gte="1.31.1">python3-onnxruntime-pip</exec_depend>
+  <!-- open_clip_torch, safetensors, onnx and openvino have no rosdep key in rosdistro (a key
+       is added there by a pull request to rosdep/python.yaml, not here): they are the pip
+       step, `pip install -r requirements-robot.txt`, with their floors. -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
