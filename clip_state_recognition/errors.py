@@ -16,6 +16,22 @@ class ModelLoadError(ClipStateError):
     """A CLIP model or its weights could not be loaded."""
 
 
+class DocumentError(ClipStateError):
+    """A file is refused before its content is trusted: too large, not a regular file, not
+    valid YAML or JSON, nested too deep, or expanding too far through aliases.
+
+    Raised by ``core/safe_documents``; each reader re-raises it as its own error (naming the
+    file), so callers see :class:`RecognizerFileError`, :class:`DatasetError`, ...
+
+    Attributes:
+        problem: What is wrong, in one short line, without the file name.
+    """
+
+    def __init__(self, problem: str):
+        super().__init__(problem)
+        self.problem = problem
+
+
 class RecognizerFileError(ClipStateError):
     """A recognizer file is unreadable, invalid, or made for another model.
 

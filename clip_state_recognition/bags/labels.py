@@ -37,11 +37,14 @@ from typing import Any
 import yaml
 
 from clip_state_recognition.core.atomic_write import write_text_atomically
-from clip_state_recognition.errors import DatasetError
+from clip_state_recognition.core.safe_documents import load_json, load_yaml, read_text, shorten
+from clip_state_recognition.errors import DatasetError, DocumentError
 
 LABELS_VERSION = 1
 TOP_LEVEL_KEYS = frozenset({"version", "origin_ns", "bag", "laps", "states"})
 STATE_KEYS = frozenset({"description", "in_view", "holds"})
+MAX_LABELS_BYTES = 1024 * 1024
+"""The largest labels file read (a patrol of hours with hundreds of intervals is < 100 KiB)."""
 
 
 @dataclass(frozen=True)
@@ -153,6 +156,8 @@ class GroundTruth:
 
 
 def _fail(source: str, field: str, message: str) -> DatasetError:
+    if len(field) > 100:
+        field = f"{field[:100]}... ({len(field)} characters)"
     return DatasetError(f"{source}: field '{field}': {message}")
 
 
@@ -165,8 +170,11 @@ def _parse_intervals(value: Any, *, source: str, field: str) -> tuple[Interval, 
         if (not isinstance(pair, list) or len(pair) != 2
                 or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
                            for x in pair)):
-            raise _fail(source, where, f"expected [start, end] in seconds, got {pair!r}")
-        start, end = float(pair[0]), float(pair[1])
+            raise _fail(source, where, f"expected [start, end] in seconds, got {shorten(pair)}")
+        try:
+            start, end = float(pair[0]), float(pair[1])
+        except OverflowError:
+            start, end = math.inf, math.inf
         if not (math.isfinite(start) and math.isfinite(end)) or start >= end:
             raise _fail(source, where, f"needs finite start < end, got [{start}, {end}]")
         intervals.append(Interval(start, end))
@@ -178,8 +186,10 @@ def _parse_intervals(value: Any, *, source: str, field: str) -> tuple[Interval, 
     return tuple(intervals)
 
 
-def _inside(interval: Interval, within: Sequence[Interval]) -> bool:
-    return any(outer.start <= interval.start and interval.end <= outer.end for outer in within)
+def _inside(interval: Interval, within: Sequence[Interval], starts: Sequence[float]) -> bool:
+    """Whether ``interval`` lies in one of ``within`` (sorted, disjoint; ``starts`` theirs)."""
+    index = bisect.bisect_right(starts, interval.start) - 1
+    return index >= 0 and interval.end <= within[index].end
 
 
 def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
@@ -204,13 +214,14 @@ def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
                     f"unknown key; allowed: {', '.join(sorted(TOP_LEVEL_KEYS))}")
     if document.get("version") != LABELS_VERSION:
         raise _fail(source, "version", f"expected {LABELS_VERSION}, got "
-                    f"{document.get('version')!r}")
+                    f"{shorten(document.get('version'))}")
     origin = document.get("origin_ns", 0)
     if not isinstance(origin, int) or isinstance(origin, bool) or origin < 0:
-        raise _fail(source, "origin_ns", f"expected a non-negative integer (ns), got {origin!r}")
+        raise _fail(source, "origin_ns", "expected a non-negative integer (ns), got "
+                    f"{shorten(origin)}")
     bag = document.get("bag", "")
     if not isinstance(bag, str):
-        raise _fail(source, "bag", f"expected a string, got {bag!r}")
+        raise _fail(source, "bag", f"expected a string, got {shorten(bag)}")
     laps = _parse_intervals(document.get("laps", []), source=source, field="laps")
     raw_states = document.get("states")
     if not isinstance(raw_states, dict) or not raw_states:
@@ -234,8 +245,9 @@ def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
         if "in_view" in entry:
             in_view = _parse_intervals(entry["in_view"], source=source,
                                        field=f"{field}.in_view")
+            starts = [outer.start for outer in in_view]
             for index, interval in enumerate(holds):
-                if not _inside(interval, in_view):
+                if not _inside(interval, in_view, starts):
                     raise _fail(source, f"{field}.holds[{index}]",
                                 f"[{interval.start}, {interval.end}) is not inside one "
                                 "in_view interval")
@@ -254,14 +266,19 @@ def load_labels(path: str | Path) -> GroundTruth:
     """
     file = Path(path)
     try:
-        text = file.read_text(encoding="utf-8")
+        text = read_text(file, max_bytes=MAX_LABELS_BYTES)
+        if file.suffix == ".json":
+            document = load_json(text, max_chars=MAX_LABELS_BYTES)
+        else:
+            document = load_yaml(text, max_chars=MAX_LABELS_BYTES)
+    except DocumentError as err:
+        raise DatasetError(f"labels file '{file}': {err.problem}") from err
+    except UnicodeDecodeError as err:
+        raise DatasetError(f"labels file '{file}' is not UTF-8 text ({err.reason} at byte "
+                           f"{err.start})") from err
     except OSError as err:
-        raise DatasetError(f"labels file '{file}' cannot be read: {err.strerror}") from err
-    try:
-        document = json.loads(text) if file.suffix == ".json" else yaml.safe_load(text)
-    except (json.JSONDecodeError, yaml.YAMLError) as err:
-        raise DatasetError(f"labels file '{file}' is not valid "
-                           f"{'JSON' if file.suffix == '.json' else 'YAML'}: {err}") from err
+        raise DatasetError(f"labels file '{file}' cannot be read: "
+                           f"{err.strerror or err}") from err
     return parse_labels(document, source=str(file))
 
 

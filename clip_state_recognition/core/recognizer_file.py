@@ -2,7 +2,8 @@
 
 A recognizer is a set of prompts with polarities and weights, a threshold and the CLIP model
 its weights and threshold are valid for (METHOD.md section 2), plus the provenance of the
-fit. Files are read with ``yaml.safe_load`` into frozen dataclasses; every key is checked,
+fit. Files are read with the bounded safe loader of :mod:`.safe_documents` into frozen
+dataclasses (at most :data:`MAX_RECOGNIZER_BYTES`); every key is checked,
 unknown keys are rejected at every level, and :func:`dump_recognizer` writes a document that
 :func:`loads_recognizer` reads back to an equal recognizer (floats round-trip exactly).
 
@@ -27,7 +28,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.core import method
 from clip_state_recognition.core.atomic_write import write_text_atomically
-from clip_state_recognition.errors import FieldInvalid, RecognizerFileError
+from clip_state_recognition.core.safe_documents import load_yaml, read_text, shorten
+from clip_state_recognition.errors import DocumentError, FieldInvalid, RecognizerFileError
 from clip_state_recognition.core.model_spec import ModelRef
 
 __all__ = [
@@ -56,6 +58,8 @@ RECOGNIZER_SUFFIXES: tuple[str, ...] = (".yaml", ".yml")
 """File suffixes :func:`load_recognizers` picks up in a directory."""
 HEADER = "# clip_state_recognition recognizer (schema: doc/RECOGNIZER_FORMAT.md)\n"
 BOOLEAN_HINT = " (YAML reads unquoted yes/no/on/off/true/false as booleans: quote the text)"
+MAX_RECOGNIZER_BYTES = 64 * 1024
+"""The largest recognizer file read (one is about 2 KiB; parsing 64 KiB takes < 1 s)."""
 
 
 # --- value checks, used by the dataclasses (each rule is checked there, once) ---------------
@@ -91,7 +95,10 @@ def _check_optional_count(value: Any, name: str) -> int | None:
 def _check_float(value: Any, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise FieldInvalid(name, f"must be a number, got {_type_name(value)}")
-    number = float(value)
+    try:
+        number = float(value)
+    except OverflowError:
+        number = math.inf
     if not math.isfinite(number):
         raise FieldInvalid(name, f"must be a finite number, got {number}")
     return number
@@ -123,7 +130,7 @@ def _type_name(value: Any) -> str:
         return "a mapping"
     if isinstance(value, (list, tuple)):
         return "a list"
-    return f"{type(value).__name__} {value!r}"
+    return f"{type(value).__name__} {shorten(value)}"
 
 
 def name_problem(value: Any) -> str | None:
@@ -143,9 +150,9 @@ def _check_name(value: Any, name: str) -> str:
     text = _check_str(value, name)
     if not NAME_PATTERN.fullmatch(text) or "__" in text:
         raise FieldInvalid(
-            name, f"'{text}' is not a valid recognizer name: use lower-case letters, digits "
-            "and single underscores, starting with a letter (it becomes the topic "
-            f"/state/<name>), e.g. '{_suggest_name(text)}'")
+            name, f"{shorten(text)} is not a valid recognizer name: use lower-case letters, "
+            "digits and single underscores, starting with a letter (it becomes the topic "
+            f"/state/<name>), e.g. '{_suggest_name(text[:60])}'")
     return text
 
 
@@ -396,7 +403,7 @@ def _check_prompt_list(prompts: Sequence[Prompt]) -> None:
     for index, prompt in enumerate(prompts):
         if prompt.text in seen:
             raise FieldInvalid(f"prompts[{index}].text",
-                               f"'{prompt.text}' repeats prompts[{seen[prompt.text]}]; "
+                               f"{shorten(prompt.text)} repeats prompts[{seen[prompt.text]}]; "
                                "each prompt text may appear once")
         seen[prompt.text] = index
 
@@ -411,8 +418,8 @@ def _check_version(version: Any) -> int:
                            + _supported_versions())
     if isinstance(version, bool) or not isinstance(version, (int, np.integer)) \
             or version not in SUPPORTED_VERSIONS:
-        raise FieldInvalid("version", f"unsupported schema version {version!r}; this release "
-                           f"reads version(s) {_supported_versions()}")
+        raise FieldInvalid("version", f"unsupported schema version {shorten(version)}; this "
+                           f"release reads version(s) {_supported_versions()}")
     return int(version)
 
 
@@ -440,8 +447,10 @@ def check_keys(raw: Any, where: str | None, allowed: Iterable[str],
     allowed = tuple(allowed)
     for key in raw:
         if key not in allowed:
-            dotted = f"{where}.{key}" if where else str(key)
-            raise FieldInvalid(dotted, f"unknown key '{key}'; allowed keys here: "
+            text = str(key)
+            label = text if len(text) <= 60 else f"{text[:60]}... ({len(text)} characters)"
+            dotted = f"{where}.{label}" if where else label
+            raise FieldInvalid(dotted, f"unknown key '{label}'; allowed keys here: "
                                f"{', '.join(allowed)}{hint}")
     for key in required:
         if key not in raw:
@@ -540,12 +549,9 @@ def loads_recognizer(
             supported, or the model does not match ``expected_model``.
     """
     try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None) or getattr(error, "context_mark", None)
-        line = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(error, "problem", None) or str(error).splitlines()[0]
-        raise RecognizerFileError(f"not valid YAML{line}: {problem}", path=source) from error
+        raw = load_yaml(text, max_chars=MAX_RECOGNIZER_BYTES)
+    except DocumentError as error:
+        raise RecognizerFileError(error.problem, path=source) from error
     try:
         recognizer = _parse_document(raw, source)
     except FieldInvalid as error:
@@ -567,7 +573,9 @@ def load_recognizer(path: str | Path, *, expected_model: ModelRef | None = None)
     """
     source = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = read_text(path, max_bytes=MAX_RECOGNIZER_BYTES)
+    except DocumentError as error:
+        raise RecognizerFileError(error.problem, path=source) from error
     except FileNotFoundError as error:
         raise RecognizerFileError("file not found; check the path", path=source) from error
     except IsADirectoryError as error:

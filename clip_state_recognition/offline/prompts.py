@@ -28,11 +28,13 @@ import yaml
 from numpy.typing import NDArray
 
 from clip_state_recognition.core.recognizer_file import (
+    MAX_RECOGNIZER_BYTES,
     check_keys,
     loads_recognizer,
     name_problem,
 )
-from clip_state_recognition.errors import FieldInvalid, RecognizerFileError
+from clip_state_recognition.core.safe_documents import load_yaml, read_text, shorten
+from clip_state_recognition.errors import DocumentError, FieldInvalid, RecognizerFileError
 
 SPEC_VERSION = 1
 """The prompt-spec schema version this release reads and writes."""
@@ -140,18 +142,19 @@ def _describe(value: Any) -> str:
         return "null"
     if isinstance(value, Mapping):
         return "a mapping"
-    return f"{type(value).__name__} {value!r}"
+    return f"{type(value).__name__} {shorten(value)}"
 
 
 def _spec_values(raw: Mapping[str, Any]) -> dict[str, Any]:
     template = _words(raw.get("template", DEFAULT_TEMPLATE), "template")
     for slot in (STATE_SLOT, SUBJECT_SLOT):
         if template.count(slot) != 1:
-            raise FieldInvalid("template", f"must contain {slot} exactly once, got '{template}'")
+            raise FieldInvalid("template", f"must contain {slot} exactly once, got "
+                               f"{shorten(template)}")
     rest = template.replace(STATE_SLOT, "").replace(SUBJECT_SLOT, "")
     if "{" in rest or "}" in rest:
         raise FieldInvalid("template", f"only {STATE_SLOT} and {SUBJECT_SLOT} may appear in "
-                           f"braces, got '{template}'")
+                           f"braces, got {shorten(template)}")
     expressions = raw.get("state_expressions", ())
     if isinstance(expressions, str) or not isinstance(expressions, Sequence):
         raise FieldInvalid("state_expressions", "must be a list of [true, false] pairs, got "
@@ -169,7 +172,7 @@ def _spec_values(raw: Mapping[str, Any]) -> dict[str, Any]:
     true_state = _words(raw.get("true_state"), "true_state")
     false_state = _words(raw.get("false_state"), "false_state")
     if true_state == false_state:
-        raise FieldInvalid("false_state", f"equals true_state '{true_state}'")
+        raise FieldInvalid("false_state", f"equals true_state {shorten(true_state)}")
     return {
         "subject": _words(raw.get("subject"), "subject"),
         "true_state": true_state,
@@ -223,8 +226,9 @@ def generate(spec: PromptSpec) -> list[tuple[str, int]]:
     for polarity in (1, -1):
         for text in _variations(spec, polarity):
             if prompts.get(text, polarity) != polarity:
-                raise FieldInvalid("state_expressions", f"the prompt '{text}' is generated for "
-                                   "both states; make the state words and expressions differ")
+                raise FieldInvalid("state_expressions", f"the prompt {shorten(text)} is "
+                                   "generated for both states; make the state words and "
+                                   "expressions differ")
             prompts.setdefault(text, polarity)
     return list(prompts.items())
 
@@ -282,7 +286,7 @@ def _listed_prompts(raw: Any) -> tuple[tuple[str, int], ...]:
             raise FieldInvalid(f"{where}.polarity", "must be 1 (true state) or -1 (false state), "
                                f"got {_describe(polarity)}")
         if text in prompts:
-            raise FieldInvalid(f"{where}.text", f"'{text}' is listed twice")
+            raise FieldInvalid(f"{where}.text", f"{shorten(text)} is listed twice")
         prompts[text] = int(polarity)
     if set(prompts.values()) != {1, -1}:
         raise FieldInvalid("prompts", "needs prompts of both polarities (1 and -1)")
@@ -297,8 +301,8 @@ def _parse_spec_document(raw: Any, default_name: str | None) -> PromptFile:
         raise FieldInvalid("version", f"missing schema version; this release reads version "
                            f"{SPEC_VERSION}")
     if isinstance(version, bool) or version != SPEC_VERSION:
-        raise FieldInvalid("version", f"unsupported schema version {version!r}; this release "
-                           f"reads version {SPEC_VERSION}")
+        raise FieldInvalid("version", f"unsupported schema version {shorten(version)}; this "
+                           f"release reads version {SPEC_VERSION}")
     if "prompts" in raw:
         check_keys(raw, None, LIST_KEYS, ("version", "prompts"),
                    " (a file lists prompts or gives a spec, not both)")
@@ -334,10 +338,7 @@ def loads_prompt_spec(text: str, *, source: str | None = None,
         RecognizerFileError: naming the file and field, if the YAML does not parse, a key is
             unknown or missing, or a value is invalid.
     """
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        raise RecognizerFileError(_yaml_problem(error), path=source) from error
+    raw = _load(text, source)
     try:
         parsed = _parse_spec_document(raw, default_name)
     except FieldInvalid as error:
@@ -345,20 +346,26 @@ def loads_prompt_spec(text: str, *, source: str | None = None,
     return PromptFile(parsed.name, parsed.description, parsed.prompts, parsed.spec, source)
 
 
-def _yaml_problem(error: yaml.YAMLError) -> str:
-    mark = getattr(error, "problem_mark", None) or getattr(error, "context_mark", None)
-    line = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-    problem = getattr(error, "problem", None) or str(error).splitlines()[0]
-    return f"not valid YAML{line}: {problem}"
+def _load(text: str, source: str | None) -> Any:
+    try:
+        return load_yaml(text, max_chars=MAX_RECOGNIZER_BYTES)
+    except DocumentError as error:
+        raise RecognizerFileError(error.problem, path=source) from error
 
 
 def _read(path: str | Path) -> str:
     try:
-        return Path(path).read_text(encoding="utf-8")
+        return read_text(path, max_bytes=MAX_RECOGNIZER_BYTES)
+    except DocumentError as error:
+        raise RecognizerFileError(error.problem, path=str(path)) from error
     except FileNotFoundError as error:
         raise RecognizerFileError("file not found; check the path", path=str(path)) from error
-    except (OSError, UnicodeDecodeError) as error:
-        raise RecognizerFileError(f"cannot read the file: {error}", path=str(path)) from error
+    except UnicodeDecodeError as error:
+        raise RecognizerFileError(f"not UTF-8 text ({error.reason} at byte {error.start})",
+                                  path=str(path)) from error
+    except OSError as error:
+        raise RecognizerFileError(f"cannot read the file: {error.strerror or error}",
+                                  path=str(path)) from error
 
 
 def _default_name(path: str | Path) -> str | None:
@@ -390,10 +397,7 @@ def prompts_from_file(path: str | Path) -> tuple[str, list[str], NDArray[np.int6
         RecognizerFileError: naming the file and field.
     """
     text = _read(path)
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        raise RecognizerFileError(_yaml_problem(error), path=str(path)) from error
+    raw = _load(text, str(path))
     if isinstance(raw, Mapping) and any(key in raw for key in RECOGNIZER_ONLY_KEYS):
         recognizer = loads_recognizer(text, source=str(path))
         return recognizer.name, list(recognizer.texts), recognizer.polarity

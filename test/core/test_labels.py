@@ -112,7 +112,7 @@ def test_missing_and_unparsable_files_are_clear(tmp_path):
         load_labels(tmp_path / "absent.yaml")
     broken = tmp_path / "broken.json"
     broken.write_text("{not json")
-    with pytest.raises(DatasetError, match="is not valid JSON"):
+    with pytest.raises(DatasetError, match="broken.json.: not valid JSON at line 1, column 2"):
         load_labels(broken)
 
 

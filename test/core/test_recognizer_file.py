@@ -213,10 +213,11 @@ def test_missing_directory_and_undecodable_files(tmp_path: Path) -> None:
 def test_unreadable_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     path = write(tmp_path, "secret.yaml", GOOD)
 
-    def refuse(self: Path, *args: object, **kwargs: object) -> str:
-        raise PermissionError(13, "Permission denied", str(self))
+    def refuse(file: Path, *args: object, **kwargs: object) -> str:
+        raise PermissionError(13, "Permission denied", str(file))
 
-    monkeypatch.setattr(Path, "read_text", refuse)
+    # The bounded reader every file reader uses (core/safe_documents.read_text).
+    monkeypatch.setattr("clip_state_recognition.core.recognizer_file.read_text", refuse)
     with pytest.raises(RecognizerFileError,
                        match="secret.yaml: cannot read the file: Permission denied"):
         load_recognizer(path)

@@ -1,0 +1,255 @@
+"""Reading YAML and JSON files that may be hostile, with bounded work, for every reader.
+
+Every file the package reads (recognizer files, prompt specs, labels, ``bundle.json``, the
+encoder cache's ``identity.json``, a Triton server's model configuration, ...) goes through
+these helpers before its content is trusted:
+
+* :func:`read_text`: at most ``max_bytes`` are read (a larger file is refused, never read
+  whole), and only from a regular file (a FIFO or device named ``x.yaml`` is refused rather
+  than blocking or streaming forever);
+* :func:`load_yaml`: PyYAML's safe loader with limits on nesting depth, on alias uses and on
+  the number of nodes the document expands to (an alias counts as the whole node it names,
+  so a few hundred bytes of nested aliases cannot expand to millions of values), a recursive
+  alias refused; a value PyYAML cannot construct (an integer of thousands of digits, a
+  date of month 13) is a refusal, not a ``ValueError``;
+* :func:`load_json`: the same depth limit, checked on the text before :func:`json.loads`
+  (whose recursion would otherwise overflow on ``[[[[...``);
+* :func:`shorten`: a value for an error message, cut to a few dozen characters with its
+  length said, so a refusal stays one short line.
+
+A refusal is a :class:`~clip_state_recognition.errors.DocumentError` (one line, no file
+name); each reader re-raises it as its own error naming the file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import reprlib
+import stat
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from clip_state_recognition.errors import DocumentError
+
+__all__ = [
+    "MAX_ALIASES",
+    "MAX_DEPTH",
+    "MAX_DOCUMENT_BYTES",
+    "MAX_NODES",
+    "load_json",
+    "load_yaml",
+    "read_text",
+    "shorten",
+]
+
+MAX_DOCUMENT_BYTES = 256 * 1024
+"""Default size limit of a document (recognizer files and prompt specs are a few KiB)."""
+MAX_DEPTH = 32
+"""Default limit on nested mappings and lists (the package's formats use fewer than 8)."""
+MAX_NODES = 250_000
+"""Default limit on the values a YAML document expands to, aliases counted in full."""
+MAX_ALIASES = 1_000
+"""Default limit on alias uses (``*name``) in one YAML document."""
+VALUE_CHARS = 60
+"""How much of a value :func:`shorten` keeps."""
+PROBLEM_CHARS = 160
+"""How much of a parser's own problem text a refusal keeps."""
+
+_REPR = reprlib.Repr(maxlevel=2, maxtuple=4, maxlist=4, maxarray=4, maxdict=4, maxset=4,
+                     maxfrozenset=4, maxdeque=4, maxstring=VALUE_CHARS, maxlong=40,
+                     maxother=VALUE_CHARS)
+
+
+def shorten(value: Any, *, limit: int = VALUE_CHARS) -> str:
+    """``repr(value)`` for an error message, at most about ``limit`` characters.
+
+    A long string keeps its first ``limit`` characters and says how long it was
+    (``'aaaa…' (12000 characters)``); containers show their first few items; the work is
+    bounded however large or deeply nested the value is.
+    """
+    if isinstance(value, str):
+        if len(value) <= limit:
+            return repr(value)
+        return f"{value[:limit]!r}... ({len(value)} characters)"
+    if isinstance(value, (bytes, bytearray)):
+        if len(value) <= limit:
+            return repr(value)
+        return f"{bytes(value[:limit])!r}... ({len(value)} bytes)"
+    text = _REPR.repr(value)
+    return text if len(text) <= 2 * limit else f"{text[:2 * limit]}..."
+
+
+def _one_line(text: str, limit: int = PROBLEM_CHARS) -> str:
+    line = " ".join(text.split())
+    return line if len(line) <= limit else f"{line[:limit]}... ({len(line)} characters)"
+
+
+def read_text(path: str | os.PathLike[str], *, max_bytes: int = MAX_DOCUMENT_BYTES) -> str:
+    """The UTF-8 text of a regular file of at most ``max_bytes`` bytes.
+
+    Raises:
+        DocumentError: The file is not a regular file, or larger than ``max_bytes``
+            (refused after reading ``max_bytes + 1`` bytes at most).
+        OSError: As :func:`open` (``FileNotFoundError``, ``IsADirectoryError``, ...).
+        UnicodeDecodeError: The bytes are not UTF-8.
+    """
+    descriptor = os.open(Path(path), os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    with os.fdopen(descriptor, "rb") as stream:
+        mode = os.fstat(stream.fileno()).st_mode
+        if stat.S_ISDIR(mode):
+            raise IsADirectoryError(21, "Is a directory", str(path))
+        if not stat.S_ISREG(mode):
+            raise DocumentError("not a regular file (a pipe, socket or device); give a file")
+        data = stream.read(max_bytes + 1)
+    if len(data) > max_bytes:
+        raise DocumentError(f"larger than {max_bytes} bytes, the most this kind of file may "
+                            "hold; is it the right file?")
+    return data.decode("utf-8")
+
+
+def _mark(error: yaml.MarkedYAMLError | None) -> str:
+    mark = getattr(error, "problem_mark", None) or getattr(error, "context_mark", None)
+    return f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, counting depth, alias uses and expanded nodes as it composes."""
+
+    def __init__(self, stream: str, *, max_depth: int, max_nodes: int,
+                 max_aliases: int) -> None:
+        super().__init__(stream)
+        self.max_depth = max_depth
+        self.max_nodes = max_nodes
+        self.max_aliases = max_aliases
+        self.depth = 0
+        self.aliases = 0
+        # id(node) -> (nodes it expands to, its height); a node is kept alive by the tree.
+        self.sizes: dict[int, tuple[int, int]] = {}
+
+    def _where(self) -> str:
+        mark = self.peek_event().start_mark
+        return f" at line {mark.line + 1}, column {mark.column + 1}"
+
+    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
+        if self.check_event(yaml.AliasEvent):
+            return self._compose_alias(parent, index)
+        if self.depth >= self.max_depth:
+            raise DocumentError(f"nested deeper than {self.max_depth} levels{self._where()}")
+        self.depth += 1
+        try:
+            node = super().compose_node(parent, index)
+        finally:
+            self.depth -= 1
+        if node is not None:
+            self._measure(node)
+        return node
+
+    def _compose_alias(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
+        event = self.peek_event()
+        self.aliases += 1
+        if self.aliases > self.max_aliases:
+            raise DocumentError(f"more than {self.max_aliases} aliases (*name){self._where()}")
+        target = self.anchors.get(event.anchor)
+        if target is not None:
+            size = self.sizes.get(id(target))
+            if size is None:
+                raise DocumentError(f"alias *{shorten(event.anchor)[1:-1]} refers to a value "
+                                    f"that contains it (a recursive alias){self._where()}")
+            if self.depth + size[1] > self.max_depth:
+                raise DocumentError(f"alias *{shorten(event.anchor)[1:-1]} nests deeper than "
+                                    f"{self.max_depth} levels{self._where()}")
+        return super().compose_node(parent, index)
+
+    def _measure(self, node: yaml.Node) -> None:
+        children: list[yaml.Node] = []
+        if isinstance(node, yaml.SequenceNode):
+            children = list(node.value)
+        elif isinstance(node, yaml.MappingNode):
+            children = [child for pair in node.value for child in pair]
+        count, height = 1, 1
+        for child in children:
+            child_count, child_height = self.sizes.get(id(child), (1, 1))
+            count += child_count
+            height = max(height, child_height + 1)
+        if count > self.max_nodes:
+            mark = node.start_mark
+            raise DocumentError(f"expands to more than {self.max_nodes} values (aliases "
+                                f"counted in full) at line {mark.line + 1}")
+        self.sizes[id(node)] = (count, height)
+
+
+def load_yaml(text: str, *, max_chars: int = MAX_DOCUMENT_BYTES, max_depth: int = MAX_DEPTH,
+              max_nodes: int = MAX_NODES, max_aliases: int = MAX_ALIASES) -> Any:
+    """The Python value of one YAML document, read with PyYAML's safe loader within limits.
+
+    Args:
+        text: The document.
+        max_chars: The longest document accepted.
+        max_depth: The deepest nesting of mappings and lists accepted (aliases included).
+        max_nodes: The most values the document may expand to, an alias counting as the
+            whole value it names.
+        max_aliases: The most alias uses accepted.
+
+    Raises:
+        DocumentError: One line saying what is wrong and where (line and column).
+    """
+    if len(text) > max_chars:
+        raise DocumentError(f"longer than {max_chars} characters, the most this kind of "
+                            "document may hold")
+    loader: _BoundedLoader | None = None
+    try:
+        loader = _BoundedLoader(text, max_depth=max_depth, max_nodes=max_nodes,
+                                max_aliases=max_aliases)
+        return loader.get_single_data()
+    except yaml.YAMLError as error:
+        problem = getattr(error, "problem", None) or str(error)
+        context = getattr(error, "context", None)
+        problem = f"{context}, {problem}" if context and problem.startswith("but ") else problem
+        marked = error if isinstance(error, yaml.MarkedYAMLError) else None
+        raise DocumentError(f"not valid YAML{_mark(marked)}: {_one_line(problem)}") from error
+    except (ValueError, OverflowError, TypeError) as error:
+        # SafeConstructor's int(), date() or base64 of a value out of range.
+        raise DocumentError(f"not valid YAML: a value cannot be read "
+                            f"({_one_line(str(error))})") from error
+    finally:
+        if loader is not None:
+            loader.dispose()
+
+
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"', re.DOTALL)
+_JSON_BRACKET = re.compile(r"[\[\]{}]")
+
+
+def load_json(text: str | bytes, *, max_chars: int = MAX_DOCUMENT_BYTES,
+              max_depth: int = MAX_DEPTH) -> Any:
+    """The Python value of a JSON document, its size and nesting checked before parsing.
+
+    Raises:
+        DocumentError: One line saying what is wrong (too long, too deep, not JSON, a
+            number out of range).
+    """
+    if len(text) > max_chars:
+        raise DocumentError(f"longer than {max_chars} characters, the most this kind of "
+                            "document may hold")
+    if isinstance(text, (bytes, bytearray)):
+        try:
+            text = bytes(text).decode("utf-8")
+        except UnicodeDecodeError as error:
+            raise DocumentError(f"not UTF-8 JSON ({error.reason} at byte {error.start})"
+                                ) from error
+    depth = 0
+    for bracket in _JSON_BRACKET.finditer(_JSON_STRING.sub('""', text)):
+        depth += 1 if bracket.group() in "[{" else -1
+        if depth > max_depth:
+            raise DocumentError(f"nested deeper than {max_depth} levels")
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as error:
+        raise DocumentError(f"not valid JSON at line {error.lineno}, column {error.colno}: "
+                            f"{_one_line(error.msg)}") from error
+    except ValueError as error:  # an integer of more digits than int() takes
+        raise DocumentError(f"not valid JSON: {_one_line(str(error))}") from error
