@@ -51,10 +51,11 @@ from clip_state_recognition.core.encoders.selection import (EncoderChoice,
                                                             check_backend_precision,
                                                             select_image_encoder)
 from clip_state_recognition.core.encoders.torch_encoder import TorchImageEncoder
-from clip_state_recognition.errors import ModelLoadError
+from clip_state_recognition.errors import DocumentError, ModelLoadError
 from clip_state_recognition.core.model_identity import weights_fingerprint
 from clip_state_recognition.core.model_spec import ModelRef, ModelSpec
 from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
+from clip_state_recognition.core.safe_documents import load_json, read_text
 from clip_state_recognition.core.text_cache import TextEmbeddingCache
 
 DEVICES = ("auto", "cpu", "cuda")
@@ -124,11 +125,11 @@ def check_precision(precision: str, device: torch.device) -> None:
 
 def _read_json(path: Path) -> dict[str, Any]:
     try:
-        document = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as err:
+        document = load_json(read_text(path))
+    except (OSError, UnicodeDecodeError) as err:
         raise ModelLoadError(f"model config {path}: cannot read it ({_first_line(err)})") from err
-    except json.JSONDecodeError as err:
-        raise ModelLoadError(f"model config {path}: not valid JSON ({err})") from err
+    except DocumentError as err:
+        raise ModelLoadError(f"model config {path}: {err.problem}") from err
     if not isinstance(document, dict):
         raise ModelLoadError(f"model config {path}: expected a JSON object")
     return document

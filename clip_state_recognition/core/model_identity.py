@@ -34,12 +34,18 @@ from typing import Any
 
 import numpy as np
 
-from clip_state_recognition.errors import ModelLoadError
+from clip_state_recognition.core.safe_documents import load_json, one_line, read_text
+from clip_state_recognition.errors import DocumentError, ModelLoadError
 
 FINGERPRINT_SCHEME = b"clip_state_recognition weights fingerprint v1\n"
 """Prefix of every hashed stream; bump it when the rule changes."""
 CACHE_ENV = "CLIP_STATE_FINGERPRINT_CACHE"
 """Environment variable naming the cache file (empty: no cache file)."""
+
+MAX_CACHE_BYTES = 16 * 1024 * 1024
+"""A larger cache file is ignored (and rewritten): one entry is about 200 bytes."""
+MAX_SAFETENSORS_HEADER = 100 * 1024 * 1024
+"""The largest ``.safetensors`` header read (the limit of the safetensors library)."""
 
 _memory: dict[tuple[str, int, int], str] = {}
 _lock = threading.Lock()
@@ -65,8 +71,9 @@ def _disk_key(key: tuple[str, int, int]) -> str:
 
 def _read_cache(file: Path) -> dict[str, str]:
     try:
-        document = json.loads(file.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+        document = load_json(read_text(file, max_bytes=MAX_CACHE_BYTES),
+                             max_chars=MAX_CACHE_BYTES)
+    except (OSError, ValueError, DocumentError):  # UnicodeDecodeError is a ValueError
         return {}
     return {str(k): str(v) for k, v in document.items()} if isinstance(document, dict) else {}
 
@@ -135,7 +142,12 @@ def _safetensors_tensors(path: Path) -> Iterator[tuple[str, str, np.ndarray]]:
     """The tensors of a ``.safetensors`` file, in sorted key order, read without torch."""
     with open(path, "rb") as stream:
         header_size = int.from_bytes(stream.read(8), "little")
-        header = json.loads(stream.read(header_size))
+        if header_size > MAX_SAFETENSORS_HEADER:
+            raise ValueError(f"a header of {header_size} bytes, more than "
+                             f"{MAX_SAFETENSORS_HEADER}")
+        header = load_json(stream.read(header_size), max_chars=MAX_SAFETENSORS_HEADER)
+    if not isinstance(header, dict):
+        raise ValueError("the header is not a JSON object")
     body = np.memmap(path, dtype=np.uint8, mode="r", offset=8 + header_size)
     names = [name for name in header if name != "__metadata__"]
     prefix = "module." if names and all(name.startswith("module.") for name in names) else ""
@@ -152,9 +164,9 @@ def _safetensors_tensors(path: Path) -> Iterator[tuple[str, str, np.ndarray]]:
 def _safetensors_fingerprint(path: Path) -> str:
     try:
         return _hash_tensors(_safetensors_tensors(path))
-    except (OSError, ValueError, KeyError, TypeError) as err:
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, DocumentError) as err:
         raise ModelLoadError(f"model weights {path}: not a readable .safetensors file "
-                             f"({err})") from err
+                             f"({one_line(str(err), 120)})") from err
 
 
 def read_state_dict(path: Path) -> Mapping[str, Any]:

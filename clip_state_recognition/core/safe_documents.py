@@ -14,8 +14,12 @@ these helpers before its content is trusted:
   date of month 13) is a refusal, not a ``ValueError``;
 * :func:`load_json`: the same depth limit, checked on the text before :func:`json.loads`
   (whose recursion would otherwise overflow on ``[[[[...``);
-* :func:`shorten`: a value for an error message, cut to a few dozen characters with its
-  length said, so a refusal stays one short line.
+* :func:`load_npz`: the arrays of an ``.npz`` archive, refused before decompression when
+  it holds too many members or declares more bytes than the limit (a zip bomb), and
+  when a member is not an array (nothing is unpickled);
+* :func:`shorten` and :func:`one_line`: a value (a parser's message) for an error
+  message, cut to a few dozen characters with its length said, so a refusal stays one
+  short line.
 
 A refusal is a :class:`~clip_state_recognition.errors.DocumentError` (one line, no file
 name); each reader re-raises it as its own error naming the file.
@@ -28,10 +32,13 @@ import os
 import re
 import reprlib
 import stat
+import zipfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
+from numpy.typing import NDArray
 
 from clip_state_recognition.errors import DocumentError
 
@@ -41,7 +48,9 @@ __all__ = [
     "MAX_DOCUMENT_BYTES",
     "MAX_NODES",
     "load_json",
+    "load_npz",
     "load_yaml",
+    "one_line",
     "read_text",
     "shorten",
 ]
@@ -54,6 +63,10 @@ MAX_NODES = 250_000
 """Default limit on the values a YAML document expands to, aliases counted in full."""
 MAX_ALIASES = 1_000
 """Default limit on alias uses (``*name``) in one YAML document."""
+MAX_ARCHIVE_BYTES = 256 * 1024 * 1024
+"""Default limit on the uncompressed bytes of an ``.npz`` archive."""
+MAX_ARCHIVE_MEMBERS = 64
+"""Default limit on the arrays of an ``.npz`` archive."""
 VALUE_CHARS = 60
 """How much of a value :func:`shorten` keeps."""
 PROBLEM_CHARS = 160
@@ -83,7 +96,8 @@ def shorten(value: Any, *, limit: int = VALUE_CHARS) -> str:
     return text if len(text) <= 2 * limit else f"{text[:2 * limit]}..."
 
 
-def _one_line(text: str, limit: int = PROBLEM_CHARS) -> str:
+def one_line(text: str, limit: int = PROBLEM_CHARS) -> str:
+    """``text`` on one line (whitespace runs made one space), cut to ``limit`` characters."""
     line = " ".join(text.split())
     return line if len(line) <= limit else f"{line[:limit]}... ({len(line)} characters)"
 
@@ -210,11 +224,11 @@ def load_yaml(text: str, *, max_chars: int = MAX_DOCUMENT_BYTES, max_depth: int 
         context = getattr(error, "context", None)
         problem = f"{context}, {problem}" if context and problem.startswith("but ") else problem
         marked = error if isinstance(error, yaml.MarkedYAMLError) else None
-        raise DocumentError(f"not valid YAML{_mark(marked)}: {_one_line(problem)}") from error
+        raise DocumentError(f"not valid YAML{_mark(marked)}: {one_line(problem)}") from error
     except (ValueError, OverflowError, TypeError) as error:
         # SafeConstructor's int(), date() or base64 of a value out of range.
         raise DocumentError(f"not valid YAML: a value cannot be read "
-                            f"({_one_line(str(error))})") from error
+                            f"({one_line(str(error))})") from error
     finally:
         if loader is not None:
             loader.dispose()
@@ -250,6 +264,50 @@ def load_json(text: str | bytes, *, max_chars: int = MAX_DOCUMENT_BYTES,
         return json.loads(text)
     except json.JSONDecodeError as error:
         raise DocumentError(f"not valid JSON at line {error.lineno}, column {error.colno}: "
-                            f"{_one_line(error.msg)}") from error
+                            f"{one_line(error.msg)}") from error
     except ValueError as error:  # an integer of more digits than int() takes
-        raise DocumentError(f"not valid JSON: {_one_line(str(error))}") from error
+        raise DocumentError(f"not valid JSON: {one_line(str(error))}") from error
+
+
+def load_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_ARCHIVE_BYTES,
+             max_members: int = MAX_ARCHIVE_MEMBERS) -> dict[str, NDArray[Any]]:
+    """The arrays of an ``.npz`` file, its size checked from the zip directory first.
+
+    Args:
+        path: The archive (``numpy.savez`` / ``savez_compressed``).
+        max_bytes: The most uncompressed bytes all members may declare together (a member
+            is never decompressed past what it declares).
+        max_members: The most members accepted.
+
+    Raises:
+        DocumentError: Not a zip archive, too many or too large members, a member that is
+            not a ``.npy`` array, or an array that cannot be read without unpickling.
+        OSError: As :func:`open`.
+    """
+    try:
+        with zipfile.ZipFile(path) as archive:
+            members = archive.infolist()
+    except (zipfile.BadZipFile, EOFError, ValueError) as error:
+        raise DocumentError(f"not an .npz archive ({one_line(str(error))})") from error
+    if len(members) > max_members:
+        raise DocumentError(f"holds {len(members)} members, more than the {max_members} "
+                            "accepted")
+    declared = sum(member.file_size for member in members)
+    if declared > max_bytes:
+        raise DocumentError(f"its arrays declare {declared} bytes, more than the {max_bytes} "
+                            "accepted")
+    for member in members:
+        if not member.filename.endswith(".npy"):
+            raise DocumentError(f"member {shorten(member.filename)} is not a .npy array")
+    try:
+        with np.load(path, allow_pickle=False) as stored:
+            arrays = {name: stored[name] for name in stored.files}
+    except (zipfile.BadZipFile, EOFError, ValueError, KeyError, NotImplementedError,
+            RuntimeError) as error:
+        # ValueError: a bad .npy header, an object array (pickled), a truncated array;
+        # NotImplementedError / RuntimeError: a compression method zipfile lacks.
+        raise DocumentError(f"not a readable .npz archive ({one_line(str(error))})") from error
+    for name, value in arrays.items():
+        if not isinstance(value, np.ndarray):
+            raise DocumentError(f"member {shorten(name)} is not an array")
+    return arrays

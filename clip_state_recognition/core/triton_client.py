@@ -43,16 +43,20 @@ import numpy as np
 from clip_state_recognition.core.encoder_identity import EncoderIdentity, IdentifiedEncoder
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import check_image, crop_resized
+from clip_state_recognition.core.safe_documents import load_json
 from clip_state_recognition.core.text_cache import TextEmbeddingCache
 from clip_state_recognition.core.triton_protocol import (DEFAULT_TRITON_MODEL, EMBEDDING_OUTPUT,
                                                           IMAGE_INPUT, TEXT_INPUT,
                                                           image_model_name,
                                                           parse_identity_parameters,
                                                           text_model_name)
-from clip_state_recognition.errors import (EncoderServerError, EncoderTimeoutError,
-                                           EncoderUnavailableError, ModelLoadError)
+from clip_state_recognition.errors import (DocumentError, EncoderServerError,
+                                           EncoderTimeoutError, EncoderUnavailableError,
+                                           ModelLoadError)
 
 DEFAULT_TIMEOUT_S = 2.0
+MAX_ANSWER_JSON = 16 * 1024 * 1024
+"""The longest JSON part of a server's answer that is parsed (bounded depth too)."""
 """Default bound on each connect, send and receive of one request."""
 HEADER_LENGTH = "Inference-Header-Content-Length"
 DEFAULT_PORTS = {"http": 8000, "https": 443}
@@ -174,10 +178,12 @@ class _HttpTransport:
         response = connection.getresponse()
         payload = response.read()
         json_length = response.getheader(HEADER_LENGTH)
-        split = int(json_length) if json_length is not None else len(payload)
+        split = len(payload)
+        if json_length is not None and json_length.isdecimal():
+            split = min(int(json_length), len(payload))
         try:
-            parsed = json.loads(payload[:split] or b"{}")
-        except (json.JSONDecodeError, UnicodeDecodeError):
+            parsed = load_json(payload[:split] or b"{}", max_chars=MAX_ANSWER_JSON)
+        except DocumentError:
             text = payload[:200].decode("utf-8", "replace")
             return _Answer(response.status, {"error": text}, payload)
         if not isinstance(parsed, dict):
@@ -232,7 +238,8 @@ class TritonEncoder(IdentifiedEncoder):
                 config.get("parameters", {}), where=where)
         except ValueError as err:
             raise EncoderServerError(str(err), url=url) from err
-        self._max_batch = max(1, int(config.get("max_batch_size", 1) or 1))
+        batch = config.get("max_batch_size", 1)
+        self._max_batch = max(1, batch if isinstance(batch, int) else 1)
         self._texts = TextEmbeddingCache(self._encode_texts,
                                          embedding_dim=self._identity.embedding_dim)
 

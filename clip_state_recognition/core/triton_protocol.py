@@ -29,6 +29,8 @@ from dataclasses import asdict
 from clip_state_recognition.core.encoder_identity import EncoderIdentity
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import PreprocessConfig
+from clip_state_recognition.core.safe_documents import load_json, one_line, shorten
+from clip_state_recognition.errors import DocumentError
 
 DEFAULT_TRITON_MODEL = "clip_state"
 IMAGE_SUFFIX = "_image"
@@ -79,6 +81,10 @@ def parse_identity_parameters(parameters: Mapping[str, object], *, where: str
     Raises:
         ValueError: A parameter is missing or malformed (the message names it).
     """
+    if not isinstance(parameters, Mapping):
+        raise ValueError(f"{where}: model configuration 'parameters' is "
+                         f"{shorten(parameters)}, not a mapping (not a clip-state encoder)")
+
     def value(key: str, default: str | None = None) -> str:
         entry = parameters.get(PARAMETER_PREFIX + key, default)
         if isinstance(entry, Mapping):
@@ -91,10 +97,10 @@ def parse_identity_parameters(parameters: Mapping[str, object], *, where: str
 
     protocol = value("protocol")
     if protocol != PROTOCOL_VERSION:
-        raise ValueError(f"{where}: encoder protocol {protocol}, this client speaks "
+        raise ValueError(f"{where}: encoder protocol {shorten(protocol)}, this client speaks "
                          f"{PROTOCOL_VERSION}; update the server or the client")
     try:
-        preprocess_fields = json.loads(value("preprocess"))
+        preprocess_fields = load_json(value("preprocess"))
         preprocess = PreprocessConfig(
             size=tuple(preprocess_fields["size"]), mean=tuple(preprocess_fields["mean"]),
             std=tuple(preprocess_fields["std"]),
@@ -103,9 +109,10 @@ def parse_identity_parameters(parameters: Mapping[str, object], *, where: str
             fill_color=int(preprocess_fields["fill_color"]))
         embedding_dim = int(value("embedding_dim"))
         logit_scale = float(value("logit_scale"))
-    except (KeyError, TypeError, json.JSONDecodeError) as err:
+    except (KeyError, TypeError, ValueError, OverflowError, DocumentError) as err:
         raise ValueError(f"{where}: parameter '{PARAMETER_PREFIX}preprocess', "
-                         f"'embedding_dim' or 'logit_scale' is malformed ({err})") from err
+                         f"'embedding_dim' or 'logit_scale' is malformed "
+                         f"({one_line(str(err), 120)})") from err
     ref = ModelRef(name=value("model_name"), pretrained=value("model_pretrained") or None,
                    checkpoint_sha256=value("model_sha256") or None,
                    weights_sha256=value("model_weights_sha256", "") or None)

@@ -29,7 +29,13 @@ from importlib import resources
 from typing import Any
 from urllib.parse import unquote, urlsplit
 
-from clip_state_recognition.errors import ClipStateError, DatasetError, LabelRequestError
+from clip_state_recognition.core.safe_documents import load_json
+from clip_state_recognition.errors import (
+    ClipStateError,
+    DatasetError,
+    DocumentError,
+    LabelRequestError,
+)
 from clip_state_recognition.labeler.frame_images import FrameImages
 from clip_state_recognition.labeler.label_json import (
     LabelsFile,
@@ -206,9 +212,9 @@ class LabelerHandler(BaseHTTPRequestHandler):
                                     f"{MAX_BODY_BYTES}", status=413)
         body = self.rfile.read(length)
         try:
-            return json.loads(body.decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise LabelRequestError(f"label JSON does not parse: {err}") from err
+            return load_json(body, max_chars=MAX_BODY_BYTES)
+        except DocumentError as err:
+            raise LabelRequestError(f"label JSON does not parse: {err.problem}") from err
 
     def _host_allowed(self) -> bool:
         if not self.server.loopback_only:

@@ -20,7 +20,7 @@ Fields of the file (NumPy arrays; strings as unicode arrays, nothing pickled):
 from __future__ import annotations
 
 import os
-import zipfile
+from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +30,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.core.atomic_write import write_atomically
-from clip_state_recognition.errors import SimilarityFileError
+from clip_state_recognition.core.safe_documents import load_npz, shorten
+from clip_state_recognition.errors import DocumentError, SimilarityFileError
 from clip_state_recognition.core.model_spec import ModelRef
 
 REQUIRED_FIELDS = ("prompts", "polarity", "a_opt", "y_opt")
@@ -121,10 +122,10 @@ class SimilaritySet:
         prompts = tuple(self.prompts)
         if not prompts or not all(isinstance(text, str) and text.strip() for text in prompts):
             raise _field_error("prompts", "must be one or more non-empty strings")
-        repeated = sorted({text for text in prompts if prompts.count(text) > 1})
+        repeated = sorted(text for text, count in Counter(prompts).items() if count > 1)
         if repeated:
-            raise _field_error("prompts", f"'{repeated[0]}' appears more than once; each "
-                               "prompt text may appear once")
+            raise _field_error("prompts", f"{shorten(repeated[0])} appears more than once; "
+                               "each prompt text may appear once")
         n_prompts = len(prompts)
         set_field = object.__setattr__
         set_field(self, "prompts", prompts)
@@ -242,11 +243,13 @@ def load_similarities(path: str | os.PathLike[str]) -> SimilaritySet:
         raise SimilarityFileError(f"{source}: no such similarity file (make one with "
                                   "'clip-state embed')")
     try:
-        with np.load(source, allow_pickle=False) as archive:
-            data = {name: archive[name] for name in archive.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
-        raise SimilarityFileError(f"{source}: not a readable .npz similarity file "
-                                  f"({error})") from error
+        data = load_npz(source)
+    except DocumentError as error:
+        raise SimilarityFileError(f"{source}: not a readable .npz similarity file: "
+                                  f"{error.problem}") from error
+    except OSError as error:
+        raise SimilarityFileError(f"{source}: cannot read the similarity file: "
+                                  f"{error.strerror or error}") from error
     try:
         missing = [name for name in REQUIRED_FIELDS if name not in data]
         if missing:

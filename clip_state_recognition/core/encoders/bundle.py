@@ -15,10 +15,9 @@ cannot be built from it: re-export the bundle where torch is installed.
 
 from __future__ import annotations
 
-import json
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -26,8 +25,17 @@ from clip_state_recognition.core.encoder_identity import EncoderIdentity, Identi
 from clip_state_recognition.core.encoders import ImageEncoder, default_threads
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
+from clip_state_recognition.core.safe_documents import (
+    load_json,
+    load_npz,
+    one_line,
+    read_text,
+    shorten,
+)
 from clip_state_recognition.core.text_cache import TextEmbeddingCache
-from clip_state_recognition.errors import ModelLoadError
+from clip_state_recognition.errors import DocumentError, ModelLoadError
+
+_Value = TypeVar("_Value")
 
 BUNDLE_FORMAT = 1
 MANIFEST = "bundle.json"
@@ -49,17 +57,89 @@ def read_manifest(folder: Path) -> dict[str, Any]:
     """
     path = Path(folder) / MANIFEST
     try:
-        manifest = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise ModelLoadError(f"encoder bundle {folder}: no readable {MANIFEST} ({err}); make "
-                             f"it with 'clip-state export --bundle {folder} --recognizers "
-                             f"...'") from err
-    except json.JSONDecodeError as err:
-        raise ModelLoadError(f"encoder bundle {path}: not valid JSON ({err})") from err
-    if not isinstance(manifest, dict) or manifest.get("format") != BUNDLE_FORMAT:
-        raise ModelLoadError(f"encoder bundle {path}: format {manifest.get('format')!r} is "
-                             f"not {BUNDLE_FORMAT}; re-export it with this version")
+        manifest = load_json(read_text(path))
+    except (OSError, UnicodeDecodeError) as err:
+        raise ModelLoadError(f"encoder bundle {folder}: no readable {MANIFEST} "
+                             f"({one_line(str(err))}); make it with 'clip-state export "
+                             f"--bundle {folder} --recognizers ...'") from err
+    except DocumentError as err:
+        raise ModelLoadError(f"encoder bundle {path}: {err.problem}; re-export the "
+                             "bundle") from err
+    if not isinstance(manifest, dict):
+        raise ModelLoadError(f"encoder bundle {path}: holds {shorten(manifest)}, not a JSON "
+                             "object; re-export the bundle")
+    if manifest.get("format") != BUNDLE_FORMAT:
+        raise ModelLoadError(f"encoder bundle {path}: format {shorten(manifest.get('format'))} "
+                             f"is not {BUNDLE_FORMAT}; re-export it with this version")
     return manifest
+
+
+def _text(value: Any, *, optional: bool = False) -> str | None:
+    if value is None and optional:
+        return None
+    if not isinstance(value, str):
+        raise TypeError(f"expected a string, got {shorten(value)}")
+    return value
+
+
+def manifest_identity(manifest: Mapping[str, Any], path: Path) -> tuple[EncoderIdentity, str]:
+    """The :class:`EncoderIdentity` and model identity a ``bundle.json`` records.
+
+    Raises:
+        ModelLoadError: naming the field that is missing or malformed.
+    """
+    def read(name: str, parse: Callable[[], _Value]) -> _Value:
+        try:
+            return parse()
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError,
+                OverflowError) as err:
+            raise ModelLoadError(f"encoder bundle {path}: field '{name}' is missing or "
+                                 f"malformed ({one_line(str(err), 120)}); re-export the "
+                                 "bundle") from err
+
+    ref = read("model_ref", lambda: dict(manifest["model_ref"]))
+    pre = read("preprocess", lambda: dict(manifest["preprocess"]))
+    model_ref = read("model_ref", lambda: ModelRef(
+        str(_text(ref["name"])), _text(ref.get("pretrained"), optional=True),
+        _text(ref.get("checkpoint_sha256"), optional=True),
+        _text(ref.get("weights_sha256"), optional=True)))
+    preprocess = read("preprocess", lambda: PreprocessConfig(
+        size=(int(pre["size"][0]), int(pre["size"][1])),
+        mean=(float(pre["mean"][0]), float(pre["mean"][1]), float(pre["mean"][2])),
+        std=(float(pre["std"][0]), float(pre["std"][1]), float(pre["std"][2])),
+        interpolation=str(_text(pre["interpolation"])),
+        resize_mode=str(_text(pre["resize_mode"])), fill_color=int(pre["fill_color"])))
+    identity = EncoderIdentity(
+        model_ref=model_ref,
+        embedding_dim=read("embedding_dim", lambda: _positive(manifest["embedding_dim"])),
+        logit_scale=read("logit_scale", lambda: float(manifest["logit_scale"])),
+        preprocess=preprocess, device="cpu")
+    return identity, read("identity", lambda: str(_text(manifest["identity"])))
+
+
+def _positive(value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"expected a positive integer, got {shorten(value)}")
+    return value
+
+
+def text_embeddings(path: Path, embedding_dim: int) -> dict[str, np.ndarray]:
+    """The prompt -> embedding rows of a bundle's ``text_embeddings.npz``.
+
+    Raises:
+        ModelLoadError: The file is missing or unreadable, or its arrays do not match.
+    """
+    try:
+        stored = load_npz(path)
+        prompts = [str(item) for item in stored["prompts"]]
+        embeddings = np.asarray(stored["embeddings"], dtype=np.float32)
+    except (OSError, KeyError, ValueError, TypeError, DocumentError) as err:
+        raise ModelLoadError(f"encoder bundle {path}: cannot read the text embeddings "
+                             f"({one_line(str(err), 120)}); re-export the bundle") from err
+    if embeddings.shape != (len(prompts), embedding_dim):
+        raise ModelLoadError(f"encoder bundle {path}: {embeddings.shape} embeddings for "
+                             f"{len(prompts)} prompts of size {embedding_dim}")
+    return dict(zip(prompts, embeddings))
 
 
 class BundleEmbedder(IdentifiedEncoder):
@@ -90,19 +170,8 @@ class BundleEmbedder(IdentifiedEncoder):
         self._threads = threads if threads is not None else default_threads()
         self._encoder = self._load_encoder(backend, precision, image_file)
         self._backend, self._precision = backend, precision
-        ref = manifest["model_ref"]
-        pre = manifest["preprocess"]
-        self._identity = EncoderIdentity(
-            model_ref=ModelRef(ref["name"], ref.get("pretrained"), ref.get("checkpoint_sha256"),
-                               ref.get("weights_sha256")),
-            embedding_dim=int(manifest["embedding_dim"]),
-            logit_scale=float(manifest["logit_scale"]),
-            preprocess=PreprocessConfig(
-                size=(int(pre["size"][0]), int(pre["size"][1])), mean=tuple(pre["mean"]),
-                std=tuple(pre["std"]), interpolation=pre["interpolation"],
-                resize_mode=pre["resize_mode"], fill_color=int(pre["fill_color"])),
-            device="cpu")
-        self._model_identity = str(manifest["identity"])
+        self._identity, self._model_identity = manifest_identity(
+            manifest, self._folder / MANIFEST)
         self._texts = TextEmbeddingCache(self._refuse_new_prompts,
                                          embedding_dim=self._identity.embedding_dim,
                                          rows=self._load_texts())
@@ -120,17 +189,8 @@ class BundleEmbedder(IdentifiedEncoder):
 
     def _load_texts(self) -> dict[str, np.ndarray]:
         path = self._folder / TEXT_EMBEDDINGS
-        try:
-            with np.load(path, allow_pickle=False) as stored:
-                prompts = [str(item) for item in stored["prompts"]]
-                embeddings = np.asarray(stored["embeddings"], dtype=np.float32)
-        except (OSError, KeyError, ValueError) as err:
-            raise ModelLoadError(f"encoder bundle {path}: cannot read the text embeddings "
-                                 f"({err}); re-export the bundle") from err
-        if embeddings.shape != (len(prompts), self.embedding_dim):
-            raise ModelLoadError(f"encoder bundle {path}: {embeddings.shape} embeddings for "
-                                 f"{len(prompts)} prompts of size {self.embedding_dim}")
-        return dict(zip(prompts, embeddings))
+        return text_embeddings(path, self.embedding_dim)
+
 
     @property
     def identity(self) -> str:

@@ -26,7 +26,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from clip_state_recognition.errors import ModelLoadError
+from clip_state_recognition.core.safe_documents import load_json, read_text
+from clip_state_recognition.errors import DocumentError, ModelLoadError
 
 CACHE_ENV = "CLIP_STATE_CACHE_DIR"
 CACHE_SUBDIR = Path("clip_state_recognition") / "encoders"
@@ -105,8 +106,8 @@ class EncoderCache:
     def read_identity(self) -> dict[str, Any]:
         """``identity.json`` as a dict (empty when missing or unreadable)."""
         try:
-            document = json.loads((self.folder / "identity.json").read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError):
+            document = load_json(read_text(self.folder / "identity.json"))
+        except (OSError, UnicodeDecodeError, DocumentError):
             return {}
         return document if isinstance(document, dict) else {}
 
