@@ -9,6 +9,9 @@
 * ``@pytest.mark.triton``: starts a real Triton server (``make test-triton``; ``make test``
   leaves these out).
 * ``@pytest.mark.slow``: long-running (ViT-B-32 encoder export; ``make test-slow``).
+* Hypothesis (the file readers' property-based tests): the ``make-test`` profile bounds the
+  examples per test and each example's time, and keeps no example database in the tree;
+  ``HYPOTHESIS_PROFILE=thorough`` runs twenty times as many.
 """
 
 import os
@@ -16,6 +19,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault(
@@ -23,6 +27,14 @@ os.environ.setdefault(
     str(Path(tempfile.mkdtemp(prefix="clip_state_fingerprints_")) / "fingerprints.json"))
 
 ROBOT_STACK = os.environ.get("CLIP_STATE_ROBOT_STACK", "") == "1"
+
+FUZZ_EXAMPLES = 60
+settings.register_profile(
+    "make-test", max_examples=FUZZ_EXAMPLES, deadline=5000, database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+settings.register_profile(
+    "thorough", parent=settings.get_profile("make-test"), max_examples=20 * FUZZ_EXAMPLES)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "make-test"))
 
 
 def pytest_configure(config: pytest.Config) -> None:

@@ -37,7 +37,13 @@ from typing import Any
 import yaml
 
 from clip_state_recognition.core.atomic_write import write_text_atomically
-from clip_state_recognition.core.safe_documents import load_json, load_yaml, read_text, shorten
+from clip_state_recognition.core.safe_documents import (
+    clip_text,
+    load_json,
+    load_yaml,
+    read_text,
+    shorten,
+)
 from clip_state_recognition.errors import DatasetError, DocumentError
 
 LABELS_VERSION = 1
@@ -156,9 +162,7 @@ class GroundTruth:
 
 
 def _fail(source: str, field: str, message: str) -> DatasetError:
-    if len(field) > 100:
-        field = f"{field[:100]}... ({len(field)} characters)"
-    return DatasetError(f"{source}: field '{field}': {message}")
+    return DatasetError(f"{source}: field '{clip_text(field, limit=100)}': {message}")
 
 
 def _parse_intervals(value: Any, *, source: str, field: str) -> tuple[Interval, ...]:

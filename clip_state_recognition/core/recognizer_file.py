@@ -28,7 +28,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.core import method
 from clip_state_recognition.core.atomic_write import write_text_atomically
-from clip_state_recognition.core.safe_documents import load_yaml, read_text, shorten
+from clip_state_recognition.core.safe_documents import (
+    clip_text,
+    load_yaml,
+    read_text,
+    shorten,
+)
 from clip_state_recognition.errors import DocumentError, FieldInvalid, RecognizerFileError
 from clip_state_recognition.core.model_spec import ModelRef
 
@@ -448,7 +453,7 @@ def check_keys(raw: Any, where: str | None, allowed: Iterable[str],
     for key in raw:
         if key not in allowed:
             text = str(key)
-            label = text if len(text) <= 60 else f"{text[:60]}... ({len(text)} characters)"
+            label = clip_text(text)
             dotted = f"{where}.{label}" if where else label
             raise FieldInvalid(dotted, f"unknown key '{label}'; allowed keys here: "
                                f"{', '.join(allowed)}{hint}")

@@ -47,6 +47,7 @@ __all__ = [
     "MAX_DEPTH",
     "MAX_DOCUMENT_BYTES",
     "MAX_NODES",
+    "clip_text",
     "load_json",
     "load_npz",
     "load_yaml",
@@ -94,6 +95,15 @@ def shorten(value: Any, *, limit: int = VALUE_CHARS) -> str:
         return f"{bytes(value[:limit])!r}... ({len(value)} bytes)"
     text = _REPR.repr(value)
     return text if len(text) <= 2 * limit else f"{text[:2 * limit]}..."
+
+
+def clip_text(text: str, *, limit: int = VALUE_CHARS) -> str:
+    """``text`` for a message, unquoted: unprintable characters escaped (``\\n``), cut to
+    ``limit`` characters with its length said."""
+    shown = text[:limit]
+    if not shown.isprintable():
+        shown = shown.encode("unicode_escape").decode("ascii")
+    return shown if len(text) <= limit else f"{shown}... ({len(text)} characters)"
 
 
 def one_line(text: str, limit: int = PROBLEM_CHARS) -> str:

@@ -43,7 +43,7 @@ import numpy as np
 from clip_state_recognition.core.encoder_identity import EncoderIdentity, IdentifiedEncoder
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import check_image, crop_resized
-from clip_state_recognition.core.safe_documents import load_json
+from clip_state_recognition.core.safe_documents import load_json, one_line
 from clip_state_recognition.core.text_cache import TextEmbeddingCache
 from clip_state_recognition.core.triton_protocol import (DEFAULT_TRITON_MODEL, EMBEDDING_OUTPUT,
                                                           IMAGE_INPUT, TEXT_INPUT,
@@ -89,7 +89,7 @@ class _Answer:
 
     @property
     def error(self) -> str:
-        return str(self.document.get("error", f"HTTP status {self.status}"))
+        return one_line(str(self.document.get("error", f"HTTP status {self.status}")), 200)
 
 
 class _HttpTransport:
