@@ -27,6 +27,7 @@ name); each reader re-raises it as its own error naming the file.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import re
@@ -125,7 +126,7 @@ def read_text(path: str | os.PathLike[str], *, max_bytes: int = MAX_DOCUMENT_BYT
     with os.fdopen(descriptor, "rb") as stream:
         mode = os.fstat(stream.fileno()).st_mode
         if stat.S_ISDIR(mode):
-            raise IsADirectoryError(21, "Is a directory", str(path))
+            raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(path))
         if not stat.S_ISREG(mode):
             raise DocumentError("not a regular file (a pipe, socket or device); give a file")
         data = stream.read(max_bytes + 1)

@@ -9,6 +9,7 @@ beside it from loading, and a few hundred bytes of aliases expanded for seconds.
 
 from __future__ import annotations
 
+import os
 import shutil
 import time
 from pathlib import Path
@@ -88,3 +89,16 @@ def test_the_node_configures_with_the_good_files_and_one_line_per_broken_one(
     assert sorted(recognizer.name for recognizer in load.require()) == sorted(GOOD)
     assert len(logged) == len(BROKEN)
     assert all("\n" not in line and len(line) < 600 for line in logged)
+
+
+def test_a_pipe_named_as_a_recognizer_file_is_refused_instead_of_blocking(
+        tmp_path: Path) -> None:
+    pipe = tmp_path / "pipe.yaml"
+    os.mkfifo(pipe)
+    shutil.copy(REPO_ROOT / "recognizers" / "fixture" / "door_open.yaml", tmp_path)
+
+    recognizers, errors = load_recognizers([pipe, tmp_path / "door_open.yaml"])
+
+    assert [recognizer.name for recognizer in recognizers] == ["door_open"]
+    assert [str(error) for error in errors] == [
+        f"{pipe}: not a regular file (a pipe, socket or device); give a file"]
