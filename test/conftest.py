@@ -11,7 +11,7 @@
 * ``@pytest.mark.slow``: long-running (ViT-B-32 encoder export; ``make test-slow``).
 * Hypothesis (the file readers' property-based tests): the ``make-test`` profile bounds the
   examples per test and each example's time, and keeps no example database in the tree;
-  ``HYPOTHESIS_PROFILE=thorough`` runs twenty times as many.
+  ``HYPOTHESIS_PROFILE=thorough`` runs ten times as many.
 """
 
 import os
@@ -28,12 +28,12 @@ os.environ.setdefault(
 
 ROBOT_STACK = os.environ.get("CLIP_STATE_ROBOT_STACK", "") == "1"
 
-FUZZ_EXAMPLES = 60
+FUZZ_EXAMPLES = 200
 settings.register_profile(
     "make-test", max_examples=FUZZ_EXAMPLES, deadline=5000, database=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 settings.register_profile(
-    "thorough", parent=settings.get_profile("make-test"), max_examples=20 * FUZZ_EXAMPLES)
+    "thorough", parent=settings.get_profile("make-test"), max_examples=10 * FUZZ_EXAMPLES)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "make-test"))
 
 

@@ -52,7 +52,7 @@ def _labels(name: str, values: ArrayLike) -> NDArray[np.int64]:
     array = np.asarray(values)
     if array.ndim != 1 or array.size == 0:
         raise _field_error(name, f"must be a non-empty vector, got shape {array.shape}")
-    if not np.issubdtype(array.dtype, np.number) or not np.all(np.isin(array, (1, -1))):
+    if array.dtype.kind not in "fiu" or not np.all(np.isin(array, (1, -1))):
         raise _field_error(name, "must hold only +1 (state true) and -1 (state false)")
     return _frozen(array.astype(np.int64))
 
@@ -60,8 +60,8 @@ def _labels(name: str, values: ArrayLike) -> NDArray[np.int64]:
 def _similarities(name: str, values: ArrayLike | None, n_prompts: int, n_rows: int,
                   rows_field: str) -> NDArray[np.float64]:
     array = np.asarray(values)
-    if not np.issubdtype(array.dtype, np.number):
-        raise _field_error(name, f"must be numbers, got dtype {array.dtype}")
+    if array.dtype.kind not in "fiu":
+        raise _field_error(name, f"must be real numbers, got dtype {array.dtype}")
     if array.ndim != 2 or array.shape[1] != n_prompts:
         raise _field_error(name, f"must be T x N with N = {n_prompts} prompts, got shape "
                            f"{array.shape}")

@@ -132,7 +132,13 @@ def text_embeddings(path: Path, embedding_dim: int) -> dict[str, np.ndarray]:
     try:
         stored = load_npz(path)
         prompts = [str(item) for item in stored["prompts"]]
-        embeddings = np.asarray(stored["embeddings"], dtype=np.float32)
+        embeddings = stored["embeddings"]
+        if embeddings.dtype.kind not in "fiu":
+            raise ValueError(f"embeddings of dtype {embeddings.dtype}, not real numbers")
+        with np.errstate(over="ignore"):
+            embeddings = embeddings.astype(np.float32)
+        if not np.all(np.isfinite(embeddings)):
+            raise ValueError("embeddings hold NaN or infinity")
     except (OSError, KeyError, ValueError, TypeError, DocumentError) as err:
         raise ModelLoadError(f"encoder bundle {path}: cannot read the text embeddings "
                              f"({one_line(str(err), 120)}); re-export the bundle") from err
