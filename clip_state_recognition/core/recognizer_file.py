@@ -643,7 +643,10 @@ def load_recognizers(
     by_name: dict[str, str] = {}
     seen_files: set[Path] = set()
     for path in files:
-        resolved = path.resolve()
+        try:
+            resolved = path.resolve()
+        except (OSError, RuntimeError):  # a symlink loop: load_recognizer refuses it below
+            resolved = path.absolute()
         if resolved in seen_files:
             continue
         seen_files.add(resolved)

@@ -102,3 +102,15 @@ def test_a_pipe_named_as_a_recognizer_file_is_refused_instead_of_blocking(
     assert [recognizer.name for recognizer in recognizers] == ["door_open"]
     assert [str(error) for error in errors] == [
         f"{pipe}: not a regular file (a pipe, socket or device); give a file"]
+
+
+def test_a_symlink_loop_given_as_a_recognizer_file_is_one_refusal(tmp_path: Path) -> None:
+    (tmp_path / "a.yaml").symlink_to(tmp_path / "b.yaml")
+    (tmp_path / "b.yaml").symlink_to(tmp_path / "a.yaml")
+    shutil.copy(REPO_ROOT / "recognizers" / "fixture" / "door_open.yaml", tmp_path)
+
+    recognizers, errors = load_recognizers([tmp_path / "a.yaml", tmp_path])
+
+    assert [recognizer.name for recognizer in recognizers] == ["door_open"]
+    assert [str(error) for error in errors] == [
+        f"{tmp_path / 'a.yaml'}: cannot read the file: Too many levels of symbolic links"]
