@@ -49,8 +49,9 @@ from clip_state_recognition.errors import DatasetError, DocumentError
 LABELS_VERSION = 1
 TOP_LEVEL_KEYS = frozenset({"version", "origin_ns", "bag", "laps", "states"})
 STATE_KEYS = frozenset({"description", "in_view", "holds"})
-MAX_LABELS_BYTES = 1024 * 1024
-"""The largest labels file read (a patrol of hours with hundreds of intervals is < 100 KiB)."""
+MAX_LABELS_BYTES = 256 * 1024
+"""The largest labels file read: a patrol of hours with hundreds of intervals is < 100 KiB,
+and parsing 256 KiB of YAML takes a few seconds at most."""
 
 
 @dataclass(frozen=True)
