@@ -74,12 +74,21 @@ def read_manifest(folder: Path) -> dict[str, Any]:
     return manifest
 
 
-def _text(value: Any, *, optional: bool = False) -> str | None:
-    if value is None and optional:
-        return None
+def _text(value: Any) -> str:
     if not isinstance(value, str):
         raise TypeError(f"expected a string, got {shorten(value)}")
     return value
+
+
+def _optional_text(value: Any) -> str | None:
+    return None if value is None else _text(value)
+
+
+def _finite(value: Any) -> float:
+    number = float(value)
+    if not np.isfinite(number):
+        raise ValueError(f"expected a finite number, got {number}")
+    return number
 
 
 def manifest_identity(manifest: Mapping[str, Any], path: Path) -> tuple[EncoderIdentity, str]:
@@ -100,21 +109,20 @@ def manifest_identity(manifest: Mapping[str, Any], path: Path) -> tuple[EncoderI
     ref = read("model_ref", lambda: dict(manifest["model_ref"]))
     pre = read("preprocess", lambda: dict(manifest["preprocess"]))
     model_ref = read("model_ref", lambda: ModelRef(
-        str(_text(ref["name"])), _text(ref.get("pretrained"), optional=True),
-        _text(ref.get("checkpoint_sha256"), optional=True),
-        _text(ref.get("weights_sha256"), optional=True)))
+        _text(ref["name"]), _optional_text(ref.get("pretrained")),
+        _optional_text(ref.get("checkpoint_sha256")), _optional_text(ref.get("weights_sha256"))))
     preprocess = read("preprocess", lambda: PreprocessConfig(
         size=(int(pre["size"][0]), int(pre["size"][1])),
         mean=(float(pre["mean"][0]), float(pre["mean"][1]), float(pre["mean"][2])),
         std=(float(pre["std"][0]), float(pre["std"][1]), float(pre["std"][2])),
-        interpolation=str(_text(pre["interpolation"])),
-        resize_mode=str(_text(pre["resize_mode"])), fill_color=int(pre["fill_color"])))
+        interpolation=_text(pre["interpolation"]), resize_mode=_text(pre["resize_mode"]),
+        fill_color=int(pre["fill_color"])))
     identity = EncoderIdentity(
         model_ref=model_ref,
         embedding_dim=read("embedding_dim", lambda: _positive(manifest["embedding_dim"])),
-        logit_scale=read("logit_scale", lambda: float(manifest["logit_scale"])),
+        logit_scale=read("logit_scale", lambda: _finite(manifest["logit_scale"])),
         preprocess=preprocess, device="cpu")
-    return identity, read("identity", lambda: str(_text(manifest["identity"])))
+    return identity, read("identity", lambda: _text(manifest["identity"]))
 
 
 def _positive(value: Any) -> int:
@@ -131,6 +139,8 @@ def text_embeddings(path: Path, embedding_dim: int) -> dict[str, np.ndarray]:
     """
     try:
         stored = load_npz(path)
+        if stored["prompts"].ndim != 1 or stored["prompts"].dtype.kind != "U":
+            raise ValueError("prompts must be a vector of strings")
         prompts = [str(item) for item in stored["prompts"]]
         embeddings = stored["embeddings"]
         if embeddings.dtype.kind not in "fiu":
