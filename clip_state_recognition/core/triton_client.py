@@ -55,9 +55,9 @@ from clip_state_recognition.errors import (DocumentError, EncoderServerError,
                                            ModelLoadError)
 
 DEFAULT_TIMEOUT_S = 2.0
+"""Default bound on each connect, send and receive of one request."""
 MAX_ANSWER_JSON = 16 * 1024 * 1024
 """The longest JSON part of a server's answer that is parsed (bounded depth too)."""
-"""Default bound on each connect, send and receive of one request."""
 HEADER_LENGTH = "Inference-Header-Content-Length"
 DEFAULT_PORTS = {"http": 8000, "https": 443}
 
