@@ -4,7 +4,9 @@ The unique prompts of every recognizer are stacked into a ``U x D`` matrix ``P``
 embeddings, and the weights into an ``R x U`` matrix ``W`` whose rows are divided by
 ``sum |w|``. For a frame embedding ``v`` the scores of all R recognizers are
 ``W @ (P @ v)``, equal to :func:`clip_state_recognition.core.method.scores` of each recognizer
-on its own similarities.
+on its own similarities. The view gates of the recognizers that have one
+(:class:`~clip_state_recognition.core.recognizer_file.Gate`) are further rows of ``W``, so a
+frame's states and gates come from the same one product (:meth:`RecognizerBank.evaluate_gated`).
 """
 
 from __future__ import annotations
@@ -78,8 +80,11 @@ class RecognizerBank:
             names.append(recognizer.name)
         self._names = tuple(names)
         column: dict[str, int] = {}
+        gated = [(index, recognizer.gate) for index, recognizer in enumerate(self._recognizers)
+                 if recognizer.gate is not None]
         for recognizer in self._recognizers:
-            for prompt in recognizer.prompts:
+            gate_prompts = recognizer.gate.prompts if recognizer.gate is not None else ()
+            for prompt in (*recognizer.prompts, *gate_prompts):
                 if prompt.text not in lookup:
                     raise RecognizerFileError(
                         f"no embedding for prompt '{prompt.text}' of recognizer "
@@ -89,12 +94,15 @@ class RecognizerBank:
                 column.setdefault(prompt.text, len(column))
         self._prompt_texts = tuple(column)
         self._prompt_matrix = _stack(self._prompt_texts, lookup)
-        self._weight_matrix = np.zeros((len(self._recognizers), len(column)), dtype=np.float64)
-        for row, recognizer in enumerate(self._recognizers):
-            weights = recognizer.weights
-            indices = [column[text] for text in recognizer.texts]
+        rows = [(recognizer.texts, recognizer.weights) for recognizer in self._recognizers]
+        rows += [(gate.texts, gate.weights) for _, gate in gated]
+        self._weight_matrix = np.zeros((len(rows), len(column)), dtype=np.float64)
+        for row, (texts, weights) in enumerate(rows):
+            indices = [column[text] for text in texts]
             self._weight_matrix[row, indices] = weights / np.abs(weights).sum()
         self._thresholds = np.array([r.threshold for r in self._recognizers], dtype=np.float64)
+        self._gate_columns = np.array([index for index, _ in gated], dtype=np.int64)
+        self._gate_thresholds = np.array([gate.threshold for _, gate in gated], dtype=np.float64)
 
     @classmethod
     def build(cls, recognizers: Sequence[Recognizer], embedder: TextEmbedder) -> RecognizerBank:
@@ -110,6 +118,8 @@ class RecognizerBank:
         texts: dict[str, None] = {}
         for recognizer in recognizers:
             texts.update(dict.fromkeys(recognizer.texts))
+            if recognizer.gate is not None:
+                texts.update(dict.fromkeys(recognizer.gate.texts))
         unique = list(texts)
         if not unique:
             return cls(recognizers, {})
@@ -143,8 +153,15 @@ class RecognizerBank:
         return view
 
     @property
+    def gated(self) -> tuple[bool, ...]:
+        """Per recognizer (in :attr:`names` order), whether it has a view gate."""
+        has_gate = set(self._gate_columns.tolist())
+        return tuple(index in has_gate for index in range(len(self._recognizers)))
+
+    @property
     def weight_matrix(self) -> NDArray[np.float64]:
-        """``W``, the ``R x U`` weights, each row divided by its ``sum |w|`` (read-only)."""
+        """``W``: the ``R`` recognizers' weights, then their ``G`` gates', each row divided by
+        its ``sum |w|`` (``(R + G) x U``, read-only)."""
         view = self._weight_matrix.view()
         view.flags.writeable = False
         return view
@@ -180,7 +197,20 @@ class RecognizerBank:
 
     def evaluate_batch(self, embeddings: ArrayLike) -> NDArray[np.float64]:
         """The ``(B, R)`` scores of ``(B, D)`` image embeddings."""
-        return self.similarities(embeddings) @ self._weight_matrix.T
+        return self.evaluate_gated(embeddings)[0]
+
+    def evaluate_gated(self, embeddings: ArrayLike
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The ``(B, R)`` scores and ``(B, R)`` gate margins of ``(B, D)`` image embeddings.
+
+        Both come from one product. A gate margin is the gate's score minus its threshold
+        (positive: the object is in view); NaN for a recognizer without a gate.
+        """
+        products = self.similarities(embeddings) @ self._weight_matrix.T
+        count = len(self._recognizers)
+        gate_margins = np.full((products.shape[0], count), np.nan, dtype=np.float64)
+        gate_margins[:, self._gate_columns] = products[:, count:] - self._gate_thresholds
+        return products[:, :count], gate_margins
 
     def evaluate(self, frame_embedding: ArrayLike) -> list[StateResult]:
         """Every recognizer's decision on one frame embedding ``(D,)``, in :attr:`names` order."""

@@ -9,6 +9,10 @@ unknown keys are rejected at every level, and :func:`dump_recognizer` writes a d
 Recognizers marked unfitted (``provenance.fitted: false``, e.g. those written by
 ``clip-state prompts``) load like any other; :attr:`Recognizer.fitted` exposes the flag so
 that callers (the node, the CLI) can warn that the threshold is a placeholder.
+
+Schema version 2 adds an optional ``gate``: a second weighted sum of prompt similarities
+against its own threshold that says whether the recognizer's object is in view at all
+(:class:`Gate`). Version 1 files still load; they have no gate.
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ __all__ = [
     "Prompt",
     "Provenance",
     "Recognizer",
+    "Gate",
     "dump_recognizer",
     "name_problem",
     "load_recognizer",
@@ -46,9 +51,9 @@ __all__ = [
     "save_recognizer",
 ]
 
-SCHEMA_VERSION = 1
-"""The schema version :func:`dump_recognizer` writes."""
-SUPPORTED_VERSIONS: tuple[int, ...] = (1,)
+SCHEMA_VERSION = 2
+"""The schema version new recognizers get (``gate`` exists from version 2 on)."""
+SUPPORTED_VERSIONS: tuple[int, ...] = (1, 2)
 """The schema versions this release reads."""
 NAME_PATTERN = re.compile(r"[a-z][a-z0-9_]*")
 """A recognizer name is one ROS topic token: the node publishes on ``/state/<name>``."""
@@ -265,6 +270,76 @@ def _provenance_values(raw: Mapping[str, Any]) -> dict[str, Any]:
 
 
 @dataclass(frozen=True)
+class Gate:
+    """Whether a recognizer's object is in view: its *view gate* (schema version 2).
+
+    The same method as the state (METHOD.md section 2): the object is in view when
+    ``score(similarities) > threshold``, with the gate's own prompts and weights, fitted on
+    in-view frames (either state) against out-of-view ones.
+
+    Attributes:
+        prompts: The gate's prompts (polarity +1: describes the object seen, -1: not).
+        threshold: The gate's ``C_thre``.
+        provenance: How the gate's weights and threshold were obtained.
+    """
+
+    prompts: tuple[Prompt, ...]
+    threshold: float
+    provenance: Provenance
+
+    def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "threshold", _check_float(self.threshold, "threshold"))
+            if not isinstance(self.provenance, Provenance):
+                raise FieldInvalid("provenance",
+                                   f"must be a Provenance, got {_type_name(self.provenance)}")
+            prompts = tuple(self.prompts)
+            for index, prompt in enumerate(prompts):
+                if not isinstance(prompt, Prompt):
+                    raise FieldInvalid(f"prompts[{index}]",
+                                       f"must be a Prompt, got {_type_name(prompt)}")
+            _check_prompt_list(prompts)
+        except FieldInvalid as error:
+            raise error.within("gate") from None
+        object.__setattr__(self, "prompts", prompts)
+
+    @classmethod
+    def from_arrays(cls, *, texts: Sequence[str], polarity: ArrayLike, weights: ArrayLike,
+                    threshold: float, provenance: Provenance) -> Gate:
+        """Build a gate from parallel prompt texts, polarities and weights."""
+        return cls(prompts=_prompts_from_arrays(texts, polarity, weights),
+                   threshold=float(threshold), provenance=provenance)
+
+    @property
+    def texts(self) -> tuple[str, ...]:
+        """The prompt texts, in order."""
+        return tuple(prompt.text for prompt in self.prompts)
+
+    @property
+    def weights(self) -> NDArray[np.float64]:
+        """The prompt weights as a float vector."""
+        return np.array([prompt.weight for prompt in self.prompts], dtype=np.float64)
+
+    @property
+    def fitted(self) -> bool:
+        """Whether the gate was fitted (``provenance.fitted``)."""
+        return self.provenance.fitted
+
+
+def _prompts_from_arrays(texts: Sequence[str], polarity: ArrayLike, weights: ArrayLike
+                         ) -> tuple[Prompt, ...]:
+    polarity_values = np.asarray(polarity).ravel().tolist()
+    weight_values = np.asarray(weights, dtype=np.float64).ravel().tolist()
+    if not len(texts) == len(polarity_values) == len(weight_values):
+        raise RecognizerFileError(
+            f"{len(texts)} prompt texts, {len(polarity_values)} polarities and "
+            f"{len(weight_values)} weights: give one of each per prompt", field="prompts")
+    return tuple(
+        Prompt(text, int(sign) if float(sign) in (1.0, -1.0) else sign, weight)
+        for text, sign, weight in zip(texts, polarity_values, weight_values))
+
+
+@dataclass(frozen=True)
 class Recognizer:
     """A binary state recognizer: prompts, weights, threshold and the model it is valid for.
 
@@ -278,8 +353,9 @@ class Recognizer:
         threshold: ``C_thre``.
         model: The CLIP model the weights and threshold were made for.
         provenance: How they were obtained.
-        version: Schema version (only 1 exists).
+        version: Schema version (1 or 2; a gate needs 2).
         source: The file this recognizer was read from, or ``None``; not compared.
+        gate: Its view gate (whether the object is in view), or ``None``: always in view.
     """
 
     name: str
@@ -290,6 +366,7 @@ class Recognizer:
     provenance: Provenance
     version: int = SCHEMA_VERSION
     source: str | None = field(default=None, compare=False)
+    gate: Gate | None = None
 
     def __post_init__(self) -> None:
         try:
@@ -308,6 +385,12 @@ class Recognizer:
                     raise FieldInvalid(f"prompts[{index}]",
                                        f"must be a Prompt, got {_type_name(prompt)}")
             _check_prompt_list(prompts)
+            if self.gate is not None:
+                if not isinstance(self.gate, Gate):
+                    raise FieldInvalid("gate", f"must be a Gate, got {_type_name(self.gate)}")
+                if self.version < 2:
+                    raise FieldInvalid("gate", "a view gate needs schema version 2; write "
+                                       "'version: 2'")
         except FieldInvalid as error:
             raise error.within(path=self.source) from None
         object.__setattr__(self, "prompts", prompts)
@@ -330,15 +413,7 @@ class Recognizer:
         Raises:
             RecognizerFileError: if the lengths differ or a value is invalid.
         """
-        polarity_values = np.asarray(polarity).ravel().tolist()
-        weight_values = np.asarray(weights, dtype=np.float64).ravel().tolist()
-        if not len(texts) == len(polarity_values) == len(weight_values):
-            raise RecognizerFileError(
-                f"{len(texts)} prompt texts, {len(polarity_values)} polarities and "
-                f"{len(weight_values)} weights: give one of each per prompt", field="prompts")
-        prompts = tuple(
-            Prompt(text, int(sign) if float(sign) in (1.0, -1.0) else sign, weight)
-            for text, sign, weight in zip(texts, polarity_values, weight_values))
+        prompts = _prompts_from_arrays(texts, polarity, weights)
         return cls(name=name, description=description, prompts=prompts,
                    threshold=float(threshold), model=model, provenance=provenance)
 
@@ -418,8 +493,10 @@ def _check_version(version: Any) -> int:
 
 # --- reading -----------------------------------------------------------------------------
 
-TOP_KEYS: tuple[str, ...] = (
+TOP_KEYS_V1: tuple[str, ...] = (
     "version", "name", "description", "model", "threshold", "prompts", "provenance")
+TOP_KEYS: tuple[str, ...] = (*TOP_KEYS_V1, "gate")
+GATE_KEYS: tuple[str, ...] = ("threshold", "prompts", "provenance")
 TOP_REQUIRED: tuple[str, ...] = ("version", "name", "model", "threshold", "prompts",
                                  "provenance")
 MODEL_KEYS: tuple[str, ...] = ("name", "pretrained", "checkpoint_sha256", "weights_sha256")
@@ -465,7 +542,8 @@ def _parse_document(raw: Any, source: str | None) -> Recognizer:
 
 
 def _build_recognizer(raw: Mapping[str, Any], source: str | None) -> Recognizer:
-    check_keys(raw, None, TOP_KEYS, TOP_REQUIRED)
+    check_keys(raw, None, TOP_KEYS_V1 if raw.get("version") == 1 else TOP_KEYS, TOP_REQUIRED,
+               " ('gate' needs version 2)" if "gate" in raw else "")
     model_raw = check_keys(raw["model"], "model", MODEL_KEYS, MODEL_REQUIRED)
     model = ModelRef(
         _check_str(model_raw["name"], "model.name"),
@@ -479,7 +557,24 @@ def _build_recognizer(raw: Mapping[str, Any], source: str | None) -> Recognizer:
     return Recognizer(name=raw["name"], description="" if description is None else description,
                       prompts=prompts, threshold=raw["threshold"], model=model,
                       provenance=Provenance(**provenance_raw), version=raw["version"],
-                      source=source)
+                      source=source, gate=_parse_gate(raw.get("gate")))
+
+
+def _parse_gate(raw: Any) -> Gate | None:
+    if raw is None:
+        return None
+    gate_raw = check_keys(raw, "gate", GATE_KEYS, GATE_KEYS)
+    try:
+        prompts = _parse_prompts(gate_raw["prompts"])
+    except FieldInvalid as error:
+        raise error.within("gate") from None
+    provenance_raw = check_keys(gate_raw["provenance"], "gate.provenance", PROVENANCE_KEYS,
+                                PROVENANCE_REQUIRED)
+    try:
+        provenance = Provenance(**provenance_raw)
+    except FieldInvalid as error:
+        raise error.within("gate") from None
+    return Gate(prompts=prompts, threshold=gate_raw["threshold"], provenance=provenance)
 
 
 def _check_sha256(value: Any, name: str) -> str | None:
@@ -668,9 +763,14 @@ def _represent_flow_mapping(dumper: yaml.SafeDumper, data: _FlowMapping) -> yaml
 _Dumper.add_representer(_FlowMapping, _represent_flow_mapping)
 
 
+def _prompt_rows(prompts: Sequence[Prompt]) -> list[_FlowMapping]:
+    return [_FlowMapping(text=prompt.text, polarity=prompt.polarity, weight=prompt.weight)
+            for prompt in prompts]
+
+
 def _as_document(recognizer: Recognizer) -> dict[str, Any]:
     provenance = recognizer.provenance
-    return {
+    document = {
         "version": recognizer.version,
         "name": recognizer.name,
         "description": recognizer.description,
@@ -681,16 +781,21 @@ def _as_document(recognizer: Recognizer) -> dict[str, Any]:
             "weights_sha256": recognizer.model.weights_sha256,
         },
         "threshold": recognizer.threshold,
-        "prompts": [
-            _FlowMapping(text=prompt.text, polarity=prompt.polarity, weight=prompt.weight)
-            for prompt in recognizer.prompts
-        ],
+        "prompts": _prompt_rows(recognizer.prompts),
         "provenance": {key: getattr(provenance, key) for key in PROVENANCE_KEYS},
     }
+    if recognizer.version >= 2:
+        gate = recognizer.gate
+        document["gate"] = None if gate is None else {
+            "threshold": gate.threshold,
+            "prompts": _prompt_rows(gate.prompts),
+            "provenance": {key: getattr(gate.provenance, key) for key in PROVENANCE_KEYS},
+        }
+    return document
 
 
 def dump_recognizer(recognizer: Recognizer) -> str:
-    """The recognizer as a YAML document (schema version 1).
+    """The recognizer as a YAML document (its schema version: 2, or 1 as read from a v1 file).
 
     Keys come in a fixed order, one prompt per line; floats are written in their shortest
     exact form, so ``loads_recognizer(dump_recognizer(r)) == r``.

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from clip_state_recognition.core.bank import StateResult
+from clip_state_recognition.core.view_gate import ViewState
 
 RATE_WINDOW_S = 5.0
 """Rates are averaged over this many seconds."""
@@ -114,15 +115,24 @@ class FaultThrottle:
 
 @dataclass(frozen=True)
 class RecognizerSnapshot:
-    """The last published decision of one recognizer."""
+    """The last decision of one recognizer.
+
+    ``state`` is the published (held) state, ``None`` while its object was never in view;
+    ``in_view`` is whether the last frame showed it (always ``True`` without a gate),
+    ``in_view_age_s`` the seconds since the last in-view frame (``None``: never).
+    """
 
     name: str
-    state: bool
+    state: bool | None
     raw_state: bool
     score: float
     threshold: float
     margin: float
     age_s: float
+    in_view: bool = True
+    gated: bool = False
+    in_view_age_s: float | None = None
+    gate_margin: float | None = None
 
 
 @dataclass(frozen=True)
@@ -200,7 +210,7 @@ class RuntimeStats:
         self._failed = 0
         self._bad: Counter[str] = Counter()
         self._last_input: float | None = None
-        self._last: dict[str, tuple[StateResult, bool, float]] = {}
+        self._last: dict[str, tuple[StateResult, bool | None, float, ViewState | None]] = {}
 
     def record_received(self, now: float, *, skipped: int = 0, waited: bool = False) -> None:
         """One message was taken; ``skipped`` messages published before it were never taken.
@@ -239,17 +249,20 @@ class RuntimeStats:
             self._failed += 1
 
     def record_processed(self, now: float, *, received_at: float, compute_s: float,
-                         results: Sequence[StateResult], states: Sequence[bool],
+                         results: Sequence[StateResult], states: Sequence[bool | None],
+                         views: Sequence[ViewState] | None = None,
                          score_s: float = 0.0) -> None:
-        """One frame was published: its results, the published (stabilised) states, timings."""
+        """One frame was published: its results, the published (stabilised, held) states,
+        their views (``now`` is on the clock the views' times are), timings."""
         with self._lock:
             self._processed += 1
             self._output.record(now)
             self._latencies.append(now - received_at)
             self._compute.append(compute_s)
             self._score.append(score_s)
-            for result, state in zip(results, states):
-                self._last[result.name] = (result, bool(state), now)
+            for index, (result, state) in enumerate(zip(results, states)):
+                view = views[index] if views is not None else None
+                self._last[result.name] = (result, state, now, view)
 
     def forget_recognizers_except(self, names: Sequence[str]) -> None:
         """Drop the last decisions of recognizers no longer loaded."""
@@ -265,10 +278,14 @@ class RuntimeStats:
             compute = np.array(self._compute) * 1e3 if self._compute else None
             score = np.array(self._score) * 1e3 if self._score else None
             recognizers = tuple(
-                RecognizerSnapshot(name=name, state=state, raw_state=result.state,
-                                   score=result.score, threshold=result.threshold,
-                                   margin=result.margin, age_s=now - when)
-                for name, (result, state, when) in self._last.items())
+                RecognizerSnapshot(
+                    name=name, state=state, raw_state=result.state, score=result.score,
+                    threshold=result.threshold, margin=result.margin, age_s=now - when,
+                    in_view=True if view is None else view.in_view,
+                    gated=view is not None and view.gated,
+                    in_view_age_s=(now - when) if view is None else view.age_s(now),
+                    gate_margin=None if view is None else view.gate_margin)
+                for name, (result, state, when, view) in self._last.items())
             return StatsSnapshot(
                 received=self._received, processed=self._processed,
                 dropped=self._skipped_busy + self._lost_in_transport,

@@ -10,7 +10,12 @@ published state until the evidence for a change is clear:
   row voted for it.
 
 ``h = 0`` and ``n = 1`` (the defaults) give exactly the paper's per-frame decision. The first
-frame is never held: it publishes ``margin > 0`` at once. Nothing here imports ROS.
+frame is never held: it publishes ``margin > 0`` at once.
+
+With a view gate (:mod:`~clip_state_recognition.core.view_gate`) the filter runs on in-view
+frames only (:meth:`StateFilterBank.update_in_view`): an out-of-view frame leaves the state as
+the last in-view frame left it, ``None`` while the object was never in view. Nothing here
+imports ROS.
 """
 
 from __future__ import annotations
@@ -18,6 +23,8 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+
+from clip_state_recognition.core.view_gate import ViewState, in_view_of
 
 
 @dataclass(frozen=True)
@@ -51,13 +58,15 @@ class StateFilter:
     """The stabilised state of one recognizer, updated frame by frame.
 
     Attributes:
-        state: The published state, ``None`` before the first frame.
+        state: The published state, ``None`` before the first (in-view) frame.
         config: The current :class:`StabilityConfig`.
+        last_in_view_s: The time of the last in-view frame fed, ``None`` before one.
     """
 
     def __init__(self, config: StabilityConfig | None = None):
         self.config = config or StabilityConfig()
         self.state: bool | None = None
+        self.last_in_view_s: float | None = None
         self._votes_for_change = 0
 
     def reconfigure(self, config: StabilityConfig) -> None:
@@ -74,6 +83,18 @@ class StateFilter:
         if self.state:
             return not margin <= -self.config.hysteresis
         return bool(margin > self.config.hysteresis)
+
+    def update_in_view(self, margin: float, *, in_view: bool, time_s: float) -> bool | None:
+        """Feed one frame when in view; hold the state when not.
+
+        Returns:
+            The state to publish: the filter's output on an in-view frame, else the last
+            in-view one (``None`` if the object was never in view).
+        """
+        if not in_view:
+            return self.state
+        self.last_in_view_s = time_s
+        return self.update(margin)
 
     def update(self, margin: float) -> bool:
         """Feed one frame's margin ``e - C_thre``; returns the state to publish."""
@@ -119,10 +140,31 @@ class StateFilterBank:
 
     def update(self, name: str, margin: float) -> bool:
         """Feed recognizer ``name``'s margin for one frame; returns the state to publish."""
+        return self._filter(name).update(margin)
+
+    def update_in_view(self, name: str, margin: float, *, gate_margin: float, time_s: float
+                       ) -> tuple[bool | None, ViewState]:
+        """Feed one frame of recognizer ``name`` through its view gate and filter.
+
+        Args:
+            name: The recognizer.
+            margin: Its ``e - C_thre`` on the frame.
+            gate_margin: Its gate's margin on the frame (NaN: no gate, always in view).
+            time_s: The frame's time (recorded as the last in-view time when in view).
+
+        Returns:
+            ``(state to publish or None if never in view, the frame's view)``.
+        """
+        state_filter = self._filter(name)
+        in_view = in_view_of(gate_margin)
+        state = state_filter.update_in_view(margin, in_view=in_view, time_s=time_s)
+        return state, ViewState.of(gate_margin, last_in_view_s=state_filter.last_in_view_s)
+
+    def _filter(self, name: str) -> StateFilter:
         state_filter = self._filters.get(name)
         if state_filter is None:
             state_filter = self._filters[name] = StateFilter(self.config_for(name))
-        return state_filter.update(margin)
+        return state_filter
 
 
 INHERIT_HYSTERESIS = -1.0

@@ -174,7 +174,7 @@ def recognizer_tracks(frames: BagFrames, recognizers: Sequence[Recognizer],
         positions[(stamp, frames.occurrence(index))] = index
     seen: dict[int, int] = {}
     rows: list[tuple[float, ...] | None] = [None] * frames.count
-    states: list[tuple[bool, ...] | None] = [None] * frames.count
+    states: list[tuple[bool | None, ...] | None] = [None] * frames.count
     for decision in decisions:
         occurrence = seen.get(decision.bag_time_ns, 0)
         seen[decision.bag_time_ns] = occurrence + 1

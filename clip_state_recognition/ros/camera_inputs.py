@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 
 from rclpy.node import Node
@@ -116,11 +116,13 @@ def open_outputs(node: Node, inputs: Sequence[CameraInput], *, prefix: str,
     return shared
 
 
-def keep_recognizers(inputs: Sequence[CameraInput], names: Sequence[str]) -> None:
-    """After a (re)load: every camera publishes and counts exactly the recognizers ``names``."""
+def keep_recognizers(inputs: Sequence[CameraInput], names: Sequence[str], *,
+                     gated: Collection[str] = ()) -> None:
+    """After a (re)load: every camera publishes and counts exactly the recognizers ``names``
+    (with ``in_view`` for those in ``gated``)."""
     for camera in inputs:
         if camera.outputs is not None:
-            camera.outputs.keep(names)
+            camera.outputs.keep(names, gated=gated)
         camera.stats.forget_recognizers_except(names)
 
 

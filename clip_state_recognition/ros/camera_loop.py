@@ -96,7 +96,8 @@ class CameraLoop(FrameLoop):
             camera.stats.record_processed(time.monotonic(), received_at=frame.received_at,
                                           compute_s=processed.compute_s,
                                           score_s=processed.score_s,
-                                          results=processed.results, states=processed.states)
+                                          results=processed.results, states=processed.states,
+                                          views=processed.views)
         name, processed = next(iter(batch.processed.items()))
         self._waiters.answer(self.batches, frames[name].message.header, processed.results,
-                             processed.states, camera=name)
+                             processed.states, views=processed.views, camera=name)

@@ -25,6 +25,7 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 from clip_state_recognition.core.bank import RecognizerBank, StateResult
+from clip_state_recognition.core.view_gate import ViewState
 from clip_state_recognition.core.runtime_stats import (
     RATE_WINDOW_S,
     RecognizerSnapshot,
@@ -116,37 +117,62 @@ def key_value(key: str, value: Any) -> KeyValue:
     return KeyValue(key=key, value=text)
 
 
-def _decision_values(*, state: bool, raw_state: bool, score: float, threshold: float,
+def state_text(state: bool | None) -> str:
+    """A published state as a status message: ``true``, ``false``, or ``unknown`` (an object
+    never in view since start-up)."""
+    return "unknown" if state is None else ("true" if state else "false")
+
+
+def _decision_values(*, state: bool | None, raw_state: bool, score: float, threshold: float,
                      margin: float) -> list[KeyValue]:
-    return [key_value("state", bool(state)), key_value("raw_state", raw_state),
-            key_value("score", score), key_value("threshold", threshold),
-            key_value("margin", margin)]
+    return [key_value("state", None if state is None else bool(state)),
+            key_value("raw_state", raw_state), key_value("score", score),
+            key_value("threshold", threshold), key_value("margin", margin)]
 
 
-def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[bool], *,
-                 names: Collection[str] | None = None, camera: str | None = None
-                 ) -> DiagnosticArray:
+def _view_values(*, in_view: bool, in_view_age_s: float | None, gate_margin: float | None
+                 ) -> list[KeyValue]:
+    return [key_value("in_view", in_view),
+            key_value("in_view_age_s", None if in_view_age_s is None
+                      else round(in_view_age_s, 3)),
+            key_value("gate_margin", gate_margin)]
+
+
+def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[bool | None],
+                 *, views: Sequence[ViewState] | None = None,
+                 names: Collection[str] | None = None, camera: str | None = None,
+                 now_s: float | None = None) -> DiagnosticArray:
     """The ``~/states`` message of one frame: the image's header, one status per recognizer.
 
     Args:
         header: The image's ``std_msgs/Header`` (copied: stamp and ``frame_id``).
         results: Every recognizer's per-frame decision.
-        states: The published states after stability filtering, in the same order.
+        states: The published states after the view gate and stability filtering, in the same
+            order (``None``: never in view).
+        views: Per recognizer, its view on this frame: each status then carries
+            ``in_view``, ``in_view_age_s`` (at ``now_s``, the views' clock) and
+            ``gate_margin`` (``n/a`` without a gate).
         names: Only these recognizers (those with publishers); ``None`` for all.
         camera: The camera of a multi-camera node: every status then ends with a ``camera``
             value naming it.
     """
     array = DiagnosticArray()
     array.header = header
-    for result, state in zip(results, states):
+    for index, (result, state) in enumerate(zip(results, states)):
         if names is not None and result.name not in names:
             continue
+        values = _decision_values(state=state, raw_state=result.state, score=result.score,
+                                  threshold=result.threshold, margin=result.margin)
+        if views is not None:
+            view = views[index]
+            values += _view_values(in_view=view.in_view,
+                                   in_view_age_s=view.age_s(now_s) if now_s is not None
+                                   else (0.0 if view.in_view else None),
+                                   gate_margin=view.gate_margin)
         array.status.append(DiagnosticStatus(
-            level=DiagnosticStatus.OK, name=result.name, message="true" if state else "false",
+            level=DiagnosticStatus.OK, name=result.name, message=state_text(state),
             hardware_id=header.frame_id,
-            values=_decision_values(state=state, raw_state=result.state, score=result.score,
-                                    threshold=result.threshold, margin=result.margin)
-            + ([key_value("camera", camera)] if camera is not None else [])))
+            values=values + ([key_value("camera", camera)] if camera is not None else [])))
     return array
 
 
@@ -273,8 +299,10 @@ def recognizer_status(recognizer: RecognizerSnapshot, *, node_name: str, topic: 
                               score=recognizer.score, threshold=recognizer.threshold,
                               margin=recognizer.margin)
     values.append(key_value("age_s", round(recognizer.age_s, 3)))
+    values += _view_values(in_view=recognizer.in_view, in_view_age_s=recognizer.in_view_age_s,
+                           gate_margin=recognizer.gate_margin)
     return DiagnosticStatus(level=DiagnosticStatus.OK, name=f"{node_name}: {recognizer.name}",
-                            message="true" if recognizer.state else "false",
+                            message=state_text(recognizer.state),
                             hardware_id=topic, values=values)
 
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from clip_state_recognition.core.bank import StateResult
+from clip_state_recognition.core.view_gate import ViewState
 from clip_state_recognition.usecases.scoring import results_table
 
 
@@ -25,18 +26,21 @@ class _Waiter:
     answer: str | None = None
 
 
-def states_answer(header: Any, results: Sequence[StateResult], states: Sequence[bool], *,
-                  camera: str | None = None) -> str:
+def states_answer(header: Any, results: Sequence[StateResult], states: Sequence[bool | None],
+                  *, views: Sequence[ViewState] | None = None, camera: str | None = None
+                  ) -> str:
     """The ``~/recognize`` answer: the image's stamp and ``frame_id``, every state.
 
-    A multi-camera node's answer also names the ``camera`` the frame came from.
+    With ``views`` each state also says ``in_view``, ``in_view_age_s`` and ``gate_margin``
+    (:func:`~clip_state_recognition.usecases.scoring.results_table`). A multi-camera node's
+    answer also names the ``camera`` the frame came from.
     """
     answer: dict[str, Any] = {
         "stamp": {"sec": header.stamp.sec, "nanosec": header.stamp.nanosec},
         "frame_id": header.frame_id}
     if camera is not None:
         answer["camera"] = camera
-    answer["states"] = results_table(results, states)
+    answer["states"] = results_table(results, states, views)
     return json.dumps(answer)
 
 
@@ -65,7 +69,8 @@ class FrameWaiters:
         return waiter.answer
 
     def answer(self, sequence: int, header: Any, results: Sequence[StateResult],
-               states: Sequence[bool], *, camera: str | None = None) -> None:
+               states: Sequence[bool | None], *, views: Sequence[ViewState] | None = None,
+               camera: str | None = None) -> None:
         """Answer every call waiting for a frame up to ``sequence`` with this frame's states.
 
         ``camera`` (a multi-camera node) is named in the answer.
@@ -75,7 +80,7 @@ class FrameWaiters:
             self._waiters = [waiter for waiter in self._waiters if waiter not in ready]
         if not ready:
             return
-        answer = states_answer(header, results, states, camera=camera)
+        answer = states_answer(header, results, states, views=views, camera=camera)
         for waiter in ready:
             waiter.answer = answer
             waiter.event.set()

@@ -181,6 +181,7 @@ class InferenceLoop(FrameLoop):
         self._stats.record_processed(time.monotonic(), received_at=frame.received_at,
                                      compute_s=processed.compute_s,
                                      score_s=processed.score_s,
-                                     results=processed.results, states=processed.states)
+                                     results=processed.results, states=processed.states,
+                                     views=processed.views)
         self._waiters.answer(frame.sequence, frame.message.header, processed.results,
-                             processed.states)
+                             processed.states, views=processed.views)

@@ -237,10 +237,11 @@ class RecognitionSlot:
         if pipeline is None or outputs is None:
             return
         parameters.declare_stability_parameters(self._node, bank.names, report=self._log.error)
+        gated = {name for name, has_gate in zip(bank.names, bank.gated) if has_gate}
         if self._cameras:
-            keep_recognizers(self._cameras, bank.names)
+            keep_recognizers(self._cameras, bank.names, gated=gated)
         else:
-            outputs.keep(bank.names)
+            outputs.keep(bank.names, gated=gated)
         pipeline.swap_bank(bank)
         self.configure_stability()
         self._stats.forget_recognizers_except(bank.names)

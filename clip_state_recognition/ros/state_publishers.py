@@ -1,16 +1,20 @@
-"""The node's per-recognizer outputs: ``P/<name>`` (``Bool``) and ``P/<name>/score``.
+"""The node's per-recognizer outputs: ``P/<name>`` (``Bool``), ``P/<name>/score`` and, for a
+recognizer with a view gate, ``P/<name>/in_view`` (``Bool``).
 
-Both are reliable and transient local with depth 1, so a late subscriber gets the current
-state at once. :class:`StatePublishers` keeps one pair per loaded recognizer (made when a
+All are reliable and transient local with depth 1, so a late subscriber gets the current
+state at once. :class:`StatePublishers` keeps them per loaded recognizer (made when a
 recognizer appears, destroyed when a reload drops it) and publishes a processed frame on
 them and on ``~/states`` (the message :func:`~clip_state_recognition.ros.diagnostics.
-frame_states` builds).
+frame_states` builds). A state (and its score) is published only on frames where its object
+is in view: out of view the latched value is the last in-view one, not republished, and a
+state never in view since start-up publishes nothing; ``in_view`` is published every frame.
 """
 
 from __future__ import annotations
 
 import threading
-from collections.abc import Sequence
+import time
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -34,6 +38,7 @@ AGGREGATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 class _Outputs:
     state: Any
     score: Any | None
+    in_view: Any | None = None
 
 
 class StatePublishers:
@@ -67,10 +72,18 @@ class StatePublishers:
         """The ``~/states`` publisher (to share with the other cameras' publishers)."""
         return self._aggregate
 
-    def keep(self, names: Sequence[str]) -> None:
-        """Publishers for exactly ``names``: new ones made, dropped ones destroyed."""
+    def keep(self, names: Sequence[str], *, gated: Collection[str] = ()) -> None:
+        """Publishers for exactly ``names``: new ones made, dropped ones destroyed; an
+        ``in_view`` publisher for exactly those in ``gated`` (the recognizers with a gate)."""
         with self._lock:
             self._keep(names)
+            for name, outputs in self._outputs.items():
+                if name in gated and outputs.in_view is None:
+                    outputs.in_view = self._node.create_publisher(
+                        Bool, f"{self._prefix}/{name}/in_view", STATE_QOS)
+                elif name not in gated and outputs.in_view is not None:
+                    self._node.destroy_publisher(outputs.in_view)
+                    outputs.in_view = None
 
     def destroy(self) -> None:
         """Destroy every publisher, ``~/states`` too (the node's cleanup)."""
@@ -83,9 +96,9 @@ class StatePublishers:
         for name in list(self._outputs):
             if name not in names:
                 outputs = self._outputs.pop(name)
-                self._node.destroy_publisher(outputs.state)
-                if outputs.score is not None:
-                    self._node.destroy_publisher(outputs.score)
+                for publisher in (outputs.state, outputs.score, outputs.in_view):
+                    if publisher is not None:
+                        self._node.destroy_publisher(publisher)
         for name in names:
             if name not in self._outputs:
                 topic = f"{self._prefix}/{name}"
@@ -96,15 +109,22 @@ class StatePublishers:
                     if self._publish_scores else None)
 
     def publish(self, header: Any, processed: ProcessedFrame) -> None:
-        """Publish one frame's states and margins, then its ``~/states`` message."""
+        """Publish one frame's in-view states and margins and every gate's ``in_view``, then
+        its ``~/states`` message."""
         with self._lock:
-            for result, state in zip(processed.results, processed.states):
+            for result, state, view in zip(processed.results, processed.states,
+                                           processed.views):
                 outputs = self._outputs.get(result.name)
                 if outputs is None:
+                    continue
+                if outputs.in_view is not None:
+                    outputs.in_view.publish(Bool(data=view.in_view))
+                if not view.in_view or state is None:
                     continue
                 outputs.state.publish(Bool(data=bool(state)))
                 if outputs.score is not None:
                     outputs.score.publish(Float32(data=float(result.margin)))
             aggregate = frame_states(header, processed.results, processed.states,
-                                     names=set(self._outputs), camera=self._camera)
+                                     views=processed.views, names=set(self._outputs),
+                                     camera=self._camera, now_s=time.monotonic())
         self._aggregate.publish(aggregate)

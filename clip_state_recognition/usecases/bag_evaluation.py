@@ -9,7 +9,11 @@ pipeline calls per frame, with the same stability settings (``hysteresis``,
 publishes for the same frames (matched by header stamp).
 
 Labels (:mod:`~clip_state_recognition.bags.labels`) are looked up at each frame's bag
-(receive) time; frames where a state is out of view are not scored for that state.
+(receive) time; frames where a state is out of view are not scored for that state's accuracy.
+Recognizers with a view gate are scored on their view as well
+(:func:`~clip_state_recognition.usecases.view_scoring.score_views`, the demo's scoring of the
+live node's output): the gate's accuracy, changes in and out of view, frames to the right
+value after coming into view.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from clip_state_recognition.core.stability import StabilityConfig, StateFilterBa
 from clip_state_recognition.errors import ImageDecodeError
 from clip_state_recognition.offline.confusion import Confusion, count_confusion
 from clip_state_recognition.usecases.scoring import ScoringBank, score_embeddings
+from clip_state_recognition.usecases.view_scoring import ViewScore, score_views
 
 DEFAULT_BATCH_SIZE = 16
 
@@ -42,17 +47,23 @@ class FrameDecision:
         bag_time_ns: The bag's receive time of the message (what labels refer to).
         topic: The image topic.
         scores: ``e`` per recognizer, in the bank's name order.
-        states: The state the node publishes per recognizer (after its stability filter;
-            ``e > C_thre`` when no filter is set), in the same order.
+        states: The state the node publishes per recognizer (after its view gate and
+            stability filter; ``e > C_thre`` when neither is set), in the same order;
+            ``None`` while the object was never in view.
         raw_states: ``e > C_thre`` per recognizer, in the same order.
+        in_view: Whether the gate says the object is in view, per recognizer (always
+            ``True`` without a gate).
+        gate_margins: The gate's margin per recognizer (``None`` without a gate).
     """
 
     stamp_ns: int
     bag_time_ns: int
     topic: str
     scores: tuple[float, ...]
-    states: tuple[bool, ...]
+    states: tuple[bool | None, ...]
     raw_states: tuple[bool, ...]
+    in_view: tuple[bool, ...] = ()
+    gate_margins: tuple[float | None, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -116,7 +127,7 @@ class WrongInterval:
                 "end_ns": self.end_ns, "frames": self.frames, "truth": self.truth}
 
 
-def wrong_intervals(decisions: Iterable[tuple[int, bool]], truth: GroundTruth, name: str
+def wrong_intervals(decisions: Iterable[tuple[int, bool | None]], truth: GroundTruth, name: str
                     ) -> tuple[WrongInterval, ...]:
     """The runs of wrongly decided frames of state ``name``.
 
@@ -140,7 +151,7 @@ def wrong_intervals(decisions: Iterable[tuple[int, bool]], truth: GroundTruth, n
 
     for bag_time, decided in decisions:
         label = truth.label(name, bag_time)
-        wrong = label is not None and (label > 0) != bool(decided)
+        wrong = label is not None and (decided is None or (label > 0) != bool(decided))
         if not wrong or (label is not None and (label > 0) != current_label):
             close()
         if wrong and label is not None:
@@ -176,6 +187,8 @@ class BagEvaluation:
         thresholds: ``C_thre`` per recognizer, in ``names`` order.
         stability: The default stability filter the states went through.
         wrong: Per scored state, its runs of wrongly decided frames.
+        views: Per scored state, its view (:class:`~clip_state_recognition.usecases.
+            view_scoring.ViewScore`; ``gate`` ``None`` without one).
     """
 
     bag: str
@@ -188,6 +201,7 @@ class BagEvaluation:
     thresholds: tuple[float, ...] = ()
     stability: StabilityConfig = field(default_factory=StabilityConfig)
     wrong: Mapping[str, tuple[WrongInterval, ...]] = field(default_factory=dict)
+    views: Mapping[str, ViewScore] = field(default_factory=dict)
 
     @property
     def mean_accuracy(self) -> float | None:
@@ -203,14 +217,17 @@ class BagEvaluation:
             "consecutive_frames": self.stability.consecutive_frames,
             "mean_accuracy": self.mean_accuracy,
             "per_state": {name: {**item.to_dict(), "wrong_intervals": [
-                run.to_dict() for run in self.wrong.get(name, ())]}
+                run.to_dict() for run in self.wrong.get(name, ())],
+                "view": self.views[name].to_dict() if name in self.views else None}
                 for name, item in self.per_state.items()},
             "unrecognized": list(self.unrecognized), "unlabelled": list(self.unlabelled),
             "skipped": [{"bag_time_ns": item.bag_time_ns, "topic": item.topic,
                          "reason": item.reason} for item in self.skipped],
             "frames": [{"stamp_ns": item.stamp_ns, "bag_time_ns": item.bag_time_ns,
                         "topic": item.topic, "scores": list(item.scores),
-                        "states": list(item.states), "raw_states": list(item.raw_states)}
+                        "states": list(item.states), "raw_states": list(item.raw_states),
+                        "in_view": list(item.in_view),
+                        "gate_margins": list(item.gate_margins)}
                        for item in self.frames],
         }
 
@@ -251,11 +268,14 @@ def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *
         if not pending:
             return
         embeddings = embedder.embed_images([image for *_, image in pending])
-        scored = score_embeddings(np.asarray(embeddings), bank=bank, filters=filters)
+        scored = score_embeddings(np.asarray(embeddings), bank=bank, filters=filters,
+                                  times_s=[bag_time / 1e9 for _, bag_time, _, _ in pending])
         for (stamp, bag_time, name, _), frame in zip(pending, scored):
             decisions.append(FrameDecision(
                 stamp, bag_time, name, tuple(result.score for result in frame.results),
-                frame.states, tuple(result.state for result in frame.results)))
+                frame.states, tuple(result.state for result in frame.results),
+                tuple(view.in_view for view in frame.views),
+                tuple(view.gate_margin for view in frame.views)))
         pending.clear()
         if progress is not None:
             progress(len(decisions))
@@ -273,14 +293,16 @@ def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *
     return decisions, skipped
 
 
-def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool]]], truth: GroundTruth,
+def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool | None]]],
+                    truth: GroundTruth,
                     *, names: Sequence[str] | None = None) -> dict[str, StateAccuracy]:
     """Per-state accuracy of decisions against ground truth.
 
     Used for the offline evaluation and for what the node published alike.
 
     Args:
-        decisions: ``(bag_time_ns, {state name: decided state})`` per frame.
+        decisions: ``(bag_time_ns, {state name: decided state})`` per frame; ``None`` (an
+            object never in view yet) counts as wrong on a frame labelled in view.
         truth: The ground truth.
         names: The states to score (default: every labelled state); states that no
             decision mentions get zero frames.
@@ -299,7 +321,9 @@ def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool]]], truth: 
             if label is None:
                 out_of_view[name] += 1
             else:
-                labelled[name].append((label, bool(states[name])))
+                decided = states[name]
+                labelled[name].append((label, not label > 0 if decided is None
+                                       else bool(decided)))
     per_state = {}
     for name, pairs in labelled.items():
         confusion = count_confusion([label for label, _ in pairs],
@@ -346,13 +370,19 @@ def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank,
     ordered = sorted(decisions, key=lambda item: item.bag_time_ns)
     wrong = {name: wrong_intervals(((item.bag_time_ns, item.states[names.index(name)])
                                     for item in ordered), truth, name) for name in scored}
+    gated = [index for index, has_gate in enumerate(bank.gated) if has_gate]
+    views = score_views(
+        ((item.bag_time_ns, dict(zip(names, item.states)),
+          {names[index]: item.in_view[index] for index in gated}) for item in ordered),
+        truth, names=scored)
     return BagEvaluation(
         bag=str(bag), names=names, frames=tuple(decisions), per_state=per_state,
         unrecognized=tuple(name for name in truth.names if name not in names),
         unlabelled=tuple(name for name in names if name not in truth.states),
         skipped=tuple(skipped),
         thresholds=tuple(float(value) for value in np.asarray(bank.thresholds)),
-        stability=stability or StabilityConfig(), wrong=wrong)
+        stability=stability or StabilityConfig(), wrong=wrong, views=views)
+
 
 
 def format_accuracy_table(per_state: Mapping[str, StateAccuracy]) -> str:

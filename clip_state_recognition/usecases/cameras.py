@@ -211,7 +211,8 @@ class CameraBatchPipeline:
         for camera, frame in scored.items():
             image = images[camera]
             batch.processed[camera] = ProcessedFrame(
-                results=frame.results, states=frame.states, decode_s=decode_s[camera],
+                results=frame.results, states=frame.states, views=frame.views,
+                decode_s=decode_s[camera],
                 embed_s=batch.embed_s, score_s=score_s,
                 shape=(int(image.shape[0]), int(image.shape[1])))
         return batch

@@ -5,8 +5,10 @@ The ROS-free middle of the live node (``ros/state_recognizer_node.py``):
 * :func:`score_embeddings` is the one scoring step, live and offline: every recognizer of a
   :class:`~clip_state_recognition.core.bank.RecognizerBank` scored on a batch of frame
   embeddings with one matrix product, then each frame's margins passed, in order, through
-  the recognizers' stability filters (:mod:`~clip_state_recognition.core.stability`). Fed one
-  frame at a time or in batches, it publishes the same states.
+  the recognizers' stability filters (:mod:`~clip_state_recognition.core.stability`), behind
+  each recognizer's view gate (:mod:`~clip_state_recognition.core.view_gate`: out of view,
+  the filter is not fed and the state holds). Fed one frame at a time or in batches, it
+  publishes the same states.
 * :class:`FramePipeline` decodes a message with the shared decoder, embeds it once and calls
   :func:`score_embeddings` (the node's path); ``clip-state evaluate --bag``
   (:mod:`~clip_state_recognition.usecases.bag_evaluation`) calls it on batches.
@@ -30,6 +32,7 @@ from clip_state_recognition.core.bank import RecognizerBank, StateResult
 from clip_state_recognition.core.embedders import ImageEmbedder
 from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.core.stability import StabilityConfig, StateFilterBank
+from clip_state_recognition.core.view_gate import ViewState
 
 class ScoringBank(Protocol):
     """The parts of ``RecognizerBank`` scoring uses."""
@@ -42,8 +45,16 @@ class ScoringBank(Protocol):
     def thresholds(self) -> np.ndarray:
         """The ``(R,)`` thresholds."""
 
+    @property
+    def gated(self) -> tuple[bool, ...]:
+        """Per recognizer, whether it has a view gate."""
+
     def evaluate_batch(self, embeddings: np.ndarray) -> np.ndarray:
         """``(B, R)`` scores of ``(B, D)`` embeddings."""
+
+    def evaluate_gated(self, embeddings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(B, R)`` scores and ``(B, R)`` gate margins (NaN: no gate) of ``(B, D)``
+        embeddings."""
 
 
 @dataclass(frozen=True)
@@ -53,38 +64,51 @@ class ScoredFrame:
     Attributes:
         results: Per recognizer, the per-frame decision (``score > threshold``), in bank
             order.
-        states: Per recognizer, the state to publish after its stability filter.
+        states: Per recognizer, the state to publish after its view gate and stability
+            filter: out of view, the last in-view state; ``None`` if never in view.
+        views: Per recognizer, whether its object is in view and when it last was.
     """
 
     results: tuple[StateResult, ...]
-    states: tuple[bool, ...]
+    states: tuple[bool | None, ...]
+    views: tuple[ViewState, ...]
 
 
 def score_embeddings(embeddings: np.ndarray, *, bank: ScoringBank,
-                     filters: StateFilterBank) -> list[ScoredFrame]:
+                     filters: StateFilterBank, times_s: Sequence[float] | None = None
+                     ) -> list[ScoredFrame]:
     """Score frames and stabilise their states, in frame order: the live and offline step.
 
     Args:
         embeddings: ``(B, D)`` L2-normalised frame embeddings, oldest first (a single frame
             is a ``(1, D)`` batch).
-        bank: The recognizers, stacked.
+        bank: The recognizers (and their view gates), stacked.
         filters: The stability filters; updated frame by frame, so calling this once with
             ``B`` frames or ``B`` times with one frame each gives the same states.
+        times_s: Each frame's time in seconds (the node: its monotonic clock; a bag: the
+            bag time), recorded as a recognizer's last in-view time; default: now.
 
     Returns:
         One :class:`ScoredFrame` per row of ``embeddings``.
     """
     names = tuple(bank.names)
     thresholds = np.asarray(bank.thresholds, dtype=np.float64)
-    scores = np.asarray(bank.evaluate_batch(embeddings), dtype=np.float64)
+    scores, gate_margins = (np.asarray(values, dtype=np.float64)
+                            for values in bank.evaluate_gated(embeddings))
+    if times_s is None:
+        times_s = [time.monotonic()] * scores.shape[0]
     frames: list[ScoredFrame] = []
-    for row in scores:
+    for row, gate_row, time_s in zip(scores, gate_margins, times_s):
         results = tuple(
             StateResult(name=name, state=bool(score > threshold), score=float(score),
                         threshold=float(threshold), margin=float(score - threshold))
             for name, score, threshold in zip(names, row, thresholds))
-        states = tuple(filters.update(result.name, result.margin) for result in results)
-        frames.append(ScoredFrame(results=results, states=states))
+        decided = [filters.update_in_view(result.name, result.margin,
+                                          gate_margin=float(gate_margin), time_s=float(time_s))
+                   for result, gate_margin in zip(results, gate_row)]
+        frames.append(ScoredFrame(results=results,
+                                  states=tuple(state for state, _ in decided),
+                                  views=tuple(view for _, view in decided)))
     return frames
 
 
@@ -112,7 +136,9 @@ class ProcessedFrame:
 
     Attributes:
         results: Every recognizer's per-frame decision, in bank order.
-        states: The published states after stability filtering, in the same order.
+        states: The published states after the view gate and stability filtering, in the
+            same order (``None``: never in view since start-up).
+        views: Per recognizer, whether its object is in view and when it last was.
         decode_s: Time spent decoding the message.
         embed_s: Time spent in the image encoder.
         score_s: Time spent scoring every recognizer and filtering.
@@ -120,7 +146,8 @@ class ProcessedFrame:
     """
 
     results: tuple[StateResult, ...]
-    states: tuple[bool, ...]
+    states: tuple[bool | None, ...]
+    views: tuple[ViewState, ...]
     decode_s: float
     embed_s: float
     score_s: float
@@ -188,7 +215,7 @@ class FramePipeline:
                                              bank=self._bank, filters=self._filters)
         scored = time.perf_counter()
         return ProcessedFrame(results=scored_frame.results, states=scored_frame.states,
-                              decode_s=decode_s,
+                              views=scored_frame.views, decode_s=decode_s,
                               embed_s=embedded - started, score_s=scored - embedded,
                               shape=(int(image.shape[0]), int(image.shape[1])))
 
@@ -203,12 +230,27 @@ class FramePipeline:
         return self.process_image(image, decode_s=time.perf_counter() - started)
 
 
-def results_table(results: Sequence[StateResult], states: Sequence[bool]) -> dict[str, Any]:
-    """Every recognizer's decision as plain data (for the ``~/recognize`` answer)."""
-    return {result.name: {"state": bool(state), "raw_state": result.state,
-                          "score": result.score, "threshold": result.threshold,
-                          "margin": result.margin}
-            for result, state in zip(results, states)}
+def results_table(results: Sequence[StateResult], states: Sequence[bool | None],
+                  views: Sequence[ViewState] | None = None, *, now_s: float | None = None
+                  ) -> dict[str, Any]:
+    """Every recognizer's decision as plain data (for the ``~/recognize`` answer).
+
+    ``state`` is ``None`` for an object never in view; with ``views``, each entry also says
+    ``in_view``, ``in_view_age_s`` (seconds since the last in-view frame at ``now_s``,
+    default now; ``None`` if never) and ``gate_margin`` (``None`` without a gate).
+    """
+    table: dict[str, Any] = {}
+    now = time.monotonic() if now_s is None else now_s
+    for index, (result, state) in enumerate(zip(results, states)):
+        entry: dict[str, Any] = {"state": None if state is None else bool(state),
+                                 "raw_state": result.state, "score": result.score,
+                                 "threshold": result.threshold, "margin": result.margin}
+        if views is not None:
+            view = views[index]
+            entry.update(in_view=view.in_view, in_view_age_s=view.age_s(now),
+                         gate_margin=view.gate_margin)
+        table[result.name] = entry
+    return table
 
 
 def resolve_recognizer_paths(values: Sequence[str], *, share_dir: Path | None = None

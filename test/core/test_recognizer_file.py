@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import re
 from pathlib import Path
 
@@ -162,7 +164,7 @@ def test_empty_and_all_zero_prompt_lists_are_rejected(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("old", "new", "message"), [
-    ("version: 1", "version: 2", "unsupported schema version 2; this release reads version"),
+    ("version: 1", "version: 3", "unsupported schema version 3; this release reads version"),
     ("version: 1", "version: '1'", "unsupported schema version '1'"),
     ("version: 1\n", "", "missing schema version; this release reads version"),
 ])
@@ -170,14 +172,14 @@ def test_schema_version_gate_says_which_versions_are_supported(tmp_path: Path, o
                                                                new: str, message: str) -> None:
     error = rejection(tmp_path, GOOD.replace(old, new))
     assert error.field == "version"
-    assert message in str(error) and str(error).endswith("(s) 1")
+    assert message in str(error) and str(error).endswith("(s) 1, 2")
 
 
 def test_a_newer_schema_version_explains_unknown_keys_and_bad_values(tmp_path: Path) -> None:
-    newer = (GOOD.replace("version: 1", "version: 2").replace("weight: 0.75}", "weight: 5}")
+    newer = (GOOD.replace("version: 1", "version: 3").replace("weight: 0.75}", "weight: 5}")
              + "calibration: {kind: platt}\n")
     error = rejection(tmp_path, newer)
-    assert error.field == "version" and "this release reads version(s) 1" in str(error)
+    assert error.field == "version" and "this release reads version(s) 1, 2" in str(error)
 
 
 def test_model_mismatch_names_both_models_and_the_fix(tmp_path: Path) -> None:
@@ -277,3 +279,47 @@ def test_dataclasses_validate_when_built_in_code() -> None:
     with pytest.raises(RecognizerFileError, match="2 prompt texts, 1 polarities"):
         Recognizer.from_arrays(name="a", texts=["x", "y"], polarity=[1], weights=[1.0],
                                threshold=0.0, model=VIT, provenance=Provenance("ALL"))
+
+
+GATE = """\
+gate:
+  threshold: 0.01
+  prompts:
+    - {text: a door, polarity: 1, weight: 1.0}
+    - {text: a wall, polarity: -1, weight: -0.5}
+  provenance: {method: FISHER, fitted: true, r_eval: 0.95}
+"""
+
+
+def test_a_version_1_file_still_loads_and_has_no_gate(tmp_path: Path) -> None:
+    recognizer = load_recognizer(write(tmp_path, "door.yaml", GOOD))
+    assert recognizer.version == 1 and recognizer.gate is None
+    assert loads_recognizer(dump_recognizer(recognizer)) == recognizer
+    assert "\ngate:" not in dump_recognizer(recognizer)
+
+
+def test_a_version_2_file_carries_its_gate_and_round_trips(tmp_path: Path) -> None:
+    text = GOOD.replace("version: 1", "version: 2") + GATE
+    recognizer = load_recognizer(write(tmp_path, "door.yaml", text))
+    assert recognizer.gate is not None
+    assert recognizer.gate.texts == ("a door", "a wall")
+    assert recognizer.gate.threshold == 0.01 and recognizer.gate.fitted
+    assert recognizer.gate.provenance.r_eval == 0.95
+    assert loads_recognizer(dump_recognizer(recognizer)) == recognizer
+    ungated = dataclasses.replace(recognizer, gate=None)
+    assert "gate: null" in dump_recognizer(ungated)
+    assert loads_recognizer(dump_recognizer(ungated)).gate is None
+
+
+def test_a_gate_in_a_version_1_file_is_refused_with_the_version_to_write(tmp_path: Path
+                                                                          ) -> None:
+    error = rejection(tmp_path, GOOD + GATE)
+    assert error.field == "gate" and "needs version 2" in str(error)
+
+
+def test_a_broken_gate_names_the_gate_field(tmp_path: Path) -> None:
+    text = GOOD.replace("version: 1", "version: 2") + GATE.replace("weight: -0.5", "weight: 2")
+    error = rejection(tmp_path, text)
+    assert error.field == "gate.prompts[1].weight"
+    missing = GOOD.replace("version: 1", "version: 2") + GATE.replace("  threshold: 0.01\n", "")
+    assert rejection(tmp_path, missing).field == "gate.threshold"
