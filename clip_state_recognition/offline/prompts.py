@@ -204,6 +204,19 @@ def _variations(spec: PromptSpec, polarity: int) -> list[str]:
     return texts
 
 
+def subject_prompts(spec: PromptSpec) -> list[str]:
+    """Prompts that name the spec's object whatever its state (a view gate's candidates).
+
+    ``a <subject>``, ``a photo of a <subject>``, ``a <wording>`` per wording and
+    ``a <subject> <modifier>`` per modifier, repeats dropped, in that order.
+    """
+    subject = _with_article("a", spec.subject)
+    texts = [subject, f"a photo of {subject}"]
+    texts += [_with_article("a", wording) for wording in spec.wordings]
+    texts += [f"{subject} {modifier}" for modifier in spec.modifiers]
+    return list(dict.fromkeys(texts))
+
+
 def generate(spec: PromptSpec) -> list[tuple[str, int]]:
     """The prompts of ``spec``: true-state prompts first, then false-state prompts.
 
@@ -447,4 +460,5 @@ __all__ = [
     "load_prompt_spec",
     "loads_prompt_spec",
     "prompts_from_file",
+    "subject_prompts",
 ]

@@ -13,7 +13,7 @@ recognizers with it.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from clip_state_recognition.bags.labels import GroundTruth
@@ -30,7 +30,23 @@ from clip_state_recognition.usecases.bag_selection import (
     list_bag_frames,
     select_state_frames,
 )
-from clip_state_recognition.usecases.fitting import fit_recognizers, save_fitting
+from clip_state_recognition.usecases.fitting import (
+    FittingOutcome,
+    fit_recognizers,
+    save_fitting,
+)
+from clip_state_recognition.usecases.gate_fitting import (
+    DEFAULT_GATE_MAX_PER_CLASS,
+    DEFAULT_GATE_PROMPTS,
+    gate_of,
+    gate_prompt_sets,
+    gate_task,
+    select_gate_frames,
+    with_gate,
+)
+
+GATE_DIR = "gate"
+"""Sub-folder of a state's folder with its gate's report (and the gate as a recognizer)."""
 
 
 @dataclass(frozen=True)
@@ -43,6 +59,8 @@ class FittedState:
         result: The default method's fit and its scores.
         recognizer_file: The recognizer written.
         folder: Its folder (with ``report.json``, ``report.md`` and the margin figure).
+        gate: The view gate's fit (its report in ``folder/gate/``), or ``None``.
+        gate_selection: The gate's fit and check frames, or ``None``.
     """
 
     name: str
@@ -50,6 +68,8 @@ class FittedState:
     result: MethodResult
     recognizer_file: Path
     folder: Path
+    gate: FittingOutcome | None = None
+    gate_selection: StateSelection | None = None
 
 
 def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Path,
@@ -57,7 +77,10 @@ def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Pa
                         topic: str | None = None,
                         max_per_class: int = DEFAULT_MAX_PER_CLASS,
                         names: Sequence[str] | None = None, cv_repeats: int = 3,
-                        methods: Sequence[str] = (DEFAULT_METHOD,)) -> list[FittedState]:
+                        methods: Sequence[str] = (DEFAULT_METHOD,), gates: bool = False,
+                        gate_prompts: str = DEFAULT_GATE_PROMPTS,
+                        gate_max_per_class: int = DEFAULT_GATE_MAX_PER_CLASS
+                        ) -> list[FittedState]:
     """Fit one recognizer per labelled state and write ``out/<state>/<state>.yaml``.
 
     Args:
@@ -74,6 +97,10 @@ def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Pa
         cv_repeats: Cross-validation repeats of the trust report.
         methods: Methods fitted (the first the default when the registry's default is not
             among them).
+        gates: Also fit each state's view gate (same rule and methods; positives: in-view
+            frames, negatives: out-of-view ones) and store it in the state's recognizer.
+        gate_prompts: The gates' prompt source (``state``, ``subject``, ``contrast``).
+        gate_max_per_class: At most this many frames per class and side of a gate.
 
     Raises:
         DatasetError: A state without a prompt spec, or labels that match no frame.
@@ -89,16 +116,43 @@ def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Pa
     prompts = {name: specs[name] for name in wanted}
     selections = [select_state_frames(frames.bag_times_ns, truth, name, rule=rule,
                                       max_per_class=max_per_class, bag=bag) for name in wanted]
-    sets = bag_similarities(frames, truth, selections, prompts, embedder=embedder).sets
+    gate_selections = {name: select_gate_frames(frames.bag_times_ns, truth, name, rule=rule,
+                                                max_per_class=gate_max_per_class)
+                       for name in wanted} if gates else {}
+    if gates:
+        prompts.update(gate_prompt_sets(wanted, prompt_specs=Path(prompt_specs),
+                                        source=gate_prompts))
+    sets = bag_similarities(frames, truth, [*selections, *gate_selections.values()], prompts,
+                            embedder=embedder).sets
+    source = f"{Path(bag).name}, --split {rule.text}"
     fitted = []
     for selection in selections:
         sims = sets[selection.name]
         outcome = fit_recognizers(sims, methods=list(methods), model=embedder.model_ref,
-                                  cv_repeats=cv_repeats,
-                                  source=f"{Path(bag).name}, --split {rule.text}")
+                                  cv_repeats=cv_repeats, source=source)
         folder = Path(out) / selection.name
+        gate_outcome = None
+        if selection.name in gate_selections:
+            gate_sims = sets[gate_task(selection.name)]
+            gate_outcome = fit_recognizers(
+                gate_sims, methods=list(methods), model=embedder.model_ref,
+                cv_repeats=cv_repeats, source=f"{source}, in view vs not ({gate_prompts} "
+                "prompts)", default_description=f"whether {selection.name}'s object is in view")
+            outcome = attach_gate(outcome, gate_outcome)
         files = save_fitting(outcome, sims, model=embedder.model_ref, out_dir=folder)
+        if gate_outcome is not None:
+            save_fitting(gate_outcome, sets[gate_task(selection.name)],
+                         model=embedder.model_ref, out_dir=folder / GATE_DIR)
         default = next(index for index, item in enumerate(outcome.fitted) if item.is_default)
         fitted.append(FittedState(selection.name, selection, outcome.default.result,
-                                  folder / files[default], folder))
+                                  folder / files[default], folder, gate_outcome,
+                                  gate_selections.get(selection.name)))
     return fitted
+
+
+def attach_gate(outcome: FittingOutcome, gate: FittingOutcome) -> FittingOutcome:
+    """``outcome`` with the default gate of ``gate`` stored in every method's recognizer."""
+    view_gate = gate_of(gate)
+    return replace(outcome, fitted=tuple(
+        replace(item, recognizer=with_gate(item.recognizer, view_gate))
+        for item in outcome.fitted))

@@ -1,0 +1,194 @@
+"""Fit a state's view gate from the same labelled bag as the state: in view against not.
+
+A view gate (:class:`~clip_state_recognition.core.recognizer_file.Gate`) is a recognizer of
+its own, fitted with the same methods, reports and provenance as the state
+(:func:`~clip_state_recognition.usecases.fitting.fit_recognizers`): its positives are the
+frames where the labels have the state in view (either value), its negatives the patrol's
+frames where they do not. :func:`select_gate_frames` picks them with the state's split rule
+(whole laps, blocks or times, never random frames); :func:`gate_prompts` gives the prompts of
+each candidate source; :func:`with_gate` stores a fitted gate in the state's recognizer
+(schema version 2).
+
+Prompt sources (``--gate-prompts``; measured in ``doc/RESULTS.md``, "View gates"):
+
+* ``state``: the state's own prompts, all as "the object is seen" (+1): they describe the
+  object in both of its states;
+* ``subject``: prompts naming the spec's ``subject`` and wordings whatever the state
+  (:func:`~clip_state_recognition.offline.prompts.subject_prompts`);
+* ``contrast``: ``subject`` (+1) and the other labelled states' subject prompts (-1): what the
+  camera shows when it does not show this object.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from clip_state_recognition.bags.labels import GroundTruth
+from clip_state_recognition.core.recognizer_file import Gate, Recognizer
+from clip_state_recognition.errors import DatasetError
+from clip_state_recognition.offline.prompts import (
+    load_prompt_spec,
+    prompts_from_file,
+    shipped_recognizer_name,
+    subject_prompts,
+)
+from clip_state_recognition.usecases.bag_selection import (
+    SplitRule,
+    StateSelection,
+    split_of,
+    spread_selection,
+)
+from clip_state_recognition.usecases.fitting import FittingOutcome
+
+GATE_PROMPT_SOURCES = ("state", "subject", "contrast")
+DEFAULT_GATE_PROMPTS = "state"
+"""The prompt source the gates are fitted with by default (the measurement in RESULTS.md)."""
+DEFAULT_GATE_MAX_PER_CLASS = 20
+"""Frames per class and side of a gate: its negatives are every other scene of the patrol."""
+GATE_SUFFIX = "_gate"
+"""A gate's similarity set and report are named ``<state>_gate``."""
+
+
+def gate_task(name: str) -> str:
+    """The task name of state ``name``'s gate (its similarity file and report)."""
+    return f"{name}{GATE_SUFFIX}"
+
+
+def _gate_side(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: str
+               ) -> str | None:
+    """The side of a frame for a gate; with ``--split blocks`` an out-of-view frame goes with
+    the in-view interval before it (the first one's side before the first)."""
+    if rule.kind != "blocks" or rule.value is not None:
+        return split_of(bag_time_ns, rule=rule, truth=truth, name=name)
+    seconds = truth.seconds(bag_time_ns)
+    starts = [interval.start for interval in truth.states[name].in_view or ()]
+    index = max(0, sum(1 for start in starts if start <= seconds) - 1)
+    return "opt" if index % 2 == 0 else "eval"
+
+
+def select_gate_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: str, *,
+                       rule: SplitRule, max_per_class: int = DEFAULT_GATE_MAX_PER_CLASS
+                       ) -> StateSelection:
+    """State ``name``'s gate frames: in view (+1, either value) against out of view (-1).
+
+    Only frames of the patrol count: with ``laps`` in the labels, frames outside every lap
+    are left out. Sides follow the state's split rule.
+
+    Raises:
+        DatasetError: The state has no in-view intervals (always in view: no gate to fit),
+            or a side of the optimisation set is empty.
+    """
+    state = truth.states.get(name)
+    if state is None:
+        raise DatasetError(f"{truth.source or 'the labels'}: no state '{name}'")
+    if state.in_view is None:
+        raise DatasetError(f"{truth.source or 'the labels'}: state '{name}' has no in_view "
+                           "intervals (it is always in view): there is no view gate to fit; "
+                           "label where it is in view with 'clip-state label'")
+    times = np.asarray(bag_times_ns, dtype=np.int64)
+    in_patrol = np.array([not truth.laps or truth.lap_at(int(t)) is not None for t in times],
+                         dtype=bool)
+    labels = np.array([1 if truth.label(name, int(t)) is not None else -1 for t in times],
+                      dtype=np.int64)
+    sides = np.array([_gate_side(int(t), rule=rule, truth=truth, name=name) or ""
+                      for t in times])
+    chosen: dict[str, np.ndarray] = {}
+    for side in ("opt", "eval"):
+        picks = [spread_selection(np.flatnonzero((sides == side) & in_patrol
+                                                 & (labels == value)), max_per_class)
+                 for value in (1, -1)]
+        chosen[side] = np.sort(np.concatenate(picks))
+    y_opt = labels[chosen["opt"]]
+    for value, word in ((1, "in view"), (-1, "out of view")):
+        if not np.any(y_opt == value):
+            raise DatasetError(
+                f"{truth.source or 'the labels'}: state '{name}' is {word} on no frame of "
+                f"{rule.describe('opt')} (--split {rule.text}); its view gate needs both")
+    return StateSelection(gate_task(name), tuple(int(i) for i in chosen["opt"]),
+                          tuple(int(i) for i in chosen["eval"]), tuple(int(v) for v in y_opt),
+                          tuple(int(v) for v in labels[chosen["eval"]]),
+                          int(np.count_nonzero(labels > 0)))
+
+
+def _spec_files(prompt_specs: Path, names: Sequence[str]) -> dict[str, Path]:
+    found: dict[str, Path] = {}
+    for file in sorted(Path(prompt_specs).glob("*.yaml")):
+        spec_name, _, _ = prompts_from_file(file)
+        state = next((candidate for candidate in (spec_name, shipped_recognizer_name(spec_name))
+                      if candidate in names), file.stem)
+        found[state] = file
+    return found
+
+
+def _subject_texts(file: Path) -> list[str]:
+    spec = load_prompt_spec(file).spec
+    if spec is None:
+        raise DatasetError(f"{file}: a listed prompt set has no 'subject'; the subject and "
+                           "contrast gate prompts need a generated spec (use --gate-prompts "
+                           "state)")
+    return subject_prompts(spec)
+
+
+def gate_prompts(name: str, *, prompt_specs: Path, names: Sequence[str],
+                 source: str = DEFAULT_GATE_PROMPTS) -> tuple[list[str], list[int]]:
+    """The prompts and polarities of state ``name``'s gate.
+
+    Args:
+        name: The state.
+        prompt_specs: The folder of prompt specs (one per state, as for fitting).
+        names: Every state of the patrol (``contrast`` takes the others' subjects).
+        source: ``state``, ``subject`` or ``contrast`` (module docstring).
+
+    Raises:
+        DatasetError: An unknown source, or a state without a usable spec.
+    """
+    if source not in GATE_PROMPT_SOURCES:
+        raise DatasetError(f"--gate-prompts {source}: use one of "
+                           f"{', '.join(GATE_PROMPT_SOURCES)}")
+    files = _spec_files(prompt_specs, [*names, name])
+    if name not in files:
+        raise DatasetError(f"{prompt_specs}: no prompt spec for the labelled state '{name}'")
+    if source == "state":
+        _, texts, _ = prompts_from_file(files[name])
+        return list(texts), [1] * len(texts)
+    own = _subject_texts(files[name])
+    if source == "subject":
+        return own, [1] * len(own)
+    others = [text for other in names if other != name and other in files
+              for text in _subject_texts(files[other]) if text not in own]
+    others = list(dict.fromkeys(others))
+    return own + others, [1] * len(own) + [-1] * len(others)
+
+
+def gate_of(outcome: FittingOutcome) -> Gate:
+    """The gate of a gate fit: the default method's prompts, weights, threshold, provenance."""
+    recognizer = outcome.default.recognizer
+    return Gate(prompts=recognizer.prompts, threshold=recognizer.threshold,
+                provenance=recognizer.provenance)
+
+
+def with_gate(recognizer: Recognizer, gate: Gate | None) -> Recognizer:
+    """``recognizer`` with ``gate`` (schema version 2; ``None`` removes a gate)."""
+    return dataclasses.replace(recognizer, gate=gate, version=max(2, recognizer.version))
+
+
+def gate_summary(outcome: FittingOutcome) -> str:
+    """One line: the gate's method and accuracy on its fit and check frames."""
+    result = outcome.default.result
+    check = result.eval
+    checked = "" if check is None else f", {100 * check.accuracy:.0f} % of the check frames"
+    return (f"gate {result.fit.method} on {len(outcome.default.recognizer.prompts)} prompts: "
+            f"in view vs not right on {100 * result.opt.accuracy:.0f} % of its fit frames"
+            f"{checked}")
+
+
+def gate_prompt_sets(names: Sequence[str], *, prompt_specs: Path,
+                     source: str = DEFAULT_GATE_PROMPTS
+                     ) -> Mapping[str, tuple[list[str], list[int]]]:
+    """:func:`gate_prompts` of every state, keyed by its gate task (``<state>_gate``)."""
+    return {gate_task(name): gate_prompts(name, prompt_specs=prompt_specs, names=names,
+                                          source=source) for name in names}
