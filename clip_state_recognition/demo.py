@@ -14,10 +14,16 @@ the demo patrol bag (three laps, ``data/demo_patrol/``).
    it with ``clip-state replay --start --stop`` (a separate process, so every frame crosses
    DDS), printing a live table of states as they change (from the node's ``~/states``) and
    then each state's accuracy against ``labels.yaml`` on the frames the node processed;
-4. does it again with the node's stability filter on (``consecutive_frames`` 3);
-5. and both again with the recognizers shipped in ``recognizers/fixture/`` (fitted on
-   renders, not on the patrol), for comparison; then prints the four side by side and
-   whether every state reached 90 % with the lap-1 recognizers, filter off.
+4. does it again with the node's stability filter on (``consecutive_frames`` 3), and again
+   with each state's **view gate** (fitted on lap 1 too: in-view frames against
+   out-of-view ones, stored in the recognizer file): out of view the node holds the state;
+5. and all three again with the recognizers shipped in ``recognizers/fixture/`` (fitted on
+   renders, not on the patrol; their gates on renders of the other scene families); then
+   prints the runs side by side, whether every state reached 90 % with the lap-1
+   recognizers, filter off, and per state what the gate changes: in-view accuracy with and
+   without it, changes while out of view and in view, and frames from coming into view to
+   the right value (all through :func:`~clip_state_recognition.usecases.view_scoring.
+   score_views`, the scoring ``clip-state evaluate --bag`` uses).
 
 :func:`run_demo` is one such replay (the whole bag by default); :func:`run_loop` the loop.
 
@@ -54,6 +60,7 @@ from clip_state_recognition.usecases.bag_evaluation import (
     format_accuracy_table,
     score_decisions,
 )
+from clip_state_recognition.usecases.view_scoring import ViewScore, score_views
 
 PACKAGE = "clip_state_recognition"
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -133,6 +140,9 @@ CONSECUTIVE_FRAMES = 3
 """The stability filter of the filtered runs."""
 GOAL = 0.9
 """Every state's accuracy on the check lap with the fitted recognizers, filter off."""
+GATE_FRAMES_TO_RIGHT = 2
+"""The gate's goal: every state right within this many frames of coming into view (and no
+change while out of view, in-view accuracy no lower than without the gate)."""
 DEMO_RATE = 4.0
 """Replay speed of ``make demo`` (the fixture model takes a few ms per frame)."""
 NODE_START_TIMEOUT_S = 180.0
@@ -192,12 +202,15 @@ class DemoResult:
         bag_frames: Frames in the bag (in the replayed window).
         per_state: Accuracy of the published states against the ground truth.
         bag_time_of_stamp: Header stamp to bag time, for every bag frame.
+        views: Per state, changes in and out of view, frames to the right value and (with
+            a gate) the gate's accuracy.
     """
 
     frames: tuple[NodeFrame, ...]
     bag_frames: int
     per_state: dict[str, StateAccuracy]
     bag_time_of_stamp: dict[int, int]
+    views: dict[str, ViewScore] = field(default_factory=dict)
 
 
 def check_inputs(config: DemoConfig) -> None:
@@ -335,10 +348,12 @@ def describe_paths(paths: Sequence[Path]) -> str:
 
 def published_changes(result: DemoResult, names: Sequence[str]) -> int:
     """How often a published state of ``names`` changed from one processed frame to the
-    next (in view or not)."""
+    next (in view or not; a state never in view yet has no value to change from)."""
     changes = 0
     for before, after in zip(result.frames, result.frames[1:]):
-        changes += sum(1 for name in names if name in before.states and name in after.states
+        changes += sum(1 for name in names
+                       if before.states.get(name) is not None
+                       and after.states.get(name) is not None
                        and before.states[name] != after.states[name])
     return changes
 
@@ -518,7 +533,9 @@ def run_demo(config: DemoConfig, *, printer: Callable[[str], None] = print) -> D
     per_state = score_decisions(
         ((stamps.get(frame.stamp_ns, frame.stamp_ns), frame.states) for frame in frames),
         truth, names=names)
-    return DemoResult(tuple(frames), len(window), per_state, stamps)
+    views = score_views(((stamps.get(frame.stamp_ns, frame.stamp_ns), frame.states,
+                          frame.in_view) for frame in frames), truth, names=names)
+    return DemoResult(tuple(frames), len(window), per_state, stamps, views)
 
 
 @dataclass(frozen=True)
@@ -555,15 +572,16 @@ def lap_window(truth: GroundTruth, bag: Path, lap: int) -> tuple[float, float]:
 def fit_demo_recognizers(config: DemoConfig, out: Path, *, printer: Callable[[str], None],
                          fit_lap: int = FIT_LAP, max_per_class: int | None = None
                          ) -> tuple[Path, ...]:
-    """Fit one recognizer per labelled state on lap ``fit_lap`` (from 0) of the demo bag.
+    """Fit one recognizer and its view gate per labelled state on lap ``fit_lap`` (from 0).
 
     The frames and the fit are those of ``clip-state embed --bag BAG --labels LABELS
-    --prompts recognizers/prompt_specs --split lap:1 --out SIMS/`` and ``clip-state optimize
-    SIMS/<state>.npz --out OUT/<state>`` (:func:`~clip_state_recognition.usecases.
-    bag_fitting.fit_bag_recognizers`).
+    --prompts recognizers/prompt_specs --split lap:1 --gates --out SIMS/`` and ``clip-state
+    optimize SIMS/<state>.npz --gate SIMS/<state>_gate.npz --out OUT/<state>``
+    (:func:`~clip_state_recognition.usecases.bag_fitting.fit_bag_recognizers`).
 
     Returns:
-        The recognizer files written (``out/<state>/<state>.yaml``, beside each its report).
+        The recognizer files written (``out/<state>/<state>.yaml``, with its gate; beside
+        each its report, the gate's in ``out/<state>/gate/``).
     """
     from clip_state_recognition.core.embedding import ClipEmbedder
     from clip_state_recognition.usecases.bag_fitting import fit_bag_recognizers
@@ -579,7 +597,7 @@ def fit_demo_recognizers(config: DemoConfig, out: Path, *, printer: Callable[[st
     embedder = ClipEmbedder(config.model, device="cpu")
     fitted = fit_bag_recognizers(config.bag, truth, prompt_specs=PROMPT_SPECS, out=out,
                                  embedder=embedder, rule=rule, topic=IMAGE_TOPIC,
-                                 max_per_class=limit)
+                                 max_per_class=limit, gates=True)
     for item in fitted:
         check = item.result.eval
         checked = ("" if check is None else f", {100 * check.accuracy:.0f} % of "
@@ -588,8 +606,41 @@ def fit_demo_recognizers(config: DemoConfig, out: Path, *, printer: Callable[[st
                 f"{item.selection.y_opt.count(-1)} false lap-{fit_lap + 1} frames, "
                 f"{item.result.fit.method}, right on {100 * item.result.opt.accuracy:.0f} % of "
                 f"them{checked} -> {item.recognizer_file}")
+        if item.gate is not None and item.gate_selection is not None:
+            gate = item.gate.default.result
+            gate_check = ("" if gate.eval is None else f", {100 * gate.eval.accuracy:.0f} % "
+                          f"of {len(item.gate_selection.eval)} frames of the other laps")
+            printer(f"    view gate: {item.gate_selection.y_opt.count(1)} in-view + "
+                    f"{item.gate_selection.y_opt.count(-1)} out-of-view frames, "
+                    f"{gate.fit.method}, right on {100 * gate.opt.accuracy:.0f} %"
+                    f"{gate_check}")
     printer(f"recognizers and their reports (report.md) in {out}")
     return tuple(item.recognizer_file for item in fitted)
+
+
+def without_gates(paths: Sequence[Path], out: Path) -> tuple[Path, ...]:
+    """Copies of the recognizer files (or folders' files) in ``paths`` without their view
+    gates, written to ``out`` (the demo's runs without the gate)."""
+    from clip_state_recognition.core.recognizer_file import load_recognizers, save_recognizer
+    from clip_state_recognition.usecases.gate_fitting import with_gate
+
+    recognizers, errors = load_recognizers(list(paths))
+    if errors:
+        raise ClipStateError(str(errors[0]))
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for recognizer in recognizers:
+        target = out / f"{recognizer.name}.yaml"
+        save_recognizer(with_gate(recognizer, None), target)
+        written.append(target)
+    return tuple(written)
+
+
+def has_gates(paths: Sequence[Path]) -> bool:
+    """Whether any recognizer in ``paths`` has a view gate."""
+    from clip_state_recognition.core.recognizer_file import load_recognizers
+
+    return any(recognizer.gate is not None for recognizer in load_recognizers(list(paths))[0])
 
 
 def format_comparison(runs: Sequence[LoopRun], names: Sequence[str]) -> str:
@@ -644,26 +695,88 @@ def run_loop(config: DemoConfig, *, printer: Callable[[str], None] = print,
     if compare_shipped:
         sets.append(("shipped", f"shipped in {config.recognizer_paths[0]}",
                      config.recognizer_paths))
-    runs: list[LoopRun] = []
+    plan: list[tuple[str, str, tuple[Path, ...], bool, bool]] = []
     for key, what, recognizers in sets:
-        for filtered in (False, True):
-            parameters = ((f"consecutive_frames:={CONSECUTIVE_FRAMES}",) if filtered else ())
-            title = (f"recognizers {what}, stability filter "
-                     f"{f'on (consecutive_frames {CONSECUTIVE_FRAMES})' if filtered else 'off'}")
-            printer("")
-            printer(f"== {len(runs) + 1}/{2 * len(sets)}: lap {check_lap + 1} through the node, "
-                    f"{title} ==")
-            run_config = replace(config, recognizers=tuple(recognizers), build=build,
-                                 node_parameters=(*config.node_parameters, *parameters),
-                                 start_s=start_s, stop_s=stop_s)
-            result = run_demo(run_config, printer=printer)
-            build = False
-            printer(f"the node processed {len(result.frames)} of {result.bag_frames} lap-"
-                    f"{check_lap + 1} frames; accuracy of its published states against the "
-                    "ground truth (frames where the state is in view):")
-            printer(format_accuracy_table(result.per_state))
-            runs.append(LoopRun(title, f"{key}{'+filter' if filtered else ''}", result))
+        ungated = without_gates(recognizers, out / "without_gates" / key)
+        plan += [(key, what, ungated, False, False), (key, what, ungated, True, False)]
+        if has_gates(recognizers):
+            plan.append((key, what, tuple(recognizers), False, True))
+    runs: list[LoopRun] = []
+    for key, what, recognizers, filtered, gated in plan:
+        parameters = ((f"consecutive_frames:={CONSECUTIVE_FRAMES}",) if filtered else ())
+        title = (f"recognizers {what}, {'with' if gated else 'without'} view gates, "
+                 "stability filter "
+                 f"{f'on (consecutive_frames {CONSECUTIVE_FRAMES})' if filtered else 'off'}")
+        printer("")
+        printer(f"== {len(runs) + 1}/{len(plan)}: lap {check_lap + 1} through the node, "
+                f"{title} ==")
+        run_config = replace(config, recognizers=tuple(recognizers), build=build,
+                             node_parameters=(*config.node_parameters, *parameters),
+                             start_s=start_s, stop_s=stop_s)
+        result = run_demo(run_config, printer=printer)
+        build = False
+        printer(f"the node processed {len(result.frames)} of {result.bag_frames} lap-"
+                f"{check_lap + 1} frames; accuracy of its published states against the "
+                "ground truth (frames where the state is in view):")
+        printer(format_accuracy_table(result.per_state))
+        suffix = "+filter" if filtered else "+gate" if gated else ""
+        runs.append(LoopRun(title, f"{key}{suffix}", result))
     return runs
+
+
+def format_gate_comparison(plain: LoopRun, gated: LoopRun, names: Sequence[str]) -> str:
+    """Per state, what the view gate changes between two runs of the same recognizers:
+    in-view accuracy, changes out of and in view, frames to the right value after coming
+    into view (worst visit), and the gate's own accuracy (in view vs not)."""
+    width = max([len("state"), *(len(name) for name in names)])
+    header = (f"{'state':<{width}}  in-view right      changes out of view  changes in view  "
+              "frames to right  gate right")
+    lines = [header, f"{'':<{width}}  no gate   gate    no gate   gate       no gate   gate"
+                     "     no gate  gate"]
+
+    def percent(run: LoopRun, name: str) -> str:
+        item = run.result.per_state.get(name)
+        return "     -" if item is None or item.accuracy is None \
+            else f"{100 * item.accuracy:5.1f}%"
+
+    def worst(view: ViewScore | None) -> str:
+        if view is None:
+            return "-"
+        value = view.worst_frames_to_right
+        return "never" if value is None else str(value)
+
+    for name in names:
+        before, after = plain.result.views.get(name), gated.result.views.get(name)
+        gate = None if after is None or after.gate is None else after.gate.accuracy
+        lines.append(
+            f"{name:<{width}}  {percent(plain, name)}  {percent(gated, name)}   "
+            f"{'-' if before is None else before.changes_out_of_view:>7}  "
+            f"{'-' if after is None else after.changes_out_of_view:>5}      "
+            f"{'-' if before is None else before.changes_in_view:>7}  "
+            f"{'-' if after is None else after.changes_in_view:>5}     "
+            f"{worst(before):>7}  {worst(after):>4}  "
+            f"{'-' if gate is None else f'{100 * gate:5.1f}%':>10}")
+    return "\n".join(lines)
+
+
+def gate_goal_misses(plain: LoopRun, gated: LoopRun, names: Sequence[str]) -> list[str]:
+    """What keeps the gated run from the gate's goal, one phrase per state that misses."""
+    misses = []
+    for name in names:
+        view = gated.result.views.get(name)
+        before = plain.result.per_state.get(name)
+        after = gated.result.per_state.get(name)
+        if view is None or before is None or after is None:
+            continue
+        if view.changes_out_of_view:
+            misses.append(f"{name}: {view.changes_out_of_view} changes out of view")
+        if (after.accuracy or 0.0) < (before.accuracy or 0.0):
+            misses.append(f"{name}: in-view accuracy below the run without the gate")
+        worst = view.worst_frames_to_right
+        if worst is None or worst > GATE_FRAMES_TO_RIGHT:
+            misses.append(f"{name}: {'never' if worst is None else worst} frames to the "
+                          "right value after coming into view")
+    return misses
 
 
 def summary_lines(runs: Sequence[LoopRun], names: Sequence[str], *, check_lap: int = CHECK_LAP
@@ -677,6 +790,21 @@ def summary_lines(runs: Sequence[LoopRun], names: Sequence[str], *, check_lap: i
               and (fitted[name].accuracy or 0.0) < GOAL]
     lines.append(f"goal (every state >= {100 * GOAL:.0f} % with the recognizers fitted on lap "
                  f"1, filter off): {'missed for ' + ', '.join(missed) if missed else 'met'}")
+    by_key = {run.key: run for run in runs}
+    for key, what in (("fitted", "fitted on lap 1, gates fitted on lap 1"),
+                      ("shipped", "shipped (render-fitted), gates fitted on renders of the "
+                                  "other scene families")):
+        if key in by_key and f"{key}+gate" in by_key:
+            plain, gated = by_key[key], by_key[f"{key}+gate"]
+            lines += ["", f"lap {check_lap + 1}, through the live node, the view gate per "
+                      f"state: recognizers {what} (filter off)",
+                      format_gate_comparison(plain, gated, names)]
+            if key == "fitted":
+                misses = gate_goal_misses(plain, gated, names)
+                lines.append(
+                    "goal (every state: 0 changes out of view, in-view accuracy no lower than "
+                    f"without the gate, right within {GATE_FRAMES_TO_RIGHT} frames of coming "
+                    f"into view): {'missed: ' + '; '.join(misses) if misses else 'met'}")
     lines.append(
         f"the stability filter: a published state changes only after {CONSECUTIVE_FRAMES} "
         "frames in a row agree. On this patrol the in-view frames are clean, so in view it "

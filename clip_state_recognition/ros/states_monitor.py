@@ -21,19 +21,24 @@ from clip_state_recognition.ros.node_frame import NodeFrame
 
 def parse_states_message(message: Any) -> NodeFrame:
     """A :class:`NodeFrame` from one ``~/states`` message (values ``state``, ``raw_state``,
-    ``score`` per recognizer status, as the node writes them)."""
-    states: dict[str, bool] = {}
+    ``score``, ``in_view`` and ``gate_margin`` per recognizer status, as the node writes
+    them; a state ``n/a`` is one never in view, ``None``)."""
+    states: dict[str, bool | None] = {}
     raw_states: dict[str, bool] = {}
     scores: dict[str, float] = {}
+    in_view: dict[str, bool] = {}
     for status in message.status:
         values = {item.key: item.value for item in status.values}
-        states[status.name] = values.get("state", status.message) == "true"
+        state = values.get("state", status.message)
+        states[status.name] = None if state in ("n/a", "unknown") else state == "true"
+        if values.get("gate_margin", "n/a") != "n/a":
+            in_view[status.name] = values.get("in_view") == "true"
         raw_states[status.name] = values.get("raw_state", status.message) == "true"
         try:
             scores[status.name] = float(values.get("score", "nan"))
         except ValueError:
             scores[status.name] = float("nan")
-    return NodeFrame(header_stamp_ns(message), states, raw_states, scores)
+    return NodeFrame(header_stamp_ns(message), states, raw_states, scores, in_view)
 
 
 class StatesMonitor:
