@@ -5,9 +5,12 @@
     clip-state embed DATASET --prompts PROMPTS.yaml [model options] --out SIMS.npz
     clip-state embed --bag BAG --labels LABELS.yaml --prompts P.yaml --out SIMS.npz
     clip-state embed --bag BAG --labels LABELS.yaml --prompts SPECS_DIR/ --out SIMS_DIR/
+    clip-state embed --bag BAG --labels LABELS.yaml --prompts SPECS_DIR/ --gates --out SIMS_DIR/
 
 With ``--bag`` the frames come from a labelled bag (``--split``, ``--max-per-class``,
-``--state``; :mod:`clip_state_recognition.cli.embed_bag`).
+``--state``; :mod:`clip_state_recognition.cli.embed_bag`); ``--gates`` also writes each state's
+view-gate set, ``SIMS_DIR/<state>_gate.npz`` (in-view frames against out-of-view ones, for
+``clip-state optimize SIMS_DIR/<state>.npz --gate SIMS_DIR/<state>_gate.npz``).
 
 ``DATASET`` is a labelled folder (``opt/true``, ``opt/false``, optionally ``eval/true``,
 ``eval/false``; see :mod:`clip_state_recognition.offline.dataset`). The prompts come from a prompt
@@ -54,6 +57,22 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     add_model_arguments(parser)
     add_batch_size_argument(parser)
     add_selection_arguments(parser, bag_required=False)
+    from clip_state_recognition.usecases.gate_fitting import (DEFAULT_GATE_MAX_PER_CLASS,
+                                                              DEFAULT_GATE_PROMPTS,
+                                                              GATE_PROMPT_SOURCES)
+
+    parser.add_argument("--gates", action="store_true",
+                        help="with --bag and a folder --out: also write each state's view-gate "
+                        "set STATE_gate.npz (in-view frames of both classes against the "
+                        "patrol's out-of-view frames, same --split)")
+    parser.add_argument("--gate-prompts", choices=GATE_PROMPT_SOURCES,
+                        default=DEFAULT_GATE_PROMPTS,
+                        help="the gates' prompts: the state's own (state, default), its spec's "
+                        "subject and wordings (subject), or those against the other states' "
+                        f"subjects (contrast); default {DEFAULT_GATE_PROMPTS}")
+    parser.add_argument("--gate-max-per-class", type=int, default=DEFAULT_GATE_MAX_PER_CLASS,
+                        metavar="N", help="at most N in-view and N out-of-view frames per "
+                        f"gate and side (default {DEFAULT_GATE_MAX_PER_CLASS})")
     return parser
 
 
@@ -69,6 +88,9 @@ def run(args: argparse.Namespace) -> int:
         from clip_state_recognition.cli.embed_bag import run_bag
 
         return run_bag(args)
+    if args.gates:
+        raise DatasetError("--gates needs --bag: a view gate is fitted on a patrol's in-view "
+                           "and out-of-view frames")
     if len(args.prompts) != 1:
         raise DatasetError("DATASET takes one --prompts file (several only with --bag)")
     dataset = scan_image_folder_dataset(args.dataset)

@@ -7,7 +7,8 @@ into fit and check sets by laps, time blocks or a time, never by random frames.
 One prompt file and an ``--out`` ending in ``.npz``: one similarity file, for the state the
 prompt file names (or ``--state``, or the labels' only state). Several ``--prompts`` or a
 folder of prompt specs: ``--out`` is a folder, and every labelled state with a prompt spec of
-its name gets ``DIR/<state>.npz``.
+its name gets ``DIR/<state>.npz``; with ``--gates`` also ``DIR/<state>_gate.npz``, its view
+gate's set (:mod:`clip_state_recognition.usecases.gate_fitting`).
 """
 
 from __future__ import annotations
@@ -99,17 +100,41 @@ def run_bag(args: argparse.Namespace) -> int:
     if not single and out.suffix == ".npz":
         raise SimilarityFileError(f"{out}: several states give one file each; --out names a "
                                   "folder")
+    if args.gates and single:
+        raise SimilarityFileError(f"{out}: --gates writes two files per state; --out names a "
+                                  "folder")
     selection = select(truth, frames, rule, list(prompts), max_per_class=args.max_per_class)
+    selections = list(selection.selections)
+    gate_names: dict[str, str] = {}
+    if args.gates:
+        from clip_state_recognition.usecases.gate_fitting import (gate_prompt_sets,
+                                                                  select_gate_frames)
+
+        states = list(prompts)
+        prompts = {**prompts, **gate_prompt_sets(states, spec_files=prompt_files(
+            list(args.prompts)), source=args.gate_prompts)}
+        for name in states:
+            gate = select_gate_frames(frames.bag_times_ns, truth, name, rule=rule,
+                                      max_per_class=args.gate_max_per_class)
+            gate_names[gate.name] = name
+            selections.append(gate)
     embedder = embedder_from_args(args)
-    result = bag_similarities(frames, truth, selection.selections, prompts,
+    result = bag_similarities(frames, truth, selections, prompts,
                               embedder=embedder, batch_size=args.batch_size)
     if not single:
         out.mkdir(parents=True, exist_ok=True)
-    for item in selection.selections:
+    for item in selections:
         target = out if single else out / f"{item.name}.npz"
         save_similarities(result.sets[item.name], target)
-        print(f"{target}: state '{item.name}', {describe_selection(item, rule)}, "
-              f"{len(prompts[item.name][0])} prompts, model {embedder.model_ref.describe()}")
+        if item.name in gate_names:
+            described = (f"view gate of '{gate_names[item.name]}', "
+                         f"{item.y_opt.count(1)} in-view + {item.y_opt.count(-1)} out-of-view "
+                         f"fit frames ({rule.describe('opt')}), {item.y_eval.count(1)} + "
+                         f"{item.y_eval.count(-1)} check frames ({rule.describe('eval')})")
+        else:
+            described = f"state '{item.name}', {describe_selection(item, rule)}"
+        print(f"{target}: {described}, {len(prompts[item.name][0])} prompts, model "
+              f"{embedder.model_ref.describe()}")
     for name in unprompted:
         print(f"note: state '{name}' is labelled but no prompt file is named after it; "
               "skipped", file=sys.stderr)

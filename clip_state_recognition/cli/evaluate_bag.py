@@ -29,6 +29,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from clip_state_recognition.usecases.view_scoring import format_view_table
 from clip_state_recognition.usecases.bag_evaluation import (
     BagEvaluation,
     evaluate_bag,
@@ -169,6 +170,11 @@ def run_bag(args: argparse.Namespace) -> int:
     print(format_accuracy_table(evaluation.per_state))
     print(format_wrong_intervals({name: runs for name, runs in evaluation.wrong.items()
                                   if name not in unseen}))
+    print("view (the node's view gates: out of view it holds the last in-view state; "
+          "changes split by the labels' in_view; frames from coming into view to the right "
+          "value):")
+    print(format_view_table({name: view for name, view in evaluation.views.items()
+                             if name not in unseen}))
     if args.plots is not None:
         from clip_state_recognition.usecases.bag_plots import write_margin_plots
 

@@ -3,6 +3,7 @@
 ::
 
     clip-state optimize SIMS.npz [--methods OPT-1,OPT-2,OPT-3,ALL,ONE] [--seed 0] --out DIR
+    clip-state optimize SIMS.npz --gate SIMS_gate.npz --out DIR
 
 Without ``--methods`` it runs the default method (``DEFAULT_METHOD`` of the registry) and
 the paper's five. For the default method it also prints how far to trust it: a
@@ -18,6 +19,11 @@ loading ``DIR/methods`` compares them side by side). Beside them: ``report.json`
 (:mod:`clip_state_recognition.offline.report`). Everything is written at once after every method
 has finished, so a failed run leaves ``DIR`` as it was. ``--generations`` and
 ``--population`` shrink the paper's 300 x 300 GA for quick runs.
+
+``--gate GATE.npz`` (``clip-state embed --bag ... --gates``) fits the state's view gate with
+the same methods and stores the default method's gate in every recognizer written (schema
+version 2); the gate's own report (and the gate as a recognizer, ``<task>_gate.yaml``) go to
+``DIR/gate/``.
 """
 
 from __future__ import annotations
@@ -70,6 +76,9 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--cv-repeats", type=int, default=3, metavar="R",
                         help="repetitions of the 5-fold cross-validation that estimates the "
                         "default method's accuracy on unseen images (default 3; 0: skip)")
+    parser.add_argument("--gate", type=Path, default=None, metavar="GATE.npz",
+                        help="the state's view-gate similarity file (embed --bag --gates): fit "
+                        "it too and store it in the recognizers")
     parser.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                         help="progress bar on stderr (default: when stderr is a terminal)")
     add_model_arguments(parser, devices=False)
@@ -127,9 +136,27 @@ def run(args: argparse.Namespace) -> int:
                               ga_config=ga_config_from_args(args), cv_repeats=args.cv_repeats,
                               source=f"clip-state optimize {Path(args.sims).name}",
                               progress=progress)
+    gate_outcome = None
+    if args.gate is not None:
+        from clip_state_recognition.usecases.gate_fitting import (GATE_DIR, attach_gate,
+                                                                  fit_gate, gate_summary)
+
+        gate_sims = load_similarities(args.gate)
+        if gate_sims.model_ref is not None and not gate_sims.model_ref.matches(model):
+            raise SimilarityFileError(f"{args.gate}: was computed with "
+                                      f"{gate_sims.model_ref.describe()}, not "
+                                      f"{model.describe()}; embed both with one model")
+        gate_outcome = fit_gate(gate_sims, methods=methods, model=model, seed=args.seed,
+                                ga_config=ga_config_from_args(args),
+                                cv_repeats=args.cv_repeats,
+                                source=f"clip-state optimize --gate {Path(args.gate).name}")
+        outcome = attach_gate(outcome, gate_outcome)
+        save_fitting(gate_outcome, gate_sims, model=model, out_dir=Path(args.out) / GATE_DIR)
     files = save_fitting(outcome, sims, model=model, out_dir=args.out)
     trust = outcome.trust
     print(summary_table(outcome.results, [str(Path(args.out) / name) for name in files]))
     print("\n".join(summary_lines(trust)))
     print(f"report: {Path(args.out) / 'report.md'} (default method {outcome.default_method})")
+    if gate_outcome is not None:
+        print(f"{gate_summary(gate_outcome)}; report: {Path(args.out) / GATE_DIR / 'report.md'}")
     return 0

@@ -13,7 +13,7 @@ recognizers with it.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 from clip_state_recognition.bags.labels import GroundTruth
@@ -38,15 +38,13 @@ from clip_state_recognition.usecases.fitting import (
 from clip_state_recognition.usecases.gate_fitting import (
     DEFAULT_GATE_MAX_PER_CLASS,
     DEFAULT_GATE_PROMPTS,
-    gate_of,
+    GATE_DIR,
+    attach_gate,
+    fit_gate,
     gate_prompt_sets,
     gate_task,
     select_gate_frames,
-    with_gate,
 )
-
-GATE_DIR = "gate"
-"""Sub-folder of a state's folder with its gate's report (and the gate as a recognizer)."""
 
 
 @dataclass(frozen=True)
@@ -120,8 +118,8 @@ def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Pa
                                                 max_per_class=gate_max_per_class)
                        for name in wanted} if gates else {}
     if gates:
-        prompts.update(gate_prompt_sets(wanted, prompt_specs=Path(prompt_specs),
-                                        source=gate_prompts))
+        prompts.update(gate_prompt_sets(wanted, spec_files=sorted(Path(prompt_specs).glob(
+            "*.yaml")), source=gate_prompts))
     sets = bag_similarities(frames, truth, [*selections, *gate_selections.values()], prompts,
                             embedder=embedder).sets
     source = f"{Path(bag).name}, --split {rule.text}"
@@ -134,10 +132,9 @@ def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Pa
         gate_outcome = None
         if selection.name in gate_selections:
             gate_sims = sets[gate_task(selection.name)]
-            gate_outcome = fit_recognizers(
-                gate_sims, methods=list(methods), model=embedder.model_ref,
-                cv_repeats=cv_repeats, source=f"{source}, in view vs not ({gate_prompts} "
-                "prompts)", default_description=f"whether {selection.name}'s object is in view")
+            gate_outcome = fit_gate(gate_sims, methods=methods, model=embedder.model_ref,
+                                    cv_repeats=cv_repeats,
+                                    source=f"{source}, {gate_prompts} prompts")
             outcome = attach_gate(outcome, gate_outcome)
         files = save_fitting(outcome, sims, model=embedder.model_ref, out_dir=folder)
         if gate_outcome is not None:
@@ -149,10 +146,3 @@ def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Pa
                                   gate_selections.get(selection.name)))
     return fitted
 
-
-def attach_gate(outcome: FittingOutcome, gate: FittingOutcome) -> FittingOutcome:
-    """``outcome`` with the default gate of ``gate`` stored in every method's recognizer."""
-    view_gate = gate_of(gate)
-    return replace(outcome, fitted=tuple(
-        replace(item, recognizer=with_gate(item.recognizer, view_gate))
-        for item in outcome.fitted))

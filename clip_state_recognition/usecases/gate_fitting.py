@@ -28,8 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from clip_state_recognition.bags.labels import GroundTruth
+from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.recognizer_file import Gate, Recognizer
 from clip_state_recognition.errors import DatasetError
+from clip_state_recognition.offline.optimizer.paper import GAConfig
+from clip_state_recognition.offline.similarity_file import SimilaritySet
 from clip_state_recognition.offline.prompts import (
     load_prompt_spec,
     prompts_from_file,
@@ -42,7 +45,11 @@ from clip_state_recognition.usecases.bag_selection import (
     split_of,
     spread_selection,
 )
-from clip_state_recognition.usecases.fitting import FittingOutcome
+from clip_state_recognition.usecases.fitting import (
+    DEFAULT_CV_REPEATS,
+    FittingOutcome,
+    fit_recognizers,
+)
 
 GATE_PROMPT_SOURCES = ("state", "subject", "contrast")
 DEFAULT_GATE_PROMPTS = "state"
@@ -51,6 +58,8 @@ DEFAULT_GATE_MAX_PER_CLASS = 20
 """Frames per class and side of a gate: its negatives are every other scene of the patrol."""
 GATE_SUFFIX = "_gate"
 """A gate's similarity set and report are named ``<state>_gate``."""
+GATE_DIR = "gate"
+"""Sub-folder of a state's fit folder with its gate's report (and the gate as a recognizer)."""
 
 
 def gate_task(name: str) -> str:
@@ -114,9 +123,9 @@ def select_gate_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: st
                           int(np.count_nonzero(labels > 0)))
 
 
-def _spec_files(prompt_specs: Path, names: Sequence[str]) -> dict[str, Path]:
+def _spec_files(spec_files: Sequence[Path], names: Sequence[str]) -> dict[str, Path]:
     found: dict[str, Path] = {}
-    for file in sorted(Path(prompt_specs).glob("*.yaml")):
+    for file in spec_files:
         spec_name, _, _ = prompts_from_file(file)
         state = next((candidate for candidate in (spec_name, shipped_recognizer_name(spec_name))
                       if candidate in names), file.stem)
@@ -133,13 +142,13 @@ def _subject_texts(file: Path) -> list[str]:
     return subject_prompts(spec)
 
 
-def gate_prompts(name: str, *, prompt_specs: Path, names: Sequence[str],
+def gate_prompts(name: str, *, spec_files: Sequence[Path], names: Sequence[str],
                  source: str = DEFAULT_GATE_PROMPTS) -> tuple[list[str], list[int]]:
     """The prompts and polarities of state ``name``'s gate.
 
     Args:
         name: The state.
-        prompt_specs: The folder of prompt specs (one per state, as for fitting).
+        spec_files: The prompt specs (one per state, as for fitting).
         names: Every state of the patrol (``contrast`` takes the others' subjects).
         source: ``state``, ``subject`` or ``contrast`` (module docstring).
 
@@ -149,9 +158,10 @@ def gate_prompts(name: str, *, prompt_specs: Path, names: Sequence[str],
     if source not in GATE_PROMPT_SOURCES:
         raise DatasetError(f"--gate-prompts {source}: use one of "
                            f"{', '.join(GATE_PROMPT_SOURCES)}")
-    files = _spec_files(prompt_specs, [*names, name])
+    files = _spec_files(spec_files, [*names, name])
     if name not in files:
-        raise DatasetError(f"{prompt_specs}: no prompt spec for the labelled state '{name}'")
+        raise DatasetError(f"no prompt spec for the labelled state '{name}' among "
+                           f"{', '.join(str(file) for file in spec_files)}")
     if source == "state":
         _, texts, _ = prompts_from_file(files[name])
         return list(texts), [1] * len(texts)
@@ -186,9 +196,28 @@ def gate_summary(outcome: FittingOutcome) -> str:
             f"{checked}")
 
 
-def gate_prompt_sets(names: Sequence[str], *, prompt_specs: Path,
+def gate_prompt_sets(names: Sequence[str], *, spec_files: Sequence[Path],
                      source: str = DEFAULT_GATE_PROMPTS
                      ) -> Mapping[str, tuple[list[str], list[int]]]:
     """:func:`gate_prompts` of every state, keyed by its gate task (``<state>_gate``)."""
-    return {gate_task(name): gate_prompts(name, prompt_specs=prompt_specs, names=names,
+    return {gate_task(name): gate_prompts(name, spec_files=spec_files, names=names,
                                           source=source) for name in names}
+
+
+def fit_gate(sims: SimilaritySet, *, methods: Sequence[str], model: ModelRef, seed: int = 0,
+             ga_config: GAConfig | None = None, cv_repeats: int = DEFAULT_CV_REPEATS,
+             source: str = "a similarity set") -> FittingOutcome:
+    """Fit a gate on its similarity set (``<state>_gate``) with the state's methods."""
+    state = sims.task.removesuffix(GATE_SUFFIX)
+    return fit_recognizers(sims, methods=list(methods), model=model, seed=seed,
+                           ga_config=ga_config, cv_repeats=cv_repeats,
+                           source=f"{source}, in view vs not",
+                           default_description=f"whether {state}'s object is in view")
+
+
+def attach_gate(outcome: FittingOutcome, gate: FittingOutcome) -> FittingOutcome:
+    """``outcome`` with the default gate of ``gate`` stored in every method's recognizer."""
+    view_gate = gate_of(gate)
+    return dataclasses.replace(outcome, fitted=tuple(
+        dataclasses.replace(item, recognizer=with_gate(item.recognizer, view_gate))
+        for item in outcome.fitted))

@@ -3,12 +3,16 @@
 Asserts what ``make demo`` shows a user: recognizers fitted on lap 1 of the bag are right on at
 least 90 % of every state's in-view frames of lap 2 replayed through the live node (and the
 stability filter costs at most two changes' worth there while publishing fewer changes); with
+their view gates (fitted on lap 1 too) no state changes while out of view, in-view accuracy
+is no lower than without the gates and every state is right within two frames of coming into
+view; with
 the shipped recognizers on the whole bag, replayed once with ``hysteresis`` and
 ``consecutive_frames: 3`` set, the node's unfiltered decisions (published beside the filtered
 states) are right on most frames where the state is in view, and the node publishes what the
 offline bag evaluation (``clip-state evaluate --bag``) computes for the same frames, matched by
 header stamp: its scores and raw states equal the offline ones without filters, and its
-published states equal the offline ones with the same filters, frame by frame.
+published states and in-view decisions (the shipped recognizers carry render-fitted gates)
+equal the offline ones with the same filters, frame by frame.
 """
 
 from __future__ import annotations
@@ -60,7 +64,7 @@ def stable_demo_run(ros_install):
 @pytest.fixture(scope="module")
 def loop_runs(ros_install, tmp_path_factory):
     """``make demo``'s loop without the shipped comparison: fit on lap 1, replay lap 2 with
-    the filter off, then on."""
+    the filter off, then on, then with the view gates."""
     config = demo.DemoConfig(recognizers=RECOGNIZERS, rate=LOOP_RATE, live=False, build=False,
                              workspace=ros_install.prefix.parents[1])
     fitted = tmp_path_factory.mktemp("fitted")
@@ -96,7 +100,7 @@ def test_recognizers_fitted_on_lap_1_are_right_on_every_state_of_lap_2_through_t
 
     fitted, runs = loop_runs
     truth = load_labels(demo.DEFAULT_LABELS)
-    assert [run.key for run in runs] == ["fitted", "fitted+filter"]
+    assert [run.key for run in runs] == ["fitted", "fitted+filter", "fitted+gate"]
     for name in truth.names:
         assert (fitted / name / f"{name}.yaml").is_file()
         assert (fitted / name / "report.md").is_file()
@@ -113,7 +117,7 @@ def test_recognizers_fitted_on_lap_1_are_right_on_every_state_of_lap_2_through_t
 
 def test_the_filter_costs_at_most_two_changes_on_lap_2_and_publishes_fewer_changes(
         loop_runs):
-    _, (unfiltered, filtered) = loop_runs
+    _, (unfiltered, filtered, _) = loop_runs
     names = list(unfiltered.result.per_state)
     for name in names:
         before, after = unfiltered.result.per_state[name], filtered.result.per_state[name]
@@ -121,6 +125,22 @@ def test_the_filter_costs_at_most_two_changes_on_lap_2_and_publishes_fewer_chang
         assert after.accuracy >= before.accuracy - cost - 1e-9, name
     assert demo.published_changes(filtered.result, names) < \
         demo.published_changes(unfiltered.result, names)
+
+
+def test_with_view_gates_no_state_changes_out_of_view_and_each_is_right_soon_in_view(
+        loop_runs):
+    _, (plain, _, gated) = loop_runs
+    names = list(plain.result.per_state)
+    assert sum(plain.result.views[name].changes_out_of_view for name in names) > 0, (
+        "without gates the states flip out of view: the comparison is vacuous")
+    for name in names:
+        view = gated.result.views[name]
+        assert view.gate is not None, f"{name}: no gate on the fitted recognizer"
+        assert view.changes_out_of_view == 0, name
+        assert gated.result.per_state[name].accuracy >= plain.result.per_state[name].accuracy
+        assert view.frames_to_right and view.worst_frames_to_right is not None
+        assert view.worst_frames_to_right <= demo.GATE_FRAMES_TO_RIGHT, (name, view)
+    assert demo.gate_goal_misses(plain, gated, names) == []
 
 
 def test_the_node_s_unfiltered_decisions_are_accurate_on_every_state(stable_demo_run):
@@ -166,9 +186,16 @@ def test_node_and_offline_evaluation_stabilise_every_frame_alike(stable_demo_run
     assert published_stamps == [frame.stamp_ns for frame in offline_frames], (
         f"the node processed {len(published_stamps)} of {len(offline_frames)} frames, or out "
         "of order; every frame must reach it for the vote counts to match")
+    gated = 0
     for published, expected in zip(stable_demo_run.frames, offline_frames):
         offline_states = dict(zip(stable_offline.names, expected.states))
         assert published.states == offline_states, f"stamp {published.stamp_ns}"
+        offline_views = {name: in_view for name, in_view, margin in zip(
+            stable_offline.names, expected.in_view, expected.gate_margins)
+            if margin is not None}
+        assert published.in_view == offline_views, f"stamp {published.stamp_ns}"
+        gated += len(offline_views)
+    assert gated > 0, "the shipped recognizers carry no gates: the comparison is vacuous"
     assert {name: item.correct for name, item in stable_demo_run.per_state.items()} == {
         name: item.correct for name, item in stable_offline.per_state.items()
         if name in stable_demo_run.per_state}
