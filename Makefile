@@ -91,6 +91,7 @@ bench: $(STAMP) $(TRITON_STAMP)
 
 results: $(STAMP)
 	$(PY) -m clip_state_recognition.fixture.results
+	$(PY) -m clip_state_recognition.fixture.render_gates
 
 fixture-model: $(STAMP)
 	OMP_NUM_THREADS=2 $(PY) -m clip_state_recognition.fixture.train
