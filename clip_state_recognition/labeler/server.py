@@ -108,7 +108,8 @@ class LabelerApp:
             "labels_error": labels_error, "labels": page_labels(truth, start_ns=start),
             "model": self.model,
             "recognizers": [{"name": track.name, "threshold": track.threshold,
-                             "margins": list(track.margins), "decided": list(track.decided)}
+                             "margins": list(track.margins), "decided": list(track.decided),
+                             "gate_margins": list(track.gate_margins)}
                             for track in self.tracks],
         }
 

@@ -143,13 +143,18 @@ class RecognizerTrack:
         name: The recognizer (state) name.
         threshold: ``C_thre``.
         margins: ``e - C_thre`` per frame; ``None`` where the frame did not decode.
-        decided: ``e > C_thre`` per frame (the recognizer's state); ``None`` likewise.
+        decided: The state the node publishes per frame (``e > C_thre``; with a view gate,
+            held at its last in-view value while out of view); ``None`` likewise, or while
+            the object was never in view.
+        gate_margins: The view gate's margin per frame (``> 0``: in view); ``None`` without
+            a gate or where the frame did not decode.
     """
 
     name: str
     threshold: float
     margins: tuple[float | None, ...]
     decided: tuple[bool | None, ...]
+    gate_margins: tuple[float | None, ...] = ()
 
 
 def recognizer_tracks(frames: BagFrames, recognizers: Sequence[Recognizer],
@@ -175,6 +180,7 @@ def recognizer_tracks(frames: BagFrames, recognizers: Sequence[Recognizer],
     seen: dict[int, int] = {}
     rows: list[tuple[float, ...] | None] = [None] * frames.count
     states: list[tuple[bool | None, ...] | None] = [None] * frames.count
+    gates: list[tuple[float | None, ...] | None] = [None] * frames.count
     for decision in decisions:
         occurrence = seen.get(decision.bag_time_ns, 0)
         seen[decision.bag_time_ns] = occurrence + 1
@@ -182,10 +188,12 @@ def recognizer_tracks(frames: BagFrames, recognizers: Sequence[Recognizer],
         if position is not None:
             rows[position] = decision.scores
             states[position] = decision.states
+            gates[position] = decision.gate_margins
     thresholds = [float(value) for value in np.asarray(bank.thresholds)]
     tracks = []
     for column, (name, threshold) in enumerate(zip(bank.names, thresholds, strict=True)):
         margins = tuple(None if row is None else row[column] - threshold for row in rows)
         decided = tuple(None if row is None else row[column] for row in states)
-        tracks.append(RecognizerTrack(name, threshold, margins, decided))
+        gate_margins = tuple(None if row is None else row[column] for row in gates)
+        tracks.append(RecognizerTrack(name, threshold, margins, decided, gate_margins))
     return tracks

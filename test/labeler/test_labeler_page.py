@@ -277,6 +277,10 @@ def test_disagreement_marks_and_accuracy_match_evaluate_bag(start_labeler, demo_
         total_marked += len(expected)
     assert total_marked > 0, "the fixture recognizers get some demo frames wrong"
     assert page.query_selector_all('.lane[data-state="cabinet_door_open"]') == [], "folded"
+    door = next(track for track in tracks if track.name == "door_open")
+    assert any(margin is not None for margin in door.gate_margins), "shipped with a gate"
+    assert page.query_selector_all('.lane[data-state="door_open"] polyline.gate-margin')
+    assert "gate " in page.inner_text("#now-table")
 
     press(page, "5")
     assert page.get_attribute(".lane.selected", "data-state") == "kitchen_clean"

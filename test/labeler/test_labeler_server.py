@@ -293,3 +293,16 @@ def test_cli_refuses_a_broken_labels_file_before_serving(tmp_path, capsys):
     error = capsys.readouterr().err
     assert "clip-state label: error:" in error and "start < end" in error
     assert labels.read_text().endswith("[[2, 1]]\n")
+
+
+def test_session_carries_each_recognizer_s_gate_margin_and_held_value(start_labeler,
+                                                                       demo_labels_copy):
+    from clip_state_recognition.labeler.sources import RecognizerTrack
+
+    margins = tuple([0.1, -0.2] * (FRAMES // 2) + [0.1] * (FRAMES % 2))
+    gates = tuple([0.05, -0.05] * (FRAMES // 2) + [0.05] * (FRAMES % 2))
+    held = tuple([True] * FRAMES)   # out of view (gate <= 0) the state holds its last value
+    labeler = start_labeler(demo_labels_copy, [RecognizerTrack(DOOR, 0.0, margins, held, gates)])
+    _, body, _ = get(labeler.url + "api/session")
+    track, = json.loads(body)["recognizers"]
+    assert track["gate_margins"] == list(gates) and track["decided"] == list(held)

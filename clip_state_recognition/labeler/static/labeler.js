@@ -164,7 +164,8 @@
     for (let i = 0; i < app.n; i += 1) {
       const decided = track.decided[i];
       const label = labelAt(lane, app.times[i]);
-      if (decided === null || label === null) continue;
+      if (label === null || track.margins[i] === null) continue;
+      if (decided === null) { counts.wrong.push(i); if (label > 0) counts.fn += 1; else counts.fp += 1; continue; }
       if (label > 0) { if (decided) counts.tp += 1; else { counts.fn += 1; counts.wrong.push(i); } }
       else if (decided) { counts.fp += 1; counts.wrong.push(i); } else counts.tn += 1;
     }
@@ -225,6 +226,24 @@
       points.push(`${t},${(50 - 42 * m / scale).toFixed(2)}`);
     }
     flush();
+    const gates = track.gate_margins || [];
+    const gateValues = gates.filter((m) => m !== null).map(Math.abs);
+    if (gateValues.length) {
+      // the view gate's margin, dashed, on its own scale (above the middle line: in view)
+      const gateScale = Math.max(...gateValues, 1e-12);
+      for (let i = 0; i < app.n; i += 1) {
+        const m = gates[i];
+        if (m === null) {
+          if (points.length) group.appendChild(svg("polyline", { points: points.join(" "), class: "gate-margin" }));
+          points = [];
+          continue;
+        }
+        const t = (app.times[i] + frameEnd(i)) / 2;
+        points.push(`${t},${(50 - 42 * m / gateScale).toFixed(2)}`);
+      }
+      if (points.length) group.appendChild(svg("polyline", { points: points.join(" "), class: "gate-margin" }));
+      points = [];
+    }
     return group;
   }
   function laneSvg(lane, index) {
@@ -321,9 +340,15 @@
       let decided = "";
       if (track && track.margins[app.cur] !== null) {
         const m = track.margins[app.cur];
-        const wrong = label !== null && track.decided[app.cur] !== label > 0;
-        decided = `<td class="${wrong ? "wrong" : ""}">${track.decided[app.cur] ? "true" : "false"}` +
-          ` <span class="muted">(${m >= 0 ? "+" : ""}${m.toFixed(4)})</span></td>`;
+        const state = track.decided[app.cur];
+        const wrong = label !== null && state !== label > 0;
+        const gate = (track.gate_margins || [])[app.cur];
+        const held = gate !== undefined && gate !== null && gate <= 0;
+        const shown = state === null ? "unknown" : state ? "true" : "false";
+        const gateText = gate === undefined || gate === null ? ""
+          : ` <span class="muted">gate ${gate >= 0 ? "+" : ""}${gate.toFixed(4)}</span>`;
+        decided = `<td class="${wrong ? "wrong" : ""}">${shown}${held ? " (held)" : ""}` +
+          ` <span class="muted">(${m >= 0 ? "+" : ""}${m.toFixed(4)})</span>${gateText}</td>`;
       } else decided = "<td></td>";
       return `<tr><td>${escapeHtml(lane.name)}</td><td><span class="swatch ${klass}"></span>${text}</td>${decided}</tr>`;
     }).join("");
