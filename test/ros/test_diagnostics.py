@@ -125,7 +125,19 @@ def test_node_diagnostics_list_input_model_then_every_recognizer():
     recognizer = array.status[2]
     assert recognizer.message == "true"
     assert values(recognizer) == {"state": "true", "raw_state": "false", "score": "0.31",
-                                  "threshold": "0.3", "margin": "0.01", "age_s": "0.123"}
+                                  "threshold": "0.3", "margin": "0.01", "age_s": "0.123",
+                                  "in_view": "true", "in_view_age_s": "n/a",
+                                  "gate_margin": "n/a"}
+
+
+def test_a_gated_recognizer_s_diagnostics_say_out_of_view_and_since_when():
+    held = RecognizerSnapshot(name="door_open", state=None, raw_state=True, score=0.31,
+                              threshold=0.3, margin=0.01, age_s=0.1, in_view=False,
+                              gated=True, in_view_age_s=None, gate_margin=-0.02)
+    status = diagnostics.recognizer_status(held, node_name=NODE, topic=TOPIC)
+    assert status.message == "unknown"
+    assert values(status)["in_view"] == "false" and values(status)["gate_margin"] == "-0.02"
+    assert values(status)["state"] == "n/a" and values(status)["in_view_age_s"] == "n/a"
 
 
 def test_frame_states_copy_the_header_and_skip_recognizers_without_publishers():
