@@ -57,8 +57,10 @@ def export_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], fol
         source = ensure_onnx(cache, embedder.model.visual, embedder.image_size, precision)
         shutil.copyfile(source, folder / image_file_for(precision))
         parity[f"onnxruntime {precision}"] = choice.parity.min_cosine
-    prompts = list(dict.fromkeys(prompt.text for recognizer in recognizers
-                                 for prompt in recognizer.prompts))
+    prompts = list(dict.fromkeys(
+        prompt.text for recognizer in recognizers
+        for prompt in (*recognizer.prompts,
+                       *(recognizer.gate.prompts if recognizer.gate is not None else ()))))
     np.savez(folder / TEXT_EMBEDDINGS, prompts=np.asarray(prompts, dtype=str),
              embeddings=embedder.embed_texts(prompts).astype(np.float32))
     ref = embedder.model_ref
