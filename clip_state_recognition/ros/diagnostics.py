@@ -18,6 +18,7 @@ publishes, so every status is tested without a running node.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -150,8 +151,8 @@ def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[b
         states: The published states after the view gate and stability filtering, in the same
             order (``None``: never in view).
         views: Per recognizer, its view on this frame: each status then carries
-            ``in_view``, ``in_view_age_s`` (at ``now_s``, the views' clock) and
-            ``gate_margin`` (``n/a`` without a gate).
+            ``in_view``, ``in_view_age_s`` (at ``now_s``, default now on the monotonic clock
+            the node's views are timed with) and ``gate_margin`` (``n/a`` without a gate).
         names: Only these recognizers (those with publishers); ``None`` for all.
         camera: The camera of a multi-camera node: every status then ends with a ``camera``
             value naming it.
@@ -165,10 +166,10 @@ def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[b
                                   threshold=result.threshold, margin=result.margin)
         if views is not None:
             view = views[index]
-            values += _view_values(in_view=view.in_view,
-                                   in_view_age_s=view.age_s(now_s) if now_s is not None
-                                   else (0.0 if view.in_view else None),
-                                   gate_margin=view.gate_margin)
+            values += _view_values(
+                in_view=view.in_view,
+                in_view_age_s=view.age_s(time.monotonic() if now_s is None else now_s),
+                gate_margin=view.gate_margin)
         array.status.append(DiagnosticStatus(
             level=DiagnosticStatus.OK, name=result.name, message=state_text(state),
             hardware_id=header.frame_id,
