@@ -163,6 +163,7 @@ class StatsSnapshot:
             full socket buffers.
         recent_received: Messages published to the node in the recent window.
         recent_lost_in_transport: Of those, lost in transport.
+        reused: Of ``processed``, frames that had not changed and reused the last embedding.
     """
 
     received: int
@@ -183,6 +184,7 @@ class StatsSnapshot:
     lost_in_transport: int = 0
     recent_received: int = 0
     recent_lost_in_transport: int = 0
+    reused: int = 0
 
     @property
     def recent_transport_loss(self) -> float:
@@ -205,6 +207,7 @@ class RuntimeStats:
         self._score: deque[float] = deque(maxlen=latency_window)
         self._received = 0
         self._processed = 0
+        self._reused = 0
         self._skipped_busy = 0
         self._lost_in_transport = 0
         self._failed = 0
@@ -251,11 +254,13 @@ class RuntimeStats:
     def record_processed(self, now: float, *, received_at: float, compute_s: float,
                          results: Sequence[StateResult], states: Sequence[bool | None],
                          views: Sequence[ViewState] | None = None,
-                         score_s: float = 0.0) -> None:
+                         score_s: float = 0.0, reused: bool = False) -> None:
         """One frame was published: its results, the published (stabilised, held) states,
-        their views (``now`` is on the clock the views' times are), timings."""
+        their views (``now`` is on the clock the views' times are), timings, and whether it
+        reused the last embedding."""
         with self._lock:
             self._processed += 1
+            self._reused += int(reused)
             self._output.record(now)
             self._latencies.append(now - received_at)
             self._compute.append(compute_s)
@@ -287,7 +292,7 @@ class RuntimeStats:
                     gate_margin=None if view is None else view.gate_margin)
                 for name, (result, state, when, view) in self._last.items())
             return StatsSnapshot(
-                received=self._received, processed=self._processed,
+                received=self._received, processed=self._processed, reused=self._reused,
                 dropped=self._skipped_busy + self._lost_in_transport,
                 bad=sum(self._bad.values()), bad_by_field=dict(self._bad),
                 failed=self._failed,

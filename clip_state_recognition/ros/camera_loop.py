@@ -97,7 +97,8 @@ class CameraLoop(FrameLoop):
                                           compute_s=processed.compute_s,
                                           score_s=processed.score_s,
                                           results=processed.results, states=processed.states,
-                                          views=processed.views)
+                                          views=processed.views,
+                                          reused=processed.reused)
         name, processed = next(iter(batch.processed.items()))
         self._waiters.answer(self.batches, frames[name].message.header, processed.results,
                              processed.states, views=processed.views, camera=name)

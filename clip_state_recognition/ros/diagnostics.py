@@ -221,6 +221,7 @@ def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message
               key_value("processed_rate_hz", round(snapshot.processed_rate_hz, 3)),
               key_value("frames_received", snapshot.received),
               key_value("frames_processed", snapshot.processed),
+              key_value("frames_reused", snapshot.reused),
               key_value("frames_dropped", snapshot.dropped),
               key_value("frames_skipped_busy", snapshot.skipped_busy),
               key_value("frames_lost_in_transport", snapshot.lost_in_transport),

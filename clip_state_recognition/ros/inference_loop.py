@@ -182,6 +182,6 @@ class InferenceLoop(FrameLoop):
                                      compute_s=processed.compute_s,
                                      score_s=processed.score_s,
                                      results=processed.results, states=processed.states,
-                                     views=processed.views)
+                                     views=processed.views, reused=processed.reused)
         self._waiters.answer(frame.sequence, frame.message.header, processed.results,
                              processed.states, views=processed.views)

@@ -24,6 +24,9 @@ from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
 
 from clip_state_recognition.core.encoders import DEFAULT_BACKEND
+from clip_state_recognition.core.frame_reuse import DEFAULT_MAX_AGE_S as DEFAULT_REUSE_MAX_AGE_S
+from clip_state_recognition.core.frame_reuse import DEFAULT_THRESHOLD as DEFAULT_REUSE_THRESHOLD
+from clip_state_recognition.core.frame_reuse import ReuseConfig
 from clip_state_recognition.core.encoders.selection import DEFAULT_PRECISION
 from clip_state_recognition.core.encoders.selection import PRECISIONS as SELECTABLE_PRECISIONS
 from clip_state_recognition.core.model_spec import (
@@ -198,6 +201,14 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
     ("max_rate_hz", 0.0, descriptor(
         "Process at most this many frames per second (0: as fast as the model goes).",
         float_range=(0.0, 1000.0))),
+    ("reuse_threshold", DEFAULT_REUSE_THRESHOLD, descriptor(
+        "A frame whose 32x24 grey thumbnail differs from the last embedded frame's by at most "
+        "this mean absolute grey level (0-255) reuses that embedding instead of running the "
+        "encoder (0: off). The default lets sensor noise through (sigma 4: 0.12) and no step "
+        "of the demo patrol (at least 0.56).", float_range=(0.0, 255.0))),
+    ("reuse_max_age_s", DEFAULT_REUSE_MAX_AGE_S, descriptor(
+        "An embedding is reused for at most this long, then the next frame is embedded "
+        "anyway (0: no limit).", float_range=(0.0, 3600.0))),
     ("state_prefix", "/state", descriptor(
         "States are published on <state_prefix>/<name>." + RESTART, read_only=True)),
     ("publish_scores", True, descriptor(
@@ -364,6 +375,16 @@ def stability_settings(node: Node, names: Sequence[str]
                 stability_parameter(name, "consecutive_frames")).value))
         for name in names if node.has_parameter(stability_parameter(name, "consecutive_frames"))}
     return default, overrides
+
+
+REUSE_PARAMETERS = ("reuse_threshold", "reuse_max_age_s")
+"""The parameters of :func:`reuse_config` (applied to the running pipeline when set)."""
+
+
+def reuse_config(node: Node) -> ReuseConfig:
+    """When an unchanged frame reuses the last embedding (``reuse_*`` parameters)."""
+    return ReuseConfig(threshold=float(node.get_parameter("reuse_threshold").value),
+                       max_age_s=float(node.get_parameter("reuse_max_age_s").value))
 
 
 def is_stability_parameter(name: str) -> bool:

@@ -175,6 +175,12 @@ class RecognitionSlot:
             default, overrides = parameters.stability_settings(self._node, pipeline.bank.names)
             pipeline.configure_stability(default, overrides)
 
+    def configure_reuse(self) -> None:
+        """Apply the ``reuse_*`` parameters to the running pipeline."""
+        pipeline = self.pipeline
+        if pipeline is not None:
+            pipeline.configure_reuse(parameters.reuse_config(self._node))
+
     def recognizers_problem(self, values: list[str]) -> str | None:
         """Why a new ``recognizers`` value would load nothing (``None``: it loads).
 
@@ -231,11 +237,14 @@ class RecognitionSlot:
         """Start scoring with ``embedder`` and ``bank`` (under the lock)."""
         self.embedder = embedder
         self.summary = summary = encoder_summary(embedder, self._options)
+        reuse = parameters.reuse_config(self._node)
         if self._cameras:
             self.pipeline = CameraBatchPipeline(
-                embedder, bank, cameras=[camera.camera for camera in self._cameras])
+                embedder, bank, cameras=[camera.camera for camera in self._cameras],
+                reuse=reuse)
         else:
-            self.pipeline = FramePipeline(embedder, bank, filters=StateFilterBank())
+            self.pipeline = FramePipeline(embedder, bank, filters=StateFilterBank(),
+                                          reuse=reuse)
         self._apply(bank)
         self._log.info(running_line(embedder, bank, summary))
 

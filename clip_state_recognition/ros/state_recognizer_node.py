@@ -246,6 +246,8 @@ class StateRecognizerNode(LifecycleNode):
                 limiter.max_rate_hz = rate
         if any(parameters.is_stability_parameter(name) for name in names):
             self._slot.configure_stability()
+        if names & set(parameters.REUSE_PARAMETERS):
+            self._slot.configure_reuse()
         if "recognizers" in names and self._slot.pipeline is not None:
             success, message = self._slot.reload()
             if not success:

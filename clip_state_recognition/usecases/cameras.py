@@ -31,6 +31,7 @@ import numpy as np
 
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedders import ImageEmbedder
+from clip_state_recognition.core.frame_reuse import FrameReuse, ReuseConfig
 from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.core.stability import StabilityConfig, StateFilterBank
 from clip_state_recognition.errors import ClipStateError, ImageDecodeError
@@ -145,14 +146,21 @@ class CameraBatchPipeline:
         embedder: The image embedder (its ``embed_images`` takes a batch in one pass).
         bank: The recognizers to score.
         cameras: The camera names; each gets its own :class:`StateFilterBank`.
+        reuse: When a camera's unchanged frame reuses its last embedding (default: on).
     """
 
     def __init__(self, embedder: ImageEmbedder, bank: RecognizerBank, *,
-                 cameras: Sequence[str]):
+                 cameras: Sequence[str], reuse: ReuseConfig | None = None):
         self._embedder = embedder
         self._bank = bank
         self._filters = {camera: StateFilterBank() for camera in cameras}
+        self._reuse = {camera: FrameReuse(reuse) for camera in cameras}
         self._lock = threading.Lock()
+
+    def configure_reuse(self, config: ReuseConfig) -> None:
+        """Change when frames reuse their camera's last embedding."""
+        with self._lock:
+            self._reuse = {camera: FrameReuse(config) for camera in self._reuse}
 
     @property
     def bank(self) -> RecognizerBank:
@@ -200,7 +208,20 @@ class CameraBatchPipeline:
             return batch
         cameras = list(images)
         started = time.perf_counter()
-        embeddings = self._embedder.embed_images([images[camera] for camera in cameras])
+        reuse, now = self._reuse, time.monotonic()
+        kept: dict[str, np.ndarray] = {}
+        thumbnails: dict[str, np.ndarray | None] = {}
+        for camera in cameras:
+            found, thumbnails[camera] = reuse[camera].lookup(images[camera], now_s=now)
+            if found is not None:
+                kept[camera] = found
+        fresh = [camera for camera in cameras if camera not in kept]
+        if fresh:
+            rows = self._embedder.embed_images([images[camera] for camera in fresh])
+            for camera, row in zip(fresh, rows):
+                reuse[camera].remember(thumbnails[camera], row, now_s=now)
+                kept[camera] = row
+        embeddings = np.stack([kept[camera] for camera in cameras])
         embedded = time.perf_counter()
         with self._lock:
             scored = score_camera_embeddings(cameras, embeddings, bank=self._bank,
@@ -214,5 +235,5 @@ class CameraBatchPipeline:
                 results=frame.results, states=frame.states, views=frame.views,
                 decode_s=decode_s[camera],
                 embed_s=batch.embed_s, score_s=score_s,
-                shape=(int(image.shape[0]), int(image.shape[1])))
+                shape=(int(image.shape[0]), int(image.shape[1])), reused=camera not in fresh)
         return batch

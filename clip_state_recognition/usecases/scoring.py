@@ -30,6 +30,7 @@ import numpy as np
 
 from clip_state_recognition.core.bank import RecognizerBank, StateResult
 from clip_state_recognition.core.embedders import ImageEmbedder
+from clip_state_recognition.core.frame_reuse import FrameReuse, ReuseConfig
 from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.core.stability import StabilityConfig, StateFilterBank
 from clip_state_recognition.core.view_gate import ViewState
@@ -143,6 +144,8 @@ class ProcessedFrame:
         embed_s: Time spent in the image encoder.
         score_s: Time spent scoring every recognizer and filtering.
         shape: ``(height, width)`` of the decoded frame.
+        reused: The frame had not changed since the last embedded one, whose embedding it
+            reused (``core/frame_reuse.py``); ``embed_s`` is then the comparison's time.
     """
 
     results: tuple[StateResult, ...]
@@ -152,6 +155,7 @@ class ProcessedFrame:
     embed_s: float
     score_s: float
     shape: tuple[int, int]
+    reused: bool = False
 
     @property
     def compute_s(self) -> float:
@@ -166,14 +170,21 @@ class FramePipeline:
         embedder: The image embedder (``ClipEmbedder``).
         bank: The recognizers to score.
         filters: One stability filter per recognizer name.
+        reuse: When an unchanged frame reuses the last embedding (default: on).
     """
 
     def __init__(self, embedder: ImageEmbedder, bank: RecognizerBank, *,
-                 filters: StateFilterBank | None = None):
+                 filters: StateFilterBank | None = None, reuse: ReuseConfig | None = None):
         self._embedder = embedder
         self._bank = bank
         self._filters = filters or StateFilterBank()
+        self._reuse = FrameReuse(reuse)
         self._lock = threading.Lock()
+
+    def configure_reuse(self, config: ReuseConfig) -> None:
+        """Change when frames reuse the last embedding (the next frame is embedded)."""
+        with self._lock:
+            self._reuse = FrameReuse(config)
 
     @property
     def bank(self) -> RecognizerBank:
@@ -208,7 +219,12 @@ class FramePipeline:
     def process_image(self, image: np.ndarray, *, decode_s: float = 0.0) -> ProcessedFrame:
         """Embed one decoded frame and decide every recognizer's state."""
         started = time.perf_counter()
-        embedding = self._embedder.embed_image(image)
+        reuse = self._reuse
+        embedding, small = reuse.lookup(image, now_s=time.monotonic())
+        reused = embedding is not None
+        if embedding is None:
+            embedding = self._embedder.embed_image(image)
+            reuse.remember(small, embedding, now_s=time.monotonic())
         embedded = time.perf_counter()
         with self._lock:
             scored_frame, = score_embeddings(np.asarray(embedding)[np.newaxis, :],
@@ -217,7 +233,8 @@ class FramePipeline:
         return ProcessedFrame(results=scored_frame.results, states=scored_frame.states,
                               views=scored_frame.views, decode_s=decode_s,
                               embed_s=embedded - started, score_s=scored - embedded,
-                              shape=(int(image.shape[0]), int(image.shape[1])))
+                              shape=(int(image.shape[0]), int(image.shape[1])),
+                              reused=reused)
 
     def process(self, message: Any, *, source: str | None = None) -> ProcessedFrame:
         """Decode, embed and score one message.
