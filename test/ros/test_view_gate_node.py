@@ -193,14 +193,18 @@ def test_recognize_and_diagnostics_carry_in_view_and_its_age(harness):
     assert answer["light_on"]["in_view"] is True and answer["light_on"]["gate_margin"] is None
 
     def door_status():
+        # /diagnostics comes once a second: wait for one made after the door was last seen
         for array in reversed(list(harness.diagnostics)):
             for item in array.status:
-                if item.name == f"{SINGLE}: door_open":
+                if item.name == f"{SINGLE}: door_open" \
+                        and values_of(item)["in_view_age_s"] != "n/a":
                     return item
         return None
     diagnosed = harness.helper.wait_for(door_status, 15, what="the door's /diagnostics status")
     assert values_of(diagnosed)["in_view"] == "false"
     assert float(values_of(diagnosed)["in_view_age_s"]) > 0
+    assert diagnosed.message == ("true" if harness.scene.expected("a")["door_open"][0]
+                                 else "false")
 
 
 def test_back_in_view_the_state_is_decided_again_at_once(harness):
@@ -208,7 +212,7 @@ def test_back_in_view_the_state_is_decided_again_at_once(harness):
     in_view = harness.listen("/state/door_open/in_view")
     array = harness.send(TOPIC, "a")
     assert values_of(status(array, "door_open"))["in_view"] == "true"
-    assert values_of(status(array, "door_open"))["in_view_age_s"] == "0.0"
+    assert float(values_of(status(array, "door_open"))["in_view_age_s"]) < 0.5   # this frame
     harness.helper.wait_for(lambda: in_view[-1].data is True, 10, what="in_view true")
     count = len(door)
     harness.send(TOPIC, "a")
