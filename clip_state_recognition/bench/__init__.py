@@ -8,4 +8,4 @@ file is not edited by hand.
 """
 
 SECTIONS: tuple[str, ...] = ("ga", "embedding", "encoders", "bundle", "optimizers", "lp_step",
-                            "node", "node_backends", "cameras", "triton")
+                            "node", "node_backends", "node_reuse", "cameras", "triton")

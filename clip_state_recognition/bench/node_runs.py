@@ -78,8 +78,13 @@ def write_recognizers(folder: Path, spec: ModelSpec, count: int) -> list[Path]:
 
 
 def model_arguments(spec: ModelSpec, recognizers: Sequence[Path]) -> list[str]:
-    """ROS arguments for a node on ``spec`` with ``recognizers`` and reliable image QoS."""
-    arguments = ["-p", "image_reliability:=reliable",
+    """ROS arguments for a node on ``spec`` with ``recognizers`` and reliable image QoS.
+
+    Frame reuse is off (``reuse_threshold:=0.0``): the benchmarks publish one frame again and
+    again to measure the encoder, which reuse would skip (the ``node_reuse`` section turns
+    it back on).
+    """
+    arguments = ["-p", "image_reliability:=reliable", "-p", "reuse_threshold:=0.0",
                  "-p", "recognizers:=[" + ",".join(f"'{p}'" for p in recognizers) + "]",
                  "-p", f"model_name:={spec.name}",
                  "-p", f"model_pretrained:={spec.pretrained or 'none'}"]

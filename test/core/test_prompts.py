@@ -217,6 +217,8 @@ def test_the_format_documentation_examples_are_valid() -> None:
     recognizer = loads_recognizer(blocks[0], source="RECOGNIZER_FORMAT.md")
     assert recognizer.name == "door_open" and recognizer.fitted
     assert recognizer.model.weights_sha256 is not None
+    # blocks[1] is the gate section's excerpt ("... as above ..."), not a whole file.
+    blocks = [block for block in blocks if "# ... model, threshold" not in block]
     spec_file = loads_prompt_spec(blocks[1], source="RECOGNIZER_FORMAT.md")
     assert spec_file == load_prompt_spec(SPECS / "room_door_open.yaml")
     listing = re.search(r"10 prompts per state:\n\n```\n(.*?)```", doc, re.S).group(1)

@@ -44,9 +44,11 @@ LOOP_RATE = 2.0
 
 FIXTURE = ModelSpec.fixture()
 RECOGNIZERS = demo.DEFAULT_RECOGNIZERS
-pytestmark = pytest.mark.skipif(
+# Slow: three whole-bag replays through the node, about 3.5 min on an AVX2-only 2-core VM;
+# `make test-slow` (which .ci/run runs) keeps them.
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(
     FIXTURE.weights_path() is None or not any(RECOGNIZERS.glob("*.yaml")),
-    reason="the fixture model or recognizers/fixture/ is missing (make fixture-model)")
+    reason="the fixture model or recognizers/fixture/ is missing (make fixture-model)")]
 
 
 @pytest.fixture(scope="module")
