@@ -169,7 +169,7 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
                                 backend=options.backend, threads=options.encoder_threads,
                                 cache_dir=options.cache_dir,
                                 parity_recognizers=parity_recognizers,
-                                check_frames=check_frames)
+                                check_frames=check_frames, keep_image_tower=False)
     for warning in caught:
         if issubclass(warning.category, EncoderFallbackWarning):
             warn(str(warning.message))
