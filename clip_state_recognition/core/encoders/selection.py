@@ -177,21 +177,17 @@ def candidates_for(backend: str, precision: str, *, judged: bool = True
     recognizers judge the parity check (``judged``): an embedding cosine alone does not
     tell whether decisions flip. torch is listed at fp32 only.
     """
-    backends = [backend] if backend != "auto" else ["torch", *EXPORTED_BACKENDS]
+    names = [backend] if backend != "auto" else [
+        "torch", *(name for name in EXPORTED_BACKENDS if backend_installed(name))]
     pairs = []
-    for name in backends:
-        if name != "torch" and not backend_installed(name) and backend == "auto":
-            continue
-        if precision != "auto":
-            if precision in BACKEND_PRECISIONS[name] and (name != "torch" or
-                                                          precision == "fp32"):
-                pairs.append((name, precision))
-            continue
-        for option in BACKEND_PRECISIONS[name]:
-            reduced = judged and name != "torch"
-            if option == "fp32" or (reduced and option == "int8") or (
-                    reduced and option == "bf16" and cpu_features().bf16_native):
-                pairs.append((name, option))
+    for name in names:
+        for option in BACKEND_PRECISIONS[name] if precision == "auto" else (precision,):
+            if option not in BACKEND_PRECISIONS[name] or (name == "torch" and option != "fp32"):
+                continue
+            native = option == "int8" or (option == "bf16" and cpu_features().bf16_native)
+            if precision == "auto" and option != "fp32" and not (judged and native):
+                continue
+            pairs.append((name, option))
     return pairs
 
 
