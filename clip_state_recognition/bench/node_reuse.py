@@ -4,9 +4,9 @@ Two ``state_recognizer`` processes, ViT-B-32 (random weights), one recognizer, t
 encoder defaults (``backend`` and ``precision`` ``auto``) and ``threads``; one with frame reuse
 at its defaults (``reuse_threshold`` 0.4, ``reuse_max_age_s`` 2), one with it off. Each gets,
 one node at a time and in turn over the rounds, 640x480 and 1920x1080 rgb8 frames at 30 Hz
-of two kinds: a *moving* scene (a new frame every message) and a *static* one (one scene
-with fresh sensor noise of sigma 4 grey levels on every message). Measured per node and
-scene: CPU-seconds per second of stream (every thread of its process), frames published per
+of two kinds: a *moving* scene (a different rendered room every message) and a *static* one
+(one rendered room), both with fresh sensor noise of sigma 4 grey levels on every message.
+Measured per node and scene: CPU-seconds per second of stream (every thread of its process), frames published per
 second, and the share of frames the node reports reused (``frames_reused`` in
 ``/diagnostics``).
 """
@@ -22,7 +22,6 @@ from typing import Any
 
 import numpy as np
 
-from clip_state_recognition.bench.embedding import photo_like_frame
 from clip_state_recognition.bench.node import INPUT_RATE_HZ, SIZES
 from clip_state_recognition.bench.node_runs import (cpu_seconds, image_message,
                                                     measure_in_work_folder, model_arguments,
@@ -31,6 +30,7 @@ from clip_state_recognition.bench.node_runs import (cpu_seconds, image_message,
 from clip_state_recognition.core.encoders import default_threads
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.model_spec import ModelSpec
+from clip_state_recognition.fixture.families import FAMILIES, render_frame
 from clip_state_recognition.ros.spinning_node import SpinningNode
 
 NOISE_SIGMA = 4.0
@@ -77,11 +77,13 @@ class _Bench(SpinningNode):
 
 
 def _messages(height: int, width: int, *, static: bool) -> list[Any]:
+    """Rendered rooms: one scene again (static) or a different scene every message."""
     rng = np.random.default_rng(7)
-    scene = photo_like_frame(height, width, seed=1).astype(np.float32)
     frames = []
     for index in range(MESSAGES_PER_KIND):
-        base = scene if static else photo_like_frame(height, width, seed=100 + index)
+        chosen = 0 if static else index
+        base = render_frame(FAMILIES[chosen % len(FAMILIES)], chosen % 2 == 0, seed=chosen,
+                            width=width, height=height).astype(np.float32)
         noisy = np.round(base + rng.normal(0, NOISE_SIGMA, base.shape))
         frames.append(image_message(np.clip(noisy, 0, 255).astype(np.uint8)))
     return frames

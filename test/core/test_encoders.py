@@ -355,8 +355,9 @@ def test_evaluate_on_the_demo_bag_with_onnxruntime_publishes_torchs_decisions(
         out = tmp_path / f"{backend}.json"
         code = main(["evaluate", "--bag", str(DEMO_BAG), "--labels", str(labels),
                      "--recognizers", str(FIXTURE_RECOGNIZERS), "--model-config",
-                     str(FIXTURE_DIR), "--device", "cpu", "--backend", backend, "--threads",
-                     "1", "--cache-dir", str(cache_dir), "--json", str(out)])
+                     str(FIXTURE_DIR), "--device", "cpu", "--backend", backend,
+                     "--precision", "fp32", "--threads", "1", "--cache-dir", str(cache_dir),
+                     "--json", str(out)])
         assert code == 0
         results[backend] = json.loads(out.read_text())
     torch_frames, ort_frames = results["torch"]["frames"], results["onnxruntime"]["frames"]

@@ -65,7 +65,7 @@ def _assert_same_decisions(run, offline) -> None:
 
 def test_onnxruntime_node_decides_the_demo_bag_like_torch(ros_install, torch_offline,
                                                           tmp_path: Path):
-    run, log = _run_demo(ros_install, "backend:=onnxruntime",
+    run, log = _run_demo(ros_install, "backend:=onnxruntime", "precision:=fp32",
                          f"encoder_cache_dir:={tmp_path / 'cache'}", "threads:=1")
     assert "backend onnxruntime fp32, 1 thread(s)" in log, log[-2000:]
     assert "not used, running torch fp32 instead" not in log
