@@ -6,8 +6,8 @@ at its defaults (``reuse_threshold`` 0.4, ``reuse_max_age_s`` 2), one with it of
 one node at a time and in turn over the rounds, 640x480 and 1920x1080 rgb8 frames at 30 Hz
 of two kinds: a *moving* scene (a different rendered room every message) and a *static* one
 (one rendered room), both with fresh sensor noise of sigma 4 grey levels on every message.
-Measured per node and scene: CPU-seconds per second of stream (every thread of its process), frames published per
-second, and the share of frames the node reports reused (``frames_reused`` in
+Measured per node and scene: CPU-seconds per second of stream (every thread of its
+process), frames published per second, and the share of frames the node reports reused (``frames_reused`` in
 ``/diagnostics``).
 """
 
