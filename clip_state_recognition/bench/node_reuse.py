@@ -7,8 +7,8 @@ one node at a time and in turn over the rounds, 640x480 and 1920x1080 rgb8 frame
 of two kinds: a *moving* scene (a different rendered room every message) and a *static* one
 (one rendered room), both with fresh sensor noise of sigma 4 grey levels on every message.
 Measured per node and scene: CPU-seconds per second of stream (every thread of its
-process), frames published per second, and the share of frames the node reports reused (``frames_reused`` in
-``/diagnostics``).
+process), frames published per second, and the share of frames the node reports reused
+(``frames_reused`` in ``/diagnostics``).
 """
 
 from __future__ import annotations
