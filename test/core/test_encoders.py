@@ -175,7 +175,7 @@ def test_bf16_without_bf16_instructions_is_refused_before_any_export(tmp_path: P
     with pytest.warns(EncoderFallbackWarning, match=r"refused before export: .* has no bf16 "
                       r"instructions \(amx_bf16 or avx512_bf16\)") as caught:
         embedder = make("openvino", "bf16", tmp_path)
-    assert len(caught) == 1
+    assert len(fallback_messages(caught.list)) == 1
     assert (embedder.backend, embedder.precision) == ("openvino", "fp32")
     cache = encoder_cache_for(ModelSpec.fixture(), (64, 64), tmp_path)
     assert not cache.openvino_blobs("bf16").exists()
