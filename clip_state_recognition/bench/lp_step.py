@@ -1,6 +1,6 @@
 """Benchmark: fast mode's E2 linear-programme step, HiGHS against the hand-written simplex.
 
-Fast mode's LP step (:func:`~clip_state_recognition.offline.optimizer.fast._lp_candidates`)
+Fast mode's LP step (:func:`~clip_state_recognition.offline.optimizer.lp_step._lp_candidates`)
 solves E2's linear programme with :func:`scipy.optimize.linprog` (HiGHS). Until issue 9 it
 ran a dense tableau simplex written in this project; :func:`tableau_simplex_max` keeps that
 solver here only as this benchmark's baseline. For the same synthetic tasks as
@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from clip_state_recognition.bench import synthetic
 from clip_state_recognition.core import method
-from clip_state_recognition.offline.optimizer import fast
+from clip_state_recognition.offline.optimizer import fast, lp_step
 
 IMAGE_COUNTS = (20, 80)
 PROMPT_COUNTS = (8, 16, 32, 64)
@@ -97,11 +97,11 @@ class StepComparison:
 
 def _best_after_step(
     starts: NDArray[np.float64], sims: NDArray[np.float64], labels: NDArray[np.int64],
-    solve: fast.LinearProgramSolver,
+    solve: lp_step.LinearProgramSolver,
 ) -> tuple[float, float]:
     """Best reference E2 fitness over the LP candidates of every start, and the seconds."""
     started = time.perf_counter()
-    candidate_sets = [fast._lp_candidates(start, sims, labels, solve=solve) for start in starts]
+    candidate_sets = [lp_step._lp_candidates(start, sims, labels, solve=solve) for start in starts]
     seconds = time.perf_counter() - started
     best = max(method.fitness(sims, labels, candidate, "E2")
                for candidates in candidate_sets for candidate in candidates)
@@ -119,8 +119,8 @@ def compare(images: int, prompts: int) -> StepComparison:
                         for seed in range(START_COUNT)])
     start_fitness = max(method.fitness(sims, labels, start, "E2") for start in starts)
     simplex_step, simplex_step_s = _best_after_step(starts, sims, labels, tableau_simplex_max)
-    highs_step, highs_step_s = _best_after_step(starts, sims, labels, fast.linprog_max)
-    with mock.patch.object(fast, "linprog_max", tableau_simplex_max):
+    highs_step, highs_step_s = _best_after_step(starts, sims, labels, lp_step.linprog_max)
+    with mock.patch.object(lp_step, "linprog_max", tableau_simplex_max):
         simplex_run = fast.optimize_fast(sims, labels, kind="E2", seed=RUN_SEED)
     highs_run = fast.optimize_fast(sims, labels, kind="E2", seed=RUN_SEED)
     return StepComparison(
@@ -143,7 +143,7 @@ def run(*, quick: bool) -> str:
         "",
         f"Synthetic `{TASK_FAMILY}` task, seed {TASK_SEED}. *Step*: from the best points of "
         f"{START_COUNT} short GA runs (10 generations, no local search), fast mode's LP step "
-        "(`fast._lp_candidates`) with the old dense tableau simplex (Bland's rule, kept in "
+        "(`lp_step._lp_candidates`) with the old dense tableau simplex (Bland's rule, kept in "
         "`bench/lp_step.py` as the baseline) and with `scipy.optimize.linprog` "
         "(`method=\"highs\"`); the best E2 fitness (`method.fitness`) over its candidates and "
         "the solver time for all starts. *Run*: the whole `optimize_fast` E2 run with each "

@@ -9,6 +9,7 @@ from clip_state_recognition.core import method
 from clip_state_recognition.bench import synthetic
 from clip_state_recognition.errors import OptimizationError
 from clip_state_recognition.offline.optimizer import fast
+from clip_state_recognition.offline.optimizer import population as vectorised
 from clip_state_recognition.offline.optimizer.paper import GAConfig, optimize_paper
 
 
@@ -34,14 +35,14 @@ def test_population_thresholds_equal_algorithm_1_bit_for_bit(ties, labels_case, 
     labels = LABEL_CASES[labels_case](rng, count)
     e = random_scores(rng, 40, count, ties=ties)
     expected = np.array([method.calc_threshold(row, labels) for row in e])
-    np.testing.assert_array_equal(fast.population_thresholds(e, labels), expected)
+    np.testing.assert_array_equal(vectorised.population_thresholds(e, labels), expected)
 
 
 def test_population_thresholds_handle_constant_and_fully_tied_rows():
     labels = np.array([1, -1, 1, -1, -1])
     e = np.array([[0.3] * 5, [0.1, 0.1, 0.2, 0.2, 0.2], [0.5, 0.4, 0.3, 0.2, 0.1]])
     expected = [method.calc_threshold(row, labels) for row in e]
-    np.testing.assert_array_equal(fast.population_thresholds(e, labels), expected)
+    np.testing.assert_array_equal(vectorised.population_thresholds(e, labels), expected)
 
 
 @pytest.mark.parametrize("kind", method.FITNESS_KINDS)
@@ -52,7 +53,7 @@ def test_fitness_from_scores_equals_reference(kind, ties, labels_case):
     labels = LABEL_CASES[labels_case](rng, 20)
     e = random_scores(rng, 30, 20, ties=ties)
     expected = np.array([method.fitness_from_scores(row, labels, kind) for row in e])
-    got = fast.population_fitness_from_scores(e, labels, kind)
+    got = vectorised.population_fitness_from_scores(e, labels, kind)
     if kind == "E1":
         np.testing.assert_array_equal(got, expected)
     else:
@@ -66,7 +67,7 @@ def test_population_fitness_equals_reference_and_zero_weights_are_worst(kind):
     population = rng.uniform(-1.0, 1.0, size=(50, 16))
     population[4] = 0.0
     expected = np.array([method.fitness(task.a_opt, task.y_opt, w, kind) for w in population])
-    got = fast.population_fitness(task.a_opt, task.y_opt, population, kind)
+    got = vectorised.population_fitness(task.a_opt, task.y_opt, population, kind)
     assert got[4] == method.WORST_FITNESS == expected[4]
     finite = np.isfinite(expected)
     np.testing.assert_allclose(got[finite], expected[finite], rtol=1e-10)
@@ -77,14 +78,14 @@ def test_population_scores_equal_reference_scores():
     a = rng.normal(size=(12, 6))
     population = rng.uniform(-1.0, 1.0, size=(9, 6))
     expected = np.array([method.scores(a, w) for w in population])
-    np.testing.assert_allclose(fast.population_scores(a, population), expected, rtol=1e-12)
+    np.testing.assert_allclose(vectorised.population_scores(a, population), expected, rtol=1e-12)
 
 
 def test_mismatched_shapes_are_refused_with_an_optimization_error():
     with pytest.raises(OptimizationError, match="do not match"):
-        fast.population_scores(np.zeros((4, 3)), np.zeros((2, 5)))
+        vectorised.population_scores(np.zeros((4, 3)), np.zeros((2, 5)))
     with pytest.raises(OptimizationError, match="do not match"):
-        fast.population_thresholds(np.zeros((2, 4)), [1, -1, 1])
+        vectorised.population_thresholds(np.zeros((2, 4)), [1, -1, 1])
 
 
 @pytest.mark.parametrize("kind", method.FITNESS_KINDS)

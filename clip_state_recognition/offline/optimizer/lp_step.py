@@ -1,0 +1,100 @@
+"""The fast optimiser's exact linear-programme step for E2: the LP optimum of E2 with
+the current point's correct images kept correct (:func:`_lp_candidates`), solved by
+SciPy's HiGHS (:func:`linprog_max`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from clip_state_recognition.offline.optimizer.population import _thresholds
+
+__all__ = ["LP_BLENDS", "LinearProgramSolver", "linprog_max"]
+
+LP_BLENDS = np.geomspace(1e-6, 0.5, 20)
+"""Fractions of the current point mixed into the LP optimum to step off its knife edge."""
+
+LinearProgramSolver = Callable[
+    [NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]], "NDArray[np.float64] | None"]
+"""``solve(objective, constraints, bounds)``: maximise ``objective . x`` subject to
+``constraints @ x <= bounds`` and ``x >= 0`` (:func:`linprog_max`)."""
+
+
+def _lp_step(
+    point: NDArray[np.float64],
+    value: float,
+    sims: NDArray[np.float64],
+    label_vector: NDArray[np.int64],
+    evaluate: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+) -> tuple[NDArray[np.float64], float, int]:
+    """Move ``point`` to the fittest of :func:`_lp_candidates` if that improves it."""
+    candidates = _lp_candidates(point, sims, label_vector)
+    values = evaluate(candidates)
+    index = int(np.argmax(values))
+    if values[index] > value:
+        return candidates[index] / np.abs(candidates[index]).max(), float(values[index]), len(
+            values)
+    return point, value, len(values)
+
+
+def _lp_candidates(
+    point: NDArray[np.float64],
+    sims: NDArray[np.float64],
+    label_vector: NDArray[np.int64],
+    *,
+    solve: LinearProgramSolver | None = None,
+) -> NDArray[np.float64]:
+    """E2's exact optimum among weights that keep ``point``'s correct images correct.
+
+    With ``u = w / |w|_1`` and a free threshold ``C``, E2's margin sum ``mu`` is linear and
+    "image t stays correct" is ``y_t (a_t . u - C) >= 0``: a linear programme in
+    ``u = u+ - u-`` (``sum(u+ + u-) <= 1``) and ``C = C+ - C-``, solved by
+    ``solve`` (default :func:`linprog_max`; similarities centred per prompt, an equivalent
+    and better conditioned form). Its optimum sits on the edge (some margin exactly 0, which
+    E1 does not count), so the candidates are blends ``(1 - eps) u* + eps u`` with the current
+    point for :data:`LP_BLENDS`; the caller keeps the fittest. E2 itself uses Algorithm 1's
+    threshold, equal to the free one's effect when the classes are balanced (``sum(y) = 0``)
+    and close to it otherwise.
+    """
+    count, genes = sims.shape
+    current = point / np.abs(point).sum()
+    e = sims @ current
+    threshold = _thresholds(e[None, :], label_vector)[0]
+    labels = label_vector.astype(np.float64)
+    kept = labels * (e - threshold) > 0.0
+    centred = sims - sims.mean(axis=0)
+    kept_rows = -labels[kept, None] * np.hstack(
+        [centred[kept], -centred[kept], -np.ones((kept.sum(), 1)), np.ones((kept.sum(), 1))])
+    norm_row = np.concatenate([np.ones(2 * genes), [0.0, 0.0]])[None, :]
+    gain = labels @ centred
+    objective = np.concatenate([gain, -gain, [-labels.sum(), labels.sum()]])
+    solution = (solve or linprog_max)(objective, np.vstack([kept_rows, norm_row]),
+                                      np.concatenate([np.zeros(kept.sum()), [1.0]]))
+    if solution is None:
+        return current[None, :]
+    optimum = solution[:genes] - solution[genes:2 * genes]
+    return (1.0 - LP_BLENDS)[:, None] * optimum[None, :] + LP_BLENDS[:, None] * current[None, :]
+
+
+def linprog_max(
+    objective: NDArray[np.float64],
+    constraints: NDArray[np.float64],
+    bounds: NDArray[np.float64],
+) -> NDArray[np.float64] | None:
+    """Maximise ``objective . x`` subject to ``constraints @ x <= bounds``, ``x >= 0``.
+
+    Solved by :func:`scipy.optimize.linprog` (HiGHS). Returns ``x``, or ``None`` if HiGHS
+    finds no optimum (unbounded, or stopped at its iteration limit).
+    """
+    # Imported here: the encoder server's environment (numpy 1.26) loads this package's
+    # CLI but cannot import scipy 1.18.
+    from scipy.optimize import linprog
+
+    result = linprog(-objective, A_ub=constraints, b_ub=bounds, bounds=(0.0, None),
+                     method="highs")
+    if result.status != 0 or result.x is None:
+        return None
+    return np.asarray(result.x, dtype=np.float64)
