@@ -27,9 +27,9 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
+from clip_state_recognition.core.recognizer_fields import BOOLEAN_HINT, check_keys
 from clip_state_recognition.core.recognizer_file import (
     MAX_RECOGNIZER_BYTES,
-    check_keys,
     loads_recognizer,
     name_problem,
 )
@@ -73,7 +73,6 @@ def indefinite_article(phrase: str) -> str:
     if word.startswith(_A_DESPITE_VOWEL):
         return "a"
     return "an" if word[:1] in "aeiou" and word[:1] else "a"
-BOOLEAN_HINT = " (YAML reads unquoted yes/no/on/off/true/false as booleans: quote the text)"
 
 
 def _clean(text: str) -> str:
