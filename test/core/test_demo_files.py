@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import pytest
 
 from clip_state_recognition import demo
+from clip_state_recognition.demo import config as demo_config
 from clip_state_recognition.errors import ClipStateError
 
 
@@ -33,11 +35,11 @@ def test_a_source_checkout_is_recognised_by_its_package_files(tmp_path):
     (tmp_path / "package.xml").write_text("<package/>")
     (tmp_path / "setup.py").write_text("")
     assert demo.source_checkout(tmp_path) == tmp_path
-    assert demo.SOURCE == Path(demo.__file__).resolve().parents[1], "tests run from a checkout"
+    assert demo.SOURCE == Path(demo.__file__).resolve().parents[2], "tests run from a checkout"
 
 
 def test_installed_without_its_bag_the_demo_says_where_it_looks(tmp_path, monkeypatch):
-    monkeypatch.setattr(demo, "SOURCE", None)
+    monkeypatch.setattr(demo_config, "SOURCE", None)
     config = demo.DemoConfig(bag=tmp_path / "data" / "demo_patrol" / "patrol_bag")
     with pytest.raises(ClipStateError) as caught:
         demo.check_inputs(config)
@@ -48,7 +50,7 @@ def test_installed_without_its_bag_the_demo_says_where_it_looks(tmp_path, monkey
 
 
 def test_installed_without_a_node_the_demo_fails_in_one_line(tmp_path, monkeypatch):
-    monkeypatch.setattr(demo.sys, "prefix", str(tmp_path))
+    monkeypatch.setattr(sys, "prefix", str(tmp_path))
     monkeypatch.setenv("AMENT_PREFIX_PATH", str(tmp_path / "nothing_installed"))
     with pytest.raises(ClipStateError) as caught:
         demo.installed_node_prefix()

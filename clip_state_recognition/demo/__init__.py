@@ -1,0 +1,158 @@
+"""``make demo``: the loop a robot user lives in, over real DDS, with the fixture model and
+the demo patrol bag (three laps, ``data/demo_patrol/``).
+
+::
+
+    python -m clip_state_recognition.demo [--rate 4] [--fitted DIR] [--no-build] [--domain-id N]
+
+1. builds the package with colcon into ``build/demo_ws`` (the repository stays clean);
+2. fits one recognizer per labelled state on **lap 1** of the bag, as ``clip-state embed
+   --bag ... --split lap:1`` and ``clip-state optimize`` would (the labels as given, at most
+   10 frames per class spread over the lap's in-view intervals, the default method), and
+   writes them with their reports to a temporary folder (kept; ``--fitted DIR`` to choose);
+3. starts the installed ``state_recognizer`` node with them and replays only **lap 2** into
+   it with ``clip-state replay --start --stop`` (a separate process, so every frame crosses
+   DDS), printing a live table of states as they change (from the node's ``~/states``) and
+   then each state's accuracy against ``labels.yaml`` on the frames the node processed;
+4. does it again with the node's stability filter on (``consecutive_frames`` 3), and again
+   with each state's **view gate** (fitted on lap 1 too: in-view frames against
+   out-of-view ones, stored in the recognizer file): out of view the node holds the state;
+5. and all three again with the recognizers shipped in ``recognizers/fixture/`` (fitted on
+   renders, not on the patrol; their gates on renders of the other scene families); then
+   prints the runs side by side, whether every state reached 90 % with the lap-1
+   recognizers, filter off, and per state what the gate changes: in-view accuracy with and
+   without it, changes while out of view and in view, and frames from coming into view to
+   the right value (all through :func:`~clip_state_recognition.usecases.view_scoring.
+   score_views`, the scoring ``clip-state evaluate --bag`` uses).
+
+:func:`run_demo` is one such replay (the whole bag by default); :func:`run_loop` the loop.
+
+Ctrl-C stops the node and the replay and exits 130. Missing pieces (model, recognizers,
+bag, colcon) are reported in one line with the command that makes them.
+
+From a source checkout the demo builds the package first. Installed (``colcon build``
+installs the bag and the recognizers into ``share/clip_state_recognition/``), it finds its
+data in the package's share folder and runs the installed node instead of building; with
+neither a checkout nor an installed node it says so in one line.
+"""
+
+
+from __future__ import annotations
+
+from clip_state_recognition.demo.files import (
+    DEFAULT_BAG,
+    DEFAULT_LABELS,
+    DEFAULT_RECOGNIZERS,
+    DEFAULT_WORKSPACE,
+    DEMO_DATA,
+    NODE_NAME,
+    PACKAGE,
+    PROMPT_SPECS,
+    REPO_ROOT,
+    SHARE,
+    SOURCE,
+    demo_file,
+    installed_node_prefix,
+    installed_share,
+    source_checkout,
+)
+from clip_state_recognition.demo.config import (
+    CHECK_LAP,
+    CONSECUTIVE_FRAMES,
+    DEMO_RATE,
+    DemoConfig,
+    DemoResult,
+    EXIT_INTERRUPTED,
+    FIT_LAP,
+    GATE_FRAMES_TO_RIGHT,
+    GOAL,
+    IMAGE_TOPIC,
+    NODE_START_TIMEOUT_S,
+    SETTLE_S,
+    STATES_TOPIC,
+    check_inputs,
+)
+from clip_state_recognition.demo.processes import (
+    build_workspace,
+    installed_prefix,
+    node_command,
+    node_environment,
+    replay_command,
+)
+from clip_state_recognition.demo.table import (
+    LiveTable,
+    bag_stamps,
+    describe_paths,
+    published_changes,
+)
+from clip_state_recognition.demo.replay import (
+    run_demo,
+)
+from clip_state_recognition.demo.loop import (
+    LoopRun,
+    fit_demo_recognizers,
+    format_comparison,
+    format_gate_comparison,
+    gate_goal_misses,
+    has_gates,
+    lap_window,
+    run_loop,
+    summary_lines,
+    without_gates,
+)
+from clip_state_recognition.demo.cli import (
+    main,
+)
+
+__all__ = [
+    "CHECK_LAP",
+    "CONSECUTIVE_FRAMES",
+    "DEFAULT_BAG",
+    "DEFAULT_LABELS",
+    "DEFAULT_RECOGNIZERS",
+    "DEFAULT_WORKSPACE",
+    "DEMO_DATA",
+    "DEMO_RATE",
+    "EXIT_INTERRUPTED",
+    "FIT_LAP",
+    "GATE_FRAMES_TO_RIGHT",
+    "GOAL",
+    "IMAGE_TOPIC",
+    "NODE_NAME",
+    "NODE_START_TIMEOUT_S",
+    "PACKAGE",
+    "PROMPT_SPECS",
+    "REPO_ROOT",
+    "SETTLE_S",
+    "SHARE",
+    "SOURCE",
+    "STATES_TOPIC",
+    "DemoConfig",
+    "DemoResult",
+    "LiveTable",
+    "LoopRun",
+    "bag_stamps",
+    "build_workspace",
+    "check_inputs",
+    "demo_file",
+    "describe_paths",
+    "fit_demo_recognizers",
+    "format_comparison",
+    "format_gate_comparison",
+    "gate_goal_misses",
+    "has_gates",
+    "installed_node_prefix",
+    "installed_prefix",
+    "installed_share",
+    "lap_window",
+    "main",
+    "node_command",
+    "node_environment",
+    "published_changes",
+    "replay_command",
+    "run_demo",
+    "run_loop",
+    "source_checkout",
+    "summary_lines",
+    "without_gates",
+]

@@ -1,0 +1,303 @@
+"""The demo loop (:func:`run_loop`): fit on lap 1, replay lap 2 with the fitted and the
+shipped recognizers, filter off and on, with and without view gates, and the comparison
+tables and goals.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from clip_state_recognition.bags.labels import GroundTruth, load_labels
+from clip_state_recognition.errors import ClipStateError
+from clip_state_recognition.usecases.bag_evaluation import (
+    format_accuracy_table,
+)
+from clip_state_recognition.usecases.view_scoring import ViewScore
+from clip_state_recognition.demo.files import PACKAGE, PROMPT_SPECS, SOURCE
+from clip_state_recognition.demo.config import (
+    CHECK_LAP, CONSECUTIVE_FRAMES, DemoConfig, DemoResult, FIT_LAP, GATE_FRAMES_TO_RIGHT, GOAL,
+    IMAGE_TOPIC, check_inputs)
+from clip_state_recognition.demo.processes import build_workspace
+from clip_state_recognition.demo.table import bag_stamps, published_changes
+from clip_state_recognition.demo.replay import run_demo
+
+
+@dataclass(frozen=True)
+class LoopRun:
+    """One replay of the check lap in the demo loop.
+
+    Attributes:
+        title: What ran (``fitted on lap 1, filter off``).
+        key: Column name in the summary.
+        result: What the node published and its accuracy.
+    """
+
+    title: str
+    key: str
+    result: DemoResult
+
+
+def lap_window(truth: GroundTruth, bag: Path, lap: int) -> tuple[float, float]:
+    """``(start_s, stop_s)`` of lap ``lap`` (from 0) in seconds after the bag's first frame.
+
+    Raises:
+        ClipStateError: The labels have no such lap.
+    """
+    if lap >= len(truth.laps):
+        raise ClipStateError(f"{truth.source}: the demo replays lap {lap + 1}, the labels give "
+                             f"{len(truth.laps)} laps; add them ('laps', data/demo_patrol/"
+                             "README.md)")
+    first = min(bag_stamps(bag).values())
+    offset = (truth.origin_ns - first) / 1e9
+    interval = truth.laps[lap]
+    return max(0.0, interval.start + offset), interval.end + offset
+
+
+def fit_demo_recognizers(config: DemoConfig, out: Path, *, printer: Callable[[str], None],
+                         fit_lap: int = FIT_LAP, max_per_class: int | None = None
+                         ) -> tuple[Path, ...]:
+    """Fit one recognizer and its view gate per labelled state on lap ``fit_lap`` (from 0).
+
+    The frames and the fit are those of ``clip-state embed --bag BAG --labels LABELS
+    --prompts recognizers/prompt_specs --split lap:1 --gates --out SIMS/`` and ``clip-state
+    optimize SIMS/<state>.npz --gate SIMS/<state>_gate.npz --out OUT/<state>``
+    (:func:`~clip_state_recognition.usecases.bag_fitting.fit_bag_recognizers`).
+
+    Returns:
+        The recognizer files written (``out/<state>/<state>.yaml``, with its gate; beside
+        each its report, the gate's in ``out/<state>/gate/``).
+    """
+    from clip_state_recognition.core.embedding import ClipEmbedder
+    from clip_state_recognition.usecases.bag_fitting import fit_bag_recognizers
+    from clip_state_recognition.usecases.bag_selection import (DEFAULT_MAX_PER_CLASS,
+                                                               parse_split)
+
+    truth = load_labels(config.labels)
+    rule = parse_split(f"lap:{fit_lap + 1}")
+    limit = DEFAULT_MAX_PER_CLASS if max_per_class is None else max_per_class
+    printer(f"fitting a recognizer per labelled state on lap {fit_lap + 1} of {config.bag} "
+            f"(--split {rule.text}, at most {limit} frames per class; prompt specs in "
+            f"{PROMPT_SPECS}) ...")
+    embedder = ClipEmbedder(config.model, device="cpu")
+    fitted = fit_bag_recognizers(config.bag, truth, prompt_specs=PROMPT_SPECS, out=out,
+                                 embedder=embedder, rule=rule, topic=IMAGE_TOPIC,
+                                 max_per_class=limit, gates=True)
+    for item in fitted:
+        check = item.result.eval
+        checked = ("" if check is None else f", {100 * check.accuracy:.0f} % of "
+                   f"{len(item.selection.eval)} frames of the other laps")
+        printer(f"  {item.name}: {item.selection.y_opt.count(1)} true + "
+                f"{item.selection.y_opt.count(-1)} false lap-{fit_lap + 1} frames, "
+                f"{item.result.fit.method}, right on {100 * item.result.opt.accuracy:.0f} % of "
+                f"them{checked} -> {item.recognizer_file}")
+        if item.gate is not None and item.gate_selection is not None:
+            gate = item.gate.default.result
+            gate_check = ("" if gate.eval is None else f", {100 * gate.eval.accuracy:.0f} % "
+                          f"of {len(item.gate_selection.eval)} frames of the other laps")
+            printer(f"    view gate: {item.gate_selection.y_opt.count(1)} in-view + "
+                    f"{item.gate_selection.y_opt.count(-1)} out-of-view frames, "
+                    f"{gate.fit.method}, right on {100 * gate.opt.accuracy:.0f} %"
+                    f"{gate_check}")
+    printer(f"recognizers and their reports (report.md) in {out}")
+    return tuple(item.recognizer_file for item in fitted)
+
+
+def without_gates(paths: Sequence[Path], out: Path) -> tuple[Path, ...]:
+    """Copies of the recognizer files (or folders' files) in ``paths`` without their view
+    gates, written to ``out`` (the demo's runs without the gate)."""
+    from clip_state_recognition.core.recognizer_file import load_recognizers, save_recognizer
+    from clip_state_recognition.usecases.gate_fitting import with_gate
+
+    recognizers, errors = load_recognizers(list(paths))
+    if errors:
+        raise ClipStateError(str(errors[0]))
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for recognizer in recognizers:
+        target = out / f"{recognizer.name}.yaml"
+        save_recognizer(with_gate(recognizer, None), target)
+        written.append(target)
+    return tuple(written)
+
+
+def has_gates(paths: Sequence[Path]) -> bool:
+    """Whether any recognizer in ``paths`` has a view gate."""
+    from clip_state_recognition.core.recognizer_file import load_recognizers
+
+    return any(recognizer.gate is not None for recognizer in load_recognizers(list(paths))[0])
+
+
+def format_comparison(runs: Sequence[LoopRun], names: Sequence[str]) -> str:
+    """Per state, the accuracy (%) of every run, one column each, the mean at the bottom."""
+    width = max([len("state"), *(len(name) for name in names)])
+    widths = [max(len(run.key), 7) for run in runs]
+    lines = [f"{'state':<{width}}  " + "  ".join(f"{run.key:>{w}}"
+                                                 for run, w in zip(runs, widths))]
+    means: list[list[float]] = [[] for _ in runs]
+    for name in names:
+        cells = []
+        for index, (run, w) in enumerate(zip(runs, widths)):
+            item = run.result.per_state.get(name)
+            if item is None or item.accuracy is None:
+                cells.append(f"{'-':>{w}}")
+                continue
+            means[index].append(item.accuracy)
+            cells.append(f"{100 * item.accuracy:>{w - 1}.1f}%")
+        lines.append(f"{name:<{width}}  " + "  ".join(cells))
+    lines.append(f"{'mean':<{width}}  " + "  ".join(
+        f"{100 * sum(values) / len(values):>{w - 1}.1f}%" if values else f"{'-':>{w}}"
+        for values, w in zip(means, widths)))
+    lines.append(f"{'changes':<{width}}  " + "  ".join(
+        f"{published_changes(run.result, names):>{w}d}" for run, w in zip(runs, widths)))
+    return "\n".join(lines)
+
+
+def run_loop(config: DemoConfig, *, printer: Callable[[str], None] = print,
+             fitted_dir: Path | None = None, fit_lap: int = FIT_LAP,
+             check_lap: int = CHECK_LAP, compare_shipped: bool = True) -> list[LoopRun]:
+    """The demo loop: fit on one lap, replay the next through the node, compare.
+
+    Fits the recognizers on lap ``fit_lap`` (:func:`fit_demo_recognizers`), then replays
+    lap ``check_lap`` through the node with them, with the stability filter off and with
+    ``consecutive_frames`` :data:`CONSECUTIVE_FRAMES`; then the same with
+    ``config.recognizers`` (the shipped ones) when ``compare_shipped``.
+
+    Returns:
+        One :class:`LoopRun` per replay, in that order.
+    """
+    check_inputs(config)
+    truth = load_labels(config.labels)
+    start_s, stop_s = lap_window(truth, Path(config.bag), check_lap)
+    build = config.build
+    if build and SOURCE is not None:
+        printer(f"building {PACKAGE} into {config.workspace} ...")
+        build_workspace(Path(config.workspace), source=SOURCE)
+        build = False
+    out = fitted_dir or Path(tempfile.mkdtemp(prefix=f"{PACKAGE}_demo_fitted_"))
+    fitted = fit_demo_recognizers(config, out, printer=printer, fit_lap=fit_lap)
+    sets = [("fitted", f"fitted on lap {fit_lap + 1}", fitted)]
+    if compare_shipped:
+        sets.append(("shipped", f"shipped in {config.recognizer_paths[0]}",
+                     config.recognizer_paths))
+    plan: list[tuple[str, str, tuple[Path, ...], bool, bool]] = []
+    for key, what, recognizers in sets:
+        ungated = without_gates(recognizers, out / "without_gates" / key)
+        plan += [(key, what, ungated, False, False), (key, what, ungated, True, False)]
+        if has_gates(recognizers):
+            plan.append((key, what, tuple(recognizers), False, True))
+    runs: list[LoopRun] = []
+    for key, what, recognizers, filtered, gated in plan:
+        parameters = ((f"consecutive_frames:={CONSECUTIVE_FRAMES}",) if filtered else ())
+        title = (f"recognizers {what}, {'with' if gated else 'without'} view gates, "
+                 "stability filter "
+                 f"{f'on (consecutive_frames {CONSECUTIVE_FRAMES})' if filtered else 'off'}")
+        printer("")
+        printer(f"== {len(runs) + 1}/{len(plan)}: lap {check_lap + 1} through the node, "
+                f"{title} ==")
+        run_config = replace(config, recognizers=tuple(recognizers), build=build,
+                             node_parameters=(*config.node_parameters, *parameters),
+                             start_s=start_s, stop_s=stop_s)
+        result = run_demo(run_config, printer=printer)
+        build = False
+        printer(f"the node processed {len(result.frames)} of {result.bag_frames} lap-"
+                f"{check_lap + 1} frames; accuracy of its published states against the "
+                "ground truth (frames where the state is in view):")
+        printer(format_accuracy_table(result.per_state))
+        suffix = "+filter" if filtered else "+gate" if gated else ""
+        runs.append(LoopRun(title, f"{key}{suffix}", result))
+    return runs
+
+
+def format_gate_comparison(plain: LoopRun, gated: LoopRun, names: Sequence[str]) -> str:
+    """Per state, what the view gate changes between two runs of the same recognizers:
+    in-view accuracy, changes out of and in view, frames to the right value after coming
+    into view (worst visit), and the gate's own accuracy (in view vs not)."""
+    width = max([len("state"), *(len(name) for name in names)])
+    header = (f"{'state':<{width}}  in-view right      changes out of view  changes in view  "
+              "frames to right  gate right")
+    lines = [header, f"{'':<{width}}  no gate   gate    no gate   gate       no gate   gate"
+                     "     no gate  gate"]
+
+    def percent(run: LoopRun, name: str) -> str:
+        item = run.result.per_state.get(name)
+        return "     -" if item is None or item.accuracy is None \
+            else f"{100 * item.accuracy:5.1f}%"
+
+    def worst(view: ViewScore | None) -> str:
+        if view is None:
+            return "-"
+        value = view.worst_frames_to_right
+        return "never" if value is None else str(value)
+
+    for name in names:
+        before, after = plain.result.views.get(name), gated.result.views.get(name)
+        gate = None if after is None or after.gate is None else after.gate.accuracy
+        lines.append(
+            f"{name:<{width}}  {percent(plain, name)}  {percent(gated, name)}   "
+            f"{'-' if before is None else before.changes_out_of_view:>7}  "
+            f"{'-' if after is None else after.changes_out_of_view:>5}      "
+            f"{'-' if before is None else before.changes_in_view:>7}  "
+            f"{'-' if after is None else after.changes_in_view:>5}     "
+            f"{worst(before):>7}  {worst(after):>4}  "
+            f"{'-' if gate is None else f'{100 * gate:5.1f}%':>10}")
+    return "\n".join(lines)
+
+
+def gate_goal_misses(plain: LoopRun, gated: LoopRun, names: Sequence[str]) -> list[str]:
+    """What keeps the gated run from the gate's goal, one phrase per state that misses."""
+    misses = []
+    for name in names:
+        view = gated.result.views.get(name)
+        before = plain.result.per_state.get(name)
+        after = gated.result.per_state.get(name)
+        if view is None or before is None or after is None:
+            continue
+        if view.changes_out_of_view:
+            misses.append(f"{name}: {view.changes_out_of_view} changes out of view")
+        if (after.accuracy or 0.0) < (before.accuracy or 0.0):
+            misses.append(f"{name}: in-view accuracy below the run without the gate")
+        worst = view.worst_frames_to_right
+        if worst is None or worst > GATE_FRAMES_TO_RIGHT:
+            misses.append(f"{name}: {'never' if worst is None else worst} frames to the "
+                          "right value after coming into view")
+    return misses
+
+
+def summary_lines(runs: Sequence[LoopRun], names: Sequence[str], *, check_lap: int = CHECK_LAP
+                  ) -> list[str]:
+    """The closing summary: the comparison table, the goal, what the filter did."""
+    lines = ["", f"lap {check_lap + 1}, through the live node: % of in-view frames right per "
+             f"state (+filter: consecutive_frames {CONSECUTIVE_FRAMES})",
+             format_comparison(runs, names)]
+    fitted = runs[0].result.per_state
+    missed = [name for name in names if name in fitted
+              and (fitted[name].accuracy or 0.0) < GOAL]
+    lines.append(f"goal (every state >= {100 * GOAL:.0f} % with the recognizers fitted on lap "
+                 f"1, filter off): {'missed for ' + ', '.join(missed) if missed else 'met'}")
+    by_key = {run.key: run for run in runs}
+    for key, what in (("fitted", "fitted on lap 1, gates fitted on lap 1"),
+                      ("shipped", "shipped (render-fitted), gates fitted on renders of the "
+                                  "other scene families")):
+        if key in by_key and f"{key}+gate" in by_key:
+            plain, gated = by_key[key], by_key[f"{key}+gate"]
+            lines += ["", f"lap {check_lap + 1}, through the live node, the view gate per "
+                      f"state: recognizers {what} (filter off)",
+                      format_gate_comparison(plain, gated, names)]
+            if key == "fitted":
+                misses = gate_goal_misses(plain, gated, names)
+                lines.append(
+                    "goal (every state: 0 changes out of view, in-view accuracy no lower than "
+                    f"without the gate, right within {GATE_FRAMES_TO_RIGHT} frames of coming "
+                    f"into view): {'missed: ' + '; '.join(misses) if misses else 'met'}")
+    lines.append(
+        f"the stability filter: a published state changes only after {CONSECUTIVE_FRAMES} "
+        "frames in a row agree. On this patrol the in-view frames are clean, so in view it "
+        f"buys nothing and costs up to {CONSECUTIVE_FRAMES - 1} frames at each change, also "
+        "when a state comes into view still holding what it showed while the camera looked "
+        "elsewhere. What it buys is fewer flips where the recognizers guess (out of view, "
+        "between scenes): 'changes' counts every change of the labelled states the node "
+        "published, in view or not.")
+    return lines
