@@ -139,7 +139,8 @@ def test_bad_problems_are_refused_with_optimization_errors():
 
 
 def test_benchmark_criterion_and_default_rule_follow_the_measured_gains():
-    from clip_state_recognition.bench import generalization as bench
+    from clip_state_recognition.bench import generalization_stats as bench
+    from clip_state_recognition.bench.generalization_report import worst_case_lines
 
     records = []
     gains = {"A": (6.0, 5.0, 4.0), "B": (9.0, 9.0, -8.0), "C": (6.5, 4.5, 3.5)}
@@ -166,6 +167,6 @@ def test_benchmark_criterion_and_default_rule_follow_the_measured_gains():
     patrol = {"A": {"light_on": {"accuracy": 0.85, "filtered_accuracy": 0.8}},
               "C": {"light_on": {"accuracy": 0.95, "filtered_accuracy": 0.9}}}
     assert bench.choose_default(spread, ["A", "B", "C"], patrol=patrol) == "C"
-    lines = bench.worst_case_lines(spread, ["OPT-2", *gains], "C", patrol)
+    lines = worst_case_lines(spread, ["OPT-2", *gains], "C", patrol)
     assert any(line.startswith("| **C** (default) |") for line in lines)
     assert any("The rule picks **C**" in line for line in lines)

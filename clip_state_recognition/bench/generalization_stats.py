@@ -1,0 +1,161 @@
+"""Statistics of the generalisation benchmark: per-family cells with bootstrap intervals,
+the verdict against OPT-2, worst-family spreads and the choice of the default method.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+
+
+
+REFERENCE = "OPT-2"
+"""The paper's method every other one is compared with."""
+BASELINES = ("ALL", "ONE", "OPT-1", "OPT-2", "OPT-3", "LINEAR")
+CANDIDATES = ("FAST-2", "FISHER", "FISHER-P", "CV")
+REQUIRED_GAIN = 3.0
+"""Points of mean R_eval over all families a method must gain on OPT-2 ..."""
+ALLOWED_DROP = 5.0
+"""... while losing at most this many points on any family."""
+
+
+@dataclass(frozen=True)
+class Record:
+    """One method on one task."""
+
+    family: str
+    seed: int
+    method: str
+    r_opt: float
+    r_eval: float
+    seconds: float
+
+
+def bootstrap_interval(values: np.ndarray, *, resamples: int = 10_000, seed: int = 0
+                       ) -> tuple[float, float]:
+    """95 % percentile bootstrap interval of the mean of ``values``."""
+    rng = np.random.default_rng(seed)
+    means = rng.choice(values, size=(resamples, values.size)).mean(axis=1)
+    return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+@dataclass(frozen=True)
+class Cell:
+    """Mean and spread across seeds of one method on one family (percent)."""
+
+    r_opt: float
+    r_eval: float
+    r_eval_std: float
+    gain: float
+    gain_low: float
+    gain_high: float
+    seeds: int
+    seconds: float
+
+
+def summarise(records: Sequence[Record], methods: Sequence[str]
+              ) -> tuple[list[str], dict[tuple[str, str], Cell]]:
+    """Per family and method: means, seed spread, paired gain on OPT-2 with its interval."""
+    families = list(dict.fromkeys(record.family for record in records))
+    table: dict[tuple[str, str], Cell] = {}
+    for family in families:
+        by_method = {name: sorted((r for r in records if r.family == family
+                                   and r.method == name), key=lambda r: r.seed)
+                     for name in methods}
+        reference = np.array([100 * r.r_eval for r in by_method[REFERENCE]])
+        for name in methods:
+            rows = by_method[name]
+            r_eval = np.array([100 * r.r_eval for r in rows])
+            gain = r_eval - reference
+            low, high = bootstrap_interval(gain)
+            table[family, name] = Cell(
+                r_opt=float(np.mean([100 * r.r_opt for r in rows])),
+                r_eval=float(r_eval.mean()), r_eval_std=float(r_eval.std(ddof=1))
+                if r_eval.size > 1 else 0.0, gain=float(gain.mean()), gain_low=low,
+                gain_high=high, seeds=len(rows),
+                seconds=float(np.mean([r.seconds for r in rows])))
+    return families, table
+
+
+def verdict(families: Sequence[str], table: dict[tuple[str, str], Cell], name: str
+            ) -> tuple[float, float, str, bool]:
+    """Mean gain over families, the worst family gain, that family, and the criterion."""
+    gains = np.array([table[family, name].gain for family in families])
+    worst = int(np.argmin(gains))
+    passed = bool(gains.mean() >= REQUIRED_GAIN and gains.min() >= -ALLOWED_DROP)
+    return float(gains.mean()), float(gains[worst]), families[worst], passed
+
+
+WORST_CASE_MARGIN = 5.0
+"""Points of R_eval a method's worst family may lie below the best worst family of all
+methods and the method still be the default."""
+
+
+@dataclass(frozen=True)
+class Spread:
+    """How one method's R_eval (percent) spreads over the benchmark.
+
+    Attributes:
+        mean: Mean over families of the family's mean over seeds.
+        worst: The lowest family mean (the worst task).
+        worst_family: That family.
+        p10: 10th percentile of R_eval over every task and seed.
+        lowest: The lowest R_eval of a single task and seed.
+    """
+
+    mean: float
+    worst: float
+    worst_family: str
+    p10: float
+    lowest: float
+
+
+def spreads(records: Sequence[Record], methods: Sequence[str]) -> dict[str, Spread]:
+    """The :class:`Spread` of every method over the families and seeds of ``records``."""
+    families = list(dict.fromkeys(record.family for record in records))
+    result = {}
+    for name in methods:
+        mine = [record for record in records if record.method == name]
+        by_family = {family: float(np.mean([100 * r.r_eval for r in mine
+                                            if r.family == family])) for family in families}
+        worst_family = min(by_family, key=by_family.__getitem__)
+        every = np.array([100 * record.r_eval for record in mine])
+        result[name] = Spread(mean=float(np.mean(list(by_family.values()))),
+                              worst=by_family[worst_family], worst_family=worst_family,
+                              p10=float(np.percentile(every, 10)), lowest=float(every.min()))
+    return result
+
+
+def patrol_passes(patrol: dict[str, dict[str, dict]] | None, name: str) -> bool | None:
+    """Whether ``name`` fitted on lap 1 of the demo patrol reaches
+    :data:`~clip_state_recognition.fixture.patrol_fit.GOAL` on every state of lap 2 (per
+    frame); ``None`` when the patrol check did not run for it."""
+    if not patrol or name not in patrol:
+        return None
+    from clip_state_recognition.fixture.patrol_fit import GOAL
+
+    return all(score["accuracy"] >= GOAL for score in patrol[name].values())
+
+
+def choose_default(spread: dict[str, Spread], candidates: Sequence[str], *,
+                   patrol: dict[str, dict[str, dict]] | None = None) -> str | None:
+    """The method ``clip-state optimize`` should use by default, or ``None``.
+
+    The rule: a method is eligible when its worst family is within
+    :data:`WORST_CASE_MARGIN` points of the best worst family among ``candidates``; of the
+    eligible ones, the best mean over families wins, unless it fails the patrol check
+    (:func:`patrol_passes` is false), in which case the next best mean is tried.
+    """
+    if not candidates:
+        return None
+    best_worst = max(spread[name].worst for name in candidates)
+    eligible = sorted((name for name in candidates
+                       if spread[name].worst >= best_worst - WORST_CASE_MARGIN),
+                      key=lambda name: -spread[name].mean)
+    for name in eligible:
+        if patrol_passes(patrol, name) is not False:
+            return name
+    return None
