@@ -439,7 +439,7 @@ def _discard(writer: Writer, bag: Path) -> None:
             abort()
         else:
             writer.close()
-    except Exception:  # noqa: BLE001 - the bag is being thrown away
+    except Exception:  # the bag is being thrown away
         pass
     shutil.rmtree(bag, ignore_errors=True)
 

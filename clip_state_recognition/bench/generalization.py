@@ -54,7 +54,7 @@ FIXTURE_EVAL_PER_STATE = 30
 
 
 def _replica(kind: method.FitnessKind) -> generalize.FitFunction:
-    def fit(a, labels, polarity, *, seed=0):  # noqa: ANN001, ANN202
+    def fit(a, labels, polarity, *, seed=0):
         return generalize.fit_fast(a, labels, polarity, seed=seed, kind=kind,
                                    config=FastConfig.replica())
 
@@ -103,11 +103,11 @@ def fixture_tasks(seeds: int) -> tuple[Iterator[tuple[str, int, SimilaritySet]],
 
         torch.set_num_threads(1)
         embedder = ClipEmbedder(ModelSpec.fixture(), device="cpu")
-    except Exception as error:  # noqa: BLE001 - any failure means "not available", reported
+    except Exception as error:  # any failure means "not available", reported
         return iter(()), f"fixture families skipped: {type(error).__name__}: {error}"
     specs = REPO_ROOT / "recognizers" / "prompt_specs"
 
-    def split(task, seed: int, *, evaluation: bool):  # noqa: ANN001, ANN202
+    def split(task, seed: int, *, evaluation: bool):
         config = EVAL_SPLIT if evaluation else OPT_SPLIT
         per_state = FIXTURE_EVAL_PER_STATE if evaluation else task.per_state
         task_index = [t.name for t in TASKS].index(task.name)
@@ -214,11 +214,11 @@ def patrol_check(methods: Sequence[str]) -> tuple[dict[str, dict[str, dict]], st
 
         torch.set_num_threads(1)
         tasks = patrol_fit.load_lap_tasks(ClipEmbedder(ModelSpec.fixture(), device="cpu"))
-    except Exception as error:  # noqa: BLE001 - any failure means "not available", reported
+    except Exception as error:  # any failure means "not available", reported
         return {}, f"patrol check skipped: {type(error).__name__}: {error}"
 
     def adapt(fit: generalize.FitFunction) -> patrol_fit.FitFunction:
-        def fit_lap(a, labels, polarity):  # noqa: ANN001, ANN202
+        def fit_lap(a, labels, polarity):
             fitted = fit(a, labels, polarity, seed=0)
             return fitted.weights, fitted.threshold
 

@@ -179,10 +179,10 @@ def read_state_dict(path: Path) -> Mapping[str, Any]:
 
     try:
         checkpoint: Any = torch.load(str(path), map_location="cpu", weights_only=True)
-    except Exception as err:  # noqa: BLE001 - torch raises many kinds
+    except Exception as err:  # torch raises many kinds
         try:
             checkpoint = dict(torch.jit.load(str(path), map_location="cpu").state_dict())
-        except Exception:  # noqa: BLE001 - not TorchScript either: report the first error
+        except Exception:  # not TorchScript either: report the first error
             first = (str(err).strip().splitlines() or [type(err).__name__])[0][:300]
             raise ModelLoadError(f"model weights {path}: cannot read them ({first})") from err
         for key in ("input_resolution", "context_length", "vocab_size"):

@@ -153,7 +153,7 @@ class LabelerHandler(BaseHTTPRequestHandler):
     server: LabelerServer
     protocol_version = "HTTP/1.1"
 
-    def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 (base signature)
+    def log_message(self, format: str, *args: Any) -> None:  # base signature
         """Quiet: the page polls nothing, and errors are answered, not logged."""
 
     def _send(self, status: int, body: bytes, content_type: str) -> None:
@@ -250,15 +250,15 @@ class LabelerHandler(BaseHTTPRequestHandler):
         except ConnectionError:
             self.close_connection = True  # the page moved on (a newer frame was asked for)
 
-    def do_GET(self) -> None:  # noqa: N802 (http.server's naming)
+    def do_GET(self) -> None:  # http.server's naming
         """Answer a GET."""
         self._handle()
 
-    def do_HEAD(self) -> None:  # noqa: N802
+    def do_HEAD(self) -> None:
         """Answer a HEAD like a GET, without the body."""
         self._handle()
 
-    def do_POST(self) -> None:  # noqa: N802
+    def do_POST(self) -> None:
         """Answer a POST (only ``/api/labels``)."""
         self._handle()
 
@@ -267,7 +267,7 @@ class LabelerHandler(BaseHTTPRequestHandler):
             {"error": f"{self.command} is not served; use GET, or POST /api/labels"}),
             "application/json")
 
-    do_PUT = do_DELETE = do_PATCH = _refuse  # noqa: N815 (http.server's naming)
+    do_PUT = do_DELETE = do_PATCH = _refuse  # http.server's naming
 
 
 class LabelerServer(ThreadingHTTPServer):

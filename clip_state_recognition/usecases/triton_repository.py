@@ -136,7 +136,7 @@ def export_image_tower(embedder: ClipEmbedder, path: Path) -> None:
                                     dynamic_axes={IMAGE_INPUT: {0: "batch"},
                                                   EMBEDDING_OUTPUT: {0: "batch"}},
                                     opset_version=ONNX_OPSET)
-    except Exception as err:  # noqa: BLE001 - the exporter raises many kinds
+    except Exception as err:  # the exporter raises many kinds
         raise ModelLoadError(f"ONNX export of {embedder.model_ref.describe()} to {path} "
                              f"failed: {err}") from err
 

@@ -246,7 +246,7 @@ def start_server(encoder: ServableEncoder, options: ServeOptions) -> Any:
     _announce_identity(triton, identity_parameters(identity))
     try:
         triton.run()
-    except Exception as err:  # noqa: BLE001 - PyTriton raises many kinds
+    except Exception as err:  # PyTriton raises many kinds
         triton.stop()
         raise ServeError(f"Triton failed to start on {options.host} (ports {options.http_port}, "
                          f"{options.grpc_port}, {options.metrics_port}): {err}; are the ports "

@@ -15,7 +15,7 @@ from clip_state_recognition.offline.optimizer.methods import METHODS, fit_method
 
 
 
-def r_eval(task, fitted) -> float:  # noqa: ANN001
+def r_eval(task, fitted) -> float:
     return method.accuracy(method.scores(task.a_eval, fitted.weights), task.y_eval,
                            fitted.threshold)
 
@@ -77,7 +77,7 @@ def test_cross_validated_accuracy_holds_every_image_out_once_per_repeat():
     task = synthetic.make_task("mixed", 2)
     calls = []
 
-    def fit(train_a, train_y, seed):  # noqa: ANN001, ANN202
+    def fit(train_a, train_y, seed):
         calls.append(train_y.size)
         return method.fit_all(train_a, train_y, task.polarity)
 

@@ -33,7 +33,7 @@ RUN_S = 3.0
 class RedEmbedder:
     """Every frame is pure red: every recognizer below scores 1 against a threshold of 0."""
 
-    def embed_image(self, image: np.ndarray) -> np.ndarray:  # noqa: ARG002 - fixed answer
+    def embed_image(self, image: np.ndarray) -> np.ndarray:  # fixed answer
         return np.array([1.0, 0.0, 0.0])
 
 
@@ -66,7 +66,7 @@ def run_concurrently(jobs: list[Callable[[], None]], *, seconds: float) -> list[
         try:
             while not stop.is_set():
                 job()
-        except BaseException as error:  # noqa: BLE001 - reported to the test
+        except BaseException as error:  # reported to the test
             errors.append(error)
             stop.set()
 

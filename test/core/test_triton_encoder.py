@@ -130,7 +130,7 @@ def test_two_concurrent_clients_get_their_own_correct_results(server: ServerProc
         try:
             client = TritonEncoder(server.url, timeout_s=10.0)
             results[name] = [client.embed_image(frame) for frame in halves[name]]
-        except BaseException as error:  # noqa: BLE001 - reported by the assertion below
+        except BaseException as error:  # reported by the assertion below
             failures.append(error)
 
     threads = [threading.Thread(target=robot, args=(name,)) for name in halves]

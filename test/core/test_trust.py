@@ -12,12 +12,12 @@ from clip_state_recognition.bench import synthetic
 from clip_state_recognition.offline.optimizer import generalize, trust
 
 
-def fisher_prior(a, y, seed):  # noqa: ANN001, ANN201
+def fisher_prior(a, y, seed):
     fitted = generalize.fit_fisher_prior(a, y, np.ones(a.shape[1]), seed=seed)
     return fitted.weights, fitted.threshold
 
 
-def assessed(a, labels, *, fit=fisher_prior):  # noqa: ANN001, ANN201
+def assessed(a, labels, *, fit=fisher_prior):
     weights, threshold = fisher_prior(np.asarray(a, float), np.asarray(labels), 0)
     return trust.assess(a, labels, weights, threshold, method_name="FISHER-P", fit=fit,
                         repeats=2)
@@ -73,7 +73,7 @@ def test_a_knife_edge_recognizer_is_separable_only_by_a_hair():
 def test_prompts_that_carry_no_signal_get_a_chance_level_estimate_and_warnings():
     task = synthetic.make_task(synthetic.with_changes("noisy", signal=0.0), 0, n_prompts=64)
 
-    def memorise(a, y, seed):  # noqa: ANN001, ANN202
+    def memorise(a, y, seed):
         fitted = generalize.fit_fast(a, y, np.ones(a.shape[1]), seed=seed, kind="E2")
         return fitted.weights, fitted.threshold
 
@@ -92,7 +92,7 @@ def test_the_cross_validated_estimate_tracks_accuracy_on_unseen_images():
         task = synthetic.make_task("mixed", seed)
         polarity = task.polarity
 
-        def fit(a, y, fit_seed, polarity=polarity):  # noqa: ANN001, ANN202
+        def fit(a, y, fit_seed, polarity=polarity):
             fitted = generalize.fit_fisher_prior(a, y, polarity, seed=fit_seed)
             return fitted.weights, fitted.threshold
 

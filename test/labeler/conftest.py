@@ -16,14 +16,14 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from labeler_support import (  # noqa: E402
+from labeler_support import (
     DEMO_LABELS,
     INSTALL_HINT,
     RunningLabeler,
     find_chromium,
 )
 
-from clip_state_recognition.labeler.sources import RecognizerTrack  # noqa: E402
+from clip_state_recognition.labeler.sources import RecognizerTrack
 
 
 @pytest.fixture

@@ -21,8 +21,8 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from clip_state_recognition import demo  # noqa: E402
-from clip_state_recognition.core.model_spec import ModelSpec  # noqa: E402
+from clip_state_recognition import demo
+from clip_state_recognition.core.model_spec import ModelSpec
 
 ACCURACY_BOUND = 0.6
 """Lowest accuracy accepted for any one state on the demo bag (the fixture model is weak on

@@ -17,10 +17,10 @@ import pytest
 pytest.importorskip("rclpy")
 pytest.importorskip("onnxruntime")
 
-from clip_state_recognition import demo  # noqa: E402
-from clip_state_recognition.core.model_spec import FIXTURE_DIR, ModelSpec  # noqa: E402
-from clip_state_recognition.core.recognizer_file import save_recognizer  # noqa: E402
-from ros_support import tiny_recognizer  # noqa: E402
+from clip_state_recognition import demo
+from clip_state_recognition.core.model_spec import FIXTURE_DIR, ModelSpec
+from clip_state_recognition.core.recognizer_file import save_recognizer
+from ros_support import tiny_recognizer
 
 FIXTURE = ModelSpec.fixture()
 RECOGNIZERS = demo.DEFAULT_RECOGNIZERS

@@ -22,12 +22,12 @@ import pytest
 pytest.importorskip("rclpy")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
-from clip_state_recognition import demo  # noqa: E402
-from clip_state_recognition.ros.states_monitor import parse_states_message  # noqa: E402
-from ros_support import RELIABLE  # noqa: E402
-from triton_support import ServerProcess, free_ports, triton_python  # noqa: E402
+from clip_state_recognition import demo
+from clip_state_recognition.ros.states_monitor import parse_states_message
+from ros_support import RELIABLE
+from triton_support import ServerProcess, free_ports, triton_python
 
 pytestmark = pytest.mark.triton
 RECOGNIZERS = demo.DEFAULT_RECOGNIZERS
