@@ -14,13 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
+from clip_state_recognition.fixture.demo_patrol import DEMO_BAG
 from clip_state_recognition.bags.bag_files import iter_image_messages
 from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
 from clip_state_recognition.fixture.datasets import TASKS, render_split
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-DEMO_BAG = REPO_ROOT / "data" / "demo_patrol" / "patrol_bag"
 FIXTURE_RECOGNIZERS = REPO_ROOT / "recognizers" / "fixture"
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from clip_state_recognition.fixture.demo_patrol import DEMO_PATROL
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.ros.node_frame import NodeFrame
@@ -126,9 +127,10 @@ def check_inputs(config: DemoConfig) -> None:
         if SOURCE is None:
             raise ClipStateError(
                 f"the demo bag {config.bag} is missing: installed, the demo reads "
-                f"share/{PACKAGE}/data/demo_patrol (colcon build installs it); reinstall the "
-                "package, or write a bag with 'python -m clip_state_recognition.fixture."
-                "patrol --out DIR' and pass --bag DIR/patrol_bag --labels DIR/labels.yaml")
+                f"share/{PACKAGE}/{DEMO_PATROL.as_posix()} (colcon build installs it); "
+                "reinstall the package, or write a bag with 'python -m "
+                "clip_state_recognition.fixture.patrol --out DIR' and pass --bag DIR/patrol_bag "
+                "--labels DIR/labels.yaml")
         raise ClipStateError(f"the demo bag {config.bag} is missing; write it with "
                              "'python -m clip_state_recognition.fixture.patrol --out "
                              f"{Path(config.bag).parent}'")

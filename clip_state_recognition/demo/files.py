@@ -8,6 +8,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from clip_state_recognition.fixture.demo_patrol import BAG_NAME, DEMO_PATROL, LABELS_NAME
 from clip_state_recognition.errors import ClipStateError
 
 
@@ -71,9 +72,9 @@ def installed_node_prefix() -> Path:
 
 SOURCE = source_checkout()
 SHARE = None if SOURCE is not None else installed_share()
-DEMO_DATA = demo_file("data/demo_patrol", source=SOURCE, share=SHARE)
-DEFAULT_BAG = DEMO_DATA / "patrol_bag"
-DEFAULT_LABELS = DEMO_DATA / "labels.yaml"
+DEMO_DATA = demo_file(DEMO_PATROL.as_posix(), source=SOURCE, share=SHARE)
+DEFAULT_BAG = DEMO_DATA / BAG_NAME
+DEFAULT_LABELS = DEMO_DATA / LABELS_NAME
 DEFAULT_RECOGNIZERS = demo_file("recognizers/fixture", source=SOURCE, share=SHARE)
 DEFAULT_WORKSPACE = (SOURCE / "build" / "demo_ws" if SOURCE is not None
                      else Path(tempfile.gettempdir()) / f"{PACKAGE}_demo")

@@ -15,6 +15,7 @@ from fuzz_support import VALUES, check_reader, mutated_texts, yaml_inputs
 from hypothesis import given
 from hypothesis import strategies as st
 
+from clip_state_recognition.fixture.demo_patrol import DEMO_LABELS
 from clip_state_recognition.bags.labels import GroundTruth, format_labels, load_labels
 from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizer
 from clip_state_recognition.core.safe_documents import load_json, load_yaml
@@ -24,7 +25,7 @@ from clip_state_recognition.offline.prompts import PromptFile, load_prompt_spec
 REPO_ROOT = Path(__file__).resolve().parents[2]
 RECOGNIZER = (REPO_ROOT / "recognizers" / "fixture" / "door_open.yaml").read_text()
 PROMPT_SPEC = (REPO_ROOT / "recognizers" / "prompt_specs" / "light_on.yaml").read_text()
-LABELS = (REPO_ROOT / "data" / "demo_patrol" / "labels.yaml").read_text()
+LABELS = DEMO_LABELS.read_text()
 
 
 def _write(folder: Path, name: str, text: str) -> Path:
@@ -78,7 +79,7 @@ def test_labels_files_load_or_are_refused_in_one_line(tmp_path: Path, text: str)
 @given(data=st.data())
 def test_json_labels_files_load_or_are_refused_in_one_line(tmp_path: Path,
                                                            data: st.DataObject) -> None:
-    good = format_labels(load_labels(REPO_ROOT / "data" / "demo_patrol" / "labels.yaml"),
+    good = format_labels(load_labels(DEMO_LABELS),
                          as_json=True)
     text = data.draw(mutated_texts(good) | st.text(max_size=200))
     path = _write(tmp_path, "labels.json", text)

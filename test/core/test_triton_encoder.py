@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
+from clip_state_recognition.fixture.demo_patrol import DEMO_BAG
 from clip_state_recognition.bags.bag_files import iter_image_messages
 from clip_state_recognition.cli.main import main
 from clip_state_recognition.core.bank import RecognizerBank
@@ -32,7 +33,6 @@ from clip_state_recognition.errors import (EncoderServerError, EncoderTimeoutErr
                                            EncoderUnavailableError, ModelLoadError)
 from triton_support import REPO_ROOT, ServerProcess, free_ports, triton_python
 
-DEMO_BAG = REPO_ROOT / "data" / "demo_patrol" / "patrol_bag"
 FIXTURE_RECOGNIZERS = REPO_ROOT / "recognizers" / "fixture"
 PROMPTS = ["a photo of an open door", "a photo of a closed door", "a lit ceiling light"]
 

@@ -6,6 +6,7 @@ import os
 import shutil
 from pathlib import Path
 
+from clip_state_recognition.fixture.demo_patrol import DEMO_BAG, DEMO_LABELS
 from clip_state_recognition.bags.bag_files import read_bag_info
 from clip_state_recognition.bags.labels import load_labels
 from clip_state_recognition.labeler.label_json import LabelsFile
@@ -13,8 +14,6 @@ from clip_state_recognition.labeler.server import LabelerApp, LabelerServer, ser
 from clip_state_recognition.labeler.sources import RecognizerTrack, index_bag_frames
 
 REPO = Path(__file__).resolve().parents[2]
-DEMO_BAG = REPO / "data" / "demo_patrol" / "patrol_bag"
-DEMO_LABELS = REPO / "data" / "demo_patrol" / "labels.yaml"
 FIXTURE_RECOGNIZERS = REPO / "recognizers" / "fixture"
 DEMO_TRUTH = load_labels(DEMO_LABELS)
 DOOR = DEMO_TRUTH.names[0]
