@@ -101,7 +101,7 @@ class _Bench(SpinningNode):
                                       self.diagnostics.append, reliable)
 
     def _states_callback(self, index: int) -> Any:
-        def on_states(message: Any) -> None:  # noqa: ARG001 - counted, not read
+        def on_states(message: Any) -> None:  # counted, not read
             with self.lock:
                 self.processed[index].append(time.perf_counter())
 

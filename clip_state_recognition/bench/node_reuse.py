@@ -61,7 +61,7 @@ class _Bench(SpinningNode):
         self.node.create_subscription(DiagnosticArray, "/diagnostics",
                                       self.diagnostics.append, reliable)
 
-    def _count(self, index: int, message: Any) -> None:  # noqa: ARG002 - counted, not read
+    def _count(self, index: int, message: Any) -> None:  # counted, not read
         with self.lock:
             self.published[index] += 1
 

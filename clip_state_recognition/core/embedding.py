@@ -171,7 +171,7 @@ def _hub_cached_file(repo_and_file: str) -> str | None:
     for name in names:
         try:
             return hf_hub_download(repo_id=repo_id, filename=name, local_files_only=True)
-        except Exception:  # noqa: BLE001 - any miss means "not cached"
+        except Exception:  # any miss means "not cached"
             continue
     return None
 
@@ -232,7 +232,7 @@ def _pretrained_weights(name: str, tag: str) -> tuple[str, dict[str, Any]]:
                              f"the network is unreachable; {HOW_TO_PASS_WEIGHTS}")
     try:
         return open_clip_pretrained.download_pretrained(tag_cfg), tag_cfg
-    except Exception as err:  # noqa: BLE001 - hub/urllib raise many kinds
+    except Exception as err:  # hub/urllib raise many kinds
         raise ModelLoadError(f"model {name}/{tag}: download failed ({_first_line(err)}); "
                              f"{HOW_TO_PASS_WEIGHTS}") from err
 
@@ -261,7 +261,7 @@ def _load_checkpoint(model: torch.nn.Module, path: Path, label: str) -> None:
     try:
         with _quiet_open_clip():
             open_clip.load_checkpoint(model, str(path), strict=True)
-    except Exception as err:  # noqa: BLE001 - torch/safetensors raise many kinds
+    except Exception as err:  # torch/safetensors raise many kinds
         raise ModelLoadError(f"model checkpoint {path} does not fit {label} "
                              f"({_first_line(err)})") from err
 
@@ -287,7 +287,7 @@ def _load_local_dir(spec: ModelSpec, folder: Path, device: torch.device,
         tokenizer = open_clip.get_tokenizer(reference)
     except ModelLoadError:
         raise
-    except Exception as err:  # noqa: BLE001 - open_clip raises many kinds
+    except Exception as err:  # open_clip raises many kinds
         raise ModelLoadError(f"model folder {folder}: {_first_line(err)}") from err
     _load_checkpoint(model, checkpoint, f"the model config in {folder}")
     return _LoadedModel(model, tokenizer, int(model_cfg["embed_dim"]))
@@ -308,7 +308,7 @@ def _load_config_file(spec: ModelSpec, path: Path, device: torch.device,
             model = _create(reference, device=device, precision=precision,
                             random_init=checkpoint is None, load_weights=False)
             tokenizer = open_clip.get_tokenizer(reference)
-        except Exception as err:  # noqa: BLE001 - open_clip raises many kinds
+        except Exception as err:  # open_clip raises many kinds
             raise ModelLoadError(f"model config {path}: {_first_line(err)}") from err
     if checkpoint is not None:
         _load_checkpoint(model, checkpoint, f"the model config {path}")
@@ -347,7 +347,7 @@ def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> _Loade
         model = _create(name, device=device, precision=precision,
                         random_init=checkpoint is None, pretrained=None, **options)
         tokenizer = open_clip.get_tokenizer(name)
-    except Exception as err:  # noqa: BLE001 - open_clip raises many kinds
+    except Exception as err:  # open_clip raises many kinds
         raise ModelLoadError(f"model '{name}': {_first_line(err)}") from err
     if checkpoint is not None:
         _load_checkpoint(model, checkpoint, f"architecture {name}")

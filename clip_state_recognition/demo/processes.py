@@ -81,7 +81,9 @@ def node_command(prefix: Path, config: DemoConfig) -> list[str]:
         "recognizers:=[{}]".format(", ".join(f"'{path.resolve()}'"
                                               for path in config.recognizer_paths)),
         f"model_name:={model.name}", f"model_pretrained:={model.pretrained or 'none'}",
-        "device:=cpu"]
+        # fp32: the demo compares the node with the offline evaluation frame by frame, and
+        # only fp32 backends match torch exactly on every CPU (auto may pick int8 or bf16).
+        "device:=cpu", "precision:=fp32"]
     if model.config is not None:
         parameters.append(f"model_config:={Path(model.config).resolve()}")
     if model.checkpoint is not None:

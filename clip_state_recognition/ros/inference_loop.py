@@ -98,7 +98,7 @@ class FrameLoop(ABC):
                 self._remote.connect()
             try:
                 taken = self.take(stopping)
-            except Exception as error:  # noqa: BLE001 - reported; shutdown ends the loop
+            except Exception as error:  # reported; shutdown ends the loop
                 if stopping.is_set() or not self._context_ok():
                     break
                 report("take", f"taking frames from {self._topic} failed: "
@@ -109,7 +109,7 @@ class FrameLoop(ABC):
                 continue
             try:
                 self.handle(taken)
-            except Exception as error:  # noqa: BLE001 - one bad frame never stops the node
+            except Exception as error:  # one bad frame never stops the node
                 if stopping.is_set() or not self._context_ok():
                     break
                 self.record_failed(taken)

@@ -30,11 +30,11 @@ from rclpy.qos import QoSProfile
 class NeverExecutedGroup(CallbackGroup):
     """A callback group no executor runs: the owner of its entities takes from them itself."""
 
-    def can_execute(self, entity: Any) -> bool:  # noqa: ARG002 - the executor's question
+    def can_execute(self, entity: Any) -> bool:  # the executor's question
         """Never: executors leave this group's entities out of their wait sets."""
         return False
 
-    def beginning_execution(self, entity: Any) -> bool:  # noqa: ARG002
+    def beginning_execution(self, entity: Any) -> bool:
         """Never starts a callback."""
         return False
 
@@ -98,7 +98,7 @@ def wait_for_any(subscriptions: Sequence[PulledSubscription], timeout_s: float) 
     """
     if not subscriptions:
         return False
-    context = subscriptions[0]._node.context  # noqa: SLF001 - same node for every camera
+    context = subscriptions[0]._node.context  # same node for every camera
     wait_set = _rclpy.WaitSet(len(subscriptions), 0, 0, 0, 0, 0, context.handle)
     with ExitStack() as handles:
         for subscription in subscriptions:

@@ -138,7 +138,7 @@ class ReplayProgress:
         print(f"replaying {self._bag} at {self._options.rate:g}x on {topics}"
               f"{' (loop)' if self._options.loop else ''}", flush=True)
 
-    def on_message(self, message: Any) -> None:  # noqa: ARG002 - counted, not shown
+    def on_message(self, message: Any) -> None:  # counted, not shown
         """Count one published message; every :data:`PROGRESS_EVERY`, a line."""
         self.count += 1
         if not self._quiet and self.count % PROGRESS_EVERY == 0:

@@ -34,7 +34,7 @@ class SpinningNode:
         while self.context.ok():
             try:
                 self._executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - raised by the shutdown unless still running
+            except Exception:  # raised by the shutdown unless still running
                 if self.context.ok():
                     raise
                 return

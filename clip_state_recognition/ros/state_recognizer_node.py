@@ -158,7 +158,7 @@ class StateRecognizerNode(LifecycleNode):
                 self.get_logger().error(f"configure failed: {error}; fix it and configure "
                                         "again")
             return FAILURE
-        except Exception as error:  # noqa: BLE001 - rclpy would swallow it unreported
+        except Exception as error:  # rclpy would swallow it unreported
             self.configure_error = f"{type(error).__name__}: {error}"
             self.get_logger().error(f"configure failed: {self.configure_error}")
             return FAILURE
@@ -170,7 +170,7 @@ class StateRecognizerNode(LifecycleNode):
         try:
             for source in self._sources():
                 source.open()
-        except Exception as error:  # noqa: BLE001 - reported, the node stays inactive
+        except Exception as error:  # reported, the node stays inactive
             self.configure_error = f"subscribing {self._topic}: {error}"
             self.get_logger().error(f"activate failed: {self.configure_error}")
             return FAILURE

@@ -79,7 +79,7 @@ def export_image_tower(visual: torch.nn.Module, image_size: tuple[int, int],
                                     output_names=[OUTPUT_NAME],
                                     dynamic_axes={INPUT_NAME: {0: "batch"},
                                                   OUTPUT_NAME: {0: "batch"}})
-    except Exception as err:  # noqa: BLE001 - the exporter raises many kinds
+    except Exception as err:  # the exporter raises many kinds
         raise ModelLoadError(f"ONNX export of the image tower to {target} failed "
                              f"({_first_line(err)}); use --backend torch") from err
 
@@ -130,7 +130,7 @@ def quantize_int8(source: Path, target: Path, scheme: Int8Scheme | None = None) 
     try:
         quantize_dynamic(str(source), str(target), weight_type=QuantType.QInt8, per_channel=True,
                          reduce_range=(scheme or int8_scheme()).reduce_range)
-    except Exception as err:  # noqa: BLE001 - the quantiser raises many kinds
+    except Exception as err:  # the quantiser raises many kinds
         raise ModelLoadError(f"int8 quantisation of {source} failed ({_first_line(err)}); "
                              f"use --precision fp32") from err
     finally:

@@ -39,7 +39,7 @@ class OnnxRuntimeImageEncoder:
         try:
             self._session = onnxruntime.InferenceSession(
                 str(model_path), options, providers=["CPUExecutionProvider"])
-        except Exception as err:  # noqa: BLE001 - onnxruntime raises its own kinds
+        except Exception as err:  # onnxruntime raises its own kinds
             raise ModelLoadError(f"onnxruntime cannot load {model_path} ({err}); delete the "
                                  f"file to re-export it, or use --backend torch") from err
         self.threads = threads

@@ -49,7 +49,7 @@ def ensure_ir(cache: EncoderCache, onnx_path: Path, precision: str) -> Path:
         try:
             model = openvino.convert_model(str(onnx_path))
             openvino.save_model(model, str(staged_folder / target.name), compress_to_fp16=False)
-        except Exception as err:  # noqa: BLE001 - OpenVINO raises its own kinds
+        except Exception as err:  # OpenVINO raises its own kinds
             raise ModelLoadError(f"OpenVINO cannot convert {onnx_path} ({err}); delete it to "
                                  f"re-export, or use --backend onnxruntime") from err
     cache.record(**{f"export_s.{target.parent.name}":
@@ -92,7 +92,7 @@ class OpenVinoImageEncoder:
             core.set_property({"CACHE_DIR": str(blob_cache)})
         try:
             self._compiled = core.compile_model(str(ir_path), "CPU", config)
-        except Exception as err:  # noqa: BLE001 - OpenVINO raises its own kinds
+        except Exception as err:  # OpenVINO raises its own kinds
             raise ModelLoadError(f"OpenVINO cannot compile {ir_path} ({err}); delete the "
                                  f"folder to re-convert, or use --backend torch") from err
         self._request = self._compiled.create_infer_request()
