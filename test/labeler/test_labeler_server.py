@@ -281,7 +281,10 @@ def test_cli_serves_on_loopback_prints_the_url_and_stops_on_ctrl_c(tmp_path):
         assert session["labels_exists"] is False and session["labels_path"] == str(labels)
     finally:
         process.send_signal(signal.SIGINT)
-        process.wait(timeout=20)
+        # A hang guard, not a timing: Ctrl-C ends the server in 0.6-0.8 s on an idle AVX2 VM
+        # (also with a browser's keep-alive connection open); 20 s ran out only while two
+        # test suites shared the machine's two cores.
+        process.wait(timeout=60)
     assert process.returncode == 0, process.stderr.read()
     assert not labels.exists()
 
