@@ -1,7 +1,8 @@
 """The core runs without ROS 2: no module outside ``clip_state_recognition.ros`` imports it.
 
 The benchmark sections that start and feed live nodes (``bench.node``, ``bench.node_backends``,
-``bench.cameras``) are ROS programs too; ``make bench`` imports each section only when it runs.
+``bench.node_reuse``, ``bench.cameras``) are ROS programs too; ``make bench`` imports each
+section only when it runs. ``__main__`` modules are programs, not imported.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
-NODE_BENCHMARKS = ("bench.node", "bench.node_backends", "bench.cameras")
+NODE_BENCHMARKS = ("bench.node", "bench.node_backends", "bench.node_reuse", "bench.cameras")
 ROS_MODULES = ("rclpy", "rcl_interfaces", "rosidl_runtime_py", "sensor_msgs", "std_msgs",
                "std_srvs", "diagnostic_msgs", "builtin_interfaces")
 
@@ -24,8 +25,8 @@ ros = {ROS_MODULES!r}
 report = {{"modules": [], "culprits": {{}}, "failed": {{}}}}
 for info in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
     name = info.name
-    if name.startswith(package.__name__ + ".ros") or name.removeprefix(
-            package.__name__ + ".") in {NODE_BENCHMARKS!r}:
+    if name.startswith(package.__name__ + ".ros") or name.endswith(".__main__") or \
+            name.removeprefix(package.__name__ + ".") in {NODE_BENCHMARKS!r}:
         continue
     before = {{m for m in sys.modules if m.split(".")[0] in ros}}
     try:
