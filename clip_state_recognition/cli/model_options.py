@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from clip_state_recognition.core.encoders import DEFAULT_BACKEND
-from clip_state_recognition.core.encoders.selection import DEFAULT_PRECISION, PRECISIONS
+from clip_state_recognition.core.encoders import DEFAULT_PRECISION, PRECISIONS
 from clip_state_recognition.core.model_spec import (
     DEFAULT_MODEL_NAME,
     DEFAULT_PRETRAINED,

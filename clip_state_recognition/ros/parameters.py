@@ -23,12 +23,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
 
-from clip_state_recognition.core.encoders import DEFAULT_BACKEND
+from clip_state_recognition.core.encoders import DEFAULT_BACKEND, DEFAULT_PRECISION
+from clip_state_recognition.core.encoders import PRECISIONS as SELECTABLE_PRECISIONS
 from clip_state_recognition.core.frame_reuse import DEFAULT_MAX_AGE_S as DEFAULT_REUSE_MAX_AGE_S
 from clip_state_recognition.core.frame_reuse import DEFAULT_THRESHOLD as DEFAULT_REUSE_THRESHOLD
 from clip_state_recognition.core.frame_reuse import ReuseConfig
-from clip_state_recognition.core.encoders.selection import DEFAULT_PRECISION
-from clip_state_recognition.core.encoders.selection import PRECISIONS as SELECTABLE_PRECISIONS
 from clip_state_recognition.core.model_spec import (
     DEFAULT_MODEL_NAME,
     DEFAULT_PRETRAINED,

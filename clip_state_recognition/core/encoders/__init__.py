@@ -29,6 +29,10 @@ DEFAULT_BACKEND = "auto"
 """The node's and the CLI's default: the node benchmark (``doc/PERFORMANCE.md``, "Node per
 encoder backend") measured ONNX Runtime and OpenVINO fp32 at exact parity with torch fp32 and
 1.3-1.4x its frames per second, so the fastest one that passes parity is taken."""
+PRECISIONS = ("auto", "fp32", "fp16", "bf16", "int8")
+"""Accepted ``precision`` values (``auto``: the fastest this CPU runs natively at parity)."""
+DEFAULT_PRECISION = "auto"
+"""The node's and the CLI's default precision."""
 EXPORTED_BACKENDS = ("onnxruntime", "openvino")
 """The backends that run the exported ONNX image tower."""
 BACKEND_PRECISIONS: dict[str, tuple[str, ...]] = {

@@ -36,6 +36,8 @@ REDUCED_MIN_COSINE = 0.995
 DECISION_BAR = 0.99
 """Least fraction of frames on which every recognizer must decide as with torch fp32."""
 PROBE_FRAMES = 4
+MAX_CHECK_FRAMES = 48
+"""Frames given for the check beyond the probe frames are cut to this many."""
 
 
 class DecisionScorer(Protocol):

@@ -30,26 +30,21 @@ import numpy as np
 import torch
 
 from clip_state_recognition.core.encoders import (BACKEND_PRECISIONS, BACKENDS,
-                                                  EXPORTED_BACKENDS, ImageEncoder,
+                                                  EXPORTED_BACKENDS, PRECISIONS, ImageEncoder,
                                                   backend_installed)
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache, cache_root
 from clip_state_recognition.core.encoders.identity import cache_key, model_identity
 from clip_state_recognition.core.encoders.onnx_export import ensure_onnx, int8_scheme
-from clip_state_recognition.core.encoders.parity import (DecisionScorer, ParityProbe,
-                                                         ParityResult, check_pixels)
+from clip_state_recognition.core.encoders.parity import (MAX_CHECK_FRAMES, DecisionScorer,
+                                                         ParityProbe, ParityResult,
+                                                         check_pixels)
 from clip_state_recognition.core.encoders.torch_encoder import TorchImageEncoder
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.preprocess import PreprocessConfig
 from clip_state_recognition.errors import EncoderFallbackWarning, ModelLoadError
 
 AUTO_TIMING_CALLS = 5
-PRECISIONS = ("auto", "fp32", "fp16", "bf16", "int8")
-"""Accepted ``precision`` values (``auto``: the fastest this CPU runs natively at parity)."""
-DEFAULT_PRECISION = "auto"
-"""The node's and the CLI's default precision."""
-MAX_CHECK_FRAMES = 48
-"""Frames given for the parity check beyond the probe frames are cut to this many."""
 
 
 @dataclass(frozen=True)
