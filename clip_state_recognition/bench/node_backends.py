@@ -30,7 +30,7 @@ from clip_state_recognition.bench.node import INPUT_RATE_HZ, SIZES
 from clip_state_recognition.bench.node_runs import (cpu_seconds, image_message,
                                                     measure_in_work_folder, model_arguments,
                                                     resident_mb, start_recognizer_node, stop_nodes,
-                                                    write_recognizers)
+                                                    wait_until_subscribed, write_recognizers)
 from clip_state_recognition.core.encoders import backend_installed, default_threads
 from clip_state_recognition.core.encoders.parity import REDUCED_MIN_COSINE
 from clip_state_recognition.core.model_spec import ModelSpec
@@ -183,14 +183,10 @@ def _run(work: Path, *, quick: bool) -> str:
     resident: list[float] = []
     running: list[str] = []
     try:
-        deadline = time.monotonic() + START_TIMEOUT_S
-        for index, process in enumerate(processes):
-            while bench.publishers[index].get_subscription_count() < 1:
-                if process.poll() is not None or time.monotonic() > deadline:
-                    log = (work / f"node_{index}.log").read_text(errors="replace")
-                    raise RuntimeError(f"node {configurations[index].label} did not come up:"
-                                       f"\n{log[-2000:]}")
-                time.sleep(0.2)
+        wait_until_subscribed(bench.publishers, processes,
+                              [variant.label for variant in configurations],
+                              [work / f"node_{index}.log" for index in range(len(processes))],
+                              timeout_s=START_TIMEOUT_S)
         for height, width in SIZES:
             message = image_message(photo_like_frame(height, width))
             for index, process in enumerate(processes):

@@ -26,7 +26,7 @@ from clip_state_recognition.bench.node import INPUT_RATE_HZ, SIZES
 from clip_state_recognition.bench.node_runs import (cpu_seconds, image_message,
                                                     measure_in_work_folder, model_arguments,
                                                     start_recognizer_node, stop_nodes,
-                                                    write_recognizers)
+                                                    wait_until_subscribed, write_recognizers)
 from clip_state_recognition.core.encoders import default_threads
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.model_spec import ModelSpec
@@ -138,14 +138,9 @@ def _run(work: Path, *, quick: bool) -> str:
         processes.append(start_recognizer_node(arguments, work / f"node_{index}.log"))
     rows = []
     try:
-        deadline = time.monotonic() + START_TIMEOUT_S
-        for index, process in enumerate(processes):
-            while bench.publishers[index].get_subscription_count() < 1:
-                if process.poll() is not None or time.monotonic() > deadline:
-                    log = (work / f"node_{index}.log").read_text(errors="replace")
-                    raise RuntimeError(f"node {VARIANTS[index][0]} did not come up:\n"
-                                       f"{log[-2000:]}")
-                time.sleep(0.2)
+        wait_until_subscribed(bench.publishers, processes, [label for label, _ in VARIANTS],
+                              [work / f"node_{index}.log" for index in range(len(processes))],
+                              timeout_s=START_TIMEOUT_S)
         for height, width in SIZES:
             kinds = {kind: _messages(height, width, static=kind == "static")
                      for kind in ("moving", "static")}

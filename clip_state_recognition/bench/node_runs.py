@@ -14,6 +14,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -112,6 +113,25 @@ def start_recognizer_node(arguments: Sequence[str], log: Path, *,
         return subprocess.Popen(
             [sys.executable, "-m", "clip_state_recognition.ros.node_main",
              "--ros-args", *arguments], env=env, stdout=output, stderr=subprocess.STDOUT)
+
+
+def wait_until_subscribed(publishers: Sequence[Any],
+                          processes: Sequence[subprocess.Popen[bytes]],
+                          labels: Sequence[str], logs: Sequence[Path], *,
+                          timeout_s: float) -> None:
+    """Wait until node ``i`` subscribes to ``publishers[i]``, for every node.
+
+    Raises:
+        RuntimeError: A node exited or did not subscribe within ``timeout_s``; the message
+            names it and ends with its log.
+    """
+    deadline = time.monotonic() + timeout_s
+    for publisher, process, label, log in zip(publishers, processes, labels, logs):
+        while publisher.get_subscription_count() < 1:
+            if process.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"node {label} did not come up:\n"
+                                   f"{log.read_text(errors='replace')[-2000:]}")
+            time.sleep(0.2)
 
 
 def stop_nodes(processes: Sequence[subprocess.Popen[bytes]]) -> list[int]:
