@@ -22,7 +22,11 @@ NODE = "/state_recognizer"
 DEFAULT_TOPIC = "/image"
 BEST_EFFORT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.BEST_EFFORT)
-CAMERA_RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
+# A reliable writer with KEEP_LAST drops a sample from its history once ``depth`` newer ones
+# were written, acknowledged or not, and Fast DDS repairs a lost fragment only after its next
+# heartbeat (every 3 s by default). Depth 5 at 10 Hz (0.5 s) lost one 640x480 frame of 100 in
+# a CI run on two busy cores; 40 (4 s) outlasts a heartbeat, so a missing frame is the node's.
+CAMERA_RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=40,
                              reliability=ReliabilityPolicy.RELIABLE)
 
 
