@@ -233,6 +233,11 @@ def _expand(paths: Sequence[str | Path]) -> tuple[list[Path], list[RecognizerFil
     return files, errors
 
 
+def recognizer_files(paths: Sequence[str | Path]) -> list[Path]:
+    """The recognizer files ``paths`` name, folders expanded; missing ones left out."""
+    return _expand(paths)[0]
+
+
 def load_recognizers(
     paths: Sequence[str | Path],
     *,

@@ -16,16 +16,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from rclpy.node import Node
 
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.model_spec import ModelSpec
-from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
+from clip_state_recognition.core.recognizer_file import Recognizer
 from clip_state_recognition.core.runtime_stats import RuntimeStats
 from clip_state_recognition.core.stability import StateFilterBank
 from clip_state_recognition.errors import ClipStateError
-from clip_state_recognition.fixture.check_frames import check_frames_from
 from clip_state_recognition.ros import diagnostics, parameters
 from clip_state_recognition.ros.camera_inputs import (
     CameraInput,
@@ -79,6 +77,8 @@ class RecognitionSlot:
                                     faults=faults)
         """The encoder server's connection state (``backend`` triton)."""
         self.embedder: Any | None = None
+        self._choice: Any = None
+        """How the local encoder was chosen (``None``: a server or a user's bundle)."""
         self.summary: EncoderSummary | None = None
         self.pipeline: Pipeline | None = None
         self.outputs: StatePublishers | None = None
@@ -117,10 +117,9 @@ class RecognitionSlot:
                 else f"model {self._spec.model_ref().describe()}")
         self._log.info(f"loading {what} (backend {options.backend}, precision "
                        f"{options.precision}) ...")
-        parity_recognizers, check_frames = self._parity_inputs()
-        embedder = build_local_embedder(self._spec, options, warn=self._log.warning,
-                                        parity_recognizers=parity_recognizers,
-                                        check_frames=check_frames)
+        embedder, self._choice = build_local_embedder(
+            self._spec, options, warn=self._log.warning, info=self._log.info,
+            recognizer_paths=self._paths())
         bank = RecognizerBank.build(self._read(self._paths(), embedder), embedder)
         self.outputs = self._make_outputs()
         self._install(embedder, bank)
@@ -132,7 +131,7 @@ class RecognitionSlot:
             close_outputs(self._cameras)
             if self.outputs is not None:
                 self.outputs.destroy()
-            self.outputs = self.pipeline = self.embedder = self.summary = None
+            self.outputs = self.pipeline = self.embedder = self.summary = self._choice = None
             self._stats.forget_recognizers_except(())
         gc.collect()
         if on_cuda:
@@ -157,12 +156,12 @@ class RecognitionSlot:
                                f"configure it first (ros2 lifecycle set {name} configure)")
             try:
                 recognizers = self._read(self._paths(values), embedder)
-                before = getattr(embedder, "prompts_encoded", 0)
+                before = getattr(embedder, "prompts_encoded", 0) or 0
                 bank = RecognizerBank.build(recognizers, embedder)
             except ClipStateError as error:
                 kept = ", ".join(pipeline.bank.names)
                 return False, f"reload failed, still running {kept}: {error}"
-            encoded = getattr(embedder, "prompts_encoded", 0) - before
+            encoded = (getattr(embedder, "prompts_encoded", 0) or 0) - before
             self._apply(bank)
         message = reload_line(bank, encoded=encoded, rejected=self.load_errors)
         self._log.info(message)
@@ -205,18 +204,6 @@ class RecognitionSlot:
         return resolve_recognizer_paths(list(values or []),
                                         share_dir=parameters.share_directory())
 
-    def _parity_inputs(self) -> tuple[list[Recognizer], list[np.ndarray]]:
-        """The recognizers and frames an exported backend's parity check is judged on.
-
-        The files are parsed without the model check here (their errors are logged by the
-        load that follows); the frames are read only when a backend will be checked.
-        """
-        options = self._options
-        if options.backend == "torch" or options.bundle is not None:
-            return [], []
-        recognizers, _ = load_recognizers(self._paths())
-        return recognizers, check_frames_from(options.parity_frames) if recognizers else []
-
     def _read(self, paths: Sequence[Path], embedder: Any) -> list[Recognizer]:
         """Load the files, log one error per broken file; raise if none is valid."""
         load = read_recognizers(paths, embedder, error=self._log.error,
@@ -236,7 +223,7 @@ class RecognitionSlot:
     def _install(self, embedder: Any, bank: RecognizerBank) -> None:
         """Start scoring with ``embedder`` and ``bank`` (under the lock)."""
         self.embedder = embedder
-        self.summary = summary = encoder_summary(embedder, self._options)
+        self.summary = summary = encoder_summary(embedder, self._options, self._choice)
         reuse = parameters.reuse_config(self._node)
         if self._cameras:
             self.pipeline = CameraBatchPipeline(

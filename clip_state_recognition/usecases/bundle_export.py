@@ -4,9 +4,10 @@ from a loaded model and recognizers."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -41,6 +42,7 @@ def export_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], fol
     folder.mkdir(parents=True, exist_ok=True)
     cache = encoder_cache_for(embedder.spec, embedder.image_size, cache_dir)
     parity: dict[str, float] = {}
+    towers: dict[str, Path] = {}
     for precision in dict.fromkeys(precisions):
         if precision not in ("fp32", "int8"):
             raise ModelLoadError(f"encoder bundle: precision '{precision}' is not exported "
@@ -54,9 +56,26 @@ def export_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], fol
         if choice.fallback_reason is not None or choice.parity is None:
             raise ModelLoadError(f"encoder bundle {folder}: onnxruntime {precision} failed "
                                  f"({choice.fallback_reason}); leave it out of --precisions")
-        source = ensure_onnx(cache, embedder.model.visual, embedder.image_size, precision)
-        shutil.copyfile(source, folder / image_file_for(precision))
+        towers[precision] = ensure_onnx(cache, embedder.model.visual, embedder.image_size,
+                                        precision)
         parity[f"onnxruntime {precision}"] = choice.parity.min_cosine
+    return write_bundle(embedder, recognizers, folder, towers=towers, parity=parity)
+
+
+def write_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], folder: Path, *,
+                 towers: Mapping[str, Path], parity: Mapping[str, float]) -> dict[str, Any]:
+    """Write the bundle's files into the existing ``folder``; its manifest.
+
+    Args:
+        embedder: The loaded model (the text tower encodes the prompts).
+        recognizers: Whose prompts (gates' included) the bundle holds.
+        folder: The bundle folder.
+        towers: The image tower's ONNX file by precision (``fp32``, ``int8``), linked or
+            copied in.
+        parity: What each image encoder reached against torch fp32, by label.
+    """
+    for precision, source in towers.items():
+        _link_or_copy(source, folder / image_file_for(precision))
     prompts = list(dict.fromkeys(
         prompt.text for recognizer in recognizers
         for prompt in (*recognizer.prompts,
@@ -75,9 +94,18 @@ def export_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], fol
                        "std": list(preprocess.std), "interpolation": preprocess.interpolation,
                        "resize_mode": preprocess.resize_mode,
                        "fill_color": preprocess.fill_color},
-        "parity_min_cosine": parity,
+        "parity_min_cosine": dict(parity),
         "recognizers": [recognizer.name for recognizer in recognizers],
         "prompts": len(prompts),
     }
     (folder / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
     return manifest
+
+
+def _link_or_copy(source: Path, target: Path) -> None:
+    """A hard link to ``source`` (an export of hundreds of MB is not duplicated), else a copy."""
+    target.unlink(missing_ok=True)
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copyfile(source, target)

@@ -8,10 +8,11 @@ say; :func:`build_local_embedder` loads a local embedder:
   :class:`~clip_state_recognition.core.encoders.bundle.BundleEmbedder` (``backend`` ``auto``
   or ``torch`` run it on ONNX Runtime, else on OpenVINO; recognizers whose prompts it lacks
   are refused by :func:`split_by_bundle`);
-* else ``torch``, ``onnxruntime``, ``openvino`` or ``auto``: a
-  :class:`~clip_state_recognition.core.embedding.ClipEmbedder`; an exported backend that
-  fails its start-up parity check falls back (to its fp32, else torch fp32) and its
-  :class:`~clip_state_recognition.errors.EncoderFallbackWarning` is handed to ``warn``.
+* else ``onnxruntime``, ``openvino`` or ``auto``: a child process with torch chooses and
+  checks the encoder (:mod:`.prepared_encoder`; a backend that fails its parity check falls
+  back to its fp32, else torch fp32, and the warning is handed to ``warn``), and this process
+  runs a torch-free ``BundleEmbedder`` on what it wrote, unless it chose torch;
+* ``torch`` (or torch chosen): a :class:`~clip_state_recognition.core.embedding.ClipEmbedder`.
 
 ``backend`` ``triton`` loads no model: :func:`connect_remote` builds the
 :class:`~clip_state_recognition.core.triton_client.TritonEncoder` (a caller retries it through
@@ -21,19 +22,22 @@ names what actually runs (backend after any fallback, device, server URL).
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from clip_state_recognition.core.encoders import BACKEND_PRECISIONS, backend_installed
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import Recognizer
 from clip_state_recognition.core.triton_protocol import DEFAULT_TRITON_MODEL
-from clip_state_recognition.errors import ClipStateError, EncoderFallbackWarning
+from clip_state_recognition.errors import ClipStateError
+from clip_state_recognition.usecases.prepared_encoder import (
+    encode_texts_in_child,
+    prepare_encoder,
+    prepare_request,
+)
 
 LOCAL_BACKENDS = ("torch", "onnxruntime", "openvino", "auto")
 NODE_BACKENDS = (*LOCAL_BACKENDS, "triton")
@@ -135,18 +139,24 @@ def bundle_backend(options: EncoderOptions) -> str:
 
 
 def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
-                         warn: Callable[[str], None],
-                         parity_recognizers: Sequence[Recognizer] = (),
-                         check_frames: Sequence[np.ndarray] = ()) -> Any:
-    """The local embedder the options name (torch is imported only when needed).
+                         warn: Callable[[str], Any], info: Callable[[str], Any],
+                         recognizer_paths: Sequence[Path] = ()) -> tuple[Any, Any]:
+    """The local embedder the options name, and how its encoder was chosen.
+
+    An exported backend is prepared by a child process (:mod:`.prepared_encoder`), so this
+    process imports torch only for ``backend`` torch, or when the child chose torch.
 
     Args:
         spec: The model (ignored with a bundle: the bundle names its own).
         options: The encoder options (not ``triton``).
-        warn: Receives each start-up warning, e.g. a backend that fell back to torch fp32.
-        parity_recognizers: The recognizers whose decisions judge the parity check of an
-            exported backend (see ``core/encoders/parity.py``).
-        check_frames: Frames like the camera's for that check.
+        warn: Receives each start-up warning, e.g. a backend that fell back to fp32.
+        info: Receives what a child process cost.
+        recognizer_paths: The recognizer files or folders whose prompts the encoder serves
+            and whose decisions judge the parity check of a reduced precision.
+
+    Returns:
+        The embedder and its choice (``choice.fallback_reason``, ``choice.cpu``,
+        ``choice.rejected``; ``None`` for a user's bundle), for :func:`encoder_summary`.
 
     Raises:
         ClipStateError: The options do not fit, or the model or bundle cannot be loaded.
@@ -160,23 +170,28 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
         # A bundle has no torch to check a reduced precision against: auto runs its fp32 tower.
         precision = "fp32" if options.precision == "auto" else options.precision
         return BundleEmbedder(options.bundle, backend=bundle_backend(options),
-                              precision=precision, threads=options.encoder_threads)
+                              precision=precision, threads=options.encoder_threads), None
+    precision, choice = options.precision, None
+    if options.backend != "torch":
+        folder, choice = prepare_encoder(prepare_request(
+            spec, backend=options.backend, precision=options.precision, device=options.device,
+            threads=options.threads, cache_dir=options.cache_dir,
+            parity_frames=options.parity_frames, recognizer_paths=recognizer_paths), log=info)
+        for message in choice.warnings:
+            warn(message)
+        if choice.backend != "torch":
+            from clip_state_recognition.core.encoders.bundle import BundleEmbedder
+
+            return BundleEmbedder(folder, backend=choice.backend, precision=choice.precision,
+                                  threads=options.encoder_threads,
+                                  encode_missing=partial(encode_texts_in_child, folder,
+                                                         log=info)), choice
+        precision = choice.precision
     from clip_state_recognition.core.embedding import ClipEmbedder
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", EncoderFallbackWarning)
-        embedder = ClipEmbedder(spec, device=options.device, precision=options.precision,
-                                backend=options.backend, threads=options.encoder_threads,
-                                cache_dir=options.cache_dir,
-                                parity_recognizers=parity_recognizers,
-                                check_frames=check_frames, keep_image_tower=False)
-    for warning in caught:
-        if issubclass(warning.category, EncoderFallbackWarning):
-            warn(str(warning.message))
-        else:
-            warnings.warn_explicit(warning.message, warning.category, warning.filename,
-                                   warning.lineno)
-    return embedder
+    embedder = ClipEmbedder(spec, device=options.device, precision=precision, backend="torch",
+                            threads=options.encoder_threads, cache_dir=options.cache_dir)
+    return embedder, choice or embedder.encoder_choice
 
 
 def connect_remote(options: EncoderOptions) -> Any:
@@ -197,10 +212,11 @@ def split_by_bundle(recognizers: Sequence[Recognizer], embedder: Any
                     ) -> tuple[list[Recognizer], list[str]]:
     """The recognizers a bundle embedder can score, and one refusal line per other one.
 
-    An embedder without stored prompts (anything but a bundle) keeps every recognizer.
+    An embedder without stored prompts (anything but a bundle), or a bundle that encodes new
+    prompts, keeps every recognizer.
     """
     stored = getattr(embedder, "prompts", None)
-    if stored is None:
+    if stored is None or getattr(embedder, "encodes_new_prompts", False):
         return list(recognizers), []
     known = set(stored)
     kept, refused = [], []
@@ -244,19 +260,18 @@ class EncoderSummary:
     rejected: str = ""
 
 
-def encoder_summary(embedder: Any, options: EncoderOptions) -> EncoderSummary:
-    """Describe a built embedder or connected client."""
+def encoder_summary(embedder: Any, options: EncoderOptions, choice: Any = None
+                    ) -> EncoderSummary:
+    """Describe a built embedder or connected client (``choice``: how it was chosen)."""
     if options.remote:
         return EncoderSummary("triton", "server", str(embedder.device), None,
                               url=str(getattr(embedder, "url", options.triton_url)))
     backend = str(getattr(embedder, "backend", options.backend))
     if options.bundle is not None:
         backend = f"bundle:{backend}"
-    choice = getattr(embedder, "encoder_choice", None)
     fallback = str(choice.fallback_reason) if choice is not None and \
         choice.fallback_reason else ""
-    rejected = "" if choice is None or fallback else "; ".join(
-        f"{item.label}: {item.problem}" for item in choice.candidates if item.problem)
+    rejected = "" if choice is None or fallback else "; ".join(choice.rejected)
     return EncoderSummary(backend, str(getattr(embedder, "precision", options.precision)),
                           str(getattr(embedder, "device", "cpu")),
                           getattr(embedder, "threads", None), fallback=fallback,

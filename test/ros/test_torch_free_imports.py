@@ -1,7 +1,9 @@
-"""The node's own modules import no torch: a bundle node (``encoder_bundle``) runs without it.
+"""The node's own modules import no torch: a node on an exported backend or a bundle runs
+without it.
 
-``test_node_encoders.py`` (slow) checks a running bundle node's memory map; this is the fast
-guard of the same promise, for the modules every node imports at start-up.
+``test_node_without_torch.py`` and ``test_node_encoders.py`` (slow) check running nodes'
+memory maps; this is the fast guard of the same promise, for the modules every node imports
+at start-up.
 """
 
 from __future__ import annotations
@@ -10,8 +12,8 @@ import subprocess
 import sys
 
 MODULES = ("clip_state_recognition.ros.node_main", "clip_state_recognition.ros.recognition_slot",
-           "clip_state_recognition.fixture.check_frames",
            "clip_state_recognition.usecases.encoder_setup",
+           "clip_state_recognition.usecases.prepared_encoder",
            "clip_state_recognition.core.encoders.bundle")
 
 

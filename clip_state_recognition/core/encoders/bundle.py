@@ -166,6 +166,8 @@ class BundleEmbedder(IdentifiedEncoder):
         backend: ``onnxruntime`` or ``openvino``.
         precision: ``fp32``, ``int8`` (onnxruntime) or ``bf16`` (openvino).
         threads: Encoder threads (``None``: half the cores, at least one).
+        encode_missing: Encodes prompts the bundle lacks (e.g. in a process with torch);
+            ``None``: such prompts are refused.
 
     Raises:
         ModelLoadError: The bundle is missing or broken, lacks the precision, or the runtime
@@ -173,8 +175,10 @@ class BundleEmbedder(IdentifiedEncoder):
     """
 
     def __init__(self, folder: str | Path, *, backend: str = "onnxruntime",
-                 precision: str = "fp32", threads: int | None = None):
+                 precision: str = "fp32", threads: int | None = None,
+                 encode_missing: Callable[[list[str]], np.ndarray] | None = None):
         self._folder = Path(folder)
+        self._encodes_new_prompts = encode_missing is not None
         manifest = read_manifest(self._folder)
         if backend not in BUNDLE_BACKENDS or precision not in BUNDLE_PRECISIONS[backend]:
             raise ModelLoadError(f"encoder bundle {folder}: backend {backend} precision "
@@ -188,7 +192,7 @@ class BundleEmbedder(IdentifiedEncoder):
         self._backend, self._precision = backend, precision
         self._identity, self._model_identity = manifest_identity(
             manifest, self._folder / MANIFEST)
-        self._texts = TextEmbeddingCache(self._refuse_new_prompts,
+        self._texts = TextEmbeddingCache(encode_missing or self._refuse_new_prompts,
                                          embedding_dim=self._identity.embedding_dim,
                                          rows=self._load_texts())
 
@@ -231,8 +235,18 @@ class BundleEmbedder(IdentifiedEncoder):
 
     @property
     def prompts(self) -> tuple[str, ...]:
-        """The prompts whose embeddings the bundle holds."""
+        """The prompts whose embeddings the bundle holds (and any encoded since)."""
         return self._texts.prompts
+
+    @property
+    def encodes_new_prompts(self) -> bool:
+        """Whether a prompt the bundle lacks is encoded rather than refused."""
+        return self._encodes_new_prompts
+
+    @property
+    def prompts_encoded(self) -> int | None:
+        """Prompts encoded since loading (``None`` when new prompts are refused)."""
+        return self._texts.prompts_encoded if self._encodes_new_prompts else None
 
     def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
         """Embed frames in one forward pass: ``(B, D)`` ``float32``, rows L2-normalised."""

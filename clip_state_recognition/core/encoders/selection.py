@@ -95,12 +95,16 @@ class EncoderChoice:
     candidates: tuple[CandidateReport, ...] = field(default=())
     cpu: str = ""
 
+    @property
+    def rejected(self) -> tuple[str, ...]:
+        """``"<backend> <precision>: why"`` for each candidate not used."""
+        return tuple(f"{item.label}: {item.problem}" for item in self.candidates
+                     if item.problem is not None)
+
     def summary(self) -> str:
         """One line: what runs, and each rejected candidate with why."""
-        rejected = [f"{item.label}: {item.problem}" for item in self.candidates
-                    if item.problem is not None]
         line = f"image encoder {self.backend} {self.precision} on {self.cpu}"
-        return line + (f"; not used: {'; '.join(rejected)}" if rejected else "")
+        return line + (f"; not used: {'; '.join(self.rejected)}" if self.rejected else "")
 
 
 def check_backend_precision(backend: str, precision: str) -> None:
