@@ -1,13 +1,14 @@
 """Benchmark section ``node_backends``: the node on every image-encoder backend, side by side.
 
-One ``state_recognizer`` process per backend x precision available here (torch fp32,
-onnxruntime fp32/int8, openvino fp32/bf16 where the CPU has bf16, and the torch-free bundle
-on onnxruntime fp32), all started at once on their own image topics with the same
+One ``state_recognizer`` process per backend x precision available here (torch fp32, the
+node's defaults, onnxruntime fp32/int8, openvino fp32/bf16 where the CPU has bf16, and the
+torch-free bundle on onnxruntime fp32), all started at once on their own image topics with the same
 ``threads``, ViT-B-32 with random weights (same cost as pretrained) and one recognizer. Frames
 (640x480 and 1920x1080 rgb8, published at 30 Hz) go to one node at a time, round-robin over
 the rounds, so that every node sees the same machine load. Measures each node's processed
 frames per second and CPU time per processed frame (every thread of its process), as ratios
-to the torch fp32 node of the same run, its resident memory after the stream, and which
+to the torch fp32 node of the same run, its resident memory after the stream (a child
+process that prepared an exported encoder has exited by then), and which
 backend it reports running in ``/diagnostics`` (a node whose backend failed parity runs
 torch fp32 and says so). Exports go to a fresh cache unless ``CLIP_STATE_CACHE_DIR`` names
 one (start-up is not measured here).
@@ -32,12 +33,15 @@ from clip_state_recognition.bench.node_runs import (cpu_seconds, image_message,
                                                     resident_mb, start_recognizer_node, stop_nodes,
                                                     wait_until_subscribed, write_recognizers)
 from clip_state_recognition.core.encoders import backend_installed, default_threads
+from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.encoders.parity import REDUCED_MIN_COSINE
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.ros.spinning_node import SpinningNode
 
 CAPPED_SHARE = 0.95
 """A node processing this share of the input rate is limited by its input, not its encoder."""
+DEFAULTS = "defaults"
+"""The node with no encoder parameter: ``backend`` and ``precision`` ``auto``."""
 START_TIMEOUT_S = 900.0
 """First start exports and checks the tower (a minute or two per backend here)."""
 
@@ -51,8 +55,9 @@ class Variant:
 
     @property
     def reported(self) -> str:
-        """What the node says it runs in ``/diagnostics`` when it did not fall back."""
-        return self.label.replace("bundle ", "bundle:", 1)
+        """What the node says it runs in ``/diagnostics`` when it did not fall back
+        (``""``: whatever it chose, for the defaults)."""
+        return "" if self.label == DEFAULTS else self.label.replace("bundle ", "bundle:", 1)
 
 
 @dataclass
@@ -63,7 +68,8 @@ class _Measured:
 
 def variants(bundle: Path | None) -> list[Variant]:
     """The backend x precision configurations available on this machine."""
-    found = [Variant("torch fp32", ("backend:=torch", "precision:=fp32"))]
+    found = [Variant("torch fp32", ("backend:=torch", "precision:=fp32")),
+             Variant(DEFAULTS, ())]
     if backend_installed("onnxruntime"):
         found += [Variant("onnxruntime fp32", ("backend:=onnxruntime", "precision:=fp32")),
                   Variant("onnxruntime int8", ("backend:=onnxruntime", "precision:=int8"))]
@@ -245,13 +251,13 @@ def _reading(configurations: list[Variant], measured: dict[tuple[str, Any], _Mea
     reference = configurations[0].label
     index_of = {variant.label: index for index, variant in enumerate(configurations)}
     kept = [variant.label for index, variant in enumerate(configurations)
-            if running[index] == variant.reported]
+            if running[index] == variant.reported or not variant.reported]
     rows = {(label, size): _row(measured, label, reference, size) for label in index_of
             for size in SIZES}
     lines = []
     fallbacks = [f"{variant.label} (running {running[index]})"
                  for index, variant in enumerate(configurations)
-                 if running[index] != variant.reported]
+                 if variant.label not in kept]
     if fallbacks:
         lines.append(f"Not running what was asked (left out of what follows): "
                      f"{', '.join(fallbacks)}; the node's log says why.")
@@ -293,13 +299,21 @@ def _reading(configurations: list[Variant], measured: dict[tuple[str, Any], _Mea
                     "frames/s), so the frame rate understates the headroom: the CPU per frame "
                     f"is {_span([1 / row.cpu_ratio for row in picked], 1)}x less than torch's.")
     torch_mb = resident[index_of[reference]]
+    if DEFAULTS in index_of:
+        index = index_of[DEFAULTS]
+        lines.append(
+            f"With its defaults the node ran {running[index]}: " + " and ".join(
+                f"{rows[(DEFAULTS, size)].fps_ratio:.2f}x the torch fp32 node's frames/s at "
+                f"{_size_label(size)}" for size in SIZES)
+            + f", in {resident[index]:.0f} MB ({resident[index] / torch_mb:.2f}x its RSS).")
     exported = [resident[index] for label, index in index_of.items()
-                if label != reference and not label.startswith("bundle ")]
+                if label not in (reference, DEFAULTS) and not label.startswith("bundle ")]
     memory = [f"Memory: the torch fp32 node {torch_mb:.0f} MB"]
     if exported:
-        memory.append(f"the exported backends' nodes {min(exported) - torch_mb:+.0f} to "
-                      f"{max(exported) - torch_mb:+.0f} MB against it (they keep the torch "
-                      "model for the text tower)")
+        memory.append(f"the exported backends' nodes {min(exported):.0f} to "
+                      f"{max(exported):.0f} MB ({min(exported) / torch_mb:.2f}-"
+                      f"{max(exported) / torch_mb:.2f}x; torch stays in the child process "
+                      "that prepared their encoder)")
     bundles = [index for label, index in index_of.items() if label.startswith("bundle ")]
     if bundles:
         memory.append(f"the torch-free bundle node {resident[bundles[0]]:.0f} MB "
@@ -321,7 +335,8 @@ def _report(configurations: list[Variant], measured: dict[tuple[str, Any], _Meas
         f"node and size in {rounds} rounds (medians). Ratios are to the torch fp32 node of "
         f"the same run. CPU ms/frame: every thread of the node process per processed frame. "
         f"Running: the backend the node reports in /diagnostics (a fallback shows as torch). "
-        f"This machine: {os.cpu_count()} cores, {len(os.sched_getaffinity(0))} usable by "
+        f"This machine: {cpu_features().describe()}, {os.cpu_count()} cores, "
+        f"{len(os.sched_getaffinity(0))} usable by "
         f"this process (1-minute load average at the end: {os.getloadavg()[0]:.1f}): frame "
         "rates move with other load on the machine, CPU per frame much less.",
         "",

@@ -175,7 +175,7 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
     if options.backend != "torch":
         folder, choice = prepare_encoder(prepare_request(
             spec, backend=options.backend, precision=options.precision, device=options.device,
-            threads=options.threads, cache_dir=options.cache_dir,
+            threads=options.encoder_threads, cache_dir=options.cache_dir,
             parity_frames=options.parity_frames, recognizer_paths=recognizer_paths), log=info)
         for message in choice.warnings:
             warn(message)
