@@ -17,7 +17,7 @@ from pathlib import Path
 
 from clip_state_recognition.core.embedding import ClipEmbedder
 from clip_state_recognition.core.encoders import backend_installed
-from clip_state_recognition.usecases.bundle_export import export_bundle
+from clip_state_recognition.serving.bundle_export import export_bundle
 from clip_state_recognition.core.encoders.openvino_encoder import cpu_supports_bf16
 from clip_state_recognition.core.model_spec import ModelSpec
 

@@ -149,7 +149,7 @@ def _stream(bench: _Bench, index: int, pid: int, message: Any, *, seconds: float
 
 
 def _export_bundle(spec: ModelSpec, recognizer: Path, folder: Path, cache: Path) -> Path:
-    from clip_state_recognition.usecases.bundle_export import export_bundle
+    from clip_state_recognition.serving.bundle_export import export_bundle
     from clip_state_recognition.core.embedding import ClipEmbedder
     from clip_state_recognition.core.recognizer_file import load_recognizers
 

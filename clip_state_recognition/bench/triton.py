@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from clip_state_recognition.usecases.triton_serving import ServeOptions
+from clip_state_recognition.serving.triton_serving import ServeOptions
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 CLIENT_COUNTS = (1, 2, 4)
@@ -58,7 +58,7 @@ def worker(mode: str, *, model_args: list[str], url: str, seconds: float,
     from clip_state_recognition.bench.embedding import photo_like_frame
 
     if mode == "triton":
-        from clip_state_recognition.core.triton_client import TritonEncoder
+        from clip_state_recognition.serving.triton_client import TritonEncoder
 
         encoder: Any = TritonEncoder(url, timeout_s=30.0)
     else:
@@ -168,7 +168,7 @@ class _ModelRun:
 
 def _model_run(key: str, python: Path, *, seconds: float, server_threads: int
                ) -> _ModelRun:
-    from clip_state_recognition.core.triton_client import TritonEncoder, server_batch_metrics
+    from clip_state_recognition.serving.triton_client import TritonEncoder, server_batch_metrics
     from clip_state_recognition.errors import EncoderUnavailableError
 
     title, model_args = MODELS[key]

@@ -65,7 +65,7 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _run_bundle(args: argparse.Namespace, embedder: Any) -> int:
-    from clip_state_recognition.usecases.bundle_export import export_bundle
+    from clip_state_recognition.serving.bundle_export import export_bundle
     from clip_state_recognition.core.recognizer_file import load_recognizers
     from clip_state_recognition.errors import ClipStateError
 

@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from clip_state_recognition.cli.model_options import add_model_arguments, embedder_from_args
-from clip_state_recognition.core.triton_protocol import DEFAULT_TRITON_MODEL
-from clip_state_recognition.usecases.triton_repository import (RepositoryOptions,
+from clip_state_recognition.serving.triton_protocol import DEFAULT_TRITON_MODEL
+from clip_state_recognition.serving.triton_repository import (RepositoryOptions,
                                                            write_triton_repository)
 
 

@@ -3,7 +3,7 @@
 :class:`EncoderIdentity` is one frozen record of the weights, embedding size, temperature and
 preprocessing an encoder runs. ``ClipEmbedder`` builds it when it loads the model,
 ``BundleEmbedder`` reads it from ``bundle.json`` and ``TritonEncoder`` from the server's model
-configuration (the server announces it, :mod:`~clip_state_recognition.core.triton_protocol`).
+configuration (the server announces it, :mod:`~clip_state_recognition.serving.triton_protocol`).
 :class:`IdentifiedEncoder` gives all three the same properties from it.
 
 Not to be confused with :func:`~clip_state_recognition.core.encoders.identity.model_identity`,

@@ -34,7 +34,7 @@ from clip_state_recognition.core.model_spec import (
     ModelSpec,
 )
 from clip_state_recognition.core.stability import StabilityConfig
-from clip_state_recognition.core.triton_protocol import DEFAULT_TRITON_MODEL
+from clip_state_recognition.serving.triton_protocol import DEFAULT_TRITON_MODEL
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.usecases.cameras import CameraTopic, parse_camera_topics
 from clip_state_recognition.usecases.encoder_setup import (

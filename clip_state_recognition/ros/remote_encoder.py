@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from clip_state_recognition.core.encoder_retry import RetryGate
+from clip_state_recognition.serving.encoder_retry import RetryGate
 from clip_state_recognition.errors import (
     ClipStateError,
     EncoderServerError,

@@ -14,8 +14,8 @@ say; :func:`build_local_embedder` loads a local embedder:
   :class:`~clip_state_recognition.errors.EncoderFallbackWarning` is handed to ``warn``.
 
 ``backend`` ``triton`` loads no model: :func:`connect_remote` builds the
-:class:`~clip_state_recognition.core.triton_client.TritonEncoder` (a caller retries it through
-a :class:`~clip_state_recognition.core.encoder_retry.RetryGate`). :func:`encoder_summary`
+:class:`~clip_state_recognition.serving.triton_client.TritonEncoder` (a caller retries it through
+a :class:`~clip_state_recognition.serving.encoder_retry.RetryGate`). :func:`encoder_summary`
 names what actually runs (backend after any fallback, device, server URL).
 """
 
@@ -32,7 +32,7 @@ import numpy as np
 from clip_state_recognition.core.encoders import BACKEND_PRECISIONS, backend_installed
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import Recognizer
-from clip_state_recognition.core.triton_protocol import DEFAULT_TRITON_MODEL
+from clip_state_recognition.serving.triton_protocol import DEFAULT_TRITON_MODEL
 from clip_state_recognition.errors import ClipStateError, EncoderFallbackWarning
 
 LOCAL_BACKENDS = ("torch", "onnxruntime", "openvino", "auto")
@@ -186,7 +186,7 @@ def connect_remote(options: EncoderOptions) -> Any:
         EncoderUnavailableError: The server is down or still loading (retry later).
         EncoderServerError: The server answers but is no usable clip-state encoder.
     """
-    from clip_state_recognition.core.triton_client import TritonEncoder
+    from clip_state_recognition.serving.triton_client import TritonEncoder
 
     return TritonEncoder(options.triton_url, model=options.triton_model,
                          version=options.triton_model_version,

@@ -23,12 +23,12 @@ from clip_state_recognition.bags.bag_files import iter_image_messages
 from clip_state_recognition.cli.main import main
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedding import ClipEmbedder
-from clip_state_recognition.core.encoder_retry import RetryGate
+from clip_state_recognition.serving.encoder_retry import RetryGate
 from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.core.model_spec import FIXTURE_DIR, ModelRef, ModelSpec
 from clip_state_recognition.core.recognizer_file import load_recognizers
-from clip_state_recognition.core.triton_client import TritonEncoder, server_batch_metrics
-from clip_state_recognition.usecases.triton_repository import write_triton_repository
+from clip_state_recognition.serving.triton_client import TritonEncoder, server_batch_metrics
+from clip_state_recognition.serving.triton_repository import write_triton_repository
 from clip_state_recognition.errors import (EncoderServerError, EncoderTimeoutError,
                                            EncoderUnavailableError, ModelLoadError)
 from triton_support import REPO_ROOT, ServerProcess, free_ports, triton_python
@@ -316,7 +316,7 @@ def test_retry_gate_passes_configuration_errors_through() -> None:
 def test_model_ref_of_client_is_what_the_parameters_say() -> None:
     from clip_state_recognition.core.encoder_identity import EncoderIdentity
     from clip_state_recognition.core.preprocess import PreprocessConfig
-    from clip_state_recognition.core.triton_protocol import (identity_parameters,
+    from clip_state_recognition.serving.triton_protocol import (identity_parameters,
                                                               parse_identity_parameters)
 
     identity = EncoderIdentity(model_ref=ModelRef("ViT-B-32", "openai", None), embedding_dim=512,

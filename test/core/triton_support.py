@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 
 from clip_state_recognition.core.model_spec import FIXTURE_DIR
-from clip_state_recognition.core.triton_client import TritonEncoder
-from clip_state_recognition.core.triton_protocol import DEFAULT_TRITON_MODEL, text_model_name
+from clip_state_recognition.serving.triton_client import TritonEncoder
+from clip_state_recognition.serving.triton_protocol import DEFAULT_TRITON_MODEL, text_model_name
 from clip_state_recognition.errors import EncoderUnavailableError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]

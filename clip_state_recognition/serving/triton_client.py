@@ -13,7 +13,7 @@ here (:func:`~clip_state_recognition.core.preprocess.crop_resized`) and sent as 
 ``D`` ``float32`` values. Prompts go as UTF-8 strings to the text model, or to a local text
 embedder when the server has none; either way each prompt is encoded once (cached here).
 
-Faults (see :mod:`~clip_state_recognition.core.encoder_retry` for what a caller does):
+Faults (see :mod:`~clip_state_recognition.serving.encoder_retry` for what a caller does):
 
 * server down, restarting, or its model still loading: :class:`EncoderUnavailableError`
   (``retryable``); the next call reconnects by itself, no new client needed;
@@ -45,7 +45,7 @@ from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import check_image, crop_resized
 from clip_state_recognition.core.safe_documents import load_json, one_line
 from clip_state_recognition.core.text_cache import TextEmbeddingCache
-from clip_state_recognition.core.triton_protocol import (DEFAULT_TRITON_MODEL, EMBEDDING_OUTPUT,
+from clip_state_recognition.serving.triton_protocol import (DEFAULT_TRITON_MODEL, EMBEDDING_OUTPUT,
                                                           IMAGE_INPUT, TEXT_INPUT,
                                                           image_model_name,
                                                           parse_identity_parameters,

@@ -1,7 +1,7 @@
 """Host any image/text encoder on a Triton Inference Server (PyTriton) with dynamic batching.
 
 :func:`serve_encoder` binds two models (names in
-:mod:`~clip_state_recognition.core.triton_protocol`) to an encoder object with
+:mod:`~clip_state_recognition.serving.triton_protocol`) to an encoder object with
 ``embed_images`` and ``embed_texts`` (today's torch
 :class:`~clip_state_recognition.core.embedding.ClipEmbedder` on CPU or CUDA; any other backend
 with those two methods plugs in the same way) and runs PyTriton's bundled ``tritonserver``.
@@ -31,7 +31,7 @@ import numpy as np
 from clip_state_recognition.core.encoder_identity import EncoderIdentity
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import PreprocessConfig
-from clip_state_recognition.core.triton_protocol import (DEFAULT_TRITON_MODEL, EMBEDDING_OUTPUT,
+from clip_state_recognition.serving.triton_protocol import (DEFAULT_TRITON_MODEL, EMBEDDING_OUTPUT,
                                                           IMAGE_INPUT, TEXT_INPUT,
                                                           identity_parameters, image_model_name,
                                                           text_model_name)

@@ -1,8 +1,8 @@
 """What a Triton encoder server and its clients agree on: model names, tensors, identity.
 
-No torch, no Triton here: the server (:mod:`~clip_state_recognition.usecases.triton_serving`),
-the model repository writer (:mod:`~clip_state_recognition.usecases.triton_repository`) and the
-client (:mod:`~clip_state_recognition.core.triton_client`) all read these names.
+No torch, no Triton here: the server (:mod:`~clip_state_recognition.serving.triton_serving`),
+the model repository writer (:mod:`~clip_state_recognition.serving.triton_repository`) and the
+client (:mod:`~clip_state_recognition.serving.triton_client`) all read these names.
 
 A server hosts two models under one base name (default ``clip_state``):
 
