@@ -20,12 +20,8 @@ from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer, WriterEr
 from rosbags.typesys import Stores, get_typestore
 
 from clip_state_recognition.errors import BagError, ImageDecodeError
-from clip_state_recognition.core.image_decode import (
-    SUPPORTED_ENCODINGS,
-    SUPPORTED_FORMATS,
-    encode_compressed_fields,
-    encode_image_fields,
-)
+from clip_state_recognition.bags.image_encode import encode_compressed_fields, encode_image_fields
+from clip_state_recognition.core.image_decode import SUPPORTED_ENCODINGS, SUPPORTED_FORMATS
 
 IMAGE_MSGTYPE = "sensor_msgs/msg/Image"
 COMPRESSED_MSGTYPE = "sensor_msgs/msg/CompressedImage"
@@ -312,7 +308,7 @@ def encode_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str,
         timestamp_ns: Header stamp (ns).
         frame_id: Header frame id.
         encoding: Any encoding
-            :func:`~clip_state_recognition.core.image_decode.encode_image_fields` writes
+            :func:`~clip_state_recognition.bags.image_encode.encode_image_fields` writes
             (``rgb8``, ``bgr8``, ``mono8``, ...).
 
     Raises:

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from clip_state_recognition.core.image_decode import encode_image_fields
+from clip_state_recognition.bags.image_encode import encode_image_fields
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import load_recognizers, save_recognizer
 

@@ -24,6 +24,7 @@ from clip_state_recognition.bags.bag_files import (
     iter_raw_image_messages,
     read_bag_info,
 )
+from clip_state_recognition.bags.image_encode import encode_compressed_fields
 from clip_state_recognition.bags.labels import (
     GroundTruth,
     Interval,
@@ -34,10 +35,7 @@ from clip_state_recognition.bags.labels import (
     save_labels,
 )
 from clip_state_recognition.core.bank import RecognizerBank, TextEmbedder
-from clip_state_recognition.core.image_decode import (
-    decode_image_message,
-    encode_compressed_fields,
-)
+from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.errors import BagError
 from clip_state_recognition.usecases.bag_evaluation import ImageEmbedder, decide_frames
 

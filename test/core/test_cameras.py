@@ -8,8 +8,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from clip_state_recognition.bags.image_encode import encode_image_fields
 from clip_state_recognition.core.bank import RecognizerBank
-from clip_state_recognition.core.image_decode import encode_image_fields
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.recognizer_file import Provenance, Recognizer
 from clip_state_recognition.core.stability import StabilityConfig

@@ -7,6 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from clip_state_recognition.bags.image_encode import encode_compressed_fields, encode_image_fields
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.usecases.scoring import (
     FramePipeline,
@@ -15,11 +16,7 @@ from clip_state_recognition.usecases.scoring import (
     results_table,
     score_embeddings,
 )
-from clip_state_recognition.core.image_decode import (
-    ImageFieldError,
-    encode_compressed_fields,
-    encode_image_fields,
-)
+from clip_state_recognition.core.image_decode import ImageFieldError
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.recognizer_file import Provenance, Recognizer
 from clip_state_recognition.core.runtime_stats import (

@@ -8,14 +8,13 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from clip_state_recognition.bags.image_encode import encode_compressed_fields, encode_image_fields
 from clip_state_recognition.core.image_decode import (
     MAX_SIDE,
     SUPPORTED_ENCODINGS,
     decode_compressed_image,
     decode_image_message,
     decode_raw_image,
-    encode_compressed_fields,
-    encode_image_fields,
 )
 from clip_state_recognition.errors import ImageDecodeError, ImageFieldError
 

@@ -11,11 +11,8 @@ import cv2
 import numpy as np
 import pytest
 
-from clip_state_recognition.core.image_decode import (
-    ImageFieldError,
-    decode_compressed_image,
-    encode_compressed_fields,
-)
+from clip_state_recognition.bags.image_encode import encode_compressed_fields
+from clip_state_recognition.core.image_decode import ImageFieldError, decode_compressed_image
 
 
 def photo(height: int = 48, width: int = 64) -> np.ndarray:

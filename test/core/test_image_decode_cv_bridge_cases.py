@@ -15,12 +15,12 @@ import cv2
 import numpy as np
 import pytest
 
+from clip_state_recognition.bags.image_encode import encode_image_fields
 from clip_state_recognition.core.image_decode import (
     ImageFieldError,
     decode_compressed_image,
     decode_image_message,
     decode_raw_image,
-    encode_image_fields,
 )
 
 GRID_SIZES = [(100, 100), (100, 700), (400, 300), (700, 100), (700, 700)]

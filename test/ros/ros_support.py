@@ -17,7 +17,7 @@ from builtin_interfaces.msg import Time
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image
 
-from clip_state_recognition.core.image_decode import encode_compressed_fields, encode_image_fields
+from clip_state_recognition.bags.image_encode import encode_compressed_fields, encode_image_fields
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import (
     ModelRef,

@@ -18,7 +18,7 @@ from ros_support import (
     frame,
     tiny_recognizer,
 )
-from clip_state_recognition.core.image_decode import encode_compressed_fields
+from clip_state_recognition.bags.image_encode import encode_compressed_fields
 from clip_state_recognition.core.recognizer_file import ModelRef, dump_recognizer
 
 NODE = "/state_recognizer"

@@ -1,0 +1,159 @@
+"""RGB arrays as ``sensor_msgs/Image`` and ``sensor_msgs/CompressedImage`` fields.
+
+The inverse of :mod:`~clip_state_recognition.core.image_decode`, for what makes images rather
+than receives them: bag writers, the labeller's JPEGs, test and benchmark publishers. Every
+encoding the decoder accepts can be written (:data:`SUPPORTED_ENCODINGS`), JPEG and PNG
+compressed. Nothing here imports ROS.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import cv2
+import numpy as np
+
+from clip_state_recognition.core.image_decode import SUPPORTED_ENCODINGS, SUPPORTED_FORMATS
+from clip_state_recognition.errors import ImageDecodeError
+
+
+def _rgb_to_yuv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """BT.601 limited-range Y, U, V planes (the inverse of OpenCV's YUV2RGB conversions)."""
+    red, green, blue = (rgb[:, :, index].astype(np.float32) for index in range(3))
+    luma = 16 + 0.257 * red + 0.504 * green + 0.098 * blue
+    blue_difference = 128 - 0.148 * red - 0.291 * green + 0.439 * blue
+    red_difference = 128 + 0.439 * red - 0.368 * green - 0.071 * blue
+    return luma, blue_difference, red_difference
+
+
+def _pack_yuv422(rgb: np.ndarray, *, luma_first: bool) -> np.ndarray:
+    if rgb.shape[1] % 2:
+        raise ImageDecodeError("YUV 4:2:2 needs an even width")
+    luma, blue_difference, red_difference = _rgb_to_yuv(rgb)
+    height, width = luma.shape
+    packed = np.empty((height, width, 2), np.float32)
+    chroma = np.empty((height, width), np.float32)
+    chroma[:, 0::2] = (blue_difference[:, 0::2] + blue_difference[:, 1::2]) / 2
+    chroma[:, 1::2] = (red_difference[:, 0::2] + red_difference[:, 1::2]) / 2
+    luma_index, chroma_index = (0, 1) if luma_first else (1, 0)
+    packed[:, :, luma_index] = luma
+    packed[:, :, chroma_index] = chroma
+    return np.clip(np.rint(packed), 0, 255).astype(np.uint8)
+
+
+def _bayer_mosaic(rgb: np.ndarray, pattern: str) -> np.ndarray:
+    channel_of = {"r": 0, "g": 1, "b": 2}
+    mosaic = np.empty(rgb.shape[:2], rgb.dtype)
+    for index, letter in enumerate(pattern):
+        row, column = divmod(index, 2)
+        mosaic[row::2, column::2] = rgb[row::2, column::2, channel_of[letter]]
+    return mosaic
+
+
+def _encode_pixels(rgb: np.ndarray, encoding: str) -> np.ndarray:
+    """The pixel array (rows of samples) of ``rgb`` in ``encoding``."""
+    wide = rgb.astype(np.uint16) * 257
+    gray = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
+    alpha = np.full(rgb.shape[:2] + (1,), 255, np.uint8)
+    builders: dict[str, Callable[[], np.ndarray]] = {
+        "rgb8": lambda: rgb,
+        "bgr8": lambda: rgb[:, :, ::-1],
+        "rgba8": lambda: np.concatenate([rgb, alpha], axis=2),
+        "bgra8": lambda: np.concatenate([rgb[:, :, ::-1], alpha], axis=2),
+        "mono8": lambda: gray,
+        "rgb16": lambda: wide,
+        "bgr16": lambda: wide[:, :, ::-1],
+        "rgba16": lambda: np.concatenate([wide, alpha.astype(np.uint16) * 257], axis=2),
+        "bgra16": lambda: np.concatenate([wide[:, :, ::-1], alpha.astype(np.uint16) * 257],
+                                         axis=2),
+        "mono16": lambda: gray.astype(np.uint16) * 257,
+        "yuv422": lambda: _pack_yuv422(rgb, luma_first=False),
+        "uyvy": lambda: _pack_yuv422(rgb, luma_first=False),
+        "yuv422_yuy2": lambda: _pack_yuv422(rgb, luma_first=True),
+        "yuyv": lambda: _pack_yuv422(rgb, luma_first=True),
+    }
+    if encoding.startswith("bayer_") and encoding in SUPPORTED_ENCODINGS:
+        pattern = encoding[len("bayer_"):len("bayer_") + 4]
+        return _bayer_mosaic(wide if encoding.endswith("16") else rgb, pattern)
+    if encoding not in builders:
+        raise ImageDecodeError(f"cannot encode to '{encoding}'; use one of "
+                               f"{', '.join(SUPPORTED_ENCODINGS)}")
+    return builders[encoding]()
+
+
+def _rgb_array(rgb: np.ndarray) -> np.ndarray:
+    """``rgb`` as an array, checked to be ``HxWx3`` ``uint8`` (``ImageDecodeError`` if not)."""
+    image = np.asarray(rgb)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ImageDecodeError(f"expected an HxWx3 uint8 RGB array, got {image.shape} "
+                               f"{image.dtype}")
+    return image
+
+
+def encode_image_fields(rgb: np.ndarray, encoding: str = "rgb8", *, row_padding: int = 0,
+                        big_endian: bool = False) -> dict[str, Any]:
+    """The fields of a ``sensor_msgs/Image`` holding ``rgb`` in ``encoding``.
+
+    For test publishers and bag writers: ``sensor_msgs.msg.Image(**fields)`` (after setting
+    a header) is a valid message that
+    :func:`~clip_state_recognition.core.image_decode.decode_raw_image` turns back into ``rgb``
+    (exactly for the 8- and 16-bit RGB encodings; up to colour conversion otherwise).
+
+    Args:
+        rgb: ``HxWx3`` ``uint8`` RGB image.
+        encoding: One of :data:`SUPPORTED_ENCODINGS`.
+        row_padding: Extra bytes at the end of every row (``step`` grows by this much).
+        big_endian: Store 16-bit samples big-endian.
+
+    Returns:
+        ``height``, ``width``, ``encoding``, ``is_bigendian``, ``step`` and ``data`` (bytes).
+
+    Raises:
+        ImageDecodeError: ``rgb`` is not ``HxWx3`` ``uint8`` or the encoding is unknown.
+    """
+    image = _rgb_array(rgb)
+    if row_padding < 0:
+        raise ImageDecodeError(f"row_padding must be >= 0, got {row_padding}")
+    pixels = _encode_pixels(image, encoding)
+    if pixels.dtype == np.uint16:
+        pixels = pixels.astype(">u2" if big_endian else "<u2")
+    height, width = image.shape[:2]
+    rows = np.ascontiguousarray(pixels).reshape(height, -1).view(np.uint8)
+    if row_padding:
+        rows = np.concatenate([rows, np.zeros((height, row_padding), np.uint8)], axis=1)
+    return {"height": height, "width": width, "encoding": encoding,
+            "is_bigendian": int(big_endian and pixels.dtype.itemsize > 1),
+            "step": rows.shape[1], "data": rows.tobytes()}
+
+
+def encode_compressed_fields(rgb: np.ndarray, image_format: str = "jpeg", *,
+                             quality: int = 90) -> dict[str, Any]:
+    """The fields of a ``sensor_msgs/CompressedImage`` holding ``rgb`` as JPEG or PNG.
+
+    The ``format`` string follows ``compressed_image_transport``
+    (``"rgb8; jpeg compressed bgr8"``).
+
+    Args:
+        rgb: ``HxWx3`` ``uint8`` RGB image.
+        image_format: ``"jpeg"`` or ``"png"``.
+        quality: JPEG quality, 1 to 100.
+
+    Returns:
+        ``format`` and ``data`` (bytes).
+
+    Raises:
+        ImageDecodeError: ``rgb`` is not ``HxWx3`` ``uint8`` or the format is unknown.
+    """
+    image = _rgb_array(rgb)
+    if image_format not in SUPPORTED_FORMATS:
+        raise ImageDecodeError(f"cannot compress to '{image_format}'; use jpeg or png")
+    bgr = np.ascontiguousarray(image[:, :, ::-1])
+    if image_format == "jpeg":
+        ok, buffer = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    else:
+        ok, buffer = cv2.imencode(".png", bgr)
+    if not ok:
+        raise ImageDecodeError(f"OpenCV could not encode a {image.shape} image as "
+                               f"{image_format}")
+    return {"format": f"rgb8; {image_format} compressed bgr8", "data": buffer.tobytes()}
