@@ -1,7 +1,7 @@
 """Shared test set-up.
 
 * Keep torch to one thread (two cores, node and publisher at once).
-* Keep the weights fingerprint cache (``core.model_identity``) out of the user's home: one
+* Keep the weights fingerprint cache (``core.weights_fingerprint``) out of the user's home: one
   throw-away file per test session, inherited by the CLI and node processes the tests start.
 * ``@pytest.mark.not_on_robot_stack("why")``: a test that cannot run on the robot's stack
   (``make test-robot-stack`` sets ``CLIP_STATE_ROBOT_STACK=1``; e.g. a lint tool that is only

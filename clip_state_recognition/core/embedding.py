@@ -55,7 +55,7 @@ from clip_state_recognition.core.encoders.selection import (EncoderChoice,
                                                             select_image_encoder)
 from clip_state_recognition.core.encoders.torch_encoder import TorchImageEncoder
 from clip_state_recognition.errors import DocumentError, ModelLoadError
-from clip_state_recognition.core.model_identity import weights_fingerprint
+from clip_state_recognition.core.weights_fingerprint import weights_fingerprint
 from clip_state_recognition.core.model_spec import ModelRef, ModelSpec
 from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
 from clip_state_recognition.core.recognizer_file import Recognizer

@@ -33,7 +33,8 @@ class ModelRef:
         checkpoint_sha256: SHA-256 of the local weights file's bytes, or ``None``. Kept for
             files written before ``weights_sha256`` existed.
         weights_sha256: Fingerprint of the weights themselves (the state dict's tensors,
-            whatever file format held them; :mod:`~clip_state_recognition.core.model_identity`),
+            whatever file format held them;
+            :mod:`~clip_state_recognition.core.weights_fingerprint`),
             or ``None`` when unknown (random init, files written before it existed).
     """
 
@@ -177,13 +178,13 @@ class ModelSpec:
     def model_ref(self) -> ModelRef:
         """The :class:`ModelRef` recognizers made with this model record.
 
-        Local weights are fingerprinted (:func:`~clip_state_recognition.core.model_identity.
+        Local weights are fingerprinted (:func:`~clip_state_recognition.core.weights_fingerprint.
         weights_fingerprint`, cached); for a named tag the embedder adds the fingerprint of
         the file open_clip resolved (:attr:`ClipEmbedder.model_ref`).
         """
         weights = self.weights_path()
         if weights is not None and weights.is_file():
-            from clip_state_recognition.core.model_identity import weights_fingerprint
+            from clip_state_recognition.core.weights_fingerprint import weights_fingerprint
 
             tag = self.pretrained if self.local_copy_of_tag() else None
             name = self.name if tag else self.display_name()

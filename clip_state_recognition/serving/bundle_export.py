@@ -14,7 +14,7 @@ import numpy as np
 
 from clip_state_recognition.core.encoders.bundle import (BUNDLE_FORMAT, MANIFEST,
                                                          TEXT_EMBEDDINGS, image_file_for)
-from clip_state_recognition.core.encoders.identity import model_identity
+from clip_state_recognition.core.encoder_identity import model_identity
 from clip_state_recognition.core.encoders.onnx_export import ensure_onnx
 from clip_state_recognition.core.encoders.selection import (encoder_cache_for,
                                                             select_image_encoder)

@@ -20,7 +20,7 @@ from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedding import ClipEmbedder
 from clip_state_recognition.core.encoders import available_cores, default_threads
 from clip_state_recognition.core.encoders.encoder_cache import CACHE_ENV, cache_root
-from clip_state_recognition.core.encoders.identity import cache_key, model_identity
+from clip_state_recognition.core.encoder_identity import cache_key, model_identity
 from clip_state_recognition.core.encoders import onnx_export
 from clip_state_recognition.core.encoders.cpu_features import CpuFeatures, cpu_features
 from clip_state_recognition.core.encoders.onnx_export import int8_scheme

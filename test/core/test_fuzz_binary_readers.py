@@ -30,7 +30,7 @@ from clip_state_recognition.core.encoders.bundle import (
     text_embeddings,
 )
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache
-from clip_state_recognition.core.model_identity import _read_cache
+from clip_state_recognition.core.weights_fingerprint import _read_cache
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import PreprocessConfig
 from clip_state_recognition.serving.triton_protocol import (

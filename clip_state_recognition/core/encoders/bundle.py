@@ -211,7 +211,7 @@ class BundleEmbedder(IdentifiedEncoder):
     @property
     def identity(self) -> str:
         """The model identity the bundle was exported from (what its exports are cached
-        under, :func:`~clip_state_recognition.core.encoders.identity.model_identity`)."""
+        under, :func:`~clip_state_recognition.core.encoder_identity.model_identity`)."""
         return self._model_identity
 
     @property

@@ -34,7 +34,7 @@ from clip_state_recognition.core.encoders import (BACKEND_PRECISIONS, BACKENDS,
                                                   backend_installed)
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache, cache_root
-from clip_state_recognition.core.encoders.identity import cache_key, model_identity
+from clip_state_recognition.core.encoder_identity import cache_key, model_identity
 from clip_state_recognition.core.encoders.onnx_export import ensure_onnx, int8_scheme
 from clip_state_recognition.core.encoders.parity import (MAX_CHECK_FRAMES, DecisionScorer,
                                                          ParityProbe, ParityResult,

@@ -21,9 +21,9 @@ import torch
 from open_clip import pretrained as open_clip_pretrained
 from safetensors.torch import save_file
 
-from clip_state_recognition.core import model_identity
+from clip_state_recognition.core import weights_fingerprint as fingerprinting
 from clip_state_recognition.core.embedding import ClipEmbedder
-from clip_state_recognition.core.model_identity import weights_fingerprint
+from clip_state_recognition.core.weights_fingerprint import weights_fingerprint
 from clip_state_recognition.core.model_spec import TINY_RANDOM_CONFIG, ModelRef, ModelSpec
 from clip_state_recognition.core.recognizer_file import (
     Prompt,
@@ -113,18 +113,18 @@ def test_fp16_weights_and_their_fp32_copy_are_one_model_other_weights_are_not(tm
 def test_fingerprints_are_cached_on_disk_by_path_size_and_mtime(tmp_path: Path,
                                                                  monkeypatch):
     cache = tmp_path / "cache.json"
-    monkeypatch.setenv(model_identity.CACHE_ENV, str(cache))
+    monkeypatch.setenv(fingerprinting.CACHE_ENV, str(cache))
     path = save_pt(tiny_weights(seed=5), tmp_path / "w.pt")
     first = weights_fingerprint(path)
     assert first in json.loads(cache.read_text()).values()
-    monkeypatch.setattr(model_identity, "_memory", {})
-    monkeypatch.setattr(model_identity, "_compute",
+    monkeypatch.setattr(fingerprinting, "_memory", {})
+    monkeypatch.setattr(fingerprinting, "_compute",
                         lambda path: pytest.fail("the cached fingerprint was recomputed"))
     assert weights_fingerprint(path) == first
     save_pt(tiny_weights(seed=6), path)
     os.utime(path, ns=(1, 1))
     monkeypatch.undo()
-    monkeypatch.setenv(model_identity.CACHE_ENV, str(cache))
+    monkeypatch.setenv(fingerprinting.CACHE_ENV, str(cache))
     assert weights_fingerprint(path) != first
 
 
