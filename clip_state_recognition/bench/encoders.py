@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from clip_state_recognition.bench.encoder_frames import (FrameSet, demo_bag_frames,
+from clip_state_recognition.fixture.encoder_frames import (FrameSet, demo_bag_frames,
                                                          eval_frames, fixture_recognizers)
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedding import ClipEmbedder

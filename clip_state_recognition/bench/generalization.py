@@ -6,7 +6,7 @@ one core; ``--paper-check 2`` adds about two); it writes ``doc/RESULTS_GENERALIZ
 
 Task families:
 
-- the synthetic families of :mod:`clip_state_recognition.bench.synthetic` (per-image offset,
+- the synthetic families of :mod:`clip_state_recognition.fixture.synthetic` (per-image offset,
   visibility nuisance, contradicting prompts, noise, domain shift, outliers, wrong labels,
   all mixed, all mixed with 80 images), ``--seeds`` tasks each;
 - the fixture families: the paper's twelve tasks rendered by
@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 
 from clip_state_recognition.core import method
 from clip_state_recognition.core.embedders import image_text_similarities
-from clip_state_recognition.bench import synthetic
+from clip_state_recognition.fixture import synthetic
 from clip_state_recognition.offline.optimizer import generalize
 from clip_state_recognition.offline.optimizer.fast import FastConfig
 from clip_state_recognition.offline.similarity_file import SimilaritySet

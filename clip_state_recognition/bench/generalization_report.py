@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from clip_state_recognition.bench import synthetic
+from clip_state_recognition.fixture import synthetic
 from clip_state_recognition.bench.generalization_stats import (
     ALLOWED_DROP, Cell, REFERENCE, REQUIRED_GAIN, Spread, WORST_CASE_MARGIN,
     bootstrap_interval, verdict)
@@ -95,14 +95,14 @@ def markdown(families: Sequence[str], table: dict[tuple[str, str], Cell],
         "`python -m clip_state_recognition.bench.generalization` "
         f"({seconds / 60:.1f} min on one core). Every method is fitted on D_opt only; R_eval "
         "is the accuracy on D_eval with the D_opt threshold. Families and methods: see the "
-        "module docstrings of `bench/generalization.py`, `synthetic.py` and "
+        "module docstrings of `bench/generalization.py`, `fixture/synthetic.py` and "
         "`optimizer/generalize.py`.",
         "",
         *[f"- {note}" for note in notes],
         "",
         *summary(families, table, default),
         *(worst_case_lines(spread, methods, default, patrol) if spread else []),
-        "Synthetic families (`clip_state_recognition/synthetic.py`; magnitudes in cosine "
+        "Synthetic families (`fixture/synthetic.py`; magnitudes in cosine "
         "units, every family also has a per-prompt constant, 15 % contradicting prompts, "
         "four latent nuisance factors and heavy-tailed prompt strengths):",
         "",

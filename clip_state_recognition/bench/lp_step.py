@@ -24,7 +24,7 @@ from unittest import mock
 import numpy as np
 from numpy.typing import NDArray
 
-from clip_state_recognition.bench import synthetic
+from clip_state_recognition.fixture import synthetic
 from clip_state_recognition.core import method
 from clip_state_recognition.offline.optimizer import fast, lp_step
 

@@ -1,7 +1,7 @@
 """Benchmark: fast mode against paper mode, side by side, on the same data and fitness.
 
 For T = 20 and 80 optimisation images and N = 8, 16, 32, 64 prompts (a synthetic ``mixed``
-task, :mod:`clip_state_recognition.bench.synthetic`) and each fitness E1/E2/E3, it runs the
+task, :mod:`clip_state_recognition.fixture.synthetic`) and each fitness E1/E2/E3, it runs the
 paper's DEAP GA (300 x 300,
 :func:`~clip_state_recognition.offline.optimizer.paper.optimize_paper`) and fast mode
 (:func:`~clip_state_recognition.offline.optimizer.fast.optimize_fast`) one after the other in
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from clip_state_recognition.core import method
-from clip_state_recognition.bench import synthetic
+from clip_state_recognition.fixture import synthetic
 from clip_state_recognition.offline.optimizer.fast import FastConfig, auto_islands, optimize_fast
 from clip_state_recognition.offline.optimizer.paper import GAConfig, optimize_paper
 

@@ -14,8 +14,9 @@ import pytest
 import torch
 
 from clip_state_recognition.bags.bag_files import list_image_topics
-from clip_state_recognition.bench.encoder_frames import (DEMO_BAG, FIXTURE_RECOGNIZERS,
-                                                         demo_bag_frames, fixture_recognizers)
+from clip_state_recognition.fixture.demo_patrol import DEMO_BAG
+from clip_state_recognition.fixture.encoder_frames import (FIXTURE_RECOGNIZERS, demo_bag_frames,
+                                                         fixture_recognizers)
 from clip_state_recognition.cli.main import main
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedding import ClipEmbedder

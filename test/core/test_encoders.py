@@ -12,9 +12,9 @@ import pytest
 import torch
 
 from clip_state_recognition.bags.bag_files import list_image_topics
-from clip_state_recognition.bench.encoder_frames import (DEMO_BAG, FIXTURE_RECOGNIZERS,
-                                                         demo_bag_frames, eval_frames,
-                                                         fixture_recognizers)
+from clip_state_recognition.fixture.demo_patrol import DEMO_BAG, DEMO_LABELS
+from clip_state_recognition.fixture.encoder_frames import (FIXTURE_RECOGNIZERS, demo_bag_frames,
+                                                         eval_frames, fixture_recognizers)
 from clip_state_recognition.cli.main import main
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedding import ClipEmbedder
@@ -349,11 +349,10 @@ def test_embed_command_takes_the_encoder_options(tmp_path: Path):
 
 def test_evaluate_on_the_demo_bag_with_onnxruntime_publishes_torchs_decisions(
         cache_dir: Path, tmp_path: Path):
-    labels = DEMO_BAG.parent / "labels.yaml"
     results = {}
     for backend in ("torch", "onnxruntime"):
         out = tmp_path / f"{backend}.json"
-        code = main(["evaluate", "--bag", str(DEMO_BAG), "--labels", str(labels),
+        code = main(["evaluate", "--bag", str(DEMO_BAG), "--labels", str(DEMO_LABELS),
                      "--recognizers", str(FIXTURE_RECOGNIZERS), "--model-config",
                      str(FIXTURE_DIR), "--device", "cpu", "--backend", backend,
                      "--precision", "fp32", "--threads", "1", "--cache-dir", str(cache_dir),

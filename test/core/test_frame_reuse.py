@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from clip_state_recognition.bench.encoder_frames import demo_bag_frames, fixture_recognizers
+from clip_state_recognition.fixture.encoder_frames import demo_bag_frames, fixture_recognizers
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedding import ClipEmbedder
 from clip_state_recognition.core.frame_reuse import (DEFAULT_THRESHOLD, FrameReuse,

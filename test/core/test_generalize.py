@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from clip_state_recognition.core import method
-from clip_state_recognition.bench import synthetic
+from clip_state_recognition.fixture import synthetic
 from clip_state_recognition.errors import OptimizationError
 from clip_state_recognition.offline.optimizer import generalize
 from clip_state_recognition.offline.optimizer.fast import FastConfig

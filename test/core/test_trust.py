@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from clip_state_recognition.core import method
-from clip_state_recognition.bench import synthetic
+from clip_state_recognition.fixture import synthetic
 from clip_state_recognition.offline.optimizer import generalize, trust
 
 
