@@ -1,4 +1,5 @@
-"""The core runs without ROS 2: no module outside ``clip_state_recognition.ros`` imports it.
+"""The core runs without ROS 2: importing a module outside ``clip_state_recognition.ros``
+loads none of it (the ``rclpy`` import-linter contract checks the direct imports).
 
 The benchmark sections that start and feed live nodes (``bench.node``, ``bench.node_backends``,
 ``bench.node_reuse``, ``bench.cameras``) are ROS programs too; ``make bench`` imports each
