@@ -82,9 +82,9 @@ lint: $(STAMP)
 	$(VENV)/bin/lint-imports
 
 # Tests over a real Triton server (started from .venv-triton, about 10 s per start), the
-# client alone (test/core) and installed nodes as its clients (test/ros).
+# client alone (test/serving) and installed nodes as its clients (test/ros).
 test-triton: $(STAMP) $(TRITON_STAMP)
-	CLIP_STATE_TRITON_PYTHON=$(abspath $(TRITON_PY)) $(PY) -m pytest -q -m triton test/core test/ros
+	CLIP_STATE_TRITON_PYTHON=$(abspath $(TRITON_PY)) $(PY) -m pytest -q -m triton test/serving test/ros
 
 bench: $(STAMP) $(TRITON_STAMP)
 	$(PY) -m clip_state_recognition.bench

@@ -1,7 +1,7 @@
 """A fleet on one encoder: installed nodes with ``backend:=triton`` against a real PyTriton server.
 
 Real processes only: ``clip-state serve`` (from ``.venv-triton``, see
-``test/core/triton_support.py``), node processes from the colcon install and replays of the
+``test/serving/triton_support.py``), node processes from the colcon install and replays of the
 demo bag over DDS. Asserts what a lab would see: two robots on two topics publish the
 decisions a local torch encoder computes for the same frames; a node started before its
 server warns and retries, then recognises once the server is up; a server killed mid-run stops
@@ -20,7 +20,7 @@ from typing import Any
 import pytest
 
 pytest.importorskip("rclpy")
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "serving"))
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 

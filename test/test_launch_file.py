@@ -18,7 +18,7 @@ from typing import Any
 import pytest
 import yaml
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[1]
 LAUNCH_FILE = REPO / "launch" / "state_recognition.launch.py"
 SHARE = "/opt/ros/jazzy/share/clip_state_recognition"
 

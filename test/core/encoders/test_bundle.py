@@ -26,7 +26,7 @@ from clip_state_recognition.errors import ModelLoadError
 from clip_state_recognition.usecases.decision_agreement import compare_decisions
 
 torch.set_num_threads(1)
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 TORCH_FREE_SCRIPT = textwrap.dedent("""
     import sys
