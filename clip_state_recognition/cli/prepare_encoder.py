@@ -33,7 +33,7 @@ from clip_state_recognition.core.encoders.selection import encoder_cache_for
 from clip_state_recognition.core.recognizer_file import load_recognizers
 from clip_state_recognition.errors import ClipStateError, EncoderFallbackWarning
 from clip_state_recognition.fixture.check_frames import check_frames_from
-from clip_state_recognition.usecases.bundle_export import write_bundle
+from clip_state_recognition.serving.bundle_export import write_bundle
 from clip_state_recognition.usecases.prepared_encoder import (
     CHOICE_FILE,
     REQUEST_FILE,

@@ -38,7 +38,7 @@ import numpy as np
 
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.encoders.encoder_cache import cache_root
-from clip_state_recognition.core.encoders.identity import model_identity
+from clip_state_recognition.core.encoder_identity import model_identity
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import recognizer_files
 from clip_state_recognition.core.safe_documents import load_json, one_line, read_text

@@ -12,15 +12,15 @@ import pytest
 import torch
 
 from clip_state_recognition.bags.bag_files import list_image_topics
-from clip_state_recognition.bench.encoder_frames import (DEMO_BAG, FIXTURE_RECOGNIZERS,
-                                                         demo_bag_frames, eval_frames,
-                                                         fixture_recognizers)
+from clip_state_recognition.fixture.demo_patrol import DEMO_BAG, DEMO_LABELS
+from clip_state_recognition.fixture.encoder_frames import (FIXTURE_RECOGNIZERS, demo_bag_frames,
+                                                         eval_frames, fixture_recognizers)
 from clip_state_recognition.cli.main import main
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedding import ClipEmbedder
 from clip_state_recognition.core.encoders import available_cores, default_threads
 from clip_state_recognition.core.encoders.encoder_cache import CACHE_ENV, cache_root
-from clip_state_recognition.core.encoders.identity import cache_key, model_identity
+from clip_state_recognition.core.encoder_identity import cache_key, model_identity
 from clip_state_recognition.core.encoders import onnx_export
 from clip_state_recognition.core.encoders.cpu_features import CpuFeatures, cpu_features
 from clip_state_recognition.core.encoders.onnx_export import int8_scheme
@@ -349,11 +349,10 @@ def test_embed_command_takes_the_encoder_options(tmp_path: Path):
 
 def test_evaluate_on_the_demo_bag_with_onnxruntime_publishes_torchs_decisions(
         cache_dir: Path, tmp_path: Path):
-    labels = DEMO_BAG.parent / "labels.yaml"
     results = {}
     for backend in ("torch", "onnxruntime"):
         out = tmp_path / f"{backend}.json"
-        code = main(["evaluate", "--bag", str(DEMO_BAG), "--labels", str(labels),
+        code = main(["evaluate", "--bag", str(DEMO_BAG), "--labels", str(DEMO_LABELS),
                      "--recognizers", str(FIXTURE_RECOGNIZERS), "--model-config",
                      str(FIXTURE_DIR), "--device", "cpu", "--backend", backend,
                      "--precision", "fp32", "--threads", "1", "--cache-dir", str(cache_dir),

@@ -14,8 +14,9 @@ import pytest
 import torch
 
 from clip_state_recognition.bags.bag_files import list_image_topics
-from clip_state_recognition.bench.encoder_frames import (DEMO_BAG, FIXTURE_RECOGNIZERS,
-                                                         demo_bag_frames, fixture_recognizers)
+from clip_state_recognition.fixture.demo_patrol import DEMO_BAG
+from clip_state_recognition.fixture.encoder_frames import (FIXTURE_RECOGNIZERS, demo_bag_frames,
+                                                         fixture_recognizers)
 from clip_state_recognition.cli.main import main
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedding import ClipEmbedder
@@ -25,7 +26,7 @@ from clip_state_recognition.errors import ModelLoadError
 from clip_state_recognition.usecases.decision_agreement import compare_decisions
 
 torch.set_num_threads(1)
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 TORCH_FREE_SCRIPT = textwrap.dedent("""
     import sys
