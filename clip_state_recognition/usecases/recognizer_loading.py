@@ -96,8 +96,9 @@ def running_line(embedder: Any, bank: RecognizerBank, summary: EncoderSummary) -
     threads = f", {summary.threads} thread(s)" if summary.threads else ""
     where = f" at {summary.url}" if summary.url else ""
     encoded = getattr(embedder, "prompts_encoded", None)
-    prompts = (f"{encoded} prompt(s) encoded" if encoded is not None
-               else f"{len(bank.prompt_texts)} prompt(s) from the bundle")
+    prompts = (f"{encoded} prompt(s) encoded" if getattr(embedder, "prompts", None) is None
+               else f"{len(bank.prompt_texts)} prompt(s) from the bundle"
+               + (f" ({encoded} encoded by a child process)" if encoded else ""))
     cpu = f" on {summary.cpu}" if summary.cpu else ""
     rejected = f"; encoders not chosen: {summary.rejected}" if summary.rejected else ""
     return (f"model {embedder.model_ref.describe()} on {summary.device}{where} (backend "

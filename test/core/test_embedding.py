@@ -14,7 +14,7 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
-from clip_state_recognition.core import embedding
+from clip_state_recognition.core import model_loading
 from clip_state_recognition.core.embedding import ClipEmbedder
 from clip_state_recognition.errors import ImageDecodeError, ModelLoadError
 from clip_state_recognition.core.model_spec import TINY_RANDOM_CONFIG, ModelSpec, file_sha256
@@ -215,8 +215,8 @@ def _no_download(*args, **kwargs):
 
 
 def test_pretrained_weights_without_network_fail_at_once(monkeypatch: pytest.MonkeyPatch):
-    monkeypatch.setattr(embedding, "_hub_cached_file", lambda repo_and_file: None)
-    monkeypatch.setattr(embedding.open_clip_pretrained, "download_pretrained", _no_download)
+    monkeypatch.setattr(model_loading, "_hub_cached_file", lambda repo_and_file: None)
+    monkeypatch.setattr(model_loading.open_clip_pretrained, "download_pretrained", _no_download)
 
     def unreachable(*args, **kwargs):
         raise OSError("Name or service not known")
@@ -233,8 +233,8 @@ def test_pretrained_weights_without_network_fail_at_once(monkeypatch: pytest.Mon
 
 
 def test_hf_hub_offline_skips_the_network(monkeypatch: pytest.MonkeyPatch):
-    monkeypatch.setattr(embedding, "_hub_cached_file", lambda repo_and_file: None)
-    monkeypatch.setattr(embedding.open_clip_pretrained, "download_pretrained", _no_download)
+    monkeypatch.setattr(model_loading, "_hub_cached_file", lambda repo_and_file: None)
+    monkeypatch.setattr(model_loading.open_clip_pretrained, "download_pretrained", _no_download)
     monkeypatch.setattr(socket, "create_connection", _no_download)
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     with pytest.raises(ModelLoadError, match="ViT-B-32/openai: weights are not in the local"):
@@ -273,9 +273,9 @@ def test_non_rgb_frames_are_refused(tiny: ClipEmbedder):
 
 def test_quickgelu_tags_get_the_activation_they_were_trained_with(
         monkeypatch: pytest.MonkeyPatch):
-    monkeypatch.setattr(embedding, "_pretrained_weights",
+    monkeypatch.setattr(model_loading, "_pretrained_weights",
                         lambda name, tag: ("cached-weights", {"quick_gelu": True}))
-    monkeypatch.setattr(embedding, "_load_checkpoint", lambda model, path, label: None)
+    monkeypatch.setattr(model_loading, "_load_checkpoint", lambda model, path, label: None)
     embedder = ClipEmbedder(ModelSpec(name="ViT-B-32", pretrained="openai"), device="cpu")
     activations = {type(module).__name__ for module in embedder.model.modules()}
     assert "QuickGELU" in activations and "GELU" not in activations

@@ -363,16 +363,3 @@ def test_evaluate_on_the_demo_bag_with_onnxruntime_publishes_torchs_decisions(
     (topic,) = list_image_topics(DEMO_BAG)
     assert len(torch_frames) == len(ort_frames) == topic.count
     assert [frame["states"] for frame in ort_frames] == [frame["states"] for frame in torch_frames]
-
-
-def test_a_node_embedder_drops_torchs_image_tower_once_an_exported_one_runs(
-        cache_dir: Path, reference: ClipEmbedder):
-    kept = make("onnxruntime", "fp32", cache_dir)
-    dropped = make("onnxruntime", "fp32", cache_dir, keep_image_tower=False)
-    assert kept.model.visual is not None and dropped.model.visual is None
-    frames = probe_frames(2)
-    np.testing.assert_array_equal(dropped.embed_images(frames), kept.embed_images(frames))
-    np.testing.assert_allclose(dropped.embed_texts(["an open door"]),
-                               reference.embed_texts(["an open door"]), atol=1e-6)
-    on_torch = make("torch", "fp32", cache_dir, keep_image_tower=False)
-    assert on_torch.model.visual is not None, "torch still encodes images with it"

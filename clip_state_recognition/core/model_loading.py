@@ -1,0 +1,377 @@
+"""Loading an open_clip model, its tokenizer and its identity from a ``ModelSpec``.
+
+Where the weights come from (``ModelSpec`` forms):
+  * ``config`` is a folder: an open_clip ``local-dir`` (``open_clip_config.json`` plus
+    ``open_clip_model.safetensors`` or another weights file), e.g. ``ModelSpec.fixture()``;
+  * ``config`` is a JSON file: a bare open_clip model config, or a full
+    ``open_clip_config.json`` (``model_cfg`` + ``preprocess_cfg``); weights from
+    ``checkpoint``, or random init when there is none;
+  * ``checkpoint`` alone: a local weights file for the built-in architecture ``name``;
+  * ``checkpoint`` with ``name`` + ``pretrained`` tag: a local copy of that tag's weights
+    (an offline robot), built as the tag needs (QuickGELU, preprocessing) and identified by
+    its weights' fingerprint, so recognizers made with the downloaded tag load on it;
+  * ``name`` + ``pretrained`` tag: the weights are looked up in the local Hugging Face /
+    open_clip cache first; only when they are missing and the network answers are they
+    downloaded, so an offline machine fails at once instead of retrying for a minute.
+  * ``name`` with ``pretrained=None``: random init (for timing and plumbing only).
+
+Random init is deterministic: the model is created right after ``torch.manual_seed(0)``
+inside ``torch.random.fork_rng``, so the same spec gives the same weights in every process
+(the node test and the offline CLI test rely on it) and the caller's RNG is left untouched.
+
+Pretrained tags that open_clip marks as trained with QuickGELU (``ViT-B-32`` / ``openai``)
+are built with QuickGELU, so their embeddings are those the weights were trained for.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import difflib
+import json
+import logging
+import os
+import socket
+import tempfile
+import urllib.parse
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import open_clip
+import torch
+from open_clip import pretrained as open_clip_pretrained
+
+from clip_state_recognition.core.model_spec import ModelRef, ModelSpec
+from clip_state_recognition.core.safe_documents import load_json, read_text
+from clip_state_recognition.core.weights_fingerprint import weights_fingerprint
+from clip_state_recognition.errors import DocumentError, ModelLoadError
+
+DEVICES = ("auto", "cpu", "cuda")
+PRECISIONS = ("fp32", "fp16", "bf16", "int8")
+RANDOM_INIT_SEED = 0
+"""Seed set right before a randomly initialised model is created."""
+NETWORK_PROBE_TIMEOUT_S = 3.0
+HOW_TO_PASS_WEIGHTS = ("pass a local weights file with --checkpoint PATH (node parameter "
+                       "model_checkpoint)")
+
+
+def _first_line(error: BaseException) -> str:
+    text = str(error).strip() or type(error).__name__
+    return text.splitlines()[0][:300]
+
+
+@contextlib.contextmanager
+def _quiet_open_clip() -> Iterator[None]:
+    """Keep open_clip's info/warning log lines (e.g. 'initialized randomly') off stderr."""
+    logger = logging.getLogger("open_clip")
+    previous = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(previous)
+
+
+def resolve_device(device: str) -> torch.device:
+    """Turn ``auto``/``cpu``/``cuda`` into a torch device (``auto``: CUDA when available).
+
+    Raises:
+        ModelLoadError: Unknown device name, or ``cuda`` on a machine without CUDA.
+    """
+    if device not in DEVICES:
+        raise ModelLoadError(f"device '{device}' is not one of {DEVICES}")
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ModelLoadError("device 'cuda' requested but torch sees no CUDA device; "
+                             "use device 'cpu' or 'auto'")
+    return torch.device(device)
+
+
+def check_precision(precision: str, device: torch.device) -> None:
+    """Refuse precisions the device cannot run.
+
+    fp16 needs CUDA (half-precision matrix products on CPU are slow or missing, so it is an
+    error, not a silent fallback); bf16 runs on CPU and on CUDA devices that support it.
+
+    Raises:
+        ModelLoadError: Unknown precision or one the device does not support.
+    """
+    if precision not in PRECISIONS:
+        raise ModelLoadError(f"precision '{precision}' is not one of {PRECISIONS}")
+    if precision == "int8":
+        raise ModelLoadError("precision 'int8' is not available on backend 'torch'; use "
+                             "--backend onnxruntime or openvino")
+    if precision == "fp16" and device.type != "cuda":
+        raise ModelLoadError("precision 'fp16' needs a CUDA device; use 'fp32' or 'bf16' on CPU")
+    if precision == "bf16" and device.type == "cuda" and not torch.cuda.is_bf16_supported():
+        raise ModelLoadError("precision 'bf16' is not supported by this CUDA device; "
+                             "use 'fp16' or 'fp32'")
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        document = load_json(read_text(path))
+    except (OSError, UnicodeDecodeError) as err:
+        raise ModelLoadError(f"model config {path}: cannot read it ({_first_line(err)})") from err
+    except DocumentError as err:
+        raise ModelLoadError(f"model config {path}: {err.problem}") from err
+    if not isinstance(document, dict):
+        raise ModelLoadError(f"model config {path}: expected a JSON object")
+    return document
+
+
+def _split_config(document: dict[str, Any], path: Path) -> tuple[dict, dict]:
+    """``(model_cfg, preprocess_cfg)`` from a bare model config or an open_clip_config.json."""
+    model_cfg = document.get("model_cfg", document)
+    preprocess_cfg = document.get("preprocess_cfg", {}) if "model_cfg" in document else {}
+    if not isinstance(model_cfg, dict) or not {"embed_dim", "vision_cfg", "text_cfg"} \
+            <= set(model_cfg):
+        raise ModelLoadError(f"model config {path}: needs 'embed_dim', 'vision_cfg' and "
+                             f"'text_cfg' (an open_clip CLIP model config)")
+    return model_cfg, preprocess_cfg
+
+
+def _check_weights_file(path: Path) -> Path:
+    if not path.is_file():
+        raise ModelLoadError(f"model checkpoint {path} does not exist; check the path given "
+                             f"with --checkpoint PATH (node parameter model_checkpoint)")
+    return path
+
+
+def _hub_cached_file(repo_and_file: str) -> str | None:
+    """The cached file for an open_clip ``hf_hub`` entry, without touching the network."""
+    try:
+        from huggingface_hub import hf_hub_download
+    except ImportError:
+        return None
+    repo_id, filename = os.path.split(repo_and_file)
+    names = [filename] if filename else ["open_clip_model.safetensors",
+                                         "open_clip_pytorch_model.bin"]
+    if filename.endswith((".bin", ".pth")):
+        names.insert(0, filename[:-4] + ".safetensors")
+    for name in names:
+        try:
+            return hf_hub_download(repo_id=repo_id, filename=name, local_files_only=True)
+        except Exception:  # any miss means "not cached"
+            continue
+    return None
+
+
+def _url_cached_file(url: str) -> str | None:
+    target = Path("~/.cache/clip").expanduser() / os.path.basename(url)
+    return str(target) if target.is_file() else None
+
+
+def _hub_endpoint() -> str:
+    try:
+        from huggingface_hub import constants
+    except ImportError:
+        return "https://huggingface.co"
+    return str(constants.ENDPOINT)
+
+
+def _network_reachable(url: str) -> bool:
+    """Whether the download host answers within a few seconds (no retries).
+
+    ``HF_HUB_OFFLINE=1`` means no; behind a proxy (``HTTPS_PROXY``/``ALL_PROXY`` set) the
+    probe is skipped and the download itself is tried.
+    """
+    if os.environ.get("HF_HUB_OFFLINE", "").lower() in ("1", "true", "yes", "on"):
+        return False
+    if any(os.environ.get(name) for name in ("HTTPS_PROXY", "https_proxy", "ALL_PROXY",
+                                              "all_proxy")):
+        return True
+    host = urllib.parse.urlparse(url).hostname or "huggingface.co"
+    port = urllib.parse.urlparse(url).port or 443
+    try:
+        with socket.create_connection((host, port), timeout=NETWORK_PROBE_TIMEOUT_S):
+            return True
+    except OSError:
+        return False
+
+
+def _pretrained_weights(name: str, tag: str) -> tuple[str, dict[str, Any]]:
+    """Local path of the weights for ``name``/``tag`` (cache first, download if online).
+
+    Raises:
+        ModelLoadError: Unknown tag, or weights neither cached nor downloadable.
+    """
+    tag_cfg = open_clip_pretrained.get_pretrained_cfg(name, tag)
+    if not tag_cfg:
+        if Path(tag).is_file():
+            return tag, {}
+        known = ", ".join(open_clip.list_pretrained_tags_by_model(name)) or "none"
+        raise ModelLoadError(f"model {name}: unknown pretrained tag '{tag}' (open_clip knows: "
+                             f"{known}); or {HOW_TO_PASS_WEIGHTS}")
+    hub, url = tag_cfg.get("hf_hub", ""), tag_cfg.get("url", "")
+    cached = (_hub_cached_file(hub) if hub else None) or (_url_cached_file(url) if url else None)
+    if cached:
+        return cached, tag_cfg
+    probe_url = url if url and not hub else _hub_endpoint()
+    if not _network_reachable(probe_url):
+        raise ModelLoadError(f"model {name}/{tag}: weights are not in the local cache and "
+                             f"the network is unreachable; {HOW_TO_PASS_WEIGHTS}")
+    try:
+        return open_clip_pretrained.download_pretrained(tag_cfg), tag_cfg
+    except Exception as err:  # hub/urllib raise many kinds
+        raise ModelLoadError(f"model {name}/{tag}: download failed ({_first_line(err)}); "
+                             f"{HOW_TO_PASS_WEIGHTS}") from err
+
+
+class LoadedModel:
+    """What the loader hands the embedder (``weights``: the file the weights came from)."""
+
+    def __init__(self, model: torch.nn.Module, tokenizer: Any, embed_dim: int,
+                 weights: Path | None = None):
+        self.model = model
+        self.tokenizer = tokenizer
+        self.embed_dim = embed_dim
+        self.weights = weights
+
+
+def _create(model_name: str, *, device: torch.device, precision: str, random_init: bool,
+            **options: Any) -> torch.nn.Module:
+    """``open_clip.create_model`` with seeded random init and quiet logging."""
+    with _quiet_open_clip(), torch.random.fork_rng(devices=[]):
+        if random_init:
+            torch.manual_seed(RANDOM_INIT_SEED)
+        return open_clip.create_model(model_name, device=device, precision=precision, **options)
+
+
+def _load_checkpoint(model: torch.nn.Module, path: Path, label: str) -> None:
+    try:
+        with _quiet_open_clip():
+            open_clip.load_checkpoint(model, str(path), strict=True)
+    except Exception as err:  # torch/safetensors raise many kinds
+        raise ModelLoadError(f"model checkpoint {path} does not fit {label} "
+                             f"({_first_line(err)})") from err
+
+
+def _load_local_dir(spec: ModelSpec, folder: Path, device: torch.device,
+                    precision: str) -> LoadedModel:
+    config_path = folder / "open_clip_config.json"
+    if not config_path.is_file():
+        raise ModelLoadError(f"model folder {folder}: no open_clip_config.json in it")
+    model_cfg, _ = _split_config(_read_json(config_path), config_path)
+    checkpoint: Path | None
+    if spec.checkpoint is not None:
+        checkpoint = _check_weights_file(Path(spec.checkpoint))
+    else:
+        checkpoint = spec.weights_path()
+        if checkpoint is None:
+            raise ModelLoadError(f"model folder {folder}: no weights file "
+                                 f"(open_clip_model.safetensors) in it; {HOW_TO_PASS_WEIGHTS}")
+    reference = f"local-dir:{folder}"
+    try:
+        model = _create(reference, device=device, precision=precision, random_init=True,
+                        load_weights=False)
+        tokenizer = open_clip.get_tokenizer(reference)
+    except ModelLoadError:
+        raise
+    except Exception as err:  # open_clip raises many kinds
+        raise ModelLoadError(f"model folder {folder}: {_first_line(err)}") from err
+    _load_checkpoint(model, checkpoint, f"the model config in {folder}")
+    return LoadedModel(model, tokenizer, int(model_cfg["embed_dim"]))
+
+
+def _load_config_file(spec: ModelSpec, path: Path, device: torch.device,
+                      precision: str) -> LoadedModel:
+    if not path.is_file():
+        raise ModelLoadError(f"model config {path} does not exist (expected a model-config "
+                             f"JSON file or an open_clip local-dir folder)")
+    model_cfg, preprocess_cfg = _split_config(_read_json(path), path)
+    checkpoint = _check_weights_file(Path(spec.checkpoint)) if spec.checkpoint else None
+    with tempfile.TemporaryDirectory(prefix="clip_state_config_") as folder:
+        staged = Path(folder) / "open_clip_config.json"
+        staged.write_text(json.dumps({"model_cfg": model_cfg, "preprocess_cfg": preprocess_cfg}))
+        reference = f"local-dir:{folder}"
+        try:
+            model = _create(reference, device=device, precision=precision,
+                            random_init=checkpoint is None, load_weights=False)
+            tokenizer = open_clip.get_tokenizer(reference)
+        except Exception as err:  # open_clip raises many kinds
+            raise ModelLoadError(f"model config {path}: {_first_line(err)}") from err
+    if checkpoint is not None:
+        _load_checkpoint(model, checkpoint, f"the model config {path}")
+    return LoadedModel(model, tokenizer, int(model_cfg["embed_dim"]))
+
+
+def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> LoadedModel:
+    name = spec.name
+    model_cfg = open_clip.get_model_config(name)
+    if model_cfg is None:
+        close = difflib.get_close_matches(name, open_clip.list_models(), n=3)
+        hint = f" (did you mean {', '.join(close)}?)" if close else ""
+        raise ModelLoadError(f"model '{name}' is not an open_clip architecture{hint}; pass a "
+                             f"model config JSON or folder for a custom model")
+    options: dict[str, Any] = {}
+    tag_cfg: dict[str, Any] = {}
+    checkpoint: Path | None
+    if spec.checkpoint is not None:
+        local_weights = _check_weights_file(Path(spec.checkpoint))
+        checkpoint = local_weights
+        if spec.local_copy_of_tag():
+            tag_cfg = _local_copy_tag_cfg(name, str(spec.pretrained), local_weights)
+    elif spec.pretrained:
+        weights, tag_cfg = _pretrained_weights(name, spec.pretrained)
+        checkpoint = Path(weights)
+    else:
+        checkpoint = None
+    if tag_cfg.get("quick_gelu") and not model_cfg.get("quick_gelu"):
+        options["force_quick_gelu"] = True
+    preprocess = {key: tag_cfg[key] for key in ("mean", "std", "interpolation",
+                                                "resize_mode", "fill_color")
+                  if key in tag_cfg}
+    if preprocess:
+        options["force_preprocess_cfg"] = preprocess
+    try:
+        model = _create(name, device=device, precision=precision,
+                        random_init=checkpoint is None, pretrained=None, **options)
+        tokenizer = open_clip.get_tokenizer(name)
+    except Exception as err:  # open_clip raises many kinds
+        raise ModelLoadError(f"model '{name}': {_first_line(err)}") from err
+    if checkpoint is not None:
+        _load_checkpoint(model, checkpoint, f"architecture {name}")
+    return LoadedModel(model, tokenizer, int(model_cfg["embed_dim"]), checkpoint)
+
+
+def _local_copy_tag_cfg(name: str, tag: str, checkpoint: Path) -> dict[str, Any]:
+    """The open_clip settings of ``name``/``tag`` for a local copy of its weights.
+
+    Raises:
+        ModelLoadError: open_clip knows no such tag for ``name``.
+    """
+    tag_cfg = open_clip_pretrained.get_pretrained_cfg(name, tag)
+    if not tag_cfg:
+        known = ", ".join(open_clip.list_pretrained_tags_by_model(name)) or "none"
+        raise ModelLoadError(
+            f"model checkpoint {checkpoint}: given as a copy of {name}/{tag}, but open_clip "
+            f"knows no tag '{tag}' for {name} (it knows: {known}); set the pretrained tag to "
+            "none (--pretrained none, node parameter model_pretrained:=none) for weights that "
+            "are not a pretrained tag's")
+    return dict(tag_cfg)
+
+
+def model_ref_of(spec: ModelSpec, loaded: LoadedModel) -> ModelRef:
+    """``spec.model_ref()``, plus the fingerprint of the file a named tag resolved to."""
+    reference = spec.model_ref()
+    named_tag = spec.pretrained and spec.checkpoint is None and spec.config is None
+    if named_tag and loaded.weights is not None and loaded.weights.is_file():
+        return ModelRef(reference.name, reference.pretrained, None,
+                        weights_fingerprint(loaded.weights))
+    return reference
+
+
+def load_model(spec: ModelSpec, *, device: torch.device, precision: str) -> LoadedModel:
+    """Create the open_clip model, tokenizer and embedding size ``spec`` names.
+
+    Raises:
+        ModelLoadError: One line naming the model, tag or file and what to do.
+    """
+    if spec.config is not None:
+        config = Path(spec.config)
+        if config.is_dir():
+            return _load_local_dir(spec, config, device, precision)
+        return _load_config_file(spec, config, device, precision)
+    return _load_named(spec, device, precision)
