@@ -34,7 +34,6 @@ from clip_state_recognition.bench.node_runs import (cpu_seconds, image_message,
                                                     wait_until_subscribed, write_recognizers)
 from clip_state_recognition.core.encoders import backend_installed, default_threads
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
-from clip_state_recognition.core.encoders.parity import REDUCED_MIN_COSINE
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.ros.spinning_node import SpinningNode
 
@@ -270,9 +269,7 @@ def _reading(configurations: list[Variant], measured: dict[tuple[str, Any], _Mea
             f"and the bundle) the {' and '.join(strict)} "
             f"{'nodes' if len(strict) > 1 else 'node'} processed "
             f"{_span([row.fps_ratio for row in picked])}x the frames of the torch fp32 node at "
-            f"{_span([row.cpu_ratio for row in picked])}x its CPU per frame. `auto`, the "
-            "default backend, starts the fastest installed backend that passes the parity "
-            "check at the requested precision (fp32 unless set).")
+            f"{_span([row.cpu_ratio for row in picked])}x its CPU per frame.")
     reduced = [label for label in ("openvino bf16", "onnxruntime int8") if label in kept]
     if reduced:
         per_variant = ", ".join(
@@ -282,11 +279,9 @@ def _reading(configurations: list[Variant], measured: dict[tuple[str, Any], _Mea
         cpu = _span([rows[(label, size)].cpu_ratio for label in reduced for size in SIZES])
         lines.append(
             "Against the target of >= 3x the torch fp32 node's frames per second, the reduced "
-            f"precisions (they start only if they pass the parity check, cosine >= "
-            f"{REDUCED_MIN_COSINE} against torch fp32; a fallback shows as torch under "
-            f"running): {per_variant}, at {cpu}x the CPU per frame. Their decisions differ "
-            "from torch fp32 on a few frames near the threshold (see \"Image-encoder "
-            "backends\").")
+            "precisions (they start only if the loaded recognizer decides as with torch fp32 "
+            "on 99 % of the check frames; a fallback shows under running): "
+            f"{per_variant}, at {cpu}x the CPU per frame.")
         for size in SIZES:
             capped = [label for label in reduced
                       if rows[(label, size)].fps >= CAPPED_SHARE * INPUT_RATE_HZ]
@@ -302,10 +297,12 @@ def _reading(configurations: list[Variant], measured: dict[tuple[str, Any], _Mea
     if DEFAULTS in index_of:
         index = index_of[DEFAULTS]
         lines.append(
-            f"With its defaults the node ran {running[index]}: " + " and ".join(
-                f"{rows[(DEFAULTS, size)].fps_ratio:.2f}x the torch fp32 node's frames/s at "
-                f"{_size_label(size)}" for size in SIZES)
-            + f", in {resident[index]:.0f} MB ({resident[index] / torch_mb:.2f}x its RSS).")
+            f"With its defaults (`backend` and `precision` `auto`: the fastest candidate this "
+            f"CPU runs natively whose decisions hold) the node ran {running[index]}: "
+            + " and ".join(f"{rows[(DEFAULTS, size)].fps_ratio:.2f}x the torch fp32 node's "
+                           f"frames/s at {_size_label(size)}" for size in SIZES)
+            + f", in {resident[index]:.0f} MB ({resident[index] / torch_mb:.2f}x the torch "
+            "node's RSS).")
     exported = [resident[index] for label, index in index_of.items()
                 if label not in (reference, DEFAULTS) and not label.startswith("bundle ")]
     memory = [f"Memory: the torch fp32 node {torch_mb:.0f} MB"]
