@@ -8,12 +8,12 @@ publishes, so every status is tested without a running node.
 * :func:`frame_states` is the ``~/states`` message of one processed frame: one status per
   recognizer (``name``; ``message`` ``true``/``false``; values ``state``, ``raw_state``,
   ``score``, ``threshold``, ``margin``).
-* :func:`input_status`, :func:`model_status` and :func:`recognizer_status` make up the
-  ``/diagnostics`` array of :func:`node_diagnostics`. The input status tells frames lost in
-  transport (sequence gaps while the node was idle) from frames skipped while it was busy,
-  and warns with the cure when more than :data:`TRANSPORT_LOSS_WARN` of the recent frames
-  were lost in transport. A node that is not active says so instead, at level OK: it was
-  deactivated on purpose.
+* :func:`input_status` (one per camera), :func:`model_status` and :func:`recognizer_status`
+  (per camera and recognizer) make up the ``/diagnostics`` array of :func:`node_diagnostics`.
+  The input status tells frames lost in transport (sequence gaps while the node was idle)
+  from frames skipped while it was busy, and warns with the cure when more than
+  :data:`TRANSPORT_LOSS_WARN` of the recent frames were lost in transport. A node that is
+  not active says so instead, at level OK: it was deactivated on purpose.
 """
 
 from __future__ import annotations
@@ -179,9 +179,19 @@ def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[b
     return array
 
 
+def _named(node_name: str, camera: str, what: str) -> str:
+    """A status name: ``<node>: <what>``, or ``<node>: <camera> <what>`` for a named camera."""
+    return f"{node_name}: {camera} {what}" if camera else f"{node_name}: {what}"
+
+
+def _camera_values(camera: str) -> list[KeyValue]:
+    """A named camera's ``camera`` value (none for the one camera of ``image_topic``)."""
+    return [key_value("camera", camera)] if camera else []
+
+
 def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message_type: str,
                  stale_after_s: float, lifecycle_state: str = "active",
-                 reliability: str = "") -> DiagnosticStatus:
+                 reliability: str = "", camera: str = "") -> DiagnosticStatus:
     """The image input: rates, counters, latency; warnings for no, stale or lost frames.
 
     Args:
@@ -193,6 +203,7 @@ def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message
         lifecycle_state: The node's lifecycle state; anything but ``active`` is reported as
             not taking frames, without warnings.
         reliability: The subscription's QoS reliability as the middleware resolved it.
+        camera: The camera's name (``""``: the one camera of ``image_topic``).
     """
     age = snapshot.last_input_age_s
     loss = snapshot.recent_transport_loss
@@ -235,8 +246,9 @@ def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message
               key_value("last_input_age_s", age)]
     values += [key_value(f"bad_{fault}", count)
                for fault, count in sorted(snapshot.bad_by_field.items())]
-    return DiagnosticStatus(level=level, name=f"{node_name}: input", message=message,
-                            hardware_id=topic, values=values)
+    return DiagnosticStatus(level=level, name=_named(node_name, camera, "input"),
+                            message=message, hardware_id=topic,
+                            values=values + _camera_values(camera))
 
 
 def _encoder_level(encoder: EncoderHealth | None, stale_after_s: float
@@ -298,56 +310,27 @@ def model_status(report: ModelReport | None, *, node_name: str,
                             hardware_id=report.device, values=values)
 
 
-def recognizer_status(recognizer: RecognizerSnapshot, *, node_name: str, topic: str
-                      ) -> DiagnosticStatus:
-    """One recognizer's last published decision and how old it is."""
+def recognizer_status(recognizer: RecognizerSnapshot, *, node_name: str, topic: str,
+                      camera: str = "") -> DiagnosticStatus:
+    """One recognizer's last published decision on ``camera`` and how old it is."""
     values = _decision_values(state=recognizer.state, raw_state=recognizer.raw_state,
                               score=recognizer.score, threshold=recognizer.threshold,
                               margin=recognizer.margin)
     values.append(key_value("age_s", round(recognizer.age_s, 3)))
     values += _view_values(in_view=recognizer.in_view, in_view_age_s=recognizer.in_view_age_s,
                            gate_margin=recognizer.gate_margin)
-    return DiagnosticStatus(level=DiagnosticStatus.OK, name=f"{node_name}: {recognizer.name}",
-                            message=state_text(recognizer.state),
-                            hardware_id=topic, values=values)
-
-
-def node_diagnostics(snapshot: StatsSnapshot, report: ModelReport | None, *, stamp: Any,
-                     node_name: str, topic: str, message_type: str, stale_after_s: float,
-                     lifecycle_state: str = "active", reliability: str = "",
-                     encoder: EncoderHealth | None = None) -> DiagnosticArray:
-    """The node's ``/diagnostics`` message: input, model, then every recognizer.
-
-    Args:
-        snapshot: The node's counters now.
-        report: The model and recognizers it runs (``None`` while unconfigured).
-        stamp: The message's ``builtin_interfaces/Time``.
-        node_name: The node's name.
-        topic: The image topic.
-        message_type: The message type subscribed.
-        stale_after_s: The ``stale_input_s`` parameter.
-        lifecycle_state: The node's lifecycle state (``active``, ``inactive``, ...).
-        reliability: The image subscription's resolved QoS reliability.
-        encoder: A remote encoder's health (``None`` for a local one).
-    """
-    array = DiagnosticArray()
-    array.header.stamp = stamp
-    array.status = [input_status(snapshot, node_name=node_name, topic=topic,
-                                 message_type=message_type, stale_after_s=stale_after_s,
-                                 lifecycle_state=lifecycle_state, reliability=reliability),
-                    model_status(report, node_name=node_name, encoder=encoder,
-                                 stale_after_s=stale_after_s)]
-    array.status += [recognizer_status(recognizer, node_name=node_name, topic=topic)
-                     for recognizer in snapshot.recognizers]
-    return array
+    return DiagnosticStatus(level=DiagnosticStatus.OK,
+                            name=_named(node_name, camera, recognizer.name),
+                            message=state_text(recognizer.state), hardware_id=topic,
+                            values=values + _camera_values(camera))
 
 
 @dataclass(frozen=True)
 class CameraReport:
-    """One camera of a multi-camera node, for ``/diagnostics``.
+    """One camera of the node, for ``/diagnostics``.
 
     Attributes:
-        camera: Its name.
+        camera: Its name (``""``: the one camera of ``image_topic``).
         topic: Its image topic.
         snapshot: Its counters now.
         message_type: The message type subscribed.
@@ -361,35 +344,37 @@ class CameraReport:
     reliability: str = ""
 
 
-def cameras_diagnostics(cameras: Sequence[CameraReport], report: ModelReport | None, *,
-                        stamp: Any, node_name: str, stale_after_s: float,
-                        lifecycle_state: str = "active", encoder: EncoderHealth | None = None
-                        ) -> DiagnosticArray:
-    """``/diagnostics`` of a multi-camera node: the model, then each camera's input and states.
+def node_diagnostics(cameras: Sequence[CameraReport], report: ModelReport | None, *,
+                     stamp: Any, node_name: str, stale_after_s: float,
+                     lifecycle_state: str = "active", encoder: EncoderHealth | None = None
+                     ) -> DiagnosticArray:
+    """The node's ``/diagnostics`` message: every camera's input, the model, then every
+    camera's recognizers.
 
-    Each camera's statuses are those of a single-camera node named ``<node>: <camera>``
-    (``<node>: <camera> input`` with its rates, dropped and bad frames and stale warning,
-    ``<node>: <camera> <recognizer>`` for its last decisions), each with a ``camera``
-    value; the model status is the node's, once (with the remote ``encoder``'s health, as
-    :func:`node_diagnostics` gives it).
+    The one camera of ``image_topic`` gives ``<node>: input`` and ``<node>: <recognizer>``;
+    a named camera ``<node>: <camera> input`` and ``<node>: <camera> <recognizer>``, each
+    with a ``camera`` value, so a camera that stops goes stale on its own.
+
+    Args:
+        cameras: Each camera's counters and subscription now.
+        report: The model and recognizers it runs (``None`` while unconfigured).
+        stamp: The message's ``builtin_interfaces/Time``.
+        node_name: The node's name.
+        stale_after_s: The ``stale_input_s`` parameter.
+        lifecycle_state: The node's lifecycle state (``active``, ``inactive``, ...).
+        encoder: A remote encoder's health (``None`` for a local one).
     """
     array = DiagnosticArray()
     array.header.stamp = stamp
-    statuses = []
-    for camera in cameras:
-        label = f"{node_name}: {camera.camera}"
-        camera_value = key_value("camera", camera.camera)
-        status = input_status(camera.snapshot, node_name=label, topic=camera.topic,
-                              message_type=camera.message_type, stale_after_s=stale_after_s,
-                              lifecycle_state=lifecycle_state, reliability=camera.reliability)
-        status.name = f"{label} input"
-        status.values.append(camera_value)
-        statuses.append(status)
-        for recognizer in camera.snapshot.recognizers:
-            decision = recognizer_status(recognizer, node_name=label, topic=camera.topic)
-            decision.name = f"{label} {recognizer.name}"
-            decision.values.append(camera_value)
-            statuses.append(decision)
-    array.status = [model_status(report, node_name=node_name, encoder=encoder,
-                                 stale_after_s=stale_after_s), *statuses]
+    array.status = [input_status(camera.snapshot, node_name=node_name, topic=camera.topic,
+                                 message_type=camera.message_type,
+                                 stale_after_s=stale_after_s,
+                                 lifecycle_state=lifecycle_state,
+                                 reliability=camera.reliability, camera=camera.camera)
+                    for camera in cameras]
+    array.status.append(model_status(report, node_name=node_name, encoder=encoder,
+                                     stale_after_s=stale_after_s))
+    array.status += [recognizer_status(recognizer, node_name=node_name, topic=camera.topic,
+                                       camera=camera.camera)
+                     for camera in cameras for recognizer in camera.snapshot.recognizers]
     return array

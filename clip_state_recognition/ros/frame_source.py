@@ -1,10 +1,12 @@
 """Where the node's inference thread gets its frames: newest image, right type, rate-limited.
 
-:class:`FrameSource` owns the image subscription, a
+A :class:`FrameSource` is one camera: it owns the camera's image subscription, a
 :class:`~clip_state_recognition.ros.pulled_subscription.PulledSubscription` (history depth
 :data:`IMAGE_QUEUE_DEPTH`: frames the model has no time for are never converted to Python),
-from :meth:`FrameSource.open` to :meth:`FrameSource.close` (the node's activation), and hands
-out one :class:`Frame` at a time:
+from :meth:`FrameSource.open` to :meth:`FrameSource.close` (the node's activation), its
+counters and its ``max_rate_hz`` slot. :func:`take_frames` is what the inference thread waits
+on, for one camera or several: the newest frame of every camera that has one, as soon as one
+has. Each source hands out one :class:`Frame` at a time:
 
 * **newest, or every frame when there is time**: a consumer that keeps up easily
   (:class:`~clip_state_recognition.core.runtime_stats.ConsumerPace`: busy less than half a
@@ -25,10 +27,11 @@ out one :class:`Frame` at a time:
   :class:`~clip_state_recognition.core.runtime_stats.RuntimeStats`: a gap before a message
   that was already waiting is frames skipped while busy, one before a message the source
   had to wait for is frames lost in transport;
-* **the rate limit**: with ``max_rate_hz`` set, :meth:`FrameSource.next_frame` waits until
-  the next frame may start; while it is held back for longer than :data:`RATE_PROBE_S`, it
-  keeps looking at the topic (so stale-input diagnostics see the camera alive) and holds only
-  the newest frame, counting the one it replaces as dropped.
+* **the rate limit**: with ``max_rate_hz`` set, a source hands out no frame until the next
+  one may start, and the consumer sleeps until then instead of waiting on its subscription;
+  while it is held back, every :data:`RATE_PROBE_S` the source looks at the topic (so
+  stale-input diagnostics see the camera alive) and holds only the newest frame, counting the
+  one it replaces as dropped.
 """
 
 from __future__ import annotations
@@ -38,12 +41,14 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from collections.abc import Sequence
+
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 
 from clip_state_recognition.core.runtime_stats import ConsumerPace, RuntimeStats, SequenceGaps
-from clip_state_recognition.ros.pulled_subscription import PulledSubscription
+from clip_state_recognition.ros.pulled_subscription import PulledSubscription, wait_for_any
 from clip_state_recognition.usecases.scoring import RateLimiter
 
 COMPRESSED_TYPE = "sensor_msgs/msg/CompressedImage"
@@ -53,7 +58,7 @@ IMAGE_QUEUE_DEPTH = 2
 TAKE_TIMEOUT_S = 0.2
 """How long the inference thread waits for a frame before it checks for shutdown."""
 RATE_PROBE_S = 0.5
-"""While max_rate_hz holds frames back longer than this, the topic is looked at this often."""
+"""While max_rate_hz holds frames back, the topic is looked at this often."""
 TOPIC_TYPE_CHECK_S = 2.0
 """How often a source checks its topic's message type (when idle) and reliability."""
 RELIABILITY_NAMES = {ReliabilityPolicy.RELIABLE: "reliable",
@@ -65,12 +70,10 @@ class Frame:
     """One image message taken from the topic.
 
     Attributes:
-        sequence: 1 for the first frame taken, then counting up.
         message: The ``sensor_msgs/Image`` or ``CompressedImage``.
         received_at: ``time.monotonic()`` when the middleware received it.
     """
 
-    sequence: int
     message: Any
     received_at: float
 
@@ -104,47 +107,42 @@ def _age_s(received_ns: int | None) -> float:
 
 
 class FrameSource:
-    """The newest image of ``topic`` whenever the consumer asks (see the module docstring).
+    """One camera: the newest image of ``topic`` whenever the consumer asks (see the module).
 
     Args:
         node: The node owning the subscription.
-        topic: The image topic.
+        camera: The camera's name (``""``: the one camera of ``image_topic``).
+        topic: The resolved image topic.
         reliability: The subscription's QoS reliability (``BEST_AVAILABLE`` followed, see the
             module docstring).
         compressed: The ``compressed`` parameter: take CompressedImage and never switch.
-        stats: Where received and dropped frames are counted.
-        limiter: The ``max_rate_hz`` limit (its rate may change at run time).
+        max_rate_hz: The ``max_rate_hz`` limit (:attr:`limiter`'s rate may change at run time).
     """
 
-    def __init__(self, node: Node, topic: str, *, reliability: ReliabilityPolicy,
-                 compressed: bool, stats: RuntimeStats, limiter: RateLimiter):
+    def __init__(self, node: Node, *, camera: str, topic: str, reliability: ReliabilityPolicy,
+                 compressed: bool, max_rate_hz: float):
         self._node = node
+        self.camera = camera
         self.topic = topic
         self._follow_reliability = reliability == ReliabilityPolicy.BEST_AVAILABLE
         self._qos = image_qos(reliability)
         self.reliability = "" if self._follow_reliability else RELIABILITY_NAMES.get(
             reliability, str(reliability))
         """The subscription's reliability (resolved; ``""`` until known)."""
-        self._stats = stats
-        self._limiter = limiter
+        self.stats = RuntimeStats()
+        """The camera's counters (``/diagnostics``)."""
+        self.limiter = RateLimiter(max_rate_hz)
         self._gaps = SequenceGaps()
         self.compressed = takes_compressed(topic, compressed=compressed)
         self._follow_type = not compressed
-        self._checked_at = time.monotonic()
+        self._checked_at = self._looked_at = time.monotonic()
         self._held: Frame | None = None
         self._pace = ConsumerPace()
         self._handed_at: float | None = None
-        self.sequence = 0
-        """The sequence number of the last frame taken (0 before the first)."""
         self._images: PulledSubscription | None = None
 
-    @property
-    def is_open(self) -> bool:
-        """Whether the source is subscribed (between :meth:`open` and :meth:`close`)."""
-        return self._images is not None
-
     def open(self) -> None:
-        """Subscribe the topic; sequence numbers go on from the last frame taken."""
+        """Subscribe the topic."""
         if self._images is None:
             self._gaps.reset()
             self._held = None
@@ -172,53 +170,40 @@ class FrameSource:
         self._checked_at = time.monotonic()
         return PulledSubscription(self._node, message_type, self.topic, self._qos)
 
-    def next_frame(self, stopping: threading.Event, *, wait: bool = True,
-                   idle: bool = False) -> Frame | None:
-        """The next frame to process, as soon as the rate limit allows; ``None`` when none.
+    def next_frame(self, stopping: threading.Event, *, idle: bool = False) -> Frame | None:
+        """The newest frame already there, if the rate limit allows; never waits.
 
-        Waits at most about :data:`TAKE_TIMEOUT_S` (or :data:`RATE_PROBE_S` while held back),
-        so the caller can check for shutdown; returns ``None`` at once once ``stopping`` is
-        set or the source is closed. The caller processes the frame it gets before asking
-        again.
-
-        With ``wait=False`` (a consumer polling several sources) it never waits: it returns
-        the newest frame already there, or ``None`` while none is or the rate limit holds it
-        back (the newest one is then held, the one it replaces counted as dropped). ``idle``:
-        the consumer found nothing on any source and waited for this frame, so the frames
-        missing before it were lost in transport, not skipped while busy.
+        ``None`` while none is, while the source is closed or ``stopping`` is set, or while the
+        rate limit holds frames back (every :data:`RATE_PROBE_S` the newest one is then taken
+        and held, the one it replaces counted as dropped). ``idle``: the consumer found this
+        source empty and waited for it, so the frames missing before this one were lost in
+        transport, not skipped while busy. The caller processes the frame it gets before
+        asking again.
         """
         if self._handed_at is not None:
             self._pace.finished(time.monotonic() - self._handed_at)
             self._handed_at = None
         if self._images is None or stopping.is_set():
             return None
-        delay = self._limiter.delay(time.monotonic())
-        if not wait:
-            if delay > 0:
-                self._held = self._newer(self._held, self._take(0.0, idle=idle))
-                return None
-            return self._hand_out(self._newer(self._held, self._take(0.0, idle=idle)))
-        if delay > RATE_PROBE_S:
-            if not stopping.wait(RATE_PROBE_S):
-                self._held = self._newer(self._held, self._take(0.0))
+        now = time.monotonic()
+        if self.limiter.delay(now) > 0:
+            if now - self._looked_at >= RATE_PROBE_S:
+                self._held = self._newer(self._held, self._take(idle=idle))
             return None
-        if delay > 0 and stopping.wait(delay):
-            return None
-        return self._hand_out(self._newer(self._held, self._take(
-            0.0 if self._held is not None else TAKE_TIMEOUT_S)))
-
-    def _hand_out(self, frame: Frame | None) -> Frame | None:
-        """Give ``frame`` to the consumer (the held one is gone), starting its rate slot."""
+        frame = self._newer(self._held, self._take(idle=idle))
         self._held = None
         if frame is not None:
             self._handed_at = time.monotonic()
-            self._limiter.started(self._handed_at)
+            self.limiter.started(self._handed_at)
         return frame
 
-    @property
-    def waiting(self) -> bool:
-        """Whether a frame is held back for the consumer already (by the rate limit)."""
-        return self._held is not None
+    def sleep_s(self, now: float) -> float | None:
+        """How long the consumer may sleep before looking at this source again; ``None``
+        while no rate limit holds it back (then wait on its subscription)."""
+        delay = self.limiter.delay(now)
+        if delay <= 0:
+            return None
+        return max(0.0, min(delay, self._looked_at + RATE_PROBE_S - now))
 
     @property
     def subscription(self) -> PulledSubscription | None:
@@ -230,20 +215,16 @@ class FrameSource:
         if taken is None:
             return held
         if held is not None:
-            self._stats.record_dropped()
+            self.stats.record_dropped()
         return taken
 
-    def _take(self, timeout_s: float, *, idle: bool = False) -> Frame | None:
-        """Take the newest image (waiting up to ``timeout_s``), count what was skipped."""
+    def _take(self, *, idle: bool) -> Frame | None:
+        """Take the newest image waiting (none: ``None``), count what was skipped."""
         images = self._images
         if images is None:
             return None
         taken = images.take(0.0)
-        waited = taken is None and timeout_s > 0
-        if waited:
-            taken = images.take(timeout_s)
-        waited = waited or idle
-        now = time.monotonic()
+        now = self._looked_at = time.monotonic()
         if now - self._checked_at >= TOPIC_TYPE_CHECK_S:
             self._checked_at = now
             if taken is None and self._follow_type:
@@ -252,10 +233,10 @@ class FrameSource:
                 self._follow_publishers_reliability()
         if taken is None:
             return None
-        frame = self._frame(images, taken, now, waited=waited)
-        catch_up = self._limiter.max_rate_hz <= 0 and self._pace.keeps_up()
+        frame = self._frame(images, taken, now, waited=idle)
+        catch_up = self.limiter.max_rate_hz <= 0 and self._pace.keeps_up()
         while not catch_up and (newer := images.take(0.0)) is not None:
-            self._stats.record_dropped()
+            self.stats.record_dropped()
             frame = self._frame(images, newer, time.monotonic(), waited=False)
         return frame
 
@@ -268,11 +249,10 @@ class FrameSource:
         else:
             self._gaps.reset()
             skipped = 0
-        self.sequence += 1
-        self._stats.record_received(now, skipped=skipped, waited=waited)
+        self.stats.record_received(now, skipped=skipped, waited=waited)
         received_at = now - _age_s(info.get("received_timestamp"))
         self._pace.arrived(received_at, skipped=skipped)
-        return Frame(self.sequence, message, received_at)
+        return Frame(message, received_at)
 
     def _resubscribe(self, *, compressed: bool, why: str) -> None:
         if self._images is not None:
@@ -316,3 +296,42 @@ class FrameSource:
         self._resubscribe(compressed=self.compressed,
                           why=f"has {publishers} publisher(s): subscribed {self.reliability} "
                           "(image_reliability best_available)")
+
+
+def take_frames(sources: Sequence[FrameSource], stopping: threading.Event
+                ) -> dict[str, Frame]:
+    """The newest frame of every camera that has one; waits until one has (or a moment).
+
+    Waits at most about :data:`TAKE_TIMEOUT_S` (less while a camera's rate limit holds it
+    back), on one wait set over the subscriptions of the cameras not held back, so the caller
+    can check for shutdown; empty when nothing came. Frames the consumer had no time for were
+    replaced by newer ones in each camera's source, counted there.
+
+    Returns:
+        Camera name to its frame.
+    """
+    frames = _poll(sources, stopping, idle=())
+    if frames or stopping.is_set():
+        return frames
+    now = time.monotonic()
+    sleeps = [source.sleep_s(now) for source in sources]
+    listening = [source for source, sleep in zip(sources, sleeps)
+                 if sleep is None and source.subscription is not None]
+    timeout = min([TAKE_TIMEOUT_S] + [sleep for sleep in sleeps if sleep is not None])
+    if listening:
+        wait_for_any([source.subscription for source in listening
+                      if source.subscription is not None], max(timeout, 0.001))
+    else:
+        stopping.wait(timeout)
+    return _poll(sources, stopping, idle=listening)
+
+
+def _poll(sources: Sequence[FrameSource], stopping: threading.Event, *,
+          idle: Sequence[FrameSource]) -> dict[str, Frame]:
+    """Each camera's frame, if one is there; ``idle``: the cameras found empty and waited for."""
+    frames: dict[str, Frame] = {}
+    for source in sources:
+        frame = source.next_frame(stopping, idle=source in idle)
+        if frame is not None:
+            frames[source.camera] = frame
+    return frames

@@ -277,7 +277,7 @@ def check_change(parameter: Parameter, parameter_descriptor: ParameterDescriptor
 
 
 def camera_topics(node: Node) -> tuple[CameraTopic, ...]:
-    """The cameras of ``image_topics`` (empty: the node takes ``image_topic`` alone).
+    """The node's cameras: those of ``image_topics``, else the unnamed one of ``image_topic``.
 
     Raises:
         ClipStateError: The value is not a list of strings, or its entries are ambiguous
@@ -287,7 +287,7 @@ def camera_topics(node: Node) -> tuple[CameraTopic, ...]:
     value = parameter.value
     if parameter.type_ == Parameter.Type.NOT_SET or value is None or (
             not isinstance(value, str) and hasattr(value, "__len__") and len(value) == 0):
-        return ()
+        return (CameraTopic(camera="", topic=str(node.get_parameter("image_topic").value)),)
     if parameter.type_ != Parameter.Type.STRING_ARRAY:
         raise ClipStateError(f"parameter image_topics must be a list of topics, got {value!r}; "
                              "write image_topics:=\"['front:/front/image_raw', "

@@ -22,21 +22,13 @@ from rclpy.node import Node
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
-from clip_state_recognition.core.runtime_stats import RuntimeStats
-from clip_state_recognition.core.stability import StateFilterBank
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.fixture.check_frames import check_frames_from
 from clip_state_recognition.ros import diagnostics, parameters
-from clip_state_recognition.ros.camera_inputs import (
-    CameraInput,
-    close_outputs,
-    keep_recognizers,
-    open_outputs,
-)
 from clip_state_recognition.ros.fault_reports import FaultReporter
+from clip_state_recognition.ros.frame_source import FrameSource
 from clip_state_recognition.ros.remote_encoder import RemoteEncoder
 from clip_state_recognition.ros.state_publishers import StatePublishers
-from clip_state_recognition.usecases.cameras import CameraBatchPipeline
 from clip_state_recognition.usecases.encoder_setup import (
     EncoderOptions,
     EncoderSummary,
@@ -51,8 +43,6 @@ from clip_state_recognition.usecases.recognizer_loading import (
 )
 from clip_state_recognition.usecases.scoring import FramePipeline, resolve_recognizer_paths
 
-Pipeline = FramePipeline | CameraBatchPipeline
-
 
 class RecognitionSlot:
     """The node's encoder, recognizers, pipeline and state publishers (see the module).
@@ -61,26 +51,24 @@ class RecognitionSlot:
         node: the node (its logger, parameters and publishers).
         spec: the model to load (unless a bundle or a server is used).
         options: the encoder options.
-        cameras: the cameras of ``image_topics`` (empty: one camera, one set of topics).
-        stats: the one camera's counters (their recognizers follow the bank).
+        sources: the cameras (their counters' recognizers follow the bank).
         faults: the node's throttled fault log (for the encoder server).
     """
 
     def __init__(self, node: Node, *, spec: ModelSpec, options: EncoderOptions,
-                 cameras: Sequence[CameraInput], stats: RuntimeStats, faults: FaultReporter):
+                 sources: Sequence[FrameSource], faults: FaultReporter):
         self._node = node
         self._log = node.get_logger()
         self._spec = spec
         self._options = options
-        self._cameras = tuple(cameras)
-        self._stats = stats
+        self._sources = tuple(sources)
         self._lock = threading.RLock()
         self.remote = RemoteEncoder(options, install=self._install_remote, logger=self._log,
                                     faults=faults)
         """The encoder server's connection state (``backend`` triton)."""
         self.embedder: Any | None = None
         self.summary: EncoderSummary | None = None
-        self.pipeline: Pipeline | None = None
+        self.pipeline: FramePipeline | None = None
         self.outputs: StatePublishers | None = None
         """The state publishers (``None``: unconfigured)."""
         self.load_errors: list[str] = []
@@ -129,11 +117,10 @@ class RecognitionSlot:
         """Drop the pipeline, the model and the publishers; empty the CUDA cache if used."""
         with self._lock:
             on_cuda = str(getattr(self.embedder, "device", "cpu")).startswith("cuda")
-            close_outputs(self._cameras)
             if self.outputs is not None:
                 self.outputs.destroy()
             self.outputs = self.pipeline = self.embedder = self.summary = None
-            self._stats.forget_recognizers_except(())
+            self._forget_recognizers_except(())
         gc.collect()
         if on_cuda:
             import torch
@@ -225,26 +212,24 @@ class RecognitionSlot:
         return load.require()
 
     def _make_outputs(self) -> StatePublishers:
-        """The state publishers: one set, or with ``image_topics`` one set per camera."""
+        """The state publishers of every camera."""
         node = self._node
-        prefix = str(node.get_parameter("state_prefix").value).rstrip("/") or "/state"
-        publish_scores = bool(node.get_parameter("publish_scores").value)
-        if not self._cameras:
-            return StatePublishers(node, prefix=prefix, publish_scores=publish_scores)
-        return open_outputs(node, self._cameras, prefix=prefix, publish_scores=publish_scores)
+        return StatePublishers(
+            node, prefix=str(node.get_parameter("state_prefix").value).rstrip("/") or "/state",
+            publish_scores=bool(node.get_parameter("publish_scores").value),
+            cameras=[source.camera for source in self._sources])
+
+    def _forget_recognizers_except(self, names: Sequence[str]) -> None:
+        for source in self._sources:
+            source.stats.forget_recognizers_except(names)
 
     def _install(self, embedder: Any, bank: RecognizerBank) -> None:
         """Start scoring with ``embedder`` and ``bank`` (under the lock)."""
         self.embedder = embedder
         self.summary = summary = encoder_summary(embedder, self._options)
-        reuse = parameters.reuse_config(self._node)
-        if self._cameras:
-            self.pipeline = CameraBatchPipeline(
-                embedder, bank, cameras=[camera.camera for camera in self._cameras],
-                reuse=reuse)
-        else:
-            self.pipeline = FramePipeline(embedder, bank, filters=StateFilterBank(),
-                                          reuse=reuse)
+        self.pipeline = FramePipeline(embedder, bank,
+                                      cameras=[source.camera for source in self._sources],
+                                      reuse=parameters.reuse_config(self._node))
         self._apply(bank)
         self._log.info(running_line(embedder, bank, summary))
 
@@ -264,10 +249,7 @@ class RecognitionSlot:
             return
         parameters.declare_stability_parameters(self._node, bank.names, report=self._log.error)
         gated = {name for name, has_gate in zip(bank.names, bank.gated) if has_gate}
-        if self._cameras:
-            keep_recognizers(self._cameras, bank.names, gated=gated)
-        else:
-            outputs.keep(bank.names, gated=gated)
+        outputs.keep(bank.names, gated=gated)
         pipeline.swap_bank(bank)
         self.configure_stability()
-        self._stats.forget_recognizers_except(bank.names)
+        self._forget_recognizers_except(bank.names)

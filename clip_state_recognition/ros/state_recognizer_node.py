@@ -17,14 +17,15 @@ model and the state publishers; ``shutdown`` ends the process with status 0. Wit
 ``autostart`` (the default) it configures and activates itself at start-up, as a plain node
 would; :mod:`~clip_state_recognition.ros.node_main` runs it as a process.
 
-A frame's path: the inference thread (:mod:`~clip_state_recognition.ros.inference_loop`;
-several cameras, ``image_topics``: :mod:`~clip_state_recognition.ros.camera_loop`) takes an
-image from :mod:`~clip_state_recognition.ros.frame_source` whenever it is free (every frame
-while it keeps up, else the newest; the topic's type and reliability followed; ``max_rate_hz``
-applied); :mod:`~clip_state_recognition.usecases.scoring` decodes it, embeds it once, scores
-every recognizer with one matrix product and applies the stability filters;
-:mod:`~clip_state_recognition.ros.state_publishers` publishes ``/state/<name>`` and
-``~/states``. The executor serves services, parameters and timers only;
+A frame's path, for one camera (``image_topic``) or several (``image_topics``) alike: the
+inference thread (:mod:`~clip_state_recognition.ros.inference_loop`) takes the newest image of
+every camera from :mod:`~clip_state_recognition.ros.frame_source` whenever it is free (every
+frame while it keeps up, else the newest; the topic's type and reliability followed;
+``max_rate_hz`` applied per camera); :mod:`~clip_state_recognition.usecases.scoring` decodes
+them, embeds them in one pass, scores every recognizer with one matrix product and applies
+each camera's stability filters; :mod:`~clip_state_recognition.ros.state_publishers`
+publishes ``/state/<name>`` (several cameras: ``/state/<camera>/<name>``) and ``~/states``.
+The executor serves services, parameters and timers only;
 :mod:`~clip_state_recognition.ros.diagnostics` builds ``/diagnostics``. The encoder
 (``backend``, local or ``triton``) is chosen by
 :mod:`~clip_state_recognition.usecases.encoder_setup`; a Triton server that is down is
@@ -44,18 +45,14 @@ from rclpy.parameter import Parameter
 from rclpy.task import Future
 from std_srvs.srv import Trigger
 
-from clip_state_recognition.core.runtime_stats import RuntimeStats
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.ros import diagnostics, parameters
-from clip_state_recognition.ros.camera_inputs import camera_inputs, camera_reports
-from clip_state_recognition.ros.camera_loop import CameraLoop
 from clip_state_recognition.ros.fault_reports import FaultReporter
 from clip_state_recognition.ros.frame_source import FrameSource
 from clip_state_recognition.ros.frame_waiters import FrameWaiters
-from clip_state_recognition.ros.inference_loop import FrameLoop, InferenceLoop
+from clip_state_recognition.ros.inference_loop import InferenceLoop
 from clip_state_recognition.ros.recognition_slot import RecognitionSlot
 from clip_state_recognition.usecases.encoder_setup import check_options
-from clip_state_recognition.usecases.scoring import RateLimiter
 
 NODE_NAME = "state_recognizer"
 SUCCESS = TransitionCallbackReturn.SUCCESS
@@ -82,39 +79,27 @@ class StateRecognizerNode(LifecycleNode):
             "image_reliability", str(self.get_parameter("image_reliability").value),
             tuple(parameters.RELIABILITIES))]
         compressed = bool(self.get_parameter("compressed").value)
-        self._topic = self.resolve_topic_name(str(self.get_parameter("image_topic").value))
+        max_rate_hz = float(self.get_parameter("max_rate_hz").value)
+        self._sources = [
+            FrameSource(self, camera=camera.camera, topic=self.resolve_topic_name(camera.topic),
+                        reliability=reliability, compressed=compressed, max_rate_hz=max_rate_hz)
+            for camera in parameters.camera_topics(self)]
+        """The cameras: those of ``image_topics``, else the one of ``image_topic``."""
+        self._topic = ", ".join(source.topic for source in self._sources)
         self._waiters = FrameWaiters()
-        self._stats = RuntimeStats()
         faults = FaultReporter(self.get_logger())
-        self._limiter = RateLimiter(float(self.get_parameter("max_rate_hz").value))
         self._lifecycle_state = "unconfigured"
         self._reporting_failures = True
         self.configure_error = ""
         """Why the last configuration failed (``""`` when it did not)."""
         self.finished = Future()
         """Done once the shutdown transition has run: the process may exit."""
-        self._cameras = camera_inputs(
-            self, parameters.camera_topics(self), reliability=reliability,
-            compressed=compressed, max_rate_hz=self._limiter.max_rate_hz)
-        """The cameras of ``image_topics`` (empty: the one camera of ``image_topic``)."""
         self._slot = RecognitionSlot(self, spec=parameters.model_spec(self), options=options,
-                                     cameras=self._cameras, stats=self._stats, faults=faults)
-        self._frames = FrameSource(self, self._topic, reliability=reliability,
-                                   compressed=compressed, stats=self._stats,
-                                   limiter=self._limiter)
-        self._loop: FrameLoop
-        if self._cameras:
-            self._topic = ", ".join(camera.topic for camera in self._cameras)
-            self._loop = CameraLoop(
-                self._cameras, topic=self._topic, current=lambda: self._slot.pipeline,
-                waiters=self._waiters, remote=self._slot.remote, faults=faults,
-                context_ok=self.context.ok)
-        else:
-            self._loop = InferenceLoop(
-                self._frames, topic=self._topic,
-                current=lambda: (self._slot.pipeline, self._slot.outputs), stats=self._stats,
-                waiters=self._waiters, remote=self._slot.remote, faults=faults,
-                context_ok=self.context.ok)
+                                     sources=self._sources, faults=faults)
+        self._loop = InferenceLoop(
+            self._sources, current=lambda: (self._slot.pipeline, self._slot.outputs),
+            waiters=self._waiters, remote=self._slot.remote, faults=faults,
+            context_ok=self.context.ok)
         self._connect()
 
     def _connect(self) -> None:
@@ -168,7 +153,7 @@ class StateRecognizerNode(LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Subscribe the camera and start the inference thread."""
         try:
-            for source in self._sources():
+            for source in self._sources:
                 source.open()
         except Exception as error:  # reported, the node stays inactive
             self.configure_error = f"subscribing {self._topic}: {error}"
@@ -209,16 +194,12 @@ class StateRecognizerNode(LifecycleNode):
     def _deactivate(self) -> None:
         self._lifecycle_state = "inactive" if self._slot.configured else "unconfigured"
         self.stop()
-        for source in self._sources():
+        for source in self._sources:
             source.close()
 
     def _release(self) -> None:
         self._slot.release()
         self._lifecycle_state = "unconfigured"
-
-    def _sources(self) -> list[FrameSource]:
-        """The frame sources this node subscribes when active (one per camera)."""
-        return [camera.frames for camera in self._cameras] if self._cameras else [self._frames]
 
     # --- parameters -------------------------------------------------------------------------
 
@@ -242,8 +223,8 @@ class StateRecognizerNode(LifecycleNode):
         names = {parameter.name for parameter in changed}
         if "max_rate_hz" in names:
             rate = float(self.get_parameter("max_rate_hz").value)
-            for limiter in [self._limiter, *(camera.limiter for camera in self._cameras)]:
-                limiter.max_rate_hz = rate
+            for source in self._sources:
+                source.limiter.max_rate_hz = rate
         if any(parameters.is_stability_parameter(name) for name in names):
             self._slot.configure_stability()
         if names & set(parameters.REUSE_PARAMETERS):
@@ -288,17 +269,14 @@ class StateRecognizerNode(LifecycleNode):
         report, stamp = self._slot.model_report(), self.get_clock().now().to_msg()
         stale_after_s, now = float(self.get_parameter("stale_input_s").value), time.monotonic()
         encoder = self._slot.remote.health(configured=self._slot.configured)
-        if self._cameras:
-            self._diagnostics.publish(diagnostics.cameras_diagnostics(
-                camera_reports(self._cameras, now), report, stamp=stamp,
-                node_name=self.get_name(), stale_after_s=stale_after_s,
-                lifecycle_state=self._lifecycle_state, encoder=encoder))
-            return
+        cameras = [diagnostics.CameraReport(
+            camera=source.camera, topic=source.topic, snapshot=source.stats.snapshot(now),
+            message_type=source.message_type, reliability=source.reliability)
+            for source in self._sources]
         self._diagnostics.publish(diagnostics.node_diagnostics(
-            self._stats.snapshot(now), report, stamp=stamp, node_name=self.get_name(),
-            topic=self._topic, message_type=self._frames.message_type,
+            cameras, report, stamp=stamp, node_name=self.get_name(),
             stale_after_s=stale_after_s, lifecycle_state=self._lifecycle_state,
-            reliability=self._frames.reliability, encoder=encoder))
+            encoder=encoder))
 
     # --- shutdown ---------------------------------------------------------------------------
 

@@ -9,9 +9,11 @@ The ROS-free middle of the live node (``ros/state_recognizer_node.py``):
   each recognizer's view gate (:mod:`~clip_state_recognition.core.view_gate`: out of view,
   the filter is not fed and the state holds). Fed one frame at a time or in batches, it
   publishes the same states.
-* :class:`FramePipeline` decodes a message with the shared decoder, embeds it once and calls
-  :func:`score_embeddings` (the node's path); ``clip-state evaluate --bag``
-  (:mod:`~clip_state_recognition.usecases.bag_evaluation`) calls it on batches.
+* :class:`FramePipeline` is the node's path for one camera or several: it decodes the newest
+  message of each camera with the shared decoder (a message that does not decode is its
+  camera's fault only), embeds the frames in one forward pass and scores each through its
+  camera's own filters with :func:`score_embeddings`; ``clip-state evaluate --bag``
+  (:mod:`~clip_state_recognition.usecases.bag_evaluation`) calls that on batches.
 * :class:`RateLimiter` spaces processed frames to at most ``max_rate_hz``.
 
 Nothing here imports ROS; the node only subscribes, publishes and reports.
@@ -22,7 +24,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -34,6 +36,8 @@ from clip_state_recognition.core.frame_reuse import FrameReuse, ReuseConfig
 from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.core.stability import StabilityConfig, StateFilterBank
 from clip_state_recognition.core.view_gate import ViewState
+from clip_state_recognition.errors import ImageDecodeError
+
 
 class ScoringBank(Protocol):
     """The parts of ``RecognizerBank`` scoring uses."""
@@ -163,88 +167,128 @@ class ProcessedFrame:
         return self.decode_s + self.embed_s + self.score_s
 
 
+@dataclass
+class FrameBatch:
+    """What each camera's newest message became in one pass of :class:`FramePipeline`.
+
+    Attributes:
+        processed: Camera name to its processed frame (``embed_s`` is the whole batch's
+            forward pass, shared by its frames).
+        bad: Camera name to why its message could not be decoded (nothing else changed for
+            that camera).
+    """
+
+    processed: dict[str, ProcessedFrame] = field(default_factory=dict)
+    bad: dict[str, ImageDecodeError] = field(default_factory=dict)
+
+
 class FramePipeline:
-    """Decode, embed once, score every recognizer, stabilise (thread-safe bank swaps).
+    """Decode the newest frame of each camera, embed them in one pass, score per camera.
+
+    One camera is a camera list of one (the node's ``image_topic`` camera is named ``""``).
+    Each camera has its own stability filters and frame reuse, so a camera's states are those
+    a pipeline of that camera alone would publish on the same frames; bank swaps and
+    stability changes take the pipeline's lock, so they land between two batches.
 
     Args:
-        embedder: The image embedder (``ClipEmbedder``).
+        embedder: The image embedder (its ``embed_images`` takes a batch in one pass).
         bank: The recognizers to score.
-        filters: One stability filter per recognizer name.
-        reuse: When an unchanged frame reuses the last embedding (default: on).
+        cameras: The camera names.
+        reuse: When a camera's unchanged frame reuses its last embedding (default: on).
     """
 
     def __init__(self, embedder: ImageEmbedder, bank: RecognizerBank, *,
-                 filters: StateFilterBank | None = None, reuse: ReuseConfig | None = None):
+                 cameras: Sequence[str] = ("",), reuse: ReuseConfig | None = None):
         self._embedder = embedder
         self._bank = bank
-        self._filters = filters or StateFilterBank()
-        self._reuse = FrameReuse(reuse)
+        self.filters = {camera: StateFilterBank() for camera in cameras}
+        """Camera name to its stability filters; read them only (:meth:`configure_stability`
+        changes them)."""
+        self._reuse = {camera: FrameReuse(reuse) for camera in cameras}
         self._lock = threading.Lock()
-
-    def configure_reuse(self, config: ReuseConfig) -> None:
-        """Change when frames reuse the last embedding (the next frame is embedded)."""
-        with self._lock:
-            self._reuse = FrameReuse(config)
 
     @property
     def bank(self) -> RecognizerBank:
-        """The bank the next frame is scored with."""
+        """The bank the next batch is scored with."""
         return self._bank
 
-    @property
-    def filters(self) -> StateFilterBank:
-        """The stability filters; read them only: change them with :meth:`configure_stability`."""
-        return self._filters
+    def configure_reuse(self, config: ReuseConfig) -> None:
+        """Change when frames reuse their camera's last embedding (the next one is embedded)."""
+        with self._lock:
+            self._reuse = {camera: FrameReuse(config) for camera in self._reuse}
 
     def configure_stability(self, default: StabilityConfig,
                             overrides: Mapping[str, StabilityConfig] | None = None) -> None:
-        """Set the filters' default and per-recognizer settings, between two frames.
-
-        Takes the pipeline's lock, so a frame being scored (which may add the filter of a
-        newly loaded recognizer) never sees the filters half reconfigured.
-        """
+        """Set every camera's filter settings, between two batches (under the lock)."""
         with self._lock:
-            self._filters.configure(default, overrides)
+            for filters in self.filters.values():
+                filters.configure(default, overrides)
 
     def swap_bank(self, bank: RecognizerBank) -> None:
-        """Score later frames with ``bank``; filters of recognizers no longer there go."""
+        """Score later batches with ``bank``; filters of recognizers no longer there go."""
         with self._lock:
             self._bank = bank
-            self._filters.keep_only(bank.names)
+            for filters in self.filters.values():
+                filters.keep_only(bank.names)
 
-    def decode(self, message: Any, *, source: str | None = None) -> np.ndarray:
-        """Decode an Image or CompressedImage to HxWx3 RGB (``ImageFieldError`` if bad)."""
-        return decode_image_message(message, source=source)
+    def process(self, messages: Mapping[str, Any], *,
+                sources: Mapping[str, str] | None = None) -> FrameBatch:
+        """Decode, embed (one pass) and score the newest message of each camera.
 
-    def process_image(self, image: np.ndarray, *, decode_s: float = 0.0) -> ProcessedFrame:
-        """Embed one decoded frame and decide every recognizer's state."""
+        Args:
+            messages: Camera name to its newest Image or CompressedImage message.
+            sources: Camera name to its topic, named in decode errors.
+
+        Returns:
+            The processed frames and, apart, the undecodable messages.
+        """
+        batch = FrameBatch()
+        images: dict[str, np.ndarray] = {}
+        decode_s: dict[str, float] = {}
+        for camera, message in messages.items():
+            started = time.perf_counter()
+            try:
+                images[camera] = decode_image_message(
+                    message, source=(sources or {}).get(camera))
+            except ImageDecodeError as error:
+                batch.bad[camera] = error
+                continue
+            decode_s[camera] = time.perf_counter() - started
+        batch.processed = self.process_images(images, decode_s=decode_s)
+        return batch
+
+    def process_images(self, images: Mapping[str, np.ndarray], *,
+                       decode_s: Mapping[str, float] | None = None
+                       ) -> dict[str, ProcessedFrame]:
+        """Embed decoded frames (camera name to HxWx3 RGB) in one pass and score each."""
+        if not images:
+            return {}
+        cameras = list(images)
         started = time.perf_counter()
-        reuse = self._reuse
-        embedding, small = reuse.lookup(image, now_s=time.monotonic())
-        reused = embedding is not None
-        if embedding is None:
-            embedding = self._embedder.embed_image(image)
-            reuse.remember(small, embedding, now_s=time.monotonic())
+        reuse, now = self._reuse, time.monotonic()
+        embeddings: dict[str, np.ndarray] = {}
+        thumbnails: dict[str, np.ndarray | None] = {}
+        for camera in cameras:
+            found, thumbnails[camera] = reuse[camera].lookup(images[camera], now_s=now)
+            if found is not None:
+                embeddings[camera] = found
+        fresh = [camera for camera in cameras if camera not in embeddings]
+        if fresh:
+            rows = self._embedder.embed_images([images[camera] for camera in fresh])
+            for camera, row in zip(fresh, rows):
+                reuse[camera].remember(thumbnails[camera], row, now_s=now)
+                embeddings[camera] = row
         embedded = time.perf_counter()
         with self._lock:
-            scored_frame, = score_embeddings(np.asarray(embedding)[np.newaxis, :],
-                                             bank=self._bank, filters=self._filters)
-        scored = time.perf_counter()
-        return ProcessedFrame(results=scored_frame.results, states=scored_frame.states,
-                              views=scored_frame.views, decode_s=decode_s,
-                              embed_s=embedded - started, score_s=scored - embedded,
-                              shape=(int(image.shape[0]), int(image.shape[1])),
-                              reused=reused)
-
-    def process(self, message: Any, *, source: str | None = None) -> ProcessedFrame:
-        """Decode, embed and score one message.
-
-        Raises:
-            ImageFieldError: The message cannot be decoded (nothing else has changed).
-        """
-        started = time.perf_counter()
-        image = self.decode(message, source=source)
-        return self.process_image(image, decode_s=time.perf_counter() - started)
+            scored = {camera: score_embeddings(np.asarray(embeddings[camera])[np.newaxis, :],
+                                               bank=self._bank, filters=self.filters[camera])[0]
+                      for camera in cameras}
+        score_s = (time.perf_counter() - embedded) / len(cameras)
+        return {camera: ProcessedFrame(
+            results=frame.results, states=frame.states, views=frame.views,
+            decode_s=(decode_s or {}).get(camera, 0.0), embed_s=embedded - started,
+            score_s=score_s, shape=(int(images[camera].shape[0]), int(images[camera].shape[1])),
+            reused=camera not in fresh) for camera, frame in scored.items()}
 
 
 def results_table(results: Sequence[StateResult], states: Sequence[bool | None],

@@ -14,11 +14,7 @@ from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.recognizer_file import Provenance, Recognizer
 from clip_state_recognition.core.stability import StabilityConfig
 from clip_state_recognition.errors import ClipStateError
-from clip_state_recognition.usecases.cameras import (
-    CameraBatchPipeline,
-    CameraTopic,
-    parse_camera_topics,
-)
+from clip_state_recognition.usecases.cameras import CameraTopic, parse_camera_topics
 from clip_state_recognition.usecases.scoring import FramePipeline
 
 REF = ModelRef("fake", None, None)
@@ -81,7 +77,7 @@ def test_ambiguous_or_invalid_cameras_are_refused_with_the_fix(entries, says):
 
 def test_waiting_frames_of_all_cameras_go_through_one_forward_pass():
     embedder = BatchCountingEmbedder()
-    pipeline = CameraBatchPipeline(embedder, red_bank(), cameras=["front", "rear"])
+    pipeline = FramePipeline(embedder, red_bank(), cameras=["front", "rear"])
     scored = pipeline.process({"front": message(RED), "rear": message(GREEN)}).processed
     assert embedder.passes == [2]
     assert scored["front"].states == (True,) and scored["rear"].states == (False,)
@@ -91,7 +87,7 @@ def test_each_camera_publishes_what_a_single_camera_pipeline_would():
     frames = {"front": [RED, GREEN, RED, RED, GREEN, GREEN],
               "rear": [GREEN, GREEN, RED, GREEN, RED, RED]}
     stability = StabilityConfig(hysteresis=0.0, consecutive_frames=2)
-    batched = CameraBatchPipeline(BatchCountingEmbedder(), red_bank(), cameras=list(frames))
+    batched = FramePipeline(BatchCountingEmbedder(), red_bank(), cameras=list(frames))
     batched.configure_stability(stability)
     singles = {camera: FramePipeline(BatchCountingEmbedder(), red_bank())
                for camera in frames}
@@ -101,14 +97,14 @@ def test_each_camera_publishes_what_a_single_camera_pipeline_would():
         batch = batched.process({camera: message(colours[step])
                                  for camera, colours in frames.items()})
         for camera, single in singles.items():
-            expected = single.process(message(frames[camera][step]))
+            expected = single.process({"": message(frames[camera][step])}).processed[""]
             assert batch.processed[camera].states == expected.states
             assert batch.processed[camera].results == expected.results
 
 
 def test_a_malformed_frame_on_one_camera_leaves_the_other_untouched():
     embedder = BatchCountingEmbedder()
-    pipeline = CameraBatchPipeline(embedder, red_bank(), cameras=["front", "rear"])
+    pipeline = FramePipeline(embedder, red_bank(), cameras=["front", "rear"])
     broken = message(RED)
     broken.encoding = "no-such-encoding"
     batch = pipeline.process({"front": broken, "rear": message(RED)},
@@ -121,7 +117,7 @@ def test_a_malformed_frame_on_one_camera_leaves_the_other_untouched():
 
 
 def test_swapping_the_bank_and_stability_reaches_every_camera():
-    pipeline = CameraBatchPipeline(BatchCountingEmbedder(), red_bank(), cameras=["a", "b"])
+    pipeline = FramePipeline(BatchCountingEmbedder(), red_bank(), cameras=["a", "b"])
     pipeline.configure_stability(StabilityConfig(hysteresis=0.0, consecutive_frames=3))
     first = pipeline.process({"a": message(RED), "b": message(RED)})
     assert first.processed["a"].states == first.processed["b"].states == (True,)

@@ -44,6 +44,16 @@ class MeanColourEmbedder:
         vector = image.reshape(-1, 3).mean(axis=0) + 1.0
         return vector / np.linalg.norm(vector)
 
+    def embed_images(self, images) -> np.ndarray:
+        return np.stack([self.embed_image(image) for image in images])
+
+
+def process_one(pipeline: FramePipeline, message, *, source: str | None = None):
+    """One message through the pipeline as the node's one camera (``""``)."""
+    batch = pipeline.process({"": message}, sources={"": source} if source else None)
+    assert not batch.bad, batch.bad
+    return batch.processed[""]
+
 
 def recognizer(name: str, texts: list[str], weights: list[float], threshold: float):
     return Recognizer.from_arrays(name=name, texts=texts, weights=weights,
@@ -81,7 +91,7 @@ def test_pipeline_embeds_once_and_scores_every_recognizer():
     red_minus_blue = recognizer("reddish", ["red", "blue"], [1.0, -1.0], 0.0)
     green = recognizer("greenish", ["green"], [1.0], 0.5)
     pipeline = FramePipeline(embedder, bank(red_minus_blue, green))
-    frame = pipeline.process(solid((200, 10, 10)), source="/camera")
+    frame = process_one(pipeline, solid((200, 10, 10)), source="/camera")
     assert embedder.calls == 1
     assert [result.name for result in frame.results] == ["reddish", "greenish"]
     assert frame.states == (True, False)
@@ -98,22 +108,23 @@ def test_pipeline_decodes_compressed_messages_too():
     message = SimpleNamespace(**encode_compressed_fields(image, "png"))
     pipeline = FramePipeline(MeanColourEmbedder(),
                              bank(recognizer("bluish", ["blue", "red"], [1.0, -1.0], 0.0)))
-    assert pipeline.process(message).states == (True,)
+    assert process_one(pipeline, message).states == (True,)
 
 
-def test_bad_message_raises_and_leaves_the_states_alone():
-    filters = StateFilterBank(StabilityConfig(consecutive_frames=2))
+def test_bad_message_is_set_aside_and_leaves_the_states_alone():
     pipeline = FramePipeline(MeanColourEmbedder(),
-                             bank(recognizer("reddish", ["red", "blue"], [1.0, -1.0], 0.0)),
-                             filters=filters)
-    assert pipeline.process(solid((200, 0, 0))).states == (True,)
+                             bank(recognizer("reddish", ["red", "blue"], [1.0, -1.0], 0.0)))
+    pipeline.configure_stability(StabilityConfig(consecutive_frames=2))
+    assert process_one(pipeline, solid((200, 0, 0))).states == (True,)
     broken = solid((0, 0, 200))
     broken.step += 1
-    with pytest.raises(ImageFieldError) as caught:
-        pipeline.process(broken, source="/camera")
-    assert caught.value.field == "data" and "/camera" in str(caught.value)
-    assert pipeline.process(solid((0, 0, 200))).states == (True,)
-    assert pipeline.process(solid((0, 0, 200))).states == (False,)
+    batch = pipeline.process({"": broken}, sources={"": "/camera"})
+    assert batch.processed == {}
+    error = batch.bad[""]
+    assert isinstance(error, ImageFieldError)
+    assert error.field == "data" and "/camera" in str(error)
+    assert process_one(pipeline, solid((0, 0, 200))).states == (True,)
+    assert process_one(pipeline, solid((0, 0, 200))).states == (False,)
 
 
 def test_swapping_the_bank_changes_the_recognizers_of_the_next_frame():
@@ -121,7 +132,7 @@ def test_swapping_the_bank_changes_the_recognizers_of_the_next_frame():
                              bank(recognizer("reddish", ["red"], [1.0], 0.0)))
     pipeline.swap_bank(bank(recognizer("greenish", ["green"], [1.0], 0.0),
                             recognizer("bluish", ["blue"], [1.0], 0.0)))
-    assert [r.name for r in pipeline.process(solid((1, 2, 3))).results] == ["greenish",
+    assert [r.name for r in process_one(pipeline, solid((1, 2, 3))).results] == ["greenish",
                                                                             "bluish"]
 
 
@@ -214,8 +225,10 @@ def test_scoring_with_stability_gives_the_same_states_one_by_one_and_in_batches(
     in_batches = [frame for start in range(0, len(embeddings), 7)
                   for frame in score_embeddings(embeddings[start:start + 7], bank=recognizers,
                                                 filters=filters)]
-    pipeline = FramePipeline(embedder, recognizers, filters=_stabilised_filters())
-    live = [pipeline.process_image(image) for image in images]
+    pipeline = FramePipeline(embedder, recognizers)
+    pipeline.configure_stability(StabilityConfig(hysteresis=0.05, consecutive_frames=3),
+                                 {"greenish": StabilityConfig(consecutive_frames=2)})
+    live = [pipeline.process_images({"": image})[""] for image in images]
 
     states = [frame.states for frame in whole]
     assert [frame.states for frame in in_batches] == states

@@ -40,7 +40,7 @@ def bank(embedder: ClipEmbedder) -> RecognizerBank:
 def published(embedder: ClipEmbedder, bank: RecognizerBank, frames: list[np.ndarray],
               reuse: ReuseConfig) -> tuple[list[tuple[bool | None, ...]], int]:
     pipeline = FramePipeline(embedder, bank, reuse=reuse)
-    outcomes = [pipeline.process_image(frame) for frame in frames]
+    outcomes = [pipeline.process_images({"": frame})[""] for frame in frames]
     return [outcome.states for outcome in outcomes], sum(item.reused for item in outcomes)
 
 

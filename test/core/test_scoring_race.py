@@ -33,8 +33,8 @@ RUN_S = 3.0
 class RedEmbedder:
     """Every frame is pure red: every recognizer below scores 1 against a threshold of 0."""
 
-    def embed_image(self, image: np.ndarray) -> np.ndarray:  # fixed answer
-        return np.array([1.0, 0.0, 0.0])
+    def embed_images(self, images) -> np.ndarray:  # fixed answer
+        return np.tile([1.0, 0.0, 0.0], (len(images), 1))
 
 
 def recognizer_set(prefix: str) -> RecognizerBank:
@@ -92,7 +92,7 @@ def test_stability_changes_and_reloads_while_frames_stream_never_break_a_frame()
     changes: list[int] = []
 
     def stream_frame() -> None:
-        processed = pipeline.process_image(image)
+        processed = pipeline.process_images({"": image})[""]
         assert len(processed.states) == len(processed.results) == RECOGNIZERS_PER_SET
         assert all(processed.states), "a red frame must publish every state true"
         frames.append(1)
@@ -117,8 +117,8 @@ def test_stability_changes_and_reloads_while_frames_stream_never_break_a_frame()
 
 def test_configure_stability_applies_to_the_filters_of_every_loaded_recognizer():
     pipeline = FramePipeline(RedEmbedder(), recognizer_set("a"))
-    pipeline.process_image(np.zeros((4, 4, 3), np.uint8))
+    pipeline.process_images({"": np.zeros((4, 4, 3), np.uint8)})
     pipeline.configure_stability(StabilityConfig(hysteresis=0.2),
                                  {"a1": StabilityConfig(consecutive_frames=4)})
-    assert pipeline.filters.config_for("a0") == StabilityConfig(hysteresis=0.2)
-    assert pipeline.filters.config_for("a1") == StabilityConfig(consecutive_frames=4)
+    assert pipeline.filters[""].config_for("a0") == StabilityConfig(hysteresis=0.2)
+    assert pipeline.filters[""].config_for("a1") == StabilityConfig(consecutive_frames=4)

@@ -116,9 +116,11 @@ def test_node_diagnostics_list_input_model_then_every_recognizer():
                               threshold=0.3, margin=0.01, age_s=0.12345)
     report = diagnostics.ModelReport(model="m", device="cpu", precision="fp32",
                                      recognizers=("door_open",), prompts=2)
-    array = diagnostics.node_diagnostics(
-        snapshot(age_s=0.1, recognizers=(door,)), report, stamp=Time(sec=5), node_name=NODE,
-        topic=TOPIC, message_type="sensor_msgs/msg/Image", stale_after_s=2.0)
+    camera = diagnostics.CameraReport(camera="", topic=TOPIC,
+                                      snapshot=snapshot(age_s=0.1, recognizers=(door,)),
+                                      message_type="sensor_msgs/msg/Image")
+    array = diagnostics.node_diagnostics([camera], report, stamp=Time(sec=5), node_name=NODE,
+                                         stale_after_s=2.0)
     assert array.header.stamp.sec == 5
     assert [status.name for status in array.status] == [
         f"{NODE}: input", f"{NODE}: model", f"{NODE}: door_open"]
@@ -198,11 +200,11 @@ def test_several_cameras_get_an_input_status_and_decisions_each_one_going_stale_
                diagnostics.CameraReport(camera="rear", topic="/rear/image",
                                         snapshot=snapshot(age_s=3.0),
                                         message_type="sensor_msgs/msg/Image")]
-    array = diagnostics.cameras_diagnostics(cameras, report, stamp=Time(sec=5), node_name=NODE,
-                                            stale_after_s=2.0)
+    array = diagnostics.node_diagnostics(cameras, report, stamp=Time(sec=5), node_name=NODE,
+                                         stale_after_s=2.0)
     by_name = {status.name: status for status in array.status}
-    assert list(by_name) == [f"{NODE}: model", f"{NODE}: front input",
-                             f"{NODE}: front door_open", f"{NODE}: rear input"]
+    assert list(by_name) == [f"{NODE}: front input", f"{NODE}: rear input", f"{NODE}: model",
+                             f"{NODE}: front door_open"]
     front, rear = by_name[f"{NODE}: front input"], by_name[f"{NODE}: rear input"]
     assert front.level == DiagnosticStatus.OK and values(front)["camera"] == "front"
     assert rear.level == DiagnosticStatus.WARN
@@ -216,9 +218,9 @@ def test_several_cameras_report_the_encoder_servers_health_in_the_model_status()
                                         message_type="sensor_msgs/msg/Image")]
     waiting = diagnostics.EncoderHealth(backend="triton", url="http://h:8000",
                                         problem="cannot reach it", unprocessed_s=30.0)
-    array = diagnostics.cameras_diagnostics(cameras, None, stamp=Time(sec=5), node_name=NODE,
-                                            stale_after_s=2.0, encoder=waiting)
-    model = array.status[0]
+    array = diagnostics.node_diagnostics(cameras, None, stamp=Time(sec=5), node_name=NODE,
+                                         stale_after_s=2.0, encoder=waiting)
+    model = array.status[1]
     assert model.name == f"{NODE}: model" and model.level == DiagnosticStatus.WARN
     assert model.message == ("encoder server http://h:8000 not connected yet, retrying: "
                              "cannot reach it")
