@@ -1,7 +1,7 @@
 """Retrying a remote encoder without blocking or queueing: exponential backoff, ROS-free.
 
-The contract a caller (the node's inference thread) follows with a
-:class:`~clip_state_recognition.core.triton_client.TritonEncoder`:
+The contract a caller (the node's ``ros/remote_encoder.RemoteEncoder``, on its inference
+thread) follows with a :class:`~clip_state_recognition.core.triton_client.TritonEncoder`:
 
 1. **Connecting.** Build the client with :meth:`RetryGate.attempt`: on
    :class:`~clip_state_recognition.errors.EncoderUnavailableError` (server down or its model

@@ -213,6 +213,8 @@ class RuntimeStats:
         self._failed = 0
         self._bad: Counter[str] = Counter()
         self._last_input: float | None = None
+        self.last_processed: float | None = None
+        """When the last frame was published (``record_processed``'s ``now``)."""
         self._last: dict[str, tuple[StateResult, bool | None, float, ViewState | None]] = {}
 
     def record_received(self, now: float, *, skipped: int = 0, waited: bool = False) -> None:
@@ -259,6 +261,7 @@ class RuntimeStats:
         their views (``now`` is on the clock the views' times are), timings, and whether it
         reused the last embedding."""
         with self._lock:
+            self.last_processed = now
             self._processed += 1
             self._reused += int(reused)
             self._output.record(now)

@@ -4,7 +4,8 @@ One loop for one camera or several: :class:`InferenceLoop` waits on every camera
 (:func:`~clip_state_recognition.ros.frame_source.take_frames`), embeds what it took in one
 forward pass, publishes each camera's states on its own topics and answers ``~/recognize``.
 A malformed frame is counted on its camera and logged (throttled), never fatal; frames the
-encoder server cannot take are dropped (nothing queues). Shutdown ends the loop.
+encoder cannot take now (:class:`~clip_state_recognition.errors.EncoderUnavailableError`, an
+encoder server down) are dropped, nothing queues. Shutdown ends the loop.
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ from clip_state_recognition.ros.frame_source import (
     take_frames,
 )
 from clip_state_recognition.ros.frame_waiters import FrameWaiters
-from clip_state_recognition.ros.remote_encoder import RemoteEncoder
 from clip_state_recognition.ros.state_publishers import StatePublishers
 from clip_state_recognition.usecases.scoring import FramePipeline
 
@@ -45,22 +45,20 @@ class InferenceLoop:
     Args:
         sources: the cameras.
         current: returns the pipeline and the state publishers now in use (either ``None``
-            while unconfigured or waiting for the encoder server).
+            while unconfigured or waiting for the encoder server); called once per turn of
+            the loop, on the inference thread.
         waiters: the pending ``~/recognize`` calls (answered with a batch's first camera).
-        remote: the encoder server's state (connects while no pipeline runs).
         faults: the throttled fault log.
         context_ok: whether the ROS context still runs (a failure after shutdown ends the loop).
     """
 
     def __init__(self, sources: Sequence[FrameSource], *,
                  current: Callable[[], tuple[FramePipeline | None, StatePublishers | None]],
-                 waiters: FrameWaiters, remote: RemoteEncoder, faults: FaultReporter,
-                 context_ok: Callable[[], bool]):
+                 waiters: FrameWaiters, faults: FaultReporter, context_ok: Callable[[], bool]):
         self._sources = {source.camera: source for source in sources}
         self._topic = ", ".join(source.topic for source in sources)
         self._current = current
         self._waiters = waiters
-        self._remote = remote
         self._faults = faults
         self._context_ok = context_ok
         self._stopping = threading.Event()
@@ -86,8 +84,6 @@ class InferenceLoop:
         """Take and handle frames until ``stopping`` is set (the thread's target)."""
         report = self._faults.report
         while not stopping.is_set():
-            if self._remote.enabled and self._current()[0] is None:
-                self._remote.connect()
             try:
                 frames = take_frames(list(self._sources.values()), stopping)
             except Exception as error:  # reported; shutdown ends the loop
@@ -97,11 +93,12 @@ class InferenceLoop:
                        f"{type(error).__name__}: {error}", error=True)
                 stopping.wait(TAKE_TIMEOUT_S)
                 continue
+            pipeline, outputs = self._current()
             if not frames:
                 continue
             self.sequence += 1
             try:
-                self.handle(self.sequence, frames)
+                self.handle(self.sequence, frames, pipeline=pipeline, outputs=outputs)
             except Exception as error:  # one bad frame never stops the node
                 if stopping.is_set() or not self._context_ok():
                     break
@@ -114,11 +111,10 @@ class InferenceLoop:
         for camera in frames:
             self._sources[camera].stats.record_dropped()
 
-    def handle(self, sequence: int, frames: dict[str, Frame]) -> None:
+    def handle(self, sequence: int, frames: dict[str, Frame], *,
+               pipeline: FramePipeline | None, outputs: StatePublishers | None) -> None:
         """Decode, embed together, score per camera, publish, answer ``~/recognize``."""
-        pipeline, outputs = self._current()
-        remote = self._remote
-        if pipeline is None or outputs is None or not remote.ready():
+        if pipeline is None or outputs is None:
             self._drop(frames)
             return
         sources = self._sources
@@ -126,12 +122,9 @@ class InferenceLoop:
             batch = pipeline.process({camera: frame.message for camera, frame in frames.items()},
                                      sources={camera: sources[camera].topic for camera in frames})
         except EncoderUnavailableError as error:
-            remote.failed(error)
             self._drop(frames)
-            self._faults.report("encoder", f"frames dropped, encoder server unreachable: "
-                                f"{remote.gate.describe()}")
+            self._faults.report("encoder", f"frames dropped: {error}")
             return
-        remote.succeeded()
         for camera, bad in batch.bad.items():
             field_name, fault = decode_fault(bad)
             sources[camera].stats.record_bad(field_name)

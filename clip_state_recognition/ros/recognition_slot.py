@@ -2,10 +2,11 @@
 
 ``configure`` fills the slot (the model loaded, the recognizers read for it, the publishers
 made), ``~/reload`` and a new ``recognizers`` value swap its bank, ``cleanup`` empties it; the
-inference thread reads :attr:`RecognitionSlot.pipeline` and :attr:`RecognitionSlot.outputs`
-once per frame. With ``backend`` triton the slot is configured without an encoder: the
-inference thread fills it through :class:`~clip_state_recognition.ros.remote_encoder.RemoteEncoder`
-once the server answers. Everything that makes, swaps or frees its parts holds one lock.
+inference thread asks :meth:`RecognitionSlot.current` for the pipeline and the outputs once
+per turn. With ``backend`` triton the slot is configured without an encoder: ``current`` fills
+it once the server answers, and the pipeline then embeds frames through the
+:class:`~clip_state_recognition.ros.remote_encoder.RemoteEncoder` (unavailable while the
+server does not answer). Everything that makes, swaps or frees its parts holds one lock.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 from rclpy.node import Node
 
 from clip_state_recognition.core.bank import RecognizerBank
+from clip_state_recognition.core.embedders import ImageEmbedder
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
 from clip_state_recognition.errors import ClipStateError
@@ -78,6 +80,16 @@ class RecognitionSlot:
     def configured(self) -> bool:
         """Whether ``configure`` ran (with a server, possibly still waiting for it)."""
         return self.outputs is not None
+
+    def current(self) -> tuple[FramePipeline | None, StatePublishers | None]:
+        """The pipeline and state publishers to score with now (inference thread).
+
+        Configured for an encoder server that has not answered yet, one connection attempt
+        is made first, when its retry gate allows.
+        """
+        if self.pipeline is None and self.configured:
+            self.remote.connect()
+        return self.pipeline, self.outputs
 
     def configure(self) -> None:
         """Load the model and the recognizers and make the state publishers.
@@ -223,11 +235,13 @@ class RecognitionSlot:
         for source in self._sources:
             source.stats.forget_recognizers_except(names)
 
-    def _install(self, embedder: Any, bank: RecognizerBank) -> None:
-        """Start scoring with ``embedder`` and ``bank`` (under the lock)."""
+    def _install(self, embedder: Any, bank: RecognizerBank, *,
+                 frames: ImageEmbedder | None = None) -> None:
+        """Start scoring with ``embedder`` (``frames``: a different frames embedder) and
+        ``bank`` (under the lock)."""
         self.embedder = embedder
         self.summary = summary = encoder_summary(embedder, self._options)
-        self.pipeline = FramePipeline(embedder, bank,
+        self.pipeline = FramePipeline(frames or embedder, bank,
                                       cameras=[source.camera for source in self._sources],
                                       reuse=parameters.reuse_config(self._node))
         self._apply(bank)
@@ -239,8 +253,8 @@ class RecognitionSlot:
             if not self.configured:
                 return
             bank = RecognizerBank.build(self._read(self._paths(), client), client)
-            self.remote.connected()
-            self._install(client, bank)
+            self.remote.connected(client)
+            self._install(client, bank, frames=self.remote)
 
     def _apply(self, bank: RecognizerBank) -> None:
         """Make the outputs and stability parameters of ``bank`` and start scoring with it."""

@@ -1,21 +1,26 @@
-"""The encoder server's connection state (``backend`` triton): retry gate, fatal cause, health.
+"""The encoder server (``backend`` triton) as an image embedder that is sometimes unavailable.
 
-The inference thread calls :meth:`RemoteEncoder.connect` while no pipeline runs; each frame
-asks :meth:`RemoteEncoder.ready` first and tells the outcome with :meth:`RemoteEncoder.failed`
-or :meth:`RemoteEncoder.succeeded`. With a local encoder (``enabled`` false) the gate stays
-open and no connection is made.
+:class:`RemoteEncoder` is what the pipeline embeds frames with when a server encodes them: its
+:meth:`~RemoteEncoder.embed_images` answers like a local encoder's, or raises
+:class:`~clip_state_recognition.errors.EncoderUnavailableError` while the server does not
+answer or its retry gate (:class:`~clip_state_recognition.core.encoder_retry.RetryGate`,
+exponential backoff) is closed; the inference thread then drops those frames as it would any
+frames the encoder cannot take (nothing queues). Until the server first answers,
+:meth:`~RemoteEncoder.connect` (called by the recognition slot on the inference thread) tries
+it whenever the gate allows, and loads the recognizers for the model it serves.
 
 A server down is a warning, retried with backoff; an unusable server (no encoder, or a model no
-recognizer was made for) is an error, not retried. While the gate is closed or the server
-does not answer, frames are dropped (nothing queues) and ``/diagnostics`` turns to ERROR once
-no frame was recognised for ``stale_input_s``; the same client recovers by itself.
+recognizer was made for) is an error, not retried. ``/diagnostics`` turns to ERROR once no
+frame was recognised for ``stale_input_s``; the same client recovers by itself.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
+
+import numpy as np
 
 from clip_state_recognition.core.encoder_retry import RetryGate
 from clip_state_recognition.errors import (
@@ -29,7 +34,7 @@ from clip_state_recognition.usecases.encoder_setup import EncoderOptions, connec
 
 
 class RemoteEncoder:
-    """When the encoder server may be tried next, why it cannot be used, when frames last passed.
+    """The encoder server's frames embedder: its client, retry gate, fatal cause and health.
 
     Args:
         options: the node's encoder options (``remote`` says whether a server is used).
@@ -48,11 +53,13 @@ class RemoteEncoder:
         self._faults = faults
         self.gate = RetryGate()
         """When the next attempt at the encoder server may start."""
+        self._client: Any | None = None
         self.fatal = ""
         """Why the encoder server cannot be used at all (``""``: it can, or is local)."""
         self.was_connected = False
         self.last_progress = time.monotonic()
-        """When a frame was last recognised (or the server connected), for staleness."""
+        """When the server last connected (start-up before): with the node's last processed
+        frame, what staleness is measured from."""
 
     @property
     def enabled(self) -> bool:
@@ -64,23 +71,35 @@ class RemoteEncoder:
         self.gate = RetryGate()
         self.fatal = ""
         self.was_connected = False
+        self._client = None
 
-    def ready(self) -> bool:
-        """Whether a frame may go to the encoder now (always, with a local encoder)."""
-        return not self.enabled or self.gate.ready()
+    def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        """Embed frames on the server into a ``(B, D)`` array of L2-normalised rows.
 
-    def failed(self, error: EncoderUnavailableError) -> None:
-        """The server did not answer a frame: back off."""
-        self.gate.failed(error)
+        Raises:
+            EncoderUnavailableError: The server is not connected, its retry gate is closed,
+                or it did not answer now (the gate then backs off).
+        """
+        client, gate = self._client, self.gate
+        if client is None or not gate.ready():
+            raise EncoderUnavailableError(f"encoder server not answering: {gate.describe()}",
+                                          url=self.options.triton_url)
+        try:
+            rows: np.ndarray = client.embed_images(images)
+        except EncoderUnavailableError as error:
+            gate.failed(error)
+            raise EncoderUnavailableError(f"encoder server unreachable: {gate.describe()}",
+                                          url=self.options.triton_url) from error
+        gate.succeeded()
+        return rows
 
-    def succeeded(self) -> None:
-        """A frame was recognised (the gate resets when remote)."""
-        if self.enabled:
-            self.gate.succeeded()
-        self.last_progress = time.monotonic()
+    def embed_image(self, image: np.ndarray) -> np.ndarray:
+        """Embed one frame on the server: ``(D,)``, L2-normalised (as :meth:`embed_images`)."""
+        return self.embed_images([image])[0]
 
-    def connected(self) -> None:
-        """The server answered and the recognizers were built for it."""
+    def connected(self, client: Any) -> None:
+        """The server answered and the recognizers were built for it: embed with ``client``."""
+        self._client = client
         self.was_connected = True
         self.last_progress = time.monotonic()
 
@@ -92,7 +111,7 @@ class RemoteEncoder:
         that is no usable encoder, or serves a model no recognizer was made for, is a
         configuration error: reported once, not retried.
         """
-        if self.fatal or not self.gate.ready():
+        if not self.enabled or self.fatal or not self.gate.ready():
             return
         options = self.options
         try:
@@ -115,8 +134,13 @@ class RemoteEncoder:
             self.fatal = str(error)
             self._logger.error(f"cannot recognise with the encoder server: {error}")
 
-    def health(self, *, configured: bool) -> EncoderHealth | None:
-        """What ``/diagnostics`` says of the server (``None``: local, or unconfigured)."""
+    def health(self, *, configured: bool, last_processed: float | None = None
+               ) -> EncoderHealth | None:
+        """What ``/diagnostics`` says of the server (``None``: local, or unconfigured).
+
+        ``last_processed``: when the node last processed a frame (``time.monotonic()``), the
+        encoder's progress once connected.
+        """
         options = self.options
         if not options.remote or not configured:
             return None
@@ -125,4 +149,4 @@ class RemoteEncoder:
             backend=options.backend, url=options.triton_url,
             problem=self.fatal or (gate.describe() if gate.last_error else ""),
             fatal=bool(self.fatal), was_connected=self.was_connected,
-            unprocessed_s=time.monotonic() - self.last_progress)
+            unprocessed_s=time.monotonic() - max(self.last_progress, last_processed or 0.0))

@@ -97,8 +97,7 @@ class StateRecognizerNode(LifecycleNode):
         self._slot = RecognitionSlot(self, spec=parameters.model_spec(self), options=options,
                                      sources=self._sources, faults=faults)
         self._loop = InferenceLoop(
-            self._sources, current=lambda: (self._slot.pipeline, self._slot.outputs),
-            waiters=self._waiters, remote=self._slot.remote, faults=faults,
+            self._sources, current=self._slot.current, waiters=self._waiters, faults=faults,
             context_ok=self.context.ok)
         self._connect()
 
@@ -268,7 +267,8 @@ class StateRecognizerNode(LifecycleNode):
     def _publish_diagnostics(self) -> None:
         report, stamp = self._slot.model_report(), self.get_clock().now().to_msg()
         stale_after_s, now = float(self.get_parameter("stale_input_s").value), time.monotonic()
-        encoder = self._slot.remote.health(configured=self._slot.configured)
+        encoder = self._slot.remote.health(configured=self._slot.configured, last_processed=max(
+            (source.stats.last_processed or 0.0 for source in self._sources), default=None))
         cameras = [diagnostics.CameraReport(
             camera=source.camera, topic=source.topic, snapshot=source.stats.snapshot(now),
             message_type=source.message_type, reliability=source.reliability)
