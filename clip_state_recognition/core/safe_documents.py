@@ -298,7 +298,8 @@ def load_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_ARCHIVE_BYTES
     try:
         with zipfile.ZipFile(path) as archive:
             members = archive.infolist()
-    except (zipfile.BadZipFile, EOFError, ValueError) as error:
+    except (zipfile.BadZipFile, EOFError, ValueError, NotImplementedError) as error:
+        # NotImplementedError: a zip version zipfile cannot read ("zip file version 6.4").
         raise DocumentError(f"not an .npz archive ({one_line(str(error))})") from error
     if len(members) > max_members:
         raise DocumentError(f"holds {len(members)} members, more than the {max_members} "
