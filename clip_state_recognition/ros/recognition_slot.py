@@ -2,10 +2,11 @@
 
 ``configure`` fills the slot (the model loaded, the recognizers read for it, the publishers
 made), ``~/reload`` and a new ``recognizers`` value swap its bank, ``cleanup`` empties it; the
-inference thread reads :attr:`RecognitionSlot.pipeline` and :attr:`RecognitionSlot.outputs`
-once per frame. With ``backend`` triton the slot is configured without an encoder: the
-inference thread fills it through :class:`~clip_state_recognition.ros.remote_encoder.RemoteEncoder`
-once the server answers. Everything that makes, swaps or frees its parts holds one lock.
+inference thread asks :meth:`RecognitionSlot.current` for the pipeline and the outputs once
+per turn. With ``backend`` triton the slot is configured without an encoder: ``current`` fills
+it once the server answers, and the pipeline then embeds frames through the
+:class:`~clip_state_recognition.ros.remote_encoder.RemoteEncoder` (unavailable while the
+server does not answer). Everything that makes, swaps or frees its parts holds one lock.
 """
 
 from __future__ import annotations
@@ -19,22 +20,15 @@ from typing import Any
 from rclpy.node import Node
 
 from clip_state_recognition.core.bank import RecognizerBank
+from clip_state_recognition.core.embedders import ImageEmbedder
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import Recognizer
-from clip_state_recognition.core.runtime_stats import RuntimeStats
-from clip_state_recognition.core.stability import StateFilterBank
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.ros import diagnostics, parameters
-from clip_state_recognition.ros.camera_inputs import (
-    CameraInput,
-    close_outputs,
-    keep_recognizers,
-    open_outputs,
-)
 from clip_state_recognition.ros.fault_reports import FaultReporter
+from clip_state_recognition.ros.frame_source import FrameSource
 from clip_state_recognition.ros.remote_encoder import RemoteEncoder
 from clip_state_recognition.ros.state_publishers import StatePublishers
-from clip_state_recognition.usecases.cameras import CameraBatchPipeline
 from clip_state_recognition.usecases.encoder_setup import (
     EncoderOptions,
     EncoderSummary,
@@ -49,8 +43,6 @@ from clip_state_recognition.usecases.recognizer_loading import (
 )
 from clip_state_recognition.usecases.scoring import FramePipeline, resolve_recognizer_paths
 
-Pipeline = FramePipeline | CameraBatchPipeline
-
 
 class RecognitionSlot:
     """The node's encoder, recognizers, pipeline and state publishers (see the module).
@@ -59,19 +51,17 @@ class RecognitionSlot:
         node: the node (its logger, parameters and publishers).
         spec: the model to load (unless a bundle or a server is used).
         options: the encoder options.
-        cameras: the cameras of ``image_topics`` (empty: one camera, one set of topics).
-        stats: the one camera's counters (their recognizers follow the bank).
+        sources: the cameras (their counters' recognizers follow the bank).
         faults: the node's throttled fault log (for the encoder server).
     """
 
     def __init__(self, node: Node, *, spec: ModelSpec, options: EncoderOptions,
-                 cameras: Sequence[CameraInput], stats: RuntimeStats, faults: FaultReporter):
+                 sources: Sequence[FrameSource], faults: FaultReporter):
         self._node = node
         self._log = node.get_logger()
         self._spec = spec
         self._options = options
-        self._cameras = tuple(cameras)
-        self._stats = stats
+        self._sources = tuple(sources)
         self._lock = threading.RLock()
         self.remote = RemoteEncoder(options, install=self._install_remote, logger=self._log,
                                     faults=faults)
@@ -80,7 +70,7 @@ class RecognitionSlot:
         self._choice: Any = None
         """How the local encoder was chosen (``None``: a server or a user's bundle)."""
         self.summary: EncoderSummary | None = None
-        self.pipeline: Pipeline | None = None
+        self.pipeline: FramePipeline | None = None
         self.outputs: StatePublishers | None = None
         """The state publishers (``None``: unconfigured)."""
         self.load_errors: list[str] = []
@@ -90,6 +80,16 @@ class RecognitionSlot:
     def configured(self) -> bool:
         """Whether ``configure`` ran (with a server, possibly still waiting for it)."""
         return self.outputs is not None
+
+    def current(self) -> tuple[FramePipeline | None, StatePublishers | None]:
+        """The pipeline and state publishers to score with now (inference thread).
+
+        Configured for an encoder server that has not answered yet, one connection attempt
+        is made first, when its retry gate allows.
+        """
+        if self.pipeline is None and self.configured:
+            self.remote.connect()
+        return self.pipeline, self.outputs
 
     def configure(self) -> None:
         """Load the model and the recognizers and make the state publishers.
@@ -128,11 +128,10 @@ class RecognitionSlot:
         """Drop the pipeline, the model and the publishers; empty the CUDA cache if used."""
         with self._lock:
             on_cuda = str(getattr(self.embedder, "device", "cpu")).startswith("cuda")
-            close_outputs(self._cameras)
             if self.outputs is not None:
                 self.outputs.destroy()
             self.outputs = self.pipeline = self.embedder = self.summary = self._choice = None
-            self._stats.forget_recognizers_except(())
+            self._forget_recognizers_except(())
         gc.collect()
         if on_cuda:
             import torch
@@ -212,26 +211,26 @@ class RecognitionSlot:
         return load.require()
 
     def _make_outputs(self) -> StatePublishers:
-        """The state publishers: one set, or with ``image_topics`` one set per camera."""
+        """The state publishers of every camera."""
         node = self._node
-        prefix = str(node.get_parameter("state_prefix").value).rstrip("/") or "/state"
-        publish_scores = bool(node.get_parameter("publish_scores").value)
-        if not self._cameras:
-            return StatePublishers(node, prefix=prefix, publish_scores=publish_scores)
-        return open_outputs(node, self._cameras, prefix=prefix, publish_scores=publish_scores)
+        return StatePublishers(
+            node, prefix=str(node.get_parameter("state_prefix").value).rstrip("/") or "/state",
+            publish_scores=bool(node.get_parameter("publish_scores").value),
+            cameras=[source.camera for source in self._sources])
 
-    def _install(self, embedder: Any, bank: RecognizerBank) -> None:
-        """Start scoring with ``embedder`` and ``bank`` (under the lock)."""
+    def _forget_recognizers_except(self, names: Sequence[str]) -> None:
+        for source in self._sources:
+            source.stats.forget_recognizers_except(names)
+
+    def _install(self, embedder: Any, bank: RecognizerBank, *,
+                 frames: ImageEmbedder | None = None) -> None:
+        """Start scoring with ``embedder`` (``frames``: a different frames embedder) and
+        ``bank`` (under the lock)."""
         self.embedder = embedder
         self.summary = summary = encoder_summary(embedder, self._options, self._choice)
-        reuse = parameters.reuse_config(self._node)
-        if self._cameras:
-            self.pipeline = CameraBatchPipeline(
-                embedder, bank, cameras=[camera.camera for camera in self._cameras],
-                reuse=reuse)
-        else:
-            self.pipeline = FramePipeline(embedder, bank, filters=StateFilterBank(),
-                                          reuse=reuse)
+        self.pipeline = FramePipeline(frames or embedder, bank,
+                                      cameras=[source.camera for source in self._sources],
+                                      reuse=parameters.reuse_config(self._node))
         self._apply(bank)
         self._log.info(running_line(embedder, bank, summary))
 
@@ -241,8 +240,8 @@ class RecognitionSlot:
             if not self.configured:
                 return
             bank = RecognizerBank.build(self._read(self._paths(), client), client)
-            self.remote.connected()
-            self._install(client, bank)
+            self.remote.connected(client)
+            self._install(client, bank, frames=self.remote)
 
     def _apply(self, bank: RecognizerBank) -> None:
         """Make the outputs and stability parameters of ``bank`` and start scoring with it."""
@@ -251,10 +250,7 @@ class RecognitionSlot:
             return
         parameters.declare_stability_parameters(self._node, bank.names, report=self._log.error)
         gated = {name for name, has_gate in zip(bank.names, bank.gated) if has_gate}
-        if self._cameras:
-            keep_recognizers(self._cameras, bank.names, gated=gated)
-        else:
-            outputs.keep(bank.names, gated=gated)
+        outputs.keep(bank.names, gated=gated)
         pipeline.swap_bank(bank)
         self.configure_stability()
-        self._stats.forget_recognizers_except(bank.names)
+        self._forget_recognizers_except(bank.names)
