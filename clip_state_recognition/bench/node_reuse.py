@@ -8,7 +8,9 @@ of two kinds: a *moving* scene (a different rendered room every message) and a *
 (one rendered room), both with fresh sensor noise of sigma 4 grey levels on every message.
 Measured per node and scene: CPU-seconds per second of stream (every thread of its
 process), frames published per second, and the share of frames the node reports reused
-(``frames_reused`` in ``/diagnostics``).
+(``frames_reused`` in ``/diagnostics``). A third process only takes the same frames and
+drops them (reliable, history depth 2, as the node subscribes): its CPU is the floor that
+transport and rclpy put under any node at that frame size and rate.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import numpy as np
 from clip_state_recognition.bench.node import INPUT_RATE_HZ, SIZES
 from clip_state_recognition.bench.node_runs import (cpu_seconds, image_message,
                                                     measure_in_work_folder, model_arguments,
+                                                    start_bare_subscriber,
                                                     start_recognizer_node, stop_nodes,
                                                     wait_until_subscribed, write_recognizers)
 from clip_state_recognition.core.encoders import default_threads
@@ -35,6 +38,7 @@ from clip_state_recognition.ros.spinning_node import SpinningNode
 
 NOISE_SIGMA = 4.0
 VARIANTS = (("reuse on (defaults)", ()), ("reuse off", ("reuse_threshold:=0.0",)))
+BARE = "bare subscriber"
 START_TIMEOUT_S = 900.0
 MESSAGES_PER_KIND = 12
 """Distinct messages prepared per scene kind and size (published in a cycle)."""
@@ -126,7 +130,7 @@ def _run(work: Path, *, quick: bool) -> str:
     spec = ModelSpec(name="ViT-B-32", pretrained=None)
     cache = Path(os.environ.get("CLIP_STATE_CACHE_DIR") or work / "cache")
     recognizer = write_recognizers(work / "one", spec, 1)[0]
-    bench = _Bench(len(VARIANTS))
+    bench = _Bench(len(VARIANTS) + 1)
     processes = []
     for index, (_, extra) in enumerate(VARIANTS):
         arguments = [*model_arguments(spec, [recognizer]), "-r", f"__node:=reuse_node_{index}",
@@ -136,9 +140,12 @@ def _run(work: Path, *, quick: bool) -> str:
         for parameter in extra:
             arguments += ["-p", parameter]
         processes.append(start_recognizer_node(arguments, work / f"node_{index}.log"))
+    processes.append(start_bare_subscriber(f"/reuse_{len(VARIANTS)}/image_raw",
+                                           work / f"node_{len(VARIANTS)}.log"))
+    labels = [label for label, _ in VARIANTS] + [BARE]
     rows = []
     try:
-        wait_until_subscribed(bench.publishers, processes, [label for label, _ in VARIANTS],
+        wait_until_subscribed(bench.publishers, processes, labels,
                               [work / f"node_{index}.log" for index in range(len(processes))],
                               timeout_s=START_TIMEOUT_S)
         for height, width in SIZES:
@@ -154,9 +161,11 @@ def _run(work: Path, *, quick: bool) -> str:
             for (index, kind), values in sorted(results.items()):
                 cpu, fps, reused = (float(np.median([item[axis] for item in values]))
                                     for axis in range(3))
-                rows.append(f"| {width}x{height} | {VARIANTS[index][0]} | {kind} | {cpu:.3f} "
-                            f"({cpu / moving_on:.0%} of moving, reuse on) | {fps:.1f} | "
-                            f"{reused:.0%} |")
+                bare = labels[index] == BARE
+                rows.append(f"| {width}x{height} | {labels[index]} | {kind} | {cpu:.3f} "
+                            f"({cpu / moving_on:.0%} of moving, reuse on) | "
+                            f"{'-' if bare else f'{fps:.1f}'} | "
+                            f"{'-' if bare else f'{reused:.0%}'} |")
     finally:
         stop_nodes(processes)
         bench.close()

@@ -115,6 +115,32 @@ def start_recognizer_node(arguments: Sequence[str], log: Path, *,
              "--ros-args", *arguments], env=env, stdout=output, stderr=subprocess.STDOUT)
 
 
+def start_bare_subscriber(topic: str, log: Path) -> subprocess.Popen[bytes]:
+    """A process that only takes ``topic``'s images, as the node subscribes them (reliable,
+    history depth 2), and drops them: the floor of transport and rclpy under any node's cost
+    per frame."""
+    code = ("from clip_state_recognition.bench.node_runs import take_and_drop; "
+            f"take_and_drop({topic!r})")
+    env = {**os.environ}
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + [p for p in [env.get("PYTHONPATH")] if p])
+    with open(log, "wb") as output:
+        return subprocess.Popen([sys.executable, "-c", code], env=env, stdout=output,
+                                stderr=subprocess.STDOUT)
+
+
+def take_and_drop(topic: str) -> None:
+    """Subscribe ``topic``, drop every image, until terminated (:func:`start_bare_subscriber`)."""
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+
+    rclpy.init()
+    node = rclpy.create_node("bench_bare_subscriber")
+    node.create_subscription(Image, topic, lambda message: None,
+                             QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE))
+    rclpy.spin(node)
+
+
 def wait_until_subscribed(publishers: Sequence[Any],
                           processes: Sequence[subprocess.Popen[bytes]],
                           labels: Sequence[str], logs: Sequence[Path], *,
