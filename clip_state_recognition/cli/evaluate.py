@@ -26,7 +26,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -41,10 +41,13 @@ from clip_state_recognition.offline.dataset import (iter_image_batches, labels_o
                                                     scan_image_folder_dataset)
 from clip_state_recognition.errors import (ClipStateError, DatasetError, RecognizerFileError,
                                            SimilarityFileError)
+from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
+from clip_state_recognition.core.stability import StateFilterBank
 from clip_state_recognition.offline.confusion import count_confusion
 from clip_state_recognition.offline.report import format_percent, write_json_document
 from clip_state_recognition.offline.similarity_file import load_similarities
+from clip_state_recognition.usecases.scoring import score_embeddings
 
 EXIT_REJECTED = 2
 
@@ -56,12 +59,12 @@ class ScoredSplit:
     Attributes:
         name: ``opt``, ``eval`` (or another source's split name).
         labels: T labels, +1/-1.
-        scores: ``T x R`` scores, column r for recognizer r.
+        states: ``T x R`` per-frame decisions, column r for recognizer r.
     """
 
     name: str
     labels: NDArray[np.int64]
-    scores: NDArray[np.float64]
+    states: NDArray[np.bool_]
 
 
 @dataclass
@@ -100,10 +103,9 @@ def from_similarities(args: argparse.Namespace) -> Evaluation:
     sims = load_similarities(args.sims)
     recognizers, file_errors = load_recognizers(args.recognizers, expected_model=sims.model_ref)
     errors: list[ClipStateError] = list(file_errors)
-    columns = {text: index for index, text in enumerate(sims.prompts)}
     usable = []
     for recognizer in recognizers:
-        missing = [text for text in recognizer.texts if text not in columns]
+        missing = [text for text in recognizer.texts if text not in sims.prompts]
         if missing:
             errors.append(SimilarityFileError(
                 f"{recognizer.source}: prompt '{missing[0]}' of recognizer '{recognizer.name}' "
@@ -116,19 +118,16 @@ def from_similarities(args: argparse.Namespace) -> Evaluation:
     splits = [("opt", sims.a_opt, sims.y_opt)]
     if sims.a_eval is not None and sims.y_eval is not None:
         splits.append(("eval", sims.a_eval, sims.y_eval))
+    # The file's similarities are ``P @ v`` already: the bank's prompts are the unit axes.
+    bank = RecognizerBank([replace(recognizer, gate=None) for recognizer in usable],
+                          np.eye(len(sims.prompts)), prompt_texts=sims.prompts)
     for name, similarities, labels in splits:
-        scores = np.zeros((labels.size, len(usable)), dtype=np.float64)
-        for index, recognizer in enumerate(usable):
-            cols = [columns[text] for text in recognizer.texts]
-            scores[:, index] = recognizer.score(similarities[:, cols])
-        evaluation.splits.append(ScoredSplit(name, labels, scores))
+        evaluation.splits.append(ScoredSplit(name, labels, decide(bank, similarities)))
     return evaluation
 
 
 def from_dataset(args: argparse.Namespace) -> Evaluation:
     """Embed a labelled image folder and score it with a recognizer bank."""
-    from clip_state_recognition.core.bank import RecognizerBank
-
     dataset = scan_image_folder_dataset(args.dataset, require_opt=False)
     expected = model_spec_from_args(args).model_ref()
     recognizers, errors = load_recognizers(args.recognizers, expected_model=expected)
@@ -143,16 +142,22 @@ def from_dataset(args: argparse.Namespace) -> Evaluation:
         files = dataset.split(name)
         if not files:
             continue
-        rows = [bank.evaluate_batch(embedder.embed_images(images))
+        rows = [decide(bank, embedder.embed_images(images))
                 for _, images in iter_image_batches(files, batch_size=args.batch_size)]
         evaluation.splits.append(ScoredSplit(name, labels_of(files), np.concatenate(rows)))
     return evaluation
 
 
-def split_metrics(labels: NDArray[np.int64], scores: NDArray[np.float64],
-                  threshold: float) -> dict[str, Any]:
+def decide(bank: RecognizerBank, embeddings: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """``T x R`` per-frame decisions of every recognizer, as the node scores frames."""
+    frames = score_embeddings(embeddings, bank=bank, filters=StateFilterBank())
+    return np.array([[result.state for result in frame.results] for frame in frames],
+                    dtype=bool).reshape(len(frames), len(bank))
+
+
+def split_metrics(labels: NDArray[np.int64], states: NDArray[np.bool_]) -> dict[str, Any]:
     """Counts and accuracy (percent) of one recognizer on one split."""
-    confusion = count_confusion(labels == 1, scores > threshold)
+    confusion = count_confusion(labels == 1, states)
     counts = {"n": int(labels.size), "true_positive": confusion.true_positives,
               "false_positive": confusion.false_positives,
               "true_negative": confusion.true_negatives,
@@ -171,8 +176,7 @@ def results_document(evaluation: Evaluation) -> dict[str, Any]:
             "fitted": recognizer.fitted,
             "method": recognizer.provenance.method,
             "threshold": recognizer.threshold,
-            "splits": {split.name: split_metrics(split.labels, split.scores[:, index],
-                                                 recognizer.threshold)
+            "splits": {split.name: split_metrics(split.labels, split.states[:, index])
                        for split in evaluation.splits},
         })
     return {"source": evaluation.source, "model": evaluation.model, "recognizers": entries,

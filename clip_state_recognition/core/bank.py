@@ -186,15 +186,6 @@ class RecognizerBank:
         batch = self._check_batch(embeddings)
         return image_text_similarities(batch, self._prompt_matrix)
 
-    def scores(self, frame_embedding: ArrayLike) -> NDArray[np.float64]:
-        """The ``(R,)`` scores ``W @ (P @ v)`` of one frame embedding ``v`` of shape ``(D,)``."""
-        vector = np.asarray(frame_embedding, dtype=np.float64)
-        if vector.ndim != 1:
-            raise ClipStateError(
-                f"a frame embedding must be a (D,) vector, got shape {vector.shape}; use "
-                "evaluate_batch for a batch")
-        return self.evaluate_batch(vector[np.newaxis, :])[0]
-
     def evaluate_batch(self, embeddings: ArrayLike) -> NDArray[np.float64]:
         """The ``(B, R)`` scores of ``(B, D)`` image embeddings."""
         return self.evaluate_gated(embeddings)[0]
@@ -211,15 +202,6 @@ class RecognizerBank:
         gate_margins = np.full((products.shape[0], count), np.nan, dtype=np.float64)
         gate_margins[:, self._gate_columns] = products[:, count:] - self._gate_thresholds
         return products[:, :count], gate_margins
-
-    def evaluate(self, frame_embedding: ArrayLike) -> list[StateResult]:
-        """Every recognizer's decision on one frame embedding ``(D,)``, in :attr:`names` order."""
-        frame_scores = self.scores(frame_embedding)
-        return [
-            StateResult(name=name, state=bool(score > threshold), score=float(score),
-                        threshold=float(threshold), margin=float(score - threshold))
-            for name, score, threshold in zip(self._names, frame_scores, self._thresholds)
-        ]
 
     def _check_batch(self, embeddings: ArrayLike) -> NDArray[np.float64]:
         batch = np.asarray(embeddings, dtype=np.float64)

@@ -16,7 +16,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clip_state_recognition.core import method
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.recognizer_fields import (
     check_bool, check_float, check_int, check_optional_count, check_optional_float,
@@ -185,7 +184,7 @@ class Gate:
     """Whether a recognizer's object is in view: its *view gate* (schema version 2).
 
     The same method as the state (METHOD.md section 2): the object is in view when
-    ``score(similarities) > threshold``, with the gate's own prompts and weights, fitted on
+    ``e > threshold``, with the gate's own prompts and weights, fitted on
     in-view frames (either state) against out-of-view ones.
 
     Attributes:
@@ -254,7 +253,8 @@ def _prompts_from_arrays(texts: Sequence[str], polarity: ArrayLike, weights: Arr
 class Recognizer:
     """A binary state recognizer: prompts, weights, threshold and the model it is valid for.
 
-    The state is true when ``score(similarities) > threshold`` (METHOD.md section 2).
+    The state is true when its score ``e`` exceeds ``threshold`` (METHOD.md section 2; scored
+    by :class:`~clip_state_recognition.core.bank.RecognizerBank`).
 
     Attributes:
         name: One ROS topic token (``[a-z][a-z0-9_]*``); the node publishes
@@ -347,28 +347,6 @@ class Recognizer:
     def fitted(self) -> bool:
         """Whether weights and threshold were fitted (``provenance.fitted``)."""
         return self.provenance.fitted
-
-    def score(self, similarities: ArrayLike) -> NDArray[np.float64] | float:
-        """The score ``e`` of METHOD.md section 2 (via :func:`method.scores`).
-
-        Args:
-            similarities: Cosine similarities to this recognizer's prompts, in prompt order:
-                ``(N,)`` for one image or ``(T, N)`` for T images.
-
-        Returns:
-            A float for ``(N,)`` input, a length-T vector for ``(T, N)``.
-
-        Raises:
-            OptimizationError: if the shape does not match the number of prompts.
-        """
-        sims = np.asarray(similarities, dtype=np.float64)
-        if sims.ndim == 1:
-            return float(method.scores(sims[np.newaxis, :], self.weights)[0])
-        return method.scores(sims, self.weights)
-
-    def decide(self, similarities: ArrayLike) -> NDArray[np.bool_] | bool:
-        """Whether the state is true (``score > threshold``) for ``(N,)`` or ``(T, N)`` input."""
-        return self.score(similarities) > self.threshold
 
 
 def _check_prompt_list(prompts: Sequence[Prompt]) -> None:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from clip_state_recognition.core import method
-from clip_state_recognition.core.bank import RecognizerBank, StateResult
+from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedders import TextEmbedder
 from clip_state_recognition.errors import ClipStateError, RecognizerFileError
 from clip_state_recognition.core.recognizer_file import ModelRef, Prompt, Provenance, Recognizer
@@ -69,25 +69,7 @@ def test_fifty_recognizers_sharing_prompts_match_method_scores() -> None:
         own = sims[:, [column[text] for text in recognizer.texts]]
         expected = method.scores(own, recognizer.weights)
         np.testing.assert_allclose(batch_scores[:, row], expected, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(recognizer.score(own), expected, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(bank.scores(frames[3]), batch_scores[3], atol=1e-12)
     np.testing.assert_allclose(np.abs(bank.weight_matrix).sum(axis=1), 1.0)
-
-
-def test_evaluate_gives_named_decisions_with_margins() -> None:
-    embeddings = {"an open door": np.eye(3)[0], "a closed door": np.eye(3)[1],
-                  "a lit lamp": np.eye(3)[2]}
-    door = make_recognizer("door_open", ["an open door", "a closed door"], [1.0, -1.0], 0.1)
-    light = make_recognizer("light_on", ["a lit lamp"], [1.0], 0.5)
-    bank = RecognizerBank([door, light], embeddings)
-    frame = np.array([0.8, 0.2, 0.3])
-    results = bank.evaluate(frame)
-    assert [r.name for r in results] == ["door_open", "light_on"]
-    assert results[0] == StateResult("door_open", True, pytest.approx(0.3),
-                                     0.1, pytest.approx(0.2))
-    assert results[1].state is False
-    assert results[1].margin == pytest.approx(0.3 - 0.5)
-    assert bank.names == ("door_open", "light_on")
 
 
 def test_matrix_form_and_rebuild_only_embeds_new_prompts_with_a_caching_embedder() -> None:
@@ -114,8 +96,8 @@ def test_matrix_form_and_rebuild_only_embeds_new_prompts_with_a_caching_embedder
     assert embedder.encoded == ["x", "y", "z"]
     same = RecognizerBank([first, second], np.stack([embedder.cache[t] for t in "xyz"]),
                           prompt_texts=["x", "y", "z"])
-    frame = unit_rows(np.arange(DIM, dtype=float) + 1.0)
-    np.testing.assert_allclose(bank.scores(frame), same.scores(frame))
+    frame = unit_rows(np.arange(DIM, dtype=float) + 1.0)[np.newaxis, :]
+    np.testing.assert_allclose(bank.evaluate_batch(frame), same.evaluate_batch(frame))
 
 
 def test_missing_embedding_duplicate_name_and_wrong_dimension_are_rejected() -> None:
@@ -126,10 +108,9 @@ def test_missing_embedding_duplicate_name_and_wrong_dimension_are_rejected() -> 
         RecognizerBank([door, door], {"an open door": np.ones(4), "a closed door": np.ones(4)})
     bank = RecognizerBank([door], {"an open door": np.ones(4), "a closed door": np.ones(4)})
     with pytest.raises(ClipStateError, match="dimension 3 .* dimension 4"):
-        bank.evaluate(np.ones(3))
+        bank.evaluate_batch(np.ones((1, 3)))
 
 
 def test_empty_bank_scores_nothing() -> None:
     bank = RecognizerBank.build([], CountingEmbedder())
-    assert bank.evaluate(np.ones(DIM)) == []
     assert bank.evaluate_batch(np.ones((2, DIM))).shape == (2, 0)

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.errors import RecognizerFileError
 from clip_state_recognition.core.recognizer_file import (
     ModelRef,
@@ -72,8 +73,11 @@ def test_good_file_loads_with_arrays_and_score() -> None:
     np.testing.assert_array_equal(recognizer.weights, [0.75, -1.0, 0.0])
     assert recognizer.provenance.date == "2025-05-01"
     assert recognizer.fitted and recognizer.source == "door.yaml"
-    assert recognizer.score([0.3, 0.2, 0.9]) == pytest.approx((0.75 * 0.3 - 0.2) / 1.75)
-    assert recognizer.decide([[0.3, 0.2, 0.9], [0.1, 0.3, 0.0]]).tolist() == [True, False]
+    # Similarities as embeddings against unit-axis prompts: the bank's score is e itself.
+    bank = RecognizerBank([recognizer], np.eye(3), prompt_texts=recognizer.texts)
+    scores = bank.evaluate_batch([[0.3, 0.2, 0.9], [0.1, 0.3, 0.0]])[:, 0]
+    assert scores[0] == pytest.approx((0.75 * 0.3 - 0.2) / 1.75)
+    assert (scores > recognizer.threshold).tolist() == [True, False]
 
 
 def test_dump_round_trips_exactly_and_is_readable(tmp_path: Path) -> None:

@@ -117,8 +117,9 @@ def build_scene() -> Scene:
     drafts = {name: tiny_recognizer(name, texts, weights, 0.0)
               for name, (texts, weights) in prompts.items()}
     bank = RecognizerBank.build(list(drafts.values()), embedder)
-    scores = {key: dict(zip(bank.names, bank.scores(embedder.embed_image(image)).tolist()))
-              for key, image in frames.items()}
+    embeddings = np.stack([embedder.embed_image(image) for image in frames.values()])
+    scores = {key: dict(zip(bank.names, row.tolist()))
+              for key, row in zip(frames, bank.evaluate_batch(embeddings))}
     a_door, b_door = scores["a"]["door_open"], scores["b"]["door_open"]
     if abs(a_door - b_door) < 1e-4:
         raise AssertionError("the two test frames score alike; pick other seeds")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from clip_state_recognition.bags.image_encode import encode_compressed_fields, encode_image_fields
-from clip_state_recognition.core.bank import RecognizerBank
+from clip_state_recognition.core.bank import RecognizerBank, StateResult
 from clip_state_recognition.usecases.scoring import (
     FramePipeline,
     RateLimiter,
@@ -92,12 +92,25 @@ def test_pipeline_embeds_once_and_scores_every_recognizer():
     assert embedder.calls == 1
     assert [result.name for result in frame.results] == ["reddish", "greenish"]
     assert frame.states == (True, False)
-    expected = bank(red_minus_blue, green).evaluate(embedder.embed_image(
-        np.full((4, 6, 3), (200, 10, 10), np.uint8)))
-    assert [r.margin for r in frame.results] == pytest.approx([r.margin for r in expected])
+    both = bank(red_minus_blue, green)
+    expected = both.evaluate_batch(embedder.embed_images(
+        [np.full((4, 6, 3), (200, 10, 10), np.uint8)]))[0] - both.thresholds
+    assert [r.margin for r in frame.results] == pytest.approx(expected.tolist())
     assert frame.shape == (4, 6)
     table = results_table(frame.results, frame.states)
     assert table["reddish"]["state"] is True and "threshold" in table["greenish"]
+
+
+def test_scoring_gives_named_decisions_with_margins():
+    red_minus_green = recognizer("door_open", ["red", "green"], [1.0, -1.0], 0.1)
+    blue = recognizer("light_on", ["blue"], [1.0], 0.5)
+    frame = score_embeddings(np.array([[0.8, 0.2, 0.3]]), bank=bank(red_minus_green, blue),
+                             filters=StateFilterBank())[0]
+    assert [r.name for r in frame.results] == ["door_open", "light_on"]
+    assert frame.results[0] == StateResult("door_open", True, pytest.approx(0.3),
+                                           0.1, pytest.approx(0.2))
+    assert frame.results[1].state is False
+    assert frame.results[1].margin == pytest.approx(0.3 - 0.5)
 
 
 def test_pipeline_decodes_compressed_messages_too():
@@ -135,8 +148,8 @@ def test_swapping_the_bank_changes_the_recognizers_of_the_next_frame():
 
 def test_stats_account_for_every_message():
     stats = RuntimeStats()
-    result = bank(recognizer("reddish", ["red"], [1.0], 0.0)).evaluate(
-        np.array([1.0, 0.0, 0.0]))
+    result = score_embeddings(np.array([[1.0, 0.0, 0.0]]), filters=StateFilterBank(),
+                              bank=bank(recognizer("reddish", ["red"], [1.0], 0.0)))[0].results
     for index in range(2, 10):  # 8 taken, 2 skipped before the one at 4.0
         stats.record_received(float(index), skipped=2 if index == 4 else 0)
     stats.record_dropped()  # one of the taken ones was replaced before processing
