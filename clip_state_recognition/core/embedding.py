@@ -165,11 +165,6 @@ class ClipEmbedder(IdentifiedEncoder):
         """How the image encoder was chosen: parity, fallback reason, ``auto``'s timings."""
         return self._choice
 
-    @property
-    def prompts_encoded(self) -> int:
-        """How many prompts the text encoder has run on (cache hits not counted)."""
-        return self._texts.prompts_encoded
-
     def _normalised(self, features: torch.Tensor) -> np.ndarray:
         values = features.float()
         values = values / values.norm(dim=-1, keepdim=True).clamp_min(1e-12)
@@ -191,21 +186,6 @@ class ClipEmbedder(IdentifiedEncoder):
             return np.zeros((0, self._identity.embedding_dim), dtype=np.float32)
         features = self._encoder.encode(preprocess_batch(images, self._identity.preprocess))
         return self._normalised(torch.from_numpy(features))
-
-    def embed_image(self, image: np.ndarray) -> np.ndarray:
-        """Embed one frame: ``(D,)`` ``float32``, L2-normalised."""
-        return self.embed_images([image])[0]
-
-    def embed_texts(self, prompts: Sequence[str]) -> np.ndarray:
-        """Embed prompts, encoding only those not seen before by this embedder.
-
-        Args:
-            prompts: Prompt strings (longer ones are truncated to the model's context).
-
-        Returns:
-            ``(N, D)`` ``float32``, each row L2-normalised, in the order given.
-        """
-        return self._texts.embed(prompts)
 
     def _encode_texts(self, prompts: list[str]) -> np.ndarray:
         tokens = self._tokenizer(prompts).to(self._device)

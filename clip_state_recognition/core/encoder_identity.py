@@ -16,11 +16,15 @@ SHA-256 (two configs with the same file name must not share an export).
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from clip_state_recognition.core.model_spec import ModelRef, ModelSpec, file_sha256
 from clip_state_recognition.core.preprocess import PreprocessConfig
+from clip_state_recognition.core.text_cache import TextEmbeddingCache
 
 EXPORT_FORMAT_VERSION = 1
 """Bumped whenever the exported graph changes (input/output names, opset, quantisation)."""
@@ -46,9 +50,31 @@ class EncoderIdentity:
 
 
 class IdentifiedEncoder:
-    """The properties an encoder answers from its :class:`EncoderIdentity` (``_identity``)."""
+    """The surface every embedder shares (``ClipEmbedder``, ``BundleEmbedder``,
+    ``TritonEncoder``): what it answers from its :class:`EncoderIdentity` (``_identity``) and
+    its text-embedding cache (``_texts``); each implements :meth:`embed_images`."""
 
     _identity: EncoderIdentity
+    _texts: TextEmbeddingCache
+
+    def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        """Embed frames in one pass: ``(B, D)`` ``float32``, rows L2-normalised."""
+        raise NotImplementedError
+
+    def embed_image(self, image: np.ndarray) -> np.ndarray:
+        """Embed one frame: ``(D,)`` ``float32``, L2-normalised."""
+        return self.embed_images([image])[0]
+
+    def embed_texts(self, prompts: Sequence[str]) -> np.ndarray:
+        """``(N, D)`` ``float32`` L2-normalised embeddings of ``prompts``, in order; only
+        prompts not seen before are encoded (a server or a bundle may refuse them: its
+        error says why)."""
+        return self._texts.embed(prompts)
+
+    @property
+    def prompts_encoded(self) -> int | None:
+        """How many prompts were encoded (cache hits not counted)."""
+        return self._texts.prompts_encoded
 
     @property
     def model_ref(self) -> ModelRef:

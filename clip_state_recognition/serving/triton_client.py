@@ -272,11 +272,6 @@ class TritonEncoder(IdentifiedEncoder):
         return f"triton:{self._identity.device}"
 
     @property
-    def prompts_encoded(self) -> int:
-        """How many prompts were sent to an encoder (cache hits not counted)."""
-        return self._texts.prompts_encoded
-
-    @property
     def timeout_s(self) -> float:
         """The request timeout."""
         return self._timeout_s
@@ -355,10 +350,6 @@ class TritonEncoder(IdentifiedEncoder):
                                     chunk.tobytes()))
         return np.concatenate(rows, axis=0)
 
-    def embed_image(self, image: np.ndarray) -> np.ndarray:
-        """Embed one frame: ``(D,)`` ``float32``, L2-normalised."""
-        return self.embed_images([image])[0]
-
     def _server_has_text_model(self) -> bool:
         if self._text_on_server is None:
             try:
@@ -385,18 +376,6 @@ class TritonEncoder(IdentifiedEncoder):
                                  f"Triton server {self._url} serves {self.model_ref.describe()}; "
                                  f"load the same weights locally")
         return _normalised(embedder.embed_texts(prompts))
-
-    def embed_texts(self, prompts: Sequence[str]) -> np.ndarray:
-        """Embed prompts, encoding only those not seen before by this client.
-
-        Returns:
-            ``(N, D)`` ``float32``, each row L2-normalised, in the order given.
-
-        Raises:
-            EncoderUnavailableError: Server down or too slow (retryable).
-            EncoderServerError: The server rejected the request.
-        """
-        return self._texts.embed(prompts)
 
     def close(self) -> None:
         """Close the calling thread's connection (a later call reconnects)."""

@@ -256,18 +256,6 @@ class BundleEmbedder(IdentifiedEncoder):
         norms = np.maximum(np.linalg.norm(features, axis=-1, keepdims=True), 1e-12)
         return (features / norms).astype(np.float32, copy=False)
 
-    def embed_image(self, image: np.ndarray) -> np.ndarray:
-        """Embed one frame: ``(D,)`` ``float32``, L2-normalised."""
-        return self.embed_images([image])[0]
-
-    def embed_texts(self, prompts: Sequence[str]) -> np.ndarray:
-        """The stored embeddings of ``prompts``, in order.
-
-        Raises:
-            ModelLoadError: A prompt is not in the bundle (names it and what to do).
-        """
-        return self._texts.embed(prompts)
-
     def _refuse_new_prompts(self, missing: list[str]) -> np.ndarray:
         raise ModelLoadError(
             f"encoder bundle {self._folder}: {len(missing)} prompt(s) not in it, e.g. "
