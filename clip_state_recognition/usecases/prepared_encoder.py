@@ -165,10 +165,15 @@ def prepare_encoder(request: dict[str, Any], *, log: Callable[[str], Any]
     choice = read_choice(folder)
     if choice is not None:
         return folder, choice
-    folder.parent.mkdir(parents=True, exist_ok=True)
     # The child writes into a folder of its own, renamed into place once complete: nodes
     # starting at once never read each other's half-written files.
-    scratch = Path(tempfile.mkdtemp(prefix=f".{folder.name}-", dir=folder.parent))
+    try:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        scratch = Path(tempfile.mkdtemp(prefix=f".{folder.name}-", dir=folder.parent))
+    except OSError as error:
+        raise ModelLoadError(f"encoder cache {folder.parent}: cannot write there "
+                             f"({one_line(str(error))}); point the node's encoder_cache_dir "
+                             "(--cache-dir) at a writable folder") from error
     try:
         (scratch / REQUEST_FILE).write_text(json.dumps(request, indent=2) + "\n",
                                             encoding="utf-8")
@@ -185,8 +190,8 @@ def prepare_encoder(request: dict[str, Any], *, log: Callable[[str], Any]
         shutil.rmtree(scratch, ignore_errors=True)
     choice = read_choice(folder)
     if choice is None:
-        raise ModelLoadError(f"encoder preparation: {folder} could not be written; check "
-                             "that the encoder cache is writable (parameter cache_dir)")
+        raise ModelLoadError(f"encoder preparation: {folder} could not be written; point "
+                             "the node's encoder_cache_dir (--cache-dir) at a writable folder")
     log(f"encoder prepared in a child process in {time.monotonic() - started:.1f} s "
         f"(torch stays out of this process): {folder}")
     return folder, choice

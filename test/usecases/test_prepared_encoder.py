@@ -109,3 +109,13 @@ def test_a_childs_error_reaches_the_caller_with_its_message(tmp_path: Path):
     with pytest.raises(ModelLoadError, match="no_such_weights.pt"):
         prepare_encoder(request, log=lambda line: None)
     assert not list((tmp_path / "cache" / prepared_encoder.PREPARED_FOLDER).iterdir())
+
+
+def test_a_cache_that_cannot_be_written_is_one_clear_error(tmp_path: Path):
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("a file where the cache should be")
+    request = prepare_request(SPEC, backend="onnxruntime", precision="fp32", device="cpu",
+                              threads=1, cache_dir=blocker, parity_frames=None,
+                              recognizer_paths=[])
+    with pytest.raises(ModelLoadError, match="encoder_cache_dir"):
+        prepare_encoder(request, log=lambda line: None)
