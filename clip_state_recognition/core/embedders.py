@@ -15,6 +15,13 @@ import numpy as np
 from clip_state_recognition.core.model_spec import ModelRef
 
 
+def unit_rows(rows: np.ndarray) -> np.ndarray:
+    """``rows`` as ``float32``, each scaled to unit length (a zero row stays zero)."""
+    values = np.asarray(rows, dtype=np.float32)
+    norms = np.maximum(np.linalg.norm(values, axis=-1, keepdims=True), 1e-12)
+    return (values / norms).astype(np.float32, copy=False)
+
+
 @runtime_checkable
 class TextEmbedder(Protocol):
     """Anything that embeds prompt texts (e.g. ``ClipEmbedder``).

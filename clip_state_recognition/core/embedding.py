@@ -170,20 +170,12 @@ class ClipEmbedder(IdentifiedEncoder):
         values = values / values.norm(dim=-1, keepdim=True).clamp_min(1e-12)
         return values.cpu().numpy().astype(np.float32, copy=False)
 
-    def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
-        """Embed frames in one forward pass.
-
-        Args:
-            images: HxWx3 ``uint8`` RGB arrays, any sizes.
-
-        Returns:
-            ``(B, D)`` ``float32``, each row L2-normalised.
+    def _embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        """One forward pass of the image encoder.
 
         Raises:
             ImageDecodeError: An image is not an HxWx3 ``uint8`` array.
         """
-        if len(images) == 0:
-            return np.zeros((0, self._identity.embedding_dim), dtype=np.float32)
         features = self._encoder.encode(preprocess_batch(images, self._identity.preprocess))
         return self._normalised(torch.from_numpy(features))
 

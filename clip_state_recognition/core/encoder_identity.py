@@ -52,13 +52,20 @@ class EncoderIdentity:
 class IdentifiedEncoder:
     """The surface every embedder shares (``ClipEmbedder``, ``BundleEmbedder``,
     ``TritonEncoder``): what it answers from its :class:`EncoderIdentity` (``_identity``) and
-    its text-embedding cache (``_texts``); each implements :meth:`embed_images`."""
+    its text-embedding cache (``_texts``); each implements ``_embed_images``."""
 
     _identity: EncoderIdentity
     _texts: TextEmbeddingCache
 
     def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
-        """Embed frames in one pass: ``(B, D)`` ``float32``, rows L2-normalised."""
+        """Embed frames (HxWx3 ``uint8`` RGB, any sizes) in one pass: ``(B, D)``
+        ``float32``, rows L2-normalised; no frames give ``(0, D)``."""
+        if len(images) == 0:
+            return np.zeros((0, self._identity.embedding_dim), dtype=np.float32)
+        return self._embed_images(images)
+
+    def _embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        """:meth:`embed_images` of at least one frame (each embedder's own)."""
         raise NotImplementedError
 
     def embed_image(self, image: np.ndarray) -> np.ndarray:

@@ -40,6 +40,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from clip_state_recognition.core.embedders import unit_rows
 from clip_state_recognition.core.encoder_identity import EncoderIdentity, IdentifiedEncoder
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import check_image, crop_resized
@@ -71,12 +72,6 @@ class TextEmbedder(Protocol):
 
     def embed_texts(self, prompts: Sequence[str]) -> np.ndarray:
         """``(N, D)`` L2-normalised ``float32`` embeddings of ``prompts``."""
-
-
-def _normalised(rows: np.ndarray) -> np.ndarray:
-    rows = np.asarray(rows, dtype=np.float32)
-    norms = np.linalg.norm(rows, axis=1, keepdims=True)
-    return (rows / np.maximum(norms, 1e-12)).astype(np.float32, copy=False)
 
 
 class _Answer:
@@ -323,24 +318,16 @@ class TritonEncoder(IdentifiedEncoder):
                                      f"{size} bytes of embeddings, expected "
                                      f"{rows * self._identity.embedding_dim * 4}", url=self._url)
         values = np.frombuffer(answer.binary[:size], dtype="<f4").reshape(expected)
-        return _normalised(values)
+        return unit_rows(values)
 
-    def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
+    def _embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
         """Embed frames on the server (at most its ``max_batch_size`` per request).
-
-        Args:
-            images: HxWx3 ``uint8`` RGB arrays, any sizes.
-
-        Returns:
-            ``(B, D)`` ``float32``, each row L2-normalised.
 
         Raises:
             ImageDecodeError: An image is not an HxWx3 ``uint8`` array.
             EncoderUnavailableError: Server down or too slow (retryable).
             EncoderServerError: The server rejected the request.
         """
-        if len(images) == 0:
-            return np.zeros((0, self._identity.embedding_dim), dtype=np.float32)
         crops = self.crops(images)
         rows = []
         model = image_model_name(self._model)
@@ -375,7 +362,7 @@ class TritonEncoder(IdentifiedEncoder):
             raise ModelLoadError(f"local text encoder runs {embedder.model_ref.describe()} but "
                                  f"Triton server {self._url} serves {self.model_ref.describe()}; "
                                  f"load the same weights locally")
-        return _normalised(embedder.embed_texts(prompts))
+        return unit_rows(embedder.embed_texts(prompts))
 
     def close(self) -> None:
         """Close the calling thread's connection (a later call reconnects)."""

@@ -21,6 +21,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from clip_state_recognition.core.embedders import unit_rows
 from clip_state_recognition.core.encoder_identity import EncoderIdentity, IdentifiedEncoder
 from clip_state_recognition.core.encoders import ImageEncoder, default_threads
 from clip_state_recognition.core.model_spec import ModelRef
@@ -248,13 +249,10 @@ class BundleEmbedder(IdentifiedEncoder):
         """Prompts encoded since loading (``None`` when new prompts are refused)."""
         return self._texts.prompts_encoded if self._encodes_new_prompts else None
 
-    def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
-        """Embed frames in one forward pass: ``(B, D)`` ``float32``, rows L2-normalised."""
-        if len(images) == 0:
-            return np.zeros((0, self._identity.embedding_dim), dtype=np.float32)
-        features = self._encoder.encode(preprocess_batch(images, self._identity.preprocess))
-        norms = np.maximum(np.linalg.norm(features, axis=-1, keepdims=True), 1e-12)
-        return (features / norms).astype(np.float32, copy=False)
+    def _embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
+        """One forward pass of the exported image tower."""
+        return unit_rows(self._encoder.encode(preprocess_batch(images,
+                                                               self._identity.preprocess)))
 
     def _refuse_new_prompts(self, missing: list[str]) -> np.ndarray:
         raise ModelLoadError(
