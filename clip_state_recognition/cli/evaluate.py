@@ -41,9 +41,8 @@ from clip_state_recognition.offline.dataset import (iter_image_batches, labels_o
                                                     scan_image_folder_dataset)
 from clip_state_recognition.errors import (ClipStateError, DatasetError, RecognizerFileError,
                                            SimilarityFileError)
-from clip_state_recognition.core.bank import RecognizerBank
+from clip_state_recognition.core.bank import RecognizerBank, StateFilterBank
 from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
-from clip_state_recognition.core.stability import StateFilterBank
 from clip_state_recognition.offline.confusion import count_confusion
 from clip_state_recognition.offline.report import format_percent, write_json_document
 from clip_state_recognition.offline.similarity_file import load_similarities

@@ -41,7 +41,7 @@ from clip_state_recognition.cli.model_options import embedder_from_args, model_s
 from clip_state_recognition.errors import ClipStateError, DatasetError, RecognizerFileError
 from clip_state_recognition.bags.labels import load_labels
 from clip_state_recognition.core.recognizer_file import load_recognizers
-from clip_state_recognition.core.stability import StabilityConfig, own_config
+from clip_state_recognition.core.bank import StabilityConfig, own_config
 from clip_state_recognition.offline.report import write_json_document
 
 EXIT_REJECTED = 2

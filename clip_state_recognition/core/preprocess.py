@@ -1,9 +1,10 @@
-"""CLIP image preprocessing straight from HxWx3 ``uint8`` RGB arrays, with OpenCV.
+"""What a frame becomes before the model: its model input, and whether it changed at all.
 
-This reproduces open_clip's evaluation transform (``image_transform_v2(cfg, is_train=False)``:
-resize, centre crop or pad, scale to [0, 1], normalise with the model's mean and std) without
-the round trip through PIL, so a camera frame goes from the decoder to the model in one
-resize and one table look-up per channel.
+**Model input.** CLIP image preprocessing straight from HxWx3 ``uint8`` RGB arrays, with
+OpenCV. This reproduces open_clip's evaluation transform
+(``image_transform_v2(cfg, is_train=False)``: resize, centre crop or pad, scale to [0, 1],
+normalise with the model's mean and std) without the round trip through PIL, so a camera
+frame goes from the decoder to the model in one resize and one table look-up per channel.
 
 Differences from PIL that remain, and why they are small: PIL's bicubic filter widens with
 the scale factor when it shrinks an image (antialiasing); here a shrink uses OpenCV's
@@ -13,6 +14,19 @@ the scale factor when it shrinks an image (antialiasing); here a shrink uses Ope
 
 No torch here: the result is a NumPy ``float32`` batch that ``torch.from_numpy`` wraps
 without a copy.
+
+**Frame reuse.** Frames that did not change reuse the last embedding instead of running the
+encoder. A robot standing at a stop, or a fixed camera, sends the same scene again and again with
+only sensor noise on it. Before embedding, each frame is shrunk to a small grey thumbnail
+(area averaging, which also averages the noise away) and compared with the thumbnail of the
+last frame that was embedded: when the mean absolute difference is at most ``threshold``
+grey levels and that embedding is younger than ``max_age_s``, it is reused, and the frame
+costs a resize instead of a forward pass. A difference detector in front of the expensive
+model is NoScope's idea (VLDB 2017); filtering camera frames by cheap pixel-level differences
+is Reducto's (SIGCOMM 2020).
+
+The comparison is against the last *embedded* frame, not the previous one, so a slow drift
+(light fading, the camera creeping) adds up until it is embedded again.
 """
 
 from __future__ import annotations
@@ -25,7 +39,7 @@ from typing import Any, cast
 import cv2
 import numpy as np
 
-from clip_state_recognition.errors import ImageDecodeError
+from clip_state_recognition.errors import ClipStateError, ImageDecodeError
 
 OPENAI_MEAN = (0.48145466, 0.4578275, 0.40821073)
 OPENAI_STD = (0.26862954, 0.26130258, 0.27577711)
@@ -219,3 +233,99 @@ def preprocess_batch(images: Sequence[np.ndarray], config: PreprocessConfig) -> 
         for channel in range(3):
             np.take(table[channel], resized[..., channel], out=batch[index, channel])
     return batch
+
+
+# Frame reuse: an unchanged frame reuses the last embedding.
+
+THUMBNAIL_SIZE = (32, 24)
+"""(width, height) of the grey thumbnail frames are compared on."""
+DEFAULT_REUSE_THRESHOLD = 0.4
+"""Mean absolute grey-level difference (0-255) up to which a frame counts as unchanged.
+
+Measured on 640x480 frames (``test/core/test_frame_reuse.py`` checks the first two): sensor
+noise of sigma 4 grey levels moves the thumbnail by 0.12 (sigma 8: 0.23); the smallest step
+between two frames of the demo patrol (4 frames per second, the robot turning or driving)
+is 0.56, the median 3.9; a dark block over a tenth of the view 6.2. At 0.4 noise up to
+sigma 12 is reused and no frame of the demo patrol is."""
+DEFAULT_REUSE_MAX_AGE_S = 2.0
+"""An embedding is reused for at most this long; then the next frame is embedded anyway."""
+
+
+@dataclass(frozen=True)
+class ReuseConfig:
+    """When a frame may reuse the last embedding.
+
+    Attributes:
+        threshold: Largest mean absolute thumbnail difference (grey levels) of an unchanged
+            frame; ``0`` turns reuse off.
+        max_age_s: Longest an embedding is reused; ``0``: no limit.
+    """
+
+    threshold: float = DEFAULT_REUSE_THRESHOLD
+    max_age_s: float = DEFAULT_REUSE_MAX_AGE_S
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.threshold) or self.threshold < 0:
+            raise ClipStateError(f"reuse threshold {self.threshold}: give 0 (off) or a "
+                                 "positive number of grey levels")
+        if not np.isfinite(self.max_age_s) or self.max_age_s < 0:
+            raise ClipStateError(f"reuse max age {self.max_age_s} s: give 0 (no limit) or a "
+                                 "positive number of seconds")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any frame can be reused."""
+        return self.threshold > 0
+
+
+def thumbnail(image: np.ndarray) -> np.ndarray:
+    """The grey ``THUMBNAIL_SIZE`` thumbnail (``float32``) frames are compared on."""
+    grey = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    return cv2.resize(grey, THUMBNAIL_SIZE, interpolation=cv2.INTER_AREA)
+
+
+class FrameReuse:
+    """One camera's last embedded frame, and whether the next frame may reuse it.
+
+    Args:
+        config: The threshold and maximum age.
+    """
+
+    def __init__(self, config: ReuseConfig | None = None):
+        self.config = config or ReuseConfig()
+        self._thumbnail: np.ndarray | None = None
+        self._embedding: np.ndarray | None = None
+        self._embedded_at = 0.0
+
+    def lookup(self, image: np.ndarray, *, now_s: float) -> tuple[np.ndarray | None,
+                                                                  np.ndarray | None]:
+        """The embedding ``image`` may reuse (``None``: embed it) and its thumbnail.
+
+        Args:
+            image: The decoded HxWx3 ``uint8`` frame.
+            now_s: The frame's time (seconds, any monotonic clock).
+
+        Returns:
+            ``(embedding or None, thumbnail or None)``; hand the thumbnail to
+            :meth:`remember` after embedding (``None`` while reuse is off).
+        """
+        if not self.config.enabled:
+            return None, None
+        small = thumbnail(image)
+        last = self._thumbnail
+        if last is None or self._embedding is None or last.shape != small.shape:
+            return None, small
+        young = self.config.max_age_s <= 0 or now_s - self._embedded_at < self.config.max_age_s
+        if young and float(np.mean(np.abs(small - last))) <= self.config.threshold:
+            return self._embedding, small
+        return None, small
+
+    def remember(self, small: np.ndarray | None, embedding: np.ndarray, *, now_s: float) -> None:
+        """Keep a freshly embedded frame's thumbnail and embedding (no-op while off)."""
+        if small is None:
+            return
+        self._thumbnail, self._embedding, self._embedded_at = small, embedding, now_s
+
+    def forget(self) -> None:
+        """Drop the last frame (the next one is embedded), e.g. after a model change."""
+        self._thumbnail = self._embedding = None

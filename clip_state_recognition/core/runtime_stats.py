@@ -15,8 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from clip_state_recognition.core.bank import StateResult
-from clip_state_recognition.core.view_gate import ViewState
+from clip_state_recognition.core.bank import StateResult, ViewState
 
 RATE_WINDOW_S = 5.0
 """Rates are averaged over this many seconds."""

@@ -1,13 +1,11 @@
 """What the ``state_recognizer`` node reports, as ``diagnostic_msgs`` messages.
 
 Pure functions from the node's state (a
-:class:`~clip_state_recognition.core.runtime_stats.StatsSnapshot`, the loaded bank, a
-processed frame) to ``DiagnosticStatus`` and ``DiagnosticArray`` messages; nothing here
-publishes, so every status is tested without a running node.
+:class:`~clip_state_recognition.core.runtime_stats.StatsSnapshot`, the loaded bank) to
+``DiagnosticStatus`` and ``DiagnosticArray`` messages; nothing here publishes, so every status
+is tested without a running node. A value is written as ``~/states`` writes it
+(:func:`~clip_state_recognition.ros.state_publishers.key_value`).
 
-* :func:`frame_states` is the ``~/states`` message of one processed frame: one status per
-  recognizer (``name``; ``message`` ``true``/``false``; values ``state``, ``raw_state``,
-  ``score``, ``threshold``, ``margin``).
 * :func:`input_status` (one per camera), :func:`model_status` and :func:`recognizer_status`
   (per camera and recognizer) make up the ``/diagnostics`` array of :func:`node_diagnostics`.
   The input status tells frames lost in transport (sequence gaps while the node was idle)
@@ -18,19 +16,23 @@ publishes, so every status is tested without a running node.
 
 from __future__ import annotations
 
-import time
-from collections.abc import Collection, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-from clip_state_recognition.core.bank import RecognizerBank, StateResult
-from clip_state_recognition.core.view_gate import ViewState
+from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.runtime_stats import (
     RATE_WINDOW_S,
     RecognizerSnapshot,
     StatsSnapshot,
+)
+from clip_state_recognition.ros.state_publishers import (
+    decision_values,
+    key_value,
+    state_text,
+    view_values,
 )
 from clip_state_recognition.usecases.encoder_setup import EncoderSummary
 
@@ -105,78 +107,6 @@ def model_report(embedder: Any, bank: RecognizerBank, summary: EncoderSummary, *
         prompts=len(bank.prompt_texts), rejected=tuple(rejected),
         backend=summary.backend, threads=summary.threads, url=summary.url,
         fallback=summary.fallback, cpu=summary.cpu, rejected_encoders=summary.rejected)
-
-
-def key_value(key: str, value: Any) -> KeyValue:
-    """A diagnostic value as text: ``n/a`` for ``None``, ``true``/``false``, full floats."""
-    if value is None:
-        text = "n/a"
-    elif isinstance(value, float):
-        text = repr(value)
-    elif isinstance(value, bool):
-        text = "true" if value else "false"
-    else:
-        text = str(value)
-    return KeyValue(key=key, value=text)
-
-
-def state_text(state: bool | None) -> str:
-    """A published state as a status message: ``true``, ``false``, or ``unknown`` (an object
-    never in view since start-up)."""
-    return "unknown" if state is None else ("true" if state else "false")
-
-
-def _decision_values(*, state: bool | None, raw_state: bool, score: float, threshold: float,
-                     margin: float) -> list[KeyValue]:
-    return [key_value("state", None if state is None else bool(state)),
-            key_value("raw_state", raw_state), key_value("score", score),
-            key_value("threshold", threshold), key_value("margin", margin)]
-
-
-def _view_values(*, in_view: bool, in_view_age_s: float | None, gate_margin: float | None
-                 ) -> list[KeyValue]:
-    return [key_value("in_view", in_view),
-            key_value("in_view_age_s", None if in_view_age_s is None
-                      else round(in_view_age_s, 3)),
-            key_value("gate_margin", gate_margin)]
-
-
-def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[bool | None],
-                 *, views: Sequence[ViewState] | None = None,
-                 names: Collection[str] | None = None, camera: str | None = None,
-                 now_s: float | None = None) -> DiagnosticArray:
-    """The ``~/states`` message of one frame: the image's header, one status per recognizer.
-
-    Args:
-        header: The image's ``std_msgs/Header`` (copied: stamp and ``frame_id``).
-        results: Every recognizer's per-frame decision.
-        states: The published states after the view gate and stability filtering, in the same
-            order (``None``: never in view).
-        views: Per recognizer, its view on this frame: each status then carries
-            ``in_view``, ``in_view_age_s`` (at ``now_s``, default now on the monotonic clock
-            the node's views are timed with) and ``gate_margin`` (``n/a`` without a gate).
-        names: Only these recognizers (those with publishers); ``None`` for all.
-        camera: The camera of a multi-camera node: every status then ends with a ``camera``
-            value naming it.
-    """
-    array = DiagnosticArray()
-    array.header = header
-    for index, (result, state) in enumerate(zip(results, states)):
-        if names is not None and result.name not in names:
-            continue
-        values = _decision_values(state=state, raw_state=result.state, score=result.score,
-                                  threshold=result.threshold, margin=result.margin)
-        if views is not None:
-            view = views[index]
-            values += _view_values(
-                in_view=view.in_view,
-                in_view_age_s=view.age_s(time.monotonic() if now_s is None else now_s),
-                gate_margin=view.gate_margin)
-        array.status.append(DiagnosticStatus(
-            level=DiagnosticStatus.OK, name=result.name, message=state_text(state),
-            hardware_id=header.frame_id,
-            values=values + ([key_value("camera", camera)] if camera is not None else [])))
-    return array
 
 
 def _named(node_name: str, camera: str, what: str) -> str:
@@ -313,11 +243,11 @@ def model_status(report: ModelReport | None, *, node_name: str,
 def recognizer_status(recognizer: RecognizerSnapshot, *, node_name: str, topic: str,
                       camera: str = "") -> DiagnosticStatus:
     """One recognizer's last published decision on ``camera`` and how old it is."""
-    values = _decision_values(state=recognizer.state, raw_state=recognizer.raw_state,
+    values = decision_values(state=recognizer.state, raw_state=recognizer.raw_state,
                               score=recognizer.score, threshold=recognizer.threshold,
                               margin=recognizer.margin)
     values.append(key_value("age_s", round(recognizer.age_s, 3)))
-    values += _view_values(in_view=recognizer.in_view, in_view_age_s=recognizer.in_view_age_s,
+    values += view_values(in_view=recognizer.in_view, in_view_age_s=recognizer.in_view_age_s,
                            gate_margin=recognizer.gate_margin)
     return DiagnosticStatus(level=DiagnosticStatus.OK,
                             name=_named(node_name, camera, recognizer.name),

@@ -23,8 +23,7 @@ from clip_state_recognition.ros.frame_source import (
     FrameSource,
     take_frames,
 )
-from clip_state_recognition.ros.frame_waiters import FrameWaiters
-from clip_state_recognition.ros.state_publishers import StatePublishers
+from clip_state_recognition.ros.state_publishers import FrameWaiters, StatePublishers
 from clip_state_recognition.usecases.scoring import FramePipeline
 
 

@@ -25,15 +25,17 @@ from rclpy.qos import ReliabilityPolicy
 
 from clip_state_recognition.core.encoders import DEFAULT_BACKEND, DEFAULT_PRECISION
 from clip_state_recognition.core.encoders import PRECISIONS as SELECTABLE_PRECISIONS
-from clip_state_recognition.core.frame_reuse import DEFAULT_MAX_AGE_S as DEFAULT_REUSE_MAX_AGE_S
-from clip_state_recognition.core.frame_reuse import DEFAULT_THRESHOLD as DEFAULT_REUSE_THRESHOLD
-from clip_state_recognition.core.frame_reuse import ReuseConfig
+from clip_state_recognition.core.preprocess import (
+    DEFAULT_REUSE_MAX_AGE_S,
+    DEFAULT_REUSE_THRESHOLD,
+    ReuseConfig,
+)
 from clip_state_recognition.core.model_spec import (
     DEFAULT_MODEL_NAME,
     DEFAULT_PRETRAINED,
     ModelSpec,
 )
-from clip_state_recognition.core.stability import StabilityConfig
+from clip_state_recognition.core.bank import StabilityConfig
 from clip_state_recognition.serving.triton_protocol import DEFAULT_TRITON_MODEL
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.usecases.cameras import CameraTopic, parse_camera_topics

@@ -1,31 +1,39 @@
-"""The node's per-recognizer outputs: ``P/<name>`` (``Bool``), ``P/<name>/score`` and, for a
+"""Every output of a processed frame: the state topics, ``~/states`` and ``~/recognize``.
+
+The per-recognizer outputs: ``P/<name>`` (``Bool``), ``P/<name>/score`` and, for a
 recognizer with a view gate, ``P/<name>/in_view`` (``Bool``).
 
 ``P`` is ``state_prefix``, with several cameras ``<state_prefix>/<camera>``. All are reliable
 and transient local with depth 1, so a late subscriber gets the current state at once.
 :class:`StatePublishers` keeps them per camera and loaded recognizer (made when a recognizer
 appears, destroyed when a reload drops it) and publishes a processed frame on
-them and on ``~/states`` (the message :func:`~clip_state_recognition.ros.diagnostics.
-frame_states` builds). A state (and its score) is published only on frames where its object
+them and on ``~/states`` (:func:`frame_states`: one status per recognizer, ``name``;
+``message`` ``true``/``false``; values ``state``, ``raw_state``, ``score``, ``threshold``,
+``margin``). A state (and its score) is published only on frames where its object
 is in view: out of view the latched value is the last in-view one, not republished, and a
 state never in view since start-up publishes nothing; ``in_view`` is published every frame.
+
+``~/recognize`` calls wait in :class:`FrameWaiters` with the sequence number of the last frame
+taken; the inference thread answers every wait whose frame has come (a frame taken after the
+call) with the states of that frame as JSON (:func:`states_answer`).
 """
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from collections.abc import Collection, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool, Float32
 
-from clip_state_recognition.ros.diagnostics import frame_states
-from clip_state_recognition.usecases.scoring import ProcessedFrame
+from clip_state_recognition.core.bank import StateResult, ViewState
+from clip_state_recognition.usecases.scoring import ProcessedFrame, results_table
 
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.RELIABLE,
@@ -33,6 +41,80 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 AGGREGATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.VOLATILE)
+
+
+def key_value(key: str, value: Any) -> KeyValue:
+    """A diagnostic value as text: ``n/a`` for ``None``, ``true``/``false``, full floats."""
+    if value is None:
+        text = "n/a"
+    elif isinstance(value, float):
+        text = repr(value)
+    elif isinstance(value, bool):
+        text = "true" if value else "false"
+    else:
+        text = str(value)
+    return KeyValue(key=key, value=text)
+
+
+def state_text(state: bool | None) -> str:
+    """A published state as a status message: ``true``, ``false``, or ``unknown`` (an object
+    never in view since start-up)."""
+    return "unknown" if state is None else ("true" if state else "false")
+
+
+def decision_values(*, state: bool | None, raw_state: bool, score: float, threshold: float,
+                     margin: float) -> list[KeyValue]:
+    """A decision's values, as ``~/states`` and the recognizer statuses show them."""
+    return [key_value("state", None if state is None else bool(state)),
+            key_value("raw_state", raw_state), key_value("score", score),
+            key_value("threshold", threshold), key_value("margin", margin)]
+
+
+def view_values(*, in_view: bool, in_view_age_s: float | None, gate_margin: float | None
+                 ) -> list[KeyValue]:
+    """A view's values (``in_view``, ``in_view_age_s`` rounded to ms, ``gate_margin``)."""
+    return [key_value("in_view", in_view),
+            key_value("in_view_age_s", None if in_view_age_s is None
+                      else round(in_view_age_s, 3)),
+            key_value("gate_margin", gate_margin)]
+
+
+def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[bool | None],
+                 *, views: Sequence[ViewState] | None = None,
+                 names: Collection[str] | None = None, camera: str | None = None,
+                 now_s: float | None = None) -> DiagnosticArray:
+    """The ``~/states`` message of one frame: the image's header, one status per recognizer.
+
+    Args:
+        header: The image's ``std_msgs/Header`` (copied: stamp and ``frame_id``).
+        results: Every recognizer's per-frame decision.
+        states: The published states after the view gate and stability filtering, in the same
+            order (``None``: never in view).
+        views: Per recognizer, its view on this frame: each status then carries
+            ``in_view``, ``in_view_age_s`` (at ``now_s``, default now on the monotonic clock
+            the node's views are timed with) and ``gate_margin`` (``n/a`` without a gate).
+        names: Only these recognizers (those with publishers); ``None`` for all.
+        camera: The camera of a multi-camera node: every status then ends with a ``camera``
+            value naming it.
+    """
+    array = DiagnosticArray()
+    array.header = header
+    for index, (result, state) in enumerate(zip(results, states)):
+        if names is not None and result.name not in names:
+            continue
+        values = decision_values(state=state, raw_state=result.state, score=result.score,
+                                  threshold=result.threshold, margin=result.margin)
+        if views is not None:
+            view = views[index]
+            values += view_values(
+                in_view=view.in_view,
+                in_view_age_s=view.age_s(time.monotonic() if now_s is None else now_s),
+                gate_margin=view.gate_margin)
+        array.status.append(DiagnosticStatus(
+            level=DiagnosticStatus.OK, name=result.name, message=state_text(state),
+            hardware_id=header.frame_id,
+            values=values + ([key_value("camera", camera)] if camera is not None else [])))
+    return array
 
 
 @dataclass
@@ -123,3 +205,76 @@ class StatePublishers:
                                      views=processed.views, names=set(kept),
                                      camera=camera or None, now_s=time.monotonic())
         self._aggregate.publish(aggregate)
+
+
+@dataclass
+class _Waiter:
+    after_sequence: int
+    event: threading.Event = field(default_factory=threading.Event)
+    answer: str | None = None
+
+
+def states_answer(header: Any, results: Sequence[StateResult], states: Sequence[bool | None],
+                  *, views: Sequence[ViewState] | None = None, camera: str | None = None
+                  ) -> str:
+    """The ``~/recognize`` answer: the image's stamp and ``frame_id``, every state.
+
+    With ``views`` each state also says ``in_view``, ``in_view_age_s`` and ``gate_margin``
+    (:func:`~clip_state_recognition.usecases.scoring.results_table`). A multi-camera node's
+    answer also names the ``camera`` the frame came from.
+    """
+    answer: dict[str, Any] = {
+        "stamp": {"sec": header.stamp.sec, "nanosec": header.stamp.nanosec},
+        "frame_id": header.frame_id}
+    if camera is not None:
+        answer["camera"] = camera
+    answer["states"] = results_table(results, states, views)
+    return json.dumps(answer)
+
+
+class FrameWaiters:
+    """Service calls waiting for a frame taken after they came in (thread-safe)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._waiters: list[_Waiter] = []
+
+    def wait(self, *, after_sequence: int, timeout_s: float) -> str | None:
+        """Block until a frame numbered above ``after_sequence`` is answered, or time out.
+
+        Returns:
+            The answer (see :func:`states_answer`), or ``None`` after ``timeout_s`` or on
+            :meth:`release_all`.
+        """
+        waiter = _Waiter(after_sequence=after_sequence)
+        with self._lock:
+            self._waiters.append(waiter)
+        if waiter.event.wait(timeout_s):
+            return waiter.answer
+        with self._lock:
+            if waiter in self._waiters:
+                self._waiters.remove(waiter)
+        return waiter.answer
+
+    def answer(self, sequence: int, header: Any, results: Sequence[StateResult],
+               states: Sequence[bool | None], *, views: Sequence[ViewState] | None = None,
+               camera: str | None = None) -> None:
+        """Answer every call waiting for a frame up to ``sequence`` with this frame's states.
+
+        ``camera`` (a multi-camera node) is named in the answer.
+        """
+        with self._lock:
+            ready = [waiter for waiter in self._waiters if waiter.after_sequence < sequence]
+            self._waiters = [waiter for waiter in self._waiters if waiter not in ready]
+        if not ready:
+            return
+        answer = states_answer(header, results, states, views=views, camera=camera)
+        for waiter in ready:
+            waiter.answer = answer
+            waiter.event.set()
+
+    def release_all(self) -> None:
+        """Wake every waiting call without an answer (the node is stopping)."""
+        with self._lock:
+            for waiter in self._waiters:
+                waiter.event.set()

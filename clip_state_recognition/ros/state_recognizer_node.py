@@ -49,7 +49,7 @@ from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.ros import diagnostics, parameters
 from clip_state_recognition.ros.fault_reports import FaultReporter
 from clip_state_recognition.ros.frame_source import FrameSource
-from clip_state_recognition.ros.frame_waiters import FrameWaiters
+from clip_state_recognition.ros.state_publishers import FrameWaiters
 from clip_state_recognition.ros.inference_loop import InferenceLoop
 from clip_state_recognition.ros.recognition_slot import RecognitionSlot
 from clip_state_recognition.usecases.encoder_setup import check_options

@@ -29,7 +29,7 @@ from clip_state_recognition.bags.bag_files import header_stamp_ns, iter_image_me
 from clip_state_recognition.bags.labels import GroundTruth
 from clip_state_recognition.core.embedders import ImageEmbedder
 from clip_state_recognition.core.image_decode import decode_image_message
-from clip_state_recognition.core.stability import StabilityConfig, StateFilterBank
+from clip_state_recognition.core.bank import StabilityConfig, StateFilterBank
 from clip_state_recognition.errors import ImageDecodeError
 from clip_state_recognition.offline.confusion import Confusion, count_confusion
 from clip_state_recognition.usecases.scoring import ScoringBank, score_embeddings

@@ -5,8 +5,8 @@ The ROS-free middle of the live node (``ros/state_recognizer_node.py``):
 * :func:`score_embeddings` is the one scoring step, live and offline: every recognizer of a
   :class:`~clip_state_recognition.core.bank.RecognizerBank` scored on a batch of frame
   embeddings with one matrix product, then each frame's margins passed, in order, through
-  the recognizers' stability filters (:mod:`~clip_state_recognition.core.stability`), behind
-  each recognizer's view gate (:mod:`~clip_state_recognition.core.view_gate`: out of view,
+  the recognizers' stability filters, behind each recognizer's view gate
+  (:mod:`~clip_state_recognition.core.bank`: out of view,
   the filter is not fed and the state holds). Fed one frame at a time or in batches, it
   publishes the same states.
 * :class:`FramePipeline` is the node's path for one camera or several: it decodes the newest
@@ -30,12 +30,16 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from clip_state_recognition.core.bank import RecognizerBank, StateResult
+from clip_state_recognition.core.bank import (
+    RecognizerBank,
+    StabilityConfig,
+    StateFilterBank,
+    StateResult,
+    ViewState,
+)
 from clip_state_recognition.core.embedders import ImageEmbedder
-from clip_state_recognition.core.frame_reuse import FrameReuse, ReuseConfig
+from clip_state_recognition.core.preprocess import FrameReuse, ReuseConfig
 from clip_state_recognition.core.image_decode import decode_image_message
-from clip_state_recognition.core.stability import StabilityConfig, StateFilterBank
-from clip_state_recognition.core.view_gate import ViewState
 from clip_state_recognition.errors import ImageDecodeError
 
 
@@ -149,7 +153,7 @@ class ProcessedFrame:
         score_s: Time spent scoring every recognizer and filtering.
         shape: ``(height, width)`` of the decoded frame.
         reused: The frame had not changed since the last embedded one, whose embedding it
-            reused (``core/frame_reuse.py``); ``embed_s`` is then the comparison's time.
+            reused (``core/preprocess.py``); ``embed_s`` is then the comparison's time.
     """
 
     results: tuple[StateResult, ...]

@@ -10,7 +10,7 @@ import torch
 from clip_state_recognition.fixture.encoder_frames import demo_bag_frames, fixture_recognizers
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedding import ClipEmbedder
-from clip_state_recognition.core.frame_reuse import (DEFAULT_THRESHOLD, FrameReuse,
+from clip_state_recognition.core.preprocess import (DEFAULT_REUSE_THRESHOLD, FrameReuse,
                                                      ReuseConfig, thumbnail)
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.errors import ClipStateError
@@ -53,7 +53,7 @@ def test_the_default_threshold_lies_between_sensor_noise_and_a_patrol_step():
     frames = demo_bag_frames().images
     steps = [float(np.mean(np.abs(thumbnail(after) - thumbnail(before))))
              for before, after in zip(frames, frames[1:])]
-    assert noise < 0.2 < DEFAULT_THRESHOLD < 0.5 < min(steps)
+    assert noise < 0.2 < DEFAULT_REUSE_THRESHOLD < 0.5 < min(steps)
 
 
 def test_a_static_camera_with_sensor_noise_reuses_and_publishes_what_it_would_have(

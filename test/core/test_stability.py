@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from clip_state_recognition.core.stability import (StabilityConfig, StateFilter, StateFilterBank,
+from clip_state_recognition.core.bank import (StabilityConfig, StateFilter, StateFilterBank,
                                                   own_config)
 
 

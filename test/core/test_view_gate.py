@@ -13,15 +13,19 @@ import math
 import numpy as np
 
 from clip_state_recognition.bags.labels import parse_labels
-from clip_state_recognition.core.bank import RecognizerBank
+from clip_state_recognition.core.bank import (
+    RecognizerBank,
+    StabilityConfig,
+    StateFilterBank,
+    ViewState,
+    in_view_of,
+)
 from clip_state_recognition.core.recognizer_file import (
     Gate,
     ModelRef,
     Provenance,
     Recognizer,
 )
-from clip_state_recognition.core.stability import StabilityConfig, StateFilterBank
-from clip_state_recognition.core.view_gate import ViewState, in_view_of
 from clip_state_recognition.usecases.scoring import results_table, score_embeddings
 from clip_state_recognition.usecases.view_scoring import score_views
 

@@ -76,7 +76,7 @@ def loop_runs(ros_install, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def stable_offline():
-    from clip_state_recognition.core.stability import StabilityConfig
+    from clip_state_recognition.core.bank import StabilityConfig
 
     from ros_support import evaluate_demo_bag
 

@@ -8,7 +8,7 @@ from std_msgs.msg import Header
 
 from clip_state_recognition.core.bank import StateResult
 from clip_state_recognition.core.runtime_stats import RecognizerSnapshot, StatsSnapshot
-from clip_state_recognition.ros import diagnostics
+from clip_state_recognition.ros import diagnostics, state_publishers
 
 TOPIC = "/head_camera/image_raw"
 NODE = "state_recognizer"
@@ -146,14 +146,14 @@ def test_frame_states_copy_the_header_and_skip_recognizers_without_publishers():
     header = Header(stamp=Time(sec=7, nanosec=11), frame_id="head_camera")
     results = [StateResult("door_open", True, 0.4, 0.3, 0.1),
                StateResult("light_on", False, 0.1, 0.2, -0.1)]
-    array = diagnostics.frame_states(header, results, [False, False], names={"door_open"})
+    array = state_publishers.frame_states(header, results, [False, False], names={"door_open"})
     assert (array.header.stamp.sec, array.header.stamp.nanosec) == (7, 11)
     assert [status.name for status in array.status] == ["door_open"]
     door = array.status[0]
     assert door.message == "false" and door.hardware_id == "head_camera"
     assert values(door) == {"state": "false", "raw_state": "true", "score": "0.4",
                             "threshold": "0.3", "margin": "0.1"}
-    assert len(diagnostics.frame_states(header, results, [True, True]).status) == 2
+    assert len(state_publishers.frame_states(header, results, [True, True]).status) == 2
 
 
 def test_high_transport_loss_warns_with_the_cure_and_busy_skips_do_not():
@@ -229,7 +229,7 @@ def test_several_cameras_report_the_encoder_servers_health_in_the_model_status()
 
 def test_frame_states_of_a_camera_name_it_in_every_status():
     header = Header(stamp=Time(sec=7), frame_id="rear_optical")
-    array = diagnostics.frame_states(header, [StateResult("door_open", True, 0.4, 0.3, 0.1)],
+    array = state_publishers.frame_states(header, [StateResult("door_open", True, 0.4, 0.3, 0.1)],
                                      [True], camera="rear")
     assert array.header.frame_id == "rear_optical"
     assert values(array.status[0])["camera"] == "rear"

@@ -11,7 +11,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from clip_state_recognition.core.model_spec import ModelSpec
-from clip_state_recognition.core.stability import StabilityConfig
+from clip_state_recognition.core.bank import StabilityConfig
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.ros import parameters
 

@@ -18,11 +18,10 @@ from clip_state_recognition.usecases.bag_evaluation import (
     format_accuracy_table,
     score_decisions,
 )
-from clip_state_recognition.core.bank import RecognizerBank
+from clip_state_recognition.core.bank import RecognizerBank, StabilityConfig
 from clip_state_recognition.cli import evaluate
 from clip_state_recognition.bags.labels import parse_labels
 from clip_state_recognition.core.model_spec import ModelRef, ModelSpec
-from clip_state_recognition.core.stability import StabilityConfig
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.core.recognizer_file import (
     Prompt,

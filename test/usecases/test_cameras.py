@@ -9,10 +9,9 @@ import numpy as np
 import pytest
 
 from clip_state_recognition.bags.image_encode import encode_image_fields
-from clip_state_recognition.core.bank import RecognizerBank
+from clip_state_recognition.core.bank import RecognizerBank, StabilityConfig
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.recognizer_file import Provenance, Recognizer
-from clip_state_recognition.core.stability import StabilityConfig
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.usecases.cameras import CameraTopic, parse_camera_topics
 from clip_state_recognition.usecases.scoring import FramePipeline

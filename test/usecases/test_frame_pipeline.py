@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 from clip_state_recognition.bags.image_encode import encode_compressed_fields, encode_image_fields
-from clip_state_recognition.core.bank import RecognizerBank, StateResult
+from clip_state_recognition.core.bank import (
+    RecognizerBank,
+    StabilityConfig,
+    StateFilterBank,
+    StateResult,
+)
 from clip_state_recognition.usecases.scoring import (
     FramePipeline,
     RateLimiter,
@@ -25,7 +30,6 @@ from clip_state_recognition.core.runtime_stats import (
     RuntimeStats,
     SequenceGaps,
 )
-from clip_state_recognition.core.stability import StabilityConfig, StateFilterBank
 
 REF = ModelRef("fake", None, None)
 

@@ -17,10 +17,9 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from clip_state_recognition.core.bank import RecognizerBank
+from clip_state_recognition.core.bank import RecognizerBank, StabilityConfig
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.recognizer_file import Provenance, Recognizer
-from clip_state_recognition.core.stability import StabilityConfig
 from clip_state_recognition.usecases.scoring import FramePipeline
 
 REF = ModelRef("fake", None, None)
