@@ -10,7 +10,7 @@ parameter table itself is :data:`~clip_state_recognition.ros.parameters.PARAMETE
 
 A managed (``rclpy.lifecycle``) node. Unconfigured it serves its parameters, ``~/reload``
 and ``~/recognize`` (both refusing with what to do) and ``/diagnostics``; ``configure`` fills
-the :mod:`~clip_state_recognition.ros.recognition_slot` (model, recognizers, state
+the :class:`~clip_state_recognition.ros.recognition.RecognitionSlot` (model, recognizers, state
 publishers); ``activate`` subscribes the camera and starts the inference thread;
 ``deactivate`` stops both (the state topics keep their latched values); ``cleanup`` frees the
 model and the state publishers; ``shutdown`` ends the process with status 0. With
@@ -18,18 +18,18 @@ model and the state publishers; ``shutdown`` ends the process with status 0. Wit
 would; :mod:`~clip_state_recognition.ros.node_main` runs it as a process.
 
 A frame's path, for one camera (``image_topic``) or several (``image_topics``) alike: the
-inference thread (:mod:`~clip_state_recognition.ros.inference_loop`) takes the newest image of
-every camera from :mod:`~clip_state_recognition.ros.frame_source` whenever it is free (every
-frame while it keeps up, else the newest; the topic's type and reliability followed;
-``max_rate_hz`` applied per camera); :mod:`~clip_state_recognition.usecases.scoring` decodes
-them, embeds them in one pass, scores every recognizer with one matrix product and applies
-each camera's stability filters; :mod:`~clip_state_recognition.ros.state_publishers`
-publishes ``/state/<name>`` (several cameras: ``/state/<camera>/<name>``) and ``~/states``.
-The executor serves services, parameters and timers only;
+inference thread (:class:`~clip_state_recognition.ros.recognition.InferenceLoop`) takes the
+newest image of every camera from :mod:`~clip_state_recognition.ros.frame_source` whenever it
+is free (every frame while it keeps up, else the newest; the topic's type and reliability
+followed; ``max_rate_hz`` applied per camera); :mod:`~clip_state_recognition.usecases.scoring`
+decodes them, embeds them in one pass, scores every recognizer with one matrix product and
+applies each camera's stability filters; :mod:`~clip_state_recognition.ros.state_publishers`
+publishes ``/state/<name>`` (several cameras: ``/state/<camera>/<name>``) and ``~/states``. The
+executor serves services, parameters and timers only;
 :mod:`~clip_state_recognition.ros.diagnostics` builds ``/diagnostics``. The encoder
 (``backend``, local or ``triton``) is chosen by
-:mod:`~clip_state_recognition.usecases.encoder_setup`; a Triton server that is down is
-retried by :mod:`~clip_state_recognition.ros.remote_encoder`.
+:mod:`~clip_state_recognition.usecases.encoder_setup`; a Triton server that is down is retried
+by :mod:`~clip_state_recognition.ros.remote_encoder`.
 """
 
 from __future__ import annotations
@@ -50,8 +50,7 @@ from clip_state_recognition.ros import diagnostics, parameters
 from clip_state_recognition.ros.fault_reports import FaultReporter
 from clip_state_recognition.ros.frame_source import FrameSource
 from clip_state_recognition.ros.state_publishers import FrameWaiters
-from clip_state_recognition.ros.inference_loop import InferenceLoop
-from clip_state_recognition.ros.recognition_slot import RecognitionSlot
+from clip_state_recognition.ros.recognition import InferenceLoop, RecognitionSlot
 from clip_state_recognition.usecases.encoder_setup import check_options
 
 NODE_NAME = "state_recognizer"

@@ -11,7 +11,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-MODULES = ("clip_state_recognition.ros.node_main", "clip_state_recognition.ros.recognition_slot",
+MODULES = ("clip_state_recognition.ros.node_main", "clip_state_recognition.ros.recognition",
            "clip_state_recognition.usecases.encoder_setup",
            "clip_state_recognition.usecases.prepared_encoder",
            "clip_state_recognition.core.encoders.bundle")
