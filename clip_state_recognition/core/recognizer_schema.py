@@ -179,8 +179,55 @@ def _provenance_values(raw: Mapping[str, Any]) -> dict[str, Any]:
     }
 
 
+class _WeightedPrompts:
+    """What a recognizer and its view gate share: prompts, a threshold and their provenance."""
+
+    prompts: tuple[Prompt, ...]
+    threshold: float
+    provenance: Provenance
+
+    def _check_weighted_prompts(self) -> None:
+        """Check the threshold, provenance and prompts; keep the threshold as a float and the
+        prompts as a tuple.
+
+        Raises:
+            FieldInvalid: naming the first field that is invalid.
+        """
+        object.__setattr__(self, "threshold", check_float(self.threshold, "threshold"))
+        if not isinstance(self.provenance, Provenance):
+            raise FieldInvalid("provenance",
+                               f"must be a Provenance, got {type_name(self.provenance)}")
+        prompts = tuple(self.prompts)
+        for index, prompt in enumerate(prompts):
+            if not isinstance(prompt, Prompt):
+                raise FieldInvalid(f"prompts[{index}]",
+                                   f"must be a Prompt, got {type_name(prompt)}")
+        _check_prompt_list(prompts)
+        object.__setattr__(self, "prompts", prompts)
+
+    @property
+    def texts(self) -> tuple[str, ...]:
+        """The prompt texts, in order."""
+        return tuple(prompt.text for prompt in self.prompts)
+
+    @property
+    def polarity(self) -> NDArray[np.int64]:
+        """The prompt polarities (+1/-1) as an int vector."""
+        return np.array([prompt.polarity for prompt in self.prompts], dtype=np.int64)
+
+    @property
+    def weights(self) -> NDArray[np.float64]:
+        """The prompt weights as a float vector."""
+        return np.array([prompt.weight for prompt in self.prompts], dtype=np.float64)
+
+    @property
+    def fitted(self) -> bool:
+        """Whether weights and threshold were fitted (``provenance.fitted``)."""
+        return self.provenance.fitted
+
+
 @dataclass(frozen=True)
-class Gate:
+class Gate(_WeightedPrompts):
     """Whether a recognizer's object is in view: its *view gate* (schema version 2).
 
     The same method as the state (METHOD.md section 2): the object is in view when
@@ -199,19 +246,9 @@ class Gate:
 
     def __post_init__(self) -> None:
         try:
-            object.__setattr__(self, "threshold", check_float(self.threshold, "threshold"))
-            if not isinstance(self.provenance, Provenance):
-                raise FieldInvalid("provenance",
-                                   f"must be a Provenance, got {type_name(self.provenance)}")
-            prompts = tuple(self.prompts)
-            for index, prompt in enumerate(prompts):
-                if not isinstance(prompt, Prompt):
-                    raise FieldInvalid(f"prompts[{index}]",
-                                       f"must be a Prompt, got {type_name(prompt)}")
-            _check_prompt_list(prompts)
+            self._check_weighted_prompts()
         except FieldInvalid as error:
             raise error.within("gate") from None
-        object.__setattr__(self, "prompts", prompts)
 
     @classmethod
     def from_arrays(cls, *, texts: Sequence[str], polarity: ArrayLike, weights: ArrayLike,
@@ -220,20 +257,6 @@ class Gate:
         return cls(prompts=_prompts_from_arrays(texts, polarity, weights),
                    threshold=float(threshold), provenance=provenance)
 
-    @property
-    def texts(self) -> tuple[str, ...]:
-        """The prompt texts, in order."""
-        return tuple(prompt.text for prompt in self.prompts)
-
-    @property
-    def weights(self) -> NDArray[np.float64]:
-        """The prompt weights as a float vector."""
-        return np.array([prompt.weight for prompt in self.prompts], dtype=np.float64)
-
-    @property
-    def fitted(self) -> bool:
-        """Whether the gate was fitted (``provenance.fitted``)."""
-        return self.provenance.fitted
 
 
 def _prompts_from_arrays(texts: Sequence[str], polarity: ArrayLike, weights: ArrayLike
@@ -250,7 +273,7 @@ def _prompts_from_arrays(texts: Sequence[str], polarity: ArrayLike, weights: Arr
 
 
 @dataclass(frozen=True)
-class Recognizer:
+class Recognizer(_WeightedPrompts):
     """A binary state recognizer: prompts, weights, threshold and the model it is valid for.
 
     The state is true when its score ``e`` exceeds ``threshold`` (METHOD.md section 2; scored
@@ -284,18 +307,9 @@ class Recognizer:
             check_version(self.version)
             _check_name(self.name, "name")
             check_str(self.description, "description", allow_empty=True)
-            object.__setattr__(self, "threshold", check_float(self.threshold, "threshold"))
             if not isinstance(self.model, ModelRef):
                 raise FieldInvalid("model", f"must be a ModelRef, got {type_name(self.model)}")
-            if not isinstance(self.provenance, Provenance):
-                raise FieldInvalid("provenance",
-                                   f"must be a Provenance, got {type_name(self.provenance)}")
-            prompts = tuple(self.prompts)
-            for index, prompt in enumerate(prompts):
-                if not isinstance(prompt, Prompt):
-                    raise FieldInvalid(f"prompts[{index}]",
-                                       f"must be a Prompt, got {type_name(prompt)}")
-            _check_prompt_list(prompts)
+            self._check_weighted_prompts()
             if self.gate is not None:
                 if not isinstance(self.gate, Gate):
                     raise FieldInvalid("gate", f"must be a Gate, got {type_name(self.gate)}")
@@ -304,7 +318,6 @@ class Recognizer:
                                        "'version: 2'")
         except FieldInvalid as error:
             raise error.within(path=self.source) from None
-        object.__setattr__(self, "prompts", prompts)
 
     @classmethod
     def from_arrays(
@@ -328,25 +341,6 @@ class Recognizer:
         return cls(name=name, description=description, prompts=prompts,
                    threshold=float(threshold), model=model, provenance=provenance)
 
-    @property
-    def texts(self) -> tuple[str, ...]:
-        """The prompt texts, in order."""
-        return tuple(prompt.text for prompt in self.prompts)
-
-    @property
-    def polarity(self) -> NDArray[np.int64]:
-        """The prompt polarities (+1/-1) as an int vector."""
-        return np.array([prompt.polarity for prompt in self.prompts], dtype=np.int64)
-
-    @property
-    def weights(self) -> NDArray[np.float64]:
-        """The prompt weights as a float vector."""
-        return np.array([prompt.weight for prompt in self.prompts], dtype=np.float64)
-
-    @property
-    def fitted(self) -> bool:
-        """Whether weights and threshold were fitted (``provenance.fitted``)."""
-        return self.provenance.fitted
 
 
 def _check_prompt_list(prompts: Sequence[Prompt]) -> None:
