@@ -30,6 +30,18 @@ def as_labels(labels: ArrayLike) -> NDArray[np.int64]:
     return array.astype(np.int64)
 
 
+def check_kind(kind: str) -> None:
+    """Raise :class:`OptimizationError` unless ``kind`` is one of :data:`FITNESS_KINDS`."""
+    if kind not in FITNESS_KINDS:
+        raise OptimizationError(f"unknown fitness '{kind}': use one of {FITNESS_KINDS}")
+
+
+def check_finite(values: NDArray[np.float64], what: str) -> None:
+    """Raise :class:`OptimizationError` naming ``what`` if ``values`` hold NaN or infinity."""
+    if not np.all(np.isfinite(values)):
+        raise OptimizationError(f"{what} contain NaN or infinity")
+
+
 def scores(a: ArrayLike, w: ArrayLike) -> NDArray[np.float64]:
     """Weighted-sum scores ``e^t = sum_i w_i a_i^t / sum_i |w_i|`` (METHOD.md section 2).
 
@@ -79,8 +91,7 @@ def calc_threshold(e: ArrayLike, labels: ArrayLike) -> float:
     if score_vector.shape != label_vector.shape:
         raise OptimizationError(
             f"scores {score_vector.shape} and labels {label_vector.shape} differ in length")
-    if not np.all(np.isfinite(score_vector)):
-        raise OptimizationError("scores contain NaN or infinity")
+    check_finite(score_vector, "scores")
     order = np.argsort(-score_vector, kind="stable")
     sorted_scores = score_vector[order]
     running = np.cumsum(label_vector[order])
@@ -116,8 +127,7 @@ def fitness_from_scores(
     alpha3: float = 1e-5,
 ) -> float:
     """E1/E2/E3 of METHOD.md section 5 for already computed scores ``e``."""
-    if kind not in FITNESS_KINDS:
-        raise OptimizationError(f"unknown fitness '{kind}': use one of {FITNESS_KINDS}")
+    check_kind(kind)
     label_vector = as_labels(labels)
     score_vector = np.asarray(e, dtype=np.float64)
     margin = score_vector - calc_threshold(score_vector, label_vector)

@@ -30,6 +30,8 @@ from clip_state_recognition.core.method import (
     FitnessKind,
     as_labels,
     calc_threshold,
+    check_finite,
+    check_kind,
     fitness,
     scores,
 )
@@ -38,8 +40,6 @@ from clip_state_recognition.offline.optimizer.lp_step import _lp_step
 from clip_state_recognition.offline.optimizer.population import (
     SAFE_MARGIN,
     _population_fitness,
-    check_finite,
-    check_kind,
 )
 
 __all__ = ["FastConfig", "FastResult", "auto_islands", "optimize_fast"]

@@ -9,9 +9,6 @@ and 5).
 - :func:`population_fitness` -- E1/E2/E3 for every individual; E1 equals
   :func:`clip_state_recognition.core.method.fitness` exactly, E2/E3 to within the rounding of a
   different summation order (a few units in the last place).
-
-The input checks live here once (:func:`check_kind`, :func:`check_finite`) and serve
-:mod:`.fast` too.
 """
 
 from __future__ import annotations
@@ -21,17 +18,16 @@ from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.errors import OptimizationError
 from clip_state_recognition.core.method import (
-    FITNESS_KINDS,
     WORST_FITNESS,
     FitnessKind,
     as_labels,
+    check_finite,
+    check_kind,
 )
 
 __all__ = [
     "EDGE_STEP_FALLBACK",
     "SAFE_MARGIN",
-    "check_finite",
-    "check_kind",
     "population_fitness",
     "population_fitness_from_scores",
     "population_scores",
@@ -45,18 +41,6 @@ SAFE_MARGIN = 1e-9
 """Inside the optimiser an image counts as correct only if its margin exceeds this fraction
 of the score range, so that E2's knife-edge optima (an image about to cross the threshold)
 keep their E1 when the reference recomputes the fitness with other rounding."""
-
-
-def check_kind(kind: str) -> None:
-    """Raise :class:`OptimizationError` unless ``kind`` is one of :data:`FITNESS_KINDS`."""
-    if kind not in FITNESS_KINDS:
-        raise OptimizationError(f"unknown fitness '{kind}': use one of {FITNESS_KINDS}")
-
-
-def check_finite(values: NDArray[np.float64], what: str) -> None:
-    """Raise :class:`OptimizationError` naming ``what`` if ``values`` hold NaN or infinity."""
-    if not np.all(np.isfinite(values)):
-        raise OptimizationError(f"{what} contain NaN or infinity")
 
 
 def population_scores(a: ArrayLike, population: ArrayLike) -> NDArray[np.float64]:
@@ -98,13 +82,19 @@ def population_thresholds(e: ArrayLike, labels: ArrayLike) -> NDArray[np.float64
     Returns:
         Length-P thresholds.
     """
+    return _thresholds(*_checked_scores(e, labels))
+
+
+def _checked_scores(e: ArrayLike, labels: ArrayLike
+                    ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """``P x T`` scores and length-T labels as arrays, checked to match and be finite."""
     label_vector = as_labels(labels)
     score_matrix = np.asarray(e, dtype=np.float64)
     if score_matrix.ndim != 2 or score_matrix.shape[1] != label_vector.size:
         raise OptimizationError(
             f"scores {score_matrix.shape} and labels {label_vector.shape} do not match (P x T)")
     check_finite(score_matrix, "scores")
-    return _thresholds(score_matrix, label_vector)
+    return score_matrix, label_vector
 
 
 def _thresholds(score_matrix: NDArray[np.float64],
@@ -176,13 +166,7 @@ def population_fitness_from_scores(
         Length-P fitness values, as :func:`method.fitness_from_scores` row by row.
     """
     check_kind(kind)
-    label_vector = as_labels(labels)
-    score_matrix = np.asarray(e, dtype=np.float64)
-    if score_matrix.ndim != 2 or score_matrix.shape[1] != label_vector.size:
-        raise OptimizationError(
-            f"scores {score_matrix.shape} and labels {label_vector.shape} do not match (P x T)")
-    check_finite(score_matrix, "scores")
-    return _fitness(score_matrix, label_vector, kind, alpha2, alpha3)
+    return _fitness(*_checked_scores(e, labels), kind, alpha2, alpha3)
 
 
 def _fitness(
@@ -225,15 +209,8 @@ def population_fitness(
     alpha2: float = 1.0,
     alpha3: float = 1e-5,
 ) -> NDArray[np.float64]:
-    """Fitness of every individual of ``population`` on similarities ``a``.
-
-    Args:
-        a: ``T x N`` similarities.
-        labels: Length-T labels, +1 or -1.
-        population: ``P x N`` weight vectors.
-        kind: ``"E1"``, ``"E2"`` or ``"E3"``.
-        alpha2: Weight of ``mu`` in E2.
-        alpha3: Weight of ``mu / sigma`` in E3.
+    """Fitness of every individual of ``population`` (``P x N`` weight vectors) on ``T x N``
+    similarities ``a``; the other arguments as :func:`population_fitness_from_scores`.
 
     Returns:
         Length-P fitness values; :data:`method.WORST_FITNESS` for all-zero weights.
