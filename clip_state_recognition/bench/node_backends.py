@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import os
 import statistics
-import subprocess
-import threading
 import time
 from dataclasses import dataclass
 from functools import partial
@@ -28,14 +26,13 @@ from typing import Any
 
 from clip_state_recognition.bench.embedding import photo_like_frame
 from clip_state_recognition.bench.node import INPUT_RATE_HZ, SIZES
-from clip_state_recognition.bench.node_runs import (cpu_seconds, image_message,
-                                                    measure_in_work_folder, model_arguments,
-                                                    resident_mb, start_recognizer_node, stop_nodes,
-                                                    wait_until_subscribed, write_recognizers)
+from clip_state_recognition.bench.node_runs import (NodeFleet, cpu_seconds, image_message,
+                                                    measure_in_work_folder, resident_mb,
+                                                    stop_nodes, wait_until_subscribed,
+                                                    write_recognizers)
 from clip_state_recognition.core.encoders import backend_installed, default_threads
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.model_spec import ModelSpec
-from clip_state_recognition.ros.spinning_node import SpinningNode
 
 CAPPED_SHARE = 0.95
 """A node processing this share of the input rate is limited by its input, not its encoder."""
@@ -84,71 +81,17 @@ def variants(bundle: Path | None) -> list[Variant]:
     return found
 
 
-class _Bench(SpinningNode):
-    """A publisher per node topic and a subscriber to each node's ``~/states``."""
-
-    def __init__(self, count: int) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from sensor_msgs.msg import Image
-
-        super().__init__("bench_backends_publisher")
-        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.lock = threading.Lock()
-        self.publishers = [self.node.create_publisher(Image, f"/bench_{index}/image_raw",
-                                                      reliable) for index in range(count)]
-        self.processed: list[list[float]] = [[] for _ in range(count)]
-        self.diagnostics: list[Any] = []
-        for index in range(count):
-            self.node.create_subscription(DiagnosticArray, f"/bench_node_{index}/states",
-                                          self._states_callback(index), reliable)
-        self.node.create_subscription(DiagnosticArray, "/diagnostics",
-                                      self.diagnostics.append, reliable)
-
-    def _states_callback(self, index: int) -> Any:
-        def on_states(message: Any) -> None:  # counted, not read
-            with self.lock:
-                self.processed[index].append(time.perf_counter())
-
-        return on_states
-
-    def model_values(self, index: int) -> dict[str, str]:
-        for array in reversed(list(self.diagnostics)):
-            for status in array.status:
-                if status.name == f"bench_node_{index}: model":
-                    return {pair.key: pair.value for pair in status.values}
-        return {}
-
-
-def _start(index: int, variant: Variant, spec: ModelSpec, recognizer: Path, *, threads: int,
-           cache: Path, log: Path) -> subprocess.Popen[bytes]:
-    arguments = [*model_arguments(spec, [recognizer]), "-r", f"__node:=bench_node_{index}",
-                 "-p", f"image_topic:=/bench_{index}/image_raw",
-                 "-p", f"threads:={threads}", "-p", f"encoder_cache_dir:={cache}",
-                 "-p", "device:=cpu"]
-    for parameter in variant.parameters:
-        arguments += ["-p", parameter]
-    return start_recognizer_node(arguments, log)
-
-
-def _stream(bench: _Bench, index: int, pid: int, message: Any, *, seconds: float
+def _stream(bench: NodeFleet, index: int, pid: int, message: Any, *, seconds: float
             ) -> tuple[float, float]:
     """Publish to node ``index`` at the input rate; (processed fps, CPU ms per frame)."""
     with bench.lock:
-        first = len(bench.processed[index])
+        first = len(bench.states[index])
     cpu_before = cpu_seconds(pid)
-    period = 1.0 / INPUT_RATE_HZ
-    begin = time.perf_counter()
-    count = 0
-    while time.perf_counter() - begin < seconds:
-        message.header.stamp.sec, message.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
-        bench.publishers[index].publish(message)
-        count += 1
-        time.sleep(max(0.0, begin + count * period - time.perf_counter()))
+    bench.publish_paced(index, [message], rate_hz=INPUT_RATE_HZ, seconds=seconds)
     time.sleep(1.0)
     cpu = cpu_seconds(pid) - cpu_before
     with bench.lock:
-        window = bench.processed[index][first:]
+        window = bench.states[index][first:]
     fps = (len(window) - 1) / (window[-1] - window[0]) if len(window) >= 2 else 0.0
     return fps, (1e3 * cpu / len(window) if window else float("nan"))
 
@@ -179,9 +122,9 @@ def _run(work: Path, *, quick: bool) -> str:
     bundle = _export_bundle(spec, recognizer, work / "bundle", cache) if backend_installed(
         "onnxruntime") else None
     configurations = variants(bundle)
-    bench = _Bench(len(configurations))
-    processes = [_start(index, variant, spec, recognizer, threads=threads, cache=cache,
-                        log=work / f"node_{index}.log")
+    bench = NodeFleet("bench_backends_publisher", "bench", len(configurations))
+    processes = [bench.start_node(index, spec, recognizer, threads=threads, cache=cache,
+                                  parameters=variant.parameters, log=work / f"node_{index}.log")
                  for index, variant in enumerate(configurations)]
     measured = {(label.label, size): _Measured([], []) for label in configurations
                 for size in SIZES}
@@ -206,7 +149,7 @@ def _run(work: Path, *, quick: bool) -> str:
         time.sleep(1.5)
         for index, process in enumerate(processes):
             resident.append(resident_mb(process.pid))
-            values = bench.model_values(index)
+            values = bench.status_values(index, lambda name, _: name.endswith(": model"))
             running.append(f"{values.get('backend', '?')} {values.get('precision', '?')}")
     finally:
         stop_nodes(processes)

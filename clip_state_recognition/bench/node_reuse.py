@@ -16,7 +16,6 @@ transport and rclpy put under any node at that frame size and rate.
 from __future__ import annotations
 
 import os
-import threading
 import time
 from functools import partial
 from pathlib import Path
@@ -25,16 +24,14 @@ from typing import Any
 import numpy as np
 
 from clip_state_recognition.bench.node import INPUT_RATE_HZ, SIZES
-from clip_state_recognition.bench.node_runs import (cpu_seconds, image_message,
-                                                    measure_in_work_folder, model_arguments,
-                                                    start_bare_subscriber,
-                                                    start_recognizer_node, stop_nodes,
+from clip_state_recognition.bench.node_runs import (NodeFleet, cpu_seconds, image_message,
+                                                    measure_in_work_folder,
+                                                    start_bare_subscriber, stop_nodes,
                                                     wait_until_subscribed, write_recognizers)
 from clip_state_recognition.core.encoders import default_threads
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.fixture.families import FAMILIES, render_frame
-from clip_state_recognition.ros.spinning_node import SpinningNode
 
 NOISE_SIGMA = 4.0
 VARIANTS = (("reuse on (defaults)", ()), ("reuse off", ("reuse_threshold:=0.0",)))
@@ -42,42 +39,6 @@ BARE = "bare subscriber"
 START_TIMEOUT_S = 900.0
 MESSAGES_PER_KIND = 12
 """Distinct messages prepared per scene kind and size (published in a cycle)."""
-
-
-class _Bench(SpinningNode):
-    """A publisher per node and a counter of each node's ``~/states`` messages."""
-
-    def __init__(self, count: int) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from sensor_msgs.msg import Image
-
-        super().__init__("bench_reuse_publisher")
-        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.lock = threading.Lock()
-        self.publishers = [self.node.create_publisher(Image, f"/reuse_{index}/image_raw",
-                                                      reliable) for index in range(count)]
-        self.published = [0] * count
-        self.diagnostics: list[Any] = []
-        for index in range(count):
-            self.node.create_subscription(DiagnosticArray, f"/reuse_node_{index}/states",
-                                          partial(self._count, index), reliable)
-        self.node.create_subscription(DiagnosticArray, "/diagnostics",
-                                      self.diagnostics.append, reliable)
-
-    def _count(self, index: int, message: Any) -> None:  # counted, not read
-        with self.lock:
-            self.published[index] += 1
-
-    def counters(self, index: int) -> tuple[int, int]:
-        """The node's latest ``(frames_processed, frames_reused)`` from ``/diagnostics``."""
-        for array in reversed(list(self.diagnostics)):
-            for status in array.status:
-                if status.name.startswith(f"reuse_node_{index}:") and any(
-                        pair.key == "frames_reused" for pair in status.values):
-                    values = {pair.key: pair.value for pair in status.values}
-                    return int(values["frames_processed"]), int(values["frames_reused"])
-        return 0, 0
 
 
 def _messages(height: int, width: int, *, static: bool) -> list[Any]:
@@ -93,27 +54,26 @@ def _messages(height: int, width: int, *, static: bool) -> list[Any]:
     return frames
 
 
-def _stream(bench: _Bench, index: int, pid: int, messages: list[Any], *, seconds: float
+def _counters(bench: NodeFleet, index: int) -> tuple[int, int]:
+    """Node ``index``'s latest ``(frames_processed, frames_reused)`` from ``/diagnostics``."""
+    values = bench.status_values(index, lambda _, values: "frames_reused" in values)
+    return int(values.get("frames_processed", 0)), int(values.get("frames_reused", 0))
+
+
+def _stream(bench: NodeFleet, index: int, pid: int, messages: list[Any], *, seconds: float
             ) -> tuple[float, float, float]:
     """(CPU-seconds per second, published states per second, reused share) of one stream."""
     time.sleep(2.5)  # a /diagnostics period, so the counters read before are current
-    processed_before, reused_before = bench.counters(index)
+    processed_before, reused_before = _counters(bench, index)
     with bench.lock:
-        published_before = bench.published[index]
-    cpu_before, begin = cpu_seconds(pid), time.perf_counter()
-    period, count = 1.0 / INPUT_RATE_HZ, 0
-    while time.perf_counter() - begin < seconds:
-        message = messages[count % len(messages)]
-        message.header.stamp.sec, message.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
-        bench.publishers[index].publish(message)
-        count += 1
-        time.sleep(max(0.0, begin + count * period - time.perf_counter()))
-    elapsed = time.perf_counter() - begin
+        published_before = len(bench.states[index])
+    cpu_before = cpu_seconds(pid)
+    elapsed = bench.publish_paced(index, messages, rate_hz=INPUT_RATE_HZ, seconds=seconds)
     cpu = cpu_seconds(pid) - cpu_before
     time.sleep(2.5)
-    processed_after, reused_after = bench.counters(index)
+    processed_after, reused_after = _counters(bench, index)
     with bench.lock:
-        published = bench.published[index] - published_before
+        published = len(bench.states[index]) - published_before
     processed = max(processed_after - processed_before, 1)
     return cpu / elapsed, published / elapsed, (reused_after - reused_before) / processed
 
@@ -130,17 +90,12 @@ def _run(work: Path, *, quick: bool) -> str:
     spec = ModelSpec(name="ViT-B-32", pretrained=None)
     cache = Path(os.environ.get("CLIP_STATE_CACHE_DIR") or work / "cache")
     recognizer = write_recognizers(work / "one", spec, 1)[0]
-    bench = _Bench(len(VARIANTS) + 1)
-    processes = []
-    for index, (_, extra) in enumerate(VARIANTS):
-        arguments = [*model_arguments(spec, [recognizer]), "-r", f"__node:=reuse_node_{index}",
-                     "-p", f"image_topic:=/reuse_{index}/image_raw", "-p", f"threads:={threads}",
-                     "-p", f"encoder_cache_dir:={cache}", "-p", "device:=cpu",
-                     "-p", "reuse_threshold:=0.4"]
-        for parameter in extra:
-            arguments += ["-p", parameter]
-        processes.append(start_recognizer_node(arguments, work / f"node_{index}.log"))
-    processes.append(start_bare_subscriber(f"/reuse_{len(VARIANTS)}/image_raw",
+    bench = NodeFleet("bench_reuse_publisher", "reuse", len(VARIANTS) + 1)
+    processes = [bench.start_node(index, spec, recognizer, threads=threads, cache=cache,
+                                  parameters=("reuse_threshold:=0.4", *extra),
+                                  log=work / f"node_{index}.log")
+                 for index, (_, extra) in enumerate(VARIANTS)]
+    processes.append(start_bare_subscriber(bench.image_topic(len(VARIANTS)),
                                            work / f"node_{len(VARIANTS)}.log"))
     labels = [label for label, _ in VARIANTS] + [BARE]
     rows = []

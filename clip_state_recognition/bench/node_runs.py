@@ -1,10 +1,11 @@
 """What the node benchmarks share: the nodes they start and this process's rclpy side.
 
-The ``node``, ``node_backends`` and ``cameras`` sections start ``state_recognizer`` processes
-from this source tree (``python -m``, this checkout first on ``PYTHONPATH``) on a DDS domain
-of their own, limited to this host, with the package's ``config/fastdds_large_shm.xml``
-profile (whole frames through shared memory), and publish frames to them from a
-:class:`~clip_state_recognition.ros.spinning_node.SpinningNode`.
+The ``node``, ``node_backends``, ``node_reuse`` and ``cameras`` sections start
+``state_recognizer`` processes from this source tree (``python -m``, this checkout first on
+``PYTHONPATH``) on a DDS domain of their own, limited to this host, with the package's
+``config/fastdds_large_shm.xml`` profile (whole frames through shared memory), and publish
+frames to them from a :class:`~clip_state_recognition.ros.spinning_node.SpinningNode`
+(:class:`NodeFleet` where they feed several nodes). Importing this module loads no ROS.
 """
 
 from __future__ import annotations
@@ -14,8 +15,10 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -126,6 +129,95 @@ def start_bare_subscriber(topic: str, log: Path) -> subprocess.Popen[bytes]:
     with open(log, "wb") as output:
         return subprocess.Popen([sys.executable, "-c", code], env=env, stdout=output,
                                 stderr=subprocess.STDOUT)
+
+
+class NodeFleet:
+    """This process's side of ``count`` nodes ``<prefix>_node_<i>``, all with reliable QoS: a
+    publisher to each one's ``/<prefix>_<i>/image_raw``, the arrival times of each one's
+    ``~/states`` messages (counted, not read) and every ``/diagnostics`` array.
+
+    Attributes:
+        node: The spinning rclpy node the publishers and subscriptions are on.
+        lock: Guards :attr:`states`.
+        publishers: One image publisher per node.
+        states: Per node, the ``time.perf_counter()`` of each ``~/states`` message.
+        diagnostics: Every ``DiagnosticArray`` received, oldest first.
+    """
+
+    def __init__(self, name: str, prefix: str, count: int) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import Image
+
+        from clip_state_recognition.ros.spinning_node import SpinningNode
+
+        self._spinning = SpinningNode(name)
+        self.node = self._spinning.node
+        self.prefix = prefix
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.lock = threading.Lock()
+        self.publishers = [self.node.create_publisher(Image, self.image_topic(index), reliable)
+                           for index in range(count)]
+        self.states: list[list[float]] = [[] for _ in range(count)]
+        self.diagnostics: list[Any] = []
+        for index in range(count):
+            self.node.create_subscription(DiagnosticArray, f"/{prefix}_node_{index}/states",
+                                          partial(self._on_states, index), reliable)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics",
+                                      self.diagnostics.append, reliable)
+
+    def _on_states(self, index: int, message: Any) -> None:
+        with self.lock:
+            self.states[index].append(time.perf_counter())
+
+    def image_topic(self, index: int) -> str:
+        """The image topic of node ``index``."""
+        return f"/{self.prefix}_{index}/image_raw"
+
+    def start_node(self, index: int, spec: ModelSpec, recognizer: Path, *, threads: int,
+                   cache: Path, parameters: Sequence[str], log: Path
+                   ) -> subprocess.Popen[bytes]:
+        """Start node ``index`` on CPU with ``recognizer``, ``threads``, the encoder cache
+        ``cache`` and the extra ``name:=value`` ``parameters``; its output goes to ``log``."""
+        arguments = [*model_arguments(spec, [recognizer]), "-r",
+                     f"__node:={self.prefix}_node_{index}",
+                     "-p", f"image_topic:={self.image_topic(index)}", "-p", f"threads:={threads}",
+                     "-p", f"encoder_cache_dir:={cache}", "-p", "device:=cpu"]
+        for parameter in parameters:
+            arguments += ["-p", parameter]
+        return start_recognizer_node(arguments, log)
+
+    def status_values(self, index: int, wanted: Callable[[str, Mapping[str, str]], bool]
+                      ) -> dict[str, str]:
+        """The key-values of node ``index``'s latest ``/diagnostics`` status that ``wanted``
+        accepts (given the status name and its key-values); ``{}`` if none."""
+        for array in reversed(list(self.diagnostics)):
+            for status in array.status:
+                if status.name.startswith(f"{self.prefix}_node_{index}:"):
+                    values = {pair.key: pair.value for pair in status.values}
+                    if wanted(status.name, values):
+                        return values
+        return {}
+
+    def publish_paced(self, index: int, messages: Sequence[Any], *, rate_hz: float,
+                      seconds: float) -> float:
+        """Publish ``messages`` in a cycle to node ``index`` at ``rate_hz`` for ``seconds``,
+        each stamped with the time it is sent; the seconds the stream took."""
+        period = 1.0 / rate_hz
+        begin = time.perf_counter()
+        count = 0
+        while time.perf_counter() - begin < seconds:
+            message = messages[count % len(messages)]
+            message.header.stamp.sec, message.header.stamp.nanosec = divmod(time.time_ns(),
+                                                                            10**9)
+            self.publishers[index].publish(message)
+            count += 1
+            time.sleep(max(0.0, begin + count * period - time.perf_counter()))
+        return time.perf_counter() - begin
+
+    def close(self) -> None:
+        """Destroy the node and shut its context down."""
+        self._spinning.close()
 
 
 def take_and_drop(topic: str) -> None:
