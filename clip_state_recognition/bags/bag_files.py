@@ -253,13 +253,8 @@ def iter_image_messages(path: str | Path, *, topic: str | None = None,
     The messages are rosbags dataclasses with the fields of ``sensor_msgs/Image``
     (``header, height, width, encoding, is_bigendian, step, data``) or
     ``sensor_msgs/CompressedImage`` (``header, format, data``), which
-    :mod:`clip_state_recognition.core.image_decode` decodes.
-
-    Args:
-        path: The bag folder, or its ``.mcap`` / ``.db3`` file.
-        topic: Only this topic; ``None`` for every image topic.
-        start_ns: Only messages received at or after this bag time (ns).
-        stop_ns: Only messages received before this bag time (ns).
+    :mod:`clip_state_recognition.core.image_decode` decodes. The arguments are those of
+    :func:`iter_raw_image_messages`.
 
     Yields:
         ``(timestamp_ns, topic, message)``, the timestamp being the bag's receive time.

@@ -27,7 +27,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from clip_state_recognition.cli.model_options import add_model_arguments, model_spec_from_args
+from clip_state_recognition.cli.model_options import (add_encoder_arguments, add_model_arguments,
+                                                     model_spec_from_args)
 from clip_state_recognition.core.encoders import (BACKEND_PRECISIONS, EXPORTED_BACKENDS,
                                                   backend_installed)
 
@@ -50,11 +51,7 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
                         default=None, metavar="PRECISION",
                         help="precisions (default: every one the backend has; bf16 only "
                         "where the CPU has it)")
-    parser.add_argument("--threads", type=int, default=None, metavar="N",
-                        help="threads for the parity runs (default half the cores)")
-    parser.add_argument("--cache-dir", type=Path, default=None, metavar="DIR",
-                        help="encoder cache root (default $CLIP_STATE_CACHE_DIR or "
-                        "$XDG_CACHE_HOME/clip_state_recognition/encoders)")
+    add_encoder_arguments(parser, backend=False)
     parser.add_argument("--bundle", type=Path, default=None, metavar="DIR",
                         help="write a torch-free bundle (image tower + the recognizers' text "
                         "embeddings) into DIR")

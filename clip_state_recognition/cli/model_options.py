@@ -67,13 +67,15 @@ def add_model_arguments(parser: argparse.ArgumentParser, *, devices: bool = True
         add_encoder_arguments(parser)
 
 
-def add_encoder_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--backend``, ``--threads`` and ``--cache-dir`` (the image encoder's options)."""
+def add_encoder_arguments(parser: argparse.ArgumentParser, *, backend: bool = True) -> None:
+    """Add ``--backend`` (unless ``backend`` is false), ``--threads`` and ``--cache-dir`` (the
+    image encoder's options)."""
     group = parser.add_argument_group("image encoder")
-    group.add_argument("--backend", choices=BACKEND_CHOICES, default=DEFAULT_BACKEND,
-                       help=f"image-encoder backend (default {DEFAULT_BACKEND}: the fastest "
-                       "installed one that matches torch fp32 at start-up, torch on CUDA; text "
-                       "stays on torch)")
+    if backend:
+        group.add_argument("--backend", choices=BACKEND_CHOICES, default=DEFAULT_BACKEND,
+                           help=f"image-encoder backend (default {DEFAULT_BACKEND}: the fastest "
+                           "installed one that matches torch fp32 at start-up, torch on CUDA; "
+                           "text stays on torch)")
     group.add_argument("--threads", type=int, default=None, metavar="N",
                        help="encoder threads (torch set_num_threads, ONNX Runtime intra-op, "
                        "OpenVINO INFERENCE_NUM_THREADS; default half the cores, at least 1)")
