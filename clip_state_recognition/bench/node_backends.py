@@ -26,11 +26,11 @@ from typing import Any
 
 from clip_state_recognition.bench.embedding import photo_like_frame
 from clip_state_recognition.bench.node import INPUT_RATE_HZ, SIZES
-from clip_state_recognition.bench.node_runs import (NodeFleet, cpu_seconds, image_message,
-                                                    measure_in_work_folder, resident_mb,
-                                                    stop_nodes, wait_until_subscribed,
-                                                    write_recognizers)
-from clip_state_recognition.core.encoders import backend_installed, default_threads
+from clip_state_recognition.bench.node_runs import (NodeFleet, cpu_seconds, fleet_inputs,
+                                                    image_message, measure_in_work_folder,
+                                                    resident_mb, stop_nodes,
+                                                    wait_until_subscribed)
+from clip_state_recognition.core.encoders import backend_installed
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.model_spec import ModelSpec
 
@@ -115,10 +115,7 @@ def run(*, quick: bool) -> str:
 def _run(work: Path, *, quick: bool) -> str:
     seconds = 6.0 if quick else 16.0
     rounds = 2 if quick else 3
-    threads = int(os.environ.get("CLIP_STATE_BENCH_THREADS", "0") or 0) or default_threads()
-    spec = ModelSpec(name="ViT-B-32", pretrained=None)
-    cache = Path(os.environ.get("CLIP_STATE_CACHE_DIR") or work / "cache")
-    recognizer = write_recognizers(work / "one", spec, 1)[0]
+    threads, spec, cache, recognizer = fleet_inputs(work)
     bundle = _export_bundle(spec, recognizer, work / "bundle", cache) if backend_installed(
         "onnxruntime") else None
     configurations = variants(bundle)

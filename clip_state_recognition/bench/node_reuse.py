@@ -15,7 +15,6 @@ transport and rclpy put under any node at that frame size and rate.
 
 from __future__ import annotations
 
-import os
 import time
 from functools import partial
 from pathlib import Path
@@ -24,13 +23,11 @@ from typing import Any
 import numpy as np
 
 from clip_state_recognition.bench.node import INPUT_RATE_HZ, SIZES
-from clip_state_recognition.bench.node_runs import (NodeFleet, cpu_seconds, image_message,
-                                                    measure_in_work_folder,
+from clip_state_recognition.bench.node_runs import (NodeFleet, cpu_seconds, fleet_inputs,
+                                                    image_message, measure_in_work_folder,
                                                     start_bare_subscriber, stop_nodes,
-                                                    wait_until_subscribed, write_recognizers)
-from clip_state_recognition.core.encoders import default_threads
+                                                    wait_until_subscribed)
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
-from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.fixture.families import FAMILIES, render_frame
 
 NOISE_SIGMA = 4.0
@@ -86,10 +83,7 @@ def run(*, quick: bool) -> str:
 def _run(work: Path, *, quick: bool) -> str:
     seconds = 6.0 if quick else 12.0
     rounds = 1 if quick else 2
-    threads = int(os.environ.get("CLIP_STATE_BENCH_THREADS", "0") or 0) or default_threads()
-    spec = ModelSpec(name="ViT-B-32", pretrained=None)
-    cache = Path(os.environ.get("CLIP_STATE_CACHE_DIR") or work / "cache")
-    recognizer = write_recognizers(work / "one", spec, 1)[0]
+    threads, spec, cache, recognizer = fleet_inputs(work)
     bench = NodeFleet("bench_reuse_publisher", "reuse", len(VARIANTS) + 1)
     processes = [bench.start_node(index, spec, recognizer, threads=threads, cache=cache,
                                   parameters=("reuse_threshold:=0.4", *extra),

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from clip_state_recognition.bags.image_encode import encode_image_fields
+from clip_state_recognition.core.encoders import default_threads
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import load_recognizers, save_recognizer
 
@@ -79,6 +80,15 @@ def write_recognizers(folder: Path, spec: ModelSpec, count: int) -> list[Path]:
         save_recognizer(recognizer, path)
         paths.append(path)
     return paths
+
+
+def fleet_inputs(work: Path) -> tuple[int, ModelSpec, Path, Path]:
+    """``(threads, spec, cache, recognizer)``: ``$CLIP_STATE_BENCH_THREADS`` (or half the cores),
+    ViT-B-32 (random weights), ``$CLIP_STATE_CACHE_DIR`` (or ``work/cache``), one recognizer."""
+    threads = int(os.environ.get("CLIP_STATE_BENCH_THREADS", "0") or 0) or default_threads()
+    spec = ModelSpec(name="ViT-B-32", pretrained=None)
+    cache = Path(os.environ.get("CLIP_STATE_CACHE_DIR") or work / "cache")
+    return threads, spec, cache, write_recognizers(work / "one", spec, 1)[0]
 
 
 def model_arguments(spec: ModelSpec, recognizers: Sequence[Path]) -> list[str]:
