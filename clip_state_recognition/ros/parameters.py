@@ -90,7 +90,8 @@ def descriptor(description: str, *, read_only: bool = False,
 
     Args:
         description: What ``ros2 param describe`` shows.
-        read_only: The value is fixed at start-up.
+        read_only: The value is fixed at start-up (the description then ends with
+            :data:`RESTART`).
         float_range: Inclusive bounds of a number parameter (checked by :func:`check_number`,
             since such parameters are dynamically typed).
         int_range: Inclusive bounds of an integer parameter (checked by rclpy).
@@ -98,7 +99,8 @@ def descriptor(description: str, *, read_only: bool = False,
         dynamic_typing: Any type is accepted (a list parameter whose default is empty, which
             rclpy would otherwise type as a byte array).
     """
-    result = ParameterDescriptor(description=description, read_only=read_only,
+    result = ParameterDescriptor(description=description + (RESTART if read_only else ""),
+                                 read_only=read_only,
                                  additional_constraints=constraints,
                                  dynamic_typing=dynamic_typing)
     if float_range is not None:
@@ -116,86 +118,86 @@ def descriptor(description: str, *, read_only: bool = False,
 PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
     ("image_topic", DEFAULT_IMAGE_TOPIC, descriptor(
         "Camera topic (sensor_msgs/Image, or CompressedImage, see 'compressed'); relative "
-        "names resolve in the node's namespace, remap 'image' to your camera." + RESTART,
+        "names resolve in the node's namespace, remap 'image' to your camera.",
         read_only=True)),
     ("image_topics", [], descriptor(
         "Several cameras in one node, their newest frames embedded in one forward pass: a "
         "list of 'camera:topic' or 'topic' entries (camera: the topic's first segment, "
         "'/front/image_raw' is front). States then go to <state_prefix>/<camera>/<name>, "
         "each camera with its own stability filters and /diagnostics input status; "
-        "image_topic is ignored. Empty (the default): the one camera of image_topic."
-        + RESTART, read_only=True, dynamic_typing=True,
+        "image_topic is ignored. Empty (the default): the one camera of image_topic.",
+        read_only=True, dynamic_typing=True,
         constraints="a list of strings, 'camera:topic' or 'topic'; camera names distinct "
         "(letters, digits, _)")),
     ("compressed", False, descriptor(
         "Subscribe sensor_msgs/CompressedImage (JPEG/PNG). When false, a topic named "
-        "'.../compressed' or advertised only as CompressedImage is also taken as compressed."
-        + RESTART, read_only=True)),
+        "'.../compressed' or advertised only as CompressedImage is also taken as compressed.",
+        read_only=True)),
     ("image_reliability", "best_available", descriptor(
         "Image QoS reliability (history keep-last 1, volatile): best_available takes the "
         "publishers' (reliable when all are reliable, re-subscribing when they change), "
-        "best_effort never asks for resends, reliable matches reliable publishers only."
-        + RESTART, read_only=True, constraints="best_available, best_effort or reliable")),
+        "best_effort never asks for resends, reliable matches reliable publishers only.",
+        read_only=True, constraints="best_available, best_effort or reliable")),
     ("recognizers", None, descriptor(
         "Recognizer files and/or directories of *.yaml files; relative paths are looked up "
         "in the working directory, then in the package's share folder. Setting it reloads.")),
     ("model_name", DEFAULT_MODEL_NAME, descriptor(
-        "open_clip model name (with model_config: the name recorded in recognizer files)."
-        + RESTART, read_only=True)),
+        "open_clip model name (with model_config: the name recorded in recognizer files).",
+        read_only=True)),
     ("model_pretrained", DEFAULT_PRETRAINED, descriptor(
         "open_clip pretrained tag; '' or 'none' for random init; with model_checkpoint the "
         "file is a local copy of this tag's weights ('none' for other weights); ignored "
-        "with a model config." + RESTART, read_only=True)),
+        "with a model config.", read_only=True)),
     ("model_checkpoint", "", descriptor(
-        "Local weights file for the model ('' for none)." + RESTART, read_only=True)),
+        "Local weights file for the model ('' for none).", read_only=True)),
     ("model_config", "", descriptor(
-        "Local open_clip model-config JSON or local-dir folder ('' for none)." + RESTART,
+        "Local open_clip model-config JSON or local-dir folder ('' for none).",
         read_only=True)),
     ("device", "auto", descriptor(
-        "Where the model runs: auto (CUDA when available), cpu or cuda." + RESTART,
+        "Where the model runs: auto (CUDA when available), cpu or cuda.",
         read_only=True, constraints="auto, cpu or cuda")),
     ("backend", DEFAULT_BACKEND, descriptor(
         "Image-encoder backend: torch, onnxruntime, openvino (exported image tower, CPU; "
         "checked against torch fp32 at start-up, falling back to it with a warning), auto "
         "(the fastest installed one that passes that check) or triton (a Triton server "
-        "encodes, see triton_*; no local model)." + RESTART, read_only=True,
+        "encodes, see triton_*; no local model).", read_only=True,
         constraints="torch, onnxruntime, openvino, auto or triton")),
     ("precision", DEFAULT_PRECISION, descriptor(
         "Image-encoder precision: auto (the fastest this CPU runs natively whose decisions "
         "match torch fp32 on the loaded recognizers: bf16 with AMX or AVX-512 BF16, int8, "
         "else fp32), fp32, fp16 (torch on CUDA), bf16 (torch, openvino) or int8 "
-        "(onnxruntime)." + RESTART, read_only=True,
+        "(onnxruntime).", read_only=True,
         constraints="auto, fp32, fp16, bf16 or int8, as the backend has it")),
     ("parity_frames", "", descriptor(
         "A bag or image folder from this robot's camera that the start-up parity check of a "
-        "reduced precision runs on ('': rendered indoor scenes)." + RESTART,
+        "reduced precision runs on ('': rendered indoor scenes).",
         read_only=True)),
     ("threads", 0, descriptor(
         "Encoder threads (torch set_num_threads, ONNX Runtime intra-op, OpenVINO "
         "INFERENCE_NUM_THREADS); 0: half the cores, at least 1, leaving the rest to the "
-        "navigation stack." + RESTART, read_only=True, int_range=(0, 1024))),
+        "navigation stack.", read_only=True, int_range=(0, 1024))),
     ("encoder_cache_dir", "", descriptor(
         "Where exported encoders are cached ('': $CLIP_STATE_CACHE_DIR or "
-        "$XDG_CACHE_HOME/clip_state_recognition/encoders)." + RESTART, read_only=True)),
+        "$XDG_CACHE_HOME/clip_state_recognition/encoders).", read_only=True)),
     ("encoder_bundle", "", descriptor(
         "A bundle folder from 'clip-state export --bundle' ('': none): the node then runs "
         "torch-free on onnxruntime (or openvino), ignoring the model_* parameters, and "
         "refuses recognizers whose prompts the bundle lacks (re-export it on a machine with "
-        "torch)." + RESTART, read_only=True)),
+        "torch).", read_only=True)),
     ("triton_url", DEFAULT_TRITON_URL, descriptor(
         "backend triton: the server's HTTP endpoint (http://HOST:PORT, or https:// behind a "
-        "TLS proxy)." + RESTART, read_only=True)),
+        "TLS proxy).", read_only=True)),
     ("triton_model", DEFAULT_TRITON_MODEL, descriptor(
-        "backend triton: base name of the served models (<name>_image, <name>_text)."
-        + RESTART, read_only=True)),
+        "backend triton: base name of the served models (<name>_image, <name>_text).",
+        read_only=True)),
     ("triton_model_version", "", descriptor(
-        "backend triton: model version ('': the server's newest)." + RESTART,
+        "backend triton: model version ('': the server's newest).",
         read_only=True)),
     ("triton_timeout_s", DEFAULT_TRITON_TIMEOUT_S, descriptor(
-        "backend triton: bound on each request; a frame not answered in time is dropped."
-        + RESTART, read_only=True, float_range=(0.01, 600.0))),
+        "backend triton: bound on each request; a frame not answered in time is dropped.",
+        read_only=True, float_range=(0.01, 600.0))),
     ("triton_ca_file", "", descriptor(
-        "backend triton: CA certificate(s) of an https server ('': the system's)." + RESTART,
+        "backend triton: CA certificate(s) of an https server ('': the system's).",
         read_only=True)),
     ("max_rate_hz", 0.0, descriptor(
         "Process at most this many frames per second (0: as fast as the model goes).",
@@ -209,10 +211,10 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
         "An embedding is reused for at most this long, then the next frame is embedded "
         "anyway (0: no limit).", float_range=(0.0, 3600.0))),
     ("state_prefix", "/state", descriptor(
-        "States are published on <state_prefix>/<name>." + RESTART, read_only=True)),
+        "States are published on <state_prefix>/<name>.", read_only=True)),
     ("publish_scores", True, descriptor(
-        "Also publish the margin e - C_thre on <state_prefix>/<name>/score (Float32)."
-        + RESTART, read_only=True)),
+        "Also publish the margin e - C_thre on <state_prefix>/<name>/score (Float32).",
+        read_only=True)),
     ("hysteresis", 0.0, descriptor(
         "Default hysteresis band on the margin (0: off, the paper's rule). Per recognizer: "
         "stability.<name>.hysteresis.", float_range=(0.0, 1.0))),
@@ -225,7 +227,7 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
         "Diagnostics warn when no image arrived for this long.", float_range=(0.1, 3600.0))),
     ("autostart", True, descriptor(
         "Configure and activate at start-up, as a plain node. false: stay unconfigured until "
-        "a lifecycle manager (ros2 lifecycle set) configures and activates it." + RESTART,
+        "a lifecycle manager (ros2 lifecycle set) configures and activates it.",
         read_only=True)),
 )
 
