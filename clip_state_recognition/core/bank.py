@@ -171,13 +171,6 @@ class RecognizerBank:
         return self._prompt_texts
 
     @property
-    def prompt_matrix(self) -> NDArray[np.float64]:
-        """``P``, the ``U x D`` stacked prompt embeddings (read-only view)."""
-        view = self._prompt_matrix.view()
-        view.flags.writeable = False
-        return view
-
-    @property
     def gated(self) -> tuple[bool, ...]:
         """Per recognizer (in :attr:`names` order), whether it has a view gate."""
         has_gate = set(self._gate_columns.tolist())

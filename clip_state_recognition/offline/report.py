@@ -41,7 +41,6 @@ from clip_state_recognition.core.atomic_write import write_json_atomically
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.offline.optimizer.methods import Fit
 from clip_state_recognition.offline.similarity_file import SimilaritySet
-from clip_state_recognition.offline.staged_output import staged_directory
 
 REPORT_JSON = "report.json"
 REPORT_MD = "report.md"
@@ -253,23 +252,6 @@ def write_report_files(folder: Path, *, task: str, default: str,
         plot_margins(result, path, task=task)
         written.append(path)
     return written
-
-
-def write_report(out_dir: str | os.PathLike[str], *, task: str, default: str,
-                 results: Sequence[MethodResult], prompts: Sequence[str] = (),
-                 model: str | None = None, trust: Mapping | None = None,
-                 trust_lines: Sequence[str] = ()) -> list[Path]:
-    """Write the report into ``out_dir`` all at once (staged, then moved; see
-    :mod:`clip_state_recognition.offline.staged_output`).
-
-    Returns:
-        The final paths.
-    """
-    with staged_directory(out_dir) as staging:
-        names = [path.name for path in write_report_files(
-            staging, task=task, default=default, results=results, prompts=prompts,
-            model=model, trust=trust, trust_lines=trust_lines)]
-    return [Path(out_dir) / name for name in names]
 
 
 def write_json_document(document: Mapping[str, Any], path: str | os.PathLike[str]) -> Path:

@@ -119,11 +119,6 @@ def register_method(name: str, function: MethodFunction, description: str) -> Me
     return entry
 
 
-def method_names() -> tuple[str, ...]:
-    """The registered method names, in registration order."""
-    return tuple(METHODS)
-
-
 def get_method(name: str) -> MethodEntry:
     """The entry registered as ``name``.
 
