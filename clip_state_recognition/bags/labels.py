@@ -273,7 +273,7 @@ def load_labels(path: str | Path) -> GroundTruth:
     try:
         text = read_text(file, max_bytes=MAX_LABELS_BYTES)
         if file.suffix == ".json":
-            document = load_json(text, max_chars=MAX_LABELS_BYTES)
+            document: object = load_json(text, max_chars=MAX_LABELS_BYTES)
         else:
             document = load_yaml(text, max_chars=MAX_LABELS_BYTES)
     except DocumentError as err:

@@ -27,6 +27,7 @@ import torch
 from clip_state_recognition.fixture.encoder_frames import (FrameSet, demo_bag_frames,
                                                          eval_frames, fixture_recognizers)
 from clip_state_recognition.core.bank import RecognizerBank
+from clip_state_recognition.core.clip_model import ClipModel
 from clip_state_recognition.core.embedding import ClipEmbedder
 from clip_state_recognition.core.encoders import ImageEncoder, backend_installed
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
@@ -71,7 +72,7 @@ def _pairs() -> list[tuple[str, str]]:
     return pairs
 
 
-def _encoder(embedder: ClipEmbedder, bf16_model: torch.nn.Module, backend: str,
+def _encoder(embedder: ClipEmbedder, bf16_model: ClipModel, backend: str,
              precision: str, threads: int, cache_dir: Path) -> ImageEncoder:
     torch.set_num_threads(threads)
     if backend == "torch":

@@ -148,7 +148,8 @@ def from_dataset(args: argparse.Namespace) -> Evaluation:
     return evaluation
 
 
-def decide(bank: RecognizerBank, embeddings: NDArray[np.float64]) -> NDArray[np.bool_]:
+def decide(bank: RecognizerBank, embeddings: NDArray[np.float32] | NDArray[np.float64]
+           ) -> NDArray[np.bool_]:
     """``T x R`` per-frame decisions of every recognizer, as the node scores frames."""
     frames = score_embeddings(embeddings, bank=bank, filters=StateFilterBank())
     return np.array([[result.state for result in frame.results] for frame in frames],

@@ -117,7 +117,8 @@ def stability_overrides_from_args(args: argparse.Namespace, default: StabilityCo
 
 def results_document(evaluation: BagEvaluation, *, model: str) -> dict[str, Any]:
     """The JSON document of ``--json`` in bag mode (accuracies in percent)."""
-    document = evaluation.to_dict()
+    # Any: the entries are rewritten in place (accuracies to percent), as to_dict made them.
+    document: dict[str, Any] = evaluation.to_dict()
     document["model"] = model
     for entry in document["per_state"].values():
         if entry["accuracy"] is not None:

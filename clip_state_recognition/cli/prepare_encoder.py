@@ -22,7 +22,6 @@ import time
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -37,13 +36,15 @@ from clip_state_recognition.serving.bundle_export import write_bundle
 from clip_state_recognition.usecases.prepared_encoder import (
     CHOICE_FILE,
     REQUEST_FILE,
+    PrepareRequest,
     PreparedChoice,
     spec_of,
 )
 
 
-def _request(folder: Path) -> dict[str, Any]:
-    request = json.loads((folder / REQUEST_FILE).read_text(encoding="utf-8"))
+def _request(folder: Path) -> PrepareRequest:
+    # Written by prepare_request (json.loads is untyped); only its kind is checked here.
+    request: PrepareRequest = json.loads((folder / REQUEST_FILE).read_text(encoding="utf-8"))
     if not isinstance(request, dict):
         raise ClipStateError(f"{folder / REQUEST_FILE}: not a JSON object")
     return request

@@ -12,10 +12,21 @@ import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Literal, overload
 
 
-def write_atomically(path: str | os.PathLike[str], write: Callable[[IO[Any]], object], *,
+@overload
+def write_atomically(path: str | os.PathLike[str], write: Callable[[IO[str]], object], *,
+                     binary: Literal[False] = False) -> Path: ...
+
+
+@overload
+def write_atomically(path: str | os.PathLike[str], write: Callable[[IO[bytes]], object], *,
+                     binary: Literal[True]) -> Path: ...
+
+
+def write_atomically(path: str | os.PathLike[str],
+                     write: Callable[[IO[str]], object] | Callable[[IO[bytes]], object], *,
                      binary: bool = False) -> Path:
     """Call ``write(stream)`` on a temporary file beside ``path``, then rename it onto ``path``.
 
@@ -58,6 +69,7 @@ def write_text_atomically(path: str | os.PathLike[str], text: str) -> Path:
     return write_atomically(path, lambda stream: stream.write(text))
 
 
-def write_json_atomically(path: str | os.PathLike[str], document: Any) -> Path:
-    """Write ``document`` as indented JSON (ending in a newline) to ``path`` atomically."""
+def write_json_atomically(path: str | os.PathLike[str], document: object) -> Path:
+    """Write ``document`` (anything :func:`json.dumps` writes) as indented JSON (ending in a
+    newline) to ``path`` atomically."""
     return write_text_atomically(path, json.dumps(document, indent=2) + "\n")

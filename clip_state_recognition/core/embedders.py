@@ -11,11 +11,12 @@ from collections.abc import Sequence
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.core.model_spec import ModelRef
 
 
-def unit_rows(rows: np.ndarray) -> np.ndarray:
+def unit_rows(rows: ArrayLike) -> NDArray[np.float32]:
     """``rows`` as ``float32``, each scaled to unit length (a zero row stays zero)."""
     values = np.asarray(rows, dtype=np.float32)
     norms = np.maximum(np.linalg.norm(values, axis=-1, keepdims=True), 1e-12)
@@ -31,17 +32,17 @@ class TextEmbedder(Protocol):
     reload only encodes the new prompts.
     """
 
-    def embed_texts(self, prompts: list[str]) -> np.ndarray:
+    def embed_texts(self, prompts: list[str]) -> NDArray[np.float32]:
         """Embed ``prompts`` into an ``(N, D)`` array."""
 
 
 class ImageEmbedder(Protocol):
     """Anything that embeds RGB frames (e.g. ``ClipEmbedder``): one at a time or in batches."""
 
-    def embed_image(self, image: np.ndarray) -> np.ndarray:
+    def embed_image(self, image: NDArray[np.uint8]) -> NDArray[np.float32]:
         """Embed one HxWx3 uint8 RGB frame into a ``(D,)`` L2-normalised vector."""
 
-    def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
+    def embed_images(self, images: Sequence[NDArray[np.uint8]]) -> NDArray[np.float32]:
         """Embed frames into a ``(B, D)`` array of L2-normalised rows."""
 
 
@@ -53,8 +54,8 @@ class ClipLikeEmbedder(TextEmbedder, ImageEmbedder, Protocol):
         """The model as recognizer and similarity files record it."""
 
 
-def image_text_similarities(image_embeddings: np.ndarray,
-                            text_embeddings: np.ndarray) -> np.ndarray:
+def image_text_similarities(image_embeddings: ArrayLike,
+                            text_embeddings: ArrayLike) -> NDArray[np.float64]:
     """The ``(N, T)`` cosine similarities of ``(N, D)`` image and ``(T, D)`` text embeddings.
 
     The one place the image-text product is computed (in float64), for the live bank,

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, cast
 
 import numpy as np
+from numpy.typing import NDArray
 import open_clip
 import torch
 
 from clip_state_recognition.core.bank import RecognizerBank
+from clip_state_recognition.core.clip_model import ClipModel
 from clip_state_recognition.core.encoder_identity import EncoderIdentity, IdentifiedEncoder
 from clip_state_recognition.core.encoders import ImageEncoder, default_threads
 from clip_state_recognition.core.encoders.selection import (EncoderChoice,
@@ -83,7 +84,7 @@ class ClipEmbedder(IdentifiedEncoder):
                  backend: str = "torch", threads: int | None = None,
                  cache_dir: str | Path | None = None,
                  parity_recognizers: Sequence[Recognizer] = (),
-                 check_frames: Sequence[np.ndarray] = ()):
+                 check_frames: Sequence[NDArray[np.uint8]] = ()):
         check_backend_precision(backend, precision)
         self._device = _device_for_backend(device, backend)
         if backend == "auto" and self._device.type == "cuda":
@@ -100,9 +101,7 @@ class ClipEmbedder(IdentifiedEncoder):
             torch.set_num_threads(self._threads)
         self._spec = spec
         loaded = load_model(spec, device=self._device, precision=torch_precision)
-        # An open_clip CLIP (an untyped library): torch.nn.Module's type does not know its
-        # encode_image, encode_text or logit_scale.
-        self._model: Any = cast(Any, loaded.model.eval())
+        self._model = loaded.model.eval()
         self._tokenizer = loaded.tokenizer
         self._identity = EncoderIdentity(
             model_ref=model_ref_of(spec, loaded), embedding_dim=loaded.embed_dim,
@@ -130,7 +129,7 @@ class ClipEmbedder(IdentifiedEncoder):
         self._precision = self._choice.precision
 
     @property
-    def model(self) -> Any:
+    def model(self) -> ClipModel:
         """The underlying open_clip model (a ``torch.nn.Module`` in eval mode), for tools that
         need torch."""
         return self._model
@@ -165,12 +164,12 @@ class ClipEmbedder(IdentifiedEncoder):
         """How the image encoder was chosen: parity, fallback reason, ``auto``'s timings."""
         return self._choice
 
-    def _normalised(self, features: torch.Tensor) -> np.ndarray:
+    def _normalised(self, features: torch.Tensor) -> NDArray[np.float32]:
         values = features.float()
         values = values / values.norm(dim=-1, keepdim=True).clamp_min(1e-12)
         return values.cpu().numpy().astype(np.float32, copy=False)
 
-    def _embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
+    def _embed_images(self, images: Sequence[NDArray[np.uint8]]) -> NDArray[np.float32]:
         """One forward pass of the image encoder.
 
         Raises:
@@ -179,7 +178,7 @@ class ClipEmbedder(IdentifiedEncoder):
         features = self._encoder.encode(preprocess_batch(images, self._identity.preprocess))
         return self._normalised(torch.from_numpy(features))
 
-    def _encode_texts(self, prompts: list[str]) -> np.ndarray:
+    def _encode_texts(self, prompts: list[str]) -> NDArray[np.float32]:
         tokens = self._tokenizer(prompts).to(self._device)
         with torch.inference_mode():
             features = self._model.encode_text(tokens)

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from clip_state_recognition.core.model_spec import ModelRef, ModelSpec, file_sha256
 from clip_state_recognition.core.preprocess import PreprocessConfig
@@ -57,22 +58,22 @@ class IdentifiedEncoder:
     _identity: EncoderIdentity
     _texts: TextEmbeddingCache
 
-    def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
+    def embed_images(self, images: Sequence[NDArray[np.uint8]]) -> NDArray[np.float32]:
         """Embed frames (HxWx3 ``uint8`` RGB, any sizes) in one pass: ``(B, D)``
         ``float32``, rows L2-normalised; no frames give ``(0, D)``."""
         if len(images) == 0:
             return np.zeros((0, self._identity.embedding_dim), dtype=np.float32)
         return self._embed_images(images)
 
-    def _embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
+    def _embed_images(self, images: Sequence[NDArray[np.uint8]]) -> NDArray[np.float32]:
         """:meth:`embed_images` of at least one frame (each embedder's own)."""
         raise NotImplementedError
 
-    def embed_image(self, image: np.ndarray) -> np.ndarray:
+    def embed_image(self, image: NDArray[np.uint8]) -> NDArray[np.float32]:
         """Embed one frame: ``(D,)`` ``float32``, L2-normalised."""
         return self.embed_images([image])[0]
 
-    def embed_texts(self, prompts: Sequence[str]) -> np.ndarray:
+    def embed_texts(self, prompts: Sequence[str]) -> NDArray[np.float32]:
         """``(N, D)`` ``float32`` L2-normalised embeddings of ``prompts``, in order; only
         prompts not seen before are encoded (a server or a bundle may refuse them: its
         error says why)."""

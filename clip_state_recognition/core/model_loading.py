@@ -35,14 +35,15 @@ import tempfile
 import urllib.parse
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TypedDict
 
 import open_clip
 import torch
 from open_clip import pretrained as open_clip_pretrained
 
+from clip_state_recognition.core.clip_model import ClipModel, ClipTokenizer
 from clip_state_recognition.core.model_spec import ModelRef, ModelSpec
-from clip_state_recognition.core.safe_documents import load_json, read_text
+from clip_state_recognition.core.safe_documents import JsonValue, load_json, read_text, shorten
 from clip_state_recognition.core.weights_fingerprint import weights_fingerprint
 from clip_state_recognition.errors import DocumentError, ModelLoadError
 
@@ -109,7 +110,7 @@ def check_precision(precision: str, device: torch.device) -> None:
                              "use 'fp16' or 'fp32'")
 
 
-def _read_json(path: Path) -> dict[str, Any]:
+def _read_json(path: Path) -> dict[str, JsonValue]:
     try:
         document = load_json(read_text(path))
     except (OSError, UnicodeDecodeError) as err:
@@ -121,7 +122,8 @@ def _read_json(path: Path) -> dict[str, Any]:
     return document
 
 
-def _split_config(document: dict[str, Any], path: Path) -> tuple[dict, dict]:
+def _split_config(document: dict[str, JsonValue], path: Path
+                  ) -> tuple[dict[str, JsonValue], JsonValue]:
     """``(model_cfg, preprocess_cfg)`` from a bare model config or an open_clip_config.json."""
     model_cfg = document.get("model_cfg", document)
     preprocess_cfg = document.get("preprocess_cfg", {}) if "model_cfg" in document else {}
@@ -130,6 +132,15 @@ def _split_config(document: dict[str, Any], path: Path) -> tuple[dict, dict]:
         raise ModelLoadError(f"model config {path}: needs 'embed_dim', 'vision_cfg' and "
                              f"'text_cfg' (an open_clip CLIP model config)")
     return model_cfg, preprocess_cfg
+
+
+def _embed_dim(model_cfg: dict[str, JsonValue]) -> int:
+    """``int(model_cfg["embed_dim"])``; a list, mapping or null is a ``TypeError`` (as ``int``
+    raises on them)."""
+    value = model_cfg["embed_dim"]
+    if value is None or isinstance(value, (dict, list)):
+        raise TypeError(f"embed_dim {shorten(value)} is not a number")
+    return int(value)
 
 
 def _check_weights_file(path: Path) -> Path:
@@ -191,7 +202,24 @@ def _network_reachable(url: str) -> bool:
         return False
 
 
-def _pretrained_weights(name: str, tag: str) -> tuple[str, dict[str, Any]]:
+class PretrainedConfig(TypedDict, total=False):
+    """The settings open_clip records for a pretrained tag (those read here; it has more)."""
+
+    hf_hub: str
+    url: str
+    quick_gelu: bool
+    mean: tuple[float, float, float]
+    std: tuple[float, float, float]
+    interpolation: str
+    resize_mode: str
+    fill_color: int
+
+
+PREPROCESS_KEYS = ("mean", "std", "interpolation", "resize_mode", "fill_color")
+"""The preprocessing settings of a tag that a model built for it is forced to."""
+
+
+def _pretrained_weights(name: str, tag: str) -> tuple[str, PretrainedConfig]:
     """Local path of the weights for ``name``/``tag`` (cache first, download if online).
 
     Raises:
@@ -222,7 +250,7 @@ def _pretrained_weights(name: str, tag: str) -> tuple[str, dict[str, Any]]:
 class LoadedModel:
     """What the loader hands the embedder (``weights``: the file the weights came from)."""
 
-    def __init__(self, model: torch.nn.Module, tokenizer: Any, embed_dim: int,
+    def __init__(self, model: ClipModel, tokenizer: ClipTokenizer, embed_dim: int,
                  weights: Path | None = None):
         self.model = model
         self.tokenizer = tokenizer
@@ -231,7 +259,7 @@ class LoadedModel:
 
 
 def _create(model_name: str, *, device: torch.device, precision: str, random_init: bool,
-            **options: Any) -> torch.nn.Module:
+            **options: object) -> ClipModel:
     """``open_clip.create_model`` with seeded random init and quiet logging."""
     with _quiet_open_clip(), torch.random.fork_rng(devices=[]):
         if random_init:
@@ -239,7 +267,7 @@ def _create(model_name: str, *, device: torch.device, precision: str, random_ini
         return open_clip.create_model(model_name, device=device, precision=precision, **options)
 
 
-def _load_checkpoint(model: torch.nn.Module, path: Path, label: str) -> None:
+def _load_checkpoint(model: ClipModel, path: Path, label: str) -> None:
     try:
         with _quiet_open_clip():
             open_clip.load_checkpoint(model, str(path), strict=True)
@@ -272,7 +300,7 @@ def _load_local_dir(spec: ModelSpec, folder: Path, device: torch.device,
     except Exception as err:  # open_clip raises many kinds
         raise ModelLoadError(f"model folder {folder}: {_first_line(err)}") from err
     _load_checkpoint(model, checkpoint, f"the model config in {folder}")
-    return LoadedModel(model, tokenizer, int(model_cfg["embed_dim"]))
+    return LoadedModel(model, tokenizer, _embed_dim(model_cfg))
 
 
 def _load_config_file(spec: ModelSpec, path: Path, device: torch.device,
@@ -294,7 +322,7 @@ def _load_config_file(spec: ModelSpec, path: Path, device: torch.device,
             raise ModelLoadError(f"model config {path}: {_first_line(err)}") from err
     if checkpoint is not None:
         _load_checkpoint(model, checkpoint, f"the model config {path}")
-    return LoadedModel(model, tokenizer, int(model_cfg["embed_dim"]))
+    return LoadedModel(model, tokenizer, _embed_dim(model_cfg))
 
 
 def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> LoadedModel:
@@ -305,8 +333,8 @@ def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> Loaded
         hint = f" (did you mean {', '.join(close)}?)" if close else ""
         raise ModelLoadError(f"model '{name}' is not an open_clip architecture{hint}; pass a "
                              f"model config JSON or folder for a custom model")
-    options: dict[str, Any] = {}
-    tag_cfg: dict[str, Any] = {}
+    options: dict[str, object] = {}
+    tag_cfg: PretrainedConfig = {}
     checkpoint: Path | None
     if spec.checkpoint is not None:
         local_weights = _check_weights_file(Path(spec.checkpoint))
@@ -320,9 +348,7 @@ def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> Loaded
         checkpoint = None
     if tag_cfg.get("quick_gelu") and not model_cfg.get("quick_gelu"):
         options["force_quick_gelu"] = True
-    preprocess = {key: tag_cfg[key] for key in ("mean", "std", "interpolation",
-                                                "resize_mode", "fill_color")
-                  if key in tag_cfg}
+    preprocess = {key: tag_cfg.get(key) for key in PREPROCESS_KEYS if key in tag_cfg}
     if preprocess:
         options["force_preprocess_cfg"] = preprocess
     try:
@@ -336,7 +362,7 @@ def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> Loaded
     return LoadedModel(model, tokenizer, int(model_cfg["embed_dim"]), checkpoint)
 
 
-def _local_copy_tag_cfg(name: str, tag: str, checkpoint: Path) -> dict[str, Any]:
+def _local_copy_tag_cfg(name: str, tag: str, checkpoint: Path) -> PretrainedConfig:
     """The open_clip settings of ``name``/``tag`` for a local copy of its weights.
 
     Raises:
@@ -350,7 +376,7 @@ def _local_copy_tag_cfg(name: str, tag: str, checkpoint: Path) -> dict[str, Any]
             f"knows no tag '{tag}' for {name} (it knows: {known}); set the pretrained tag to "
             "none (--pretrained none, node parameter model_pretrained:=none) for weights that "
             "are not a pretrained tag's")
-    return dict(tag_cfg)
+    return PretrainedConfig(**tag_cfg)
 
 
 def model_ref_of(spec: ModelSpec, loaded: LoadedModel) -> ModelRef:

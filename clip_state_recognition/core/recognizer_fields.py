@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Iterable, Mapping
-from typing import Any
 
 import numpy as np
 
@@ -36,7 +35,7 @@ BOOLEAN_HINT = " (YAML reads unquoted yes/no/on/off/true/false as booleans: quot
 """Appended to a type error on a boolean where text was expected."""
 
 
-def check_str(value: Any, name: str, *, allow_empty: bool = False) -> str:
+def check_str(value: object, name: str, *, allow_empty: bool = False) -> str:
     if not isinstance(value, str):
         hint = BOOLEAN_HINT if isinstance(value, bool) else ""
         raise FieldInvalid(name, f"must be a string, got {type_name(value)}{hint}")
@@ -45,17 +44,17 @@ def check_str(value: Any, name: str, *, allow_empty: bool = False) -> str:
     return value
 
 
-def check_optional_str(value: Any, name: str) -> str | None:
+def check_optional_str(value: object, name: str) -> str | None:
     return None if value is None else check_str(value, name)
 
 
-def check_int(value: Any, name: str) -> int:
+def check_int(value: object, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise FieldInvalid(name, f"must be an integer, got {type_name(value)}")
     return int(value)
 
 
-def check_optional_count(value: Any, name: str) -> int | None:
+def check_optional_count(value: object, name: str) -> int | None:
     if value is None:
         return None
     count = check_int(value, name)
@@ -64,7 +63,7 @@ def check_optional_count(value: Any, name: str) -> int | None:
     return count
 
 
-def check_float(value: Any, name: str) -> float:
+def check_float(value: object, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise FieldInvalid(name, f"must be a number, got {type_name(value)}")
     try:
@@ -76,24 +75,24 @@ def check_float(value: Any, name: str) -> float:
     return number
 
 
-def check_optional_float(value: Any, name: str) -> float | None:
+def check_optional_float(value: object, name: str) -> float | None:
     return None if value is None else check_float(value, name)
 
 
-def check_optional_fraction(value: Any, name: str) -> float | None:
+def check_optional_fraction(value: object, name: str) -> float | None:
     number = check_optional_float(value, name)
     if number is not None and not 0.0 <= number <= 1.0:
         raise FieldInvalid(name, f"must be a fraction in [0, 1], got {number}")
     return number
 
 
-def check_bool(value: Any, name: str) -> bool:
+def check_bool(value: object, name: str) -> bool:
     if not isinstance(value, (bool, np.bool_)):
         raise FieldInvalid(name, f"must be true or false, got {type_name(value)}")
     return bool(value)
 
 
-def type_name(value: Any) -> str:
+def type_name(value: object) -> str:
     if value is None:
         return "null"
     if isinstance(value, bool):
@@ -105,7 +104,7 @@ def type_name(value: Any) -> str:
     return f"{type(value).__name__} {shorten(value)}"
 
 
-def check_sha256(value: Any, name: str) -> str | None:
+def check_sha256(value: object, name: str) -> str | None:
     if value is None:
         return None
     text = check_str(value, name)
@@ -114,8 +113,8 @@ def check_sha256(value: Any, name: str) -> str | None:
     return text
 
 
-def check_keys(raw: Any, where: str | None, allowed: Iterable[str],
-               required: Iterable[str], hint: str = "") -> Mapping[str, Any]:
+def check_keys(raw: object, where: str | None, allowed: Iterable[str],
+               required: Iterable[str], hint: str = "") -> Mapping[str, object]:
     """``raw`` as a mapping with only ``allowed`` keys and every ``required`` one.
 
     Raises:

@@ -20,17 +20,16 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
-
 import yaml
 
 from clip_state_recognition.core.atomic_write import write_text_atomically
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.recognizer_fields import (
-    check_keys, check_optional_str, check_sha256, check_str, type_name)
+    check_float, check_keys, check_optional_str, check_sha256, check_str, type_name)
 from clip_state_recognition.core.recognizer_schema import (
     NAME_PATTERN, PROVENANCE_KEYS, PROVENANCE_REQUIRED, SCHEMA_VERSION, SUPPORTED_VERSIONS, Gate,
-    Prompt, Provenance, Recognizer, check_version, name_problem)
+    Prompt, Provenance, Recognizer, _check_name, _prompt_values, _provenance_values,
+    check_version, name_problem)
 from clip_state_recognition.core.safe_documents import load_yaml, read_text
 from clip_state_recognition.errors import DocumentError, FieldInvalid, RecognizerFileError
 
@@ -73,9 +72,10 @@ MODEL_REQUIRED: tuple[str, ...] = ("name", "pretrained")
 PROMPT_KEYS: tuple[str, ...] = ("text", "polarity", "weight")
 
 
-def _parse_document(raw: Any, source: str | None) -> Recognizer:
+def _parse_document(raw: object, source: str | None) -> Recognizer:
     """The recognizer of a YAML document: the structure (mappings, keys) is checked here,
-    every value by the dataclasses it is handed to."""
+    every value by the checks its dataclass runs, in the order it runs them (the dataclass
+    runs them again on the typed values)."""
     if not isinstance(raw, Mapping):
         raise FieldInvalid(None, f"the document must be a mapping of schema version "
                            f"{SCHEMA_VERSION}, got {type_name(raw)}")
@@ -87,7 +87,7 @@ def _parse_document(raw: Any, source: str | None) -> Recognizer:
         raise
 
 
-def _build_recognizer(raw: Mapping[str, Any], source: str | None) -> Recognizer:
+def _build_recognizer(raw: Mapping[str, object], source: str | None) -> Recognizer:
     check_keys(raw, None, TOP_KEYS_V1 if raw.get("version") == 1 else TOP_KEYS, TOP_REQUIRED,
                " ('gate' needs version 2)" if "gate" in raw else "")
     model_raw = check_keys(raw["model"], "model", MODEL_KEYS, MODEL_REQUIRED)
@@ -99,14 +99,30 @@ def _build_recognizer(raw: Mapping[str, Any], source: str | None) -> Recognizer:
     prompts = _parse_prompts(raw["prompts"])
     provenance_raw = check_keys(raw["provenance"], "provenance", PROVENANCE_KEYS,
                                 PROVENANCE_REQUIRED)
+    provenance = _parse_provenance(provenance_raw)
+    gate = _parse_gate(raw.get("gate"))
+    # Recognizer's own checks, in its order, so that the values passed are typed.
+    version = check_version(raw["version"])
+    name = _check_name(raw["name"], "name")
     description = raw.get("description", "")
-    return Recognizer(name=raw["name"], description="" if description is None else description,
-                      prompts=prompts, threshold=raw["threshold"], model=model,
-                      provenance=Provenance(**provenance_raw), version=raw["version"],
-                      source=source, gate=_parse_gate(raw.get("gate")))
+    description = check_str("" if description is None else description, "description",
+                            allow_empty=True)
+    threshold = check_float(raw["threshold"], "threshold")
+    return Recognizer(name=name, description=description, prompts=prompts,
+                      threshold=threshold, model=model, provenance=provenance,
+                      version=version, source=source, gate=gate)
 
 
-def _parse_gate(raw: Any) -> Gate | None:
+def _parse_provenance(raw: Mapping[str, object]) -> Provenance:
+    """``Provenance(**raw)``, its fields checked first (as its ``__post_init__`` checks
+    them, errors under ``provenance``)."""
+    try:
+        return Provenance(**_provenance_values(raw))
+    except FieldInvalid as error:
+        raise error.within("provenance") from None
+
+
+def _parse_gate(raw: object) -> Gate | None:
     if raw is None:
         return None
     gate_raw = check_keys(raw, "gate", GATE_KEYS, GATE_KEYS)
@@ -117,13 +133,14 @@ def _parse_gate(raw: Any) -> Gate | None:
     provenance_raw = check_keys(gate_raw["provenance"], "gate.provenance", PROVENANCE_KEYS,
                                 PROVENANCE_REQUIRED)
     try:
-        provenance = Provenance(**provenance_raw)
+        provenance = _parse_provenance(provenance_raw)
+        threshold = check_float(gate_raw["threshold"], "threshold")
     except FieldInvalid as error:
         raise error.within("gate") from None
-    return Gate(prompts=prompts, threshold=gate_raw["threshold"], provenance=provenance)
+    return Gate(prompts=prompts, threshold=threshold, provenance=provenance)
 
 
-def _parse_prompts(raw: Any) -> tuple[Prompt, ...]:
+def _parse_prompts(raw: object) -> tuple[Prompt, ...]:
     if not isinstance(raw, list):
         raise FieldInvalid("prompts", f"must be a list of {{text, polarity, weight}}, got "
                            f"{type_name(raw)}")
@@ -132,7 +149,8 @@ def _parse_prompts(raw: Any) -> tuple[Prompt, ...]:
         where = f"prompts[{index}]"
         entry = check_keys(item, where, PROMPT_KEYS, PROMPT_KEYS)
         try:
-            prompts.append(Prompt(entry["text"], entry["polarity"], entry["weight"]))
+            prompts.append(Prompt(*_prompt_values(entry["text"], entry["polarity"],
+                                                  entry["weight"])))
         except FieldInvalid as error:
             raise error.within(where) from None
     return tuple(prompts)
@@ -312,9 +330,9 @@ def _prompt_rows(prompts: Sequence[Prompt]) -> list[_FlowMapping]:
             for prompt in prompts]
 
 
-def _as_document(recognizer: Recognizer) -> dict[str, Any]:
+def _as_document(recognizer: Recognizer) -> dict[str, object]:
     provenance = recognizer.provenance
-    document = {
+    document: dict[str, object] = {
         "version": recognizer.version,
         "name": recognizer.name,
         "description": recognizer.description,

@@ -11,7 +11,7 @@ import datetime
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TypedDict
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -43,7 +43,7 @@ NAME_PATTERN = re.compile(r"[a-z][a-z0-9_]*")
 """A recognizer name is one ROS topic token: the node publishes on ``/state/<name>``."""
 
 
-def name_problem(value: Any) -> str | None:
+def name_problem(value: object) -> str | None:
     """Why ``value`` is not a valid recognizer name (one ROS topic token), or ``None``.
 
     A name has the form ``[a-z][a-z0-9_]*`` without repeated underscores; the node
@@ -56,7 +56,7 @@ def name_problem(value: Any) -> str | None:
     return None
 
 
-def _check_name(value: Any, name: str) -> str:
+def _check_name(value: object, name: str) -> str:
     text = check_str(value, name)
     if not NAME_PATTERN.fullmatch(text) or "__" in text:
         raise FieldInvalid(
@@ -93,7 +93,7 @@ class Prompt:
             object.__setattr__(self, key, value)
 
 
-def _prompt_values(text: Any, polarity: Any, weight: Any) -> tuple[str, int, float]:
+def _prompt_values(text: object, polarity: object, weight: object) -> tuple[str, int, float]:
     text = check_str(text, "text")
     polarity_value = check_int(polarity, "polarity")
     if polarity_value not in (1, -1):
@@ -156,7 +156,25 @@ PROVENANCE_KEYS: tuple[str, ...] = (
 PROVENANCE_REQUIRED: tuple[str, ...] = ("method", "fitted")
 
 
-def _provenance_values(raw: Mapping[str, Any]) -> dict[str, Any]:
+class ProvenanceFields(TypedDict):
+    """The checked fields of a :class:`Provenance`, by name."""
+
+    method: str
+    fitness: str | None
+    seed: int | None
+    r_opt: float | None
+    r_eval: float | None
+    n_opt: int | None
+    n_eval: int | None
+    date: str | None
+    fitted: bool
+    notes: str | None
+    fitness_value: float | None
+    cv_accuracy: float | None
+    margin: float | None
+
+
+def _provenance_values(raw: Mapping[str, object]) -> ProvenanceFields:
     date = raw.get("date")
     if isinstance(date, (datetime.date, datetime.datetime)):
         date = date.isoformat()
@@ -369,7 +387,7 @@ def _supported_versions() -> str:
     return ", ".join(str(version) for version in SUPPORTED_VERSIONS)
 
 
-def check_version(version: Any) -> int:
+def check_version(version: object) -> int:
     if version is None:
         raise FieldInvalid("version", "missing schema version; this release reads version(s) "
                            + _supported_versions())

@@ -35,8 +35,6 @@ import reprlib
 import stat
 import zipfile
 from pathlib import Path
-from typing import Any
-
 import numpy as np
 import yaml
 from numpy.typing import NDArray
@@ -44,6 +42,7 @@ from numpy.typing import NDArray
 from clip_state_recognition.errors import DocumentError
 
 __all__ = [
+    "JsonValue",
     "MAX_ALIASES",
     "MAX_DEPTH",
     "MAX_DOCUMENT_BYTES",
@@ -56,6 +55,9 @@ __all__ = [
     "read_text",
     "shorten",
 ]
+
+type JsonValue = dict[str, JsonValue] | list[JsonValue] | str | int | float | bool | None
+"""A parsed JSON document: what :func:`json.loads` builds (narrow it with ``isinstance``)."""
 
 MAX_DOCUMENT_BYTES = 256 * 1024
 """Default size limit of a document (recognizer files and prompt specs are a few KiB)."""
@@ -79,7 +81,7 @@ _REPR = reprlib.Repr(maxlevel=2, maxtuple=4, maxlist=4, maxarray=4, maxdict=4, m
                      maxother=VALUE_CHARS)
 
 
-def shorten(value: Any, *, limit: int = VALUE_CHARS) -> str:
+def shorten(value: object, *, limit: int = VALUE_CHARS) -> str:
     """``repr(value)`` for an error message, at most about ``limit`` characters.
 
     A long string keeps its first ``limit`` characters and says how long it was
@@ -159,7 +161,8 @@ class _BoundedLoader(yaml.SafeLoader):
         mark = self.peek_event().start_mark
         return f" at line {mark.line + 1}, column {mark.column + 1}"
 
-    def compose_node(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
+    def compose_node(self, parent: yaml.Node | None, index: int) -> yaml.Node | None:
+        # ``index`` is passed on as PyYAML gives it (its stubs type it ``int``).
         if self.check_event(yaml.AliasEvent):
             return self._compose_alias(parent, index)
         if self.depth >= self.max_depth:
@@ -173,7 +176,7 @@ class _BoundedLoader(yaml.SafeLoader):
             self._measure(node)
         return node
 
-    def _compose_alias(self, parent: yaml.Node | None, index: Any) -> yaml.Node | None:
+    def _compose_alias(self, parent: yaml.Node | None, index: int) -> yaml.Node | None:
         event = self.peek_event()
         self.aliases += 1
         if self.aliases > self.max_aliases:
@@ -208,8 +211,11 @@ class _BoundedLoader(yaml.SafeLoader):
 
 
 def load_yaml(text: str, *, max_chars: int = MAX_DOCUMENT_BYTES, max_depth: int = MAX_DEPTH,
-              max_nodes: int = MAX_NODES, max_aliases: int = MAX_ALIASES) -> Any:
+              max_nodes: int = MAX_NODES, max_aliases: int = MAX_ALIASES) -> object:
     """The Python value of one YAML document, read with PyYAML's safe loader within limits.
+
+    The value is whatever the safe loader builds (mappings, lists, strings, numbers,
+    booleans, ``None``, dates, bytes, sets): narrow it with ``isinstance`` before use.
 
     Args:
         text: The document.
@@ -250,7 +256,7 @@ _JSON_BRACKET = re.compile(r"[\[\]{}]")
 
 
 def load_json(text: str | bytes, *, max_chars: int = MAX_DOCUMENT_BYTES,
-              max_depth: int = MAX_DEPTH) -> Any:
+              max_depth: int = MAX_DEPTH) -> JsonValue:
     """The Python value of a JSON document, its size and nesting checked before parsing.
 
     Raises:
@@ -281,7 +287,7 @@ def load_json(text: str | bytes, *, max_chars: int = MAX_DOCUMENT_BYTES,
 
 
 def load_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_ARCHIVE_BYTES,
-             max_members: int = MAX_ARCHIVE_MEMBERS) -> dict[str, NDArray[Any]]:
+             max_members: int = MAX_ARCHIVE_MEMBERS) -> dict[str, NDArray[np.generic[object]]]:
     """The arrays of an ``.npz`` file, its size checked from the zip directory first.
 
     Args:

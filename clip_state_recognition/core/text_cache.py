@@ -13,8 +13,9 @@ import threading
 from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
-EncodeTexts = Callable[[list[str]], np.ndarray]
+EncodeTexts = Callable[[list[str]], NDArray[np.float32]]
 """Embeds new prompts into ``(N, D)`` L2-normalised ``float32`` rows, one per prompt."""
 
 
@@ -34,11 +35,12 @@ class TextEmbeddingCache:
     """
 
     def __init__(self, encode: EncodeTexts, *, embedding_dim: int,
-                 batch_size: int | None = None, rows: Mapping[str, np.ndarray] | None = None):
+                 batch_size: int | None = None,
+                 rows: Mapping[str, NDArray[np.float32]] | None = None):
         self._encode = encode
         self._embedding_dim = embedding_dim
         self._batch_size = batch_size
-        self._rows: dict[str, np.ndarray] = dict(rows or {})
+        self._rows: dict[str, NDArray[np.float32]] = dict(rows or {})
         self._lock = threading.Lock()
         self._prompts_encoded = 0
 
@@ -53,7 +55,7 @@ class TextEmbeddingCache:
         """How many prompts ``encode`` has embedded (cache hits and given rows not counted)."""
         return self._prompts_encoded
 
-    def embed(self, prompts: Sequence[str]) -> np.ndarray:
+    def embed(self, prompts: Sequence[str]) -> NDArray[np.float32]:
         """The embeddings of ``prompts``, encoding those not cached yet.
 
         Returns:

@@ -30,11 +30,11 @@ import tempfile
 import threading
 from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Any
-
 import numpy as np
+from numpy.typing import NDArray
 
-from clip_state_recognition.core.safe_documents import load_json, one_line, read_text
+from clip_state_recognition.core.safe_documents import (JsonValue, load_json, one_line,
+                                                        read_text, shorten)
 from clip_state_recognition.errors import DocumentError, ModelLoadError
 
 FINGERPRINT_SCHEME = b"clip_state_recognition weights fingerprint v1\n"
@@ -98,8 +98,11 @@ _SAFETENSORS_DTYPES: dict[str, tuple[str, str]] = {
 }
 """safetensors dtype -> (NumPy dtype of the stored bytes, kind hashed)."""
 
+StoredArray = NDArray[np.generic[object]]
+"""A tensor's values as read, of any dtype."""
 
-def _hash_tensors(tensors: Iterator[tuple[str, str, np.ndarray]]) -> str:
+
+def _hash_tensors(tensors: Iterator[tuple[str, str, StoredArray]]) -> str:
     """SHA-256 over ``(key, kind, values)`` triples, given in sorted key order."""
     digest = hashlib.sha256(FINGERPRINT_SCHEME)
     for key, kind, values in tensors:
@@ -111,7 +114,7 @@ def _hash_tensors(tensors: Iterator[tuple[str, str, np.ndarray]]) -> str:
     return digest.hexdigest()
 
 
-def _torch_tensors(state_dict: Mapping[str, Any]) -> Iterator[tuple[str, str, np.ndarray]]:
+def _torch_tensors(state_dict: Mapping[str, object]) -> Iterator[tuple[str, str, StoredArray]]:
     import torch
 
     for key in sorted(state_dict):
@@ -125,7 +128,7 @@ def _torch_tensors(state_dict: Mapping[str, Any]) -> Iterator[tuple[str, str, np
             yield key, str(values.dtype).removeprefix("torch."), values.contiguous().numpy()
 
 
-def state_dict_fingerprint(state_dict: Mapping[str, Any]) -> str:
+def state_dict_fingerprint(state_dict: Mapping[str, object]) -> str:
     """SHA-256 (hex) of a state dict's tensors, by the rule of the module docstring.
 
     Args:
@@ -138,7 +141,42 @@ def state_dict_fingerprint(state_dict: Mapping[str, Any]) -> str:
     return _hash_tensors(_torch_tensors(state_dict))
 
 
-def _safetensors_tensors(path: Path) -> Iterator[tuple[str, str, np.ndarray]]:
+def _header_entry(entry: JsonValue) -> tuple[str, JsonValue, JsonValue]:
+    """``(dtype, data_offsets, shape)`` of one tensor of a safetensors header.
+
+    Raises:
+        TypeError: The entry is not a JSON object (as indexing it would).
+        KeyError: It lacks a field, or names a dtype not in :data:`_SAFETENSORS_DTYPES`.
+    """
+    if not isinstance(entry, dict):
+        raise TypeError(f"a tensor entry {shorten(entry)} is not a JSON object")
+    dtype = entry["dtype"]
+    if not isinstance(dtype, str) or dtype not in _SAFETENSORS_DTYPES:
+        raise KeyError(dtype)
+    return dtype, entry["data_offsets"], entry["shape"]
+
+
+def _offsets(value: JsonValue) -> tuple[int, int]:
+    """``(begin, end)`` of a ``data_offsets`` field (two integers, or a ``TypeError``)."""
+    if isinstance(value, list) and len(value) == 2:
+        begin, end = value
+        if isinstance(begin, int) and isinstance(end, int):
+            return begin, end
+    raise TypeError(f"data_offsets {shorten(value)} are not two integers")
+
+
+def _shape(value: JsonValue) -> int | list[int] | None:
+    """A ``shape`` field as ``reshape`` takes it (integers, or a ``TypeError``)."""
+    if value is None or isinstance(value, int):
+        return value
+    if isinstance(value, list):
+        dims = [dim for dim in value if isinstance(dim, int)]
+        if len(dims) == len(value):
+            return dims
+    raise TypeError(f"shape {shorten(value)} is not a list of integers")
+
+
+def _safetensors_tensors(path: Path) -> Iterator[tuple[str, str, StoredArray]]:
     """The tensors of a ``.safetensors`` file, in sorted key order, read without torch."""
     with open(path, "rb") as stream:
         header_size = int.from_bytes(stream.read(8), "little")
@@ -152,11 +190,11 @@ def _safetensors_tensors(path: Path) -> Iterator[tuple[str, str, np.ndarray]]:
     names = [name for name in header if name != "__metadata__"]
     prefix = "module." if names and all(name.startswith("module.") for name in names) else ""
     for key in sorted(name[len(prefix):] for name in names):
-        entry = header[prefix + key]
-        stored, kind = _SAFETENSORS_DTYPES[entry["dtype"]]
-        begin, end = entry["data_offsets"]
-        values = body[begin:end].view(np.dtype(stored)).reshape(entry["shape"])
-        if entry["dtype"] == "BF16":
+        dtype, offsets, shape = _header_entry(header[prefix + key])
+        stored, kind = _SAFETENSORS_DTYPES[dtype]
+        begin, end = _offsets(offsets)
+        values: StoredArray = body[begin:end].view(np.dtype(stored)).reshape(_shape(shape))
+        if dtype == "BF16":
             values = (values.astype(np.uint32) << 16).view(np.float32)
         yield key, kind, values
 
@@ -169,7 +207,7 @@ def _safetensors_fingerprint(path: Path) -> str:
                              f"({one_line(str(err), 120)})") from err
 
 
-def read_state_dict(path: Path) -> Mapping[str, Any]:
+def read_state_dict(path: Path) -> Mapping[str, object]:
     """The state dict in a weights file ``torch.load`` reads (or a TorchScript archive).
 
     Raises:
@@ -178,7 +216,7 @@ def read_state_dict(path: Path) -> Mapping[str, Any]:
     import torch
 
     try:
-        checkpoint: Any = torch.load(str(path), map_location="cpu", weights_only=True)
+        checkpoint: object = torch.load(str(path), map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises many kinds
         try:
             checkpoint = dict(torch.jit.load(str(path), map_location="cpu").state_dict())

@@ -243,7 +243,8 @@ def load_similarities(path: str | os.PathLike[str]) -> SimilaritySet:
         raise SimilarityFileError(f"{source}: no such similarity file (make one with "
                                   "'clip-state embed')")
     try:
-        data = load_npz(source)
+        # Any: each array's dtype is checked by SimilaritySet, not here.
+        data: dict[str, Any] = load_npz(source)
     except DocumentError as error:
         raise SimilarityFileError(f"{source}: not a readable .npz similarity file: "
                                   f"{error.problem}") from error

@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from dataclasses import asdict
+from typing import Any
 
 from clip_state_recognition.core.encoder_identity import EncoderIdentity
 from clip_state_recognition.core.model_spec import ModelRef
@@ -100,7 +101,8 @@ def parse_identity_parameters(parameters: Mapping[str, object], *, where: str
         raise ValueError(f"{where}: encoder protocol {shorten(protocol)}, this client speaks "
                          f"{PROTOCOL_VERSION}; update the server or the client")
     try:
-        preprocess_fields = load_json(value("preprocess"))
+        # Any: indexed as sent; a malformed field is a KeyError/TypeError, caught below.
+        preprocess_fields: Any = load_json(value("preprocess"))
         preprocess = PreprocessConfig(
             size=tuple(preprocess_fields["size"]), mean=tuple(preprocess_fields["mean"]),
             std=tuple(preprocess_fields["std"]),

@@ -21,14 +21,15 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from clip_state_recognition.bags.bag_files import header_stamp_ns, iter_image_messages
 from clip_state_recognition.bags.labels import GroundTruth
 from clip_state_recognition.core.embedders import ImageEmbedder
 from clip_state_recognition.core.image_decode import decode_image_message
+from clip_state_recognition.core.safe_documents import JsonValue
 from clip_state_recognition.core.stability import StabilityConfig, StateFilterBank
 from clip_state_recognition.errors import ImageDecodeError
 from clip_state_recognition.offline.confusion import Confusion, count_confusion
@@ -93,7 +94,7 @@ class StateAccuracy(Confusion):
         """Scored frames."""
         return self.total
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, JsonValue]:
         """Counts and accuracy as plain values (for JSON)."""
         return {"name": self.name, "frames": self.frames, "correct": self.correct,
                 "accuracy": self.accuracy, "true_positives": self.true_positives,
@@ -121,7 +122,7 @@ class WrongInterval:
     frames: int
     truth: bool
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, JsonValue]:
         """Plain values (for JSON)."""
         return {"start_s": self.start_s, "end_s": self.end_s, "start_ns": self.start_ns,
                 "end_ns": self.end_ns, "frames": self.frames, "truth": self.truth}
@@ -209,7 +210,7 @@ class BagEvaluation:
         values = [item.accuracy for item in self.per_state.values() if item.accuracy is not None]
         return float(np.mean(values)) if values else None
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, JsonValue]:
         """A JSON-ready summary with the per-frame decisions."""
         return {
             "bag": self.bag, "names": list(self.names), "thresholds": list(self.thresholds),
@@ -262,7 +263,7 @@ def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *
     filters.configure(stability or StabilityConfig(), stability_overrides)
     decisions: list[FrameDecision] = []
     skipped: list[SkippedFrame] = []
-    pending: list[tuple[int, int, str, np.ndarray]] = []
+    pending: list[tuple[int, int, str, NDArray[np.uint8]]] = []
 
     def flush() -> None:
         if not pending:

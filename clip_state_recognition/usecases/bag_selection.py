@@ -269,7 +269,7 @@ def list_bag_frames(bag: str | Path, *, topic: str | None = None) -> BagFrameLis
 
 
 def iter_selected_images(frames: BagFrameList, wanted: set[int]
-                         ) -> Iterator[tuple[int, np.ndarray | None, str]]:
+                         ) -> Iterator[tuple[int, NDArray[np.uint8] | None, str]]:
     """Decode the frames whose index is in ``wanted`` with the node's decoder.
 
     Yields:
@@ -285,8 +285,9 @@ def iter_selected_images(frames: BagFrameList, wanted: set[int]
             yield index, None, str(err)
 
 
-def _side_rows(item: StateSelection, split: str, embeddings: Mapping[int, np.ndarray],
-               text: np.ndarray, frames: BagFrameList, truth: GroundTruth
+def _side_rows(item: StateSelection, split: str,
+               embeddings: Mapping[int, NDArray[np.float32]], text: NDArray[np.float32],
+               frames: BagFrameList, truth: GroundTruth
                ) -> tuple[NDArray[np.float64], NDArray[np.int64], tuple[str, ...]]:
     """Similarities, labels and ids of one side's frames that were embedded."""
     indices, labels = item.side(split)
@@ -337,9 +338,9 @@ def bag_similarities(frames: BagFrameList, truth: GroundTruth,
     if batch_size < 1:
         raise DatasetError(f"--batch-size must be at least 1, got {batch_size}")
     wanted = {index for item in selections for index in (*item.opt, *item.eval)}
-    embeddings: dict[int, np.ndarray] = {}
+    embeddings: dict[int, NDArray[np.float32]] = {}
     skipped: list[tuple[int, str]] = []
-    pending: list[tuple[int, np.ndarray]] = []
+    pending: list[tuple[int, NDArray[np.uint8]]] = []
 
     def flush() -> None:
         if pending:

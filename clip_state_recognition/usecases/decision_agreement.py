@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from clip_state_recognition.usecases.scoring import ScoringBank
 
@@ -68,7 +69,8 @@ class DecisionAgreement:
         return min(self.per_recognizer().values(), default=1.0)
 
 
-def compare_decisions(bank: ScoringBank, reference: np.ndarray, candidate: np.ndarray,
+def compare_decisions(bank: ScoringBank, reference: NDArray[np.float32],
+                      candidate: NDArray[np.float32],
                       frame_labels: Sequence[str]) -> DecisionAgreement:
     """Compare the decisions of ``bank`` on two encoders' embeddings of the same frames.
 

@@ -26,8 +26,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
+from clip_state_recognition.core.encoder_identity import IdentifiedEncoder
 from clip_state_recognition.core.encoders import BACKEND_PRECISIONS, backend_installed
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import Recognizer
@@ -38,6 +39,9 @@ from clip_state_recognition.usecases.prepared_encoder import (
     prepare_encoder,
     prepare_request,
 )
+
+if TYPE_CHECKING:  # imported where it connects: the server client loads only for triton
+    from clip_state_recognition.serving.triton_client import TritonEncoder
 
 LOCAL_BACKENDS = ("torch", "onnxruntime", "openvino", "auto")
 NODE_BACKENDS = (*LOCAL_BACKENDS, "triton")
@@ -138,9 +142,36 @@ def bundle_backend(options: EncoderOptions) -> str:
     return "openvino"
 
 
+class ChoiceSummary(Protocol):
+    """How an encoder was chosen, as :func:`encoder_summary` reads it (``EncoderChoice``,
+    ``PreparedChoice``)."""
+
+    @property
+    def fallback_reason(self) -> str | None:
+        """Why what was asked for is not what runs, or ``None``."""
+
+    @property
+    def rejected(self) -> tuple[str, ...]:
+        """The candidates not taken, each with why."""
+
+    @property
+    def cpu(self) -> str:
+        """The CPU it was chosen on."""
+
+
+@runtime_checkable
+class ServedEncoder(Protocol):
+    """A server's client, as :func:`encoder_summary` names it."""
+
+    @property
+    def device(self) -> str:
+        """Where the server computes."""
+
+
 def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
-                         warn: Callable[[str], Any], info: Callable[[str], Any],
-                         recognizer_paths: Sequence[Path] = ()) -> tuple[Any, Any]:
+                         warn: Callable[[str], object], info: Callable[[str], object],
+                         recognizer_paths: Sequence[Path] = ()
+                         ) -> tuple[IdentifiedEncoder, ChoiceSummary | None]:
     """The local embedder the options name, and how its encoder was chosen.
 
     An exported backend is prepared by a child process (:mod:`.prepared_encoder`), so this
@@ -194,7 +225,7 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
     return embedder, choice or embedder.encoder_choice
 
 
-def connect_remote(options: EncoderOptions) -> Any:
+def connect_remote(options: EncoderOptions) -> TritonEncoder:
     """A client of the Triton server the options name (one connection attempt).
 
     Raises:
@@ -208,7 +239,7 @@ def connect_remote(options: EncoderOptions) -> Any:
                          timeout_s=options.triton_timeout_s, ca_file=options.triton_ca_file)
 
 
-def split_by_bundle(recognizers: Sequence[Recognizer], embedder: Any
+def split_by_bundle(recognizers: Sequence[Recognizer], embedder: object
                     ) -> tuple[list[Recognizer], list[str]]:
     """The recognizers a bundle embedder can score, and one refusal line per other one.
 
@@ -260,10 +291,13 @@ class EncoderSummary:
     rejected: str = ""
 
 
-def encoder_summary(embedder: Any, options: EncoderOptions, choice: Any = None
-                    ) -> EncoderSummary:
+def encoder_summary(embedder: object, options: EncoderOptions,
+                    choice: ChoiceSummary | None = None) -> EncoderSummary:
     """Describe a built embedder or connected client (``choice``: how it was chosen)."""
     if options.remote:
+        if not isinstance(embedder, ServedEncoder):
+            raise AttributeError(f"'{type(embedder).__name__}' object has no attribute "
+                                 "'device'")
         return EncoderSummary("triton", "server", str(embedder.device), None,
                               url=str(getattr(embedder, "url", options.triton_url)))
     backend = str(getattr(embedder, "backend", options.backend))

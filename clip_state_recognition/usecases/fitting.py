@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.recognizer_file import Provenance, Recognizer, save_recognizer
@@ -101,7 +102,8 @@ def assess_fit(result: MethodResult, sims: SimilaritySet, *, ga_config: GAConfig
     (:mod:`clip_state_recognition.offline.optimizer.trust`)."""
     name = result.fit.method
 
-    def refit(a: np.ndarray, labels: np.ndarray, fold_seed: int) -> tuple[np.ndarray, float]:
+    def refit(a: NDArray[np.float64], labels: NDArray[np.int64], fold_seed: int
+              ) -> tuple[NDArray[np.float64], float]:
         fit = fit_method(name, a, labels, sims.polarity, seed=fold_seed, ga_config=ga_config)
         return fit.weights, fit.threshold
 
@@ -211,7 +213,7 @@ def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: Model
 
 
 def unfitted_recognizer(*, name: str, description: str, texts: Sequence[str],
-                        polarity: np.ndarray, threshold: float, model: ModelRef, notes: str,
+                        polarity: ArrayLike, threshold: float, model: ModelRef, notes: str,
                         date: str | None = None) -> Recognizer:
     """The ALL-weights placeholder of a prompt set (``clip-state prompts --out``).
 

@@ -26,6 +26,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from clip_state_recognition.bags.labels import GroundTruth
 from clip_state_recognition.core.model_spec import ModelRef
@@ -105,7 +106,7 @@ def select_gate_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: st
                       dtype=np.int64)
     sides = np.array([_gate_side(int(t), rule=rule, truth=truth, name=name) or ""
                       for t in times])
-    chosen: dict[str, np.ndarray] = {}
+    chosen: dict[str, NDArray[np.int64]] = {}
     for side in ("opt", "eval"):
         picks = [spread_selection(np.flatnonzero((sides == side) & in_patrol
                                                  & (labels == value)), max_per_class)

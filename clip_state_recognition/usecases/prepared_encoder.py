@@ -32,16 +32,18 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TypedDict
 
 import numpy as np
+from numpy.typing import NDArray
 
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.encoders.encoder_cache import cache_root
 from clip_state_recognition.core.encoder_identity import model_identity
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import recognizer_files
-from clip_state_recognition.core.safe_documents import load_json, one_line, read_text
+from clip_state_recognition.core.safe_documents import (JsonValue, load_json, one_line,
+                                                        read_text)
 from clip_state_recognition.errors import DocumentError, ModelLoadError
 
 CHILD_MODULE = "clip_state_recognition.cli.prepare_encoder"
@@ -51,6 +53,43 @@ REQUEST_FILE = "request.json"
 ERROR_FILE = "error.txt"
 PREPARE_FORMAT = 1
 """Bump when what the child writes changes: older prepared folders are then ignored."""
+
+
+class RequestedModel(TypedDict):
+    """The model a request names (``ModelSpec``'s fields, paths absolute)."""
+
+    name: str
+    pretrained: str | None
+    checkpoint: str | None
+    config: str | None
+
+
+class PrepareRequest(TypedDict):
+    """The child's request, ``request.json`` (made by :func:`prepare_request`)."""
+
+    format: int
+    spec: RequestedModel
+    backend: str
+    precision: str
+    device: str
+    threads: int | None
+    cache_dir: str | None
+    parity_frames: str | None
+    recognizers: list[str]
+
+
+def _items(value: JsonValue) -> list[JsonValue] | str | dict[str, JsonValue]:
+    """``value`` if it can be iterated (a list, a string or an object), else ``TypeError``."""
+    if isinstance(value, (list, str, dict)):
+        return value
+    raise TypeError(f"expected a list, got {type(value).__name__}")
+
+
+def _number(value: JsonValue) -> int | float | str:
+    """``value`` if ``float()`` may take it (a number or a string), else ``TypeError``."""
+    if isinstance(value, (int, float, str)):
+        return value
+    raise TypeError(f"expected a number, got {type(value).__name__}")
 
 
 @dataclass(frozen=True)
@@ -76,7 +115,7 @@ class PreparedChoice:
     seconds: float = 0.0
 
     @classmethod
-    def from_json(cls, document: Any) -> PreparedChoice:
+    def from_json(cls, document: JsonValue) -> PreparedChoice:
         """Parse ``choice.json``.
 
         Raises:
@@ -88,11 +127,11 @@ class PreparedChoice:
         return cls(backend=str(document["backend"]), precision=str(document["precision"]),
                    cpu=str(document["cpu"]),
                    fallback_reason=None if fallback is None else str(fallback),
-                   rejected=tuple(str(item) for item in document["rejected"]),
-                   warnings=tuple(str(item) for item in document["warnings"]),
-                   seconds=float(document["seconds"]))
+                   rejected=tuple(str(item) for item in _items(document["rejected"])),
+                   warnings=tuple(str(item) for item in _items(document["warnings"])),
+                   seconds=float(_number(document["seconds"])))
 
-    def to_json(self) -> dict[str, Any]:
+    def to_json(self) -> dict[str, JsonValue]:
         """The ``choice.json`` document."""
         return {"format": PREPARE_FORMAT, **asdict(self), "rejected": list(self.rejected),
                 "warnings": list(self.warnings)}
@@ -100,7 +139,7 @@ class PreparedChoice:
 
 def prepare_request(spec: ModelSpec, *, backend: str, precision: str, device: str,
                     threads: int | None, cache_dir: Path | None, parity_frames: Path | None,
-                    recognizer_paths: Sequence[Path]) -> dict[str, Any]:
+                    recognizer_paths: Sequence[Path]) -> PrepareRequest:
     """The child's request: what it loads and checks (JSON; every path absolute)."""
     def path(value: Path | None) -> str | None:
         return None if value is None else str(Path(value).expanduser().resolve())
@@ -113,7 +152,7 @@ def prepare_request(spec: ModelSpec, *, backend: str, precision: str, device: st
             "recognizers": [str(item) for item in recognizer_files(recognizer_paths)]}
 
 
-def spec_of(request: dict[str, Any]) -> ModelSpec:
+def spec_of(request: PrepareRequest) -> ModelSpec:
     """The :class:`ModelSpec` a request names."""
     spec = request["spec"]
     return ModelSpec(name=spec["name"], pretrained=spec["pretrained"],
@@ -121,7 +160,7 @@ def spec_of(request: dict[str, Any]) -> ModelSpec:
                      config=None if spec["config"] is None else Path(spec["config"]))
 
 
-def prepared_folder(request: dict[str, Any]) -> Path:
+def prepared_folder(request: PrepareRequest) -> Path:
     """Where the request's bundle and choice live: keyed by everything the choice depends on.
 
     The model's identity (its weights' fingerprint), the request, this CPU (model and
@@ -150,7 +189,7 @@ def read_choice(folder: Path) -> PreparedChoice | None:
         return None
 
 
-def prepare_encoder(request: dict[str, Any], *, log: Callable[[str], Any]
+def prepare_encoder(request: PrepareRequest, *, log: Callable[[str], object]
                     ) -> tuple[Path, PreparedChoice]:
     """The prepared folder and choice for ``request``; runs the child unless cached.
 
@@ -197,8 +236,8 @@ def prepare_encoder(request: dict[str, Any], *, log: Callable[[str], Any]
     return folder, choice
 
 
-def encode_texts_in_child(folder: Path, prompts: list[str], *, log: Callable[[str], Any]
-                          ) -> np.ndarray:
+def encode_texts_in_child(folder: Path, prompts: list[str], *, log: Callable[[str], object]
+                          ) -> NDArray[np.float32]:
     """Embeddings of prompts a prepared bundle lacks, encoded by a child with torch.
 
     Raises:

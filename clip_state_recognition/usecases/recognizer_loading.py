@@ -10,9 +10,10 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Protocol
 
 from clip_state_recognition.core.bank import RecognizerBank
+from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.usecases.encoder_setup import EncoderSummary, split_by_bundle
@@ -43,8 +44,18 @@ class RecognizerLoad:
         return self.recognizers
 
 
-def read_recognizers(paths: Sequence[Path], embedder: Any, *, error: Callable[[str], Any],
-                     warning: Callable[[str], Any]) -> RecognizerLoad:
+class ModelNamed(Protocol):
+    """An encoder as recognizer loading sees it: the model the files must be made for (a
+    bundle's stored ``prompts`` are read with ``getattr``)."""
+
+    @property
+    def model_ref(self) -> ModelRef:
+        """The model."""
+
+
+def read_recognizers(paths: Sequence[Path], embedder: ModelNamed, *,
+                     error: Callable[[str], object],
+                     warning: Callable[[str], object]) -> RecognizerLoad:
     """Load the files for ``embedder``'s model; log one error per broken file.
 
     A bundle embedder also refuses the recognizers whose prompts it lacks; an unfitted
@@ -79,7 +90,7 @@ def read_recognizers(paths: Sequence[Path], embedder: Any, *, error: Callable[[s
         + "; set the recognizers parameter to recognizer files or folders"))
 
 
-def recognizers_problem(paths: Sequence[Path], embedder: Any) -> str | None:
+def recognizers_problem(paths: Sequence[Path], embedder: ModelNamed) -> str | None:
     """Why ``paths`` would load no recognizer for ``embedder`` (``None``: they load).
 
     The same rules as :func:`read_recognizers` (a bundle also refuses recognizers whose
@@ -91,7 +102,7 @@ def recognizers_problem(paths: Sequence[Path], embedder: Any) -> str | None:
         [str(error) for error in errors] + refused)
 
 
-def running_line(embedder: Any, bank: RecognizerBank, summary: EncoderSummary) -> str:
+def running_line(embedder: ModelNamed, bank: RecognizerBank, summary: EncoderSummary) -> str:
     """What the node logs when it starts scoring with ``embedder`` and ``bank``."""
     threads = f", {summary.threads} thread(s)" if summary.threads else ""
     where = f" at {summary.url}" if summary.url else ""

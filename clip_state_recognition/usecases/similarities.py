@@ -25,7 +25,7 @@ DEFAULT_BATCH_SIZE = 32
 """Images per forward pass."""
 
 
-def similarities_of_images(image_batches: Iterable[Sequence[np.ndarray]], *,
+def similarities_of_images(image_batches: Iterable[Sequence[NDArray[np.uint8]]], *,
                            embedder: ImageEmbedder, text_embeddings: ArrayLike
                            ) -> NDArray[np.float64]:
     """``T x N`` cosine similarities of images, embedded batch by batch, to ``N`` prompts.

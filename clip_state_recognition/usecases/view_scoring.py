@@ -18,9 +18,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
-
 from clip_state_recognition.bags.labels import GroundTruth
+from clip_state_recognition.core.safe_documents import JsonValue
 from clip_state_recognition.offline.confusion import Confusion, count_confusion
 
 
@@ -52,9 +51,9 @@ class ViewScore:
             return None
         return max(value for value in self.frames_to_right if value is not None)
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, JsonValue]:
         """Plain values (for JSON)."""
-        gate = None if self.gate is None else {
+        gate: JsonValue = None if self.gate is None else {
             "accuracy": self.gate.accuracy, "in_view_right": self.gate.true_positives,
             "out_of_view_right": self.gate.true_negatives,
             "in_view_missed": self.gate.false_negatives,

@@ -18,6 +18,7 @@ import os
 from typing import Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
 INPUT_NAME = "pixels"
 """The exported tower's input: ``(B, 3, H, W)`` ``float32`` preprocessed pixels."""
@@ -49,7 +50,7 @@ OpenVINO has no int8 here: it ran the dynamically quantised ONNX graph at 0.6-0.
 class ImageEncoder(Protocol):
     """A CLIP image tower: preprocessed pixels in, unnormalised features out."""
 
-    def encode(self, pixels: np.ndarray) -> np.ndarray:
+    def encode(self, pixels: NDArray[np.float32]) -> NDArray[np.float32]:
         """``(B, 3, H, W)`` ``float32`` pixels to ``(B, D)`` ``float32`` features."""
 
 

@@ -17,9 +17,10 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TypeVar
 
 import numpy as np
+from numpy.typing import NDArray
 
 from clip_state_recognition.core.embedders import unit_rows
 from clip_state_recognition.core.encoder_identity import EncoderIdentity, IdentifiedEncoder
@@ -27,6 +28,7 @@ from clip_state_recognition.core.encoders import ImageEncoder, default_threads
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
 from clip_state_recognition.core.safe_documents import (
+    JsonValue,
     load_json,
     load_npz,
     one_line,
@@ -50,7 +52,7 @@ def image_file_for(precision: str) -> str:
     return "image_int8.onnx" if precision == "int8" else "image_fp32.onnx"
 
 
-def read_manifest(folder: Path) -> dict[str, Any]:
+def read_manifest(folder: Path) -> dict[str, JsonValue]:
     """``bundle.json`` of ``folder``.
 
     Raises:
@@ -75,24 +77,49 @@ def read_manifest(folder: Path) -> dict[str, Any]:
     return manifest
 
 
-def _text(value: Any) -> str:
+def _text(value: object) -> str:
     if not isinstance(value, str):
         raise TypeError(f"expected a string, got {shorten(value)}")
     return value
 
 
-def _optional_text(value: Any) -> str | None:
+def _optional_text(value: object) -> str | None:
     return None if value is None else _text(value)
 
 
-def _finite(value: Any) -> float:
-    number = float(value)
+def _number(value: object) -> int | float | str:
+    """``value`` if ``int()`` and ``float()`` may take it, else a ``TypeError`` (as they
+    raise on it)."""
+    if not isinstance(value, (int, float, str)):
+        raise TypeError(f"expected a number, got {shorten(value)}")
+    return value
+
+
+def _leading(value: JsonValue, count: int) -> list[JsonValue]:
+    """The first ``count`` items of a JSON list (a ``TypeError`` or ``IndexError`` else)."""
+    if not isinstance(value, list):
+        raise TypeError(f"expected a list, got {shorten(value)}")
+    if len(value) < count:
+        raise IndexError(f"expected at least {count} items, got {len(value)}")
+    return value[:count]
+
+
+def _object(value: JsonValue) -> dict[str, JsonValue]:
+    """A JSON object, copied (a ``TypeError`` for anything else)."""
+    if not isinstance(value, dict):
+        raise TypeError(f"expected a JSON object, got {shorten(value)}")
+    return dict(value)
+
+
+def _finite(value: object) -> float:
+    number = float(_number(value))
     if not np.isfinite(number):
         raise ValueError(f"expected a finite number, got {number}")
     return number
 
 
-def manifest_identity(manifest: Mapping[str, Any], path: Path) -> tuple[EncoderIdentity, str]:
+def manifest_identity(manifest: Mapping[str, JsonValue], path: Path
+                      ) -> tuple[EncoderIdentity, str]:
     """The :class:`EncoderIdentity` and model identity a ``bundle.json`` records.
 
     Raises:
@@ -107,17 +134,21 @@ def manifest_identity(manifest: Mapping[str, Any], path: Path) -> tuple[EncoderI
                                  f"malformed ({one_line(str(err), 120)}); re-export the "
                                  "bundle") from err
 
-    ref = read("model_ref", lambda: dict(manifest["model_ref"]))
-    pre = read("preprocess", lambda: dict(manifest["preprocess"]))
+    ref = read("model_ref", lambda: _object(manifest["model_ref"]))
+    pre = read("preprocess", lambda: _object(manifest["preprocess"]))
     model_ref = read("model_ref", lambda: ModelRef(
         _text(ref["name"]), _optional_text(ref.get("pretrained")),
         _optional_text(ref.get("checkpoint_sha256")), _optional_text(ref.get("weights_sha256"))))
-    preprocess = read("preprocess", lambda: PreprocessConfig(
-        size=(int(pre["size"][0]), int(pre["size"][1])),
-        mean=(float(pre["mean"][0]), float(pre["mean"][1]), float(pre["mean"][2])),
-        std=(float(pre["std"][0]), float(pre["std"][1]), float(pre["std"][2])),
-        interpolation=_text(pre["interpolation"]), resize_mode=_text(pre["resize_mode"]),
-        fill_color=int(pre["fill_color"])))
+    def preprocess_config() -> PreprocessConfig:
+        height, width = (int(_number(item)) for item in _leading(pre["size"], 2))
+        mean = [float(_number(item)) for item in _leading(pre["mean"], 3)]
+        std = [float(_number(item)) for item in _leading(pre["std"], 3)]
+        return PreprocessConfig(
+            size=(height, width), mean=(mean[0], mean[1], mean[2]), std=(std[0], std[1], std[2]),
+            interpolation=_text(pre["interpolation"]), resize_mode=_text(pre["resize_mode"]),
+            fill_color=int(_number(pre["fill_color"])))
+
+    preprocess = read("preprocess", preprocess_config)
     identity = EncoderIdentity(
         model_ref=model_ref,
         embedding_dim=read("embedding_dim", lambda: _positive(manifest["embedding_dim"])),
@@ -126,13 +157,13 @@ def manifest_identity(manifest: Mapping[str, Any], path: Path) -> tuple[EncoderI
     return identity, read("identity", lambda: _text(manifest["identity"]))
 
 
-def _positive(value: Any) -> int:
+def _positive(value: object) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ValueError(f"expected a positive integer, got {shorten(value)}")
     return value
 
 
-def text_embeddings(path: Path, embedding_dim: int) -> dict[str, np.ndarray]:
+def text_embeddings(path: Path, embedding_dim: int) -> dict[str, NDArray[np.float32]]:
     """The prompt -> embedding rows of a bundle's ``text_embeddings.npz``.
 
     Raises:
@@ -177,7 +208,7 @@ class BundleEmbedder(IdentifiedEncoder):
 
     def __init__(self, folder: str | Path, *, backend: str = "onnxruntime",
                  precision: str = "fp32", threads: int | None = None,
-                 encode_missing: Callable[[list[str]], np.ndarray] | None = None):
+                 encode_missing: Callable[[list[str]], NDArray[np.float32]] | None = None):
         self._folder = Path(folder)
         self._encodes_new_prompts = encode_missing is not None
         manifest = read_manifest(self._folder)
@@ -208,7 +239,7 @@ class BundleEmbedder(IdentifiedEncoder):
         return OpenVinoImageEncoder(image_file, precision=precision, threads=self._threads,
                                     blob_cache=None)
 
-    def _load_texts(self) -> dict[str, np.ndarray]:
+    def _load_texts(self) -> dict[str, NDArray[np.float32]]:
         path = self._folder / TEXT_EMBEDDINGS
         return text_embeddings(path, self.embedding_dim)
 
@@ -249,12 +280,12 @@ class BundleEmbedder(IdentifiedEncoder):
         """Prompts encoded since loading (``None`` when new prompts are refused)."""
         return self._texts.prompts_encoded if self._encodes_new_prompts else None
 
-    def _embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
+    def _embed_images(self, images: Sequence[NDArray[np.uint8]]) -> NDArray[np.float32]:
         """One forward pass of the exported image tower."""
         return unit_rows(self._encoder.encode(preprocess_batch(images,
                                                                self._identity.preprocess)))
 
-    def _refuse_new_prompts(self, missing: list[str]) -> np.ndarray:
+    def _refuse_new_prompts(self, missing: list[str]) -> NDArray[np.float32]:
         raise ModelLoadError(
             f"encoder bundle {self._folder}: {len(missing)} prompt(s) not in it, e.g. "
             f"'{missing[0]}'; re-export the bundle with these recognizers on a machine "

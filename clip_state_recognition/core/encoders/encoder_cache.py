@@ -25,9 +25,8 @@ import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
-from clip_state_recognition.core.safe_documents import load_json, read_text
+from clip_state_recognition.core.safe_documents import JsonValue, load_json, read_text
 from clip_state_recognition.errors import DocumentError, ModelLoadError
 
 CACHE_ENV = "CLIP_STATE_CACHE_DIR"
@@ -105,7 +104,7 @@ class EncoderCache:
         finally:
             shutil.rmtree(staging, ignore_errors=True)
 
-    def read_identity(self) -> dict[str, Any]:
+    def read_identity(self) -> dict[str, JsonValue]:
         """``identity.json`` as a dict (empty when missing or unreadable)."""
         try:
             document = load_json(read_text(self.folder / "identity.json"))
@@ -113,7 +112,7 @@ class EncoderCache:
             return {}
         return document if isinstance(document, dict) else {}
 
-    def record(self, **fields: Any) -> None:
+    def record(self, **fields: JsonValue) -> None:
         """Merge ``fields`` into ``identity.json``."""
         document = self.read_identity()
         document.setdefault("identity", self.identity)

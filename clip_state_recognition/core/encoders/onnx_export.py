@@ -20,19 +20,21 @@ has its own file in the cache, so one cache folder serves both kinds of CPU.
 
 from __future__ import annotations
 
+import functools
 import inspect
 import logging
 import time
 import warnings
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import torch
 
 from clip_state_recognition.core.encoders import INPUT_NAME, OUTPUT_NAME
 from clip_state_recognition.core.encoders.cpu_features import CpuFeatures, cpu_features
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache
+from clip_state_recognition.core.safe_documents import JsonValue
 from clip_state_recognition.errors import ModelLoadError
 
 ONNX_OPSET = 17
@@ -43,8 +45,10 @@ def _first_line(error: BaseException) -> str:
     return text.splitlines()[0][:300]
 
 
-def torchscript_onnx_export(module: torch.nn.Module, example: torch.Tensor, target: Path,
-                            **options: Any) -> None:
+def torchscript_onnx_export(module: torch.nn.Module, example: torch.Tensor, target: Path, *,
+                            input_names: Sequence[str], output_names: Sequence[str],
+                            dynamic_axes: Mapping[str, Mapping[int, str]],
+                            opset_version: int) -> None:
     """``torch.onnx.export`` with the TorchScript exporter on every torch this package runs on.
 
     torch 2.5 and later take ``dynamo=False`` to keep the TorchScript exporter (newer ones
@@ -53,12 +57,17 @@ def torchscript_onnx_export(module: torch.nn.Module, example: torch.Tensor, targ
     Attention's fused inference kernel (``aten::_native_multi_head_attention``, which torch
     2.3's exporter cannot write) is switched off while exporting.
     """
-    if "dynamo" in inspect.signature(torch.onnx.export).parameters:
-        options["dynamo"] = False
+    takes_dynamo = "dynamo" in inspect.signature(torch.onnx.export).parameters
+    export = functools.partial(torch.onnx.export, module, (example,), str(target),
+                               input_names=input_names, output_names=output_names,
+                               dynamic_axes=dynamic_axes, opset_version=opset_version)
     fastpath = torch.backends.mha.get_fastpath_enabled()
     torch.backends.mha.set_fastpath_enabled(False)
     try:
-        torch.onnx.export(module, (example,), str(target), **options)
+        if takes_dynamo:
+            export(dynamo=False)
+        else:
+            export()
     finally:
         torch.backends.mha.set_fastpath_enabled(fastpath)
 
@@ -151,8 +160,10 @@ def ensure_onnx(cache: EncoderCache, visual: torch.nn.Module, image_size: tuple[
         start = time.perf_counter()
         with cache.writing(fp32) as staged:
             export_image_tower(visual, image_size, staged)
-        cache.record(**{"export_s.onnx_fp32": round(time.perf_counter() - start, 3),
-                        "torch": torch.__version__})
+        fields: dict[str, JsonValue] = {
+            "export_s.onnx_fp32": round(time.perf_counter() - start, 3),
+            "torch": torch.__version__}
+        cache.record(**fields)
     if precision == "fp32":
         return fp32
     scheme = int8_scheme()

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from clip_state_recognition.core.encoders import INPUT_NAME
 from clip_state_recognition.errors import ModelLoadError
@@ -44,7 +45,7 @@ class OnnxRuntimeImageEncoder:
                                  f"file to re-export it, or use --backend torch") from err
         self.threads = threads
 
-    def encode(self, pixels: np.ndarray) -> np.ndarray:
+    def encode(self, pixels: NDArray[np.float32]) -> NDArray[np.float32]:
         """``(B, 3, H, W)`` ``float32`` pixels to ``(B, D)`` ``float32`` features."""
         (features,) = self._session.run(None, {INPUT_NAME: np.ascontiguousarray(pixels)})
         return np.asarray(features, dtype=np.float32)

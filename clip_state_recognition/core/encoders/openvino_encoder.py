@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from types import ModuleType
 
 import numpy as np
+from numpy.typing import NDArray
 
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache
 from clip_state_recognition.errors import ModelLoadError
@@ -22,7 +23,7 @@ from clip_state_recognition.errors import ModelLoadError
 PRECISION_HINTS = {"fp32": "f32", "bf16": "bf16"}
 
 
-def _openvino() -> Any:
+def _openvino() -> ModuleType:
     try:
         import openvino
     except ImportError as err:
@@ -83,7 +84,7 @@ class OpenVinoImageEncoder:
             raise ModelLoadError("precision 'bf16' on backend 'openvino' needs a CPU with bf16 "
                                  "(AVX-512 BF16 or AMX); use --precision fp32, or --backend "
                                  "onnxruntime --precision int8")
-        config: dict[str, Any] = {"INFERENCE_PRECISION_HINT": PRECISION_HINTS[precision],
+        config: dict[str, str | int] = {"INFERENCE_PRECISION_HINT": PRECISION_HINTS[precision],
                                   "INFERENCE_NUM_THREADS": threads,
                                   "PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": 1}
         core = openvino.Core()
@@ -99,7 +100,7 @@ class OpenVinoImageEncoder:
         self._output = self._compiled.output(0)
         self.threads = threads
 
-    def encode(self, pixels: np.ndarray) -> np.ndarray:
+    def encode(self, pixels: NDArray[np.float32]) -> NDArray[np.float32]:
         """``(B, 3, H, W)`` ``float32`` pixels to ``(B, D)`` ``float32`` features."""
         result = self._request.infer({0: np.ascontiguousarray(pixels)})
         return np.array(result[self._output], dtype=np.float32)

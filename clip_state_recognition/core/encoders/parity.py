@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.core.encoders import ImageEncoder
 from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
@@ -48,10 +49,10 @@ class DecisionScorer(Protocol):
         """Recognizer names in score order."""
 
     @property
-    def thresholds(self) -> np.ndarray:
+    def thresholds(self) -> NDArray[np.float64]:
         """The ``(R,)`` thresholds."""
 
-    def evaluate_batch(self, embeddings: np.ndarray) -> np.ndarray:
+    def evaluate_batch(self, embeddings: NDArray[np.float32]) -> NDArray[np.float64]:
         """``(B, R)`` scores of ``(B, D)`` L2-normalised embeddings."""
 
 
@@ -61,7 +62,7 @@ def min_cosine_for(precision: str) -> float:
 
 
 def probe_frames(count: int = PROBE_FRAMES, *, height: int = 240,
-                 width: int = 320) -> list[np.ndarray]:
+                 width: int = 320) -> list[NDArray[np.uint8]]:
     """Deterministic camera-like RGB frames: gradients, a bright block, edges, noise."""
     frames = []
     rows, cols = np.mgrid[0:height, 0:width].astype(np.float32)
@@ -76,19 +77,19 @@ def probe_frames(count: int = PROBE_FRAMES, *, height: int = 240,
     return frames
 
 
-def normalised(features: np.ndarray) -> np.ndarray:
+def normalised(features: ArrayLike) -> NDArray[np.float64]:
     """Rows scaled to unit length (``float64``)."""
     values = np.asarray(features, dtype=np.float64)
     return values / np.maximum(np.linalg.norm(values, axis=-1, keepdims=True), 1e-12)
 
 
-def row_cosines(reference: np.ndarray, candidate: np.ndarray) -> np.ndarray:
+def row_cosines(reference: ArrayLike, candidate: ArrayLike) -> NDArray[np.float64]:
     """Cosine of each row of ``candidate`` with the same row of ``reference``."""
     return np.sum(normalised(reference) * normalised(candidate), axis=-1)
 
 
-def expected_agreement(reference_margins: np.ndarray, candidate_margins: np.ndarray
-                       ) -> np.ndarray:
+def expected_agreement(reference_margins: ArrayLike, candidate_margins: ArrayLike
+                       ) -> NDArray[np.float64]:
     """Per column, the agreement to expect from these margins and their errors.
 
     Every reference margin is paired with every observed error (``candidate - reference``)
@@ -189,8 +190,8 @@ class ParityProbe:
         scorer: The recognizers to judge decisions by, or ``None`` (cosine only).
     """
 
-    pixels: np.ndarray
-    reference: np.ndarray
+    pixels: NDArray[np.float32]
+    reference: NDArray[np.float32]
     scorer: DecisionScorer | None = None
 
     def check(self, candidate: ImageEncoder, *, precision: str) -> ParityResult:
@@ -214,13 +215,13 @@ class ParityProbe:
         return ParityResult(cosine, required, frames, decisions)
 
 
-def _margins(scorer: DecisionScorer, features: np.ndarray, thresholds: np.ndarray
-             ) -> np.ndarray:
+def _margins(scorer: DecisionScorer, features: NDArray[np.float32],
+             thresholds: NDArray[np.float64]) -> NDArray[np.float64]:
     scores = scorer.evaluate_batch(normalised(features).astype(np.float32))
     return np.asarray(scores, dtype=np.float64) - thresholds
 
 
-def check_pixels(config: PreprocessConfig, frames: list[np.ndarray] | None = None
-                 ) -> np.ndarray:
+def check_pixels(config: PreprocessConfig, frames: list[NDArray[np.uint8]] | None = None
+                 ) -> NDArray[np.float32]:
     """The probe frames and ``frames`` preprocessed for a model (``(N, 3, H, W)``)."""
     return preprocess_batch(probe_frames() + list(frames or []), config)

@@ -24,11 +24,12 @@ import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import cast
 
 import numpy as np
 import torch
+from numpy.typing import NDArray
 
+from clip_state_recognition.core.clip_model import ClipModel
 from clip_state_recognition.core.encoders import (BACKEND_PRECISIONS, BACKENDS,
                                                   EXPORTED_BACKENDS, PRECISIONS, ImageEncoder,
                                                   backend_installed)
@@ -190,7 +191,7 @@ def candidates_for(backend: str, precision: str, *, judged: bool = True
     return pairs
 
 
-def _median_ms(encoder: ImageEncoder, pixels: np.ndarray) -> float:
+def _median_ms(encoder: ImageEncoder, pixels: NDArray[np.float32]) -> float:
     encoder.encode(pixels)
     durations = []
     for _ in range(AUTO_TIMING_CALLS):
@@ -232,11 +233,11 @@ class _Trial:
         return None, CandidateReport(backend, precision, parity, problem=problem)
 
 
-def select_image_encoder(*, model: torch.nn.Module, spec: ModelSpec,
+def select_image_encoder(*, model: ClipModel, spec: ModelSpec,
                          preprocess: PreprocessConfig, backend: str, precision: str,
                          threads: int, cache_dir: str | Path | None = None,
                          scorer: DecisionScorer | None = None,
-                         check_frames: Sequence[np.ndarray] = ()) -> EncoderChoice:
+                         check_frames: Sequence[NDArray[np.uint8]] = ()) -> EncoderChoice:
     """The image encoder for ``backend``/``precision``, checked against torch fp32.
 
     Args:
@@ -264,7 +265,7 @@ def select_image_encoder(*, model: torch.nn.Module, spec: ModelSpec,
         frames = [frames[int(index)] for index in
                   np.linspace(0, len(frames) - 1, MAX_CHECK_FRAMES).round()]
     pixels = check_pixels(preprocess, frames)
-    trial = _Trial(cast(torch.nn.Module, model.visual), preprocess.size,
+    trial = _Trial(model.visual, preprocess.size,
                    encoder_cache_for(spec, preprocess.size, cache_dir), threads,
                    ParityProbe(pixels, reference.encode(pixels), scorer))
     cpu = cpu_features().describe()

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import torch
+from numpy.typing import NDArray
+
+from clip_state_recognition.core.clip_model import ClipModel
 
 
 class TorchImageEncoder:
@@ -19,12 +20,12 @@ class TorchImageEncoder:
 
     backend = "torch"
 
-    def __init__(self, model: Any, *, device: torch.device, dtype: torch.dtype):
+    def __init__(self, model: ClipModel, *, device: torch.device, dtype: torch.dtype):
         self._model = model
         self._device = device
         self._dtype = dtype
 
-    def encode(self, pixels: np.ndarray) -> np.ndarray:
+    def encode(self, pixels: NDArray[np.float32]) -> NDArray[np.float32]:
         """``(B, 3, H, W)`` ``float32`` pixels to ``(B, D)`` ``float32`` features."""
         batch = torch.from_numpy(pixels).to(self._device, dtype=self._dtype, non_blocking=True)
         with torch.inference_mode():

@@ -1,0 +1,46 @@
+"""What this package uses of an open_clip model and tokenizer (open_clip has no types).
+
+``open_clip.create_model`` and ``open_clip.get_tokenizer`` return untyped objects; these
+protocols name the members the loader, the embedder, the encoder selection and the exports
+call on them, so that those calls are checked.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol, Self
+
+import torch
+
+__all__ = ["ClipModel", "ClipTokenizer"]
+
+
+class ClipModel(Protocol):
+    """An open_clip ``CLIP`` (a ``torch.nn.Module``): the members this package calls."""
+
+    @property
+    def visual(self) -> torch.nn.Module:
+        """The image tower (what the ONNX and OpenVINO exports trace)."""
+
+    @property
+    def logit_scale(self) -> torch.Tensor:
+        """The log of the scale CLIP multiplies cosine similarities by."""
+
+    def encode_image(self, image: torch.Tensor) -> torch.Tensor:
+        """``(B, 3, H, W)`` preprocessed pixels to ``(B, D)`` unnormalised features."""
+
+    def encode_text(self, text: torch.Tensor) -> torch.Tensor:
+        """``(N, L)`` tokens to ``(N, D)`` unnormalised features."""
+
+    def eval(self) -> Self:
+        """Switch to inference mode (``torch.nn.Module.eval``)."""
+
+    def to(self, dtype: torch.dtype) -> Self:
+        """Cast the parameters and buffers to ``dtype`` (``torch.nn.Module.to``)."""
+
+
+class ClipTokenizer(Protocol):
+    """An open_clip tokenizer: prompt texts to an ``(N, L)`` tensor of token ids."""
+
+    def __call__(self, texts: Sequence[str]) -> torch.Tensor:
+        """Tokenise ``texts``."""
