@@ -98,7 +98,7 @@ _SAFETENSORS_DTYPES: dict[str, tuple[str, str]] = {
 }
 """safetensors dtype -> (NumPy dtype of the stored bytes, kind hashed)."""
 
-StoredArray = NDArray[np.generic[object]]
+type StoredArray = NDArray[np.generic[object]]
 """A tensor's values as read, of any dtype."""
 
 
