@@ -43,7 +43,8 @@ from open_clip import pretrained as open_clip_pretrained
 
 from clip_state_recognition.core.clip_model import ClipModel, ClipTokenizer
 from clip_state_recognition.core.model_spec import ModelRef, ModelSpec
-from clip_state_recognition.core.safe_documents import JsonValue, load_json, read_text, shorten
+from clip_state_recognition.core.safe_documents import (JsonValue, json_number, load_json,
+                                                        read_text)
 from clip_state_recognition.core.weights_fingerprint import weights_fingerprint
 from clip_state_recognition.errors import DocumentError, ModelLoadError
 
@@ -132,15 +133,6 @@ def _split_config(document: dict[str, JsonValue], path: Path
         raise ModelLoadError(f"model config {path}: needs 'embed_dim', 'vision_cfg' and "
                              f"'text_cfg' (an open_clip CLIP model config)")
     return model_cfg, preprocess_cfg
-
-
-def _embed_dim(model_cfg: dict[str, JsonValue]) -> int:
-    """``int(model_cfg["embed_dim"])``; a list, mapping or null is a ``TypeError`` (as ``int``
-    raises on them)."""
-    value = model_cfg["embed_dim"]
-    if value is None or isinstance(value, (dict, list)):
-        raise TypeError(f"embed_dim {shorten(value)} is not a number")
-    return int(value)
 
 
 def _check_weights_file(path: Path) -> Path:
@@ -300,7 +292,7 @@ def _load_local_dir(spec: ModelSpec, folder: Path, device: torch.device,
     except Exception as err:  # open_clip raises many kinds
         raise ModelLoadError(f"model folder {folder}: {_first_line(err)}") from err
     _load_checkpoint(model, checkpoint, f"the model config in {folder}")
-    return LoadedModel(model, tokenizer, _embed_dim(model_cfg))
+    return LoadedModel(model, tokenizer, int(json_number(model_cfg["embed_dim"])))
 
 
 def _load_config_file(spec: ModelSpec, path: Path, device: torch.device,
@@ -322,7 +314,7 @@ def _load_config_file(spec: ModelSpec, path: Path, device: torch.device,
             raise ModelLoadError(f"model config {path}: {_first_line(err)}") from err
     if checkpoint is not None:
         _load_checkpoint(model, checkpoint, f"the model config {path}")
-    return LoadedModel(model, tokenizer, _embed_dim(model_cfg))
+    return LoadedModel(model, tokenizer, int(json_number(model_cfg["embed_dim"])))
 
 
 def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> LoadedModel:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+
 import yaml
 
 from clip_state_recognition.core.atomic_write import write_text_atomically

@@ -35,6 +35,7 @@ import reprlib
 import stat
 import zipfile
 from pathlib import Path
+
 import numpy as np
 import yaml
 from numpy.typing import NDArray
@@ -48,6 +49,7 @@ __all__ = [
     "MAX_DOCUMENT_BYTES",
     "MAX_NODES",
     "clip_text",
+    "json_number",
     "load_json",
     "load_npz",
     "load_yaml",
@@ -98,6 +100,18 @@ def shorten(value: object, *, limit: int = VALUE_CHARS) -> str:
         return f"{bytes(value[:limit])!r}... ({len(value)} bytes)"
     text = _REPR.repr(value)
     return text if len(text) <= 2 * limit else f"{text[:2 * limit]}..."
+
+
+def json_number(value: object) -> int | float | str:
+    """``value`` if ``int()`` and ``float()`` may take it (a number or a string, as a parsed
+    document holds them).
+
+    Raises:
+        TypeError: Anything else (as ``int()`` and ``float()`` raise on it).
+    """
+    if not isinstance(value, (int, float, str)):
+        raise TypeError(f"expected a number, got {shorten(value)}")
+    return value
 
 
 def clip_text(text: str, *, limit: int = VALUE_CHARS) -> str:

@@ -30,6 +30,7 @@ import tempfile
 import threading
 from collections.abc import Iterator, Mapping
 from pathlib import Path
+
 import numpy as np
 from numpy.typing import NDArray
 

@@ -42,8 +42,8 @@ from clip_state_recognition.core.encoders.encoder_cache import cache_root
 from clip_state_recognition.core.encoder_identity import model_identity
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import recognizer_files
-from clip_state_recognition.core.safe_documents import (JsonValue, load_json, one_line,
-                                                        read_text)
+from clip_state_recognition.core.safe_documents import (JsonValue, json_number, load_json,
+                                                        one_line, read_text)
 from clip_state_recognition.errors import DocumentError, ModelLoadError
 
 CHILD_MODULE = "clip_state_recognition.cli.prepare_encoder"
@@ -85,13 +85,6 @@ def _items(value: JsonValue) -> list[JsonValue] | str | dict[str, JsonValue]:
     raise TypeError(f"expected a list, got {type(value).__name__}")
 
 
-def _number(value: JsonValue) -> int | float | str:
-    """``value`` if ``float()`` may take it (a number or a string), else ``TypeError``."""
-    if isinstance(value, (int, float, str)):
-        return value
-    raise TypeError(f"expected a number, got {type(value).__name__}")
-
-
 @dataclass(frozen=True)
 class PreparedChoice:
     """What the child chose (``choice.json``).
@@ -129,7 +122,7 @@ class PreparedChoice:
                    fallback_reason=None if fallback is None else str(fallback),
                    rejected=tuple(str(item) for item in _items(document["rejected"])),
                    warnings=tuple(str(item) for item in _items(document["warnings"])),
-                   seconds=float(_number(document["seconds"])))
+                   seconds=float(json_number(document["seconds"])))
 
     def to_json(self) -> dict[str, JsonValue]:
         """The ``choice.json`` document."""

@@ -29,6 +29,7 @@ from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
 from clip_state_recognition.core.safe_documents import (
     JsonValue,
+    json_number,
     load_json,
     load_npz,
     one_line,
@@ -87,14 +88,6 @@ def _optional_text(value: object) -> str | None:
     return None if value is None else _text(value)
 
 
-def _number(value: object) -> int | float | str:
-    """``value`` if ``int()`` and ``float()`` may take it, else a ``TypeError`` (as they
-    raise on it)."""
-    if not isinstance(value, (int, float, str)):
-        raise TypeError(f"expected a number, got {shorten(value)}")
-    return value
-
-
 def _leading(value: JsonValue, count: int) -> list[JsonValue]:
     """The first ``count`` items of a JSON list (a ``TypeError`` or ``IndexError`` else)."""
     if not isinstance(value, list):
@@ -112,7 +105,7 @@ def _object(value: JsonValue) -> dict[str, JsonValue]:
 
 
 def _finite(value: object) -> float:
-    number = float(_number(value))
+    number = float(json_number(value))
     if not np.isfinite(number):
         raise ValueError(f"expected a finite number, got {number}")
     return number
@@ -140,13 +133,13 @@ def manifest_identity(manifest: Mapping[str, JsonValue], path: Path
         _text(ref["name"]), _optional_text(ref.get("pretrained")),
         _optional_text(ref.get("checkpoint_sha256")), _optional_text(ref.get("weights_sha256"))))
     def preprocess_config() -> PreprocessConfig:
-        height, width = (int(_number(item)) for item in _leading(pre["size"], 2))
-        mean = [float(_number(item)) for item in _leading(pre["mean"], 3)]
-        std = [float(_number(item)) for item in _leading(pre["std"], 3)]
+        height, width = (int(json_number(item)) for item in _leading(pre["size"], 2))
+        mean = [float(json_number(item)) for item in _leading(pre["mean"], 3)]
+        std = [float(json_number(item)) for item in _leading(pre["std"], 3)]
         return PreprocessConfig(
             size=(height, width), mean=(mean[0], mean[1], mean[2]), std=(std[0], std[1], std[2]),
             interpolation=_text(pre["interpolation"]), resize_mode=_text(pre["resize_mode"]),
-            fill_color=int(_number(pre["fill_color"])))
+            fill_color=int(json_number(pre["fill_color"])))
 
     preprocess = read("preprocess", preprocess_config)
     identity = EncoderIdentity(
