@@ -18,7 +18,7 @@ from pathlib import Path
 from clip_state_recognition.core.embedding import ClipEmbedder
 from clip_state_recognition.core.encoders import backend_installed
 from clip_state_recognition.serving.bundle_export import export_bundle
-from clip_state_recognition.core.encoders.openvino_encoder import cpu_supports_bf16
+from clip_state_recognition.core.encoders.exported import cpu_supports_bf16
 from clip_state_recognition.core.model_spec import ModelSpec
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -33,7 +33,7 @@ MEMORY_SCRIPT = textwrap.dedent("""
                                 backend=backend, precision=precision, threads=1,
                                 cache_dir=where)
     else:
-        from clip_state_recognition.core.encoders.bundle import BundleEmbedder
+        from clip_state_recognition.core.encoders.exported import BundleEmbedder
         embedder = BundleEmbedder(where, backend=backend, precision=precision, threads=1)
     for _ in range(2):
         embedder.embed_images(probe_frames(8, height=480, width=640))

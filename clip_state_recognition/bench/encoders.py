@@ -32,11 +32,11 @@ from clip_state_recognition.core.embedding import ClipEmbedder
 from clip_state_recognition.core.encoders import ImageEncoder, backend_installed
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.encoders.onnx_export import int8_scheme
-from clip_state_recognition.core.encoders.openvino_encoder import cpu_supports_bf16
+from clip_state_recognition.core.encoders.exported import cpu_supports_bf16
 from clip_state_recognition.core.encoders.parity import probe_frames, row_cosines
 from clip_state_recognition.core.encoders.selection import (build_exported_encoder,
                                                             encoder_cache_for)
-from clip_state_recognition.core.encoders.torch_encoder import TorchImageEncoder
+from clip_state_recognition.core.embedding import TorchImageEncoder
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.preprocess import preprocess_batch
 from clip_state_recognition.usecases.decision_agreement import (DecisionAgreement,

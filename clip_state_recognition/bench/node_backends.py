@@ -70,7 +70,7 @@ def variants(bundle: Path | None) -> list[Variant]:
         found += [Variant("onnxruntime fp32", ("backend:=onnxruntime", "precision:=fp32")),
                   Variant("onnxruntime int8", ("backend:=onnxruntime", "precision:=int8"))]
     if backend_installed("openvino"):
-        from clip_state_recognition.core.encoders.openvino_encoder import cpu_supports_bf16
+        from clip_state_recognition.core.encoders.exported import cpu_supports_bf16
 
         found.append(Variant("openvino fp32", ("backend:=openvino", "precision:=fp32")))
         if cpu_supports_bf16():

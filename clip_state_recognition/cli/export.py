@@ -14,7 +14,7 @@ the same CPU kind with the same ``--cache-dir`` copied over, so the first start 
 exports nothing. Exit code 1 when a backend fails its parity check (it would fall back).
 
 With ``--bundle DIR --recognizers FILE_OR_DIR ...`` it writes a torch-free bundle instead
-(:mod:`clip_state_recognition.core.encoders.bundle`): the ONNX image tower (``--precisions``
+(:mod:`clip_state_recognition.core.encoders.exported`): the ONNX image tower (``--precisions``
 among fp32 and int8, default both) and the text embeddings of those recognizers' prompts.
 """
 
@@ -88,7 +88,7 @@ def _run_bundle(args: argparse.Namespace, embedder: Any) -> int:
 
 def _pairs(args: argparse.Namespace) -> list[tuple[str, str, str | None]]:
     """``(backend, precision, reason to skip or None)`` for every combination asked for."""
-    from clip_state_recognition.core.encoders.openvino_encoder import cpu_supports_bf16
+    from clip_state_recognition.core.encoders.exported import cpu_supports_bf16
 
     backends = args.backends or [name for name in EXPORTED_BACKENDS if backend_installed(name)]
     pairs: list[tuple[str, str, str | None]] = []
@@ -130,6 +130,7 @@ def run(args: argparse.Namespace) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", EncoderFallbackWarning)
             choice = select_image_encoder(model=embedder.model, spec=embedder.spec,
+                                          reference=embedder.torch_reference(),
                                           preprocess=embedder.preprocess_config,
                                           backend=backend, precision=precision,
                                           threads=embedder.threads, cache_dir=args.cache_dir)

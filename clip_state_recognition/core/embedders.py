@@ -1,19 +1,40 @@
-"""What the recognition path needs of a CLIP model: protocols for text and image embedders.
+"""What the recognition path needs of a CLIP model, and what every encoder reports about it.
 
-``ClipEmbedder`` (:mod:`clip_state_recognition.core.embedding`) implements both; tests and
-benchmarks pass small stand-ins. Every embedding is L2-normalised, so products of image and
-text embeddings are cosine similarities.
+**Protocols.** :class:`TextEmbedder` and :class:`ImageEmbedder` are what the bank and the
+pipeline call; ``ClipEmbedder`` (:mod:`clip_state_recognition.core.embedding`),
+``BundleEmbedder`` and ``TritonEncoder`` implement both, tests and benchmarks pass small
+stand-ins. Every embedding is L2-normalised (:func:`unit_rows`), so products of image and text
+embeddings are cosine similarities (:func:`image_text_similarities`, the one place that
+product is computed).
+
+**Identity.** :class:`EncoderIdentity` is one frozen record of the weights, embedding size,
+temperature and preprocessing an encoder runs. ``ClipEmbedder`` builds it when it loads the
+model, ``BundleEmbedder`` reads it from ``bundle.json`` and ``TritonEncoder`` from the server's
+model configuration (the server announces it,
+:mod:`~clip_state_recognition.serving.triton_protocol`). :class:`IdentifiedEncoder` gives all
+three the same surface from it.
+
+:func:`model_identity` is the string encoder exports are cached under (and a bundle records),
+:func:`cache_key` the folder name made from it. Today the identity is the weights
+fingerprint or the checkpoint's SHA-256 for local weights, ``name/tag`` for a named pretrained
+model, and for random init the architecture name plus, for a model-config file, that file's
+SHA-256 (two configs with the same file name must not share an export).
 """
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clip_state_recognition.core.model_spec import ModelRef
+from clip_state_recognition.core.model_spec import ModelRef, ModelSpec, file_sha256
+from clip_state_recognition.core.preprocess import PreprocessConfig
+from clip_state_recognition.core.text_cache import TextEmbeddingCache
 
 
 def unit_rows(rows: ArrayLike) -> NDArray[np.float32]:
@@ -63,3 +84,114 @@ def image_text_similarities(image_embeddings: ArrayLike,
     """
     return (np.asarray(image_embeddings, dtype=np.float64)
             @ np.asarray(text_embeddings, dtype=np.float64).T)
+
+
+EXPORT_FORMAT_VERSION = 1
+"""Bumped whenever the exported graph changes (input/output names, opset, quantisation)."""
+
+
+@dataclass(frozen=True)
+class EncoderIdentity:
+    """What a caller must know about an encoder's model before it sends a frame.
+
+    Attributes:
+        model_ref: The weights (name, pretrained tag, checkpoint SHA-256).
+        embedding_dim: Length ``D`` of every embedding.
+        logit_scale: CLIP's temperature ``exp(logit_scale)``.
+        preprocess: How to resize, crop and normalise frames for the model.
+        device: Where the encoder runs (``cpu``, ``cuda``, or a Triton instance kind: ``gpu``).
+    """
+
+    model_ref: ModelRef
+    embedding_dim: int
+    logit_scale: float
+    preprocess: PreprocessConfig
+    device: str = "unknown"
+
+
+class IdentifiedEncoder:
+    """The surface every embedder shares (``ClipEmbedder``, ``BundleEmbedder``,
+    ``TritonEncoder``): what it answers from its :class:`EncoderIdentity` (``_identity``) and
+    its text-embedding cache (``_texts``); each implements ``_embed_images``."""
+
+    _identity: EncoderIdentity
+    _texts: TextEmbeddingCache
+
+    def embed_images(self, images: Sequence[NDArray[np.uint8]]) -> NDArray[np.float32]:
+        """Embed frames (HxWx3 ``uint8`` RGB, any sizes) in one pass: ``(B, D)``
+        ``float32``, rows L2-normalised; no frames give ``(0, D)``."""
+        if len(images) == 0:
+            return np.zeros((0, self._identity.embedding_dim), dtype=np.float32)
+        return self._embed_images(images)
+
+    def _embed_images(self, images: Sequence[NDArray[np.uint8]]) -> NDArray[np.float32]:
+        """:meth:`embed_images` of at least one frame (each embedder's own)."""
+        raise NotImplementedError
+
+    def embed_image(self, image: NDArray[np.uint8]) -> NDArray[np.float32]:
+        """Embed one frame: ``(D,)`` ``float32``, L2-normalised."""
+        return self.embed_images([image])[0]
+
+    def embed_texts(self, prompts: Sequence[str]) -> NDArray[np.float32]:
+        """``(N, D)`` ``float32`` L2-normalised embeddings of ``prompts``, in order; only
+        prompts not seen before are encoded (a server or a bundle may refuse them: its
+        error says why)."""
+        return self._texts.embed(prompts)
+
+    @property
+    def prompts_encoded(self) -> int | None:
+        """How many prompts were encoded (cache hits not counted)."""
+        return self._texts.prompts_encoded
+
+    @property
+    def model_ref(self) -> ModelRef:
+        """The weights the embeddings come from: what recognizers made with them record
+        (recognizers made for other weights are refused)."""
+        return self._identity.model_ref
+
+    @property
+    def logit_scale(self) -> float:
+        """CLIP's softmax temperature, ``exp(logit_scale)`` (100 for OpenAI's models)."""
+        return self._identity.logit_scale
+
+    @property
+    def embedding_dim(self) -> int:
+        """Length ``D`` of every embedding."""
+        return self._identity.embedding_dim
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """The model's input ``(height, width)``."""
+        return self._identity.preprocess.size
+
+    @property
+    def preprocess_config(self) -> PreprocessConfig:
+        """How frames are resized, cropped and normalised for the model (``TritonEncoder``
+        resizes and crops here; the server normalises)."""
+        return self._identity.preprocess
+
+
+def model_identity(spec: ModelSpec) -> str:
+    """A string that differs whenever the image tower's weights or architecture differ."""
+    ref = spec.model_ref()
+    if ref.weights_sha256:
+        return f"weights:{ref.weights_sha256}"
+    if ref.checkpoint_sha256:
+        return f"sha256:{ref.checkpoint_sha256}"
+    if ref.pretrained:
+        return f"{ref.name}/{ref.pretrained}"
+    if spec.config is not None and Path(spec.config).is_file():
+        return f"random:{ref.name}:config-sha256:{file_sha256(Path(spec.config).resolve())}"
+    return f"random:{ref.name}"
+
+
+def cache_key(spec: ModelSpec, image_size: tuple[int, int]) -> str:
+    """The folder name of the spec's exports: 16 hex digits of the identity's digest.
+
+    Only the identity counts, not the name a recognizer file records, so
+    ``--model-config models/fixture_clip`` and ``ModelSpec.fixture()`` share one folder.
+    """
+    identity = model_identity(spec)
+    return hashlib.sha256(
+        f"{identity}|{image_size[0]}x{image_size[1]}|v{EXPORT_FORMAT_VERSION}".encode()
+    ).hexdigest()[:16]

@@ -2,7 +2,10 @@
 
 :class:`ClipEmbedder` loads the model a :class:`~clip_state_recognition.core.model_spec.ModelSpec`
 names (:mod:`~clip_state_recognition.core.model_loading`: where the weights come from) and
-turns RGB frames and prompts into L2-normalised ``float32`` NumPy embeddings.
+turns RGB frames and prompts into L2-normalised ``float32`` NumPy embeddings. Its image tower
+runs on torch (:class:`TorchImageEncoder`, ``model.encode_image``; at fp32 on the CPU also the
+parity reference) or, exported, on ONNX Runtime or OpenVINO
+(:mod:`~clip_state_recognition.core.encoders`).
 """
 
 from __future__ import annotations
@@ -17,12 +20,11 @@ import torch
 
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.clip_model import ClipModel
-from clip_state_recognition.core.encoder_identity import EncoderIdentity, IdentifiedEncoder
+from clip_state_recognition.core.embedders import EncoderIdentity, IdentifiedEncoder
 from clip_state_recognition.core.encoders import ImageEncoder, default_threads
 from clip_state_recognition.core.encoders.selection import (EncoderChoice,
                                                             check_backend_precision,
                                                             select_image_encoder)
-from clip_state_recognition.core.encoders.torch_encoder import TorchImageEncoder
 from clip_state_recognition.core.model_loading import (check_precision, load_model,
                                                        model_ref_of, resolve_device)
 from clip_state_recognition.core.model_spec import ModelSpec
@@ -47,6 +49,30 @@ def _device_for_backend(device: str, backend: str) -> torch.device:
                                  f"auto), or --backend torch for CUDA")
         return resolve_device("cpu")
     return resolve_device(device)
+
+
+class TorchImageEncoder:
+    """``model.encode_image`` on the model's device, with inputs cast to its precision.
+
+    Args:
+        model: The open_clip model (eval mode), at the precision it was loaded with.
+        device: Where it lives.
+        dtype: The input dtype (``float32``, ``float16`` or ``bfloat16``).
+    """
+
+    backend = "torch"
+
+    def __init__(self, model: ClipModel, *, device: torch.device, dtype: torch.dtype):
+        self._model = model
+        self._device = device
+        self._dtype = dtype
+
+    def encode(self, pixels: NDArray[np.float32]) -> NDArray[np.float32]:
+        """``(B, 3, H, W)`` ``float32`` pixels to ``(B, D)`` ``float32`` features."""
+        batch = torch.from_numpy(pixels).to(self._device, dtype=self._dtype, non_blocking=True)
+        with torch.inference_mode():
+            features = self._model.encode_image(batch)
+        return features.float().cpu().numpy()
 
 
 class ClipEmbedder(IdentifiedEncoder):
@@ -120,7 +146,8 @@ class ClipEmbedder(IdentifiedEncoder):
                 precision, self._threads)
         else:
             self._choice = select_image_encoder(
-                model=self._model, spec=spec, preprocess=self._identity.preprocess,
+                model=self._model, spec=spec, reference=self.torch_reference(),
+                preprocess=self._identity.preprocess,
                 backend=backend, precision=precision, threads=self._threads,
                 cache_dir=cache_dir, check_frames=check_frames,
                 scorer=RecognizerBank.build(parity_recognizers, self) if parity_recognizers
@@ -133,6 +160,11 @@ class ClipEmbedder(IdentifiedEncoder):
         """The underlying open_clip model (a ``torch.nn.Module`` in eval mode), for tools that
         need torch."""
         return self._model
+
+    def torch_reference(self) -> TorchImageEncoder:
+        """The model's image tower on torch at fp32 on the CPU: the parity reference every
+        other image encoder is checked against."""
+        return TorchImageEncoder(self._model, device=torch.device("cpu"), dtype=torch.float32)
 
     @property
     def spec(self) -> ModelSpec:

@@ -1,4 +1,4 @@
-"""Write a torch-free encoder bundle (:mod:`~clip_state_recognition.core.encoders.bundle`)
+"""Write a torch-free encoder bundle (:mod:`~clip_state_recognition.core.encoders.exported`)
 from a loaded model and recognizers."""
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from clip_state_recognition.core.encoders.bundle import (BUNDLE_FORMAT, MANIFEST,
+from clip_state_recognition.core.encoders.exported import (BUNDLE_FORMAT, MANIFEST,
                                                          TEXT_EMBEDDINGS, image_file_for)
-from clip_state_recognition.core.encoder_identity import model_identity
+from clip_state_recognition.core.embedders import model_identity
 from clip_state_recognition.core.encoders.onnx_export import ensure_onnx
 from clip_state_recognition.core.encoders.selection import (encoder_cache_for,
                                                             select_image_encoder)
@@ -50,6 +50,7 @@ def export_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], fol
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", EncoderFallbackWarning)
             choice = select_image_encoder(model=embedder.model, spec=embedder.spec,
+                                          reference=embedder.torch_reference(),
                                           preprocess=embedder.preprocess_config,
                                           backend="onnxruntime", precision=precision,
                                           threads=embedder.threads, cache_dir=cache_dir)

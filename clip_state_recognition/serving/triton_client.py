@@ -40,8 +40,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from clip_state_recognition.core.embedders import unit_rows
-from clip_state_recognition.core.encoder_identity import EncoderIdentity, IdentifiedEncoder
+from clip_state_recognition.core.embedders import EncoderIdentity, IdentifiedEncoder, unit_rows
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import check_image, crop_resized
 from clip_state_recognition.core.safe_documents import load_json, one_line

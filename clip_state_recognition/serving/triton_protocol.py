@@ -17,7 +17,7 @@ The image model's configuration ``parameters`` say which weights it serves and h
 for it (:func:`identity_parameters`); the client reads them once at connection and exposes
 the :class:`~clip_state_recognition.core.model_spec.ModelRef` they name, so recognizers made
 for another model are refused (the identity is
-:class:`~clip_state_recognition.core.encoder_identity.EncoderIdentity`).
+:class:`~clip_state_recognition.core.embedders.EncoderIdentity`).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from collections.abc import Mapping
 from dataclasses import asdict
 from typing import Any
 
-from clip_state_recognition.core.encoder_identity import EncoderIdentity
+from clip_state_recognition.core.embedders import EncoderIdentity
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import PreprocessConfig
 from clip_state_recognition.core.safe_documents import load_json, one_line, shorten

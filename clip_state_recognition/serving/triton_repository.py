@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from clip_state_recognition.core.encoder_identity import EncoderIdentity
+from clip_state_recognition.core.embedders import EncoderIdentity
 from clip_state_recognition.core.encoders.onnx_export import torchscript_onnx_export
 from clip_state_recognition.serving.triton_protocol import (DEFAULT_TRITON_MODEL, EMBEDDING_OUTPUT,
                                                           IMAGE_INPUT, identity_parameters,

@@ -28,7 +28,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from clip_state_recognition.core.encoder_identity import EncoderIdentity
+from clip_state_recognition.core.embedders import EncoderIdentity
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import PreprocessConfig
 from clip_state_recognition.serving.triton_protocol import (DEFAULT_TRITON_MODEL, EMBEDDING_OUTPUT,

@@ -5,7 +5,7 @@ share it. :class:`EncoderOptions` holds what the node's parameters (or the comma
 say; :func:`build_local_embedder` loads a local embedder:
 
 * ``encoder_bundle`` set: a torch-free
-  :class:`~clip_state_recognition.core.encoders.bundle.BundleEmbedder` (``backend`` ``auto``
+  :class:`~clip_state_recognition.core.encoders.exported.BundleEmbedder` (``backend`` ``auto``
   or ``torch`` run it on ONNX Runtime, else on OpenVINO; recognizers whose prompts it lacks
   are refused by :func:`split_by_bundle`);
 * else ``onnxruntime``, ``openvino`` or ``auto``: a child process with torch chooses and
@@ -28,7 +28,7 @@ from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
-from clip_state_recognition.core.encoder_identity import IdentifiedEncoder
+from clip_state_recognition.core.embedders import IdentifiedEncoder
 from clip_state_recognition.core.encoders import BACKEND_PRECISIONS, backend_installed
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import Recognizer
@@ -196,7 +196,7 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
     if options.remote:
         raise ClipStateError("backend 'triton' loads no local model; connect to the server")
     if options.bundle is not None:
-        from clip_state_recognition.core.encoders.bundle import BundleEmbedder
+        from clip_state_recognition.core.encoders.exported import BundleEmbedder
 
         # A bundle has no torch to check a reduced precision against: auto runs its fp32 tower.
         precision = "fp32" if options.precision == "auto" else options.precision
@@ -211,7 +211,7 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
         for message in choice.warnings:
             warn(message)
         if choice.backend != "torch":
-            from clip_state_recognition.core.encoders.bundle import BundleEmbedder
+            from clip_state_recognition.core.encoders.exported import BundleEmbedder
 
             return BundleEmbedder(folder, backend=choice.backend, precision=choice.precision,
                                   threads=options.encoder_threads,

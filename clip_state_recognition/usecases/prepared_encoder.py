@@ -7,13 +7,13 @@ whole life. Instead, :func:`prepare_encoder` runs ``python -m
 clip_state_recognition.cli.prepare_encoder`` once: the child loads the model, chooses the
 encoder exactly as an in-process :class:`~clip_state_recognition.core.embedding.ClipEmbedder`
 would (candidates, parity judged by the recognizers' decisions, fallback), and writes a
-bundle (:mod:`~clip_state_recognition.core.encoders.bundle`) of the chosen tower and the
+bundle (:mod:`~clip_state_recognition.core.encoders.exported`) of the chosen tower and the
 recognizers' prompt embeddings, with :data:`CHOICE_FILE` saying what was chosen and why,
 under ``<encoder cache>/prepared/<key>``. The key covers the model, the request, the CPU and
 the recognizer files' bytes, so a later start with the same inputs starts no child at all.
 
 The node then runs a torch-free
-:class:`~clip_state_recognition.core.encoders.bundle.BundleEmbedder` on it. A prompt the
+:class:`~clip_state_recognition.core.encoders.exported.BundleEmbedder` on it. A prompt the
 bundle lacks (a reload with new recognizers) is encoded by a child again
 (:func:`encode_texts_in_child`), its cost in the log. A child that chose torch (the fastest
 here, or the only one that holds) writes no bundle: the caller loads torch in-process.
@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.encoders.encoder_cache import cache_root
-from clip_state_recognition.core.encoder_identity import model_identity
+from clip_state_recognition.core.embedders import model_identity
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import recognizer_files
 from clip_state_recognition.core.safe_documents import (JsonValue, json_number, load_json,

@@ -4,9 +4,11 @@
 the ``(B, 3, H, W)`` ``float32`` pixel batch to an :class:`ImageEncoder`; the text tower stays
 on torch. Modules:
 
-* :mod:`.torch_encoder`: today's path, ``model.encode_image`` in torch;
+* torch itself: ``TorchImageEncoder`` in :mod:`~clip_state_recognition.core.embedding`;
 * :mod:`.onnx_export`: the image tower exported to ONNX once, int8 by dynamic quantisation;
-* :mod:`.onnxruntime_encoder` and :mod:`.openvino_encoder`: the exported tower run by them;
+* :mod:`.exported`: the exported tower run by ONNX Runtime or OpenVINO, and
+  ``BundleEmbedder``, the torch-free bundle of it;
+* :mod:`.cpu_features`: what this CPU runs natively (int8's weight scheme, bf16);
 * :mod:`.encoder_cache`: where exports live (one folder per model identity);
 * :mod:`.parity`: the start-up check against torch fp32;
 * :mod:`.selection`: backend/precision/threads to a checked encoder, ``auto``, fallback.

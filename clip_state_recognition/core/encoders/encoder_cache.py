@@ -50,7 +50,7 @@ class EncoderCache:
     Args:
         root: The cache root (:func:`cache_root`).
         key: The model's folder name
-            (:func:`~clip_state_recognition.core.encoder_identity.cache_key`).
+            (:func:`~clip_state_recognition.core.embedders.cache_key`).
         identity: The model identity, written to ``identity.json`` with the first export.
     """
 

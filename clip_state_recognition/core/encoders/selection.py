@@ -35,12 +35,11 @@ from clip_state_recognition.core.encoders import (BACKEND_PRECISIONS, BACKENDS,
                                                   backend_installed)
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache, cache_root
-from clip_state_recognition.core.encoder_identity import cache_key, model_identity
+from clip_state_recognition.core.embedders import cache_key, model_identity
 from clip_state_recognition.core.encoders.onnx_export import ensure_onnx, int8_scheme
 from clip_state_recognition.core.encoders.parity import (MAX_CHECK_FRAMES, DecisionScorer,
                                                          ParityProbe, ParityResult,
                                                          check_pixels)
-from clip_state_recognition.core.encoders.torch_encoder import TorchImageEncoder
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.preprocess import PreprocessConfig
 from clip_state_recognition.errors import EncoderFallbackWarning, ModelLoadError
@@ -143,7 +142,7 @@ def build_exported_encoder(backend: str, precision: str, *, visual: torch.nn.Mod
         ModelLoadError: The runtime is missing, or export, conversion or loading failed.
     """
     if backend == "onnxruntime":
-        from clip_state_recognition.core.encoders.onnxruntime_encoder import (
+        from clip_state_recognition.core.encoders.exported import (
             OnnxRuntimeImageEncoder)
 
         if not backend_installed("onnxruntime"):
@@ -152,7 +151,7 @@ def build_exported_encoder(backend: str, precision: str, *, visual: torch.nn.Mod
         return OnnxRuntimeImageEncoder(ensure_onnx(cache, visual, image_size, precision),
                                        threads=threads)
     if backend == "openvino":
-        from clip_state_recognition.core.encoders.openvino_encoder import (OpenVinoImageEncoder,
+        from clip_state_recognition.core.encoders.exported import (OpenVinoImageEncoder,
                                                                            ensure_ir)
 
         if not backend_installed("openvino"):
@@ -233,7 +232,7 @@ class _Trial:
         return None, CandidateReport(backend, precision, parity, problem=problem)
 
 
-def select_image_encoder(*, model: ClipModel, spec: ModelSpec,
+def select_image_encoder(*, model: ClipModel, spec: ModelSpec, reference: ImageEncoder,
                          preprocess: PreprocessConfig, backend: str, precision: str,
                          threads: int, cache_dir: str | Path | None = None,
                          scorer: DecisionScorer | None = None,
@@ -243,6 +242,9 @@ def select_image_encoder(*, model: ClipModel, spec: ModelSpec,
     Args:
         model: The open_clip model at fp32 on the CPU (the reference and the export source).
         spec: What the model was loaded from (its identity names the cache folder).
+        reference: ``model``'s image tower on torch at fp32 on the CPU
+            (:class:`~clip_state_recognition.core.embedding.TorchImageEncoder`): what every
+            candidate is checked against, and the fallback.
         preprocess: The model's preprocessing (for the check frames).
         backend: ``onnxruntime``, ``openvino`` or ``auto`` (an explicit ``torch`` at fp32 is
             not chosen here).
@@ -257,7 +259,6 @@ def select_image_encoder(*, model: ClipModel, spec: ModelSpec,
         ModelLoadError: Unknown backend, or a precision the backend does not have.
     """
     check_backend_precision(backend, precision)
-    reference = TorchImageEncoder(model, device=torch.device("cpu"), dtype=torch.float32)
     pairs = candidates_for(backend, precision, judged=scorer is not None)
     # fp32 exports match torch to a cosine of 1.000000: the probe frames are enough for them.
     frames = list(check_frames) if any(option != "fp32" for _, option in pairs) else []

@@ -1,7 +1,17 @@
-"""A torch-free encoder bundle: the exported image tower plus the recognizers' text embeddings.
+"""The exported image tower, run by ONNX Runtime or OpenVINO, and the torch-free bundle of it.
 
-A robot that only recognises the states of a fixed set of recognizers needs no text tower:
-``clip-state export --bundle DIR --recognizers ...`` (on a machine with torch) writes
+**Runtimes.** :class:`OnnxRuntimeImageEncoder` runs the cached ONNX tower (fp32 or int8) on
+ONNX Runtime's CPU execution provider. :class:`OpenVinoImageEncoder` runs it on OpenVINO: the
+ONNX tower is converted once to OpenVINO's IR (``.xml`` + ``.bin``, kept in the encoder cache,
+:func:`ensure_ir`) and compiled with ``CACHE_DIR`` pointing into the cache, so the next start
+loads the compiled blob instead of compiling again. OpenVINO's precision is its
+``INFERENCE_PRECISION_HINT``: ``fp32`` is ``f32`` (strict, what a CPU without AMX runs at the
+same cost), ``bf16`` needs a CPU that OpenVINO reports bf16 support for (AVX-512 BF16 or
+AMX). ``ClipEmbedder`` uses both for ``backend`` ``onnxruntime``/``openvino``.
+
+**Bundle.** A robot that only recognises the states of a fixed set of recognizers needs no
+text tower: ``clip-state export --bundle DIR --recognizers ...`` (on a machine with torch)
+writes
 
 * ``bundle.json``: format, the model's identity and :class:`ModelRef`, the embedding size,
   the preprocessing, and the parity each image encoder reached at export;
@@ -9,22 +19,26 @@ A robot that only recognises the states of a fixed set of recognizers needs no t
 * ``text_embeddings.npz``: ``prompts`` and their L2-normalised ``embeddings``.
 
 :class:`BundleEmbedder` runs it with only ONNX Runtime or OpenVINO, NumPy and OpenCV; this
-module imports neither torch nor open_clip. A recognizer whose prompts are not in the bundle
-cannot be built from it: re-export the bundle where torch is installed.
+module imports neither torch nor open_clip (nor either runtime before it is used). A
+recognizer whose prompts are not in the bundle cannot be built from it: re-export the bundle
+where torch is installed, or give the bundle an ``encode_missing`` (the node's prepared
+encoder encodes them in a child process).
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from types import ModuleType
 from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from clip_state_recognition.core.embedders import unit_rows
-from clip_state_recognition.core.encoder_identity import EncoderIdentity, IdentifiedEncoder
-from clip_state_recognition.core.encoders import ImageEncoder, default_threads
+from clip_state_recognition.core.embedders import EncoderIdentity, IdentifiedEncoder, unit_rows
+from clip_state_recognition.core.encoders import INPUT_NAME, ImageEncoder, default_threads
+from clip_state_recognition.core.encoders.encoder_cache import EncoderCache
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
 from clip_state_recognition.core.safe_documents import (
@@ -38,6 +52,133 @@ from clip_state_recognition.core.safe_documents import (
 )
 from clip_state_recognition.core.text_cache import TextEmbeddingCache
 from clip_state_recognition.errors import DocumentError, ModelLoadError
+
+
+class OnnxRuntimeImageEncoder:
+    """An ``onnxruntime.InferenceSession`` over the cached ONNX tower.
+
+    Args:
+        model_path: The ``.onnx`` file (fp32 or int8).
+        threads: Intra-op threads (inter-op: 1, sequential execution). Worker threads do not
+            spin between calls, so an idle encoder leaves its cores to other processes.
+
+    Raises:
+        ModelLoadError: onnxruntime is missing or cannot load the file.
+    """
+
+    backend = "onnxruntime"
+
+    def __init__(self, model_path: Path, *, threads: int):
+        try:
+            import onnxruntime
+        except ImportError as err:
+            raise ModelLoadError("backend 'onnxruntime' is not installed (pip install -r "
+                                 "requirements.txt); or use --backend torch") from err
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        options.execution_mode = onnxruntime.ExecutionMode.ORT_SEQUENTIAL
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        options.log_severity_level = 3
+        try:
+            self._session = onnxruntime.InferenceSession(
+                str(model_path), options, providers=["CPUExecutionProvider"])
+        except Exception as err:  # onnxruntime raises its own kinds
+            raise ModelLoadError(f"onnxruntime cannot load {model_path} ({err}); delete the "
+                                 f"file to re-export it, or use --backend torch") from err
+        self.threads = threads
+
+    def encode(self, pixels: NDArray[np.float32]) -> NDArray[np.float32]:
+        """``(B, 3, H, W)`` ``float32`` pixels to ``(B, D)`` ``float32`` features."""
+        (features,) = self._session.run(None, {INPUT_NAME: np.ascontiguousarray(pixels)})
+        return np.asarray(features, dtype=np.float32)
+
+
+PRECISION_HINTS = {"fp32": "f32", "bf16": "bf16"}
+
+
+def _openvino() -> ModuleType:
+    try:
+        import openvino
+    except ImportError as err:
+        raise ModelLoadError("backend 'openvino' is not installed (pip install -r "
+                             "requirements.txt); or use --backend torch") from err
+    return openvino
+
+
+def cpu_supports_bf16() -> bool:
+    """Whether OpenVINO's CPU plugin reports native bf16 (AVX-512 BF16 or AMX)."""
+    core = _openvino().Core()
+    return "BF16" in core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")
+
+
+def ensure_ir(cache: EncoderCache, onnx_path: Path, precision: str) -> Path:
+    """The cached OpenVINO IR converted from ``onnx_path``, converted now if missing."""
+    target = cache.openvino_ir("fp32")
+    if target.is_file() and target.with_suffix(".bin").is_file():
+        return target
+    openvino = _openvino()
+    start = time.perf_counter()
+    with cache.writing(target.parent) as staged_folder:
+        staged_folder.mkdir()
+        try:
+            model = openvino.convert_model(str(onnx_path))
+            openvino.save_model(model, str(staged_folder / target.name), compress_to_fp16=False)
+        except Exception as err:  # OpenVINO raises its own kinds
+            raise ModelLoadError(f"OpenVINO cannot convert {onnx_path} ({err}); delete it to "
+                                 f"re-export, or use --backend onnxruntime") from err
+    cache.record(**{f"export_s.{target.parent.name}":
+                    round(time.perf_counter() - start, 3)})
+    return target
+
+
+class OpenVinoImageEncoder:
+    """A compiled OpenVINO model over the cached IR.
+
+    Args:
+        ir_path: The ``.xml`` file.
+        precision: ``fp32`` or ``bf16`` (see the module docstring).
+        threads: ``INFERENCE_NUM_THREADS`` (one stream, latency hint).
+        blob_cache: OpenVINO's ``CACHE_DIR`` for the compiled form, or ``None``.
+
+    Raises:
+        ModelLoadError: OpenVINO is missing, cannot compile the IR, or bf16 is asked for on a
+            CPU without it.
+    """
+
+    backend = "openvino"
+
+    def __init__(self, ir_path: Path, *, precision: str, threads: int,
+                 blob_cache: Path | None):
+        openvino = _openvino()
+        if precision not in PRECISION_HINTS:
+            raise ModelLoadError(f"backend 'openvino' has no precision '{precision}' "
+                                 f"(one of {tuple(PRECISION_HINTS)})")
+        if precision == "bf16" and not cpu_supports_bf16():
+            raise ModelLoadError("precision 'bf16' on backend 'openvino' needs a CPU with bf16 "
+                                 "(AVX-512 BF16 or AMX); use --precision fp32, or --backend "
+                                 "onnxruntime --precision int8")
+        config: dict[str, str | int] = {"INFERENCE_PRECISION_HINT": PRECISION_HINTS[precision],
+                                  "INFERENCE_NUM_THREADS": threads,
+                                  "PERFORMANCE_HINT": "LATENCY", "NUM_STREAMS": 1}
+        core = openvino.Core()
+        if blob_cache is not None:
+            blob_cache.mkdir(parents=True, exist_ok=True)
+            core.set_property({"CACHE_DIR": str(blob_cache)})
+        try:
+            self._compiled = core.compile_model(str(ir_path), "CPU", config)
+        except Exception as err:  # OpenVINO raises its own kinds
+            raise ModelLoadError(f"OpenVINO cannot compile {ir_path} ({err}); delete the "
+                                 f"folder to re-convert, or use --backend torch") from err
+        self._request = self._compiled.create_infer_request()
+        self._output = self._compiled.output(0)
+        self.threads = threads
+
+    def encode(self, pixels: NDArray[np.float32]) -> NDArray[np.float32]:
+        """``(B, 3, H, W)`` ``float32`` pixels to ``(B, D)`` ``float32`` features."""
+        result = self._request.infer({0: np.ascontiguousarray(pixels)})
+        return np.array(result[self._output], dtype=np.float32)
+
 
 _Value = TypeVar("_Value")
 
@@ -223,12 +364,7 @@ class BundleEmbedder(IdentifiedEncoder):
 
     def _load_encoder(self, backend: str, precision: str, image_file: Path) -> ImageEncoder:
         if backend == "onnxruntime":
-            from clip_state_recognition.core.encoders.onnxruntime_encoder import (
-                OnnxRuntimeImageEncoder)
-
             return OnnxRuntimeImageEncoder(image_file, threads=self._threads)
-        from clip_state_recognition.core.encoders.openvino_encoder import OpenVinoImageEncoder
-
         return OpenVinoImageEncoder(image_file, precision=precision, threads=self._threads,
                                     blob_cache=None)
 
@@ -240,7 +376,7 @@ class BundleEmbedder(IdentifiedEncoder):
     @property
     def identity(self) -> str:
         """The model identity the bundle was exported from (what its exports are cached
-        under, :func:`~clip_state_recognition.core.encoder_identity.model_identity`)."""
+        under, :func:`~clip_state_recognition.core.embedders.model_identity`)."""
         return self._model_identity
 
     @property
