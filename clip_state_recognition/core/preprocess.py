@@ -34,12 +34,18 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any, cast
+from typing import cast
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from clip_state_recognition.errors import ClipStateError, ImageDecodeError
+
+Image = NDArray[np.uint8]
+"""An HxWx3 RGB frame."""
+Thumbnail = NDArray[np.float32]
+"""A frame's small grey copy (:data:`THUMBNAIL_SIZE`) that frame reuse compares."""
 
 OPENAI_MEAN = (0.48145466, 0.4578275, 0.40821073)
 OPENAI_STD = (0.26862954, 0.26130258, 0.27577711)
@@ -94,25 +100,41 @@ class PreprocessConfig:
         Returns:
             The equivalent :class:`PreprocessConfig`.
         """
-        size: Any = cfg.get("size", 224)
-        if isinstance(size, int):
-            size = (size, size)
-        mean: Any = cfg.get("mean", OPENAI_MEAN)
-        std: Any = cfg.get("std", OPENAI_STD)
-        if isinstance(mean, (int, float)):
-            mean = (float(mean),) * 3
-        if isinstance(std, (int, float)):
-            std = (float(std),) * 3
-        fill_color: Any = cfg.get("fill_color", 0)
+        size = cfg.get("size", 224)
+        fill_color = cfg.get("fill_color", 0)
+        if not isinstance(fill_color, (int, float)):
+            raise ValueError(f"preprocess fill_color {fill_color!r} must be a number")
         return cls(
-            size=(int(size[0]), int(size[1])),
+            size=_size_pair(size),
             # Checked to be 3 values by __post_init__.
-            mean=cast(tuple[float, float, float], tuple(float(value) for value in mean)),
-            std=cast(tuple[float, float, float], tuple(float(value) for value in std)),
+            mean=cast(tuple[float, float, float], _channel_values(cfg.get("mean", OPENAI_MEAN),
+                                                                  "mean")),
+            std=cast(tuple[float, float, float], _channel_values(cfg.get("std", OPENAI_STD),
+                                                                 "std")),
             interpolation=str(cfg.get("interpolation", "bicubic")),
             resize_mode=str(cfg.get("resize_mode", "shortest")),
             fill_color=int(fill_color),
         )
+
+
+def _size_pair(size: object) -> tuple[int, int]:
+    """open_clip's ``size``: one int for a square, or ``(height, width)``."""
+    if isinstance(size, int):
+        return size, size
+    if isinstance(size, (tuple, list)) and len(size) == 2 \
+            and all(isinstance(side, int) for side in size):
+        return int(size[0]), int(size[1])
+    raise ValueError(f"preprocess size {size!r} must be an int or (height, width)")
+
+
+def _channel_values(value: object, what: str) -> tuple[float, ...]:
+    """open_clip's ``mean``/``std``: one number for every channel, or one per channel."""
+    if isinstance(value, (int, float)):
+        return (float(value),) * 3
+    if isinstance(value, (tuple, list)) and all(isinstance(item, (int, float))
+                                                for item in value):
+        return tuple(float(item) for item in value)
+    raise ValueError(f"preprocess {what} {value!r} must be numbers")
 
 
 def resized_size(height: int, width: int, config: PreprocessConfig) -> tuple[int, int]:
@@ -133,7 +155,7 @@ def resized_size(height: int, width: int, config: PreprocessConfig) -> tuple[int
     return max(1, round(height / ratio)), max(1, round(width / ratio))
 
 
-def _resize(image: np.ndarray, size: tuple[int, int], interpolation: str) -> np.ndarray:
+def _resize(image: Image, size: tuple[int, int], interpolation: str) -> Image:
     """Resize with area averaging when shrinking, cubic (or linear) when enlarging."""
     height, width = image.shape[:2]
     if (height, width) == size:
@@ -142,25 +164,27 @@ def _resize(image: np.ndarray, size: tuple[int, int], interpolation: str) -> np.
         flag = cv2.INTER_AREA
     else:
         flag = cv2.INTER_LINEAR if interpolation == "bilinear" else cv2.INTER_CUBIC
-    return cv2.resize(image, (size[1], size[0]), interpolation=flag)
+    # np.asarray: OpenCV's stubs return an untyped array; no copy is made.
+    return np.asarray(cv2.resize(image, (size[1], size[0]), interpolation=flag), dtype=np.uint8)
 
 
-def _centre_crop_or_pad(image: np.ndarray, size: tuple[int, int], fill: int) -> np.ndarray:
+def _centre_crop_or_pad(image: Image, size: tuple[int, int], fill: int) -> Image:
     """Centre crop to ``size``, padding with ``fill`` where the image is smaller (torchvision)."""
     target_h, target_w = size
     height, width = image.shape[:2]
     if height < target_h or width < target_w:
         pad_h, pad_w = max(target_h - height, 0), max(target_w - width, 0)
         top, left = pad_h // 2, pad_w // 2
-        image = cv2.copyMakeBorder(image, top, pad_h - top, left, pad_w - left,
-                                   cv2.BORDER_CONSTANT, value=(fill, fill, fill))
+        image = np.asarray(cv2.copyMakeBorder(image, top, pad_h - top, left, pad_w - left,
+                                              cv2.BORDER_CONSTANT, value=(fill, fill, fill)),
+                           dtype=np.uint8)
         height, width = image.shape[:2]
     top = int(round((height - target_h) / 2.0))
     left = int(round((width - target_w) / 2.0))
     return image[top:top + target_h, left:left + target_w]
 
 
-def check_image(image: object, *, index: int = 0) -> np.ndarray:
+def check_image(image: object, *, index: int = 0) -> Image:
     """Check that ``image`` is an HxWx3 ``uint8`` RGB array and return it.
 
     Raises:
@@ -175,7 +199,7 @@ def check_image(image: object, *, index: int = 0) -> np.ndarray:
     return image
 
 
-def crop_resized(image: np.ndarray, config: PreprocessConfig) -> np.ndarray:
+def crop_resized(image: Image, config: PreprocessConfig) -> Image:
     """Resize and centre-crop (or pad) one image to ``config.size``, still ``uint8`` RGB.
 
     When the image shrinks and would then be cropped, the crop is cut in source pixels first
@@ -201,13 +225,15 @@ def crop_resized(image: np.ndarray, config: PreprocessConfig) -> np.ndarray:
 
 
 @lru_cache(maxsize=8)
-def _normalisation_table(mean: tuple[float, ...], std: tuple[float, ...]) -> np.ndarray:
+def _normalisation_table(mean: tuple[float, ...], std: tuple[float, ...]
+                         ) -> NDArray[np.float32]:
     """``(3, 256)`` ``float32``: the normalised value of every grey level, per channel."""
     levels = np.arange(256, dtype=np.float64) / 255.0
     return np.stack([(levels - m) / s for m, s in zip(mean, std)]).astype(np.float32)
 
 
-def preprocess_batch(images: Sequence[np.ndarray], config: PreprocessConfig) -> np.ndarray:
+def preprocess_batch(images: Sequence[Image], config: PreprocessConfig
+                     ) -> NDArray[np.float32]:
     """Turn RGB frames into the model's input batch.
 
     Normalisation is a per-channel look-up of the 256 grey levels, written straight into
@@ -278,10 +304,11 @@ class ReuseConfig:
         return self.threshold > 0
 
 
-def thumbnail(image: np.ndarray) -> np.ndarray:
+def thumbnail(image: Image) -> Thumbnail:
     """The grey ``THUMBNAIL_SIZE`` thumbnail (``float32``) frames are compared on."""
     grey = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY).astype(np.float32)
-    return cv2.resize(grey, THUMBNAIL_SIZE, interpolation=cv2.INTER_AREA)
+    return np.asarray(cv2.resize(grey, THUMBNAIL_SIZE, interpolation=cv2.INTER_AREA),
+                      dtype=np.float32)
 
 
 class FrameReuse:
@@ -293,12 +320,12 @@ class FrameReuse:
 
     def __init__(self, config: ReuseConfig | None = None):
         self.config = config or ReuseConfig()
-        self._thumbnail: np.ndarray | None = None
-        self._embedding: np.ndarray | None = None
+        self._thumbnail: Thumbnail | None = None
+        self._embedding: NDArray[np.float32] | None = None
         self._embedded_at = 0.0
 
-    def lookup(self, image: np.ndarray, *, now_s: float) -> tuple[np.ndarray | None,
-                                                                  np.ndarray | None]:
+    def lookup(self, image: Image, *, now_s: float
+               ) -> tuple[NDArray[np.float32] | None, Thumbnail | None]:
         """The embedding ``image`` may reuse (``None``: embed it) and its thumbnail.
 
         Args:
@@ -320,7 +347,8 @@ class FrameReuse:
             return self._embedding, small
         return None, small
 
-    def remember(self, small: np.ndarray | None, embedding: np.ndarray, *, now_s: float) -> None:
+    def remember(self, small: Thumbnail | None, embedding: NDArray[np.float32], *,
+                 now_s: float) -> None:
         """Keep a freshly embedded frame's thumbnail and embedding (no-op while off)."""
         if small is None:
             return

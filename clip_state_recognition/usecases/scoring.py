@@ -26,9 +26,10 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.core.bank import (
     RecognizerBank,
@@ -38,9 +39,13 @@ from clip_state_recognition.core.bank import (
     ViewState,
 )
 from clip_state_recognition.core.embedders import ImageEmbedder
-from clip_state_recognition.core.preprocess import FrameReuse, ReuseConfig
+from clip_state_recognition.core.preprocess import FrameReuse, Image, ReuseConfig, Thumbnail
 from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.errors import ImageDecodeError
+
+
+StateEntry = dict[str, bool | float | None]
+"""One recognizer's decision as plain data (:func:`results_table`)."""
 
 
 class ScoringBank(Protocol):
@@ -51,17 +56,18 @@ class ScoringBank(Protocol):
         """Recognizer names in score order."""
 
     @property
-    def thresholds(self) -> np.ndarray:
+    def thresholds(self) -> NDArray[np.float64]:
         """The ``(R,)`` thresholds."""
 
     @property
     def gated(self) -> tuple[bool, ...]:
         """Per recognizer, whether it has a view gate."""
 
-    def evaluate_batch(self, embeddings: np.ndarray) -> np.ndarray:
+    def evaluate_batch(self, embeddings: ArrayLike) -> NDArray[np.float64]:
         """``(B, R)`` scores of ``(B, D)`` embeddings."""
 
-    def evaluate_gated(self, embeddings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def evaluate_gated(self, embeddings: ArrayLike
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(B, R)`` scores and ``(B, R)`` gate margins (NaN: no gate) of ``(B, D)``
         embeddings."""
 
@@ -83,7 +89,7 @@ class ScoredFrame:
     views: tuple[ViewState, ...]
 
 
-def score_embeddings(embeddings: np.ndarray, *, bank: ScoringBank,
+def score_embeddings(embeddings: ArrayLike, *, bank: ScoringBank,
                      filters: StateFilterBank, times_s: Sequence[float] | None = None
                      ) -> list[ScoredFrame]:
     """Score frames and stabilise their states, in frame order: the live and offline step.
@@ -235,7 +241,7 @@ class FramePipeline:
             for filters in self.filters.values():
                 filters.keep_only(bank.names)
 
-    def process(self, messages: Mapping[str, Any], *,
+    def process(self, messages: Mapping[str, object], *,
                 sources: Mapping[str, str] | None = None) -> FrameBatch:
         """Decode, embed (one pass) and score the newest message of each camera.
 
@@ -247,7 +253,7 @@ class FramePipeline:
             The processed frames and, apart, the undecodable messages.
         """
         batch = FrameBatch()
-        images: dict[str, np.ndarray] = {}
+        images: dict[str, Image] = {}
         decode_s: dict[str, float] = {}
         for camera, message in messages.items():
             started = time.perf_counter()
@@ -261,7 +267,7 @@ class FramePipeline:
         batch.processed = self.process_images(images, decode_s=decode_s)
         return batch
 
-    def process_images(self, images: Mapping[str, np.ndarray], *,
+    def process_images(self, images: Mapping[str, Image], *,
                        decode_s: Mapping[str, float] | None = None
                        ) -> dict[str, ProcessedFrame]:
         """Embed decoded frames (camera name to HxWx3 RGB) in one pass and score each."""
@@ -270,8 +276,8 @@ class FramePipeline:
         cameras = list(images)
         started = time.perf_counter()
         reuse, now = self._reuse, time.monotonic()
-        embeddings: dict[str, np.ndarray] = {}
-        thumbnails: dict[str, np.ndarray | None] = {}
+        embeddings: dict[str, NDArray[np.float32]] = {}
+        thumbnails: dict[str, Thumbnail | None] = {}
         for camera in cameras:
             found, thumbnails[camera] = reuse[camera].lookup(images[camera], now_s=now)
             if found is not None:
@@ -297,17 +303,17 @@ class FramePipeline:
 
 def results_table(results: Sequence[StateResult], states: Sequence[bool | None],
                   views: Sequence[ViewState] | None = None, *, now_s: float | None = None
-                  ) -> dict[str, Any]:
+                  ) -> dict[str, StateEntry]:
     """Every recognizer's decision as plain data (for the ``~/recognize`` answer).
 
     ``state`` is ``None`` for an object never in view; with ``views``, each entry also says
     ``in_view``, ``in_view_age_s`` (seconds since the last in-view frame at ``now_s``,
     default now; ``None`` if never) and ``gate_margin`` (``None`` without a gate).
     """
-    table: dict[str, Any] = {}
+    table: dict[str, StateEntry] = {}
     now = time.monotonic() if now_s is None else now_s
     for index, (result, state) in enumerate(zip(results, states)):
-        entry: dict[str, Any] = {"state": None if state is None else bool(state),
+        entry: StateEntry = {"state": None if state is None else bool(state),
                                  "raw_state": result.state, "score": result.score,
                                  "threshold": result.threshold, "margin": result.margin}
         if views is not None:
