@@ -54,6 +54,7 @@ from clip_state_recognition.usecases.encoder_setup import (
     EncoderSummary,
     build_local_embedder,
     encoder_summary,
+    rejudged_embedder,
 )
 from clip_state_recognition.usecases.recognizer_loading import (
     read_recognizers,
@@ -174,17 +175,40 @@ class RecognitionSlot:
                 return False, (f"{name} is unconfigured: no model to load recognizers for; "
                                f"configure it first (ros2 lifecycle set {name} configure)")
             try:
-                recognizers = self._read(self._paths(values), embedder)
+                paths = self._paths(values)
+                rejudged = rejudged_embedder(self._spec, self._options, self.summary,
+                                             warn=self._log.warning, info=self._log.info,
+                                             recognizer_paths=paths)
+                if rejudged is not None:
+                    embedder = rejudged[0]
+                recognizers = self._read(paths, embedder)
                 before = getattr(embedder, "prompts_encoded", 0) or 0
                 bank = RecognizerBank.build(recognizers, embedder)
             except ClipStateError as error:
                 kept = ", ".join(pipeline.bank.names)
                 return False, f"reload failed, still running {kept}: {error}"
             encoded = (getattr(embedder, "prompts_encoded", 0) or 0) - before
+            if rejudged is not None:
+                self._swap_embedder(*rejudged, pipeline=pipeline)
             self._apply(bank)
         message = reload_line(bank, encoded=encoded, rejected=self.load_errors)
         self._log.info(message)
         return True, message
+
+    def _swap_embedder(self, embedder: Any, choice: Any, *, pipeline: FramePipeline) -> None:
+        """Run ``embedder`` from the next frame on (a reload judged the precision again)."""
+        was = self.summary
+        self.embedder, self._choice = embedder, choice
+        self.summary = summary = encoder_summary(embedder, self._options, choice)
+        pipeline.swap_embedder(embedder)
+        if was is not None and (was.backend, was.precision) != (summary.backend,
+                                                                  summary.precision):
+            self._log.warning(f"reload: the new recognizers need {summary.backend} "
+                              f"{summary.precision}, not {was.backend} {was.precision}: "
+                              f"{summary.fallback or summary.rejected}")
+        else:
+            self._log.info(f"reload: {summary.backend} {summary.precision} judged again on "
+                           "the new recognizers: kept")
 
     def configure_stability(self) -> None:
         """Apply the stability parameters (under the pipeline's lock, between two frames)."""

@@ -225,6 +225,33 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
     return embedder, choice or embedder.encoder_choice
 
 
+REDUCED_PRECISIONS = ("int8", "bf16")
+"""Precisions that run only where the loaded recognizers decide with them as with torch fp32."""
+
+
+def rejudged_embedder(spec: ModelSpec, options: EncoderOptions,
+                      running: EncoderSummary | None, *,
+                      warn: Callable[[str], object], info: Callable[[str], object],
+                      recognizer_paths: Sequence[Path]
+                      ) -> tuple[IdentifiedEncoder, ChoiceSummary | None] | None:
+    """The local embedder for another set of recognizers, when a reduced precision runs.
+
+    A reduced precision runs because the recognizers loaded at start-up decide with it as with
+    torch fp32; a reload brings other recognizers, so it is judged again on them, by a child
+    process as at start-up (:func:`build_local_embedder`; cached for the same files). Without
+    a reduced precision nothing is judged: fp32 exports decide as torch fp32 does.
+
+    Returns:
+        The embedder and its choice, or ``None`` when nothing needs judging (fp32, torch, a
+        user's bundle, a server).
+    """
+    if running is None or running.precision not in REDUCED_PRECISIONS or options.remote \
+            or options.bundle is not None or options.backend == "torch":
+        return None
+    return build_local_embedder(spec, options, warn=warn, info=info,
+                                recognizer_paths=recognizer_paths)
+
+
 def connect_remote(options: EncoderOptions) -> TritonEncoder:
     """A client of the Triton server the options name (one connection attempt).
 

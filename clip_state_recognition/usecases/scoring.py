@@ -234,6 +234,13 @@ class FramePipeline:
             for filters in self.filters.values():
                 filters.configure(default, overrides)
 
+    def swap_embedder(self, embedder: ImageEmbedder) -> None:
+        """Embed later batches with ``embedder``; no frame reuses the old one's embeddings."""
+        with self._lock:
+            self._embedder = embedder
+            self._reuse = {camera: FrameReuse(reuse.config)
+                           for camera, reuse in self._reuse.items()}
+
     def swap_bank(self, bank: RecognizerBank) -> None:
         """Score later batches with ``bank``; filters of recognizers no longer there go."""
         with self._lock:

@@ -150,6 +150,18 @@ def test_swapping_the_bank_changes_the_recognizers_of_the_next_frame():
                                                                             "bluish"]
 
 
+def test_swapping_the_embedder_embeds_the_next_frame_with_it_and_reuses_nothing_old():
+    old, new = MeanColourEmbedder(), MeanColourEmbedder()
+    pipeline = FramePipeline(old, bank(recognizer("reddish", ["red"], [1.0], 0.0)))
+    frame = solid((200, 0, 0))
+    assert not process_one(pipeline, frame).reused
+    assert process_one(pipeline, frame).reused and old.calls == 1
+    pipeline.swap_embedder(new)
+    again = process_one(pipeline, frame)
+    assert not again.reused and (old.calls, new.calls) == (1, 1)
+    assert process_one(pipeline, frame).reused and new.calls == 1
+
+
 def test_stats_account_for_every_message():
     stats = RuntimeStats()
     result = score_embeddings(np.array([[1.0, 0.0, 0.0]]), filters=StateFilterBank(),

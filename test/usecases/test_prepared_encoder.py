@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from clip_state_recognition.core.embedding import ClipEmbedder
-from clip_state_recognition.core.encoders.bundle import BundleEmbedder
+from clip_state_recognition.core.encoders.exported import BundleEmbedder
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import Provenance, Recognizer, save_recognizer
 from clip_state_recognition.errors import ModelLoadError
@@ -119,3 +119,37 @@ def test_a_cache_that_cannot_be_written_is_one_clear_error(tmp_path: Path):
                               recognizer_paths=[])
     with pytest.raises(ModelLoadError, match="encoder_cache_dir"):
         prepare_encoder(request, log=lambda line: None)
+
+
+def test_a_reload_judges_only_a_reduced_precision_again(monkeypatch, tmp_path: Path):
+    from clip_state_recognition.usecases import encoder_setup
+    from clip_state_recognition.usecases.encoder_setup import (EncoderOptions, EncoderSummary,
+                                                               rejudged_embedder)
+
+    calls: list[list[Path]] = []
+
+    def fake_build(spec, options, *, warn, info, recognizer_paths):
+        calls.append(list(recognizer_paths))
+        return "embedder", "choice"
+
+    monkeypatch.setattr(encoder_setup, "build_local_embedder", fake_build)
+    paths = [tmp_path / "recognizers"]
+    spec = ModelSpec.tiny_random()
+
+    def judged(summary: EncoderSummary | None, **options) -> object:
+        return rejudged_embedder(spec, EncoderOptions(**options), summary, warn=print,
+                                 info=print, recognizer_paths=paths)
+
+    int8 = EncoderSummary("onnxruntime", "int8", "cpu", 1)
+    assert judged(int8, backend="onnxruntime", precision="int8") == ("embedder", "choice")
+    assert judged(EncoderSummary("openvino", "bf16", "cpu", 1), backend="auto",
+                  precision="auto") == ("embedder", "choice")
+    assert calls == [paths, paths]
+    assert judged(EncoderSummary("onnxruntime", "fp32", "cpu", 1), backend="auto",
+                  precision="auto") is None
+    assert judged(None, backend="auto", precision="auto") is None
+    assert judged(EncoderSummary("torch", "bf16", "cpu", 1), backend="torch",
+                  precision="bf16") is None
+    assert judged(EncoderSummary("bundle:onnxruntime", "int8", "cpu", 1),
+                  bundle=tmp_path, precision="int8") is None
+    assert len(calls) == 2
