@@ -1,12 +1,10 @@
 """Where the node's inference thread gets its frames: newest image, right type, rate-limited.
 
 A :class:`FrameSource` is one camera: it owns the camera's image subscription, a
-:class:`~clip_state_recognition.ros.pulled_subscription.PulledSubscription` (history depth
-:data:`IMAGE_QUEUE_DEPTH`: frames the model has no time for are never converted to Python),
-from :meth:`FrameSource.open` to :meth:`FrameSource.close` (the node's activation), its
-counters and its ``max_rate_hz`` slot. :func:`take_frames` is what the inference thread waits
-on, for one camera or several: the newest frame of every camera that has one, as soon as one
-has. Each source hands out one :class:`Frame` at a time:
+:class:`PulledSubscription` (below), from :meth:`FrameSource.open` to :meth:`FrameSource.close`
+(the node's activation), its counters and its ``max_rate_hz`` slot. :func:`take_frames` is
+what the inference thread waits on, for one camera or several: the newest frame of every
+camera that has one, as soon as one has. Each source hands out one :class:`Frame` at a time:
 
 * **newest, or every frame when there is time**: a consumer that keeps up easily
   (:class:`~clip_state_recognition.core.runtime_stats.ConsumerPace`: busy less than half a
@@ -32,23 +30,40 @@ has. Each source hands out one :class:`Frame` at a time:
   while it is held back, every :data:`RATE_PROBE_S` the source looks at the topic (so
   stale-input diagnostics see the camera alive) and holds only the newest frame, counting the
   one it replaces as dropped.
+
+**The pulled subscription.** An executor takes every message as it arrives. For a camera
+publishing faster than the model runs, that converts frames into Python objects only to throw
+them away, and rclpy's multi-threaded executor then competes with the model for the
+interpreter and the cores: with 1080p frames at 30 Hz the node ran at 0.82 of the bare
+encoder's rate that way, and at 0.96 with a pulled one (``doc/PERFORMANCE.md`` has the current
+measurement). A :class:`PulledSubscription` is never run by an executor: its entity sits in a
+callback group that executors skip (:class:`NeverExecutedGroup`), and
+:meth:`PulledSubscription.take` waits for and takes the oldest message the middleware still
+holds, on the calling thread. Its history depth is the caller's QoS: the node's
+:func:`image_qos` keeps :data:`IMAGE_QUEUE_DEPTH` (2) images, so the middleware holds the
+newest frame and the one before it, older ones are overwritten there without reaching Python,
+and :meth:`FrameSource.next_frame` takes both (in order) only while the consumer keeps up,
+else keeps the newest. Waiting and taking use the same rclpy calls as
+``rclpy.wait_for_message`` (a wait set on the subscription's handle, then ``take_message``),
+which rclpy exposes through its implementation module rather than a public class.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass
 from typing import Any
 
-from collections.abc import Sequence
-
+from rclpy.callback_groups import CallbackGroup
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 
 from clip_state_recognition.core.runtime_stats import ConsumerPace, RuntimeStats, SequenceGaps
-from clip_state_recognition.ros.pulled_subscription import PulledSubscription, wait_for_any
 from clip_state_recognition.usecases.scoring import RateLimiter
 
 COMPRESSED_TYPE = "sensor_msgs/msg/CompressedImage"
@@ -76,6 +91,89 @@ class Frame:
 
     message: Any
     received_at: float
+
+
+class NeverExecutedGroup(CallbackGroup):
+    """A callback group no executor runs: the owner of its entities takes from them itself."""
+
+    def can_execute(self, entity: Any) -> bool:  # the executor's question
+        """Never: executors leave this group's entities out of their wait sets."""
+        return False
+
+    def beginning_execution(self, entity: Any) -> bool:
+        """Never starts a callback."""
+        return False
+
+    def ending_execution(self, entity: Any) -> None:
+        """Nothing to release: no callback ever started."""
+
+
+def _ignore(message: Any) -> None:
+    """The callback rclpy requires; never called (the group is never executed)."""
+
+
+class PulledSubscription:
+    """Subscribe ``topic`` on ``node``; :meth:`take` returns its newest message on demand.
+
+    Args:
+        node: The owning node (entities are destroyed with it or by :meth:`destroy`).
+        message_type: The message class, e.g. ``sensor_msgs.msg.Image``.
+        topic: The topic name (resolved like any subscription of ``node``).
+        qos: The subscription's QoS; its history depth is how many messages the middleware
+            keeps for :meth:`take` (older ones are overwritten there, never converted).
+    """
+
+    def __init__(self, node: Node, message_type: Any, topic: str, qos: QoSProfile):
+        self._node = node
+        self.message_type = message_type
+        self.subscription = node.create_subscription(
+            message_type, topic, _ignore, qos, callback_group=NeverExecutedGroup())
+        self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, node.context.handle)
+
+    def take(self, timeout_s: float) -> tuple[Any, dict[str, Any]] | None:
+        """The oldest message still kept and its info (``rclpy`` message-info dict), or ``None``.
+
+        With history depth 1 that is the newest message. Returns at once when a message is
+        waiting, else waits up to ``timeout_s`` seconds for one (the interpreter lock is
+        released meanwhile).
+        """
+        handle = self.subscription.handle
+        with handle:
+            taken = handle.take_message(self.message_type, False)
+            if taken is not None:
+                return taken
+            self._wait_set.clear_entities()
+            self._wait_set.add_subscription(handle)
+            self._wait_set.wait(int(timeout_s * 1e9))
+            if handle.pointer not in self._wait_set.get_ready_entities("subscription"):
+                return None
+            return handle.take_message(self.message_type, False)
+
+    def publisher_count(self) -> int:
+        """How many publishers the subscription is matched with."""
+        return self.subscription.get_publisher_count()
+
+    def destroy(self) -> None:
+        """Destroy the subscription (the caller must not be inside :meth:`take`)."""
+        self._node.destroy_subscription(self.subscription)
+
+
+def wait_for_any(subscriptions: Sequence[PulledSubscription], timeout_s: float) -> bool:
+    """Wait up to ``timeout_s`` until one of ``subscriptions`` has a message; whether one has.
+
+    One wait set over all of them (the interpreter lock is released meanwhile), so a consumer
+    of several cameras sleeps until any frame comes instead of polling. Takes nothing.
+    """
+    if not subscriptions:
+        return False
+    context = subscriptions[0]._node.context  # same node for every camera
+    wait_set = _rclpy.WaitSet(len(subscriptions), 0, 0, 0, 0, 0, context.handle)
+    with ExitStack() as handles:
+        for subscription in subscriptions:
+            handles.enter_context(subscription.subscription.handle)
+            wait_set.add_subscription(subscription.subscription.handle)
+        wait_set.wait(int(timeout_s * 1e9))
+        return bool(wait_set.get_ready_entities("subscription"))
 
 
 def image_qos(reliability: ReliabilityPolicy) -> QoSProfile:

@@ -7,7 +7,7 @@ import time
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Int32
 
-from clip_state_recognition.ros.pulled_subscription import PulledSubscription
+from clip_state_recognition.ros.frame_source import PulledSubscription
 from clip_state_recognition.core.runtime_stats import SequenceGaps
 
 NEWEST_ONLY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
