@@ -64,9 +64,36 @@ class ReuseConfig:
 
 
 def thumbnail(image: np.ndarray) -> np.ndarray:
-    """The grey ``THUMBNAIL_SIZE`` thumbnail (``float32``) frames are compared on."""
-    grey = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY).astype(np.float32)
-    return cv2.resize(grey, THUMBNAIL_SIZE, interpolation=cv2.INTER_AREA)
+    """The grey ``THUMBNAIL_SIZE`` thumbnail (``float32``) frames are compared on.
+
+    The grey frame (``cv2.COLOR_RGB2GRAY``, 8 bits) shrunk by area averaging
+    (``cv2.INTER_AREA``). When the frame's sides are whole multiples of the thumbnail's
+    (640x480, 1280x720, 1920x1080) that is each block's mean grey level, summed here in
+    integers: the same values to float32 rounding, at 1920x1080 about a third of the cost of
+    ``cv2.resize`` on a float32 frame (``test/core/test_frame_reuse.py`` checks both).
+    """
+    grey = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+    columns, rows = THUMBNAIL_SIZE
+    height, width = grey.shape
+    if height % rows or width % columns:
+        return cv2.resize(grey.astype(np.float32), THUMBNAIL_SIZE, interpolation=cv2.INTER_AREA)
+    return block_means(grey, rows=rows, columns=columns)
+
+
+def block_means(grey: np.ndarray, *, rows: int, columns: int) -> np.ndarray:
+    """The mean of each of ``rows`` x ``columns`` equal blocks of ``grey`` (``float32``).
+
+    Args:
+        grey: An HxW ``uint8`` image, H a multiple of ``rows`` and W of ``columns``.
+        rows: Blocks down.
+        columns: Blocks across.
+    """
+    height, width = grey.shape
+    block_height, block_width = height // rows, width // columns
+    runs = cv2.reduce(np.ascontiguousarray(grey).reshape(height * columns, block_width), 1,
+                      cv2.REDUCE_SUM, dtype=cv2.CV_32S)  # each row's run across one block
+    sums = runs.reshape(rows, block_height, columns).sum(axis=1, dtype=np.int64)
+    return (sums / (block_height * block_width)).astype(np.float32)
 
 
 class FrameReuse:

@@ -3,15 +3,18 @@ states on the demo patrol and on a static camera with sensor noise, against reus
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from clip_state_recognition.fixture.encoder_frames import demo_bag_frames, fixture_recognizers
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedding import ClipEmbedder
-from clip_state_recognition.core.frame_reuse import (DEFAULT_THRESHOLD, FrameReuse,
-                                                     ReuseConfig, thumbnail)
+from clip_state_recognition.core.frame_reuse import (DEFAULT_THRESHOLD, THUMBNAIL_SIZE,
+                                                     FrameReuse, ReuseConfig, thumbnail)
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.fixture.families import render_frame
@@ -102,3 +105,28 @@ def test_bad_settings_are_refused_naming_the_setting(threshold: float, max_age_s
                                                      named: str):
     with pytest.raises(ClipStateError, match=named):
         ReuseConfig(threshold=threshold, max_age_s=max_age_s)
+
+
+def area_thumbnail(image: np.ndarray) -> np.ndarray:
+    """The thumbnail as ``cv2.resize`` makes it on the float32 grey frame (the reference)."""
+    grey = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    return cv2.resize(grey, THUMBNAIL_SIZE, interpolation=cv2.INTER_AREA)
+
+
+@settings(max_examples=40, deadline=None)
+@given(across=st.integers(1, 8), down=st.integers(1, 8), pad=st.integers(0, 5),
+       seed=st.integers(0, 2**32 - 1))
+def test_the_thumbnail_is_the_area_average_of_the_grey_frame_at_any_size(
+        across: int, down: int, pad: int, seed: int):
+    columns, rows = THUMBNAIL_SIZE  # whole blocks (pad 0) or not: the same thumbnail
+    rng = np.random.default_rng(seed)
+    frame = rng.integers(0, 256, (rows * down + pad, columns * across + pad, 3), dtype=np.uint8)
+    small = thumbnail(frame)
+    assert small.shape == (rows, columns) and small.dtype == np.float32
+    np.testing.assert_allclose(small, area_thumbnail(frame), rtol=0, atol=1e-4)
+
+
+@pytest.mark.parametrize(("height", "width"), [(480, 640), (720, 1280), (1080, 1920)])
+def test_camera_sized_frames_get_the_area_average_thumbnail(height: int, width: int):
+    frame = render_frame("room_door", True, seed=3, width=width, height=height)
+    np.testing.assert_allclose(thumbnail(frame), area_thumbnail(frame), rtol=0, atol=1e-4)
