@@ -23,8 +23,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from clip_state_recognition.core.encoder_identity import EncoderIdentity
-from clip_state_recognition.core.encoders.bundle import (
+from clip_state_recognition.core.embedders import EncoderIdentity
+from clip_state_recognition.core.encoders.exported import (
     manifest_identity,
     read_manifest,
     text_embeddings,

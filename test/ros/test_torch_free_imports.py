@@ -14,7 +14,7 @@ import sys
 MODULES = ("clip_state_recognition.ros.node_main", "clip_state_recognition.ros.recognition",
            "clip_state_recognition.usecases.encoder_setup",
            "clip_state_recognition.usecases.prepared_encoder",
-           "clip_state_recognition.core.encoders.bundle")
+           "clip_state_recognition.core.encoders.exported")
 
 
 def test_the_node_modules_import_no_torch():

@@ -20,7 +20,7 @@ from clip_state_recognition.fixture.encoder_frames import (FIXTURE_RECOGNIZERS, 
 from clip_state_recognition.cli.main import main
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedding import ClipEmbedder
-from clip_state_recognition.core.encoders.bundle import BundleEmbedder
+from clip_state_recognition.core.encoders.exported import BundleEmbedder
 from clip_state_recognition.core.model_spec import FIXTURE_DIR, ModelRef, ModelSpec
 from clip_state_recognition.errors import ModelLoadError
 from clip_state_recognition.usecases.decision_agreement import compare_decisions
@@ -41,7 +41,7 @@ TORCH_FREE_SCRIPT = textwrap.dedent("""
     import numpy as np
     from clip_state_recognition.bags.bag_files import iter_image_messages
     from clip_state_recognition.core.bank import RecognizerBank
-    from clip_state_recognition.core.encoders.bundle import BundleEmbedder
+    from clip_state_recognition.core.encoders.exported import BundleEmbedder
     from clip_state_recognition.core.image_decode import decode_image_message
     from clip_state_recognition.core.recognizer_file import load_recognizers
 

@@ -20,11 +20,11 @@ from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedding import ClipEmbedder
 from clip_state_recognition.core.encoders import available_cores, default_threads
 from clip_state_recognition.core.encoders.encoder_cache import CACHE_ENV, cache_root
-from clip_state_recognition.core.encoder_identity import cache_key, model_identity
+from clip_state_recognition.core.embedders import cache_key, model_identity
 from clip_state_recognition.core.encoders import onnx_export
 from clip_state_recognition.core.encoders.cpu_features import CpuFeatures, cpu_features
 from clip_state_recognition.core.encoders.onnx_export import int8_scheme
-from clip_state_recognition.core.encoders.openvino_encoder import cpu_supports_bf16
+from clip_state_recognition.core.encoders.exported import cpu_supports_bf16
 from clip_state_recognition.core.encoders.parity import expected_agreement, probe_frames
 from clip_state_recognition.core.encoders.selection import encoder_cache_for
 from clip_state_recognition.core.model_spec import FIXTURE_DIR, ModelSpec

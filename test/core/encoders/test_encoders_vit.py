@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from clip_state_recognition.core.embedding import ClipEmbedder
-from clip_state_recognition.core.encoders.openvino_encoder import cpu_supports_bf16
+from clip_state_recognition.core.encoders.exported import cpu_supports_bf16
 from clip_state_recognition.core.encoders.parity import probe_frames
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.errors import EncoderFallbackWarning
