@@ -27,17 +27,24 @@ PNG's ``IEND``) and APP segments of any size before the frame header are accepte
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Buffer, Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from clip_state_recognition.errors import ImageFieldError
 
 MAX_SIDE = 16384
 """Largest accepted width or height, in pixels."""
+RGB = NDArray[np.uint8]
+"""A decoded HxWx3 RGB frame."""
+type Pixels = NDArray[np.generic[object]]
+"""A raw frame's samples as stored (8 or 16 bits), on their way to RGB."""
+type Converter = Callable[[Pixels], Pixels]
+"""Turns one raw layout's samples into HxWx3 RGB (8 bits at the end of every chain)."""
 MAX_PIXELS = 50_000_000
 """Largest accepted ``width * height``: anything bigger is a corrupt header, not a camera."""
 MAX_COMPRESSED_BYTES = 64 * 1024 * 1024
@@ -50,33 +57,33 @@ class _RawLayout:
 
     channels: int
     dtype: str
-    to_rgb: Callable[[np.ndarray], np.ndarray]
+    to_rgb: Converter
     even_width: bool = False
 
 
-def _identity(pixels: np.ndarray) -> np.ndarray:
+def _identity(pixels: Pixels) -> Pixels:
     return pixels
 
 
-def _drop_last_channel(pixels: np.ndarray) -> np.ndarray:
+def _drop_last_channel(pixels: Pixels) -> Pixels:
     return pixels[:, :, :3]
 
 
-def _reverse_channels(pixels: np.ndarray) -> np.ndarray:
+def _reverse_channels(pixels: Pixels) -> Pixels:
     return pixels[:, :, 2::-1]
 
 
-def _gray_to_rgb(pixels: np.ndarray) -> np.ndarray:
+def _gray_to_rgb(pixels: Pixels) -> Pixels:
     return np.repeat(pixels[:, :, None], 3, axis=2)
 
 
-def _cv_convert(code: int) -> Callable[[np.ndarray], np.ndarray]:
-    def convert(pixels: np.ndarray) -> np.ndarray:
-        return cv2.cvtColor(np.ascontiguousarray(pixels), code)
+def _cv_convert(code: int) -> Converter:
+    def convert(pixels: Pixels) -> Pixels:
+        return np.asarray(cv2.cvtColor(np.ascontiguousarray(pixels), code))
     return convert
 
 
-def scale_16_to_8(samples: np.ndarray) -> np.ndarray:
+def scale_16_to_8(samples: Pixels) -> NDArray[np.uint8]:
     """16-bit samples as 8-bit ones, rounded as ``cv_bridge`` (``round(v * 255 / 65535)``).
 
     Exact integer arithmetic: ``v * 255 / 65535`` never lies half-way between two integers,
@@ -86,18 +93,17 @@ def scale_16_to_8(samples: np.ndarray) -> np.ndarray:
     return ((wide * 255 + 32767) // 65535).astype(np.uint8)
 
 
-def _sixteen_to_eight(inner: Callable[[np.ndarray], np.ndarray]
-                      ) -> Callable[[np.ndarray], np.ndarray]:
-    def convert(pixels: np.ndarray) -> np.ndarray:
+def _sixteen_to_eight(inner: Converter) -> Converter:
+    def convert(pixels: Pixels) -> Pixels:
         return inner(scale_16_to_8(pixels))
     return convert
 
 
-def _demosaic_16(code: int) -> Callable[[np.ndarray], np.ndarray]:
+def _demosaic_16(code: int) -> Converter:
     """Demosaic a 16-bit Bayer mosaic at full depth, then scale to 8 bits."""
-    def convert(pixels: np.ndarray) -> np.ndarray:
+    def convert(pixels: Pixels) -> Pixels:
         native = np.ascontiguousarray(pixels, dtype=np.uint16)
-        return scale_16_to_8(cv2.cvtColor(native, code))
+        return scale_16_to_8(np.asarray(cv2.cvtColor(native, code)))
     return convert
 
 
@@ -136,24 +142,26 @@ _JPEG_MAGIC = b"\xff\xd8\xff"
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-def _byte_view(data: Any, *, source: str | None) -> np.ndarray:
+def _byte_view(data: object, *, source: str | None) -> NDArray[np.uint8]:
     """The message's ``data`` as a flat ``uint8`` array, without copying where possible."""
     if isinstance(data, np.ndarray):
         if data.dtype != np.uint8:
             raise ImageFieldError(f"expected uint8 bytes, got an array of {data.dtype}",
                                   field="data", source=source)
         return data.reshape(-1)
-    try:
-        return np.frombuffer(data, dtype=np.uint8)
-    except (TypeError, ValueError, BufferError):
+    if isinstance(data, Buffer):
         try:
-            return np.asarray(data, dtype=np.uint8).reshape(-1)
-        except (TypeError, ValueError, OverflowError) as error:
-            raise ImageFieldError(f"is not a byte sequence ({type(data).__name__})",
-                                  field="data", source=source) from error
+            return np.frombuffer(data, dtype=np.uint8)
+        except (TypeError, ValueError, BufferError):
+            pass
+    try:
+        return np.asarray(data, dtype=np.uint8).reshape(-1)
+    except (TypeError, ValueError, OverflowError) as error:
+        raise ImageFieldError(f"is not a byte sequence ({type(data).__name__})",
+                              field="data", source=source) from error
 
 
-def _field(message: Any, name: str, *, source: str | None) -> Any:
+def _field(message: object, name: str, *, source: str | None) -> object:
     try:
         return getattr(message, name)
     except AttributeError as error:
@@ -161,7 +169,7 @@ def _field(message: Any, name: str, *, source: str | None) -> Any:
                               source=source) from error
 
 
-def _dimension(message: Any, name: str, *, source: str | None) -> int:
+def _dimension(message: object, name: str, *, source: str | None) -> int:
     value = _field(message, name, source=source)
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise ImageFieldError(f"must be an integer, got {value!r}", field=name, source=source)
@@ -181,11 +189,11 @@ def _check_size(height: int, width: int, *, source: str | None, what: str = "") 
                               field="height", fault="too-large", source=source)
 
 
-def decode_raw_image(message: Any, *, source: str | None = None) -> np.ndarray:
+def decode_raw_image(message: object, *, source: str | None = None) -> RGB:
     """Decode a ``sensor_msgs/Image``-shaped message to RGB.
 
     Args:
-        message: Any object with ``encoding``, ``height``, ``width``, ``step`` and ``data``
+        message: object object with ``encoding``, ``height``, ``width``, ``step`` and ``data``
             (``is_bigendian`` is read when present).
         source: The topic or file the message came from, named in errors.
 
@@ -321,8 +329,8 @@ def _check_png(data: bytes, *, source: str | None) -> tuple[int, int]:
     return size
 
 
-def _decoded_to_rgb(decoded: np.ndarray, *, stored_rgb: bool, kind: str,
-                    source: str | None) -> np.ndarray:
+def _decoded_to_rgb(decoded: Pixels, *, stored_rgb: bool, kind: str,
+                    source: str | None) -> RGB:
     """OpenCV's decoded array (grey, BGR or BGRA; 8 or 16 bits) as ``uint8`` RGB."""
     if decoded.dtype == np.uint16:
         decoded = scale_16_to_8(decoded)
@@ -331,7 +339,7 @@ def _decoded_to_rgb(decoded: np.ndarray, *, stored_rgb: bool, kind: str,
                               "bits", field="data", fault="unsupported", source=source)
     channels = 1 if decoded.ndim == 2 else decoded.shape[2]
     if channels == 1:
-        return _gray_to_rgb(decoded.reshape(decoded.shape[:2]))
+        return np.asarray(_gray_to_rgb(decoded.reshape(decoded.shape[:2])), dtype=np.uint8)
     if channels not in (3, 4):
         raise ImageFieldError(f"{kind} decoded to {channels} channels; expected 1, 3 or 4",
                               field="data", fault="unsupported", source=source)
@@ -339,7 +347,7 @@ def _decoded_to_rgb(decoded: np.ndarray, *, stored_rgb: bool, kind: str,
     return np.ascontiguousarray(colour if stored_rgb else colour[:, :, ::-1])
 
 
-def decode_compressed_image(message: Any, *, source: str | None = None) -> np.ndarray:
+def decode_compressed_image(message: object, *, source: str | None = None) -> RGB:
     """Decode a ``sensor_msgs/CompressedImage``-shaped message (JPEG or PNG) to RGB.
 
     The payload's own signature decides JPEG or PNG; ``format`` is read only for the colour
@@ -348,7 +356,7 @@ def decode_compressed_image(message: Any, *, source: str | None = None) -> np.nd
     RGB (16-bit scaled as ``cv_bridge`` does, alpha dropped).
 
     Args:
-        message: Any object with ``format`` and ``data``.
+        message: object object with ``format`` and ``data``.
         source: The topic or file the message came from, named in errors.
 
     Returns:
@@ -392,16 +400,16 @@ def decode_compressed_image(message: Any, *, source: str | None = None) -> np.nd
         raise ImageFieldError(f"{kind} decoded to {decoded.shape[1]}x"
                               f"{decoded.shape[0]} but its header says {size[1]}x{size[0]}",
                               field="data", source=source)
-    return _decoded_to_rgb(decoded, stored_rgb="compressed rgb" in lowered, kind=kind,
+    return _decoded_to_rgb(np.asarray(decoded), stored_rgb="compressed rgb" in lowered, kind=kind,
                            source=source)
 
 
-def is_compressed_message(message: Any) -> bool:
+def is_compressed_message(message: object) -> bool:
     """Whether ``message`` looks like a ``CompressedImage`` (has ``format``, no ``encoding``)."""
     return hasattr(message, "format") and not hasattr(message, "encoding")
 
 
-def decode_image_message(message: Any, *, source: str | None = None) -> np.ndarray:
+def decode_image_message(message: object, *, source: str | None = None) -> RGB:
     """Decode either kind of image message to RGB (see the module docstring).
 
     Args:
