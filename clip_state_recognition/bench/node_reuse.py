@@ -1,14 +1,15 @@
 """Benchmark section ``node_reuse``: what a frame that did not change costs the node.
 
-Two ``state_recognizer`` processes, ViT-B-32 (random weights), one recognizer, the same
-encoder defaults (``backend`` and ``precision`` ``auto``) and ``threads``; one with frame reuse
-at its defaults (``reuse_threshold`` 0.4, ``reuse_max_age_s`` 2), one with it off. Each gets,
+Three ``state_recognizer`` processes, ViT-B-32 (random weights), one recognizer, the same
+encoder defaults (``backend`` and ``precision`` ``auto``) and ``threads``: one with frame reuse
+at its defaults (``reuse_threshold`` 0.4, ``reuse_max_age_s`` 10), one with the former maximum
+age of 2 s, one with reuse off. Each gets,
 one node at a time and in turn over the rounds, 640x480 and 1920x1080 rgb8 frames at 30 Hz
 of two kinds: a *moving* scene (a different rendered room every message) and a *static* one
 (one rendered room), both with fresh sensor noise of sigma 4 grey levels on every message.
 Measured per node and scene: CPU-seconds per second of stream (every thread of its
 process), frames published per second, and the share of frames the node reports reused
-(``frames_reused`` in ``/diagnostics``). A third process only takes the same frames and
+(``frames_reused`` in ``/diagnostics``). A fourth process only takes the same frames and
 drops them (reliable, history depth 2, as the node subscribes): its CPU is the floor that
 transport and rclpy put under any node at that frame size and rate.
 """
@@ -31,7 +32,8 @@ from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.fixture.families import FAMILIES, render_frame
 
 NOISE_SIGMA = 4.0
-VARIANTS = (("reuse on (defaults)", ()), ("reuse off", ("reuse_threshold:=0.0",)))
+VARIANTS = (("reuse on (defaults)", ()), ("reuse on, max age 2 s", ("reuse_max_age_s:=2.0",)),
+            ("reuse off", ("reuse_threshold:=0.0",)))
 BARE = "bare subscriber"
 START_TIMEOUT_S = 900.0
 MESSAGES_PER_KIND = 12

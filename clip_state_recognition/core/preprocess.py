@@ -273,8 +273,16 @@ noise of sigma 4 grey levels moves the thumbnail by 0.12 (sigma 8: 0.23); the sm
 between two frames of the demo patrol (4 frames per second, the robot turning or driving)
 is 0.56, the median 3.9; a dark block over a tenth of the view 6.2. At 0.4 noise up to
 sigma 12 is reused and no frame of the demo patrol is."""
-DEFAULT_REUSE_MAX_AGE_S = 2.0
-"""An embedding is reused for at most this long; then the next frame is embedded anyway."""
+DEFAULT_REUSE_MAX_AGE_S = 10.0
+"""An embedding is reused for at most this long; then the next frame is embedded anyway.
+
+A guard against a change smaller than the threshold, not the way state changes are seen: on
+the fixture's renders every state change of every family moves the thumbnail by more than
+the threshold (the smallest, running water at the hardest difficulty, by 0.61; the median
+change of the least visible family 1.3; ``test/core/test_frame_reuse.py`` checks it), so a
+state change is embedded on its first frame. The refresh costs one forward pass per
+``max_age_s`` on a static camera: at 2 s that was a third of a static 640x480 stream's CPU on
+the AVX2 EPYC (``doc/PERFORMANCE.md``, "Node on frames that did not change")."""
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from clip_state_recognition.core.preprocess import (DEFAULT_REUSE_THRESHOLD, THU
                                                      FrameReuse, ReuseConfig, thumbnail)
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.errors import ClipStateError
-from clip_state_recognition.fixture.families import render_frame
+from clip_state_recognition.fixture.families import FAMILIES, render_frame, render_scene
 from clip_state_recognition.usecases.scoring import FramePipeline
 
 torch.set_num_threads(1)
@@ -130,3 +130,19 @@ def test_the_thumbnail_is_the_area_average_of_the_grey_frame_at_any_size(
 def test_camera_sized_frames_get_the_area_average_thumbnail(height: int, width: int):
     frame = render_frame("room_door", True, seed=3, width=width, height=height)
     np.testing.assert_allclose(thumbnail(frame), area_thumbnail(frame), rtol=0, atol=1e-4)
+
+
+def test_every_state_change_of_the_fixture_moves_the_thumbnail_past_the_threshold():
+    """The basis of the defaults: a state change is never reused, at any difficulty, so the
+    maximum age only guards against changes smaller than any measured here (the smallest:
+    running water at the hardest difficulty, 0.61 grey levels)."""
+    smallest = {}
+    for family in FAMILIES:
+        steps = [float(np.mean(np.abs(
+                     thumbnail(render_scene(family, True, seed=seed, difficulty=difficulty,
+                                            size=480))
+                     - thumbnail(render_scene(family, False, seed=seed, difficulty=difficulty,
+                                              size=480)))))
+                 for seed in range(20) for difficulty in (0.0, 1.0)]
+        smallest[family] = min(steps)
+    assert min(smallest.values()) > DEFAULT_REUSE_THRESHOLD, smallest
