@@ -43,7 +43,7 @@
     # An unchanged frame (32x24 grey thumbnail within this mean grey level of the last
     # embedded one) reuses its embedding, for at most reuse_max_age_s (0: off / no limit).
     reuse_threshold: 0.4
-    reuse_max_age_s: 2.0
+    reuse_max_age_s: 10.0
     state_prefix: /state
     publish_scores: true
     # Temporal stability (0 and 1: off, the paper's per-frame rule). Per recognizer, set

@@ -31,7 +31,9 @@ ALWAYS = {"ros/frame_source.py", "usecases/scoring.py", "core/bank.py",
           "ros/state_publishers.py"}
 
 
-@pytest.mark.parametrize("backend", ["auto", "torch"])
+@pytest.mark.parametrize("backend", [
+    "auto",  # the node's defaults: the prepared encoder on an exported backend
+    pytest.param("torch", marks=pytest.mark.slow)])
 def test_a_frame_passes_through_at_most_ten_files(backend, ros_install, ros_env, ros_helper,
                                                   tmp_path: Path):
     scene = build_scene()
