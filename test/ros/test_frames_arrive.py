@@ -25,8 +25,12 @@ BEST_EFFORT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 # A reliable writer with KEEP_LAST drops a sample from its history once ``depth`` newer ones
 # were written, acknowledged or not, and Fast DDS repairs a lost fragment only after its next
 # heartbeat (every 3 s by default). Depth 5 at 10 Hz (0.5 s) lost one 640x480 frame of 100 in
-# a CI run on two busy cores; 40 (4 s) outlasts a heartbeat, so a missing frame is the node's.
-CAMERA_RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=40,
+# a CI run on two busy cores, depth 40 (4 s) three 1080p frames of 100 in another (the robot
+# stack's run: repairs of 6 MB frames sent as UDP fragments take longer). The camera keeps
+# the whole stream of each test (100 frames), so no frame is dropped before the node has it:
+# a missing frame is the node's.
+STREAM_FRAMES = 100
+CAMERA_RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_FRAMES,
                              reliability=ReliabilityPolicy.RELIABLE)
 
 
@@ -117,7 +121,7 @@ def test_a_best_effort_camera_is_matched_and_a_reliable_one_loses_no_frame(defau
     assert "a best-effort publisher(s): subscribed best_effort" in default_node.output()
 
     reliable = camera(helper, CAMERA_RELIABLE, ReliabilityPolicy.RELIABLE)
-    sent = stream(helper, reliable, image, count=100, first_second=2000)
+    sent = stream(helper, reliable, image, count=STREAM_FRAMES, first_second=2000)
     every_frame(helper, aggregates, diagnostics, sent, 30, "640x480 reliable frames")
     status = helper.wait_for(lambda: next((
         s for array in list(diagnostics)[-2:] for s in array.status
@@ -133,6 +137,6 @@ def test_every_1080p_frame_of_a_reliable_camera_is_processed(default_node, ros_h
     diagnostics = helper.collect(DiagnosticArray, "/diagnostics", RELIABLE)
     reliable = camera(helper, CAMERA_RELIABLE, ReliabilityPolicy.RELIABLE)
     sent = stream(helper, reliable, image_message(frame(4, 1080, 1920), seconds=0),
-                  count=100, first_second=3000)
+                  count=STREAM_FRAMES, first_second=3000)
     every_frame(helper, aggregates, diagnostics, sent, 60, "1080p reliable frames")
     helper.node.destroy_publisher(reliable)
