@@ -23,10 +23,15 @@ Compressed payloads are decoded by OpenCV with ``IMREAD_COLOR`` (JPEG) or
 on OpenCV 4.6 (Ubuntu 24.04's ``python3-opencv``, no ``IMREAD_COLOR_RGB``) and on 5.x.
 Bytes after the end-of-image marker (zero-padded V4L2/UVC MJPEG buffers, anything after a
 PNG's ``IEND``) and APP segments of any size before the frame header are accepted.
+
+A raw image can also be read straight from its serialized (CDR) bytes
+(:func:`read_serialized_image`): the node takes camera frames that way, so the pixels are
+viewed where the middleware put them instead of being copied into a Python message first.
 """
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Buffer, Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -402,6 +407,68 @@ def decode_compressed_image(message: object, *, source: str | None = None) -> RG
                               field="data", source=source)
     return _decoded_to_rgb(np.asarray(decoded), stored_rgb="compressed rgb" in lowered, kind=kind,
                            source=source)
+
+
+@dataclass(frozen=True)
+class SerializedImage[H]:
+    """A ``sensor_msgs/Image`` read from its CDR bytes, its pixels not copied.
+
+    It has the fields :func:`decode_raw_image` reads; ``data`` is a view of the bytes.
+
+    Attributes:
+        header: What the caller's ``make_header`` made of the stamp and ``frame_id``.
+    """
+
+    header: H
+    height: int
+    width: int
+    encoding: str
+    is_bigendian: int
+    step: int
+    data: memoryview
+
+
+_CDR_BYTE_ORDERS = {b"\x00\x00": ">", b"\x00\x01": "<", b"\x00\x06": ">", b"\x00\x07": "<"}
+"""CDR encapsulation ids (XCDR1 and plain XCDR2) to byte order; for this message type, with
+no 8-byte member, both versions lay it out alike."""
+
+
+def read_serialized_image[H](raw: bytes, make_header: Callable[[int, int, str], H]
+                             ) -> SerializedImage[H] | None:
+    """Read a serialized ``sensor_msgs/Image`` without converting its pixels.
+
+    Args:
+        raw: The message's bytes as the middleware delivers them (CDR encapsulation first).
+        make_header: Builds the header from ``(sec, nanosec, frame_id)``.
+
+    Returns:
+        The image, or ``None`` when the bytes are not a CDR layout read here or do not add up
+        (the caller then deserializes them the general way, which says what is wrong).
+    """
+    view = memoryview(raw)
+    order = _CDR_BYTE_ORDERS.get(bytes(view[:2]))
+    if order is None:
+        return None
+    body = view[4:]
+    try:
+        sec, nanosec, length = struct.unpack_from(order + "iII", body, 0)
+        end = 12 + length
+        frame_id = bytes(body[12:end - 1]).decode()
+        end += -end % 4
+        height, width, length = struct.unpack_from(order + "III", body, end)
+        end += 12 + length
+        encoding = bytes(body[end - length:end - 1]).decode()
+        is_bigendian = body[end]
+        end += 1 + (-(end + 1) % 4)
+        step, length = struct.unpack_from(order + "II", body, end)
+        end += 8
+    except (struct.error, UnicodeDecodeError, IndexError):
+        return None
+    if end + length > len(body) or len(body) - (end + length) > 3:
+        return None
+    return SerializedImage(header=make_header(sec, nanosec, frame_id), height=height,
+                           width=width, encoding=encoding, is_bigendian=is_bigendian,
+                           step=step, data=body[end:end + length])
 
 
 def is_compressed_message(message: object) -> bool:

@@ -53,6 +53,20 @@ RESIZE_MODES = ("shortest", "longest", "squash")
 INTERPOLATIONS = ("bicubic", "bilinear", "random")
 
 
+def limit_image_threads(threads: int) -> None:
+    """Run OpenCV's work (decoding, resizing, thumbnails) on at most ``threads`` threads.
+
+    OpenCV parallelises one call over a pool of its own, process-wide, as large as the cores
+    allow; the node gives the encoder ``threads`` and this keeps the image work within them.
+    On a 2-core machine its one extra worker, spinning after each call, was a seventh of what
+    a static 640x480 stream cost the node (``doc/PERFORMANCE.md``, "Node on frames that did
+    not change").
+    """
+    if threads < 1:
+        raise ClipStateError(f"image threads {threads}: give at least 1")
+    cv2.setNumThreads(threads)
+
+
 @dataclass(frozen=True)
 class PreprocessConfig:
     """How a model wants its input images prepared (open_clip's ``PreprocessCfg``).

@@ -46,6 +46,13 @@ and :meth:`FrameSource.next_frame` takes both (in order) only while the consumer
 else keeps the newest. Waiting and taking use the same rclpy calls as
 ``rclpy.wait_for_message`` (a wait set on the subscription's handle, then ``take_message``),
 which rclpy exposes through its implementation module rather than a public class.
+
+**Serialized frames.** A raw image is taken serialized and read in place
+(:func:`~clip_state_recognition.core.image_decode.read_serialized_image`): its pixels stay a
+view of the bytes the middleware delivered, where rclpy's conversion to a Python ``Image``
+copies them twice more (about 3 ms of a 1920x1080 frame here, the largest part of what a
+frame that reuses its embedding costs; ``doc/PERFORMANCE.md``). Only the header becomes a
+message. Bytes in a layout that reader does not know are deserialized by rclpy as before.
 """
 
 from __future__ import annotations
@@ -60,9 +67,13 @@ from typing import Any
 from rclpy.callback_groups import CallbackGroup
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from builtin_interfaces.msg import Time
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CompressedImage, Image
+from std_msgs.msg import Header
 
+from clip_state_recognition.core.image_decode import read_serialized_image
 from clip_state_recognition.core.runtime_stats import ConsumerPace, RuntimeStats, SequenceGaps
 from clip_state_recognition.usecases.scoring import RateLimiter
 
@@ -85,7 +96,8 @@ class Frame:
     """One image message taken from the topic.
 
     Attributes:
-        message: The ``sensor_msgs/Image`` or ``CompressedImage``.
+        message: The ``CompressedImage``, or the raw image as
+            :func:`serialized_image` reads it (``header`` and the ``Image`` fields).
         received_at: ``time.monotonic()`` when the middleware received it.
     """
 
@@ -121,11 +133,14 @@ class PulledSubscription:
         topic: The topic name (resolved like any subscription of ``node``).
         qos: The subscription's QoS; its history depth is how many messages the middleware
             keeps for :meth:`take` (older ones are overwritten there, never converted).
+        serialized: :meth:`take` returns the message's serialized bytes, unconverted.
     """
 
-    def __init__(self, node: Node, message_type: Any, topic: str, qos: QoSProfile):
+    def __init__(self, node: Node, message_type: Any, topic: str, qos: QoSProfile, *,
+                 serialized: bool = False):
         self._node = node
         self.message_type = message_type
+        self._serialized = serialized
         self.subscription = node.create_subscription(
             message_type, topic, _ignore, qos, callback_group=NeverExecutedGroup())
         self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, node.context.handle)
@@ -139,7 +154,7 @@ class PulledSubscription:
         """
         handle = self.subscription.handle
         with handle:
-            taken = handle.take_message(self.message_type, False)
+            taken = handle.take_message(self.message_type, self._serialized)
             if taken is not None:
                 return taken
             self._wait_set.clear_entities()
@@ -147,7 +162,7 @@ class PulledSubscription:
             self._wait_set.wait(int(timeout_s * 1e9))
             if handle.pointer not in self._wait_set.get_ready_entities("subscription"):
                 return None
-            return handle.take_message(self.message_type, False)
+            return handle.take_message(self.message_type, self._serialized)
 
     def publisher_count(self) -> int:
         """How many publishers the subscription is matched with."""
@@ -156,6 +171,18 @@ class PulledSubscription:
     def destroy(self) -> None:
         """Destroy the subscription (the caller must not be inside :meth:`take`)."""
         self._node.destroy_subscription(self.subscription)
+
+
+def _header(sec: int, nanosec: int, frame_id: str) -> Header:
+    return Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=frame_id)
+
+
+def serialized_image(raw: bytes) -> Any:
+    """A serialized ``sensor_msgs/Image`` as the decoder reads it: viewed in place, or
+    deserialized by rclpy when its layout is not one
+    :func:`~clip_state_recognition.core.image_decode.read_serialized_image` reads."""
+    image = read_serialized_image(raw, _header)
+    return image if image is not None else deserialize_message(raw, Image)
 
 
 def wait_for_any(subscriptions: Sequence[PulledSubscription], timeout_s: float) -> bool:
@@ -266,7 +293,8 @@ class FrameSource:
     def _subscribe(self, compressed: bool) -> PulledSubscription:
         message_type = CompressedImage if compressed else Image
         self._checked_at = time.monotonic()
-        return PulledSubscription(self._node, message_type, self.topic, self._qos)
+        return PulledSubscription(self._node, message_type, self.topic, self._qos,
+                                  serialized=not compressed)
 
     def next_frame(self, stopping: threading.Event, *, idle: bool = False) -> Frame | None:
         """The newest frame already there, if the rate limit allows; never waits.
@@ -342,6 +370,8 @@ class FrameSource:
                now: float, *, waited: bool) -> Frame:
         """A taken message as a :class:`Frame`, counted with its sequence gap."""
         message, info = taken
+        if isinstance(message, bytes):
+            message = serialized_image(message)
         if images.publisher_count() == 1:
             skipped = self._gaps.skipped(info.get("publication_sequence_number"))
         else:

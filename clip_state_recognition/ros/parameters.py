@@ -176,7 +176,8 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
         read_only=True)),
     ("threads", 0, descriptor(
         "Encoder threads (torch set_num_threads, ONNX Runtime intra-op, OpenVINO "
-        "INFERENCE_NUM_THREADS); 0: half the cores, at least 1, leaving the rest to the "
+        "INFERENCE_NUM_THREADS), also the limit of OpenCV's image work (cv2.setNumThreads); "
+        "0: half the cores, at least 1, leaving the rest to the "
         "navigation stack.", read_only=True, int_range=(0, 1024))),
     ("encoder_cache_dir", "", descriptor(
         "Where exported encoders are cached ('': $CLIP_STATE_CACHE_DIR or "

@@ -31,8 +31,10 @@ from rclpy.node import Node
 
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.embedders import ImageEmbedder
+from clip_state_recognition.core.encoders import default_threads
 from clip_state_recognition.core.image_decode import ImageFieldError
 from clip_state_recognition.core.model_spec import ModelSpec
+from clip_state_recognition.core.preprocess import limit_image_threads
 from clip_state_recognition.core.recognizer_file import Recognizer
 from clip_state_recognition.errors import (
     ClipStateError,
@@ -129,6 +131,7 @@ class RecognitionSlot:
     def _configure(self) -> None:
         self.remote.reset()
         options = self._options
+        limit_image_threads(options.encoder_threads or default_threads())
         if options.remote:
             self.outputs = self._make_outputs()
             self._log.info(f"backend triton: no local model; connecting to "

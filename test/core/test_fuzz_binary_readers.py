@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import io
 import json
+import struct
 import time
 import zipfile
 from pathlib import Path
@@ -24,6 +25,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from clip_state_recognition.core.embedders import EncoderIdentity
+from clip_state_recognition.core.image_decode import read_serialized_image
 from clip_state_recognition.core.encoders.exported import (
     manifest_identity,
     read_manifest,
@@ -165,3 +167,20 @@ def test_a_triton_model_configuration_gives_an_identity_or_a_value_error(
     result = check_reader(lambda: parse_identity_parameters(parameters, where="server X"),
                           ValueError, source="server X")
     assert result is None or isinstance(result, EncoderIdentity)
+
+
+GOOD_CDR_IMAGE = (b"\0\1\0\0" + struct.pack("<iII", 5, 6, 4) + b"cam\0"
+                  + struct.pack("<III", 2, 2, 5) + b"rgb8\0\0\0\0"
+                  + struct.pack("<II", 6, 12) + bytes(range(12)))
+
+
+@given(raw=st.binary(max_size=120) | st.builds(
+    lambda cut, flips: bytes(byte ^ flips.get(index, 0) for index, byte
+                             in enumerate(GOOD_CDR_IMAGE[:cut])),
+    st.integers(0, len(GOOD_CDR_IMAGE)),
+    st.dictionaries(st.integers(0, len(GOOD_CDR_IMAGE) - 1), st.integers(1, 255), max_size=4)))
+def test_any_bytes_read_as_a_serialized_image_within_them_or_as_none(raw: bytes) -> None:
+    image = read_serialized_image(raw, lambda *header: header)
+    if image is not None:
+        assert len(image.data) <= len(raw) - 4 and isinstance(image.encoding, str)
+        assert all(0 <= value < 2**32 for value in (image.height, image.width, image.step))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import array
+import struct
 from types import SimpleNamespace
 
 import numpy as np
@@ -15,6 +16,7 @@ from clip_state_recognition.core.image_decode import (
     decode_compressed_image,
     decode_image_message,
     decode_raw_image,
+    read_serialized_image,
 )
 from clip_state_recognition.errors import ImageDecodeError, ImageFieldError
 
@@ -258,3 +260,51 @@ def test_encoders_reject_what_they_cannot_write():
         encode_image_fields(random_image(), "32FC1")
     with pytest.raises(ImageDecodeError, match="jpeg or png"):
         encode_compressed_fields(random_image(), "webp")
+
+
+def cdr_image(order: str, *, frame_id: str = "cam", encoding: str = "rgb8", height: int = 2,
+              width: int = 3, step: int = 9, data: bytes = bytes(range(18)),
+              big_endian: int = 0) -> bytes:
+    """A ``sensor_msgs/Image`` in CDR, written here field by field (``order`` ``<`` or ``>``)."""
+    body = bytearray()
+
+    def align() -> None:
+        body.extend(b"\0" * (-len(body) % 4))
+
+    def string(text: str) -> None:
+        align()
+        raw = text.encode() + b"\0"
+        body.extend(struct.pack(order + "I", len(raw)) + raw)
+
+    body.extend(struct.pack(order + "iI", -3, 123456789))
+    string(frame_id)
+    align()
+    body.extend(struct.pack(order + "II", height, width))
+    string(encoding)
+    body.append(big_endian)
+    align()
+    body.extend(struct.pack(order + "II", step, len(data)) + data)
+    body.extend(b"\0" * (-len(body) % 4))
+    return (b"\0\1" if order == "<" else b"\0\0") + b"\0\0" + bytes(body)
+
+
+@pytest.mark.parametrize("order", ["<", ">"])
+@pytest.mark.parametrize("frame_id", ["", "c", "cam", "head_camera_rgb_optical_frame", "kämera"])
+def test_a_serialized_image_is_read_in_place_in_either_byte_order(order: str, frame_id: str):
+    raw = cdr_image(order, frame_id=frame_id, big_endian=1)
+    image = read_serialized_image(raw, lambda sec, nanosec, frame: (sec, nanosec, frame))
+    assert image is not None
+    assert image.header == (-3, 123456789, frame_id)
+    assert (image.height, image.width, image.encoding, image.step, image.is_bigendian) == (
+        2, 3, "rgb8", 9, 1)
+    assert bytes(image.data) == bytes(range(18))
+    assert np.shares_memory(np.frombuffer(image.data, np.uint8), np.frombuffer(raw, np.uint8))
+    np.testing.assert_array_equal(decode_raw_image(image),
+                                  np.arange(18, dtype=np.uint8).reshape(2, 3, 3))
+
+
+@pytest.mark.parametrize("raw", [
+    b"", b"\0\1\0\0", b"\1\0\0\0" + cdr_image("<")[4:], cdr_image("<")[:-8],
+    cdr_image("<") + b"\0" * 4, cdr_image("<", data=b"")[:30]])
+def test_bytes_that_are_not_a_serialized_image_read_as_none(raw: bytes):
+    assert read_serialized_image(raw, lambda *header: header) is None

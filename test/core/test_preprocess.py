@@ -11,9 +11,10 @@ from open_clip.transform import PreprocessCfg, image_transform_v2
 from PIL import Image
 
 from clip_state_recognition.core.embedding import ClipEmbedder
-from clip_state_recognition.errors import ImageDecodeError
+from clip_state_recognition.errors import ClipStateError, ImageDecodeError
 from clip_state_recognition.core.model_spec import ModelSpec
-from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
+from clip_state_recognition.core.preprocess import (PreprocessConfig, limit_image_threads,
+                                                   preprocess_batch)
 
 torch.set_num_threads(1)
 
@@ -115,3 +116,15 @@ def test_open_clip_preprocess_dict_is_read():
 def test_non_rgb_arrays_are_refused_with_their_shape(bad: np.ndarray):
     with pytest.raises(ImageDecodeError, match=r"HxWx3 uint8"):
         preprocess_batch([np.zeros((8, 8, 3), np.uint8), bad], PreprocessConfig(size=(8, 8)))
+
+
+def test_image_threads_follow_the_encoder_threads_and_refuse_zero():
+    before = cv2.getNumThreads()
+    try:
+        limit_image_threads(1)
+        assert cv2.getNumThreads() == 1
+        with pytest.raises(ClipStateError, match="image threads 0"):
+            limit_image_threads(0)
+        assert cv2.getNumThreads() == 1
+    finally:
+        cv2.setNumThreads(before)

@@ -1,13 +1,19 @@
-"""The pulled image subscription: the executor leaves it alone, the taker gets the newest."""
+"""The pulled image subscription: the executor leaves it alone, the taker gets the newest;
+serialized images read in place as rclpy reads them."""
 
 from __future__ import annotations
 
 import time
 
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import Image
 from std_msgs.msg import Int32
 
-from clip_state_recognition.ros.frame_source import PulledSubscription
+from clip_state_recognition.core.image_decode import SerializedImage, read_serialized_image
+from clip_state_recognition.ros.frame_source import PulledSubscription, serialized_image
 from clip_state_recognition.core.runtime_stats import SequenceGaps
 
 NEWEST_ONLY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -42,3 +48,34 @@ def test_a_busy_taker_gets_only_the_newest_message_and_can_count_the_rest(ros_he
     finally:
         pulled.destroy()
         ros_helper.node.destroy_publisher(publisher)
+
+
+@settings(max_examples=60, deadline=None)
+@given(frame_id=st.text(st.characters(exclude_characters="\0"), max_size=40),
+       encoding=st.text(st.characters(exclude_characters="\0"), max_size=12),
+       sizes=st.tuples(*[st.integers(0, 2**32 - 1)] * 3), big_endian=st.integers(0, 255),
+       stamp=st.tuples(st.integers(-2**31, 2**31 - 1), st.integers(0, 2**32 - 1)),
+       data=st.binary(max_size=70))
+def test_a_serialized_image_reads_in_place_as_rclpy_deserializes_it(
+        frame_id: str, encoding: str, sizes: tuple[int, int, int], big_endian: int,
+        stamp: tuple[int, int], data: bytes):
+    height, width, step = sizes
+    message = Image(height=height, width=width, encoding=encoding, is_bigendian=big_endian,
+                    step=step, data=data)
+    message.header.frame_id = frame_id
+    message.header.stamp.sec, message.header.stamp.nanosec = stamp
+    image = serialized_image(serialize_message(message))
+    assert isinstance(image, SerializedImage), "rclpy's own bytes were not read in place"
+    assert image.header == message.header
+    assert (image.height, image.width, image.encoding, image.is_bigendian, image.step) == (
+        height, width, encoding, big_endian, step)
+    assert bytes(image.data) == data
+
+
+def test_a_serialized_image_in_a_layout_not_read_here_is_deserialized_by_rclpy():
+    message = Image(height=1, width=1, encoding="mono8", step=1, data=b"\x07")
+    raw = bytearray(serialize_message(message))
+    raw[1] = 0x03  # a parameter-list encapsulation id: the in-place reader leaves it alone
+    assert read_serialized_image(bytes(raw), lambda *header: header) is None
+    taken = serialized_image(bytes(raw))
+    assert isinstance(taken, Image) and taken == message
