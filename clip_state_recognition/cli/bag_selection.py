@@ -8,7 +8,6 @@ only parses the options and matches prompt specs to labelled states.
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
 from pathlib import Path
 
 from clip_state_recognition.bags.labels import GroundTruth, load_labels
@@ -48,16 +47,6 @@ def add_selection_arguments(parser: argparse.ArgumentParser, *, bag_required: bo
                        "state that has a prompt spec)")
 
 
-@dataclass(frozen=True)
-class BagSelection:
-    """The parsed bag options and every chosen state's frames."""
-
-    truth: GroundTruth
-    frames: BagFrameList
-    rule: SplitRule
-    selections: tuple[StateSelection, ...]
-
-
 def load_bag_inputs(args: argparse.Namespace) -> tuple[GroundTruth, BagFrameList, SplitRule]:
     """The labels, the topic's frames and the split rule the options name.
 
@@ -88,12 +77,10 @@ def check_state_names(truth: GroundTruth, names: list[str]) -> None:
 
 
 def select(truth: GroundTruth, frames: BagFrameList, rule: SplitRule, names: list[str], *,
-           max_per_class: int) -> BagSelection:
+           max_per_class: int) -> list[StateSelection]:
     """Every named state's frames (:func:`select_state_frames`)."""
-    selections = tuple(select_state_frames(frames.bag_times_ns, truth, name, rule=rule,
-                                           max_per_class=max_per_class, bag=frames.bag)
-                       for name in names)
-    return BagSelection(truth, frames, rule, selections)
+    return [select_state_frames(frames.bag_times_ns, truth, name, rule=rule,
+                                max_per_class=max_per_class, bag=frames.bag) for name in names]
 
 
 def describe_selection(item: StateSelection, rule: SplitRule) -> str:

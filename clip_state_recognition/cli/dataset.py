@@ -44,9 +44,8 @@ def run(args: argparse.Namespace) -> int:
     truth, frames, rule = load_bag_inputs(args)
     check_state_names(truth, args.state)
     names = list(args.state or truth.names)
-    selection = select(truth, frames, rule, names, max_per_class=args.max_per_class)
     out = Path(args.out)
-    for item in selection.selections:
+    for item in select(truth, frames, rule, names, max_per_class=args.max_per_class):
         target = out if len(names) == 1 else out / item.name
         counts = write_selection_dataset(frames, truth, item, target)
         eval_note = "" if "eval/true" in counts else " (no eval folders: one class only)"

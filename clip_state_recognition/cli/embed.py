@@ -27,9 +27,10 @@ from pathlib import Path
 from typing import Any
 
 from clip_state_recognition.cli.bag_selection import add_selection_arguments
+from clip_state_recognition.cli.embed_bag import check_out_file, run_bag
 from clip_state_recognition.cli.model_options import (add_batch_size_argument,
                                                       add_model_arguments, embedder_from_args)
-from clip_state_recognition.errors import DatasetError, SimilarityFileError
+from clip_state_recognition.errors import DatasetError
 from clip_state_recognition.offline.dataset import scan_image_folder_dataset
 from clip_state_recognition.offline.similarity_file import save_similarities
 from clip_state_recognition.usecases.similarities import compute_similarities
@@ -85,8 +86,6 @@ def run(args: argparse.Namespace) -> int:
     if (args.dataset is None) == (args.bag is None):
         raise DatasetError("give exactly one of DATASET (a labelled folder) or --bag BAG")
     if args.bag is not None:
-        from clip_state_recognition.cli.embed_bag import run_bag
-
         return run_bag(args)
     if args.gates:
         raise DatasetError("--gates needs --bag: a view gate is fitted on a patrol's in-view "
@@ -96,10 +95,7 @@ def run(args: argparse.Namespace) -> int:
     dataset = scan_image_folder_dataset(args.dataset)
     name, texts, polarity = prompts_from_file(args.prompts[0])
     out = Path(args.out)
-    if out.is_dir():
-        raise SimilarityFileError(f"{out}: is a folder; --out names the .npz file to write")
-    if not out.parent.is_dir():
-        raise SimilarityFileError(f"{out}: folder {out.parent} does not exist; create it first")
+    check_out_file(out)
     embedder = embedder_from_args(args)
     sims = compute_similarities(dataset, task=args.task or name, prompts=texts,
                                 polarity=polarity, embedder=embedder,

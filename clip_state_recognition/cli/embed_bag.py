@@ -49,6 +49,14 @@ def prompt_files(paths: list[Path]) -> list[Path]:
     return files
 
 
+def check_out_file(out: Path) -> None:
+    """Reject an ``--out`` similarity file that is a folder or lies in a missing folder."""
+    if out.is_dir():
+        raise SimilarityFileError(f"{out}: is a folder; --out names the .npz file to write")
+    if not out.parent.is_dir():
+        raise SimilarityFileError(f"{out}: folder {out.parent} does not exist; create it first")
+
+
 def state_prompts(args: argparse.Namespace, labelled: list[str]
                   ) -> tuple[dict[str, tuple[list[str], list[int]]], bool, list[str]]:
     """Per chosen state, its prompts; whether one file is asked for; unmatched specs.
@@ -93,18 +101,15 @@ def run_bag(args: argparse.Namespace) -> int:
     check_state_names(truth, args.state)
     prompts, single, unprompted = state_prompts(args, truth.names)
     out = Path(args.out)
-    if single and out.is_dir():
-        raise SimilarityFileError(f"{out}: is a folder; --out names the .npz file to write")
-    if single and not out.parent.is_dir():
-        raise SimilarityFileError(f"{out}: folder {out.parent} does not exist; create it first")
-    if not single and out.suffix == ".npz":
+    if single:
+        check_out_file(out)
+    elif out.suffix == ".npz":
         raise SimilarityFileError(f"{out}: several states give one file each; --out names a "
                                   "folder")
     if args.gates and single:
         raise SimilarityFileError(f"{out}: --gates writes two files per state; --out names a "
                                   "folder")
-    selection = select(truth, frames, rule, list(prompts), max_per_class=args.max_per_class)
-    selections = list(selection.selections)
+    selections = select(truth, frames, rule, list(prompts), max_per_class=args.max_per_class)
     gate_names: dict[str, str] = {}
     if args.gates:
         from clip_state_recognition.usecases.gate_fitting import (gate_prompt_sets,

@@ -24,8 +24,6 @@ others are still evaluated and printed).
 from __future__ import annotations
 
 import argparse
-import sys
-from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -33,7 +31,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from clip_state_recognition.cli.evaluate_bag import add_bag_arguments, run_bag
+from clip_state_recognition.cli.evaluate_bag import (EXIT_REJECTED, add_bag_arguments,
+                                                     print_errors, run_bag)
 from clip_state_recognition.cli.model_options import (add_batch_size_argument,
                                                       add_model_arguments, embedder_from_args,
                                                       model_spec_from_args)
@@ -47,9 +46,6 @@ from clip_state_recognition.offline.confusion import count_confusion
 from clip_state_recognition.offline.report import format_percent, write_json_document
 from clip_state_recognition.offline.similarity_file import load_similarities
 from clip_state_recognition.usecases.scoring import score_embeddings
-
-EXIT_REJECTED = 2
-
 
 @dataclass(frozen=True)
 class ScoredSplit:
@@ -214,11 +210,6 @@ def _check_sources(args: argparse.Namespace) -> None:
         raise ClipStateError(f"{args.json}: --json needs a file path in an existing folder")
 
 
-def _print_errors(errors: Sequence[ClipStateError]) -> None:
-    for error in errors:
-        print(f"clip-state evaluate: error: {error}", file=sys.stderr)
-
-
 def run(args: argparse.Namespace) -> int:
     """Evaluate the recognizers and print (and optionally save) the results."""
     _check_sources(args)
@@ -226,7 +217,7 @@ def run(args: argparse.Namespace) -> int:
         return run_bag(args)
     evaluation = from_similarities(args) if args.sims is not None else from_dataset(args)
     if not evaluation.recognizers:
-        _print_errors(evaluation.errors)
+        print_errors(evaluation.errors)
         if not evaluation.errors:
             raise RecognizerFileError("no recognizer to evaluate", path=None)
         return EXIT_REJECTED
@@ -234,5 +225,5 @@ def run(args: argparse.Namespace) -> int:
     if args.json is not None:
         write_json_document(document, args.json)
     print(results_table(document))
-    _print_errors(evaluation.errors)
+    print_errors(evaluation.errors)
     return EXIT_REJECTED if evaluation.errors else 0

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -73,6 +74,12 @@ def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--plots", type=Path, default=None, metavar="DIR",
                        help="write DIR/<state>.png per state: its margin e - C_thre over bag "
                        "time, the truth shaded, the in-view intervals marked")
+
+
+def print_errors(errors: Sequence[ClipStateError]) -> None:
+    """Each error as one ``clip-state evaluate: error:`` line on standard error."""
+    for error in errors:
+        print(f"clip-state evaluate: error: {error}", file=sys.stderr)
 
 
 def stability_from_args(args: argparse.Namespace) -> StabilityConfig:
@@ -139,8 +146,7 @@ def run_bag(args: argparse.Namespace) -> int:
     truth = load_labels(args.labels)
     expected = model_spec_from_args(args).model_ref()
     recognizers, errors = load_recognizers(args.recognizers, expected_model=expected)
-    for error in errors:
-        print(f"clip-state evaluate: error: {error}", file=sys.stderr)
+    print_errors(errors)
     if not recognizers:
         if not errors:
             raise RecognizerFileError("no recognizer to evaluate", path=None)

@@ -29,7 +29,6 @@ if TYPE_CHECKING:
     from clip_state_recognition.core.recognizer_file import Recognizer
 
 DEVICE_CHOICES = ("auto", "cpu", "cuda")
-PRECISION_CHOICES = PRECISIONS
 BACKEND_CHOICES = ("torch", "onnxruntime", "openvino", "auto")
 DEFAULT_BATCH_SIZE = 32
 
@@ -58,7 +57,7 @@ def add_model_arguments(parser: argparse.ArgumentParser, *, devices: bool = True
     if devices:
         group.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                            help="where the model runs (default auto: CUDA when available)")
-        group.add_argument("--precision", choices=PRECISION_CHOICES,
+        group.add_argument("--precision", choices=PRECISIONS,
                            default=DEFAULT_PRECISION,
                            help="image-encoder precision (fp16: torch on CUDA; bf16: torch or "
                            "openvino; int8: onnxruntime; default auto: the fastest this CPU "

@@ -14,9 +14,6 @@ from collections.abc import Sequence
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.ros.replay_options import DESCRIPTION, add_arguments
 
-__all__ = ["DESCRIPTION", "add_arguments", "register", "run"]
-
-
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``replay`` with the ``clip-state`` parser."""
     parser = subparsers.add_parser("replay", help="publish a bag's images over ROS 2",

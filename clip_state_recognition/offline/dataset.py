@@ -121,10 +121,8 @@ def _class_files(root: Path, split: str, class_name: str, label: int) -> list[La
 
 
 def _split_files(root: Path, split: str) -> tuple[LabelledFile, ...]:
-    files: list[LabelledFile] = []
-    for class_name, label in CLASS_FOLDERS:
-        files.extend(_class_files(root, split, class_name, label))
-    return tuple(files)
+    return tuple(entry for class_name, label in CLASS_FOLDERS
+                 for entry in _class_files(root, split, class_name, label))
 
 
 def scan_image_folder_dataset(root: str | os.PathLike[str], *,

@@ -128,8 +128,21 @@ def fisher_direction(
         The raw direction (any scale) and the shrinkage used.
     """
     sims = np.asarray(a, dtype=np.float64)
-    label_vector = method.as_labels(labels)
     features = sims - sims.mean(axis=1, keepdims=True) if center else sims
+    difference, covariance, used, _ = _shrunk_covariance(features, method.as_labels(labels),
+                                                         shrinkage)
+    direction = np.linalg.lstsq(covariance, difference, rcond=None)[0]
+    if center:
+        direction = direction - direction.mean()
+    return direction, used
+
+
+def _shrunk_covariance(features: NDArray[np.float64], label_vector: NDArray[np.int64],
+                       shrinkage: float | None = None
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64], float,
+                                  NDArray[np.bool_]]:
+    """``m_true - m_false``, ``(1 - g) S_w + g nu I``, ``g`` and the true-state mask of
+    :func:`fisher_direction` (``shrinkage`` ``None``: :func:`ledoit_wolf_shrinkage`)."""
     positive = label_vector == 1
     mean_true, mean_false = features[positive].mean(axis=0), features[~positive].mean(axis=0)
     deviations = np.vstack([features[positive] - mean_true, features[~positive] - mean_false])
@@ -140,10 +153,7 @@ def fisher_direction(
     size = scatter.shape[0]
     target = max(float(np.trace(scatter)) / size, 1e-18)
     covariance = (1.0 - used) * scatter + used * target * np.eye(size)
-    direction = np.linalg.lstsq(covariance, mean_true - mean_false, rcond=None)[0]
-    if center:
-        direction = direction - direction.mean()
-    return direction, used
+    return mean_true - mean_false, covariance, used, positive
 
 
 def fit_fisher(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, seed: int = 0,
@@ -202,18 +212,10 @@ def fit_fisher_prior(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *,
     ignored).
     """
     sims, label_vector, signs = _problem(a, labels, polarity)
-    features = sims - sims.mean(axis=1, keepdims=True)
-    positive = label_vector == 1
-    mean_true, mean_false = features[positive].mean(axis=0), features[~positive].mean(axis=0)
-    deviations = np.vstack([features[positive] - mean_true, features[~positive] - mean_false])
-    shrinkage = ledoit_wolf_shrinkage(deviations)
-    scatter = deviations.T @ deviations / deviations.shape[0]
-    size = scatter.shape[0]
-    target = max(float(np.trace(scatter)) / size, 1e-18)
-    covariance = (1.0 - shrinkage) * scatter + shrinkage * target * np.eye(size)
+    observed, covariance, shrinkage, positive = _shrunk_covariance(
+        sims - sims.mean(axis=1, keepdims=True), label_vector)
     noise = covariance * (1.0 / positive.sum() + 1.0 / (~positive).sum())
-    difference, scale, spread = polarity_prior_difference(
-        mean_true - mean_false, noise, signs - signs.mean())
+    difference, scale, spread = polarity_prior_difference(observed, noise, signs - signs.mean())
     direction = np.linalg.lstsq(covariance, difference, rcond=None)[0]
     return finish(sims, label_vector, direction - direction.mean(), fallback=signs,
                   details={"shrinkage": shrinkage, "prior_scale": scale,
@@ -273,8 +275,13 @@ def usable_folds(labels: NDArray[np.int64], requested: int) -> int:
     return int(max(2, min(requested, smaller)))
 
 
+FitCallable = Callable[[NDArray[np.float64], NDArray[np.int64], int],
+                       tuple[ArrayLike, float]]
+"""``fit(a_train, y_train, seed) -> (weights, threshold)``: a method being cross-validated."""
+
+
 def cross_validated_accuracy(
-    fit: Callable[[NDArray[np.float64], NDArray[np.int64], int], tuple[ArrayLike, float]],
+    fit: FitCallable,
     a: ArrayLike,
     labels: ArrayLike,
     *,

@@ -74,19 +74,9 @@ def _polish(
             if walk is not None:
                 parts.append(walk(points[start]))
             batches.append(np.vstack(parts))
-        ends = np.cumsum([batch.shape[0] for batch in batches])
-        candidates = np.vstack(batches)
-        candidates /= np.maximum(np.abs(candidates).max(axis=1, keepdims=True), 1.0)
-        candidate_values = evaluate(candidates)
-        evaluations += candidates.shape[0]
-        for start, end, size in zip(active, ends, (batch.shape[0] for batch in batches)):
-            block = candidate_values[end - size:end]
-            index = int(np.argmax(block))
-            if block[index] > values[start]:
-                chosen = candidates[end - size + index]
-                points[start], values[start] = chosen / np.abs(chosen).max(), block[index]
-            else:
-                steps[start] *= 0.5
+        improved, used = _move_to_best(points, values, active, batches, evaluate)
+        steps[active[~improved]] *= 0.5
+        evaluations += used
         if walk is not None:
             evaluations += _walk_on(points, values, active, walk, evaluate)
         history.append(float(values.max()))
@@ -104,6 +94,32 @@ WALK_SUBSTEPS = 2
 """Extra edge-walk steps after each round of the local search (cheap: few candidates)."""
 
 
+def _move_to_best(
+    points: NDArray[np.float64],
+    values: NDArray[np.float64],
+    active: NDArray[np.intp],
+    batches: list[NDArray[np.float64]],
+    evaluate: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+) -> tuple[NDArray[np.bool_], int]:
+    """Evaluate each ``active`` start's batch of candidates (scaled into ``[-1, 1]``) and
+    move the start, in place, to its fittest candidate if that improves it (scaled to
+    ``max |w| = 1``); returns which starts moved and the evaluations made."""
+    sizes = [batch.shape[0] for batch in batches]
+    ends = np.cumsum(sizes)
+    candidates = np.vstack(batches)
+    candidates /= np.maximum(np.abs(candidates).max(axis=1, keepdims=True), 1.0)
+    candidate_values = evaluate(candidates)
+    improved = np.zeros(active.size, dtype=bool)
+    for row, (start, end, size) in enumerate(zip(active, ends, sizes)):
+        block = candidate_values[end - size:end]
+        index = int(np.argmax(block))
+        if block[index] > values[start]:
+            chosen = candidates[end - size + index]
+            points[start], values[start] = chosen / np.abs(chosen).max(), block[index]
+            improved[row] = True
+    return improved, candidates.shape[0]
+
+
 def _walk_on(
     points: NDArray[np.float64],
     values: NDArray[np.float64],
@@ -115,21 +131,10 @@ def _walk_on(
     returns the evaluations made."""
     evaluations = 0
     for _ in range(WALK_SUBSTEPS):
-        batches = [walk(points[start]) for start in active]
-        size = batches[0].shape[0]
-        candidates = np.vstack(batches)
-        candidates /= np.maximum(np.abs(candidates).max(axis=1, keepdims=True), 1.0)
-        candidate_values = evaluate(candidates).reshape(active.size, size)
-        evaluations += candidates.shape[0]
-        moved = False
-        for row, start in enumerate(active):
-            index = int(np.argmax(candidate_values[row]))
-            if candidate_values[row, index] > values[start]:
-                chosen = candidates[row * size + index]
-                points[start] = chosen / np.abs(chosen).max()
-                values[start] = candidate_values[row, index]
-                moved = True
-        if not moved:
+        improved, used = _move_to_best(points, values, active,
+                                       [walk(points[start]) for start in active], evaluate)
+        evaluations += used
+        if not improved.any():
             break
     return evaluations
 

@@ -10,7 +10,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from clip_state_recognition.offline.optimizer.population import _thresholds
+from clip_state_recognition.offline.optimizer.population import _split
 
 __all__ = ["LP_BLENDS", "LinearProgramSolver", "linprog_max"]
 
@@ -62,7 +62,7 @@ def _lp_candidates(
     count, genes = sims.shape
     current = point / np.abs(point).sum()
     e = sims @ current
-    threshold = _thresholds(e[None, :], label_vector)[0]
+    threshold = _split(e[None, :], label_vector)[0][0]
     labels = label_vector.astype(np.float64)
     kept = labels * (e - threshold) > 0.0
     centred = sims - sims.mean(axis=0)

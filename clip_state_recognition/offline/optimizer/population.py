@@ -62,9 +62,16 @@ def population_scores(a: ArrayLike, population: ArrayLike) -> NDArray[np.float64
         raise OptimizationError(
             f"similarities {sims.shape} and population {weights.shape} do not match "
             "(T x N, P x N)")
+    return _scores(sims, weights)[0]
+
+
+def _scores(sims: NDArray[np.float64], weights: NDArray[np.float64]
+            ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """:func:`population_scores` on already checked arrays, and which rows are defined
+    (weights not all zero)."""
     norms = np.abs(weights).sum(axis=1)
-    safe = np.where(norms > 0.0, norms, 1.0)
-    return (weights @ sims.T) / safe[:, None]
+    defined = norms > 0.0
+    return (weights @ sims.T) / np.where(defined, norms, 1.0)[:, None], defined
 
 
 def population_thresholds(e: ArrayLike, labels: ArrayLike) -> NDArray[np.float64]:
@@ -82,7 +89,7 @@ def population_thresholds(e: ArrayLike, labels: ArrayLike) -> NDArray[np.float64
     Returns:
         Length-P thresholds.
     """
-    return _thresholds(*_checked_scores(e, labels))
+    return _split(*_checked_scores(e, labels))[0]
 
 
 def _checked_scores(e: ArrayLike, labels: ArrayLike
@@ -95,12 +102,6 @@ def _checked_scores(e: ArrayLike, labels: ArrayLike
             f"scores {score_matrix.shape} and labels {label_vector.shape} do not match (P x T)")
     check_finite(score_matrix, "scores")
     return score_matrix, label_vector
-
-
-def _thresholds(score_matrix: NDArray[np.float64],
-                label_vector: NDArray[np.int64]) -> NDArray[np.float64]:
-    """:func:`population_thresholds` on already checked arrays."""
-    return _split(score_matrix, label_vector)[0]
 
 
 def _split(
@@ -182,7 +183,7 @@ def _fitness(
     With ``safety > 0`` an image counts as correct (E1) only if its margin exceeds
     ``safety`` times the row's score range: the optimiser's view, robust to rounding.
     """
-    margin = score_matrix - _thresholds(score_matrix, label_vector)[:, None]
+    margin = score_matrix - _split(score_matrix, label_vector)[0][:, None]
     positive = label_vector == 1
     floor: float | NDArray[np.float64] = 0.0
     if safety > 0.0:
@@ -223,8 +224,8 @@ def population_fitness(
         raise OptimizationError(
             f"{score_matrix.shape[1]} images of similarities but {label_vector.size} labels")
     check_finite(score_matrix, "similarities or weights")
-    return _population_fitness(np.asarray(a, dtype=np.float64), label_vector, weights, kind,
-                               alpha2, alpha3)
+    return np.where(np.abs(weights).sum(axis=1) > 0.0,
+                    _fitness(score_matrix, label_vector, kind, alpha2, alpha3), WORST_FITNESS)
 
 
 def _population_fitness(
@@ -238,8 +239,6 @@ def _population_fitness(
 ) -> NDArray[np.float64]:
     """:func:`population_fitness` on already checked arrays (``safety``: see
     :func:`_fitness`)."""
-    norms = np.abs(weights).sum(axis=1)
-    defined = norms > 0.0
-    score_matrix = (weights @ sims.T) / np.where(defined, norms, 1.0)[:, None]
+    score_matrix, defined = _scores(sims, weights)
     values = _fitness(score_matrix, label_vector, kind, alpha2, alpha3, safety)
     return np.where(defined, values, WORST_FITNESS)

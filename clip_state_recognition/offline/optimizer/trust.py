@@ -15,14 +15,17 @@ and tens of prompts nearly any method reaches 100 %. :func:`assess` adds what a 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from clip_state_recognition.core import method
-from clip_state_recognition.offline.optimizer.generalize import cross_validated_accuracy
+from clip_state_recognition.offline.optimizer.generalize import (
+    FitCallable,
+    cross_validated_accuracy,
+    usable_folds,
+)
 
 MIN_PER_STATE = 8
 """Fewer images of a state than this trigger the "too few" warning (the paper uses 10)."""
@@ -34,10 +37,6 @@ OVERFIT_POINTS = 0.15
 """Cross-validated accuracy this far below R_opt triggers the over-fitting warning."""
 LOW_ACCURACY = 0.75
 """Cross-validated accuracy below this triggers the "unreliable" warning."""
-
-FitCallable = Callable[[NDArray[np.float64], NDArray[np.int64], int],
-                       tuple[ArrayLike, float]]
-"""``fit(a_train, y_train, seed) -> (weights, threshold)``: the method being assessed."""
 
 
 @dataclass(frozen=True)
@@ -161,7 +160,7 @@ def assess(
     cv_accuracy = cv_low = cv_high = None
     used_folds = 0
     if fit is not None and min(n_true, n_false) >= 2:
-        used_folds = int(max(2, min(folds, n_true, n_false)))
+        used_folds = usable_folds(label_vector, folds)
         cv_accuracy, _ = cross_validated_accuracy(fit, sims, label_vector, folds=folds,
                                                   repeats=repeats, seed=seed)
         cv_low, cv_high = wilson_interval(cv_accuracy * label_vector.size, label_vector.size)
