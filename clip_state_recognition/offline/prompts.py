@@ -19,7 +19,7 @@ prompt-spec file or a recognizer file alike.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +43,7 @@ SUBJECT_SLOT = "{subject}"
 DEFAULT_TEMPLATE = f"{STATE_SLOT} {SUBJECT_SLOT}"
 INDEFINITE_ARTICLES = ("a", "an")
 RECOGNIZER_ONLY_KEYS = ("model", "threshold", "provenance")
+"""Top-level keys that mark a YAML document as a recognizer file, not a prompt spec."""
 SHIPPED_RECOGNIZER_NAMES: dict[str, str] = {"room_door_open": "door_open"}
 """Prompt spec -> name of the shipped recognizer made from it, where the two differ.
 
@@ -54,7 +55,7 @@ patrol subscribes to; the prompt specs keep the paper's task names.
 def shipped_recognizer_name(spec_name: str) -> str:
     """The name (hence ``/state/<name>`` topic) of the shipped recognizer made from a spec."""
     return SHIPPED_RECOGNIZER_NAMES.get(spec_name, spec_name)
-"""Top-level keys that mark a YAML document as a recognizer file, not a prompt spec."""
+
 
 # Words whose first letter misleads the a/an choice (sound, not spelling, decides).
 _AN_DESPITE_CONSONANT = ("hour", "honest", "honor", "honour", "heir")
@@ -355,7 +356,7 @@ def loads_prompt_spec(text: str, *, source: str | None = None,
         parsed = _parse_spec_document(raw, default_name)
     except FieldInvalid as error:
         raise error.within(path=source) from None
-    return PromptFile(parsed.name, parsed.description, parsed.prompts, parsed.spec, source)
+    return replace(parsed, source=source)
 
 
 def _load(text: str, source: str | None) -> Any:

@@ -161,13 +161,9 @@ def fit_method(
     Args:
         name: A name from :data:`METHODS` (``OPT-1``, ``OPT-2``, ``OPT-3``, ``ALL``, ``ONE``,
             ...).
-        a_opt: ``T x N`` similarities of the optimisation set.
-        y_opt: Length-T labels, +1/-1, both present.
-        polarity: Length-N prompt polarities, +1/-1.
-        seed: Seed for stochastic methods (recorded in the result).
-        progress: Show a progress bar on standard error (GA methods).
-        ga_config: GA settings (population, generations, ...) for GA methods; the fitness
-            kind always follows the method (E1 for OPT-1, ...).
+        a_opt, y_opt, polarity, seed, progress, ga_config: As the :class:`FitRequest`
+            attributes (the seed is recorded in the result; a GA method's fitness kind
+            always follows the method, E1 for OPT-1, ...).
 
     Returns:
         The :class:`Fit`, with ``method`` and ``seconds`` filled in here.

@@ -22,7 +22,6 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from deap import algorithms, base, creator, tools
@@ -30,9 +29,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.core import method
 from clip_state_recognition.errors import OptimizationError
-
-if TYPE_CHECKING:
-    from tqdm import tqdm
 
 FITNESS_CLASS = "ClipStateFitnessMax"
 INDIVIDUAL_CLASS = "ClipStateIndividual"
@@ -234,7 +230,12 @@ def optimize_paper(
         random.seed(seed)
         population = toolbox.population(n=settings.population)
         hall_of_fame = tools.HallOfFame(1)
-        bar = _progress_bar(settings.generations) if progress else None
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=settings.generations, desc="GA generations", unit="gen",
+                       file=sys.stderr, leave=False, dynamic_ncols=True)
         try:
             # eaSimple one generation at a time: identical to one call with ngen=G (every
             # individual is evaluated after each call), and lets a progress bar advance.
@@ -261,11 +262,3 @@ def optimize_paper(
     return GAResult(weights=weights, threshold=threshold, fitness=float(best.fitness.values[0]),
                     seconds=time.perf_counter() - started, generations=settings.generations,
                     evaluations=counter[0])
-
-
-def _progress_bar(total: int) -> tqdm:
-    """A tqdm bar over generations on standard error (tqdm imported only when asked)."""
-    from tqdm import tqdm as progress_bar
-
-    return progress_bar(total=total, desc="GA generations", unit="gen", file=sys.stderr,
-                leave=False, dynamic_ncols=True)
