@@ -42,7 +42,7 @@ from clip_state_recognition.cli.model_options import embedder_from_args, model_s
 from clip_state_recognition.errors import ClipStateError, DatasetError, RecognizerFileError
 from clip_state_recognition.bags.labels import load_labels
 from clip_state_recognition.core.recognizer_file import load_recognizers
-from clip_state_recognition.core.bank import StabilityConfig, own_config
+from clip_state_recognition.core.bank import RecognizerBank, StabilityConfig, own_config
 from clip_state_recognition.offline.report import write_json_document
 
 EXIT_REJECTED = 2
@@ -137,8 +137,6 @@ def results_document(evaluation: BagEvaluation, *, model: str) -> dict[str, Any]
 
 def run_bag(args: argparse.Namespace) -> int:
     """Evaluate recognizers on a bag against its labels; print the per-state table."""
-    from clip_state_recognition.core.bank import RecognizerBank
-
     if args.labels is None:
         raise ClipStateError("--bag needs --labels LABELS (the ground-truth intervals)")
     stability = stability_from_args(args)

@@ -60,11 +60,6 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     return parser
 
 
-def default_labels_path(bag: Path) -> Path:
-    """``labels.yaml`` beside the bag folder (the demo's layout)."""
-    return bag.resolve().parent / "labels.yaml"
-
-
 def _tracks(args: argparse.Namespace, frames: BagFrames) -> tuple[list[RecognizerTrack], int]:
     from clip_state_recognition.core.recognizer_file import load_recognizers
 
@@ -84,8 +79,9 @@ def run(args: argparse.Namespace) -> int:
     """Serve the labelling page until Ctrl-C; returns the exit code."""
     host = DEFAULT_HOST if args.host is None else args.host
     frames = index_bag_frames(args.bag, topic=args.topic)
+    # By default labels.yaml beside the bag folder (the demo's layout).
     labels = LabelsFile(args.labels if args.labels is not None
-                        else default_labels_path(args.bag))
+                        else args.bag.resolve().parent / "labels.yaml")
     truth = labels.read()
     tracks: list[RecognizerTrack] = []
     model = ""

@@ -78,16 +78,9 @@ def _problem(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike
 
 def finish(a: ArrayLike, labels: ArrayLike, weights: ArrayLike, *,
            fallback: ArrayLike, details: Mapping[str, Any] | None = None) -> Fitted:
-    """Scale ``weights`` to ``max |w| = 1`` and fit the threshold by Algorithm 1.
-
-    Args:
-        a: ``T x N`` similarities of the optimisation set.
-        labels: Length-T labels.
-        weights: Raw weights of any scale.
-        fallback: Weights used if ``weights`` are all zero or not finite (e.g. the
-            polarities).
-        details: Facts to record.
-    """
+    """Scale ``weights`` (raw, of any scale) to ``max |w| = 1`` and fit the threshold by
+    Algorithm 1 on the optimisation set ``a``/``labels``; ``fallback`` (e.g. the polarities)
+    replaces weights that are all zero or not finite, ``details`` are recorded."""
     raw = np.asarray(weights, dtype=np.float64)
     if raw.size == 0 or not np.all(np.isfinite(raw)) or not np.any(raw):
         raw = np.asarray(fallback, dtype=np.float64)

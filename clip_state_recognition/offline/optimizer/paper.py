@@ -140,12 +140,8 @@ def build_toolbox(
     n_prompts: int,
     evaluate: Callable[[list[float]], tuple[float]],
 ) -> base.Toolbox:
-    """The DEAP toolbox of METHOD.md section 6 for ``n_prompts`` weights.
-
-    Args:
-        config: GA settings.
-        n_prompts: Length of an individual.
-        evaluate: Fitness function of an individual, returning a one-element tuple.
+    """The DEAP toolbox of METHOD.md section 6 for individuals of ``n_prompts`` weights whose
+    fitness ``evaluate`` returns as a one-element tuple.
 
     Returns:
         A toolbox with ``individual``, ``population``, ``evaluate``, ``mate``, ``mutate`` and
