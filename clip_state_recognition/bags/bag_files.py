@@ -9,7 +9,7 @@ rosbags type store of ROS 2 Jazzy, so the bags open in ``ros2 bag`` as well. Err
 from __future__ import annotations
 
 import shutil
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -117,6 +117,10 @@ def _image_topics(reader: Reader) -> tuple[ImageTopic, ...]:
     return tuple(sorted(topics, key=lambda topic: topic.name))
 
 
+def _topic_types(reader: Reader) -> dict[str, str]:
+    return {name: str(info.msgtype) for name, info in sorted(reader.topics.items())}
+
+
 def read_bag_info(path: str | Path) -> BagInfo:
     """Read a bag's time span and image topics.
 
@@ -134,8 +138,7 @@ def read_bag_info(path: str | Path) -> BagInfo:
     try:
         return BagInfo(bag, reader.start_time if reader.message_count else 0,
                        reader.end_time if reader.message_count else 0,
-                       reader.message_count, _image_topics(reader),
-                       {name: str(info.msgtype) for name, info in sorted(reader.topics.items())})
+                       reader.message_count, _image_topics(reader), _topic_types(reader))
     finally:
         reader.close()
 
@@ -178,15 +181,10 @@ def missing_image_topic_error(bag: str | Path, topics: Mapping[str, str], *,
 
 def _select_connections(reader: Reader, bag: Path, topic: str | None) -> list[Any]:
     available = {item.name for item in _image_topics(reader)}
-    topics = {name: str(info.msgtype) for name, info in reader.topics.items()}
-    if topic is None:
-        if not available:
-            raise missing_image_topic_error(bag, topics)
-        names = available
-    else:
-        names = {topic}
-        if topic not in available:
-            raise missing_image_topic_error(bag, topics, wanted=[topic])
+    names = available if topic is None else {topic}
+    if not names or not names <= available:  # no image topic, or not the one asked for
+        raise missing_image_topic_error(bag, _topic_types(reader),
+                                        wanted=sorted(names - available))
     return [connection for connection in reader.connections if connection.topic in names]
 
 
@@ -279,19 +277,27 @@ def header_stamp_ns(message: Any) -> int:
     return int(message.header.stamp.sec) * 1_000_000_000 + int(message.header.stamp.nanosec)
 
 
-def _header(timestamp_ns: int, frame_id: str) -> Any:
-    types = typestore().types
-    stamp = types["builtin_interfaces/msg/Time"](sec=timestamp_ns // 1_000_000_000,
-                                                 nanosec=timestamp_ns % 1_000_000_000)
-    return types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
-
-
 def _check_rgb(rgb: np.ndarray, index: int) -> np.ndarray:
     array = np.asarray(rgb)
     if array.dtype != np.uint8 or array.ndim != 3 or array.shape[2] != 3:
         raise BagError(f"frame {index}: expected an HxWx3 uint8 RGB array, got "
                        f"{array.dtype} {array.shape}")
     return array
+
+
+def _image_message(msgtype: str, rgb: np.ndarray, timestamp_ns: int, frame_id: str,
+                   encode: Callable[[np.ndarray], dict[str, Any]]) -> Any:
+    """A rosbags ``msgtype`` message with a header and the fields ``encode`` makes of ``rgb``."""
+    try:
+        fields = encode(_check_rgb(rgb, 0))
+    except ImageDecodeError as err:
+        raise BagError(f"cannot write a {msgtype.replace('/msg/', '/')}: {err}") from err
+    fields["data"] = np.frombuffer(fields["data"], dtype=np.uint8)
+    types = typestore().types
+    stamp = types["builtin_interfaces/msg/Time"](sec=timestamp_ns // 1_000_000_000,
+                                                 nanosec=timestamp_ns % 1_000_000_000)
+    header = types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
+    return types[msgtype](header=header, **fields)
 
 
 def encode_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str,
@@ -309,38 +315,8 @@ def encode_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str,
     Raises:
         BagError: The image or the encoding is not supported.
     """
-    try:
-        fields = encode_image_fields(_check_rgb(rgb, 0), encoding)
-    except ImageDecodeError as err:
-        raise BagError(f"cannot write a sensor_msgs/Image: {err}") from err
-    fields["data"] = np.frombuffer(fields["data"], dtype=np.uint8)
-    return typestore().types[IMAGE_MSGTYPE](header=_header(timestamp_ns, frame_id), **fields)
-
-
-def encode_compressed_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str,
-                            image_format: str = "jpeg", quality: int = JPEG_QUALITY) -> Any:
-    """Build a rosbags ``sensor_msgs/msg/CompressedImage`` from an RGB array.
-
-    The ``format`` field follows image_transport's convention,
-    ``"rgb8; jpeg compressed bgr8"`` (or ``png``).
-
-    Args:
-        rgb: HxWx3 uint8 RGB image.
-        timestamp_ns: Header stamp (ns).
-        frame_id: Header frame id.
-        image_format: ``jpeg`` or ``png``.
-        quality: JPEG quality (1-100).
-
-    Raises:
-        BagError: The image or the format is not supported.
-    """
-    try:
-        fields = encode_compressed_fields(_check_rgb(rgb, 0), image_format, quality=quality)
-    except ImageDecodeError as err:
-        raise BagError(f"cannot write a sensor_msgs/CompressedImage: {err}") from err
-    fields["data"] = np.frombuffer(fields["data"], dtype=np.uint8)
-    return typestore().types[COMPRESSED_MSGTYPE](header=_header(timestamp_ns, frame_id),
-                                                 **fields)
+    return _image_message(IMAGE_MSGTYPE, rgb, timestamp_ns, frame_id,
+                          lambda image: encode_image_fields(image, encoding))
 
 
 def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, str]], *,
@@ -359,7 +335,8 @@ def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, st
         encoding: ``rgb8``, ``bgr8``, ``mono8``, ... (:data:`RAW_ENCODINGS`) for
             ``sensor_msgs/Image``, or ``jpeg``/``png`` with ``compressed=True``.
         storage: ``mcap`` or ``sqlite3``.
-        compressed: Write ``sensor_msgs/CompressedImage`` instead of ``Image``.
+        compressed: Write ``sensor_msgs/CompressedImage`` instead of ``Image`` (``format``
+            as image_transport writes it, ``"rgb8; jpeg compressed bgr8"`` or ``png``).
         quality: JPEG quality when ``encoding="jpeg"``.
 
     Returns:
@@ -382,6 +359,12 @@ def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, st
         raise BagError(f"bag '{bag}' exists already; remove it or choose another path")
     bag.parent.mkdir(parents=True, exist_ok=True)
     msgtype = COMPRESSED_MSGTYPE if compressed else IMAGE_MSGTYPE
+
+    def encode(image: np.ndarray) -> dict[str, Any]:
+        if compressed:
+            return encode_compressed_fields(image, encoding, quality=quality)
+        return encode_image_fields(image, encoding)
+
     store = typestore()
     count = 0
     previous = -1
@@ -398,14 +381,8 @@ def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, st
                 raise BagError(f"frame {index}: timestamp {timestamp_ns} ns is earlier than "
                                f"the previous frame's {previous} ns")
             previous = timestamp_ns
-            rgb = _check_rgb(rgb, index)
-            if compressed:
-                message = encode_compressed_image(rgb, timestamp_ns=timestamp_ns,
-                                                  frame_id=frame_id, image_format=encoding,
-                                                  quality=quality)
-            else:
-                message = encode_image(rgb, timestamp_ns=timestamp_ns, frame_id=frame_id,
-                                       encoding=encoding)
+            message = _image_message(msgtype, _check_rgb(rgb, index), timestamp_ns, frame_id,
+                                     encode)
             writer.write(connection, timestamp_ns, store.serialize_cdr(message, msgtype))
             count += 1
         writer.close()

@@ -66,11 +66,6 @@ class Interval:
         return self.start <= t < self.end
 
 
-def _in_any(intervals: Sequence[Interval], starts: Sequence[float], t: float) -> bool:
-    index = bisect.bisect_right(starts, t) - 1
-    return index >= 0 and intervals[index].contains(t)
-
-
 @dataclass(frozen=True)
 class StateTruth:
     """The ground truth of one state.
@@ -89,10 +84,9 @@ class StateTruth:
 
     def label_at(self, t: float) -> int | None:
         """The label at ``t`` seconds after the origin: ``+1``, ``-1``, or ``None``."""
-        if self.in_view is not None and not _in_any(
-                self.in_view, [item.start for item in self.in_view], t):
+        if self.in_view is not None and not any(item.contains(t) for item in self.in_view):
             return None
-        return 1 if _in_any(self.holds, [item.start for item in self.holds], t) else -1
+        return 1 if any(item.contains(t) for item in self.holds) else -1
 
 
 @dataclass(frozen=True)

@@ -36,123 +36,44 @@ data in the package's share folder and runs the installed node instead of buildi
 neither a checkout nor an installed node it says so in one line.
 """
 
-
 from __future__ import annotations
 
+# What tests and scripts reach as ``demo.NAME``; everything else lives in the submodules.
 from clip_state_recognition.demo.files import (
     DEFAULT_BAG,
     DEFAULT_LABELS,
     DEFAULT_RECOGNIZERS,
-    DEFAULT_WORKSPACE,
-    DEMO_DATA,
-    NODE_NAME,
-    PACKAGE,
     PROMPT_SPECS,
-    REPO_ROOT,
-    SHARE,
     SOURCE,
     demo_file,
     installed_node_prefix,
-    installed_share,
     source_checkout,
 )
 from clip_state_recognition.demo.config import (
     CHECK_LAP,
     CONSECUTIVE_FRAMES,
-    DEMO_RATE,
-    DemoConfig,
-    DemoResult,
-    EXIT_INTERRUPTED,
-    FIT_LAP,
     GATE_FRAMES_TO_RIGHT,
     GOAL,
     IMAGE_TOPIC,
-    NODE_START_TIMEOUT_S,
-    SETTLE_S,
-    STATES_TOPIC,
+    DemoConfig,
+    DemoResult,
     check_inputs,
 )
-from clip_state_recognition.demo.processes import (
-    build_workspace,
-    installed_prefix,
-    node_command,
-    node_environment,
-    replay_command,
-)
-from clip_state_recognition.demo.table import (
-    LiveTable,
-    bag_stamps,
-    describe_paths,
-    published_changes,
-)
-from clip_state_recognition.demo.replay import (
-    run_demo,
-)
+from clip_state_recognition.demo.table import published_changes
+from clip_state_recognition.demo.replay import run_demo
 from clip_state_recognition.demo.loop import (
     LoopRun,
-    fit_demo_recognizers,
-    format_comparison,
-    format_gate_comparison,
     gate_goal_misses,
-    has_gates,
     lap_window,
     run_loop,
     summary_lines,
-    without_gates,
 )
-from clip_state_recognition.demo.cli import (
-    main,
-)
+from clip_state_recognition.demo.cli import main
 
 __all__ = [
-    "CHECK_LAP",
-    "CONSECUTIVE_FRAMES",
-    "DEFAULT_BAG",
-    "DEFAULT_LABELS",
-    "DEFAULT_RECOGNIZERS",
-    "DEFAULT_WORKSPACE",
-    "DEMO_DATA",
-    "DEMO_RATE",
-    "EXIT_INTERRUPTED",
-    "FIT_LAP",
-    "GATE_FRAMES_TO_RIGHT",
-    "GOAL",
-    "IMAGE_TOPIC",
-    "NODE_NAME",
-    "NODE_START_TIMEOUT_S",
-    "PACKAGE",
-    "PROMPT_SPECS",
-    "REPO_ROOT",
-    "SETTLE_S",
-    "SHARE",
-    "SOURCE",
-    "STATES_TOPIC",
-    "DemoConfig",
-    "DemoResult",
-    "LiveTable",
-    "LoopRun",
-    "bag_stamps",
-    "build_workspace",
-    "check_inputs",
-    "demo_file",
-    "describe_paths",
-    "fit_demo_recognizers",
-    "format_comparison",
-    "format_gate_comparison",
-    "gate_goal_misses",
-    "has_gates",
-    "installed_node_prefix",
-    "installed_prefix",
-    "installed_share",
-    "lap_window",
-    "main",
-    "node_command",
-    "node_environment",
-    "published_changes",
-    "replay_command",
-    "run_demo",
-    "run_loop",
-    "source_checkout",
-    "summary_lines",
-    "without_gates",
+    "CHECK_LAP", "CONSECUTIVE_FRAMES", "DEFAULT_BAG", "DEFAULT_LABELS", "DEFAULT_RECOGNIZERS",
+    "GATE_FRAMES_TO_RIGHT", "GOAL", "IMAGE_TOPIC", "PROMPT_SPECS", "SOURCE", "DemoConfig",
+    "DemoResult", "LoopRun", "check_inputs", "demo_file", "gate_goal_misses",
+    "installed_node_prefix", "lap_window", "main", "published_changes", "run_demo",
+    "run_loop", "source_checkout", "summary_lines",
 ]

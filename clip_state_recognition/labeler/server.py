@@ -244,23 +244,14 @@ class LabelerHandler(BaseHTTPRequestHandler):
         return status, self._json_bytes({"error": message}), "application/json"
 
     def _handle(self) -> None:
+        """Answer a GET, a HEAD (like a GET, without the body) or a POST (``/api/labels``)."""
         status, body, content_type = self._answer()
         try:
             self._send(status, body, content_type)
         except ConnectionError:
             self.close_connection = True  # the page moved on (a newer frame was asked for)
 
-    def do_GET(self) -> None:  # http.server's naming
-        """Answer a GET."""
-        self._handle()
-
-    def do_HEAD(self) -> None:
-        """Answer a HEAD like a GET, without the body."""
-        self._handle()
-
-    def do_POST(self) -> None:
-        """Answer a POST (only ``/api/labels``)."""
-        self._handle()
+    do_GET = do_HEAD = do_POST = _handle  # http.server's naming
 
     def _refuse(self) -> None:
         self._send(HTTPStatus.METHOD_NOT_ALLOWED, self._json_bytes(

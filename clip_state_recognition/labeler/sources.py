@@ -11,6 +11,7 @@ is re-pointed in this file alone.
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -77,11 +78,7 @@ class BagFrames:
 
     def occurrence(self, index: int) -> int:
         """How many earlier frames share frame ``index``'s receive time."""
-        stamp = self.bag_times_ns[index]
-        earlier = 0
-        while index - earlier - 1 >= 0 and self.bag_times_ns[index - earlier - 1] == stamp:
-            earlier += 1
-        return earlier
+        return index - bisect.bisect_left(self.bag_times_ns, self.bag_times_ns[index], hi=index)
 
 
 def index_bag_frames(bag: str | Path, *, topic: str | None = None) -> BagFrames:
@@ -172,9 +169,8 @@ def recognizer_tracks(frames: BagFrames, recognizers: Sequence[Recognizer],
     bank = RecognizerBank.build(list(recognizers), embedder)
     decisions, _ = decide_frames(frames.bag, bank, embedder, topic=frames.topic,
                                  batch_size=batch_size)
-    positions: dict[tuple[int, int], int] = {}
-    for index, stamp in enumerate(frames.bag_times_ns):
-        positions[(stamp, frames.occurrence(index))] = index
+    positions = {(stamp, frames.occurrence(index)): index
+                 for index, stamp in enumerate(frames.bag_times_ns)}
     seen: dict[int, int] = {}
     rows: list[tuple[float, ...] | None] = [None] * frames.count
     states: list[tuple[bool | None, ...] | None] = [None] * frames.count

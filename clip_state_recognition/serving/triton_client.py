@@ -34,7 +34,8 @@ import json
 import ssl
 import threading
 import urllib.parse
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -73,13 +74,13 @@ class TextEmbedder(Protocol):
         """``(N, D)`` L2-normalised ``float32`` embeddings of ``prompts``."""
 
 
+@dataclass(frozen=True)
 class _Answer:
     """One HTTP answer: status, JSON header and the binary tail."""
 
-    def __init__(self, status: int, document: dict[str, Any], binary: bytes):
-        self.status = status
-        self.document = document
-        self.binary = binary
+    status: int
+    document: dict[str, Any]
+    binary: bytes
 
     @property
     def error(self) -> str:
@@ -96,13 +97,12 @@ class _HttpTransport:
                 f"triton_url '{url}': expected http://HOST:PORT or https://HOST:PORT (Triton's "
                 f"HTTP endpoint, 8000 by default)", url=url)
         self.url = url
-        self._scheme = parsed.scheme
         self._host = parsed.hostname
         self._port = parsed.port or DEFAULT_PORTS[parsed.scheme]
         self._prefix = parsed.path.rstrip("/")
         self._timeout_s = timeout_s
         self._ssl_context: ssl.SSLContext | None = None
-        if self._scheme == "https":
+        if parsed.scheme == "https":
             self._ssl_context = ssl.create_default_context(
                 cafile=str(ca_file) if ca_file is not None else None)
         self._local = threading.local()
@@ -187,11 +187,8 @@ class _HttpTransport:
 
 def _bytes_tensor(texts: Sequence[str]) -> bytes:
     """Triton's BYTES serialisation: each element as a 4-byte little-endian length + data."""
-    chunks = []
-    for text in texts:
-        data = text.encode("utf-8")
-        chunks.append(len(data).to_bytes(4, "little") + data)
-    return b"".join(chunks)
+    encoded = [text.encode("utf-8") for text in texts]
+    return b"".join(len(data).to_bytes(4, "little") + data for data in encoded)
 
 
 class TritonEncoder(IdentifiedEncoder):
@@ -327,14 +324,15 @@ class TritonEncoder(IdentifiedEncoder):
             EncoderUnavailableError: Server down or too slow (retryable).
             EncoderServerError: The server rejected the request.
         """
-        crops = self.crops(images)
-        rows = []
         model = image_model_name(self._model)
-        for start in range(0, len(crops), self._max_batch):
-            chunk = np.ascontiguousarray(crops[start:start + self._max_batch])
-            rows.append(self._infer(model, IMAGE_INPUT, list(chunk.shape), "UINT8",
-                                    chunk.tobytes()))
-        return np.concatenate(rows, axis=0)
+        return self._in_batches(self.crops(images), lambda chunk: self._infer(
+            model, IMAGE_INPUT, list(chunk.shape), "UINT8",
+            np.ascontiguousarray(chunk).tobytes()))
+
+    def _in_batches(self, items: Any, infer: Callable[[Any], np.ndarray]) -> np.ndarray:
+        """``infer`` on at most the server's ``max_batch_size`` items at a time, rows joined."""
+        return np.concatenate([infer(items[start:start + self._max_batch])
+                               for start in range(0, len(items), self._max_batch)], axis=0)
 
     def _server_has_text_model(self) -> bool:
         if self._text_on_server is None:
@@ -349,12 +347,9 @@ class TritonEncoder(IdentifiedEncoder):
 
     def _encode_texts(self, prompts: list[str]) -> np.ndarray:
         if self._server_has_text_model():
-            rows = []
-            for start in range(0, len(prompts), self._max_batch):
-                chunk = prompts[start:start + self._max_batch]
-                rows.append(self._infer(text_model_name(self._model), TEXT_INPUT,
-                                        [len(chunk), 1], "BYTES", _bytes_tensor(chunk)))
-            return np.concatenate(rows, axis=0)
+            return self._in_batches(prompts, lambda chunk: self._infer(
+                text_model_name(self._model), TEXT_INPUT, [len(chunk), 1], "BYTES",
+                _bytes_tensor(chunk)))
         embedder = self._text_embedder
         assert embedder is not None
         if not embedder.model_ref.matches(self.model_ref):

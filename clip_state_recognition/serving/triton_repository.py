@@ -60,8 +60,7 @@ class RepositoryOptions:
     instance_kind: str = "KIND_GPU"
 
 
-def _quoted(text: str) -> str:
-    return json.dumps(text)
+_quoted = json.dumps  # protobuf text format quotes strings as JSON does
 
 
 def config_text(identity: EncoderIdentity, options: RepositoryOptions) -> str:
