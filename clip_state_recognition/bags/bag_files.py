@@ -401,12 +401,8 @@ def _discard(writer: Writer, bag: Path) -> None:
     ``Writer.abort`` exists from rosbags 0.11.x; older releases (down to the 0.10.9 floor)
     only have ``close``, which may fail on a bag cut short: the folder is removed anyway.
     """
-    abort = getattr(writer, "abort", None)
     try:
-        if abort is not None:
-            abort()
-        else:
-            writer.close()
+        getattr(writer, "abort", writer.close)()
     except Exception:  # the bag is being thrown away
         pass
     shutil.rmtree(bag, ignore_errors=True)

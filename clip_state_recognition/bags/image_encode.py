@@ -8,7 +8,6 @@ compressed. Nothing here imports ROS.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import cv2
@@ -53,33 +52,23 @@ def _bayer_mosaic(rgb: np.ndarray, pattern: str) -> np.ndarray:
 
 def _encode_pixels(rgb: np.ndarray, encoding: str) -> np.ndarray:
     """The pixel array (rows of samples) of ``rgb`` in ``encoding``."""
-    wide = rgb.astype(np.uint16) * 257
-    gray = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
-    alpha = np.full(rgb.shape[:2] + (1,), 255, np.uint8)
-    builders: dict[str, Callable[[], np.ndarray]] = {
-        "rgb8": lambda: rgb,
-        "bgr8": lambda: rgb[:, :, ::-1],
-        "rgba8": lambda: np.concatenate([rgb, alpha], axis=2),
-        "bgra8": lambda: np.concatenate([rgb[:, :, ::-1], alpha], axis=2),
-        "mono8": lambda: gray,
-        "rgb16": lambda: wide,
-        "bgr16": lambda: wide[:, :, ::-1],
-        "rgba16": lambda: np.concatenate([wide, alpha.astype(np.uint16) * 257], axis=2),
-        "bgra16": lambda: np.concatenate([wide[:, :, ::-1], alpha.astype(np.uint16) * 257],
-                                         axis=2),
-        "mono16": lambda: gray.astype(np.uint16) * 257,
-        "yuv422": lambda: _pack_yuv422(rgb, luma_first=False),
-        "uyvy": lambda: _pack_yuv422(rgb, luma_first=False),
-        "yuv422_yuy2": lambda: _pack_yuv422(rgb, luma_first=True),
-        "yuyv": lambda: _pack_yuv422(rgb, luma_first=True),
-    }
+    if encoding in ("yuv422", "uyvy", "yuv422_yuy2", "yuyv"):
+        return _pack_yuv422(rgb, luma_first=encoding in ("yuv422_yuy2", "yuyv"))
+    wide = encoding.endswith("16")  # 16-bit samples: the 8-bit ones times 257
     if encoding.startswith("bayer_") and encoding in SUPPORTED_ENCODINGS:
         pattern = encoding[len("bayer_"):len("bayer_") + 4]
-        return _bayer_mosaic(wide if encoding.endswith("16") else rgb, pattern)
-    if encoding not in builders:
+        return _bayer_mosaic(rgb.astype(np.uint16) * 257 if wide else rgb, pattern)
+    order = encoding.removesuffix("16").removesuffix("8")
+    if order not in ("rgb", "bgr", "rgba", "bgra", "mono") or encoding not in SUPPORTED_ENCODINGS:
         raise ImageDecodeError(f"cannot encode to '{encoding}'; use one of "
                                f"{', '.join(SUPPORTED_ENCODINGS)}")
-    return builders[encoding]()
+    if order == "mono":
+        pixels = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY)
+    else:
+        pixels = rgb[:, :, ::-1] if order.startswith("b") else rgb
+    if order.endswith("a"):
+        pixels = np.concatenate([pixels, np.full(rgb.shape[:2] + (1,), 255, np.uint8)], axis=2)
+    return pixels.astype(np.uint16) * 257 if wide else pixels
 
 
 def _rgb_array(rgb: np.ndarray) -> np.ndarray:
