@@ -4,8 +4,9 @@ The root is, in order: the ``cache_dir`` option (``--cache-dir``), the environme
 ``CLIP_STATE_CACHE_DIR``, ``$XDG_CACHE_HOME/clip_state_recognition/encoders``, and
 ``~/.cache/clip_state_recognition/encoders``. A model's folder holds
 
-* ``image_fp32.onnx`` (the exported tower) and ``image_int8.onnx`` or ``image_int8_7bit.onnx``
-  (dynamic int8 weights, 8-bit for CPUs with VNNI, 7-bit for AVX2-only ones),
+* ``image_fp32.onnx`` (the exported tower) and ``image_int8.onnx`` or
+  ``image_int8_7bit_inner.onnx`` (dynamic int8 weights, 8-bit for CPUs with VNNI, 7-bit with
+  fp32 first and last layers for AVX2-only ones),
 * ``openvino_fp32/image.xml`` + ``image.bin`` (the OpenVINO IR) and
   ``openvino_compiled_<precision>/`` (OpenVINO's compiled-model cache, one folder per
   precision: OpenVINO 2026.4 reused a blob compiled at another precision hint from a shared
@@ -59,7 +60,7 @@ class EncoderCache:
         self.identity = identity
 
     def onnx_path(self, precision: str) -> Path:
-        """The ONNX file of the tower at ``fp32`` or an int8 scheme (``int8``, ``int8_7bit``)."""
+        """The ONNX file of the tower at ``fp32`` or an int8 scheme (``int8``, ``int8_7bit_inner``)."""
         return self.folder / f"image_{precision}.onnx"
 
     def openvino_ir(self, precision: str = "fp32") -> Path:

@@ -10,12 +10,16 @@ agreeing vs 97.5 % per-channel), and static QDQ quantisation calibrated on the 3
 D_opt renders was much worse (embedding cosine 0.978, 65.9 % of frames agreeing), so static
 calibration is not offered.
 
-The int8 weights depend on the CPU (:func:`int8_scheme`): 8-bit on a CPU with VNNI, 7-bit
-(``reduce_range``) without it, where ONNX Runtime's AVX2 kernel saturates on full-range
-weights. Measured on an AMD EPYC (AVX2 only), fixture model, decisions agreeing with torch
-fp32 for the worst recognizer on the demo bag: 8-bit 92.8 %, 7-bit 98.8 %; ViT-B-32 (random
-weights) embedding cosine 0.9816 and 0.9997, both at 0.55x the fp32 tower's time. Each scheme
-has its own file in the cache, so one cache folder serves both kinds of CPU.
+The int8 weights depend on the CPU (:func:`int8_scheme`): 8-bit on a CPU with VNNI; without
+it, where ONNX Runtime's AVX2 kernel saturates on full-range weights, 7-bit (``reduce_range``)
+with the first and the last weight layer (the patch embedding and the output projection)
+left at fp32. Measured on an AMD EPYC (AVX2 only), fixture model, decisions agreeing with
+torch fp32 for the worst recognizer over the demo bag and D_eval: 8-bit everywhere 92.8 %
+(demo bag), 7-bit everywhere 98.7 %, 7-bit inside 99.3 %; ViT-B-32 (random weights), 1
+thread, batch 1, quiet machine: torch fp32 222 ms, ONNX Runtime fp32 132 ms, 7-bit
+everywhere 117 ms, 7-bit inside 112 ms (the int8 patch convolution is slower there than the
+fp32 one). Each scheme has its own file in the cache, so one cache folder serves both kinds
+of CPU.
 """
 
 from __future__ import annotations
@@ -98,23 +102,43 @@ class Int8Scheme:
     """How the tower's weights are quantised to int8.
 
     Attributes:
-        name: The cache file's variant (``int8``: 8-bit weights, ``int8_7bit``: 7-bit).
+        name: The cache file's variant (``int8``: 8-bit weights, ``int8_7bit_inner``: 7-bit
+            inside, first and last weight layer fp32).
         reduce_range: Whether weights use 7 bits (``quantize_dynamic(reduce_range=True)``).
+        fp32_ends: Whether the first and the last weight layer stay fp32.
     """
 
     name: str
     reduce_range: bool
+    fp32_ends: bool = False
 
     def describe(self) -> str:
-        """``8-bit`` or ``7-bit`` weights, for logs."""
-        return "7-bit weights" if self.reduce_range else "8-bit weights"
+        """The weights, for logs: ``8-bit weights`` or ``7-bit weights, fp32 ends``."""
+        bits = "7-bit weights" if self.reduce_range else "8-bit weights"
+        return bits + (", fp32 ends" if self.fp32_ends else "")
 
 
 def int8_scheme(cpu: CpuFeatures | None = None) -> Int8Scheme:
     """The int8 scheme that holds on ``cpu`` (default: this machine's)."""
     if (cpu or cpu_features()).int8_native:
         return Int8Scheme("int8", reduce_range=False)
-    return Int8Scheme("int8_7bit", reduce_range=True)
+    return Int8Scheme("int8_7bit_inner", reduce_range=True, fp32_ends=True)
+
+
+WEIGHT_OPS = ("Conv", "MatMul", "Gemm")
+"""The operators dynamic quantisation gives int8 weights."""
+
+
+def end_weight_layers(model_path: Path) -> list[str]:
+    """The names of the first and the last node of ``model_path`` that multiply by a stored
+    weight (:data:`WEIGHT_OPS` with an initializer input), in graph order."""
+    import onnx
+
+    graph = onnx.load(str(model_path), load_external_data=False).graph
+    stored = {initializer.name for initializer in graph.initializer}
+    layers = [node.name for node in graph.node
+              if node.op_type in WEIGHT_OPS and any(name in stored for name in node.input)]
+    return sorted({layers[0], layers[-1]}) if layers else []
 
 
 def quantize_int8(source: Path, target: Path, scheme: Int8Scheme | None = None) -> None:
@@ -137,8 +161,10 @@ def quantize_int8(source: Path, target: Path, scheme: Int8Scheme | None = None) 
     previous = root_logger.level
     root_logger.setLevel(logging.ERROR)  # the quantiser logs a pre-processing hint per call
     try:
+        scheme = scheme or int8_scheme()
         quantize_dynamic(str(source), str(target), weight_type=QuantType.QInt8, per_channel=True,
-                         reduce_range=(scheme or int8_scheme()).reduce_range)
+                         reduce_range=scheme.reduce_range,
+                         nodes_to_exclude=end_weight_layers(source) if scheme.fp32_ends else [])
     except Exception as err:  # the quantiser raises many kinds
         raise ModelLoadError(f"int8 quantisation of {source} failed ({_first_line(err)}); "
                              f"use --precision fp32") from err
