@@ -60,7 +60,8 @@ class EncoderCache:
         self.identity = identity
 
     def onnx_path(self, precision: str) -> Path:
-        """The ONNX file of the tower at ``fp32`` or an int8 scheme (``int8``, ``int8_7bit_inner``)."""
+        """The ONNX file of the tower at ``fp32`` or an int8 scheme (``int8``,
+        ``int8_7bit_inner``)."""
         return self.folder / f"image_{precision}.onnx"
 
     def openvino_ir(self, precision: str = "fp32") -> Path:
