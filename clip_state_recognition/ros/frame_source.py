@@ -49,10 +49,10 @@ which rclpy exposes through its implementation module rather than a public class
 
 **Serialized frames.** A raw image is taken serialized and read in place
 (:func:`~clip_state_recognition.core.image_decode.read_serialized_image`): its pixels stay a
-view of the bytes the middleware delivered, where rclpy's conversion to a Python ``Image``
-copies them twice more (about 3 ms of a 1920x1080 frame here, the largest part of what a
-frame that reuses its embedding costs; ``doc/PERFORMANCE.md``). Only the header becomes a
-message. Bytes in a layout that reader does not know are deserialized by rclpy as before.
+view of the bytes the middleware delivered, where taking a Python ``Image`` converts them
+into its ``data`` array (3 ms of a 1920x1080 frame here, measured in the node, the largest
+part of what a frame that reuses its embedding cost). Only the header becomes a message.
+Bytes in a layout that reader does not know are deserialized by rclpy as before.
 """
 
 from __future__ import annotations
@@ -64,10 +64,10 @@ from contextlib import ExitStack
 from dataclasses import dataclass
 from typing import Any
 
+from builtin_interfaces.msg import Time
 from rclpy.callback_groups import CallbackGroup
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from builtin_interfaces.msg import Time
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CompressedImage, Image
