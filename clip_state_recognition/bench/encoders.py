@@ -59,10 +59,10 @@ NOT_OFFERED = (
     "98.6 % (speed not measured; not shipped), static QDQ quantisation calibrated on the "
     "fixture D_opt renders 65.9 % (embedding cosine 0.978): static calibration is much "
     "worse, so it is not offered. On a 2-core AMD EPYC (AVX2 only, 7-bit weights), "
-    "2026-12-22, the worst of the 12 recognizers over the demo bag and D_eval against torch "
-    "fp32, and ViT-B-32 ms per 224 px frame (1 thread, quiet machine; ONNX Runtime fp32 132, "
-    "torch 222): 7-bit everywhere 98.7 % at 117 ms, MLP matrices only 99.3 % at 130 ms, the "
-    "first and last weight layer at fp32 99.3 % at 112 ms (the one shipped for such CPUs).")
+    "2026-12-22, by the worst of the 12 recognizers over the demo bag and D_eval and by "
+    "ViT-B-32's time per frame: the first and last weight layer at fp32 (the one shipped for "
+    "such CPUs; its figures are the int8 rows above) agreed better than 7-bit weights "
+    "everywhere and was faster than both that and int8 on the MLP matrices only.")
 """What was tried and rejected: facts of a dated experiment, not figures of this run."""
 
 

@@ -17,9 +17,8 @@ left at fp32. Measured on an AMD EPYC (AVX2 only), fixture model, decisions agre
 torch fp32 for the worst recognizer over the demo bag and D_eval: 8-bit everywhere 92.8 %
 (demo bag), 7-bit everywhere 98.7 %, 7-bit inside 99.3 %; ViT-B-32 (random weights), 1
 thread, batch 1, quiet machine: torch fp32 222 ms, ONNX Runtime fp32 132 ms, 7-bit
-everywhere 117 ms, 7-bit inside 112 ms (the int8 patch convolution is slower there than the
-fp32 one). Each scheme has its own file in the cache, so one cache folder serves both kinds
-of CPU.
+everywhere 117 ms, 7-bit inside 112 ms (one-off comparison, 2026-12-22). Each scheme has
+its own file in the cache, so one cache folder serves both kinds of CPU.
 """
 
 from __future__ import annotations
