@@ -129,9 +129,9 @@ def start_recognizer_node(arguments: Sequence[str], log: Path, *,
 
 
 def start_bare_subscriber(topic: str, log: Path) -> subprocess.Popen[bytes]:
-    """A process that only takes ``topic``'s images, as the node subscribes them (reliable,
-    history depth 2), and drops them: the floor of transport and rclpy under any node's cost
-    per frame."""
+    """A process that only takes ``topic``'s images as the node takes them (serialized bytes,
+    reliable, history depth 2) and drops them: the floor of transport and rclpy under any
+    node's cost per frame."""
     code = ("from clip_state_recognition.bench.node_runs import take_and_drop; "
             f"take_and_drop({topic!r})")
     env = {**os.environ}
@@ -239,7 +239,8 @@ def take_and_drop(topic: str) -> None:
     rclpy.init()
     node = rclpy.create_node("bench_bare_subscriber")
     node.create_subscription(Image, topic, lambda message: None,
-                             QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE))
+                             QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE),
+                             raw=True)
     rclpy.spin(node)
 
 

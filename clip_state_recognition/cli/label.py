@@ -60,7 +60,9 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     return parser
 
 
-def _tracks(args: argparse.Namespace, frames: BagFrames) -> tuple[list[RecognizerTrack], int]:
+def decide_tracks(args: argparse.Namespace, frames: BagFrames
+                  ) -> tuple[list[RecognizerTrack], int]:
+    """The ``--recognizers`` decided on ``frames``, and how many files failed to load."""
     from clip_state_recognition.core.recognizer_file import load_recognizers
 
     expected = model_spec_from_args(args).model_ref()
@@ -71,7 +73,9 @@ def _tracks(args: argparse.Namespace, frames: BagFrames) -> tuple[list[Recognize
         return [], len(errors) or 1
     print(f"deciding {len(recognizers)} recognizers on {frames.count} frames "
           f"({expected.describe()}) ...", flush=True)
-    embedder = embedder_from_args(args)
+    # The recognizers judge a faster encoder's decisions, as for `evaluate --bag` and the
+    # node, so that the page shows what they would publish.
+    embedder = embedder_from_args(args, parity_recognizers=recognizers, check_source=args.bag)
     return recognizer_tracks(frames, recognizers, embedder, batch_size=args.batch_size), 0
 
 
@@ -86,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     tracks: list[RecognizerTrack] = []
     model = ""
     if args.recognizers:
-        tracks, failures = _tracks(args, frames)
+        tracks, failures = decide_tracks(args, frames)
         if not tracks:
             print("clip-state label: no recognizer loaded; fix the files above or leave out "
                   "--recognizers", file=sys.stderr)

@@ -305,8 +305,8 @@ def test_disagreement_marks_and_accuracy_match_evaluate_bag(start_labeler, demo_
 
     assert SAVED_ALL in save(page)
     results = tmp_path / "evaluate.json"
-    # The page's encoder stays at fp32 (`label` judges no reduced precision); `evaluate`'s
-    # auto takes int8 where the fixture recognizers pass its check, so fp32 is asked for here.
+    # The page here decides with a torch fp32 embedder (`fixture_runs`); `evaluate`'s auto can
+    # take int8 where the fixture recognizers pass its check, so fp32 is asked for here.
     assert clip_state(["evaluate", "--bag", str(DEMO_BAG), "--labels", str(demo_labels_copy),
                        "--recognizers", str(FIXTURE_RECOGNIZERS), "--model", "fixture-clip",
                        "--model-config", str(FIXTURE.config), "--device", "cpu",

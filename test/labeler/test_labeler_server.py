@@ -20,16 +20,29 @@ import cv2
 import numpy as np
 import pytest
 import yaml
-from labeler_support import DEMO_BAG, DEMO_LABELS, DEMO_TRUTH, DOOR, FRAMES, REPO
+from labeler_support import (
+    DEMO_BAG,
+    DEMO_LABELS,
+    DEMO_TRUTH,
+    DOOR,
+    FIXTURE_RECOGNIZERS,
+    FRAMES,
+    REPO,
+)
 
 from clip_state_recognition.bags.labels import load_labels, parse_labels
+from clip_state_recognition.cli.main import build_parser
 from clip_state_recognition.cli.main import main as clip_state
+from clip_state_recognition.cli.model_options import embedder_from_args
+from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.labeler.label_json import (
     laps_from_bag_start,
     page_labels,
     truth_from_page,
 )
+from clip_state_recognition.labeler.sources import index_bag_frames
 
+FIXTURE = ModelSpec.fixture()
 START_NS = 1_700_000_000_000_000_000
 PERIOD_S = 0.25
 
@@ -287,6 +300,39 @@ def test_cli_serves_on_loopback_prints_the_url_and_stops_on_ctrl_c(tmp_path):
         process.wait(timeout=60)
     assert process.returncode == 0, process.stderr.read()
     assert not labels.exists()
+
+
+def test_cli_judges_a_faster_encoder_by_the_recognizers_it_draws(tmp_path, monkeypatch):
+    """With the default encoder options the page's recognizers judge a reduced precision by
+    their decisions on the bag's frames, as for ``evaluate --bag`` and the node, so that the
+    lanes show what the node would publish."""
+    if FIXTURE.weights_path() is None or not any(FIXTURE_RECOGNIZERS.glob("*.yaml")):
+        pytest.skip("the fixture model or recognizers/fixture/ is missing (make fixture-model)")
+    import clip_state_recognition.cli.label as label_cli
+
+    built = []
+
+    def recording(*args, **kwargs):
+        built.append(embedder_from_args(*args, **kwargs))
+        return built[-1]
+
+    monkeypatch.setattr(label_cli, "embedder_from_args", recording)
+    args = build_parser("label").parse_args(
+        ["label", str(DEMO_BAG), "--recognizers", str(FIXTURE_RECOGNIZERS), "--model",
+         "fixture-clip", "--model-config", str(FIXTURE.config), "--device", "cpu",
+         "--cache-dir", str(tmp_path / "cache")])
+    tracks, failures = label_cli.decide_tracks(args, index_bag_frames(DEMO_BAG))
+    assert failures == 0
+    (embedder,) = built
+    reduced = [report for report in embedder.encoder_choice.candidates
+               if report.precision != "fp32"]
+    assert reduced, embedder.encoder_choice.candidates
+    for report in reduced:
+        if report.parity is None:  # not offered on this CPU: said why
+            assert report.problem, report
+            continue
+        assert report.parity.decisions is not None, report
+        assert sorted(report.parity.decisions.names) == sorted(t.name for t in tracks)
 
 
 def test_cli_refuses_a_broken_labels_file_before_serving(tmp_path, capsys):
