@@ -10,8 +10,9 @@ reduced precision this CPU has no instructions for is refused before anything is
 Each candidate is exported (or taken from the cache), loaded and checked against torch fp32
 (:mod:`.parity`: by the loaded recognizers' decisions where the caller gives them, by
 embedding cosine otherwise). With one candidate, that one runs if it passes; with several,
-the fastest that passes (median of one-frame calls). When nothing asked for passes, the
-encoder falls back with one :class:`~clip_state_recognition.errors.EncoderFallbackWarning`
+the fastest that passes (median of one-frame calls), a reduced precision only where it is
+clearly faster than every fp32 candidate (:func:`fastest`). When nothing asked for passes,
+the encoder falls back with one :class:`~clip_state_recognition.errors.EncoderFallbackWarning`
 naming why: a reduced precision to the same backend at fp32 when that passes, else to torch
 fp32.
 """
@@ -45,6 +46,10 @@ from clip_state_recognition.core.preprocess import PreprocessConfig
 from clip_state_recognition.errors import EncoderFallbackWarning, ModelLoadError
 
 AUTO_TIMING_CALLS = 5
+REDUCED_PRECISION_MIN_GAIN = 0.10
+"""How much faster than the fastest fp32 candidate a reduced precision must be to be chosen
+over it (0.10: 1.1x as fast): near-ties, which timing noise would decide, go to fp32, whose
+decisions are torch's, so that runs on one CPU choose alike."""
 
 
 @dataclass(frozen=True)
@@ -190,6 +195,22 @@ def candidates_for(backend: str, precision: str, *, judged: bool = True
     return pairs
 
 
+def fastest(timed: Sequence[tuple[float, str]]) -> int:
+    """The index of the candidate to run among ``(ms per frame, precision)`` pairs.
+
+    The fastest, unless it is a reduced precision and an fp32 candidate takes less than
+    ``1 + REDUCED_PRECISION_MIN_GAIN`` times its time: then that fp32 candidate.
+    """
+    best = min(range(len(timed)), key=lambda index: timed[index][0])
+    exact = [index for index, (_, precision) in enumerate(timed) if precision == "fp32"]
+    if timed[best][1] == "fp32" or not exact:
+        return best
+    closest = min(exact, key=lambda index: timed[index][0])
+    if timed[closest][0] < timed[best][0] * (1 + REDUCED_PRECISION_MIN_GAIN):
+        return closest
+    return best
+
+
 def _median_ms(encoder: ImageEncoder, pixels: NDArray[np.float32]) -> float:
     encoder.encode(pixels)
     durations = []
@@ -286,7 +307,7 @@ def select_image_encoder(*, model: ClipModel, spec: ModelSpec, reference: ImageE
                 passed.append((ms or 0.0, encoder, report))
         reports.append(report)
     if passed:
-        _, encoder, best = min(passed, key=lambda item: item[0])
+        _, encoder, best = passed[fastest([(ms, item.precision) for ms, _, item in passed])]
         return EncoderChoice(encoder, best.backend, best.precision, threads, best.parity,
                              candidates=tuple(reports), cpu=cpu)
     reason = "; ".join(f"{item.label}: {item.problem}" for item in reports) or \

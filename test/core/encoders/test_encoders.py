@@ -26,7 +26,8 @@ from clip_state_recognition.core.encoders.cpu_features import CpuFeatures, cpu_f
 from clip_state_recognition.core.encoders.onnx_export import int8_scheme
 from clip_state_recognition.core.encoders.exported import cpu_supports_bf16
 from clip_state_recognition.core.encoders.parity import expected_agreement, probe_frames
-from clip_state_recognition.core.encoders.selection import encoder_cache_for
+from clip_state_recognition.core.encoders.selection import (REDUCED_PRECISION_MIN_GAIN,
+                                                            encoder_cache_for, fastest)
 from clip_state_recognition.core.model_spec import FIXTURE_DIR, ModelSpec
 from clip_state_recognition.errors import EncoderFallbackWarning, ModelLoadError
 from clip_state_recognition.fixture.check_frames import rendered_check_frames
@@ -189,7 +190,7 @@ def test_auto_precision_takes_the_fastest_candidate_that_holds(cache_dir: Path):
     assert {"torch fp32", "onnxruntime fp32", "onnxruntime int8", "openvino fp32"} <= tried
     assert ("openvino bf16" in tried) == cpu_features().bf16_native
     held = [item for item in choice.candidates if item.problem is None]
-    best = min(held, key=lambda item: item.ms_per_frame or 0.0)
+    best = held[fastest([(item.ms_per_frame or 0.0, item.precision) for item in held])]
     assert (embedder.backend, embedder.precision) == (best.backend, best.precision)
     assert choice.fallback_reason is None
     for item in choice.candidates:
@@ -197,6 +198,18 @@ def test_auto_precision_takes_the_fastest_candidate_that_holds(cache_dir: Path):
             assert "decides as with torch fp32 on" in item.problem or \
                 "refused before export" in item.problem
     assert f"image encoder {best.backend} {best.precision} on " in choice.summary()
+
+
+@pytest.mark.parametrize(("timed", "chosen"), [
+    ([(10.0, "fp32"), (8.0, "int8")], 1),            # clearly faster: the reduced precision
+    ([(10.0, "fp32"), (9.5, "int8")], 0),            # a near-tie goes to fp32
+    ([(12.0, "fp32"), (10.0, "fp32"), (9.5, "bf16")], 1),  # the fastest fp32 of several
+    ([(9.0, "fp32"), (10.0, "int8")], 0),
+    ([(10.0, "int8"), (7.0, "bf16")], 1),            # no fp32 candidate: the fastest
+])
+def test_a_reduced_precision_must_be_clearly_faster_than_fp32(timed, chosen):
+    assert REDUCED_PRECISION_MIN_GAIN == pytest.approx(0.10)
+    assert fastest(timed) == chosen
 
 
 def test_auto_precision_without_recognizers_stays_at_fp32(cache_dir: Path):
