@@ -1,9 +1,8 @@
 """Benchmark: fast mode's E2 linear-programme step, HiGHS against the hand-written simplex.
 
 Fast mode's LP step (:func:`~clip_state_recognition.offline.optimizer.lp_step._lp_candidates`)
-solves E2's linear programme with :func:`scipy.optimize.linprog` (HiGHS). Until issue 9 it
-ran a dense tableau simplex written in this project; :func:`tableau_simplex_max` keeps that
-solver here only as this benchmark's baseline. For the same synthetic tasks as
+solves E2's linear programme with :func:`scipy.optimize.linprog` (HiGHS); the baseline is
+:func:`tableau_simplex_max`. For the synthetic tasks of
 :mod:`clip_state_recognition.bench.optimizers` (T = 20 and 80, N = 8 to 64, E2) it reports:
 
 - the LP step alone, from the same start points (the GA's best after a short run): the best
@@ -42,7 +41,7 @@ def tableau_simplex_max(
     constraints: NDArray[np.float64],
     bounds: NDArray[np.float64],
 ) -> NDArray[np.float64] | None:
-    """The replaced solver: maximise ``objective . x``, ``constraints @ x <= bounds``, ``x >= 0``.
+    """The baseline solver: maximise ``objective . x``, ``constraints @ x <= bounds``, ``x >= 0``.
 
     A dense tableau simplex with Bland's rule, for ``bounds >= 0`` (``x = 0`` feasible);
     returns the basic solution after at most :data:`BASELINE_MAX_PIVOTS` pivots, or ``None``

@@ -95,8 +95,7 @@ def model_arguments(spec: ModelSpec, recognizers: Sequence[Path]) -> list[str]:
     """ROS arguments for a node on ``spec`` with ``recognizers`` and reliable image QoS.
 
     Frame reuse is off (``reuse_threshold:=0.0``): the benchmarks publish one frame again and
-    again to measure the encoder, which reuse would skip (the ``node_reuse`` section turns
-    it back on).
+    again to measure the encoder, which reuse would skip.
     """
     arguments = ["-p", "image_reliability:=reliable", "-p", "reuse_threshold:=0.0",
                  "-p", "recognizers:=[" + ",".join(f"'{p}'" for p in recognizers) + "]",

@@ -14,8 +14,7 @@ must be among the file's prompts. Give ``DATASET`` before ``--recognizers`` (whi
 several paths). Recognizers made for another model than the data are rejected.
 
 Each source of labelled data is a function returning the loaded recognizers, the load
-errors and one :class:`ScoredSplit` per split; adding a source (e.g. a bag with a labels
-file) means adding one such function and its arguments, nothing else.
+errors and one :class:`ScoredSplit` per split.
 
 Exit status: 0 when every recognizer file was evaluated, 2 when any was rejected (the
 others are still evaluated and printed).

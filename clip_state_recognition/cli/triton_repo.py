@@ -7,8 +7,7 @@
 Writes ``DIR/NAME_image/config.pbtxt`` (ONNX Runtime platform, dynamic batching, the model
 identity in its parameters) and ``DIR/NAME_image/1/model.onnx`` (the image tower with the
 model's normalisation). Serve it with ``tritonserver --model-repository DIR`` on the GPU
-machine; robots use it like ``clip-state serve``, with their own local text encoder. (Meant to
-become ``clip-state export --triton-repo DIR`` once the export command exists.)
+machine; robots use it like ``clip-state serve``, with their own local text encoder.
 """
 
 from __future__ import annotations

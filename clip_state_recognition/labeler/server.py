@@ -120,11 +120,9 @@ class LabelerApp:
         }
 
     def save(self, body: Any) -> dict[str, Any]:
-        """Validate the page's labels and write them; the ``POST /api/labels`` answer.
-
-        The page does not edit laps: the save keeps the laps of the file it replaces (none
-        when that file is missing or does not follow the schema).
-        """
+        """Validate the page's labels and write them, keeping the laps of the file it
+        replaces (none when that file is missing or does not follow the schema); the
+        ``POST /api/labels`` answer."""
         start = self.frames.start_ns
         with self.save_lock:
             try:

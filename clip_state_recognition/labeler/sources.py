@@ -1,12 +1,10 @@
 """What the labeler takes from the rest of the package, in one place.
 
-The labeler sits at the top of the layering with ``cli``: it reads bags through
-:mod:`~clip_state_recognition.bags.bag_files`, decodes frames with the node's decoder
-(:mod:`~clip_state_recognition.core.image_decode`), reads and writes ground truth through
-:mod:`~clip_state_recognition.bags.labels`, and scores recognizers with
-:mod:`~clip_state_recognition.usecases.bag_evaluation` (what ``clip-state evaluate --bag``
-computes). Every name it uses from those modules is imported here, so a rename elsewhere
-is re-pointed in this file alone.
+Bags (:mod:`~clip_state_recognition.bags.bag_files`), the node's decoder
+(:mod:`~clip_state_recognition.core.image_decode`), ground truth
+(:mod:`~clip_state_recognition.bags.labels`) and the scoring of ``clip-state evaluate --bag``
+(:mod:`~clip_state_recognition.usecases.bag_evaluation`): every name the labeler uses from
+them is imported here, so a rename elsewhere is re-pointed in this file alone.
 """
 
 from __future__ import annotations

@@ -1,10 +1,4 @@
-"""Write a command's output files all at once: staged in a hidden folder, then moved.
-
-A command that writes several files (recognizers, reports, figures) writes them into
-:func:`staged_directory`'s folder; only when the block finishes without an error are they
-moved into the output folder. On an error the staging folder is removed and the output
-folder is left as it was, so nothing is half-written.
-"""
+"""Write a command's output files all at once: staged in a hidden folder, then moved."""
 
 from __future__ import annotations
 
@@ -27,7 +21,8 @@ def _existing_ancestor(path: Path) -> Path:
 
 @contextmanager
 def staged_directory(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
-    """Yield a staging folder whose files are moved into ``out_dir`` on success.
+    """Yield a staging folder whose files are moved into ``out_dir`` on success; on an error
+    the staging folder is removed and ``out_dir`` is left as it was.
 
     The staging folder lies on the same file system as ``out_dir`` (in its nearest existing
     ancestor), so each file arrives with an atomic rename. ``out_dir`` and missing parents

@@ -1,17 +1,11 @@
 """The fast optimiser: a genetic algorithm on the vectorised fitness of :mod:`.population`.
 
-:func:`optimize_fast` runs a genetic algorithm with the paper's operators (uniform init in
-[-1, 1], blend crossover alpha 0.5 with probability 0.5, gaussian mutation sigma 0.5 / indpb
-0.2 with probability 0.2, tournament of 3, clip to [-1, 1], 300 individuals) on that
-vectorised fitness. :meth:`FastConfig.replica` is that GA and nothing else, 300 generations of
-``eaSimple`` with a hall of fame, as paper mode. The default :class:`FastConfig` ("fast
-mode") adds elitism, several independent populations (islands) for small problems, up to 100
-generations, and then a batched local search from the best individuals
-(:mod:`.local_search`: coordinate, corner, pair and gaussian moves, and a projected-gradient
-walk along the edge of the region where E1 holds), an exact linear-programme step for E2
-(:mod:`.lp_step`, solved by SciPy's HiGHS) and a Fisher-direction start for E3.
-``doc/PERFORMANCE.md`` compares it with paper mode on the same data: at least as fit in every
-measured case, 27x to 1000x faster.
+:func:`optimize_fast` runs a GA with the paper's operators (METHOD.md section 6);
+:meth:`FastConfig.replica` is that GA and nothing else. The default :class:`FastConfig`
+("fast mode") adds elitism, islands for small problems, up to 100 generations, and then a
+batched local search from the best individuals (:mod:`.local_search`), an exact
+linear-programme step for E2 (:mod:`.lp_step`) and a Fisher-direction start for E3: at least
+as fit as paper mode and much faster (``doc/PERFORMANCE.md``).
 """
 
 from __future__ import annotations
@@ -50,11 +44,8 @@ NEGLIGIBLE_WEIGHT = 1e-12
 
 @dataclass(frozen=True)
 class FastConfig:
-    """Settings of :func:`optimize_fast`.
-
-    The operators and the population default to METHOD.md section 6; the generations to 100
-    rather than 300, since elitism, islands and the local search reach a fitter result
-    sooner (``doc/PERFORMANCE.md`` measures it against paper mode).
+    """Settings of :func:`optimize_fast`: the operators and population of METHOD.md section 6,
+    100 generations rather than 300 (elitism, islands and the local search get there sooner).
 
     Attributes:
         population: Individuals per generation.
@@ -102,10 +93,8 @@ class FastConfig:
     @classmethod
     def replica(cls, **changes: Any) -> FastConfig:
         """The paper's GA alone, 300 x 300, no elitism, islands or local search: ``eaSimple``
-        with a hall of fame, in NumPy (a stand-in for paper mode with another random
-        stream; like all of :func:`optimize_fast` it counts an image correct only above a
-        margin of :data:`SAFE_MARGIN` of the score range, which random GA weights
-        practically never come near)."""
+        with a hall of fame, in NumPy (paper mode with another random stream; an image
+        counts correct only above a margin of :data:`SAFE_MARGIN` of the score range)."""
         return dataclasses.replace(
             cls(generations=300, elitism=False, polish_iterations=0, islands=1,
                 stall_generations=0), **changes)

@@ -11,11 +11,9 @@ carries over (``doc/RESULTS_GENERALIZATION.md`` measures them):
   within-class covariance turns weights away from directions that vary within a state
   (visibility, light, background); Ledoit-Wolf shrinkage keeps it stable with T < N.
 - :func:`fit_fisher_prior` (``FISHER-P``): the same, with the class-mean difference shrunk
-  (empirical Bayes) towards the prompts' wording: where 20 images cannot tell prompts apart
-  it trusts the polarities, where the data clearly contradict them it trusts the data.
-- :func:`fit_linear_probe` (``LINEAR``): L2-regularised logistic regression on standardised
-  similarities, the usual linear probe; one of CV's candidates and a baseline of the
-  generalisation benchmark (not a registered method of its own).
+  towards the prompts' wording (:func:`polarity_prior_difference`).
+- :func:`fit_linear_probe` (``LINEAR``): the usual linear probe; one of CV's candidates and
+  a baseline of the generalisation benchmark (not a registered method of its own).
 - :func:`fit_cv_select` (``CV``): k-fold cross-validation on ``D_opt`` picks one of several
   methods, which is then refitted on all of ``D_opt``.
 

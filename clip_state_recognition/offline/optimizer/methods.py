@@ -5,7 +5,7 @@ and ``ONE`` (the paper's baselines). Every method is a function taking a :class:
 and returning a :class:`Fit`; :func:`fit_method` validates the problem once, looks the
 method up and times it, so a method only has to compute weights and a threshold.
 
-Adding a method (issue 5 and later): write ``fit_x(request: FitRequest) -> Fit`` (in its
+Adding a method: write ``fit_x(request: FitRequest) -> Fit`` (in its
 own module, e.g. ``optimizer/fast.py``) and add one ``register_method("X", fit_x, "...")``
 line to the built-in section at the end of this file. New per-method options belong in
 :class:`FitRequest` as fields with defaults, so existing methods keep working.
@@ -89,13 +89,10 @@ METHODS: dict[str, MethodEntry] = {}
 """Registered methods by name, in registration order."""
 
 DEFAULT_METHOD = "FISHER"
-"""Method used when none is named. Chosen by the worst-case rule of the generalisation
-benchmark (``python -m clip_state_recognition.bench.generalization``,
-``doc/RESULTS_GENERALIZATION.md``): the best mean R_eval among the methods whose worst task
-family is within 5 points of the best worst family, fitted on lap 1 of the demo patrol
-and right on at least 90 % of every state's lap-2 frames. FISHER has the best mean (81.7 %
-over 21 families, OPT-2 73.9 %) and a worst family (56.7 %) above CV's (56.0 %), the default
-before."""
+"""Method used when none is named: by the generalisation benchmark's worst-case rule
+(``doc/RESULTS_GENERALIZATION.md``), the best mean R_eval among the methods whose worst task
+family is within 5 points of the best worst family and which, fitted on lap 1 of the demo
+patrol, are right on at least 90 % of every state's lap-2 frames."""
 
 
 def register_method(name: str, function: MethodFunction, description: str) -> MethodEntry:
@@ -159,8 +156,7 @@ def fit_method(
     """Fit weights and a threshold with the method registered as ``name``.
 
     Args:
-        name: A name from :data:`METHODS` (``OPT-1``, ``OPT-2``, ``OPT-3``, ``ALL``, ``ONE``,
-            ...).
+        name: A name from :data:`METHODS`.
         a_opt, y_opt, polarity, seed, progress, ga_config: As the :class:`FitRequest`
             attributes (the seed is recorded in the result; a GA method's fitness kind
             always follows the method, E1 for OPT-1, ...).
