@@ -30,10 +30,9 @@ the demo patrol bag (three laps, ``data/demo_patrol/``).
 Ctrl-C stops the node and the replay and exits 130. Missing pieces (model, recognizers,
 bag, colcon) are reported in one line with the command that makes them.
 
-From a source checkout the demo builds the package first. Installed (``colcon build``
-installs the bag and the recognizers into ``share/clip_state_recognition/``), it finds its
-data in the package's share folder and runs the installed node instead of building; with
-neither a checkout nor an installed node it says so in one line.
+Installed (``colcon build`` puts the bag and the recognizers into
+``share/clip_state_recognition/``), it reads its data there and runs the installed node
+instead of building; with neither a checkout nor an installed node it says so in one line.
 """
 
 from __future__ import annotations

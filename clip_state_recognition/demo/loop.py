@@ -1,7 +1,4 @@
-"""The demo loop (:func:`run_loop`): fit on lap 1, replay lap 2 with the fitted and the
-shipped recognizers, filter off and on, with and without view gates, and the comparison
-tables and goals.
-"""
+"""The demo loop (:func:`run_loop`), its comparison tables and goals."""
 
 from __future__ import annotations
 

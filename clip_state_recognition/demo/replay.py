@@ -1,6 +1,4 @@
-"""One demo replay (:func:`run_demo`): build, start the node, replay the bag into it over
-DDS and score what it published.
-"""
+"""One demo replay: :func:`run_demo`."""
 
 from __future__ import annotations
 

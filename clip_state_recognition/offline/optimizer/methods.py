@@ -158,8 +158,7 @@ def fit_method(
     Args:
         name: A name from :data:`METHODS`.
         a_opt, y_opt, polarity, seed, progress, ga_config: As the :class:`FitRequest`
-            attributes (the seed is recorded in the result; a GA method's fitness kind
-            always follows the method, E1 for OPT-1, ...).
+            attributes (the seed is recorded in the result).
 
     Returns:
         The :class:`Fit`, with ``method`` and ``seconds`` filled in here.
