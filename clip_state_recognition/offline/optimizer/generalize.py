@@ -196,11 +196,10 @@ def fit_fisher_prior(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *,
     """``FISHER-P``: :func:`fit_fisher` whose class-mean difference is first shrunk towards
     the prompts' wording (:func:`polarity_prior_difference`).
 
-    On per-image-centred similarities: Ledoit-Wolf within-class covariance ``S``; the
-    difference of the class means, with noise covariance ``S (1/n_true + 1/n_false)``,
-    replaced by its posterior mean under the prior that it follows the (centred) polarity
-    pattern; weights ``S^-1`` times that, centred to sum to zero. Deterministic (``seed``
-    ignored).
+    On per-image-centred similarities: Ledoit-Wolf within-class covariance ``S``, the noise
+    covariance of the class-mean difference ``S (1/n_true + 1/n_false)``, the (centred)
+    polarity pattern as the prior; weights ``S^-1`` times the posterior mean, centred to sum
+    to zero. Deterministic (``seed`` ignored).
     """
     sims, label_vector, signs = _problem(a, labels, polarity)
     observed, covariance, shrinkage, positive = _shrunk_covariance(

@@ -1,7 +1,5 @@
-"""The fast optimiser's batched local search after the GA: coordinate, corner, pair and
-gaussian moves from the best individuals (:func:`_polish`), and for E2/E3 a
-projected-gradient walk along the edge of the region where E1 holds
-(:func:`_edge_walk_factory`).
+"""The fast optimiser's batched local search after the GA (:func:`_polish`), and for E2/E3
+its walk along the edge of the region where E1 holds (:func:`_edge_walk_factory`).
 """
 
 from __future__ import annotations

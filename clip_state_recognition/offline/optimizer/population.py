@@ -1,14 +1,8 @@
 """Vectorised fitness: the scores, thresholds (Algorithm 1) and E1/E2/E3 of a whole
 population ``P x N`` of weight vectors in a few array operations (METHOD.md sections 4
-and 5).
-
-- :func:`population_scores` -- every individual's scores with one matrix product;
-- :func:`population_thresholds` -- Algorithm 1 for every individual at once (sort and
-  cumulative sum along an axis), equal to :func:`clip_state_recognition.core.method.calc_threshold`
-  bit for bit on the same scores, tie rules and the edge fixes included;
-- :func:`population_fitness` -- E1/E2/E3 for every individual; E1 equals
-  :func:`clip_state_recognition.core.method.fitness` exactly, E2/E3 to within the rounding of a
-  different summation order (a few units in the last place).
+and 5). :func:`population_thresholds` equals :func:`method.calc_threshold` bit for bit;
+:func:`population_fitness`'s E1 equals :func:`method.fitness` exactly, E2/E3 to within the
+rounding of a different summation order (a few units in the last place).
 """
 
 from __future__ import annotations

@@ -1,15 +1,8 @@
 """How far to trust a fitted recognizer: cross-validated accuracy, class margin, warnings.
 
 R_opt (accuracy on the optimisation images) says little about new images: with 20 images
-and tens of prompts nearly any method reaches 100 %. :func:`assess` adds what a user needs:
-
-- a stratified k-fold cross-validated estimate of the accuracy on unseen images, refitting
-  the same method on each training fold (with a 95 % Wilson interval);
-- the margin between the classes in score units (how far the closest image lies from the
-  threshold, and the gap between the lowest "true" and the highest "false" score), and
-  that gap relative to the within-class spread of the scores;
-- warnings when the data are too few, unbalanced, separable only by a hair, or when the
-  cross-validated estimate falls far below R_opt.
+and tens of prompts nearly any method reaches 100 %. :func:`assess` adds what a user needs,
+a :class:`TrustReport`.
 """
 
 from __future__ import annotations
