@@ -1,20 +1,8 @@
 """Benchmark section ``cameras``: N cameras in one node (``image_topics``) vs N nodes.
 
-For N = 1, 2 and 4 cameras, each publishing 640x480 ``rgb8`` frames at
-:data:`CAMERA_RATE_HZ` from this process over Fast DDS (``config/fastdds_large_shm.xml``),
-two set-ups are started from this source tree and measured one after the other:
-
-  * **one node** with ``image_topics`` listing the N topics (the newest frame of every
-    camera waiting is embedded in one forward pass);
-  * **N nodes**, one ``state_recognizer`` per camera (``image_topic``), each with the model
-    loaded.
-
-For each: processed frames per second per camera (from the ``~/states`` messages, per
-camera) and in total, the CPU time of every node process per processed frame, and the
-resident memory of all node processes together after the run. Both set-ups use the same
-torch thread count per process (``OMP_NUM_THREADS``, default 1 here), so N nodes may use
-N cores where one node uses its own threads; CPU per frame is the figure that compares
-what each frame costs. ViT-B-32 with random weights (the same cost as pretrained).
+For each N of :data:`CAMERA_COUNTS`, one node listing the N topics and N single-camera
+``state_recognizer`` nodes are started from this source tree and fed from this process, one
+set-up after the other; the section's printed notes say what is measured and how.
 """
 
 from __future__ import annotations

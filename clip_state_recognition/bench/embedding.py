@@ -1,12 +1,8 @@
 """Benchmark section ``embedding``: image embedding throughput and preprocessing cost.
 
-Measures, in this process:
-  * frames per second of :meth:`ClipEmbedder.embed_images` (preprocessing included) at
-    batch 1 and batch 8, on the tiny test model and on the ViT-B-32 architecture with
-    random weights (timing only: the weights do not change the cost);
-  * the time to preprocess one frame with this package's OpenCV path and with open_clip's
-    own PIL transform (``Image.fromarray`` included), and their ratio;
-  * the agreement of the two preprocessing paths (cosine of the ViT-B-32 embeddings).
+:meth:`ClipEmbedder.embed_images` throughput, and this package's OpenCV preprocessing
+against open_clip's PIL transform (time and embedding agreement), as the section's printed
+notes describe.
 """
 
 from __future__ import annotations

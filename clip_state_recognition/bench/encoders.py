@@ -1,15 +1,9 @@
 """Benchmark section ``encoders``: image-encoder backends, export, start-up and parity.
 
-Measures, in this process:
-  * encoder milliseconds per call (preprocessed pixels in, features out) for every backend x
-    precision installed, at 1 and 2 threads and batch 1 and 4, on ViT-B-32 with random
-    weights (the real CLIP's cost) and on the fixture model, as ratios to torch fp32 at the
-    same threads and batch measured in the same run;
-  * export time (ONNX fp32, int8, OpenVINO IR) into an empty cache, and the start-up time of
-    ``ClipEmbedder`` with a warm cache (model load + cache hit + parity check) against torch;
-  * parity: embedding cosine vs torch fp32 (probe frames, demo bag, D_eval) and the per-frame
-    decisions of every fixture recognizer on the demo bag and D_eval, with the frames that
-    differ and their margins.
+For every backend x precision installed, in this process: encoder time per call against
+torch fp32, export and warm start-up times, and parity with torch fp32 (embedding cosine
+and the fixture recognizers' decisions on the demo bag and D_eval); the section's printed
+notes say how each is measured.
 """
 
 from __future__ import annotations

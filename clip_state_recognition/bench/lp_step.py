@@ -1,17 +1,9 @@
 """Benchmark: fast mode's E2 linear-programme step, HiGHS against the hand-written simplex.
 
 Fast mode's LP step (:func:`~clip_state_recognition.offline.optimizer.lp_step._lp_candidates`)
-solves E2's linear programme with :func:`scipy.optimize.linprog` (HiGHS); the baseline is
-:func:`tableau_simplex_max`. For the synthetic tasks of
-:mod:`clip_state_recognition.bench.optimizers` (T = 20 and 80, N = 8 to 64, E2) it reports:
-
-- the LP step alone, from the same start points (the GA's best after a short run): the best
-  E2 fitness after the step (:func:`clip_state_recognition.core.method.fitness`) and the
-  time of both solvers;
-- the whole :func:`~clip_state_recognition.offline.optimizer.fast.optimize_fast` run for E2
-  with each solver, same seed.
-
-Run it as ``python -m clip_state_recognition.bench lp_step`` (``--quick``: T = 20, N = 8, 64).
+with :func:`scipy.optimize.linprog` (HiGHS) and with the baseline :func:`tableau_simplex_max`:
+the step alone and the whole E2 run, as the section's printed notes describe. Run it as
+``python -m clip_state_recognition.bench lp_step`` (``--quick``: T = 20, N = 8, 64).
 """
 
 from __future__ import annotations

@@ -1,21 +1,9 @@
 """Benchmark section ``node``: the live node against the bare encoder, over real DDS.
 
-Starts ``state_recognizer`` as a subprocess (from this source tree) on this session's own
-DDS domain and publishes ``sensor_msgs/Image`` frames to it from this process, both with the
-package's ``config/fastdds_large_shm.xml`` Fast DDS profile. Measures:
-
-  * throughput: processed frames per second at 640x480 and 1920x1080 rgb8 published at
-    30 Hz, against :meth:`ClipEmbedder.embed_image` alone on the same model, device and
-    frames; the ratio is ``node / min(30 Hz, encoder)`` (the node cannot beat its input),
-    and the CPU time per frame of both (less sensitive to other load on the machine);
-  * the marginal cost of recognizers: the same with 1 and with 50 recognizers (switched at
-    run time through the ``recognizers`` parameter), and the node's own compute time;
-  * latency from ``publish()`` to the receipt of the ``std_msgs/Bool`` of that frame, one
-    frame in flight at a time, and its excess over the encoder's own time;
-  * the node's resident memory over 5000 processed frames (tiny model, to reach 5000 in
-    about a minute; memory growth is a property of the plumbing, not of the model).
-
-ViT-B-32 runs with random weights (same cost as the pretrained ones: no download here).
+Starts ``state_recognizer`` as a subprocess (from this source tree) and publishes
+``sensor_msgs/Image`` frames to it from this process: throughput and CPU per frame against
+:meth:`ClipEmbedder.embed_image` alone, the marginal cost of 50 recognizers, latency, and
+resident memory over 5000 frames; the section's printed notes say how each is measured.
 """
 
 from __future__ import annotations

@@ -1,17 +1,9 @@
 """Benchmark section ``node_backends``: the node on every image-encoder backend, side by side.
 
-One ``state_recognizer`` process per backend x precision available here (torch fp32, the
-node's defaults, onnxruntime fp32/int8, openvino fp32/bf16 where the CPU has bf16, and the
-torch-free bundle on onnxruntime fp32), all started at once on their own image topics with the same
-``threads``, ViT-B-32 with random weights (same cost as pretrained) and one recognizer. Frames
-(640x480 and 1920x1080 rgb8, published at 30 Hz) go to one node at a time, round-robin over
-the rounds, so that every node sees the same machine load. Measures each node's processed
-frames per second and CPU time per processed frame (every thread of its process), as ratios
-to the torch fp32 node of the same run, its resident memory after the stream (a child
-process that prepared an exported encoder has exited by then), and which
-backend it reports running in ``/diagnostics`` (a node whose backend failed parity runs
-torch fp32 and says so). Exports go to a fresh cache unless ``CLIP_STATE_CACHE_DIR`` names
-one (start-up is not measured here).
+One ``state_recognizer`` process per backend x precision available here (:func:`variants`),
+all started at once and fed in turn, reported as ratios to the torch fp32 node of the same
+run; the section's printed notes say what is measured and how. Exports go to a fresh cache
+unless ``CLIP_STATE_CACHE_DIR`` names one (start-up is not measured here).
 """
 
 from __future__ import annotations

@@ -1,12 +1,8 @@
 """Benchmark: fast mode against paper mode, side by side, on the same data and fitness.
 
-For T = 20 and 80 optimisation images and N = 8, 16, 32, 64 prompts (a synthetic ``mixed``
-task, :mod:`clip_state_recognition.fixture.synthetic`) and each fitness E1/E2/E3, it runs the
-paper's DEAP GA (300 x 300,
-:func:`~clip_state_recognition.offline.optimizer.paper.optimize_paper`) and fast mode
-(:func:`~clip_state_recognition.offline.optimizer.fast.optimize_fast`) one after the other in
-this process, with the same seed, and reports both fitness values (recomputed by
-:func:`clip_state_recognition.core.method.fitness`) and wall times. Run it as
+Paper mode (:func:`~clip_state_recognition.offline.optimizer.paper.optimize_paper`) and fast
+mode (:func:`~clip_state_recognition.offline.optimizer.fast.optimize_fast`) on synthetic
+tasks, as the section's printed notes describe. Run it as
 ``python -m clip_state_recognition.bench optimizers`` (``--quick``: T = 20, N = 8 and 64, E2).
 """
 

@@ -1,11 +1,8 @@
 """Benchmark: N robots on one Triton encoder server against N local encoders, same run.
 
-For N = 1, 2 and 4 client processes each embeds a 640x480 photo-like frame after the other for
-a fixed time, as a node does with its newest frame: once through one ``clip-state serve``
-(dynamic batching, on this machine), once with its own local torch encoder. Reported: frames
-per second per client and in total, latency median / p95, and the server's mean batch size
-(Triton's ``nv_inference_count / nv_inference_exec_count`` over the run, from its metrics
-endpoint).
+For N = 1, 2 and 4 client processes: one ``clip-state serve`` against a local torch encoder
+each, as the section's printed notes describe; the server's mean batch size is Triton's
+``nv_inference_count / nv_inference_exec_count`` over the run, from its metrics endpoint.
 
 The server runs under ``.venv-triton`` (``make triton-venv``); without it the section says so.
 Run alone: ``python -m clip_state_recognition.bench triton --out /tmp/triton.md``.

@@ -7,16 +7,11 @@
     clip-state embed --bag BAG --labels LABELS.yaml --prompts SPECS_DIR/ --out SIMS_DIR/
     clip-state embed --bag BAG --labels LABELS.yaml --prompts SPECS_DIR/ --gates --out SIMS_DIR/
 
-With ``--bag`` the frames come from a labelled bag (``--split``, ``--max-per-class``,
-``--state``; :mod:`clip_state_recognition.cli.embed_bag`); ``--gates`` also writes each state's
-view-gate set, ``SIMS_DIR/<state>_gate.npz`` (in-view frames against out-of-view ones, for
-``clip-state optimize SIMS_DIR/<state>.npz --gate SIMS_DIR/<state>_gate.npz``).
-
-``DATASET`` is a labelled folder (``opt/true``, ``opt/false``, optionally ``eval/true``,
-``eval/false``; see :mod:`clip_state_recognition.offline.dataset`). The prompts come from a prompt
-file (:func:`clip_state_recognition.offline.prompts.prompts_from_file`). The result is a similarity
-file (METHOD.md section 9) for ``clip-state optimize``, written only once every image has
-been embedded.
+With ``--bag`` the frames come from a labelled bag (:mod:`clip_state_recognition.cli.embed_bag`).
+``DATASET`` is a labelled folder (:mod:`clip_state_recognition.offline.dataset`). The prompts
+come from a prompt file (:func:`clip_state_recognition.offline.prompts.prompts_from_file`).
+The result is a similarity file (METHOD.md section 9) for ``clip-state optimize``, written
+only once every image has been embedded.
 """
 
 from __future__ import annotations

@@ -1,20 +1,11 @@
 """``clip-state evaluate --bag BAG --labels LABELS --recognizers ...``: accuracy on a bag.
 
 The bag mode of :mod:`clip_state_recognition.cli.evaluate`: no ROS graph; every image frame
-is decoded, embedded and scored as the node would, and each state is scored against the
-ground-truth intervals of the labels file on the frames where it is in view (see
-:mod:`clip_state_recognition.bags.labels`). ``--json`` writes the per-state counts (accuracy in
-percent) and the per-frame decisions.
-
-``--hysteresis H`` and ``--consecutive-frames N`` pass every state through the node's
-stability filter (the node's ``hysteresis`` and ``consecutive_frames`` parameters, same
-meaning and range), so the states scored are the ones the node would publish.
-
-The table is followed by every state's wrong intervals (runs of wrongly decided in-view
-frames: start, end, frames), which ``--json`` also holds (``per_state.<name>.
-wrong_intervals``). ``--plots DIR`` writes ``DIR/<state>.png`` per scored state: its margin
-``e - C_thre`` over bag time with the truth shaded and the in-view intervals marked
-(:mod:`clip_state_recognition.usecases.bag_plots`).
+is decoded, embedded and scored as the node would (through its stability filter, as the
+options set it), and each state is scored against the ground-truth intervals of the labels
+file on the frames where it is in view (see :mod:`clip_state_recognition.bags.labels`).
+``--json`` writes the per-state counts (accuracy in percent), each state's wrong intervals
+(runs of wrongly decided in-view frames) and the per-frame decisions.
 
 Labels that match nothing are an error (exit 2, one line): no recognizer named after a
 labelled state, or no labelled state in view on any frame of the bag (e.g. a labels file

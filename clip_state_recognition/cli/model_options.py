@@ -1,12 +1,8 @@
 """The CLIP model options shared by every command that loads a model.
 
-``--model NAME --pretrained TAG`` (default ``ViT-B-32`` / ``openai``), ``--checkpoint PATH``
-(local weights for the named architecture), ``--model-config PATH`` (a model-config JSON, or
-an open_clip ``local-dir`` folder with its weights), ``--device``, ``--precision``, and the
-image-encoder options ``--backend``, ``--threads`` and ``--cache-dir`` (see
-``core/encoders/``). They map one to one onto
-:class:`~clip_state_recognition.core.model_spec.ModelSpec` and the node's ``model_*``
-parameters. torch is imported only when :func:`embedder_from_args` is called.
+They map one to one onto :class:`~clip_state_recognition.core.model_spec.ModelSpec` and the
+node's ``model_*`` parameters. torch is imported only when :func:`embedder_from_args` is
+called.
 """
 
 from __future__ import annotations

@@ -17,8 +17,7 @@ The default method's recognizer is ``DIR/<task>.yaml``, named ``<task>`` (so the
 loading ``DIR/methods`` compares them side by side). Beside them: ``report.json``,
 ``report.md`` and one margin figure per method
 (:mod:`clip_state_recognition.offline.report`). Everything is written at once after every method
-has finished, so a failed run leaves ``DIR`` as it was. ``--generations`` and
-``--population`` shrink the paper's 300 x 300 GA for quick runs.
+has finished, so a failed run leaves ``DIR`` as it was.
 
 ``--gate GATE.npz`` (``clip-state embed --bag ... --gates``) fits the state's view gate with
 the same methods and stores the default method's gate in every recognizer written (schema

@@ -6,9 +6,6 @@
 
 Image ``i`` uses scene seed ``SEED + i`` and is written as
 ``DIR/<family>_<true|false>_<seed>.png``; the same seed gives the same room in both states.
-``--shift`` renders the shifted evaluation domain (other palette, brightness, viewpoint),
-``--difficulty`` makes objects smaller, occluded and cluttered, ``--frame`` writes
-640x480 camera frames instead of square scenes.
 """
 
 from __future__ import annotations

@@ -20,10 +20,9 @@ the demo patrol bag (three laps, ``data/demo_patrol/``).
 5. and all three again with the recognizers shipped in ``recognizers/fixture/`` (fitted on
    renders, not on the patrol; their gates on renders of the other scene families); then
    prints the runs side by side, whether every state reached 90 % with the lap-1
-   recognizers, filter off, and per state what the gate changes: in-view accuracy with and
-   without it, changes while out of view and in view, and frames from coming into view to
-   the right value (all through :func:`~clip_state_recognition.usecases.view_scoring.
-   score_views`, the scoring ``clip-state evaluate --bag`` uses).
+   recognizers, filter off, and per state what the gate changes
+   (:func:`~clip_state_recognition.demo.loop.format_gate_comparison`, scored as
+   ``clip-state evaluate --bag`` scores).
 
 :func:`run_demo` is one such replay (the whole bag by default); :func:`run_loop` the loop.
 

@@ -1,5 +1,4 @@
-"""``python -m clip_state_recognition.demo``: options, the loop, the summary, the exit code.
-"""
+"""``python -m clip_state_recognition.demo``: options, the loop, the summary, the exit code."""
 
 from __future__ import annotations
 
