@@ -10,8 +10,8 @@ With ``DATASET`` (a labelled folder, see :mod:`clip_state_recognition.offline.da
 are embedded with the model the options name and scored by a
 :class:`~clip_state_recognition.core.bank.RecognizerBank`, exactly as the node scores frames.
 With ``--sims`` the cached similarities are used (no CLIP); every prompt of a recognizer
-must be among the file's prompts. Give ``DATASET`` before ``--recognizers`` (which takes
-several paths). Recognizers made for another model than the data are rejected.
+must be among the file's prompts. Recognizers made for another model than the data are
+rejected.
 
 Each source of labelled data is a function returning the loaded recognizers, the load
 errors and one :class:`ScoredSplit` per split.

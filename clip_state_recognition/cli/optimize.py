@@ -6,10 +6,9 @@
     clip-state optimize SIMS.npz --gate SIMS_gate.npz --out DIR
 
 Without ``--methods`` it runs the default method (``DEFAULT_METHOD`` of the registry) and
-the paper's five. For the default method it also prints how far to trust it: a
-cross-validated estimate of its accuracy on unseen images, the margin between the classes
-and warnings (too few images, unbalanced, separable only by a hair, over-fitted); they go
-into ``report.json`` (``"trust"``), ``report.md`` and the recognizer's provenance notes.
+the paper's five. For the default method it also prints how far to trust it
+(:mod:`clip_state_recognition.offline.optimizer.trust`), into ``report.json``
+(``"trust"``), ``report.md`` and the recognizer's provenance notes too.
 
 The default method's recognizer is ``DIR/<task>.yaml``, named ``<task>`` (so the node, given
 ``DIR``, publishes ``/state/<task>``); every other method's is

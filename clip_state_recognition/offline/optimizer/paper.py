@@ -1,11 +1,10 @@
 """The paper's optimiser ("paper mode"): the DEAP genetic algorithm of METHOD.md section 6.
 
-Individuals are ``N`` floats drawn uniformly from ``[-1, 1]``; ``cxBlend`` (alpha 0.5) with
-probability 0.5, ``mutGaussian`` (mu 0, sigma 0.5, indpb 0.2) with probability 0.2,
-``selTournament`` of size 3, 300 individuals for 300 generations of ``eaSimple``. Weights are
-clipped to ``[-1, 1]`` after every crossover and mutation. The fitness (E1, E2 or E3) is
-computed by :func:`clip_state_recognition.core.method.fitness` on cached similarities, never on a
-live model. The best individual ever seen (hall of fame) gives the weights; the threshold is
+Individuals are ``N`` floats drawn uniformly from ``[-1, 1]``, evolved by ``eaSimple`` with
+``cxBlend``, ``mutGaussian`` and ``selTournament`` at the settings of :class:`GAConfig` and
+clipped to ``[-1, 1]`` after every crossover and mutation. The fitness is
+:func:`clip_state_recognition.core.method.fitness` on cached similarities, never on a live
+model. The best individual ever seen (hall of fame) gives the weights; the threshold is
 recomputed on the optimisation set by Algorithm 1.
 
 Reproducibility: DEAP's operators draw from Python's global :mod:`random` module (not from
