@@ -15,15 +15,12 @@ from unittest import mock
 import numpy as np
 from numpy.typing import NDArray
 
+from clip_state_recognition.bench.optimizers import (IMAGE_COUNTS, PROMPT_COUNTS, RUN_SEED,
+                                                    TASK_FAMILY, TASK_SEED)
 from clip_state_recognition.fixture import synthetic
 from clip_state_recognition.core import method
 from clip_state_recognition.offline.optimizer import fast, lp_step
 
-IMAGE_COUNTS = (20, 80)
-PROMPT_COUNTS = (8, 16, 32, 64)
-TASK_FAMILY = "mixed"
-TASK_SEED = 1
-RUN_SEED = 0
 START_COUNT = 8
 BASELINE_MAX_PIVOTS = 5000
 

@@ -7,9 +7,8 @@ the demo patrol bag (three laps, ``data/demo_patrol/``).
 
 1. builds the package with colcon into ``build/demo_ws`` (the repository stays clean);
 2. fits one recognizer per labelled state on **lap 1** of the bag, as ``clip-state embed
-   --bag ... --split lap:1`` and ``clip-state optimize`` would (the labels as given, at most
-   10 frames per class spread over the lap's in-view intervals, the default method), and
-   writes them with their reports to a temporary folder (kept; ``--fitted DIR`` to choose);
+   --bag ... --split lap:1`` and ``clip-state optimize`` would, and writes them with their
+   reports to a temporary folder (kept; ``--fitted DIR`` to choose);
 3. starts the installed ``state_recognizer`` node with them and replays only **lap 2** into
    it with ``clip-state replay --start --stop`` (a separate process, so every frame crosses
    DDS), printing a live table of states as they change (from the node's ``~/states``) and

@@ -1,10 +1,9 @@
 """The prompt-set generator of METHOD.md section 3, and prompt-spec files.
 
 A :class:`PromptSpec` names a subject ("door"), its two states ("open" / "closed") and a
-phrase template (``"{state} {subject}"`` gives "open door"; ``"{subject} that is {state}"``
-gives "light that is on"). :func:`generate` writes, for each polarity, the base phrase with
-the right indefinite article ("an open door") and then one variation along each of the four
-axes, each from the base (not the cross product):
+phrase template. :func:`generate` writes, for each polarity, the base phrase ("an open
+door") and then one variation along each of the four axes, each from the base (not the
+cross product):
 
 (i) articles: "the open door", "this open door";
 (ii) state expressions: "an opening door" / "a closing door";

@@ -89,10 +89,8 @@ METHODS: dict[str, MethodEntry] = {}
 """Registered methods by name, in registration order."""
 
 DEFAULT_METHOD = "FISHER"
-"""Method used when none is named: by the generalisation benchmark's worst-case rule
-(``doc/RESULTS_GENERALIZATION.md``), the best mean R_eval among the methods whose worst task
-family is within 5 points of the best worst family and which, fitted on lap 1 of the demo
-patrol, are right on at least 90 % of every state's lap-2 frames."""
+"""Method used when none is named: the one the generalisation benchmark's worst-case rule
+picks (``bench/generalization_stats.choose_default``, ``doc/RESULTS_GENERALIZATION.md``)."""
 
 
 def register_method(name: str, function: MethodFunction, description: str) -> MethodEntry:
