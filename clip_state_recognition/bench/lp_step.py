@@ -1,18 +1,9 @@
 """Benchmark: fast mode's E2 linear-programme step, HiGHS against the hand-written simplex.
 
 Fast mode's LP step (:func:`~clip_state_recognition.offline.optimizer.lp_step._lp_candidates`)
-solves E2's linear programme with :func:`scipy.optimize.linprog` (HiGHS). Until issue 9 it
-ran a dense tableau simplex written in this project; :func:`tableau_simplex_max` keeps that
-solver here only as this benchmark's baseline. For the same synthetic tasks as
-:mod:`clip_state_recognition.bench.optimizers` (T = 20 and 80, N = 8 to 64, E2) it reports:
-
-- the LP step alone, from the same start points (the GA's best after a short run): the best
-  E2 fitness after the step (:func:`clip_state_recognition.core.method.fitness`) and the
-  time of both solvers;
-- the whole :func:`~clip_state_recognition.offline.optimizer.fast.optimize_fast` run for E2
-  with each solver, same seed.
-
-Run it as ``python -m clip_state_recognition.bench lp_step`` (``--quick``: T = 20, N = 8, 64).
+with :func:`scipy.optimize.linprog` (HiGHS) and with the baseline :func:`tableau_simplex_max`:
+the step alone and the whole E2 run, as the section's printed notes describe. Run it as
+``python -m clip_state_recognition.bench lp_step`` (``--quick``: T = 20, N = 8, 64).
 """
 
 from __future__ import annotations
@@ -24,15 +15,12 @@ from unittest import mock
 import numpy as np
 from numpy.typing import NDArray
 
+from clip_state_recognition.bench.optimizers import (IMAGE_COUNTS, PROMPT_COUNTS, RUN_SEED,
+                                                    TASK_FAMILY, TASK_SEED)
 from clip_state_recognition.fixture import synthetic
 from clip_state_recognition.core import method
 from clip_state_recognition.offline.optimizer import fast, lp_step
 
-IMAGE_COUNTS = (20, 80)
-PROMPT_COUNTS = (8, 16, 32, 64)
-TASK_FAMILY = "mixed"
-TASK_SEED = 1
-RUN_SEED = 0
 START_COUNT = 8
 BASELINE_MAX_PIVOTS = 5000
 
@@ -42,7 +30,7 @@ def tableau_simplex_max(
     constraints: NDArray[np.float64],
     bounds: NDArray[np.float64],
 ) -> NDArray[np.float64] | None:
-    """The replaced solver: maximise ``objective . x``, ``constraints @ x <= bounds``, ``x >= 0``.
+    """The baseline solver: maximise ``objective . x``, ``constraints @ x <= bounds``, ``x >= 0``.
 
     A dense tableau simplex with Bland's rule, for ``bounds >= 0`` (``x = 0`` feasible);
     returns the basic solution after at most :data:`BASELINE_MAX_PIVOTS` pivots, or ``None``

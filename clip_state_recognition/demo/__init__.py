@@ -7,9 +7,8 @@ the demo patrol bag (three laps, ``data/demo_patrol/``).
 
 1. builds the package with colcon into ``build/demo_ws`` (the repository stays clean);
 2. fits one recognizer per labelled state on **lap 1** of the bag, as ``clip-state embed
-   --bag ... --split lap:1`` and ``clip-state optimize`` would (the labels as given, at most
-   10 frames per class spread over the lap's in-view intervals, the default method), and
-   writes them with their reports to a temporary folder (kept; ``--fitted DIR`` to choose);
+   --bag ... --split lap:1`` and ``clip-state optimize`` would, and writes them with their
+   reports to a temporary folder (kept; ``--fitted DIR`` to choose);
 3. starts the installed ``state_recognizer`` node with them and replays only **lap 2** into
    it with ``clip-state replay --start --stop`` (a separate process, so every frame crosses
    DDS), printing a live table of states as they change (from the node's ``~/states``) and
@@ -20,20 +19,18 @@ the demo patrol bag (three laps, ``data/demo_patrol/``).
 5. and all three again with the recognizers shipped in ``recognizers/fixture/`` (fitted on
    renders, not on the patrol; their gates on renders of the other scene families); then
    prints the runs side by side, whether every state reached 90 % with the lap-1
-   recognizers, filter off, and per state what the gate changes: in-view accuracy with and
-   without it, changes while out of view and in view, and frames from coming into view to
-   the right value (all through :func:`~clip_state_recognition.usecases.view_scoring.
-   score_views`, the scoring ``clip-state evaluate --bag`` uses).
+   recognizers, filter off, and per state what the gate changes
+   (:func:`~clip_state_recognition.demo.loop.format_gate_comparison`, scored as
+   ``clip-state evaluate --bag`` scores).
 
 :func:`run_demo` is one such replay (the whole bag by default); :func:`run_loop` the loop.
 
 Ctrl-C stops the node and the replay and exits 130. Missing pieces (model, recognizers,
 bag, colcon) are reported in one line with the command that makes them.
 
-From a source checkout the demo builds the package first. Installed (``colcon build``
-installs the bag and the recognizers into ``share/clip_state_recognition/``), it finds its
-data in the package's share folder and runs the installed node instead of building; with
-neither a checkout nor an installed node it says so in one line.
+Installed (``colcon build`` puts the bag and the recognizers into
+``share/clip_state_recognition/``), it reads its data there and runs the installed node
+instead of building; with neither a checkout nor an installed node it says so in one line.
 """
 
 from __future__ import annotations
