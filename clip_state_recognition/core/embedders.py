@@ -171,6 +171,30 @@ class IdentifiedEncoder:
         return self._identity.preprocess
 
 
+class LocalEncoder(IdentifiedEncoder):
+    """An :class:`IdentifiedEncoder` whose image tower runs in this process (``ClipEmbedder``,
+    ``BundleEmbedder``): it also reports its backend, precision and threads."""
+
+    _backend: str
+    _precision: str
+    _threads: int
+
+    @property
+    def backend(self) -> str:
+        """The image encoder's backend (``torch`` after a fallback; ``auto`` resolved)."""
+        return self._backend
+
+    @property
+    def precision(self) -> str:
+        """The precision the image encoder runs at (``fp32`` after a fallback)."""
+        return self._precision
+
+    @property
+    def threads(self) -> int:
+        """The threads the encoder runs with."""
+        return self._threads
+
+
 def model_identity(spec: ModelSpec) -> str:
     """A string that differs whenever the image tower's weights or architecture differ."""
     ref = spec.model_ref()

@@ -20,7 +20,7 @@ import torch
 
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.clip_model import ClipModel
-from clip_state_recognition.core.embedders import EncoderIdentity, IdentifiedEncoder
+from clip_state_recognition.core.embedders import EncoderIdentity, LocalEncoder
 from clip_state_recognition.core.encoders import ImageEncoder, default_threads
 from clip_state_recognition.core.encoders.selection import (EncoderChoice,
                                                             check_backend_precision,
@@ -75,7 +75,7 @@ class TorchImageEncoder:
         return features.float().cpu().numpy()
 
 
-class ClipEmbedder(IdentifiedEncoder):
+class ClipEmbedder(LocalEncoder):
     """L2-normalised CLIP embeddings of RGB frames and prompts, as ``float32`` NumPy arrays.
 
     Args:
@@ -153,7 +153,7 @@ class ClipEmbedder(IdentifiedEncoder):
                 scorer=RecognizerBank.build(parity_recognizers, self) if parity_recognizers
                 else None)
         self._encoder: ImageEncoder = self._choice.encoder
-        self._precision = self._choice.precision
+        self._backend, self._precision = self._choice.backend, self._choice.precision
 
     @property
     def model(self) -> ClipModel:
@@ -175,21 +175,6 @@ class ClipEmbedder(IdentifiedEncoder):
     def device(self) -> str:
         """The torch device the model runs on (``cpu`` or ``cuda``)."""
         return self._device.type
-
-    @property
-    def precision(self) -> str:
-        """The precision the image encoder runs at (``fp32`` after a fallback)."""
-        return self._precision
-
-    @property
-    def backend(self) -> str:
-        """The image encoder's backend (``torch`` after a fallback; ``auto`` resolved)."""
-        return self._choice.backend
-
-    @property
-    def threads(self) -> int:
-        """The threads the encoder runs with."""
-        return self._threads
 
     @property
     def encoder_choice(self) -> EncoderChoice:

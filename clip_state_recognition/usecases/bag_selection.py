@@ -223,22 +223,31 @@ def select_state_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: s
         raise labels_miss_error(truth, list(times), bag=bag,
                                 what=f"state '{name}' is in view on no frame")
     sides = np.array([split_of(int(t), rule=rule, truth=truth, name=name) or "" for t in times])
+    selection = spread_sides(name, labels, sides, max_per_class,
+                             in_view=int(np.count_nonzero(labels)))
+    for value, word in ((1, "holds"), (-1, "does not hold")):
+        if value not in selection.y_opt:
+            raise DatasetError(
+                f"{truth.source or 'the labels'}: state '{name}' {word} on no frame of "
+                f"{rule.describe('opt')} (--split {rule.text}); fitting needs frames of both "
+                "states there: label them, or choose another --split")
+    return selection
+
+
+def spread_sides(name: str, labels: NDArray[np.int64], sides: NDArray[np.str_],
+                 max_per_class: int, *, in_view: int) -> StateSelection:
+    """Task ``name``'s selection: of each side (``sides``: ``opt``, ``eval`` or ``""`` for
+    neither) at most ``max_per_class`` frames of each class of ``labels`` (+1, -1),
+    :func:`spread_selection`, in frame order."""
     chosen: dict[str, NDArray[np.int64]] = {}
     for side in ("opt", "eval"):
         picks = [spread_selection(np.flatnonzero((sides == side) & (labels == value)),
                                   max_per_class) for value in (1, -1)]
         chosen[side] = np.sort(np.concatenate(picks))
-    y_opt = labels[chosen["opt"]]
-    for value, word in ((1, "holds"), (-1, "does not hold")):
-        if not np.any(y_opt == value):
-            raise DatasetError(
-                f"{truth.source or 'the labels'}: state '{name}' {word} on no frame of "
-                f"{rule.describe('opt')} (--split {rule.text}); fitting needs frames of both "
-                "states there: label them, or choose another --split")
     return StateSelection(name, tuple(int(i) for i in chosen["opt"]),
-                          tuple(int(i) for i in chosen["eval"]), tuple(int(v) for v in y_opt),
-                          tuple(int(v) for v in labels[chosen["eval"]]),
-                          int(np.count_nonzero(labels)))
+                          tuple(int(i) for i in chosen["eval"]),
+                          tuple(int(v) for v in labels[chosen["opt"]]),
+                          tuple(int(v) for v in labels[chosen["eval"]]), in_view)
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
 
 from clip_state_recognition.bags.labels import GroundTruth
 from clip_state_recognition.core.model_spec import ModelRef
@@ -44,7 +43,7 @@ from clip_state_recognition.usecases.bag_selection import (
     SplitRule,
     StateSelection,
     split_of,
-    spread_selection,
+    spread_sides,
 )
 from clip_state_recognition.usecases.fitting import (
     DEFAULT_CV_REPEATS,
@@ -106,22 +105,14 @@ def select_gate_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: st
                       dtype=np.int64)
     sides = np.array([_gate_side(int(t), rule=rule, truth=truth, name=name) or ""
                       for t in times])
-    chosen: dict[str, NDArray[np.int64]] = {}
-    for side in ("opt", "eval"):
-        picks = [spread_selection(np.flatnonzero((sides == side) & in_patrol
-                                                 & (labels == value)), max_per_class)
-                 for value in (1, -1)]
-        chosen[side] = np.sort(np.concatenate(picks))
-    y_opt = labels[chosen["opt"]]
+    selection = spread_sides(gate_task(name), labels, np.where(in_patrol, sides, ""),
+                             max_per_class, in_view=int(np.count_nonzero(labels > 0)))
     for value, word in ((1, "in view"), (-1, "out of view")):
-        if not np.any(y_opt == value):
+        if value not in selection.y_opt:
             raise DatasetError(
                 f"{truth.source or 'the labels'}: state '{name}' is {word} on no frame of "
                 f"{rule.describe('opt')} (--split {rule.text}); its view gate needs both")
-    return StateSelection(gate_task(name), tuple(int(i) for i in chosen["opt"]),
-                          tuple(int(i) for i in chosen["eval"]), tuple(int(v) for v in y_opt),
-                          tuple(int(v) for v in labels[chosen["eval"]]),
-                          int(np.count_nonzero(labels > 0)))
+    return selection
 
 
 def _spec_files(spec_files: Sequence[Path], names: Sequence[str]) -> dict[str, Path]:

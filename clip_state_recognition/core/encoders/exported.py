@@ -36,7 +36,7 @@ from typing import TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from clip_state_recognition.core.embedders import EncoderIdentity, IdentifiedEncoder, unit_rows
+from clip_state_recognition.core.embedders import EncoderIdentity, LocalEncoder, unit_rows
 from clip_state_recognition.core.encoders import INPUT_NAME, ImageEncoder, default_threads
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache
 from clip_state_recognition.core.model_spec import ModelRef
@@ -324,7 +324,7 @@ def text_embeddings(path: Path, embedding_dim: int) -> dict[str, NDArray[np.floa
     return dict(zip(prompts, embeddings))
 
 
-class BundleEmbedder(IdentifiedEncoder):
+class BundleEmbedder(LocalEncoder):
     """Image and (pre-computed) text embeddings from an encoder bundle, without torch.
 
     Args:
@@ -378,21 +378,6 @@ class BundleEmbedder(IdentifiedEncoder):
         """The model identity the bundle was exported from (what its exports are cached
         under, :func:`~clip_state_recognition.core.embedders.model_identity`)."""
         return self._model_identity
-
-    @property
-    def backend(self) -> str:
-        """The image encoder's backend."""
-        return self._backend
-
-    @property
-    def precision(self) -> str:
-        """The image encoder's precision."""
-        return self._precision
-
-    @property
-    def threads(self) -> int:
-        """The encoder threads."""
-        return self._threads
 
     @property
     def prompts(self) -> tuple[str, ...]:
