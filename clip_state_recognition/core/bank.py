@@ -9,7 +9,7 @@ on its own similarities. The view gates of the recognizers that have one
 frame's states and gates come from the same one product (:meth:`RecognizerBank.evaluate_gated`).
 
 **View.** A frame is *in view* for a recognizer when its gate margin is ``> 0``; a recognizer
-without a gate (margin NaN) is always in view, so it behaves as it did before gates existed.
+without a gate (margin NaN) is always in view.
 On an in-view frame the state's margin goes through its stability filter and the frame's time
 becomes the *last in-view* time; on an out-of-view frame the filter is not fed and the state
 **holds** its last in-view value (``None`` before any in-view frame: never seen since

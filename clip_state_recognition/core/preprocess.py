@@ -56,11 +56,9 @@ INTERPOLATIONS = ("bicubic", "bilinear", "random")
 def limit_image_threads(threads: int) -> None:
     """Run OpenCV's work (decoding, resizing, thumbnails) on at most ``threads`` threads.
 
-    OpenCV parallelises one call over a pool of its own, process-wide, as large as the cores
-    allow; the node gives the encoder ``threads`` and this keeps the image work within them.
-    On a 2-core machine its one extra worker, spinning after each call, was a seventh of what
-    a static 640x480 stream cost the node (``doc/PERFORMANCE.md``, "Node on frames that did
-    not change").
+    OpenCV parallelises one call over a process-wide pool as large as the cores allow, whose
+    workers spin after each call; the node gives the encoder ``threads`` and this keeps the
+    image work within them (``doc/PERFORMANCE.md``, "Node on frames that did not change").
     """
     if threads < 1:
         raise ClipStateError(f"image threads {threads}: give at least 1")
@@ -282,21 +280,17 @@ THUMBNAIL_SIZE = (32, 24)
 DEFAULT_REUSE_THRESHOLD = 0.4
 """Mean absolute grey-level difference (0-255) up to which a frame counts as unchanged.
 
-Measured on 640x480 frames (``test/core/test_frame_reuse.py`` checks the first two): sensor
-noise of sigma 4 grey levels moves the thumbnail by 0.12 (sigma 8: 0.23); the smallest step
-between two frames of the demo patrol (4 frames per second, the robot turning or driving)
-is 0.56, the median 3.9; a dark block over a tenth of the view 6.2. At 0.4 noise up to
-sigma 12 is reused and no frame of the demo patrol is."""
+Above sensor noise (sigma 4 grey levels moves a 640x480 thumbnail by 0.12, sigma 8 by 0.23:
+``test/core/test_frame_reuse.py``), below the smallest step between two frames of the demo
+patrol (0.56): noise up to sigma 12 is reused, no frame of the demo patrol is."""
 DEFAULT_REUSE_MAX_AGE_S = 10.0
 """An embedding is reused for at most this long; then the next frame is embedded anyway.
 
-A guard against a change smaller than the threshold, not the way state changes are seen: on
-the fixture's renders every state change of every family moves the thumbnail by more than
-the threshold (the smallest, running water at the hardest difficulty, by 0.61; the median
-change of the least visible family 1.3; ``test/core/test_frame_reuse.py`` checks it), so a
-state change is embedded on its first frame. The refresh costs one forward pass per
-``max_age_s`` on a static camera: at 2 s that was a third of a static 640x480 stream's CPU on
-the AVX2 EPYC (``doc/PERFORMANCE.md``, "Node on frames that did not change")."""
+A guard against a change smaller than the threshold, not the way state changes are seen:
+every state change of the fixture's renders moves the thumbnail by more than the threshold
+(``test/core/test_frame_reuse.py``), so it is embedded on its first frame. The refresh costs
+one forward pass per ``max_age_s`` on a static camera (``doc/PERFORMANCE.md``, "Node on frames
+that did not change")."""
 
 
 @dataclass(frozen=True)
@@ -332,8 +326,7 @@ def thumbnail(image: Image) -> Thumbnail:
     The grey frame (``cv2.COLOR_RGB2GRAY``, 8 bits) shrunk by area averaging
     (``cv2.INTER_AREA``). When the frame's sides are whole multiples of the thumbnail's
     (640x480, 1280x720, 1920x1080) that is each block's mean grey level, summed here in
-    integers: the same values to float32 rounding, at 1920x1080 about a third of the cost of
-    ``cv2.resize`` on a float32 frame (``test/core/test_frame_reuse.py`` checks both).
+    integers (:func:`block_means`): the same values to float32 rounding, and cheaper.
     """
     grey = np.asarray(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY),
                       dtype=np.uint8)

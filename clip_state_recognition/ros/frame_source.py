@@ -31,28 +31,22 @@ camera that has one, as soon as one has. Each source hands out one :class:`Frame
   stale-input diagnostics see the camera alive) and holds only the newest frame, counting the
   one it replaces as dropped.
 
-**The pulled subscription.** An executor takes every message as it arrives. For a camera
-publishing faster than the model runs, that converts frames into Python objects only to throw
-them away, and rclpy's multi-threaded executor then competes with the model for the
-interpreter and the cores: with 1080p frames at 30 Hz the node ran at 0.82 of the bare
-encoder's rate that way, and at 0.96 with a pulled one (``doc/PERFORMANCE.md`` has the current
-measurement). A :class:`PulledSubscription` is never run by an executor: its entity sits in a
-callback group that executors skip (:class:`NeverExecutedGroup`), and
-:meth:`PulledSubscription.take` waits for and takes the oldest message the middleware still
-holds, on the calling thread. Its history depth is the caller's QoS: the node's
-:func:`image_qos` keeps :data:`IMAGE_QUEUE_DEPTH` (2) images, so the middleware holds the
-newest frame and the one before it, older ones are overwritten there without reaching Python,
-and :meth:`FrameSource.next_frame` takes both (in order) only while the consumer keeps up,
-else keeps the newest. Waiting and taking use the same rclpy calls as
-``rclpy.wait_for_message`` (a wait set on the subscription's handle, then ``take_message``),
-which rclpy exposes through its implementation module rather than a public class.
+**The pulled subscription.** An executor takes every message as it arrives: for a camera
+publishing faster than the model runs it converts frames into Python objects only to throw
+them away, and competes with the model for the interpreter and the cores
+(``doc/PERFORMANCE.md``). A :class:`PulledSubscription` sits in a callback group executors skip
+(:class:`NeverExecutedGroup`); :meth:`PulledSubscription.take` waits for and takes the oldest
+message the middleware still holds, on the calling thread, with the rclpy calls of
+``rclpy.wait_for_message`` (a wait set, then ``take_message``; not a public class). With the
+node's :func:`image_qos` the middleware keeps :data:`IMAGE_QUEUE_DEPTH` (2) images, older ones
+overwritten there without reaching Python; :meth:`FrameSource.next_frame` takes both (in order)
+only while the consumer keeps up, else keeps the newest.
 
 **Serialized frames.** A raw image is taken serialized and read in place
 (:func:`~clip_state_recognition.core.image_decode.read_serialized_image`): its pixels stay a
-view of the bytes the middleware delivered, where taking a Python ``Image`` converts them
-into its ``data`` array (3 ms of a 1920x1080 frame here, measured in the node, the largest
-part of what a frame that reuses its embedding cost). Only the header becomes a message.
-Bytes in a layout that reader does not know are deserialized by rclpy as before.
+view of the bytes the middleware delivered (a Python ``Image`` would copy them, the largest
+part of what a frame that reuses its embedding costs); only the header becomes a message.
+Bytes in a layout that reader does not know are deserialized by rclpy.
 """
 
 from __future__ import annotations
@@ -148,9 +142,8 @@ class PulledSubscription:
     def take(self, timeout_s: float) -> tuple[Any, dict[str, Any]] | None:
         """The oldest message still kept and its info (``rclpy`` message-info dict), or ``None``.
 
-        With history depth 1 that is the newest message. Returns at once when a message is
-        waiting, else waits up to ``timeout_s`` seconds for one (the interpreter lock is
-        released meanwhile).
+        Returns at once when a message is waiting, else waits up to ``timeout_s`` seconds for
+        one (the interpreter lock is released meanwhile).
         """
         handle = self.subscription.handle
         with handle:
@@ -238,8 +231,7 @@ class FrameSource:
         node: The node owning the subscription.
         camera: The camera's name (``""``: the one camera of ``image_topic``).
         topic: The resolved image topic.
-        reliability: The subscription's QoS reliability (``BEST_AVAILABLE`` followed, see the
-            module docstring).
+        reliability: The subscription's QoS reliability (``BEST_AVAILABLE`` is followed).
         compressed: The ``compressed`` parameter: take CompressedImage and never switch.
         max_rate_hz: The ``max_rate_hz`` limit (:attr:`limiter`'s rate may change at run time).
     """
@@ -300,11 +292,9 @@ class FrameSource:
         """The newest frame already there, if the rate limit allows; never waits.
 
         ``None`` while none is, while the source is closed or ``stopping`` is set, or while the
-        rate limit holds frames back (every :data:`RATE_PROBE_S` the newest one is then taken
-        and held, the one it replaces counted as dropped). ``idle``: the consumer found this
-        source empty and waited for it, so the frames missing before this one were lost in
-        transport, not skipped while busy. The caller processes the frame it gets before
-        asking again.
+        rate limit holds frames back. ``idle``: the consumer found this source empty and waited
+        for it, so the frames missing before this one were lost in transport, not skipped
+        while busy. The caller processes the frame it gets before asking again.
         """
         if self._handed_at is not None:
             self._pace.finished(time.monotonic() - self._handed_at)
@@ -432,8 +422,7 @@ def take_frames(sources: Sequence[FrameSource], stopping: threading.Event
 
     Waits at most about :data:`TAKE_TIMEOUT_S` (less while a camera's rate limit holds it
     back), on one wait set over the subscriptions of the cameras not held back, so the caller
-    can check for shutdown; empty when nothing came. Frames the consumer had no time for were
-    replaced by newer ones in each camera's source, counted there.
+    can check for shutdown; empty when nothing came.
 
     Returns:
         Camera name to its frame.

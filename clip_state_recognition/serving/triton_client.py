@@ -1,10 +1,9 @@
 """A CLIP encoder that runs on a Triton Inference Server: the robot sends crops, gets embeddings.
 
-:class:`TritonEncoder` has the methods of
-:class:`~clip_state_recognition.core.embedding.ClipEmbedder` that the node, the scoring use
-case and the CLI call (``embed_images``, ``embed_image``, ``embed_texts``, ``model_ref``,
-``logit_scale``, ``device``, ``prompts_encoded``, ``embedding_dim``, ``image_size``,
-``preprocess_config``), so a recognizer bank scores its embeddings as it scores local ones.
+:class:`TritonEncoder` has the embedder surface of
+:class:`~clip_state_recognition.core.embedding.ClipEmbedder`
+(:class:`~clip_state_recognition.core.embedders.IdentifiedEncoder`), so a recognizer bank scores
+its embeddings as it scores local ones.
 
 On the wire (Triton's HTTP/REST protocol with its binary tensor extension, stdlib only: no
 ``tritonclient``, no torch, no gevent on the robot): each frame is resized and centre-cropped

@@ -5,8 +5,7 @@ the margin ``e - C_thre`` of every frame over the seconds after the labels' ``or
 the intervals where the state holds shaded green, the in-view intervals marked as a grey
 band (frames outside them are not scored; the vertical range is that of the in-view frames),
 and the wrongly decided frames as red crosses (the decision after the stability filter,
-when one is set). matplotlib, Agg back end, no
-pyplot state.
+when one is set). matplotlib, Agg back end, no pyplot state.
 """
 
 from __future__ import annotations

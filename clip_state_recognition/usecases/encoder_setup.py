@@ -174,9 +174,6 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
                          ) -> tuple[IdentifiedEncoder, ChoiceSummary | None]:
     """The local embedder the options name, and how its encoder was chosen.
 
-    An exported backend is prepared by a child process (:mod:`.prepared_encoder`), so this
-    process imports torch only for ``backend`` torch, or when the child chose torch.
-
     Args:
         spec: The model (ignored with a bundle: the bundle names its own).
         options: The encoder options (not ``triton``).
@@ -236,10 +233,9 @@ def rejudged_embedder(spec: ModelSpec, options: EncoderOptions,
                       ) -> tuple[IdentifiedEncoder, ChoiceSummary | None] | None:
     """The local embedder for another set of recognizers, when a reduced precision runs.
 
-    A reduced precision runs because the recognizers loaded at start-up decide with it as with
-    torch fp32; a reload brings other recognizers, so it is judged again on them, by a child
-    process as at start-up (:func:`build_local_embedder`; cached for the same files). Without
-    a reduced precision nothing is judged: fp32 exports decide as torch fp32 does.
+    A reload brings other recognizers than the ones the reduced precision was judged on, so it
+    is judged again on them (:func:`build_local_embedder`; cached for the same files); fp32
+    exports decide as torch fp32 does and need no judging.
 
     Returns:
         The embedder and its choice, or ``None`` when nothing needs judging (fp32, torch, a

@@ -3,17 +3,13 @@
 The ROS-free middle of the live node (``ros/state_recognizer_node.py``):
 
 * :func:`score_embeddings` is the one scoring step, live and offline: every recognizer of a
-  :class:`~clip_state_recognition.core.bank.RecognizerBank` scored on a batch of frame
-  embeddings with one matrix product, then each frame's margins passed, in order, through
-  the recognizers' stability filters, behind each recognizer's view gate
-  (:mod:`~clip_state_recognition.core.bank`: out of view,
-  the filter is not fed and the state holds). Fed one frame at a time or in batches, it
-  publishes the same states.
-* :class:`FramePipeline` is the node's path for one camera or several: it decodes the newest
-  message of each camera with the shared decoder (a message that does not decode is its
-  camera's fault only), embeds the frames in one forward pass and scores each through its
-  camera's own filters with :func:`score_embeddings`; ``clip-state evaluate --bag``
-  (:mod:`~clip_state_recognition.usecases.bag_evaluation`) calls that on batches.
+  :class:`~clip_state_recognition.core.bank.RecognizerBank` scored with one matrix product,
+  then each frame's margins passed, in order, through the recognizers' view gates and
+  stability filters (:mod:`~clip_state_recognition.core.bank`); ``clip-state evaluate
+  --bag`` (:mod:`~clip_state_recognition.usecases.bag_evaluation`) calls it on batches.
+* :class:`FramePipeline` is the node's path for one camera or several: decode the newest
+  message of each camera, embed the frames in one forward pass, score each through its
+  camera's own filters with :func:`score_embeddings`.
 * :class:`RateLimiter` spaces processed frames to at most ``max_rate_hz``.
 
 Nothing here imports ROS; the node only subscribes, publishes and reports.
@@ -39,6 +35,7 @@ from clip_state_recognition.core.bank import (
     ViewState,
 )
 from clip_state_recognition.core.embedders import ImageEmbedder
+from clip_state_recognition.core.encoders.parity import DecisionScorer
 from clip_state_recognition.core.preprocess import FrameReuse, Image, ReuseConfig, Thumbnail
 from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.errors import ImageDecodeError
@@ -48,23 +45,12 @@ StateEntry = dict[str, bool | float | None]
 """One recognizer's decision as plain data (:func:`results_table`)."""
 
 
-class ScoringBank(Protocol):
+class ScoringBank(DecisionScorer, Protocol):
     """The parts of ``RecognizerBank`` scoring uses."""
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        """Recognizer names in score order."""
-
-    @property
-    def thresholds(self) -> NDArray[np.float64]:
-        """The ``(R,)`` thresholds."""
 
     @property
     def gated(self) -> tuple[bool, ...]:
         """Per recognizer, whether it has a view gate."""
-
-    def evaluate_batch(self, embeddings: ArrayLike) -> NDArray[np.float64]:
-        """``(B, R)`` scores of ``(B, D)`` embeddings."""
 
     def evaluate_gated(self, embeddings: ArrayLike
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

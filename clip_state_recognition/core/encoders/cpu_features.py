@@ -5,9 +5,8 @@ are treated as not native). The sets that matter here:
 
 * int8: ``avx512_vnni`` or ``avx_vnni`` (VNNI's ``vpdpbusd`` multiply-adds u8 x s8 into
   int32 without saturating). Without VNNI, ONNX Runtime's AVX2 kernel multiplies with
-  ``vpmaddubsw``, whose int16 pair sums saturate for full-range 8-bit weights: measured on an
-  AMD EPYC (AVX2 only) it flipped 7 % of a fixture recognizer's decisions. 7-bit weights
-  (``reduce_range``) keep every pair sum in range there.
+  ``vpmaddubsw``, whose int16 pair sums saturate for full-range 8-bit weights (it flips
+  decisions); 7-bit weights (``reduce_range``) keep every pair sum in range there.
 * bf16: ``amx_bf16`` or ``avx512_bf16``; without them OpenVINO has no bf16 kernels.
 """
 

@@ -4,21 +4,16 @@ The tower (``model.visual``, fp32, CPU) is traced with the TorchScript-based
 ``torch.onnx.export`` (opset 17, a dynamic batch axis): it needs no extra package, and the
 exported graph matches torch fp32 to a cosine of 1.000000 (``doc/PERFORMANCE.md``). int8 is
 ``onnxruntime.quantization.quantize_dynamic`` with per-channel int8 weights (activations
-quantised per call), which needs no calibration set. Measured on the fixture model against
-the alternatives: per-tensor weights flipped more decisions (demo bag: 95.3 % of frames fully
-agreeing vs 97.5 % per-channel), and static QDQ quantisation calibrated on the 300 fixture
-D_opt renders was much worse (embedding cosine 0.978, 65.9 % of frames agreeing), so static
-calibration is not offered.
+quantised per call), which needs no calibration set: on the fixture model per-tensor weights
+flipped more decisions, and static QDQ quantisation calibrated on fixture renders far more,
+so neither is offered.
 
 The int8 weights depend on the CPU (:func:`int8_scheme`): 8-bit on a CPU with VNNI; without
 it, where ONNX Runtime's AVX2 kernel saturates on full-range weights, 7-bit (``reduce_range``)
 with the first and the last weight layer (the patch embedding and the output projection)
-left at fp32. Measured on an AMD EPYC (AVX2 only), fixture model, decisions agreeing with
-torch fp32 for the worst recognizer over the demo bag and D_eval: 8-bit everywhere 92.8 %
-(demo bag), 7-bit everywhere 98.7 %, 7-bit inside 99.3 %; ViT-B-32 (random weights), 1
-thread, batch 1, quiet machine: torch fp32 222 ms, ONNX Runtime fp32 132 ms, 7-bit
-everywhere 117 ms, 7-bit inside 112 ms (one-off comparison, 2026-12-22). Each scheme has
-its own file in the cache, so one cache folder serves both kinds of CPU.
+left at fp32, which kept the fixture recognizers' decisions closest to torch fp32 and is
+still faster than ONNX Runtime fp32. Each scheme has its own file in the cache, so one cache
+folder serves both kinds of CPU.
 """
 
 from __future__ import annotations

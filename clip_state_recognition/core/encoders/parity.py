@@ -12,13 +12,9 @@ embed them and the verdict is
   the flip rate to expect on frames with those margins (it resolves flip rates far below
   the 2 % one observed flip in 50 frames means). The recognizer that agrees least, on either
   count, must reach :data:`DECISION_BAR`: with 50 check frames no observed flip is allowed,
-  and near-threshold margins must not be in reach of the errors either. Measured on an AMD
-  EPYC (AVX2), fixture model, 48 rendered check frames: 8-bit int8 weights expected 96.2 %
-  (on the demo bag's 416 frames the worst recognizer then agreed on 92.8 %), 7-bit weights
-  98.8 % expected, 97.9 % observed (demo bag 98.8 %), so both are refused at 99 %; 48 frames
-  sampled from the demo bag itself: 7-bit expected 99.5 %, observed 98.1 %, refused. 7-bit
-  weights with fp32 first and last layers (this CPU's scheme now): 99.0 % expected, 100 %
-  observed on the rendered check frames (demo bag and D_eval: 99.3 %), so it runs;
+  and near-threshold margins must not be in reach of the errors either (on the fixture model
+  this refuses int8 weights quantised everywhere and passes 7-bit weights with fp32 first
+  and last layers, :func:`~clip_state_recognition.core.encoders.onnx_export.int8_scheme`);
 * **without recognizers**: the embedding cosine, at least :data:`FP32_MIN_COSINE` (fp32) or
   :data:`REDUCED_MIN_COSINE` (bf16, int8) on every check frame.
 """
