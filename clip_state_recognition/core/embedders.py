@@ -15,10 +15,8 @@ model configuration (the server announces it,
 three the same surface from it.
 
 :func:`model_identity` is the string encoder exports are cached under (and a bundle records),
-:func:`cache_key` the folder name made from it. Today the identity is the weights
-fingerprint or the checkpoint's SHA-256 for local weights, ``name/tag`` for a named pretrained
-model, and for random init the architecture name plus, for a model-config file, that file's
-SHA-256 (two configs with the same file name must not share an export).
+:func:`cache_key` the folder name made from it; a random-init model-config file counts with its
+SHA-256, so two configs with the same file name never share an export.
 """
 
 from __future__ import annotations

@@ -79,7 +79,7 @@ class ClipEmbedder(LocalEncoder):
     """L2-normalised CLIP embeddings of RGB frames and prompts, as ``float32`` NumPy arrays.
 
     Args:
-        spec: Which model to load (see the module docstring for the forms).
+        spec: Which model to load.
         device: ``auto`` (CUDA when available, else CPU), ``cpu`` or ``cuda``.
         precision: ``fp32``, ``fp16`` (CUDA only), ``bf16`` or ``int8`` (exported backends),
             or ``auto`` (the fastest this CPU runs natively that passes the parity check;
@@ -101,9 +101,6 @@ class ClipEmbedder(LocalEncoder):
     Raises:
         ModelLoadError: The model or its weights cannot be had, or device/precision are not
             supported; the message is one line.
-
-    Text embeddings are cached in the embedder (hence per model and weights) by prompt, so
-    building many recognizers that share prompts encodes each prompt once.
     """
 
     def __init__(self, spec: ModelSpec, *, device: str = "auto", precision: str = "fp32",

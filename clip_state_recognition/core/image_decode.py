@@ -198,7 +198,7 @@ def decode_raw_image(message: object, *, source: str | None = None) -> RGB:
     """Decode a ``sensor_msgs/Image``-shaped message to RGB.
 
     Args:
-        message: object object with ``encoding``, ``height``, ``width``, ``step`` and ``data``
+        message: An object with ``encoding``, ``height``, ``width``, ``step`` and ``data``
             (``is_bigendian`` is read when present).
         source: The topic or file the message came from, named in errors.
 
@@ -361,7 +361,7 @@ def decode_compressed_image(message: object, *, source: str | None = None) -> RG
     RGB (16-bit scaled as ``cv_bridge`` does, alpha dropped).
 
     Args:
-        message: object object with ``format`` and ``data``.
+        message: An object with ``format`` and ``data``.
         source: The topic or file the message came from, named in errors.
 
     Returns:

@@ -43,8 +43,8 @@ from open_clip import pretrained as open_clip_pretrained
 
 from clip_state_recognition.core.clip_model import ClipModel, ClipTokenizer
 from clip_state_recognition.core.model_spec import ModelRef, ModelSpec
-from clip_state_recognition.core.safe_documents import (JsonValue, json_number, load_json,
-                                                        read_text)
+from clip_state_recognition.core.safe_documents import (JsonValue, first_line, json_number,
+                                                        load_json, read_text)
 from clip_state_recognition.core.weights_fingerprint import weights_fingerprint
 from clip_state_recognition.errors import DocumentError, ModelLoadError
 
@@ -55,11 +55,6 @@ RANDOM_INIT_SEED = 0
 NETWORK_PROBE_TIMEOUT_S = 3.0
 HOW_TO_PASS_WEIGHTS = ("pass a local weights file with --checkpoint PATH (node parameter "
                        "model_checkpoint)")
-
-
-def _first_line(error: BaseException) -> str:
-    text = str(error).strip() or type(error).__name__
-    return text.splitlines()[0][:300]
 
 
 @contextlib.contextmanager
@@ -115,7 +110,7 @@ def _read_json(path: Path) -> dict[str, JsonValue]:
     try:
         document = load_json(read_text(path))
     except (OSError, UnicodeDecodeError) as err:
-        raise ModelLoadError(f"model config {path}: cannot read it ({_first_line(err)})") from err
+        raise ModelLoadError(f"model config {path}: cannot read it ({first_line(err)})") from err
     except DocumentError as err:
         raise ModelLoadError(f"model config {path}: {err.problem}") from err
     if not isinstance(document, dict):
@@ -235,7 +230,7 @@ def _pretrained_weights(name: str, tag: str) -> tuple[str, PretrainedConfig]:
     try:
         return open_clip_pretrained.download_pretrained(tag_cfg), tag_cfg
     except Exception as err:  # hub/urllib raise many kinds
-        raise ModelLoadError(f"model {name}/{tag}: download failed ({_first_line(err)}); "
+        raise ModelLoadError(f"model {name}/{tag}: download failed ({first_line(err)}); "
                              f"{HOW_TO_PASS_WEIGHTS}") from err
 
 
@@ -265,7 +260,7 @@ def _load_checkpoint(model: ClipModel, path: Path, label: str) -> None:
             open_clip.load_checkpoint(model, str(path), strict=True)
     except Exception as err:  # torch/safetensors raise many kinds
         raise ModelLoadError(f"model checkpoint {path} does not fit {label} "
-                             f"({_first_line(err)})") from err
+                             f"({first_line(err)})") from err
 
 
 def _load_local_dir(spec: ModelSpec, folder: Path, device: torch.device,
@@ -290,7 +285,7 @@ def _load_local_dir(spec: ModelSpec, folder: Path, device: torch.device,
     except ModelLoadError:
         raise
     except Exception as err:  # open_clip raises many kinds
-        raise ModelLoadError(f"model folder {folder}: {_first_line(err)}") from err
+        raise ModelLoadError(f"model folder {folder}: {first_line(err)}") from err
     _load_checkpoint(model, checkpoint, f"the model config in {folder}")
     return LoadedModel(model, tokenizer, int(json_number(model_cfg["embed_dim"])))
 
@@ -311,7 +306,7 @@ def _load_config_file(spec: ModelSpec, path: Path, device: torch.device,
                             random_init=checkpoint is None, load_weights=False)
             tokenizer = open_clip.get_tokenizer(reference)
         except Exception as err:  # open_clip raises many kinds
-            raise ModelLoadError(f"model config {path}: {_first_line(err)}") from err
+            raise ModelLoadError(f"model config {path}: {first_line(err)}") from err
     if checkpoint is not None:
         _load_checkpoint(model, checkpoint, f"the model config {path}")
     return LoadedModel(model, tokenizer, int(json_number(model_cfg["embed_dim"])))
@@ -348,7 +343,7 @@ def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> Loaded
                         random_init=checkpoint is None, pretrained=None, **options)
         tokenizer = open_clip.get_tokenizer(name)
     except Exception as err:  # open_clip raises many kinds
-        raise ModelLoadError(f"model '{name}': {_first_line(err)}") from err
+        raise ModelLoadError(f"model '{name}': {first_line(err)}") from err
     if checkpoint is not None:
         _load_checkpoint(model, checkpoint, f"architecture {name}")
     return LoadedModel(model, tokenizer, int(model_cfg["embed_dim"]), checkpoint)

@@ -90,15 +90,9 @@ def file_sha256(path: Path) -> str:
 
 @dataclass(frozen=True)
 class ModelSpec:
-    """How to obtain a CLIP model.
-
-    One of three forms:
-      * an open_clip name and pretrained tag (the default, ``ViT-B-32`` / ``openai``; the
-        weights come from open_clip's cache or a download);
-      * ``checkpoint``: a local weights file for the named architecture;
-      * ``config``: a local model-config JSON (tiny and self-trained models), or an
-        open_clip ``local-dir`` folder holding ``open_clip_config.json`` and the weights.
-        With a JSON config and no checkpoint the model is randomly initialised.
+    """How to obtain a CLIP model: an open_clip name and pretrained tag (the default), a local
+    ``checkpoint``, or a local ``config`` (where each form's weights come from:
+    :mod:`~clip_state_recognition.core.model_loading`).
 
     Attributes:
         name: open_clip model name; ignored when ``config`` is given.

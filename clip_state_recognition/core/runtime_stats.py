@@ -62,12 +62,8 @@ class SequenceGaps:
     Fed the publication sequence numbers that the middleware reports with each taken message
     (``publication_sequence_number`` in rclpy's message info; Fast DDS and Cyclone DDS report
     them). The numbers count one publisher's messages, so the gaps mean something only while
-    the topic has one publisher; call :meth:`reset` otherwise.
-
-    Where the missing messages went is for :meth:`RuntimeStats.record_received` to say: a
-    consumer that found a message waiting missed the others because it was busy (a short
-    history keeps only the newest); one that had to wait for the message missed the others
-    in transport, since whichever of them had arrived would have been waiting for it.
+    the topic has one publisher; call :meth:`reset` otherwise. Where the missing messages
+    went, :meth:`RuntimeStats.record_received` says.
     """
 
     UNSUPPORTED = 2**64 - 1
@@ -224,8 +220,9 @@ class RuntimeStats:
             skipped: Messages the publisher sent since the previous one taken (its sequence
                 gap, :meth:`SequenceGaps.skipped`).
             waited: The consumer found nothing waiting and waited for this message: it was
-                idle, so the skipped ones were lost in transport. Otherwise (a message was
-                waiting for it) they were replaced while it was busy.
+                idle, so the skipped ones were lost in transport (whichever of them had
+                arrived would have been waiting). Otherwise (a message was waiting for it)
+                they were replaced while it was busy.
         """
         with self._lock:
             self._received += 1 + skipped

@@ -17,9 +17,9 @@ these helpers before its content is trusted:
 * :func:`load_npz`: the arrays of an ``.npz`` archive, refused before decompression when
   it holds too many members or declares more bytes than the limit (a zip bomb), and
   when a member is not an array (nothing is unpickled);
-* :func:`shorten` and :func:`one_line`: a value (a parser's message) for an error
-  message, cut to a few dozen characters with its length said, so a refusal stays one
-  short line.
+* :func:`shorten`, :func:`one_line` and :func:`first_line`: a value (a parser's message,
+  an exception) for an error message, cut short with its length said, so a refusal stays
+  one short line.
 
 A refusal is a :class:`~clip_state_recognition.errors.DocumentError` (one line, no file
 name); each reader re-raises it as its own error naming the file.
@@ -49,6 +49,7 @@ __all__ = [
     "MAX_DOCUMENT_BYTES",
     "MAX_NODES",
     "clip_text",
+    "first_line",
     "json_number",
     "load_json",
     "load_npz",
@@ -127,6 +128,12 @@ def one_line(text: str, limit: int = PROBLEM_CHARS) -> str:
     """``text`` on one line (whitespace runs made one space), cut to ``limit`` characters."""
     line = " ".join(text.split())
     return line if len(line) <= limit else f"{line[:limit]}... ({len(line)} characters)"
+
+
+def first_line(error: BaseException) -> str:
+    """The first line of ``error``'s message (else its type's name), at most 300 characters."""
+    text = str(error).strip() or type(error).__name__
+    return text.splitlines()[0][:300]
 
 
 def read_text(path: str | os.PathLike[str], *, max_bytes: int = MAX_DOCUMENT_BYTES) -> str:

@@ -1,10 +1,8 @@
 """The prompt -> text-embedding cache behind every embedder's ``embed_texts``.
 
-:class:`TextEmbeddingCache` keeps one L2-normalised ``float32`` row per prompt and hands only
-the prompts it has not seen (each once, in first-seen order) to its ``encode`` function, so
-building many recognizers that share prompts encodes each prompt once. ``ClipEmbedder``
-(torch), ``TritonEncoder`` (a server or a local text embedder) and ``BundleEmbedder`` (rows
-stored at export; new prompts refused) each hold one.
+``ClipEmbedder`` (torch), ``TritonEncoder`` (a server or a local text embedder) and
+``BundleEmbedder`` (rows stored at export; new prompts refused) each hold one, so building
+many recognizers that share prompts encodes each prompt once.
 """
 
 from __future__ import annotations
@@ -56,7 +54,8 @@ class TextEmbeddingCache:
         return self._prompts_encoded
 
     def embed(self, prompts: Sequence[str]) -> NDArray[np.float32]:
-        """The embeddings of ``prompts``, encoding those not cached yet.
+        """The embeddings of ``prompts``, encoding those not cached yet (each once, in
+        first-seen order).
 
         Returns:
             ``(N, D)`` ``float32``, one row per prompt, in the order given.

@@ -35,7 +35,7 @@ from clip_state_recognition.core.model_spec import (
     DEFAULT_PRETRAINED,
     ModelSpec,
 )
-from clip_state_recognition.core.bank import StabilityConfig
+from clip_state_recognition.core.bank import INHERIT_FRAMES, INHERIT_HYSTERESIS, StabilityConfig
 from clip_state_recognition.serving.triton_protocol import DEFAULT_TRITON_MODEL
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.usecases.cameras import CameraTopic, parse_camera_topics
@@ -55,10 +55,6 @@ DEFAULT_IMAGE_TOPIC = "image"
 """The node's relative input topic; remap it (``-r image:=/head_camera/rgb/image_raw``)."""
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = SELECTABLE_PRECISIONS
-INHERIT_HYSTERESIS = -1.0
-"""``stability.<name>.hysteresis`` value meaning "use the node's ``hysteresis``"."""
-INHERIT_FRAMES = 0
-"""``stability.<name>.consecutive_frames`` value meaning "use ``consecutive_frames``"."""
 STABILITY_KEYS: tuple[tuple[str, float | int, tuple[float, float] | tuple[int, int]], ...] = (
     ("hysteresis", INHERIT_HYSTERESIS, (-1.0, 1.0)),
     ("consecutive_frames", INHERIT_FRAMES, (0, 1000)),

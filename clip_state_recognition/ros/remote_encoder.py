@@ -3,15 +3,11 @@
 :class:`RemoteEncoder` is what the pipeline embeds frames with when a server encodes them: its
 :meth:`~RemoteEncoder.embed_images` answers like a local encoder's, or raises
 :class:`~clip_state_recognition.errors.EncoderUnavailableError` while the server does not
-answer or its retry gate (:class:`~clip_state_recognition.core.encoder_retry.RetryGate`,
-exponential backoff) is closed; the inference thread then drops those frames as it would any
-frames the encoder cannot take (nothing queues). Until the server first answers,
+answer or its retry gate (:class:`~clip_state_recognition.serving.encoder_retry.RetryGate`,
+whose module gives the contract) is closed; the inference thread then drops those frames as
+it would any frames the encoder cannot take (nothing queues). Until the server first answers,
 :meth:`~RemoteEncoder.connect` (called by the recognition slot on the inference thread) tries
 it whenever the gate allows, and loads the recognizers for the model it serves.
-
-A server down is a warning, retried with backoff; an unusable server (no encoder, or a model no
-recognizer was made for) is an error, not retried. ``/diagnostics`` turns to ERROR once no
-frame was recognised for ``stale_input_s``; the same client recovers by itself.
 """
 
 from __future__ import annotations

@@ -61,9 +61,6 @@ FAILURE = TransitionCallbackReturn.FAILURE
 class StateRecognizerNode(LifecycleNode):
     """Subscribes a camera, publishes every recognizer's state (see the module docstring).
 
-    A managed node: constructed unconfigured (parameters, services and diagnostics only);
-    :meth:`start` (``autostart``) or the lifecycle services configure and activate it.
-
     Raises:
         ClipStateError: at construction, when a parameter value is not allowed.
     """

@@ -9,8 +9,8 @@ The root is, in order: the ``cache_dir`` option (``--cache-dir``), the environme
   fp32 first and last layers for AVX2-only ones),
 * ``openvino_fp32/image.xml`` + ``image.bin`` (the OpenVINO IR) and
   ``openvino_compiled_<precision>/`` (OpenVINO's compiled-model cache, one folder per
-  precision: OpenVINO 2026.4 reused a blob compiled at another precision hint from a shared
-  folder, and its outputs were NaN),
+  precision: from a shared folder OpenVINO can reuse a blob compiled at another precision
+  hint, whose outputs are NaN),
 * ``identity.json`` (the model identity it was exported from, and each export's seconds).
 
 Files are written under a temporary name and renamed, so a crash mid-export never leaves a

@@ -360,18 +360,15 @@ class BundleEmbedder(LocalEncoder):
             manifest, self._folder / MANIFEST)
         self._texts = TextEmbeddingCache(encode_missing or self._refuse_new_prompts,
                                          embedding_dim=self._identity.embedding_dim,
-                                         rows=self._load_texts())
+                                         rows=text_embeddings(
+                                             self._folder / TEXT_EMBEDDINGS,
+                                             self._identity.embedding_dim))
 
     def _load_encoder(self, backend: str, precision: str, image_file: Path) -> ImageEncoder:
         if backend == "onnxruntime":
             return OnnxRuntimeImageEncoder(image_file, threads=self._threads)
         return OpenVinoImageEncoder(image_file, precision=precision, threads=self._threads,
                                     blob_cache=None)
-
-    def _load_texts(self) -> dict[str, NDArray[np.float32]]:
-        path = self._folder / TEXT_EMBEDDINGS
-        return text_embeddings(path, self.embedding_dim)
-
 
     @property
     def identity(self) -> str:

@@ -32,15 +32,10 @@ import torch
 from clip_state_recognition.core.encoders import INPUT_NAME, OUTPUT_NAME
 from clip_state_recognition.core.encoders.cpu_features import CpuFeatures, cpu_features
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache
-from clip_state_recognition.core.safe_documents import JsonValue
+from clip_state_recognition.core.safe_documents import JsonValue, first_line
 from clip_state_recognition.errors import ModelLoadError
 
 ONNX_OPSET = 17
-
-
-def _first_line(error: BaseException) -> str:
-    text = str(error).strip() or type(error).__name__
-    return text.splitlines()[0][:300]
 
 
 def torchscript_onnx_export(module: torch.nn.Module, example: torch.Tensor, target: Path, *,
@@ -88,7 +83,7 @@ def export_image_tower(visual: torch.nn.Module, image_size: tuple[int, int],
                                                   OUTPUT_NAME: {0: "batch"}})
     except Exception as err:  # the exporter raises many kinds
         raise ModelLoadError(f"ONNX export of the image tower to {target} failed "
-                             f"({_first_line(err)}); use --backend torch") from err
+                             f"({first_line(err)}); use --backend torch") from err
 
 
 @dataclass(frozen=True)
@@ -160,7 +155,7 @@ def quantize_int8(source: Path, target: Path, scheme: Int8Scheme | None = None) 
                          reduce_range=scheme.reduce_range,
                          nodes_to_exclude=end_weight_layers(source) if scheme.fp32_ends else [])
     except Exception as err:  # the quantiser raises many kinds
-        raise ModelLoadError(f"int8 quantisation of {source} failed ({_first_line(err)}); "
+        raise ModelLoadError(f"int8 quantisation of {source} failed ({first_line(err)}); "
                              f"use --precision fp32") from err
     finally:
         root_logger.setLevel(previous)

@@ -171,10 +171,9 @@ def candidates_for(backend: str, precision: str, *, judged: bool = True
                    ) -> list[tuple[str, str]]:
     """The (backend, precision) pairs a request names, in the order they are tried.
 
-    ``auto`` precision keeps only what this CPU runs natively (bf16 needs AMX or AVX-512
-    BF16; int8 runs everywhere with the CPU's scheme), and reduced precisions only when
-    recognizers judge the parity check (``judged``): an embedding cosine alone does not
-    tell whether decisions flip. torch is listed at fp32 only.
+    ``auto`` precision keeps only what this CPU runs natively (see the module), and reduced
+    precisions only when recognizers judge the parity check (``judged``): an embedding cosine
+    alone does not tell whether decisions flip. torch is listed at fp32 only.
     """
     names = [backend] if backend != "auto" else [
         "torch", *(name for name in EXPORTED_BACKENDS if backend_installed(name))]
@@ -273,17 +272,13 @@ def select_image_encoder(*, model: ClipModel, spec: ModelSpec, reference: ImageE
     timed = len(pairs) > 1
     passed: list[tuple[float, ImageEncoder, CandidateReport]] = []
     reports: list[CandidateReport] = []
-    for name, option in pairs:
-        if name == "torch":
-            ms = _median_ms(reference, pixels[:1]) if timed else None
-            report = CandidateReport("torch", "fp32", ms_per_frame=ms)
-            passed.append((ms or 0.0, reference, report))
-        else:
-            encoder, report = trial.run(name, option)
-            if encoder is not None:
-                ms = _median_ms(encoder, pixels[:1]) if timed else None
-                report = CandidateReport(name, option, report.parity, ms_per_frame=ms)
-                passed.append((ms or 0.0, encoder, report))
+    for name, option in pairs:  # torch is a candidate at fp32 only, with no parity to check
+        candidate, report = ((reference, CandidateReport(name, option)) if name == "torch"
+                             else trial.run(name, option))
+        if candidate is not None:
+            ms = _median_ms(candidate, pixels[:1]) if timed else None
+            report = CandidateReport(name, option, report.parity, ms_per_frame=ms)
+            passed.append((ms or 0.0, candidate, report))
         reports.append(report)
     if passed:
         _, encoder, best = min(passed, key=lambda item: item[0])
