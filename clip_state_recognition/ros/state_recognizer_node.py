@@ -20,12 +20,11 @@ would; :mod:`~clip_state_recognition.ros.node_main` runs it as a process.
 A frame's path, for one camera (``image_topic``) or several (``image_topics``) alike: the
 inference thread (:class:`~clip_state_recognition.ros.recognition.InferenceLoop`) takes the
 newest image of every camera from :mod:`~clip_state_recognition.ros.frame_source` whenever it
-is free (every frame while it keeps up, else the newest; the topic's type and reliability
-followed; ``max_rate_hz`` applied per camera); :mod:`~clip_state_recognition.usecases.scoring`
-decodes them, embeds them in one pass, scores every recognizer with one matrix product and
-applies each camera's stability filters; :mod:`~clip_state_recognition.ros.state_publishers`
-publishes ``/state/<name>`` (several cameras: ``/state/<camera>/<name>``) and ``~/states``. The
-executor serves services, parameters and timers only;
+is free; :mod:`~clip_state_recognition.usecases.scoring` decodes them, embeds them in one pass,
+scores every recognizer with one matrix product and applies each camera's stability filters;
+:mod:`~clip_state_recognition.ros.state_publishers` publishes ``/state/<name>`` (several
+cameras: ``/state/<camera>/<name>``) and ``~/states``. The executor serves services,
+parameters and timers only;
 :mod:`~clip_state_recognition.ros.diagnostics` builds ``/diagnostics``. The encoder
 (``backend``, local or ``triton``) is chosen by
 :mod:`~clip_state_recognition.usecases.encoder_setup`; a Triton server that is down is retried

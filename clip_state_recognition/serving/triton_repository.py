@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from clip_state_recognition.core.embedders import EncoderIdentity
-from clip_state_recognition.core.encoders.onnx_export import torchscript_onnx_export
+from clip_state_recognition.core.encoders.onnx_export import ONNX_OPSET, torchscript_onnx_export
 from clip_state_recognition.serving.triton_protocol import (DEFAULT_TRITON_MODEL, EMBEDDING_OUTPUT,
                                                           IMAGE_INPUT, identity_parameters,
                                                           image_model_name)
@@ -32,7 +32,6 @@ from clip_state_recognition.errors import ModelLoadError
 if TYPE_CHECKING:
     from clip_state_recognition.core.embedding import ClipEmbedder
 
-ONNX_OPSET = 17
 ONNX_FILE = "model.onnx"
 CONFIG_FILE = "config.pbtxt"
 
@@ -94,9 +93,6 @@ instance_group [ {{ count: 1 kind: {options.instance_kind} }} ]
 
 def export_image_tower(embedder: ClipEmbedder, path: Path) -> None:
     """Export ``embedder``'s image tower, with normalisation, to ONNX at ``path``.
-
-    Uses the TorchScript exporter (``dynamo=False``; torch warns it is legacy): the
-    ``torch.export`` one needs ``onnxscript``, which this project does not install.
 
     Raises:
         ModelLoadError: torch could not export the model.

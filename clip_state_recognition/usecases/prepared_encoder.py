@@ -1,16 +1,16 @@
 """An exported image encoder prepared by a child process, so that the node carries no torch.
 
 The node's exported backends (``onnxruntime``, ``openvino``, ``auto``) need torch only to
-export the image tower, to check it against torch fp32 and to encode the prompts. A node
-that did that itself kept torch, the text tower and the reference tower in memory for its
-whole life. Instead, :func:`prepare_encoder` runs ``python -m
-clip_state_recognition.cli.prepare_encoder`` once: the child loads the model, chooses the
-encoder exactly as an in-process :class:`~clip_state_recognition.core.embedding.ClipEmbedder`
-would (candidates, parity judged by the recognizers' decisions, fallback), and writes a
-bundle (:mod:`~clip_state_recognition.core.encoders.exported`) of the chosen tower and the
+export the image tower, to check it against torch fp32 and to encode the prompts; done in the
+node, torch, the text tower and the reference tower would stay in its memory. So
+:func:`prepare_encoder` runs ``python -m clip_state_recognition.cli.prepare_encoder`` once:
+the child loads the model, chooses the encoder exactly as an in-process
+:class:`~clip_state_recognition.core.embedding.ClipEmbedder` would (candidates, parity judged
+by the recognizers' decisions, fallback), and writes a bundle
+(:mod:`~clip_state_recognition.core.encoders.exported`) of the chosen tower and the
 recognizers' prompt embeddings, with :data:`CHOICE_FILE` saying what was chosen and why,
-under ``<encoder cache>/prepared/<key>``. The key covers the model, the request, the CPU and
-the recognizer files' bytes, so a later start with the same inputs starts no child at all.
+under ``<encoder cache>/prepared/<key>`` (:func:`prepared_folder`), so a later start with the
+same inputs starts no child at all.
 
 The node then runs a torch-free
 :class:`~clip_state_recognition.core.encoders.exported.BundleEmbedder` on it. A prompt the
