@@ -29,9 +29,9 @@ OUTPUT_NAME = "features"
 BACKENDS = ("auto", "torch", "onnxruntime", "openvino")
 """Backend names accepted by ``--backend`` (``auto``: the fastest one that passes parity)."""
 DEFAULT_BACKEND = "auto"
-"""The node's and the CLI's default: the node benchmark (``doc/PERFORMANCE.md``, "Node per
-encoder backend") measured ONNX Runtime and OpenVINO fp32 at exact parity with torch fp32 and
-1.3-1.4x its frames per second, so the fastest one that passes parity is taken."""
+"""The node's and the CLI's default: ONNX Runtime and OpenVINO fp32 match torch fp32 and run
+faster (``doc/PERFORMANCE.md``, "Node per encoder backend"), so the fastest that passes parity
+is taken."""
 PRECISIONS = ("auto", "fp32", "fp16", "bf16", "int8")
 """Accepted ``precision`` values (``auto``: the fastest this CPU runs natively at parity)."""
 DEFAULT_PRECISION = "auto"
@@ -45,8 +45,8 @@ BACKEND_PRECISIONS: dict[str, tuple[str, ...]] = {
 }
 """Precisions each backend runs (torch fp16 needs CUDA; OpenVINO bf16 needs a bf16 CPU).
 
-OpenVINO has no int8 here: it ran the dynamically quantised ONNX graph at 0.6-0.7x torch fp32
-(``make bench``, quick run); a real OpenVINO int8 path needs NNCF weight compression."""
+OpenVINO has no int8 here: it runs the dynamically quantised ONNX graph slower than torch fp32;
+a real OpenVINO int8 path needs NNCF weight compression."""
 
 
 class ImageEncoder(Protocol):
