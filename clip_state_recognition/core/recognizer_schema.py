@@ -33,6 +33,7 @@ __all__ = [
     "Recognizer",
     "check_version",
     "name_problem",
+    "slug",
 ]
 
 SCHEMA_VERSION = 2
@@ -62,12 +63,13 @@ def _check_name(value: object, name: str) -> str:
         raise FieldInvalid(
             name, f"{shorten(text)} is not a valid recognizer name: use lower-case letters, "
             "digits and single underscores, starting with a letter (it becomes the topic "
-            f"/state/<name>), e.g. '{_suggest_name(text[:60])}'")
+            f"/state/<name>), e.g. '{slug(text[:60])}'")
     return text
 
 
-def _suggest_name(text: str) -> str:
-    cleaned = re.sub(r"_+", "_", re.sub(r"[^a-z0-9]+", "_", text.lower())).strip("_")
+def slug(text: str) -> str:
+    """``text`` as a recognizer-name token: lower case, runs of other characters -> ``_``."""
+    cleaned = re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_")
     if not cleaned or not cleaned[0].isalpha():
         cleaned = f"state_{cleaned}".rstrip("_")
     return cleaned

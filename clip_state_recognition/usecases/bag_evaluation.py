@@ -12,8 +12,7 @@ Labels (:mod:`~clip_state_recognition.bags.labels`) are looked up at each frame'
 (receive) time; frames where a state is out of view are not scored for that state's accuracy.
 Recognizers with a view gate are scored on their view as well
 (:func:`~clip_state_recognition.usecases.view_scoring.score_views`, the demo's scoring of the
-live node's output): the gate's accuracy, changes in and out of view, frames to the right
-value after coming into view.
+live node's output).
 """
 
 from __future__ import annotations

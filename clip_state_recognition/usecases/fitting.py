@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.recognizer_file import Provenance, Recognizer, save_recognizer
+from clip_state_recognition.core.recognizer_schema import slug
 from clip_state_recognition.errors import OptimizationError
 from clip_state_recognition.offline.optimizer.methods import DEFAULT_METHOD, METHODS, fit_method
 from clip_state_recognition.offline.optimizer.paper import GAConfig
@@ -69,14 +70,6 @@ class FittingOutcome:
     def results(self) -> tuple[MethodResult, ...]:
         """Every method's result, in order (for the report)."""
         return tuple(item.result for item in self.fitted)
-
-
-def slug(text: str) -> str:
-    """``text`` as a recognizer-name token: lower case, runs of other characters -> ``_``."""
-    cleaned = re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_")
-    if not cleaned or not cleaned[0].isalpha():
-        cleaned = f"state_{cleaned}".rstrip("_")
-    return cleaned
 
 
 def recognizer_name(task: str, method_name: str, *, default: bool) -> str:
