@@ -34,8 +34,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from clip_state_recognition.core.safe_documents import (JsonValue, load_json, one_line,
-                                                        read_text, shorten)
+from clip_state_recognition.core.safe_documents import (JsonValue, first_line, load_json,
+                                                        one_line, read_text, shorten)
 from clip_state_recognition.errors import DocumentError, ModelLoadError
 
 FINGERPRINT_SCHEME = b"clip_state_recognition weights fingerprint v1\n"
@@ -222,8 +222,8 @@ def read_state_dict(path: Path) -> Mapping[str, object]:
         try:
             checkpoint = dict(torch.jit.load(str(path), map_location="cpu").state_dict())
         except Exception:  # not TorchScript either: report the first error
-            first = (str(err).strip().splitlines() or [type(err).__name__])[0][:300]
-            raise ModelLoadError(f"model weights {path}: cannot read them ({first})") from err
+            raise ModelLoadError(f"model weights {path}: cannot read them "
+                                 f"({first_line(err)})") from err
         for key in ("input_resolution", "context_length", "vocab_size"):
             checkpoint.pop(key, None)
     if isinstance(checkpoint, Mapping) and isinstance(checkpoint.get("state_dict"), Mapping):
