@@ -15,10 +15,8 @@ model configuration (the server announces it,
 three the same surface from it.
 
 :func:`model_identity` is the string encoder exports are cached under (and a bundle records),
-:func:`cache_key` the folder name made from it. Today the identity is the weights
-fingerprint or the checkpoint's SHA-256 for local weights, ``name/tag`` for a named pretrained
-model, and for random init the architecture name plus, for a model-config file, that file's
-SHA-256 (two configs with the same file name must not share an export).
+:func:`cache_key` the folder name made from it; a random-init model-config file counts with its
+SHA-256, so two configs with the same file name never share an export.
 """
 
 from __future__ import annotations
@@ -169,6 +167,30 @@ class IdentifiedEncoder:
         """How frames are resized, cropped and normalised for the model (``TritonEncoder``
         resizes and crops here; the server normalises)."""
         return self._identity.preprocess
+
+
+class LocalEncoder(IdentifiedEncoder):
+    """An :class:`IdentifiedEncoder` whose image tower runs in this process (``ClipEmbedder``,
+    ``BundleEmbedder``): it also reports its backend, precision and threads."""
+
+    _backend: str
+    _precision: str
+    _threads: int
+
+    @property
+    def backend(self) -> str:
+        """The image encoder's backend (``torch`` after a fallback; ``auto`` resolved)."""
+        return self._backend
+
+    @property
+    def precision(self) -> str:
+        """The precision the image encoder runs at (``fp32`` after a fallback)."""
+        return self._precision
+
+    @property
+    def threads(self) -> int:
+        """The threads the encoder runs with."""
+        return self._threads
 
 
 def model_identity(spec: ModelSpec) -> str:
