@@ -10,8 +10,9 @@ of two kinds: a *moving* scene (a different rendered room every message) and a *
 Measured per node and scene: CPU-seconds per second of stream (every thread of its
 process), frames published per second, and the share of frames the node reports reused
 (``frames_reused`` in ``/diagnostics``). A fourth process only takes the same frames and
-drops them (serialized bytes, reliable, history depth 2, as the node takes them): its CPU is
-the floor that transport and rclpy put under any node at that frame size and rate.
+drops them, taken as the node's inference thread takes them (serialized bytes from a
+wait set, reliable, history depth 2): its CPU is the floor that transport and rclpy put under
+the node at that frame size and rate.
 """
 
 from __future__ import annotations

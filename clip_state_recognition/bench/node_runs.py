@@ -129,8 +129,8 @@ def start_recognizer_node(arguments: Sequence[str], log: Path, *,
 
 def start_bare_subscriber(topic: str, log: Path) -> subprocess.Popen[bytes]:
     """A process that only takes ``topic``'s images as the node takes them (serialized bytes,
-    reliable, history depth 2) and drops them: the floor of transport and rclpy under any
-    node's cost per frame."""
+    reliable, history depth 2, :func:`take_and_drop`) and drops them: the floor of transport
+    and rclpy under the node's cost per frame."""
     code = ("from clip_state_recognition.bench.node_runs import take_and_drop; "
             f"take_and_drop({topic!r})")
     env = {**os.environ}
@@ -230,17 +230,21 @@ class NodeFleet:
 
 
 def take_and_drop(topic: str) -> None:
-    """Subscribe ``topic``, drop every image, until terminated (:func:`start_bare_subscriber`)."""
+    """Take ``topic``'s images as the node's inference thread does (serialized, from its
+    :class:`~clip_state_recognition.ros.frame_source.PulledSubscription`), drop every one,
+    until terminated (:func:`start_bare_subscriber`)."""
     import rclpy
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.qos import ReliabilityPolicy
     from sensor_msgs.msg import Image
+
+    from clip_state_recognition.ros.frame_source import PulledSubscription, image_qos
 
     rclpy.init()
     node = rclpy.create_node("bench_bare_subscriber")
-    node.create_subscription(Image, topic, lambda message: None,
-                             QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE),
-                             raw=True)
-    rclpy.spin(node)
+    subscription = PulledSubscription(node, Image, topic, image_qos(ReliabilityPolicy.RELIABLE),
+                                      serialized=True)
+    while rclpy.ok():  # rclpy shuts the context down on SIGTERM
+        subscription.take(1.0)
 
 
 def wait_until_subscribed(publishers: Sequence[Any],
