@@ -11,8 +11,8 @@ Measured per node and scene: CPU-seconds per second of stream (every thread of i
 process), frames published per second, and the share of frames the node reports reused
 (``frames_reused`` in ``/diagnostics``). A fourth process only takes the same frames and
 drops them, taken as the node's inference thread takes them (serialized bytes from a
-wait set, reliable, history depth 2): its CPU is the floor that transport and rclpy put under
-the node at that frame size and rate.
+wait set, reliable, history depth 2, the last frame held until the next): its CPU is the
+floor that transport and rclpy put under the node at that frame size and rate.
 """
 
 from __future__ import annotations

@@ -231,8 +231,14 @@ class NodeFleet:
 
 def take_and_drop(topic: str) -> None:
     """Take ``topic``'s images as the node's inference thread does (serialized, from its
-    :class:`~clip_state_recognition.ros.frame_source.PulledSubscription`), drop every one,
-    until terminated (:func:`start_bare_subscriber`)."""
+    :class:`~clip_state_recognition.ros.frame_source.PulledSubscription`, the last one held
+    until the next is taken), use none, until terminated (:func:`start_bare_subscriber`).
+
+    Holding the last frame matters: a process that frees each frame before taking the next
+    had glibc give the 6 MB buffers of 1920x1080 frames back to the kernel every time, and
+    took about 2.5 times the CPU (0.26 against 0.10 CPU-s per s at 30 Hz, mostly system
+    time; measured 2026-12-22 on the AVX2 EPYC).
+    """
     import rclpy
     from rclpy.qos import ReliabilityPolicy
     from sensor_msgs.msg import Image
@@ -243,8 +249,10 @@ def take_and_drop(topic: str) -> None:
     node = rclpy.create_node("bench_bare_subscriber")
     subscription = PulledSubscription(node, Image, topic, image_qos(ReliabilityPolicy.RELIABLE),
                                       serialized=True)
+    taken = None
     while rclpy.ok():  # rclpy shuts the context down on SIGTERM
-        subscription.take(1.0)
+        # Like the node, hold the last frame until the next one is taken.
+        taken = subscription.take(1.0) or taken
 
 
 def wait_until_subscribed(publishers: Sequence[Any],
