@@ -230,7 +230,8 @@ def _reading(configurations: list[Variant], measured: dict[tuple[str, Any], _Mea
         index = index_of[DEFAULTS]
         lines.append(
             f"With its defaults (`backend` and `precision` `auto`: the fastest candidate this "
-            f"CPU runs natively whose decisions hold) the node ran {running[index]}: "
+            f"CPU runs natively whose decisions hold, a reduced precision only at 1.1x the "
+            f"fastest fp32 one) the node ran {running[index]}: "
             + " and ".join(f"{rows[(DEFAULTS, size)].fps_ratio:.2f}x the torch fp32 node's "
                            f"frames/s at {_size_label(size)}" for size in SIZES)
             + f", in {resident[index]:.0f} MB ({resident[index] / torch_mb:.2f}x the torch "
