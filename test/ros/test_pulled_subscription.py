@@ -50,9 +50,13 @@ def test_a_busy_taker_gets_only_the_newest_message_and_can_count_the_rest(ros_he
         ros_helper.node.destroy_publisher(publisher)
 
 
+ROS_STRING = st.characters(codec="utf-8", exclude_characters="\0")
+"""What a ROS string can hold: UTF-8 text (no lone surrogates, which rclpy cannot encode)
+without NUL."""
+
+
 @settings(max_examples=60, deadline=None)
-@given(frame_id=st.text(st.characters(exclude_characters="\0"), max_size=40),
-       encoding=st.text(st.characters(exclude_characters="\0"), max_size=12),
+@given(frame_id=st.text(ROS_STRING, max_size=40), encoding=st.text(ROS_STRING, max_size=12),
        sizes=st.tuples(*[st.integers(0, 2**32 - 1)] * 3), big_endian=st.integers(0, 255),
        stamp=st.tuples(st.integers(-2**31, 2**31 - 1), st.integers(0, 2**32 - 1)),
        data=st.binary(max_size=70))
