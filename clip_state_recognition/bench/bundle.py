@@ -1,9 +1,5 @@
-"""Benchmark section ``bundle``: the torch-free encoder bundle's size and memory.
-
-Measures ViT-B-32 (random weights) exported as a bundle (``clip-state export --bundle``):
-the export time, the files' size, and the peak resident memory of a process that loads the
-embedder and embeds eight 640x480 frames, for torch and for the bundle on each runtime
-(each in a fresh interpreter, so no other library is loaded).
+"""Benchmark section ``bundle``: the torch-free encoder bundle's export time, size and the
+peak memory of a fresh interpreter embedding with it (or with torch) on each runtime.
 """
 
 from __future__ import annotations
@@ -42,12 +38,14 @@ MEMORY_SCRIPT = textwrap.dedent("""
 """)
 
 
-def _peak_mb(kind: str, where: Path, backend: str, precision: str) -> tuple[int, bool]:
+def _memory_row(kind: str, where: Path, backend: str, precision: str) -> str:
     result = subprocess.run([sys.executable, "-c", MEMORY_SCRIPT, kind, str(where), backend,
                              precision], capture_output=True, text=True, check=True,
                             cwd=REPO_ROOT, timeout=600)
     peak, torch_loaded = result.stdout.split()
-    return int(peak), torch_loaded == "True"
+    label = "ClipEmbedder" if kind == "torch" else "BundleEmbedder"
+    return (f"| {label} | {backend} {precision} | {int(peak)} | "
+            f"{'yes' if torch_loaded == 'True' else 'no'} |")
 
 
 def run(*, quick: bool) -> str:
@@ -71,12 +69,7 @@ def run(*, quick: bool) -> str:
             configs += [("bundle", root / "bundle", "openvino", "fp32")]
             if cpu_supports_bf16():
                 configs += [("bundle", root / "bundle", "openvino", "bf16")]
-        rows = []
-        for kind, where, backend, precision in configs:
-            peak, torch_loaded = _peak_mb(kind, where, backend, precision)
-            label = "ClipEmbedder" if kind == "torch" else "BundleEmbedder"
-            rows.append(f"| {label} | {backend} {precision} | {peak} | "
-                        f"{'yes' if torch_loaded else 'no'} |")
+        rows = [_memory_row(*config) for config in configs]
     sizes = ", ".join(f"`{name}` {size / 1e6:.1f} MB" for name, size in sorted(files.items()))
     lines = [
         "## Torch-free encoder bundle",

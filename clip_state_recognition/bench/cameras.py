@@ -1,8 +1,5 @@
-"""Benchmark section ``cameras``: N cameras in one node (``image_topics``) vs N nodes.
-
-For each N of :data:`CAMERA_COUNTS`, one node listing the N topics and N single-camera
-``state_recognizer`` nodes are started from this source tree and fed from this process, one
-set-up after the other; the section's printed notes say what is measured and how.
+"""Benchmark section ``cameras``: N cameras in one node (``image_topics``) vs N nodes, for
+each N of :data:`CAMERA_COUNTS`, one set-up after the other.
 """
 
 from __future__ import annotations
@@ -20,7 +17,8 @@ from typing import Any
 from clip_state_recognition.bench.embedding import photo_like_frame
 from clip_state_recognition.bench.node_runs import (cpu_seconds, image_message,
                                                     measure_in_work_folder, model_arguments,
-                                                    resident_mb, start_recognizer_node, stop_nodes,
+                                                    publish_paced, resident_mb,
+                                                    start_recognizer_node, stop_nodes,
                                                     write_recognizers)
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.ros.spinning_node import SpinningNode
@@ -39,10 +37,6 @@ class SetupResult:
     per_camera_fps: tuple[float, ...]
     cpu_ms_per_frame: float
     resident_mb: float
-
-    @property
-    def total_fps(self) -> float:
-        return sum(self.per_camera_fps)
 
 
 class _Publishers(SpinningNode):
@@ -86,18 +80,6 @@ def _start(arguments: list[str], log: Path) -> subprocess.Popen[bytes]:
         arguments, log, environment={"OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")})
 
 
-def _stream(side: _Publishers, message: Any, seconds: float) -> None:
-    period = 1.0 / CAMERA_RATE_HZ
-    begin = time.perf_counter()
-    ticks = 0
-    while time.perf_counter() - begin < seconds:
-        message.header.stamp.sec, message.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
-        for publisher in side.publishers:
-            publisher.publish(message)
-        ticks += 1
-        time.sleep(max(0.0, begin + ticks * period - time.perf_counter()))
-
-
 def _measure(*, cameras: int, one_node: bool, spec: ModelSpec, recognizers: list[Path],
              work: Path, seconds: float) -> SetupResult:
     side = _Publishers(cameras)
@@ -123,11 +105,12 @@ def _measure(*, cameras: int, one_node: bool, spec: ModelSpec, recognizers: list
             if time.monotonic() > deadline or any(p.poll() is not None for p in processes):
                 raise RuntimeError(f"the nodes did not subscribe; see the logs in {work}")
             time.sleep(0.1)
-        message = image_message(photo_like_frame(*SIZE))
-        _stream(side, message, 4.0)
+        stream = partial(publish_paced, side.publishers, [image_message(photo_like_frame(*SIZE))],
+                         rate_hz=CAMERA_RATE_HZ)
+        stream(seconds=4.0)
         time.sleep(1.0)
         before, cpu_before = side.snapshot(), sum(cpu_seconds(p.pid) for p in processes)
-        _stream(side, message, seconds)
+        stream(seconds=seconds)
         time.sleep(1.0)
         after, cpu_after = side.snapshot(), sum(cpu_seconds(p.pid) for p in processes)
         resident = sum(resident_mb(p.pid) for p in processes)
@@ -171,22 +154,19 @@ def _run(work: Path, *, quick: bool) -> str:
     for model_label, spec in models:
         recognizers = write_recognizers(work / spec.name.replace("/", "_"), spec, 3)
         results: list[SetupResult] = []
-        for cameras in CAMERA_COUNTS:
-            for one_node in (True, False):
-                if cameras == 1 and not one_node:
-                    continue
-                print(f"bench cameras: {model_label}, {cameras} camera(s), "
-                      f"{'one node' if one_node else 'one node each'}", file=sys.stderr,
-                      flush=True)
-                results.append(_measure(cameras=cameras, one_node=one_node, spec=spec,
-                                        recognizers=recognizers, work=work, seconds=seconds))
+        for cameras, one_node in [(count, one) for count in CAMERA_COUNTS
+                                  for one in (True, False) if count > 1 or one]:
+            print(f"bench cameras: {model_label}, {cameras} camera(s), "
+                  f"{'one node' if one_node else 'one node each'}", file=sys.stderr, flush=True)
+            results.append(_measure(cameras=cameras, one_node=one_node, spec=spec,
+                                    recognizers=recognizers, work=work, seconds=seconds))
         lines += [f"{model_label}, 3 recognizers:", "",
                   "| cameras | set-up | frames/s per camera | total frames/s | "
                   "CPU ms/frame | RSS MB |",
                   "|---|---|---|---|---|---|"]
         lines += [f"| {result.cameras} | {result.label} | "
                   + " / ".join(f"{fps:.2f}" for fps in result.per_camera_fps)
-                  + f" | {result.total_fps:.2f} | {result.cpu_ms_per_frame:.1f} | "
+                  + f" | {sum(result.per_camera_fps):.2f} | {result.cpu_ms_per_frame:.1f} | "
                   f"{result.resident_mb:.0f} |" for result in results]
         lines.append("")
         for cameras in CAMERA_COUNTS[1:]:

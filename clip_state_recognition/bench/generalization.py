@@ -1,26 +1,19 @@
 """Generalisation benchmark: R_eval of every method over many tasks and seeds.
 
-Run as ``python -m clip_state_recognition.bench.generalization`` (about five minutes on
-one core; ``--paper-check 2`` adds about two); it writes ``doc/RESULTS_GENERALIZATION.md`` and
-``doc/results/generalization.json``.
+``python -m clip_state_recognition.bench.generalization`` writes
+``doc/RESULTS_GENERALIZATION.md`` and ``doc/results/generalization.json``. Task families:
 
-Task families:
-
-- the synthetic families of :mod:`clip_state_recognition.fixture.synthetic` (per-image offset,
-  visibility nuisance, contradicting prompts, noise, domain shift, outliers, wrong labels,
-  all mixed, all mixed with 80 images), ``--seeds`` tasks each;
-- the fixture families: the paper's twelve tasks rendered by
-  :mod:`clip_state_recognition.fixture` and embedded by the shipped fixture CLIP, with the
-  task's own prompt spec; D_opt from the training domain (10 images per state and scene
-  family), D_eval from the shifted domain (30 per state and family), fresh scene seeds per
-  benchmark seed (``--fixture-seeds``). Skipped, and said so, if the fixture model or
-  renderer cannot be loaded.
+- the synthetic families of :mod:`clip_state_recognition.fixture.synthetic`, ``--seeds`` each;
+- the fixture families: the paper's twelve tasks rendered by :mod:`clip_state_recognition.fixture`
+  and embedded by the fixture CLIP, with the task's own prompt spec; D_opt from the training
+  domain (10 images per state and scene family), D_eval from the shifted domain (30 per state
+  and family), fresh scene seeds per benchmark seed (``--fixture-seeds``). Skipped, and said so,
+  if the fixture model or renderer cannot be loaded.
 
 Every method is fitted on D_opt only; R_eval is measured on D_eval with the D_opt threshold.
-OPT-1/2/3 are the paper's GA run by :meth:`FastConfig.replica` (the same algorithm as paper
-mode on NumPy arrays, with another random stream); ``--paper-check K`` also runs real paper
-mode (DEAP) on K seeds per synthetic family and reports both, to show that the stand-in is
-fair.
+OPT-1/2/3 are the paper's GA run by :meth:`FastConfig.replica` (paper mode's algorithm on NumPy
+arrays, another random stream); ``--paper-check K`` also runs real paper mode (DEAP) on K seeds
+per synthetic family, to show that the stand-in is fair.
 """
 
 from __future__ import annotations
@@ -30,7 +23,9 @@ import json
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -54,11 +49,7 @@ FIXTURE_EVAL_PER_STATE = 30
 
 
 def _replica(kind: method.FitnessKind) -> generalize.FitFunction:
-    def fit(a, labels, polarity, *, seed=0):
-        return generalize.fit_fast(a, labels, polarity, seed=seed, kind=kind,
-                                   config=FastConfig.replica())
-
-    return fit
+    return partial(generalize.fit_fast, kind=kind, config=FastConfig.replica())
 
 
 METHOD_FITS: dict[str, generalize.FitFunction] = {
@@ -83,26 +74,32 @@ def synthetic_tasks(seeds: int) -> Iterator[tuple[str, int, SimilaritySet]]:
             yield name, seed, synthetic.make_task(name, seed)
 
 
-def fixture_tasks(seeds: int) -> tuple[Iterator[tuple[str, int, SimilaritySet]], str]:
-    """The fixture families, or no tasks and the reason they are missing.
+def _fixture_embedder() -> Any:
+    """The fixture CLIP, torch on one thread."""
+    import torch
 
-    Returns:
-        An iterator of ``(family, seed, task)`` (family ``fixture/<task>``) and a note for
-        the report.
-    """
+    from clip_state_recognition.core.embedding import ClipEmbedder
+    from clip_state_recognition.core.model_spec import ModelSpec
+
+    torch.set_num_threads(1)
+    return ClipEmbedder(ModelSpec.fixture(), device="cpu")
+
+
+def _accuracy(a: NDArray[np.float64], labels: NDArray[np.int64], fitted: Any) -> float:
+    """Accuracy of ``fitted``'s weights and threshold on ``(a, labels)``."""
+    return method.accuracy(method.scores(a, fitted.weights), labels, fitted.threshold)
+
+
+def fixture_tasks(seeds: int) -> tuple[Iterator[tuple[str, int, SimilaritySet]], str]:
+    """The fixture families' ``(family, seed, task)`` (or none), and a note for the report."""
     if seeds <= 0:
         return iter(()), "fixture families not run (--fixture-seeds 0)"
     try:
-        import torch
-
-        from clip_state_recognition.core.embedding import ClipEmbedder
         from clip_state_recognition.fixture.datasets import EVAL_SPLIT, OPT_SPLIT, TASKS
         from clip_state_recognition.fixture.families import render_scene
-        from clip_state_recognition.core.model_spec import ModelSpec
         from clip_state_recognition.offline.prompts import prompts_from_file
 
-        torch.set_num_threads(1)
-        embedder = ClipEmbedder(ModelSpec.fixture(), device="cpu")
+        embedder = _fixture_embedder()
     except Exception as error:  # any failure means "not available", reported
         return iter(()), f"fixture families skipped: {type(error).__name__}: {error}"
     specs = REPO_ROOT / "recognizers" / "prompt_specs"
@@ -161,13 +158,9 @@ def run_methods(tasks: Iterator[tuple[str, int, SimilaritySet]], methods: Sequen
             started = time.perf_counter()
             fitted = METHOD_FITS[name](task.a_opt, task.y_opt, task.polarity, seed=seed)
             seconds = time.perf_counter() - started
-            records.append(Record(
-                family=family, seed=seed, method=name,
-                r_opt=method.accuracy(method.scores(task.a_opt, fitted.weights), task.y_opt,
-                                      fitted.threshold),
-                r_eval=method.accuracy(method.scores(a_eval, fitted.weights), y_eval,
-                                       fitted.threshold),
-                seconds=seconds))
+            records.append(Record(family=family, seed=seed, method=name,
+                                  r_opt=_accuracy(task.a_opt, task.y_opt, fitted),
+                                  r_eval=_accuracy(a_eval, y_eval, fitted), seconds=seconds))
         if progress is not None and seed == 0:
             progress(family)
     return records
@@ -190,30 +183,23 @@ def paper_check(families: Sequence[str], seeds: int) -> list[dict]:
                 "paper_fitness": method.fitness(task.a_opt, task.y_opt, paper.weights, "E2"),
                 "replica_fitness": method.fitness(task.a_opt, task.y_opt, replica.weights,
                                                   "E2"),
-                "paper_r_eval": method.accuracy(method.scores(a_eval, paper.weights),
-                                                y_eval, paper.threshold),
-                "replica_r_eval": method.accuracy(method.scores(a_eval, replica.weights),
-                                                  y_eval, replica.threshold),
+                "paper_r_eval": _accuracy(a_eval, y_eval, paper),
+                "replica_r_eval": _accuracy(a_eval, y_eval, replica),
                 "paper_seconds": paper.seconds})
     return rows
 
 
 def patrol_check(methods: Sequence[str]) -> tuple[dict[str, dict[str, dict]], str]:
-    """Every method fitted on lap 1 of the demo patrol, scored on lap 2 (per state).
+    """Every method fitted on lap 1 of the demo patrol, scored on lap 2, and a note.
 
     Returns:
         Method -> state -> ``{"frames", "accuracy", "filtered_accuracy"}`` (empty when
         the fixture model or the bag cannot be loaded) and a note for the report.
     """
     try:
-        import torch
-
-        from clip_state_recognition.core.embedding import ClipEmbedder
-        from clip_state_recognition.core.model_spec import ModelSpec
         from clip_state_recognition.fixture import patrol_fit
 
-        torch.set_num_threads(1)
-        tasks = patrol_fit.load_lap_tasks(ClipEmbedder(ModelSpec.fixture(), device="cpu"))
+        tasks = patrol_fit.load_lap_tasks(_fixture_embedder())
     except Exception as error:  # any failure means "not available", reported
         return {}, f"patrol check skipped: {type(error).__name__}: {error}"
 
@@ -268,10 +254,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     fixture, note = fixture_tasks(fixture_seeds)
     records += run_methods(fixture, methods, progress=say)
     checks = paper_check(list(synthetic.FAMILIES), args.paper_check) if args.paper_check else []
-    families, table = summarise(records, methods)
-    spread = spreads(records, methods)
     patrol, patrol_note = patrol_check(methods) if args.patrol else ({}, "patrol check not run")
-    default = choose_default(spread, methods, patrol=patrol)
     notes = [f"synthetic families: {seeds} seeds each, 20 D_opt images (80 for mixed-80), "
              "200 D_eval images", note,
              "OPT-1/2/3: the paper's GA (300 x 300, same operators) as its NumPy replica "
@@ -279,10 +262,8 @@ def main(argv: Sequence[str] | None = None) -> int:
              "doc/PERFORMANCE.md)", patrol_note]
     seconds = time.perf_counter() - started
     notes.append(f"run time {seconds / 60:.1f} min")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(markdown(families, table, methods, notes=notes, checks=checks,
-                                 seconds=seconds, default=default, spread=spread,
-                                 patrol=patrol))
+    default = _write_report(args.out, records, methods, notes=notes, checks=checks,
+                            seconds=seconds, patrol=patrol)
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({
         "methods": methods, "reference": REFERENCE, "default": default, "notes": notes,
@@ -293,18 +274,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def _write_report(out: Path, records: list[Record], methods: Sequence[str], *,
+                  notes: Sequence[str], checks: Sequence[dict], seconds: float,
+                  patrol: dict[str, dict[str, dict]]) -> str | None:
+    """Write the Markdown report of ``records`` to ``out``; the default method it picks."""
+    families, table = summarise(records, methods)
+    spread = spreads(records, methods)
+    default = choose_default(spread, methods, patrol=patrol)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(markdown(families, table, methods, notes=notes, checks=checks,
+                            seconds=seconds, default=default, spread=spread, patrol=patrol))
+    return default
+
+
 def rewrite_report(source: Path, out: Path) -> int:
     """Write the Markdown report again from a JSON file of an earlier run."""
     saved = json.loads(source.read_text())
-    records = [Record(**record) for record in saved["records"]]
-    methods = saved["methods"]
-    families, table = summarise(records, methods)
-    spread = spreads(records, methods)
-    patrol = saved.get("patrol") or {}
-    default = choose_default(spread, methods, patrol=patrol)
-    out.write_text(markdown(families, table, methods, notes=saved["notes"],
-                            checks=saved["paper_check"], seconds=saved.get("seconds", 0.0),
-                            default=default, spread=spread, patrol=patrol))
+    default = _write_report(out, [Record(**record) for record in saved["records"]],
+                            saved["methods"], notes=saved["notes"], checks=saved["paper_check"],
+                            seconds=saved.get("seconds", 0.0), patrol=saved.get("patrol") or {})
     print(f"generalization: wrote {out} from {source}; default {default}", file=sys.stderr)
     return 0
 

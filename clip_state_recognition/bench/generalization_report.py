@@ -1,6 +1,4 @@
-"""The generalisation benchmark's report: the Markdown of ``doc/RESULTS_GENERALIZATION.md``
-and the one-paragraph summary.
-"""
+"""The generalisation benchmark's report: ``doc/RESULTS_GENERALIZATION.md``'s Markdown."""
 
 from __future__ import annotations
 

@@ -1,6 +1,5 @@
 """Statistics of the generalisation benchmark: per-family cells with bootstrap intervals,
-the verdict against OPT-2, worst-family spreads and the choice of the default method.
-"""
+the verdict against OPT-2, worst-family spreads and the choice of the default method."""
 
 from __future__ import annotations
 
@@ -8,9 +7,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-
-
-
 
 REFERENCE = "OPT-2"
 """The paper's method every other one is compared with."""
@@ -96,15 +92,9 @@ methods and the method still be the default."""
 
 @dataclass(frozen=True)
 class Spread:
-    """How one method's R_eval (percent) spreads over the benchmark.
-
-    Attributes:
-        mean: Mean over families of the family's mean over seeds.
-        worst: The lowest family mean (the worst task).
-        worst_family: That family.
-        p10: 10th percentile of R_eval over every task and seed.
-        lowest: The lowest R_eval of a single task and seed.
-    """
+    """How one method's R_eval (percent) spreads: the mean over families (each the mean over
+    its seeds), the worst family mean and that family, the 10th percentile and the lowest over
+    every task and seed."""
 
     mean: float
     worst: float
@@ -130,9 +120,8 @@ def spreads(records: Sequence[Record], methods: Sequence[str]) -> dict[str, Spre
 
 
 def patrol_passes(patrol: dict[str, dict[str, dict]] | None, name: str) -> bool | None:
-    """Whether ``name`` fitted on lap 1 of the demo patrol reaches
-    :data:`~clip_state_recognition.fixture.patrol_fit.GOAL` on every state of lap 2 (per
-    frame); ``None`` when the patrol check did not run for it."""
+    """Whether ``name`` fitted on lap 1 of the demo patrol reaches ``patrol_fit.GOAL`` on every
+    state of lap 2 (per frame); ``None`` when the patrol check did not run for it."""
     if not patrol or name not in patrol:
         return None
     from clip_state_recognition.fixture.patrol_fit import GOAL
@@ -142,13 +131,9 @@ def patrol_passes(patrol: dict[str, dict[str, dict]] | None, name: str) -> bool 
 
 def choose_default(spread: dict[str, Spread], candidates: Sequence[str], *,
                    patrol: dict[str, dict[str, dict]] | None = None) -> str | None:
-    """The method ``clip-state optimize`` should use by default, or ``None``.
-
-    The rule: a method is eligible when its worst family is within
-    :data:`WORST_CASE_MARGIN` points of the best worst family among ``candidates``; of the
-    eligible ones, the best mean over families wins, unless it fails the patrol check
-    (:func:`patrol_passes` is false), in which case the next best mean is tried.
-    """
+    """The method ``clip-state optimize`` should use by default, or ``None``: of those whose
+    worst family is within :data:`WORST_CASE_MARGIN` points of the best worst family, the best
+    mean over families that does not fail the patrol check (:func:`patrol_passes`)."""
     if not candidates:
         return None
     best_worst = max(spread[name].worst for name in candidates)

@@ -1,15 +1,10 @@
-"""Benchmark: fast mode's E2 linear-programme step, HiGHS against the hand-written simplex.
-
-Fast mode's LP step (:func:`~clip_state_recognition.offline.optimizer.lp_step._lp_candidates`)
-with :func:`scipy.optimize.linprog` (HiGHS) and with the baseline :func:`tableau_simplex_max`:
-the step alone and the whole E2 run, as the section's printed notes describe. Run it as
-``python -m clip_state_recognition.bench lp_step`` (``--quick``: T = 20, N = 8, 64).
+"""Benchmark section ``lp_step``: fast mode's E2 linear-programme step, HiGHS
+(:func:`scipy.optimize.linprog`) against the hand-written baseline :func:`tableau_simplex_max`.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from unittest import mock
 
 import numpy as np
@@ -66,23 +61,6 @@ def tableau_simplex_max(
     return solution[:columns]
 
 
-@dataclass(frozen=True)
-class StepComparison:
-    """Both solvers on one problem: the LP step alone and the whole E2 run."""
-
-    images: int
-    prompts: int
-    start_fitness: float
-    simplex_step_fitness: float
-    highs_step_fitness: float
-    simplex_step_seconds: float
-    highs_step_seconds: float
-    simplex_run_fitness: float
-    highs_run_fitness: float
-    simplex_run_seconds: float
-    highs_run_seconds: float
-
-
 def _best_after_step(
     starts: NDArray[np.float64], sims: NDArray[np.float64], labels: NDArray[np.int64],
     solve: lp_step.LinearProgramSolver,
@@ -96,8 +74,9 @@ def _best_after_step(
     return float(best), seconds
 
 
-def compare(images: int, prompts: int) -> StepComparison:
-    """Run the LP step and the E2 fast-mode run with both solvers on one problem."""
+def compare(images: int, prompts: int) -> tuple[str, bool, bool]:
+    """Both solvers on one problem, the LP step alone and the whole E2 run: the table row, and
+    whether HiGHS is at least as fit as the simplex in the step and in the run."""
     task = synthetic.make_task(TASK_FAMILY, TASK_SEED, n_prompts=prompts, n_opt=images)
     sims = np.asarray(task.a_opt, dtype=np.float64)
     labels = method.as_labels(task.y_opt)
@@ -111,21 +90,21 @@ def compare(images: int, prompts: int) -> StepComparison:
     with mock.patch.object(lp_step, "linprog_max", tableau_simplex_max):
         simplex_run = fast.optimize_fast(sims, labels, kind="E2", seed=RUN_SEED)
     highs_run = fast.optimize_fast(sims, labels, kind="E2", seed=RUN_SEED)
-    return StepComparison(
-        images=images, prompts=prompts, start_fitness=float(start_fitness),
-        simplex_step_fitness=simplex_step, highs_step_fitness=highs_step,
-        simplex_step_seconds=simplex_step_s, highs_step_seconds=highs_step_s,
-        simplex_run_fitness=simplex_run.fitness, highs_run_fitness=highs_run.fitness,
-        simplex_run_seconds=simplex_run.seconds, highs_run_seconds=highs_run.seconds)
+    row = (f"| {images} | {prompts} | {start_fitness:.4f} | {simplex_step:.4f} | "
+           f"{highs_step:.4f} | {simplex_step_s:.4f} | {highs_step_s:.4f} | "
+           f"{simplex_run.fitness:.4f} | {highs_run.fitness:.4f} | "
+           f"{simplex_run.seconds:.3f} | {highs_run.seconds:.3f} |")
+    return (row, highs_step >= simplex_step - 1e-9,
+            highs_run.fitness >= simplex_run.fitness - 1e-9)
 
 
 def run(*, quick: bool) -> str:
     """Measure every case and return the Markdown section."""
     cases = ([(20, 8), (20, 64)] if quick else
              [(t, n) for t in IMAGE_COUNTS for n in PROMPT_COUNTS])
-    rows = [compare(*case) for case in cases]
-    step_ok = sum(row.highs_step_fitness >= row.simplex_step_fitness - 1e-9 for row in rows)
-    run_ok = sum(row.highs_run_fitness >= row.simplex_run_fitness - 1e-9 for row in rows)
+    results = [compare(*case) for case in cases]
+    step_ok = sum(step for _, step, _ in results)
+    run_ok = sum(whole_run for _, _, whole_run in results)
     lines = [
         "## E2 linear-programme step: HiGHS vs the hand-written simplex",
         "",
@@ -140,17 +119,9 @@ def run(*, quick: bool) -> str:
         "| T | N | start E2 | step E2 simplex | step E2 HiGHS | step s simplex | "
         "step s HiGHS | run E2 simplex | run E2 HiGHS | run s simplex | run s HiGHS |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for row in rows:
-        lines.append(
-            f"| {row.images} | {row.prompts} | {row.start_fitness:.4f} | "
-            f"{row.simplex_step_fitness:.4f} | {row.highs_step_fitness:.4f} | "
-            f"{row.simplex_step_seconds:.4f} | {row.highs_step_seconds:.4f} | "
-            f"{row.simplex_run_fitness:.4f} | {row.highs_run_fitness:.4f} | "
-            f"{row.simplex_run_seconds:.3f} | {row.highs_run_seconds:.3f} |")
-    lines += [
+        *[row for row, _, _ in results],
         "",
-        f"HiGHS at least as fit as the simplex: LP step in {step_ok} of {len(rows)} cases, "
-        f"whole run in {run_ok} of {len(rows)}.",
+        f"HiGHS at least as fit as the simplex: LP step in {step_ok} of {len(results)} cases, "
+        f"whole run in {run_ok} of {len(results)}.",
     ]
     return "\n".join(lines)

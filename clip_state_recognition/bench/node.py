@@ -1,19 +1,16 @@
 """Benchmark section ``node``: the live node against the bare encoder, over real DDS.
 
-Starts ``state_recognizer`` as a subprocess (from this source tree) and publishes
-``sensor_msgs/Image`` frames to it from this process: throughput and CPU per frame against
-:meth:`ClipEmbedder.embed_image` alone, the marginal cost of 50 recognizers, latency, and
-resident memory over 5000 frames; the section's printed notes say how each is measured.
+Throughput and CPU per frame against :meth:`ClipEmbedder.embed_image` alone, the marginal cost
+of 50 recognizers, latency, and resident memory over 5000 frames.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import statistics
 import subprocess
-import threading
 import time
+from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -21,140 +18,78 @@ from typing import Any
 import numpy as np
 
 from clip_state_recognition.bench.embedding import photo_like_frame
-from clip_state_recognition.bench.node_runs import (cpu_seconds, image_message,
+from clip_state_recognition.bench.node_runs import (NodeFleet, image_message,
                                                     measure_in_work_folder, model_arguments,
                                                     resident_mb, start_recognizer_node, stop_nodes,
                                                     write_recognizers)
 from clip_state_recognition.core.model_spec import ModelSpec
-from clip_state_recognition.ros.spinning_node import SpinningNode
 
 INPUT_RATE_HZ = 30.0
 SIZES = ((480, 640), (1080, 1920))
-NODE = "/state_recognizer"
 
 
-class _Bench(SpinningNode):
-    """This process's rclpy side: a publisher, the node's outputs, a background executor."""
+def _wait(predicate: Callable[..., bool], timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return False
+
+
+class _Bench(NodeFleet):
+    """A :class:`NodeFleet` of one node, with its ``Bool`` output and its parameter service."""
 
     def __init__(self) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-        from sensor_msgs.msg import Image
-
-        super().__init__("bench_node_publisher")
-        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.publisher = self.node.create_publisher(Image, "/bench/image_raw", reliable)
-        self.lock = threading.Lock()
-        self.aggregates: list[tuple[float, int]] = []
+        super().__init__("bench_node_publisher", "bench", 1)
         self.bools: list[float] = []
-        self.diagnostics: list[Any] = []
-        self.node.create_subscription(DiagnosticArray, f"{NODE}/states", self._on_aggregate,
-                                      reliable)
-        self.node.create_subscription(DiagnosticArray, "/diagnostics",
-                                      self.diagnostics.append, reliable)
-        self._bool_subscription: Any = None
-
-    def _on_aggregate(self, message: Any) -> None:
-        with self.lock:
-            self.aggregates.append((time.perf_counter(), message.header.stamp.sec * 10**9
-                                    + message.header.stamp.nanosec))
 
     def watch_bool(self, topic: str) -> None:
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from std_msgs.msg import Bool
 
-        if self._bool_subscription is not None:
-            self.node.destroy_subscription(self._bool_subscription)
-        self.bools = []
-        self._bool_subscription = self.node.create_subscription(
-            Bool, topic, lambda message: self.bools.append(time.perf_counter()), self.latched)
+        latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.node.create_subscription(
+            Bool, topic, lambda message: self.bools.append(time.perf_counter()), latched)
 
-    def publish(self, message: Any, stamp_ns: int) -> float:
-        message.header.stamp.sec, message.header.stamp.nanosec = divmod(stamp_ns, 10**9)
+    def publish(self, message: Any) -> float:
+        """Publish ``message`` stamped now; the ``perf_counter`` it was sent at."""
+        message.header.stamp.sec, message.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
         sent = time.perf_counter()
-        self.publisher.publish(message)
+        self.publishers[0].publish(message)
         return sent
-
-    def wait(self, predicate: Any, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            time.sleep(0.005)
-        return False
 
     def set_recognizers(self, paths: list[Path]) -> None:
         from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
         from rcl_interfaces.srv import SetParameters
 
-        client = self.node.create_client(SetParameters, f"{NODE}/set_parameters")
+        client = self.node.create_client(SetParameters, "/bench_node_0/set_parameters")
         client.wait_for_service(timeout_sec=30)
         value = ParameterValue(type=ParameterType.PARAMETER_STRING_ARRAY,
                                string_array_value=[str(path) for path in paths])
         future = client.call_async(SetParameters.Request(
             parameters=[Parameter(name="recognizers", value=value)]))
-        if not self.wait(future.done, 600) or not future.result().results[0].successful:
+        if not _wait(future.done, 600) or not future.result().results[0].successful:
             raise RuntimeError("the node refused the recognizers parameter")
         self.node.destroy_client(client)
 
-    def last_input_diagnostics(self) -> dict[str, str]:
-        for array in reversed(list(self.diagnostics)):
-            for status in array.status:
-                if status.name.endswith(": input"):
-                    return {pair.key: pair.value for pair in status.values}
-        return {}
 
-
-def _start_node(spec: ModelSpec, recognizers: list[Path], log: Path
+def _start_node(bench: _Bench, spec: ModelSpec, recognizers: list[Path], log: Path
                 ) -> subprocess.Popen[bytes]:
     return start_recognizer_node(
-        [*model_arguments(spec, recognizers), "-p", "image_topic:=/bench/image_raw",
-         "-p", "backend:=torch"], log)
+        [*model_arguments(spec, recognizers), "-r", "__node:=bench_node_0",
+         "-p", f"image_topic:={bench.image_topic(0)}", "-p", "backend:=torch"], log)
 
 
 def _wait_ready(bench: _Bench, process: subprocess.Popen, log: Path, timeout: float) -> None:
-    if not bench.wait(lambda: bench.publisher.get_subscription_count() > 0
-                      or process.poll() is not None, timeout):
+    if not _wait(lambda: bench.publishers[0].get_subscription_count() > 0
+                 or process.poll() is not None, timeout):
         raise RuntimeError(f"the node did not subscribe within {timeout} s:\n"
                            f"{log.read_text(errors='replace')[-2000:]}")
     if process.poll() is not None:
         raise RuntimeError(f"the node exited ({process.returncode}):\n"
                            f"{log.read_text()[-2000:]}")
-
-
-@dataclasses.dataclass(frozen=True)
-class _Stream:
-    """What the node did while frames were streamed to it."""
-
-    processed_fps: float
-    processed: int
-    node_cpu_s: float
-
-    @property
-    def cpu_ms_per_frame(self) -> float:
-        return 1e3 * self.node_cpu_s / self.processed if self.processed else float("nan")
-
-
-def _stream(bench: _Bench, process: subprocess.Popen, message: Any, *, rate_hz: float,
-            seconds: float) -> _Stream:
-    """Publish at ``rate_hz`` for ``seconds``; what the node processed meanwhile."""
-    with bench.lock:
-        start_index = len(bench.aggregates)
-    cpu_before = cpu_seconds(process.pid)
-    period = 1.0 / rate_hz
-    begin = time.perf_counter()
-    count = 0
-    while time.perf_counter() - begin < seconds:
-        bench.publish(message, time.time_ns())
-        count += 1
-        time.sleep(max(0.0, begin + count * period - time.perf_counter()))
-    bench.wait(lambda: False, 1.0)
-    cpu = cpu_seconds(process.pid) - cpu_before
-    with bench.lock:
-        window = bench.aggregates[start_index:]
-    fps = (len(window) - 1) / (window[-1][0] - window[0][0]) if len(window) >= 2 else 0.0
-    return _Stream(processed_fps=fps, processed=len(window), node_cpu_s=cpu)
 
 
 def _encoder_fps(embedder: Any, rgb: np.ndarray, *, repeats: int
@@ -177,10 +112,10 @@ def _latency(bench: _Bench, message: Any, *, frames: int) -> list[float]:
     latencies = []
     for _ in range(frames):
         before = len(bench.bools)
-        sent = bench.publish(message, time.time_ns())
-        if bench.wait(lambda before=before: len(bench.bools) > before, 30):
+        sent = bench.publish(message)
+        if _wait(lambda before=before: len(bench.bools) > before, 30):
             latencies.append(bench.bools[before] - sent)
-        bench.wait(lambda: False, 0.05)
+        time.sleep(0.05)
     return latencies
 
 
@@ -188,23 +123,19 @@ def _memory(bench: _Bench, process: subprocess.Popen, message: Any, *, frames: i
             ) -> list[tuple[int, float]]:
     """(processed frames, RSS MB) samples while the node processes ``frames`` frames."""
     with bench.lock:
-        start_index = len(bench.aggregates)
+        start_index = len(bench.states[0])
     marks = sorted({frames // 10, frames // 2, frames})
     samples: list[tuple[int, float]] = []
     deadline = time.monotonic() + max(120.0, frames / 20)
     while time.monotonic() < deadline and marks:
-        bench.publish(message, time.time_ns())
+        bench.publish(message)
         time.sleep(0.008)
         with bench.lock:
-            processed = len(bench.aggregates) - start_index
+            processed = len(bench.states[0]) - start_index
         if processed >= marks[0]:
             samples.append((processed, resident_mb(process.pid)))
             marks.pop(0)
     return samples
-
-
-def _percentile(values: list[float], q: float) -> float:
-    return float(np.percentile(np.array(values), q)) if values else float("nan")
 
 
 def _throughput(bench: _Bench, process: subprocess.Popen, embedder: Any, *, seconds: float,
@@ -215,17 +146,17 @@ def _throughput(bench: _Bench, process: subprocess.Popen, embedder: Any, *, seco
     for height, width in SIZES:
         rgb = photo_like_frame(height, width)
         message = image_message(rgb)
-        _stream(bench, process, message, rate_hz=INPUT_RATE_HZ, seconds=2.0)
+        bench.stream(0, process.pid, message, rate_hz=INPUT_RATE_HZ, seconds=2.0)
         encoder_rates, encoder_cpu, node_rates, node_cpu, ratios = [], [], [], [], []
         for _ in range(rounds):
             rate, _, cpu = _encoder_fps(embedder, rgb, repeats=8)
-            stream = _stream(bench, process, message, rate_hz=INPUT_RATE_HZ,
-                             seconds=seconds / rounds)
+            fps, cpu_ms = bench.stream(0, process.pid, message, rate_hz=INPUT_RATE_HZ,
+                                       seconds=seconds / rounds)
             encoder_rates.append(rate)
             encoder_cpu.append(cpu * 1e3)
-            node_rates.append(stream.processed_fps)
-            node_cpu.append(stream.cpu_ms_per_frame)
-            ratios.append(stream.processed_fps / min(INPUT_RATE_HZ, rate))
+            node_rates.append(fps)
+            node_cpu.append(cpu_ms)
+            ratios.append(fps / min(INPUT_RATE_HZ, rate))
         if (height, width) == (480, 640):
             vga_encoder = statistics.median(encoder_rates)
         median_encoder_cpu = statistics.median(encoder_cpu)
@@ -245,15 +176,13 @@ def _marginal(bench: _Bench, process: subprocess.Popen, message: Any,
     for _ in range(rounds):
         for label, paths in sets.items():
             bench.set_recognizers(paths)
-            _stream(bench, process, message, rate_hz=rate_hz, seconds=1.5)
-            stream = _stream(bench, process, message, rate_hz=rate_hz,
-                             seconds=seconds / rounds)
-            bench.wait(lambda: False, 1.2)
-            diagnostics = bench.last_input_diagnostics()
-            measured[label].append((stream.processed_fps,
-                                    float(diagnostics.get("compute_median_ms", "nan")),
-                                    float(diagnostics.get("score_median_ms", "nan")),
-                                    stream.cpu_ms_per_frame))
+            bench.stream(0, process.pid, message, rate_hz=rate_hz, seconds=1.5)
+            fps, cpu_ms = bench.stream(0, process.pid, message, rate_hz=rate_hz,
+                                       seconds=seconds / rounds)
+            time.sleep(1.2)
+            diagnostics = bench.status_values(0, lambda name, _: name.endswith(": input"))
+            measured[label].append((fps, float(diagnostics.get("compute_median_ms", "nan")),
+                                    float(diagnostics.get("score_median_ms", "nan")), cpu_ms))
     return {label: tuple(statistics.median(column) for column in zip(*values))
             for label, values in measured.items()}
 
@@ -281,7 +210,7 @@ def _run(work: Path, *, quick: bool) -> str:
     bench = _Bench()
     try:
         log = work / "node_vit.log"
-        process = _start_node(spec, sets["1"], log)
+        process = _start_node(bench, spec, sets["1"], log)
         try:
             _wait_ready(bench, process, log, 300)
             rows, vga_encoder = _throughput(bench, process, embedder, seconds=seconds,
@@ -293,13 +222,13 @@ def _run(work: Path, *, quick: bool) -> str:
                                  seconds=seconds, rounds=rounds)
             bench.set_recognizers(sets["1"])
             bench.watch_bool(f"/state/{sets['1'][0].stem}")
-            bench.wait(lambda: len(bench.bools) > 0, 10)
+            _wait(lambda: len(bench.bools) > 0, 10)
             _, encoder_seconds, _ = _encoder_fps(embedder, vga_rgb, repeats=10)
             latencies = _latency(bench, vga, frames=10 if quick else 40)
         finally:
             vit_status = stop_nodes([process])[0]
         log = work / "node_tiny.log"
-        process = _start_node(tiny, write_recognizers(work / "tiny", tiny, 10), log)
+        process = _start_node(bench, tiny, write_recognizers(work / "tiny", tiny, 10), log)
         try:
             _wait_ready(bench, process, log, 300)
             memory = _memory(bench, process, vga, frames=1000 if quick else 5000)
@@ -309,6 +238,7 @@ def _run(work: Path, *, quick: bool) -> str:
         bench.close()
     one, fifty = marginal["1"], marginal["50"]
     median_ms = statistics.median(latencies) * 1e3 if latencies else float("nan")
+    p95_ms = float(np.percentile(latencies, 95)) * 1e3 if latencies else float("nan")
     load = os.getloadavg()[0]
     lines = [
         "## Node",
@@ -354,7 +284,7 @@ def _run(work: Path, *, quick: bool) -> str:
         "",
         f"Latency from `publish()` to `Bool` receipt, 640x480, one frame in flight, "
         f"{len(latencies)} frames: median {median_ms:.1f} ms, p95 "
-        f"{_percentile(latencies, 95) * 1e3:.1f} ms; the encoder alone takes "
+        f"{p95_ms:.1f} ms; the encoder alone takes "
         f"{encoder_seconds * 1e3:.1f} ms (median), so the node adds "
         f"{median_ms - encoder_seconds * 1e3:.1f} ms (transport, decode, scoring, "
         "publication).",

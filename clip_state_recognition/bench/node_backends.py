@@ -1,9 +1,6 @@
-"""Benchmark section ``node_backends``: the node on every image-encoder backend, side by side.
-
-One ``state_recognizer`` process per backend x precision available here (:func:`variants`),
-all started at once and fed in turn, reported as ratios to the torch fp32 node of the same
-run; the section's printed notes say what is measured and how. Exports go to a fresh cache
-unless ``CLIP_STATE_CACHE_DIR`` names one (start-up is not measured here).
+"""Benchmark section ``node_backends``: one node per image-encoder backend x precision
+(:func:`variants`), all at once, fed in turn, as ratios to the torch fp32 node. Exports go to a
+fresh cache unless ``CLIP_STATE_CACHE_DIR`` names one.
 """
 
 from __future__ import annotations
@@ -14,14 +11,12 @@ import time
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
-from typing import Any
 
 from clip_state_recognition.bench.embedding import photo_like_frame
 from clip_state_recognition.bench.node import INPUT_RATE_HZ, SIZES
-from clip_state_recognition.bench.node_runs import (NodeFleet, cpu_seconds, fleet_inputs,
-                                                    image_message, measure_in_work_folder,
-                                                    resident_mb, stop_nodes,
-                                                    wait_until_subscribed)
+from clip_state_recognition.bench.node_runs import (NodeFleet, fleet_inputs, image_message,
+                                                    measure_in_work_folder, resident_mb,
+                                                    stop_nodes, wait_until_subscribed)
 from clip_state_recognition.core.encoders import backend_installed
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.model_spec import ModelSpec
@@ -31,7 +26,7 @@ CAPPED_SHARE = 0.95
 DEFAULTS = "defaults"
 """The node with no encoder parameter: ``backend`` and ``precision`` ``auto``."""
 START_TIMEOUT_S = 900.0
-"""First start exports and checks the tower (a minute or two per backend here)."""
+"""A first start exports and checks the tower."""
 
 
 @dataclass(frozen=True)
@@ -43,19 +38,16 @@ class Variant:
 
     @property
     def reported(self) -> str:
-        """What the node says it runs in ``/diagnostics`` when it did not fall back
-        (``""``: whatever it chose, for the defaults)."""
+        """What the node reports running unless it fell back (``""``: any, for the defaults)."""
         return "" if self.label == DEFAULTS else self.label.replace("bundle ", "bundle:", 1)
 
 
-@dataclass
-class _Measured:
-    fps: list[float]
-    cpu_ms: list[float]
+Measured = dict[tuple[str, tuple[int, int]], list[tuple[float, float]]]
+"""Per node label and frame size, ``(frames/s, CPU ms per frame)`` of every round."""
 
 
 def variants(bundle: Path | None) -> list[Variant]:
-    """The backend x precision configurations available on this machine."""
+    """The node configurations available on this machine."""
     found = [Variant("torch fp32", ("backend:=torch", "precision:=fp32")),
              Variant(DEFAULTS, ())]
     if backend_installed("onnxruntime"):
@@ -71,21 +63,6 @@ def variants(bundle: Path | None) -> list[Variant]:
         found.append(Variant("bundle onnxruntime fp32", (f"encoder_bundle:={bundle}",
                                                           "precision:=fp32")))
     return found
-
-
-def _stream(bench: NodeFleet, index: int, pid: int, message: Any, *, seconds: float
-            ) -> tuple[float, float]:
-    """Publish to node ``index`` at the input rate; (processed fps, CPU ms per frame)."""
-    with bench.lock:
-        first = len(bench.states[index])
-    cpu_before = cpu_seconds(pid)
-    bench.publish_paced(index, [message], rate_hz=INPUT_RATE_HZ, seconds=seconds)
-    time.sleep(1.0)
-    cpu = cpu_seconds(pid) - cpu_before
-    with bench.lock:
-        window = bench.states[index][first:]
-    fps = (len(window) - 1) / (window[-1] - window[0]) if len(window) >= 2 else 0.0
-    return fps, (1e3 * cpu / len(window) if window else float("nan"))
 
 
 def _export_bundle(spec: ModelSpec, recognizer: Path, folder: Path, cache: Path) -> Path:
@@ -115,8 +92,7 @@ def _run(work: Path, *, quick: bool) -> str:
     processes = [bench.start_node(index, spec, recognizer, threads=threads, cache=cache,
                                   parameters=variant.parameters, log=work / f"node_{index}.log")
                  for index, variant in enumerate(configurations)]
-    measured = {(label.label, size): _Measured([], []) for label in configurations
-                for size in SIZES}
+    measured: Measured = {}
     resident: list[float] = []
     running: list[str] = []
     try:
@@ -127,14 +103,12 @@ def _run(work: Path, *, quick: bool) -> str:
         for height, width in SIZES:
             message = image_message(photo_like_frame(height, width))
             for index, process in enumerate(processes):
-                _stream(bench, index, process.pid, message, seconds=1.5)
+                bench.stream(index, process.pid, message, rate_hz=INPUT_RATE_HZ, seconds=1.5)
             for _ in range(rounds):
                 for index, process in enumerate(processes):
-                    fps, cpu_ms = _stream(bench, index, process.pid, message,
-                                          seconds=seconds / rounds)
-                    entry = measured[(configurations[index].label, (height, width))]
-                    entry.fps.append(fps)
-                    entry.cpu_ms.append(cpu_ms)
+                    measured.setdefault((configurations[index].label, (height, width)), []).append(
+                        bench.stream(index, process.pid, message, rate_hz=INPUT_RATE_HZ,
+                                     seconds=seconds / rounds))
         time.sleep(1.5)
         for index, process in enumerate(processes):
             resident.append(resident_mb(process.pid))
@@ -157,11 +131,9 @@ class _Row:
     cpu_ratio: float
 
 
-def _row(measured: dict[tuple[str, Any], _Measured], label: str, reference: str,
-         size: tuple[int, int]) -> _Row:
-    entry, base = measured[(label, size)], measured[(reference, size)]
-    fps, cpu = statistics.median(entry.fps), statistics.median(entry.cpu_ms)
-    base_fps, base_cpu = statistics.median(base.fps), statistics.median(base.cpu_ms)
+def _row(measured: Measured, label: str, reference: str, size: tuple[int, int]) -> _Row:
+    fps, cpu = (statistics.median(column) for column in zip(*measured[label, size]))
+    base_fps, base_cpu = (statistics.median(column) for column in zip(*measured[reference, size]))
     return _Row(fps=fps, fps_ratio=fps / base_fps if base_fps else float("nan"), cpu_ms=cpu,
                 cpu_ratio=cpu / base_cpu if base_cpu else float("nan"))
 
@@ -176,15 +148,13 @@ def _size_label(size: tuple[int, int]) -> str:
     return f"{size[1]}x{size[0]}"
 
 
-def _reading(configurations: list[Variant], measured: dict[tuple[str, Any], _Measured],
+def _reading(configurations: list[Variant], rows: dict[tuple[str, tuple[int, int]], _Row],
              resident: list[float], running: list[str]) -> list[str]:
     """How to read the table, with this run's figures."""
     reference = configurations[0].label
     index_of = {variant.label: index for index, variant in enumerate(configurations)}
     kept = [variant.label for index, variant in enumerate(configurations)
             if running[index] == variant.reported or not variant.reported]
-    rows = {(label, size): _row(measured, label, reference, size) for label in index_of
-            for size in SIZES}
     lines = []
     fallbacks = [f"{variant.label} (running {running[index]})"
                  for index, variant in enumerate(configurations)
@@ -252,10 +222,10 @@ def _reading(configurations: list[Variant], measured: dict[tuple[str, Any], _Mea
     return lines
 
 
-def _report(configurations: list[Variant], measured: dict[tuple[str, Any], _Measured],
-            resident: list[float], running: list[str], *, threads: int, seconds: float,
-            rounds: int) -> str:
-    reference = configurations[0].label
+def _report(configurations: list[Variant], measured: Measured, resident: list[float],
+            running: list[str], *, threads: int, seconds: float, rounds: int) -> str:
+    rows = {(variant.label, size): _row(measured, variant.label, configurations[0].label, size)
+            for variant in configurations for size in SIZES}
     lines = [
         "## Node per encoder backend",
         "",
@@ -276,10 +246,10 @@ def _report(configurations: list[Variant], measured: dict[tuple[str, Any], _Meas
     ]
     for index, variant in enumerate(configurations):
         for size in SIZES:
-            row = _row(measured, variant.label, reference, size)
+            row = rows[variant.label, size]
             lines.append(
                 f"| {variant.label} | {running[index]} | {_size_label(size)} | {row.fps:.2f} | "
                 f"{row.fps_ratio:.2f} | {row.cpu_ms:.1f} | {row.cpu_ratio:.2f} | "
                 f"{resident[index]:.0f} |")
-    reading = _reading(configurations, measured, resident, running)
+    reading = _reading(configurations, rows, resident, running)
     return "\n".join([*lines, "", "\n\n".join(reading)]) + "\n"

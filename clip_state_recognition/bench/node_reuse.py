@@ -27,8 +27,8 @@ import numpy as np
 from clip_state_recognition.bench.node import INPUT_RATE_HZ, SIZES
 from clip_state_recognition.bench.node_runs import (NodeFleet, cpu_seconds, fleet_inputs,
                                                     image_message, measure_in_work_folder,
-                                                    start_bare_subscriber, stop_nodes,
-                                                    wait_until_subscribed)
+                                                    publish_paced, start_bare_subscriber,
+                                                    stop_nodes, wait_until_subscribed)
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.fixture.families import FAMILIES, render_frame
 
@@ -68,7 +68,8 @@ def _stream(bench: NodeFleet, index: int, pid: int, messages: list[Any], *, seco
     with bench.lock:
         published_before = len(bench.states[index])
     cpu_before = cpu_seconds(pid)
-    elapsed = bench.publish_paced(index, messages, rate_hz=INPUT_RATE_HZ, seconds=seconds)
+    elapsed = publish_paced([bench.publishers[index]], messages, rate_hz=INPUT_RATE_HZ,
+                            seconds=seconds)
     cpu = cpu_seconds(pid) - cpu_before
     time.sleep(2.5)
     processed_after, reused_after = _counters(bench, index)

@@ -1,11 +1,8 @@
 """What the node benchmarks share: the nodes they start and this process's rclpy side.
 
-The ``node``, ``node_backends``, ``node_reuse`` and ``cameras`` sections start
-``state_recognizer`` processes from this source tree (``python -m``, this checkout first on
-``PYTHONPATH``) on a DDS domain of their own, limited to this host, with the package's
-``config/fastdds_large_shm.xml`` profile (whole frames through shared memory), and publish
-frames to them from a :class:`~clip_state_recognition.ros.spinning_node.SpinningNode`
-(:class:`NodeFleet` where they feed several nodes). Importing this module loads no ROS.
+The node sections start ``state_recognizer`` from this source tree on a DDS domain of their
+own, limited to this host, with ``config/fastdds_large_shm.xml`` (whole frames through shared
+memory). Importing this module loads no ROS.
 """
 
 from __future__ import annotations
@@ -37,35 +34,21 @@ STOP_TIMEOUT_S = 30.0
 
 
 def measure_in_work_folder(measure: Callable[[Path], str], *, prefix: str) -> str:
-    """Run ``measure`` on this host's own DDS domain in a temporary folder, removed after.
+    """Return ``measure(folder)`` for a temporary folder (removed after), on this host's DDS.
 
-    Args:
-        measure: Given the folder (recognizers, logs, exports go there), returns the section.
-        prefix: The folder name's prefix.
-    """
-    use_local_dds()
-    with tempfile.TemporaryDirectory(prefix=prefix) as folder:
-        return measure(Path(folder))
-
-
-def use_local_dds() -> None:
-    """Set this process's DDS environment (inherited by the nodes it starts), unless set.
-
-    A domain id of its own (from the process id), discovery on this host only, and the large
-    shared-memory Fast DDS profile.
+    The DDS environment, inherited by the nodes, is set unless already set: a domain id from
+    the process id, discovery on this host only, the large shared-memory profile.
     """
     os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 101))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     for variable in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
         os.environ.setdefault(variable, str(DDS_PROFILE))
+    with tempfile.TemporaryDirectory(prefix=prefix) as folder:
+        return measure(Path(folder))
 
 
 def write_recognizers(folder: Path, spec: ModelSpec, count: int) -> list[Path]:
-    """``count`` recognizers for ``spec`` made from the shipped prompt sets (renamed).
-
-    Raises:
-        RuntimeError: The shipped recognizers in ``recognizers/vit_b32`` do not load.
-    """
+    """``count`` recognizers for ``spec`` made from the shipped prompt sets (renamed)."""
     shipped, errors = load_recognizers([SHIPPED])
     if errors or not shipped:
         raise RuntimeError(f"cannot read the shipped recognizers in {SHIPPED}: {errors}; "
@@ -92,11 +75,8 @@ def fleet_inputs(work: Path) -> tuple[int, ModelSpec, Path, Path]:
 
 
 def model_arguments(spec: ModelSpec, recognizers: Sequence[Path]) -> list[str]:
-    """ROS arguments for a node on ``spec`` with ``recognizers`` and reliable image QoS.
-
-    Frame reuse is off (``reuse_threshold:=0.0``): the benchmarks publish one frame again and
-    again to measure the encoder, which reuse would skip.
-    """
+    """ROS arguments for a node on ``spec`` with ``recognizers`` and reliable image QoS, frame
+    reuse off (the benchmarks publish one frame again and again to measure the encoder)."""
     arguments = ["-p", "image_reliability:=reliable", "-p", "reuse_threshold:=0.0",
                  "-p", "recognizers:=[" + ",".join(f"'{p}'" for p in recognizers) + "]",
                  "-p", f"model_name:={spec.name}",
@@ -106,52 +86,53 @@ def model_arguments(spec: ModelSpec, recognizers: Sequence[Path]) -> list[str]:
     return arguments
 
 
-def start_recognizer_node(arguments: Sequence[str], log: Path, *,
-                          environment: Mapping[str, str] | None = None
-                          ) -> subprocess.Popen[bytes]:
-    """Start ``state_recognizer`` from this source tree with ROS ``arguments``.
-
-    Args:
-        arguments: What follows ``--ros-args`` (``-p name:=value``, ``-r ...``).
-        log: File that receives the node's stdout and stderr.
-        environment: Variables set for the node on top of this process's environment.
-
-    Returns:
-        The running process.
-    """
+def _start_logged(command: list[str], log: Path,
+                  environment: Mapping[str, str] | None = None) -> subprocess.Popen[bytes]:
+    """Start ``command`` with this checkout first on ``PYTHONPATH``, its output to ``log``."""
     env = {**os.environ, **(environment or {})}
     env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + [p for p in [env.get("PYTHONPATH")] if p])
     with open(log, "wb") as output:
-        return subprocess.Popen(
-            [sys.executable, "-m", "clip_state_recognition.ros.node_main",
-             "--ros-args", *arguments], env=env, stdout=output, stderr=subprocess.STDOUT)
+        return subprocess.Popen(command, env=env, stdout=output, stderr=subprocess.STDOUT)
+
+
+def start_recognizer_node(arguments: Sequence[str], log: Path, *,
+                          environment: Mapping[str, str] | None = None
+                          ) -> subprocess.Popen[bytes]:
+    """Start ``state_recognizer`` with ROS ``arguments`` (what follows ``--ros-args``) and
+    ``environment`` on top of this process's."""
+    return _start_logged([sys.executable, "-m", "clip_state_recognition.ros.node_main",
+                          "--ros-args", *arguments], log, environment)
 
 
 def start_bare_subscriber(topic: str, log: Path) -> subprocess.Popen[bytes]:
-    """A process that only takes ``topic``'s images as the node takes them (serialized bytes,
-    reliable, history depth 2, :func:`take_and_drop`) and drops them: the floor of transport
-    and rclpy under the node's cost per frame."""
+    """A process that takes ``topic``'s images as the node does and drops them
+    (:func:`take_and_drop`): the floor of transport and rclpy under the node's cost."""
     code = ("from clip_state_recognition.bench.node_runs import take_and_drop; "
             f"take_and_drop({topic!r})")
-    env = {**os.environ}
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + [p for p in [env.get("PYTHONPATH")] if p])
-    with open(log, "wb") as output:
-        return subprocess.Popen([sys.executable, "-c", code], env=env, stdout=output,
-                                stderr=subprocess.STDOUT)
+    return _start_logged([sys.executable, "-c", code], log)
+
+
+def publish_paced(publishers: Sequence[Any], messages: Sequence[Any], *, rate_hz: float,
+                  seconds: float) -> float:
+    """Publish ``messages`` in a cycle to every publisher at ``rate_hz`` for ``seconds``, each
+    stamped with the time it is sent; the seconds the stream took."""
+    period = 1.0 / rate_hz
+    begin = time.perf_counter()
+    count = 0
+    while time.perf_counter() - begin < seconds:
+        message = messages[count % len(messages)]
+        message.header.stamp.sec, message.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
+        for publisher in publishers:
+            publisher.publish(message)
+        count += 1
+        time.sleep(max(0.0, begin + count * period - time.perf_counter()))
+    return time.perf_counter() - begin
 
 
 class NodeFleet:
-    """This process's side of ``count`` nodes ``<prefix>_node_<i>``, all with reliable QoS: a
-    publisher to each one's ``/<prefix>_<i>/image_raw``, the arrival times of each one's
-    ``~/states`` messages (counted, not read) and every ``/diagnostics`` array.
-
-    Attributes:
-        node: The spinning rclpy node the publishers and subscriptions are on.
-        lock: Guards :attr:`states`.
-        publishers: One image publisher per node.
-        states: Per node, the ``time.perf_counter()`` of each ``~/states`` message.
-        diagnostics: Every ``DiagnosticArray`` received, oldest first.
-    """
+    """This process's side of ``count`` nodes ``<prefix>_node_<i>``, all reliable: a publisher
+    to each one's :meth:`image_topic`, in :attr:`states` the ``perf_counter`` arrival times of
+    each one's ``~/states`` messages, in :attr:`diagnostics` every ``/diagnostics`` array."""
 
     def __init__(self, name: str, prefix: str, count: int) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
@@ -186,8 +167,8 @@ class NodeFleet:
     def start_node(self, index: int, spec: ModelSpec, recognizer: Path, *, threads: int,
                    cache: Path, parameters: Sequence[str], log: Path
                    ) -> subprocess.Popen[bytes]:
-        """Start node ``index`` on CPU with ``recognizer``, ``threads``, the encoder cache
-        ``cache`` and the extra ``name:=value`` ``parameters``; its output goes to ``log``."""
+        """Start node ``index`` on CPU, with the encoder cache ``cache`` and the extra
+        ``name:=value`` ``parameters``."""
         arguments = [*model_arguments(spec, [recognizer]), "-r",
                      f"__node:={self.prefix}_node_{index}",
                      "-p", f"image_topic:={self.image_topic(index)}", "-p", f"threads:={threads}",
@@ -208,21 +189,20 @@ class NodeFleet:
                         return values
         return {}
 
-    def publish_paced(self, index: int, messages: Sequence[Any], *, rate_hz: float,
-                      seconds: float) -> float:
-        """Publish ``messages`` in a cycle to node ``index`` at ``rate_hz`` for ``seconds``,
-        each stamped with the time it is sent; the seconds the stream took."""
-        period = 1.0 / rate_hz
-        begin = time.perf_counter()
-        count = 0
-        while time.perf_counter() - begin < seconds:
-            message = messages[count % len(messages)]
-            message.header.stamp.sec, message.header.stamp.nanosec = divmod(time.time_ns(),
-                                                                            10**9)
-            self.publishers[index].publish(message)
-            count += 1
-            time.sleep(max(0.0, begin + count * period - time.perf_counter()))
-        return time.perf_counter() - begin
+    def stream(self, index: int, pid: int, message: Any, *, rate_hz: float, seconds: float
+               ) -> tuple[float, float]:
+        """Publish ``message`` to node ``index`` (process ``pid``) at ``rate_hz`` for
+        ``seconds``; its processed frames/s and CPU ms per frame meanwhile (and 1 s after)."""
+        with self.lock:
+            first = len(self.states[index])
+        cpu_before = cpu_seconds(pid)
+        publish_paced([self.publishers[index]], [message], rate_hz=rate_hz, seconds=seconds)
+        time.sleep(1.0)
+        cpu = cpu_seconds(pid) - cpu_before
+        with self.lock:
+            window = self.states[index][first:]
+        fps = (len(window) - 1) / (window[-1] - window[0]) if len(window) >= 2 else 0.0
+        return fps, (1e3 * cpu / len(window) if window else float("nan"))
 
     def close(self) -> None:
         """Destroy the node and shut its context down."""
@@ -230,14 +210,12 @@ class NodeFleet:
 
 
 def take_and_drop(topic: str) -> None:
-    """Take ``topic``'s images as the node's inference thread does (serialized, from its
-    :class:`~clip_state_recognition.ros.frame_source.PulledSubscription`, the last one held
-    until the next is taken), use none, until terminated (:func:`start_bare_subscriber`).
+    """Take ``topic``'s images as the node's inference thread does (serialized, from a
+    :class:`~clip_state_recognition.ros.frame_source.PulledSubscription`), until terminated.
 
-    Holding the last frame matters: a process that frees each frame before taking the next
-    had glibc give the 6 MB buffers of 1920x1080 frames back to the kernel every time, and
-    took about 2.5 times the CPU (0.26 against 0.10 CPU-s per s at 30 Hz, mostly system
-    time; measured 2026-12-22 on the AVX2 EPYC).
+    Like the node, it holds the last frame until the next is taken: freeing each frame first
+    makes glibc hand large frames' buffers back to the kernel every time, a cost the node never
+    pays.
     """
     import rclpy
     from rclpy.qos import ReliabilityPolicy
@@ -251,7 +229,6 @@ def take_and_drop(topic: str) -> None:
                                       serialized=True)
     taken = None
     while rclpy.ok():  # rclpy shuts the context down on SIGTERM
-        # Like the node, hold the last frame until the next one is taken.
         taken = subscription.take(1.0) or taken
 
 
@@ -262,8 +239,7 @@ def wait_until_subscribed(publishers: Sequence[Any],
     """Wait until node ``i`` subscribes to ``publishers[i]``, for every node.
 
     Raises:
-        RuntimeError: A node exited or did not subscribe within ``timeout_s``; the message
-            names it and ends with its log.
+        RuntimeError: A node exited or did not subscribe within ``timeout_s`` (with its log).
     """
     deadline = time.monotonic() + timeout_s
     for publisher, process, label, log in zip(publishers, processes, labels, logs):

@@ -1,15 +1,10 @@
-"""Benchmark: fast mode against paper mode, side by side, on the same data and fitness.
-
-Paper mode (:func:`~clip_state_recognition.offline.optimizer.paper.optimize_paper`) and fast
-mode (:func:`~clip_state_recognition.offline.optimizer.fast.optimize_fast`) on synthetic
-tasks, as the section's printed notes describe. Run it as
-``python -m clip_state_recognition.bench optimizers`` (``--quick``: T = 20, N = 8 and 64, E2).
+"""Benchmark section ``optimizers``: fast mode against paper mode on synthetic tasks, side by
+side, on the same data and fitness.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -26,42 +21,20 @@ TASK_SEED = 1
 RUN_SEED = 0
 
 
-@dataclass(frozen=True)
-class Comparison:
-    """Paper mode and fast mode on one problem."""
-
-    images: int
-    prompts: int
-    kind: str
-    paper_fitness: float
-    paper_seconds: float
-    fast_fitness: float
-    fast_seconds: float
-    fast_evaluations: int
-
-    @property
-    def speed_ratio(self) -> float:
-        """Paper wall time over fast wall time."""
-        return self.paper_seconds / self.fast_seconds
-
-    @property
-    def at_least_as_fit(self) -> bool:
-        """Whether fast mode's fitness is >= paper mode's (to 1e-9, float rounding)."""
-        return self.fast_fitness >= self.paper_fitness - 1e-9
-
-
-def compare(images: int, prompts: int, kind: method.FitnessKind) -> Comparison:
-    """Run both optimisers on one synthetic problem and return the figures."""
+def compare(images: int, prompts: int, kind: method.FitnessKind) -> tuple[str, float, bool]:
+    """Both optimisers on one synthetic problem: the table row, paper over fast wall time, and
+    whether fast mode is at least as fit (to 1e-9, float rounding)."""
     task = synthetic.make_task(TASK_FAMILY, TASK_SEED, n_prompts=prompts, n_opt=images)
     paper = optimize_paper(task.a_opt, task.y_opt, config=GAConfig(fitness=kind),
                            seed=RUN_SEED)
     fast = optimize_fast(task.a_opt, task.y_opt, kind=kind, config=FastConfig(),
                          seed=RUN_SEED)
-    return Comparison(
-        images=images, prompts=prompts, kind=kind,
-        paper_fitness=method.fitness(task.a_opt, task.y_opt, paper.weights, kind),
-        paper_seconds=paper.seconds, fast_fitness=fast.fitness, fast_seconds=fast.seconds,
-        fast_evaluations=fast.evaluations)
+    paper_fitness = method.fitness(task.a_opt, task.y_opt, paper.weights, kind)
+    ratio = paper.seconds / fast.seconds
+    row = (f"| {images} | {prompts} | {kind} | {paper_fitness:.4f} | {fast.fitness:.4f} | "
+           f"{fast.fitness - paper_fitness:+.4f} | {paper.seconds:.2f} | {fast.seconds:.3f} | "
+           f"{ratio:.0f}x | {fast.evaluations:,} ({auto_islands(images, prompts)} island(s)) |")
+    return row, ratio, fast.fitness >= paper_fitness - 1e-9
 
 
 def run(*, quick: bool) -> str:
@@ -73,9 +46,9 @@ def run(*, quick: bool) -> str:
     import scipy.optimize  # noqa: F401 - fast mode's E2 step; imported once per process
 
     import_seconds = time.perf_counter() - started
-    rows = [compare(*case) for case in cases]
-    ratios = np.array([row.speed_ratio for row in rows])
-    fitter = sum(row.at_least_as_fit for row in rows)
+    results = [compare(*case) for case in cases]
+    ratios = np.array([ratio for _, ratio, _ in results])
+    fitter = sum(fit for _, _, fit in results)
     lines = [
         "## Optimisers: fast mode vs paper mode",
         "",
@@ -96,16 +69,9 @@ def run(*, quick: bool) -> str:
         "| T | N | fitness | paper fitness | fast fitness | fast - paper | paper s | fast s "
         "| speed-up | fast evaluations |",
         "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for row in rows:
-        lines.append(
-            f"| {row.images} | {row.prompts} | {row.kind} | {row.paper_fitness:.4f} | "
-            f"{row.fast_fitness:.4f} | {row.fast_fitness - row.paper_fitness:+.4f} | "
-            f"{row.paper_seconds:.2f} | {row.fast_seconds:.3f} | {row.speed_ratio:.0f}x | "
-            f"{row.fast_evaluations:,} ({auto_islands(row.images, row.prompts)} island(s)) |")
-    lines += [
+        *[row for row, _, _ in results],
         "",
-        f"Fast mode at least as fit as paper mode in {fitter} of {len(rows)} cases; speed-up "
+        f"Fast mode at least as fit as paper mode in {fitter} of {len(results)} cases; speed-up "
         f"min {ratios.min():.0f}x, median {np.median(ratios):.0f}x, max {ratios.max():.0f}x.",
     ]
     return "\n".join(lines)
