@@ -1,8 +1,5 @@
-"""Benchmark section ``embedding``: image embedding throughput and preprocessing cost.
-
-:meth:`ClipEmbedder.embed_images` throughput, and this package's OpenCV preprocessing
-against open_clip's PIL transform (time and embedding agreement), as the section's printed
-notes describe.
+"""Benchmark section ``embedding``: :meth:`ClipEmbedder.embed_images` throughput, and this
+package's OpenCV preprocessing against open_clip's PIL transform (time, embedding agreement).
 """
 
 from __future__ import annotations
@@ -47,7 +44,6 @@ def photo_like_frame(height: int, width: int, seed: int = 0) -> np.ndarray:
 
 def _open_clip_preprocess(transform: Callable[[Image.Image], object],
                           frame: np.ndarray) -> object:
-    """open_clip's own preprocessing of one RGB frame (PIL conversion included)."""
     return transform(Image.fromarray(frame))
 
 

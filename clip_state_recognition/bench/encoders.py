@@ -1,9 +1,5 @@
-"""Benchmark section ``encoders``: image-encoder backends, export, start-up and parity.
-
-For every backend x precision installed, in this process: encoder time per call against
-torch fp32, export and warm start-up times, and parity with torch fp32 (embedding cosine
-and the fixture recognizers' decisions on the demo bag and D_eval); the section's printed
-notes say how each is measured.
+"""Benchmark section ``encoders``: every installed image-encoder backend x precision against
+torch fp32: time per call, export and start-up times, embedding and decision parity.
 """
 
 from __future__ import annotations
@@ -22,7 +18,7 @@ from clip_state_recognition.fixture.encoder_frames import (FrameSet, demo_bag_fr
                                                          eval_frames, fixture_recognizers)
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.clip_model import ClipModel
-from clip_state_recognition.core.embedding import ClipEmbedder
+from clip_state_recognition.core.embedding import ClipEmbedder, TorchImageEncoder
 from clip_state_recognition.core.encoders import ImageEncoder, backend_installed
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.encoders.onnx_export import int8_scheme
@@ -30,7 +26,6 @@ from clip_state_recognition.core.encoders.exported import cpu_supports_bf16
 from clip_state_recognition.core.encoders.parity import probe_frames, row_cosines
 from clip_state_recognition.core.encoders.selection import (build_exported_encoder,
                                                             encoder_cache_for)
-from clip_state_recognition.core.embedding import TorchImageEncoder
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.preprocess import preprocess_batch
 from clip_state_recognition.usecases.decision_agreement import (DecisionAgreement,

@@ -1,7 +1,5 @@
-"""Benchmark: wall time of the paper-mode GA (DEAP, METHOD.md section 6) on synthetic data.
-
-Similarities are random (``T`` images, ``N`` prompts, half of the images per state, one
-prompt in four mildly informative), so the figures measure the optimiser, not CLIP.
+"""Benchmark section ``ga``: wall time of the paper-mode GA (DEAP, METHOD.md section 6) on
+random similarities, so the figures measure the optimiser, not CLIP.
 """
 
 from __future__ import annotations
@@ -19,7 +17,8 @@ QUICK_GENERATIONS = 30
 
 def synthetic_problem(n_images: int, n_prompts: int, *, seed: int = 0
                       ) -> tuple[np.ndarray, np.ndarray]:
-    """CLIP-like similarities (around 0.25, spread 0.02) with a weak signal in some prompts."""
+    """CLIP-like similarities (around 0.25, spread 0.02), half of the images per state, a weak
+    signal in one prompt in four."""
     rng = np.random.default_rng(seed)
     labels = np.where(np.arange(n_images) < n_images // 2, 1, -1)
     similarities = rng.normal(0.25, 0.02, size=(n_images, n_prompts))

@@ -283,11 +283,9 @@ def _run(work: Path, *, quick: bool) -> str:
         f"({100 * (fifty[2] - one[2]) / fifty[1]:+.2f} %) (target within 5 %).",
         "",
         f"Latency from `publish()` to `Bool` receipt, 640x480, one frame in flight, "
-        f"{len(latencies)} frames: median {median_ms:.1f} ms, p95 "
-        f"{p95_ms:.1f} ms; the encoder alone takes "
-        f"{encoder_seconds * 1e3:.1f} ms (median), so the node adds "
-        f"{median_ms - encoder_seconds * 1e3:.1f} ms (transport, decode, scoring, "
-        "publication).",
+        f"{len(latencies)} frames: median {median_ms:.1f} ms, p95 {p95_ms:.1f} ms; the encoder "
+        f"alone takes {encoder_seconds * 1e3:.1f} ms (median), so the node adds "
+        f"{median_ms - encoder_seconds * 1e3:.1f} ms (transport, decode, scoring, publication).",
         "",
         "Node resident memory (tiny model, 10 recognizers, 640x480 frames as fast as it "
         "takes them):",

@@ -1,11 +1,5 @@
-"""Benchmark: N robots on one Triton encoder server against N local encoders, same run.
-
-For N = 1, 2 and 4 client processes: one ``clip-state serve`` against a local torch encoder
-each, as the section's printed notes describe; the server's mean batch size is Triton's
-``nv_inference_count / nv_inference_exec_count`` over the run, from its metrics endpoint.
-
-The server runs under ``.venv-triton`` (``make triton-venv``); without it the section says so.
-Run alone: ``python -m clip_state_recognition.bench triton --out /tmp/triton.md``.
+"""Benchmark section ``triton``: N client processes on one ``clip-state serve`` (run under
+``.venv-triton``) against N local torch encoders; ``worker`` runs one client.
 """
 
 from __future__ import annotations
@@ -39,16 +33,6 @@ MODELS = {
 }
 
 
-def _spec_from_args(model_args: list[str]) -> Any:
-    """The :class:`ModelSpec` that one of :data:`MODELS`' option lists names."""
-    from clip_state_recognition.core.model_spec import ModelSpec
-
-    options = dict(zip(model_args[::2], model_args[1::2]))
-    return ModelSpec.from_options(name=options.get("--model"),
-                                  pretrained=options.get("--pretrained"),
-                                  config=options.get("--model-config"))
-
-
 def worker(mode: str, *, model_args: list[str], url: str, seconds: float,
            start_at: float) -> dict[str, Any]:
     """One client's loop: embed one frame after the other from ``start_at`` for ``seconds``."""
@@ -60,8 +44,12 @@ def worker(mode: str, *, model_args: list[str], url: str, seconds: float,
         encoder: Any = TritonEncoder(url, timeout_s=30.0)
     else:
         from clip_state_recognition.core.embedding import ClipEmbedder
+        from clip_state_recognition.core.model_spec import ModelSpec
 
-        encoder = ClipEmbedder(_spec_from_args(model_args), device="cpu")
+        options = dict(zip(model_args[::2], model_args[1::2]))
+        encoder = ClipEmbedder(ModelSpec.from_options(
+            name=options.get("--model"), pretrained=options.get("--pretrained"),
+            config=options.get("--model-config")), device="cpu")
     frame = photo_like_frame(480, 640)
     encoder.embed_image(frame)
     crop: dict[str, Any] = {}
@@ -129,8 +117,7 @@ class _Result:
     fps_total: float
     latency_median_ms: float
     latency_p95_ms: float
-    mean_batch: float | None
-    """The server's frames per forward pass; ``None`` for local encoders."""
+    mean_batch: float | None  # the server's frames per forward pass; None for local encoders
 
     @classmethod
     def of(cls, encoder: str, results: list[dict[str, Any]], mean_batch: float | None
