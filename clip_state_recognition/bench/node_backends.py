@@ -139,9 +139,8 @@ def _row(measured: Measured, label: str, reference: str, size: tuple[int, int]) 
 
 
 def _span(values: list[float], digits: int = 2) -> str:
-    low, high = min(values), max(values)
-    return f"{low:.{digits}f}" if f"{low:.{digits}f}" == f"{high:.{digits}f}" \
-        else f"{low:.{digits}f}-{high:.{digits}f}"
+    low, high = (f"{value:.{digits}f}" for value in (min(values), max(values)))
+    return low if low == high else f"{low}-{high}"
 
 
 def _size_label(size: tuple[int, int]) -> str:

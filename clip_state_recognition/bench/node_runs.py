@@ -213,9 +213,8 @@ def take_and_drop(topic: str) -> None:
     """Take ``topic``'s images as the node's inference thread does (serialized, from a
     :class:`~clip_state_recognition.ros.frame_source.PulledSubscription`), until terminated.
 
-    Like the node, it holds the last frame until the next is taken: freeing each frame first
-    makes glibc hand large frames' buffers back to the kernel every time, a cost the node never
-    pays.
+    Like the node, it holds the last frame until the next is taken: freeing each one first has
+    glibc hand large frames' buffers back to the kernel every time, which the node never pays.
     """
     import rclpy
     from rclpy.qos import ReliabilityPolicy
