@@ -1,8 +1,7 @@
 """The package's error hierarchy.
 
 Every message names the file, field, topic or model that failed and says what to do.
-Library code raises these and never logs; command-line tools and the node turn them
-into one line for the user.
+Library code raises these and never logs.
 """
 
 from __future__ import annotations
@@ -17,14 +16,10 @@ class ModelLoadError(ClipStateError):
 
 
 class DocumentError(ClipStateError):
-    """A file is refused before its content is trusted: too large, not a regular file, not
-    valid YAML or JSON, nested too deep, or expanding too far through aliases.
+    """A file is refused by ``core/safe_documents`` before its content is trusted.
 
-    Raised by ``core/safe_documents``; each reader re-raises it as its own error (naming the
-    file), so callers see :class:`RecognizerFileError`, :class:`DatasetError`, ...
-
-    Attributes:
-        problem: What is wrong, in one short line, without the file name.
+    Each reader re-raises it as its own error naming the file. ``problem`` is what is
+    wrong, in one short line, without the file name.
     """
 
     def __init__(self, problem: str):
@@ -35,10 +30,8 @@ class DocumentError(ClipStateError):
 class RecognizerFileError(ClipStateError):
     """A recognizer file is unreadable, invalid, or made for another model.
 
-    Attributes:
-        path: The file that failed (``None`` for an in-memory document).
-        field: The dotted field that failed, e.g. ``prompts[2].weight`` (``None`` if the
-            whole document failed).
+    ``path`` is ``None`` for an in-memory document; ``field`` is the dotted field that
+    failed (``prompts[2].weight``), ``None`` if the whole document failed.
     """
 
     def __init__(self, message: str, *, path: str | None = None, field: str | None = None):
@@ -53,15 +46,9 @@ class RecognizerFileError(ClipStateError):
 class FieldInvalid(RecognizerFileError):
     """One value of a recognizer file or prompt spec broke one rule.
 
-    Each rule lives in one place: the checks of the dataclass that holds the value
-    (``Prompt``, ``Provenance``, ``Recognizer``, ``PromptSpec``) raise this with the field
-    relative to that dataclass; a loader re-raises it with :meth:`within`, naming the
-    enclosing field and the file. It is a :class:`RecognizerFileError`, so a dataclass built
-    in code fails with the same message.
-
-    Attributes:
-        field_name: The dotted field (``None`` if the whole document failed).
-        message: What is wrong and what to do, without the file and field.
+    The dataclass holding the value raises it with the field relative to itself; a loader
+    re-raises it with :meth:`within`, naming the enclosing field and the file. ``message``
+    is what is wrong and what to do, without the file and field.
     """
 
     def __init__(self, field_name: str | None, message: str, *, path: str | None = None):
@@ -90,15 +77,10 @@ class ImageDecodeError(ClipStateError):
 
 
 class ImageFieldError(ImageDecodeError):
-    """An image message cannot be decoded because of one field.
+    """An image message cannot be decoded because of one ``field`` (``encoding``, ``data``, ...).
 
-    Attributes:
-        field: The message field at fault: ``encoding``, ``format``, ``height``, ``width``,
-            ``step`` or ``data``.
-        fault: A short stable name of what is wrong (``unsupported``, ``empty``, ``too-large``,
-            ``size-mismatch``, ``truncated``, ``corrupt``, ...); callers group (and throttle)
-            reports by ``field`` and ``fault``.
-        source: The topic or file named in the message, if any.
+    ``fault`` is a short stable name of what is wrong (``unsupported``, ``truncated``, ...);
+    callers group (and throttle) reports by ``field`` and ``fault``.
     """
 
     def __init__(self, message: str, *, field: str, fault: str = "invalid",
@@ -119,11 +101,7 @@ class OptimizationError(ClipStateError, ValueError):
 
 
 class LabelRequestError(ClipStateError):
-    """A request to the labelling page's server is invalid; it is answered with ``status``.
-
-    Attributes:
-        status: The HTTP status code of the answer (4xx).
-    """
+    """A request to the labelling page's server is invalid; it is answered with ``status``."""
 
     def __init__(self, message: str, *, status: int = 400):
         super().__init__(message)
@@ -133,12 +111,8 @@ class LabelRequestError(ClipStateError):
 class EncoderServerError(ClipStateError):
     """A remote encoder (a Triton server) refused a request or answered something unusable.
 
-    Not worth retrying as it is: the server serves another model, lacks the encoder models,
-    or rejected the input. :class:`EncoderUnavailableError` is the retryable kind.
-
-    Attributes:
-        url: The server's address, as the client was given it.
-        retryable: Whether the same request may succeed later without any change.
+    Not worth retrying as it is (``retryable``); :class:`EncoderUnavailableError` is the
+    retryable kind.
     """
 
     retryable = False

@@ -1,8 +1,7 @@
 """Write a file all at once: a hidden temporary file in the same folder, flushed, then renamed.
 
-A reader (or the node reloading its recognizers) sees either the old file or the new one,
-never half of it; on an error the temporary file is removed and the target is untouched.
-Recognizer files, similarity files, JSON reports and label files are all written this way.
+A reader sees either the old file or the new one, never half of it; on an error the
+temporary file is removed and the target is untouched.
 """
 
 from __future__ import annotations
@@ -30,18 +29,8 @@ def write_atomically(path: str | os.PathLike[str],
                      binary: bool = False) -> Path:
     """Call ``write(stream)`` on a temporary file beside ``path``, then rename it onto ``path``.
 
-    Args:
-        path: The file to (re)place.
-        write: Writes the whole content to the open stream.
-        binary: Open the stream in binary mode (default text, UTF-8).
-
-    Returns:
-        ``path`` as a :class:`~pathlib.Path`.
-
-    Raises:
-        OSError: The folder is missing or not writable, or the rename fails (callers turn
-            this into their own :class:`~clip_state_recognition.errors.ClipStateError`
-            naming the file).
+    The stream is UTF-8 text unless ``binary``; returns ``path`` as a :class:`~pathlib.Path`.
+    An ``OSError`` (folder missing or not writable, rename failed) is the caller's to report.
     """
     target = Path(path)
     folder = target.parent if str(target.parent) else Path(".")
@@ -70,6 +59,5 @@ def write_text_atomically(path: str | os.PathLike[str], text: str) -> Path:
 
 
 def write_json_atomically(path: str | os.PathLike[str], document: object) -> Path:
-    """Write ``document`` (anything :func:`json.dumps` writes) as indented JSON (ending in a
-    newline) to ``path`` atomically."""
+    """Write ``document`` as indented JSON (ending in a newline) to ``path`` atomically."""
     return write_text_atomically(path, json.dumps(document, indent=2) + "\n")

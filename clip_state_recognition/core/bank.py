@@ -1,36 +1,19 @@
 """A bank of recognizers scored together, and the states it publishes (METHOD.md section 1).
 
-**Scores.** The unique prompts of every recognizer are stacked into a ``U x D`` matrix ``P`` of
-text embeddings, and the weights into an ``R x U`` matrix ``W`` whose rows are divided by
-``sum |w|``. For a frame embedding ``v`` the scores of all R recognizers are
-``W @ (P @ v)``, equal to :func:`clip_state_recognition.core.method.scores` of each recognizer
-on its own similarities. The view gates of the recognizers that have one
-(:class:`~clip_state_recognition.core.recognizer_file.Gate`) are further rows of ``W``, so a
-frame's states and gates come from the same one product (:meth:`RecognizerBank.evaluate_gated`).
+**Scores.** The unique prompts of every recognizer are stacked into a ``U x D`` matrix ``P``,
+the weights into an ``R x U`` matrix ``W`` whose rows are divided by ``sum |w|``; a frame
+embedding ``v`` scores all recognizers as ``W @ (P @ v)``. View gates are further rows of
+``W``, so a frame's states and gates come from one product.
 
-**View.** A frame is *in view* for a recognizer when its gate margin is ``> 0``; a recognizer
-without a gate (margin NaN) is always in view.
-On an in-view frame the state's margin goes through its stability filter and the frame's time
-becomes the *last in-view* time; on an out-of-view frame the filter is not fed and the state
-**holds** its last in-view value (``None`` before any in-view frame: never seen since
-start-up, nothing to publish). :class:`ViewState` is what one frame says about one
-recognizer's view. The node and ``clip-state evaluate --bag`` share this rule.
+**View.** A frame is in view for a recognizer when its gate margin is ``> 0`` (no gate:
+always). In-view frames feed the state's filter; out-of-view frames hold the last in-view
+state (``None`` before any).
 
-**Stability.** The paper decides every frame on its own: a state is true when
-``margin = e - C_thre > 0``. On a moving robot that flickers near the threshold.
-:class:`StateFilter` optionally holds a published state until the evidence for a change is
-clear:
-
-* **hysteresis** ``h >= 0``: a false state becomes true only when ``margin > h``; a true
-  state becomes false only when ``margin <= -h``. Frames inside the band vote to keep it.
-* **consecutive frames** ``n >= 1``: a change is published only after ``n`` frames in a
-  row voted for it.
-
-``h = 0`` and ``n = 1`` (the defaults) give exactly the paper's per-frame decision. The first
-frame is never held: it publishes ``margin > 0`` at once. :class:`StateFilterBank` runs the
-filters on in-view frames only (:meth:`StateFilterBank.update_in_view`).
-
-Nothing here imports ROS.
+**Stability.** :class:`StateFilter` holds a state until a change is clear: with hysteresis
+``h`` a false state turns true only when ``margin > h`` and a true one false only when
+``margin <= -h``; a change is published only after ``n`` consecutive frames voted for it.
+``h = 0, n = 1`` (the defaults) is the paper's per-frame ``margin > 0``. The first frame is
+never held.
 """
 
 from __future__ import annotations
@@ -49,15 +32,7 @@ from clip_state_recognition.errors import ClipStateError, RecognizerFileError
 
 @dataclass(frozen=True)
 class StateResult:
-    """One recognizer's decision on one frame.
-
-    Attributes:
-        name: The recognizer's name.
-        state: Whether the state is true (``score > threshold``).
-        score: ``e``, the weighted similarity score.
-        threshold: ``C_thre``.
-        margin: ``score - threshold`` (positive when the state is true).
-    """
+    """One recognizer's decision on one frame: ``state`` is ``margin = score - threshold > 0``."""
 
     name: str
     state: bool
@@ -69,8 +44,7 @@ class StateResult:
 class RecognizerBank:
     """Recognizers with their prompt embeddings stacked for one product per frame.
 
-    Frame embeddings are expected L2-normalised (as ``ClipEmbedder.embed_images`` returns
-    them), so that ``P @ v`` are cosine similarities; the bank does not renormalise.
+    Frame embeddings are expected L2-normalised; the bank does not renormalise.
     """
 
     def __init__(
@@ -80,18 +54,14 @@ class RecognizerBank:
         *,
         prompt_texts: Sequence[str] | None = None,
     ):
-        """Stack the recognizers.
+        """Stack the recognizers (names unique).
 
         Args:
-            recognizers: The recognizers, in the order of :attr:`names` (names unique).
-            prompt_embeddings: Either a mapping from prompt text to its ``(D,)`` embedding,
-                or a ``(K, D)`` matrix whose rows belong to ``prompt_texts``. Every prompt of
-                every recognizer must be present; extra entries are ignored.
-            prompt_texts: The texts of the rows of a ``prompt_embeddings`` matrix.
+            prompt_embeddings: A mapping from prompt text to its ``(D,)`` embedding, or a
+                ``(K, D)`` matrix whose rows are ``prompt_texts``; every prompt must be there.
 
         Raises:
-            RecognizerFileError: if a prompt has no embedding or two recognizers share a
-                name.
+            RecognizerFileError: if a prompt has no embedding or two recognizers share a name.
             ClipStateError: if the embeddings are not one ``(D,)`` finite vector each.
         """
         self._recognizers = tuple(recognizers)
@@ -131,15 +101,7 @@ class RecognizerBank:
 
     @classmethod
     def build(cls, recognizers: Sequence[Recognizer], embedder: TextEmbedder) -> RecognizerBank:
-        """Embed every unique prompt once with ``embedder`` and stack the recognizers.
-
-        Args:
-            recognizers: The recognizers.
-            embedder: Any object with ``embed_texts(list[str]) -> (N, D)``.
-
-        Raises:
-            ClipStateError: if the embedder returns the wrong shape (or raises itself).
-        """
+        """Embed every unique prompt once with ``embedder`` and stack the recognizers."""
         texts: dict[str, None] = {}
         for recognizer in recognizers:
             texts.update(dict.fromkeys(recognizer.texts))
@@ -178,8 +140,7 @@ class RecognizerBank:
 
     @property
     def weight_matrix(self) -> NDArray[np.float64]:
-        """``W``: the ``R`` recognizers' weights, then their ``G`` gates', each row divided by
-        its ``sum |w|`` (``(R + G) x U``, read-only)."""
+        """``W``: the recognizers' rows, then their gates', each over ``sum |w|`` (read-only)."""
         view = self._weight_matrix.view()
         view.flags.writeable = False
         return view
@@ -210,11 +171,7 @@ class RecognizerBank:
 
     def evaluate_gated(self, embeddings: ArrayLike
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The ``(B, R)`` scores and ``(B, R)`` gate margins of ``(B, D)`` image embeddings.
-
-        Both come from one product. A gate margin is the gate's score minus its threshold
-        (positive: the object is in view); NaN for a recognizer without a gate.
-        """
+        """The ``(B, R)`` scores and gate margins (NaN: no gate) of ``(B, D)`` embeddings."""
         products = self.similarities(embeddings) @ self._weight_matrix.T
         count = len(self._recognizers)
         gate_margins = np.full((products.shape[0], count), np.nan, dtype=np.float64)
@@ -269,8 +226,6 @@ def _stack(texts: Sequence[str], lookup: Mapping[str, ArrayLike]) -> NDArray[np.
     return np.stack(rows)
 
 
-# The view of each frame and the states published from it.
-
 def in_view_of(gate_margin: float) -> bool:
     """Whether a gate margin says the object is in view (NaN: no gate, always in view)."""
     return math.isnan(gate_margin) or gate_margin > 0
@@ -280,11 +235,8 @@ def in_view_of(gate_margin: float) -> bool:
 class ViewState:
     """One recognizer's view on one frame.
 
-    Attributes:
-        in_view: Whether the object is in view on this frame (always, without a gate).
-        gate_margin: The gate's ``score - threshold``, or ``None`` without a gate.
-        last_in_view_s: The time of the last in-view frame (this one when in view), in the
-            clock the frames were scored with; ``None`` if none yet since start-up.
+    ``gate_margin`` is ``None`` without a gate; ``last_in_view_s`` is the time of the last
+    in-view frame (this one when in view), ``None`` if none yet.
     """
 
     in_view: bool
@@ -317,14 +269,8 @@ class ViewState:
 
 @dataclass(frozen=True)
 class StabilityConfig:
-    """How one recognizer's state is stabilised over time.
-
-    Attributes:
-        hysteresis: Half-width of the band around the threshold, in margin units (the
-            same units as ``e``, a cosine similarity); ``0`` disables it.
-        consecutive_frames: Frames in a row that must agree before a change is published;
-            ``1`` disables it.
-    """
+    """How one recognizer's state is stabilised: ``hysteresis`` (margin units, ``0``: off)
+    and ``consecutive_frames`` (``1``: off)."""
 
     hysteresis: float = 0.0
     consecutive_frames: int = 1
@@ -343,13 +289,7 @@ class StabilityConfig:
 
 
 class StateFilter:
-    """The stabilised state of one recognizer, updated frame by frame.
-
-    Attributes:
-        state: The published state, ``None`` before the first (in-view) frame.
-        config: The current :class:`StabilityConfig`.
-        last_in_view_s: The time of the last in-view frame fed, ``None`` before one.
-    """
+    """The stabilised state of one recognizer (``None`` before the first in-view frame)."""
 
     def __init__(self, config: StabilityConfig | None = None):
         self.config = config or StabilityConfig()
@@ -373,12 +313,7 @@ class StateFilter:
         return bool(margin > self.config.hysteresis)
 
     def update_in_view(self, margin: float, *, in_view: bool, time_s: float) -> bool | None:
-        """Feed one frame when in view; hold the state when not.
-
-        Returns:
-            The state to publish: the filter's output on an in-view frame, else the last
-            in-view one (``None`` if the object was never in view).
-        """
+        """Feed one frame when in view; else return the held state (``None``: never in view)."""
         if not in_view:
             return self.state
         self.last_in_view_s = time_s
@@ -422,9 +357,7 @@ class StateFilterBank:
     def keep_only(self, names: Iterable[str]) -> None:
         """Forget the filters of recognizers no longer loaded (after a reload)."""
         wanted = set(names)
-        for name in list(self._filters):
-            if name not in wanted:
-                del self._filters[name]
+        self._filters = {name: kept for name, kept in self._filters.items() if name in wanted}
 
     def update(self, name: str, margin: float) -> bool:
         """Feed recognizer ``name``'s margin for one frame; returns the state to publish."""
@@ -432,16 +365,10 @@ class StateFilterBank:
 
     def update_in_view(self, name: str, margin: float, *, gate_margin: float, time_s: float
                        ) -> tuple[bool | None, ViewState]:
-        """Feed one frame of recognizer ``name`` through its view gate and filter.
-
-        Args:
-            name: The recognizer.
-            margin: Its ``e - C_thre`` on the frame.
-            gate_margin: Its gate's margin on the frame (NaN: no gate, always in view).
-            time_s: The frame's time (recorded as the last in-view time when in view).
+        """Feed one frame of recognizer ``name`` through its view gate (NaN: none) and filter.
 
         Returns:
-            ``(state to publish or None if never in view, the frame's view)``.
+            ``(state to publish, None if never in view; the frame's view)``.
         """
         state_filter = self._filter(name)
         in_view = in_view_of(gate_margin)
@@ -463,12 +390,8 @@ INHERIT_FRAMES = 0
 
 def own_config(default: StabilityConfig, *, hysteresis: float = INHERIT_HYSTERESIS,
                consecutive_frames: int = INHERIT_FRAMES) -> StabilityConfig:
-    """One recognizer's filter: its own values where given, else ``default``'s.
-
-    The rule of the node's ``stability.<name>.hysteresis`` and
-    ``stability.<name>.consecutive_frames`` parameters (and of ``clip-state evaluate --bag
-    --stability``): a hysteresis below 0 or a frame count below 1 inherits the default.
-    """
+    """One recognizer's filter: a hysteresis below 0 or a frame count below 1 inherits
+    ``default``'s (the node's ``stability.<name>.*`` parameters, ``evaluate --bag``)."""
     return StabilityConfig(
         hysteresis=default.hysteresis if hysteresis < 0 else hysteresis,
         consecutive_frames=default.consecutive_frames if consecutive_frames < 1

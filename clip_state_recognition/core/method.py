@@ -21,7 +21,7 @@ WORST_FITNESS = float("-inf")
 
 
 def as_labels(labels: ArrayLike) -> NDArray[np.int64]:
-    """Return ``labels`` as an int vector of +1/-1, raising if any other value appears."""
+    """``labels`` as an int vector of +1/-1, raising if any other value appears."""
     array = np.asarray(labels)
     if array.ndim != 1 or array.size == 0:
         raise OptimizationError(f"labels must be a non-empty vector, got shape {array.shape}")
@@ -46,8 +46,7 @@ def scores(a: ArrayLike, w: ArrayLike) -> NDArray[np.float64]:
     """Weighted-sum scores ``e^t = sum_i w_i a_i^t / sum_i |w_i|`` (METHOD.md section 2).
 
     Raises:
-        OptimizationError: if the weights are all zero (the recognizer is undefined) or the
-            shapes do not match.
+        OptimizationError: if the weights are all zero or the shapes do not match.
     """
     sims = np.asarray(a, dtype=np.float64)
     weights = np.asarray(w, dtype=np.float64)
@@ -71,20 +70,13 @@ def _edge_step(sorted_scores: NDArray[np.float64]) -> float:
 
 
 def calc_threshold(e: ArrayLike, labels: ArrayLike) -> float:
-    """Algorithm 1: the threshold that maximises the number of correct answers.
+    """Algorithm 1: the threshold ``C_thre`` (true when ``e > C_thre``) maximising correct answers.
 
     Scores are sorted in descending order and the running sum ``b`` of labels is kept; each
     time ``b >= b_max`` the threshold moves to the midpoint of the current and the next score
     (ties take the later position). With the fixes of METHOD.md section 4: if no prefix
     helps (every ``b < 0``) the threshold lies above the largest score (predict all false);
     at the last element it lies just below the smallest score (predict all true).
-
-    Args:
-        e: Length-T scores.
-        labels: Length-T labels, +1 or -1.
-
-    Returns:
-        ``C_thre``; a state is predicted true when ``e > C_thre``.
     """
     label_vector = as_labels(labels)
     score_vector = np.asarray(e, dtype=np.float64)
@@ -161,17 +153,8 @@ def fitness(
 ) -> float:
     """Fitness ``E1``, ``E2`` or ``E3`` (maximised) of weights ``w`` on similarities ``a``.
 
-    Args:
-        a: ``T x N`` cosine similarities.
-        labels: Length-T labels, +1 or -1.
-        w: Length-N weights.
-        kind: ``"E1"`` (number correct), ``"E2"`` (plus ``alpha2`` times the margin sum
-            ``mu``) or ``"E3"`` (plus ``alpha3 * mu / sigma``).
-        alpha2: Weight of ``mu`` in E2.
-        alpha3: Weight of ``mu / sigma`` in E3.
-
-    Returns:
-        The fitness; :data:`WORST_FITNESS` when every weight is zero.
+    ``E1`` is the number correct, ``E2`` adds ``alpha2`` times the margin sum ``mu``, ``E3``
+    adds ``alpha3 * mu / sigma``; :data:`WORST_FITNESS` when every weight is zero.
     """
     weights = np.asarray(w, dtype=np.float64)
     if weights.size and not np.any(weights):

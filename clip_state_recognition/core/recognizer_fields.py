@@ -1,8 +1,7 @@
 """Generic checks of one value read from a document (a recognizer file, a prompt spec).
 
-Each returns the value as the type it should have or raises
-:class:`~clip_state_recognition.errors.FieldInvalid` naming the dotted field and what is
-wrong, in one short line.
+Each returns the value as its type or raises :class:`~clip_state_recognition.errors.FieldInvalid`
+naming the dotted field and what is wrong, in one short line.
 """
 
 from __future__ import annotations
@@ -16,20 +15,9 @@ import numpy as np
 from clip_state_recognition.core.safe_documents import clip_text, shorten
 from clip_state_recognition.errors import FieldInvalid
 
-__all__ = [
-    "BOOLEAN_HINT",
-    "check_bool",
-    "check_float",
-    "check_int",
-    "check_keys",
-    "check_optional_count",
-    "check_optional_float",
-    "check_optional_fraction",
-    "check_optional_str",
-    "check_sha256",
-    "check_str",
-    "type_name",
-]
+__all__ = ["BOOLEAN_HINT", "check_bool", "check_float", "check_int", "check_keys",
+           "check_optional_count", "check_optional_float", "check_optional_fraction",
+           "check_optional_str", "check_sha256", "check_str", "type_name"]
 
 BOOLEAN_HINT = " (YAML reads unquoted yes/no/on/off/true/false as booleans: quote the text)"
 """Appended to a type error on a boolean where text was expected."""
@@ -117,8 +105,7 @@ def check_keys(raw: object, where: str | None, allowed: Iterable[str],
                required: Iterable[str], hint: str = "") -> Mapping[str, object]:
     """``raw`` as a mapping with only ``allowed`` keys and every ``required`` one.
 
-    Raises:
-        FieldInvalid: naming the dotted field (``hint`` is appended to an unknown-key error).
+    ``hint`` is appended to an unknown-key error.
     """
     label = where or "document"
     if not isinstance(raw, Mapping):
@@ -126,8 +113,7 @@ def check_keys(raw: object, where: str | None, allowed: Iterable[str],
     allowed = tuple(allowed)
     for key in raw:
         if key not in allowed:
-            text = str(key)
-            label = clip_text(text)
+            label = clip_text(str(key))
             dotted = f"{where}.{label}" if where else label
             raise FieldInvalid(dotted, f"unknown key '{label}'; allowed keys here: "
                                f"{', '.join(allowed)}{hint}")

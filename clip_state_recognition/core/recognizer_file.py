@@ -1,19 +1,10 @@
-"""Recognizer files: a small, versioned YAML schema (``doc/RECOGNIZER_FORMAT.md``).
+"""Reading and writing recognizer files (``doc/RECOGNIZER_FORMAT.md``).
 
-A recognizer is a set of prompts with polarities and weights, a threshold and the CLIP model
-its weights and threshold are valid for (METHOD.md section 2), plus the provenance of the
-fit. Files are read with the bounded safe loader of :mod:`.safe_documents` into frozen
-dataclasses (at most :data:`MAX_RECOGNIZER_BYTES`); every key is checked,
-unknown keys are rejected at every level, and :func:`dump_recognizer` writes a document that
-:func:`loads_recognizer` reads back to an equal recognizer (floats round-trip exactly).
-
-Recognizers marked unfitted (``provenance.fitted: false``, e.g. those written by
-``clip-state prompts``) load like any other; :attr:`Recognizer.fitted` exposes the flag so
-that callers (the node, the CLI) can warn that the threshold is a placeholder.
-
-Schema version 2 adds an optional ``gate``: a second weighted sum of prompt similarities
-against its own threshold that says whether the recognizer's object is in view at all
-(:class:`Gate`). Version 1 files still load; they have no gate.
+Files are read with the bounded loader of :mod:`.safe_documents` into the frozen dataclasses
+of :mod:`.recognizer_schema`; unknown keys are rejected at every level, and
+:func:`dump_recognizer` writes what :func:`loads_recognizer` reads back to an equal recognizer.
+Unfitted recognizers (``provenance.fitted: false``) load too; the schema's ``gate`` needs
+version 2.
 """
 
 from __future__ import annotations
@@ -35,32 +26,16 @@ from clip_state_recognition.core.safe_documents import load_yaml, read_text
 from clip_state_recognition.errors import DocumentError, FieldInvalid, RecognizerFileError
 
 # The schema's names are part of this public API: callers read a file and use what it holds.
-__all__ = [
-    "MAX_RECOGNIZER_BYTES",
-    "NAME_PATTERN",
-    "SCHEMA_VERSION",
-    "SUPPORTED_VERSIONS",
-    "Gate",
-    "ModelRef",
-    "Prompt",
-    "Provenance",
-    "Recognizer",
-    "dump_recognizer",
-    "load_recognizer",
-    "load_recognizers",
-    "loads_recognizer",
-    "name_problem",
-    "save_recognizer",
-]
+__all__ = ["MAX_RECOGNIZER_BYTES", "NAME_PATTERN", "SCHEMA_VERSION", "SUPPORTED_VERSIONS", "Gate",
+           "ModelRef", "Prompt", "Provenance", "Recognizer", "dump_recognizer",
+           "load_recognizer", "load_recognizers", "loads_recognizer", "name_problem",
+           "save_recognizer"]
 
 RECOGNIZER_SUFFIXES: tuple[str, ...] = (".yaml", ".yml")
 """File suffixes :func:`load_recognizers` picks up in a directory."""
 HEADER = "# clip_state_recognition recognizer (schema: doc/RECOGNIZER_FORMAT.md)\n"
 MAX_RECOGNIZER_BYTES = 64 * 1024
-"""The largest recognizer file read (one is about 2 KiB; parsing 64 KiB takes < 1 s)."""
-
-
-# --- reading -----------------------------------------------------------------------------
+"""The largest recognizer file read."""
 
 TOP_KEYS_V1: tuple[str, ...] = (
     "version", "name", "description", "model", "threshold", "prompts", "provenance")
@@ -74,9 +49,7 @@ PROMPT_KEYS: tuple[str, ...] = ("text", "polarity", "weight")
 
 
 def _parse_document(raw: object, source: str | None) -> Recognizer:
-    """The recognizer of a YAML document: the structure (mappings, keys) is checked here,
-    every value by the checks its dataclass runs, in the order it runs them (the dataclass
-    runs them again on the typed values)."""
+    """The recognizer of a YAML document; values are checked as its dataclasses check them."""
     if not isinstance(raw, Mapping):
         raise FieldInvalid(None, f"the document must be a mapping of schema version "
                            f"{SCHEMA_VERSION}, got {type_name(raw)}")
@@ -115,8 +88,6 @@ def _build_recognizer(raw: Mapping[str, object], source: str | None) -> Recogniz
 
 
 def _parse_provenance(raw: Mapping[str, object]) -> Provenance:
-    """``Provenance(**raw)``, its fields checked first (as its ``__post_init__`` checks
-    them, errors under ``provenance``)."""
     try:
         return Provenance(**_provenance_values(raw))
     except FieldInvalid as error:
@@ -177,18 +148,13 @@ def loads_recognizer(
     """Parse a recognizer document.
 
     Args:
-        text: The YAML document.
         source: The file name to report in errors (and to record as ``Recognizer.source``).
         expected_model: If given, the loaded model; a recognizer made for another model is
             rejected.
 
-    Returns:
-        The recognizer (unfitted ones included; see :attr:`Recognizer.fitted`).
-
     Raises:
-        RecognizerFileError: if the YAML does not parse (with its line), a field is
-            missing, unknown, of the wrong type or out of range, the schema version is not
-            supported, or the model does not match ``expected_model``.
+        RecognizerFileError: if the YAML does not parse, a field is invalid, the schema
+            version is not supported, or the model does not match ``expected_model``.
     """
     try:
         raw = load_yaml(text, max_chars=MAX_RECOGNIZER_BYTES)
@@ -203,16 +169,7 @@ def loads_recognizer(
 
 
 def load_recognizer(path: str | Path, *, expected_model: ModelRef | None = None) -> Recognizer:
-    """Read and validate one recognizer file.
-
-    Args:
-        path: The YAML file.
-        expected_model: If given, the loaded model; see :func:`loads_recognizer`.
-
-    Raises:
-        RecognizerFileError: if the file is missing or unreadable, or as
-            :func:`loads_recognizer`.
-    """
+    """Read and validate one recognizer file (a missing or unreadable one is an error too)."""
     source = str(path)
     try:
         text = read_text(path, max_bytes=MAX_RECOGNIZER_BYTES)
@@ -262,17 +219,11 @@ def load_recognizers(
     *,
     expected_model: ModelRef | None = None,
 ) -> tuple[list[Recognizer], list[RecognizerFileError]]:
-    """Load recognizer files and directories, collecting errors instead of stopping.
+    """Load recognizer files and directories (or one path), collecting errors.
 
-    A directory contributes its ``*.yaml`` and ``*.yml`` files (not sub-directories) in
-    sorted order. A broken file yields one error and never hides the others. A file given
-    twice (directly and through its directory) is read once. Names must be unique: a
+    A directory contributes its ``*.yaml`` and ``*.yml`` files in sorted order. A broken
+    file yields one error and never hides the others; a file given twice is read once; a
     later file reusing a name is rejected with an error naming both files.
-
-    Args:
-        paths: Files and/or directories (a single path is accepted too).
-        expected_model: If given, the loaded model; recognizers made for another model
-            become errors.
 
     Returns:
         ``(recognizers, errors)``: the valid recognizers in load order and one
@@ -309,59 +260,51 @@ def load_recognizers(
     return recognizers, errors
 
 
-# --- writing -----------------------------------------------------------------------------
-
 class _FlowMapping(dict):
     """A mapping written on one line (``{text: ..., polarity: 1, weight: 0.5}``)."""
 
 
 class _Dumper(yaml.SafeDumper):
-    """Safe dumper that writes :class:`_FlowMapping` in flow style and keeps key order."""
+    """Safe dumper that writes :class:`_FlowMapping` in flow style."""
 
 
-def _represent_flow_mapping(dumper: yaml.SafeDumper, data: _FlowMapping) -> yaml.Node:
-    return dumper.represent_mapping("tag:yaml.org,2002:map", data.items(), flow_style=True)
+_Dumper.add_representer(_FlowMapping, lambda dumper, data: dumper.represent_mapping(
+    "tag:yaml.org,2002:map", data.items(), flow_style=True))
 
 
-_Dumper.add_representer(_FlowMapping, _represent_flow_mapping)
+def _fields(value: object, keys: Sequence[str]) -> dict[str, object]:
+    return {key: getattr(value, key) for key in keys}
 
 
 def _prompt_rows(prompts: Sequence[Prompt]) -> list[_FlowMapping]:
-    return [_FlowMapping(text=prompt.text, polarity=prompt.polarity, weight=prompt.weight)
-            for prompt in prompts]
+    return [_FlowMapping(_fields(prompt, PROMPT_KEYS)) for prompt in prompts]
 
 
 def _as_document(recognizer: Recognizer) -> dict[str, object]:
-    provenance = recognizer.provenance
     document: dict[str, object] = {
         "version": recognizer.version,
         "name": recognizer.name,
         "description": recognizer.description,
-        "model": {
-            "name": recognizer.model.name,
-            "pretrained": recognizer.model.pretrained,
-            "checkpoint_sha256": recognizer.model.checkpoint_sha256,
-            "weights_sha256": recognizer.model.weights_sha256,
-        },
+        "model": _fields(recognizer.model, MODEL_KEYS),
         "threshold": recognizer.threshold,
         "prompts": _prompt_rows(recognizer.prompts),
-        "provenance": {key: getattr(provenance, key) for key in PROVENANCE_KEYS},
+        "provenance": _fields(recognizer.provenance, PROVENANCE_KEYS),
     }
     if recognizer.version >= 2:
         gate = recognizer.gate
         document["gate"] = None if gate is None else {
             "threshold": gate.threshold,
             "prompts": _prompt_rows(gate.prompts),
-            "provenance": {key: getattr(gate.provenance, key) for key in PROVENANCE_KEYS},
+            "provenance": _fields(gate.provenance, PROVENANCE_KEYS),
         }
     return document
 
 
 def dump_recognizer(recognizer: Recognizer) -> str:
-    """The recognizer as a YAML document (its schema version: 2, or 1 as read from a v1 file).
+    """The recognizer as a YAML document, one prompt per line, in its own schema version.
 
-    Keys come in a fixed order, one prompt per line; floats are written in their shortest
-    exact form, so ``loads_recognizer(dump_recognizer(r)) == r``.
+    Floats are written in their shortest exact form: ``loads_recognizer(dump_recognizer(r))
+    == r``.
     """
     body = yaml.dump(_as_document(recognizer), Dumper=_Dumper, sort_keys=False,
                      allow_unicode=True, width=4096, default_flow_style=False)
@@ -369,15 +312,10 @@ def dump_recognizer(recognizer: Recognizer) -> str:
 
 
 def save_recognizer(recognizer: Recognizer, path: str | Path) -> None:
-    """Write a recognizer file atomically (a temporary file in the same folder, renamed).
-
-    Raises:
-        RecognizerFileError: if the file cannot be written.
-    """
+    """Write a recognizer file atomically (:class:`RecognizerFileError` if it cannot be)."""
     target = Path(path)
-    text = dump_recognizer(recognizer)
     try:
-        write_text_atomically(target, text)
+        write_text_atomically(target, dump_recognizer(recognizer))
     except OSError as error:
         raise RecognizerFileError(f"cannot write the file: {error.strerror or error}",
                                   path=str(target)) from error

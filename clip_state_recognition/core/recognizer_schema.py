@@ -1,8 +1,6 @@
 """The recognizer schema: frozen dataclasses that check every value they are given.
 
-:class:`Recognizer` (prompts, threshold, model, provenance, optional view :class:`Gate`),
-:class:`Prompt` and :class:`Provenance`; :mod:`.recognizer_file` reads and writes them
-(``doc/RECOGNIZER_FORMAT.md``).
+:mod:`.recognizer_file` reads and writes them (``doc/RECOGNIZER_FORMAT.md``).
 """
 
 from __future__ import annotations
@@ -23,18 +21,8 @@ from clip_state_recognition.core.recognizer_fields import (
 from clip_state_recognition.core.safe_documents import shorten
 from clip_state_recognition.errors import FieldInvalid, RecognizerFileError
 
-__all__ = [
-    "NAME_PATTERN",
-    "SCHEMA_VERSION",
-    "SUPPORTED_VERSIONS",
-    "Gate",
-    "Prompt",
-    "Provenance",
-    "Recognizer",
-    "check_version",
-    "name_problem",
-    "slug",
-]
+__all__ = ["NAME_PATTERN", "SCHEMA_VERSION", "SUPPORTED_VERSIONS", "Gate", "Prompt", "Provenance",
+           "Recognizer", "check_version", "name_problem", "slug"]
 
 SCHEMA_VERSION = 2
 """The schema version new recognizers get (``gate`` exists from version 2 on)."""
@@ -45,11 +33,7 @@ NAME_PATTERN = re.compile(r"[a-z][a-z0-9_]*")
 
 
 def name_problem(value: object) -> str | None:
-    """Why ``value`` is not a valid recognizer name (one ROS topic token), or ``None``.
-
-    A name has the form ``[a-z][a-z0-9_]*`` without repeated underscores; the node
-    publishes on ``/state/<name>``.
-    """
+    """Why ``value`` is not a recognizer name (``[a-z][a-z0-9_]*``, no ``__``), or ``None``."""
     try:
         _check_name(value, "name")
     except FieldInvalid as error:
@@ -77,13 +61,7 @@ def slug(text: str) -> str:
 
 @dataclass(frozen=True)
 class Prompt:
-    """One prompt of a recognizer.
-
-    Attributes:
-        text: The prompt text given to CLIP's text encoder.
-        polarity: +1 if the prompt describes the true state, -1 if the false state.
-        weight: The weight ``w_i`` in [-1, 1] (METHOD.md section 2).
-    """
+    """One prompt: ``polarity`` +1 describes the true state, -1 the false; ``weight`` ``w_i``."""
 
     text: str
     polarity: int
@@ -109,25 +87,8 @@ def _prompt_values(text: object, polarity: object, weight: object) -> tuple[str,
 
 @dataclass(frozen=True)
 class Provenance:
-    """How a recognizer's weights and threshold were obtained.
-
-    Attributes:
-        method: Method name (``OPT-1``, ``OPT-2``, ``OPT-3``, ``ALL``, ``ONE``, ...).
-        fitness: Fitness kind used (``E1``/``E2``/``E3``), or ``None``.
-        seed: Random seed of the optimiser, or ``None``.
-        r_opt: Accuracy on the optimisation set, a fraction in [0, 1], or ``None``.
-        r_eval: Accuracy on the evaluation set, a fraction in [0, 1], or ``None``.
-        n_opt: Number of images in the optimisation set, or ``None``.
-        n_eval: Number of images in the evaluation set, or ``None``.
-        date: ISO 8601 date (or date-time) of the fit, or ``None``.
-        fitted: Whether weights and threshold were fitted on labelled images. ``False``
-            marks a placeholder (e.g. written by ``clip-state prompts``): it loads, but the
-            node warns that its threshold is not fitted.
-        notes: Free text, or ``None``.
-        fitness_value: The best fitness reached, or ``None``.
-        cv_accuracy: Cross-validated accuracy estimate on ``D_opt`` (fraction), or ``None``.
-        margin: Mean signed margin ``A^t (e^t - C_thre)`` over ``D_opt``, or ``None``.
-    """
+    """How a recognizer's weights and threshold were obtained (the fields of
+    ``doc/RECOGNIZER_FORMAT.md``); ``fitted: False`` marks a placeholder threshold."""
 
     method: str
     fitness: str | None = None
@@ -207,12 +168,7 @@ class _WeightedPrompts:
     provenance: Provenance
 
     def _check_weighted_prompts(self) -> None:
-        """Check the threshold, provenance and prompts; keep the threshold as a float and the
-        prompts as a tuple.
-
-        Raises:
-            FieldInvalid: naming the first field that is invalid.
-        """
+        """Check the threshold, provenance and prompts; store them as float and tuple."""
         object.__setattr__(self, "threshold", check_float(self.threshold, "threshold"))
         if not isinstance(self.provenance, Provenance):
             raise FieldInvalid("provenance",
@@ -248,17 +204,8 @@ class _WeightedPrompts:
 
 @dataclass(frozen=True)
 class Gate(_WeightedPrompts):
-    """Whether a recognizer's object is in view: its *view gate* (schema version 2).
-
-    The same method as the state (METHOD.md section 2): the object is in view when
-    ``e > threshold``, with the gate's own prompts and weights, fitted on
-    in-view frames (either state) against out-of-view ones.
-
-    Attributes:
-        prompts: The gate's prompts (polarity +1: describes the object seen, -1: not).
-        threshold: The gate's ``C_thre``.
-        provenance: How the gate's weights and threshold were obtained.
-    """
+    """A recognizer's *view gate* (schema version 2): its object is in view when the gate's
+    own ``e > threshold`` (polarity +1: a prompt describes the object seen)."""
 
     prompts: tuple[Prompt, ...]
     threshold: float
@@ -278,7 +225,6 @@ class Gate(_WeightedPrompts):
                    threshold=float(threshold), provenance=provenance)
 
 
-
 def _prompts_from_arrays(texts: Sequence[str], polarity: ArrayLike, weights: ArrayLike
                          ) -> tuple[Prompt, ...]:
     polarity_values = np.asarray(polarity).ravel().tolist()
@@ -294,22 +240,10 @@ def _prompts_from_arrays(texts: Sequence[str], polarity: ArrayLike, weights: Arr
 
 @dataclass(frozen=True)
 class Recognizer(_WeightedPrompts):
-    """A binary state recognizer: prompts, weights, threshold and the model it is valid for.
+    """A binary state recognizer: true when its score ``e`` exceeds ``threshold``.
 
-    The state is true when its score ``e`` exceeds ``threshold`` (METHOD.md section 2; scored
-    by :class:`~clip_state_recognition.core.bank.RecognizerBank`).
-
-    Attributes:
-        name: One ROS topic token (``[a-z][a-z0-9_]*``); the node publishes
-            ``/state/<name>``.
-        description: What the state means, for people.
-        prompts: The prompts, in file order (at least one; not all weights zero).
-        threshold: ``C_thre``.
-        model: The CLIP model the weights and threshold were made for.
-        provenance: How they were obtained.
-        version: Schema version (1 or 2; a gate needs 2).
-        source: The file this recognizer was read from, or ``None``; not compared.
-        gate: Its view gate (whether the object is in view), or ``None``: always in view.
+    ``name`` is one ROS topic token (the node publishes ``/state/<name>``); ``source`` is the
+    file it was read from (not compared); ``gate`` ``None`` means always in view.
     """
 
     name: str
@@ -340,27 +274,13 @@ class Recognizer(_WeightedPrompts):
             raise error.within(path=self.source) from None
 
     @classmethod
-    def from_arrays(
-        cls,
-        *,
-        name: str,
-        texts: Sequence[str],
-        polarity: ArrayLike,
-        weights: ArrayLike,
-        threshold: float,
-        model: ModelRef,
-        provenance: Provenance,
-        description: str = "",
-    ) -> Recognizer:
-        """Build a recognizer from parallel prompt texts, polarities and weights.
-
-        Raises:
-            RecognizerFileError: if the lengths differ or a value is invalid.
-        """
+    def from_arrays(cls, *, name: str, texts: Sequence[str], polarity: ArrayLike,
+                    weights: ArrayLike, threshold: float, model: ModelRef,
+                    provenance: Provenance, description: str = "") -> Recognizer:
+        """Build a recognizer from parallel prompt texts, polarities and weights."""
         prompts = _prompts_from_arrays(texts, polarity, weights)
         return cls(name=name, description=description, prompts=prompts,
                    threshold=float(threshold), model=model, provenance=provenance)
-
 
 
 def _check_prompt_list(prompts: Sequence[Prompt]) -> None:
@@ -379,16 +299,13 @@ def _check_prompt_list(prompts: Sequence[Prompt]) -> None:
         seen[prompt.text] = index
 
 
-def _supported_versions() -> str:
-    return ", ".join(str(version) for version in SUPPORTED_VERSIONS)
-
-
 def check_version(version: object) -> int:
+    supported = ", ".join(map(str, SUPPORTED_VERSIONS))
     if version is None:
         raise FieldInvalid("version", "missing schema version; this release reads version(s) "
-                           + _supported_versions())
+                           + supported)
     if isinstance(version, bool) or not isinstance(version, (int, np.integer)) \
             or version not in SUPPORTED_VERSIONS:
         raise FieldInvalid("version", f"unsupported schema version {shorten(version)}; this "
-                           f"release reads version(s) {_supported_versions()}")
+                           f"release reads version(s) {supported}")
     return int(version)

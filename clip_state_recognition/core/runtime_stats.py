@@ -1,9 +1,6 @@
 """What a running recognizer reports about itself: rates, drops, faults, latency, last states.
 
-ROS-free and thread-safe: the node's inference thread and its diagnostics timer write and
-read one :class:`RuntimeStats`. Times are
-``time.monotonic()`` seconds unless said otherwise. The node turns :meth:`RuntimeStats.snapshot`
-into ``diagnostic_msgs``; nothing here imports ROS.
+Thread-safe and ROS-free; times are ``time.monotonic()`` seconds unless said otherwise.
 """
 
 from __future__ import annotations
@@ -59,11 +56,8 @@ class RateMeter:
 class SequenceGaps:
     """How many messages a publisher sent between two that were taken.
 
-    Fed the publication sequence numbers that the middleware reports with each taken message
-    (``publication_sequence_number`` in rclpy's message info; Fast DDS and Cyclone DDS report
-    them). The numbers count one publisher's messages, so the gaps mean something only while
-    the topic has one publisher; call :meth:`reset` otherwise. Where the missing messages
-    went, :meth:`RuntimeStats.record_received` says.
+    Fed rclpy's ``publication_sequence_number`` of each taken message; the gaps mean
+    something only while the topic has one publisher (:meth:`reset` otherwise).
     """
 
     UNSUPPORTED = 2**64 - 1
@@ -73,11 +67,7 @@ class SequenceGaps:
         self._last: int | None = None
 
     def skipped(self, sequence: int | None) -> int:
-        """Messages published since the previous ``sequence`` and never taken.
-
-        0 when that cannot be known: no previous number, no number (``None`` or
-        unsupported), or a number not above the last one (the publisher restarted).
-        """
+        """Messages published since the previous ``sequence`` and never taken (0: unknown)."""
         if sequence is None or not 0 < sequence < self.UNSUPPORTED:
             self._last = None
             return 0
@@ -104,8 +94,7 @@ class FaultThrottle:
             self._held[kind] += 1
             return False, 0
         self._last[kind] = now
-        held = self._held.pop(kind, 0)
-        return True, held
+        return True, self._held.pop(kind, 0)
 
 
 @dataclass(frozen=True)
@@ -113,8 +102,7 @@ class RecognizerSnapshot:
     """The last decision of one recognizer.
 
     ``state`` is the published (held) state, ``None`` while its object was never in view;
-    ``in_view`` is whether the last frame showed it (always ``True`` without a gate),
-    ``in_view_age_s`` the seconds since the last in-view frame (``None``: never).
+    ``in_view_age_s`` is the seconds since the last in-view frame (``None``: never).
     """
 
     name: str
@@ -136,28 +124,14 @@ class StatsSnapshot:
 
     Attributes:
         received: Image messages published to the node: taken, plus those it skipped.
-        processed: Frames decoded, embedded and published.
-        dropped: Frames published but never processed: ``skipped_busy`` plus
-            ``lost_in_transport``.
-        bad: Messages that could not be decoded.
-        bad_by_field: ``bad`` split by the message field at fault.
+        dropped: Frames never processed: ``skipped_busy`` plus ``lost_in_transport``.
         failed: Frames that decoded but failed in the model (counted, not published).
-        input_rate_hz: Published (received) messages per second (recent window).
-        processed_rate_hz: Processed frames per second (recent window).
         latency_median_ms: Median time from receipt to publication (recent frames).
-        latency_p95_ms: 95th percentile of the same.
         compute_median_ms: Median decode + embed + score time (recent frames).
-        score_median_ms: Median time to score every recognizer and filter (recent frames).
-        last_input_age_s: Seconds since the last message arrived, ``None`` before the first.
-        recognizers: The last decision of every recognizer that has published one.
-        skipped_busy: Frames that reached the node but were replaced by a newer one while
-            the model was busy or the rate limit held it back.
+        skipped_busy: Frames replaced by a newer one while the model was busy or the rate
+            limit held them back.
         lost_in_transport: Frames the publisher sent that never reached the node (sequence
-            gaps that opened while it was idle, waiting for a frame; see
-            :class:`SequenceGaps`): best-effort QoS losing fragments of large frames, or
-            full socket buffers.
-        recent_received: Messages published to the node in the recent window.
-        recent_lost_in_transport: Of those, lost in transport.
+            gaps that opened while it was idle).
         reused: Of ``processed``, frames that had not changed and reused the last embedding.
     """
 
@@ -216,13 +190,8 @@ class RuntimeStats:
         """One message was taken; ``skipped`` messages published before it were never taken.
 
         Args:
-            now: When it was taken.
-            skipped: Messages the publisher sent since the previous one taken (its sequence
-                gap, :meth:`SequenceGaps.skipped`).
-            waited: The consumer found nothing waiting and waited for this message: it was
-                idle, so the skipped ones were lost in transport (whichever of them had
-                arrived would have been waiting). Otherwise (a message was waiting for it)
-                they were replaced while it was busy.
+            waited: The consumer was idle, waiting for this message: the skipped ones were
+                lost in transport. Otherwise they were replaced while it was busy.
         """
         with self._lock:
             self._received += 1 + skipped
@@ -253,9 +222,8 @@ class RuntimeStats:
                          results: Sequence[StateResult], states: Sequence[bool | None],
                          views: Sequence[ViewState] | None = None,
                          score_s: float = 0.0, reused: bool = False) -> None:
-        """One frame was published: its results, the published (stabilised, held) states,
-        their views (``now`` is on the clock the views' times are), timings, and whether it
-        reused the last embedding."""
+        """One frame was published: its results, published states, views (on ``now``'s
+        clock), timings, and whether it reused the last embedding."""
         with self._lock:
             self.last_processed = now
             self._processed += 1
@@ -271,9 +239,7 @@ class RuntimeStats:
     def forget_recognizers_except(self, names: Sequence[str]) -> None:
         """Drop the last decisions of recognizers no longer loaded."""
         with self._lock:
-            for name in list(self._last):
-                if name not in names:
-                    del self._last[name]
+            self._last = {name: last for name, last in self._last.items() if name in names}
 
     def snapshot(self, now: float) -> StatsSnapshot:
         """Every counter at ``now``."""
@@ -311,12 +277,9 @@ class RuntimeStats:
 class ConsumerPace:
     """Whether a consumer has time to process every frame, from how fast frames come and go.
 
-    Fed when a frame arrives (:meth:`arrived`, with its sequence gap) and when the consumer
-    comes back for the next one (:meth:`finished`, with how long it was busy); both are
-    averaged exponentially. The consumer "keeps up" while it is busy for less than
-    ``fraction`` of the input's frame interval: then a frame queued behind the one it takes
-    after a short stall (the scheduler, a slow callback) is worth processing too, and the
-    backlog is gone in a frame or two. Otherwise only the newest frame is worth its time.
+    Busy time and frame interval are averaged exponentially; the consumer keeps up while it
+    is busy for less than ``fraction`` of the interval (then queued frames are worth
+    processing too; otherwise only the newest is).
     """
 
     def __init__(self, *, fraction: float = 0.5, smoothing: float = 0.2):

@@ -1,28 +1,14 @@
-"""Reading YAML and JSON files that may be hostile, with bounded work, for every reader.
+"""Reading YAML, JSON and ``.npz`` files that may be hostile, with bounded work.
 
-Every file the package reads (recognizer files, prompt specs, labels, ``bundle.json``, the
-encoder cache's ``identity.json``, a Triton server's model configuration, ...) goes through
-these helpers before its content is trusted:
+Every file the package reads goes through these before its content is trusted:
+:func:`read_text` (regular files only, at most ``max_bytes`` read), :func:`load_yaml` (the
+safe loader limiting nesting depth, alias uses and the values aliases expand to),
+:func:`load_json` (depth checked before parsing) and :func:`load_npz` (members and declared
+sizes checked before decompression, nothing unpickled). :func:`shorten`, :func:`one_line`
+and :func:`first_line` cut values short for error messages.
 
-* :func:`read_text`: at most ``max_bytes`` are read (a larger file is refused, never read
-  whole), and only from a regular file (a FIFO or device named ``x.yaml`` is refused rather
-  than blocking or streaming forever);
-* :func:`load_yaml`: PyYAML's safe loader with limits on nesting depth, on alias uses and on
-  the number of nodes the document expands to (an alias counts as the whole node it names,
-  so a few hundred bytes of nested aliases cannot expand to millions of values), a recursive
-  alias refused; a value PyYAML cannot construct (an integer of thousands of digits, a
-  date of month 13) is a refusal, not a ``ValueError``;
-* :func:`load_json`: the same depth limit, checked on the text before :func:`json.loads`
-  (whose recursion would otherwise overflow on ``[[[[...``);
-* :func:`load_npz`: the arrays of an ``.npz`` archive, refused before decompression when
-  it holds too many members or declares more bytes than the limit (a zip bomb), and
-  when a member is not an array (nothing is unpickled);
-* :func:`shorten`, :func:`one_line` and :func:`first_line`: a value (a parser's message,
-  an exception) for an error message, cut short with its length said, so a refusal stays
-  one short line.
-
-A refusal is a :class:`~clip_state_recognition.errors.DocumentError` (one line, no file
-name); each reader re-raises it as its own error naming the file.
+A refusal is a one-line :class:`~clip_state_recognition.errors.DocumentError` without the
+file name; each reader re-raises it as its own error naming the file.
 """
 
 from __future__ import annotations
@@ -42,38 +28,23 @@ from numpy.typing import NDArray
 
 from clip_state_recognition.errors import DocumentError
 
-__all__ = [
-    "JsonValue",
-    "MAX_ALIASES",
-    "MAX_DEPTH",
-    "MAX_DOCUMENT_BYTES",
-    "MAX_NODES",
-    "clip_text",
-    "first_line",
-    "json_number",
-    "load_json",
-    "load_npz",
-    "load_yaml",
-    "one_line",
-    "read_text",
-    "shorten",
-]
+__all__ = ["JsonValue", "MAX_ALIASES", "MAX_DEPTH", "MAX_DOCUMENT_BYTES", "MAX_NODES", "clip_text",
+           "first_line", "json_number", "load_json", "load_npz", "load_yaml", "one_line",
+           "read_text", "shorten"]
 
 type JsonValue = dict[str, JsonValue] | list[JsonValue] | str | int | float | bool | None
-"""A parsed JSON document: what :func:`json.loads` builds (narrow it with ``isinstance``)."""
+"""A parsed JSON document (narrow it with ``isinstance``)."""
 
 MAX_DOCUMENT_BYTES = 256 * 1024
-"""Default size limit of a document (recognizer files and prompt specs are a few KiB)."""
+"""Default size limit of a document."""
 MAX_DEPTH = 32
-"""Default limit on nested mappings and lists (the package's formats use fewer than 8)."""
+"""Default limit on nested mappings and lists."""
 MAX_NODES = 250_000
 """Default limit on the values a YAML document expands to, aliases counted in full."""
 MAX_ALIASES = 1_000
 """Default limit on alias uses (``*name``) in one YAML document."""
 MAX_ARCHIVE_BYTES = 256 * 1024 * 1024
-"""Default limit on the uncompressed bytes of an ``.npz`` archive."""
 MAX_ARCHIVE_MEMBERS = 64
-"""Default limit on the arrays of an ``.npz`` archive."""
 VALUE_CHARS = 60
 """How much of a value :func:`shorten` keeps."""
 PROBLEM_CHARS = 160
@@ -85,11 +56,9 @@ _REPR = reprlib.Repr(maxlevel=2, maxtuple=4, maxlist=4, maxarray=4, maxdict=4, m
 
 
 def shorten(value: object, *, limit: int = VALUE_CHARS) -> str:
-    """``repr(value)`` for an error message, at most about ``limit`` characters.
+    """``repr(value)`` for an error message, at most about ``limit`` characters, its length said.
 
-    A long string keeps its first ``limit`` characters and says how long it was
-    (``'aaaa…' (12000 characters)``); containers show their first few items; the work is
-    bounded however large or deeply nested the value is.
+    The work is bounded however large or deeply nested the value is.
     """
     if isinstance(value, str):
         if len(value) <= limit:
@@ -104,12 +73,8 @@ def shorten(value: object, *, limit: int = VALUE_CHARS) -> str:
 
 
 def json_number(value: object) -> int | float | str:
-    """``value`` if ``int()`` and ``float()`` may take it (a number or a string, as a parsed
-    document holds them).
-
-    Raises:
-        TypeError: Anything else (as ``int()`` and ``float()`` raise on it).
-    """
+    """``value`` if ``int()`` and ``float()`` may take it (a number or a string), else
+    ``TypeError``."""
     if not isinstance(value, (int, float, str)):
         raise TypeError(f"expected a number, got {shorten(value)}")
     return value
@@ -140,9 +105,8 @@ def read_text(path: str | os.PathLike[str], *, max_bytes: int = MAX_DOCUMENT_BYT
     """The UTF-8 text of a regular file of at most ``max_bytes`` bytes.
 
     Raises:
-        DocumentError: The file is not a regular file, or larger than ``max_bytes``
-            (refused after reading ``max_bytes + 1`` bytes at most).
-        OSError: As :func:`open` (``FileNotFoundError``, ``IsADirectoryError``, ...).
+        DocumentError: The file is not a regular file, or larger than ``max_bytes``.
+        OSError: As :func:`open`.
         UnicodeDecodeError: The bytes are not UTF-8.
     """
     descriptor = os.open(Path(path), os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
@@ -233,18 +197,11 @@ class _BoundedLoader(yaml.SafeLoader):
 
 def load_yaml(text: str, *, max_chars: int = MAX_DOCUMENT_BYTES, max_depth: int = MAX_DEPTH,
               max_nodes: int = MAX_NODES, max_aliases: int = MAX_ALIASES) -> object:
-    """The Python value of one YAML document, read with PyYAML's safe loader within limits.
-
-    The value is whatever the safe loader builds (mappings, lists, strings, numbers,
-    booleans, ``None``, dates, bytes, sets): narrow it with ``isinstance`` before use.
+    """The value of one YAML document (narrow it with ``isinstance``), read within limits.
 
     Args:
-        text: The document.
-        max_chars: The longest document accepted.
-        max_depth: The deepest nesting of mappings and lists accepted (aliases included).
         max_nodes: The most values the document may expand to, an alias counting as the
             whole value it names.
-        max_aliases: The most alias uses accepted.
 
     Raises:
         DocumentError: One line saying what is wrong and where (line and column).
@@ -278,12 +235,7 @@ _JSON_BRACKET = re.compile(r"[\[\]{}]")
 
 def load_json(text: str | bytes, *, max_chars: int = MAX_DOCUMENT_BYTES,
               max_depth: int = MAX_DEPTH) -> JsonValue:
-    """The Python value of a JSON document, its size and nesting checked before parsing.
-
-    Raises:
-        DocumentError: One line saying what is wrong (too long, too deep, not JSON, a
-            number out of range).
-    """
+    """The value of a JSON document, its size and nesting checked before parsing."""
     if len(text) > max_chars:
         raise DocumentError(f"longer than {max_chars} characters, the most this kind of "
                             "document may hold")
@@ -312,14 +264,11 @@ def load_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_ARCHIVE_BYTES
     """The arrays of an ``.npz`` file, its size checked from the zip directory first.
 
     Args:
-        path: The archive (``numpy.savez`` / ``savez_compressed``).
-        max_bytes: The most uncompressed bytes all members may declare together (a member
-            is never decompressed past what it declares).
-        max_members: The most members accepted.
+        max_bytes: The most uncompressed bytes all members may declare together.
 
     Raises:
-        DocumentError: Not a zip archive, too many or too large members, a member that is
-            not a ``.npy`` array, or an array that cannot be read without unpickling.
+        DocumentError: Not a zip archive, too many or too large members, or a member that
+            is not an array readable without unpickling.
         OSError: As :func:`open`.
     """
     try:
