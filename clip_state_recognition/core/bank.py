@@ -1,19 +1,15 @@
 """A bank of recognizers scored together, and the states it publishes (METHOD.md section 1).
 
-**Scores.** The unique prompts of every recognizer are stacked into a ``U x D`` matrix ``P``,
-the weights into an ``R x U`` matrix ``W`` whose rows are divided by ``sum |w|``; a frame
-embedding ``v`` scores all recognizers as ``W @ (P @ v)``. View gates are further rows of
-``W``, so a frame's states and gates come from one product.
+The unique prompts of every recognizer are stacked into a ``U x D`` matrix ``P``, the
+weights (each row over ``sum |w|``) into ``W``, recognizers' rows then their view gates';
+a frame embedding ``v`` gives all scores and gate margins as ``W @ (P @ v)``.
 
-**View.** A frame is in view for a recognizer when its gate margin is ``> 0`` (no gate:
-always). In-view frames feed the state's filter; out-of-view frames hold the last in-view
-state (``None`` before any).
-
-**Stability.** :class:`StateFilter` holds a state until a change is clear: with hysteresis
-``h`` a false state turns true only when ``margin > h`` and a true one false only when
-``margin <= -h``; a change is published only after ``n`` consecutive frames voted for it.
-``h = 0, n = 1`` (the defaults) is the paper's per-frame ``margin > 0``. The first frame is
-never held.
+A frame is in view for a recognizer when its gate margin is ``> 0`` (no gate: always).
+In-view frames feed the state's :class:`StateFilter`; out-of-view frames hold the last
+in-view state (``None`` before any). With hysteresis ``h`` a false state turns true only
+when ``margin > h`` and a true one false only when ``margin <= -h``; a change is published
+after ``n`` consecutive frames vote for it. ``h = 0, n = 1`` (the defaults) is the paper's
+per-frame ``margin > 0``; the first frame is never held.
 """
 
 from __future__ import annotations
@@ -26,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.core.embedders import TextEmbedder, image_text_similarities
-from clip_state_recognition.core.recognizer_file import Recognizer
+from clip_state_recognition.core.recognizer_file import Prompt, Recognizer
 from clip_state_recognition.errors import ClipStateError, RecognizerFileError
 
 
@@ -78,8 +74,7 @@ class RecognizerBank:
         gated = [(index, recognizer.gate) for index, recognizer in enumerate(self._recognizers)
                  if recognizer.gate is not None]
         for recognizer in self._recognizers:
-            gate_prompts = recognizer.gate.prompts if recognizer.gate is not None else ()
-            for prompt in (*recognizer.prompts, *gate_prompts):
+            for prompt in _all_prompts(recognizer):
                 if prompt.text not in lookup:
                     raise RecognizerFileError(
                         f"no embedding for prompt '{prompt.text}' of recognizer "
@@ -102,12 +97,8 @@ class RecognizerBank:
     @classmethod
     def build(cls, recognizers: Sequence[Recognizer], embedder: TextEmbedder) -> RecognizerBank:
         """Embed every unique prompt once with ``embedder`` and stack the recognizers."""
-        texts: dict[str, None] = {}
-        for recognizer in recognizers:
-            texts.update(dict.fromkeys(recognizer.texts))
-            if recognizer.gate is not None:
-                texts.update(dict.fromkeys(recognizer.gate.texts))
-        unique = list(texts)
+        unique = list(dict.fromkeys(
+            prompt.text for recognizer in recognizers for prompt in _all_prompts(recognizer)))
         if not unique:
             return cls(recognizers, {})
         embeddings = np.asarray(embedder.embed_texts(unique))
@@ -193,6 +184,10 @@ class RecognizerBank:
         return batch
 
 
+def _all_prompts(recognizer: Recognizer) -> tuple[Prompt, ...]:
+    return recognizer.prompts + (recognizer.gate.prompts if recognizer.gate is not None else ())
+
+
 def _embedding_lookup(
     prompt_embeddings: Mapping[str, ArrayLike] | ArrayLike,
     prompt_texts: Sequence[str] | None,
@@ -247,11 +242,6 @@ class ViewState:
     def gated(self) -> bool:
         """Whether the recognizer has a view gate."""
         return self.gate_margin is not None
-
-    @property
-    def seen(self) -> bool:
-        """Whether the object was in view on some frame since start-up."""
-        return self.last_in_view_s is not None
 
     def age_s(self, now_s: float) -> float | None:
         """Seconds since the last in-view decision (``0`` on an in-view frame), or ``None``."""

@@ -71,9 +71,7 @@ def _build_recognizer(raw: Mapping[str, object], source: str | None) -> Recogniz
         check_sha256(model_raw.get("checkpoint_sha256"), "model.checkpoint_sha256"),
         check_sha256(model_raw.get("weights_sha256"), "model.weights_sha256"))
     prompts = _parse_prompts(raw["prompts"])
-    provenance_raw = check_keys(raw["provenance"], "provenance", PROVENANCE_KEYS,
-                                PROVENANCE_REQUIRED)
-    provenance = _parse_provenance(provenance_raw)
+    provenance = _parse_provenance(raw["provenance"], "provenance")
     gate = _parse_gate(raw.get("gate"))
     # Recognizer's own checks, in its order, so that the values passed are typed.
     version = check_version(raw["version"])
@@ -87,11 +85,12 @@ def _build_recognizer(raw: Mapping[str, object], source: str | None) -> Recogniz
                       version=version, source=source, gate=gate)
 
 
-def _parse_provenance(raw: Mapping[str, object]) -> Provenance:
+def _parse_provenance(raw: object, where: str) -> Provenance:
+    checked = check_keys(raw, where, PROVENANCE_KEYS, PROVENANCE_REQUIRED)
     try:
-        return Provenance(**_provenance_values(raw))
+        return Provenance(**_provenance_values(checked))
     except FieldInvalid as error:
-        raise error.within("provenance") from None
+        raise error.within(where) from None
 
 
 def _parse_gate(raw: object) -> Gate | None:
@@ -102,13 +101,8 @@ def _parse_gate(raw: object) -> Gate | None:
         prompts = _parse_prompts(gate_raw["prompts"])
     except FieldInvalid as error:
         raise error.within("gate") from None
-    provenance_raw = check_keys(gate_raw["provenance"], "gate.provenance", PROVENANCE_KEYS,
-                                PROVENANCE_REQUIRED)
-    try:
-        provenance = _parse_provenance(provenance_raw)
-        threshold = check_float(gate_raw["threshold"], "threshold")
-    except FieldInvalid as error:
-        raise error.within("gate") from None
+    provenance = _parse_provenance(gate_raw["provenance"], "gate.provenance")
+    threshold = check_float(gate_raw["threshold"], "gate.threshold")
     return Gate(prompts=prompts, threshold=threshold, provenance=provenance)
 
 
