@@ -53,12 +53,11 @@ class FieldInvalid(RecognizerFileError):
 
     def __init__(self, field_name: str | None, message: str, *, path: str | None = None):
         super().__init__(message, path=path, field=field_name)
-        self.field_name = field_name
         self.message = message
 
     def within(self, prefix: str | None = None, *, path: str | None = None) -> FieldInvalid:
         """The same error under the enclosing field ``prefix`` and/or in the file ``path``."""
-        field_name = self.field_name
+        field_name = self.field
         if prefix:
             field_name = f"{prefix}.{field_name}" if field_name else prefix
         return FieldInvalid(field_name, self.message, path=path or self.path)

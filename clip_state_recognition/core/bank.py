@@ -43,13 +43,9 @@ class RecognizerBank:
     Frame embeddings are expected L2-normalised; the bank does not renormalise.
     """
 
-    def __init__(
-        self,
-        recognizers: Sequence[Recognizer],
-        prompt_embeddings: Mapping[str, ArrayLike] | ArrayLike,
-        *,
-        prompt_texts: Sequence[str] | None = None,
-    ):
+    def __init__(self, recognizers: Sequence[Recognizer],
+                 prompt_embeddings: Mapping[str, ArrayLike] | ArrayLike, *,
+                 prompt_texts: Sequence[str] | None = None):
         """Stack the recognizers (names unique).
 
         Args:
@@ -188,10 +184,8 @@ def _all_prompts(recognizer: Recognizer) -> tuple[Prompt, ...]:
     return recognizer.prompts + (recognizer.gate.prompts if recognizer.gate is not None else ())
 
 
-def _embedding_lookup(
-    prompt_embeddings: Mapping[str, ArrayLike] | ArrayLike,
-    prompt_texts: Sequence[str] | None,
-) -> Mapping[str, ArrayLike]:
+def _embedding_lookup(prompt_embeddings: Mapping[str, ArrayLike] | ArrayLike,
+                      prompt_texts: Sequence[str] | None) -> Mapping[str, ArrayLike]:
     if isinstance(prompt_embeddings, Mapping):
         if prompt_texts is not None:
             raise ClipStateError("prompt_texts is only used with an embedding matrix")
@@ -361,8 +355,7 @@ class StateFilterBank:
             ``(state to publish, None if never in view; the frame's view)``.
         """
         state_filter = self._filter(name)
-        in_view = in_view_of(gate_margin)
-        state = state_filter.update_in_view(margin, in_view=in_view, time_s=time_s)
+        state = state_filter.update_in_view(margin, in_view=in_view_of(gate_margin), time_s=time_s)
         return state, ViewState.of(gate_margin, last_in_view_s=state_filter.last_in_view_s)
 
     def _filter(self, name: str) -> StateFilter:

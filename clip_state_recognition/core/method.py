@@ -110,14 +110,8 @@ def accuracy(e: ArrayLike, labels: ArrayLike, threshold: float) -> float:
     return float(np.mean(predicted == (label_vector == 1)))
 
 
-def fitness_from_scores(
-    e: ArrayLike,
-    labels: ArrayLike,
-    kind: FitnessKind,
-    *,
-    alpha2: float = 1.0,
-    alpha3: float = 1e-5,
-) -> float:
+def fitness_from_scores(e: ArrayLike, labels: ArrayLike, kind: FitnessKind, *,
+                        alpha2: float = 1.0, alpha3: float = 1e-5) -> float:
     """E1/E2/E3 of METHOD.md section 5 for already computed scores ``e``."""
     check_kind(kind)
     label_vector = as_labels(labels)
@@ -143,14 +137,8 @@ def _class_spread(score_vector: NDArray[np.float64], positive: NDArray[np.bool_]
     return float(np.std(score_vector[positive]) * np.std(score_vector[~positive]))
 
 
-def fitness(
-    a: ArrayLike,
-    labels: ArrayLike,
-    w: ArrayLike,
-    kind: FitnessKind,
-    alpha2: float = 1.0,
-    alpha3: float = 1e-5,
-) -> float:
+def fitness(a: ArrayLike, labels: ArrayLike, w: ArrayLike, kind: FitnessKind,
+            alpha2: float = 1.0, alpha3: float = 1e-5) -> float:
     """Fitness ``E1``, ``E2`` or ``E3`` (maximised) of weights ``w`` on similarities ``a``.
 
     ``E1`` is the number correct, ``E2`` adds ``alpha2`` times the margin sum ``mu``, ``E3``

@@ -15,10 +15,6 @@ import numpy as np
 from clip_state_recognition.core.safe_documents import clip_text, shorten
 from clip_state_recognition.errors import FieldInvalid
 
-__all__ = ["BOOLEAN_HINT", "check_bool", "check_float", "check_int", "check_keys",
-           "check_optional_count", "check_optional_float", "check_optional_fraction",
-           "check_optional_str", "check_sha256", "check_str", "type_name"]
-
 BOOLEAN_HINT = " (YAML reads unquoted yes/no/on/off/true/false as booleans: quote the text)"
 """Appended to a type error on a boolean where text was expected."""
 

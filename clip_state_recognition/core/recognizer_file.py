@@ -133,12 +133,8 @@ def _check_model(recognizer: Recognizer, expected_model: ModelRef | None,
         "`clip-state optimize`", path=path, field="model")
 
 
-def loads_recognizer(
-    text: str,
-    *,
-    source: str | None = None,
-    expected_model: ModelRef | None = None,
-) -> Recognizer:
+def loads_recognizer(text: str, *, source: str | None = None,
+                     expected_model: ModelRef | None = None) -> Recognizer:
     """Parse a recognizer document.
 
     Args:
@@ -208,11 +204,8 @@ def recognizer_files(paths: Sequence[str | Path]) -> list[Path]:
     return _expand(paths)[0]
 
 
-def load_recognizers(
-    paths: Sequence[str | Path],
-    *,
-    expected_model: ModelRef | None = None,
-) -> tuple[list[Recognizer], list[RecognizerFileError]]:
+def load_recognizers(paths: Sequence[str | Path], *, expected_model: ModelRef | None = None
+                     ) -> tuple[list[Recognizer], list[RecognizerFileError]]:
     """Load recognizer files and directories (or one path), collecting errors.
 
     A directory contributes its ``*.yaml`` and ``*.yml`` files in sorted order. A broken

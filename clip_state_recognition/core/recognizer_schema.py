@@ -21,13 +21,9 @@ from clip_state_recognition.core.recognizer_fields import (
 from clip_state_recognition.core.safe_documents import shorten
 from clip_state_recognition.errors import FieldInvalid, RecognizerFileError
 
-__all__ = ["NAME_PATTERN", "SCHEMA_VERSION", "SUPPORTED_VERSIONS", "Gate", "Prompt", "Provenance",
-           "Recognizer", "check_version", "name_problem", "slug"]
-
 SCHEMA_VERSION = 2
 """The schema version new recognizers get (``gate`` exists from version 2 on)."""
 SUPPORTED_VERSIONS: tuple[int, ...] = (1, 2)
-"""The schema versions this release reads."""
 NAME_PATTERN = re.compile(r"[a-z][a-z0-9_]*")
 """A recognizer name is one ROS topic token: the node publishes on ``/state/<name>``."""
 

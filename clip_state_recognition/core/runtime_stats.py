@@ -122,17 +122,12 @@ class RecognizerSnapshot:
 class StatsSnapshot:
     """A consistent copy of every counter, for diagnostics and tests.
 
-    Attributes:
-        received: Image messages published to the node: taken, plus those it skipped.
-        dropped: Frames never processed: ``skipped_busy`` plus ``lost_in_transport``.
-        failed: Frames that decoded but failed in the model (counted, not published).
-        latency_median_ms: Median time from receipt to publication (recent frames).
-        compute_median_ms: Median decode + embed + score time (recent frames).
-        skipped_busy: Frames replaced by a newer one while the model was busy or the rate
-            limit held them back.
-        lost_in_transport: Frames the publisher sent that never reached the node (sequence
-            gaps that opened while it was idle).
-        reused: Of ``processed``, frames that had not changed and reused the last embedding.
+    ``received`` counts messages published to the node (taken, plus those it skipped);
+    ``dropped`` is ``skipped_busy`` (replaced by a newer frame while the model was busy or
+    rate-limited) plus ``lost_in_transport`` (sequence gaps that opened while it was idle);
+    ``failed`` frames decoded but failed in the model; ``reused`` frames had not changed.
+    The ``*_ms`` figures are over recent frames: ``latency`` from receipt to publication,
+    ``compute`` decode + embed + score.
     """
 
     received: int

@@ -35,14 +35,12 @@ __all__ = ["JsonValue", "MAX_ALIASES", "MAX_DEPTH", "MAX_DOCUMENT_BYTES", "MAX_N
 type JsonValue = dict[str, JsonValue] | list[JsonValue] | str | int | float | bool | None
 """A parsed JSON document (narrow it with ``isinstance``)."""
 
+# Default limits: a document's size and nesting, the values a YAML document expands to
+# (aliases counted in full) and its alias uses, an .npz archive's bytes and members.
 MAX_DOCUMENT_BYTES = 256 * 1024
-"""Default size limit of a document."""
 MAX_DEPTH = 32
-"""Default limit on nested mappings and lists."""
 MAX_NODES = 250_000
-"""Default limit on the values a YAML document expands to, aliases counted in full."""
 MAX_ALIASES = 1_000
-"""Default limit on alias uses (``*name``) in one YAML document."""
 MAX_ARCHIVE_BYTES = 256 * 1024 * 1024
 MAX_ARCHIVE_MEMBERS = 64
 VALUE_CHARS = 60
@@ -73,8 +71,7 @@ def shorten(value: object, *, limit: int = VALUE_CHARS) -> str:
 
 
 def json_number(value: object) -> int | float | str:
-    """``value`` if ``int()`` and ``float()`` may take it (a number or a string), else
-    ``TypeError``."""
+    """``value`` if ``int()`` and ``float()`` take it (a number or a string), else TypeError."""
     if not isinstance(value, (int, float, str)):
         raise TypeError(f"expected a number, got {shorten(value)}")
     return value
@@ -123,7 +120,7 @@ def read_text(path: str | os.PathLike[str], *, max_bytes: int = MAX_DOCUMENT_BYT
     return data.decode("utf-8")
 
 
-def _mark(error: yaml.MarkedYAMLError | None) -> str:
+def _mark(error: yaml.YAMLError) -> str:
     mark = getattr(error, "problem_mark", None) or getattr(error, "context_mark", None)
     return f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
 
@@ -218,8 +215,7 @@ def load_yaml(text: str, *, max_chars: int = MAX_DOCUMENT_BYTES, max_depth: int 
         problem = getattr(error, "problem", None) or str(error)
         context = getattr(error, "context", None)
         problem = f"{context}, {problem}" if context and problem.startswith("but ") else problem
-        marked = error if isinstance(error, yaml.MarkedYAMLError) else None
-        raise DocumentError(f"not valid YAML{_mark(marked)}: {one_line(problem)}") from error
+        raise DocumentError(f"not valid YAML{_mark(error)}: {one_line(problem)}") from error
     except (ValueError, OverflowError, TypeError) as error:
         # SafeConstructor's int(), date() or base64 of a value out of range.
         raise DocumentError(f"not valid YAML: a value cannot be read "
