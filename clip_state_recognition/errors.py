@@ -16,10 +16,9 @@ class ModelLoadError(ClipStateError):
 
 
 class DocumentError(ClipStateError):
-    """A file is refused by ``core/safe_documents`` before its content is trusted.
+    """A file is refused by ``core/safe_documents``: ``problem`` says why in one short line.
 
-    Each reader re-raises it as its own error naming the file. ``problem`` is what is
-    wrong, in one short line, without the file name.
+    Each reader re-raises it as its own error naming the file.
     """
 
     def __init__(self, problem: str):
@@ -30,8 +29,7 @@ class DocumentError(ClipStateError):
 class RecognizerFileError(ClipStateError):
     """A recognizer file is unreadable, invalid, or made for another model.
 
-    ``path`` is ``None`` for an in-memory document; ``field`` is the dotted field that
-    failed (``prompts[2].weight``), ``None`` if the whole document failed.
+    ``field`` is the dotted field that failed (``prompts[2].weight``), if one did.
     """
 
     def __init__(self, message: str, *, path: str | None = None, field: str | None = None):
@@ -44,11 +42,10 @@ class RecognizerFileError(ClipStateError):
 
 
 class FieldInvalid(RecognizerFileError):
-    """One value of a recognizer file or prompt spec broke one rule.
+    """One value of a recognizer file or prompt spec broke one rule (``message``).
 
     The dataclass holding the value raises it with the field relative to itself; a loader
-    re-raises it with :meth:`within`, naming the enclosing field and the file. ``message``
-    is what is wrong and what to do, without the file and field.
+    re-raises it :meth:`within` the enclosing field and the file.
     """
 
     def __init__(self, field_name: str | None, message: str, *, path: str | None = None):
@@ -110,8 +107,7 @@ class LabelRequestError(ClipStateError):
 class EncoderServerError(ClipStateError):
     """A remote encoder (a Triton server) refused a request or answered something unusable.
 
-    Not worth retrying as it is (``retryable``); :class:`EncoderUnavailableError` is the
-    retryable kind.
+    Not worth retrying as it is; :class:`EncoderUnavailableError` is the retryable kind.
     """
 
     retryable = False

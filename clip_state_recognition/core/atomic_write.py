@@ -33,14 +33,12 @@ def write_atomically(path: str | os.PathLike[str],
     An ``OSError`` (folder missing or not writable, rename failed) is the caller's to report.
     """
     target = Path(path)
-    folder = target.parent if str(target.parent) else Path(".")
-    mode = "wb" if binary else "w"
-    encoding = None if binary else "utf-8"
     temporary: str | None = None
     try:
-        with tempfile.NamedTemporaryFile(mode, encoding=encoding, dir=folder,
-                                         prefix=f".{target.name}.", suffix=".tmp",
-                                         delete=False) as stream:
+        with tempfile.NamedTemporaryFile("wb" if binary else "w",
+                                         encoding=None if binary else "utf-8",
+                                         dir=target.parent, prefix=f".{target.name}.",
+                                         suffix=".tmp", delete=False) as stream:
             temporary = stream.name
             write(stream)
             stream.flush()

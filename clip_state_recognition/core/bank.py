@@ -1,13 +1,11 @@
 """A bank of recognizers scored together, and the states it publishes (METHOD.md section 1).
 
-The unique prompts of every recognizer are stacked into a ``U x D`` matrix ``P``, the
-weights (each row over ``sum |w|``) into ``W``, recognizers' rows then their view gates';
-a frame embedding ``v`` gives all scores and gate margins as ``W @ (P @ v)``.
-
-A frame is in view for a recognizer when its gate margin is ``> 0`` (no gate: always).
-In-view frames feed the state's :class:`StateFilter`; out-of-view frames hold the last
-in-view state (``None`` before any). With hysteresis ``h`` a false state turns true only
-when ``margin > h`` and a true one false only when ``margin <= -h``; a change is published
+The weights of every recognizer, then of every view gate (each row over ``sum |w|``), form
+``W`` over the unique prompts' embeddings ``P``: a frame embedding ``v`` gives all scores
+and gate margins as ``W @ (P @ v)``. A frame is in view when its gate margin is ``> 0`` (no
+gate: always); in-view frames feed the state's :class:`StateFilter`, out-of-view frames hold
+the last in-view state (``None`` before any). With hysteresis ``h`` a false state turns true
+only when ``margin > h``, a true one false only when ``margin <= -h``; a change is published
 after ``n`` consecutive frames vote for it. ``h = 0, n = 1`` (the defaults) is the paper's
 per-frame ``margin > 0``; the first frame is never held.
 """
@@ -46,26 +44,19 @@ class RecognizerBank:
     def __init__(self, recognizers: Sequence[Recognizer],
                  prompt_embeddings: Mapping[str, ArrayLike] | ArrayLike, *,
                  prompt_texts: Sequence[str] | None = None):
-        """Stack the recognizers (names unique).
+        """Stack the recognizers (names unique) and the embeddings of all their prompts.
 
-        Args:
-            prompt_embeddings: A mapping from prompt text to its ``(D,)`` embedding, or a
-                ``(K, D)`` matrix whose rows are ``prompt_texts``; every prompt must be there.
-
-        Raises:
-            RecognizerFileError: if a prompt has no embedding or two recognizers share a name.
-            ClipStateError: if the embeddings are not one ``(D,)`` finite vector each.
+        ``prompt_embeddings`` maps each prompt text to its finite ``(D,)`` embedding, or is a
+        ``(K, D)`` matrix whose rows are ``prompt_texts``.
         """
         self._recognizers = tuple(recognizers)
         lookup = _embedding_lookup(prompt_embeddings, prompt_texts)
-        names: list[str] = []
-        for recognizer in self._recognizers:
-            if recognizer.name in names:
+        self._names = tuple(recognizer.name for recognizer in self._recognizers)
+        for index, recognizer in enumerate(self._recognizers):
+            if recognizer.name in self._names[:index]:
                 raise RecognizerFileError(
                     f"two recognizers are named '{recognizer.name}'; names must be unique",
                     path=recognizer.source, field="name")
-            names.append(recognizer.name)
-        self._names = tuple(names)
         column: dict[str, int] = {}
         gated = [(index, recognizer.gate) for index, recognizer in enumerate(self._recognizers)
                  if recognizer.gate is not None]
@@ -122,8 +113,7 @@ class RecognizerBank:
     @property
     def gated(self) -> tuple[bool, ...]:
         """Per recognizer (in :attr:`names` order), whether it has a view gate."""
-        has_gate = set(self._gate_columns.tolist())
-        return tuple(index in has_gate for index in range(len(self._recognizers)))
+        return tuple(recognizer.gate is not None for recognizer in self._recognizers)
 
     @property
     def weight_matrix(self) -> NDArray[np.float64]:

@@ -45,8 +45,7 @@ def check_finite(values: NDArray[np.float64], what: str) -> None:
 def scores(a: ArrayLike, w: ArrayLike) -> NDArray[np.float64]:
     """Weighted-sum scores ``e^t = sum_i w_i a_i^t / sum_i |w_i|`` (METHOD.md section 2).
 
-    Raises:
-        OptimizationError: if the weights are all zero or the shapes do not match.
+    An all-zero ``w`` (an undefined recognizer) or mismatched shapes raise OptimizationError.
     """
     sims = np.asarray(a, dtype=np.float64)
     weights = np.asarray(w, dtype=np.float64)
@@ -90,8 +89,7 @@ def calc_threshold(e: ArrayLike, labels: ArrayLike) -> float:
     step = _edge_step(sorted_scores)
     # Prefix length 0 ("predict all false") has b = 0; a prefix ending at k replaces it when
     # its b is >= the best so far, so the last of the tied maxima wins.
-    best_index = -1
-    best_b = 0
+    best_index, best_b = -1, 0
     for index, b in enumerate(running):
         if b >= best_b:
             best_b = int(b)

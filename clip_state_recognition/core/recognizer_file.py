@@ -1,10 +1,8 @@
 """Reading and writing recognizer files (``doc/RECOGNIZER_FORMAT.md``).
 
-Files are read with the bounded loader of :mod:`.safe_documents` into the frozen dataclasses
-of :mod:`.recognizer_schema`; unknown keys are rejected at every level, and
-:func:`dump_recognizer` writes what :func:`loads_recognizer` reads back to an equal recognizer.
-Unfitted recognizers (``provenance.fitted: false``) load too; the schema's ``gate`` needs
-version 2.
+Files are read with the bounded loader of :mod:`.safe_documents` into the dataclasses of
+:mod:`.recognizer_schema`, unknown keys rejected at every level; :func:`dump_recognizer`
+writes what :func:`loads_recognizer` reads back to an equal recognizer.
 """
 
 from __future__ import annotations
@@ -135,16 +133,10 @@ def _check_model(recognizer: Recognizer, expected_model: ModelRef | None,
 
 def loads_recognizer(text: str, *, source: str | None = None,
                      expected_model: ModelRef | None = None) -> Recognizer:
-    """Parse a recognizer document.
+    """Parse a recognizer document (:class:`RecognizerFileError` if it is not valid).
 
-    Args:
-        source: The file name to report in errors (and to record as ``Recognizer.source``).
-        expected_model: If given, the loaded model; a recognizer made for another model is
-            rejected.
-
-    Raises:
-        RecognizerFileError: if the YAML does not parse, a field is invalid, the schema
-            version is not supported, or the model does not match ``expected_model``.
+    ``source`` is the file name reported in errors and kept as ``Recognizer.source``; a
+    recognizer made for another model than ``expected_model`` (if given) is rejected.
     """
     try:
         raw = load_yaml(text, max_chars=MAX_RECOGNIZER_BYTES)
@@ -210,11 +202,8 @@ def load_recognizers(paths: Sequence[str | Path], *, expected_model: ModelRef | 
 
     A directory contributes its ``*.yaml`` and ``*.yml`` files in sorted order. A broken
     file yields one error and never hides the others; a file given twice is read once; a
-    later file reusing a name is rejected with an error naming both files.
-
-    Returns:
-        ``(recognizers, errors)``: the valid recognizers in load order and one
-        :class:`RecognizerFileError` per rejected file or path.
+    later file reusing a name is rejected with an error naming both files. Returns the valid
+    recognizers in load order and one :class:`RecognizerFileError` per rejected path.
     """
     if isinstance(paths, (str, Path)):
         paths = [paths]

@@ -236,10 +236,9 @@ def _prompts_from_arrays(texts: Sequence[str], polarity: ArrayLike, weights: Arr
 
 @dataclass(frozen=True)
 class Recognizer(_WeightedPrompts):
-    """A binary state recognizer: true when its score ``e`` exceeds ``threshold``.
+    """A binary state recognizer published on ``/state/<name>``: true when ``e > threshold``.
 
-    ``name`` is one ROS topic token (the node publishes ``/state/<name>``); ``source`` is the
-    file it was read from (not compared); ``gate`` ``None`` means always in view.
+    ``source`` is the file it was read from (not compared); without a gate, always in view.
     """
 
     name: str

@@ -99,11 +99,8 @@ class FaultThrottle:
 
 @dataclass(frozen=True)
 class RecognizerSnapshot:
-    """The last decision of one recognizer.
-
-    ``state`` is the published (held) state, ``None`` while its object was never in view;
-    ``in_view_age_s`` is the seconds since the last in-view frame (``None``: never).
-    """
+    """The last decision of one recognizer; ``state`` (the published one) and
+    ``in_view_age_s`` are ``None`` while its object was never in view."""
 
     name: str
     state: bool | None
@@ -270,11 +267,9 @@ class RuntimeStats:
 
 
 class ConsumerPace:
-    """Whether a consumer has time to process every frame, from how fast frames come and go.
+    """Whether a consumer keeps up: busy for less than ``fraction`` of the frame interval.
 
-    Busy time and frame interval are averaged exponentially; the consumer keeps up while it
-    is busy for less than ``fraction`` of the interval (then queued frames are worth
-    processing too; otherwise only the newest is).
+    Both are averaged exponentially. A consumer that keeps up processes queued frames too.
     """
 
     def __init__(self, *, fraction: float = 0.5, smoothing: float = 0.2):

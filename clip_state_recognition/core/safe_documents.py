@@ -36,7 +36,8 @@ type JsonValue = dict[str, JsonValue] | list[JsonValue] | str | int | float | bo
 """A parsed JSON document (narrow it with ``isinstance``)."""
 
 # Default limits: a document's size and nesting, the values a YAML document expands to
-# (aliases counted in full) and its alias uses, an .npz archive's bytes and members.
+# (aliases counted in full) and its alias uses, an .npz archive's bytes and members; how
+# much of a value shorten() keeps, and of a parser's own problem text a refusal keeps.
 MAX_DOCUMENT_BYTES = 256 * 1024
 MAX_DEPTH = 32
 MAX_NODES = 250_000
@@ -44,9 +45,7 @@ MAX_ALIASES = 1_000
 MAX_ARCHIVE_BYTES = 256 * 1024 * 1024
 MAX_ARCHIVE_MEMBERS = 64
 VALUE_CHARS = 60
-"""How much of a value :func:`shorten` keeps."""
 PROBLEM_CHARS = 160
-"""How much of a parser's own problem text a refusal keeps."""
 
 _REPR = reprlib.Repr(maxlevel=2, maxtuple=4, maxlist=4, maxarray=4, maxdict=4, maxset=4,
                      maxfrozenset=4, maxdeque=4, maxstring=VALUE_CHARS, maxlong=40,
@@ -58,14 +57,12 @@ def shorten(value: object, *, limit: int = VALUE_CHARS) -> str:
 
     The work is bounded however large or deeply nested the value is.
     """
-    if isinstance(value, str):
-        if len(value) <= limit:
-            return repr(value)
+    if isinstance(value, str) and len(value) > limit:
         return f"{value[:limit]!r}... ({len(value)} characters)"
-    if isinstance(value, (bytes, bytearray)):
-        if len(value) <= limit:
-            return repr(value)
+    if isinstance(value, (bytes, bytearray)) and len(value) > limit:
         return f"{bytes(value[:limit])!r}... ({len(value)} bytes)"
+    if isinstance(value, (str, bytes, bytearray)):
+        return repr(value)
     text = _REPR.repr(value)
     return text if len(text) <= 2 * limit else f"{text[:2 * limit]}..."
 
@@ -99,12 +96,9 @@ def first_line(error: BaseException) -> str:
 
 
 def read_text(path: str | os.PathLike[str], *, max_bytes: int = MAX_DOCUMENT_BYTES) -> str:
-    """The UTF-8 text of a regular file of at most ``max_bytes`` bytes.
+    """The UTF-8 text of a regular file of at most ``max_bytes`` bytes (else DocumentError).
 
-    Raises:
-        DocumentError: The file is not a regular file, or larger than ``max_bytes``.
-        OSError: As :func:`open`.
-        UnicodeDecodeError: The bytes are not UTF-8.
+    ``OSError`` and ``UnicodeDecodeError`` are raised as opening and decoding raise them.
     """
     descriptor = os.open(Path(path), os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     with os.fdopen(descriptor, "rb") as stream:
@@ -196,12 +190,7 @@ def load_yaml(text: str, *, max_chars: int = MAX_DOCUMENT_BYTES, max_depth: int 
               max_nodes: int = MAX_NODES, max_aliases: int = MAX_ALIASES) -> object:
     """The value of one YAML document (narrow it with ``isinstance``), read within limits.
 
-    Args:
-        max_nodes: The most values the document may expand to, an alias counting as the
-            whole value it names.
-
-    Raises:
-        DocumentError: One line saying what is wrong and where (line and column).
+    A refusal is a DocumentError saying what is wrong and where (line and column).
     """
     if len(text) > max_chars:
         raise DocumentError(f"longer than {max_chars} characters, the most this kind of "
@@ -257,15 +246,8 @@ def load_json(text: str | bytes, *, max_chars: int = MAX_DOCUMENT_BYTES,
 
 def load_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_ARCHIVE_BYTES,
              max_members: int = MAX_ARCHIVE_MEMBERS) -> dict[str, NDArray[np.generic[object]]]:
-    """The arrays of an ``.npz`` file, its size checked from the zip directory first.
-
-    Args:
-        max_bytes: The most uncompressed bytes all members may declare together.
-
-    Raises:
-        DocumentError: Not a zip archive, too many or too large members, or a member that
-            is not an array readable without unpickling.
-        OSError: As :func:`open`.
+    """The arrays of an ``.npz`` file, its members and their declared (uncompressed) bytes
+    checked from the zip directory first; a member must be an array read without unpickling.
     """
     try:
         with zipfile.ZipFile(path) as archive:
