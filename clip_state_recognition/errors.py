@@ -75,8 +75,7 @@ class ImageDecodeError(ClipStateError):
 class ImageFieldError(ImageDecodeError):
     """An image message cannot be decoded because of one ``field`` (``encoding``, ``data``, ...).
 
-    ``fault`` is a short stable name of what is wrong (``unsupported``, ``truncated``, ...);
-    callers group (and throttle) reports by ``field`` and ``fault``.
+    ``fault`` is a short stable name of what is wrong (``truncated``, ...); reports group by both.
     """
 
     def __init__(self, message: str, *, field: str, fault: str = "invalid",

@@ -212,11 +212,8 @@ def in_view_of(gate_margin: float) -> bool:
 
 @dataclass(frozen=True)
 class ViewState:
-    """One recognizer's view on one frame.
-
-    ``gate_margin`` is ``None`` without a gate; ``last_in_view_s`` is the time of the last
-    in-view frame (this one when in view), ``None`` if none yet.
-    """
+    """One recognizer's view on one frame; ``gate_margin`` is ``None`` without a gate,
+    ``last_in_view_s`` the time of the last in-view frame (this one if in view; ``None``: none)."""
 
     in_view: bool
     gate_margin: float | None

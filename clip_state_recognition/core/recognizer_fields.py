@@ -1,8 +1,5 @@
-"""Generic checks of one value read from a document (a recognizer file, a prompt spec).
-
-Each returns the value as its type or raises :class:`~clip_state_recognition.errors.FieldInvalid`
-naming the dotted field and what is wrong, in one short line.
-"""
+"""Checks of one value read from a document: each returns the value as its type or raises
+:class:`~clip_state_recognition.errors.FieldInvalid` naming the field, in one short line."""
 
 from __future__ import annotations
 

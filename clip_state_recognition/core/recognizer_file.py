@@ -113,22 +113,10 @@ def _parse_prompts(raw: object) -> tuple[Prompt, ...]:
         where = f"prompts[{index}]"
         entry = check_keys(item, where, PROMPT_KEYS, PROMPT_KEYS)
         try:
-            prompts.append(Prompt(*_prompt_values(entry["text"], entry["polarity"],
-                                                  entry["weight"])))
+            prompts.append(Prompt(*_prompt_values(*(entry[key] for key in PROMPT_KEYS))))
         except FieldInvalid as error:
             raise error.within(where) from None
     return tuple(prompts)
-
-
-def _check_model(recognizer: Recognizer, expected_model: ModelRef | None,
-                 path: str | None) -> None:
-    if expected_model is None or recognizer.model.matches(expected_model):
-        return
-    raise RecognizerFileError(
-        f"recognizer '{recognizer.name}' was made for model {recognizer.model.identity()} "
-        f"but the loaded model is {expected_model.identity()}; its weights and threshold "
-        "are only valid for the model they were fitted on: re-fit it for this model with "
-        "`clip-state optimize`", path=path, field="model")
 
 
 def loads_recognizer(text: str, *, source: str | None = None,
@@ -146,7 +134,12 @@ def loads_recognizer(text: str, *, source: str | None = None,
         recognizer = _parse_document(raw, source)
     except FieldInvalid as error:
         raise error.within(path=source) from None
-    _check_model(recognizer, expected_model, source)
+    if expected_model is not None and not recognizer.model.matches(expected_model):
+        raise RecognizerFileError(
+            f"recognizer '{recognizer.name}' was made for model {recognizer.model.identity()} "
+            f"but the loaded model is {expected_model.identity()}; its weights and threshold "
+            "are only valid for the model they were fitted on: re-fit it for this model with "
+            "`clip-state optimize`", path=source, field="model")
     return recognizer
 
 

@@ -137,11 +137,10 @@ def _provenance_values(raw: Mapping[str, object]) -> ProvenanceFields:
     date = raw.get("date")
     if isinstance(date, (datetime.date, datetime.datetime)):
         date = date.isoformat()
-    seed = raw.get("seed")
     return {
         "method": check_str(raw.get("method"), "method"),
         "fitness": check_optional_str(raw.get("fitness"), "fitness"),
-        "seed": None if seed is None else check_int(seed, "seed"),
+        "seed": None if raw.get("seed") is None else check_int(raw.get("seed"), "seed"),
         "r_opt": check_optional_fraction(raw.get("r_opt"), "r_opt"),
         "r_eval": check_optional_fraction(raw.get("r_eval"), "r_eval"),
         "n_opt": check_optional_count(raw.get("n_opt"), "n_opt"),

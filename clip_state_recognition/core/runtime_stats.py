@@ -251,8 +251,7 @@ class RuntimeStats:
             return StatsSnapshot(
                 received=self._received, processed=self._processed, reused=self._reused,
                 dropped=self._skipped_busy + self._lost_in_transport,
-                bad=sum(self._bad.values()), bad_by_field=dict(self._bad),
-                failed=self._failed,
+                bad=sum(self._bad.values()), bad_by_field=dict(self._bad), failed=self._failed,
                 input_rate_hz=self._input.rate(now), processed_rate_hz=self._output.rate(now),
                 latency_median_ms=None if latencies is None else float(np.median(latencies)),
                 latency_p95_ms=None if latencies is None else float(
