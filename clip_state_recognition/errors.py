@@ -1,8 +1,7 @@
 """The package's error hierarchy.
 
 Every message names the file, field, topic or model that failed and says what to do.
-Library code raises these and never logs; command-line tools and the node turn them
-into one line for the user.
+Library code raises these and never logs.
 """
 
 from __future__ import annotations
@@ -17,14 +16,9 @@ class ModelLoadError(ClipStateError):
 
 
 class DocumentError(ClipStateError):
-    """A file is refused before its content is trusted: too large, not a regular file, not
-    valid YAML or JSON, nested too deep, or expanding too far through aliases.
+    """A file is refused by ``core/safe_documents``: ``problem`` says why in one short line.
 
-    Raised by ``core/safe_documents``; each reader re-raises it as its own error (naming the
-    file), so callers see :class:`RecognizerFileError`, :class:`DatasetError`, ...
-
-    Attributes:
-        problem: What is wrong, in one short line, without the file name.
+    Each reader re-raises it as its own error naming the file.
     """
 
     def __init__(self, problem: str):
@@ -35,10 +29,7 @@ class DocumentError(ClipStateError):
 class RecognizerFileError(ClipStateError):
     """A recognizer file is unreadable, invalid, or made for another model.
 
-    Attributes:
-        path: The file that failed (``None`` for an in-memory document).
-        field: The dotted field that failed, e.g. ``prompts[2].weight`` (``None`` if the
-            whole document failed).
+    ``field`` is the dotted field that failed (``prompts[2].weight``), if one did.
     """
 
     def __init__(self, message: str, *, path: str | None = None, field: str | None = None):
@@ -51,27 +42,19 @@ class RecognizerFileError(ClipStateError):
 
 
 class FieldInvalid(RecognizerFileError):
-    """One value of a recognizer file or prompt spec broke one rule.
+    """One value of a recognizer file or prompt spec broke one rule (``message``).
 
-    Each rule lives in one place: the checks of the dataclass that holds the value
-    (``Prompt``, ``Provenance``, ``Recognizer``, ``PromptSpec``) raise this with the field
-    relative to that dataclass; a loader re-raises it with :meth:`within`, naming the
-    enclosing field and the file. It is a :class:`RecognizerFileError`, so a dataclass built
-    in code fails with the same message.
-
-    Attributes:
-        field_name: The dotted field (``None`` if the whole document failed).
-        message: What is wrong and what to do, without the file and field.
+    The dataclass holding the value raises it with the field relative to itself; a loader
+    re-raises it :meth:`within` the enclosing field and the file.
     """
 
     def __init__(self, field_name: str | None, message: str, *, path: str | None = None):
         super().__init__(message, path=path, field=field_name)
-        self.field_name = field_name
         self.message = message
 
     def within(self, prefix: str | None = None, *, path: str | None = None) -> FieldInvalid:
         """The same error under the enclosing field ``prefix`` and/or in the file ``path``."""
-        field_name = self.field_name
+        field_name = self.field
         if prefix:
             field_name = f"{prefix}.{field_name}" if field_name else prefix
         return FieldInvalid(field_name, self.message, path=path or self.path)
@@ -90,15 +73,9 @@ class ImageDecodeError(ClipStateError):
 
 
 class ImageFieldError(ImageDecodeError):
-    """An image message cannot be decoded because of one field.
+    """An image message cannot be decoded because of one ``field`` (``encoding``, ``data``, ...).
 
-    Attributes:
-        field: The message field at fault: ``encoding``, ``format``, ``height``, ``width``,
-            ``step`` or ``data``.
-        fault: A short stable name of what is wrong (``unsupported``, ``empty``, ``too-large``,
-            ``size-mismatch``, ``truncated``, ``corrupt``, ...); callers group (and throttle)
-            reports by ``field`` and ``fault``.
-        source: The topic or file named in the message, if any.
+    ``fault`` is a short stable name of what is wrong (``truncated``, ...); reports group by both.
     """
 
     def __init__(self, message: str, *, field: str, fault: str = "invalid",
@@ -119,11 +96,7 @@ class OptimizationError(ClipStateError, ValueError):
 
 
 class LabelRequestError(ClipStateError):
-    """A request to the labelling page's server is invalid; it is answered with ``status``.
-
-    Attributes:
-        status: The HTTP status code of the answer (4xx).
-    """
+    """A request to the labelling page's server is invalid; it is answered with ``status``."""
 
     def __init__(self, message: str, *, status: int = 400):
         super().__init__(message)
@@ -133,12 +106,7 @@ class LabelRequestError(ClipStateError):
 class EncoderServerError(ClipStateError):
     """A remote encoder (a Triton server) refused a request or answered something unusable.
 
-    Not worth retrying as it is: the server serves another model, lacks the encoder models,
-    or rejected the input. :class:`EncoderUnavailableError` is the retryable kind.
-
-    Attributes:
-        url: The server's address, as the client was given it.
-        retryable: Whether the same request may succeed later without any change.
+    Not worth retrying as it is; :class:`EncoderUnavailableError` is the retryable kind.
     """
 
     retryable = False

@@ -1,36 +1,13 @@
 """A bank of recognizers scored together, and the states it publishes (METHOD.md section 1).
 
-**Scores.** The unique prompts of every recognizer are stacked into a ``U x D`` matrix ``P`` of
-text embeddings, and the weights into an ``R x U`` matrix ``W`` whose rows are divided by
-``sum |w|``. For a frame embedding ``v`` the scores of all R recognizers are
-``W @ (P @ v)``, equal to :func:`clip_state_recognition.core.method.scores` of each recognizer
-on its own similarities. The view gates of the recognizers that have one
-(:class:`~clip_state_recognition.core.recognizer_file.Gate`) are further rows of ``W``, so a
-frame's states and gates come from the same one product (:meth:`RecognizerBank.evaluate_gated`).
-
-**View.** A frame is *in view* for a recognizer when its gate margin is ``> 0``; a recognizer
-without a gate (margin NaN) is always in view.
-On an in-view frame the state's margin goes through its stability filter and the frame's time
-becomes the *last in-view* time; on an out-of-view frame the filter is not fed and the state
-**holds** its last in-view value (``None`` before any in-view frame: never seen since
-start-up, nothing to publish). :class:`ViewState` is what one frame says about one
-recognizer's view. The node and ``clip-state evaluate --bag`` share this rule.
-
-**Stability.** The paper decides every frame on its own: a state is true when
-``margin = e - C_thre > 0``. On a moving robot that flickers near the threshold.
-:class:`StateFilter` optionally holds a published state until the evidence for a change is
-clear:
-
-* **hysteresis** ``h >= 0``: a false state becomes true only when ``margin > h``; a true
-  state becomes false only when ``margin <= -h``. Frames inside the band vote to keep it.
-* **consecutive frames** ``n >= 1``: a change is published only after ``n`` frames in a
-  row voted for it.
-
-``h = 0`` and ``n = 1`` (the defaults) give exactly the paper's per-frame decision. The first
-frame is never held: it publishes ``margin > 0`` at once. :class:`StateFilterBank` runs the
-filters on in-view frames only (:meth:`StateFilterBank.update_in_view`).
-
-Nothing here imports ROS.
+The weights of every recognizer, then of every view gate (each row over ``sum |w|``), form
+``W`` over the unique prompts' embeddings ``P``: a frame embedding ``v`` gives all scores
+and gate margins as ``W @ (P @ v)``. A frame is in view when its gate margin is ``> 0`` (no
+gate: always); in-view frames feed the state's :class:`StateFilter`, out-of-view frames hold
+the last in-view state (``None`` before any). With hysteresis ``h`` a false state turns true
+only when ``margin > h``, a true one false only when ``margin <= -h``; a change is published
+after ``n`` consecutive frames vote for it. ``h = 0, n = 1`` (the defaults) is the paper's
+per-frame ``margin > 0``; the first frame is never held.
 """
 
 from __future__ import annotations
@@ -43,21 +20,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.core.embedders import TextEmbedder, image_text_similarities
-from clip_state_recognition.core.recognizer_file import Recognizer
+from clip_state_recognition.core.recognizer_file import Prompt, Recognizer
 from clip_state_recognition.errors import ClipStateError, RecognizerFileError
 
 
 @dataclass(frozen=True)
 class StateResult:
-    """One recognizer's decision on one frame.
-
-    Attributes:
-        name: The recognizer's name.
-        state: Whether the state is true (``score > threshold``).
-        score: ``e``, the weighted similarity score.
-        threshold: ``C_thre``.
-        margin: ``score - threshold`` (positive when the state is true).
-    """
+    """One recognizer's decision on one frame: ``state`` is ``margin = score - threshold > 0``."""
 
     name: str
     state: bool
@@ -69,47 +38,30 @@ class StateResult:
 class RecognizerBank:
     """Recognizers with their prompt embeddings stacked for one product per frame.
 
-    Frame embeddings are expected L2-normalised (as ``ClipEmbedder.embed_images`` returns
-    them), so that ``P @ v`` are cosine similarities; the bank does not renormalise.
+    Frame embeddings are expected L2-normalised; the bank does not renormalise.
     """
 
-    def __init__(
-        self,
-        recognizers: Sequence[Recognizer],
-        prompt_embeddings: Mapping[str, ArrayLike] | ArrayLike,
-        *,
-        prompt_texts: Sequence[str] | None = None,
-    ):
-        """Stack the recognizers.
+    def __init__(self, recognizers: Sequence[Recognizer],
+                 prompt_embeddings: Mapping[str, ArrayLike] | ArrayLike, *,
+                 prompt_texts: Sequence[str] | None = None):
+        """Stack the recognizers (names unique) and the embeddings of all their prompts.
 
-        Args:
-            recognizers: The recognizers, in the order of :attr:`names` (names unique).
-            prompt_embeddings: Either a mapping from prompt text to its ``(D,)`` embedding,
-                or a ``(K, D)`` matrix whose rows belong to ``prompt_texts``. Every prompt of
-                every recognizer must be present; extra entries are ignored.
-            prompt_texts: The texts of the rows of a ``prompt_embeddings`` matrix.
-
-        Raises:
-            RecognizerFileError: if a prompt has no embedding or two recognizers share a
-                name.
-            ClipStateError: if the embeddings are not one ``(D,)`` finite vector each.
+        ``prompt_embeddings`` maps each prompt text to its finite ``(D,)`` embedding, or is a
+        ``(K, D)`` matrix whose rows are ``prompt_texts``.
         """
         self._recognizers = tuple(recognizers)
         lookup = _embedding_lookup(prompt_embeddings, prompt_texts)
-        names: list[str] = []
-        for recognizer in self._recognizers:
-            if recognizer.name in names:
+        self._names = tuple(recognizer.name for recognizer in self._recognizers)
+        for index, recognizer in enumerate(self._recognizers):
+            if recognizer.name in self._names[:index]:
                 raise RecognizerFileError(
                     f"two recognizers are named '{recognizer.name}'; names must be unique",
                     path=recognizer.source, field="name")
-            names.append(recognizer.name)
-        self._names = tuple(names)
         column: dict[str, int] = {}
         gated = [(index, recognizer.gate) for index, recognizer in enumerate(self._recognizers)
                  if recognizer.gate is not None]
         for recognizer in self._recognizers:
-            gate_prompts = recognizer.gate.prompts if recognizer.gate is not None else ()
-            for prompt in (*recognizer.prompts, *gate_prompts):
+            for prompt in _all_prompts(recognizer):
                 if prompt.text not in lookup:
                     raise RecognizerFileError(
                         f"no embedding for prompt '{prompt.text}' of recognizer "
@@ -131,21 +83,9 @@ class RecognizerBank:
 
     @classmethod
     def build(cls, recognizers: Sequence[Recognizer], embedder: TextEmbedder) -> RecognizerBank:
-        """Embed every unique prompt once with ``embedder`` and stack the recognizers.
-
-        Args:
-            recognizers: The recognizers.
-            embedder: Any object with ``embed_texts(list[str]) -> (N, D)``.
-
-        Raises:
-            ClipStateError: if the embedder returns the wrong shape (or raises itself).
-        """
-        texts: dict[str, None] = {}
-        for recognizer in recognizers:
-            texts.update(dict.fromkeys(recognizer.texts))
-            if recognizer.gate is not None:
-                texts.update(dict.fromkeys(recognizer.gate.texts))
-        unique = list(texts)
+        """Embed every unique prompt once with ``embedder`` and stack the recognizers."""
+        unique = list(dict.fromkeys(
+            prompt.text for recognizer in recognizers for prompt in _all_prompts(recognizer)))
         if not unique:
             return cls(recognizers, {})
         embeddings = np.asarray(embedder.embed_texts(unique))
@@ -173,13 +113,11 @@ class RecognizerBank:
     @property
     def gated(self) -> tuple[bool, ...]:
         """Per recognizer (in :attr:`names` order), whether it has a view gate."""
-        has_gate = set(self._gate_columns.tolist())
-        return tuple(index in has_gate for index in range(len(self._recognizers)))
+        return tuple(recognizer.gate is not None for recognizer in self._recognizers)
 
     @property
     def weight_matrix(self) -> NDArray[np.float64]:
-        """``W``: the ``R`` recognizers' weights, then their ``G`` gates', each row divided by
-        its ``sum |w|`` (``(R + G) x U``, read-only)."""
+        """``W``: the recognizers' rows, then their gates', each over ``sum |w|`` (read-only)."""
         view = self._weight_matrix.view()
         view.flags.writeable = False
         return view
@@ -210,11 +148,7 @@ class RecognizerBank:
 
     def evaluate_gated(self, embeddings: ArrayLike
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """The ``(B, R)`` scores and ``(B, R)`` gate margins of ``(B, D)`` image embeddings.
-
-        Both come from one product. A gate margin is the gate's score minus its threshold
-        (positive: the object is in view); NaN for a recognizer without a gate.
-        """
+        """The ``(B, R)`` scores and gate margins (NaN: no gate) of ``(B, D)`` embeddings."""
         products = self.similarities(embeddings) @ self._weight_matrix.T
         count = len(self._recognizers)
         gate_margins = np.full((products.shape[0], count), np.nan, dtype=np.float64)
@@ -236,10 +170,12 @@ class RecognizerBank:
         return batch
 
 
-def _embedding_lookup(
-    prompt_embeddings: Mapping[str, ArrayLike] | ArrayLike,
-    prompt_texts: Sequence[str] | None,
-) -> Mapping[str, ArrayLike]:
+def _all_prompts(recognizer: Recognizer) -> tuple[Prompt, ...]:
+    return recognizer.prompts + (recognizer.gate.prompts if recognizer.gate is not None else ())
+
+
+def _embedding_lookup(prompt_embeddings: Mapping[str, ArrayLike] | ArrayLike,
+                      prompt_texts: Sequence[str] | None) -> Mapping[str, ArrayLike]:
     if isinstance(prompt_embeddings, Mapping):
         if prompt_texts is not None:
             raise ClipStateError("prompt_texts is only used with an embedding matrix")
@@ -269,8 +205,6 @@ def _stack(texts: Sequence[str], lookup: Mapping[str, ArrayLike]) -> NDArray[np.
     return np.stack(rows)
 
 
-# The view of each frame and the states published from it.
-
 def in_view_of(gate_margin: float) -> bool:
     """Whether a gate margin says the object is in view (NaN: no gate, always in view)."""
     return math.isnan(gate_margin) or gate_margin > 0
@@ -278,14 +212,8 @@ def in_view_of(gate_margin: float) -> bool:
 
 @dataclass(frozen=True)
 class ViewState:
-    """One recognizer's view on one frame.
-
-    Attributes:
-        in_view: Whether the object is in view on this frame (always, without a gate).
-        gate_margin: The gate's ``score - threshold``, or ``None`` without a gate.
-        last_in_view_s: The time of the last in-view frame (this one when in view), in the
-            clock the frames were scored with; ``None`` if none yet since start-up.
-    """
+    """One recognizer's view on one frame; ``gate_margin`` is ``None`` without a gate,
+    ``last_in_view_s`` the time of the last in-view frame (this one if in view; ``None``: none)."""
 
     in_view: bool
     gate_margin: float | None
@@ -295,11 +223,6 @@ class ViewState:
     def gated(self) -> bool:
         """Whether the recognizer has a view gate."""
         return self.gate_margin is not None
-
-    @property
-    def seen(self) -> bool:
-        """Whether the object was in view on some frame since start-up."""
-        return self.last_in_view_s is not None
 
     def age_s(self, now_s: float) -> float | None:
         """Seconds since the last in-view decision (``0`` on an in-view frame), or ``None``."""
@@ -317,14 +240,8 @@ class ViewState:
 
 @dataclass(frozen=True)
 class StabilityConfig:
-    """How one recognizer's state is stabilised over time.
-
-    Attributes:
-        hysteresis: Half-width of the band around the threshold, in margin units (the
-            same units as ``e``, a cosine similarity); ``0`` disables it.
-        consecutive_frames: Frames in a row that must agree before a change is published;
-            ``1`` disables it.
-    """
+    """How one recognizer's state is stabilised: ``hysteresis`` (margin units, ``0``: off)
+    and ``consecutive_frames`` (``1``: off)."""
 
     hysteresis: float = 0.0
     consecutive_frames: int = 1
@@ -343,13 +260,7 @@ class StabilityConfig:
 
 
 class StateFilter:
-    """The stabilised state of one recognizer, updated frame by frame.
-
-    Attributes:
-        state: The published state, ``None`` before the first (in-view) frame.
-        config: The current :class:`StabilityConfig`.
-        last_in_view_s: The time of the last in-view frame fed, ``None`` before one.
-    """
+    """The stabilised state of one recognizer (``None`` before the first in-view frame)."""
 
     def __init__(self, config: StabilityConfig | None = None):
         self.config = config or StabilityConfig()
@@ -373,12 +284,7 @@ class StateFilter:
         return bool(margin > self.config.hysteresis)
 
     def update_in_view(self, margin: float, *, in_view: bool, time_s: float) -> bool | None:
-        """Feed one frame when in view; hold the state when not.
-
-        Returns:
-            The state to publish: the filter's output on an in-view frame, else the last
-            in-view one (``None`` if the object was never in view).
-        """
+        """Feed one frame when in view; else return the held state (``None``: never in view)."""
         if not in_view:
             return self.state
         self.last_in_view_s = time_s
@@ -422,9 +328,7 @@ class StateFilterBank:
     def keep_only(self, names: Iterable[str]) -> None:
         """Forget the filters of recognizers no longer loaded (after a reload)."""
         wanted = set(names)
-        for name in list(self._filters):
-            if name not in wanted:
-                del self._filters[name]
+        self._filters = {name: kept for name, kept in self._filters.items() if name in wanted}
 
     def update(self, name: str, margin: float) -> bool:
         """Feed recognizer ``name``'s margin for one frame; returns the state to publish."""
@@ -432,20 +336,13 @@ class StateFilterBank:
 
     def update_in_view(self, name: str, margin: float, *, gate_margin: float, time_s: float
                        ) -> tuple[bool | None, ViewState]:
-        """Feed one frame of recognizer ``name`` through its view gate and filter.
-
-        Args:
-            name: The recognizer.
-            margin: Its ``e - C_thre`` on the frame.
-            gate_margin: Its gate's margin on the frame (NaN: no gate, always in view).
-            time_s: The frame's time (recorded as the last in-view time when in view).
+        """Feed one frame of recognizer ``name`` through its view gate (NaN: none) and filter.
 
         Returns:
-            ``(state to publish or None if never in view, the frame's view)``.
+            ``(state to publish, None if never in view; the frame's view)``.
         """
         state_filter = self._filter(name)
-        in_view = in_view_of(gate_margin)
-        state = state_filter.update_in_view(margin, in_view=in_view, time_s=time_s)
+        state = state_filter.update_in_view(margin, in_view=in_view_of(gate_margin), time_s=time_s)
         return state, ViewState.of(gate_margin, last_in_view_s=state_filter.last_in_view_s)
 
     def _filter(self, name: str) -> StateFilter:
@@ -463,12 +360,8 @@ INHERIT_FRAMES = 0
 
 def own_config(default: StabilityConfig, *, hysteresis: float = INHERIT_HYSTERESIS,
                consecutive_frames: int = INHERIT_FRAMES) -> StabilityConfig:
-    """One recognizer's filter: its own values where given, else ``default``'s.
-
-    The rule of the node's ``stability.<name>.hysteresis`` and
-    ``stability.<name>.consecutive_frames`` parameters (and of ``clip-state evaluate --bag
-    --stability``): a hysteresis below 0 or a frame count below 1 inherits the default.
-    """
+    """One recognizer's filter: a hysteresis below 0 or a frame count below 1 inherits
+    ``default``'s (the node's ``stability.<name>.*`` parameters, ``evaluate --bag``)."""
     return StabilityConfig(
         hysteresis=default.hysteresis if hysteresis < 0 else hysteresis,
         consecutive_frames=default.consecutive_frames if consecutive_frames < 1

@@ -1,19 +1,8 @@
-"""Recognizer files: a small, versioned YAML schema (``doc/RECOGNIZER_FORMAT.md``).
+"""Reading and writing recognizer files (``doc/RECOGNIZER_FORMAT.md``).
 
-A recognizer is a set of prompts with polarities and weights, a threshold and the CLIP model
-its weights and threshold are valid for (METHOD.md section 2), plus the provenance of the
-fit. Files are read with the bounded safe loader of :mod:`.safe_documents` into frozen
-dataclasses (at most :data:`MAX_RECOGNIZER_BYTES`); every key is checked,
-unknown keys are rejected at every level, and :func:`dump_recognizer` writes a document that
-:func:`loads_recognizer` reads back to an equal recognizer (floats round-trip exactly).
-
-Recognizers marked unfitted (``provenance.fitted: false``, e.g. those written by
-``clip-state prompts``) load like any other; :attr:`Recognizer.fitted` exposes the flag so
-that callers (the node, the CLI) can warn that the threshold is a placeholder.
-
-Schema version 2 adds an optional ``gate``: a second weighted sum of prompt similarities
-against its own threshold that says whether the recognizer's object is in view at all
-(:class:`Gate`). Version 1 files still load; they have no gate.
+Files are read with the bounded loader of :mod:`.safe_documents` into the dataclasses of
+:mod:`.recognizer_schema`, unknown keys rejected at every level; :func:`dump_recognizer`
+writes what :func:`loads_recognizer` reads back to an equal recognizer.
 """
 
 from __future__ import annotations
@@ -35,32 +24,16 @@ from clip_state_recognition.core.safe_documents import load_yaml, read_text
 from clip_state_recognition.errors import DocumentError, FieldInvalid, RecognizerFileError
 
 # The schema's names are part of this public API: callers read a file and use what it holds.
-__all__ = [
-    "MAX_RECOGNIZER_BYTES",
-    "NAME_PATTERN",
-    "SCHEMA_VERSION",
-    "SUPPORTED_VERSIONS",
-    "Gate",
-    "ModelRef",
-    "Prompt",
-    "Provenance",
-    "Recognizer",
-    "dump_recognizer",
-    "load_recognizer",
-    "load_recognizers",
-    "loads_recognizer",
-    "name_problem",
-    "save_recognizer",
-]
+__all__ = ["MAX_RECOGNIZER_BYTES", "NAME_PATTERN", "SCHEMA_VERSION", "SUPPORTED_VERSIONS", "Gate",
+           "ModelRef", "Prompt", "Provenance", "Recognizer", "dump_recognizer",
+           "load_recognizer", "load_recognizers", "loads_recognizer", "name_problem",
+           "save_recognizer"]
 
 RECOGNIZER_SUFFIXES: tuple[str, ...] = (".yaml", ".yml")
 """File suffixes :func:`load_recognizers` picks up in a directory."""
 HEADER = "# clip_state_recognition recognizer (schema: doc/RECOGNIZER_FORMAT.md)\n"
 MAX_RECOGNIZER_BYTES = 64 * 1024
-"""The largest recognizer file read (one is about 2 KiB; parsing 64 KiB takes < 1 s)."""
-
-
-# --- reading -----------------------------------------------------------------------------
+"""The largest recognizer file read."""
 
 TOP_KEYS_V1: tuple[str, ...] = (
     "version", "name", "description", "model", "threshold", "prompts", "provenance")
@@ -74,9 +47,7 @@ PROMPT_KEYS: tuple[str, ...] = ("text", "polarity", "weight")
 
 
 def _parse_document(raw: object, source: str | None) -> Recognizer:
-    """The recognizer of a YAML document: the structure (mappings, keys) is checked here,
-    every value by the checks its dataclass runs, in the order it runs them (the dataclass
-    runs them again on the typed values)."""
+    """The recognizer of a YAML document; values are checked as its dataclasses check them."""
     if not isinstance(raw, Mapping):
         raise FieldInvalid(None, f"the document must be a mapping of schema version "
                            f"{SCHEMA_VERSION}, got {type_name(raw)}")
@@ -98,9 +69,7 @@ def _build_recognizer(raw: Mapping[str, object], source: str | None) -> Recogniz
         check_sha256(model_raw.get("checkpoint_sha256"), "model.checkpoint_sha256"),
         check_sha256(model_raw.get("weights_sha256"), "model.weights_sha256"))
     prompts = _parse_prompts(raw["prompts"])
-    provenance_raw = check_keys(raw["provenance"], "provenance", PROVENANCE_KEYS,
-                                PROVENANCE_REQUIRED)
-    provenance = _parse_provenance(provenance_raw)
+    provenance = _parse_provenance(raw["provenance"], "provenance")
     gate = _parse_gate(raw.get("gate"))
     # Recognizer's own checks, in its order, so that the values passed are typed.
     version = check_version(raw["version"])
@@ -114,13 +83,12 @@ def _build_recognizer(raw: Mapping[str, object], source: str | None) -> Recogniz
                       version=version, source=source, gate=gate)
 
 
-def _parse_provenance(raw: Mapping[str, object]) -> Provenance:
-    """``Provenance(**raw)``, its fields checked first (as its ``__post_init__`` checks
-    them, errors under ``provenance``)."""
+def _parse_provenance(raw: object, where: str) -> Provenance:
+    checked = check_keys(raw, where, PROVENANCE_KEYS, PROVENANCE_REQUIRED)
     try:
-        return Provenance(**_provenance_values(raw))
+        return Provenance(**_provenance_values(checked))
     except FieldInvalid as error:
-        raise error.within("provenance") from None
+        raise error.within(where) from None
 
 
 def _parse_gate(raw: object) -> Gate | None:
@@ -131,13 +99,8 @@ def _parse_gate(raw: object) -> Gate | None:
         prompts = _parse_prompts(gate_raw["prompts"])
     except FieldInvalid as error:
         raise error.within("gate") from None
-    provenance_raw = check_keys(gate_raw["provenance"], "gate.provenance", PROVENANCE_KEYS,
-                                PROVENANCE_REQUIRED)
-    try:
-        provenance = _parse_provenance(provenance_raw)
-        threshold = check_float(gate_raw["threshold"], "threshold")
-    except FieldInvalid as error:
-        raise error.within("gate") from None
+    provenance = _parse_provenance(gate_raw["provenance"], "gate.provenance")
+    threshold = check_float(gate_raw["threshold"], "gate.threshold")
     return Gate(prompts=prompts, threshold=threshold, provenance=provenance)
 
 
@@ -150,45 +113,18 @@ def _parse_prompts(raw: object) -> tuple[Prompt, ...]:
         where = f"prompts[{index}]"
         entry = check_keys(item, where, PROMPT_KEYS, PROMPT_KEYS)
         try:
-            prompts.append(Prompt(*_prompt_values(entry["text"], entry["polarity"],
-                                                  entry["weight"])))
+            prompts.append(Prompt(*_prompt_values(*(entry[key] for key in PROMPT_KEYS))))
         except FieldInvalid as error:
             raise error.within(where) from None
     return tuple(prompts)
 
 
-def _check_model(recognizer: Recognizer, expected_model: ModelRef | None,
-                 path: str | None) -> None:
-    if expected_model is None or recognizer.model.matches(expected_model):
-        return
-    raise RecognizerFileError(
-        f"recognizer '{recognizer.name}' was made for model {recognizer.model.identity()} "
-        f"but the loaded model is {expected_model.identity()}; its weights and threshold "
-        "are only valid for the model they were fitted on: re-fit it for this model with "
-        "`clip-state optimize`", path=path, field="model")
+def loads_recognizer(text: str, *, source: str | None = None,
+                     expected_model: ModelRef | None = None) -> Recognizer:
+    """Parse a recognizer document (:class:`RecognizerFileError` if it is not valid).
 
-
-def loads_recognizer(
-    text: str,
-    *,
-    source: str | None = None,
-    expected_model: ModelRef | None = None,
-) -> Recognizer:
-    """Parse a recognizer document.
-
-    Args:
-        text: The YAML document.
-        source: The file name to report in errors (and to record as ``Recognizer.source``).
-        expected_model: If given, the loaded model; a recognizer made for another model is
-            rejected.
-
-    Returns:
-        The recognizer (unfitted ones included; see :attr:`Recognizer.fitted`).
-
-    Raises:
-        RecognizerFileError: if the YAML does not parse (with its line), a field is
-            missing, unknown, of the wrong type or out of range, the schema version is not
-            supported, or the model does not match ``expected_model``.
+    ``source`` is the file name reported in errors and kept as ``Recognizer.source``; a
+    recognizer made for another model than ``expected_model`` (if given) is rejected.
     """
     try:
         raw = load_yaml(text, max_chars=MAX_RECOGNIZER_BYTES)
@@ -198,21 +134,17 @@ def loads_recognizer(
         recognizer = _parse_document(raw, source)
     except FieldInvalid as error:
         raise error.within(path=source) from None
-    _check_model(recognizer, expected_model, source)
+    if expected_model is not None and not recognizer.model.matches(expected_model):
+        raise RecognizerFileError(
+            f"recognizer '{recognizer.name}' was made for model {recognizer.model.identity()} "
+            f"but the loaded model is {expected_model.identity()}; its weights and threshold "
+            "are only valid for the model they were fitted on: re-fit it for this model with "
+            "`clip-state optimize`", path=source, field="model")
     return recognizer
 
 
 def load_recognizer(path: str | Path, *, expected_model: ModelRef | None = None) -> Recognizer:
-    """Read and validate one recognizer file.
-
-    Args:
-        path: The YAML file.
-        expected_model: If given, the loaded model; see :func:`loads_recognizer`.
-
-    Raises:
-        RecognizerFileError: if the file is missing or unreadable, or as
-            :func:`loads_recognizer`.
-    """
+    """Read and validate one recognizer file (a missing or unreadable one is an error too)."""
     source = str(path)
     try:
         text = read_text(path, max_bytes=MAX_RECOGNIZER_BYTES)
@@ -257,26 +189,14 @@ def recognizer_files(paths: Sequence[str | Path]) -> list[Path]:
     return _expand(paths)[0]
 
 
-def load_recognizers(
-    paths: Sequence[str | Path],
-    *,
-    expected_model: ModelRef | None = None,
-) -> tuple[list[Recognizer], list[RecognizerFileError]]:
-    """Load recognizer files and directories, collecting errors instead of stopping.
+def load_recognizers(paths: Sequence[str | Path], *, expected_model: ModelRef | None = None
+                     ) -> tuple[list[Recognizer], list[RecognizerFileError]]:
+    """Load recognizer files and directories (or one path), collecting errors.
 
-    A directory contributes its ``*.yaml`` and ``*.yml`` files (not sub-directories) in
-    sorted order. A broken file yields one error and never hides the others. A file given
-    twice (directly and through its directory) is read once. Names must be unique: a
-    later file reusing a name is rejected with an error naming both files.
-
-    Args:
-        paths: Files and/or directories (a single path is accepted too).
-        expected_model: If given, the loaded model; recognizers made for another model
-            become errors.
-
-    Returns:
-        ``(recognizers, errors)``: the valid recognizers in load order and one
-        :class:`RecognizerFileError` per rejected file or path.
+    A directory contributes its ``*.yaml`` and ``*.yml`` files in sorted order. A broken
+    file yields one error and never hides the others; a file given twice is read once; a
+    later file reusing a name is rejected with an error naming both files. Returns the valid
+    recognizers in load order and one :class:`RecognizerFileError` per rejected path.
     """
     if isinstance(paths, (str, Path)):
         paths = [paths]
@@ -309,59 +229,51 @@ def load_recognizers(
     return recognizers, errors
 
 
-# --- writing -----------------------------------------------------------------------------
-
 class _FlowMapping(dict):
     """A mapping written on one line (``{text: ..., polarity: 1, weight: 0.5}``)."""
 
 
 class _Dumper(yaml.SafeDumper):
-    """Safe dumper that writes :class:`_FlowMapping` in flow style and keeps key order."""
+    """Safe dumper that writes :class:`_FlowMapping` in flow style."""
 
 
-def _represent_flow_mapping(dumper: yaml.SafeDumper, data: _FlowMapping) -> yaml.Node:
-    return dumper.represent_mapping("tag:yaml.org,2002:map", data.items(), flow_style=True)
+_Dumper.add_representer(_FlowMapping, lambda dumper, data: dumper.represent_mapping(
+    "tag:yaml.org,2002:map", data.items(), flow_style=True))
 
 
-_Dumper.add_representer(_FlowMapping, _represent_flow_mapping)
+def _fields(value: object, keys: Sequence[str]) -> dict[str, object]:
+    return {key: getattr(value, key) for key in keys}
 
 
 def _prompt_rows(prompts: Sequence[Prompt]) -> list[_FlowMapping]:
-    return [_FlowMapping(text=prompt.text, polarity=prompt.polarity, weight=prompt.weight)
-            for prompt in prompts]
+    return [_FlowMapping(_fields(prompt, PROMPT_KEYS)) for prompt in prompts]
 
 
 def _as_document(recognizer: Recognizer) -> dict[str, object]:
-    provenance = recognizer.provenance
     document: dict[str, object] = {
         "version": recognizer.version,
         "name": recognizer.name,
         "description": recognizer.description,
-        "model": {
-            "name": recognizer.model.name,
-            "pretrained": recognizer.model.pretrained,
-            "checkpoint_sha256": recognizer.model.checkpoint_sha256,
-            "weights_sha256": recognizer.model.weights_sha256,
-        },
+        "model": _fields(recognizer.model, MODEL_KEYS),
         "threshold": recognizer.threshold,
         "prompts": _prompt_rows(recognizer.prompts),
-        "provenance": {key: getattr(provenance, key) for key in PROVENANCE_KEYS},
+        "provenance": _fields(recognizer.provenance, PROVENANCE_KEYS),
     }
     if recognizer.version >= 2:
         gate = recognizer.gate
         document["gate"] = None if gate is None else {
             "threshold": gate.threshold,
             "prompts": _prompt_rows(gate.prompts),
-            "provenance": {key: getattr(gate.provenance, key) for key in PROVENANCE_KEYS},
+            "provenance": _fields(gate.provenance, PROVENANCE_KEYS),
         }
     return document
 
 
 def dump_recognizer(recognizer: Recognizer) -> str:
-    """The recognizer as a YAML document (its schema version: 2, or 1 as read from a v1 file).
+    """The recognizer as a YAML document, one prompt per line, in its own schema version.
 
-    Keys come in a fixed order, one prompt per line; floats are written in their shortest
-    exact form, so ``loads_recognizer(dump_recognizer(r)) == r``.
+    Floats are written in their shortest exact form: ``loads_recognizer(dump_recognizer(r))
+    == r``.
     """
     body = yaml.dump(_as_document(recognizer), Dumper=_Dumper, sort_keys=False,
                      allow_unicode=True, width=4096, default_flow_style=False)
@@ -369,15 +281,10 @@ def dump_recognizer(recognizer: Recognizer) -> str:
 
 
 def save_recognizer(recognizer: Recognizer, path: str | Path) -> None:
-    """Write a recognizer file atomically (a temporary file in the same folder, renamed).
-
-    Raises:
-        RecognizerFileError: if the file cannot be written.
-    """
+    """Write a recognizer file atomically (:class:`RecognizerFileError` if it cannot be)."""
     target = Path(path)
-    text = dump_recognizer(recognizer)
     try:
-        write_text_atomically(target, text)
+        write_text_atomically(target, dump_recognizer(recognizer))
     except OSError as error:
         raise RecognizerFileError(f"cannot write the file: {error.strerror or error}",
                                   path=str(target)) from error

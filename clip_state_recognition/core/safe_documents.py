@@ -1,28 +1,14 @@
-"""Reading YAML and JSON files that may be hostile, with bounded work, for every reader.
+"""Reading YAML, JSON and ``.npz`` files that may be hostile, with bounded work.
 
-Every file the package reads (recognizer files, prompt specs, labels, ``bundle.json``, the
-encoder cache's ``identity.json``, a Triton server's model configuration, ...) goes through
-these helpers before its content is trusted:
+Every file the package reads goes through these before its content is trusted:
+:func:`read_text` (regular files only, at most ``max_bytes`` read), :func:`load_yaml` (the
+safe loader limiting nesting depth, alias uses and the values aliases expand to),
+:func:`load_json` (depth checked before parsing) and :func:`load_npz` (members and declared
+sizes checked before decompression, nothing unpickled). :func:`shorten`, :func:`one_line`
+and :func:`first_line` cut values short for error messages.
 
-* :func:`read_text`: at most ``max_bytes`` are read (a larger file is refused, never read
-  whole), and only from a regular file (a FIFO or device named ``x.yaml`` is refused rather
-  than blocking or streaming forever);
-* :func:`load_yaml`: PyYAML's safe loader with limits on nesting depth, on alias uses and on
-  the number of nodes the document expands to (an alias counts as the whole node it names,
-  so a few hundred bytes of nested aliases cannot expand to millions of values), a recursive
-  alias refused; a value PyYAML cannot construct (an integer of thousands of digits, a
-  date of month 13) is a refusal, not a ``ValueError``;
-* :func:`load_json`: the same depth limit, checked on the text before :func:`json.loads`
-  (whose recursion would otherwise overflow on ``[[[[...``);
-* :func:`load_npz`: the arrays of an ``.npz`` archive, refused before decompression when
-  it holds too many members or declares more bytes than the limit (a zip bomb), and
-  when a member is not an array (nothing is unpickled);
-* :func:`shorten`, :func:`one_line` and :func:`first_line`: a value (a parser's message,
-  an exception) for an error message, cut short with its length said, so a refusal stays
-  one short line.
-
-A refusal is a :class:`~clip_state_recognition.errors.DocumentError` (one line, no file
-name); each reader re-raises it as its own error naming the file.
+A refusal is a one-line :class:`~clip_state_recognition.errors.DocumentError` without the
+file name; each reader re-raises it as its own error naming the file.
 """
 
 from __future__ import annotations
@@ -42,42 +28,24 @@ from numpy.typing import NDArray
 
 from clip_state_recognition.errors import DocumentError
 
-__all__ = [
-    "JsonValue",
-    "MAX_ALIASES",
-    "MAX_DEPTH",
-    "MAX_DOCUMENT_BYTES",
-    "MAX_NODES",
-    "clip_text",
-    "first_line",
-    "json_number",
-    "load_json",
-    "load_npz",
-    "load_yaml",
-    "one_line",
-    "read_text",
-    "shorten",
-]
+__all__ = ["JsonValue", "MAX_ALIASES", "MAX_DEPTH", "MAX_DOCUMENT_BYTES", "MAX_NODES", "clip_text",
+           "first_line", "json_number", "load_json", "load_npz", "load_yaml", "one_line",
+           "read_text", "shorten"]
 
 type JsonValue = dict[str, JsonValue] | list[JsonValue] | str | int | float | bool | None
-"""A parsed JSON document: what :func:`json.loads` builds (narrow it with ``isinstance``)."""
+"""A parsed JSON document (narrow it with ``isinstance``)."""
 
+# Default limits: a document's size and nesting, the values a YAML document expands to
+# (aliases counted in full) and its alias uses, an .npz archive's bytes and members; how
+# much of a value shorten() keeps, and of a parser's own problem text a refusal keeps.
 MAX_DOCUMENT_BYTES = 256 * 1024
-"""Default size limit of a document (recognizer files and prompt specs are a few KiB)."""
 MAX_DEPTH = 32
-"""Default limit on nested mappings and lists (the package's formats use fewer than 8)."""
 MAX_NODES = 250_000
-"""Default limit on the values a YAML document expands to, aliases counted in full."""
 MAX_ALIASES = 1_000
-"""Default limit on alias uses (``*name``) in one YAML document."""
 MAX_ARCHIVE_BYTES = 256 * 1024 * 1024
-"""Default limit on the uncompressed bytes of an ``.npz`` archive."""
 MAX_ARCHIVE_MEMBERS = 64
-"""Default limit on the arrays of an ``.npz`` archive."""
 VALUE_CHARS = 60
-"""How much of a value :func:`shorten` keeps."""
 PROBLEM_CHARS = 160
-"""How much of a parser's own problem text a refusal keeps."""
 
 _REPR = reprlib.Repr(maxlevel=2, maxtuple=4, maxlist=4, maxarray=4, maxdict=4, maxset=4,
                      maxfrozenset=4, maxdeque=4, maxstring=VALUE_CHARS, maxlong=40,
@@ -85,31 +53,22 @@ _REPR = reprlib.Repr(maxlevel=2, maxtuple=4, maxlist=4, maxarray=4, maxdict=4, m
 
 
 def shorten(value: object, *, limit: int = VALUE_CHARS) -> str:
-    """``repr(value)`` for an error message, at most about ``limit`` characters.
+    """``repr(value)`` for an error message, at most about ``limit`` characters, its length said.
 
-    A long string keeps its first ``limit`` characters and says how long it was
-    (``'aaaa…' (12000 characters)``); containers show their first few items; the work is
-    bounded however large or deeply nested the value is.
+    The work is bounded however large or deeply nested the value is.
     """
-    if isinstance(value, str):
-        if len(value) <= limit:
-            return repr(value)
+    if isinstance(value, str) and len(value) > limit:
         return f"{value[:limit]!r}... ({len(value)} characters)"
-    if isinstance(value, (bytes, bytearray)):
-        if len(value) <= limit:
-            return repr(value)
+    if isinstance(value, (bytes, bytearray)) and len(value) > limit:
         return f"{bytes(value[:limit])!r}... ({len(value)} bytes)"
+    if isinstance(value, (str, bytes, bytearray)):
+        return repr(value)
     text = _REPR.repr(value)
     return text if len(text) <= 2 * limit else f"{text[:2 * limit]}..."
 
 
 def json_number(value: object) -> int | float | str:
-    """``value`` if ``int()`` and ``float()`` may take it (a number or a string, as a parsed
-    document holds them).
-
-    Raises:
-        TypeError: Anything else (as ``int()`` and ``float()`` raise on it).
-    """
+    """``value`` if ``int()`` and ``float()`` take it (a number or a string), else TypeError."""
     if not isinstance(value, (int, float, str)):
         raise TypeError(f"expected a number, got {shorten(value)}")
     return value
@@ -137,13 +96,9 @@ def first_line(error: BaseException) -> str:
 
 
 def read_text(path: str | os.PathLike[str], *, max_bytes: int = MAX_DOCUMENT_BYTES) -> str:
-    """The UTF-8 text of a regular file of at most ``max_bytes`` bytes.
+    """The UTF-8 text of a regular file of at most ``max_bytes`` bytes (else DocumentError).
 
-    Raises:
-        DocumentError: The file is not a regular file, or larger than ``max_bytes``
-            (refused after reading ``max_bytes + 1`` bytes at most).
-        OSError: As :func:`open` (``FileNotFoundError``, ``IsADirectoryError``, ...).
-        UnicodeDecodeError: The bytes are not UTF-8.
+    ``OSError`` and ``UnicodeDecodeError`` are raised as opening and decoding raise them.
     """
     descriptor = os.open(Path(path), os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     with os.fdopen(descriptor, "rb") as stream:
@@ -159,7 +114,7 @@ def read_text(path: str | os.PathLike[str], *, max_bytes: int = MAX_DOCUMENT_BYT
     return data.decode("utf-8")
 
 
-def _mark(error: yaml.MarkedYAMLError | None) -> str:
+def _mark(error: yaml.YAMLError) -> str:
     mark = getattr(error, "problem_mark", None) or getattr(error, "context_mark", None)
     return f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
 
@@ -233,21 +188,9 @@ class _BoundedLoader(yaml.SafeLoader):
 
 def load_yaml(text: str, *, max_chars: int = MAX_DOCUMENT_BYTES, max_depth: int = MAX_DEPTH,
               max_nodes: int = MAX_NODES, max_aliases: int = MAX_ALIASES) -> object:
-    """The Python value of one YAML document, read with PyYAML's safe loader within limits.
+    """The value of one YAML document (narrow it with ``isinstance``), read within limits.
 
-    The value is whatever the safe loader builds (mappings, lists, strings, numbers,
-    booleans, ``None``, dates, bytes, sets): narrow it with ``isinstance`` before use.
-
-    Args:
-        text: The document.
-        max_chars: The longest document accepted.
-        max_depth: The deepest nesting of mappings and lists accepted (aliases included).
-        max_nodes: The most values the document may expand to, an alias counting as the
-            whole value it names.
-        max_aliases: The most alias uses accepted.
-
-    Raises:
-        DocumentError: One line saying what is wrong and where (line and column).
+    A refusal is a DocumentError saying what is wrong and where (line and column).
     """
     if len(text) > max_chars:
         raise DocumentError(f"longer than {max_chars} characters, the most this kind of "
@@ -261,8 +204,7 @@ def load_yaml(text: str, *, max_chars: int = MAX_DOCUMENT_BYTES, max_depth: int 
         problem = getattr(error, "problem", None) or str(error)
         context = getattr(error, "context", None)
         problem = f"{context}, {problem}" if context and problem.startswith("but ") else problem
-        marked = error if isinstance(error, yaml.MarkedYAMLError) else None
-        raise DocumentError(f"not valid YAML{_mark(marked)}: {one_line(problem)}") from error
+        raise DocumentError(f"not valid YAML{_mark(error)}: {one_line(problem)}") from error
     except (ValueError, OverflowError, TypeError) as error:
         # SafeConstructor's int(), date() or base64 of a value out of range.
         raise DocumentError(f"not valid YAML: a value cannot be read "
@@ -278,12 +220,7 @@ _JSON_BRACKET = re.compile(r"[\[\]{}]")
 
 def load_json(text: str | bytes, *, max_chars: int = MAX_DOCUMENT_BYTES,
               max_depth: int = MAX_DEPTH) -> JsonValue:
-    """The Python value of a JSON document, its size and nesting checked before parsing.
-
-    Raises:
-        DocumentError: One line saying what is wrong (too long, too deep, not JSON, a
-            number out of range).
-    """
+    """The value of a JSON document, its size and nesting checked before parsing."""
     if len(text) > max_chars:
         raise DocumentError(f"longer than {max_chars} characters, the most this kind of "
                             "document may hold")
@@ -309,18 +246,8 @@ def load_json(text: str | bytes, *, max_chars: int = MAX_DOCUMENT_BYTES,
 
 def load_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_ARCHIVE_BYTES,
              max_members: int = MAX_ARCHIVE_MEMBERS) -> dict[str, NDArray[np.generic[object]]]:
-    """The arrays of an ``.npz`` file, its size checked from the zip directory first.
-
-    Args:
-        path: The archive (``numpy.savez`` / ``savez_compressed``).
-        max_bytes: The most uncompressed bytes all members may declare together (a member
-            is never decompressed past what it declares).
-        max_members: The most members accepted.
-
-    Raises:
-        DocumentError: Not a zip archive, too many or too large members, a member that is
-            not a ``.npy`` array, or an array that cannot be read without unpickling.
-        OSError: As :func:`open`.
+    """The arrays of an ``.npz`` file, its members and their declared (uncompressed) bytes
+    checked from the zip directory first; a member must be an array read without unpickling.
     """
     try:
         with zipfile.ZipFile(path) as archive:
