@@ -68,11 +68,8 @@ def write_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], fold
     """Write the bundle's files into the existing ``folder``; its manifest.
 
     Args:
-        embedder: The loaded model (the text tower encodes the prompts).
         recognizers: Whose prompts (gates' included) the bundle holds.
-        folder: The bundle folder.
-        towers: The image tower's ONNX file by precision (``fp32``, ``int8``), linked or
-            copied in.
+        towers: The image tower's ONNX file by precision, linked or copied in.
         parity: What each image encoder reached against torch fp32, by label.
     """
     for precision, source in towers.items():
@@ -104,7 +101,7 @@ def write_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], fold
 
 
 def _link_or_copy(source: Path, target: Path) -> None:
-    """A hard link to ``source`` (an export of hundreds of MB is not duplicated), else a copy."""
+    """A hard link to ``source``, else a copy."""
     target.unlink(missing_ok=True)
     try:
         os.link(source, target)

@@ -1,23 +1,16 @@
 """Retrying a remote encoder without blocking or queueing: exponential backoff, ROS-free.
 
 The contract a caller (the node's ``ros/remote_encoder.RemoteEncoder``, on its inference
-thread) follows with a :class:`~clip_state_recognition.serving.triton_client.TritonEncoder`:
+thread: never blocking the executor) follows:
 
 1. **Connecting.** Build the client with :meth:`RetryGate.attempt`: on
-   :class:`~clip_state_recognition.errors.EncoderUnavailableError` (server down or its model
-   still loading) report a warning (``/diagnostics`` WARN, ``gate.describe()``) and try again
-   when :meth:`RetryGate.ready` says so; never crash, never block the executor (the attempt
-   runs on the inference thread, bounded by the client's timeout). An
-   :class:`~clip_state_recognition.errors.EncoderServerError` that is not retryable (another
-   protocol, a malformed identity) is a configuration error: report it as ERROR and stop
-   retrying until the parameters change.
-2. **Per frame.** Embed only the newest frame. On ``EncoderUnavailableError`` (including
-   :class:`~clip_state_recognition.errors.EncoderTimeoutError`) drop that frame (count it as
-   dropped), publish nothing new, and do not send frames again until :meth:`RetryGate.ready`;
-   frames arriving meanwhile replace each other in the newest-frame buffer, so nothing queues.
-   Diagnostics go to ERROR once no frame was processed for ``stale_input_s``.
-3. **Recovery.** The first success resets the backoff; the same client object reconnects by
-   itself (no new client, no restart of the node).
+   ``EncoderUnavailableError`` (server down or its model still loading) report a warning and
+   try again when :meth:`RetryGate.ready`; a non-retryable ``EncoderServerError`` is a
+   configuration error: report it as ERROR and stop retrying until the parameters change.
+2. **Per frame.** Embed only the newest frame. On ``EncoderUnavailableError`` (timeouts
+   included) drop that frame, publish nothing new, and send no frame until
+   :meth:`RetryGate.ready`; frames arriving meanwhile replace each other, so nothing queues.
+3. **Recovery.** The first success resets the backoff; the same client reconnects by itself.
 """
 
 from __future__ import annotations
@@ -37,13 +30,7 @@ class RetryGate:
     """When the next attempt at a remote encoder may start, after failures.
 
     Delays grow ``initial_s``, ``initial_s * factor``, ... up to ``max_s``; a success resets
-    them. Time comes from ``clock`` (``time.monotonic``), so tests can drive it.
-
-    Attributes:
-        initial_s: Delay after the first failure.
-        max_s: Longest delay.
-        factor: Growth of the delay per consecutive failure.
-        clock: Monotonic time source in seconds.
+    them. Time comes from ``clock``, so tests can drive it.
     """
 
     initial_s: float = 0.5
@@ -77,7 +64,7 @@ class RetryGate:
         self._next_try = 0.0
 
     def describe(self) -> str:
-        """One line for diagnostics, e.g. the last error and when the next try is."""
+        """One line for diagnostics: the last error and when the next try is."""
         if self.last_error is None:
             return "encoder server reachable"
         return (f"{self.last_error} (failure {self.failures}, next try in "

@@ -1,29 +1,19 @@
 """A CLIP encoder that runs on a Triton Inference Server: the robot sends crops, gets embeddings.
 
-:class:`TritonEncoder` has the embedder surface of
-:class:`~clip_state_recognition.core.embedding.ClipEmbedder`
-(:class:`~clip_state_recognition.core.embedders.IdentifiedEncoder`), so a recognizer bank scores
-its embeddings as it scores local ones.
-
-On the wire (Triton's HTTP/REST protocol with its binary tensor extension, stdlib only: no
-``tritonclient``, no torch, no gevent on the robot): each frame is resized and centre-cropped
-here (:func:`~clip_state_recognition.core.preprocess.crop_resized`) and sent as the model's
-``uint8`` RGB crop, ``H*W*3`` bytes (150 kB at 224 px); the server normalises it and answers
-``D`` ``float32`` values. Prompts go as UTF-8 strings to the text model, or to a local text
-embedder when the server has none; either way each prompt is encoded once (cached here).
+Triton's HTTP/REST protocol with its binary tensor extension, stdlib only: each frame is
+resized and centre-cropped here and sent as the model's ``uint8`` RGB crop; the server answers
+``D`` ``float32`` values. Prompts go to the text model, or to a local text embedder when the
+server has none, each encoded once. ``https://`` URLs use TLS (e.g. a TLS proxy in front of
+Triton), verified against ``ca_file`` or the system's CA store.
 
 Faults (see :mod:`~clip_state_recognition.serving.encoder_retry` for what a caller does):
 
 * server down, restarting, or its model still loading: :class:`EncoderUnavailableError`
-  (``retryable``); the next call reconnects by itself, no new client needed;
+  (``retryable``); the next call reconnects by itself;
 * no answer within ``timeout_s`` (each connect, send and receive is bounded):
-  :class:`EncoderTimeoutError`, a retryable subclass; the request is abandoned, nothing
-  queues up on this side (one request at a time per calling thread);
+  :class:`EncoderTimeoutError`, a retryable subclass; the request is abandoned;
 * a server that answers but is not a usable clip-state encoder (other protocol, rejected
   input): :class:`EncoderServerError`, not retryable.
-
-``https://`` URLs use TLS (e.g. through a TLS-terminating proxy in front of Triton, whose HTTP
-endpoint has no TLS of its own), verified against ``ca_file`` or the system's CA store.
 """
 
 from __future__ import annotations
@@ -55,9 +45,8 @@ from clip_state_recognition.errors import (DocumentError, EncoderServerError,
                                            ModelLoadError)
 
 DEFAULT_TIMEOUT_S = 2.0
-"""Default bound on each connect, send and receive of one request."""
 MAX_ANSWER_JSON = 16 * 1024 * 1024
-"""The longest JSON part of a server's answer that is parsed (bounded depth too)."""
+"""The longest JSON part of a server's answer that is parsed."""
 HEADER_LENGTH = "Inference-Header-Content-Length"
 DEFAULT_PORTS = {"http": 8000, "https": 443}
 
@@ -75,7 +64,7 @@ class TextEmbedder(Protocol):
 
 @dataclass(frozen=True)
 class _Answer:
-    """One HTTP answer: status, JSON header and the binary tail."""
+    """One HTTP answer: status, JSON header and binary tail."""
 
     status: int
     document: dict[str, Any]
@@ -194,14 +183,12 @@ class TritonEncoder(IdentifiedEncoder):
     """L2-normalised CLIP embeddings from a Triton server, as ``float32`` NumPy arrays.
 
     Args:
-        url: The server's HTTP endpoint, ``http://HOST:PORT`` (Triton's default port 8000)
-            or ``https://HOST:PORT`` behind a TLS proxy.
+        url: ``http://HOST:PORT`` (Triton's default port 8000) or ``https://HOST:PORT``.
         model: Base name of the served models (``<model>_image``, ``<model>_text``).
         version: Model version to use; ``""`` for the server's newest.
         timeout_s: Bound on each connect, send and receive of one request.
-        ca_file: CA certificate(s) that sign an ``https`` server's certificate.
-        text_embedder: A local text encoder, used when the server has no text model (a
-            stock model repository); it must run the weights the server serves.
+        text_embedder: A local text encoder, used when the server has no text model; it
+            must run the weights the server serves.
 
     Raises:
         EncoderUnavailableError: The server is down or its model not loaded yet (retry).
@@ -248,7 +235,7 @@ class TritonEncoder(IdentifiedEncoder):
 
     @property
     def url(self) -> str:
-        """The server's address as given."""
+        """The server's address, as given."""
         return self._url
 
     @property
@@ -316,13 +303,7 @@ class TritonEncoder(IdentifiedEncoder):
         return unit_rows(values)
 
     def _embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
-        """Embed frames on the server (at most its ``max_batch_size`` per request).
-
-        Raises:
-            ImageDecodeError: An image is not an HxWx3 ``uint8`` array.
-            EncoderUnavailableError: Server down or too slow (retryable).
-            EncoderServerError: The server rejected the request.
-        """
+        """Embed frames on the server (at most its ``max_batch_size`` per request)."""
         model = image_model_name(self._model)
         return self._in_batches(self.crops(images), lambda chunk: self._infer(
             model, IMAGE_INPUT, list(chunk.shape), "UINT8",
@@ -367,18 +348,12 @@ class TritonEncoder(IdentifiedEncoder):
 
 def server_batch_metrics(metrics_url: str, model: str, *, timeout_s: float = DEFAULT_TIMEOUT_S
                          ) -> dict[str, float]:
-    """One model's counters from Triton's Prometheus endpoint (``http://HOST:8002/metrics``).
-
-    Args:
-        metrics_url: The metrics endpoint, e.g. ``http://127.0.0.1:8002``.
-        model: The Triton model name, e.g. ``clip_state_image``.
-        timeout_s: Bound on the connect and the read.
+    """One model's counters from Triton's Prometheus endpoint (``http://HOST:8002``).
 
     Returns:
         ``{"requests", "inferences", "executions", "mean_batch", "queue_ms", "compute_ms"}``
-        summed over versions since the server started: ``mean_batch`` is inferences (frames)
-        per model execution, how many frames dynamic batching joined on average; the times
-        are means per request.
+        summed over versions since the server started: ``mean_batch`` is frames per model
+        execution; the times are means per request.
 
     Raises:
         EncoderUnavailableError: The endpoint cannot be reached.

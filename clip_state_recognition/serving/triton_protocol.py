@@ -1,23 +1,16 @@
 """What a Triton encoder server and its clients agree on: model names, tensors, identity.
 
-No torch, no Triton here: the server (:mod:`~clip_state_recognition.serving.triton_serving`),
-the model repository writer (:mod:`~clip_state_recognition.serving.triton_repository`) and the
-client (:mod:`~clip_state_recognition.serving.triton_client`) all read these names.
-
 A server hosts two models under one base name (default ``clip_state``):
 
 * ``<base>_image``: input ``IMAGE`` ``UINT8`` ``[H, W, 3]`` per item (the model's centre
-  crop, resized on the client, still 8-bit RGB: 150 kB for 224 px, a quarter of the
-  ``float32`` tensor), output ``EMBEDDING`` ``FP32`` ``[D]``, L2-normalised. Normalisation
-  with the model's mean and std happens on the server.
+  crop, resized on the client), output ``EMBEDDING`` ``FP32`` ``[D]``, L2-normalised.
+  Normalisation with the model's mean and std happens on the server.
 * ``<base>_text``: input ``TEXT`` ``BYTES`` ``[1]`` (one UTF-8 prompt), output ``EMBEDDING``
   ``FP32`` ``[D]``, L2-normalised. Optional: a stock Triton repository may serve images only.
 
-The image model's configuration ``parameters`` say which weights it serves and how to crop
-for it (:func:`identity_parameters`); the client reads them once at connection and exposes
-the :class:`~clip_state_recognition.core.model_spec.ModelRef` they name, so recognizers made
-for another model are refused (the identity is
-:class:`~clip_state_recognition.core.embedders.EncoderIdentity`).
+The image model's configuration ``parameters`` carry its
+:class:`~clip_state_recognition.core.embedders.EncoderIdentity` (:func:`identity_parameters`),
+so clients refuse recognizers made for another model.
 """
 
 from __future__ import annotations
@@ -44,12 +37,12 @@ PROTOCOL_VERSION = "1"
 
 
 def image_model_name(base: str) -> str:
-    """The Triton model name of the image encoder for base name ``base``."""
+    """The Triton model name of the image encoder."""
     return base + IMAGE_SUFFIX
 
 
 def text_model_name(base: str) -> str:
-    """The Triton model name of the text encoder for base name ``base``."""
+    """The Triton model name of the text encoder."""
     return base + TEXT_SUFFIX
 
 
@@ -75,8 +68,7 @@ def parse_identity_parameters(parameters: Mapping[str, object], *, where: str
     """Read :class:`EncoderIdentity` back from a model configuration's ``parameters``.
 
     Args:
-        parameters: The ``parameters`` mapping of a Triton model configuration, each value
-            either a string or Triton's ``{"string_value": ...}`` form.
+        parameters: Each value a string or Triton's ``{"string_value": ...}`` form.
         where: The model and server named in error messages.
 
     Raises:

@@ -6,12 +6,9 @@
                                        the model identity in its parameters
     DIR/<base>_image/1/model.onnx      uint8 HxWx3 crop in, L2-normalised embedding out
 
-The exported graph does what the server-side normalisation of ``clip-state serve`` does (scale
-to [0, 1], subtract the model's mean, divide by its std, channels first), runs the image tower
-and L2-normalises, so a stock ``tritonserver --model-repository DIR`` on a GPU machine serves
-the same ``<base>_image`` model the clip-state client speaks to, with no Python on the server.
-The repository has no text model: the client then encodes prompts with a local text encoder
-(``TritonEncoder(text_embedder=...)``), which the identity check ties to the same weights.
+The graph normalises as ``clip-state serve`` does, so a stock ``tritonserver
+--model-repository DIR`` serves the model the clip-state client speaks to. There is no text
+model: the client encodes prompts locally (``TritonEncoder(text_embedder=...)``).
 """
 
 from __future__ import annotations
@@ -38,12 +35,10 @@ CONFIG_FILE = "config.pbtxt"
 
 @dataclass(frozen=True)
 class RepositoryOptions:
-    """How the exported model is batched and placed.
+    """How the exported model is batched and placed (``clip-state triton-repo``'s options).
 
     Attributes:
         model: Base name (the image model is ``<model>_image``).
-        version: The model version folder.
-        max_batch_size: Most frames in one forward pass.
         max_queue_delay_ms: How long the batcher may hold a request to fill a batch.
         max_queue_size: Queued requests beyond this are rejected at once.
         queue_timeout_s: A request still queued after this is rejected.
@@ -138,15 +133,8 @@ def export_image_tower(embedder: ClipEmbedder, path: Path) -> None:
 
 def write_triton_repository(embedder: ClipEmbedder, folder: Path, *,
                             options: RepositoryOptions | None = None) -> Path:
-    """Write the image model of ``embedder`` as a Triton model repository under ``folder``.
-
-    Args:
-        embedder: The loaded model (CPU is enough; the export runs on CPU).
-        folder: The repository root (created; an existing model folder is overwritten).
-        options: Batching and placement; defaults to :class:`RepositoryOptions`.
-
-    Returns:
-        The model's folder, ``folder/<base>_image``.
+    """Write ``embedder``'s image model (exported on CPU) as a Triton model repository under
+    ``folder`` (created; an existing model folder is overwritten); the model's folder.
 
     Raises:
         ModelLoadError: The export failed, or ``folder`` is a file.

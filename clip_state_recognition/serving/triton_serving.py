@@ -1,20 +1,13 @@
 """Host any image/text encoder on a Triton Inference Server (PyTriton) with dynamic batching.
 
-:func:`serve_encoder` binds two models (names in
-:mod:`~clip_state_recognition.serving.triton_protocol`) to an encoder object with
-``embed_images`` and ``embed_texts`` (today's torch
-:class:`~clip_state_recognition.core.embedding.ClipEmbedder` on CPU or CUDA; any other backend
-with those two methods plugs in the same way) and runs PyTriton's bundled ``tritonserver``.
-Triton's dynamic batcher joins the requests of many clients into one forward pass; its queue is
-bounded (``max_queue_size``, later requests rejected at once, clients see a retryable error)
-and a request waits at most ``queue_timeout_s`` in it.
+:func:`start_server` binds the two models of
+:mod:`~clip_state_recognition.serving.triton_protocol` to any encoder with ``embed_images``
+and ``embed_texts`` and runs PyTriton's bundled ``tritonserver``, whose dynamic batcher joins
+many clients' requests into one forward pass behind a bounded queue.
 
-Environment: PyTriton 0.7.0 runs the models through Triton's Python backend, whose stub
-process embeds ``libpython3.12.so`` (found through ``LD_LIBRARY_PATH``, set here for the
-server process from the interpreter's own ``LIBDIR``) and reads arrays with numpy 1's memory
-layout: under numpy 2 every answer comes back empty. So the server runs in its own
-environment with ``numpy<2`` (``make triton-venv``, ``requirements-triton.txt``); the robots'
-clients need neither PyTriton nor numpy 1.
+PyTriton 0.7.0's Python backend embeds ``libpython3.X.so`` (found through
+``LD_LIBRARY_PATH``, set here) and needs numpy 1: under numpy 2 every answer comes back empty.
+So the server runs in its own environment (``make triton-venv``); clients need neither.
 """
 
 from __future__ import annotations
@@ -73,24 +66,15 @@ class ServableEncoder(Protocol):
 
 @dataclass(frozen=True)
 class ServeOptions:
-    """Where and how the server listens and batches.
+    """Where and how the server listens and batches (``clip-state serve``'s options).
 
     Attributes:
         host: Address every endpoint binds to (``127.0.0.1``: this machine only).
         http_port: Triton's HTTP/REST port (the clip-state client's).
-        grpc_port: Triton's gRPC port.
-        metrics_port: Triton's Prometheus metrics port.
-        model: Base name of the two models.
-        max_batch_size: Most frames in one forward pass.
-        max_queue_delay_ms: How long the batcher may hold a request to fill a batch.
         max_queue_size: Requests waiting beyond this are rejected at once (no backlog).
-        queue_timeout_s: A request still queued after this is rejected.
         grpc_tls_cert: PEM server certificate: serve gRPC over TLS (with ``grpc_tls_key``).
-        grpc_tls_key: PEM private key of ``grpc_tls_cert``.
         grpc_tls_root: PEM CA of the client certificates: require mutual TLS.
-        log_verbose: Triton's log verbosity (0: quiet).
-        text_model: Also serve ``<model>_text`` (without it the server is like a stock
-            repository from ``clip-state triton-repo``: clients encode prompts locally).
+        text_model: Also serve ``<model>_text`` (without it clients encode prompts locally).
     """
 
     host: str = LOCALHOST
@@ -118,8 +102,7 @@ def prepare_environment() -> None:
     """Check numpy and put libpython on ``LD_LIBRARY_PATH`` for the Triton child process.
 
     Raises:
-        ServeError: numpy 2 (Triton's Python backend would answer empty tensors) or no
-            PyTriton installed.
+        ServeError: numpy 2 or no PyTriton installed.
     """
     if int(np.__version__.split(".")[0]) >= 2:
         raise ServeError(
@@ -201,11 +184,8 @@ def _model_config(options: ServeOptions) -> Any:
 
 
 def _announce_identity(triton: Any, parameters: dict[str, str]) -> None:
-    """Put the identity into every bound model's configuration ``parameters``.
-
-    PyTriton 0.7.0 has no public way to add configuration parameters; its model objects keep
-    the configuration they generate, whose ``backend_parameters`` become ``parameters``.
-    """
+    """Put the identity into every bound model's configuration ``parameters``, through the
+    ``backend_parameters`` of PyTriton's model objects (it has no public way)."""
     models = list(getattr(getattr(triton, "_model_manager", None), "models", []))
     if not models or not all(hasattr(model, "_get_triton_model_config") for model in models):
         raise ServeError("this PyTriton version cannot announce the model identity; install "
@@ -215,9 +195,7 @@ def _announce_identity(triton: Any, parameters: dict[str, str]) -> None:
 
 
 def start_server(encoder: ServableEncoder, options: ServeOptions) -> Any:
-    """Start Triton with the image and text models of ``encoder`` bound; return it running.
-
-    The caller stops it with ``.stop()`` (or waits on ``.serve()``).
+    """Start Triton with ``encoder``'s models bound; return it running (``.stop()`` it).
 
     Raises:
         ServeError: Wrong environment, bad options, or Triton failed to start.

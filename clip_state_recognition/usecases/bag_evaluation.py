@@ -1,18 +1,9 @@
 """Score recognizers on an image bag offline, per state, against ground-truth intervals.
 
-No ROS graph: the bag is read with :mod:`~clip_state_recognition.bags.bag_files`, every frame is
-decoded with the node's decoder (:mod:`~clip_state_recognition.core.image_decode`), embedded in
-batches, and scored and stabilised by
-:func:`~clip_state_recognition.usecases.scoring.score_embeddings`, the function the node's
-pipeline calls per frame, with the same stability settings (``hysteresis``,
-``consecutive_frames``, per-recognizer overrides). So the per-frame states equal what the node
-publishes for the same frames (matched by header stamp).
-
-Labels (:mod:`~clip_state_recognition.bags.labels`) are looked up at each frame's bag
-(receive) time; frames where a state is out of view are not scored for that state's accuracy.
-Recognizers with a view gate are scored on their view as well
-(:func:`~clip_state_recognition.usecases.view_scoring.score_views`, the demo's scoring of the
-live node's output).
+No ROS graph: frames are decoded with the node's decoder and scored by
+:func:`~clip_state_recognition.usecases.scoring.score_embeddings` with the node's stability
+settings, so the states equal what the node publishes for the same frames. Labels are looked
+up at each frame's bag (receive) time; frames where a state is out of view are not scored.
 """
 
 from __future__ import annotations
@@ -40,20 +31,14 @@ DEFAULT_BATCH_SIZE = 16
 
 @dataclass(frozen=True)
 class FrameDecision:
-    """Every recognizer's decision on one frame of a bag.
+    """Every recognizer's decision on one frame of a bag, each tuple in the bank's order.
 
     Attributes:
         stamp_ns: The image header's stamp (what the node's outputs carry).
         bag_time_ns: The bag's receive time of the message (what labels refer to).
-        topic: The image topic.
-        scores: ``e`` per recognizer, in the bank's name order.
-        states: The state the node publishes per recognizer (after its view gate and
-            stability filter; ``e > C_thre`` when neither is set), in the same order;
-            ``None`` while the object was never in view.
-        raw_states: ``e > C_thre`` per recognizer, in the same order.
-        in_view: Whether the gate says the object is in view, per recognizer (always
-            ``True`` without a gate).
-        gate_margins: The gate's margin per recognizer (``None`` without a gate).
+        states: What the node publishes (after view gate and stability filter); ``None``
+            while the object was never in view.
+        raw_states: ``e > C_thre``.
     """
 
     stamp_ns: int
@@ -77,13 +62,8 @@ class SkippedFrame:
 
 @dataclass(frozen=True)
 class StateAccuracy(Confusion):
-    """How one recognizer did against the ground truth: a :class:`Confusion` of the frames
-    where its state is in view, with the state's name and the frames not scored.
-
-    Attributes:
-        name: The state (recognizer) name.
-        out_of_view: Decided frames where the state is not labelled (not scored).
-    """
+    """A :class:`Confusion` of the frames where a state is in view; ``out_of_view``: the
+    decided frames where it is not labelled (not scored)."""
 
     name: str = ""
     out_of_view: int = 0
@@ -105,13 +85,8 @@ class StateAccuracy(Confusion):
 class WrongInterval:
     """A run of consecutive in-view frames where a state was decided wrong.
 
-    Attributes:
-        start_ns: Bag time of the run's first frame.
-        end_ns: Bag time of its last frame.
-        start_s: The same, in seconds after the labels' ``origin_ns``.
-        end_s: The same, in seconds after the labels' ``origin_ns``.
-        frames: Frames in the run.
-        truth: The label the frames have (``True``: the state holds).
+    ``start_s``/``end_s`` are ``start_ns``/``end_ns`` (bag times) in seconds after the
+    labels' ``origin_ns``; ``truth`` is the frames' label (``True``: the state holds).
     """
 
     start_ns: int
@@ -129,14 +104,10 @@ class WrongInterval:
 
 def wrong_intervals(decisions: Iterable[tuple[int, bool | None]], truth: GroundTruth, name: str
                     ) -> tuple[WrongInterval, ...]:
-    """The runs of wrongly decided frames of state ``name``.
+    """The runs of wrongly decided frames of state ``name`` in time-ordered
+    ``(bag_time_ns, decided state)`` pairs.
 
     A run ends at a correctly decided frame, a frame out of view or a change of the label.
-
-    Args:
-        decisions: ``(bag_time_ns, decided state)`` per frame, in time order.
-        truth: The ground truth.
-        name: A labelled state.
     """
     runs: list[WrongInterval] = []
     current: list[int] = []
@@ -177,18 +148,11 @@ class BagEvaluation:
     """The result of :func:`evaluate_bag`.
 
     Attributes:
-        bag: The bag evaluated.
-        names: Recognizer names, in the order of each frame's ``scores``.
-        frames: One decision per decoded frame, in bag order.
+        names: Recognizer names, in the order of each frame's ``scores`` and of ``thresholds``.
         per_state: Accuracy per state labelled in the ground truth and recognized.
         unrecognized: Labelled states no recognizer has.
         unlabelled: Recognizers with no ground truth (decided, not scored).
-        skipped: Frames that did not decode.
-        thresholds: ``C_thre`` per recognizer, in ``names`` order.
         stability: The default stability filter the states went through.
-        wrong: Per scored state, its runs of wrongly decided frames.
-        views: Per scored state, its view (:class:`~clip_state_recognition.usecases.
-            view_scoring.ViewScore`; ``gate`` ``None`` without one).
     """
 
     bag: str
@@ -241,15 +205,10 @@ def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *
     """Decide every recognizer's state on every image frame of a bag, as the node would.
 
     Args:
-        bag: The bag folder (or storage file).
-        bank: The recognizers, stacked.
-        embedder: The CLIP model the recognizers were made for.
         topic: The image topic; ``None`` for every image topic.
-        batch_size: Frames per forward pass (the states do not depend on it).
         stability: The default stability filter (the node's ``hysteresis`` and
             ``consecutive_frames``); ``None``: none, the paper's per-frame rule.
-        stability_overrides: Per recognizer name, its own filter (the node's
-            ``stability.<name>.*`` parameters).
+        stability_overrides: Per recognizer name, its own filter.
         progress: Called with the number of frames decided so far, after each batch.
 
     Returns:
@@ -296,19 +255,12 @@ def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *
 def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool | None]]],
                     truth: GroundTruth,
                     *, names: Sequence[str] | None = None) -> dict[str, StateAccuracy]:
-    """Per-state accuracy of decisions against ground truth.
-
-    Used for the offline evaluation and for what the node published alike.
+    """Per-state accuracy of decisions (offline or what the node published), in ``names`` order.
 
     Args:
         decisions: ``(bag_time_ns, {state name: decided state})`` per frame; ``None`` (an
             object never in view yet) counts as wrong on a frame labelled in view.
-        truth: The ground truth.
-        names: The states to score (default: every labelled state); states that no
-            decision mentions get zero frames.
-
-    Returns:
-        A :class:`StateAccuracy` per state, in ``names`` order.
+        names: The states to score (default: every labelled state).
     """
     wanted = list(truth.names if names is None else names)
     labelled: dict[str, list[tuple[int, bool]]] = {name: [] for name in wanted}
@@ -339,21 +291,8 @@ def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank,
                  stability: StabilityConfig | None = None,
                  stability_overrides: Mapping[str, StabilityConfig] | None = None,
                  progress: Callable[[int], None] | None = None) -> BagEvaluation:
-    """Decide every frame of a bag and score each state against its ground truth.
-
-    Args:
-        bag: The bag folder (or storage file).
-        truth: Ground-truth intervals (:func:`~clip_state_recognition.bags.labels.load_labels`).
-        bank: The recognizers, stacked (``RecognizerBank.build(recognizers, embedder)``).
-        embedder: The CLIP model the recognizers were made for.
-        topic: The image topic; ``None`` for every image topic.
-        batch_size: Frames per forward pass.
-        stability: The default stability filter (see :func:`decide_frames`).
-        stability_overrides: Per recognizer name, its own filter.
-        progress: Called with the number of frames decided so far.
-
-    Returns:
-        The :class:`BagEvaluation`; each state is scored after its stability filter.
+    """Decide every frame of a bag (:func:`decide_frames`, same options) and score each
+    state, after its stability filter, against its ground truth.
 
     Raises:
         BagError: The bag is missing or unreadable, or lacks ``topic``.
@@ -382,7 +321,6 @@ def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank,
         skipped=tuple(skipped),
         thresholds=tuple(float(value) for value in np.asarray(bank.thresholds)),
         stability=stability or StabilityConfig(), wrong=wrong, views=views)
-
 
 
 def format_accuracy_table(per_state: Mapping[str, StateAccuracy]) -> str:

@@ -1,13 +1,7 @@
 """From a labelled bag straight to recognizer folders: ``embed --bag`` then ``optimize``.
 
-:func:`fit_bag_recognizers` is what a user runs as two commands, ``clip-state embed --bag
-BAG --labels L --prompts SPECS/ --out SIMS/`` and ``clip-state optimize SIMS/<state>.npz
---out FITTED/<state>`` per state, through the same use cases
-(:func:`~clip_state_recognition.usecases.bag_selection.select_state_frames`,
-:func:`~clip_state_recognition.usecases.bag_selection.bag_similarities`,
-:func:`~clip_state_recognition.usecases.fitting.fit_recognizers`,
-:func:`~clip_state_recognition.usecases.fitting.save_fitting`). ``make demo`` fits the demo's
-recognizers with it.
+:func:`fit_bag_recognizers` does what ``clip-state embed --bag`` and ``clip-state optimize``
+per state do, through the same use cases; ``make demo`` fits the demo's recognizers with it.
 """
 
 from __future__ import annotations
@@ -52,13 +46,9 @@ class FittedState:
     """One state fitted from a bag.
 
     Attributes:
-        name: The state (and recognizer) name.
-        selection: Its fit and check frames.
         result: The default method's fit and its scores.
-        recognizer_file: The recognizer written.
-        folder: Its folder (with ``report.json``, ``report.md`` and the margin figure).
+        folder: The recognizer's folder (with ``report.json``, ``report.md``, the figure).
         gate: The view gate's fit (its report in ``folder/gate/``), or ``None``.
-        gate_selection: The gate's fit and check frames, or ``None``.
     """
 
     name: str
@@ -82,30 +72,24 @@ def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Pa
     """Fit one recognizer per labelled state and write ``out/<state>/<state>.yaml``.
 
     Args:
-        bag: The bag.
-        truth: Its labels.
         prompt_specs: Folder of prompt specs, one per state (named after it, or the spec of
             its shipped recognizer: ``room_door_open`` serves ``door_open``).
-        out: Output folder (one sub-folder per state, as ``optimize --out``).
-        embedder: The CLIP model.
-        rule: The fit / check split.
         topic: The image topic (default: the bag's only one).
         max_per_class: At most this many frames per class and side.
         names: The states (default: every labelled state).
-        cv_repeats: Cross-validation repeats of the trust report.
         methods: Methods fitted (the first the default when the registry's default is not
             among them).
-        gates: Also fit each state's view gate (same rule and methods; positives: in-view
-            frames, negatives: out-of-view ones) and store it in the state's recognizer.
+        gates: Also fit each state's view gate (same rule and methods) and store it in the
+            state's recognizer.
         gate_prompts: The gates' prompt source (``state``, ``subject``, ``contrast``).
-        gate_max_per_class: At most this many frames per class and side of a gate.
 
     Raises:
         DatasetError: A state without a prompt spec, or labels that match no frame.
     """
     frames = list_bag_frames(bag, topic=topic)
     wanted = list(truth.names if names is None else names)
-    specs = prompts_by_state(sorted(Path(prompt_specs).glob("*.yaml")), wanted)
+    spec_files = sorted(Path(prompt_specs).glob("*.yaml"))
+    specs = prompts_by_state(spec_files, wanted)
     missing = [name for name in wanted if name not in specs]
     if missing:
         raise DatasetError(f"{prompt_specs}: no prompt spec for the labelled state "
@@ -118,8 +102,7 @@ def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Pa
                                                 max_per_class=gate_max_per_class)
                        for name in wanted} if gates else {}
     if gates:
-        prompts.update(gate_prompt_sets(wanted, spec_files=sorted(Path(prompt_specs).glob(
-            "*.yaml")), source=gate_prompts))
+        prompts.update(gate_prompt_sets(wanted, spec_files=spec_files, source=gate_prompts))
     sets = bag_similarities(frames, truth, [*selections, *gate_selections.values()], prompts,
                             embedder=embedder).sets
     source = f"{Path(bag).name}, --split {rule.text}"

@@ -1,11 +1,8 @@
-"""Pictures of a bag evaluation: per state, its margin over bag time against the truth.
+"""Pictures of a bag evaluation (``clip-state evaluate --bag ... --plots DIR``).
 
-``clip-state evaluate --bag ... --plots DIR`` writes ``DIR/<state>.png`` per scored state:
-the margin ``e - C_thre`` of every frame over the seconds after the labels' ``origin_ns``,
-the intervals where the state holds shaded green, the in-view intervals marked as a grey
-band (frames outside them are not scored; the vertical range is that of the in-view frames),
-and the wrongly decided frames as red crosses (the decision after the stability filter,
-when one is set). matplotlib, Agg back end, no pyplot state.
+Per scored state, ``DIR/<state>.png``: each frame's margin ``e - C_thre`` over the seconds
+after the labels' ``origin_ns``, where the state holds shaded green, the in-view intervals as
+a grey band, and the wrongly decided frames (after the stability filter) as red crosses.
 """
 
 from __future__ import annotations
@@ -90,7 +87,7 @@ def write_margin_plots(evaluation: BagEvaluation, truth: GroundTruth, folder: st
     """Write ``<state>.png`` into ``folder`` (created) for every scored state.
 
     Raises:
-        ClipStateError: ``folder`` cannot be created or written.
+        ClipStateError: ``folder`` cannot be written.
     """
     target = Path(folder)
     try:

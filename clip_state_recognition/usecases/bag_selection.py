@@ -1,16 +1,10 @@
 """Which frames of a labelled bag to fit a recognizer on, and which to check it on.
 
-Neighbouring frames of a recording are near-duplicates, so the optimisation and evaluation
-sets are never split by random frames: a split rule (:func:`parse_split`) sends whole laps,
-whole time blocks or everything before a time to one side. Within each side and class at
-most ``max_per_class`` frames are kept, spread evenly from the first to the last
-(:func:`spread_selection`), so that every interval they come from is represented.
-
-``clip-state embed --bag`` and ``clip-state dataset --bag`` call :func:`select_state_frames`
-per labelled state; :func:`bag_similarities` then decodes the chosen frames with the node's
-decoder, embeds them in batches (each frame once, whatever the number of states) and builds
-one :class:`~clip_state_recognition.offline.similarity_file.SimilaritySet` per state, whose
-``ids_opt`` / ``ids_eval`` name each frame by its bag time (:func:`frame_id`).
+Neighbouring frames are near-duplicates, so the sides are never split by random frames: a
+split rule (:func:`parse_split`) sends whole laps, time blocks or everything before a time to
+one side. Each side keeps at most ``max_per_class`` frames per class, spread evenly.
+:func:`bag_similarities` embeds the chosen frames (each once) into one similarity set per
+state, whose ids name each frame by its bag time (:func:`frame_id`).
 """
 
 from __future__ import annotations
@@ -36,7 +30,6 @@ from clip_state_recognition.errors import DatasetError, ImageDecodeError
 from clip_state_recognition.offline.similarity_file import SimilaritySet
 
 DEFAULT_MAX_PER_CLASS = 10
-"""Frames per class and split (of about 12 per class and lap on the demo patrol)."""
 DEFAULT_SPLIT = "lap"
 DEFAULT_BATCH_SIZE = 32
 SPLIT_HELP = ("lap[:K] (fit on lap K, default 1, of the labels' laps; check on the others), "
@@ -46,8 +39,7 @@ SPLIT_HELP = ("lap[:K] (fit on lap K, default 1, of the labels' laps; check on t
 
 
 def spread_selection(candidates: NDArray[np.int64], limit: int) -> NDArray[np.int64]:
-    """At most ``limit`` of the (time-ordered) ``candidates``, evenly spaced from first to
-    last, so that every interval they come from is represented."""
+    """At most ``limit`` of the time-ordered ``candidates``, evenly spaced first to last."""
     if candidates.size <= limit:
         return candidates
     picks = np.round(np.linspace(0, candidates.size - 1, limit)).astype(int)
@@ -63,7 +55,7 @@ class SplitRule:
         value: The fit lap (from 1) for ``lap``; the block length in seconds for
             ``blocks`` (``None``: the state's in-view intervals); the split time in seconds
             after ``origin_ns`` for ``time``.
-        text: The rule as given (for messages).
+        text: The rule as given.
     """
 
     kind: str
@@ -129,11 +121,9 @@ class StateSelection:
     """The frames chosen for one labelled state.
 
     Attributes:
-        name: The state.
         opt: Frame indices (into the topic's frames, time order) of the optimisation set.
         eval: Frame indices of the evaluation set (may be empty).
-        y_opt: Their labels, +1 / -1.
-        y_eval: Their labels.
+        y_opt: The labels of ``opt``, +1 / -1 (``y_eval``: of ``eval``).
         in_view: Frames where the state is labelled, before splitting and thinning.
     """
 
@@ -150,9 +140,8 @@ class StateSelection:
 
 
 def frame_id(bag_time_ns: int, truth: GroundTruth) -> str:
-    """How a similarity file names a bag frame: ``t0012.250s@1700000012250000000``, its
-    seconds after the labels' ``origin_ns`` (as the labels file writes times) and its exact
-    bag time in nanoseconds."""
+    """How a similarity file names a bag frame: ``t0012.250s@1700000012250000000``, seconds
+    after the labels' ``origin_ns`` and the exact bag time in nanoseconds."""
     return f"t{truth.seconds(bag_time_ns):08.3f}s@{int(bag_time_ns)}"
 
 
@@ -166,11 +155,7 @@ def labels_miss_error(truth: GroundTruth, bag_times_ns: Sequence[int], *, bag: s
                       what: str) -> DatasetError:
     """The one-line error for labels whose intervals hold no frame of the bag.
 
-    Args:
-        truth: The labels.
-        bag_times_ns: Every frame's bag time.
-        bag: The bag (named).
-        what: What matched nothing, e.g. ``"state 'light_on' is in view on no frame"``.
+    ``what`` says what matched nothing, e.g. ``"state 'light_on' is in view on no frame"``.
     """
     source = truth.source or "the labels"
     if not bag_times_ns:
@@ -191,9 +176,6 @@ def select_state_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: s
 
     Args:
         bag_times_ns: Every frame's bag time, in time order (one image topic).
-        truth: The labels.
-        name: A labelled state.
-        rule: The split rule.
         max_per_class: At most this many frames per class and side, spread evenly.
         bag: The bag, for messages.
 
@@ -236,9 +218,8 @@ def select_state_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: s
 
 def spread_sides(name: str, labels: NDArray[np.int64], sides: NDArray[np.str_],
                  max_per_class: int, *, in_view: int) -> StateSelection:
-    """Task ``name``'s selection: of each side (``sides``: ``opt``, ``eval`` or ``""`` for
-    neither) at most ``max_per_class`` frames of each class of ``labels`` (+1, -1),
-    :func:`spread_selection`, in frame order."""
+    """Task ``name``'s selection: per side (``sides``: ``opt``, ``eval`` or ``""``) and class
+    of ``labels`` (+1, -1), at most ``max_per_class`` frames spread evenly, in frame order."""
     chosen: dict[str, NDArray[np.int64]] = {}
     for side in ("opt", "eval"):
         picks = [spread_selection(np.flatnonzero((sides == side) & (labels == value)),
@@ -252,13 +233,7 @@ def spread_sides(name: str, labels: NDArray[np.int64], sides: NDArray[np.str_],
 
 @dataclass(frozen=True)
 class BagFrameList:
-    """The frames of one image topic of a bag, not decoded.
-
-    Attributes:
-        bag: The bag.
-        topic: The image topic.
-        bag_times_ns: Every frame's bag (receive) time, in bag order.
-    """
+    """The frames of one image topic of a bag, not decoded: their bag times, in bag order."""
 
     bag: Path
     topic: str
@@ -279,11 +254,8 @@ def list_bag_frames(bag: str | Path, *, topic: str | None = None) -> BagFrameLis
 
 def iter_selected_images(frames: BagFrameList, wanted: set[int]
                          ) -> Iterator[tuple[int, NDArray[np.uint8] | None, str]]:
-    """Decode the frames whose index is in ``wanted`` with the node's decoder.
-
-    Yields:
-        ``(index, rgb, "")``, or ``(index, None, reason)`` for a frame that does not decode.
-    """
+    """Decode the frames whose index is in ``wanted``: ``(index, rgb, "")``, or
+    ``(index, None, reason)`` for a frame that does not decode."""
     for index, (_, _, message) in enumerate(iter_image_messages(frames.bag,
                                                                 topic=frames.topic)):
         if index not in wanted:
@@ -312,12 +284,8 @@ def _side_rows(item: StateSelection, split: str,
 
 @dataclass(frozen=True)
 class BagSimilarities:
-    """What :func:`bag_similarities` returns.
-
-    Attributes:
-        sets: One similarity set per state, in the order asked for.
-        skipped: ``(bag_time_ns, reason)`` of chosen frames that did not decode (left out).
-    """
+    """One similarity set per state, in the order asked for, and ``(bag_time_ns, reason)``
+    of the chosen frames that did not decode (left out)."""
 
     sets: dict[str, SimilaritySet]
     skipped: tuple[tuple[int, str], ...]
@@ -331,12 +299,7 @@ def bag_similarities(frames: BagFrameList, truth: GroundTruth,
     """Embed the selected frames (each once, in batches) and build each state's set.
 
     Args:
-        frames: The topic's frames.
-        truth: The labels (for the frame ids).
-        selections: The states' chosen frames (:func:`select_state_frames`).
         prompts: Per state, ``(texts, polarity)``.
-        embedder: The CLIP model (its ``model_ref`` is recorded).
-        batch_size: Frames per forward pass.
         progress: Called with ``(embedded, total)`` after each batch.
 
     Raises:
@@ -396,8 +359,7 @@ def write_selection_dataset(frames: BagFrameList, truth: GroundTruth,
     """Write one state's selection as a labelled image folder (``opt/true``, ``opt/false``,
     ``eval/true``, ``eval/false`` PNGs), all at once: a failed write leaves ``out`` as it was.
 
-    The ``eval`` folders are written only when the evaluation side holds both classes (the
-    folder layout needs an image in each class folder).
+    The ``eval`` folders are written only when the evaluation side holds both classes.
 
     Returns:
         Images written per class folder (``"opt/true"``: 10, ...).

@@ -1,12 +1,10 @@
 """The node's cameras, ROS-free: one camera is a camera list of one.
 
-:func:`parse_camera_topics` turns the ``image_topics`` parameter's entries into
-:class:`CameraTopic` s. An entry is ``camera:topic`` (the camera named explicitly) or just
-``topic``; then the camera is the topic's first segment (``/front/image_raw`` is ``front``,
-``image`` is ``image``). Camera names become topic tokens (``<state_prefix>/<camera>/<name>``),
-so they must be letters, digits and ``_``, starting with a letter, and distinct. Without
-``image_topics`` the node's one camera is ``image_topic``'s, unnamed (``""``: its states are
-``<state_prefix>/<name>`` and its statuses name no camera).
+An ``image_topics`` entry is ``camera:topic`` or just ``topic``, whose camera is then the
+topic's first segment (``/front/image_raw`` is ``front``). Camera names become topic tokens
+(``<state_prefix>/<camera>/<name>``): letters, digits and ``_``, starting with a letter, and
+distinct. Without ``image_topics`` the one camera is ``image_topic``'s, named ``""`` (its
+states are ``<state_prefix>/<name>``).
 """
 
 from __future__ import annotations
@@ -18,18 +16,12 @@ from dataclasses import dataclass
 from clip_state_recognition.errors import ClipStateError
 
 CAMERA_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
-"""What a camera name may be: one topic token."""
 
 
 @dataclass(frozen=True)
 class CameraTopic:
-    """One camera of the node.
-
-    Attributes:
-        camera: Its short name (the token in ``<state_prefix>/<camera>/<name>``); ``""`` for
-            the one camera of ``image_topic``.
-        topic: Its image topic, as given (the node resolves relative names).
-    """
+    """One camera of the node: its name (``""`` for ``image_topic``'s) and image topic, as
+    given (the node resolves relative names)."""
 
     camera: str
     topic: str
@@ -43,18 +35,11 @@ def camera_name_of(topic: str) -> str:
 
 def parse_camera_topics(entries: Sequence[str], *, parameter: str = "image_topics"
                         ) -> tuple[CameraTopic, ...]:
-    """The cameras of the ``image_topics`` parameter, in the order given.
-
-    Args:
-        entries: ``camera:topic`` or ``topic`` strings (see the module docstring).
-        parameter: The parameter's name, for error messages.
-
-    Returns:
-        One :class:`CameraTopic` per entry; empty when ``entries`` is.
+    """The cameras of the ``image_topics`` parameter's entries, in the order given.
 
     Raises:
         ClipStateError: An entry has no topic, a camera name is not a topic token, or two
-            entries share a camera name or a topic; the message names the entry and the fix.
+            entries share a camera name or a topic.
     """
     cameras: list[CameraTopic] = []
     for entry in entries:

@@ -1,10 +1,5 @@
-"""Whether two image encoders make the same per-frame decisions with the same recognizers.
-
-Used to check a faster backend (``core/encoders/``) against torch fp32: every recognizer of a
-bank decides ``score > threshold`` on every frame from each encoder's embeddings; a frame
-agrees when every recognizer's decision does. Frames that differ are listed with both
-margins (``score - threshold``), which shows how close to the threshold they were.
-"""
+"""Whether two image encoders (a faster backend and torch fp32) make the same per-frame
+decisions ``score > threshold`` with the same recognizers."""
 
 from __future__ import annotations
 
@@ -19,14 +14,7 @@ from clip_state_recognition.usecases.scoring import ScoringBank
 
 @dataclass(frozen=True)
 class DecisionDifference:
-    """One recognizer that decided one frame differently.
-
-    Attributes:
-        frame: The frame's label (bag time, image id).
-        recognizer: The recognizer's name.
-        reference_margin: ``score - threshold`` with the reference encoder.
-        candidate_margin: The same with the candidate encoder.
-    """
+    """One recognizer that decided one frame differently, with both ``score - threshold``."""
 
     frame: str
     recognizer: str
@@ -36,14 +24,8 @@ class DecisionDifference:
 
 @dataclass(frozen=True)
 class DecisionAgreement:
-    """How many frames got identical decisions from every recognizer.
-
-    Attributes:
-        frames: Frames compared.
-        agreeing: Frames where every recognizer decided the same.
-        differences: Every (frame, recognizer) that differed.
-        recognizers: The recognizer names compared.
-    """
+    """How many of ``frames`` got identical decisions from every recognizer (``agreeing``),
+    and every (frame, recognizer) that differed."""
 
     frames: int
     agreeing: int
@@ -72,13 +54,8 @@ class DecisionAgreement:
 def compare_decisions(bank: ScoringBank, reference: NDArray[np.float32],
                       candidate: NDArray[np.float32],
                       frame_labels: Sequence[str]) -> DecisionAgreement:
-    """Compare the decisions of ``bank`` on two encoders' embeddings of the same frames.
-
-    Args:
-        bank: The recognizers.
-        reference: ``(N, D)`` embeddings from the reference encoder (torch fp32).
-        candidate: ``(N, D)`` embeddings of the same frames from the candidate encoder.
-        frame_labels: ``N`` labels naming the frames in the differences.
+    """Compare the decisions of ``bank`` on two encoders' ``(N, D)`` embeddings of the same
+    frames, named by ``frame_labels`` in the differences.
 
     Raises:
         ValueError: The arrays or labels disagree in length.

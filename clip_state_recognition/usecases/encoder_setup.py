@@ -1,23 +1,10 @@
-"""Which encoder a recognizer runs on, from its options: local, exported bundle or Triton.
+"""Which encoder runs, from the node's (or the CLI's) options: local, exported bundle or Triton.
 
-ROS-free, so the node (:mod:`clip_state_recognition.ros.state_recognizer_node`) and the CLI
-share it. :class:`EncoderOptions` holds what the node's parameters (or the command line)
-say; :func:`build_local_embedder` loads a local embedder:
-
-* ``encoder_bundle`` set: a torch-free
-  :class:`~clip_state_recognition.core.encoders.exported.BundleEmbedder` (``backend`` ``auto``
-  or ``torch`` run it on ONNX Runtime, else on OpenVINO; recognizers whose prompts it lacks
-  are refused by :func:`split_by_bundle`);
-* else ``onnxruntime``, ``openvino`` or ``auto``: a child process with torch chooses and
-  checks the encoder (:mod:`.prepared_encoder`; a backend that fails its parity check falls
-  back to its fp32, else torch fp32, and the warning is handed to ``warn``), and this process
-  runs a torch-free ``BundleEmbedder`` on what it wrote, unless it chose torch;
-* ``torch`` (or torch chosen): a :class:`~clip_state_recognition.core.embedding.ClipEmbedder`.
-
-``backend`` ``triton`` loads no model: :func:`connect_remote` builds the
-:class:`~clip_state_recognition.serving.triton_client.TritonEncoder` (a caller retries it through
-a :class:`~clip_state_recognition.serving.encoder_retry.RetryGate`). :func:`encoder_summary`
-names what actually runs (backend after any fallback, device, server URL).
+:func:`build_local_embedder` loads a local embedder: with ``encoder_bundle`` a torch-free
+``BundleEmbedder``; for ``onnxruntime``, ``openvino`` or ``auto`` a child process with torch
+chooses and checks the encoder (:mod:`.prepared_encoder`) and this process runs a
+``BundleEmbedder`` on what it wrote, unless it chose torch; else a torch ``ClipEmbedder``.
+``triton`` loads no model: :func:`connect_remote` builds the server's client.
 """
 
 from __future__ import annotations
@@ -40,12 +27,11 @@ from clip_state_recognition.usecases.prepared_encoder import (
     prepare_request,
 )
 
-if TYPE_CHECKING:  # imported where it connects: the server client loads only for triton
+if TYPE_CHECKING:
     from clip_state_recognition.serving.triton_client import TritonEncoder
 
 LOCAL_BACKENDS = ("torch", "onnxruntime", "openvino", "auto")
 NODE_BACKENDS = (*LOCAL_BACKENDS, "triton")
-"""Every ``backend`` value; ``triton`` runs the image (and text) encoder on a server."""
 DEFAULT_TRITON_URL = "http://127.0.0.1:8000"
 DEFAULT_TRITON_TIMEOUT_S = 2.0
 
@@ -55,16 +41,10 @@ class EncoderOptions:
     """How the encoder is chosen (the node's parameters of the same names).
 
     Attributes:
-        backend: ``torch``, ``onnxruntime``, ``openvino``, ``auto`` or ``triton``.
-        precision: ``fp32``, ``fp16`` (torch on CUDA), ``bf16`` or ``int8``.
-        device: ``auto``, ``cpu`` or ``cuda`` (torch only).
         threads: Encoder threads; ``None`` or ``0``: half the cores, at least one.
         cache_dir: Export cache root (``None``: the environment/XDG default).
-        bundle: A folder written by ``clip-state export --bundle`` (``None``: none).
-        triton_url: The Triton server's HTTP endpoint.
-        triton_model: Base name of the served models.
+        bundle: A folder written by ``clip-state export --bundle``.
         triton_model_version: Model version (``""``: the server's newest).
-        triton_timeout_s: Bound on each request to the server.
         triton_ca_file: CA file of an ``https`` server (``None``: the system's).
         parity_frames: A bag or image folder from the robot's camera for the parity check of
             a reduced precision (``None``: rendered indoor scenes).
@@ -143,8 +123,7 @@ def bundle_backend(options: EncoderOptions) -> str:
 
 
 class ChoiceSummary(Protocol):
-    """How an encoder was chosen, as :func:`encoder_summary` reads it (``EncoderChoice``,
-    ``PreparedChoice``)."""
+    """How an encoder was chosen (``EncoderChoice``, ``PreparedChoice``)."""
 
     @property
     def fallback_reason(self) -> str | None:
@@ -176,15 +155,13 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
 
     Args:
         spec: The model (ignored with a bundle: the bundle names its own).
-        options: The encoder options (not ``triton``).
         warn: Receives each start-up warning, e.g. a backend that fell back to fp32.
         info: Receives what a child process cost.
         recognizer_paths: The recognizer files or folders whose prompts the encoder serves
             and whose decisions judge the parity check of a reduced precision.
 
     Returns:
-        The embedder and its choice (``choice.fallback_reason``, ``choice.cpu``,
-        ``choice.rejected``; ``None`` for a user's bundle), for :func:`encoder_summary`.
+        The embedder and its choice (``None`` for a user's bundle).
 
     Raises:
         ClipStateError: The options do not fit, or the model or bundle cannot be loaded.
@@ -223,7 +200,6 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
 
 
 REDUCED_PRECISIONS = ("int8", "bf16")
-"""Precisions that run only where the loaded recognizers decide with them as with torch fp32."""
 
 
 def rejudged_embedder(spec: ModelSpec, options: EncoderOptions,
@@ -231,16 +207,9 @@ def rejudged_embedder(spec: ModelSpec, options: EncoderOptions,
                       warn: Callable[[str], object], info: Callable[[str], object],
                       recognizer_paths: Sequence[Path]
                       ) -> tuple[IdentifiedEncoder, ChoiceSummary | None] | None:
-    """The local embedder for another set of recognizers, when a reduced precision runs.
-
-    A reload brings other recognizers than the ones the reduced precision was judged on, so it
-    is judged again on them (:func:`build_local_embedder`; cached for the same files); fp32
-    exports decide as torch fp32 does and need no judging.
-
-    Returns:
-        The embedder and its choice, or ``None`` when nothing needs judging (fp32, torch, a
-        user's bundle, a server).
-    """
+    """The local embedder for a reload's recognizers, judged again on them when a reduced
+    precision runs; ``None`` when nothing needs judging (fp32, torch, a user's bundle, a
+    server)."""
     if running is None or running.precision not in REDUCED_PRECISIONS or options.remote \
             or options.bundle is not None or options.backend == "torch":
         return None
@@ -294,14 +263,10 @@ class EncoderSummary:
     Attributes:
         backend: The backend actually running (``torch`` after a fallback, ``auto``
             resolved, ``bundle:<runtime>``, ``triton``).
-        precision: Its precision.
         device: Where it computes (``cpu``, ``cuda``, ``triton:cpu``).
-        threads: Encoder threads (``None`` for a server).
         url: The server (``""`` when local).
         fallback: Why the requested backend is not the one running (``""``: it is).
-        cpu: The CPU the encoder was chosen on (``""`` for a server).
-        rejected: The candidates ``auto`` tried and did not take, each with why
-            (``""``: none).
+        rejected: The candidates ``auto`` tried and did not take, each with why.
     """
 
     backend: str

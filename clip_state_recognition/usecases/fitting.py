@@ -1,9 +1,7 @@
 """Fit recognizers on a similarity set: every method, the trust report, full provenance.
 
-The one path from a :class:`~clip_state_recognition.offline.similarity_file.SimilaritySet` to
-recognizers: ``clip-state optimize`` and the fixture's ``make results`` both call
-:func:`fit_recognizers`, and every recognizer with provenance (fitted here, or the unfitted
-placeholder of ``clip-state prompts``, :func:`unfitted_recognizer`) is built in this module.
+Every recognizer with provenance is built here: fitted (:func:`fit_recognizers`) or the
+unfitted placeholder of ``clip-state prompts`` (:func:`unfitted_recognizer`).
 """
 
 from __future__ import annotations
@@ -29,18 +27,11 @@ from clip_state_recognition.offline.similarity_file import SimilaritySet
 from clip_state_recognition.offline.staged_output import staged_directory
 
 DEFAULT_CV_REPEATS = 3
-"""Repetitions of the 5-fold cross-validation of the default method."""
 
 
 @dataclass(frozen=True)
 class FittedRecognizer:
-    """One method's outcome.
-
-    Attributes:
-        result: The fit and how it scores the optimisation and evaluation sets.
-        recognizer: The recognizer, with its provenance.
-        is_default: Whether this is the default method's recognizer.
-    """
+    """One method's outcome: its fit and scores, and its recognizer with provenance."""
 
     result: MethodResult
     recognizer: Recognizer
@@ -49,13 +40,7 @@ class FittedRecognizer:
 
 @dataclass(frozen=True)
 class FittingOutcome:
-    """What :func:`fit_recognizers` returns.
-
-    Attributes:
-        fitted: One entry per method, in the order asked for.
-        default_method: The method whose recognizer is the default.
-        trust: How far to trust the default method's recognizer.
-    """
+    """One entry per method, in the order asked for, and the default method's trust report."""
 
     fitted: tuple[FittedRecognizer, ...]
     default_method: str
@@ -89,10 +74,8 @@ def trust_note(trust: TrustReport | None) -> str:
 
 def assess_fit(result: MethodResult, sims: SimilaritySet, *, ga_config: GAConfig | None,
                cv_repeats: int, seed: int) -> TrustReport:
-    """How far to trust one method's recognizer: its cross-validated accuracy on held-out
-    optimisation images (the method refitted on each training fold; none when
-    ``cv_repeats`` is 0), the class margin and warnings
-    (:mod:`clip_state_recognition.offline.optimizer.trust`)."""
+    """How far to trust one method's recognizer: its cross-validated accuracy (none when
+    ``cv_repeats`` is 0), the class margin and warnings."""
     name = result.fit.method
 
     def refit(a: NDArray[np.float64], labels: NDArray[np.int64], fold_seed: int
@@ -108,17 +91,9 @@ def assess_fit(result: MethodResult, sims: SimilaritySet, *, ga_config: GAConfig
 def fitted_recognizer(result: MethodResult, sims: SimilaritySet, *, model: ModelRef,
                       name: str, description: str, date: str, notes: str,
                       trust: TrustReport | None = None) -> Recognizer:
-    """The recognizer of one fit, with every provenance field the fit gives.
+    """The recognizer of one fit on ``sims``, with every provenance field the fit gives.
 
-    Args:
-        result: The fit and its scores on ``sims``.
-        sims: The similarity set it was fitted on.
-        model: The model the similarities were computed with.
-        name: The recognizer name.
-        description: Its description.
-        date: ISO date (or date-time) of the fit.
-        notes: The provenance notes (the trust note is appended when ``trust`` is given).
-        trust: The trust report (its cross-validated accuracy is recorded).
+    ``trust``'s cross-validated accuracy is recorded and appended to ``notes``.
     """
     fit = result.fit
     fitness_value = fit.details.get("fitness")
@@ -149,11 +124,7 @@ def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: Model
     """Fit one recognizer per method on ``sims``'s optimisation set and assess the default.
 
     Args:
-        sims: The similarities (optimisation set; the evaluation set, when present, is only
-            scored).
-        methods: Method names (``clip-state optimize --methods``), in order.
-        model: The model the recognizers record.
-        seed: Seed of the optimisers and the cross-validation.
+        sims: The similarities (the evaluation set, when present, is only scored).
         ga_config: GA settings (default: the paper's).
         cv_repeats: Cross-validation repetitions for the default method's trust report
             (``0``: no cross-validation, the margin and warnings only).
@@ -163,12 +134,8 @@ def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: Model
         source: What the similarities came from, for the notes (e.g. the file name).
         default_name: Name of the default recognizer (default: ``<task>``; the others are
             always ``<task>_<method>``).
-        default_description: Description of the default recognizer.
         default_notes: Notes of the default recognizer (default: the method and source).
         progress: Show the optimisers' progress bars on stderr.
-
-    Returns:
-        The :class:`FittingOutcome`.
 
     Raises:
         OptimizationError: No method, an unknown method, or the default not among them.
@@ -211,12 +178,7 @@ def unfitted_recognizer(*, name: str, description: str, texts: Sequence[str],
     """The ALL-weights placeholder of a prompt set (``clip-state prompts --out``).
 
     Args:
-        name: Recognizer name.
-        description: Its description.
-        texts: The prompts.
         polarity: ``+1``/``-1`` per prompt (also the weights).
-        threshold: The placeholder threshold.
-        model: The model it is meant for.
         notes: Provenance notes (say that it is not fitted and how to fit it).
         date: ISO date to record (default today).
     """
@@ -229,7 +191,6 @@ def unfitted_recognizer(*, name: str, description: str, texts: Sequence[str],
 
 
 ALTERNATIVES_DIR = "methods"
-"""Sub-folder of the output folder for the recognizers of the non-default methods."""
 
 
 def recognizer_file_name(task: str, method_name: str, *, default: bool) -> str:
@@ -243,9 +204,8 @@ def save_fitting(outcome: FittingOutcome, sims: SimilaritySet, *, model: ModelRe
                  out_dir: str | os.PathLike[str]) -> list[str]:
     """Write ``clip-state optimize``'s output: the recognizers and the report, all at once.
 
-    The default method's recognizer is ``<task>.yaml``, the others' ``methods/<task>_<METHOD>.
-    yaml``; beside them ``report.json``, ``report.md`` and a margin figure per method. A
-    failed write leaves ``out_dir`` as it was.
+    The recognizers are named by :func:`recognizer_file_name`; beside them ``report.json``,
+    ``report.md`` and a margin figure per method. A failed write leaves ``out_dir`` as it was.
 
     Returns:
         The recognizer files written, relative to ``out_dir``, in method order.

@@ -1,15 +1,11 @@
 """Fit a state's view gate from the same labelled bag as the state: in view against not.
 
-A view gate (:class:`~clip_state_recognition.core.recognizer_file.Gate`) is a recognizer of
-its own, fitted with the same methods, reports and provenance as the state
-(:func:`~clip_state_recognition.usecases.fitting.fit_recognizers`): its positives are the
-frames where the labels have the state in view (either value), its negatives the patrol's
-frames where they do not. :func:`select_gate_frames` picks them with the state's split rule
-(whole laps, blocks or times, never random frames); :func:`gate_prompts` gives the prompts of
-each candidate source; :func:`with_gate` stores a fitted gate in the state's recognizer
-(schema version 2).
+A view gate is fitted like a recognizer (:func:`~clip_state_recognition.usecases.fitting.
+fit_recognizers`): positives are the frames where the labels have the state in view, negatives
+the patrol's frames where they do not, split by the state's rule. :func:`with_gate` stores it
+in the state's recognizer (schema version 2).
 
-Prompt sources (``--gate-prompts``; measured in ``doc/RESULTS.md``, "View gates"):
+Prompt sources (``--gate-prompts``):
 
 * ``state``: the state's own prompts, all as "the object is seen" (+1): they describe the
   object in both of its states;
@@ -53,11 +49,8 @@ from clip_state_recognition.usecases.fitting import (
 
 GATE_PROMPT_SOURCES = ("state", "subject", "contrast")
 DEFAULT_GATE_PROMPTS = "state"
-"""The prompt source the gates are fitted with by default (the measurement in RESULTS.md)."""
 DEFAULT_GATE_MAX_PER_CLASS = 20
-"""Frames per class and side of a gate: its negatives are every other scene of the patrol."""
 GATE_SUFFIX = "_gate"
-"""A gate's similarity set and report are named ``<state>_gate``."""
 GATE_DIR = "gate"
 """Sub-folder of a state's fit folder with its gate's report (and the gate as a recognizer)."""
 
@@ -69,8 +62,8 @@ def gate_task(name: str) -> str:
 
 def _gate_side(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: str
                ) -> str | None:
-    """The side of a frame for a gate; with ``--split blocks`` an out-of-view frame goes with
-    the in-view interval before it (the first one's side before the first)."""
+    """A frame's side; with ``--split blocks`` an out-of-view frame goes with the interval
+    before it."""
     if rule.kind != "blocks" or rule.value is not None:
         return split_of(bag_time_ns, rule=rule, truth=truth, name=name)
     seconds = truth.seconds(bag_time_ns)
@@ -82,10 +75,9 @@ def _gate_side(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: s
 def select_gate_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: str, *,
                        rule: SplitRule, max_per_class: int = DEFAULT_GATE_MAX_PER_CLASS
                        ) -> StateSelection:
-    """State ``name``'s gate frames: in view (+1, either value) against out of view (-1).
+    """State ``name``'s gate frames: in view (+1) against out of view (-1), sides by ``rule``.
 
-    Only frames of the patrol count: with ``laps`` in the labels, frames outside every lap
-    are left out. Sides follow the state's split rule.
+    With ``laps`` in the labels, frames outside every lap are left out.
 
     Raises:
         DatasetError: The state has no in-view intervals (always in view: no gate to fit),
@@ -139,7 +131,6 @@ def gate_prompts(name: str, *, spec_files: Sequence[Path], names: Sequence[str],
     """The prompts and polarities of state ``name``'s gate.
 
     Args:
-        name: The state.
         spec_files: The prompt specs (one per state, as for fitting).
         names: Every state of the patrol (``contrast`` takes the others' subjects).
         source: ``state``, ``subject`` or ``contrast`` (module docstring).
@@ -160,9 +151,8 @@ def gate_prompts(name: str, *, spec_files: Sequence[Path], names: Sequence[str],
     own = _subject_texts(files[name])
     if source == "subject":
         return own, [1] * len(own)
-    others = [text for other in names if other != name and other in files
-              for text in _subject_texts(files[other]) if text not in own]
-    others = list(dict.fromkeys(others))
+    others = list(dict.fromkeys(text for other in names if other != name and other in files
+                                for text in _subject_texts(files[other]) if text not in own))
     return own + others, [1] * len(own) + [-1] * len(others)
 
 

@@ -1,22 +1,11 @@
 """An exported image encoder prepared by a child process, so that the node carries no torch.
 
-The node's exported backends (``onnxruntime``, ``openvino``, ``auto``) need torch only to
-export the image tower, to check it against torch fp32 and to encode the prompts; done in the
-node, torch, the text tower and the reference tower would stay in its memory. So
-:func:`prepare_encoder` runs ``python -m clip_state_recognition.cli.prepare_encoder`` once:
-the child loads the model, chooses the encoder exactly as an in-process
-:class:`~clip_state_recognition.core.embedding.ClipEmbedder` would (candidates, parity judged
-by the recognizers' decisions, fallback), and writes a bundle
-(:mod:`~clip_state_recognition.core.encoders.exported`) of the chosen tower and the
-recognizers' prompt embeddings, with :data:`CHOICE_FILE` saying what was chosen and why,
-under ``<encoder cache>/prepared/<key>`` (:func:`prepared_folder`), so a later start with the
-same inputs starts no child at all.
-
-The node then runs a torch-free
-:class:`~clip_state_recognition.core.encoders.exported.BundleEmbedder` on it. A prompt the
-bundle lacks (a reload with new recognizers) is encoded by a child again
-(:func:`encode_texts_in_child`), its cost in the log. A child that chose torch (the fastest
-here, or the only one that holds) writes no bundle: the caller loads torch in-process.
+:func:`prepare_encoder` runs ``python -m clip_state_recognition.cli.prepare_encoder`` once per
+set of inputs: the child chooses the encoder as an in-process ``ClipEmbedder`` would and
+writes a bundle of the chosen tower and the recognizers' prompt embeddings, with
+:data:`CHOICE_FILE` saying what was chosen and why, under ``<encoder cache>/prepared/<key>``.
+Prompts the bundle lacks are encoded by a child again (:func:`encode_texts_in_child`). A
+child that chose torch writes no bundle: the caller loads torch in-process.
 """
 
 from __future__ import annotations
@@ -91,8 +80,6 @@ class PreparedChoice:
 
     Attributes:
         backend: The backend that runs (``torch``: the caller loads torch in-process).
-        precision: Its precision.
-        cpu: The CPU it was chosen on.
         fallback_reason: Why what was asked for is not what runs (``None``: it is).
         rejected: ``"<backend> <precision>: why"`` for each candidate not taken.
         warnings: The start-up warnings the choice raised (fallbacks), for the node's log.
@@ -109,11 +96,7 @@ class PreparedChoice:
 
     @classmethod
     def from_json(cls, document: JsonValue) -> PreparedChoice:
-        """Parse ``choice.json``.
-
-        Raises:
-            TypeError, KeyError: Not a choice of this format.
-        """
+        """Parse ``choice.json``; ``TypeError`` or ``KeyError`` if not of this format."""
         if not isinstance(document, dict) or document.get("format") != PREPARE_FORMAT:
             raise TypeError("not a prepared-encoder choice of this format")
         fallback = document.get("fallback_reason")
@@ -154,12 +137,8 @@ def spec_of(request: PrepareRequest) -> ModelSpec:
 
 
 def prepared_folder(request: PrepareRequest) -> Path:
-    """Where the request's bundle and choice live: keyed by everything the choice depends on.
-
-    The model's identity (its weights' fingerprint), the request, this CPU (model and
-    flags: a cache copied to another CPU kind chooses again) and the recognizer files'
-    bytes (their decisions judge the parity check).
-    """
+    """Where the request's bundle and choice live: keyed by the request, the model's
+    identity, this CPU and the recognizer files' bytes."""
     digest = hashlib.sha256()
     cpu = cpu_features()
     digest.update(json.dumps({"request": request, "identity": model_identity(spec_of(request)),
@@ -187,18 +166,16 @@ def prepare_encoder(request: PrepareRequest, *, log: Callable[[str], object]
     """The prepared folder and choice for ``request``; runs the child unless cached.
 
     Args:
-        request: From :func:`prepare_request`.
         log: Receives one info line when the child runs (what it cost).
 
     Raises:
-        ModelLoadError: The child failed (its error, e.g. missing weights, is the message).
+        ModelLoadError: The child failed (its error is the message).
     """
     folder = prepared_folder(request)
     choice = read_choice(folder)
     if choice is not None:
         return folder, choice
-    # The child writes into a folder of its own, renamed into place once complete: nodes
-    # starting at once never read each other's half-written files.
+    # Written in a scratch folder, renamed into place once complete (nodes starting at once).
     try:
         folder.parent.mkdir(parents=True, exist_ok=True)
         scratch = Path(tempfile.mkdtemp(prefix=f".{folder.name}-", dir=folder.parent))

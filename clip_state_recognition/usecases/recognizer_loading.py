@@ -1,9 +1,4 @@
-"""Loading the node's recognizers for an encoder, and the lines that report it (ROS-free).
-
-The node calls :func:`read_recognizers` at configuration, at ``~/reload`` and once the
-encoder server answers; :func:`running_line` and :func:`reload_line` are the info lines it
-logs (the second is also the ``~/reload`` answer).
-"""
+"""Loading the node's recognizers for an encoder, and the info lines that report it."""
 
 from __future__ import annotations
 
@@ -21,32 +16,23 @@ from clip_state_recognition.usecases.encoder_setup import EncoderSummary, split_
 
 @dataclass(frozen=True)
 class RecognizerLoad:
-    """What :func:`read_recognizers` found.
-
-    Attributes:
-        recognizers: the valid recognizers.
-        rejected: one line per rejected file or recognizer (``/diagnostics`` lists them).
-        problem: why nothing can run (``""`` when some recognizer is valid).
-    """
+    """The valid recognizers, one line per rejected one, and why nothing can run (``""``
+    when some recognizer is valid)."""
 
     recognizers: list[Recognizer]
     rejected: list[str]
     problem: str = ""
 
     def require(self) -> list[Recognizer]:
-        """The valid recognizers.
-
-        Raises:
-            ClipStateError: none is valid, naming the paths and the model.
-        """
+        """The valid recognizers; ``ClipStateError`` when none is."""
         if self.problem:
             raise ClipStateError(self.problem)
         return self.recognizers
 
 
 class ModelNamed(Protocol):
-    """An encoder as recognizer loading sees it: the model the files must be made for (a
-    bundle's stored ``prompts`` are read with ``getattr``)."""
+    """An encoder as recognizer loading sees it (a bundle's ``prompts`` are read with
+    ``getattr``)."""
 
     @property
     def model_ref(self) -> ModelRef:
@@ -60,15 +46,6 @@ def read_recognizers(paths: Sequence[Path], embedder: ModelNamed, *,
 
     A bundle embedder also refuses the recognizers whose prompts it lacks; an unfitted
     recognizer is a warning.
-
-    Args:
-        paths: recognizer files or folders.
-        embedder: the encoder (its ``model_ref`` is the model the files must be made for).
-        error: logs one error line.
-        warning: logs one warning line.
-
-    Returns:
-        The valid recognizers, the rejected ones and, when none is valid, why.
     """
     model = embedder.model_ref
     recognizers, errors = load_recognizers(paths, expected_model=model)
@@ -91,11 +68,8 @@ def read_recognizers(paths: Sequence[Path], embedder: ModelNamed, *,
 
 
 def recognizers_problem(paths: Sequence[Path], embedder: ModelNamed) -> str | None:
-    """Why ``paths`` would load no recognizer for ``embedder`` (``None``: they load).
-
-    The same rules as :func:`read_recognizers` (a bundle also refuses recognizers whose
-    prompts it lacks), nothing logged.
-    """
+    """Why ``paths`` would load no recognizer for ``embedder`` (``None``: they load), by
+    :func:`read_recognizers`'s rules, nothing logged."""
     recognizers, errors = load_recognizers(paths, expected_model=embedder.model_ref)
     recognizers, refused = split_by_bundle(recognizers, embedder)
     return None if recognizers else "no valid recognizer: " + " | ".join(

@@ -1,18 +1,8 @@
 """From an image message to every recognizer's state: decode, embed once, score, stabilise.
 
-The ROS-free middle of the live node (``ros/state_recognizer_node.py``):
-
-* :func:`score_embeddings` is the one scoring step, live and offline: every recognizer of a
-  :class:`~clip_state_recognition.core.bank.RecognizerBank` scored with one matrix product,
-  then each frame's margins passed, in order, through the recognizers' view gates and
-  stability filters (:mod:`~clip_state_recognition.core.bank`); ``clip-state evaluate
-  --bag`` (:mod:`~clip_state_recognition.usecases.bag_evaluation`) calls it on batches.
-* :class:`FramePipeline` is the node's path for one camera or several: decode the newest
-  message of each camera, embed the frames in one forward pass, score each through its
-  camera's own filters with :func:`score_embeddings`.
-* :class:`RateLimiter` spaces processed frames to at most ``max_rate_hz``.
-
-Nothing here imports ROS; the node only subscribes, publishes and reports.
+The ROS-free middle of the live node: :func:`score_embeddings` is the one scoring step, live
+and offline; :class:`FramePipeline` decodes the newest message of each camera, embeds them in
+one forward pass and scores each through its camera's own filters.
 """
 
 from __future__ import annotations
@@ -42,7 +32,6 @@ from clip_state_recognition.errors import ImageDecodeError
 
 
 StateEntry = dict[str, bool | float | None]
-"""One recognizer's decision as plain data (:func:`results_table`)."""
 
 
 class ScoringBank(DecisionScorer, Protocol):
@@ -60,14 +49,13 @@ class ScoringBank(DecisionScorer, Protocol):
 
 @dataclass(frozen=True)
 class ScoredFrame:
-    """Every recognizer's decision on one frame, before and after stability filtering.
+    """Every recognizer's decision on one frame, in bank order.
 
     Attributes:
-        results: Per recognizer, the per-frame decision (``score > threshold``), in bank
-            order.
-        states: Per recognizer, the state to publish after its view gate and stability
-            filter: out of view, the last in-view state; ``None`` if never in view.
-        views: Per recognizer, whether its object is in view and when it last was.
+        results: The per-frame decisions (``score > threshold``).
+        states: The states to publish after view gate and stability filter: out of view, the
+            last in-view state; ``None`` if never in view.
+        views: Whether each object is in view and when it last was.
     """
 
     results: tuple[StateResult, ...]
@@ -81,16 +69,11 @@ def score_embeddings(embeddings: ArrayLike, *, bank: ScoringBank,
     """Score frames and stabilise their states, in frame order: the live and offline step.
 
     Args:
-        embeddings: ``(B, D)`` L2-normalised frame embeddings, oldest first (a single frame
-            is a ``(1, D)`` batch).
-        bank: The recognizers (and their view gates), stacked.
-        filters: The stability filters; updated frame by frame, so calling this once with
-            ``B`` frames or ``B`` times with one frame each gives the same states.
-        times_s: Each frame's time in seconds (the node: its monotonic clock; a bag: the
-            bag time), recorded as a recognizer's last in-view time; default: now.
-
-    Returns:
-        One :class:`ScoredFrame` per row of ``embeddings``.
+        embeddings: ``(B, D)`` L2-normalised frame embeddings, oldest first.
+        filters: The stability filters; updated frame by frame, so one call with ``B``
+            frames or ``B`` calls with one frame each give the same states.
+        times_s: Each frame's time in seconds, recorded as a recognizer's last in-view
+            time; default: now.
     """
     names = tuple(bank.names)
     thresholds = np.asarray(bank.thresholds, dtype=np.float64)
@@ -133,19 +116,12 @@ class RateLimiter:
 
 @dataclass(frozen=True)
 class ProcessedFrame:
-    """The outcome of one frame.
+    """The outcome of one frame: a :class:`ScoredFrame`'s fields, its times and shape.
 
     Attributes:
-        results: Every recognizer's per-frame decision, in bank order.
-        states: The published states after the view gate and stability filtering, in the
-            same order (``None``: never in view since start-up).
-        views: Per recognizer, whether its object is in view and when it last was.
-        decode_s: Time spent decoding the message.
-        embed_s: Time spent in the image encoder.
-        score_s: Time spent scoring every recognizer and filtering.
         shape: ``(height, width)`` of the decoded frame.
         reused: The frame had not changed since the last embedded one, whose embedding it
-            reused (``core/preprocess.py``); ``embed_s`` is then the comparison's time.
+            reused; ``embed_s`` is then the comparison's time.
     """
 
     results: tuple[StateResult, ...]
@@ -165,14 +141,8 @@ class ProcessedFrame:
 
 @dataclass
 class FrameBatch:
-    """What each camera's newest message became in one pass of :class:`FramePipeline`.
-
-    Attributes:
-        processed: Camera name to its processed frame (``embed_s`` is the whole batch's
-            forward pass, shared by its frames).
-        bad: Camera name to why its message could not be decoded (nothing else changed for
-            that camera).
-    """
+    """Per camera, its processed frame (``embed_s``: the whole batch's forward pass) or,
+    in ``bad``, why its message could not be decoded."""
 
     processed: dict[str, ProcessedFrame] = field(default_factory=dict)
     bad: dict[str, ImageDecodeError] = field(default_factory=dict)
@@ -181,15 +151,11 @@ class FrameBatch:
 class FramePipeline:
     """Decode the newest frame of each camera, embed them in one pass, score per camera.
 
-    One camera is a camera list of one (the node's ``image_topic`` camera is named ``""``).
-    Each camera has its own stability filters and frame reuse, so a camera's states are those
-    a pipeline of that camera alone would publish on the same frames; bank swaps and
-    stability changes take the pipeline's lock, so they land between two batches.
+    Each camera has its own stability filters and frame reuse, so its states are those a
+    pipeline of that camera alone would publish; bank swaps and stability changes take the
+    pipeline's lock, so they land between two batches.
 
     Args:
-        embedder: The image embedder (its ``embed_images`` takes a batch in one pass).
-        bank: The recognizers to score.
-        cameras: The camera names.
         reuse: When a camera's unchanged frame reuses its last embedding (default: on).
     """
 
@@ -198,8 +164,7 @@ class FramePipeline:
         self._embedder = embedder
         self._bank = bank
         self.filters = {camera: StateFilterBank() for camera in cameras}
-        """Camera name to its stability filters; read them only (:meth:`configure_stability`
-        changes them)."""
+        """Camera name to its stability filters (read only)."""
         self._reuse = {camera: FrameReuse(reuse) for camera in cameras}
         self._lock = threading.Lock()
 
@@ -236,15 +201,8 @@ class FramePipeline:
 
     def process(self, messages: Mapping[str, object], *,
                 sources: Mapping[str, str] | None = None) -> FrameBatch:
-        """Decode, embed (one pass) and score the newest message of each camera.
-
-        Args:
-            messages: Camera name to its newest Image or CompressedImage message.
-            sources: Camera name to its topic, named in decode errors.
-
-        Returns:
-            The processed frames and, apart, the undecodable messages.
-        """
+        """Decode, embed (one pass) and score each camera's newest Image or CompressedImage
+        message; ``sources`` (camera name to topic) are named in decode errors."""
         batch = FrameBatch()
         images: dict[str, Image] = {}
         decode_s: dict[str, float] = {}
@@ -297,7 +255,7 @@ class FramePipeline:
 def results_table(results: Sequence[StateResult], states: Sequence[bool | None],
                   views: Sequence[ViewState] | None = None, *, now_s: float | None = None
                   ) -> dict[str, StateEntry]:
-    """Every recognizer's decision as plain data (for the ``~/recognize`` answer).
+    """Every recognizer's decision as plain data (the ``~/recognize`` answer).
 
     ``state`` is ``None`` for an object never in view; with ``views``, each entry also says
     ``in_view``, ``in_view_age_s`` (seconds since the last in-view frame at ``now_s``,
@@ -319,11 +277,10 @@ def results_table(results: Sequence[StateResult], states: Sequence[bool | None],
 
 def resolve_recognizer_paths(values: Sequence[str], *, share_dir: Path | None = None
                              ) -> list[Path]:
-    """Turn the ``recognizers`` parameter's entries into paths.
+    """Turn the ``recognizers`` parameter's entries into paths, ``~`` expanded.
 
-    ``~`` is expanded; a relative path is taken from the working directory when it exists
-    there, else from ``share_dir`` (the package's installed share folder) when it exists
-    there; otherwise it is kept as given, for the loader to report as missing.
+    A relative path is taken from the working directory when it exists there, else from
+    ``share_dir`` (the installed share folder) when it exists there, else kept as given.
     """
     paths: list[Path] = []
     for value in values:

@@ -1,10 +1,5 @@
-"""How a state's view gate did on a labelled recording: the one scoring path, live and offline.
-
-``clip-state evaluate --bag`` (:mod:`~clip_state_recognition.usecases.bag_evaluation`) scores
-the frames it decided through :func:`~clip_state_recognition.usecases.scoring.
-score_embeddings`; the demo scores what the live node published on ``~/states``. Both hand
-:func:`score_views` the same triples, ``(bag time, published state per recognizer, in view
-per gated recognizer)`` in time order, and get per state:
+"""How a state's view gate did on a labelled recording, for ``clip-state evaluate --bag`` and
+for what the live node published alike. :func:`score_views` gives per state:
 
 * the gate's confusion against the labels' ``in_view`` intervals (in view = positive);
 * **changes** of the published value (a subscriber of ``/state/<name>`` seeing it change),
@@ -25,16 +20,13 @@ from clip_state_recognition.offline.confusion import Confusion, count_confusion
 
 @dataclass(frozen=True)
 class ViewScore:
-    """One state's view on a recording.
+    """One state's view on a recording (the module docstring's measures).
 
     Attributes:
-        name: The state.
-        gate: The gate's in-view decisions against the labels' ``in_view`` (positive: in
-            view), ``None`` for a recognizer without a gate.
-        changes_in_view: Changes of the published value on frames labelled in view.
-        changes_out_of_view: Changes on frames labelled out of view (noise to a subscriber).
-        frames_to_right: Per visit (coming into view), the in-view frames before the
-            published state was right; ``None`` when it never was during the visit.
+        gate: The gate's in-view decisions against the labels' ``in_view``, ``None`` for a
+            recognizer without a gate.
+        frames_to_right: Per visit, the in-view frames before the published state was
+            right; ``None`` when it never was during the visit.
     """
 
     name: str
@@ -45,8 +37,7 @@ class ViewScore:
 
     @property
     def worst_frames_to_right(self) -> int | None:
-        """The slowest visit's frames to the right value (``None``: a visit never right, or
-        no visit)."""
+        """The slowest visit's frames to right (``None``: a visit never right, or none)."""
         if not self.frames_to_right or any(value is None for value in self.frames_to_right):
             return None
         return max(value for value in self.frames_to_right if value is not None)
@@ -70,17 +61,12 @@ ViewFrame = tuple[int, Mapping[str, "bool | None"], Mapping[str, bool]]
 
 def score_views(frames: Iterable[ViewFrame], truth: GroundTruth, *,
                 names: Sequence[str]) -> dict[str, ViewScore]:
-    """Score each state's gate, changes and time to the right value on time-ordered frames.
+    """Score each state's gate, changes and time to the right value, in ``names`` order.
 
     Args:
         frames: One :data:`ViewFrame` per processed frame, in time order; a state missing
             from a frame's states is skipped on that frame, one missing from its in-view
             map has no gate there.
-        truth: The labels (``in_view`` and ``holds`` intervals).
-        names: The labelled states to score.
-
-    Returns:
-        A :class:`ViewScore` per name, in ``names`` order.
     """
     labels: dict[str, list[int]] = {name: [] for name in names}
     gate_decided: dict[str, list[bool]] = {name: [] for name in names}
