@@ -27,11 +27,8 @@ Result = TypeVar("Result")
 
 @dataclass
 class RetryGate:
-    """When the next attempt at a remote encoder may start, after failures.
-
-    Delays grow ``initial_s``, ``initial_s * factor``, ... up to ``max_s``; a success resets
-    them. Time comes from ``clock``, so tests can drive it.
-    """
+    """When the next attempt at a remote encoder may start: after each failure, delays grow
+    ``initial_s``, ``initial_s * factor``, ... up to ``max_s``; a success resets them."""
 
     initial_s: float = 0.5
     max_s: float = 10.0
@@ -71,12 +68,8 @@ class RetryGate:
                 f"{self.delay_s():.1f} s)")
 
     def attempt(self, action: Callable[[], Result]) -> Result | None:
-        """Run ``action`` if the gate is open; ``None`` if closed or it failed retryably.
-
-        Raises:
-            EncoderServerError: A failure that retrying cannot fix (``retryable`` false);
-                other exceptions pass through untouched.
-        """
+        """Run ``action`` if the gate is open; ``None`` if closed or it failed retryably (a
+        non-retryable ``EncoderServerError`` and other exceptions pass through)."""
         if not self.ready():
             return None
         try:

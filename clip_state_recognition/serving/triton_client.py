@@ -1,19 +1,11 @@
 """A CLIP encoder that runs on a Triton Inference Server: the robot sends crops, gets embeddings.
 
-Triton's HTTP/REST protocol with its binary tensor extension, stdlib only: each frame is
-resized and centre-cropped here and sent as the model's ``uint8`` RGB crop; the server answers
-``D`` ``float32`` values. Prompts go to the text model, or to a local text embedder when the
-server has none, each encoded once. ``https://`` URLs use TLS (e.g. a TLS proxy in front of
-Triton), verified against ``ca_file`` or the system's CA store.
-
-Faults (see :mod:`~clip_state_recognition.serving.encoder_retry` for what a caller does):
-
-* server down, restarting, or its model still loading: :class:`EncoderUnavailableError`
-  (``retryable``); the next call reconnects by itself;
-* no answer within ``timeout_s`` (each connect, send and receive is bounded):
-  :class:`EncoderTimeoutError`, a retryable subclass; the request is abandoned;
-* a server that answers but is not a usable clip-state encoder (other protocol, rejected
-  input): :class:`EncoderServerError`, not retryable.
+Triton's HTTP/REST protocol with its binary tensor extension, stdlib only; ``https://`` URLs
+are verified against ``ca_file`` or the system's CA store. Faults (what a caller does:
+:mod:`~clip_state_recognition.serving.encoder_retry`): server down or its model loading,
+:class:`EncoderUnavailableError` (retryable; the next call reconnects by itself); no answer
+within ``timeout_s``, :class:`EncoderTimeoutError` (retryable, the request abandoned); not a
+usable clip-state encoder, :class:`EncoderServerError` (not retryable).
 """
 
 from __future__ import annotations
@@ -186,7 +178,6 @@ class TritonEncoder(IdentifiedEncoder):
         url: ``http://HOST:PORT`` (Triton's default port 8000) or ``https://HOST:PORT``.
         model: Base name of the served models (``<model>_image``, ``<model>_text``).
         version: Model version to use; ``""`` for the server's newest.
-        timeout_s: Bound on each connect, send and receive of one request.
         text_embedder: A local text encoder, used when the server has no text model; it
             must run the weights the server serves.
 
@@ -254,11 +245,7 @@ class TritonEncoder(IdentifiedEncoder):
         return self._timeout_s
 
     def crops(self, images: Sequence[np.ndarray]) -> np.ndarray:
-        """``(B, H, W, 3)`` ``uint8``: what is sent for ``images`` (resized, centre-cropped).
-
-        Raises:
-            ImageDecodeError: An image is not an HxWx3 ``uint8`` array.
-        """
+        """``(B, H, W, 3)`` ``uint8``: what is sent for ``images`` (resized, centre-cropped)."""
         size = self._identity.preprocess.size
         batch = np.empty((len(images), size[0], size[1], 3), dtype=np.uint8)
         for index, image in enumerate(images):
@@ -348,16 +335,9 @@ class TritonEncoder(IdentifiedEncoder):
 
 def server_batch_metrics(metrics_url: str, model: str, *, timeout_s: float = DEFAULT_TIMEOUT_S
                          ) -> dict[str, float]:
-    """One model's counters from Triton's Prometheus endpoint (``http://HOST:8002``).
-
-    Returns:
-        ``{"requests", "inferences", "executions", "mean_batch", "queue_ms", "compute_ms"}``
-        summed over versions since the server started: ``mean_batch`` is frames per model
-        execution; the times are means per request.
-
-    Raises:
-        EncoderUnavailableError: The endpoint cannot be reached.
-    """
+    """One model's counters from Triton's Prometheus endpoint (``http://HOST:8002``), summed
+    over versions since the server started: ``requests``, ``inferences``, ``executions``,
+    ``mean_batch`` (frames per execution), ``queue_ms`` and ``compute_ms`` (means per request)."""
     transport = _HttpTransport(metrics_url, timeout_s=timeout_s, ca_file=None)
     try:
         answer = transport.request("GET", "/metrics")

@@ -1,16 +1,10 @@
 """What a Triton encoder server and its clients agree on: model names, tensors, identity.
 
-A server hosts two models under one base name (default ``clip_state``):
-
-* ``<base>_image``: input ``IMAGE`` ``UINT8`` ``[H, W, 3]`` per item (the model's centre
-  crop, resized on the client), output ``EMBEDDING`` ``FP32`` ``[D]``, L2-normalised.
-  Normalisation with the model's mean and std happens on the server.
-* ``<base>_text``: input ``TEXT`` ``BYTES`` ``[1]`` (one UTF-8 prompt), output ``EMBEDDING``
-  ``FP32`` ``[D]``, L2-normalised. Optional: a stock Triton repository may serve images only.
-
-The image model's configuration ``parameters`` carry its
-:class:`~clip_state_recognition.core.embedders.EncoderIdentity` (:func:`identity_parameters`),
-so clients refuse recognizers made for another model.
+Two models under one base name (default ``clip_state``), both answering ``EMBEDDING``
+``FP32`` ``[D]``, L2-normalised: ``<base>_image`` takes ``IMAGE`` ``UINT8`` ``[H, W, 3]``
+(the centre crop, normalised on the server); the optional ``<base>_text`` takes ``TEXT``
+``BYTES`` ``[1]`` (one UTF-8 prompt). The image model's configuration ``parameters`` carry
+its ``EncoderIdentity`` (:func:`identity_parameters`).
 """
 
 from __future__ import annotations
@@ -65,11 +59,8 @@ def identity_parameters(identity: EncoderIdentity) -> dict[str, str]:
 
 def parse_identity_parameters(parameters: Mapping[str, object], *, where: str
                               ) -> EncoderIdentity:
-    """Read :class:`EncoderIdentity` back from a model configuration's ``parameters``.
-
-    Args:
-        parameters: Each value a string or Triton's ``{"string_value": ...}`` form.
-        where: The model and server named in error messages.
+    """Read :class:`EncoderIdentity` back from a model configuration's ``parameters`` (each
+    a string or Triton's ``{"string_value": ...}``); ``where`` is named in error messages.
 
     Raises:
         ValueError: A parameter is missing or malformed (the message names it).

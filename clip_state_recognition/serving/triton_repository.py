@@ -6,9 +6,7 @@
                                        the model identity in its parameters
     DIR/<base>_image/1/model.onnx      uint8 HxWx3 crop in, L2-normalised embedding out
 
-The graph normalises as ``clip-state serve`` does, so a stock ``tritonserver
---model-repository DIR`` serves the model the clip-state client speaks to. There is no text
-model: the client encodes prompts locally (``TritonEncoder(text_embedder=...)``).
+There is no text model: the client encodes prompts locally (``text_embedder``).
 """
 
 from __future__ import annotations
@@ -35,15 +33,10 @@ CONFIG_FILE = "config.pbtxt"
 
 @dataclass(frozen=True)
 class RepositoryOptions:
-    """How the exported model is batched and placed (``clip-state triton-repo``'s options).
-
-    Attributes:
-        model: Base name (the image model is ``<model>_image``).
-        max_queue_delay_ms: How long the batcher may hold a request to fill a batch.
-        max_queue_size: Queued requests beyond this are rejected at once.
-        queue_timeout_s: A request still queued after this is rejected.
-        instance_kind: ``KIND_GPU`` or ``KIND_CPU``.
-    """
+    """How the exported model is batched and placed (``clip-state triton-repo``'s options):
+    the base name (the image model is ``<model>_image``), the version folder, the dynamic
+    batcher's limits (queued requests beyond ``max_queue_size`` or ``queue_timeout_s`` are
+    rejected) and ``instance_kind``, ``KIND_GPU`` or ``KIND_CPU``."""
 
     model: str = DEFAULT_TRITON_MODEL
     version: int = 1
@@ -87,11 +80,7 @@ instance_group [ {{ count: 1 kind: {options.instance_kind} }} ]
 
 
 def export_image_tower(embedder: ClipEmbedder, path: Path) -> None:
-    """Export ``embedder``'s image tower, with normalisation, to ONNX at ``path``.
-
-    Raises:
-        ModelLoadError: torch could not export the model.
-    """
+    """Export ``embedder``'s image tower, with normalisation, to ONNX at ``path``."""
     import torch
 
     preprocess = embedder.preprocess_config

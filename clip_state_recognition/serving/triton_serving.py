@@ -1,10 +1,5 @@
 """Host any image/text encoder on a Triton Inference Server (PyTriton) with dynamic batching.
 
-:func:`start_server` binds the two models of
-:mod:`~clip_state_recognition.serving.triton_protocol` to any encoder with ``embed_images``
-and ``embed_texts`` and runs PyTriton's bundled ``tritonserver``, whose dynamic batcher joins
-many clients' requests into one forward pass behind a bounded queue.
-
 PyTriton 0.7.0's Python backend embeds ``libpython3.X.so`` (found through
 ``LD_LIBRARY_PATH``, set here) and needs numpy 1: under numpy 2 every answer comes back empty.
 So the server runs in its own environment (``make triton-venv``); clients need neither.
@@ -66,16 +61,8 @@ class ServableEncoder(Protocol):
 
 @dataclass(frozen=True)
 class ServeOptions:
-    """Where and how the server listens and batches (``clip-state serve``'s options).
-
-    Attributes:
-        host: Address every endpoint binds to (``127.0.0.1``: this machine only).
-        http_port: Triton's HTTP/REST port (the clip-state client's).
-        max_queue_size: Requests waiting beyond this are rejected at once (no backlog).
-        grpc_tls_cert: PEM server certificate: serve gRPC over TLS (with ``grpc_tls_key``).
-        grpc_tls_root: PEM CA of the client certificates: require mutual TLS.
-        text_model: Also serve ``<model>_text`` (without it clients encode prompts locally).
-    """
+    """Where and how the server listens and batches (``clip-state serve``'s options); ``host``
+    ``127.0.0.1`` is this machine only; without ``text_model`` clients encode prompts locally."""
 
     host: str = LOCALHOST
     http_port: int = 8000
@@ -99,11 +86,7 @@ def python_library_dir() -> str:
 
 
 def prepare_environment() -> None:
-    """Check numpy and put libpython on ``LD_LIBRARY_PATH`` for the Triton child process.
-
-    Raises:
-        ServeError: numpy 2 or no PyTriton installed.
-    """
+    """Check numpy and PyTriton and put libpython on ``LD_LIBRARY_PATH`` for Triton's child."""
     if int(np.__version__.split(".")[0]) >= 2:
         raise ServeError(
             f"numpy {np.__version__}: PyTriton 0.7.0's Triton Python backend needs numpy<2 "
@@ -195,11 +178,7 @@ def _announce_identity(triton: Any, parameters: dict[str, str]) -> None:
 
 
 def start_server(encoder: ServableEncoder, options: ServeOptions) -> Any:
-    """Start Triton with ``encoder``'s models bound; return it running (``.stop()`` it).
-
-    Raises:
-        ServeError: Wrong environment, bad options, or Triton failed to start.
-    """
+    """Start Triton with ``encoder``'s models bound; return it running (``.stop()`` it)."""
     prepare_environment()
     if options.max_batch_size < 1 or options.max_queue_size < 1:
         raise ServeError("--max-batch-size and --max-queue-size must be at least 1")

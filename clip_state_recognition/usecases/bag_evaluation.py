@@ -33,12 +33,9 @@ DEFAULT_BATCH_SIZE = 16
 class FrameDecision:
     """Every recognizer's decision on one frame of a bag, each tuple in the bank's order.
 
-    Attributes:
-        stamp_ns: The image header's stamp (what the node's outputs carry).
-        bag_time_ns: The bag's receive time of the message (what labels refer to).
-        states: What the node publishes (after view gate and stability filter); ``None``
-            while the object was never in view.
-        raw_states: ``e > C_thre``.
+    ``stamp_ns`` is the image header's stamp (what the node's outputs carry), ``bag_time_ns`` the
+    bag's receive time (what labels refer to); ``states`` is what the node publishes (``None``
+    while the object was never in view), ``raw_states`` is ``e > C_thre``.
     """
 
     stamp_ns: int
@@ -83,11 +80,8 @@ class StateAccuracy(Confusion):
 
 @dataclass(frozen=True)
 class WrongInterval:
-    """A run of consecutive in-view frames where a state was decided wrong.
-
-    ``start_s``/``end_s`` are ``start_ns``/``end_ns`` (bag times) in seconds after the
-    labels' ``origin_ns``; ``truth`` is the frames' label (``True``: the state holds).
-    """
+    """A run of in-view frames decided wrong; ``start_s``/``end_s`` are seconds after the labels'
+    ``origin_ns``, ``truth`` the frames' label."""
 
     start_ns: int
     end_ns: int
@@ -104,11 +98,8 @@ class WrongInterval:
 
 def wrong_intervals(decisions: Iterable[tuple[int, bool | None]], truth: GroundTruth, name: str
                     ) -> tuple[WrongInterval, ...]:
-    """The runs of wrongly decided frames of state ``name`` in time-ordered
-    ``(bag_time_ns, decided state)`` pairs.
-
-    A run ends at a correctly decided frame, a frame out of view or a change of the label.
-    """
+    """The runs of wrongly decided frames of state ``name`` in time-ordered ``(bag_time_ns,
+    decided state)`` pairs; a run ends at a right frame, a frame out of view or a new label."""
     runs: list[WrongInterval] = []
     current: list[int] = []
     current_label: bool | None = None
@@ -145,15 +136,9 @@ def format_wrong_intervals(wrong: Mapping[str, Sequence[WrongInterval]]) -> str:
 
 @dataclass(frozen=True)
 class BagEvaluation:
-    """The result of :func:`evaluate_bag`.
-
-    Attributes:
-        names: Recognizer names, in the order of each frame's ``scores`` and of ``thresholds``.
-        per_state: Accuracy per state labelled in the ground truth and recognized.
-        unrecognized: Labelled states no recognizer has.
-        unlabelled: Recognizers with no ground truth (decided, not scored).
-        stability: The default stability filter the states went through.
-    """
+    """The result of :func:`evaluate_bag`: per frame, per state labelled and recognized
+    (``per_state``, ``wrong``, ``views``), the labelled states no recognizer has
+    (``unrecognized``) and the recognizers not scored (``unlabelled``)."""
 
     bag: str
     names: tuple[str, ...]
@@ -202,20 +187,11 @@ def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *
                   stability_overrides: Mapping[str, StabilityConfig] | None = None,
                   progress: Callable[[int], None] | None = None,
                   ) -> tuple[list[FrameDecision], list[SkippedFrame]]:
-    """Decide every recognizer's state on every image frame of a bag, as the node would.
+    """Decide every recognizer's state on every frame of a bag's image ``topic`` (``None``:
+    every image topic), as the node would; ``(decisions, skipped)`` in bag order.
 
-    Args:
-        topic: The image topic; ``None`` for every image topic.
-        stability: The default stability filter (the node's ``hysteresis`` and
-            ``consecutive_frames``); ``None``: none, the paper's per-frame rule.
-        stability_overrides: Per recognizer name, its own filter.
-        progress: Called with the number of frames decided so far, after each batch.
-
-    Returns:
-        ``(decisions, skipped)`` in bag order.
-
-    Raises:
-        BagError: The bag is missing or unreadable, or lacks ``topic``.
+    ``stability`` is the default filter (the node's ``hysteresis`` and ``consecutive_frames``;
+    ``None``: the paper's per-frame rule); ``progress`` gets the frames decided after each batch.
     """
     filters = StateFilterBank()
     filters.configure(stability or StabilityConfig(), stability_overrides)
@@ -255,34 +231,24 @@ def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *
 def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool | None]]],
                     truth: GroundTruth,
                     *, names: Sequence[str] | None = None) -> dict[str, StateAccuracy]:
-    """Per-state accuracy of decisions (offline or what the node published), in ``names`` order.
-
-    Args:
-        decisions: ``(bag_time_ns, {state name: decided state})`` per frame; ``None`` (an
-            object never in view yet) counts as wrong on a frame labelled in view.
-        names: The states to score (default: every labelled state).
-    """
+    """Per-state accuracy, in ``names`` order (default: every labelled state), of
+    ``(bag_time_ns, {state name: decided state})`` per frame, offline or published by the node;
+    a ``None`` state (never in view yet) counts as wrong on a frame labelled in view."""
     wanted = list(truth.names if names is None else names)
-    labelled: dict[str, list[tuple[int, bool]]] = {name: [] for name in wanted}
+    labels: dict[str, list[int]] = {name: [] for name in wanted}
+    decided: dict[str, list[bool]] = {name: [] for name in wanted}
     out_of_view = dict.fromkeys(wanted, 0)
     for bag_time, states in decisions:
-        for name in wanted:
-            if name not in states:
-                continue
+        for name in (name for name in wanted if name in states):
             label = truth.label(name, bag_time) if name in truth.states else None
             if label is None:
                 out_of_view[name] += 1
             else:
-                decided = states[name]
-                labelled[name].append((label, not label > 0 if decided is None
-                                       else bool(decided)))
-    per_state = {}
-    for name, pairs in labelled.items():
-        confusion = count_confusion([label for label, _ in pairs],
-                                    [decided for _, decided in pairs])
-        per_state[name] = StateAccuracy(**asdict(confusion), name=name,
-                                        out_of_view=out_of_view[name])
-    return per_state
+                labels[name].append(label)
+                decided[name].append(not label > 0 if states[name] is None
+                                     else bool(states[name]))
+    return {name: StateAccuracy(**asdict(count_confusion(labels[name], decided[name])),
+                                name=name, out_of_view=out_of_view[name]) for name in wanted}
 
 
 def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank,
@@ -292,11 +258,7 @@ def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank,
                  stability_overrides: Mapping[str, StabilityConfig] | None = None,
                  progress: Callable[[int], None] | None = None) -> BagEvaluation:
     """Decide every frame of a bag (:func:`decide_frames`, same options) and score each
-    state, after its stability filter, against its ground truth.
-
-    Raises:
-        BagError: The bag is missing or unreadable, or lacks ``topic``.
-    """
+    state, after its stability filter, against its ground truth."""
     names = tuple(bank.names)
     decisions, skipped = decide_frames(bag, bank, embedder, topic=topic,
                                        batch_size=batch_size, stability=stability,

@@ -43,13 +43,8 @@ from clip_state_recognition.usecases.gate_fitting import (
 
 @dataclass(frozen=True)
 class FittedState:
-    """One state fitted from a bag.
-
-    Attributes:
-        result: The default method's fit and its scores.
-        folder: The recognizer's folder (with ``report.json``, ``report.md``, the figure).
-        gate: The view gate's fit (its report in ``folder/gate/``), or ``None``.
-    """
+    """One state fitted from a bag: its frames, the default method's result, the recognizer
+    written in ``folder`` beside its reports, and the gate's fit (reported in ``folder/gate/``)."""
 
     name: str
     selection: StateSelection
@@ -74,17 +69,11 @@ def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Pa
     Args:
         prompt_specs: Folder of prompt specs, one per state (named after it, or the spec of
             its shipped recognizer: ``room_door_open`` serves ``door_open``).
-        topic: The image topic (default: the bag's only one).
-        max_per_class: At most this many frames per class and side.
         names: The states (default: every labelled state).
         methods: Methods fitted (the first the default when the registry's default is not
             among them).
         gates: Also fit each state's view gate (same rule and methods) and store it in the
             state's recognizer.
-        gate_prompts: The gates' prompt source (``state``, ``subject``, ``contrast``).
-
-    Raises:
-        DatasetError: A state without a prompt spec, or labels that match no frame.
     """
     frames = list_bag_frames(bag, topic=topic)
     wanted = list(truth.names if names is None else names)

@@ -84,11 +84,7 @@ def plot_state_margin(evaluation: BagEvaluation, truth: GroundTruth, name: str,
 
 def write_margin_plots(evaluation: BagEvaluation, truth: GroundTruth, folder: str | Path
                        ) -> list[Path]:
-    """Write ``<state>.png`` into ``folder`` (created) for every scored state.
-
-    Raises:
-        ClipStateError: ``folder`` cannot be written.
-    """
+    """Write ``<state>.png`` into ``folder`` (created) for every scored state."""
     target = Path(folder)
     try:
         target.mkdir(parents=True, exist_ok=True)

@@ -1,10 +1,8 @@
 """Which frames of a labelled bag to fit a recognizer on, and which to check it on.
 
-Neighbouring frames are near-duplicates, so the sides are never split by random frames: a
-split rule (:func:`parse_split`) sends whole laps, time blocks or everything before a time to
-one side. Each side keeps at most ``max_per_class`` frames per class, spread evenly.
-:func:`bag_similarities` embeds the chosen frames (each once) into one similarity set per
-state, whose ids name each frame by its bag time (:func:`frame_id`).
+Neighbouring frames are near-duplicates, so a split rule (:func:`parse_split`) sends whole
+laps, time blocks or everything before a time to one side, never random frames; each side
+keeps at most ``max_per_class`` frames per class, spread evenly.
 """
 
 from __future__ import annotations
@@ -50,12 +48,9 @@ def spread_selection(candidates: NDArray[np.int64], limit: int) -> NDArray[np.in
 class SplitRule:
     """How frames are sent to the optimisation (``opt``) or evaluation (``eval``) set.
 
-    Attributes:
-        kind: ``lap``, ``blocks``, ``time`` or ``none``.
-        value: The fit lap (from 1) for ``lap``; the block length in seconds for
-            ``blocks`` (``None``: the state's in-view intervals); the split time in seconds
-            after ``origin_ns`` for ``time``.
-        text: The rule as given.
+    ``value`` is the fit lap (from 1) for ``lap``, the block length in seconds for ``blocks``
+    (``None``: the state's in-view intervals), the split time in seconds after ``origin_ns`` for
+    ``time``; ``text`` is the rule as given.
     """
 
     kind: str
@@ -77,11 +72,7 @@ class SplitRule:
 
 
 def parse_split(text: str) -> SplitRule:
-    """Parse ``--split``: ``lap``, ``lap:K``, ``blocks``, ``blocks:S``, ``time:T``, ``none``.
-
-    Raises:
-        DatasetError: An unknown rule or a bad number.
-    """
+    """Parse ``--split``: ``lap``, ``lap:K``, ``blocks``, ``blocks:S``, ``time:T``, ``none``."""
     kind, _, value = str(text).strip().partition(":")
     try:
         number = float(value) if value else None
@@ -118,14 +109,8 @@ def split_of(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: str
 
 @dataclass(frozen=True)
 class StateSelection:
-    """The frames chosen for one labelled state.
-
-    Attributes:
-        opt: Frame indices (into the topic's frames, time order) of the optimisation set.
-        eval: Frame indices of the evaluation set (may be empty).
-        y_opt: The labels of ``opt``, +1 / -1 (``y_eval``: of ``eval``).
-        in_view: Frames where the state is labelled, before splitting and thinning.
-    """
+    """One labelled state's frames: indices into the topic's time-ordered frames (``opt``,
+    ``eval``), their +1/-1 labels, and ``in_view``, the labelled frames before splitting."""
 
     name: str
     opt: tuple[int, ...]
@@ -153,10 +138,8 @@ def bag_time_of_id(identifier: str) -> int | None:
 
 def labels_miss_error(truth: GroundTruth, bag_times_ns: Sequence[int], *, bag: str | Path,
                       what: str) -> DatasetError:
-    """The one-line error for labels whose intervals hold no frame of the bag.
-
-    ``what`` says what matched nothing, e.g. ``"state 'light_on' is in view on no frame"``.
-    """
+    """The one-line error for labels whose intervals hold no frame of the bag; ``what``
+    matched nothing, e.g. ``"state 'light_on' is in view on no frame"``."""
     source = truth.source or "the labels"
     if not bag_times_ns:
         return DatasetError(f"{source}: {what}: bag '{bag}' holds no image frame")
@@ -172,33 +155,28 @@ def labels_miss_error(truth: GroundTruth, bag_times_ns: Sequence[int], *, bag: s
 def select_state_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: str, *,
                         rule: SplitRule, max_per_class: int = DEFAULT_MAX_PER_CLASS,
                         bag: str | Path = "the bag") -> StateSelection:
-    """Choose state ``name``'s optimisation and evaluation frames.
-
-    Args:
-        bag_times_ns: Every frame's bag time, in time order (one image topic).
-        max_per_class: At most this many frames per class and side, spread evenly.
-        bag: The bag, for messages.
+    """Choose state ``name``'s optimisation and evaluation frames from every frame's bag time
+    (time order, one image topic).
 
     Raises:
         DatasetError: The state is in view on no frame, the rule cannot split these labels
             (no laps, one in-view interval), or the optimisation side lacks a class.
     """
+    source = truth.source or "the labels"
     if max_per_class < 1:
         raise DatasetError(f"--max-per-class must be at least 1, got {max_per_class}")
     if name not in truth.states:
-        raise DatasetError(f"{truth.source or 'the labels'}: no state '{name}'; labelled: "
-                           f"{', '.join(truth.names)}")
+        raise DatasetError(f"{source}: no state '{name}'; labelled: {', '.join(truth.names)}")
     if rule.kind == "lap" and len(truth.laps) < 2:
-        raise DatasetError(f"{truth.source or 'the labels'}: --split {rule.text} needs two or "
-                           f"more 'laps', the labels give {len(truth.laps)}; add them or use "
-                           "--split blocks or time:T")
+        raise DatasetError(f"{source}: --split {rule.text} needs two or more 'laps', the labels "
+                           f"give {len(truth.laps)}; add them or use --split blocks or time:T")
     if rule.kind == "lap" and int(rule.value or 1) > len(truth.laps):
         raise DatasetError(f"--split {rule.text}: the labels give only {len(truth.laps)} laps")
-    state = truth.states[name]
-    if rule.kind == "blocks" and rule.value is None and len(state.in_view or ()) < 2:
-        raise DatasetError(f"{truth.source or 'the labels'}: state '{name}' has "
-                           f"{len(state.in_view or ())} in_view interval(s); --split blocks "
-                           "alternates them and needs two; use --split blocks:S or time:T")
+    in_view = truth.states[name].in_view or ()
+    if rule.kind == "blocks" and rule.value is None and len(in_view) < 2:
+        raise DatasetError(f"{source}: state '{name}' has {len(in_view)} in_view interval(s); "
+                           "--split blocks alternates them and needs two; use --split "
+                           "blocks:S or time:T")
     times = np.asarray(bag_times_ns, dtype=np.int64)
     labels = np.array([truth.label(name, int(t)) or 0 for t in times], dtype=np.int64)
     if not np.any(labels):
@@ -210,9 +188,9 @@ def select_state_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: s
     for value, word in ((1, "holds"), (-1, "does not hold")):
         if value not in selection.y_opt:
             raise DatasetError(
-                f"{truth.source or 'the labels'}: state '{name}' {word} on no frame of "
-                f"{rule.describe('opt')} (--split {rule.text}); fitting needs frames of both "
-                "states there: label them, or choose another --split")
+                f"{source}: state '{name}' {word} on no frame of {rule.describe('opt')} "
+                f"(--split {rule.text}); fitting needs frames of both states there: label "
+                "them, or choose another --split")
     return selection
 
 
@@ -241,11 +219,7 @@ class BagFrameList:
 
 
 def list_bag_frames(bag: str | Path, *, topic: str | None = None) -> BagFrameList:
-    """The frames of the bag's image topic (``topic``, or its only one).
-
-    Raises:
-        BagError: The bag is unreadable or lacks the topic (or has several without one).
-    """
+    """The frames of the bag's image topic (``topic``, or its only one)."""
     info = read_bag_info(bag)
     name = choose_image_topic(info, topic)
     times = tuple(raw.timestamp_ns for raw in iter_raw_image_messages(bag, topic=name))
@@ -296,17 +270,8 @@ def bag_similarities(frames: BagFrameList, truth: GroundTruth,
                      prompts: Mapping[str, tuple[Sequence[str], Sequence[int]]], *,
                      embedder: ClipLikeEmbedder, batch_size: int = DEFAULT_BATCH_SIZE,
                      progress: Callable[[int, int], None] | None = None) -> BagSimilarities:
-    """Embed the selected frames (each once, in batches) and build each state's set.
-
-    Args:
-        prompts: Per state, ``(texts, polarity)``.
-        progress: Called with ``(embedded, total)`` after each batch.
-
-    Raises:
-        DatasetError: A bad batch size, or a state whose decodable optimisation frames lack
-            a class.
-        SimilarityFileError: The prompts are inconsistent.
-    """
+    """Embed the selected frames (each once, in batches) and build each state's set from its
+    ``(texts, polarity)`` in ``prompts``; ``progress`` gets ``(embedded, total)`` per batch."""
     if batch_size < 1:
         raise DatasetError(f"--batch-size must be at least 1, got {batch_size}")
     wanted = {index for item in selections for index in (*item.opt, *item.eval)}
@@ -349,25 +314,11 @@ def bag_similarities(frames: BagFrameList, truth: GroundTruth,
     return BagSimilarities(sets, tuple(skipped))
 
 
-def dataset_file_name(bag_time_ns: int, truth: GroundTruth) -> str:
-    """The PNG name of a bag frame in a written dataset (its :func:`frame_id`, no ``@``)."""
-    return frame_id(bag_time_ns, truth).replace("@", "_") + ".png"
-
-
 def write_selection_dataset(frames: BagFrameList, truth: GroundTruth,
                             selection: StateSelection, out: str | Path) -> dict[str, int]:
-    """Write one state's selection as a labelled image folder (``opt/true``, ``opt/false``,
-    ``eval/true``, ``eval/false`` PNGs), all at once: a failed write leaves ``out`` as it was.
-
-    The ``eval`` folders are written only when the evaluation side holds both classes.
-
-    Returns:
-        Images written per class folder (``"opt/true"``: 10, ...).
-
-    Raises:
-        DatasetError: A chosen frame does not decode.
-        ClipStateError: ``out`` cannot be written.
-    """
+    """Write one state's selection as ``opt/true``, ``opt/false``, ``eval/true``, ``eval/false``
+    PNGs (``eval`` only when it holds both classes), all at once: a failed write leaves ``out``
+    as it was. Returns the images written per class folder."""
     import cv2
 
     from clip_state_recognition.offline.staged_output import staged_directory
@@ -387,8 +338,9 @@ def write_selection_dataset(frames: BagFrameList, truth: GroundTruth,
             if image is None:
                 raise DatasetError(f"bag '{frames.bag}': the frame at {bag_time} ns on "
                                    f"'{frames.topic}' does not decode ({reason})")
+            file_name = frame_id(bag_time, truth).replace("@", "_") + ".png"
             for folder in places[index]:
-                target = staging / folder / dataset_file_name(bag_time, truth)
+                target = staging / folder / file_name
                 if not cv2.imwrite(str(target), cv2.cvtColor(image, cv2.COLOR_RGB2BGR)):
                     raise DatasetError(f"{target}: cannot write the image")
                 counts[folder] += 1

@@ -1,10 +1,7 @@
 """Which encoder runs, from the node's (or the CLI's) options: local, exported bundle or Triton.
 
-:func:`build_local_embedder` loads a local embedder: with ``encoder_bundle`` a torch-free
-``BundleEmbedder``; for ``onnxruntime``, ``openvino`` or ``auto`` a child process with torch
-chooses and checks the encoder (:mod:`.prepared_encoder`) and this process runs a
-``BundleEmbedder`` on what it wrote, unless it chose torch; else a torch ``ClipEmbedder``.
-``triton`` loads no model: :func:`connect_remote` builds the server's client.
+Local: a user's ``encoder_bundle``; for ``onnxruntime``, ``openvino`` or ``auto`` what a child
+process with torch chose (:mod:`.prepared_encoder`); else torch. ``triton`` loads no model.
 """
 
 from __future__ import annotations
@@ -42,10 +39,8 @@ class EncoderOptions:
 
     Attributes:
         threads: Encoder threads; ``None`` or ``0``: half the cores, at least one.
-        cache_dir: Export cache root (``None``: the environment/XDG default).
         bundle: A folder written by ``clip-state export --bundle``.
         triton_model_version: Model version (``""``: the server's newest).
-        triton_ca_file: CA file of an ``https`` server (``None``: the system's).
         parity_frames: A bag or image folder from the robot's camera for the parity check of
             a reduced precision (``None``: rendered indoor scenes).
     """
@@ -75,11 +70,7 @@ class EncoderOptions:
 
 
 def check_options(options: EncoderOptions) -> None:
-    """Refuse option combinations that cannot run, before anything is loaded.
-
-    Raises:
-        ClipStateError: Naming the parameter and what to set instead.
-    """
+    """Refuse option combinations that cannot run (naming the parameter), before loading."""
     if options.backend not in NODE_BACKENDS:
         raise ClipStateError(f"parameter backend: '{options.backend}' is not one of "
                              f"{', '.join(NODE_BACKENDS)}")
@@ -151,7 +142,8 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
                          warn: Callable[[str], object], info: Callable[[str], object],
                          recognizer_paths: Sequence[Path] = ()
                          ) -> tuple[IdentifiedEncoder, ChoiceSummary | None]:
-    """The local embedder the options name, and how its encoder was chosen.
+    """The local embedder the options name, and how its encoder was chosen (``None`` for a
+    user's bundle).
 
     Args:
         spec: The model (ignored with a bundle: the bundle names its own).
@@ -159,12 +151,6 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
         info: Receives what a child process cost.
         recognizer_paths: The recognizer files or folders whose prompts the encoder serves
             and whose decisions judge the parity check of a reduced precision.
-
-    Returns:
-        The embedder and its choice (``None`` for a user's bundle).
-
-    Raises:
-        ClipStateError: The options do not fit, or the model or bundle cannot be loaded.
     """
     check_options(options)
     if options.remote:
@@ -218,12 +204,7 @@ def rejudged_embedder(spec: ModelSpec, options: EncoderOptions,
 
 
 def connect_remote(options: EncoderOptions) -> TritonEncoder:
-    """A client of the Triton server the options name (one connection attempt).
-
-    Raises:
-        EncoderUnavailableError: The server is down or still loading (retry later).
-        EncoderServerError: The server answers but is no usable clip-state encoder.
-    """
+    """A client of the Triton server the options name (one connection attempt)."""
     from clip_state_recognition.serving.triton_client import TritonEncoder
 
     return TritonEncoder(options.triton_url, model=options.triton_model,
@@ -233,11 +214,8 @@ def connect_remote(options: EncoderOptions) -> TritonEncoder:
 
 def split_by_bundle(recognizers: Sequence[Recognizer], embedder: object
                     ) -> tuple[list[Recognizer], list[str]]:
-    """The recognizers a bundle embedder can score, and one refusal line per other one.
-
-    An embedder without stored prompts (anything but a bundle), or a bundle that encodes new
-    prompts, keeps every recognizer.
-    """
+    """The recognizers a bundle embedder can score, and one refusal line per other one (an
+    embedder without stored prompts, or one that encodes new prompts, keeps them all)."""
     stored = getattr(embedder, "prompts", None)
     if stored is None or getattr(embedder, "encodes_new_prompts", False):
         return list(recognizers), []
@@ -258,16 +236,9 @@ def split_by_bundle(recognizers: Sequence[Recognizer], embedder: object
 
 @dataclass(frozen=True)
 class EncoderSummary:
-    """What encodes, for logs and diagnostics.
-
-    Attributes:
-        backend: The backend actually running (``torch`` after a fallback, ``auto``
-            resolved, ``bundle:<runtime>``, ``triton``).
-        device: Where it computes (``cpu``, ``cuda``, ``triton:cpu``).
-        url: The server (``""`` when local).
-        fallback: Why the requested backend is not the one running (``""``: it is).
-        rejected: The candidates ``auto`` tried and did not take, each with why.
-    """
+    """What encodes, for logs and diagnostics: the backend actually running (after any
+    fallback, ``bundle:<runtime>``, ``triton``), why it is not the one asked for (``fallback``)
+    and the candidates ``auto`` did not take (``rejected``)."""
 
     backend: str
     precision: str

@@ -91,10 +91,8 @@ def assess_fit(result: MethodResult, sims: SimilaritySet, *, ga_config: GAConfig
 def fitted_recognizer(result: MethodResult, sims: SimilaritySet, *, model: ModelRef,
                       name: str, description: str, date: str, notes: str,
                       trust: TrustReport | None = None) -> Recognizer:
-    """The recognizer of one fit on ``sims``, with every provenance field the fit gives.
-
-    ``trust``'s cross-validated accuracy is recorded and appended to ``notes``.
-    """
+    """The recognizer of one fit on ``sims``, with every provenance field the fit gives
+    (``trust``'s cross-validated accuracy too, also appended to ``notes``)."""
     fit = result.fit
     fitness_value = fit.details.get("fitness")
     provenance = Provenance(
@@ -125,20 +123,15 @@ def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: Model
 
     Args:
         sims: The similarities (the evaluation set, when present, is only scored).
-        ga_config: GA settings (default: the paper's).
         cv_repeats: Cross-validation repetitions for the default method's trust report
-            (``0``: no cross-validation, the margin and warnings only).
+            (``0``: the margin and warnings only).
         default_method: The default method (default: the registry's default when asked
             for, else the first method).
         date: ISO date-time recorded in the provenance (default: now, UTC).
         source: What the similarities came from, for the notes (e.g. the file name).
         default_name: Name of the default recognizer (default: ``<task>``; the others are
             always ``<task>_<method>``).
-        default_notes: Notes of the default recognizer (default: the method and source).
         progress: Show the optimisers' progress bars on stderr.
-
-    Raises:
-        OptimizationError: No method, an unknown method, or the default not among them.
     """
     methods = list(methods)
     if not methods:
@@ -175,13 +168,8 @@ def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: Model
 def unfitted_recognizer(*, name: str, description: str, texts: Sequence[str],
                         polarity: ArrayLike, threshold: float, model: ModelRef, notes: str,
                         date: str | None = None) -> Recognizer:
-    """The ALL-weights placeholder of a prompt set (``clip-state prompts --out``).
-
-    Args:
-        polarity: ``+1``/``-1`` per prompt (also the weights).
-        notes: Provenance notes (say that it is not fitted and how to fit it).
-        date: ISO date to record (default today).
-    """
+    """The ALL-weights placeholder of a prompt set (``clip-state prompts --out``): its
+    weights are the polarities; ``notes`` should say that it is not fitted and how to fit it."""
     provenance = Provenance(method="ALL", date=date or datetime.date.today().isoformat(),
                             fitted=False, notes=notes)
     return Recognizer.from_arrays(
@@ -202,18 +190,9 @@ def recognizer_file_name(task: str, method_name: str, *, default: bool) -> str:
 
 def save_fitting(outcome: FittingOutcome, sims: SimilaritySet, *, model: ModelRef,
                  out_dir: str | os.PathLike[str]) -> list[str]:
-    """Write ``clip-state optimize``'s output: the recognizers and the report, all at once.
-
-    The recognizers are named by :func:`recognizer_file_name`; beside them ``report.json``,
-    ``report.md`` and a margin figure per method. A failed write leaves ``out_dir`` as it was.
-
-    Returns:
-        The recognizer files written, relative to ``out_dir``, in method order.
-
-    Raises:
-        OptimizationError: The methods give clashing file names.
-        ClipStateError: ``out_dir`` cannot be written.
-    """
+    """Write ``clip-state optimize``'s output all at once (a failed write leaves ``out_dir``
+    as it was): the recognizers (:func:`recognizer_file_name`), ``report.json``, ``report.md``
+    and a margin figure per method. Returns the recognizer files, relative to ``out_dir``."""
     files = [recognizer_file_name(sims.task, item.result.fit.method, default=item.is_default)
              for item in outcome.fitted]
     if len(set(files)) != len(files):

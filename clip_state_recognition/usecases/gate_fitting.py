@@ -1,18 +1,12 @@
 """Fit a state's view gate from the same labelled bag as the state: in view against not.
 
-A view gate is fitted like a recognizer (:func:`~clip_state_recognition.usecases.fitting.
-fit_recognizers`): positives are the frames where the labels have the state in view, negatives
-the patrol's frames where they do not, split by the state's rule. :func:`with_gate` stores it
-in the state's recognizer (schema version 2).
-
+The gate is fitted like a recognizer, on the frames where the labels have the state in view
+against the patrol's other frames; :func:`with_gate` stores it in the state's recognizer.
 Prompt sources (``--gate-prompts``):
 
-* ``state``: the state's own prompts, all as "the object is seen" (+1): they describe the
-  object in both of its states;
-* ``subject``: prompts naming the spec's ``subject`` and wordings whatever the state
-  (:func:`~clip_state_recognition.offline.prompts.subject_prompts`);
-* ``contrast``: ``subject`` (+1) and the other labelled states' subject prompts (-1): what the
-  camera shows when it does not show this object.
+* ``state``: the state's own prompts, all +1 (they describe the object in both states);
+* ``subject``: prompts naming the spec's ``subject``, whatever the state;
+* ``contrast``: ``subject`` (+1) and the other labelled states' subject prompts (-1).
 """
 
 from __future__ import annotations
@@ -75,14 +69,8 @@ def _gate_side(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: s
 def select_gate_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: str, *,
                        rule: SplitRule, max_per_class: int = DEFAULT_GATE_MAX_PER_CLASS
                        ) -> StateSelection:
-    """State ``name``'s gate frames: in view (+1) against out of view (-1), sides by ``rule``.
-
-    With ``laps`` in the labels, frames outside every lap are left out.
-
-    Raises:
-        DatasetError: The state has no in-view intervals (always in view: no gate to fit),
-            or a side of the optimisation set is empty.
-    """
+    """State ``name``'s gate frames: in view (+1) against out of view (-1), sides by ``rule``;
+    with ``laps`` in the labels, frames outside every lap are left out."""
     state = truth.states.get(name)
     if state is None:
         raise DatasetError(f"{truth.source or 'the labels'}: no state '{name}'")
@@ -128,16 +116,8 @@ def _subject_texts(file: Path) -> list[str]:
 
 def gate_prompts(name: str, *, spec_files: Sequence[Path], names: Sequence[str],
                  source: str = DEFAULT_GATE_PROMPTS) -> tuple[list[str], list[int]]:
-    """The prompts and polarities of state ``name``'s gate.
-
-    Args:
-        spec_files: The prompt specs (one per state, as for fitting).
-        names: Every state of the patrol (``contrast`` takes the others' subjects).
-        source: ``state``, ``subject`` or ``contrast`` (module docstring).
-
-    Raises:
-        DatasetError: An unknown source, or a state without a usable spec.
-    """
+    """The prompts and polarities of state ``name``'s gate from ``source`` (module docstring);
+    ``names`` are every state of the patrol (``contrast`` takes the others' subjects)."""
     if source not in GATE_PROMPT_SOURCES:
         raise DatasetError(f"--gate-prompts {source}: use one of "
                            f"{', '.join(GATE_PROMPT_SOURCES)}")

@@ -1,11 +1,9 @@
 """An exported image encoder prepared by a child process, so that the node carries no torch.
 
-:func:`prepare_encoder` runs ``python -m clip_state_recognition.cli.prepare_encoder`` once per
-set of inputs: the child chooses the encoder as an in-process ``ClipEmbedder`` would and
-writes a bundle of the chosen tower and the recognizers' prompt embeddings, with
-:data:`CHOICE_FILE` saying what was chosen and why, under ``<encoder cache>/prepared/<key>``.
-Prompts the bundle lacks are encoded by a child again (:func:`encode_texts_in_child`). A
-child that chose torch writes no bundle: the caller loads torch in-process.
+The child (``python -m clip_state_recognition.cli.prepare_encoder``) chooses the encoder as
+an in-process ``ClipEmbedder`` would and writes a bundle of the chosen tower and the prompt
+embeddings, with :data:`CHOICE_FILE`, under ``<encoder cache>/prepared/<key>``, once per set
+of inputs. A child that chose torch writes no bundle: the caller loads torch in-process.
 """
 
 from __future__ import annotations
@@ -76,15 +74,9 @@ def _items(value: JsonValue) -> list[JsonValue] | str | dict[str, JsonValue]:
 
 @dataclass(frozen=True)
 class PreparedChoice:
-    """What the child chose (``choice.json``).
-
-    Attributes:
-        backend: The backend that runs (``torch``: the caller loads torch in-process).
-        fallback_reason: Why what was asked for is not what runs (``None``: it is).
-        rejected: ``"<backend> <precision>: why"`` for each candidate not taken.
-        warnings: The start-up warnings the choice raised (fallbacks), for the node's log.
-        seconds: How long the child took.
-    """
+    """What the child chose (``choice.json``): the backend that runs (``torch``: the caller
+    loads torch in-process), why it is not the one asked for (``fallback_reason``), each rejected
+    candidate with why, the start-up warnings for the node's log and the child's seconds."""
 
     backend: str
     precision: str
@@ -163,14 +155,8 @@ def read_choice(folder: Path) -> PreparedChoice | None:
 
 def prepare_encoder(request: PrepareRequest, *, log: Callable[[str], object]
                     ) -> tuple[Path, PreparedChoice]:
-    """The prepared folder and choice for ``request``; runs the child unless cached.
-
-    Args:
-        log: Receives one info line when the child runs (what it cost).
-
-    Raises:
-        ModelLoadError: The child failed (its error is the message).
-    """
+    """The prepared folder and choice for ``request``; runs the child unless cached (then
+    ``log`` gets what it cost). ``ModelLoadError``: the child failed (its error is the message)."""
     folder = prepared_folder(request)
     choice = read_choice(folder)
     if choice is not None:
@@ -208,11 +194,7 @@ def prepare_encoder(request: PrepareRequest, *, log: Callable[[str], object]
 
 def encode_texts_in_child(folder: Path, prompts: list[str], *, log: Callable[[str], object]
                           ) -> NDArray[np.float32]:
-    """Embeddings of prompts a prepared bundle lacks, encoded by a child with torch.
-
-    Raises:
-        ModelLoadError: The child failed.
-    """
+    """Embeddings of prompts a prepared bundle lacks, encoded by a child with torch."""
     started = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="clip-state-texts-") as scratch:
         asked, answer = Path(scratch) / "prompts.json", Path(scratch) / "embeddings.npy"

@@ -49,14 +49,9 @@ class ScoringBank(DecisionScorer, Protocol):
 
 @dataclass(frozen=True)
 class ScoredFrame:
-    """Every recognizer's decision on one frame, in bank order.
-
-    Attributes:
-        results: The per-frame decisions (``score > threshold``).
-        states: The states to publish after view gate and stability filter: out of view, the
-            last in-view state; ``None`` if never in view.
-        views: Whether each object is in view and when it last was.
-    """
+    """Every recognizer's decision on one frame, in bank order: per frame (``score >
+    threshold``), and the state to publish after view gate and stability filter (out of view,
+    the last in-view state; ``None`` if never in view)."""
 
     results: tuple[StateResult, ...]
     states: tuple[bool | None, ...]
@@ -116,13 +111,8 @@ class RateLimiter:
 
 @dataclass(frozen=True)
 class ProcessedFrame:
-    """The outcome of one frame: a :class:`ScoredFrame`'s fields, its times and shape.
-
-    Attributes:
-        shape: ``(height, width)`` of the decoded frame.
-        reused: The frame had not changed since the last embedded one, whose embedding it
-            reused; ``embed_s`` is then the comparison's time.
-    """
+    """The outcome of one frame: a :class:`ScoredFrame`'s fields, its times and shape;
+    ``reused``: the frame was unchanged and reused its embedding (``embed_s``: the comparison)."""
 
     results: tuple[StateResult, ...]
     states: tuple[bool | None, ...]
@@ -151,12 +141,9 @@ class FrameBatch:
 class FramePipeline:
     """Decode the newest frame of each camera, embed them in one pass, score per camera.
 
-    Each camera has its own stability filters and frame reuse, so its states are those a
-    pipeline of that camera alone would publish; bank swaps and stability changes take the
-    pipeline's lock, so they land between two batches.
-
-    Args:
-        reuse: When a camera's unchanged frame reuses its last embedding (default: on).
+    Each camera has its own stability filters and frame reuse (``reuse``, default on), so its
+    states are those a pipeline of that camera alone would publish; bank swaps and stability
+    changes take the pipeline's lock, so they land between two batches.
     """
 
     def __init__(self, embedder: ImageEmbedder, bank: RecognizerBank, *,
@@ -277,11 +264,8 @@ def results_table(results: Sequence[StateResult], states: Sequence[bool | None],
 
 def resolve_recognizer_paths(values: Sequence[str], *, share_dir: Path | None = None
                              ) -> list[Path]:
-    """Turn the ``recognizers`` parameter's entries into paths, ``~`` expanded.
-
-    A relative path is taken from the working directory when it exists there, else from
-    ``share_dir`` (the installed share folder) when it exists there, else kept as given.
-    """
+    """Turn the ``recognizers`` parameter's entries into paths (``~`` expanded): a relative
+    path not in the working directory but in ``share_dir`` is taken from there."""
     paths: list[Path] = []
     for value in values:
         path = Path(str(value)).expanduser()
