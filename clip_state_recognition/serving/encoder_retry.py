@@ -3,13 +3,11 @@
 The contract a caller (the node's ``ros/remote_encoder.RemoteEncoder``, on its inference
 thread: never blocking the executor) follows:
 
-1. **Connecting.** Build the client with :meth:`RetryGate.attempt`: on
-   ``EncoderUnavailableError`` (server down or its model still loading) report a warning and
-   try again when :meth:`RetryGate.ready`; a non-retryable ``EncoderServerError`` is a
-   configuration error: report it as ERROR and stop retrying until the parameters change.
-2. **Per frame.** Embed only the newest frame. On ``EncoderUnavailableError`` (timeouts
-   included) drop that frame, publish nothing new, and send no frame until
-   :meth:`RetryGate.ready`; frames arriving meanwhile replace each other, so nothing queues.
+1. **Connecting.** Build the client with :meth:`RetryGate.attempt`; while it fails
+   retryably (server down, model loading) warn and try again when :meth:`RetryGate.ready`;
+   a non-retryable ``EncoderServerError`` is an ERROR until the parameters change.
+2. **Per frame.** Embed only the newest frame; on ``EncoderUnavailableError`` (timeouts
+   included) drop it, publish nothing new and send no frame until :meth:`RetryGate.ready`.
 3. **Recovery.** The first success resets the backoff; the same client reconnects by itself.
 """
 

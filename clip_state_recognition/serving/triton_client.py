@@ -110,12 +110,8 @@ class _HttpTransport:
 
     def request(self, method: str, path: str, *, document: dict[str, Any] | None = None,
                 binary: bytes = b"") -> _Answer:
-        """Send one request and read its answer (one retry if a kept-alive socket is stale).
-
-        Raises:
-            EncoderTimeoutError: No answer within the timeout.
-            EncoderUnavailableError: The server cannot be reached or hung up.
-        """
+        """Send one request and read its answer (one retry if a kept-alive socket is stale);
+        ``EncoderTimeoutError`` without an answer in time, else ``EncoderUnavailableError``."""
         for attempt in range(2):
             connection, reused = self._connection()
             try:
@@ -180,10 +176,6 @@ class TritonEncoder(IdentifiedEncoder):
         version: Model version to use; ``""`` for the server's newest.
         text_embedder: A local text encoder, used when the server has no text model; it
             must run the weights the server serves.
-
-    Raises:
-        EncoderUnavailableError: The server is down or its model not loaded yet (retry).
-        EncoderServerError: The server answers but serves no usable clip-state encoder.
     """
 
     def __init__(self, url: str, *, model: str = DEFAULT_TRITON_MODEL, version: str = "",

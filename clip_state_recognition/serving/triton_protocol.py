@@ -59,12 +59,8 @@ def identity_parameters(identity: EncoderIdentity) -> dict[str, str]:
 
 def parse_identity_parameters(parameters: Mapping[str, object], *, where: str
                               ) -> EncoderIdentity:
-    """Read :class:`EncoderIdentity` back from a model configuration's ``parameters`` (each
-    a string or Triton's ``{"string_value": ...}``); ``where`` is named in error messages.
-
-    Raises:
-        ValueError: A parameter is missing or malformed (the message names it).
-    """
+    """Read :class:`EncoderIdentity` back from a configuration's ``parameters`` (strings or
+    Triton's ``{"string_value": ...}``); ``ValueError`` names a bad one (and ``where``)."""
     if not isinstance(parameters, Mapping):
         raise ValueError(f"{where}: model configuration 'parameters' is "
                          f"{shorten(parameters)}, not a mapping (not a clip-state encoder)")

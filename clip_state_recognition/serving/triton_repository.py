@@ -123,11 +123,7 @@ def export_image_tower(embedder: ClipEmbedder, path: Path) -> None:
 def write_triton_repository(embedder: ClipEmbedder, folder: Path, *,
                             options: RepositoryOptions | None = None) -> Path:
     """Write ``embedder``'s image model (exported on CPU) as a Triton model repository under
-    ``folder`` (created; an existing model folder is overwritten); the model's folder.
-
-    Raises:
-        ModelLoadError: The export failed, or ``folder`` is a file.
-    """
+    ``folder`` (created; an existing model folder is overwritten); the model's folder."""
     options = options or RepositoryOptions()
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():

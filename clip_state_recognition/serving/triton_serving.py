@@ -80,11 +80,6 @@ class ServeOptions:
     text_model: bool = True
 
 
-def python_library_dir() -> str:
-    """The folder holding this interpreter's ``libpython3.X.so`` (its ``LIBDIR``)."""
-    return str(sysconfig.get_config_var("LIBDIR") or Path(os.__file__).parents[1])
-
-
 def prepare_environment() -> None:
     """Check numpy and PyTriton and put libpython on ``LD_LIBRARY_PATH`` for Triton's child."""
     if int(np.__version__.split(".")[0]) >= 2:
@@ -97,7 +92,7 @@ def prepare_environment() -> None:
     except ImportError as err:
         raise ServeError(f"PyTriton is not installed here; run 'make triton-venv' and start "
                          f"the server with {SERVE_COMMAND}") from err
-    library_dir = python_library_dir()
+    library_dir = str(sysconfig.get_config_var("LIBDIR") or Path(os.__file__).parents[1])
     current = os.environ.get("LD_LIBRARY_PATH", "")
     if library_dir not in current.split(":"):
         os.environ["LD_LIBRARY_PATH"] = ":".join(part for part in (library_dir, current) if part)
@@ -167,8 +162,7 @@ def _model_config(options: ServeOptions) -> Any:
 
 
 def _announce_identity(triton: Any, parameters: dict[str, str]) -> None:
-    """Put the identity into every bound model's configuration ``parameters``, through the
-    ``backend_parameters`` of PyTriton's model objects (it has no public way)."""
+    """Put the identity into every bound model's ``parameters`` (no public PyTriton way)."""
     models = list(getattr(getattr(triton, "_model_manager", None), "models", []))
     if not models or not all(hasattr(model, "_get_triton_model_config") for model in models):
         raise ServeError("this PyTriton version cannot announce the model identity; install "

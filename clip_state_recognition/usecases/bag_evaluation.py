@@ -31,12 +31,9 @@ DEFAULT_BATCH_SIZE = 16
 
 @dataclass(frozen=True)
 class FrameDecision:
-    """Every recognizer's decision on one frame of a bag, each tuple in the bank's order.
-
-    ``stamp_ns`` is the image header's stamp (what the node's outputs carry), ``bag_time_ns`` the
-    bag's receive time (what labels refer to); ``states`` is what the node publishes (``None``
-    while the object was never in view), ``raw_states`` is ``e > C_thre``.
-    """
+    """Every recognizer's decision on one frame of a bag, each tuple in the bank's order:
+    ``stamp_ns`` is the header's stamp, ``bag_time_ns`` the receive time (labels use it),
+    ``states`` what the node publishes (``None``: never in view), ``raw_states`` ``e > C_thre``."""
 
     stamp_ns: int
     bag_time_ns: int
@@ -59,8 +56,7 @@ class SkippedFrame:
 
 @dataclass(frozen=True)
 class StateAccuracy(Confusion):
-    """A :class:`Confusion` of the frames where a state is in view; ``out_of_view``: the
-    decided frames where it is not labelled (not scored)."""
+    """A :class:`Confusion` of a state's in-view frames, and its decided frames out of view."""
 
     name: str = ""
     out_of_view: int = 0

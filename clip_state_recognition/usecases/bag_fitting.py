@@ -64,16 +64,12 @@ def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Pa
                         gate_prompts: str = DEFAULT_GATE_PROMPTS,
                         gate_max_per_class: int = DEFAULT_GATE_MAX_PER_CLASS
                         ) -> list[FittedState]:
-    """Fit one recognizer per labelled state and write ``out/<state>/<state>.yaml``.
+    """Fit one recognizer per labelled state (or per one of ``names``) and write
+    ``out/<state>/<state>.yaml``; with ``gates``, also its view gate (same rule and methods).
 
-    Args:
-        prompt_specs: Folder of prompt specs, one per state (named after it, or the spec of
-            its shipped recognizer: ``room_door_open`` serves ``door_open``).
-        names: The states (default: every labelled state).
-        methods: Methods fitted (the first the default when the registry's default is not
-            among them).
-        gates: Also fit each state's view gate (same rule and methods) and store it in the
-            state's recognizer.
+    ``prompt_specs`` holds one spec per state, named after it or its shipped recognizer
+    (``room_door_open`` serves ``door_open``); the first of ``methods`` is the default when the
+    registry's default is not among them.
     """
     frames = list_bag_frames(bag, topic=topic)
     wanted = list(truth.names if names is None else names)

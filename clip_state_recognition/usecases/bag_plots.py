@@ -1,9 +1,6 @@
-"""Pictures of a bag evaluation (``clip-state evaluate --bag ... --plots DIR``).
-
-Per scored state, ``DIR/<state>.png``: each frame's margin ``e - C_thre`` over the seconds
-after the labels' ``origin_ns``, where the state holds shaded green, the in-view intervals as
-a grey band, and the wrongly decided frames (after the stability filter) as red crosses.
-"""
+"""Pictures of a bag evaluation (``clip-state evaluate --bag ... --plots DIR``): per scored
+state, ``DIR/<state>.png``, each frame's margin ``e - C_thre`` over time, where the state holds
+shaded green, the in-view intervals as a grey band, wrong decisions as red crosses."""
 
 from __future__ import annotations
 

@@ -46,12 +46,9 @@ def spread_selection(candidates: NDArray[np.int64], limit: int) -> NDArray[np.in
 
 @dataclass(frozen=True)
 class SplitRule:
-    """How frames are sent to the optimisation (``opt``) or evaluation (``eval``) set.
-
-    ``value`` is the fit lap (from 1) for ``lap``, the block length in seconds for ``blocks``
-    (``None``: the state's in-view intervals), the split time in seconds after ``origin_ns`` for
-    ``time``; ``text`` is the rule as given.
-    """
+    """How frames go to the optimisation (``opt``) or evaluation (``eval``) set: ``value`` is
+    the fit lap (from 1), the block length in seconds (``None``: the state's in-view intervals)
+    or the split time in seconds after ``origin_ns``; ``text`` the rule as given."""
 
     kind: str
     value: float | None
@@ -159,8 +156,8 @@ def select_state_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: s
     (time order, one image topic).
 
     Raises:
-        DatasetError: The state is in view on no frame, the rule cannot split these labels
-            (no laps, one in-view interval), or the optimisation side lacks a class.
+        DatasetError: The state is in view on no frame, the rule cannot split these labels,
+            or the optimisation side lacks a class.
     """
     source = truth.source or "the labels"
     if max_per_class < 1:

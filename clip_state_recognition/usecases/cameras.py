@@ -35,12 +35,8 @@ def camera_name_of(topic: str) -> str:
 
 def parse_camera_topics(entries: Sequence[str], *, parameter: str = "image_topics"
                         ) -> tuple[CameraTopic, ...]:
-    """The cameras of the ``image_topics`` parameter's entries, in the order given.
-
-    Raises:
-        ClipStateError: An entry has no topic, a camera name is not a topic token, or two
-            entries share a camera name or a topic.
-    """
+    """The cameras of the ``image_topics`` parameter's entries, in the order given;
+    ``ClipStateError`` for an entry without a topic, a bad camera name or a duplicate."""
     cameras: list[CameraTopic] = []
     for entry in entries:
         text = str(entry).strip()

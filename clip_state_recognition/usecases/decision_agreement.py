@@ -24,8 +24,7 @@ class DecisionDifference:
 
 @dataclass(frozen=True)
 class DecisionAgreement:
-    """How many of ``frames`` got identical decisions from every recognizer (``agreeing``),
-    and every (frame, recognizer) that differed."""
+    """How many ``frames`` every recognizer decided alike (``agreeing``), and the differences."""
 
     frames: int
     agreeing: int

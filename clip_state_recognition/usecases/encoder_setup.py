@@ -35,15 +35,10 @@ DEFAULT_TRITON_TIMEOUT_S = 2.0
 
 @dataclass(frozen=True)
 class EncoderOptions:
-    """How the encoder is chosen (the node's parameters of the same names).
-
-    Attributes:
-        threads: Encoder threads; ``None`` or ``0``: half the cores, at least one.
-        bundle: A folder written by ``clip-state export --bundle``.
-        triton_model_version: Model version (``""``: the server's newest).
-        parity_frames: A bag or image folder from the robot's camera for the parity check of
-            a reduced precision (``None``: rendered indoor scenes).
-    """
+    """How the encoder is chosen (the node's parameters of the same names): ``threads`` ``None``
+    or ``0`` is half the cores; ``bundle`` a folder of ``clip-state export --bundle``;
+    ``parity_frames`` a bag or image folder from the robot's camera for the parity check of a
+    reduced precision (``None``: rendered indoor scenes)."""
 
     backend: str = "torch"
     precision: str = "fp32"
@@ -143,10 +138,9 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
                          recognizer_paths: Sequence[Path] = ()
                          ) -> tuple[IdentifiedEncoder, ChoiceSummary | None]:
     """The local embedder the options name, and how its encoder was chosen (``None`` for a
-    user's bundle).
+    user's bundle, which also names its own model instead of ``spec``).
 
     Args:
-        spec: The model (ignored with a bundle: the bundle names its own).
         warn: Receives each start-up warning, e.g. a backend that fell back to fp32.
         info: Receives what a child process cost.
         recognizer_paths: The recognizer files or folders whose prompts the encoder serves

@@ -74,8 +74,7 @@ def trust_note(trust: TrustReport | None) -> str:
 
 def assess_fit(result: MethodResult, sims: SimilaritySet, *, ga_config: GAConfig | None,
                cv_repeats: int, seed: int) -> TrustReport:
-    """How far to trust one method's recognizer: its cross-validated accuracy (none when
-    ``cv_repeats`` is 0), the class margin and warnings."""
+    """How far to trust one method's recognizer: cross-validated accuracy, margin, warnings."""
     name = result.fit.method
 
     def refit(a: NDArray[np.float64], labels: NDArray[np.int64], fold_seed: int
@@ -122,7 +121,6 @@ def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: Model
     """Fit one recognizer per method on ``sims``'s optimisation set and assess the default.
 
     Args:
-        sims: The similarities (the evaluation set, when present, is only scored).
         cv_repeats: Cross-validation repetitions for the default method's trust report
             (``0``: the margin and warnings only).
         default_method: The default method (default: the registry's default when asked
@@ -131,7 +129,6 @@ def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: Model
         source: What the similarities came from, for the notes (e.g. the file name).
         default_name: Name of the default recognizer (default: ``<task>``; the others are
             always ``<task>_<method>``).
-        progress: Show the optimisers' progress bars on stderr.
     """
     methods = list(methods)
     if not methods:

@@ -56,8 +56,7 @@ def gate_task(name: str) -> str:
 
 def _gate_side(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: str
                ) -> str | None:
-    """A frame's side; with ``--split blocks`` an out-of-view frame goes with the interval
-    before it."""
+    """A frame's side; under ``--split blocks`` out of view, the interval's before it."""
     if rule.kind != "blocks" or rule.value is not None:
         return split_of(bag_time_ns, rule=rule, truth=truth, name=name)
     seconds = truth.seconds(bag_time_ns)

@@ -129,8 +129,7 @@ def spec_of(request: PrepareRequest) -> ModelSpec:
 
 
 def prepared_folder(request: PrepareRequest) -> Path:
-    """Where the request's bundle and choice live: keyed by the request, the model's
-    identity, this CPU and the recognizer files' bytes."""
+    """Where the request's bundle and choice live: keyed by request, model, CPU and recognizers."""
     digest = hashlib.sha256()
     cpu = cpu_features()
     digest.update(json.dumps({"request": request, "identity": model_identity(spec_of(request)),

@@ -16,8 +16,7 @@ from clip_state_recognition.usecases.encoder_setup import EncoderSummary, split_
 
 @dataclass(frozen=True)
 class RecognizerLoad:
-    """The valid recognizers, one line per rejected one, and why nothing can run (``""``
-    when some recognizer is valid)."""
+    """The valid recognizers, one line per rejected one, and why none can run (or ``""``)."""
 
     recognizers: list[Recognizer]
     rejected: list[str]
@@ -31,8 +30,7 @@ class RecognizerLoad:
 
 
 class ModelNamed(Protocol):
-    """An encoder as recognizer loading sees it (a bundle's ``prompts`` are read with
-    ``getattr``)."""
+    """An encoder as recognizer loading sees it (a bundle's ``prompts`` read by ``getattr``)."""
 
     @property
     def model_ref(self) -> ModelRef:
@@ -65,8 +63,7 @@ def read_recognizers(paths: Sequence[Path], embedder: ModelNamed, *,
 
 
 def recognizers_problem(paths: Sequence[Path], embedder: ModelNamed) -> str | None:
-    """Why ``paths`` would load no recognizer for ``embedder`` (``None``: they load), by
-    :func:`read_recognizers`'s rules, nothing logged."""
+    """Why ``paths`` would load no recognizer for ``embedder`` (``None``: they load), unlogged."""
     recognizers, errors = load_recognizers(paths, expected_model=embedder.model_ref)
     recognizers, refused = split_by_bundle(recognizers, embedder)
     return None if recognizers else "no valid recognizer: " + " | ".join(

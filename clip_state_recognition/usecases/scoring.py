@@ -43,8 +43,7 @@ class ScoringBank(DecisionScorer, Protocol):
 
     def evaluate_gated(self, embeddings: ArrayLike
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(B, R)`` scores and ``(B, R)`` gate margins (NaN: no gate) of ``(B, D)``
-        embeddings."""
+        """``(B, R)`` scores and gate margins (NaN: no gate) of ``(B, D)`` embeddings."""
 
 
 @dataclass(frozen=True)
@@ -61,15 +60,10 @@ class ScoredFrame:
 def score_embeddings(embeddings: ArrayLike, *, bank: ScoringBank,
                      filters: StateFilterBank, times_s: Sequence[float] | None = None
                      ) -> list[ScoredFrame]:
-    """Score frames and stabilise their states, in frame order: the live and offline step.
-
-    Args:
-        embeddings: ``(B, D)`` L2-normalised frame embeddings, oldest first.
-        filters: The stability filters; updated frame by frame, so one call with ``B``
-            frames or ``B`` calls with one frame each give the same states.
-        times_s: Each frame's time in seconds, recorded as a recognizer's last in-view
-            time; default: now.
-    """
+    """Score ``(B, D)`` L2-normalised frame embeddings, oldest first, and stabilise their
+    states: the live and offline step. ``filters`` are updated frame by frame (one call with
+    ``B`` frames or ``B`` calls with one give the same states); ``times_s`` (default: now) are
+    recorded as a recognizer's last in-view time."""
     names = tuple(bank.names)
     thresholds = np.asarray(bank.thresholds, dtype=np.float64)
     scores, gate_margins = (np.asarray(values, dtype=np.float64)
@@ -142,8 +136,8 @@ class FramePipeline:
     """Decode the newest frame of each camera, embed them in one pass, score per camera.
 
     Each camera has its own stability filters and frame reuse (``reuse``, default on), so its
-    states are those a pipeline of that camera alone would publish; bank swaps and stability
-    changes take the pipeline's lock, so they land between two batches.
+    states are those of a pipeline of that camera alone; bank swaps and stability changes take
+    the lock, so they land between two batches.
     """
 
     def __init__(self, embedder: ImageEmbedder, bank: RecognizerBank, *,
@@ -242,12 +236,9 @@ class FramePipeline:
 def results_table(results: Sequence[StateResult], states: Sequence[bool | None],
                   views: Sequence[ViewState] | None = None, *, now_s: float | None = None
                   ) -> dict[str, StateEntry]:
-    """Every recognizer's decision as plain data (the ``~/recognize`` answer).
-
-    ``state`` is ``None`` for an object never in view; with ``views``, each entry also says
-    ``in_view``, ``in_view_age_s`` (seconds since the last in-view frame at ``now_s``,
-    default now; ``None`` if never) and ``gate_margin`` (``None`` without a gate).
-    """
+    """Every recognizer's decision as plain data (the ``~/recognize`` answer): ``state``
+    ``None`` if never in view; with ``views`` also ``in_view``, ``in_view_age_s`` (seconds since
+    the last in-view frame at ``now_s``, default now) and ``gate_margin`` (``None``: no gate)."""
     table: dict[str, StateEntry] = {}
     now = time.monotonic() if now_s is None else now_s
     for index, (result, state) in enumerate(zip(results, states)):

@@ -1,9 +1,5 @@
-"""From labelled images and prompts to a similarity set: embed in batches, one product.
-
-``clip-state embed`` calls :func:`compute_similarities` on a labelled folder; the image-text
-product is :func:`~clip_state_recognition.core.embedders.image_text_similarities`, the one the
-live bank uses.
-"""
+"""From labelled images and prompts to a similarity set (``clip-state embed``), with the live
+bank's image-text product."""
 
 from __future__ import annotations
 
@@ -24,12 +20,8 @@ DEFAULT_BATCH_SIZE = 32
 def compute_similarities(dataset: ImageFolderDataset, *, task: str, prompts: Sequence[str],
                          polarity: ArrayLike, embedder: ClipLikeEmbedder,
                          batch_size: int = DEFAULT_BATCH_SIZE) -> SimilaritySet:
-    """The similarity set of a labelled folder (its ``eval/`` split optional) and prompt set.
-
-    Raises:
-        DatasetError: A batch size below 1 or an image that does not decode.
-        SimilarityFileError: The prompts or labels are inconsistent.
-    """
+    """The similarity set of a labelled folder (its ``eval/`` split optional) and prompt set;
+    ``DatasetError`` for a batch size below 1 or an image that does not decode."""
     if batch_size < 1:
         raise DatasetError(f"--batch-size must be at least 1, got {batch_size}")
     text = np.asarray(embedder.embed_texts(list(prompts)), dtype=np.float64)

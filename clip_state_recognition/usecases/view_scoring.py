@@ -1,12 +1,13 @@
-"""How a state's view gate did on a labelled recording, for ``clip-state evaluate --bag`` and
-for what the live node published alike. :func:`score_views` gives per state:
+"""How a state's view gate did on a labelled recording, offline or as the node published it.
+
+Per state, :func:`score_views` gives:
 
 * the gate's confusion against the labels' ``in_view`` intervals (in view = positive);
-* **changes** of the published value (a subscriber of ``/state/<name>`` seeing it change),
-  split by whether the labels have the state in view on the frame where it changed;
-* **frames to the right value** after each coming into view: how many in-view frames of the
-  visit passed before the published state equalled the label (``0``: right on the first
-  frame; ``None``: never right during that visit).
+* **changes** of the published value, split by whether the labels have the state in view
+  on the frame where it changed;
+* **frames to the right value** after each coming into view: the in-view frames of the visit
+  before the published state equalled the label (``0``: right on the first frame; ``None``:
+  never right during that visit).
 """
 
 from __future__ import annotations
