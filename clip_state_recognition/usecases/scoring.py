@@ -48,9 +48,9 @@ class ScoringBank(DecisionScorer, Protocol):
 
 @dataclass(frozen=True)
 class ScoredFrame:
-    """Every recognizer's decision on one frame, in bank order: per frame (``score >
-    threshold``), and the state to publish after view gate and stability filter (out of view,
-    the last in-view state; ``None`` if never in view)."""
+    """Every recognizer's decision on one frame, in bank order: ``score > threshold``, and the
+    state to publish after view gate and stability filter (out of view, the last in-view state;
+    ``None`` if never in view)."""
 
     results: tuple[StateResult, ...]
     states: tuple[bool | None, ...]
