@@ -6,12 +6,7 @@
                                        the model identity in its parameters
     DIR/<base>_image/1/model.onnx      uint8 HxWx3 crop in, L2-normalised embedding out
 
-The exported graph does what the server-side normalisation of ``clip-state serve`` does (scale
-to [0, 1], subtract the model's mean, divide by its std, channels first), runs the image tower
-and L2-normalises, so a stock ``tritonserver --model-repository DIR`` on a GPU machine serves
-the same ``<base>_image`` model the clip-state client speaks to, with no Python on the server.
-The repository has no text model: the client then encodes prompts with a local text encoder
-(``TritonEncoder(text_embedder=...)``), which the identity check ties to the same weights.
+There is no text model: the client encodes prompts locally (``text_embedder``).
 """
 
 from __future__ import annotations
@@ -38,17 +33,10 @@ CONFIG_FILE = "config.pbtxt"
 
 @dataclass(frozen=True)
 class RepositoryOptions:
-    """How the exported model is batched and placed.
-
-    Attributes:
-        model: Base name (the image model is ``<model>_image``).
-        version: The model version folder.
-        max_batch_size: Most frames in one forward pass.
-        max_queue_delay_ms: How long the batcher may hold a request to fill a batch.
-        max_queue_size: Queued requests beyond this are rejected at once.
-        queue_timeout_s: A request still queued after this is rejected.
-        instance_kind: ``KIND_GPU`` or ``KIND_CPU``.
-    """
+    """How the exported model is batched and placed (``clip-state triton-repo``'s options):
+    the base name (the image model is ``<model>_image``), the version folder, the dynamic
+    batcher's limits (queued requests beyond ``max_queue_size`` or ``queue_timeout_s`` are
+    rejected) and ``instance_kind``, ``KIND_GPU`` or ``KIND_CPU``."""
 
     model: str = DEFAULT_TRITON_MODEL
     version: int = 1
@@ -92,11 +80,7 @@ instance_group [ {{ count: 1 kind: {options.instance_kind} }} ]
 
 
 def export_image_tower(embedder: ClipEmbedder, path: Path) -> None:
-    """Export ``embedder``'s image tower, with normalisation, to ONNX at ``path``.
-
-    Raises:
-        ModelLoadError: torch could not export the model.
-    """
+    """Export ``embedder``'s image tower, with normalisation, to ONNX at ``path``."""
     import torch
 
     preprocess = embedder.preprocess_config
@@ -138,19 +122,8 @@ def export_image_tower(embedder: ClipEmbedder, path: Path) -> None:
 
 def write_triton_repository(embedder: ClipEmbedder, folder: Path, *,
                             options: RepositoryOptions | None = None) -> Path:
-    """Write the image model of ``embedder`` as a Triton model repository under ``folder``.
-
-    Args:
-        embedder: The loaded model (CPU is enough; the export runs on CPU).
-        folder: The repository root (created; an existing model folder is overwritten).
-        options: Batching and placement; defaults to :class:`RepositoryOptions`.
-
-    Returns:
-        The model's folder, ``folder/<base>_image``.
-
-    Raises:
-        ModelLoadError: The export failed, or ``folder`` is a file.
-    """
+    """Write ``embedder``'s image model (exported on CPU) as a Triton model repository under
+    ``folder`` (created; an existing model folder is overwritten); the model's folder."""
     options = options or RepositoryOptions()
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():

@@ -1,20 +1,8 @@
 """Host any image/text encoder on a Triton Inference Server (PyTriton) with dynamic batching.
 
-:func:`serve_encoder` binds two models (names in
-:mod:`~clip_state_recognition.serving.triton_protocol`) to an encoder object with
-``embed_images`` and ``embed_texts`` (today's torch
-:class:`~clip_state_recognition.core.embedding.ClipEmbedder` on CPU or CUDA; any other backend
-with those two methods plugs in the same way) and runs PyTriton's bundled ``tritonserver``.
-Triton's dynamic batcher joins the requests of many clients into one forward pass; its queue is
-bounded (``max_queue_size``, later requests rejected at once, clients see a retryable error)
-and a request waits at most ``queue_timeout_s`` in it.
-
-Environment: PyTriton 0.7.0 runs the models through Triton's Python backend, whose stub
-process embeds ``libpython3.12.so`` (found through ``LD_LIBRARY_PATH``, set here for the
-server process from the interpreter's own ``LIBDIR``) and reads arrays with numpy 1's memory
-layout: under numpy 2 every answer comes back empty. So the server runs in its own
-environment with ``numpy<2`` (``make triton-venv``, ``requirements-triton.txt``); the robots'
-clients need neither PyTriton nor numpy 1.
+PyTriton 0.7.0's Python backend embeds ``libpython3.X.so`` (found through
+``LD_LIBRARY_PATH``, set here) and needs numpy 1: under numpy 2 every answer comes back empty.
+So the server runs in its own environment (``make triton-venv``); clients need neither.
 """
 
 from __future__ import annotations
@@ -73,25 +61,8 @@ class ServableEncoder(Protocol):
 
 @dataclass(frozen=True)
 class ServeOptions:
-    """Where and how the server listens and batches.
-
-    Attributes:
-        host: Address every endpoint binds to (``127.0.0.1``: this machine only).
-        http_port: Triton's HTTP/REST port (the clip-state client's).
-        grpc_port: Triton's gRPC port.
-        metrics_port: Triton's Prometheus metrics port.
-        model: Base name of the two models.
-        max_batch_size: Most frames in one forward pass.
-        max_queue_delay_ms: How long the batcher may hold a request to fill a batch.
-        max_queue_size: Requests waiting beyond this are rejected at once (no backlog).
-        queue_timeout_s: A request still queued after this is rejected.
-        grpc_tls_cert: PEM server certificate: serve gRPC over TLS (with ``grpc_tls_key``).
-        grpc_tls_key: PEM private key of ``grpc_tls_cert``.
-        grpc_tls_root: PEM CA of the client certificates: require mutual TLS.
-        log_verbose: Triton's log verbosity (0: quiet).
-        text_model: Also serve ``<model>_text`` (without it the server is like a stock
-            repository from ``clip-state triton-repo``: clients encode prompts locally).
-    """
+    """Where and how the server listens and batches (``clip-state serve``'s options); ``host``
+    ``127.0.0.1`` is this machine only; without ``text_model`` clients encode prompts locally."""
 
     host: str = LOCALHOST
     http_port: int = 8000
@@ -109,18 +80,8 @@ class ServeOptions:
     text_model: bool = True
 
 
-def python_library_dir() -> str:
-    """The folder holding this interpreter's ``libpython3.X.so`` (its ``LIBDIR``)."""
-    return str(sysconfig.get_config_var("LIBDIR") or Path(os.__file__).parents[1])
-
-
 def prepare_environment() -> None:
-    """Check numpy and put libpython on ``LD_LIBRARY_PATH`` for the Triton child process.
-
-    Raises:
-        ServeError: numpy 2 (Triton's Python backend would answer empty tensors) or no
-            PyTriton installed.
-    """
+    """Check numpy and PyTriton and put libpython on ``LD_LIBRARY_PATH`` for Triton's child."""
     if int(np.__version__.split(".")[0]) >= 2:
         raise ServeError(
             f"numpy {np.__version__}: PyTriton 0.7.0's Triton Python backend needs numpy<2 "
@@ -131,7 +92,7 @@ def prepare_environment() -> None:
     except ImportError as err:
         raise ServeError(f"PyTriton is not installed here; run 'make triton-venv' and start "
                          f"the server with {SERVE_COMMAND}") from err
-    library_dir = python_library_dir()
+    library_dir = str(sysconfig.get_config_var("LIBDIR") or Path(os.__file__).parents[1])
     current = os.environ.get("LD_LIBRARY_PATH", "")
     if library_dir not in current.split(":"):
         os.environ["LD_LIBRARY_PATH"] = ":".join(part for part in (library_dir, current) if part)
@@ -201,11 +162,7 @@ def _model_config(options: ServeOptions) -> Any:
 
 
 def _announce_identity(triton: Any, parameters: dict[str, str]) -> None:
-    """Put the identity into every bound model's configuration ``parameters``.
-
-    PyTriton 0.7.0 has no public way to add configuration parameters; its model objects keep
-    the configuration they generate, whose ``backend_parameters`` become ``parameters``.
-    """
+    """Put the identity into every bound model's ``parameters`` (no public PyTriton way)."""
     models = list(getattr(getattr(triton, "_model_manager", None), "models", []))
     if not models or not all(hasattr(model, "_get_triton_model_config") for model in models):
         raise ServeError("this PyTriton version cannot announce the model identity; install "
@@ -215,13 +172,7 @@ def _announce_identity(triton: Any, parameters: dict[str, str]) -> None:
 
 
 def start_server(encoder: ServableEncoder, options: ServeOptions) -> Any:
-    """Start Triton with the image and text models of ``encoder`` bound; return it running.
-
-    The caller stops it with ``.stop()`` (or waits on ``.serve()``).
-
-    Raises:
-        ServeError: Wrong environment, bad options, or Triton failed to start.
-    """
+    """Start Triton with ``encoder``'s models bound; return it running (``.stop()`` it)."""
     prepare_environment()
     if options.max_batch_size < 1 or options.max_queue_size < 1:
         raise ServeError("--max-batch-size and --max-queue-size must be at least 1")

@@ -1,12 +1,6 @@
-"""Pictures of a bag evaluation: per state, its margin over bag time against the truth.
-
-``clip-state evaluate --bag ... --plots DIR`` writes ``DIR/<state>.png`` per scored state:
-the margin ``e - C_thre`` of every frame over the seconds after the labels' ``origin_ns``,
-the intervals where the state holds shaded green, the in-view intervals marked as a grey
-band (frames outside them are not scored; the vertical range is that of the in-view frames),
-and the wrongly decided frames as red crosses (the decision after the stability filter,
-when one is set). matplotlib, Agg back end, no pyplot state.
-"""
+"""Pictures of a bag evaluation (``clip-state evaluate --bag ... --plots DIR``): per scored
+state, ``DIR/<state>.png``, each frame's margin ``e - C_thre`` over time, where the state holds
+shaded green, the in-view intervals as a grey band, wrong decisions as red crosses."""
 
 from __future__ import annotations
 
@@ -87,11 +81,7 @@ def plot_state_margin(evaluation: BagEvaluation, truth: GroundTruth, name: str,
 
 def write_margin_plots(evaluation: BagEvaluation, truth: GroundTruth, folder: str | Path
                        ) -> list[Path]:
-    """Write ``<state>.png`` into ``folder`` (created) for every scored state.
-
-    Raises:
-        ClipStateError: ``folder`` cannot be created or written.
-    """
+    """Write ``<state>.png`` into ``folder`` (created) for every scored state."""
     target = Path(folder)
     try:
         target.mkdir(parents=True, exist_ok=True)

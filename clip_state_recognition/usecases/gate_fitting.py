@@ -1,22 +1,12 @@
 """Fit a state's view gate from the same labelled bag as the state: in view against not.
 
-A view gate (:class:`~clip_state_recognition.core.recognizer_file.Gate`) is a recognizer of
-its own, fitted with the same methods, reports and provenance as the state
-(:func:`~clip_state_recognition.usecases.fitting.fit_recognizers`): its positives are the
-frames where the labels have the state in view (either value), its negatives the patrol's
-frames where they do not. :func:`select_gate_frames` picks them with the state's split rule
-(whole laps, blocks or times, never random frames); :func:`gate_prompts` gives the prompts of
-each candidate source; :func:`with_gate` stores a fitted gate in the state's recognizer
-(schema version 2).
+The gate is fitted like a recognizer, on the frames where the labels have the state in view
+against the patrol's other frames; :func:`with_gate` stores it in the state's recognizer.
+Prompt sources (``--gate-prompts``):
 
-Prompt sources (``--gate-prompts``; measured in ``doc/RESULTS.md``, "View gates"):
-
-* ``state``: the state's own prompts, all as "the object is seen" (+1): they describe the
-  object in both of its states;
-* ``subject``: prompts naming the spec's ``subject`` and wordings whatever the state
-  (:func:`~clip_state_recognition.offline.prompts.subject_prompts`);
-* ``contrast``: ``subject`` (+1) and the other labelled states' subject prompts (-1): what the
-  camera shows when it does not show this object.
+* ``state``: the state's own prompts, all +1 (they describe the object in both states);
+* ``subject``: prompts naming the spec's ``subject``, whatever the state;
+* ``contrast``: ``subject`` (+1) and the other labelled states' subject prompts (-1).
 """
 
 from __future__ import annotations
@@ -53,11 +43,8 @@ from clip_state_recognition.usecases.fitting import (
 
 GATE_PROMPT_SOURCES = ("state", "subject", "contrast")
 DEFAULT_GATE_PROMPTS = "state"
-"""The prompt source the gates are fitted with by default (the measurement in RESULTS.md)."""
 DEFAULT_GATE_MAX_PER_CLASS = 20
-"""Frames per class and side of a gate: its negatives are every other scene of the patrol."""
 GATE_SUFFIX = "_gate"
-"""A gate's similarity set and report are named ``<state>_gate``."""
 GATE_DIR = "gate"
 """Sub-folder of a state's fit folder with its gate's report (and the gate as a recognizer)."""
 
@@ -69,8 +56,7 @@ def gate_task(name: str) -> str:
 
 def _gate_side(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: str
                ) -> str | None:
-    """The side of a frame for a gate; with ``--split blocks`` an out-of-view frame goes with
-    the in-view interval before it (the first one's side before the first)."""
+    """A frame's side; under ``--split blocks`` out of view, the interval's before it."""
     if rule.kind != "blocks" or rule.value is not None:
         return split_of(bag_time_ns, rule=rule, truth=truth, name=name)
     seconds = truth.seconds(bag_time_ns)
@@ -82,15 +68,8 @@ def _gate_side(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: s
 def select_gate_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: str, *,
                        rule: SplitRule, max_per_class: int = DEFAULT_GATE_MAX_PER_CLASS
                        ) -> StateSelection:
-    """State ``name``'s gate frames: in view (+1, either value) against out of view (-1).
-
-    Only frames of the patrol count: with ``laps`` in the labels, frames outside every lap
-    are left out. Sides follow the state's split rule.
-
-    Raises:
-        DatasetError: The state has no in-view intervals (always in view: no gate to fit),
-            or a side of the optimisation set is empty.
-    """
+    """State ``name``'s gate frames: in view (+1) against out of view (-1), sides by ``rule``;
+    with ``laps`` in the labels, frames outside every lap are left out."""
     state = truth.states.get(name)
     if state is None:
         raise DatasetError(f"{truth.source or 'the labels'}: no state '{name}'")
@@ -136,17 +115,8 @@ def _subject_texts(file: Path) -> list[str]:
 
 def gate_prompts(name: str, *, spec_files: Sequence[Path], names: Sequence[str],
                  source: str = DEFAULT_GATE_PROMPTS) -> tuple[list[str], list[int]]:
-    """The prompts and polarities of state ``name``'s gate.
-
-    Args:
-        name: The state.
-        spec_files: The prompt specs (one per state, as for fitting).
-        names: Every state of the patrol (``contrast`` takes the others' subjects).
-        source: ``state``, ``subject`` or ``contrast`` (module docstring).
-
-    Raises:
-        DatasetError: An unknown source, or a state without a usable spec.
-    """
+    """The prompts and polarities of state ``name``'s gate from ``source`` (module docstring);
+    ``names`` are every state of the patrol (``contrast`` takes the others' subjects)."""
     if source not in GATE_PROMPT_SOURCES:
         raise DatasetError(f"--gate-prompts {source}: use one of "
                            f"{', '.join(GATE_PROMPT_SOURCES)}")
@@ -160,9 +130,8 @@ def gate_prompts(name: str, *, spec_files: Sequence[Path], names: Sequence[str],
     own = _subject_texts(files[name])
     if source == "subject":
         return own, [1] * len(own)
-    others = [text for other in names if other != name and other in files
-              for text in _subject_texts(files[other]) if text not in own]
-    others = list(dict.fromkeys(others))
+    others = list(dict.fromkeys(text for other in names if other != name and other in files
+                                for text in _subject_texts(files[other]) if text not in own))
     return own + others, [1] * len(own) + [-1] * len(others)
 
 
