@@ -1,11 +1,8 @@
 """The fast optimiser: a genetic algorithm on the vectorised fitness of :mod:`.population`.
 
-:func:`optimize_fast` runs a GA with the paper's operators (METHOD.md section 6);
-:meth:`FastConfig.replica` is that GA and nothing else. The default :class:`FastConfig`
-("fast mode") adds elitism, islands for small problems, up to 100 generations, and then a
-batched local search from the best individuals (:mod:`.local_search`), an exact
-linear-programme step for E2 (:mod:`.lp_step`) and a Fisher-direction start for E3: at least
-as fit as paper mode and much faster (``doc/PERFORMANCE.md``).
+:meth:`FastConfig.replica` is the paper's GA (METHOD.md section 6) alone. The default
+("fast mode") adds elitism, islands, a local search (:mod:`.local_search`), an exact LP step
+for E2 (:mod:`.lp_step`) and a Fisher-direction start for E3.
 """
 
 from __future__ import annotations
@@ -44,31 +41,20 @@ NEGLIGIBLE_WEIGHT = 1e-12
 
 @dataclass(frozen=True)
 class FastConfig:
-    """Settings of :func:`optimize_fast`: the operators and population of METHOD.md section 6,
-    100 generations rather than 300 (elitism, islands and the local search get there sooner).
+    """Settings of :func:`optimize_fast`: METHOD.md section 6's operators, 100 generations.
 
     Attributes:
-        population: Individuals per generation.
-        generations: Generations.
-        crossover_probability: Probability that a pair is blended (``cxpb``).
-        mutation_probability: Probability that an individual is mutated (``mutpb``).
-        blend_alpha: ``alpha`` of the blend crossover.
-        mutation_sigma: Standard deviation of the gaussian mutation.
+        crossover_probability: ``cxpb``.
+        mutation_probability: ``mutpb``.
         mutation_gene_probability: Probability that a gene of a mutated individual changes.
-        tournament_size: Aspirants per tournament.
         elitism: Carry the best individual so far into each new generation.
-        polish_iterations: Rounds of the local search on the best individual after the GA
-            (0: none).
-        polish_candidates: Gaussian (and as many two-weight) moves per start and round of
-            the local search.
-        polish_starts: Starting points of the local search: the best individuals ever seen
-            (one per island) and the fittest distinct ones of the last generation; with E3
-            the Fisher discriminant direction is one more.
-        islands: Independent populations evolved side by side in the same arrays (no
-            migration); 0 chooses by problem size (:func:`auto_islands`).
-        stall_generations: Stop the GA after this many generations without improvement
-            (0: never). With E1 the GA also stops once every image is correct (E1 = T, the
-            maximum).
+        polish_iterations: Rounds of the local search after the GA (0: none).
+        polish_candidates: Gaussian (and as many two-weight) moves per start and round.
+        polish_starts: Starts of the local search: the islands' best ever, then the fittest
+            distinct ones of the last generation (with E3 also the Fisher direction).
+        islands: Populations evolved side by side without migration; 0: :func:`auto_islands`.
+        stall_generations: Stop after this many generations without improvement (0: never);
+            with E1 the GA also stops once every image is correct.
         alpha2: Weight of ``mu`` in E2.
         alpha3: Weight of ``mu / sigma`` in E3.
     """
@@ -92,9 +78,7 @@ class FastConfig:
 
     @classmethod
     def replica(cls, **changes: Any) -> FastConfig:
-        """The paper's GA alone, 300 x 300, no elitism, islands or local search: ``eaSimple``
-        with a hall of fame, in NumPy (paper mode with another random stream; an image
-        counts correct only above a margin of :data:`SAFE_MARGIN` of the score range)."""
+        """The paper's GA alone (300 x 300, ``eaSimple`` with a hall of fame) in NumPy."""
         return dataclasses.replace(
             cls(generations=300, elitism=False, polish_iterations=0, islands=1,
                 stall_generations=0), **changes)
@@ -102,14 +86,11 @@ class FastConfig:
 
 ISLAND_CELLS = 1024
 """Problems with fewer ``T x N`` cells than this get more islands (they are cheap)."""
-
 MAX_ISLANDS = 4
-"""Most islands :func:`auto_islands` chooses."""
 
 
 def auto_islands(images: int, prompts: int) -> int:
-    """Islands for a ``T x N`` problem: up to 4 for small ones, where the cost of a
-    generation is Python overhead rather than arithmetic, 1 for large ones."""
+    """Islands for a ``T x N`` problem: up to 4 for small ones, 1 for large ones."""
     return int(max(1, min(MAX_ISLANDS, ISLAND_CELLS // max(images * prompts, 1))))
 
 
@@ -118,13 +99,7 @@ class FastResult:
     """Outcome of :func:`optimize_fast`.
 
     Attributes:
-        weights: Best weights found, in [-1, 1].
-        threshold: ``C_thre`` by Algorithm 1 on the optimisation set.
         fitness: Fitness of ``weights``, recomputed by :func:`method.fitness`.
-        kind: Fitness function used.
-        seed: Seed of the run.
-        seconds: Wall time of the run.
-        evaluations: Fitness evaluations made.
         best_per_generation: Best fitness so far after each generation (and polish round).
     """
 
@@ -149,16 +124,7 @@ def optimize_fast(
 ) -> FastResult:
     """Maximise ``kind`` over weights in [-1, 1] with the vectorised GA (and local search).
 
-    Args:
-        a: ``T x N`` similarities of the optimisation set.
-        labels: Length-T labels, +1 or -1, both classes present.
-        kind: Fitness ``"E1"``, ``"E2"`` or ``"E3"``.
-        config: GA settings; :class:`FastConfig` defaults when ``None``.
-        seed: Seed of NumPy's generator; equal seeds give equal results.
-        progress: Show a progress bar over the generations (tqdm, on standard error).
-
-    Returns:
-        The best weights, their threshold and fitness.
+    Equal seeds (of NumPy's generator) give equal results; ``progress`` shows a tqdm bar.
 
     Raises:
         OptimizationError: on one-class labels, no prompts, mismatched shapes or bad settings.
@@ -254,8 +220,7 @@ def _distinct_best(
     leader_values: NDArray[np.float64],
     count: int,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``count`` starts: the islands' best individuals ever seen, fittest first, then the
-    fittest distinct ones of the last generation (fewer if there are fewer distinct ones)."""
+    """``count`` starts: the islands' best ever, fittest first, then distinct others."""
     ranked = np.argsort(-leader_values, kind="stable")[:count]
     chosen, chosen_values = list(leaders[ranked]), list(leader_values[ranked])
     for index in np.argsort(-values, kind="stable"):
@@ -271,7 +236,6 @@ def _distinct_best(
 def _checked_task(
     a: ArrayLike, labels: ArrayLike, kind: str, settings: FastConfig,
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """Validate the inputs of :func:`optimize_fast`; return them as arrays."""
     check_kind(kind)
     label_vector = as_labels(labels)
     sims = np.asarray(a, dtype=np.float64)
@@ -298,8 +262,7 @@ def _next_generation(
     settings: FastConfig,
     rng: np.random.Generator,
 ) -> NDArray[np.float64]:
-    """One ``eaSimple`` step on every island (``I x P x N``): tournament selection, then
-    ``varAnd`` (blend crossover of neighbours 0-1, 2-3, ..., gaussian mutation) and clip."""
+    """One ``eaSimple`` step on every island (``I x P x N``): selection, ``varAnd``, clip."""
     islands, size, genes = population.shape
     aspirants = rng.integers(0, size, size=(islands, size * settings.tournament_size))
     aspirant_values = np.take_along_axis(values, aspirants, axis=1).reshape(
@@ -325,16 +288,13 @@ def _next_generation(
     return np.clip(offspring, -1.0, 1.0, out=offspring)
 
 
-
 FISHER_RIDGE = 1e-3
 """Ridge (relative to the mean within-class variance) of :func:`_fisher_start`."""
 
 
 def _fisher_start(sims: NDArray[np.float64], label_vector: NDArray[np.int64]
                   ) -> NDArray[np.float64]:
-    """A start for E3's local search: the (ridge-regularised) Fisher discriminant direction,
-    which maximises the between-class distance over the within-class spread, as E3's
-    ``mu / sigma`` term does; scaled to ``max |w| = 1``."""
+    """E3's extra start: the ridge-regularised Fisher direction, scaled to ``max |w| = 1``."""
     positive = label_vector == 1
     deviations = np.vstack([sims[positive] - sims[positive].mean(axis=0),
                             sims[~positive] - sims[~positive].mean(axis=0)])
@@ -353,11 +313,7 @@ def _robust_choice(
     kind: FitnessKind,
     settings: FastConfig,
 ) -> NDArray[np.float64]:
-    """The first of ``points`` that is fittest by :func:`method.fitness` itself.
-
-    Points next to an edge can lose an image to rounding (a matrix product and a
-    matrix-vector product round differently); the reference decides.
-    """
+    """The first of ``points`` fittest by :func:`method.fitness` (rounding differs at edges)."""
     values = [fitness(sims, label_vector, point, kind, settings.alpha2, settings.alpha3)
               for point in points]
     return points[int(np.argmax(values))]

@@ -1,25 +1,9 @@
-"""Ways to fit a recognizer that aim at unseen images, not at the 20 optimisation images.
+"""Fits that aim at unseen images rather than at the optimisation set ``D_opt``.
 
-The paper's GA maximises E1/E2/E3 on ``D_opt``; with 20 images and tens of prompts it finds
-weights that separate those images perfectly through noise (METHOD.md section 8: R_opt ~100 %,
-R_eval 10-30 points lower). The methods here trade fitness on ``D_opt`` for structure that
-carries over (``doc/RESULTS_GENERALIZATION.md`` measures them):
-
-- :func:`fit_fisher` (``FISHER``): a shrinkage Fisher discriminant on per-image-centred
-  similarities. Centring removes the offset every prompt shares on an image (and makes the
-  weights sum to zero, so a shift of all similarities moves no score); the inverse
-  within-class covariance turns weights away from directions that vary within a state
-  (visibility, light, background); Ledoit-Wolf shrinkage keeps it stable with T < N.
-- :func:`fit_fisher_prior` (``FISHER-P``): the same, with the class-mean difference shrunk
-  towards the prompts' wording (:func:`polarity_prior_difference`).
-- :func:`fit_linear_probe` (``LINEAR``): the usual linear probe; one of CV's candidates and
-  a baseline of the generalisation benchmark (not a registered method of its own).
-- :func:`fit_cv_select` (``CV``): k-fold cross-validation on ``D_opt`` picks one of several
-  methods, which is then refitted on all of ``D_opt``.
-
-Every method returns a :class:`Fitted`: weights in [-1, 1] (scaled so that ``max |w| = 1``;
-scores do not change with the scale) and the threshold of Algorithm 1 on ``D_opt``, so any
-of them is an ordinary recognizer.
+``FISHER`` (shrinkage Fisher discriminant on per-image-centred similarities), ``FISHER-P``
+(its class difference shrunk towards the prompts' wording), ``LINEAR`` (the linear probe, a
+CV candidate) and ``CV`` (picks one by cross-validation on ``D_opt``). Each returns a
+:class:`Fitted`: weights scaled to ``max |w| = 1`` and Algorithm 1's threshold on ``D_opt``.
 """
 
 from __future__ import annotations
@@ -39,13 +23,7 @@ from clip_state_recognition.offline.optimizer.fast import FastConfig, optimize_f
 
 @dataclass(frozen=True)
 class Fitted:
-    """Weights and threshold of one fit.
-
-    Attributes:
-        weights: Length-N weights in [-1, 1].
-        threshold: ``C_thre`` by Algorithm 1 on the optimisation set.
-        details: Method-specific facts (shrinkage used, chosen method, ...).
-    """
+    """Weights in [-1, 1], Algorithm 1's threshold and method-specific details."""
 
     weights: NDArray[np.float64]
     threshold: float
@@ -58,7 +36,6 @@ FitFunction = Callable[..., Fitted]
 
 def _problem(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike
              ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
-    """Validate ``T x N`` similarities, labels of both classes and N polarities."""
     sims = np.asarray(a, dtype=np.float64)
     label_vector = method.as_labels(labels)
     signs = np.asarray(polarity, dtype=np.float64)
@@ -76,9 +53,10 @@ def _problem(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike
 
 def finish(a: ArrayLike, labels: ArrayLike, weights: ArrayLike, *,
            fallback: ArrayLike, details: Mapping[str, Any] | None = None) -> Fitted:
-    """Scale ``weights`` (raw, of any scale) to ``max |w| = 1`` and fit the threshold by
-    Algorithm 1 on the optimisation set ``a``/``labels``; ``fallback`` (e.g. the polarities)
-    replaces weights that are all zero or not finite, ``details`` are recorded."""
+    """Scale ``weights`` to ``max |w| = 1`` and fit Algorithm 1's threshold on ``a``.
+
+    ``fallback`` (e.g. the polarities) replaces weights that are all zero or not finite.
+    """
     raw = np.asarray(weights, dtype=np.float64)
     if raw.size == 0 or not np.all(np.isfinite(raw)) or not np.any(raw):
         raw = np.asarray(fallback, dtype=np.float64)
@@ -88,11 +66,7 @@ def finish(a: ArrayLike, labels: ArrayLike, weights: ArrayLike, *,
 
 
 def ledoit_wolf_shrinkage(deviations: NDArray[np.float64]) -> float:
-    """Ledoit-Wolf shrinkage intensity towards a scaled identity for rows of deviations.
-
-    With ``S = D^T D / T`` and target ``nu I`` (``nu`` = mean variance), the intensity is
-    ``min(1, sum_t ||d_t d_t^T - S||^2 / T^2 / ||S - nu I||^2)``.
-    """
+    """Ledoit-Wolf shrinkage intensity of ``S = D^T D / T`` towards ``nu I``."""
     count, size = deviations.shape
     scatter = deviations.T @ deviations / count
     target = np.trace(scatter) / size
@@ -106,17 +80,14 @@ def ledoit_wolf_shrinkage(deviations: NDArray[np.float64]) -> float:
 def fisher_direction(
     a: ArrayLike, labels: ArrayLike, *, center: bool = True, shrinkage: float | None = None,
 ) -> tuple[NDArray[np.float64], float]:
-    """Shrinkage Fisher discriminant ``w = ((1 - g) S_w + g nu I)^-1 (m_true - m_false)``.
+    """Shrinkage Fisher discriminant ``((1 - g) S_w + g nu I)^-1 (m_true - m_false)``.
 
     Args:
-        a: ``T x N`` similarities.
-        labels: Length-T labels, both classes present.
-        center: Subtract each image's mean similarity first (removes the per-image offset);
-            the returned weights then sum to zero.
-        shrinkage: ``g`` in [0, 1]; ``None`` chooses it by :func:`ledoit_wolf_shrinkage`.
+        center: Subtract each image's mean similarity first; the weights then sum to zero.
+        shrinkage: ``g`` in [0, 1]; ``None``: :func:`ledoit_wolf_shrinkage`.
 
     Returns:
-        The raw direction (any scale) and the shrinkage used.
+        The raw direction and the shrinkage used.
     """
     sims = np.asarray(a, dtype=np.float64)
     features = sims - sims.mean(axis=1, keepdims=True) if center else sims
@@ -132,8 +103,7 @@ def _shrunk_covariance(features: NDArray[np.float64], label_vector: NDArray[np.i
                        shrinkage: float | None = None
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64], float,
                                   NDArray[np.bool_]]:
-    """``m_true - m_false``, ``(1 - g) S_w + g nu I``, ``g`` and the true-state mask of
-    :func:`fisher_direction` (``shrinkage`` ``None``: :func:`ledoit_wolf_shrinkage`)."""
+    """``m_true - m_false``, the shrunk covariance, ``g`` and the true-state mask."""
     positive = label_vector == 1
     mean_true, mean_false = features[positive].mean(axis=0), features[~positive].mean(axis=0)
     deviations = np.vstack([features[positive] - mean_true, features[~positive] - mean_false])
@@ -149,10 +119,7 @@ def _shrunk_covariance(features: NDArray[np.float64], label_vector: NDArray[np.i
 
 def fit_fisher(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, seed: int = 0,
                center: bool = True, shrinkage: float | None = None) -> Fitted:
-    """``FISHER``: shrinkage Fisher discriminant on per-image-centred similarities.
-
-    Deterministic (``seed`` is accepted for a uniform signature and ignored).
-    """
+    """``FISHER``: :func:`fisher_direction` as a fit (``seed`` is ignored)."""
     sims, label_vector, signs = _problem(a, labels, polarity)
     direction, used = fisher_direction(sims, label_vector, center=center, shrinkage=shrinkage)
     return finish(sims, label_vector, direction, fallback=signs,
@@ -164,15 +131,11 @@ def polarity_prior_difference(
     noise_covariance: NDArray[np.float64],
     pattern: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], float, float]:
-    """Empirical-Bayes estimate of the true class-mean difference under a wording prior.
+    """Empirical-Bayes class-mean difference under the prior ``delta ~ N(k q, tau^2 I)``.
 
-    The observed difference ``d`` of the class means is the true one ``delta`` plus noise of
-    covariance ``C``; the prior says ``delta ~ N(k q, tau^2 I)`` -- the prompts respond as
-    their wording (polarity pattern ``q``) says, up to prompt-specific deviations of size
-    ``tau``. ``k`` is fitted by projection, ``tau^2`` from the residual's excess over the
-    noise (``E|d - k q|^2 ~ (N - 1) tau^2 + tr C``), and the posterior mean is
-    ``k q + tau^2 (tau^2 I + C)^-1 (d - k q)``: where the data cannot tell the prompts apart
-    it falls back to the wording, where they clearly contradict it the data win.
+    ``d`` (observed, noise covariance ``C``) is pulled towards the wording pattern ``q``:
+    ``k`` by projection, ``tau^2`` from the residual's excess over ``tr C``, posterior mean
+    ``k q + tau^2 (tau^2 I + C)^-1 (d - k q)``.
 
     Returns:
         The posterior mean, ``k`` and ``tau^2``.
@@ -193,13 +156,10 @@ def polarity_prior_difference(
 
 def fit_fisher_prior(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *,
                      seed: int = 0) -> Fitted:
-    """``FISHER-P``: :func:`fit_fisher` whose class-mean difference is first shrunk towards
-    the prompts' wording (:func:`polarity_prior_difference`).
+    """``FISHER-P``: :func:`fit_fisher` with the class difference shrunk towards the wording.
 
-    On per-image-centred similarities: Ledoit-Wolf within-class covariance ``S``, the noise
-    covariance of the class-mean difference ``S (1/n_true + 1/n_false)``, the (centred)
-    polarity pattern as the prior; weights ``S^-1`` times the posterior mean, centred to sum
-    to zero. Deterministic (``seed`` ignored).
+    Noise covariance ``S (1/n_true + 1/n_false)``, prior the centred polarities
+    (:func:`polarity_prior_difference`); ``seed`` is ignored.
     """
     sims, label_vector, signs = _problem(a, labels, polarity)
     observed, covariance, shrinkage, positive = _shrunk_covariance(
@@ -214,12 +174,10 @@ def fit_fisher_prior(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *,
 
 def fit_linear_probe(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, seed: int = 0,
                      inverse_regularisation: float = 1.0, iterations: int = 100) -> Fitted:
-    """``LINEAR``: L2 logistic regression on standardised similarities (the linear probe).
+    """``LINEAR``: L2 logistic regression (Newton) on per-prompt z-scored similarities.
 
-    Newton's method on ``sum log(1 + exp(-y (z . b + c))) + |b|^2 / (2 C)`` with ``z`` the
-    per-prompt z-scored similarities, ``C = inverse_regularisation`` (1, the usual default)
-    and an unpenalised intercept; the weights are ``b / std``. The threshold is Algorithm 1's
-    on ``D_opt`` like every method here. Deterministic (``seed`` ignored).
+    ``inverse_regularisation`` is ``C`` of the penalty ``|b|^2 / (2 C)``; the intercept is not
+    penalised; the weights are ``b / std``. ``seed`` is ignored.
     """
     sims, label_vector, signs = _problem(a, labels, polarity)
     if inverse_regularisation <= 0.0:
@@ -257,7 +215,7 @@ def usable_folds(labels: NDArray[np.int64], requested: int) -> int:
     """Folds for stratified CV: ``requested``, at most the smaller class's size, at least 2.
 
     Raises:
-        OptimizationError: if a state has a single image (no fold could hold one out).
+        OptimizationError: if a state has a single image.
     """
     smaller = int(min(np.sum(labels == 1), np.sum(labels == -1)))
     if smaller < 2:
@@ -267,7 +225,7 @@ def usable_folds(labels: NDArray[np.int64], requested: int) -> int:
 
 FitCallable = Callable[[NDArray[np.float64], NDArray[np.int64], int],
                        tuple[ArrayLike, float]]
-"""``fit(a_train, y_train, seed) -> (weights, threshold)``: a method being cross-validated."""
+"""``fit(a_train, y_train, seed) -> (weights, threshold)``."""
 
 
 def cross_validated_accuracy(
@@ -282,17 +240,12 @@ def cross_validated_accuracy(
     """Accuracy on held-out images of stratified k-fold cross-validation.
 
     Args:
-        fit: ``fit(a_train, y_train, seed) -> (weights, threshold)``.
-        a: ``T x N`` similarities.
-        labels: Length-T labels.
-        folds: Requested folds (reduced to the smaller class's size, see
-            :func:`usable_folds`).
+        folds: Requested folds (see :func:`usable_folds`).
         repeats: Repetitions with other fold assignments.
         seed: Seed of the fold assignments (and of ``fit``, offset per fold).
 
     Returns:
-        The mean accuracy and a ``repeats x T`` array: whether each image was predicted
-        correctly when held out.
+        The mean accuracy and, ``repeats x T``, whether each held-out image was right.
     """
     sims = np.asarray(a, dtype=np.float64)
     label_vector = method.as_labels(labels)
@@ -311,7 +264,6 @@ def cross_validated_accuracy(
 
 
 CV_CANDIDATES: tuple[str, ...] = ("FISHER-P", "FISHER", "ALL", "LINEAR")
-"""Methods :func:`fit_cv_select` chooses among by default, in order of preference on ties."""
 
 
 def fit_cv_select(
@@ -324,9 +276,9 @@ def fit_cv_select(
     folds: int = 5,
     repeats: int = 2,
 ) -> Fitted:
-    """``CV``: pick the candidate with the best cross-validated accuracy, refit it on all.
+    """``CV``: refit on all images the candidate with the best cross-validated accuracy.
 
-    Ties go to the earlier candidate. Candidates are names from :data:`CANDIDATE_FITS`.
+    Ties go to the earlier candidate (names of :data:`CANDIDATE_FITS`).
     """
     sims, label_vector, signs = _problem(a, labels, polarity)
     if "CV" in candidates:
@@ -377,15 +329,10 @@ CANDIDATE_FITS: dict[str, FitFunction] = {
     "ALL": _baseline(method.fit_all),
     "ONE": _baseline(method.fit_one),
 }
-"""Fit functions :func:`fit_cv_select` can choose among, by name."""
 
 
 def candidate_fit(name: str) -> FitFunction:
-    """The fit function of candidate ``name`` (a key of :data:`CANDIDATE_FITS`, or ``CV``).
-
-    Raises:
-        OptimizationError: listing the candidates, if ``name`` is unknown.
-    """
+    """The fit function of ``name`` (a key of :data:`CANDIDATE_FITS`, or ``CV``)."""
     if name == "CV":
         return fit_cv_select
     try:

@@ -1,6 +1,4 @@
-"""The fast optimiser's batched local search after the GA (:func:`_polish`), and for E2/E3
-its walk along the edge of the region where E1 holds (:func:`_edge_walk_factory`).
-"""
+"""The fast optimiser's local search after the GA, and E2/E3's walk along E1's edge."""
 
 from __future__ import annotations
 
@@ -25,12 +23,10 @@ class PolishSettings(Protocol):
 
 
 POLISH_MIN_STEP = 1e-4
-"""A start of the local search after the GA stops when its step falls below this."""
-
+"""A start of the local search stops when its step falls below this."""
 POLISH_PATIENCE = 10
 POLISH_TOLERANCE = 1e-6
-"""The local search stops when :data:`POLISH_PATIENCE` rounds gained less than this
-(relative to the fitness, or absolute below 1)."""
+"""The search stops when ``POLISH_PATIENCE`` rounds gained less (relative, absolute below 1)."""
 
 
 def _polish(
@@ -44,16 +40,10 @@ def _polish(
 ) -> tuple[NDArray[np.float64], float, int]:
     """Batched local search from several starts at once; returns the best point reached.
 
-    Each round evaluates one batch holding, for every start still searching: each weight
-    moved up and down by the start's step ``h`` (with a ``walk``, only every
-    :data:`CORNER_EVERY` rounds); every :data:`CORNER_EVERY` rounds, each weight set to -1, 0
-    or +1 (sparse and extreme weights, which E2's margin term -- linear
-    in the L1-normalised direction -- favours and a GA rarely hits); gaussian moves of scale
-    ``h`` and moves of two weights at once; and ``walk(point)``'s candidates when given (for
-    E2/E3, steps along the edge of the region where E1 holds). A start moves to its best
-    candidate if that improves it (scaled to ``max |w| = 1``: the fitness does not change
-    with the scale), else its ``h`` halves; it stops when ``h`` falls below
-    :data:`POLISH_MIN_STEP`.
+    Each round tries, per start, each weight moved by +-h (with a ``walk``, only every
+    :data:`CORNER_EVERY` rounds), each weight at -1, 0 and +1 every :data:`CORNER_EVERY`
+    rounds, gaussian and two-weight moves, and ``walk``'s candidates. A start moves to its
+    best candidate if that improves it, else its ``h`` halves.
     """
     points = starts / np.abs(starts).max(axis=1, keepdims=True)
     values = start_values.astype(np.float64).copy()
@@ -87,9 +77,8 @@ def _polish(
 
 CORNER_EVERY = 4
 """The local search tries every weight at -1, 0 and +1 once in this many rounds."""
-
 WALK_SUBSTEPS = 2
-"""Extra edge-walk steps after each round of the local search (cheap: few candidates)."""
+"""Extra edge-walk steps after each round of the local search."""
 
 
 def _move_to_best(
@@ -99,9 +88,10 @@ def _move_to_best(
     batches: list[NDArray[np.float64]],
     evaluate: Callable[[NDArray[np.float64]], NDArray[np.float64]],
 ) -> tuple[NDArray[np.bool_], int]:
-    """Evaluate each ``active`` start's batch of candidates (scaled into ``[-1, 1]``) and
-    move the start, in place, to its fittest candidate if that improves it (scaled to
-    ``max |w| = 1``); returns which starts moved and the evaluations made."""
+    """Move each ``active`` start in place to its batch's fittest candidate if better.
+
+    Returns which starts moved and the evaluations made.
+    """
     sizes = [batch.shape[0] for batch in batches]
     ends = np.cumsum(sizes)
     candidates = np.vstack(batches)
@@ -125,8 +115,7 @@ def _walk_on(
     walk: Callable[[NDArray[np.float64]], NDArray[np.float64]],
     evaluate: Callable[[NDArray[np.float64]], NDArray[np.float64]],
 ) -> int:
-    """Up to :data:`WALK_SUBSTEPS` edge-walk steps for the ``active`` starts, in place;
-    returns the evaluations made."""
+    """Up to :data:`WALK_SUBSTEPS` edge-walk steps in place; returns the evaluations made."""
     evaluations = 0
     for _ in range(WALK_SUBSTEPS):
         improved, used = _move_to_best(points, values, active,
@@ -146,7 +135,7 @@ def _polish_moves(
     coordinates: bool,
     corners: bool,
 ) -> list[NDArray[np.float64]]:
-    """One start's moves for :func:`_polish`: +-h per weight, corners, gaussian, pairs."""
+    """One start's moves: +-h per weight, corners, gaussian, pairs."""
     genes = point.size
     gene_index = np.arange(genes)
     parts = []
@@ -173,7 +162,6 @@ def _polish_moves(
 
 WALK_TOLERANCES = (1e-7, 1e-5, 1e-3, 1e-1)
 """Margins (relative to the score spread) under which an image counts as on the edge."""
-
 WALK_STEPS = np.geomspace(1e-5, 0.3, 10)
 """Step sizes of the edge walk (weights are scaled to ``max |w| = 1``)."""
 
@@ -187,14 +175,9 @@ def _edge_walk_factory(
 ) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
     """Candidates that climb the smooth term of E2/E3 along the edge of the current E1 region.
 
-    The optimum of E2 (E1 + alpha2 mu) or E3 (E1 + alpha3 mu / sigma) lies where some
-    image's margin ``y_t (e_t - C)`` is about to turn negative: moving a weight or two there
-    loses an image (E1 drops by one), so a coordinate search stalls on that edge. With the
-    Algorithm 1 split held fixed, ``mu``, ``sigma`` and the margins are smooth in the weights
-    (on the current support: the L1 norm has a kink where a weight is zero, so zero weights
-    stay zero here; the coordinate moves add weights). This walks along the gradient of the
-    smooth term projected onto the null space of the gradients of the margins that are
-    nearly zero (gradient projection), for several tolerances of "nearly" and step sizes.
+    With Algorithm 1's split held fixed, the gradient of ``mu`` (or ``mu / sigma``) on the
+    current support is projected onto the null space of the gradients of the nearly-zero
+    margins, for each of :data:`WALK_TOLERANCES` and :data:`WALK_STEPS`.
     """
     labels = label_vector.astype(np.float64)
     label_sum = float(labels.sum())
@@ -255,8 +238,7 @@ def _ratio_gradient(
     mu: float,
     mu_gradient: NDArray[np.float64],
 ) -> NDArray[np.float64]:
-    """Gradient of ``mu / sigma`` (``sigma`` = product of the within-class standard
-    deviations, as in E3); zero where ``sigma`` is 0 or a class is empty."""
+    """Gradient of E3's ``mu / sigma``; zero where ``sigma`` is 0 or a class is empty."""
     if not positive.any() or positive.all():
         return np.zeros_like(mu_gradient)
     spreads, spread_gradients = [], []

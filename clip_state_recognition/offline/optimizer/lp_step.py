@@ -1,7 +1,4 @@
-"""The fast optimiser's exact linear-programme step for E2: the LP optimum of E2 with
-the current point's correct images kept correct (:func:`_lp_candidates`), solved by
-SciPy's HiGHS (:func:`linprog_max`).
-"""
+"""The fast optimiser's exact linear-programme step for E2 (SciPy's HiGHS)."""
 
 from __future__ import annotations
 
@@ -15,12 +12,11 @@ from clip_state_recognition.offline.optimizer.population import _split
 __all__ = ["LP_BLENDS", "LinearProgramSolver", "linprog_max"]
 
 LP_BLENDS = np.geomspace(1e-6, 0.5, 20)
-"""Fractions of the current point mixed into the LP optimum to step off its knife edge."""
+"""Fractions of the current point mixed into the LP optimum to step off its edge."""
 
 LinearProgramSolver = Callable[
     [NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]], "NDArray[np.float64] | None"]
-"""``solve(objective, constraints, bounds)``: maximise ``objective . x`` subject to
-``constraints @ x <= bounds`` and ``x >= 0`` (:func:`linprog_max`)."""
+"""``solve(objective, constraints, bounds)``, as :func:`linprog_max`."""
 
 
 def _lp_step(
@@ -49,15 +45,10 @@ def _lp_candidates(
 ) -> NDArray[np.float64]:
     """E2's exact optimum among weights that keep ``point``'s correct images correct.
 
-    With ``u = w / |w|_1`` and a free threshold ``C``, E2's margin sum ``mu`` is linear and
-    "image t stays correct" is ``y_t (a_t . u - C) >= 0``: a linear programme in
-    ``u = u+ - u-`` (``sum(u+ + u-) <= 1``) and ``C = C+ - C-``, solved by
-    ``solve`` (default :func:`linprog_max`; similarities centred per prompt, an equivalent
-    and better conditioned form). Its optimum sits on the edge (some margin exactly 0, which
-    E1 does not count), so the candidates are blends ``(1 - eps) u* + eps u`` with the current
-    point for :data:`LP_BLENDS`; the caller keeps the fittest. E2 itself uses Algorithm 1's
-    threshold, equal to the free one's effect when the classes are balanced (``sum(y) = 0``)
-    and close to it otherwise.
+    With ``u = w / |w|_1`` and a free threshold ``C``, E2's margin sum is linear and "image t
+    stays correct" is ``y_t (a_t . u - C) >= 0``: an LP in ``u = u+ - u-`` and ``C = C+ - C-``
+    (similarities centred per prompt). Its optimum sits on the edge, so the candidates blend
+    it with ``point`` by :data:`LP_BLENDS`.
     """
     count, genes = sims.shape
     current = point / np.abs(point).sum()
@@ -86,11 +77,9 @@ def linprog_max(
 ) -> NDArray[np.float64] | None:
     """Maximise ``objective . x`` subject to ``constraints @ x <= bounds``, ``x >= 0``.
 
-    Solved by :func:`scipy.optimize.linprog` (HiGHS). Returns ``x``, or ``None`` if HiGHS
-    finds no optimum (unbounded, or stopped at its iteration limit).
+    Returns ``x``, or ``None`` if HiGHS finds no optimum.
     """
-    # Imported here: the encoder server's environment (numpy 1.26) loads this package's
-    # CLI but cannot import scipy 1.18.
+    # Imported here: the encoder server's environment loads the CLI but cannot import scipy.
     from scipy.optimize import linprog
 
     result = linprog(-objective, A_ub=constraints, b_ub=bounds, bounds=(0.0, None),

@@ -1,14 +1,8 @@
 """Registry of the ways to fit a recognizer's weights and threshold (METHOD.md section 7).
 
-Built in: ``OPT-1``, ``OPT-2``, ``OPT-3`` (the paper's GA with fitness E1, E2, E3), ``ALL``
-and ``ONE`` (the paper's baselines). Every method is a function taking a :class:`FitRequest`
-and returning a :class:`Fit`; :func:`fit_method` validates the problem once, looks the
-method up and times it, so a method only has to compute weights and a threshold.
-
-Adding a method: write ``fit_x(request: FitRequest) -> Fit`` (in its
-own module, e.g. ``optimizer/fast.py``) and add one ``register_method("X", fit_x, "...")``
-line to the built-in section at the end of this file. New per-method options belong in
-:class:`FitRequest` as fields with defaults, so existing methods keep working.
+A method is ``fit_x(request: FitRequest) -> Fit``; :func:`fit_method` validates the problem,
+looks the method up and times it. To add one, add a ``register_method`` line at the end of
+this file; new per-method options go into :class:`FitRequest` as fields with defaults.
 """
 
 from __future__ import annotations
@@ -33,13 +27,8 @@ class FitRequest:
     """A validated optimisation problem, as handed to a method.
 
     Attributes:
-        a_opt: ``T x N`` similarities of the optimisation set (float64).
-        y_opt: Length-T labels, +1/-1, both present.
-        polarity: Length-N prompt polarities, +1/-1.
-        seed: Seed for stochastic methods.
         progress: Whether the method may show a progress bar on standard error.
-        ga_config: GA settings overriding a GA method's defaults (its fitness kind is
-            always the method's own), or ``None``.
+        ga_config: GA settings overriding a GA method's defaults (not its fitness kind).
     """
 
     a_opt: NDArray[np.float64]
@@ -52,15 +41,11 @@ class FitRequest:
 
 @dataclass(frozen=True)
 class Fit:
-    """Weights and threshold fitted by one method.
+    """Weights (in ``[-1, 1]``) and threshold fitted by one method.
 
     Attributes:
-        method: Registry name, e.g. ``OPT-2``.
-        weights: Length-N weights in ``[-1, 1]``.
-        threshold: ``C_thre`` on the optimisation set.
         fitness_kind: ``E1``/``E2``/``E3`` the weights were optimised for, or ``None``.
         seed: Seed used, or ``None`` for a deterministic method.
-        seconds: Wall time of the fit.
         details: Method-specific facts (fitness value, generations, evaluations, ...).
     """
 
@@ -86,20 +71,13 @@ class MethodEntry:
 
 
 METHODS: dict[str, MethodEntry] = {}
-"""Registered methods by name, in registration order."""
 
 DEFAULT_METHOD = "FISHER"
-"""Method used when none is named: the one the generalisation benchmark's worst-case rule
-picks (``bench/generalization_stats.choose_default``, ``doc/RESULTS_GENERALIZATION.md``)."""
+"""Method used when none is named (``doc/RESULTS_GENERALIZATION.md``)."""
 
 
 def register_method(name: str, function: MethodFunction, description: str) -> MethodEntry:
-    """Add a method to :data:`METHODS`.
-
-    Args:
-        name: Registry name (case-sensitive, no commas, e.g. ``FAST-2``).
-        function: ``function(request) -> Fit``.
-        description: One line for ``--help`` and reports.
+    """Add a method to :data:`METHODS` (``description``: one line for ``--help``).
 
     Raises:
         OptimizationError: if the name is empty, has a comma or is already taken.
@@ -115,11 +93,7 @@ def register_method(name: str, function: MethodFunction, description: str) -> Me
 
 
 def get_method(name: str) -> MethodEntry:
-    """The entry registered as ``name``.
-
-    Raises:
-        OptimizationError: listing the valid names, if ``name`` is unknown.
-    """
+    """The entry registered as ``name``; unknown names raise :class:`OptimizationError`."""
     try:
         return METHODS[name]
     except KeyError:
@@ -128,11 +102,7 @@ def get_method(name: str) -> MethodEntry:
 
 
 def parse_method_list(text: str) -> tuple[str, ...]:
-    """Split ``"OPT-1,OPT-2"`` into checked method names (duplicates dropped, order kept).
-
-    Raises:
-        OptimizationError: if a name is unknown or the list is empty.
-    """
+    """Split ``"OPT-1,OPT-2"`` into checked method names (duplicates dropped, order kept)."""
     names = [part.strip() for part in text.split(",") if part.strip()]
     if not names:
         raise OptimizationError(f"no method named: use one of {', '.join(METHODS)}")
@@ -153,17 +123,10 @@ def fit_method(
 ) -> Fit:
     """Fit weights and a threshold with the method registered as ``name``.
 
-    Args:
-        name: A name from :data:`METHODS`.
-        a_opt, y_opt, polarity, seed, progress, ga_config: As the :class:`FitRequest`
-            attributes (the seed is recorded in the result).
-
-    Returns:
-        The :class:`Fit`, with ``method`` and ``seconds`` filled in here.
+    The other arguments are those of :class:`FitRequest`.
 
     Raises:
-        OptimizationError: for an unknown method (listing the valid ones) or a malformed
-            problem.
+        OptimizationError: for an unknown method or a malformed problem.
     """
     entry = get_method(name)
     sims, labels = check_problem(a_opt, y_opt)
@@ -180,8 +143,6 @@ def fit_method(
 
 
 def _paper_ga(kind: method.FitnessKind) -> MethodFunction:
-    """The paper's GA with fitness ``kind`` as a registry function."""
-
     def fit_paper_ga(request: FitRequest) -> Fit:
         base_config = request.ga_config if request.ga_config is not None else GAConfig()
         config = replace(base_config, fitness=kind)
@@ -198,9 +159,6 @@ def _paper_ga(kind: method.FitnessKind) -> MethodFunction:
 
 def _baseline(function: Callable[[ArrayLike, ArrayLike, ArrayLike],
                                  tuple[NDArray, float]]) -> MethodFunction:
-    """A deterministic baseline of :mod:`clip_state_recognition.core.method` as a registry
-    function."""
-
     def fit_baseline(request: FitRequest) -> Fit:
         weights, threshold = function(request.a_opt, request.y_opt, request.polarity)
         e2 = method.fitness(request.a_opt, request.y_opt, weights, "E2")
@@ -212,9 +170,7 @@ def _baseline(function: Callable[[ArrayLike, ArrayLike, ArrayLike],
 
 
 def _generalizing(name: str, kind: method.FitnessKind | None = None) -> MethodFunction:
-    """A method of :mod:`clip_state_recognition.offline.optimizer.generalize` (fast mode, FISHER,
-    ...) as a registry function; for fast mode, ``ga_config`` sets population and
-    generations."""
+    """A :mod:`.generalize` method; for fast mode ``ga_config`` sets population, generations."""
 
     def fit_generalizing(request: FitRequest) -> Fit:
         if kind is not None and request.ga_config is not None:

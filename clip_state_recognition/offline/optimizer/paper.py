@@ -1,16 +1,9 @@
 """The paper's optimiser ("paper mode"): the DEAP genetic algorithm of METHOD.md section 6.
 
-Individuals are ``N`` floats drawn uniformly from ``[-1, 1]``, evolved by ``eaSimple`` with
-``cxBlend``, ``mutGaussian`` and ``selTournament`` at the settings of :class:`GAConfig` and
-clipped to ``[-1, 1]`` after every crossover and mutation. The fitness is
-:func:`clip_state_recognition.core.method.fitness` on cached similarities, never on a live
-model. The best individual ever seen (hall of fame) gives the weights; the threshold is
-recomputed on the optimisation set by Algorithm 1.
-
-Reproducibility: DEAP's operators draw from Python's global :mod:`random` module (not from
-NumPy). :func:`optimize_paper` seeds that generator with ``seed`` for the run and restores
-its previous state afterwards, so a run with a given seed always gives the same weights and
-leaves the caller's random stream untouched. Runs are not thread-safe for that reason.
+``eaSimple`` with ``cxBlend``, ``mutGaussian`` and ``selTournament``, weights clipped to
+``[-1, 1]``; the hall of fame gives the weights, Algorithm 1 the threshold. DEAP draws from
+Python's global :mod:`random`: :func:`optimize_paper` seeds it for the run and restores its
+state afterwards, so a seed always gives the same weights (and runs are not thread-safe).
 """
 
 from __future__ import annotations
@@ -37,18 +30,10 @@ WEIGHT_HIGH = 1.0
 
 @dataclass(frozen=True)
 class GAConfig:
-    """Settings of the genetic algorithm; the defaults are the paper's.
+    """Settings of the genetic algorithm (``eaSimple``'s and its operators'); the paper's.
 
     Attributes:
-        population: Individuals per generation.
-        generations: Generations of ``eaSimple``.
-        cxpb: Probability of mating a pair (``cxBlend``).
-        blend_alpha: ``alpha`` of ``cxBlend``.
-        mutpb: Probability of mutating an individual (``mutGaussian``).
-        mutation_mu: Mean of the Gaussian mutation.
-        mutation_sigma: Standard deviation of the Gaussian mutation.
         mutation_indpb: Probability of mutating each weight of a mutated individual.
-        tournament_size: Size of the selection tournament.
         fitness: ``"E1"``, ``"E2"`` or ``"E3"`` (METHOD.md section 5).
         alpha2: Weight of the margin sum in E2.
         alpha3: Weight of margin sum over class spread in E3.
@@ -91,16 +76,7 @@ class GAConfig:
 
 @dataclass(frozen=True)
 class GAResult:
-    """Outcome of one GA run.
-
-    Attributes:
-        weights: Best weights found, length N, within ``[-1, 1]``.
-        threshold: ``C_thre`` recomputed on the optimisation set for ``weights``.
-        fitness: Fitness of ``weights`` (of the configured kind).
-        seconds: Wall time of the run.
-        generations: Generations run.
-        evaluations: Fitness evaluations made (initial population included).
-    """
+    """Outcome of one GA run: best weights, their threshold and fitness, and its cost."""
 
     weights: NDArray[np.float64]
     threshold: float
@@ -110,17 +86,9 @@ class GAResult:
     evaluations: int
 
 
-def ensure_creator_classes() -> None:
-    """Create the DEAP ``creator`` classes once per process (DEAP warns on re-creation)."""
-    if not hasattr(creator, FITNESS_CLASS):
-        creator.create(FITNESS_CLASS, base.Fitness, weights=(1.0,))
-    if not hasattr(creator, INDIVIDUAL_CLASS):
-        creator.create(INDIVIDUAL_CLASS, list, fitness=getattr(creator, FITNESS_CLASS))
-
-
 def _clipped(operator: Callable[..., tuple[list[float], ...]]
              ) -> Callable[..., tuple[list[float], ...]]:
-    """Decorator for a variation operator: clip every returned individual to ``[-1, 1]``."""
+    """Clip every individual a variation operator returns to ``[-1, 1]``."""
 
     @functools.wraps(operator)
     def wrapper(*args: object, **kwargs: object) -> tuple[list[float], ...]:
@@ -139,14 +107,11 @@ def build_toolbox(
     n_prompts: int,
     evaluate: Callable[[list[float]], tuple[float]],
 ) -> base.Toolbox:
-    """The DEAP toolbox of METHOD.md section 6 for individuals of ``n_prompts`` weights whose
-    fitness ``evaluate`` returns as a one-element tuple.
-
-    Returns:
-        A toolbox with ``individual``, ``population``, ``evaluate``, ``mate``, ``mutate`` and
-        ``select`` registered; ``mate`` and ``mutate`` clip weights to ``[-1, 1]``.
-    """
-    ensure_creator_classes()
+    """METHOD.md section 6's DEAP toolbox; ``mate`` and ``mutate`` clip to ``[-1, 1]``."""
+    if not hasattr(creator, FITNESS_CLASS):  # once per process: DEAP warns on re-creation
+        creator.create(FITNESS_CLASS, base.Fitness, weights=(1.0,))
+    if not hasattr(creator, INDIVIDUAL_CLASS):
+        creator.create(INDIVIDUAL_CLASS, list, fitness=getattr(creator, FITNESS_CLASS))
     toolbox = base.Toolbox()
     toolbox.register("weight", random.uniform, WEIGHT_LOW, WEIGHT_HIGH)
     toolbox.register("individual", tools.initRepeat, getattr(creator, INDIVIDUAL_CLASS),
@@ -164,12 +129,7 @@ def build_toolbox(
 
 def check_problem(a: ArrayLike, labels: ArrayLike) -> tuple[NDArray[np.float64],
                                                              NDArray[np.int64]]:
-    """Validate an optimisation problem: ``T x N`` finite similarities, +1/-1 labels of both
-    classes, one per row.
-
-    Raises:
-        OptimizationError: naming what is wrong.
-    """
+    """Check ``T x N`` finite similarities and +1/-1 labels of both classes, one per row."""
     sims = np.asarray(a, dtype=np.float64)
     if sims.ndim != 2 or sims.shape[0] == 0 or sims.shape[1] == 0:
         raise OptimizationError(
@@ -194,17 +154,9 @@ def optimize_paper(
     seed: int = 0,
     progress: bool = False,
 ) -> GAResult:
-    """Optimise prompt weights with the paper's genetic algorithm.
+    """Optimise prompt weights with the paper's GA (``config`` ``None``: the paper's, E2).
 
-    Args:
-        a: ``T x N`` cosine similarities of the optimisation set.
-        labels: Length-T labels, +1 or -1 (both present).
-        config: GA settings; the paper's (fitness E2) when ``None``.
-        seed: Seed of the run; the same seed gives the same weights.
-        progress: Show a progress bar over generations on standard error.
-
-    Returns:
-        The best weights, their threshold on the optimisation set and their fitness.
+    ``progress`` shows a progress bar over generations on standard error.
 
     Raises:
         OptimizationError: if the problem is malformed (see :func:`check_problem`).

@@ -1,8 +1,7 @@
-"""Vectorised fitness: the scores, thresholds (Algorithm 1) and E1/E2/E3 of a whole
-population ``P x N`` of weight vectors in a few array operations (METHOD.md sections 4
-and 5). :func:`population_thresholds` equals :func:`method.calc_threshold` bit for bit;
-:func:`population_fitness`'s E1 equals :func:`method.fitness` exactly, E2/E3 to within the
-rounding of a different summation order (a few units in the last place).
+"""Scores, Algorithm 1 thresholds and E1/E2/E3 of a ``P x N`` population at once.
+
+Thresholds and E1 equal :mod:`clip_state_recognition.core.method`'s bit for bit, E2/E3 to
+within the rounding of another summation order.
 """
 
 from __future__ import annotations
@@ -32,24 +31,12 @@ EDGE_STEP_FALLBACK = 1e-6
 """Edge step of :func:`method.calc_threshold` when the scores have no spread."""
 
 SAFE_MARGIN = 1e-9
-"""Inside the optimiser an image counts as correct only if its margin exceeds this fraction
-of the score range, so that E2's knife-edge optima (an image about to cross the threshold)
-keep their E1 when the reference recomputes the fitness with other rounding."""
+"""Fraction of the score range an image's margin must exceed to count as correct inside the
+optimiser, so knife-edge optima keep their E1 under the reference's rounding."""
 
 
 def population_scores(a: ArrayLike, population: ArrayLike) -> NDArray[np.float64]:
-    """Scores ``e`` of every individual: ``P x T``, row ``p`` is ``scores(a, population[p])``.
-
-    Rows whose weights are all zero (an undefined recognizer) are returned as zeros; use
-    :func:`population_fitness`, which gives them :data:`method.WORST_FITNESS`.
-
-    Args:
-        a: ``T x N`` similarities.
-        population: ``P x N`` weight vectors.
-
-    Raises:
-        OptimizationError: if the shapes do not match.
-    """
+    """``P x T`` scores of ``T x N`` similarities under ``P x N`` weights (zero rows: 0)."""
     sims = np.asarray(a, dtype=np.float64)
     weights = np.asarray(population, dtype=np.float64)
     if sims.ndim != 2 or weights.ndim != 2 or weights.shape[1] != sims.shape[1]:
@@ -61,34 +48,19 @@ def population_scores(a: ArrayLike, population: ArrayLike) -> NDArray[np.float64
 
 def _scores(sims: NDArray[np.float64], weights: NDArray[np.float64]
             ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """:func:`population_scores` on already checked arrays, and which rows are defined
-    (weights not all zero)."""
+    """Checked arrays' scores and which rows have weights not all zero."""
     norms = np.abs(weights).sum(axis=1)
     defined = norms > 0.0
     return (weights @ sims.T) / np.where(defined, norms, 1.0)[:, None], defined
 
 
 def population_thresholds(e: ArrayLike, labels: ArrayLike) -> NDArray[np.float64]:
-    """Algorithm 1 (METHOD.md section 4) for every row of ``e`` at once.
-
-    Equal bit for bit to ``[method.calc_threshold(row, labels) for row in e]``: the same
-    stable descending sort, the same running sum of labels, the last of the tied maxima of
-    ``b`` (``b >= b_max``, starting from ``b_max = 0`` for "predict all false"), a threshold
-    above the largest score when every ``b < 0`` and below the smallest at the last element.
-
-    Args:
-        e: ``P x T`` scores (one row per individual).
-        labels: Length-T labels, +1 or -1.
-
-    Returns:
-        Length-P thresholds.
-    """
+    """Algorithm 1 for every row of ``P x T`` scores: ``calc_threshold`` row by row."""
     return _split(*_checked_scores(e, labels))[0]
 
 
 def _checked_scores(e: ArrayLike, labels: ArrayLike
                     ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """``P x T`` scores and length-T labels as arrays, checked to match and be finite."""
     label_vector = as_labels(labels)
     score_matrix = np.asarray(e, dtype=np.float64)
     if score_matrix.ndim != 2 or score_matrix.shape[1] != label_vector.size:
@@ -126,10 +98,9 @@ def _split(
 def _stable_descending_order(
     score_matrix: NDArray[np.float64],
 ) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
-    """Row-wise order of ``argsort(-row, kind="stable")`` and the sorted rows.
+    """Row-wise ``argsort(-row, kind="stable")`` and the sorted rows.
 
-    A quicksort is several times faster than the stable sort; the two can differ only where
-    a row has tied scores, so only those rows are sorted again stably.
+    Quicksort first (faster), then a stable sort of the rows with ties, where the two differ.
     """
     order = np.argsort(-score_matrix, axis=1)
     sorted_scores = np.take_along_axis(score_matrix, order, axis=1)
@@ -148,18 +119,7 @@ def population_fitness_from_scores(
     alpha2: float = 1.0,
     alpha3: float = 1e-5,
 ) -> NDArray[np.float64]:
-    """E1/E2/E3 (METHOD.md section 5) of every row of already computed scores ``e``.
-
-    Args:
-        e: ``P x T`` scores.
-        labels: Length-T labels, +1 or -1.
-        kind: ``"E1"``, ``"E2"`` or ``"E3"``.
-        alpha2: Weight of ``mu`` in E2.
-        alpha3: Weight of ``mu / sigma`` in E3.
-
-    Returns:
-        Length-P fitness values, as :func:`method.fitness_from_scores` row by row.
-    """
+    """E1/E2/E3 of every row of ``P x T`` scores, as ``method.fitness_from_scores``."""
     check_kind(kind)
     return _fitness(*_checked_scores(e, labels), kind, alpha2, alpha3)
 
@@ -172,11 +132,7 @@ def _fitness(
     alpha3: float,
     safety: float = 0.0,
 ) -> NDArray[np.float64]:
-    """:func:`population_fitness_from_scores` on already checked arrays.
-
-    With ``safety > 0`` an image counts as correct (E1) only if its margin exceeds
-    ``safety`` times the row's score range: the optimiser's view, robust to rounding.
-    """
+    """Fitness of checked scores; E1 counts margins above ``safety`` x the score range."""
     margin = score_matrix - _split(score_matrix, label_vector)[0][:, None]
     positive = label_vector == 1
     floor: float | NDArray[np.float64] = 0.0
@@ -204,12 +160,7 @@ def population_fitness(
     alpha2: float = 1.0,
     alpha3: float = 1e-5,
 ) -> NDArray[np.float64]:
-    """Fitness of every individual of ``population`` (``P x N`` weight vectors) on ``T x N``
-    similarities ``a``; the other arguments as :func:`population_fitness_from_scores`.
-
-    Returns:
-        Length-P fitness values; :data:`method.WORST_FITNESS` for all-zero weights.
-    """
+    """Fitness of ``P x N`` weights on ``T x N`` similarities (all zero: ``WORST_FITNESS``)."""
     check_kind(kind)
     label_vector = as_labels(labels)
     weights = np.asarray(population, dtype=np.float64)
@@ -231,8 +182,7 @@ def _population_fitness(
     alpha3: float,
     safety: float = 0.0,
 ) -> NDArray[np.float64]:
-    """:func:`population_fitness` on already checked arrays (``safety``: see
-    :func:`_fitness`)."""
+    """:func:`population_fitness` on checked arrays."""
     score_matrix, defined = _scores(sims, weights)
     values = _fitness(score_matrix, label_vector, kind, alpha2, alpha3, safety)
     return np.where(defined, values, WORST_FITNESS)

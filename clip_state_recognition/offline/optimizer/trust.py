@@ -1,9 +1,4 @@
-"""How far to trust a fitted recognizer: cross-validated accuracy, class margin, warnings.
-
-R_opt (accuracy on the optimisation images) says little about new images: with 20 images
-and tens of prompts nearly any method reaches 100 %. :func:`assess` adds what a user needs,
-a :class:`TrustReport`.
-"""
+"""How far to trust a fitted recognizer: cross-validated accuracy, class margin, warnings."""
 
 from __future__ import annotations
 
@@ -34,25 +29,15 @@ LOW_ACCURACY = 0.75
 
 @dataclass(frozen=True)
 class TrustReport:
-    """What the optimisation data say about a recognizer.
+    """What the optimisation data say about a recognizer (accuracies as fractions).
 
     Attributes:
-        method: Method that made the recognizer.
-        n_true: Optimisation images of state true.
-        n_false: Optimisation images of state false.
-        r_opt: Accuracy on the optimisation images.
-        cv_accuracy: Cross-validated accuracy on held-out images (``None``: not computed or
-            a state has fewer than 2 images).
-        cv_low: Lower end of the 95 % Wilson interval of ``cv_accuracy``.
-        cv_high: Upper end of that interval.
+        cv_accuracy: Cross-validated accuracy (``None``: not computed or a state has fewer
+            than 2 images), with its 95 % Wilson interval ``cv_low``-``cv_high``.
         cv_folds: Folds used (0 if not computed).
-        cv_repeats: Repetitions with other fold assignments.
-        margin: Signed distance, in score units, of the image closest to the threshold
-            (negative when some image is on the wrong side).
-        gap: Lowest "true" score minus highest "false" score (negative: the classes
-            overlap).
+        margin: Signed distance, in score units, of the image closest to the threshold.
+        gap: Lowest "true" score minus highest "false" score (negative: overlap).
         relative_gap: ``gap`` over the pooled within-class standard deviation of the scores.
-        warnings: Plain-language warnings, empty when none applies.
     """
 
     method: str
@@ -70,9 +55,7 @@ class TrustReport:
     warnings: tuple[str, ...]
 
     def as_dict(self) -> dict:
-        """The report as strict-JSON values for ``report.json``: accuracies in percent
-        (``R_opt``, ``R_cv`` and its interval ``R_cv_low``/``R_cv_high``, like the report's
-        ``R_opt``/``R_eval``), scores in score units, ``null`` for what is undefined."""
+        """Strict-JSON values for ``report.json``: accuracies in percent, ``None`` if undefined."""
 
         def percent(value: float | None) -> float | None:
             return None if value is None else 100.0 * value
@@ -128,21 +111,12 @@ def assess(
     repeats: int = 3,
     seed: int = 0,
 ) -> TrustReport:
-    """Assess a recognizer fitted on ``a``/``labels`` (the optimisation set).
+    """Assess a recognizer fitted on the optimisation set ``a``/``labels``.
 
     Args:
-        a: ``T x N`` similarities of the optimisation set.
-        labels: Length-T labels.
-        weights: The recognizer's weights.
-        threshold: Its threshold.
-        method_name: Name of the method, for the report.
-        fit: The method, to refit on each training fold; ``None`` skips cross-validation.
+        fit: The method, refitted on each training fold; ``None`` skips cross-validation.
         folds: Requested folds (at most the smaller state's count).
         repeats: Repetitions of the cross-validation with other fold assignments.
-        seed: Seed of the fold assignments and of the refits.
-
-    Returns:
-        The :class:`TrustReport`.
     """
     sims = np.asarray(a, dtype=np.float64)
     label_vector = method.as_labels(labels)
