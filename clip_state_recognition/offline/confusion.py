@@ -1,8 +1,4 @@
-"""Counting right and wrong binary decisions against labels: the one confusion count.
-
-``clip-state evaluate`` (images or a similarity file) and the bag evaluation (per state,
-also for what the node published) both count with :func:`count_confusion`.
-"""
+"""Counting right and wrong binary decisions against labels: the one confusion count."""
 
 from __future__ import annotations
 
@@ -14,14 +10,7 @@ from numpy.typing import ArrayLike
 
 @dataclass(frozen=True)
 class Confusion:
-    """Counts of decisions against labels.
-
-    Attributes:
-        true_positives: Labelled true and decided true.
-        true_negatives: Labelled false and decided false.
-        false_positives: Labelled false but decided true.
-        false_negatives: Labelled true but decided false.
-    """
+    """Counts of decisions against labels."""
 
     true_positives: int = 0
     true_negatives: int = 0
@@ -46,12 +35,7 @@ class Confusion:
 
 
 def count_confusion(labels: ArrayLike, decided: ArrayLike) -> Confusion:
-    """Count decisions against labels.
-
-    Args:
-        labels: One label per decision: ``1`` (or any positive value) for true, anything
-            else for false.
-        decided: One decided state per label (truthy: true).
+    """Count decisions (truthy: true) against labels (positive: true).
 
     Raises:
         ValueError: The two have different lengths.

@@ -10,9 +10,7 @@ Layout (``eval/`` is optional; every class folder holds at least one image)::
 
 Images are ``.png``, ``.jpg``, ``.jpeg``, ``.bmp`` or ``.webp`` files (any case), read with
 OpenCV into HxWx3 ``uint8`` RGB arrays. Hidden files (``.name``) are skipped; any other
-file or folder inside a class folder is an error, so that a mislabelled or misplaced file is
-not silently dropped. :func:`scan_image_folder_dataset` checks the layout without decoding;
-:func:`iter_image_batches` then decodes in batches so memory stays bounded.
+file or folder inside a class folder is an error, not silently dropped.
 """
 
 from __future__ import annotations
@@ -42,9 +40,7 @@ class LabelledFile:
     """One image file of a dataset.
 
     Attributes:
-        id: Path relative to the dataset root with ``/`` separators, e.g.
-            ``opt/true/door_01.png``.
-        path: The file.
+        id: Path relative to the dataset root, e.g. ``opt/true/door_01.png``.
         label: +1 (state true) or -1 (state false).
     """
 
@@ -58,7 +54,6 @@ class ImageFolderDataset:
     """The checked layout of a labelled folder dataset (images not yet decoded).
 
     Attributes:
-        root: The dataset folder.
         opt: Files of the optimisation set, true then false, each sorted by name.
         eval: Files of the evaluation set, or ``None`` if there is no ``eval/`` folder.
     """
@@ -74,23 +69,6 @@ class ImageFolderDataset:
         return self.opt if name == "opt" else self.eval
 
 
-@dataclass(frozen=True)
-class LabelledImage:
-    """A decoded image with its id and label."""
-
-    id: str
-    image: NDArray[np.uint8]
-    label: int
-
-
-@dataclass(frozen=True)
-class LabelledImages:
-    """A fully decoded dataset (use for small sets; see :func:`iter_image_batches`)."""
-
-    opt: tuple[LabelledImage, ...]
-    eval: tuple[LabelledImage, ...] | None
-
-
 def labels_of(files: Sequence[LabelledFile]) -> NDArray[np.int64]:
     """The labels of ``files`` as an int vector."""
     return np.array([entry.label for entry in files], dtype=np.int64)
@@ -99,8 +77,7 @@ def labels_of(files: Sequence[LabelledFile]) -> NDArray[np.int64]:
 def _class_files(root: Path, split: str, class_name: str, label: int) -> list[LabelledFile]:
     folder = root / split / class_name
     if not folder.is_dir():
-        state = "true" if label == 1 else "false"
-        raise DatasetError(f"{folder}: missing folder of images where the state is {state}; "
+        raise DatasetError(f"{folder}: missing folder of images where the state is {class_name}; "
                            f"{LAYOUT_HINT}")
     files = []
     for path in sorted(folder.iterdir()):
@@ -130,14 +107,11 @@ def scan_image_folder_dataset(root: str | os.PathLike[str], *,
     """Check a dataset's layout and list its files, without decoding them.
 
     Args:
-        root: The dataset folder.
-        require_opt: Whether ``opt/`` must exist (optimising needs it). Without it (for
-            evaluating) either split will do, and a missing ``opt/`` lists no files.
+        require_opt: Whether ``opt/`` must exist (optimising needs it); without, either
+            split will do.
 
     Raises:
-        DatasetError: naming the folder or file, for a missing root, a missing ``opt/``
-            (or, with ``require_opt=False``, neither ``opt/`` nor ``eval/``), a missing or
-            empty class folder (one class only), or a file that is not an image.
+        DatasetError: naming the folder or file that breaks the layout.
     """
     folder = Path(root)
     if not folder.is_dir():
@@ -156,8 +130,7 @@ def scan_image_folder_dataset(root: str | os.PathLike[str], *,
 def read_image(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
     """Read an image file into an HxWx3 ``uint8`` RGB array.
 
-    Grey images are expanded to three channels and alpha is dropped; 16-bit images are
-    scaled to 8 bits.
+    Grey is expanded to three channels, alpha dropped, 16 bits scaled to 8.
 
     Raises:
         DatasetError: naming the file if it cannot be read or decoded.
@@ -180,33 +153,9 @@ def iter_image_batches(
     *,
     batch_size: int = 32,
 ) -> Iterator[tuple[tuple[LabelledFile, ...], list[NDArray[np.uint8]]]]:
-    """Decode ``files`` in batches of at most ``batch_size`` images.
-
-    Yields:
-        ``(files, images)`` of each batch, in order.
-
-    Raises:
-        DatasetError: naming the first file that cannot be decoded, or for a batch size
-            below 1.
-    """
+    """Decode ``files`` in ``(files, images)`` batches of at most ``batch_size`` images."""
     if batch_size < 1:
         raise DatasetError(f"batch size must be at least 1, got {batch_size}")
     for start in range(0, len(files), batch_size):
         batch = tuple(files[start:start + batch_size])
         yield batch, [read_image(entry.path) for entry in batch]
-
-
-def load_image_folder_dataset(root: str | os.PathLike[str]) -> LabelledImages:
-    """Check and decode a whole dataset (see the module docstring for the layout).
-
-    Raises:
-        DatasetError: as :func:`scan_image_folder_dataset` and :func:`read_image`.
-    """
-    dataset = scan_image_folder_dataset(root)
-
-    def decode(files: Sequence[LabelledFile]) -> tuple[LabelledImage, ...]:
-        return tuple(LabelledImage(entry.id, read_image(entry.path), entry.label)
-                     for entry in files)
-
-    return LabelledImages(opt=decode(dataset.opt),
-                          eval=None if dataset.eval is None else decode(dataset.eval))

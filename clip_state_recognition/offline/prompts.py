@@ -1,18 +1,10 @@
 """The prompt-set generator of METHOD.md section 3, and prompt-spec files.
 
-A :class:`PromptSpec` names a subject ("door"), its two states ("open" / "closed") and a
-phrase template. :func:`generate` writes, for each polarity, the base phrase ("an open
-door") and then one variation along each of the four axes, each from the base (not the
-cross product):
-
-(i) articles: "the open door", "this open door";
-(ii) state expressions: "an opening door" / "a closing door";
-(iii) wordings: "an open entrance";
-(iv) modifiers: "an open door of the room".
-
-Prompt-spec files (YAML, schema version 1, ``doc/RECOGNIZER_FORMAT.md``) hold either such a
-spec or an explicit ``prompts: [{text, polarity}]`` list. :func:`prompts_from_file` reads a
-prompt-spec file or a recognizer file alike.
+:func:`generate` writes, per polarity, the base phrase ("an open door") and one variation
+from it along each axis: (i) articles ("the open door"), (ii) state expressions ("an
+opening door"), (iii) wordings ("an open entrance"), (iv) modifiers ("an open door of the
+room"). Prompt-spec files (YAML, ``doc/RECOGNIZER_FORMAT.md``) hold such a spec or an
+explicit ``prompts: [{text, polarity}]`` list.
 """
 
 from __future__ import annotations
@@ -44,11 +36,7 @@ INDEFINITE_ARTICLES = ("a", "an")
 RECOGNIZER_ONLY_KEYS = ("model", "threshold", "provenance")
 """Top-level keys that mark a YAML document as a recognizer file, not a prompt spec."""
 SHIPPED_RECOGNIZER_NAMES: dict[str, str] = {"room_door_open": "door_open"}
-"""Prompt spec -> name of the shipped recognizer made from it, where the two differ.
-
-The shipped room-door recognizers publish ``/state/door_open``, the topic the design card's
-patrol subscribes to; the prompt specs keep the paper's task names.
-"""
+"""Prompt spec -> name of the shipped recognizer made from it, where the two differ."""
 
 
 def shipped_recognizer_name(spec_name: str) -> str:
@@ -62,11 +50,7 @@ _A_DESPITE_VOWEL = ("uni", "use", "usu", "uti", "eu", "ewe", "one", "once", "oui
 
 
 def indefinite_article(phrase: str) -> str:
-    """``"a"`` or ``"an"`` for ``phrase``, judged by the sound of its first word.
-
-    Letters a, e, i, o, u take "an", except words that start with a consonant sound
-    ("a unit", "a used", "a one-way", "a European"); "an hour", "an honest" take "an".
-    """
+    """``"a"`` or ``"an"`` for ``phrase``, by the sound of its first word ("a unit", "an hour")."""
     word = phrase.strip().lower()
     if word.startswith(_AN_DESPITE_CONSONANT):
         return "an"
@@ -84,20 +68,14 @@ class PromptSpec:
     """The phrases a prompt set is generated from (METHOD.md section 3).
 
     Attributes:
-        subject: The object, e.g. ``"door"``, ``"light"``, ``"kitchen"``.
-        true_state: State word of the true state, e.g. ``"open"``, ``"on"``, ``"clean"``.
-        false_state: State word of the false state, e.g. ``"closed"``, ``"off"``.
-        articles: Article variations (i), e.g. ``("the", "this", "that")``; ``"a"`` or
-            ``"an"`` mean the correct indefinite article, ``""`` the bare phrase.
-        state_expressions: State-expression variations (ii): ``(true, false)`` pairs, e.g.
-            ``(("opening", "closing"),)``.
+        articles: Article variations (i); ``"a"``/``"an"`` mean the right indefinite
+            article, ``""`` the bare phrase.
+        state_expressions: ``(true, false)`` pairs (ii), e.g. ``(("opening", "closing"),)``.
         wordings: Subject wordings (iii), e.g. ``("entrance", "gate")``.
         modifiers: Phrases appended to the base (iv), e.g. ``("of the room",)``.
-        template: Where state and subject go: ``"{state} {subject}"`` ("open door"),
-            ``"{subject} that is {state}"`` ("light that is on"),
-            ``"{subject} with {state} water"``, ...; each slot exactly once.
-        indefinite: Whether the base phrase starts with "a"/"an" (false for mass nouns
-            and plurals: "running water").
+        template: Where state and subject go, each slot once, e.g.
+            ``"{subject} that is {state}"``.
+        indefinite: Whether the base phrase starts with "a"/"an" (false for mass nouns).
     """
 
     subject: str
@@ -209,8 +187,7 @@ def _variations(spec: PromptSpec, polarity: int) -> list[str]:
 def subject_prompts(spec: PromptSpec) -> list[str]:
     """Prompts that name the spec's object whatever its state (a view gate's candidates).
 
-    ``a <subject>``, ``a photo of a <subject>``, ``a <wording>`` per wording and
-    ``a <subject> <modifier>`` per modifier, repeats dropped, in that order.
+    ``a <subject>``, ``a photo of a <subject>``, ``a <wording>``, ``a <subject> <modifier>``.
     """
     subject = _with_article("a", spec.subject)
     texts = [subject, f"a photo of {subject}"]
@@ -220,19 +197,10 @@ def subject_prompts(spec: PromptSpec) -> list[str]:
 
 
 def generate(spec: PromptSpec) -> list[tuple[str, int]]:
-    """The prompts of ``spec``: true-state prompts first, then false-state prompts.
-
-    For each polarity: the base phrase with its indefinite article (or bare, if
-    ``spec.indefinite`` is false), then one prompt per article, per state expression, per
-    wording and per modifier, each varying the base along one axis. Repeats are dropped
-    (first kept); the order is deterministic.
-
-    Returns:
-        ``(text, polarity)`` pairs, polarity +1 (true state) or -1 (false state).
+    """``(text, polarity)`` pairs of ``spec``: true-state (+1) first, repeats dropped.
 
     Raises:
-        FieldInvalid: (a :class:`RecognizerFileError`) if one text would describe both
-            states.
+        FieldInvalid: if one text would describe both states.
     """
     prompts: dict[str, int] = {}
     for polarity in (1, -1):
@@ -247,12 +215,9 @@ def generate(spec: PromptSpec) -> list[tuple[str, int]]:
 
 @dataclass(frozen=True)
 class PromptFile:
-    """A prompt-spec file: a name, a description and its prompts.
+    """A prompt-spec file: a name, a description and its ``(text, polarity)`` prompts.
 
     Attributes:
-        name: The recognizer name (one ROS topic token).
-        description: What the state means.
-        prompts: ``(text, polarity)`` pairs (generated from ``spec``, or listed).
         spec: The spec the prompts were generated from, or ``None`` for a listed set.
         source: The file it was read from, or ``None``; not compared.
     """
@@ -339,16 +304,10 @@ def _parse_spec_document(raw: Any, default_name: str | None) -> PromptFile:
 
 def loads_prompt_spec(text: str, *, source: str | None = None,
                       default_name: str | None = None) -> PromptFile:
-    """Parse a prompt-spec document (a spec, or an explicit ``prompts`` list).
-
-    Args:
-        text: The YAML document.
-        source: The file name to report in errors.
-        default_name: The name to use when the document has no ``name``.
+    """Parse a prompt-spec document (``default_name``: used when it has no ``name``).
 
     Raises:
-        RecognizerFileError: naming the file and field, if the YAML does not parse, a key is
-            unknown or missing, or a value is invalid.
+        RecognizerFileError: naming the file and field.
     """
     raw = _load(text, source)
     try:
@@ -386,27 +345,14 @@ def _default_name(path: str | Path) -> str | None:
 
 
 def load_prompt_spec(path: str | Path) -> PromptFile:
-    """Read a prompt-spec file; its ``name`` defaults to the file name without suffix.
-
-    Raises:
-        RecognizerFileError: if the file is missing or unreadable, or as
-            :func:`loads_prompt_spec`.
-    """
+    """Read a prompt-spec file; its ``name`` defaults to the file name without suffix."""
     return loads_prompt_spec(_read(path), source=str(path), default_name=_default_name(path))
 
 
 def prompts_from_file(path: str | Path) -> tuple[str, list[str], NDArray[np.int64]]:
-    """Prompts of a prompt-spec file or of a recognizer file (``clip-state embed --prompts``).
+    """``(name, texts, polarity)`` of a prompt-spec file or of a recognizer file.
 
-    A document with a ``model``, ``threshold`` or ``provenance`` key is read as a recognizer
-    file (its prompts and polarities are used, the weights ignored); anything else as a
-    prompt spec.
-
-    Returns:
-        ``(name, texts, polarity)``.
-
-    Raises:
-        RecognizerFileError: naming the file and field.
+    A document with a key of :data:`RECOGNIZER_ONLY_KEYS` is read as a recognizer file.
     """
     text = _read(path)
     raw = _load(text, str(path))
@@ -421,12 +367,7 @@ def prompts_by_state(files: Sequence[Path], states: Sequence[str]
                      ) -> dict[str, tuple[list[str], list[int]]]:
     """The prompts of each prompt file, keyed by the labelled state it serves.
 
-    A file serves the state its ``name`` names, or the state of the recognizer shipped from
-    it (``room_door_open`` -> ``door_open``, :func:`shipped_recognizer_name`); a file that
-    names no labelled state is keyed by its file name's stem.
-
-    Raises:
-        RecognizerFileError: A file is not a valid prompt spec or recognizer file.
+    That is the state its name or :func:`shipped_recognizer_name` names, else its file stem.
     """
     found: dict[str, tuple[list[str], list[int]]] = {}
     for file in files:
@@ -452,16 +393,3 @@ def dump_prompt_spec(prompt_file: PromptFile) -> str:
             state_expressions=[list(pair) for pair in spec.state_expressions],
             wordings=list(spec.wordings), modifiers=list(spec.modifiers))
     return yaml.safe_dump(document, sort_keys=False, allow_unicode=True, width=99)
-
-
-__all__ = [
-    "PromptFile",
-    "PromptSpec",
-    "dump_prompt_spec",
-    "generate",
-    "indefinite_article",
-    "load_prompt_spec",
-    "loads_prompt_spec",
-    "prompts_from_file",
-    "subject_prompts",
-]

@@ -11,17 +11,12 @@ method.
                "R_cv_high": 95.0, "margin": 0.002, "gap": 0.004, "relative_gap": 0.3,
                "warnings": [...], ...}}
 
-``trust`` (present when the optimiser assessed the default method,
-:mod:`clip_state_recognition.offline.optimizer.trust`): ``R_cv`` is the cross-validated estimate of
-the accuracy on unseen images, with its 95 % interval.
-
-``R_opt`` and ``R_eval`` are accuracies in **percent** (0-100) on the optimisation and the
-evaluation set (``R_eval`` is ``null`` without an evaluation set); thresholds are fitted on
-the optimisation set only (METHOD.md section 7). ``report.md`` holds the paper's table
-(METHOD.md section 8: one row per task, one ``R_opt/R_eval`` column per method) and the
-details of each method. ``<task>_<METHOD>_margins.png`` plots ``e - C_thre`` of every image,
-sorted by score and coloured by label, with the decision line at zero (the paper's
-discussion figure).
+``R_opt`` and ``R_eval`` are accuracies in **percent** on the optimisation and the
+evaluation set (``R_eval`` ``null`` without one); thresholds are fitted on the optimisation
+set only. ``trust`` (when the default method was assessed, :mod:`.optimizer.trust`) holds
+``R_cv``, the cross-validated accuracy, with its 95 % interval. ``report.md`` holds the
+paper's table (METHOD.md section 8) and each method's details;
+``<task>_<METHOD>_margins.png`` plots ``e - C_thre`` of every image, sorted by score.
 """
 
 from __future__ import annotations
@@ -58,7 +53,7 @@ class SplitScores:
 
     @property
     def accuracy(self) -> float:
-        """Fraction of images classified correctly (``e > threshold`` means true)."""
+        """Fraction of images classified correctly."""
         return method.accuracy(self.scores, self.labels, self.threshold)
 
     @property
@@ -106,9 +101,7 @@ def format_percent(value: float | None) -> str:
 
 def report_document(task: str, default: str, results: Sequence[MethodResult], *,
                     trust: Mapping | None = None) -> dict:
-    """The content of ``report.json`` (see the module docstring); ``trust`` (the default
-    method's :meth:`~clip_state_recognition.offline.optimizer.trust.TrustReport.as_dict`) is added
-    as ``"trust"`` when given."""
+    """The content of ``report.json`` (``trust``: the default method's ``TrustReport.as_dict``)."""
     document = {
         "task": task,
         "default": default,
@@ -135,9 +128,6 @@ def paper_table(rows: Mapping[str, Mapping[str, tuple[float | None, float | None
     Args:
         rows: ``{task: {method: (R_opt %, R_eval %)}}``.
         methods: Column order.
-
-    Returns:
-        ``| task | OPT-1 | ... |`` with ``R_opt/R_eval`` cells (``-`` where missing).
     """
     lines = ["| task | " + " | ".join(methods) + " |",
              "|---|" + "---|" * len(methods)]
@@ -232,14 +222,11 @@ def write_report_files(folder: Path, *, task: str, default: str,
                        results: Sequence[MethodResult], prompts: Sequence[str] = (),
                        model: str | None = None, trust: Mapping | None = None,
                        trust_lines: Sequence[str] = ()) -> list[Path]:
-    """Write ``report.json``, ``report.md`` and the figures into an existing ``folder``.
+    """Write ``report.json``, ``report.md`` and the figures into ``folder``; returns the paths.
 
     Args:
         trust: The default method's trust report as a mapping (``report.json``).
         trust_lines: Its summary lines (``report.md``).
-
-    Returns:
-        The paths written.
     """
     written = [folder / REPORT_JSON, folder / REPORT_MD]
     written[0].write_text(json.dumps(report_document(task, default, results, trust=trust),
@@ -255,11 +242,7 @@ def write_report_files(folder: Path, *, task: str, default: str,
 
 
 def write_json_document(document: Mapping[str, Any], path: str | os.PathLike[str]) -> Path:
-    """Write a results document (``--json`` of ``clip-state evaluate``) to ``path`` atomically.
-
-    Raises:
-        ClipStateError: The file cannot be written (naming it).
-    """
+    """Write a results document (``clip-state evaluate --json``) to ``path`` atomically."""
     try:
         return write_json_atomically(path, dict(document))
     except OSError as error:

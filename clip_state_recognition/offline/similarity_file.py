@@ -38,7 +38,6 @@ REQUIRED_FIELDS = ("prompts", "polarity", "a_opt", "y_opt")
 
 
 def _frozen(array: NDArray) -> NDArray:
-    """A read-only copy of ``array``."""
     copy = np.array(array, copy=True)
     copy.setflags(write=False)
     return copy
@@ -85,17 +84,9 @@ def _ids(name: str, values: tuple[str, ...] | None, n_rows: int, prefix: str
 
 @dataclass(frozen=True, eq=False)
 class SimilaritySet:
-    """Cached similarities of one task, validated on construction.
+    """Cached similarities of one task (the file's fields), validated on construction.
 
     Attributes:
-        task: Task name (e.g. ``room_door``).
-        prompts: N prompt texts.
-        polarity: N polarities, +1/-1.
-        a_opt: ``T x N`` similarities of the optimisation set.
-        y_opt: T labels, +1/-1, both classes present.
-        a_eval: ``T' x N`` similarities of the evaluation set, or ``None``.
-        y_eval: T' labels, or ``None`` (given exactly when ``a_eval`` is).
-        model: Human-readable model, e.g. ``ViT-B-32/openai``, or ``None``.
         ids_opt: T image ids (``opt/0000``, ... when not recorded).
         ids_eval: T' image ids (empty without an evaluation set).
         model_ref: The model as recognizer files record it, or ``None``.
@@ -172,11 +163,7 @@ class SimilaritySet:
 
 
 def save_similarities(sims: SimilaritySet, path: str | os.PathLike[str]) -> Path:
-    """Write ``sims`` to ``path`` (an ``.npz``) atomically: a temporary file in the same
-    folder, then renamed, so a failed write leaves no partial file.
-
-    Returns:
-        The path written.
+    """Write ``sims`` to ``path`` (an ``.npz``) atomically; returns the path.
 
     Raises:
         SimilarityFileError: if the folder does not exist or cannot be written.
@@ -232,12 +219,7 @@ def _strings(data: Mapping, name: str) -> tuple[str, ...] | None:
 
 
 def load_similarities(path: str | os.PathLike[str]) -> SimilaritySet:
-    """Read and validate a similarity file.
-
-    Raises:
-        SimilarityFileError: naming the file and the field if it is missing, unreadable or
-            inconsistent.
-    """
+    """Read and validate a similarity file; errors name the file and the field."""
     source = Path(path)
     if not source.is_file():
         raise SimilarityFileError(f"{source}: no such similarity file (make one with "

@@ -21,14 +21,11 @@ def _existing_ancestor(path: Path) -> Path:
 
 @contextmanager
 def staged_directory(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
-    """Yield a staging folder whose files are moved into ``out_dir`` on success; on an error
-    the staging folder is removed and ``out_dir`` is left as it was.
+    """Yield a staging folder whose files are moved into ``out_dir`` on success.
 
-    The staging folder lies on the same file system as ``out_dir`` (in its nearest existing
-    ancestor), so each file arrives with an atomic rename. ``out_dir`` and missing parents
-    are created only when the block succeeds; files already in ``out_dir`` with other names
-    are kept, files with the same names are replaced. Plain files are moved, those in
-    sub-folders too (into the same sub-folders of ``out_dir``).
+    On an error ``out_dir`` is left as it was. The staging folder lies in ``out_dir``'s
+    nearest existing ancestor, so each file (sub-folders kept) arrives by an atomic rename,
+    replacing a file of the same name; ``out_dir`` is created only on success.
 
     Raises:
         ClipStateError: if ``out_dir`` exists and is not a folder, or cannot be written.

@@ -8,8 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from clip_state_recognition.offline.dataset import (iter_image_batches, labels_of,
-                                            load_image_folder_dataset, read_image,
+from clip_state_recognition.offline.dataset import (iter_image_batches, labels_of, read_image,
                                             scan_image_folder_dataset)
 from clip_state_recognition.errors import DatasetError
 
@@ -72,8 +71,8 @@ def test_batches_cover_every_file_in_order(tmp_path: Path) -> None:
     assert [len(images) for _, images in batches] == [2, 1]
     assert [entry.id for files, _ in batches for entry in files] == \
         [entry.id for entry in dataset.opt]
-    loaded = load_image_folder_dataset(tmp_path)
-    assert [item.label for item in loaded.opt] == [1, 1, -1]
+    decoded = [(entry.label, read_image(entry.path)) for entry in dataset.opt]
+    assert [label for label, _ in decoded] == [1, 1, -1]
 
 
 @pytest.mark.parametrize(("damage", "message"), [
