@@ -19,11 +19,8 @@ import yaml
 from numpy.typing import NDArray
 
 from clip_state_recognition.core.recognizer_fields import BOOLEAN_HINT, check_keys
-from clip_state_recognition.core.recognizer_file import (
-    MAX_RECOGNIZER_BYTES,
-    loads_recognizer,
-    name_problem,
-)
+from clip_state_recognition.core.recognizer_file import (MAX_RECOGNIZER_BYTES, loads_recognizer,
+                                                         name_problem)
 from clip_state_recognition.core.safe_documents import load_yaml, read_text, shorten
 from clip_state_recognition.errors import DocumentError, FieldInvalid, RecognizerFileError
 

@@ -17,23 +17,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.errors import OptimizationError
-from clip_state_recognition.core.method import (
-    FitnessKind,
-    as_labels,
-    calc_threshold,
-    check_finite,
-    check_kind,
-    fitness,
-    scores,
-)
+from clip_state_recognition.core.method import (FitnessKind, as_labels, calc_threshold,
+                                                check_finite, check_kind, fitness, scores)
 from clip_state_recognition.offline.optimizer.local_search import _edge_walk_factory, _polish
 from clip_state_recognition.offline.optimizer.lp_step import _lp_step
-from clip_state_recognition.offline.optimizer.population import (
-    SAFE_MARGIN,
-    _population_fitness,
-)
-
-__all__ = ["FastConfig", "FastResult", "auto_islands", "optimize_fast"]
+from clip_state_recognition.offline.optimizer.population import SAFE_MARGIN, _population_fitness
 
 NEGLIGIBLE_WEIGHT = 1e-12
 """Weights smaller than this (rounding residue of the LP step) are set to zero."""
@@ -113,15 +101,9 @@ class FastResult:
     best_per_generation: tuple[float, ...]
 
 
-def optimize_fast(
-    a: ArrayLike,
-    labels: ArrayLike,
-    *,
-    kind: FitnessKind = "E2",
-    config: FastConfig | None = None,
-    seed: int = 0,
-    progress: bool = False,
-) -> FastResult:
+def optimize_fast(a: ArrayLike, labels: ArrayLike, *, kind: FitnessKind = "E2",
+                  config: FastConfig | None = None, seed: int = 0,
+                  progress: bool = False) -> FastResult:
     """Maximise ``kind`` over weights in [-1, 1] with the vectorised GA (and local search).
 
     Equal seeds (of NumPy's generator) give equal results; ``progress`` shows a tqdm bar.
@@ -213,13 +195,9 @@ def optimize_fast(
                       evaluations=evaluations, best_per_generation=tuple(history))
 
 
-def _distinct_best(
-    population: NDArray[np.float64],
-    values: NDArray[np.float64],
-    leaders: NDArray[np.float64],
-    leader_values: NDArray[np.float64],
-    count: int,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _distinct_best(population: NDArray[np.float64], values: NDArray[np.float64],
+                   leaders: NDArray[np.float64], leader_values: NDArray[np.float64],
+                   count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """``count`` starts: the islands' best ever, fittest first, then distinct others."""
     ranked = np.argsort(-leader_values, kind="stable")[:count]
     chosen, chosen_values = list(leaders[ranked]), list(leader_values[ranked])
@@ -233,9 +211,8 @@ def _distinct_best(
     return np.array(chosen), np.array(chosen_values, dtype=np.float64)
 
 
-def _checked_task(
-    a: ArrayLike, labels: ArrayLike, kind: str, settings: FastConfig,
-) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+def _checked_task(a: ArrayLike, labels: ArrayLike, kind: str, settings: FastConfig
+                  ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     check_kind(kind)
     label_vector = as_labels(labels)
     sims = np.asarray(a, dtype=np.float64)
@@ -256,12 +233,8 @@ def _checked_task(
     return sims, label_vector
 
 
-def _next_generation(
-    population: NDArray[np.float64],
-    values: NDArray[np.float64],
-    settings: FastConfig,
-    rng: np.random.Generator,
-) -> NDArray[np.float64]:
+def _next_generation(population: NDArray[np.float64], values: NDArray[np.float64],
+                     settings: FastConfig, rng: np.random.Generator) -> NDArray[np.float64]:
     """One ``eaSimple`` step on every island (``I x P x N``): selection, ``varAnd``, clip."""
     islands, size, genes = population.shape
     aspirants = rng.integers(0, size, size=(islands, size * settings.tournament_size))
@@ -306,13 +279,9 @@ def _fisher_start(sims: NDArray[np.float64], label_vector: NDArray[np.int64]
     return direction / largest if largest > 0.0 else np.ones(sims.shape[1])
 
 
-def _robust_choice(
-    points: tuple[NDArray[np.float64], ...],
-    sims: NDArray[np.float64],
-    label_vector: NDArray[np.int64],
-    kind: FitnessKind,
-    settings: FastConfig,
-) -> NDArray[np.float64]:
+def _robust_choice(points: tuple[NDArray[np.float64], ...], sims: NDArray[np.float64],
+                   label_vector: NDArray[np.int64], kind: FitnessKind,
+                   settings: FastConfig) -> NDArray[np.float64]:
     """The first of ``points`` fittest by :func:`method.fitness` (rounding differs at edges)."""
     values = [fitness(sims, label_vector, point, kind, settings.alpha2, settings.alpha3)
               for point in points]

@@ -77,9 +77,8 @@ def ledoit_wolf_shrinkage(deviations: NDArray[np.float64]) -> float:
     return float(np.clip(spread / count ** 2 / distance, 0.0, 1.0))
 
 
-def fisher_direction(
-    a: ArrayLike, labels: ArrayLike, *, center: bool = True, shrinkage: float | None = None,
-) -> tuple[NDArray[np.float64], float]:
+def fisher_direction(a: ArrayLike, labels: ArrayLike, *, center: bool = True,
+                     shrinkage: float | None = None) -> tuple[NDArray[np.float64], float]:
     """Shrinkage Fisher discriminant ``((1 - g) S_w + g nu I)^-1 (m_true - m_false)``.
 
     Args:
@@ -126,11 +125,10 @@ def fit_fisher(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, seed: in
                   details={"shrinkage": used, "centered": center})
 
 
-def polarity_prior_difference(
-    difference: NDArray[np.float64],
-    noise_covariance: NDArray[np.float64],
-    pattern: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], float, float]:
+def polarity_prior_difference(difference: NDArray[np.float64],
+                              noise_covariance: NDArray[np.float64],
+                              pattern: NDArray[np.float64]
+                              ) -> tuple[NDArray[np.float64], float, float]:
     """Empirical-Bayes class-mean difference under the prior ``delta ~ N(k q, tau^2 I)``.
 
     ``d`` (observed, noise covariance ``C``) is pulled towards the wording pattern ``q``:
@@ -228,15 +226,8 @@ FitCallable = Callable[[NDArray[np.float64], NDArray[np.int64], int],
 """``fit(a_train, y_train, seed) -> (weights, threshold)``."""
 
 
-def cross_validated_accuracy(
-    fit: FitCallable,
-    a: ArrayLike,
-    labels: ArrayLike,
-    *,
-    folds: int = 5,
-    repeats: int = 1,
-    seed: int = 0,
-) -> tuple[float, NDArray[np.bool_]]:
+def cross_validated_accuracy(fit: FitCallable, a: ArrayLike, labels: ArrayLike, *, folds: int = 5,
+                             repeats: int = 1, seed: int = 0) -> tuple[float, NDArray[np.bool_]]:
     """Accuracy on held-out images of stratified k-fold cross-validation.
 
     Args:
@@ -266,16 +257,9 @@ def cross_validated_accuracy(
 CV_CANDIDATES: tuple[str, ...] = ("FISHER-P", "FISHER", "ALL", "LINEAR")
 
 
-def fit_cv_select(
-    a: ArrayLike,
-    labels: ArrayLike,
-    polarity: ArrayLike,
-    *,
-    seed: int = 0,
-    candidates: Sequence[str] = CV_CANDIDATES,
-    folds: int = 5,
-    repeats: int = 2,
-) -> Fitted:
+def fit_cv_select(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, seed: int = 0,
+                  candidates: Sequence[str] = CV_CANDIDATES, folds: int = 5,
+                  repeats: int = 2) -> Fitted:
     """``CV``: refit on all images the candidate with the best cross-validated accuracy.
 
     Ties go to the earlier candidate (names of :data:`CANDIDATE_FITS`).

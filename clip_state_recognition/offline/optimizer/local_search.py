@@ -10,6 +10,9 @@ from numpy.typing import NDArray
 
 from clip_state_recognition.offline.optimizer.population import _split
 
+ArrayFunction = Callable[[NDArray[np.float64]], NDArray[np.float64]]
+"""``evaluate(candidates)`` (one fitness per row) or ``walk(point)`` (candidate rows)."""
+
 
 class PolishSettings(Protocol):
     """The settings :func:`_polish` reads (a :class:`.fast.FastConfig` has them)."""
@@ -29,15 +32,10 @@ POLISH_TOLERANCE = 1e-6
 """The search stops when ``POLISH_PATIENCE`` rounds gained less (relative, absolute below 1)."""
 
 
-def _polish(
-    starts: NDArray[np.float64],
-    start_values: NDArray[np.float64],
-    evaluate: Callable[[NDArray[np.float64]], NDArray[np.float64]],
-    settings: PolishSettings,
-    rng: np.random.Generator,
-    history: list[float],
-    walk: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
-) -> tuple[NDArray[np.float64], float, int]:
+def _polish(starts: NDArray[np.float64], start_values: NDArray[np.float64],
+            evaluate: ArrayFunction, settings: PolishSettings, rng: np.random.Generator,
+            history: list[float], walk: ArrayFunction | None = None
+            ) -> tuple[NDArray[np.float64], float, int]:
     """Batched local search from several starts at once; returns the best point reached.
 
     Each round tries, per start, each weight moved by +-h (with a ``walk``, only every
@@ -81,13 +79,9 @@ WALK_SUBSTEPS = 2
 """Extra edge-walk steps after each round of the local search."""
 
 
-def _move_to_best(
-    points: NDArray[np.float64],
-    values: NDArray[np.float64],
-    active: NDArray[np.intp],
-    batches: list[NDArray[np.float64]],
-    evaluate: Callable[[NDArray[np.float64]], NDArray[np.float64]],
-) -> tuple[NDArray[np.bool_], int]:
+def _move_to_best(points: NDArray[np.float64], values: NDArray[np.float64],
+                  active: NDArray[np.intp], batches: list[NDArray[np.float64]],
+                  evaluate: ArrayFunction) -> tuple[NDArray[np.bool_], int]:
     """Move each ``active`` start in place to its batch's fittest candidate if better.
 
     Returns which starts moved and the evaluations made.
@@ -108,13 +102,8 @@ def _move_to_best(
     return improved, candidates.shape[0]
 
 
-def _walk_on(
-    points: NDArray[np.float64],
-    values: NDArray[np.float64],
-    active: NDArray[np.intp],
-    walk: Callable[[NDArray[np.float64]], NDArray[np.float64]],
-    evaluate: Callable[[NDArray[np.float64]], NDArray[np.float64]],
-) -> int:
+def _walk_on(points: NDArray[np.float64], values: NDArray[np.float64], active: NDArray[np.intp],
+             walk: ArrayFunction, evaluate: ArrayFunction) -> int:
     """Up to :data:`WALK_SUBSTEPS` edge-walk steps in place; returns the evaluations made."""
     evaluations = 0
     for _ in range(WALK_SUBSTEPS):
@@ -126,15 +115,9 @@ def _walk_on(
     return evaluations
 
 
-def _polish_moves(
-    point: NDArray[np.float64],
-    step: float,
-    random_count: int,
-    rng: np.random.Generator,
-    *,
-    coordinates: bool,
-    corners: bool,
-) -> list[NDArray[np.float64]]:
+def _polish_moves(point: NDArray[np.float64], step: float, random_count: int,
+                  rng: np.random.Generator, *, coordinates: bool,
+                  corners: bool) -> list[NDArray[np.float64]]:
     """One start's moves: +-h per weight, corners, gaussian, pairs."""
     genes = point.size
     gene_index = np.arange(genes)
@@ -166,13 +149,8 @@ WALK_STEPS = np.geomspace(1e-5, 0.3, 10)
 """Step sizes of the edge walk (weights are scaled to ``max |w| = 1``)."""
 
 
-def _edge_walk_factory(
-    sims: NDArray[np.float64],
-    label_vector: NDArray[np.int64],
-    kind: str,
-    alpha2: float,
-    alpha3: float,
-) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
+def _edge_walk_factory(sims: NDArray[np.float64], label_vector: NDArray[np.int64], kind: str,
+                       alpha2: float, alpha3: float) -> ArrayFunction:
     """Candidates that climb the smooth term of E2/E3 along the edge of the current E1 region.
 
     With Algorithm 1's split held fixed, the gradient of ``mu`` (or ``mu / sigma``) on the
@@ -231,13 +209,9 @@ def _edge_walk_factory(
     return walk
 
 
-def _ratio_gradient(
-    e: NDArray[np.float64],
-    score_gradients: NDArray[np.float64],
-    positive: NDArray[np.bool_],
-    mu: float,
-    mu_gradient: NDArray[np.float64],
-) -> NDArray[np.float64]:
+def _ratio_gradient(e: NDArray[np.float64], score_gradients: NDArray[np.float64],
+                    positive: NDArray[np.bool_], mu: float,
+                    mu_gradient: NDArray[np.float64]) -> NDArray[np.float64]:
     """Gradient of E3's ``mu / sigma``; zero where ``sigma`` is 0 or a class is empty."""
     if not positive.any() or positive.all():
         return np.zeros_like(mu_gradient)

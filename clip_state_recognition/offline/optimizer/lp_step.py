@@ -9,8 +9,6 @@ from numpy.typing import NDArray
 
 from clip_state_recognition.offline.optimizer.population import _split
 
-__all__ = ["LP_BLENDS", "LinearProgramSolver", "linprog_max"]
-
 LP_BLENDS = np.geomspace(1e-6, 0.5, 20)
 """Fractions of the current point mixed into the LP optimum to step off its edge."""
 
@@ -19,13 +17,10 @@ LinearProgramSolver = Callable[
 """``solve(objective, constraints, bounds)``, as :func:`linprog_max`."""
 
 
-def _lp_step(
-    point: NDArray[np.float64],
-    value: float,
-    sims: NDArray[np.float64],
-    label_vector: NDArray[np.int64],
-    evaluate: Callable[[NDArray[np.float64]], NDArray[np.float64]],
-) -> tuple[NDArray[np.float64], float, int]:
+def _lp_step(point: NDArray[np.float64], value: float, sims: NDArray[np.float64],
+             label_vector: NDArray[np.int64],
+             evaluate: Callable[[NDArray[np.float64]], NDArray[np.float64]]
+             ) -> tuple[NDArray[np.float64], float, int]:
     """Move ``point`` to the fittest of :func:`_lp_candidates` if that improves it."""
     candidates = _lp_candidates(point, sims, label_vector)
     values = evaluate(candidates)
@@ -36,13 +31,9 @@ def _lp_step(
     return point, value, len(values)
 
 
-def _lp_candidates(
-    point: NDArray[np.float64],
-    sims: NDArray[np.float64],
-    label_vector: NDArray[np.int64],
-    *,
-    solve: LinearProgramSolver | None = None,
-) -> NDArray[np.float64]:
+def _lp_candidates(point: NDArray[np.float64], sims: NDArray[np.float64],
+                   label_vector: NDArray[np.int64], *,
+                   solve: LinearProgramSolver | None = None) -> NDArray[np.float64]:
     """E2's exact optimum among weights that keep ``point``'s correct images correct.
 
     With ``u = w / |w|_1`` and a free threshold ``C``, E2's margin sum is linear and "image t
@@ -70,11 +61,8 @@ def _lp_candidates(
     return (1.0 - LP_BLENDS)[:, None] * optimum[None, :] + LP_BLENDS[:, None] * current[None, :]
 
 
-def linprog_max(
-    objective: NDArray[np.float64],
-    constraints: NDArray[np.float64],
-    bounds: NDArray[np.float64],
-) -> NDArray[np.float64] | None:
+def linprog_max(objective: NDArray[np.float64], constraints: NDArray[np.float64],
+                bounds: NDArray[np.float64]) -> NDArray[np.float64] | None:
     """Maximise ``objective . x`` subject to ``constraints @ x <= bounds``, ``x >= 0``.
 
     Returns ``x``, or ``None`` if HiGHS finds no optimum.

@@ -111,16 +111,8 @@ def parse_method_list(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(names))
 
 
-def fit_method(
-    name: str,
-    a_opt: ArrayLike,
-    y_opt: ArrayLike,
-    polarity: ArrayLike,
-    *,
-    seed: int = 0,
-    progress: bool = False,
-    ga_config: GAConfig | None = None,
-) -> Fit:
+def fit_method(name: str, a_opt: ArrayLike, y_opt: ArrayLike, polarity: ArrayLike, *,
+               seed: int = 0, progress: bool = False, ga_config: GAConfig | None = None) -> Fit:
     """Fit weights and a threshold with the method registered as ``name``.
 
     The other arguments are those of :class:`FitRequest`.

@@ -101,12 +101,8 @@ def _clipped(operator: Callable[..., tuple[list[float], ...]]
     return wrapper
 
 
-def build_toolbox(
-    config: GAConfig,
-    *,
-    n_prompts: int,
-    evaluate: Callable[[list[float]], tuple[float]],
-) -> base.Toolbox:
+def build_toolbox(config: GAConfig, *, n_prompts: int,
+                  evaluate: Callable[[list[float]], tuple[float]]) -> base.Toolbox:
     """METHOD.md section 6's DEAP toolbox; ``mate`` and ``mutate`` clip to ``[-1, 1]``."""
     if not hasattr(creator, FITNESS_CLASS):  # once per process: DEAP warns on re-creation
         creator.create(FITNESS_CLASS, base.Fitness, weights=(1.0,))
@@ -146,14 +142,8 @@ def check_problem(a: ArrayLike, labels: ArrayLike) -> tuple[NDArray[np.float64],
     return sims, label_vector
 
 
-def optimize_paper(
-    a: ArrayLike,
-    labels: ArrayLike,
-    *,
-    config: GAConfig | None = None,
-    seed: int = 0,
-    progress: bool = False,
-) -> GAResult:
+def optimize_paper(a: ArrayLike, labels: ArrayLike, *, config: GAConfig | None = None,
+                   seed: int = 0, progress: bool = False) -> GAResult:
     """Optimise prompt weights with the paper's GA (``config`` ``None``: the paper's, E2).
 
     ``progress`` shows a progress bar over generations on standard error.

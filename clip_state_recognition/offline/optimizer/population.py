@@ -10,22 +10,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from clip_state_recognition.errors import OptimizationError
-from clip_state_recognition.core.method import (
-    WORST_FITNESS,
-    FitnessKind,
-    as_labels,
-    check_finite,
-    check_kind,
-)
-
-__all__ = [
-    "EDGE_STEP_FALLBACK",
-    "SAFE_MARGIN",
-    "population_fitness",
-    "population_fitness_from_scores",
-    "population_scores",
-    "population_thresholds",
-]
+from clip_state_recognition.core.method import (WORST_FITNESS, FitnessKind, as_labels,
+                                                check_finite, check_kind)
 
 EDGE_STEP_FALLBACK = 1e-6
 """Edge step of :func:`method.calc_threshold` when the scores have no spread."""
@@ -70,9 +56,8 @@ def _checked_scores(e: ArrayLike, labels: ArrayLike
     return score_matrix, label_vector
 
 
-def _split(
-    score_matrix: NDArray[np.float64], label_vector: NDArray[np.int64],
-) -> tuple[NDArray[np.float64], NDArray[np.intp], NDArray[np.intp]]:
+def _split(score_matrix: NDArray[np.float64], label_vector: NDArray[np.int64]
+           ) -> tuple[NDArray[np.float64], NDArray[np.intp], NDArray[np.intp]]:
     """Algorithm 1 per row: thresholds, the chosen prefix end (-1: none) and the sort order."""
     count = label_vector.size
     order, sorted_scores = _stable_descending_order(score_matrix)
@@ -95,9 +80,8 @@ def _split(
     return thresholds, best_index, order
 
 
-def _stable_descending_order(
-    score_matrix: NDArray[np.float64],
-) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+def _stable_descending_order(score_matrix: NDArray[np.float64]
+                             ) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
     """Row-wise ``argsort(-row, kind="stable")`` and the sorted rows.
 
     Quicksort first (faster), then a stable sort of the rows with ties, where the two differ.
@@ -111,27 +95,16 @@ def _stable_descending_order(
     return order, sorted_scores
 
 
-def population_fitness_from_scores(
-    e: ArrayLike,
-    labels: ArrayLike,
-    kind: FitnessKind,
-    *,
-    alpha2: float = 1.0,
-    alpha3: float = 1e-5,
-) -> NDArray[np.float64]:
+def population_fitness_from_scores(e: ArrayLike, labels: ArrayLike, kind: FitnessKind, *,
+                                   alpha2: float = 1.0, alpha3: float = 1e-5
+                                   ) -> NDArray[np.float64]:
     """E1/E2/E3 of every row of ``P x T`` scores, as ``method.fitness_from_scores``."""
     check_kind(kind)
     return _fitness(*_checked_scores(e, labels), kind, alpha2, alpha3)
 
 
-def _fitness(
-    score_matrix: NDArray[np.float64],
-    label_vector: NDArray[np.int64],
-    kind: str,
-    alpha2: float,
-    alpha3: float,
-    safety: float = 0.0,
-) -> NDArray[np.float64]:
+def _fitness(score_matrix: NDArray[np.float64], label_vector: NDArray[np.int64], kind: str,
+             alpha2: float, alpha3: float, safety: float = 0.0) -> NDArray[np.float64]:
     """Fitness of checked scores; E1 counts margins above ``safety`` x the score range."""
     margin = score_matrix - _split(score_matrix, label_vector)[0][:, None]
     positive = label_vector == 1
@@ -151,15 +124,8 @@ def _fitness(
     return np.where(sigma == 0.0, e1, e1 + alpha3 * mu / safe_sigma)
 
 
-def population_fitness(
-    a: ArrayLike,
-    labels: ArrayLike,
-    population: ArrayLike,
-    kind: FitnessKind,
-    *,
-    alpha2: float = 1.0,
-    alpha3: float = 1e-5,
-) -> NDArray[np.float64]:
+def population_fitness(a: ArrayLike, labels: ArrayLike, population: ArrayLike, kind: FitnessKind,
+                       *, alpha2: float = 1.0, alpha3: float = 1e-5) -> NDArray[np.float64]:
     """Fitness of ``P x N`` weights on ``T x N`` similarities (all zero: ``WORST_FITNESS``)."""
     check_kind(kind)
     label_vector = as_labels(labels)
@@ -173,15 +139,9 @@ def population_fitness(
                     _fitness(score_matrix, label_vector, kind, alpha2, alpha3), WORST_FITNESS)
 
 
-def _population_fitness(
-    sims: NDArray[np.float64],
-    label_vector: NDArray[np.int64],
-    weights: NDArray[np.float64],
-    kind: str,
-    alpha2: float,
-    alpha3: float,
-    safety: float = 0.0,
-) -> NDArray[np.float64]:
+def _population_fitness(sims: NDArray[np.float64], label_vector: NDArray[np.int64],
+                        weights: NDArray[np.float64], kind: str, alpha2: float, alpha3: float,
+                        safety: float = 0.0) -> NDArray[np.float64]:
     """:func:`population_fitness` on checked arrays."""
     score_matrix, defined = _scores(sims, weights)
     values = _fitness(score_matrix, label_vector, kind, alpha2, alpha3, safety)

@@ -9,11 +9,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from clip_state_recognition.core import method
-from clip_state_recognition.offline.optimizer.generalize import (
-    FitCallable,
-    cross_validated_accuracy,
-    usable_folds,
-)
+from clip_state_recognition.offline.optimizer.generalize import (FitCallable,
+                                                                 cross_validated_accuracy,
+                                                                 usable_folds)
 
 MIN_PER_STATE = 8
 """Fewer images of a state than this trigger the "too few" warning (the paper uses 10)."""
@@ -99,18 +97,9 @@ def class_margin(e: ArrayLike, labels: ArrayLike, threshold: float
     return margin, gap, float(relative)
 
 
-def assess(
-    a: ArrayLike,
-    labels: ArrayLike,
-    weights: ArrayLike,
-    threshold: float,
-    *,
-    method_name: str,
-    fit: FitCallable | None,
-    folds: int = 5,
-    repeats: int = 3,
-    seed: int = 0,
-) -> TrustReport:
+def assess(a: ArrayLike, labels: ArrayLike, weights: ArrayLike, threshold: float, *,
+           method_name: str, fit: FitCallable | None, folds: int = 5, repeats: int = 3,
+           seed: int = 0) -> TrustReport:
     """Assess a recognizer fitted on the optimisation set ``a``/``labels``.
 
     Args:
