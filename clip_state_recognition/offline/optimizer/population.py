@@ -1,4 +1,5 @@
-"""Scores, Algorithm 1 thresholds and E1/E2/E3 of a ``P x N`` population at once.
+"""Scores, Algorithm 1 thresholds and E1/E2/E3 of a ``P x N`` population at once, on
+arrays the caller has checked.
 
 Thresholds and E1 equal :mod:`clip_state_recognition.core.method`'s bit for bit, E2/E3 to
 within the rounding of another summation order.
@@ -7,11 +8,9 @@ within the rounding of another summation order.
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
-from clip_state_recognition.errors import OptimizationError
-from clip_state_recognition.core.method import (WORST_FITNESS, FitnessKind, as_labels,
-                                                check_finite, check_kind)
+from clip_state_recognition.core.method import WORST_FITNESS
 
 EDGE_STEP_FALLBACK = 1e-6
 """Edge step of :func:`method.calc_threshold` when the scores have no spread."""
@@ -21,39 +20,12 @@ SAFE_MARGIN = 1e-9
 optimiser, so knife-edge optima keep their E1 under the reference's rounding."""
 
 
-def population_scores(a: ArrayLike, population: ArrayLike) -> NDArray[np.float64]:
-    """``P x T`` scores of ``T x N`` similarities under ``P x N`` weights (zero rows: 0)."""
-    sims = np.asarray(a, dtype=np.float64)
-    weights = np.asarray(population, dtype=np.float64)
-    if sims.ndim != 2 or weights.ndim != 2 or weights.shape[1] != sims.shape[1]:
-        raise OptimizationError(
-            f"similarities {sims.shape} and population {weights.shape} do not match "
-            "(T x N, P x N)")
-    return _scores(sims, weights)[0]
-
-
 def _scores(sims: NDArray[np.float64], weights: NDArray[np.float64]
             ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Checked arrays' scores and which rows have weights not all zero."""
+    """Scores and which rows have weights not all zero."""
     norms = np.abs(weights).sum(axis=1)
     defined = norms > 0.0
     return (weights @ sims.T) / np.where(defined, norms, 1.0)[:, None], defined
-
-
-def population_thresholds(e: ArrayLike, labels: ArrayLike) -> NDArray[np.float64]:
-    """Algorithm 1 for every row of ``P x T`` scores: ``calc_threshold`` row by row."""
-    return _split(*_checked_scores(e, labels))[0]
-
-
-def _checked_scores(e: ArrayLike, labels: ArrayLike
-                    ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    label_vector = as_labels(labels)
-    score_matrix = np.asarray(e, dtype=np.float64)
-    if score_matrix.ndim != 2 or score_matrix.shape[1] != label_vector.size:
-        raise OptimizationError(
-            f"scores {score_matrix.shape} and labels {label_vector.shape} do not match (P x T)")
-    check_finite(score_matrix, "scores")
-    return score_matrix, label_vector
 
 
 def _split(score_matrix: NDArray[np.float64], label_vector: NDArray[np.int64]
@@ -95,17 +67,9 @@ def _stable_descending_order(score_matrix: NDArray[np.float64]
     return order, sorted_scores
 
 
-def population_fitness_from_scores(e: ArrayLike, labels: ArrayLike, kind: FitnessKind, *,
-                                   alpha2: float = 1.0, alpha3: float = 1e-5
-                                   ) -> NDArray[np.float64]:
-    """E1/E2/E3 of every row of ``P x T`` scores, as ``method.fitness_from_scores``."""
-    check_kind(kind)
-    return _fitness(*_checked_scores(e, labels), kind, alpha2, alpha3)
-
-
 def _fitness(score_matrix: NDArray[np.float64], label_vector: NDArray[np.int64], kind: str,
              alpha2: float, alpha3: float, safety: float = 0.0) -> NDArray[np.float64]:
-    """Fitness of checked scores; E1 counts margins above ``safety`` x the score range."""
+    """E1/E2/E3 of ``P x T`` scores; E1 counts margins above ``safety`` x the score range."""
     margin = score_matrix - _split(score_matrix, label_vector)[0][:, None]
     positive = label_vector == 1
     floor: float | NDArray[np.float64] = 0.0
@@ -124,25 +88,10 @@ def _fitness(score_matrix: NDArray[np.float64], label_vector: NDArray[np.int64],
     return np.where(sigma == 0.0, e1, e1 + alpha3 * mu / safe_sigma)
 
 
-def population_fitness(a: ArrayLike, labels: ArrayLike, population: ArrayLike, kind: FitnessKind,
-                       *, alpha2: float = 1.0, alpha3: float = 1e-5) -> NDArray[np.float64]:
-    """Fitness of ``P x N`` weights on ``T x N`` similarities (all zero: ``WORST_FITNESS``)."""
-    check_kind(kind)
-    label_vector = as_labels(labels)
-    weights = np.asarray(population, dtype=np.float64)
-    score_matrix = population_scores(a, weights)
-    if score_matrix.shape[1] != label_vector.size:
-        raise OptimizationError(
-            f"{score_matrix.shape[1]} images of similarities but {label_vector.size} labels")
-    check_finite(score_matrix, "similarities or weights")
-    return np.where(np.abs(weights).sum(axis=1) > 0.0,
-                    _fitness(score_matrix, label_vector, kind, alpha2, alpha3), WORST_FITNESS)
-
-
 def _population_fitness(sims: NDArray[np.float64], label_vector: NDArray[np.int64],
                         weights: NDArray[np.float64], kind: str, alpha2: float, alpha3: float,
                         safety: float = 0.0) -> NDArray[np.float64]:
-    """:func:`population_fitness` on checked arrays."""
+    """Fitness of ``P x N`` weights (all zero: ``WORST_FITNESS``); ``safety``: :func:`_fitness`."""
     score_matrix, defined = _scores(sims, weights)
     values = _fitness(score_matrix, label_vector, kind, alpha2, alpha3, safety)
     return np.where(defined, values, WORST_FITNESS)

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import population_support as vectorised
 import pytest
 
 from clip_state_recognition.core import method
 from clip_state_recognition.fixture import synthetic
 from clip_state_recognition.errors import OptimizationError
 from clip_state_recognition.offline.optimizer import fast
-from clip_state_recognition.offline.optimizer import population as vectorised
 from clip_state_recognition.offline.optimizer.paper import GAConfig, optimize_paper
 
 
