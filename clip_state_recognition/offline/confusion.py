@@ -20,8 +20,7 @@ class Confusion:
     @property
     def total(self) -> int:
         """Counted decisions."""
-        return (self.true_positives + self.true_negatives + self.false_positives
-                + self.false_negatives)
+        return self.correct + self.false_positives + self.false_negatives
 
     @property
     def correct(self) -> int:

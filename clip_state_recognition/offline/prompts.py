@@ -70,8 +70,7 @@ class PromptSpec:
         state_expressions: ``(true, false)`` pairs (ii), e.g. ``(("opening", "closing"),)``.
         wordings: Subject wordings (iii), e.g. ``("entrance", "gate")``.
         modifiers: Phrases appended to the base (iv), e.g. ``("of the room",)``.
-        template: Where state and subject go, each slot once, e.g.
-            ``"{subject} that is {state}"``.
+        template: Where state and subject go (once each), e.g. ``"{subject} that is {state}"``.
         indefinite: Whether the base phrase starts with "a"/"an" (false for mass nouns).
     """
 

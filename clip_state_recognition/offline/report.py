@@ -1,5 +1,4 @@
-"""Reports of an optimisation run: ``report.json``, ``report.md`` and one margin figure per
-method.
+"""Reports of an optimisation run: ``report.json``, ``report.md`` and margin figures.
 
 ``report.json``::
 

@@ -246,10 +246,9 @@ def load_similarities(path: str | os.PathLike[str]) -> SimilaritySet:
                                  checkpoint_sha256=(_string(data, "model_checkpoint_sha256")
                                                     or None),
                                  weights_sha256=_string(data, "model_weights_sha256") or None)
-        prompts = _strings(data, "prompts")
         return SimilaritySet(
+            prompts=_strings(data, "prompts") or (),
             task=_string(data, "task") or source.stem,
-            prompts=prompts if prompts is not None else (),
             polarity=data["polarity"],
             a_opt=data["a_opt"],
             y_opt=data["y_opt"],

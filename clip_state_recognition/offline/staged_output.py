@@ -12,13 +12,6 @@ from pathlib import Path
 from clip_state_recognition.errors import ClipStateError
 
 
-def _existing_ancestor(path: Path) -> Path:
-    for candidate in (path, *path.parents):
-        if candidate.is_dir():
-            return candidate
-    return Path(".")
-
-
 @contextmanager
 def staged_directory(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a staging folder whose files are moved into ``out_dir`` on success.
@@ -33,7 +26,8 @@ def staged_directory(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
     target = Path(out_dir)
     if target.exists() and not target.is_dir():
         raise ClipStateError(f"{target}: exists and is not a folder; choose another --out")
-    base = _existing_ancestor(target.parent if not target.exists() else target)
+    start = target.parent if not target.exists() else target
+    base = next((folder for folder in (start, *start.parents) if folder.is_dir()), Path("."))
     try:
         staging = Path(tempfile.mkdtemp(prefix=f".{target.name or 'out'}.staging-", dir=base))
     except OSError as error:

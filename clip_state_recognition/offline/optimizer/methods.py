@@ -136,8 +136,7 @@ def fit_method(name: str, a_opt: ArrayLike, y_opt: ArrayLike, polarity: ArrayLik
 
 def _paper_ga(kind: method.FitnessKind) -> MethodFunction:
     def fit_paper_ga(request: FitRequest) -> Fit:
-        base_config = request.ga_config if request.ga_config is not None else GAConfig()
-        config = replace(base_config, fitness=kind)
+        config = replace(request.ga_config or GAConfig(), fitness=kind)
         result = optimize_paper(request.a_opt, request.y_opt, config=config,
                                 seed=request.seed, progress=request.progress)
         return Fit(method=f"GA-{kind}", weights=result.weights, threshold=result.threshold,

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -124,7 +124,7 @@ def assess(a: ArrayLike, labels: ArrayLike, weights: ArrayLike, threshold: float
                          cv_accuracy=cv_accuracy, cv_low=cv_low, cv_high=cv_high,
                          cv_folds=used_folds, cv_repeats=repeats if used_folds else 0,
                          margin=margin, gap=gap, relative_gap=relative_gap, warnings=())
-    return TrustReport(**{**asdict(report), "warnings": tuple(trust_warnings(report))})
+    return replace(report, warnings=tuple(trust_warnings(report)))
 
 
 def trust_warnings(report: TrustReport) -> list[str]:
