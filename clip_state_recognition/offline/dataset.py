@@ -28,7 +28,6 @@ from clip_state_recognition.errors import DatasetError
 
 IMAGE_SUFFIXES: tuple[str, ...] = (".png", ".jpg", ".jpeg", ".bmp", ".webp")
 CLASS_FOLDERS: tuple[tuple[str, int], ...] = (("true", 1), ("false", -1))
-"""Class folder names and their labels."""
 SPLITS: tuple[str, ...] = ("opt", "eval")
 LAYOUT_HINT = ("expected DATASET/opt/true, DATASET/opt/false (and optionally DATASET/eval/"
                "true, DATASET/eval/false), each with at least one "

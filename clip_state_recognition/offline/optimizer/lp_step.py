@@ -26,8 +26,8 @@ def _lp_step(point: NDArray[np.float64], value: float, sims: NDArray[np.float64]
     values = evaluate(candidates)
     index = int(np.argmax(values))
     if values[index] > value:
-        return candidates[index] / np.abs(candidates[index]).max(), float(values[index]), len(
-            values)
+        best = candidates[index]
+        return best / np.abs(best).max(), float(values[index]), len(values)
     return point, value, len(values)
 
 

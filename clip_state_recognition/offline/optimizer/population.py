@@ -14,7 +14,6 @@ from clip_state_recognition.core.method import WORST_FITNESS
 
 EDGE_STEP_FALLBACK = 1e-6
 """Edge step of :func:`method.calc_threshold` when the scores have no spread."""
-
 SAFE_MARGIN = 1e-9
 """Fraction of the score range an image's margin must exceed to count as correct inside the
 optimiser, so knife-edge optima keep their E1 under the reference's rounding."""
