@@ -77,27 +77,6 @@ def ledoit_wolf_shrinkage(deviations: NDArray[np.float64]) -> float:
     return float(np.clip(spread / count ** 2 / distance, 0.0, 1.0))
 
 
-def fisher_direction(a: ArrayLike, labels: ArrayLike, *, center: bool = True,
-                     shrinkage: float | None = None) -> tuple[NDArray[np.float64], float]:
-    """Shrinkage Fisher discriminant ``((1 - g) S_w + g nu I)^-1 (m_true - m_false)``.
-
-    Args:
-        center: Subtract each image's mean similarity first; the weights then sum to zero.
-        shrinkage: ``g`` in [0, 1]; ``None``: :func:`ledoit_wolf_shrinkage`.
-
-    Returns:
-        The raw direction and the shrinkage used.
-    """
-    sims = np.asarray(a, dtype=np.float64)
-    features = sims - sims.mean(axis=1, keepdims=True) if center else sims
-    difference, covariance, used, _ = _shrunk_covariance(features, method.as_labels(labels),
-                                                         shrinkage)
-    direction = np.linalg.lstsq(covariance, difference, rcond=None)[0]
-    if center:
-        direction = direction - direction.mean()
-    return direction, used
-
-
 def _shrunk_covariance(features: NDArray[np.float64], label_vector: NDArray[np.int64],
                        shrinkage: float | None = None
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64], float,
@@ -118,9 +97,19 @@ def _shrunk_covariance(features: NDArray[np.float64], label_vector: NDArray[np.i
 
 def fit_fisher(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, seed: int = 0,
                center: bool = True, shrinkage: float | None = None) -> Fitted:
-    """``FISHER``: :func:`fisher_direction` as a fit (``seed`` is ignored)."""
+    """``FISHER``: the discriminant ``((1 - g) S_w + g nu I)^-1 (m_true - m_false)``.
+
+    Args:
+        center: Subtract each image's mean similarity first; the weights then sum to zero.
+        shrinkage: ``g`` in [0, 1]; ``None``: :func:`ledoit_wolf_shrinkage`.
+        seed: Ignored.
+    """
     sims, label_vector, signs = _problem(a, labels, polarity)
-    direction, used = fisher_direction(sims, label_vector, center=center, shrinkage=shrinkage)
+    features = sims - sims.mean(axis=1, keepdims=True) if center else sims
+    difference, covariance, used, _ = _shrunk_covariance(features, label_vector, shrinkage)
+    direction = np.linalg.lstsq(covariance, difference, rcond=None)[0]
+    if center:
+        direction = direction - direction.mean()
     return finish(sims, label_vector, direction, fallback=signs,
                   details={"shrinkage": used, "centered": center})
 
