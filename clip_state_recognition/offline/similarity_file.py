@@ -188,7 +188,7 @@ def save_similarities(sims: SimilaritySet, path: str | os.PathLike[str]) -> Path
         fields["model_pretrained"] = np.array(sims.model_ref.pretrained or "")
         fields["model_checkpoint_sha256"] = np.array(sims.model_ref.checkpoint_sha256 or "")
         fields["model_weights_sha256"] = np.array(sims.model_ref.weights_sha256 or "")
-    folder = target.parent if str(target.parent) else Path(".")
+    folder = target.parent
     if not folder.is_dir():
         raise SimilarityFileError(f"{target}: folder {folder} does not exist; create it first")
     try:
