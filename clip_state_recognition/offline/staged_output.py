@@ -12,23 +12,13 @@ from pathlib import Path
 from clip_state_recognition.errors import ClipStateError
 
 
-def _existing_ancestor(path: Path) -> Path:
-    for candidate in (path, *path.parents):
-        if candidate.is_dir():
-            return candidate
-    return Path(".")
-
-
 @contextmanager
 def staged_directory(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
-    """Yield a staging folder whose files are moved into ``out_dir`` on success; on an error
-    the staging folder is removed and ``out_dir`` is left as it was.
+    """Yield a staging folder whose files are moved into ``out_dir`` on success.
 
-    The staging folder lies on the same file system as ``out_dir`` (in its nearest existing
-    ancestor), so each file arrives with an atomic rename. ``out_dir`` and missing parents
-    are created only when the block succeeds; files already in ``out_dir`` with other names
-    are kept, files with the same names are replaced. Plain files are moved, those in
-    sub-folders too (into the same sub-folders of ``out_dir``).
+    On an error ``out_dir`` is left as it was. The staging folder lies in ``out_dir``'s
+    nearest existing ancestor, so each file (sub-folders kept) arrives by an atomic rename,
+    replacing a file of the same name; ``out_dir`` is created only on success.
 
     Raises:
         ClipStateError: if ``out_dir`` exists and is not a folder, or cannot be written.
@@ -36,7 +26,8 @@ def staged_directory(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
     target = Path(out_dir)
     if target.exists() and not target.is_dir():
         raise ClipStateError(f"{target}: exists and is not a folder; choose another --out")
-    base = _existing_ancestor(target.parent if not target.exists() else target)
+    start = target.parent if not target.exists() else target
+    base = next((folder for folder in (start, *start.parents) if folder.is_dir()), Path("."))
     try:
         staging = Path(tempfile.mkdtemp(prefix=f".{target.name or 'out'}.staging-", dir=base))
     except OSError as error:

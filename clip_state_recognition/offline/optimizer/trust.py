@@ -1,24 +1,17 @@
-"""How far to trust a fitted recognizer: cross-validated accuracy, class margin, warnings.
-
-R_opt (accuracy on the optimisation images) says little about new images: with 20 images
-and tens of prompts nearly any method reaches 100 %. :func:`assess` adds what a user needs,
-a :class:`TrustReport`.
-"""
+"""How far to trust a fitted recognizer: cross-validated accuracy, class margin, warnings."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from clip_state_recognition.core import method
-from clip_state_recognition.offline.optimizer.generalize import (
-    FitCallable,
-    cross_validated_accuracy,
-    usable_folds,
-)
+from clip_state_recognition.offline.optimizer.generalize import (FitCallable,
+                                                                 cross_validated_accuracy,
+                                                                 usable_folds)
 
 MIN_PER_STATE = 8
 """Fewer images of a state than this trigger the "too few" warning (the paper uses 10)."""
@@ -34,25 +27,15 @@ LOW_ACCURACY = 0.75
 
 @dataclass(frozen=True)
 class TrustReport:
-    """What the optimisation data say about a recognizer.
+    """What the optimisation data say about a recognizer (accuracies as fractions).
 
     Attributes:
-        method: Method that made the recognizer.
-        n_true: Optimisation images of state true.
-        n_false: Optimisation images of state false.
-        r_opt: Accuracy on the optimisation images.
-        cv_accuracy: Cross-validated accuracy on held-out images (``None``: not computed or
-            a state has fewer than 2 images).
-        cv_low: Lower end of the 95 % Wilson interval of ``cv_accuracy``.
-        cv_high: Upper end of that interval.
+        cv_accuracy: Cross-validated accuracy (``None``: not computed or a state has fewer
+            than 2 images), with its 95 % Wilson interval ``cv_low``-``cv_high``.
         cv_folds: Folds used (0 if not computed).
-        cv_repeats: Repetitions with other fold assignments.
-        margin: Signed distance, in score units, of the image closest to the threshold
-            (negative when some image is on the wrong side).
-        gap: Lowest "true" score minus highest "false" score (negative: the classes
-            overlap).
+        margin: Signed distance, in score units, of the image closest to the threshold.
+        gap: Lowest "true" score minus highest "false" score (negative: overlap).
         relative_gap: ``gap`` over the pooled within-class standard deviation of the scores.
-        warnings: Plain-language warnings, empty when none applies.
     """
 
     method: str
@@ -70,9 +53,7 @@ class TrustReport:
     warnings: tuple[str, ...]
 
     def as_dict(self) -> dict:
-        """The report as strict-JSON values for ``report.json``: accuracies in percent
-        (``R_opt``, ``R_cv`` and its interval ``R_cv_low``/``R_cv_high``, like the report's
-        ``R_opt``/``R_eval``), scores in score units, ``null`` for what is undefined."""
+        """Strict-JSON values for ``report.json``: accuracies in percent, ``None`` if undefined."""
 
         def percent(value: float | None) -> float | None:
             return None if value is None else 100.0 * value
@@ -116,33 +97,15 @@ def class_margin(e: ArrayLike, labels: ArrayLike, threshold: float
     return margin, gap, float(relative)
 
 
-def assess(
-    a: ArrayLike,
-    labels: ArrayLike,
-    weights: ArrayLike,
-    threshold: float,
-    *,
-    method_name: str,
-    fit: FitCallable | None,
-    folds: int = 5,
-    repeats: int = 3,
-    seed: int = 0,
-) -> TrustReport:
-    """Assess a recognizer fitted on ``a``/``labels`` (the optimisation set).
+def assess(a: ArrayLike, labels: ArrayLike, weights: ArrayLike, threshold: float, *,
+           method_name: str, fit: FitCallable | None, folds: int = 5, repeats: int = 3,
+           seed: int = 0) -> TrustReport:
+    """Assess a recognizer fitted on the optimisation set ``a``/``labels``.
 
     Args:
-        a: ``T x N`` similarities of the optimisation set.
-        labels: Length-T labels.
-        weights: The recognizer's weights.
-        threshold: Its threshold.
-        method_name: Name of the method, for the report.
-        fit: The method, to refit on each training fold; ``None`` skips cross-validation.
+        fit: The method, refitted on each training fold; ``None`` skips cross-validation.
         folds: Requested folds (at most the smaller state's count).
         repeats: Repetitions of the cross-validation with other fold assignments.
-        seed: Seed of the fold assignments and of the refits.
-
-    Returns:
-        The :class:`TrustReport`.
     """
     sims = np.asarray(a, dtype=np.float64)
     label_vector = method.as_labels(labels)
@@ -161,7 +124,7 @@ def assess(
                          cv_accuracy=cv_accuracy, cv_low=cv_low, cv_high=cv_high,
                          cv_folds=used_folds, cv_repeats=repeats if used_folds else 0,
                          margin=margin, gap=gap, relative_gap=relative_gap, warnings=())
-    return TrustReport(**{**asdict(report), "warnings": tuple(trust_warnings(report))})
+    return replace(report, warnings=tuple(trust_warnings(report)))
 
 
 def trust_warnings(report: TrustReport) -> list[str]:
