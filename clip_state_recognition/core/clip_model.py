@@ -1,9 +1,4 @@
-"""What this package uses of an open_clip model and tokenizer (open_clip has no types).
-
-``open_clip.create_model`` and ``open_clip.get_tokenizer`` return untyped objects; these
-protocols name the members the loader, the embedder, the encoder selection and the exports
-call on them, so that those calls are checked.
-"""
+"""Protocols for the members this package calls on open_clip's untyped model and tokenizer."""
 
 from __future__ import annotations
 

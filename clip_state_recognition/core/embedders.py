@@ -1,22 +1,11 @@
 """What the recognition path needs of a CLIP model, and what every encoder reports about it.
 
-**Protocols.** :class:`TextEmbedder` and :class:`ImageEmbedder` are what the bank and the
-pipeline call; ``ClipEmbedder`` (:mod:`clip_state_recognition.core.embedding`),
-``BundleEmbedder`` and ``TritonEncoder`` implement both, tests and benchmarks pass small
-stand-ins. Every embedding is L2-normalised (:func:`unit_rows`), so products of image and text
-embeddings are cosine similarities (:func:`image_text_similarities`, the one place that
-product is computed).
-
-**Identity.** :class:`EncoderIdentity` is one frozen record of the weights, embedding size,
-temperature and preprocessing an encoder runs. ``ClipEmbedder`` builds it when it loads the
-model, ``BundleEmbedder`` reads it from ``bundle.json`` and ``TritonEncoder`` from the server's
-model configuration (the server announces it,
-:mod:`~clip_state_recognition.serving.triton_protocol`). :class:`IdentifiedEncoder` gives all
-three the same surface from it.
-
-:func:`model_identity` is the string encoder exports are cached under (and a bundle records),
-:func:`cache_key` the folder name made from it; a random-init model-config file counts with its
-SHA-256, so two configs with the same file name never share an export.
+:class:`TextEmbedder` and :class:`ImageEmbedder` are what the bank and the pipeline call
+(``ClipEmbedder``, ``BundleEmbedder`` and ``TritonEncoder`` implement both). Every embedding
+is L2-normalised (:func:`unit_rows`), so image-text products are cosine similarities.
+:class:`EncoderIdentity` records the weights, embedding size, temperature and preprocessing an
+encoder runs; :class:`IdentifiedEncoder` gives all three encoders one surface from it.
+:func:`cache_key` names the folder encoder exports are cached in, from :func:`model_identity`.
 """
 
 from __future__ import annotations
@@ -44,19 +33,14 @@ def unit_rows(rows: ArrayLike) -> NDArray[np.float32]:
 
 @runtime_checkable
 class TextEmbedder(Protocol):
-    """Anything that embeds prompt texts (e.g. ``ClipEmbedder``).
-
-    ``embed_texts`` returns an ``(N, D)`` array of L2-normalised text embeddings, one row per
-    prompt, in order. Implementations are expected to cache, so rebuilding a bank after a
-    reload only encodes the new prompts.
-    """
+    """Anything that embeds prompt texts, caching them (a reload encodes only new prompts)."""
 
     def embed_texts(self, prompts: list[str]) -> NDArray[np.float32]:
-        """Embed ``prompts`` into an ``(N, D)`` array."""
+        """Embed ``prompts`` into ``(N, D)`` L2-normalised rows, in order."""
 
 
 class ImageEmbedder(Protocol):
-    """Anything that embeds RGB frames (e.g. ``ClipEmbedder``): one at a time or in batches."""
+    """Anything that embeds RGB frames, one at a time or in batches."""
 
     def embed_image(self, image: NDArray[np.uint8]) -> NDArray[np.float32]:
         """Embed one HxWx3 uint8 RGB frame into a ``(D,)`` L2-normalised vector."""
@@ -66,7 +50,7 @@ class ImageEmbedder(Protocol):
 
 
 class ClipLikeEmbedder(TextEmbedder, ImageEmbedder, Protocol):
-    """A model that embeds both texts and frames and names itself (``ClipEmbedder``)."""
+    """A model that embeds both texts and frames and names itself."""
 
     @property
     def model_ref(self) -> ModelRef:
@@ -75,11 +59,8 @@ class ClipLikeEmbedder(TextEmbedder, ImageEmbedder, Protocol):
 
 def image_text_similarities(image_embeddings: ArrayLike,
                             text_embeddings: ArrayLike) -> NDArray[np.float64]:
-    """The ``(N, T)`` cosine similarities of ``(N, D)`` image and ``(T, D)`` text embeddings.
-
-    The one place the image-text product is computed (in float64), for the live bank,
-    ``clip-state embed``, the fixture's measurements and the benchmarks alike.
-    """
+    """The ``(N, T)`` cosine similarities of ``(N, D)`` image and ``(T, D)`` text embeddings
+    (the one place that product is computed, in float64)."""
     return (np.asarray(image_embeddings, dtype=np.float64)
             @ np.asarray(text_embeddings, dtype=np.float64).T)
 
@@ -93,10 +74,7 @@ class EncoderIdentity:
     """What a caller must know about an encoder's model before it sends a frame.
 
     Attributes:
-        model_ref: The weights (name, pretrained tag, checkpoint SHA-256).
-        embedding_dim: Length ``D`` of every embedding.
         logit_scale: CLIP's temperature ``exp(logit_scale)``.
-        preprocess: How to resize, crop and normalise frames for the model.
         device: Where the encoder runs (``cpu``, ``cuda``, or a Triton instance kind: ``gpu``).
     """
 
@@ -108,32 +86,27 @@ class EncoderIdentity:
 
 
 class IdentifiedEncoder:
-    """The surface every embedder shares (``ClipEmbedder``, ``BundleEmbedder``,
-    ``TritonEncoder``): what it answers from its :class:`EncoderIdentity` (``_identity``) and
-    its text-embedding cache (``_texts``); each implements ``_embed_images``."""
+    """The surface every embedder shares, from its ``_identity`` and ``_texts``; each
+    implements ``_embed_images``."""
 
     _identity: EncoderIdentity
     _texts: TextEmbeddingCache
 
     def embed_images(self, images: Sequence[NDArray[np.uint8]]) -> NDArray[np.float32]:
-        """Embed frames (HxWx3 ``uint8`` RGB, any sizes) in one pass: ``(B, D)``
-        ``float32``, rows L2-normalised; no frames give ``(0, D)``."""
+        """Embed HxWx3 ``uint8`` RGB frames in one pass into L2-normalised ``(B, D)`` rows."""
         if len(images) == 0:
             return np.zeros((0, self._identity.embedding_dim), dtype=np.float32)
         return self._embed_images(images)
 
     def _embed_images(self, images: Sequence[NDArray[np.uint8]]) -> NDArray[np.float32]:
-        """:meth:`embed_images` of at least one frame (each embedder's own)."""
         raise NotImplementedError
 
     def embed_image(self, image: NDArray[np.uint8]) -> NDArray[np.float32]:
-        """Embed one frame: ``(D,)`` ``float32``, L2-normalised."""
+        """Embed one frame into a ``(D,)`` L2-normalised vector."""
         return self.embed_images([image])[0]
 
     def embed_texts(self, prompts: Sequence[str]) -> NDArray[np.float32]:
-        """``(N, D)`` ``float32`` L2-normalised embeddings of ``prompts``, in order; only
-        prompts not seen before are encoded (a server or a bundle may refuse them: its
-        error says why)."""
+        """``(N, D)`` L2-normalised embeddings of ``prompts``; only new prompts are encoded."""
         return self._texts.embed(prompts)
 
     @property
@@ -143,18 +116,16 @@ class IdentifiedEncoder:
 
     @property
     def model_ref(self) -> ModelRef:
-        """The weights the embeddings come from: what recognizers made with them record
-        (recognizers made for other weights are refused)."""
+        """The weights the embeddings come from (what recognizers made with them record)."""
         return self._identity.model_ref
 
     @property
     def logit_scale(self) -> float:
-        """CLIP's softmax temperature, ``exp(logit_scale)`` (100 for OpenAI's models)."""
+        """CLIP's softmax temperature, ``exp(logit_scale)``."""
         return self._identity.logit_scale
 
     @property
     def embedding_dim(self) -> int:
-        """Length ``D`` of every embedding."""
         return self._identity.embedding_dim
 
     @property
@@ -164,14 +135,12 @@ class IdentifiedEncoder:
 
     @property
     def preprocess_config(self) -> PreprocessConfig:
-        """How frames are resized, cropped and normalised for the model (``TritonEncoder``
-        resizes and crops here; the server normalises)."""
+        """How frames are resized, cropped and normalised for the model."""
         return self._identity.preprocess
 
 
 class LocalEncoder(IdentifiedEncoder):
-    """An :class:`IdentifiedEncoder` whose image tower runs in this process (``ClipEmbedder``,
-    ``BundleEmbedder``): it also reports its backend, precision and threads."""
+    """An :class:`IdentifiedEncoder` whose image tower runs in this process."""
 
     _backend: str
     _precision: str
@@ -179,7 +148,7 @@ class LocalEncoder(IdentifiedEncoder):
 
     @property
     def backend(self) -> str:
-        """The image encoder's backend (``torch`` after a fallback; ``auto`` resolved)."""
+        """The image encoder's backend (after a fallback; ``auto`` resolved)."""
         return self._backend
 
     @property
@@ -189,7 +158,6 @@ class LocalEncoder(IdentifiedEncoder):
 
     @property
     def threads(self) -> int:
-        """The threads the encoder runs with."""
         return self._threads
 
 
@@ -208,11 +176,7 @@ def model_identity(spec: ModelSpec) -> str:
 
 
 def cache_key(spec: ModelSpec, image_size: tuple[int, int]) -> str:
-    """The folder name of the spec's exports: 16 hex digits of the identity's digest.
-
-    Only the identity counts, not the name a recognizer file records, so
-    ``--model-config models/fixture_clip`` and ``ModelSpec.fixture()`` share one folder.
-    """
+    """The folder name of the spec's exports: 16 hex digits of the identity's digest."""
     identity = model_identity(spec)
     return hashlib.sha256(
         f"{identity}|{image_size[0]}x{image_size[1]}|v{EXPORT_FORMAT_VERSION}".encode()

@@ -1,11 +1,8 @@
 """CLIP image and text embeddings from any open_clip model (the only torch user besides tests).
 
-:class:`ClipEmbedder` loads the model a :class:`~clip_state_recognition.core.model_spec.ModelSpec`
-names (:mod:`~clip_state_recognition.core.model_loading`: where the weights come from) and
-turns RGB frames and prompts into L2-normalised ``float32`` NumPy embeddings. Its image tower
-runs on torch (:class:`TorchImageEncoder`, ``model.encode_image``; at fp32 on the CPU also the
-parity reference) or, exported, on ONNX Runtime or OpenVINO
-(:mod:`~clip_state_recognition.core.encoders`).
+:class:`ClipEmbedder` loads the model a ``ModelSpec`` names and turns RGB frames and prompts
+into L2-normalised ``float32`` NumPy embeddings; its image tower runs on torch
+(:class:`TorchImageEncoder`) or exported (:mod:`~clip_state_recognition.core.encoders`).
 """
 
 from __future__ import annotations
@@ -34,15 +31,10 @@ from clip_state_recognition.core.text_cache import TextEmbeddingCache
 from clip_state_recognition.errors import ModelLoadError
 
 TEXT_BATCH = 256
-"""Prompts encoded per text forward pass."""
 
 
 def _device_for_backend(device: str, backend: str) -> torch.device:
-    """The torch device; exported backends run on the CPU (``auto`` resolves to it).
-
-    Raises:
-        ModelLoadError: ``cuda`` asked for with an exported backend.
-    """
+    """The torch device; exported backends run on the CPU (``auto`` resolves to it)."""
     if backend in ("onnxruntime", "openvino"):
         if device == "cuda":
             raise ModelLoadError(f"backend '{backend}' runs on the CPU; use --device cpu (or "
@@ -52,13 +44,7 @@ def _device_for_backend(device: str, backend: str) -> torch.device:
 
 
 class TorchImageEncoder:
-    """``model.encode_image`` on the model's device, with inputs cast to its precision.
-
-    Args:
-        model: The open_clip model (eval mode), at the precision it was loaded with.
-        device: Where it lives.
-        dtype: The input dtype (``float32``, ``float16`` or ``bfloat16``).
-    """
+    """``model.encode_image`` on the model's device, with inputs cast to its ``dtype``."""
 
     backend = "torch"
 
@@ -68,7 +54,6 @@ class TorchImageEncoder:
         self._dtype = dtype
 
     def encode(self, pixels: NDArray[np.float32]) -> NDArray[np.float32]:
-        """``(B, 3, H, W)`` ``float32`` pixels to ``(B, D)`` ``float32`` features."""
         batch = torch.from_numpy(pixels).to(self._device, dtype=self._dtype, non_blocking=True)
         with torch.inference_mode():
             features = self._model.encode_image(batch)
@@ -79,28 +64,17 @@ class ClipEmbedder(LocalEncoder):
     """L2-normalised CLIP embeddings of RGB frames and prompts, as ``float32`` NumPy arrays.
 
     Args:
-        spec: Which model to load.
-        device: ``auto`` (CUDA when available, else CPU), ``cpu`` or ``cuda``.
-        precision: ``fp32``, ``fp16`` (CUDA only), ``bf16`` or ``int8`` (exported backends),
-            or ``auto`` (the fastest this CPU runs natively that passes the parity check;
-            torch: fp32). Outputs are ``float32`` whatever the precision.
-        backend: ``torch`` (default), ``onnxruntime``, ``openvino`` or ``auto`` (the fastest
-            installed one that passes the parity check, see ``core/encoders/``). Only the image
-            tower changes backend; text embeddings stay on torch fp32. An exported backend
-            runs on the CPU and falls back to fp32 (one ``EncoderFallbackWarning``)
-            when it cannot load or fails parity.
-        threads: Encoder threads (torch ``set_num_threads``, ONNX Runtime intra-op threads,
-            OpenVINO ``INFERENCE_NUM_THREADS``); ``None``: half the cores, at least one.
-        cache_dir: Root of the export cache (``None``: ``CLIP_STATE_CACHE_DIR`` or
-            ``$XDG_CACHE_HOME/clip_state_recognition/encoders``).
+        device: ``auto`` (CUDA when available), ``cpu`` or ``cuda``.
+        precision: ``fp32``, ``fp16`` (CUDA only), ``bf16``, ``int8`` (exported backends) or
+            ``auto`` (:mod:`~clip_state_recognition.core.encoders.selection`; torch: fp32).
+        backend: ``torch``, ``onnxruntime``, ``openvino`` or ``auto``; only the image tower
+            changes backend. An exported one runs on the CPU and falls back (one
+            ``EncoderFallbackWarning``) when it cannot load or fails parity.
+        threads: Encoder threads; ``None``: half the cores.
+        cache_dir: Root of the export cache (``None``: the environment's or XDG's).
         parity_recognizers: Recognizers whose decisions judge an exported backend's parity
             check (empty: the embedding cosine judges it).
-        check_frames: RGB frames like the ones the embedder will see, for the parity check
-            (beside its synthetic probe frames).
-
-    Raises:
-        ModelLoadError: The model or its weights cannot be had, or device/precision are not
-            supported; the message is one line.
+        check_frames: RGB frames like the ones the embedder will see, for the parity check.
     """
 
     def __init__(self, spec: ModelSpec, *, device: str = "auto", precision: str = "fp32",
@@ -154,23 +128,20 @@ class ClipEmbedder(LocalEncoder):
 
     @property
     def model(self) -> ClipModel:
-        """The underlying open_clip model (a ``torch.nn.Module`` in eval mode), for tools that
-        need torch."""
+        """The underlying open_clip model (in eval mode)."""
         return self._model
 
     def torch_reference(self) -> TorchImageEncoder:
-        """The model's image tower on torch at fp32 on the CPU: the parity reference every
-        other image encoder is checked against."""
+        """The model's image tower on torch at fp32 on the CPU: the parity reference."""
         return TorchImageEncoder(self._model, device=torch.device("cpu"), dtype=torch.float32)
 
     @property
     def spec(self) -> ModelSpec:
-        """The spec the model was loaded from."""
         return self._spec
 
     @property
     def device(self) -> str:
-        """The torch device the model runs on (``cpu`` or ``cuda``)."""
+        """``cpu`` or ``cuda``."""
         return self._device.type
 
     @property
@@ -184,11 +155,6 @@ class ClipEmbedder(LocalEncoder):
         return values.cpu().numpy().astype(np.float32, copy=False)
 
     def _embed_images(self, images: Sequence[NDArray[np.uint8]]) -> NDArray[np.float32]:
-        """One forward pass of the image encoder.
-
-        Raises:
-            ImageDecodeError: An image is not an HxWx3 ``uint8`` array.
-        """
         features = self._encoder.encode(preprocess_batch(images, self._identity.preprocess))
         return self._normalised(torch.from_numpy(features))
 

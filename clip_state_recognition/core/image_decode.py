@@ -1,32 +1,12 @@
-"""One decoder for ``sensor_msgs/Image`` and ``sensor_msgs/CompressedImage``-shaped messages.
+"""Decoding ``sensor_msgs/Image`` and ``CompressedImage``-shaped messages to HxWx3 RGB.
 
-Duck-typed: any object with the message's fields works, an ``rclpy`` message, a ``rosbags``
-message or a ``types.SimpleNamespace``:
-
-* raw images: ``encoding``, ``height``, ``width``, ``step``, ``data`` (and optionally
-  ``is_bigendian``);
-* compressed images: ``format``, ``data`` (JPEG or PNG; the format is taken from the data).
-
-Every decoder returns an ``HxWx3`` ``uint8`` RGB array (possibly a read-only view of the
-message data) and raises :class:`~clip_state_recognition.errors.ImageFieldError` (an
-:class:`~clip_state_recognition.errors.ImageDecodeError`) naming the field at fault and what
-is wrong. Nothing here imports ROS.
-
-Encodings follow ``sensor_msgs/image_encodings.hpp``: ``yuv422`` is UYVY and
-``yuv422_yuy2`` (alias ``yuyv``) is YUYV. 16-bit samples (``rgb16``, ``mono16``,
-``bayer_*16``, 16-bit PNG) are scaled to 8 bits as ``cv_bridge`` does
-(``convertTo(CV_8U, 255.0 / 65535.0)``): ``round(v * 255 / 65535)``, so 65535 stays 255 and
-1000 becomes 4; Bayer mosaics are demosaiced at 16 bits first.
-
-Compressed payloads are decoded by OpenCV with ``IMREAD_COLOR`` (JPEG) or
-``IMREAD_UNCHANGED`` (PNG, to see 16-bit and alpha) and converted here, so the same code runs
-on OpenCV 4.6 (Ubuntu 24.04's ``python3-opencv``, no ``IMREAD_COLOR_RGB``) and on 5.x.
-Bytes after the end-of-image marker (zero-padded V4L2/UVC MJPEG buffers, anything after a
-PNG's ``IEND``) and APP segments of any size before the frame header are accepted.
-
-A raw image can also be read straight from its serialized (CDR) bytes
-(:func:`read_serialized_image`): the node takes camera frames that way, so the pixels are
-viewed where the middleware put them instead of being copied into a Python message first.
+Duck-typed (an ``rclpy`` or ``rosbags`` message, a ``SimpleNamespace``); no ROS import. Errors
+are :class:`~clip_state_recognition.errors.ImageFieldError`, naming the field at fault.
+Encodings follow ``sensor_msgs/image_encodings.hpp`` (``yuv422`` is UYVY, ``yuv422_yuy2`` or
+``yuyv`` is YUYV); 16-bit samples become 8-bit as ``cv_bridge`` does, ``round(v * 255 /
+65535)``, Bayer mosaics demosaiced at 16 bits first. Compressed payloads are JPEG or PNG (the
+data's signature decides); bytes after the end marker are accepted.
+:func:`read_serialized_image` reads a raw image from its CDR bytes without copying the pixels.
 """
 
 from __future__ import annotations
@@ -43,23 +23,15 @@ from numpy.typing import NDArray
 from clip_state_recognition.errors import ImageFieldError
 
 MAX_SIDE = 16384
-"""Largest accepted width or height, in pixels."""
 RGB = NDArray[np.uint8]
-"""A decoded HxWx3 RGB frame."""
 type Pixels = NDArray[np.generic[object]]
-"""A raw frame's samples as stored (8 or 16 bits), on their way to RGB."""
 type Converter = Callable[[Pixels], Pixels]
-"""Turns one raw layout's samples into HxWx3 RGB (8 bits at the end of every chain)."""
 MAX_PIXELS = 50_000_000
-"""Largest accepted ``width * height``: anything bigger is a corrupt header, not a camera."""
 MAX_COMPRESSED_BYTES = 64 * 1024 * 1024
-"""Largest accepted compressed payload."""
 
 
 @dataclass(frozen=True)
 class _RawLayout:
-    """How one raw encoding is laid out and turned into RGB."""
-
     channels: int
     dtype: str
     to_rgb: Converter
@@ -89,11 +61,7 @@ def _cv_convert(code: int) -> Converter:
 
 
 def scale_16_to_8(samples: Pixels) -> NDArray[np.uint8]:
-    """16-bit samples as 8-bit ones, rounded as ``cv_bridge`` (``round(v * 255 / 65535)``).
-
-    Exact integer arithmetic: ``v * 255 / 65535`` never lies half-way between two integers,
-    so this equals OpenCV's ``convertTo(CV_8U, 255.0 / 65535.0)`` for every value.
-    """
+    """16-bit samples as 8-bit ones, exactly as ``cv_bridge`` rounds them."""
     wide = samples.astype(np.uint32)
     return ((wide * 255 + 32767) // 65535).astype(np.uint8)
 
@@ -105,7 +73,6 @@ def _sixteen_to_eight(inner: Converter) -> Converter:
 
 
 def _demosaic_16(code: int) -> Converter:
-    """Demosaic a 16-bit Bayer mosaic at full depth, then scale to 8 bits."""
     def convert(pixels: Pixels) -> Pixels:
         native = np.ascontiguousarray(pixels, dtype=np.uint16)
         return scale_16_to_8(np.asarray(cv2.cvtColor(native, code)))
@@ -139,16 +106,13 @@ _RAW_LAYOUTS: dict[str, _RawLayout] = {
 }
 
 SUPPORTED_ENCODINGS: tuple[str, ...] = tuple(_RAW_LAYOUTS)
-"""Raw ``sensor_msgs/Image`` encodings :func:`decode_raw_image` accepts."""
 SUPPORTED_FORMATS: tuple[str, ...] = ("jpeg", "png")
-"""Compressed payloads :func:`decode_compressed_image` accepts."""
 
 _JPEG_MAGIC = b"\xff\xd8\xff"
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def _byte_view(data: object, *, source: str | None) -> NDArray[np.uint8]:
-    """The message's ``data`` as a flat ``uint8`` array, without copying where possible."""
     if isinstance(data, np.ndarray):
         if data.dtype != np.uint8:
             raise ImageFieldError(f"expected uint8 bytes, got an array of {data.dtype}",
@@ -195,20 +159,13 @@ def _check_size(height: int, width: int, *, source: str | None, what: str = "") 
 
 
 def decode_raw_image(message: object, *, source: str | None = None) -> RGB:
-    """Decode a ``sensor_msgs/Image``-shaped message to RGB.
+    """Decode a ``sensor_msgs/Image``-shaped message (``is_bigendian`` optional) to RGB.
 
     Args:
-        message: An object with ``encoding``, ``height``, ``width``, ``step`` and ``data``
-            (``is_bigendian`` is read when present).
         source: The topic or file the message came from, named in errors.
 
     Returns:
-        An ``(height, width, 3)`` ``uint8`` RGB array; it may be a read-only view of
-        ``message.data``.
-
-    Raises:
-        ImageFieldError: The encoding is unknown, a size is zero or absurd, ``step`` is
-            shorter than a row, or ``step * height`` differs from the data length.
+        An HxWx3 ``uint8`` RGB array, possibly a read-only view of ``message.data``.
     """
     encoding = _field(message, "encoding", source=source)
     if not isinstance(encoding, str):
@@ -267,18 +224,12 @@ def _png_size(data: bytes) -> tuple[int, int] | None:
 
 @dataclass(frozen=True)
 class _JpegHeader:
-    """What the marker walk found: the frame size and where the entropy-coded scan starts."""
-
     size: tuple[int, int] | None
     scan_offset: int | None
 
 
 def _jpeg_header(data: bytes) -> _JpegHeader:
-    """Walk the JPEG marker segments (of any size) up to the first start-of-scan.
-
-    Returns the ``(height, width)`` of the first start-of-frame marker and the offset of the
-    first start-of-scan marker, each ``None`` when the walk does not reach it.
-    """
+    """The first start-of-frame's ``(height, width)`` and start-of-scan's offset, if found."""
     size: tuple[int, int] | None = None
     position = 2
     while position + 4 <= len(data):
@@ -304,11 +255,7 @@ def _jpeg_header(data: bytes) -> _JpegHeader:
 
 
 def _check_jpeg(data: bytes, *, source: str | None) -> tuple[int, int]:
-    """The JPEG's ``(height, width)``; raises if the header or the end marker is missing.
-
-    The end-of-image marker is looked for anywhere after the start of the scan (entropy-coded
-    data cannot contain it), so padding or other bytes after it do not matter.
-    """
+    """The JPEG's ``(height, width)``; raises if the header or the end marker is missing."""
     header = _jpeg_header(data)
     if header.size is None:
         raise ImageFieldError("JPEG header is corrupt (no start-of-frame marker with the "
@@ -355,21 +302,11 @@ def _decoded_to_rgb(decoded: Pixels, *, stored_rgb: bool, kind: str,
 def decode_compressed_image(message: object, *, source: str | None = None) -> RGB:
     """Decode a ``sensor_msgs/CompressedImage``-shaped message (JPEG or PNG) to RGB.
 
-    The payload's own signature decides JPEG or PNG; ``format`` is read only for the colour
-    order (``"... compressed rgb8"`` means the publisher stored RGB where BGR is usual) and
-    to reject depth images (``compressedDepth``). Grey, 16-bit and alpha PNGs become 8-bit
-    RGB (16-bit scaled as ``cv_bridge`` does, alpha dropped).
+    ``format`` only gives the colour order (``"... compressed rgb8"``: stored RGB) and refuses
+    depth images (``compressedDepth``); grey, 16-bit and alpha PNGs become 8-bit RGB.
 
     Args:
-        message: An object with ``format`` and ``data``.
         source: The topic or file the message came from, named in errors.
-
-    Returns:
-        An ``(height, width, 3)`` ``uint8`` RGB array.
-
-    Raises:
-        ImageFieldError: The payload is empty, neither JPEG nor PNG, truncated, corrupt, or
-            declares an absurd size.
     """
     image_format = _field(message, "format", source=source)
     if not isinstance(image_format, str):
@@ -411,13 +348,7 @@ def decode_compressed_image(message: object, *, source: str | None = None) -> RG
 
 @dataclass(frozen=True)
 class SerializedImage[H]:
-    """A ``sensor_msgs/Image`` read from its CDR bytes, its pixels not copied.
-
-    It has the fields :func:`decode_raw_image` reads; ``data`` is a view of the bytes.
-
-    Attributes:
-        header: What the caller's ``make_header`` made of the stamp and ``frame_id``.
-    """
+    """A ``sensor_msgs/Image`` read from its CDR bytes; ``data`` is a view of them."""
 
     header: H
     height: int
@@ -428,9 +359,8 @@ class SerializedImage[H]:
     data: memoryview
 
 
+# CDR encapsulation ids (XCDR1, plain XCDR2: alike for a type with no 8-byte member).
 _CDR_BYTE_ORDERS = {b"\x00\x00": ">", b"\x00\x01": "<", b"\x00\x06": ">", b"\x00\x07": "<"}
-"""CDR encapsulation ids (XCDR1 and plain XCDR2) to byte order; for this message type, with
-no 8-byte member, both versions lay it out alike."""
 
 
 def read_serialized_image[H](raw: bytes, make_header: Callable[[int, int, str], H]
@@ -442,8 +372,7 @@ def read_serialized_image[H](raw: bytes, make_header: Callable[[int, int, str], 
         make_header: Builds the header from ``(sec, nanosec, frame_id)``.
 
     Returns:
-        The image, or ``None`` when the bytes are not a CDR layout read here or do not add up
-        (the caller then deserializes them the general way, which says what is wrong).
+        The image, or ``None`` when the bytes do not add up (deserialize them the general way).
     """
     view = memoryview(raw)
     order = _CDR_BYTE_ORDERS.get(bytes(view[:2]))
@@ -471,24 +400,8 @@ def read_serialized_image[H](raw: bytes, make_header: Callable[[int, int, str], 
                            step=step, data=body[end:end + length])
 
 
-def is_compressed_message(message: object) -> bool:
-    """Whether ``message`` looks like a ``CompressedImage`` (has ``format``, no ``encoding``)."""
-    return hasattr(message, "format") and not hasattr(message, "encoding")
-
-
 def decode_image_message(message: object, *, source: str | None = None) -> RGB:
-    """Decode either kind of image message to RGB (see the module docstring).
-
-    Args:
-        message: An ``Image``- or ``CompressedImage``-shaped object.
-        source: The topic or file the message came from, named in errors.
-
-    Returns:
-        An ``(height, width, 3)`` ``uint8`` RGB array.
-
-    Raises:
-        ImageFieldError: The message cannot be decoded; the error names the field.
-    """
-    if is_compressed_message(message):
+    """Decode either kind of image message (``format`` without ``encoding``: compressed)."""
+    if hasattr(message, "format") and not hasattr(message, "encoding"):
         return decode_compressed_image(message, source=source)
     return decode_raw_image(message, source=source)

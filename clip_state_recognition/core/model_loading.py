@@ -1,26 +1,20 @@
 """Loading an open_clip model, its tokenizer and its identity from a ``ModelSpec``.
 
-Where the weights come from (``ModelSpec`` forms):
-  * ``config`` is a folder: an open_clip ``local-dir`` (``open_clip_config.json`` plus
-    ``open_clip_model.safetensors`` or another weights file), e.g. ``ModelSpec.fixture()``;
-  * ``config`` is a JSON file: a bare open_clip model config, or a full
-    ``open_clip_config.json`` (``model_cfg`` + ``preprocess_cfg``); weights from
-    ``checkpoint``, or random init when there is none;
-  * ``checkpoint`` alone: a local weights file for the built-in architecture ``name``;
-  * ``checkpoint`` with ``name`` + ``pretrained`` tag: a local copy of that tag's weights
-    (an offline robot), built as the tag needs (QuickGELU, preprocessing) and identified by
-    its weights' fingerprint, so recognizers made with the downloaded tag load on it;
-  * ``name`` + ``pretrained`` tag: the weights are looked up in the local Hugging Face /
-    open_clip cache first; only when they are missing and the network answers are they
-    downloaded, so an offline machine fails at once instead of retrying for a minute.
-  * ``name`` with ``pretrained=None``: random init (for timing and plumbing only).
+Where the weights come from:
 
-Random init is deterministic: the model is created right after ``torch.manual_seed(0)``
-inside ``torch.random.fork_rng``, so the same spec gives the same weights in every process
-(the node test and the offline CLI test rely on it) and the caller's RNG is left untouched.
+* ``config`` a folder: an open_clip ``local-dir`` (``open_clip_config.json`` and a weights
+  file), e.g. ``ModelSpec.fixture()``;
+* ``config`` a JSON file: a bare model config or a full ``open_clip_config.json``; weights from
+  ``checkpoint``, else random init;
+* ``checkpoint`` alone: local weights for the built-in architecture ``name``;
+* ``checkpoint`` with ``name`` + ``pretrained``: a local copy of that tag's weights, built as
+  the tag needs (QuickGELU, preprocessing) and identified by its weights' fingerprint;
+* ``name`` + ``pretrained``: from the local Hugging Face / open_clip cache, downloaded only
+  when missing and the network answers (an offline machine fails at once);
+* ``name`` with ``pretrained=None``: random init (for timing and plumbing only).
 
-Pretrained tags that open_clip marks as trained with QuickGELU (``ViT-B-32`` / ``openai``)
-are built with QuickGELU, so their embeddings are those the weights were trained for.
+Random init is seeded inside ``torch.random.fork_rng``: the same spec gives the same weights in
+every process, and the caller's RNG is left untouched.
 """
 
 from __future__ import annotations
@@ -34,6 +28,7 @@ import socket
 import tempfile
 import urllib.parse
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TypedDict
 
@@ -51,7 +46,6 @@ from clip_state_recognition.errors import DocumentError, ModelLoadError
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "fp16", "bf16", "int8")
 RANDOM_INIT_SEED = 0
-"""Seed set right before a randomly initialised model is created."""
 NETWORK_PROBE_TIMEOUT_S = 3.0
 HOW_TO_PASS_WEIGHTS = ("pass a local weights file with --checkpoint PATH (node parameter "
                        "model_checkpoint)")
@@ -59,7 +53,7 @@ HOW_TO_PASS_WEIGHTS = ("pass a local weights file with --checkpoint PATH (node p
 
 @contextlib.contextmanager
 def _quiet_open_clip() -> Iterator[None]:
-    """Keep open_clip's info/warning log lines (e.g. 'initialized randomly') off stderr."""
+    """Keep open_clip's info and warning log lines off stderr."""
     logger = logging.getLogger("open_clip")
     previous = logger.level
     logger.setLevel(logging.ERROR)
@@ -70,11 +64,7 @@ def _quiet_open_clip() -> Iterator[None]:
 
 
 def resolve_device(device: str) -> torch.device:
-    """Turn ``auto``/``cpu``/``cuda`` into a torch device (``auto``: CUDA when available).
-
-    Raises:
-        ModelLoadError: Unknown device name, or ``cuda`` on a machine without CUDA.
-    """
+    """Turn ``auto``/``cpu``/``cuda`` into a torch device (``auto``: CUDA when available)."""
     if device not in DEVICES:
         raise ModelLoadError(f"device '{device}' is not one of {DEVICES}")
     if device == "auto":
@@ -86,14 +76,7 @@ def resolve_device(device: str) -> torch.device:
 
 
 def check_precision(precision: str, device: torch.device) -> None:
-    """Refuse precisions the device cannot run.
-
-    fp16 needs CUDA (half-precision matrix products on CPU are slow or missing, so it is an
-    error, not a silent fallback); bf16 runs on CPU and on CUDA devices that support it.
-
-    Raises:
-        ModelLoadError: Unknown precision or one the device does not support.
-    """
+    """Refuse precisions torch cannot run on the device (fp16 needs CUDA: no silent fallback)."""
     if precision not in PRECISIONS:
         raise ModelLoadError(f"precision '{precision}' is not one of {PRECISIONS}")
     if precision == "int8":
@@ -120,7 +103,6 @@ def _read_json(path: Path) -> dict[str, JsonValue]:
 
 def _split_config(document: dict[str, JsonValue], path: Path
                   ) -> tuple[dict[str, JsonValue], JsonValue]:
-    """``(model_cfg, preprocess_cfg)`` from a bare model config or an open_clip_config.json."""
     model_cfg = document.get("model_cfg", document)
     preprocess_cfg = document.get("preprocess_cfg", {}) if "model_cfg" in document else {}
     if not isinstance(model_cfg, dict) or not {"embed_dim", "vision_cfg", "text_cfg"} \
@@ -138,7 +120,6 @@ def _check_weights_file(path: Path) -> Path:
 
 
 def _hub_cached_file(repo_and_file: str) -> str | None:
-    """The cached file for an open_clip ``hf_hub`` entry, without touching the network."""
     try:
         from huggingface_hub import hf_hub_download
     except ImportError:
@@ -170,11 +151,8 @@ def _hub_endpoint() -> str:
 
 
 def _network_reachable(url: str) -> bool:
-    """Whether the download host answers within a few seconds (no retries).
-
-    ``HF_HUB_OFFLINE=1`` means no; behind a proxy (``HTTPS_PROXY``/``ALL_PROXY`` set) the
-    probe is skipped and the download itself is tried.
-    """
+    """Whether the download host answers within a few seconds (no with ``HF_HUB_OFFLINE``,
+    yes behind a proxy: the download itself is tried)."""
     if os.environ.get("HF_HUB_OFFLINE", "").lower() in ("1", "true", "yes", "on"):
         return False
     if any(os.environ.get(name) for name in ("HTTPS_PROXY", "https_proxy", "ALL_PROXY",
@@ -190,7 +168,7 @@ def _network_reachable(url: str) -> bool:
 
 
 class PretrainedConfig(TypedDict, total=False):
-    """The settings open_clip records for a pretrained tag (those read here; it has more)."""
+    """The settings open_clip records for a pretrained tag (those read here)."""
 
     hf_hub: str
     url: str
@@ -203,15 +181,10 @@ class PretrainedConfig(TypedDict, total=False):
 
 
 PREPROCESS_KEYS = ("mean", "std", "interpolation", "resize_mode", "fill_color")
-"""The preprocessing settings of a tag that a model built for it is forced to."""
 
 
 def _pretrained_weights(name: str, tag: str) -> tuple[str, PretrainedConfig]:
-    """Local path of the weights for ``name``/``tag`` (cache first, download if online).
-
-    Raises:
-        ModelLoadError: Unknown tag, or weights neither cached nor downloadable.
-    """
+    """Local path of the weights for ``name``/``tag`` (cache first, download if online)."""
     tag_cfg = open_clip_pretrained.get_pretrained_cfg(name, tag)
     if not tag_cfg:
         if Path(tag).is_file():
@@ -234,20 +207,18 @@ def _pretrained_weights(name: str, tag: str) -> tuple[str, PretrainedConfig]:
                              f"{HOW_TO_PASS_WEIGHTS}") from err
 
 
+@dataclass
 class LoadedModel:
     """What the loader hands the embedder (``weights``: the file the weights came from)."""
 
-    def __init__(self, model: ClipModel, tokenizer: ClipTokenizer, embed_dim: int,
-                 weights: Path | None = None):
-        self.model = model
-        self.tokenizer = tokenizer
-        self.embed_dim = embed_dim
-        self.weights = weights
+    model: ClipModel
+    tokenizer: ClipTokenizer
+    embed_dim: int
+    weights: Path | None = None
 
 
 def _create(model_name: str, *, device: torch.device, precision: str, random_init: bool,
             **options: object) -> ClipModel:
-    """``open_clip.create_model`` with seeded random init and quiet logging."""
     with _quiet_open_clip(), torch.random.fork_rng(devices=[]):
         if random_init:
             torch.manual_seed(RANDOM_INIT_SEED)
@@ -282,8 +253,6 @@ def _load_local_dir(spec: ModelSpec, folder: Path, device: torch.device,
         model = _create(reference, device=device, precision=precision, random_init=True,
                         load_weights=False)
         tokenizer = open_clip.get_tokenizer(reference)
-    except ModelLoadError:
-        raise
     except Exception as err:  # open_clip raises many kinds
         raise ModelLoadError(f"model folder {folder}: {first_line(err)}") from err
     _load_checkpoint(model, checkpoint, f"the model config in {folder}")
@@ -324,10 +293,9 @@ def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> Loaded
     tag_cfg: PretrainedConfig = {}
     checkpoint: Path | None
     if spec.checkpoint is not None:
-        local_weights = _check_weights_file(Path(spec.checkpoint))
-        checkpoint = local_weights
+        checkpoint = _check_weights_file(Path(spec.checkpoint))
         if spec.local_copy_of_tag():
-            tag_cfg = _local_copy_tag_cfg(name, str(spec.pretrained), local_weights)
+            tag_cfg = _local_copy_tag_cfg(name, str(spec.pretrained), checkpoint)
     elif spec.pretrained:
         weights, tag_cfg = _pretrained_weights(name, spec.pretrained)
         checkpoint = Path(weights)
@@ -350,11 +318,7 @@ def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> Loaded
 
 
 def _local_copy_tag_cfg(name: str, tag: str, checkpoint: Path) -> PretrainedConfig:
-    """The open_clip settings of ``name``/``tag`` for a local copy of its weights.
-
-    Raises:
-        ModelLoadError: open_clip knows no such tag for ``name``.
-    """
+    """The open_clip settings of ``name``/``tag`` for a local copy of its weights."""
     tag_cfg = open_clip_pretrained.get_pretrained_cfg(name, tag)
     if not tag_cfg:
         known = ", ".join(open_clip.list_pretrained_tags_by_model(name)) or "none"
@@ -377,11 +341,7 @@ def model_ref_of(spec: ModelSpec, loaded: LoadedModel) -> ModelRef:
 
 
 def load_model(spec: ModelSpec, *, device: torch.device, precision: str) -> LoadedModel:
-    """Create the open_clip model, tokenizer and embedding size ``spec`` names.
-
-    Raises:
-        ModelLoadError: One line naming the model, tag or file and what to do.
-    """
+    """Create the open_clip model, tokenizer and embedding size ``spec`` names."""
     if spec.config is not None:
         config = Path(spec.config)
         if config.is_dir():

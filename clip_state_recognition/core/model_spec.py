@@ -27,15 +27,11 @@ class ModelRef:
 
     Attributes:
         name: open_clip model name (``ViT-B-32``) or the name of a local model config.
-        pretrained: open_clip pretrained tag (``openai``): the weights are that tag's, whether
-            open_clip fetched them or they were given as a local copy; ``None`` for other
-            local weights.
-        checkpoint_sha256: SHA-256 of the local weights file's bytes, or ``None``. Kept for
-            files written before ``weights_sha256`` existed.
-        weights_sha256: Fingerprint of the weights themselves (the state dict's tensors,
-            whatever file format held them;
-            :mod:`~clip_state_recognition.core.weights_fingerprint`),
-            or ``None`` when unknown (random init, files written before it existed).
+        pretrained: open_clip pretrained tag whose weights these are (fetched or a local
+            copy); ``None`` for other local weights.
+        checkpoint_sha256: SHA-256 of the local weights file's bytes (older files).
+        weights_sha256: :mod:`~clip_state_recognition.core.weights_fingerprint` of the
+            weights, whatever file holds them; ``None`` when unknown.
     """
 
     name: str
@@ -44,17 +40,8 @@ class ModelRef:
     weights_sha256: str | None = None
 
     def matches(self, other: ModelRef) -> bool:
-        """Whether recognizers made for ``self`` are valid on ``other``.
-
-        The first rule both sides can answer decides:
-
-        1. both carry ``weights_sha256``: the weights are the model's identity, so a named tag
-           and a local copy of its weights (``.pt`` or ``.safetensors``) match, and the name
-           is only a label;
-        2. both carry ``checkpoint_sha256`` (older files): the weights files are
-           byte-identical;
-        3. otherwise the name and the pretrained tag must agree.
-        """
+        """Whether recognizers made for ``self`` are valid on ``other``: by ``weights_sha256``
+        when both carry one, else by ``checkpoint_sha256``, else by name and tag."""
         if self.weights_sha256 and other.weights_sha256:
             return self.weights_sha256 == other.weights_sha256
         if self.checkpoint_sha256 and other.checkpoint_sha256:
@@ -90,16 +77,9 @@ def file_sha256(path: Path) -> str:
 
 @dataclass(frozen=True)
 class ModelSpec:
-    """How to obtain a CLIP model: an open_clip name and pretrained tag (the default), a local
-    ``checkpoint``, or a local ``config`` (where each form's weights come from:
-    :mod:`~clip_state_recognition.core.model_loading`).
-
-    Attributes:
-        name: open_clip model name; ignored when ``config`` is given.
-        pretrained: open_clip pretrained tag, or ``None`` for no download.
-        checkpoint: Path of a local weights file, or ``None``.
-        config: Path of a model-config JSON or a ``local-dir`` folder, or ``None``.
-    """
+    """How to obtain a CLIP model: an open_clip ``name`` and ``pretrained`` tag, a local
+    weights ``checkpoint``, or a model-config JSON or ``local-dir`` ``config`` (what each form
+    loads: :mod:`~clip_state_recognition.core.model_loading`)."""
 
     name: str = DEFAULT_MODEL_NAME
     pretrained: str | None = DEFAULT_PRETRAINED
@@ -112,14 +92,12 @@ class ModelSpec:
                      config: str | Path | None = None) -> ModelSpec:
         """The spec that the model options name (``clip-state --model ...``, node ``model_*``).
 
+        Blank values count as not given; paths have ``~`` expanded.
+
         Args:
-            name: open_clip model name; ``None`` or ``""`` for ``ViT-B-32``.
-            pretrained: open_clip pretrained tag; ``None`` for ``openai`` (for none with a
-                local checkpoint), ``"none"`` or ``""`` for random init. With a checkpoint, a
-                tag names a local copy of that tag's weights; ignored with a model config.
-            checkpoint: Local weights file; ``None`` or ``""`` for none; ``~`` is expanded.
-            config: Local model-config JSON or ``local-dir`` folder; ``None`` or ``""`` for
-                none; ``~`` is expanded.
+            name: ``None`` for ``ViT-B-32``.
+            pretrained: ``None`` for ``openai`` (for none with a checkpoint), ``"none"`` for
+                random init; with a checkpoint, the tag it is a local copy of.
         """
         checkpoint_path = _optional_path(checkpoint)
         config_path = _optional_path(config)
@@ -136,7 +114,7 @@ class ModelSpec:
 
     @classmethod
     def fixture(cls) -> ModelSpec:
-        """The fixture model shipped with the package (trained on rendered scenes)."""
+        """The fixture model shipped with the package."""
         return cls(name="fixture-clip", pretrained=None, config=FIXTURE_DIR)
 
     @classmethod
@@ -161,21 +139,12 @@ class ModelSpec:
         return self.name
 
     def local_copy_of_tag(self) -> bool:
-        """Whether ``checkpoint`` is a local copy of the named ``pretrained`` tag's weights.
-
-        A checkpoint given together with an open_clip name and tag (and no ``config``) holds
-        that tag's weights: it is built as the tag needs (e.g. QuickGELU for ``openai``) and
-        recorded under the tag's name.
-        """
+        """Whether ``checkpoint`` is a local copy of the named ``pretrained`` tag's weights."""
         return self.checkpoint is not None and self.config is None and bool(self.pretrained)
 
     def model_ref(self) -> ModelRef:
-        """The :class:`ModelRef` recognizers made with this model record.
-
-        Local weights are fingerprinted (:func:`~clip_state_recognition.core.weights_fingerprint.
-        weights_fingerprint`, cached); for a named tag the embedder adds the fingerprint of
-        the file open_clip resolved (:attr:`ClipEmbedder.model_ref`).
-        """
+        """The :class:`ModelRef` recognizers made with this model record (local weights
+        fingerprinted; for a named tag the loader adds it)."""
         weights = self.weights_path()
         if weights is not None and weights.is_file():
             from clip_state_recognition.core.weights_fingerprint import weights_fingerprint
@@ -190,7 +159,6 @@ class ModelSpec:
 
 
 def _optional_path(value: str | Path | None) -> Path | None:
-    """``value`` as an expanded path, or ``None`` for ``None`` and blank strings."""
     if value is None or not str(value).strip():
         return None
     return Path(str(value).strip()).expanduser()

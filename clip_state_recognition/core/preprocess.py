@@ -1,32 +1,13 @@
 """What a frame becomes before the model: its model input, and whether it changed at all.
 
-**Model input.** CLIP image preprocessing straight from HxWx3 ``uint8`` RGB arrays, with
-OpenCV. This reproduces open_clip's evaluation transform
-(``image_transform_v2(cfg, is_train=False)``: resize, centre crop or pad, scale to [0, 1],
-normalise with the model's mean and std) without the round trip through PIL, so a camera
-frame goes from the decoder to the model in one resize and one table look-up per channel.
+**Model input.** open_clip's evaluation transform (resize, centre crop or pad, scale to [0, 1],
+normalise) straight from HxWx3 ``uint8`` RGB with OpenCV, no PIL and no torch: a shrink uses
+``INTER_AREA`` where PIL's bicubic antialiases (``test/core/test_preprocess.py`` checks the
+embeddings agree).
 
-Differences from PIL that remain, and why they are small: PIL's bicubic filter widens with
-the scale factor when it shrinks an image (antialiasing); here a shrink uses OpenCV's
-``INTER_AREA`` (pixel-area averaging, also antialiased) and an enlargement ``INTER_CUBIC``.
-``test/core/test_preprocess.py`` checks that the embeddings of both pipelines agree
-(cosine >= 0.995) on photo-like images of several sizes.
-
-No torch here: the result is a NumPy ``float32`` batch that ``torch.from_numpy`` wraps
-without a copy.
-
-**Frame reuse.** Frames that did not change reuse the last embedding instead of running the
-encoder. A robot standing at a stop, or a fixed camera, sends the same scene again and again with
-only sensor noise on it. Before embedding, each frame is shrunk to a small grey thumbnail
-(area averaging, which also averages the noise away) and compared with the thumbnail of the
-last frame that was embedded: when the mean absolute difference is at most ``threshold``
-grey levels and that embedding is younger than ``max_age_s``, it is reused, and the frame
-costs a resize instead of a forward pass. A difference detector in front of the expensive
-model is NoScope's idea (VLDB 2017); filtering camera frames by cheap pixel-level differences
-is Reducto's (SIGCOMM 2020).
-
-The comparison is against the last *embedded* frame, not the previous one, so a slow drift
-(light fading, the camera creeping) adds up until it is embedded again.
+**Frame reuse.** Each frame is shrunk to a small grey thumbnail and compared with that of the
+last *embedded* frame (so a slow drift adds up): when the mean absolute difference is at most
+``threshold`` grey levels and that embedding is younger than ``max_age_s``, it is reused.
 """
 
 from __future__ import annotations
@@ -43,9 +24,7 @@ from numpy.typing import NDArray
 from clip_state_recognition.errors import ClipStateError, ImageDecodeError
 
 Image = NDArray[np.uint8]
-"""An HxWx3 RGB frame."""
 Thumbnail = NDArray[np.float32]
-"""A frame's small grey copy (:data:`THUMBNAIL_SIZE`) that frame reuse compares."""
 
 OPENAI_MEAN = (0.48145466, 0.4578275, 0.40821073)
 OPENAI_STD = (0.26862954, 0.26130258, 0.27577711)
@@ -54,12 +33,7 @@ INTERPOLATIONS = ("bicubic", "bilinear", "random")
 
 
 def limit_image_threads(threads: int) -> None:
-    """Run OpenCV's work (decoding, resizing, thumbnails) on at most ``threads`` threads.
-
-    OpenCV parallelises one call over a process-wide pool as large as the cores allow, whose
-    workers spin after each call; the node gives the encoder ``threads`` and this keeps the
-    image work within them (``doc/PERFORMANCE.md``, "Node on frames that did not change").
-    """
+    """Run OpenCV's work (decoding, resizing, thumbnails) on at most ``threads`` threads."""
     if threads < 1:
         raise ClipStateError(f"image threads {threads}: give at least 1")
     cv2.setNumThreads(threads)
@@ -70,15 +44,11 @@ class PreprocessConfig:
     """How a model wants its input images prepared (open_clip's ``PreprocessCfg``).
 
     Attributes:
-        size: Output ``(height, width)`` in pixels.
-        mean: Per-channel RGB mean subtracted after scaling to [0, 1].
-        std: Per-channel RGB standard deviation divided by after the mean.
-        interpolation: ``bicubic`` or ``bilinear`` (open_clip's ``random`` means bicubic at
-            inference).
-        resize_mode: ``shortest`` (shortest side to size, centre crop), ``longest``
-            (longest side to size, centre pad with ``fill_color``) or ``squash`` (resize to
-            size, aspect ratio not kept).
-        fill_color: Grey level of the padding in ``longest`` mode.
+        size: Output ``(height, width)``.
+        mean: Per-channel RGB mean, on the [0, 1] scale.
+        interpolation: ``bicubic``, ``bilinear`` or ``random`` (bicubic at inference).
+        resize_mode: ``shortest`` (centre crop), ``longest`` (centre pad with
+            ``fill_color``) or ``squash`` (aspect ratio not kept).
     """
 
     size: tuple[int, int] = (224, 224)
@@ -102,16 +72,7 @@ class PreprocessConfig:
 
     @classmethod
     def from_open_clip(cls, cfg: Mapping[str, object]) -> PreprocessConfig:
-        """Build from open_clip's preprocess dict (``model.visual.preprocess_cfg``).
-
-        Args:
-            cfg: Mapping with open_clip's keys ``size`` (int or ``(h, w)``), ``mean``,
-                ``std``, ``interpolation``, ``resize_mode``, ``fill_color``; missing keys
-                take open_clip's defaults.
-
-        Returns:
-            The equivalent :class:`PreprocessConfig`.
-        """
+        """From open_clip's preprocess dict; missing keys take open_clip's defaults."""
         size = cfg.get("size", 224)
         fill_color = cfg.get("fill_color", 0)
         if not isinstance(fill_color, (int, float)):
@@ -130,7 +91,6 @@ class PreprocessConfig:
 
 
 def _size_pair(size: object) -> tuple[int, int]:
-    """open_clip's ``size``: one int for a square, or ``(height, width)``."""
     if isinstance(size, int):
         return size, size
     if isinstance(size, (tuple, list)) and len(size) == 2 \
@@ -140,7 +100,6 @@ def _size_pair(size: object) -> tuple[int, int]:
 
 
 def _channel_values(value: object, what: str) -> tuple[float, ...]:
-    """open_clip's ``mean``/``std``: one number for every channel, or one per channel."""
     if isinstance(value, (int, float)):
         return (float(value),) * 3
     if isinstance(value, (tuple, list)) and all(isinstance(item, (int, float))
@@ -152,8 +111,7 @@ def _channel_values(value: object, what: str) -> tuple[float, ...]:
 def resized_size(height: int, width: int, config: PreprocessConfig) -> tuple[int, int]:
     """The ``(height, width)`` an image is resized to before cropping or padding.
 
-    Follows torchvision's ``Resize(int)`` for a square target in ``shortest`` mode (the long
-    side is truncated, not rounded) and open_clip's ``ResizeKeepRatio`` otherwise.
+    torchvision's ``Resize(int)`` for a square ``shortest`` target, else ``ResizeKeepRatio``.
     """
     target_h, target_w = config.size
     if config.resize_mode == "squash":
@@ -168,7 +126,6 @@ def resized_size(height: int, width: int, config: PreprocessConfig) -> tuple[int
 
 
 def _resize(image: Image, size: tuple[int, int], interpolation: str) -> Image:
-    """Resize with area averaging when shrinking, cubic (or linear) when enlarging."""
     height, width = image.shape[:2]
     if (height, width) == size:
         return image
@@ -181,7 +138,6 @@ def _resize(image: Image, size: tuple[int, int], interpolation: str) -> Image:
 
 
 def _centre_crop_or_pad(image: Image, size: tuple[int, int], fill: int) -> Image:
-    """Centre crop to ``size``, padding with ``fill`` where the image is smaller (torchvision)."""
     target_h, target_w = size
     height, width = image.shape[:2]
     if height < target_h or width < target_w:
@@ -197,11 +153,7 @@ def _centre_crop_or_pad(image: Image, size: tuple[int, int], fill: int) -> Image
 
 
 def check_image(image: object, *, index: int = 0) -> Image:
-    """Check that ``image`` is an HxWx3 ``uint8`` RGB array and return it.
-
-    Raises:
-        ImageDecodeError: The array has another shape or dtype.
-    """
+    """``image``, checked to be an HxWx3 ``uint8`` array (else ``ImageDecodeError``)."""
     if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 \
             or image.shape[2] != 3 or image.shape[0] < 1 or image.shape[1] < 1:
         shape = getattr(image, "shape", None)
@@ -214,10 +166,7 @@ def check_image(image: object, *, index: int = 0) -> Image:
 def crop_resized(image: Image, config: PreprocessConfig) -> Image:
     """Resize and centre-crop (or pad) one image to ``config.size``, still ``uint8`` RGB.
 
-    When the image shrinks and would then be cropped, the crop is cut in source pixels first
-    and only that region is resized (a 16:9 frame then resizes 56 % of its pixels, about
-    half the time); the region's bounds are rounded to whole source pixels, a shift of less
-    than one output pixel's fraction ``1 / scale``.
+    A shrink that is then cropped cuts the crop in source pixels (rounded) and resizes only it.
     """
     image = check_image(image)
     height, width = image.shape[:2]
@@ -239,29 +188,14 @@ def crop_resized(image: Image, config: PreprocessConfig) -> Image:
 @lru_cache(maxsize=8)
 def _normalisation_table(mean: tuple[float, ...], std: tuple[float, ...]
                          ) -> NDArray[np.float32]:
-    """``(3, 256)`` ``float32``: the normalised value of every grey level, per channel."""
     levels = np.arange(256, dtype=np.float64) / 255.0
     return np.stack([(levels - m) / s for m, s in zip(mean, std)]).astype(np.float32)
 
 
 def preprocess_batch(images: Sequence[Image], config: PreprocessConfig
                      ) -> NDArray[np.float32]:
-    """Turn RGB frames into the model's input batch.
-
-    Normalisation is a per-channel look-up of the 256 grey levels, written straight into
-    the channel-first output (no float copy of the HWC image, no transpose).
-
-    Args:
-        images: HxWx3 ``uint8`` RGB arrays, any sizes.
-        config: The model's :class:`PreprocessConfig`.
-
-    Returns:
-        ``(B, 3, height, width)`` ``float32`` array, C-contiguous, normalised with the
-        model's mean and std.
-
-    Raises:
-        ImageDecodeError: An image is not an HxWx3 ``uint8`` array.
-    """
+    """HxWx3 ``uint8`` RGB frames of any sizes to the model's ``(B, 3, H, W)`` ``float32``
+    input batch (``ImageDecodeError`` for any other array)."""
     height, width = config.size
     table = _normalisation_table(config.mean, config.std)
     batch = np.empty((len(images), 3, height, width), dtype=np.float32)
@@ -278,30 +212,16 @@ def preprocess_batch(images: Sequence[Image], config: PreprocessConfig
 THUMBNAIL_SIZE = (32, 24)
 """(width, height) of the grey thumbnail frames are compared on."""
 DEFAULT_REUSE_THRESHOLD = 0.4
-"""Mean absolute grey-level difference (0-255) up to which a frame counts as unchanged.
-
-Above sensor noise (sigma 4 grey levels moves a 640x480 thumbnail by 0.12, sigma 8 by 0.23:
-``test/core/test_frame_reuse.py``), below the smallest step between two frames of the demo
-patrol (0.56): noise up to sigma 12 is reused, no frame of the demo patrol is."""
+"""Mean absolute grey-level difference (0-255) up to which a frame counts as unchanged:
+above sensor noise, below any step of the demo patrol (``test/core/test_frame_reuse.py``)."""
 DEFAULT_REUSE_MAX_AGE_S = 10.0
-"""An embedding is reused for at most this long; then the next frame is embedded anyway.
-
-A guard against a change smaller than the threshold, not the way state changes are seen:
-every state change of the fixture's renders moves the thumbnail by more than the threshold
-(``test/core/test_frame_reuse.py``), so it is embedded on its first frame. The refresh costs
-one forward pass per ``max_age_s`` on a static camera (``doc/PERFORMANCE.md``, "Node on frames
-that did not change")."""
+"""An embedding is reused for at most this long (a guard against changes under the threshold)."""
 
 
 @dataclass(frozen=True)
 class ReuseConfig:
-    """When a frame may reuse the last embedding.
-
-    Attributes:
-        threshold: Largest mean absolute thumbnail difference (grey levels) of an unchanged
-            frame; ``0`` turns reuse off.
-        max_age_s: Longest an embedding is reused; ``0``: no limit.
-    """
+    """When a frame may reuse the last embedding (``threshold`` 0: never; ``max_age_s`` 0: no
+    age limit)."""
 
     threshold: float = DEFAULT_REUSE_THRESHOLD
     max_age_s: float = DEFAULT_REUSE_MAX_AGE_S
@@ -316,18 +236,12 @@ class ReuseConfig:
 
     @property
     def enabled(self) -> bool:
-        """Whether any frame can be reused."""
         return self.threshold > 0
 
 
 def thumbnail(image: Image) -> Thumbnail:
-    """The grey ``THUMBNAIL_SIZE`` thumbnail (``float32``) frames are compared on.
-
-    The grey frame (``cv2.COLOR_RGB2GRAY``, 8 bits) shrunk by area averaging
-    (``cv2.INTER_AREA``). When the frame's sides are whole multiples of the thumbnail's
-    (640x480, 1280x720, 1920x1080) that is each block's mean grey level, summed here in
-    integers (:func:`block_means`): the same values to float32 rounding, and cheaper.
-    """
+    """The grey ``THUMBNAIL_SIZE`` ``float32`` thumbnail, by area averaging (block means when
+    the sides are whole multiples of it)."""
     grey = np.asarray(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY),
                       dtype=np.uint8)
     columns, rows = THUMBNAIL_SIZE
@@ -339,13 +253,7 @@ def thumbnail(image: Image) -> Thumbnail:
 
 
 def block_means(grey: NDArray[np.uint8], *, rows: int, columns: int) -> Thumbnail:
-    """The mean of each of ``rows`` x ``columns`` equal blocks of ``grey`` (``float32``).
-
-    Args:
-        grey: An HxW ``uint8`` image, H a multiple of ``rows`` and W of ``columns``.
-        rows: Blocks down.
-        columns: Blocks across.
-    """
+    """The ``float32`` mean of each of ``rows`` x ``columns`` equal blocks of ``grey``."""
     height, width = grey.shape
     block_height, block_width = height // rows, width // columns
     runs = cv2.reduce(np.ascontiguousarray(grey).reshape(height * columns, block_width), 1,
@@ -355,11 +263,7 @@ def block_means(grey: NDArray[np.uint8], *, rows: int, columns: int) -> Thumbnai
 
 
 class FrameReuse:
-    """One camera's last embedded frame, and whether the next frame may reuse it.
-
-    Args:
-        config: The threshold and maximum age.
-    """
+    """One camera's last embedded frame, and whether the next frame may reuse it."""
 
     def __init__(self, config: ReuseConfig | None = None):
         self.config = config or ReuseConfig()
@@ -369,16 +273,8 @@ class FrameReuse:
 
     def lookup(self, image: Image, *, now_s: float
                ) -> tuple[NDArray[np.float32] | None, Thumbnail | None]:
-        """The embedding ``image`` may reuse (``None``: embed it) and its thumbnail.
-
-        Args:
-            image: The decoded HxWx3 ``uint8`` frame.
-            now_s: The frame's time (seconds, any monotonic clock).
-
-        Returns:
-            ``(embedding or None, thumbnail or None)``; hand the thumbnail to
-            :meth:`remember` after embedding (``None`` while reuse is off).
-        """
+        """The embedding ``image`` may reuse (``None``: embed it) and its thumbnail for
+        :meth:`remember` (``None`` while reuse is off); ``now_s``: any monotonic clock."""
         if not self.config.enabled:
             return None, None
         small = thumbnail(image)

@@ -1,9 +1,4 @@
-"""The prompt -> text-embedding cache behind every embedder's ``embed_texts``.
-
-``ClipEmbedder`` (torch), ``TritonEncoder`` (a server or a local text embedder) and
-``BundleEmbedder`` (rows stored at export; new prompts refused) each hold one, so building
-many recognizers that share prompts encodes each prompt once.
-"""
+"""The prompt -> text-embedding cache behind every embedder's ``embed_texts``."""
 
 from __future__ import annotations
 
@@ -14,22 +9,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 EncodeTexts = Callable[[list[str]], NDArray[np.float32]]
-"""Embeds new prompts into ``(N, D)`` L2-normalised ``float32`` rows, one per prompt."""
 
 
 class TextEmbeddingCache:
-    """L2-normalised text embeddings by prompt; only prompts not cached yet are encoded.
+    """L2-normalised text embeddings by prompt; each new prompt is encoded once (one lock).
 
     Args:
-        encode: Embeds a list of new prompts (see :data:`EncodeTexts`); what it raises
-            reaches the caller, and the prompts of that call stay uncached.
-        embedding_dim: Length ``D`` of every row (the shape of the answer for no prompts).
-        batch_size: At most this many prompts per ``encode`` call; ``None``: all new prompts
-            of one request in one call.
-        rows: Embeddings known from the start, by prompt (they are not counted as encoded).
-
-    One lock covers lookup and encoding, so threads asking for the same new prompt at once
-    encode it once.
+        encode: Embeds new prompts into ``(N, D)`` rows; what it raises reaches the caller,
+            and that call's prompts stay uncached.
+        batch_size: At most this many prompts per ``encode`` call (``None``: no limit).
+        rows: Embeddings known from the start (not counted as encoded).
     """
 
     def __init__(self, encode: EncodeTexts, *, embedding_dim: int,
@@ -50,16 +39,11 @@ class TextEmbeddingCache:
 
     @property
     def prompts_encoded(self) -> int:
-        """How many prompts ``encode`` has embedded (cache hits and given rows not counted)."""
+        """How many prompts ``encode`` has embedded."""
         return self._prompts_encoded
 
     def embed(self, prompts: Sequence[str]) -> NDArray[np.float32]:
-        """The embeddings of ``prompts``, encoding those not cached yet (each once, in
-        first-seen order).
-
-        Returns:
-            ``(N, D)`` ``float32``, one row per prompt, in the order given.
-        """
+        """``(N, D)`` ``float32`` embeddings of ``prompts``, encoding those not cached yet."""
         with self._lock:
             new = list(dict.fromkeys(prompt for prompt in prompts if prompt not in self._rows))
             step = self._batch_size or max(len(new), 1)

@@ -1,24 +1,16 @@
 """A CLIP model's identity by its weights: one fingerprint whatever file format holds them.
 
-The same weights are the same model whether open_clip fetched them for a pretrained tag
-(``ViT-B-32`` / ``openai`` from the Hugging Face cache) or the robot was given a local copy
-(``.pt``, ``.bin`` or ``.safetensors``). :func:`weights_fingerprint` reads a weights file's
-state dict and hashes its tensors:
+:func:`weights_fingerprint` hashes a weights file's state dict (SHA-256, prefixed by
+:data:`FINGERPRINT_SCHEME`):
 
-* keys in sorted order (a ``.safetensors`` file stores them sorted, ``torch.save`` keeps
-  insertion order; a ``state_dict`` wrapper and a ``module.`` prefix are unwrapped), each
+* keys in sorted order (a ``state_dict`` wrapper and a ``module.`` prefix unwrapped), each
   key's name, dtype kind and shape, then its values;
-* floating-point tensors as little-endian ``float32`` (so fp16 weights and an fp32 copy
-  made from them agree), other tensors as little-endian values of their own dtype;
-* prefixed by :data:`FINGERPRINT_SCHEME`, so a later change of the rule cannot collide.
+* floating-point tensors as little-endian ``float32`` (fp16 weights and an fp32 copy agree),
+  others as little-endian values of their own dtype.
 
-Reading and hashing a ViT-B-32 checkpoint takes a second or two, so fingerprints are
-cached: in memory and in a small JSON file (``$XDG_CACHE_HOME/clip_state_recognition/
-weights_fingerprints.json``; ``CLIP_STATE_FINGERPRINT_CACHE`` overrides the path, an empty
-value turns the file off), keyed by the resolved path, size and modification time.
-
-``.safetensors`` files are read with NumPy alone (a memory map, one tensor at a time); torch
-is imported only for other formats.
+Fingerprints are cached in memory and in a JSON file (``$XDG_CACHE_HOME/clip_state_recognition/
+weights_fingerprints.json``; ``CLIP_STATE_FINGERPRINT_CACHE`` overrides the path, empty turns it
+off), keyed by resolved path, size and mtime. ``.safetensors`` files are read without torch.
 """
 
 from __future__ import annotations
@@ -41,19 +33,17 @@ from clip_state_recognition.errors import DocumentError, ModelLoadError
 FINGERPRINT_SCHEME = b"clip_state_recognition weights fingerprint v1\n"
 """Prefix of every hashed stream; bump it when the rule changes."""
 CACHE_ENV = "CLIP_STATE_FINGERPRINT_CACHE"
-"""Environment variable naming the cache file (empty: no cache file)."""
-
 MAX_CACHE_BYTES = 16 * 1024 * 1024
-"""A larger cache file is ignored (and rewritten): one entry is about 200 bytes."""
+"""A larger cache file is ignored (and rewritten)."""
 MAX_SAFETENSORS_HEADER = 100 * 1024 * 1024
-"""The largest ``.safetensors`` header read (the limit of the safetensors library)."""
+"""The largest ``.safetensors`` header read (the safetensors library's limit)."""
 
 _memory: dict[tuple[str, int, int], str] = {}
 _lock = threading.Lock()
 
 
 def cache_path() -> Path | None:
-    """The JSON file fingerprints are cached in, or ``None`` when caching to disk is off."""
+    """The JSON file fingerprints are cached in, or ``None`` when it is off."""
     override = os.environ.get(CACHE_ENV)
     if override is not None:
         return Path(override).expanduser() if override.strip() else None
@@ -66,10 +56,6 @@ def _file_key(path: Path) -> tuple[str, int, int]:
     return str(path.resolve()), status.st_size, status.st_mtime_ns
 
 
-def _disk_key(key: tuple[str, int, int]) -> str:
-    return f"{key[0]}|{key[1]}|{key[2]}"
-
-
 def _read_cache(file: Path) -> dict[str, str]:
     try:
         document = load_json(read_text(file, max_bytes=MAX_CACHE_BYTES),
@@ -80,7 +66,7 @@ def _read_cache(file: Path) -> dict[str, str]:
 
 
 def _write_cache(file: Path, entries: dict[str, str]) -> None:
-    """Write the cache atomically; a cache that cannot be written is only a lost speed-up."""
+    """Write the cache atomically (a cache that cannot be written is only a lost speed-up)."""
     try:
         file.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile("w", encoding="utf-8", dir=file.parent,
@@ -100,11 +86,9 @@ _SAFETENSORS_DTYPES: dict[str, tuple[str, str]] = {
 """safetensors dtype -> (NumPy dtype of the stored bytes, kind hashed)."""
 
 type StoredArray = NDArray[np.generic[object]]
-"""A tensor's values as read, of any dtype."""
 
 
 def _hash_tensors(tensors: Iterator[tuple[str, str, StoredArray]]) -> str:
-    """SHA-256 over ``(key, kind, values)`` triples, given in sorted key order."""
     digest = hashlib.sha256(FINGERPRINT_SCHEME)
     for key, kind, values in tensors:
         canonical = values.astype(np.float32) if kind == "float" else values
@@ -130,25 +114,13 @@ def _torch_tensors(state_dict: Mapping[str, object]) -> Iterator[tuple[str, str,
 
 
 def state_dict_fingerprint(state_dict: Mapping[str, object]) -> str:
-    """SHA-256 (hex) of a state dict's tensors, by the rule of the module docstring.
-
-    Args:
-        state_dict: Parameter and buffer names mapped to torch tensors; other values are
-            ignored.
-
-    Returns:
-        64 lower-case hex digits.
-    """
+    """The hex fingerprint of a state dict's torch tensors (other values are ignored)."""
     return _hash_tensors(_torch_tensors(state_dict))
 
 
 def _header_entry(entry: JsonValue) -> tuple[str, JsonValue, JsonValue]:
-    """``(dtype, data_offsets, shape)`` of one tensor of a safetensors header.
-
-    Raises:
-        TypeError: The entry is not a JSON object (as indexing it would).
-        KeyError: It lacks a field, or names a dtype not in :data:`_SAFETENSORS_DTYPES`.
-    """
+    """``(dtype, data_offsets, shape)`` of a safetensors header entry (else ``TypeError`` or
+    ``KeyError``, as indexing it would raise)."""
     if not isinstance(entry, dict):
         raise TypeError(f"a tensor entry {shorten(entry)} is not a JSON object")
     dtype = entry["dtype"]
@@ -158,7 +130,6 @@ def _header_entry(entry: JsonValue) -> tuple[str, JsonValue, JsonValue]:
 
 
 def _offsets(value: JsonValue) -> tuple[int, int]:
-    """``(begin, end)`` of a ``data_offsets`` field (two integers, or a ``TypeError``)."""
     if isinstance(value, list) and len(value) == 2:
         begin, end = value
         if isinstance(begin, int) and isinstance(end, int):
@@ -167,7 +138,6 @@ def _offsets(value: JsonValue) -> tuple[int, int]:
 
 
 def _shape(value: JsonValue) -> int | list[int] | None:
-    """A ``shape`` field as ``reshape`` takes it (integers, or a ``TypeError``)."""
     if value is None or isinstance(value, int):
         return value
     if isinstance(value, list):
@@ -178,7 +148,6 @@ def _shape(value: JsonValue) -> int | list[int] | None:
 
 
 def _safetensors_tensors(path: Path) -> Iterator[tuple[str, str, StoredArray]]:
-    """The tensors of a ``.safetensors`` file, in sorted key order, read without torch."""
     with open(path, "rb") as stream:
         header_size = int.from_bytes(stream.read(8), "little")
         if header_size > MAX_SAFETENSORS_HEADER:
@@ -209,11 +178,7 @@ def _safetensors_fingerprint(path: Path) -> str:
 
 
 def read_state_dict(path: Path) -> Mapping[str, object]:
-    """The state dict in a weights file ``torch.load`` reads (or a TorchScript archive).
-
-    Raises:
-        ModelLoadError: The file cannot be read as weights.
-    """
+    """The state dict in a weights file ``torch.load`` reads (or a TorchScript archive)."""
     import torch
 
     try:
@@ -243,17 +208,8 @@ def _compute(path: Path) -> str:
 
 
 def weights_fingerprint(path: str | Path) -> str:
-    """The fingerprint of the weights in ``path``, computed once per file version.
-
-    Args:
-        path: A weights file (``.safetensors``, ``.pt``, ``.bin``, ...).
-
-    Returns:
-        64 lower-case hex digits, equal for the same tensors in any file format.
-
-    Raises:
-        ModelLoadError: The file does not exist or cannot be read as weights.
-    """
+    """The 64 hex digits of the weights in ``path`` (any format), computed once per file
+    version (``ModelLoadError`` when it cannot be read as weights)."""
     file = Path(path)
     try:
         key = _file_key(file)
@@ -265,12 +221,13 @@ def weights_fingerprint(path: str | Path) -> str:
             return _memory[key]
     cache_file = cache_path()
     entries = _read_cache(cache_file) if cache_file is not None else {}
-    fingerprint = entries.get(_disk_key(key))
+    disk_key = f"{key[0]}|{key[1]}|{key[2]}"
+    fingerprint = entries.get(disk_key)
     if fingerprint is None:
         fingerprint = _compute(file)
         if cache_file is not None:
             entries = _read_cache(cache_file)
-            entries[_disk_key(key)] = fingerprint
+            entries[disk_key] = fingerprint
             _write_cache(cache_file, entries)
     with _lock:
         _memory[key] = fingerprint

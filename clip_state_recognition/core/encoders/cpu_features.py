@@ -1,13 +1,8 @@
-"""What this CPU runs natively: the instruction sets that decide int8 and bf16.
+"""What this CPU runs natively, read once from ``/proc/cpuinfo`` (elsewhere: nothing).
 
-Read once from ``/proc/cpuinfo`` (Linux; elsewhere no flags are known and reduced precisions
-are treated as not native). The sets that matter here:
-
-* int8: ``avx512_vnni`` or ``avx_vnni`` (VNNI's ``vpdpbusd`` multiply-adds u8 x s8 into
-  int32 without saturating). Without VNNI, ONNX Runtime's AVX2 kernel multiplies with
-  ``vpmaddubsw``, whose int16 pair sums saturate for full-range 8-bit weights (it flips
-  decisions); 7-bit weights (``reduce_range``) keep every pair sum in range there.
-* bf16: ``amx_bf16`` or ``avx512_bf16``; without them OpenVINO has no bf16 kernels.
+* int8: VNNI (``avx512_vnni``, ``avx_vnni``); without it ONNX Runtime's AVX2 kernel saturates
+  on full-range 8-bit weights, so 7-bit ones are used;
+* bf16: ``amx_bf16`` or ``avx512_bf16``.
 """
 
 from __future__ import annotations
@@ -23,29 +18,21 @@ BF16_FLAGS = ("amx_bf16", "avx512_bf16")
 
 @dataclass(frozen=True)
 class CpuFeatures:
-    """A CPU's model name and instruction-set flags.
-
-    Attributes:
-        model: The model name (``AMD EPYC``, ``Intel(R) Xeon(R) ...``) or ``unknown CPU``.
-        flags: The flags ``/proc/cpuinfo`` lists.
-    """
+    """A CPU's model name (or ``unknown CPU``) and ``/proc/cpuinfo`` flags."""
 
     model: str
     flags: frozenset[str]
 
     @property
     def int8_native(self) -> bool:
-        """Whether int8 matrix products run on VNNI (full 8-bit weights hold)."""
         return any(flag in self.flags for flag in VNNI_FLAGS)
 
     @property
     def bf16_native(self) -> bool:
-        """Whether bf16 runs natively (AMX or AVX-512 BF16)."""
         return any(flag in self.flags for flag in BF16_FLAGS)
 
     def vector_class(self) -> str:
-        """The widest SIMD class, as the docs' tables name CPUs: ``AMX``, ``AVX-512 VNNI``,
-        ``AVX-512``, ``AVX2 VNNI``, ``AVX2`` or ``older``."""
+        """The widest SIMD class: ``AMX``, ``AVX-512 [VNNI]``, ``AVX2 [VNNI]`` or ``older``."""
         if "amx_tile" in self.flags or "amx_bf16" in self.flags:
             return "AMX"
         if "avx512f" in self.flags:

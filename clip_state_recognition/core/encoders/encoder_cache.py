@@ -1,20 +1,17 @@
 """Where exported image towers are kept, one folder per model identity.
 
-The root is, in order: the ``cache_dir`` option (``--cache-dir``), the environment variable
-``CLIP_STATE_CACHE_DIR``, ``$XDG_CACHE_HOME/clip_state_recognition/encoders``, and
-``~/.cache/clip_state_recognition/encoders``. A model's folder holds
+The root is the ``cache_dir`` option (``--cache-dir``), else ``$CLIP_STATE_CACHE_DIR``, else
+``$XDG_CACHE_HOME/clip_state_recognition/encoders`` (default ``~/.cache/...``). A model's
+folder holds
 
-* ``image_fp32.onnx`` (the exported tower) and ``image_int8.onnx`` or
-  ``image_int8_7bit_inner.onnx`` (dynamic int8 weights, 8-bit for CPUs with VNNI, 7-bit with
-  fp32 first and last layers for AVX2-only ones),
-* ``openvino_fp32/image.xml`` + ``image.bin`` (the OpenVINO IR) and
-  ``openvino_compiled_<precision>/`` (OpenVINO's compiled-model cache, one folder per
-  precision: from a shared folder OpenVINO can reuse a blob compiled at another precision
-  hint, whose outputs are NaN),
-* ``identity.json`` (the model identity it was exported from, and each export's seconds).
+* ``image_fp32.onnx`` and ``image_int8.onnx`` or ``image_int8_7bit_inner.onnx`` (the int8
+  scheme of CPUs with and without VNNI),
+* ``openvino_fp32/image.xml`` + ``image.bin`` (the IR) and ``openvino_compiled_<precision>/``
+  (OpenVINO's compiled-model cache, one per precision: a blob compiled at another precision
+  hint gives NaN),
+* ``identity.json`` (the model identity and each export's seconds).
 
-Files are written under a temporary name and renamed, so a crash mid-export never leaves a
-half-written file that a later start would load.
+Files are written under a temporary name and renamed, so a crash never leaves half a file.
 """
 
 from __future__ import annotations
@@ -46,38 +43,27 @@ def cache_root(cache_dir: str | Path | None = None) -> Path:
 
 
 class EncoderCache:
-    """One model's export folder.
-
-    Args:
-        root: The cache root (:func:`cache_root`).
-        key: The model's folder name
-            (:func:`~clip_state_recognition.core.embedders.cache_key`).
-        identity: The model identity, written to ``identity.json`` with the first export.
-    """
+    """One model's export folder, ``key`` (:func:`~.embedders.cache_key`) under ``root``;
+    ``identity`` is written to ``identity.json`` with the first export."""
 
     def __init__(self, root: Path, key: str, *, identity: str = ""):
         self.folder = Path(root) / key
         self.identity = identity
 
     def onnx_path(self, precision: str) -> Path:
-        """The ONNX file of the tower at ``fp32`` or an int8 scheme (``int8``,
-        ``int8_7bit_inner``)."""
+        """The ONNX file of the tower at ``fp32`` or an int8 scheme's name."""
         return self.folder / f"image_{precision}.onnx"
 
     def openvino_ir(self, precision: str = "fp32") -> Path:
-        """The OpenVINO IR (``.xml``; the ``.bin`` lies beside it) converted from ONNX."""
+        """The OpenVINO IR's ``.xml`` (the ``.bin`` lies beside it)."""
         return self.folder / f"openvino_{precision}" / "image.xml"
 
     def openvino_blobs(self, precision: str) -> Path:
-        """OpenVINO's compiled-model cache folder (``CACHE_DIR``) for one precision."""
+        """OpenVINO's ``CACHE_DIR`` for one precision."""
         return self.folder / f"openvino_compiled_{precision}"
 
     def ensure_folder(self) -> Path:
-        """Create the folder (and the root) if needed.
-
-        Raises:
-            ModelLoadError: The folder cannot be created (read-only disk, a file in the way).
-        """
+        """Create the folder (and the root) if needed (``ModelLoadError`` if it cannot)."""
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
         except OSError as err:
@@ -88,11 +74,8 @@ class EncoderCache:
 
     @contextlib.contextmanager
     def writing(self, target: Path) -> Iterator[Path]:
-        """A temporary path to write ``target`` (file or folder) to; renamed on success.
-
-        A file replaces the old one atomically; a folder that another process finished first
-        is kept (both were exported from the same model).
-        """
+        """A temporary path to write ``target`` (file or folder) to; renamed on success (a
+        folder another process finished first is kept)."""
         self.ensure_folder()
         target.parent.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))

@@ -1,28 +1,19 @@
-"""The exported image tower, run by ONNX Runtime or OpenVINO, and the torch-free bundle of it.
+"""The exported image tower on ONNX Runtime or OpenVINO, and the torch-free bundle of it.
 
-**Runtimes.** :class:`OnnxRuntimeImageEncoder` runs the cached ONNX tower (fp32 or int8) on
-ONNX Runtime's CPU execution provider. :class:`OpenVinoImageEncoder` runs it on OpenVINO: the
-ONNX tower is converted once to OpenVINO's IR (``.xml`` + ``.bin``, kept in the encoder cache,
-:func:`ensure_ir`) and compiled with ``CACHE_DIR`` pointing into the cache, so the next start
-loads the compiled blob instead of compiling again. OpenVINO's precision is its
-``INFERENCE_PRECISION_HINT``: ``fp32`` is ``f32`` (strict, what a CPU without AMX runs at the
-same cost), ``bf16`` needs a CPU that OpenVINO reports bf16 support for (AVX-512 BF16 or
-AMX). ``ClipEmbedder`` uses both for ``backend`` ``onnxruntime``/``openvino``.
+OpenVINO runs the ONNX tower converted once to its IR (kept in the encoder cache) and compiles
+it with ``CACHE_DIR`` in the cache; its precision is ``INFERENCE_PRECISION_HINT`` (``bf16``
+needs a CPU OpenVINO reports bf16 for).
 
-**Bundle.** A robot that only recognises the states of a fixed set of recognizers needs no
-text tower: ``clip-state export --bundle DIR --recognizers ...`` (on a machine with torch)
-writes
+**Bundle.** ``clip-state export --bundle DIR --recognizers ...`` writes, for a robot with no
+text tower:
 
 * ``bundle.json``: format, the model's identity and :class:`ModelRef`, the embedding size,
   the preprocessing, and the parity each image encoder reached at export;
 * ``image_fp32.onnx`` / ``image_int8.onnx``: the image tower;
 * ``text_embeddings.npz``: ``prompts`` and their L2-normalised ``embeddings``.
 
-:class:`BundleEmbedder` runs it with only ONNX Runtime or OpenVINO, NumPy and OpenCV; this
-module imports neither torch nor open_clip (nor either runtime before it is used). A
-recognizer whose prompts are not in the bundle cannot be built from it: re-export the bundle
-where torch is installed, or give the bundle an ``encode_missing`` (the node's prepared
-encoder encodes them in a child process).
+:class:`BundleEmbedder` runs it with ONNX Runtime or OpenVINO, NumPy and OpenCV only (no torch
+or open_clip here); prompts not in the bundle are refused unless ``encode_missing`` is given.
 """
 
 from __future__ import annotations
@@ -30,6 +21,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+import importlib
 from types import ModuleType
 from typing import TypeVar
 
@@ -54,26 +46,22 @@ from clip_state_recognition.core.text_cache import TextEmbeddingCache
 from clip_state_recognition.errors import DocumentError, ModelLoadError
 
 
+def _runtime(name: str) -> ModuleType:
+    try:
+        return importlib.import_module(name)
+    except ImportError as err:
+        raise ModelLoadError(f"backend '{name}' is not installed (pip install -r "
+                             "requirements.txt); or use --backend torch") from err
+
+
 class OnnxRuntimeImageEncoder:
-    """An ``onnxruntime.InferenceSession`` over the cached ONNX tower.
-
-    Args:
-        model_path: The ``.onnx`` file (fp32 or int8).
-        threads: Intra-op threads (inter-op: 1, sequential execution). Worker threads do not
-            spin between calls, so an idle encoder leaves its cores to other processes.
-
-    Raises:
-        ModelLoadError: onnxruntime is missing or cannot load the file.
-    """
+    """An ``onnxruntime.InferenceSession`` over an ONNX tower file, on ``threads`` intra-op
+    threads that do not spin between calls."""
 
     backend = "onnxruntime"
 
     def __init__(self, model_path: Path, *, threads: int):
-        try:
-            import onnxruntime
-        except ImportError as err:
-            raise ModelLoadError("backend 'onnxruntime' is not installed (pip install -r "
-                                 "requirements.txt); or use --backend torch") from err
+        onnxruntime = _runtime("onnxruntime")
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
@@ -89,7 +77,6 @@ class OnnxRuntimeImageEncoder:
         self.threads = threads
 
     def encode(self, pixels: NDArray[np.float32]) -> NDArray[np.float32]:
-        """``(B, 3, H, W)`` ``float32`` pixels to ``(B, D)`` ``float32`` features."""
         (features,) = self._session.run(None, {INPUT_NAME: np.ascontiguousarray(pixels)})
         return np.asarray(features, dtype=np.float32)
 
@@ -97,18 +84,9 @@ class OnnxRuntimeImageEncoder:
 PRECISION_HINTS = {"fp32": "f32", "bf16": "bf16"}
 
 
-def _openvino() -> ModuleType:
-    try:
-        import openvino
-    except ImportError as err:
-        raise ModelLoadError("backend 'openvino' is not installed (pip install -r "
-                             "requirements.txt); or use --backend torch") from err
-    return openvino
-
-
 def cpu_supports_bf16() -> bool:
     """Whether OpenVINO's CPU plugin reports native bf16 (AVX-512 BF16 or AMX)."""
-    core = _openvino().Core()
+    core = _runtime("openvino").Core()
     return "BF16" in core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")
 
 
@@ -117,7 +95,7 @@ def ensure_ir(cache: EncoderCache, onnx_path: Path, precision: str) -> Path:
     target = cache.openvino_ir("fp32")
     if target.is_file() and target.with_suffix(".bin").is_file():
         return target
-    openvino = _openvino()
+    openvino = _runtime("openvino")
     start = time.perf_counter()
     with cache.writing(target.parent) as staged_folder:
         staged_folder.mkdir()
@@ -133,24 +111,18 @@ def ensure_ir(cache: EncoderCache, onnx_path: Path, precision: str) -> Path:
 
 
 class OpenVinoImageEncoder:
-    """A compiled OpenVINO model over the cached IR.
+    """A compiled OpenVINO model over an IR (or ONNX) file, one stream, latency hint.
 
     Args:
-        ir_path: The ``.xml`` file.
-        precision: ``fp32`` or ``bf16`` (see the module docstring).
-        threads: ``INFERENCE_NUM_THREADS`` (one stream, latency hint).
+        precision: ``fp32`` or ``bf16``.
         blob_cache: OpenVINO's ``CACHE_DIR`` for the compiled form, or ``None``.
-
-    Raises:
-        ModelLoadError: OpenVINO is missing, cannot compile the IR, or bf16 is asked for on a
-            CPU without it.
     """
 
     backend = "openvino"
 
     def __init__(self, ir_path: Path, *, precision: str, threads: int,
                  blob_cache: Path | None):
-        openvino = _openvino()
+        openvino = _runtime("openvino")
         if precision not in PRECISION_HINTS:
             raise ModelLoadError(f"backend 'openvino' has no precision '{precision}' "
                                  f"(one of {tuple(PRECISION_HINTS)})")
@@ -175,7 +147,6 @@ class OpenVinoImageEncoder:
         self.threads = threads
 
     def encode(self, pixels: NDArray[np.float32]) -> NDArray[np.float32]:
-        """``(B, 3, H, W)`` ``float32`` pixels to ``(B, D)`` ``float32`` features."""
         result = self._request.infer({0: np.ascontiguousarray(pixels)})
         return np.array(result[self._output], dtype=np.float32)
 
@@ -195,11 +166,7 @@ def image_file_for(precision: str) -> str:
 
 
 def read_manifest(folder: Path) -> dict[str, JsonValue]:
-    """``bundle.json`` of ``folder``.
-
-    Raises:
-        ModelLoadError: Missing, unreadable or of another format.
-    """
+    """``bundle.json`` of ``folder`` (``ModelLoadError`` if unreadable or of another format)."""
     path = Path(folder) / MANIFEST
     try:
         manifest = load_json(read_text(path))
@@ -230,7 +197,6 @@ def _optional_text(value: object) -> str | None:
 
 
 def _leading(value: JsonValue, count: int) -> list[JsonValue]:
-    """The first ``count`` items of a JSON list (a ``TypeError`` or ``IndexError`` else)."""
     if not isinstance(value, list):
         raise TypeError(f"expected a list, got {shorten(value)}")
     if len(value) < count:
@@ -239,7 +205,6 @@ def _leading(value: JsonValue, count: int) -> list[JsonValue]:
 
 
 def _object(value: JsonValue) -> dict[str, JsonValue]:
-    """A JSON object, copied (a ``TypeError`` for anything else)."""
     if not isinstance(value, dict):
         raise TypeError(f"expected a JSON object, got {shorten(value)}")
     return dict(value)
@@ -254,11 +219,7 @@ def _finite(value: object) -> float:
 
 def manifest_identity(manifest: Mapping[str, JsonValue], path: Path
                       ) -> tuple[EncoderIdentity, str]:
-    """The :class:`EncoderIdentity` and model identity a ``bundle.json`` records.
-
-    Raises:
-        ModelLoadError: naming the field that is missing or malformed.
-    """
+    """The :class:`EncoderIdentity` and model identity a ``bundle.json`` records."""
     def read(name: str, parse: Callable[[], _Value]) -> _Value:
         try:
             return parse()
@@ -298,11 +259,7 @@ def _positive(value: object) -> int:
 
 
 def text_embeddings(path: Path, embedding_dim: int) -> dict[str, NDArray[np.float32]]:
-    """The prompt -> embedding rows of a bundle's ``text_embeddings.npz``.
-
-    Raises:
-        ModelLoadError: The file is missing or unreadable, or its arrays do not match.
-    """
+    """The prompt -> embedding rows of a bundle's ``text_embeddings.npz``."""
     try:
         stored = load_npz(path)
         if stored["prompts"].ndim != 1 or stored["prompts"].dtype.kind != "U":
@@ -328,16 +285,9 @@ class BundleEmbedder(LocalEncoder):
     """Image and (pre-computed) text embeddings from an encoder bundle, without torch.
 
     Args:
-        folder: The bundle folder.
-        backend: ``onnxruntime`` or ``openvino``.
         precision: ``fp32``, ``int8`` (onnxruntime) or ``bf16`` (openvino).
-        threads: Encoder threads (``None``: half the cores, at least one).
-        encode_missing: Encodes prompts the bundle lacks (e.g. in a process with torch);
-            ``None``: such prompts are refused.
-
-    Raises:
-        ModelLoadError: The bundle is missing or broken, lacks the precision, or the runtime
-            is not installed.
+        threads: Encoder threads (``None``: half the cores).
+        encode_missing: Encodes prompts the bundle lacks; ``None``: they are refused.
     """
 
     def __init__(self, folder: str | Path, *, backend: str = "onnxruntime",
@@ -354,7 +304,12 @@ class BundleEmbedder(LocalEncoder):
             raise ModelLoadError(f"encoder bundle {folder}: no {image_file.name}; re-export "
                                  f"with --precisions {precision}")
         self._threads = threads if threads is not None else default_threads()
-        self._encoder = self._load_encoder(backend, precision, image_file)
+        self._encoder: ImageEncoder
+        if backend == "onnxruntime":
+            self._encoder = OnnxRuntimeImageEncoder(image_file, threads=self._threads)
+        else:
+            self._encoder = OpenVinoImageEncoder(image_file, precision=precision,
+                                                 threads=self._threads, blob_cache=None)
         self._backend, self._precision = backend, precision
         self._identity, self._model_identity = manifest_identity(
             manifest, self._folder / MANIFEST)
@@ -364,16 +319,9 @@ class BundleEmbedder(LocalEncoder):
                                              self._folder / TEXT_EMBEDDINGS,
                                              self._identity.embedding_dim))
 
-    def _load_encoder(self, backend: str, precision: str, image_file: Path) -> ImageEncoder:
-        if backend == "onnxruntime":
-            return OnnxRuntimeImageEncoder(image_file, threads=self._threads)
-        return OpenVinoImageEncoder(image_file, precision=precision, threads=self._threads,
-                                    blob_cache=None)
-
     @property
     def identity(self) -> str:
-        """The model identity the bundle was exported from (what its exports are cached
-        under, :func:`~clip_state_recognition.core.embedders.model_identity`)."""
+        """The model identity the bundle was exported from."""
         return self._model_identity
 
     @property
@@ -392,7 +340,6 @@ class BundleEmbedder(LocalEncoder):
         return self._texts.prompts_encoded if self._encodes_new_prompts else None
 
     def _embed_images(self, images: Sequence[NDArray[np.uint8]]) -> NDArray[np.float32]:
-        """One forward pass of the exported image tower."""
         return unit_rows(self._encoder.encode(preprocess_batch(images,
                                                                self._identity.preprocess)))
 

@@ -1,19 +1,10 @@
 """Export the CLIP image tower to ONNX once, and quantise it to int8 weights.
 
-The tower (``model.visual``, fp32, CPU) is traced with the TorchScript-based
-``torch.onnx.export`` (opset 17, a dynamic batch axis): it needs no extra package, and the
-exported graph matches torch fp32 to a cosine of 1.000000 (``doc/PERFORMANCE.md``). int8 is
-``onnxruntime.quantization.quantize_dynamic`` with per-channel int8 weights (activations
-quantised per call), which needs no calibration set: on the fixture model per-tensor weights
-flipped more decisions, and static QDQ quantisation calibrated on fixture renders far more,
-so neither is offered.
-
-The int8 weights depend on the CPU (:func:`int8_scheme`): 8-bit on a CPU with VNNI; without
-it, where ONNX Runtime's AVX2 kernel saturates on full-range weights, 7-bit (``reduce_range``)
-with the first and the last weight layer (the patch embedding and the output projection)
-left at fp32, which kept the fixture recognizers' decisions closest to torch fp32 and is
-still faster than ONNX Runtime fp32. Each scheme has its own file in the cache, so one cache
-folder serves both kinds of CPU.
+The fp32 tower is traced with the TorchScript exporter (opset 17, dynamic batch axis). int8 is
+``quantize_dynamic`` with per-channel weights and no calibration set, by the CPU's
+:func:`int8_scheme`: 8-bit weights with VNNI; without it (ONNX Runtime's AVX2 kernel saturates
+on full-range weights) 7-bit ones with the first and last weight layer left at fp32. Each
+scheme has its own cache file, so one cache folder serves both kinds of CPU.
 """
 
 from __future__ import annotations
@@ -42,14 +33,8 @@ def torchscript_onnx_export(module: torch.nn.Module, example: torch.Tensor, targ
                             input_names: Sequence[str], output_names: Sequence[str],
                             dynamic_axes: Mapping[str, Mapping[int, str]],
                             opset_version: int) -> None:
-    """``torch.onnx.export`` with the TorchScript exporter on every torch this package runs on.
-
-    torch 2.5 and later take ``dynamo=False`` to keep the TorchScript exporter (newer ones
-    default to the dynamo exporter, which needs onnxscript); torch 2.3 (the robot stack's
-    floor) has only that exporter and no ``dynamo`` argument.
-    Attention's fused inference kernel (``aten::_native_multi_head_attention``, which torch
-    2.3's exporter cannot write) is switched off while exporting.
-    """
+    """``torch.onnx.export`` with the TorchScript exporter, on torch 2.3 (no ``dynamo``
+    argument) and later, with attention's fused kernel (which 2.3 cannot export) off."""
     takes_dynamo = "dynamo" in inspect.signature(torch.onnx.export).parameters
     export = functools.partial(torch.onnx.export, module, (example,), str(target),
                                input_names=input_names, output_names=output_names,
@@ -67,11 +52,7 @@ def torchscript_onnx_export(module: torch.nn.Module, example: torch.Tensor, targ
 
 def export_image_tower(visual: torch.nn.Module, image_size: tuple[int, int],
                        target: Path) -> None:
-    """Write ``visual`` (fp32) as an ONNX graph ``pixels (B,3,H,W) -> features (B,D)``.
-
-    Raises:
-        ModelLoadError: The export failed (the message names the target file).
-    """
+    """Write ``visual`` (fp32) as an ONNX graph ``pixels (B,3,H,W) -> features (B,D)``."""
     example = torch.zeros(1, 3, *image_size, dtype=torch.float32)
     try:
         with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
@@ -88,21 +69,14 @@ def export_image_tower(visual: torch.nn.Module, image_size: tuple[int, int],
 
 @dataclass(frozen=True)
 class Int8Scheme:
-    """How the tower's weights are quantised to int8.
-
-    Attributes:
-        name: The cache file's variant (``int8``: 8-bit weights, ``int8_7bit_inner``: 7-bit
-            inside, first and last weight layer fp32).
-        reduce_range: Whether weights use 7 bits (``quantize_dynamic(reduce_range=True)``).
-        fp32_ends: Whether the first and the last weight layer stay fp32.
-    """
+    """How the tower's weights are quantised to int8 (``name``: the cache file's variant)."""
 
     name: str
     reduce_range: bool
     fp32_ends: bool = False
 
     def describe(self) -> str:
-        """The weights, for logs: ``8-bit weights`` or ``7-bit weights, fp32 ends``."""
+        """``8-bit weights`` or ``7-bit weights, fp32 ends``, for logs."""
         bits = "7-bit weights" if self.reduce_range else "8-bit weights"
         return bits + (", fp32 ends" if self.fp32_ends else "")
 
@@ -115,12 +89,10 @@ def int8_scheme(cpu: CpuFeatures | None = None) -> Int8Scheme:
 
 
 WEIGHT_OPS = ("Conv", "MatMul", "Gemm")
-"""The operators dynamic quantisation gives int8 weights."""
 
 
 def end_weight_layers(model_path: Path) -> list[str]:
-    """The names of the first and the last node of ``model_path`` that multiply by a stored
-    weight (:data:`WEIGHT_OPS` with an initializer input), in graph order."""
+    """The names of the first and the last :data:`WEIGHT_OPS` node with a stored weight."""
     import onnx
 
     graph = onnx.load(str(model_path), load_external_data=False).graph
@@ -131,16 +103,7 @@ def end_weight_layers(model_path: Path) -> list[str]:
 
 
 def quantize_int8(source: Path, target: Path, scheme: Int8Scheme | None = None) -> None:
-    """Dynamic int8 quantisation of ``source`` (int8 weights, per-call activation scales).
-
-    Args:
-        source: The fp32 ONNX tower.
-        target: Where the quantised graph is written.
-        scheme: The weight scheme (default: :func:`int8_scheme` for this CPU).
-
-    Raises:
-        ModelLoadError: onnxruntime is missing or the quantiser failed.
-    """
+    """Dynamic int8 quantisation of the fp32 tower ``source`` (default: this CPU's scheme)."""
     try:
         from onnxruntime.quantization import QuantType, quantize_dynamic
     except ImportError as err:
@@ -163,11 +126,8 @@ def quantize_int8(source: Path, target: Path, scheme: Int8Scheme | None = None) 
 
 def ensure_onnx(cache: EncoderCache, visual: torch.nn.Module, image_size: tuple[int, int],
                 precision: str) -> Path:
-    """The cached ONNX tower at ``fp32`` or ``int8``, exported now if missing.
-
-    int8 is quantised with this CPU's :func:`int8_scheme`. Export times are recorded in the
-    cache's ``identity.json`` (``export_s``).
-    """
+    """The cached ONNX tower at ``fp32`` or ``int8`` (this CPU's scheme), exported now if
+    missing; export times go to ``identity.json``."""
     if precision not in ("fp32", "int8"):
         raise ModelLoadError(f"no ONNX export at precision '{precision}' (fp32 or int8)")
     fp32 = cache.onnx_path("fp32")

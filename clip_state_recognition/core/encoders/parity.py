@@ -1,20 +1,12 @@
 """The start-up parity check: a backend against torch fp32, judged by what a user sees.
 
-Check frames are preprocessed once: a few deterministic probe frames (gradients, edges,
-noise) plus, where the caller has them, frames like the ones the encoder will see (a sample
-of the bag being evaluated, the node's ``parity_frames``, rendered scenes). Both encoders
-embed them and the verdict is
+Both encoders embed the check frames (deterministic probe frames plus, where the caller has
+them, frames like those the encoder will see). The verdict:
 
-* **with recognizers** (a :class:`DecisionScorer`, e.g. the loaded bank): decisions. Per
-  recognizer, the observed agreement of ``score > threshold`` on the check frames and an
-  *expected* agreement: each reference margin ``m_i`` is combined with every observed score
-  error ``e_j`` (candidate minus reference), and the fraction of pairs whose sign flips is
-  the flip rate to expect on frames with those margins (it resolves flip rates far below
-  the 2 % one observed flip in 50 frames means). The recognizer that agrees least, on either
-  count, must reach :data:`DECISION_BAR`: with 50 check frames no observed flip is allowed,
-  and near-threshold margins must not be in reach of the errors either (on the fixture model
-  this refuses int8 weights quantised everywhere and passes 7-bit weights with fp32 first
-  and last layers, :func:`~clip_state_recognition.core.encoders.onnx_export.int8_scheme`);
+* **with recognizers** (a :class:`DecisionScorer`): per recognizer, the observed agreement of
+  ``score > threshold`` and the agreement expected from pairing every reference margin with
+  every observed score error (:func:`expected_agreement`, which resolves flip rates far below
+  one frame's); the worst of either must reach :data:`DECISION_BAR`;
 * **without recognizers**: the embedding cosine, at least :data:`FP32_MIN_COSINE` (fp32) or
   :data:`REDUCED_MIN_COSINE` (bf16, int8) on every check frame.
 """
@@ -55,7 +47,6 @@ class DecisionScorer(Protocol):
 
 
 def min_cosine_for(precision: str) -> float:
-    """The cosine bar of a precision (fp32: 0.9999; bf16, fp16, int8: 0.995)."""
     return FP32_MIN_COSINE if precision == "fp32" else REDUCED_MIN_COSINE
 
 
@@ -76,7 +67,6 @@ def probe_frames(count: int = PROBE_FRAMES, *, height: int = 240,
 
 
 def normalised(features: ArrayLike) -> NDArray[np.float64]:
-    """Rows scaled to unit length (``float64``)."""
     values = np.asarray(features, dtype=np.float64)
     return values / np.maximum(np.linalg.norm(values, axis=-1, keepdims=True), 1e-12)
 
@@ -88,18 +78,9 @@ def row_cosines(reference: ArrayLike, candidate: ArrayLike) -> NDArray[np.float6
 
 def expected_agreement(reference_margins: ArrayLike, candidate_margins: ArrayLike
                        ) -> NDArray[np.float64]:
-    """Per column, the agreement to expect from these margins and their errors.
-
-    Every reference margin is paired with every observed error (``candidate - reference``)
-    of the same recognizer; the fraction of pairs whose sign stays is the agreement.
-
-    Args:
-        reference_margins: ``(N, R)`` ``score - threshold`` from torch fp32.
-        candidate_margins: ``(N, R)`` the same from the candidate.
-
-    Returns:
-        ``(R,)`` fractions in [0, 1] (1 for no frames).
-    """
+    """Per recognizer (column), the fraction of (reference margin, observed error) pairs
+    whose sign stays: ``(N, R)`` ``score - threshold`` of torch fp32 and of the candidate to
+    ``(R,)`` (1 for no frames)."""
     reference = np.asarray(reference_margins, dtype=np.float64)
     if reference.shape[0] == 0:
         return np.ones(reference.shape[1], dtype=np.float64)
@@ -111,13 +92,8 @@ def expected_agreement(reference_margins: ArrayLike, candidate_margins: ArrayLik
 
 @dataclass(frozen=True)
 class DecisionParity:
-    """How the recognizers decided on the check frames with the candidate encoder.
-
-    Attributes:
-        names: The recognizers, in score order.
-        observed: Per recognizer, the fraction of check frames decided alike.
-        expected: Per recognizer, the agreement :func:`expected_agreement` gives.
-    """
+    """Per recognizer, the fraction of check frames decided alike (``observed``) and
+    :func:`expected_agreement` (``expected``)."""
 
     names: tuple[str, ...]
     observed: tuple[float, ...]
@@ -125,8 +101,7 @@ class DecisionParity:
 
     @property
     def worst(self) -> tuple[str, float]:
-        """The recognizer that agrees least (the lower of observed and expected) and that
-        agreement."""
+        """The recognizer that agrees least (on either count) and that agreement."""
         values = [min(pair) for pair in zip(self.observed, self.expected)]
         if not values:
             return "", 1.0
@@ -141,8 +116,7 @@ class ParityResult:
     Attributes:
         min_cosine: The lowest per-frame embedding cosine.
         required: The cosine bar for the encoder's precision.
-        frames: How many check frames were compared.
-        decisions: The decision check, or ``None`` without recognizers (cosine decides).
+        decisions: ``None`` without recognizers (the cosine decides).
     """
 
     min_cosine: float
@@ -152,8 +126,7 @@ class ParityResult:
 
     @property
     def passed(self) -> bool:
-        """Whether the encoder may run: decisions reach the bar, or (without recognizers)
-        every frame's cosine does."""
+        """Whether the encoder may run."""
         if not np.isfinite(self.min_cosine):
             return False
         if self.decisions is not None:
@@ -173,27 +146,21 @@ class ParityResult:
                     f"(needs {100 * DECISION_BAR:.0f} %: {observed:.1f} % of {self.frames} "
                     f"check frames agreed, {expected:.1f} % expected from their margins; "
                     f"embedding cosine {self.min_cosine:.4f})")
-        return (f"embedding cosine {self.min_cosine:.6f} vs torch fp32 is below "
-                f"{self.required}" if not self.passed else
-                f"embedding cosine {self.min_cosine:.6f} vs torch fp32")
+        cosine = f"embedding cosine {self.min_cosine:.6f} vs torch fp32"
+        return cosine if self.passed else f"{cosine} is below {self.required}"
 
 
 @dataclass(frozen=True)
 class ParityProbe:
-    """The check frames preprocessed, with torch fp32's answers on them.
-
-    Attributes:
-        pixels: ``(N, 3, H, W)`` ``float32`` preprocessed check frames.
-        reference: ``(N, D)`` torch fp32 features of them.
-        scorer: The recognizers to judge decisions by, or ``None`` (cosine only).
-    """
+    """The preprocessed ``(N, 3, H, W)`` check frames, torch fp32's ``(N, D)`` features of
+    them, and the recognizers to judge decisions by (``None``: cosine only)."""
 
     pixels: NDArray[np.float32]
     reference: NDArray[np.float32]
     scorer: DecisionScorer | None = None
 
     def check(self, candidate: ImageEncoder, *, precision: str) -> ParityResult:
-        """Run ``candidate`` on the check frames and judge it (see the module docstring)."""
+        """Run ``candidate`` on the check frames and judge it."""
         features = candidate.encode(self.pixels)
         frames = int(self.pixels.shape[0])
         required = min_cosine_for(precision)

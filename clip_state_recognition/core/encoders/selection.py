@@ -1,20 +1,11 @@
 """Backend, precision and threads to a checked image encoder (``auto``, fallback).
 
-Every request becomes a list of candidates (backend, precision): one for an explicit pair;
-for ``backend`` ``auto`` every installed backend at the precision; for ``precision`` ``auto``
-every precision the backend runs *natively on this CPU* (bf16 with AMX or AVX-512 BF16, int8
-everywhere with the CPU's :func:`~.onnx_export.int8_scheme`); for both, all of them. A
-reduced precision this CPU has no instructions for is refused before anything is exported
-(:mod:`.cpu_features`), naming what the CPU lacks.
-
-Each candidate is exported (or taken from the cache), loaded and checked against torch fp32
-(:mod:`.parity`: by the loaded recognizers' decisions where the caller gives them, by
-embedding cosine otherwise). With one candidate, that one runs if it passes; with several,
-the fastest that passes (median of one-frame calls), a reduced precision only where it is
-clearly faster than every fp32 candidate (:func:`fastest`). When nothing asked for passes,
-the encoder falls back with one :class:`~clip_state_recognition.errors.EncoderFallbackWarning`
-naming why: a reduced precision to the same backend at fp32 when that passes, else to torch
-fp32.
+A request becomes candidates (backend, precision): ``auto`` backend is every installed one,
+``auto`` precision every precision the backend runs natively on this CPU (reduced ones only
+when recognizers judge parity). Each is exported, loaded and checked against torch fp32
+(:mod:`.parity`); the fastest that passes runs (:func:`fastest`). When none passes, one
+:class:`~clip_state_recognition.errors.EncoderFallbackWarning` says why and the same backend
+at fp32 runs if it passes, else torch fp32.
 """
 
 from __future__ import annotations
@@ -48,8 +39,7 @@ from clip_state_recognition.errors import EncoderFallbackWarning, ModelLoadError
 AUTO_TIMING_CALLS = 5
 REDUCED_PRECISION_MIN_GAIN = 0.10
 """How much faster than the fastest fp32 candidate a reduced precision must be to be chosen
-over it (0.10: 1.1x as fast): near-ties, which timing noise would decide, go to fp32, whose
-decisions are torch's, so that runs on one CPU choose alike."""
+(near-ties go to fp32, whose decisions are torch's)."""
 
 
 @dataclass(frozen=True)
@@ -57,11 +47,9 @@ class CandidateReport:
     """One backend and precision tried at start-up.
 
     Attributes:
-        backend: The backend name.
-        precision: Its precision.
-        parity: Its parity result, or ``None`` when it did not load (or is torch fp32).
+        parity: ``None`` when it did not load (or is torch fp32).
         ms_per_frame: Median encoder time on one frame (several candidates only).
-        problem: Why it was not used (refused, load error or parity), or ``None``.
+        problem: Why it was not used, or ``None``.
     """
 
     backend: str
@@ -72,7 +60,6 @@ class CandidateReport:
 
     @property
     def label(self) -> str:
-        """``backend precision``."""
         return f"{self.backend} {self.precision}"
 
 
@@ -81,14 +68,10 @@ class EncoderChoice:
     """The encoder the embedder runs, and how it was chosen.
 
     Attributes:
-        encoder: The image encoder.
-        backend: Its backend (``torch`` after a fallback to torch).
-        precision: Its precision (``fp32`` after a fallback).
-        threads: The threads it runs with.
-        parity: Its parity result (``None`` for torch fp32, the reference).
+        parity: ``None`` for torch fp32, the reference.
         fallback_reason: Why what was asked for is not what runs, or ``None``.
-        candidates: Every candidate tried, in the order tried.
-        cpu: The CPU it was chosen on (model and vector class).
+        candidates: Every candidate tried, in order.
+        cpu: The CPU it was chosen on (:meth:`~.cpu_features.CpuFeatures.describe`).
     """
 
     encoder: ImageEncoder
@@ -113,11 +96,7 @@ class EncoderChoice:
 
 
 def check_backend_precision(backend: str, precision: str) -> None:
-    """Refuse unknown backends and precisions a backend does not have.
-
-    Raises:
-        ModelLoadError: Naming the backend, the precision and the ones it has.
-    """
+    """Refuse unknown backends and precisions a backend does not have (``ModelLoadError``)."""
     if backend not in BACKENDS:
         raise ModelLoadError(f"backend '{backend}' is not one of {BACKENDS}")
     if precision not in PRECISIONS:
@@ -133,7 +112,7 @@ def check_backend_precision(backend: str, precision: str) -> None:
 
 def encoder_cache_for(spec: ModelSpec, image_size: tuple[int, int],
                       cache_dir: str | Path | None) -> EncoderCache:
-    """The export folder of ``spec`` under the cache root the option/environment names."""
+    """The export folder of ``spec`` under :func:`~.encoder_cache.cache_root`."""
     return EncoderCache(cache_root(cache_dir), cache_key(spec, image_size),
                         identity=model_identity(spec))
 
@@ -141,44 +120,32 @@ def encoder_cache_for(spec: ModelSpec, image_size: tuple[int, int],
 def build_exported_encoder(backend: str, precision: str, *, visual: torch.nn.Module,
                            image_size: tuple[int, int], cache: EncoderCache,
                            threads: int) -> ImageEncoder:
-    """Export (or reuse) the tower and load it into ``backend`` at ``precision``.
+    """Export (or reuse) the tower and load it into ``backend`` at ``precision``."""
+    if backend not in EXPORTED_BACKENDS:
+        raise ModelLoadError(f"backend '{backend}' is not an exported backend "
+                             f"({', '.join(EXPORTED_BACKENDS)})")
+    if not backend_installed(backend):
+        raise ModelLoadError(f"backend '{backend}' is not installed (pip install -r "
+                             "requirements.txt)")
+    from clip_state_recognition.core.encoders import exported
 
-    Raises:
-        ModelLoadError: The runtime is missing, or export, conversion or loading failed.
-    """
     if backend == "onnxruntime":
-        from clip_state_recognition.core.encoders.exported import (
-            OnnxRuntimeImageEncoder)
-
-        if not backend_installed("onnxruntime"):
-            raise ModelLoadError("backend 'onnxruntime' is not installed (pip install -r "
-                                 "requirements.txt)")
-        return OnnxRuntimeImageEncoder(ensure_onnx(cache, visual, image_size, precision),
-                                       threads=threads)
-    if backend == "openvino":
-        from clip_state_recognition.core.encoders.exported import (OpenVinoImageEncoder,
-                                                                           ensure_ir)
-
-        if not backend_installed("openvino"):
-            raise ModelLoadError("backend 'openvino' is not installed (pip install -r "
-                                 "requirements.txt)")
-        if precision not in BACKEND_PRECISIONS["openvino"]:
-            raise ModelLoadError(f"backend 'openvino' has no precision '{precision}'")
-        onnx_path = ensure_onnx(cache, visual, image_size, "fp32")
-        return OpenVinoImageEncoder(ensure_ir(cache, onnx_path, precision),
-                                    precision=precision, threads=threads,
-                                    blob_cache=cache.openvino_blobs(precision))
-    raise ModelLoadError(f"backend '{backend}' is not an exported backend "
-                         f"({', '.join(EXPORTED_BACKENDS)})")
+        return exported.OnnxRuntimeImageEncoder(
+            ensure_onnx(cache, visual, image_size, precision), threads=threads)
+    if precision not in BACKEND_PRECISIONS["openvino"]:
+        raise ModelLoadError(f"backend 'openvino' has no precision '{precision}'")
+    onnx_path = ensure_onnx(cache, visual, image_size, "fp32")
+    return exported.OpenVinoImageEncoder(exported.ensure_ir(cache, onnx_path, precision),
+                                         precision=precision, threads=threads,
+                                         blob_cache=cache.openvino_blobs(precision))
 
 
 def candidates_for(backend: str, precision: str, *, judged: bool = True
                    ) -> list[tuple[str, str]]:
     """The (backend, precision) pairs a request names, in the order they are tried.
 
-    ``auto`` precision keeps only what this CPU runs natively (see the module), and reduced
-    precisions only when recognizers judge the parity check (``judged``): an embedding cosine
-    alone does not tell whether decisions flip. torch is listed at fp32 only.
+    ``auto`` precision keeps reduced precisions only when this CPU runs them natively and
+    recognizers judge the parity check (``judged``); torch is listed at fp32 only.
     """
     names = [backend] if backend != "auto" else [
         "torch", *(name for name in EXPORTED_BACKENDS if backend_installed(name))]
@@ -195,11 +162,8 @@ def candidates_for(backend: str, precision: str, *, judged: bool = True
 
 
 def fastest(timed: Sequence[tuple[float, str]]) -> int:
-    """The index of the candidate to run among ``(ms per frame, precision)`` pairs.
-
-    The fastest, unless it is a reduced precision and an fp32 candidate takes less than
-    ``1 + REDUCED_PRECISION_MIN_GAIN`` times its time: then that fp32 candidate.
-    """
+    """The index of the fastest ``(ms per frame, precision)`` pair, or of an fp32 one within
+    ``1 + REDUCED_PRECISION_MIN_GAIN`` times a faster reduced precision's time."""
     best = min(range(len(timed)), key=lambda index: timed[index][0])
     exact = [index for index, (_, precision) in enumerate(timed) if precision == "fp32"]
     if timed[best][1] == "fp32" or not exact:
@@ -222,8 +186,6 @@ def _median_ms(encoder: ImageEncoder, pixels: NDArray[np.float32]) -> float:
 
 @dataclass
 class _Trial:
-    """What the candidates share: the reference, the check frames, the export cache."""
-
     visual: torch.nn.Module
     image_size: tuple[int, int]
     cache: EncoderCache
@@ -246,9 +208,7 @@ class _Trial:
             return encoder, CandidateReport(backend, precision, parity)
         problem = parity.describe()
         if precision == "int8":
-            scheme = int8_scheme()
-            problem += f" with {scheme.describe()}"
-            problem += f"; {missing}" if missing else ""
+            problem += f" with {int8_scheme().describe()}" + (f"; {missing}" if missing else "")
         return None, CandidateReport(backend, precision, parity, problem=problem)
 
 
@@ -260,23 +220,13 @@ def select_image_encoder(*, model: ClipModel, spec: ModelSpec, reference: ImageE
     """The image encoder for ``backend``/``precision``, checked against torch fp32.
 
     Args:
-        model: The open_clip model at fp32 on the CPU (the reference and the export source).
-        spec: What the model was loaded from (its identity names the cache folder).
-        reference: ``model``'s image tower on torch at fp32 on the CPU
-            (:class:`~clip_state_recognition.core.embedding.TorchImageEncoder`): what every
-            candidate is checked against, and the fallback.
-        preprocess: The model's preprocessing (for the check frames).
-        backend: ``onnxruntime``, ``openvino`` or ``auto`` (an explicit ``torch`` at fp32 is
-            not chosen here).
-        precision: The requested precision, or ``auto``.
-        threads: Encoder threads.
-        cache_dir: The cache root option, or ``None`` for the environment/XDG default.
+        model: The open_clip model at fp32 on the CPU (the export source).
+        reference: ``model``'s image tower on torch at fp32 on the CPU: the parity reference
+            and the fallback.
+        backend: ``onnxruntime``, ``openvino`` or ``auto``.
         scorer: The recognizers to judge decisions by (``None``: embedding cosine).
-        check_frames: RGB frames like the ones the encoder will see, checked beside the probe
-            frames (at most :data:`MAX_CHECK_FRAMES`, evenly spaced).
-
-    Raises:
-        ModelLoadError: Unknown backend, or a precision the backend does not have.
+        check_frames: RGB frames like the ones the encoder will see (at most
+            :data:`MAX_CHECK_FRAMES` are used, evenly spaced).
     """
     check_backend_precision(backend, precision)
     pairs = candidates_for(backend, precision, judged=scorer is not None)
