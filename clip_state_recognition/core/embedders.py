@@ -1,11 +1,8 @@
 """What the recognition path needs of a CLIP model, and what every encoder reports about it.
 
-:class:`TextEmbedder` and :class:`ImageEmbedder` are what the bank and the pipeline call
-(``ClipEmbedder``, ``BundleEmbedder`` and ``TritonEncoder`` implement both). Every embedding
-is L2-normalised (:func:`unit_rows`), so image-text products are cosine similarities.
-:class:`EncoderIdentity` records the weights, embedding size, temperature and preprocessing an
-encoder runs; :class:`IdentifiedEncoder` gives all three encoders one surface from it.
-:func:`cache_key` names the folder encoder exports are cached in, from :func:`model_identity`.
+:class:`TextEmbedder` and :class:`ImageEmbedder` are what the bank and the pipeline call.
+Embeddings are L2-normalised (:func:`unit_rows`), so image-text products are cosines.
+:class:`IdentifiedEncoder` gives every encoder one surface from its :class:`EncoderIdentity`.
 """
 
 from __future__ import annotations
@@ -66,17 +63,13 @@ def image_text_similarities(image_embeddings: ArrayLike,
 
 
 EXPORT_FORMAT_VERSION = 1
-"""Bumped whenever the exported graph changes (input/output names, opset, quantisation)."""
+"""Bumped whenever the exported graph changes."""
 
 
 @dataclass(frozen=True)
 class EncoderIdentity:
-    """What a caller must know about an encoder's model before it sends a frame.
-
-    Attributes:
-        logit_scale: CLIP's temperature ``exp(logit_scale)``.
-        device: Where the encoder runs (``cpu``, ``cuda``, or a Triton instance kind: ``gpu``).
-    """
+    """What a caller must know about an encoder's model before it sends a frame
+    (``device``: ``cpu``, ``cuda`` or a Triton instance kind)."""
 
     model_ref: ModelRef
     embedding_dim: int

@@ -64,17 +64,14 @@ class ClipEmbedder(LocalEncoder):
     """L2-normalised CLIP embeddings of RGB frames and prompts, as ``float32`` NumPy arrays.
 
     Args:
-        device: ``auto`` (CUDA when available), ``cpu`` or ``cuda``.
         precision: ``fp32``, ``fp16`` (CUDA only), ``bf16``, ``int8`` (exported backends) or
             ``auto`` (:mod:`~clip_state_recognition.core.encoders.selection`; torch: fp32).
-        backend: ``torch``, ``onnxruntime``, ``openvino`` or ``auto``; only the image tower
-            changes backend. An exported one runs on the CPU and falls back (one
-            ``EncoderFallbackWarning``) when it cannot load or fails parity.
+        backend: ``torch``, ``onnxruntime``, ``openvino`` or ``auto``, for the image tower;
+            an exported one runs on the CPU and falls back (one ``EncoderFallbackWarning``)
+            when it cannot load or fails parity.
         threads: Encoder threads; ``None``: half the cores.
-        cache_dir: Root of the export cache (``None``: the environment's or XDG's).
         parity_recognizers: Recognizers whose decisions judge an exported backend's parity
             check (empty: the embedding cosine judges it).
-        check_frames: RGB frames like the ones the embedder will see, for the parity check.
     """
 
     def __init__(self, spec: ModelSpec, *, device: str = "auto", precision: str = "fp32",

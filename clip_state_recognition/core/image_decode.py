@@ -159,14 +159,8 @@ def _check_size(height: int, width: int, *, source: str | None, what: str = "") 
 
 
 def decode_raw_image(message: object, *, source: str | None = None) -> RGB:
-    """Decode a ``sensor_msgs/Image``-shaped message (``is_bigendian`` optional) to RGB.
-
-    Args:
-        source: The topic or file the message came from, named in errors.
-
-    Returns:
-        An HxWx3 ``uint8`` RGB array, possibly a read-only view of ``message.data``.
-    """
+    """Decode a ``sensor_msgs/Image``-shaped message to RGB (possibly a read-only view of
+    ``message.data``); ``source``, the topic or file, is named in errors."""
     encoding = _field(message, "encoding", source=source)
     if not isinstance(encoding, str):
         raise ImageFieldError(f"must be a string, got {encoding!r}", field="encoding",
@@ -303,10 +297,7 @@ def decode_compressed_image(message: object, *, source: str | None = None) -> RG
     """Decode a ``sensor_msgs/CompressedImage``-shaped message (JPEG or PNG) to RGB.
 
     ``format`` only gives the colour order (``"... compressed rgb8"``: stored RGB) and refuses
-    depth images (``compressedDepth``); grey, 16-bit and alpha PNGs become 8-bit RGB.
-
-    Args:
-        source: The topic or file the message came from, named in errors.
+    depth images (``compressedDepth``).
     """
     image_format = _field(message, "format", source=source)
     if not isinstance(image_format, str):
@@ -365,15 +356,8 @@ _CDR_BYTE_ORDERS = {b"\x00\x00": ">", b"\x00\x01": "<", b"\x00\x06": ">", b"\x00
 
 def read_serialized_image[H](raw: bytes, make_header: Callable[[int, int, str], H]
                              ) -> SerializedImage[H] | None:
-    """Read a serialized ``sensor_msgs/Image`` without converting its pixels.
-
-    Args:
-        raw: The message's bytes as the middleware delivers them (CDR encapsulation first).
-        make_header: Builds the header from ``(sec, nanosec, frame_id)``.
-
-    Returns:
-        The image, or ``None`` when the bytes do not add up (deserialize them the general way).
-    """
+    """Read a serialized ``sensor_msgs/Image`` (CDR) without converting its pixels, its header
+    built by ``make_header(sec, nanosec, frame_id)``; ``None`` when the bytes do not add up."""
     view = memoryview(raw)
     order = _CDR_BYTE_ORDERS.get(bytes(view[:2]))
     if order is None:

@@ -2,19 +2,15 @@
 
 Where the weights come from:
 
-* ``config`` a folder: an open_clip ``local-dir`` (``open_clip_config.json`` and a weights
-  file), e.g. ``ModelSpec.fixture()``;
-* ``config`` a JSON file: a bare model config or a full ``open_clip_config.json``; weights from
-  ``checkpoint``, else random init;
-* ``checkpoint`` alone: local weights for the built-in architecture ``name``;
-* ``checkpoint`` with ``name`` + ``pretrained``: a local copy of that tag's weights, built as
-  the tag needs (QuickGELU, preprocessing) and identified by its weights' fingerprint;
+* ``config`` a folder: an open_clip ``local-dir``, e.g. ``ModelSpec.fixture()``;
+* ``config`` a JSON file: a bare or full open_clip model config; weights from ``checkpoint``,
+  else random init;
+* ``checkpoint``: local weights for the architecture ``name``; with ``pretrained``, a local copy
+  of that tag's weights, built as the tag needs (QuickGELU, preprocessing);
 * ``name`` + ``pretrained``: from the local Hugging Face / open_clip cache, downloaded only
-  when missing and the network answers (an offline machine fails at once);
-* ``name`` with ``pretrained=None``: random init (for timing and plumbing only).
-
-Random init is seeded inside ``torch.random.fork_rng``: the same spec gives the same weights in
-every process, and the caller's RNG is left untouched.
+  when missing and the network answers;
+* ``name`` with ``pretrained=None``: random init (seeded, as always: every process gets the
+  same weights).
 """
 
 from __future__ import annotations
@@ -53,7 +49,6 @@ HOW_TO_PASS_WEIGHTS = ("pass a local weights file with --checkpoint PATH (node p
 
 @contextlib.contextmanager
 def _quiet_open_clip() -> Iterator[None]:
-    """Keep open_clip's info and warning log lines off stderr."""
     logger = logging.getLogger("open_clip")
     previous = logger.level
     logger.setLevel(logging.ERROR)
@@ -151,8 +146,7 @@ def _hub_endpoint() -> str:
 
 
 def _network_reachable(url: str) -> bool:
-    """Whether the download host answers within a few seconds (no with ``HF_HUB_OFFLINE``,
-    yes behind a proxy: the download itself is tried)."""
+    """Whether the download host answers (``HF_HUB_OFFLINE``: no; behind a proxy: yes)."""
     if os.environ.get("HF_HUB_OFFLINE", "").lower() in ("1", "true", "yes", "on"):
         return False
     if any(os.environ.get(name) for name in ("HTTPS_PROXY", "https_proxy", "ALL_PROXY",
@@ -217,12 +211,18 @@ class LoadedModel:
     weights: Path | None = None
 
 
-def _create(model_name: str, *, device: torch.device, precision: str, random_init: bool,
-            **options: object) -> ClipModel:
-    with _quiet_open_clip(), torch.random.fork_rng(devices=[]):
-        if random_init:
-            torch.manual_seed(RANDOM_INIT_SEED)
-        return open_clip.create_model(model_name, device=device, precision=precision, **options)
+def _create(model_name: str, label: str, *, device: torch.device, precision: str,
+            random_init: bool, **options: object) -> tuple[ClipModel, ClipTokenizer]:
+    """The model (seeded when randomly initialised) and tokenizer open_clip makes."""
+    try:
+        with _quiet_open_clip(), torch.random.fork_rng(devices=[]):
+            if random_init:
+                torch.manual_seed(RANDOM_INIT_SEED)
+            model = open_clip.create_model(model_name, device=device, precision=precision,
+                                           **options)
+        return model, open_clip.get_tokenizer(model_name)
+    except Exception as err:  # open_clip raises many kinds
+        raise ModelLoadError(f"{label}: {first_line(err)}") from err
 
 
 def _load_checkpoint(model: ClipModel, path: Path, label: str) -> None:
@@ -248,13 +248,8 @@ def _load_local_dir(spec: ModelSpec, folder: Path, device: torch.device,
         if checkpoint is None:
             raise ModelLoadError(f"model folder {folder}: no weights file "
                                  f"(open_clip_model.safetensors) in it; {HOW_TO_PASS_WEIGHTS}")
-    reference = f"local-dir:{folder}"
-    try:
-        model = _create(reference, device=device, precision=precision, random_init=True,
-                        load_weights=False)
-        tokenizer = open_clip.get_tokenizer(reference)
-    except Exception as err:  # open_clip raises many kinds
-        raise ModelLoadError(f"model folder {folder}: {first_line(err)}") from err
+    model, tokenizer = _create(f"local-dir:{folder}", f"model folder {folder}", device=device,
+                               precision=precision, random_init=True, load_weights=False)
     _load_checkpoint(model, checkpoint, f"the model config in {folder}")
     return LoadedModel(model, tokenizer, int(json_number(model_cfg["embed_dim"])))
 
@@ -269,13 +264,9 @@ def _load_config_file(spec: ModelSpec, path: Path, device: torch.device,
     with tempfile.TemporaryDirectory(prefix="clip_state_config_") as folder:
         staged = Path(folder) / "open_clip_config.json"
         staged.write_text(json.dumps({"model_cfg": model_cfg, "preprocess_cfg": preprocess_cfg}))
-        reference = f"local-dir:{folder}"
-        try:
-            model = _create(reference, device=device, precision=precision,
-                            random_init=checkpoint is None, load_weights=False)
-            tokenizer = open_clip.get_tokenizer(reference)
-        except Exception as err:  # open_clip raises many kinds
-            raise ModelLoadError(f"model config {path}: {first_line(err)}") from err
+        model, tokenizer = _create(f"local-dir:{folder}", f"model config {path}",
+                                   device=device, precision=precision,
+                                   random_init=checkpoint is None, load_weights=False)
     if checkpoint is not None:
         _load_checkpoint(model, checkpoint, f"the model config {path}")
     return LoadedModel(model, tokenizer, int(json_number(model_cfg["embed_dim"])))
@@ -306,12 +297,8 @@ def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> Loaded
     preprocess = {key: tag_cfg.get(key) for key in PREPROCESS_KEYS if key in tag_cfg}
     if preprocess:
         options["force_preprocess_cfg"] = preprocess
-    try:
-        model = _create(name, device=device, precision=precision,
-                        random_init=checkpoint is None, pretrained=None, **options)
-        tokenizer = open_clip.get_tokenizer(name)
-    except Exception as err:  # open_clip raises many kinds
-        raise ModelLoadError(f"model '{name}': {first_line(err)}") from err
+    model, tokenizer = _create(name, f"model '{name}'", device=device, precision=precision,
+                               random_init=checkpoint is None, pretrained=None, **options)
     if checkpoint is not None:
         _load_checkpoint(model, checkpoint, f"architecture {name}")
     return LoadedModel(model, tokenizer, int(model_cfg["embed_dim"]), checkpoint)

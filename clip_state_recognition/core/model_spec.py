@@ -18,7 +18,6 @@ TINY_RANDOM_CONFIG = Path(__file__).resolve().parents[1] / "model_configs" / "ti
 """A tiny open_clip config (embed_dim 32, 32 px input) for plumbing tests; random init."""
 LOCAL_DIR_WEIGHT_NAMES = ("open_clip_model.safetensors", "open_clip_pytorch_model.bin")
 NO_PRETRAINED = ("none", "")
-"""Pretrained tags that ask for random init."""
 
 
 @dataclass(frozen=True)
@@ -26,12 +25,10 @@ class ModelRef:
     """The model a recognizer's weights and threshold are valid for.
 
     Attributes:
-        name: open_clip model name (``ViT-B-32``) or the name of a local model config.
-        pretrained: open_clip pretrained tag whose weights these are (fetched or a local
-            copy); ``None`` for other local weights.
+        pretrained: The open_clip tag whose weights these are (fetched or a local copy).
         checkpoint_sha256: SHA-256 of the local weights file's bytes (older files).
         weights_sha256: :mod:`~clip_state_recognition.core.weights_fingerprint` of the
-            weights, whatever file holds them; ``None`` when unknown.
+            weights, whatever file holds them.
     """
 
     name: str
@@ -92,12 +89,8 @@ class ModelSpec:
                      config: str | Path | None = None) -> ModelSpec:
         """The spec that the model options name (``clip-state --model ...``, node ``model_*``).
 
-        Blank values count as not given; paths have ``~`` expanded.
-
-        Args:
-            name: ``None`` for ``ViT-B-32``.
-            pretrained: ``None`` for ``openai`` (for none with a checkpoint), ``"none"`` for
-                random init; with a checkpoint, the tag it is a local copy of.
+        Blank values count as not given. ``pretrained``: ``None`` for ``openai`` (none with a
+        checkpoint), ``"none"`` for random init; with a checkpoint, the tag it copies.
         """
         checkpoint_path = _optional_path(checkpoint)
         config_path = _optional_path(config)

@@ -41,15 +41,8 @@ def limit_image_threads(threads: int) -> None:
 
 @dataclass(frozen=True)
 class PreprocessConfig:
-    """How a model wants its input images prepared (open_clip's ``PreprocessCfg``).
-
-    Attributes:
-        size: Output ``(height, width)``.
-        mean: Per-channel RGB mean, on the [0, 1] scale.
-        interpolation: ``bicubic``, ``bilinear`` or ``random`` (bicubic at inference).
-        resize_mode: ``shortest`` (centre crop), ``longest`` (centre pad with
-            ``fill_color``) or ``squash`` (aspect ratio not kept).
-    """
+    """How a model wants its ``(height, width)`` input images prepared (open_clip's
+    ``PreprocessCfg``; ``random`` interpolation is bicubic at inference)."""
 
     size: tuple[int, int] = (224, 224)
     mean: tuple[float, float, float] = OPENAI_MEAN
@@ -109,10 +102,7 @@ def _channel_values(value: object, what: str) -> tuple[float, ...]:
 
 
 def resized_size(height: int, width: int, config: PreprocessConfig) -> tuple[int, int]:
-    """The ``(height, width)`` an image is resized to before cropping or padding.
-
-    torchvision's ``Resize(int)`` for a square ``shortest`` target, else ``ResizeKeepRatio``.
-    """
+    """The ``(height, width)`` an image is resized to before cropping or padding."""
     target_h, target_w = config.size
     if config.resize_mode == "squash":
         return target_h, target_w
@@ -164,10 +154,8 @@ def check_image(image: object, *, index: int = 0) -> Image:
 
 
 def crop_resized(image: Image, config: PreprocessConfig) -> Image:
-    """Resize and centre-crop (or pad) one image to ``config.size``, still ``uint8`` RGB.
-
-    A shrink that is then cropped cuts the crop in source pixels (rounded) and resizes only it.
-    """
+    """Resize and centre-crop (or pad) one image to ``config.size``, still ``uint8`` RGB (a
+    shrink resizes only the crop, cut in whole source pixels)."""
     image = check_image(image)
     height, width = image.shape[:2]
     resized_h, resized_w = resized_size(height, width, config)
@@ -212,8 +200,7 @@ def preprocess_batch(images: Sequence[Image], config: PreprocessConfig
 THUMBNAIL_SIZE = (32, 24)
 """(width, height) of the grey thumbnail frames are compared on."""
 DEFAULT_REUSE_THRESHOLD = 0.4
-"""Mean absolute grey-level difference (0-255) up to which a frame counts as unchanged:
-above sensor noise, below any step of the demo patrol (``test/core/test_frame_reuse.py``)."""
+"""Mean absolute grey-level difference up to which a frame counts as unchanged."""
 DEFAULT_REUSE_MAX_AGE_S = 10.0
 """An embedding is reused for at most this long (a guard against changes under the threshold)."""
 

@@ -15,8 +15,7 @@ class TextEmbeddingCache:
     """L2-normalised text embeddings by prompt; each new prompt is encoded once (one lock).
 
     Args:
-        encode: Embeds new prompts into ``(N, D)`` rows; what it raises reaches the caller,
-            and that call's prompts stay uncached.
+        encode: Embeds new prompts into ``(N, D)`` rows (what it raises reaches the caller).
         batch_size: At most this many prompts per ``encode`` call (``None``: no limit).
         rows: Embeddings known from the start (not counted as encoded).
     """

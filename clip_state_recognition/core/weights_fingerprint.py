@@ -18,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import threading
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -26,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from clip_state_recognition.core.atomic_write import write_atomically
 from clip_state_recognition.core.safe_documents import (JsonValue, first_line, load_json,
                                                         one_line, read_text, shorten)
 from clip_state_recognition.errors import DocumentError, ModelLoadError
@@ -34,7 +34,6 @@ FINGERPRINT_SCHEME = b"clip_state_recognition weights fingerprint v1\n"
 """Prefix of every hashed stream; bump it when the rule changes."""
 CACHE_ENV = "CLIP_STATE_FINGERPRINT_CACHE"
 MAX_CACHE_BYTES = 16 * 1024 * 1024
-"""A larger cache file is ignored (and rewritten)."""
 MAX_SAFETENSORS_HEADER = 100 * 1024 * 1024
 """The largest ``.safetensors`` header read (the safetensors library's limit)."""
 
@@ -69,10 +68,7 @@ def _write_cache(file: Path, entries: dict[str, str]) -> None:
     """Write the cache atomically (a cache that cannot be written is only a lost speed-up)."""
     try:
         file.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile("w", encoding="utf-8", dir=file.parent,
-                                         prefix=f".{file.name}.", delete=False) as stream:
-            json.dump(entries, stream, indent=0, sort_keys=True)
-        os.replace(stream.name, file)
+        write_atomically(file, lambda stream: json.dump(entries, stream, indent=0, sort_keys=True))
     except OSError:
         return
 
@@ -119,8 +115,7 @@ def state_dict_fingerprint(state_dict: Mapping[str, object]) -> str:
 
 
 def _header_entry(entry: JsonValue) -> tuple[str, JsonValue, JsonValue]:
-    """``(dtype, data_offsets, shape)`` of a safetensors header entry (else ``TypeError`` or
-    ``KeyError``, as indexing it would raise)."""
+    """``(dtype, data_offsets, shape)`` of a safetensors header entry."""
     if not isinstance(entry, dict):
         raise TypeError(f"a tensor entry {shorten(entry)} is not a JSON object")
     dtype = entry["dtype"]
@@ -208,8 +203,7 @@ def _compute(path: Path) -> str:
 
 
 def weights_fingerprint(path: str | Path) -> str:
-    """The 64 hex digits of the weights in ``path`` (any format), computed once per file
-    version (``ModelLoadError`` when it cannot be read as weights)."""
+    """The 64 hex digits of the weights in ``path`` (any format), once per file version."""
     file = Path(path)
     try:
         key = _file_key(file)

@@ -56,11 +56,10 @@ def default_threads() -> int:
 
 def backend_installed(backend: str) -> bool:
     """Whether the runtime a backend needs can be imported (torch always can here)."""
-    module = {"onnxruntime": "onnxruntime", "openvino": "openvino"}.get(backend)
-    if module is None:
+    if backend not in EXPORTED_BACKENDS:
         return backend == "torch"
     try:
-        __import__(module)
+        __import__(backend)
     except ImportError:
         return False
     return True

@@ -1,8 +1,7 @@
 """Where exported image towers are kept, one folder per model identity.
 
 The root is the ``cache_dir`` option (``--cache-dir``), else ``$CLIP_STATE_CACHE_DIR``, else
-``$XDG_CACHE_HOME/clip_state_recognition/encoders`` (default ``~/.cache/...``). A model's
-folder holds
+``$XDG_CACHE_HOME/clip_state_recognition/encoders`` (default ``~/.cache/...``). A model's folder:
 
 * ``image_fp32.onnx`` and ``image_int8.onnx`` or ``image_int8_7bit_inner.onnx`` (the int8
   scheme of CPUs with and without VNNI),
@@ -11,7 +10,7 @@ folder holds
   hint gives NaN),
 * ``identity.json`` (the model identity and each export's seconds).
 
-Files are written under a temporary name and renamed, so a crash never leaves half a file.
+Files are written under a temporary name and renamed (a crash never leaves half a file).
 """
 
 from __future__ import annotations
@@ -21,6 +20,7 @@ import json
 import os
 import shutil
 import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -74,8 +74,7 @@ class EncoderCache:
 
     @contextlib.contextmanager
     def writing(self, target: Path) -> Iterator[Path]:
-        """A temporary path to write ``target`` (file or folder) to; renamed on success (a
-        folder another process finished first is kept)."""
+        """A temporary path to write ``target`` (file or folder) to; renamed on success."""
         self.ensure_folder()
         target.parent.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
@@ -88,6 +87,14 @@ class EncoderCache:
                     raise
         finally:
             shutil.rmtree(staging, ignore_errors=True)
+
+    @contextlib.contextmanager
+    def exporting(self, target: Path, name: str, **fields: JsonValue) -> Iterator[Path]:
+        """:meth:`writing`, then the seconds it took recorded as ``export_s.<name>``."""
+        start = time.perf_counter()
+        with self.writing(target) as staged:
+            yield staged
+        self.record(**{f"export_s.{name}": round(time.perf_counter() - start, 3)}, **fields)
 
     def read_identity(self) -> dict[str, JsonValue]:
         """``identity.json`` as a dict (empty when missing or unreadable)."""

@@ -1,29 +1,22 @@
 """The exported image tower on ONNX Runtime or OpenVINO, and the torch-free bundle of it.
 
-OpenVINO runs the ONNX tower converted once to its IR (kept in the encoder cache) and compiles
-it with ``CACHE_DIR`` in the cache; its precision is ``INFERENCE_PRECISION_HINT`` (``bf16``
-needs a CPU OpenVINO reports bf16 for).
-
-**Bundle.** ``clip-state export --bundle DIR --recognizers ...`` writes, for a robot with no
-text tower:
+**Bundle.** ``clip-state export --bundle DIR --recognizers ...`` writes
 
 * ``bundle.json``: format, the model's identity and :class:`ModelRef`, the embedding size,
   the preprocessing, and the parity each image encoder reached at export;
 * ``image_fp32.onnx`` / ``image_int8.onnx``: the image tower;
 * ``text_embeddings.npz``: ``prompts`` and their L2-normalised ``embeddings``.
 
-:class:`BundleEmbedder` runs it with ONNX Runtime or OpenVINO, NumPy and OpenCV only (no torch
-or open_clip here); prompts not in the bundle are refused unless ``encode_missing`` is given.
+:class:`BundleEmbedder` runs it without torch or open_clip; prompts not in the bundle are
+refused unless ``encode_missing`` is given.
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 import importlib
 from types import ModuleType
-from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,15 +26,8 @@ from clip_state_recognition.core.encoders import INPUT_NAME, ImageEncoder, defau
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache
 from clip_state_recognition.core.model_spec import ModelRef
 from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_batch
-from clip_state_recognition.core.safe_documents import (
-    JsonValue,
-    json_number,
-    load_json,
-    load_npz,
-    one_line,
-    read_text,
-    shorten,
-)
+from clip_state_recognition.core.safe_documents import (JsonValue, json_number, load_json,
+                                                        load_npz, one_line, read_text, shorten)
 from clip_state_recognition.core.text_cache import TextEmbeddingCache
 from clip_state_recognition.errors import DocumentError, ModelLoadError
 
@@ -96,8 +82,7 @@ def ensure_ir(cache: EncoderCache, onnx_path: Path, precision: str) -> Path:
     if target.is_file() and target.with_suffix(".bin").is_file():
         return target
     openvino = _runtime("openvino")
-    start = time.perf_counter()
-    with cache.writing(target.parent) as staged_folder:
+    with cache.exporting(target.parent, target.parent.name) as staged_folder:
         staged_folder.mkdir()
         try:
             model = openvino.convert_model(str(onnx_path))
@@ -105,18 +90,12 @@ def ensure_ir(cache: EncoderCache, onnx_path: Path, precision: str) -> Path:
         except Exception as err:  # OpenVINO raises its own kinds
             raise ModelLoadError(f"OpenVINO cannot convert {onnx_path} ({err}); delete it to "
                                  f"re-export, or use --backend onnxruntime") from err
-    cache.record(**{f"export_s.{target.parent.name}":
-                    round(time.perf_counter() - start, 3)})
     return target
 
 
 class OpenVinoImageEncoder:
-    """A compiled OpenVINO model over an IR (or ONNX) file, one stream, latency hint.
-
-    Args:
-        precision: ``fp32`` or ``bf16``.
-        blob_cache: OpenVINO's ``CACHE_DIR`` for the compiled form, or ``None``.
-    """
+    """A compiled OpenVINO model over an IR (or ONNX) file at ``fp32`` or ``bf16``, with its
+    compiled form cached in ``blob_cache`` (``CACHE_DIR``) unless ``None``."""
 
     backend = "openvino"
 
@@ -150,8 +129,6 @@ class OpenVinoImageEncoder:
         result = self._request.infer({0: np.ascontiguousarray(pixels)})
         return np.array(result[self._output], dtype=np.float32)
 
-
-_Value = TypeVar("_Value")
 
 BUNDLE_FORMAT = 1
 MANIFEST = "bundle.json"
@@ -220,7 +197,7 @@ def _finite(value: object) -> float:
 def manifest_identity(manifest: Mapping[str, JsonValue], path: Path
                       ) -> tuple[EncoderIdentity, str]:
     """The :class:`EncoderIdentity` and model identity a ``bundle.json`` records."""
-    def read(name: str, parse: Callable[[], _Value]) -> _Value:
+    def read[Value](name: str, parse: Callable[[], Value]) -> Value:
         try:
             return parse()
         except (KeyError, TypeError, ValueError, AttributeError, IndexError,
@@ -282,13 +259,8 @@ def text_embeddings(path: Path, embedding_dim: int) -> dict[str, NDArray[np.floa
 
 
 class BundleEmbedder(LocalEncoder):
-    """Image and (pre-computed) text embeddings from an encoder bundle, without torch.
-
-    Args:
-        precision: ``fp32``, ``int8`` (onnxruntime) or ``bf16`` (openvino).
-        threads: Encoder threads (``None``: half the cores).
-        encode_missing: Encodes prompts the bundle lacks; ``None``: they are refused.
-    """
+    """Image and (pre-computed) text embeddings from an encoder bundle, without torch;
+    ``encode_missing`` encodes prompts the bundle lacks (``None``: they are refused)."""
 
     def __init__(self, folder: str | Path, *, backend: str = "onnxruntime",
                  precision: str = "fp32", threads: int | None = None,

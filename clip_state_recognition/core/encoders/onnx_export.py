@@ -12,7 +12,6 @@ from __future__ import annotations
 import functools
 import inspect
 import logging
-import time
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -23,7 +22,7 @@ import torch
 from clip_state_recognition.core.encoders import INPUT_NAME, OUTPUT_NAME
 from clip_state_recognition.core.encoders.cpu_features import CpuFeatures, cpu_features
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache
-from clip_state_recognition.core.safe_documents import JsonValue, first_line
+from clip_state_recognition.core.safe_documents import first_line
 from clip_state_recognition.errors import ModelLoadError
 
 ONNX_OPSET = 17
@@ -132,20 +131,13 @@ def ensure_onnx(cache: EncoderCache, visual: torch.nn.Module, image_size: tuple[
         raise ModelLoadError(f"no ONNX export at precision '{precision}' (fp32 or int8)")
     fp32 = cache.onnx_path("fp32")
     if not fp32.is_file():
-        start = time.perf_counter()
-        with cache.writing(fp32) as staged:
+        with cache.exporting(fp32, "onnx_fp32", torch=torch.__version__) as staged:
             export_image_tower(visual, image_size, staged)
-        fields: dict[str, JsonValue] = {
-            "export_s.onnx_fp32": round(time.perf_counter() - start, 3),
-            "torch": torch.__version__}
-        cache.record(**fields)
     if precision == "fp32":
         return fp32
     scheme = int8_scheme()
     int8 = cache.onnx_path(scheme.name)
     if not int8.is_file():
-        start = time.perf_counter()
-        with cache.writing(int8) as staged:
+        with cache.exporting(int8, f"onnx_{scheme.name}") as staged:
             quantize_int8(fp32, staged, scheme)
-        cache.record(**{f"export_s.onnx_{scheme.name}": round(time.perf_counter() - start, 3)})
     return int8

@@ -1,14 +1,9 @@
 """The start-up parity check: a backend against torch fp32, judged by what a user sees.
 
-Both encoders embed the check frames (deterministic probe frames plus, where the caller has
-them, frames like those the encoder will see). The verdict:
-
-* **with recognizers** (a :class:`DecisionScorer`): per recognizer, the observed agreement of
-  ``score > threshold`` and the agreement expected from pairing every reference margin with
-  every observed score error (:func:`expected_agreement`, which resolves flip rates far below
-  one frame's); the worst of either must reach :data:`DECISION_BAR`;
-* **without recognizers**: the embedding cosine, at least :data:`FP32_MIN_COSINE` (fp32) or
-  :data:`REDUCED_MIN_COSINE` (bf16, int8) on every check frame.
+Both encoders embed probe frames and the caller's check frames. With recognizers (a
+:class:`DecisionScorer`), each must decide alike on :data:`DECISION_BAR` of them, both as
+observed and as expected from margins and errors (:func:`expected_agreement`); without, the
+embedding cosine must reach :data:`FP32_MIN_COSINE` (fp32) or :data:`REDUCED_MIN_COSINE`.
 """
 
 from __future__ import annotations
@@ -25,10 +20,8 @@ from clip_state_recognition.core.preprocess import PreprocessConfig, preprocess_
 FP32_MIN_COSINE = 0.9999
 REDUCED_MIN_COSINE = 0.995
 DECISION_BAR = 0.99
-"""Least fraction of frames on which every recognizer must decide as with torch fp32."""
 PROBE_FRAMES = 4
 MAX_CHECK_FRAMES = 48
-"""Frames given for the check beyond the probe frames are cut to this many."""
 
 
 class DecisionScorer(Protocol):
@@ -78,9 +71,8 @@ def row_cosines(reference: ArrayLike, candidate: ArrayLike) -> NDArray[np.float6
 
 def expected_agreement(reference_margins: ArrayLike, candidate_margins: ArrayLike
                        ) -> NDArray[np.float64]:
-    """Per recognizer (column), the fraction of (reference margin, observed error) pairs
-    whose sign stays: ``(N, R)`` ``score - threshold`` of torch fp32 and of the candidate to
-    ``(R,)`` (1 for no frames)."""
+    """Per recognizer, the fraction of (reference margin, observed error) pairs whose sign
+    stays, from ``(N, R)`` ``score - threshold`` of torch fp32 and the candidate."""
     reference = np.asarray(reference_margins, dtype=np.float64)
     if reference.shape[0] == 0:
         return np.ones(reference.shape[1], dtype=np.float64)
@@ -111,13 +103,8 @@ class DecisionParity:
 
 @dataclass(frozen=True)
 class ParityResult:
-    """How one encoder compared with torch fp32 on the check frames.
-
-    Attributes:
-        min_cosine: The lowest per-frame embedding cosine.
-        required: The cosine bar for the encoder's precision.
-        decisions: ``None`` without recognizers (the cosine decides).
-    """
+    """How one encoder compared with torch fp32 (``required``: its precision's cosine bar;
+    ``decisions``: ``None`` without recognizers)."""
 
     min_cosine: float
     required: float

@@ -1,11 +1,9 @@
 """Backend, precision and threads to a checked image encoder (``auto``, fallback).
 
-A request becomes candidates (backend, precision): ``auto`` backend is every installed one,
-``auto`` precision every precision the backend runs natively on this CPU (reduced ones only
-when recognizers judge parity). Each is exported, loaded and checked against torch fp32
-(:mod:`.parity`); the fastest that passes runs (:func:`fastest`). When none passes, one
-:class:`~clip_state_recognition.errors.EncoderFallbackWarning` says why and the same backend
-at fp32 runs if it passes, else torch fp32.
+Each candidate (backend, precision) a request names is exported, loaded and checked against
+torch fp32 (:mod:`.parity`); the fastest that passes runs (:func:`fastest`). When none passes,
+one :class:`~clip_state_recognition.errors.EncoderFallbackWarning` says why, and the same
+backend at fp32 runs if it passes, else torch fp32.
 """
 
 from __future__ import annotations
@@ -14,7 +12,7 @@ import statistics
 import time
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -44,13 +42,7 @@ REDUCED_PRECISION_MIN_GAIN = 0.10
 
 @dataclass(frozen=True)
 class CandidateReport:
-    """One backend and precision tried at start-up.
-
-    Attributes:
-        parity: ``None`` when it did not load (or is torch fp32).
-        ms_per_frame: Median encoder time on one frame (several candidates only).
-        problem: Why it was not used, or ``None``.
-    """
+    """One backend and precision tried at start-up (``problem``: why it was not used)."""
 
     backend: str
     precision: str
@@ -65,14 +57,8 @@ class CandidateReport:
 
 @dataclass(frozen=True)
 class EncoderChoice:
-    """The encoder the embedder runs, and how it was chosen.
-
-    Attributes:
-        parity: ``None`` for torch fp32, the reference.
-        fallback_reason: Why what was asked for is not what runs, or ``None``.
-        candidates: Every candidate tried, in order.
-        cpu: The CPU it was chosen on (:meth:`~.cpu_features.CpuFeatures.describe`).
-    """
+    """The encoder the embedder runs, and how it was chosen (``parity``: ``None`` for torch
+    fp32, the reference)."""
 
     encoder: ImageEncoder
     backend: str
@@ -80,7 +66,7 @@ class EncoderChoice:
     threads: int
     parity: ParityResult | None = None
     fallback_reason: str | None = None
-    candidates: tuple[CandidateReport, ...] = field(default=())
+    candidates: tuple[CandidateReport, ...] = ()
     cpu: str = ""
 
     @property
@@ -142,11 +128,8 @@ def build_exported_encoder(backend: str, precision: str, *, visual: torch.nn.Mod
 
 def candidates_for(backend: str, precision: str, *, judged: bool = True
                    ) -> list[tuple[str, str]]:
-    """The (backend, precision) pairs a request names, in the order they are tried.
-
-    ``auto`` precision keeps reduced precisions only when this CPU runs them natively and
-    recognizers judge the parity check (``judged``); torch is listed at fp32 only.
-    """
+    """The (backend, precision) pairs a request names, in the order they are tried (``auto``
+    precision: reduced ones only when native here and ``judged`` by recognizers)."""
     names = [backend] if backend != "auto" else [
         "torch", *(name for name in EXPORTED_BACKENDS if backend_installed(name))]
     pairs = []
@@ -217,17 +200,9 @@ def select_image_encoder(*, model: ClipModel, spec: ModelSpec, reference: ImageE
                          threads: int, cache_dir: str | Path | None = None,
                          scorer: DecisionScorer | None = None,
                          check_frames: Sequence[NDArray[np.uint8]] = ()) -> EncoderChoice:
-    """The image encoder for ``backend``/``precision``, checked against torch fp32.
-
-    Args:
-        model: The open_clip model at fp32 on the CPU (the export source).
-        reference: ``model``'s image tower on torch at fp32 on the CPU: the parity reference
-            and the fallback.
-        backend: ``onnxruntime``, ``openvino`` or ``auto``.
-        scorer: The recognizers to judge decisions by (``None``: embedding cosine).
-        check_frames: RGB frames like the ones the encoder will see (at most
-            :data:`MAX_CHECK_FRAMES` are used, evenly spaced).
-    """
+    """The image encoder for ``backend``/``precision``, checked against ``reference``
+    (``model``'s image tower on torch at fp32 on the CPU, and the fallback) on probe frames and
+    ``check_frames``, by the decisions of ``scorer`` (``None``: by embedding cosine)."""
     check_backend_precision(backend, precision)
     pairs = candidates_for(backend, precision, judged=scorer is not None)
     # fp32 exports match torch to a cosine of 1.000000: the probe frames are enough for them.
