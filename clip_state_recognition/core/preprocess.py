@@ -41,8 +41,14 @@ def limit_image_threads(threads: int) -> None:
 
 @dataclass(frozen=True)
 class PreprocessConfig:
-    """How a model wants its ``(height, width)`` input images prepared (open_clip's
-    ``PreprocessCfg``; ``random`` interpolation is bicubic at inference)."""
+    """How a model wants its input images prepared (open_clip's ``PreprocessCfg``).
+
+    Attributes:
+        size: Output ``(height, width)``.
+        interpolation: ``bicubic``, ``bilinear`` or ``random`` (bicubic at inference).
+        resize_mode: ``shortest`` (centre crop), ``longest`` (centre pad with ``fill_color``)
+            or ``squash`` (aspect ratio not kept).
+    """
 
     size: tuple[int, int] = (224, 224)
     mean: tuple[float, float, float] = OPENAI_MEAN

@@ -13,9 +13,9 @@ refused unless ``encode_missing`` is given.
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-import importlib
 from types import ModuleType
 
 import numpy as np

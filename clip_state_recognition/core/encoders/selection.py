@@ -9,7 +9,7 @@ backend at fp32 runs if it passes, else torch fp32.
 from __future__ import annotations
 
 import statistics
-import time
+import timeit
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -159,12 +159,8 @@ def fastest(timed: Sequence[tuple[float, str]]) -> int:
 
 def _median_ms(encoder: ImageEncoder, pixels: NDArray[np.float32]) -> float:
     encoder.encode(pixels)
-    durations = []
-    for _ in range(AUTO_TIMING_CALLS):
-        start = time.perf_counter()
-        encoder.encode(pixels)
-        durations.append(time.perf_counter() - start)
-    return statistics.median(durations) * 1e3
+    return 1e3 * statistics.median(timeit.repeat(lambda: encoder.encode(pixels), number=1,
+                                                 repeat=AUTO_TIMING_CALLS))
 
 
 @dataclass
