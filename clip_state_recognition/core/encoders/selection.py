@@ -145,8 +145,8 @@ def candidates_for(backend: str, precision: str, *, judged: bool = True
 
 
 def fastest(timed: Sequence[tuple[float, str]]) -> int:
-    """The index of the fastest ``(ms per frame, precision)`` pair, or of an fp32 one within
-    ``1 + REDUCED_PRECISION_MIN_GAIN`` times a faster reduced precision's time."""
+    """The index of the fastest ``(ms per frame, precision)`` pair, or of the fastest fp32 one
+    when it is within ``1 + REDUCED_PRECISION_MIN_GAIN`` times a reduced precision's time."""
     best = min(range(len(timed)), key=lambda index: timed[index][0])
     exact = [index for index, (_, precision) in enumerate(timed) if precision == "fp32"]
     if timed[best][1] == "fp32" or not exact:
