@@ -1,17 +1,9 @@
-"""What the ``state_recognizer`` node reports, as ``diagnostic_msgs`` messages.
+"""What the ``state_recognizer`` node reports on ``/diagnostics``, as pure functions.
 
-Pure functions from the node's state (a
-:class:`~clip_state_recognition.core.runtime_stats.StatsSnapshot`, the loaded bank) to
-``DiagnosticStatus`` and ``DiagnosticArray`` messages; nothing here publishes, so every status
-is tested without a running node. A value is written as ``~/states`` writes it
-(:func:`~clip_state_recognition.ros.state_publishers.key_value`).
-
-* :func:`input_status` (one per camera), :func:`model_status` and :func:`recognizer_status`
-  (per camera and recognizer) make up the ``/diagnostics`` array of :func:`node_diagnostics`.
-  The input status tells frames lost in transport (sequence gaps while the node was idle)
-  from frames skipped while it was busy, and warns with the cure when more than
-  :data:`TRANSPORT_LOSS_WARN` of the recent frames were lost in transport. A node that is
-  not active says so instead, at level OK: it was deactivated on purpose.
+:func:`node_diagnostics` builds the array from the node's state: :func:`input_status` per
+camera (telling frames lost in transport from frames skipped while busy), :func:`model_status`
+and :func:`recognizer_status` per camera and recognizer. Values are written as ``~/states``
+writes them (:func:`~clip_state_recognition.ros.state_publishers.key_value`).
 """
 
 from __future__ import annotations
@@ -39,28 +31,18 @@ from clip_state_recognition.usecases.encoder_setup import EncoderSummary
 TRANSPORT_LOSS_WARN = 0.1
 """Warn when more than this fraction of the recent window's frames was lost in transport."""
 TRANSPORT_LOSS_MIN_FRAMES = 3
-"""... and at least this many (one lost frame of a slow camera is no pattern)."""
+"""... and at least this many."""
 TRANSPORT_CURE = (
     "large frames sent best effort lose UDP fragments: let publisher and node both be "
     "reliable (image_reliability best_available or reliable, and a reliable camera driver); "
     "on one host send frames through shared memory (FASTRTPS_DEFAULT_PROFILES_FILE="
     "share/clip_state_recognition/config/fastdds_large_shm.xml); across hosts raise the "
     "kernel's socket receive buffers (sysctl net.core.rmem_max)")
-"""What the transport-loss warning tells the user to do."""
 
 
 @dataclass(frozen=True)
 class ModelReport:
-    """What the node runs, for the model status.
-
-    Attributes:
-        model: The model's short name (``ModelRef.describe()``).
-        device: Where it runs (``cpu``, ``cuda:0``).
-        precision: ``fp32``, ``fp16`` or ``bf16``.
-        recognizers: The loaded recognizers' names, in bank order.
-        prompts: How many unique prompts the bank scores.
-        rejected: One line per recognizer file the last load rejected.
-    """
+    """What the node runs, for the model status (``rejected``: one line per rejected file)."""
 
     model: str
     device: str
@@ -81,13 +63,10 @@ class EncoderHealth:
     """Whether a remote encoder (``backend`` ``triton``) answers; local ones always do.
 
     Attributes:
-        backend: The requested backend.
-        url: The server's address.
-        problem: Why it does not answer now (``RetryGate.describe()``), ``""`` when it does.
+        problem: Why it does not answer now, ``""`` when it does.
         fatal: The problem is a configuration error: the node stopped retrying.
         was_connected: The node has had answers from it (a lost server, not a late one).
-        unprocessed_s: Seconds since the last frame was processed (or since the connection
-            was made, before the first), ``None`` when unknown.
+        unprocessed_s: Seconds since the last frame was processed (or the connection made).
     """
 
     backend: str
@@ -100,7 +79,7 @@ class EncoderHealth:
 
 def model_report(embedder: Any, bank: RecognizerBank, summary: EncoderSummary, *,
                  rejected: Sequence[str]) -> ModelReport:
-    """What the node runs now: ``embedder`` scoring ``bank``, the last load's rejections."""
+    """What the node runs now: ``embedder`` scoring ``bank``."""
     return ModelReport(
         model=embedder.model_ref.describe(), device=summary.device,
         precision=summary.precision, recognizers=tuple(bank.names),
@@ -110,12 +89,11 @@ def model_report(embedder: Any, bank: RecognizerBank, summary: EncoderSummary, *
 
 
 def _named(node_name: str, camera: str, what: str) -> str:
-    """A status name: ``<node>: <what>``, or ``<node>: <camera> <what>`` for a named camera."""
+    """``<node>: <what>``, or ``<node>: <camera> <what>`` for a named camera."""
     return f"{node_name}: {camera} {what}" if camera else f"{node_name}: {what}"
 
 
 def _camera_values(camera: str) -> list[KeyValue]:
-    """A named camera's ``camera`` value (none for the one camera of ``image_topic``)."""
     return [key_value("camera", camera)] if camera else []
 
 
@@ -125,14 +103,8 @@ def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message
     """The image input: rates, counters, latency; warnings for no, stale or lost frames.
 
     Args:
-        snapshot: The node's counters now.
-        node_name: The node's name (statuses are named ``<node>: input``).
-        topic: The image topic.
-        message_type: The message type subscribed (``sensor_msgs/msg/Image``, ...).
         stale_after_s: Warn when the last image is older than this.
-        lifecycle_state: The node's lifecycle state; anything but ``active`` is reported as
-            not taking frames, without warnings.
-        reliability: The subscription's QoS reliability as the middleware resolved it.
+        lifecycle_state: Anything but ``active`` is reported as not taking frames, at OK.
         camera: The camera's name (``""``: the one camera of ``image_topic``).
     """
     age = snapshot.last_input_age_s
@@ -183,7 +155,6 @@ def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message
 
 def _encoder_level(encoder: EncoderHealth | None, stale_after_s: float
                    ) -> tuple[bytes, str] | None:
-    """The level and message of a remote encoder's problem, ``None`` when it answers."""
     if encoder is None or not encoder.problem:
         return None
     where = f"encoder server {encoder.url}" if encoder.url else "encoder"
@@ -201,12 +172,10 @@ def _encoder_level(encoder: EncoderHealth | None, stale_after_s: float
 def model_status(report: ModelReport | None, *, node_name: str,
                  encoder: EncoderHealth | None = None,
                  stale_after_s: float = float("inf")) -> DiagnosticStatus:
-    """The model, its encoder and the loaded recognizers.
+    """The model, its encoder and the loaded recognizers (``report``: ``None`` while none).
 
-    A warning while a recognizer file is rejected or a remote encoder does not answer; an
-    error once it has not answered for ``stale_after_s`` after it had, or when it cannot be
-    used at all. ``report`` is ``None`` while no model is loaded (unconfigured, or waiting for
-    the encoder server).
+    A warning while a file is rejected or a remote encoder does not answer; an error once it
+    has not answered for ``stale_after_s`` after it had, or cannot be used at all.
     """
     encoder_problem = _encoder_level(encoder, stale_after_s)
     server = [key_value("backend", encoder.backend), key_value("url", encoder.url or None),
@@ -257,15 +226,7 @@ def recognizer_status(recognizer: RecognizerSnapshot, *, node_name: str, topic: 
 
 @dataclass(frozen=True)
 class CameraReport:
-    """One camera of the node, for ``/diagnostics``.
-
-    Attributes:
-        camera: Its name (``""``: the one camera of ``image_topic``).
-        topic: Its image topic.
-        snapshot: Its counters now.
-        message_type: The message type subscribed.
-        reliability: Its subscription's resolved QoS reliability.
-    """
+    """One camera of the node, for ``/diagnostics`` (``camera`` ``""``: the unnamed one)."""
 
     camera: str
     topic: str
@@ -279,21 +240,7 @@ def node_diagnostics(cameras: Sequence[CameraReport], report: ModelReport | None
                      lifecycle_state: str = "active", encoder: EncoderHealth | None = None
                      ) -> DiagnosticArray:
     """The node's ``/diagnostics`` message: every camera's input, the model, then every
-    camera's recognizers.
-
-    The one camera of ``image_topic`` gives ``<node>: input`` and ``<node>: <recognizer>``;
-    a named camera ``<node>: <camera> input`` and ``<node>: <camera> <recognizer>``, each
-    with a ``camera`` value, so a camera that stops goes stale on its own.
-
-    Args:
-        cameras: Each camera's counters and subscription now.
-        report: The model and recognizers it runs (``None`` while unconfigured).
-        stamp: The message's ``builtin_interfaces/Time``.
-        node_name: The node's name.
-        stale_after_s: The ``stale_input_s`` parameter.
-        lifecycle_state: The node's lifecycle state (``active``, ``inactive``, ...).
-        encoder: A remote encoder's health (``None`` for a local one).
-    """
+    camera's recognizers (a named camera's statuses are named ``<node>: <camera> ...``)."""
     array = DiagnosticArray()
     array.header.stamp = stamp
     array.status = [input_status(camera.snapshot, node_name=node_name, topic=camera.topic,

@@ -11,12 +11,7 @@ FAULT_REPORT_PERIOD_S = 5.0
 
 
 class FaultReporter:
-    """Logs a fault, then holds back the same kind for a period (and counts what it held).
-
-    Args:
-        logger: the node's logger (``warning`` and ``error``).
-        period_s: how long one kind of fault stays quiet after it was logged.
-    """
+    """Logs a fault, then holds back the same kind for ``period_s`` (and counts what it held)."""
 
     def __init__(self, logger: Any, *, period_s: float = FAULT_REPORT_PERIOD_S):
         self._logger = logger
@@ -24,13 +19,7 @@ class FaultReporter:
         self._throttle = FaultThrottle(period_s)
 
     def report(self, kind: str, text: str, *, error: bool = False) -> None:
-        """Log ``text`` (a warning, or an error) unless ``kind`` was logged within the period.
-
-        Args:
-            kind: what went wrong; faults of one kind are throttled together.
-            text: the line to log.
-            error: log an error rather than a warning.
-        """
+        """Log ``text`` (a warning, or an error) unless ``kind`` was logged within the period."""
         report, held = self._throttle.should_report(kind, time.monotonic())
         if not report:
             return

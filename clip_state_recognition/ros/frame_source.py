@@ -1,52 +1,18 @@
 """Where the node's inference thread gets its frames: newest image, right type, rate-limited.
 
-A :class:`FrameSource` is one camera: it owns the camera's image subscription, a
-:class:`PulledSubscription` (below), from :meth:`FrameSource.open` to :meth:`FrameSource.close`
-(the node's activation), its counters and its ``max_rate_hz`` slot. :func:`take_frames` is
-what the inference thread waits on, for one camera or several: the newest frame of every
-camera that has one, as soon as one has. Each source hands out one :class:`Frame` at a time:
+A :class:`FrameSource` is one camera: its image subscription (open while the node is active),
+its counters and its ``max_rate_hz`` limiter; :func:`take_frames` waits on every camera at
+once and returns the newest frame of each that has one. A source hands out every queued frame
+while the consumer keeps up (:class:`~clip_state_recognition.core.runtime_stats.ConsumerPace`),
+else only the newest; it follows the topic's message type (unless ``compressed``) and, with
+``best_available``, the publishers' reliability, re-subscribing every
+:data:`TOPIC_TYPE_CHECK_S` when they change; it counts sequence gaps as skipped while busy or
+lost in transport.
 
-* **newest, or every frame when there is time**: a consumer that keeps up easily
-  (:class:`~clip_state_recognition.core.runtime_stats.ConsumerPace`: busy less than half a
-  frame interval, no ``max_rate_hz``) gets the queued frames in order, so a stall of the
-  scheduler costs no frame; otherwise it gets only the newest, the older one counted as
-  skipped while busy;
-
-* **following the topic's type**: unless ``compressed`` was set, an idle source looks every
-  :data:`TOPIC_TYPE_CHECK_S` at what the topic's publishers advertise and re-subscribes as
-  ``sensor_msgs/Image`` or ``CompressedImage`` to match;
-* **following the publishers' reliability**: with ``best_available`` the middleware fixes the
-  subscription's reliability when it is made (reliable when every publisher then known is
-  reliable, also when there is none yet, and a reliable subscription never matches a
-  best-effort publisher); every :data:`TOPIC_TYPE_CHECK_S` the source compares it with the
-  publishers on the topic and re-subscribes when they call for the other one;
-* **counting**: every taken message and every one the publisher sent but the source never
-  took (publication sequence gaps, while the topic has one publisher) go into the node's
-  :class:`~clip_state_recognition.core.runtime_stats.RuntimeStats`: a gap before a message
-  that was already waiting is frames skipped while busy, one before a message the source
-  had to wait for is frames lost in transport;
-* **the rate limit**: with ``max_rate_hz`` set, a source hands out no frame until the next
-  one may start, and the consumer sleeps until then instead of waiting on its subscription;
-  while it is held back, every :data:`RATE_PROBE_S` the source looks at the topic (so
-  stale-input diagnostics see the camera alive) and holds only the newest frame, counting the
-  one it replaces as dropped.
-
-**The pulled subscription.** An executor takes every message as it arrives: for a camera
-publishing faster than the model runs it converts frames into Python objects only to throw
-them away, and competes with the model for the interpreter and the cores
-(``doc/PERFORMANCE.md``). A :class:`PulledSubscription` sits in a callback group executors skip
-(:class:`NeverExecutedGroup`); :meth:`PulledSubscription.take` waits for and takes the oldest
-message the middleware still holds, on the calling thread, with the rclpy calls of
-``rclpy.wait_for_message`` (a wait set, then ``take_message``; not a public class). With the
-node's :func:`image_qos` the middleware keeps :data:`IMAGE_QUEUE_DEPTH` (2) images, older ones
-overwritten there without reaching Python; :meth:`FrameSource.next_frame` takes both (in order)
-only while the consumer keeps up, else keeps the newest.
-
-**Serialized frames.** A raw image is taken serialized and read in place
-(:func:`~clip_state_recognition.core.image_decode.read_serialized_image`): its pixels stay a
-view of the bytes the middleware delivered (a Python ``Image`` would copy them, the largest
-part of what a frame that reuses its embedding costs); only the header becomes a message.
-Bytes in a layout that reader does not know are deserialized by rclpy.
+A :class:`PulledSubscription` sits in a callback group executors skip, so frames the model has
+no time for are never converted to Python (``doc/PERFORMANCE.md``); the inference thread takes
+from it with the calls of ``rclpy.wait_for_message``. A raw image is taken serialized and read
+in place (:func:`~clip_state_recognition.core.image_decode.read_serialized_image`).
 """
 
 from __future__ import annotations
@@ -87,13 +53,7 @@ RELIABILITY_NAMES = {ReliabilityPolicy.RELIABLE: "reliable",
 
 @dataclass
 class Frame:
-    """One image message taken from the topic.
-
-    Attributes:
-        message: The ``CompressedImage``, or the raw image as
-            :func:`serialized_image` reads it (``header`` and the ``Image`` fields).
-        received_at: ``time.monotonic()`` when the middleware received it.
-    """
+    """One image message taken from the topic (``received_at``: monotonic receive time)."""
 
     message: Any
     received_at: float
@@ -102,7 +62,7 @@ class Frame:
 class NeverExecutedGroup(CallbackGroup):
     """A callback group no executor runs: the owner of its entities takes from them itself."""
 
-    def can_execute(self, entity: Any) -> bool:  # the executor's question
+    def can_execute(self, entity: Any) -> bool:
         """Never: executors leave this group's entities out of their wait sets."""
         return False
 
@@ -111,22 +71,18 @@ class NeverExecutedGroup(CallbackGroup):
         return False
 
     def ending_execution(self, entity: Any) -> None:
-        """Nothing to release: no callback ever started."""
+        """Nothing to release."""
 
 
 def _ignore(message: Any) -> None:
-    """The callback rclpy requires; never called (the group is never executed)."""
+    """The callback rclpy requires; never called."""
 
 
 class PulledSubscription:
-    """Subscribe ``topic`` on ``node``; :meth:`take` returns its newest message on demand.
+    """Subscribe ``topic`` on ``node``; :meth:`take` returns its messages on demand.
 
     Args:
-        node: The owning node (entities are destroyed with it or by :meth:`destroy`).
-        message_type: The message class, e.g. ``sensor_msgs.msg.Image``.
-        topic: The topic name (resolved like any subscription of ``node``).
-        qos: The subscription's QoS; its history depth is how many messages the middleware
-            keeps for :meth:`take` (older ones are overwritten there, never converted).
+        qos: Its history depth is how many messages the middleware keeps for :meth:`take`.
         serialized: :meth:`take` returns the message's serialized bytes, unconverted.
     """
 
@@ -140,11 +96,7 @@ class PulledSubscription:
         self._wait_set = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, node.context.handle)
 
     def take(self, timeout_s: float) -> tuple[Any, dict[str, Any]] | None:
-        """The oldest message still kept and its info (``rclpy`` message-info dict), or ``None``.
-
-        Returns at once when a message is waiting, else waits up to ``timeout_s`` seconds for
-        one (the interpreter lock is released meanwhile).
-        """
+        """The oldest message still kept and its info dict, waiting up to ``timeout_s``."""
         handle = self.subscription.handle
         with handle:
             taken = handle.take_message(self.message_type, self._serialized)
@@ -171,19 +123,13 @@ def _header(sec: int, nanosec: int, frame_id: str) -> Header:
 
 
 def serialized_image(raw: bytes) -> Any:
-    """A serialized ``sensor_msgs/Image`` as the decoder reads it: viewed in place, or
-    deserialized by rclpy when its layout is not one
-    :func:`~clip_state_recognition.core.image_decode.read_serialized_image` reads."""
+    """A serialized ``sensor_msgs/Image`` viewed in place, else deserialized by rclpy."""
     image = read_serialized_image(raw, _header)
     return image if image is not None else deserialize_message(raw, Image)
 
 
 def wait_for_any(subscriptions: Sequence[PulledSubscription], timeout_s: float) -> bool:
-    """Wait up to ``timeout_s`` until one of ``subscriptions`` has a message; whether one has.
-
-    One wait set over all of them (the interpreter lock is released meanwhile), so a consumer
-    of several cameras sleeps until any frame comes instead of polling. Takes nothing.
-    """
+    """Wait up to ``timeout_s`` until one of ``subscriptions`` has a message; whether one has."""
     if not subscriptions:
         return False
     context = subscriptions[0]._node.context  # same node for every camera
@@ -218,7 +164,6 @@ def wanted_reliability(publishers: list[ReliabilityPolicy]) -> ReliabilityPolicy
 
 
 def _age_s(received_ns: int | None) -> float:
-    """Seconds since the middleware received a message (0 when it gave no time)."""
     if not received_ns:
         return 0.0
     return max(0.0, (time.time_ns() - received_ns) / 1e9)
@@ -228,12 +173,9 @@ class FrameSource:
     """One camera: the newest image of ``topic`` whenever the consumer asks (see the module).
 
     Args:
-        node: The node owning the subscription.
         camera: The camera's name (``""``: the one camera of ``image_topic``).
-        topic: The resolved image topic.
-        reliability: The subscription's QoS reliability (``BEST_AVAILABLE`` is followed).
-        compressed: The ``compressed`` parameter: take CompressedImage and never switch.
-        max_rate_hz: The ``max_rate_hz`` limit (:attr:`limiter`'s rate may change at run time).
+        reliability: ``BEST_AVAILABLE`` follows the publishers.
+        compressed: Take CompressedImage and never switch.
     """
 
     def __init__(self, node: Node, *, camera: str, topic: str, reliability: ReliabilityPolicy,
@@ -247,7 +189,6 @@ class FrameSource:
             reliability, str(reliability))
         """The subscription's reliability (resolved; ``""`` until known)."""
         self.stats = RuntimeStats()
-        """The camera's counters (``/diagnostics``)."""
         self.limiter = RateLimiter(max_rate_hz)
         self._gaps = SequenceGaps()
         self.compressed = takes_compressed(topic, compressed=compressed)
@@ -266,10 +207,7 @@ class FrameSource:
             self._images = self._subscribe(self.compressed)
 
     def close(self) -> None:
-        """Destroy the subscription: no frame reaches the node until :meth:`open`.
-
-        The caller must not be inside :meth:`next_frame` (stop the consumer first).
-        """
+        """Destroy the subscription (the consumer must be stopped first)."""
         images, self._images = self._images, None
         self._held = None
         if self._follow_reliability:
@@ -291,10 +229,8 @@ class FrameSource:
     def next_frame(self, stopping: threading.Event, *, idle: bool = False) -> Frame | None:
         """The newest frame already there, if the rate limit allows; never waits.
 
-        ``None`` while none is, while the source is closed or ``stopping`` is set, or while the
-        rate limit holds frames back. ``idle``: the consumer found this source empty and waited
-        for it, so the frames missing before this one were lost in transport, not skipped
-        while busy. The caller processes the frame it gets before asking again.
+        ``idle``: the consumer waited for this source, so frames missing before this one were
+        lost in transport, not skipped while busy.
         """
         if self._handed_at is not None:
             self._pace.finished(time.monotonic() - self._handed_at)
@@ -314,8 +250,7 @@ class FrameSource:
         return frame
 
     def sleep_s(self, now: float) -> float | None:
-        """How long the consumer may sleep before looking at this source again; ``None``
-        while no rate limit holds it back (then wait on its subscription)."""
+        """How long the consumer may sleep before looking again (``None``: not held back)."""
         delay = self.limiter.delay(now)
         if delay <= 0:
             return None
@@ -323,11 +258,10 @@ class FrameSource:
 
     @property
     def subscription(self) -> PulledSubscription | None:
-        """The image subscription while open (to wait on several sources at once)."""
+        """The image subscription while open."""
         return self._images
 
     def _newer(self, held: Frame | None, taken: Frame | None) -> Frame | None:
-        """``taken`` if there is one (``held`` is then dropped), else ``held``."""
         if taken is None:
             return held
         if held is not None:
@@ -335,7 +269,6 @@ class FrameSource:
         return taken
 
     def _take(self, *, idle: bool) -> Frame | None:
-        """Take the newest image waiting (none: ``None``), count what was skipped."""
         images = self._images
         if images is None:
             return None
@@ -358,7 +291,6 @@ class FrameSource:
 
     def _frame(self, images: PulledSubscription, taken: tuple[Any, dict[str, Any]],
                now: float, *, waited: bool) -> Frame:
-        """A taken message as a :class:`Frame`, counted with its sequence gap."""
         message, info = taken
         if isinstance(message, bytes):
             message = serialized_image(message)
@@ -381,7 +313,6 @@ class FrameSource:
         self._node.get_logger().info(f"{self.topic} {why}")
 
     def _follow_topic_type(self) -> None:
-        """Switch between Image and CompressedImage to match what the topic carries."""
         if self._images is None or self._images.publisher_count() > 0:
             return
         types = {info.topic_type for info in self._node.get_publishers_info_by_topic(self.topic)}
@@ -392,7 +323,6 @@ class FrameSource:
                               why=f"carries {kind}: subscribed to that type")
 
     def _follow_publishers_reliability(self) -> None:
-        """Re-subscribe when ``best_available`` resolved otherwise than the publishers want."""
         node = self._node
         own = [info.qos_profile.reliability
                for info in node.get_subscriptions_info_by_topic(self.topic)
@@ -418,15 +348,8 @@ class FrameSource:
 
 def take_frames(sources: Sequence[FrameSource], stopping: threading.Event
                 ) -> dict[str, Frame]:
-    """The newest frame of every camera that has one; waits until one has (or a moment).
-
-    Waits at most about :data:`TAKE_TIMEOUT_S` (less while a camera's rate limit holds it
-    back), on one wait set over the subscriptions of the cameras not held back, so the caller
-    can check for shutdown; empty when nothing came.
-
-    Returns:
-        Camera name to its frame.
-    """
+    """Camera name to the newest frame of every camera that has one; waits at most about
+    :data:`TAKE_TIMEOUT_S` for one, so the caller can check for shutdown."""
     frames = _poll(sources, stopping, idle=())
     if frames or stopping.is_set():
         return frames
@@ -445,7 +368,6 @@ def take_frames(sources: Sequence[FrameSource], stopping: threading.Event
 
 def _poll(sources: Sequence[FrameSource], stopping: threading.Event, *,
           idle: Sequence[FrameSource]) -> dict[str, Frame]:
-    """Each camera's frame, if one is there; ``idle``: the cameras found empty and waited for."""
     frames: dict[str, Frame] = {}
     for source in sources:
         frame = source.next_frame(stopping, idle=source in idle)

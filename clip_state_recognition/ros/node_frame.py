@@ -1,8 +1,7 @@
 """What a ``state_recognizer`` published for one frame, as plain data (ROS-free).
 
 :class:`~clip_state_recognition.ros.states_monitor.StatesMonitor` makes one from each
-``~/states`` message; the demo and the tests compare them with the ground truth and the
-offline evaluation without importing rclpy themselves.
+``~/states`` message, for the demo and the tests.
 """
 
 from __future__ import annotations
@@ -12,15 +11,12 @@ from dataclasses import dataclass, field
 
 @dataclass(frozen=True)
 class NodeFrame:
-    """What the node published for one frame on ``~/states``.
+    """What the node published for one frame on ``~/states``, per recognizer.
 
     Attributes:
-        stamp_ns: The image header stamp the node copied.
-        states: Published state per recognizer (after its view gate and stability filter;
-            ``None``: its object never in view yet).
-        raw_states: ``score > threshold`` per recognizer.
-        scores: ``e`` per recognizer.
-        in_view: Per recognizer with a view gate, whether its object was in view.
+        states: Published states (``None``: its object never in view yet).
+        raw_states: ``score > threshold``.
+        in_view: For recognizers with a view gate only.
     """
 
     stamp_ns: int

@@ -22,7 +22,6 @@ from clip_state_recognition.ros.state_recognizer_node import NODE_NAME, StateRec
 
 EXIT_STARTUP_FAILED = 2
 SHUTDOWN_GRACE_S = 0.3
-"""How long the executor keeps serving after the shutdown transition (its answer goes out)."""
 
 
 def spin_until_finished(node: StateRecognizerNode, executor: MultiThreadedExecutor) -> None:
@@ -36,7 +35,7 @@ def spin_until_finished(node: StateRecognizerNode, executor: MultiThreadedExecut
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the node until Ctrl-C, SIGTERM or its shutdown transition; the exit status."""
+    """Run the node; the exit status."""
     arguments = list(sys.argv if argv is None else argv)
     parser = argparse.ArgumentParser(
         prog=NODE_NAME, description="Publish robot states recognised by CLIP from a camera. "

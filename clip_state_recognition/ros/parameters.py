@@ -1,14 +1,9 @@
 """The ``state_recognizer`` node's parameters: the table, their descriptors and their checks.
 
-Every parameter the node declares is in :data:`PARAMETERS` with its default and the
-descriptor ``ros2 param describe`` shows; ``config/state_recognition.yaml`` lists the same
-names and defaults, and the README's node table is their contract. Per recognizer the node
-also declares ``stability.<name>.hysteresis`` and ``stability.<name>.consecutive_frames``
-(:func:`declare_stability_parameters`), whose "inherit" values (``-1`` and ``0``) mean the
-node defaults ``hysteresis`` and ``consecutive_frames``.
-
-The checks are pure functions of a :class:`rclpy.parameter.Parameter` and its descriptor, so
-they are tested without a running node.
+:data:`PARAMETERS` is every parameter the node declares, with its default and descriptor (the
+README's node table and ``config/state_recognition.yaml`` list the same); per recognizer the
+node also declares ``stability.<name>.hysteresis`` and ``.consecutive_frames``, whose
+"inherit" values (``-1``, ``0``) mean the node defaults. The checks are pure functions.
 """
 
 from __future__ import annotations
@@ -23,8 +18,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
 
-from clip_state_recognition.core.encoders import DEFAULT_BACKEND, DEFAULT_PRECISION
-from clip_state_recognition.core.encoders import PRECISIONS as SELECTABLE_PRECISIONS
+from clip_state_recognition.core.encoders import DEFAULT_BACKEND, DEFAULT_PRECISION, PRECISIONS
 from clip_state_recognition.core.preprocess import (
     DEFAULT_REUSE_MAX_AGE_S,
     DEFAULT_REUSE_THRESHOLD,
@@ -54,7 +48,6 @@ RELIABILITIES = {"best_available": ReliabilityPolicy.BEST_AVAILABLE,
 DEFAULT_IMAGE_TOPIC = "image"
 """The node's relative input topic; remap it (``-r image:=/head_camera/rgb/image_raw``)."""
 DEVICES = ("auto", "cpu", "cuda")
-PRECISIONS = SELECTABLE_PRECISIONS
 STABILITY_KEYS: tuple[tuple[str, float | int, tuple[float, float] | tuple[int, int]], ...] = (
     ("hysteresis", INHERIT_HYSTERESIS, (-1.0, 1.0)),
     ("consecutive_frames", INHERIT_FRAMES, (0, 1000)),
@@ -87,15 +80,11 @@ def descriptor(description: str, *, read_only: bool = False,
     """A parameter descriptor; a ``float_range`` parameter also accepts integers.
 
     Args:
-        description: What ``ros2 param describe`` shows.
-        read_only: The value is fixed at start-up (the description then ends with
-            :data:`RESTART`).
-        float_range: Inclusive bounds of a number parameter (checked by :func:`check_number`,
-            since such parameters are dynamically typed).
-        int_range: Inclusive bounds of an integer parameter (checked by rclpy).
-        constraints: The ``additional_constraints`` text.
-        dynamic_typing: Any type is accepted (a list parameter whose default is empty, which
-            rclpy would otherwise type as a byte array).
+        read_only: Fixed at start-up (the description then ends with :data:`RESTART`).
+        float_range: Inclusive bounds, checked by :func:`check_number` (dynamically typed).
+        int_range: Inclusive bounds, checked by rclpy.
+        dynamic_typing: Any type is accepted (a list whose default is empty, which rclpy
+            would otherwise type as a byte array).
     """
     result = ParameterDescriptor(description=description + (RESTART if read_only else ""),
                                  read_only=read_only,
@@ -233,11 +222,7 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
 
 def check_number(parameter: Parameter, parameter_descriptor: ParameterDescriptor
                  ) -> str | None:
-    """Why ``parameter`` is not a number in its descriptor's range, or ``None`` if it is.
-
-    Floating-point parameters accept integers too (``-p max_rate_hz:=5``), so they are
-    declared with dynamic typing and checked here instead of by rclpy.
-    """
+    """Why ``parameter`` is not a number in its descriptor's range, or ``None`` if it is."""
     if not parameter_descriptor.floating_point_range:
         return None
     bounds = parameter_descriptor.floating_point_range[0]
@@ -250,39 +235,31 @@ def check_number(parameter: Parameter, parameter_descriptor: ParameterDescriptor
     return None
 
 
-def check_recognizers_value(parameter: Parameter) -> str | None:
-    """Why a new ``recognizers`` value cannot be used, or ``None`` if its form is right."""
-    if parameter.type_ != Parameter.Type.STRING_ARRAY or not parameter.value:
-        return "recognizers must be a non-empty list of files or folders"
-    return None
-
-
 def check_change(parameter: Parameter, parameter_descriptor: ParameterDescriptor | None, *,
                  recognizers_problem: Callable[[list[str]], str | None]) -> str | None:
     """Why a parameter may not be set to a new value at run time, or ``None`` if it may.
 
     Args:
-        parameter: The new value.
-        parameter_descriptor: Its descriptor, ``None`` for a parameter not declared yet.
-        recognizers_problem: For a new ``recognizers`` list of the right form: why its files
-            would give no valid recognizer (``None`` when they give one).
+        parameter_descriptor: ``None`` for a parameter not declared yet.
+        recognizers_problem: Why the files of a new ``recognizers`` list give no valid
+            recognizer (``None`` when they give one).
     """
     if parameter_descriptor is not None:
         problem = check_number(parameter, parameter_descriptor)
         if problem:
             return problem
-    if parameter.name == "recognizers":
-        return check_recognizers_value(parameter) or recognizers_problem(
-            list(parameter.value))
-    return None
+    if parameter.name != "recognizers":
+        return None
+    if parameter.type_ != Parameter.Type.STRING_ARRAY or not parameter.value:
+        return "recognizers must be a non-empty list of files or folders"
+    return recognizers_problem(list(parameter.value))
 
 
 def camera_topics(node: Node) -> tuple[CameraTopic, ...]:
     """The node's cameras: those of ``image_topics``, else the unnamed one of ``image_topic``.
 
     Raises:
-        ClipStateError: The value is not a list of strings, or its entries are ambiguous
-            (:func:`~clip_state_recognition.usecases.cameras.parse_camera_topics`).
+        ClipStateError: The value is not a list of strings, or its entries are ambiguous.
     """
     parameter = node.get_parameter("image_topics")
     value = parameter.value
@@ -297,11 +274,7 @@ def camera_topics(node: Node) -> tuple[CameraTopic, ...]:
 
 
 def choice(name: str, value: Any, choices: Sequence[str]) -> str:
-    """``value`` as text when it is one of ``choices``.
-
-    Raises:
-        ClipStateError: naming the parameter and the allowed values.
-    """
+    """``value`` as text when it is one of ``choices``, else a :class:`ClipStateError`."""
     text = str(value)
     if text not in choices:
         raise ClipStateError(f"parameter {name}: '{text}' is not one of {', '.join(choices)}")
@@ -312,7 +285,7 @@ def declare_node_parameters(node: Node) -> None:
     """Declare every parameter of :data:`PARAMETERS` on ``node``.
 
     Raises:
-        ClipStateError: a number parameter was given out of its range.
+        ClipStateError: A number parameter was given out of its range.
     """
     for name, default, parameter_descriptor in PARAMETERS:
         node.declare_parameter(name, default_recognizers() if default is None else default,
@@ -331,8 +304,7 @@ def declare_stability_parameters(node: Node, names: Sequence[str], *,
                                  report: Callable[[str], None]) -> None:
     """Declare ``stability.<name>.*`` for every recognizer that has none yet.
 
-    A value given out of range at start-up (``-p stability.x.hysteresis:=5``) is reported
-    through ``report`` and replaced by the "inherit" default.
+    A value given out of range at start-up is reported and replaced by the "inherit" default.
     """
     for name in names:
         for key, default, bounds in STABILITY_KEYS:
@@ -378,7 +350,6 @@ def stability_settings(node: Node, names: Sequence[str]
 
 
 REUSE_PARAMETERS = ("reuse_threshold", "reuse_max_age_s")
-"""The parameters of :func:`reuse_config` (applied to the running pipeline when set)."""
 
 
 def reuse_config(node: Node) -> ReuseConfig:
@@ -402,11 +373,10 @@ def model_spec(node: Node) -> ModelSpec:
 
 
 def encoder_options(node: Node) -> EncoderOptions:
-    """The :class:`EncoderOptions` the ``backend``, ``precision``, ``threads``,
-    ``encoder_*`` and ``triton_*`` parameters name.
+    """The :class:`EncoderOptions` the encoder parameters name.
 
     Raises:
-        ClipStateError: A backend or precision value that is not allowed.
+        ClipStateError: A backend, precision or device value that is not allowed.
     """
     def text(name: str) -> str:
         return str(node.get_parameter(name).value)

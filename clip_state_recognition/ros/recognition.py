@@ -1,21 +1,10 @@
 """What a configured node recognises with, and the inference thread that recognises.
 
 :class:`RecognitionSlot` holds the encoder, the recognizer bank, the pipeline and the state
-publishers. ``configure`` fills the slot (the model loaded, the recognizers read for it, the
-publishers made), ``~/reload`` and a new ``recognizers`` value swap its bank, ``cleanup``
-empties it. With ``backend`` triton the slot is configured without an encoder: ``current``
-fills it once the server answers, and the pipeline then embeds frames through the
-:class:`~clip_state_recognition.ros.remote_encoder.RemoteEncoder` (unavailable while the
-server does not answer). Everything that makes, swaps or frees its parts holds one lock.
-
-:class:`InferenceLoop` is the inference thread, one loop for one camera or several: it waits
-on every camera at once (:func:`~clip_state_recognition.ros.frame_source.take_frames`), asks
-the slot for the pipeline and the outputs (:meth:`RecognitionSlot.current`), embeds what it
-took in one forward pass, publishes each camera's states on its own topics and answers
-``~/recognize``. A malformed frame is counted on its camera and logged (throttled), never
-fatal; frames the encoder cannot take now
-(:class:`~clip_state_recognition.errors.EncoderUnavailableError`, an encoder server down) are
-dropped, nothing queues. Shutdown ends the loop.
+publishers, made, swapped and freed under one lock; with ``backend`` triton it is filled once
+the server answers. :class:`InferenceLoop` takes every camera's newest frame, embeds them in
+one pass, publishes each camera's states and answers ``~/recognize``; bad frames are counted
+and logged (throttled), frames the encoder cannot take now are dropped.
 """
 
 from __future__ import annotations
@@ -68,15 +57,7 @@ from clip_state_recognition.usecases.scoring import FramePipeline, resolve_recog
 
 
 class RecognitionSlot:
-    """The node's encoder, recognizers, pipeline and state publishers (see the module).
-
-    Args:
-        node: the node (its logger, parameters and publishers).
-        spec: the model to load (unless a bundle or a server is used).
-        options: the encoder options.
-        sources: the cameras (their counters' recognizers follow the bank).
-        faults: the node's throttled fault log (for the encoder server).
-    """
+    """The node's encoder, recognizers, pipeline and state publishers (see the module)."""
 
     def __init__(self, node: Node, *, spec: ModelSpec, options: EncoderOptions,
                  sources: Sequence[FrameSource], faults: FaultReporter):
@@ -88,14 +69,12 @@ class RecognitionSlot:
         self._lock = threading.RLock()
         self.remote = RemoteEncoder(options, install=self._install_remote, logger=self._log,
                                     faults=faults)
-        """The encoder server's connection state (``backend`` triton)."""
         self.embedder: Any | None = None
         self._choice: Any = None
         """How the local encoder was chosen (``None``: a server or a user's bundle)."""
         self.summary: EncoderSummary | None = None
         self.pipeline: FramePipeline | None = None
         self.outputs: StatePublishers | None = None
-        """The state publishers (``None``: unconfigured)."""
         self.load_errors: list[str] = []
         """One line per recognizer file or recognizer the last load rejected."""
 
@@ -105,11 +84,7 @@ class RecognitionSlot:
         return self.outputs is not None
 
     def current(self) -> tuple[FramePipeline | None, StatePublishers | None]:
-        """The pipeline and state publishers to score with now (inference thread).
-
-        Configured for an encoder server that has not answered yet, one connection attempt
-        is made first, when its retry gate allows.
-        """
+        """The pipeline and state publishers now; tries the encoder server first if due."""
         if self.pipeline is None and self.configured:
             self.remote.connect()
         return self.pipeline, self.outputs
@@ -118,8 +93,7 @@ class RecognitionSlot:
         """Load the model and the recognizers and make the state publishers.
 
         Raises:
-            ClipStateError: no valid recognizer, or the model cannot be loaded; the slot is
-                empty again.
+            ClipStateError: No valid recognizer, or no model; the slot is empty again.
         """
         try:
             with self._lock:
@@ -166,7 +140,7 @@ class RecognitionSlot:
         """Re-read the recognizer files (``values``: a new ``recognizers`` value).
 
         Returns:
-            ``(success, message)``, the ``~/reload`` answer; on failure the running bank stays.
+            The ``~/reload`` answer ``(success, message)``; on failure the bank stays.
         """
         name = self._node.get_fully_qualified_name()
         with self._lock:
@@ -199,7 +173,6 @@ class RecognitionSlot:
         return True, message
 
     def _swap_embedder(self, embedder: Any, choice: Any, *, pipeline: FramePipeline) -> None:
-        """Run ``embedder`` from the next frame on (a reload judged the precision again)."""
         was = self.summary
         self.embedder, self._choice = embedder, choice
         self.summary = summary = encoder_summary(embedder, self._options, choice)
@@ -227,10 +200,7 @@ class RecognitionSlot:
             pipeline.configure_reuse(parameters.reuse_config(self._node))
 
     def recognizers_problem(self, values: list[str]) -> str | None:
-        """Why a new ``recognizers`` value would load nothing (``None``: it loads).
-
-        Unconfigured, there is no model to check against: configuration checks the files.
-        """
+        """Why a new ``recognizers`` value would load nothing (``None``: it loads, or no model)."""
         embedder = self.embedder
         if embedder is None:
             return None
@@ -251,14 +221,12 @@ class RecognitionSlot:
                                         share_dir=parameters.share_directory())
 
     def _read(self, paths: Sequence[Path], embedder: Any) -> list[Recognizer]:
-        """Load the files, log one error per broken file; raise if none is valid."""
         load = read_recognizers(paths, embedder, error=self._log.error,
                                 warning=self._log.warning)
         self.load_errors = load.rejected
         return load.require()
 
     def _make_outputs(self) -> StatePublishers:
-        """The state publishers of every camera."""
         node = self._node
         return StatePublishers(
             node, prefix=str(node.get_parameter("state_prefix").value).rstrip("/") or "/state",
@@ -271,8 +239,7 @@ class RecognitionSlot:
 
     def _install(self, embedder: Any, bank: RecognizerBank, *,
                  frames: ImageEmbedder | None = None) -> None:
-        """Start scoring with ``embedder`` (``frames``: a different frames embedder) and
-        ``bank`` (under the lock)."""
+        """Start scoring ``bank`` with ``embedder`` (``frames``: another frames embedder)."""
         self.embedder = embedder
         self.summary = summary = encoder_summary(embedder, self._options, self._choice)
         self.pipeline = FramePipeline(frames or embedder, bank,
@@ -282,7 +249,6 @@ class RecognitionSlot:
         self._log.info(running_line(embedder, bank, summary))
 
     def _install_remote(self, client: Any) -> None:
-        """Load the recognizers for the server's model and start scoring (inference thread)."""
         with self._lock:
             if not self.configured:
                 return
@@ -291,7 +257,6 @@ class RecognitionSlot:
             self._install(client, bank, frames=self.remote)
 
     def _apply(self, bank: RecognizerBank) -> None:
-        """Make the outputs and stability parameters of ``bank`` and start scoring with it."""
         pipeline, outputs = self.pipeline, self.outputs
         if pipeline is None or outputs is None:
             return
@@ -311,20 +276,14 @@ def decode_fault(error: ImageDecodeError) -> tuple[str, str]:
 
 
 WORKER_JOIN_S = 10.0
-"""How long :meth:`InferenceLoop.stop` waits for the inference thread to finish its frames."""
 
 
 class InferenceLoop:
     """Takes, scores and publishes the cameras' frames on the inference thread until stopped.
 
     Args:
-        sources: the cameras.
-        current: returns the pipeline and the state publishers now in use (either ``None``
-            while unconfigured or waiting for the encoder server); called once per turn of
-            the loop, on the inference thread.
-        waiters: the pending ``~/recognize`` calls (answered with a batch's first camera).
-        faults: the throttled fault log.
-        context_ok: whether the ROS context still runs (a failure after shutdown ends the loop).
+        current: The pipeline and state publishers now (``None`` while there are none).
+        context_ok: Whether the ROS context still runs (a failure after shutdown ends the loop).
     """
 
     def __init__(self, sources: Sequence[FrameSource], *,
@@ -342,7 +301,7 @@ class InferenceLoop:
         """Batches of frames taken: ``~/recognize`` answers with a later one."""
 
     def start(self) -> None:
-        """Start the inference thread (at activation)."""
+        """Start the inference thread."""
         self._stopping = threading.Event()
         self._thread = threading.Thread(target=self.run, args=(self._stopping,),
                                         name="inference", daemon=True)
@@ -356,7 +315,7 @@ class InferenceLoop:
             thread.join(timeout=WORKER_JOIN_S)
 
     def run(self, stopping: threading.Event) -> None:
-        """Take and handle frames until ``stopping`` is set (the thread's target)."""
+        """Take and handle frames until ``stopping`` is set."""
         report = self._faults.report
         while not stopping.is_set():
             try:

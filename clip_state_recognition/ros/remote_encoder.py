@@ -1,13 +1,10 @@
 """The encoder server (``backend`` triton) as an image embedder that is sometimes unavailable.
 
-:class:`RemoteEncoder` is what the pipeline embeds frames with when a server encodes them: its
-:meth:`~RemoteEncoder.embed_images` answers like a local encoder's, or raises
+:class:`RemoteEncoder` embeds like a local encoder, or raises
 :class:`~clip_state_recognition.errors.EncoderUnavailableError` while the server does not
-answer or its retry gate (:class:`~clip_state_recognition.serving.encoder_retry.RetryGate`,
-whose module gives the contract) is closed; the inference thread then drops those frames as
-it would any frames the encoder cannot take (nothing queues). Until the server first answers,
-:meth:`~RemoteEncoder.connect` (called by the recognition slot on the inference thread) tries
-it whenever the gate allows, and loads the recognizers for the model it serves.
+answer or its retry gate (:class:`~clip_state_recognition.serving.encoder_retry.RetryGate`) is
+closed; the inference thread then drops the frames. Until the server first answers,
+:meth:`~RemoteEncoder.connect` tries it whenever the gate allows.
 """
 
 from __future__ import annotations
@@ -33,12 +30,9 @@ class RemoteEncoder:
     """The encoder server's frames embedder: its client, retry gate, fatal cause and health.
 
     Args:
-        options: the node's encoder options (``remote`` says whether a server is used).
-        install: called with a connected client: loads the recognizers for the model the
-            server serves and starts scoring (takes the node's lock itself; may raise
-            :class:`EncoderUnavailableError` or :class:`ClipStateError`).
-        logger: the node's logger.
-        faults: the node's fault reporter.
+        install: Called with a connected client: loads the recognizers for the server's
+            model and starts scoring (may raise :class:`EncoderUnavailableError` or
+            :class:`ClipStateError`).
     """
 
     def __init__(self, options: EncoderOptions, *, install: Callable[[Any], None],
@@ -48,14 +42,12 @@ class RemoteEncoder:
         self._logger = logger
         self._faults = faults
         self.gate = RetryGate()
-        """When the next attempt at the encoder server may start."""
         self._client: Any | None = None
         self.fatal = ""
         """Why the encoder server cannot be used at all (``""``: it can, or is local)."""
         self.was_connected = False
         self.last_progress = time.monotonic()
-        """When the server last connected (start-up before): with the node's last processed
-        frame, what staleness is measured from."""
+        """When the server last connected (or start-up): staleness is measured from it."""
 
     @property
     def enabled(self) -> bool:
@@ -63,7 +55,7 @@ class RemoteEncoder:
         return bool(self.options.remote)
 
     def reset(self) -> None:
-        """Forget the last connection (at configuration)."""
+        """Forget the last connection."""
         self.gate = RetryGate()
         self.fatal = ""
         self.was_connected = False
@@ -73,8 +65,7 @@ class RemoteEncoder:
         """Embed frames on the server into a ``(B, D)`` array of L2-normalised rows.
 
         Raises:
-            EncoderUnavailableError: The server is not connected, its retry gate is closed,
-                or it did not answer now (the gate then backs off).
+            EncoderUnavailableError: Not connected, gate closed, or no answer now.
         """
         client, gate = self._client, self.gate
         if client is None or not gate.ready():
@@ -90,7 +81,7 @@ class RemoteEncoder:
         return rows
 
     def embed_image(self, image: np.ndarray) -> np.ndarray:
-        """Embed one frame on the server: ``(D,)``, L2-normalised (as :meth:`embed_images`)."""
+        """Embed one frame on the server: ``(D,)``, L2-normalised."""
         return self.embed_images([image])[0]
 
     def connected(self, client: Any) -> None:
@@ -100,12 +91,10 @@ class RemoteEncoder:
         self.last_progress = time.monotonic()
 
     def connect(self) -> None:
-        """One attempt at the encoder server, when the retry gate allows (inference thread).
+        """One attempt at the encoder server, when the retry gate allows.
 
-        On success the recognizers are loaded for the model the server serves; a server down
-        or still loading is retried with backoff (a warning in ``/diagnostics``); a server
-        that is no usable encoder, or serves a model no recognizer was made for, is a
-        configuration error: reported once, not retried.
+        A server down or still loading is retried with backoff; one that is no usable encoder,
+        or serves a model no recognizer was made for, is reported once, not retried.
         """
         if not self.enabled or self.fatal or not self.gate.ready():
             return
@@ -134,8 +123,7 @@ class RemoteEncoder:
                ) -> EncoderHealth | None:
         """What ``/diagnostics`` says of the server (``None``: local, or unconfigured).
 
-        ``last_processed``: when the node last processed a frame (``time.monotonic()``), the
-        encoder's progress once connected.
+        ``last_processed``: monotonic time the node last processed a frame.
         """
         options = self.options
         if not options.remote or not configured:

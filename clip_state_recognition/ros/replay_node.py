@@ -1,11 +1,8 @@
 """Publish a bag's image topics over rclpy with the recorded timing (``ros2 bag play`` stand-in).
 
-The bag is read with :mod:`clip_state_recognition.bags.bag_files` (rosbags, no ROS 2 install)
-and each message is published as the serialised CDR bytes stored in the bag, so nothing is
-converted. Timing follows the bag's receive times divided by ``rate`` (``--start`` and
-``--stop`` replay a time window, in seconds after the bag's first message); ``/clock``
-(rosgraph_msgs/Clock) can be published alongside so nodes with ``use_sim_time`` follow bag
-time.
+Each message is published as the serialised CDR bytes stored in the bag (read with
+:mod:`clip_state_recognition.bags.bag_files`, no ROS 2 install needed), timed by the bag's
+receive times divided by ``rate``; ``/clock`` can be published alongside for ``use_sim_time``.
 """
 
 from __future__ import annotations
@@ -52,14 +49,7 @@ __all__ = ["BagReplayer", "RawImageMessage", "ReplayOptions", "ReplayStats", "ma
 
 @dataclass(frozen=True)
 class ReplayStats:
-    """What a replay did.
-
-    Attributes:
-        published: Messages published on the image topics.
-        loops: Complete passes through the bag.
-        wall_s: Wall-clock time of the playback.
-        interrupted: Whether it stopped on Ctrl-C or shutdown.
-    """
+    """What a replay did (``loops``: complete passes; ``interrupted``: Ctrl-C or shutdown)."""
 
     published: int
     loops: int
@@ -81,12 +71,7 @@ class BagReplayer(Node):
     """A node with one publisher per replayed image topic, and ``/clock`` if asked."""
 
     def __init__(self, topics: dict[str, str], options: ReplayOptions):
-        """Create the publishers.
-
-        Args:
-            topics: Bag topic name to message type name.
-            options: The replay options.
-        """
+        """Create the publishers (``topics``: bag topic name to message type name)."""
         super().__init__(NODE_NAME)
         self._replay_options = options
         qos = QoSProfile(depth=options.depth, reliability=RELIABILITY[options.reliability])
@@ -104,7 +89,7 @@ class BagReplayer(Node):
         """Block until every image publisher has enough subscribers.
 
         Raises:
-            ClipStateError: if they do not appear within the timeout.
+            ClipStateError: They did not appear within the timeout.
         """
         wanted = self._replay_options.wait_for_subscribers
         deadline = time.monotonic() + self._replay_options.wait_timeout_s
@@ -155,16 +140,9 @@ def _sleep_until(target: float, replayer: BagReplayer, *, bag_time: Callable[[fl
 
 def play(replayer: BagReplayer, bag: Path, options: ReplayOptions, *,
          on_message: Callable[[RawImageMessage], None] | None = None) -> ReplayStats:
-    """Play a bag through ``replayer`` with the recorded timing.
+    """Play a bag through ``replayer`` with the recorded timing (Ctrl-C ends it early).
 
-    Args:
-        replayer: The node holding the publishers.
-        bag: The bag.
-        options: The replay options.
-        on_message: Called after each message is published (progress output).
-
-    Returns:
-        The :class:`ReplayStats`; Ctrl-C ends a replay early with ``interrupted=True``.
+    ``on_message`` is called after each message is published.
     """
     info = read_bag_info(bag)
     period_ns = 0
@@ -205,16 +183,13 @@ def play(replayer: BagReplayer, bag: Path, options: ReplayOptions, *,
 
 def _iter_messages(bag: Path, topics: Sequence[str], start_ns: int, stop_ns: int | None
                    ) -> Iterator[RawImageMessage]:
-    if not topics:
-        yield from iter_raw_image_messages(bag, start_ns=start_ns, stop_ns=stop_ns)
-        return
     wanted = set(topics)
     if len(wanted) == 1:
         yield from iter_raw_image_messages(bag, topic=next(iter(wanted)), start_ns=start_ns,
                                            stop_ns=stop_ns)
         return
     for message in iter_raw_image_messages(bag, start_ns=start_ns, stop_ns=stop_ns):
-        if message.topic in wanted:
+        if not wanted or message.topic in wanted:
             yield message
 
 
@@ -225,15 +200,8 @@ def replay_bag(bag: str | Path, options: ReplayOptions, *,
     """Initialise rclpy, replay a bag, shut down.
 
     Args:
-        bag: The bag folder (or storage file).
-        options: The replay options.
-        ros_args: Arguments for ``rclpy.init``; ``--ros-args -r /camera:=/other`` remaps a
-            topic.
+        ros_args: Arguments for ``rclpy.init`` (``--ros-args -r /camera:=/other`` remaps).
         on_start: Called once the publishers exist and subscribers are matched.
-        on_message: Called after each published message.
-
-    Returns:
-        The :class:`ReplayStats`.
 
     Raises:
         BagError: The bag is missing, unreadable or lacks a requested topic.
@@ -268,14 +236,8 @@ def replay_bag(bag: str | Path, options: ReplayOptions, *,
 def run(args: argparse.Namespace, *, ros_args: Sequence[str] | None = None) -> int:
     """Replay the bag the parsed options name, printing progress; returns 0 (also on Ctrl-C).
 
-    Args:
-        args: Options parsed with
-            :func:`~clip_state_recognition.ros.replay_options.add_arguments`.
-        ros_args: Arguments for ``rclpy.init`` (``--ros-args -r ...`` remaps a topic).
-
     Raises:
-        BagError: The bag is missing, unreadable or lacks a requested topic.
-        ClipStateError: Bad options, or subscribers did not appear.
+        ClipStateError: As :func:`replay_bag`.
     """
     options = options_from_args(args)
     progress = ReplayProgress(args.bag, options, quiet=args.quiet)

@@ -1,10 +1,7 @@
 """The bag replay's options and progress output, without ROS (``clip-state replay`` parses them).
 
-:func:`add_arguments` defines the command line that both ``clip-state replay`` and
-``python -m clip_state_recognition.ros.replay_node`` accept, :func:`options_from_args` turns
-it into :class:`ReplayOptions`, and :class:`ReplayProgress` prints what a replay does. rclpy
-is not imported here, so the CLI builds its parser on a machine without ROS 2;
-:mod:`~clip_state_recognition.ros.replay_node` does the publishing.
+:func:`add_arguments` is the command line of both ``clip-state replay`` and
+:mod:`~clip_state_recognition.ros.replay_node`, which does the publishing.
 """
 
 from __future__ import annotations
@@ -26,19 +23,11 @@ PROGRESS_EVERY = 50
 
 @dataclass(frozen=True)
 class ReplayOptions:
-    """How to replay a bag.
+    """How to replay a bag (the options of :func:`add_arguments`).
 
     Attributes:
         topics: Only these bag topics; empty for every image topic.
-        rate: Playback speed factor (2.0 plays twice as fast).
-        loop: Start again at the end, until interrupted.
         clock_hz: Publish ``/clock`` with bag time at this frequency; 0 for none.
-        reliability: ``reliable`` or ``best_effort`` for the image publishers.
-        depth: History depth of the image publishers.
-        wait_for_subscribers: Before playing, wait until every image publisher has at
-            least this many subscribers.
-        wait_timeout_s: How long to wait for them.
-        start_delay_s: Extra pause before the first message (after the wait).
         start_s: Replay from this many seconds after the bag's first message.
         stop_s: Replay only messages before this many seconds after it; ``None``: to the end.
     """
@@ -57,11 +46,7 @@ class ReplayOptions:
 
 
 def check_options(options: ReplayOptions) -> None:
-    """Reject options that cannot play.
-
-    Raises:
-        ClipStateError: naming the option.
-    """
+    """Reject options that cannot play with a :class:`ClipStateError` naming the option."""
     if not options.rate > 0:
         raise ClipStateError(f"--rate must be positive, got {options.rate}")
     if options.clock_hz < 0:
@@ -119,10 +104,7 @@ def options_from_args(args: argparse.Namespace) -> ReplayOptions:
 class ReplayProgress:
     """Prints what a replay does: its topics once it starts, a count, the summary.
 
-    Args:
-        bag: The bag being replayed (named in the first line).
-        options: The replay options.
-        quiet: Print only the first line and the summary.
+    ``quiet``: print only the first line and the summary.
     """
 
     def __init__(self, bag: Path, options: ReplayOptions, *, quiet: bool):
@@ -138,7 +120,7 @@ class ReplayProgress:
         print(f"replaying {self._bag} at {self._options.rate:g}x on {topics}"
               f"{' (loop)' if self._options.loop else ''}", flush=True)
 
-    def on_message(self, message: Any) -> None:  # counted, not shown
+    def on_message(self, message: Any) -> None:
         """Count one published message; every :data:`PROGRESS_EVERY`, a line."""
         self.count += 1
         if not self._quiet and self.count % PROGRESS_EVERY == 0:

@@ -1,8 +1,4 @@
-"""An rclpy node of this process, spun in the background: for benchmarks, tests and tools.
-
-The benchmarks publish frames to the nodes they start from one; ``test/ros/conftest.py``
-builds its test-process helper on it.
-"""
+"""An rclpy node of this process, spun in the background: for benchmarks, tests and tools."""
 
 from __future__ import annotations
 
@@ -14,12 +10,8 @@ from rclpy.node import Node
 
 
 class SpinningNode:
-    """An rclpy node in a context of its own, spun by a background thread until :meth:`close`.
-
-    Attributes:
-        context: The node's rclpy context (initialised here).
-        node: The node; create publishers and subscriptions on it.
-    """
+    """An rclpy node (:attr:`node`) in a context of its own, spun by a background thread until
+    :meth:`close`."""
 
     def __init__(self, name: str) -> None:
         self.context = rclpy.Context()

@@ -1,21 +1,12 @@
 """Every output of a processed frame: the state topics, ``~/states`` and ``~/recognize``.
 
-The per-recognizer outputs: ``P/<name>`` (``Bool``), ``P/<name>/score`` and, for a
-recognizer with a view gate, ``P/<name>/in_view`` (``Bool``).
-
-``P`` is ``state_prefix``, with several cameras ``<state_prefix>/<camera>``. All are reliable
-and transient local with depth 1, so a late subscriber gets the current state at once.
-:class:`StatePublishers` keeps them per camera and loaded recognizer (made when a recognizer
-appears, destroyed when a reload drops it) and publishes a processed frame on
-them and on ``~/states`` (:func:`frame_states`: one status per recognizer, ``name``;
-``message`` ``true``/``false``; values ``state``, ``raw_state``, ``score``, ``threshold``,
-``margin``). A state (and its score) is published only on frames where its object
-is in view: out of view the latched value is the last in-view one, not republished, and a
-state never in view since start-up publishes nothing; ``in_view`` is published every frame.
-
-``~/recognize`` calls wait in :class:`FrameWaiters` with the sequence number of the last frame
-taken; the inference thread answers every wait whose frame has come (a frame taken after the
-call) with the states of that frame as JSON (:func:`states_answer`).
+Per camera and recognizer: ``P/<name>`` (``Bool``), ``P/<name>/score`` and, with a view
+gate, ``P/<name>/in_view``, where ``P`` is ``state_prefix`` (several cameras:
+``<state_prefix>/<camera>``); reliable, transient local, depth 1. A state and its score are
+published only on frames where its object is in view; ``in_view`` every frame. ``~/states``
+(:func:`frame_states`) has one status per recognizer. ``~/recognize`` calls wait in
+:class:`FrameWaiters` and get the states of the next frame taken as JSON
+(:func:`states_answer`).
 """
 
 from __future__ import annotations
@@ -57,8 +48,7 @@ def key_value(key: str, value: Any) -> KeyValue:
 
 
 def state_text(state: bool | None) -> str:
-    """A published state as a status message: ``true``, ``false``, or ``unknown`` (an object
-    never in view since start-up)."""
+    """``true``, ``false``, or ``unknown`` (an object never in view since start-up)."""
     return "unknown" if state is None else ("true" if state else "false")
 
 
@@ -72,7 +62,7 @@ def decision_values(*, state: bool | None, raw_state: bool, score: float, thresh
 
 def view_values(*, in_view: bool, in_view_age_s: float | None, gate_margin: float | None
                  ) -> list[KeyValue]:
-    """A view's values (``in_view``, ``in_view_age_s`` rounded to ms, ``gate_margin``)."""
+    """A view's values, ``in_view_age_s`` rounded to ms."""
     return [key_value("in_view", in_view),
             key_value("in_view_age_s", None if in_view_age_s is None
                       else round(in_view_age_s, 3)),
@@ -86,16 +76,11 @@ def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[b
     """The ``~/states`` message of one frame: the image's header, one status per recognizer.
 
     Args:
-        header: The image's ``std_msgs/Header`` (copied: stamp and ``frame_id``).
-        results: Every recognizer's per-frame decision.
-        states: The published states after the view gate and stability filtering, in the same
-            order (``None``: never in view).
-        views: Per recognizer, its view on this frame: each status then carries
-            ``in_view``, ``in_view_age_s`` (at ``now_s``, default now on the monotonic clock
-            the node's views are timed with) and ``gate_margin`` (``n/a`` without a gate).
-        names: Only these recognizers (those with publishers); ``None`` for all.
-        camera: The camera of a multi-camera node: every status then ends with a ``camera``
-            value naming it.
+        states: The published states, in the order of ``results`` (``None``: never in view).
+        views: Each status then carries ``in_view``, ``in_view_age_s`` (at ``now_s``,
+            default now, monotonic) and ``gate_margin``.
+        names: Only these recognizers; ``None`` for all.
+        camera: Every status then ends with a ``camera`` value naming it.
     """
     array = DiagnosticArray()
     array.header = header
@@ -125,16 +110,11 @@ class _Outputs:
 
 
 class StatePublishers:
-    """The state and score publishers of every loaded recognizer on every camera, and
-    ``~/states``.
+    """The state publishers of every loaded recognizer on every camera, and ``~/states``.
 
     Args:
-        node: The owning node.
         prefix: ``state_prefix`` without a trailing slash.
-        publish_scores: Also publish each margin on ``.../<name>/score``.
-        cameras: The camera names: a named camera's topics are ``<prefix>/<camera>/<name>``
-            and its ``~/states`` statuses carry a ``camera`` value; the unnamed one (``""``)
-            publishes ``<prefix>/<name>``, naming no camera.
+        cameras: The camera names (``""``: the unnamed camera, publishing ``<prefix>/<name>``).
     """
 
     def __init__(self, node: Node, *, prefix: str, publish_scores: bool,
@@ -148,8 +128,7 @@ class StatePublishers:
         self._aggregate = node.create_publisher(DiagnosticArray, "~/states", AGGREGATE_QOS)
 
     def keep(self, names: Sequence[str], *, gated: Collection[str] = ()) -> None:
-        """Publishers for exactly ``names`` on every camera: new ones made, dropped ones
-        destroyed; an ``in_view`` publisher for exactly those in ``gated`` (with a gate)."""
+        """Publishers for exactly ``names`` on every camera, ``in_view`` for those in ``gated``."""
         with self._lock:
             for camera in self._outputs:
                 self._keep(camera, names)
@@ -162,7 +141,7 @@ class StatePublishers:
                         outputs.in_view = None
 
     def destroy(self) -> None:
-        """Destroy every publisher, ``~/states`` too (the node's cleanup)."""
+        """Destroy every publisher, ``~/states`` too."""
         with self._lock:
             for camera in self._outputs:
                 self._keep(camera, ())
@@ -185,8 +164,7 @@ class StatePublishers:
                     if self._publish_scores else None)
 
     def publish(self, camera: str, header: Any, processed: ProcessedFrame) -> None:
-        """Publish one frame of ``camera``: its in-view states and margins and every gate's
-        ``in_view``, then its ``~/states`` message."""
+        """Publish one frame of ``camera`` on its topics, then its ``~/states`` message."""
         with self._lock:
             kept = self._outputs[camera]
             for result, state, view in zip(processed.results, processed.states,
@@ -217,12 +195,8 @@ class _Waiter:
 def states_answer(header: Any, results: Sequence[StateResult], states: Sequence[bool | None],
                   *, views: Sequence[ViewState] | None = None, camera: str | None = None
                   ) -> str:
-    """The ``~/recognize`` answer: the image's stamp and ``frame_id``, every state.
-
-    With ``views`` each state also says ``in_view``, ``in_view_age_s`` and ``gate_margin``
-    (:func:`~clip_state_recognition.usecases.scoring.results_table`). A multi-camera node's
-    answer also names the ``camera`` the frame came from.
-    """
+    """The ``~/recognize`` answer: the image's stamp and ``frame_id``, ``camera`` if named,
+    every state (:func:`~clip_state_recognition.usecases.scoring.results_table`)."""
     answer: dict[str, Any] = {
         "stamp": {"sec": header.stamp.sec, "nanosec": header.stamp.nanosec},
         "frame_id": header.frame_id}
@@ -240,12 +214,8 @@ class FrameWaiters:
         self._waiters: list[_Waiter] = []
 
     def wait(self, *, after_sequence: int, timeout_s: float) -> str | None:
-        """Block until a frame numbered above ``after_sequence`` is answered, or time out.
-
-        Returns:
-            The answer (see :func:`states_answer`), or ``None`` after ``timeout_s`` or on
-            :meth:`release_all`.
-        """
+        """The answer for a frame numbered above ``after_sequence``; ``None`` after
+        ``timeout_s`` or on :meth:`release_all`."""
         waiter = _Waiter(after_sequence=after_sequence)
         with self._lock:
             self._waiters.append(waiter)
@@ -259,10 +229,7 @@ class FrameWaiters:
     def answer(self, sequence: int, header: Any, results: Sequence[StateResult],
                states: Sequence[bool | None], *, views: Sequence[ViewState] | None = None,
                camera: str | None = None) -> None:
-        """Answer every call waiting for a frame up to ``sequence`` with this frame's states.
-
-        ``camera`` (a multi-camera node) is named in the answer.
-        """
+        """Answer every call waiting for a frame up to ``sequence`` with this frame's states."""
         with self._lock:
             ready = [waiter for waiter in self._waiters if waiter.after_sequence < sequence]
             self._waiters = [waiter for waiter in self._waiters if waiter not in ready]
@@ -274,7 +241,7 @@ class FrameWaiters:
             waiter.event.set()
 
     def release_all(self) -> None:
-        """Wake every waiting call without an answer (the node is stopping)."""
+        """Wake every waiting call without an answer."""
         with self._lock:
             for waiter in self._waiters:
                 waiter.event.set()

@@ -5,30 +5,13 @@
     ros2 run clip_state_recognition state_recognizer --ros-args \\
         -r image:=/head_camera/rgb/image_raw -p recognizers:="['/path/to/dir']"
 
-Its topics, services, parameters and exit status are the README's "The node" section; the
-parameter table itself is :data:`~clip_state_recognition.ros.parameters.PARAMETERS`.
-
-A managed (``rclpy.lifecycle``) node. Unconfigured it serves its parameters, ``~/reload``
-and ``~/recognize`` (both refusing with what to do) and ``/diagnostics``; ``configure`` fills
-the :class:`~clip_state_recognition.ros.recognition.RecognitionSlot` (model, recognizers, state
-publishers); ``activate`` subscribes the camera and starts the inference thread;
-``deactivate`` stops both (the state topics keep their latched values); ``cleanup`` frees the
-model and the state publishers; ``shutdown`` ends the process with status 0. With
-``autostart`` (the default) it configures and activates itself at start-up, as a plain node
-would; :mod:`~clip_state_recognition.ros.node_main` runs it as a process.
-
-A frame's path, for one camera (``image_topic``) or several (``image_topics``) alike: the
-inference thread (:class:`~clip_state_recognition.ros.recognition.InferenceLoop`) takes the
-newest image of every camera from :mod:`~clip_state_recognition.ros.frame_source` whenever it
-is free; :mod:`~clip_state_recognition.usecases.scoring` decodes them, embeds them in one pass,
-scores every recognizer with one matrix product and applies each camera's stability filters;
-:mod:`~clip_state_recognition.ros.state_publishers` publishes ``/state/<name>`` (several
-cameras: ``/state/<camera>/<name>``) and ``~/states``. The executor serves services,
-parameters and timers only;
-:mod:`~clip_state_recognition.ros.diagnostics` builds ``/diagnostics``. The encoder
-(``backend``, local or ``triton``) is chosen by
-:mod:`~clip_state_recognition.usecases.encoder_setup`; a Triton server that is down is retried
-by :mod:`~clip_state_recognition.ros.remote_encoder`.
+Its topics, services, parameters and exit status are the README's "The node" section. A
+managed (``rclpy.lifecycle``) node: unconfigured it serves its parameters, ``~/reload``,
+``~/recognize`` (both refusing with what to do) and ``/diagnostics``; ``configure`` fills the
+:class:`~clip_state_recognition.ros.recognition.RecognitionSlot`; ``activate`` subscribes the
+cameras and starts the inference thread; ``deactivate`` stops both (latched states stay);
+``cleanup`` frees the model and the state publishers; ``shutdown`` ends the process with
+status 0. With ``autostart`` it configures and activates itself at start-up.
 """
 
 from __future__ import annotations
@@ -58,10 +41,10 @@ FAILURE = TransitionCallbackReturn.FAILURE
 
 
 class StateRecognizerNode(LifecycleNode):
-    """Subscribes a camera, publishes every recognizer's state (see the module docstring).
+    """Subscribes the cameras, publishes every recognizer's state (see the module docstring).
 
     Raises:
-        ClipStateError: at construction, when a parameter value is not allowed.
+        ClipStateError: A parameter value is not allowed.
     """
 
     def __init__(self, **node_options: Any):
@@ -79,7 +62,6 @@ class StateRecognizerNode(LifecycleNode):
             FrameSource(self, camera=camera.camera, topic=self.resolve_topic_name(camera.topic),
                         reliability=reliability, compressed=compressed, max_rate_hz=max_rate_hz)
             for camera in parameters.camera_topics(self)]
-        """The cameras: those of ``image_topics``, else the one of ``image_topic``."""
         self._topic = ", ".join(source.topic for source in self._sources)
         self._waiters = FrameWaiters()
         faults = FaultReporter(self.get_logger())
@@ -109,11 +91,10 @@ class StateRecognizerNode(LifecycleNode):
         self.add_post_set_parameters_callback(self._parameters_changed)
 
     def start(self) -> None:
-        """Configure and activate now (``autostart``), as a plain node starts.
+        """Configure and activate now (``autostart``).
 
         Raises:
-            ClipStateError: configuration failed (no valid recognizer, model not loadable),
-                with the cause; nothing was logged for it.
+            ClipStateError: Configuration failed, with the cause (not logged).
         """
         self._reporting_failures = False
         try:
@@ -123,8 +104,6 @@ class StateRecognizerNode(LifecycleNode):
                 raise ClipStateError(f"activation failed: {self.configure_error}")
         finally:
             self._reporting_failures = True
-
-    # --- lifecycle transitions -----------------------------------------------------------
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Load the model and the recognizers, create the state publishers."""
@@ -195,8 +174,6 @@ class StateRecognizerNode(LifecycleNode):
         self._slot.release()
         self._lifecycle_state = "unconfigured"
 
-    # --- parameters -------------------------------------------------------------------------
-
     def _validate_parameters(self, changed: list[Parameter]) -> SetParametersResult:
         for parameter in changed:
             problem = parameters.check_change(
@@ -228,10 +205,7 @@ class StateRecognizerNode(LifecycleNode):
             if not success:
                 self.get_logger().error(message)
 
-    # --- services and diagnostics -----------------------------------------------------------
-
     def _not_active(self) -> str | None:
-        """Why ``~/recognize`` cannot answer now (``None`` while active)."""
         state = self._lifecycle_state
         if state == "active":
             return None
@@ -272,8 +246,6 @@ class StateRecognizerNode(LifecycleNode):
             cameras, report, stamp=stamp, node_name=self.get_name(),
             stale_after_s=stale_after_s, lifecycle_state=self._lifecycle_state,
             encoder=encoder))
-
-    # --- shutdown ---------------------------------------------------------------------------
 
     def stop(self) -> None:
         """Stop the inference thread and release any waiting service call."""

@@ -1,9 +1,4 @@
-"""Listen to a ``state_recognizer``'s ``~/states`` (the demo's and the tests' window on it).
-
-One rclpy node in its own context, spun by the caller, that turns every
-``diagnostic_msgs/DiagnosticArray`` on ``~/states`` into a
-:class:`~clip_state_recognition.ros.node_frame.NodeFrame`.
-"""
+"""Listen to a ``state_recognizer``'s ``~/states`` (the demo's and the tests' window on it)."""
 
 from __future__ import annotations
 
@@ -20,9 +15,7 @@ from clip_state_recognition.ros.node_frame import NodeFrame
 
 
 def parse_states_message(message: Any) -> NodeFrame:
-    """A :class:`NodeFrame` from one ``~/states`` message (values ``state``, ``raw_state``,
-    ``score``, ``in_view`` and ``gate_margin`` per recognizer status, as the node writes
-    them; a state ``n/a`` is one never in view, ``None``)."""
+    """A :class:`NodeFrame` from one ``~/states`` message (a state ``n/a``: never in view)."""
     states: dict[str, bool | None] = {}
     raw_states: dict[str, bool] = {}
     scores: dict[str, float] = {}
@@ -46,13 +39,7 @@ class StatesMonitor:
 
     def __init__(self, topic: str, on_frame: Callable[[NodeFrame], None], *,
                  domain_id: int | None = None):
-        """Start the context and the subscription.
-
-        Args:
-            topic: The node's ``~/states`` topic, e.g. ``/state_recognizer/states``.
-            on_frame: Called with each frame's :class:`NodeFrame`.
-            domain_id: DDS domain (``None``: ``ROS_DOMAIN_ID`` of the environment).
-        """
+        """Start the context and the subscription (``domain_id`` ``None``: ``ROS_DOMAIN_ID``)."""
         self._topic = topic
         self._context = rclpy.Context()
         rclpy.init(context=self._context, domain_id=domain_id)
