@@ -60,14 +60,8 @@ class ModelReport:
 
 @dataclass(frozen=True)
 class EncoderHealth:
-    """Whether a remote encoder (``backend`` ``triton``) answers; local ones always do.
-
-    Attributes:
-        problem: Why it does not answer now, ``""`` when it does.
-        fatal: The problem is a configuration error: the node stopped retrying.
-        was_connected: The node has had answers from it (a lost server, not a late one).
-        unprocessed_s: Seconds since the last frame was processed (or the connection made).
-    """
+    """Whether a remote encoder answers (``problem`` ``""``); ``fatal``: the node stopped
+    retrying; ``unprocessed_s``: seconds since the last processed frame or the connection."""
 
     backend: str
     url: str = ""
@@ -100,13 +94,8 @@ def _camera_values(camera: str) -> list[KeyValue]:
 def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message_type: str,
                  stale_after_s: float, lifecycle_state: str = "active",
                  reliability: str = "", camera: str = "") -> DiagnosticStatus:
-    """The image input: rates, counters, latency; warnings for no, stale or lost frames.
-
-    Args:
-        stale_after_s: Warn when the last image is older than this.
-        lifecycle_state: Anything but ``active`` is reported as not taking frames, at OK.
-        camera: The camera's name (``""``: the one camera of ``image_topic``).
-    """
+    """The image input: rates, counters, latency; warnings for no, stale or lost frames (OK,
+    not taking frames, in any ``lifecycle_state`` but ``active``)."""
     age = snapshot.last_input_age_s
     loss = snapshot.recent_transport_loss
     if lifecycle_state != "active":
@@ -126,8 +115,7 @@ def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message
         level, message = DiagnosticStatus.OK, (
             f"{snapshot.processed_rate_hz:.1f} of {snapshot.input_rate_hz:.1f} frames/s "
             "processed")
-    values = [key_value("topic", topic),
-              key_value("lifecycle_state", lifecycle_state),
+    values = [key_value("topic", topic), key_value("lifecycle_state", lifecycle_state),
               key_value("message_type", message_type),
               key_value("reliability", reliability or None),
               key_value("input_rate_hz", round(snapshot.input_rate_hz, 3)),
@@ -139,8 +127,7 @@ def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message
               key_value("frames_skipped_busy", snapshot.skipped_busy),
               key_value("frames_lost_in_transport", snapshot.lost_in_transport),
               key_value("transport_loss_recent", round(loss, 3)),
-              key_value("bad_messages", snapshot.bad),
-              key_value("failed_frames", snapshot.failed),
+              key_value("bad_messages", snapshot.bad), key_value("failed_frames", snapshot.failed),
               key_value("latency_median_ms", snapshot.latency_median_ms),
               key_value("latency_p95_ms", snapshot.latency_p95_ms),
               key_value("compute_median_ms", snapshot.compute_median_ms),
@@ -172,11 +159,8 @@ def _encoder_level(encoder: EncoderHealth | None, stale_after_s: float
 def model_status(report: ModelReport | None, *, node_name: str,
                  encoder: EncoderHealth | None = None,
                  stale_after_s: float = float("inf")) -> DiagnosticStatus:
-    """The model, its encoder and the loaded recognizers (``report``: ``None`` while none).
-
-    A warning while a file is rejected or a remote encoder does not answer; an error once it
-    has not answered for ``stale_after_s`` after it had, or cannot be used at all.
-    """
+    """The model, its encoder and the loaded recognizers (``report``: ``None`` while none);
+    warns of rejected files and an encoder not answering, errs once it is lost or unusable."""
     encoder_problem = _encoder_level(encoder, stale_after_s)
     server = [key_value("backend", encoder.backend), key_value("url", encoder.url or None),
               key_value("encoder_problem", encoder.problem or None)] if encoder else []
@@ -239,8 +223,7 @@ def node_diagnostics(cameras: Sequence[CameraReport], report: ModelReport | None
                      stamp: Any, node_name: str, stale_after_s: float,
                      lifecycle_state: str = "active", encoder: EncoderHealth | None = None
                      ) -> DiagnosticArray:
-    """The node's ``/diagnostics`` message: every camera's input, the model, then every
-    camera's recognizers (a named camera's statuses are named ``<node>: <camera> ...``)."""
+    """The node's ``/diagnostics``: every camera's input, the model, every camera's recognizers."""
     array = DiagnosticArray()
     array.header.stamp = stamp
     array.status = [input_status(camera.snapshot, node_name=node_name, topic=camera.topic,

@@ -1,18 +1,11 @@
 """Where the node's inference thread gets its frames: newest image, right type, rate-limited.
 
-A :class:`FrameSource` is one camera: its image subscription (open while the node is active),
-its counters and its ``max_rate_hz`` limiter; :func:`take_frames` waits on every camera at
-once and returns the newest frame of each that has one. A source hands out every queued frame
-while the consumer keeps up (:class:`~clip_state_recognition.core.runtime_stats.ConsumerPace`),
-else only the newest; it follows the topic's message type (unless ``compressed``) and, with
-``best_available``, the publishers' reliability, re-subscribing every
-:data:`TOPIC_TYPE_CHECK_S` when they change; it counts sequence gaps as skipped while busy or
-lost in transport.
-
+A :class:`FrameSource` is one camera: its subscription, counters and ``max_rate_hz`` limiter;
+it hands out every queued frame while the consumer keeps up, else only the newest, follows the
+topic's message type and (``best_available``) the publishers' reliability, and counts frames
+skipped while busy or lost in transport. :func:`take_frames` waits on every camera at once.
 A :class:`PulledSubscription` sits in a callback group executors skip, so frames the model has
-no time for are never converted to Python (``doc/PERFORMANCE.md``); the inference thread takes
-from it with the calls of ``rclpy.wait_for_message``. A raw image is taken serialized and read
-in place (:func:`~clip_state_recognition.core.image_decode.read_serialized_image`).
+no time for are never converted to Python; a raw image is read in place from its bytes.
 """
 
 from __future__ import annotations
@@ -79,12 +72,8 @@ def _ignore(message: Any) -> None:
 
 
 class PulledSubscription:
-    """Subscribe ``topic`` on ``node``; :meth:`take` returns its messages on demand.
-
-    Args:
-        qos: Its history depth is how many messages the middleware keeps for :meth:`take`.
-        serialized: :meth:`take` returns the message's serialized bytes, unconverted.
-    """
+    """Subscribe ``topic`` on ``node``; :meth:`take` returns its messages (``serialized``: as
+    bytes) on demand, of the ``qos`` history depth the middleware keeps."""
 
     def __init__(self, node: Node, message_type: Any, topic: str, qos: QoSProfile, *,
                  serialized: bool = False):
@@ -170,13 +159,8 @@ def _age_s(received_ns: int | None) -> float:
 
 
 class FrameSource:
-    """One camera: the newest image of ``topic`` whenever the consumer asks (see the module).
-
-    Args:
-        camera: The camera's name (``""``: the one camera of ``image_topic``).
-        reliability: ``BEST_AVAILABLE`` follows the publishers.
-        compressed: Take CompressedImage and never switch.
-    """
+    """One camera (``""``: the one of ``image_topic``): the newest image of ``topic`` whenever
+    the consumer asks (see the module)."""
 
     def __init__(self, node: Node, *, camera: str, topic: str, reliability: ReliabilityPolicy,
                  compressed: bool, max_rate_hz: float):
@@ -227,11 +211,8 @@ class FrameSource:
                                   serialized=not compressed)
 
     def next_frame(self, stopping: threading.Event, *, idle: bool = False) -> Frame | None:
-        """The newest frame already there, if the rate limit allows; never waits.
-
-        ``idle``: the consumer waited for this source, so frames missing before this one were
-        lost in transport, not skipped while busy.
-        """
+        """The newest frame already there, if the rate limit allows; never waits (``idle``: the
+        consumer waited for it, so missing frames were lost in transport)."""
         if self._handed_at is not None:
             self._pace.finished(time.monotonic() - self._handed_at)
             self._handed_at = None

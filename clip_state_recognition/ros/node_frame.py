@@ -11,13 +11,8 @@ from dataclasses import dataclass, field
 
 @dataclass(frozen=True)
 class NodeFrame:
-    """What the node published for one frame on ``~/states``, per recognizer.
-
-    Attributes:
-        states: Published states (``None``: its object never in view yet).
-        raw_states: ``score > threshold``.
-        in_view: For recognizers with a view gate only.
-    """
+    """What the node published for one frame on ``~/states``, per recognizer (a state
+    ``None``: never in view yet; ``in_view``: gated recognizers only)."""
 
     stamp_ns: int
     states: dict[str, bool | None]

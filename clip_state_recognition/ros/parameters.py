@@ -1,9 +1,8 @@
 """The ``state_recognizer`` node's parameters: the table, their descriptors and their checks.
 
-:data:`PARAMETERS` is every parameter the node declares, with its default and descriptor (the
-README's node table and ``config/state_recognition.yaml`` list the same); per recognizer the
-node also declares ``stability.<name>.hysteresis`` and ``.consecutive_frames``, whose
-"inherit" values (``-1``, ``0``) mean the node defaults. The checks are pure functions.
+:data:`PARAMETERS` (the README's node table) has every parameter's default and descriptor;
+per recognizer there are also ``stability.<name>.*``, whose "inherit" values (``-1``, ``0``)
+mean the node defaults.
 """
 
 from __future__ import annotations
@@ -44,9 +43,7 @@ PACKAGE = "clip_state_recognition"
 RELIABILITIES = {"best_available": ReliabilityPolicy.BEST_AVAILABLE,
                  "best_effort": ReliabilityPolicy.BEST_EFFORT,
                  "reliable": ReliabilityPolicy.RELIABLE}
-"""``image_reliability`` values; ``best_available`` takes the publishers' reliability."""
 DEFAULT_IMAGE_TOPIC = "image"
-"""The node's relative input topic; remap it (``-r image:=/head_camera/rgb/image_raw``)."""
 DEVICES = ("auto", "cpu", "cuda")
 STABILITY_KEYS: tuple[tuple[str, float | int, tuple[float, float] | tuple[int, int]], ...] = (
     ("hysteresis", INHERIT_HYSTERESIS, (-1.0, 1.0)),
@@ -77,18 +74,10 @@ def descriptor(description: str, *, read_only: bool = False,
                float_range: tuple[float, float] | None = None,
                int_range: tuple[int, int] | None = None,
                constraints: str = "", dynamic_typing: bool = False) -> ParameterDescriptor:
-    """A parameter descriptor; a ``float_range`` parameter also accepts integers.
-
-    Args:
-        read_only: Fixed at start-up (the description then ends with :data:`RESTART`).
-        float_range: Inclusive bounds, checked by :func:`check_number` (dynamically typed).
-        int_range: Inclusive bounds, checked by rclpy.
-        dynamic_typing: Any type is accepted (a list whose default is empty, which rclpy
-            would otherwise type as a byte array).
-    """
+    """A parameter descriptor; a ``float_range`` (checked by :func:`check_number`) also takes
+    integers; ``dynamic_typing`` for a list whose default is empty (else typed as bytes)."""
     result = ParameterDescriptor(description=description + (RESTART if read_only else ""),
-                                 read_only=read_only,
-                                 additional_constraints=constraints,
+                                 read_only=read_only, additional_constraints=constraints,
                                  dynamic_typing=dynamic_typing)
     if float_range is not None:
         result.floating_point_range = [FloatingPointRange(
@@ -105,8 +94,7 @@ def descriptor(description: str, *, read_only: bool = False,
 PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
     ("image_topic", DEFAULT_IMAGE_TOPIC, descriptor(
         "Camera topic (sensor_msgs/Image, or CompressedImage, see 'compressed'); relative "
-        "names resolve in the node's namespace, remap 'image' to your camera.",
-        read_only=True)),
+        "names resolve in the node's namespace, remap 'image' to your camera.", read_only=True)),
     ("image_topics", [], descriptor(
         "Several cameras in one node, their newest frames embedded in one forward pass: a "
         "list of 'camera:topic' or 'topic' entries (camera: the topic's first segment, "
@@ -138,8 +126,7 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
     ("model_checkpoint", "", descriptor(
         "Local weights file for the model ('' for none).", read_only=True)),
     ("model_config", "", descriptor(
-        "Local open_clip model-config JSON or local-dir folder ('' for none).",
-        read_only=True)),
+        "Local open_clip model-config JSON or local-dir folder ('' for none).", read_only=True)),
     ("device", "auto", descriptor(
         "Where the model runs: auto (CUDA when available), cpu or cuda.",
         read_only=True, constraints="auto, cpu or cuda")),
@@ -157,8 +144,7 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
         constraints="auto, fp32, fp16, bf16 or int8, as the backend has it")),
     ("parity_frames", "", descriptor(
         "A bag or image folder from this robot's camera that the start-up parity check of a "
-        "reduced precision runs on ('': rendered indoor scenes).",
-        read_only=True)),
+        "reduced precision runs on ('': rendered indoor scenes).", read_only=True)),
     ("threads", 0, descriptor(
         "Encoder threads (torch set_num_threads, ONNX Runtime intra-op, OpenVINO "
         "INFERENCE_NUM_THREADS), also the limit of OpenCV's image work (cv2.setNumThreads); "
@@ -179,8 +165,7 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
         "backend triton: base name of the served models (<name>_image, <name>_text).",
         read_only=True)),
     ("triton_model_version", "", descriptor(
-        "backend triton: model version ('': the server's newest).",
-        read_only=True)),
+        "backend triton: model version ('': the server's newest).", read_only=True)),
     ("triton_timeout_s", DEFAULT_TRITON_TIMEOUT_S, descriptor(
         "backend triton: bound on each request; a frame not answered in time is dropped.",
         read_only=True, float_range=(0.01, 600.0))),
@@ -215,8 +200,7 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
         "Diagnostics warn when no image arrived for this long.", float_range=(0.1, 3600.0))),
     ("autostart", True, descriptor(
         "Configure and activate at start-up, as a plain node. false: stay unconfigured until "
-        "a lifecycle manager (ros2 lifecycle set) configures and activates it.",
-        read_only=True)),
+        "a lifecycle manager (ros2 lifecycle set) configures and activates it.", read_only=True)),
 )
 
 
@@ -237,13 +221,8 @@ def check_number(parameter: Parameter, parameter_descriptor: ParameterDescriptor
 
 def check_change(parameter: Parameter, parameter_descriptor: ParameterDescriptor | None, *,
                  recognizers_problem: Callable[[list[str]], str | None]) -> str | None:
-    """Why a parameter may not be set to a new value at run time, or ``None`` if it may.
-
-    Args:
-        parameter_descriptor: ``None`` for a parameter not declared yet.
-        recognizers_problem: Why the files of a new ``recognizers`` list give no valid
-            recognizer (``None`` when they give one).
-    """
+    """Why a parameter may not be set to a new value at run time, or ``None`` if it may
+    (``recognizers_problem``: why a new ``recognizers`` list gives no valid recognizer)."""
     if parameter_descriptor is not None:
         problem = check_number(parameter, parameter_descriptor)
         if problem:
@@ -256,11 +235,7 @@ def check_change(parameter: Parameter, parameter_descriptor: ParameterDescriptor
 
 
 def camera_topics(node: Node) -> tuple[CameraTopic, ...]:
-    """The node's cameras: those of ``image_topics``, else the unnamed one of ``image_topic``.
-
-    Raises:
-        ClipStateError: The value is not a list of strings, or its entries are ambiguous.
-    """
+    """The node's cameras: those of ``image_topics``, else the unnamed one of ``image_topic``."""
     parameter = node.get_parameter("image_topics")
     value = parameter.value
     if parameter.type_ == Parameter.Type.NOT_SET or value is None or (
@@ -282,11 +257,7 @@ def choice(name: str, value: Any, choices: Sequence[str]) -> str:
 
 
 def declare_node_parameters(node: Node) -> None:
-    """Declare every parameter of :data:`PARAMETERS` on ``node``.
-
-    Raises:
-        ClipStateError: A number parameter was given out of its range.
-    """
+    """Declare every parameter of :data:`PARAMETERS` (a number out of range raises)."""
     for name, default, parameter_descriptor in PARAMETERS:
         node.declare_parameter(name, default_recognizers() if default is None else default,
                                parameter_descriptor)
@@ -302,10 +273,8 @@ def stability_parameter(name: str, key: str) -> str:
 
 def declare_stability_parameters(node: Node, names: Sequence[str], *,
                                  report: Callable[[str], None]) -> None:
-    """Declare ``stability.<name>.*`` for every recognizer that has none yet.
-
-    A value given out of range at start-up is reported and replaced by the "inherit" default.
-    """
+    """Declare ``stability.<name>.*`` for every recognizer that has none yet (a value out of
+    range is reported and replaced by the "inherit" default)."""
     for name in names:
         for key, default, bounds in STABILITY_KEYS:
             parameter = stability_parameter(name, key)
@@ -373,11 +342,7 @@ def model_spec(node: Node) -> ModelSpec:
 
 
 def encoder_options(node: Node) -> EncoderOptions:
-    """The :class:`EncoderOptions` the encoder parameters name.
-
-    Raises:
-        ClipStateError: A backend, precision or device value that is not allowed.
-    """
+    """The :class:`EncoderOptions` the encoder parameters name (each choice checked)."""
     def text(name: str) -> str:
         return str(node.get_parameter(name).value)
 

@@ -90,11 +90,8 @@ class RecognitionSlot:
         return self.pipeline, self.outputs
 
     def configure(self) -> None:
-        """Load the model and the recognizers and make the state publishers.
-
-        Raises:
-            ClipStateError: No valid recognizer, or no model; the slot is empty again.
-        """
+        """Load the model and the recognizers and make the state publishers (on failure the
+        slot is empty again)."""
         try:
             with self._lock:
                 self._configure()
@@ -137,11 +134,8 @@ class RecognitionSlot:
             torch.cuda.empty_cache()
 
     def reload(self, values: Any = None) -> tuple[bool, str]:
-        """Re-read the recognizer files (``values``: a new ``recognizers`` value).
-
-        Returns:
-            The ``~/reload`` answer ``(success, message)``; on failure the bank stays.
-        """
+        """Re-read the recognizer files (``values``: a new ``recognizers`` value); the
+        ``~/reload`` answer ``(success, message)``. On failure the bank stays."""
         name = self._node.get_fully_qualified_name()
         with self._lock:
             pipeline, embedder = self.pipeline, self.embedder
@@ -279,12 +273,8 @@ WORKER_JOIN_S = 10.0
 
 
 class InferenceLoop:
-    """Takes, scores and publishes the cameras' frames on the inference thread until stopped.
-
-    Args:
-        current: The pipeline and state publishers now (``None`` while there are none).
-        context_ok: Whether the ROS context still runs (a failure after shutdown ends the loop).
-    """
+    """Takes, scores and publishes the cameras' frames on the inference thread until stopped
+    (``current``: the pipeline and state publishers now, or ``None``)."""
 
     def __init__(self, sources: Sequence[FrameSource], *,
                  current: Callable[[], tuple[FramePipeline | None, StatePublishers | None]],

@@ -27,13 +27,8 @@ from clip_state_recognition.usecases.encoder_setup import EncoderOptions, connec
 
 
 class RemoteEncoder:
-    """The encoder server's frames embedder: its client, retry gate, fatal cause and health.
-
-    Args:
-        install: Called with a connected client: loads the recognizers for the server's
-            model and starts scoring (may raise :class:`EncoderUnavailableError` or
-            :class:`ClipStateError`).
-    """
+    """The encoder server's frames embedder: its client, retry gate, fatal cause and health
+    (``install``: loads the recognizers for a connected client and starts scoring)."""
 
     def __init__(self, options: EncoderOptions, *, install: Callable[[Any], None],
                  logger: Any, faults: FaultReporter):
@@ -49,11 +44,6 @@ class RemoteEncoder:
         self.last_progress = time.monotonic()
         """When the server last connected (or start-up): staleness is measured from it."""
 
-    @property
-    def enabled(self) -> bool:
-        """Whether the node encodes through a server (``backend`` triton)."""
-        return bool(self.options.remote)
-
     def reset(self) -> None:
         """Forget the last connection."""
         self.gate = RetryGate()
@@ -62,11 +52,8 @@ class RemoteEncoder:
         self._client = None
 
     def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
-        """Embed frames on the server into a ``(B, D)`` array of L2-normalised rows.
-
-        Raises:
-            EncoderUnavailableError: Not connected, gate closed, or no answer now.
-        """
+        """Embed frames on the server (``(B, D)``, L2-normalised); raises
+        :class:`EncoderUnavailableError` while not connected, gate closed, or no answer now."""
         client, gate = self._client, self.gate
         if client is None or not gate.ready():
             raise EncoderUnavailableError(f"encoder server not answering: {gate.describe()}",
@@ -96,7 +83,7 @@ class RemoteEncoder:
         A server down or still loading is retried with backoff; one that is no usable encoder,
         or serves a model no recognizer was made for, is reported once, not retried.
         """
-        if not self.enabled or self.fatal or not self.gate.ready():
+        if not self.options.remote or self.fatal or not self.gate.ready():
             return
         options = self.options
         try:
@@ -121,10 +108,7 @@ class RemoteEncoder:
 
     def health(self, *, configured: bool, last_processed: float | None = None
                ) -> EncoderHealth | None:
-        """What ``/diagnostics`` says of the server (``None``: local, or unconfigured).
-
-        ``last_processed``: monotonic time the node last processed a frame.
-        """
+        """What ``/diagnostics`` says of the server (``None``: local, or unconfigured)."""
         options = self.options
         if not options.remote or not configured:
             return None

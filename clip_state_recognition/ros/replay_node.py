@@ -86,11 +86,7 @@ class BagReplayer(Node):
                                  if options.clock_hz else None)
 
     def wait_for_subscribers(self) -> None:
-        """Block until every image publisher has enough subscribers.
-
-        Raises:
-            ClipStateError: They did not appear within the timeout.
-        """
+        """Block until every image publisher has enough subscribers (or raise after the wait)."""
         wanted = self._replay_options.wait_for_subscribers
         deadline = time.monotonic() + self._replay_options.wait_timeout_s
         while wanted > 0:
@@ -140,16 +136,11 @@ def _sleep_until(target: float, replayer: BagReplayer, *, bag_time: Callable[[fl
 
 def play(replayer: BagReplayer, bag: Path, options: ReplayOptions, *,
          on_message: Callable[[RawImageMessage], None] | None = None) -> ReplayStats:
-    """Play a bag through ``replayer`` with the recorded timing (Ctrl-C ends it early).
-
-    ``on_message`` is called after each message is published.
-    """
+    """Play a bag through ``replayer`` with the recorded timing (Ctrl-C ends it early)."""
     info = read_bag_info(bag)
-    period_ns = 0
     total = sum(topic.count for topic in info.image_topics
                 if not options.topics or topic.name in options.topics)
-    if total > 1:
-        period_ns = int((info.end_ns - 1 - info.start_ns) / (total - 1))
+    period_ns = int((info.end_ns - 1 - info.start_ns) / (total - 1)) if total > 1 else 0
     clock_period = 1.0 / options.clock_hz if options.clock_hz else 0.0
     origin_ns = info.start_ns + int(options.start_s * 1e9)
     stop_ns = None if options.stop_s is None else info.start_ns + int(options.stop_s * 1e9)
@@ -197,16 +188,8 @@ def replay_bag(bag: str | Path, options: ReplayOptions, *,
                ros_args: Sequence[str] | None = None,
                on_start: Callable[[BagReplayer], None] | None = None,
                on_message: Callable[[RawImageMessage], None] | None = None) -> ReplayStats:
-    """Initialise rclpy, replay a bag, shut down.
-
-    Args:
-        ros_args: Arguments for ``rclpy.init`` (``--ros-args -r /camera:=/other`` remaps).
-        on_start: Called once the publishers exist and subscribers are matched.
-
-    Raises:
-        BagError: The bag is missing, unreadable or lacks a requested topic.
-        ClipStateError: Bad options, or subscribers did not appear.
-    """
+    """Initialise rclpy (with ``ros_args``), replay a bag, shut down; ``on_start`` is called
+    once subscribers are matched. Raises :class:`BagError` for a bad bag or missing topic."""
     check_options(options)
     path = Path(bag)
     info = read_bag_info(path)
@@ -234,11 +217,7 @@ def replay_bag(bag: str | Path, options: ReplayOptions, *,
 
 
 def run(args: argparse.Namespace, *, ros_args: Sequence[str] | None = None) -> int:
-    """Replay the bag the parsed options name, printing progress; returns 0 (also on Ctrl-C).
-
-    Raises:
-        ClipStateError: As :func:`replay_bag`.
-    """
+    """Replay the bag the parsed options name, printing progress; returns 0 (also on Ctrl-C)."""
     options = options_from_args(args)
     progress = ReplayProgress(args.bag, options, quiet=args.quiet)
     stats = replay_bag(args.bag, options, ros_args=ros_args or sys.argv,

@@ -18,19 +18,12 @@ DESCRIPTION = ("Publish a bag's image topics (sensor_msgs/Image, CompressedImage
                "with '--ros-args -r /camera/image_raw:=/other'.")
 RELIABILITY_NAMES = ("reliable", "best_effort")
 PROGRESS_EVERY = 50
-"""Without ``--quiet``, a progress line every this many messages."""
 
 
 @dataclass(frozen=True)
 class ReplayOptions:
-    """How to replay a bag (the options of :func:`add_arguments`).
-
-    Attributes:
-        topics: Only these bag topics; empty for every image topic.
-        clock_hz: Publish ``/clock`` with bag time at this frequency; 0 for none.
-        start_s: Replay from this many seconds after the bag's first message.
-        stop_s: Replay only messages before this many seconds after it; ``None``: to the end.
-    """
+    """How to replay a bag (the options of :func:`add_arguments`; ``topics`` empty: all,
+    ``clock_hz`` 0: no ``/clock``, ``start_s``/``stop_s``: after the bag's first message)."""
 
     topics: tuple[str, ...] = ()
     rate: float = 1.0
@@ -102,10 +95,8 @@ def options_from_args(args: argparse.Namespace) -> ReplayOptions:
 
 
 class ReplayProgress:
-    """Prints what a replay does: its topics once it starts, a count, the summary.
-
-    ``quiet``: print only the first line and the summary.
-    """
+    """Prints what a replay does: its topics once it starts, a count (unless ``quiet``), the
+    summary."""
 
     def __init__(self, bag: Path, options: ReplayOptions, *, quiet: bool):
         self._bag = bag

@@ -1,12 +1,9 @@
 """Every output of a processed frame: the state topics, ``~/states`` and ``~/recognize``.
 
-Per camera and recognizer: ``P/<name>`` (``Bool``), ``P/<name>/score`` and, with a view
-gate, ``P/<name>/in_view``, where ``P`` is ``state_prefix`` (several cameras:
-``<state_prefix>/<camera>``); reliable, transient local, depth 1. A state and its score are
-published only on frames where its object is in view; ``in_view`` every frame. ``~/states``
-(:func:`frame_states`) has one status per recognizer. ``~/recognize`` calls wait in
-:class:`FrameWaiters` and get the states of the next frame taken as JSON
-(:func:`states_answer`).
+Per camera and recognizer ``P/<name>`` (``Bool``), ``P/<name>/score`` and, with a view gate,
+``P/<name>/in_view`` (``P``: ``state_prefix``, or ``<state_prefix>/<camera>``), reliable and
+latched; a state is published only on frames where its object is in view. ``~/recognize``
+calls wait in :class:`FrameWaiters` for the next frame's states as JSON.
 """
 
 from __future__ import annotations
@@ -73,15 +70,8 @@ def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[b
                  *, views: Sequence[ViewState] | None = None,
                  names: Collection[str] | None = None, camera: str | None = None,
                  now_s: float | None = None) -> DiagnosticArray:
-    """The ``~/states`` message of one frame: the image's header, one status per recognizer.
-
-    Args:
-        states: The published states, in the order of ``results`` (``None``: never in view).
-        views: Each status then carries ``in_view``, ``in_view_age_s`` (at ``now_s``,
-            default now, monotonic) and ``gate_margin``.
-        names: Only these recognizers; ``None`` for all.
-        camera: Every status then ends with a ``camera`` value naming it.
-    """
+    """The ``~/states`` message of one frame: the image's header, one status per recognizer
+    (of ``names``, default all), with its view at ``now_s`` (monotonic) and ``camera`` if given."""
     array = DiagnosticArray()
     array.header = header
     for index, (result, state) in enumerate(zip(results, states)):
@@ -110,12 +100,8 @@ class _Outputs:
 
 
 class StatePublishers:
-    """The state publishers of every loaded recognizer on every camera, and ``~/states``.
-
-    Args:
-        prefix: ``state_prefix`` without a trailing slash.
-        cameras: The camera names (``""``: the unnamed camera, publishing ``<prefix>/<name>``).
-    """
+    """The state publishers of every loaded recognizer on every camera, and ``~/states``
+    (``prefix``: ``state_prefix`` without a trailing slash)."""
 
     def __init__(self, node: Node, *, prefix: str, publish_scores: bool,
                  cameras: Sequence[str]):

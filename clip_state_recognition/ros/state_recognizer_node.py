@@ -1,17 +1,11 @@
 """``state_recognizer``: the live node beside a patrol; one embedding per frame, every state.
 
-::
-
-    ros2 run clip_state_recognition state_recognizer --ros-args \\
-        -r image:=/head_camera/rgb/image_raw -p recognizers:="['/path/to/dir']"
-
 Its topics, services, parameters and exit status are the README's "The node" section. A
-managed (``rclpy.lifecycle``) node: unconfigured it serves its parameters, ``~/reload``,
-``~/recognize`` (both refusing with what to do) and ``/diagnostics``; ``configure`` fills the
+managed (``rclpy.lifecycle``) node: unconfigured it serves parameters, ``/diagnostics`` and
+services that refuse with what to do; ``configure`` fills the
 :class:`~clip_state_recognition.ros.recognition.RecognitionSlot`; ``activate`` subscribes the
-cameras and starts the inference thread; ``deactivate`` stops both (latched states stay);
-``cleanup`` frees the model and the state publishers; ``shutdown`` ends the process with
-status 0. With ``autostart`` it configures and activates itself at start-up.
+cameras and starts the inference thread; ``deactivate`` stops both; ``cleanup`` frees the
+model; ``shutdown`` ends the process with status 0. ``autostart`` configures and activates.
 """
 
 from __future__ import annotations
@@ -41,11 +35,7 @@ FAILURE = TransitionCallbackReturn.FAILURE
 
 
 class StateRecognizerNode(LifecycleNode):
-    """Subscribes the cameras, publishes every recognizer's state (see the module docstring).
-
-    Raises:
-        ClipStateError: A parameter value is not allowed.
-    """
+    """Subscribes the cameras, publishes every recognizer's state (see the module docstring)."""
 
     def __init__(self, **node_options: Any):
         super().__init__(NODE_NAME, **node_options)
@@ -76,10 +66,7 @@ class StateRecognizerNode(LifecycleNode):
         self._loop = InferenceLoop(
             self._sources, current=self._slot.current, waiters=self._waiters, faults=faults,
             context_ok=self.context.ok)
-        self._connect()
-
-    def _connect(self) -> None:
-        """Create the diagnostics, services and timers (they serve in every state)."""
+        # Diagnostics, services and timers serve in every state.
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         # One group per service: a pending ~/recognize never blocks frames or ~/reload.
         self.create_service(Trigger, "~/recognize", self._on_recognize,
@@ -91,11 +78,7 @@ class StateRecognizerNode(LifecycleNode):
         self.add_post_set_parameters_callback(self._parameters_changed)
 
     def start(self) -> None:
-        """Configure and activate now (``autostart``).
-
-        Raises:
-            ClipStateError: Configuration failed, with the cause (not logged).
-        """
+        """Configure and activate now (``autostart``); a failure raises its (unlogged) cause."""
         self._reporting_failures = False
         try:
             if self.trigger_configure() != SUCCESS:
