@@ -113,8 +113,7 @@ def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message
             f"{RATE_WINDOW_S:g} s: {TRANSPORT_CURE}")
     else:
         level, message = DiagnosticStatus.OK, (
-            f"{snapshot.processed_rate_hz:.1f} of {snapshot.input_rate_hz:.1f} frames/s "
-            "processed")
+            f"{snapshot.processed_rate_hz:.1f} of {snapshot.input_rate_hz:.1f} frames/s processed")
     values = [key_value("topic", topic), key_value("lifecycle_state", lifecycle_state),
               key_value("message_type", message_type),
               key_value("reliability", reliability or None),
@@ -165,8 +164,7 @@ def model_status(report: ModelReport | None, *, node_name: str,
     server = [key_value("backend", encoder.backend), key_value("url", encoder.url or None),
               key_value("encoder_problem", encoder.problem or None)] if encoder else []
     if report is None:
-        level, message = encoder_problem or (DiagnosticStatus.OK,
-                                             "unconfigured: no model loaded")
+        level, message = encoder_problem or (DiagnosticStatus.OK, "unconfigured: no model loaded")
         return DiagnosticStatus(level=level, name=f"{node_name}: model", message=message,
                                 values=[key_value("model", None), *server])
     level = DiagnosticStatus.WARN if report.rejected else DiagnosticStatus.OK
@@ -227,8 +225,7 @@ def node_diagnostics(cameras: Sequence[CameraReport], report: ModelReport | None
     array = DiagnosticArray()
     array.header.stamp = stamp
     array.status = [input_status(camera.snapshot, node_name=node_name, topic=camera.topic,
-                                 message_type=camera.message_type,
-                                 stale_after_s=stale_after_s,
+                                 message_type=camera.message_type, stale_after_s=stale_after_s,
                                  lifecycle_state=lifecycle_state,
                                  reliability=camera.reliability, camera=camera.camera)
                     for camera in cameras]

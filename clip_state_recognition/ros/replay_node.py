@@ -77,8 +77,7 @@ class BagReplayer(Node):
         qos = QoSProfile(depth=options.depth, reliability=RELIABILITY[options.reliability])
         self._image_publishers = {
             topic: self.create_publisher(message_class(msgtype), topic, qos)
-            for topic, msgtype in topics.items()
-        }
+            for topic, msgtype in topics.items()}
         self.published_topics = {topic: publisher.topic_name
                                  for topic, publisher in self._image_publishers.items()}
         """Bag topic to the published (resolved, possibly remapped) topic name."""

@@ -96,8 +96,7 @@ class StateRecognizerNode(LifecycleNode):
         except ClipStateError as error:
             self.configure_error = str(error)
             if self._reporting_failures:
-                self.get_logger().error(f"configure failed: {error}; fix it and configure "
-                                        "again")
+                self.get_logger().error(f"configure failed: {error}; fix it and configure again")
             return FAILURE
         except Exception as error:  # rclpy would swallow it unreported
             self.configure_error = f"{type(error).__name__}: {error}"
@@ -162,18 +161,12 @@ class StateRecognizerNode(LifecycleNode):
             problem = parameters.check_change(
                 parameter, self.describe_parameter(parameter.name)
                 if self.has_parameter(parameter.name) else None,
-                recognizers_problem=self._recognizers_problem)
+                recognizers_problem=self._slot.recognizers_problem)
             if problem:
                 return SetParametersResult(successful=False, reason=problem)
         return SetParametersResult(successful=True)
 
-    def _recognizers_problem(self, values: list[str]) -> str | None:
-        slot = getattr(self, "_slot", None)  # parameters are declared before the slot exists
-        return None if slot is None else slot.recognizers_problem(values)
-
     def _parameters_changed(self, changed: list[Parameter]) -> None:
-        if not hasattr(self, "_loop"):
-            return
         names = {parameter.name for parameter in changed}
         if "max_rate_hz" in names:
             rate = float(self.get_parameter("max_rate_hz").value)
