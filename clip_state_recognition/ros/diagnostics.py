@@ -16,22 +16,15 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.runtime_stats import (
-    RATE_WINDOW_S,
-    RecognizerSnapshot,
-    StatsSnapshot,
-)
+    RATE_WINDOW_S, RecognizerSnapshot, StatsSnapshot)
 from clip_state_recognition.ros.state_publishers import (
-    decision_values,
-    key_value,
-    state_text,
-    view_values,
-)
+    decision_values, key_value, state_text, view_values)
 from clip_state_recognition.usecases.encoder_setup import EncoderSummary
 
 TRANSPORT_LOSS_WARN = 0.1
-"""Warn when more than this fraction of the recent window's frames was lost in transport."""
 TRANSPORT_LOSS_MIN_FRAMES = 3
-"""... and at least this many."""
+"""Warn when more than ``TRANSPORT_LOSS_WARN`` of the recent window's frames, and at least this
+many, were lost in transport."""
 TRANSPORT_CURE = (
     "large frames sent best effort lose UDP fragments: let publisher and node both be "
     "reliable (image_reliability best_available or reliable, and a reliable camera driver); "
@@ -179,8 +172,7 @@ def model_status(report: ModelReport | None, *, node_name: str,
     values = [key_value("model", report.model), key_value("device", report.device),
               key_value("backend", report.backend), key_value("precision", report.precision),
               key_value("threads", report.threads), key_value("url", report.url or None),
-              key_value("fallback", report.fallback or None),
-              key_value("cpu", report.cpu or None),
+              key_value("fallback", report.fallback or None), key_value("cpu", report.cpu or None),
               key_value("encoders_not_chosen", report.rejected_encoders or None),
               key_value("encoder_problem", encoder.problem or None if encoder else None),
               key_value("recognizers", ", ".join(report.recognizers)),

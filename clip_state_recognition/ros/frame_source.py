@@ -35,7 +35,6 @@ RAW_TYPE = "sensor_msgs/msg/Image"
 IMAGE_QUEUE_DEPTH = 2
 """Image history depth: the newest frame and one behind it, for a consumer that catches up."""
 TAKE_TIMEOUT_S = 0.2
-"""How long the inference thread waits for a frame before it checks for shutdown."""
 RATE_PROBE_S = 0.5
 """While max_rate_hz holds frames back, the topic is looked at this often."""
 TOPIC_TYPE_CHECK_S = 2.0

@@ -1,7 +1,5 @@
-"""What a ``state_recognizer`` published for one frame, as plain data (ROS-free).
-
-:class:`~clip_state_recognition.ros.states_monitor.StatesMonitor` makes one from each
-``~/states`` message, for the demo and the tests.
+"""What a ``state_recognizer`` published for one frame, as plain data (ROS-free), made by
+:class:`~clip_state_recognition.ros.states_monitor.StatesMonitor` for the demo and the tests.
 """
 
 from __future__ import annotations

@@ -19,25 +19,15 @@ from rclpy.qos import ReliabilityPolicy
 
 from clip_state_recognition.core.encoders import DEFAULT_BACKEND, DEFAULT_PRECISION, PRECISIONS
 from clip_state_recognition.core.preprocess import (
-    DEFAULT_REUSE_MAX_AGE_S,
-    DEFAULT_REUSE_THRESHOLD,
-    ReuseConfig,
-)
+    DEFAULT_REUSE_MAX_AGE_S, DEFAULT_REUSE_THRESHOLD, ReuseConfig)
 from clip_state_recognition.core.model_spec import (
-    DEFAULT_MODEL_NAME,
-    DEFAULT_PRETRAINED,
-    ModelSpec,
-)
+    DEFAULT_MODEL_NAME, DEFAULT_PRETRAINED, ModelSpec)
 from clip_state_recognition.core.bank import INHERIT_FRAMES, INHERIT_HYSTERESIS, StabilityConfig
 from clip_state_recognition.serving.triton_protocol import DEFAULT_TRITON_MODEL
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.usecases.cameras import CameraTopic, parse_camera_topics
 from clip_state_recognition.usecases.encoder_setup import (
-    DEFAULT_TRITON_TIMEOUT_S,
-    DEFAULT_TRITON_URL,
-    NODE_BACKENDS,
-    EncoderOptions,
-)
+    DEFAULT_TRITON_TIMEOUT_S, DEFAULT_TRITON_URL, NODE_BACKENDS, EncoderOptions)
 
 PACKAGE = "clip_state_recognition"
 RELIABILITIES = {"best_available": ReliabilityPolicy.BEST_AVAILABLE,
@@ -334,11 +324,8 @@ def is_stability_parameter(name: str) -> bool:
 
 def model_spec(node: Node) -> ModelSpec:
     """The :class:`ModelSpec` the ``model_*`` parameters name."""
-    return ModelSpec.from_options(
-        name=str(node.get_parameter("model_name").value),
-        pretrained=str(node.get_parameter("model_pretrained").value),
-        checkpoint=str(node.get_parameter("model_checkpoint").value),
-        config=str(node.get_parameter("model_config").value))
+    return ModelSpec.from_options(**{key: str(node.get_parameter(f"model_{key}").value)
+                                     for key in ("name", "pretrained", "checkpoint", "config")})
 
 
 def encoder_options(node: Node) -> EncoderOptions:

@@ -25,34 +25,16 @@ from clip_state_recognition.core.image_decode import ImageFieldError
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.preprocess import limit_image_threads
 from clip_state_recognition.core.recognizer_file import Recognizer
-from clip_state_recognition.errors import (
-    ClipStateError,
-    EncoderUnavailableError,
-    ImageDecodeError,
-)
+from clip_state_recognition.errors import ClipStateError, EncoderUnavailableError, ImageDecodeError
 from clip_state_recognition.ros import diagnostics, parameters
 from clip_state_recognition.ros.fault_reports import FaultReporter
-from clip_state_recognition.ros.frame_source import (
-    TAKE_TIMEOUT_S,
-    Frame,
-    FrameSource,
-    take_frames,
-)
+from clip_state_recognition.ros.frame_source import TAKE_TIMEOUT_S, Frame, FrameSource, take_frames
 from clip_state_recognition.ros.remote_encoder import RemoteEncoder
 from clip_state_recognition.ros.state_publishers import FrameWaiters, StatePublishers
 from clip_state_recognition.usecases.encoder_setup import (
-    EncoderOptions,
-    EncoderSummary,
-    build_local_embedder,
-    encoder_summary,
-    rejudged_embedder,
-)
+    EncoderOptions, EncoderSummary, build_local_embedder, encoder_summary, rejudged_embedder)
 from clip_state_recognition.usecases.recognizer_loading import (
-    read_recognizers,
-    recognizers_problem,
-    reload_line,
-    running_line,
-)
+    read_recognizers, recognizers_problem, reload_line, running_line)
 from clip_state_recognition.usecases.scoring import FramePipeline, resolve_recognizer_paths
 
 
@@ -70,8 +52,7 @@ class RecognitionSlot:
         self.remote = RemoteEncoder(options, install=self._install_remote, logger=self._log,
                                     faults=faults)
         self.embedder: Any | None = None
-        self._choice: Any = None
-        """How the local encoder was chosen (``None``: a server or a user's bundle)."""
+        self._choice: Any = None  # how the local encoder was chosen
         self.summary: EncoderSummary | None = None
         self.pipeline: FramePipeline | None = None
         self.outputs: StatePublishers | None = None
@@ -90,8 +71,7 @@ class RecognitionSlot:
         return self.pipeline, self.outputs
 
     def configure(self) -> None:
-        """Load the model and the recognizers and make the state publishers (on failure the
-        slot is empty again)."""
+        """Load the model and recognizers, make the publishers (on failure the slot is emptied)."""
         try:
             with self._lock:
                 self._configure()

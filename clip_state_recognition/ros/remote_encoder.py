@@ -1,10 +1,6 @@
-"""The encoder server (``backend`` triton) as an image embedder that is sometimes unavailable.
-
-:class:`RemoteEncoder` embeds like a local encoder, or raises
-:class:`~clip_state_recognition.errors.EncoderUnavailableError` while the server does not
-answer or its retry gate (:class:`~clip_state_recognition.serving.encoder_retry.RetryGate`) is
-closed; the inference thread then drops the frames. Until the server first answers,
-:meth:`~RemoteEncoder.connect` tries it whenever the gate allows.
+"""The encoder server (``backend`` triton) as an image embedder that is sometimes unavailable:
+:class:`RemoteEncoder` raises ``EncoderUnavailableError`` while the server does not answer or
+its retry gate (:class:`~clip_state_recognition.serving.encoder_retry.RetryGate`) is closed.
 """
 
 from __future__ import annotations
@@ -17,10 +13,7 @@ import numpy as np
 
 from clip_state_recognition.serving.encoder_retry import RetryGate
 from clip_state_recognition.errors import (
-    ClipStateError,
-    EncoderServerError,
-    EncoderUnavailableError,
-)
+    ClipStateError, EncoderServerError, EncoderUnavailableError)
 from clip_state_recognition.ros.diagnostics import EncoderHealth
 from clip_state_recognition.ros.fault_reports import FaultReporter
 from clip_state_recognition.usecases.encoder_setup import EncoderOptions, connect_remote
@@ -112,9 +105,8 @@ class RemoteEncoder:
         options = self.options
         if not options.remote or not configured:
             return None
-        gate = self.gate
         return EncoderHealth(
             backend=options.backend, url=options.triton_url,
-            problem=self.fatal or (gate.describe() if gate.last_error else ""),
+            problem=self.fatal or (self.gate.describe() if self.gate.last_error else ""),
             fatal=bool(self.fatal), was_connected=self.was_connected,
             unprocessed_s=time.monotonic() - max(self.last_progress, last_processed or 0.0))

@@ -12,11 +12,12 @@ import importlib
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import rclpy
+from builtin_interfaces.msg import Time
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -25,20 +26,10 @@ from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
 from clip_state_recognition.bags.bag_files import (
-    RawImageMessage,
-    iter_raw_image_messages,
-    missing_image_topic_error,
-    read_bag_info,
-)
+    RawImageMessage, iter_raw_image_messages, missing_image_topic_error, read_bag_info)
 from clip_state_recognition.errors import BagError, ClipStateError
 from clip_state_recognition.ros.replay_options import (
-    DESCRIPTION,
-    ReplayOptions,
-    ReplayProgress,
-    add_arguments,
-    check_options,
-    options_from_args,
-)
+    DESCRIPTION, ReplayOptions, ReplayProgress, add_arguments, check_options, options_from_args)
 
 NODE_NAME = "bag_replayer"
 RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE,
@@ -68,10 +59,10 @@ def message_class(msgtype: str) -> Any:
 
 
 class BagReplayer(Node):
-    """A node with one publisher per replayed image topic, and ``/clock`` if asked."""
+    """A node with one publisher per replayed image topic (``topics``: bag topic name to message
+    type name), and ``/clock`` if asked."""
 
     def __init__(self, topics: dict[str, str], options: ReplayOptions):
-        """Create the publishers (``topics``: bag topic name to message type name)."""
         super().__init__(NODE_NAME)
         self._replay_options = options
         qos = QoSProfile(depth=options.depth, reliability=RELIABILITY[options.reliability])
@@ -103,12 +94,9 @@ class BagReplayer(Node):
 
     def publish_clock(self, bag_time_ns: int) -> None:
         """Publish ``/clock`` at a bag time (when enabled)."""
-        if self._clock_publisher is None:
-            return
-        message = Clock()
-        message.clock.sec = bag_time_ns // 1_000_000_000
-        message.clock.nanosec = bag_time_ns % 1_000_000_000
-        self._clock_publisher.publish(message)
+        if self._clock_publisher is not None:
+            sec, nanosec = divmod(bag_time_ns, 1_000_000_000)
+            self._clock_publisher.publish(Clock(clock=Time(sec=sec, nanosec=nanosec)))
 
     def publish(self, message: RawImageMessage) -> None:
         """Publish one serialised message on its (remapped) topic."""
@@ -221,8 +209,7 @@ def run(args: argparse.Namespace, *, ros_args: Sequence[str] | None = None) -> i
     progress = ReplayProgress(args.bag, options, quiet=args.quiet)
     stats = replay_bag(args.bag, options, ros_args=ros_args or sys.argv,
                        on_start=progress.on_start, on_message=progress.on_message)
-    progress.summary(published=stats.published, loops=stats.loops, wall_s=stats.wall_s,
-                     interrupted=stats.interrupted)
+    progress.summary(**asdict(stats))
     return 0
 
 

@@ -95,8 +95,7 @@ def options_from_args(args: argparse.Namespace) -> ReplayOptions:
 
 
 class ReplayProgress:
-    """Prints what a replay does: its topics once it starts, a count (unless ``quiet``), the
-    summary."""
+    """Prints a replay's topics once it starts, a count (unless ``quiet``) and the summary."""
 
     def __init__(self, bag: Path, options: ReplayOptions, *, quiet: bool):
         self._bag = bag

@@ -10,8 +10,7 @@ from rclpy.node import Node
 
 
 class SpinningNode:
-    """An rclpy node (:attr:`node`) in a context of its own, spun by a background thread until
-    :meth:`close`."""
+    """An rclpy node (:attr:`node`) in its own context, spun in the background until closed."""
 
     def __init__(self, name: str) -> None:
         self.context = rclpy.Context()

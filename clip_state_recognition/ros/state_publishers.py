@@ -200,8 +200,7 @@ class FrameWaiters:
         self._waiters: list[_Waiter] = []
 
     def wait(self, *, after_sequence: int, timeout_s: float) -> str | None:
-        """The answer for a frame numbered above ``after_sequence``; ``None`` after
-        ``timeout_s`` or on :meth:`release_all`."""
+        """The answer for a frame after ``after_sequence``; ``None`` on timeout or release."""
         waiter = _Waiter(after_sequence=after_sequence)
         with self._lock:
             self._waiters.append(waiter)

@@ -219,9 +219,8 @@ class StateRecognizerNode(LifecycleNode):
             message_type=source.message_type, reliability=source.reliability)
             for source in self._sources]
         self._diagnostics.publish(diagnostics.node_diagnostics(
-            cameras, report, stamp=stamp, node_name=self.get_name(),
-            stale_after_s=stale_after_s, lifecycle_state=self._lifecycle_state,
-            encoder=encoder))
+            cameras, report, stamp=stamp, node_name=self.get_name(), stale_after_s=stale_after_s,
+            lifecycle_state=self._lifecycle_state, encoder=encoder))
 
     def stop(self) -> None:
         """Stop the inference thread and release any waiting service call."""

@@ -39,7 +39,6 @@ class StatesMonitor:
 
     def __init__(self, topic: str, on_frame: Callable[[NodeFrame], None], *,
                  domain_id: int | None = None):
-        """Start the context and the subscription (``domain_id`` ``None``: ``ROS_DOMAIN_ID``)."""
         self._topic = topic
         self._context = rclpy.Context()
         rclpy.init(context=self._context, domain_id=domain_id)
