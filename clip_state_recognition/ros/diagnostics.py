@@ -1,17 +1,9 @@
-"""What the ``state_recognizer`` node reports, as ``diagnostic_msgs`` messages.
+"""What the ``state_recognizer`` node reports on ``/diagnostics``, as pure functions.
 
-Pure functions from the node's state (a
-:class:`~clip_state_recognition.core.runtime_stats.StatsSnapshot`, the loaded bank) to
-``DiagnosticStatus`` and ``DiagnosticArray`` messages; nothing here publishes, so every status
-is tested without a running node. A value is written as ``~/states`` writes it
-(:func:`~clip_state_recognition.ros.state_publishers.key_value`).
-
-* :func:`input_status` (one per camera), :func:`model_status` and :func:`recognizer_status`
-  (per camera and recognizer) make up the ``/diagnostics`` array of :func:`node_diagnostics`.
-  The input status tells frames lost in transport (sequence gaps while the node was idle)
-  from frames skipped while it was busy, and warns with the cure when more than
-  :data:`TRANSPORT_LOSS_WARN` of the recent frames were lost in transport. A node that is
-  not active says so instead, at level OK: it was deactivated on purpose.
+:func:`node_diagnostics` builds the array from the node's state: :func:`input_status` per
+camera (telling frames lost in transport from frames skipped while busy), :func:`model_status`
+and :func:`recognizer_status` per camera and recognizer. Values are written as ``~/states``
+writes them (:func:`~clip_state_recognition.ros.state_publishers.key_value`).
 """
 
 from __future__ import annotations
@@ -24,43 +16,26 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.runtime_stats import (
-    RATE_WINDOW_S,
-    RecognizerSnapshot,
-    StatsSnapshot,
-)
+    RATE_WINDOW_S, RecognizerSnapshot, StatsSnapshot)
 from clip_state_recognition.ros.state_publishers import (
-    decision_values,
-    key_value,
-    state_text,
-    view_values,
-)
+    decision_values, key_value, state_text, view_values)
 from clip_state_recognition.usecases.encoder_setup import EncoderSummary
 
 TRANSPORT_LOSS_WARN = 0.1
-"""Warn when more than this fraction of the recent window's frames was lost in transport."""
 TRANSPORT_LOSS_MIN_FRAMES = 3
-"""... and at least this many (one lost frame of a slow camera is no pattern)."""
+"""Warn when more than ``TRANSPORT_LOSS_WARN`` of the recent window's frames, and at least this
+many, were lost in transport."""
 TRANSPORT_CURE = (
     "large frames sent best effort lose UDP fragments: let publisher and node both be "
     "reliable (image_reliability best_available or reliable, and a reliable camera driver); "
     "on one host send frames through shared memory (FASTRTPS_DEFAULT_PROFILES_FILE="
     "share/clip_state_recognition/config/fastdds_large_shm.xml); across hosts raise the "
     "kernel's socket receive buffers (sysctl net.core.rmem_max)")
-"""What the transport-loss warning tells the user to do."""
 
 
 @dataclass(frozen=True)
 class ModelReport:
-    """What the node runs, for the model status.
-
-    Attributes:
-        model: The model's short name (``ModelRef.describe()``).
-        device: Where it runs (``cpu``, ``cuda:0``).
-        precision: ``fp32``, ``fp16`` or ``bf16``.
-        recognizers: The loaded recognizers' names, in bank order.
-        prompts: How many unique prompts the bank scores.
-        rejected: One line per recognizer file the last load rejected.
-    """
+    """What the node runs, for the model status (``rejected``: one line per rejected file)."""
 
     model: str
     device: str
@@ -78,17 +53,8 @@ class ModelReport:
 
 @dataclass(frozen=True)
 class EncoderHealth:
-    """Whether a remote encoder (``backend`` ``triton``) answers; local ones always do.
-
-    Attributes:
-        backend: The requested backend.
-        url: The server's address.
-        problem: Why it does not answer now (``RetryGate.describe()``), ``""`` when it does.
-        fatal: The problem is a configuration error: the node stopped retrying.
-        was_connected: The node has had answers from it (a lost server, not a late one).
-        unprocessed_s: Seconds since the last frame was processed (or since the connection
-            was made, before the first), ``None`` when unknown.
-    """
+    """Whether a remote encoder answers (``problem`` ``""``); ``fatal``: the node stopped
+    retrying; ``unprocessed_s``: seconds since the last processed frame or the connection."""
 
     backend: str
     url: str = ""
@@ -100,7 +66,7 @@ class EncoderHealth:
 
 def model_report(embedder: Any, bank: RecognizerBank, summary: EncoderSummary, *,
                  rejected: Sequence[str]) -> ModelReport:
-    """What the node runs now: ``embedder`` scoring ``bank``, the last load's rejections."""
+    """What the node runs now: ``embedder`` scoring ``bank``."""
     return ModelReport(
         model=embedder.model_ref.describe(), device=summary.device,
         precision=summary.precision, recognizers=tuple(bank.names),
@@ -110,31 +76,19 @@ def model_report(embedder: Any, bank: RecognizerBank, summary: EncoderSummary, *
 
 
 def _named(node_name: str, camera: str, what: str) -> str:
-    """A status name: ``<node>: <what>``, or ``<node>: <camera> <what>`` for a named camera."""
+    """``<node>: <what>``, or ``<node>: <camera> <what>`` for a named camera."""
     return f"{node_name}: {camera} {what}" if camera else f"{node_name}: {what}"
 
 
 def _camera_values(camera: str) -> list[KeyValue]:
-    """A named camera's ``camera`` value (none for the one camera of ``image_topic``)."""
     return [key_value("camera", camera)] if camera else []
 
 
 def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message_type: str,
                  stale_after_s: float, lifecycle_state: str = "active",
                  reliability: str = "", camera: str = "") -> DiagnosticStatus:
-    """The image input: rates, counters, latency; warnings for no, stale or lost frames.
-
-    Args:
-        snapshot: The node's counters now.
-        node_name: The node's name (statuses are named ``<node>: input``).
-        topic: The image topic.
-        message_type: The message type subscribed (``sensor_msgs/msg/Image``, ...).
-        stale_after_s: Warn when the last image is older than this.
-        lifecycle_state: The node's lifecycle state; anything but ``active`` is reported as
-            not taking frames, without warnings.
-        reliability: The subscription's QoS reliability as the middleware resolved it.
-        camera: The camera's name (``""``: the one camera of ``image_topic``).
-    """
+    """The image input: rates, counters, latency; warnings for no, stale or lost frames (OK,
+    not taking frames, in any ``lifecycle_state`` but ``active``)."""
     age = snapshot.last_input_age_s
     loss = snapshot.recent_transport_loss
     if lifecycle_state != "active":
@@ -152,10 +106,8 @@ def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message
             f"{RATE_WINDOW_S:g} s: {TRANSPORT_CURE}")
     else:
         level, message = DiagnosticStatus.OK, (
-            f"{snapshot.processed_rate_hz:.1f} of {snapshot.input_rate_hz:.1f} frames/s "
-            "processed")
-    values = [key_value("topic", topic),
-              key_value("lifecycle_state", lifecycle_state),
+            f"{snapshot.processed_rate_hz:.1f} of {snapshot.input_rate_hz:.1f} frames/s processed")
+    values = [key_value("topic", topic), key_value("lifecycle_state", lifecycle_state),
               key_value("message_type", message_type),
               key_value("reliability", reliability or None),
               key_value("input_rate_hz", round(snapshot.input_rate_hz, 3)),
@@ -167,8 +119,7 @@ def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message
               key_value("frames_skipped_busy", snapshot.skipped_busy),
               key_value("frames_lost_in_transport", snapshot.lost_in_transport),
               key_value("transport_loss_recent", round(loss, 3)),
-              key_value("bad_messages", snapshot.bad),
-              key_value("failed_frames", snapshot.failed),
+              key_value("bad_messages", snapshot.bad), key_value("failed_frames", snapshot.failed),
               key_value("latency_median_ms", snapshot.latency_median_ms),
               key_value("latency_p95_ms", snapshot.latency_p95_ms),
               key_value("compute_median_ms", snapshot.compute_median_ms),
@@ -183,7 +134,6 @@ def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message
 
 def _encoder_level(encoder: EncoderHealth | None, stale_after_s: float
                    ) -> tuple[bytes, str] | None:
-    """The level and message of a remote encoder's problem, ``None`` when it answers."""
     if encoder is None or not encoder.problem:
         return None
     where = f"encoder server {encoder.url}" if encoder.url else "encoder"
@@ -201,19 +151,13 @@ def _encoder_level(encoder: EncoderHealth | None, stale_after_s: float
 def model_status(report: ModelReport | None, *, node_name: str,
                  encoder: EncoderHealth | None = None,
                  stale_after_s: float = float("inf")) -> DiagnosticStatus:
-    """The model, its encoder and the loaded recognizers.
-
-    A warning while a recognizer file is rejected or a remote encoder does not answer; an
-    error once it has not answered for ``stale_after_s`` after it had, or when it cannot be
-    used at all. ``report`` is ``None`` while no model is loaded (unconfigured, or waiting for
-    the encoder server).
-    """
+    """The model, its encoder and the loaded recognizers (``report``: ``None`` while none);
+    warns of rejected files and an encoder not answering, errs once it is lost or unusable."""
     encoder_problem = _encoder_level(encoder, stale_after_s)
     server = [key_value("backend", encoder.backend), key_value("url", encoder.url or None),
               key_value("encoder_problem", encoder.problem or None)] if encoder else []
     if report is None:
-        level, message = encoder_problem or (DiagnosticStatus.OK,
-                                             "unconfigured: no model loaded")
+        level, message = encoder_problem or (DiagnosticStatus.OK, "unconfigured: no model loaded")
         return DiagnosticStatus(level=level, name=f"{node_name}: model", message=message,
                                 values=[key_value("model", None), *server])
     level = DiagnosticStatus.WARN if report.rejected else DiagnosticStatus.OK
@@ -228,8 +172,7 @@ def model_status(report: ModelReport | None, *, node_name: str,
     values = [key_value("model", report.model), key_value("device", report.device),
               key_value("backend", report.backend), key_value("precision", report.precision),
               key_value("threads", report.threads), key_value("url", report.url or None),
-              key_value("fallback", report.fallback or None),
-              key_value("cpu", report.cpu or None),
+              key_value("fallback", report.fallback or None), key_value("cpu", report.cpu or None),
               key_value("encoders_not_chosen", report.rejected_encoders or None),
               key_value("encoder_problem", encoder.problem or None if encoder else None),
               key_value("recognizers", ", ".join(report.recognizers)),
@@ -257,15 +200,7 @@ def recognizer_status(recognizer: RecognizerSnapshot, *, node_name: str, topic: 
 
 @dataclass(frozen=True)
 class CameraReport:
-    """One camera of the node, for ``/diagnostics``.
-
-    Attributes:
-        camera: Its name (``""``: the one camera of ``image_topic``).
-        topic: Its image topic.
-        snapshot: Its counters now.
-        message_type: The message type subscribed.
-        reliability: Its subscription's resolved QoS reliability.
-    """
+    """One camera of the node, for ``/diagnostics`` (``camera`` ``""``: the unnamed one)."""
 
     camera: str
     topic: str
@@ -278,27 +213,11 @@ def node_diagnostics(cameras: Sequence[CameraReport], report: ModelReport | None
                      stamp: Any, node_name: str, stale_after_s: float,
                      lifecycle_state: str = "active", encoder: EncoderHealth | None = None
                      ) -> DiagnosticArray:
-    """The node's ``/diagnostics`` message: every camera's input, the model, then every
-    camera's recognizers.
-
-    The one camera of ``image_topic`` gives ``<node>: input`` and ``<node>: <recognizer>``;
-    a named camera ``<node>: <camera> input`` and ``<node>: <camera> <recognizer>``, each
-    with a ``camera`` value, so a camera that stops goes stale on its own.
-
-    Args:
-        cameras: Each camera's counters and subscription now.
-        report: The model and recognizers it runs (``None`` while unconfigured).
-        stamp: The message's ``builtin_interfaces/Time``.
-        node_name: The node's name.
-        stale_after_s: The ``stale_input_s`` parameter.
-        lifecycle_state: The node's lifecycle state (``active``, ``inactive``, ...).
-        encoder: A remote encoder's health (``None`` for a local one).
-    """
+    """The node's ``/diagnostics``: every camera's input, the model, every camera's recognizers."""
     array = DiagnosticArray()
     array.header.stamp = stamp
     array.status = [input_status(camera.snapshot, node_name=node_name, topic=camera.topic,
-                                 message_type=camera.message_type,
-                                 stale_after_s=stale_after_s,
+                                 message_type=camera.message_type, stale_after_s=stale_after_s,
                                  lifecycle_state=lifecycle_state,
                                  reliability=camera.reliability, camera=camera.camera)
                     for camera in cameras]

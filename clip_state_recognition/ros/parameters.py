@@ -1,14 +1,8 @@
 """The ``state_recognizer`` node's parameters: the table, their descriptors and their checks.
 
-Every parameter the node declares is in :data:`PARAMETERS` with its default and the
-descriptor ``ros2 param describe`` shows; ``config/state_recognition.yaml`` lists the same
-names and defaults, and the README's node table is their contract. Per recognizer the node
-also declares ``stability.<name>.hysteresis`` and ``stability.<name>.consecutive_frames``
-(:func:`declare_stability_parameters`), whose "inherit" values (``-1`` and ``0``) mean the
-node defaults ``hysteresis`` and ``consecutive_frames``.
-
-The checks are pure functions of a :class:`rclpy.parameter.Parameter` and its descriptor, so
-they are tested without a running node.
+:data:`PARAMETERS` (the README's node table) has every parameter's default and descriptor;
+per recognizer there are also ``stability.<name>.*``, whose "inherit" values (``-1``, ``0``)
+mean the node defaults.
 """
 
 from __future__ import annotations
@@ -23,38 +17,24 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
 
-from clip_state_recognition.core.encoders import DEFAULT_BACKEND, DEFAULT_PRECISION
-from clip_state_recognition.core.encoders import PRECISIONS as SELECTABLE_PRECISIONS
+from clip_state_recognition.core.encoders import DEFAULT_BACKEND, DEFAULT_PRECISION, PRECISIONS
 from clip_state_recognition.core.preprocess import (
-    DEFAULT_REUSE_MAX_AGE_S,
-    DEFAULT_REUSE_THRESHOLD,
-    ReuseConfig,
-)
+    DEFAULT_REUSE_MAX_AGE_S, DEFAULT_REUSE_THRESHOLD, ReuseConfig)
 from clip_state_recognition.core.model_spec import (
-    DEFAULT_MODEL_NAME,
-    DEFAULT_PRETRAINED,
-    ModelSpec,
-)
+    DEFAULT_MODEL_NAME, DEFAULT_PRETRAINED, ModelSpec)
 from clip_state_recognition.core.bank import INHERIT_FRAMES, INHERIT_HYSTERESIS, StabilityConfig
 from clip_state_recognition.serving.triton_protocol import DEFAULT_TRITON_MODEL
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.usecases.cameras import CameraTopic, parse_camera_topics
 from clip_state_recognition.usecases.encoder_setup import (
-    DEFAULT_TRITON_TIMEOUT_S,
-    DEFAULT_TRITON_URL,
-    NODE_BACKENDS,
-    EncoderOptions,
-)
+    DEFAULT_TRITON_TIMEOUT_S, DEFAULT_TRITON_URL, NODE_BACKENDS, EncoderOptions)
 
 PACKAGE = "clip_state_recognition"
 RELIABILITIES = {"best_available": ReliabilityPolicy.BEST_AVAILABLE,
                  "best_effort": ReliabilityPolicy.BEST_EFFORT,
                  "reliable": ReliabilityPolicy.RELIABLE}
-"""``image_reliability`` values; ``best_available`` takes the publishers' reliability."""
 DEFAULT_IMAGE_TOPIC = "image"
-"""The node's relative input topic; remap it (``-r image:=/head_camera/rgb/image_raw``)."""
 DEVICES = ("auto", "cpu", "cuda")
-PRECISIONS = SELECTABLE_PRECISIONS
 STABILITY_KEYS: tuple[tuple[str, float | int, tuple[float, float] | tuple[int, int]], ...] = (
     ("hysteresis", INHERIT_HYSTERESIS, (-1.0, 1.0)),
     ("consecutive_frames", INHERIT_FRAMES, (0, 1000)),
@@ -84,22 +64,10 @@ def descriptor(description: str, *, read_only: bool = False,
                float_range: tuple[float, float] | None = None,
                int_range: tuple[int, int] | None = None,
                constraints: str = "", dynamic_typing: bool = False) -> ParameterDescriptor:
-    """A parameter descriptor; a ``float_range`` parameter also accepts integers.
-
-    Args:
-        description: What ``ros2 param describe`` shows.
-        read_only: The value is fixed at start-up (the description then ends with
-            :data:`RESTART`).
-        float_range: Inclusive bounds of a number parameter (checked by :func:`check_number`,
-            since such parameters are dynamically typed).
-        int_range: Inclusive bounds of an integer parameter (checked by rclpy).
-        constraints: The ``additional_constraints`` text.
-        dynamic_typing: Any type is accepted (a list parameter whose default is empty, which
-            rclpy would otherwise type as a byte array).
-    """
+    """A parameter descriptor; a ``float_range`` (checked by :func:`check_number`) also takes
+    integers; ``dynamic_typing`` for a list whose default is empty (else typed as bytes)."""
     result = ParameterDescriptor(description=description + (RESTART if read_only else ""),
-                                 read_only=read_only,
-                                 additional_constraints=constraints,
+                                 read_only=read_only, additional_constraints=constraints,
                                  dynamic_typing=dynamic_typing)
     if float_range is not None:
         result.floating_point_range = [FloatingPointRange(
@@ -116,8 +84,7 @@ def descriptor(description: str, *, read_only: bool = False,
 PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
     ("image_topic", DEFAULT_IMAGE_TOPIC, descriptor(
         "Camera topic (sensor_msgs/Image, or CompressedImage, see 'compressed'); relative "
-        "names resolve in the node's namespace, remap 'image' to your camera.",
-        read_only=True)),
+        "names resolve in the node's namespace, remap 'image' to your camera.", read_only=True)),
     ("image_topics", [], descriptor(
         "Several cameras in one node, their newest frames embedded in one forward pass: a "
         "list of 'camera:topic' or 'topic' entries (camera: the topic's first segment, "
@@ -149,8 +116,7 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
     ("model_checkpoint", "", descriptor(
         "Local weights file for the model ('' for none).", read_only=True)),
     ("model_config", "", descriptor(
-        "Local open_clip model-config JSON or local-dir folder ('' for none).",
-        read_only=True)),
+        "Local open_clip model-config JSON or local-dir folder ('' for none).", read_only=True)),
     ("device", "auto", descriptor(
         "Where the model runs: auto (CUDA when available), cpu or cuda.",
         read_only=True, constraints="auto, cpu or cuda")),
@@ -168,8 +134,7 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
         constraints="auto, fp32, fp16, bf16 or int8, as the backend has it")),
     ("parity_frames", "", descriptor(
         "A bag or image folder from this robot's camera that the start-up parity check of a "
-        "reduced precision runs on ('': rendered indoor scenes).",
-        read_only=True)),
+        "reduced precision runs on ('': rendered indoor scenes).", read_only=True)),
     ("threads", 0, descriptor(
         "Encoder threads (torch set_num_threads, ONNX Runtime intra-op, OpenVINO "
         "INFERENCE_NUM_THREADS), also the limit of OpenCV's image work (cv2.setNumThreads); "
@@ -190,8 +155,7 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
         "backend triton: base name of the served models (<name>_image, <name>_text).",
         read_only=True)),
     ("triton_model_version", "", descriptor(
-        "backend triton: model version ('': the server's newest).",
-        read_only=True)),
+        "backend triton: model version ('': the server's newest).", read_only=True)),
     ("triton_timeout_s", DEFAULT_TRITON_TIMEOUT_S, descriptor(
         "backend triton: bound on each request; a frame not answered in time is dropped.",
         read_only=True, float_range=(0.01, 600.0))),
@@ -226,18 +190,13 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
         "Diagnostics warn when no image arrived for this long.", float_range=(0.1, 3600.0))),
     ("autostart", True, descriptor(
         "Configure and activate at start-up, as a plain node. false: stay unconfigured until "
-        "a lifecycle manager (ros2 lifecycle set) configures and activates it.",
-        read_only=True)),
+        "a lifecycle manager (ros2 lifecycle set) configures and activates it.", read_only=True)),
 )
 
 
 def check_number(parameter: Parameter, parameter_descriptor: ParameterDescriptor
                  ) -> str | None:
-    """Why ``parameter`` is not a number in its descriptor's range, or ``None`` if it is.
-
-    Floating-point parameters accept integers too (``-p max_rate_hz:=5``), so they are
-    declared with dynamic typing and checked here instead of by rclpy.
-    """
+    """Why ``parameter`` is not a number in its descriptor's range, or ``None`` if it is."""
     if not parameter_descriptor.floating_point_range:
         return None
     bounds = parameter_descriptor.floating_point_range[0]
@@ -250,40 +209,23 @@ def check_number(parameter: Parameter, parameter_descriptor: ParameterDescriptor
     return None
 
 
-def check_recognizers_value(parameter: Parameter) -> str | None:
-    """Why a new ``recognizers`` value cannot be used, or ``None`` if its form is right."""
-    if parameter.type_ != Parameter.Type.STRING_ARRAY or not parameter.value:
-        return "recognizers must be a non-empty list of files or folders"
-    return None
-
-
 def check_change(parameter: Parameter, parameter_descriptor: ParameterDescriptor | None, *,
                  recognizers_problem: Callable[[list[str]], str | None]) -> str | None:
-    """Why a parameter may not be set to a new value at run time, or ``None`` if it may.
-
-    Args:
-        parameter: The new value.
-        parameter_descriptor: Its descriptor, ``None`` for a parameter not declared yet.
-        recognizers_problem: For a new ``recognizers`` list of the right form: why its files
-            would give no valid recognizer (``None`` when they give one).
-    """
+    """Why a parameter may not be set to a new value at run time, or ``None`` if it may
+    (``recognizers_problem``: why a new ``recognizers`` list gives no valid recognizer)."""
     if parameter_descriptor is not None:
         problem = check_number(parameter, parameter_descriptor)
         if problem:
             return problem
-    if parameter.name == "recognizers":
-        return check_recognizers_value(parameter) or recognizers_problem(
-            list(parameter.value))
-    return None
+    if parameter.name != "recognizers":
+        return None
+    if parameter.type_ != Parameter.Type.STRING_ARRAY or not parameter.value:
+        return "recognizers must be a non-empty list of files or folders"
+    return recognizers_problem(list(parameter.value))
 
 
 def camera_topics(node: Node) -> tuple[CameraTopic, ...]:
-    """The node's cameras: those of ``image_topics``, else the unnamed one of ``image_topic``.
-
-    Raises:
-        ClipStateError: The value is not a list of strings, or its entries are ambiguous
-            (:func:`~clip_state_recognition.usecases.cameras.parse_camera_topics`).
-    """
+    """The node's cameras: those of ``image_topics``, else the unnamed one of ``image_topic``."""
     parameter = node.get_parameter("image_topics")
     value = parameter.value
     if parameter.type_ == Parameter.Type.NOT_SET or value is None or (
@@ -297,11 +239,7 @@ def camera_topics(node: Node) -> tuple[CameraTopic, ...]:
 
 
 def choice(name: str, value: Any, choices: Sequence[str]) -> str:
-    """``value`` as text when it is one of ``choices``.
-
-    Raises:
-        ClipStateError: naming the parameter and the allowed values.
-    """
+    """``value`` as text when it is one of ``choices``, else a :class:`ClipStateError`."""
     text = str(value)
     if text not in choices:
         raise ClipStateError(f"parameter {name}: '{text}' is not one of {', '.join(choices)}")
@@ -309,11 +247,7 @@ def choice(name: str, value: Any, choices: Sequence[str]) -> str:
 
 
 def declare_node_parameters(node: Node) -> None:
-    """Declare every parameter of :data:`PARAMETERS` on ``node``.
-
-    Raises:
-        ClipStateError: a number parameter was given out of its range.
-    """
+    """Declare every parameter of :data:`PARAMETERS` (a number out of range raises)."""
     for name, default, parameter_descriptor in PARAMETERS:
         node.declare_parameter(name, default_recognizers() if default is None else default,
                                parameter_descriptor)
@@ -329,11 +263,8 @@ def stability_parameter(name: str, key: str) -> str:
 
 def declare_stability_parameters(node: Node, names: Sequence[str], *,
                                  report: Callable[[str], None]) -> None:
-    """Declare ``stability.<name>.*`` for every recognizer that has none yet.
-
-    A value given out of range at start-up (``-p stability.x.hysteresis:=5``) is reported
-    through ``report`` and replaced by the "inherit" default.
-    """
+    """Declare ``stability.<name>.*`` for every recognizer that has none yet (a value out of
+    range is reported and replaced by the "inherit" default)."""
     for name in names:
         for key, default, bounds in STABILITY_KEYS:
             parameter = stability_parameter(name, key)
@@ -378,7 +309,6 @@ def stability_settings(node: Node, names: Sequence[str]
 
 
 REUSE_PARAMETERS = ("reuse_threshold", "reuse_max_age_s")
-"""The parameters of :func:`reuse_config` (applied to the running pipeline when set)."""
 
 
 def reuse_config(node: Node) -> ReuseConfig:
@@ -394,20 +324,12 @@ def is_stability_parameter(name: str) -> bool:
 
 def model_spec(node: Node) -> ModelSpec:
     """The :class:`ModelSpec` the ``model_*`` parameters name."""
-    return ModelSpec.from_options(
-        name=str(node.get_parameter("model_name").value),
-        pretrained=str(node.get_parameter("model_pretrained").value),
-        checkpoint=str(node.get_parameter("model_checkpoint").value),
-        config=str(node.get_parameter("model_config").value))
+    return ModelSpec.from_options(**{key: str(node.get_parameter(f"model_{key}").value)
+                                     for key in ("name", "pretrained", "checkpoint", "config")})
 
 
 def encoder_options(node: Node) -> EncoderOptions:
-    """The :class:`EncoderOptions` the ``backend``, ``precision``, ``threads``,
-    ``encoder_*`` and ``triton_*`` parameters name.
-
-    Raises:
-        ClipStateError: A backend or precision value that is not allowed.
-    """
+    """The :class:`EncoderOptions` the encoder parameters name (each choice checked)."""
     def text(name: str) -> str:
         return str(node.get_parameter(name).value)
 

@@ -1,11 +1,8 @@
 """Publish a bag's image topics over rclpy with the recorded timing (``ros2 bag play`` stand-in).
 
-The bag is read with :mod:`clip_state_recognition.bags.bag_files` (rosbags, no ROS 2 install)
-and each message is published as the serialised CDR bytes stored in the bag, so nothing is
-converted. Timing follows the bag's receive times divided by ``rate`` (``--start`` and
-``--stop`` replay a time window, in seconds after the bag's first message); ``/clock``
-(rosgraph_msgs/Clock) can be published alongside so nodes with ``use_sim_time`` follow bag
-time.
+Each message is published as the serialised CDR bytes stored in the bag (read with
+:mod:`clip_state_recognition.bags.bag_files`, no ROS 2 install needed), timed by the bag's
+receive times divided by ``rate``; ``/clock`` can be published alongside for ``use_sim_time``.
 """
 
 from __future__ import annotations
@@ -15,11 +12,12 @@ import importlib
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import rclpy
+from builtin_interfaces.msg import Time
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -28,20 +26,10 @@ from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
 from clip_state_recognition.bags.bag_files import (
-    RawImageMessage,
-    iter_raw_image_messages,
-    missing_image_topic_error,
-    read_bag_info,
-)
+    RawImageMessage, iter_raw_image_messages, missing_image_topic_error, read_bag_info)
 from clip_state_recognition.errors import BagError, ClipStateError
 from clip_state_recognition.ros.replay_options import (
-    DESCRIPTION,
-    ReplayOptions,
-    ReplayProgress,
-    add_arguments,
-    check_options,
-    options_from_args,
-)
+    DESCRIPTION, ReplayOptions, ReplayProgress, add_arguments, check_options, options_from_args)
 
 NODE_NAME = "bag_replayer"
 RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE,
@@ -52,14 +40,7 @@ __all__ = ["BagReplayer", "RawImageMessage", "ReplayOptions", "ReplayStats", "ma
 
 @dataclass(frozen=True)
 class ReplayStats:
-    """What a replay did.
-
-    Attributes:
-        published: Messages published on the image topics.
-        loops: Complete passes through the bag.
-        wall_s: Wall-clock time of the playback.
-        interrupted: Whether it stopped on Ctrl-C or shutdown.
-    """
+    """What a replay did (``loops``: complete passes; ``interrupted``: Ctrl-C or shutdown)."""
 
     published: int
     loops: int
@@ -78,22 +59,16 @@ def message_class(msgtype: str) -> Any:
 
 
 class BagReplayer(Node):
-    """A node with one publisher per replayed image topic, and ``/clock`` if asked."""
+    """A node with one publisher per replayed image topic (``topics``: bag topic name to message
+    type name), and ``/clock`` if asked."""
 
     def __init__(self, topics: dict[str, str], options: ReplayOptions):
-        """Create the publishers.
-
-        Args:
-            topics: Bag topic name to message type name.
-            options: The replay options.
-        """
         super().__init__(NODE_NAME)
         self._replay_options = options
         qos = QoSProfile(depth=options.depth, reliability=RELIABILITY[options.reliability])
         self._image_publishers = {
             topic: self.create_publisher(message_class(msgtype), topic, qos)
-            for topic, msgtype in topics.items()
-        }
+            for topic, msgtype in topics.items()}
         self.published_topics = {topic: publisher.topic_name
                                  for topic, publisher in self._image_publishers.items()}
         """Bag topic to the published (resolved, possibly remapped) topic name."""
@@ -101,11 +76,7 @@ class BagReplayer(Node):
                                  if options.clock_hz else None)
 
     def wait_for_subscribers(self) -> None:
-        """Block until every image publisher has enough subscribers.
-
-        Raises:
-            ClipStateError: if they do not appear within the timeout.
-        """
+        """Block until every image publisher has enough subscribers (or raise after the wait)."""
         wanted = self._replay_options.wait_for_subscribers
         deadline = time.monotonic() + self._replay_options.wait_timeout_s
         while wanted > 0:
@@ -123,12 +94,9 @@ class BagReplayer(Node):
 
     def publish_clock(self, bag_time_ns: int) -> None:
         """Publish ``/clock`` at a bag time (when enabled)."""
-        if self._clock_publisher is None:
-            return
-        message = Clock()
-        message.clock.sec = bag_time_ns // 1_000_000_000
-        message.clock.nanosec = bag_time_ns % 1_000_000_000
-        self._clock_publisher.publish(message)
+        if self._clock_publisher is not None:
+            sec, nanosec = divmod(bag_time_ns, 1_000_000_000)
+            self._clock_publisher.publish(Clock(clock=Time(sec=sec, nanosec=nanosec)))
 
     def publish(self, message: RawImageMessage) -> None:
         """Publish one serialised message on its (remapped) topic."""
@@ -155,23 +123,11 @@ def _sleep_until(target: float, replayer: BagReplayer, *, bag_time: Callable[[fl
 
 def play(replayer: BagReplayer, bag: Path, options: ReplayOptions, *,
          on_message: Callable[[RawImageMessage], None] | None = None) -> ReplayStats:
-    """Play a bag through ``replayer`` with the recorded timing.
-
-    Args:
-        replayer: The node holding the publishers.
-        bag: The bag.
-        options: The replay options.
-        on_message: Called after each message is published (progress output).
-
-    Returns:
-        The :class:`ReplayStats`; Ctrl-C ends a replay early with ``interrupted=True``.
-    """
+    """Play a bag through ``replayer`` with the recorded timing (Ctrl-C ends it early)."""
     info = read_bag_info(bag)
-    period_ns = 0
     total = sum(topic.count for topic in info.image_topics
                 if not options.topics or topic.name in options.topics)
-    if total > 1:
-        period_ns = int((info.end_ns - 1 - info.start_ns) / (total - 1))
+    period_ns = int((info.end_ns - 1 - info.start_ns) / (total - 1)) if total > 1 else 0
     clock_period = 1.0 / options.clock_hz if options.clock_hz else 0.0
     origin_ns = info.start_ns + int(options.start_s * 1e9)
     stop_ns = None if options.stop_s is None else info.start_ns + int(options.stop_s * 1e9)
@@ -205,16 +161,13 @@ def play(replayer: BagReplayer, bag: Path, options: ReplayOptions, *,
 
 def _iter_messages(bag: Path, topics: Sequence[str], start_ns: int, stop_ns: int | None
                    ) -> Iterator[RawImageMessage]:
-    if not topics:
-        yield from iter_raw_image_messages(bag, start_ns=start_ns, stop_ns=stop_ns)
-        return
     wanted = set(topics)
     if len(wanted) == 1:
         yield from iter_raw_image_messages(bag, topic=next(iter(wanted)), start_ns=start_ns,
                                            stop_ns=stop_ns)
         return
     for message in iter_raw_image_messages(bag, start_ns=start_ns, stop_ns=stop_ns):
-        if message.topic in wanted:
+        if not wanted or message.topic in wanted:
             yield message
 
 
@@ -222,23 +175,8 @@ def replay_bag(bag: str | Path, options: ReplayOptions, *,
                ros_args: Sequence[str] | None = None,
                on_start: Callable[[BagReplayer], None] | None = None,
                on_message: Callable[[RawImageMessage], None] | None = None) -> ReplayStats:
-    """Initialise rclpy, replay a bag, shut down.
-
-    Args:
-        bag: The bag folder (or storage file).
-        options: The replay options.
-        ros_args: Arguments for ``rclpy.init``; ``--ros-args -r /camera:=/other`` remaps a
-            topic.
-        on_start: Called once the publishers exist and subscribers are matched.
-        on_message: Called after each published message.
-
-    Returns:
-        The :class:`ReplayStats`.
-
-    Raises:
-        BagError: The bag is missing, unreadable or lacks a requested topic.
-        ClipStateError: Bad options, or subscribers did not appear.
-    """
+    """Initialise rclpy (with ``ros_args``), replay a bag, shut down; ``on_start`` is called
+    once subscribers are matched. Raises :class:`BagError` for a bad bag or missing topic."""
     check_options(options)
     path = Path(bag)
     info = read_bag_info(path)
@@ -266,23 +204,12 @@ def replay_bag(bag: str | Path, options: ReplayOptions, *,
 
 
 def run(args: argparse.Namespace, *, ros_args: Sequence[str] | None = None) -> int:
-    """Replay the bag the parsed options name, printing progress; returns 0 (also on Ctrl-C).
-
-    Args:
-        args: Options parsed with
-            :func:`~clip_state_recognition.ros.replay_options.add_arguments`.
-        ros_args: Arguments for ``rclpy.init`` (``--ros-args -r ...`` remaps a topic).
-
-    Raises:
-        BagError: The bag is missing, unreadable or lacks a requested topic.
-        ClipStateError: Bad options, or subscribers did not appear.
-    """
+    """Replay the bag the parsed options name, printing progress; returns 0 (also on Ctrl-C)."""
     options = options_from_args(args)
     progress = ReplayProgress(args.bag, options, quiet=args.quiet)
     stats = replay_bag(args.bag, options, ros_args=ros_args or sys.argv,
                        on_start=progress.on_start, on_message=progress.on_message)
-    progress.summary(published=stats.published, loops=stats.loops, wall_s=stats.wall_s,
-                     interrupted=stats.interrupted)
+    progress.summary(**asdict(stats))
     return 0
 
 

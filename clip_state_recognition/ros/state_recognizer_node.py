@@ -1,34 +1,11 @@
 """``state_recognizer``: the live node beside a patrol; one embedding per frame, every state.
 
-::
-
-    ros2 run clip_state_recognition state_recognizer --ros-args \\
-        -r image:=/head_camera/rgb/image_raw -p recognizers:="['/path/to/dir']"
-
-Its topics, services, parameters and exit status are the README's "The node" section; the
-parameter table itself is :data:`~clip_state_recognition.ros.parameters.PARAMETERS`.
-
-A managed (``rclpy.lifecycle``) node. Unconfigured it serves its parameters, ``~/reload``
-and ``~/recognize`` (both refusing with what to do) and ``/diagnostics``; ``configure`` fills
-the :class:`~clip_state_recognition.ros.recognition.RecognitionSlot` (model, recognizers, state
-publishers); ``activate`` subscribes the camera and starts the inference thread;
-``deactivate`` stops both (the state topics keep their latched values); ``cleanup`` frees the
-model and the state publishers; ``shutdown`` ends the process with status 0. With
-``autostart`` (the default) it configures and activates itself at start-up, as a plain node
-would; :mod:`~clip_state_recognition.ros.node_main` runs it as a process.
-
-A frame's path, for one camera (``image_topic``) or several (``image_topics``) alike: the
-inference thread (:class:`~clip_state_recognition.ros.recognition.InferenceLoop`) takes the
-newest image of every camera from :mod:`~clip_state_recognition.ros.frame_source` whenever it
-is free; :mod:`~clip_state_recognition.usecases.scoring` decodes them, embeds them in one pass,
-scores every recognizer with one matrix product and applies each camera's stability filters;
-:mod:`~clip_state_recognition.ros.state_publishers` publishes ``/state/<name>`` (several
-cameras: ``/state/<camera>/<name>``) and ``~/states``. The executor serves services,
-parameters and timers only;
-:mod:`~clip_state_recognition.ros.diagnostics` builds ``/diagnostics``. The encoder
-(``backend``, local or ``triton``) is chosen by
-:mod:`~clip_state_recognition.usecases.encoder_setup`; a Triton server that is down is retried
-by :mod:`~clip_state_recognition.ros.remote_encoder`.
+Its topics, services, parameters and exit status are the README's "The node" section. A
+managed (``rclpy.lifecycle``) node: unconfigured it serves parameters, ``/diagnostics`` and
+services that refuse with what to do; ``configure`` fills the
+:class:`~clip_state_recognition.ros.recognition.RecognitionSlot`; ``activate`` subscribes the
+cameras and starts the inference thread; ``deactivate`` stops both; ``cleanup`` frees the
+model; ``shutdown`` ends the process with status 0. ``autostart`` configures and activates.
 """
 
 from __future__ import annotations
@@ -58,11 +35,7 @@ FAILURE = TransitionCallbackReturn.FAILURE
 
 
 class StateRecognizerNode(LifecycleNode):
-    """Subscribes a camera, publishes every recognizer's state (see the module docstring).
-
-    Raises:
-        ClipStateError: at construction, when a parameter value is not allowed.
-    """
+    """Subscribes the cameras, publishes every recognizer's state (see the module docstring)."""
 
     def __init__(self, **node_options: Any):
         super().__init__(NODE_NAME, **node_options)
@@ -79,7 +52,6 @@ class StateRecognizerNode(LifecycleNode):
             FrameSource(self, camera=camera.camera, topic=self.resolve_topic_name(camera.topic),
                         reliability=reliability, compressed=compressed, max_rate_hz=max_rate_hz)
             for camera in parameters.camera_topics(self)]
-        """The cameras: those of ``image_topics``, else the one of ``image_topic``."""
         self._topic = ", ".join(source.topic for source in self._sources)
         self._waiters = FrameWaiters()
         faults = FaultReporter(self.get_logger())
@@ -94,10 +66,7 @@ class StateRecognizerNode(LifecycleNode):
         self._loop = InferenceLoop(
             self._sources, current=self._slot.current, waiters=self._waiters, faults=faults,
             context_ok=self.context.ok)
-        self._connect()
-
-    def _connect(self) -> None:
-        """Create the diagnostics, services and timers (they serve in every state)."""
+        # Diagnostics, services and timers serve in every state.
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         # One group per service: a pending ~/recognize never blocks frames or ~/reload.
         self.create_service(Trigger, "~/recognize", self._on_recognize,
@@ -109,12 +78,7 @@ class StateRecognizerNode(LifecycleNode):
         self.add_post_set_parameters_callback(self._parameters_changed)
 
     def start(self) -> None:
-        """Configure and activate now (``autostart``), as a plain node starts.
-
-        Raises:
-            ClipStateError: configuration failed (no valid recognizer, model not loadable),
-                with the cause; nothing was logged for it.
-        """
+        """Configure and activate now (``autostart``); a failure raises its (unlogged) cause."""
         self._reporting_failures = False
         try:
             if self.trigger_configure() != SUCCESS:
@@ -124,8 +88,6 @@ class StateRecognizerNode(LifecycleNode):
         finally:
             self._reporting_failures = True
 
-    # --- lifecycle transitions -----------------------------------------------------------
-
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Load the model and the recognizers, create the state publishers."""
         self.configure_error = ""
@@ -134,8 +96,7 @@ class StateRecognizerNode(LifecycleNode):
         except ClipStateError as error:
             self.configure_error = str(error)
             if self._reporting_failures:
-                self.get_logger().error(f"configure failed: {error}; fix it and configure "
-                                        "again")
+                self.get_logger().error(f"configure failed: {error}; fix it and configure again")
             return FAILURE
         except Exception as error:  # rclpy would swallow it unreported
             self.configure_error = f"{type(error).__name__}: {error}"
@@ -195,25 +156,17 @@ class StateRecognizerNode(LifecycleNode):
         self._slot.release()
         self._lifecycle_state = "unconfigured"
 
-    # --- parameters -------------------------------------------------------------------------
-
     def _validate_parameters(self, changed: list[Parameter]) -> SetParametersResult:
         for parameter in changed:
             problem = parameters.check_change(
                 parameter, self.describe_parameter(parameter.name)
                 if self.has_parameter(parameter.name) else None,
-                recognizers_problem=self._recognizers_problem)
+                recognizers_problem=self._slot.recognizers_problem)
             if problem:
                 return SetParametersResult(successful=False, reason=problem)
         return SetParametersResult(successful=True)
 
-    def _recognizers_problem(self, values: list[str]) -> str | None:
-        slot = getattr(self, "_slot", None)  # parameters are declared before the slot exists
-        return None if slot is None else slot.recognizers_problem(values)
-
     def _parameters_changed(self, changed: list[Parameter]) -> None:
-        if not hasattr(self, "_loop"):
-            return
         names = {parameter.name for parameter in changed}
         if "max_rate_hz" in names:
             rate = float(self.get_parameter("max_rate_hz").value)
@@ -228,10 +181,7 @@ class StateRecognizerNode(LifecycleNode):
             if not success:
                 self.get_logger().error(message)
 
-    # --- services and diagnostics -----------------------------------------------------------
-
     def _not_active(self) -> str | None:
-        """Why ``~/recognize`` cannot answer now (``None`` while active)."""
         state = self._lifecycle_state
         if state == "active":
             return None
@@ -269,11 +219,8 @@ class StateRecognizerNode(LifecycleNode):
             message_type=source.message_type, reliability=source.reliability)
             for source in self._sources]
         self._diagnostics.publish(diagnostics.node_diagnostics(
-            cameras, report, stamp=stamp, node_name=self.get_name(),
-            stale_after_s=stale_after_s, lifecycle_state=self._lifecycle_state,
-            encoder=encoder))
-
-    # --- shutdown ---------------------------------------------------------------------------
+            cameras, report, stamp=stamp, node_name=self.get_name(), stale_after_s=stale_after_s,
+            lifecycle_state=self._lifecycle_state, encoder=encoder))
 
     def stop(self) -> None:
         """Stop the inference thread and release any waiting service call."""
