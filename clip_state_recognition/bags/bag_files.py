@@ -1,15 +1,14 @@
 """Reading and writing image rosbag2 files with ``rosbags`` (no ROS graph, no rclpy).
 
-Bags hold ``sensor_msgs/msg/Image`` or ``sensor_msgs/msg/CompressedImage`` messages in
-either rosbag2 storage (``mcap`` or ``sqlite3``). Messages are (de)serialised with the
-rosbags type store of ROS 2 Jazzy, so the bags open in ``ros2 bag`` as well. Errors are
-:class:`~clip_state_recognition.errors.BagError` naming the bag and topic.
+Bags hold ``sensor_msgs/msg/Image`` or ``CompressedImage`` messages in ``mcap`` or
+``sqlite3`` storage, (de)serialised with the ROS 2 Jazzy type store so that ``ros2 bag``
+opens them too. Errors are :class:`~clip_state_recognition.errors.BagError`.
 """
 
 from __future__ import annotations
 
 import shutil
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -27,21 +26,13 @@ IMAGE_MSGTYPE = "sensor_msgs/msg/Image"
 COMPRESSED_MSGTYPE = "sensor_msgs/msg/CompressedImage"
 IMAGE_MSGTYPES = (IMAGE_MSGTYPE, COMPRESSED_MSGTYPE)
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
-RAW_ENCODINGS = SUPPORTED_ENCODINGS
-COMPRESSED_FORMATS = SUPPORTED_FORMATS
 DEFAULT_TOPIC = "/camera/image_raw"
 JPEG_QUALITY = 90
 
 
 @dataclass(frozen=True)
 class ImageTopic:
-    """An image topic of a bag.
-
-    Attributes:
-        name: Topic name, e.g. ``/camera/image_raw/compressed``.
-        msgtype: ``sensor_msgs/msg/Image`` or ``sensor_msgs/msg/CompressedImage``.
-        count: Number of messages on the topic.
-    """
+    """An image topic of a bag: its name, message type and message count."""
 
     name: str
     msgtype: str
@@ -76,14 +67,7 @@ class BagInfo:
 
 @dataclass(frozen=True)
 class RawImageMessage:
-    """One serialised image message as stored in a bag.
-
-    Attributes:
-        timestamp_ns: Receive time recorded in the bag (ns).
-        topic: Topic name.
-        msgtype: ROS message type name.
-        data: CDR bytes, ready to publish as a serialised message.
-    """
+    """One serialised image message: receive time (ns), topic, type and CDR bytes."""
 
     timestamp_ns: int
     topic: str
@@ -122,13 +106,7 @@ def _topic_types(reader: Reader) -> dict[str, str]:
 
 
 def read_bag_info(path: str | Path) -> BagInfo:
-    """Read a bag's time span and image topics.
-
-    Args:
-        path: The bag folder, or its ``.mcap`` / ``.db3`` file.
-
-    Returns:
-        The bag's :class:`BagInfo`.
+    """Read a bag's time span and topics (``path``: the folder, or its storage file).
 
     Raises:
         BagError: The bag is missing or unreadable.
@@ -144,7 +122,7 @@ def read_bag_info(path: str | Path) -> BagInfo:
 
 
 def list_image_topics(path: str | Path) -> list[ImageTopic]:
-    """The image topics (``Image`` or ``CompressedImage``) of a bag, sorted by name.
+    """The image topics of a bag, sorted by name.
 
     Raises:
         BagError: The bag is missing or unreadable.
@@ -155,9 +133,6 @@ def list_image_topics(path: str | Path) -> list[ImageTopic]:
 def missing_image_topic_error(bag: str | Path, topics: Mapping[str, str], *,
                               wanted: Sequence[str] = ()) -> BagError:
     """The one error for a bag without the image topic asked for (or without any).
-
-    Used by ``clip-state replay``, ``evaluate --bag``, ``embed --bag`` and the labeler alike:
-    it lists the topics the bag does hold, with their types, and says what to do.
 
     Args:
         bag: The bag.
@@ -219,9 +194,6 @@ def iter_raw_image_messages(path: str | Path, *, topic: str | None = None,
         start_ns: Only messages received at or after this bag time (ns).
         stop_ns: Only messages received before this bag time (ns).
 
-    Yields:
-        :class:`RawImageMessage` items (no deserialisation).
-
     Raises:
         BagError: The bag is missing or unreadable, or lacks ``topic``.
     """
@@ -229,8 +201,8 @@ def iter_raw_image_messages(path: str | Path, *, topic: str | None = None,
     reader = _open_reader(bag)
     try:
         connections = _select_connections(reader, bag, topic)
-        # rosbags before 0.11 skips the mcap chunk that ends exactly at ``start``: ask from
-        # one nanosecond earlier and keep only what the window holds.
+        # rosbags < 0.11 skips the mcap chunk that ends exactly at ``start``: ask from one
+        # nanosecond earlier and keep only what the window holds.
         reader_start = None if start_ns is None else start_ns - 1
         for connection, timestamp, data in reader.messages(connections=connections,
                                                            start=reader_start, stop=stop_ns):
@@ -246,16 +218,10 @@ def iter_raw_image_messages(path: str | Path, *, topic: str | None = None,
 def iter_image_messages(path: str | Path, *, topic: str | None = None,
                         start_ns: int | None = None,
                         stop_ns: int | None = None) -> Iterator[tuple[int, str, Any]]:
-    """Yield the image messages of a bag, deserialised, in receive-time order.
+    """Yield ``(timestamp_ns, topic, message)`` of a bag's image messages, deserialised.
 
-    The messages are rosbags dataclasses with the fields of ``sensor_msgs/Image``
-    (``header, height, width, encoding, is_bigendian, step, data``) or
-    ``sensor_msgs/CompressedImage`` (``header, format, data``), which
-    :mod:`clip_state_recognition.core.image_decode` decodes. The arguments are those of
-    :func:`iter_raw_image_messages`.
-
-    Yields:
-        ``(timestamp_ns, topic, message)``, the timestamp being the bag's receive time.
+    The arguments are those of :func:`iter_raw_image_messages`; the messages are rosbags
+    dataclasses that :mod:`clip_state_recognition.core.image_decode` decodes.
 
     Raises:
         BagError: The bag is missing or unreadable, lacks ``topic``, or a message does
@@ -277,53 +243,48 @@ def header_stamp_ns(message: Any) -> int:
     return int(message.header.stamp.sec) * 1_000_000_000 + int(message.header.stamp.nanosec)
 
 
-def _check_rgb(rgb: np.ndarray, index: int) -> np.ndarray:
+def _image_fields(rgb: np.ndarray, index: int, encoding: str, *, compressed: bool = False,
+                  quality: int = JPEG_QUALITY) -> dict[str, Any]:
     array = np.asarray(rgb)
     if array.dtype != np.uint8 or array.ndim != 3 or array.shape[2] != 3:
         raise BagError(f"frame {index}: expected an HxWx3 uint8 RGB array, got "
                        f"{array.dtype} {array.shape}")
-    return array
-
-
-def _image_message(msgtype: str, rgb: np.ndarray, timestamp_ns: int, frame_id: str,
-                   encode: Callable[[np.ndarray], dict[str, Any]]) -> Any:
-    """A rosbags ``msgtype`` message with a header and the fields ``encode`` makes of ``rgb``."""
     try:
-        fields = encode(_check_rgb(rgb, 0))
+        if compressed:
+            return encode_compressed_fields(array, encoding, quality=quality)
+        return encode_image_fields(array, encoding)
     except ImageDecodeError as err:
-        raise BagError(f"cannot write a {msgtype.replace('/msg/', '/')}: {err}") from err
-    fields["data"] = np.frombuffer(fields["data"], dtype=np.uint8)
+        kind = "CompressedImage" if compressed else "Image"
+        raise BagError(f"cannot write a sensor_msgs/{kind}: {err}") from err
+
+
+def _image_message(msgtype: str, fields: dict[str, Any], timestamp_ns: int,
+                   frame_id: str) -> Any:
+    """A rosbags ``msgtype`` message with a header and ``fields``."""
     types = typestore().types
     stamp = types["builtin_interfaces/msg/Time"](sec=timestamp_ns // 1_000_000_000,
                                                  nanosec=timestamp_ns % 1_000_000_000)
     header = types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
-    return types[msgtype](header=header, **fields)
+    data = np.frombuffer(fields["data"], dtype=np.uint8)
+    return types[msgtype](header=header, **{**fields, "data": data})
 
 
 def encode_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str,
                  encoding: str = "rgb8") -> Any:
-    """Build a rosbags ``sensor_msgs/msg/Image`` from an RGB array.
-
-    Args:
-        rgb: HxWx3 uint8 RGB image.
-        timestamp_ns: Header stamp (ns).
-        frame_id: Header frame id.
-        encoding: Any encoding
-            :func:`~clip_state_recognition.bags.image_encode.encode_image_fields` writes
-            (``rgb8``, ``bgr8``, ``mono8``, ...).
+    """Build a rosbags ``sensor_msgs/msg/Image`` from an HxWx3 uint8 RGB array.
 
     Raises:
         BagError: The image or the encoding is not supported.
     """
-    return _image_message(IMAGE_MSGTYPE, rgb, timestamp_ns, frame_id,
-                          lambda image: encode_image_fields(image, encoding))
+    return _image_message(IMAGE_MSGTYPE, _image_fields(rgb, 0, encoding), timestamp_ns,
+                          frame_id)
 
 
 def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, str]], *,
                     topic: str = DEFAULT_TOPIC, encoding: str = "rgb8",
                     storage: str = "mcap", compressed: bool = False,
                     quality: int = JPEG_QUALITY) -> int:
-    """Write RGB frames to a new rosbag2 as one image topic.
+    """Write RGB frames to a new rosbag2 as one image topic; returns the message count.
 
     Each frame's timestamp is both the bag's receive time and the header stamp.
 
@@ -331,16 +292,12 @@ def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, st
         path: The bag folder to create (must not exist).
         frames: ``(timestamp_ns, rgb, frame_id)`` items in time order; ``rgb`` is HxWx3
             uint8.
-        topic: Topic name.
-        encoding: ``rgb8``, ``bgr8``, ``mono8``, ... (:data:`RAW_ENCODINGS`) for
-            ``sensor_msgs/Image``, or ``jpeg``/``png`` with ``compressed=True``.
+        encoding: One of ``SUPPORTED_ENCODINGS`` for ``sensor_msgs/Image``, or
+            ``jpeg``/``png`` with ``compressed=True``.
         storage: ``mcap`` or ``sqlite3``.
-        compressed: Write ``sensor_msgs/CompressedImage`` instead of ``Image`` (``format``
-            as image_transport writes it, ``"rgb8; jpeg compressed bgr8"`` or ``png``).
+        compressed: Write ``sensor_msgs/CompressedImage`` (``format`` as image_transport
+            writes it).
         quality: JPEG quality when ``encoding="jpeg"``.
-
-    Returns:
-        The number of messages written.
 
     Raises:
         BagError: The folder exists, an option is unknown, or a frame is not an RGB image
@@ -349,22 +306,16 @@ def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, st
     bag = Path(path)
     if storage not in STORAGES:
         raise BagError(f"storage '{storage}' is unknown; use one of {', '.join(STORAGES)}")
-    if compressed and encoding not in COMPRESSED_FORMATS:
+    if compressed and encoding not in SUPPORTED_FORMATS:
         raise BagError(f"encoding '{encoding}' with compressed=True: use one of "
-                       f"{', '.join(COMPRESSED_FORMATS)}")
-    if not compressed and encoding not in RAW_ENCODINGS:
+                       f"{', '.join(SUPPORTED_FORMATS)}")
+    if not compressed and encoding not in SUPPORTED_ENCODINGS:
         raise BagError(f"encoding '{encoding}' for sensor_msgs/Image: use one of "
-                       f"{', '.join(RAW_ENCODINGS)} (or compressed=True for jpeg/png)")
+                       f"{', '.join(SUPPORTED_ENCODINGS)} (or compressed=True for jpeg/png)")
     if bag.exists():
         raise BagError(f"bag '{bag}' exists already; remove it or choose another path")
     bag.parent.mkdir(parents=True, exist_ok=True)
     msgtype = COMPRESSED_MSGTYPE if compressed else IMAGE_MSGTYPE
-
-    def encode(image: np.ndarray) -> dict[str, Any]:
-        if compressed:
-            return encode_compressed_fields(image, encoding, quality=quality)
-        return encode_image_fields(image, encoding)
-
     store = typestore()
     count = 0
     previous = -1
@@ -381,8 +332,8 @@ def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, st
                 raise BagError(f"frame {index}: timestamp {timestamp_ns} ns is earlier than "
                                f"the previous frame's {previous} ns")
             previous = timestamp_ns
-            message = _image_message(msgtype, _check_rgb(rgb, index), timestamp_ns, frame_id,
-                                     encode)
+            fields = _image_fields(rgb, index, encoding, compressed=compressed, quality=quality)
+            message = _image_message(msgtype, fields, timestamp_ns, frame_id)
             writer.write(connection, timestamp_ns, store.serialize_cdr(message, msgtype))
             count += 1
         writer.close()
@@ -396,14 +347,9 @@ def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, st
 
 
 def _discard(writer: Writer, bag: Path) -> None:
-    """Stop a half-written bag and remove its folder.
-
-    ``Writer.abort`` exists from rosbags 0.11.x; older releases (down to the 0.10.9 floor)
-    only have ``close``, which may fail on a bag cut short: the folder is removed anyway.
-    """
+    """Stop a half-written bag (``abort`` where rosbags has it) and remove its folder."""
     try:
         getattr(writer, "abort", writer.close)()
     except Exception:  # the bag is being thrown away
         pass
     shutil.rmtree(bag, ignore_errors=True)
-

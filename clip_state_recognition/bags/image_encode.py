@@ -1,9 +1,7 @@
 """RGB arrays as ``sensor_msgs/Image`` and ``sensor_msgs/CompressedImage`` fields.
 
-The inverse of :mod:`~clip_state_recognition.core.image_decode`, for what makes images rather
-than receives them: bag writers, the labeller's JPEGs, test and benchmark publishers. Every
-encoding the decoder accepts can be written (:data:`SUPPORTED_ENCODINGS`), JPEG and PNG
-compressed. Nothing here imports ROS.
+The inverse of :mod:`~clip_state_recognition.core.image_decode` (every encoding it accepts,
+JPEG and PNG compressed), for bag writers, the labeller and test publishers. No ROS.
 """
 
 from __future__ import annotations
@@ -51,7 +49,6 @@ def _bayer_mosaic(rgb: np.ndarray, pattern: str) -> np.ndarray:
 
 
 def _encode_pixels(rgb: np.ndarray, encoding: str) -> np.ndarray:
-    """The pixel array (rows of samples) of ``rgb`` in ``encoding``."""
     if encoding in ("yuv422", "uyvy", "yuv422_yuy2", "yuyv"):
         return _pack_yuv422(rgb, luma_first=encoding in ("yuv422_yuy2", "yuyv"))
     wide = encoding.endswith("16")  # 16-bit samples: the 8-bit ones times 257
@@ -72,7 +69,6 @@ def _encode_pixels(rgb: np.ndarray, encoding: str) -> np.ndarray:
 
 
 def _rgb_array(rgb: np.ndarray) -> np.ndarray:
-    """``rgb`` as an array, checked to be ``HxWx3`` ``uint8`` (``ImageDecodeError`` if not)."""
     image = np.asarray(rgb)
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise ImageDecodeError(f"expected an HxWx3 uint8 RGB array, got {image.shape} "
@@ -84,19 +80,14 @@ def encode_image_fields(rgb: np.ndarray, encoding: str = "rgb8", *, row_padding:
                         big_endian: bool = False) -> dict[str, Any]:
     """The fields of a ``sensor_msgs/Image`` holding ``rgb`` in ``encoding``.
 
-    For test publishers and bag writers: ``sensor_msgs.msg.Image(**fields)`` (after setting
-    a header) is a valid message that
-    :func:`~clip_state_recognition.core.image_decode.decode_raw_image` turns back into ``rgb``
-    (exactly for the 8- and 16-bit RGB encodings; up to colour conversion otherwise).
+    ``decode_raw_image`` turns them back into ``rgb`` (exactly for the 8- and 16-bit RGB
+    encodings; up to colour conversion otherwise).
 
     Args:
         rgb: ``HxWx3`` ``uint8`` RGB image.
         encoding: One of :data:`SUPPORTED_ENCODINGS`.
         row_padding: Extra bytes at the end of every row (``step`` grows by this much).
         big_endian: Store 16-bit samples big-endian.
-
-    Returns:
-        ``height``, ``width``, ``encoding``, ``is_bigendian``, ``step`` and ``data`` (bytes).
 
     Raises:
         ImageDecodeError: ``rgb`` is not ``HxWx3`` ``uint8`` or the encoding is unknown.
@@ -118,18 +109,14 @@ def encode_image_fields(rgb: np.ndarray, encoding: str = "rgb8", *, row_padding:
 
 def encode_compressed_fields(rgb: np.ndarray, image_format: str = "jpeg", *,
                              quality: int = 90) -> dict[str, Any]:
-    """The fields of a ``sensor_msgs/CompressedImage`` holding ``rgb`` as JPEG or PNG.
+    """The ``format`` and ``data`` of a ``sensor_msgs/CompressedImage`` holding ``rgb``.
 
-    The ``format`` string follows ``compressed_image_transport``
-    (``"rgb8; jpeg compressed bgr8"``).
+    ``format`` follows ``compressed_image_transport`` (``"rgb8; jpeg compressed bgr8"``).
 
     Args:
         rgb: ``HxWx3`` ``uint8`` RGB image.
         image_format: ``"jpeg"`` or ``"png"``.
         quality: JPEG quality, 1 to 100.
-
-    Returns:
-        ``format`` and ``data`` (bytes).
 
     Raises:
         ImageDecodeError: ``rgb`` is not ``HxWx3`` ``uint8`` or the format is unknown.

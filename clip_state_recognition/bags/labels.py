@@ -16,12 +16,9 @@ second zero, so that a file stays readable and exact)::
 (The key is ``holds``, not ``true``: YAML 1.1 reads a bare ``true`` key as a boolean.)
 Every interval is ``[start, end)`` with ``start < end``; intervals of one list may not
 overlap. At a time ``t`` a state's label is ``+1`` inside ``holds``, ``-1`` inside
-``in_view`` but outside ``holds``, and ``None`` (not scored) outside ``in_view``: a door
-recognizer says nothing useful while the camera looks at the kitchen.
-
-``laps`` (optional) splits a recording of a repeated patrol into its rounds: ``[start, end)``
-intervals, sorted and disjoint, one per lap. Neighbouring frames are near-duplicates, so a
-recognizer fitted on one lap and checked on another is checked on frames it has not seen.
+``in_view`` but outside ``holds``, and ``None`` (not scored) outside ``in_view``.
+``laps`` are the rounds of a repeated patrol, one interval each, so that a recognizer fitted
+on one lap can be checked on frames it has not seen.
 """
 
 from __future__ import annotations
@@ -50,8 +47,6 @@ LABELS_VERSION = 1
 TOP_LEVEL_KEYS = frozenset({"version", "origin_ns", "bag", "laps", "states"})
 STATE_KEYS = frozenset({"description", "in_view", "holds"})
 MAX_LABELS_BYTES = 256 * 1024
-"""The largest labels file read: a patrol of hours with hundreds of intervals is < 100 KiB,
-and parsing 256 KiB of YAML takes a few seconds at most."""
 
 
 @dataclass(frozen=True)
@@ -68,14 +63,8 @@ class Interval:
 
 @dataclass(frozen=True)
 class StateTruth:
-    """The ground truth of one state.
-
-    Attributes:
-        name: The state's (recognizer's) name.
-        holds: Sorted, disjoint intervals where the state holds.
-        in_view: Sorted, disjoint intervals where it can be judged; ``None`` for always.
-        description: Free text.
-    """
+    """The ground truth of one state: sorted, disjoint intervals where it holds and where
+    it can be judged (``in_view``; ``None`` for always)."""
 
     name: str
     holds: tuple[Interval, ...]
@@ -98,8 +87,7 @@ class GroundTruth:
         origin_ns: Bag time (ns) of ``t = 0``.
         bag: The bag the labels describe (informational).
         source: The file they were read from, if any.
-        laps: Sorted, disjoint ``[start, end)`` intervals of the patrol's laps, in time
-            order; empty when the labels name no laps.
+        laps: The patrol's laps in time order; empty when the labels name none.
     """
 
     states: Mapping[str, StateTruth]
@@ -118,11 +106,7 @@ class GroundTruth:
         return (int(timestamp_ns) - self.origin_ns) / 1e9
 
     def label(self, name: str, timestamp_ns: int) -> int | None:
-        """The label of state ``name`` at bag time ``timestamp_ns``.
-
-        Raises:
-            KeyError: ``name`` is not labelled.
-        """
+        """The label of state ``name`` at bag time ``timestamp_ns`` (KeyError if unlabelled)."""
         return self.states[name].label_at(self.seconds(timestamp_ns))
 
     def labels_at(self, timestamp_ns: int) -> dict[str, int | None]:
@@ -131,8 +115,7 @@ class GroundTruth:
         return {name: truth.label_at(t) for name, truth in self.states.items()}
 
     def lap_at(self, timestamp_ns: int) -> int | None:
-        """The index (0 for the first) of the lap holding bag time ``timestamp_ns``, or
-        ``None`` outside every lap (or when the labels name no laps)."""
+        """The index (from 0) of the lap holding bag time ``timestamp_ns``, or ``None``."""
         t = self.seconds(timestamp_ns)
         return next((index for index, lap in enumerate(self.laps) if lap.contains(t)), None)
 
@@ -144,16 +127,20 @@ class GroundTruth:
             if truth.description:
                 entry["description"] = truth.description
             if truth.in_view is not None:
-                entry["in_view"] = [[item.start, item.end] for item in truth.in_view]
-            entry["holds"] = [[item.start, item.end] for item in truth.holds]
+                entry["in_view"] = _pairs(truth.in_view)
+            entry["holds"] = _pairs(truth.holds)
             states[name] = entry
         document: dict[str, Any] = {"version": LABELS_VERSION, "origin_ns": self.origin_ns}
         if self.bag:
             document["bag"] = self.bag
         if self.laps:
-            document["laps"] = [[item.start, item.end] for item in self.laps]
+            document["laps"] = _pairs(self.laps)
         document["states"] = states
         return document
+
+
+def _pairs(intervals: Sequence[Interval]) -> list[list[float]]:
+    return [[item.start, item.end] for item in intervals]
 
 
 def _fail(source: str, field: str, message: str) -> DatasetError:
@@ -186,20 +173,12 @@ def _parse_intervals(value: Any, *, source: str, field: str) -> tuple[Interval, 
 
 
 def _inside(interval: Interval, within: Sequence[Interval], starts: Sequence[float]) -> bool:
-    """Whether ``interval`` lies in one of ``within`` (sorted, disjoint; ``starts`` theirs)."""
     index = bisect.bisect_right(starts, interval.start) - 1
     return index >= 0 and interval.end <= within[index].end
 
 
 def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
-    """Validate a schema-v1 labels document (already parsed from YAML or JSON).
-
-    Args:
-        document: The parsed document.
-        source: Where it came from, for error messages.
-
-    Returns:
-        The :class:`GroundTruth`.
+    """Validate a schema-v1 labels document (parsed from YAML or JSON) from ``source``.
 
     Raises:
         DatasetError: The document does not follow the schema (the message names the

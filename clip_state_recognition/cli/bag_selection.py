@@ -1,9 +1,5 @@
-"""The options of ``clip-state embed --bag`` and ``clip-state dataset --bag``, and their
-frame selection: which labelled states, which prompt spec per state, which frames.
-
-The selection itself is :mod:`clip_state_recognition.usecases.bag_selection`; this module
-only parses the options and matches prompt specs to labelled states.
-"""
+"""The frame-selection options of ``clip-state embed --bag`` and ``clip-state dataset``
+(the selection itself is :mod:`clip_state_recognition.usecases.bag_selection`)."""
 
 from __future__ import annotations
 
@@ -26,8 +22,7 @@ from clip_state_recognition.usecases.bag_selection import (
 
 
 def add_selection_arguments(parser: argparse.ArgumentParser, *, bag_required: bool) -> None:
-    """Add ``--bag``, ``--labels``, ``--topic``, ``--split``, ``--max-per-class``,
-    ``--state``."""
+    """Add the options of frames from a labelled bag."""
     group = parser.add_argument_group("frames from a labelled bag")
     group.add_argument("--bag", type=Path, default=None, required=bag_required, metavar="BAG",
                        help="rosbag2 folder (or .mcap / .db3) to take frames from "
@@ -48,11 +43,7 @@ def add_selection_arguments(parser: argparse.ArgumentParser, *, bag_required: bo
 
 
 def load_bag_inputs(args: argparse.Namespace) -> tuple[GroundTruth, BagFrameList, SplitRule]:
-    """The labels, the topic's frames and the split rule the options name.
-
-    Raises:
-        ClipStateError: A missing option, unreadable labels or bag, or a bad rule.
-    """
+    """The labels, the topic's frames and the split rule the options name."""
     if args.labels is None:
         raise DatasetError("--bag needs --labels LABELS.yaml (the ground-truth intervals; "
                            "write them with 'clip-state label BAG')")
@@ -65,11 +56,7 @@ def load_bag_inputs(args: argparse.Namespace) -> tuple[GroundTruth, BagFrameList
 
 
 def check_state_names(truth: GroundTruth, names: list[str]) -> None:
-    """Reject ``--state`` names the labels do not have.
-
-    Raises:
-        DatasetError: naming the state and the labelled ones.
-    """
+    """Reject ``--state`` names the labels do not have (``DatasetError``)."""
     unknown = [name for name in names if name not in truth.states]
     if unknown:
         raise DatasetError(f"{truth.source}: --state {unknown[0]} is not labelled; labelled "

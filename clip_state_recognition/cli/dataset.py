@@ -1,13 +1,11 @@
 """``clip-state dataset --bag BAG --labels LABELS.yaml --out DIR``: a bag's labelled frames as
 image folders.
 
-The frames ``clip-state embed --bag`` would take (same ``--split``, ``--max-per-class``,
-``--state``; :mod:`clip_state_recognition.usecases.bag_selection`), written as the labelled
-folders the rest of the CLI reads: ``opt/true``, ``opt/false``, ``eval/true``, ``eval/false``
-PNGs named by their bag time (``t0012.250s_1700000012250000000.png``: seconds after the
-labels' ``origin_ns``, then the bag time in ns). With one ``--state`` (or labels of one
-state) ``DIR`` is that state's dataset; otherwise ``DIR/<state>/`` for every labelled state.
-The ``eval`` folders are left out when the check frames hold one class only.
+The frames ``clip-state embed --bag`` would take, as ``opt/true``, ``opt/false``,
+``eval/true``, ``eval/false`` PNGs named by their bag time
+(``t0012.250s_1700000012250000000.png``: seconds after the labels' ``origin_ns``, then ns).
+With one state ``DIR`` is its dataset, otherwise ``DIR/<state>/``; no ``eval`` folders when
+the check frames hold one class only.
 """
 
 from __future__ import annotations

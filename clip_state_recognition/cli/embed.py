@@ -7,17 +7,14 @@
     clip-state embed --bag BAG --labels LABELS.yaml --prompts SPECS_DIR/ --out SIMS_DIR/
     clip-state embed --bag BAG --labels LABELS.yaml --prompts SPECS_DIR/ --gates --out SIMS_DIR/
 
-With ``--bag`` the frames come from a labelled bag (:mod:`clip_state_recognition.cli.embed_bag`).
-``DATASET`` is a labelled folder (:mod:`clip_state_recognition.offline.dataset`). The prompts
-come from a prompt file (:func:`clip_state_recognition.offline.prompts.prompts_from_file`).
-The result is a similarity file (METHOD.md section 9) for ``clip-state optimize``, written
-only once every image has been embedded.
+``DATASET`` is a labelled folder (:mod:`clip_state_recognition.offline.dataset`); ``--bag``
+is :mod:`clip_state_recognition.cli.embed_bag`. The similarity file (METHOD.md section 9) is
+written only once every image has been embedded.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -98,6 +95,5 @@ def run(args: argparse.Namespace) -> int:
     save_similarities(sims, out)
     n_eval = 0 if dataset.eval is None else len(dataset.eval)
     print(f"{out}: task '{sims.task}', {sims.n_prompts} prompts, {len(dataset.opt)} "
-          f"optimisation and {n_eval} evaluation images, model {sims.model}",
-          file=sys.stdout)
+          f"optimisation and {n_eval} evaluation images, model {sims.model}")
     return 0

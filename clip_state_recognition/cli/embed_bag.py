@@ -1,14 +1,9 @@
-"""``clip-state embed --bag BAG --labels LABELS.yaml --prompts P.yaml --out SIMS.npz``.
-
-The bag mode of :mod:`clip_state_recognition.cli.embed`: the frames come from the labelled
-in-view intervals of a bag (:mod:`clip_state_recognition.usecases.bag_selection`), split
-into fit and check sets by laps, time blocks or a time, never by random frames.
+"""``clip-state embed --bag``: similarities of a labelled bag's in-view frames.
 
 One prompt file and an ``--out`` ending in ``.npz``: one similarity file, for the state the
 prompt file names (or ``--state``, or the labels' only state). Several ``--prompts`` or a
-folder of prompt specs: ``--out`` is a folder, and every labelled state with a prompt spec of
-its name gets ``DIR/<state>.npz``; with ``--gates`` also ``DIR/<state>_gate.npz``, its view
-gate's set (:mod:`clip_state_recognition.usecases.gate_fitting`).
+folder of prompt specs: every labelled state with a spec of its name gets ``DIR/<state>.npz``
+(with ``--gates`` also ``DIR/<state>_gate.npz``, its view gate's set).
 """
 
 from __future__ import annotations
@@ -30,11 +25,7 @@ from clip_state_recognition.usecases.bag_selection import bag_similarities
 
 
 def prompt_files(paths: list[Path]) -> list[Path]:
-    """The prompt files of ``--prompts``: files as given, folders' ``*.yaml`` sorted.
-
-    Raises:
-        DatasetError: A path is missing, or a folder holds no ``.yaml`` file.
-    """
+    """The prompt files of ``--prompts``: files as given, folders' ``*.yaml`` sorted."""
     files: list[Path] = []
     for path in paths:
         if path.is_dir():
@@ -59,11 +50,7 @@ def check_out_file(out: Path) -> None:
 
 def state_prompts(args: argparse.Namespace, labelled: list[str]
                   ) -> tuple[dict[str, tuple[list[str], list[int]]], bool, list[str]]:
-    """Per chosen state, its prompts; whether one file is asked for; unmatched specs.
-
-    Raises:
-        DatasetError: No prompt file matches a labelled state (or ``--state``).
-    """
+    """Per chosen state, its prompts; whether one file is asked for; unprompted states."""
     from clip_state_recognition.offline.prompts import prompts_by_state
 
     files = prompt_files(list(args.prompts))

@@ -6,18 +6,10 @@
     clip-state evaluate --sims SIMS.npz --recognizers FILE_OR_DIR... [--json OUT]
     clip-state evaluate --bag BAG --labels LABELS --recognizers FILE_OR_DIR... [model options]
 
-With ``DATASET`` (a labelled folder, see :mod:`clip_state_recognition.offline.dataset`) the images
-are embedded with the model the options name and scored by a
-:class:`~clip_state_recognition.core.bank.RecognizerBank`, exactly as the node scores frames.
-With ``--sims`` the cached similarities are used (no CLIP); every prompt of a recognizer
-must be among the file's prompts. Recognizers made for another model than the data are
-rejected.
-
-Each source of labelled data is a function returning the loaded recognizers, the load
-errors and one :class:`ScoredSplit` per split.
-
-Exit status: 0 when every recognizer file was evaluated, 2 when any was rejected (the
-others are still evaluated and printed).
+A ``DATASET`` is embedded and scored as the node scores frames; ``--sims`` uses cached
+similarities (no CLIP), which must hold every prompt of a recognizer. Recognizers made for
+another model are rejected. Exit status 2 when any recognizer file was rejected (the others
+are still evaluated and printed), else 0.
 """
 
 from __future__ import annotations
@@ -48,13 +40,8 @@ from clip_state_recognition.usecases.scoring import score_embeddings
 
 @dataclass(frozen=True)
 class ScoredSplit:
-    """One labelled split scored by every recognizer.
-
-    Attributes:
-        name: ``opt``, ``eval`` (or another source's split name).
-        labels: T labels, +1/-1.
-        states: ``T x R`` per-frame decisions, column r for recognizer r.
-    """
+    """One labelled split (T labels, +1/-1) and its ``T x R`` decisions, column r for
+    recognizer r."""
 
     name: str
     labels: NDArray[np.int64]
@@ -107,17 +94,15 @@ def from_similarities(args: argparse.Namespace) -> Evaluation:
                 "with a prompt file that holds it, or evaluate on the images"))
             continue
         usable.append(recognizer)
-    evaluation = Evaluation(source=str(args.sims), model=sims.model, recognizers=usable,
-                            errors=errors)
     splits = [("opt", sims.a_opt, sims.y_opt)]
     if sims.a_eval is not None and sims.y_eval is not None:
         splits.append(("eval", sims.a_eval, sims.y_eval))
     # The file's similarities are ``P @ v`` already: the bank's prompts are the unit axes.
     bank = RecognizerBank([replace(recognizer, gate=None) for recognizer in usable],
                           np.eye(len(sims.prompts)), prompt_texts=sims.prompts)
-    for name, similarities, labels in splits:
-        evaluation.splits.append(ScoredSplit(name, labels, decide(bank, similarities)))
-    return evaluation
+    scored = [ScoredSplit(name, labels, decide(bank, similarities))
+              for name, similarities, labels in splits]
+    return Evaluation(str(args.sims), sims.model, usable, errors, scored)
 
 
 def from_dataset(args: argparse.Namespace) -> Evaluation:
@@ -163,17 +148,15 @@ def split_metrics(labels: NDArray[np.int64], states: NDArray[np.bool_]) -> dict[
 
 def results_document(evaluation: Evaluation) -> dict[str, Any]:
     """The JSON document of ``--json``."""
-    entries = []
-    for index, recognizer in enumerate(evaluation.recognizers):
-        entries.append({
-            "name": recognizer.name,
-            "file": recognizer.source,
-            "fitted": recognizer.fitted,
-            "method": recognizer.provenance.method,
-            "threshold": recognizer.threshold,
-            "splits": {split.name: split_metrics(split.labels, split.states[:, index])
-                       for split in evaluation.splits},
-        })
+    entries = [{
+        "name": recognizer.name,
+        "file": recognizer.source,
+        "fitted": recognizer.fitted,
+        "method": recognizer.provenance.method,
+        "threshold": recognizer.threshold,
+        "splits": {split.name: split_metrics(split.labels, split.states[:, index])
+                   for split in evaluation.splits},
+    } for index, recognizer in enumerate(evaluation.recognizers)]
     return {"source": evaluation.source, "model": evaluation.model, "recognizers": entries,
             "errors": [str(error) for error in evaluation.errors]}
 

@@ -1,16 +1,9 @@
 """``clip-state evaluate --bag BAG --labels LABELS --recognizers ...``: accuracy on a bag.
 
-The bag mode of :mod:`clip_state_recognition.cli.evaluate`: no ROS graph; every image frame
-is decoded, embedded and scored as the node would (through its stability filter, as the
-options set it), and each state is scored against the ground-truth intervals of the labels
-file on the frames where it is in view (see :mod:`clip_state_recognition.bags.labels`).
-``--json`` writes the per-state counts (accuracy in percent), each state's wrong intervals
-(runs of wrongly decided in-view frames) and the per-frame decisions.
-
-Labels that match nothing are an error (exit 2, one line): no recognizer named after a
-labelled state, or no labelled state in view on any frame of the bag (e.g. a labels file
-without ``origin_ns``, whose times then count from the Unix epoch). A state in view on no
-frame while others are scored is reported after the table, and the exit status is 2.
+Every frame is decoded, embedded and scored as the node would (through its stability
+filter), and each state is scored against the labels on the frames where it is in view.
+Labels that match nothing are a one-line error; a state in view on no frame while others
+are scored is reported after the table. Either way the exit status is 2.
 """
 
 from __future__ import annotations
@@ -37,14 +30,12 @@ from clip_state_recognition.core.bank import RecognizerBank, StabilityConfig, ow
 from clip_state_recognition.offline.report import write_json_document
 
 EXIT_REJECTED = 2
-HYSTERESIS_MAX = 1.0
-"""Upper end of the node's ``hysteresis`` parameter range."""
+HYSTERESIS_MAX = 1.0  # the node's parameter ranges
 CONSECUTIVE_FRAMES_MAX = 1000
-"""Upper end of the node's ``consecutive_frames`` parameter range."""
 
 
 def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--bag``, ``--labels`` and ``--topic`` to the evaluate parser."""
+    """Add the bag mode's options to the evaluate parser."""
     group = parser.add_argument_group("bag mode")
     group.add_argument("--bag", type=Path, default=None,
                        metavar="BAG", help="rosbag2 folder to evaluate on (needs --labels)")
@@ -74,11 +65,7 @@ def print_errors(errors: Sequence[ClipStateError]) -> None:
 
 
 def stability_from_args(args: argparse.Namespace) -> StabilityConfig:
-    """The stability filter of ``--hysteresis`` and ``--consecutive-frames``.
-
-    Raises:
-        ClipStateError: A value is outside the node parameter's range.
-    """
+    """The stability filter of ``--hysteresis`` and ``--consecutive-frames``."""
     hysteresis = float(args.hysteresis)
     frames = int(args.consecutive_frames)
     if not 0.0 <= hysteresis <= HYSTERESIS_MAX:
@@ -92,11 +79,7 @@ def stability_from_args(args: argparse.Namespace) -> StabilityConfig:
 
 def stability_overrides_from_args(args: argparse.Namespace, default: StabilityConfig
                                   ) -> dict[str, StabilityConfig]:
-    """Per recognizer name, its filter from the ``--stability NAME:H:N`` options.
-
-    Raises:
-        ClipStateError: An option is not ``NAME:H:N`` or a value is out of range.
-    """
+    """Per recognizer name, its filter from the ``--stability NAME:H:N`` options."""
     overrides: dict[str, StabilityConfig] = {}
     for text in args.stability:
         parts = str(text).rsplit(":", 2)
@@ -115,7 +98,6 @@ def stability_overrides_from_args(args: argparse.Namespace, default: StabilityCo
 
 def results_document(evaluation: BagEvaluation, *, model: str) -> dict[str, Any]:
     """The JSON document of ``--json`` in bag mode (accuracies in percent)."""
-    # Any: the entries are rewritten in place (accuracies to percent), as to_dict made them.
     document: dict[str, Any] = evaluation.to_dict()
     document["model"] = model
     for entry in document["per_state"].values():

@@ -5,17 +5,11 @@
     clip-state export [model options] [--backends onnxruntime openvino]
                       [--precisions fp32 bf16 int8] [--threads N] [--cache-dir DIR]
 
-Exports the model's image tower to ONNX (fp32 and int8), converts it to OpenVINO's IR,
-compiles it (OpenVINO keeps the compiled form), and checks every backend x precision
-against torch fp32 on the probe frames, into the encoder cache the node and the other
-commands read (``--cache-dir``, ``CLIP_STATE_CACHE_DIR`` or
-``$XDG_CACHE_HOME/clip_state_recognition/encoders``). Run it on the robot, or on a machine of
-the same CPU kind with the same ``--cache-dir`` copied over, so the first start of the node
-exports nothing. Exit code 1 when a backend fails its parity check (it would fall back).
-
-With ``--bundle DIR --recognizers FILE_OR_DIR ...`` it writes a torch-free bundle instead
-(:mod:`clip_state_recognition.core.encoders.exported`): the ONNX image tower (``--precisions``
-among fp32 and int8, default both) and the text embeddings of those recognizers' prompts.
+Exports the image tower for every backend x precision into the encoder cache the node reads
+and checks each against torch fp32; run it on the robot (or a machine of the same CPU kind)
+so the node's first start exports nothing. Exit code 1 when a backend fails its parity check.
+With ``--bundle DIR --recognizers ...`` it writes a torch-free bundle instead: the ONNX
+image tower (fp32 and/or int8) and the text embeddings of those recognizers' prompts.
 """
 
 from __future__ import annotations

@@ -1,10 +1,6 @@
-"""``clip-state label BAG``: a local web page to label a bag's states and review recognizers.
-
-Starts :mod:`clip_state_recognition.labeler.server` on 127.0.0.1 (another address only with
-an explicit ``--host``), prints the page's URL and serves until Ctrl-C. With
-``--recognizers`` every frame is first decided as ``clip-state evaluate --bag`` decides it,
-and the page draws each recognizer's margin in its state's lane. Save writes the labels file
-(default ``labels.yaml`` beside the bag) in the schema ``evaluate --bag`` reads.
+"""``clip-state label BAG``: serve the labelling page (:mod:`clip_state_recognition.labeler`)
+on 127.0.0.1 until Ctrl-C; with ``--recognizers`` each frame is first decided as
+``clip-state evaluate --bag`` decides it.
 """
 
 from __future__ import annotations
@@ -73,8 +69,6 @@ def decide_tracks(args: argparse.Namespace, frames: BagFrames
         return [], len(errors) or 1
     print(f"deciding {len(recognizers)} recognizers on {frames.count} frames "
           f"({expected.describe()}) ...", flush=True)
-    # The recognizers judge a faster encoder's decisions, as for `evaluate --bag` and the
-    # node, so that the page shows what they would publish.
     embedder = embedder_from_args(args, parity_recognizers=recognizers, check_source=args.bag)
     return recognizer_tracks(frames, recognizers, embedder, batch_size=args.batch_size), 0
 
@@ -83,7 +77,6 @@ def run(args: argparse.Namespace) -> int:
     """Serve the labelling page until Ctrl-C; returns the exit code."""
     host = DEFAULT_HOST if args.host is None else args.host
     frames = index_bag_frames(args.bag, topic=args.topic)
-    # By default labels.yaml beside the bag folder (the demo's layout).
     labels = LabelsFile(args.labels if args.labels is not None
                         else args.bag.resolve().parent / "labels.yaml")
     truth = labels.read()

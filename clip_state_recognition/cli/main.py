@@ -1,11 +1,8 @@
-"""``clip-state``: the offline tool (embed, dataset, optimize, evaluate, prompts, render, replay,
-label, export, serve, triton-repo).
+"""``clip-state``: the offline tool; one module per subcommand, each with
+``register(subparsers)`` and ``run(args) -> int``.
 
-Each subcommand lives in its own module of this package and provides
-``register(subparsers) -> argparse.ArgumentParser`` and ``run(args) -> int``. Errors of
-the package (:class:`~clip_state_recognition.errors.ClipStateError`) become one line on
-standard error and exit code 2. A reader that stops early (``clip-state prompts FILE | head``)
-ends the command quietly with exit code 141, as a Unix tool killed by SIGPIPE.
+Package errors become one line on standard error and exit code 2; a reader that stops early
+(``clip-state prompts FILE | head``) ends the command quietly with exit code 141 (SIGPIPE).
 """
 
 from __future__ import annotations
@@ -21,8 +18,7 @@ from clip_state_recognition.errors import ClipStateError
 SUBCOMMANDS: tuple[str, ...] = ("embed", "dataset", "optimize", "evaluate", "prompts", "render",
                                 "replay", "label", "export", "serve", "triton-repo")
 EXIT_USAGE = 2
-EXIT_BROKEN_PIPE = 128 + 13
-"""Exit code of a command whose standard output was closed by its reader (128 + SIGPIPE)."""
+EXIT_BROKEN_PIPE = 128 + 13  # 128 + SIGPIPE
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
@@ -64,8 +60,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _silence_stdout() -> None:
-    """Point standard output at /dev/null, so that the interpreter's final flush of the
-    closed pipe raises nothing."""
+    """Point standard output at /dev/null, so that the final flush of the closed pipe is quiet."""
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
         os.dup2(devnull, sys.stdout.fileno())

@@ -1,8 +1,5 @@
-"""The CLIP model options shared by every command that loads a model.
-
-They map one to one onto :class:`~clip_state_recognition.core.model_spec.ModelSpec` and the
-node's ``model_*`` parameters. torch is imported only when :func:`embedder_from_args` is
-called.
+"""The CLIP model options shared by every command that loads a model (as the node's
+``model_*`` parameters); torch is imported only by :func:`embedder_from_args`.
 """
 
 from __future__ import annotations
@@ -30,13 +27,8 @@ DEFAULT_BATCH_SIZE = 32
 
 
 def add_model_arguments(parser: argparse.ArgumentParser, *, devices: bool = True) -> None:
-    """Add the model options (and, with ``devices``, ``--device``/``--precision``).
-
-    Args:
-        parser: The subcommand's parser.
-        devices: Also add ``--device`` and ``--precision`` (leave out for commands that only
-            name a model without loading it).
-    """
+    """Add the model options; with ``devices`` (commands that load the model) also
+    ``--device``, ``--precision`` and the encoder options."""
     group = parser.add_argument_group("CLIP model")
     group.add_argument("--model", metavar="NAME", default=None,
                        help=f"open_clip model name (default {DEFAULT_MODEL_NAME}; with "
@@ -63,8 +55,8 @@ def add_model_arguments(parser: argparse.ArgumentParser, *, devices: bool = True
 
 
 def add_encoder_arguments(parser: argparse.ArgumentParser, *, backend: bool = True) -> None:
-    """Add ``--backend`` (unless ``backend`` is false), ``--threads`` and ``--cache-dir`` (the
-    image encoder's options)."""
+    """Add the image encoder's options: ``--backend`` (if ``backend``), ``--threads``,
+    ``--cache-dir``."""
     group = parser.add_argument_group("image encoder")
     if backend:
         group.add_argument("--backend", choices=BACKEND_CHOICES, default=DEFAULT_BACKEND,
@@ -80,18 +72,13 @@ def add_encoder_arguments(parser: argparse.ArgumentParser, *, backend: bool = Tr
 
 
 def add_batch_size_argument(parser: argparse.ArgumentParser) -> None:
-    """Add ``--batch-size`` (images decoded and embedded per forward pass)."""
+    """Add ``--batch-size``."""
     parser.add_argument("--batch-size", type=int, default=DEFAULT_BATCH_SIZE, metavar="B",
                         help=f"images per forward pass (default {DEFAULT_BATCH_SIZE})")
 
 
 def model_spec_from_args(args: argparse.Namespace) -> ModelSpec:
-    """The :class:`ModelSpec` the model options name (see :meth:`ModelSpec.from_options`).
-
-    With ``--checkpoint`` or ``--model-config`` and no ``--pretrained``, no pretrained tag is
-    used (the weights are local); ``--checkpoint`` with ``--pretrained TAG`` names a local
-    copy of the tag's weights. ``--pretrained none`` asks for random init.
-    """
+    """The :class:`ModelSpec` the model options name (:meth:`ModelSpec.from_options`)."""
     return ModelSpec.from_options(name=args.model, pretrained=args.pretrained,
                                   checkpoint=args.checkpoint, config=args.model_config)
 
@@ -108,20 +95,16 @@ def embedder_from_args(args: argparse.Namespace, *,
     """Load the :class:`~clip_state_recognition.core.embedding.ClipEmbedder` the options name.
 
     Args:
-        args: The parsed options.
         parity_recognizers: Recognizers whose decisions judge a faster backend's parity.
-        check_source: A bag or image folder like the ones to be embedded, sampled for that
-            check (read only for an exported backend with recognizers).
-
-    Raises:
-        ModelLoadError: one line naming the model and what to do.
+        check_source: A bag or image folder sampled for that check (read only for an
+            exported backend with recognizers).
     """
     from clip_state_recognition.core.embedding import ClipEmbedder
     from clip_state_recognition.fixture.check_frames import check_frames_from
 
     backend = getattr(args, "backend", DEFAULT_BACKEND)
-    check_frames = check_frames_from(check_source) if parity_recognizers and \
-        backend != "torch" else []
+    judged = parity_recognizers and backend != "torch"
+    check_frames = check_frames_from(check_source) if judged else []
     return ClipEmbedder(model_spec_from_args(args), device=getattr(args, "device", "auto"),
                         precision=getattr(args, "precision", DEFAULT_PRECISION),
                         backend=backend,

@@ -5,23 +5,12 @@
     clip-state optimize SIMS.npz [--methods OPT-1,OPT-2,OPT-3,ALL,ONE] [--seed 0] --out DIR
     clip-state optimize SIMS.npz --gate SIMS_gate.npz --out DIR
 
-Without ``--methods`` it runs the default method (``DEFAULT_METHOD`` of the registry) and
-the paper's five. For the default method it also prints how far to trust it
-(:mod:`clip_state_recognition.offline.optimizer.trust`), into ``report.json``
-(``"trust"``), ``report.md`` and the recognizer's provenance notes too.
-
-The default method's recognizer is ``DIR/<task>.yaml``, named ``<task>`` (so the node, given
-``DIR``, publishes ``/state/<task>``); every other method's is
-``DIR/methods/<task>_<METHOD>.yaml``, named ``<task>_<method>`` (e.g. ``room_door_opt_2``;
-loading ``DIR/methods`` compares them side by side). Beside them: ``report.json``,
-``report.md`` and one margin figure per method
-(:mod:`clip_state_recognition.offline.report`). Everything is written at once after every method
-has finished, so a failed run leaves ``DIR`` as it was.
-
-``--gate GATE.npz`` (``clip-state embed --bag ... --gates``) fits the state's view gate with
-the same methods and stores the default method's gate in every recognizer written (schema
-version 2); the gate's own report (and the gate as a recognizer, ``<task>_gate.yaml``) go to
-``DIR/gate/``.
+Without ``--methods`` it runs the default method and the paper's five, and prints how far
+to trust the default one. Its recognizer is ``DIR/<task>.yaml``, named ``<task>``; every
+other method's is ``DIR/methods/<task>_<METHOD>.yaml``, named ``<task>_<method>``; beside
+them ``report.json``, ``report.md`` and one margin figure per method, all written once every
+method has finished. ``--gate`` fits the state's view gate with the same methods, stores the
+default method's gate in every recognizer and writes the gate's own report to ``DIR/gate/``.
 """
 
 from __future__ import annotations
@@ -47,7 +36,6 @@ from clip_state_recognition.offline.similarity_file import SimilaritySet, load_s
 PAPER_METHODS = ("OPT-1", "OPT-2", "OPT-3", "ALL", "ONE")
 DEFAULT_METHODS = ",".join(PAPER_METHODS if DEFAULT_METHOD in PAPER_METHODS
                            else (DEFAULT_METHOD, *PAPER_METHODS))
-"""Methods run without ``--methods``: the default method, then the paper's for comparison."""
 
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
@@ -86,11 +74,7 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def model_ref_for(sims: SimilaritySet, args: argparse.Namespace) -> ModelRef:
-    """The model the recognizers record: the one in the file, else the model options.
-
-    Raises:
-        SimilarityFileError: if neither names a model, or they disagree.
-    """
+    """The model the recognizers record: the one in the file, else the model options."""
     given = model_spec_from_args(args).model_ref() if model_given(args) else None
     if sims.model_ref is None:
         if given is None:
@@ -151,9 +135,8 @@ def run(args: argparse.Namespace) -> int:
         outcome = attach_gate(outcome, gate_outcome)
         save_fitting(gate_outcome, gate_sims, model=model, out_dir=Path(args.out) / GATE_DIR)
     files = save_fitting(outcome, sims, model=model, out_dir=args.out)
-    trust = outcome.trust
     print(summary_table(outcome.results, [str(Path(args.out) / name) for name in files]))
-    print("\n".join(summary_lines(trust)))
+    print("\n".join(summary_lines(outcome.trust)))
     print(f"report: {Path(args.out) / 'report.md'} (default method {outcome.default_method})")
     if gate_outcome is not None:
         print(f"{gate_summary(gate_outcome)}; report: {Path(args.out) / GATE_DIR / 'report.md'}")

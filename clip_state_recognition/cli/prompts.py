@@ -25,8 +25,7 @@ from clip_state_recognition.core.recognizer_file import (
 )
 from clip_state_recognition.usecases.fitting import unfitted_recognizer
 
-PLACEHOLDER_THRESHOLD = 0.0
-"""Threshold of an unfitted ALL recognizer: the sign of the polarity-weighted mean."""
+PLACEHOLDER_THRESHOLD = 0.0  # an unfitted ALL recognizer: the sign of the weighted mean
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

@@ -1,9 +1,5 @@
 """``clip-state render``: write rendered fixture scenes as PNG files.
 
-::
-
-    clip-state render --family room_door --state true --n 10 --seed 0 --out DIR [--shift]
-
 Image ``i`` uses scene seed ``SEED + i`` and is written as
 ``DIR/<family>_<true|false>_<seed>.png``; the same seed gives the same room in both states.
 """

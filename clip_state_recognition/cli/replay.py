@@ -1,9 +1,5 @@
-"""``clip-state replay BAG``: publish a bag's image topics over rclpy with the recorded timing.
-
-A stand-in for ``ros2 bag play`` where the ROS 2 command line is not installed. The options
-come from :mod:`clip_state_recognition.ros.replay_options` (no ROS); rclpy and
-:mod:`clip_state_recognition.ros.replay_node` are imported only when the command runs, so
-``clip-state`` works without ROS.
+"""``clip-state replay BAG``: publish a bag's image topics over rclpy with the recorded timing
+(``ros2 bag play`` where that is not installed); rclpy is imported only when it runs.
 """
 
 from __future__ import annotations

@@ -1,23 +1,15 @@
-"""``clip-state serve``: host the CLIP image and text encoders on a Triton server (PyTriton).
+"""``clip-state serve``: host the CLIP image and text encoders on a Triton server (PyTriton),
+for robots' ``triton`` encoder backend.
 
-::
-
-    clip-state serve [model options] [--host 127.0.0.1] [--http-port 8000] ...
-
-Robots then embed through it with the ``triton`` encoder backend (``triton_url``). The server
-binds to 127.0.0.1 unless ``--host`` says otherwise; see the README for exposing it on a robot
-network (gRPC with TLS, or only inside the lab's network). It needs the environment made by
-``make triton-venv`` (PyTriton, numpy<2): ``.venv-triton/bin/python -m
-clip_state_recognition.cli.main serve``. Once both models are loaded it prints
-``serving MODEL on DEVICE as NAME_image/NAME_text on http://HOST:PORT (grpc PORT, metrics
-PORT)`` on standard output (Triton's own log lines go there too).
+It runs in the environment of ``make triton-venv`` (``.venv-triton/bin/python -m
+clip_state_recognition.cli.main serve``) and binds to 127.0.0.1 unless ``--host`` says
+otherwise.
 """
 
 from __future__ import annotations
 
 import argparse
 import signal
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -77,7 +69,7 @@ def options_from_args(args: argparse.Namespace) -> ServeOptions:
 
 
 def _interrupt(signum: int, frame: Any) -> None:
-    """Turn SIGTERM into the KeyboardInterrupt that stops serving cleanly."""
+    """Turn SIGTERM into a KeyboardInterrupt."""
     raise KeyboardInterrupt
 
 
@@ -90,9 +82,8 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _interrupt)
     served = f"{options.model}_image" + (f"/{options.model}_text" if options.text_model else "")
     print(f"serving {embedder.model_ref.describe()} on {embedder.device} as {served} on "
-          f"http://{options.host}:"
-          f"{options.http_port} (grpc {options.grpc_port}, metrics {options.metrics_port})",
-          file=sys.stdout, flush=True)
+          f"http://{options.host}:{options.http_port} (grpc {options.grpc_port}, metrics "
+          f"{options.metrics_port})", flush=True)
     try:
         triton.serve()
     except KeyboardInterrupt:

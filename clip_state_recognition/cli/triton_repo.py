@@ -1,19 +1,13 @@
 """``clip-state triton-repo DIR``: a model repository a stock Triton server loads as it is.
 
-::
-
-    clip-state triton-repo DIR [model options] [--triton-model NAME] [--max-batch-size B]
-
-Writes ``DIR/NAME_image/config.pbtxt`` (ONNX Runtime platform, dynamic batching, the model
-identity in its parameters) and ``DIR/NAME_image/1/model.onnx`` (the image tower with the
-model's normalisation). Serve it with ``tritonserver --model-repository DIR`` on the GPU
-machine; robots use it like ``clip-state serve``, with their own local text encoder.
+Writes ``DIR/NAME_image/config.pbtxt`` (ONNX Runtime, dynamic batching, the model identity
+in its parameters) and ``DIR/NAME_image/1/model.onnx`` (the image tower with the model's
+normalisation); robots use it like ``clip-state serve``, with a local text encoder.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -55,5 +49,5 @@ def run(args: argparse.Namespace) -> int:
                                 instance_kind=args.instance_kind)
     folder = write_triton_repository(embedder, args.folder, options=options)
     print(f"{folder}: {embedder.model_ref.describe()} as Triton model '{folder.name}' "
-          f"(onnxruntime_onnx, max batch {options.max_batch_size})", file=sys.stdout)
+          f"(onnxruntime_onnx, max batch {options.max_batch_size})")
     return 0
