@@ -1,6 +1,4 @@
-"""What a demo run is given (:class:`DemoConfig`), what it returns (:class:`DemoResult`),
-the loop's constants and the early one-line checks of its inputs (:func:`check_inputs`).
-"""
+"""The demo's constants, what a run is given and returns, and the checks of its inputs."""
 
 from __future__ import annotations
 
@@ -11,9 +9,7 @@ from clip_state_recognition.fixture.demo_patrol import DEMO_PATROL
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.ros.node_frame import NodeFrame
-from clip_state_recognition.usecases.bag_evaluation import (
-    StateAccuracy,
-)
+from clip_state_recognition.usecases.bag_evaluation import StateAccuracy
 from clip_state_recognition.usecases.view_scoring import ViewScore
 from clip_state_recognition.demo.files import (
     DEFAULT_BAG, DEFAULT_LABELS, DEFAULT_RECOGNIZERS, DEFAULT_WORKSPACE, NODE_NAME, PACKAGE,
@@ -22,21 +18,12 @@ from clip_state_recognition.demo.files import (
 
 IMAGE_TOPIC = "/camera/image_raw/compressed"
 STATES_TOPIC = f"/{NODE_NAME}/states"
-
-
-FIT_LAP = 0
-"""Lap the demo fits on (from 0: lap 1)."""
+FIT_LAP = 0  # laps from 0: the demo fits on lap 1 and replays lap 2
 CHECK_LAP = 1
-"""Lap it replays through the node (lap 2)."""
-CONSECUTIVE_FRAMES = 3
-"""The stability filter of the filtered runs."""
-GOAL = 0.9
-"""Every state's accuracy on the check lap with the fitted recognizers, filter off."""
-GATE_FRAMES_TO_RIGHT = 2
-"""The gate's goal: every state right within this many frames of coming into view (and no
-change while out of view, in-view accuracy no lower than without the gate)."""
+CONSECUTIVE_FRAMES = 3  # the stability filter of the filtered runs
+GOAL = 0.9  # every state's accuracy on the check lap, fitted recognizers, filter off
+GATE_FRAMES_TO_RIGHT = 2  # the gate's goal: right within this many frames of coming into view
 DEMO_RATE = 4.0
-"""Replay speed of ``make demo`` (the fixture model takes a few ms per frame)."""
 NODE_START_TIMEOUT_S = 180.0
 SETTLE_S = 3.0
 EXIT_INTERRUPTED = 130
@@ -47,17 +34,11 @@ class DemoConfig:
     """What the demo runs.
 
     Attributes:
-        bag: The bag to replay.
-        labels: Its ground-truth intervals.
         recognizers: Recognizer folder or file for the node, or several.
-        model: The CLIP model the recognizers were made for.
-        workspace: Where colcon builds and installs (``build``, ``install``, ``log``); the
-            node's log goes to its ``log`` folder.
-        rate: Replay speed factor.
-        domain_id: ``ROS_DOMAIN_ID`` for the node, the replay and the monitor (``None``:
-            the environment's).
+        workspace: Where colcon builds and installs (``build``, ``install``, ``log``).
+        domain_id: ``ROS_DOMAIN_ID`` of the demo's processes (``None``: the environment's).
         build: Run colcon first from the source checkout (otherwise use the install in
-            ``workspace``); without a checkout, the installed package is used.
+            ``workspace``).
         live: Print the live table of state changes.
         node_parameters: Extra ``name:=value`` node parameters.
         start_s: Replay from this many seconds after the bag's first message.
@@ -81,8 +62,7 @@ class DemoConfig:
     def recognizer_paths(self) -> tuple[Path, ...]:
         """The recognizer files and folders, as a tuple."""
         paths = self.recognizers
-        return tuple(Path(path) for path in paths) if isinstance(paths, tuple) \
-            else (Path(paths),)
+        return tuple(map(Path, paths)) if isinstance(paths, tuple) else (Path(paths),)
 
 
 @dataclass(frozen=True)
@@ -91,11 +71,10 @@ class DemoResult:
 
     Attributes:
         frames: What the node published, per processed frame, in arrival order.
-        bag_frames: Frames in the bag (in the replayed window).
+        bag_frames: Frames in the replayed window of the bag.
         per_state: Accuracy of the published states against the ground truth.
         bag_time_of_stamp: Header stamp to bag time, for every bag frame.
-        views: Per state, changes in and out of view, frames to the right value and (with
-            a gate) the gate's accuracy.
+        views: Per state, its view scores (:class:`ViewScore`).
     """
 
     frames: tuple[NodeFrame, ...]
@@ -106,11 +85,7 @@ class DemoResult:
 
 
 def check_inputs(config: DemoConfig) -> None:
-    """Fail early, in one line each, on what the demo needs and does not find.
-
-    Raises:
-        ClipStateError: naming the missing piece and the command that makes it.
-    """
+    """Fail early, naming the missing piece and the command that makes it."""
     model = config.model
     if model.config is not None and not Path(model.config).exists():
         raise ClipStateError(f"the fixture model is missing ({model.config}); train it with "

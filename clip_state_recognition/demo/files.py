@@ -1,6 +1,5 @@
 """Where the demo finds its bag, labels, recognizers and node: the source checkout first,
-then the installed ``share/clip_state_recognition`` folder.
-"""
+then the installed ``share/clip_state_recognition`` folder."""
 
 from __future__ import annotations
 
@@ -14,7 +13,6 @@ from clip_state_recognition.errors import ClipStateError
 
 PACKAGE = "clip_state_recognition"
 REPO_ROOT = Path(__file__).resolve().parents[2]
-"""The source checkout this module sits in, when it does (see :func:`source_checkout`)."""
 NODE_NAME = "state_recognizer"
 
 
@@ -36,11 +34,8 @@ def installed_share() -> Path | None:
 
 
 def demo_file(relative: str, *, source: Path | None, share: Path | None) -> Path:
-    """Where the demo finds ``relative``: the source tree, else the installed share folder.
-
-    When neither holds it, the path it would have in the source tree (or the share folder
-    without a checkout), so that :func:`check_inputs` names it.
-    """
+    """Where the demo finds ``relative``: the source tree, else the installed share folder
+    (when neither holds it, where it would be, so that :func:`check_inputs` names it)."""
     for root in (source, share):
         if root is not None and (root / relative).exists():
             return root / relative
@@ -48,11 +43,7 @@ def demo_file(relative: str, *, source: Path | None, share: Path | None) -> Path
 
 
 def installed_node_prefix() -> Path:
-    """The install prefix holding the ``state_recognizer`` executable (no source checkout).
-
-    Raises:
-        ClipStateError: the package is neither a source checkout nor installed with its node.
-    """
+    """The install prefix holding the ``state_recognizer`` executable (no source checkout)."""
     candidates: list[Path] = []
     try:
         from ament_index_python.packages import get_package_prefix
@@ -78,7 +69,4 @@ DEFAULT_LABELS = DEMO_DATA / LABELS_NAME
 DEFAULT_RECOGNIZERS = demo_file("recognizers/fixture", source=SOURCE, share=SHARE)
 DEFAULT_WORKSPACE = (SOURCE / "build" / "demo_ws" if SOURCE is not None
                      else Path(tempfile.gettempdir()) / f"{PACKAGE}_demo")
-"""colcon's build, install and log folders from a checkout; installed, only the logs."""
-
-
 PROMPT_SPECS = demo_file("recognizers/prompt_specs", source=SOURCE, share=SHARE)

@@ -9,9 +9,7 @@ from pathlib import Path
 
 from clip_state_recognition.bags.labels import GroundTruth, load_labels
 from clip_state_recognition.errors import ClipStateError
-from clip_state_recognition.usecases.bag_evaluation import (
-    format_accuracy_table,
-)
+from clip_state_recognition.usecases.bag_evaluation import format_accuracy_table
 from clip_state_recognition.usecases.view_scoring import ViewScore
 from clip_state_recognition.demo.files import PACKAGE, PROMPT_SPECS, SOURCE
 from clip_state_recognition.demo.config import (
@@ -24,13 +22,7 @@ from clip_state_recognition.demo.replay import run_demo
 
 @dataclass(frozen=True)
 class LoopRun:
-    """One replay of the check lap in the demo loop.
-
-    Attributes:
-        title: What ran (``fitted on lap 1, filter off``).
-        key: Column name in the summary.
-        result: What the node published and its accuracy.
-    """
+    """One replay of the check lap: what ran, its column in the summary, its result."""
 
     title: str
     key: str
@@ -38,11 +30,7 @@ class LoopRun:
 
 
 def lap_window(truth: GroundTruth, bag: Path, lap: int) -> tuple[float, float]:
-    """``(start_s, stop_s)`` of lap ``lap`` (from 0) in seconds after the bag's first frame.
-
-    Raises:
-        ClipStateError: The labels have no such lap.
-    """
+    """``(start_s, stop_s)`` of lap ``lap`` (from 0) in seconds after the bag's first frame."""
     if lap >= len(truth.laps):
         raise ClipStateError(f"{truth.source}: the demo replays lap {lap + 1}, the labels give "
                              f"{len(truth.laps)} laps; add them ('laps', data/demo_patrol/"
@@ -56,16 +44,11 @@ def lap_window(truth: GroundTruth, bag: Path, lap: int) -> tuple[float, float]:
 def fit_demo_recognizers(config: DemoConfig, out: Path, *, printer: Callable[[str], None],
                          fit_lap: int = FIT_LAP, max_per_class: int | None = None
                          ) -> tuple[Path, ...]:
-    """Fit one recognizer and its view gate per labelled state on lap ``fit_lap`` (from 0).
-
-    The frames and the fit are those of ``clip-state embed --bag BAG --labels LABELS
-    --prompts recognizers/prompt_specs --split lap:1 --gates --out SIMS/`` and ``clip-state
-    optimize SIMS/<state>.npz --gate SIMS/<state>_gate.npz --out OUT/<state>``
-    (:func:`~clip_state_recognition.usecases.bag_fitting.fit_bag_recognizers`).
+    """Fit one recognizer and its view gate per labelled state on lap ``fit_lap`` (from 0),
+    as ``clip-state embed --bag ... --gates`` and ``clip-state optimize --gate`` would.
 
     Returns:
-        The recognizer files written (``out/<state>/<state>.yaml``, with its gate; beside
-        each its report, the gate's in ``out/<state>/gate/``).
+        The recognizer files written (``out/<state>/<state>.yaml``, reports beside them).
     """
     from clip_state_recognition.core.embedding import ClipEmbedder
     from clip_state_recognition.usecases.bag_fitting import fit_bag_recognizers
@@ -103,8 +86,7 @@ def fit_demo_recognizers(config: DemoConfig, out: Path, *, printer: Callable[[st
 
 
 def without_gates(paths: Sequence[Path], out: Path) -> tuple[Path, ...]:
-    """Copies of the recognizer files (or folders' files) in ``paths`` without their view
-    gates, written to ``out`` (the demo's runs without the gate)."""
+    """Copies of the recognizers in ``paths`` without their view gates, written to ``out``."""
     from clip_state_recognition.core.recognizer_file import load_recognizers, save_recognizer
     from clip_state_recognition.usecases.gate_fitting import with_gate
 
@@ -112,12 +94,9 @@ def without_gates(paths: Sequence[Path], out: Path) -> tuple[Path, ...]:
     if errors:
         raise ClipStateError(str(errors[0]))
     out.mkdir(parents=True, exist_ok=True)
-    written = []
     for recognizer in recognizers:
-        target = out / f"{recognizer.name}.yaml"
-        save_recognizer(with_gate(recognizer, None), target)
-        written.append(target)
-    return tuple(written)
+        save_recognizer(with_gate(recognizer, None), out / f"{recognizer.name}.yaml")
+    return tuple(out / f"{recognizer.name}.yaml" for recognizer in recognizers)
 
 
 def has_gates(paths: Sequence[Path]) -> bool:
@@ -155,16 +134,9 @@ def format_comparison(runs: Sequence[LoopRun], names: Sequence[str]) -> str:
 def run_loop(config: DemoConfig, *, printer: Callable[[str], None] = print,
              fitted_dir: Path | None = None, fit_lap: int = FIT_LAP,
              check_lap: int = CHECK_LAP, compare_shipped: bool = True) -> list[LoopRun]:
-    """The demo loop: fit on one lap, replay the next through the node, compare.
-
-    Fits the recognizers on lap ``fit_lap`` (:func:`fit_demo_recognizers`), then replays
-    lap ``check_lap`` through the node with them, with the stability filter off and with
-    ``consecutive_frames`` :data:`CONSECUTIVE_FRAMES`; then the same with
-    ``config.recognizers`` (the shipped ones) when ``compare_shipped``.
-
-    Returns:
-        One :class:`LoopRun` per replay, in that order.
-    """
+    """The demo loop: fit on lap ``fit_lap``, replay lap ``check_lap`` through the node with
+    the filter off, on and with the gates; the same with ``config.recognizers`` when
+    ``compare_shipped``. Returns one :class:`LoopRun` per replay, in that order."""
     check_inputs(config)
     truth = load_labels(config.labels)
     start_s, stop_s = lap_window(truth, Path(config.bag), check_lap)
@@ -209,9 +181,7 @@ def run_loop(config: DemoConfig, *, printer: Callable[[str], None] = print,
 
 
 def format_gate_comparison(plain: LoopRun, gated: LoopRun, names: Sequence[str]) -> str:
-    """Per state, what the view gate changes between two runs of the same recognizers:
-    in-view accuracy, changes out of and in view, frames to the right value after coming
-    into view (worst visit), and the gate's own accuracy (in view vs not)."""
+    """Per state, what the view gate changes between two runs of the same recognizers."""
     width = max([len("state"), *(len(name) for name in names)])
     header = (f"{'state':<{width}}  in-view right      changes out of view  changes in view  "
               "frames to right  gate right")

@@ -1,6 +1,4 @@
-"""The demo's processes: colcon build, the installed node and ``clip-state replay`` command
-lines and environment, and stopping them.
-"""
+"""The demo's processes: colcon build, the node and replay command lines, stopping them."""
 
 from __future__ import annotations
 
@@ -29,11 +27,7 @@ def _colcon() -> list[str]:
 
 
 def build_workspace(workspace: Path, *, source: Path = REPO_ROOT) -> Path:
-    """Build and install the package with colcon; returns the package's install prefix.
-
-    Raises:
-        ClipStateError: colcon is missing or the build fails (with the end of its output).
-    """
+    """Build and install the package with colcon; returns the package's install prefix."""
     workspace.mkdir(parents=True, exist_ok=True)
     command = [*_colcon(), "--log-base", str(workspace / "log"), "build",
                "--base-paths", str(source), "--build-base", str(workspace / "build"),
@@ -46,11 +40,7 @@ def build_workspace(workspace: Path, *, source: Path = REPO_ROOT) -> Path:
 
 
 def installed_prefix(workspace: Path) -> Path:
-    """The install prefix of the package in ``workspace``.
-
-    Raises:
-        ClipStateError: the package is not installed there.
-    """
+    """The install prefix of the package in ``workspace`` (``ClipStateError`` if none)."""
     prefix = workspace / "install" / PACKAGE
     if not (prefix / "lib" / PACKAGE / NODE_NAME).is_file():
         raise ClipStateError(f"no installed {NODE_NAME} under {prefix}; build first (drop "
@@ -81,8 +71,7 @@ def node_command(prefix: Path, config: DemoConfig) -> list[str]:
         "recognizers:=[{}]".format(", ".join(f"'{path.resolve()}'"
                                               for path in config.recognizer_paths)),
         f"model_name:={model.name}", f"model_pretrained:={model.pretrained or 'none'}",
-        # fp32: the demo compares the node with the offline evaluation frame by frame, and
-        # only fp32 backends match torch exactly on every CPU (auto may pick int8 or bf16).
+        # fp32: only fp32 matches the offline evaluation exactly on every CPU.
         "device:=cpu", "precision:=fp32"]
     if model.config is not None:
         parameters.append(f"model_config:={Path(model.config).resolve()}")

@@ -10,9 +10,7 @@ from pathlib import Path
 from clip_state_recognition.bags.labels import load_labels
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.ros.node_frame import NodeFrame
-from clip_state_recognition.usecases.bag_evaluation import (
-    score_decisions,
-)
+from clip_state_recognition.usecases.bag_evaluation import score_decisions
 from clip_state_recognition.usecases.view_scoring import score_views
 from clip_state_recognition.demo.files import NODE_NAME, PACKAGE, SOURCE, installed_node_prefix
 from clip_state_recognition.demo.config import (
@@ -25,13 +23,6 @@ from clip_state_recognition.demo.table import LiveTable, bag_stamps, describe_pa
 
 def run_demo(config: DemoConfig, *, printer: Callable[[str], None] = print) -> DemoResult:
     """Build, start the node, replay the bag into it over DDS and score what it published.
-
-    Args:
-        config: What to run.
-        printer: Where progress and the live table go.
-
-    Returns:
-        The :class:`DemoResult`.
 
     Raises:
         ClipStateError: an input is missing, the build fails, the node does not start or
@@ -64,7 +55,6 @@ def run_demo(config: DemoConfig, *, printer: Callable[[str], None] = print) -> D
     log_dir = Path(config.workspace) / "log"
     log_dir.mkdir(parents=True, exist_ok=True)
     node_log = log_dir / "demo_state_recognizer.log"
-
     node_process = replay_process = None
     frames: list[NodeFrame] = []
     table: LiveTable | None = None

@@ -1,6 +1,4 @@
-"""What the demo prints while it runs: the live table of published states and short path
-descriptions.
-"""
+"""What the demo prints while it runs: the live table of published states."""
 
 from __future__ import annotations
 
@@ -25,14 +23,10 @@ def describe_paths(paths: Sequence[Path]) -> str:
 
 def published_changes(result: DemoResult, names: Sequence[str]) -> int:
     """How often a published state of ``names`` changed from one processed frame to the
-    next (in view or not; a state never in view yet has no value to change from)."""
-    changes = 0
-    for before, after in zip(result.frames, result.frames[1:]):
-        changes += sum(1 for name in names
-                       if before.states.get(name) is not None
-                       and after.states.get(name) is not None
-                       and before.states[name] != after.states[name])
-    return changes
+    next (in view or not; a state without a value yet does not change)."""
+    return sum(1 for before, after in zip(result.frames, result.frames[1:]) for name in names
+               if before.states.get(name) is not None and after.states.get(name) is not None
+               and before.states[name] != after.states[name])
 
 
 def bag_stamps(bag: Path) -> dict[int, int]:

@@ -1,4 +1,4 @@
-"""The page's label JSON, and ``labels.yaml`` read and written through the labels module.
+"""The page's label JSON, and the labels file it is read from and saved to.
 
 The page works in seconds after the bag's start. It sends and receives::
 
@@ -6,11 +6,9 @@ The page works in seconds after the bag's start. It sends and receives::
                  "in_view": [[0.0, 6.0]],        # null: always in view
                  "holds": [[3.0, 6.0]]}]}
 
-A list keeps the lane order (JavaScript reorders object keys that look like integers).
-Saving turns that into a schema-v1 :class:`GroundTruth` with ``origin_ns`` = the bag's
-start, validated by :func:`~clip_state_recognition.bags.labels.parse_labels`, so the page
-can never write a file that ``clip-state evaluate --bag`` rejects. The page does not edit
-``laps``: a save keeps the laps of the file it replaces (re-based to the bag's start).
+(a list, to keep the lane order). A save becomes schema-v1 labels with ``origin_ns`` = the
+bag's start, validated as ``clip-state evaluate --bag`` reads them, keeping the laps of the
+file it replaces.
 """
 
 from __future__ import annotations
@@ -29,8 +27,7 @@ from clip_state_recognition.labeler.sources import (
 )
 
 PAGE_STATE_KEYS = frozenset({"name", "description", "in_view", "holds"})
-TIME_DECIMALS = 9
-"""Times are rounded to the nanosecond, the resolution of bag times."""
+TIME_DECIMALS = 9  # nanoseconds, the resolution of bag times
 
 
 def _shifted(intervals: tuple[Interval, ...] | None, shift_s: float) -> list[list[float]] | None:
@@ -41,12 +38,7 @@ def _shifted(intervals: tuple[Interval, ...] | None, shift_s: float) -> list[lis
 
 
 def page_labels(truth: GroundTruth | None, *, start_ns: int) -> dict[str, Any]:
-    """The page's label JSON of ``truth``, re-based to seconds after ``start_ns``.
-
-    Args:
-        truth: Labels read from a file, or ``None`` for none yet.
-        start_ns: The bag's start (ns).
-    """
+    """The page's label JSON of ``truth`` (``None``: none yet), in seconds after ``start_ns``."""
     if truth is None:
         return {"states": []}
     shift_s = (truth.origin_ns - start_ns) / 1e9
@@ -57,12 +49,8 @@ def page_labels(truth: GroundTruth | None, *, start_ns: int) -> dict[str, Any]:
 
 
 def laps_from_bag_start(truth: GroundTruth | None, *, start_ns: int) -> list[list[float]]:
-    """The laps of ``truth`` as ``[start, end]`` seconds after ``start_ns`` (none: ``[]``).
-
-    Args:
-        truth: Labels read from a file, or ``None`` for none yet.
-        start_ns: The bag's start (ns).
-    """
+    """The laps of ``truth`` (``None``: none yet) as ``[start, end]`` seconds after
+    ``start_ns``."""
     if truth is None:
         return []
     return _shifted(truth.laps, (truth.origin_ns - start_ns) / 1e9) or []
@@ -85,14 +73,7 @@ def truth_from_page(body: Any, *, start_ns: int, bag_name: str,
                     laps: list[list[float]] | None = None) -> GroundTruth:
     """Validate the page's label JSON and turn it into ground truth with origin ``start_ns``.
 
-    Lanes with nothing marked (``in_view`` and ``holds`` empty) are left out.
-
-    Args:
-        body: The page's label JSON.
-        start_ns: The bag's start (ns), the origin of the page's times.
-        bag_name: Written as ``bag``.
-        laps: The patrol's laps in seconds after ``start_ns`` (see
-            :func:`laps_from_bag_start`), kept as they are; ``None`` or empty: no laps.
+    Lanes with nothing marked are left out; ``laps`` (seconds after ``start_ns``) are kept.
 
     Raises:
         LabelRequestError: The JSON does not have the page's shape, or the labels break the
@@ -139,15 +120,10 @@ def truth_from_page(body: Any, *, start_ns: int, bag_name: str,
 
 
 class LabelsFile:
-    """The labels file a labelling session reads and saves.
+    """The labels file (``.yaml`` or ``.json``) a labelling session reads and saves.
 
-    The first save of a session that replaces an existing file first copies that file to
-    ``<name>.bak`` beside it, so the labels the session started from are never lost; later
-    saves of the same session replace the file only (undo covers them). Every write is
-    atomic (a temporary file renamed over the target).
-
-    Attributes:
-        path: The labels file (``.yaml``, or ``.json``).
+    The session's first save over an existing file copies it to ``<name>.bak`` first, so the
+    labels the session started from are never lost. Every write is atomic.
     """
 
     def __init__(self, path: str | Path):
@@ -160,21 +136,13 @@ class LabelsFile:
         return self.path.with_name(self.path.name + ".bak")
 
     def read(self) -> GroundTruth | None:
-        """The labels in the file, or ``None`` when it does not exist yet.
-
-        Raises:
-            DatasetError: The file exists but does not follow the schema.
-        """
+        """The labels in the file, or ``None`` when it does not exist yet."""
         if not self.path.exists():
             return None
         return load_labels(self.path)
 
     def save(self, truth: GroundTruth) -> Path | None:
-        """Write ``truth`` atomically; returns the backup written now, if any.
-
-        Raises:
-            DatasetError: The file or its backup cannot be written.
-        """
+        """Write ``truth`` atomically; returns the backup written now, if any."""
         backup = None
         if self.path.exists() and not self._backed_up:
             try:

@@ -1,17 +1,15 @@
-"""The labelling page's HTTP server (standard library ``http.server``, no framework).
+"""The labelling page's HTTP server (standard library ``http.server``).
 
-Routes (everything else is a 404 with a message; a bad request never writes anything):
+Routes (everything else is a 404; a bad request never writes anything):
 
-- ``GET /`` the page; ``GET /static/<file>`` its CSS and JavaScript (package data);
-- ``GET /api/session`` the bag's frame times, the labels read from the file now (so a
-  reload of the page restores it from the file) and each recognizer's margins;
+- ``GET /`` the page; ``GET /static/<file>`` its CSS and JavaScript;
+- ``GET /api/session`` the bag's frame times, the labels in the file now and each
+  recognizer's margins;
 - ``GET /api/frame/<i>``, ``GET /api/thumb/<i>`` frame ``i`` as JPEG, full size or small;
-- ``POST /api/labels`` the page's label JSON (:mod:`.label_json`), validated against the
-  labels schema and saved atomically (the earlier file kept as ``.bak``).
+- ``POST /api/labels`` the page's label JSON (:mod:`.label_json`), validated and saved.
 
-Errors are answered as ``{"error": message}`` with a 4xx status. Requests whose ``Host`` is
-not a loopback name are refused while the server listens on loopback, so a web page in
-another tab cannot reach it through a DNS name that points at 127.0.0.1.
+Errors are answered as ``{"error": message}`` with a 4xx status. While the server listens on
+loopback, requests whose ``Host`` is not a loopback name are refused (DNS rebinding).
 """
 
 from __future__ import annotations
@@ -53,12 +51,8 @@ LOOPBACK_NAMES = frozenset({"localhost", "127.0.0.1", "::1"})
 
 def _static_files() -> dict[str, bytes]:
     folder = resources.files("clip_state_recognition.labeler") / "static"
-    files = {}
-    for entry in folder.iterdir():
-        suffix = "." + entry.name.rsplit(".", 1)[-1]
-        if entry.is_file() and suffix in STATIC_TYPES:
-            files[entry.name] = entry.read_bytes()
-    return files
+    return {entry.name: entry.read_bytes() for entry in folder.iterdir()
+            if entry.is_file() and "." + entry.name.rsplit(".", 1)[-1] in STATIC_TYPES}
 
 
 def is_loopback(host: str) -> bool:
@@ -71,14 +65,8 @@ def is_loopback(host: str) -> bool:
 
 @dataclass
 class LabelerApp:
-    """What the server serves: one bag, its labels file and optional recognizer tracks.
-
-    Attributes:
-        frames: The bag's frames (one image topic).
-        labels: The labels file read at every session request and written on save.
-        tracks: Each recognizer's decisions on the frames.
-        model: The CLIP model the recognizers ran on (shown on the page).
-    """
+    """What the server serves: one bag's frames, its labels file, the recognizer tracks and
+    the model they ran on (shown on the page)."""
 
     frames: BagFrames
     labels: LabelsFile
@@ -120,9 +108,8 @@ class LabelerApp:
         }
 
     def save(self, body: Any) -> dict[str, Any]:
-        """Validate the page's labels and write them, keeping the laps of the file it
-        replaces (none when that file is missing or does not follow the schema); the
-        ``POST /api/labels`` answer."""
+        """The ``POST /api/labels`` answer: validate the page's labels and write them, keeping
+        the laps of the (valid) file they replace."""
         start = self.frames.start_ns
         with self.save_lock:
             try:
@@ -152,7 +139,7 @@ class LabelerHandler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"
 
     def log_message(self, format: str, *args: Any) -> None:  # base signature
-        """Quiet: the page polls nothing, and errors are answered, not logged."""
+        """Quiet: errors are answered, not logged."""
 
     def _send(self, status: int, body: bytes, content_type: str) -> None:
         self.send_response(status)
@@ -282,12 +269,8 @@ class LabelerServer(ThreadingHTTPServer):
 
 def serve_in_background(app: LabelerApp, *, host: str = "127.0.0.1",
                         port: int = 0) -> tuple[LabelerServer, threading.Thread]:
-    """Start a server for ``app`` on a daemon thread (port 0: a free one).
-
-    Returns:
-        The server (``server.url``; stop it with ``shutdown()`` then ``server_close()``) and
-        its thread.
-    """
+    """Start a server for ``app`` on a daemon thread (port 0: a free one); stop it with
+    ``shutdown()`` then ``server_close()``."""
     server = LabelerServer(app, host=host, port=port)
     thread = threading.Thread(target=server.serve_forever, name="labeler", daemon=True)
     thread.start()

@@ -1,11 +1,5 @@
-"""What the labeler takes from the rest of the package, in one place.
-
-Bags (:mod:`~clip_state_recognition.bags.bag_files`), the node's decoder
-(:mod:`~clip_state_recognition.core.image_decode`), ground truth
-(:mod:`~clip_state_recognition.bags.labels`) and the scoring of ``clip-state evaluate --bag``
-(:mod:`~clip_state_recognition.usecases.bag_evaluation`): every name the labeler uses from
-them is imported here, so a rename elsewhere is re-pointed in this file alone.
-"""
+"""What the labeler takes from the rest of the package (bags, the node's decoder, ground
+truth, the scoring of ``clip-state evaluate --bag``), imported in this one place."""
 
 from __future__ import annotations
 
@@ -36,7 +30,8 @@ from clip_state_recognition.bags.labels import (
 from clip_state_recognition.core.bank import RecognizerBank, TextEmbedder
 from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.errors import BagError
-from clip_state_recognition.usecases.bag_evaluation import ImageEmbedder, decide_frames
+from clip_state_recognition.usecases.bag_evaluation import (FrameDecision, ImageEmbedder,
+                                                            decide_frames)
 
 if TYPE_CHECKING:
     from clip_state_recognition.core.recognizer_file import Recognizer
@@ -57,10 +52,7 @@ class BagFrames:
     """The image frames of one topic of a bag, in receive-time order.
 
     Attributes:
-        bag: The bag folder (or storage file).
-        topic: The image topic the frames come from.
-        start_ns: The bag's start (receive time of its first message, ns): second zero of
-            the labels the labeler writes.
+        start_ns: The bag's start (ns): second zero of the labels the labeler writes.
         bag_times_ns: Receive time of each frame (ns), non-decreasing.
     """
 
@@ -80,14 +72,7 @@ class BagFrames:
 
 
 def index_bag_frames(bag: str | Path, *, topic: str | None = None) -> BagFrames:
-    """List the frames of a bag's image topic without decoding them.
-
-    Args:
-        bag: The bag folder, or its ``.mcap`` / ``.db3`` file.
-        topic: The image topic; ``None`` when the bag has exactly one.
-
-    Returns:
-        The :class:`BagFrames`.
+    """List the frames of a bag's image topic (``None``: its only one) without decoding.
 
     Raises:
         BagError: The bag is unreadable, has no image topic, several without ``topic``, or
@@ -107,8 +92,7 @@ def read_frame_rgb(frames: BagFrames, index: int) -> np.ndarray:
 
     Raises:
         IndexError: ``index`` is not a frame of ``frames``.
-        BagError: The bag cannot be read there.
-        ImageDecodeError: The frame does not decode.
+        BagError, ImageDecodeError: The frame cannot be read or does not decode.
     """
     if not 0 <= index < frames.count:
         raise IndexError(index)
@@ -130,17 +114,15 @@ def jpeg_bytes(rgb: np.ndarray, *, quality: int) -> bytes:
 
 @dataclass(frozen=True)
 class RecognizerTrack:
-    """One recognizer's margin ``e - C_thre`` on every frame, as ``evaluate --bag`` decides.
+    """One recognizer on every frame, as ``evaluate --bag`` decides; ``None`` where the
+    frame did not decode.
 
     Attributes:
-        name: The recognizer (state) name.
-        threshold: ``C_thre``.
-        margins: ``e - C_thre`` per frame; ``None`` where the frame did not decode.
-        decided: The state the node publishes per frame (``e > C_thre``; with a view gate,
-            held at its last in-view value while out of view); ``None`` likewise, or while
-            the object was never in view.
+        margins: ``e - C_thre`` per frame.
+        decided: The state the node publishes per frame; also ``None`` while the object was
+            never in view.
         gate_margins: The view gate's margin per frame (``> 0``: in view); ``None`` without
-            a gate or where the frame did not decode.
+            a gate.
     """
 
     name: str
@@ -153,39 +135,25 @@ class RecognizerTrack:
 def recognizer_tracks(frames: BagFrames, recognizers: Sequence[Recognizer],
                       embedder: Embedder, *, batch_size: int = 32,
                       ) -> list[RecognizerTrack]:
-    """Decide every recognizer on every frame, aligned with ``frames``.
-
-    Args:
-        frames: The frames (one topic) to decide.
-        recognizers: The recognizers, made for ``embedder``'s model.
-        embedder: The CLIP model.
-        batch_size: Frames per forward pass.
-
-    Returns:
-        One :class:`RecognizerTrack` per recognizer, in the bank's order.
-    """
+    """Decide every recognizer on every frame; one :class:`RecognizerTrack` per recognizer,
+    in the bank's order."""
     bank = RecognizerBank.build(list(recognizers), embedder)
     decisions, _ = decide_frames(frames.bag, bank, embedder, topic=frames.topic,
                                  batch_size=batch_size)
     positions = {(stamp, frames.occurrence(index)): index
                  for index, stamp in enumerate(frames.bag_times_ns)}
     seen: dict[int, int] = {}
-    rows: list[tuple[float, ...] | None] = [None] * frames.count
-    states: list[tuple[bool | None, ...] | None] = [None] * frames.count
-    gates: list[tuple[float | None, ...] | None] = [None] * frames.count
+    found: list[FrameDecision | None] = [None] * frames.count
     for decision in decisions:
         occurrence = seen.get(decision.bag_time_ns, 0)
         seen[decision.bag_time_ns] = occurrence + 1
         position = positions.get((decision.bag_time_ns, occurrence))
         if position is not None:
-            rows[position] = decision.scores
-            states[position] = decision.states
-            gates[position] = decision.gate_margins
+            found[position] = decision
     thresholds = [float(value) for value in np.asarray(bank.thresholds)]
-    tracks = []
-    for column, (name, threshold) in enumerate(zip(bank.names, thresholds, strict=True)):
-        margins = tuple(None if row is None else row[column] - threshold for row in rows)
-        decided = tuple(None if row is None else row[column] for row in states)
-        gate_margins = tuple(None if row is None else row[column] for row in gates)
-        tracks.append(RecognizerTrack(name, threshold, margins, decided, gate_margins))
-    return tracks
+    return [RecognizerTrack(
+        name, threshold,
+        tuple(None if item is None else item.scores[column] - threshold for item in found),
+        tuple(None if item is None else item.states[column] for item in found),
+        tuple(None if item is None else item.gate_margins[column] for item in found))
+        for column, (name, threshold) in enumerate(zip(bank.names, thresholds, strict=True))]
