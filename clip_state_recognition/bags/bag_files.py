@@ -41,16 +41,8 @@ class ImageTopic:
 
 @dataclass(frozen=True)
 class BagInfo:
-    """What a bag holds.
-
-    Attributes:
-        path: The bag folder (or storage file).
-        start_ns: Receive time of the first message (ns).
-        end_ns: Receive time of the last message (ns).
-        message_count: Number of messages on all topics.
-        image_topics: The image topics, sorted by name.
-        topics: Every topic of the bag, name to message type.
-    """
+    """What a bag holds: receive times (ns) of its first and last message, the number of
+    messages, its image topics (sorted by name) and every topic's message type."""
 
     path: Path
     start_ns: int
@@ -94,10 +86,8 @@ def _open_reader(path: Path) -> Reader:
 
 
 def _image_topics(reader: Reader) -> tuple[ImageTopic, ...]:
-    topics = [
-        ImageTopic(name, info.msgtype, info.msgcount)
-        for name, info in reader.topics.items() if info.msgtype in IMAGE_MSGTYPES
-    ]
+    topics = (ImageTopic(name, info.msgtype, info.msgcount)
+              for name, info in reader.topics.items() if info.msgtype in IMAGE_MSGTYPES)
     return tuple(sorted(topics, key=lambda topic: topic.name))
 
 
@@ -106,11 +96,7 @@ def _topic_types(reader: Reader) -> dict[str, str]:
 
 
 def read_bag_info(path: str | Path) -> BagInfo:
-    """Read a bag's time span and topics (``path``: the folder, or its storage file).
-
-    Raises:
-        BagError: The bag is missing or unreadable.
-    """
+    """Read a bag's time span and topics (``path``: the folder, or its storage file)."""
     bag = Path(path)
     reader = _open_reader(bag)
     try:
@@ -122,23 +108,14 @@ def read_bag_info(path: str | Path) -> BagInfo:
 
 
 def list_image_topics(path: str | Path) -> list[ImageTopic]:
-    """The image topics of a bag, sorted by name.
-
-    Raises:
-        BagError: The bag is missing or unreadable.
-    """
+    """The image topics of a bag, sorted by name."""
     return list(read_bag_info(path).image_topics)
 
 
 def missing_image_topic_error(bag: str | Path, topics: Mapping[str, str], *,
                               wanted: Sequence[str] = ()) -> BagError:
-    """The one error for a bag without the image topic asked for (or without any).
-
-    Args:
-        bag: The bag.
-        topics: Every topic of the bag, name to message type (:attr:`BagInfo.topics`).
-        wanted: The topics asked for; empty when any image topic would do.
-    """
+    """The one error for a bag whose ``topics`` (name to type) lack the image topics
+    ``wanted`` (empty: lack any image topic)."""
     listing = ", ".join(f"{name} ({msgtype})" for name, msgtype in sorted(topics.items()))
     there = f"its topics: {listing or 'none'}"
     images = [name for name, msgtype in sorted(topics.items()) if msgtype in IMAGE_MSGTYPES]
@@ -164,12 +141,7 @@ def _select_connections(reader: Reader, bag: Path, topic: str | None) -> list[An
 
 
 def choose_image_topic(info: BagInfo, topic: str | None) -> str:
-    """The one image topic to read: ``topic``, or the bag's only image topic.
-
-    Raises:
-        BagError: The bag lacks ``topic`` (or any image topic), or has several image topics
-            and ``topic`` is ``None``.
-    """
+    """The one image topic to read: ``topic``, or the bag's only image topic."""
     names = [item.name for item in info.image_topics]
     if topic is not None:
         if topic not in names:
@@ -186,17 +158,8 @@ def choose_image_topic(info: BagInfo, topic: str | None) -> str:
 def iter_raw_image_messages(path: str | Path, *, topic: str | None = None,
                             start_ns: int | None = None,
                             stop_ns: int | None = None) -> Iterator[RawImageMessage]:
-    """Yield the serialised image messages of a bag in receive-time order.
-
-    Args:
-        path: The bag folder, or its ``.mcap`` / ``.db3`` file.
-        topic: Only this topic; ``None`` for every image topic.
-        start_ns: Only messages received at or after this bag time (ns).
-        stop_ns: Only messages received before this bag time (ns).
-
-    Raises:
-        BagError: The bag is missing or unreadable, or lacks ``topic``.
-    """
+    """Yield a bag's serialised image messages in receive-time order: those of ``topic``
+    (``None``: every image topic) received in ``[start_ns, stop_ns)``."""
     bag = Path(path)
     reader = _open_reader(bag)
     try:
@@ -218,15 +181,8 @@ def iter_raw_image_messages(path: str | Path, *, topic: str | None = None,
 def iter_image_messages(path: str | Path, *, topic: str | None = None,
                         start_ns: int | None = None,
                         stop_ns: int | None = None) -> Iterator[tuple[int, str, Any]]:
-    """Yield ``(timestamp_ns, topic, message)`` of a bag's image messages, deserialised.
-
-    The arguments are those of :func:`iter_raw_image_messages`; the messages are rosbags
-    dataclasses that :mod:`clip_state_recognition.core.image_decode` decodes.
-
-    Raises:
-        BagError: The bag is missing or unreadable, lacks ``topic``, or a message does
-            not deserialise.
-    """
+    """Yield ``(timestamp_ns, topic, message)`` as :func:`iter_raw_image_messages` does, the
+    messages deserialised (rosbags dataclasses that ``core.image_decode`` decodes)."""
     store = typestore()
     for raw in iter_raw_image_messages(path, topic=topic, start_ns=start_ns,
                                        stop_ns=stop_ns):
@@ -271,11 +227,7 @@ def _image_message(msgtype: str, fields: dict[str, Any], timestamp_ns: int,
 
 def encode_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str,
                  encoding: str = "rgb8") -> Any:
-    """Build a rosbags ``sensor_msgs/msg/Image`` from an HxWx3 uint8 RGB array.
-
-    Raises:
-        BagError: The image or the encoding is not supported.
-    """
+    """Build a rosbags ``sensor_msgs/msg/Image`` from an HxWx3 uint8 RGB array."""
     return _image_message(IMAGE_MSGTYPE, _image_fields(rgb, 0, encoding), timestamp_ns,
                           frame_id)
 
@@ -284,24 +236,11 @@ def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, st
                     topic: str = DEFAULT_TOPIC, encoding: str = "rgb8",
                     storage: str = "mcap", compressed: bool = False,
                     quality: int = JPEG_QUALITY) -> int:
-    """Write RGB frames to a new rosbag2 as one image topic; returns the message count.
+    """Write ``(timestamp_ns, rgb, frame_id)`` frames, in time order, to a new bag folder as
+    one image topic; returns the message count. A partly written bag is removed.
 
-    Each frame's timestamp is both the bag's receive time and the header stamp.
-
-    Args:
-        path: The bag folder to create (must not exist).
-        frames: ``(timestamp_ns, rgb, frame_id)`` items in time order; ``rgb`` is HxWx3
-            uint8.
-        encoding: One of ``SUPPORTED_ENCODINGS`` for ``sensor_msgs/Image``, or
-            ``jpeg``/``png`` with ``compressed=True``.
-        storage: ``mcap`` or ``sqlite3``.
-        compressed: Write ``sensor_msgs/CompressedImage`` (``format`` as image_transport
-            writes it).
-        quality: JPEG quality when ``encoding="jpeg"``.
-
-    Raises:
-        BagError: The folder exists, an option is unknown, or a frame is not an RGB image
-            (a partly written bag is removed).
+    Each timestamp is both the receive time and the header stamp; ``encoding`` is one of
+    ``SUPPORTED_ENCODINGS``, or ``jpeg``/``png`` with ``compressed`` (``CompressedImage``).
     """
     bag = Path(path)
     if storage not in STORAGES:

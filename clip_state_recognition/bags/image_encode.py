@@ -78,19 +78,11 @@ def _rgb_array(rgb: np.ndarray) -> np.ndarray:
 
 def encode_image_fields(rgb: np.ndarray, encoding: str = "rgb8", *, row_padding: int = 0,
                         big_endian: bool = False) -> dict[str, Any]:
-    """The fields of a ``sensor_msgs/Image`` holding ``rgb`` in ``encoding``.
+    """The fields of a ``sensor_msgs/Image`` holding the HxWx3 uint8 ``rgb`` in ``encoding``
+    (one of :data:`SUPPORTED_ENCODINGS`), ``row_padding`` extra bytes ending every row.
 
     ``decode_raw_image`` turns them back into ``rgb`` (exactly for the 8- and 16-bit RGB
     encodings; up to colour conversion otherwise).
-
-    Args:
-        rgb: ``HxWx3`` ``uint8`` RGB image.
-        encoding: One of :data:`SUPPORTED_ENCODINGS`.
-        row_padding: Extra bytes at the end of every row (``step`` grows by this much).
-        big_endian: Store 16-bit samples big-endian.
-
-    Raises:
-        ImageDecodeError: ``rgb`` is not ``HxWx3`` ``uint8`` or the encoding is unknown.
     """
     image = _rgb_array(rgb)
     if row_padding < 0:
@@ -109,18 +101,8 @@ def encode_image_fields(rgb: np.ndarray, encoding: str = "rgb8", *, row_padding:
 
 def encode_compressed_fields(rgb: np.ndarray, image_format: str = "jpeg", *,
                              quality: int = 90) -> dict[str, Any]:
-    """The ``format`` and ``data`` of a ``sensor_msgs/CompressedImage`` holding ``rgb``.
-
-    ``format`` follows ``compressed_image_transport`` (``"rgb8; jpeg compressed bgr8"``).
-
-    Args:
-        rgb: ``HxWx3`` ``uint8`` RGB image.
-        image_format: ``"jpeg"`` or ``"png"``.
-        quality: JPEG quality, 1 to 100.
-
-    Raises:
-        ImageDecodeError: ``rgb`` is not ``HxWx3`` ``uint8`` or the format is unknown.
-    """
+    """The ``format`` (as ``compressed_image_transport`` writes it) and ``data`` of a
+    ``sensor_msgs/CompressedImage`` holding the HxWx3 uint8 ``rgb`` as ``jpeg`` or ``png``."""
     image = _rgb_array(rgb)
     if image_format not in SUPPORTED_FORMATS:
         raise ImageDecodeError(f"cannot compress to '{image_format}'; use jpeg or png")

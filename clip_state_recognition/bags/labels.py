@@ -34,13 +34,8 @@ from typing import Any
 import yaml
 
 from clip_state_recognition.core.atomic_write import write_text_atomically
-from clip_state_recognition.core.safe_documents import (
-    clip_text,
-    load_json,
-    load_yaml,
-    read_text,
-    shorten,
-)
+from clip_state_recognition.core.safe_documents import (clip_text, load_json, load_yaml,
+                                                         read_text, shorten)
 from clip_state_recognition.errors import DatasetError, DocumentError
 
 LABELS_VERSION = 1
@@ -80,15 +75,8 @@ class StateTruth:
 
 @dataclass(frozen=True)
 class GroundTruth:
-    """Ground-truth intervals of every labelled state of a bag.
-
-    Attributes:
-        states: The states by name, in file order.
-        origin_ns: Bag time (ns) of ``t = 0``.
-        bag: The bag the labels describe (informational).
-        source: The file they were read from, if any.
-        laps: The patrol's laps in time order; empty when the labels name none.
-    """
+    """Ground truth of a bag: the states by name in file order, the bag time (ns) of
+    ``t = 0``, the bag's name, the file read (if any) and the patrol's laps (if any)."""
 
     states: Mapping[str, StateTruth]
     origin_ns: int = 0
@@ -178,12 +166,8 @@ def _inside(interval: Interval, within: Sequence[Interval], starts: Sequence[flo
 
 
 def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
-    """Validate a schema-v1 labels document (parsed from YAML or JSON) from ``source``.
-
-    Raises:
-        DatasetError: The document does not follow the schema (the message names the
-            field).
-    """
+    """Validate a schema-v1 labels document (parsed from YAML or JSON) from ``source``;
+    a ``DatasetError`` names the field that breaks the schema."""
     if not isinstance(document, dict):
         raise DatasetError(f"{source}: expected a mapping with 'version' and 'states'")
     unknown = sorted(str(key) for key in set(document) - TOP_LEVEL_KEYS)
@@ -237,11 +221,7 @@ def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
 
 
 def load_labels(path: str | Path) -> GroundTruth:
-    """Read and validate a labels file (``.json``, otherwise YAML with the safe loader).
-
-    Raises:
-        DatasetError: The file is missing, unparsable or does not follow the schema.
-    """
+    """Read and validate a labels file (``.json``, otherwise YAML with the safe loader)."""
     file = Path(path)
     try:
         text = read_text(file, max_bytes=MAX_LABELS_BYTES)
@@ -269,11 +249,7 @@ def format_labels(truth: GroundTruth, *, as_json: bool = False) -> str:
 
 
 def save_labels(truth: GroundTruth, path: str | Path) -> None:
-    """Write labels as schema-v1 YAML (or JSON when ``path`` ends in ``.json``), atomically.
-
-    Raises:
-        DatasetError: The file cannot be written.
-    """
+    """Write labels as schema-v1 YAML (or JSON when ``path`` ends in ``.json``), atomically."""
     file = Path(path)
     text = format_labels(truth, as_json=file.suffix == ".json")
     try:

@@ -8,17 +8,10 @@ from pathlib import Path
 
 from clip_state_recognition.bags.labels import GroundTruth, load_labels
 from clip_state_recognition.errors import DatasetError
-from clip_state_recognition.usecases.bag_selection import (
-    DEFAULT_MAX_PER_CLASS,
-    DEFAULT_SPLIT,
-    SPLIT_HELP,
-    BagFrameList,
-    SplitRule,
-    StateSelection,
-    list_bag_frames,
-    parse_split,
-    select_state_frames,
-)
+from clip_state_recognition.usecases.bag_selection import (DEFAULT_MAX_PER_CLASS, DEFAULT_SPLIT,
+                                                           SPLIT_HELP, BagFrameList, SplitRule,
+                                                           StateSelection, list_bag_frames,
+                                                           parse_split, select_state_frames)
 
 
 def add_selection_arguments(parser: argparse.ArgumentParser, *, bag_required: bool) -> None:

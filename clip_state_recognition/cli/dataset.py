@@ -14,13 +14,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from clip_state_recognition.cli.bag_selection import (
-    add_selection_arguments,
-    check_state_names,
-    describe_selection,
-    load_bag_inputs,
-    select,
-)
+from clip_state_recognition.cli.bag_selection import (add_selection_arguments, check_state_names,
+                                                      describe_selection, load_bag_inputs, select)
 from clip_state_recognition.usecases.bag_selection import write_selection_dataset
 
 

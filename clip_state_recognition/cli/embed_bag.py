@@ -12,12 +12,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from clip_state_recognition.cli.bag_selection import (
-    check_state_names,
-    describe_selection,
-    load_bag_inputs,
-    select,
-)
+from clip_state_recognition.cli.bag_selection import (check_state_names, describe_selection,
+                                                      load_bag_inputs, select)
 from clip_state_recognition.cli.model_options import embedder_from_args
 from clip_state_recognition.errors import DatasetError, SimilarityFileError
 from clip_state_recognition.offline.similarity_file import save_similarities

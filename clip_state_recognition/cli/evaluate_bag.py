@@ -15,12 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from clip_state_recognition.usecases.view_scoring import format_view_table
-from clip_state_recognition.usecases.bag_evaluation import (
-    BagEvaluation,
-    evaluate_bag,
-    format_accuracy_table,
-    format_wrong_intervals,
-)
+from clip_state_recognition.usecases.bag_evaluation import (BagEvaluation, evaluate_bag,
+                                                            format_accuracy_table,
+                                                            format_wrong_intervals)
 from clip_state_recognition.usecases.bag_selection import labels_miss_error
 from clip_state_recognition.cli.model_options import embedder_from_args, model_spec_from_args
 from clip_state_recognition.errors import ClipStateError, DatasetError, RecognizerFileError

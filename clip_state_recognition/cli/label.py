@@ -10,21 +10,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from clip_state_recognition.cli.model_options import (
-    add_batch_size_argument,
-    add_model_arguments,
-    embedder_from_args,
-    model_spec_from_args,
-)
+from clip_state_recognition.cli.model_options import (add_batch_size_argument, add_model_arguments,
+                                                      embedder_from_args, model_spec_from_args)
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.labeler.label_json import LabelsFile
 from clip_state_recognition.labeler.server import LabelerApp, LabelerServer, is_loopback
-from clip_state_recognition.labeler.sources import (
-    BagFrames,
-    RecognizerTrack,
-    index_bag_frames,
-    recognizer_tracks,
-)
+from clip_state_recognition.labeler.sources import (BagFrames, RecognizerTrack, index_bag_frames,
+                                                    recognizer_tracks)
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765

@@ -11,11 +11,8 @@ from typing import TYPE_CHECKING
 
 from clip_state_recognition.core.encoders import DEFAULT_BACKEND
 from clip_state_recognition.core.encoders import DEFAULT_PRECISION, PRECISIONS
-from clip_state_recognition.core.model_spec import (
-    DEFAULT_MODEL_NAME,
-    DEFAULT_PRETRAINED,
-    ModelSpec,
-)
+from clip_state_recognition.core.model_spec import (DEFAULT_MODEL_NAME, DEFAULT_PRETRAINED,
+                                                    ModelSpec)
 
 if TYPE_CHECKING:
     from clip_state_recognition.core.embedding import ClipEmbedder

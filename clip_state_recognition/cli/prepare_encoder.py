@@ -33,13 +33,9 @@ from clip_state_recognition.core.recognizer_file import load_recognizers
 from clip_state_recognition.errors import ClipStateError, EncoderFallbackWarning
 from clip_state_recognition.fixture.check_frames import check_frames_from
 from clip_state_recognition.serving.bundle_export import write_bundle
-from clip_state_recognition.usecases.prepared_encoder import (
-    CHOICE_FILE,
-    REQUEST_FILE,
-    PrepareRequest,
-    PreparedChoice,
-    spec_of,
-)
+from clip_state_recognition.usecases.prepared_encoder import (CHOICE_FILE, REQUEST_FILE,
+                                                              PrepareRequest, PreparedChoice,
+                                                              spec_of)
 
 
 def _request(folder: Path) -> PrepareRequest:

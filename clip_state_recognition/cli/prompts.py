@@ -18,11 +18,8 @@ from pathlib import Path
 from clip_state_recognition.cli.model_options import add_model_arguments, model_spec_from_args
 from clip_state_recognition.errors import RecognizerFileError
 from clip_state_recognition.offline.prompts import load_prompt_spec
-from clip_state_recognition.core.recognizer_file import (
-    load_recognizer,
-    name_problem,
-    save_recognizer,
-)
+from clip_state_recognition.core.recognizer_file import (load_recognizer, name_problem,
+                                                         save_recognizer)
 from clip_state_recognition.usecases.fitting import unfitted_recognizer
 
 PLACEHOLDER_THRESHOLD = 0.0  # an unfitted ALL recognizer: the sign of the weighted mean

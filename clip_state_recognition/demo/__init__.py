@@ -16,35 +16,16 @@ node. Missing pieces are reported in one line; Ctrl-C exits 130.
 
 from __future__ import annotations
 
-from clip_state_recognition.demo.files import (
-    DEFAULT_BAG,
-    DEFAULT_LABELS,
-    DEFAULT_RECOGNIZERS,
-    PROMPT_SPECS,
-    SOURCE,
-    demo_file,
-    installed_node_prefix,
-    source_checkout,
-)
-from clip_state_recognition.demo.config import (
-    CHECK_LAP,
-    CONSECUTIVE_FRAMES,
-    GATE_FRAMES_TO_RIGHT,
-    GOAL,
-    IMAGE_TOPIC,
-    DemoConfig,
-    DemoResult,
-    check_inputs,
-)
+from clip_state_recognition.demo.files import (DEFAULT_BAG, DEFAULT_LABELS, DEFAULT_RECOGNIZERS,
+                                               PROMPT_SPECS, SOURCE, demo_file,
+                                               installed_node_prefix, source_checkout)
+from clip_state_recognition.demo.config import (CHECK_LAP, CONSECUTIVE_FRAMES,
+                                                GATE_FRAMES_TO_RIGHT, GOAL, IMAGE_TOPIC,
+                                                DemoConfig, DemoResult, check_inputs)
 from clip_state_recognition.demo.table import published_changes
 from clip_state_recognition.demo.replay import run_demo
-from clip_state_recognition.demo.loop import (
-    LoopRun,
-    gate_goal_misses,
-    lap_window,
-    run_loop,
-    summary_lines,
-)
+from clip_state_recognition.demo.loop import (LoopRun, gate_goal_misses, lap_window, run_loop,
+                                              summary_lines)
 from clip_state_recognition.demo.cli import main
 
 __all__ = [

@@ -18,13 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from clip_state_recognition.errors import DatasetError, LabelRequestError
-from clip_state_recognition.labeler.sources import (
-    GroundTruth,
-    Interval,
-    load_labels,
-    parse_labels,
-    save_labels,
-)
+from clip_state_recognition.labeler.sources import (GroundTruth, Interval, load_labels,
+                                                    parse_labels, save_labels)
 
 PAGE_STATE_KEYS = frozenset({"name", "description", "in_view", "holds"})
 TIME_DECIMALS = 9  # nanoseconds, the resolution of bag times

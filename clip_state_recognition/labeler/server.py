@@ -28,19 +28,11 @@ from typing import Any
 from urllib.parse import unquote, urlsplit
 
 from clip_state_recognition.core.safe_documents import load_json
-from clip_state_recognition.errors import (
-    ClipStateError,
-    DatasetError,
-    DocumentError,
-    LabelRequestError,
-)
+from clip_state_recognition.errors import (ClipStateError, DatasetError, DocumentError,
+                                           LabelRequestError)
 from clip_state_recognition.labeler.frame_images import FrameImages
-from clip_state_recognition.labeler.label_json import (
-    LabelsFile,
-    laps_from_bag_start,
-    page_labels,
-    truth_from_page,
-)
+from clip_state_recognition.labeler.label_json import (LabelsFile, laps_from_bag_start,
+                                                       page_labels, truth_from_page)
 from clip_state_recognition.labeler.sources import BagFrames, RecognizerTrack
 
 STATIC_TYPES = {".html": "text/html; charset=utf-8", ".css": "text/css; charset=utf-8",

@@ -11,22 +11,11 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from clip_state_recognition.bags.bag_files import (
-    choose_image_topic,
-    iter_image_messages,
-    iter_raw_image_messages,
-    read_bag_info,
-)
+from clip_state_recognition.bags.bag_files import (choose_image_topic, iter_image_messages,
+                                                   iter_raw_image_messages, read_bag_info)
 from clip_state_recognition.bags.image_encode import encode_compressed_fields
-from clip_state_recognition.bags.labels import (
-    GroundTruth,
-    Interval,
-    StateTruth,
-    format_labels,
-    load_labels,
-    parse_labels,
-    save_labels,
-)
+from clip_state_recognition.bags.labels import (GroundTruth, Interval, StateTruth, format_labels,
+                                                load_labels, parse_labels, save_labels)
 from clip_state_recognition.core.bank import RecognizerBank, TextEmbedder
 from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.errors import BagError
