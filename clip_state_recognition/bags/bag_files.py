@@ -1,8 +1,5 @@
-"""Reading and writing image rosbag2 files with ``rosbags`` (no ROS graph, no rclpy).
-
-Bags hold ``sensor_msgs/msg/Image`` or ``CompressedImage`` messages in ``mcap`` or
-``sqlite3`` storage, (de)serialised with the ROS 2 Jazzy type store so that ``ros2 bag``
-opens them too. Errors are :class:`~clip_state_recognition.errors.BagError`.
+"""Reading and writing image rosbag2 files (``mcap``, ``sqlite3``) with ``rosbags`` and the
+ROS 2 Jazzy type store, without ROS; errors are :class:`~clip_state_recognition.errors.BagError`.
 """
 
 from __future__ import annotations

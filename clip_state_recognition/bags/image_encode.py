@@ -1,7 +1,5 @@
-"""RGB arrays as ``sensor_msgs/Image`` and ``sensor_msgs/CompressedImage`` fields.
-
-The inverse of :mod:`~clip_state_recognition.core.image_decode` (every encoding it accepts,
-JPEG and PNG compressed), for bag writers, the labeller and test publishers. No ROS.
+"""RGB arrays as ``sensor_msgs/Image`` and ``CompressedImage`` fields: the inverse of
+:mod:`~clip_state_recognition.core.image_decode`, for bag writers and test publishers.
 """
 
 from __future__ import annotations

@@ -1,11 +1,9 @@
-"""``clip-state dataset --bag BAG --labels LABELS.yaml --out DIR``: a bag's labelled frames as
-image folders.
+"""``clip-state dataset --bag BAG --labels LABELS.yaml --out DIR``: the frames ``clip-state
+embed --bag`` would take, as ``opt/true``, ``opt/false``, ``eval/true``, ``eval/false`` PNGs.
 
-The frames ``clip-state embed --bag`` would take, as ``opt/true``, ``opt/false``,
-``eval/true``, ``eval/false`` PNGs named by their bag time
-(``t0012.250s_1700000012250000000.png``: seconds after the labels' ``origin_ns``, then ns).
-With one state ``DIR`` is its dataset, otherwise ``DIR/<state>/``; no ``eval`` folders when
-the check frames hold one class only.
+They are named by bag time (``t0012.250s_1700000012250000000.png``: seconds after the labels'
+``origin_ns``, then ns). With one state ``DIR`` is its dataset, otherwise ``DIR/<state>/``;
+no ``eval`` folders when the check frames hold one class only.
 """
 
 from __future__ import annotations

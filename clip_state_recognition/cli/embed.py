@@ -1,15 +1,5 @@
-"""``clip-state embed``: cosine similarities of a labelled image dataset to a prompt set.
-
-::
-
-    clip-state embed DATASET --prompts PROMPTS.yaml [model options] --out SIMS.npz
-    clip-state embed --bag BAG --labels LABELS.yaml --prompts P.yaml --out SIMS.npz
-    clip-state embed --bag BAG --labels LABELS.yaml --prompts SPECS_DIR/ --out SIMS_DIR/
-    clip-state embed --bag BAG --labels LABELS.yaml --prompts SPECS_DIR/ --gates --out SIMS_DIR/
-
-``DATASET`` is a labelled folder (:mod:`clip_state_recognition.offline.dataset`); ``--bag``
-is :mod:`clip_state_recognition.cli.embed_bag`. The similarity file (METHOD.md section 9) is
-written only once every image has been embedded.
+"""``clip-state embed``: cosine similarities of a labelled image folder (or, with ``--bag``,
+:mod:`~clip_state_recognition.cli.embed_bag`) to a prompt set, written once all are embedded.
 """
 
 from __future__ import annotations

@@ -1,9 +1,6 @@
-"""``clip-state embed --bag``: similarities of a labelled bag's in-view frames.
-
-One prompt file and an ``--out`` ending in ``.npz``: one similarity file, for the state the
-prompt file names (or ``--state``, or the labels' only state). Several ``--prompts`` or a
-folder of prompt specs: every labelled state with a spec of its name gets ``DIR/<state>.npz``
-(with ``--gates`` also ``DIR/<state>_gate.npz``, its view gate's set).
+"""``clip-state embed --bag``: one similarity file for one prompt file and an ``--out`` ending
+in ``.npz``; otherwise ``DIR/<state>.npz`` (and with ``--gates`` its view gate's
+``DIR/<state>_gate.npz``) for every labelled state with a prompt spec of its name.
 """
 
 from __future__ import annotations

@@ -1,15 +1,6 @@
-"""``clip-state evaluate``: accuracy of recognizer files on labelled data.
-
-::
-
-    clip-state evaluate DATASET --recognizers FILE_OR_DIR... [model options] [--json OUT]
-    clip-state evaluate --sims SIMS.npz --recognizers FILE_OR_DIR... [--json OUT]
-    clip-state evaluate --bag BAG --labels LABELS --recognizers FILE_OR_DIR... [model options]
-
-A ``DATASET`` is embedded and scored as the node scores frames; ``--sims`` uses cached
-similarities (no CLIP), which must hold every prompt of a recognizer. Recognizers made for
-another model are rejected. Exit status 2 when any recognizer file was rejected (the others
-are still evaluated and printed), else 0.
+"""``clip-state evaluate``: accuracy of recognizer files on labelled data, scored as the node
+scores frames (``--sims``: on cached similarities, no CLIP). Exit status 2 when any file was
+rejected (the others are still evaluated and printed).
 """
 
 from __future__ import annotations
@@ -40,8 +31,7 @@ from clip_state_recognition.usecases.scoring import score_embeddings
 
 @dataclass(frozen=True)
 class ScoredSplit:
-    """One labelled split (T labels, +1/-1) and its ``T x R`` decisions, column r for
-    recognizer r."""
+    """One labelled split: T labels (+1/-1) and ``T x R`` decisions, column r for recognizer r."""
 
     name: str
     labels: NDArray[np.int64]
@@ -110,8 +100,8 @@ def from_dataset(args: argparse.Namespace) -> Evaluation:
     dataset = scan_image_folder_dataset(args.dataset, require_opt=False)
     expected = model_spec_from_args(args).model_ref()
     recognizers, errors = load_recognizers(args.recognizers, expected_model=expected)
-    evaluation = Evaluation(source=str(args.dataset), model=expected.describe(),
-                            recognizers=list(recognizers), errors=list(errors))
+    evaluation = Evaluation(str(args.dataset), expected.describe(), list(recognizers),
+                            list(errors))
     if not recognizers:
         return evaluation
     embedder = embedder_from_args(args, parity_recognizers=recognizers,
@@ -148,15 +138,11 @@ def split_metrics(labels: NDArray[np.int64], states: NDArray[np.bool_]) -> dict[
 
 def results_document(evaluation: Evaluation) -> dict[str, Any]:
     """The JSON document of ``--json``."""
-    entries = [{
-        "name": recognizer.name,
-        "file": recognizer.source,
-        "fitted": recognizer.fitted,
-        "method": recognizer.provenance.method,
-        "threshold": recognizer.threshold,
-        "splits": {split.name: split_metrics(split.labels, split.states[:, index])
-                   for split in evaluation.splits},
-    } for index, recognizer in enumerate(evaluation.recognizers)]
+    entries = [{"name": recognizer.name, "file": recognizer.source, "fitted": recognizer.fitted,
+                "method": recognizer.provenance.method, "threshold": recognizer.threshold,
+                "splits": {split.name: split_metrics(split.labels, split.states[:, index])
+                           for split in evaluation.splits}}
+               for index, recognizer in enumerate(evaluation.recognizers)]
     return {"source": evaluation.source, "model": evaluation.model, "recognizers": entries,
             "errors": [str(error) for error in evaluation.errors]}
 
@@ -179,9 +165,8 @@ def results_table(document: dict[str, Any]) -> str:
 
 
 def _check_sources(args: argparse.Namespace) -> None:
-    given = [name for name, value in (("DATASET", args.dataset), ("--sims", args.sims),
-                                      ("--bag", args.bag))
-             if value is not None]
+    sources = {"DATASET": args.dataset, "--sims": args.sims, "--bag": args.bag}
+    given = [name for name, value in sources.items() if value is not None]
     if len(given) != 1:
         what = " and ".join(given) if given else "none"
         raise DatasetError(f"give exactly one of DATASET, --sims SIMS.npz or --bag BAG ({what} "

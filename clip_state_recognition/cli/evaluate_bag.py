@@ -1,9 +1,6 @@
-"""``clip-state evaluate --bag BAG --labels LABELS --recognizers ...``: accuracy on a bag.
-
-Every frame is decoded, embedded and scored as the node would (through its stability
-filter), and each state is scored against the labels on the frames where it is in view.
-Labels that match nothing are a one-line error; a state in view on no frame while others
-are scored is reported after the table. Either way the exit status is 2.
+"""``clip-state evaluate --bag``: every frame scored as the node would (through its stability
+filter), each state against the labels where it is in view. Labels that match nothing, or a
+state in view on no frame, give exit status 2.
 """
 
 from __future__ import annotations

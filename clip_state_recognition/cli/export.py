@@ -1,15 +1,8 @@
 """``clip-state export``: export and check the image encoders ahead of time, for a robot.
 
-::
-
-    clip-state export [model options] [--backends onnxruntime openvino]
-                      [--precisions fp32 bf16 int8] [--threads N] [--cache-dir DIR]
-
-Exports the image tower for every backend x precision into the encoder cache the node reads
-and checks each against torch fp32; run it on the robot (or a machine of the same CPU kind)
-so the node's first start exports nothing. Exit code 1 when a backend fails its parity check.
-With ``--bundle DIR --recognizers ...`` it writes a torch-free bundle instead: the ONNX
-image tower (fp32 and/or int8) and the text embeddings of those recognizers' prompts.
+Every backend x precision goes into the encoder cache the node reads, checked against torch
+fp32 (exit code 1 when one fails). ``--bundle`` writes a torch-free bundle instead: the ONNX
+image tower and the text embeddings of the recognizers' prompts.
 """
 
 from __future__ import annotations
@@ -25,6 +18,7 @@ from clip_state_recognition.cli.model_options import (add_encoder_arguments, add
                                                      model_spec_from_args)
 from clip_state_recognition.core.encoders import (BACKEND_PRECISIONS, EXPORTED_BACKENDS,
                                                   backend_installed)
+from clip_state_recognition.errors import ClipStateError, EncoderFallbackWarning
 
 EXIT_PARITY_FAILED = 1
 
@@ -58,7 +52,6 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
 def _run_bundle(args: argparse.Namespace, embedder: Any) -> int:
     from clip_state_recognition.serving.bundle_export import export_bundle
     from clip_state_recognition.core.recognizer_file import load_recognizers
-    from clip_state_recognition.errors import ClipStateError
 
     if not args.recognizers:
         raise ClipStateError("--bundle needs --recognizers FILE_OR_DIR ... (the recognizers "
@@ -72,11 +65,10 @@ def _run_bundle(args: argparse.Namespace, embedder: Any) -> int:
     manifest = export_bundle(embedder, recognizers, args.bundle, precisions=precisions,
                              cache_dir=args.cache_dir)
     size = sum(path.stat().st_size for path in args.bundle.iterdir() if path.is_file())
+    encoders = ", ".join(f"{name} (cosine {value:.6f})"
+                         for name, value in manifest["parity_min_cosine"].items())
     print(f"bundle {args.bundle}: {len(recognizers)} recognizers, {manifest['prompts']} "
-          f"prompts, image encoders " + ", ".join(
-              f"{name} (cosine {value:.6f})"
-              for name, value in manifest["parity_min_cosine"].items())
-          + f", {size / 1e6:.1f} MB")
+          f"prompts, image encoders {encoders}, {size / 1e6:.1f} MB")
     return 0
 
 
@@ -108,7 +100,6 @@ def run(args: argparse.Namespace) -> int:
     from clip_state_recognition.core.embedding import ClipEmbedder
     from clip_state_recognition.core.encoders.selection import (encoder_cache_for,
                                                                 select_image_encoder)
-    from clip_state_recognition.errors import EncoderFallbackWarning
 
     embedder = ClipEmbedder(model_spec_from_args(args), device="cpu", threads=args.threads)
     if args.bundle is not None:
@@ -134,10 +125,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {backend} {precision}: FAILED, would fall back to {choice.backend} "
                   f"{choice.precision} ({choice.fallback_reason})")
             continue
-        parity = choice.parity
-        assert parity is not None
-        print(f"  {backend} {precision}: ready in {seconds:.1f} s, embedding cosine vs "
-              f"torch fp32 {parity.min_cosine:.6f} (needs >= {parity.required})")
+        assert choice.parity is not None
+        print(f"  {backend} {precision}: ready in {seconds:.1f} s, embedding cosine vs torch "
+              f"fp32 {choice.parity.min_cosine:.6f} (needs >= {choice.parity.required})")
     if failed:
         print(f"clip-state export: {failed} backend(s) failed the parity check; the node "
               f"would run fp32 for them", file=sys.stderr)

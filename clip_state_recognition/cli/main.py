@@ -1,5 +1,4 @@
-"""``clip-state``: the offline tool; one module per subcommand, each with
-``register(subparsers)`` and ``run(args) -> int``.
+"""``clip-state``: the offline tool, one module per subcommand (``register``, ``run``).
 
 Package errors become one line on standard error and exit code 2; a reader that stops early
 (``clip-state prompts FILE | head``) ends the command quietly with exit code 141 (SIGPIPE).
@@ -22,13 +21,8 @@ EXIT_BROKEN_PIPE = 128 + 13  # 128 + SIGPIPE
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    """The ``clip-state`` argument parser with every subcommand registered.
-
-    Args:
-        only: Register just this subcommand (its module alone is imported: ``serve`` runs in
-            ``.venv-triton``, whose numpy 1.26 cannot import the scipy that ``optimize``
-            needs).
-    """
+    """The ``clip-state`` parser; with ``only``, just that subcommand's module is imported
+    (``serve`` runs in ``.venv-triton``, which cannot import what ``optimize`` needs)."""
     parser = argparse.ArgumentParser(
         prog="clip-state",
         description="CLIP-based robot state recognition: embed, optimise and evaluate "

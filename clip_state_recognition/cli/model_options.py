@@ -89,13 +89,8 @@ def model_given(args: argparse.Namespace) -> bool:
 def embedder_from_args(args: argparse.Namespace, *,
                        parity_recognizers: Sequence[Recognizer] = (),
                        check_source: Path | None = None) -> ClipEmbedder:
-    """Load the :class:`~clip_state_recognition.core.embedding.ClipEmbedder` the options name.
-
-    Args:
-        parity_recognizers: Recognizers whose decisions judge a faster backend's parity.
-        check_source: A bag or image folder sampled for that check (read only for an
-            exported backend with recognizers).
-    """
+    """Load the ``ClipEmbedder`` the options name; ``parity_recognizers`` judge a faster
+    backend's parity on frames sampled from ``check_source`` (a bag or image folder)."""
     from clip_state_recognition.core.embedding import ClipEmbedder
     from clip_state_recognition.fixture.check_frames import check_frames_from
 

@@ -1,16 +1,9 @@
 """``clip-state optimize``: fit recognizers on a similarity file with one or more methods.
 
-::
-
-    clip-state optimize SIMS.npz [--methods OPT-1,OPT-2,OPT-3,ALL,ONE] [--seed 0] --out DIR
-    clip-state optimize SIMS.npz --gate SIMS_gate.npz --out DIR
-
-Without ``--methods`` it runs the default method and the paper's five, and prints how far
-to trust the default one. Its recognizer is ``DIR/<task>.yaml``, named ``<task>``; every
-other method's is ``DIR/methods/<task>_<METHOD>.yaml``, named ``<task>_<method>``; beside
-them ``report.json``, ``report.md`` and one margin figure per method, all written once every
-method has finished. ``--gate`` fits the state's view gate with the same methods, stores the
-default method's gate in every recognizer and writes the gate's own report to ``DIR/gate/``.
+The default method's recognizer is ``DIR/<task>.yaml``, named ``<task>``; every other
+method's is ``DIR/methods/<task>_<METHOD>.yaml``; beside them the reports, all written once
+every method has finished. ``--gate`` also fits the state's view gate (report in ``DIR/gate/``)
+and stores the default method's gate in every recognizer.
 """
 
 from __future__ import annotations
@@ -91,10 +84,8 @@ def model_ref_for(sims: SimilaritySet, args: argparse.Namespace) -> ModelRef:
 
 def ga_config_from_args(args: argparse.Namespace) -> GAConfig:
     """The paper's GA settings with ``--generations``/``--population`` applied."""
-    overrides = {name: value for name, value in (("generations", args.generations),
-                                                  ("population", args.population))
-                 if value is not None}
-    return GAConfig(**overrides)
+    given = {"generations": args.generations, "population": args.population}
+    return GAConfig(**{name: value for name, value in given.items() if value is not None})
 
 
 def summary_table(results: Sequence[MethodResult], files: Sequence[str]) -> str:

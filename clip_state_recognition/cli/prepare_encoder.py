@@ -5,13 +5,9 @@
     python -m clip_state_recognition.cli.prepare_encoder bundle FOLDER ERROR_FILE
     python -m clip_state_recognition.cli.prepare_encoder texts FOLDER PROMPTS OUT_NPY ERROR_FILE
 
-``bundle`` reads ``FOLDER/request.json``, loads the model with torch, chooses the image
-encoder as an in-process :class:`~clip_state_recognition.core.embedding.ClipEmbedder` does
-(judged by the request's recognizers on its ``parity_frames``), and writes into ``FOLDER``
-the bundle of the chosen tower and the recognizers' prompt embeddings (none when torch was
-chosen), then ``choice.json``. ``texts`` encodes the prompts of ``PROMPTS`` (a JSON list)
-with ``FOLDER``'s model into ``OUT_NPY``. An error of the package is written to
-``ERROR_FILE`` as one line (the parent raises it) and exits with 1.
+``bundle`` chooses the image encoder for ``FOLDER/request.json`` as ``ClipEmbedder`` does
+and writes its bundle and ``choice.json`` into ``FOLDER``; ``texts`` encodes the prompts of
+``PROMPTS`` (a JSON list) into ``OUT_NPY``. A package error goes to ``ERROR_FILE`` (exit 1).
 """
 
 from __future__ import annotations
@@ -50,7 +46,7 @@ def prepare_bundle(folder: Path) -> PreparedChoice:
     """Choose the encoder for ``folder``'s request and write its bundle and choice."""
     started = time.monotonic()
     request = _request(folder)
-    # The node's own load reports broken files; the good ones judge the parity check.
+    # The node's own load reports broken files.
     recognizers, _ = load_recognizers([Path(name) for name in request["recognizers"]])
     frames_path = request["parity_frames"]
     frames = (check_frames_from(None if frames_path is None else Path(frames_path))

@@ -1,7 +1,5 @@
-"""``clip-state render``: write rendered fixture scenes as PNG files.
-
-Image ``i`` uses scene seed ``SEED + i`` and is written as
-``DIR/<family>_<true|false>_<seed>.png``; the same seed gives the same room in both states.
+"""``clip-state render``: write rendered fixture scenes as ``DIR/<family>_<state>_<seed>.png``
+(image ``i`` has seed ``SEED + i``; a seed gives the same room in both states).
 """
 
 from __future__ import annotations

@@ -1,9 +1,5 @@
-"""``clip-state serve``: host the CLIP image and text encoders on a Triton server (PyTriton),
-for robots' ``triton`` encoder backend.
-
-It runs in the environment of ``make triton-venv`` (``.venv-triton/bin/python -m
-clip_state_recognition.cli.main serve``) and binds to 127.0.0.1 unless ``--host`` says
-otherwise.
+"""``clip-state serve``: host the CLIP image and text encoders on a Triton server (PyTriton)
+for robots' ``triton`` encoder backend; it runs in ``make triton-venv``'s environment.
 """
 
 from __future__ import annotations

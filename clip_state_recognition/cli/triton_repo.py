@@ -1,8 +1,5 @@
-"""``clip-state triton-repo DIR``: a model repository a stock Triton server loads as it is.
-
-Writes ``DIR/NAME_image/config.pbtxt`` (ONNX Runtime, dynamic batching, the model identity
-in its parameters) and ``DIR/NAME_image/1/model.onnx`` (the image tower with the model's
-normalisation); robots use it like ``clip-state serve``, with a local text encoder.
+"""``clip-state triton-repo DIR``: a model repository a stock Triton server loads as it is
+(``DIR/NAME_image/config.pbtxt`` and ``1/model.onnx``, the image tower with normalisation).
 """
 
 from __future__ import annotations

@@ -1,17 +1,11 @@
-"""``make demo``: the loop a robot user lives in, over real DDS, with the fixture model and
-the demo patrol bag (three laps, ``data/demo_patrol/``).
+"""``make demo`` (``python -m clip_state_recognition.demo``): the loop a robot user lives in,
+over real DDS, with the fixture model and the demo patrol bag (``data/demo_patrol/``).
 
-::
-
-    python -m clip_state_recognition.demo [--rate 4] [--fitted DIR] [--no-build] [--domain-id N]
-
-It builds the package with colcon into ``build/demo_ws``, fits one recognizer and view gate
-per labelled state on lap 1, replays lap 2 through the installed node (a separate
-``clip-state replay`` process, so every frame crosses DDS) with the stability filter off,
-on, and with the gates, does the same with the shipped ``recognizers/fixture/``, and prints
-the live states, each run's accuracy against ``labels.yaml`` and the runs side by side.
-Installed, it reads its data from ``share/clip_state_recognition/`` and runs the installed
-node. Missing pieces are reported in one line; Ctrl-C exits 130.
+It builds the package with colcon into ``build/demo_ws``, fits a recognizer and view gate per
+labelled state on lap 1, replays lap 2 through the node (a separate replay process, so every
+frame crosses DDS) with the stability filter off, on, and with the gates, the same with the
+shipped ``recognizers/fixture/``, and prints the live states and each run's accuracy.
+Installed, it uses ``share/clip_state_recognition/`` and the installed node.
 """
 
 from __future__ import annotations

@@ -31,19 +31,11 @@ EXIT_INTERRUPTED = 130
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """What the demo runs.
-
-    Attributes:
-        recognizers: Recognizer folder or file for the node, or several.
-        workspace: Where colcon builds and installs (``build``, ``install``, ``log``).
-        domain_id: ``ROS_DOMAIN_ID`` of the demo's processes (``None``: the environment's).
-        build: Run colcon first from the source checkout (otherwise use the install in
-            ``workspace``).
-        live: Print the live table of state changes.
-        node_parameters: Extra ``name:=value`` node parameters.
-        start_s: Replay from this many seconds after the bag's first message.
-        stop_s: Replay up to this many seconds after it (``None``: to the end).
-    """
+    """What the demo runs: ``recognizers`` (one path or several), ``workspace`` (colcon's
+    build, install and log folders; ``build``: run colcon first from a checkout), the
+    ``ROS_DOMAIN_ID`` (``None``: the environment's), extra ``name:=value`` node parameters,
+    and the replayed window in seconds after the bag's first message (``stop_s`` ``None``:
+    to the end)."""
 
     bag: Path = DEFAULT_BAG
     labels: Path = DEFAULT_LABELS
@@ -67,15 +59,8 @@ class DemoConfig:
 
 @dataclass(frozen=True)
 class DemoResult:
-    """The outcome of :func:`run_demo`.
-
-    Attributes:
-        frames: What the node published, per processed frame, in arrival order.
-        bag_frames: Frames in the replayed window of the bag.
-        per_state: Accuracy of the published states against the ground truth.
-        bag_time_of_stamp: Header stamp to bag time, for every bag frame.
-        views: Per state, its view scores (:class:`ViewScore`).
-    """
+    """What :func:`run_demo` saw: the node's frames in arrival order, the replayed window's
+    frame count, per state its accuracy and view scores, header stamp to bag time."""
 
     frames: tuple[NodeFrame, ...]
     bag_frames: int

@@ -44,12 +44,8 @@ def lap_window(truth: GroundTruth, bag: Path, lap: int) -> tuple[float, float]:
 def fit_demo_recognizers(config: DemoConfig, out: Path, *, printer: Callable[[str], None],
                          fit_lap: int = FIT_LAP, max_per_class: int | None = None
                          ) -> tuple[Path, ...]:
-    """Fit one recognizer and its view gate per labelled state on lap ``fit_lap`` (from 0),
-    as ``clip-state embed --bag ... --gates`` and ``clip-state optimize --gate`` would.
-
-    Returns:
-        The recognizer files written (``out/<state>/<state>.yaml``, reports beside them).
-    """
+    """Fit a recognizer and view gate per labelled state on lap ``fit_lap`` (from 0), as
+    ``clip-state embed --bag --gates`` and ``optimize --gate`` would; returns their files."""
     from clip_state_recognition.core.embedding import ClipEmbedder
     from clip_state_recognition.usecases.bag_fitting import fit_bag_recognizers
     from clip_state_recognition.usecases.bag_selection import (DEFAULT_MAX_PER_CLASS,

@@ -22,12 +22,7 @@ from clip_state_recognition.demo.table import LiveTable, bag_stamps, describe_pa
 
 
 def run_demo(config: DemoConfig, *, printer: Callable[[str], None] = print) -> DemoResult:
-    """Build, start the node, replay the bag into it over DDS and score what it published.
-
-    Raises:
-        ClipStateError: an input is missing, the build fails, the node does not start or
-            publishes nothing.
-    """
+    """Build, start the node, replay the bag into it over DDS and score what it published."""
     try:
         from clip_state_recognition.ros.states_monitor import StatesMonitor
     except ImportError as err:

@@ -1,9 +1,4 @@
-"""JPEG frames and thumbnails of a bag for the page, decoded on demand and cached.
-
-Frames are read one at a time by receive time (the mcap / sqlite3 index finds them), decoded
-with the node's decoder and re-encoded as JPEG: the page fetches them lazily, so opening a
-long bag costs one pass over its index, not a decode of every frame.
-"""
+"""JPEG frames and thumbnails of a bag for the page, decoded on demand and cached."""
 
 from __future__ import annotations
 

@@ -44,8 +44,7 @@ def page_labels(truth: GroundTruth | None, *, start_ns: int) -> dict[str, Any]:
 
 
 def laps_from_bag_start(truth: GroundTruth | None, *, start_ns: int) -> list[list[float]]:
-    """The laps of ``truth`` (``None``: none yet) as ``[start, end]`` seconds after
-    ``start_ns``."""
+    """The laps of ``truth`` (``None``: none yet) in seconds after ``start_ns``."""
     if truth is None:
         return []
     return _shifted(truth.laps, (truth.origin_ns - start_ns) / 1e9) or []
@@ -59,21 +58,10 @@ def _rounded(value: Any) -> Any:
     return value
 
 
-def _is_empty(entry: dict[str, Any]) -> bool:
-    return entry.get("in_view") == [] and entry.get("holds") == [] and not entry.get(
-        "description")
-
-
 def truth_from_page(body: Any, *, start_ns: int, bag_name: str,
                     laps: list[list[float]] | None = None) -> GroundTruth:
-    """Validate the page's label JSON and turn it into ground truth with origin ``start_ns``.
-
-    Lanes with nothing marked are left out; ``laps`` (seconds after ``start_ns``) are kept.
-
-    Raises:
-        LabelRequestError: The JSON does not have the page's shape, or the labels break the
-            schema (status 400, naming the field).
-    """
+    """Validate the page's label JSON into ground truth with origin ``start_ns``, leaving out
+    lanes with nothing marked and keeping ``laps``; a ``LabelRequestError`` names the field."""
     if not isinstance(body, dict) or set(body) != {"states"}:
         raise LabelRequestError("label JSON: expected an object with one key 'states'")
     states = body["states"]
@@ -93,8 +81,9 @@ def truth_from_page(body: Any, *, start_ns: int, bag_name: str,
             raise LabelRequestError(f"{where}.name: expected a non-empty string")
         if name in document_states:
             raise LabelRequestError(f"{where}.name: state '{name}' is given twice")
-        if _is_empty(entry):
-            continue
+        if entry.get("in_view") == [] and entry.get("holds") == [] and not entry.get(
+                "description"):
+            continue  # a lane with nothing marked
         converted: dict[str, Any] = {"holds": _rounded(entry.get("holds"))}
         if entry.get("in_view") is not None:
             converted["in_view"] = _rounded(entry["in_view"])
@@ -115,11 +104,8 @@ def truth_from_page(body: Any, *, start_ns: int, bag_name: str,
 
 
 class LabelsFile:
-    """The labels file (``.yaml`` or ``.json``) a labelling session reads and saves.
-
-    The session's first save over an existing file copies it to ``<name>.bak`` first, so the
-    labels the session started from are never lost. Every write is atomic.
-    """
+    """The labels file a labelling session reads and saves (atomically); the session's first
+    save over an existing file copies it to ``<name>.bak`` first."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)

@@ -258,12 +258,3 @@ class LabelerServer(ThreadingHTTPServer):
         shown = f"[{host}]" if ":" in host else host
         return f"http://{shown}:{port}/"
 
-
-def serve_in_background(app: LabelerApp, *, host: str = "127.0.0.1",
-                        port: int = 0) -> tuple[LabelerServer, threading.Thread]:
-    """Start a server for ``app`` on a daemon thread (port 0: a free one); stop it with
-    ``shutdown()`` then ``server_close()``."""
-    server = LabelerServer(app, host=host, port=port)
-    thread = threading.Thread(target=server.serve_forever, name="labeler", daemon=True)
-    thread.start()
-    return server, thread

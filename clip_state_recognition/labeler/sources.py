@@ -14,8 +14,8 @@ import numpy as np
 from clip_state_recognition.bags.bag_files import (choose_image_topic, iter_image_messages,
                                                    iter_raw_image_messages, read_bag_info)
 from clip_state_recognition.bags.image_encode import encode_compressed_fields
-from clip_state_recognition.bags.labels import (GroundTruth, Interval, StateTruth, format_labels,
-                                                load_labels, parse_labels, save_labels)
+from clip_state_recognition.bags.labels import (GroundTruth, Interval, load_labels, parse_labels,
+                                                save_labels)
 from clip_state_recognition.core.bank import RecognizerBank, TextEmbedder
 from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.errors import BagError
@@ -29,21 +29,15 @@ if TYPE_CHECKING:
 class Embedder(ImageEmbedder, TextEmbedder, Protocol):
     """A CLIP model that embeds frames and prompts (e.g. ``ClipEmbedder``)."""
 
-__all__ = [
-    "BagFrames", "Embedder", "GroundTruth", "Interval", "RecognizerTrack", "StateTruth",
-    "format_labels", "index_bag_frames", "jpeg_bytes", "load_labels", "parse_labels",
-    "read_frame_rgb", "recognizer_tracks", "save_labels",
-]
+__all__ = ["BagFrames", "Embedder", "GroundTruth", "Interval", "RecognizerTrack",
+           "index_bag_frames", "jpeg_bytes", "load_labels", "parse_labels", "read_frame_rgb",
+           "recognizer_tracks", "save_labels"]
 
 
 @dataclass(frozen=True)
 class BagFrames:
-    """The image frames of one topic of a bag, in receive-time order.
-
-    Attributes:
-        start_ns: The bag's start (ns): second zero of the labels the labeler writes.
-        bag_times_ns: Receive time of each frame (ns), non-decreasing.
-    """
+    """The image frames of one topic of a bag: the bag's start (ns, second zero of the labels
+    written) and each frame's receive time (ns, non-decreasing)."""
 
     bag: Path
     topic: str
@@ -61,12 +55,7 @@ class BagFrames:
 
 
 def index_bag_frames(bag: str | Path, *, topic: str | None = None) -> BagFrames:
-    """List the frames of a bag's image topic (``None``: its only one) without decoding.
-
-    Raises:
-        BagError: The bag is unreadable, has no image topic, several without ``topic``, or
-            no frame on the topic.
-    """
+    """List the frames of a bag's image topic (``None``: its only one) without decoding."""
     path = Path(bag)
     info = read_bag_info(path)
     topic = choose_image_topic(info, topic)
@@ -77,12 +66,7 @@ def index_bag_frames(bag: str | Path, *, topic: str | None = None) -> BagFrames:
 
 
 def read_frame_rgb(frames: BagFrames, index: int) -> np.ndarray:
-    """Read and decode frame ``index`` (RGB ``uint8``) with the node's decoder.
-
-    Raises:
-        IndexError: ``index`` is not a frame of ``frames``.
-        BagError, ImageDecodeError: The frame cannot be read or does not decode.
-    """
+    """Read and decode frame ``index`` (RGB ``uint8``) with the node's decoder."""
     if not 0 <= index < frames.count:
         raise IndexError(index)
     stamp = frames.bag_times_ns[index]
@@ -103,16 +87,9 @@ def jpeg_bytes(rgb: np.ndarray, *, quality: int) -> bytes:
 
 @dataclass(frozen=True)
 class RecognizerTrack:
-    """One recognizer on every frame, as ``evaluate --bag`` decides; ``None`` where the
-    frame did not decode.
-
-    Attributes:
-        margins: ``e - C_thre`` per frame.
-        decided: The state the node publishes per frame; also ``None`` while the object was
-            never in view.
-        gate_margins: The view gate's margin per frame (``> 0``: in view); ``None`` without
-            a gate.
-    """
+    """One recognizer on every frame as ``evaluate --bag`` decides: margins ``e - C_thre``,
+    the published state (also ``None`` while never in view) and the gate's margin (``None``
+    without a gate); ``None`` where the frame did not decode."""
 
     name: str
     threshold: float

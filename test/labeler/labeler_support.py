@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import os
 import shutil
+import threading
 from pathlib import Path
 
 from clip_state_recognition.fixture.demo_patrol import DEMO_BAG, DEMO_LABELS
 from clip_state_recognition.bags.bag_files import read_bag_info
 from clip_state_recognition.bags.labels import load_labels
 from clip_state_recognition.labeler.label_json import LabelsFile
-from clip_state_recognition.labeler.server import LabelerApp, LabelerServer, serve_in_background
+from clip_state_recognition.labeler.server import LabelerApp, LabelerServer
 from clip_state_recognition.labeler.sources import RecognizerTrack, index_bag_frames
 
 REPO = Path(__file__).resolve().parents[2]
@@ -45,8 +46,10 @@ class RunningLabeler:
         self.labels = labels
         self.app = LabelerApp(index_bag_frames(DEMO_BAG), LabelsFile(labels), tracks or [],
                               model="fixture-clip" if tracks else "")
-        self.server: LabelerServer
-        self.server, self._thread = serve_in_background(self.app)
+        self.server = LabelerServer(self.app, host="127.0.0.1", port=0)  # a free port
+        self._thread = threading.Thread(target=self.server.serve_forever, name="labeler",
+                                        daemon=True)
+        self._thread.start()
         self.url = self.server.url
 
     def close(self) -> None:
