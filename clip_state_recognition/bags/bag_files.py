@@ -181,8 +181,7 @@ def iter_image_messages(path: str | Path, *, topic: str | None = None,
     """Yield ``(timestamp_ns, topic, message)`` as :func:`iter_raw_image_messages` does, the
     messages deserialised (rosbags dataclasses that ``core.image_decode`` decodes)."""
     store = typestore()
-    for raw in iter_raw_image_messages(path, topic=topic, start_ns=start_ns,
-                                       stop_ns=stop_ns):
+    for raw in iter_raw_image_messages(path, topic=topic, start_ns=start_ns, stop_ns=stop_ns):
         try:
             message = store.deserialize_cdr(raw.data, raw.msgtype)
         except Exception as err:  # rosbags raises plain errors on corrupt CDR
@@ -225,8 +224,7 @@ def _image_message(msgtype: str, fields: dict[str, Any], timestamp_ns: int,
 def encode_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str,
                  encoding: str = "rgb8") -> Any:
     """Build a rosbags ``sensor_msgs/msg/Image`` from an HxWx3 uint8 RGB array."""
-    return _image_message(IMAGE_MSGTYPE, _image_fields(rgb, 0, encoding), timestamp_ns,
-                          frame_id)
+    return _image_message(IMAGE_MSGTYPE, _image_fields(rgb, 0, encoding), timestamp_ns, frame_id)
 
 
 def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, str]], *,

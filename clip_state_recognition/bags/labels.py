@@ -205,8 +205,7 @@ def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
         holds = _parse_intervals(entry["holds"], source=source, field=f"{field}.holds")
         in_view = None
         if "in_view" in entry:
-            in_view = _parse_intervals(entry["in_view"], source=source,
-                                       field=f"{field}.in_view")
+            in_view = _parse_intervals(entry["in_view"], source=source, field=f"{field}.in_view")
             starts = [outer.start for outer in in_view]
             for index, interval in enumerate(holds):
                 if not _inside(interval, in_view, starts):

@@ -104,8 +104,7 @@ def from_dataset(args: argparse.Namespace) -> Evaluation:
                             list(errors))
     if not recognizers:
         return evaluation
-    embedder = embedder_from_args(args, parity_recognizers=recognizers,
-                                  check_source=args.dataset)
+    embedder = embedder_from_args(args, parity_recognizers=recognizers, check_source=args.dataset)
     bank = RecognizerBank.build(recognizers, embedder)
     for name in ("opt", "eval"):
         files = dataset.split(name)

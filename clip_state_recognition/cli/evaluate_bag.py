@@ -116,8 +116,7 @@ def run_bag(args: argparse.Namespace) -> int:
         if not errors:
             raise RecognizerFileError("no recognizer to evaluate", path=None)
         return EXIT_REJECTED
-    embedder = embedder_from_args(args, parity_recognizers=recognizers,
-                                  check_source=args.bag)
+    embedder = embedder_from_args(args, parity_recognizers=recognizers, check_source=args.bag)
     bank = RecognizerBank.build(recognizers, embedder)
     if not any(recognizer.name in truth.states for recognizer in recognizers):
         raise DatasetError(

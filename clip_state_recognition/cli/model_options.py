@@ -24,8 +24,7 @@ DEFAULT_BATCH_SIZE = 32
 
 
 def add_model_arguments(parser: argparse.ArgumentParser, *, devices: bool = True) -> None:
-    """Add the model options; with ``devices`` (commands that load the model) also
-    ``--device``, ``--precision`` and the encoder options."""
+    """Add the model options (with ``devices``, also the device, precision and encoder ones)."""
     group = parser.add_argument_group("CLIP model")
     group.add_argument("--model", metavar="NAME", default=None,
                        help=f"open_clip model name (default {DEFAULT_MODEL_NAME}; with "
@@ -42,8 +41,7 @@ def add_model_arguments(parser: argparse.ArgumentParser, *, devices: bool = True
     if devices:
         group.add_argument("--device", choices=DEVICE_CHOICES, default="auto",
                            help="where the model runs (default auto: CUDA when available)")
-        group.add_argument("--precision", choices=PRECISIONS,
-                           default=DEFAULT_PRECISION,
+        group.add_argument("--precision", choices=PRECISIONS, default=DEFAULT_PRECISION,
                            help="image-encoder precision (fp16: torch on CUDA; bf16: torch or "
                            "openvino; int8: onnxruntime; default auto: the fastest this CPU "
                            "runs natively whose decisions match torch fp32 on the "
@@ -52,8 +50,7 @@ def add_model_arguments(parser: argparse.ArgumentParser, *, devices: bool = True
 
 
 def add_encoder_arguments(parser: argparse.ArgumentParser, *, backend: bool = True) -> None:
-    """Add the image encoder's options: ``--backend`` (if ``backend``), ``--threads``,
-    ``--cache-dir``."""
+    """Add the image encoder's options (``--backend`` only if ``backend``)."""
     group = parser.add_argument_group("image encoder")
     if backend:
         group.add_argument("--backend", choices=BACKEND_CHOICES, default=DEFAULT_BACKEND,

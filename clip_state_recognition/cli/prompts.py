@@ -35,8 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         help="prompt-spec file (doc/RECOGNIZER_FORMAT.md)")
     parser.add_argument("--out", type=Path, metavar="RECOGNIZER.yaml", default=None,
                         help="write an unfitted ALL-weights recognizer to this file")
-    parser.add_argument("--name", default=None,
-                        help="recognizer name (default: the spec's name)")
+    parser.add_argument("--name", default=None, help="recognizer name (default: the spec's name)")
     parser.add_argument("--force", action="store_true",
                         help="overwrite --out even if it holds a fitted recognizer")
     add_model_arguments(parser, devices=False)

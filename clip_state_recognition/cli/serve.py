@@ -34,8 +34,7 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
                        f"(default {DEFAULT_TRITON_MODEL})")
     group.add_argument("--max-batch-size", type=int, default=defaults.max_batch_size,
                        help="most frames in one forward pass")
-    group.add_argument("--max-queue-delay-ms", type=float,
-                       default=defaults.max_queue_delay_ms,
+    group.add_argument("--max-queue-delay-ms", type=float, default=defaults.max_queue_delay_ms,
                        help="how long a request may wait for others to fill a batch")
     group.add_argument("--max-queue-size", type=int, default=defaults.max_queue_size,
                        help="queued requests beyond this are rejected at once")

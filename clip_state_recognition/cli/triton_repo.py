@@ -27,8 +27,7 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
                         help=f"base name; the model is NAME_image (default "
                         f"{DEFAULT_TRITON_MODEL})")
     parser.add_argument("--max-batch-size", type=int, default=defaults.max_batch_size)
-    parser.add_argument("--max-queue-delay-ms", type=float,
-                        default=defaults.max_queue_delay_ms)
+    parser.add_argument("--max-queue-delay-ms", type=float, default=defaults.max_queue_delay_ms)
     parser.add_argument("--max-queue-size", type=int, default=defaults.max_queue_size)
     parser.add_argument("--instance-kind", choices=("KIND_GPU", "KIND_CPU"),
                         default=defaults.instance_kind,

@@ -48,8 +48,7 @@ def fit_demo_recognizers(config: DemoConfig, out: Path, *, printer: Callable[[st
     ``clip-state embed --bag --gates`` and ``optimize --gate`` would; returns their files."""
     from clip_state_recognition.core.embedding import ClipEmbedder
     from clip_state_recognition.usecases.bag_fitting import fit_bag_recognizers
-    from clip_state_recognition.usecases.bag_selection import (DEFAULT_MAX_PER_CLASS,
-                                                               parse_split)
+    from clip_state_recognition.usecases.bag_selection import DEFAULT_MAX_PER_CLASS, parse_split
 
     truth = load_labels(config.labels)
     rule = parse_split(f"lap:{fit_lap + 1}")

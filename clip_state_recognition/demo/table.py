@@ -22,8 +22,7 @@ def describe_paths(paths: Sequence[Path]) -> str:
 
 
 def published_changes(result: DemoResult, names: Sequence[str]) -> int:
-    """How often a published state of ``names`` changed from one processed frame to the
-    next (in view or not; a state without a value yet does not change)."""
+    """How often a published state of ``names`` changed between consecutive frames."""
     return sum(1 for before, after in zip(result.frames, result.frames[1:]) for name in names
                if before.states.get(name) is not None and after.states.get(name) is not None
                and before.states[name] != after.states[name])

@@ -57,8 +57,7 @@ def is_loopback(host: str) -> bool:
 
 @dataclass
 class LabelerApp:
-    """What the server serves: one bag's frames, its labels file, the recognizer tracks and
-    the model they ran on (shown on the page)."""
+    """What the server serves: a bag's frames, its labels file and the recognizer tracks."""
 
     frames: BagFrames
     labels: LabelsFile
@@ -153,8 +152,7 @@ class LabelerHandler(BaseHTTPRequestHandler):
                                     "and /api/... are served", status=404)
         if self.command == "POST":
             if path != "/api/labels":
-                raise LabelRequestError(f"POST {path}: only /api/labels takes a POST",
-                                        status=405)
+                raise LabelRequestError(f"POST {path}: only /api/labels takes a POST", status=405)
             return HTTPStatus.OK, self._json_bytes(app.save(self._read_json())), "application/json"
         if path in ("/", "/index.html"):
             return HTTPStatus.OK, app.static["index.html"], STATIC_TYPES[".html"]
@@ -163,8 +161,7 @@ class LabelerHandler(BaseHTTPRequestHandler):
             if name not in app.static:
                 raise LabelRequestError(f"no static file '{name}'; the page has "
                                         f"{', '.join(sorted(app.static))}", status=404)
-            return (HTTPStatus.OK, app.static[name],
-                    STATIC_TYPES["." + name.rsplit(".", 1)[-1]])
+            return (HTTPStatus.OK, app.static[name], STATIC_TYPES["." + name.rsplit(".", 1)[-1]])
         if path == "/api/session":
             return HTTPStatus.OK, self._json_bytes(app.session()), "application/json"
         for prefix, reader in (("/api/frame/", app.images.full),

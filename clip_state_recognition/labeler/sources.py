@@ -71,8 +71,7 @@ def read_frame_rgb(frames: BagFrames, index: int) -> np.ndarray:
         raise IndexError(index)
     stamp = frames.bag_times_ns[index]
     wanted = frames.occurrence(index)
-    found = iter_image_messages(frames.bag, topic=frames.topic, start_ns=stamp,
-                                stop_ns=stamp + 1)
+    found = iter_image_messages(frames.bag, topic=frames.topic, start_ns=stamp, stop_ns=stamp + 1)
     for position, (_, name, message) in enumerate(found):
         if position == wanted:
             return decode_image_message(message, source=name)
@@ -101,8 +100,7 @@ class RecognizerTrack:
 def recognizer_tracks(frames: BagFrames, recognizers: Sequence[Recognizer],
                       embedder: Embedder, *, batch_size: int = 32,
                       ) -> list[RecognizerTrack]:
-    """Decide every recognizer on every frame; one :class:`RecognizerTrack` per recognizer,
-    in the bank's order."""
+    """Decide every recognizer on every frame, one track each in the bank's order."""
     bank = RecognizerBank.build(list(recognizers), embedder)
     decisions, _ = decide_frames(frames.bag, bank, embedder, topic=frames.topic,
                                  batch_size=batch_size)
