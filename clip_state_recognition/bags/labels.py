@@ -14,11 +14,9 @@ second zero, so that a file stays readable and exact)::
         holds: [[8.5, 20.0], [60.0, 75.0]]   # where the state holds; each inside in_view
 
 (The key is ``holds``, not ``true``: YAML 1.1 reads a bare ``true`` key as a boolean.)
-Every interval is ``[start, end)`` with ``start < end``; intervals of one list may not
-overlap. At a time ``t`` a state's label is ``+1`` inside ``holds``, ``-1`` inside
-``in_view`` but outside ``holds``, and ``None`` (not scored) outside ``in_view``.
-``laps`` are the rounds of a repeated patrol, one interval each, so that a recognizer fitted
-on one lap can be checked on frames it has not seen.
+Intervals are ``[start, end)``, ``start < end``, and do not overlap within a list. A state's
+label is ``+1`` inside ``holds``, ``-1`` inside ``in_view`` but outside ``holds``, ``None``
+(not scored) outside ``in_view``. ``laps`` are the rounds of a repeated patrol.
 """
 
 from __future__ import annotations

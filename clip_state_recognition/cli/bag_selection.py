@@ -36,7 +36,8 @@ def add_selection_arguments(parser: argparse.ArgumentParser, *, bag_required: bo
 
 
 def load_bag_inputs(args: argparse.Namespace) -> tuple[GroundTruth, BagFrameList, SplitRule]:
-    """The labels, the topic's frames and the split rule the options name."""
+    """The labels, the topic's frames and the split rule the options name; ``--state`` names
+    the labels do not have are rejected."""
     if args.labels is None:
         raise DatasetError("--bag needs --labels LABELS.yaml (the ground-truth intervals; "
                            "write them with 'clip-state label BAG')")
@@ -45,15 +46,11 @@ def load_bag_inputs(args: argparse.Namespace) -> tuple[GroundTruth, BagFrameList
     rule = parse_split(args.split)
     truth = load_labels(args.labels)
     frames = list_bag_frames(args.bag, topic=args.topic)
-    return truth, frames, rule
-
-
-def check_state_names(truth: GroundTruth, names: list[str]) -> None:
-    """Reject ``--state`` names the labels do not have (``DatasetError``)."""
-    unknown = [name for name in names if name not in truth.states]
+    unknown = [name for name in args.state if name not in truth.states]
     if unknown:
         raise DatasetError(f"{truth.source}: --state {unknown[0]} is not labelled; labelled "
                            f"states: {', '.join(truth.names)}")
+    return truth, frames, rule
 
 
 def select(truth: GroundTruth, frames: BagFrameList, rule: SplitRule, names: list[str], *,

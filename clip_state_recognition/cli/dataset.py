@@ -1,9 +1,7 @@
-"""``clip-state dataset --bag BAG --labels LABELS.yaml --out DIR``: the frames ``clip-state
-embed --bag`` would take, as ``opt/true``, ``opt/false``, ``eval/true``, ``eval/false`` PNGs.
-
-They are named by bag time (``t0012.250s_1700000012250000000.png``: seconds after the labels'
-``origin_ns``, then ns). With one state ``DIR`` is its dataset, otherwise ``DIR/<state>/``;
-no ``eval`` folders when the check frames hold one class only.
+"""``clip-state dataset``: the frames ``clip-state embed --bag`` would take, as ``opt/true``,
+``opt/false``, ``eval/true``, ``eval/false`` PNGs named by bag time (``t0012.250s_<ns>.png``,
+seconds after the labels' ``origin_ns``); one state: ``DIR``, several: ``DIR/<state>/``; no
+``eval`` folders when the check frames hold one class only.
 """
 
 from __future__ import annotations
@@ -12,8 +10,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from clip_state_recognition.cli.bag_selection import (add_selection_arguments, check_state_names,
-                                                      describe_selection, load_bag_inputs, select)
+from clip_state_recognition.cli.bag_selection import (add_selection_arguments, describe_selection,
+                                                      load_bag_inputs, select)
 from clip_state_recognition.usecases.bag_selection import write_selection_dataset
 
 
@@ -33,7 +31,6 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """Select the frames and write the folders."""
     truth, frames, rule = load_bag_inputs(args)
-    check_state_names(truth, args.state)
     names = list(args.state or truth.names)
     out = Path(args.out)
     for item in select(truth, frames, rule, names, max_per_class=args.max_per_class):

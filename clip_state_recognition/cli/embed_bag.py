@@ -9,8 +9,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from clip_state_recognition.cli.bag_selection import (check_state_names, describe_selection,
-                                                      load_bag_inputs, select)
+from clip_state_recognition.cli.bag_selection import describe_selection, load_bag_inputs, select
 from clip_state_recognition.cli.model_options import embedder_from_args
 from clip_state_recognition.errors import DatasetError, SimilarityFileError
 from clip_state_recognition.offline.similarity_file import save_similarities
@@ -78,7 +77,6 @@ def state_prompts(args: argparse.Namespace, labelled: list[str]
 def run_bag(args: argparse.Namespace) -> int:
     """Select, embed and write the similarity files of a labelled bag."""
     truth, frames, rule = load_bag_inputs(args)
-    check_state_names(truth, args.state)
     prompts, single, unprompted = state_prompts(args, truth.names)
     out = Path(args.out)
     if single:

@@ -1,11 +1,7 @@
-"""``make demo`` (``python -m clip_state_recognition.demo``): the loop a robot user lives in,
-over real DDS, with the fixture model and the demo patrol bag (``data/demo_patrol/``).
-
-It builds the package with colcon into ``build/demo_ws``, fits a recognizer and view gate per
-labelled state on lap 1, replays lap 2 through the node (a separate replay process, so every
-frame crosses DDS) with the stability filter off, on, and with the gates, the same with the
-shipped ``recognizers/fixture/``, and prints the live states and each run's accuracy.
-Installed, it uses ``share/clip_state_recognition/`` and the installed node.
+"""``make demo`` (``python -m clip_state_recognition.demo``): fit a recognizer and view gate per
+labelled state on lap 1 of the demo patrol bag, replay lap 2 through the colcon-built node
+over real DDS (filter off, on, with the gates; also with the shipped recognizers) and score
+what it published. Installed, it uses ``share/clip_state_recognition/`` and its node.
 """
 
 from __future__ import annotations

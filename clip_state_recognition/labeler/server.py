@@ -117,6 +117,10 @@ class LabelerApp:
                 "states": list(truth.states)}
 
 
+def _json_answer(document: Any, status: int = HTTPStatus.OK) -> tuple[int, bytes, str]:
+    return status, json.dumps(document).encode("utf-8"), "application/json"
+
+
 def _frame_index(text: str) -> int:
     if not text.isdecimal() or len(text) > 12:
         raise LabelRequestError(f"frame index '{text}' is not a non-negative integer")
@@ -153,7 +157,7 @@ class LabelerHandler(BaseHTTPRequestHandler):
         if self.command == "POST":
             if path != "/api/labels":
                 raise LabelRequestError(f"POST {path}: only /api/labels takes a POST", status=405)
-            return HTTPStatus.OK, self._json_bytes(app.save(self._read_json())), "application/json"
+            return _json_answer(app.save(self._read_json()))
         if path in ("/", "/index.html"):
             return HTTPStatus.OK, app.static["index.html"], STATIC_TYPES[".html"]
         if path.startswith("/static/"):
@@ -163,16 +167,12 @@ class LabelerHandler(BaseHTTPRequestHandler):
                                         f"{', '.join(sorted(app.static))}", status=404)
             return (HTTPStatus.OK, app.static[name], STATIC_TYPES["." + name.rsplit(".", 1)[-1]])
         if path == "/api/session":
-            return HTTPStatus.OK, self._json_bytes(app.session()), "application/json"
+            return _json_answer(app.session())
         for prefix, reader in (("/api/frame/", app.images.full),
                                ("/api/thumb/", app.images.thumbnail)):
             if path.startswith(prefix):
                 return HTTPStatus.OK, reader(_frame_index(path[len(prefix):])), "image/jpeg"
         raise LabelRequestError(f"nothing at '{path}'; the page is at /", status=404)
-
-    @staticmethod
-    def _json_bytes(document: Any) -> bytes:
-        return json.dumps(document).encode("utf-8")
 
     def _read_json(self) -> Any:
         if "application/json" not in self.headers.get("Content-Type", ""):
@@ -215,7 +215,7 @@ class LabelerHandler(BaseHTTPRequestHandler):
             status = HTTPStatus.INTERNAL_SERVER_ERROR
             message = (f"internal error ({type(err).__name__}); see the terminal running "
                        "clip-state label")
-        return status, self._json_bytes({"error": message}), "application/json"
+        return _json_answer({"error": message}, status)
 
     def _handle(self) -> None:
         """Answer a GET, a HEAD (like a GET, without the body) or a POST (``/api/labels``)."""
@@ -228,9 +228,8 @@ class LabelerHandler(BaseHTTPRequestHandler):
     do_GET = do_HEAD = do_POST = _handle  # http.server's naming
 
     def _refuse(self) -> None:
-        self._send(HTTPStatus.METHOD_NOT_ALLOWED, self._json_bytes(
-            {"error": f"{self.command} is not served; use GET, or POST /api/labels"}),
-            "application/json")
+        self._send(*_json_answer({"error": f"{self.command} is not served; use GET, or POST "
+                                           "/api/labels"}, HTTPStatus.METHOD_NOT_ALLOWED))
 
     do_PUT = do_DELETE = do_PATCH = _refuse  # http.server's naming
 
