@@ -98,8 +98,7 @@ class RecognizerTrack:
 
 
 def recognizer_tracks(frames: BagFrames, recognizers: Sequence[Recognizer],
-                      embedder: Embedder, *, batch_size: int = 32,
-                      ) -> list[RecognizerTrack]:
+                      embedder: Embedder, *, batch_size: int = 32) -> list[RecognizerTrack]:
     """Decide every recognizer on every frame, one track each in the bank's order."""
     bank = RecognizerBank.build(list(recognizers), embedder)
     decisions, _ = decide_frames(frames.bag, bank, embedder, topic=frames.topic,
