@@ -210,8 +210,7 @@ def _image_fields(rgb: np.ndarray, index: int, encoding: str, *, compressed: boo
         raise BagError(f"cannot write a sensor_msgs/{kind}: {err}") from err
 
 
-def _image_message(msgtype: str, fields: dict[str, Any], timestamp_ns: int,
-                   frame_id: str) -> Any:
+def _image_message(msgtype: str, fields: dict[str, Any], timestamp_ns: int, frame_id: str) -> Any:
     """A rosbags ``msgtype`` message with a header and ``fields``."""
     types = typestore().types
     stamp = types["builtin_interfaces/msg/Time"](sec=timestamp_ns // 1_000_000_000,

@@ -29,6 +29,7 @@ from clip_state_recognition.offline.report import format_percent, write_json_doc
 from clip_state_recognition.offline.similarity_file import load_similarities
 from clip_state_recognition.usecases.scoring import score_embeddings
 
+
 @dataclass(frozen=True)
 class ScoredSplit:
     """One labelled split: T labels (+1/-1) and ``T x R`` decisions, column r for recognizer r."""

@@ -5,10 +5,10 @@
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
 
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.ros.replay_options import DESCRIPTION, add_arguments
+
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``replay`` with the ``clip-state`` parser."""
@@ -18,7 +18,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return parser
 
 
-def run(args: argparse.Namespace, *, ros_args: Sequence[str] | None = None) -> int:
+def run(args: argparse.Namespace) -> int:
     """Replay the bag; returns the exit code (0, also after Ctrl-C)."""
     try:
         from clip_state_recognition.ros import replay_node
@@ -26,4 +26,4 @@ def run(args: argparse.Namespace, *, ros_args: Sequence[str] | None = None) -> i
         raise ClipStateError(f"replay needs rclpy (ROS 2 Jazzy), which cannot be imported: "
                              f"{err}; source your ROS 2 set-up or install the ROS wheels "
                              "from requirements.txt") from err
-    return replay_node.run(args, ros_args=ros_args)
+    return replay_node.run(args)

@@ -15,7 +15,6 @@ from clip_state_recognition.demo.files import (
     DEFAULT_BAG, DEFAULT_LABELS, DEFAULT_RECOGNIZERS, DEFAULT_WORKSPACE, NODE_NAME, PACKAGE,
     SOURCE)
 
-
 IMAGE_TOPIC = "/camera/image_raw/compressed"
 STATES_TOPIC = f"/{NODE_NAME}/states"
 FIT_LAP = 0  # laps from 0: the demo fits on lap 1 and replays lap 2

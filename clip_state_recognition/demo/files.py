@@ -10,7 +10,6 @@ from pathlib import Path
 from clip_state_recognition.fixture.demo_patrol import BAG_NAME, DEMO_PATROL, LABELS_NAME
 from clip_state_recognition.errors import ClipStateError
 
-
 PACKAGE = "clip_state_recognition"
 REPO_ROOT = Path(__file__).resolve().parents[2]
 NODE_NAME = "state_recognizer"

@@ -80,8 +80,9 @@ def fit_demo_recognizers(config: DemoConfig, out: Path, *, printer: Callable[[st
     return tuple(item.recognizer_file for item in fitted)
 
 
-def without_gates(paths: Sequence[Path], out: Path) -> tuple[Path, ...]:
-    """Copies of the recognizers in ``paths`` without their view gates, written to ``out``."""
+def without_gates(paths: Sequence[Path], out: Path) -> tuple[tuple[Path, ...], bool]:
+    """Copies of the recognizers in ``paths`` without their view gates, written to ``out``,
+    and whether any of them has a gate."""
     from clip_state_recognition.core.recognizer_file import load_recognizers, save_recognizer
     from clip_state_recognition.usecases.gate_fitting import with_gate
 
@@ -91,14 +92,8 @@ def without_gates(paths: Sequence[Path], out: Path) -> tuple[Path, ...]:
     out.mkdir(parents=True, exist_ok=True)
     for recognizer in recognizers:
         save_recognizer(with_gate(recognizer, None), out / f"{recognizer.name}.yaml")
-    return tuple(out / f"{recognizer.name}.yaml" for recognizer in recognizers)
-
-
-def has_gates(paths: Sequence[Path]) -> bool:
-    """Whether any recognizer in ``paths`` has a view gate."""
-    from clip_state_recognition.core.recognizer_file import load_recognizers
-
-    return any(recognizer.gate is not None for recognizer in load_recognizers(list(paths))[0])
+    return (tuple(out / f"{recognizer.name}.yaml" for recognizer in recognizers),
+            any(recognizer.gate is not None for recognizer in recognizers))
 
 
 def format_comparison(runs: Sequence[LoopRun], names: Sequence[str]) -> str:
@@ -148,9 +143,9 @@ def run_loop(config: DemoConfig, *, printer: Callable[[str], None] = print,
                      config.recognizer_paths))
     plan: list[tuple[str, str, tuple[Path, ...], bool, bool]] = []
     for key, what, recognizers in sets:
-        ungated = without_gates(recognizers, out / "without_gates" / key)
+        ungated, gates = without_gates(recognizers, out / "without_gates" / key)
         plan += [(key, what, ungated, False, False), (key, what, ungated, True, False)]
-        if has_gates(recognizers):
+        if gates:
             plan.append((key, what, tuple(recognizers), False, True))
     runs: list[LoopRun] = []
     for key, what, recognizers, filtered, gated in plan:
