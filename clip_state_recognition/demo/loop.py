@@ -42,8 +42,7 @@ def lap_window(truth: GroundTruth, bag: Path, lap: int) -> tuple[float, float]:
 
 
 def fit_demo_recognizers(config: DemoConfig, out: Path, *, printer: Callable[[str], None],
-                         fit_lap: int = FIT_LAP, max_per_class: int | None = None
-                         ) -> tuple[Path, ...]:
+                         fit_lap: int = FIT_LAP) -> tuple[Path, ...]:
     """Fit a recognizer and view gate per labelled state on lap ``fit_lap`` (from 0), as
     ``clip-state embed --bag --gates`` and ``optimize --gate`` would; returns their files."""
     from clip_state_recognition.core.embedding import ClipEmbedder
@@ -52,14 +51,13 @@ def fit_demo_recognizers(config: DemoConfig, out: Path, *, printer: Callable[[st
 
     truth = load_labels(config.labels)
     rule = parse_split(f"lap:{fit_lap + 1}")
-    limit = DEFAULT_MAX_PER_CLASS if max_per_class is None else max_per_class
     printer(f"fitting a recognizer per labelled state on lap {fit_lap + 1} of {config.bag} "
-            f"(--split {rule.text}, at most {limit} frames per class; prompt specs in "
-            f"{PROMPT_SPECS}) ...")
+            f"(--split {rule.text}, at most {DEFAULT_MAX_PER_CLASS} frames per class; prompt "
+            f"specs in {PROMPT_SPECS}) ...")
     embedder = ClipEmbedder(config.model, device="cpu")
     fitted = fit_bag_recognizers(config.bag, truth, prompt_specs=PROMPT_SPECS, out=out,
                                  embedder=embedder, rule=rule, topic=IMAGE_TOPIC,
-                                 max_per_class=limit, gates=True)
+                                 max_per_class=DEFAULT_MAX_PER_CLASS, gates=True)
     for item in fitted:
         check = item.result.eval
         checked = ("" if check is None else f", {100 * check.accuracy:.0f} % of "
