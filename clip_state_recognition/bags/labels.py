@@ -14,14 +14,9 @@ second zero, so that a file stays readable and exact)::
         holds: [[8.5, 20.0], [60.0, 75.0]]   # where the state holds; each inside in_view
 
 (The key is ``holds``, not ``true``: YAML 1.1 reads a bare ``true`` key as a boolean.)
-Every interval is ``[start, end)`` with ``start < end``; intervals of one list may not
-overlap. At a time ``t`` a state's label is ``+1`` inside ``holds``, ``-1`` inside
-``in_view`` but outside ``holds``, and ``None`` (not scored) outside ``in_view``: a door
-recognizer says nothing useful while the camera looks at the kitchen.
-
-``laps`` (optional) splits a recording of a repeated patrol into its rounds: ``[start, end)``
-intervals, sorted and disjoint, one per lap. Neighbouring frames are near-duplicates, so a
-recognizer fitted on one lap and checked on another is checked on frames it has not seen.
+Intervals are ``[start, end)``, ``start < end``, and do not overlap within a list. A state's
+label is ``+1`` inside ``holds``, ``-1`` inside ``in_view`` but outside ``holds``, ``None``
+(not scored) outside ``in_view``. ``laps`` are the rounds of a repeated patrol.
 """
 
 from __future__ import annotations
@@ -37,21 +32,14 @@ from typing import Any
 import yaml
 
 from clip_state_recognition.core.atomic_write import write_text_atomically
-from clip_state_recognition.core.safe_documents import (
-    clip_text,
-    load_json,
-    load_yaml,
-    read_text,
-    shorten,
-)
+from clip_state_recognition.core.safe_documents import (clip_text, load_json, load_yaml,
+                                                         read_text, shorten)
 from clip_state_recognition.errors import DatasetError, DocumentError
 
 LABELS_VERSION = 1
 TOP_LEVEL_KEYS = frozenset({"version", "origin_ns", "bag", "laps", "states"})
 STATE_KEYS = frozenset({"description", "in_view", "holds"})
 MAX_LABELS_BYTES = 256 * 1024
-"""The largest labels file read: a patrol of hours with hundreds of intervals is < 100 KiB,
-and parsing 256 KiB of YAML takes a few seconds at most."""
 
 
 @dataclass(frozen=True)
@@ -68,14 +56,8 @@ class Interval:
 
 @dataclass(frozen=True)
 class StateTruth:
-    """The ground truth of one state.
-
-    Attributes:
-        name: The state's (recognizer's) name.
-        holds: Sorted, disjoint intervals where the state holds.
-        in_view: Sorted, disjoint intervals where it can be judged; ``None`` for always.
-        description: Free text.
-    """
+    """The ground truth of one state: sorted, disjoint intervals where it holds and where
+    it can be judged (``in_view``; ``None`` for always)."""
 
     name: str
     holds: tuple[Interval, ...]
@@ -91,16 +73,8 @@ class StateTruth:
 
 @dataclass(frozen=True)
 class GroundTruth:
-    """Ground-truth intervals of every labelled state of a bag.
-
-    Attributes:
-        states: The states by name, in file order.
-        origin_ns: Bag time (ns) of ``t = 0``.
-        bag: The bag the labels describe (informational).
-        source: The file they were read from, if any.
-        laps: Sorted, disjoint ``[start, end)`` intervals of the patrol's laps, in time
-            order; empty when the labels name no laps.
-    """
+    """Ground truth of a bag: the states by name in file order, the bag time (ns) of
+    ``t = 0``, the bag's name, the file read (if any) and the patrol's laps (if any)."""
 
     states: Mapping[str, StateTruth]
     origin_ns: int = 0
@@ -118,11 +92,7 @@ class GroundTruth:
         return (int(timestamp_ns) - self.origin_ns) / 1e9
 
     def label(self, name: str, timestamp_ns: int) -> int | None:
-        """The label of state ``name`` at bag time ``timestamp_ns``.
-
-        Raises:
-            KeyError: ``name`` is not labelled.
-        """
+        """The label of state ``name`` at bag time ``timestamp_ns`` (KeyError if unlabelled)."""
         return self.states[name].label_at(self.seconds(timestamp_ns))
 
     def labels_at(self, timestamp_ns: int) -> dict[str, int | None]:
@@ -131,8 +101,7 @@ class GroundTruth:
         return {name: truth.label_at(t) for name, truth in self.states.items()}
 
     def lap_at(self, timestamp_ns: int) -> int | None:
-        """The index (0 for the first) of the lap holding bag time ``timestamp_ns``, or
-        ``None`` outside every lap (or when the labels name no laps)."""
+        """The index (from 0) of the lap holding bag time ``timestamp_ns``, or ``None``."""
         t = self.seconds(timestamp_ns)
         return next((index for index, lap in enumerate(self.laps) if lap.contains(t)), None)
 
@@ -144,16 +113,20 @@ class GroundTruth:
             if truth.description:
                 entry["description"] = truth.description
             if truth.in_view is not None:
-                entry["in_view"] = [[item.start, item.end] for item in truth.in_view]
-            entry["holds"] = [[item.start, item.end] for item in truth.holds]
+                entry["in_view"] = _pairs(truth.in_view)
+            entry["holds"] = _pairs(truth.holds)
             states[name] = entry
         document: dict[str, Any] = {"version": LABELS_VERSION, "origin_ns": self.origin_ns}
         if self.bag:
             document["bag"] = self.bag
         if self.laps:
-            document["laps"] = [[item.start, item.end] for item in self.laps]
+            document["laps"] = _pairs(self.laps)
         document["states"] = states
         return document
+
+
+def _pairs(intervals: Sequence[Interval]) -> list[list[float]]:
+    return [[item.start, item.end] for item in intervals]
 
 
 def _fail(source: str, field: str, message: str) -> DatasetError:
@@ -186,25 +159,13 @@ def _parse_intervals(value: Any, *, source: str, field: str) -> tuple[Interval, 
 
 
 def _inside(interval: Interval, within: Sequence[Interval], starts: Sequence[float]) -> bool:
-    """Whether ``interval`` lies in one of ``within`` (sorted, disjoint; ``starts`` theirs)."""
     index = bisect.bisect_right(starts, interval.start) - 1
     return index >= 0 and interval.end <= within[index].end
 
 
 def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
-    """Validate a schema-v1 labels document (already parsed from YAML or JSON).
-
-    Args:
-        document: The parsed document.
-        source: Where it came from, for error messages.
-
-    Returns:
-        The :class:`GroundTruth`.
-
-    Raises:
-        DatasetError: The document does not follow the schema (the message names the
-            field).
-    """
+    """Validate a schema-v1 labels document (parsed from YAML or JSON) from ``source``;
+    a ``DatasetError`` names the field that breaks the schema."""
     if not isinstance(document, dict):
         raise DatasetError(f"{source}: expected a mapping with 'version' and 'states'")
     unknown = sorted(str(key) for key in set(document) - TOP_LEVEL_KEYS)
@@ -242,8 +203,7 @@ def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
         holds = _parse_intervals(entry["holds"], source=source, field=f"{field}.holds")
         in_view = None
         if "in_view" in entry:
-            in_view = _parse_intervals(entry["in_view"], source=source,
-                                       field=f"{field}.in_view")
+            in_view = _parse_intervals(entry["in_view"], source=source, field=f"{field}.in_view")
             starts = [outer.start for outer in in_view]
             for index, interval in enumerate(holds):
                 if not _inside(interval, in_view, starts):
@@ -258,11 +218,7 @@ def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
 
 
 def load_labels(path: str | Path) -> GroundTruth:
-    """Read and validate a labels file (``.json``, otherwise YAML with the safe loader).
-
-    Raises:
-        DatasetError: The file is missing, unparsable or does not follow the schema.
-    """
+    """Read and validate a labels file (``.json``, otherwise YAML with the safe loader)."""
     file = Path(path)
     try:
         text = read_text(file, max_bytes=MAX_LABELS_BYTES)
@@ -290,11 +246,7 @@ def format_labels(truth: GroundTruth, *, as_json: bool = False) -> str:
 
 
 def save_labels(truth: GroundTruth, path: str | Path) -> None:
-    """Write labels as schema-v1 YAML (or JSON when ``path`` ends in ``.json``), atomically.
-
-    Raises:
-        DatasetError: The file cannot be written.
-    """
+    """Write labels as schema-v1 YAML (or JSON when ``path`` ends in ``.json``), atomically."""
     file = Path(path)
     text = format_labels(truth, as_json=file.suffix == ".json")
     try:

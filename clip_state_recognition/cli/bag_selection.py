@@ -1,9 +1,5 @@
-"""The options of ``clip-state embed --bag`` and ``clip-state dataset --bag``, and their
-frame selection: which labelled states, which prompt spec per state, which frames.
-
-The selection itself is :mod:`clip_state_recognition.usecases.bag_selection`; this module
-only parses the options and matches prompt specs to labelled states.
-"""
+"""The frame-selection options of ``clip-state embed --bag`` and ``clip-state dataset``
+(the selection itself is :mod:`clip_state_recognition.usecases.bag_selection`)."""
 
 from __future__ import annotations
 
@@ -12,22 +8,14 @@ from pathlib import Path
 
 from clip_state_recognition.bags.labels import GroundTruth, load_labels
 from clip_state_recognition.errors import DatasetError
-from clip_state_recognition.usecases.bag_selection import (
-    DEFAULT_MAX_PER_CLASS,
-    DEFAULT_SPLIT,
-    SPLIT_HELP,
-    BagFrameList,
-    SplitRule,
-    StateSelection,
-    list_bag_frames,
-    parse_split,
-    select_state_frames,
-)
+from clip_state_recognition.usecases.bag_selection import (DEFAULT_MAX_PER_CLASS, DEFAULT_SPLIT,
+                                                           SPLIT_HELP, BagFrameList, SplitRule,
+                                                           StateSelection, list_bag_frames,
+                                                           parse_split, select_state_frames)
 
 
 def add_selection_arguments(parser: argparse.ArgumentParser, *, bag_required: bool) -> None:
-    """Add ``--bag``, ``--labels``, ``--topic``, ``--split``, ``--max-per-class``,
-    ``--state``."""
+    """Add the options of frames from a labelled bag."""
     group = parser.add_argument_group("frames from a labelled bag")
     group.add_argument("--bag", type=Path, default=None, required=bag_required, metavar="BAG",
                        help="rosbag2 folder (or .mcap / .db3) to take frames from "
@@ -48,11 +36,8 @@ def add_selection_arguments(parser: argparse.ArgumentParser, *, bag_required: bo
 
 
 def load_bag_inputs(args: argparse.Namespace) -> tuple[GroundTruth, BagFrameList, SplitRule]:
-    """The labels, the topic's frames and the split rule the options name.
-
-    Raises:
-        ClipStateError: A missing option, unreadable labels or bag, or a bad rule.
-    """
+    """The labels, the topic's frames and the split rule the options name; ``--state`` names
+    the labels do not have are rejected."""
     if args.labels is None:
         raise DatasetError("--bag needs --labels LABELS.yaml (the ground-truth intervals; "
                            "write them with 'clip-state label BAG')")
@@ -61,19 +46,11 @@ def load_bag_inputs(args: argparse.Namespace) -> tuple[GroundTruth, BagFrameList
     rule = parse_split(args.split)
     truth = load_labels(args.labels)
     frames = list_bag_frames(args.bag, topic=args.topic)
-    return truth, frames, rule
-
-
-def check_state_names(truth: GroundTruth, names: list[str]) -> None:
-    """Reject ``--state`` names the labels do not have.
-
-    Raises:
-        DatasetError: naming the state and the labelled ones.
-    """
-    unknown = [name for name in names if name not in truth.states]
+    unknown = [name for name in args.state if name not in truth.states]
     if unknown:
         raise DatasetError(f"{truth.source}: --state {unknown[0]} is not labelled; labelled "
                            f"states: {', '.join(truth.names)}")
+    return truth, frames, rule
 
 
 def select(truth: GroundTruth, frames: BagFrameList, rule: SplitRule, names: list[str], *,

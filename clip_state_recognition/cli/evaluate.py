@@ -1,23 +1,6 @@
-"""``clip-state evaluate``: accuracy of recognizer files on labelled data.
-
-::
-
-    clip-state evaluate DATASET --recognizers FILE_OR_DIR... [model options] [--json OUT]
-    clip-state evaluate --sims SIMS.npz --recognizers FILE_OR_DIR... [--json OUT]
-    clip-state evaluate --bag BAG --labels LABELS --recognizers FILE_OR_DIR... [model options]
-
-With ``DATASET`` (a labelled folder, see :mod:`clip_state_recognition.offline.dataset`) the images
-are embedded with the model the options name and scored by a
-:class:`~clip_state_recognition.core.bank.RecognizerBank`, exactly as the node scores frames.
-With ``--sims`` the cached similarities are used (no CLIP); every prompt of a recognizer
-must be among the file's prompts. Recognizers made for another model than the data are
-rejected.
-
-Each source of labelled data is a function returning the loaded recognizers, the load
-errors and one :class:`ScoredSplit` per split.
-
-Exit status: 0 when every recognizer file was evaluated, 2 when any was rejected (the
-others are still evaluated and printed).
+"""``clip-state evaluate``: accuracy of recognizer files on labelled data, scored as the node
+scores frames (``--sims``: on cached similarities, no CLIP). Exit status 2 when any file was
+rejected (the others are still evaluated and printed).
 """
 
 from __future__ import annotations
@@ -46,15 +29,10 @@ from clip_state_recognition.offline.report import format_percent, write_json_doc
 from clip_state_recognition.offline.similarity_file import load_similarities
 from clip_state_recognition.usecases.scoring import score_embeddings
 
+
 @dataclass(frozen=True)
 class ScoredSplit:
-    """One labelled split scored by every recognizer.
-
-    Attributes:
-        name: ``opt``, ``eval`` (or another source's split name).
-        labels: T labels, +1/-1.
-        states: ``T x R`` per-frame decisions, column r for recognizer r.
-    """
+    """One labelled split: T labels (+1/-1) and ``T x R`` decisions, column r for recognizer r."""
 
     name: str
     labels: NDArray[np.int64]
@@ -107,17 +85,15 @@ def from_similarities(args: argparse.Namespace) -> Evaluation:
                 "with a prompt file that holds it, or evaluate on the images"))
             continue
         usable.append(recognizer)
-    evaluation = Evaluation(source=str(args.sims), model=sims.model, recognizers=usable,
-                            errors=errors)
     splits = [("opt", sims.a_opt, sims.y_opt)]
     if sims.a_eval is not None and sims.y_eval is not None:
         splits.append(("eval", sims.a_eval, sims.y_eval))
     # The file's similarities are ``P @ v`` already: the bank's prompts are the unit axes.
     bank = RecognizerBank([replace(recognizer, gate=None) for recognizer in usable],
                           np.eye(len(sims.prompts)), prompt_texts=sims.prompts)
-    for name, similarities, labels in splits:
-        evaluation.splits.append(ScoredSplit(name, labels, decide(bank, similarities)))
-    return evaluation
+    scored = [ScoredSplit(name, labels, decide(bank, similarities))
+              for name, similarities, labels in splits]
+    return Evaluation(str(args.sims), sims.model, usable, errors, scored)
 
 
 def from_dataset(args: argparse.Namespace) -> Evaluation:
@@ -125,12 +101,11 @@ def from_dataset(args: argparse.Namespace) -> Evaluation:
     dataset = scan_image_folder_dataset(args.dataset, require_opt=False)
     expected = model_spec_from_args(args).model_ref()
     recognizers, errors = load_recognizers(args.recognizers, expected_model=expected)
-    evaluation = Evaluation(source=str(args.dataset), model=expected.describe(),
-                            recognizers=list(recognizers), errors=list(errors))
+    evaluation = Evaluation(str(args.dataset), expected.describe(), list(recognizers),
+                            list(errors))
     if not recognizers:
         return evaluation
-    embedder = embedder_from_args(args, parity_recognizers=recognizers,
-                                  check_source=args.dataset)
+    embedder = embedder_from_args(args, parity_recognizers=recognizers, check_source=args.dataset)
     bank = RecognizerBank.build(recognizers, embedder)
     for name in ("opt", "eval"):
         files = dataset.split(name)
@@ -163,17 +138,11 @@ def split_metrics(labels: NDArray[np.int64], states: NDArray[np.bool_]) -> dict[
 
 def results_document(evaluation: Evaluation) -> dict[str, Any]:
     """The JSON document of ``--json``."""
-    entries = []
-    for index, recognizer in enumerate(evaluation.recognizers):
-        entries.append({
-            "name": recognizer.name,
-            "file": recognizer.source,
-            "fitted": recognizer.fitted,
-            "method": recognizer.provenance.method,
-            "threshold": recognizer.threshold,
-            "splits": {split.name: split_metrics(split.labels, split.states[:, index])
-                       for split in evaluation.splits},
-        })
+    entries = [{"name": recognizer.name, "file": recognizer.source, "fitted": recognizer.fitted,
+                "method": recognizer.provenance.method, "threshold": recognizer.threshold,
+                "splits": {split.name: split_metrics(split.labels, split.states[:, index])
+                           for split in evaluation.splits}}
+               for index, recognizer in enumerate(evaluation.recognizers)]
     return {"source": evaluation.source, "model": evaluation.model, "recognizers": entries,
             "errors": [str(error) for error in evaluation.errors]}
 
@@ -196,9 +165,8 @@ def results_table(document: dict[str, Any]) -> str:
 
 
 def _check_sources(args: argparse.Namespace) -> None:
-    given = [name for name, value in (("DATASET", args.dataset), ("--sims", args.sims),
-                                      ("--bag", args.bag))
-             if value is not None]
+    sources = {"DATASET": args.dataset, "--sims": args.sims, "--bag": args.bag}
+    given = [name for name, value in sources.items() if value is not None]
     if len(given) != 1:
         what = " and ".join(given) if given else "none"
         raise DatasetError(f"give exactly one of DATASET, --sims SIMS.npz or --bag BAG ({what} "

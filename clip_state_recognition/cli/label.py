@@ -1,10 +1,6 @@
-"""``clip-state label BAG``: a local web page to label a bag's states and review recognizers.
-
-Starts :mod:`clip_state_recognition.labeler.server` on 127.0.0.1 (another address only with
-an explicit ``--host``), prints the page's URL and serves until Ctrl-C. With
-``--recognizers`` every frame is first decided as ``clip-state evaluate --bag`` decides it,
-and the page draws each recognizer's margin in its state's lane. Save writes the labels file
-(default ``labels.yaml`` beside the bag) in the schema ``evaluate --bag`` reads.
+"""``clip-state label BAG``: serve the labelling page (:mod:`clip_state_recognition.labeler`)
+on 127.0.0.1 until Ctrl-C; with ``--recognizers`` each frame is first decided as
+``clip-state evaluate --bag`` decides it.
 """
 
 from __future__ import annotations
@@ -14,21 +10,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from clip_state_recognition.cli.model_options import (
-    add_batch_size_argument,
-    add_model_arguments,
-    embedder_from_args,
-    model_spec_from_args,
-)
+from clip_state_recognition.cli.model_options import (add_batch_size_argument, add_model_arguments,
+                                                      embedder_from_args, model_spec_from_args)
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.labeler.label_json import LabelsFile
 from clip_state_recognition.labeler.server import LabelerApp, LabelerServer, is_loopback
-from clip_state_recognition.labeler.sources import (
-    BagFrames,
-    RecognizerTrack,
-    index_bag_frames,
-    recognizer_tracks,
-)
+from clip_state_recognition.labeler.sources import (BagFrames, RecognizerTrack, index_bag_frames,
+                                                    recognizer_tracks)
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
@@ -73,8 +61,6 @@ def decide_tracks(args: argparse.Namespace, frames: BagFrames
         return [], len(errors) or 1
     print(f"deciding {len(recognizers)} recognizers on {frames.count} frames "
           f"({expected.describe()}) ...", flush=True)
-    # The recognizers judge a faster encoder's decisions, as for `evaluate --bag` and the
-    # node, so that the page shows what they would publish.
     embedder = embedder_from_args(args, parity_recognizers=recognizers, check_source=args.bag)
     return recognizer_tracks(frames, recognizers, embedder, batch_size=args.batch_size), 0
 
@@ -83,7 +69,6 @@ def run(args: argparse.Namespace) -> int:
     """Serve the labelling page until Ctrl-C; returns the exit code."""
     host = DEFAULT_HOST if args.host is None else args.host
     frames = index_bag_frames(args.bag, topic=args.topic)
-    # By default labels.yaml beside the bag folder (the demo's layout).
     labels = LabelsFile(args.labels if args.labels is not None
                         else args.bag.resolve().parent / "labels.yaml")
     truth = labels.read()

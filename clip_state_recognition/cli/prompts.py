@@ -18,15 +18,11 @@ from pathlib import Path
 from clip_state_recognition.cli.model_options import add_model_arguments, model_spec_from_args
 from clip_state_recognition.errors import RecognizerFileError
 from clip_state_recognition.offline.prompts import load_prompt_spec
-from clip_state_recognition.core.recognizer_file import (
-    load_recognizer,
-    name_problem,
-    save_recognizer,
-)
+from clip_state_recognition.core.recognizer_file import (load_recognizer, name_problem,
+                                                         save_recognizer)
 from clip_state_recognition.usecases.fitting import unfitted_recognizer
 
-PLACEHOLDER_THRESHOLD = 0.0
-"""Threshold of an unfitted ALL recognizer: the sign of the polarity-weighted mean."""
+PLACEHOLDER_THRESHOLD = 0.0  # an unfitted ALL recognizer: the sign of the weighted mean
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -39,8 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         help="prompt-spec file (doc/RECOGNIZER_FORMAT.md)")
     parser.add_argument("--out", type=Path, metavar="RECOGNIZER.yaml", default=None,
                         help="write an unfitted ALL-weights recognizer to this file")
-    parser.add_argument("--name", default=None,
-                        help="recognizer name (default: the spec's name)")
+    parser.add_argument("--name", default=None, help="recognizer name (default: the spec's name)")
     parser.add_argument("--force", action="store_true",
                         help="overwrite --out even if it holds a fitted recognizer")
     add_model_arguments(parser, devices=False)

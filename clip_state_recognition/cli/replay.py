@@ -1,18 +1,14 @@
-"""``clip-state replay BAG``: publish a bag's image topics over rclpy with the recorded timing.
-
-A stand-in for ``ros2 bag play`` where the ROS 2 command line is not installed. The options
-come from :mod:`clip_state_recognition.ros.replay_options` (no ROS); rclpy and
-:mod:`clip_state_recognition.ros.replay_node` are imported only when the command runs, so
-``clip-state`` works without ROS.
+"""``clip-state replay BAG``: publish a bag's image topics over rclpy with the recorded timing
+(``ros2 bag play`` where that is not installed); rclpy is imported only when it runs.
 """
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
 
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.ros.replay_options import DESCRIPTION, add_arguments
+
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``replay`` with the ``clip-state`` parser."""
@@ -22,7 +18,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return parser
 
 
-def run(args: argparse.Namespace, *, ros_args: Sequence[str] | None = None) -> int:
+def run(args: argparse.Namespace) -> int:
     """Replay the bag; returns the exit code (0, also after Ctrl-C)."""
     try:
         from clip_state_recognition.ros import replay_node
@@ -30,4 +26,4 @@ def run(args: argparse.Namespace, *, ros_args: Sequence[str] | None = None) -> i
         raise ClipStateError(f"replay needs rclpy (ROS 2 Jazzy), which cannot be imported: "
                              f"{err}; source your ROS 2 set-up or install the ROS wheels "
                              "from requirements.txt") from err
-    return replay_node.run(args, ros_args=ros_args)
+    return replay_node.run(args)

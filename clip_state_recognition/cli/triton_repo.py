@@ -1,19 +1,10 @@
-"""``clip-state triton-repo DIR``: a model repository a stock Triton server loads as it is.
-
-::
-
-    clip-state triton-repo DIR [model options] [--triton-model NAME] [--max-batch-size B]
-
-Writes ``DIR/NAME_image/config.pbtxt`` (ONNX Runtime platform, dynamic batching, the model
-identity in its parameters) and ``DIR/NAME_image/1/model.onnx`` (the image tower with the
-model's normalisation). Serve it with ``tritonserver --model-repository DIR`` on the GPU
-machine; robots use it like ``clip-state serve``, with their own local text encoder.
+"""``clip-state triton-repo DIR``: a model repository a stock Triton server loads as it is
+(``DIR/NAME_image/config.pbtxt`` and ``1/model.onnx``, the image tower with normalisation).
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -36,8 +27,7 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
                         help=f"base name; the model is NAME_image (default "
                         f"{DEFAULT_TRITON_MODEL})")
     parser.add_argument("--max-batch-size", type=int, default=defaults.max_batch_size)
-    parser.add_argument("--max-queue-delay-ms", type=float,
-                        default=defaults.max_queue_delay_ms)
+    parser.add_argument("--max-queue-delay-ms", type=float, default=defaults.max_queue_delay_ms)
     parser.add_argument("--max-queue-size", type=int, default=defaults.max_queue_size)
     parser.add_argument("--instance-kind", choices=("KIND_GPU", "KIND_CPU"),
                         default=defaults.instance_kind,
@@ -55,5 +45,5 @@ def run(args: argparse.Namespace) -> int:
                                 instance_kind=args.instance_kind)
     folder = write_triton_repository(embedder, args.folder, options=options)
     print(f"{folder}: {embedder.model_ref.describe()} as Triton model '{folder.name}' "
-          f"(onnxruntime_onnx, max batch {options.max_batch_size})", file=sys.stdout)
+          f"(onnxruntime_onnx, max batch {options.max_batch_size})")
     return 0

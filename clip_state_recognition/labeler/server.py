@@ -1,17 +1,15 @@
-"""The labelling page's HTTP server (standard library ``http.server``, no framework).
+"""The labelling page's HTTP server (standard library ``http.server``).
 
-Routes (everything else is a 404 with a message; a bad request never writes anything):
+Routes (everything else is a 404; a bad request never writes anything):
 
-- ``GET /`` the page; ``GET /static/<file>`` its CSS and JavaScript (package data);
-- ``GET /api/session`` the bag's frame times, the labels read from the file now (so a
-  reload of the page restores it from the file) and each recognizer's margins;
+- ``GET /`` the page; ``GET /static/<file>`` its CSS and JavaScript;
+- ``GET /api/session`` the bag's frame times, the labels in the file now and each
+  recognizer's margins;
 - ``GET /api/frame/<i>``, ``GET /api/thumb/<i>`` frame ``i`` as JPEG, full size or small;
-- ``POST /api/labels`` the page's label JSON (:mod:`.label_json`), validated against the
-  labels schema and saved atomically (the earlier file kept as ``.bak``).
+- ``POST /api/labels`` the page's label JSON (:mod:`.label_json`), validated and saved.
 
-Errors are answered as ``{"error": message}`` with a 4xx status. Requests whose ``Host`` is
-not a loopback name are refused while the server listens on loopback, so a web page in
-another tab cannot reach it through a DNS name that points at 127.0.0.1.
+Errors are answered as ``{"error": message}`` with a 4xx status. While the server listens on
+loopback, requests whose ``Host`` is not a loopback name are refused (DNS rebinding).
 """
 
 from __future__ import annotations
@@ -30,19 +28,11 @@ from typing import Any
 from urllib.parse import unquote, urlsplit
 
 from clip_state_recognition.core.safe_documents import load_json
-from clip_state_recognition.errors import (
-    ClipStateError,
-    DatasetError,
-    DocumentError,
-    LabelRequestError,
-)
+from clip_state_recognition.errors import (ClipStateError, DatasetError, DocumentError,
+                                           LabelRequestError)
 from clip_state_recognition.labeler.frame_images import FrameImages
-from clip_state_recognition.labeler.label_json import (
-    LabelsFile,
-    laps_from_bag_start,
-    page_labels,
-    truth_from_page,
-)
+from clip_state_recognition.labeler.label_json import (LabelsFile, laps_from_bag_start,
+                                                       page_labels, truth_from_page)
 from clip_state_recognition.labeler.sources import BagFrames, RecognizerTrack
 
 STATIC_TYPES = {".html": "text/html; charset=utf-8", ".css": "text/css; charset=utf-8",
@@ -53,12 +43,8 @@ LOOPBACK_NAMES = frozenset({"localhost", "127.0.0.1", "::1"})
 
 def _static_files() -> dict[str, bytes]:
     folder = resources.files("clip_state_recognition.labeler") / "static"
-    files = {}
-    for entry in folder.iterdir():
-        suffix = "." + entry.name.rsplit(".", 1)[-1]
-        if entry.is_file() and suffix in STATIC_TYPES:
-            files[entry.name] = entry.read_bytes()
-    return files
+    return {entry.name: entry.read_bytes() for entry in folder.iterdir()
+            if entry.is_file() and "." + entry.name.rsplit(".", 1)[-1] in STATIC_TYPES}
 
 
 def is_loopback(host: str) -> bool:
@@ -71,14 +57,7 @@ def is_loopback(host: str) -> bool:
 
 @dataclass
 class LabelerApp:
-    """What the server serves: one bag, its labels file and optional recognizer tracks.
-
-    Attributes:
-        frames: The bag's frames (one image topic).
-        labels: The labels file read at every session request and written on save.
-        tracks: Each recognizer's decisions on the frames.
-        model: The CLIP model the recognizers ran on (shown on the page).
-    """
+    """What the server serves: a bag's frames, its labels file and the recognizer tracks."""
 
     frames: BagFrames
     labels: LabelsFile
@@ -120,9 +99,8 @@ class LabelerApp:
         }
 
     def save(self, body: Any) -> dict[str, Any]:
-        """Validate the page's labels and write them, keeping the laps of the file it
-        replaces (none when that file is missing or does not follow the schema); the
-        ``POST /api/labels`` answer."""
+        """The ``POST /api/labels`` answer: validate the page's labels and write them, keeping
+        the laps of the (valid) file they replace."""
         start = self.frames.start_ns
         with self.save_lock:
             try:
@@ -139,6 +117,10 @@ class LabelerApp:
                 "states": list(truth.states)}
 
 
+def _json_answer(document: Any, status: int = HTTPStatus.OK) -> tuple[int, bytes, str]:
+    return status, json.dumps(document).encode("utf-8"), "application/json"
+
+
 def _frame_index(text: str) -> int:
     if not text.isdecimal() or len(text) > 12:
         raise LabelRequestError(f"frame index '{text}' is not a non-negative integer")
@@ -152,7 +134,7 @@ class LabelerHandler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"
 
     def log_message(self, format: str, *args: Any) -> None:  # base signature
-        """Quiet: the page polls nothing, and errors are answered, not logged."""
+        """Quiet: errors are answered, not logged."""
 
     def _send(self, status: int, body: bytes, content_type: str) -> None:
         self.send_response(status)
@@ -174,9 +156,8 @@ class LabelerHandler(BaseHTTPRequestHandler):
                                     "and /api/... are served", status=404)
         if self.command == "POST":
             if path != "/api/labels":
-                raise LabelRequestError(f"POST {path}: only /api/labels takes a POST",
-                                        status=405)
-            return HTTPStatus.OK, self._json_bytes(app.save(self._read_json())), "application/json"
+                raise LabelRequestError(f"POST {path}: only /api/labels takes a POST", status=405)
+            return _json_answer(app.save(self._read_json()))
         if path in ("/", "/index.html"):
             return HTTPStatus.OK, app.static["index.html"], STATIC_TYPES[".html"]
         if path.startswith("/static/"):
@@ -184,19 +165,14 @@ class LabelerHandler(BaseHTTPRequestHandler):
             if name not in app.static:
                 raise LabelRequestError(f"no static file '{name}'; the page has "
                                         f"{', '.join(sorted(app.static))}", status=404)
-            return (HTTPStatus.OK, app.static[name],
-                    STATIC_TYPES["." + name.rsplit(".", 1)[-1]])
+            return (HTTPStatus.OK, app.static[name], STATIC_TYPES["." + name.rsplit(".", 1)[-1]])
         if path == "/api/session":
-            return HTTPStatus.OK, self._json_bytes(app.session()), "application/json"
+            return _json_answer(app.session())
         for prefix, reader in (("/api/frame/", app.images.full),
                                ("/api/thumb/", app.images.thumbnail)):
             if path.startswith(prefix):
                 return HTTPStatus.OK, reader(_frame_index(path[len(prefix):])), "image/jpeg"
         raise LabelRequestError(f"nothing at '{path}'; the page is at /", status=404)
-
-    @staticmethod
-    def _json_bytes(document: Any) -> bytes:
-        return json.dumps(document).encode("utf-8")
 
     def _read_json(self) -> Any:
         if "application/json" not in self.headers.get("Content-Type", ""):
@@ -239,7 +215,7 @@ class LabelerHandler(BaseHTTPRequestHandler):
             status = HTTPStatus.INTERNAL_SERVER_ERROR
             message = (f"internal error ({type(err).__name__}); see the terminal running "
                        "clip-state label")
-        return status, self._json_bytes({"error": message}), "application/json"
+        return _json_answer({"error": message}, status)
 
     def _handle(self) -> None:
         """Answer a GET, a HEAD (like a GET, without the body) or a POST (``/api/labels``)."""
@@ -252,9 +228,8 @@ class LabelerHandler(BaseHTTPRequestHandler):
     do_GET = do_HEAD = do_POST = _handle  # http.server's naming
 
     def _refuse(self) -> None:
-        self._send(HTTPStatus.METHOD_NOT_ALLOWED, self._json_bytes(
-            {"error": f"{self.command} is not served; use GET, or POST /api/labels"}),
-            "application/json")
+        self._send(*_json_answer({"error": f"{self.command} is not served; use GET, or POST "
+                                           "/api/labels"}, HTTPStatus.METHOD_NOT_ALLOWED))
 
     do_PUT = do_DELETE = do_PATCH = _refuse  # http.server's naming
 
@@ -279,16 +254,3 @@ class LabelerServer(ThreadingHTTPServer):
         shown = f"[{host}]" if ":" in host else host
         return f"http://{shown}:{port}/"
 
-
-def serve_in_background(app: LabelerApp, *, host: str = "127.0.0.1",
-                        port: int = 0) -> tuple[LabelerServer, threading.Thread]:
-    """Start a server for ``app`` on a daemon thread (port 0: a free one).
-
-    Returns:
-        The server (``server.url``; stop it with ``shutdown()`` then ``server_close()``) and
-        its thread.
-    """
-    server = LabelerServer(app, host=host, port=port)
-    thread = threading.Thread(target=server.serve_forever, name="labeler", daemon=True)
-    thread.start()
-    return server, thread
