@@ -106,8 +106,7 @@ def scan_image_folder_dataset(root: str | os.PathLike[str], *,
     """Check a dataset's layout and list its files, without decoding them.
 
     Args:
-        require_opt: Whether ``opt/`` must exist (optimising needs it); without, either
-            split will do.
+        require_opt: Whether ``opt/`` must exist; without, either split will do.
 
     Raises:
         DatasetError: naming the folder or file that breaks the layout.
@@ -127,9 +126,7 @@ def scan_image_folder_dataset(root: str | os.PathLike[str], *,
 
 
 def read_image(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
-    """Read an image file into an HxWx3 ``uint8`` RGB array.
-
-    Grey is expanded to three channels, alpha dropped, 16 bits scaled to 8.
+    """Read an image file into an HxWx3 ``uint8`` RGB array (grey expanded, alpha dropped).
 
     Raises:
         DatasetError: naming the file if it cannot be read or decoded.
@@ -147,11 +144,8 @@ def read_image(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
     return np.ascontiguousarray(cv2.cvtColor(image, cv2.COLOR_BGR2RGB), dtype=np.uint8)
 
 
-def iter_image_batches(
-    files: Sequence[LabelledFile],
-    *,
-    batch_size: int = 32,
-) -> Iterator[tuple[tuple[LabelledFile, ...], list[NDArray[np.uint8]]]]:
+def iter_image_batches(files: Sequence[LabelledFile], *, batch_size: int = 32
+                       ) -> Iterator[tuple[tuple[LabelledFile, ...], list[NDArray[np.uint8]]]]:
     """Decode ``files`` in ``(files, images)`` batches of at most ``batch_size`` images."""
     if batch_size < 1:
         raise DatasetError(f"batch size must be at least 1, got {batch_size}")

@@ -1,10 +1,8 @@
 """The prompt-set generator of METHOD.md section 3, and prompt-spec files.
 
-:func:`generate` writes, per polarity, the base phrase ("an open door") and one variation
-from it along each axis: (i) articles ("the open door"), (ii) state expressions ("an
-opening door"), (iii) wordings ("an open entrance"), (iv) modifiers ("an open door of the
-room"). Prompt-spec files (YAML, ``doc/RECOGNIZER_FORMAT.md``) hold such a spec or an
-explicit ``prompts: [{text, polarity}]`` list.
+:func:`generate` writes, per polarity, the base phrase and one variation along each axis:
+articles, state expressions, wordings and modifiers. Prompt-spec files (YAML,
+``doc/RECOGNIZER_FORMAT.md``) hold such a spec or an explicit ``prompts`` list.
 """
 
 from __future__ import annotations
@@ -15,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from numpy.typing import NDArray
 
 from clip_state_recognition.core.recognizer_fields import BOOLEAN_HINT, check_keys
@@ -373,19 +370,3 @@ def prompts_by_state(files: Sequence[Path], states: Sequence[str]
         found[state] = (list(texts), [int(value) for value in polarity])
     return found
 
-
-def dump_prompt_spec(prompt_file: PromptFile) -> str:
-    """A prompt-spec document for ``prompt_file`` (its spec, or its listed prompts)."""
-    document: dict[str, Any] = {"version": SPEC_VERSION, "name": prompt_file.name,
-                                "description": prompt_file.description}
-    if prompt_file.spec is None:
-        document["prompts"] = [{"text": text, "polarity": sign}
-                               for text, sign in prompt_file.prompts]
-    else:
-        spec = prompt_file.spec
-        document.update(
-            subject=spec.subject, true_state=spec.true_state, false_state=spec.false_state,
-            template=spec.template, indefinite=spec.indefinite, articles=list(spec.articles),
-            state_expressions=[list(pair) for pair in spec.state_expressions],
-            wordings=list(spec.wordings), modifiers=list(spec.modifiers))
-    return yaml.safe_dump(document, sort_keys=False, allow_unicode=True, width=99)

@@ -126,7 +126,6 @@ def paper_table(rows: Mapping[str, Mapping[str, tuple[float | None, float | None
 
     Args:
         rows: ``{task: {method: (R_opt %, R_eval %)}}``.
-        methods: Column order.
     """
     lines = ["| task | " + " | ".join(methods) + " |",
              "|---|" + "---|" * len(methods)]
@@ -223,9 +222,7 @@ def write_report_files(folder: Path, *, task: str, default: str,
                        trust_lines: Sequence[str] = ()) -> list[Path]:
     """Write ``report.json``, ``report.md`` and the figures into ``folder``; returns the paths.
 
-    Args:
-        trust: The default method's trust report as a mapping (``report.json``).
-        trust_lines: Its summary lines (``report.md``).
+    ``trust`` and ``trust_lines`` are the default method's trust report and summary lines.
     """
     written = [folder / REPORT_JSON, folder / REPORT_MD]
     written[0].write_text(json.dumps(report_document(task, default, results, trust=trust),

@@ -163,11 +163,7 @@ class SimilaritySet:
 
 
 def save_similarities(sims: SimilaritySet, path: str | os.PathLike[str]) -> Path:
-    """Write ``sims`` to ``path`` (an ``.npz``) atomically; returns the path.
-
-    Raises:
-        SimilarityFileError: if the folder does not exist or cannot be written.
-    """
+    """Write ``sims`` to ``path`` (an ``.npz``) atomically; returns the path."""
     target = Path(path)
     fields: dict[str, Any] = {  # Any: numpy.savez types its keywords as allow_pickle: bool
         "task": np.array(sims.task),

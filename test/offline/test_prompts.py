@@ -8,25 +8,25 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from prompts_support import dump_prompt_spec
 
 from clip_state_recognition.cli import prompts as prompts_command
-from clip_state_recognition.errors import RecognizerFileError
-from clip_state_recognition.offline.prompts import (
-    PromptSpec,
-    dump_prompt_spec,
-    generate,
-    indefinite_article,
-    load_prompt_spec,
-    loads_prompt_spec,
-    prompts_from_file,
-    shipped_recognizer_name,
-)
 from clip_state_recognition.core.recognizer_file import (
     ModelRef,
     dump_recognizer,
     load_recognizer,
     load_recognizers,
     loads_recognizer,
+)
+from clip_state_recognition.errors import RecognizerFileError
+from clip_state_recognition.offline.prompts import (
+    PromptSpec,
+    generate,
+    indefinite_article,
+    load_prompt_spec,
+    loads_prompt_spec,
+    prompts_from_file,
+    shipped_recognizer_name,
 )
 
 REPO = Path(__file__).resolve().parents[2]

@@ -32,8 +32,6 @@ class FastConfig:
     """Settings of :func:`optimize_fast`: METHOD.md section 6's operators, 100 generations.
 
     Attributes:
-        crossover_probability: ``cxpb``.
-        mutation_probability: ``mutpb``.
         mutation_gene_probability: Probability that a gene of a mutated individual changes.
         elitism: Carry the best individual so far into each new generation.
         polish_iterations: Rounds of the local search after the GA (0: none).
@@ -43,8 +41,6 @@ class FastConfig:
         islands: Populations evolved side by side without migration; 0: :func:`auto_islands`.
         stall_generations: Stop after this many generations without improvement (0: never);
             with E1 the GA also stops once every image is correct.
-        alpha2: Weight of ``mu`` in E2.
-        alpha3: Weight of ``mu / sigma`` in E3.
     """
 
     population: int = 300
@@ -84,12 +80,7 @@ def auto_islands(images: int, prompts: int) -> int:
 
 @dataclass(frozen=True)
 class FastResult:
-    """Outcome of :func:`optimize_fast`.
-
-    Attributes:
-        fitness: Fitness of ``weights``, recomputed by :func:`method.fitness`.
-        best_per_generation: Best fitness so far after each generation (and polish round).
-    """
+    """Outcome of :func:`optimize_fast`; ``best_per_generation`` includes polish rounds."""
 
     weights: NDArray[np.float64]
     threshold: float
@@ -106,10 +97,7 @@ def optimize_fast(a: ArrayLike, labels: ArrayLike, *, kind: FitnessKind = "E2",
                   progress: bool = False) -> FastResult:
     """Maximise ``kind`` over weights in [-1, 1] with the vectorised GA (and local search).
 
-    Equal seeds (of NumPy's generator) give equal results; ``progress`` shows a tqdm bar.
-
-    Raises:
-        OptimizationError: on one-class labels, no prompts, mismatched shapes or bad settings.
+    Equal seeds give equal results; ``progress`` shows a tqdm bar.
     """
     settings = config or FastConfig()
     sims, label_vector = _checked_task(a, labels, kind, settings)
@@ -282,7 +270,7 @@ def _fisher_start(sims: NDArray[np.float64], label_vector: NDArray[np.int64]
 def _robust_choice(points: tuple[NDArray[np.float64], ...], sims: NDArray[np.float64],
                    label_vector: NDArray[np.int64], kind: FitnessKind,
                    settings: FastConfig) -> NDArray[np.float64]:
-    """The first of ``points`` fittest by :func:`method.fitness` (rounding differs at edges)."""
+    """The first of ``points`` fittest by :func:`method.fitness`."""
     values = [fitness(sims, label_vector, point, kind, settings.alpha2, settings.alpha3)
               for point in points]
     return points[int(np.argmax(values))]

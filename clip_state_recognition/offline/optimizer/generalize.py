@@ -1,9 +1,7 @@
 """Fits that aim at unseen images rather than at the optimisation set ``D_opt``.
 
-``FISHER`` (shrinkage Fisher discriminant on per-image-centred similarities), ``FISHER-P``
-(its class difference shrunk towards the prompts' wording), ``LINEAR`` (the linear probe, a
-CV candidate) and ``CV`` (picks one by cross-validation on ``D_opt``). Each returns a
-:class:`Fitted`: weights scaled to ``max |w| = 1`` and Algorithm 1's threshold on ``D_opt``.
+``FISHER``, ``FISHER-P``, ``LINEAR`` and ``CV`` (picks one by cross-validation on ``D_opt``);
+each gives weights scaled to ``max |w| = 1`` and Algorithm 1's threshold on ``D_opt``.
 """
 
 from __future__ import annotations
@@ -102,7 +100,6 @@ def fit_fisher(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, seed: in
     Args:
         center: Subtract each image's mean similarity first; the weights then sum to zero.
         shrinkage: ``g`` in [0, 1]; ``None``: :func:`ledoit_wolf_shrinkage`.
-        seed: Ignored.
     """
     sims, label_vector, signs = _problem(a, labels, polarity)
     features = sims - sims.mean(axis=1, keepdims=True) if center else sims
@@ -120,12 +117,7 @@ def polarity_prior_difference(difference: NDArray[np.float64],
                               ) -> tuple[NDArray[np.float64], float, float]:
     """Empirical-Bayes class-mean difference under the prior ``delta ~ N(k q, tau^2 I)``.
 
-    ``d`` (observed, noise covariance ``C``) is pulled towards the wording pattern ``q``:
-    ``k`` by projection, ``tau^2`` from the residual's excess over ``tr C``, posterior mean
-    ``k q + tau^2 (tau^2 I + C)^-1 (d - k q)``.
-
-    Returns:
-        The posterior mean, ``k`` and ``tau^2``.
+    Returns the posterior mean ``k q + tau^2 (tau^2 I + C)^-1 (d - k q)``, ``k`` and ``tau^2``.
     """
     size = difference.size
     if not np.any(pattern):
@@ -143,11 +135,7 @@ def polarity_prior_difference(difference: NDArray[np.float64],
 
 def fit_fisher_prior(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *,
                      seed: int = 0) -> Fitted:
-    """``FISHER-P``: :func:`fit_fisher` with the class difference shrunk towards the wording.
-
-    Noise covariance ``S (1/n_true + 1/n_false)``, prior the centred polarities
-    (:func:`polarity_prior_difference`); ``seed`` is ignored.
-    """
+    """``FISHER-P``: :func:`fit_fisher` with the class difference shrunk towards the wording."""
     sims, label_vector, signs = _problem(a, labels, polarity)
     observed, covariance, shrinkage, positive = _shrunk_covariance(
         sims - sims.mean(axis=1, keepdims=True), label_vector)
@@ -163,8 +151,7 @@ def fit_linear_probe(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, se
                      inverse_regularisation: float = 1.0, iterations: int = 100) -> Fitted:
     """``LINEAR``: L2 logistic regression (Newton) on per-prompt z-scored similarities.
 
-    ``inverse_regularisation`` is ``C`` of the penalty ``|b|^2 / (2 C)``; the intercept is not
-    penalised; the weights are ``b / std``. ``seed`` is ignored.
+    ``inverse_regularisation`` is ``C`` of the penalty ``|b|^2 / (2 C)`` (intercept free).
     """
     sims, label_vector, signs = _problem(a, labels, polarity)
     if inverse_regularisation <= 0.0:
@@ -199,11 +186,7 @@ def fold_assignment(labels: NDArray[np.int64], folds: int, rng: np.random.Genera
 
 
 def usable_folds(labels: NDArray[np.int64], requested: int) -> int:
-    """Folds for stratified CV: ``requested``, at most the smaller class's size, at least 2.
-
-    Raises:
-        OptimizationError: if a state has a single image.
-    """
+    """Folds for stratified CV: ``requested``, at most the smaller class's size, at least 2."""
     smaller = int(min(np.sum(labels == 1), np.sum(labels == -1)))
     if smaller < 2:
         raise OptimizationError("cross-validation needs at least 2 images of each state")
@@ -218,11 +201,6 @@ FitCallable = Callable[[NDArray[np.float64], NDArray[np.int64], int],
 def cross_validated_accuracy(fit: FitCallable, a: ArrayLike, labels: ArrayLike, *, folds: int = 5,
                              repeats: int = 1, seed: int = 0) -> tuple[float, NDArray[np.bool_]]:
     """Accuracy on held-out images of stratified k-fold cross-validation.
-
-    Args:
-        folds: Requested folds (see :func:`usable_folds`).
-        repeats: Repetitions with other fold assignments.
-        seed: Seed of the fold assignments (and of ``fit``, offset per fold).
 
     Returns:
         The mean accuracy and, ``repeats x T``, whether each held-out image was right.
@@ -251,7 +229,7 @@ def fit_cv_select(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, seed:
                   repeats: int = 2) -> Fitted:
     """``CV``: refit on all images the candidate with the best cross-validated accuracy.
 
-    Ties go to the earlier candidate (names of :data:`CANDIDATE_FITS`).
+    Ties go to the earlier candidate.
     """
     sims, label_vector, signs = _problem(a, labels, polarity)
     if "CV" in candidates:

@@ -29,19 +29,17 @@ POLISH_MIN_STEP = 1e-4
 """A start of the local search stops when its step falls below this."""
 POLISH_PATIENCE = 10
 POLISH_TOLERANCE = 1e-6
-"""The search stops when ``POLISH_PATIENCE`` rounds gained less (relative, absolute below 1)."""
+"""The search stops when ``POLISH_PATIENCE`` rounds gained less than this (relative)."""
 
 
 def _polish(starts: NDArray[np.float64], start_values: NDArray[np.float64],
             evaluate: ArrayFunction, settings: PolishSettings, rng: np.random.Generator,
             history: list[float], walk: ArrayFunction | None = None
             ) -> tuple[NDArray[np.float64], float, int]:
-    """Batched local search from several starts at once; returns the best point reached.
+    """Batched local search from several starts; returns the best point, its value, evaluations.
 
-    Each round tries, per start, each weight moved by +-h (with a ``walk``, only every
-    :data:`CORNER_EVERY` rounds), each weight at -1, 0 and +1 every :data:`CORNER_EVERY`
-    rounds, gaussian and two-weight moves, and ``walk``'s candidates. A start moves to its
-    best candidate if that improves it, else its ``h`` halves.
+    A start moves to its best candidate (:func:`_polish_moves`, ``walk``) if better, else its
+    step halves.
     """
     points = starts / np.abs(starts).max(axis=1, keepdims=True)
     values = start_values.astype(np.float64).copy()
@@ -82,10 +80,7 @@ WALK_SUBSTEPS = 2
 def _move_to_best(points: NDArray[np.float64], values: NDArray[np.float64],
                   active: NDArray[np.intp], batches: list[NDArray[np.float64]],
                   evaluate: ArrayFunction) -> tuple[NDArray[np.bool_], int]:
-    """Move each ``active`` start in place to its batch's fittest candidate if better.
-
-    Returns which starts moved and the evaluations made.
-    """
+    """Move each ``active`` start in place to its batch's fittest candidate if better."""
     sizes = [batch.shape[0] for batch in batches]
     ends = np.cumsum(sizes)
     candidates = np.vstack(batches)
@@ -153,9 +148,7 @@ def _edge_walk_factory(sims: NDArray[np.float64], label_vector: NDArray[np.int64
                        alpha2: float, alpha3: float) -> ArrayFunction:
     """Candidates that climb the smooth term of E2/E3 along the edge of the current E1 region.
 
-    With Algorithm 1's split held fixed, the gradient of ``mu`` (or ``mu / sigma``) on the
-    current support is projected onto the null space of the gradients of the nearly-zero
-    margins, for each of :data:`WALK_TOLERANCES` and :data:`WALK_STEPS`.
+    The gradient, with Algorithm 1's split fixed, is projected off the nearly-zero margins'.
     """
     labels = label_vector.astype(np.float64)
     label_sum = float(labels.sum())

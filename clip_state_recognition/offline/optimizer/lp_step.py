@@ -34,12 +34,9 @@ def _lp_step(point: NDArray[np.float64], value: float, sims: NDArray[np.float64]
 def _lp_candidates(point: NDArray[np.float64], sims: NDArray[np.float64],
                    label_vector: NDArray[np.int64], *,
                    solve: LinearProgramSolver | None = None) -> NDArray[np.float64]:
-    """E2's exact optimum among weights that keep ``point``'s correct images correct.
+    """E2's LP optimum keeping ``point``'s correct images correct, blended by :data:`LP_BLENDS`.
 
-    With ``u = w / |w|_1`` and a free threshold ``C``, E2's margin sum is linear and "image t
-    stays correct" is ``y_t (a_t . u - C) >= 0``: an LP in ``u = u+ - u-`` and ``C = C+ - C-``
-    (similarities centred per prompt). Its optimum sits on the edge, so the candidates blend
-    it with ``point`` by :data:`LP_BLENDS`.
+    With ``u = w / |w|_1`` and a free threshold ``C``, E2's margin sum is linear in ``u``, ``C``.
     """
     count, genes = sims.shape
     current = point / np.abs(point).sum()
@@ -63,10 +60,7 @@ def _lp_candidates(point: NDArray[np.float64], sims: NDArray[np.float64],
 
 def linprog_max(objective: NDArray[np.float64], constraints: NDArray[np.float64],
                 bounds: NDArray[np.float64]) -> NDArray[np.float64] | None:
-    """Maximise ``objective . x`` subject to ``constraints @ x <= bounds``, ``x >= 0``.
-
-    Returns ``x``, or ``None`` if HiGHS finds no optimum.
-    """
+    """``x >= 0`` maximising ``objective . x`` with ``constraints @ x <= bounds``, or ``None``."""
     # Imported here: the encoder server's environment loads the CLI but cannot import scipy.
     from scipy.optimize import linprog
 

@@ -77,11 +77,7 @@ DEFAULT_METHOD = "FISHER"
 
 
 def register_method(name: str, function: MethodFunction, description: str) -> MethodEntry:
-    """Add a method to :data:`METHODS` (``description``: one line for ``--help``).
-
-    Raises:
-        OptimizationError: if the name is empty, has a comma or is already taken.
-    """
+    """Add a method to :data:`METHODS` (``description``: one line for ``--help``)."""
     if not name or "," in name or name != name.strip():
         raise OptimizationError(f"method name {name!r} must be non-empty, without commas "
                                 "or surrounding spaces")
@@ -113,13 +109,7 @@ def parse_method_list(text: str) -> tuple[str, ...]:
 
 def fit_method(name: str, a_opt: ArrayLike, y_opt: ArrayLike, polarity: ArrayLike, *,
                seed: int = 0, progress: bool = False, ga_config: GAConfig | None = None) -> Fit:
-    """Fit weights and a threshold with the method registered as ``name``.
-
-    The other arguments are those of :class:`FitRequest`.
-
-    Raises:
-        OptimizationError: for an unknown method or a malformed problem.
-    """
+    """Fit weights and a threshold with the method registered as ``name``."""
     entry = get_method(name)
     sims, labels = check_problem(a_opt, y_opt)
     polarity_vector = np.asarray(polarity)

@@ -1,9 +1,7 @@
 """The paper's optimiser ("paper mode"): the DEAP genetic algorithm of METHOD.md section 6.
 
-``eaSimple`` with ``cxBlend``, ``mutGaussian`` and ``selTournament``, weights clipped to
-``[-1, 1]``; the hall of fame gives the weights, Algorithm 1 the threshold. DEAP draws from
-Python's global :mod:`random`: :func:`optimize_paper` seeds it for the run and restores its
-state afterwards, so a seed always gives the same weights (and runs are not thread-safe).
+DEAP draws from Python's global :mod:`random`: :func:`optimize_paper` seeds it for the run and
+restores it afterwards, so a seed always gives the same weights (runs are not thread-safe).
 """
 
 from __future__ import annotations
@@ -130,8 +128,7 @@ def check_problem(a: ArrayLike, labels: ArrayLike) -> tuple[NDArray[np.float64],
     if sims.ndim != 2 or sims.shape[0] == 0 or sims.shape[1] == 0:
         raise OptimizationError(
             f"similarities must be a non-empty T x N matrix, got shape {sims.shape}")
-    if not np.all(np.isfinite(sims)):
-        raise OptimizationError("similarities contain NaN or infinity")
+    method.check_finite(sims, "similarities")
     label_vector = method.as_labels(labels)
     if label_vector.shape[0] != sims.shape[0]:
         raise OptimizationError(f"{sims.shape[0]} rows of similarities but "
@@ -147,9 +144,6 @@ def optimize_paper(a: ArrayLike, labels: ArrayLike, *, config: GAConfig | None =
     """Optimise prompt weights with the paper's GA (``config`` ``None``: the paper's, E2).
 
     ``progress`` shows a progress bar over generations on standard error.
-
-    Raises:
-        OptimizationError: if the problem is malformed (see :func:`check_problem`).
     """
     settings = config if config is not None else GAConfig()
     sims, label_vector = check_problem(a, labels)

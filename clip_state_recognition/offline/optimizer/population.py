@@ -1,8 +1,7 @@
-"""Scores, Algorithm 1 thresholds and E1/E2/E3 of a ``P x N`` population at once, on
-arrays the caller has checked.
+"""Scores, Algorithm 1 thresholds and E1/E2/E3 of a ``P x N`` population at once.
 
 Thresholds and E1 equal :mod:`clip_state_recognition.core.method`'s bit for bit, E2/E3 to
-within the rounding of another summation order.
+within rounding.
 """
 
 from __future__ import annotations
@@ -15,8 +14,7 @@ from clip_state_recognition.core.method import WORST_FITNESS
 EDGE_STEP_FALLBACK = 1e-6
 """Edge step of :func:`method.calc_threshold` when the scores have no spread."""
 SAFE_MARGIN = 1e-9
-"""Fraction of the score range an image's margin must exceed to count as correct inside the
-optimiser, so knife-edge optima keep their E1 under the reference's rounding."""
+"""Fraction of the score range a margin must exceed to count as correct in the optimiser."""
 
 
 def _scores(sims: NDArray[np.float64], weights: NDArray[np.float64]
@@ -53,10 +51,7 @@ def _split(score_matrix: NDArray[np.float64], label_vector: NDArray[np.int64]
 
 def _stable_descending_order(score_matrix: NDArray[np.float64]
                              ) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
-    """Row-wise ``argsort(-row, kind="stable")`` and the sorted rows.
-
-    Quicksort first (faster), then a stable sort of the rows with ties, where the two differ.
-    """
+    """Row-wise ``argsort(-row, kind="stable")`` (quicksort, stable only for tied rows)."""
     order = np.argsort(-score_matrix, axis=1)
     sorted_scores = np.take_along_axis(score_matrix, order, axis=1)
     tied = np.flatnonzero(np.any(sorted_scores[:, 1:] == sorted_scores[:, :-1], axis=1))

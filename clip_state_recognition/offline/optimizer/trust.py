@@ -104,8 +104,6 @@ def assess(a: ArrayLike, labels: ArrayLike, weights: ArrayLike, threshold: float
 
     Args:
         fit: The method, refitted on each training fold; ``None`` skips cross-validation.
-        folds: Requested folds (at most the smaller state's count).
-        repeats: Repetitions of the cross-validation with other fold assignments.
     """
     sims = np.asarray(a, dtype=np.float64)
     label_vector = method.as_labels(labels)
