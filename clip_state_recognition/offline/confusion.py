@@ -34,11 +34,7 @@ class Confusion:
 
 
 def count_confusion(labels: ArrayLike, decided: ArrayLike) -> Confusion:
-    """Count decisions (truthy: true) against labels (positive: true).
-
-    Raises:
-        ValueError: The two have different lengths.
-    """
+    """Count decisions (truthy: true) against as many labels (positive: true)."""
     actual = np.asarray(labels).reshape(-1) > 0
     predicted = np.asarray(decided, dtype=bool).reshape(-1)
     if actual.shape != predicted.shape:

@@ -36,12 +36,7 @@ LAYOUT_HINT = ("expected DATASET/opt/true, DATASET/opt/false (and optionally DAT
 
 @dataclass(frozen=True)
 class LabelledFile:
-    """One image file of a dataset.
-
-    Attributes:
-        id: Path relative to the dataset root, e.g. ``opt/true/door_01.png``.
-        label: +1 (state true) or -1 (state false).
-    """
+    """One image file of a dataset: ``id`` is its path relative to the root, ``label`` +1/-1."""
 
     id: str
     path: Path
@@ -52,9 +47,8 @@ class LabelledFile:
 class ImageFolderDataset:
     """The checked layout of a labelled folder dataset (images not yet decoded).
 
-    Attributes:
-        opt: Files of the optimisation set, true then false, each sorted by name.
-        eval: Files of the evaluation set, or ``None`` if there is no ``eval/`` folder.
+    Each split lists true then false files, each sorted by name; ``eval`` is ``None`` without
+    an ``eval/`` folder.
     """
 
     root: Path
@@ -107,9 +101,6 @@ def scan_image_folder_dataset(root: str | os.PathLike[str], *,
 
     Args:
         require_opt: Whether ``opt/`` must exist; without, either split will do.
-
-    Raises:
-        DatasetError: naming the folder or file that breaks the layout.
     """
     folder = Path(root)
     if not folder.is_dir():

@@ -210,9 +210,7 @@ def generate(spec: PromptSpec) -> list[tuple[str, int]]:
 class PromptFile:
     """A prompt-spec file: a name, a description and its ``(text, polarity)`` prompts.
 
-    Attributes:
-        spec: The spec the prompts were generated from, or ``None`` for a listed set.
-        source: The file it was read from, or ``None``; not compared.
+    ``spec`` is ``None`` for a listed set; ``source`` (the file read) is not compared.
     """
 
     name: str
@@ -297,11 +295,7 @@ def _parse_spec_document(raw: Any, default_name: str | None) -> PromptFile:
 
 def loads_prompt_spec(text: str, *, source: str | None = None,
                       default_name: str | None = None) -> PromptFile:
-    """Parse a prompt-spec document (``default_name``: used when it has no ``name``).
-
-    Raises:
-        RecognizerFileError: naming the file and field.
-    """
+    """Parse a prompt-spec document (``default_name``: used when it has no ``name``)."""
     raw = _load(text, source)
     try:
         parsed = _parse_spec_document(raw, default_name)

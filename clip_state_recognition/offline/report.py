@@ -101,20 +101,13 @@ def format_percent(value: float | None) -> str:
 def report_document(task: str, default: str, results: Sequence[MethodResult], *,
                     trust: Mapping | None = None) -> dict:
     """The content of ``report.json`` (``trust``: the default method's ``TrustReport.as_dict``)."""
-    document = {
-        "task": task,
-        "default": default,
-        "results": {
-            result.fit.method: {
-                "R_opt": result.r_opt_percent,
-                "R_eval": result.r_eval_percent,
-                "threshold": float(result.fit.threshold),
-                "weights": [float(weight) for weight in result.fit.weights],
-                "seconds": float(result.fit.seconds),
-            }
-            for result in results
-        },
-    }
+    by_method = {result.fit.method: {"R_opt": result.r_opt_percent,
+                                     "R_eval": result.r_eval_percent,
+                                     "threshold": float(result.fit.threshold),
+                                     "weights": [float(weight) for weight in result.fit.weights],
+                                     "seconds": float(result.fit.seconds)}
+                 for result in results}
+    document: dict[str, Any] = {"task": task, "default": default, "results": by_method}
     if trust is not None:
         document["trust"] = dict(trust)
     return document

@@ -86,10 +86,7 @@ def _ids(name: str, values: tuple[str, ...] | None, n_rows: int, prefix: str
 class SimilaritySet:
     """Cached similarities of one task (the file's fields), validated on construction.
 
-    Attributes:
-        ids_opt: T image ids (``opt/0000``, ... when not recorded).
-        ids_eval: T' image ids (empty without an evaluation set).
-        model_ref: The model as recognizer files record it, or ``None``.
+    Missing ids become ``opt/0000``, ...; ``ids_eval`` is empty without an evaluation set.
 
     Raises:
         SimilarityFileError: naming the field that is inconsistent.
@@ -242,18 +239,12 @@ def load_similarities(path: str | os.PathLike[str]) -> SimilaritySet:
                                  checkpoint_sha256=(_string(data, "model_checkpoint_sha256")
                                                     or None),
                                  weights_sha256=_string(data, "model_weights_sha256") or None)
-        return SimilaritySet(
-            prompts=_strings(data, "prompts") or (),
-            task=_string(data, "task") or source.stem,
-            polarity=data["polarity"],
-            a_opt=data["a_opt"],
-            y_opt=data["y_opt"],
-            a_eval=data.get("a_eval"),
-            y_eval=data.get("y_eval"),
-            model=_string(data, "model"),
-            ids_opt=_strings(data, "ids_opt"),
-            ids_eval=_strings(data, "ids_eval"),
-            model_ref=model_ref,
-        )
+        return SimilaritySet(prompts=_strings(data, "prompts") or (),
+                             task=_string(data, "task") or source.stem,
+                             polarity=data["polarity"], a_opt=data["a_opt"],
+                             y_opt=data["y_opt"], a_eval=data.get("a_eval"),
+                             y_eval=data.get("y_eval"), model=_string(data, "model"),
+                             ids_opt=_strings(data, "ids_opt"),
+                             ids_eval=_strings(data, "ids_eval"), model_ref=model_ref)
     except SimilarityFileError as error:
         raise SimilarityFileError(f"{source}: {error}") from error

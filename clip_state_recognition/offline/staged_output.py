@@ -16,12 +16,8 @@ from clip_state_recognition.errors import ClipStateError
 def staged_directory(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a staging folder whose files are moved into ``out_dir`` on success.
 
-    On an error ``out_dir`` is left as it was. The staging folder lies in ``out_dir``'s
-    nearest existing ancestor, so each file (sub-folders kept) arrives by an atomic rename,
-    replacing a file of the same name; ``out_dir`` is created only on success.
-
-    Raises:
-        ClipStateError: if ``out_dir`` exists and is not a folder, or cannot be written.
+    On an error ``out_dir`` is left as it was (and not created); each file arrives by an atomic
+    rename from ``out_dir``'s nearest existing ancestor, replacing one of the same name.
     """
     target = Path(out_dir)
     if target.exists() and not target.is_dir():

@@ -51,10 +51,7 @@ def _problem(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike
 
 def finish(a: ArrayLike, labels: ArrayLike, weights: ArrayLike, *,
            fallback: ArrayLike, details: Mapping[str, Any] | None = None) -> Fitted:
-    """Scale ``weights`` to ``max |w| = 1`` and fit Algorithm 1's threshold on ``a``.
-
-    ``fallback`` (e.g. the polarities) replaces weights that are all zero or not finite.
-    """
+    """Scale ``weights`` (all zero or not finite: ``fallback``) to ``max |w| = 1``, fit C_thre."""
     raw = np.asarray(weights, dtype=np.float64)
     if raw.size == 0 or not np.all(np.isfinite(raw)) or not np.any(raw):
         raw = np.asarray(fallback, dtype=np.float64)
@@ -227,10 +224,7 @@ CV_CANDIDATES: tuple[str, ...] = ("FISHER-P", "FISHER", "ALL", "LINEAR")
 def fit_cv_select(a: ArrayLike, labels: ArrayLike, polarity: ArrayLike, *, seed: int = 0,
                   candidates: Sequence[str] = CV_CANDIDATES, folds: int = 5,
                   repeats: int = 2) -> Fitted:
-    """``CV``: refit on all images the candidate with the best cross-validated accuracy.
-
-    Ties go to the earlier candidate.
-    """
+    """``CV``: refit the candidate with the best cross-validated accuracy (ties: the earlier)."""
     sims, label_vector, signs = _problem(a, labels, polarity)
     if "CV" in candidates:
         raise OptimizationError("CV cannot choose among candidates that include CV itself")

@@ -36,11 +36,7 @@ def _polish(starts: NDArray[np.float64], start_values: NDArray[np.float64],
             evaluate: ArrayFunction, settings: PolishSettings, rng: np.random.Generator,
             history: list[float], walk: ArrayFunction | None = None
             ) -> tuple[NDArray[np.float64], float, int]:
-    """Batched local search from several starts; returns the best point, its value, evaluations.
-
-    A start moves to its best candidate (:func:`_polish_moves`, ``walk``) if better, else its
-    step halves.
-    """
+    """Batched local search from several starts; returns the best point, its value, evaluations."""
     points = starts / np.abs(starts).max(axis=1, keepdims=True)
     values = start_values.astype(np.float64).copy()
     steps = np.full(points.shape[0], settings.mutation_sigma)
@@ -146,10 +142,7 @@ WALK_STEPS = np.geomspace(1e-5, 0.3, 10)
 
 def _edge_walk_factory(sims: NDArray[np.float64], label_vector: NDArray[np.int64], kind: str,
                        alpha2: float, alpha3: float) -> ArrayFunction:
-    """Candidates that climb the smooth term of E2/E3 along the edge of the current E1 region.
-
-    The gradient, with Algorithm 1's split fixed, is projected off the nearly-zero margins'.
-    """
+    """Candidates that climb the smooth term of E2/E3 along the edge of the current E1 region."""
     labels = label_vector.astype(np.float64)
     label_sum = float(labels.sum())
     count = labels.size

@@ -34,10 +34,7 @@ def _lp_step(point: NDArray[np.float64], value: float, sims: NDArray[np.float64]
 def _lp_candidates(point: NDArray[np.float64], sims: NDArray[np.float64],
                    label_vector: NDArray[np.int64], *,
                    solve: LinearProgramSolver | None = None) -> NDArray[np.float64]:
-    """E2's LP optimum keeping ``point``'s correct images correct, blended by :data:`LP_BLENDS`.
-
-    With ``u = w / |w|_1`` and a free threshold ``C``, E2's margin sum is linear in ``u``, ``C``.
-    """
+    """E2's LP optimum keeping ``point``'s correct images correct, blended by :data:`LP_BLENDS`."""
     count, genes = sims.shape
     current = point / np.abs(point).sum()
     e = sims @ current

@@ -26,9 +26,7 @@ from clip_state_recognition.offline.optimizer.paper import GAConfig, check_probl
 class FitRequest:
     """A validated optimisation problem, as handed to a method.
 
-    Attributes:
-        progress: Whether the method may show a progress bar on standard error.
-        ga_config: GA settings overriding a GA method's defaults (not its fitness kind).
+    ``ga_config`` overrides a GA method's settings (not its fitness kind).
     """
 
     a_opt: NDArray[np.float64]
@@ -43,10 +41,7 @@ class FitRequest:
 class Fit:
     """Weights (in ``[-1, 1]``) and threshold fitted by one method.
 
-    Attributes:
-        fitness_kind: ``E1``/``E2``/``E3`` the weights were optimised for, or ``None``.
-        seed: Seed used, or ``None`` for a deterministic method.
-        details: Method-specific facts (fitness value, generations, evaluations, ...).
+    ``fitness_kind`` (E1/E2/E3) and ``seed`` are ``None`` where the method has none.
     """
 
     method: str

@@ -30,11 +30,8 @@ WEIGHT_HIGH = 1.0
 class GAConfig:
     """Settings of the genetic algorithm (``eaSimple``'s and its operators'); the paper's.
 
-    Attributes:
-        mutation_indpb: Probability of mutating each weight of a mutated individual.
-        fitness: ``"E1"``, ``"E2"`` or ``"E3"`` (METHOD.md section 5).
-        alpha2: Weight of the margin sum in E2.
-        alpha3: Weight of margin sum over class spread in E3.
+    ``mutation_indpb`` is the chance of mutating each weight of a mutated individual;
+    ``fitness`` is METHOD.md section 5's E1/E2/E3.
     """
 
     population: int = 300
@@ -92,8 +89,7 @@ def _clipped(operator: Callable[..., tuple[list[float], ...]]
     def wrapper(*args: object, **kwargs: object) -> tuple[list[float], ...]:
         children = operator(*args, **kwargs)
         for child in children:
-            for index, value in enumerate(child):
-                child[index] = min(WEIGHT_HIGH, max(WEIGHT_LOW, value))
+            child[:] = [min(WEIGHT_HIGH, max(WEIGHT_LOW, value)) for value in child]
         return children
 
     return wrapper
@@ -141,10 +137,7 @@ def check_problem(a: ArrayLike, labels: ArrayLike) -> tuple[NDArray[np.float64],
 
 def optimize_paper(a: ArrayLike, labels: ArrayLike, *, config: GAConfig | None = None,
                    seed: int = 0, progress: bool = False) -> GAResult:
-    """Optimise prompt weights with the paper's GA (``config`` ``None``: the paper's, E2).
-
-    ``progress`` shows a progress bar over generations on standard error.
-    """
+    """Optimise prompt weights with the paper's GA (``config`` ``None``: the paper's, E2)."""
     settings = config if config is not None else GAConfig()
     sims, label_vector = check_problem(a, labels)
     counter = [0]
