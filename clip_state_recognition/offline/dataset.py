@@ -117,11 +117,7 @@ def scan_image_folder_dataset(root: str | os.PathLike[str], *,
 
 
 def read_image(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
-    """Read an image file into an HxWx3 ``uint8`` RGB array (grey expanded, alpha dropped).
-
-    Raises:
-        DatasetError: naming the file if it cannot be read or decoded.
-    """
+    """Read an image file into an HxWx3 ``uint8`` RGB array (grey expanded, alpha dropped)."""
     source = Path(path)
     try:
         data = np.fromfile(source, dtype=np.uint8)

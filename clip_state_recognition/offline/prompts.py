@@ -143,17 +143,13 @@ def _spec_values(raw: Mapping[str, Any]) -> dict[str, Any]:
     false_state = _words(raw.get("false_state"), "false_state")
     if true_state == false_state:
         raise FieldInvalid("false_state", f"equals true_state {shorten(true_state)}")
-    return {
-        "subject": _words(raw.get("subject"), "subject"),
-        "true_state": true_state,
-        "false_state": false_state,
-        "articles": _word_list(raw.get("articles", ()), "articles", allow_empty=True),
-        "state_expressions": tuple(pairs),
-        "wordings": _word_list(raw.get("wordings", ()), "wordings"),
-        "modifiers": _word_list(raw.get("modifiers", ()), "modifiers"),
-        "template": template,
-        "indefinite": indefinite,
-    }
+    return {"subject": _words(raw.get("subject"), "subject"), "true_state": true_state,
+            "false_state": false_state,
+            "articles": _word_list(raw.get("articles", ()), "articles", allow_empty=True),
+            "state_expressions": tuple(pairs),
+            "wordings": _word_list(raw.get("wordings", ()), "wordings"),
+            "modifiers": _word_list(raw.get("modifiers", ()), "modifiers"),
+            "template": template, "indefinite": indefinite}
 
 
 def _with_article(article: str, phrase: str) -> str:
@@ -178,10 +174,7 @@ def _variations(spec: PromptSpec, polarity: int) -> list[str]:
 
 
 def subject_prompts(spec: PromptSpec) -> list[str]:
-    """Prompts that name the spec's object whatever its state (a view gate's candidates).
-
-    ``a <subject>``, ``a photo of a <subject>``, ``a <wording>``, ``a <subject> <modifier>``.
-    """
+    """Prompts that name the spec's object whatever its state (a view gate's candidates)."""
     subject = _with_article("a", spec.subject)
     texts = [subject, f"a photo of {subject}"]
     texts += [_with_article("a", wording) for wording in spec.wordings]
@@ -352,10 +345,7 @@ def prompts_from_file(path: str | Path) -> tuple[str, list[str], NDArray[np.int6
 
 def prompts_by_state(files: Sequence[Path], states: Sequence[str]
                      ) -> dict[str, tuple[list[str], list[int]]]:
-    """The prompts of each prompt file, keyed by the labelled state it serves.
-
-    That is the state its name or :func:`shipped_recognizer_name` names, else its file stem.
-    """
+    """Each file's prompts, keyed by its name or shipped name if in ``states``, else its stem."""
     found: dict[str, tuple[list[str], list[int]]] = {}
     for file in files:
         name, texts, polarity = prompts_from_file(file)

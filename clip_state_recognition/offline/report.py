@@ -10,12 +10,11 @@
                "R_cv_high": 95.0, "margin": 0.002, "gap": 0.004, "relative_gap": 0.3,
                "warnings": [...], ...}}
 
-``R_opt`` and ``R_eval`` are accuracies in **percent** on the optimisation and the
-evaluation set (``R_eval`` ``null`` without one); thresholds are fitted on the optimisation
-set only. ``trust`` (when the default method was assessed, :mod:`.optimizer.trust`) holds
-``R_cv``, the cross-validated accuracy, with its 95 % interval. ``report.md`` holds the
-paper's table (METHOD.md section 8) and each method's details;
-``<task>_<METHOD>_margins.png`` plots ``e - C_thre`` of every image, sorted by score.
+``R_opt``/``R_eval`` are accuracies in **percent** on the optimisation/evaluation set
+(``R_eval`` ``null`` without one; thresholds fitted on the optimisation set). ``trust``
+(:mod:`.optimizer.trust`, when the default method was assessed) holds ``R_cv``, the
+cross-validated accuracy, with its 95 % interval. ``report.md`` holds the paper's table and
+each method's details; ``<task>_<METHOD>_margins.png`` plots each image's ``e - C_thre``.
 """
 
 from __future__ import annotations
@@ -115,11 +114,7 @@ def report_document(task: str, default: str, results: Sequence[MethodResult], *,
 
 def paper_table(rows: Mapping[str, Mapping[str, tuple[float | None, float | None]]],
                 methods: Sequence[str]) -> str:
-    """The paper's results table (METHOD.md section 8) in Markdown.
-
-    Args:
-        rows: ``{task: {method: (R_opt %, R_eval %)}}``.
-    """
+    """The paper's table (METHOD.md section 8) of ``{task: {method: (R_opt, R_eval)}}``."""
     lines = ["| task | " + " | ".join(methods) + " |",
              "|---|" + "---|" * len(methods)]
     for task, by_method in rows.items():

@@ -87,9 +87,6 @@ class SimilaritySet:
     """Cached similarities of one task (the file's fields), validated on construction.
 
     Missing ids become ``opt/0000``, ...; ``ids_eval`` is empty without an evaluation set.
-
-    Raises:
-        SimilarityFileError: naming the field that is inconsistent.
     """
 
     task: str
@@ -232,13 +229,11 @@ def load_similarities(path: str | os.PathLike[str]) -> SimilaritySet:
             raise _field_error(missing[0], f"missing; a similarity file needs "
                                f"{', '.join(REQUIRED_FIELDS)}")
         model_ref = None
-        model_name = _string(data, "model_name")
-        if model_name:
-            model_ref = ModelRef(name=model_name,
-                                 pretrained=_string(data, "model_pretrained") or None,
-                                 checkpoint_sha256=(_string(data, "model_checkpoint_sha256")
-                                                    or None),
-                                 weights_sha256=_string(data, "model_weights_sha256") or None)
+        if model_name := _string(data, "model_name"):
+            model_ref = ModelRef(
+                name=model_name, pretrained=_string(data, "model_pretrained") or None,
+                checkpoint_sha256=_string(data, "model_checkpoint_sha256") or None,
+                weights_sha256=_string(data, "model_weights_sha256") or None)
         return SimilaritySet(prompts=_strings(data, "prompts") or (),
                              task=_string(data, "task") or source.stem,
                              polarity=data["polarity"], a_opt=data["a_opt"],

@@ -33,11 +33,9 @@ class FastConfig:
 
     Attributes:
         mutation_gene_probability: Probability that a gene of a mutated individual changes.
-        elitism: Carry the best individual so far into each new generation.
         polish_iterations: Rounds of the local search after the GA (0: none).
         polish_candidates: Gaussian (and as many two-weight) moves per start and round.
-        polish_starts: Starts of the local search: the islands' best ever, then the fittest
-            distinct ones of the last generation (with E3 also the Fisher direction).
+        polish_starts: Starts of the local search (E3 adds the Fisher direction).
         islands: Populations evolved side by side without migration; 0: :func:`auto_islands`.
         stall_generations: Stop after this many generations without improvement (0: never);
             with E1 the GA also stops once every image is correct.
@@ -95,10 +93,7 @@ class FastResult:
 def optimize_fast(a: ArrayLike, labels: ArrayLike, *, kind: FitnessKind = "E2",
                   config: FastConfig | None = None, seed: int = 0,
                   progress: bool = False) -> FastResult:
-    """Maximise ``kind`` over weights in [-1, 1] with the vectorised GA (and local search).
-
-    Equal seeds give equal results; ``progress`` shows a tqdm bar.
-    """
+    """Maximise ``kind`` over weights in [-1, 1] with the vectorised GA (seeded: reproducible)."""
     settings = config or FastConfig()
     sims, label_vector = _checked_task(a, labels, kind, settings)
     started = time.perf_counter()

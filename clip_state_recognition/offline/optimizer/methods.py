@@ -1,8 +1,7 @@
 """Registry of the ways to fit a recognizer's weights and threshold (METHOD.md section 7).
 
-A method is ``fit_x(request: FitRequest) -> Fit``; :func:`fit_method` validates the problem,
-looks the method up and times it. To add one, add a ``register_method`` line at the end of
-this file; new per-method options go into :class:`FitRequest` as fields with defaults.
+A method is ``fit_x(request: FitRequest) -> Fit``. To add one, add a ``register_method`` line
+at the end of this file; new per-method options go into :class:`FitRequest` with defaults.
 """
 
 from __future__ import annotations
@@ -24,10 +23,7 @@ from clip_state_recognition.offline.optimizer.paper import GAConfig, check_probl
 
 @dataclass(frozen=True)
 class FitRequest:
-    """A validated optimisation problem, as handed to a method.
-
-    ``ga_config`` overrides a GA method's settings (not its fitness kind).
-    """
+    """A validated optimisation problem for a method (``ga_config``: GA settings, not fitness)."""
 
     a_opt: NDArray[np.float64]
     y_opt: NDArray[np.int64]
@@ -164,7 +160,6 @@ def _generalizing(name: str, kind: method.FitnessKind | None = None) -> MethodFu
     return fit_generalizing
 
 
-# Built-in methods. Add new ones here, one register_method line each.
 register_method("OPT-1", _paper_ga("E1"), "paper GA (DEAP, 300x300), fitness E1 (correct count)")
 register_method("OPT-2", _paper_ga("E2"), "paper GA (DEAP, 300x300), fitness E2 (+ margin sum)")
 register_method("OPT-3", _paper_ga("E3"), "paper GA (DEAP, 300x300), fitness E3 (+ margin/"
