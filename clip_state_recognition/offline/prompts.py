@@ -277,8 +277,7 @@ def _parse_spec_document(raw: Any, default_name: str | None) -> PromptFile:
     name = raw.get("name", default_name)
     if name is None:
         raise FieldInvalid("name", "missing required field (no file name to default to)")
-    problem = name_problem(name)
-    if problem is not None:
+    if (problem := name_problem(name)) is not None:
         raise FieldInvalid("name", problem)
     description = raw.get("description", "")
     description = "" if description is None else _words(description, "description",

@@ -39,6 +39,7 @@ class FastConfig:
         islands: Populations evolved side by side without migration; 0: :func:`auto_islands`.
         stall_generations: Stop after this many generations without improvement (0: never);
             with E1 the GA also stops once every image is correct.
+        alpha2, alpha3: Weights of ``mu`` in E2 and of ``mu / sigma`` in E3.
     """
 
     population: int = 300

@@ -31,7 +31,7 @@ class GAConfig:
     """Settings of the genetic algorithm (``eaSimple``'s and its operators'); the paper's.
 
     ``mutation_indpb`` is the chance of mutating each weight of a mutated individual;
-    ``fitness`` is METHOD.md section 5's E1/E2/E3.
+    ``fitness`` is METHOD.md section 5's E1/E2/E3, ``alpha2``/``alpha3`` weigh their terms.
     """
 
     population: int = 300
