@@ -1,19 +1,11 @@
 """Generalisation benchmark: R_eval of every method over many tasks and seeds.
 
 ``python -m clip_state_recognition.bench.generalization`` writes
-``doc/RESULTS_GENERALIZATION.md`` and ``doc/results/generalization.json``. Task families:
-
-- the synthetic families of :mod:`clip_state_recognition.fixture.synthetic`, ``--seeds`` each;
-- the fixture families: the paper's twelve tasks rendered by :mod:`clip_state_recognition.fixture`
-  and embedded by the fixture CLIP, with the task's own prompt spec; D_opt from the training
-  domain (10 images per state and scene family), D_eval from the shifted domain (30 per state
-  and family), fresh scene seeds per benchmark seed (``--fixture-seeds``). Skipped, and said so,
-  if the fixture model or renderer cannot be loaded.
-
-Every method is fitted on D_opt only; R_eval is measured on D_eval with the D_opt threshold.
-OPT-1/2/3 are the paper's GA run by :meth:`FastConfig.replica` (paper mode's algorithm on NumPy
-arrays, another random stream); ``--paper-check K`` also runs real paper mode (DEAP) on K seeds
-per synthetic family, to show that the stand-in is fair.
+``doc/RESULTS_GENERALIZATION.md`` and ``doc/results/generalization.json``, over the synthetic
+families (:mod:`clip_state_recognition.fixture.synthetic`) and the paper's twelve fixture tasks
+embedded by the fixture CLIP (skipped, and said so, if it cannot be loaded). Methods are fitted
+on D_opt; R_eval is measured on D_eval with the D_opt threshold. OPT-1/2/3 run the paper's GA
+via :meth:`FastConfig.replica`; ``--paper-check K`` also runs real paper mode on K seeds.
 """
 
 from __future__ import annotations

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -71,7 +72,7 @@ def test_a_knife_edge_recognizer_is_separable_only_by_a_hair():
 
 
 def test_prompts_that_carry_no_signal_get_a_chance_level_estimate_and_warnings():
-    task = synthetic.make_task(synthetic.with_changes("noisy", signal=0.0), 0, n_prompts=64)
+    task = synthetic.make_task(replace(synthetic.family("noisy"), signal=0.0), 0, n_prompts=64)
 
     def memorise(a, y, seed):
         fitted = generalize.fit_fast(a, y, np.ones(a.shape[1]), seed=seed, kind="E2")
