@@ -182,12 +182,8 @@ def paper_check(families: Sequence[str], seeds: int) -> list[dict]:
 
 
 def patrol_check(methods: Sequence[str]) -> tuple[dict[str, dict[str, dict]], str]:
-    """Every method fitted on lap 1 of the demo patrol, scored on lap 2, and a note.
-
-    Returns:
-        Method -> state -> ``{"frames", "accuracy", "filtered_accuracy"}`` (empty when
-        the fixture model or the bag cannot be loaded) and a note for the report.
-    """
+    """Every method fitted on lap 1 of the demo patrol, scored on lap 2: method -> state ->
+    ``{"frames", "accuracy", "filtered_accuracy"}`` (empty if unavailable), and a note."""
     try:
         from clip_state_recognition.fixture import patrol_fit
 

@@ -27,9 +27,7 @@ def tableau_simplex_max(
 ) -> NDArray[np.float64] | None:
     """The baseline solver: maximise ``objective . x``, ``constraints @ x <= bounds``, ``x >= 0``.
 
-    A dense tableau simplex with Bland's rule, for ``bounds >= 0`` (``x = 0`` feasible);
-    returns the basic solution after at most :data:`BASELINE_MAX_PIVOTS` pivots, or ``None``
-    if the programme is unbounded.
+    A dense tableau simplex with Bland's rule for ``bounds >= 0``; ``None`` if unbounded.
     """
     rows, columns = constraints.shape
     tableau = np.zeros((rows + 1, columns + rows + 1))

@@ -34,11 +34,8 @@ STOP_TIMEOUT_S = 30.0
 
 
 def measure_in_work_folder(measure: Callable[[Path], str], *, prefix: str) -> str:
-    """Return ``measure(folder)`` for a temporary folder (removed after), on this host's DDS.
-
-    The DDS environment, inherited by the nodes, is set unless already set: a domain id from
-    the process id, discovery on this host only, the large shared-memory profile.
-    """
+    """Return ``measure(folder)`` for a temporary folder (removed after), on this host's DDS
+    (a domain id from the process id and the large shared-memory profile, unless set)."""
     os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 101))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     for variable in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
@@ -235,11 +232,8 @@ def wait_until_subscribed(publishers: Sequence[Any],
                           processes: Sequence[subprocess.Popen[bytes]],
                           labels: Sequence[str], logs: Sequence[Path], *,
                           timeout_s: float) -> None:
-    """Wait until node ``i`` subscribes to ``publishers[i]``, for every node.
-
-    Raises:
-        RuntimeError: A node exited or did not subscribe within ``timeout_s`` (with its log).
-    """
+    """Wait until node ``i`` subscribes to ``publishers[i]``, for every node (``RuntimeError``
+    with its log if one exits or does not subscribe within ``timeout_s``)."""
     deadline = time.monotonic() + timeout_s
     for publisher, process, label, log in zip(publishers, processes, labels, logs):
         while publisher.get_subscription_count() < 1:
