@@ -20,11 +20,8 @@ START_COUNT = 8
 BASELINE_MAX_PIVOTS = 5000
 
 
-def tableau_simplex_max(
-    objective: NDArray[np.float64],
-    constraints: NDArray[np.float64],
-    bounds: NDArray[np.float64],
-) -> NDArray[np.float64] | None:
+def tableau_simplex_max(objective: NDArray[np.float64], constraints: NDArray[np.float64],
+                        bounds: NDArray[np.float64]) -> NDArray[np.float64] | None:
     """The baseline solver: maximise ``objective . x``, ``constraints @ x <= bounds``, ``x >= 0``.
 
     A dense tableau simplex with Bland's rule for ``bounds >= 0``; ``None`` if unbounded.
@@ -59,10 +56,9 @@ def tableau_simplex_max(
     return solution[:columns]
 
 
-def _best_after_step(
-    starts: NDArray[np.float64], sims: NDArray[np.float64], labels: NDArray[np.int64],
-    solve: lp_step.LinearProgramSolver,
-) -> tuple[float, float]:
+def _best_after_step(starts: NDArray[np.float64], sims: NDArray[np.float64],
+                     labels: NDArray[np.int64], solve: lp_step.LinearProgramSolver
+                     ) -> tuple[float, float]:
     """Best reference E2 fitness over the LP candidates of every start, and the seconds."""
     started = time.perf_counter()
     candidate_sets = [lp_step._lp_candidates(start, sims, labels, solve=solve) for start in starts]
