@@ -17,8 +17,7 @@ QUICK_GENERATIONS = 30
 
 def synthetic_problem(n_images: int, n_prompts: int, *, seed: int = 0
                       ) -> tuple[np.ndarray, np.ndarray]:
-    """CLIP-like similarities (around 0.25, spread 0.02), half of the images per state, a weak
-    signal in one prompt in four."""
+    """CLIP-like similarities, half of the images per state, a weak signal in 1 prompt in 4."""
     rng = np.random.default_rng(seed)
     labels = np.where(np.arange(n_images) < n_images // 2, 1, -1)
     similarities = rng.normal(0.25, 0.02, size=(n_images, n_prompts))

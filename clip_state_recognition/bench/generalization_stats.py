@@ -120,8 +120,7 @@ def spreads(records: Sequence[Record], methods: Sequence[str]) -> dict[str, Spre
 
 
 def patrol_passes(patrol: dict[str, dict[str, dict]] | None, name: str) -> bool | None:
-    """Whether ``name`` fitted on lap 1 of the demo patrol reaches ``patrol_fit.GOAL`` on every
-    state of lap 2 (per frame); ``None`` when the patrol check did not run for it."""
+    """Whether ``name`` reaches ``patrol_fit.GOAL`` on every lap-2 state (``None``: not run)."""
     if not patrol or name not in patrol:
         return None
     from clip_state_recognition.fixture.patrol_fit import GOAL

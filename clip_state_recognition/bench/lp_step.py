@@ -69,8 +69,7 @@ def _best_after_step(starts: NDArray[np.float64], sims: NDArray[np.float64],
 
 
 def compare(images: int, prompts: int) -> tuple[str, bool, bool]:
-    """Both solvers on one problem, the LP step alone and the whole E2 run: the table row, and
-    whether HiGHS is at least as fit as the simplex in the step and in the run."""
+    """Both solvers on one problem (LP step, whole E2 run): the row, whether HiGHS is as fit."""
     task = synthetic.make_task(TASK_FAMILY, TASK_SEED, n_prompts=prompts, n_opt=images)
     sims = np.asarray(task.a_opt, dtype=np.float64)
     labels = method.as_labels(task.y_opt)

@@ -63,8 +63,7 @@ def write_recognizers(folder: Path, spec: ModelSpec, count: int) -> list[Path]:
 
 
 def fleet_inputs(work: Path) -> tuple[int, ModelSpec, Path, Path]:
-    """``(threads, spec, cache, recognizer)``: ``$CLIP_STATE_BENCH_THREADS`` (or half the cores),
-    ViT-B-32 (random weights), ``$CLIP_STATE_CACHE_DIR`` (or ``work/cache``), one recognizer."""
+    """``(threads, spec, cache, recognizer)`` for a fleet of ViT-B-32 (random weights) nodes."""
     threads = int(os.environ.get("CLIP_STATE_BENCH_THREADS", "0") or 0) or default_threads()
     spec = ModelSpec(name="ViT-B-32", pretrained=None)
     cache = Path(os.environ.get("CLIP_STATE_CACHE_DIR") or work / "cache")
@@ -72,8 +71,7 @@ def fleet_inputs(work: Path) -> tuple[int, ModelSpec, Path, Path]:
 
 
 def model_arguments(spec: ModelSpec, recognizers: Sequence[Path]) -> list[str]:
-    """ROS arguments for a node on ``spec`` with ``recognizers`` and reliable image QoS, frame
-    reuse off (the benchmarks publish one frame again and again to measure the encoder)."""
+    """ROS arguments for a node on ``spec`` with ``recognizers``, reliable QoS, reuse off."""
     arguments = ["-p", "image_reliability:=reliable", "-p", "reuse_threshold:=0.0",
                  "-p", "recognizers:=[" + ",".join(f"'{p}'" for p in recognizers) + "]",
                  "-p", f"model_name:={spec.name}",
@@ -95,15 +93,13 @@ def _start_logged(command: list[str], log: Path,
 def start_recognizer_node(arguments: Sequence[str], log: Path, *,
                           environment: Mapping[str, str] | None = None
                           ) -> subprocess.Popen[bytes]:
-    """Start ``state_recognizer`` with ROS ``arguments`` (what follows ``--ros-args``) and
-    ``environment`` on top of this process's."""
+    """Start ``state_recognizer`` with ROS ``arguments`` (what follows ``--ros-args``)."""
     return _start_logged([sys.executable, "-m", "clip_state_recognition.ros.node_main",
                           "--ros-args", *arguments], log, environment)
 
 
 def start_bare_subscriber(topic: str, log: Path) -> subprocess.Popen[bytes]:
-    """A process that takes ``topic``'s images as the node does and drops them
-    (:func:`take_and_drop`): the floor of transport and rclpy under the node's cost."""
+    """A process that takes ``topic``'s images as the node does and drops them."""
     code = ("from clip_state_recognition.bench.node_runs import take_and_drop; "
             f"take_and_drop({topic!r})")
     return _start_logged([sys.executable, "-c", code], log)
@@ -111,8 +107,7 @@ def start_bare_subscriber(topic: str, log: Path) -> subprocess.Popen[bytes]:
 
 def publish_paced(publishers: Sequence[Any], messages: Sequence[Any], *, rate_hz: float,
                   seconds: float) -> float:
-    """Publish ``messages`` in a cycle to every publisher at ``rate_hz`` for ``seconds``, each
-    stamped with the time it is sent; the seconds the stream took."""
+    """Publish ``messages`` in a cycle at ``rate_hz`` for ``seconds``; the seconds it took."""
     period = 1.0 / rate_hz
     begin = time.perf_counter()
     count = 0
@@ -164,8 +159,7 @@ class NodeFleet:
     def start_node(self, index: int, spec: ModelSpec, recognizer: Path, *, threads: int,
                    cache: Path, parameters: Sequence[str], log: Path
                    ) -> subprocess.Popen[bytes]:
-        """Start node ``index`` on CPU, with the encoder cache ``cache`` and the extra
-        ``name:=value`` ``parameters``."""
+        """Start node ``index`` on CPU with the extra ``name:=value`` ``parameters``."""
         arguments = [*model_arguments(spec, [recognizer]), "-r",
                      f"__node:={self.prefix}_node_{index}",
                      "-p", f"image_topic:={self.image_topic(index)}", "-p", f"threads:={threads}",
@@ -176,8 +170,7 @@ class NodeFleet:
 
     def status_values(self, index: int, wanted: Callable[[str, Mapping[str, str]], bool]
                       ) -> dict[str, str]:
-        """The key-values of node ``index``'s latest ``/diagnostics`` status that ``wanted``
-        accepts (given the status name and its key-values); ``{}`` if none."""
+        """Node ``index``'s latest ``/diagnostics`` values that ``wanted`` accepts, or ``{}``."""
         for array in reversed(list(self.diagnostics)):
             for status in array.status:
                 if status.name.startswith(f"{self.prefix}_node_{index}:"):
@@ -188,8 +181,7 @@ class NodeFleet:
 
     def stream(self, index: int, pid: int, message: Any, *, rate_hz: float, seconds: float
                ) -> tuple[float, float]:
-        """Publish ``message`` to node ``index`` (process ``pid``) at ``rate_hz`` for
-        ``seconds``; its processed frames/s and CPU ms per frame meanwhile (and 1 s after)."""
+        """Stream ``message`` to node ``index``; its processed frames/s and CPU ms per frame."""
         with self.lock:
             first = len(self.states[index])
         cpu_before = cpu_seconds(pid)

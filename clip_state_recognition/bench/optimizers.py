@@ -22,8 +22,7 @@ RUN_SEED = 0
 
 
 def compare(images: int, prompts: int, kind: method.FitnessKind) -> tuple[str, float, bool]:
-    """Both optimisers on one synthetic problem: the table row, paper over fast wall time, and
-    whether fast mode is at least as fit (to 1e-9, float rounding)."""
+    """Both optimisers on one problem: the row, paper / fast time, whether fast is as fit."""
     task = synthetic.make_task(TASK_FAMILY, TASK_SEED, n_prompts=prompts, n_opt=images)
     paper = optimize_paper(task.a_opt, task.y_opt, config=GAConfig(fitness=kind),
                            seed=RUN_SEED)
