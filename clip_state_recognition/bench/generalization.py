@@ -66,17 +66,6 @@ def synthetic_tasks(seeds: int) -> Iterator[tuple[str, int, SimilaritySet]]:
             yield name, seed, synthetic.make_task(name, seed)
 
 
-def _fixture_embedder() -> Any:
-    """The fixture CLIP, torch on one thread."""
-    import torch
-
-    from clip_state_recognition.core.embedding import ClipEmbedder
-    from clip_state_recognition.core.model_spec import ModelSpec
-
-    torch.set_num_threads(1)
-    return ClipEmbedder(ModelSpec.fixture(), device="cpu")
-
-
 def _accuracy(a: NDArray[np.float64], labels: NDArray[np.int64], fitted: Any) -> float:
     """Accuracy of ``fitted``'s weights and threshold on ``(a, labels)``."""
     return method.accuracy(method.scores(a, fitted.weights), labels, fitted.threshold)
@@ -89,9 +78,10 @@ def fixture_tasks(seeds: int) -> tuple[Iterator[tuple[str, int, SimilaritySet]],
     try:
         from clip_state_recognition.fixture.datasets import EVAL_SPLIT, OPT_SPLIT, TASKS
         from clip_state_recognition.fixture.families import render_scene
+        from clip_state_recognition.fixture.patrol_fit import fixture_embedder
         from clip_state_recognition.offline.prompts import prompts_from_file
 
-        embedder = _fixture_embedder()
+        embedder = fixture_embedder()
     except Exception as error:  # any failure means "not available", reported
         return iter(()), f"fixture families skipped: {type(error).__name__}: {error}"
     specs = REPO_ROOT / "recognizers" / "prompt_specs"
@@ -187,7 +177,7 @@ def patrol_check(methods: Sequence[str]) -> tuple[dict[str, dict[str, dict]], st
     try:
         from clip_state_recognition.fixture import patrol_fit
 
-        tasks = patrol_fit.load_lap_tasks(_fixture_embedder())
+        tasks = patrol_fit.load_lap_tasks(patrol_fit.fixture_embedder())
     except Exception as error:  # any failure means "not available", reported
         return {}, f"patrol check skipped: {type(error).__name__}: {error}"
 

@@ -86,15 +86,13 @@ def verdict(families: Sequence[str], table: dict[tuple[str, str], Cell], name: s
 
 
 WORST_CASE_MARGIN = 5.0
-"""Points of R_eval a method's worst family may lie below the best worst family of all
-methods and the method still be the default."""
+"""Points of R_eval a default's worst family may lie below the best worst family."""
 
 
 @dataclass(frozen=True)
 class Spread:
-    """How one method's R_eval (percent) spreads: the mean over families (each the mean over
-    its seeds), the worst family mean and that family, the 10th percentile and the lowest over
-    every task and seed."""
+    """One method's R_eval (percent): mean and worst of the family means, and the 10th
+    percentile and lowest over every task and seed."""
 
     mean: float
     worst: float
@@ -130,9 +128,8 @@ def patrol_passes(patrol: dict[str, dict[str, dict]] | None, name: str) -> bool 
 
 def choose_default(spread: dict[str, Spread], candidates: Sequence[str], *,
                    patrol: dict[str, dict[str, dict]] | None = None) -> str | None:
-    """The method ``clip-state optimize`` should use by default, or ``None``: of those whose
-    worst family is within :data:`WORST_CASE_MARGIN` points of the best worst family, the best
-    mean over families that does not fail the patrol check (:func:`patrol_passes`)."""
+    """The default method: the best mean of those within :data:`WORST_CASE_MARGIN` of the best
+    worst family that does not fail the patrol check; ``None`` if none."""
     if not candidates:
         return None
     best_worst = max(spread[name].worst for name in candidates)
