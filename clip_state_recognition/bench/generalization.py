@@ -1,11 +1,10 @@
 """Generalisation benchmark: R_eval of every method over many tasks and seeds.
 
-``python -m clip_state_recognition.bench.generalization`` writes
-``doc/RESULTS_GENERALIZATION.md`` and ``doc/results/generalization.json``, over the synthetic
-families (:mod:`clip_state_recognition.fixture.synthetic`) and the paper's twelve fixture tasks
-embedded by the fixture CLIP (skipped, and said so, if it cannot be loaded). Methods are fitted
-on D_opt; R_eval is measured on D_eval with the D_opt threshold. OPT-1/2/3 run the paper's GA
-via :meth:`FastConfig.replica`; ``--paper-check K`` also runs real paper mode on K seeds.
+Writes ``doc/RESULTS_GENERALIZATION.md`` and ``doc/results/generalization.json``, over the
+synthetic families (:mod:`clip_state_recognition.fixture.synthetic`) and the twelve fixture
+tasks (D_opt: 10 training-domain renders per state and family; D_eval: 30 shifted ones, fresh
+seeds per benchmark seed). Methods are fitted on D_opt; R_eval is measured on D_eval with the
+D_opt threshold. OPT-1/2/3 run the paper's GA via :meth:`FastConfig.replica`.
 """
 
 from __future__ import annotations

@@ -1,6 +1,5 @@
 """Benchmark section ``node_backends``: one node per image-encoder backend x precision
-(:func:`variants`), all at once, fed in turn, as ratios to the torch fp32 node. Exports go to a
-fresh cache unless ``CLIP_STATE_CACHE_DIR`` names one.
+(:func:`variants`), all at once, fed in turn, as ratios to the torch fp32 node.
 """
 
 from __future__ import annotations

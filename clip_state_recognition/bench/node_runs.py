@@ -1,8 +1,7 @@
 """What the node benchmarks share: the nodes they start and this process's rclpy side.
 
-The node sections start ``state_recognizer`` from this source tree on a DDS domain of their
-own, limited to this host, with ``config/fastdds_large_shm.xml`` (whole frames through shared
-memory). Importing this module loads no ROS.
+Nodes run from this source tree on a DDS domain of their own, limited to this host, with
+``config/fastdds_large_shm.xml``. Importing this module loads no ROS.
 """
 
 from __future__ import annotations
