@@ -22,7 +22,8 @@ from clip_state_recognition.core.preprocess import preprocess_batch
 FRAME_SIZES = ((480, 640), (1080, 1920))
 
 
-def _median_seconds(action: Callable[[], object], *, repeats: int, warmup: int = 2) -> float:
+def median_seconds(action: Callable[[], object], *, repeats: int, warmup: int = 2) -> float:
+    """Median wall seconds of ``repeats`` calls of ``action``, after ``warmup`` calls."""
     for _ in range(warmup):
         action()
     durations = []
@@ -53,7 +54,7 @@ def _throughput_rows(label: str, embedder: ClipEmbedder, *, quick: bool) -> list
     for batch_size in (1, 8):
         batch = [frame] * batch_size
         repeats = (3 if quick else 15) if batch_size == 8 else (5 if quick else 30)
-        seconds = _median_seconds(functools.partial(embedder.embed_images, batch),
+        seconds = median_seconds(functools.partial(embedder.embed_images, batch),
                                   repeats=repeats)
         rows.append(f"| {label} | {batch_size} | {seconds * 1e3:.1f} | "
                     f"{batch_size / seconds:.1f} |")
@@ -67,10 +68,10 @@ def _preprocess_rows(embedder: ClipEmbedder, *, quick: bool) -> list[str]:
     for height, width in FRAME_SIZES:
         frame = photo_like_frame(height, width)
         repeats = 10 if quick else 60
-        ours = _median_seconds(
+        ours = median_seconds(
             functools.partial(preprocess_batch, [frame], embedder.preprocess_config),
             repeats=repeats)
-        theirs = _median_seconds(functools.partial(_open_clip_preprocess, reference, frame),
+        theirs = median_seconds(functools.partial(_open_clip_preprocess, reference, frame),
                                  repeats=repeats)
         with torch.inference_mode():
             cosine = torch.nn.functional.cosine_similarity(

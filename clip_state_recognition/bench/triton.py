@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +37,7 @@ MODELS = {
 def worker(mode: str, *, model_args: list[str], url: str, seconds: float,
            start_at: float) -> dict[str, Any]:
     """One client's loop: embed one frame after the other from ``start_at`` for ``seconds``."""
-    from clip_state_recognition.bench.embedding import photo_like_frame
+    from clip_state_recognition.bench.embedding import median_seconds, photo_like_frame
 
     if mode == "triton":
         from clip_state_recognition.serving.triton_client import TritonEncoder
@@ -54,12 +55,8 @@ def worker(mode: str, *, model_args: list[str], url: str, seconds: float,
     encoder.embed_image(frame)
     crop: dict[str, Any] = {}
     if mode == "triton":
-        durations = []
-        for _ in range(CROP_REPEATS):
-            started = time.perf_counter()
-            encoder.crops([frame])
-            durations.append(time.perf_counter() - started)
-        crop = {"crop_ms": statistics.median(durations) * 1e3,
+        crop = {"crop_ms": median_seconds(partial(encoder.crops, [frame]), repeats=CROP_REPEATS,
+                                          warmup=0) * 1e3,
                 "crop_size": list(encoder.image_size)}
     time.sleep(max(0.0, start_at - time.time()))
     latencies = []
