@@ -22,10 +22,8 @@ BASELINE_MAX_PIVOTS = 5000
 
 def tableau_simplex_max(objective: NDArray[np.float64], constraints: NDArray[np.float64],
                         bounds: NDArray[np.float64]) -> NDArray[np.float64] | None:
-    """The baseline solver: maximise ``objective . x``, ``constraints @ x <= bounds``, ``x >= 0``.
-
-    A dense tableau simplex with Bland's rule for ``bounds >= 0``; ``None`` if unbounded.
-    """
+    """The baseline solver: maximise ``objective . x``, ``constraints @ x <= bounds``, ``x >= 0``
+    (a dense tableau simplex with Bland's rule, for ``bounds >= 0``); ``None`` if unbounded."""
     rows, columns = constraints.shape
     tableau = np.zeros((rows + 1, columns + rows + 1))
     tableau[:rows, :columns] = constraints

@@ -121,9 +121,8 @@ def publish_paced(publishers: Sequence[Any], messages: Sequence[Any], *, rate_hz
 
 
 class NodeFleet:
-    """This process's side of ``count`` nodes ``<prefix>_node_<i>``, all reliable: a publisher
-    to each one's :meth:`image_topic`, in :attr:`states` the ``perf_counter`` arrival times of
-    each one's ``~/states`` messages, in :attr:`diagnostics` every ``/diagnostics`` array."""
+    """This process's side of ``count`` nodes ``<prefix>_node_<i>``: image publishers, the
+    arrival times of their ``~/states`` (:attr:`states`) and every ``/diagnostics`` array."""
 
     def __init__(self, name: str, prefix: str, count: int) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
@@ -198,12 +197,8 @@ class NodeFleet:
 
 
 def take_and_drop(topic: str) -> None:
-    """Take ``topic``'s images as the node's inference thread does (serialized, from a
-    :class:`~clip_state_recognition.ros.frame_source.PulledSubscription`), until terminated.
-
-    Like the node, it holds the last frame until the next is taken: freeing each one first has
-    glibc hand large frames' buffers back to the kernel every time, which the node never pays.
-    """
+    """Take ``topic``'s images as the node's inference thread does, until terminated; like the
+    node, it holds the last frame until the next (freeing it first adds a cost it never pays)."""
     import rclpy
     from rclpy.qos import ReliabilityPolicy
     from sensor_msgs.msg import Image
