@@ -1,19 +1,10 @@
 """Generalisation benchmark: R_eval of every method over many tasks and seeds.
 
-``python -m clip_state_recognition.bench.generalization`` writes
-``doc/RESULTS_GENERALIZATION.md`` and ``doc/results/generalization.json``. Task families:
-
-- the synthetic families of :mod:`clip_state_recognition.fixture.synthetic`, ``--seeds`` each;
-- the fixture families: the paper's twelve tasks rendered by :mod:`clip_state_recognition.fixture`
-  and embedded by the fixture CLIP, with the task's own prompt spec; D_opt from the training
-  domain (10 images per state and scene family), D_eval from the shifted domain (30 per state
-  and family), fresh scene seeds per benchmark seed (``--fixture-seeds``). Skipped, and said so,
-  if the fixture model or renderer cannot be loaded.
-
-Every method is fitted on D_opt only; R_eval is measured on D_eval with the D_opt threshold.
-OPT-1/2/3 are the paper's GA run by :meth:`FastConfig.replica` (paper mode's algorithm on NumPy
-arrays, another random stream); ``--paper-check K`` also runs real paper mode (DEAP) on K seeds
-per synthetic family, to show that the stand-in is fair.
+Writes ``doc/RESULTS_GENERALIZATION.md`` and ``doc/results/generalization.json``, over the
+synthetic families (:mod:`clip_state_recognition.fixture.synthetic`) and the twelve fixture
+tasks (D_opt: 10 training-domain renders per state and family; D_eval: 30 shifted ones, fresh
+seeds per benchmark seed). Methods are fitted on D_opt; R_eval is measured on D_eval with the
+D_opt threshold. OPT-1/2/3 run the paper's GA via :meth:`FastConfig.replica`.
 """
 
 from __future__ import annotations
@@ -74,17 +65,6 @@ def synthetic_tasks(seeds: int) -> Iterator[tuple[str, int, SimilaritySet]]:
             yield name, seed, synthetic.make_task(name, seed)
 
 
-def _fixture_embedder() -> Any:
-    """The fixture CLIP, torch on one thread."""
-    import torch
-
-    from clip_state_recognition.core.embedding import ClipEmbedder
-    from clip_state_recognition.core.model_spec import ModelSpec
-
-    torch.set_num_threads(1)
-    return ClipEmbedder(ModelSpec.fixture(), device="cpu")
-
-
 def _accuracy(a: NDArray[np.float64], labels: NDArray[np.int64], fitted: Any) -> float:
     """Accuracy of ``fitted``'s weights and threshold on ``(a, labels)``."""
     return method.accuracy(method.scores(a, fitted.weights), labels, fitted.threshold)
@@ -97,9 +77,10 @@ def fixture_tasks(seeds: int) -> tuple[Iterator[tuple[str, int, SimilaritySet]],
     try:
         from clip_state_recognition.fixture.datasets import EVAL_SPLIT, OPT_SPLIT, TASKS
         from clip_state_recognition.fixture.families import render_scene
+        from clip_state_recognition.fixture.patrol_fit import fixture_embedder
         from clip_state_recognition.offline.prompts import prompts_from_file
 
-        embedder = _fixture_embedder()
+        embedder = fixture_embedder()
     except Exception as error:  # any failure means "not available", reported
         return iter(()), f"fixture families skipped: {type(error).__name__}: {error}"
     specs = REPO_ROOT / "recognizers" / "prompt_specs"
@@ -190,16 +171,12 @@ def paper_check(families: Sequence[str], seeds: int) -> list[dict]:
 
 
 def patrol_check(methods: Sequence[str]) -> tuple[dict[str, dict[str, dict]], str]:
-    """Every method fitted on lap 1 of the demo patrol, scored on lap 2, and a note.
-
-    Returns:
-        Method -> state -> ``{"frames", "accuracy", "filtered_accuracy"}`` (empty when
-        the fixture model or the bag cannot be loaded) and a note for the report.
-    """
+    """Every method fitted on lap 1 of the demo patrol, scored on lap 2: method -> state ->
+    ``{"frames", "accuracy", "filtered_accuracy"}`` (empty if unavailable), and a note."""
     try:
         from clip_state_recognition.fixture import patrol_fit
 
-        tasks = patrol_fit.load_lap_tasks(_fixture_embedder())
+        tasks = patrol_fit.load_lap_tasks(patrol_fit.fixture_embedder())
     except Exception as error:  # any failure means "not available", reported
         return {}, f"patrol check skipped: {type(error).__name__}: {error}"
 

@@ -20,17 +20,10 @@ START_COUNT = 8
 BASELINE_MAX_PIVOTS = 5000
 
 
-def tableau_simplex_max(
-    objective: NDArray[np.float64],
-    constraints: NDArray[np.float64],
-    bounds: NDArray[np.float64],
-) -> NDArray[np.float64] | None:
-    """The baseline solver: maximise ``objective . x``, ``constraints @ x <= bounds``, ``x >= 0``.
-
-    A dense tableau simplex with Bland's rule, for ``bounds >= 0`` (``x = 0`` feasible);
-    returns the basic solution after at most :data:`BASELINE_MAX_PIVOTS` pivots, or ``None``
-    if the programme is unbounded.
-    """
+def tableau_simplex_max(objective: NDArray[np.float64], constraints: NDArray[np.float64],
+                        bounds: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """The baseline solver: maximise ``objective . x``, ``constraints @ x <= bounds``, ``x >= 0``
+    (a dense tableau simplex with Bland's rule, for ``bounds >= 0``); ``None`` if unbounded."""
     rows, columns = constraints.shape
     tableau = np.zeros((rows + 1, columns + rows + 1))
     tableau[:rows, :columns] = constraints
@@ -61,10 +54,9 @@ def tableau_simplex_max(
     return solution[:columns]
 
 
-def _best_after_step(
-    starts: NDArray[np.float64], sims: NDArray[np.float64], labels: NDArray[np.int64],
-    solve: lp_step.LinearProgramSolver,
-) -> tuple[float, float]:
+def _best_after_step(starts: NDArray[np.float64], sims: NDArray[np.float64],
+                     labels: NDArray[np.int64], solve: lp_step.LinearProgramSolver
+                     ) -> tuple[float, float]:
     """Best reference E2 fitness over the LP candidates of every start, and the seconds."""
     started = time.perf_counter()
     candidate_sets = [lp_step._lp_candidates(start, sims, labels, solve=solve) for start in starts]
@@ -75,8 +67,7 @@ def _best_after_step(
 
 
 def compare(images: int, prompts: int) -> tuple[str, bool, bool]:
-    """Both solvers on one problem, the LP step alone and the whole E2 run: the table row, and
-    whether HiGHS is at least as fit as the simplex in the step and in the run."""
+    """Both solvers on one problem (LP step, whole E2 run): the row, whether HiGHS is as fit."""
     task = synthetic.make_task(TASK_FAMILY, TASK_SEED, n_prompts=prompts, n_opt=images)
     sims = np.asarray(task.a_opt, dtype=np.float64)
     labels = method.as_labels(task.y_opt)

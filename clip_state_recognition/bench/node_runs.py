@@ -1,8 +1,7 @@
 """What the node benchmarks share: the nodes they start and this process's rclpy side.
 
-The node sections start ``state_recognizer`` from this source tree on a DDS domain of their
-own, limited to this host, with ``config/fastdds_large_shm.xml`` (whole frames through shared
-memory). Importing this module loads no ROS.
+Nodes run from this source tree on a DDS domain of their own, limited to this host, with
+``config/fastdds_large_shm.xml``. Importing this module loads no ROS.
 """
 
 from __future__ import annotations
@@ -34,11 +33,8 @@ STOP_TIMEOUT_S = 30.0
 
 
 def measure_in_work_folder(measure: Callable[[Path], str], *, prefix: str) -> str:
-    """Return ``measure(folder)`` for a temporary folder (removed after), on this host's DDS.
-
-    The DDS environment, inherited by the nodes, is set unless already set: a domain id from
-    the process id, discovery on this host only, the large shared-memory profile.
-    """
+    """Return ``measure(folder)`` for a temporary folder (removed after), on this host's DDS
+    (a domain id from the process id and the large shared-memory profile, unless set)."""
     os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 101))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     for variable in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
@@ -66,8 +62,7 @@ def write_recognizers(folder: Path, spec: ModelSpec, count: int) -> list[Path]:
 
 
 def fleet_inputs(work: Path) -> tuple[int, ModelSpec, Path, Path]:
-    """``(threads, spec, cache, recognizer)``: ``$CLIP_STATE_BENCH_THREADS`` (or half the cores),
-    ViT-B-32 (random weights), ``$CLIP_STATE_CACHE_DIR`` (or ``work/cache``), one recognizer."""
+    """``(threads, spec, cache, recognizer)`` for a fleet of ViT-B-32 (random weights) nodes."""
     threads = int(os.environ.get("CLIP_STATE_BENCH_THREADS", "0") or 0) or default_threads()
     spec = ModelSpec(name="ViT-B-32", pretrained=None)
     cache = Path(os.environ.get("CLIP_STATE_CACHE_DIR") or work / "cache")
@@ -75,8 +70,7 @@ def fleet_inputs(work: Path) -> tuple[int, ModelSpec, Path, Path]:
 
 
 def model_arguments(spec: ModelSpec, recognizers: Sequence[Path]) -> list[str]:
-    """ROS arguments for a node on ``spec`` with ``recognizers`` and reliable image QoS, frame
-    reuse off (the benchmarks publish one frame again and again to measure the encoder)."""
+    """ROS arguments for a node on ``spec`` with ``recognizers``, reliable QoS, reuse off."""
     arguments = ["-p", "image_reliability:=reliable", "-p", "reuse_threshold:=0.0",
                  "-p", "recognizers:=[" + ",".join(f"'{p}'" for p in recognizers) + "]",
                  "-p", f"model_name:={spec.name}",
@@ -98,15 +92,13 @@ def _start_logged(command: list[str], log: Path,
 def start_recognizer_node(arguments: Sequence[str], log: Path, *,
                           environment: Mapping[str, str] | None = None
                           ) -> subprocess.Popen[bytes]:
-    """Start ``state_recognizer`` with ROS ``arguments`` (what follows ``--ros-args``) and
-    ``environment`` on top of this process's."""
+    """Start ``state_recognizer`` with ROS ``arguments`` (what follows ``--ros-args``)."""
     return _start_logged([sys.executable, "-m", "clip_state_recognition.ros.node_main",
                           "--ros-args", *arguments], log, environment)
 
 
 def start_bare_subscriber(topic: str, log: Path) -> subprocess.Popen[bytes]:
-    """A process that takes ``topic``'s images as the node does and drops them
-    (:func:`take_and_drop`): the floor of transport and rclpy under the node's cost."""
+    """A process that takes ``topic``'s images as the node does and drops them."""
     code = ("from clip_state_recognition.bench.node_runs import take_and_drop; "
             f"take_and_drop({topic!r})")
     return _start_logged([sys.executable, "-c", code], log)
@@ -114,8 +106,7 @@ def start_bare_subscriber(topic: str, log: Path) -> subprocess.Popen[bytes]:
 
 def publish_paced(publishers: Sequence[Any], messages: Sequence[Any], *, rate_hz: float,
                   seconds: float) -> float:
-    """Publish ``messages`` in a cycle to every publisher at ``rate_hz`` for ``seconds``, each
-    stamped with the time it is sent; the seconds the stream took."""
+    """Publish ``messages`` in a cycle at ``rate_hz`` for ``seconds``; the seconds it took."""
     period = 1.0 / rate_hz
     begin = time.perf_counter()
     count = 0
@@ -130,9 +121,8 @@ def publish_paced(publishers: Sequence[Any], messages: Sequence[Any], *, rate_hz
 
 
 class NodeFleet:
-    """This process's side of ``count`` nodes ``<prefix>_node_<i>``, all reliable: a publisher
-    to each one's :meth:`image_topic`, in :attr:`states` the ``perf_counter`` arrival times of
-    each one's ``~/states`` messages, in :attr:`diagnostics` every ``/diagnostics`` array."""
+    """This process's side of ``count`` nodes ``<prefix>_node_<i>``: image publishers, the
+    arrival times of their ``~/states`` (:attr:`states`) and every ``/diagnostics`` array."""
 
     def __init__(self, name: str, prefix: str, count: int) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
@@ -167,8 +157,7 @@ class NodeFleet:
     def start_node(self, index: int, spec: ModelSpec, recognizer: Path, *, threads: int,
                    cache: Path, parameters: Sequence[str], log: Path
                    ) -> subprocess.Popen[bytes]:
-        """Start node ``index`` on CPU, with the encoder cache ``cache`` and the extra
-        ``name:=value`` ``parameters``."""
+        """Start node ``index`` on CPU with the extra ``name:=value`` ``parameters``."""
         arguments = [*model_arguments(spec, [recognizer]), "-r",
                      f"__node:={self.prefix}_node_{index}",
                      "-p", f"image_topic:={self.image_topic(index)}", "-p", f"threads:={threads}",
@@ -179,8 +168,7 @@ class NodeFleet:
 
     def status_values(self, index: int, wanted: Callable[[str, Mapping[str, str]], bool]
                       ) -> dict[str, str]:
-        """The key-values of node ``index``'s latest ``/diagnostics`` status that ``wanted``
-        accepts (given the status name and its key-values); ``{}`` if none."""
+        """Node ``index``'s latest ``/diagnostics`` values that ``wanted`` accepts, or ``{}``."""
         for array in reversed(list(self.diagnostics)):
             for status in array.status:
                 if status.name.startswith(f"{self.prefix}_node_{index}:"):
@@ -191,8 +179,7 @@ class NodeFleet:
 
     def stream(self, index: int, pid: int, message: Any, *, rate_hz: float, seconds: float
                ) -> tuple[float, float]:
-        """Publish ``message`` to node ``index`` (process ``pid``) at ``rate_hz`` for
-        ``seconds``; its processed frames/s and CPU ms per frame meanwhile (and 1 s after)."""
+        """Stream ``message`` to node ``index``; its processed frames/s and CPU ms per frame."""
         with self.lock:
             first = len(self.states[index])
         cpu_before = cpu_seconds(pid)
@@ -210,12 +197,8 @@ class NodeFleet:
 
 
 def take_and_drop(topic: str) -> None:
-    """Take ``topic``'s images as the node's inference thread does (serialized, from a
-    :class:`~clip_state_recognition.ros.frame_source.PulledSubscription`), until terminated.
-
-    Like the node, it holds the last frame until the next is taken: freeing each one first has
-    glibc hand large frames' buffers back to the kernel every time, which the node never pays.
-    """
+    """Take ``topic``'s images as the node's inference thread does, until terminated; like the
+    node, it holds the last frame until the next (freeing it first adds a cost it never pays)."""
     import rclpy
     from rclpy.qos import ReliabilityPolicy
     from sensor_msgs.msg import Image
@@ -235,11 +218,8 @@ def wait_until_subscribed(publishers: Sequence[Any],
                           processes: Sequence[subprocess.Popen[bytes]],
                           labels: Sequence[str], logs: Sequence[Path], *,
                           timeout_s: float) -> None:
-    """Wait until node ``i`` subscribes to ``publishers[i]``, for every node.
-
-    Raises:
-        RuntimeError: A node exited or did not subscribe within ``timeout_s`` (with its log).
-    """
+    """Wait until node ``i`` subscribes to ``publishers[i]``, for every node (``RuntimeError``
+    with its log if one exits or does not subscribe within ``timeout_s``)."""
     deadline = time.monotonic() + timeout_s
     for publisher, process, label, log in zip(publishers, processes, labels, logs):
         while publisher.get_subscription_count() < 1:
