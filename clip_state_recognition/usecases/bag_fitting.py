@@ -16,29 +16,14 @@ from clip_state_recognition.errors import DatasetError
 from clip_state_recognition.offline.optimizer.methods import DEFAULT_METHOD
 from clip_state_recognition.offline.prompts import prompts_by_state
 from clip_state_recognition.offline.report import MethodResult
-from clip_state_recognition.usecases.bag_selection import (
-    DEFAULT_MAX_PER_CLASS,
-    SplitRule,
-    StateSelection,
-    bag_similarities,
-    list_bag_frames,
-    select_state_frames,
-)
-from clip_state_recognition.usecases.fitting import (
-    FittingOutcome,
-    fit_recognizers,
-    save_fitting,
-)
-from clip_state_recognition.usecases.gate_fitting import (
-    DEFAULT_GATE_MAX_PER_CLASS,
-    DEFAULT_GATE_PROMPTS,
-    GATE_DIR,
-    attach_gate,
-    fit_gate,
-    gate_prompt_sets,
-    gate_task,
-    select_gate_frames,
-)
+from clip_state_recognition.usecases.bag_selection import (DEFAULT_MAX_PER_CLASS, SplitRule,
+                                                           StateSelection, bag_similarities,
+                                                           list_bag_frames, select_state_frames)
+from clip_state_recognition.usecases.fitting import FittingOutcome, fit_recognizers, save_fitting
+from clip_state_recognition.usecases.gate_fitting import (DEFAULT_GATE_MAX_PER_CLASS,
+                                                          DEFAULT_GATE_PROMPTS, GATE_DIR,
+                                                          attach_gate, fit_gate, gate_prompt_sets,
+                                                          gate_task, select_gate_frames)
 
 
 @dataclass(frozen=True)

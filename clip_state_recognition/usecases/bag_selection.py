@@ -15,12 +15,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from clip_state_recognition.bags.bag_files import (
-    choose_image_topic,
-    iter_image_messages,
-    iter_raw_image_messages,
-    read_bag_info,
-)
+from clip_state_recognition.bags.bag_files import (choose_image_topic, iter_image_messages,
+                                                   iter_raw_image_messages, read_bag_info)
 from clip_state_recognition.bags.labels import GroundTruth
 from clip_state_recognition.core.embedders import ClipLikeEmbedder, image_text_similarities
 from clip_state_recognition.core.image_decode import decode_image_message
@@ -125,12 +121,6 @@ def frame_id(bag_time_ns: int, truth: GroundTruth) -> str:
     """How a similarity file names a bag frame: ``t0012.250s@1700000012250000000``, seconds
     after the labels' ``origin_ns`` and the exact bag time in nanoseconds."""
     return f"t{truth.seconds(bag_time_ns):08.3f}s@{int(bag_time_ns)}"
-
-
-def bag_time_of_id(identifier: str) -> int | None:
-    """The bag time (ns) of a :func:`frame_id`, or ``None`` for another kind of id."""
-    _, at, value = str(identifier).rpartition("@")
-    return int(value) if at and value.isdigit() else None
 
 
 def labels_miss_error(truth: GroundTruth, bag_times_ns: Sequence[int], *, bag: str | Path,

@@ -18,11 +18,8 @@ from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.recognizer_file import Recognizer
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.serving.triton_protocol import DEFAULT_TRITON_MODEL
-from clip_state_recognition.usecases.prepared_encoder import (
-    encode_texts_in_child,
-    prepare_encoder,
-    prepare_request,
-)
+from clip_state_recognition.usecases.prepared_encoder import (encode_texts_in_child,
+                                                              prepare_encoder, prepare_request)
 
 if TYPE_CHECKING:
     from clip_state_recognition.serving.triton_client import TritonEncoder

@@ -23,23 +23,12 @@ from clip_state_recognition.core.recognizer_file import Gate, Recognizer
 from clip_state_recognition.errors import DatasetError
 from clip_state_recognition.offline.optimizer.paper import GAConfig
 from clip_state_recognition.offline.similarity_file import SimilaritySet
-from clip_state_recognition.offline.prompts import (
-    load_prompt_spec,
-    prompts_from_file,
-    shipped_recognizer_name,
-    subject_prompts,
-)
-from clip_state_recognition.usecases.bag_selection import (
-    SplitRule,
-    StateSelection,
-    split_of,
-    spread_sides,
-)
-from clip_state_recognition.usecases.fitting import (
-    DEFAULT_CV_REPEATS,
-    FittingOutcome,
-    fit_recognizers,
-)
+from clip_state_recognition.offline.prompts import (load_prompt_spec, prompts_from_file,
+                                                    shipped_recognizer_name, subject_prompts)
+from clip_state_recognition.usecases.bag_selection import (SplitRule, StateSelection, split_of,
+                                                           spread_sides)
+from clip_state_recognition.usecases.fitting import (DEFAULT_CV_REPEATS, FittingOutcome,
+                                                     fit_recognizers)
 
 GATE_PROMPT_SOURCES = ("state", "subject", "contrast")
 DEFAULT_GATE_PROMPTS = "state"

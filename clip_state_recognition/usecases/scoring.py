@@ -17,13 +17,8 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clip_state_recognition.core.bank import (
-    RecognizerBank,
-    StabilityConfig,
-    StateFilterBank,
-    StateResult,
-    ViewState,
-)
+from clip_state_recognition.core.bank import (RecognizerBank, StabilityConfig, StateFilterBank,
+                                              StateResult, ViewState)
 from clip_state_recognition.core.embedders import ImageEmbedder
 from clip_state_recognition.core.encoders.parity import DecisionScorer
 from clip_state_recognition.core.preprocess import FrameReuse, Image, ReuseConfig, Thumbnail

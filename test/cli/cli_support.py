@@ -1,4 +1,4 @@
-"""What the ``clip-state`` end-to-end tests share: the tiny model's options and a prompt spec.
+"""What the ``clip-state`` end-to-end tests share: the tiny model's options, a prompt spec, ids.
 
 The tests run the CLI in-process (``cli.main.main``) on the tiny random model, so they need no
 download and take seconds; the prompt spec is the one-subject ``room_door`` spec they embed.
@@ -21,3 +21,9 @@ articles: [the]
 wordings: [gate]
 """
 """A prompt spec file's text: the door open or closed, with "gate" as an extra wording."""
+
+
+def bag_time_of_id(identifier: str) -> int | None:
+    """The bag time (ns) of a bag frame's id (``t0012.250s@<ns>``), else ``None``."""
+    _, at, value = str(identifier).rpartition("@")
+    return int(value) if at and value.isdigit() else None

@@ -18,8 +18,7 @@ from clip_state_recognition.bags.bag_files import typestore, write_image_bag
 from clip_state_recognition.bags.labels import load_labels
 from clip_state_recognition.cli.main import main
 from clip_state_recognition.offline.similarity_file import load_similarities
-from clip_state_recognition.usecases.bag_selection import bag_time_of_id
-from cli_support import ROOM_DOOR_PROMPT_SPEC, TINY_MODEL_OPTIONS
+from cli_support import ROOM_DOOR_PROMPT_SPEC, TINY_MODEL_OPTIONS, bag_time_of_id
 
 torch.set_num_threads(1)
 

@@ -9,7 +9,6 @@ from clip_state_recognition.bags.labels import load_labels, parse_labels
 from clip_state_recognition.errors import DatasetError
 from clip_state_recognition.usecases import bag_selection
 from clip_state_recognition.usecases.bag_selection import (
-    bag_time_of_id,
     frame_id,
     parse_split,
     select_state_frames,
@@ -90,8 +89,7 @@ def test_max_per_class_spreads_the_frames_over_every_interval(truth, bag_times):
 def test_frame_ids_name_the_bag_time_exactly(truth):
     bag_time = truth.origin_ns + 12_250_000_000
     assert frame_id(bag_time, truth) == f"t0012.250s@{bag_time}"
-    assert bag_time_of_id(frame_id(bag_time, truth)) == bag_time
-    assert bag_time_of_id("opt/true/img0.png") is None
+    assert int(frame_id(bag_time, truth).rpartition("@")[2]) == bag_time
 
 
 def test_labels_without_origin_ns_miss_the_bag_in_one_line_that_says_what_to_do(truth,
