@@ -29,8 +29,7 @@ if TYPE_CHECKING:
 def export_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], folder: Path, *,
                   precisions: Sequence[str] = ("fp32", "int8"),
                   cache_dir: str | Path | None = None) -> dict[str, Any]:
-    """Write the bundle for ``recognizers`` into ``folder`` and return its manifest; each
-    precision's tower must pass its parity check against torch fp32 (on ONNX Runtime) first."""
+    """Write the bundle for ``recognizers`` into ``folder`` (each tower parity-checked first)."""
     if folder.exists() and not folder.is_dir():
         raise ModelLoadError(f"encoder bundle {folder}: is a file; give a folder")
     folder.mkdir(parents=True, exist_ok=True)
@@ -59,9 +58,8 @@ def export_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], fol
 
 def write_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], folder: Path, *,
                  towers: Mapping[str, Path], parity: Mapping[str, float]) -> dict[str, Any]:
-    """Write the bundle into the existing ``folder``: ``towers`` (ONNX image tower by
-    precision) linked or copied, the prompts of ``recognizers`` (gates' included) encoded, and
-    the manifest (returned) with ``parity`` (each encoder's result against torch fp32)."""
+    """Write the bundle into ``folder``: ``towers`` (ONNX by precision) linked, every prompt
+    of ``recognizers`` encoded, and the manifest (returned) with ``parity``."""
     for precision, source in towers.items():
         _link_or_copy(source, folder / image_file_for(precision))
     prompts = list(dict.fromkeys(

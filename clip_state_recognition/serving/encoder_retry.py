@@ -25,8 +25,8 @@ Result = TypeVar("Result")
 
 @dataclass
 class RetryGate:
-    """When the next attempt at a remote encoder may start: after each failure, delays grow
-    ``initial_s``, ``initial_s * factor``, ... up to ``max_s``; a success resets them."""
+    """When the next attempt at a remote encoder may start: delays grow by ``factor`` per
+    failure from ``initial_s`` up to ``max_s``; a success resets them."""
 
     initial_s: float = 0.5
     max_s: float = 10.0

@@ -1,11 +1,9 @@
 """A CLIP encoder that runs on a Triton Inference Server: the robot sends crops, gets embeddings.
 
-Triton's HTTP/REST protocol with its binary tensor extension, stdlib only; ``https://`` URLs
-are verified against ``ca_file`` or the system's CA store. Faults (what a caller does:
-:mod:`~clip_state_recognition.serving.encoder_retry`): server down or its model loading,
-:class:`EncoderUnavailableError` (retryable; the next call reconnects by itself); no answer
-within ``timeout_s``, :class:`EncoderTimeoutError` (retryable, the request abandoned); not a
-usable clip-state encoder, :class:`EncoderServerError` (not retryable).
+Triton's HTTP/REST protocol with binary tensors, stdlib only (``https://`` verified against
+``ca_file`` or the system's CAs). Faults (:mod:`.encoder_retry`): server or model down,
+:class:`EncoderUnavailableError`, and no answer in ``timeout_s``, :class:`EncoderTimeoutError`
+(both retryable); not a clip-state encoder, :class:`EncoderServerError`.
 """
 
 from __future__ import annotations
@@ -110,8 +108,7 @@ class _HttpTransport:
 
     def request(self, method: str, path: str, *, document: dict[str, Any] | None = None,
                 binary: bytes = b"") -> _Answer:
-        """Send one request and read its answer (one retry if a kept-alive socket is stale);
-        ``EncoderTimeoutError`` without an answer in time, else ``EncoderUnavailableError``."""
+        """Send one request and read its answer (one retry if a kept-alive socket is stale)."""
         for attempt in range(2):
             connection, reused = self._connection()
             try:
@@ -173,9 +170,8 @@ class TritonEncoder(IdentifiedEncoder):
     Args:
         url: ``http://HOST:PORT`` (Triton's default port 8000) or ``https://HOST:PORT``.
         model: Base name of the served models (``<model>_image``, ``<model>_text``).
-        version: Model version to use; ``""`` for the server's newest.
-        text_embedder: A local text encoder, used when the server has no text model; it
-            must run the weights the server serves.
+        version: ``""`` for the server's newest.
+        text_embedder: Encodes prompts when the server has no text model (same weights).
     """
 
     def __init__(self, url: str, *, model: str = DEFAULT_TRITON_MODEL, version: str = "",
@@ -327,9 +323,8 @@ class TritonEncoder(IdentifiedEncoder):
 
 def server_batch_metrics(metrics_url: str, model: str, *, timeout_s: float = DEFAULT_TIMEOUT_S
                          ) -> dict[str, float]:
-    """One model's counters from Triton's Prometheus endpoint (``http://HOST:8002``), summed
-    over versions since the server started: ``requests``, ``inferences``, ``executions``,
-    ``mean_batch`` (frames per execution), ``queue_ms`` and ``compute_ms`` (means per request)."""
+    """One model's counters from Triton's metrics endpoint (``http://HOST:8002``) since it
+    started: requests, inferences, executions, ``mean_batch``, ``queue_ms``, ``compute_ms``."""
     transport = _HttpTransport(metrics_url, timeout_s=timeout_s, ca_file=None)
     try:
         answer = transport.request("GET", "/metrics")

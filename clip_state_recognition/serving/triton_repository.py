@@ -33,10 +33,8 @@ CONFIG_FILE = "config.pbtxt"
 
 @dataclass(frozen=True)
 class RepositoryOptions:
-    """How the exported model is batched and placed (``clip-state triton-repo``'s options):
-    the base name (the image model is ``<model>_image``), the version folder, the dynamic
-    batcher's limits (queued requests beyond ``max_queue_size`` or ``queue_timeout_s`` are
-    rejected) and ``instance_kind``, ``KIND_GPU`` or ``KIND_CPU``."""
+    """``clip-state triton-repo``'s options: requests queued beyond ``max_queue_size`` or
+    ``queue_timeout_s`` are rejected; ``instance_kind`` is ``KIND_GPU`` or ``KIND_CPU``."""
 
     model: str = DEFAULT_TRITON_MODEL
     version: int = 1
@@ -122,8 +120,8 @@ def export_image_tower(embedder: ClipEmbedder, path: Path) -> None:
 
 def write_triton_repository(embedder: ClipEmbedder, folder: Path, *,
                             options: RepositoryOptions | None = None) -> Path:
-    """Write ``embedder``'s image model (exported on CPU) as a Triton model repository under
-    ``folder`` (created; an existing model folder is overwritten); the model's folder."""
+    """Write ``embedder``'s image model as a Triton model repository (overwritten) under
+    ``folder``; returns the model's folder."""
     options = options or RepositoryOptions()
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():

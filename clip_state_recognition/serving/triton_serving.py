@@ -1,8 +1,7 @@
 """Host any image/text encoder on a Triton Inference Server (PyTriton) with dynamic batching.
 
-PyTriton 0.7.0's Python backend embeds ``libpython3.X.so`` (found through
-``LD_LIBRARY_PATH``, set here) and needs numpy 1: under numpy 2 every answer comes back empty.
-So the server runs in its own environment (``make triton-venv``); clients need neither.
+PyTriton 0.7.0 needs numpy 1 and libpython on ``LD_LIBRARY_PATH`` (set here), so the server
+runs in its own environment (``make triton-venv``); clients need neither.
 """
 
 from __future__ import annotations
@@ -61,8 +60,7 @@ class ServableEncoder(Protocol):
 
 @dataclass(frozen=True)
 class ServeOptions:
-    """Where and how the server listens and batches (``clip-state serve``'s options); ``host``
-    ``127.0.0.1`` is this machine only; without ``text_model`` clients encode prompts locally."""
+    """``clip-state serve``'s options; without ``text_model`` clients encode prompts locally."""
 
     host: str = LOCALHOST
     http_port: int = 8000

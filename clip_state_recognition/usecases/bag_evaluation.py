@@ -1,9 +1,7 @@
 """Score recognizers on an image bag offline, per state, against ground-truth intervals.
 
-No ROS graph: frames are decoded with the node's decoder and scored by
-:func:`~clip_state_recognition.usecases.scoring.score_embeddings` with the node's stability
-settings, so the states equal what the node publishes for the same frames. Labels are looked
-up at each frame's bag (receive) time; frames where a state is out of view are not scored.
+Frames are decoded and scored as the node does (:func:`.scoring.score_embeddings`), so the
+states equal what it publishes; labels apply at bag (receive) time, out of view is not scored.
 """
 
 from __future__ import annotations
@@ -31,9 +29,8 @@ DEFAULT_BATCH_SIZE = 16
 
 @dataclass(frozen=True)
 class FrameDecision:
-    """Every recognizer's decision on one frame of a bag, each tuple in the bank's order:
-    ``stamp_ns`` is the header's stamp, ``bag_time_ns`` the receive time (labels use it),
-    ``states`` what the node publishes (``None``: never in view), ``raw_states`` ``e > C_thre``."""
+    """Every recognizer's decision on one bag frame, in bank order: ``states`` as published
+    (``None``: never in view), ``raw_states`` ``e > C_thre``; labels use ``bag_time_ns``."""
 
     stamp_ns: int
     bag_time_ns: int
@@ -76,8 +73,7 @@ class StateAccuracy(Confusion):
 
 @dataclass(frozen=True)
 class WrongInterval:
-    """A run of in-view frames decided wrong; ``start_s``/``end_s`` are seconds after the labels'
-    ``origin_ns``, ``truth`` the frames' label."""
+    """A run of in-view frames decided wrong (``*_s``: after ``origin_ns``; ``truth``: label)."""
 
     start_ns: int
     end_ns: int
@@ -94,8 +90,7 @@ class WrongInterval:
 
 def wrong_intervals(decisions: Iterable[tuple[int, bool | None]], truth: GroundTruth, name: str
                     ) -> tuple[WrongInterval, ...]:
-    """The runs of wrongly decided frames of state ``name`` in time-ordered ``(bag_time_ns,
-    decided state)`` pairs; a run ends at a right frame, a frame out of view or a new label."""
+    """State ``name``'s runs of wrong frames in time-ordered ``(bag_time_ns, state)`` pairs."""
     runs: list[WrongInterval] = []
     current: list[int] = []
     current_label: bool | None = None
@@ -132,9 +127,8 @@ def format_wrong_intervals(wrong: Mapping[str, Sequence[WrongInterval]]) -> str:
 
 @dataclass(frozen=True)
 class BagEvaluation:
-    """The result of :func:`evaluate_bag`: per frame, per state labelled and recognized
-    (``per_state``, ``wrong``, ``views``), the labelled states no recognizer has
-    (``unrecognized``) and the recognizers not scored (``unlabelled``)."""
+    """The result of :func:`evaluate_bag`; ``unrecognized``: labelled states no recognizer
+    has, ``unlabelled``: recognizers not scored."""
 
     bag: str
     names: tuple[str, ...]
@@ -183,12 +177,9 @@ def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *
                   stability_overrides: Mapping[str, StabilityConfig] | None = None,
                   progress: Callable[[int], None] | None = None,
                   ) -> tuple[list[FrameDecision], list[SkippedFrame]]:
-    """Decide every recognizer's state on every frame of a bag's image ``topic`` (``None``:
-    every image topic), as the node would; ``(decisions, skipped)`` in bag order.
-
-    ``stability`` is the default filter (the node's ``hysteresis`` and ``consecutive_frames``;
-    ``None``: the paper's per-frame rule); ``progress`` gets the frames decided after each batch.
-    """
+    """Decide every recognizer's state on every frame of ``topic`` (``None``: all image
+    topics) as the node would; ``(decisions, skipped)`` in bag order. ``stability`` ``None``:
+    the paper's per-frame rule; ``progress`` gets the frames decided after each batch."""
     filters = StateFilterBank()
     filters.configure(stability or StabilityConfig(), stability_overrides)
     decisions: list[FrameDecision] = []
@@ -227,9 +218,8 @@ def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *
 def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool | None]]],
                     truth: GroundTruth,
                     *, names: Sequence[str] | None = None) -> dict[str, StateAccuracy]:
-    """Per-state accuracy, in ``names`` order (default: every labelled state), of
-    ``(bag_time_ns, {state name: decided state})`` per frame, offline or published by the node;
-    a ``None`` state (never in view yet) counts as wrong on a frame labelled in view."""
+    """Per-state accuracy (``names`` default: the labelled states) of ``(bag_time_ns,
+    {name: state})`` per frame; a ``None`` state counts as wrong on a frame in view."""
     wanted = list(truth.names if names is None else names)
     labels: dict[str, list[int]] = {name: [] for name in wanted}
     decided: dict[str, list[bool]] = {name: [] for name in wanted}
@@ -253,8 +243,7 @@ def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank,
                  stability: StabilityConfig | None = None,
                  stability_overrides: Mapping[str, StabilityConfig] | None = None,
                  progress: Callable[[int], None] | None = None) -> BagEvaluation:
-    """Decide every frame of a bag (:func:`decide_frames`, same options) and score each
-    state, after its stability filter, against its ground truth."""
+    """Decide every frame (:func:`decide_frames`) and score each state against the labels."""
     names = tuple(bank.names)
     decisions, skipped = decide_frames(bag, bank, embedder, topic=topic,
                                        batch_size=batch_size, stability=stability,

@@ -1,8 +1,4 @@
-"""From a labelled bag straight to recognizer folders: ``embed --bag`` then ``optimize``.
-
-:func:`fit_bag_recognizers` does what ``clip-state embed --bag`` and ``clip-state optimize``
-per state do, through the same use cases; ``make demo`` fits the demo's recognizers with it.
-"""
+"""From a labelled bag straight to recognizer folders: ``embed --bag`` then ``optimize``."""
 
 from __future__ import annotations
 
@@ -28,8 +24,7 @@ from clip_state_recognition.usecases.gate_fitting import (DEFAULT_GATE_MAX_PER_C
 
 @dataclass(frozen=True)
 class FittedState:
-    """One state fitted from a bag: its frames, the default method's result, the recognizer
-    written in ``folder`` beside its reports, and the gate's fit (reported in ``folder/gate/``)."""
+    """One state fitted from a bag: frames, default result, files, and the gate's fit."""
 
     name: str
     selection: StateSelection
@@ -49,13 +44,9 @@ def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Pa
                         gate_prompts: str = DEFAULT_GATE_PROMPTS,
                         gate_max_per_class: int = DEFAULT_GATE_MAX_PER_CLASS
                         ) -> list[FittedState]:
-    """Fit one recognizer per labelled state (or per one of ``names``) and write
-    ``out/<state>/<state>.yaml``; with ``gates``, also its view gate (same rule and methods).
-
-    ``prompt_specs`` holds one spec per state, named after it or its shipped recognizer
-    (``room_door_open`` serves ``door_open``); the first of ``methods`` is the default when the
-    registry's default is not among them.
-    """
+    """Fit a recognizer (with ``gates``, its view gate too) per labelled state or per one of
+    ``names`` into ``out/<state>/``; ``prompt_specs`` is a folder of one spec per state, named
+    after it or its shipped recognizer (``room_door_open`` serves ``door_open``)."""
     frames = list_bag_frames(bag, topic=topic)
     wanted = list(truth.names if names is None else names)
     spec_files = sorted(Path(prompt_specs).glob("*.yaml"))

@@ -1,6 +1,5 @@
-"""Pictures of a bag evaluation (``clip-state evaluate --bag ... --plots DIR``): per scored
-state, ``DIR/<state>.png``, each frame's margin ``e - C_thre`` over time, where the state holds
-shaded green, the in-view intervals as a grey band, wrong decisions as red crosses."""
+"""``evaluate --bag --plots DIR``: per state, ``DIR/<state>.png``, the margin over time, where
+it holds shaded green, in-view intervals a grey band, wrong decisions red crosses."""
 
 from __future__ import annotations
 

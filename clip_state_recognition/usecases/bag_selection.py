@@ -1,9 +1,7 @@
 """Which frames of a labelled bag to fit a recognizer on, and which to check it on.
 
-Neighbouring frames are near-duplicates, so a split rule (:func:`parse_split`) sends whole
-laps, time blocks or everything before a time to one side, never random frames; each side
-keeps at most ``max_per_class`` frames per class, spread evenly.
-"""
+A split rule (:func:`parse_split`) sends whole laps or time ranges, never single frames, to a
+side; each side keeps at most ``max_per_class`` frames per class, spread evenly."""
 
 from __future__ import annotations
 
@@ -42,9 +40,8 @@ def spread_selection(candidates: NDArray[np.int64], limit: int) -> NDArray[np.in
 
 @dataclass(frozen=True)
 class SplitRule:
-    """How frames go to the optimisation (``opt``) or evaluation (``eval``) set: ``value`` is
-    the fit lap (from 1), the block length in seconds (``None``: the state's in-view intervals)
-    or the split time in seconds after ``origin_ns``; ``text`` the rule as given."""
+    """A parsed ``--split``: ``value`` is the fit lap (from 1), the block seconds (``None``:
+    in-view intervals) or the split time after ``origin_ns``; ``text`` the rule as given."""
 
     kind: str
     value: float | None
@@ -102,8 +99,8 @@ def split_of(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: str
 
 @dataclass(frozen=True)
 class StateSelection:
-    """One labelled state's frames: indices into the topic's time-ordered frames (``opt``,
-    ``eval``), their +1/-1 labels, and ``in_view``, the labelled frames before splitting."""
+    """One state's frames (indices into the topic's frames), their +1/-1 labels, and
+    ``in_view``, the labelled frames before splitting."""
 
     name: str
     opt: tuple[int, ...]
@@ -118,15 +115,13 @@ class StateSelection:
 
 
 def frame_id(bag_time_ns: int, truth: GroundTruth) -> str:
-    """How a similarity file names a bag frame: ``t0012.250s@1700000012250000000``, seconds
-    after the labels' ``origin_ns`` and the exact bag time in nanoseconds."""
+    """A bag frame's similarity-file id: ``t<s after origin_ns>s@<bag time ns>``."""
     return f"t{truth.seconds(bag_time_ns):08.3f}s@{int(bag_time_ns)}"
 
 
 def labels_miss_error(truth: GroundTruth, bag_times_ns: Sequence[int], *, bag: str | Path,
                       what: str) -> DatasetError:
-    """The one-line error for labels whose intervals hold no frame of the bag; ``what``
-    matched nothing, e.g. ``"state 'light_on' is in view on no frame"``."""
+    """The one-line error for labels that match no frame of the bag, saying ``what``."""
     source = truth.source or "the labels"
     if not bag_times_ns:
         return DatasetError(f"{source}: {what}: bag '{bag}' holds no image frame")
@@ -142,13 +137,8 @@ def labels_miss_error(truth: GroundTruth, bag_times_ns: Sequence[int], *, bag: s
 def select_state_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: str, *,
                         rule: SplitRule, max_per_class: int = DEFAULT_MAX_PER_CLASS,
                         bag: str | Path = "the bag") -> StateSelection:
-    """Choose state ``name``'s optimisation and evaluation frames from every frame's bag time
-    (time order, one image topic).
-
-    Raises:
-        DatasetError: The state is in view on no frame, the rule cannot split these labels,
-            or the optimisation side lacks a class.
-    """
+    """State ``name``'s fit and check frames from every frame's bag time (time order);
+    ``DatasetError`` when no frame is in view, the rule cannot split, or a class is missing."""
     source = truth.source or "the labels"
     if max_per_class < 1:
         raise DatasetError(f"--max-per-class must be at least 1, got {max_per_class}")
@@ -183,8 +173,8 @@ def select_state_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: s
 
 def spread_sides(name: str, labels: NDArray[np.int64], sides: NDArray[np.str_],
                  max_per_class: int, *, in_view: int) -> StateSelection:
-    """Task ``name``'s selection: per side (``sides``: ``opt``, ``eval`` or ``""``) and class
-    of ``labels`` (+1, -1), at most ``max_per_class`` frames spread evenly, in frame order."""
+    """Task ``name``'s selection: per side (``opt``, ``eval``; ``""``: neither) and class,
+    at most ``max_per_class`` frames spread evenly, in frame order."""
     chosen: dict[str, NDArray[np.int64]] = {}
     for side in ("opt", "eval"):
         picks = [spread_selection(np.flatnonzero((sides == side) & (labels == value)),
@@ -215,8 +205,7 @@ def list_bag_frames(bag: str | Path, *, topic: str | None = None) -> BagFrameLis
 
 def iter_selected_images(frames: BagFrameList, wanted: set[int]
                          ) -> Iterator[tuple[int, NDArray[np.uint8] | None, str]]:
-    """Decode the frames whose index is in ``wanted``: ``(index, rgb, "")``, or
-    ``(index, None, reason)`` for a frame that does not decode."""
+    """``(index, rgb, "")`` per ``wanted`` frame, ``(index, None, reason)`` if it fails."""
     for index, (_, _, message) in enumerate(iter_image_messages(frames.bag,
                                                                 topic=frames.topic)):
         if index not in wanted:
@@ -245,8 +234,7 @@ def _side_rows(item: StateSelection, split: str,
 
 @dataclass(frozen=True)
 class BagSimilarities:
-    """One similarity set per state, in the order asked for, and ``(bag_time_ns, reason)``
-    of the chosen frames that did not decode (left out)."""
+    """One similarity set per state, and ``(bag_time_ns, reason)`` per frame left out."""
 
     sets: dict[str, SimilaritySet]
     skipped: tuple[tuple[int, str], ...]
@@ -303,9 +291,8 @@ def bag_similarities(frames: BagFrameList, truth: GroundTruth,
 
 def write_selection_dataset(frames: BagFrameList, truth: GroundTruth,
                             selection: StateSelection, out: str | Path) -> dict[str, int]:
-    """Write one state's selection as ``opt/true``, ``opt/false``, ``eval/true``, ``eval/false``
-    PNGs (``eval`` only when it holds both classes), all at once: a failed write leaves ``out``
-    as it was. Returns the images written per class folder."""
+    """Write a selection as ``opt|eval/true|false`` PNGs (``eval`` if it has both classes),
+    all at once (a failed write leaves ``out`` as it was); the images per class folder."""
     import cv2
 
     from clip_state_recognition.offline.staged_output import staged_directory

@@ -1,11 +1,6 @@
-"""The node's cameras, ROS-free: one camera is a camera list of one.
-
-An ``image_topics`` entry is ``camera:topic`` or just ``topic``, whose camera is then the
-topic's first segment (``/front/image_raw`` is ``front``). Camera names become topic tokens
-(``<state_prefix>/<camera>/<name>``): letters, digits and ``_``, starting with a letter, and
-distinct. Without ``image_topics`` the one camera is ``image_topic``'s, named ``""`` (its
-states are ``<state_prefix>/<name>``).
-"""
+"""The node's cameras, ROS-free: an ``image_topics`` entry is ``camera:topic`` or ``topic``
+(camera: its first segment); camera names are distinct topic tokens. Without ``image_topics``
+the one camera is ``image_topic``'s, named ``""``."""
 
 from __future__ import annotations
 
@@ -20,8 +15,7 @@ CAMERA_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 
 @dataclass(frozen=True)
 class CameraTopic:
-    """One camera of the node: its name (``""`` for ``image_topic``'s) and image topic, as
-    given (the node resolves relative names)."""
+    """One camera: its name (``""`` for ``image_topic``'s) and image topic, as given."""
 
     camera: str
     topic: str
@@ -35,8 +29,7 @@ def camera_name_of(topic: str) -> str:
 
 def parse_camera_topics(entries: Sequence[str], *, parameter: str = "image_topics"
                         ) -> tuple[CameraTopic, ...]:
-    """The cameras of the ``image_topics`` parameter's entries, in the order given;
-    ``ClipStateError`` for an entry without a topic, a bad camera name or a duplicate."""
+    """The cameras of ``image_topics`` entries, in order (``ClipStateError``: a bad entry)."""
     cameras: list[CameraTopic] = []
     for entry in entries:
         text = str(entry).strip()

@@ -53,8 +53,7 @@ class DecisionAgreement:
 def compare_decisions(bank: ScoringBank, reference: NDArray[np.float32],
                       candidate: NDArray[np.float32],
                       frame_labels: Sequence[str]) -> DecisionAgreement:
-    """Compare the decisions of ``bank`` on two encoders' ``(N, D)`` embeddings of the same
-    frames, named by ``frame_labels`` in the differences (``ValueError`` if lengths differ)."""
+    """Compare ``bank``'s decisions on two encoders' ``(N, D)`` embeddings of the same frames."""
     if len(reference) != len(candidate) or len(reference) != len(frame_labels):
         raise ValueError(f"compare_decisions: {len(reference)} reference and "
                          f"{len(candidate)} candidate embeddings for {len(frame_labels)} "

@@ -1,8 +1,6 @@
 """Which encoder runs, from the node's (or the CLI's) options: local, exported bundle or Triton.
 
-Local: a user's ``encoder_bundle``; for ``onnxruntime``, ``openvino`` or ``auto`` what a child
-process with torch chose (:mod:`.prepared_encoder`); else torch. ``triton`` loads no model.
-"""
+Non-torch local backends run what a child process chose (:mod:`.prepared_encoder`)."""
 
 from __future__ import annotations
 
@@ -32,10 +30,8 @@ DEFAULT_TRITON_TIMEOUT_S = 2.0
 
 @dataclass(frozen=True)
 class EncoderOptions:
-    """How the encoder is chosen (the node's parameters of the same names): ``threads`` ``None``
-    or ``0`` is half the cores; ``bundle`` a folder of ``clip-state export --bundle``;
-    ``parity_frames`` a bag or image folder from the robot's camera for the parity check of a
-    reduced precision (``None``: rendered indoor scenes)."""
+    """The node's encoder parameters: ``threads`` ``None`` or ``0`` is half the cores;
+    ``parity_frames`` (a bag or image folder) check a reduced precision (``None``: rendered)."""
 
     backend: str = "torch"
     precision: str = "fp32"
@@ -134,15 +130,8 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
                          warn: Callable[[str], object], info: Callable[[str], object],
                          recognizer_paths: Sequence[Path] = ()
                          ) -> tuple[IdentifiedEncoder, ChoiceSummary | None]:
-    """The local embedder the options name, and how its encoder was chosen (``None`` for a
-    user's bundle, which also names its own model instead of ``spec``).
-
-    Args:
-        warn: Receives each start-up warning, e.g. a backend that fell back to fp32.
-        info: Receives what a child process cost.
-        recognizer_paths: The recognizer files or folders whose prompts the encoder serves
-            and whose decisions judge the parity check of a reduced precision.
-    """
+    """The local embedder the options name, and how it was chosen (``None``: a user's bundle,
+    which names its own model); ``recognizer_paths`` give the prompts and judge the parity."""
     check_options(options)
     if options.remote:
         raise ClipStateError("backend 'triton' loads no local model; connect to the server")
@@ -184,9 +173,8 @@ def rejudged_embedder(spec: ModelSpec, options: EncoderOptions,
                       warn: Callable[[str], object], info: Callable[[str], object],
                       recognizer_paths: Sequence[Path]
                       ) -> tuple[IdentifiedEncoder, ChoiceSummary | None] | None:
-    """The local embedder for a reload's recognizers, judged again on them when a reduced
-    precision runs; ``None`` when nothing needs judging (fp32, torch, a user's bundle, a
-    server)."""
+    """The embedder for a reload's recognizers, judged again on them when a reduced precision
+    runs; ``None`` when nothing needs judging (fp32, torch, a user's bundle, a server)."""
     if running is None or running.precision not in REDUCED_PRECISIONS or options.remote \
             or options.bundle is not None or options.backend == "torch":
         return None
@@ -205,8 +193,7 @@ def connect_remote(options: EncoderOptions) -> TritonEncoder:
 
 def split_by_bundle(recognizers: Sequence[Recognizer], embedder: object
                     ) -> tuple[list[Recognizer], list[str]]:
-    """The recognizers a bundle embedder can score, and one refusal line per other one (an
-    embedder without stored prompts, or one that encodes new prompts, keeps them all)."""
+    """The recognizers a bundle embedder can score, and one refusal line per other one."""
     stored = getattr(embedder, "prompts", None)
     if stored is None or getattr(embedder, "encodes_new_prompts", False):
         return list(recognizers), []
@@ -227,9 +214,8 @@ def split_by_bundle(recognizers: Sequence[Recognizer], embedder: object
 
 @dataclass(frozen=True)
 class EncoderSummary:
-    """What encodes, for logs and diagnostics: the backend actually running (after any
-    fallback, ``bundle:<runtime>``, ``triton``), why it is not the one asked for (``fallback``)
-    and the candidates ``auto`` did not take (``rejected``)."""
+    """What encodes, for logs: the backend running (``bundle:<runtime>``, ``triton``), why it
+    is not the one asked for (``fallback``) and the candidates ``auto`` did not take."""
 
     backend: str
     precision: str

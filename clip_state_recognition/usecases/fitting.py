@@ -1,8 +1,5 @@
-"""Fit recognizers on a similarity set: every method, the trust report, full provenance.
-
-Every recognizer with provenance is built here: fitted (:func:`fit_recognizers`) or the
-unfitted placeholder of ``clip-state prompts`` (:func:`unfitted_recognizer`).
-"""
+"""Fit recognizers on a similarity set (every method, the trust report, full provenance), or
+build the unfitted placeholder of ``clip-state prompts``."""
 
 from __future__ import annotations
 
@@ -90,8 +87,7 @@ def assess_fit(result: MethodResult, sims: SimilaritySet, *, ga_config: GAConfig
 def fitted_recognizer(result: MethodResult, sims: SimilaritySet, *, model: ModelRef,
                       name: str, description: str, date: str, notes: str,
                       trust: TrustReport | None = None) -> Recognizer:
-    """The recognizer of one fit on ``sims``, with every provenance field the fit gives
-    (``trust``'s cross-validated accuracy too, also appended to ``notes``)."""
+    """The recognizer of one fit on ``sims``, with its provenance (and ``trust``'s accuracy)."""
     fit = result.fit
     fitness_value = fit.details.get("fitness")
     provenance = Provenance(
@@ -121,14 +117,10 @@ def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: Model
     """Fit one recognizer per method on ``sims``'s optimisation set and assess the default.
 
     Args:
-        cv_repeats: Cross-validation repetitions for the default method's trust report
-            (``0``: the margin and warnings only).
-        default_method: The default method (default: the registry's default when asked
-            for, else the first method).
-        date: ISO date-time recorded in the provenance (default: now, UTC).
-        source: What the similarities came from, for the notes (e.g. the file name).
-        default_name: Name of the default recognizer (default: ``<task>``; the others are
-            always ``<task>_<method>``).
+        cv_repeats: Cross-validation repetitions of the trust report (``0``: none).
+        default_method: Default: the registry's default when asked for, else the first.
+        date: ISO date-time for the provenance (default: now, UTC).
+        source: What the similarities came from, for the notes.
     """
     methods = list(methods)
     if not methods:
@@ -165,8 +157,7 @@ def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: Model
 def unfitted_recognizer(*, name: str, description: str, texts: Sequence[str],
                         polarity: ArrayLike, threshold: float, model: ModelRef, notes: str,
                         date: str | None = None) -> Recognizer:
-    """The ALL-weights placeholder of a prompt set (``clip-state prompts --out``): its
-    weights are the polarities; ``notes`` should say that it is not fitted and how to fit it."""
+    """The ALL-weights placeholder of a prompt set (``clip-state prompts --out``)."""
     provenance = Provenance(method="ALL", date=date or datetime.date.today().isoformat(),
                             fitted=False, notes=notes)
     return Recognizer.from_arrays(
@@ -188,8 +179,7 @@ def recognizer_file_name(task: str, method_name: str, *, default: bool) -> str:
 def save_fitting(outcome: FittingOutcome, sims: SimilaritySet, *, model: ModelRef,
                  out_dir: str | os.PathLike[str]) -> list[str]:
     """Write ``clip-state optimize``'s output all at once (a failed write leaves ``out_dir``
-    as it was): the recognizers (:func:`recognizer_file_name`), ``report.json``, ``report.md``
-    and a margin figure per method. Returns the recognizer files, relative to ``out_dir``."""
+    as it was): recognizers, reports, figures; the recognizer files, relative to ``out_dir``."""
     files = [recognizer_file_name(sims.task, item.result.fit.method, default=item.is_default)
              for item in outcome.fitted]
     if len(set(files)) != len(files):

@@ -1,7 +1,5 @@
-"""Fit a state's view gate from the same labelled bag as the state: in view against not.
+"""Fit a state's view gate, like a recognizer, from its bag: in view against not.
 
-The gate is fitted like a recognizer, on the frames where the labels have the state in view
-against the patrol's other frames; :func:`with_gate` stores it in the state's recognizer.
 Prompt sources (``--gate-prompts``):
 
 * ``state``: the state's own prompts, all +1 (they describe the object in both states);
@@ -57,8 +55,7 @@ def _gate_side(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: s
 def select_gate_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: str, *,
                        rule: SplitRule, max_per_class: int = DEFAULT_GATE_MAX_PER_CLASS
                        ) -> StateSelection:
-    """State ``name``'s gate frames: in view (+1) against out of view (-1), sides by ``rule``;
-    with ``laps`` in the labels, frames outside every lap are left out."""
+    """State ``name``'s gate frames: in view (+1) against not (-1), outside every lap left out."""
     state = truth.states.get(name)
     if state is None:
         raise DatasetError(f"{truth.source or 'the labels'}: no state '{name}'")
@@ -104,8 +101,7 @@ def _subject_texts(file: Path) -> list[str]:
 
 def gate_prompts(name: str, *, spec_files: Sequence[Path], names: Sequence[str],
                  source: str = DEFAULT_GATE_PROMPTS) -> tuple[list[str], list[int]]:
-    """The prompts and polarities of state ``name``'s gate from ``source`` (module docstring);
-    ``names`` are every state of the patrol (``contrast`` takes the others' subjects)."""
+    """The prompts and polarities of state ``name``'s gate from ``source``, among ``names``."""
     if source not in GATE_PROMPT_SOURCES:
         raise DatasetError(f"--gate-prompts {source}: use one of "
                            f"{', '.join(GATE_PROMPT_SOURCES)}")

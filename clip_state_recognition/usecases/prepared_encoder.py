@@ -1,9 +1,7 @@
 """An exported image encoder prepared by a child process, so that the node carries no torch.
 
-The child (``python -m clip_state_recognition.cli.prepare_encoder``) chooses the encoder as
-an in-process ``ClipEmbedder`` would and writes a bundle of the chosen tower and the prompt
-embeddings, with :data:`CHOICE_FILE`, under ``<encoder cache>/prepared/<key>``, once per set
-of inputs. A child that chose torch writes no bundle: the caller loads torch in-process.
+The child (:data:`CHILD_MODULE`) chooses as ``ClipEmbedder`` would and writes the bundle and
+:data:`CHOICE_FILE` under ``<encoder cache>/prepared/<key>`` (no bundle if it chose torch).
 """
 
 from __future__ import annotations
@@ -74,9 +72,8 @@ def _items(value: JsonValue) -> list[JsonValue] | str | dict[str, JsonValue]:
 
 @dataclass(frozen=True)
 class PreparedChoice:
-    """What the child chose (``choice.json``): the backend that runs (``torch``: the caller
-    loads torch in-process), why it is not the one asked for (``fallback_reason``), each rejected
-    candidate with why, the start-up warnings for the node's log and the child's seconds."""
+    """What the child chose (``choice.json``; backend ``torch``: load torch in-process), why
+    not what was asked for, the rejected candidates, start-up warnings and its seconds."""
 
     backend: str
     precision: str
@@ -154,8 +151,7 @@ def read_choice(folder: Path) -> PreparedChoice | None:
 
 def prepare_encoder(request: PrepareRequest, *, log: Callable[[str], object]
                     ) -> tuple[Path, PreparedChoice]:
-    """The prepared folder and choice for ``request``; runs the child unless cached (then
-    ``log`` gets what it cost). ``ModelLoadError``: the child failed (its error is the message)."""
+    """The prepared folder and choice for ``request``, running the child unless cached."""
     folder = prepared_folder(request)
     choice = read_choice(folder)
     if choice is not None:

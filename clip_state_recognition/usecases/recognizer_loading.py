@@ -40,8 +40,7 @@ class ModelNamed(Protocol):
 def read_recognizers(paths: Sequence[Path], embedder: ModelNamed, *,
                      error: Callable[[str], object],
                      warning: Callable[[str], object]) -> RecognizerLoad:
-    """Load the files for ``embedder``'s model, logging one error per broken file or (for a
-    bundle embedder) recognizer whose prompts it lacks, and a warning per unfitted one."""
+    """Load the files for ``embedder``'s model, logging each rejected and unfitted one."""
     model = embedder.model_ref
     recognizers, errors = load_recognizers(paths, expected_model=model)
     recognizers, refused = split_by_bundle(recognizers, embedder)

@@ -1,9 +1,7 @@
 """From an image message to every recognizer's state: decode, embed once, score, stabilise.
 
-The ROS-free middle of the live node: :func:`score_embeddings` is the one scoring step, live
-and offline; :class:`FramePipeline` decodes the newest message of each camera, embeds them in
-one forward pass and scores each through its camera's own filters.
-"""
+The ROS-free middle of the live node; :func:`score_embeddings` is the scoring step, live and
+offline."""
 
 from __future__ import annotations
 
@@ -43,9 +41,8 @@ class ScoringBank(DecisionScorer, Protocol):
 
 @dataclass(frozen=True)
 class ScoredFrame:
-    """Every recognizer's decision on one frame, in bank order: ``score > threshold``, and the
-    state to publish after view gate and stability filter (out of view, the last in-view state;
-    ``None`` if never in view)."""
+    """Every recognizer's decision on one frame, in bank order, and the state to publish after
+    view gate and stability filter (``None`` if never in view)."""
 
     results: tuple[StateResult, ...]
     states: tuple[bool | None, ...]
@@ -55,10 +52,8 @@ class ScoredFrame:
 def score_embeddings(embeddings: ArrayLike, *, bank: ScoringBank,
                      filters: StateFilterBank, times_s: Sequence[float] | None = None
                      ) -> list[ScoredFrame]:
-    """Score ``(B, D)`` L2-normalised frame embeddings, oldest first, and stabilise their
-    states: the live and offline step. ``filters`` are updated frame by frame (one call with
-    ``B`` frames or ``B`` calls with one give the same states); ``times_s`` (default: now) are
-    recorded as a recognizer's last in-view time."""
+    """Score ``(B, D)`` frame embeddings, oldest first, and stabilise their states frame by
+    frame through ``filters``; ``times_s`` (default: now) are the frames' in-view times."""
     names = tuple(bank.names)
     thresholds = np.asarray(bank.thresholds, dtype=np.float64)
     scores, gate_margins = (np.asarray(values, dtype=np.float64)
@@ -100,8 +95,7 @@ class RateLimiter:
 
 @dataclass(frozen=True)
 class ProcessedFrame:
-    """The outcome of one frame: a :class:`ScoredFrame`'s fields, its times and shape;
-    ``reused``: the frame was unchanged and reused its embedding (``embed_s``: the comparison)."""
+    """One frame's :class:`ScoredFrame` fields, times and shape; ``reused``: its embedding."""
 
     results: tuple[StateResult, ...]
     states: tuple[bool | None, ...]
@@ -120,8 +114,7 @@ class ProcessedFrame:
 
 @dataclass
 class FrameBatch:
-    """Per camera, its processed frame (``embed_s``: the whole batch's forward pass) or,
-    in ``bad``, why its message could not be decoded."""
+    """Per camera, its processed frame or (``bad``) why its message did not decode."""
 
     processed: dict[str, ProcessedFrame] = field(default_factory=dict)
     bad: dict[str, ImageDecodeError] = field(default_factory=dict)
@@ -130,10 +123,8 @@ class FrameBatch:
 class FramePipeline:
     """Decode the newest frame of each camera, embed them in one pass, score per camera.
 
-    Each camera has its own stability filters and frame reuse (``reuse``, default on), so its
-    states are those of a pipeline of that camera alone; bank swaps and stability changes take
-    the lock, so they land between two batches.
-    """
+    Each camera has its own stability filters and frame reuse; bank swaps and stability
+    changes land between two batches."""
 
     def __init__(self, embedder: ImageEmbedder, bank: RecognizerBank, *,
                  cameras: Sequence[str] = ("",), reuse: ReuseConfig | None = None):
@@ -177,8 +168,7 @@ class FramePipeline:
 
     def process(self, messages: Mapping[str, object], *,
                 sources: Mapping[str, str] | None = None) -> FrameBatch:
-        """Decode, embed (one pass) and score each camera's newest Image or CompressedImage
-        message; ``sources`` (camera name to topic) are named in decode errors."""
+        """Decode, embed and score each camera's newest message (``sources``: camera topics)."""
         batch = FrameBatch()
         images: dict[str, Image] = {}
         decode_s: dict[str, float] = {}
@@ -231,9 +221,8 @@ class FramePipeline:
 def results_table(results: Sequence[StateResult], states: Sequence[bool | None],
                   views: Sequence[ViewState] | None = None, *, now_s: float | None = None
                   ) -> dict[str, StateEntry]:
-    """Every recognizer's decision as plain data (the ``~/recognize`` answer): ``state``
-    ``None`` if never in view; with ``views`` also ``in_view``, ``in_view_age_s`` (seconds since
-    the last in-view frame at ``now_s``, default now) and ``gate_margin`` (``None``: no gate)."""
+    """Every recognizer's decision as plain data (the ``~/recognize`` answer); with ``views``
+    also ``in_view``, ``in_view_age_s`` (at ``now_s``, default now) and ``gate_margin``."""
     table: dict[str, StateEntry] = {}
     now = time.monotonic() if now_s is None else now_s
     for index, (result, state) in enumerate(zip(results, states)):
@@ -250,8 +239,7 @@ def results_table(results: Sequence[StateResult], states: Sequence[bool | None],
 
 def resolve_recognizer_paths(values: Sequence[str], *, share_dir: Path | None = None
                              ) -> list[Path]:
-    """Turn the ``recognizers`` parameter's entries into paths (``~`` expanded): a relative
-    path not in the working directory but in ``share_dir`` is taken from there."""
+    """The ``recognizers`` parameter's paths; a relative one missing here is ``share_dir``'s."""
     paths: list[Path] = []
     for value in values:
         path = Path(str(value)).expanduser()

@@ -20,14 +20,12 @@ DEFAULT_BATCH_SIZE = 32
 def compute_similarities(dataset: ImageFolderDataset, *, task: str, prompts: Sequence[str],
                          polarity: ArrayLike, embedder: ClipLikeEmbedder,
                          batch_size: int = DEFAULT_BATCH_SIZE) -> SimilaritySet:
-    """The similarity set of a labelled folder (its ``eval/`` split optional) and prompt set;
-    ``DatasetError`` for a batch size below 1 or an image that does not decode."""
+    """The similarity set of a labelled folder and a prompt set (``DatasetError``: bad image)."""
     if batch_size < 1:
         raise DatasetError(f"--batch-size must be at least 1, got {batch_size}")
     text = np.asarray(embedder.embed_texts(list(prompts)), dtype=np.float64)
 
     def split(files: Sequence[LabelledFile]) -> NDArray[np.float64]:
-        """``T x N`` similarities of the files, decoded and embedded ``batch_size`` at a time."""
         rows = [image_text_similarities(embedder.embed_images(list(images)), text)
                 for _, images in iter_image_batches(files, batch_size=batch_size)]
         if not rows:

@@ -21,8 +21,7 @@ from clip_state_recognition.offline.confusion import Confusion, count_confusion
 
 @dataclass(frozen=True)
 class ViewScore:
-    """One state's view on a recording (the module docstring's measures): ``gate`` is
-    ``None`` without one; ``frames_to_right`` is ``None`` for a visit never right."""
+    """One state's view measures on a recording (``gate``: ``None`` without one)."""
 
     name: str
     gate: Confusion | None
@@ -56,9 +55,8 @@ ViewFrame = tuple[int, Mapping[str, "bool | None"], Mapping[str, bool]]
 
 def score_views(frames: Iterable[ViewFrame], truth: GroundTruth, *,
                 names: Sequence[str]) -> dict[str, ViewScore]:
-    """Score each state's gate, changes and time to the right value, in ``names`` order, on
-    time-ordered :data:`ViewFrame` s; a state missing from a frame's states is skipped on that
-    frame, one missing from its in-view map has no gate there."""
+    """Score each state's gate, changes and frames to right on time-ordered :data:`ViewFrame`
+    s; a state missing from a frame's states is skipped there, from its in-view map ungated."""
     labels: dict[str, list[int]] = {name: [] for name in names}
     gate_decided: dict[str, list[bool]] = {name: [] for name in names}
     changes = {name: [0, 0] for name in names}
