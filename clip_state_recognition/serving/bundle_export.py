@@ -61,7 +61,12 @@ def write_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], fold
     """Write the bundle into ``folder``: ``towers`` (ONNX by precision) linked, every prompt
     of ``recognizers`` encoded, and the manifest (returned) with ``parity``."""
     for precision, source in towers.items():
-        _link_or_copy(source, folder / image_file_for(precision))
+        target = folder / image_file_for(precision)
+        target.unlink(missing_ok=True)
+        try:
+            os.link(source, target)
+        except OSError:  # another file system
+            shutil.copyfile(source, target)
     prompts = list(dict.fromkeys(
         prompt.text for recognizer in recognizers
         for prompt in (*recognizer.prompts,
@@ -86,12 +91,3 @@ def write_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], fold
     }
     (folder / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
     return manifest
-
-
-def _link_or_copy(source: Path, target: Path) -> None:
-    """A hard link to ``source``, else a copy."""
-    target.unlink(missing_ok=True)
-    try:
-        os.link(source, target)
-    except OSError:
-        shutil.copyfile(source, target)

@@ -1,14 +1,9 @@
 """Retrying a remote encoder without blocking or queueing: exponential backoff, ROS-free.
 
-The contract a caller (the node's ``ros/remote_encoder.RemoteEncoder``, on its inference
-thread: never blocking the executor) follows:
-
-1. **Connecting.** Build the client with :meth:`RetryGate.attempt`; while it fails
-   retryably (server down, model loading) warn and try again when :meth:`RetryGate.ready`;
-   a non-retryable ``EncoderServerError`` is an ERROR until the parameters change.
-2. **Per frame.** Embed only the newest frame; on ``EncoderUnavailableError`` (timeouts
-   included) drop it, publish nothing new and send no frame until :meth:`RetryGate.ready`.
-3. **Recovery.** The first success resets the backoff; the same client reconnects by itself.
+The caller's contract (``ros/remote_encoder.RemoteEncoder``): build the client through
+:meth:`RetryGate.attempt`, retrying retryable failures when :meth:`RetryGate.ready` (a
+non-retryable ``EncoderServerError`` stands until the parameters change); per frame embed only
+the newest, and on ``EncoderUnavailableError`` drop it and send none until ready again.
 """
 
 from __future__ import annotations

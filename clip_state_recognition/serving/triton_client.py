@@ -1,9 +1,8 @@
 """A CLIP encoder that runs on a Triton Inference Server: the robot sends crops, gets embeddings.
 
-Triton's HTTP/REST protocol with binary tensors, stdlib only (``https://`` verified against
-``ca_file`` or the system's CAs). Faults (:mod:`.encoder_retry`): server or model down,
-:class:`EncoderUnavailableError`, and no answer in ``timeout_s``, :class:`EncoderTimeoutError`
-(both retryable); not a clip-state encoder, :class:`EncoderServerError`.
+Triton's HTTP/REST protocol with binary tensors, stdlib only. Faults (:mod:`.encoder_retry`):
+server or model down, :class:`EncoderUnavailableError`, or no answer in ``timeout_s``,
+:class:`EncoderTimeoutError` (both retryable); not a clip-state encoder, ``EncoderServerError``.
 """
 
 from __future__ import annotations
@@ -16,12 +15,12 @@ import urllib.parse
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
-from clip_state_recognition.core.embedders import EncoderIdentity, IdentifiedEncoder, unit_rows
-from clip_state_recognition.core.model_spec import ModelRef
+from clip_state_recognition.core.embedders import (ClipLikeEmbedder, EncoderIdentity,
+                                                   IdentifiedEncoder, unit_rows)
 from clip_state_recognition.core.preprocess import check_image, crop_resized
 from clip_state_recognition.core.safe_documents import load_json, one_line
 from clip_state_recognition.core.text_cache import TextEmbeddingCache
@@ -39,17 +38,6 @@ MAX_ANSWER_JSON = 16 * 1024 * 1024
 """The longest JSON part of a server's answer that is parsed."""
 HEADER_LENGTH = "Inference-Header-Content-Length"
 DEFAULT_PORTS = {"http": 8000, "https": 443}
-
-
-class TextEmbedder(Protocol):
-    """A local text encoder (``ClipEmbedder``) used when the server has no text model."""
-
-    @property
-    def model_ref(self) -> ModelRef:
-        """The weights the embedder runs."""
-
-    def embed_texts(self, prompts: Sequence[str]) -> np.ndarray:
-        """``(N, D)`` L2-normalised ``float32`` embeddings of ``prompts``."""
 
 
 @dataclass(frozen=True)
@@ -171,12 +159,13 @@ class TritonEncoder(IdentifiedEncoder):
         url: ``http://HOST:PORT`` (Triton's default port 8000) or ``https://HOST:PORT``.
         model: Base name of the served models (``<model>_image``, ``<model>_text``).
         version: ``""`` for the server's newest.
+        ca_file: The CAs an ``https://`` server is verified against (default: the system's).
         text_embedder: Encodes prompts when the server has no text model (same weights).
     """
 
     def __init__(self, url: str, *, model: str = DEFAULT_TRITON_MODEL, version: str = "",
                  timeout_s: float = DEFAULT_TIMEOUT_S, ca_file: Path | None = None,
-                 text_embedder: TextEmbedder | None = None):
+                 text_embedder: ClipLikeEmbedder | None = None):
         if timeout_s <= 0:
             raise EncoderServerError(f"triton timeout {timeout_s} s: must be positive",
                                      url=url)

@@ -2,11 +2,10 @@
 
 :func:`write_triton_repository` writes::
 
-    DIR/<base>_image/config.pbtxt      platform onnxruntime_onnx, dynamic batching,
-                                       the model identity in its parameters
+    DIR/<base>_image/config.pbtxt      onnxruntime_onnx, dynamic batching, model identity
     DIR/<base>_image/1/model.onnx      uint8 HxWx3 crop in, L2-normalised embedding out
 
-There is no text model: the client encodes prompts locally (``text_embedder``).
+No text model: the client encodes prompts locally (``text_embedder``).
 """
 
 from __future__ import annotations

@@ -15,8 +15,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from clip_state_recognition.core.embedders import EncoderIdentity
-from clip_state_recognition.core.model_spec import ModelRef
+from clip_state_recognition.core.embedders import ClipLikeEmbedder, EncoderIdentity
 from clip_state_recognition.core.preprocess import PreprocessConfig
 from clip_state_recognition.serving.triton_protocol import (DEFAULT_TRITON_MODEL, EMBEDDING_OUTPUT,
                                                           IMAGE_INPUT, TEXT_INPUT,
@@ -28,12 +27,8 @@ LOCALHOST = "127.0.0.1"
 SERVE_COMMAND = "'.venv-triton/bin/python -m clip_state_recognition.cli.main serve'"
 
 
-class ServableEncoder(Protocol):
+class ServableEncoder(ClipLikeEmbedder, Protocol):
     """What the server needs of an encoder backend."""
-
-    @property
-    def model_ref(self) -> ModelRef:
-        """The weights it runs."""
 
     @property
     def logit_scale(self) -> float:
@@ -50,12 +45,6 @@ class ServableEncoder(Protocol):
     @property
     def device(self) -> str:
         """Where it runs."""
-
-    def embed_images(self, images: Any) -> np.ndarray:
-        """``(B, D)`` embeddings of HxWx3 ``uint8`` frames."""
-
-    def embed_texts(self, prompts: Any) -> np.ndarray:
-        """``(N, D)`` embeddings of prompts."""
 
 
 @dataclass(frozen=True)

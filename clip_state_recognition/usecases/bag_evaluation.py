@@ -274,11 +274,9 @@ def format_accuracy_table(per_state: Mapping[str, StateAccuracy]) -> str:
     """A plain-text table: state, frames, correct, accuracy, FP, FN, mean at the bottom."""
     width = max([len("state"), *(len(name) for name in per_state)])
     lines = [f"{'state':<{width}}  frames  correct  accuracy   FP   FN"]
-    values = []
+    values = [item.accuracy for item in per_state.values() if item.accuracy is not None]
     for name, item in per_state.items():
         accuracy = "    -" if item.accuracy is None else f"{100 * item.accuracy:5.1f}%"
-        if item.accuracy is not None:
-            values.append(item.accuracy)
         lines.append(f"{name:<{width}}  {item.frames:6d}  {item.correct:7d}  {accuracy:>8}"
                      f"  {item.false_positives:3d}  {item.false_negatives:3d}")
     if values:

@@ -56,7 +56,7 @@ def plot_state_margin(evaluation: BagEvaluation, truth: GroundTruth, name: str,
     axis.axhline(0.0, color="black", linewidth=0.8)
     axis.plot(seconds, margins, color="tab:blue", linewidth=1.0, marker=".", markersize=3)
     axis.plot(seconds[wrong], margins[wrong], linestyle="none", marker="x", color="tab:red",
-              markersize=6)
+              markersize=6, label="decided wrong")
     accuracy = evaluation.per_state[name].accuracy
     count = evaluation.per_state[name].frames
     filtered = ("" if evaluation.stability.is_paper_behaviour else
@@ -70,9 +70,8 @@ def plot_state_margin(evaluation: BagEvaluation, truth: GroundTruth, name: str,
     axis.set_ylim(band[0] - 0.03 * span, high + 0.08 * span)  # the in-view frames' range
     axis.legend(handles=[Patch(color="tab:green", alpha=0.25, label="holds (truth)"),
                          Patch(color="0.6", alpha=0.6, label="in view (scored)"),
-                         axis.lines[-1]], labels=["holds (truth)", "in view (scored)",
-                                                  "decided wrong"],
-                loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=8)
+                         axis.lines[-1]], loc="upper left", bbox_to_anchor=(1.005, 1.0),
+                fontsize=8)
     figure.tight_layout()
     figure.savefig(path, dpi=100)
     return path

@@ -180,10 +180,9 @@ def spread_sides(name: str, labels: NDArray[np.int64], sides: NDArray[np.str_],
         picks = [spread_selection(np.flatnonzero((sides == side) & (labels == value)),
                                   max_per_class) for value in (1, -1)]
         chosen[side] = np.sort(np.concatenate(picks))
-    return StateSelection(name, tuple(int(i) for i in chosen["opt"]),
-                          tuple(int(i) for i in chosen["eval"]),
-                          tuple(int(v) for v in labels[chosen["opt"]]),
-                          tuple(int(v) for v in labels[chosen["eval"]]), in_view)
+    opt, check = chosen["opt"], chosen["eval"]
+    return StateSelection(name, tuple(opt.tolist()), tuple(check.tolist()),
+                          tuple(labels[opt].tolist()), tuple(labels[check].tolist()), in_view)
 
 
 @dataclass(frozen=True)

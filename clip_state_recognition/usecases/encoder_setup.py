@@ -239,8 +239,7 @@ def encoder_summary(embedder: object, options: EncoderOptions,
     backend = str(getattr(embedder, "backend", options.backend))
     if options.bundle is not None:
         backend = f"bundle:{backend}"
-    fallback = str(choice.fallback_reason) if choice is not None and \
-        choice.fallback_reason else ""
+    fallback = str(getattr(choice, "fallback_reason", None) or "")
     rejected = "" if choice is None or fallback else "; ".join(choice.rejected)
     return EncoderSummary(backend, str(getattr(embedder, "precision", options.precision)),
                           str(getattr(embedder, "device", "cpu")),

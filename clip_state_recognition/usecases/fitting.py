@@ -114,14 +114,9 @@ def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: Model
                     default_name: str | None = None, default_description: str | None = None,
                     default_notes: str | None = None, progress: bool = False
                     ) -> FittingOutcome:
-    """Fit one recognizer per method on ``sims``'s optimisation set and assess the default.
-
-    Args:
-        cv_repeats: Cross-validation repetitions of the trust report (``0``: none).
-        default_method: Default: the registry's default when asked for, else the first.
-        date: ISO date-time for the provenance (default: now, UTC).
-        source: What the similarities came from, for the notes.
-    """
+    """Fit one recognizer per method on ``sims``'s optimisation set and assess the default
+    (``default_method``: the registry's default if asked for, else the first) with
+    ``cv_repeats`` cross-validations (``0``: none); ``date`` defaults to now, UTC."""
     methods = list(methods)
     if not methods:
         raise OptimizationError("no method to fit; name at least one (e.g. --methods OPT-2)")

@@ -1,13 +1,8 @@
 """How a state's view gate did on a labelled recording, offline or as the node published it.
 
-Per state, :func:`score_views` gives:
-
-* the gate's confusion against the labels' ``in_view`` intervals (in view = positive);
-* **changes** of the published value, split by whether the labels have the state in view
-  on the frame where it changed;
-* **frames to the right value** after each coming into view: the in-view frames of the visit
-  before the published state equalled the label (``0``: right on the first frame; ``None``:
-  never right during that visit).
+Per state, :func:`score_views` gives the gate's confusion against the ``in_view`` intervals
+(in view = positive), the **changes** of the published value in and out of view, and per visit
+the **frames to the right value** (``0``: right at once; ``None``: never right in that visit).
 """
 
 from __future__ import annotations
