@@ -58,8 +58,7 @@ def export_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], fol
 
 def write_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], folder: Path, *,
                  towers: Mapping[str, Path], parity: Mapping[str, float]) -> dict[str, Any]:
-    """Write the bundle into ``folder``: ``towers`` (ONNX by precision) linked, every prompt
-    of ``recognizers`` encoded, and the manifest (returned) with ``parity``."""
+    """Write the ONNX ``towers``, prompt embeddings and manifest (returned) into ``folder``."""
     for precision, source in towers.items():
         target = folder / image_file_for(precision)
         target.unlink(missing_ok=True)

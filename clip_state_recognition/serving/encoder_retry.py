@@ -3,8 +3,7 @@
 The caller's contract (``ros/remote_encoder.RemoteEncoder``): build the client through
 :meth:`RetryGate.attempt`, retrying retryable failures when :meth:`RetryGate.ready` (a
 non-retryable ``EncoderServerError`` stands until the parameters change); per frame embed only
-the newest, and on ``EncoderUnavailableError`` drop it and send none until ready again.
-"""
+the newest, and on ``EncoderUnavailableError`` drop it and send none until ready again."""
 
 from __future__ import annotations
 

@@ -167,8 +167,7 @@ class TritonEncoder(IdentifiedEncoder):
                  timeout_s: float = DEFAULT_TIMEOUT_S, ca_file: Path | None = None,
                  text_embedder: ClipLikeEmbedder | None = None):
         if timeout_s <= 0:
-            raise EncoderServerError(f"triton timeout {timeout_s} s: must be positive",
-                                     url=url)
+            raise EncoderServerError(f"triton timeout {timeout_s} s: must be positive", url=url)
         self._transport = _HttpTransport(url, timeout_s=timeout_s, ca_file=ca_file)
         self._url = url
         self._model = model
@@ -179,8 +178,7 @@ class TritonEncoder(IdentifiedEncoder):
         config = self._model_config(image_model_name(model))
         where = f"Triton server {url}, model '{image_model_name(model)}'"
         try:
-            self._identity = parse_identity_parameters(
-                config.get("parameters", {}), where=where)
+            self._identity = parse_identity_parameters(config.get("parameters", {}), where=where)
         except ValueError as err:
             raise EncoderServerError(str(err), url=url) from err
         batch = config.get("max_batch_size", 1)
@@ -226,8 +224,7 @@ class TritonEncoder(IdentifiedEncoder):
         size = self._identity.preprocess.size
         batch = np.empty((len(images), size[0], size[1], 3), dtype=np.uint8)
         for index, image in enumerate(images):
-            batch[index] = crop_resized(check_image(image, index=index),
-                                        self._identity.preprocess)
+            batch[index] = crop_resized(check_image(image, index=index), self._identity.preprocess)
         return batch
 
     def _infer(self, model: str, input_name: str, shape: list[int], datatype: str,

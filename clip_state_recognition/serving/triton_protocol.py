@@ -57,10 +57,8 @@ def identity_parameters(identity: EncoderIdentity) -> dict[str, str]:
     return {PARAMETER_PREFIX + key: value for key, value in values.items()}
 
 
-def parse_identity_parameters(parameters: Mapping[str, object], *, where: str
-                              ) -> EncoderIdentity:
-    """Read :class:`EncoderIdentity` back from a configuration's ``parameters`` (strings or
-    Triton's ``{"string_value": ...}``); ``ValueError`` names a bad one (and ``where``)."""
+def parse_identity_parameters(parameters: Mapping[str, object], *, where: str) -> EncoderIdentity:
+    """Read :class:`EncoderIdentity` back from ``parameters`` (``ValueError`` names a bad one)."""
     if not isinstance(parameters, Mapping):
         raise ValueError(f"{where}: model configuration 'parameters' is "
                          f"{shorten(parameters)}, not a mapping (not a clip-state encoder)")
@@ -97,6 +95,5 @@ def parse_identity_parameters(parameters: Mapping[str, object], *, where: str
     ref = ModelRef(name=value("model_name"), pretrained=value("model_pretrained") or None,
                    checkpoint_sha256=value("model_sha256") or None,
                    weights_sha256=value("model_weights_sha256", "") or None)
-    return EncoderIdentity(model_ref=ref, embedding_dim=embedding_dim,
-                           logit_scale=logit_scale, preprocess=preprocess,
-                           device=value("device"))
+    return EncoderIdentity(model_ref=ref, embedding_dim=embedding_dim, logit_scale=logit_scale,
+                           preprocess=preprocess, device=value("device"))

@@ -119,14 +119,12 @@ def export_image_tower(embedder: ClipEmbedder, path: Path) -> None:
 
 def write_triton_repository(embedder: ClipEmbedder, folder: Path, *,
                             options: RepositoryOptions | None = None) -> Path:
-    """Write ``embedder``'s image model as a Triton model repository (overwritten) under
-    ``folder``; returns the model's folder."""
+    """Write ``embedder``'s image model as a Triton model repository; returns its folder."""
     options = options or RepositoryOptions()
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise ModelLoadError(f"--triton-repo {folder}: is a file; name a folder")
-    identity = EncoderIdentity(model_ref=embedder.model_ref,
-                               embedding_dim=embedder.embedding_dim,
+    identity = EncoderIdentity(model_ref=embedder.model_ref, embedding_dim=embedder.embedding_dim,
                                logit_scale=embedder.logit_scale,
                                preprocess=embedder.preprocess_config,
                                device=options.instance_kind.removeprefix("KIND_").lower())

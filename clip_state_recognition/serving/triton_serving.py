@@ -1,8 +1,7 @@
 """Host any image/text encoder on a Triton Inference Server (PyTriton) with dynamic batching.
 
 PyTriton 0.7.0 needs numpy 1 and libpython on ``LD_LIBRARY_PATH`` (set here), so the server
-runs in its own environment (``make triton-venv``); clients need neither.
-"""
+runs in its own environment (``make triton-venv``); clients need neither."""
 
 from __future__ import annotations
 

@@ -1,8 +1,7 @@
 """Score recognizers on an image bag offline, per state, against ground-truth intervals.
 
 Frames are decoded and scored as the node does (:func:`.scoring.score_embeddings`), so the
-states equal what it publishes; labels apply at bag (receive) time, out of view is not scored.
-"""
+states equal what it publishes; labels apply at bag (receive) time, out of view is not scored."""
 
 from __future__ import annotations
 
@@ -29,8 +28,7 @@ DEFAULT_BATCH_SIZE = 16
 
 @dataclass(frozen=True)
 class FrameDecision:
-    """Every recognizer's decision on one bag frame, in bank order: ``states`` as published
-    (``None``: never in view), ``raw_states`` ``e > C_thre``; labels use ``bag_time_ns``."""
+    """Every recognizer's decision on one bag frame, in bank order (``raw_states``: e > C_thre)."""
 
     stamp_ns: int
     bag_time_ns: int
@@ -127,8 +125,7 @@ def format_wrong_intervals(wrong: Mapping[str, Sequence[WrongInterval]]) -> str:
 
 @dataclass(frozen=True)
 class BagEvaluation:
-    """The result of :func:`evaluate_bag`; ``unrecognized``: labelled states no recognizer
-    has, ``unlabelled``: recognizers not scored."""
+    """The result of :func:`evaluate_bag` (``unlabelled``: the recognizers not scored)."""
 
     bag: str
     names: tuple[str, ...]
@@ -160,8 +157,7 @@ class BagEvaluation:
                 "view": self.views[name].to_dict() if name in self.views else None}
                 for name, item in self.per_state.items()},
             "unrecognized": list(self.unrecognized), "unlabelled": list(self.unlabelled),
-            "skipped": [{"bag_time_ns": item.bag_time_ns, "topic": item.topic,
-                         "reason": item.reason} for item in self.skipped],
+            "skipped": [asdict(item) for item in self.skipped],
             "frames": [{"stamp_ns": item.stamp_ns, "bag_time_ns": item.bag_time_ns,
                         "topic": item.topic, "scores": list(item.scores),
                         "states": list(item.states), "raw_states": list(item.raw_states),
@@ -215,8 +211,7 @@ def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *
     return decisions, skipped
 
 
-def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool | None]]],
-                    truth: GroundTruth,
+def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool | None]]], truth: GroundTruth,
                     *, names: Sequence[str] | None = None) -> dict[str, StateAccuracy]:
     """Per-state accuracy (``names`` default: the labelled states) of ``(bag_time_ns,
     {name: state})`` per frame; a ``None`` state counts as wrong on a frame in view."""
@@ -231,24 +226,21 @@ def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool | None]]],
                 out_of_view[name] += 1
             else:
                 labels[name].append(label)
-                decided[name].append(not label > 0 if states[name] is None
-                                     else bool(states[name]))
+                decided[name].append(not label > 0 if states[name] is None else bool(states[name]))
     return {name: StateAccuracy(**asdict(count_confusion(labels[name], decided[name])),
                                 name=name, out_of_view=out_of_view[name]) for name in wanted}
 
 
-def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank,
-                 embedder: ImageEmbedder, *, topic: str | None = None,
-                 batch_size: int = DEFAULT_BATCH_SIZE,
+def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank, embedder: ImageEmbedder,
+                 *, topic: str | None = None, batch_size: int = DEFAULT_BATCH_SIZE,
                  stability: StabilityConfig | None = None,
                  stability_overrides: Mapping[str, StabilityConfig] | None = None,
                  progress: Callable[[int], None] | None = None) -> BagEvaluation:
     """Decide every frame (:func:`decide_frames`) and score each state against the labels."""
     names = tuple(bank.names)
-    decisions, skipped = decide_frames(bag, bank, embedder, topic=topic,
-                                       batch_size=batch_size, stability=stability,
-                                       stability_overrides=stability_overrides,
-                                       progress=progress)
+    decisions, skipped = decide_frames(bag, bank, embedder, topic=topic, batch_size=batch_size,
+                                       stability=stability,
+                                       stability_overrides=stability_overrides, progress=progress)
     scored = [name for name in names if name in truth.states]
     per_state = score_decisions(
         ((item.bag_time_ns, dict(zip(names, item.states))) for item in decisions), truth,

@@ -35,15 +35,13 @@ class FittedState:
     gate_selection: StateSelection | None = None
 
 
-def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Path,
-                        out: Path, embedder: ClipLikeEmbedder, rule: SplitRule,
-                        topic: str | None = None,
+def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Path, out: Path,
+                        embedder: ClipLikeEmbedder, rule: SplitRule, topic: str | None = None,
                         max_per_class: int = DEFAULT_MAX_PER_CLASS,
                         names: Sequence[str] | None = None, cv_repeats: int = 3,
                         methods: Sequence[str] = (DEFAULT_METHOD,), gates: bool = False,
                         gate_prompts: str = DEFAULT_GATE_PROMPTS,
-                        gate_max_per_class: int = DEFAULT_GATE_MAX_PER_CLASS
-                        ) -> list[FittedState]:
+                        gate_max_per_class: int = DEFAULT_GATE_MAX_PER_CLASS) -> list[FittedState]:
     """Fit a recognizer (with ``gates``, its view gate too) per labelled state or per one of
     ``names`` into ``out/<state>/``; ``prompt_specs`` is a folder of one spec per state, named
     after it or its shipped recognizer (``room_door_open`` serves ``door_open``)."""

@@ -79,8 +79,7 @@ def parse_split(text: str) -> SplitRule:
     raise DatasetError(f"--split {text}: not a split rule; use {SPLIT_HELP}")
 
 
-def split_of(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: str
-             ) -> str | None:
+def split_of(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: str) -> str | None:
     """``opt``, ``eval`` or ``None`` (in neither: outside every lap) for one frame."""
     seconds = truth.seconds(bag_time_ns)
     if rule.kind == "none":
@@ -99,8 +98,7 @@ def split_of(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: str
 
 @dataclass(frozen=True)
 class StateSelection:
-    """One state's frames (indices into the topic's frames), their +1/-1 labels, and
-    ``in_view``, the labelled frames before splitting."""
+    """One state's frames (indices into the topic's), their labels and its in-view frames."""
 
     name: str
     opt: tuple[int, ...]
@@ -173,8 +171,7 @@ def select_state_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: s
 
 def spread_sides(name: str, labels: NDArray[np.int64], sides: NDArray[np.str_],
                  max_per_class: int, *, in_view: int) -> StateSelection:
-    """Task ``name``'s selection: per side (``opt``, ``eval``; ``""``: neither) and class,
-    at most ``max_per_class`` frames spread evenly, in frame order."""
+    """Per side (``""``: neither) and class, at most ``max_per_class`` frames spread evenly."""
     chosen: dict[str, NDArray[np.int64]] = {}
     for side in ("opt", "eval"):
         picks = [spread_selection(np.flatnonzero((sides == side) & (labels == value)),
@@ -215,9 +212,8 @@ def iter_selected_images(frames: BagFrameList, wanted: set[int]
             yield index, None, str(err)
 
 
-def _side_rows(item: StateSelection, split: str,
-               embeddings: Mapping[int, NDArray[np.float32]], text: NDArray[np.float32],
-               frames: BagFrameList, truth: GroundTruth
+def _side_rows(item: StateSelection, split: str, embeddings: Mapping[int, NDArray[np.float32]],
+               text: NDArray[np.float32], frames: BagFrameList, truth: GroundTruth
                ) -> tuple[NDArray[np.float64], NDArray[np.int64], tuple[str, ...]]:
     """Similarities, labels and ids of one side's frames that were embedded."""
     indices, labels = item.side(split)
@@ -244,8 +240,7 @@ def bag_similarities(frames: BagFrameList, truth: GroundTruth,
                      prompts: Mapping[str, tuple[Sequence[str], Sequence[int]]], *,
                      embedder: ClipLikeEmbedder, batch_size: int = DEFAULT_BATCH_SIZE,
                      progress: Callable[[int, int], None] | None = None) -> BagSimilarities:
-    """Embed the selected frames (each once, in batches) and build each state's set from its
-    ``(texts, polarity)`` in ``prompts``; ``progress`` gets ``(embedded, total)`` per batch."""
+    """Embed the selected frames once, in batches, and build each state's similarity set."""
     if batch_size < 1:
         raise DatasetError(f"--batch-size must be at least 1, got {batch_size}")
     wanted = {index for item in selections for index in (*item.opt, *item.eval)}
@@ -290,8 +285,7 @@ def bag_similarities(frames: BagFrameList, truth: GroundTruth,
 
 def write_selection_dataset(frames: BagFrameList, truth: GroundTruth,
                             selection: StateSelection, out: str | Path) -> dict[str, int]:
-    """Write a selection as ``opt|eval/true|false`` PNGs (``eval`` if it has both classes),
-    all at once (a failed write leaves ``out`` as it was); the images per class folder."""
+    """Write a selection as ``opt|eval/true|false`` PNGs, all at once; the images per folder."""
     import cv2
 
     from clip_state_recognition.offline.staged_output import staged_directory

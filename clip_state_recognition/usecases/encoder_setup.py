@@ -168,13 +168,11 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
 REDUCED_PRECISIONS = ("int8", "bf16")
 
 
-def rejudged_embedder(spec: ModelSpec, options: EncoderOptions,
-                      running: EncoderSummary | None, *,
+def rejudged_embedder(spec: ModelSpec, options: EncoderOptions, running: EncoderSummary | None, *,
                       warn: Callable[[str], object], info: Callable[[str], object],
                       recognizer_paths: Sequence[Path]
                       ) -> tuple[IdentifiedEncoder, ChoiceSummary | None] | None:
-    """The embedder for a reload's recognizers, judged again on them when a reduced precision
-    runs; ``None`` when nothing needs judging (fp32, torch, a user's bundle, a server)."""
+    """The reload's embedder, judged again on its recognizers if a reduced precision runs."""
     if running is None or running.precision not in REDUCED_PRECISIONS or options.remote \
             or options.bundle is not None or options.backend == "torch":
         return None
@@ -214,8 +212,7 @@ def split_by_bundle(recognizers: Sequence[Recognizer], embedder: object
 
 @dataclass(frozen=True)
 class EncoderSummary:
-    """What encodes, for logs: the backend running (``bundle:<runtime>``, ``triton``), why it
-    is not the one asked for (``fallback``) and the candidates ``auto`` did not take."""
+    """What encodes, for logs: the backend running, why (``fallback``), what was rejected."""
 
     backend: str
     precision: str

@@ -107,13 +107,12 @@ def fitted_recognizer(result: MethodResult, sims: SimilaritySet, *, model: Model
         threshold=fit.threshold, model=model, provenance=provenance, description=description)
 
 
-def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: ModelRef,
-                    seed: int = 0, ga_config: GAConfig | None = None,
-                    cv_repeats: int = DEFAULT_CV_REPEATS, default_method: str | None = None,
-                    date: str | None = None, source: str = "a similarity set",
-                    default_name: str | None = None, default_description: str | None = None,
-                    default_notes: str | None = None, progress: bool = False
-                    ) -> FittingOutcome:
+def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: ModelRef, seed: int = 0,
+                    ga_config: GAConfig | None = None, cv_repeats: int = DEFAULT_CV_REPEATS,
+                    default_method: str | None = None, date: str | None = None,
+                    source: str = "a similarity set", default_name: str | None = None,
+                    default_description: str | None = None, default_notes: str | None = None,
+                    progress: bool = False) -> FittingOutcome:
     """Fit one recognizer per method on ``sims``'s optimisation set and assess the default
     (``default_method``: the registry's default if asked for, else the first) with
     ``cv_repeats`` cross-validations (``0``: none); ``date`` defaults to now, UTC."""
@@ -128,8 +127,7 @@ def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: Model
                                                 ga_config=ga_config), sims)
                for name in methods]
     default_result = results[methods.index(chosen)]
-    trust = assess_fit(default_result, sims, ga_config=ga_config, cv_repeats=cv_repeats,
-                       seed=seed)
+    trust = assess_fit(default_result, sims, ga_config=ga_config, cv_repeats=cv_repeats, seed=seed)
     stamp = date or datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     fitted = []
     for result in results:
@@ -155,10 +153,9 @@ def unfitted_recognizer(*, name: str, description: str, texts: Sequence[str],
     """The ALL-weights placeholder of a prompt set (``clip-state prompts --out``)."""
     provenance = Provenance(method="ALL", date=date or datetime.date.today().isoformat(),
                             fitted=False, notes=notes)
-    return Recognizer.from_arrays(
-        name=name, description=description, texts=list(texts), polarity=polarity,
-        weights=np.asarray(polarity).astype(float), threshold=threshold, model=model,
-        provenance=provenance)
+    return Recognizer.from_arrays(name=name, description=description, texts=list(texts),
+                                  polarity=polarity, weights=np.asarray(polarity).astype(float),
+                                  threshold=threshold, model=model, provenance=provenance)
 
 
 ALTERNATIVES_DIR = "methods"
@@ -173,8 +170,7 @@ def recognizer_file_name(task: str, method_name: str, *, default: bool) -> str:
 
 def save_fitting(outcome: FittingOutcome, sims: SimilaritySet, *, model: ModelRef,
                  out_dir: str | os.PathLike[str]) -> list[str]:
-    """Write ``clip-state optimize``'s output all at once (a failed write leaves ``out_dir``
-    as it was): recognizers, reports, figures; the recognizer files, relative to ``out_dir``."""
+    """Write ``clip-state optimize``'s output all at once; the recognizer files, relative."""
     files = [recognizer_file_name(sims.task, item.result.fit.method, default=item.is_default)
              for item in outcome.fitted]
     if len(set(files)) != len(files):
@@ -185,7 +181,6 @@ def save_fitting(outcome: FittingOutcome, sims: SimilaritySet, *, model: ModelRe
             (staging / file_name).parent.mkdir(parents=True, exist_ok=True)
             save_recognizer(item.recognizer, staging / file_name)
         write_report_files(staging, task=sims.task, default=outcome.default_method,
-                           results=outcome.results, prompts=sims.prompts,
-                           model=model.describe(), trust=outcome.trust.as_dict(),
-                           trust_lines=summary_lines(outcome.trust))
+                           results=outcome.results, prompts=sims.prompts, model=model.describe(),
+                           trust=outcome.trust.as_dict(), trust_lines=summary_lines(outcome.trust))
     return files

@@ -1,10 +1,7 @@
 """Fit a state's view gate, like a recognizer, from its bag: in view against not.
 
-Prompt sources (``--gate-prompts``):
-
-* ``state``: the state's own prompts, all +1 (they describe the object in both states);
-* ``subject``: prompts naming the spec's ``subject``, whatever the state;
-* ``contrast``: ``subject`` (+1) and the other labelled states' subject prompts (-1).
+``--gate-prompts``: ``state`` (the state's own prompts, all +1), ``subject`` (prompts naming the
+spec's ``subject``) or ``contrast`` (``subject`` +1, the other states' subject prompts -1).
 """
 
 from __future__ import annotations
@@ -41,8 +38,7 @@ def gate_task(name: str) -> str:
     return f"{name}{GATE_SUFFIX}"
 
 
-def _gate_side(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: str
-               ) -> str | None:
+def _gate_side(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: str) -> str | None:
     """A frame's side; under ``--split blocks`` out of view, the interval's before it."""
     if rule.kind != "blocks" or rule.value is not None:
         return split_of(bag_time_ns, rule=rule, truth=truth, name=name)
@@ -68,8 +64,7 @@ def select_gate_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: st
                          dtype=bool)
     labels = np.array([1 if truth.label(name, int(t)) is not None else -1 for t in times],
                       dtype=np.int64)
-    sides = np.array([_gate_side(int(t), rule=rule, truth=truth, name=name) or ""
-                      for t in times])
+    sides = np.array([_gate_side(int(t), rule=rule, truth=truth, name=name) or "" for t in times])
     selection = spread_sides(gate_task(name), labels, np.where(in_patrol, sides, ""),
                              max_per_class, in_view=int(np.count_nonzero(labels > 0)))
     for value, word in ((1, "in view"), (-1, "out of view")):

@@ -1,8 +1,7 @@
 """An exported image encoder prepared by a child process, so that the node carries no torch.
 
 The child (:data:`CHILD_MODULE`) chooses as ``ClipEmbedder`` would and writes the bundle and
-:data:`CHOICE_FILE` under ``<encoder cache>/prepared/<key>`` (no bundle if it chose torch).
-"""
+:data:`CHOICE_FILE` under ``<encoder cache>/prepared/<key>`` (no bundle if it chose torch)."""
 
 from __future__ import annotations
 
@@ -72,8 +71,7 @@ def _items(value: JsonValue) -> list[JsonValue] | str | dict[str, JsonValue]:
 
 @dataclass(frozen=True)
 class PreparedChoice:
-    """What the child chose (``choice.json``; backend ``torch``: load torch in-process), why
-    not what was asked for, the rejected candidates, start-up warnings and its seconds."""
+    """What the child chose (``choice.json``; backend ``torch``: load torch in-process)."""
 
     backend: str
     precision: str
@@ -165,8 +163,7 @@ def prepare_encoder(request: PrepareRequest, *, log: Callable[[str], object]
                              f"({one_line(str(error))}); point the node's encoder_cache_dir "
                              "(--cache-dir) at a writable folder") from error
     try:
-        (scratch / REQUEST_FILE).write_text(json.dumps(request, indent=2) + "\n",
-                                            encoding="utf-8")
+        (scratch / REQUEST_FILE).write_text(json.dumps(request, indent=2) + "\n", encoding="utf-8")
         started = time.monotonic()
         _run_child(["bundle", str(scratch)], scratch / ERROR_FILE)
         if read_choice(scratch) is None:

@@ -5,10 +5,9 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
 
 from clip_state_recognition.core.bank import RecognizerBank
-from clip_state_recognition.core.model_spec import ModelRef
+from clip_state_recognition.core.embedders import ClipLikeEmbedder
 from clip_state_recognition.core.recognizer_file import Recognizer, load_recognizers
 from clip_state_recognition.errors import ClipStateError
 from clip_state_recognition.usecases.encoder_setup import EncoderSummary, split_by_bundle
@@ -29,15 +28,7 @@ class RecognizerLoad:
         return self.recognizers
 
 
-class ModelNamed(Protocol):
-    """An encoder as recognizer loading sees it (a bundle's ``prompts`` read by ``getattr``)."""
-
-    @property
-    def model_ref(self) -> ModelRef:
-        """The model."""
-
-
-def read_recognizers(paths: Sequence[Path], embedder: ModelNamed, *,
+def read_recognizers(paths: Sequence[Path], embedder: ClipLikeEmbedder, *,
                      error: Callable[[str], object],
                      warning: Callable[[str], object]) -> RecognizerLoad:
     """Load the files for ``embedder``'s model, logging each rejected and unfitted one."""
@@ -61,7 +52,7 @@ def read_recognizers(paths: Sequence[Path], embedder: ModelNamed, *,
         + "; set the recognizers parameter to recognizer files or folders"))
 
 
-def recognizers_problem(paths: Sequence[Path], embedder: ModelNamed) -> str | None:
+def recognizers_problem(paths: Sequence[Path], embedder: ClipLikeEmbedder) -> str | None:
     """Why ``paths`` would load no recognizer for ``embedder`` (``None``: they load), unlogged."""
     recognizers, errors = load_recognizers(paths, expected_model=embedder.model_ref)
     recognizers, refused = split_by_bundle(recognizers, embedder)
@@ -69,7 +60,7 @@ def recognizers_problem(paths: Sequence[Path], embedder: ModelNamed) -> str | No
         [str(error) for error in errors] + refused)
 
 
-def running_line(embedder: ModelNamed, bank: RecognizerBank, summary: EncoderSummary) -> str:
+def running_line(embedder: ClipLikeEmbedder, bank: RecognizerBank, summary: EncoderSummary) -> str:
     """What the node logs when it starts scoring with ``embedder`` and ``bank``."""
     threads = f", {summary.threads} thread(s)" if summary.threads else ""
     where = f" at {summary.url}" if summary.url else ""

@@ -1,7 +1,6 @@
 """From an image message to every recognizer's state: decode, embed once, score, stabilise.
 
-The ROS-free middle of the live node; :func:`score_embeddings` is the scoring step, live and
-offline."""
+The ROS-free middle of the live node; :func:`score_embeddings` scores live and offline."""
 
 from __future__ import annotations
 
@@ -41,17 +40,15 @@ class ScoringBank(DecisionScorer, Protocol):
 
 @dataclass(frozen=True)
 class ScoredFrame:
-    """Every recognizer's decision on one frame, in bank order, and the state to publish after
-    view gate and stability filter (``None`` if never in view)."""
+    """Every recognizer's decision on one frame, and the state to publish (``None``: not yet)."""
 
     results: tuple[StateResult, ...]
     states: tuple[bool | None, ...]
     views: tuple[ViewState, ...]
 
 
-def score_embeddings(embeddings: ArrayLike, *, bank: ScoringBank,
-                     filters: StateFilterBank, times_s: Sequence[float] | None = None
-                     ) -> list[ScoredFrame]:
+def score_embeddings(embeddings: ArrayLike, *, bank: ScoringBank, filters: StateFilterBank,
+                     times_s: Sequence[float] | None = None) -> list[ScoredFrame]:
     """Score ``(B, D)`` frame embeddings, oldest first, and stabilise their states frame by
     frame through ``filters``; ``times_s`` (default: now) are the frames' in-view times."""
     names = tuple(bank.names)
@@ -175,8 +172,7 @@ class FramePipeline:
         for camera, message in messages.items():
             started = time.perf_counter()
             try:
-                images[camera] = decode_image_message(
-                    message, source=(sources or {}).get(camera))
+                images[camera] = decode_image_message(message, source=(sources or {}).get(camera))
             except ImageDecodeError as error:
                 batch.bad[camera] = error
                 continue
@@ -185,8 +181,7 @@ class FramePipeline:
         return batch
 
     def process_images(self, images: Mapping[str, Image], *,
-                       decode_s: Mapping[str, float] | None = None
-                       ) -> dict[str, ProcessedFrame]:
+                       decode_s: Mapping[str, float] | None = None) -> dict[str, ProcessedFrame]:
         """Embed decoded frames (camera name to HxWx3 RGB) in one pass and score each."""
         if not images:
             return {}

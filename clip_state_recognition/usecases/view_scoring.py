@@ -50,8 +50,7 @@ ViewFrame = tuple[int, Mapping[str, "bool | None"], Mapping[str, bool]]
 
 def score_views(frames: Iterable[ViewFrame], truth: GroundTruth, *,
                 names: Sequence[str]) -> dict[str, ViewScore]:
-    """Score each state's gate, changes and frames to right on time-ordered :data:`ViewFrame`
-    s; a state missing from a frame's states is skipped there, from its in-view map ungated."""
+    """Score each state's gate, changes and frames to right on time-ordered ``ViewFrame`` s."""
     labels: dict[str, list[int]] = {name: [] for name in names}
     gate_decided: dict[str, list[bool]] = {name: [] for name in names}
     changes = {name: [0, 0] for name in names}
