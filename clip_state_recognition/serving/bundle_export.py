@@ -1,5 +1,4 @@
-"""Write a torch-free encoder bundle (:mod:`~clip_state_recognition.core.encoders.exported`)
-from a loaded model and recognizers."""
+"""Write a torch-free encoder bundle (``core.encoders.exported``) from a model and recognizers."""
 
 from __future__ import annotations
 

@@ -1,5 +1,4 @@
-"""Whether two image encoders (a faster backend and torch fp32) make the same per-frame
-decisions ``score > threshold`` with the same recognizers."""
+"""Whether a faster image encoder makes the same ``score > threshold`` decisions as torch fp32."""
 
 from __future__ import annotations
 

@@ -1,5 +1,4 @@
-"""Fit recognizers on a similarity set (every method, the trust report, full provenance), or
-build the unfitted placeholder of ``clip-state prompts``."""
+"""Fit recognizers on a similarity set, with trust report and provenance, or their placeholder."""
 
 from __future__ import annotations
 

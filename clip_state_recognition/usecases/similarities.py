@@ -1,5 +1,4 @@
-"""From labelled images and prompts to a similarity set (``clip-state embed``), with the live
-bank's image-text product."""
+"""From labelled images and prompts to a similarity set (``clip-state embed``)."""
 
 from __future__ import annotations
 
