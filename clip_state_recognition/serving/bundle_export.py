@@ -1,5 +1,4 @@
-"""Write a torch-free encoder bundle (:mod:`~clip_state_recognition.core.encoders.exported`)
-from a loaded model and recognizers."""
+"""Write a torch-free encoder bundle (``core.encoders.exported``) from a model and recognizers."""
 
 from __future__ import annotations
 
@@ -29,8 +28,7 @@ if TYPE_CHECKING:
 def export_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], folder: Path, *,
                   precisions: Sequence[str] = ("fp32", "int8"),
                   cache_dir: str | Path | None = None) -> dict[str, Any]:
-    """Write the bundle for ``recognizers`` into ``folder`` and return its manifest; each
-    precision's tower must pass its parity check against torch fp32 (on ONNX Runtime) first."""
+    """Write the bundle for ``recognizers`` into ``folder`` (each tower parity-checked first)."""
     if folder.exists() and not folder.is_dir():
         raise ModelLoadError(f"encoder bundle {folder}: is a file; give a folder")
     folder.mkdir(parents=True, exist_ok=True)
@@ -59,11 +57,14 @@ def export_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], fol
 
 def write_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], folder: Path, *,
                  towers: Mapping[str, Path], parity: Mapping[str, float]) -> dict[str, Any]:
-    """Write the bundle into the existing ``folder``: ``towers`` (ONNX image tower by
-    precision) linked or copied, the prompts of ``recognizers`` (gates' included) encoded, and
-    the manifest (returned) with ``parity`` (each encoder's result against torch fp32)."""
+    """Write the ONNX ``towers``, prompt embeddings and manifest (returned) into ``folder``."""
     for precision, source in towers.items():
-        _link_or_copy(source, folder / image_file_for(precision))
+        target = folder / image_file_for(precision)
+        target.unlink(missing_ok=True)
+        try:
+            os.link(source, target)
+        except OSError:  # another file system
+            shutil.copyfile(source, target)
     prompts = list(dict.fromkeys(
         prompt.text for recognizer in recognizers
         for prompt in (*recognizer.prompts,
@@ -88,12 +89,3 @@ def write_bundle(embedder: ClipEmbedder, recognizers: Sequence[Recognizer], fold
     }
     (folder / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
     return manifest
-
-
-def _link_or_copy(source: Path, target: Path) -> None:
-    """A hard link to ``source``, else a copy."""
-    target.unlink(missing_ok=True)
-    try:
-        os.link(source, target)
-    except OSError:
-        shutil.copyfile(source, target)

@@ -1,11 +1,8 @@
 """A CLIP encoder that runs on a Triton Inference Server: the robot sends crops, gets embeddings.
 
-Triton's HTTP/REST protocol with its binary tensor extension, stdlib only; ``https://`` URLs
-are verified against ``ca_file`` or the system's CA store. Faults (what a caller does:
-:mod:`~clip_state_recognition.serving.encoder_retry`): server down or its model loading,
-:class:`EncoderUnavailableError` (retryable; the next call reconnects by itself); no answer
-within ``timeout_s``, :class:`EncoderTimeoutError` (retryable, the request abandoned); not a
-usable clip-state encoder, :class:`EncoderServerError` (not retryable).
+Triton's HTTP/REST protocol with binary tensors, stdlib only. Faults (:mod:`.encoder_retry`):
+server or model down, :class:`EncoderUnavailableError`, or no answer in ``timeout_s``,
+:class:`EncoderTimeoutError` (both retryable); not a clip-state encoder, ``EncoderServerError``.
 """
 
 from __future__ import annotations
@@ -18,12 +15,12 @@ import urllib.parse
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
-from clip_state_recognition.core.embedders import EncoderIdentity, IdentifiedEncoder, unit_rows
-from clip_state_recognition.core.model_spec import ModelRef
+from clip_state_recognition.core.embedders import (ClipLikeEmbedder, EncoderIdentity,
+                                                   IdentifiedEncoder, unit_rows)
 from clip_state_recognition.core.preprocess import check_image, crop_resized
 from clip_state_recognition.core.safe_documents import load_json, one_line
 from clip_state_recognition.core.text_cache import TextEmbeddingCache
@@ -41,17 +38,6 @@ MAX_ANSWER_JSON = 16 * 1024 * 1024
 """The longest JSON part of a server's answer that is parsed."""
 HEADER_LENGTH = "Inference-Header-Content-Length"
 DEFAULT_PORTS = {"http": 8000, "https": 443}
-
-
-class TextEmbedder(Protocol):
-    """A local text encoder (``ClipEmbedder``) used when the server has no text model."""
-
-    @property
-    def model_ref(self) -> ModelRef:
-        """The weights the embedder runs."""
-
-    def embed_texts(self, prompts: Sequence[str]) -> np.ndarray:
-        """``(N, D)`` L2-normalised ``float32`` embeddings of ``prompts``."""
 
 
 @dataclass(frozen=True)
@@ -110,8 +96,7 @@ class _HttpTransport:
 
     def request(self, method: str, path: str, *, document: dict[str, Any] | None = None,
                 binary: bytes = b"") -> _Answer:
-        """Send one request and read its answer (one retry if a kept-alive socket is stale);
-        ``EncoderTimeoutError`` without an answer in time, else ``EncoderUnavailableError``."""
+        """Send one request and read its answer (one retry if a kept-alive socket is stale)."""
         for attempt in range(2):
             connection, reused = self._connection()
             try:
@@ -173,17 +158,16 @@ class TritonEncoder(IdentifiedEncoder):
     Args:
         url: ``http://HOST:PORT`` (Triton's default port 8000) or ``https://HOST:PORT``.
         model: Base name of the served models (``<model>_image``, ``<model>_text``).
-        version: Model version to use; ``""`` for the server's newest.
-        text_embedder: A local text encoder, used when the server has no text model; it
-            must run the weights the server serves.
+        version: ``""`` for the server's newest.
+        ca_file: The CAs an ``https://`` server is verified against (default: the system's).
+        text_embedder: Encodes prompts when the server has no text model (same weights).
     """
 
     def __init__(self, url: str, *, model: str = DEFAULT_TRITON_MODEL, version: str = "",
                  timeout_s: float = DEFAULT_TIMEOUT_S, ca_file: Path | None = None,
-                 text_embedder: TextEmbedder | None = None):
+                 text_embedder: ClipLikeEmbedder | None = None):
         if timeout_s <= 0:
-            raise EncoderServerError(f"triton timeout {timeout_s} s: must be positive",
-                                     url=url)
+            raise EncoderServerError(f"triton timeout {timeout_s} s: must be positive", url=url)
         self._transport = _HttpTransport(url, timeout_s=timeout_s, ca_file=ca_file)
         self._url = url
         self._model = model
@@ -194,8 +178,7 @@ class TritonEncoder(IdentifiedEncoder):
         config = self._model_config(image_model_name(model))
         where = f"Triton server {url}, model '{image_model_name(model)}'"
         try:
-            self._identity = parse_identity_parameters(
-                config.get("parameters", {}), where=where)
+            self._identity = parse_identity_parameters(config.get("parameters", {}), where=where)
         except ValueError as err:
             raise EncoderServerError(str(err), url=url) from err
         batch = config.get("max_batch_size", 1)
@@ -241,8 +224,7 @@ class TritonEncoder(IdentifiedEncoder):
         size = self._identity.preprocess.size
         batch = np.empty((len(images), size[0], size[1], 3), dtype=np.uint8)
         for index, image in enumerate(images):
-            batch[index] = crop_resized(check_image(image, index=index),
-                                        self._identity.preprocess)
+            batch[index] = crop_resized(check_image(image, index=index), self._identity.preprocess)
         return batch
 
     def _infer(self, model: str, input_name: str, shape: list[int], datatype: str,
@@ -327,9 +309,8 @@ class TritonEncoder(IdentifiedEncoder):
 
 def server_batch_metrics(metrics_url: str, model: str, *, timeout_s: float = DEFAULT_TIMEOUT_S
                          ) -> dict[str, float]:
-    """One model's counters from Triton's Prometheus endpoint (``http://HOST:8002``), summed
-    over versions since the server started: ``requests``, ``inferences``, ``executions``,
-    ``mean_batch`` (frames per execution), ``queue_ms`` and ``compute_ms`` (means per request)."""
+    """One model's counters from Triton's metrics endpoint (``http://HOST:8002``) since it
+    started: requests, inferences, executions, ``mean_batch``, ``queue_ms``, ``compute_ms``."""
     transport = _HttpTransport(metrics_url, timeout_s=timeout_s, ca_file=None)
     try:
         answer = transport.request("GET", "/metrics")

@@ -2,11 +2,10 @@
 
 :func:`write_triton_repository` writes::
 
-    DIR/<base>_image/config.pbtxt      platform onnxruntime_onnx, dynamic batching,
-                                       the model identity in its parameters
+    DIR/<base>_image/config.pbtxt      onnxruntime_onnx, dynamic batching, model identity
     DIR/<base>_image/1/model.onnx      uint8 HxWx3 crop in, L2-normalised embedding out
 
-There is no text model: the client encodes prompts locally (``text_embedder``).
+No text model: the client encodes prompts locally (``text_embedder``).
 """
 
 from __future__ import annotations
@@ -33,10 +32,8 @@ CONFIG_FILE = "config.pbtxt"
 
 @dataclass(frozen=True)
 class RepositoryOptions:
-    """How the exported model is batched and placed (``clip-state triton-repo``'s options):
-    the base name (the image model is ``<model>_image``), the version folder, the dynamic
-    batcher's limits (queued requests beyond ``max_queue_size`` or ``queue_timeout_s`` are
-    rejected) and ``instance_kind``, ``KIND_GPU`` or ``KIND_CPU``."""
+    """``clip-state triton-repo``'s options: requests queued beyond ``max_queue_size`` or
+    ``queue_timeout_s`` are rejected; ``instance_kind`` is ``KIND_GPU`` or ``KIND_CPU``."""
 
     model: str = DEFAULT_TRITON_MODEL
     version: int = 1
@@ -122,14 +119,12 @@ def export_image_tower(embedder: ClipEmbedder, path: Path) -> None:
 
 def write_triton_repository(embedder: ClipEmbedder, folder: Path, *,
                             options: RepositoryOptions | None = None) -> Path:
-    """Write ``embedder``'s image model (exported on CPU) as a Triton model repository under
-    ``folder`` (created; an existing model folder is overwritten); the model's folder."""
+    """Write ``embedder``'s image model as a Triton model repository; returns its folder."""
     options = options or RepositoryOptions()
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise ModelLoadError(f"--triton-repo {folder}: is a file; name a folder")
-    identity = EncoderIdentity(model_ref=embedder.model_ref,
-                               embedding_dim=embedder.embedding_dim,
+    identity = EncoderIdentity(model_ref=embedder.model_ref, embedding_dim=embedder.embedding_dim,
                                logit_scale=embedder.logit_scale,
                                preprocess=embedder.preprocess_config,
                                device=options.instance_kind.removeprefix("KIND_").lower())

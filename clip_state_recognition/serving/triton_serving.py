@@ -1,9 +1,7 @@
 """Host any image/text encoder on a Triton Inference Server (PyTriton) with dynamic batching.
 
-PyTriton 0.7.0's Python backend embeds ``libpython3.X.so`` (found through
-``LD_LIBRARY_PATH``, set here) and needs numpy 1: under numpy 2 every answer comes back empty.
-So the server runs in its own environment (``make triton-venv``); clients need neither.
-"""
+PyTriton 0.7.0 needs numpy 1 and libpython on ``LD_LIBRARY_PATH`` (set here), so the server
+runs in its own environment (``make triton-venv``); clients need neither."""
 
 from __future__ import annotations
 
@@ -16,8 +14,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from clip_state_recognition.core.embedders import EncoderIdentity
-from clip_state_recognition.core.model_spec import ModelRef
+from clip_state_recognition.core.embedders import ClipLikeEmbedder, EncoderIdentity
 from clip_state_recognition.core.preprocess import PreprocessConfig
 from clip_state_recognition.serving.triton_protocol import (DEFAULT_TRITON_MODEL, EMBEDDING_OUTPUT,
                                                           IMAGE_INPUT, TEXT_INPUT,
@@ -29,12 +26,8 @@ LOCALHOST = "127.0.0.1"
 SERVE_COMMAND = "'.venv-triton/bin/python -m clip_state_recognition.cli.main serve'"
 
 
-class ServableEncoder(Protocol):
+class ServableEncoder(ClipLikeEmbedder, Protocol):
     """What the server needs of an encoder backend."""
-
-    @property
-    def model_ref(self) -> ModelRef:
-        """The weights it runs."""
 
     @property
     def logit_scale(self) -> float:
@@ -52,17 +45,10 @@ class ServableEncoder(Protocol):
     def device(self) -> str:
         """Where it runs."""
 
-    def embed_images(self, images: Any) -> np.ndarray:
-        """``(B, D)`` embeddings of HxWx3 ``uint8`` frames."""
-
-    def embed_texts(self, prompts: Any) -> np.ndarray:
-        """``(N, D)`` embeddings of prompts."""
-
 
 @dataclass(frozen=True)
 class ServeOptions:
-    """Where and how the server listens and batches (``clip-state serve``'s options); ``host``
-    ``127.0.0.1`` is this machine only; without ``text_model`` clients encode prompts locally."""
+    """``clip-state serve``'s options; without ``text_model`` clients encode prompts locally."""
 
     host: str = LOCALHOST
     http_port: int = 8000

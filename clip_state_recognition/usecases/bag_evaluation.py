@@ -1,10 +1,7 @@
 """Score recognizers on an image bag offline, per state, against ground-truth intervals.
 
-No ROS graph: frames are decoded with the node's decoder and scored by
-:func:`~clip_state_recognition.usecases.scoring.score_embeddings` with the node's stability
-settings, so the states equal what the node publishes for the same frames. Labels are looked
-up at each frame's bag (receive) time; frames where a state is out of view are not scored.
-"""
+Frames are decoded and scored as the node does (:func:`.scoring.score_embeddings`), so the
+states equal what it publishes; labels apply at bag (receive) time, out of view is not scored."""
 
 from __future__ import annotations
 
@@ -31,9 +28,7 @@ DEFAULT_BATCH_SIZE = 16
 
 @dataclass(frozen=True)
 class FrameDecision:
-    """Every recognizer's decision on one frame of a bag, each tuple in the bank's order:
-    ``stamp_ns`` is the header's stamp, ``bag_time_ns`` the receive time (labels use it),
-    ``states`` what the node publishes (``None``: never in view), ``raw_states`` ``e > C_thre``."""
+    """Every recognizer's decision on one bag frame, in bank order (``raw_states``: e > C_thre)."""
 
     stamp_ns: int
     bag_time_ns: int
@@ -76,8 +71,7 @@ class StateAccuracy(Confusion):
 
 @dataclass(frozen=True)
 class WrongInterval:
-    """A run of in-view frames decided wrong; ``start_s``/``end_s`` are seconds after the labels'
-    ``origin_ns``, ``truth`` the frames' label."""
+    """A run of in-view frames decided wrong (``*_s``: after ``origin_ns``; ``truth``: label)."""
 
     start_ns: int
     end_ns: int
@@ -94,8 +88,7 @@ class WrongInterval:
 
 def wrong_intervals(decisions: Iterable[tuple[int, bool | None]], truth: GroundTruth, name: str
                     ) -> tuple[WrongInterval, ...]:
-    """The runs of wrongly decided frames of state ``name`` in time-ordered ``(bag_time_ns,
-    decided state)`` pairs; a run ends at a right frame, a frame out of view or a new label."""
+    """State ``name``'s runs of wrong frames in time-ordered ``(bag_time_ns, state)`` pairs."""
     runs: list[WrongInterval] = []
     current: list[int] = []
     current_label: bool | None = None
@@ -132,9 +125,7 @@ def format_wrong_intervals(wrong: Mapping[str, Sequence[WrongInterval]]) -> str:
 
 @dataclass(frozen=True)
 class BagEvaluation:
-    """The result of :func:`evaluate_bag`: per frame, per state labelled and recognized
-    (``per_state``, ``wrong``, ``views``), the labelled states no recognizer has
-    (``unrecognized``) and the recognizers not scored (``unlabelled``)."""
+    """The result of :func:`evaluate_bag` (``unlabelled``: the recognizers not scored)."""
 
     bag: str
     names: tuple[str, ...]
@@ -166,8 +157,7 @@ class BagEvaluation:
                 "view": self.views[name].to_dict() if name in self.views else None}
                 for name, item in self.per_state.items()},
             "unrecognized": list(self.unrecognized), "unlabelled": list(self.unlabelled),
-            "skipped": [{"bag_time_ns": item.bag_time_ns, "topic": item.topic,
-                         "reason": item.reason} for item in self.skipped],
+            "skipped": [asdict(item) for item in self.skipped],
             "frames": [{"stamp_ns": item.stamp_ns, "bag_time_ns": item.bag_time_ns,
                         "topic": item.topic, "scores": list(item.scores),
                         "states": list(item.states), "raw_states": list(item.raw_states),
@@ -183,12 +173,9 @@ def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *
                   stability_overrides: Mapping[str, StabilityConfig] | None = None,
                   progress: Callable[[int], None] | None = None,
                   ) -> tuple[list[FrameDecision], list[SkippedFrame]]:
-    """Decide every recognizer's state on every frame of a bag's image ``topic`` (``None``:
-    every image topic), as the node would; ``(decisions, skipped)`` in bag order.
-
-    ``stability`` is the default filter (the node's ``hysteresis`` and ``consecutive_frames``;
-    ``None``: the paper's per-frame rule); ``progress`` gets the frames decided after each batch.
-    """
+    """Decide every recognizer's state on every frame of ``topic`` (``None``: all image
+    topics) as the node would; ``(decisions, skipped)`` in bag order. ``stability`` ``None``:
+    the paper's per-frame rule; ``progress`` gets the frames decided after each batch."""
     filters = StateFilterBank()
     filters.configure(stability or StabilityConfig(), stability_overrides)
     decisions: list[FrameDecision] = []
@@ -224,12 +211,10 @@ def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *
     return decisions, skipped
 
 
-def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool | None]]],
-                    truth: GroundTruth,
+def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool | None]]], truth: GroundTruth,
                     *, names: Sequence[str] | None = None) -> dict[str, StateAccuracy]:
-    """Per-state accuracy, in ``names`` order (default: every labelled state), of
-    ``(bag_time_ns, {state name: decided state})`` per frame, offline or published by the node;
-    a ``None`` state (never in view yet) counts as wrong on a frame labelled in view."""
+    """Per-state accuracy (``names`` default: the labelled states) of ``(bag_time_ns,
+    {name: state})`` per frame; a ``None`` state counts as wrong on a frame in view."""
     wanted = list(truth.names if names is None else names)
     labels: dict[str, list[int]] = {name: [] for name in wanted}
     decided: dict[str, list[bool]] = {name: [] for name in wanted}
@@ -241,25 +226,21 @@ def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool | None]]],
                 out_of_view[name] += 1
             else:
                 labels[name].append(label)
-                decided[name].append(not label > 0 if states[name] is None
-                                     else bool(states[name]))
+                decided[name].append(not label > 0 if states[name] is None else bool(states[name]))
     return {name: StateAccuracy(**asdict(count_confusion(labels[name], decided[name])),
                                 name=name, out_of_view=out_of_view[name]) for name in wanted}
 
 
-def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank,
-                 embedder: ImageEmbedder, *, topic: str | None = None,
-                 batch_size: int = DEFAULT_BATCH_SIZE,
+def evaluate_bag(bag: str | Path, truth: GroundTruth, bank: ScoringBank, embedder: ImageEmbedder,
+                 *, topic: str | None = None, batch_size: int = DEFAULT_BATCH_SIZE,
                  stability: StabilityConfig | None = None,
                  stability_overrides: Mapping[str, StabilityConfig] | None = None,
                  progress: Callable[[int], None] | None = None) -> BagEvaluation:
-    """Decide every frame of a bag (:func:`decide_frames`, same options) and score each
-    state, after its stability filter, against its ground truth."""
+    """Decide every frame (:func:`decide_frames`) and score each state against the labels."""
     names = tuple(bank.names)
-    decisions, skipped = decide_frames(bag, bank, embedder, topic=topic,
-                                       batch_size=batch_size, stability=stability,
-                                       stability_overrides=stability_overrides,
-                                       progress=progress)
+    decisions, skipped = decide_frames(bag, bank, embedder, topic=topic, batch_size=batch_size,
+                                       stability=stability,
+                                       stability_overrides=stability_overrides, progress=progress)
     scored = [name for name in names if name in truth.states]
     per_state = score_decisions(
         ((item.bag_time_ns, dict(zip(names, item.states))) for item in decisions), truth,
@@ -285,11 +266,9 @@ def format_accuracy_table(per_state: Mapping[str, StateAccuracy]) -> str:
     """A plain-text table: state, frames, correct, accuracy, FP, FN, mean at the bottom."""
     width = max([len("state"), *(len(name) for name in per_state)])
     lines = [f"{'state':<{width}}  frames  correct  accuracy   FP   FN"]
-    values = []
+    values = [item.accuracy for item in per_state.values() if item.accuracy is not None]
     for name, item in per_state.items():
         accuracy = "    -" if item.accuracy is None else f"{100 * item.accuracy:5.1f}%"
-        if item.accuracy is not None:
-            values.append(item.accuracy)
         lines.append(f"{name:<{width}}  {item.frames:6d}  {item.correct:7d}  {accuracy:>8}"
                      f"  {item.false_positives:3d}  {item.false_negatives:3d}")
     if values:

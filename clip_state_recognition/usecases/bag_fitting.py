@@ -1,8 +1,4 @@
-"""From a labelled bag straight to recognizer folders: ``embed --bag`` then ``optimize``.
-
-:func:`fit_bag_recognizers` does what ``clip-state embed --bag`` and ``clip-state optimize``
-per state do, through the same use cases; ``make demo`` fits the demo's recognizers with it.
-"""
+"""From a labelled bag straight to recognizer folders: ``embed --bag`` then ``optimize``."""
 
 from __future__ import annotations
 
@@ -16,35 +12,19 @@ from clip_state_recognition.errors import DatasetError
 from clip_state_recognition.offline.optimizer.methods import DEFAULT_METHOD
 from clip_state_recognition.offline.prompts import prompts_by_state
 from clip_state_recognition.offline.report import MethodResult
-from clip_state_recognition.usecases.bag_selection import (
-    DEFAULT_MAX_PER_CLASS,
-    SplitRule,
-    StateSelection,
-    bag_similarities,
-    list_bag_frames,
-    select_state_frames,
-)
-from clip_state_recognition.usecases.fitting import (
-    FittingOutcome,
-    fit_recognizers,
-    save_fitting,
-)
-from clip_state_recognition.usecases.gate_fitting import (
-    DEFAULT_GATE_MAX_PER_CLASS,
-    DEFAULT_GATE_PROMPTS,
-    GATE_DIR,
-    attach_gate,
-    fit_gate,
-    gate_prompt_sets,
-    gate_task,
-    select_gate_frames,
-)
+from clip_state_recognition.usecases.bag_selection import (DEFAULT_MAX_PER_CLASS, SplitRule,
+                                                           StateSelection, bag_similarities,
+                                                           list_bag_frames, select_state_frames)
+from clip_state_recognition.usecases.fitting import FittingOutcome, fit_recognizers, save_fitting
+from clip_state_recognition.usecases.gate_fitting import (DEFAULT_GATE_MAX_PER_CLASS,
+                                                          DEFAULT_GATE_PROMPTS, GATE_DIR,
+                                                          attach_gate, fit_gate, gate_prompt_sets,
+                                                          gate_task, select_gate_frames)
 
 
 @dataclass(frozen=True)
 class FittedState:
-    """One state fitted from a bag: its frames, the default method's result, the recognizer
-    written in ``folder`` beside its reports, and the gate's fit (reported in ``folder/gate/``)."""
+    """One state fitted from a bag: frames, default result, files, and the gate's fit."""
 
     name: str
     selection: StateSelection
@@ -55,22 +35,16 @@ class FittedState:
     gate_selection: StateSelection | None = None
 
 
-def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Path,
-                        out: Path, embedder: ClipLikeEmbedder, rule: SplitRule,
-                        topic: str | None = None,
+def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Path, out: Path,
+                        embedder: ClipLikeEmbedder, rule: SplitRule, topic: str | None = None,
                         max_per_class: int = DEFAULT_MAX_PER_CLASS,
                         names: Sequence[str] | None = None, cv_repeats: int = 3,
                         methods: Sequence[str] = (DEFAULT_METHOD,), gates: bool = False,
                         gate_prompts: str = DEFAULT_GATE_PROMPTS,
-                        gate_max_per_class: int = DEFAULT_GATE_MAX_PER_CLASS
-                        ) -> list[FittedState]:
-    """Fit one recognizer per labelled state (or per one of ``names``) and write
-    ``out/<state>/<state>.yaml``; with ``gates``, also its view gate (same rule and methods).
-
-    ``prompt_specs`` holds one spec per state, named after it or its shipped recognizer
-    (``room_door_open`` serves ``door_open``); the first of ``methods`` is the default when the
-    registry's default is not among them.
-    """
+                        gate_max_per_class: int = DEFAULT_GATE_MAX_PER_CLASS) -> list[FittedState]:
+    """Fit a recognizer (with ``gates``, its view gate too) per labelled state or per one of
+    ``names`` into ``out/<state>/``; ``prompt_specs`` is a folder of one spec per state, named
+    after it or its shipped recognizer (``room_door_open`` serves ``door_open``)."""
     frames = list_bag_frames(bag, topic=topic)
     wanted = list(truth.names if names is None else names)
     spec_files = sorted(Path(prompt_specs).glob("*.yaml"))

@@ -1,8 +1,4 @@
-"""Fit recognizers on a similarity set: every method, the trust report, full provenance.
-
-Every recognizer with provenance is built here: fitted (:func:`fit_recognizers`) or the
-unfitted placeholder of ``clip-state prompts`` (:func:`unfitted_recognizer`).
-"""
+"""Fit recognizers on a similarity set, with trust report and provenance, or their placeholder."""
 
 from __future__ import annotations
 
@@ -90,8 +86,7 @@ def assess_fit(result: MethodResult, sims: SimilaritySet, *, ga_config: GAConfig
 def fitted_recognizer(result: MethodResult, sims: SimilaritySet, *, model: ModelRef,
                       name: str, description: str, date: str, notes: str,
                       trust: TrustReport | None = None) -> Recognizer:
-    """The recognizer of one fit on ``sims``, with every provenance field the fit gives
-    (``trust``'s cross-validated accuracy too, also appended to ``notes``)."""
+    """The recognizer of one fit on ``sims``, with its provenance (and ``trust``'s accuracy)."""
     fit = result.fit
     fitness_value = fit.details.get("fitness")
     provenance = Provenance(
@@ -111,25 +106,15 @@ def fitted_recognizer(result: MethodResult, sims: SimilaritySet, *, model: Model
         threshold=fit.threshold, model=model, provenance=provenance, description=description)
 
 
-def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: ModelRef,
-                    seed: int = 0, ga_config: GAConfig | None = None,
-                    cv_repeats: int = DEFAULT_CV_REPEATS, default_method: str | None = None,
-                    date: str | None = None, source: str = "a similarity set",
-                    default_name: str | None = None, default_description: str | None = None,
-                    default_notes: str | None = None, progress: bool = False
-                    ) -> FittingOutcome:
-    """Fit one recognizer per method on ``sims``'s optimisation set and assess the default.
-
-    Args:
-        cv_repeats: Cross-validation repetitions for the default method's trust report
-            (``0``: the margin and warnings only).
-        default_method: The default method (default: the registry's default when asked
-            for, else the first method).
-        date: ISO date-time recorded in the provenance (default: now, UTC).
-        source: What the similarities came from, for the notes (e.g. the file name).
-        default_name: Name of the default recognizer (default: ``<task>``; the others are
-            always ``<task>_<method>``).
-    """
+def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: ModelRef, seed: int = 0,
+                    ga_config: GAConfig | None = None, cv_repeats: int = DEFAULT_CV_REPEATS,
+                    default_method: str | None = None, date: str | None = None,
+                    source: str = "a similarity set", default_name: str | None = None,
+                    default_description: str | None = None, default_notes: str | None = None,
+                    progress: bool = False) -> FittingOutcome:
+    """Fit one recognizer per method on ``sims``'s optimisation set and assess the default
+    (``default_method``: the registry's default if asked for, else the first) with
+    ``cv_repeats`` cross-validations (``0``: none); ``date`` defaults to now, UTC."""
     methods = list(methods)
     if not methods:
         raise OptimizationError("no method to fit; name at least one (e.g. --methods OPT-2)")
@@ -141,8 +126,7 @@ def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: Model
                                                 ga_config=ga_config), sims)
                for name in methods]
     default_result = results[methods.index(chosen)]
-    trust = assess_fit(default_result, sims, ga_config=ga_config, cv_repeats=cv_repeats,
-                       seed=seed)
+    trust = assess_fit(default_result, sims, ga_config=ga_config, cv_repeats=cv_repeats, seed=seed)
     stamp = date or datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     fitted = []
     for result in results:
@@ -165,14 +149,12 @@ def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: Model
 def unfitted_recognizer(*, name: str, description: str, texts: Sequence[str],
                         polarity: ArrayLike, threshold: float, model: ModelRef, notes: str,
                         date: str | None = None) -> Recognizer:
-    """The ALL-weights placeholder of a prompt set (``clip-state prompts --out``): its
-    weights are the polarities; ``notes`` should say that it is not fitted and how to fit it."""
+    """The ALL-weights placeholder of a prompt set (``clip-state prompts --out``)."""
     provenance = Provenance(method="ALL", date=date or datetime.date.today().isoformat(),
                             fitted=False, notes=notes)
-    return Recognizer.from_arrays(
-        name=name, description=description, texts=list(texts), polarity=polarity,
-        weights=np.asarray(polarity).astype(float), threshold=threshold, model=model,
-        provenance=provenance)
+    return Recognizer.from_arrays(name=name, description=description, texts=list(texts),
+                                  polarity=polarity, weights=np.asarray(polarity).astype(float),
+                                  threshold=threshold, model=model, provenance=provenance)
 
 
 ALTERNATIVES_DIR = "methods"
@@ -187,9 +169,7 @@ def recognizer_file_name(task: str, method_name: str, *, default: bool) -> str:
 
 def save_fitting(outcome: FittingOutcome, sims: SimilaritySet, *, model: ModelRef,
                  out_dir: str | os.PathLike[str]) -> list[str]:
-    """Write ``clip-state optimize``'s output all at once (a failed write leaves ``out_dir``
-    as it was): the recognizers (:func:`recognizer_file_name`), ``report.json``, ``report.md``
-    and a margin figure per method. Returns the recognizer files, relative to ``out_dir``."""
+    """Write ``clip-state optimize``'s output all at once; the recognizer files, relative."""
     files = [recognizer_file_name(sims.task, item.result.fit.method, default=item.is_default)
              for item in outcome.fitted]
     if len(set(files)) != len(files):
@@ -200,7 +180,6 @@ def save_fitting(outcome: FittingOutcome, sims: SimilaritySet, *, model: ModelRe
             (staging / file_name).parent.mkdir(parents=True, exist_ok=True)
             save_recognizer(item.recognizer, staging / file_name)
         write_report_files(staging, task=sims.task, default=outcome.default_method,
-                           results=outcome.results, prompts=sims.prompts,
-                           model=model.describe(), trust=outcome.trust.as_dict(),
-                           trust_lines=summary_lines(outcome.trust))
+                           results=outcome.results, prompts=sims.prompts, model=model.describe(),
+                           trust=outcome.trust.as_dict(), trust_lines=summary_lines(outcome.trust))
     return files

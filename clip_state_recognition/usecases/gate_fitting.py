@@ -1,12 +1,7 @@
-"""Fit a state's view gate from the same labelled bag as the state: in view against not.
+"""Fit a state's view gate, like a recognizer, from its bag: in view against not.
 
-The gate is fitted like a recognizer, on the frames where the labels have the state in view
-against the patrol's other frames; :func:`with_gate` stores it in the state's recognizer.
-Prompt sources (``--gate-prompts``):
-
-* ``state``: the state's own prompts, all +1 (they describe the object in both states);
-* ``subject``: prompts naming the spec's ``subject``, whatever the state;
-* ``contrast``: ``subject`` (+1) and the other labelled states' subject prompts (-1).
+``--gate-prompts``: ``state`` (the state's own prompts, all +1), ``subject`` (prompts naming the
+spec's ``subject``) or ``contrast`` (``subject`` +1, the other states' subject prompts -1).
 """
 
 from __future__ import annotations
@@ -23,23 +18,12 @@ from clip_state_recognition.core.recognizer_file import Gate, Recognizer
 from clip_state_recognition.errors import DatasetError
 from clip_state_recognition.offline.optimizer.paper import GAConfig
 from clip_state_recognition.offline.similarity_file import SimilaritySet
-from clip_state_recognition.offline.prompts import (
-    load_prompt_spec,
-    prompts_from_file,
-    shipped_recognizer_name,
-    subject_prompts,
-)
-from clip_state_recognition.usecases.bag_selection import (
-    SplitRule,
-    StateSelection,
-    split_of,
-    spread_sides,
-)
-from clip_state_recognition.usecases.fitting import (
-    DEFAULT_CV_REPEATS,
-    FittingOutcome,
-    fit_recognizers,
-)
+from clip_state_recognition.offline.prompts import (load_prompt_spec, prompts_from_file,
+                                                    shipped_recognizer_name, subject_prompts)
+from clip_state_recognition.usecases.bag_selection import (SplitRule, StateSelection, split_of,
+                                                           spread_sides)
+from clip_state_recognition.usecases.fitting import (DEFAULT_CV_REPEATS, FittingOutcome,
+                                                     fit_recognizers)
 
 GATE_PROMPT_SOURCES = ("state", "subject", "contrast")
 DEFAULT_GATE_PROMPTS = "state"
@@ -54,8 +38,7 @@ def gate_task(name: str) -> str:
     return f"{name}{GATE_SUFFIX}"
 
 
-def _gate_side(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: str
-               ) -> str | None:
+def _gate_side(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: str) -> str | None:
     """A frame's side; under ``--split blocks`` out of view, the interval's before it."""
     if rule.kind != "blocks" or rule.value is not None:
         return split_of(bag_time_ns, rule=rule, truth=truth, name=name)
@@ -68,8 +51,7 @@ def _gate_side(bag_time_ns: int, *, rule: SplitRule, truth: GroundTruth, name: s
 def select_gate_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: str, *,
                        rule: SplitRule, max_per_class: int = DEFAULT_GATE_MAX_PER_CLASS
                        ) -> StateSelection:
-    """State ``name``'s gate frames: in view (+1) against out of view (-1), sides by ``rule``;
-    with ``laps`` in the labels, frames outside every lap are left out."""
+    """State ``name``'s gate frames: in view (+1) against not (-1), outside every lap left out."""
     state = truth.states.get(name)
     if state is None:
         raise DatasetError(f"{truth.source or 'the labels'}: no state '{name}'")
@@ -82,8 +64,7 @@ def select_gate_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: st
                          dtype=bool)
     labels = np.array([1 if truth.label(name, int(t)) is not None else -1 for t in times],
                       dtype=np.int64)
-    sides = np.array([_gate_side(int(t), rule=rule, truth=truth, name=name) or ""
-                      for t in times])
+    sides = np.array([_gate_side(int(t), rule=rule, truth=truth, name=name) or "" for t in times])
     selection = spread_sides(gate_task(name), labels, np.where(in_patrol, sides, ""),
                              max_per_class, in_view=int(np.count_nonzero(labels > 0)))
     for value, word in ((1, "in view"), (-1, "out of view")):
@@ -115,8 +96,7 @@ def _subject_texts(file: Path) -> list[str]:
 
 def gate_prompts(name: str, *, spec_files: Sequence[Path], names: Sequence[str],
                  source: str = DEFAULT_GATE_PROMPTS) -> tuple[list[str], list[int]]:
-    """The prompts and polarities of state ``name``'s gate from ``source`` (module docstring);
-    ``names`` are every state of the patrol (``contrast`` takes the others' subjects)."""
+    """The prompts and polarities of state ``name``'s gate from ``source``, among ``names``."""
     if source not in GATE_PROMPT_SOURCES:
         raise DatasetError(f"--gate-prompts {source}: use one of "
                            f"{', '.join(GATE_PROMPT_SOURCES)}")

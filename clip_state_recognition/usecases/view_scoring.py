@@ -1,13 +1,8 @@
 """How a state's view gate did on a labelled recording, offline or as the node published it.
 
-Per state, :func:`score_views` gives:
-
-* the gate's confusion against the labels' ``in_view`` intervals (in view = positive);
-* **changes** of the published value, split by whether the labels have the state in view
-  on the frame where it changed;
-* **frames to the right value** after each coming into view: the in-view frames of the visit
-  before the published state equalled the label (``0``: right on the first frame; ``None``:
-  never right during that visit).
+Per state, :func:`score_views` gives the gate's confusion against the ``in_view`` intervals
+(in view = positive), the **changes** of the published value in and out of view, and per visit
+the **frames to the right value** (``0``: right at once; ``None``: never right in that visit).
 """
 
 from __future__ import annotations
@@ -21,8 +16,7 @@ from clip_state_recognition.offline.confusion import Confusion, count_confusion
 
 @dataclass(frozen=True)
 class ViewScore:
-    """One state's view on a recording (the module docstring's measures): ``gate`` is
-    ``None`` without one; ``frames_to_right`` is ``None`` for a visit never right."""
+    """One state's view measures on a recording (``gate``: ``None`` without one)."""
 
     name: str
     gate: Confusion | None
@@ -56,9 +50,7 @@ ViewFrame = tuple[int, Mapping[str, "bool | None"], Mapping[str, bool]]
 
 def score_views(frames: Iterable[ViewFrame], truth: GroundTruth, *,
                 names: Sequence[str]) -> dict[str, ViewScore]:
-    """Score each state's gate, changes and time to the right value, in ``names`` order, on
-    time-ordered :data:`ViewFrame` s; a state missing from a frame's states is skipped on that
-    frame, one missing from its in-view map has no gate there."""
+    """Score each state's gate, changes and frames to right on time-ordered ``ViewFrame`` s."""
     labels: dict[str, list[int]] = {name: [] for name in names}
     gate_decided: dict[str, list[bool]] = {name: [] for name in names}
     changes = {name: [0, 0] for name in names}
