@@ -1,8 +1,4 @@
-"""The package's error hierarchy.
-
-Every message names the file, field, topic or model that failed and says what to do.
-Library code raises these and never logs.
-"""
+"""The package's error hierarchy: every message names what failed and says what to do."""
 
 from __future__ import annotations
 
@@ -16,10 +12,7 @@ class ModelLoadError(ClipStateError):
 
 
 class DocumentError(ClipStateError):
-    """A file is refused by ``core/safe_documents``: ``problem`` says why in one short line.
-
-    Each reader re-raises it as its own error naming the file.
-    """
+    """A file is refused by ``core/safe_documents``: ``problem`` says why in one short line."""
 
     def __init__(self, problem: str):
         super().__init__(problem)
@@ -27,10 +20,8 @@ class DocumentError(ClipStateError):
 
 
 class RecognizerFileError(ClipStateError):
-    """A recognizer file is unreadable, invalid, or made for another model.
-
-    ``field`` is the dotted field that failed (``prompts[2].weight``), if one did.
-    """
+    """A recognizer file is unreadable, invalid, or made for another model (``field``: the
+    dotted field that failed, e.g. ``prompts[2].weight``)."""
 
     def __init__(self, message: str, *, path: str | None = None, field: str | None = None):
         where = path or "<recognizer>"
@@ -42,11 +33,8 @@ class RecognizerFileError(ClipStateError):
 
 
 class FieldInvalid(RecognizerFileError):
-    """One value of a recognizer file or prompt spec broke one rule (``message``).
-
-    The dataclass holding the value raises it with the field relative to itself; a loader
-    re-raises it :meth:`within` the enclosing field and the file.
-    """
+    """One value of a recognizer file or prompt spec broke one rule (``message``), the field
+    relative to the dataclass that raised it (see :meth:`within`)."""
 
     def __init__(self, field_name: str | None, message: str, *, path: str | None = None):
         super().__init__(message, path=path, field=field_name)
@@ -73,10 +61,8 @@ class ImageDecodeError(ClipStateError):
 
 
 class ImageFieldError(ImageDecodeError):
-    """An image message cannot be decoded because of one ``field`` (``encoding``, ``data``, ...).
-
-    ``fault`` is a short stable name of what is wrong (``truncated``, ...); reports group by both.
-    """
+    """An image message cannot be decoded because of one ``field`` (``encoding``, ``data``, ...);
+    ``fault`` is a short stable name of what is wrong (``truncated``, ...)."""
 
     def __init__(self, message: str, *, field: str, fault: str = "invalid",
                  source: str | None = None):
@@ -104,10 +90,8 @@ class LabelRequestError(ClipStateError):
 
 
 class EncoderServerError(ClipStateError):
-    """A remote encoder (a Triton server) refused a request or answered something unusable.
-
-    Not worth retrying as it is; :class:`EncoderUnavailableError` is the retryable kind.
-    """
+    """A remote encoder (a Triton server) refused a request or answered something unusable
+    (not retryable, unlike :class:`EncoderUnavailableError`)."""
 
     retryable = False
 

@@ -1,8 +1,5 @@
-"""Write a file all at once: a hidden temporary file in the same folder, flushed, then renamed.
-
-A reader sees either the old file or the new one, never half of it; on an error the
-temporary file is removed and the target is untouched.
-"""
+"""Write a file all at once: a hidden temporary file in the same folder, flushed, then renamed
+(a reader sees the old file or the new one; on an error the target is untouched)."""
 
 from __future__ import annotations
 
@@ -27,11 +24,8 @@ def write_atomically(path: str | os.PathLike[str], write: Callable[[IO[bytes]], 
 def write_atomically(path: str | os.PathLike[str],
                      write: Callable[[IO[str]], object] | Callable[[IO[bytes]], object], *,
                      binary: bool = False) -> Path:
-    """Call ``write(stream)`` on a temporary file beside ``path``, then rename it onto ``path``.
-
-    The stream is UTF-8 text unless ``binary``; returns ``path`` as a :class:`~pathlib.Path`.
-    An ``OSError`` (folder missing or not writable, rename failed) is the caller's to report.
-    """
+    """Call ``write(stream)`` (UTF-8 text unless ``binary``) on a temporary file beside
+    ``path``, then rename it onto ``path``; an ``OSError`` is the caller's to report."""
     target = Path(path)
     temporary: str | None = None
     try:

@@ -1,13 +1,13 @@
 """A bank of recognizers scored together, and the states it publishes (METHOD.md section 1).
 
-The weights of every recognizer, then of every view gate (each row over ``sum |w|``), form
-``W`` over the unique prompts' embeddings ``P``: a frame embedding ``v`` gives all scores
-and gate margins as ``W @ (P @ v)``. A frame is in view when its gate margin is ``> 0`` (no
-gate: always); in-view frames feed the state's :class:`StateFilter`, out-of-view frames hold
-the last in-view state (``None`` before any). With hysteresis ``h`` a false state turns true
-only when ``margin > h``, a true one false only when ``margin <= -h``; a change is published
-after ``n`` consecutive frames vote for it. ``h = 0, n = 1`` (the defaults) is the paper's
-per-frame ``margin > 0``; the first frame is never held.
+All scores and gate margins of a frame embedding ``v`` are ``W @ (P @ v)``: ``W`` the
+recognizers' then the gates' weights (each row over ``sum |w|``), ``P`` the unique prompts'
+embeddings. A frame is in view when its gate margin is ``> 0`` (no gate: always); in-view frames
+feed the state's :class:`StateFilter`, other frames hold the last in-view state (``None``
+before any). With hysteresis ``h`` a false state turns true only when ``margin > h``, a true
+one false only when ``margin <= -h``; a change is published after ``n`` consecutive votes.
+``h = 0, n = 1`` (the defaults) is the paper's per-frame ``margin > 0``; the first frame is
+never held.
 """
 
 from __future__ import annotations
@@ -36,10 +36,8 @@ class StateResult:
 
 
 class RecognizerBank:
-    """Recognizers with their prompt embeddings stacked for one product per frame.
-
-    Frame embeddings are expected L2-normalised; the bank does not renormalise.
-    """
+    """Recognizers with their prompt embeddings stacked for one product per frame (frame
+    embeddings are expected L2-normalised)."""
 
     def __init__(self, recognizers: Sequence[Recognizer],
                  prompt_embeddings: Mapping[str, ArrayLike] | ArrayLike, *,
@@ -114,13 +112,6 @@ class RecognizerBank:
     def gated(self) -> tuple[bool, ...]:
         """Per recognizer (in :attr:`names` order), whether it has a view gate."""
         return tuple(recognizer.gate is not None for recognizer in self._recognizers)
-
-    @property
-    def weight_matrix(self) -> NDArray[np.float64]:
-        """``W``: the recognizers' rows, then their gates', each over ``sum |w|`` (read-only)."""
-        view = self._weight_matrix.view()
-        view.flags.writeable = False
-        return view
 
     @property
     def thresholds(self) -> NDArray[np.float64]:
@@ -330,17 +321,10 @@ class StateFilterBank:
         wanted = set(names)
         self._filters = {name: kept for name, kept in self._filters.items() if name in wanted}
 
-    def update(self, name: str, margin: float) -> bool:
-        """Feed recognizer ``name``'s margin for one frame; returns the state to publish."""
-        return self._filter(name).update(margin)
-
     def update_in_view(self, name: str, margin: float, *, gate_margin: float, time_s: float
                        ) -> tuple[bool | None, ViewState]:
-        """Feed one frame of recognizer ``name`` through its view gate (NaN: none) and filter.
-
-        Returns:
-            ``(state to publish, None if never in view; the frame's view)``.
-        """
+        """Feed one frame of recognizer ``name`` through its view gate (NaN: none) and filter;
+        returns the state to publish (``None``: never in view) and the frame's view."""
         state_filter = self._filter(name)
         state = state_filter.update_in_view(margin, in_view=in_view_of(gate_margin), time_s=time_s)
         return state, ViewState.of(gate_margin, last_in_view_s=state_filter.last_in_view_s)

@@ -1,9 +1,5 @@
-"""CLIP image and text embeddings from any open_clip model (the only torch user besides tests).
-
-:class:`ClipEmbedder` loads the model a ``ModelSpec`` names and turns RGB frames and prompts
-into L2-normalised ``float32`` NumPy embeddings; its image tower runs on torch
-(:class:`TorchImageEncoder`) or exported (:mod:`~clip_state_recognition.core.encoders`).
-"""
+"""CLIP image and text embeddings from any open_clip model (the only torch user besides tests);
+the image tower runs on torch (:class:`TorchImageEncoder`) or exported (:mod:`.encoders`)."""
 
 from __future__ import annotations
 
@@ -64,14 +60,12 @@ class ClipEmbedder(LocalEncoder):
     """L2-normalised CLIP embeddings of RGB frames and prompts, as ``float32`` NumPy arrays.
 
     Args:
-        precision: ``fp32``, ``fp16`` (CUDA only), ``bf16``, ``int8`` (exported backends) or
-            ``auto`` (:mod:`~clip_state_recognition.core.encoders.selection`; torch: fp32).
-        backend: ``torch``, ``onnxruntime``, ``openvino`` or ``auto``, for the image tower;
-            an exported one runs on the CPU and falls back (one ``EncoderFallbackWarning``)
-            when it cannot load or fails parity.
-        threads: Encoder threads; ``None``: half the cores.
-        parity_recognizers: Recognizers whose decisions judge an exported backend's parity
-            check (empty: the embedding cosine judges it).
+        precision: ``fp16`` needs CUDA, ``int8`` an exported backend; ``auto``: see
+            :mod:`.encoders.selection` (torch: fp32).
+        backend: For the image tower; an exported one runs on the CPU and falls back (one
+            ``EncoderFallbackWarning``) when it cannot load or fails parity.
+        parity_recognizers: Whose decisions judge an exported backend's parity (empty: the
+            embedding cosine does).
     """
 
     def __init__(self, spec: ModelSpec, *, device: str = "auto", precision: str = "fp32",

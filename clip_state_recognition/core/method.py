@@ -43,10 +43,8 @@ def check_finite(values: NDArray[np.float64], what: str) -> None:
 
 
 def scores(a: ArrayLike, w: ArrayLike) -> NDArray[np.float64]:
-    """Weighted-sum scores ``e^t = sum_i w_i a_i^t / sum_i |w_i|`` (METHOD.md section 2).
-
-    An all-zero ``w`` (an undefined recognizer) or mismatched shapes raise OptimizationError.
-    """
+    """Weighted-sum scores ``e^t = sum_i w_i a_i^t / sum_i |w_i|`` (METHOD.md section 2); an
+    all-zero ``w`` or mismatched shapes raise OptimizationError."""
     sims = np.asarray(a, dtype=np.float64)
     weights = np.asarray(w, dtype=np.float64)
     if sims.ndim != 2 or weights.shape != (sims.shape[1],):
@@ -137,11 +135,8 @@ def _class_spread(score_vector: NDArray[np.float64], positive: NDArray[np.bool_]
 
 def fitness(a: ArrayLike, labels: ArrayLike, w: ArrayLike, kind: FitnessKind,
             alpha2: float = 1.0, alpha3: float = 1e-5) -> float:
-    """Fitness ``E1``, ``E2`` or ``E3`` (maximised) of weights ``w`` on similarities ``a``.
-
-    ``E1`` is the number correct, ``E2`` adds ``alpha2`` times the margin sum ``mu``, ``E3``
-    adds ``alpha3 * mu / sigma``; :data:`WORST_FITNESS` when every weight is zero.
-    """
+    """Fitness ``E1``, ``E2`` or ``E3`` (maximised; METHOD.md section 5) of weights ``w`` on
+    similarities ``a``; :data:`WORST_FITNESS` when every weight is zero."""
     weights = np.asarray(w, dtype=np.float64)
     if weights.size and not np.any(weights):
         return WORST_FITNESS

@@ -1,16 +1,10 @@
 """Loading an open_clip model, its tokenizer and its identity from a ``ModelSpec``.
 
-Where the weights come from:
-
-* ``config`` a folder: an open_clip ``local-dir``, e.g. ``ModelSpec.fixture()``;
-* ``config`` a JSON file: a bare or full open_clip model config; weights from ``checkpoint``,
-  else random init;
-* ``checkpoint``: local weights for the architecture ``name``; with ``pretrained``, a local copy
-  of that tag's weights, built as the tag needs (QuickGELU, preprocessing);
-* ``name`` + ``pretrained``: from the local Hugging Face / open_clip cache, downloaded only
-  when missing and the network answers;
-* ``name`` with ``pretrained=None``: random init (seeded, as always: every process gets the
-  same weights).
+Weights come from a ``config`` folder (an open_clip ``local-dir``); a ``config`` JSON file
+plus ``checkpoint`` (else random init); a ``checkpoint`` for the architecture ``name`` (with
+``pretrained``: a local copy of that tag's weights, built as the tag needs); ``name`` +
+``pretrained`` from the local cache, downloaded only when missing and the network answers; or,
+without ``pretrained``, a seeded random init (every process gets the same weights).
 """
 
 from __future__ import annotations

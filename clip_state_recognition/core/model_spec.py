@@ -1,7 +1,5 @@
-"""Which CLIP model to load, and how a recognizer file names the model it was made for.
-
-No torch here: recognizer files and the CLI can name and compare models without loading one.
-"""
+"""Which CLIP model to load, and how a recognizer file names the model it was made for
+(no torch: models are named and compared without loading one)."""
 
 from __future__ import annotations
 
@@ -22,14 +20,8 @@ NO_PRETRAINED = ("none", "")
 
 @dataclass(frozen=True)
 class ModelRef:
-    """The model a recognizer's weights and threshold are valid for.
-
-    Attributes:
-        pretrained: The open_clip tag whose weights these are (fetched or a local copy).
-        checkpoint_sha256: SHA-256 of the local weights file's bytes (older files).
-        weights_sha256: :mod:`~clip_state_recognition.core.weights_fingerprint` of the
-            weights, whatever file holds them.
-    """
+    """The model a recognizer's weights and threshold are valid for (``checkpoint_sha256``:
+    of the weights file's bytes; ``weights_sha256``: :mod:`.weights_fingerprint`'s)."""
 
     name: str
     pretrained: str | None = None
@@ -87,11 +79,9 @@ class ModelSpec:
     def from_options(cls, *, name: str | None = None, pretrained: str | None = None,
                      checkpoint: str | Path | None = None,
                      config: str | Path | None = None) -> ModelSpec:
-        """The spec that the model options name (``clip-state --model ...``, node ``model_*``).
-
-        Blank values count as not given. ``pretrained``: ``None`` for ``openai`` (none with a
-        checkpoint), ``"none"`` for random init; with a checkpoint, the tag it copies.
-        """
+        """The spec the model options name (blank: not given); ``pretrained``: ``None`` for
+        ``openai`` (none with a checkpoint), ``"none"`` for random init; with a checkpoint,
+        the tag it copies."""
         checkpoint_path = _optional_path(checkpoint)
         config_path = _optional_path(config)
         tag: str | None

@@ -1,13 +1,10 @@
 """What a frame becomes before the model: its model input, and whether it changed at all.
 
-**Model input.** open_clip's evaluation transform (resize, centre crop or pad, scale to [0, 1],
-normalise) straight from HxWx3 ``uint8`` RGB with OpenCV, no PIL and no torch: a shrink uses
-``INTER_AREA`` where PIL's bicubic antialiases (``test/core/test_preprocess.py`` checks the
-embeddings agree).
+**Model input.** open_clip's evaluation transform (resize, centre crop or pad, normalise) with
+OpenCV from HxWx3 ``uint8`` RGB; a shrink uses ``INTER_AREA`` where PIL's bicubic antialiases.
 
-**Frame reuse.** Each frame is shrunk to a small grey thumbnail and compared with that of the
-last *embedded* frame (so a slow drift adds up): when the mean absolute difference is at most
-``threshold`` grey levels and that embedding is younger than ``max_age_s``, it is reused.
+**Frame reuse.** A frame's grey thumbnail is compared with that of the last *embedded* frame:
+within ``threshold`` grey levels (mean absolute difference) and ``max_age_s``, it is reused.
 """
 
 from __future__ import annotations
@@ -41,14 +38,8 @@ def limit_image_threads(threads: int) -> None:
 
 @dataclass(frozen=True)
 class PreprocessConfig:
-    """How a model wants its input images prepared (open_clip's ``PreprocessCfg``).
-
-    Attributes:
-        size: Output ``(height, width)``.
-        interpolation: ``bicubic``, ``bilinear`` or ``random`` (bicubic at inference).
-        resize_mode: ``shortest`` (centre crop), ``longest`` (centre pad with ``fill_color``)
-            or ``squash`` (aspect ratio not kept).
-    """
+    """How a model wants its input images prepared (open_clip's ``PreprocessCfg``; ``size``:
+    ``(height, width)``; ``resize_mode``: ``shortest`` crops, ``longest`` pads, ``squash``)."""
 
     size: tuple[int, int] = (224, 224)
     mean: tuple[float, float, float] = OPENAI_MEAN
@@ -285,7 +276,3 @@ class FrameReuse:
         if small is None:
             return
         self._thumbnail, self._embedding, self._embedded_at = small, embedding, now_s
-
-    def forget(self) -> None:
-        """Drop the last frame (the next one is embedded), e.g. after a model change."""
-        self._thumbnail = self._embedding = None

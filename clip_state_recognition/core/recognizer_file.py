@@ -1,9 +1,5 @@
-"""Reading and writing recognizer files (``doc/RECOGNIZER_FORMAT.md``).
-
-Files are read with the bounded loader of :mod:`.safe_documents` into the dataclasses of
-:mod:`.recognizer_schema`, unknown keys rejected at every level; :func:`dump_recognizer`
-writes what :func:`loads_recognizer` reads back to an equal recognizer.
-"""
+"""Reading and writing recognizer files (``doc/RECOGNIZER_FORMAT.md``), unknown keys rejected
+at every level, into the dataclasses of :mod:`.recognizer_schema`."""
 
 from __future__ import annotations
 
@@ -121,11 +117,8 @@ def _parse_prompts(raw: object) -> tuple[Prompt, ...]:
 
 def loads_recognizer(text: str, *, source: str | None = None,
                      expected_model: ModelRef | None = None) -> Recognizer:
-    """Parse a recognizer document (:class:`RecognizerFileError` if it is not valid).
-
-    ``source`` is the file name reported in errors and kept as ``Recognizer.source``; a
-    recognizer made for another model than ``expected_model`` (if given) is rejected.
-    """
+    """Parse a recognizer document from file ``source`` (:class:`RecognizerFileError` if it is
+    not valid or made for another model than ``expected_model``, if given)."""
     try:
         raw = load_yaml(text, max_chars=MAX_RECOGNIZER_BYTES)
     except DocumentError as error:
@@ -191,12 +184,11 @@ def recognizer_files(paths: Sequence[str | Path]) -> list[Path]:
 
 def load_recognizers(paths: Sequence[str | Path], *, expected_model: ModelRef | None = None
                      ) -> tuple[list[Recognizer], list[RecognizerFileError]]:
-    """Load recognizer files and directories (or one path), collecting errors.
+    """The valid recognizers of files and directories (or one path), and one error per
+    rejected path.
 
-    A directory contributes its ``*.yaml`` and ``*.yml`` files in sorted order. A broken
-    file yields one error and never hides the others; a file given twice is read once; a
-    later file reusing a name is rejected with an error naming both files. Returns the valid
-    recognizers in load order and one :class:`RecognizerFileError` per rejected path.
+    A directory gives its ``*.yaml`` and ``*.yml`` files in sorted order; a file given twice is
+    read once; a later file reusing a name is rejected with an error naming both files.
     """
     if isinstance(paths, (str, Path)):
         paths = [paths]
@@ -270,11 +262,8 @@ def _as_document(recognizer: Recognizer) -> dict[str, object]:
 
 
 def dump_recognizer(recognizer: Recognizer) -> str:
-    """The recognizer as a YAML document, one prompt per line, in its own schema version.
-
-    Floats are written in their shortest exact form: ``loads_recognizer(dump_recognizer(r))
-    == r``.
-    """
+    """The recognizer as a YAML document, one prompt per line, in its own schema version
+    (``loads_recognizer(dump_recognizer(r)) == r``)."""
     body = yaml.dump(_as_document(recognizer), Dumper=_Dumper, sort_keys=False,
                      allow_unicode=True, width=4096, default_flow_style=False)
     return HEADER + body

@@ -54,11 +54,8 @@ class RateMeter:
 
 
 class SequenceGaps:
-    """How many messages a publisher sent between two that were taken.
-
-    Fed rclpy's ``publication_sequence_number`` of each taken message; the gaps mean
-    something only while the topic has one publisher (:meth:`reset` otherwise).
-    """
+    """Messages a publisher sent between two taken ones, from rclpy's
+    ``publication_sequence_number`` (meaningful only while the topic has one publisher)."""
 
     UNSUPPORTED = 2**64 - 1
     """``RMW_MESSAGE_INFO_SEQUENCE_NUMBER_UNSUPPORTED``."""
@@ -117,14 +114,12 @@ class RecognizerSnapshot:
 
 @dataclass(frozen=True)
 class StatsSnapshot:
-    """A consistent copy of every counter, for diagnostics and tests.
+    """A consistent copy of every counter.
 
-    ``received`` counts messages published to the node (taken, plus those it skipped);
-    ``dropped`` is ``skipped_busy`` (replaced by a newer frame while the model was busy or
-    rate-limited) plus ``lost_in_transport`` (sequence gaps that opened while it was idle);
-    ``failed`` frames decoded but failed in the model; ``reused`` frames had not changed.
-    The ``*_ms`` figures are over recent frames: ``latency`` from receipt to publication,
-    ``compute`` decode + embed + score.
+    ``received`` counts messages published to the node (taken or skipped); ``dropped`` is
+    ``skipped_busy`` (replaced by a newer frame while busy or rate-limited) plus
+    ``lost_in_transport`` (sequence gaps opened while idle). The ``*_ms`` figures are over
+    recent frames: ``latency`` from receipt to publication, ``compute`` decode + embed + score.
     """
 
     received: int
@@ -179,12 +174,8 @@ class RuntimeStats:
         self._last: dict[str, tuple[StateResult, bool | None, float, ViewState | None]] = {}
 
     def record_received(self, now: float, *, skipped: int = 0, waited: bool = False) -> None:
-        """One message was taken; ``skipped`` messages published before it were never taken.
-
-        Args:
-            waited: The consumer was idle, waiting for this message: the skipped ones were
-                lost in transport. Otherwise they were replaced while it was busy.
-        """
+        """One message was taken, ``skipped`` before it never were: lost in transport if the
+        consumer ``waited`` idle for it, else replaced while it was busy."""
         with self._lock:
             self._received += 1 + skipped
             if waited:
@@ -237,8 +228,6 @@ class RuntimeStats:
         """Every counter at ``now``."""
         with self._lock:
             latencies = np.array(self._latencies) * 1e3 if self._latencies else None
-            compute = np.array(self._compute) * 1e3 if self._compute else None
-            score = np.array(self._score) * 1e3 if self._score else None
             recognizers = tuple(
                 RecognizerSnapshot(
                     name=name, state=state, raw_state=result.state, score=result.score,
@@ -253,11 +242,11 @@ class RuntimeStats:
                 dropped=self._skipped_busy + self._lost_in_transport,
                 bad=sum(self._bad.values()), bad_by_field=dict(self._bad), failed=self._failed,
                 input_rate_hz=self._input.rate(now), processed_rate_hz=self._output.rate(now),
-                latency_median_ms=None if latencies is None else float(np.median(latencies)),
+                latency_median_ms=_median_ms(self._latencies),
                 latency_p95_ms=None if latencies is None else float(
                     np.percentile(latencies, 95)),
-                compute_median_ms=None if compute is None else float(np.median(compute)),
-                score_median_ms=None if score is None else float(np.median(score)),
+                compute_median_ms=_median_ms(self._compute),
+                score_median_ms=_median_ms(self._score),
                 last_input_age_s=None if self._last_input is None else now - self._last_input,
                 recognizers=recognizers, skipped_busy=self._skipped_busy,
                 lost_in_transport=self._lost_in_transport,
@@ -265,11 +254,13 @@ class RuntimeStats:
                 recent_lost_in_transport=self._lost.total(now))
 
 
-class ConsumerPace:
-    """Whether a consumer keeps up: busy for less than ``fraction`` of the frame interval.
+def _median_ms(seconds: deque[float]) -> float | None:
+    return float(np.median(np.array(seconds) * 1e3)) if seconds else None
 
-    Both are averaged exponentially. A consumer that keeps up processes queued frames too.
-    """
+
+class ConsumerPace:
+    """Whether a consumer keeps up: busy for less than ``fraction`` of the frame interval
+    (both averaged exponentially)."""
 
     def __init__(self, *, fraction: float = 0.5, smoothing: float = 0.2):
         self.fraction = fraction

@@ -1,14 +1,8 @@
 """Reading YAML, JSON and ``.npz`` files that may be hostile, with bounded work.
 
-Every file the package reads goes through these before its content is trusted:
-:func:`read_text` (regular files only, at most ``max_bytes`` read), :func:`load_yaml` (the
-safe loader limiting nesting depth, alias uses and the values aliases expand to),
-:func:`load_json` (depth checked before parsing) and :func:`load_npz` (members and declared
-sizes checked before decompression, nothing unpickled). :func:`shorten`, :func:`one_line`
-and :func:`first_line` cut values short for error messages.
-
-A refusal is a one-line :class:`~clip_state_recognition.errors.DocumentError` without the
-file name; each reader re-raises it as its own error naming the file.
+Every file the package reads goes through these before its content is trusted. A refusal is a
+one-line :class:`~clip_state_recognition.errors.DocumentError` without the file name; each
+reader re-raises it as its own error naming the file.
 """
 
 from __future__ import annotations
@@ -53,10 +47,8 @@ _REPR = reprlib.Repr(maxlevel=2, maxtuple=4, maxlist=4, maxarray=4, maxdict=4, m
 
 
 def shorten(value: object, *, limit: int = VALUE_CHARS) -> str:
-    """``repr(value)`` for an error message, at most about ``limit`` characters, its length said.
-
-    The work is bounded however large or deeply nested the value is.
-    """
+    """``repr(value)`` for an error message, at most about ``limit`` characters, its length said
+    (bounded work however large or deeply nested the value is)."""
     if isinstance(value, str) and len(value) > limit:
         return f"{value[:limit]!r}... ({len(value)} characters)"
     if isinstance(value, (bytes, bytearray)) and len(value) > limit:
@@ -96,10 +88,8 @@ def first_line(error: BaseException) -> str:
 
 
 def read_text(path: str | os.PathLike[str], *, max_bytes: int = MAX_DOCUMENT_BYTES) -> str:
-    """The UTF-8 text of a regular file of at most ``max_bytes`` bytes (else DocumentError).
-
-    ``OSError`` and ``UnicodeDecodeError`` are raised as opening and decoding raise them.
-    """
+    """The UTF-8 text of a regular file of at most ``max_bytes`` bytes (else DocumentError;
+    ``OSError`` and ``UnicodeDecodeError`` as opening and decoding raise them)."""
     descriptor = os.open(Path(path), os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     with os.fdopen(descriptor, "rb") as stream:
         mode = os.fstat(stream.fileno()).st_mode
@@ -188,10 +178,8 @@ class _BoundedLoader(yaml.SafeLoader):
 
 def load_yaml(text: str, *, max_chars: int = MAX_DOCUMENT_BYTES, max_depth: int = MAX_DEPTH,
               max_nodes: int = MAX_NODES, max_aliases: int = MAX_ALIASES) -> object:
-    """The value of one YAML document (narrow it with ``isinstance``), read within limits.
-
-    A refusal is a DocumentError saying what is wrong and where (line and column).
-    """
+    """The value of one YAML document (narrow it with ``isinstance``), read with the safe
+    loader within limits of nesting, alias uses and the values aliases expand to."""
     if len(text) > max_chars:
         raise DocumentError(f"longer than {max_chars} characters, the most this kind of "
                             "document may hold")

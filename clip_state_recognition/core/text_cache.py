@@ -12,13 +12,8 @@ EncodeTexts = Callable[[list[str]], NDArray[np.float32]]
 
 
 class TextEmbeddingCache:
-    """L2-normalised text embeddings by prompt; each new prompt is encoded once (one lock).
-
-    Args:
-        encode: Embeds new prompts into ``(N, D)`` rows (what it raises reaches the caller).
-        batch_size: At most this many prompts per ``encode`` call (``None``: no limit).
-        rows: Embeddings known from the start (not counted as encoded).
-    """
+    """L2-normalised text embeddings by prompt; each new prompt is encoded once (one lock),
+    at most ``batch_size`` per ``encode`` call; ``rows`` are known from the start."""
 
     def __init__(self, encode: EncodeTexts, *, embedding_dim: int,
                  batch_size: int | None = None,

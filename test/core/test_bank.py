@@ -57,7 +57,7 @@ def test_fifty_recognizers_sharing_prompts_match_method_scores() -> None:
     bank = RecognizerBank.build(recognizers, embedder)
     used = {text for recognizer in recognizers for text in recognizer.texts}
     assert len(bank.prompt_texts) == len(used) <= len(vocabulary)
-    assert bank.weight_matrix.shape == (50, len(used))
+    assert bank._weight_matrix.shape == (50, len(used))
     assert embedder.calls == [list(bank.prompt_texts)]
 
     frames = unit_rows(rng.normal(size=(7, DIM)))
@@ -69,7 +69,7 @@ def test_fifty_recognizers_sharing_prompts_match_method_scores() -> None:
         own = sims[:, [column[text] for text in recognizer.texts]]
         expected = method.scores(own, recognizer.weights)
         np.testing.assert_allclose(batch_scores[:, row], expected, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(np.abs(bank.weight_matrix).sum(axis=1), 1.0)
+    np.testing.assert_allclose(np.abs(bank._weight_matrix).sum(axis=1), 1.0)
 
 
 def test_matrix_form_and_rebuild_only_embeds_new_prompts_with_a_caching_embedder() -> None:

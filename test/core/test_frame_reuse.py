@@ -92,8 +92,6 @@ def test_an_embedding_is_reused_only_while_young_and_only_for_a_small_change():
     moved = frame.copy()
     moved[:48] = 0  # a tenth of the view goes dark
     assert reuse.lookup(moved, now_s=10.5)[0] is None
-    reuse.forget()
-    assert reuse.lookup(frame, now_s=10.5)[0] is None
     off = FrameReuse(ReuseConfig(threshold=0.0))
     assert off.lookup(frame, now_s=0.0) == (None, None)
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from clip_state_recognition.core.bank import (StabilityConfig, StateFilter, StateFilterBank,
@@ -41,18 +43,22 @@ def test_both_combined_need_n_frames_beyond_the_band():
     assert states == [False, False, False, False, False, True]
 
 
+def update(bank: StateFilterBank, name: str, margin: float) -> bool | None:
+    return bank.update_in_view(name, margin, gate_margin=math.nan, time_s=0.0)[0]
+
+
 def test_bank_keeps_states_across_reconfiguration_and_forgets_unloaded_names():
     bank = StateFilterBank()
-    assert bank.update("door_open", 0.2) is True
+    assert update(bank, "door_open", 0.2) is True
     bank.configure(StabilityConfig(consecutive_frames=2),
                    {"light_on": StabilityConfig(hysteresis=0.3)})
     assert bank.config_for("light_on").hysteresis == 0.3
-    assert bank.update("door_open", -0.2) is True
-    assert bank.update("door_open", -0.2) is False
-    assert bank.update("light_on", -0.1) is False
-    assert bank.update("light_on", 0.2) is False
+    assert update(bank, "door_open", -0.2) is True
+    assert update(bank, "door_open", -0.2) is False
+    assert update(bank, "light_on", -0.1) is False
+    assert update(bank, "light_on", 0.2) is False
     bank.keep_only(["light_on"])
-    assert bank.update("door_open", 0.2) is True
+    assert update(bank, "door_open", 0.2) is True
 
 
 @pytest.mark.parametrize("kwargs", [{"hysteresis": -0.1}, {"hysteresis": float("nan")},

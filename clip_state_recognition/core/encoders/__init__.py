@@ -1,10 +1,7 @@
 """Image-encoder backends: the CLIP image tower on torch, ONNX Runtime or OpenVINO.
 
-``ClipEmbedder`` hands preprocessed ``(B, 3, H, W)`` ``float32`` pixels to an
-:class:`ImageEncoder` (the text tower stays on torch): ``TorchImageEncoder``, or the tower
-exported by :mod:`.onnx_export` and run by :mod:`.exported`, cached per model
-(:mod:`.encoder_cache`), checked against torch (:mod:`.parity`) and chosen by
-:mod:`.selection` for what this CPU runs natively (:mod:`.cpu_features`).
+The tower is exported by :mod:`.onnx_export`, run by :mod:`.exported`, cached per model
+(:mod:`.encoder_cache`), checked against torch (:mod:`.parity`) and chosen by :mod:`.selection`.
 """
 
 from __future__ import annotations

@@ -1,9 +1,4 @@
-"""What this CPU runs natively, read once from ``/proc/cpuinfo`` (elsewhere: nothing).
-
-* int8: VNNI (``avx512_vnni``, ``avx_vnni``); without it ONNX Runtime's AVX2 kernel saturates
-  on full-range 8-bit weights, so 7-bit ones are used;
-* bf16: ``amx_bf16`` or ``avx512_bf16``.
-"""
+"""What this CPU runs natively (int8: VNNI; bf16), read once from ``/proc/cpuinfo``."""
 
 from __future__ import annotations
 

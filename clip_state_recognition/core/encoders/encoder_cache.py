@@ -1,16 +1,12 @@
 """Where exported image towers are kept, one folder per model identity.
 
-The root is the ``cache_dir`` option (``--cache-dir``), else ``$CLIP_STATE_CACHE_DIR``, else
-``$XDG_CACHE_HOME/clip_state_recognition/encoders`` (default ``~/.cache/...``). A model's folder:
-
-* ``image_fp32.onnx`` and ``image_int8.onnx`` or ``image_int8_7bit_inner.onnx`` (the int8
-  scheme of CPUs with and without VNNI),
-* ``openvino_fp32/image.xml`` + ``image.bin`` (the IR) and ``openvino_compiled_<precision>/``
-  (OpenVINO's compiled-model cache, one per precision: a blob compiled at another precision
-  hint gives NaN),
-* ``identity.json`` (the model identity and each export's seconds).
-
-Files are written under a temporary name and renamed (a crash never leaves half a file).
+The root is ``--cache-dir``, else ``$CLIP_STATE_CACHE_DIR``, else
+``$XDG_CACHE_HOME/clip_state_recognition/encoders``. A model's folder holds ``image_fp32.onnx``
+and ``image_int8.onnx`` or ``image_int8_7bit_inner.onnx`` (CPUs with and without VNNI), the
+OpenVINO IR ``openvino_fp32/image.xml`` + ``.bin``, OpenVINO's compiled-model cache per
+precision (``openvino_compiled_<precision>/``: a blob of another precision gives NaN) and
+``identity.json`` (the model identity, each export's seconds). Files are written under a
+temporary name and renamed.
 """
 
 from __future__ import annotations

@@ -1,10 +1,8 @@
 """Export the CLIP image tower to ONNX once, and quantise it to int8 weights.
 
-The fp32 tower is traced with the TorchScript exporter (opset 17, dynamic batch axis). int8 is
-``quantize_dynamic`` with per-channel weights and no calibration set, by the CPU's
-:func:`int8_scheme`: 8-bit weights with VNNI; without it (ONNX Runtime's AVX2 kernel saturates
-on full-range weights) 7-bit ones with the first and last weight layer left at fp32. Each
-scheme has its own cache file, so one cache folder serves both kinds of CPU.
+int8 is ``quantize_dynamic`` with per-channel weights by the CPU's :func:`int8_scheme`: 8-bit
+weights with VNNI, else 7-bit ones with the first and last weight layer left at fp32 (each
+scheme its own cache file).
 """
 
 from __future__ import annotations
@@ -32,8 +30,8 @@ def torchscript_onnx_export(module: torch.nn.Module, example: torch.Tensor, targ
                             input_names: Sequence[str], output_names: Sequence[str],
                             dynamic_axes: Mapping[str, Mapping[int, str]],
                             opset_version: int) -> None:
-    """``torch.onnx.export`` with the TorchScript exporter, on torch 2.3 (no ``dynamo``
-    argument) and later, with attention's fused kernel (which 2.3 cannot export) off."""
+    """``torch.onnx.export`` with the TorchScript exporter on torch 2.3 and later, attention's
+    fused kernel off."""
     takes_dynamo = "dynamo" in inspect.signature(torch.onnx.export).parameters
     export = functools.partial(torch.onnx.export, module, (example,), str(target),
                                input_names=input_names, output_names=output_names,

@@ -75,11 +75,6 @@ class EncoderChoice:
         return tuple(f"{item.label}: {item.problem}" for item in self.candidates
                      if item.problem is not None)
 
-    def summary(self) -> str:
-        """One line: what runs, and each rejected candidate with why."""
-        line = f"image encoder {self.backend} {self.precision} on {self.cpu}"
-        return line + (f"; not used: {'; '.join(self.rejected)}" if self.rejected else "")
-
 
 def check_backend_precision(backend: str, precision: str) -> None:
     """Refuse unknown backends and precisions a backend does not have (``ModelLoadError``)."""

@@ -197,7 +197,7 @@ def test_auto_precision_takes_the_fastest_candidate_that_holds(cache_dir: Path):
         if item.problem is not None:
             assert "decides as with torch fp32 on" in item.problem or \
                 "refused before export" in item.problem
-    assert f"image encoder {best.backend} {best.precision} on " in choice.summary()
+    assert (choice.backend, choice.precision) == (best.backend, best.precision) and choice.cpu
 
 
 @pytest.mark.parametrize(("timed", "chosen"), [
