@@ -42,11 +42,8 @@ class RecognizerBank:
     def __init__(self, recognizers: Sequence[Recognizer],
                  prompt_embeddings: Mapping[str, ArrayLike] | ArrayLike, *,
                  prompt_texts: Sequence[str] | None = None):
-        """Stack the recognizers (names unique) and the embeddings of all their prompts.
-
-        ``prompt_embeddings`` maps each prompt text to its finite ``(D,)`` embedding, or is a
-        ``(K, D)`` matrix whose rows are ``prompt_texts``.
-        """
+        """Stack the recognizers (names unique) and the finite ``(D,)`` embeddings of all their
+        prompts, by prompt text or as a ``(K, D)`` matrix whose rows are ``prompt_texts``."""
         self._recognizers = tuple(recognizers)
         lookup = _embedding_lookup(prompt_embeddings, prompt_texts)
         self._names = tuple(recognizer.name for recognizer in self._recognizers)

@@ -1,9 +1,5 @@
-"""What the recognition path needs of a CLIP model, and what every encoder reports about it.
-
-:class:`TextEmbedder` and :class:`ImageEmbedder` are what the bank and the pipeline call.
-Embeddings are L2-normalised (:func:`unit_rows`), so image-text products are cosines.
-:class:`IdentifiedEncoder` gives every encoder one surface from its :class:`EncoderIdentity`.
-"""
+"""What the recognition path needs of a CLIP model, and what every encoder reports about it
+(embeddings are L2-normalised, so image-text products are cosines)."""
 
 from __future__ import annotations
 
@@ -56,8 +52,7 @@ class ClipLikeEmbedder(TextEmbedder, ImageEmbedder, Protocol):
 
 def image_text_similarities(image_embeddings: ArrayLike,
                             text_embeddings: ArrayLike) -> NDArray[np.float64]:
-    """The ``(N, T)`` cosine similarities of ``(N, D)`` image and ``(T, D)`` text embeddings
-    (the one place that product is computed, in float64)."""
+    """The ``(N, T)`` float64 cosine similarities of ``(N, D)`` image and ``(T, D)`` text rows."""
     return (np.asarray(image_embeddings, dtype=np.float64)
             @ np.asarray(text_embeddings, dtype=np.float64).T)
 
@@ -68,8 +63,7 @@ EXPORT_FORMAT_VERSION = 1
 
 @dataclass(frozen=True)
 class EncoderIdentity:
-    """What a caller must know about an encoder's model before it sends a frame
-    (``device``: ``cpu``, ``cuda`` or a Triton instance kind)."""
+    """What a caller must know about an encoder's model before it sends a frame."""
 
     model_ref: ModelRef
     embedding_dim: int
@@ -79,8 +73,7 @@ class EncoderIdentity:
 
 
 class IdentifiedEncoder:
-    """The surface every embedder shares, from its ``_identity`` and ``_texts``; each
-    implements ``_embed_images``."""
+    """The surface every embedder shares, from its ``_identity`` and ``_texts``."""
 
     _identity: EncoderIdentity
     _texts: TextEmbeddingCache

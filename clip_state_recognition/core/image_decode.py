@@ -1,12 +1,9 @@
 """Decoding ``sensor_msgs/Image`` and ``CompressedImage``-shaped messages to HxWx3 RGB.
 
-Duck-typed (an ``rclpy`` or ``rosbags`` message, a ``SimpleNamespace``); no ROS import. Errors
-are :class:`~clip_state_recognition.errors.ImageFieldError`, naming the field at fault.
-Encodings follow ``sensor_msgs/image_encodings.hpp`` (``yuv422`` is UYVY, ``yuv422_yuy2`` or
-``yuyv`` is YUYV); 16-bit samples become 8-bit as ``cv_bridge`` does, ``round(v * 255 /
-65535)``, Bayer mosaics demosaiced at 16 bits first. Compressed payloads are JPEG or PNG (the
-data's signature decides); bytes after the end marker are accepted.
-:func:`read_serialized_image` reads a raw image from its CDR bytes without copying the pixels.
+Duck-typed, no ROS import; errors are ``ImageFieldError``s naming the field at fault. Encodings
+follow ``sensor_msgs/image_encodings.hpp`` (``yuv422`` is UYVY, ``yuv422_yuy2`` or ``yuyv``
+YUYV); 16-bit samples become 8-bit as ``cv_bridge`` does (Bayer demosaiced at 16 bits first).
+Compressed payloads are JPEG or PNG by the data's signature; bytes after the end marker pass.
 """
 
 from __future__ import annotations
@@ -294,11 +291,8 @@ def _decoded_to_rgb(decoded: Pixels, *, stored_rgb: bool, kind: str,
 
 
 def decode_compressed_image(message: object, *, source: str | None = None) -> RGB:
-    """Decode a ``sensor_msgs/CompressedImage``-shaped message (JPEG or PNG) to RGB.
-
-    ``format`` only gives the colour order (``"... compressed rgb8"``: stored RGB) and refuses
-    depth images (``compressedDepth``).
-    """
+    """Decode a ``sensor_msgs/CompressedImage``-shaped message (JPEG or PNG) to RGB; ``format``
+    only gives the colour order (``"... compressed rgb8"``) and refuses ``compressedDepth``."""
     image_format = _field(message, "format", source=source)
     if not isinstance(image_format, str):
         raise ImageFieldError(f"must be a string, got {image_format!r}", field="format",

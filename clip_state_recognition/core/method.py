@@ -1,8 +1,7 @@
 """The paper's method, exactly as ``shared/METHOD.md`` defines it (sections 2, 4, 5 and 7).
 
-All functions are pure NumPy: ``a`` is a ``T x N`` matrix of cosine similarities (T images,
-N prompts), ``labels`` a length-T vector of +1 (state true) / -1 (state false), ``w`` a
-length-N weight vector in [-1, 1].
+``a`` is a ``T x N`` matrix of cosine similarities (T images, N prompts), ``labels`` a length-T
+vector of +1 / -1, ``w`` a length-N weight vector in [-1, 1].
 """
 
 from __future__ import annotations

@@ -1,7 +1,4 @@
-"""The recognizer schema: frozen dataclasses that check every value they are given.
-
-:mod:`.recognizer_file` reads and writes them (``doc/RECOGNIZER_FORMAT.md``).
-"""
+"""The recognizer schema (``doc/RECOGNIZER_FORMAT.md``): frozen dataclasses that check values."""
 
 from __future__ import annotations
 
@@ -83,8 +80,7 @@ def _prompt_values(text: object, polarity: object, weight: object) -> tuple[str,
 
 @dataclass(frozen=True)
 class Provenance:
-    """How a recognizer's weights and threshold were obtained (the fields of
-    ``doc/RECOGNIZER_FORMAT.md``); ``fitted: False`` marks a placeholder threshold."""
+    """How a recognizer's weights and threshold were obtained (``fitted: False``: placeholder)."""
 
     method: str
     fitness: str | None = None
@@ -235,10 +231,8 @@ def _prompts_from_arrays(texts: Sequence[str], polarity: ArrayLike, weights: Arr
 
 @dataclass(frozen=True)
 class Recognizer(_WeightedPrompts):
-    """A binary state recognizer published on ``/state/<name>``: true when ``e > threshold``.
-
-    ``source`` is the file it was read from (not compared); without a gate, always in view.
-    """
+    """A binary state recognizer published on ``/state/<name>``: true when ``e > threshold``
+    (``source``: the file it was read from, not compared)."""
 
     name: str
     description: str

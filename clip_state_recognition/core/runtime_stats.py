@@ -1,7 +1,5 @@
-"""What a running recognizer reports about itself: rates, drops, faults, latency, last states.
-
-Thread-safe and ROS-free; times are ``time.monotonic()`` seconds unless said otherwise.
-"""
+"""What a running recognizer reports about itself: rates, drops, faults, latency, last states
+(thread-safe, ROS-free; times are ``time.monotonic()`` seconds)."""
 
 from __future__ import annotations
 
@@ -96,8 +94,7 @@ class FaultThrottle:
 
 @dataclass(frozen=True)
 class RecognizerSnapshot:
-    """The last decision of one recognizer; ``state`` (the published one) and
-    ``in_view_age_s`` are ``None`` while its object was never in view."""
+    """The last decision of one recognizer (``state``: ``None`` while never in view)."""
 
     name: str
     state: bool | None
@@ -205,8 +202,7 @@ class RuntimeStats:
                          results: Sequence[StateResult], states: Sequence[bool | None],
                          views: Sequence[ViewState] | None = None,
                          score_s: float = 0.0, reused: bool = False) -> None:
-        """One frame was published: its results, published states, views (on ``now``'s
-        clock), timings, and whether it reused the last embedding."""
+        """One frame was published: its results, published states, views and timings."""
         with self._lock:
             self.last_processed = now
             self._processed += 1

@@ -1,16 +1,11 @@
 """A CLIP model's identity by its weights: one fingerprint whatever file format holds them.
 
-:func:`weights_fingerprint` hashes a weights file's state dict (SHA-256, prefixed by
-:data:`FINGERPRINT_SCHEME`):
-
-* keys in sorted order (a ``state_dict`` wrapper and a ``module.`` prefix unwrapped), each
-  key's name, dtype kind and shape, then its values;
-* floating-point tensors as little-endian ``float32`` (fp16 weights and an fp32 copy agree),
-  others as little-endian values of their own dtype.
-
-Fingerprints are cached in memory and in a JSON file (``$XDG_CACHE_HOME/clip_state_recognition/
-weights_fingerprints.json``; ``CLIP_STATE_FINGERPRINT_CACHE`` overrides the path, empty turns it
-off), keyed by resolved path, size and mtime. ``.safetensors`` files are read without torch.
+The SHA-256 after :data:`FINGERPRINT_SCHEME` of the state dict's keys in sorted order (a
+``state_dict`` wrapper and a ``module.`` prefix unwrapped), each key's name, dtype kind and
+shape, then its values: floats as little-endian ``float32`` (fp16 weights and an fp32 copy
+agree), others little-endian in their own dtype. Cached in memory and in a JSON file
+(``$XDG_CACHE_HOME/clip_state_recognition/weights_fingerprints.json``, or
+``$CLIP_STATE_FINGERPRINT_CACHE``; empty: off) by resolved path, size and mtime.
 """
 
 from __future__ import annotations
@@ -65,7 +60,7 @@ def _read_cache(file: Path) -> dict[str, str]:
 
 
 def _write_cache(file: Path, entries: dict[str, str]) -> None:
-    """Write the cache atomically (a cache that cannot be written is only a lost speed-up)."""
+    """Write the cache atomically (one that cannot be written is only a lost speed-up)."""
     try:
         file.parent.mkdir(parents=True, exist_ok=True)
         write_atomically(file, lambda stream: json.dump(entries, stream, indent=0, sort_keys=True))

@@ -1,14 +1,9 @@
 """The exported image tower on ONNX Runtime or OpenVINO, and the torch-free bundle of it.
 
-**Bundle.** ``clip-state export --bundle DIR --recognizers ...`` writes
-
-* ``bundle.json``: format, the model's identity and :class:`ModelRef`, the embedding size,
-  the preprocessing, and the parity each image encoder reached at export;
-* ``image_fp32.onnx`` / ``image_int8.onnx``: the image tower;
-* ``text_embeddings.npz``: ``prompts`` and their L2-normalised ``embeddings``.
-
-:class:`BundleEmbedder` runs it without torch or open_clip; prompts not in the bundle are
-refused unless ``encode_missing`` is given.
+A bundle (``clip-state export --bundle DIR``) holds ``bundle.json`` (format, model identity and
+:class:`ModelRef`, embedding size, preprocessing, each encoder's parity at export), the image
+tower ``image_fp32.onnx`` / ``image_int8.onnx``, and ``text_embeddings.npz`` (``prompts`` and
+their L2-normalised ``embeddings``).
 """
 
 from __future__ import annotations
@@ -41,8 +36,7 @@ def _runtime(name: str) -> ModuleType:
 
 
 class OnnxRuntimeImageEncoder:
-    """An ``onnxruntime.InferenceSession`` over an ONNX tower file, on ``threads`` intra-op
-    threads that do not spin between calls."""
+    """An ``onnxruntime.InferenceSession`` over an ONNX tower file, its threads not spinning."""
 
     backend = "onnxruntime"
 
@@ -94,8 +88,7 @@ def ensure_ir(cache: EncoderCache, onnx_path: Path, precision: str) -> Path:
 
 
 class OpenVinoImageEncoder:
-    """A compiled OpenVINO model over an IR (or ONNX) file at ``fp32`` or ``bf16``, with its
-    compiled form cached in ``blob_cache`` (``CACHE_DIR``) unless ``None``."""
+    """A compiled OpenVINO model over an IR (or ONNX) file, cached in ``blob_cache`` if given."""
 
     backend = "openvino"
 
@@ -259,8 +252,8 @@ def text_embeddings(path: Path, embedding_dim: int) -> dict[str, NDArray[np.floa
 
 
 class BundleEmbedder(LocalEncoder):
-    """Image and (pre-computed) text embeddings from an encoder bundle, without torch;
-    ``encode_missing`` encodes prompts the bundle lacks (``None``: they are refused)."""
+    """Embeddings from an encoder bundle, without torch; ``encode_missing`` encodes prompts the
+    bundle lacks (``None``: they are refused)."""
 
     def __init__(self, folder: str | Path, *, backend: str = "onnxruntime",
                  precision: str = "fp32", threads: int | None = None,

@@ -1,9 +1,7 @@
-"""The start-up parity check: a backend against torch fp32, judged by what a user sees.
+"""The start-up parity check: a backend against torch fp32 on probe and check frames.
 
-Both encoders embed probe frames and the caller's check frames. With recognizers (a
-:class:`DecisionScorer`), each must decide alike on :data:`DECISION_BAR` of them, both as
-observed and as expected from margins and errors (:func:`expected_agreement`); without, the
-embedding cosine must reach :data:`FP32_MIN_COSINE` (fp32) or :data:`REDUCED_MIN_COSINE`.
+With recognizers, each must decide alike on :data:`DECISION_BAR` of the frames, as observed
+and as expected (:func:`expected_agreement`); without, the embedding cosine must reach its bar.
 """
 
 from __future__ import annotations
@@ -84,8 +82,7 @@ def expected_agreement(reference_margins: ArrayLike, candidate_margins: ArrayLik
 
 @dataclass(frozen=True)
 class DecisionParity:
-    """Per recognizer, the fraction of check frames decided alike (``observed``) and
-    :func:`expected_agreement` (``expected``)."""
+    """Per recognizer, the fraction of check frames decided alike and the expected one."""
 
     names: tuple[str, ...]
     observed: tuple[float, ...]
@@ -103,8 +100,7 @@ class DecisionParity:
 
 @dataclass(frozen=True)
 class ParityResult:
-    """How one encoder compared with torch fp32 (``required``: its precision's cosine bar;
-    ``decisions``: ``None`` without recognizers)."""
+    """How one encoder compared with torch fp32 (``required``: its precision's cosine bar)."""
 
     min_cosine: float
     required: float
@@ -139,8 +135,8 @@ class ParityResult:
 
 @dataclass(frozen=True)
 class ParityProbe:
-    """The preprocessed ``(N, 3, H, W)`` check frames, torch fp32's ``(N, D)`` features of
-    them, and the recognizers to judge decisions by (``None``: cosine only)."""
+    """The preprocessed check frames, torch fp32's features of them, and the recognizers to
+    judge decisions by (``None``: cosine only)."""
 
     pixels: NDArray[np.float32]
     reference: NDArray[np.float32]

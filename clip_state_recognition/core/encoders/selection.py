@@ -1,9 +1,7 @@
 """Backend, precision and threads to a checked image encoder (``auto``, fallback).
 
-Each candidate (backend, precision) a request names is exported, loaded and checked against
-torch fp32 (:mod:`.parity`); the fastest that passes runs (:func:`fastest`). When none passes,
-one :class:`~clip_state_recognition.errors.EncoderFallbackWarning` says why, and the same
-backend at fp32 runs if it passes, else torch fp32.
+The fastest candidate that passes :mod:`.parity` runs; when none does, one
+``EncoderFallbackWarning`` says why and the same backend at fp32 runs if it passes, else torch.
 """
 
 from __future__ import annotations
@@ -57,8 +55,7 @@ class CandidateReport:
 
 @dataclass(frozen=True)
 class EncoderChoice:
-    """The encoder the embedder runs, and how it was chosen (``parity``: ``None`` for torch
-    fp32, the reference)."""
+    """The encoder the embedder runs, and how it was chosen (``parity``: ``None`` for torch)."""
 
     encoder: ImageEncoder
     backend: str
@@ -123,8 +120,8 @@ def build_exported_encoder(backend: str, precision: str, *, visual: torch.nn.Mod
 
 def candidates_for(backend: str, precision: str, *, judged: bool = True
                    ) -> list[tuple[str, str]]:
-    """The (backend, precision) pairs a request names, in the order they are tried (``auto``
-    precision: reduced ones only when native here and ``judged`` by recognizers)."""
+    """The (backend, precision) pairs a request names, in trial order (``auto`` precision:
+    reduced ones only when native here and ``judged`` by recognizers)."""
     names = [backend] if backend != "auto" else [
         "torch", *(name for name in EXPORTED_BACKENDS if backend_installed(name))]
     pairs = []
@@ -191,9 +188,8 @@ def select_image_encoder(*, model: ClipModel, spec: ModelSpec, reference: ImageE
                          threads: int, cache_dir: str | Path | None = None,
                          scorer: DecisionScorer | None = None,
                          check_frames: Sequence[NDArray[np.uint8]] = ()) -> EncoderChoice:
-    """The image encoder for ``backend``/``precision``, checked against ``reference``
-    (``model``'s image tower on torch at fp32 on the CPU, and the fallback) on probe frames and
-    ``check_frames``, by the decisions of ``scorer`` (``None``: by embedding cosine)."""
+    """The image encoder for ``backend``/``precision``, checked against ``reference`` (torch
+    fp32 on the CPU, the fallback) by the decisions of ``scorer`` (``None``: by cosine)."""
     check_backend_precision(backend, precision)
     pairs = candidates_for(backend, precision, judged=scorer is not None)
     # fp32 exports match torch to a cosine of 1.000000: the probe frames are enough for them.
