@@ -33,8 +33,7 @@ class RecognizerFileError(ClipStateError):
 
 
 class FieldInvalid(RecognizerFileError):
-    """One value of a recognizer file or prompt spec broke one rule (``message``), the field
-    relative to the dataclass that raised it (see :meth:`within`)."""
+    """One value of a recognizer file or prompt spec broke one rule (``message``)."""
 
     def __init__(self, field_name: str | None, message: str, *, path: str | None = None):
         super().__init__(message, path=path, field=field_name)
@@ -90,8 +89,7 @@ class LabelRequestError(ClipStateError):
 
 
 class EncoderServerError(ClipStateError):
-    """A remote encoder (a Triton server) refused a request or answered something unusable
-    (not retryable, unlike :class:`EncoderUnavailableError`)."""
+    """A remote encoder (a Triton server) refused a request or answered something unusable."""
 
     retryable = False
 

@@ -24,8 +24,7 @@ def write_atomically(path: str | os.PathLike[str], write: Callable[[IO[bytes]], 
 def write_atomically(path: str | os.PathLike[str],
                      write: Callable[[IO[str]], object] | Callable[[IO[bytes]], object], *,
                      binary: bool = False) -> Path:
-    """Call ``write(stream)`` (UTF-8 text unless ``binary``) on a temporary file beside
-    ``path``, then rename it onto ``path``; an ``OSError`` is the caller's to report."""
+    """Call ``write(stream)`` on a temporary file (UTF-8 unless ``binary``) renamed to ``path``."""
     target = Path(path)
     temporary: str | None = None
     try:

@@ -36,8 +36,7 @@ class StateResult:
 
 
 class RecognizerBank:
-    """Recognizers with their prompt embeddings stacked for one product per frame (frame
-    embeddings are expected L2-normalised)."""
+    """Recognizers with their prompt embeddings stacked for one product per (unit) embedding."""
 
     def __init__(self, recognizers: Sequence[Recognizer],
                  prompt_embeddings: Mapping[str, ArrayLike] | ArrayLike, *,
@@ -228,8 +227,7 @@ class ViewState:
 
 @dataclass(frozen=True)
 class StabilityConfig:
-    """How one recognizer's state is stabilised: ``hysteresis`` (margin units, ``0``: off)
-    and ``consecutive_frames`` (``1``: off)."""
+    """How a recognizer's state is stabilised (``hysteresis`` 0, ``consecutive_frames`` 1: off)."""
 
     hysteresis: float = 0.0
     consecutive_frames: int = 1

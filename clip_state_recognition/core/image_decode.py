@@ -156,8 +156,7 @@ def _check_size(height: int, width: int, *, source: str | None, what: str = "") 
 
 
 def decode_raw_image(message: object, *, source: str | None = None) -> RGB:
-    """Decode a ``sensor_msgs/Image``-shaped message to RGB (possibly a read-only view of
-    ``message.data``); ``source``, the topic or file, is named in errors."""
+    """Decode a ``sensor_msgs/Image``-shaped message to RGB (maybe a view of ``message.data``)."""
     encoding = _field(message, "encoding", source=source)
     if not isinstance(encoding, str):
         raise ImageFieldError(f"must be a string, got {encoding!r}", field="encoding",

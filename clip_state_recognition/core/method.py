@@ -134,8 +134,7 @@ def _class_spread(score_vector: NDArray[np.float64], positive: NDArray[np.bool_]
 
 def fitness(a: ArrayLike, labels: ArrayLike, w: ArrayLike, kind: FitnessKind,
             alpha2: float = 1.0, alpha3: float = 1e-5) -> float:
-    """Fitness ``E1``, ``E2`` or ``E3`` (maximised; METHOD.md section 5) of weights ``w`` on
-    similarities ``a``; :data:`WORST_FITNESS` when every weight is zero."""
+    """Fitness ``E1``, ``E2`` or ``E3`` (METHOD.md 5) of weights ``w`` on similarity ``a``."""
     weights = np.asarray(w, dtype=np.float64)
     if weights.size and not np.any(weights):
         return WORST_FITNESS

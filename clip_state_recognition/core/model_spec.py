@@ -66,9 +66,8 @@ def file_sha256(path: Path) -> str:
 
 @dataclass(frozen=True)
 class ModelSpec:
-    """How to obtain a CLIP model: an open_clip ``name`` and ``pretrained`` tag, a local
-    weights ``checkpoint``, or a model-config JSON or ``local-dir`` ``config`` (what each form
-    loads: :mod:`~clip_state_recognition.core.model_loading`)."""
+    """How to obtain a CLIP model: an open_clip ``name`` and ``pretrained`` tag, a local weights
+    ``checkpoint``, or a model-config JSON or ``local-dir`` ``config`` (:mod:`.model_loading`)."""
 
     name: str = DEFAULT_MODEL_NAME
     pretrained: str | None = DEFAULT_PRETRAINED
@@ -126,8 +125,7 @@ class ModelSpec:
         return self.checkpoint is not None and self.config is None and bool(self.pretrained)
 
     def model_ref(self) -> ModelRef:
-        """The :class:`ModelRef` recognizers made with this model record (local weights
-        fingerprinted; for a named tag the loader adds it)."""
+        """The :class:`ModelRef` recognizers made with this model record (local weights hashed)."""
         weights = self.weights_path()
         if weights is not None and weights.is_file():
             from clip_state_recognition.core.weights_fingerprint import weights_fingerprint

@@ -179,8 +179,7 @@ def _normalisation_table(mean: tuple[float, ...], std: tuple[float, ...]
 
 def preprocess_batch(images: Sequence[Image], config: PreprocessConfig
                      ) -> NDArray[np.float32]:
-    """HxWx3 ``uint8`` RGB frames of any sizes to the model's ``(B, 3, H, W)`` ``float32``
-    input batch (``ImageDecodeError`` for any other array)."""
+    """HxWx3 ``uint8`` RGB frames of any sizes to the model's ``(B, 3, H, W)`` float32 batch."""
     height, width = config.size
     table = _normalisation_table(config.mean, config.std)
     batch = np.empty((len(images), 3, height, width), dtype=np.float32)
@@ -204,8 +203,7 @@ DEFAULT_REUSE_MAX_AGE_S = 10.0
 
 @dataclass(frozen=True)
 class ReuseConfig:
-    """When a frame may reuse the last embedding (``threshold`` 0: never; ``max_age_s`` 0: no
-    age limit)."""
+    """When frames reuse the last embedding (``threshold`` 0: never; ``max_age_s`` 0: any age)."""
 
     threshold: float = DEFAULT_REUSE_THRESHOLD
     max_age_s: float = DEFAULT_REUSE_MAX_AGE_S
@@ -224,8 +222,7 @@ class ReuseConfig:
 
 
 def thumbnail(image: Image) -> Thumbnail:
-    """The grey ``THUMBNAIL_SIZE`` ``float32`` thumbnail, by area averaging (block means when
-    the sides are whole multiples of it)."""
+    """The grey ``THUMBNAIL_SIZE`` ``float32`` thumbnail, by area averaging."""
     grey = np.asarray(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY),
                       dtype=np.uint8)
     columns, rows = THUMBNAIL_SIZE

@@ -96,8 +96,7 @@ def check_sha256(value: object, name: str) -> str | None:
 
 def check_keys(raw: object, where: str | None, allowed: Iterable[str],
                required: Iterable[str], hint: str = "") -> Mapping[str, object]:
-    """``raw`` as a mapping with only ``allowed`` keys (else an error ending in ``hint``) and
-    every ``required`` one."""
+    """``raw`` as a mapping with only ``allowed`` keys and every ``required`` one."""
     label = where or "document"
     if not isinstance(raw, Mapping):
         raise FieldInvalid(where, f"{label} must be a mapping, got {type_name(raw)}")

@@ -26,10 +26,8 @@ __all__ = ["MAX_RECOGNIZER_BYTES", "NAME_PATTERN", "SCHEMA_VERSION", "SUPPORTED_
            "save_recognizer"]
 
 RECOGNIZER_SUFFIXES: tuple[str, ...] = (".yaml", ".yml")
-"""File suffixes :func:`load_recognizers` picks up in a directory."""
 HEADER = "# clip_state_recognition recognizer (schema: doc/RECOGNIZER_FORMAT.md)\n"
 MAX_RECOGNIZER_BYTES = 64 * 1024
-"""The largest recognizer file read."""
 
 TOP_KEYS_V1: tuple[str, ...] = (
     "version", "name", "description", "model", "threshold", "prompts", "provenance")
@@ -262,8 +260,7 @@ def _as_document(recognizer: Recognizer) -> dict[str, object]:
 
 
 def dump_recognizer(recognizer: Recognizer) -> str:
-    """The recognizer as a YAML document, one prompt per line, in its own schema version
-    (``loads_recognizer(dump_recognizer(r)) == r``)."""
+    """The recognizer as a YAML document that :func:`loads_recognizer` reads back to ``==`` it."""
     body = yaml.dump(_as_document(recognizer), Dumper=_Dumper, sort_keys=False,
                      allow_unicode=True, width=4096, default_flow_style=False)
     return HEADER + body

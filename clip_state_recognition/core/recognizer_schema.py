@@ -231,8 +231,7 @@ def _prompts_from_arrays(texts: Sequence[str], polarity: ArrayLike, weights: Arr
 
 @dataclass(frozen=True)
 class Recognizer(_WeightedPrompts):
-    """A binary state recognizer published on ``/state/<name>``: true when ``e > threshold``
-    (``source``: the file it was read from, not compared)."""
+    """A binary state recognizer published on ``/state/<name>``: true when ``e > threshold``."""
 
     name: str
     description: str

@@ -13,7 +13,6 @@ import numpy as np
 from clip_state_recognition.core.bank import StateResult, ViewState
 
 RATE_WINDOW_S = 5.0
-"""Rates are averaged over this many seconds."""
 LATENCY_WINDOW = 200
 """Latency percentiles are taken over this many most recent frames."""
 
@@ -255,8 +254,7 @@ def _median_ms(seconds: deque[float]) -> float | None:
 
 
 class ConsumerPace:
-    """Whether a consumer keeps up: busy for less than ``fraction`` of the frame interval
-    (both averaged exponentially)."""
+    """Whether a consumer keeps up: busy for less than ``fraction`` of the frame interval."""
 
     def __init__(self, *, fraction: float = 0.5, smoothing: float = 0.2):
         self.fraction = fraction

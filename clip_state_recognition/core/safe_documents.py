@@ -47,8 +47,7 @@ _REPR = reprlib.Repr(maxlevel=2, maxtuple=4, maxlist=4, maxarray=4, maxdict=4, m
 
 
 def shorten(value: object, *, limit: int = VALUE_CHARS) -> str:
-    """``repr(value)`` for an error message, at most about ``limit`` characters, its length said
-    (bounded work however large or deeply nested the value is)."""
+    """``repr(value)`` for errors, about ``limit`` characters at most, in bounded work."""
     if isinstance(value, str) and len(value) > limit:
         return f"{value[:limit]!r}... ({len(value)} characters)"
     if isinstance(value, (bytes, bytearray)) and len(value) > limit:
@@ -234,9 +233,8 @@ def load_json(text: str | bytes, *, max_chars: int = MAX_DOCUMENT_BYTES,
 
 def load_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_ARCHIVE_BYTES,
              max_members: int = MAX_ARCHIVE_MEMBERS) -> dict[str, NDArray[np.generic[object]]]:
-    """The arrays of an ``.npz`` file, its members and their declared (uncompressed) bytes
-    checked from the zip directory first; a member must be an array read without unpickling.
-    """
+    """The arrays of an ``.npz`` file, its members and sizes checked before decompression, nothing
+    unpickled."""
     try:
         with zipfile.ZipFile(path) as archive:
             members = archive.infolist()

@@ -12,8 +12,7 @@ EncodeTexts = Callable[[list[str]], NDArray[np.float32]]
 
 
 class TextEmbeddingCache:
-    """L2-normalised text embeddings by prompt; each new prompt is encoded once (one lock),
-    at most ``batch_size`` per ``encode`` call; ``rows`` are known from the start."""
+    """L2-normalised text embeddings by prompt, each new one encoded once (``rows``: known)."""
 
     def __init__(self, encode: EncodeTexts, *, embedding_dim: int,
                  batch_size: int | None = None,

@@ -110,7 +110,6 @@ def state_dict_fingerprint(state_dict: Mapping[str, object]) -> str:
 
 
 def _header_entry(entry: JsonValue) -> tuple[str, JsonValue, JsonValue]:
-    """``(dtype, data_offsets, shape)`` of a safetensors header entry."""
     if not isinstance(entry, dict):
         raise TypeError(f"a tensor entry {shorten(entry)} is not a JSON object")
     dtype = entry["dtype"]

@@ -39,8 +39,7 @@ def cache_root(cache_dir: str | Path | None = None) -> Path:
 
 
 class EncoderCache:
-    """One model's export folder, ``key`` (:func:`~.embedders.cache_key`) under ``root``;
-    ``identity`` is written to ``identity.json`` with the first export."""
+    """One model's export folder, ``key`` (:func:`~.embedders.cache_key`) under ``root``."""
 
     def __init__(self, root: Path, key: str, *, identity: str = ""):
         self.folder = Path(root) / key

@@ -252,8 +252,7 @@ def text_embeddings(path: Path, embedding_dim: int) -> dict[str, NDArray[np.floa
 
 
 class BundleEmbedder(LocalEncoder):
-    """Embeddings from an encoder bundle, without torch; ``encode_missing`` encodes prompts the
-    bundle lacks (``None``: they are refused)."""
+    """Embeddings from an encoder bundle, without torch (``encode_missing``: for other prompts)."""
 
     def __init__(self, folder: str | Path, *, backend: str = "onnxruntime",
                  precision: str = "fp32", threads: int | None = None,

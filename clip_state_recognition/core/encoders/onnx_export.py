@@ -30,8 +30,7 @@ def torchscript_onnx_export(module: torch.nn.Module, example: torch.Tensor, targ
                             input_names: Sequence[str], output_names: Sequence[str],
                             dynamic_axes: Mapping[str, Mapping[int, str]],
                             opset_version: int) -> None:
-    """``torch.onnx.export`` with the TorchScript exporter on torch 2.3 and later, attention's
-    fused kernel off."""
+    """``torch.onnx.export`` by TorchScript on torch 2.3 and later, attention's fast path off."""
     takes_dynamo = "dynamo" in inspect.signature(torch.onnx.export).parameters
     export = functools.partial(torch.onnx.export, module, (example,), str(target),
                                input_names=input_names, output_names=output_names,
@@ -123,8 +122,7 @@ def quantize_int8(source: Path, target: Path, scheme: Int8Scheme | None = None) 
 
 def ensure_onnx(cache: EncoderCache, visual: torch.nn.Module, image_size: tuple[int, int],
                 precision: str) -> Path:
-    """The cached ONNX tower at ``fp32`` or ``int8`` (this CPU's scheme), exported now if
-    missing; export times go to ``identity.json``."""
+    """The cached ONNX tower at ``fp32`` or ``int8`` (this CPU's scheme), exported if missing."""
     if precision not in ("fp32", "int8"):
         raise ModelLoadError(f"no ONNX export at precision '{precision}' (fp32 or int8)")
     fp32 = cache.onnx_path("fp32")

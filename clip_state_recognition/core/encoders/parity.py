@@ -135,8 +135,7 @@ class ParityResult:
 
 @dataclass(frozen=True)
 class ParityProbe:
-    """The preprocessed check frames, torch fp32's features of them, and the recognizers to
-    judge decisions by (``None``: cosine only)."""
+    """Preprocessed check frames, torch fp32's features of them, and recognizers to judge by."""
 
     pixels: NDArray[np.float32]
     reference: NDArray[np.float32]

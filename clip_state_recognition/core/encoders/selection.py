@@ -188,8 +188,7 @@ def select_image_encoder(*, model: ClipModel, spec: ModelSpec, reference: ImageE
                          threads: int, cache_dir: str | Path | None = None,
                          scorer: DecisionScorer | None = None,
                          check_frames: Sequence[NDArray[np.uint8]] = ()) -> EncoderChoice:
-    """The image encoder for ``backend``/``precision``, checked against ``reference`` (torch
-    fp32 on the CPU, the fallback) by the decisions of ``scorer`` (``None``: by cosine)."""
+    """The image encoder for ``backend``/``precision``, checked against torch ``reference``."""
     check_backend_precision(backend, precision)
     pairs = candidates_for(backend, precision, judged=scorer is not None)
     # fp32 exports match torch to a cosine of 1.000000: the probe frames are enough for them.
