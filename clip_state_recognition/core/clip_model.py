@@ -7,8 +7,6 @@ from typing import Protocol, Self
 
 import torch
 
-__all__ = ["ClipModel", "ClipTokenizer"]
-
 
 class ClipModel(Protocol):
     """An open_clip ``CLIP`` (a ``torch.nn.Module``): the members this package calls."""

@@ -271,8 +271,7 @@ def _check_png(data: bytes, *, source: str | None) -> tuple[int, int]:
     return size
 
 
-def _decoded_to_rgb(decoded: Pixels, *, stored_rgb: bool, kind: str,
-                    source: str | None) -> RGB:
+def _decoded_to_rgb(decoded: Pixels, *, stored_rgb: bool, kind: str, source: str | None) -> RGB:
     """OpenCV's decoded array (grey, BGR or BGRA; 8 or 16 bits) as ``uint8`` RGB."""
     if decoded.dtype == np.uint16:
         decoded = scale_16_to_8(decoded)

@@ -68,11 +68,9 @@ def _edge_step(sorted_scores: NDArray[np.float64]) -> float:
 def calc_threshold(e: ArrayLike, labels: ArrayLike) -> float:
     """Algorithm 1: the threshold ``C_thre`` (true when ``e > C_thre``) maximising correct answers.
 
-    Scores are sorted in descending order and the running sum ``b`` of labels is kept; each
-    time ``b >= b_max`` the threshold moves to the midpoint of the current and the next score
-    (ties take the later position). With the fixes of METHOD.md section 4: if no prefix
-    helps (every ``b < 0``) the threshold lies above the largest score (predict all false);
-    at the last element it lies just below the smallest score (predict all true).
+    The midpoint after the prefix of descending scores whose label sum is largest (ties: the
+    later), with METHOD.md section 4's fixes: above the largest score when no prefix helps, just
+    below the smallest when the prefix is all of them.
     """
     label_vector = as_labels(labels)
     score_vector = np.asarray(e, dtype=np.float64)

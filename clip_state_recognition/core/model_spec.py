@@ -76,8 +76,8 @@ class ModelSpec:
 
     @classmethod
     def from_options(cls, *, name: str | None = None, pretrained: str | None = None,
-                     checkpoint: str | Path | None = None,
-                     config: str | Path | None = None) -> ModelSpec:
+                     checkpoint: str | Path | None = None, config: str | Path | None = None
+                     ) -> ModelSpec:
         """The spec the model options name (blank: not given); ``pretrained``: ``None`` for
         ``openai`` (none with a checkpoint), ``"none"`` for random init; with a checkpoint,
         the tag it copies."""

@@ -1,11 +1,6 @@
-"""What a frame becomes before the model: its model input, and whether it changed at all.
-
-**Model input.** open_clip's evaluation transform (resize, centre crop or pad, normalise) with
-OpenCV from HxWx3 ``uint8`` RGB; a shrink uses ``INTER_AREA`` where PIL's bicubic antialiases.
-
-**Frame reuse.** A frame's grey thumbnail is compared with that of the last *embedded* frame:
-within ``threshold`` grey levels (mean absolute difference) and ``max_age_s``, it is reused.
-"""
+"""What a frame becomes before the model: open_clip's evaluation transform done with OpenCV (a
+shrink uses ``INTER_AREA`` where PIL's bicubic antialiases), and frame reuse (a grey thumbnail
+compared with that of the last *embedded* frame)."""
 
 from __future__ import annotations
 
@@ -171,14 +166,12 @@ def crop_resized(image: Image, config: PreprocessConfig) -> Image:
 
 
 @lru_cache(maxsize=8)
-def _normalisation_table(mean: tuple[float, ...], std: tuple[float, ...]
-                         ) -> NDArray[np.float32]:
+def _normalisation_table(mean: tuple[float, ...], std: tuple[float, ...]) -> NDArray[np.float32]:
     levels = np.arange(256, dtype=np.float64) / 255.0
     return np.stack([(levels - m) / s for m, s in zip(mean, std)]).astype(np.float32)
 
 
-def preprocess_batch(images: Sequence[Image], config: PreprocessConfig
-                     ) -> NDArray[np.float32]:
+def preprocess_batch(images: Sequence[Image], config: PreprocessConfig) -> NDArray[np.float32]:
     """HxWx3 ``uint8`` RGB frames of any sizes to the model's ``(B, 3, H, W)`` float32 batch."""
     height, width = config.size
     table = _normalisation_table(config.mean, config.std)

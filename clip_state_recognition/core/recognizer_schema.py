@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import TypedDict
 
 import numpy as np
@@ -105,9 +105,7 @@ class Provenance:
             object.__setattr__(self, key, value)
 
 
-PROVENANCE_KEYS: tuple[str, ...] = (
-    "method", "fitness", "seed", "r_opt", "r_eval", "n_opt", "n_eval", "date", "fitted",
-    "notes", "fitness_value", "cv_accuracy", "margin")
+PROVENANCE_KEYS: tuple[str, ...] = tuple(item.name for item in fields(Provenance))
 PROVENANCE_REQUIRED: tuple[str, ...] = ("method", "fitted")
 
 

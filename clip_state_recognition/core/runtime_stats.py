@@ -199,8 +199,8 @@ class RuntimeStats:
 
     def record_processed(self, now: float, *, received_at: float, compute_s: float,
                          results: Sequence[StateResult], states: Sequence[bool | None],
-                         views: Sequence[ViewState] | None = None,
-                         score_s: float = 0.0, reused: bool = False) -> None:
+                         views: Sequence[ViewState] | None = None, score_s: float = 0.0,
+                         reused: bool = False) -> None:
         """One frame was published: its results, published states, views and timings."""
         with self._lock:
             self.last_processed = now

@@ -22,10 +22,6 @@ from numpy.typing import NDArray
 
 from clip_state_recognition.errors import DocumentError
 
-__all__ = ["JsonValue", "MAX_ALIASES", "MAX_DEPTH", "MAX_DOCUMENT_BYTES", "MAX_NODES", "clip_text",
-           "first_line", "json_number", "load_json", "load_npz", "load_yaml", "one_line",
-           "read_text", "shorten"]
-
 type JsonValue = dict[str, JsonValue] | list[JsonValue] | str | int | float | bool | None
 """A parsed JSON document (narrow it with ``isinstance``)."""
 
@@ -111,8 +107,7 @@ def _mark(error: yaml.YAMLError) -> str:
 class _BoundedLoader(yaml.SafeLoader):
     """PyYAML's safe loader, counting depth, alias uses and expanded nodes as it composes."""
 
-    def __init__(self, stream: str, *, max_depth: int, max_nodes: int,
-                 max_aliases: int) -> None:
+    def __init__(self, stream: str, *, max_depth: int, max_nodes: int, max_aliases: int) -> None:
         super().__init__(stream)
         self.max_depth = max_depth
         self.max_nodes = max_nodes

@@ -14,8 +14,7 @@ EncodeTexts = Callable[[list[str]], NDArray[np.float32]]
 class TextEmbeddingCache:
     """L2-normalised text embeddings by prompt, each new one encoded once (``rows``: known)."""
 
-    def __init__(self, encode: EncodeTexts, *, embedding_dim: int,
-                 batch_size: int | None = None,
+    def __init__(self, encode: EncodeTexts, *, embedding_dim: int, batch_size: int | None = None,
                  rows: Mapping[str, NDArray[np.float32]] | None = None):
         self._encode = encode
         self._embedding_dim = embedding_dim

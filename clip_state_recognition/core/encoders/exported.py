@@ -92,8 +92,7 @@ class OpenVinoImageEncoder:
 
     backend = "openvino"
 
-    def __init__(self, ir_path: Path, *, precision: str, threads: int,
-                 blob_cache: Path | None):
+    def __init__(self, ir_path: Path, *, precision: str, threads: int, blob_cache: Path | None):
         openvino = _runtime("openvino")
         if precision not in PRECISION_HINTS:
             raise ModelLoadError(f"backend 'openvino' has no precision '{precision}' "

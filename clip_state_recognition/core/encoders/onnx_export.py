@@ -46,8 +46,7 @@ def torchscript_onnx_export(module: torch.nn.Module, example: torch.Tensor, targ
         torch.backends.mha.set_fastpath_enabled(fastpath)
 
 
-def export_image_tower(visual: torch.nn.Module, image_size: tuple[int, int],
-                       target: Path) -> None:
+def export_image_tower(visual: torch.nn.Module, image_size: tuple[int, int], target: Path) -> None:
     """Write ``visual`` (fp32) as an ONNX graph ``pixels (B,3,H,W) -> features (B,D)``."""
     example = torch.zeros(1, 3, *image_size, dtype=torch.float32)
     try:

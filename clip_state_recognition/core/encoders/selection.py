@@ -118,8 +118,7 @@ def build_exported_encoder(backend: str, precision: str, *, visual: torch.nn.Mod
                                          blob_cache=cache.openvino_blobs(precision))
 
 
-def candidates_for(backend: str, precision: str, *, judged: bool = True
-                   ) -> list[tuple[str, str]]:
+def candidates_for(backend: str, precision: str, *, judged: bool = True) -> list[tuple[str, str]]:
     """The (backend, precision) pairs a request names, in trial order (``auto`` precision:
     reduced ones only when native here and ``judged`` by recognizers)."""
     names = [backend] if backend != "auto" else [
