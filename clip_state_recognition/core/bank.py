@@ -1,13 +1,10 @@
 """A bank of recognizers scored together, and the states it publishes (METHOD.md section 1).
 
-All scores and gate margins of a frame embedding ``v`` are ``W @ (P @ v)``: ``W`` the
-recognizers' then the gates' weights (each row over ``sum |w|``), ``P`` the unique prompts'
-embeddings. A frame is in view when its gate margin is ``> 0`` (no gate: always); in-view frames
-feed the state's :class:`StateFilter`, other frames hold the last in-view state (``None``
-before any). With hysteresis ``h`` a false state turns true only when ``margin > h``, a true
-one false only when ``margin <= -h``; a change is published after ``n`` consecutive votes.
-``h = 0, n = 1`` (the defaults) is the paper's per-frame ``margin > 0``; the first frame is
-never held.
+A frame is in view when its gate margin is ``> 0`` (no gate: always); in-view frames feed the
+state's :class:`StateFilter`, other frames hold the last in-view state (``None`` before any).
+With hysteresis ``h`` a false state turns true only when ``margin > h``, a true one false only
+when ``margin <= -h``; a change is published after ``n`` consecutive votes. ``h = 0, n = 1``
+(the defaults) is the paper's per-frame ``margin > 0``; the first frame is never held.
 """
 
 from __future__ import annotations

@@ -15,8 +15,7 @@ from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.clip_model import ClipModel
 from clip_state_recognition.core.embedders import EncoderIdentity, LocalEncoder
 from clip_state_recognition.core.encoders import ImageEncoder, default_threads
-from clip_state_recognition.core.encoders.selection import (EncoderChoice,
-                                                            check_backend_precision,
+from clip_state_recognition.core.encoders.selection import (EncoderChoice, check_backend_precision,
                                                             select_image_encoder)
 from clip_state_recognition.core.model_loading import (check_precision, load_model,
                                                        model_ref_of, resolve_device)
@@ -59,13 +58,9 @@ class TorchImageEncoder:
 class ClipEmbedder(LocalEncoder):
     """L2-normalised CLIP embeddings of RGB frames and prompts, as ``float32`` NumPy arrays.
 
-    Args:
-        precision: ``fp16`` needs CUDA, ``int8`` an exported backend; ``auto``: see
-            :mod:`.encoders.selection` (torch: fp32).
-        backend: For the image tower; an exported one runs on the CPU and falls back (one
-            ``EncoderFallbackWarning``) when it cannot load or fails parity.
-        parity_recognizers: Whose decisions judge an exported backend's parity (empty: the
-            embedding cosine does).
+    ``fp16`` needs CUDA, ``int8`` an exported backend (``auto``: :mod:`.encoders.selection`).
+    An exported ``backend`` runs on the CPU, judged by the decisions of ``parity_recognizers``
+    (empty: by cosine), and falls back (``EncoderFallbackWarning``) if it cannot load or fails.
     """
 
     def __init__(self, spec: ModelSpec, *, device: str = "auto", precision: str = "fp32",

@@ -1,8 +1,5 @@
-"""The paper's method, exactly as ``shared/METHOD.md`` defines it (sections 2, 4, 5 and 7).
-
-``a`` is a ``T x N`` matrix of cosine similarities (T images, N prompts), ``labels`` a length-T
-vector of +1 / -1, ``w`` a length-N weight vector in [-1, 1].
-"""
+"""The paper's method, exactly as ``shared/METHOD.md`` defines it (sections 2, 4, 5 and 7): ``a``
+is ``T x N`` similarities (T images, N prompts), ``labels`` +1 / -1, ``w`` weights in [-1, 1]."""
 
 from __future__ import annotations
 

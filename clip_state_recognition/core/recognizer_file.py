@@ -182,12 +182,8 @@ def recognizer_files(paths: Sequence[str | Path]) -> list[Path]:
 
 def load_recognizers(paths: Sequence[str | Path], *, expected_model: ModelRef | None = None
                      ) -> tuple[list[Recognizer], list[RecognizerFileError]]:
-    """The valid recognizers of files and directories (or one path), and one error per
-    rejected path.
-
-    A directory gives its ``*.yaml`` and ``*.yml`` files in sorted order; a file given twice is
-    read once; a later file reusing a name is rejected with an error naming both files.
-    """
+    """The valid recognizers of files and directories (or one path), and one error per rejected
+    path (a directory's files in sorted order; a file given twice read once; a name reused)."""
     if isinstance(paths, (str, Path)):
         paths = [paths]
     files, errors = _expand(paths)

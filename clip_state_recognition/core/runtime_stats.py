@@ -110,13 +110,9 @@ class RecognizerSnapshot:
 
 @dataclass(frozen=True)
 class StatsSnapshot:
-    """A consistent copy of every counter.
-
-    ``received`` counts messages published to the node (taken or skipped); ``dropped`` is
-    ``skipped_busy`` (replaced by a newer frame while busy or rate-limited) plus
-    ``lost_in_transport`` (sequence gaps opened while idle). The ``*_ms`` figures are over
-    recent frames: ``latency`` from receipt to publication, ``compute`` decode + embed + score.
-    """
+    """A consistent copy of every counter (``dropped``: ``skipped_busy``, replaced by a newer frame
+    while busy, plus ``lost_in_transport``, sequence gaps opened while idle; ``*_ms``: over recent
+    frames, ``latency`` from receipt to publication, ``compute`` decode + embed + score)."""
 
     received: int
     processed: int

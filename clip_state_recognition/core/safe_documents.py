@@ -1,9 +1,5 @@
-"""Reading YAML, JSON and ``.npz`` files that may be hostile, with bounded work.
-
-Every file the package reads goes through these before its content is trusted. A refusal is a
-one-line :class:`~clip_state_recognition.errors.DocumentError` without the file name; each
-reader re-raises it as its own error naming the file.
-"""
+"""Reading YAML, JSON and ``.npz`` files that may be hostile, with bounded work (a refusal is a
+one-line ``DocumentError`` without the file name, which each reader re-raises naming it)."""
 
 from __future__ import annotations
 

@@ -1,8 +1,4 @@
-"""Image-encoder backends: the CLIP image tower on torch, ONNX Runtime or OpenVINO.
-
-The tower is exported by :mod:`.onnx_export`, run by :mod:`.exported`, cached per model
-(:mod:`.encoder_cache`), checked against torch (:mod:`.parity`) and chosen by :mod:`.selection`.
-"""
+"""Image-encoder backends: the CLIP image tower on torch, ONNX Runtime or OpenVINO."""
 
 from __future__ import annotations
 

@@ -5,8 +5,7 @@ The root is ``--cache-dir``, else ``$CLIP_STATE_CACHE_DIR``, else
 and ``image_int8.onnx`` or ``image_int8_7bit_inner.onnx`` (CPUs with and without VNNI), the
 OpenVINO IR ``openvino_fp32/image.xml`` + ``.bin``, OpenVINO's compiled-model cache per
 precision (``openvino_compiled_<precision>/``: a blob of another precision gives NaN) and
-``identity.json`` (the model identity, each export's seconds). Files are written under a
-temporary name and renamed.
+``identity.json`` (the model identity, each export's seconds).
 """
 
 from __future__ import annotations

@@ -1,9 +1,5 @@
-"""Export the CLIP image tower to ONNX once, and quantise it to int8 weights.
-
-int8 is ``quantize_dynamic`` with per-channel weights by the CPU's :func:`int8_scheme`: 8-bit
-weights with VNNI, else 7-bit ones with the first and last weight layer left at fp32 (each
-scheme its own cache file).
-"""
+"""Export the CLIP image tower to ONNX once, and quantise it to int8 weights by the CPU's
+:func:`int8_scheme` (8-bit with VNNI, else 7-bit with the end weight layers at fp32)."""
 
 from __future__ import annotations
 

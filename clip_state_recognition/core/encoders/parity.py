@@ -1,8 +1,5 @@
-"""The start-up parity check: a backend against torch fp32 on probe and check frames.
-
-With recognizers, each must decide alike on :data:`DECISION_BAR` of the frames, as observed
-and as expected (:func:`expected_agreement`); without, the embedding cosine must reach its bar.
-"""
+"""The start-up parity check of a backend against torch fp32: with recognizers, each must decide
+alike on :data:`DECISION_BAR` of the frames (observed and expected); else the cosine decides."""
 
 from __future__ import annotations
 

@@ -1,8 +1,5 @@
-"""Backend, precision and threads to a checked image encoder (``auto``, fallback).
-
-The fastest candidate that passes :mod:`.parity` runs; when none does, one
-``EncoderFallbackWarning`` says why and the same backend at fp32 runs if it passes, else torch.
-"""
+"""Backend, precision and threads to a checked image encoder: the fastest candidate that passes
+:mod:`.parity`; else (one ``EncoderFallbackWarning``) the same backend at fp32, else torch."""
 
 from __future__ import annotations
 
@@ -18,16 +15,14 @@ import torch
 from numpy.typing import NDArray
 
 from clip_state_recognition.core.clip_model import ClipModel
-from clip_state_recognition.core.encoders import (BACKEND_PRECISIONS, BACKENDS,
-                                                  EXPORTED_BACKENDS, PRECISIONS, ImageEncoder,
-                                                  backend_installed)
+from clip_state_recognition.core.encoders import (BACKEND_PRECISIONS, BACKENDS, EXPORTED_BACKENDS,
+                                                  PRECISIONS, ImageEncoder, backend_installed)
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache, cache_root
 from clip_state_recognition.core.embedders import cache_key, model_identity
 from clip_state_recognition.core.encoders.onnx_export import ensure_onnx, int8_scheme
 from clip_state_recognition.core.encoders.parity import (MAX_CHECK_FRAMES, DecisionScorer,
-                                                         ParityProbe, ParityResult,
-                                                         check_pixels)
+                                                         ParityProbe, ParityResult, check_pixels)
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.preprocess import PreprocessConfig
 from clip_state_recognition.errors import EncoderFallbackWarning, ModelLoadError
