@@ -20,8 +20,7 @@ class DocumentError(ClipStateError):
 
 
 class RecognizerFileError(ClipStateError):
-    """A recognizer file is unreadable, invalid, or made for another model (``field``: the
-    dotted field that failed, e.g. ``prompts[2].weight``)."""
+    """A recognizer file is unreadable, invalid, or made for another model (``field``: dotted)."""
 
     def __init__(self, message: str, *, path: str | None = None, field: str | None = None):
         where = path or "<recognizer>"
@@ -60,8 +59,7 @@ class ImageDecodeError(ClipStateError):
 
 
 class ImageFieldError(ImageDecodeError):
-    """An image message cannot be decoded because of one ``field`` (``encoding``, ``data``, ...);
-    ``fault`` is a short stable name of what is wrong (``truncated``, ...)."""
+    """An image message cannot be decoded because of ``field`` (``fault``: a short stable name)."""
 
     def __init__(self, message: str, *, field: str, fault: str = "invalid",
                  source: str | None = None):

@@ -196,8 +196,7 @@ def in_view_of(gate_margin: float) -> bool:
 
 @dataclass(frozen=True)
 class ViewState:
-    """One recognizer's view on one frame; ``gate_margin`` is ``None`` without a gate,
-    ``last_in_view_s`` the time of the last in-view frame (this one if in view; ``None``: none)."""
+    """One recognizer's view on one frame (``None``: no gate; never in view)."""
 
     in_view: bool
     gate_margin: float | None
@@ -315,8 +314,7 @@ class StateFilterBank:
 
     def update_in_view(self, name: str, margin: float, *, gate_margin: float, time_s: float
                        ) -> tuple[bool | None, ViewState]:
-        """Feed one frame of recognizer ``name`` through its view gate (NaN: none) and filter;
-        returns the state to publish (``None``: never in view) and the frame's view."""
+        """The state to publish and the view of one frame through gate (NaN: none) and filter."""
         state_filter = self._filter(name)
         state = state_filter.update_in_view(margin, in_view=in_view_of(gate_margin), time_s=time_s)
         return state, ViewState.of(gate_margin, last_in_view_s=state_filter.last_in_view_s)

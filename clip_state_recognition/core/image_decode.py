@@ -192,10 +192,7 @@ def decode_raw_image(message: object, *, source: str | None = None) -> RGB:
     samples = data.view(np.dtype(layout.dtype).newbyteorder(byte_order) if item_size > 1
                         else np.uint8)
     rows = samples.reshape(height, step // item_size)[:, :width * layout.channels]
-    if layout.channels == 1:
-        pixels = rows
-    else:
-        pixels = rows.reshape(height, width, layout.channels)
+    pixels = rows if layout.channels == 1 else rows.reshape(height, width, layout.channels)
     return np.ascontiguousarray(layout.to_rgb(pixels))
 
 

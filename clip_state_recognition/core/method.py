@@ -39,8 +39,7 @@ def check_finite(values: NDArray[np.float64], what: str) -> None:
 
 
 def scores(a: ArrayLike, w: ArrayLike) -> NDArray[np.float64]:
-    """Weighted-sum scores ``e^t = sum_i w_i a_i^t / sum_i |w_i|`` (METHOD.md section 2); an
-    all-zero ``w`` or mismatched shapes raise OptimizationError."""
+    """Weighted-sum scores ``e^t = sum_i w_i a_i^t / sum_i |w_i|`` (METHOD.md section 2)."""
     sims = np.asarray(a, dtype=np.float64)
     weights = np.asarray(w, dtype=np.float64)
     if sims.ndim != 2 or weights.shape != (sims.shape[1],):

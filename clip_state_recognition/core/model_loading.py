@@ -146,10 +146,10 @@ def _network_reachable(url: str) -> bool:
     if any(os.environ.get(name) for name in ("HTTPS_PROXY", "https_proxy", "ALL_PROXY",
                                               "all_proxy")):
         return True
-    host = urllib.parse.urlparse(url).hostname or "huggingface.co"
-    port = urllib.parse.urlparse(url).port or 443
+    parsed = urllib.parse.urlparse(url)
     try:
-        with socket.create_connection((host, port), timeout=NETWORK_PROBE_TIMEOUT_S):
+        with socket.create_connection((parsed.hostname or "huggingface.co", parsed.port or 443),
+                                      timeout=NETWORK_PROBE_TIMEOUT_S):
             return True
     except OSError:
         return False

@@ -20,8 +20,7 @@ NO_PRETRAINED = ("none", "")
 
 @dataclass(frozen=True)
 class ModelRef:
-    """The model a recognizer's weights and threshold are valid for (``checkpoint_sha256``:
-    of the weights file's bytes; ``weights_sha256``: :mod:`.weights_fingerprint`'s)."""
+    """The model a recognizer's weights and threshold are valid for."""
 
     name: str
     pretrained: str | None = None

@@ -58,12 +58,11 @@ class PreprocessConfig:
     @classmethod
     def from_open_clip(cls, cfg: Mapping[str, object]) -> PreprocessConfig:
         """From open_clip's preprocess dict; missing keys take open_clip's defaults."""
-        size = cfg.get("size", 224)
         fill_color = cfg.get("fill_color", 0)
         if not isinstance(fill_color, (int, float)):
             raise ValueError(f"preprocess fill_color {fill_color!r} must be a number")
         return cls(
-            size=_size_pair(size),
+            size=_size_pair(cfg.get("size", 224)),
             # Checked to be 3 values by __post_init__.
             mean=cast(tuple[float, float, float], _channel_values(cfg.get("mean", OPENAI_MEAN),
                                                                   "mean")),
@@ -146,8 +145,7 @@ def check_image(image: object, *, index: int = 0) -> Image:
 
 
 def crop_resized(image: Image, config: PreprocessConfig) -> Image:
-    """Resize and centre-crop (or pad) one image to ``config.size``, still ``uint8`` RGB (a
-    shrink resizes only the crop, cut in whole source pixels)."""
+    """Resize and centre-crop (or pad) one image to ``config.size``, still ``uint8`` RGB."""
     image = check_image(image)
     height, width = image.shape[:2]
     resized_h, resized_w = resized_size(height, width, config)

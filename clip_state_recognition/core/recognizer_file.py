@@ -115,8 +115,7 @@ def _parse_prompts(raw: object) -> tuple[Prompt, ...]:
 
 def loads_recognizer(text: str, *, source: str | None = None,
                      expected_model: ModelRef | None = None) -> Recognizer:
-    """Parse a recognizer document from file ``source`` (:class:`RecognizerFileError` if it is
-    not valid or made for another model than ``expected_model``, if given)."""
+    """Parse a recognizer document from file ``source`` (else :class:`RecognizerFileError`)."""
     try:
         raw = load_yaml(text, max_chars=MAX_RECOGNIZER_BYTES)
     except DocumentError as error:

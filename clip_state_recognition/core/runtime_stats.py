@@ -51,8 +51,7 @@ class RateMeter:
 
 
 class SequenceGaps:
-    """Messages a publisher sent between two taken ones, from rclpy's
-    ``publication_sequence_number`` (meaningful only while the topic has one publisher)."""
+    """Messages a publisher sent between two taken ones (while the topic has one publisher)."""
 
     UNSUPPORTED = 2**64 - 1
     """``RMW_MESSAGE_INFO_SEQUENCE_NUMBER_UNSUPPORTED``."""
@@ -153,12 +152,8 @@ class RuntimeStats:
         self._latencies: deque[float] = deque(maxlen=latency_window)
         self._compute: deque[float] = deque(maxlen=latency_window)
         self._score: deque[float] = deque(maxlen=latency_window)
-        self._received = 0
-        self._processed = 0
-        self._reused = 0
-        self._skipped_busy = 0
-        self._lost_in_transport = 0
-        self._failed = 0
+        self._received = self._processed = self._reused = self._failed = 0
+        self._skipped_busy = self._lost_in_transport = 0
         self._bad: Counter[str] = Counter()
         self._last_input: float | None = None
         self.last_processed: float | None = None

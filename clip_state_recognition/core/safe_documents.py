@@ -58,8 +58,7 @@ def json_number(value: object) -> int | float | str:
 
 
 def clip_text(text: str, *, limit: int = VALUE_CHARS) -> str:
-    """``text`` for a message, unquoted: unprintable characters escaped (``\\n``), cut to
-    ``limit`` characters with its length said."""
+    """``text`` for a message, unquoted, unprintable characters escaped, cut to ``limit``."""
     shown = text[:limit]
     if not shown.isprintable():
         shown = shown.encode("unicode_escape").decode("ascii")
@@ -79,8 +78,7 @@ def first_line(error: BaseException) -> str:
 
 
 def read_text(path: str | os.PathLike[str], *, max_bytes: int = MAX_DOCUMENT_BYTES) -> str:
-    """The UTF-8 text of a regular file of at most ``max_bytes`` bytes (else DocumentError;
-    ``OSError`` and ``UnicodeDecodeError`` as opening and decoding raise them)."""
+    """The UTF-8 text of a regular file of at most ``max_bytes`` bytes (else DocumentError)."""
     descriptor = os.open(Path(path), os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     with os.fdopen(descriptor, "rb") as stream:
         mode = os.fstat(stream.fileno()).st_mode
@@ -108,8 +106,7 @@ class _BoundedLoader(yaml.SafeLoader):
         self.max_depth = max_depth
         self.max_nodes = max_nodes
         self.max_aliases = max_aliases
-        self.depth = 0
-        self.aliases = 0
+        self.depth = self.aliases = 0
         # id(node) -> (nodes it expands to, its height); a node is kept alive by the tree.
         self.sizes: dict[int, tuple[int, int]] = {}
 
@@ -168,8 +165,7 @@ class _BoundedLoader(yaml.SafeLoader):
 
 def load_yaml(text: str, *, max_chars: int = MAX_DOCUMENT_BYTES, max_depth: int = MAX_DEPTH,
               max_nodes: int = MAX_NODES, max_aliases: int = MAX_ALIASES) -> object:
-    """The value of one YAML document (narrow it with ``isinstance``), read with the safe
-    loader within limits of nesting, alias uses and the values aliases expand to."""
+    """The value of one YAML document, read by the safe loader within the limits given."""
     if len(text) > max_chars:
         raise DocumentError(f"longer than {max_chars} characters, the most this kind of "
                             "document may hold")
@@ -224,8 +220,7 @@ def load_json(text: str | bytes, *, max_chars: int = MAX_DOCUMENT_BYTES,
 
 def load_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_ARCHIVE_BYTES,
              max_members: int = MAX_ARCHIVE_MEMBERS) -> dict[str, NDArray[np.generic[object]]]:
-    """The arrays of an ``.npz`` file, its members and sizes checked before decompression, nothing
-    unpickled."""
+    """The arrays of an ``.npz`` file, its members and sizes checked first, nothing unpickled."""
     try:
         with zipfile.ZipFile(path) as archive:
             members = archive.infolist()
