@@ -81,9 +81,8 @@ class RecognizerBank:
             return cls(recognizers, {})
         embeddings = np.asarray(embedder.embed_texts(unique))
         if embeddings.ndim != 2 or embeddings.shape[0] != len(unique):
-            raise ClipStateError(
-                f"the text embedder returned shape {embeddings.shape} for {len(unique)} "
-                "prompts; expected (N, D)")
+            raise ClipStateError(f"the text embedder returned shape {embeddings.shape} for "
+                                 f"{len(unique)} prompts; expected (N, D)")
         return cls(recognizers, embeddings, prompt_texts=unique)
 
     @property
@@ -168,9 +167,8 @@ def _embedding_lookup(prompt_embeddings: Mapping[str, ArrayLike] | ArrayLike,
     if prompt_texts is None:
         raise ClipStateError("an embedding matrix needs prompt_texts naming its rows")
     if matrix.ndim != 2 or matrix.shape[0] != len(prompt_texts):
-        raise ClipStateError(
-            f"embedding matrix of shape {matrix.shape} does not match {len(prompt_texts)} "
-            "prompt texts; expected (len(prompt_texts), D)")
+        raise ClipStateError(f"embedding matrix of shape {matrix.shape} does not match "
+                             f"{len(prompt_texts)} prompt texts; expected (len(prompt_texts), D)")
     return {text: matrix[index] for index, text in enumerate(prompt_texts)}
 
 
@@ -181,9 +179,8 @@ def _stack(texts: Sequence[str], lookup: Mapping[str, ArrayLike]) -> NDArray[np.
     dim = rows[0].shape
     for text, row in zip(texts, rows):
         if row.ndim != 1 or row.shape != dim or row.size == 0:
-            raise ClipStateError(
-                f"embedding of prompt '{text}' has shape {row.shape}; every prompt embedding "
-                f"must be a vector of the same dimension {dim}")
+            raise ClipStateError(f"embedding of prompt '{text}' has shape {row.shape}; every "
+                                 f"prompt embedding must be a vector of the same dimension {dim}")
         if not np.all(np.isfinite(row)):
             raise ClipStateError(f"embedding of prompt '{text}' contains NaN or infinity")
     return np.stack(rows)

@@ -96,17 +96,15 @@ class ClipEmbedder(LocalEncoder):
                                          embedding_dim=self._identity.embedding_dim,
                                          batch_size=TEXT_BATCH)
         if backend == "torch":
-            dtype = {"fp16": torch.float16, "bf16": torch.bfloat16}.get(precision,
-                                                                        torch.float32)
+            dtype = {"fp16": torch.float16, "bf16": torch.bfloat16}.get(precision, torch.float32)
             self._choice = EncoderChoice(
                 TorchImageEncoder(self._model, device=self._device, dtype=dtype), "torch",
                 precision, self._threads)
         else:
             self._choice = select_image_encoder(
                 model=self._model, spec=spec, reference=self.torch_reference(),
-                preprocess=self._identity.preprocess,
-                backend=backend, precision=precision, threads=self._threads,
-                cache_dir=cache_dir, check_frames=check_frames,
+                preprocess=self._identity.preprocess, backend=backend, precision=precision,
+                threads=self._threads, cache_dir=cache_dir, check_frames=check_frames,
                 scorer=RecognizerBank.build(parity_recognizers, self) if parity_recognizers
                 else None)
         self._encoder: ImageEncoder = self._choice.encoder

@@ -319,9 +319,8 @@ def decode_compressed_image(message: object, *, source: str | None = None) -> RG
         raise ImageFieldError(f"{kind} data is corrupt (OpenCV cannot decode it)",
                               field="data", fault="corrupt", source=source)
     if decoded.shape[:2] != tuple(size):
-        raise ImageFieldError(f"{kind} decoded to {decoded.shape[1]}x"
-                              f"{decoded.shape[0]} but its header says {size[1]}x{size[0]}",
-                              field="data", source=source)
+        raise ImageFieldError(f"{kind} decoded to {decoded.shape[1]}x{decoded.shape[0]} but its "
+                              f"header says {size[1]}x{size[0]}", field="data", source=source)
     return _decoded_to_rgb(np.asarray(decoded), stored_rgb="compressed rgb" in lowered, kind=kind,
                            source=source)
 

@@ -17,6 +17,7 @@ from clip_state_recognition.errors import ClipStateError, ImageDecodeError
 
 Image = NDArray[np.uint8]
 Thumbnail = NDArray[np.float32]
+Channels = tuple[float, float, float]
 
 OPENAI_MEAN = (0.48145466, 0.4578275, 0.40821073)
 OPENAI_STD = (0.26862954, 0.26130258, 0.27577711)
@@ -37,8 +38,8 @@ class PreprocessConfig:
     ``(height, width)``; ``resize_mode``: ``shortest`` crops, ``longest`` pads, ``squash``)."""
 
     size: tuple[int, int] = (224, 224)
-    mean: tuple[float, float, float] = OPENAI_MEAN
-    std: tuple[float, float, float] = OPENAI_STD
+    mean: Channels = OPENAI_MEAN
+    std: Channels = OPENAI_STD
     interpolation: str = "bicubic"
     resize_mode: str = "shortest"
     fill_color: int = 0
@@ -64,14 +65,10 @@ class PreprocessConfig:
         return cls(
             size=_size_pair(cfg.get("size", 224)),
             # Checked to be 3 values by __post_init__.
-            mean=cast(tuple[float, float, float], _channel_values(cfg.get("mean", OPENAI_MEAN),
-                                                                  "mean")),
-            std=cast(tuple[float, float, float], _channel_values(cfg.get("std", OPENAI_STD),
-                                                                 "std")),
+            mean=cast(Channels, _channel_values(cfg.get("mean", OPENAI_MEAN), "mean")),
+            std=cast(Channels, _channel_values(cfg.get("std", OPENAI_STD), "std")),
             interpolation=str(cfg.get("interpolation", "bicubic")),
-            resize_mode=str(cfg.get("resize_mode", "shortest")),
-            fill_color=int(fill_color),
-        )
+            resize_mode=str(cfg.get("resize_mode", "shortest")), fill_color=int(fill_color))
 
 
 def _size_pair(size: object) -> tuple[int, int]:

@@ -143,8 +143,7 @@ def load_recognizer(path: str | Path, *, expected_model: ModelRef | None = None)
     except FileNotFoundError as error:
         raise RecognizerFileError("file not found; check the path", path=source) from error
     except IsADirectoryError as error:
-        raise RecognizerFileError("is a directory, not a recognizer file",
-                                  path=source) from error
+        raise RecognizerFileError("is a directory, not a recognizer file", path=source) from error
     except UnicodeDecodeError as error:
         raise RecognizerFileError(f"not UTF-8 text ({error.reason} at byte {error.start})",
                                   path=source) from error

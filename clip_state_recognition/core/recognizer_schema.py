@@ -278,9 +278,8 @@ def _check_prompt_list(prompts: Sequence[Prompt]) -> None:
     seen: dict[str, int] = {}
     for index, prompt in enumerate(prompts):
         if prompt.text in seen:
-            raise FieldInvalid(f"prompts[{index}].text",
-                               f"{shorten(prompt.text)} repeats prompts[{seen[prompt.text]}]; "
-                               "each prompt text may appear once")
+            raise FieldInvalid(f"prompts[{index}].text", f"{shorten(prompt.text)} repeats "
+                               f"prompts[{seen[prompt.text]}]; each prompt text may appear once")
         seen[prompt.text] = index
 
 

@@ -229,14 +229,12 @@ class RuntimeStats:
                 bad=sum(self._bad.values()), bad_by_field=dict(self._bad), failed=self._failed,
                 input_rate_hz=self._input.rate(now), processed_rate_hz=self._output.rate(now),
                 latency_median_ms=_median_ms(self._latencies),
-                latency_p95_ms=None if latencies is None else float(
-                    np.percentile(latencies, 95)),
+                latency_p95_ms=None if latencies is None else float(np.percentile(latencies, 95)),
                 compute_median_ms=_median_ms(self._compute),
                 score_median_ms=_median_ms(self._score),
                 last_input_age_s=None if self._last_input is None else now - self._last_input,
                 recognizers=recognizers, skipped_busy=self._skipped_busy,
-                lost_in_transport=self._lost_in_transport,
-                recent_received=self._input.total(now),
+                lost_in_transport=self._lost_in_transport, recent_received=self._input.total(now),
                 recent_lost_in_transport=self._lost.total(now))
 
 

@@ -52,8 +52,7 @@ def _file_key(path: Path) -> tuple[str, int, int]:
 
 def _read_cache(file: Path) -> dict[str, str]:
     try:
-        document = load_json(read_text(file, max_bytes=MAX_CACHE_BYTES),
-                             max_chars=MAX_CACHE_BYTES)
+        document = load_json(read_text(file, max_bytes=MAX_CACHE_BYTES), max_chars=MAX_CACHE_BYTES)
     except (OSError, ValueError, DocumentError):  # UnicodeDecodeError is a ValueError
         return {}
     return {str(k): str(v) for k, v in document.items()} if isinstance(document, dict) else {}

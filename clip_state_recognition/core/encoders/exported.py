@@ -194,9 +194,8 @@ def manifest_identity(manifest: Mapping[str, JsonValue], path: Path
             return parse()
         except (KeyError, TypeError, ValueError, AttributeError, IndexError,
                 OverflowError) as err:
-            raise ModelLoadError(f"encoder bundle {path}: field '{name}' is missing or "
-                                 f"malformed ({one_line(str(err), 120)}); re-export the "
-                                 "bundle") from err
+            raise ModelLoadError(f"encoder bundle {path}: field '{name}' is missing or malformed "
+                                 f"({one_line(str(err), 120)}); re-export the bundle") from err
 
     ref = read("model_ref", lambda: _object(manifest["model_ref"]))
     pre = read("preprocess", lambda: _object(manifest["preprocess"]))
@@ -274,13 +273,11 @@ class BundleEmbedder(LocalEncoder):
             self._encoder = OpenVinoImageEncoder(image_file, precision=precision,
                                                  threads=self._threads, blob_cache=None)
         self._backend, self._precision = backend, precision
-        self._identity, self._model_identity = manifest_identity(
-            manifest, self._folder / MANIFEST)
+        self._identity, self._model_identity = manifest_identity(manifest, self._folder / MANIFEST)
         self._texts = TextEmbeddingCache(encode_missing or self._refuse_new_prompts,
                                          embedding_dim=self._identity.embedding_dim,
-                                         rows=text_embeddings(
-                                             self._folder / TEXT_EMBEDDINGS,
-                                             self._identity.embedding_dim))
+                                         rows=text_embeddings(self._folder / TEXT_EMBEDDINGS,
+                                                              self._identity.embedding_dim))
 
     @property
     def identity(self) -> str:
@@ -303,8 +300,7 @@ class BundleEmbedder(LocalEncoder):
         return self._texts.prompts_encoded if self._encodes_new_prompts else None
 
     def _embed_images(self, images: Sequence[NDArray[np.uint8]]) -> NDArray[np.float32]:
-        return unit_rows(self._encoder.encode(preprocess_batch(images,
-                                                               self._identity.preprocess)))
+        return unit_rows(self._encoder.encode(preprocess_batch(images, self._identity.preprocess)))
 
     def _refuse_new_prompts(self, missing: list[str]) -> NDArray[np.float32]:
         raise ModelLoadError(

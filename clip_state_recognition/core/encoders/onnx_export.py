@@ -48,9 +48,8 @@ def export_image_tower(visual: torch.nn.Module, image_size: tuple[int, int], tar
     try:
         with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
             warnings.simplefilter("ignore")
-            torchscript_onnx_export(visual.eval(), example, target,
-                                    opset_version=ONNX_OPSET, input_names=[INPUT_NAME],
-                                    output_names=[OUTPUT_NAME],
+            torchscript_onnx_export(visual.eval(), example, target, opset_version=ONNX_OPSET,
+                                    input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
                                     dynamic_axes={INPUT_NAME: {0: "batch"},
                                                   OUTPUT_NAME: {0: "batch"}})
     except Exception as err:  # the exporter raises many kinds

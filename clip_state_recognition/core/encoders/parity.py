@@ -153,9 +153,8 @@ class ParityProbe:
         candidate_margins = _margins(self.scorer, features, thresholds)
         observed = np.mean((reference_margins > 0) == (candidate_margins > 0), axis=0)
         expected = expected_agreement(reference_margins, candidate_margins)
-        decisions = DecisionParity(tuple(self.scorer.names),
-                                   tuple(float(value) for value in observed),
-                                   tuple(float(value) for value in expected))
+        decisions = DecisionParity(tuple(self.scorer.names), tuple(map(float, observed)),
+                                   tuple(map(float, expected)))
         return ParityResult(cosine, required, frames, decisions)
 
 
