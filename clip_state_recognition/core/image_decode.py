@@ -203,25 +203,13 @@ _JPEG_FRAME_MARKERS = frozenset((0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9,
 _JPEG_START_OF_SCAN = 0xDA
 
 
-def _png_size(data: bytes) -> tuple[int, int] | None:
-    if len(data) < 24 or data[12:16] != b"IHDR":
-        return None
-    return int.from_bytes(data[20:24], "big"), int.from_bytes(data[16:20], "big")
-
-
-@dataclass(frozen=True)
-class _JpegHeader:
-    size: tuple[int, int] | None
-    scan_offset: int | None
-
-
-def _jpeg_header(data: bytes) -> _JpegHeader:
+def _jpeg_header(data: bytes) -> tuple[tuple[int, int] | None, int | None]:
     """The first start-of-frame's ``(height, width)`` and start-of-scan's offset, if found."""
     size: tuple[int, int] | None = None
     position = 2
     while position + 4 <= len(data):
         if data[position] != 0xFF:
-            return _JpegHeader(size, None)
+            return size, None
         marker = data[position + 1]
         if marker == 0xFF:
             position += 1
@@ -230,42 +218,41 @@ def _jpeg_header(data: bytes) -> _JpegHeader:
             position += 2
             continue
         if marker == _JPEG_START_OF_SCAN:
-            return _JpegHeader(size, position)
+            return size, position
         length = int.from_bytes(data[position + 2:position + 4], "big")
         if length < 2:
-            return _JpegHeader(size, None)
+            return size, None
         if marker in _JPEG_FRAME_MARKERS and size is None and position + 9 <= len(data):
             size = (int.from_bytes(data[position + 5:position + 7], "big"),
                     int.from_bytes(data[position + 7:position + 9], "big"))
         position += 2 + length
-    return _JpegHeader(size, None)
+    return size, None
 
 
 def _check_jpeg(data: bytes, *, source: str | None) -> tuple[int, int]:
     """The JPEG's ``(height, width)``; raises if the header or the end marker is missing."""
-    header = _jpeg_header(data)
-    if header.size is None:
+    size, scan_offset = _jpeg_header(data)
+    if size is None:
         raise ImageFieldError("JPEG header is corrupt (no start-of-frame marker with the "
                               "image size)", field="data", fault="corrupt", source=source)
-    if header.scan_offset is None:
+    if scan_offset is None:
         raise ImageFieldError("JPEG is truncated (no start-of-scan marker after the headers)",
                               field="data", fault="truncated", source=source)
-    if data.rfind(_JPEG_EOI, header.scan_offset) < 0:
+    if data.rfind(_JPEG_EOI, scan_offset) < 0:
         raise ImageFieldError("JPEG is truncated (no end-of-image marker)", field="data",
                               fault="truncated", source=source)
-    return header.size
+    return size
 
 
 def _check_png(data: bytes, *, source: str | None) -> tuple[int, int]:
     """The PNG's ``(height, width)``; raises if the header or the ``IEND`` chunk is missing."""
-    size = _png_size(data[:64])
-    if size is None:
+    if len(data) < 24 or data[12:16] != b"IHDR":
         raise ImageFieldError("PNG header is corrupt (no IHDR chunk with the image size)",
                               field="data", fault="corrupt", source=source)
     if data.rfind(_PNG_IEND, 33) < 0:
         raise ImageFieldError("PNG is truncated (no IEND chunk)", field="data",
                               fault="truncated", source=source)
-    return size
+    return int.from_bytes(data[20:24], "big"), int.from_bytes(data[16:20], "big")
 
 
 def _decoded_to_rgb(decoded: Pixels, *, stored_rgb: bool, kind: str, source: str | None) -> RGB:
