@@ -333,7 +333,6 @@ def own_config(default: StabilityConfig, *, hysteresis: float = INHERIT_HYSTERES
                consecutive_frames: int = INHERIT_FRAMES) -> StabilityConfig:
     """One recognizer's filter: a hysteresis below 0 or a frame count below 1 inherits
     ``default``'s (the node's ``stability.<name>.*`` parameters, ``evaluate --bag``)."""
-    return StabilityConfig(
-        hysteresis=default.hysteresis if hysteresis < 0 else hysteresis,
-        consecutive_frames=default.consecutive_frames if consecutive_frames < 1
-        else consecutive_frames)
+    frames = default.consecutive_frames if consecutive_frames < 1 else consecutive_frames
+    return StabilityConfig(hysteresis=default.hysteresis if hysteresis < 0 else hysteresis,
+                           consecutive_frames=frames)

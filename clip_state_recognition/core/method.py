@@ -83,8 +83,7 @@ def calc_threshold(e: ArrayLike, labels: ArrayLike) -> float:
     best_index, best_b = -1, 0
     for index, b in enumerate(running):
         if b >= best_b:
-            best_b = int(b)
-            best_index = index
+            best_b, best_index = int(b), index
     if best_index < 0:
         return float(sorted_scores[0] + step)
     if best_index == sorted_scores.size - 1:

@@ -276,7 +276,7 @@ def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> Loaded
                              f"model config JSON or folder for a custom model")
     options: dict[str, object] = {}
     tag_cfg: PretrainedConfig = {}
-    checkpoint: Path | None
+    checkpoint: Path | None = None
     if spec.checkpoint is not None:
         checkpoint = _check_weights_file(Path(spec.checkpoint))
         if spec.local_copy_of_tag():
@@ -284,8 +284,6 @@ def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> Loaded
     elif spec.pretrained:
         weights, tag_cfg = _pretrained_weights(name, spec.pretrained)
         checkpoint = Path(weights)
-    else:
-        checkpoint = None
     if tag_cfg.get("quick_gelu") and not model_cfg.get("quick_gelu"):
         options["force_quick_gelu"] = True
     preprocess = {key: tag_cfg.get(key) for key in PREPROCESS_KEYS if key in tag_cfg}

@@ -33,8 +33,7 @@ TOP_KEYS_V1: tuple[str, ...] = (
     "version", "name", "description", "model", "threshold", "prompts", "provenance")
 TOP_KEYS: tuple[str, ...] = (*TOP_KEYS_V1, "gate")
 GATE_KEYS: tuple[str, ...] = ("threshold", "prompts", "provenance")
-TOP_REQUIRED: tuple[str, ...] = ("version", "name", "model", "threshold", "prompts",
-                                 "provenance")
+TOP_REQUIRED: tuple[str, ...] = ("version", "name", "model", "threshold", "prompts", "provenance")
 MODEL_KEYS: tuple[str, ...] = ("name", "pretrained", "checkpoint_sha256", "weights_sha256")
 MODEL_REQUIRED: tuple[str, ...] = ("name", "pretrained")
 PROMPT_KEYS: tuple[str, ...] = ("text", "polarity", "weight")
@@ -246,10 +245,8 @@ def _as_document(recognizer: Recognizer) -> dict[str, object]:
     if recognizer.version >= 2:
         gate = recognizer.gate
         document["gate"] = None if gate is None else {
-            "threshold": gate.threshold,
-            "prompts": _prompt_rows(gate.prompts),
-            "provenance": _fields(gate.provenance, PROVENANCE_KEYS),
-        }
+            "threshold": gate.threshold, "prompts": _prompt_rows(gate.prompts),
+            "provenance": _fields(gate.provenance, PROVENANCE_KEYS)}
     return document
 
 

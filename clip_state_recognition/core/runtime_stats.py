@@ -13,8 +13,7 @@ import numpy as np
 from clip_state_recognition.core.bank import StateResult, ViewState
 
 RATE_WINDOW_S = 5.0
-LATENCY_WINDOW = 200
-"""Latency percentiles are taken over this many most recent frames."""
+LATENCY_WINDOW = 200  # frames the latency percentiles are taken over
 
 
 class RateMeter:

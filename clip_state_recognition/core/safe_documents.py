@@ -228,8 +228,7 @@ def load_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_ARCHIVE_BYTES
         # NotImplementedError: a zip version zipfile cannot read ("zip file version 6.4").
         raise DocumentError(f"not an .npz archive ({one_line(str(error))})") from error
     if len(members) > max_members:
-        raise DocumentError(f"holds {len(members)} members, more than the {max_members} "
-                            "accepted")
+        raise DocumentError(f"holds {len(members)} members, more than the {max_members} accepted")
     declared = sum(member.file_size for member in members)
     if declared > max_bytes:
         raise DocumentError(f"its arrays declare {declared} bytes, more than the {max_bytes} "

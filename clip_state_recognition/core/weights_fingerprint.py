@@ -70,8 +70,7 @@ def _write_cache(file: Path, entries: dict[str, str]) -> None:
 _SAFETENSORS_DTYPES: dict[str, tuple[str, str]] = {
     "F64": ("<f8", "float"), "F32": ("<f4", "float"), "F16": ("<f2", "float"),
     "BF16": ("<u2", "float"), "I64": ("<i8", "int64"), "I32": ("<i4", "int32"),
-    "I16": ("<i2", "int16"), "I8": ("i1", "int8"), "U8": ("u1", "uint8"),
-    "BOOL": ("?", "bool"),
+    "I16": ("<i2", "int16"), "I8": ("i1", "int8"), "U8": ("u1", "uint8"), "BOOL": ("?", "bool"),
 }
 """safetensors dtype -> (NumPy dtype of the stored bytes, kind hashed)."""
 
@@ -101,11 +100,6 @@ def _torch_tensors(state_dict: Mapping[str, object]) -> Iterator[tuple[str, str,
             yield key, "float", values.to(torch.float32).contiguous().numpy()
         else:
             yield key, str(values.dtype).removeprefix("torch."), values.contiguous().numpy()
-
-
-def state_dict_fingerprint(state_dict: Mapping[str, object]) -> str:
-    """The hex fingerprint of a state dict's torch tensors (other values are ignored)."""
-    return _hash_tensors(_torch_tensors(state_dict))
 
 
 def _header_entry(entry: JsonValue) -> tuple[str, JsonValue, JsonValue]:
@@ -192,7 +186,7 @@ def read_state_dict(path: Path) -> Mapping[str, object]:
 def _compute(path: Path) -> str:
     if path.suffix == ".safetensors":
         return _safetensors_fingerprint(path)
-    return state_dict_fingerprint(read_state_dict(path))
+    return _hash_tensors(_torch_tensors(read_state_dict(path)))
 
 
 def weights_fingerprint(path: str | Path) -> str:

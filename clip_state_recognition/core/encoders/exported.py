@@ -211,12 +211,10 @@ def manifest_identity(manifest: Mapping[str, JsonValue], path: Path
             interpolation=_text(pre["interpolation"]), resize_mode=_text(pre["resize_mode"]),
             fill_color=int(json_number(pre["fill_color"])))
 
-    preprocess = read("preprocess", preprocess_config)
     identity = EncoderIdentity(
-        model_ref=model_ref,
+        model_ref=model_ref, preprocess=read("preprocess", preprocess_config), device="cpu",
         embedding_dim=read("embedding_dim", lambda: _positive(manifest["embedding_dim"])),
-        logit_scale=read("logit_scale", lambda: _finite(manifest["logit_scale"])),
-        preprocess=preprocess, device="cpu")
+        logit_scale=read("logit_scale", lambda: _finite(manifest["logit_scale"])))
     return identity, read("identity", lambda: _text(manifest["identity"]))
 
 

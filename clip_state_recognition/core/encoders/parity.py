@@ -34,10 +34,6 @@ class DecisionScorer(Protocol):
         """``(B, R)`` scores of ``(B, D)`` L2-normalised embeddings."""
 
 
-def min_cosine_for(precision: str) -> float:
-    return FP32_MIN_COSINE if precision == "fp32" else REDUCED_MIN_COSINE
-
-
 def probe_frames(count: int = PROBE_FRAMES, *, height: int = 240,
                  width: int = 320) -> list[NDArray[np.uint8]]:
     """Deterministic camera-like RGB frames: gradients, a bright block, edges, noise."""
@@ -142,7 +138,7 @@ class ParityProbe:
         """Run ``candidate`` on the check frames and judge it."""
         features = candidate.encode(self.pixels)
         frames = int(self.pixels.shape[0])
-        required = min_cosine_for(precision)
+        required = FP32_MIN_COSINE if precision == "fp32" else REDUCED_MIN_COSINE
         if features.shape != self.reference.shape or not np.all(np.isfinite(features)):
             return ParityResult(float("nan"), required, frames)
         cosine = float(np.min(row_cosines(self.reference, features)))
