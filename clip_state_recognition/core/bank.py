@@ -1,13 +1,10 @@
 """A bank of recognizers scored together, and the states it publishes (METHOD.md section 1).
 
-The weights of every recognizer, then of every view gate (each row over ``sum |w|``), form
-``W`` over the unique prompts' embeddings ``P``: a frame embedding ``v`` gives all scores
-and gate margins as ``W @ (P @ v)``. A frame is in view when its gate margin is ``> 0`` (no
-gate: always); in-view frames feed the state's :class:`StateFilter`, out-of-view frames hold
-the last in-view state (``None`` before any). With hysteresis ``h`` a false state turns true
-only when ``margin > h``, a true one false only when ``margin <= -h``; a change is published
-after ``n`` consecutive frames vote for it. ``h = 0, n = 1`` (the defaults) is the paper's
-per-frame ``margin > 0``; the first frame is never held.
+A frame is in view when its gate margin is ``> 0`` (no gate: always); in-view frames feed the
+state's :class:`StateFilter`, other frames hold the last in-view state (``None`` before any).
+With hysteresis ``h`` a false state turns true only when ``margin > h``, a true one false only
+when ``margin <= -h``; a change is published after ``n`` consecutive votes. ``h = 0, n = 1``
+(the defaults) is the paper's per-frame ``margin > 0``; the first frame is never held.
 """
 
 from __future__ import annotations
@@ -36,19 +33,13 @@ class StateResult:
 
 
 class RecognizerBank:
-    """Recognizers with their prompt embeddings stacked for one product per frame.
-
-    Frame embeddings are expected L2-normalised; the bank does not renormalise.
-    """
+    """Recognizers with their prompt embeddings stacked for one product per (unit) embedding."""
 
     def __init__(self, recognizers: Sequence[Recognizer],
                  prompt_embeddings: Mapping[str, ArrayLike] | ArrayLike, *,
                  prompt_texts: Sequence[str] | None = None):
-        """Stack the recognizers (names unique) and the embeddings of all their prompts.
-
-        ``prompt_embeddings`` maps each prompt text to its finite ``(D,)`` embedding, or is a
-        ``(K, D)`` matrix whose rows are ``prompt_texts``.
-        """
+        """Stack the recognizers (names unique) and the finite ``(D,)`` embeddings of all their
+        prompts, by prompt text or as a ``(K, D)`` matrix whose rows are ``prompt_texts``."""
         self._recognizers = tuple(recognizers)
         lookup = _embedding_lookup(prompt_embeddings, prompt_texts)
         self._names = tuple(recognizer.name for recognizer in self._recognizers)
@@ -90,9 +81,8 @@ class RecognizerBank:
             return cls(recognizers, {})
         embeddings = np.asarray(embedder.embed_texts(unique))
         if embeddings.ndim != 2 or embeddings.shape[0] != len(unique):
-            raise ClipStateError(
-                f"the text embedder returned shape {embeddings.shape} for {len(unique)} "
-                "prompts; expected (N, D)")
+            raise ClipStateError(f"the text embedder returned shape {embeddings.shape} for "
+                                 f"{len(unique)} prompts; expected (N, D)")
         return cls(recognizers, embeddings, prompt_texts=unique)
 
     @property
@@ -114,13 +104,6 @@ class RecognizerBank:
     def gated(self) -> tuple[bool, ...]:
         """Per recognizer (in :attr:`names` order), whether it has a view gate."""
         return tuple(recognizer.gate is not None for recognizer in self._recognizers)
-
-    @property
-    def weight_matrix(self) -> NDArray[np.float64]:
-        """``W``: the recognizers' rows, then their gates', each over ``sum |w|`` (read-only)."""
-        view = self._weight_matrix.view()
-        view.flags.writeable = False
-        return view
 
     @property
     def thresholds(self) -> NDArray[np.float64]:
@@ -184,9 +167,8 @@ def _embedding_lookup(prompt_embeddings: Mapping[str, ArrayLike] | ArrayLike,
     if prompt_texts is None:
         raise ClipStateError("an embedding matrix needs prompt_texts naming its rows")
     if matrix.ndim != 2 or matrix.shape[0] != len(prompt_texts):
-        raise ClipStateError(
-            f"embedding matrix of shape {matrix.shape} does not match {len(prompt_texts)} "
-            "prompt texts; expected (len(prompt_texts), D)")
+        raise ClipStateError(f"embedding matrix of shape {matrix.shape} does not match "
+                             f"{len(prompt_texts)} prompt texts; expected (len(prompt_texts), D)")
     return {text: matrix[index] for index, text in enumerate(prompt_texts)}
 
 
@@ -197,9 +179,8 @@ def _stack(texts: Sequence[str], lookup: Mapping[str, ArrayLike]) -> NDArray[np.
     dim = rows[0].shape
     for text, row in zip(texts, rows):
         if row.ndim != 1 or row.shape != dim or row.size == 0:
-            raise ClipStateError(
-                f"embedding of prompt '{text}' has shape {row.shape}; every prompt embedding "
-                f"must be a vector of the same dimension {dim}")
+            raise ClipStateError(f"embedding of prompt '{text}' has shape {row.shape}; every "
+                                 f"prompt embedding must be a vector of the same dimension {dim}")
         if not np.all(np.isfinite(row)):
             raise ClipStateError(f"embedding of prompt '{text}' contains NaN or infinity")
     return np.stack(rows)
@@ -212,8 +193,7 @@ def in_view_of(gate_margin: float) -> bool:
 
 @dataclass(frozen=True)
 class ViewState:
-    """One recognizer's view on one frame; ``gate_margin`` is ``None`` without a gate,
-    ``last_in_view_s`` the time of the last in-view frame (this one if in view; ``None``: none)."""
+    """One recognizer's view on one frame (``None``: no gate; never in view)."""
 
     in_view: bool
     gate_margin: float | None
@@ -240,8 +220,7 @@ class ViewState:
 
 @dataclass(frozen=True)
 class StabilityConfig:
-    """How one recognizer's state is stabilised: ``hysteresis`` (margin units, ``0``: off)
-    and ``consecutive_frames`` (``1``: off)."""
+    """How a recognizer's state is stabilised (``hysteresis`` 0, ``consecutive_frames`` 1: off)."""
 
     hysteresis: float = 0.0
     consecutive_frames: int = 1
@@ -330,17 +309,9 @@ class StateFilterBank:
         wanted = set(names)
         self._filters = {name: kept for name, kept in self._filters.items() if name in wanted}
 
-    def update(self, name: str, margin: float) -> bool:
-        """Feed recognizer ``name``'s margin for one frame; returns the state to publish."""
-        return self._filter(name).update(margin)
-
     def update_in_view(self, name: str, margin: float, *, gate_margin: float, time_s: float
                        ) -> tuple[bool | None, ViewState]:
-        """Feed one frame of recognizer ``name`` through its view gate (NaN: none) and filter.
-
-        Returns:
-            ``(state to publish, None if never in view; the frame's view)``.
-        """
+        """The state to publish and the view of one frame through gate (NaN: none) and filter."""
         state_filter = self._filter(name)
         state = state_filter.update_in_view(margin, in_view=in_view_of(gate_margin), time_s=time_s)
         return state, ViewState.of(gate_margin, last_in_view_s=state_filter.last_in_view_s)
@@ -362,7 +333,6 @@ def own_config(default: StabilityConfig, *, hysteresis: float = INHERIT_HYSTERES
                consecutive_frames: int = INHERIT_FRAMES) -> StabilityConfig:
     """One recognizer's filter: a hysteresis below 0 or a frame count below 1 inherits
     ``default``'s (the node's ``stability.<name>.*`` parameters, ``evaluate --bag``)."""
-    return StabilityConfig(
-        hysteresis=default.hysteresis if hysteresis < 0 else hysteresis,
-        consecutive_frames=default.consecutive_frames if consecutive_frames < 1
-        else consecutive_frames)
+    frames = default.consecutive_frames if consecutive_frames < 1 else consecutive_frames
+    return StabilityConfig(hysteresis=default.hysteresis if hysteresis < 0 else hysteresis,
+                           consecutive_frames=frames)

@@ -1,9 +1,5 @@
-"""CLIP image and text embeddings from any open_clip model (the only torch user besides tests).
-
-:class:`ClipEmbedder` loads the model a ``ModelSpec`` names and turns RGB frames and prompts
-into L2-normalised ``float32`` NumPy embeddings; its image tower runs on torch
-(:class:`TorchImageEncoder`) or exported (:mod:`~clip_state_recognition.core.encoders`).
-"""
+"""CLIP image and text embeddings from any open_clip model (the only torch user besides tests);
+the image tower runs on torch (:class:`TorchImageEncoder`) or exported (:mod:`.encoders`)."""
 
 from __future__ import annotations
 
@@ -19,8 +15,7 @@ from clip_state_recognition.core.bank import RecognizerBank
 from clip_state_recognition.core.clip_model import ClipModel
 from clip_state_recognition.core.embedders import EncoderIdentity, LocalEncoder
 from clip_state_recognition.core.encoders import ImageEncoder, default_threads
-from clip_state_recognition.core.encoders.selection import (EncoderChoice,
-                                                            check_backend_precision,
+from clip_state_recognition.core.encoders.selection import (EncoderChoice, check_backend_precision,
                                                             select_image_encoder)
 from clip_state_recognition.core.model_loading import (check_precision, load_model,
                                                        model_ref_of, resolve_device)
@@ -63,15 +58,9 @@ class TorchImageEncoder:
 class ClipEmbedder(LocalEncoder):
     """L2-normalised CLIP embeddings of RGB frames and prompts, as ``float32`` NumPy arrays.
 
-    Args:
-        precision: ``fp32``, ``fp16`` (CUDA only), ``bf16``, ``int8`` (exported backends) or
-            ``auto`` (:mod:`~clip_state_recognition.core.encoders.selection`; torch: fp32).
-        backend: ``torch``, ``onnxruntime``, ``openvino`` or ``auto``, for the image tower;
-            an exported one runs on the CPU and falls back (one ``EncoderFallbackWarning``)
-            when it cannot load or fails parity.
-        threads: Encoder threads; ``None``: half the cores.
-        parity_recognizers: Recognizers whose decisions judge an exported backend's parity
-            check (empty: the embedding cosine judges it).
+    ``fp16`` needs CUDA, ``int8`` an exported backend (``auto``: :mod:`.encoders.selection`).
+    An exported ``backend`` runs on the CPU, judged by the decisions of ``parity_recognizers``
+    (empty: by cosine), and falls back (``EncoderFallbackWarning``) if it cannot load or fails.
     """
 
     def __init__(self, spec: ModelSpec, *, device: str = "auto", precision: str = "fp32",
@@ -107,17 +96,15 @@ class ClipEmbedder(LocalEncoder):
                                          embedding_dim=self._identity.embedding_dim,
                                          batch_size=TEXT_BATCH)
         if backend == "torch":
-            dtype = {"fp16": torch.float16, "bf16": torch.bfloat16}.get(precision,
-                                                                        torch.float32)
+            dtype = {"fp16": torch.float16, "bf16": torch.bfloat16}.get(precision, torch.float32)
             self._choice = EncoderChoice(
                 TorchImageEncoder(self._model, device=self._device, dtype=dtype), "torch",
                 precision, self._threads)
         else:
             self._choice = select_image_encoder(
                 model=self._model, spec=spec, reference=self.torch_reference(),
-                preprocess=self._identity.preprocess,
-                backend=backend, precision=precision, threads=self._threads,
-                cache_dir=cache_dir, check_frames=check_frames,
+                preprocess=self._identity.preprocess, backend=backend, precision=precision,
+                threads=self._threads, cache_dir=cache_dir, check_frames=check_frames,
                 scorer=RecognizerBank.build(parity_recognizers, self) if parity_recognizers
                 else None)
         self._encoder: ImageEncoder = self._choice.encoder

@@ -1,12 +1,9 @@
 """Decoding ``sensor_msgs/Image`` and ``CompressedImage``-shaped messages to HxWx3 RGB.
 
-Duck-typed (an ``rclpy`` or ``rosbags`` message, a ``SimpleNamespace``); no ROS import. Errors
-are :class:`~clip_state_recognition.errors.ImageFieldError`, naming the field at fault.
-Encodings follow ``sensor_msgs/image_encodings.hpp`` (``yuv422`` is UYVY, ``yuv422_yuy2`` or
-``yuyv`` is YUYV); 16-bit samples become 8-bit as ``cv_bridge`` does, ``round(v * 255 /
-65535)``, Bayer mosaics demosaiced at 16 bits first. Compressed payloads are JPEG or PNG (the
-data's signature decides); bytes after the end marker are accepted.
-:func:`read_serialized_image` reads a raw image from its CDR bytes without copying the pixels.
+Duck-typed, no ROS import; errors are ``ImageFieldError``s naming the field at fault. Encodings
+follow ``sensor_msgs/image_encodings.hpp`` (``yuv422`` is UYVY, ``yuv422_yuy2`` or ``yuyv``
+YUYV); 16-bit samples become 8-bit as ``cv_bridge`` does (Bayer demosaiced at 16 bits first).
+Compressed payloads are JPEG or PNG by the data's signature; bytes after the end marker pass.
 """
 
 from __future__ import annotations
@@ -159,8 +156,7 @@ def _check_size(height: int, width: int, *, source: str | None, what: str = "") 
 
 
 def decode_raw_image(message: object, *, source: str | None = None) -> RGB:
-    """Decode a ``sensor_msgs/Image``-shaped message to RGB (possibly a read-only view of
-    ``message.data``); ``source``, the topic or file, is named in errors."""
+    """Decode a ``sensor_msgs/Image``-shaped message to RGB (maybe a view of ``message.data``)."""
     encoding = _field(message, "encoding", source=source)
     if not isinstance(encoding, str):
         raise ImageFieldError(f"must be a string, got {encoding!r}", field="encoding",
@@ -196,10 +192,7 @@ def decode_raw_image(message: object, *, source: str | None = None) -> RGB:
     samples = data.view(np.dtype(layout.dtype).newbyteorder(byte_order) if item_size > 1
                         else np.uint8)
     rows = samples.reshape(height, step // item_size)[:, :width * layout.channels]
-    if layout.channels == 1:
-        pixels = rows
-    else:
-        pixels = rows.reshape(height, width, layout.channels)
+    pixels = rows if layout.channels == 1 else rows.reshape(height, width, layout.channels)
     return np.ascontiguousarray(layout.to_rgb(pixels))
 
 
@@ -210,25 +203,13 @@ _JPEG_FRAME_MARKERS = frozenset((0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9,
 _JPEG_START_OF_SCAN = 0xDA
 
 
-def _png_size(data: bytes) -> tuple[int, int] | None:
-    if len(data) < 24 or data[12:16] != b"IHDR":
-        return None
-    return int.from_bytes(data[20:24], "big"), int.from_bytes(data[16:20], "big")
-
-
-@dataclass(frozen=True)
-class _JpegHeader:
-    size: tuple[int, int] | None
-    scan_offset: int | None
-
-
-def _jpeg_header(data: bytes) -> _JpegHeader:
+def _jpeg_header(data: bytes) -> tuple[tuple[int, int] | None, int | None]:
     """The first start-of-frame's ``(height, width)`` and start-of-scan's offset, if found."""
     size: tuple[int, int] | None = None
     position = 2
     while position + 4 <= len(data):
         if data[position] != 0xFF:
-            return _JpegHeader(size, None)
+            return size, None
         marker = data[position + 1]
         if marker == 0xFF:
             position += 1
@@ -237,46 +218,44 @@ def _jpeg_header(data: bytes) -> _JpegHeader:
             position += 2
             continue
         if marker == _JPEG_START_OF_SCAN:
-            return _JpegHeader(size, position)
+            return size, position
         length = int.from_bytes(data[position + 2:position + 4], "big")
         if length < 2:
-            return _JpegHeader(size, None)
+            return size, None
         if marker in _JPEG_FRAME_MARKERS and size is None and position + 9 <= len(data):
             size = (int.from_bytes(data[position + 5:position + 7], "big"),
                     int.from_bytes(data[position + 7:position + 9], "big"))
         position += 2 + length
-    return _JpegHeader(size, None)
+    return size, None
 
 
 def _check_jpeg(data: bytes, *, source: str | None) -> tuple[int, int]:
     """The JPEG's ``(height, width)``; raises if the header or the end marker is missing."""
-    header = _jpeg_header(data)
-    if header.size is None:
+    size, scan_offset = _jpeg_header(data)
+    if size is None:
         raise ImageFieldError("JPEG header is corrupt (no start-of-frame marker with the "
                               "image size)", field="data", fault="corrupt", source=source)
-    if header.scan_offset is None:
+    if scan_offset is None:
         raise ImageFieldError("JPEG is truncated (no start-of-scan marker after the headers)",
                               field="data", fault="truncated", source=source)
-    if data.rfind(_JPEG_EOI, header.scan_offset) < 0:
+    if data.rfind(_JPEG_EOI, scan_offset) < 0:
         raise ImageFieldError("JPEG is truncated (no end-of-image marker)", field="data",
                               fault="truncated", source=source)
-    return header.size
+    return size
 
 
 def _check_png(data: bytes, *, source: str | None) -> tuple[int, int]:
     """The PNG's ``(height, width)``; raises if the header or the ``IEND`` chunk is missing."""
-    size = _png_size(data[:64])
-    if size is None:
+    if len(data) < 24 or data[12:16] != b"IHDR":
         raise ImageFieldError("PNG header is corrupt (no IHDR chunk with the image size)",
                               field="data", fault="corrupt", source=source)
     if data.rfind(_PNG_IEND, 33) < 0:
         raise ImageFieldError("PNG is truncated (no IEND chunk)", field="data",
                               fault="truncated", source=source)
-    return size
+    return int.from_bytes(data[20:24], "big"), int.from_bytes(data[16:20], "big")
 
 
-def _decoded_to_rgb(decoded: Pixels, *, stored_rgb: bool, kind: str,
-                    source: str | None) -> RGB:
+def _decoded_to_rgb(decoded: Pixels, *, stored_rgb: bool, kind: str, source: str | None) -> RGB:
     """OpenCV's decoded array (grey, BGR or BGRA; 8 or 16 bits) as ``uint8`` RGB."""
     if decoded.dtype == np.uint16:
         decoded = scale_16_to_8(decoded)
@@ -294,11 +273,8 @@ def _decoded_to_rgb(decoded: Pixels, *, stored_rgb: bool, kind: str,
 
 
 def decode_compressed_image(message: object, *, source: str | None = None) -> RGB:
-    """Decode a ``sensor_msgs/CompressedImage``-shaped message (JPEG or PNG) to RGB.
-
-    ``format`` only gives the colour order (``"... compressed rgb8"``: stored RGB) and refuses
-    depth images (``compressedDepth``).
-    """
+    """Decode a ``sensor_msgs/CompressedImage``-shaped message (JPEG or PNG) to RGB; ``format``
+    only gives the colour order (``"... compressed rgb8"``) and refuses ``compressedDepth``."""
     image_format = _field(message, "format", source=source)
     if not isinstance(image_format, str):
         raise ImageFieldError(f"must be a string, got {image_format!r}", field="format",
@@ -330,9 +306,8 @@ def decode_compressed_image(message: object, *, source: str | None = None) -> RG
         raise ImageFieldError(f"{kind} data is corrupt (OpenCV cannot decode it)",
                               field="data", fault="corrupt", source=source)
     if decoded.shape[:2] != tuple(size):
-        raise ImageFieldError(f"{kind} decoded to {decoded.shape[1]}x"
-                              f"{decoded.shape[0]} but its header says {size[1]}x{size[0]}",
-                              field="data", source=source)
+        raise ImageFieldError(f"{kind} decoded to {decoded.shape[1]}x{decoded.shape[0]} but its "
+                              f"header says {size[1]}x{size[0]}", field="data", source=source)
     return _decoded_to_rgb(np.asarray(decoded), stored_rgb="compressed rgb" in lowered, kind=kind,
                            source=source)
 

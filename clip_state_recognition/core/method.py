@@ -1,9 +1,5 @@
-"""The paper's method, exactly as ``shared/METHOD.md`` defines it (sections 2, 4, 5 and 7).
-
-All functions are pure NumPy: ``a`` is a ``T x N`` matrix of cosine similarities (T images,
-N prompts), ``labels`` a length-T vector of +1 (state true) / -1 (state false), ``w`` a
-length-N weight vector in [-1, 1].
-"""
+"""The paper's method, exactly as ``shared/METHOD.md`` defines it (sections 2, 4, 5 and 7): ``a``
+is ``T x N`` similarities (T images, N prompts), ``labels`` +1 / -1, ``w`` weights in [-1, 1]."""
 
 from __future__ import annotations
 
@@ -43,10 +39,7 @@ def check_finite(values: NDArray[np.float64], what: str) -> None:
 
 
 def scores(a: ArrayLike, w: ArrayLike) -> NDArray[np.float64]:
-    """Weighted-sum scores ``e^t = sum_i w_i a_i^t / sum_i |w_i|`` (METHOD.md section 2).
-
-    An all-zero ``w`` (an undefined recognizer) or mismatched shapes raise OptimizationError.
-    """
+    """Weighted-sum scores ``e^t = sum_i w_i a_i^t / sum_i |w_i|`` (METHOD.md section 2)."""
     sims = np.asarray(a, dtype=np.float64)
     weights = np.asarray(w, dtype=np.float64)
     if sims.ndim != 2 or weights.shape != (sims.shape[1],):
@@ -71,11 +64,9 @@ def _edge_step(sorted_scores: NDArray[np.float64]) -> float:
 def calc_threshold(e: ArrayLike, labels: ArrayLike) -> float:
     """Algorithm 1: the threshold ``C_thre`` (true when ``e > C_thre``) maximising correct answers.
 
-    Scores are sorted in descending order and the running sum ``b`` of labels is kept; each
-    time ``b >= b_max`` the threshold moves to the midpoint of the current and the next score
-    (ties take the later position). With the fixes of METHOD.md section 4: if no prefix
-    helps (every ``b < 0``) the threshold lies above the largest score (predict all false);
-    at the last element it lies just below the smallest score (predict all true).
+    The midpoint after the prefix of descending scores whose label sum is largest (ties: the
+    later), with METHOD.md section 4's fixes: above the largest score when no prefix helps, just
+    below the smallest when the prefix is all of them.
     """
     label_vector = as_labels(labels)
     score_vector = np.asarray(e, dtype=np.float64)
@@ -92,8 +83,7 @@ def calc_threshold(e: ArrayLike, labels: ArrayLike) -> float:
     best_index, best_b = -1, 0
     for index, b in enumerate(running):
         if b >= best_b:
-            best_b = int(b)
-            best_index = index
+            best_b, best_index = int(b), index
     if best_index < 0:
         return float(sorted_scores[0] + step)
     if best_index == sorted_scores.size - 1:
@@ -137,11 +127,7 @@ def _class_spread(score_vector: NDArray[np.float64], positive: NDArray[np.bool_]
 
 def fitness(a: ArrayLike, labels: ArrayLike, w: ArrayLike, kind: FitnessKind,
             alpha2: float = 1.0, alpha3: float = 1e-5) -> float:
-    """Fitness ``E1``, ``E2`` or ``E3`` (maximised) of weights ``w`` on similarities ``a``.
-
-    ``E1`` is the number correct, ``E2`` adds ``alpha2`` times the margin sum ``mu``, ``E3``
-    adds ``alpha3 * mu / sigma``; :data:`WORST_FITNESS` when every weight is zero.
-    """
+    """Fitness ``E1``, ``E2`` or ``E3`` (METHOD.md 5) of weights ``w`` on similarity ``a``."""
     weights = np.asarray(w, dtype=np.float64)
     if weights.size and not np.any(weights):
         return WORST_FITNESS

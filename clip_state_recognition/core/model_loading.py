@@ -1,16 +1,10 @@
 """Loading an open_clip model, its tokenizer and its identity from a ``ModelSpec``.
 
-Where the weights come from:
-
-* ``config`` a folder: an open_clip ``local-dir``, e.g. ``ModelSpec.fixture()``;
-* ``config`` a JSON file: a bare or full open_clip model config; weights from ``checkpoint``,
-  else random init;
-* ``checkpoint``: local weights for the architecture ``name``; with ``pretrained``, a local copy
-  of that tag's weights, built as the tag needs (QuickGELU, preprocessing);
-* ``name`` + ``pretrained``: from the local Hugging Face / open_clip cache, downloaded only
-  when missing and the network answers;
-* ``name`` with ``pretrained=None``: random init (seeded, as always: every process gets the
-  same weights).
+Weights come from a ``config`` folder (an open_clip ``local-dir``); a ``config`` JSON file
+plus ``checkpoint`` (else random init); a ``checkpoint`` for the architecture ``name`` (with
+``pretrained``: a local copy of that tag's weights, built as the tag needs); ``name`` +
+``pretrained`` from the local cache, downloaded only when missing and the network answers; or,
+without ``pretrained``, a seeded random init (every process gets the same weights).
 """
 
 from __future__ import annotations
@@ -152,10 +146,10 @@ def _network_reachable(url: str) -> bool:
     if any(os.environ.get(name) for name in ("HTTPS_PROXY", "https_proxy", "ALL_PROXY",
                                               "all_proxy")):
         return True
-    host = urllib.parse.urlparse(url).hostname or "huggingface.co"
-    port = urllib.parse.urlparse(url).port or 443
+    parsed = urllib.parse.urlparse(url)
     try:
-        with socket.create_connection((host, port), timeout=NETWORK_PROBE_TIMEOUT_S):
+        with socket.create_connection((parsed.hostname or "huggingface.co", parsed.port or 443),
+                                      timeout=NETWORK_PROBE_TIMEOUT_S):
             return True
     except OSError:
         return False
@@ -282,7 +276,7 @@ def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> Loaded
                              f"model config JSON or folder for a custom model")
     options: dict[str, object] = {}
     tag_cfg: PretrainedConfig = {}
-    checkpoint: Path | None
+    checkpoint: Path | None = None
     if spec.checkpoint is not None:
         checkpoint = _check_weights_file(Path(spec.checkpoint))
         if spec.local_copy_of_tag():
@@ -290,8 +284,6 @@ def _load_named(spec: ModelSpec, device: torch.device, precision: str) -> Loaded
     elif spec.pretrained:
         weights, tag_cfg = _pretrained_weights(name, spec.pretrained)
         checkpoint = Path(weights)
-    else:
-        checkpoint = None
     if tag_cfg.get("quick_gelu") and not model_cfg.get("quick_gelu"):
         options["force_quick_gelu"] = True
     preprocess = {key: tag_cfg.get(key) for key in PREPROCESS_KEYS if key in tag_cfg}

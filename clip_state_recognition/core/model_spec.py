@@ -1,7 +1,5 @@
-"""Which CLIP model to load, and how a recognizer file names the model it was made for.
-
-No torch here: recognizer files and the CLI can name and compare models without loading one.
-"""
+"""Which CLIP model to load, and how a recognizer file names the model it was made for
+(no torch: models are named and compared without loading one)."""
 
 from __future__ import annotations
 
@@ -22,14 +20,7 @@ NO_PRETRAINED = ("none", "")
 
 @dataclass(frozen=True)
 class ModelRef:
-    """The model a recognizer's weights and threshold are valid for.
-
-    Attributes:
-        pretrained: The open_clip tag whose weights these are (fetched or a local copy).
-        checkpoint_sha256: SHA-256 of the local weights file's bytes (older files).
-        weights_sha256: :mod:`~clip_state_recognition.core.weights_fingerprint` of the
-            weights, whatever file holds them.
-    """
+    """The model a recognizer's weights and threshold are valid for."""
 
     name: str
     pretrained: str | None = None
@@ -74,9 +65,8 @@ def file_sha256(path: Path) -> str:
 
 @dataclass(frozen=True)
 class ModelSpec:
-    """How to obtain a CLIP model: an open_clip ``name`` and ``pretrained`` tag, a local
-    weights ``checkpoint``, or a model-config JSON or ``local-dir`` ``config`` (what each form
-    loads: :mod:`~clip_state_recognition.core.model_loading`)."""
+    """How to obtain a CLIP model: an open_clip ``name`` and ``pretrained`` tag, a local weights
+    ``checkpoint``, or a model-config JSON or ``local-dir`` ``config`` (:mod:`.model_loading`)."""
 
     name: str = DEFAULT_MODEL_NAME
     pretrained: str | None = DEFAULT_PRETRAINED
@@ -85,13 +75,11 @@ class ModelSpec:
 
     @classmethod
     def from_options(cls, *, name: str | None = None, pretrained: str | None = None,
-                     checkpoint: str | Path | None = None,
-                     config: str | Path | None = None) -> ModelSpec:
-        """The spec that the model options name (``clip-state --model ...``, node ``model_*``).
-
-        Blank values count as not given. ``pretrained``: ``None`` for ``openai`` (none with a
-        checkpoint), ``"none"`` for random init; with a checkpoint, the tag it copies.
-        """
+                     checkpoint: str | Path | None = None, config: str | Path | None = None
+                     ) -> ModelSpec:
+        """The spec the model options name (blank: not given); ``pretrained``: ``None`` for
+        ``openai`` (none with a checkpoint), ``"none"`` for random init; with a checkpoint,
+        the tag it copies."""
         checkpoint_path = _optional_path(checkpoint)
         config_path = _optional_path(config)
         tag: str | None
@@ -136,8 +124,7 @@ class ModelSpec:
         return self.checkpoint is not None and self.config is None and bool(self.pretrained)
 
     def model_ref(self) -> ModelRef:
-        """The :class:`ModelRef` recognizers made with this model record (local weights
-        fingerprinted; for a named tag the loader adds it)."""
+        """The :class:`ModelRef` recognizers made with this model record (local weights hashed)."""
         weights = self.weights_path()
         if weights is not None and weights.is_file():
             from clip_state_recognition.core.weights_fingerprint import weights_fingerprint

@@ -1,14 +1,6 @@
-"""What a frame becomes before the model: its model input, and whether it changed at all.
-
-**Model input.** open_clip's evaluation transform (resize, centre crop or pad, scale to [0, 1],
-normalise) straight from HxWx3 ``uint8`` RGB with OpenCV, no PIL and no torch: a shrink uses
-``INTER_AREA`` where PIL's bicubic antialiases (``test/core/test_preprocess.py`` checks the
-embeddings agree).
-
-**Frame reuse.** Each frame is shrunk to a small grey thumbnail and compared with that of the
-last *embedded* frame (so a slow drift adds up): when the mean absolute difference is at most
-``threshold`` grey levels and that embedding is younger than ``max_age_s``, it is reused.
-"""
+"""What a frame becomes before the model: open_clip's evaluation transform done with OpenCV (a
+shrink uses ``INTER_AREA`` where PIL's bicubic antialiases), and frame reuse (a grey thumbnail
+compared with that of the last *embedded* frame)."""
 
 from __future__ import annotations
 
@@ -25,6 +17,7 @@ from clip_state_recognition.errors import ClipStateError, ImageDecodeError
 
 Image = NDArray[np.uint8]
 Thumbnail = NDArray[np.float32]
+Channels = tuple[float, float, float]
 
 OPENAI_MEAN = (0.48145466, 0.4578275, 0.40821073)
 OPENAI_STD = (0.26862954, 0.26130258, 0.27577711)
@@ -41,18 +34,12 @@ def limit_image_threads(threads: int) -> None:
 
 @dataclass(frozen=True)
 class PreprocessConfig:
-    """How a model wants its input images prepared (open_clip's ``PreprocessCfg``).
-
-    Attributes:
-        size: Output ``(height, width)``.
-        interpolation: ``bicubic``, ``bilinear`` or ``random`` (bicubic at inference).
-        resize_mode: ``shortest`` (centre crop), ``longest`` (centre pad with ``fill_color``)
-            or ``squash`` (aspect ratio not kept).
-    """
+    """How a model wants its input images prepared (open_clip's ``PreprocessCfg``; ``size``:
+    ``(height, width)``; ``resize_mode``: ``shortest`` crops, ``longest`` pads, ``squash``)."""
 
     size: tuple[int, int] = (224, 224)
-    mean: tuple[float, float, float] = OPENAI_MEAN
-    std: tuple[float, float, float] = OPENAI_STD
+    mean: Channels = OPENAI_MEAN
+    std: Channels = OPENAI_STD
     interpolation: str = "bicubic"
     resize_mode: str = "shortest"
     fill_color: int = 0
@@ -72,21 +59,16 @@ class PreprocessConfig:
     @classmethod
     def from_open_clip(cls, cfg: Mapping[str, object]) -> PreprocessConfig:
         """From open_clip's preprocess dict; missing keys take open_clip's defaults."""
-        size = cfg.get("size", 224)
         fill_color = cfg.get("fill_color", 0)
         if not isinstance(fill_color, (int, float)):
             raise ValueError(f"preprocess fill_color {fill_color!r} must be a number")
         return cls(
-            size=_size_pair(size),
+            size=_size_pair(cfg.get("size", 224)),
             # Checked to be 3 values by __post_init__.
-            mean=cast(tuple[float, float, float], _channel_values(cfg.get("mean", OPENAI_MEAN),
-                                                                  "mean")),
-            std=cast(tuple[float, float, float], _channel_values(cfg.get("std", OPENAI_STD),
-                                                                 "std")),
+            mean=cast(Channels, _channel_values(cfg.get("mean", OPENAI_MEAN), "mean")),
+            std=cast(Channels, _channel_values(cfg.get("std", OPENAI_STD), "std")),
             interpolation=str(cfg.get("interpolation", "bicubic")),
-            resize_mode=str(cfg.get("resize_mode", "shortest")),
-            fill_color=int(fill_color),
-        )
+            resize_mode=str(cfg.get("resize_mode", "shortest")), fill_color=int(fill_color))
 
 
 def _size_pair(size: object) -> tuple[int, int]:
@@ -160,8 +142,7 @@ def check_image(image: object, *, index: int = 0) -> Image:
 
 
 def crop_resized(image: Image, config: PreprocessConfig) -> Image:
-    """Resize and centre-crop (or pad) one image to ``config.size``, still ``uint8`` RGB (a
-    shrink resizes only the crop, cut in whole source pixels)."""
+    """Resize and centre-crop (or pad) one image to ``config.size``, still ``uint8`` RGB."""
     image = check_image(image)
     height, width = image.shape[:2]
     resized_h, resized_w = resized_size(height, width, config)
@@ -180,16 +161,13 @@ def crop_resized(image: Image, config: PreprocessConfig) -> Image:
 
 
 @lru_cache(maxsize=8)
-def _normalisation_table(mean: tuple[float, ...], std: tuple[float, ...]
-                         ) -> NDArray[np.float32]:
+def _normalisation_table(mean: tuple[float, ...], std: tuple[float, ...]) -> NDArray[np.float32]:
     levels = np.arange(256, dtype=np.float64) / 255.0
     return np.stack([(levels - m) / s for m, s in zip(mean, std)]).astype(np.float32)
 
 
-def preprocess_batch(images: Sequence[Image], config: PreprocessConfig
-                     ) -> NDArray[np.float32]:
-    """HxWx3 ``uint8`` RGB frames of any sizes to the model's ``(B, 3, H, W)`` ``float32``
-    input batch (``ImageDecodeError`` for any other array)."""
+def preprocess_batch(images: Sequence[Image], config: PreprocessConfig) -> NDArray[np.float32]:
+    """HxWx3 ``uint8`` RGB frames of any sizes to the model's ``(B, 3, H, W)`` float32 batch."""
     height, width = config.size
     table = _normalisation_table(config.mean, config.std)
     batch = np.empty((len(images), 3, height, width), dtype=np.float32)
@@ -213,8 +191,7 @@ DEFAULT_REUSE_MAX_AGE_S = 10.0
 
 @dataclass(frozen=True)
 class ReuseConfig:
-    """When a frame may reuse the last embedding (``threshold`` 0: never; ``max_age_s`` 0: no
-    age limit)."""
+    """When frames reuse the last embedding (``threshold`` 0: never; ``max_age_s`` 0: any age)."""
 
     threshold: float = DEFAULT_REUSE_THRESHOLD
     max_age_s: float = DEFAULT_REUSE_MAX_AGE_S
@@ -233,8 +210,7 @@ class ReuseConfig:
 
 
 def thumbnail(image: Image) -> Thumbnail:
-    """The grey ``THUMBNAIL_SIZE`` ``float32`` thumbnail, by area averaging (block means when
-    the sides are whole multiples of it)."""
+    """The grey ``THUMBNAIL_SIZE`` ``float32`` thumbnail, by area averaging."""
     grey = np.asarray(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY),
                       dtype=np.uint8)
     columns, rows = THUMBNAIL_SIZE
@@ -285,7 +261,3 @@ class FrameReuse:
         if small is None:
             return
         self._thumbnail, self._embedding, self._embedded_at = small, embedding, now_s
-
-    def forget(self) -> None:
-        """Drop the last frame (the next one is embedded), e.g. after a model change."""
-        self._thumbnail = self._embedding = None

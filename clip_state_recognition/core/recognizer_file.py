@@ -1,9 +1,5 @@
-"""Reading and writing recognizer files (``doc/RECOGNIZER_FORMAT.md``).
-
-Files are read with the bounded loader of :mod:`.safe_documents` into the dataclasses of
-:mod:`.recognizer_schema`, unknown keys rejected at every level; :func:`dump_recognizer`
-writes what :func:`loads_recognizer` reads back to an equal recognizer.
-"""
+"""Reading and writing recognizer files (``doc/RECOGNIZER_FORMAT.md``), unknown keys rejected
+at every level, into the dataclasses of :mod:`.recognizer_schema`."""
 
 from __future__ import annotations
 
@@ -30,17 +26,14 @@ __all__ = ["MAX_RECOGNIZER_BYTES", "NAME_PATTERN", "SCHEMA_VERSION", "SUPPORTED_
            "save_recognizer"]
 
 RECOGNIZER_SUFFIXES: tuple[str, ...] = (".yaml", ".yml")
-"""File suffixes :func:`load_recognizers` picks up in a directory."""
 HEADER = "# clip_state_recognition recognizer (schema: doc/RECOGNIZER_FORMAT.md)\n"
 MAX_RECOGNIZER_BYTES = 64 * 1024
-"""The largest recognizer file read."""
 
 TOP_KEYS_V1: tuple[str, ...] = (
     "version", "name", "description", "model", "threshold", "prompts", "provenance")
 TOP_KEYS: tuple[str, ...] = (*TOP_KEYS_V1, "gate")
 GATE_KEYS: tuple[str, ...] = ("threshold", "prompts", "provenance")
-TOP_REQUIRED: tuple[str, ...] = ("version", "name", "model", "threshold", "prompts",
-                                 "provenance")
+TOP_REQUIRED: tuple[str, ...] = ("version", "name", "model", "threshold", "prompts", "provenance")
 MODEL_KEYS: tuple[str, ...] = ("name", "pretrained", "checkpoint_sha256", "weights_sha256")
 MODEL_REQUIRED: tuple[str, ...] = ("name", "pretrained")
 PROMPT_KEYS: tuple[str, ...] = ("text", "polarity", "weight")
@@ -121,11 +114,7 @@ def _parse_prompts(raw: object) -> tuple[Prompt, ...]:
 
 def loads_recognizer(text: str, *, source: str | None = None,
                      expected_model: ModelRef | None = None) -> Recognizer:
-    """Parse a recognizer document (:class:`RecognizerFileError` if it is not valid).
-
-    ``source`` is the file name reported in errors and kept as ``Recognizer.source``; a
-    recognizer made for another model than ``expected_model`` (if given) is rejected.
-    """
+    """Parse a recognizer document from file ``source`` (else :class:`RecognizerFileError`)."""
     try:
         raw = load_yaml(text, max_chars=MAX_RECOGNIZER_BYTES)
     except DocumentError as error:
@@ -153,8 +142,7 @@ def load_recognizer(path: str | Path, *, expected_model: ModelRef | None = None)
     except FileNotFoundError as error:
         raise RecognizerFileError("file not found; check the path", path=source) from error
     except IsADirectoryError as error:
-        raise RecognizerFileError("is a directory, not a recognizer file",
-                                  path=source) from error
+        raise RecognizerFileError("is a directory, not a recognizer file", path=source) from error
     except UnicodeDecodeError as error:
         raise RecognizerFileError(f"not UTF-8 text ({error.reason} at byte {error.start})",
                                   path=source) from error
@@ -191,13 +179,8 @@ def recognizer_files(paths: Sequence[str | Path]) -> list[Path]:
 
 def load_recognizers(paths: Sequence[str | Path], *, expected_model: ModelRef | None = None
                      ) -> tuple[list[Recognizer], list[RecognizerFileError]]:
-    """Load recognizer files and directories (or one path), collecting errors.
-
-    A directory contributes its ``*.yaml`` and ``*.yml`` files in sorted order. A broken
-    file yields one error and never hides the others; a file given twice is read once; a
-    later file reusing a name is rejected with an error naming both files. Returns the valid
-    recognizers in load order and one :class:`RecognizerFileError` per rejected path.
-    """
+    """The valid recognizers of files and directories (or one path), and one error per rejected
+    path (a directory's files in sorted order; a file given twice read once; a name reused)."""
     if isinstance(paths, (str, Path)):
         paths = [paths]
     files, errors = _expand(paths)
@@ -262,19 +245,13 @@ def _as_document(recognizer: Recognizer) -> dict[str, object]:
     if recognizer.version >= 2:
         gate = recognizer.gate
         document["gate"] = None if gate is None else {
-            "threshold": gate.threshold,
-            "prompts": _prompt_rows(gate.prompts),
-            "provenance": _fields(gate.provenance, PROVENANCE_KEYS),
-        }
+            "threshold": gate.threshold, "prompts": _prompt_rows(gate.prompts),
+            "provenance": _fields(gate.provenance, PROVENANCE_KEYS)}
     return document
 
 
 def dump_recognizer(recognizer: Recognizer) -> str:
-    """The recognizer as a YAML document, one prompt per line, in its own schema version.
-
-    Floats are written in their shortest exact form: ``loads_recognizer(dump_recognizer(r))
-    == r``.
-    """
+    """The recognizer as a YAML document that :func:`loads_recognizer` reads back to ``==`` it."""
     body = yaml.dump(_as_document(recognizer), Dumper=_Dumper, sort_keys=False,
                      allow_unicode=True, width=4096, default_flow_style=False)
     return HEADER + body

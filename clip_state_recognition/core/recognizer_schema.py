@@ -1,14 +1,11 @@
-"""The recognizer schema: frozen dataclasses that check every value they are given.
-
-:mod:`.recognizer_file` reads and writes them (``doc/RECOGNIZER_FORMAT.md``).
-"""
+"""The recognizer schema (``doc/RECOGNIZER_FORMAT.md``): frozen dataclasses that check values."""
 
 from __future__ import annotations
 
 import datetime
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import TypedDict
 
 import numpy as np
@@ -83,8 +80,7 @@ def _prompt_values(text: object, polarity: object, weight: object) -> tuple[str,
 
 @dataclass(frozen=True)
 class Provenance:
-    """How a recognizer's weights and threshold were obtained (the fields of
-    ``doc/RECOGNIZER_FORMAT.md``); ``fitted: False`` marks a placeholder threshold."""
+    """How a recognizer's weights and threshold were obtained (``fitted: False``: placeholder)."""
 
     method: str
     fitness: str | None = None
@@ -109,9 +105,7 @@ class Provenance:
             object.__setattr__(self, key, value)
 
 
-PROVENANCE_KEYS: tuple[str, ...] = (
-    "method", "fitness", "seed", "r_opt", "r_eval", "n_opt", "n_eval", "date", "fitted",
-    "notes", "fitness_value", "cv_accuracy", "margin")
+PROVENANCE_KEYS: tuple[str, ...] = tuple(item.name for item in fields(Provenance))
 PROVENANCE_REQUIRED: tuple[str, ...] = ("method", "fitted")
 
 
@@ -235,10 +229,7 @@ def _prompts_from_arrays(texts: Sequence[str], polarity: ArrayLike, weights: Arr
 
 @dataclass(frozen=True)
 class Recognizer(_WeightedPrompts):
-    """A binary state recognizer published on ``/state/<name>``: true when ``e > threshold``.
-
-    ``source`` is the file it was read from (not compared); without a gate, always in view.
-    """
+    """A binary state recognizer published on ``/state/<name>``: true when ``e > threshold``."""
 
     name: str
     description: str
@@ -287,9 +278,8 @@ def _check_prompt_list(prompts: Sequence[Prompt]) -> None:
     seen: dict[str, int] = {}
     for index, prompt in enumerate(prompts):
         if prompt.text in seen:
-            raise FieldInvalid(f"prompts[{index}].text",
-                               f"{shorten(prompt.text)} repeats prompts[{seen[prompt.text]}]; "
-                               "each prompt text may appear once")
+            raise FieldInvalid(f"prompts[{index}].text", f"{shorten(prompt.text)} repeats "
+                               f"prompts[{seen[prompt.text]}]; each prompt text may appear once")
         seen[prompt.text] = index
 
 

@@ -1,7 +1,5 @@
-"""What a running recognizer reports about itself: rates, drops, faults, latency, last states.
-
-Thread-safe and ROS-free; times are ``time.monotonic()`` seconds unless said otherwise.
-"""
+"""What a running recognizer reports about itself: rates, drops, faults, latency, last states
+(thread-safe, ROS-free; times are ``time.monotonic()`` seconds)."""
 
 from __future__ import annotations
 
@@ -15,9 +13,7 @@ import numpy as np
 from clip_state_recognition.core.bank import StateResult, ViewState
 
 RATE_WINDOW_S = 5.0
-"""Rates are averaged over this many seconds."""
-LATENCY_WINDOW = 200
-"""Latency percentiles are taken over this many most recent frames."""
+LATENCY_WINDOW = 200  # frames the latency percentiles are taken over
 
 
 class RateMeter:
@@ -54,11 +50,7 @@ class RateMeter:
 
 
 class SequenceGaps:
-    """How many messages a publisher sent between two that were taken.
-
-    Fed rclpy's ``publication_sequence_number`` of each taken message; the gaps mean
-    something only while the topic has one publisher (:meth:`reset` otherwise).
-    """
+    """Messages a publisher sent between two taken ones (while the topic has one publisher)."""
 
     UNSUPPORTED = 2**64 - 1
     """``RMW_MESSAGE_INFO_SEQUENCE_NUMBER_UNSUPPORTED``."""
@@ -99,8 +91,7 @@ class FaultThrottle:
 
 @dataclass(frozen=True)
 class RecognizerSnapshot:
-    """The last decision of one recognizer; ``state`` (the published one) and
-    ``in_view_age_s`` are ``None`` while its object was never in view."""
+    """The last decision of one recognizer (``state``: ``None`` while never in view)."""
 
     name: str
     state: bool | None
@@ -117,15 +108,9 @@ class RecognizerSnapshot:
 
 @dataclass(frozen=True)
 class StatsSnapshot:
-    """A consistent copy of every counter, for diagnostics and tests.
-
-    ``received`` counts messages published to the node (taken, plus those it skipped);
-    ``dropped`` is ``skipped_busy`` (replaced by a newer frame while the model was busy or
-    rate-limited) plus ``lost_in_transport`` (sequence gaps that opened while it was idle);
-    ``failed`` frames decoded but failed in the model; ``reused`` frames had not changed.
-    The ``*_ms`` figures are over recent frames: ``latency`` from receipt to publication,
-    ``compute`` decode + embed + score.
-    """
+    """A consistent copy of every counter (``dropped``: ``skipped_busy``, replaced by a newer frame
+    while busy, plus ``lost_in_transport``, sequence gaps opened while idle; ``*_ms``: over recent
+    frames, ``latency`` from receipt to publication, ``compute`` decode + embed + score)."""
 
     received: int
     processed: int
@@ -166,12 +151,8 @@ class RuntimeStats:
         self._latencies: deque[float] = deque(maxlen=latency_window)
         self._compute: deque[float] = deque(maxlen=latency_window)
         self._score: deque[float] = deque(maxlen=latency_window)
-        self._received = 0
-        self._processed = 0
-        self._reused = 0
-        self._skipped_busy = 0
-        self._lost_in_transport = 0
-        self._failed = 0
+        self._received = self._processed = self._reused = self._failed = 0
+        self._skipped_busy = self._lost_in_transport = 0
         self._bad: Counter[str] = Counter()
         self._last_input: float | None = None
         self.last_processed: float | None = None
@@ -179,12 +160,8 @@ class RuntimeStats:
         self._last: dict[str, tuple[StateResult, bool | None, float, ViewState | None]] = {}
 
     def record_received(self, now: float, *, skipped: int = 0, waited: bool = False) -> None:
-        """One message was taken; ``skipped`` messages published before it were never taken.
-
-        Args:
-            waited: The consumer was idle, waiting for this message: the skipped ones were
-                lost in transport. Otherwise they were replaced while it was busy.
-        """
+        """One message was taken, ``skipped`` before it never were: lost in transport if the
+        consumer ``waited`` idle for it, else replaced while it was busy."""
         with self._lock:
             self._received += 1 + skipped
             if waited:
@@ -212,10 +189,9 @@ class RuntimeStats:
 
     def record_processed(self, now: float, *, received_at: float, compute_s: float,
                          results: Sequence[StateResult], states: Sequence[bool | None],
-                         views: Sequence[ViewState] | None = None,
-                         score_s: float = 0.0, reused: bool = False) -> None:
-        """One frame was published: its results, published states, views (on ``now``'s
-        clock), timings, and whether it reused the last embedding."""
+                         views: Sequence[ViewState] | None = None, score_s: float = 0.0,
+                         reused: bool = False) -> None:
+        """One frame was published: its results, published states, views and timings."""
         with self._lock:
             self.last_processed = now
             self._processed += 1
@@ -237,8 +213,6 @@ class RuntimeStats:
         """Every counter at ``now``."""
         with self._lock:
             latencies = np.array(self._latencies) * 1e3 if self._latencies else None
-            compute = np.array(self._compute) * 1e3 if self._compute else None
-            score = np.array(self._score) * 1e3 if self._score else None
             recognizers = tuple(
                 RecognizerSnapshot(
                     name=name, state=state, raw_state=result.state, score=result.score,
@@ -253,23 +227,22 @@ class RuntimeStats:
                 dropped=self._skipped_busy + self._lost_in_transport,
                 bad=sum(self._bad.values()), bad_by_field=dict(self._bad), failed=self._failed,
                 input_rate_hz=self._input.rate(now), processed_rate_hz=self._output.rate(now),
-                latency_median_ms=None if latencies is None else float(np.median(latencies)),
-                latency_p95_ms=None if latencies is None else float(
-                    np.percentile(latencies, 95)),
-                compute_median_ms=None if compute is None else float(np.median(compute)),
-                score_median_ms=None if score is None else float(np.median(score)),
+                latency_median_ms=_median_ms(self._latencies),
+                latency_p95_ms=None if latencies is None else float(np.percentile(latencies, 95)),
+                compute_median_ms=_median_ms(self._compute),
+                score_median_ms=_median_ms(self._score),
                 last_input_age_s=None if self._last_input is None else now - self._last_input,
                 recognizers=recognizers, skipped_busy=self._skipped_busy,
-                lost_in_transport=self._lost_in_transport,
-                recent_received=self._input.total(now),
+                lost_in_transport=self._lost_in_transport, recent_received=self._input.total(now),
                 recent_lost_in_transport=self._lost.total(now))
 
 
-class ConsumerPace:
-    """Whether a consumer keeps up: busy for less than ``fraction`` of the frame interval.
+def _median_ms(seconds: deque[float]) -> float | None:
+    return float(np.median(np.array(seconds) * 1e3)) if seconds else None
 
-    Both are averaged exponentially. A consumer that keeps up processes queued frames too.
-    """
+
+class ConsumerPace:
+    """Whether a consumer keeps up: busy for less than ``fraction`` of the frame interval."""
 
     def __init__(self, *, fraction: float = 0.5, smoothing: float = 0.2):
         self.fraction = fraction

@@ -1,15 +1,5 @@
-"""Reading YAML, JSON and ``.npz`` files that may be hostile, with bounded work.
-
-Every file the package reads goes through these before its content is trusted:
-:func:`read_text` (regular files only, at most ``max_bytes`` read), :func:`load_yaml` (the
-safe loader limiting nesting depth, alias uses and the values aliases expand to),
-:func:`load_json` (depth checked before parsing) and :func:`load_npz` (members and declared
-sizes checked before decompression, nothing unpickled). :func:`shorten`, :func:`one_line`
-and :func:`first_line` cut values short for error messages.
-
-A refusal is a one-line :class:`~clip_state_recognition.errors.DocumentError` without the
-file name; each reader re-raises it as its own error naming the file.
-"""
+"""Reading YAML, JSON and ``.npz`` files that may be hostile, with bounded work (a refusal is a
+one-line ``DocumentError`` without the file name, which each reader re-raises naming it)."""
 
 from __future__ import annotations
 
@@ -27,10 +17,6 @@ import yaml
 from numpy.typing import NDArray
 
 from clip_state_recognition.errors import DocumentError
-
-__all__ = ["JsonValue", "MAX_ALIASES", "MAX_DEPTH", "MAX_DOCUMENT_BYTES", "MAX_NODES", "clip_text",
-           "first_line", "json_number", "load_json", "load_npz", "load_yaml", "one_line",
-           "read_text", "shorten"]
 
 type JsonValue = dict[str, JsonValue] | list[JsonValue] | str | int | float | bool | None
 """A parsed JSON document (narrow it with ``isinstance``)."""
@@ -53,10 +39,7 @@ _REPR = reprlib.Repr(maxlevel=2, maxtuple=4, maxlist=4, maxarray=4, maxdict=4, m
 
 
 def shorten(value: object, *, limit: int = VALUE_CHARS) -> str:
-    """``repr(value)`` for an error message, at most about ``limit`` characters, its length said.
-
-    The work is bounded however large or deeply nested the value is.
-    """
+    """``repr(value)`` for errors, about ``limit`` characters at most, in bounded work."""
     if isinstance(value, str) and len(value) > limit:
         return f"{value[:limit]!r}... ({len(value)} characters)"
     if isinstance(value, (bytes, bytearray)) and len(value) > limit:
@@ -75,8 +58,7 @@ def json_number(value: object) -> int | float | str:
 
 
 def clip_text(text: str, *, limit: int = VALUE_CHARS) -> str:
-    """``text`` for a message, unquoted: unprintable characters escaped (``\\n``), cut to
-    ``limit`` characters with its length said."""
+    """``text`` for a message, unquoted, unprintable characters escaped, cut to ``limit``."""
     shown = text[:limit]
     if not shown.isprintable():
         shown = shown.encode("unicode_escape").decode("ascii")
@@ -96,10 +78,7 @@ def first_line(error: BaseException) -> str:
 
 
 def read_text(path: str | os.PathLike[str], *, max_bytes: int = MAX_DOCUMENT_BYTES) -> str:
-    """The UTF-8 text of a regular file of at most ``max_bytes`` bytes (else DocumentError).
-
-    ``OSError`` and ``UnicodeDecodeError`` are raised as opening and decoding raise them.
-    """
+    """The UTF-8 text of a regular file of at most ``max_bytes`` bytes (else DocumentError)."""
     descriptor = os.open(Path(path), os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     with os.fdopen(descriptor, "rb") as stream:
         mode = os.fstat(stream.fileno()).st_mode
@@ -122,14 +101,12 @@ def _mark(error: yaml.YAMLError) -> str:
 class _BoundedLoader(yaml.SafeLoader):
     """PyYAML's safe loader, counting depth, alias uses and expanded nodes as it composes."""
 
-    def __init__(self, stream: str, *, max_depth: int, max_nodes: int,
-                 max_aliases: int) -> None:
+    def __init__(self, stream: str, *, max_depth: int, max_nodes: int, max_aliases: int) -> None:
         super().__init__(stream)
         self.max_depth = max_depth
         self.max_nodes = max_nodes
         self.max_aliases = max_aliases
-        self.depth = 0
-        self.aliases = 0
+        self.depth = self.aliases = 0
         # id(node) -> (nodes it expands to, its height); a node is kept alive by the tree.
         self.sizes: dict[int, tuple[int, int]] = {}
 
@@ -188,10 +165,7 @@ class _BoundedLoader(yaml.SafeLoader):
 
 def load_yaml(text: str, *, max_chars: int = MAX_DOCUMENT_BYTES, max_depth: int = MAX_DEPTH,
               max_nodes: int = MAX_NODES, max_aliases: int = MAX_ALIASES) -> object:
-    """The value of one YAML document (narrow it with ``isinstance``), read within limits.
-
-    A refusal is a DocumentError saying what is wrong and where (line and column).
-    """
+    """The value of one YAML document, read by the safe loader within the limits given."""
     if len(text) > max_chars:
         raise DocumentError(f"longer than {max_chars} characters, the most this kind of "
                             "document may hold")
@@ -246,9 +220,7 @@ def load_json(text: str | bytes, *, max_chars: int = MAX_DOCUMENT_BYTES,
 
 def load_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_ARCHIVE_BYTES,
              max_members: int = MAX_ARCHIVE_MEMBERS) -> dict[str, NDArray[np.generic[object]]]:
-    """The arrays of an ``.npz`` file, its members and their declared (uncompressed) bytes
-    checked from the zip directory first; a member must be an array read without unpickling.
-    """
+    """The arrays of an ``.npz`` file, its members and sizes checked first, nothing unpickled."""
     try:
         with zipfile.ZipFile(path) as archive:
             members = archive.infolist()
@@ -256,8 +228,7 @@ def load_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_ARCHIVE_BYTES
         # NotImplementedError: a zip version zipfile cannot read ("zip file version 6.4").
         raise DocumentError(f"not an .npz archive ({one_line(str(error))})") from error
     if len(members) > max_members:
-        raise DocumentError(f"holds {len(members)} members, more than the {max_members} "
-                            "accepted")
+        raise DocumentError(f"holds {len(members)} members, more than the {max_members} accepted")
     declared = sum(member.file_size for member in members)
     if declared > max_bytes:
         raise DocumentError(f"its arrays declare {declared} bytes, more than the {max_bytes} "

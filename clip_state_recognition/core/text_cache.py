@@ -12,16 +12,9 @@ EncodeTexts = Callable[[list[str]], NDArray[np.float32]]
 
 
 class TextEmbeddingCache:
-    """L2-normalised text embeddings by prompt; each new prompt is encoded once (one lock).
+    """L2-normalised text embeddings by prompt, each new one encoded once (``rows``: known)."""
 
-    Args:
-        encode: Embeds new prompts into ``(N, D)`` rows (what it raises reaches the caller).
-        batch_size: At most this many prompts per ``encode`` call (``None``: no limit).
-        rows: Embeddings known from the start (not counted as encoded).
-    """
-
-    def __init__(self, encode: EncodeTexts, *, embedding_dim: int,
-                 batch_size: int | None = None,
+    def __init__(self, encode: EncodeTexts, *, embedding_dim: int, batch_size: int | None = None,
                  rows: Mapping[str, NDArray[np.float32]] | None = None):
         self._encode = encode
         self._embedding_dim = embedding_dim

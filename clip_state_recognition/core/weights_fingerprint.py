@@ -1,16 +1,11 @@
 """A CLIP model's identity by its weights: one fingerprint whatever file format holds them.
 
-:func:`weights_fingerprint` hashes a weights file's state dict (SHA-256, prefixed by
-:data:`FINGERPRINT_SCHEME`):
-
-* keys in sorted order (a ``state_dict`` wrapper and a ``module.`` prefix unwrapped), each
-  key's name, dtype kind and shape, then its values;
-* floating-point tensors as little-endian ``float32`` (fp16 weights and an fp32 copy agree),
-  others as little-endian values of their own dtype.
-
-Fingerprints are cached in memory and in a JSON file (``$XDG_CACHE_HOME/clip_state_recognition/
-weights_fingerprints.json``; ``CLIP_STATE_FINGERPRINT_CACHE`` overrides the path, empty turns it
-off), keyed by resolved path, size and mtime. ``.safetensors`` files are read without torch.
+The SHA-256 after :data:`FINGERPRINT_SCHEME` of the state dict's keys in sorted order (a
+``state_dict`` wrapper and a ``module.`` prefix unwrapped), each key's name, dtype kind and
+shape, then its values: floats as little-endian ``float32`` (fp16 weights and an fp32 copy
+agree), others little-endian in their own dtype. Cached in memory and in a JSON file
+(``$XDG_CACHE_HOME/clip_state_recognition/weights_fingerprints.json``, or
+``$CLIP_STATE_FINGERPRINT_CACHE``; empty: off) by resolved path, size and mtime.
 """
 
 from __future__ import annotations
@@ -57,15 +52,14 @@ def _file_key(path: Path) -> tuple[str, int, int]:
 
 def _read_cache(file: Path) -> dict[str, str]:
     try:
-        document = load_json(read_text(file, max_bytes=MAX_CACHE_BYTES),
-                             max_chars=MAX_CACHE_BYTES)
+        document = load_json(read_text(file, max_bytes=MAX_CACHE_BYTES), max_chars=MAX_CACHE_BYTES)
     except (OSError, ValueError, DocumentError):  # UnicodeDecodeError is a ValueError
         return {}
     return {str(k): str(v) for k, v in document.items()} if isinstance(document, dict) else {}
 
 
 def _write_cache(file: Path, entries: dict[str, str]) -> None:
-    """Write the cache atomically (a cache that cannot be written is only a lost speed-up)."""
+    """Write the cache atomically (one that cannot be written is only a lost speed-up)."""
     try:
         file.parent.mkdir(parents=True, exist_ok=True)
         write_atomically(file, lambda stream: json.dump(entries, stream, indent=0, sort_keys=True))
@@ -76,8 +70,7 @@ def _write_cache(file: Path, entries: dict[str, str]) -> None:
 _SAFETENSORS_DTYPES: dict[str, tuple[str, str]] = {
     "F64": ("<f8", "float"), "F32": ("<f4", "float"), "F16": ("<f2", "float"),
     "BF16": ("<u2", "float"), "I64": ("<i8", "int64"), "I32": ("<i4", "int32"),
-    "I16": ("<i2", "int16"), "I8": ("i1", "int8"), "U8": ("u1", "uint8"),
-    "BOOL": ("?", "bool"),
+    "I16": ("<i2", "int16"), "I8": ("i1", "int8"), "U8": ("u1", "uint8"), "BOOL": ("?", "bool"),
 }
 """safetensors dtype -> (NumPy dtype of the stored bytes, kind hashed)."""
 
@@ -109,13 +102,7 @@ def _torch_tensors(state_dict: Mapping[str, object]) -> Iterator[tuple[str, str,
             yield key, str(values.dtype).removeprefix("torch."), values.contiguous().numpy()
 
 
-def state_dict_fingerprint(state_dict: Mapping[str, object]) -> str:
-    """The hex fingerprint of a state dict's torch tensors (other values are ignored)."""
-    return _hash_tensors(_torch_tensors(state_dict))
-
-
 def _header_entry(entry: JsonValue) -> tuple[str, JsonValue, JsonValue]:
-    """``(dtype, data_offsets, shape)`` of a safetensors header entry."""
     if not isinstance(entry, dict):
         raise TypeError(f"a tensor entry {shorten(entry)} is not a JSON object")
     dtype = entry["dtype"]
@@ -199,7 +186,7 @@ def read_state_dict(path: Path) -> Mapping[str, object]:
 def _compute(path: Path) -> str:
     if path.suffix == ".safetensors":
         return _safetensors_fingerprint(path)
-    return state_dict_fingerprint(read_state_dict(path))
+    return _hash_tensors(_torch_tensors(read_state_dict(path)))
 
 
 def weights_fingerprint(path: str | Path) -> str:

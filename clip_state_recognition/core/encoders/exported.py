@@ -1,14 +1,9 @@
 """The exported image tower on ONNX Runtime or OpenVINO, and the torch-free bundle of it.
 
-**Bundle.** ``clip-state export --bundle DIR --recognizers ...`` writes
-
-* ``bundle.json``: format, the model's identity and :class:`ModelRef`, the embedding size,
-  the preprocessing, and the parity each image encoder reached at export;
-* ``image_fp32.onnx`` / ``image_int8.onnx``: the image tower;
-* ``text_embeddings.npz``: ``prompts`` and their L2-normalised ``embeddings``.
-
-:class:`BundleEmbedder` runs it without torch or open_clip; prompts not in the bundle are
-refused unless ``encode_missing`` is given.
+A bundle (``clip-state export --bundle DIR``) holds ``bundle.json`` (format, model identity and
+:class:`ModelRef`, embedding size, preprocessing, each encoder's parity at export), the image
+tower ``image_fp32.onnx`` / ``image_int8.onnx``, and ``text_embeddings.npz`` (``prompts`` and
+their L2-normalised ``embeddings``).
 """
 
 from __future__ import annotations
@@ -41,8 +36,7 @@ def _runtime(name: str) -> ModuleType:
 
 
 class OnnxRuntimeImageEncoder:
-    """An ``onnxruntime.InferenceSession`` over an ONNX tower file, on ``threads`` intra-op
-    threads that do not spin between calls."""
+    """An ``onnxruntime.InferenceSession`` over an ONNX tower file, its threads not spinning."""
 
     backend = "onnxruntime"
 
@@ -94,13 +88,11 @@ def ensure_ir(cache: EncoderCache, onnx_path: Path, precision: str) -> Path:
 
 
 class OpenVinoImageEncoder:
-    """A compiled OpenVINO model over an IR (or ONNX) file at ``fp32`` or ``bf16``, with its
-    compiled form cached in ``blob_cache`` (``CACHE_DIR``) unless ``None``."""
+    """A compiled OpenVINO model over an IR (or ONNX) file, cached in ``blob_cache`` if given."""
 
     backend = "openvino"
 
-    def __init__(self, ir_path: Path, *, precision: str, threads: int,
-                 blob_cache: Path | None):
+    def __init__(self, ir_path: Path, *, precision: str, threads: int, blob_cache: Path | None):
         openvino = _runtime("openvino")
         if precision not in PRECISION_HINTS:
             raise ModelLoadError(f"backend 'openvino' has no precision '{precision}' "
@@ -202,9 +194,8 @@ def manifest_identity(manifest: Mapping[str, JsonValue], path: Path
             return parse()
         except (KeyError, TypeError, ValueError, AttributeError, IndexError,
                 OverflowError) as err:
-            raise ModelLoadError(f"encoder bundle {path}: field '{name}' is missing or "
-                                 f"malformed ({one_line(str(err), 120)}); re-export the "
-                                 "bundle") from err
+            raise ModelLoadError(f"encoder bundle {path}: field '{name}' is missing or malformed "
+                                 f"({one_line(str(err), 120)}); re-export the bundle") from err
 
     ref = read("model_ref", lambda: _object(manifest["model_ref"]))
     pre = read("preprocess", lambda: _object(manifest["preprocess"]))
@@ -220,12 +211,10 @@ def manifest_identity(manifest: Mapping[str, JsonValue], path: Path
             interpolation=_text(pre["interpolation"]), resize_mode=_text(pre["resize_mode"]),
             fill_color=int(json_number(pre["fill_color"])))
 
-    preprocess = read("preprocess", preprocess_config)
     identity = EncoderIdentity(
-        model_ref=model_ref,
+        model_ref=model_ref, preprocess=read("preprocess", preprocess_config), device="cpu",
         embedding_dim=read("embedding_dim", lambda: _positive(manifest["embedding_dim"])),
-        logit_scale=read("logit_scale", lambda: _finite(manifest["logit_scale"])),
-        preprocess=preprocess, device="cpu")
+        logit_scale=read("logit_scale", lambda: _finite(manifest["logit_scale"])))
     return identity, read("identity", lambda: _text(manifest["identity"]))
 
 
@@ -259,8 +248,7 @@ def text_embeddings(path: Path, embedding_dim: int) -> dict[str, NDArray[np.floa
 
 
 class BundleEmbedder(LocalEncoder):
-    """Image and (pre-computed) text embeddings from an encoder bundle, without torch;
-    ``encode_missing`` encodes prompts the bundle lacks (``None``: they are refused)."""
+    """Embeddings from an encoder bundle, without torch (``encode_missing``: for other prompts)."""
 
     def __init__(self, folder: str | Path, *, backend: str = "onnxruntime",
                  precision: str = "fp32", threads: int | None = None,
@@ -283,13 +271,11 @@ class BundleEmbedder(LocalEncoder):
             self._encoder = OpenVinoImageEncoder(image_file, precision=precision,
                                                  threads=self._threads, blob_cache=None)
         self._backend, self._precision = backend, precision
-        self._identity, self._model_identity = manifest_identity(
-            manifest, self._folder / MANIFEST)
+        self._identity, self._model_identity = manifest_identity(manifest, self._folder / MANIFEST)
         self._texts = TextEmbeddingCache(encode_missing or self._refuse_new_prompts,
                                          embedding_dim=self._identity.embedding_dim,
-                                         rows=text_embeddings(
-                                             self._folder / TEXT_EMBEDDINGS,
-                                             self._identity.embedding_dim))
+                                         rows=text_embeddings(self._folder / TEXT_EMBEDDINGS,
+                                                              self._identity.embedding_dim))
 
     @property
     def identity(self) -> str:
@@ -312,8 +298,7 @@ class BundleEmbedder(LocalEncoder):
         return self._texts.prompts_encoded if self._encodes_new_prompts else None
 
     def _embed_images(self, images: Sequence[NDArray[np.uint8]]) -> NDArray[np.float32]:
-        return unit_rows(self._encoder.encode(preprocess_batch(images,
-                                                               self._identity.preprocess)))
+        return unit_rows(self._encoder.encode(preprocess_batch(images, self._identity.preprocess)))
 
     def _refuse_new_prompts(self, missing: list[str]) -> NDArray[np.float32]:
         raise ModelLoadError(

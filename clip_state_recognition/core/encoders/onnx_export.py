@@ -1,11 +1,5 @@
-"""Export the CLIP image tower to ONNX once, and quantise it to int8 weights.
-
-The fp32 tower is traced with the TorchScript exporter (opset 17, dynamic batch axis). int8 is
-``quantize_dynamic`` with per-channel weights and no calibration set, by the CPU's
-:func:`int8_scheme`: 8-bit weights with VNNI; without it (ONNX Runtime's AVX2 kernel saturates
-on full-range weights) 7-bit ones with the first and last weight layer left at fp32. Each
-scheme has its own cache file, so one cache folder serves both kinds of CPU.
-"""
+"""Export the CLIP image tower to ONNX once, and quantise it to int8 weights by the CPU's
+:func:`int8_scheme` (8-bit with VNNI, else 7-bit with the end weight layers at fp32)."""
 
 from __future__ import annotations
 
@@ -32,8 +26,7 @@ def torchscript_onnx_export(module: torch.nn.Module, example: torch.Tensor, targ
                             input_names: Sequence[str], output_names: Sequence[str],
                             dynamic_axes: Mapping[str, Mapping[int, str]],
                             opset_version: int) -> None:
-    """``torch.onnx.export`` with the TorchScript exporter, on torch 2.3 (no ``dynamo``
-    argument) and later, with attention's fused kernel (which 2.3 cannot export) off."""
+    """``torch.onnx.export`` by TorchScript on torch 2.3 and later, attention's fast path off."""
     takes_dynamo = "dynamo" in inspect.signature(torch.onnx.export).parameters
     export = functools.partial(torch.onnx.export, module, (example,), str(target),
                                input_names=input_names, output_names=output_names,
@@ -49,16 +42,14 @@ def torchscript_onnx_export(module: torch.nn.Module, example: torch.Tensor, targ
         torch.backends.mha.set_fastpath_enabled(fastpath)
 
 
-def export_image_tower(visual: torch.nn.Module, image_size: tuple[int, int],
-                       target: Path) -> None:
+def export_image_tower(visual: torch.nn.Module, image_size: tuple[int, int], target: Path) -> None:
     """Write ``visual`` (fp32) as an ONNX graph ``pixels (B,3,H,W) -> features (B,D)``."""
     example = torch.zeros(1, 3, *image_size, dtype=torch.float32)
     try:
         with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
             warnings.simplefilter("ignore")
-            torchscript_onnx_export(visual.eval(), example, target,
-                                    opset_version=ONNX_OPSET, input_names=[INPUT_NAME],
-                                    output_names=[OUTPUT_NAME],
+            torchscript_onnx_export(visual.eval(), example, target, opset_version=ONNX_OPSET,
+                                    input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
                                     dynamic_axes={INPUT_NAME: {0: "batch"},
                                                   OUTPUT_NAME: {0: "batch"}})
     except Exception as err:  # the exporter raises many kinds
@@ -125,8 +116,7 @@ def quantize_int8(source: Path, target: Path, scheme: Int8Scheme | None = None) 
 
 def ensure_onnx(cache: EncoderCache, visual: torch.nn.Module, image_size: tuple[int, int],
                 precision: str) -> Path:
-    """The cached ONNX tower at ``fp32`` or ``int8`` (this CPU's scheme), exported now if
-    missing; export times go to ``identity.json``."""
+    """The cached ONNX tower at ``fp32`` or ``int8`` (this CPU's scheme), exported if missing."""
     if precision not in ("fp32", "int8"):
         raise ModelLoadError(f"no ONNX export at precision '{precision}' (fp32 or int8)")
     fp32 = cache.onnx_path("fp32")

@@ -1,10 +1,5 @@
-"""The start-up parity check: a backend against torch fp32, judged by what a user sees.
-
-Both encoders embed probe frames and the caller's check frames. With recognizers (a
-:class:`DecisionScorer`), each must decide alike on :data:`DECISION_BAR` of them, both as
-observed and as expected from margins and errors (:func:`expected_agreement`); without, the
-embedding cosine must reach :data:`FP32_MIN_COSINE` (fp32) or :data:`REDUCED_MIN_COSINE`.
-"""
+"""The start-up parity check of a backend against torch fp32: with recognizers, each must decide
+alike on :data:`DECISION_BAR` of the frames (observed and expected); else the cosine decides."""
 
 from __future__ import annotations
 
@@ -37,10 +32,6 @@ class DecisionScorer(Protocol):
 
     def evaluate_batch(self, embeddings: NDArray[np.float32]) -> NDArray[np.float64]:
         """``(B, R)`` scores of ``(B, D)`` L2-normalised embeddings."""
-
-
-def min_cosine_for(precision: str) -> float:
-    return FP32_MIN_COSINE if precision == "fp32" else REDUCED_MIN_COSINE
 
 
 def probe_frames(count: int = PROBE_FRAMES, *, height: int = 240,
@@ -84,8 +75,7 @@ def expected_agreement(reference_margins: ArrayLike, candidate_margins: ArrayLik
 
 @dataclass(frozen=True)
 class DecisionParity:
-    """Per recognizer, the fraction of check frames decided alike (``observed``) and
-    :func:`expected_agreement` (``expected``)."""
+    """Per recognizer, the fraction of check frames decided alike and the expected one."""
 
     names: tuple[str, ...]
     observed: tuple[float, ...]
@@ -103,8 +93,7 @@ class DecisionParity:
 
 @dataclass(frozen=True)
 class ParityResult:
-    """How one encoder compared with torch fp32 (``required``: its precision's cosine bar;
-    ``decisions``: ``None`` without recognizers)."""
+    """How one encoder compared with torch fp32 (``required``: its precision's cosine bar)."""
 
     min_cosine: float
     required: float
@@ -139,8 +128,7 @@ class ParityResult:
 
 @dataclass(frozen=True)
 class ParityProbe:
-    """The preprocessed ``(N, 3, H, W)`` check frames, torch fp32's ``(N, D)`` features of
-    them, and the recognizers to judge decisions by (``None``: cosine only)."""
+    """Preprocessed check frames, torch fp32's features of them, and recognizers to judge by."""
 
     pixels: NDArray[np.float32]
     reference: NDArray[np.float32]
@@ -150,7 +138,7 @@ class ParityProbe:
         """Run ``candidate`` on the check frames and judge it."""
         features = candidate.encode(self.pixels)
         frames = int(self.pixels.shape[0])
-        required = min_cosine_for(precision)
+        required = FP32_MIN_COSINE if precision == "fp32" else REDUCED_MIN_COSINE
         if features.shape != self.reference.shape or not np.all(np.isfinite(features)):
             return ParityResult(float("nan"), required, frames)
         cosine = float(np.min(row_cosines(self.reference, features)))
@@ -161,9 +149,8 @@ class ParityProbe:
         candidate_margins = _margins(self.scorer, features, thresholds)
         observed = np.mean((reference_margins > 0) == (candidate_margins > 0), axis=0)
         expected = expected_agreement(reference_margins, candidate_margins)
-        decisions = DecisionParity(tuple(self.scorer.names),
-                                   tuple(float(value) for value in observed),
-                                   tuple(float(value) for value in expected))
+        decisions = DecisionParity(tuple(self.scorer.names), tuple(map(float, observed)),
+                                   tuple(map(float, expected)))
         return ParityResult(cosine, required, frames, decisions)
 
 

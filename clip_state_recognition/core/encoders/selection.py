@@ -1,10 +1,5 @@
-"""Backend, precision and threads to a checked image encoder (``auto``, fallback).
-
-Each candidate (backend, precision) a request names is exported, loaded and checked against
-torch fp32 (:mod:`.parity`); the fastest that passes runs (:func:`fastest`). When none passes,
-one :class:`~clip_state_recognition.errors.EncoderFallbackWarning` says why, and the same
-backend at fp32 runs if it passes, else torch fp32.
-"""
+"""Backend, precision and threads to a checked image encoder: the fastest candidate that passes
+:mod:`.parity`; else (one ``EncoderFallbackWarning``) the same backend at fp32, else torch."""
 
 from __future__ import annotations
 
@@ -20,16 +15,14 @@ import torch
 from numpy.typing import NDArray
 
 from clip_state_recognition.core.clip_model import ClipModel
-from clip_state_recognition.core.encoders import (BACKEND_PRECISIONS, BACKENDS,
-                                                  EXPORTED_BACKENDS, PRECISIONS, ImageEncoder,
-                                                  backend_installed)
+from clip_state_recognition.core.encoders import (BACKEND_PRECISIONS, BACKENDS, EXPORTED_BACKENDS,
+                                                  PRECISIONS, ImageEncoder, backend_installed)
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
 from clip_state_recognition.core.encoders.encoder_cache import EncoderCache, cache_root
 from clip_state_recognition.core.embedders import cache_key, model_identity
 from clip_state_recognition.core.encoders.onnx_export import ensure_onnx, int8_scheme
 from clip_state_recognition.core.encoders.parity import (MAX_CHECK_FRAMES, DecisionScorer,
-                                                         ParityProbe, ParityResult,
-                                                         check_pixels)
+                                                         ParityProbe, ParityResult, check_pixels)
 from clip_state_recognition.core.model_spec import ModelSpec
 from clip_state_recognition.core.preprocess import PreprocessConfig
 from clip_state_recognition.errors import EncoderFallbackWarning, ModelLoadError
@@ -57,8 +50,7 @@ class CandidateReport:
 
 @dataclass(frozen=True)
 class EncoderChoice:
-    """The encoder the embedder runs, and how it was chosen (``parity``: ``None`` for torch
-    fp32, the reference)."""
+    """The encoder the embedder runs, and how it was chosen (``parity``: ``None`` for torch)."""
 
     encoder: ImageEncoder
     backend: str
@@ -74,11 +66,6 @@ class EncoderChoice:
         """``"<backend> <precision>: why"`` for each candidate not used."""
         return tuple(f"{item.label}: {item.problem}" for item in self.candidates
                      if item.problem is not None)
-
-    def summary(self) -> str:
-        """One line: what runs, and each rejected candidate with why."""
-        line = f"image encoder {self.backend} {self.precision} on {self.cpu}"
-        return line + (f"; not used: {'; '.join(self.rejected)}" if self.rejected else "")
 
 
 def check_backend_precision(backend: str, precision: str) -> None:
@@ -126,10 +113,9 @@ def build_exported_encoder(backend: str, precision: str, *, visual: torch.nn.Mod
                                          blob_cache=cache.openvino_blobs(precision))
 
 
-def candidates_for(backend: str, precision: str, *, judged: bool = True
-                   ) -> list[tuple[str, str]]:
-    """The (backend, precision) pairs a request names, in the order they are tried (``auto``
-    precision: reduced ones only when native here and ``judged`` by recognizers)."""
+def candidates_for(backend: str, precision: str, *, judged: bool = True) -> list[tuple[str, str]]:
+    """The (backend, precision) pairs a request names, in trial order (``auto`` precision:
+    reduced ones only when native here and ``judged`` by recognizers)."""
     names = [backend] if backend != "auto" else [
         "torch", *(name for name in EXPORTED_BACKENDS if backend_installed(name))]
     pairs = []
@@ -196,9 +182,7 @@ def select_image_encoder(*, model: ClipModel, spec: ModelSpec, reference: ImageE
                          threads: int, cache_dir: str | Path | None = None,
                          scorer: DecisionScorer | None = None,
                          check_frames: Sequence[NDArray[np.uint8]] = ()) -> EncoderChoice:
-    """The image encoder for ``backend``/``precision``, checked against ``reference``
-    (``model``'s image tower on torch at fp32 on the CPU, and the fallback) on probe frames and
-    ``check_frames``, by the decisions of ``scorer`` (``None``: by embedding cosine)."""
+    """The image encoder for ``backend``/``precision``, checked against torch ``reference``."""
     check_backend_precision(backend, precision)
     pairs = candidates_for(backend, precision, judged=scorer is not None)
     # fp32 exports match torch to a cosine of 1.000000: the probe frames are enough for them.
