@@ -1,10 +1,5 @@
-"""What the ``state_recognizer`` node reports on ``/diagnostics``, as pure functions.
-
-:func:`node_diagnostics` builds the array from the node's state: :func:`input_status` per
-camera (telling frames lost in transport from frames skipped while busy), :func:`model_status`
-and :func:`recognizer_status` per camera and recognizer. Values are written as ``~/states``
-writes them (:func:`~clip_state_recognition.ros.state_publishers.key_value`).
-"""
+"""What the ``state_recognizer`` node reports on ``/diagnostics``, as pure functions: an input
+status per camera, the model status, a status per camera and recognizer."""
 
 from __future__ import annotations
 
@@ -22,9 +17,7 @@ from clip_state_recognition.ros.state_publishers import (
 from clip_state_recognition.usecases.encoder_setup import EncoderSummary
 
 TRANSPORT_LOSS_WARN = 0.1
-TRANSPORT_LOSS_MIN_FRAMES = 3
-"""Warn when more than ``TRANSPORT_LOSS_WARN`` of the recent window's frames, and at least this
-many, were lost in transport."""
+TRANSPORT_LOSS_MIN_FRAMES = 3  # and at least this many of the recent frames lost: a warning
 TRANSPORT_CURE = (
     "large frames sent best effort lose UDP fragments: let publisher and node both be "
     "reliable (image_reliability best_available or reliable, and a reliable camera driver); "
@@ -68,9 +61,8 @@ def model_report(embedder: Any, bank: RecognizerBank, summary: EncoderSummary, *
                  rejected: Sequence[str]) -> ModelReport:
     """What the node runs now: ``embedder`` scoring ``bank``."""
     return ModelReport(
-        model=embedder.model_ref.describe(), device=summary.device,
-        precision=summary.precision, recognizers=tuple(bank.names),
-        prompts=len(bank.prompt_texts), rejected=tuple(rejected),
+        model=embedder.model_ref.describe(), device=summary.device, precision=summary.precision,
+        recognizers=tuple(bank.names), prompts=len(bank.prompt_texts), rejected=tuple(rejected),
         backend=summary.backend, threads=summary.threads, url=summary.url,
         fallback=summary.fallback, cpu=summary.cpu, rejected_encoders=summary.rejected)
 
@@ -84,11 +76,14 @@ def _camera_values(camera: str) -> list[KeyValue]:
     return [key_value("camera", camera)] if camera else []
 
 
+def _key_values(**values: Any) -> list[KeyValue]:
+    return [key_value(key, value) for key, value in values.items()]
+
+
 def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message_type: str,
                  stale_after_s: float, lifecycle_state: str = "active",
                  reliability: str = "", camera: str = "") -> DiagnosticStatus:
-    """The image input: rates, counters, latency; warnings for no, stale or lost frames (OK,
-    not taking frames, in any ``lifecycle_state`` but ``active``)."""
+    """The image input: rates, counters, latency; warns of no, stale or lost frames if active."""
     age = snapshot.last_input_age_s
     loss = snapshot.recent_transport_loss
     if lifecycle_state != "active":
@@ -107,24 +102,17 @@ def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message
     else:
         level, message = DiagnosticStatus.OK, (
             f"{snapshot.processed_rate_hz:.1f} of {snapshot.input_rate_hz:.1f} frames/s processed")
-    values = [key_value("topic", topic), key_value("lifecycle_state", lifecycle_state),
-              key_value("message_type", message_type),
-              key_value("reliability", reliability or None),
-              key_value("input_rate_hz", round(snapshot.input_rate_hz, 3)),
-              key_value("processed_rate_hz", round(snapshot.processed_rate_hz, 3)),
-              key_value("frames_received", snapshot.received),
-              key_value("frames_processed", snapshot.processed),
-              key_value("frames_reused", snapshot.reused),
-              key_value("frames_dropped", snapshot.dropped),
-              key_value("frames_skipped_busy", snapshot.skipped_busy),
-              key_value("frames_lost_in_transport", snapshot.lost_in_transport),
-              key_value("transport_loss_recent", round(loss, 3)),
-              key_value("bad_messages", snapshot.bad), key_value("failed_frames", snapshot.failed),
-              key_value("latency_median_ms", snapshot.latency_median_ms),
-              key_value("latency_p95_ms", snapshot.latency_p95_ms),
-              key_value("compute_median_ms", snapshot.compute_median_ms),
-              key_value("score_median_ms", snapshot.score_median_ms),
-              key_value("last_input_age_s", age)]
+    values = _key_values(
+        topic=topic, lifecycle_state=lifecycle_state, message_type=message_type,
+        reliability=reliability or None, input_rate_hz=round(snapshot.input_rate_hz, 3),
+        processed_rate_hz=round(snapshot.processed_rate_hz, 3), frames_received=snapshot.received,
+        frames_processed=snapshot.processed, frames_reused=snapshot.reused,
+        frames_dropped=snapshot.dropped, frames_skipped_busy=snapshot.skipped_busy,
+        frames_lost_in_transport=snapshot.lost_in_transport,
+        transport_loss_recent=round(loss, 3), bad_messages=snapshot.bad,
+        failed_frames=snapshot.failed, latency_median_ms=snapshot.latency_median_ms,
+        latency_p95_ms=snapshot.latency_p95_ms, compute_median_ms=snapshot.compute_median_ms,
+        score_median_ms=snapshot.score_median_ms, last_input_age_s=age)
     values += [key_value(f"bad_{fault}", count)
                for fault, count in sorted(snapshot.bad_by_field.items())]
     return DiagnosticStatus(level=level, name=_named(node_name, camera, "input"),
@@ -154,8 +142,8 @@ def model_status(report: ModelReport | None, *, node_name: str,
     """The model, its encoder and the loaded recognizers (``report``: ``None`` while none);
     warns of rejected files and an encoder not answering, errs once it is lost or unusable."""
     encoder_problem = _encoder_level(encoder, stale_after_s)
-    server = [key_value("backend", encoder.backend), key_value("url", encoder.url or None),
-              key_value("encoder_problem", encoder.problem or None)] if encoder else []
+    server = _key_values(backend=encoder.backend, url=encoder.url or None,
+                         encoder_problem=encoder.problem or None) if encoder else []
     if report is None:
         level, message = encoder_problem or (DiagnosticStatus.OK, "unconfigured: no model loaded")
         return DiagnosticStatus(level=level, name=f"{node_name}: model", message=message,
@@ -169,14 +157,13 @@ def model_status(report: ModelReport | None, *, node_name: str,
         message += f"; requested backend not used: {report.fallback}"
     if encoder_problem is not None:
         level, message = max(level, encoder_problem[0]), encoder_problem[1]
-    values = [key_value("model", report.model), key_value("device", report.device),
-              key_value("backend", report.backend), key_value("precision", report.precision),
-              key_value("threads", report.threads), key_value("url", report.url or None),
-              key_value("fallback", report.fallback or None), key_value("cpu", report.cpu or None),
-              key_value("encoders_not_chosen", report.rejected_encoders or None),
-              key_value("encoder_problem", encoder.problem or None if encoder else None),
-              key_value("recognizers", ", ".join(report.recognizers)),
-              key_value("prompts", report.prompts)]
+    values = _key_values(
+        model=report.model, device=report.device, backend=report.backend,
+        precision=report.precision, threads=report.threads, url=report.url or None,
+        fallback=report.fallback or None, cpu=report.cpu or None,
+        encoders_not_chosen=report.rejected_encoders or None,
+        encoder_problem=encoder.problem or None if encoder else None,
+        recognizers=", ".join(report.recognizers), prompts=report.prompts)
     values += [key_value(f"rejected_{index}", text)
                for index, text in enumerate(report.rejected)]
     return DiagnosticStatus(level=level, name=f"{node_name}: model", message=message,

@@ -1,12 +1,6 @@
-"""Where the node's inference thread gets its frames: newest image, right type, rate-limited.
-
-A :class:`FrameSource` is one camera: its subscription, counters and ``max_rate_hz`` limiter;
-it hands out every queued frame while the consumer keeps up, else only the newest, follows the
-topic's message type and (``best_available``) the publishers' reliability, and counts frames
-skipped while busy or lost in transport. :func:`take_frames` waits on every camera at once.
-A :class:`PulledSubscription` sits in a callback group executors skip, so frames the model has
-no time for are never converted to Python; a raw image is read in place from its bytes.
-"""
+"""Where the node's inference thread gets its frames: newest image, right type, rate-limited
+(a :class:`FrameSource` per camera; a :class:`PulledSubscription` no executor runs, so frames
+the model has no time for are never converted to Python)."""
 
 from __future__ import annotations
 
@@ -32,13 +26,10 @@ from clip_state_recognition.usecases.scoring import RateLimiter
 
 COMPRESSED_TYPE = "sensor_msgs/msg/CompressedImage"
 RAW_TYPE = "sensor_msgs/msg/Image"
-IMAGE_QUEUE_DEPTH = 2
-"""Image history depth: the newest frame and one behind it, for a consumer that catches up."""
+IMAGE_QUEUE_DEPTH = 2  # the newest frame and one behind it, for a consumer that catches up
 TAKE_TIMEOUT_S = 0.2
-RATE_PROBE_S = 0.5
-"""While max_rate_hz holds frames back, the topic is looked at this often."""
-TOPIC_TYPE_CHECK_S = 2.0
-"""How often a source checks its topic's message type (when idle) and reliability."""
+RATE_PROBE_S = 0.5  # while max_rate_hz holds frames back, the topic is looked at this often
+TOPIC_TYPE_CHECK_S = 2.0  # how often the topic's type (when idle) and reliability are checked
 RELIABILITY_NAMES = {ReliabilityPolicy.RELIABLE: "reliable",
                      ReliabilityPolicy.BEST_EFFORT: "best_effort"}
 
@@ -72,7 +63,7 @@ def _ignore(message: Any) -> None:
 
 class PulledSubscription:
     """Subscribe ``topic`` on ``node``; :meth:`take` returns its messages (``serialized``: as
-    bytes) on demand, of the ``qos`` history depth the middleware keeps."""
+    bytes) on demand."""
 
     def __init__(self, node: Node, message_type: Any, topic: str, qos: QoSProfile, *,
                  serialized: bool = False):
@@ -133,8 +124,7 @@ def wait_for_any(subscriptions: Sequence[PulledSubscription], timeout_s: float) 
 def image_qos(reliability: ReliabilityPolicy) -> QoSProfile:
     """The image subscription's QoS: keep-last :data:`IMAGE_QUEUE_DEPTH`, volatile."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=IMAGE_QUEUE_DEPTH,
-                      reliability=reliability,
-                      durability=qos_profile_sensor_data.durability)
+                      reliability=reliability, durability=qos_profile_sensor_data.durability)
 
 
 def takes_compressed(topic: str, *, compressed: bool) -> bool:
@@ -158,8 +148,9 @@ def _age_s(received_ns: int | None) -> float:
 
 
 class FrameSource:
-    """One camera (``""``: the one of ``image_topic``): the newest image of ``topic`` whenever
-    the consumer asks (see the module)."""
+    """One camera (``""``: the one of ``image_topic``): hands out every queued frame while the
+    consumer keeps up, else the newest; follows the topic's type and (``best_available``) the
+    publishers' reliability; counts frames skipped while busy or lost in transport."""
 
     def __init__(self, node: Node, *, camera: str, topic: str, reliability: ReliabilityPolicy,
                  compressed: bool, max_rate_hz: float):
@@ -169,8 +160,7 @@ class FrameSource:
         self._follow_reliability = reliability == ReliabilityPolicy.BEST_AVAILABLE
         self._qos = image_qos(reliability)
         self.reliability = "" if self._follow_reliability else RELIABILITY_NAMES.get(
-            reliability, str(reliability))
-        """The subscription's reliability (resolved; ``""`` until known)."""
+            reliability, str(reliability))  # resolved; "" until known
         self.stats = RuntimeStats()
         self.limiter = RateLimiter(max_rate_hz)
         self._gaps = SequenceGaps()
@@ -312,22 +302,19 @@ class FrameSource:
         if len(own) != 1:
             return
         self.reliability = RELIABILITY_NAMES.get(own[0], str(own[0]))
-        wanted = wanted_reliability([
-            info.qos_profile.reliability
-            for info in node.get_publishers_info_by_topic(self.topic)
-            if info.topic_type == self.message_type])
+        wanted = wanted_reliability([info.qos_profile.reliability
+                                     for info in node.get_publishers_info_by_topic(self.topic)
+                                     if info.topic_type == self.message_type])
         if wanted is None or wanted == own[0]:
             return
         self.reliability = RELIABILITY_NAMES[wanted]
-        publishers = ("only reliable" if wanted == ReliabilityPolicy.RELIABLE
-                      else "a best-effort")
+        publishers = "only reliable" if wanted == ReliabilityPolicy.RELIABLE else "a best-effort"
         self._resubscribe(compressed=self.compressed,
                           why=f"has {publishers} publisher(s): subscribed {self.reliability} "
                           "(image_reliability best_available)")
 
 
-def take_frames(sources: Sequence[FrameSource], stopping: threading.Event
-                ) -> dict[str, Frame]:
+def take_frames(sources: Sequence[FrameSource], stopping: threading.Event) -> dict[str, Frame]:
     """Camera name to the newest frame of every camera that has one; waits at most about
     :data:`TAKE_TIMEOUT_S` for one, so the caller can check for shutdown."""
     frames = _poll(sources, stopping, idle=())

@@ -1,9 +1,5 @@
-"""The ``state_recognizer`` node's parameters: the table, their descriptors and their checks.
-
-:data:`PARAMETERS` (the README's node table) has every parameter's default and descriptor;
-per recognizer there are also ``stability.<name>.*``, whose "inherit" values (``-1``, ``0``)
-mean the node defaults.
-"""
+"""The ``state_recognizer`` node's parameters (:data:`PARAMETERS`, the README's node table,
+and per recognizer ``stability.<name>.*``), their descriptors and their checks."""
 
 from __future__ import annotations
 
@@ -194,8 +190,7 @@ PARAMETERS: tuple[tuple[str, Any, ParameterDescriptor], ...] = (
 )
 
 
-def check_number(parameter: Parameter, parameter_descriptor: ParameterDescriptor
-                 ) -> str | None:
+def check_number(parameter: Parameter, parameter_descriptor: ParameterDescriptor) -> str | None:
     """Why ``parameter`` is not a number in its descriptor's range, or ``None`` if it is."""
     if not parameter_descriptor.floating_point_range:
         return None
@@ -211,14 +206,11 @@ def check_number(parameter: Parameter, parameter_descriptor: ParameterDescriptor
 
 def check_change(parameter: Parameter, parameter_descriptor: ParameterDescriptor | None, *,
                  recognizers_problem: Callable[[list[str]], str | None]) -> str | None:
-    """Why a parameter may not be set to a new value at run time, or ``None`` if it may
-    (``recognizers_problem``: why a new ``recognizers`` list gives no valid recognizer)."""
-    if parameter_descriptor is not None:
-        problem = check_number(parameter, parameter_descriptor)
-        if problem:
-            return problem
-    if parameter.name != "recognizers":
-        return None
+    """Why a parameter may not be set to a new value at run time, or ``None`` if it may."""
+    problem = (check_number(parameter, parameter_descriptor)
+               if parameter_descriptor is not None else None)
+    if problem or parameter.name != "recognizers":
+        return problem
     if parameter.type_ != Parameter.Type.STRING_ARRAY or not parameter.value:
         return "recognizers must be a non-empty list of files or folders"
     return recognizers_problem(list(parameter.value))
@@ -251,8 +243,7 @@ def declare_node_parameters(node: Node) -> None:
     for name, default, parameter_descriptor in PARAMETERS:
         node.declare_parameter(name, default_recognizers() if default is None else default,
                                parameter_descriptor)
-        problem = check_number(node.get_parameter(name), parameter_descriptor)
-        if problem:
+        if problem := check_number(node.get_parameter(name), parameter_descriptor):
             raise ClipStateError(problem)
 
 
@@ -263,8 +254,7 @@ def stability_parameter(name: str, key: str) -> str:
 
 def declare_stability_parameters(node: Node, names: Sequence[str], *,
                                  report: Callable[[str], None]) -> None:
-    """Declare ``stability.<name>.*`` for every recognizer that has none yet (a value out of
-    range is reported and replaced by the "inherit" default)."""
+    """Declare ``stability.<name>.*`` for recognizers that have none (out of range: "inherit")."""
     for name in names:
         for key, default, bounds in STABILITY_KEYS:
             parameter = stability_parameter(name, key)
@@ -276,8 +266,7 @@ def declare_stability_parameters(node: Node, names: Sequence[str], *,
                 float_range=bounds if is_float else None,
                 int_range=None if is_float else bounds)  # type: ignore[arg-type]
             node.declare_parameter(parameter, default, parameter_descriptor)
-            problem = check_number(node.get_parameter(parameter), parameter_descriptor)
-            if problem:
+            if problem := check_number(node.get_parameter(parameter), parameter_descriptor):
                 report(f"{problem}; using the node default")
                 node.set_parameters([Parameter(parameter, value=default)])
 

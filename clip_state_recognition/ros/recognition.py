@@ -1,11 +1,5 @@
-"""What a configured node recognises with, and the inference thread that recognises.
-
-:class:`RecognitionSlot` holds the encoder, the recognizer bank, the pipeline and the state
-publishers, made, swapped and freed under one lock; with ``backend`` triton it is filled once
-the server answers. :class:`InferenceLoop` takes every camera's newest frame, embeds them in
-one pass, publishes each camera's states and answers ``~/recognize``; bad frames are counted
-and logged (throttled), frames the encoder cannot take now are dropped.
-"""
+"""What a configured node recognises with (:class:`RecognitionSlot`), and the inference thread
+that recognises (:class:`InferenceLoop`)."""
 
 from __future__ import annotations
 
@@ -39,7 +33,8 @@ from clip_state_recognition.usecases.scoring import FramePipeline, resolve_recog
 
 
 class RecognitionSlot:
-    """The node's encoder, recognizers, pipeline and state publishers (see the module)."""
+    """The node's encoder, recognizers, pipeline and state publishers, made, swapped and freed
+    under one lock; with ``backend`` triton, filled once the server answers."""
 
     def __init__(self, node: Node, *, spec: ModelSpec, options: EncoderOptions,
                  sources: Sequence[FrameSource], faults: FaultReporter):
@@ -56,8 +51,7 @@ class RecognitionSlot:
         self.summary: EncoderSummary | None = None
         self.pipeline: FramePipeline | None = None
         self.outputs: StatePublishers | None = None
-        self.load_errors: list[str] = []
-        """One line per recognizer file or recognizer the last load rejected."""
+        self.load_errors: list[str] = []  # a line per file or recognizer the last load rejected
 
     @property
     def configured(self) -> bool:
@@ -191,12 +185,10 @@ class RecognitionSlot:
     def _paths(self, values: Any = None) -> list[Path]:
         if values is None:
             values = self._node.get_parameter("recognizers").value
-        return resolve_recognizer_paths(list(values or []),
-                                        share_dir=parameters.share_directory())
+        return resolve_recognizer_paths(list(values or []), share_dir=parameters.share_directory())
 
     def _read(self, paths: Sequence[Path], embedder: Any) -> list[Recognizer]:
-        load = read_recognizers(paths, embedder, error=self._log.error,
-                                warning=self._log.warning)
+        load = read_recognizers(paths, embedder, error=self._log.error, warning=self._log.warning)
         self.load_errors = load.rejected
         return load.require()
 
@@ -253,8 +245,9 @@ WORKER_JOIN_S = 10.0
 
 
 class InferenceLoop:
-    """Takes, scores and publishes the cameras' frames on the inference thread until stopped
-    (``current``: the pipeline and state publishers now, or ``None``)."""
+    """Takes every camera's newest frame, embeds them in one pass, publishes each camera's states
+    and answers ``~/recognize``, on the inference thread until stopped; bad frames are counted
+    and logged (throttled), frames the encoder cannot take now are dropped."""
 
     def __init__(self, sources: Sequence[FrameSource], *,
                  current: Callable[[], tuple[FramePipeline | None, StatePublishers | None]],
@@ -267,8 +260,7 @@ class InferenceLoop:
         self._context_ok = context_ok
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None
-        self.sequence = 0
-        """Batches of frames taken: ``~/recognize`` answers with a later one."""
+        self.sequence = 0  # batches of frames taken: ~/recognize answers with a later one
 
     def start(self) -> None:
         """Start the inference thread."""
@@ -332,8 +324,7 @@ class InferenceLoop:
         for camera, bad in batch.bad.items():
             field_name, fault = decode_fault(bad)
             sources[camera].stats.record_bad(field_name)
-            self._faults.report(f"bad:{camera}:{field_name}/{fault}",
-                                f"bad image skipped: {bad}")
+            self._faults.report(f"bad:{camera}:{field_name}/{fault}", f"bad image skipped: {bad}")
         for camera, processed in batch.processed.items():
             frame = frames[camera]
             outputs.publish(camera, frame.message.header, processed)
@@ -344,5 +335,4 @@ class InferenceLoop:
         if batch.processed:
             camera, processed = next(iter(batch.processed.items()))
             self._waiters.answer(sequence, frames[camera].message.header, processed.results,
-                                 processed.states, views=processed.views,
-                                 camera=camera or None)
+                                 processed.states, views=processed.views, camera=camera or None)

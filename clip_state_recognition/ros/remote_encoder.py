@@ -1,7 +1,4 @@
-"""The encoder server (``backend`` triton) as an image embedder that is sometimes unavailable:
-:class:`RemoteEncoder` raises ``EncoderUnavailableError`` while the server does not answer or
-its retry gate (:class:`~clip_state_recognition.serving.encoder_retry.RetryGate`) is closed.
-"""
+"""The encoder server (``backend`` triton) as an image embedder that is sometimes unavailable."""
 
 from __future__ import annotations
 
@@ -29,20 +26,15 @@ class RemoteEncoder:
         self._install = install
         self._logger = logger
         self._faults = faults
-        self.gate = RetryGate()
-        self._client: Any | None = None
-        self.fatal = ""
-        """Why the encoder server cannot be used at all (``""``: it can, or is local)."""
-        self.was_connected = False
-        self.last_progress = time.monotonic()
-        """When the server last connected (or start-up): staleness is measured from it."""
+        self.last_progress = time.monotonic()  # the last connection (or start-up): for staleness
+        self.reset()
 
     def reset(self) -> None:
         """Forget the last connection."""
         self.gate = RetryGate()
-        self.fatal = ""
+        self.fatal = ""  # why the encoder server cannot be used at all ("": it can, or is local)
         self.was_connected = False
-        self._client = None
+        self._client: Any | None = None
 
     def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
         """Embed frames on the server (``(B, D)``, L2-normalised); raises
@@ -71,11 +63,7 @@ class RemoteEncoder:
         self.last_progress = time.monotonic()
 
     def connect(self) -> None:
-        """One attempt at the encoder server, when the retry gate allows.
-
-        A server down or still loading is retried with backoff; one that is no usable encoder,
-        or serves a model no recognizer was made for, is reported once, not retried.
-        """
+        """Try the encoder server once if the retry gate allows (an unusable one: never again)."""
         if not self.options.remote or self.fatal or not self.gate.ready():
             return
         options = self.options
@@ -99,8 +87,8 @@ class RemoteEncoder:
             self.fatal = str(error)
             self._logger.error(f"cannot recognise with the encoder server: {error}")
 
-    def health(self, *, configured: bool, last_processed: float | None = None
-               ) -> EncoderHealth | None:
+    def health(self, *, configured: bool,
+               last_processed: float | None = None) -> EncoderHealth | None:
         """What ``/diagnostics`` says of the server (``None``: local, or unconfigured)."""
         options = self.options
         if not options.remote or not configured:

@@ -1,9 +1,5 @@
-"""Publish a bag's image topics over rclpy with the recorded timing (``ros2 bag play`` stand-in).
-
-Each message is published as the serialised CDR bytes stored in the bag (read with
-:mod:`clip_state_recognition.bags.bag_files`, no ROS 2 install needed), timed by the bag's
-receive times divided by ``rate``; ``/clock`` can be published alongside for ``use_sim_time``.
-"""
+"""Publish a bag's image topics over rclpy with the recorded timing (``ros2 bag play`` stand-in):
+the bag's serialised bytes as they are, ``/clock`` alongside if asked (for ``use_sim_time``)."""
 
 from __future__ import annotations
 
@@ -34,8 +30,6 @@ from clip_state_recognition.ros.replay_options import (
 NODE_NAME = "bag_replayer"
 RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE,
                "best_effort": ReliabilityPolicy.BEST_EFFORT}
-__all__ = ["BagReplayer", "RawImageMessage", "ReplayOptions", "ReplayStats", "main", "play",
-           "replay_bag", "run"]
 
 
 @dataclass(frozen=True)
@@ -59,19 +53,17 @@ def message_class(msgtype: str) -> Any:
 
 
 class BagReplayer(Node):
-    """A node with one publisher per replayed image topic (``topics``: bag topic name to message
-    type name), and ``/clock`` if asked."""
+    """A node with one publisher per replayed image topic (``topics``: bag topic to type name)."""
 
     def __init__(self, topics: dict[str, str], options: ReplayOptions):
         super().__init__(NODE_NAME)
         self._replay_options = options
         qos = QoSProfile(depth=options.depth, reliability=RELIABILITY[options.reliability])
-        self._image_publishers = {
-            topic: self.create_publisher(message_class(msgtype), topic, qos)
-            for topic, msgtype in topics.items()}
+        self._image_publishers = {topic: self.create_publisher(message_class(msgtype), topic, qos)
+                                  for topic, msgtype in topics.items()}
+        # bag topic to the published (resolved, possibly remapped) topic name
         self.published_topics = {topic: publisher.topic_name
                                  for topic, publisher in self._image_publishers.items()}
-        """Bag topic to the published (resolved, possibly remapped) topic name."""
         self._clock_publisher = (self.create_publisher(Clock, "/clock", 10)
                                  if options.clock_hz else None)
 
@@ -86,10 +78,9 @@ class BagReplayer(Node):
             if not missing:
                 return
             if time.monotonic() > deadline:
-                raise ClipStateError(
-                    f"no {wanted} subscriber(s) on {', '.join(missing)} after "
-                    f"{self._replay_options.wait_timeout_s:.0f} s; is the node running and "
-                    "subscribed to that topic?")
+                raise ClipStateError(f"no {wanted} subscriber(s) on {', '.join(missing)} after "
+                                     f"{self._replay_options.wait_timeout_s:.0f} s; is the node "
+                                     "running and subscribed to that topic?")
             time.sleep(0.05)
 
     def publish_clock(self, bag_time_ns: int) -> None:

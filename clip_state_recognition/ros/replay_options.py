@@ -1,8 +1,5 @@
-"""The bag replay's options and progress output, without ROS (``clip-state replay`` parses them).
-
-:func:`add_arguments` is the command line of both ``clip-state replay`` and
-:mod:`~clip_state_recognition.ros.replay_node`, which does the publishing.
-"""
+"""The bag replay's options and progress output, without ROS: the command line of both
+``clip-state replay`` and :mod:`~clip_state_recognition.ros.replay_node`."""
 
 from __future__ import annotations
 

@@ -1,11 +1,8 @@
 """``state_recognizer``: the live node beside a patrol; one embedding per frame, every state.
 
-Its topics, services, parameters and exit status are the README's "The node" section. A
-managed (``rclpy.lifecycle``) node: unconfigured it serves parameters, ``/diagnostics`` and
-services that refuse with what to do; ``configure`` fills the
-:class:`~clip_state_recognition.ros.recognition.RecognitionSlot`; ``activate`` subscribes the
-cameras and starts the inference thread; ``deactivate`` stops both; ``cleanup`` frees the
-model; ``shutdown`` ends the process with status 0. ``autostart`` configures and activates.
+A managed (``rclpy.lifecycle``) node; its topics, services and parameters are the README's
+"The node" section. Unconfigured it serves parameters, ``/diagnostics`` and services that
+refuse with what to do; each transition's callback says what it does.
 """
 
 from __future__ import annotations
@@ -48,24 +45,21 @@ class StateRecognizerNode(LifecycleNode):
             tuple(parameters.RELIABILITIES))]
         compressed = bool(self.get_parameter("compressed").value)
         max_rate_hz = float(self.get_parameter("max_rate_hz").value)
-        self._sources = [
-            FrameSource(self, camera=camera.camera, topic=self.resolve_topic_name(camera.topic),
-                        reliability=reliability, compressed=compressed, max_rate_hz=max_rate_hz)
+        self._sources = [FrameSource(
+            self, camera=camera.camera, topic=self.resolve_topic_name(camera.topic),
+            reliability=reliability, compressed=compressed, max_rate_hz=max_rate_hz)
             for camera in parameters.camera_topics(self)]
         self._topic = ", ".join(source.topic for source in self._sources)
         self._waiters = FrameWaiters()
         faults = FaultReporter(self.get_logger())
         self._lifecycle_state = "unconfigured"
         self._reporting_failures = True
-        self.configure_error = ""
-        """Why the last configuration failed (``""`` when it did not)."""
-        self.finished = Future()
-        """Done once the shutdown transition has run: the process may exit."""
+        self.configure_error = ""  # why the last configuration failed
+        self.finished = Future()  # done once the shutdown transition ran: the process may exit
         self._slot = RecognitionSlot(self, spec=parameters.model_spec(self), options=options,
                                      sources=self._sources, faults=faults)
-        self._loop = InferenceLoop(
-            self._sources, current=self._slot.current, waiters=self._waiters, faults=faults,
-            context_ok=self.context.ok)
+        self._loop = InferenceLoop(self._sources, current=self._slot.current, faults=faults,
+                                   waiters=self._waiters, context_ok=self.context.ok)
         # Diagnostics, services and timers serve in every state.
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         # One group per service: a pending ~/recognize never blocks frames or ~/reload.
@@ -192,8 +186,7 @@ class StateRecognizerNode(LifecycleNode):
 
     def _on_recognize(self, request: Trigger.Request, response: Trigger.Response
                       ) -> Trigger.Response:
-        refusal = self._not_active()
-        if refusal is not None:
+        if (refusal := self._not_active()) is not None:
             response.success, response.message = False, refusal
             return response
         timeout = float(self.get_parameter("recognize_timeout_s").value)
@@ -204,8 +197,7 @@ class StateRecognizerNode(LifecycleNode):
             "publishing?"))
         return response
 
-    def _on_reload(self, request: Trigger.Request, response: Trigger.Response
-                   ) -> Trigger.Response:
+    def _on_reload(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success, response.message = self._slot.reload()
         return response
 
