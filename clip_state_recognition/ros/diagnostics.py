@@ -115,9 +115,8 @@ def input_status(snapshot: StatsSnapshot, *, node_name: str, topic: str, message
         score_median_ms=snapshot.score_median_ms, last_input_age_s=age)
     values += [key_value(f"bad_{fault}", count)
                for fault, count in sorted(snapshot.bad_by_field.items())]
-    return DiagnosticStatus(level=level, name=_named(node_name, camera, "input"),
-                            message=message, hardware_id=topic,
-                            values=values + _camera_values(camera))
+    return DiagnosticStatus(level=level, name=_named(node_name, camera, "input"), message=message,
+                            hardware_id=topic, values=values + _camera_values(camera))
 
 
 def _encoder_level(encoder: EncoderHealth | None, stale_after_s: float
@@ -179,9 +178,8 @@ def recognizer_status(recognizer: RecognizerSnapshot, *, node_name: str, topic: 
     values.append(key_value("age_s", round(recognizer.age_s, 3)))
     values += view_values(in_view=recognizer.in_view, in_view_age_s=recognizer.in_view_age_s,
                            gate_margin=recognizer.gate_margin)
-    return DiagnosticStatus(level=DiagnosticStatus.OK,
-                            name=_named(node_name, camera, recognizer.name),
-                            message=state_text(recognizer.state), hardware_id=topic,
+    return DiagnosticStatus(level=DiagnosticStatus.OK, message=state_text(recognizer.state),
+                            name=_named(node_name, camera, recognizer.name), hardware_id=topic,
                             values=values + _camera_values(camera))
 
 
@@ -196,18 +194,16 @@ class CameraReport:
     reliability: str = ""
 
 
-def node_diagnostics(cameras: Sequence[CameraReport], report: ModelReport | None, *,
-                     stamp: Any, node_name: str, stale_after_s: float,
-                     lifecycle_state: str = "active", encoder: EncoderHealth | None = None
-                     ) -> DiagnosticArray:
+def node_diagnostics(cameras: Sequence[CameraReport], report: ModelReport | None, *, stamp: Any,
+                     node_name: str, stale_after_s: float, lifecycle_state: str = "active",
+                     encoder: EncoderHealth | None = None) -> DiagnosticArray:
     """The node's ``/diagnostics``: every camera's input, the model, every camera's recognizers."""
     array = DiagnosticArray()
     array.header.stamp = stamp
     array.status = [input_status(camera.snapshot, node_name=node_name, topic=camera.topic,
                                  message_type=camera.message_type, stale_after_s=stale_after_s,
-                                 lifecycle_state=lifecycle_state,
-                                 reliability=camera.reliability, camera=camera.camera)
-                    for camera in cameras]
+                                 lifecycle_state=lifecycle_state, reliability=camera.reliability,
+                                 camera=camera.camera) for camera in cameras]
     array.status.append(model_status(report, node_name=node_name, encoder=encoder,
                                      stale_after_s=stale_after_s))
     array.status += [recognizer_status(recognizer, node_name=node_name, topic=camera.topic,

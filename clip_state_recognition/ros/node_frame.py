@@ -1,6 +1,4 @@
-"""What a ``state_recognizer`` published for one frame, as plain data (ROS-free), made by
-:class:`~clip_state_recognition.ros.states_monitor.StatesMonitor` for the demo and the tests.
-"""
+"""What a ``state_recognizer`` published for one frame, as plain data (ROS-free)."""
 
 from __future__ import annotations
 

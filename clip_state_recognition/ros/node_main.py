@@ -1,9 +1,5 @@
-"""The ``state_recognizer`` executable: run the node until Ctrl-C, SIGTERM or ``shutdown``.
-
-Exit status: 0 after Ctrl-C, SIGTERM or the shutdown transition; 2 when the node cannot start
-(a bad parameter value; with ``autostart``, also no valid recognizer or a model that cannot be
-loaded), with one fatal line naming the cause.
-"""
+"""The ``state_recognizer`` executable: run the node until Ctrl-C, SIGTERM or ``shutdown``
+(exit status 0), or exit 2 with one fatal line when the node cannot start."""
 
 from __future__ import annotations
 

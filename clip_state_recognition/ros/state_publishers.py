@@ -1,9 +1,8 @@
 """Every output of a processed frame: the state topics, ``~/states`` and ``~/recognize``.
 
-Per camera and recognizer ``P/<name>`` (``Bool``), ``P/<name>/score`` and, with a view gate,
-``P/<name>/in_view`` (``P``: ``state_prefix``, or ``<state_prefix>/<camera>``), reliable and
-latched; a state is published only on frames where its object is in view. ``~/recognize``
-calls wait in :class:`FrameWaiters` for the next frame's states as JSON.
+Per camera and recognizer ``P/<name>`` (``Bool``, only while in view), ``P/<name>/score`` and,
+with a view gate, ``P/<name>/in_view`` (``P``: ``state_prefix``[``/<camera>``]), reliable and
+latched; ``~/recognize`` calls wait in :class:`FrameWaiters` for the next frame's JSON states.
 """
 
 from __future__ import annotations
@@ -60,9 +59,8 @@ def decision_values(*, state: bool | None, raw_state: bool, score: float, thresh
 def view_values(*, in_view: bool, in_view_age_s: float | None, gate_margin: float | None
                  ) -> list[KeyValue]:
     """A view's values, ``in_view_age_s`` rounded to ms."""
-    return [key_value("in_view", in_view),
-            key_value("in_view_age_s", None if in_view_age_s is None
-                      else round(in_view_age_s, 3)),
+    age = None if in_view_age_s is None else round(in_view_age_s, 3)
+    return [key_value("in_view", in_view), key_value("in_view_age_s", age),
             key_value("gate_margin", gate_margin)]
 
 
@@ -70,8 +68,8 @@ def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[b
                  *, views: Sequence[ViewState] | None = None,
                  names: Collection[str] | None = None, camera: str | None = None,
                  now_s: float | None = None) -> DiagnosticArray:
-    """The ``~/states`` message of one frame: the image's header, one status per recognizer
-    (of ``names``, default all), with its view at ``now_s`` (monotonic) and ``camera`` if given."""
+    """The ``~/states`` message of one frame: the image's header, a status per recognizer (of
+    ``names``, default all), with its view at ``now_s`` (monotonic) and ``camera`` if given."""
     array = DiagnosticArray()
     array.header = header
     for index, (result, state) in enumerate(zip(results, states)):
@@ -82,9 +80,8 @@ def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[b
         if views is not None:
             view = views[index]
             values += view_values(
-                in_view=view.in_view,
-                in_view_age_s=view.age_s(time.monotonic() if now_s is None else now_s),
-                gate_margin=view.gate_margin)
+                in_view=view.in_view, gate_margin=view.gate_margin,
+                in_view_age_s=view.age_s(time.monotonic() if now_s is None else now_s))
         array.status.append(DiagnosticStatus(
             level=DiagnosticStatus.OK, name=result.name, message=state_text(state),
             hardware_id=header.frame_id,
@@ -103,11 +100,9 @@ class StatePublishers:
     """The state publishers of every loaded recognizer on every camera, and ``~/states``
     (``prefix``: ``state_prefix`` without a trailing slash)."""
 
-    def __init__(self, node: Node, *, prefix: str, publish_scores: bool,
-                 cameras: Sequence[str]):
+    def __init__(self, node: Node, *, prefix: str, publish_scores: bool, cameras: Sequence[str]):
         self._node = node
-        self._prefixes = {camera: f"{prefix}/{camera}" if camera else prefix
-                          for camera in cameras}
+        self._prefixes = {camera: f"{prefix}/{camera}" if camera else prefix for camera in cameras}
         self._publish_scores = publish_scores
         self._lock = threading.Lock()
         self._outputs: dict[str, dict[str, _Outputs]] = {camera: {} for camera in cameras}
@@ -153,8 +148,7 @@ class StatePublishers:
         """Publish one frame of ``camera`` on its topics, then its ``~/states`` message."""
         with self._lock:
             kept = self._outputs[camera]
-            for result, state, view in zip(processed.results, processed.states,
-                                           processed.views):
+            for result, state, view in zip(processed.results, processed.states, processed.views):
                 outputs = kept.get(result.name)
                 if outputs is None:
                     continue
@@ -179,13 +173,11 @@ class _Waiter:
 
 
 def states_answer(header: Any, results: Sequence[StateResult], states: Sequence[bool | None],
-                  *, views: Sequence[ViewState] | None = None, camera: str | None = None
-                  ) -> str:
+                  *, views: Sequence[ViewState] | None = None, camera: str | None = None) -> str:
     """The ``~/recognize`` answer: the image's stamp and ``frame_id``, ``camera`` if named,
     every state (:func:`~clip_state_recognition.usecases.scoring.results_table`)."""
-    answer: dict[str, Any] = {
-        "stamp": {"sec": header.stamp.sec, "nanosec": header.stamp.nanosec},
-        "frame_id": header.frame_id}
+    answer: dict[str, Any] = {"stamp": {"sec": header.stamp.sec, "nanosec": header.stamp.nanosec},
+                              "frame_id": header.frame_id}
     if camera is not None:
         answer["camera"] = camera
     answer["states"] = results_table(results, states, views)
