@@ -62,8 +62,7 @@ def _ignore(message: Any) -> None:
 
 
 class PulledSubscription:
-    """Subscribe ``topic`` on ``node``; :meth:`take` returns its messages (``serialized``: as
-    bytes) on demand."""
+    """Subscribe ``topic``; :meth:`take` returns its messages on demand (``serialized``: bytes)."""
 
     def __init__(self, node: Node, message_type: Any, topic: str, qos: QoSProfile, *,
                  serialized: bool = False):

@@ -33,8 +33,7 @@ DEFAULT_IMAGE_TOPIC = "image"
 DEVICES = ("auto", "cpu", "cuda")
 STABILITY_KEYS: tuple[tuple[str, float | int, tuple[float, float] | tuple[int, int]], ...] = (
     ("hysteresis", INHERIT_HYSTERESIS, (-1.0, 1.0)),
-    ("consecutive_frames", INHERIT_FRAMES, (0, 1000)),
-)
+    ("consecutive_frames", INHERIT_FRAMES, (0, 1000)))
 """Per-recognizer stability parameters: key, "inherit" default, allowed range."""
 RESTART = " Read-only: needs a restart."
 

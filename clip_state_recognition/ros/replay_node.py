@@ -28,8 +28,6 @@ from clip_state_recognition.ros.replay_options import (
     DESCRIPTION, ReplayOptions, ReplayProgress, add_arguments, check_options, options_from_args)
 
 NODE_NAME = "bag_replayer"
-RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE,
-               "best_effort": ReliabilityPolicy.BEST_EFFORT}
 
 
 @dataclass(frozen=True)
@@ -58,7 +56,8 @@ class BagReplayer(Node):
     def __init__(self, topics: dict[str, str], options: ReplayOptions):
         super().__init__(NODE_NAME)
         self._replay_options = options
-        qos = QoSProfile(depth=options.depth, reliability=RELIABILITY[options.reliability])
+        qos = QoSProfile(depth=options.depth,
+                         reliability=ReliabilityPolicy[options.reliability.upper()])
         self._image_publishers = {topic: self.create_publisher(message_class(msgtype), topic, qos)
                                   for topic, msgtype in topics.items()}
         # bag topic to the published (resolved, possibly remapped) topic name

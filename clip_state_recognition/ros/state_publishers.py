@@ -65,9 +65,8 @@ def view_values(*, in_view: bool, in_view_age_s: float | None, gate_margin: floa
 
 
 def frame_states(header: Any, results: Sequence[StateResult], states: Sequence[bool | None],
-                 *, views: Sequence[ViewState] | None = None,
-                 names: Collection[str] | None = None, camera: str | None = None,
-                 now_s: float | None = None) -> DiagnosticArray:
+                 *, views: Sequence[ViewState] | None = None, names: Collection[str] | None = None,
+                 camera: str | None = None, now_s: float | None = None) -> DiagnosticArray:
     """The ``~/states`` message of one frame: the image's header, a status per recognizer (of
     ``names``, default all), with its view at ``now_s`` (monotonic) and ``camera`` if given."""
     array = DiagnosticArray()

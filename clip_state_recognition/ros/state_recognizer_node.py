@@ -152,11 +152,10 @@ class StateRecognizerNode(LifecycleNode):
 
     def _validate_parameters(self, changed: list[Parameter]) -> SetParametersResult:
         for parameter in changed:
-            problem = parameters.check_change(
-                parameter, self.describe_parameter(parameter.name)
-                if self.has_parameter(parameter.name) else None,
-                recognizers_problem=self._slot.recognizers_problem)
-            if problem:
+            if problem := parameters.check_change(
+                    parameter, self.describe_parameter(parameter.name)
+                    if self.has_parameter(parameter.name) else None,
+                    recognizers_problem=self._slot.recognizers_problem):
                 return SetParametersResult(successful=False, reason=problem)
         return SetParametersResult(successful=True)
 
