@@ -1,5 +1,4 @@
-"""What the ``state_recognizer`` node reports on ``/diagnostics``, as pure functions: an input
-status per camera, the model status, a status per camera and recognizer."""
+"""What the ``state_recognizer`` node reports on ``/diagnostics``, as pure functions."""
 
 from __future__ import annotations
 

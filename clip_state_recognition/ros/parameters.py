@@ -1,5 +1,4 @@
-"""The ``state_recognizer`` node's parameters (:data:`PARAMETERS`, the README's node table,
-and per recognizer ``stability.<name>.*``), their descriptors and their checks."""
+"""The ``state_recognizer`` node's parameters: the table, their descriptors and their checks."""
 
 from __future__ import annotations
 

@@ -1,5 +1,4 @@
-"""What a configured node recognises with (:class:`RecognitionSlot`), and the inference thread
-that recognises (:class:`InferenceLoop`)."""
+"""What a configured node recognises with, and the inference thread that recognises."""
 
 from __future__ import annotations
 

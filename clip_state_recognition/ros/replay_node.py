@@ -1,5 +1,4 @@
-"""Publish a bag's image topics over rclpy with the recorded timing (``ros2 bag play`` stand-in):
-the bag's serialised bytes as they are, ``/clock`` alongside if asked (for ``use_sim_time``)."""
+"""Publish a bag's image topics over rclpy, timed as recorded (a ``ros2 bag play`` stand-in)."""
 
 from __future__ import annotations
 

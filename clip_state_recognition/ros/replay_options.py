@@ -1,5 +1,4 @@
-"""The bag replay's options and progress output, without ROS: the command line of both
-``clip-state replay`` and :mod:`~clip_state_recognition.ros.replay_node`."""
+"""The bag replay's options and progress output, without ROS (``clip-state replay`` uses them)."""
 
 from __future__ import annotations
 

@@ -1,8 +1,7 @@
 """``state_recognizer``: the live node beside a patrol; one embedding per frame, every state.
 
-A managed (``rclpy.lifecycle``) node; its topics, services and parameters are the README's
-"The node" section. Unconfigured it serves parameters, ``/diagnostics`` and services that
-refuse with what to do; each transition's callback says what it does.
+A managed (``rclpy.lifecycle``) node, as the README's "The node" section describes; while
+unconfigured it serves parameters, ``/diagnostics`` and services that refuse with what to do.
 """
 
 from __future__ import annotations
