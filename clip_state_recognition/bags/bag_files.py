@@ -48,11 +48,6 @@ class BagInfo:
     image_topics: tuple[ImageTopic, ...]
     topics: Mapping[str, str] = field(default_factory=dict)
 
-    @property
-    def duration_s(self) -> float:
-        """Time from the first to the last message, in seconds."""
-        return (self.end_ns - self.start_ns) / 1e9
-
 
 @dataclass(frozen=True)
 class RawImageMessage:
@@ -218,12 +213,6 @@ def _image_message(msgtype: str, fields: dict[str, Any], timestamp_ns: int, fram
     header = types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
     data = np.frombuffer(fields["data"], dtype=np.uint8)
     return types[msgtype](header=header, **{**fields, "data": data})
-
-
-def encode_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str,
-                 encoding: str = "rgb8") -> Any:
-    """Build a rosbags ``sensor_msgs/msg/Image`` from an HxWx3 uint8 RGB array."""
-    return _image_message(IMAGE_MSGTYPE, _image_fields(rgb, 0, encoding), timestamp_ns, frame_id)
 
 
 def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, str]], *,

@@ -95,11 +95,6 @@ class GroundTruth:
         """The label of state ``name`` at bag time ``timestamp_ns`` (KeyError if unlabelled)."""
         return self.states[name].label_at(self.seconds(timestamp_ns))
 
-    def labels_at(self, timestamp_ns: int) -> dict[str, int | None]:
-        """Every state's label at bag time ``timestamp_ns``."""
-        t = self.seconds(timestamp_ns)
-        return {name: truth.label_at(t) for name, truth in self.states.items()}
-
     def lap_at(self, timestamp_ns: int) -> int | None:
         """The index (from 0) of the lap holding bag time ``timestamp_ns``, or ``None``."""
         t = self.seconds(timestamp_ns)

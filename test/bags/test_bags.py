@@ -75,7 +75,7 @@ def test_bag_info_reports_time_span_and_topics(tmp_path):
     info = bags.read_bag_info(bag)
     assert info.message_count == 5
     assert info.start_ns == START_NS
-    assert info.duration_s == pytest.approx(1.0, abs=1e-6)
+    assert (info.end_ns - info.start_ns) / 1e9 == pytest.approx(1.0, abs=1e-6)
     assert [topic.name for topic in info.image_topics] == ["/cam"]
 
 

@@ -40,7 +40,8 @@ def test_labels_follow_half_open_intervals_and_view(tmp_path):
     assert truth.label("light_on", _ns(0.0)) == -1  # no in_view: always judged
     assert truth.label("light_on", _ns(12.0)) == 1
     assert truth.label("light_on", _ns(20.0)) == -1
-    assert truth.labels_at(_ns(15.0)) == {"door_open": None, "light_on": 1}
+    assert {name: truth.label(name, _ns(15.0)) for name in truth.names} == {"door_open": None,
+                                                                          "light_on": 1}
 
 
 def test_yaml_and_json_round_trip(tmp_path):

@@ -13,7 +13,7 @@ import torch
 import yaml
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from clip_state_recognition import demo
+from clip_state_recognition.demo.files import DEFAULT_BAG, DEFAULT_LABELS, PROMPT_SPECS
 from clip_state_recognition.bags.bag_files import typestore, write_image_bag
 from clip_state_recognition.bags.labels import load_labels
 from clip_state_recognition.cli.main import main
@@ -217,11 +217,11 @@ def test_a_bag_without_an_image_topic_names_its_topics_the_same_way_everywhere(t
 
 def test_embed_bag_on_the_demo_bag_writes_one_file_per_labelled_state(tmp_path, capsys):
     out = tmp_path / "sims"
-    code, stdout, err = run(capsys, "embed", "--bag", demo.DEFAULT_BAG, "--labels",
-                            demo.DEFAULT_LABELS, "--prompts", demo.PROMPT_SPECS, "--out", out,
+    code, stdout, err = run(capsys, "embed", "--bag", DEFAULT_BAG, "--labels",
+                            DEFAULT_LABELS, "--prompts", PROMPT_SPECS, "--out", out,
                             *TINY_MODEL_OPTIONS)
     assert code == 0, err
-    truth = load_labels(demo.DEFAULT_LABELS)
+    truth = load_labels(DEFAULT_LABELS)
     assert sorted(path.stem for path in out.glob("*.npz")) == sorted(truth.names)
     for name in truth.names:
         sims = load_similarities(out / f"{name}.npz")

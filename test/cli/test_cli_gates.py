@@ -10,20 +10,20 @@ from pathlib import Path
 import pytest
 import torch
 
-from clip_state_recognition import demo
+from clip_state_recognition.demo.files import DEFAULT_BAG, DEFAULT_LABELS, PROMPT_SPECS
 from clip_state_recognition.cli.main import main
 from clip_state_recognition.core.recognizer_file import load_recognizer
 from clip_state_recognition.offline.similarity_file import load_similarities
 from cli_support import TINY_MODEL_OPTIONS
 
 torch.set_num_threads(1)
-BAG = ["--bag", str(demo.DEFAULT_BAG), "--labels", str(demo.DEFAULT_LABELS)]
+BAG = ["--bag", str(DEFAULT_BAG), "--labels", str(DEFAULT_LABELS)]
 
 
 @pytest.fixture(scope="module")
 def fitted(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("gates")
-    assert main(["embed", *BAG, "--prompts", str(demo.PROMPT_SPECS), "--state", "door_open",
+    assert main(["embed", *BAG, "--prompts", str(PROMPT_SPECS), "--state", "door_open",
                  "--split", "lap", "--gates", "--out", str(root / "sims"),
                  *TINY_MODEL_OPTIONS]) == 0
     assert main(["optimize", str(root / "sims" / "door_open.npz"), "--gate",
@@ -68,6 +68,6 @@ def test_evaluate_bag_scores_the_gate_and_the_changes_in_and_out_of_view(
 
 def test_gates_without_a_bag_are_refused_in_one_line(tmp_path: Path,
                                                      capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["embed", str(tmp_path), "--prompts", str(demo.PROMPT_SPECS), "--gates",
+    assert main(["embed", str(tmp_path), "--prompts", str(PROMPT_SPECS), "--gates",
                  "--out", str(tmp_path / "x.npz"), *TINY_MODEL_OPTIONS]) == 2
     assert "--gates needs --bag" in capsys.readouterr().err

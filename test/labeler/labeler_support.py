@@ -6,9 +6,13 @@ import os
 import shutil
 import threading
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from clip_state_recognition.fixture.demo_patrol import DEMO_BAG, DEMO_LABELS
-from clip_state_recognition.bags.bag_files import read_bag_info
+from clip_state_recognition.bags.bag_files import IMAGE_MSGTYPE, read_bag_info, typestore
+from clip_state_recognition.bags.image_encode import encode_image_fields
 from clip_state_recognition.bags.labels import load_labels
 from clip_state_recognition.labeler.label_json import LabelsFile
 from clip_state_recognition.labeler.server import LabelerApp, LabelerServer
@@ -25,6 +29,17 @@ FRAMES = DEMO_TOPIC.count
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 INSTALL_HINT = ("no Chromium for the browser tests: install it with 'apt-get install chromium' "
                 "(or set CHROMIUM=/path/to/chromium)")
+
+
+def encode_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str) -> Any:
+    """A rosbags ``sensor_msgs/msg/Image`` (``rgb8``) of an HxWx3 uint8 RGB array."""
+    types = typestore().types
+    stamp = types["builtin_interfaces/msg/Time"](sec=timestamp_ns // 1_000_000_000,
+                                                 nanosec=timestamp_ns % 1_000_000_000)
+    header = types["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
+    fields = encode_image_fields(rgb)
+    return types[IMAGE_MSGTYPE](header=header,
+                                **{**fields, "data": np.frombuffer(fields["data"], np.uint8)})
 
 
 def find_chromium() -> str | None:

@@ -272,9 +272,10 @@ def test_labels_with_another_origin_are_shown_and_saved_from_the_bag_start():
     laps = laps_from_bag_start(original, start_ns=START_NS)
     assert laps == [[item.start + 1.5, item.end + 1.5] for item in DEMO_TRUTH.laps]
     truth = truth_from_page(shifted, start_ns=START_NS, bag_name="patrol_bag", laps=laps)
-    assert truth.origin_ns == START_NS
+    assert truth.origin_ns == START_NS and truth.names == original.names
     for stamp in range(START_NS, START_NS + round(FRAMES * PERIOD_S * 1e9), 250_000_000):
-        assert truth.labels_at(stamp) == original.labels_at(stamp)
+        assert all(truth.label(name, stamp) == original.label(name, stamp)
+                   for name in original.names)
         assert truth.lap_at(stamp) == original.lap_at(stamp)
 
 

@@ -6,14 +6,10 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import Writer
 
-from clip_state_recognition.bags.bag_files import (
-    IMAGE_MSGTYPE,
-    encode_image,
-    typestore,
-    write_image_bag,
-)
+from clip_state_recognition.bags.bag_files import IMAGE_MSGTYPE, typestore, write_image_bag
 from clip_state_recognition.errors import BagError
 from clip_state_recognition.labeler.sources import index_bag_frames, read_frame_rgb
+from labeler_support import encode_image
 
 START_NS = 1_700_000_000_000_000_000
 

@@ -216,13 +216,14 @@ def launch_node(install: RosInstall, env: dict[str, str], folder: Path,
 
 def evaluate_demo_bag(**options: Any) -> Any:
     """The demo bag decided offline by torch fp32 on the fixture model with
-    ``demo.DEFAULT_RECOGNIZERS``, per header stamp (``evaluate_bag``; ``options``: e.g.
+    ``DEFAULT_RECOGNIZERS``, per header stamp (``evaluate_bag``; ``options``: e.g.
     ``stability``). The reference the nodes' published decisions are compared with."""
     import os
 
     import torch
 
-    from clip_state_recognition import demo
+    from clip_state_recognition.demo.config import IMAGE_TOPIC
+    from clip_state_recognition.demo.files import DEFAULT_BAG, DEFAULT_LABELS, DEFAULT_RECOGNIZERS
     from clip_state_recognition.bags.labels import load_labels
     from clip_state_recognition.core.bank import RecognizerBank
     from clip_state_recognition.core.embedding import ClipEmbedder
@@ -230,9 +231,9 @@ def evaluate_demo_bag(**options: Any) -> Any:
 
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     embedder = ClipEmbedder(ModelSpec.fixture(), device="cpu")
-    recognizers, errors = load_recognizers([demo.DEFAULT_RECOGNIZERS],
+    recognizers, errors = load_recognizers([DEFAULT_RECOGNIZERS],
                                            expected_model=embedder.model_ref)
     assert not errors, errors
     bank = RecognizerBank.build(recognizers, embedder)
-    return evaluate_bag(demo.DEFAULT_BAG, load_labels(demo.DEFAULT_LABELS), bank, embedder,
-                        topic=demo.IMAGE_TOPIC, **options)
+    return evaluate_bag(DEFAULT_BAG, load_labels(DEFAULT_LABELS), bank, embedder,
+                        topic=IMAGE_TOPIC, **options)

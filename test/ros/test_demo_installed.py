@@ -22,7 +22,7 @@ def installed_env(ros_install, ros_env) -> dict[str, str]:
 
 
 def test_the_installed_demo_finds_its_data_in_the_share_folder(ros_install, ros_env, tmp_path):
-    probe = ("from clip_state_recognition import demo\n"
+    probe = ("from clip_state_recognition.demo import files as demo\n"
              "print(demo.SOURCE)\nprint(demo.DEFAULT_BAG)\nprint(demo.DEFAULT_LABELS)\n"
              "print(demo.DEFAULT_RECOGNIZERS)\nprint(demo.installed_node_prefix())")
     done = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, capture_output=True,

@@ -21,7 +21,12 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from clip_state_recognition import demo
+from clip_state_recognition.demo.config import CONSECUTIVE_FRAMES as DEMO_CONSECUTIVE_FRAMES
+from clip_state_recognition.demo.config import CHECK_LAP, GATE_FRAMES_TO_RIGHT, GOAL, DemoConfig
+from clip_state_recognition.demo.files import DEFAULT_LABELS, DEFAULT_RECOGNIZERS
+from clip_state_recognition.demo.loop import gate_goal_misses, run_loop
+from clip_state_recognition.demo.replay import run_demo
+from clip_state_recognition.demo.table import published_changes
 from clip_state_recognition.core.model_spec import ModelSpec
 
 ACCURACY_BOUND = 0.6
@@ -43,7 +48,7 @@ LOOP_RATE = 2.0
 """Replay speed of the fit-on-lap-1, replay-lap-2 loop."""
 
 FIXTURE = ModelSpec.fixture()
-RECOGNIZERS = demo.DEFAULT_RECOGNIZERS
+RECOGNIZERS = DEFAULT_RECOGNIZERS
 # Slow: three whole-bag replays through the node, about 3.5 min on an AVX2-only 2-core VM;
 # `make test-slow` (which .ci/run runs) keeps them.
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(
@@ -56,21 +61,21 @@ def stable_demo_run(ros_install):
     """``make demo`` on the whole bag with the node's stability filters on. Its raw (unfiltered)
     states and scores are what a node without filters publishes, so one run serves both
     comparisons with the offline evaluation."""
-    config = demo.DemoConfig(recognizers=RECOGNIZERS, rate=STABLE_RATE, live=False,
+    config = DemoConfig(recognizers=RECOGNIZERS, rate=STABLE_RATE, live=False,
                              build=False, workspace=ros_install.prefix.parents[1],
                              node_parameters=(f"hysteresis:={HYSTERESIS}",
                                               f"consecutive_frames:={CONSECUTIVE_FRAMES}"))
-    return demo.run_demo(config, printer=lambda line: None)
+    return run_demo(config, printer=lambda line: None)
 
 
 @pytest.fixture(scope="module")
 def loop_runs(ros_install, tmp_path_factory):
     """``make demo``'s loop without the shipped comparison: fit on lap 1, replay lap 2 with
     the filter off, then on, then with the view gates."""
-    config = demo.DemoConfig(recognizers=RECOGNIZERS, rate=LOOP_RATE, live=False, build=False,
+    config = DemoConfig(recognizers=RECOGNIZERS, rate=LOOP_RATE, live=False, build=False,
                              workspace=ros_install.prefix.parents[1])
     fitted = tmp_path_factory.mktemp("fitted")
-    return fitted, demo.run_loop(config, printer=lambda line: None, fitted_dir=fitted,
+    return fitted, run_loop(config, printer=lambda line: None, fitted_dir=fitted,
                                  compare_shipped=False)
 
 
@@ -101,18 +106,18 @@ def test_recognizers_fitted_on_lap_1_are_right_on_every_state_of_lap_2_through_t
     from clip_state_recognition.bags.labels import load_labels
 
     fitted, runs = loop_runs
-    truth = load_labels(demo.DEFAULT_LABELS)
+    truth = load_labels(DEFAULT_LABELS)
     assert [run.key for run in runs] == ["fitted", "fitted+filter", "fitted+gate"]
     for name in truth.names:
         assert (fitted / name / f"{name}.yaml").is_file()
         assert (fitted / name / "report.md").is_file()
     unfiltered = runs[0].result
     assert {truth.lap_at(unfiltered.bag_time_of_stamp[frame.stamp_ns])
-            for frame in unfiltered.frames} == {demo.CHECK_LAP}, "only lap 2 was replayed"
+            for frame in unfiltered.frames} == {CHECK_LAP}, "only lap 2 was replayed"
     assert set(unfiltered.per_state) == set(truth.names)
     for name, accuracy in unfiltered.per_state.items():
         assert accuracy.frames >= MIN_SCORED_FRAMES, f"{name}: only {accuracy.frames} frames"
-        assert accuracy.accuracy >= demo.GOAL, (
+        assert accuracy.accuracy >= GOAL, (
             f"{name}: {accuracy.correct}/{accuracy.frames} correct on lap 2 "
             f"(FP {accuracy.false_positives}, FN {accuracy.false_negatives})")
 
@@ -123,10 +128,10 @@ def test_the_filter_costs_at_most_two_changes_on_lap_2_and_publishes_fewer_chang
     names = list(unfiltered.result.per_state)
     for name in names:
         before, after = unfiltered.result.per_state[name], filtered.result.per_state[name]
-        cost = 2 * (demo.CONSECUTIVE_FRAMES - 1) / after.frames
+        cost = 2 * (DEMO_CONSECUTIVE_FRAMES - 1) / after.frames
         assert after.accuracy >= before.accuracy - cost - 1e-9, name
-    assert demo.published_changes(filtered.result, names) < \
-        demo.published_changes(unfiltered.result, names)
+    assert published_changes(filtered.result, names) < \
+        published_changes(unfiltered.result, names)
 
 
 def test_with_view_gates_no_state_changes_out_of_view_and_each_is_right_soon_in_view(
@@ -141,8 +146,8 @@ def test_with_view_gates_no_state_changes_out_of_view_and_each_is_right_soon_in_
         assert view.changes_out_of_view == 0, name
         assert gated.result.per_state[name].accuracy >= plain.result.per_state[name].accuracy
         assert view.frames_to_right and view.worst_frames_to_right is not None
-        assert view.worst_frames_to_right <= demo.GATE_FRAMES_TO_RIGHT, (name, view)
-    assert demo.gate_goal_misses(plain, gated, names) == []
+        assert view.worst_frames_to_right <= GATE_FRAMES_TO_RIGHT, (name, view)
+    assert gate_goal_misses(plain, gated, names) == []
 
 
 def test_the_node_s_unfiltered_decisions_are_accurate_on_every_state(stable_demo_run):
@@ -152,7 +157,7 @@ def test_the_node_s_unfiltered_decisions_are_accurate_on_every_state(stable_demo
     run = stable_demo_run
     _check_accuracy(score_decisions(
         ((run.bag_time_of_stamp.get(frame.stamp_ns, frame.stamp_ns), frame.raw_states)
-         for frame in run.frames), load_labels(demo.DEFAULT_LABELS), names=list(run.per_state)))
+         for frame in run.frames), load_labels(DEFAULT_LABELS), names=list(run.per_state)))
 
 
 def test_node_publishes_the_scores_and_raw_states_the_offline_evaluation_computes(

@@ -17,13 +17,15 @@ import pytest
 pytest.importorskip("rclpy")
 pytest.importorskip("onnxruntime")
 
-from clip_state_recognition import demo
+from clip_state_recognition.demo.config import DemoConfig
+from clip_state_recognition.demo.files import DEFAULT_RECOGNIZERS
+from clip_state_recognition.demo.replay import run_demo
 from clip_state_recognition.core.model_spec import FIXTURE_DIR, ModelSpec
 from clip_state_recognition.core.recognizer_file import save_recognizer
 from ros_support import tiny_recognizer
 
 FIXTURE = ModelSpec.fixture()
-RECOGNIZERS = demo.DEFAULT_RECOGNIZERS
+RECOGNIZERS = DEFAULT_RECOGNIZERS
 MARGIN_TOLERANCE = 1e-4
 """Decisions closer than this to the threshold may differ by float rounding."""
 MIN_AGREEMENT = 0.99
@@ -37,9 +39,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.skipif(
 
 def _run_demo(ros_install, *node_parameters: str):
     workspace = ros_install.prefix.parents[1]
-    config = demo.DemoConfig(recognizers=RECOGNIZERS, rate=2.0, live=False, build=False,
+    config = DemoConfig(recognizers=RECOGNIZERS, rate=2.0, live=False, build=False,
                              workspace=workspace, node_parameters=node_parameters)
-    result = demo.run_demo(config, printer=lambda line: None)
+    result = run_demo(config, printer=lambda line: None)
     log = (workspace / "log" / "demo_state_recognizer.log").read_text(errors="replace")
     return result, log
 
@@ -95,7 +97,7 @@ def test_bundle_node_runs_without_torch_and_refuses_prompts_it_lacks(start_node,
     save_recognizer(tiny_recognizer("fridge_open", ["a zebra-striped fridge door ajar",
                                                     "a zebra-striped fridge door shut"],
                                     [1.0, -1.0], 0.0,
-                                    model=demo.DemoConfig().model.model_ref()), extra)
+                                    model=DemoConfig().model.model_ref()), extra)
     node = start_node(["-p", f"encoder_bundle:={bundle}", "-p", "threads:=1",
                        "-p", f"recognizers:=['{RECOGNIZERS}', '{extra}']",
                        "-r", "__node:=bundle_robot"])

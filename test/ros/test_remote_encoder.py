@@ -17,7 +17,7 @@ pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
-from clip_state_recognition import demo
+from clip_state_recognition.demo.files import DEFAULT_RECOGNIZERS
 from clip_state_recognition.errors import EncoderUnavailableError
 from clip_state_recognition.ros import remote_encoder
 from clip_state_recognition.ros.fault_reports import FaultReporter
@@ -83,7 +83,7 @@ def test_a_node_whose_server_is_down_warns_and_keeps_retrying(start_node, ros_he
     diagnostics = ros_helper.collect(DiagnosticArray, "/diagnostics")
     node = start_node(["-r", f"__node:={name}", "-p", "backend:=triton",
                        "-p", f"triton_url:={URL}", "-p", "triton_timeout_s:=1.0",
-                       "-p", f"recognizers:=['{demo.DEFAULT_RECOGNIZERS}']",
+                       "-p", f"recognizers:=['{DEFAULT_RECOGNIZERS}']",
                        "-p", f"image_topic:=/{name}/image"])
     ros_helper.wait_for(lambda: any(
         status.level == DiagnosticStatus.WARN and "not connected yet, retrying" in status.message

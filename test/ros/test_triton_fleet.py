@@ -24,13 +24,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "serving"))
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
-from clip_state_recognition import demo
+from clip_state_recognition.demo.config import IMAGE_TOPIC
+from clip_state_recognition.demo.files import DEFAULT_BAG, DEFAULT_RECOGNIZERS
 from clip_state_recognition.ros.states_monitor import parse_states_message
 from ros_support import RELIABLE
 from triton_support import ServerProcess, free_ports, triton_python
 
 pytestmark = pytest.mark.triton
-RECOGNIZERS = demo.DEFAULT_RECOGNIZERS
+RECOGNIZERS = DEFAULT_RECOGNIZERS
 MARGIN_TOLERANCE = 1e-4
 """Server and local fp32 embeddings differ by float rounding only."""
 MIN_FRAMES = 30
@@ -54,10 +55,10 @@ def _robot(start_node, name: str, url: str, **extra: str):
 def _replay(ros_env: dict[str, str], name: str, *, rate: float, loop: bool = False
             ) -> subprocess.Popen[bytes]:
     command = [sys.executable, "-m", "clip_state_recognition.ros.replay_node",
-               str(demo.DEFAULT_BAG), "--topic", demo.IMAGE_TOPIC, "--rate", f"{rate:g}",
+               str(DEFAULT_BAG), "--topic", IMAGE_TOPIC, "--rate", f"{rate:g}",
                "--qos-reliability", "reliable", "--wait-for-subscribers", "1",
                "--wait-timeout", "60", "--quiet", *(["--loop"] if loop else []),
-               "--ros-args", "-r", f"{demo.IMAGE_TOPIC}:=/{name}/camera/compressed"]
+               "--ros-args", "-r", f"{IMAGE_TOPIC}:=/{name}/camera/compressed"]
     return subprocess.Popen(command, env=ros_env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
 

@@ -20,9 +20,9 @@ from clip_state_recognition.usecases.bag_selection import (
 
 @pytest.fixture(scope="module")
 def truth():
-    from clip_state_recognition import demo
+    from clip_state_recognition.demo.files import DEFAULT_LABELS
 
-    return load_labels(demo.DEFAULT_LABELS)
+    return load_labels(DEFAULT_LABELS)
 
 
 @pytest.fixture(scope="module")
