@@ -1,6 +1,5 @@
 """Reading and writing image rosbag2 files (``mcap``, ``sqlite3``) with ``rosbags`` and the
-ROS 2 Jazzy type store, without ROS; errors are :class:`~clip_state_recognition.errors.BagError`.
-"""
+ROS 2 Jazzy type store, without ROS; errors are ``BagError``."""
 
 from __future__ import annotations
 
@@ -170,8 +169,7 @@ def iter_raw_image_messages(path: str | Path, *, topic: str | None = None,
         reader.close()
 
 
-def iter_image_messages(path: str | Path, *, topic: str | None = None,
-                        start_ns: int | None = None,
+def iter_image_messages(path: str | Path, *, topic: str | None = None, start_ns: int | None = None,
                         stop_ns: int | None = None) -> Iterator[tuple[int, str, Any]]:
     """Yield ``(timestamp_ns, topic, message)`` as :func:`iter_raw_image_messages` does, the
     messages deserialised (rosbags dataclasses that ``core.image_decode`` decodes)."""
@@ -206,7 +204,6 @@ def _image_fields(rgb: np.ndarray, index: int, encoding: str, *, compressed: boo
 
 
 def _image_message(msgtype: str, fields: dict[str, Any], timestamp_ns: int, frame_id: str) -> Any:
-    """A rosbags ``msgtype`` message with a header and ``fields``."""
     types = typestore().types
     stamp = types["builtin_interfaces/msg/Time"](sec=timestamp_ns // 1_000_000_000,
                                                  nanosec=timestamp_ns % 1_000_000_000)
@@ -216,14 +213,12 @@ def _image_message(msgtype: str, fields: dict[str, Any], timestamp_ns: int, fram
 
 
 def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, str]], *,
-                    topic: str = DEFAULT_TOPIC, encoding: str = "rgb8",
-                    storage: str = "mcap", compressed: bool = False,
-                    quality: int = JPEG_QUALITY) -> int:
+                    topic: str = DEFAULT_TOPIC, encoding: str = "rgb8", storage: str = "mcap",
+                    compressed: bool = False, quality: int = JPEG_QUALITY) -> int:
     """Write ``(timestamp_ns, rgb, frame_id)`` frames, in time order, to a new bag folder as
-    one image topic; returns the message count. A partly written bag is removed.
+    one image topic (timestamps are receive times and header stamps); returns the message count.
 
-    Each timestamp is both the receive time and the header stamp; ``encoding`` is one of
-    ``SUPPORTED_ENCODINGS``, or ``jpeg``/``png`` with ``compressed`` (``CompressedImage``).
+    ``encoding``: one of ``SUPPORTED_ENCODINGS``, or ``jpeg``/``png`` with ``compressed``.
     """
     bag = Path(path)
     if storage not in STORAGES:

@@ -1,6 +1,5 @@
 """RGB arrays as ``sensor_msgs/Image`` and ``CompressedImage`` fields: the inverse of
-:mod:`~clip_state_recognition.core.image_decode`, for bag writers and test publishers.
-"""
+:mod:`~clip_state_recognition.core.image_decode`, for bag writers and test publishers."""
 
 from __future__ import annotations
 
@@ -26,14 +25,10 @@ def _pack_yuv422(rgb: np.ndarray, *, luma_first: bool) -> np.ndarray:
     if rgb.shape[1] % 2:
         raise ImageDecodeError("YUV 4:2:2 needs an even width")
     luma, blue_difference, red_difference = _rgb_to_yuv(rgb)
-    height, width = luma.shape
-    packed = np.empty((height, width, 2), np.float32)
-    chroma = np.empty((height, width), np.float32)
+    chroma = np.empty_like(luma)
     chroma[:, 0::2] = (blue_difference[:, 0::2] + blue_difference[:, 1::2]) / 2
     chroma[:, 1::2] = (red_difference[:, 0::2] + red_difference[:, 1::2]) / 2
-    luma_index, chroma_index = (0, 1) if luma_first else (1, 0)
-    packed[:, :, luma_index] = luma
-    packed[:, :, chroma_index] = chroma
+    packed = np.stack((luma, chroma) if luma_first else (chroma, luma), axis=2)
     return np.clip(np.rint(packed), 0, 255).astype(np.uint8)
 
 
@@ -77,11 +72,7 @@ def _rgb_array(rgb: np.ndarray) -> np.ndarray:
 def encode_image_fields(rgb: np.ndarray, encoding: str = "rgb8", *, row_padding: int = 0,
                         big_endian: bool = False) -> dict[str, Any]:
     """The fields of a ``sensor_msgs/Image`` holding the HxWx3 uint8 ``rgb`` in ``encoding``
-    (one of :data:`SUPPORTED_ENCODINGS`), ``row_padding`` extra bytes ending every row.
-
-    ``decode_raw_image`` turns them back into ``rgb`` (exactly for the 8- and 16-bit RGB
-    encodings; up to colour conversion otherwise).
-    """
+    (one of :data:`SUPPORTED_ENCODINGS`), ``row_padding`` extra bytes ending every row."""
     image = _rgb_array(rgb)
     if row_padding < 0:
         raise ImageDecodeError(f"row_padding must be >= 0, got {row_padding}")
@@ -110,6 +101,5 @@ def encode_compressed_fields(rgb: np.ndarray, image_format: str = "jpeg", *,
     else:
         ok, buffer = cv2.imencode(".png", bgr)
     if not ok:
-        raise ImageDecodeError(f"OpenCV could not encode a {image.shape} image as "
-                               f"{image_format}")
+        raise ImageDecodeError(f"OpenCV could not encode a {image.shape} image as {image_format}")
     return {"format": f"rgb8; {image_format} compressed bgr8", "data": buffer.tobytes()}

@@ -21,7 +21,6 @@ label is ``+1`` inside ``holds``, ``-1`` inside ``in_view`` but outside ``holds`
 
 from __future__ import annotations
 
-import bisect
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -153,11 +152,6 @@ def _parse_intervals(value: Any, *, source: str, field: str) -> tuple[Interval, 
     return tuple(intervals)
 
 
-def _inside(interval: Interval, within: Sequence[Interval], starts: Sequence[float]) -> bool:
-    index = bisect.bisect_right(starts, interval.start) - 1
-    return index >= 0 and interval.end <= within[index].end
-
-
 def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
     """Validate a schema-v1 labels document (parsed from YAML or JSON) from ``source``;
     a ``DatasetError`` names the field that breaks the schema."""
@@ -199,12 +193,12 @@ def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
         in_view = None
         if "in_view" in entry:
             in_view = _parse_intervals(entry["in_view"], source=source, field=f"{field}.in_view")
-            starts = [outer.start for outer in in_view]
             for index, interval in enumerate(holds):
-                if not _inside(interval, in_view, starts):
+                if not any(outer.start <= interval.start and interval.end <= outer.end
+                           for outer in in_view):
                     raise _fail(source, f"{field}.holds[{index}]",
-                                f"[{interval.start}, {interval.end}) is not inside one "
-                                "in_view interval")
+                                f"[{interval.start}, {interval.end}) is not inside one in_view "
+                                "interval")
         description = entry.get("description", "")
         if not isinstance(description, str):
             raise _fail(source, f"{field}.description", "expected a string")
@@ -227,8 +221,7 @@ def load_labels(path: str | Path) -> GroundTruth:
         raise DatasetError(f"labels file '{file}' is not UTF-8 text ({err.reason} at byte "
                            f"{err.start})") from err
     except OSError as err:
-        raise DatasetError(f"labels file '{file}' cannot be read: "
-                           f"{err.strerror or err}") from err
+        raise DatasetError(f"labels file '{file}' cannot be read: {err.strerror or err}") from err
     return parse_labels(document, source=str(file))
 
 

@@ -1,5 +1,4 @@
-"""The frame-selection options of ``clip-state embed --bag`` and ``clip-state dataset``
-(the selection itself is :mod:`clip_state_recognition.usecases.bag_selection`)."""
+"""The frame-selection options of ``clip-state embed --bag`` and ``clip-state dataset``."""
 
 from __future__ import annotations
 
@@ -36,8 +35,7 @@ def add_selection_arguments(parser: argparse.ArgumentParser, *, bag_required: bo
 
 
 def load_bag_inputs(args: argparse.Namespace) -> tuple[GroundTruth, BagFrameList, SplitRule]:
-    """The labels, the topic's frames and the split rule the options name; ``--state`` names
-    the labels do not have are rejected."""
+    """The labels, the topic's frames and the split rule the options name (checked)."""
     if args.labels is None:
         raise DatasetError("--bag needs --labels LABELS.yaml (the ground-truth intervals; "
                            "write them with 'clip-state label BAG')")

@@ -1,8 +1,6 @@
-"""``clip-state dataset``: the frames ``clip-state embed --bag`` would take, as ``opt/true``,
-``opt/false``, ``eval/true``, ``eval/false`` PNGs named by bag time (``t0012.250s_<ns>.png``,
-seconds after the labels' ``origin_ns``); one state: ``DIR``, several: ``DIR/<state>/``; no
-``eval`` folders when the check frames hold one class only.
-"""
+"""``clip-state dataset``: the frames ``embed --bag`` would take, as ``opt/true`` ...
+``eval/false`` PNGs named by bag time (``t0012.250s_<ns>.png``, seconds after ``origin_ns``) in
+``DIR`` (several states: ``DIR/<state>/``); no ``eval`` folders when they would hold one class."""
 
 from __future__ import annotations
 

@@ -1,6 +1,5 @@
 """``clip-state embed``: cosine similarities of a labelled image folder (or, with ``--bag``,
-:mod:`~clip_state_recognition.cli.embed_bag`) to a prompt set, written once all are embedded.
-"""
+:mod:`~clip_state_recognition.cli.embed_bag`) to a prompt set, written once all are embedded."""
 
 from __future__ import annotations
 
@@ -44,10 +43,9 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
                                                               DEFAULT_GATE_PROMPTS,
                                                               GATE_PROMPT_SOURCES)
 
-    parser.add_argument("--gates", action="store_true",
-                        help="with --bag and a folder --out: also write each state's view-gate "
-                        "set STATE_gate.npz (in-view frames of both classes against the "
-                        "patrol's out-of-view frames, same --split)")
+    parser.add_argument("--gates", action="store_true", help="with --bag and a folder --out: also "
+                        "write each state's view-gate set STATE_gate.npz (in-view frames of both "
+                        "classes against the patrol's out-of-view frames, same --split)")
     parser.add_argument("--gate-prompts", choices=GATE_PROMPT_SOURCES,
                         default=DEFAULT_GATE_PROMPTS,
                         help="the gates' prompts: the state's own (state, default), its spec's "
@@ -79,9 +77,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     check_out_file(out)
     embedder = embedder_from_args(args)
-    sims = compute_similarities(dataset, task=args.task or name, prompts=texts,
-                                polarity=polarity, embedder=embedder,
-                                batch_size=args.batch_size)
+    sims = compute_similarities(dataset, task=args.task or name, prompts=texts, polarity=polarity,
+                                embedder=embedder, batch_size=args.batch_size)
     save_similarities(sims, out)
     n_eval = 0 if dataset.eval is None else len(dataset.eval)
     print(f"{out}: task '{sims.task}', {sims.n_prompts} prompts, {len(dataset.opt)} "

@@ -1,7 +1,6 @@
 """``clip-state embed --bag``: one similarity file for one prompt file and an ``--out`` ending
-in ``.npz``; otherwise ``DIR/<state>.npz`` (and with ``--gates`` its view gate's
-``DIR/<state>_gate.npz``) for every labelled state with a prompt spec of its name.
-"""
+in ``.npz``; otherwise ``DIR/<state>.npz`` (with ``--gates`` also ``DIR/<state>_gate.npz``)
+for every labelled state with a prompt spec of its name."""
 
 from __future__ import annotations
 

@@ -1,7 +1,5 @@
 """``clip-state evaluate``: accuracy of recognizer files on labelled data, scored as the node
-scores frames (``--sims``: on cached similarities, no CLIP). Exit status 2 when any file was
-rejected (the others are still evaluated and printed).
-"""
+scores frames (``--sims``: cached similarities, no CLIP); exit status 2 if a file is rejected."""
 
 from __future__ import annotations
 
@@ -15,9 +13,8 @@ from numpy.typing import NDArray
 
 from clip_state_recognition.cli.evaluate_bag import (EXIT_REJECTED, add_bag_arguments,
                                                      print_errors, run_bag)
-from clip_state_recognition.cli.model_options import (add_batch_size_argument,
-                                                      add_model_arguments, embedder_from_args,
-                                                      model_spec_from_args)
+from clip_state_recognition.cli.model_options import (add_batch_size_argument, add_model_arguments,
+                                                      embedder_from_args, model_spec_from_args)
 from clip_state_recognition.offline.dataset import (iter_image_batches, labels_of,
                                                     scan_image_folder_dataset)
 from clip_state_recognition.errors import (ClipStateError, DatasetError, RecognizerFileError,
@@ -157,10 +154,9 @@ def results_table(document: dict[str, Any]) -> str:
         note = "" if entry["fitted"] else "  (not fitted: placeholder threshold)"
         for split_name, metrics in entry["splits"].items():
             lines.append(f"{entry['name']:<{width}} {split_name:<5} {metrics['n']:>5} "
-                         f"{format_percent(metrics['accuracy']):>6} "
-                         f"{metrics['true_positive']:>4} {metrics['false_positive']:>4} "
-                         f"{metrics['true_negative']:>4} {metrics['false_negative']:>4}  "
-                         f"{entry['file']}{note}")
+                         f"{format_percent(metrics['accuracy']):>6} {metrics['true_positive']:>4} "
+                         f"{metrics['false_positive']:>4} {metrics['true_negative']:>4} "
+                         f"{metrics['false_negative']:>4}  {entry['file']}{note}")
     return "\n".join(lines)
 
 

@@ -1,7 +1,6 @@
 """``clip-state evaluate --bag``: every frame scored as the node would (through its stability
-filter), each state against the labels where it is in view. Labels that match nothing, or a
-state in view on no frame, give exit status 2.
-"""
+filter), each state against the labels where it is in view; a state in view on no frame, or
+labels that match nothing, give exit status 2."""
 
 from __future__ import annotations
 
@@ -84,8 +83,7 @@ def stability_overrides_from_args(args: argparse.Namespace, default: StabilityCo
                                  "door_open:0.02:3 (-1 or 0 keeps the default)") from err
         if not name or hysteresis > HYSTERESIS_MAX or frames > CONSECUTIVE_FRAMES_MAX:
             raise ClipStateError(f"--stability {text}: needs a name, a hysteresis up to "
-                                 f"{HYSTERESIS_MAX:g} and at most {CONSECUTIVE_FRAMES_MAX} "
-                                 "frames")
+                                 f"{HYSTERESIS_MAX:g} and at most {CONSECUTIVE_FRAMES_MAX} frames")
         overrides[name] = own_config(default, hysteresis=hysteresis, consecutive_frames=frames)
     return overrides
 
@@ -142,9 +140,8 @@ def run_bag(args: argparse.Namespace) -> int:
     print(format_accuracy_table(evaluation.per_state))
     print(format_wrong_intervals({name: runs for name, runs in evaluation.wrong.items()
                                   if name not in unseen}))
-    print("view (the node's view gates: out of view it holds the last in-view state; "
-          "changes split by the labels' in_view; frames from coming into view to the right "
-          "value):")
+    print("view (the node's view gates: out of view it holds the last in-view state; changes "
+          "split by the labels' in_view; frames from coming into view to the right value):")
     print(format_view_table({name: view for name, view in evaluation.views.items()
                              if name not in unseen}))
     if args.plots is not None:
@@ -162,7 +159,6 @@ def run_bag(args: argparse.Namespace) -> int:
         print(f"note: {len(evaluation.skipped)} frame(s) did not decode, first: "
               f"{evaluation.skipped[0].reason}")
     for name in unseen:
-        print(f"clip-state evaluate: error: {args.labels}: state '{name}' is in view on no "
-              f"frame of {args.bag}; check its in_view intervals (or the --topic)",
-              file=sys.stderr)
+        print(f"clip-state evaluate: error: {args.labels}: state '{name}' is in view on no frame "
+              f"of {args.bag}; check its in_view intervals (or the --topic)", file=sys.stderr)
     return EXIT_REJECTED if errors or unseen else 0

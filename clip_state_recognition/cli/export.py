@@ -1,9 +1,5 @@
-"""``clip-state export``: export and check the image encoders ahead of time, for a robot.
-
-Every backend x precision goes into the encoder cache the node reads, checked against torch
-fp32 (exit code 1 when one fails). ``--bundle`` writes a torch-free bundle instead: the ONNX
-image tower and the text embeddings of the recognizers' prompts.
-"""
+"""``clip-state export``: every backend x precision into the node's encoder cache, checked
+against torch fp32 (exit code 1 when one fails); ``--bundle``: a torch-free bundle instead."""
 
 from __future__ import annotations
 
@@ -32,20 +28,17 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
         "cache so that the node's first start on a robot exports nothing.")
     add_model_arguments(parser, devices=False)
     parser.add_argument("--backends", nargs="+", choices=EXPORTED_BACKENDS, default=None,
-                        metavar="BACKEND",
-                        help=f"backends to export for (default: every installed one of "
-                        f"{', '.join(EXPORTED_BACKENDS)})")
-    parser.add_argument("--precisions", nargs="+", choices=("fp32", "bf16", "int8"),
-                        default=None, metavar="PRECISION",
-                        help="precisions (default: every one the backend has; bf16 only "
-                        "where the CPU has it)")
+                        metavar="BACKEND", help="backends to export for (default: every installed "
+                        f"one of {', '.join(EXPORTED_BACKENDS)})")
+    parser.add_argument("--precisions", nargs="+", choices=("fp32", "bf16", "int8"), default=None,
+                        metavar="PRECISION", help="precisions (default: every one the backend "
+                        "has; bf16 only where the CPU has it)")
     add_encoder_arguments(parser, backend=False)
     parser.add_argument("--bundle", type=Path, default=None, metavar="DIR",
                         help="write a torch-free bundle (image tower + the recognizers' text "
                         "embeddings) into DIR")
-    parser.add_argument("--recognizers", nargs="+", type=Path, default=None,
-                        metavar="FILE_OR_DIR", help="recognizers whose prompts the bundle "
-                        "holds (with --bundle)")
+    parser.add_argument("--recognizers", nargs="+", type=Path, default=None, metavar="FILE_OR_DIR",
+                        help="recognizers whose prompts the bundle holds (with --bundle)")
     return parser
 
 

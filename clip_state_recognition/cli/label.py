@@ -1,7 +1,5 @@
 """``clip-state label BAG``: serve the labelling page (:mod:`clip_state_recognition.labeler`)
-on 127.0.0.1 until Ctrl-C; with ``--recognizers`` each frame is first decided as
-``clip-state evaluate --bag`` decides it.
-"""
+until Ctrl-C; with ``--recognizers`` each frame is first decided as ``evaluate --bag`` does."""
 
 from __future__ import annotations
 
@@ -91,8 +89,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"warning: listening on {host}: anyone who reaches it can read the bag and "
               "overwrite the labels", file=sys.stderr)
     state = "new file" if truth is None else f"{len(truth.states)} states"
-    print(f"{args.bag}: {frames.count} frames on {frames.topic}; labels {labels.path} "
-          f"({state})")
+    print(f"{args.bag}: {frames.count} frames on {frames.topic}; labels {labels.path} ({state})")
     print(f"open {server.url}  (Ctrl-C stops)", flush=True)
     try:
         server.serve_forever()

@@ -1,8 +1,5 @@
-"""``clip-state``: the offline tool, one module per subcommand (``register``, ``run``).
-
-Package errors become one line on standard error and exit code 2; a reader that stops early
-(``clip-state prompts FILE | head``) ends the command quietly with exit code 141 (SIGPIPE).
-"""
+"""``clip-state``: the offline tool, one module per subcommand (``register``, ``run``). Package
+errors are one line on standard error and exit code 2; a closed pipe exits quietly with 141."""
 
 from __future__ import annotations
 
@@ -24,9 +21,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The ``clip-state`` parser; with ``only``, just that subcommand's module is imported
     (``serve`` runs in ``.venv-triton``, which cannot import what ``optimize`` needs)."""
     parser = argparse.ArgumentParser(
-        prog="clip-state",
-        description="CLIP-based robot state recognition: embed, optimise and evaluate "
-        "recognizers offline.")
+        prog="clip-state", description="CLIP-based robot state recognition: embed, optimise and "
+        "evaluate recognizers offline.")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in (only,) if only in SUBCOMMANDS else SUBCOMMANDS:
         module = importlib.import_module(f"clip_state_recognition.cli.{name.replace('-', '_')}")
@@ -54,7 +50,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _silence_stdout() -> None:
-    """Point standard output at /dev/null, so that the final flush of the closed pipe is quiet."""
+    """Point standard output at /dev/null: the final flush of the closed pipe is quiet."""
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
         os.dup2(devnull, sys.stdout.fileno())

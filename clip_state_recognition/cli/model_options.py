@@ -1,6 +1,5 @@
 """The CLIP model options shared by every command that loads a model (as the node's
-``model_*`` parameters); torch is imported only by :func:`embedder_from_args`.
-"""
+``model_*`` parameters); torch is imported only by :func:`embedder_from_args`."""
 
 from __future__ import annotations
 
@@ -9,8 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from clip_state_recognition.core.encoders import DEFAULT_BACKEND
-from clip_state_recognition.core.encoders import DEFAULT_PRECISION, PRECISIONS
+from clip_state_recognition.core.encoders import DEFAULT_BACKEND, DEFAULT_PRECISION, PRECISIONS
 from clip_state_recognition.core.model_spec import (DEFAULT_MODEL_NAME, DEFAULT_PRETRAINED,
                                                     ModelSpec)
 
@@ -83,8 +81,7 @@ def model_given(args: argparse.Namespace) -> bool:
                for name in ("model", "pretrained", "checkpoint", "model_config"))
 
 
-def embedder_from_args(args: argparse.Namespace, *,
-                       parity_recognizers: Sequence[Recognizer] = (),
+def embedder_from_args(args: argparse.Namespace, *, parity_recognizers: Sequence[Recognizer] = (),
                        check_source: Path | None = None) -> ClipEmbedder:
     """Load the ``ClipEmbedder`` the options name; ``parity_recognizers`` judge a faster
     backend's parity on frames sampled from ``check_source`` (a bag or image folder)."""
@@ -95,8 +92,7 @@ def embedder_from_args(args: argparse.Namespace, *,
     judged = parity_recognizers and backend != "torch"
     check_frames = check_frames_from(check_source) if judged else []
     return ClipEmbedder(model_spec_from_args(args), device=getattr(args, "device", "auto"),
-                        precision=getattr(args, "precision", DEFAULT_PRECISION),
-                        backend=backend,
+                        precision=getattr(args, "precision", DEFAULT_PRECISION), backend=backend,
                         threads=getattr(args, "threads", None),
                         cache_dir=getattr(args, "cache_dir", None),
                         parity_recognizers=parity_recognizers, check_frames=check_frames)

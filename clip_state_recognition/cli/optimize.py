@@ -1,9 +1,8 @@
 """``clip-state optimize``: fit recognizers on a similarity file with one or more methods.
 
-The default method's recognizer is ``DIR/<task>.yaml``, named ``<task>``; every other
-method's is ``DIR/methods/<task>_<METHOD>.yaml``; beside them the reports, all written once
-every method has finished. ``--gate`` also fits the state's view gate (report in ``DIR/gate/``)
-and stores the default method's gate in every recognizer.
+The default method's recognizer is ``DIR/<task>.yaml``, the others'
+``DIR/methods/<task>_<METHOD>.yaml``, written with the reports once every method has finished.
+``--gate`` also fits the state's view gate (report in ``DIR/gate/``) and stores it in each.
 """
 
 from __future__ import annotations
@@ -120,8 +119,7 @@ def run(args: argparse.Namespace) -> int:
                                       f"{gate_sims.model_ref.describe()}, not "
                                       f"{model.describe()}; embed both with one model")
         gate_outcome = fit_gate(gate_sims, methods=methods, model=model, seed=args.seed,
-                                ga_config=ga_config_from_args(args),
-                                cv_repeats=args.cv_repeats,
+                                ga_config=ga_config_from_args(args), cv_repeats=args.cv_repeats,
                                 source=f"clip-state optimize --gate {Path(args.gate).name}")
         outcome = attach_gate(outcome, gate_outcome)
         save_fitting(gate_outcome, gate_sims, model=model, out_dir=Path(args.out) / GATE_DIR)

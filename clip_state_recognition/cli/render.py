@@ -1,6 +1,5 @@
 """``clip-state render``: write rendered fixture scenes as ``DIR/<family>_<state>_<seed>.png``
-(image ``i`` has seed ``SEED + i``; a seed gives the same room in both states).
-"""
+(image ``i`` has seed ``SEED + i``; a seed gives the same room in both states)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,5 @@
 """``clip-state replay BAG``: publish a bag's image topics over rclpy with the recorded timing
-(``ros2 bag play`` where that is not installed); rclpy is imported only when it runs.
-"""
+(``ros2 bag play`` where that is not installed); rclpy is imported only when it runs."""
 
 from __future__ import annotations
 

@@ -1,6 +1,5 @@
 """``clip-state serve``: host the CLIP image and text encoders on a Triton server (PyTriton)
-for robots' ``triton`` encoder backend; it runs in ``make triton-venv``'s environment.
-"""
+for robots' ``triton`` encoder backend; it runs in ``make triton-venv``'s environment."""
 
 from __future__ import annotations
 
@@ -45,9 +44,8 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     group.add_argument("--grpc-tls-key", type=Path, default=None, metavar="PEM")
     group.add_argument("--grpc-tls-root", type=Path, default=None, metavar="PEM",
                        help="CA of client certificates: require mutual TLS")
-    group.add_argument("--no-text-model", action="store_true",
-                       help="serve the image model only (as a stock repository does); "
-                       "clients then encode prompts locally")
+    group.add_argument("--no-text-model", action="store_true", help="serve the image model only "
+                       "(as a stock repository does); clients then encode prompts locally")
     return parser
 
 
@@ -57,10 +55,9 @@ def options_from_args(args: argparse.Namespace) -> ServeOptions:
                         metrics_port=args.metrics_port, model=args.triton_model,
                         max_batch_size=args.max_batch_size,
                         max_queue_delay_ms=args.max_queue_delay_ms,
-                        max_queue_size=args.max_queue_size,
-                        queue_timeout_s=args.queue_timeout_s, grpc_tls_cert=args.grpc_tls_cert,
-                        grpc_tls_key=args.grpc_tls_key, grpc_tls_root=args.grpc_tls_root,
-                        text_model=not args.no_text_model)
+                        max_queue_size=args.max_queue_size, queue_timeout_s=args.queue_timeout_s,
+                        grpc_tls_cert=args.grpc_tls_cert, grpc_tls_key=args.grpc_tls_key,
+                        grpc_tls_root=args.grpc_tls_root, text_model=not args.no_text_model)
 
 
 def _interrupt(signum: int, frame: Any) -> None:

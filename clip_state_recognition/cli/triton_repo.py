@@ -1,6 +1,5 @@
 """``clip-state triton-repo DIR``: a model repository a stock Triton server loads as it is
-(``DIR/NAME_image/config.pbtxt`` and ``1/model.onnx``, the image tower with normalisation).
-"""
+(``DIR/NAME_image/config.pbtxt`` and ``1/model.onnx``, the image tower with normalisation)."""
 
 from __future__ import annotations
 

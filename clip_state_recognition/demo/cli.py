@@ -20,9 +20,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m clip_state_recognition.demo",
         description="Fit recognizers on lap 1 of the demo patrol bag, replay lap 2 through the "
-        "state_recognizer node over DDS with them and with the shipped ones, with the "
-        "stability filter off and on, and score the published states against the ground "
-        "truth.")
+        "state_recognizer node over DDS with them and with the shipped ones, with the stability "
+        "filter off and on, and score the published states against the ground truth.")
     parser.add_argument("--rate", type=float, default=DEMO_RATE,
                         help=f"replay speed (default {DEMO_RATE:g})")
     parser.add_argument("--bag", type=Path, default=DEFAULT_BAG)
@@ -31,8 +30,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="the shipped recognizers to compare with (default "
                         "recognizers/fixture)")
     parser.add_argument("--fitted", type=Path, default=None, metavar="DIR",
-                        help="where the fitted recognizers go (default: a new temporary "
-                        "folder, kept)")
+                        help="where the fitted recognizers go (default: a new temporary folder, "
+                        "kept)")
     parser.add_argument("--domain-id", type=int, default=None,
                         help="ROS_DOMAIN_ID for the demo's processes (default: environment)")
     parser.add_argument("--no-build", action="store_true",

@@ -72,8 +72,7 @@ def fit_demo_recognizers(config: DemoConfig, out: Path, *, printer: Callable[[st
                           f"of {len(item.gate_selection.eval)} frames of the other laps")
             printer(f"    view gate: {item.gate_selection.y_opt.count(1)} in-view + "
                     f"{item.gate_selection.y_opt.count(-1)} out-of-view frames, "
-                    f"{gate.fit.method}, right on {100 * gate.opt.accuracy:.0f} %"
-                    f"{gate_check}")
+                    f"{gate.fit.method}, right on {100 * gate.opt.accuracy:.0f} %{gate_check}")
     printer(f"recognizers and their reports (report.md) in {out}")
     return tuple(item.recognizer_file for item in fitted)
 
@@ -195,9 +194,8 @@ def format_gate_comparison(plain: LoopRun, gated: LoopRun, names: Sequence[str])
             f"{'-' if before is None else before.changes_out_of_view:>7}  "
             f"{'-' if after is None else after.changes_out_of_view:>5}      "
             f"{'-' if before is None else before.changes_in_view:>7}  "
-            f"{'-' if after is None else after.changes_in_view:>5}     "
-            f"{worst(before):>7}  {worst(after):>4}  "
-            f"{'-' if gate is None else f'{100 * gate:5.1f}%':>10}")
+            f"{'-' if after is None else after.changes_in_view:>5}     {worst(before):>7}  "
+            f"{worst(after):>4}  {'-' if gate is None else f'{100 * gate:5.1f}%':>10}")
     return "\n".join(lines)
 
 
@@ -248,11 +246,10 @@ def summary_lines(runs: Sequence[LoopRun], names: Sequence[str], *, check_lap: i
                     f"without the gate, right within {GATE_FRAMES_TO_RIGHT} frames of coming "
                     f"into view): {'missed: ' + '; '.join(misses) if misses else 'met'}")
     lines.append(
-        f"the stability filter: a published state changes only after {CONSECUTIVE_FRAMES} "
-        "frames in a row agree. On this patrol the in-view frames are clean, so in view it "
-        f"buys nothing and costs up to {CONSECUTIVE_FRAMES - 1} frames at each change, also "
-        "when a state comes into view still holding what it showed while the camera looked "
-        "elsewhere. What it buys is fewer flips where the recognizers guess (out of view, "
-        "between scenes): 'changes' counts every change of the labelled states the node "
-        "published, in view or not.")
+        f"the stability filter: a published state changes only after {CONSECUTIVE_FRAMES} frames "
+        "in a row agree. On this patrol the in-view frames are clean, so in view it buys nothing "
+        f"and costs up to {CONSECUTIVE_FRAMES - 1} frames at each change, also when a state comes "
+        "into view still holding what it showed while the camera looked elsewhere. What it buys "
+        "is fewer flips where the recognizers guess (out of view, between scenes): 'changes' "
+        "counts every change of the labelled states the node published, in view or not.")
     return lines

@@ -1,15 +1,13 @@
-"""The labelling page's HTTP server (standard library ``http.server``).
-
-Routes (everything else is a 404; a bad request never writes anything):
+"""The labelling page's HTTP server (``http.server``). Routes (anything else is a 404; a bad
+request never writes anything):
 
 - ``GET /`` the page; ``GET /static/<file>`` its CSS and JavaScript;
-- ``GET /api/session`` the bag's frame times, the labels in the file now and each
-  recognizer's margins;
+- ``GET /api/session`` the bag's frame times, the labels in the file and recognizer margins;
 - ``GET /api/frame/<i>``, ``GET /api/thumb/<i>`` frame ``i`` as JPEG, full size or small;
 - ``POST /api/labels`` the page's label JSON (:mod:`.label_json`), validated and saved.
 
-Errors are answered as ``{"error": message}`` with a 4xx status. While the server listens on
-loopback, requests whose ``Host`` is not a loopback name are refused (DNS rebinding).
+Errors are ``{"error": message}`` with a 4xx status. On loopback, requests whose ``Host`` is
+not a loopback name are refused (DNS rebinding).
 """
 
 from __future__ import annotations
@@ -99,8 +97,7 @@ class LabelerApp:
         }
 
     def save(self, body: Any) -> dict[str, Any]:
-        """The ``POST /api/labels`` answer: validate the page's labels and write them, keeping
-        the laps of the (valid) file they replace."""
+        """The ``POST /api/labels`` answer: validate and write the page's labels, keeping laps."""
         start = self.frames.start_ns
         with self.save_lock:
             try:
@@ -201,9 +198,8 @@ class LabelerHandler(BaseHTTPRequestHandler):
     def _answer(self) -> tuple[int, bytes, str]:
         try:
             if not self._host_allowed():
-                raise LabelRequestError(f"Host '{self.headers.get('Host')}' is not this "
-                                        "machine; open the page at the printed URL",
-                                        status=403)
+                raise LabelRequestError(f"Host '{self.headers.get('Host')}' is not this machine; "
+                                        "open the page at the printed URL", status=403)
             return self._route()
         except LabelRequestError as err:
             status, message = err.status, str(err)
@@ -251,6 +247,5 @@ class LabelerServer(ThreadingHTTPServer):
         """The page's address."""
         address, port = self.server_address[:2]
         host = address.decode() if isinstance(address, bytes) else str(address)
-        shown = f"[{host}]" if ":" in host else host
-        return f"http://{shown}:{port}/"
+        return f"http://{f'[{host}]' if ':' in host else host}:{port}/"
 

@@ -1,5 +1,5 @@
-"""What the labeler takes from the rest of the package (bags, the node's decoder, ground
-truth, the scoring of ``clip-state evaluate --bag``), imported in this one place."""
+"""What the labeler takes from the rest of the package (bags, the node's decoder, labels, the
+scoring of ``clip-state evaluate --bag``), imported in this one place."""
 
 from __future__ import annotations
 
