@@ -101,26 +101,21 @@ class GroundTruth:
 
     def to_document(self) -> dict[str, Any]:
         """The schema-v1 document (plain dicts and lists) of these labels."""
-        states: dict[str, Any] = {}
-        for name, truth in self.states.items():
-            entry: dict[str, Any] = {}
-            if truth.description:
-                entry["description"] = truth.description
-            if truth.in_view is not None:
-                entry["in_view"] = _pairs(truth.in_view)
-            entry["holds"] = _pairs(truth.holds)
-            states[name] = entry
-        document: dict[str, Any] = {"version": LABELS_VERSION, "origin_ns": self.origin_ns}
-        if self.bag:
-            document["bag"] = self.bag
-        if self.laps:
-            document["laps"] = _pairs(self.laps)
-        document["states"] = states
-        return document
+        states = {name: _given(description=truth.description,
+                               in_view=None if truth.in_view is None else _pairs(truth.in_view),
+                               holds=_pairs(truth.holds))
+                  for name, truth in self.states.items()}
+        return {"version": LABELS_VERSION, "origin_ns": self.origin_ns,
+                **_given(bag=self.bag, laps=_pairs(self.laps) or None), "states": states}
 
 
 def _pairs(intervals: Sequence[Interval]) -> list[list[float]]:
     return [[item.start, item.end] for item in intervals]
+
+
+def _given(**fields: Any) -> dict[str, Any]:
+    """``fields`` without those that are ``None`` or an empty string (optional keys left out)."""
+    return {key: value for key, value in fields.items() if value is not None and value != ""}
 
 
 def _fail(source: str, field: str, message: str) -> DatasetError:

@@ -30,11 +30,9 @@ EXIT_INTERRUPTED = 130
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """What the demo runs: ``recognizers`` (one path or several), ``workspace`` (colcon's
-    build, install and log folders; ``build``: run colcon first from a checkout), the
-    ``ROS_DOMAIN_ID`` (``None``: the environment's), extra ``name:=value`` node parameters,
-    and the replayed window in seconds after the bag's first message (``stop_s`` ``None``:
-    to the end)."""
+    """What the demo runs: ``workspace`` holds colcon's folders (``build``: run colcon first),
+    ``domain_id`` ``None`` is the environment's, ``node_parameters`` are ``name:=value``, and
+    ``start_s``/``stop_s`` (``None``: the end) are seconds after the bag's first message."""
 
     bag: Path = DEFAULT_BAG
     labels: Path = DEFAULT_LABELS

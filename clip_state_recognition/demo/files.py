@@ -20,16 +20,20 @@ def source_checkout(root: Path = REPO_ROOT) -> Path | None:
     return root if (root / "package.xml").is_file() and (root / "setup.py").is_file() else None
 
 
+def _ament_path(lookup: str) -> Path | None:
+    """``ament_index_python.packages.<lookup>(PACKAGE)``, or ``None`` where that fails."""
+    try:
+        from ament_index_python import packages
+
+        return Path(getattr(packages, lookup)(PACKAGE))
+    except (ImportError, LookupError, OSError, ValueError):
+        return None
+
+
 def installed_share() -> Path | None:
     """The installed ``share/clip_state_recognition`` folder, if the package is installed."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        return Path(get_package_share_directory(PACKAGE))
-    except (ImportError, LookupError, OSError, ValueError):
-        pass
     share = Path(sys.prefix) / "share" / PACKAGE
-    return share if share.is_dir() else None
+    return _ament_path("get_package_share_directory") or (share if share.is_dir() else None)
 
 
 def demo_file(relative: str, *, source: Path | None, share: Path | None) -> Path:
@@ -43,16 +47,8 @@ def demo_file(relative: str, *, source: Path | None, share: Path | None) -> Path
 
 def installed_node_prefix() -> Path:
     """The install prefix holding the ``state_recognizer`` executable (no source checkout)."""
-    candidates: list[Path] = []
-    try:
-        from ament_index_python.packages import get_package_prefix
-
-        candidates.append(Path(get_package_prefix(PACKAGE)))
-    except (ImportError, LookupError, OSError, ValueError):
-        pass
-    candidates.append(Path(sys.prefix))
-    for prefix in candidates:
-        if (prefix / "lib" / PACKAGE / NODE_NAME).is_file():
+    for prefix in (_ament_path("get_package_prefix"), Path(sys.prefix)):
+        if prefix is not None and (prefix / "lib" / PACKAGE / NODE_NAME).is_file():
             return prefix
     raise ClipStateError(
         f"the demo needs the state_recognizer node: {REPO_ROOT} is no source checkout to "

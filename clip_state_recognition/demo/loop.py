@@ -78,8 +78,7 @@ def fit_demo_recognizers(config: DemoConfig, out: Path, *, printer: Callable[[st
 
 
 def without_gates(paths: Sequence[Path], out: Path) -> tuple[tuple[Path, ...], bool]:
-    """Copies of the recognizers in ``paths`` without their view gates, written to ``out``,
-    and whether any of them has a gate."""
+    """Gate-free copies of the recognizers in ``paths``, in ``out``; whether any has a gate."""
     from clip_state_recognition.core.recognizer_file import load_recognizers, save_recognizer
     from clip_state_recognition.usecases.gate_fitting import with_gate
 
@@ -121,9 +120,8 @@ def format_comparison(runs: Sequence[LoopRun], names: Sequence[str]) -> str:
 def run_loop(config: DemoConfig, *, printer: Callable[[str], None] = print,
              fitted_dir: Path | None = None, fit_lap: int = FIT_LAP,
              check_lap: int = CHECK_LAP, compare_shipped: bool = True) -> list[LoopRun]:
-    """The demo loop: fit on lap ``fit_lap``, replay lap ``check_lap`` through the node with
-    the filter off, on and with the gates; the same with ``config.recognizers`` when
-    ``compare_shipped``. Returns one :class:`LoopRun` per replay, in that order."""
+    """Fit on lap ``fit_lap``, replay lap ``check_lap`` through the node with the filter off, on
+    and with the gates (also with ``config.recognizers`` if ``compare_shipped``); one run each."""
     check_inputs(config)
     truth = load_labels(config.labels)
     start_s, stop_s = lap_window(truth, Path(config.bag), check_lap)
@@ -183,8 +181,7 @@ def format_gate_comparison(plain: LoopRun, gated: LoopRun, names: Sequence[str])
     def worst(view: ViewScore | None) -> str:
         if view is None:
             return "-"
-        value = view.worst_frames_to_right
-        return "never" if value is None else str(value)
+        return "never" if view.worst_frames_to_right is None else str(view.worst_frames_to_right)
 
     for name in names:
         before, after = plain.result.views.get(name), gated.result.views.get(name)
