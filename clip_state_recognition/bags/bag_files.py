@@ -215,11 +215,9 @@ def _image_message(msgtype: str, fields: dict[str, Any], timestamp_ns: int, fram
 def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, str]], *,
                     topic: str = DEFAULT_TOPIC, encoding: str = "rgb8", storage: str = "mcap",
                     compressed: bool = False, quality: int = JPEG_QUALITY) -> int:
-    """Write ``(timestamp_ns, rgb, frame_id)`` frames, in time order, to a new bag folder as
-    one image topic (timestamps are receive times and header stamps); returns the message count.
-
-    ``encoding``: one of ``SUPPORTED_ENCODINGS``, or ``jpeg``/``png`` with ``compressed``.
-    """
+    """Write ``(timestamp_ns, rgb, frame_id)`` frames, in time order, as one image topic of a new
+    bag; returns the message count. ``encoding``: one of ``SUPPORTED_ENCODINGS``, or
+    ``jpeg``/``png`` with ``compressed``."""
     bag = Path(path)
     if storage not in STORAGES:
         raise BagError(f"storage '{storage}' is unknown; use one of {', '.join(STORAGES)}")
@@ -234,8 +232,7 @@ def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, st
     bag.parent.mkdir(parents=True, exist_ok=True)
     msgtype = COMPRESSED_MSGTYPE if compressed else IMAGE_MSGTYPE
     store = typestore()
-    count = 0
-    previous = -1
+    count, previous = 0, -1
     try:
         writer = Writer(bag, version=Writer.VERSION_LATEST, storage_plugin=STORAGES[storage])
         writer.open()
@@ -254,11 +251,10 @@ def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, st
             writer.write(connection, timestamp_ns, store.serialize_cdr(message, msgtype))
             count += 1
         writer.close()
-    except WriterError as err:
+    except BaseException as err:
         _discard(writer, bag)
-        raise BagError(f"bag '{bag}' could not be written: {err}") from err
-    except BaseException:
-        _discard(writer, bag)
+        if isinstance(err, WriterError):
+            raise BagError(f"bag '{bag}' could not be written: {err}") from err
         raise
     return count
 

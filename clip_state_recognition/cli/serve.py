@@ -61,7 +61,6 @@ def options_from_args(args: argparse.Namespace) -> ServeOptions:
 
 
 def _interrupt(signum: int, frame: Any) -> None:
-    """Turn SIGTERM into a KeyboardInterrupt."""
     raise KeyboardInterrupt
 
 

@@ -21,7 +21,6 @@ def source_checkout(root: Path = REPO_ROOT) -> Path | None:
 
 
 def _ament_path(lookup: str) -> Path | None:
-    """``ament_index_python.packages.<lookup>(PACKAGE)``, or ``None`` where that fails."""
     try:
         from ament_index_python import packages
 

@@ -46,9 +46,8 @@ def run_demo(config: DemoConfig, *, printer: Callable[[str], None] = print) -> D
     else:
         prefix = installed_prefix(Path(config.workspace))
     environment = node_environment(prefix, domain_id=config.domain_id)
-    log_dir = Path(config.workspace) / "log"
-    log_dir.mkdir(parents=True, exist_ok=True)
-    node_log = log_dir / "demo_state_recognizer.log"
+    node_log = Path(config.workspace) / "log" / "demo_state_recognizer.log"
+    node_log.parent.mkdir(parents=True, exist_ok=True)
     node_process = replay_process = None
     frames: list[NodeFrame] = []
     table: LiveTable | None = None

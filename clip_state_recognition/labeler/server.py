@@ -18,7 +18,7 @@ import socket
 import sys
 import threading
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
@@ -78,8 +78,7 @@ class LabelerApp:
         """The ``/api/session`` document."""
         start = self.frames.start_ns
         try:
-            truth = self.labels.read()
-            labels_error = ""
+            truth, labels_error = self.labels.read(), ""
         except DatasetError as err:
             truth, labels_error = None, str(err)
         return {
@@ -90,10 +89,7 @@ class LabelerApp:
             "labels_path": str(self.labels.path), "labels_exists": self.labels.path.exists(),
             "labels_error": labels_error, "labels": page_labels(truth, start_ns=start),
             "model": self.model,
-            "recognizers": [{"name": track.name, "threshold": track.threshold,
-                             "margins": list(track.margins), "decided": list(track.decided),
-                             "gate_margins": list(track.gate_margins)}
-                            for track in self.tracks],
+            "recognizers": [asdict(track) for track in self.tracks],
         }
 
     def save(self, body: Any) -> dict[str, Any]:

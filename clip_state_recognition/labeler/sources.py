@@ -86,9 +86,8 @@ def jpeg_bytes(rgb: np.ndarray, *, quality: int) -> bytes:
 
 @dataclass(frozen=True)
 class RecognizerTrack:
-    """One recognizer on every frame as ``evaluate --bag`` decides: margins ``e - C_thre``,
-    the published state (also ``None`` while never in view) and the gate's margin (``None``
-    without a gate); ``None`` where the frame did not decode."""
+    """One recognizer on every frame as ``evaluate --bag`` decides: margins ``e - C_thre``, the
+    published state and the gate margin; ``None`` if undecoded, never in view (state), ungated."""
 
     name: str
     threshold: float
