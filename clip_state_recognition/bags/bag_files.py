@@ -171,8 +171,7 @@ def iter_raw_image_messages(path: str | Path, *, topic: str | None = None,
 
 def iter_image_messages(path: str | Path, *, topic: str | None = None, start_ns: int | None = None,
                         stop_ns: int | None = None) -> Iterator[tuple[int, str, Any]]:
-    """Yield ``(timestamp_ns, topic, message)`` as :func:`iter_raw_image_messages` does, the
-    messages deserialised (rosbags dataclasses that ``core.image_decode`` decodes)."""
+    """Yield ``(timestamp_ns, topic, message)``: :func:`iter_raw_image_messages` deserialised."""
     store = typestore()
     for raw in iter_raw_image_messages(path, topic=topic, start_ns=start_ns, stop_ns=stop_ns):
         try:

@@ -90,8 +90,7 @@ def encode_image_fields(rgb: np.ndarray, encoding: str = "rgb8", *, row_padding:
 
 def encode_compressed_fields(rgb: np.ndarray, image_format: str = "jpeg", *,
                              quality: int = 90) -> dict[str, Any]:
-    """The ``format`` (as ``compressed_image_transport`` writes it) and ``data`` of a
-    ``sensor_msgs/CompressedImage`` holding the HxWx3 uint8 ``rgb`` as ``jpeg`` or ``png``."""
+    """The ``format`` and ``data`` of a ``sensor_msgs/CompressedImage`` of ``rgb`` (jpeg, png)."""
     image = _rgb_array(rgb)
     if image_format not in SUPPORTED_FORMATS:
         raise ImageDecodeError(f"cannot compress to '{image_format}'; use jpeg or png")

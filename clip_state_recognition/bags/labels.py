@@ -148,8 +148,7 @@ def _parse_intervals(value: Any, *, source: str, field: str) -> tuple[Interval, 
 
 
 def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
-    """Validate a schema-v1 labels document (parsed from YAML or JSON) from ``source``;
-    a ``DatasetError`` names the field that breaks the schema."""
+    """Validate a parsed schema-v1 labels document; a ``DatasetError`` names the broken field."""
     if not isinstance(document, dict):
         raise DatasetError(f"{source}: expected a mapping with 'version' and 'states'")
     unknown = sorted(str(key) for key in set(document) - TOP_LEVEL_KEYS)
