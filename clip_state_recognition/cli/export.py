@@ -80,11 +80,10 @@ def _pairs(args: argparse.Namespace) -> list[tuple[str, str, str | None]]:
             if precision not in BACKEND_PRECISIONS[backend]:
                 if args.precisions and len(backends) == 1:
                     pairs.append((backend, precision, f"{backend} has no {precision}"))
-                continue
-            if backend == "openvino" and precision == "bf16" and not cpu_supports_bf16():
+            elif backend == "openvino" and precision == "bf16" and not cpu_supports_bf16():
                 pairs.append((backend, precision, "this CPU has no bf16 (AVX-512 BF16/AMX)"))
-                continue
-            pairs.append((backend, precision, None))
+            else:
+                pairs.append((backend, precision, None))
     return pairs
 
 
