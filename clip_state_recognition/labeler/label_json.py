@@ -81,8 +81,7 @@ def truth_from_page(body: Any, *, start_ns: int, bag_name: str,
             raise LabelRequestError(f"{where}.name: expected a non-empty string")
         if name in document_states:
             raise LabelRequestError(f"{where}.name: state '{name}' is given twice")
-        if entry.get("in_view") == [] and entry.get("holds") == [] and not entry.get(
-                "description"):
+        if not entry.get("description") and entry.get("in_view") == entry.get("holds") == []:
             continue  # a lane with nothing marked
         converted: dict[str, Any] = {"holds": _rounded(entry.get("holds"))}
         if entry.get("in_view") is not None:
