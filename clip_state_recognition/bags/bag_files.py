@@ -1,6 +1,5 @@
 """Reading and writing image rosbag2 files (``mcap``, ``sqlite3``) with ``rosbags`` and the
-ROS 2 Jazzy type store, without ROS; errors are :class:`~clip_state_recognition.errors.BagError`.
-"""
+ROS 2 Jazzy type store, without ROS; errors are ``BagError``."""
 
 from __future__ import annotations
 
@@ -47,11 +46,6 @@ class BagInfo:
     message_count: int
     image_topics: tuple[ImageTopic, ...]
     topics: Mapping[str, str] = field(default_factory=dict)
-
-    @property
-    def duration_s(self) -> float:
-        """Time from the first to the last message, in seconds."""
-        return (self.end_ns - self.start_ns) / 1e9
 
 
 @dataclass(frozen=True)
@@ -175,11 +169,9 @@ def iter_raw_image_messages(path: str | Path, *, topic: str | None = None,
         reader.close()
 
 
-def iter_image_messages(path: str | Path, *, topic: str | None = None,
-                        start_ns: int | None = None,
+def iter_image_messages(path: str | Path, *, topic: str | None = None, start_ns: int | None = None,
                         stop_ns: int | None = None) -> Iterator[tuple[int, str, Any]]:
-    """Yield ``(timestamp_ns, topic, message)`` as :func:`iter_raw_image_messages` does, the
-    messages deserialised (rosbags dataclasses that ``core.image_decode`` decodes)."""
+    """Yield ``(timestamp_ns, topic, message)``: :func:`iter_raw_image_messages` deserialised."""
     store = typestore()
     for raw in iter_raw_image_messages(path, topic=topic, start_ns=start_ns, stop_ns=stop_ns):
         try:
@@ -211,7 +203,6 @@ def _image_fields(rgb: np.ndarray, index: int, encoding: str, *, compressed: boo
 
 
 def _image_message(msgtype: str, fields: dict[str, Any], timestamp_ns: int, frame_id: str) -> Any:
-    """A rosbags ``msgtype`` message with a header and ``fields``."""
     types = typestore().types
     stamp = types["builtin_interfaces/msg/Time"](sec=timestamp_ns // 1_000_000_000,
                                                  nanosec=timestamp_ns % 1_000_000_000)
@@ -220,22 +211,12 @@ def _image_message(msgtype: str, fields: dict[str, Any], timestamp_ns: int, fram
     return types[msgtype](header=header, **{**fields, "data": data})
 
 
-def encode_image(rgb: np.ndarray, *, timestamp_ns: int, frame_id: str,
-                 encoding: str = "rgb8") -> Any:
-    """Build a rosbags ``sensor_msgs/msg/Image`` from an HxWx3 uint8 RGB array."""
-    return _image_message(IMAGE_MSGTYPE, _image_fields(rgb, 0, encoding), timestamp_ns, frame_id)
-
-
 def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, str]], *,
-                    topic: str = DEFAULT_TOPIC, encoding: str = "rgb8",
-                    storage: str = "mcap", compressed: bool = False,
-                    quality: int = JPEG_QUALITY) -> int:
-    """Write ``(timestamp_ns, rgb, frame_id)`` frames, in time order, to a new bag folder as
-    one image topic; returns the message count. A partly written bag is removed.
-
-    Each timestamp is both the receive time and the header stamp; ``encoding`` is one of
-    ``SUPPORTED_ENCODINGS``, or ``jpeg``/``png`` with ``compressed`` (``CompressedImage``).
-    """
+                    topic: str = DEFAULT_TOPIC, encoding: str = "rgb8", storage: str = "mcap",
+                    compressed: bool = False, quality: int = JPEG_QUALITY) -> int:
+    """Write ``(timestamp_ns, rgb, frame_id)`` frames, in time order, as one image topic of a new
+    bag; returns the message count. ``encoding``: one of ``SUPPORTED_ENCODINGS``, or
+    ``jpeg``/``png`` with ``compressed``."""
     bag = Path(path)
     if storage not in STORAGES:
         raise BagError(f"storage '{storage}' is unknown; use one of {', '.join(STORAGES)}")
@@ -250,8 +231,7 @@ def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, st
     bag.parent.mkdir(parents=True, exist_ok=True)
     msgtype = COMPRESSED_MSGTYPE if compressed else IMAGE_MSGTYPE
     store = typestore()
-    count = 0
-    previous = -1
+    count, previous = 0, -1
     try:
         writer = Writer(bag, version=Writer.VERSION_LATEST, storage_plugin=STORAGES[storage])
         writer.open()
@@ -270,11 +250,10 @@ def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, st
             writer.write(connection, timestamp_ns, store.serialize_cdr(message, msgtype))
             count += 1
         writer.close()
-    except WriterError as err:
+    except BaseException as err:
         _discard(writer, bag)
-        raise BagError(f"bag '{bag}' could not be written: {err}") from err
-    except BaseException:
-        _discard(writer, bag)
+        if isinstance(err, WriterError):
+            raise BagError(f"bag '{bag}' could not be written: {err}") from err
         raise
     return count
 

@@ -21,7 +21,6 @@ label is ``+1`` inside ``holds``, ``-1`` inside ``in_view`` but outside ``holds`
 
 from __future__ import annotations
 
-import bisect
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -95,11 +94,6 @@ class GroundTruth:
         """The label of state ``name`` at bag time ``timestamp_ns`` (KeyError if unlabelled)."""
         return self.states[name].label_at(self.seconds(timestamp_ns))
 
-    def labels_at(self, timestamp_ns: int) -> dict[str, int | None]:
-        """Every state's label at bag time ``timestamp_ns``."""
-        t = self.seconds(timestamp_ns)
-        return {name: truth.label_at(t) for name, truth in self.states.items()}
-
     def lap_at(self, timestamp_ns: int) -> int | None:
         """The index (from 0) of the lap holding bag time ``timestamp_ns``, or ``None``."""
         t = self.seconds(timestamp_ns)
@@ -107,26 +101,21 @@ class GroundTruth:
 
     def to_document(self) -> dict[str, Any]:
         """The schema-v1 document (plain dicts and lists) of these labels."""
-        states: dict[str, Any] = {}
-        for name, truth in self.states.items():
-            entry: dict[str, Any] = {}
-            if truth.description:
-                entry["description"] = truth.description
-            if truth.in_view is not None:
-                entry["in_view"] = _pairs(truth.in_view)
-            entry["holds"] = _pairs(truth.holds)
-            states[name] = entry
-        document: dict[str, Any] = {"version": LABELS_VERSION, "origin_ns": self.origin_ns}
-        if self.bag:
-            document["bag"] = self.bag
-        if self.laps:
-            document["laps"] = _pairs(self.laps)
-        document["states"] = states
-        return document
+        states = {name: _given(description=truth.description,
+                               in_view=None if truth.in_view is None else _pairs(truth.in_view),
+                               holds=_pairs(truth.holds))
+                  for name, truth in self.states.items()}
+        return {"version": LABELS_VERSION, "origin_ns": self.origin_ns,
+                **_given(bag=self.bag, laps=_pairs(self.laps) or None), "states": states}
 
 
 def _pairs(intervals: Sequence[Interval]) -> list[list[float]]:
     return [[item.start, item.end] for item in intervals]
+
+
+def _given(**fields: Any) -> dict[str, Any]:
+    """``fields`` without those that are ``None`` or an empty string (optional keys left out)."""
+    return {key: value for key, value in fields.items() if value is not None and value != ""}
 
 
 def _fail(source: str, field: str, message: str) -> DatasetError:
@@ -158,14 +147,8 @@ def _parse_intervals(value: Any, *, source: str, field: str) -> tuple[Interval, 
     return tuple(intervals)
 
 
-def _inside(interval: Interval, within: Sequence[Interval], starts: Sequence[float]) -> bool:
-    index = bisect.bisect_right(starts, interval.start) - 1
-    return index >= 0 and interval.end <= within[index].end
-
-
 def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
-    """Validate a schema-v1 labels document (parsed from YAML or JSON) from ``source``;
-    a ``DatasetError`` names the field that breaks the schema."""
+    """Validate a parsed schema-v1 labels document; a ``DatasetError`` names the broken field."""
     if not isinstance(document, dict):
         raise DatasetError(f"{source}: expected a mapping with 'version' and 'states'")
     unknown = sorted(str(key) for key in set(document) - TOP_LEVEL_KEYS)
@@ -204,12 +187,12 @@ def parse_labels(document: Any, *, source: str = "<labels>") -> GroundTruth:
         in_view = None
         if "in_view" in entry:
             in_view = _parse_intervals(entry["in_view"], source=source, field=f"{field}.in_view")
-            starts = [outer.start for outer in in_view]
             for index, interval in enumerate(holds):
-                if not _inside(interval, in_view, starts):
+                if not any(outer.start <= interval.start and interval.end <= outer.end
+                           for outer in in_view):
                     raise _fail(source, f"{field}.holds[{index}]",
-                                f"[{interval.start}, {interval.end}) is not inside one "
-                                "in_view interval")
+                                f"[{interval.start}, {interval.end}) is not inside one in_view "
+                                "interval")
         description = entry.get("description", "")
         if not isinstance(description, str):
             raise _fail(source, f"{field}.description", "expected a string")
@@ -232,8 +215,7 @@ def load_labels(path: str | Path) -> GroundTruth:
         raise DatasetError(f"labels file '{file}' is not UTF-8 text ({err.reason} at byte "
                            f"{err.start})") from err
     except OSError as err:
-        raise DatasetError(f"labels file '{file}' cannot be read: "
-                           f"{err.strerror or err}") from err
+        raise DatasetError(f"labels file '{file}' cannot be read: {err.strerror or err}") from err
     return parse_labels(document, source=str(file))
 
 

@@ -72,15 +72,13 @@ def fit_demo_recognizers(config: DemoConfig, out: Path, *, printer: Callable[[st
                           f"of {len(item.gate_selection.eval)} frames of the other laps")
             printer(f"    view gate: {item.gate_selection.y_opt.count(1)} in-view + "
                     f"{item.gate_selection.y_opt.count(-1)} out-of-view frames, "
-                    f"{gate.fit.method}, right on {100 * gate.opt.accuracy:.0f} %"
-                    f"{gate_check}")
+                    f"{gate.fit.method}, right on {100 * gate.opt.accuracy:.0f} %{gate_check}")
     printer(f"recognizers and their reports (report.md) in {out}")
     return tuple(item.recognizer_file for item in fitted)
 
 
 def without_gates(paths: Sequence[Path], out: Path) -> tuple[tuple[Path, ...], bool]:
-    """Copies of the recognizers in ``paths`` without their view gates, written to ``out``,
-    and whether any of them has a gate."""
+    """Gate-free copies of the recognizers in ``paths``, in ``out``; whether any has a gate."""
     from clip_state_recognition.core.recognizer_file import load_recognizers, save_recognizer
     from clip_state_recognition.usecases.gate_fitting import with_gate
 
@@ -122,9 +120,8 @@ def format_comparison(runs: Sequence[LoopRun], names: Sequence[str]) -> str:
 def run_loop(config: DemoConfig, *, printer: Callable[[str], None] = print,
              fitted_dir: Path | None = None, fit_lap: int = FIT_LAP,
              check_lap: int = CHECK_LAP, compare_shipped: bool = True) -> list[LoopRun]:
-    """The demo loop: fit on lap ``fit_lap``, replay lap ``check_lap`` through the node with
-    the filter off, on and with the gates; the same with ``config.recognizers`` when
-    ``compare_shipped``. Returns one :class:`LoopRun` per replay, in that order."""
+    """Fit on lap ``fit_lap``, replay lap ``check_lap`` through the node with the filter off, on
+    and with the gates (also with ``config.recognizers`` if ``compare_shipped``); one run each."""
     check_inputs(config)
     truth = load_labels(config.labels)
     start_s, stop_s = lap_window(truth, Path(config.bag), check_lap)
@@ -184,8 +181,7 @@ def format_gate_comparison(plain: LoopRun, gated: LoopRun, names: Sequence[str])
     def worst(view: ViewScore | None) -> str:
         if view is None:
             return "-"
-        value = view.worst_frames_to_right
-        return "never" if value is None else str(value)
+        return "never" if view.worst_frames_to_right is None else str(view.worst_frames_to_right)
 
     for name in names:
         before, after = plain.result.views.get(name), gated.result.views.get(name)
@@ -195,9 +191,8 @@ def format_gate_comparison(plain: LoopRun, gated: LoopRun, names: Sequence[str])
             f"{'-' if before is None else before.changes_out_of_view:>7}  "
             f"{'-' if after is None else after.changes_out_of_view:>5}      "
             f"{'-' if before is None else before.changes_in_view:>7}  "
-            f"{'-' if after is None else after.changes_in_view:>5}     "
-            f"{worst(before):>7}  {worst(after):>4}  "
-            f"{'-' if gate is None else f'{100 * gate:5.1f}%':>10}")
+            f"{'-' if after is None else after.changes_in_view:>5}     {worst(before):>7}  "
+            f"{worst(after):>4}  {'-' if gate is None else f'{100 * gate:5.1f}%':>10}")
     return "\n".join(lines)
 
 
@@ -248,11 +243,10 @@ def summary_lines(runs: Sequence[LoopRun], names: Sequence[str], *, check_lap: i
                     f"without the gate, right within {GATE_FRAMES_TO_RIGHT} frames of coming "
                     f"into view): {'missed: ' + '; '.join(misses) if misses else 'met'}")
     lines.append(
-        f"the stability filter: a published state changes only after {CONSECUTIVE_FRAMES} "
-        "frames in a row agree. On this patrol the in-view frames are clean, so in view it "
-        f"buys nothing and costs up to {CONSECUTIVE_FRAMES - 1} frames at each change, also "
-        "when a state comes into view still holding what it showed while the camera looked "
-        "elsewhere. What it buys is fewer flips where the recognizers guess (out of view, "
-        "between scenes): 'changes' counts every change of the labelled states the node "
-        "published, in view or not.")
+        f"the stability filter: a published state changes only after {CONSECUTIVE_FRAMES} frames "
+        "in a row agree. On this patrol the in-view frames are clean, so in view it buys nothing "
+        f"and costs up to {CONSECUTIVE_FRAMES - 1} frames at each change, also when a state comes "
+        "into view still holding what it showed while the camera looked elsewhere. What it buys "
+        "is fewer flips where the recognizers guess (out of view, between scenes): 'changes' "
+        "counts every change of the labelled states the node published, in view or not.")
     return lines

@@ -1,5 +1,5 @@
-"""What the labeler takes from the rest of the package (bags, the node's decoder, ground
-truth, the scoring of ``clip-state evaluate --bag``), imported in this one place."""
+"""What the labeler takes from the rest of the package (bags, the node's decoder, labels, the
+scoring of ``clip-state evaluate --bag``), imported in this one place."""
 
 from __future__ import annotations
 
@@ -86,9 +86,8 @@ def jpeg_bytes(rgb: np.ndarray, *, quality: int) -> bytes:
 
 @dataclass(frozen=True)
 class RecognizerTrack:
-    """One recognizer on every frame as ``evaluate --bag`` decides: margins ``e - C_thre``,
-    the published state (also ``None`` while never in view) and the gate's margin (``None``
-    without a gate); ``None`` where the frame did not decode."""
+    """One recognizer on every frame as ``evaluate --bag`` decides: margins ``e - C_thre``, the
+    published state and the gate margin; ``None`` if undecoded, never in view (state), ungated."""
 
     name: str
     threshold: float
