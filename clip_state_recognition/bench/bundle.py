@@ -1,6 +1,4 @@
-"""Benchmark section ``bundle``: the torch-free encoder bundle's export time, size and the
-peak memory of a fresh interpreter embedding with it (or with torch) on each runtime.
-"""
+"""Benchmark section ``bundle``: the torch-free bundle's export time, size and peak memory."""
 
 from __future__ import annotations
 

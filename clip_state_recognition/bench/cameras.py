@@ -1,6 +1,4 @@
-"""Benchmark section ``cameras``: N cameras in one node (``image_topics``) vs N nodes, for
-each N of :data:`CAMERA_COUNTS`, one set-up after the other.
-"""
+"""Benchmark section ``cameras``: N cameras in one node (``image_topics``) against N nodes."""
 
 from __future__ import annotations
 
@@ -140,15 +138,14 @@ def _run(work: Path, *, quick: bool) -> str:
     lines = [
         "## Cameras",
         "",
-        f"N cameras at {SIZE[1]}x{SIZE[0]} rgb8, {CAMERA_RATE_HZ:.0f} Hz each, published by "
-        "this process over Fast DDS (shared memory): one node with `image_topics` (the "
-        "newest frame of each waiting camera embedded in one forward pass) against N "
-        f"single-camera nodes; {threads} torch thread(s) per node process, {seconds:.0f} s "
-        "per set-up after a 4 s warm-up, the set-ups one after the other. CPU ms/frame: "
-        "CPU time of all node processes (every thread) per processed frame; RSS: all node "
-        f"processes together. The machine has {os.cpu_count()} cores (1-minute load average "
-        f"at the start: {os.getloadavg()[0]:.1f}); frames/s move with other load on it, CPU "
-        "per frame much less.",
+        f"N cameras at {SIZE[1]}x{SIZE[0]} rgb8, {CAMERA_RATE_HZ:.0f} Hz each, published by this "
+        "process over Fast DDS (shared memory): one node with `image_topics` (the newest frame of "
+        "each waiting camera embedded in one forward pass) against N single-camera nodes; "
+        f"{threads} torch thread(s) per node process, {seconds:.0f} s per set-up after a 4 s "
+        "warm-up, the set-ups one after the other. CPU ms/frame: CPU time of all node processes "
+        "(every thread) per processed frame; RSS: all node processes together. The machine has "
+        f"{os.cpu_count()} cores (1-minute load average at the start: {os.getloadavg()[0]:.1f}); "
+        "frames/s move with other load on it, CPU per frame much less.",
         "",
     ]
     for model_label, spec in models:

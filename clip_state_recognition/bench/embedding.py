@@ -1,6 +1,4 @@
-"""Benchmark section ``embedding``: :meth:`ClipEmbedder.embed_images` throughput, and this
-package's OpenCV preprocessing against open_clip's PIL transform (time, embedding agreement).
-"""
+"""Benchmark section ``embedding``: embedding throughput, OpenCV against PIL preprocessing."""
 
 from __future__ import annotations
 
@@ -43,11 +41,6 @@ def photo_like_frame(height: int, width: int, seed: int = 0) -> np.ndarray:
     return np.clip(base + rng.normal(0, 8, base.shape), 0, 255).astype(np.uint8)
 
 
-def _open_clip_preprocess(transform: Callable[[Image.Image], object],
-                          frame: np.ndarray) -> object:
-    return transform(Image.fromarray(frame))
-
-
 def _throughput_rows(label: str, embedder: ClipEmbedder, *, quick: bool) -> list[str]:
     rows = []
     frame = photo_like_frame(480, 640)
@@ -71,8 +64,9 @@ def _preprocess_rows(embedder: ClipEmbedder, *, quick: bool) -> list[str]:
         ours = median_seconds(
             functools.partial(preprocess_batch, [frame], embedder.preprocess_config),
             repeats=repeats)
-        theirs = median_seconds(functools.partial(_open_clip_preprocess, reference, frame),
-                                 repeats=repeats)
+        theirs = median_seconds(
+            functools.partial(lambda image: reference(Image.fromarray(image)), frame),
+            repeats=repeats)
         with torch.inference_mode():
             cosine = torch.nn.functional.cosine_similarity(
                 embedder.model.encode_image(

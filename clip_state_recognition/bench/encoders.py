@@ -1,6 +1,4 @@
-"""Benchmark section ``encoders``: every installed image-encoder backend x precision against
-torch fp32: time per call, export and start-up times, embedding and decision parity.
-"""
+"""Benchmark section ``encoders``: each encoder backend x precision against torch fp32."""
 
 from __future__ import annotations
 
@@ -9,6 +7,7 @@ import statistics
 import tempfile
 import time
 import warnings
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -39,18 +38,18 @@ ROUNDS = 20
 QUICK_ROUNDS = 5
 NOT_OFFERED = (
     "Variants tried and not offered (measured on 2026-12-15 on a 2-core Xeon VM with AVX-512 "
-    "VNNI, AVX-512 BF16 and AMX, while other work loaded it; not re-measured by this "
-    "section): OpenVINO running the dynamically quantised ONNX graph ran at 0.62x the speed "
-    "of torch fp32 (ViT-B-32, 1 thread, batch 1), so OpenVINO has no int8 precision. The "
-    "int8 variants, compared on the fixture model by the demo-bag frames on which all 12 "
-    "recognizers decide as torch fp32 does: per-tensor dynamic weights 95.3 %, per-channel "
-    "dynamic weights 97.5 % (the one shipped), per-channel weights on the MLP matrices only "
-    "98.6 % (speed not measured; not shipped), static QDQ quantisation calibrated on the "
-    "fixture D_opt renders 65.9 % (embedding cosine 0.978): static calibration is much "
-    "worse, so it is not offered. On a 2-core AMD EPYC (AVX2 only, 7-bit weights), "
-    "2026-12-22, by the worst of the 12 recognizers over the demo bag and D_eval and by "
-    "ViT-B-32's time per frame: the first and last weight layer at fp32 (the one shipped for "
-    "such CPUs; its figures are the int8 rows above) agreed better than 7-bit weights "
+    "VNNI, AVX-512 BF16 and AMX, while other work loaded it; not re-measured by this section): "
+    "OpenVINO running the dynamically quantised ONNX graph ran at 0.62x the speed of torch fp32 "
+    "(ViT-B-32, 1 thread, batch 1), so OpenVINO has no int8 precision. The int8 variants, "
+    "compared on the fixture model by the demo-bag frames on which all 12 recognizers decide as "
+    "torch fp32 does: per-tensor dynamic weights 95.3 %, per-channel dynamic weights 97.5 % (the "
+    "one shipped), per-channel weights on the MLP matrices only 98.6 % (speed not measured; not "
+    "shipped), static QDQ quantisation calibrated on the fixture D_opt renders 65.9 % (embedding "
+    "cosine 0.978): static calibration is much worse, so it is not offered. On a 2-core AMD EPYC "
+    "(AVX2 only, 7-bit weights), 2026-12-22, by the worst of the 12 recognizers over the demo bag "
+    "and D_eval and by ViT-B-32's time per frame: the first and last weight layer at fp32 (the "
+    "one shipped for such CPUs; its figures are the int8 rows above) agreed better than 7-bit "
+    "weights "
     "everywhere and was faster than both that and int8 on the MLP matrices only.")
 """What was tried and rejected: facts of a dated experiment, not figures of this run."""
 
@@ -60,8 +59,7 @@ def _pairs() -> list[tuple[str, str]]:
     if backend_installed("onnxruntime"):
         pairs += [("onnxruntime", "fp32"), ("onnxruntime", "int8")]
     if backend_installed("openvino"):
-        pairs += [("openvino", "fp32")]
-        pairs += [("openvino", "bf16")] if cpu_supports_bf16() else []
+        pairs += [("openvino", "fp32")] + ([("openvino", "bf16")] if cpu_supports_bf16() else [])
     return pairs
 
 
@@ -118,15 +116,15 @@ def _export_rows(spec: ModelSpec, label: str) -> list[str]:
         torch_embedder = ClipEmbedder(spec, device="cpu", threads=1)
         torch_start = time.perf_counter() - start
         for backend, precision in [pair for pair in _pairs() if pair[0] != "torch"]:
+            start_embedder = partial(ClipEmbedder, spec, device="cpu", backend=backend,
+                                     precision=precision, threads=1, cache_dir=folder)
             start = time.perf_counter()
-            cold = ClipEmbedder(spec, device="cpu", backend=backend, precision=precision,
-                                threads=1, cache_dir=folder)
+            cold = start_embedder()
             cold_s = time.perf_counter() - start
             start = time.perf_counter()
             with warnings.catch_warnings():
                 warnings.simplefilter("error")
-                warm = ClipEmbedder(spec, device="cpu", backend=backend, precision=precision,
-                                    threads=1, cache_dir=folder)
+                warm = start_embedder()
             warm_s = time.perf_counter() - start
             assert (cold.backend, warm.backend) == (backend, backend)
             rows.append(f"| {label} | {backend} {precision} | {cold_s:.1f} | {warm_s:.2f} | "
@@ -178,15 +176,6 @@ def _parity_rows(cache_dir: Path) -> tuple[list[str], list[str]]:
     return rows, differences
 
 
-def _cpu_flags() -> str:
-    cpu = cpu_features()
-    wanted = ("avx2", "avx512f", "avx512_vnni", "avx_vnni", "avx512_bf16", "amx_bf16",
-              "amx_int8")
-    present = [name for name in wanted if name in cpu.flags]
-    return (f"CPU {cpu.describe()}, flags: {', '.join(present) or 'none of ' + str(wanted)}; "
-            f"int8 weights here: {int8_scheme().describe()}")
-
-
 def run(*, quick: bool) -> str:
     """Measure and return the Markdown section."""
     with tempfile.TemporaryDirectory(prefix="bench_encoders_") as folder:
@@ -196,46 +185,50 @@ def run(*, quick: bool) -> str:
                                  quick=quick))
         parity, differences = _parity_rows(cache_dir)
     exports = _export_rows(VIT, "ViT-B-32") + _export_rows(ModelSpec.fixture(), "fixture")
+    cpu = cpu_features()
+    wanted = ("avx2", "avx512f", "avx512_vnni", "avx_vnni", "avx512_bf16", "amx_bf16", "amx_int8")
+    present = [name for name in wanted if name in cpu.flags]
     header = " | ".join(f"{threads} thr, batch {batch}" for threads in THREADS
                         for batch in BATCHES)
     lines = [
         "## Image-encoder backends",
         "",
-        f"{_cpu_flags()}. Encoder only (preprocessed 640x480 frames in, features out), median "
-        "ms per call; in brackets the speed-up over torch fp32 at the same threads and batch, "
-        "measured in this run. ViT-B-32 has random weights (same cost as pretrained). torch "
-        "bf16 is the whole model in bfloat16; OpenVINO fp32 is `INFERENCE_PRECISION_HINT: "
-        "f32` (what a CPU without AMX/VNNI gets at strict fp32), bf16 its bf16 hint (AMX "
-        "here); int8 is dynamic per-channel int8 weights (onnxruntime.quantization), the "
-        "rest at f32. The backends are timed round-robin (one call each in turn, "
-        f"{QUICK_ROUNDS if quick else ROUNDS} rounds) so that load from other processes hits "
-        "them alike; where other processes compete for the cores, two threads can be slower "
-        "than one: the 1-thread columns are the steadier comparison.",
+        f"CPU {cpu.describe()}, flags: {', '.join(present) or 'none of ' + str(wanted)}; int8 "
+        f"weights here: {int8_scheme().describe()}. Encoder only (preprocessed 640x480 frames in, "
+        "features out), median ms per call; in brackets the speed-up over torch fp32 at the same "
+        "threads and batch, measured in this run. ViT-B-32 has random weights (same cost as "
+        "pretrained). torch bf16 is the whole model in bfloat16; OpenVINO fp32 is "
+        "`INFERENCE_PRECISION_HINT: f32` (what a CPU without AMX/VNNI gets at strict fp32), bf16 "
+        "its bf16 hint (AMX here); int8 is dynamic per-channel int8 weights "
+        "(onnxruntime.quantization), the rest at f32. The backends are timed round-robin (one "
+        f"call each in turn, {QUICK_ROUNDS if quick else ROUNDS} rounds) so that load from other "
+        "processes hits them alike; where other processes compete for the cores, two threads can "
+        "be slower than one: the 1-thread columns are the steadier comparison.",
         "",
         f"| model | backend | precision | {header} |",
         "|---|---|---|" + "---|" * (len(THREADS) * len(BATCHES)),
         *timing,
         "",
         "Start-up: `ClipEmbedder(...)` with an empty cache (export + load + parity check) and "
-        "with the cache filled by that first start (load + cache hit + parity check), against "
-        "the torch backend's start; then the seconds of each export step.",
+        "with the cache filled by that first start (load + cache hit + parity check), against the "
+        "torch backend's start; then the seconds of each export step.",
         "",
         "| model | backend | cold start s | cache-hit start s | torch start s |",
         "|---|---|---|---|---|",
         *exports,
         "",
-        "Parity against torch fp32: the lowest embedding cosine on ViT-B-32 (4 probe frames), "
-        "on the fixture model over the demo bag's 276 frames and the 300 D_eval images of all "
+        "Parity against torch fp32: the lowest embedding cosine on ViT-B-32 (4 probe frames), on "
+        "the fixture model over the demo bag's 276 frames and the 300 D_eval images of all "
         "fixture tasks; and the per-frame decisions of all 12 fixture recognizers: frames where "
         "every recognizer decides as torch fp32 does / the lowest per-recognizer agreement.",
         "",
-        "| backend | precision | ViT-B-32 cosine | demo bag cosine | D_eval cosine | "
-        "demo bag decisions | D_eval decisions |",
+        "| backend | precision | ViT-B-32 cosine | demo bag cosine | D_eval cosine | demo bag "
+        "decisions | D_eval decisions |",
         "|---|---|---|---|---|---|---|",
         *parity,
         "",
-        "Decisions that differ (frame, recognizer, margin `score - threshold` with torch fp32 "
-        "-> with the backend):",
+        "Decisions that differ (frame, recognizer, margin `score - threshold` with torch fp32 -> "
+        "with the backend):",
         "",
         *differences,
         "",

@@ -1,6 +1,4 @@
-"""Benchmark section ``ga``: wall time of the paper-mode GA (DEAP, METHOD.md section 6) on
-random similarities, so the figures measure the optimiser, not CLIP.
-"""
+"""Benchmark section ``ga``: wall time of the paper-mode GA (DEAP) on random similarities."""
 
 from __future__ import annotations
 

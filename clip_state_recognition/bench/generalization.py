@@ -1,10 +1,9 @@
 """Generalisation benchmark: R_eval of every method over many tasks and seeds.
 
 Writes ``doc/RESULTS_GENERALIZATION.md`` and ``doc/results/generalization.json``, over the
-synthetic families (:mod:`clip_state_recognition.fixture.synthetic`) and the twelve fixture
-tasks (D_opt: 10 training-domain renders per state and family; D_eval: 30 shifted ones, fresh
-seeds per benchmark seed). Methods are fitted on D_opt; R_eval is measured on D_eval with the
-D_opt threshold. OPT-1/2/3 run the paper's GA via :meth:`FastConfig.replica`.
+synthetic families and the twelve fixture tasks (D_opt: 10 training-domain renders per state and
+family; D_eval: 30 shifted ones). Methods are fitted on D_opt; R_eval is measured on D_eval with
+the D_opt threshold. OPT-1/2/3 run the paper's GA via :meth:`FastConfig.replica`.
 """
 
 from __future__ import annotations
@@ -97,10 +96,9 @@ def fixture_tasks(seeds: int) -> tuple[Iterator[tuple[str, int, SimilaritySet]],
             for family_index, family in enumerate(task.families):
                 for index in range(per_state):
                     scene_seed = base + 100 * family_index + 2 * index + int(state)
-                    images.append(render_scene(family, state, seed=scene_seed,
-                                               shift=config.shift, size=64,
-                                               difficulty=float(rng.uniform(
-                                                   *config.difficulty))))
+                    difficulty = float(rng.uniform(*config.difficulty))
+                    images.append(render_scene(family, state, seed=scene_seed, size=64,
+                                               shift=config.shift, difficulty=difficulty))
                     labels.append(1 if state else -1)
         return np.asarray(embedder.embed_images(images), np.float64), np.asarray(labels)
 
@@ -184,7 +182,6 @@ def patrol_check(methods: Sequence[str]) -> tuple[dict[str, dict[str, dict]], st
         def fit_lap(a, labels, polarity):
             fitted = fit(a, labels, polarity, seed=0)
             return fitted.weights, fitted.threshold
-
         return fit_lap
 
     scores = patrol_fit.lap_scores(tasks, {name: adapt(METHOD_FITS[name]) for name in methods},

@@ -89,12 +89,11 @@ def markdown(families: Sequence[str], table: dict[tuple[str, str], Cell],
     lines = [
         "# Generalisation: R_eval beyond the paper's optimiser",
         "",
-        f"Generated {datetime.date.today().isoformat()} by "
-        "`python -m clip_state_recognition.bench.generalization` "
-        f"({seconds / 60:.1f} min on one core). Every method is fitted on D_opt only; R_eval "
-        "is the accuracy on D_eval with the D_opt threshold. Families and methods: see the "
-        "module docstrings of `bench/generalization.py`, `fixture/synthetic.py` and "
-        "`optimizer/generalize.py`.",
+        f"Generated {datetime.date.today().isoformat()} by `python -m "
+        f"clip_state_recognition.bench.generalization` ({seconds / 60:.1f} min on one core). "
+        "Every method is fitted on D_opt only; R_eval is the accuracy on D_eval with the D_opt "
+        "threshold. Families and methods: see the module docstrings of `bench/generalization.py`, "
+        "`fixture/synthetic.py` and `optimizer/generalize.py`.",
         "",
         *[f"- {note}" for note in notes],
         "",

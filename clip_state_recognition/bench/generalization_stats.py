@@ -1,5 +1,4 @@
-"""Statistics of the generalisation benchmark: per-family cells with bootstrap intervals,
-the verdict against OPT-2, worst-family spreads and the choice of the default method."""
+"""The generalisation benchmark's statistics: cells, verdict, spreads, the default method."""
 
 from __future__ import annotations
 
@@ -91,8 +90,7 @@ WORST_CASE_MARGIN = 5.0
 
 @dataclass(frozen=True)
 class Spread:
-    """One method's R_eval (percent): mean and worst of the family means, and the 10th
-    percentile and lowest over every task and seed."""
+    """One method's R_eval (%): mean and worst family mean; p10 and lowest over every run."""
 
     mean: float
     worst: float

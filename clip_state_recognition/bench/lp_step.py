@@ -1,6 +1,4 @@
-"""Benchmark section ``lp_step``: fast mode's E2 linear-programme step, HiGHS
-(:func:`scipy.optimize.linprog`) against the hand-written baseline :func:`tableau_simplex_max`.
-"""
+"""Benchmark section ``lp_step``: fast mode's E2 LP step, HiGHS against a tableau simplex."""
 
 from __future__ import annotations
 

@@ -1,8 +1,4 @@
-"""Benchmark section ``node``: the live node against the bare encoder, over real DDS.
-
-Throughput and CPU per frame against :meth:`ClipEmbedder.embed_image` alone, the marginal cost
-of 50 recognizers, latency, and resident memory over 5000 frames.
-"""
+"""Benchmark section ``node``: the live node against the bare encoder, over real DDS."""
 
 from __future__ import annotations
 
@@ -147,16 +143,13 @@ def _throughput(bench: _Bench, process: subprocess.Popen, embedder: Any, *, seco
         rgb = photo_like_frame(height, width)
         message = image_message(rgb)
         bench.stream(0, process.pid, message, rate_hz=INPUT_RATE_HZ, seconds=2.0)
-        encoder_rates, encoder_cpu, node_rates, node_cpu, ratios = [], [], [], [], []
+        samples = []
         for _ in range(rounds):
             rate, _, cpu = _encoder_fps(embedder, rgb, repeats=8)
             fps, cpu_ms = bench.stream(0, process.pid, message, rate_hz=INPUT_RATE_HZ,
                                        seconds=seconds / rounds)
-            encoder_rates.append(rate)
-            encoder_cpu.append(cpu * 1e3)
-            node_rates.append(fps)
-            node_cpu.append(cpu_ms)
-            ratios.append(fps / min(INPUT_RATE_HZ, rate))
+            samples.append((rate, cpu * 1e3, fps, cpu_ms, fps / min(INPUT_RATE_HZ, rate)))
+        encoder_rates, encoder_cpu, node_rates, node_cpu, ratios = zip(*samples)
         if (height, width) == (480, 640):
             vga_encoder = statistics.median(encoder_rates)
         median_encoder_cpu = statistics.median(encoder_cpu)
@@ -243,22 +236,20 @@ def _run(work: Path, *, quick: bool) -> str:
     lines = [
         "## Node",
         "",
-        f"`state_recognizer` as a subprocess on {embedder.device}, torch fp32 "
-        "(`backend:=torch`, the bare encoder's backend; the others: \"Node per encoder "
-        f"backend\"), {torch.get_num_threads()} torch thread(s), ViT-B-32 with random weights, "
-        "reliable image QoS, frames published by this process over Fast DDS with "
-        "`config/fastdds_large_shm.xml` (whole frames through shared memory). Both "
-        f"processes share the machine's {os.cpu_count()} cores (1-minute load average at "
-        f"the end: {load:.1f}); wall-clock rates depend on what else runs, CPU time per "
-        "frame much less.",
+        f"`state_recognizer` as a subprocess on {embedder.device}, torch fp32 (`backend:=torch`, "
+        "the bare encoder's backend; the others: \"Node per encoder backend\"), "
+        f"{torch.get_num_threads()} torch thread(s), ViT-B-32 with random weights, reliable image "
+        "QoS, frames published by this process over Fast DDS with `config/fastdds_large_shm.xml` "
+        "(whole frames through shared memory). Both processes share the machine's "
+        f"{os.cpu_count()} cores (1-minute load average at the end: {load:.1f}); wall-clock rates "
+        "depend on what else runs, CPU time per frame much less.",
         "",
-        f"Throughput, 1 recognizer, frames published at {INPUT_RATE_HZ:.0f} Hz, "
-        f"{seconds:.0f} s per size in {rounds} rounds, each timing the bare encoder "
-        "(`ClipEmbedder.embed_image`, preprocessing included) and then the node, so that "
-        "both see the same load; medians, ratio range in brackets. Ratio = node / "
-        "min(input rate, encoder) (target >= 0.9). CPU ratio = encoder CPU ms per frame / "
-        "node CPU ms per frame (every thread of the node process: DDS, decode, embed, "
-        "scoring, publishing).",
+        f"Throughput, 1 recognizer, frames published at {INPUT_RATE_HZ:.0f} Hz, {seconds:.0f} s "
+        f"per size in {rounds} rounds, each timing the bare encoder (`ClipEmbedder.embed_image`, "
+        "preprocessing included) and then the node, so that both see the same load; medians, "
+        "ratio range in brackets. Ratio = node / min(input rate, encoder) (target >= 0.9). CPU "
+        "ratio = encoder CPU ms per frame / node CPU ms per frame (every thread of the node "
+        "process: DDS, decode, embed, scoring, publishing).",
         "",
         "| input | encoder frames/s | node frames/s | ratio | encoder CPU ms/frame | "
         "node CPU ms/frame | CPU ratio |",

@@ -1,6 +1,4 @@
-"""Benchmark section ``node_backends``: one node per image-encoder backend x precision
-(:func:`variants`), all at once, fed in turn, as ratios to the torch fp32 node.
-"""
+"""Benchmark section ``node_backends``: one node per encoder backend x precision at once."""
 
 from __future__ import annotations
 
@@ -18,7 +16,6 @@ from clip_state_recognition.bench.node_runs import (NodeFleet, fleet_inputs, ima
                                                     stop_nodes, wait_until_subscribed)
 from clip_state_recognition.core.encoders import backend_installed
 from clip_state_recognition.core.encoders.cpu_features import cpu_features
-from clip_state_recognition.core.model_spec import ModelSpec
 
 CAPPED_SHARE = 0.95
 """A node processing this share of the input rate is limited by its input, not its encoder."""
@@ -64,17 +61,6 @@ def variants(bundle: Path | None) -> list[Variant]:
     return found
 
 
-def _export_bundle(spec: ModelSpec, recognizer: Path, folder: Path, cache: Path) -> Path:
-    from clip_state_recognition.serving.bundle_export import export_bundle
-    from clip_state_recognition.core.embedding import ClipEmbedder
-    from clip_state_recognition.core.recognizer_file import load_recognizers
-
-    embedder = ClipEmbedder(spec, device="cpu")
-    recognizers, _ = load_recognizers([recognizer], expected_model=embedder.model_ref)
-    export_bundle(embedder, recognizers, folder, precisions=("fp32",), cache_dir=cache)
-    return folder
-
-
 def run(*, quick: bool) -> str:
     """Measure and return the Markdown section."""
     return measure_in_work_folder(partial(_run, quick=quick), prefix="bench_node_backends_")
@@ -84,8 +70,17 @@ def _run(work: Path, *, quick: bool) -> str:
     seconds = 6.0 if quick else 16.0
     rounds = 2 if quick else 3
     threads, spec, cache, recognizer = fleet_inputs(work)
-    bundle = _export_bundle(spec, recognizer, work / "bundle", cache) if backend_installed(
-        "onnxruntime") else None
+    bundle = None
+    if backend_installed("onnxruntime"):
+        from clip_state_recognition.core.embedding import ClipEmbedder
+        from clip_state_recognition.core.recognizer_file import load_recognizers
+        from clip_state_recognition.serving.bundle_export import export_bundle
+
+        embedder = ClipEmbedder(spec, device="cpu")
+        recognizers, _ = load_recognizers([recognizer], expected_model=embedder.model_ref)
+        bundle = work / "bundle"
+        export_bundle(embedder, recognizers, bundle, precisions=("fp32",), cache_dir=cache)
+        del embedder, recognizers
     configurations = variants(bundle)
     bench = NodeFleet("bench_backends_publisher", "bench", len(configurations))
     processes = [bench.start_node(index, spec, recognizer, threads=threads, cache=cache,
@@ -227,16 +222,15 @@ def _report(configurations: list[Variant], measured: Measured, resident: list[fl
     lines = [
         "## Node per encoder backend",
         "",
-        f"One `state_recognizer` process per backend x precision, all running at once, "
-        f"`threads:={threads}`, ViT-B-32 random weights, 1 recognizer, rgb8 frames published "
-        f"at {INPUT_RATE_HZ:.0f} Hz to one node at a time, round-robin, {seconds:.0f} s per "
-        f"node and size in {rounds} rounds (medians). Ratios are to the torch fp32 node of "
-        f"the same run. CPU ms/frame: every thread of the node process per processed frame. "
-        f"Running: the backend the node reports in /diagnostics (a fallback shows as torch). "
-        f"This machine: {cpu_features().describe()}, {os.cpu_count()} cores, "
-        f"{len(os.sched_getaffinity(0))} usable by "
-        f"this process (1-minute load average at the end: {os.getloadavg()[0]:.1f}): frame "
-        "rates move with other load on the machine, CPU per frame much less.",
+        "One `state_recognizer` process per backend x precision, all running at once, "
+        f"`threads:={threads}`, ViT-B-32 random weights, 1 recognizer, rgb8 frames published at "
+        f"{INPUT_RATE_HZ:.0f} Hz to one node at a time, round-robin, {seconds:.0f} s per node and "
+        f"size in {rounds} rounds (medians). Ratios are to the torch fp32 node of the same run. "
+        "CPU ms/frame: every thread of the node process per processed frame. Running: the backend "
+        "the node reports in /diagnostics (a fallback shows as torch). This machine: "
+        f"{cpu_features().describe()}, {os.cpu_count()} cores, {len(os.sched_getaffinity(0))} "
+        f"usable by this process (1-minute load average at the end: {os.getloadavg()[0]:.1f}): "
+        "frame rates move with other load on the machine, CPU per frame much less.",
         "",
         "| node | running | input | frames/s | x torch fp32 | CPU ms/frame | CPU x torch fp32 "
         "| RSS MB |",

@@ -1,18 +1,17 @@
 """Benchmark section ``node_reuse``: what a frame that did not change costs the node.
 
-Three ``state_recognizer`` processes, ViT-B-32 (random weights), one recognizer, the same
-encoder defaults (``backend`` and ``precision`` ``auto``) and ``threads``: one with frame reuse
-at its defaults (``reuse_threshold`` 0.4, ``reuse_max_age_s`` 10), one with the former maximum
-age of 2 s, one with reuse off. Each gets,
-one node at a time and in turn over the rounds, 640x480 and 1920x1080 rgb8 frames at 30 Hz
-of two kinds: a *moving* scene (a different rendered room every message) and a *static* one
-(one rendered room), both with fresh sensor noise of sigma 4 grey levels on every message.
-Measured per node and scene: CPU-seconds per second of stream (every thread of its
-process), frames published per second, and the share of frames the node reports reused
-(``frames_reused`` in ``/diagnostics``). A fourth process only takes the same frames and
-drops them, taken as the node's inference thread takes them (serialized bytes from a
-wait set, reliable, history depth 2, the last frame held until the next): its CPU is the
-floor that transport and rclpy put under the node at that frame size and rate.
+Three ``state_recognizer`` processes, ViT-B-32 (random weights), one recognizer, the same encoder
+defaults (``backend`` and ``precision`` ``auto``) and ``threads``: one with frame reuse at its
+defaults (``reuse_threshold`` 0.4, ``reuse_max_age_s`` 10), one with the former maximum age of 2 s,
+one with reuse off. Each gets, one node at a time and in turn over the rounds, 640x480 and
+1920x1080 rgb8 frames at 30 Hz of two kinds: a *moving* scene (a different rendered room every
+message) and a *static* one (one rendered room), both with fresh sensor noise of sigma 4 grey
+levels on every message. Measured per node and scene: CPU-seconds per second of stream (every
+thread of its process), frames published per second, and the share of frames the node reports
+reused (``frames_reused`` in ``/diagnostics``). A fourth process only takes the same frames and
+drops them, taken as the node's inference thread takes them (serialized bytes from a wait set,
+reliable, history depth 2, the last frame held until the next): its CPU is the floor that transport
+and rclpy put under the node at that frame size and rate.
 """
 
 from __future__ import annotations

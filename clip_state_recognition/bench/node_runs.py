@@ -33,8 +33,7 @@ STOP_TIMEOUT_S = 30.0
 
 
 def measure_in_work_folder(measure: Callable[[Path], str], *, prefix: str) -> str:
-    """Return ``measure(folder)`` for a temporary folder (removed after), on this host's DDS
-    (a domain id from the process id and the large shared-memory profile, unless set)."""
+    """``measure(folder)`` for a temporary folder, on a DDS domain of this host unless set."""
     os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 101))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     for variable in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE"):
@@ -161,9 +160,8 @@ class NodeFleet:
         arguments = [*model_arguments(spec, [recognizer]), "-r",
                      f"__node:={self.prefix}_node_{index}",
                      "-p", f"image_topic:={self.image_topic(index)}", "-p", f"threads:={threads}",
-                     "-p", f"encoder_cache_dir:={cache}", "-p", "device:=cpu"]
-        for parameter in parameters:
-            arguments += ["-p", parameter]
+                     "-p", f"encoder_cache_dir:={cache}", "-p", "device:=cpu",
+                     *(item for parameter in parameters for item in ("-p", parameter))]
         return start_recognizer_node(arguments, log)
 
     def status_values(self, index: int, wanted: Callable[[str, Mapping[str, str]], bool]
@@ -214,12 +212,10 @@ def take_and_drop(topic: str) -> None:
         taken = subscription.take(1.0) or taken
 
 
-def wait_until_subscribed(publishers: Sequence[Any],
-                          processes: Sequence[subprocess.Popen[bytes]],
-                          labels: Sequence[str], logs: Sequence[Path], *,
-                          timeout_s: float) -> None:
-    """Wait until node ``i`` subscribes to ``publishers[i]``, for every node (``RuntimeError``
-    with its log if one exits or does not subscribe within ``timeout_s``)."""
+def wait_until_subscribed(publishers: Sequence[Any], processes: Sequence[subprocess.Popen[bytes]],
+                          labels: Sequence[str], logs: Sequence[Path], *, timeout_s: float
+                          ) -> None:
+    """Wait until each node ``i`` subscribes to ``publishers[i]`` (else ``RuntimeError``)."""
     deadline = time.monotonic() + timeout_s
     for publisher, process, label, log in zip(publishers, processes, labels, logs):
         while publisher.get_subscription_count() < 1:

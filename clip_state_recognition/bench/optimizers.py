@@ -1,6 +1,4 @@
-"""Benchmark section ``optimizers``: fast mode against paper mode on synthetic tasks, side by
-side, on the same data and fitness.
-"""
+"""Benchmark section ``optimizers``: fast mode against paper mode on synthetic tasks."""
 
 from __future__ import annotations
 
@@ -52,18 +50,17 @@ def run(*, quick: bool) -> str:
         "## Optimisers: fast mode vs paper mode",
         "",
         f"Same data (synthetic `{TASK_FAMILY}` task, seed {TASK_SEED}), same fitness "
-        "(`method.fitness`), same seed "
-        f"({RUN_SEED}), one after the other in one process. Paper mode: DEAP GA, 300 x 300 "
-        "(90,300 evaluations, one Python call each). Fast mode: `optimize_fast` defaults "
-        "-- the same operators on NumPy arrays (the whole population's fitness per generation "
-        "in one batch: one matrix product, one sort, one cumulative sum), elitism, up to 100 "
-        "generations on `auto_islands` populations (up to 4 for small problems), then a "
-        "batched local search (coordinate, corner, pair and gaussian moves, and a "
-        "projected-gradient walk along the edge of the E1 region), an exact linear-programme "
-        "step for E2 and a Fisher-direction start for E3. Fast mode's fitness is "
-        "recomputed by `method.fitness` (the reference), not by the vectorised code. The E2 "
-        "step's solver (`scipy.optimize`) is imported before the first run, so no row pays "
-        f"for it: that import took {import_seconds:.2f} s in this process, once per process.",
+        f"(`method.fitness`), same seed ({RUN_SEED}), one after the other in one process. Paper "
+        "mode: DEAP GA, 300 x 300 (90,300 evaluations, one Python call each). Fast mode: "
+        "`optimize_fast` defaults -- the same operators on NumPy arrays (the whole population's "
+        "fitness per generation in one batch: one matrix product, one sort, one cumulative sum), "
+        "elitism, up to 100 generations on `auto_islands` populations (up to 4 for small "
+        "problems), then a batched local search (coordinate, corner, pair and gaussian moves, and "
+        "a projected-gradient walk along the edge of the E1 region), an exact linear-programme "
+        "step for E2 and a Fisher-direction start for E3. Fast mode's fitness is recomputed by "
+        "`method.fitness` (the reference), not by the vectorised code. The E2 step's solver "
+        "(`scipy.optimize`) is imported before the first run, so no row pays for it: that import "
+        f"took {import_seconds:.2f} s in this process, once per process.",
         "",
         "| T | N | fitness | paper fitness | fast fitness | fast - paper | paper s | fast s "
         "| speed-up | fast evaluations |",

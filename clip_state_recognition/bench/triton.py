@@ -1,6 +1,5 @@
 """Benchmark section ``triton``: N client processes on one ``clip-state serve`` (run under
-``.venv-triton``) against N local torch encoders; ``worker`` runs one client.
-"""
+``.venv-triton``) against N local torch encoders; ``worker`` runs one client."""
 
 from __future__ import annotations
 
@@ -66,12 +65,6 @@ def worker(mode: str, *, model_args: list[str], url: str, seconds: float,
         encoder.embed_image(frame)
         latencies.append(time.perf_counter() - started)
     return {"frames": len(latencies), "seconds": seconds, "latencies": latencies, **crop}
-
-
-def _triton_python() -> Path | None:
-    named = os.environ.get("CLIP_STATE_TRITON_PYTHON")
-    candidate = Path(named) if named else REPO_ROOT / ".venv-triton" / "bin" / "python"
-    return candidate if candidate.exists() else None
 
 
 def _free_ports(count: int) -> list[int]:
@@ -233,34 +226,32 @@ def _gpu_formula(run: _ModelRun) -> list[str]:
         "**What to expect with a GPU server** (a formula, not a measurement: the server here "
         "runs on the CPU). Per client, with the server not saturated:",
         "",
-        "    latency ≈ t_crop + RTT + S / BW + q + t_gpu(b)          fps per client ≈ 1 / "
-        "latency",
+        "    latency ≈ t_crop + RTT + S / BW + q + t_gpu(b)          fps per client ≈ 1 / latency",
         "",
-        f"where `t_crop` is the client's resize and centre crop ({run.crop_ms:.1f} ms median "
-        f"for a 640x480 frame to {width}x{height} px in this run), `RTT` the "
-        "network round trip, `S` the bytes of one frame (`H*W*3`, 150 528 at 224 px) plus the "
-        "answer (`4*D`, 2 kB for ViT-B-32), `BW` the link's bandwidth, `q` the batcher's wait "
-        f"(at most `--max-queue-delay-ms`, {MAX_QUEUE_DELAY_MS:g} ms) and `t_gpu(b)` the forward "
-        "pass of a batch of `b` frames. The server's total is capped by the GPU and by the "
-        "shared link:",
+        f"where `t_crop` is the client's resize and centre crop ({run.crop_ms:.1f} ms median for "
+        f"a 640x480 frame to {width}x{height} px in this run), `RTT` the network round trip, `S` "
+        "the bytes of one frame (`H*W*3`, 150 528 at 224 px) plus the answer (`4*D`, 2 kB for "
+        "ViT-B-32), `BW` the link's bandwidth, `q` the batcher's wait (at most "
+        f"`--max-queue-delay-ms`, {MAX_QUEUE_DELAY_MS:g} ms) and `t_gpu(b)` the forward pass of a "
+        "batch of `b` frames. The server's total is capped by the GPU and by the shared link:",
         "",
         "    fps total ≲ min( b / t_gpu(b) ,  BW / S )           b ≈ min(N clients, "
         "--max-batch-size)",
         "",
-        "`t_gpu(b)` grows far slower than `b` on a GPU until the batch fills it, so "
-        "`b / t_gpu(b)` rises with the number of robots; measure `t_gpu` on the actual card "
-        "(Triton's `nv_inference_compute_infer_duration_us / nv_inference_exec_count` on the "
-        "metrics port) and the link (`BW / S` is about 82 frames/s for 100 Mbit/s at 224 px, "
-        "whatever the GPU). Robots behind one access point share `BW`: cap each with "
-        "`max_rate_hz`.",
+        "`t_gpu(b)` grows far slower than `b` on a GPU until the batch fills it, so `b / "
+        "t_gpu(b)` rises with the number of robots; measure `t_gpu` on the actual card (Triton's "
+        "`nv_inference_compute_infer_duration_us / nv_inference_exec_count` on the metrics port) "
+        "and the link (`BW / S` is about 82 frames/s for 100 Mbit/s at 224 px, whatever the GPU). "
+        "Robots behind one access point share `BW`: cap each with `max_rate_hz`.",
     ]
 
 
 def run(*, quick: bool) -> str:
     """The Markdown section: the table per model, measured now."""
-    python = _triton_python()
+    named = os.environ.get("CLIP_STATE_TRITON_PYTHON")
+    python = Path(named) if named else REPO_ROOT / ".venv-triton" / "bin" / "python"
     header = ["## Triton encoder server: N clients on one server vs N local encoders", ""]
-    if python is None:
+    if not python.exists():
         return "\n".join(header + ["Skipped: no `.venv-triton` (run `make triton-venv`)."])
     seconds = 5.0 if quick else 20.0
     cores = os.cpu_count() or 1
