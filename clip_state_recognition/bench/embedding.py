@@ -47,8 +47,7 @@ def _throughput_rows(label: str, embedder: ClipEmbedder, *, quick: bool) -> list
     for batch_size in (1, 8):
         batch = [frame] * batch_size
         repeats = (3 if quick else 15) if batch_size == 8 else (5 if quick else 30)
-        seconds = median_seconds(functools.partial(embedder.embed_images, batch),
-                                  repeats=repeats)
+        seconds = median_seconds(functools.partial(embedder.embed_images, batch), repeats=repeats)
         rows.append(f"| {label} | {batch_size} | {seconds * 1e3:.1f} | "
                     f"{batch_size / seconds:.1f} |")
     return rows

@@ -66,12 +66,11 @@ def summarise(records: Sequence[Record], methods: Sequence[str]
             r_eval = np.array([100 * r.r_eval for r in rows])
             gain = r_eval - reference
             low, high = bootstrap_interval(gain)
+            std = float(r_eval.std(ddof=1)) if r_eval.size > 1 else 0.0
             table[family, name] = Cell(
-                r_opt=float(np.mean([100 * r.r_opt for r in rows])),
-                r_eval=float(r_eval.mean()), r_eval_std=float(r_eval.std(ddof=1))
-                if r_eval.size > 1 else 0.0, gain=float(gain.mean()), gain_low=low,
-                gain_high=high, seeds=len(rows),
-                seconds=float(np.mean([r.seconds for r in rows])))
+                r_opt=float(np.mean([100 * r.r_opt for r in rows])), r_eval=float(r_eval.mean()),
+                r_eval_std=std, gain=float(gain.mean()), gain_low=low, gain_high=high,
+                seeds=len(rows), seconds=float(np.mean([r.seconds for r in rows])))
     return families, table
 
 

@@ -52,8 +52,7 @@ def write_recognizers(folder: Path, spec: ModelSpec, count: int) -> list[Path]:
     paths = []
     for index in range(count):
         base = shipped[index % len(shipped)]
-        recognizer = dataclasses.replace(base, name=f"{base.name}_{index}",
-                                         model=spec.model_ref())
+        recognizer = dataclasses.replace(base, name=f"{base.name}_{index}", model=spec.model_ref())
         path = folder / f"{recognizer.name}.yaml"
         save_recognizer(recognizer, path)
         paths.append(path)
