@@ -37,8 +37,8 @@ class ImageTopic:
 
 @dataclass(frozen=True)
 class BagInfo:
-    """What a bag holds: receive times (ns) of its first and last message, the number of
-    messages, its image topics (sorted by name) and every topic's message type."""
+    """A bag's first and last receive times (ns), message count, image topics (by name) and
+    every topic's message type."""
 
     path: Path
     start_ns: int
@@ -105,8 +105,7 @@ def list_image_topics(path: str | Path) -> list[ImageTopic]:
 
 def missing_image_topic_error(bag: str | Path, topics: Mapping[str, str], *,
                               wanted: Sequence[str] = ()) -> BagError:
-    """The one error for a bag whose ``topics`` (name to type) lack the image topics
-    ``wanted`` (empty: lack any image topic)."""
+    """The error for a bag whose ``topics`` (name to type) lack ``wanted`` (empty: any image)."""
     listing = ", ".join(f"{name} ({msgtype})" for name, msgtype in sorted(topics.items()))
     there = f"its topics: {listing or 'none'}"
     images = [name for name, msgtype in sorted(topics.items()) if msgtype in IMAGE_MSGTYPES]
@@ -149,8 +148,7 @@ def choose_image_topic(info: BagInfo, topic: str | None) -> str:
 def iter_raw_image_messages(path: str | Path, *, topic: str | None = None,
                             start_ns: int | None = None,
                             stop_ns: int | None = None) -> Iterator[RawImageMessage]:
-    """Yield a bag's serialised image messages in receive-time order: those of ``topic``
-    (``None``: every image topic) received in ``[start_ns, stop_ns)``."""
+    """Yield image messages on ``topic`` (``None``: all) received in ``[start_ns, stop_ns)``."""
     bag = Path(path)
     reader = _open_reader(bag)
     try:
@@ -214,9 +212,8 @@ def _image_message(msgtype: str, fields: dict[str, Any], timestamp_ns: int, fram
 def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, str]], *,
                     topic: str = DEFAULT_TOPIC, encoding: str = "rgb8", storage: str = "mcap",
                     compressed: bool = False, quality: int = JPEG_QUALITY) -> int:
-    """Write ``(timestamp_ns, rgb, frame_id)`` frames, in time order, as one image topic of a new
-    bag; returns the message count. ``encoding``: one of ``SUPPORTED_ENCODINGS``, or
-    ``jpeg``/``png`` with ``compressed``."""
+    """Write ``(timestamp_ns, rgb, frame_id)`` frames in time order as a new bag's image topic;
+    returns the count. ``encoding``: a ``SUPPORTED_ENCODINGS``, or jpeg/png with ``compressed``."""
     bag = Path(path)
     if storage not in STORAGES:
         raise BagError(f"storage '{storage}' is unknown; use one of {', '.join(STORAGES)}")
@@ -251,17 +248,12 @@ def write_image_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, st
             count += 1
         writer.close()
     except BaseException as err:
-        _discard(writer, bag)
+        try:  # stop the half-written bag (``abort`` where rosbags has it), then remove it
+            getattr(writer, "abort", writer.close)()
+        except Exception:
+            pass
+        shutil.rmtree(bag, ignore_errors=True)
         if isinstance(err, WriterError):
             raise BagError(f"bag '{bag}' could not be written: {err}") from err
         raise
     return count
-
-
-def _discard(writer: Writer, bag: Path) -> None:
-    """Stop a half-written bag (``abort`` where rosbags has it) and remove its folder."""
-    try:
-        getattr(writer, "abort", writer.close)()
-    except Exception:  # the bag is being thrown away
-        pass
-    shutil.rmtree(bag, ignore_errors=True)

@@ -15,10 +15,9 @@ from clip_state_recognition.errors import ImageDecodeError
 def _rgb_to_yuv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """BT.601 limited-range Y, U, V planes (the inverse of OpenCV's YUV2RGB conversions)."""
     red, green, blue = (rgb[:, :, index].astype(np.float32) for index in range(3))
-    luma = 16 + 0.257 * red + 0.504 * green + 0.098 * blue
-    blue_difference = 128 - 0.148 * red - 0.291 * green + 0.439 * blue
-    red_difference = 128 + 0.439 * red - 0.368 * green - 0.071 * blue
-    return luma, blue_difference, red_difference
+    return (16 + 0.257 * red + 0.504 * green + 0.098 * blue,
+            128 - 0.148 * red - 0.291 * green + 0.439 * blue,
+            128 + 0.439 * red - 0.368 * green - 0.071 * blue)
 
 
 def _pack_yuv422(rgb: np.ndarray, *, luma_first: bool) -> np.ndarray:
@@ -71,8 +70,7 @@ def _rgb_array(rgb: np.ndarray) -> np.ndarray:
 
 def encode_image_fields(rgb: np.ndarray, encoding: str = "rgb8", *, row_padding: int = 0,
                         big_endian: bool = False) -> dict[str, Any]:
-    """The fields of a ``sensor_msgs/Image`` holding the HxWx3 uint8 ``rgb`` in ``encoding``
-    (one of :data:`SUPPORTED_ENCODINGS`), ``row_padding`` extra bytes ending every row."""
+    """``sensor_msgs/Image`` fields of ``rgb`` in ``encoding``; ``row_padding`` bytes end rows."""
     image = _rgb_array(rgb)
     if row_padding < 0:
         raise ImageDecodeError(f"row_padding must be >= 0, got {row_padding}")

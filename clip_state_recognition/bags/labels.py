@@ -55,8 +55,7 @@ class Interval:
 
 @dataclass(frozen=True)
 class StateTruth:
-    """The ground truth of one state: sorted, disjoint intervals where it holds and where
-    it can be judged (``in_view``; ``None`` for always)."""
+    """One state's sorted, disjoint intervals: where it holds and is judged (``None``: always)."""
 
     name: str
     holds: tuple[Interval, ...]
@@ -72,8 +71,7 @@ class StateTruth:
 
 @dataclass(frozen=True)
 class GroundTruth:
-    """Ground truth of a bag: the states by name in file order, the bag time (ns) of
-    ``t = 0``, the bag's name, the file read (if any) and the patrol's laps (if any)."""
+    """A bag's ground truth: states in file order, bag time (ns) of t = 0, bag, source, laps."""
 
     states: Mapping[str, StateTruth]
     origin_ns: int = 0
@@ -205,10 +203,8 @@ def load_labels(path: str | Path) -> GroundTruth:
     file = Path(path)
     try:
         text = read_text(file, max_bytes=MAX_LABELS_BYTES)
-        if file.suffix == ".json":
-            document: object = load_json(text, max_chars=MAX_LABELS_BYTES)
-        else:
-            document = load_yaml(text, max_chars=MAX_LABELS_BYTES)
+        loader = load_json if file.suffix == ".json" else load_yaml
+        document: object = loader(text, max_chars=MAX_LABELS_BYTES)
     except DocumentError as err:
         raise DatasetError(f"labels file '{file}': {err.problem}") from err
     except UnicodeDecodeError as err:

@@ -1,6 +1,5 @@
-"""``clip-state embed --bag``: one similarity file for one prompt file and an ``--out`` ending
-in ``.npz``; otherwise ``DIR/<state>.npz`` (with ``--gates`` also ``DIR/<state>_gate.npz``)
-for every labelled state with a prompt spec of its name."""
+"""``clip-state embed --bag``: one prompt file and ``--out SIMS.npz`` give one similarity file,
+else ``DIR/<state>.npz`` (``--gates``: also ``DIR/<state>_gate.npz``) per prompted state."""
 
 from __future__ import annotations
 

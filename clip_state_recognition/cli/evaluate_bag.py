@@ -1,6 +1,5 @@
-"""``clip-state evaluate --bag``: every frame scored as the node would (through its stability
-filter), each state against the labels where it is in view; a state in view on no frame, or
-labels that match nothing, give exit status 2."""
+"""``clip-state evaluate --bag``: every frame scored as the node would, each state against the
+labels where it is in view; a state in view on no frame, or labels matching nothing: exit 2."""
 
 from __future__ import annotations
 
@@ -59,8 +58,7 @@ def print_errors(errors: Sequence[ClipStateError]) -> None:
 
 def stability_from_args(args: argparse.Namespace) -> StabilityConfig:
     """The stability filter of ``--hysteresis`` and ``--consecutive-frames``."""
-    hysteresis = float(args.hysteresis)
-    frames = int(args.consecutive_frames)
+    hysteresis, frames = float(args.hysteresis), int(args.consecutive_frames)
     if not 0.0 <= hysteresis <= HYSTERESIS_MAX:
         raise ClipStateError(f"--hysteresis must be between 0 and {HYSTERESIS_MAX:g} (the "
                              f"node's range), got {args.hysteresis}")
@@ -90,8 +88,7 @@ def stability_overrides_from_args(args: argparse.Namespace, default: StabilityCo
 
 def results_document(evaluation: BagEvaluation, *, model: str) -> dict[str, Any]:
     """The JSON document of ``--json`` in bag mode (accuracies in percent)."""
-    document: dict[str, Any] = evaluation.to_dict()
-    document["model"] = model
+    document: dict[str, Any] = {**evaluation.to_dict(), "model": model}
     for entry in document["per_state"].values():
         if entry["accuracy"] is not None:
             entry["accuracy"] = 100.0 * entry["accuracy"]

@@ -67,8 +67,7 @@ def run(args: argparse.Namespace) -> int:
     """Serve the labelling page until Ctrl-C; returns the exit code."""
     host = DEFAULT_HOST if args.host is None else args.host
     frames = index_bag_frames(args.bag, topic=args.topic)
-    labels = LabelsFile(args.labels if args.labels is not None
-                        else args.bag.resolve().parent / "labels.yaml")
+    labels = LabelsFile(args.labels or args.bag.resolve().parent / "labels.yaml")
     truth = labels.read()
     tracks: list[RecognizerTrack] = []
     model = ""

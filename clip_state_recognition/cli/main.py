@@ -45,17 +45,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:
-        _silence_stdout()
-        return EXIT_BROKEN_PIPE
-
-
-def _silence_stdout() -> None:
-    """Point standard output at /dev/null: the final flush of the closed pipe is quiet."""
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)  # the closed pipe's final flush is quiet
         os.dup2(devnull, sys.stdout.fileno())
-    finally:
         os.close(devnull)
+        return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":

@@ -1,9 +1,6 @@
-"""``clip-state optimize``: fit recognizers on a similarity file with one or more methods.
-
-The default method's recognizer is ``DIR/<task>.yaml``, the others'
-``DIR/methods/<task>_<METHOD>.yaml``, written with the reports once every method has finished.
-``--gate`` also fits the state's view gate (report in ``DIR/gate/``) and stores it in each.
-"""
+"""``clip-state optimize``: fit recognizers on a similarity file with one or more methods, the
+default one's as ``DIR/<task>.yaml``, the others' as ``DIR/methods/<task>_<METHOD>.yaml``;
+``--gate`` also fits the state's view gate (report in ``DIR/gate/``) and stores it in each."""
 
 from __future__ import annotations
 
@@ -32,8 +29,7 @@ DEFAULT_METHODS = ",".join(PAPER_METHODS if DEFAULT_METHOD in PAPER_METHODS
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``optimize`` subcommand."""
-    methods_help = "; ".join(f"{entry.name}: {entry.description}"
-                             for entry in METHODS.values())
+    methods_help = "; ".join(f"{entry.name}: {entry.description}" for entry in METHODS.values())
     parser = subparsers.add_parser(
         "optimize", help="fit recognizer weights and thresholds on a similarity file",
         description="Fit one recognizer per method on the optimisation set of SIMS.npz "

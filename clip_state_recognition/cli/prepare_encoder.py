@@ -67,8 +67,7 @@ def prepare_bundle(folder: Path) -> PreparedChoice:
         write_bundle(embedder, recognizers, folder, towers={tower: source}, parity=parity)
     prepared = PreparedChoice(
         backend=choice.backend, precision=choice.precision, cpu=choice.cpu,
-        fallback_reason=choice.fallback_reason,
-        rejected=choice.rejected,
+        fallback_reason=choice.fallback_reason, rejected=choice.rejected,
         warnings=tuple(str(item.message) for item in caught
                        if issubclass(item.category, EncoderFallbackWarning)),
         seconds=round(time.monotonic() - started, 3))

@@ -1,5 +1,4 @@
-"""Where the demo finds its bag, labels, recognizers and node: the source checkout first,
-then the installed ``share/clip_state_recognition`` folder."""
+"""Where the demo finds its bag, labels, recognizers and node: source checkout, else share."""
 
 from __future__ import annotations
 
@@ -36,8 +35,7 @@ def installed_share() -> Path | None:
 
 
 def demo_file(relative: str, *, source: Path | None, share: Path | None) -> Path:
-    """Where the demo finds ``relative``: the source tree, else the installed share folder
-    (when neither holds it, where it would be, so that :func:`check_inputs` names it)."""
+    """``relative`` in the source tree, else in the share folder, else where it would be."""
     for root in (source, share):
         if root is not None and (root / relative).exists():
             return root / relative

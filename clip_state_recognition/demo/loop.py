@@ -35,8 +35,7 @@ def lap_window(truth: GroundTruth, bag: Path, lap: int) -> tuple[float, float]:
         raise ClipStateError(f"{truth.source}: the demo replays lap {lap + 1}, the labels give "
                              f"{len(truth.laps)} laps; add them ('laps', data/demo_patrol/"
                              "README.md)")
-    first = min(bag_stamps(bag).values())
-    offset = (truth.origin_ns - first) / 1e9
+    offset = (truth.origin_ns - min(bag_stamps(bag).values())) / 1e9
     interval = truth.laps[lap]
     return max(0.0, interval.start + offset), interval.end + offset
 
@@ -201,8 +200,7 @@ def gate_goal_misses(plain: LoopRun, gated: LoopRun, names: Sequence[str]) -> li
     misses = []
     for name in names:
         view = gated.result.views.get(name)
-        before = plain.result.per_state.get(name)
-        after = gated.result.per_state.get(name)
+        before, after = plain.result.per_state.get(name), gated.result.per_state.get(name)
         if view is None or before is None or after is None:
             continue
         if view.changes_out_of_view:
@@ -223,8 +221,7 @@ def summary_lines(runs: Sequence[LoopRun], names: Sequence[str], *, check_lap: i
              f"state (+filter: consecutive_frames {CONSECUTIVE_FRAMES})",
              format_comparison(runs, names)]
     fitted = runs[0].result.per_state
-    missed = [name for name in names if name in fitted
-              and (fitted[name].accuracy or 0.0) < GOAL]
+    missed = [name for name in names if name in fitted and (fitted[name].accuracy or 0.0) < GOAL]
     lines.append(f"goal (every state >= {100 * GOAL:.0f} % with the recognizers fitted on lap "
                  f"1, filter off): {'missed for ' + ', '.join(missed) if missed else 'met'}")
     by_key = {run.key: run for run in runs}

@@ -6,9 +6,8 @@ The page works in seconds after the bag's start. It sends and receives::
                  "in_view": [[0.0, 6.0]],        # null: always in view
                  "holds": [[3.0, 6.0]]}]}
 
-(a list, to keep the lane order). A save becomes schema-v1 labels with ``origin_ns`` = the
-bag's start, validated as ``clip-state evaluate --bag`` reads them, keeping the laps of the
-file it replaces.
+(a list: the lane order). A save becomes schema-v1 labels with ``origin_ns`` = the bag's
+start, validated as ``evaluate --bag`` reads them, keeping the laps of the file it replaces.
 """
 
 from __future__ import annotations
@@ -45,9 +44,7 @@ def page_labels(truth: GroundTruth | None, *, start_ns: int) -> dict[str, Any]:
 
 def laps_from_bag_start(truth: GroundTruth | None, *, start_ns: int) -> list[list[float]]:
     """The laps of ``truth`` (``None``: none yet) in seconds after ``start_ns``."""
-    if truth is None:
-        return []
-    return _shifted(truth.laps, (truth.origin_ns - start_ns) / 1e9) or []
+    return [] if truth is None else _shifted(truth.laps, (truth.origin_ns - start_ns) / 1e9) or []
 
 
 def _rounded(value: Any) -> Any:
@@ -92,10 +89,8 @@ def truth_from_page(body: Any, *, start_ns: int, bag_name: str,
     if not document_states:
         raise LabelRequestError("label JSON: no state has an interval; mark at least one "
                                 "before saving")
-    document: dict[str, Any] = {"version": 1, "origin_ns": int(start_ns), "bag": bag_name}
-    if laps:
-        document["laps"] = laps
-    document["states"] = document_states
+    document = {"version": 1, "origin_ns": int(start_ns), "bag": bag_name,
+                **({"laps": laps} if laps else {}), "states": document_states}
     try:
         return parse_labels(document, source="labels sent by the page")
     except DatasetError as err:
@@ -117,9 +112,7 @@ class LabelsFile:
 
     def read(self) -> GroundTruth | None:
         """The labels in the file, or ``None`` when it does not exist yet."""
-        if not self.path.exists():
-            return None
-        return load_labels(self.path)
+        return load_labels(self.path) if self.path.exists() else None
 
     def save(self, truth: GroundTruth) -> Path | None:
         """Write ``truth`` atomically; returns the backup written now, if any."""

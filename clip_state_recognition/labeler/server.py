@@ -39,12 +39,6 @@ MAX_BODY_BYTES = 8 * 1024 * 1024
 LOOPBACK_NAMES = frozenset({"localhost", "127.0.0.1", "::1"})
 
 
-def _static_files() -> dict[str, bytes]:
-    folder = resources.files("clip_state_recognition.labeler") / "static"
-    return {entry.name: entry.read_bytes() for entry in folder.iterdir()
-            if entry.is_file() and "." + entry.name.rsplit(".", 1)[-1] in STATIC_TYPES}
-
-
 def is_loopback(host: str) -> bool:
     """Whether ``host`` (an address or ``localhost``) is this machine only."""
     try:
@@ -67,7 +61,9 @@ class LabelerApp:
 
     def __post_init__(self) -> None:
         self.images = FrameImages(self.frames)
-        self.static = _static_files()
+        folder = resources.files("clip_state_recognition.labeler") / "static"
+        self.static = {entry.name: entry.read_bytes() for entry in folder.iterdir()
+                       if entry.is_file() and "." + entry.name.rsplit(".", 1)[-1] in STATIC_TYPES}
 
     @property
     def bag_name(self) -> str:
@@ -88,8 +84,7 @@ class LabelerApp:
             "times": [(stamp - start) / 1e9 for stamp in self.frames.bag_times_ns],
             "labels_path": str(self.labels.path), "labels_exists": self.labels.path.exists(),
             "labels_error": labels_error, "labels": page_labels(truth, start_ns=start),
-            "model": self.model,
-            "recognizers": [asdict(track) for track in self.tracks],
+            "model": self.model, "recognizers": [asdict(track) for track in self.tracks],
         }
 
     def save(self, body: Any) -> dict[str, Any]:
@@ -133,8 +128,7 @@ class LabelerHandler(BaseHTTPRequestHandler):
         self.send_response(status)
         self.send_header("Content-Type", content_type)
         self.send_header("Content-Length", str(len(body)))
-        self.send_header("Cache-Control", "no-store" if "json" in content_type
-                         else "max-age=3600")
+        self.send_header("Cache-Control", "no-store" if "json" in content_type else "max-age=3600")
         self.send_header("X-Content-Type-Options", "nosniff")
         self.end_headers()
         if self.command != "HEAD":
@@ -178,9 +172,8 @@ class LabelerHandler(BaseHTTPRequestHandler):
         if length > MAX_BODY_BYTES:
             raise LabelRequestError(f"label JSON of {length} bytes is larger than "
                                     f"{MAX_BODY_BYTES}", status=413)
-        body = self.rfile.read(length)
         try:
-            return load_json(body, max_chars=MAX_BODY_BYTES)
+            return load_json(self.rfile.read(length), max_chars=MAX_BODY_BYTES)
         except DocumentError as err:
             raise LabelRequestError(f"label JSON does not parse: {err.problem}") from err
 

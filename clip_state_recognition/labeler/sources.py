@@ -36,8 +36,7 @@ __all__ = ["BagFrames", "Embedder", "GroundTruth", "Interval", "RecognizerTrack"
 
 @dataclass(frozen=True)
 class BagFrames:
-    """The image frames of one topic of a bag: the bag's start (ns, second zero of the labels
-    written) and each frame's receive time (ns, non-decreasing)."""
+    """A bag topic's frames: the bag's start (ns, labels' second zero), receive times (ns)."""
 
     bag: Path
     topic: str
