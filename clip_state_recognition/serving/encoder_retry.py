@@ -1,9 +1,8 @@
-"""Retrying a remote encoder without blocking or queueing: exponential backoff, ROS-free.
+"""Retrying a remote encoder with exponential backoff, without blocking or queueing (ROS-free).
 
-The caller's contract (``ros/remote_encoder.RemoteEncoder``): build the client through
-:meth:`RetryGate.attempt`, retrying retryable failures when :meth:`RetryGate.ready` (a
-non-retryable ``EncoderServerError`` stands until the parameters change); per frame embed only
-the newest, and on ``EncoderUnavailableError`` drop it and send none until ready again."""
+The caller (``ros/remote_encoder.RemoteEncoder``) connects through :meth:`RetryGate.attempt` (a
+non-retryable ``EncoderServerError`` stands until the parameters change), embeds only the newest
+frame, and on ``EncoderUnavailableError`` drops it and sends none until the gate is ready."""
 
 from __future__ import annotations
 

@@ -1,9 +1,8 @@
-"""A CLIP encoder that runs on a Triton Inference Server: the robot sends crops, gets embeddings.
+"""A CLIP encoder on a Triton Inference Server (HTTP/REST, binary tensors, stdlib only).
 
-Triton's HTTP/REST protocol with binary tensors, stdlib only. Faults (:mod:`.encoder_retry`):
-server or model down, :class:`EncoderUnavailableError`, or no answer in ``timeout_s``,
-:class:`EncoderTimeoutError` (both retryable); not a clip-state encoder, ``EncoderServerError``.
-"""
+Faults (:mod:`.encoder_retry`): server or model down, :class:`EncoderUnavailableError`, or no
+answer in ``timeout_s``, :class:`EncoderTimeoutError` (both retryable); not a clip-state
+encoder, ``EncoderServerError``."""
 
 from __future__ import annotations
 
@@ -35,7 +34,6 @@ from clip_state_recognition.errors import (DocumentError, EncoderServerError,
 
 DEFAULT_TIMEOUT_S = 2.0
 MAX_ANSWER_JSON = 16 * 1024 * 1024
-"""The longest JSON part of a server's answer that is parsed."""
 HEADER_LENGTH = "Inference-Header-Content-Length"
 DEFAULT_PORTS = {"http": 8000, "https": 443}
 
@@ -78,9 +76,8 @@ class _HttpTransport:
         if connection is not None:
             return connection, True
         if self._ssl_context is not None:
-            connection = http.client.HTTPSConnection(self._host, self._port,
-                                                     timeout=self._timeout_s,
-                                                     context=self._ssl_context)
+            connection = http.client.HTTPSConnection(
+                self._host, self._port, timeout=self._timeout_s, context=self._ssl_context)
         else:
             connection = http.client.HTTPConnection(self._host, self._port,
                                                     timeout=self._timeout_s)
@@ -109,9 +106,8 @@ class _HttpTransport:
                     f"dropped, later ones retry", url=self.url) from err
             except (ConnectionError, http.client.HTTPException, OSError) as err:
                 self.close()
-                stale_socket = reused and isinstance(err, (ConnectionResetError,
-                                                           BrokenPipeError,
-                                                           http.client.RemoteDisconnected))
+                stale_socket = reused and isinstance(
+                    err, (ConnectionResetError, BrokenPipeError, http.client.RemoteDisconnected))
                 if attempt == 0 and stale_socket:
                     continue
                 raise EncoderUnavailableError(
@@ -153,11 +149,10 @@ def _bytes_tensor(texts: Sequence[str]) -> bytes:
 
 
 class TritonEncoder(IdentifiedEncoder):
-    """L2-normalised CLIP embeddings from a Triton server, as ``float32`` NumPy arrays.
+    """L2-normalised ``float32`` CLIP embeddings from the Triton server at ``url``
+    (``http(s)://HOST:PORT``) serving ``<model>_image`` and optionally ``<model>_text``.
 
     Args:
-        url: ``http://HOST:PORT`` (Triton's default port 8000) or ``https://HOST:PORT``.
-        model: Base name of the served models (``<model>_image``, ``<model>_text``).
         version: ``""`` for the server's newest.
         ca_file: The CAs an ``https://`` server is verified against (default: the system's).
         text_embedder: Encodes prompts when the server has no text model (same weights).
@@ -264,7 +259,6 @@ class TritonEncoder(IdentifiedEncoder):
         return unit_rows(values)
 
     def _embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
-        """Embed frames on the server (at most its ``max_batch_size`` per request)."""
         model = image_model_name(self._model)
         return self._in_batches(self.crops(images), lambda chunk: self._infer(
             model, IMAGE_INPUT, list(chunk.shape), "UINT8",
@@ -316,9 +310,7 @@ def server_batch_metrics(metrics_url: str, model: str, *, timeout_s: float = DEF
         answer = transport.request("GET", "/metrics")
     finally:
         transport.close()
-    text = answer.binary.decode("utf-8", "replace") if answer.binary else ""
-    if not text:
-        text = str(answer.document.get("error", ""))
+    text = answer.binary.decode("utf-8", "replace") or str(answer.document.get("error", ""))
     totals: dict[str, float] = {}
     label = f'model="{model}"'
     for line in text.splitlines():

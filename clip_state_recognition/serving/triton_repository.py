@@ -32,8 +32,7 @@ CONFIG_FILE = "config.pbtxt"
 
 @dataclass(frozen=True)
 class RepositoryOptions:
-    """``clip-state triton-repo``'s options: requests queued beyond ``max_queue_size`` or
-    ``queue_timeout_s`` are rejected; ``instance_kind`` is ``KIND_GPU`` or ``KIND_CPU``."""
+    """``clip-state triton-repo``'s options (``instance_kind``: ``KIND_GPU`` or ``KIND_CPU``)."""
 
     model: str = DEFAULT_TRITON_MODEL
     version: int = 1

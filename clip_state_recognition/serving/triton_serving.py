@@ -84,13 +84,6 @@ def prepare_environment() -> None:
         os.environ["LD_LIBRARY_PATH"] = ":".join(part for part in (library_dir, current) if part)
 
 
-def encoder_identity(encoder: ServableEncoder) -> EncoderIdentity:
-    """The identity the server announces for ``encoder``."""
-    return EncoderIdentity(model_ref=encoder.model_ref, embedding_dim=int(encoder.embedding_dim),
-                           logit_scale=float(encoder.logit_scale),
-                           preprocess=encoder.preprocess_config, device=str(encoder.device))
-
-
 def _image_function(encoder: ServableEncoder) -> Callable[..., dict[str, np.ndarray]]:
     from pytriton.decorators import batch
 
@@ -165,7 +158,10 @@ def start_server(encoder: ServableEncoder, options: ServeOptions) -> Any:
     from pytriton.model_config import Tensor
     from pytriton.triton import Triton
 
-    identity = encoder_identity(encoder)
+    identity = EncoderIdentity(model_ref=encoder.model_ref, device=str(encoder.device),
+                               embedding_dim=int(encoder.embedding_dim),
+                               logit_scale=float(encoder.logit_scale),
+                               preprocess=encoder.preprocess_config)
     height, width = identity.preprocess.size
     triton = Triton(config=_triton_config(options))
     triton.bind(model_name=image_model_name(options.model), infer_func=_image_function(encoder),

@@ -173,9 +173,8 @@ def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *
                   stability_overrides: Mapping[str, StabilityConfig] | None = None,
                   progress: Callable[[int], None] | None = None,
                   ) -> tuple[list[FrameDecision], list[SkippedFrame]]:
-    """Decide every recognizer's state on every frame of ``topic`` (``None``: all image
-    topics) as the node would; ``(decisions, skipped)`` in bag order. ``stability`` ``None``:
-    the paper's per-frame rule; ``progress`` gets the frames decided after each batch."""
+    """Decide every recognizer on every frame of ``topic`` (``None``: all image topics) as the
+    node would, in bag order; ``progress`` gets the count decided after each batch."""
     filters = StateFilterBank()
     filters.configure(stability or StabilityConfig(), stability_overrides)
     decisions: list[FrameDecision] = []
@@ -213,8 +212,7 @@ def decide_frames(bag: str | Path, bank: ScoringBank, embedder: ImageEmbedder, *
 
 def score_decisions(decisions: Iterable[tuple[int, Mapping[str, bool | None]]], truth: GroundTruth,
                     *, names: Sequence[str] | None = None) -> dict[str, StateAccuracy]:
-    """Per-state accuracy (``names`` default: the labelled states) of ``(bag_time_ns,
-    {name: state})`` per frame; a ``None`` state counts as wrong on a frame in view."""
+    """Per-state accuracy of ``(bag_time_ns, {name: state})`` frames (``None``: wrong in view)."""
     wanted = list(truth.names if names is None else names)
     labels: dict[str, list[int]] = {name: [] for name in wanted}
     decided: dict[str, list[bool]] = {name: [] for name in wanted}

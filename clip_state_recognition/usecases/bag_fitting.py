@@ -73,9 +73,8 @@ def fit_bag_recognizers(bag: str | Path, truth: GroundTruth, *, prompt_specs: Pa
         folder = Path(out) / selection.name
         gate_outcome = None
         if selection.name in gate_selections:
-            gate_sims = sets[gate_task(selection.name)]
-            gate_outcome = fit_gate(gate_sims, methods=methods, model=embedder.model_ref,
-                                    cv_repeats=cv_repeats,
+            gate_outcome = fit_gate(sets[gate_task(selection.name)], methods=methods,
+                                    model=embedder.model_ref, cv_repeats=cv_repeats,
                                     source=f"{source}, {gate_prompts} prompts")
             outcome = attach_gate(outcome, gate_outcome)
         files = save_fitting(outcome, sims, model=embedder.model_ref, out_dir=folder)

@@ -135,8 +135,7 @@ def labels_miss_error(truth: GroundTruth, bag_times_ns: Sequence[int], *, bag: s
 def select_state_frames(bag_times_ns: Sequence[int], truth: GroundTruth, name: str, *,
                         rule: SplitRule, max_per_class: int = DEFAULT_MAX_PER_CLASS,
                         bag: str | Path = "the bag") -> StateSelection:
-    """State ``name``'s fit and check frames from every frame's bag time (time order);
-    ``DatasetError`` when no frame is in view, the rule cannot split, or a class is missing."""
+    """State ``name``'s fit and check frames, from every frame's bag time (in time order)."""
     source = truth.source or "the labels"
     if max_per_class < 1:
         raise DatasetError(f"--max-per-class must be at least 1, got {max_per_class}")
@@ -193,8 +192,7 @@ class BagFrameList:
 
 def list_bag_frames(bag: str | Path, *, topic: str | None = None) -> BagFrameList:
     """The frames of the bag's image topic (``topic``, or its only one)."""
-    info = read_bag_info(bag)
-    name = choose_image_topic(info, topic)
+    name = choose_image_topic(read_bag_info(bag), topic)
     times = tuple(raw.timestamp_ns for raw in iter_raw_image_messages(bag, topic=name))
     return BagFrameList(Path(bag), name, times)
 
@@ -202,8 +200,7 @@ def list_bag_frames(bag: str | Path, *, topic: str | None = None) -> BagFrameLis
 def iter_selected_images(frames: BagFrameList, wanted: set[int]
                          ) -> Iterator[tuple[int, NDArray[np.uint8] | None, str]]:
     """``(index, rgb, "")`` per ``wanted`` frame, ``(index, None, reason)`` if it fails."""
-    for index, (_, _, message) in enumerate(iter_image_messages(frames.bag,
-                                                                topic=frames.topic)):
+    for index, (_, _, message) in enumerate(iter_image_messages(frames.bag, topic=frames.topic)):
         if index not in wanted:
             continue
         try:

@@ -61,10 +61,9 @@ def compare_decisions(bank: ScoringBank, reference: NDArray[np.float32],
     reference_margins = np.asarray(bank.evaluate_batch(reference), np.float64) - thresholds
     candidate_margins = np.asarray(bank.evaluate_batch(candidate), np.float64) - thresholds
     differ = (reference_margins > 0) != (candidate_margins > 0)
-    differences = tuple(
-        DecisionDifference(frame_labels[row], bank.names[column],
-                           float(reference_margins[row, column]),
-                           float(candidate_margins[row, column]))
-        for row, column in zip(*np.nonzero(differ)))
+    differences = tuple(DecisionDifference(frame_labels[row], bank.names[column],
+                                           float(reference_margins[row, column]),
+                                           float(candidate_margins[row, column]))
+                        for row, column in zip(*np.nonzero(differ)))
     return DecisionAgreement(len(reference), int(np.sum(~differ.any(axis=1))), differences,
                              tuple(bank.names))

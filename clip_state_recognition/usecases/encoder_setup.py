@@ -8,7 +8,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol
 
 from clip_state_recognition.core.embedders import IdentifiedEncoder
 from clip_state_recognition.core.encoders import BACKEND_PRECISIONS, backend_installed
@@ -82,8 +82,7 @@ def check_options(options: EncoderOptions) -> None:
                 f"parameter precision: '{options.precision}' is not available for the "
                 f"bundle on {backend} (it has {', '.join(BACKEND_PRECISIONS[backend])})")
         return
-    if options.backend != "auto" and options.precision not in BACKEND_PRECISIONS[
-            options.backend]:
+    if options.backend != "auto" and options.precision not in BACKEND_PRECISIONS[options.backend]:
         others = [name for name, values in BACKEND_PRECISIONS.items()
                   if options.precision in values]
         raise ClipStateError(
@@ -115,15 +114,6 @@ class ChoiceSummary(Protocol):
     @property
     def cpu(self) -> str:
         """The CPU it was chosen on."""
-
-
-@runtime_checkable
-class ServedEncoder(Protocol):
-    """A server's client, as :func:`encoder_summary` names it."""
-
-    @property
-    def device(self) -> str:
-        """Where the server computes."""
 
 
 def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
@@ -165,15 +155,12 @@ def build_local_embedder(spec: ModelSpec, options: EncoderOptions, *,
     return embedder, choice or embedder.encoder_choice
 
 
-REDUCED_PRECISIONS = ("int8", "bf16")
-
-
 def rejudged_embedder(spec: ModelSpec, options: EncoderOptions, running: EncoderSummary | None, *,
                       warn: Callable[[str], object], info: Callable[[str], object],
                       recognizer_paths: Sequence[Path]
                       ) -> tuple[IdentifiedEncoder, ChoiceSummary | None] | None:
     """The reload's embedder, judged again on its recognizers if a reduced precision runs."""
-    if running is None or running.precision not in REDUCED_PRECISIONS or options.remote \
+    if running is None or running.precision not in ("int8", "bf16") or options.remote \
             or options.bundle is not None or options.backend == "torch":
         return None
     return build_local_embedder(spec, options, warn=warn, info=info,
@@ -228,10 +215,10 @@ def encoder_summary(embedder: object, options: EncoderOptions,
                     choice: ChoiceSummary | None = None) -> EncoderSummary:
     """Describe a built embedder or connected client (``choice``: how it was chosen)."""
     if options.remote:
-        if not isinstance(embedder, ServedEncoder):
-            raise AttributeError(f"'{type(embedder).__name__}' object has no attribute "
-                                 "'device'")
-        return EncoderSummary("triton", "server", str(embedder.device), None,
+        device = getattr(embedder, "device", None)
+        if device is None:
+            raise AttributeError(f"'{type(embedder).__name__}' object has no attribute 'device'")
+        return EncoderSummary("triton", "server", str(device), None,
                               url=str(getattr(embedder, "url", options.triton_url)))
     backend = str(getattr(embedder, "backend", options.backend))
     if options.bundle is not None:

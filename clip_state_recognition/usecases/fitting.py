@@ -90,14 +90,10 @@ def fitted_recognizer(result: MethodResult, sims: SimilaritySet, *, model: Model
     fit = result.fit
     fitness_value = fit.details.get("fitness")
     provenance = Provenance(
-        method=fit.method, fitness=fit.fitness_kind, seed=fit.seed,
-        r_opt=result.opt.accuracy,
-        r_eval=None if result.eval is None else result.eval.accuracy,
-        n_opt=int(sims.y_opt.size),
-        n_eval=None if sims.y_eval is None else int(sims.y_eval.size),
-        date=date, fitted=True,
-        fitness_value=float(fitness_value) if isinstance(fitness_value, (int, float))
-        else None,
+        method=fit.method, fitness=fit.fitness_kind, seed=fit.seed, r_opt=result.opt.accuracy,
+        r_eval=None if result.eval is None else result.eval.accuracy, n_opt=int(sims.y_opt.size),
+        n_eval=None if sims.y_eval is None else int(sims.y_eval.size), date=date, fitted=True,
+        fitness_value=float(fitness_value) if isinstance(fitness_value, (int, float)) else None,
         margin=float(np.mean(result.opt.labels * result.opt.margins)),
         cv_accuracy=None if trust is None else trust.cv_accuracy,
         notes=notes + trust_note(trust))
@@ -132,13 +128,12 @@ def fit_recognizers(sims: SimilaritySet, *, methods: Sequence[str], model: Model
     for result in results:
         is_default = result is default_result
         method_name = result.fit.method
-        notes = f"{source}: {METHODS[method_name].description}"
         name = recognizer_name(sims.task, method_name, default=is_default)
         description = f"{sims.task}, fitted with {method_name}"
+        notes = f"{source}: {METHODS[method_name].description}"
         if is_default:
-            name = default_name or name
-            description = default_description or description
-            notes = default_notes or notes
+            name, description, notes = (default_name or name, default_description or description,
+                                        default_notes or notes)
         recognizer = fitted_recognizer(result, sims, model=model, name=name,
                                        description=description, date=stamp, notes=notes,
                                        trust=trust if is_default else None)
@@ -157,14 +152,11 @@ def unfitted_recognizer(*, name: str, description: str, texts: Sequence[str],
                                   threshold=threshold, model=model, provenance=provenance)
 
 
-ALTERNATIVES_DIR = "methods"
-
-
 def recognizer_file_name(task: str, method_name: str, *, default: bool) -> str:
     """``<task>.yaml`` for the default method, else ``methods/<task>_<METHOD>.yaml``."""
     if default:
         return f"{slug(task)}.yaml"
-    return f"{ALTERNATIVES_DIR}/{slug(task)}_{re.sub(r'[^A-Za-z0-9._-]+', '_', method_name)}.yaml"
+    return f"methods/{slug(task)}_{re.sub(r'[^A-Za-z0-9._-]+', '_', method_name)}.yaml"
 
 
 def save_fitting(outcome: FittingOutcome, sims: SimilaritySet, *, model: ModelRef,

@@ -135,8 +135,7 @@ def prepared_folder(request: PrepareRequest) -> Path:
             digest.update(name.encode() + b"\0" + Path(name).read_bytes())
         except OSError:  # unreadable: its load reports it
             digest.update(name.encode() + b"\0?")
-    root = cache_root(request["cache_dir"])
-    return root / PREPARED_FOLDER / digest.hexdigest()[:16]
+    return cache_root(request["cache_dir"]) / PREPARED_FOLDER / digest.hexdigest()[:16]
 
 
 def read_choice(folder: Path) -> PreparedChoice | None:

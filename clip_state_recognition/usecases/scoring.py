@@ -22,7 +22,6 @@ from clip_state_recognition.core.preprocess import FrameReuse, Image, ReuseConfi
 from clip_state_recognition.core.image_decode import decode_image_message
 from clip_state_recognition.errors import ImageDecodeError
 
-
 StateEntry = dict[str, bool | float | None]
 
 
@@ -66,8 +65,7 @@ def score_embeddings(embeddings: ArrayLike, *, bank: ScoringBank, filters: State
         decided = [filters.update_in_view(result.name, result.margin,
                                           gate_margin=float(gate_margin), time_s=float(time_s))
                    for result, gate_margin in zip(results, gate_row)]
-        frames.append(ScoredFrame(results=results,
-                                  states=tuple(state for state, _ in decided),
+        frames.append(ScoredFrame(results=results, states=tuple(state for state, _ in decided),
                                   views=tuple(view for _, view in decided)))
     return frames
 
@@ -118,10 +116,8 @@ class FrameBatch:
 
 
 class FramePipeline:
-    """Decode the newest frame of each camera, embed them in one pass, score per camera.
-
-    Each camera has its own stability filters and frame reuse; bank swaps and stability
-    changes land between two batches."""
+    """Decode each camera's newest frame, embed them in one pass and score them with per-camera
+    stability filters and frame reuse; swaps and stability changes land between batches."""
 
     def __init__(self, embedder: ImageEmbedder, bank: RecognizerBank, *,
                  cameras: Sequence[str] = ("",), reuse: ReuseConfig | None = None):

@@ -1,9 +1,6 @@
-"""How a state's view gate did on a labelled recording, offline or as the node published it.
-
-Per state, :func:`score_views` gives the gate's confusion against the ``in_view`` intervals
-(in view = positive), the **changes** of the published value in and out of view, and per visit
-the **frames to the right value** (``0``: right at once; ``None``: never right in that visit).
-"""
+"""How a state's view gate did on a labelled recording: its confusion against the ``in_view``
+intervals, the published value's changes in and out of view, and per visit the frames until
+it is right (``0``: at once; ``None``: never in that visit)."""
 
 from __future__ import annotations
 
