@@ -78,19 +78,57 @@ def processed(aggregates: list[DiagnosticArray], seconds: list[int]) -> set[int]
     return {array.header.stamp.sec for array in list(aggregates)} & wanted
 
 
+def input_counters(diagnostics) -> dict[str, str] | None:
+    """The node's latest ``input`` status values on ``/diagnostics``, if any came."""
+    inputs = [status for array in list(diagnostics)[-2:] for status in array.status
+              if status.name == "state_recognizer: input"]
+    return values_of(inputs[-1]) if inputs else None
+
+
+def frames_processed(diagnostics) -> int:
+    values = input_counters(diagnostics)
+    return int(values["frames_processed"]) if values else 0
+
+
 def every_frame(helper, aggregates, diagnostics, sent: list[int], timeout: float,
-                what: str) -> None:
-    """Wait until every frame in ``sent`` was processed; fail with the node's counters."""
+                what: str, *, processed_before: int) -> None:
+    """Wait until every frame in ``sent`` was processed; fail with the node's counters.
+
+    A frame counts as processed when its ``~/states`` aggregate arrived, or when the node's
+    own ``frames_processed`` counter has grown by every sent frame since ``processed_before``:
+    ``~/states`` is a reliable depth-10 topic, so a sample whose UDP packet is lost can be
+    overwritten before Fast DDS repairs it (the same loss the camera's depth avoids), and then
+    the test, not the node, missed the frame.
+    """
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and len(processed(aggregates, sent)) < len(sent):
+
+    def all_done() -> bool:
+        return (len(processed(aggregates, sent)) == len(sent)
+                or frames_processed(diagnostics) - processed_before >= len(sent))
+
+    while time.monotonic() < deadline and not all_done():
         time.sleep(0.05)
-    done = processed(aggregates, sent)
-    if len(done) < len(sent):
-        inputs = [status for array in list(diagnostics)[-2:] for status in array.status
-                  if status.name == "state_recognizer: input"]
+    if not all_done():
+        done = processed(aggregates, sent)
         pytest.fail(f"{len(done)} of {len(sent)} {what} processed; missing "
                     f"{sorted(set(sent) - done)[:20]}; node's input status: "
-                    f"{values_of(inputs[-1]) if inputs else None}")
+                    f"{input_counters(diagnostics)}")
+
+
+def settled_processed(helper, diagnostics) -> int:
+    """The node's ``frames_processed`` once two input statuses in a row agree on it."""
+    helper.wait_for(lambda: input_counters(diagnostics) is not None, 20, what="an input status")
+    last = -1
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        count = len(diagnostics)
+        helper.wait_for(lambda count=count: len(diagnostics) > count, 10,
+                        what="the next /diagnostics")
+        now = frames_processed(diagnostics)
+        if now == last:
+            return now
+        last = now
+    return last
 
 
 def camera(helper, qos: QoSProfile, wanted: ReliabilityPolicy):
@@ -121,8 +159,10 @@ def test_a_best_effort_camera_is_matched_and_a_reliable_one_loses_no_frame(defau
     assert "a best-effort publisher(s): subscribed best_effort" in default_node.output()
 
     reliable = camera(helper, CAMERA_RELIABLE, ReliabilityPolicy.RELIABLE)
+    before = settled_processed(helper, diagnostics)
     sent = stream(helper, reliable, image, count=STREAM_FRAMES, first_second=2000)
-    every_frame(helper, aggregates, diagnostics, sent, 30, "640x480 reliable frames")
+    every_frame(helper, aggregates, diagnostics, sent, 30, "640x480 reliable frames",
+                processed_before=before)
     status = helper.wait_for(lambda: next((
         s for array in list(diagnostics)[-2:] for s in array.status
         if s.name == "state_recognizer: input"), None), 10, what="the input status")
@@ -136,7 +176,9 @@ def test_every_1080p_frame_of_a_reliable_camera_is_processed(default_node, ros_h
     aggregates = helper.collect(DiagnosticArray, f"{NODE}/states", RELIABLE)
     diagnostics = helper.collect(DiagnosticArray, "/diagnostics", RELIABLE)
     reliable = camera(helper, CAMERA_RELIABLE, ReliabilityPolicy.RELIABLE)
+    before = settled_processed(helper, diagnostics)
     sent = stream(helper, reliable, image_message(frame(4, 1080, 1920), seconds=0),
                   count=STREAM_FRAMES, first_second=3000)
-    every_frame(helper, aggregates, diagnostics, sent, 60, "1080p reliable frames")
+    every_frame(helper, aggregates, diagnostics, sent, 60, "1080p reliable frames",
+                processed_before=before)
     helper.node.destroy_publisher(reliable)
